@@ -1,0 +1,39 @@
+"""Edge cost w(u, v) of moving the object from robot u to its neighbour v (eq. 2, Table 1, note 4)."""
+
+from __future__ import annotations
+
+import math
+
+from agent.core.geometry import delta
+from agent.core.types import CostParams, Metric, SafetyClass
+
+
+def distance_term(range_m: float, params: CostParams) -> float:
+    """d(u, v): the Euclidean range [m], or 1 per hop in the "hops" metric."""
+    return 1.0 if params.metric is Metric.HOPS else range_m
+
+
+def edge_cost(
+    u_cls: SafetyClass,
+    u_theta_d: float | None,
+    v_cls: SafetyClass,
+    v_theta_d: float | None,
+    range_m: float,
+    params: CostParams,
+) -> float | None:
+    """w(u, v), or None when the edge is not traversable (either end U).
+
+    Both orientations are in the same frame (u's, in the agent). The table is directed: w(u, v) and
+    w(v, u) differ between S and SM.
+    """
+    if u_cls is SafetyClass.U or v_cls is SafetyClass.U:
+        return None
+    d = distance_term(range_m, params)
+    F, tau, alpha = params.force, params.torque, params.alpha
+    if v_cls is SafetyClass.S:  # S->S and SM->S: free rotation, no control penalty
+        return F * d
+    if u_cls is SafetyClass.S:  # S->SM: the object's heading at u is unknown, assume the worst case
+        return alpha * F * d + tau * (math.pi / 2.0)
+    assert u_theta_d is not None and v_theta_d is not None, "an SM robot always has theta_d"
+    theta_delta = delta(u_theta_d, v_theta_d)
+    return alpha * F * d + tau * theta_delta

@@ -1,0 +1,110 @@
+"""Values that cross the sans-IO boundary: what sensors give, what a node says, what it is told.
+
+Every angle is in radians and every length in metres. Angles that describe a robot's surroundings are
+in that robot's own frame (x-axis = its heading); nothing here carries a global coordinate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+
+class SafetyClass(str, Enum):
+    """Configuration-space class of a robot's location (paper 3.1, reading note 1)."""
+
+    S = "S"  # the object rotates freely
+    SM = "SM"  # the object fits only in limited orientations
+    U = "U"  # the object collides in any orientation
+
+
+class Metric(str, Enum):
+    EUCLIDEAN = "euclidean"  # d(u, v) = range to the neighbour [m]
+    HOPS = "hops"  # d(u, v) = 1 per hop, as in the r-one experiments
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The payload's bounding box (paper Fig. 2)."""
+
+    length: float  # [m] along the object's local x-axis
+    width: float  # [m]
+
+    @property
+    def min_dim(self) -> float:  # [m]
+        return self.width
+
+    @property
+    def max_dim(self) -> float:  # [m] the largest extent while rotating about the centre
+        return math.hypot(self.length, self.width)
+
+
+@dataclass(frozen=True)
+class CostParams:
+    """Constants of the edge cost, eq. (2) and Table 1."""
+
+    alpha: float = 1.0  # minor translation control multiplier
+    force: float = 1.0  # F: scales distance to translation work
+    torque: float = 0.0  # tau: scales rotation angle to rotation work
+    metric: Metric = Metric.EUCLIDEAN
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What every robot is told before it starts: the object, the cost model and which robot is the goal."""
+
+    obj: ObjectSpec
+    cost: CostParams
+    goal: int
+
+
+@dataclass(frozen=True)
+class NeighborObs:
+    """One line-of-sight neighbour as the robot's sensors see it."""
+
+    id: int
+    range: float  # [m]
+    bearing: float  # [rad] direction to the neighbour in the observer's frame
+    rel_heading: float  # [rad] neighbour's heading minus the observer's heading
+
+
+@dataclass(frozen=True)
+class SensorReading:
+    """One round's sensing, entirely in the robot's own frame."""
+
+    neighbors: tuple[NeighborObs, ...]
+    obstacle_range: float  # [m] d_min: distance to the nearest obstacle point (walls, closed doors included)
+    obstacle_bearing: float  # [rad] direction to that point
+
+
+@dataclass(frozen=True)
+class StateMessage:
+    """What a robot broadcasts to its neighbours each round (kept to a few bytes on the wire).
+
+    theta_d is in the sender's own frame; the receiver turns it into its own with rel_heading.
+    cost is None for a robot that is U or has no route to the goal.
+    """
+
+    round: int
+    cls: SafetyClass
+    cost: float | None
+    theta_d: float | None = None  # [rad], SM only
+    hops: int = 0  # length of the sender's route; breaks cost ties so zero-cost edges cannot loop
+    seq: int = 0  # goal-issued route sequence number
+    request: bool = False  # asks the goal for a sequence number newer than seq
+
+
+@dataclass(frozen=True)
+class NodeReport:
+    """What a node knows after a round, for observers (monitor, result writer). Own frame only."""
+
+    id: int
+    round: int
+    cls: SafetyClass
+    gamma: float
+    theta_d: float | None  # [rad] in the robot's own frame, in [0, pi)
+    cost: float | None
+    next_hop: int | None
+    hops: int | None = None  # hops to the goal along the tree
+    neighbors: tuple[int, ...] = field(default=())

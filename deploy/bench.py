@@ -1,0 +1,118 @@
+"""Benchmarks that print numbers: `python -m deploy.bench memory [--sizes 1000,10000]`.
+
+Each size runs in a fresh interpreter so its peak memory is its own. Worlds are generated (seeded):
+a square field at ~4 robots/m^2 with scattered square obstacles, the range set for a mean degree ~12.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+DENSITY = 4.0  # [robots / m^2]
+TARGET_DEGREE = 12.0
+
+
+def generated_scenario(n: int, seed: int = 1) -> dict:
+    """A scenario dict with n robots placed at random in a square field with square obstacles."""
+    side = math.sqrt(n / DENSITY)  # [m]
+    rng = np.random.default_rng(seed)
+    obstacles = []
+    for _ in range(max(1, int(side * side / 40))):
+        cx, cy = rng.uniform(0.15 * side, 0.85 * side, size=2)
+        h = rng.uniform(0.3, 1.0)  # half size [m]
+        obstacles.append([[cx - h, cy - h], [cx + h, cy - h], [cx + h, cy + h], [cx - h, cy + h]])
+    return {
+        "name": f"generated-{n}",
+        "bounds": [0.0, 0.0, side, side],
+        "obstacles": obstacles,
+        "object": {"length": 0.6, "width": 0.25},
+        "comm_range": math.sqrt(TARGET_DEGREE / (math.pi * DENSITY)),
+        "robots": {"count": n, "seed": seed, "min_separation": 0.05},
+        "goal": 0,
+        "start": 1,
+    }
+
+
+def corner_ids(poses: list[tuple[float, float, float]], side: float) -> tuple[int, int]:
+    """Robots nearest the two opposite corners: a long path for the benchmark."""
+    xy = np.array([(x, y) for x, y, _ in poses])
+    goal = int(np.argmin(np.hypot(xy[:, 0] - side, xy[:, 1] - side)))
+    start = int(np.argmin(np.hypot(xy[:, 0], xy[:, 1])))
+    return goal, start
+
+
+def _one_memory(n: int) -> dict:
+    from deploy.memory import run_memory
+    from deploy.run import mission_of
+    from sim_world.scenario import parse_scenario
+    from sim_world.world import World
+
+    t0 = time.perf_counter()
+    data = generated_scenario(n)
+    scn = parse_scenario(data)
+    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
+    data["robots"] = [list(p) for p in scn.robots]
+    scn = parse_scenario(data)
+    world = World(scn)
+    world.sense_all()
+    setup = time.perf_counter() - t0
+    out = run_memory(world, mission_of(scn))
+    reachable = sum(1 for r in out.reports.values() if r.cost is not None)
+    return {
+        "robots": n,
+        "setup_s": round(setup, 3),
+        "plan_s": round(out.wall_s, 3),
+        "rounds": out.rounds,
+        "converged": out.converged,
+        "reachable": reachable,
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+    }
+
+
+def bench_memory(sizes: list[int]) -> None:
+    print(
+        f"{'robots':>7} {'setup [s]':>10} {'plan [s]':>9} {'total [s]':>10} {'rounds':>7} {'reachable':>10} {'peak RSS [MB]':>14}"
+    )
+    for n in sizes:
+        proc = subprocess.run(
+            [sys.executable, "-m", "deploy.bench", "_memory-one", str(n)],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        if proc.returncode != 0:
+            print(f"{n:>7} failed: {proc.stderr.strip()[-300:]}")
+            continue
+        r = json.loads(proc.stdout)
+        print(
+            f"{r['robots']:>7} {r['setup_s']:>10.2f} {r['plan_s']:>9.2f} {r['setup_s'] + r['plan_s']:>10.2f} "
+            f"{r['rounds']:>7} {r['reachable']:>10} {r['peak_rss_mb']:>14.1f}"
+            + ("" if r["converged"] else "  NOT converged")
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
+    sub = parser.add_subparsers(dest="what", required=True)
+    p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
+    p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
+    one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
+    one.add_argument("n", type=int)
+    args = parser.parse_args(argv)
+    if args.what == "memory":
+        bench_memory([int(s) for s in args.sizes.split(",")])
+    else:
+        print(json.dumps(_one_memory(args.n)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

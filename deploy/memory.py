@@ -1,0 +1,144 @@
+"""The in-memory transport: every robot's agent core in lock-step rounds over a shared bus.
+
+This is the synchronous model that the alpha-synchronizer realises over Zenoh: in round r every robot
+reads its neighbours' round r-1 messages, steps its node, and publishes. Messages go through the real
+wire format, so sizes and validation are the same as on the network.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from agent.core.node import BellmanFordNode
+from agent.core.types import Mission, NodeReport, StateMessage
+from agent.core.wire import decode, encode
+from sim_world.world import World
+
+QUIET_ROUNDS = 3  # rounds without any change of cost or next hop before the swarm counts as settled
+
+
+@dataclass
+class RoundStats:
+    round: int
+    changed: int  # robots whose cost or next hop changed this round
+    reachable: int  # robots with a cost
+
+
+@dataclass
+class Outcome:
+    reports: dict[int, NodeReport]
+    converged: bool
+    rounds: int  # the last round in which anything changed
+    messages: int  # deliveries: one per neighbour per broadcast
+    bytes_sent: int
+    wall_s: float
+    trace: list[RoundStats] = field(default_factory=list)
+
+
+class MemorySwarm:
+    """Nodes plus the bus between them. The world is only asked for each robot's own-frame reading."""
+
+    def __init__(self, world: World, mission: Mission) -> None:
+        self.world = world
+        self.mission = mission
+        self.nodes: dict[int, BellmanFordNode] = {}
+        self.inbox: dict[int, StateMessage] = {}  # latest decoded message per sender
+        self.reports: dict[int, NodeReport] = {}
+        self.round = -1
+        self.messages = 0
+        self.bytes_sent = 0
+        self._sensed_version = -1
+        self._content: dict[int, tuple] = {}  # message content without the round, to skip idle nodes
+        self._dirty: set[int] = set()
+
+    def _sync_membership(self) -> None:
+        live = set(self.world.robot_ids())
+        for gone in set(self.nodes) - live:
+            del self.nodes[gone]
+            self.inbox.pop(gone, None)
+            self.reports.pop(gone, None)
+            self._content.pop(gone, None)
+        for new in live - set(self.nodes):
+            self.nodes[new] = BellmanFordNode(new, self.mission)
+
+    def step(self) -> RoundStats:
+        """One synchronous round for every live robot."""
+        self.round += 1
+        readings = self.world.sense_all()
+        if self.world.version != self._sensed_version:
+            self._sync_membership()
+            self._sensed_version = self.world.version
+            self._dirty = set(self.nodes)  # every reading may have changed
+        changed = 0
+        outgoing: dict[int, bytes] = {}
+        next_dirty: set[int] = set()
+        for i in sorted(self.nodes):
+            reading = readings[i]
+            prev = self.reports.get(i)
+            if i in self._dirty or prev is None:
+                report, msg = self.nodes[i].step(self.round, reading, self.inbox)
+                content = (msg.cls, msg.cost, msg.theta_d, msg.hops, msg.seq, msg.request)
+                if content != self._content.get(i):
+                    self._content[i] = content
+                    next_dirty.update(nb.id for nb in reading.neighbors)
+                if prev is None or (prev.cost, prev.next_hop) != (report.cost, report.next_hop):
+                    changed += 1
+                self.reports[i] = report
+            else:  # a pure node fed the same inputs says the same thing; only the round moves on
+                self.reports[i] = NodeReport(**{**prev.__dict__, "round": self.round})
+                msg = StateMessage(self.round, *self._content[i])
+            payload = encode(msg)
+            outgoing[i] = payload
+            self.messages += len(reading.neighbors)
+            self.bytes_sent += len(payload) * len(reading.neighbors)
+        for i, payload in outgoing.items():
+            self.inbox[i] = decode(payload, near_round=self.round)
+        self._dirty = next_dirty
+        reachable = sum(1 for r in self.reports.values() if r.cost is not None)
+        return RoundStats(self.round, changed, reachable)
+
+    def run_until_settled(
+        self,
+        *,
+        max_rounds: int,
+        quiet_rounds: int = QUIET_ROUNDS,
+        on_round: Callable[[RoundStats], None] | None = None,
+    ) -> tuple[bool, int, list[RoundStats]]:
+        """Step until nothing changed for quiet_rounds rounds; returns (converged, last change, trace)."""
+        trace: list[RoundStats] = []
+        last_change = self.round
+        start_round = self.round
+        while self.round - start_round < max_rounds:
+            stats = self.step()
+            trace.append(stats)
+            if on_round:
+                on_round(stats)
+            if stats.changed:
+                last_change = stats.round
+            elif stats.round - last_change >= quiet_rounds:
+                return True, last_change, trace
+        return False, last_change, trace
+
+
+def run_memory(
+    world: World,
+    mission: Mission,
+    *,
+    max_rounds: int | None = None,
+    on_round: Callable[[RoundStats], None] | None = None,
+) -> Outcome:
+    t0 = time.perf_counter()
+    swarm = MemorySwarm(world, mission)
+    limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
+    converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
+    return Outcome(
+        reports=dict(swarm.reports),
+        converged=converged,
+        rounds=max(last_change, 0),
+        messages=swarm.messages,
+        bytes_sent=swarm.bytes_sent,
+        wall_s=time.perf_counter() - t0,
+        trace=trace,
+    )

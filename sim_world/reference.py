@@ -1,0 +1,132 @@
+"""The centralized oracle: Dijkstra on the ground-truth graph, with the same cost model as the agents.
+
+It works in global coordinates straight from the world, so it shares with the agents only the
+definitions (classification thresholds and Table 1), not the frame conversions or the distributed
+rounds it is there to check.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from dataclasses import dataclass
+
+from agent.core.classify import classify, gamma
+from agent.core.cost import edge_cost
+from agent.core.geometry import delta, mod_pi
+from agent.core.node import TIE_RELATIVE
+from agent.core.types import CostParams, ObjectSpec, SafetyClass
+from sim_world.world import World
+
+
+@dataclass(frozen=True)
+class RobotTruth:
+    id: int
+    cls: SafetyClass
+    theta_d: float | None  # [rad] global, in [0, pi)
+    gamma: float
+    cost: float | None
+    next_hop: int | None
+    neighbors: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Reference:
+    robots: dict[int, RobotTruth]
+    hop_depth: int  # deepest robot of the reference tree, in hops from the goal
+    edge_costs: dict[tuple[int, int], float]  # w(u, v) for every traversable directed edge
+
+    def argmin_ok(self, u: int, v: int | None, rel: float = 1e-6) -> bool:
+        """True if v is one of u's optimal next hops (any of several equal ones will do)."""
+        cu = self.robots[u].cost
+        if v is None or cu is None:
+            return v is None
+        w = self.edge_costs.get((u, v))
+        cv = self.robots[v].cost if v in self.robots else None
+        if w is None or cv is None:
+            return False
+        return math.isclose(w + cv, cu, rel_tol=rel, abs_tol=1e-9)
+
+
+def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Reference:
+    ids = world.robot_ids()
+    poses = world.poses()
+    adjacency = world.neighbors()
+    cls: dict[int, SafetyClass] = {}
+    theta: dict[int, float | None] = {}
+    gam: dict[int, float] = {}
+    for i in ids:
+        d_min, (qx, qy) = world.nearest_obstacle(i)
+        x, y, _ = poses[i]
+        cls[i] = classify(d_min, obj)
+        gam[i] = gamma(d_min, obj)
+        # The wall's direction is orthogonal to the line from the robot to its nearest point.
+        theta[i] = mod_pi(math.atan2(qy - y, qx - x) + math.pi / 2) if cls[i] is SafetyClass.SM else None
+
+    w: dict[tuple[int, int], float] = {}
+    for u in ids:
+        for v in adjacency[u]:
+            d = math.hypot(poses[v][0] - poses[u][0], poses[v][1] - poses[u][1])
+            c = edge_cost(cls[u], theta[u], cls[v], theta[v], d, params)
+            if c is not None:
+                w[(u, v)] = c
+
+    # Dijkstra from the goal over reversed edges: C(u) = min_v w(u, v) + C(v), with hops as the
+    # tie-break the agents use, so zero-cost edges cannot make the tree loop.
+    cost: dict[int, float] = {}
+    hops: dict[int, int] = {}
+    if goal in cls and cls[goal] is not SafetyClass.U:
+        heap = [(0.0, 0, goal)]
+        while heap:
+            c, h, v = heapq.heappop(heap)
+            if v in cost:
+                continue
+            cost[v], hops[v] = c, h
+            for u in adjacency[v]:
+                wuv = w.get((u, v))
+                if wuv is not None and u not in cost:
+                    heapq.heappush(heap, (c + wuv, h + 1, u))
+
+    next_hop: dict[int, int | None] = {}
+    for u in ids:
+        if u not in cost or u == goal:
+            next_hop[u] = None
+            continue
+        cands = [(cost[v] + w[(u, v)], hops[v] + 1, v) for v in adjacency[u] if v in cost and (u, v) in w]
+        best = min(c for c, _, _ in cands)
+        next_hop[u] = min((h, v) for c, h, v in cands if c <= best + abs(best) * TIE_RELATIVE)[1]
+
+    hop_depth = max(hops.values(), default=0)
+    robots = {
+        i: RobotTruth(i, cls[i], theta[i], gam[i], cost.get(i), next_hop[i], tuple(adjacency[i])) for i in ids
+    }
+    return Reference(robots, hop_depth, w)
+
+
+def compare(result: dict, ref: Reference, *, theta_tol: float = 2e-3, cost_rel: float = 1e-6) -> list[str]:
+    """Every way a run's result.json differs from the reference; empty when they agree."""
+    problems: list[str] = []
+    got = {r["id"]: r for r in result["robots"]}
+    if set(got) != set(ref.robots):
+        problems.append(f"robot ids differ: run {sorted(set(got) ^ set(ref.robots))} not in both")
+    for i, truth in ref.robots.items():
+        r = got.get(i)
+        if r is None:
+            continue
+        if r["class"] != truth.cls.value:
+            problems.append(f"robot {i}: class {r['class']}, reference {truth.cls.value}")
+        if (r["theta_d"] is None) != (truth.theta_d is None) or (
+            truth.theta_d is not None and delta(r["theta_d"], truth.theta_d) > theta_tol
+        ):
+            problems.append(f"robot {i}: theta_d {r['theta_d']}, reference {truth.theta_d}")
+        if tuple(sorted(r["neighbors"])) != truth.neighbors:
+            problems.append(
+                f"robot {i}: neighbors {sorted(r['neighbors'])}, reference {list(truth.neighbors)}"
+            )
+        if (r["cost"] is None) != (truth.cost is None) or (
+            truth.cost is not None and not math.isclose(r["cost"], truth.cost, rel_tol=cost_rel, abs_tol=1e-9)
+        ):
+            problems.append(f"robot {i}: cost {r['cost']}, reference {truth.cost}")
+        elif not ref.argmin_ok(i, r["next_hop"]):
+            problems.append(f"robot {i}: next_hop {r['next_hop']} is not an optimal next hop")
+    return problems

@@ -1,0 +1,307 @@
+"""The world model: the only holder of ground truth (global poses, obstacles, door states).
+
+Robots never see this object; they get SensorReadings, which are in their own frame (reading note 6).
+The rules, which an independent implementation must reproduce:
+
+- O = union of the obstacle polygons and the CLOSED door polygons; open doors are free space. The outer
+  walls (the boundary of the bounds rectangle) are obstacles for d_min only, never for line of sight.
+- j is a neighbour of i when j != i is live, hypot(dx, dy) <= comm_range and the segment p_i-p_j does
+  not intersect O (shapely `intersects`: touching blocks). The segment is always built from the lower
+  id to the higher one, so the relation is symmetric even in degenerate touching cases.
+- d_min = distance from p_i to the nearest point of O or of the walls (0 inside or on O). On a tie the
+  obstacle point wins over a wall point, and walls are tried in the order left, right, bottom, top.
+- Angles are wrapped to [-pi, pi).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.spatial import cKDTree
+from shapely.geometry import Polygon
+
+from agent.core.types import NeighborObs, SensorReading
+from sim_world.scenario import Scenario
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles [rad] to [-pi, pi)."""
+    w = np.mod(np.asarray(a, dtype=float) + math.pi, _TWO_PI) - math.pi
+    # mod of a tiny negative number rounds up to 2*pi, which would give +pi
+    return np.where(w >= math.pi, w - _TWO_PI, w)
+
+
+@dataclass(frozen=True)
+class _Snapshot:
+    """Everything sense_all() derives from one version of the world."""
+
+    version: int
+    readings: dict[int, SensorReading]
+    neighbors: dict[int, tuple[int, ...]]
+    nearest: dict[int, tuple[float, tuple[float, float]]]
+
+
+class _Obstacles:
+    """O for one door state: its parts in an STRtree (for LOS and nearest-point queries)."""
+
+    def __init__(self, parts: list[Polygon]) -> None:
+        self.parts = np.array(parts, dtype=object)
+        self.tree = shapely.STRtree(self.parts) if parts else None
+        self.union = shapely.union_all(self.parts) if parts else shapely.GeometryCollection()
+
+    def blocked(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """For segments a[k]-b[k] (arrays (m, 2) [m]), whether each intersects O."""
+        out = np.zeros(len(a), dtype=bool)
+        if self.tree is None or len(a) == 0:
+            return out
+        lines = shapely.linestrings(np.stack([a, b], axis=1))
+        hit, _ = self.tree.query(lines, predicate="intersects")
+        out[hit] = True
+        return out
+
+    def nearest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance [m] from each point to O and the nearest point of O; inf where O is empty."""
+        n = len(xy)
+        dist = np.full(n, np.inf)
+        pts = np.array(xy, dtype=float)
+        if self.tree is None or n == 0:
+            return dist, pts
+        points = shapely.points(xy)
+        (src, part), d = self.tree.query_nearest(points, return_distance=True, all_matches=False)
+        dist[src] = d
+        lines = shapely.shortest_line(points[src], self.parts[part])
+        # each line runs from the query point to the nearest point of the part
+        pts[src] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1, :]
+        return dist, pts
+
+
+class World:
+    """Poses, obstacles and doors; answers what each robot's sensors read, in its own frame."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.comm_range = scenario.comm_range  # [m]
+        self.bounds = scenario.bounds  # xmin, ymin, xmax, ymax [m]
+        self._static = [Polygon(p) for p in scenario.obstacles]
+        self._door_poly = {d.name: Polygon(d.polygon) for d in scenario.doors}
+        self._door_closed = {d.name: d.closed for d in scenario.doors}
+        self._poses: dict[int, tuple[float, float, float]] = {
+            i: (float(x), float(y), float(h)) for i, (x, y, h) in enumerate(scenario.robots)
+        }
+        self._next_id = len(scenario.robots)
+        self.version = 0  # bumped on every change; caches compare against it
+        self._obstacles: _Obstacles | None = None  # rebuilt lazily after a door change
+        self._snapshot: _Snapshot | None = None
+
+    # --- state ------------------------------------------------------------------------------------------
+
+    def robot_ids(self) -> list[int]:
+        return sorted(self._poses)
+
+    def pose(self, rid: int) -> tuple[float, float, float]:
+        """Global pose x [m], y [m], heading [rad]."""
+        try:
+            return self._poses[rid]
+        except KeyError:
+            raise KeyError(f"no live robot with id {rid!r}") from None
+
+    def poses(self) -> dict[int, tuple[float, float, float]]:
+        return {rid: self._poses[rid] for rid in sorted(self._poses)}
+
+    def add_robot(self, x: float, y: float, heading: float) -> int:
+        """Place a new robot; its id continues after the largest id ever used (ids are never reused)."""
+        values = (x, y, heading)
+        if not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values
+        ):
+            raise ValueError(f"robot pose must be 3 finite numbers, got {values!r}")
+        xmin, ymin, xmax, ymax = self.bounds
+        if not (xmin < x < xmax and ymin < y < ymax):
+            raise ValueError(f"robot at ({x:g}, {y:g}) is not strictly inside bounds {list(self.bounds)}")
+        rid = self._next_id
+        self._next_id += 1
+        self._poses[rid] = (float(x), float(y), float(heading))
+        self._changed()
+        return rid
+
+    def remove_robot(self, rid: int) -> None:
+        if rid not in self._poses:
+            raise KeyError(f"no live robot with id {rid!r}")
+        del self._poses[rid]
+        self._changed()
+
+    def door_names(self) -> list[str]:
+        return list(self._door_closed)
+
+    def door_closed(self, name: str) -> bool:
+        return self._door_closed[self._door(name)]
+
+    def set_door(self, name: str, closed: bool) -> None:
+        """Open or close a door; setting the state it already has is not a change."""
+        self._door(name)
+        if self._door_closed[name] != bool(closed):
+            self._door_closed[name] = bool(closed)
+            self._obstacles = None
+            self._changed()
+
+    def _door(self, name: str) -> str:
+        if name not in self._door_closed:
+            known = ", ".join(sorted(self._door_closed)) or "none"
+            raise KeyError(f"no door named {name!r} (doors: {known})")
+        return name
+
+    def _changed(self) -> None:
+        self.version += 1
+        self._snapshot = None
+
+    # --- geometry ---------------------------------------------------------------------------------------
+
+    def _obs(self) -> _Obstacles:
+        if self._obstacles is None:
+            closed = [self._door_poly[n] for n, c in self._door_closed.items() if c]
+            self._obstacles = _Obstacles(self._static + closed)
+        return self._obstacles
+
+    def obstacle_geometry(self):
+        """Shapely geometry of O: obstacles plus closed doors (the outer walls are not included)."""
+        return self._obs().union
+
+    def _nearest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """d_min [m] and the nearest point of O or the walls, for points strictly inside the bounds."""
+        xmin, ymin, xmax, ymax = self.bounds
+        x, y = xy[:, 0], xy[:, 1]
+        # distance to each wall, in the tie-break order left, right, bottom, top
+        walls = np.stack([x - xmin, xmax - x, y - ymin, ymax - y], axis=1)
+        k = np.argmin(walls, axis=1)
+        d_wall = walls[np.arange(len(xy)), k]
+        p_wall = np.stack(
+            [np.choose(k, [np.full_like(x, xmin), np.full_like(x, xmax), x, x]),
+             np.choose(k, [y, y, np.full_like(y, ymin), np.full_like(y, ymax)])],
+            axis=1,
+        )  # fmt: skip
+        d_obs, p_obs = self._obs().nearest(xy)
+        use_obs = d_obs <= d_wall
+        d = np.where(use_obs, d_obs, d_wall)
+        p = np.where(use_obs[:, None], p_obs, p_wall)
+        return d, p
+
+    # --- sensing ----------------------------------------------------------------------------------------
+
+    def sense_all(self) -> dict[int, SensorReading]:
+        """Every live robot's reading, in its own frame. Cached until the world changes."""
+        return dict(self._snap().readings)
+
+    def sense(self, rid: int) -> SensorReading:
+        self.pose(rid)  # KeyError for an unknown id
+        if self._snapshot is not None:
+            return self._snapshot.readings[rid]
+        return self._sense_one(rid)
+
+    def neighbors(self) -> dict[int, tuple[int, ...]]:
+        """Global line-of-sight adjacency, sorted ids; the same rule as sense()."""
+        return dict(self._snap().neighbors)
+
+    def nearest_obstacle(self, rid: int) -> tuple[float, tuple[float, float]]:
+        """(d_min [m], nearest obstacle or wall point, global x, y [m])."""
+        self.pose(rid)
+        return self._snap().nearest[rid]
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        ids = np.array(sorted(self._poses), dtype=np.int64)
+        poses = np.array([self._poses[i] for i in ids.tolist()], dtype=float).reshape(-1, 3)
+        return ids, poses
+
+    def _snap(self) -> _Snapshot:
+        if self._snapshot is None or self._snapshot.version != self.version:
+            self._snapshot = self._compute_all()
+        return self._snapshot
+
+    def _compute_all(self) -> _Snapshot:
+        ids, poses = self._arrays()
+        xy = poses[:, :2]
+        r = self.comm_range
+        if len(ids) >= 2:
+            # query a hair wider, then apply the exact hypot(dx, dy) <= r rule below
+            pairs = cKDTree(xy).query_pairs(r * (1 + 1e-9) + 1e-12, output_type="ndarray")
+        else:
+            pairs = np.empty((0, 2), dtype=np.int64)
+        a, b = pairs[:, 0], pairs[:, 1]
+        swap = a > b  # keep lo -> hi so every segment is built the same way (index order = id order)
+        a, b = np.where(swap, b, a), np.where(swap, a, b)
+        keep = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]) <= r
+        a, b = a[keep], b[keep]
+        clear = ~self._obs().blocked(xy[a], xy[b])
+        a, b = a[clear], b[clear]
+        # both directions of every link, sorted by observer then neighbour
+        src = np.concatenate([a, b])
+        dst = np.concatenate([b, a])
+        order = np.lexsort((dst, src))
+        src, dst = src[order], dst[order]
+        rng, bearing, rel = _relative(poses[src], poses[dst])
+        d_min, p_near = self._nearest(xy)
+        ob_bearing = _obstacle_bearing(poses, d_min, p_near)
+
+        id_list = ids.tolist()
+        dst_ids = ids[dst].tolist()
+        rng_l, bearing_l, rel_l = rng.tolist(), bearing.tolist(), rel.tolist()
+        bounds = np.searchsorted(src, np.arange(len(ids) + 1)).tolist()
+        readings: dict[int, SensorReading] = {}
+        neighbors: dict[int, tuple[int, ...]] = {}
+        nearest: dict[int, tuple[float, tuple[float, float]]] = {}
+        d_l, ob_l, p_l = d_min.tolist(), ob_bearing.tolist(), p_near.tolist()
+        for k, rid in enumerate(id_list):
+            lo, hi = bounds[k], bounds[k + 1]
+            obs = tuple(
+                NeighborObs(id=dst_ids[m], range=rng_l[m], bearing=bearing_l[m], rel_heading=rel_l[m])
+                for m in range(lo, hi)
+            )
+            readings[rid] = SensorReading(neighbors=obs, obstacle_range=d_l[k], obstacle_bearing=ob_l[k])
+            neighbors[rid] = tuple(dst_ids[lo:hi])
+            nearest[rid] = (d_l[k], (p_l[k][0], p_l[k][1]))
+        return _Snapshot(version=self.version, readings=readings, neighbors=neighbors, nearest=nearest)
+
+    def _sense_one(self, rid: int) -> SensorReading:
+        """One robot's reading without building the whole snapshot (same arithmetic as _compute_all)."""
+        ids, poses = self._arrays()
+        k = int(np.searchsorted(ids, rid))
+        xy = poses[:, :2]
+        others = np.flatnonzero(ids != rid)
+        lo = np.minimum(others, k)
+        hi = np.maximum(others, k)
+        near = np.hypot(xy[hi, 0] - xy[lo, 0], xy[hi, 1] - xy[lo, 1]) <= self.comm_range
+        lo, hi, others = lo[near], hi[near], others[near]
+        clear = ~self._obs().blocked(xy[lo], xy[hi])
+        dst = others[clear]
+        src = np.full(len(dst), k)
+        rng, bearing, rel = _relative(poses[src], poses[dst])
+        d_min, p_near = self._nearest(xy[k : k + 1])
+        ob_bearing = _obstacle_bearing(poses[k : k + 1], d_min, p_near)
+        obs = tuple(
+            NeighborObs(id=j, range=r_, bearing=b_, rel_heading=h_)
+            for j, r_, b_, h_ in zip(ids[dst].tolist(), rng.tolist(), bearing.tolist(), rel.tolist())
+        )
+        return SensorReading(
+            neighbors=obs, obstacle_range=float(d_min[0]), obstacle_bearing=float(ob_bearing[0])
+        )
+
+
+def _relative(obs: np.ndarray, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Range [m], bearing [rad] and relative heading [rad] of poses nb as seen from poses obs (rows)."""
+    dx = nb[:, 0] - obs[:, 0]
+    dy = nb[:, 1] - obs[:, 1]
+    return (
+        np.hypot(dx, dy),
+        wrap_angle(np.arctan2(dy, dx) - obs[:, 2]),
+        wrap_angle(nb[:, 2] - obs[:, 2]),
+    )
+
+
+def _obstacle_bearing(poses: np.ndarray, d_min: np.ndarray, p_near: np.ndarray) -> np.ndarray:
+    """Bearing [rad] of the nearest obstacle point in each robot's frame; 0.0 when the robot is on O."""
+    bearing = wrap_angle(np.arctan2(p_near[:, 1] - poses[:, 1], p_near[:, 0] - poses[:, 0]) - poses[:, 2])
+    return np.where(d_min == 0.0, 0.0, bearing)

@@ -195,14 +195,18 @@ class TestNode:
         assert r1.next_hop == 0 and r1.hops == 1
 
 
+def control(cls=0, request=0, rnd=0, seq=0, hops=0, version=1):
+    return version << 30 | cls << 28 | request << 27 | rnd << 20 | seq << 12 | hops
+
+
 class TestWire:
     @given(
         st.integers(0, 10**6),
         st.sampled_from([S, SM, U]),
         st.one_of(st.none(), st.floats(0, 1e6)),
-        st.floats(0, math.pi),
+        st.floats(-10, 10),
         st.integers(0, 10**6),
-        st.integers(0, 65535),
+        st.integers(0, 4095),
         st.booleans(),
     )
     def test_round_trip_and_size(self, rnd, cls, cost, theta, seq, hops, request):
@@ -210,38 +214,36 @@ class TestWire:
         msg = StateMessage(rnd, cls, cost, theta if cls is SM else None, hops, seq, request)
         payload = encode(msg)
         assert len(payload) <= MAX_PAYLOAD
-        back = decode(payload, near_round=rnd, near_seq=seq)
-        assert (back.round, back.cls, back.cost, back.seq, back.hops, back.request) == (
-            rnd,
-            cls,
-            cost,
-            seq,
-            hops,
-            request,
-        )
-        if cls is SM:
-            assert back.theta_d == pytest.approx(theta, abs=1e-6)
+        # the receiver is a round behind or ahead at most, and within a few sequence numbers
+        back = decode(payload, near_round=rnd + 1, near_seq=seq - 3)
+        assert back == msg  # floats travel exactly
 
-    def test_unwrap_across_the_16_bit_boundary(self):
-        assert unwrap(2, 65534) == 65538
-        assert unwrap(65535, 65537) == 65535
+    def test_unwrap_across_the_boundary(self):
+        assert unwrap(2, 126, 7) == 130
+        assert unwrap(127, 129, 7) == 127
+        assert unwrap(0, 1000, 8) == 1024
+
+    def test_hops_saturate(self):
+        assert decode(encode(StateMessage(0, S, 1.0, hops=10**5))).hops == 4095
 
     @pytest.mark.parametrize(
         "payload,reason",
         [
             (b"\xc1", "undecodable"),
             (b"garbage that is far too long for a state message", "oversize"),
-            (msgpack.packb([2 << 5, 0, 1.0, None, 0]), "version"),
-            (msgpack.packb([1 << 5, 0, float("nan"), None, 0]), "nan"),
-            (msgpack.packb([1 << 5, 0, -1.0, None, 0]), "negative_cost"),
-            (msgpack.packb([1 << 5, 0, "x", None, 0]), "types"),
-            (msgpack.packb([1 << 5 | 1, 0, 1.0, None, 0]), "types"),  # SM without theta_d
-            (msgpack.packb([1 << 5 | 2, 0, 1.0, None, 0]), "types"),  # U with a cost
-            (msgpack.packb([1 << 5, -1, 1.0, None, 0]), "types"),
-            (msgpack.packb([1 << 5, 0, 1.0, None, 1 << 20]), "types"),
-            (msgpack.packb([1 << 5, 0, 1.0]), "shape"),
+            (msgpack.packb([control(version=2), 1.0, None]), "version"),
+            (msgpack.packb([control(), float("nan"), None]), "nan"),
+            (msgpack.packb([control(), -1.0, None]), "negative_cost"),
+            (msgpack.packb([control(), "x", None]), "types"),
+            (msgpack.packb([control(), 1, None]), "types"),
+            (msgpack.packb([control(cls=1), 1.0, None]), "types"),  # SM without theta_d
+            (msgpack.packb([control(cls=0), 1.0, 0.5]), "types"),  # S with theta_d
+            (msgpack.packb([control(cls=2), 1.0, None]), "types"),  # U with a cost
+            (msgpack.packb([control(cls=3), 1.0, None]), "types"),
+            (msgpack.packb([-1, 1.0, None]), "types"),
+            (msgpack.packb([True, 1.0, None]), "types"),
+            (msgpack.packb([control(), 1.0]), "shape"),
             (msgpack.packb({"a": 1}), "shape"),
-            (msgpack.packb([True, 0, 1.0, None, 0]), "version"),
         ],
     )
     def test_bad_payloads_are_named_rejections(self, payload, reason):

@@ -7,6 +7,11 @@ import math
 from agent.core.geometry import delta
 from agent.core.types import CostParams, Metric, SafetyClass
 
+# Orientation differences below this are the float noise of turning angles between robots' frames
+# (two robots along one straight wall): they count as no rotation at all, so such paths cost exactly
+# what the geometry says.
+ANGLE_NOISE = 1e-9  # [rad]
+
 
 def distance_term(range_m: float, params: CostParams) -> float:
     """d(u, v): the Euclidean range [m], or 1 per hop in the "hops" metric."""
@@ -36,4 +41,6 @@ def edge_cost(
         return alpha * F * d + tau * (math.pi / 2.0)
     assert u_theta_d is not None and v_theta_d is not None, "an SM robot always has theta_d"
     theta_delta = delta(u_theta_d, v_theta_d)
+    if theta_delta < ANGLE_NOISE:
+        theta_delta = 0.0
     return alpha * F * d + tau * theta_delta

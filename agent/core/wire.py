@@ -1,17 +1,19 @@
 """The per-round state message on the wire: msgpack, versioned, at most 24 bytes.
 
-Layout: a 5-element msgpack array
-    [header, round16 << 16 | seq16, cost (float64 or nil), theta_d (float32 or nil), hops]
-header = version << 5 | request << 2 | class, always a one-byte positive fixint.
-Rounds and sequence numbers are 16-bit and compared by serial-number arithmetic (RFC 1982), as Babel
-does with its 16-bit seqnos; they share one uint32 because two 16-bit ints would cost a byte more.
-theta_d goes as float32 (~2e-7 rad) because the cost, summed along the path, needs all of float64.
+Layout: a 3-element msgpack array  [control, cost, theta_d]
+    control  uint32: version (2 bits) | class (2) | request (1) | round mod 2**7 | seq mod 2**8 | hops (12)
+    cost     float64, or nil for a robot with no route (always nil for U)
+    theta_d  float64 in the sender's frame for SM, nil otherwise
+Costs and orientations go as full float64: the cost is summed along the path and the rotation term
+tau * theta_delta must come out exact where two robots face the same wall. The counters are short
+and compared by serial-number arithmetic (RFC 1982): neighbours of an alpha-synchronizer are at most a
+round apart, and sequence numbers of one swarm differ by a few; a counter 2**6 (round) or 2**7 (seq)
+away is read as behind. Hops saturate at 4095; they only break cost ties.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 
 import msgpack
 
@@ -19,11 +21,15 @@ from agent.core.types import SafetyClass, StateMessage
 
 VERSION = 1
 MAX_PAYLOAD = 24  # [bytes]
-MAX_HOPS = 0xFFFF
+ROUND_BITS, SEQ_BITS, HOPS_BITS = 7, 8, 12
+MAX_HOPS = (1 << HOPS_BITS) - 1
 _CLASS_CODE = {SafetyClass.S: 0, SafetyClass.SM: 1, SafetyClass.U: 2}
 _CODE_CLASS = {v: k for k, v in _CLASS_CODE.items()}
-_MOD = 1 << 16
-_REQUEST = 1 << 2
+_SEQ_SHIFT = HOPS_BITS
+_ROUND_SHIFT = _SEQ_SHIFT + SEQ_BITS
+_REQUEST_SHIFT = _ROUND_SHIFT + ROUND_BITS
+_CLASS_SHIFT = _REQUEST_SHIFT + 1
+_VERSION_SHIFT = _CLASS_SHIFT + 2  # = 30: the control word is exactly 32 bits
 
 
 class WireError(ValueError):
@@ -34,30 +40,32 @@ class WireError(ValueError):
         self.reason = reason
 
 
+def _field(value: int, bits: int) -> int:
+    return value & ((1 << bits) - 1)
+
+
 def encode(msg: StateMessage) -> bytes:
-    header = VERSION << 5 | (_REQUEST if msg.request else 0) | _CLASS_CODE[msg.cls]
-    counters = (msg.round % _MOD) << 16 | (msg.seq % _MOD)
-    # Assembled by hand because msgpack.packb cannot mix float64 and float32 in one array.
-    theta = b"\xc0" if msg.theta_d is None else b"\xca" + struct.pack(">f", msg.theta_d)
-    out = b"".join(
-        (
-            b"\x95",
-            msgpack.packb(header),
-            msgpack.packb(counters),
-            msgpack.packb(None if msg.cost is None else float(msg.cost)),
-            theta,
-            msgpack.packb(min(msg.hops, MAX_HOPS)),
-        )
+    control = (
+        VERSION << _VERSION_SHIFT
+        | _CLASS_CODE[msg.cls] << _CLASS_SHIFT
+        | int(msg.request) << _REQUEST_SHIFT
+        | _field(msg.round, ROUND_BITS) << _ROUND_SHIFT
+        | _field(msg.seq, SEQ_BITS) << _SEQ_SHIFT
+        | min(max(msg.hops, 0), MAX_HOPS)
     )
+    cost = None if msg.cost is None else float(msg.cost)
+    theta = None if msg.theta_d is None else float(msg.theta_d)
+    out = msgpack.packb([control, cost, theta])
     assert len(out) <= MAX_PAYLOAD
     return out
 
 
-def unwrap(value16: int, near: int) -> int:
-    """The full counter congruent to value16 (mod 2**16) that is nearest to `near`."""
-    diff = (value16 - near) % _MOD
-    if diff >= _MOD // 2:
-        diff -= _MOD
+def unwrap(value: int, near: int, bits: int) -> int:
+    """The full counter congruent to `value` (mod 2**bits) nearest to `near`, ties read as behind."""
+    mod = 1 << bits
+    diff = (value - near) % mod
+    if diff >= mod // 2:
+        diff -= mod
     return near + diff
 
 
@@ -65,46 +73,48 @@ def _is_int(x: object) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _finite_number(x: object) -> bool:
-    return (isinstance(x, float) or _is_int(x)) and math.isfinite(x)  # type: ignore[arg-type]
-
-
 def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessage:
-    """Parse and validate; raises WireError (never anything else) for a bad payload."""
+    """Parse and validate; raises WireError (never anything else) for a bad payload.
+
+    near_round / near_seq are the receiver's own counters: the short wire counters are unwrapped to
+    the full values nearest to them.
+    """
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
         fields = msgpack.unpackb(payload, raw=True, strict_map_key=True)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise WireError("undecodable", type(exc).__name__) from None
-    if not isinstance(fields, list) or len(fields) != 5:
+    if not isinstance(fields, list) or len(fields) != 3:
         raise WireError("shape")
-    header, counters, cost, theta, hops = fields
-    if not _is_int(header) or not 0 <= header < 128 or header >> 5 != VERSION:
-        raise WireError("version", repr(header))
-    if (header & 3) not in _CODE_CLASS or header & 0b11000:
-        raise WireError("types", "header")
-    if not (_is_int(counters) and 0 <= counters < 1 << 32 and _is_int(hops) and 0 <= hops <= MAX_HOPS):
-        raise WireError("types", "counters/hops")
-    cls = _CODE_CLASS[header & 3]
-    if cost is not None:
-        if not _finite_number(cost):
-            raise WireError("nan" if isinstance(cost, float) else "types", "cost")
-        if cost < 0:
-            raise WireError("negative_cost")
-        cost = float(cost)
-    if theta is not None and not _finite_number(theta):
-        raise WireError("nan" if isinstance(theta, float) else "types", "theta_d")
+    control, cost, theta = fields
+    if not _is_int(control) or not 0 <= control < 1 << 32:
+        raise WireError("types", "control word")
+    if control >> _VERSION_SHIFT != VERSION:
+        raise WireError("version", str(control >> _VERSION_SHIFT))
+    code = _field(control >> _CLASS_SHIFT, 2)
+    if code not in _CODE_CLASS:
+        raise WireError("types", "class")
+    cls = _CODE_CLASS[code]
+    for name, value in (("cost", cost), ("theta_d", theta)):
+        if value is None:
+            continue
+        if not isinstance(value, float):
+            raise WireError("types", name)
+        if not math.isfinite(value):
+            raise WireError("nan", name)
+    if cost is not None and cost < 0:
+        raise WireError("negative_cost")
     if (cls is SafetyClass.SM) != (theta is not None):
         raise WireError("types", "theta_d present exactly for SM")
     if cls is SafetyClass.U and cost is not None:
         raise WireError("types", "a U robot has no cost")
     return StateMessage(
-        round=unwrap(counters >> 16, near_round),
+        round=unwrap(_field(control >> _ROUND_SHIFT, ROUND_BITS), near_round, ROUND_BITS),
         cls=cls,
         cost=cost,
-        theta_d=None if theta is None else float(theta),
-        hops=hops,
-        seq=unwrap(counters & 0xFFFF, near_seq),
-        request=bool(header & _REQUEST),
+        theta_d=theta,
+        hops=_field(control, HOPS_BITS),
+        seq=unwrap(_field(control >> _SEQ_SHIFT, SEQ_BITS), near_seq, SEQ_BITS),
+        request=bool(control >> _REQUEST_SHIFT & 1),
     )

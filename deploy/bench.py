@@ -99,16 +99,128 @@ def bench_memory(sizes: list[int]) -> None:
         )
 
 
+def reconvergence_cases() -> list[tuple[str, str, list[dict]]]:
+    """(label, scenario, events fired together once the swarm has settled)."""
+    rng = np.random.default_rng(7)
+    cases = [("fig8: close the door on the path", "fig8_doors", [{"action": "close_door", "door": "upper"}])]
+    cases.append(
+        (
+            "fig8: close both doors (room cut off)",
+            "fig8_doors",
+            [{"action": "close_door", "door": "upper"}, {"action": "close_door", "door": "lower"}],
+        )
+    )
+    for name in ("fig5_simple", "fig6_complex"):
+        from sim_world.scenario import load_scenario
+
+        scn = load_scenario(name)
+        ids = [i for i in range(len(scn.robots)) if i not in (scn.goal, scn.start)]
+        dead = sorted(int(i) for i in rng.choice(ids, size=len(scn.robots) // 5, replace=False))
+        cases.append((f"{name}: remove 20% of robots", name, [{"action": "remove_robots", "ids": dead}]))
+    scn = load_scenario("fig6_complex")
+    xmin, ymin, xmax, ymax = scn.bounds
+    new = [
+        [float(rng.uniform(xmin + 0.1, xmax - 0.1)), float(rng.uniform(ymin + 0.1, ymax - 0.1)), 0.0]
+        for _ in range(40)
+    ]
+    cases.append(("fig6_complex: add 40 robots", "fig6_complex", [{"action": "add_robots", "robots": new}]))
+    return cases
+
+
+def _reconverge_one(name: str, events: list[dict], rule, max_rounds: int = 300) -> dict:
+    from deploy.memory import MemorySwarm
+    from deploy.run import mission_of
+    from sim_world.reference import compare, plan
+    from sim_world.result import build_result
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    scn = load_scenario(name)
+    world = World(scn)
+    swarm = MemorySwarm(world, mission_of(scn), rule)
+    swarm.run_until_settled(max_rounds=max_rounds)
+    for ev in events:
+        swarm.fire(ev)
+    fired = swarm.round + 1
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    truth = {i: r.cost for i, r in ref.robots.items()}
+    overshoot = 0.0  # worst cost / true new cost - 1 over all robots and rounds
+    phantom = 0  # most robots in one round claiming a route to a goal they cannot reach
+    start_trace = []
+    last_change, quiet = fired - 1, 0
+    while swarm.round - fired < max_rounds and quiet < 3:
+        stats = swarm.step()
+        if stats.changed:
+            last_change, quiet = stats.round, 0
+        else:
+            quiet += 1
+        ph = 0
+        for i, rep in swarm.reports.items():
+            if rep.cost is None:
+                continue
+            if truth.get(i) is None:
+                ph += 1
+            elif truth[i] > 0:
+                overshoot = max(overshoot, rep.cost / truth[i] - 1)
+        phantom = max(phantom, ph)
+        start = swarm.reports.get(scn.start)
+        start_trace.append(None if start is None or start.cost is None else round(start.cost, 3))
+    result = build_result(
+        world,
+        swarm.reports,
+        converged=quiet >= 3,
+        rounds=last_change,
+        messages=0,
+        bytes_sent=0,
+        wall_s=0.0,
+        transport="memory",
+    )
+    return {
+        "settled": quiet >= 3,
+        "rounds": last_change - fired + 1,
+        "depth": ref.hop_depth,
+        "exact": not compare(result, ref),
+        "overshoot": overshoot,
+        "phantom": phantom,
+        "start_trace": start_trace,
+    }
+
+
+def bench_reconverge(show_trace: bool) -> None:
+    from agent.core.node import Rule
+
+    print("rounds to reconverge after an event, plain recompute rule vs feasibility + sequence numbers")
+    print(
+        f"{'case':40} {'rule':9} {'rounds':>7} {'depth':>6} {'2d+5':>5} {'exact':>6} {'overshoot':>10} {'phantom':>8}"
+    )
+    for label, name, events in reconvergence_cases():
+        for rule in (Rule.PLAIN, Rule.FEASIBLE):
+            r = _reconverge_one(name, events, rule)
+            rounds = f"{r['rounds']}" if r["settled"] else f">{r['rounds']}"
+            print(
+                f"{label:40} {rule.value:9} {rounds:>7} {r['depth']:>6} {2 * r['depth'] + 5:>5} "
+                f"{'yes' if r['exact'] else 'NO':>6} {100 * r['overshoot']:>9.1f}% {r['phantom']:>8}"
+            )
+            if show_trace:
+                print(f"    start robot's cost per round: {r['start_trace'][:60]}")
+    print("overshoot: the highest cost any robot held above its true new cost; phantom: the most robots")
+    print("holding a cost while cut off from the goal (counting to infinity).")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
+    p = sub.add_parser("reconverge", help="rounds to reconverge after doors close, robots die or arrive")
+    p.add_argument("--trace", action="store_true", help="print the start robot's cost round by round")
     one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
     one.add_argument("n", type=int)
     args = parser.parse_args(argv)
     if args.what == "memory":
         bench_memory([int(s) for s in args.sizes.split(",")])
+    elif args.what == "reconverge":
+        bench_reconverge(args.trace)
     else:
         print(json.dumps(_one_memory(args.n)))
     return 0

@@ -7,13 +7,16 @@ wire format, so sizes and validation are the same as on the network.
 
 from __future__ import annotations
 
+import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from agent.core.node import BellmanFordNode
+from agent.core.node import BellmanFordNode, Rule
 from agent.core.types import Mission, NodeReport, StateMessage
 from agent.core.wire import decode, encode
+from sim_world.events import apply_to_world
+from sim_world.result import follow_path
 from sim_world.world import World
 
 QUIET_ROUNDS = 3  # rounds without any change of cost or next hop before the swarm counts as settled
@@ -22,7 +25,7 @@ QUIET_ROUNDS = 3  # rounds without any change of cost or next hop before the swa
 @dataclass
 class RoundStats:
     round: int
-    changed: int  # robots whose cost or next hop changed this round
+    changed: int  # robots whose cost, next hop, seq or request changed this round
     reachable: int  # robots with a cost
 
 
@@ -35,14 +38,20 @@ class Outcome:
     bytes_sent: int
     wall_s: float
     trace: list[RoundStats] = field(default_factory=list)
+    events: list[dict] = field(default_factory=list)  # per scenario event: when it fired, when it settled
 
 
 class MemorySwarm:
     """Nodes plus the bus between them. The world is only asked for each robot's own-frame reading."""
 
-    def __init__(self, world: World, mission: Mission) -> None:
+    def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
         self.world = world
         self.mission = mission
+        self.rule = rule
+        self.loss = 0.0  # probability that one delivery of one message is lost
+        self._rng = random.Random(seed)
+        # With loss every receiver has its own view of its neighbours; without, all share one.
+        self._inbox_of: dict[int, dict[int, StateMessage]] = {}
         self.nodes: dict[int, BellmanFordNode] = {}
         self.inbox: dict[int, StateMessage] = {}  # latest decoded message per sender
         self.reports: dict[int, NodeReport] = {}
@@ -60,8 +69,9 @@ class MemorySwarm:
             self.inbox.pop(gone, None)
             self.reports.pop(gone, None)
             self._content.pop(gone, None)
+            self._inbox_of.pop(gone, None)
         for new in live - set(self.nodes):
-            self.nodes[new] = BellmanFordNode(new, self.mission)
+            self.nodes[new] = BellmanFordNode(new, self.mission, self.rule)
 
     def step(self) -> RoundStats:
         """One synchronous round for every live robot."""
@@ -73,17 +83,21 @@ class MemorySwarm:
             self._dirty = set(self.nodes)  # every reading may have changed
         changed = 0
         outgoing: dict[int, bytes] = {}
+        # Every receiver would unwrap the 8-bit wire seq near its own; decoding once near the sender's
+        # gives the same value as long as the swarm's seqs are within the wire's window.
+        seqs: dict[int, int] = {}
         next_dirty: set[int] = set()
         for i in sorted(self.nodes):
             reading = readings[i]
             prev = self.reports.get(i)
-            if i in self._dirty or prev is None:
-                report, msg = self.nodes[i].step(self.round, reading, self.inbox)
+            if i in self._dirty or prev is None or self.loss:
+                inbox = self._inbox_of.setdefault(i, {}) if self.loss else self.inbox
+                report, msg = self.nodes[i].step(self.round, reading, inbox)
                 content = (msg.cls, msg.cost, msg.theta_d, msg.hops, msg.seq, msg.request)
                 if content != self._content.get(i):
                     self._content[i] = content
                     next_dirty.update(nb.id for nb in reading.neighbors)
-                if prev is None or (prev.cost, prev.next_hop) != (report.cost, report.next_hop):
+                if prev is None or prev.settled_state() != report.settled_state():
                     changed += 1
                 self.reports[i] = report
             else:  # a pure node fed the same inputs says the same thing; only the round moves on
@@ -91,10 +105,16 @@ class MemorySwarm:
                 msg = StateMessage(self.round, *self._content[i])
             payload = encode(msg)
             outgoing[i] = payload
+            seqs[i] = msg.seq
             self.messages += len(reading.neighbors)
             self.bytes_sent += len(payload) * len(reading.neighbors)
         for i, payload in outgoing.items():
-            self.inbox[i] = decode(payload, near_round=self.round)
+            msg = decode(payload, near_round=self.round, near_seq=seqs[i])
+            self.inbox[i] = msg
+            if self.loss:
+                for nb in readings[i].neighbors:
+                    if self._rng.random() >= self.loss:  # a lost delivery leaves the older message
+                        self._inbox_of.setdefault(nb.id, {})[i] = msg
         self._dirty = next_dirty
         reachable = sum(1 for r in self.reports.values() if r.cost is not None)
         return RoundStats(self.round, changed, reachable)
@@ -121,18 +141,55 @@ class MemorySwarm:
                 return True, last_change, trace
         return False, last_change, trace
 
+    def fire(self, event: dict) -> None:
+        if event["action"] == "set_loss":
+            if event["probability"] and not self.loss:
+                self._inbox_of = {i: dict(self.inbox) for i in self.nodes}
+            self.loss = event["probability"]
+        else:
+            apply_to_world(self.world, event)
+
+    def path_now(self) -> tuple[list[int], float | None]:
+        scn = self.world.scenario
+        path = follow_path({i: r.next_hop for i, r in self.reports.items()}, scn.start, scn.goal)
+        return path, (self.reports[scn.start].cost if path else None)
+
 
 def run_memory(
     world: World,
     mission: Mission,
     *,
+    events: tuple[dict, ...] = (),
+    rule: Rule = Rule.FEASIBLE,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
 ) -> Outcome:
+    """Plan until settled; then fire each event (when settled, or at its "round") and settle again."""
     t0 = time.perf_counter()
-    swarm = MemorySwarm(world, mission)
+    swarm = MemorySwarm(world, mission, rule)
     limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
     converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
+    records = []
+    for event in events:
+        at = event.get("round")
+        while at is not None and swarm.round + 1 < at:
+            trace.append(swarm.step())
+        swarm.fire(event)
+        fired = swarm.round + 1
+        limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
+        converged, last_change, more = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
+        trace.extend(more)
+        path, cost = swarm.path_now()
+        records.append(
+            {
+                **event,
+                "fired_round": fired,
+                "reconverged_round": max(last_change, fired),
+                "converged": converged,
+                "path": path,
+                "path_cost": cost,
+            }
+        )
     return Outcome(
         reports=dict(swarm.reports),
         converged=converged,
@@ -141,4 +198,5 @@ def run_memory(
         bytes_sent=swarm.bytes_sent,
         wall_s=time.perf_counter() - t0,
         trace=trace,
+        events=records,
     )

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from agent.core.types import Mission
 from deploy.memory import run_memory
+from sim_world.events import describe
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
 from sim_world.result import build_result, write_result
@@ -24,7 +25,8 @@ def verify(result: dict, world: World, out=sys.stdout) -> bool:
     scn = world.scenario
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     problems = compare(result, ref)
-    depth_ok = result["rounds"] <= ref.hop_depth + 2
+    # Without events the tree is built from nothing, one hop per round; events are timed per event.
+    depth_ok = bool(result.get("events")) or result["rounds"] <= ref.hop_depth + 2
     if problems:
         print(f"verify: {len(problems)} mismatches with the reference planner:", file=out)
         for p in problems[:20]:
@@ -32,6 +34,12 @@ def verify(result: dict, world: World, out=sys.stdout) -> bool:
     else:
         print(f"verify: all {len(ref.robots)} robots match the reference planner", file=out)
     print(f"verify: rounds {result['rounds']}, reference tree hop depth {ref.hop_depth}", file=out)
+    for ev in result.get("events", []):
+        print(
+            f"verify: event {describe(ev)} at round {ev['fired_round']}: settled after "
+            f"{ev['reconverged_round'] - ev['fired_round']} rounds",
+            file=out,
+        )
     return not problems and depth_ok
 
 
@@ -59,7 +67,7 @@ def summary(result: dict) -> str:
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     world = World(scenario)
-    outcome = run_memory(world, mission_of(scenario), max_rounds=args.max_rounds)
+    outcome = run_memory(world, mission_of(scenario), events=scenario.events, max_rounds=args.max_rounds)
     result = build_result(
         world,
         outcome.reports,
@@ -70,6 +78,8 @@ def run_command(args: argparse.Namespace) -> int:
         wall_s=outcome.wall_s,
         transport="memory",
     )
+    if scenario.events:
+        result["events"] = outcome.events
     res_path, png = finish(result, world, args.out)
     print(summary(result))
     print(f"wrote {res_path} and {png}")

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.cost import edge_cost
 from agent.core.geometry import delta, mod_pi, wrap_angle
-from agent.core.node import BellmanFordNode, Route, best_route
+from agent.core.node import BellmanFordNode, Route, Rule, best_route
 from agent.core.types import (
     CostParams,
     Metric,
@@ -159,12 +159,68 @@ class TestNode:
         rep, msg = node.step(4, reading([(1, 0.4, 0.0, 0.0)], d_min=0.01), {1: StateMessage(3, S, 1.0)})
         assert rep.cls is U and rep.cost is None and msg.cost is None
 
-    def test_recomputes_rather_than_keeping_a_minimum(self):
-        node = BellmanFordNode(5, self.mission)
+    def test_plain_rule_recomputes_rather_than_keeping_a_minimum(self):
+        node = BellmanFordNode(5, self.mission, rule=Rule.PLAIN)
         r = reading([(1, 0.5, 0.0, 0.0)])
         rep1, _ = node.step(1, r, {1: StateMessage(0, S, 1.0)})
         rep2, _ = node.step(2, r, {1: StateMessage(1, S, 9.0)})
         assert rep1.cost == pytest.approx(1.5) and rep2.cost == pytest.approx(9.5)
+
+
+class TestFeasibility:
+    mission = Mission(OBJ, CostParams(), goal=0)
+    two = reading([(1, 0.5, 0.0, 0.0), (2, 0.5, 1.0, 0.0)])
+
+    def test_a_worse_route_under_the_same_seq_is_refused_and_a_newer_seq_asked_for(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=2, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 9.0, hops=2, seq=4)})
+        assert rep.cost is None and msg.request and msg.seq == 4
+
+    def test_a_newer_seq_is_feasible_whatever_its_cost(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=2, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 9.0, hops=2, seq=5)})
+        assert rep.cost == pytest.approx(9.5) and not msg.request and msg.seq == 5
+
+    def test_a_cheaper_route_under_the_same_seq_is_taken_at_once(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 3.0, hops=2, seq=4)})
+        rep, _ = node.step(
+            2, self.two, {1: StateMessage(1, S, 3.0, hops=2, seq=4), 2: StateMessage(1, S, 1.0, seq=4)}
+        )
+        assert rep.next_hop == 2 and rep.cost == pytest.approx(1.5)
+
+    def test_own_stale_route_echoed_back_is_not_feasible(self):
+        # 5 routed via 1 at cost 1.5; 1 loses its route and now offers 5's old cost plus a hop: a loop.
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=1, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 2.0, hops=3, seq=4)})
+        assert rep.cost is None and msg.request
+
+    def test_the_goal_answers_a_request_with_a_newer_seq_once(self):
+        goal = BellmanFordNode(0, self.mission)
+        one = reading([(1, 0.5, 0.0, 0.0)])
+        _, m0 = goal.step(1, one, {})
+        _, m1 = goal.step(2, one, {1: StateMessage(1, S, None, seq=m0.seq, request=True)})
+        _, m2 = goal.step(3, one, {1: StateMessage(2, S, None, seq=m0.seq, request=True)})
+        assert m1.seq == m0.seq + 1 and m2.seq == m1.seq and m1.cost == 0.0
+
+    def test_the_goal_jumps_past_a_corrupted_future_seq(self):
+        goal = BellmanFordNode(0, self.mission)
+        _, m = goal.step(
+            1, reading([(1, 0.5, 0.0, 0.0)]), {1: StateMessage(0, S, None, seq=90, request=True)}
+        )
+        assert m.seq == 91
+
+    def test_requests_travel_through_routed_nodes_that_cannot_answer_them(self):
+        node = BellmanFordNode(5, self.mission)
+        inbox = {1: StateMessage(0, S, 1.0, seq=4), 2: StateMessage(0, S, None, seq=4, request=True)}
+        _, msg = node.step(1, self.two, inbox)
+        assert msg.request and msg.cost is not None and msg.seq == 4
+        inbox[1] = StateMessage(1, S, 1.0, seq=5)
+        _, msg = node.step(2, self.two, inbox)
+        assert not msg.request and msg.seq == 5
 
     def test_messages_from_non_neighbours_are_ignored(self):
         node = BellmanFordNode(5, self.mission)

@@ -108,3 +108,10 @@ class NodeReport:
     next_hop: int | None
     hops: int | None = None  # hops to the goal along the tree
     neighbors: tuple[int, ...] = field(default=())
+    seq: int = 0  # the route's sequence number
+    request: bool = False  # asking the goal for a newer seq (no feasible route, or passing a request on)
+
+    def settled_state(self) -> tuple:
+        """What must stay unchanged for a few rounds before the swarm counts as converged: a seq
+        flooding or a request travelling is still work in progress even while no cost moves."""
+        return (self.cost, self.next_hop, self.seq, self.request)

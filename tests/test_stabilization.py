@@ -1,0 +1,135 @@
+"""Self-stabilization in the in-memory swarm: doors, robot loss and arrival, lossy links, corrupted state."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from worlds import random_scenario
+
+from agent.core.node import Feasibility, Rule
+from agent.core.types import StateMessage
+from deploy.memory import MemorySwarm
+from deploy.run import mission_of
+from sim_world.reference import compare, plan
+from sim_world.result import build_result
+from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.world import World
+
+
+def check_against_reference(swarm: MemorySwarm) -> int:
+    world, scn = swarm.world, swarm.world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    res = build_result(
+        world, swarm.reports, converged=True, rounds=0, messages=0, bytes_sent=0, wall_s=0, transport="memory"
+    )
+    assert compare(res, ref) == []
+    return ref.hop_depth
+
+
+def settle_after(swarm: MemorySwarm, *events: dict) -> int:
+    """Fire the events, settle, check every robot; returns the rounds the swarm took to settle."""
+    for ev in events:
+        swarm.fire(ev)
+    fired = swarm.round + 1
+    converged, last_change, _ = swarm.run_until_settled(max_rounds=400)
+    assert converged
+    depth = check_against_reference(swarm)
+    rounds = last_change - fired + 1
+    assert rounds <= 2 * depth + 5, f"{rounds} rounds to reconverge, new tree depth {depth}"
+    return rounds
+
+
+def settled_swarm(scn, rule=Rule.FEASIBLE) -> MemorySwarm:
+    swarm = MemorySwarm(World(scn), mission_of(scn), rule)
+    assert swarm.run_until_settled(max_rounds=400)[0]
+    check_against_reference(swarm)
+    return swarm
+
+
+def test_fig8_door_closes_the_path_moves_to_the_other_door_and_back():
+    scn = load_scenario("fig8_doors")
+    swarm = settled_swarm(scn)
+    through_upper, _ = swarm.path_now()
+    settle_after(swarm, {"action": "close_door", "door": "upper"})
+    through_lower, cost_lower = swarm.path_now()
+    assert through_lower and cost_lower > swarm.reports[scn.start].cost - 1e-9
+    assert set(through_lower) != set(through_upper)
+    settle_after(swarm, {"action": "open_door", "door": "upper"})
+    assert swarm.path_now()[0] == through_upper
+
+
+def test_a_room_cut_off_becomes_unreachable_instead_of_counting():
+    swarm = settled_swarm(load_scenario("fig8_doors"))
+    settle_after(swarm, {"action": "close_door", "door": "upper"}, {"action": "close_door", "door": "lower"})
+    assert swarm.reports[swarm.world.scenario.start].cost is None
+
+
+def test_the_plain_rule_counts_to_infinity_where_the_feasible_one_does_not():
+    swarm = settled_swarm(load_scenario("fig8_doors"), Rule.PLAIN)
+    swarm.fire({"action": "close_door", "door": "upper"})
+    swarm.fire({"action": "close_door", "door": "lower"})
+    converged, _, _ = swarm.run_until_settled(max_rounds=60)
+    assert not converged and swarm.reports[swarm.world.scenario.start].cost is not None
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), alpha=st.sampled_from([0.0, 1.0, 3.0]))
+def test_removing_a_fifth_of_the_robots(seed, alpha):
+    scn = parse_scenario(random_scenario(seed, 150, alpha, 0.3, "euclidean", False))
+    swarm = settled_swarm(scn)
+    rng = random.Random(seed)
+    dead = rng.sample([i for i in range(150) if i != scn.goal], 30)
+    settle_after(swarm, {"action": "remove_robots", "ids": dead})
+
+
+def test_arriving_robots_are_integrated():
+    scn = load_scenario("fig6_complex")
+    swarm = settled_swarm(scn)
+    rng = random.Random(3)
+    xmin, ymin, xmax, ymax = scn.bounds
+    new = [[rng.uniform(xmin + 0.1, xmax - 0.1), rng.uniform(ymin + 0.1, ymax - 0.1), 0.0] for _ in range(30)]
+    settle_after(swarm, {"action": "add_robots", "robots": new})
+    assert len(swarm.reports) == len(scn.robots) + 30
+
+
+@pytest.mark.parametrize("loss", [0.2, 0.5])
+def test_lossy_links_still_reach_the_exact_optimum(loss):
+    scn = load_scenario("fig6_complex")
+    swarm = MemorySwarm(World(scn), mission_of(scn), seed=11)
+    swarm.fire({"action": "set_loss", "probability": loss})
+    assert swarm.run_until_settled(max_rounds=400, quiet_rounds=8)[0]
+    check_against_reference(swarm)
+    swarm.fire({"action": "remove_robots", "ids": [5, 6, 7]})
+    assert swarm.run_until_settled(max_rounds=400, quiet_rounds=8)[0]
+    check_against_reference(swarm)
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000))
+def test_corrupted_state_washes_out(seed):
+    """Whatever the nodes believe and whatever is in flight, the swarm ends at the true tree."""
+    scn = load_scenario("fig9_arena")
+    swarm = settled_swarm(scn)
+    rng = random.Random(seed)
+    for node in swarm.nodes.values():
+        node.seq = rng.randrange(-20, 60)
+        node.fd = rng.choice(
+            [None, Feasibility(rng.randrange(-20, 60), rng.uniform(0, 5), rng.randrange(30))]
+        )
+    for i, msg in list(swarm.inbox.items()):
+        cost = None if msg.cost is None or rng.random() < 0.3 else rng.uniform(0, 20)
+        swarm.inbox[i] = StateMessage(
+            msg.round,
+            msg.cls,
+            cost,
+            msg.theta_d,
+            rng.randrange(40),
+            rng.randrange(-20, 60),
+            rng.random() < 0.3,
+        )
+    swarm._dirty = set(swarm.nodes)
+    assert swarm.run_until_settled(max_rounds=600)[0]
+    check_against_reference(swarm)

@@ -49,6 +49,28 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_certs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "certs",
+        help="make the CA and one certificate per router, robot, world and monitor of an inventory",
+        description="Write DIR/ca.crt, DIR/ca.key and DIR/<name>.crt/.key for every identity of the "
+        "inventory (router-<host>, robot-<id>, agents-<host>-<k>, world, monitor). Existing files that "
+        "still match are kept and missing ones issued; a mismatch is an error unless --force, which "
+        "re-creates everything, the CA included. See deploy/README.md.",
+    )
+    p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: security.cert_dir)")
+    p.add_argument("--force", action="store_true", help="re-create the CA and every certificate")
+    p.add_argument("--days", type=int, default=825, help="validity of the certificates (default: 825)")
+    p.set_defaults(func=_cmd_certs)
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from deploy.certs import certs_command
+
+    return certs_command(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -58,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_run(sub)
     _add_scenarios(sub)
+    _add_certs(sub)
     return parser
 
 

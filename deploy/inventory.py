@@ -1,0 +1,774 @@
+"""The deployment inventory: which machine runs which router, robots, world and monitor, and how they link.
+
+One TOML file describes a whole deployment (deploy/inventory.example.toml is a commented example):
+
+    swarm = "lab"                      # key prefix swarmpath/<swarm>/...
+    robot_count = 100                  # optional: then every id 0..99 must be on exactly one host
+    [security]  mode = "tls" | "tcp", cert_dir = "certs"
+    [zenoh]     lease_ms, keep_alive, accept_pending, max_sessions, retry_max_ms   (all optional)
+    [world]     host = "a", scenario = "fig6_complex"
+    [monitor]   host = "a"
+    [[hosts]]   name, address, router = true, listen = [...], connect = [...],
+                robots = "0-49" | ["0-9", 12] | robot = 17, agents_per_process = 1
+
+parse_inventory() turns the TOML value into a frozen Inventory or raises InventoryError naming the field
+(e.g. "inventory.toml: hosts[1].connect[0]: no host named 'x' (hosts: a, b)"), like sim_world.scenario
+does for scenarios. From an Inventory, pure functions derive for one host what it starts (plan_host), the
+router's Zenoh config (router_config) and the config of each of its clients (client_config); configs are
+JSON-able dicts (zenoh.Config.from_json5(json.dumps(cfg)), or a --cfg file).
+
+Topology: a host with `router = true` (the default) runs one Zenoh router listening on `listen` and
+linking to the routers of the hosts in `connect`; its agents, world and monitor are clients of that
+router. A host with `router = false` (a robot's own computer, "this machine is robot 17") runs only
+clients, which use the routers of the hosts in `connect` as a fail-over list. Others reach a router at
+its first listen endpoint, a wildcard address (0.0.0.0, [::]) replaced by the host's address.
+
+Identity: every agent process, the world and the monitor is a client with a certificate of its own
+(its common name is what the routers' access control knows it by, see deploy/security.py):
+robot-<id> for a process that is one robot, agents-<host>-<k> for a host's k-th process when
+agents_per_process > 1, "world", "monitor"; routers are router-<host>.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import ipaddress
+import json
+import re
+import sys
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from deploy import security
+
+DEFAULT_PORT = 7447
+PROTOCOLS = ("tls", "tcp")
+_NAME_RE = re.compile(r"^[a-z0-9]([a-z0-9-]{0,61}[a-z0-9])?$")  # a DNS label: also a CN part and a file name
+_SWARM_RE = re.compile(r"^[A-Za-z0-9_.-]+$")  # one key-expression chunk, no wildcard or separator
+_DNS_RE = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")  # fmt: skip
+_ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\[\]]+):(?P<port>\d+)$")
+_WILDCARDS = {"0.0.0.0", "::"}
+
+
+class InventoryError(ValueError):
+    """An inventory that does not follow the format; the message starts with the field path."""
+
+    def __init__(self, path: str, message: str | None = None) -> None:
+        if message is None:
+            path, message = "", path
+        super().__init__(f"{path}: {message}" if path else message)
+        self.path = path
+        self.detail = message
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The model.
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    proto: str  # "tls" or "tcp"
+    host: str  # IP address or DNS name, without brackets
+    port: int
+
+    @classmethod
+    def parse(cls, text: str) -> Endpoint:
+        m = _ENDPOINT_RE.match(text)
+        if not m:
+            raise ValueError(f"expected '<tls|tcp>/<address>:<port>', got {text!r}")
+        proto, host, port = m.group("proto"), m.group("host").strip("[]"), int(m.group("port"))
+        if proto not in PROTOCOLS:
+            raise ValueError(f"expected protocol tls or tcp, got {proto!r} in {text!r}")
+        if not 1 <= port <= 65535:
+            raise ValueError(f"expected a port in 1..65535, got {port} in {text!r}")
+        if not (_is_ip(host) or _DNS_RE.match(host)):
+            raise ValueError(f"expected an IP address or a DNS name, got {host!r} in {text!r}")
+        return cls(proto, host, port)
+
+    @property
+    def wildcard(self) -> bool:
+        return self.host in _WILDCARDS
+
+    def at(self, host: str) -> Endpoint:
+        return Endpoint(self.proto, host, self.port)
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.proto}/{host}:{self.port}"
+
+
+@dataclass(frozen=True)
+class Host:
+    name: str
+    address: str  # how the other machines reach this one (IP address or DNS name)
+    router: bool
+    listen: tuple[Endpoint, ...]  # empty when router is False
+    connect: tuple[str, ...]  # host names: routers to link to (router) or to use (no router)
+    robots: tuple[int, ...]  # sorted
+    agents_per_process: int
+
+    @property
+    def endpoint(self) -> Endpoint | None:
+        """Where the others reach this host's router."""
+        if not self.listen:
+            return None
+        first = self.listen[0]
+        return first.at(self.address) if first.wildcard else first
+
+    def agent_groups(self) -> list[tuple[int, ...]]:
+        """The robot ids of each agent process, in order: consecutive chunks of agents_per_process."""
+        k = self.agents_per_process
+        return [self.robots[i : i + k] for i in range(0, len(self.robots), k)]
+
+
+@dataclass(frozen=True)
+class Security:
+    mode: str  # "tls": mutual TLS + access control; "tcp": plain, for a lab on loopback
+    cert_dir: Path | None  # absolute; None in tcp mode
+    verify_names: bool = True  # a client checks that the router's certificate names the address it dialled
+
+    @property
+    def tls(self) -> bool:
+        return self.mode == "tls"
+
+
+@dataclass(frozen=True)
+class ZenohTuning:
+    """Zenoh transport knobs the inventory may set; None keeps Zenoh's default."""
+
+    lease_ms: int | None = None  # transport/link/tx/lease: how long a silent link lives (default 10000)
+    keep_alive: int | None = None  # transport/link/tx/keep_alive: keep-alives per lease (default 4)
+    accept_pending: int | None = None  # routers: transport/unicast/accept_pending (default 100)
+    max_sessions: int | None = None  # routers: transport/unicast/max_sessions (default 1000)
+    retry_max_ms: int | None = None  # connect/retry/period_max_ms: longest wait between reconnects
+
+
+@dataclass(frozen=True)
+class Identity:
+    """One certificate holder; `cn` is its certificate's common name and the access-control subject."""
+
+    cn: str
+    role: str  # "router", "agents", "world" or "monitor"
+    host: str
+    robots: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class Process:
+    """One thing `swarmpath host` starts on a host, in plan order."""
+
+    kind: str  # "router", "world", "agents" or "monitor"
+    name: str  # unique on the host: "router", "world", "agents-0", ..., "monitor"; also its log/cfg name
+    identity: Identity
+    robots: tuple[int, ...] = ()
+    config: dict = field(default_factory=dict, compare=False)  # the Zenoh config of its session
+
+
+@dataclass(frozen=True)
+class Inventory:
+    swarm: str
+    hosts: tuple[Host, ...]
+    security: Security
+    zenoh: ZenohTuning = ZenohTuning()
+    world_host: str | None = None
+    scenario: str | None = None  # a shipped scenario name or an absolute path
+    monitor_host: str | None = None
+    robot_count: int | None = None
+    source: Path | None = None  # the file it came from
+
+    def host(self, name: str) -> Host:
+        for h in self.hosts:
+            if h.name == name:
+                return h
+        raise InventoryError("--name", f"no host named {name!r} (hosts: {', '.join(h.name for h in self.hosts)})")
+
+    @property
+    def robots(self) -> tuple[int, ...]:
+        return tuple(sorted(r for h in self.hosts for r in h.robots))
+
+    def robot_host(self, robot: int) -> Host:
+        for h in self.hosts:
+            if robot in h.robots:
+                return h
+        raise KeyError(robot)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).
+
+
+def _describe(value: Any) -> str:
+    try:
+        text = json.dumps(value, default=str)
+    except (TypeError, ValueError):
+        text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict:
+    if not isinstance(value, dict):
+        raise InventoryError(path, f"expected a table, got {_describe(value)}")
+    for key in value:
+        if key not in allowed:
+            hint = difflib.get_close_matches(str(key), sorted(allowed), n=1)
+            also = f"; did you mean '{hint[0]}'?" if hint else ""
+            raise InventoryError(
+                _join(path, str(key)), f"unknown field (expected one of: {', '.join(sorted(allowed))}){also}"
+            )
+    for key in sorted(required):
+        if key not in value:
+            raise InventoryError(_join(path, key), "missing required field")
+    return value
+
+
+def _str(value: Any, path: str) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise InventoryError(path, f"expected a non-empty string, got {_describe(value)}")
+    return value
+
+
+def _bool(value: Any, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise InventoryError(path, f"expected true or false, got {_describe(value)}")
+    return value
+
+
+def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InventoryError(path, f"expected an integer, got {_describe(value)}")
+    if value < lo or (hi is not None and value > hi):
+        want = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
+        raise InventoryError(path, f"expected an integer {want}, got {value}")
+    return value
+
+
+def _list(value: Any, path: str, what: str) -> list:
+    if not isinstance(value, list):
+        raise InventoryError(path, f"expected a list of {what}, got {_describe(value)}")
+    return value
+
+
+def _is_ip(text: str) -> bool:
+    try:
+        ipaddress.ip_address(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _name(value: Any, path: str) -> str:
+    name = _str(value, path)
+    if not _NAME_RE.match(name):
+        raise InventoryError(
+            path, f"expected a lower-case DNS label (a-z, 0-9, '-', at most 63 characters), got {name!r}"
+        )
+    return name
+
+
+def _address(value: Any, path: str) -> str:
+    addr = _str(value, path)
+    if _is_ip(addr):
+        if ipaddress.ip_address(addr).is_unspecified:
+            raise InventoryError(path, f"expected the address others reach this host at, not {addr!r}")
+        return str(ipaddress.ip_address(addr))
+    if not _DNS_RE.match(addr):
+        raise InventoryError(path, f"expected an IP address or a DNS name, got {addr!r}")
+    return addr
+
+
+def _robot_ids(value: Any, path: str) -> list[int]:
+    """"0-49", 17, or a list of those; ranges are inclusive."""
+    items = value if isinstance(value, list) else [value]
+    ids: list[int] = []
+    for k, item in enumerate(items):
+        where = f"{path}[{k}]" if isinstance(value, list) else path
+        if isinstance(item, int) and not isinstance(item, bool):
+            ids.append(_int(item, where, 0))
+        elif isinstance(item, str) and re.fullmatch(r"\s*\d+\s*(-\s*\d+\s*)?", item):
+            lo_s, _, hi_s = item.partition("-")
+            lo, hi = int(lo_s), int(hi_s) if hi_s else int(lo_s)
+            if lo > hi:
+                raise InventoryError(where, f"expected a range 'first-last' with first <= last, got {item!r}")
+            ids.extend(range(lo, hi + 1))
+        else:
+            raise InventoryError(
+                where, f"expected a robot id, a range like \"0-49\", or a list of those, got {_describe(item)}"
+            )
+    dup = sorted({i for i in ids if ids.count(i) > 1}) if len(ids) < 5000 else _dups_fast(ids)
+    if dup:
+        raise InventoryError(path, f"robot ids listed twice: {_short(dup)}")
+    return sorted(ids)
+
+
+def _dups_fast(ids: list[int]) -> list[int]:
+    seen: set[int] = set()
+    return sorted({i for i in ids if i in seen or seen.add(i)})  # type: ignore[func-returns-value]
+
+
+def _short(ids: list[int], n: int = 8) -> str:
+    return ", ".join(map(str, ids[:n])) + (", ..." if len(ids) > n else "")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Sections.
+
+_TOP_FIELDS = {"swarm", "robot_count", "security", "zenoh", "world", "monitor", "hosts"}
+_HOST_FIELDS = {"name", "address", "router", "listen", "connect", "robots", "robot", "agents_per_process"}
+_ZENOH_FIELDS = {"lease_ms", "keep_alive", "accept_pending", "max_sessions", "retry_max_ms"}
+
+
+def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
+    _table(value, path, {"mode", "cert_dir", "verify_names", "tcp_beyond_loopback"}, {"mode"})
+    mode = value["mode"]
+    if mode not in PROTOCOLS:
+        raise InventoryError(f"{path}.mode", f"expected \"tls\" or \"tcp\", got {_describe(mode)}")
+    cert_dir = None
+    if mode == "tls":
+        if "cert_dir" not in value:
+            raise InventoryError(f"{path}.cert_dir", "missing required field (mode \"tls\" needs certificates)")
+        cert_dir = (base / _str(value["cert_dir"], f"{path}.cert_dir")).resolve()
+    elif "cert_dir" in value:
+        _str(value["cert_dir"], f"{path}.cert_dir")  # harmless, but still well-formed
+    verify = _bool(value.get("verify_names", True), f"{path}.verify_names")
+    beyond = _bool(value.get("tcp_beyond_loopback", False), f"{path}.tcp_beyond_loopback")
+    return Security(mode=mode, cert_dir=cert_dir, verify_names=verify), beyond
+
+
+def _zenoh(value: Any, path: str) -> ZenohTuning:
+    _table(value, path, _ZENOH_FIELDS, set())
+    get = value.get
+    return ZenohTuning(
+        lease_ms=_int(get("lease_ms"), f"{path}.lease_ms", 100) if "lease_ms" in value else None,
+        keep_alive=_int(get("keep_alive"), f"{path}.keep_alive", 1, 100) if "keep_alive" in value else None,
+        accept_pending=_int(get("accept_pending"), f"{path}.accept_pending", 1) if "accept_pending" in value else None,
+        max_sessions=_int(get("max_sessions"), f"{path}.max_sessions", 1) if "max_sessions" in value else None,
+        retry_max_ms=_int(get("retry_max_ms"), f"{path}.retry_max_ms", 10) if "retry_max_ms" in value else None,
+    )  # fmt: skip
+
+
+def _host(value: Any, path: str, mode: str) -> Host:
+    _table(value, path, _HOST_FIELDS, {"name", "address"})
+    name = _name(value["name"], f"{path}.name")
+    address = _address(value["address"], f"{path}.address")
+    router = _bool(value.get("router", True), f"{path}.router")
+    if router:
+        raw = _list(value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]), f"{path}.listen", "endpoints")
+        if not raw:
+            raise InventoryError(f"{path}.listen", "expected at least one endpoint for a host with a router")
+        listen = []
+        for k, item in enumerate(raw):
+            where = f"{path}.listen[{k}]"
+            try:
+                ep = Endpoint.parse(_str(item, where))
+            except ValueError as e:
+                raise InventoryError(where, str(e)) from None
+            if ep.proto != mode:
+                raise InventoryError(where, f"security.mode is {mode!r}, so expected a {mode}/ endpoint, got {item!r}")
+            listen.append(ep)
+    else:
+        if "listen" in value:
+            raise InventoryError(f"{path}.listen", "a host with router = false listens on nothing; remove it")
+        listen = []
+    connect = tuple(
+        _name(c, f"{path}.connect[{k}]")
+        for k, c in enumerate(_list(value.get("connect", []), f"{path}.connect", "host names"))
+    )
+    if len(set(connect)) != len(connect):
+        raise InventoryError(f"{path}.connect", f"a host is listed twice in {list(connect)}")
+    if not router and not connect:
+        raise InventoryError(f"{path}.connect", "a host with router = false needs the routers it uses (host names)")
+    if "robot" in value and "robots" in value:
+        raise InventoryError(f"{path}.robot", "give either robot (this machine is one robot) or robots, not both")
+    if "robot" in value:
+        robots = [_int(value["robot"], f"{path}.robot", 0)]
+    elif "robots" in value:
+        robots = _robot_ids(value["robots"], f"{path}.robots")
+    else:
+        robots = []
+    per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1)
+    return Host(name, address, router, tuple(listen), connect, tuple(robots), per)  # fmt: skip
+
+
+def _bracket(address: str) -> str:
+    return f"[{address}]" if ":" in address else address
+
+
+def _role_host(value: Any, path: str, names: list[str], fields: set[str]) -> dict:
+    _table(value, path, fields, {"host"})
+    host = _name(value["host"], f"{path}.host")
+    if host not in names:
+        raise InventoryError(f"{path}.host", f"no host named {host!r} (hosts: {', '.join(names)})")
+    return value
+
+
+def _check_links(hosts: list[Host]) -> None:
+    by_name = {h.name: h for h in hosts}
+    names = list(by_name)
+    for i, h in enumerate(hosts):
+        for k, c in enumerate(h.connect):
+            where = f"hosts[{i}].connect[{k}]"
+            if c not in by_name:
+                raise InventoryError(where, f"no host named {c!r} (hosts: {', '.join(names)})")
+            if c == h.name:
+                raise InventoryError(where, f"host {c!r} cannot connect to itself")
+            if not by_name[c].router:
+                raise InventoryError(where, f"host {c!r} has router = false; connect to a host with a router")
+    routers = [h for h in hosts if h.router]
+    if not routers:
+        raise InventoryError("hosts", "expected at least one host with a router")
+    # every router must reach every other one (links are two-way once made), or the swarm is split
+    adj: dict[str, set[str]] = {h.name: set() for h in routers}
+    for h in routers:
+        for c in h.connect:
+            adj[h.name].add(c)
+            adj[c].add(h.name)
+    seen, todo = {routers[0].name}, [routers[0].name]
+    while todo:
+        for nxt in adj[todo.pop()] - seen:
+            seen.add(nxt)
+            todo.append(nxt)
+    apart = [h.name for h in routers if h.name not in seen]
+    if apart:
+        raise InventoryError(
+            "hosts", f"the routers of {', '.join(apart)} are not linked to {routers[0].name!r} (add connect = [...])"
+        )
+    owners: dict[str, str] = {}
+    for i, h in enumerate(hosts):
+        for k, ep in enumerate(h.listen):
+            key = str(ep.at(h.address) if ep.wildcard else ep)
+            if key in owners:
+                raise InventoryError(f"hosts[{i}].listen[{k}]", f"{key} is already host {owners[key]!r}'s endpoint")
+            owners[key] = h.name
+
+
+def _check_robots(hosts: list[Host], robot_count: int | None) -> None:
+    owner: dict[int, str] = {}
+    for i, h in enumerate(hosts):
+        for r in h.robots:
+            if r in owner:
+                raise InventoryError(f"hosts[{i}].robots", f"robot {r} is already on host {owner[r]!r}")
+            owner[r] = h.name
+    if robot_count is not None:
+        outside = sorted(r for r in owner if r >= robot_count)
+        if outside:
+            raise InventoryError("robot_count", f"is {robot_count}, but hosts run robots {_short(outside)}")
+        missing = [r for r in range(robot_count) if r not in owner]
+        if missing:
+            raise InventoryError("robot_count", f"is {robot_count}, but no host runs robots {_short(missing)}")
+
+
+def _check_tcp(hosts: list[Host], beyond: bool) -> None:
+    if beyond:
+        return
+    for i, h in enumerate(hosts):
+        if not _is_loopback(h.address):
+            raise InventoryError(
+                f"hosts[{i}].address",
+                f"security.mode \"tcp\" (no encryption, no authentication) is for a lab on loopback, "
+                f"but {h.address!r} is not; use mode \"tls\" or set security.tcp_beyond_loopback = true",
+            )
+        for k, ep in enumerate(h.listen):
+            if not _is_loopback(ep.host):
+                raise InventoryError(
+                    f"hosts[{i}].listen[{k}]",
+                    f"security.mode \"tcp\" listens only on loopback unless security.tcp_beyond_loopback = true, "
+                    f"got {ep}",
+                )
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Public entry points: parsing.
+
+
+def parse_inventory(data: Any, *, where: str = "inventory", base: Path | None = None) -> Inventory:
+    """Validate an inventory's TOML value; `where` prefixes every message, `base` anchors relative paths."""
+    try:
+        return _parse(data, Path(base) if base is not None else Path.cwd())
+    except InventoryError as e:
+        raise InventoryError(f"{where}: {e.path}" if e.path else where, e.detail) from None
+
+
+def _parse(data: Any, base: Path) -> Inventory:
+    _table(data, "", _TOP_FIELDS, {"swarm", "security", "hosts"})
+    swarm = _str(data["swarm"], "swarm")
+    if not _SWARM_RE.match(swarm):
+        raise InventoryError("swarm", f"expected letters, digits, '_', '.' or '-' (one key chunk), got {swarm!r}")
+    robot_count = _int(data["robot_count"], "robot_count", 1) if "robot_count" in data else None
+    sec, beyond = _security(data["security"], "security", base)
+    tuning = _zenoh(data.get("zenoh", {}), "zenoh")
+    raw_hosts = _list(data["hosts"], "hosts", "[[hosts]] tables")
+    if not raw_hosts:
+        raise InventoryError("hosts", "expected at least one [[hosts]] table")
+    hosts = [_host(h, f"hosts[{i}]", sec.mode) for i, h in enumerate(raw_hosts)]
+    names = [h.name for h in hosts]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise InventoryError(f"hosts[{i}].name", f"duplicate host name {n!r}")
+    _check_links(hosts)
+    _check_robots(hosts, robot_count)
+    if sec.mode == "tcp":
+        _check_tcp(hosts, beyond)
+    world_host = scenario = monitor_host = None
+    if "world" in data:
+        w = _role_host(data["world"], "world", names, {"host", "scenario"})
+        world_host = w["host"]
+        if "scenario" in w:
+            scenario = _scenario_ref(_str(w["scenario"], "world.scenario"), base)
+    if "monitor" in data:
+        monitor_host = _role_host(data["monitor"], "monitor", names, {"host"})["host"]
+    return Inventory(
+        swarm=swarm,
+        hosts=tuple(hosts),
+        security=sec,
+        zenoh=tuning,
+        world_host=world_host,
+        scenario=scenario,
+        monitor_host=monitor_host,
+        robot_count=robot_count,
+    )
+
+
+def _scenario_ref(text: str, base: Path) -> str:
+    """A shipped name stays a name; anything that looks like a path is anchored at the inventory."""
+    if "/" in text or text.endswith(".json"):
+        return str((base / text).resolve())
+    return text
+
+
+def load_inventory(path: str | Path) -> Inventory:
+    """Read and validate an inventory TOML file; relative paths in it are relative to the file."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as e:
+        raise InventoryError(str(path), f"cannot read file: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise InventoryError(str(path), f"not UTF-8 text: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InventoryError(str(path), f"invalid TOML: {e}") from None
+    inv = parse_inventory(data, where=path.name, base=path.resolve().parent)
+    return _with_source(inv, path.resolve())
+
+
+def _with_source(inv: Inventory, source: Path) -> Inventory:
+    return replace(inv, source=source)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Public entry points: what a host runs, and the Zenoh configs of it.
+
+
+def identities(inv: Inventory) -> list[Identity]:
+    """Every certificate holder of the deployment, routers first."""
+    out = [Identity(f"router-{h.name}", "router", h.name) for h in inv.hosts if h.router]
+    for h in inv.hosts:
+        out += [_agent_identity(h, k, g) for k, g in enumerate(h.agent_groups())]
+    if inv.world_host:
+        out.append(Identity("world", "world", inv.world_host))
+    if inv.monitor_host:
+        out.append(Identity("monitor", "monitor", inv.monitor_host))
+    return out
+
+
+def _agent_identity(h: Host, k: int, robots: tuple[int, ...]) -> Identity:
+    cn = f"robot-{robots[0]}" if len(robots) == 1 else f"agents-{h.name}-{k}"
+    return Identity(cn, "agents", h.name, robots)
+
+
+def router_names(inv: Inventory, host: Host) -> tuple[list[str], list[str]]:
+    """DNS names and IP addresses a host's router certificate must carry (what clients may dial)."""
+    dns, ips = [host.name, "localhost"], ["127.0.0.1"]
+    for a in [host.address] + [ep.host for ep in host.listen if not ep.wildcard]:
+        bucket = ips if _is_ip(a) else dns
+        if a not in bucket:
+            bucket.append(a)
+    return dns, ips
+
+
+def _tuning(inv: Inventory, *, router: bool, local_clients: int = 0) -> dict:
+    t = inv.zenoh
+    cfg: dict = {}
+    tx = {k: v for k, v in (("lease", t.lease_ms), ("keep_alive", t.keep_alive)) if v is not None}
+    if tx:
+        _merge(cfg, {"transport": {"link": {"tx": tx}}})
+    if router:
+        unicast = {}
+        if t.accept_pending is not None:
+            unicast["accept_pending"] = t.accept_pending
+        sessions = t.max_sessions
+        if sessions is None and local_clients + len(inv.hosts) > 900:  # Zenoh's default is 1000
+            sessions = local_clients + len(inv.hosts) + 100
+        if sessions is not None:
+            unicast["max_sessions"] = sessions
+        if unicast:
+            _merge(cfg, {"transport": {"unicast": unicast}})
+    if t.retry_max_ms is not None:
+        retry = {"period_init_ms": min(1000, t.retry_max_ms), "period_max_ms": t.retry_max_ms, "period_increase_factor": 2}
+        _merge(cfg, {"connect": {"retry": retry}})
+    return cfg
+
+
+_NO_SCOUTING = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
+
+
+def router_config(inv: Inventory, name: str) -> dict:
+    """The Zenoh config of a host's router: listen, links to the `connect` routers, TLS and access control."""
+    host = inv.host(name)
+    if not host.router:
+        raise InventoryError("--name", f"host {name!r} has router = false")
+    targets = [inv.host(c).endpoint for c in host.connect]
+    cfg: dict = {
+        "mode": "router",
+        "listen": {"endpoints": [str(ep) for ep in host.listen]},
+        "connect": {"endpoints": [str(ep) for ep in targets], "timeout_ms": -1, "exit_on_failure": False},
+    }
+    _merge(cfg, _NO_SCOUTING)
+    local = sum(len(h.agent_groups()) for h in inv.hosts if h.name == name or (name in h.connect and not h.router))
+    _merge(cfg, _tuning(inv, router=True, local_clients=local + 2))
+    if inv.security.tls:
+        d = inv.security.cert_dir
+        assert d is not None
+        _merge(cfg, security.router_tls(d, f"router-{name}", verify_names=inv.security.verify_names))
+        _merge(cfg, {"access_control": security.access_control(identities(inv), inv.swarm)})
+    return cfg
+
+
+def client_endpoints(inv: Inventory, host: Host) -> list[str]:
+    """Where a host's clients connect: its own router, or (router = false) the `connect` routers."""
+    if host.router:
+        return [str(host.endpoint)]
+    return [str(inv.host(c).endpoint) for c in host.connect]
+
+
+def client_config(inv: Inventory, name: str, identity: Identity | str) -> dict:
+    """The Zenoh config of one client session on host `name` (an agent process, the world, the monitor)."""
+    host = inv.host(name)
+    cn = identity.cn if isinstance(identity, Identity) else identity
+    cfg: dict = {"mode": "client", "connect": {"endpoints": client_endpoints(inv, host)}}
+    _merge(cfg, _NO_SCOUTING)
+    _merge(cfg, _tuning(inv, router=False))
+    if inv.security.tls:
+        d = inv.security.cert_dir
+        assert d is not None
+        _merge(cfg, security.client_tls(d, cn, verify_names=inv.security.verify_names))
+    return cfg
+
+
+def plan_host(inv: Inventory, name: str) -> list[Process]:
+    """What `swarmpath host --name NAME` starts, in order: router, world, agent processes, monitor.
+
+    Each later process depends only on the router before it (the world must also be ready before the
+    agents ask it for sensing); the runtime waits for each child's "ready" before starting the next kind.
+    """
+    host = inv.host(name)
+    procs: list[Process] = []
+    if host.router:
+        ident = Identity(f"router-{name}", "router", name)
+        procs.append(Process("router", "router", ident, config=router_config(inv, name)))
+    if inv.world_host == name:
+        ident = Identity("world", "world", name)
+        procs.append(Process("world", "world", ident, config=client_config(inv, name, ident)))
+    for k, group in enumerate(host.agent_groups()):
+        ident = _agent_identity(host, k, group)
+        procs.append(Process("agents", f"agents-{k}", ident, group, client_config(inv, name, ident)))
+    if inv.monitor_host == name:
+        ident = Identity("monitor", "monitor", name)
+        procs.append(Process("monitor", "monitor", ident, config=client_config(inv, name, ident)))
+    return procs
+
+
+def write_configs(inv: Inventory, name: str, out_dir: Path) -> dict[str, Path]:
+    """Write <process name>.json5 for every process of a host (JSON is JSON5); returns name -> path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for p in plan_host(inv, name):
+        path = out_dir / f"{p.name}.json5"
+        path.write_text(json.dumps(p.config, indent=2) + "\n", encoding="utf-8")
+        written[p.name] = path
+    return written
+
+
+def _merge(into: dict, extra: dict) -> dict:
+    """Deep-merge `extra` into `into` (tables merge, anything else replaces)."""
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+    return into
+
+
+# ---------------------------------------------------------------------------------------------------------
+# python -m deploy.inventory check FILE [--name HOST] | configs FILE --name HOST --out DIR
+
+
+def describe(inv: Inventory) -> str:
+    lines = [f"swarm {inv.swarm!r}: {len(inv.hosts)} hosts, {len(inv.robots)} robots, security {inv.security.mode}"]
+    for h in inv.hosts:
+        kinds = [p.name for p in plan_host(inv, h.name)]
+        where = f"router {h.endpoint}" if h.router else f"clients of {', '.join(h.connect)}"
+        links = f", links to {', '.join(h.connect)}" if h.router and h.connect else ""
+        robots = f", robots {_ranges(h.robots)}" if h.robots else ""
+        lines.append(f"  {h.name} ({h.address}): {where}{links}{robots}; starts {', '.join(kinds) or 'nothing'}")
+    return "\n".join(lines)
+
+
+def _ranges(ids: tuple[int, ...]) -> str:
+    parts: list[str] = []
+    start = prev = None
+    for i in ids:
+        if prev is not None and i == prev + 1:
+            prev = i
+            continue
+        if start is not None:
+            parts.append(f"{start}-{prev}" if start != prev else f"{start}")
+        start = prev = i
+    if start is not None:
+        parts.append(f"{start}-{prev}" if start != prev else f"{start}")
+    return ",".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m deploy.inventory", description="Check an inventory, or write a host's Zenoh configs.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("check", help="validate FILE and print what each host runs")
+    c.add_argument("file", type=Path)
+    w = sub.add_parser("configs", help="write DIR/<process>.json5 for every process of host NAME")
+    w.add_argument("file", type=Path)
+    w.add_argument("--name", required=True, help="host name in the inventory")
+    w.add_argument("--out", type=Path, required=True, metavar="DIR")
+    args = ap.parse_args(argv)
+    try:
+        inv = load_inventory(args.file)
+        if args.cmd == "check":
+            print(describe(inv))
+        else:
+            for proc, path in write_configs(inv, args.name, args.out).items():
+                print(f"{proc:12s} {path}")
+    except InventoryError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,225 @@
+"""Zenoh security for a deployment: mutual-TLS config fragments, and the routers' access control.
+
+Transport (every link is `tls/...`, both ends show a certificate of the deployment's CA):
+
+- a router listens *and* connects (to other routers), so it sets both sides under transport/link/tls:
+  root_ca_certificate, listen_private_key, listen_certificate, connect_private_key, connect_certificate,
+  enable_mtls: true (ask clients for a certificate), verify_name_on_connect;
+- a client sets the connect side, and enable_mtls: true as well, or it sends no certificate at all.
+
+Access control (the same `access_control` block on every router, default deny): each certificate's
+common name is a subject, and a subject may do only what its role grants (ROLE_GRANTS, a table):
+
+- a robot's agent process may put its own state and report keys, declare its own liveliness token,
+  ask the world for its own sensing, and read what every robot needs (all states, the mission, ...);
+- the world serves and publishes under world/**; the monitor reads everything and writes control/**;
+- routers (the links between hosts) may pass everything.
+
+A router filters what crosses it, in both directions: "ingress" is what a client sends to the router
+(put, declare_subscriber, query, ...), "egress" what the router delivers to it (the puts its subscription
+matches, replies, tokens). So subscribing needs ingress declare_subscriber *and* egress put; querying
+needs ingress query and egress reply; serving needs ingress declare_queryable and reply, and egress query;
+watching liveliness needs ingress declare_liveliness_subscriber and egress liveliness_token. (Checked
+rule by rule with zenoh 1.10.2: drop one half and the delivery stops.) A session's own puts reach its own
+subscribers without crossing a router, so they are never filtered.
+
+Every key string lives in KeySpace (templates with {swarm} and {id}); point it at the runtime's key
+module by building a KeySpace from it.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+CA_FILE = "ca.crt"
+
+
+def cert_files(cert_dir: Path, cn: str) -> tuple[str, str, str]:
+    """(CA certificate, certificate, private key) of identity `cn`, as deploy.certs writes them."""
+    d = Path(cert_dir)
+    return str(d / CA_FILE), str(d / f"{cn}.crt"), str(d / f"{cn}.key")
+
+
+def client_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
+    """Config fragment for a client that dials `tls/...` endpoints with identity `cn`."""
+    ca, cert, key = cert_files(cert_dir, cn)
+    tls = {
+        "root_ca_certificate": ca,
+        "enable_mtls": True,  # without it the client presents no certificate and mTLS routers refuse it
+        "connect_certificate": cert,
+        "connect_private_key": key,
+        "verify_name_on_connect": verify_names,
+    }
+    return {"transport": {"link": {"tls": tls}}}
+
+
+def router_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
+    """Config fragment for a router: it listens (server side) and links to routers (client side)."""
+    ca, cert, key = cert_files(cert_dir, cn)
+    tls = {
+        "root_ca_certificate": ca,
+        "enable_mtls": True,  # listen side: require a client certificate from the CA
+        "listen_certificate": cert,
+        "listen_private_key": key,
+        "connect_certificate": cert,
+        "connect_private_key": key,
+        "verify_name_on_connect": verify_names,
+    }
+    return {"transport": {"link": {"tls": tls}}}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Key expressions.
+
+
+@dataclass(frozen=True)
+class KeySpace:
+    """Every key expression the access rules name. {swarm} is the swarm, {id} a robot id or "*"."""
+
+    root: str = "swarmpath/{swarm}/**"
+    state: str = "swarmpath/{swarm}/state/{id}"  # what a robot tells its neighbours each round
+    report: str = "swarmpath/{swarm}/report/{id}"  # what a robot tells observers (NodeReport)
+    alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
+    sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
+    mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
+    world: str = "swarmpath/{swarm}/world/**"  # everything the world serves or publishes
+    control: str = "swarmpath/{swarm}/control/**"  # start/stop and other operator commands
+
+    def key(self, name: str, swarm: str, robot: int | str = "*") -> str:
+        template: str = getattr(self, name)
+        return template.format(swarm=swarm, id=robot)
+
+
+DEFAULT_KEYS = KeySpace()
+
+# What a grant lets a subject do, as the router's (flow, messages) pairs; see the module docstring.
+VERBS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
+    "publish": (("ingress", ("put", "delete")),),
+    "subscribe": (("ingress", ("declare_subscriber",)), ("egress", ("put", "delete"))),
+    "query": (("ingress", ("query",)), ("egress", ("reply",))),
+    "serve": (("ingress", ("declare_queryable", "reply")), ("egress", ("query",))),
+    "token": (("ingress", ("liveliness_token",)),),
+    "watch": (("ingress", ("declare_liveliness_subscriber", "liveliness_query")), ("egress", ("liveliness_token",))),
+}
+ALL_MESSAGES = (
+    "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
+    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
+)  # fmt: skip
+
+OWN = "own"  # the grant names each of the subject's own robot ids
+ANY = "*"  # the grant names every robot id (a wildcard chunk)
+
+# role -> (verb, KeySpace field, whose ids); None for keys without an id.
+ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
+    "agents": (
+        ("publish", "state", OWN),
+        ("publish", "report", OWN),
+        ("token", "alive", OWN),
+        ("query", "sense", OWN),
+        ("subscribe", "sense", OWN),
+        ("subscribe", "state", ANY),
+        ("query", "mission", None),
+        ("subscribe", "mission", None),
+        ("subscribe", "control", None),
+        ("watch", "alive", ANY),
+    ),
+    "world": (
+        ("serve", "world", None),
+        ("publish", "world", None),
+        ("subscribe", "control", None),
+        ("watch", "alive", ANY),
+    ),
+    "monitor": (
+        ("subscribe", "root", None),
+        ("query", "root", None),
+        ("watch", "alive", ANY),
+        ("publish", "control", None),
+    ),
+}
+
+
+class Subject(Protocol):
+    """What the access control needs of an identity (deploy.inventory.Identity has it)."""
+
+    @property
+    def cn(self) -> str: ...
+    @property
+    def role(self) -> str: ...
+    @property
+    def robots(self) -> tuple[int, ...]: ...
+
+
+def _triples(role: str, robots: Iterable[int], swarm: str, keys: KeySpace, *, own: bool) -> set[tuple[str, str, str]]:
+    """(flow, message, key expression) a role's grants allow; own=True: only the id-specific ones."""
+    out = set()
+    for verb, field, whose in ROLE_GRANTS[role]:
+        if (whose == OWN) != own:
+            continue
+        exprs = [keys.key(field, swarm, r) for r in robots] if whose == OWN else [keys.key(field, swarm)]
+        for flow, messages in VERBS[verb]:
+            out |= {(flow, m, e) for m in messages for e in exprs}
+    return out
+
+
+def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict]:
+    """Few rules for a set of triples: messages of one flow that share the same keys share a rule."""
+    keys_of: dict[tuple[str, str], set[str]] = defaultdict(set)
+    for flow, message, expr in triples:
+        keys_of[(flow, message)].add(expr)
+    grouped: dict[tuple[str, tuple[str, ...]], list[str]] = defaultdict(list)
+    for (flow, message), exprs in keys_of.items():
+        grouped[(flow, tuple(sorted(exprs)))].append(message)
+    rules = []
+    for n, ((flow, exprs), messages) in enumerate(sorted(grouped.items())):
+        rules.append(
+            {
+                "id": f"{prefix}-{flow}-{n}",
+                "permission": "allow",
+                "flows": [flow],
+                "messages": sorted(messages),
+                "key_exprs": list(exprs),
+            }
+        )
+    return rules
+
+
+def access_control(subjects: Iterable[Subject], swarm: str, keys: KeySpace = DEFAULT_KEYS) -> dict:
+    """The `access_control` block for every router of a deployment (default deny)."""
+    subjects = list(subjects)
+    rules: list[dict] = []
+    subj: list[dict] = []
+    policies: list[dict] = []
+    routers = sorted(s.cn for s in subjects if s.role == "router")
+    if routers:
+        rules.append(
+            {"id": "router-all", "permission": "allow", "flows": ["ingress", "egress"],
+             "messages": list(ALL_MESSAGES), "key_exprs": ["**"]}
+        )  # fmt: skip
+        subj.append({"id": "routers", "cert_common_names": routers})
+        policies.append({"id": "routers", "rules": ["router-all"], "subjects": ["routers"]})
+    shared: dict[str, list[str]] = {}
+    for role in ROLE_GRANTS:
+        if any(s.role == role for s in subjects):
+            role_rules = _rules(role, _triples(role, (), swarm, keys, own=False))
+            rules += role_rules
+            shared[role] = [r["id"] for r in role_rules]
+    for s in subjects:
+        if s.role == "router":
+            continue
+        if s.role not in ROLE_GRANTS:
+            raise ValueError(f"no access rules for role {s.role!r} (of {s.cn!r})")
+        own_rules = _rules(s.cn, _triples(s.role, s.robots, swarm, keys, own=True))
+        rules += own_rules
+        subj.append({"id": s.cn, "cert_common_names": [s.cn]})
+        policies.append({"id": s.cn, "rules": shared[s.role] + [r["id"] for r in own_rules], "subjects": [s.cn]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subj,
+        "policies": policies,
+    }

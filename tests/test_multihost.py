@@ -1,0 +1,313 @@
+"""Three network-namespace hosts, real Zenoh processes, mutual TLS and access control from the inventory.
+
+    h0 "a": router a, and monitor clients (a subscriber, a liveliness watcher)
+    h1 "b": router b, linked to a over mTLS; robot 4's agent, a client of router b
+    h2 "c": no router ("this machine is robot 3"): robot 3's agent, a client of router b over the network
+
+Every config comes from deploy.inventory (router_config/client_config via write_configs), every
+certificate from deploy.certs; the programs are plain zenoh-python (tests/zenoh_probe.py). The lease is
+set to LEASE_MS (transport/link/tx/lease) so a cut link is noticed in about that long. Skipped unless
+root with iproute2.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from deploy.certs import issue_for_inventory
+from deploy.inventory import load_inventory, write_configs
+from netns import NetnsLab, sweep_stale, unavailable_reason
+
+PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
+LEASE_MS = 2000
+SWARM = "t"
+KEY = f"swarmpath/{SWARM}"
+READY_S = 15.0  # generous: namespaces, TLS handshakes, a loaded CI machine
+
+_reason = unavailable_reason()
+pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
+
+
+class Probe:
+    """A running zenoh_probe.py: its JSON events, read on a thread, waited for with a timeout."""
+
+    def __init__(self, popen: subprocess.Popen, name: str) -> None:
+        self.p, self.name = popen, name
+        self.events: list[dict] = []
+        self._q: queue.Queue = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            try:
+                self._q.put(json.loads(line))
+            except json.JSONDecodeError:
+                self._q.put({"event": "noise", "line": line})
+        self._q.put({"event": "eof"})
+
+    def _drain(self, timeout: float) -> dict | None:
+        try:
+            ev = self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+        self.events.append(ev)
+        return ev
+
+    def wait_for(self, pred: Callable[[dict], bool], timeout: float, what: str = "") -> dict:
+        """The first event (already seen or new) that satisfies pred; fails after timeout seconds."""
+        for ev in self.events:
+            if pred(ev):
+                return ev
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            ev = self._drain(min(left, 0.1))
+            if ev is not None and pred(ev):
+                return ev
+            if ev is not None and ev["event"] == "eof":
+                break
+        raise AssertionError(f"{self.name}: no {what or 'matching event'} within {timeout:g} s; {self._tail()}")
+
+    def wait_new(self, pred: Callable[[dict], bool], timeout: float, what: str = "") -> dict:
+        """Like wait_for, but only among events that arrive from now on."""
+        self.pump()
+        start = len(self.events)
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            ev = self._drain(min(left, 0.1))
+            if ev is not None and pred(ev):
+                return ev
+        raise AssertionError(
+            f"{self.name}: no new {what or 'matching event'} within {timeout:g} s; seen {self.events[start:][-5:]}"
+        )
+
+    def pump(self) -> list[dict]:
+        while self._drain(0) is not None:
+            pass
+        return self.events
+
+    def wait_exit(self, timeout: float) -> int:
+        rc = self.p.wait(timeout=timeout)
+        self.pump()
+        return rc
+
+    def _tail(self) -> str:
+        err = ""
+        if self.p.poll() is not None and self.p.stderr is not None:
+            err = self.p.stderr.read()[-800:]
+        return f"last events {self.events[-5:]}; exit {self.p.poll()}; stderr {err!r}"
+
+
+def is_(event: str, key: str | None = None, payload_prefix: str | None = None) -> Callable[[dict], bool]:
+    def pred(ev: dict) -> bool:
+        return (
+            ev["event"] == event
+            and (key is None or ev.get("key") == key)
+            and (payload_prefix is None or str(ev.get("payload", "")).startswith(payload_prefix))
+        )
+
+    return pred
+
+
+INVENTORY = """
+swarm = "{swarm}"
+[security]
+mode = "tls"
+cert_dir = "certs"
+[zenoh]
+lease_ms = {lease}
+retry_max_ms = 500
+[monitor]
+host = "a"
+[[hosts]]
+name = "a"
+address = "{a}"
+[[hosts]]
+name = "b"
+address = "{b}"
+connect = ["a"]
+robot = 4
+[[hosts]]
+name = "c"
+address = "{c}"
+router = false
+connect = ["b"]
+robot = 3
+"""
+
+
+class Deployment:
+    def __init__(self, lab: NetnsLab, root: Path) -> None:
+        self.lab, self.root = lab, root
+        text = INVENTORY.format(swarm=SWARM, lease=LEASE_MS, a=lab.address(0), b=lab.address(1), c=lab.address(2))
+        (root / "inventory.toml").write_text(text)
+        self.inv = load_inventory(root / "inventory.toml")
+        issue_for_inventory(self.inv, root / "certs")
+        self.cfg = {h: write_configs(self.inv, h, root / "cfg" / h) for h in ("a", "b", "c")}
+        self.ns = {"a": 0, "b": 1, "c": 2}
+
+    def start(self, host: str, cfg: str | Path, role: str, *keys: str, name: str = "") -> Probe:
+        path = self.cfg[host][cfg] if isinstance(cfg, str) else cfg
+        argv = [sys.executable, PROBE, "--cfg", str(path), role, *keys]
+        return Probe(self.lab.run_in(self.ns[host], argv), name or f"{host}:{role}")
+
+    def start_ready(self, *args, **kw) -> Probe:
+        p = self.start(*args, **kw)
+        p.wait_for(is_("ready"), READY_S, "ready")
+        return p
+
+
+@pytest.fixture(scope="module")
+def lab():
+    sweep_stale()
+    net = NetnsLab(3)
+    try:
+        net.start()
+        yield net
+    finally:
+        net.close()
+        assert net.leftovers() == [], "namespaces left behind"
+
+
+@pytest.fixture(scope="module")
+def dep(lab, tmp_path_factory):
+    d = Deployment(lab, tmp_path_factory.mktemp("deploy"))
+    d.start_ready("a", "router", "router")
+    d.start_ready("b", "router", "router")
+    d.monitor_sub = d.start_ready("a", "monitor", "sub", f"{KEY}/**", name="monitor-sub")
+    d.watch = d.start_ready("a", "monitor", "watch", f"{KEY}/alive/*", name="monitor-watch")
+    return d
+
+
+def test_plan_matches_the_namespaces(dep):
+    """The inventory gives what each namespace host starts."""
+    assert set(dep.cfg["a"]) == {"router", "monitor"}
+    assert set(dep.cfg["b"]) == {"router", "agents-0"}
+    assert set(dep.cfg["c"]) == {"agents-0"}  # a robot's own computer: no router
+    robot3 = json.loads(dep.cfg["c"]["agents-0"].read_text())
+    assert robot3["connect"]["endpoints"] == [f"tls/{dep.lab.address(1)}:7447"]
+    assert robot3["transport"]["link"]["tls"]["connect_certificate"].endswith("robot-3.crt")
+
+
+def test_mtls_pub_sub_across_two_routers(dep):
+    """Robot 3 on host c publishes; the monitor on host a receives it through router b and router a."""
+    pub = dep.start_ready("c", "agents-0", "pub", f"{KEY}/state/3", f"{KEY}/report/3", name="robot3-pub")
+    try:
+        dep.monitor_sub.wait_for(is_("sample", f"{KEY}/state/3"), READY_S, "state/3 from robot 3")
+        dep.monitor_sub.wait_for(is_("sample", f"{KEY}/report/3"), READY_S, "report/3 from robot 3")
+    finally:
+        dep.lab.stop(pub.p)
+
+
+def test_robot_cannot_publish_another_robots_state(dep):
+    """robot-3's certificate putting on state/4 is dropped by router b; its own state/3, interleaved, is not."""
+    forger = dep.start_ready("c", "agents-0", "pub", f"{KEY}/state/3", f"{KEY}/state/4", f"{KEY}/alive/9", name="forger")
+    try:
+        sub = dep.monitor_sub
+        sub.wait_new(is_("sample", f"{KEY}/state/3"), READY_S, "robot 3's own state")
+        # 20 more of its own puts arrive; each was followed by a forged one at once
+        for _ in range(20):
+            sub.wait_new(is_("sample", f"{KEY}/state/3"), 5.0, "robot 3's own state")
+    finally:
+        dep.lab.stop(forger.p)
+    received = [ev["key"] for ev in sub.pump() if ev["event"] == "sample"]
+    assert f"{KEY}/state/4" not in received
+    assert f"{KEY}/alive/9" not in received
+    # the key itself is routable: robot 4's own certificate may put on it
+    legit = dep.start_ready("b", "agents-0", "pub", f"{KEY}/state/4", name="robot4-pub")
+    try:
+        sub.wait_new(is_("sample", f"{KEY}/state/4"), READY_S, "robot 4's own state")
+    finally:
+        dep.lab.stop(legit.p)
+
+
+def _client_cfg(dep: Deployment, name: str, tls: dict | None, endpoint: str | None = None) -> Path:
+    cfg = json.loads(dep.cfg["c"]["agents-0"].read_text())
+    if tls is None:
+        cfg["transport"]["link"].pop("tls")
+    else:
+        cfg["transport"]["link"]["tls"].update(tls)
+    if endpoint:
+        cfg["connect"]["endpoints"] = [endpoint]
+    path = dep.root / f"{name}.json5"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+def test_clients_without_a_valid_certificate_cannot_connect(dep):
+    """A certificate from another CA, no certificate, or plain TCP: the session does not open."""
+    from deploy.certs import CertSpec, issue
+
+    rogue_dir = dep.root / "rogue"
+    issue([CertSpec("robot-3")], rogue_dir)  # right name, wrong CA
+    b = dep.lab.address(1)
+    cases = {
+        "rogue-ca": _client_cfg(
+            dep, "rogue-ca",
+            {"connect_certificate": str(rogue_dir / "robot-3.crt"), "connect_private_key": str(rogue_dir / "robot-3.key")},
+        ),
+        "no-cert": _client_cfg(dep, "no-cert", {"enable_mtls": False, "connect_certificate": None, "connect_private_key": None}),
+        "plain-tcp": _client_cfg(dep, "plain-tcp", None, endpoint=f"tcp/{b}:7447"),
+    }  # fmt: skip
+    before = len(dep.monitor_sub.pump())
+    probes = {
+        name: dep.start("c", path, "pub", f"{KEY}/state/3", f"{KEY}/report/3", name=name) for name, path in cases.items()
+    }
+    for name, p in probes.items():
+        rc = p.wait_exit(READY_S)
+        assert rc == 1, f"{name}: expected the session to fail to open, exit {rc}, events {p.events}"
+        assert [ev["event"] for ev in p.events] == ["error", "eof"], f"{name}: {p.events}"
+    time.sleep(0.3)  # anything they could have sent would be here by now (they never opened)
+    assert [ev for ev in dep.monitor_sub.pump()[before:] if ev["event"] == "sample"] == []
+
+
+def test_cut_link_drops_the_token_within_the_lease_and_heal_restores_it(dep, record_property):
+    """Cut c's cable: robot 3's token is gone at a after ~lease; b's robot stays; restore: it returns.
+    Then cut b (a router link): both robots' tokens go; restore: both return."""
+    lab, watch = dep.lab, dep.watch
+    t3 = dep.start_ready("c", "agents-0", "token", f"{KEY}/alive/3", name="robot3-token")
+    t4 = dep.start_ready("b", "agents-0", "token", f"{KEY}/alive/4", name="robot4-token")
+    try:
+        watch.wait_for(is_("alive", f"{KEY}/alive/3"), READY_S, "robot 3 alive")
+        watch.wait_for(is_("alive", f"{KEY}/alive/4"), READY_S, "robot 4 alive")
+
+        cut = time.time()
+        lab.link_down(2)
+        gone = watch.wait_new(is_("gone", f"{KEY}/alive/3"), 3 * LEASE_MS / 1000, "robot 3 gone")
+        detect_c = gone["t"] - cut
+        assert [ev for ev in watch.pump() if ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/4"] == []
+        healed = time.time()
+        lab.link_up(2)
+        back = watch.wait_new(is_("alive", f"{KEY}/alive/3"), 5 * LEASE_MS / 1000, "robot 3 back")
+        heal_c = back["t"] - healed
+
+        cut = time.time()
+        lab.link_down(1)
+        gone4 = watch.wait_new(is_("gone", f"{KEY}/alive/4"), 3 * LEASE_MS / 1000, "robot 4 gone")
+        watch.wait_for(lambda ev: ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > cut, 2.0)
+        detect_b = gone4["t"] - cut
+        healed = time.time()
+        lab.link_up(1)
+        back4 = watch.wait_new(is_("alive", f"{KEY}/alive/4"), 5 * LEASE_MS / 1000, "robot 4 back")
+        watch.wait_for(lambda ev: ev["event"] == "alive" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > healed, 5.0)
+        heal_b = back4["t"] - healed
+    finally:
+        lab.stop(t3.p)
+        lab.stop(t4.p)
+    for name, value in {"detect_client_cut_s": detect_c, "heal_client_s": heal_c,
+                        "detect_router_cut_s": detect_b, "heal_router_s": heal_b}.items():  # fmt: skip
+        record_property(name, round(value, 3))
+    print(f"lease {LEASE_MS} ms: client cut seen in {detect_c:.2f} s, back {heal_c:.2f} s after heal; "
+          f"router cut seen in {detect_b:.2f} s, back {heal_b:.2f} s after heal")  # fmt: skip
+    # the lease is what notices a silent link: not much sooner than it, and well within two of them
+    assert 0.5 * LEASE_MS / 1000 <= detect_c <= 2 * LEASE_MS / 1000 + 0.5
+    assert 0.5 * LEASE_MS / 1000 <= detect_b <= 2 * LEASE_MS / 1000 + 0.5

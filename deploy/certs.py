@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cryptography import x509
+from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
@@ -78,18 +79,25 @@ def ca_path(cert_dir: Path) -> Path:
 
 
 def _now() -> dt.datetime:
-    return dt.datetime.now(dt.timezone.utc)
+    return dt.datetime.now(dt.UTC)
 
 
 def _name(cn: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "swarmpath"), x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+    return x509.Name(
+        [
+            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "swarmpath"),
+            x509.NameAttribute(NameOID.COMMON_NAME, cn),
+        ]
+    )
 
 
 def new_key() -> ec.EllipticCurvePrivateKey:
     return ec.generate_private_key(ec.SECP256R1())
 
 
-def make_ca(cn: str = "swarmpath CA", days: int = CA_DAYS) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+def make_ca(
+    cn: str = "swarmpath CA", days: int = CA_DAYS
+) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     key = new_key()
     now = _now()
     ski = x509.SubjectKeyIdentifier.from_public_key(key.public_key())
@@ -104,12 +112,18 @@ def make_ca(cn: str = "swarmpath CA", days: int = CA_DAYS) -> tuple[ec.EllipticC
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
         .add_extension(
             x509.KeyUsage(
-                digital_signature=True, content_commitment=False, key_encipherment=False,
-                data_encipherment=False, key_agreement=False, key_cert_sign=True, crl_sign=True,
-                encipher_only=False, decipher_only=False,
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=True,
+                crl_sign=True,
+                encipher_only=False,
+                decipher_only=False,
             ),
             critical=True,
-        )  # fmt: skip
+        )
         .add_extension(ski, critical=False)
         .sign(key, hashes.SHA256())
     )
@@ -136,12 +150,18 @@ def make_leaf(
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
         .add_extension(
             x509.KeyUsage(
-                digital_signature=True, content_commitment=False, key_encipherment=False,
-                data_encipherment=False, key_agreement=False, key_cert_sign=False, crl_sign=False,
-                encipher_only=False, decipher_only=False,
+                digital_signature=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                key_cert_sign=False,
+                crl_sign=False,
+                encipher_only=False,
+                decipher_only=False,
             ),
             critical=True,
-        )  # fmt: skip
+        )
         .add_extension(x509.ExtendedKeyUsage(usages), critical=False)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .add_extension(
@@ -170,15 +190,16 @@ def cert_matches(cert: x509.Certificate, spec: CertSpec, ca_cert: x509.Certifica
         return "issued by another CA"
     try:
         cert.verify_directly_issued_by(ca_cert)
-    except (ValueError, TypeError, x509.InvalidSignature):
-        return "not signed by this CA"
+    except (ValueError, TypeError, InvalidSignature):
+        return "issued by another CA (same name, other key)"
     if cert.not_valid_after_utc <= _now():
         return "expired"
     try:
         san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
-        have = set(san.get_values_for_type(x509.DNSName)), {
-            str(a) for a in san.get_values_for_type(x509.IPAddress)
-        }
+        have = (
+            set(san.get_values_for_type(x509.DNSName)),
+            {str(a) for a in san.get_values_for_type(x509.IPAddress)},
+        )
     except x509.ExtensionNotFound:
         have = set(), set()
     want = set(spec.dns_names), {str(ipaddress.ip_address(a)) for a in spec.ip_addresses}
@@ -315,17 +336,23 @@ def inventory_specs(inv: Inventory) -> list[CertSpec]:
     return specs
 
 
-def issue_for_inventory(inv: Inventory, out_dir: Path, *, force: bool = False, days: int = LEAF_DAYS) -> CertReport:
+def issue_for_inventory(
+    inv: Inventory, out_dir: Path, *, force: bool = False, days: int = LEAF_DAYS
+) -> CertReport:
     return issue(inventory_specs(inv), out_dir, force=force, ca_cn=f"swarmpath CA ({inv.swarm})", days=days)
 
 
 def certs_command(args) -> int:
     """`swarmpath certs`: the argparse layer's body (deploy/cli.py); InventoryError/CertError -> exit 2."""
     try:
+        if args.days < 1:
+            raise CertError(f"--days: expected a number of days >= 1, got {args.days}")
         inv = load_inventory(args.inventory)
         out = args.out if args.out is not None else inv.security.cert_dir
         if out is None:
-            raise CertError("--out: needed (the inventory's security.mode is \"tcp\", so it names no cert_dir)")
+            raise CertError(
+                '--out: needed (the inventory\'s security.mode is "tcp", so it names no cert_dir)'
+            )
         report = issue_for_inventory(inv, out, force=args.force, days=args.days)
     except (InventoryError, CertError) as e:
         print(f"swarmpath: error: {e}", file=sys.stderr)

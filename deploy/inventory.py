@@ -183,7 +183,9 @@ class Inventory:
         for h in self.hosts:
             if h.name == name:
                 return h
-        raise InventoryError("--name", f"no host named {name!r} (hosts: {', '.join(h.name for h in self.hosts)})")
+        raise InventoryError(
+            "--name", f"no host named {name!r} (hosts: {', '.join(h.name for h in self.hosts)})"
+        )
 
     @property
     def robots(self) -> tuple[int, ...]:
@@ -293,7 +295,7 @@ def _address(value: Any, path: str) -> str:
 
 
 def _robot_ids(value: Any, path: str) -> list[int]:
-    """"0-49", 17, or a list of those; ranges are inclusive."""
+    """ "0-49", 17, or a list of those; ranges are inclusive."""
     items = value if isinstance(value, list) else [value]
     ids: list[int] = []
     for k, item in enumerate(items):
@@ -308,7 +310,7 @@ def _robot_ids(value: Any, path: str) -> list[int]:
             ids.extend(range(lo, hi + 1))
         else:
             raise InventoryError(
-                where, f"expected a robot id, a range like \"0-49\", or a list of those, got {_describe(item)}"
+                where, f'expected a robot id, a range like "0-49", or a list of those, got {_describe(item)}'
             )
     dup = sorted({i for i in ids if ids.count(i) > 1}) if len(ids) < 5000 else _dups_fast(ids)
     if dup:
@@ -337,11 +339,11 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
     _table(value, path, {"mode", "cert_dir", "verify_names", "tcp_beyond_loopback"}, {"mode"})
     mode = value["mode"]
     if mode not in PROTOCOLS:
-        raise InventoryError(f"{path}.mode", f"expected \"tls\" or \"tcp\", got {_describe(mode)}")
+        raise InventoryError(f"{path}.mode", f'expected "tls" or "tcp", got {_describe(mode)}')
     cert_dir = None
     if mode == "tls":
         if "cert_dir" not in value:
-            raise InventoryError(f"{path}.cert_dir", "missing required field (mode \"tls\" needs certificates)")
+            raise InventoryError(f"{path}.cert_dir", 'missing required field (mode "tls" needs certificates)')
         cert_dir = (base / _str(value["cert_dir"], f"{path}.cert_dir")).resolve()
     elif "cert_dir" in value:
         _str(value["cert_dir"], f"{path}.cert_dir")  # harmless, but still well-formed
@@ -352,14 +354,9 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
 
 def _zenoh(value: Any, path: str) -> ZenohTuning:
     _table(value, path, _ZENOH_FIELDS, set())
-    get = value.get
-    return ZenohTuning(
-        lease_ms=_int(get("lease_ms"), f"{path}.lease_ms", 100) if "lease_ms" in value else None,
-        keep_alive=_int(get("keep_alive"), f"{path}.keep_alive", 1, 100) if "keep_alive" in value else None,
-        accept_pending=_int(get("accept_pending"), f"{path}.accept_pending", 1) if "accept_pending" in value else None,
-        max_sessions=_int(get("max_sessions"), f"{path}.max_sessions", 1) if "max_sessions" in value else None,
-        retry_max_ms=_int(get("retry_max_ms"), f"{path}.retry_max_ms", 10) if "retry_max_ms" in value else None,
-    )  # fmt: skip
+    lows = {"lease_ms": 100, "keep_alive": 1, "accept_pending": 1, "max_sessions": 1, "retry_max_ms": 10}
+    highs = {"keep_alive": 100}
+    return ZenohTuning(**{k: _int(v, f"{path}.{k}", lows[k], highs.get(k)) for k, v in value.items()})
 
 
 def _host(value: Any, path: str, mode: str) -> Host:
@@ -368,7 +365,9 @@ def _host(value: Any, path: str, mode: str) -> Host:
     address = _address(value["address"], f"{path}.address")
     router = _bool(value.get("router", True), f"{path}.router")
     if router:
-        raw = _list(value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]), f"{path}.listen", "endpoints")
+        raw = _list(
+            value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]), f"{path}.listen", "endpoints"
+        )
         if not raw:
             raise InventoryError(f"{path}.listen", "expected at least one endpoint for a host with a router")
         listen = []
@@ -379,7 +378,9 @@ def _host(value: Any, path: str, mode: str) -> Host:
             except ValueError as e:
                 raise InventoryError(where, str(e)) from None
             if ep.proto != mode:
-                raise InventoryError(where, f"security.mode is {mode!r}, so expected a {mode}/ endpoint, got {item!r}")
+                raise InventoryError(
+                    where, f"security.mode is {mode!r}, so expected a {mode}/ endpoint, got {item!r}"
+                )
             listen.append(ep)
     else:
         if "listen" in value:
@@ -392,9 +393,13 @@ def _host(value: Any, path: str, mode: str) -> Host:
     if len(set(connect)) != len(connect):
         raise InventoryError(f"{path}.connect", f"a host is listed twice in {list(connect)}")
     if not router and not connect:
-        raise InventoryError(f"{path}.connect", "a host with router = false needs the routers it uses (host names)")
+        raise InventoryError(
+            f"{path}.connect", "a host with router = false needs the routers it uses (host names)"
+        )
     if "robot" in value and "robots" in value:
-        raise InventoryError(f"{path}.robot", "give either robot (this machine is one robot) or robots, not both")
+        raise InventoryError(
+            f"{path}.robot", "give either robot (this machine is one robot) or robots, not both"
+        )
     if "robot" in value:
         robots = [_int(value["robot"], f"{path}.robot", 0)]
     elif "robots" in value:
@@ -402,7 +407,7 @@ def _host(value: Any, path: str, mode: str) -> Host:
     else:
         robots = []
     per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1)
-    return Host(name, address, router, tuple(listen), connect, tuple(robots), per)  # fmt: skip
+    return Host(name, address, router, tuple(listen), connect, tuple(robots), per)
 
 
 def _bracket(address: str) -> str:
@@ -446,14 +451,17 @@ def _check_links(hosts: list[Host]) -> None:
     apart = [h.name for h in routers if h.name not in seen]
     if apart:
         raise InventoryError(
-            "hosts", f"the routers of {', '.join(apart)} are not linked to {routers[0].name!r} (add connect = [...])"
+            "hosts",
+            f"the routers of {', '.join(apart)} are not linked to {routers[0].name!r} (add connect = [...])",
         )
     owners: dict[str, str] = {}
     for i, h in enumerate(hosts):
         for k, ep in enumerate(h.listen):
             key = str(ep.at(h.address) if ep.wildcard else ep)
             if key in owners:
-                raise InventoryError(f"hosts[{i}].listen[{k}]", f"{key} is already host {owners[key]!r}'s endpoint")
+                raise InventoryError(
+                    f"hosts[{i}].listen[{k}]", f"{key} is already host {owners[key]!r}'s endpoint"
+                )
             owners[key] = h.name
 
 
@@ -470,7 +478,9 @@ def _check_robots(hosts: list[Host], robot_count: int | None) -> None:
             raise InventoryError("robot_count", f"is {robot_count}, but hosts run robots {_short(outside)}")
         missing = [r for r in range(robot_count) if r not in owner]
         if missing:
-            raise InventoryError("robot_count", f"is {robot_count}, but no host runs robots {_short(missing)}")
+            raise InventoryError(
+                "robot_count", f"is {robot_count}, but no host runs robots {_short(missing)}"
+            )
 
 
 def _check_tcp(hosts: list[Host], beyond: bool) -> None:
@@ -480,14 +490,14 @@ def _check_tcp(hosts: list[Host], beyond: bool) -> None:
         if not _is_loopback(h.address):
             raise InventoryError(
                 f"hosts[{i}].address",
-                f"security.mode \"tcp\" (no encryption, no authentication) is for a lab on loopback, "
-                f"but {h.address!r} is not; use mode \"tls\" or set security.tcp_beyond_loopback = true",
+                f'security.mode "tcp" (no encryption, no authentication) is for a lab on loopback, '
+                f'but {h.address!r} is not; use mode "tls" or set security.tcp_beyond_loopback = true',
             )
         for k, ep in enumerate(h.listen):
             if not _is_loopback(ep.host):
                 raise InventoryError(
                     f"hosts[{i}].listen[{k}]",
-                    f"security.mode \"tcp\" listens only on loopback unless security.tcp_beyond_loopback = true, "
+                    f'security.mode "tcp" listens only on loopback unless security.tcp_beyond_loopback = true, '
                     f"got {ep}",
                 )
 
@@ -508,7 +518,9 @@ def _parse(data: Any, base: Path) -> Inventory:
     _table(data, "", _TOP_FIELDS, {"swarm", "security", "hosts"})
     swarm = _str(data["swarm"], "swarm")
     if not _SWARM_RE.match(swarm):
-        raise InventoryError("swarm", f"expected letters, digits, '_', '.' or '-' (one key chunk), got {swarm!r}")
+        raise InventoryError(
+            "swarm", f"expected letters, digits, '_', '.' or '-' (one key chunk), got {swarm!r}"
+        )
     robot_count = _int(data["robot_count"], "robot_count", 1) if "robot_count" in data else None
     sec, beyond = _security(data["security"], "security", base)
     tuning = _zenoh(data.get("zenoh", {}), "zenoh")
@@ -621,7 +633,11 @@ def _tuning(inv: Inventory, *, router: bool, local_clients: int = 0) -> dict:
         if unicast:
             _merge(cfg, {"transport": {"unicast": unicast}})
     if t.retry_max_ms is not None:
-        retry = {"period_init_ms": min(1000, t.retry_max_ms), "period_max_ms": t.retry_max_ms, "period_increase_factor": 2}
+        retry = {
+            "period_init_ms": min(1000, t.retry_max_ms),
+            "period_max_ms": t.retry_max_ms,
+            "period_increase_factor": 2,
+        }
         _merge(cfg, {"connect": {"retry": retry}})
     return cfg
 
@@ -641,7 +657,9 @@ def router_config(inv: Inventory, name: str) -> dict:
         "connect": {"endpoints": [str(ep) for ep in targets], "timeout_ms": -1, "exit_on_failure": False},
     }
     _merge(cfg, _NO_SCOUTING)
-    local = sum(len(h.agent_groups()) for h in inv.hosts if h.name == name or (name in h.connect and not h.router))
+    local = sum(
+        len(h.agent_groups()) for h in inv.hosts if h.name == name or (name in h.connect and not h.router)
+    )
     _merge(cfg, _tuning(inv, router=True, local_clients=local + 2))
     if inv.security.tls:
         d = inv.security.cert_dir
@@ -722,13 +740,17 @@ def _merge(into: dict, extra: dict) -> dict:
 
 
 def describe(inv: Inventory) -> str:
-    lines = [f"swarm {inv.swarm!r}: {len(inv.hosts)} hosts, {len(inv.robots)} robots, security {inv.security.mode}"]
+    lines = [
+        f"swarm {inv.swarm!r}: {len(inv.hosts)} hosts, {len(inv.robots)} robots, security {inv.security.mode}"
+    ]
     for h in inv.hosts:
         kinds = [p.name for p in plan_host(inv, h.name)]
         where = f"router {h.endpoint}" if h.router else f"clients of {', '.join(h.connect)}"
         links = f", links to {', '.join(h.connect)}" if h.router and h.connect else ""
         robots = f", robots {_ranges(h.robots)}" if h.robots else ""
-        lines.append(f"  {h.name} ({h.address}): {where}{links}{robots}; starts {', '.join(kinds) or 'nothing'}")
+        lines.append(
+            f"  {h.name} ({h.address}): {where}{links}{robots}; starts {', '.join(kinds) or 'nothing'}"
+        )
     return "\n".join(lines)
 
 
@@ -748,7 +770,9 @@ def _ranges(ids: tuple[int, ...]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m deploy.inventory", description="Check an inventory, or write a host's Zenoh configs.")
+    ap = argparse.ArgumentParser(
+        prog="python -m deploy.inventory", description="Check an inventory, or write a host's Zenoh configs."
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("check", help="validate FILE and print what each host runs")
     c.add_argument("file", type=Path)

@@ -103,7 +103,10 @@ VERBS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     "query": (("ingress", ("query",)), ("egress", ("reply",))),
     "serve": (("ingress", ("declare_queryable", "reply")), ("egress", ("query",))),
     "token": (("ingress", ("liveliness_token",)),),
-    "watch": (("ingress", ("declare_liveliness_subscriber", "liveliness_query")), ("egress", ("liveliness_token",))),
+    "watch": (
+        ("ingress", ("declare_liveliness_subscriber", "liveliness_query")),
+        ("egress", ("liveliness_token",)),
+    ),
 }
 ALL_MESSAGES = (
     "put", "delete", "declare_subscriber", "query", "declare_queryable", "reply",
@@ -153,7 +156,9 @@ class Subject(Protocol):
     def robots(self) -> tuple[int, ...]: ...
 
 
-def _triples(role: str, robots: Iterable[int], swarm: str, keys: KeySpace, *, own: bool) -> set[tuple[str, str, str]]:
+def _triples(
+    role: str, robots: Iterable[int], swarm: str, keys: KeySpace, *, own: bool
+) -> set[tuple[str, str, str]]:
     """(flow, message, key expression) a role's grants allow; own=True: only the id-specific ones."""
     out = set()
     for verb, field, whose in ROLE_GRANTS[role]:
@@ -215,7 +220,9 @@ def access_control(subjects: Iterable[Subject], swarm: str, keys: KeySpace = DEF
         own_rules = _rules(s.cn, _triples(s.role, s.robots, swarm, keys, own=True))
         rules += own_rules
         subj.append({"id": s.cn, "cert_common_names": [s.cn]})
-        policies.append({"id": s.cn, "rules": shared[s.role] + [r["id"] for r in own_rules], "subjects": [s.cn]})
+        policies.append(
+            {"id": s.cn, "rules": shared[s.role] + [r["id"] for r in own_rules], "subjects": [s.cn]}
+        )
     return {
         "enabled": True,
         "default_permission": "deny",

@@ -28,9 +28,8 @@ import secrets
 import shutil
 import signal
 import subprocess
-import time
 from collections.abc import Sequence
-from pathlib import Path
+from typing import Self
 
 SUBNET_PREFIX = "10.213"  # 10.213.<s>.0/24: used only inside the labs' own namespaces
 _NAME_RE = re.compile(r"^sp(\d+)x[0-9a-f]+(br|h\d+)$")
@@ -48,26 +47,26 @@ def unavailable_reason() -> str | None:
     if shutil.which("ip") is None:
         return "network namespace tests need iproute2 (the `ip` command)"
     probe = f"sp{os.getpid()}x{secrets.token_hex(3)}h0"
-    r = subprocess.run(["ip", "netns", "add", probe], capture_output=True, text=True)
+    r = subprocess.run(["ip", "netns", "add", probe], check=False, capture_output=True, text=True)
     if r.returncode != 0:
         return f"`ip netns add` failed: {r.stderr.strip() or r.returncode}"
-    subprocess.run(["ip", "netns", "del", probe], capture_output=True)
+    subprocess.run(["ip", "netns", "del", probe], check=False, capture_output=True)
     return None
 
 
 def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True)
+    r = subprocess.run(["ip", *args], check=False, capture_output=True, text=True)
     if r.returncode != 0:
         raise NetnsUnavailable(f"ip {' '.join(args)}: {r.stderr.strip()}")
 
 
 def _netns_list() -> list[str]:
-    r = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True)
+    r = subprocess.run(["ip", "netns", "list"], check=False, capture_output=True, text=True)
     return [line.split()[0] for line in r.stdout.splitlines() if line.strip()]
 
 
 def _pids_in(ns: str) -> list[int]:
-    r = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+    r = subprocess.run(["ip", "netns", "pids", ns], check=False, capture_output=True, text=True)
     return [int(p) for p in r.stdout.split() if p.isdigit()]
 
 
@@ -89,7 +88,7 @@ def sweep_stale() -> list[str]:
         if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
             for pid in _pids_in(ns):  # only processes inside a namespace this project made
                 _kill_pid(pid)
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+            subprocess.run(["ip", "netns", "del", ns], check=False, capture_output=True)
             removed.append(ns)
     return removed
 
@@ -128,7 +127,7 @@ class NetnsLab:
 
     # -- life cycle ---------------------------------------------------------------------------------------
 
-    def __enter__(self) -> NetnsLab:
+    def __enter__(self) -> Self:
         try:
             self.start()
         except BaseException:
@@ -165,7 +164,7 @@ class NetnsLab:
         for ns in reversed(self._made):
             for pid in _pids_in(ns):  # anything a child left behind inside our namespace
                 _kill_pid(pid)
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+            subprocess.run(["ip", "netns", "del", ns], check=False, capture_output=True)
         self._made.clear()
 
     def leftovers(self) -> list[str]:
@@ -179,7 +178,9 @@ class NetnsLab:
         """Start argv inside a host's namespace, in a process group of its own; the lab ends it on close()."""
         defaults: dict[str, object] = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True}
         defaults.update(popen)
-        p = subprocess.Popen(["ip", "netns", "exec", self._ns(host), *argv], start_new_session=True, **defaults)  # type: ignore[call-overload]
+        p = subprocess.Popen(
+            ["ip", "netns", "exec", self._ns(host), *argv], start_new_session=True, **defaults
+        )  # type: ignore[call-overload]
         self._procs.append(p)
         return p
 
@@ -216,8 +217,3 @@ def _terminate_group(p: subprocess.Popen) -> None:
     for stream in (p.stdout, p.stderr, p.stdin):
         if stream is not None:
             stream.close()
-
-
-def write_text(path: Path, text: str) -> Path:
-    path.write_text(text, encoding="utf-8")
-    return path

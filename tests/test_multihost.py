@@ -22,10 +22,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from netns import NetnsLab, sweep_stale, unavailable_reason
 
 from deploy.certs import issue_for_inventory
 from deploy.inventory import load_inventory, write_configs
-from netns import NetnsLab, sweep_stale, unavailable_reason
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 LEASE_MS = 2000
@@ -75,7 +75,9 @@ class Probe:
                 return ev
             if ev is not None and ev["event"] == "eof":
                 break
-        raise AssertionError(f"{self.name}: no {what or 'matching event'} within {timeout:g} s; {self._tail()}")
+        raise AssertionError(
+            f"{self.name}: no {what or 'matching event'} within {timeout:g} s; {self._tail()}"
+        )
 
     def wait_new(self, pred: Callable[[dict], bool], timeout: float, what: str = "") -> dict:
         """Like wait_for, but only among events that arrive from now on."""
@@ -148,7 +150,9 @@ robot = 3
 class Deployment:
     def __init__(self, lab: NetnsLab, root: Path) -> None:
         self.lab, self.root = lab, root
-        text = INVENTORY.format(swarm=SWARM, lease=LEASE_MS, a=lab.address(0), b=lab.address(1), c=lab.address(2))
+        text = INVENTORY.format(
+            swarm=SWARM, lease=LEASE_MS, a=lab.address(0), b=lab.address(1), c=lab.address(2)
+        )
         (root / "inventory.toml").write_text(text)
         self.inv = load_inventory(root / "inventory.toml")
         issue_for_inventory(self.inv, root / "certs")
@@ -210,7 +214,9 @@ def test_mtls_pub_sub_across_two_routers(dep):
 
 def test_robot_cannot_publish_another_robots_state(dep):
     """robot-3's certificate putting on state/4 is dropped by router b; its own state/3, interleaved, is not."""
-    forger = dep.start_ready("c", "agents-0", "pub", f"{KEY}/state/3", f"{KEY}/state/4", f"{KEY}/alive/9", name="forger")
+    forger = dep.start_ready(
+        "c", "agents-0", "pub", f"{KEY}/state/3", f"{KEY}/state/4", f"{KEY}/alive/9", name="forger"
+    )
     try:
         sub = dep.monitor_sub
         sub.wait_new(is_("sample", f"{KEY}/state/3"), READY_S, "robot 3's own state")
@@ -260,13 +266,14 @@ def test_clients_without_a_valid_certificate_cannot_connect(dep):
     }  # fmt: skip
     before = len(dep.monitor_sub.pump())
     probes = {
-        name: dep.start("c", path, "pub", f"{KEY}/state/3", f"{KEY}/report/3", name=name) for name, path in cases.items()
+        name: dep.start("c", path, "pub", f"{KEY}/state/3", f"{KEY}/report/3", name=name)
+        for name, path in cases.items()
     }
     for name, p in probes.items():
         rc = p.wait_exit(READY_S)
         assert rc == 1, f"{name}: expected the session to fail to open, exit {rc}, events {p.events}"
         assert [ev["event"] for ev in p.events] == ["error", "eof"], f"{name}: {p.events}"
-    time.sleep(0.3)  # anything they could have sent would be here by now (they never opened)
+    # they never opened a session, so they sent nothing; the subscriber confirms it
     assert [ev for ev in dep.monitor_sub.pump()[before:] if ev["event"] == "sample"] == []
 
 
@@ -293,21 +300,28 @@ def test_cut_link_drops_the_token_within_the_lease_and_heal_restores_it(dep, rec
         cut = time.time()
         lab.link_down(1)
         gone4 = watch.wait_new(is_("gone", f"{KEY}/alive/4"), 3 * LEASE_MS / 1000, "robot 4 gone")
-        watch.wait_for(lambda ev: ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > cut, 2.0)
+        watch.wait_for(
+            lambda ev: ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > cut, 2.0
+        )
         detect_b = gone4["t"] - cut
         healed = time.time()
         lab.link_up(1)
         back4 = watch.wait_new(is_("alive", f"{KEY}/alive/4"), 5 * LEASE_MS / 1000, "robot 4 back")
-        watch.wait_for(lambda ev: ev["event"] == "alive" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > healed, 5.0)
+        watch.wait_for(
+            lambda ev: ev["event"] == "alive" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > healed, 5.0
+        )
         heal_b = back4["t"] - healed
     finally:
         lab.stop(t3.p)
         lab.stop(t4.p)
-    for name, value in {"detect_client_cut_s": detect_c, "heal_client_s": heal_c,
-                        "detect_router_cut_s": detect_b, "heal_router_s": heal_b}.items():  # fmt: skip
+    measured = {"detect_client_cut_s": detect_c, "heal_client_s": heal_c}
+    measured |= {"detect_router_cut_s": detect_b, "heal_router_s": heal_b}
+    for name, value in measured.items():
         record_property(name, round(value, 3))
-    print(f"lease {LEASE_MS} ms: client cut seen in {detect_c:.2f} s, back {heal_c:.2f} s after heal; "
-          f"router cut seen in {detect_b:.2f} s, back {heal_b:.2f} s after heal")  # fmt: skip
+    print(
+        f"lease {LEASE_MS} ms: client cut seen in {detect_c:.2f} s, back {heal_c:.2f} s after heal; "
+        f"router cut seen in {detect_b:.2f} s, back {heal_b:.2f} s after heal"
+    )
     # the lease is what notices a silent link: not much sooner than it, and well within two of them
     assert 0.5 * LEASE_MS / 1000 <= detect_c <= 2 * LEASE_MS / 1000 + 0.5
     assert 0.5 * LEASE_MS / 1000 <= detect_b <= 2 * LEASE_MS / 1000 + 0.5

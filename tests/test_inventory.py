@@ -322,3 +322,15 @@ def test_module_cli_check_and_configs(tmp_path):
         cwd=REPO,
     )
     assert bad.returncode == 2 and "no host named 'zz'" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_systemd_unit_follows_the_guide():
+    import configparser
+
+    unit = configparser.ConfigParser(strict=False, interpolation=None)
+    unit.read(REPO / "deploy" / "systemd" / "swarmpath-agent@.service")
+    exec_start = unit["Service"]["ExecStart"]
+    assert "swarmpath agent --id %i --cfg /etc/swarmpath/agent-%i.json5" in exec_start
+    assert unit["Service"]["KillSignal"] == "SIGTERM" and unit["Service"]["Restart"] == "on-failure"
+    guide = (REPO / "deploy" / "README.md").read_text()
+    assert "/etc/swarmpath/agent-17.json5" in guide and "swarmpath-agent@17" in guide

@@ -5,11 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import netns
 import pytest
 from netns import NetnsLab, unavailable_reason
 
 _reason = unavailable_reason()
-pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
+needs_netns = pytest.mark.skipif(_reason is not None, reason=_reason or "")
 
 SERVER = """
 import socket, sys
@@ -36,6 +37,15 @@ def _root_network() -> tuple[str, str]:
     return "\n".join(sorted(line.split("link/")[0] for line in links.splitlines())), addrs
 
 
+def test_skip_reasons(monkeypatch):
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 1000)
+    assert unavailable_reason() == "network namespace tests need root (ip netns add)"
+    monkeypatch.setattr(netns.os, "geteuid", lambda: 0)
+    monkeypatch.setattr(netns.shutil, "which", lambda _: None)
+    assert unavailable_reason() == "network namespace tests need iproute2 (the `ip` command)"
+
+
+@needs_netns
 def test_hosts_talk_and_a_cut_link_stops_them():
     before = _root_network()
     with NetnsLab(2) as lab:
@@ -58,6 +68,7 @@ def test_hosts_talk_and_a_cut_link_stops_them():
     assert _root_network() == before
 
 
+@needs_netns
 def test_cleanup_also_on_failure():
     lab = NetnsLab(2)
     with pytest.raises(RuntimeError, match="boom"), lab:

@@ -312,15 +312,18 @@ def _robot_ids(value: Any, path: str) -> list[int]:
             raise InventoryError(
                 where, f'expected a robot id, a range like "0-49", or a list of those, got {_describe(item)}'
             )
-    dup = sorted({i for i in ids if ids.count(i) > 1}) if len(ids) < 5000 else _dups_fast(ids)
+    dup = _duplicates(ids)
     if dup:
         raise InventoryError(path, f"robot ids listed twice: {_short(dup)}")
     return sorted(ids)
 
 
-def _dups_fast(ids: list[int]) -> list[int]:
+def _duplicates(ids: list[int]) -> list[int]:
     seen: set[int] = set()
-    return sorted({i for i in ids if i in seen or seen.add(i)})  # type: ignore[func-returns-value]
+    dup: set[int] = set()
+    for i in ids:
+        (dup if i in seen else seen).add(i)
+    return sorted(dup)
 
 
 def _short(ids: list[int], n: int = 8) -> str:
@@ -560,6 +563,14 @@ def _scenario_ref(text: str, base: Path) -> str:
     """A shipped name stays a name; anything that looks like a path is anchored at the inventory."""
     if "/" in text or text.endswith(".json"):
         return str((base / text).resolve())
+    from sim_world.scenario import shipped_scenarios  # only here: it brings shapely and numpy
+
+    shipped = shipped_scenarios()
+    if text not in shipped:
+        raise InventoryError(
+            "world.scenario",
+            f"no shipped scenario {text!r} (shipped: {', '.join(shipped)}; a file needs a path like ./{text}.json)",
+        )
     return text
 
 

@@ -50,7 +50,16 @@ def unavailable_reason() -> str | None:
     r = subprocess.run(["ip", "netns", "add", probe], check=False, capture_output=True, text=True)
     if r.returncode != 0:
         return f"`ip netns add` failed: {r.stderr.strip() or r.returncode}"
-    subprocess.run(["ip", "netns", "del", probe], check=False, capture_output=True)
+    try:  # what start() needs: a bridge and a veth pair, inside the probe namespace only
+        for args in (
+            ["link", "add", "br0", "type", "bridge"],
+            ["link", "add", "h0", "type", "veth", "peer", "name", "eth0"],
+        ):
+            r = subprocess.run(["ip", "-n", probe, *args], check=False, capture_output=True, text=True)
+            if r.returncode != 0:
+                return f"`ip link add ... type {args[4]}` failed: {r.stderr.strip() or r.returncode}"
+    finally:
+        subprocess.run(["ip", "netns", "del", probe], check=False, capture_output=True)
     return None
 
 

@@ -219,6 +219,7 @@ def test_big_host_raises_max_sessions():
         (with_("robot_count", 5), "robot_count", "hosts run robots 5"),
         (with_("robot_count", 8), "robot_count", "no host runs robots 6, 7"),
         (with_("world.host", "z"), "world.host", "no host named 'z'"),
+        (with_("world.scenario", "fig99"), "world.scenario", "no shipped scenario 'fig99'"),
         (with_("monitor", {"host": "a", "out": "x"}), "monitor.out", "unknown field"),
         (with_("security.mode", "tcp"), "hosts[0].listen[0]", "expected a tcp/ endpoint"),
     ],

@@ -40,8 +40,8 @@ pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
 class Probe:
     """A running zenoh_probe.py: its JSON events, read on a thread, waited for with a timeout."""
 
-    def __init__(self, popen: subprocess.Popen, name: str) -> None:
-        self.p, self.name = popen, name
+    def __init__(self, popen: subprocess.Popen, name: str, err: Path) -> None:
+        self.p, self.name, self.err = popen, name, err
         self.events: list[dict] = []
         self._q: queue.Queue = queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
@@ -103,9 +103,7 @@ class Probe:
         return rc
 
     def _tail(self) -> str:
-        err = ""
-        if self.p.poll() is not None and self.p.stderr is not None:
-            err = self.p.stderr.read()[-800:]
+        err = self.err.read_text(errors="replace")[-800:] if self.err.exists() else ""
         return f"last events {self.events[-5:]}; exit {self.p.poll()}; stderr {err!r}"
 
 
@@ -158,11 +156,18 @@ class Deployment:
         issue_for_inventory(self.inv, root / "certs")
         self.cfg = {h: write_configs(self.inv, h, root / "cfg" / h) for h in ("a", "b", "c")}
         self.ns = {"a": 0, "b": 1, "c": 2}
+        self.started = 0
 
     def start(self, host: str, cfg: str | Path, role: str, *keys: str, name: str = "") -> Probe:
         path = self.cfg[host][cfg] if isinstance(cfg, str) else cfg
         argv = [sys.executable, PROBE, "--cfg", str(path), role, *keys]
-        return Probe(self.lab.run_in(self.ns[host], argv), name or f"{host}:{role}")
+        name = name or f"{host}-{role}"
+        self.started += 1
+        err = self.root / "logs" / f"{self.started:02d}-{name}.err"
+        err.parent.mkdir(exist_ok=True)
+        with err.open("w") as f:  # the child keeps its own copy of the descriptor
+            popen = self.lab.run_in(self.ns[host], argv, stderr=f)
+        return Probe(popen, name, err)
 
     def start_ready(self, *args, **kw) -> Probe:
         p = self.start(*args, **kw)

@@ -1,0 +1,216 @@
+"""The sweep figures, drawn from the recorded CSV / JSON files a sweep writes (never from inside a plan).
+
+alpha.png   Fig. 7 (left) / Fig. 10: psi (blue, left axis) and path gamma (red, right axis) against alpha,
+            mean and a band of one standard deviation over the environments and seeds in the CSV.
+alpha_paths.png   Fig. 6 / Fig. 9: one panel per distinct route, labelled with the alphas that take it.
+degree.png  Fig. 7 (right): mean psi against the network's mean degree, and the fraction of networks in
+            which start and goal are disconnected.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Polygon, Rectangle
+
+from sim_world.scenario import Scenario
+
+PSI_COLOUR = "#1f5fd6"
+GAMMA_COLOUR = "#d62728"
+CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
+
+
+def _read(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with Path(path).open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _num(text: str) -> float:
+    return math.nan if text in ("", "nan") else float(text)
+
+
+def _stats(rows: list[dict[str, str]], column: str, xs: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    mean, std = [], []
+    for x in xs:
+        vals = np.array([_num(r[column]) for r in rows if float(r["alpha"]) == x])
+        vals = vals[np.isfinite(vals)]
+        mean.append(vals.mean() if len(vals) else math.nan)
+        std.append(vals.std() if len(vals) else math.nan)
+    return np.array(mean), np.array(std)
+
+
+def _band(ax, xs, mean, std, colour, label, ls="-", marker="o"):
+    ax.plot(xs, mean, color=colour, ls=ls, marker=marker, lw=2, ms=5, label=label)
+    if np.nanmax(std, initial=0.0) > 0:
+        ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.18, lw=0)
+
+
+def draw_alpha(csv_path: Path, out: Path) -> Path:
+    rows = _read(csv_path)
+    xs = sorted({float(r["alpha"]) for r in rows})
+    names = sorted({r["scenario"] for r in rows})
+    samples = len({(r["scenario"], r["seed"]) for r in rows})
+    psi, psi_sd = _stats(rows, "psi", xs)
+    psi_c, psi_c_sd = _stats(rows, "psi_continuous", xs)
+    gam, gam_sd = _stats(rows, "path_gamma", xs)
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    _band(ax, xs, psi, psi_sd, PSI_COLOUR, "psi (vs the robots' own shortest path)")
+    if np.isfinite(psi_c).any():
+        _band(ax, xs, psi_c, psi_c_sd, PSI_COLOUR, "psi (vs the continuous disk path)", ls="--", marker="s")
+    ax.set_xlabel("alpha (minor translation control multiplier)")
+    ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
+    ax.tick_params(axis="y", colors=PSI_COLOUR)
+    top = max(1.05, float(np.nanmax(psi_c + np.nan_to_num(psi_c_sd), initial=0.0)) + 0.03)
+    ax.set_ylim(0, top)
+    ax.set_xticks(xs)
+    ax.set_xticklabels([f"{x:g}" for x in xs])
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    _band(ax2, xs, gam, gam_sd, GAMMA_COLOUR, "path gamma (mean safety factor)", marker="^")
+    ax2.set_ylabel("safety factor gamma", color=GAMMA_COLOUR)
+    ax2.tick_params(axis="y", colors=GAMMA_COLOUR)
+    ax2.set_ylim(0, float(np.nanmax(gam + np.nan_to_num(gam_sd), initial=1.0)) * 1.15)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8, framealpha=0.9)
+    band = f"band: 1 std over {samples} networks" if samples > 1 else "one network"
+    ax.set_title(f"{', '.join(names)}: psi and gamma vs alpha ({band})", fontsize=10)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def _draw_world(ax, scenario: Scenario) -> None:
+    xmin, ymin, xmax, ymax = scenario.bounds
+    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=2, ec="black"))
+    for poly in scenario.obstacles:
+        ax.add_patch(Polygon(poly, closed=True, fc="black", ec="black"))
+    for door in scenario.doors:
+        if door.closed:
+            ax.add_patch(Polygon(door.polygon, closed=True, fc="#8b4513", ec="#8b4513"))
+    pad = 0.02 * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _alpha_label(alphas: list[float]) -> str:
+    if len(alphas) == 1:
+        return f"alpha = {alphas[0]:g}"
+    if len(alphas) == 2:
+        return f"alpha = {alphas[0]:g}, {alphas[1]:g}"
+    return f"alpha = {alphas[0]:g} ... {alphas[-1]:g}"
+
+
+def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path) -> Path:
+    """One row per scenario, one panel per distinct route (consecutive alphas with the same path)."""
+    data = json.loads(Path(paths_json).read_text())
+    by_name = {s.name: s for s in scenarios}
+    table = []
+    for entry in data["scenarios"]:
+        groups: list[tuple[list[float], dict]] = []
+        for run in entry["runs"]:
+            if groups and groups[-1][1]["path"] == run["path"]:
+                groups[-1][0].append(run["alpha"])
+            else:
+                groups.append(([run["alpha"]], run))
+        table.append((by_name[entry["scenario"]], groups))
+    cols = max((len(g) for _, g in table), default=1)
+    scn0 = table[0][0] if table else None
+    aspect = 1.0
+    if scn0 is not None:
+        xmin, ymin, xmax, ymax = scn0.bounds
+        aspect = (ymax - ymin) / (xmax - xmin)
+    panel_w = 3.6
+    fig, axes = plt.subplots(
+        len(table), cols, figsize=(panel_w * cols, (panel_w * aspect + 0.7) * len(table)), squeeze=False
+    )
+    for r, (scn, groups) in enumerate(table):
+        for c in range(cols):
+            ax = axes[r][c]
+            if c >= len(groups):
+                ax.axis("off")
+                continue
+            alphas, run = groups[c]
+            _draw_world(ax, scn)
+            robots = run["robots"]
+            xmin, ymin, xmax, ymax = scn.bounds
+            size = max(2.0, 900.0 * (xmax - xmin) * (ymax - ymin) / max(len(robots), 1) / (xmax - xmin) ** 2)
+            for cls in ("U", "SM", "S"):
+                pts = [(x, y) for x, y, k in robots if k == cls]
+                if pts:
+                    ax.scatter(*zip(*pts), s=size, c=CLASS_COLOUR[cls], edgecolors="black", linewidths=0.3)
+            path = run["path"]
+            if path:
+                ax.plot([robots[i][0] for i in path], [robots[i][1] for i in path], color=PSI_COLOUR, lw=2.2)
+                ax.scatter([robots[path[0]][0]], [robots[path[0]][1]], s=60, c="red", edgecolors="black")
+                ax.scatter(
+                    [robots[path[-1]][0]], [robots[path[-1]][1]], s=60, c=PSI_COLOUR, edgecolors="black"
+                )
+            ax.set_title(
+                f"{_alpha_label(alphas)}\npsi {run['psi']:.3f}   gamma {run['path_gamma']:.2f}", fontsize=9
+            )
+        axes[r][0].set_ylabel(scn.name, fontsize=9)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def draw_degree(summary_csv: Path, out: Path) -> Path:
+    rows = _read(summary_csv)
+    names = sorted({r["scenario"] for r in rows})
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    ax2 = ax.twinx()
+    for name in names:
+        sub = sorted((r for r in rows if r["scenario"] == name), key=lambda r: float(r["target_degree"]))
+        x = np.array([float(r["target_degree"]) for r in sub])
+        suffix = f" [{name}]" if len(names) > 1 else ""
+        psi = np.array([_num(r["psi_mean"]) for r in sub])
+        psi_sd = np.array([_num(r["psi_std"]) for r in sub])
+        _band(ax, x, psi, psi_sd, PSI_COLOUR, "mean psi (vs own graph; 0 if disconnected)" + suffix)
+        psi_c = np.array([_num(r["psi_continuous_mean"]) for r in sub])
+        if np.isfinite(psi_c).any():
+            ax.plot(x, psi_c, color=PSI_COLOUR, ls="--", marker="s", ms=4, lw=1.6,
+                    label="mean psi (vs continuous disk path)" + suffix)  # fmt: skip
+        disc = np.array([_num(r["disconnected_fraction"]) for r in sub])
+        ax2.plot(x, disc, color="#444444", ls=":", marker="x", lw=1.6, label="fraction disconnected" + suffix)
+        networks = sub[0]["networks"] if sub else "?"
+    ax.axhline(0.9, color=PSI_COLOUR, lw=0.8, ls=(0, (1, 3)))
+    for d, text in ((5, "paper: disconnected below 5"), (12, "paper: psi -> 1 above 12")):
+        ax.axvline(d, color="#888888", lw=0.8, ls="-.")
+        ax.text(d + 0.15, 0.03, text, rotation=90, fontsize=7, color="#555555", va="bottom")
+    ax.set_xlabel("mean degree of the network (neighbours per robot)")
+    ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
+    ax.tick_params(axis="y", colors=PSI_COLOUR)
+    ax.set_ylim(0, 1.1)
+    ax.grid(alpha=0.3)
+    ax2.set_ylabel("fraction of networks disconnected", color="#444444")
+    ax2.set_ylim(0, 1.1)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="center right", fontsize=8, framealpha=0.9)
+    ax.set_title(
+        f"{', '.join(names)}: psi vs mean degree ({networks} networks per degree, band 1 std)", fontsize=10
+    )
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out

@@ -30,7 +30,7 @@ import numpy as np
 from agent.core.types import Mission, SafetyClass
 from deploy.memory import Outcome, run_memory
 from deploy.run import mission_of
-from sim_world.continuous import continuous_shortest_path
+from sim_world.continuous import ContinuousPath, continuous_shortest_path
 from sim_world.result import build_result
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
@@ -312,10 +312,14 @@ def read_csv(path: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def _continuous_length(scenario: Scenario) -> float | None:
+def _continuous(scenario: Scenario) -> ContinuousPath | None:
     start = scenario.robots[scenario.start][:2]
     goal = scenario.robots[scenario.goal][:2]
-    found = continuous_shortest_path(scenario, (start[0], start[1]), (goal[0], goal[1]))
+    return continuous_shortest_path(scenario, (start[0], start[1]), (goal[0], goal[1]))
+
+
+def _continuous_length(scenario: Scenario) -> float | None:
+    found = _continuous(scenario)
     return None if found is None else found.length
 
 
@@ -340,8 +344,9 @@ def sweep_alpha(
     jobs = []
     continuous = {}
     for s_idx, scn in enumerate(scenarios):
-        cont = _continuous_length(scn)
-        continuous[scn.name] = cont
+        found = _continuous(scn)
+        continuous[scn.name] = found
+        cont = None if found is None else found.length
         for k in range(seeds) if seeds > 1 else [-1]:
             for alpha in values:
                 fields = (("scenario", scn.name), ("seed", k))
@@ -366,7 +371,7 @@ def sweep_alpha(
             {
                 "scenario": scn.name,
                 "seed": -1 if seeds <= 1 else 0,
-                "continuous_length": continuous[scn.name],
+                "continuous_path": None if continuous[scn.name] is None else continuous[scn.name].points,
                 "runs": [
                     {"alpha": row["alpha"], "psi": row["psi"], "path_gamma": row["path_gamma"], **drawn}
                     for (s_idx, _, _), row, drawn in done

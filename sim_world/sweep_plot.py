@@ -26,6 +26,7 @@ from sim_world.scenario import Scenario
 PSI_COLOUR = "#1f5fd6"
 GAMMA_COLOUR = "#d62728"
 CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
+PATH_COLUMNS = 3  # panels per row of alpha_paths.png
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -129,18 +130,23 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
                 groups[-1][0].append(run["alpha"])
             else:
                 groups.append(([run["alpha"]], run))
-        table.append((by_name[entry["scenario"]], groups))
-    cols = max((len(g) for _, g in table), default=1)
-    scn0 = table[0][0] if table else None
-    aspect = 1.0
-    if scn0 is not None:
-        xmin, ymin, xmax, ymax = scn0.bounds
-        aspect = (ymax - ymin) / (xmax - xmin)
-    panel_w = 3.6
+        table.append((by_name[entry["scenario"]], groups, entry.get("continuous_path")))
+    cols = min(PATH_COLUMNS, max((len(g) for _, g, _ in table), default=1))
+    layout = []  # (scenario, its groups in this figure row, continuous path)
+    for scn, groups, cont in table:
+        for k in range(0, max(len(groups), 1), cols):
+            layout.append((scn, groups[k : k + cols], cont))
+    panel_w = 4.2  # [in]
+    aspects = [(s.bounds[3] - s.bounds[1]) / (s.bounds[2] - s.bounds[0]) for s, _, _ in layout] or [1.0]
     fig, axes = plt.subplots(
-        len(table), cols, figsize=(panel_w * cols, (panel_w * aspect + 0.7) * len(table)), squeeze=False
+        len(layout),
+        cols,
+        figsize=(panel_w * cols, sum(panel_w * a + 0.9 for a in aspects) + 0.5),
+        squeeze=False,
+        gridspec_kw={"height_ratios": aspects},
     )
-    for r, (scn, groups) in enumerate(table):
+    for r, (scn, groups, cont) in enumerate(layout):
+        xmin, ymin, xmax, ymax = scn.bounds
         for c in range(cols):
             ax = axes[r][c]
             if c >= len(groups):
@@ -149,24 +155,38 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
             alphas, run = groups[c]
             _draw_world(ax, scn)
             robots = run["robots"]
-            xmin, ymin, xmax, ymax = scn.bounds
-            size = max(2.0, 900.0 * (xmax - xmin) * (ymax - ymin) / max(len(robots), 1) / (xmax - xmin) ** 2)
+            # marker diameter ~ 0.4 of the mean robot spacing, in points of this panel
+            spacing = math.sqrt((xmax - xmin) * (ymax - ymin) / max(len(robots), 1))  # [m]
+            size = (0.35 * spacing * panel_w * 72 / (xmax - xmin)) ** 2
             for cls in ("U", "SM", "S"):
                 pts = [(x, y) for x, y, k in robots if k == cls]
                 if pts:
                     ax.scatter(*zip(*pts), s=size, c=CLASS_COLOUR[cls], edgecolors="black", linewidths=0.3)
+            if cont:
+                ax.plot(*zip(*cont), color="#ff7f0e", lw=1.2, ls="--", zorder=4)
             path = run["path"]
             if path:
                 ax.plot([robots[i][0] for i in path], [robots[i][1] for i in path], color=PSI_COLOUR, lw=2.2)
-                ax.scatter([robots[path[0]][0]], [robots[path[0]][1]], s=60, c="red", edgecolors="black")
-                ax.scatter(
-                    [robots[path[-1]][0]], [robots[path[-1]][1]], s=60, c=PSI_COLOUR, edgecolors="black"
-                )
-            ax.set_title(
-                f"{_alpha_label(alphas)}\npsi {run['psi']:.3f}   gamma {run['path_gamma']:.2f}", fontsize=9
-            )
-        axes[r][0].set_ylabel(scn.name, fontsize=9)
-    fig.tight_layout()
+                ax.scatter([robots[path[0]][0]], [robots[path[0]][1]], s=2.5 * size, c="red", edgecolors="black",
+                           zorder=6)  # fmt: skip
+                ax.scatter([robots[path[-1]][0]], [robots[path[-1]][1]], s=2.5 * size, c=PSI_COLOUR,
+                           edgecolors="black", zorder=6)  # fmt: skip
+                sm = sum(1 for i in path if robots[i][2] == "SM")
+                text = f"psi {run['psi']:.3f}   gamma {run['path_gamma']:.2f}   {sm} SM robots"
+            else:
+                text = "no path"
+            ax.set_title(f"{scn.name}: {_alpha_label(alphas)}\n{text}", fontsize=10)
+    handles = [
+        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=8, label="start"),
+        plt.Line2D([], [], marker="o", ls="", mfc=PSI_COLOUR, mec="black", ms=8, label="goal"),
+        plt.Line2D([], [], color=PSI_COLOUR, lw=2.2, label="planned path"),
+        plt.Line2D([], [], color="#ff7f0e", lw=1.2, ls="--", label="continuous disk path (reference)"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.5 / fig.get_size_inches()[1], 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

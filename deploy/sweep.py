@@ -161,6 +161,7 @@ def random_network(scenario: Scenario, count: int, seed: int, comm_range: float 
     data = scenario.to_json()
     data["events"] = []
     data["robots"] = {"count": max(count - 2, 1), "seed": seed}
+    data["start"] = data["goal"] = 0  # the real ones are prepended below
     placed = parse_scenario(data, where=scenario.name).robots[: count - 2]
     robots = (scenario.robots[scenario.start], scenario.robots[scenario.goal], *placed)
     return replace(
@@ -522,5 +523,5 @@ def sweep_degree(
     return {"csv": csv_path, "summary": summary, "png": png, "info": info}
 
 
-def print_done(paths: dict[str, Path], out=sys.stdout) -> None:
-    print("wrote " + ", ".join(str(p) for p in paths.values()), file=out)
+def print_done(paths: dict[str, Path], out=None) -> None:
+    print("wrote " + ", ".join(str(p) for p in paths.values()), file=out or sys.stdout)

@@ -213,19 +213,20 @@ def draw_degree(summary_csv: Path, out: Path) -> Path:
         ax2.plot(x, disc, color="#444444", ls=":", marker="x", lw=1.6, label="fraction disconnected" + suffix)
         networks = sub[0]["networks"] if sub else "?"
     ax.axhline(0.9, color=PSI_COLOUR, lw=0.8, ls=(0, (1, 3)))
-    for d, text in ((5, "paper: disconnected below 5"), (12, "paper: psi -> 1 above 12")):
+    for d, text in ((5, "paper: disconnected below 5"), (12, "paper: psi near 1 above 12")):
         ax.axvline(d, color="#888888", lw=0.8, ls="-.")
-        ax.text(d + 0.15, 0.03, text, rotation=90, fontsize=7, color="#555555", va="bottom")
+        ax.text(d, 1.075, text, fontsize=7, color="#555555", ha="center", va="center",
+                bbox={"fc": "white", "ec": "none", "pad": 1})  # fmt: skip
     ax.set_xlabel("mean degree of the network (neighbours per robot)")
     ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
     ax.tick_params(axis="y", colors=PSI_COLOUR)
-    ax.set_ylim(0, 1.1)
+    ax.set_ylim(0, 1.12)
     ax.grid(alpha=0.3)
     ax2.set_ylabel("fraction of networks disconnected", color="#444444")
-    ax2.set_ylim(0, 1.1)
+    ax2.set_ylim(0, 1.12)
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="center right", fontsize=8, framealpha=0.9)
+    ax.legend(h1 + h2, l1 + l2, loc="lower right", bbox_to_anchor=(1.0, 0.06), fontsize=8, framealpha=0.9)
     ax.set_title(
         f"{', '.join(names)}: psi vs mean degree ({networks} networks per degree, band 1 std)", fontsize=10
     )

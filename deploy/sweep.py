@@ -18,6 +18,7 @@ import importlib
 import json
 import math
 import multiprocessing
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -247,6 +248,11 @@ def run_job(job: Job) -> tuple[tuple, dict[str, Any], dict | None]:
     return job.key, row, drawn
 
 
+def _worker_init() -> None:
+    """Ctrl-C is the parent's to handle: it terminates the pool, the workers do not each print a trace."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def run_jobs(
     jobs: Sequence[Job], *, n_jobs: int, progress: Callable[[], None] | None = None
 ) -> list[tuple[tuple, dict[str, Any], dict | None]]:
@@ -259,7 +265,7 @@ def run_jobs(
                 progress()
     else:
         ctx = multiprocessing.get_context("spawn")  # no fork: safe with threads (rich, zenoh) in the parent
-        with ctx.Pool(processes=min(n_jobs, len(jobs))) as pool:
+        with ctx.Pool(processes=min(n_jobs, len(jobs)), initializer=_worker_init) as pool:
             for item in pool.imap_unordered(run_job, jobs, chunksize=1):
                 out.append(item)
                 if progress:

@@ -57,25 +57,33 @@ def _band(ax, xs, mean, std, colour, label, ls="-", marker="o"):
 
 
 def draw_alpha(csv_path: Path, out: Path) -> Path:
-    rows = _read(csv_path)
-    xs = sorted({float(r["alpha"]) for r in rows})
-    names = sorted({r["scenario"] for r in rows})
+    everything = _read(csv_path)
+    # A network whose start and goal are disconnected has no path at any alpha: it says nothing about alpha
+    rows = [r for r in everything if r["connected"] == "1"]
+    xs = sorted({float(r["alpha"]) for r in everything})
+    names = sorted({r["scenario"] for r in everything})
     samples = len({(r["scenario"], r["seed"]) for r in rows})
+    total = len({(r["scenario"], r["seed"]) for r in everything})
     psi, psi_sd = _stats(rows, "psi", xs)
     psi_c, psi_c_sd = _stats(rows, "psi_continuous", xs)
     gam, gam_sd = _stats(rows, "path_gamma", xs)
 
-    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    fig, ax = plt.subplots(figsize=(8.0, 4.6))
     _band(ax, xs, psi, psi_sd, PSI_COLOUR, "psi (vs the robots' own shortest path)")
     if np.isfinite(psi_c).any():
         _band(ax, xs, psi_c, psi_c_sd, PSI_COLOUR, "psi (vs the continuous disk path)", ls="--", marker="s")
+    if xs and xs[0] < 1 < xs[-1]:  # the paper takes alpha >= 1; below, SM moves are cheaper than S ones
+        ax.axvspan(xs[0], 1.0, color="#888888", alpha=0.08, lw=0)
+        ax.text((xs[0] + 1.0) / 2, 0.03, "alpha < 1:\nSM moves\ndiscounted", ha="center", va="bottom",
+                fontsize=7, color="#555555")  # fmt: skip
     ax.set_xlabel("alpha (minor translation control multiplier)")
     ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
     ax.tick_params(axis="y", colors=PSI_COLOUR)
     top = max(1.05, float(np.nanmax(psi_c + np.nan_to_num(psi_c_sd), initial=0.0)) + 0.03)
     ax.set_ylim(0, top)
-    ax.set_xticks(xs)
-    ax.set_xticklabels([f"{x:g}" for x in xs])
+    if len(xs) <= 8:  # few values: tick each; many: matplotlib's ticks, the markers show the values
+        ax.set_xticks(xs)
+        ax.set_xticklabels([f"{x:g}" for x in xs])
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
     _band(ax2, xs, gam, gam_sd, GAMMA_COLOUR, "path gamma (mean safety factor)", marker="^")
@@ -86,6 +94,8 @@ def draw_alpha(csv_path: Path, out: Path) -> Path:
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8, framealpha=0.9)
     band = f"band: 1 std over {samples} networks" if samples > 1 else "one network"
+    if samples < total:
+        band += f"; {total - samples} disconnected left out"
     ax.set_title(f"{', '.join(names)}: psi and gamma vs alpha ({band})", fontsize=10)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -200,7 +210,7 @@ def draw_degree(summary_csv: Path, out: Path) -> Path:
     ax2 = ax.twinx()
     for name in names:
         sub = sorted((r for r in rows if r["scenario"] == name), key=lambda r: float(r["target_degree"]))
-        x = np.array([float(r["target_degree"]) for r in sub])
+        x = np.array([float(r["mean_degree"]) for r in sub])  # realized, averaged over the networks
         suffix = f" [{name}]" if len(names) > 1 else ""
         psi = np.array([_num(r["psi_mean"]) for r in sub])
         psi_sd = np.array([_num(r["psi_std"]) for r in sub])
@@ -217,7 +227,7 @@ def draw_degree(summary_csv: Path, out: Path) -> Path:
         ax.axvline(d, color="#888888", lw=0.8, ls="-.")
         ax.text(d, 1.075, text, fontsize=7, color="#555555", ha="center", va="center",
                 bbox={"fc": "white", "ec": "none", "pad": 1})  # fmt: skip
-    ax.set_xlabel("mean degree of the network (neighbours per robot)")
+    ax.set_xlabel("mean degree of the network (neighbours per robot, mean over the networks)")
     ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
     ax.tick_params(axis="y", colors=PSI_COLOUR)
     ax.set_ylim(0, 1.12)

@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Regenerates every number and figure of docs/reproduction.md (about 4 minutes on 2 cores).
+# Usage: bash docs/reproduce.sh [SWARMPATH]   (default: .venv/bin/swarmpath)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SP=${1:-.venv/bin/swarmpath}
+OUT=out/repro
+FIG=docs/figures
+ALPHAS=0,0.25,0.5,0.75,1,1.25,1.5,1.75,2,2.25,2.5,2.75,3,3.5,4,5,6,8
+mkdir -p "$FIG"
+
+for s in fig6_complex fig9_arena; do
+  # the shipped robots (hand-placed in the narrow passages), then 20 random placements of as many
+  "$SP" sweep alpha "$s" --values "$ALPHAS" --out "$OUT/alpha_$s"
+  "$SP" sweep alpha "$s" --values "$ALPHAS" --seeds 20 --out "$OUT/alpha_seeds_$s"
+  cp "$OUT/alpha_$s/alpha.png" "$FIG/alpha_$s.png"
+  cp "$OUT/alpha_$s/alpha_paths.png" "$FIG/alpha_paths_$s.png"
+  cp "$OUT/alpha_$s/alpha.csv" "$FIG/alpha_$s.csv"
+  cp "$OUT/alpha_seeds_$s/alpha.png" "$FIG/alpha_seeds_$s.png"
+  cp "$OUT/alpha_seeds_$s/alpha.csv" "$FIG/alpha_seeds_$s.csv"
+
+  # Fig. 7 right: the scenario's alpha, then the paper's alpha = 0
+  "$SP" sweep degree "$s" --degrees 3:20 --networks 10 --out "$OUT/degree_$s"
+  "$SP" sweep degree "$s" --degrees 3:20 --networks 10 --alpha 0 --out "$OUT/degree_alpha0_$s"
+  for d in degree degree_alpha0; do
+    cp "$OUT/${d}_$s/degree.png" "$FIG/${d}_$s.png"
+    cp "$OUT/${d}_$s/degree_summary.csv" "$FIG/${d}_$s.csv"
+  done
+done
+
+# the same degrees reached by the range at the scenario's 339 robots (the speed target's case)
+"$SP" sweep degree fig6_complex --degrees 3:20 --networks 10 --vary range --out "$OUT/degree_range_fig6_complex"
+cp "$OUT/degree_range_fig6_complex/degree.png" "$FIG/degree_range_fig6_complex.png"
+cp "$OUT/degree_range_fig6_complex/degree_summary.csv" "$FIG/degree_range_fig6_complex.csv"
+grep -h wall_s "$OUT"/*/sweep.json

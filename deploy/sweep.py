@@ -40,13 +40,13 @@ TRANSPORTS = ("memory", "zenoh")
 CALIBRATION_ROBOTS = 2000  # robots placed once per scenario to learn how degree grows with the count
 
 ALPHA_COLUMNS = (
-    "scenario", "seed", "alpha", "psi", "path_gamma", "path_cost", "path_length", "shortest_length",
+    "scenario", "seed", "alpha", "psi", "path_gamma", "path_gamma_min", "path_cost", "path_length", "shortest_length",
     "continuous_length", "psi_continuous", "path_robots", "sm_robots", "connected", "robots",
     "mean_degree", "rounds", "converged",
 )  # fmt: skip
 DEGREE_COLUMNS = (
     "scenario", "target_degree", "network", "seed", "alpha", "robots", "comm_range", "mean_degree",
-    "connected", "psi", "psi_continuous", "path_gamma", "path_length", "shortest_length",
+    "connected", "psi", "psi_continuous", "path_gamma", "path_gamma_min", "path_length", "shortest_length",
     "continuous_length", "path_robots", "sm_robots", "rounds", "converged",
 )  # fmt: skip
 DEGREE_SUMMARY_COLUMNS = (
@@ -131,6 +131,7 @@ def measure(result: dict, world: World, continuous_length: float | None) -> dict
     return {
         "psi": result["psi"],
         "path_gamma": result["path_gamma"],
+        "path_gamma_min": min((robots[i]["gamma"] for i in path), default=0.0),  # the tightest spot
         "path_cost": result["path_cost"],
         "path_length": planned,
         "shortest_length": result["shortest_length"],
@@ -340,12 +341,17 @@ def sweep_alpha(
     out_dir: Path,
     *,
     seeds: int = 1,
+    robots: int | None = None,
     base_seed: int = 0,
     transport: str = "memory",
     n_jobs: int = 1,
     quiet: bool = False,
 ) -> dict[str, Path]:
-    """Fig. 7 (left) / Fig. 10: psi and gamma for each alpha, over environments and seeds."""
+    """Fig. 7 (left) / Fig. 10: psi and gamma for each alpha, over environments and seeds.
+
+    seeds=1 and robots=None plan on the scenario's own robots (seed -1 in the CSV); otherwise each of
+    `seeds` placements scatters `robots` robots (default: as many as the scenario has).
+    """
     check_transport(transport)
     t0 = time.perf_counter()
     jobs = []
@@ -354,7 +360,8 @@ def sweep_alpha(
         found = _continuous(scn)
         continuous[scn.name] = found
         cont = None if found is None else found.length
-        for k in range(seeds) if seeds > 1 else [-1]:
+        own = seeds <= 1 and robots is None
+        for k in [-1] if own else range(seeds):
             for alpha in values:
                 fields = (("scenario", scn.name), ("seed", k))
                 jobs.append(
@@ -365,9 +372,9 @@ def sweep_alpha(
                         transport=transport,
                         continuous_length=cont,
                         fields=fields,
-                        count=None if k < 0 else len(scn.robots),
+                        count=None if k < 0 else (robots or len(scn.robots)),
                         seed=0 if k < 0 else derived_seed(base_seed, 0, k),
-                        keep_path=k == (-1 if seeds <= 1 else 0),
+                        keep_path=k == (-1 if own else 0),
                     )
                 )
     done = _with_progress(jobs, n_jobs, f"sweep alpha ({len(jobs)} plans)", quiet)
@@ -377,7 +384,7 @@ def sweep_alpha(
         "scenarios": [
             {
                 "scenario": scn.name,
-                "seed": -1 if seeds <= 1 else 0,
+                "seed": -1 if seeds <= 1 and robots is None else 0,
                 "continuous_path": None if continuous[scn.name] is None else continuous[scn.name].points,
                 "runs": [
                     {"alpha": row["alpha"], "psi": row["psi"], "path_gamma": row["path_gamma"], **drawn}
@@ -403,6 +410,7 @@ def sweep_alpha(
                 "scenarios": [s.name for s in scenarios],
                 "values": list(values),
                 "seeds": seeds,
+                "robots": robots,
                 "base_seed": base_seed,
                 "transport": transport,
                 "jobs": n_jobs,

@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 import sys
+from pathlib import Path
 
 EXIT_USAGE = 2
 
@@ -84,6 +85,98 @@ def non_negative_int(text: str) -> int:
     return n
 
 
+def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+
+    p = sub.add_parser(
+        "sweep",
+        help="reproduce the paper's experiments: psi and gamma vs alpha, psi vs network degree",
+        description="Run many plans and write a CSV and a figure: `sweep alpha` (Fig. 7 left / Fig. 10) "
+        "or `sweep degree` (Fig. 7 right). See docs/reproduction.md.",
+    )
+    kinds = p.add_subparsers(dest="sweep", required=True, metavar="KIND")
+    alpha = kinds.add_parser(
+        "alpha",
+        help="psi, path gamma, cost, length and SM robots on the path for each alpha",
+        description="Plan once per alpha (and per random placement with --seeds N > 1) and write "
+        "DIR/alphcsv, DIR/alphpng (psi and gamma vs alpha) and DIR/alpha_paths.png (the routes).",
+    )
+    alpha.add_argument("scenario", nargs="+", help="scenario file(s) or shipped name(s); several give a band")
+    alpha.add_argument(
+        "--values",
+        type=alpha_values,
+        default=alpha_values("0,0.5,1,2,4,8"),
+        metavar="A,B,...",
+        help="alpha values, comma-separated (default: 0,0.5,1,2,4,8)",
+    )
+    alpha.add_argument(
+        "--seeds",
+        type=positive_int,
+        default=1,
+        metavar="N",
+        help="1 (default): the scenario's own robots; N > 1: N random placements of as many "
+        "robots, start and goal kept",
+    )
+    alpha.add_argument(
+        "--robots",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="with random placements: N robots each (default: the scenario's count)",
+    )
+    degree = kinds.add_parser(
+        "degree",
+        help="mean psi and fraction disconnected for each target mean degree of the network",
+        description="For each target mean degree, plan on --networks random networks and write "
+        "DIR/degree.csv (one row per network), DIR/degree_summary.csv and DIR/degree.png.",
+    )
+    degree.add_argument("scenario", nargs="+", help="scenario file(s) or shipped name(s)")
+    degree.add_argument(
+        "--degrees",
+        type=degree_values,
+        default=degree_values("3:20"),
+        metavar="LO:HI",
+        help="target mean degrees: LO:HI[:STEP] (inclusive) or a comma list (default 3:20)",
+    )
+    degree.add_argument(
+        "--networks",
+        type=positive_int,
+        default=10,
+        metavar="N",
+        help="random networks per degree (default 10)",
+    )
+    degree.add_argument(
+        "--vary",
+        choices=["count", "range"],
+        default="count",
+        help="reach the degree by the robot count at the scenario's range (default, as "
+        "the paper) or by the range at the scenario's robot count",
+    )
+    degree.add_argument(
+        "--alpha",
+        type=alpha_value,
+        default=None,
+        help="alpha for every plan (default: the scenario's; the paper's Fig. 7 uses 0)",
+    )
+    for q in (alpha, degree):
+        q.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+        q.add_argument("--seed", type=non_negative_int, default=0, help="base seed of the placements")
+        q.add_argument(
+            "--jobs",
+            type=positive_int,
+            default=default_jobs(),
+            metavar="N",
+            help="worker processes (default: all cores)",
+        )
+        q.add_argument(
+            "--transport",
+            choices=["memory", "zenoh"],
+            default="memory",
+            help="how robots talk in each plan (default: memory)",
+        )
+        q.add_argument("--quiet", action="store_true", help="no progress bar")
+        q.set_defaults(func=run_sweep_command)
+
+
 def run_sweep_command(args: argparse.Namespace) -> int:
     from deploy.sweep import TransportUnavailable, print_done, sweep_alpha, sweep_degree
     from sim_world.scenario import load_scenario
@@ -96,7 +189,14 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     common = {"base_seed": args.seed, "transport": args.transport, "n_jobs": args.jobs, "quiet": args.quiet}
     try:
         if args.sweep == "alpha":
-            paths = sweep_alpha(scenarios, args.values, args.out, seeds=args.seeds, **common)
+            if args.robots is not None and args.robots < 2:
+                print(
+                    "swarmpath: error: --robots must be at least 2 (the start and the goal)", file=sys.stderr
+                )
+                return EXIT_USAGE
+            paths = sweep_alpha(
+                scenarios, args.values, args.out, seeds=args.seeds, robots=args.robots, **common
+            )
         else:
             paths = sweep_degree(
                 scenarios,

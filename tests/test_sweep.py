@@ -102,6 +102,7 @@ def independent(data: dict, alpha: float, path: list[int]) -> dict:
         "same_path": path == ref_path,
         "psi": shortest / planned,
         "path_gamma": sum(ref.robots[i].gamma for i in path) / len(path),
+        "path_gamma_min": min(ref.robots[i].gamma for i in path),
         "path_length": planned,
         "sm_robots": sum(1 for i in path if ref.robots[i].cls is SafetyClass.SM),
         "path_robots": len(path),
@@ -128,7 +129,7 @@ def test_alpha_sweep_matches_the_reference_on_a_held_out_world(held_out_file, tm
         # the run's path is optimal: its cost is the reference's optimum (float32 theta_d on the wire)
         assert float(row["path_cost"]) == pytest.approx(want["optimum"], rel=1e-6)
         assert want["cost_of_path"] == pytest.approx(want["optimum"], rel=1e-6)
-        for key in ("psi", "path_gamma", "path_length", "psi_continuous"):
+        for key in ("psi", "path_gamma", "path_gamma_min", "path_length", "psi_continuous"):
             assert float(row[key]) == pytest.approx(want[key], rel=1e-9), (row["alpha"], key)
         for key in ("sm_robots", "path_robots"):
             assert int(row[key]) == want[key], (row["alpha"], key)

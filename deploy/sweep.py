@@ -37,7 +37,8 @@ from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
 
 TRANSPORTS = ("memory", "zenoh")
-CALIBRATION_ROBOTS = 2000  # robots placed once per scenario to learn how degree grows with the count
+CALIBRATION_DEGREE = 40.0  # the count-mode calibration places robots for about this mean degree...
+CALIBRATION_PLACEMENTS = 4  # ...this many times, and averages
 
 ALPHA_COLUMNS = (
     "scenario", "seed", "alpha", "psi", "path_gamma", "path_gamma_min", "path_cost", "path_length", "shortest_length",
@@ -204,10 +205,19 @@ def range_for_degree(scenario: Scenario, degree: float) -> float:
 
 
 def degree_per_robot(scenario: Scenario, seed: int) -> float:
-    """Mean degree / (count - 1) at the scenario's range, from one large seeded calibration placement."""
-    world = World(random_network(scenario, CALIBRATION_ROBOTS, seed))
-    nbs = world.neighbors()
-    return sum(len(v) for v in nbs.values()) / len(nbs) / (CALIBRATION_ROBOTS - 1)
+    """Mean degree / (count - 1) at the scenario's range: the chance that two robots are linked.
+
+    Measured on a few seeded placements dense enough (mean degree ~40) to count many links; uniform
+    placement makes the mean degree (count - 1) times this chance, whatever the count.
+    """
+    xmin, ymin, xmax, ymax = scenario.bounds
+    guess = min(1.0, math.pi * scenario.comm_range**2 / ((xmax - xmin) * (ymax - ymin)))
+    n = int(min(3000, max(200, round(CALIBRATION_DEGREE / guess) + 1)))
+    links = 0
+    for k in range(CALIBRATION_PLACEMENTS):
+        nbs = World(random_network(scenario, n, derived_seed(seed, k))).neighbors()
+        links += sum(len(v) for v in nbs.values())
+    return links / (CALIBRATION_PLACEMENTS * n) / (n - 1)
 
 
 # ---------------------------------------------------------------------------------------------------------

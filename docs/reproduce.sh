@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Regenerates every number and figure of docs/reproduction.md (about 4 minutes on 2 cores).
+# Regenerates every number and figure of docs/reproduction.md (8-10 minutes on 2 shared cores).
 # Usage: bash docs/reproduce.sh [SWARMPATH]   (default: .venv/bin/swarmpath)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,8 +28,14 @@ for s in fig6_complex fig9_arena; do
   done
 done
 
+# Fig. 7 left as the paper ran it: the Fig. 6 environment with 1000 robots (10 random placements)
+"$SP" sweep alpha fig6_complex --values 0,0.5,1,1.5,2,2.5,3,4,6,8 --seeds 10 --robots 1000 --out "$OUT/alpha_1000_fig6_complex"
+cp "$OUT/alpha_1000_fig6_complex/alpha.png" "$FIG/alpha_1000_fig6_complex.png"
+cp "$OUT/alpha_1000_fig6_complex/alpha_paths.png" "$FIG/alpha_paths_1000_fig6_complex.png"
+cp "$OUT/alpha_1000_fig6_complex/alpha.csv" "$FIG/alpha_1000_fig6_complex.csv"
+
 # the same degrees reached by the range at the scenario's 339 robots (the speed target's case)
 "$SP" sweep degree fig6_complex --degrees 3:20 --networks 10 --vary range --out "$OUT/degree_range_fig6_complex"
 cp "$OUT/degree_range_fig6_complex/degree.png" "$FIG/degree_range_fig6_complex.png"
 cp "$OUT/degree_range_fig6_complex/degree_summary.csv" "$FIG/degree_range_fig6_complex.csv"
-grep -h wall_s "$OUT"/*/sweep.json
+for f in "$OUT"/*/sweep.json; do echo "$f $(grep -h wall_s "$f")"; done

@@ -87,6 +87,11 @@ def draw_alpha(csv_path: Path, out: Path) -> Path:
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
     _band(ax2, xs, gam, gam_sd, GAMMA_COLOUR, "path gamma (mean safety factor)", marker="^")
+    if rows and "path_gamma_min" in rows[0]:
+        gmin, _ = _stats(rows, "path_gamma_min", xs)
+        ax2.plot(
+            xs, gmin, color=GAMMA_COLOUR, ls=":", marker="v", ms=4, lw=1.5, label="min gamma on the path"
+        )
     ax2.set_ylabel("safety factor gamma", color=GAMMA_COLOUR)
     ax2.tick_params(axis="y", colors=GAMMA_COLOUR)
     ax2.set_ylim(0, float(np.nanmax(gam + np.nan_to_num(gam_sd), initial=1.0)) * 1.15)

@@ -71,6 +71,13 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return certs_command(args)
 
 
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
+    from deploy.sweep_args import add_sweep_parser
+
+    add_sweep_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -81,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_scenarios(sub)
     _add_certs(sub)
+    _add_sweep(sub)
     return parser
 
 

@@ -32,7 +32,6 @@ agents_per_process > 1, "world", "monitor"; routers are router-<host>.
 from __future__ import annotations
 
 import argparse
-import difflib
 import ipaddress
 import json
 import re
@@ -43,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 from deploy import security
+from sim_world import fields
+from sim_world.fields import check_keys
 
 DEFAULT_PORT = 7447
 PROTOCOLS = ("tls", "tcp")
@@ -202,49 +203,28 @@ class Inventory:
 # Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).
 
 
-def _describe(value: Any) -> str:
-    try:
-        text = json.dumps(value, default=str)
-    except (TypeError, ValueError):
-        text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
-
-
 def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict:
     if not isinstance(value, dict):
-        raise InventoryError(path, f"expected a table, got {_describe(value)}")
-    for key in value:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), sorted(allowed), n=1)
-            also = f"; did you mean '{hint[0]}'?" if hint else ""
-            raise InventoryError(
-                _join(path, str(key)), f"unknown field (expected one of: {', '.join(sorted(allowed))}){also}"
-            )
-    for key in sorted(required):
-        if key not in value:
-            raise InventoryError(_join(path, key), "missing required field")
+        raise InventoryError(path, f"expected a table, got {fields.describe(value)}")
+    check_keys(value, path, allowed, required, InventoryError)
     return value
 
 
 def _str(value: Any, path: str) -> str:
     if not isinstance(value, str) or not value.strip():
-        raise InventoryError(path, f"expected a non-empty string, got {_describe(value)}")
+        raise InventoryError(path, f"expected a non-empty string, got {fields.describe(value)}")
     return value
 
 
 def _bool(value: Any, path: str) -> bool:
     if not isinstance(value, bool):
-        raise InventoryError(path, f"expected true or false, got {_describe(value)}")
+        raise InventoryError(path, f"expected true or false, got {fields.describe(value)}")
     return value
 
 
 def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise InventoryError(path, f"expected an integer, got {_describe(value)}")
+        raise InventoryError(path, f"expected an integer, got {fields.describe(value)}")
     if value < lo or (hi is not None and value > hi):
         want = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
         raise InventoryError(path, f"expected an integer {want}, got {value}")
@@ -253,7 +233,7 @@ def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
 
 def _list(value: Any, path: str, what: str) -> list:
     if not isinstance(value, list):
-        raise InventoryError(path, f"expected a list of {what}, got {_describe(value)}")
+        raise InventoryError(path, f"expected a list of {what}, got {fields.describe(value)}")
     return value
 
 
@@ -310,7 +290,8 @@ def _robot_ids(value: Any, path: str) -> list[int]:
             ids.extend(range(lo, hi + 1))
         else:
             raise InventoryError(
-                where, f'expected a robot id, a range like "0-49", or a list of those, got {_describe(item)}'
+                where,
+                f'expected a robot id, a range like "0-49", or a list of those, got {fields.describe(item)}',
             )
     dup = _duplicates(ids)
     if dup:
@@ -342,7 +323,7 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
     _table(value, path, {"mode", "cert_dir", "verify_names", "tcp_beyond_loopback"}, {"mode"})
     mode = value["mode"]
     if mode not in PROTOCOLS:
-        raise InventoryError(f"{path}.mode", f'expected "tls" or "tcp", got {_describe(mode)}')
+        raise InventoryError(f"{path}.mode", f'expected "tls" or "tcp", got {fields.describe(mode)}')
     cert_dir = None
     if mode == "tls":
         if "cert_dir" not in value:

@@ -8,7 +8,6 @@ describes every field.
 
 from __future__ import annotations
 
-import difflib
 import json
 import math
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ import shapely
 from shapely.geometry import Polygon
 
 from agent.core.types import CostParams, Metric, ObjectSpec
+from sim_world.fields import check_keys, describe
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -107,19 +107,6 @@ class Scenario:
 # Primitive checks. Each takes the value and its field path and returns the normalized value.
 
 
-def _describe(value: Any) -> str:
-    text = json.dumps(value, allow_nan=True) if _jsonable(value) else repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _jsonable(value: Any) -> bool:
-    try:
-        json.dumps(value, allow_nan=True)
-    except (TypeError, ValueError):
-        return False
-    return True
-
-
 def _is_number(value: Any) -> bool:
     # bool is a subclass of int, but true/false in a coordinate is always a mistake
     return isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -127,74 +114,60 @@ def _is_number(value: Any) -> bool:
 
 def _number(value: Any, path: str) -> float:
     if not _is_number(value):
-        raise ScenarioError(path, f"expected a number, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a number, got {describe(value)}")
     if not math.isfinite(value):
-        raise ScenarioError(path, f"expected a finite number, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a finite number, got {describe(value)}")
     return float(value)
 
 
 def _positive(value: Any, path: str) -> float:
     x = _number(value, path)
     if x <= 0:
-        raise ScenarioError(path, f"expected a positive number, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a positive number, got {describe(value)}")
     return x
 
 
 def _non_negative(value: Any, path: str) -> float:
     x = _number(value, path)
     if x < 0:
-        raise ScenarioError(path, f"expected a number >= 0, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a number >= 0, got {describe(value)}")
     return x
 
 
 def _int(value: Any, path: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(path, f"expected an integer, got {_describe(value)}")
+        raise ScenarioError(path, f"expected an integer, got {describe(value)}")
     return value
 
 
 def _str(value: Any, path: str) -> str:
     if not isinstance(value, str) or not value.strip():
-        raise ScenarioError(path, f"expected a non-empty string, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a non-empty string, got {describe(value)}")
     return value
 
 
 def _list(value: Any, path: str, what: str) -> list:
     if not isinstance(value, list):
-        raise ScenarioError(path, f"expected a list of {what}, got {_describe(value)}")
+        raise ScenarioError(path, f"expected a list of {what}, got {describe(value)}")
     return value
 
 
 def _object(value: Any, path: str, allowed: set[str], required: set[str]) -> dict:
     if not isinstance(value, dict):
-        raise ScenarioError(path, f"expected an object, got {_describe(value)}")
-    for key in value:
-        if key not in allowed:
-            hint = difflib.get_close_matches(str(key), sorted(allowed), n=1)
-            also = f"; did you mean '{hint[0]}'?" if hint else ""
-            raise ScenarioError(
-                _join(path, str(key)),
-                f"unknown field (expected one of: {', '.join(sorted(allowed))}){also}",
-            )
-    for key in sorted(required):
-        if key not in value:
-            raise ScenarioError(_join(path, key), "missing required field")
+        raise ScenarioError(path, f"expected an object, got {describe(value)}")
+    check_keys(value, path, allowed, required, ScenarioError)
     return value
-
-
-def _join(path: str, key: str) -> str:
-    return f"{path}.{key}" if path else key
 
 
 def _point(value: Any, path: str) -> Point:
     if not isinstance(value, list) or len(value) != 2 or not all(_is_number(v) for v in value):
-        raise ScenarioError(path, f"expected [x, y] of 2 numbers, got {_describe(value)}")
+        raise ScenarioError(path, f"expected [x, y] of 2 numbers, got {describe(value)}")
     return (_number(value[0], f"{path}[0]"), _number(value[1], f"{path}[1]"))
 
 
 def _pose(value: Any, path: str) -> Pose:
     if not isinstance(value, list) or len(value) != 3 or not all(_is_number(v) for v in value):
-        raise ScenarioError(path, f"expected [x, y, heading] of 3 numbers, got {_describe(value)}")
+        raise ScenarioError(path, f"expected [x, y, heading] of 3 numbers, got {describe(value)}")
     return (_number(value[0], f"{path}[0]"), _number(value[1], f"{path}[1]"), _number(value[2], f"{path}[2]"))
 
 
@@ -230,7 +203,7 @@ _TOP_REQUIRED = {"name", "bounds", "object", "comm_range", "robots", "goal", "st
 
 def _bounds(value: Any, path: str) -> tuple[float, float, float, float]:
     if not isinstance(value, list) or len(value) != 4 or not all(_is_number(v) for v in value):
-        raise ScenarioError(path, f"expected [xmin, ymin, xmax, ymax] of 4 numbers, got {_describe(value)}")
+        raise ScenarioError(path, f"expected [xmin, ymin, xmax, ymax] of 4 numbers, got {describe(value)}")
     xmin, ymin, xmax, ymax = (_number(v, f"{path}[{k}]") for k, v in enumerate(value))
     if not xmin < xmax:
         raise ScenarioError(path, f"expected xmin < xmax, got xmin={xmin:g}, xmax={xmax:g}")
@@ -251,7 +224,7 @@ def _doors(value: Any, path: str) -> tuple[Door, ...]:
         seen.add(name)
         closed = item.get("closed", False)
         if not isinstance(closed, bool):
-            raise ScenarioError(f"{where}.closed", f"expected true or false, got {_describe(closed)}")
+            raise ScenarioError(f"{where}.closed", f"expected true or false, got {describe(closed)}")
         doors.append(Door(name=name, polygon=_polygon(item["polygon"], f"{where}.polygon"), closed=closed))
     return tuple(doors)
 
@@ -271,7 +244,7 @@ def _cost(value: Any, path: str) -> CostParams:
     metric = value.get("metric", Metric.EUCLIDEAN.value)
     names = [m.value for m in Metric]
     if metric not in names:
-        raise ScenarioError(f"{path}.metric", f"expected one of {names}, got {_describe(metric)}")
+        raise ScenarioError(f"{path}.metric", f"expected one of {names}, got {describe(metric)}")
     return CostParams(
         alpha=_non_negative(value.get("alpha", 1.0), f"{path}.alpha"),
         force=_non_negative(value.get("force", 1.0), f"{path}.force"),
@@ -310,7 +283,7 @@ def _robots(value: Any, path: str, bounds, blocked_geoms: list[Polygon]) -> tupl
         min_sep = _non_negative(value.get("min_separation", 0.0), f"{path}.min_separation")
         return _place_random(count, seed, min_sep, bounds, blocked_geoms, path)
     raise ScenarioError(
-        path, f"expected a list of [x, y, heading] or {{count, seed, min_separation}}, got {_describe(value)}"
+        path, f"expected a list of [x, y, heading] or {{count, seed, min_separation}}, got {describe(value)}"
     )
 
 
@@ -376,13 +349,13 @@ def _events(value: Any, path: str, door_names: set[str], bounds) -> tuple[dict, 
     for k, item in enumerate(_list(value, path, "events")):
         where = f"{path}[{k}]"
         if not isinstance(item, dict):
-            raise ScenarioError(where, f"expected an object, got {_describe(item)}")
+            raise ScenarioError(where, f"expected an object, got {describe(item)}")
         if "action" not in item:
             raise ScenarioError(f"{where}.action", "missing required field")
         action = item["action"]
         if action not in _EVENT_FIELDS:
             raise ScenarioError(
-                f"{where}.action", f"expected one of {sorted(_EVENT_FIELDS)}, got {_describe(action)}"
+                f"{where}.action", f"expected one of {sorted(_EVENT_FIELDS)}, got {describe(action)}"
             )
         fields = _EVENT_FIELDS[action]
         _object(item, where, fields, fields - {"round"})
@@ -462,7 +435,7 @@ def _join_where(where: str, path: str) -> str:
 
 def _parse(data: Any) -> Scenario:
     if not isinstance(data, dict):
-        raise ScenarioError("", f"expected a JSON object at the top level, got {_describe(data)}")
+        raise ScenarioError("", f"expected a JSON object at the top level, got {describe(data)}")
     _object(data, "", _TOP_FIELDS, _TOP_REQUIRED)
     name = _str(data["name"], "name")
     bounds = _bounds(data["bounds"], "bounds")

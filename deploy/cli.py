@@ -1,4 +1,8 @@
-"""The `swarmpath` command: one sub-command per job, each a thin argparse layer over a module."""
+"""The `swarmpath` command: one sub-command per job, each a thin argparse layer over a module.
+
+Modules are imported only by the sub-command that needs them: `swarmpath agent` starts in hundreds of
+processes and must not pay for numpy, shapely or matplotlib.
+"""
 
 from __future__ import annotations
 
@@ -6,26 +10,40 @@ import argparse
 import sys
 from pathlib import Path
 
-from sim_world.scenario import ScenarioError
-
 EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
+    from agent.host import add_agent_args
+
     p = sub.add_parser(
         "run",
         help="plan on a scenario and write DIR/result.json and DIR/network.png",
         description="Plan a path on SCENARIO (a JSON file or the name of a shipped scenario) and write "
-        "DIR/result.json and DIR/network.png. With --verify the run is compared robot by robot with the "
-        "centralized reference planner, and a mismatch makes the exit status 1.",
+        "DIR/result.json and DIR/network.png. With the zenoh transport (the default) every robot is an "
+        "agent process talking over a Zenoh router on loopback, with a world service and a monitor; "
+        "with --transport memory the robots run in lock-step in this process. With --verify the run is "
+        "compared robot by robot with the centralized reference planner, and a mismatch makes the exit "
+        "status 1.",
     )
     p.add_argument("scenario", help="scenario file, or a shipped name (see `swarmpath scenarios`)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument(
-        "--transport", choices=["memory"], default="memory", help="how robots talk (default: memory)"
+        "--transport", choices=["zenoh", "memory"], default="zenoh", help="how robots talk (default: zenoh)"
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
-    p.add_argument("--max-rounds", type=int, default=None, help="give up after this many rounds")
+    p.add_argument("--max-rounds", type=int, default=None, help="memory: give up after this many rounds")
+    p.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="zenoh: robots per agent process (default 1: one process per robot)",
+    )
+    p.add_argument(
+        "--max-wait", type=float, default=120.0, metavar="S", help="zenoh: give up this long after the start"
+    )
+    add_agent_args(p)
     p.set_defaults(func=_cmd_run)
 
 
@@ -33,6 +51,24 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from deploy.run import run_command
 
     return run_command(args)
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the embedded demo: a Fig. 6-like world, one Zenoh agent process per robot",
+        description="Run the embedded demo scenario end to end over Zenoh on loopback (router, world "
+        "service, monitor, one process per robot), verify it against the reference planner, and print "
+        "rounds, psi, gamma, wall time and where network.png is.",
+    )
+    p.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR", help="default out/demo")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from deploy.run import demo_command
+
+    return demo_command(args)
 
 
 def _add_scenarios(sub: argparse._SubParsersAction) -> None:
@@ -49,6 +85,104 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_router(sub: argparse._SubParsersAction) -> None:
+    from deploy.router import add_router_args
+
+    p = sub.add_parser("router", help="a Zenoh router for agents, world and monitor")
+    add_router_args(p)
+    p.set_defaults(func=_cmd_router)
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from deploy.router import run_router
+
+    return run_router(args)
+
+
+def _add_world(sub: argparse._SubParsersAction) -> None:
+    from agent.keys import DEFAULT_SWARM
+    from agent.zconfig import add_zenoh_args
+
+    p = sub.add_parser(
+        "world",
+        help="the world service: each robot's sensing over Zenoh, admin requests, ground truth",
+        description="Serve SCENARIO's world over Zenoh (docs/protocol.md). With --listen and no --connect "
+        "it opens in router mode, so agents may connect to it directly.",
+    )
+    p.add_argument("scenario", help="scenario file, or a shipped name (see `swarmpath scenarios`)")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_world)
+
+
+def _cmd_world(args: argparse.Namespace) -> int:
+    from sim_world.service import run_world
+
+    return run_world(args)
+
+
+def _add_agent(sub: argparse._SubParsersAction) -> None:
+    from agent.host import add_agent_args
+    from agent.zconfig import add_zenoh_args
+
+    p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
+    p.add_argument("--id", type=int, required=True, metavar="I", help="robot id")
+    add_agent_args(p)
+    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_agent)
+
+
+def _cmd_agent(args: argparse.Namespace) -> int:
+    from agent.host import run_agents_from_args
+
+    return run_agents_from_args(args, [args.id])
+
+
+def _add_agents(sub: argparse._SubParsersAction) -> None:
+    from agent.host import add_agent_args, parse_ids
+    from agent.zconfig import add_zenoh_args
+
+    p = sub.add_parser(
+        "agents",
+        help="start many robots on this host: one process each, or K per process",
+        description="Start the robots --ids on this host as agent processes connected to ENDPOINT, wait "
+        "until all are ready (then print `ready`), and end them all on Ctrl-C or SIGTERM.",
+    )
+    p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
+    p.add_argument(
+        "--agents-per-process", type=int, default=1, metavar="K", help="robots per process (default 1)"
+    )
+    add_agent_args(p)
+    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_agents)
+
+
+def _cmd_agents(args: argparse.Namespace) -> int:
+    from deploy.swarm import agents_command
+
+    return agents_command(args)
+
+
+def _add_monitor(sub: argparse._SubParsersAction) -> None:
+    from deploy.monitor import add_monitor_args
+
+    p = sub.add_parser(
+        "monitor",
+        help="observe a swarm, start it, decide convergence, write result.json and network.png",
+    )
+    add_monitor_args(p)
+    p.set_defaults(func=_cmd_monitor)
+
+
+def _cmd_monitor(args: argparse.Namespace) -> int:
+    from deploy.monitor import run_monitor
+
+    return run_monitor(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -56,8 +190,14 @@ def build_parser() -> argparse.ArgumentParser:
         "shortest-path tree toward a goal robot.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_demo(sub)
     _add_run(sub)
     _add_scenarios(sub)
+    _add_router(sub)
+    _add_world(sub)
+    _add_agent(sub)
+    _add_agents(sub)
+    _add_monitor(sub)
     return parser
 
 
@@ -65,12 +205,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except ScenarioError as exc:
-        print(f"swarmpath: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
     except KeyboardInterrupt:
         print("swarmpath: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        # ScenarioError can only have been raised if the scenario module was loaded
+        scenario = sys.modules.get("sim_world.scenario")
+        if scenario is not None and isinstance(exc, scenario.ScenarioError):
+            print(f"swarmpath: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        raise
 
 
 if __name__ == "__main__":

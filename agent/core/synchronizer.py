@@ -1,0 +1,280 @@
+"""The alpha-synchronizer (paper section 2): asynchronous neighbour messages in, synchronous rounds out.
+
+A robot that has published its round-r message may enter round r+1 once it holds a message of round
+>= r from every neighbour it waits for; the node then steps on each neighbour's round-r message, the
+synchronous model the in-memory runner executes. Pure bookkeeping: messages, liveliness changes and
+sensed neighbourhoods are handed in together with the time `now` [s] on any monotonic clock; the
+synchronizer answers when the next round may start and with which inbox. It never sleeps or sends.
+
+Rules, in the order they apply:
+- The wait set is the neighbourhood sensed at the last round boundary, minus neighbours that a newer
+  sensing no longer reports (shrinking is always safe; additions wait for the next boundary), minus
+  dropped ones, minus (with liveliness) neighbours that have neither a liveliness token nor spoken.
+- Messages of later rounds are buffered; a repeated round is a duplicate and an older one is stale;
+  both are ignored (they still prove the sender alive).
+- A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds while we
+  wait for it, is dropped: no longer waited for and left out of the node's inbox until it speaks again.
+- A message `jump` or more rounds ahead means the sender did not wait for us (we joined late or were
+  dropped): the next round jumps forward to the sender's round.
+- A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
+  for (an isolated robot idles instead of spinning). While waiting, the current message is re-published every
+  `repeat` seconds, so that one lost message cannot deadlock two neighbours.
+- Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
+  has heard nobody yet reads every round as ahead of its own, so a late joiner always moves forward.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from agent.core.types import StateMessage
+
+_HALF16 = 1 << 15
+
+
+@dataclass(frozen=True)
+class SyncConfig:
+    timeout: float = 2.0  # [s] silence after which a neighbour we wait for is dropped
+    period: float = 0.0  # [s] minimum round duration (the paper's robots: 2 s)
+    repeat: float = 0.25  # [s] re-publish interval while waiting
+    jump: int = 2  # a neighbour this many rounds ahead makes us jump forward
+    liveliness: bool = True  # the transport reports liveliness tokens; unseen neighbours are not waited for
+
+
+_NEVER = -(1 << 62)
+
+
+@dataclass
+class _Peer:
+    alive: bool | None = None  # liveliness token present; None = not known (yet)
+    dropped: bool = False
+    heard: float | None = None  # [s] time of its last message
+    since: float = 0.0  # [s] when we began waiting for it
+    # At most one message of a round <= ours (the newest) plus any of later rounds.
+    msgs: dict[int, StateMessage] = field(default_factory=dict)
+    top: int = _NEVER  # highest round in msgs
+
+    def last(self) -> float:
+        """[s] the start of the silence a timeout is measured from."""
+        return self.since if self.heard is None else max(self.heard, self.since)
+
+
+class AlphaSynchronizer:
+    """Round bookkeeping of one robot. `round` is the round of the message it last published (-1: none)."""
+
+    def __init__(self, config: SyncConfig = SyncConfig()) -> None:
+        self.config = config
+        self.round = -1
+        self.started = False
+        self._peers: dict[int, _Peer] = {}
+        self._nbrs: frozenset[int] = frozenset()  # neighbourhood of the current round
+        self._sensed: frozenset[int] | None = None  # newer sensing, applied at the next boundary
+        self._waiting: set[int] = set()  # wait-set members without a message of round >= ours
+        self._round_start = 0.0
+        self._last_sent: float | None = None
+        self._jump_to = -1
+        self._heard_any = False
+        self.counters: Counter[str] = Counter()
+
+    # --- inputs --------------------------------------------------------------------------------------
+
+    def start(self, now: float) -> None:
+        """Allow round 0 (the swarm was started, or a neighbour's message shows it is running)."""
+        if not self.started:
+            self.started = True
+            self._round_start = now
+            for p in self._peers.values():  # silence before the start does not count
+                p.since = max(p.since, now)
+
+    def sensed(self, neighbors: Iterable[int], now: float) -> None:
+        """The neighbourhood sensing now reports. It becomes the wait set at the next round boundary."""
+        ids = frozenset(neighbors)
+        for j in ids:
+            self._peer(j, now)
+        if self.round < 0:
+            self._nbrs = ids  # before round 0 there is no boundary to wait for
+            self._sensed = None
+        else:
+            self._sensed = ids
+            self._waiting &= ids  # a neighbour that left is not waited for any longer
+
+    @property
+    def near_round(self) -> int:
+        """Reference for unwrapping 16-bit rounds: ours, or (having heard nobody) half a cycle ahead."""
+        return self.round if self._heard_any else self.round + _HALF16 - 1
+
+    def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
+        """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""
+        p = self._peer(sender, now)
+        p.heard = now
+        if p.dropped:
+            p.dropped = False
+            p.since = now
+            self.counters["rejoined"] += 1
+        r = msg.round
+        msgs = p.msgs
+        if r in msgs:
+            verdict = "duplicate"
+        elif r <= self.round and p.top >= r:
+            verdict = "stale"
+        else:
+            verdict = "accepted"
+            if r <= self.round:  # the newest message of a past round replaces the older one
+                for q in [q for q in msgs if q <= self.round]:
+                    del msgs[q]
+            msgs[r] = msg
+            if r > p.top:
+                p.top = r
+            self._heard_any = True
+            if r >= self.round + self.config.jump and r > self._jump_to:
+                self._jump_to = r
+        self.counters[verdict] += 1
+        self._update(sender, p)
+        return verdict
+
+    def on_liveliness(self, sender: int, alive: bool, now: float) -> None:
+        """A liveliness token appeared (alive) or disappeared (the process died or was cut off)."""
+        p = self._peer(sender, now)
+        was = p.alive
+        p.alive = alive
+        if not alive:
+            if not p.dropped and sender in self._nbrs:
+                self.counters["dropped_liveliness"] += 1
+            self._drop(sender, p)
+        elif was is not True:
+            p.since = max(p.since, now)  # a fresh token: the silence timer starts now
+        self._update(sender, p)
+
+    def sent(self, now: float) -> None:
+        """The current message was (re-)published at `now`."""
+        self._last_sent = now
+
+    # --- decisions -----------------------------------------------------------------------------------
+
+    @property
+    def next_round(self) -> int:
+        return max(self.round + 1, self._jump_to)
+
+    def _member(self, j: int, p: _Peer) -> bool:
+        """Is j in the wait set (sensed now, not dropped, and known to exist)?"""
+        if p.dropped or j not in self._nbrs or (self._sensed is not None and j not in self._sensed):
+            return False
+        return not self.config.liveliness or p.alive is True or p.heard is not None
+
+    def _update(self, j: int, p: _Peer) -> None:
+        if self._member(j, p) and p.top < self.round:
+            self._waiting.add(j)
+        else:
+            self._waiting.discard(j)
+
+    def _drop(self, j: int, p: _Peer) -> None:
+        p.dropped = True
+        p.msgs.clear()
+        p.top = _NEVER
+        self._waiting.discard(j)
+
+    def wait_set(self) -> frozenset[int]:
+        """Neighbours whose round-r message the next round needs (dropped and unseen ones excluded)."""
+        return frozenset(j for j in self._nbrs if self._member(j, self._peers[j]))
+
+    def blocking(self, now: float) -> set[int]:
+        """Neighbours we are still waiting for, after dropping those silent past the timeout.
+
+        The set is the synchronizer's own: read it, do not keep or change it.
+        """
+        if self._waiting:
+            timeout = self.config.timeout
+            for j in [j for j in self._waiting if now - self._peers[j].last() >= timeout]:
+                self._drop(j, self._peers[j])
+                self.counters["dropped_timeout"] += 1
+        return self._waiting
+
+    def ready(self, now: float) -> bool:
+        """May the next round start now?"""
+        if not self.started:
+            return False
+        if self.round < 0:
+            return True
+        if now < self._round_start + self.config.period:
+            return False
+        if self._jump_to > self.round + 1:
+            return True
+        if self.blocking(now):
+            return False
+        if not any(self._member(j, self._peers[j]) for j in self._nbrs):
+            return now >= self._round_start + self.config.repeat  # nobody to wait for: idle pace
+        return True
+
+    def repeat_due(self, now: float) -> bool:
+        return self._last_sent is not None and now - self._last_sent >= self.config.repeat
+
+    def deadline(self, now: float) -> float | None:
+        """The earliest time at which time alone can change what ready() or repeat_due() say."""
+        times = []
+        if self._last_sent is not None:
+            times.append(self._last_sent + self.config.repeat)
+        if not self.started or self.round < 0:
+            return min(times, default=None)
+        period_end = self._round_start + self.config.period
+        if now < period_end:
+            times.append(period_end)
+        elif self._waiting:
+            timeout = self.config.timeout
+            times.append(min(self._peers[j].last() for j in self._waiting) + timeout)
+        else:
+            times.append(self._round_start + self.config.repeat)  # the idle pace, if that is why
+        return min(times, default=None)
+
+    def advance(self, now: float, neighbors: Iterable[int]) -> tuple[int, dict[int, StateMessage]]:
+        """Enter the next round with the neighbourhood sensed for it; returns (round, inbox).
+
+        The inbox holds, for each neighbour not dropped, its newest message of a round before the new
+        one, or failing that its oldest later one (a neighbour that ran ahead).
+        """
+        new = self.next_round
+        if new > self.round + 1 and self.round >= 0:
+            self.counters["jumps"] += 1
+            self.counters["rounds_skipped"] += new - self.round - 1
+        ids = frozenset(neighbors)
+        if ids != self._nbrs:
+            for j in ids - self._nbrs:
+                self._peer(j, now).since = now
+            self._nbrs = ids
+        self._sensed = None
+        inbox: dict[int, StateMessage] = {}
+        peers = self._peers
+        for j in ids:
+            p = peers[j]
+            if p.dropped or not p.msgs:
+                continue
+            msgs = p.msgs
+            if len(msgs) == 1:
+                ((q, m),) = msgs.items()
+                inbox[j] = m
+                continue
+            before = [q for q in msgs if q < new]
+            inbox[j] = msgs[max(before) if before else min(msgs)]
+        self.round = new
+        self._round_start = now
+        for p in peers.values():
+            msgs = p.msgs
+            if len(msgs) > 1:
+                past = [q for q in msgs if q <= new]
+                if len(past) > 1:
+                    keep = max(past)
+                    for q in past:
+                        if q != keep:
+                            del msgs[q]
+        self._waiting = {j for j in ids if self._member(j, peers[j]) and peers[j].top < new}
+        return new, inbox
+
+    def statistics(self) -> dict[str, int]:
+        return {"round": self.round, **self.counters}
+
+    def _peer(self, j: int, now: float) -> _Peer:
+        p = self._peers.get(j)
+        if p is None:
+            p = self._peers[j] = _Peer(since=now)
+        return p

@@ -1,0 +1,206 @@
+"""An agent process: one or more robots, one asyncio event loop, one Zenoh session (or one per robot).
+
+    python -m agent.host --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
+
+(`swarmpath agent --id I` runs this with one id.) The process asks the world service for the mission
+and each robot's first reading, prints one line `ready <n>` on stdout once every robot's neighbours
+are watched, and starts round 0 when the world says the swarm was started (or a neighbour's message
+shows it already runs). It ends on SIGTERM/SIGINT, when stdin closes (with --stdin-eof-exit, which the
+launchers use so that no agent outlives them), or when all its robots have left the world.
+
+This module imports only asyncio, msgpack, zenoh and the agent package: it is what hundreds of
+processes start, so it stays small.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import sys
+
+import zenoh
+
+from agent.core.synchronizer import SyncConfig
+from agent.core.types import Mission
+from agent.keys import DEFAULT_SWARM, Keys
+from agent.messages import MessageError, decode_mission, unpack_map
+from agent.process import stop_event
+from agent.runtime import Agent, AgentConfig
+from agent.zconfig import add_zenoh_args, config_from_args
+from agent.zenoh_io import Hub, WorldServiceSensors, ZenohTransport
+
+
+def parse_ids(spec: str) -> list[int]:
+    """'0-3,7,9-10' -> [0, 1, 2, 3, 7, 9, 10]."""
+    out: list[int] = []
+    for part in spec.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        if not lo.isdigit() or (sep and not hi.isdigit()):
+            raise argparse.ArgumentTypeError(f"bad id list {spec!r} (expected e.g. 0-49,60)")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if b < a:
+            raise argparse.ArgumentTypeError(f"bad id range {part!r}")
+        out.extend(range(a, b + 1))
+    if not out:
+        raise argparse.ArgumentTypeError("no robot ids given")
+    return sorted(set(out))
+
+
+def add_agent_args(parser: argparse.ArgumentParser) -> None:
+    """Flags shared by every command that starts agents."""
+    d = SyncConfig()
+    parser.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    parser.add_argument(
+        "--period", type=float, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=d.timeout,
+        metavar="S",
+        help=f"drop a neighbour silent this long while waited for [s] (default {d.timeout:g})",
+    )
+    parser.add_argument(
+        "--repeat",
+        type=float,
+        default=d.repeat,
+        metavar="S",
+        help=f"re-publish the current state this often while waiting [s] (default {d.repeat:g})",
+    )
+    parser.add_argument(
+        "--session-per-agent",
+        action="store_true",
+        help="open one Zenoh session per robot instead of one per process",
+    )
+
+
+def agent_config(args: argparse.Namespace) -> AgentConfig:
+    for name in ("period", "timeout", "repeat"):
+        if getattr(args, name) < 0:
+            raise SystemExit(f"--{name} must be >= 0")
+    return AgentConfig(sync=SyncConfig(timeout=args.timeout, period=args.period, repeat=max(args.repeat, 0.01)))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m agent.host", description=__doc__.split("\n\n")[0])
+    p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
+    add_agent_args(p)
+    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_zenoh_args(p)
+    return p
+
+
+async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
+    """Ask the world service for the mission, again until it answers (it may still be starting)."""
+    loop = asyncio.get_running_loop()
+    give_up = loop.time() + timeout
+    while True:
+        for _key, ok, payload in await hub.get(keys.mission, timeout=5.0):
+            if ok:
+                try:
+                    return decode_mission(payload)
+                except MessageError as exc:
+                    print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
+        if loop.time() > give_up:
+            raise TimeoutError(f"no world service answered on {keys.mission}")
+        await asyncio.sleep(0.2)
+
+
+def _started(payload: bytes) -> bool:
+    try:
+        return bool(unpack_map(payload, "start").get("started"))
+    except MessageError:
+        return False
+
+
+async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: AgentConfig, *,
+                   session_per_agent: bool = False, stdin_eof_exit: bool = False) -> int:  # fmt: skip
+    loop = asyncio.get_running_loop()
+    stop = stop_event(stdin_eof_exit=stdin_eof_exit)
+    with contextlib.ExitStack() as stack:
+        n_sessions = len(ids) if session_per_agent else 1
+        hubs = [Hub(stack.enter_context(zenoh.open(conf)), loop) for _ in range(n_sessions)]
+        for hub in hubs:
+            stack.callback(hub.close)
+        mission = await fetch_mission(hubs[0], keys)
+        agents: list[Agent] = []
+        for k, rid in enumerate(ids):
+            hub = hubs[k % n_sessions]
+            agents.append(
+                Agent(rid, mission, ZenohTransport(hub, keys, rid), WorldServiceSensors(hub, keys, rid), config)
+            )
+
+        def on_start(payload: bytes) -> None:
+            if _started(payload):
+                for a in agents:
+                    a.start()
+
+        hubs[0].subscribe(keys.start, on_start)
+
+        async def run_one(a: Agent) -> str:
+            try:
+                return await a.run()
+            finally:
+                a.transport.close()
+                a.sensors.close()
+
+        async def announce() -> None:
+            for a in agents:
+                await a.ready.wait()
+            print(f"ready {len(agents)}", flush=True)
+            for _key, ok, payload in await hubs[0].get(keys.start, timeout=5.0):
+                if ok:
+                    on_start(payload)
+
+        async with asyncio.TaskGroup() as tg:
+            runs = [tg.create_task(run_one(a)) for a in agents]
+            tg.create_task(announce())
+            stopper = tg.create_task(stop.wait())
+            running = set(runs)
+            while running and not stop.is_set():  # until a stop, or every robot has left the world
+                await asyncio.wait([stopper, *running], return_when=asyncio.FIRST_COMPLETED)
+                running = {t for t in running if not t.done()}
+            stopper.cancel()
+            for a in agents:
+                a.stop()
+    return 0
+
+
+def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
+    try:
+        keys = Keys(args.swarm)
+    except ValueError as exc:
+        print(f"agent: {exc}", file=sys.stderr)
+        return 2
+    conf = config_from_args(args, "client")
+    code = 1
+    try:
+        code = asyncio.run(
+            run_host(
+                ids,
+                conf,
+                keys,
+                agent_config(args),
+                session_per_agent=args.session_per_agent,
+                stdin_eof_exit=args.stdin_eof_exit,
+            )
+        )
+    except* TimeoutError as group:
+        for exc in group.exceptions:
+            print(f"agent: {exc}", file=sys.stderr)
+    except* KeyboardInterrupt:
+        code = 130
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_agents_from_args(args, args.ids)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,32 @@
+"""Process lifecycle shared by every swarmpath service: how a process learns that it should stop."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+
+
+def stop_event(*, stdin_eof_exit: bool = False) -> asyncio.Event:
+    """An event set on SIGTERM or SIGINT, and (optionally) when stdin reaches end of file.
+
+    Launchers give each child a stdin pipe and pass --stdin-eof-exit: if the launcher dies, even by
+    SIGKILL, the pipe closes and the child ends instead of living on as an orphan.
+    """
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    if stdin_eof_exit:
+
+        def on_stdin() -> None:
+            try:
+                data = os.read(0, 4096)
+            except OSError:
+                data = b""
+            if not data:
+                loop.remove_reader(0)
+                stop.set()
+
+        loop.add_reader(0, on_stdin)
+    return stop

@@ -1,0 +1,294 @@
+"""One robot as an asyncio task: transport -> alpha-synchronizer -> Bellman-Ford node -> transport.
+
+The agent knows its id, the mission and what its sensors say, nothing global. I/O sits behind two
+small interfaces, so the same agent runs over Zenoh, over the in-memory bus of the tests, and later
+on a robot with real sensors or a sensor-log replay:
+
+- Transport: publish this robot's state and report; watch exactly the given neighbours' states and
+  liveliness; deliver incoming payloads by calling the handlers given to bind().
+- Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
+
+Every handler runs on the event-loop thread (the Zenoh binding hands samples over to the loop first).
+A payload that does not decode is counted by its WireError reason and otherwise ignored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import statistics
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from typing import Protocol
+
+import msgpack
+
+from agent.core.node import BellmanFordNode
+from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
+from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.wire import WireError, decode, encode
+from agent.messages import QUIET_ROUNDS, encode_report
+
+StateHandler = Callable[[int, bytes], None]  # (sender id, payload)
+AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
+ControlHandler = Callable[[bytes], None]
+
+
+class Transport(Protocol):
+    """What one agent needs from the network."""
+
+    def bind(self, on_state: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
+        """Where incoming states, liveliness changes and control requests go (called once)."""
+
+    def set_neighbors(self, ids: Iterable[int]) -> None:
+        """Watch exactly these robots' states and liveliness tokens (existing tokens are reported)."""
+
+    def publish_state(self, payload: bytes) -> None: ...
+
+    def publish_report(self, payload: bytes) -> None: ...
+
+    def expect(self, ids: Iterable[int]) -> None:
+        """A hint: only these neighbours' messages are awaited now. A transport may hold back the others
+        until the next poll() (the Zenoh one does, to wake the process once per round, not per message)."""
+
+    def poll(self) -> bool:
+        """Deliver whatever the transport holds back; True if it delivered anything."""
+
+    def close(self) -> None:
+        """Stop watching and withdraw this robot's liveliness token."""
+
+
+class Sensors(Protocol):
+    """Where the robot's readings come from: the world service, hardware, or a replayed log."""
+
+    version: int | None  # version of the latest reading, if the source numbers them
+
+    async def wait_ready(self) -> None:
+        """Until the first reading is known."""
+
+    def reading(self, round_no: int) -> SensorReading | None:
+        """The reading to use for round round_no; None once the robot is no longer part of the world."""
+
+    def bind(self, on_change: Callable[[], None]) -> None:
+        """Call on_change (on the loop thread) whenever a newer reading is available."""
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    sync: SyncConfig = SyncConfig()
+    report_every: int = 4  # [rounds] an unchanged robot still reports this often
+    start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
+
+
+class Agent:
+    """One robot. `await agent.run()` returns when the robot is removed from the world or stopped."""
+
+    def __init__(
+        self,
+        rid: int,
+        mission: Mission,
+        transport: Transport,
+        sensors: Sensors,
+        config: AgentConfig = AgentConfig(),
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.id = rid
+        self.node = BellmanFordNode(rid, mission)
+        self.sync = AlphaSynchronizer(config.sync)
+        self.transport = transport
+        self.sensors = sensors
+        self.config = config
+        self.clock = clock
+        self.report: NodeReport | None = None
+        self.ready = asyncio.Event()  # first reading known and neighbours watched
+        self.counters: Counter[str] = Counter()
+        self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
+        self._wake = asyncio.Event()
+        self._stop: str | None = None
+        self._payload = b""
+        self._watched: frozenset[int] = frozenset()
+        self._round_nbrs: frozenset[int] = frozenset()
+        self._changed_round = 0
+        self._last_key: tuple | None = None
+        self._last_report_round = -1
+        self._loss = 0.0  # fault injection: probability of dropping an outgoing state message
+        self._delay = 0.0  # fault injection: extra delay before each round's message [s]
+        self._rng = random.Random(rid)
+        self._round_began: float | None = None
+        self._durations: deque[float] = deque(maxlen=64)  # [s] of the latest rounds
+
+    # --- control from outside --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """The swarm was started: round 0 may run."""
+        self.sync.start(self.clock())
+        self._wake.set()
+
+    def stop(self, why: str = "stopped") -> None:
+        self._stop = why
+        self._wake.set()
+
+    # --- handlers (loop thread) -------------------------------------------------------------------------
+
+    def _on_state(self, sender: int, payload: bytes) -> None:
+        try:
+            msg = decode(payload, near_round=self.sync.near_round)
+        except WireError as exc:
+            self.bad[exc.reason] += 1
+            return
+        self.counters["received"] += 1
+        self.counters["bytes_received"] += len(payload)
+        now = self.clock()
+        self.sync.on_message(sender, msg, now)
+        if not self.sync.started and self.config.start_on_message:
+            self.sync.start(now)
+        self._wake.set()
+
+    def _on_alive(self, rid: int, alive: bool) -> None:
+        self.sync.on_liveliness(rid, alive, self.clock())
+        self._wake.set()
+
+    def _on_sensed(self) -> None:
+        reading = self.sensors.reading(self.sync.next_round)
+        if reading is None:
+            self.stop("removed")
+            return
+        ids = frozenset(nb.id for nb in reading.neighbors)
+        self._watch(self._round_nbrs | ids)  # listen to newcomers already; drop leavers at the boundary
+        self.sync.sensed(ids, self.clock())
+        self._wake.set()
+
+    def _on_control(self, payload: bytes) -> None:
+        """Fault-injection hook: {"loss": p, "delay": seconds, "stop": bool} (any subset)."""
+        try:
+            m = msgpack.unpackb(payload, raw=False)
+            if not isinstance(m, dict):
+                raise ValueError("not a map")
+            loss = float(m.get("loss", self._loss))
+            delay = float(m.get("delay", self._delay))
+            if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
+                raise ValueError("out of range")
+        except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
+            self.bad["control"] += 1
+            return
+        self._loss, self._delay = loss, delay
+        if m.get("stop"):
+            self.stop("stopped by control")
+
+    # --- the loop ---------------------------------------------------------------------------------------
+
+    async def run(self) -> str:
+        self.transport.bind(self._on_state, self._on_alive, self._on_control)
+        self.sensors.bind(self._on_sensed)
+        await self.sensors.wait_ready()
+        first = self.sensors.reading(0)
+        if first is None:
+            return "removed"
+        ids = frozenset(nb.id for nb in first.neighbors)
+        self._round_nbrs = ids
+        self._watch(ids)
+        self.sync.sensed(ids, self.clock())
+        self.ready.set()
+        loop = asyncio.get_running_loop()
+        sync = self.sync
+        while self._stop is None:
+            self.transport.poll()
+            now = self.clock()
+            if sync.ready(now):
+                if not await self._step(now):
+                    break
+                await asyncio.sleep(0)  # one round at a time: let the other agents of the process run
+                continue
+            if sync.repeat_due(now):
+                self.counters["repeats"] += 1
+                self._publish(self._payload, now)
+            deadline = sync.deadline(now)
+            self.transport.expect(sync.blocking(now) if sync.started else self._watched)
+            if self.transport.poll():
+                continue  # something was held back: look again before sleeping
+            self._wake.clear()
+            timer = None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
+            await self._wake.wait()
+            if timer is not None:
+                timer.cancel()
+        return self._stop or "removed"
+
+    async def _step(self, now: float) -> bool:
+        sync = self.sync
+        reading = self.sensors.reading(sync.next_round)
+        if reading is None:
+            self._stop = "removed"
+            return False
+        ids = frozenset(nb.id for nb in reading.neighbors)
+        self._round_nbrs = ids
+        self._watch(ids)
+        rnd, inbox = sync.advance(now, ids)
+        if self._round_began is not None:
+            self._durations.append(now - self._round_began)
+        self._round_began = now
+        report, msg = self.node.step(rnd, reading, inbox)
+        self._payload = encode(msg)
+        if self._delay:
+            await asyncio.sleep(self._delay)
+            now = self.clock()
+        self._publish(self._payload, now)
+        self.counters["rounds"] += 1
+        self._report(report)
+        return True
+
+    def _publish(self, payload: bytes, now: float) -> None:
+        self.sync.sent(now)
+        if self._loss and self._rng.random() < self._loss:
+            self.counters["lost"] += 1
+            return
+        self.counters["sent"] += 1
+        self.transport.publish_state(payload)
+
+    def _report(self, report: NodeReport) -> None:
+        prev = self.report
+        self.report = report
+        if prev is None or (prev.cost, prev.next_hop) != (report.cost, report.next_hop):
+            self._changed_round = report.round
+        key = (report.cls, report.cost, report.next_hop, report.theta_d, report.neighbors)
+        r = report.round
+        if (
+            key != self._last_key
+            or r - self._last_report_round >= self.config.report_every
+            or r == self._changed_round + QUIET_ROUNDS
+        ):
+            self._last_key = key
+            self._last_report_round = r
+            self.transport.publish_report(
+                encode_report(
+                    report, changed=self._changed_round, sense_version=self.sensors.version, stats=self.statistics()
+                )
+            )
+
+    def _watch(self, ids: frozenset[int]) -> None:
+        if ids != self._watched:
+            self._watched = ids
+            self.transport.set_neighbors(ids)
+
+    def statistics(self) -> dict:
+        s = self.sync.counters
+        return {
+            "round": self.sync.round,
+            "sent": self.counters["sent"],
+            "repeats": self.counters["repeats"],
+            "lost": self.counters["lost"],
+            "received": self.counters["received"],
+            "bytes_received": self.counters["bytes_received"],
+            "bad": sum(self.bad.values()),
+            "bad_reasons": dict(self.bad),
+            "duplicate": s["duplicate"],
+            "stale": s["stale"],
+            "dropped_timeout": s["dropped_timeout"],
+            "dropped_liveliness": s["dropped_liveliness"],
+            "rejoined": s["rejoined"],
+            "jumps": s["jumps"],
+            "round_ms": round(1000 * statistics.median(self._durations), 3) if self._durations else None,
+        }

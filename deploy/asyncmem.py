@@ -1,0 +1,85 @@
+"""The asyncio agents of a whole swarm in one event loop over the in-memory bus (tests, profiling).
+
+Unlike deploy/memory.py (lock-step rounds, the reference model), every robot here is the real Agent
+with its alpha-synchronizer, exactly as in an agent process, only the transport is in memory.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+
+from agent.core.types import Mission, NodeReport
+from agent.memnet import MemoryBus
+from agent.messages import QUIET_ROUNDS, Report, decode_report
+from agent.runtime import Agent, AgentConfig
+from sim_world.local_sensors import WorldSensors
+from sim_world.world import World
+
+
+@dataclass
+class AsyncOutcome:
+    reports: dict[int, NodeReport]
+    converged: bool
+    rounds: int
+    wall_s: float
+    agents: dict[int, Agent]
+    bus: MemoryBus
+
+
+def settled(reps: dict[int, Report], ids: list[int], quiet: int = QUIET_ROUNDS) -> tuple[bool, int]:
+    """(every robot ran `quiet` rounds past the last change anywhere, that last change round)."""
+    if len(reps) < len(ids):
+        return False, 0
+    last = max(r.changed for r in reps.values())
+    return all(r.node.round >= last + quiet for r in reps.values()), last
+
+
+async def run_async_memory(
+    world: World,
+    mission: Mission,
+    *,
+    config: AgentConfig = AgentConfig(),
+    bus: MemoryBus | None = None,
+    max_wait: float = 60.0,
+    stop_when_settled: bool = True,
+) -> AsyncOutcome:
+    bus = bus or MemoryBus()
+    ids = world.robot_ids()
+    agents = {i: Agent(i, mission, bus.transport(i), WorldSensors(world, i), config) for i in ids}
+    settle = asyncio.Event()
+    reps: dict[int, Report] = {}
+    check = [0.0]
+
+    def on_report(rid: int, payload: bytes) -> None:
+        reps[rid] = decode_report(payload)
+        now = time.perf_counter()
+        if now - check[0] > 0.01 or len(reps) == len(ids):  # an O(N) check, at most every 10 ms
+            check[0] = now
+            if settled(reps, ids)[0]:
+                settle.set()
+
+    bus.on_report = on_report
+    t0 = time.perf_counter()
+    converged = False
+    async with asyncio.TaskGroup() as tg:
+        tasks = [tg.create_task(a.run()) for a in agents.values()]
+        for a in agents.values():
+            a.start()
+        try:
+            async with asyncio.timeout(max_wait):
+                await settle.wait()
+                converged = True
+        except TimeoutError:
+            pass
+        if stop_when_settled:
+            for a in agents.values():
+                a.stop()
+        del tasks
+    wall = time.perf_counter() - t0
+    for a in agents.values():
+        a.transport.close()
+    _, last = settled(reps, ids)
+    reports = {i: a.report for i, a in agents.items() if a.report is not None}
+    return AsyncOutcome(reports, converged, last, wall, agents, bus)

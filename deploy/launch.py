@@ -1,0 +1,163 @@
+"""Owning child processes: start them, learn when they are ready, and always end them.
+
+Every child runs in its own process group (so a terminal's Ctrl-C reaches only the launcher, which
+then ends them in order), gets a stdin pipe and --stdin-eof-exit (so that it ends even if the launcher
+is SIGKILLed), and reports readiness by printing a line that starts with `ready` on stdout. Leaving
+the Supervisor's `async with` block, normally or by an exception, a timeout or Ctrl-C, sends SIGTERM
+to every group still running, then SIGKILL to those that have not exited after a grace period.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
+
+
+class ChildFailed(RuntimeError):
+    """A child exited, or did not get ready in time."""
+
+
+@dataclass
+class Child:
+    name: str
+    proc: asyncio.subprocess.Process
+    log: Path | None
+    lines: asyncio.Queue = field(default_factory=asyncio.Queue)  # stdout lines after the ready line
+    ready_line: str = ""
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def log_tail(self, n: int = 15) -> str:
+        if self.log is None or not self.log.exists():
+            return ""
+        lines = self.log.read_text(errors="replace").splitlines()[-n:]
+        return "\n".join(f"  {self.name}| {line}" for line in lines)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def python_argv(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]
+
+
+class Supervisor:
+    """async with Supervisor(log_dir) as sup: child = await sup.start(name, argv) ..."""
+
+    def __init__(self, log_dir: Path | None = None, *, on_line: Callable[[Child, str], None] | None = None):
+        self.log_dir = log_dir
+        self.children: list[Child] = []
+        self.on_line = on_line
+        self._readers: list[asyncio.Task] = []
+
+    async def __aenter__(self) -> Supervisor:
+        if self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await asyncio.shield(self.stop_all())
+
+    async def spawn(self, name: str, argv: Sequence[str], *, env: dict | None = None) -> Child:
+        """Start a child without waiting for it to be ready."""
+        log = self.log_dir / f"{name}.log" if self.log_dir is not None else None
+        with open(log, "wb") if log is not None else open(os.devnull, "wb") as err:
+            proc = await asyncio.create_subprocess_exec(
+                *argv,
+                stdin=asyncio.subprocess.PIPE,
+                stdout=asyncio.subprocess.PIPE,
+                stderr=err,
+                start_new_session=True,
+                env={**os.environ, **(env or {})},
+            )
+        child = Child(name, proc, log)
+        self.children.append(child)
+        return child
+
+    async def wait_ready(self, child: Child, timeout: float) -> str:
+        """The child's ready line; ChildFailed if it exits or stays silent for `timeout` seconds."""
+        assert child.proc.stdout is not None
+        try:
+            async with asyncio.timeout(timeout):
+                while True:
+                    raw = await child.proc.stdout.readline()
+                    if not raw:
+                        await child.proc.wait()
+                        raise ChildFailed(
+                            f"{child.name} exited with status {child.proc.returncode} before it was ready\n"
+                            + child.log_tail()
+                        )
+                    line = raw.decode(errors="replace").rstrip("\n")
+                    if line.startswith("ready"):
+                        child.ready_line = line
+                        break
+        except TimeoutError:
+            raise ChildFailed(f"{child.name} was not ready after {timeout:g} s\n" + child.log_tail()) from None
+        self._readers.append(asyncio.create_task(self._read(child)))
+        return child.ready_line
+
+    async def start(self, name: str, argv: Sequence[str], *, timeout: float = 60.0) -> Child:
+        child = await self.spawn(name, argv)
+        await self.wait_ready(child, timeout)
+        return child
+
+    async def _read(self, child: Child) -> None:
+        assert child.proc.stdout is not None
+        while raw := await child.proc.stdout.readline():
+            line = raw.decode(errors="replace").rstrip("\n")
+            if self.on_line is not None:
+                self.on_line(child, line)
+            child.lines.put_nowait(line)
+        child.lines.put_nowait(None)  # end of output
+
+    def pids(self) -> list[int]:
+        return [c.pid for c in self.children]
+
+    async def stop_all(self, grace: float = TERM_GRACE) -> None:
+        """SIGTERM every child's process group, SIGKILL what is left after `grace` seconds, reap all."""
+        await self.stop(self.children, grace)
+        for t in self._readers:
+            t.cancel()
+        await asyncio.gather(*self._readers, return_exceptions=True)
+        self._readers.clear()
+
+    async def stop(self, children: Sequence[Child], grace: float = TERM_GRACE) -> None:
+        """End these children: SIGTERM to each process group, SIGKILL after `grace` seconds, reap."""
+        running = [c for c in children if c.proc.returncode is None]
+        for c in reversed(running):  # the last started (agents) first, the router last
+            _signal_group(c.pid, signal.SIGTERM)
+            if c.proc.stdin is not None:
+                with contextlib.suppress(Exception):
+                    c.proc.stdin.close()
+        if running:
+            t0 = time.perf_counter()
+            try:
+                async with asyncio.timeout(grace):
+                    await asyncio.gather(*(c.proc.wait() for c in running))
+            except TimeoutError:
+                pass
+        for c in children:
+            if c.proc.returncode is None:
+                _signal_group(c.pid, signal.SIGKILL)
+        await asyncio.gather(*(c.proc.wait() for c in children))
+
+
+def _signal_group(pgid: int, sig: int) -> None:
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(pgid, sig)

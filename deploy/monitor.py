@@ -1,0 +1,311 @@
+"""`swarmpath monitor --connect ENDPOINT --out DIR`: observe a swarm, decide convergence, write results.
+
+The monitor is an observer, not a robot: it subscribes to every report/<id> and alive/<id> token and
+reads world/truth, the ground truth it needs to place the robots' own-frame reports in the global
+frame. Unless told otherwise it also starts the swarm (world/admin/start) once every robot of the world
+is alive. Converged: every live robot has reported on its current reading and has run QUIET_ROUNDS
+rounds past the last round in which any robot's cost or next hop changed. It then writes DIR/result.json
+and DIR/network.png like the in-memory runner and exits 0 (1 if it gave up).
+
+With --progress json it prints machine-readable lines on stdout (`ready`, `progress {...}`,
+`result {...}`), which `swarmpath run` turns into its progress display.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import zenoh
+
+from agent.keys import DEFAULT_SWARM, Keys, robot_id
+from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_report, pack, unpack_map
+from agent.process import stop_event
+from agent.zconfig import add_zenoh_args, config_from_args
+from agent.zenoh_io import Hub
+
+
+class SwarmView:
+    """What the observer knows: the world's ground truth, every robot's latest report and liveliness."""
+
+    def __init__(self, truth: dict, quiet: int = QUIET_ROUNDS) -> None:
+        from sim_world.service import world_from_truth
+
+        self.quiet = quiet
+        self.truth = truth
+        self.world = world_from_truth(truth)
+        self.reports: dict[int, Report] = {}
+        self.alive: set[int] = set()
+        self.bad_reports = 0
+        self.last_report_at = 0.0
+
+    def set_truth(self, truth: dict) -> None:
+        from sim_world.service import world_from_truth
+
+        self.truth = truth
+        self.world = world_from_truth(truth)
+
+    def on_report(self, key: str, payload: bytes, now: float) -> None:
+        try:
+            rep = decode_report(payload)
+            if rep.node.id != robot_id(key):
+                raise MessageError("report id does not match its key")
+        except (MessageError, ValueError):
+            self.bad_reports += 1
+            return
+        prev = self.reports.get(rep.node.id)
+        if prev is None or rep.node.round >= prev.node.round:
+            self.reports[rep.node.id] = rep
+            self.last_report_at = now
+
+    def on_alive(self, key: str, present: bool) -> None:
+        try:
+            rid = robot_id(key)
+        except ValueError:
+            return
+        (self.alive.add if present else self.alive.discard)(rid)
+
+    def live(self) -> list[int]:
+        """Robots of the world whose agent holds a liveliness token."""
+        return [i for i in self.world.robot_ids() if i in self.alive]
+
+    def last_change(self) -> int:
+        live = self.live()
+        return max((self.reports[i].changed for i in live if i in self.reports), default=0)
+
+    def converged(self) -> bool:
+        live = self.live()
+        if not live:
+            return False
+        sv = self.truth["sv"]
+        last = self.last_change()
+        for i in live:
+            rep = self.reports.get(i)
+            if rep is None or rep.node.round < last + self.quiet:
+                return False
+            if rep.sense_version is not None and rep.sense_version != sv.get(i):
+                return False
+        return True
+
+    def status(self) -> dict:
+        live = self.live()
+        reps = [self.reports[i] for i in live if i in self.reports]
+        last = self.last_change()
+        start = self.world.scenario.start
+        path_cost = self.reports[start].node.cost if start in self.reports else None
+        rounds = [r.node.round for r in reps]
+        return {
+            "robots": len(self.world.robot_ids()),
+            "alive": len(live),
+            "reported": len(reps),
+            "round": max(rounds, default=-1),
+            "min_round": min(rounds, default=-1),
+            "last_change": last,
+            "settled": sum(1 for r in reps if r.node.round - r.changed >= self.quiet),
+            "reachable": sum(1 for r in reps if r.node.cost is not None),
+            "path_cost": path_cost,
+            "bad_messages": sum(int(r.stats.get("bad", 0)) for r in reps) + self.bad_reports,
+        }
+
+    def totals(self) -> dict:
+        reps = [self.reports[i] for i in self.live() if i in self.reports]
+        st = [r.stats for r in reps]
+        medians = [s["round_ms"] for s in st if isinstance(s.get("round_ms"), (int, float))]
+        return {
+            "messages": sum(int(s.get("received", 0)) for s in st),
+            "bytes": sum(int(s.get("bytes_received", 0)) for s in st),
+            "sent": sum(int(s.get("sent", 0)) for s in st),
+            "bad": sum(int(s.get("bad", 0)) for s in st),
+            "dropped_timeout": sum(int(s.get("dropped_timeout", 0)) for s in st),
+            "dropped_liveliness": sum(int(s.get("dropped_liveliness", 0)) for s in st),
+            "jumps": sum(int(s.get("jumps", 0)) for s in st),
+            "repeats": sum(int(s.get("repeats", 0)) for s in st),
+            "round_ms_median": statistics.median(medians) if medians else None,
+        }
+
+    def result(self, *, converged: bool, wall_s: float) -> dict:
+        from sim_world.result import build_result
+
+        totals = self.totals()
+        result = build_result(
+            self.world,
+            {i: r.node for i, r in self.reports.items() if i in set(self.world.robot_ids())},
+            converged=converged,
+            rounds=self.last_change(),
+            messages=totals["messages"],
+            bytes_sent=totals["bytes"],
+            wall_s=wall_s,
+            transport="zenoh",
+        )
+        return result
+
+
+async def _get_map(hub: Hub, key: str, what: str, payload: bytes | None = None, timeout: float = 10.0) -> dict:
+    for _key, ok, data in await hub.get(key, payload, timeout=timeout):
+        if not ok:
+            raise RuntimeError(f"{what}: {unpack_map(data, what).get('error', 'error reply')}")
+        return unpack_map(data, what)
+    raise TimeoutError(f"no answer on {key} (is the world service running?)")
+
+
+async def monitor(conf: zenoh.Config, keys: Keys, out: Path | None, *, start: bool = True,
+                  start_timeout: float = 120.0, max_wait: float = 300.0, progress: str = "text",
+                  stdin_eof_exit: bool = False, world_wait: float = 30.0) -> int:  # fmt: skip
+    loop = asyncio.get_running_loop()
+    stop = stop_event(stdin_eof_exit=stdin_eof_exit)
+
+    def emit(kind: str, data: dict) -> None:
+        if progress == "json":
+            print(f"{kind} {json.dumps(data)}", flush=True)
+        elif kind == "progress":
+            print(
+                f"monitor: {data['alive']}/{data['robots']} alive, round {data['round']}, "
+                f"{data['settled']} settled, path cost {data['path_cost']}",
+                file=sys.stderr,
+                flush=True,
+            )
+
+    wake = asyncio.Event()
+
+    async def relay_stop() -> None:
+        await stop.wait()
+        wake.set()
+
+    relay = asyncio.ensure_future(relay_stop())
+    with zenoh.open(conf) as session:
+        hub = Hub(session, loop)
+        try:
+            give_up = loop.time() + world_wait
+            while True:
+                try:
+                    truth = await _get_map(hub, keys.truth, "truth", timeout=5.0)
+                    break
+                except TimeoutError:
+                    if loop.time() > give_up:
+                        raise
+                    await asyncio.sleep(0.2)
+            view = SwarmView(truth)
+            import deploy.run  # noqa: F401 - matplotlib & co. now, not while a busy swarm waits for us
+
+            refresh = asyncio.Event()
+
+            def on_report(item: tuple[str, bytes]) -> None:
+                view.on_report(item[0], item[1], loop.time())
+                wake.set()
+
+            def on_alive(item: tuple[str, bool]) -> None:
+                view.on_alive(*item)
+                wake.set()
+
+            hub.subscribe_samples(keys.report_all, on_report)
+            hub.subscribe_alive(keys.alive_all, on_alive)
+            hub.subscribe(keys.events, lambda _payload: (refresh.set(), wake.set()))
+            print("ready monitor", flush=True)
+
+            t_open = loop.time()
+            t0 = loop.time() if view.truth["started"] else None
+            last_emit = 0.0
+            while not stop.is_set():
+                now = loop.time()
+                if refresh.is_set():
+                    refresh.clear()
+                    view.set_truth(await _get_map(hub, keys.truth, "truth"))
+                    if t0 is None and view.truth["started"]:
+                        t0 = now
+                if t0 is None and start:
+                    everyone = len(view.live()) == len(view.world.robot_ids())
+                    if everyone or now - t_open > start_timeout:
+                        await _get_map(hub, keys.admin("start"), "start")
+                        t0 = loop.time()
+                        emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
+                if now - last_emit > 0.25:
+                    last_emit = now
+                    emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
+                if t0 is not None and view.converged():
+                    return _finish(view, out, True, loop.time() - t0, emit, progress)
+                if t0 is not None and now - t0 > max_wait:
+                    return _finish(view, out, False, now - t0, emit, progress)
+                await asyncio.sleep(0.01)  # evaluate at most every 10 ms, however many reports arrive
+                wake.clear()
+                timer = loop.call_later(0.25, wake.set)
+                await wake.wait()
+                timer.cancel()
+            return 1
+        finally:
+            relay.cancel()
+            hub.close()
+
+
+def _finish(view: SwarmView, out: Path | None, converged: bool, wall_s: float, emit, progress: str) -> int:
+    from deploy.run import finish, summary
+
+    result = view.result(converged=converged, wall_s=wall_s)
+    totals = view.totals()
+    outcome = {"converged": converged, "wall_s": wall_s, "rounds": result["rounds"], **totals}
+    emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
+    files = {}
+    if out is not None:
+        res_path, png = finish(result, view.world, out)
+        files = {"result": str(res_path), "png": str(png)}
+    emit("result", {**outcome, **files})
+    if progress == "text":
+        print(summary(result), flush=True)
+        if files:
+            print(f"wrote {files['result']} and {files['png']}", flush=True)
+    return 0 if converged else 1
+
+
+def add_monitor_args(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write result.json, network.png")
+    parser.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    parser.add_argument("--no-start", action="store_true", help="only observe; never start the swarm")
+    parser.add_argument(
+        "--start-timeout",
+        type=float,
+        default=120.0,
+        metavar="S",
+        help="start the swarm after this long even if not every robot is alive [s] (default 120)",
+    )
+    parser.add_argument(
+        "--max-wait", type=float, default=300.0, metavar="S", help="give up this long after the start [s]"
+    )
+    parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
+    parser.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_zenoh_args(parser)
+
+
+def run_monitor(args: argparse.Namespace) -> int:
+    try:
+        return asyncio.run(
+            monitor(
+                config_from_args(args, "client"),
+                Keys(args.swarm),
+                args.out,
+                start=not args.no_start,
+                start_timeout=args.start_timeout,
+                max_wait=args.max_wait,
+                progress=args.progress,
+                stdin_eof_exit=args.stdin_eof_exit,
+            )
+        )
+    except KeyboardInterrupt:
+        return 130
+    except (TimeoutError, RuntimeError) as exc:
+        print(f"monitor: {exc}", file=sys.stderr)
+        return 1
+
+
+def admin_request(conf: zenoh.Config, keys: Keys, op: str, args: dict, timeout: float = 10.0) -> dict:
+    """One world/admin request from a plain (blocking) session, e.g. for scripts and tests."""
+    with zenoh.open(conf) as session:
+        replies = list(session.get(keys.admin(op), payload=pack({"v": 1, **args}), timeout=timeout))
+    for reply in replies:
+        if reply.ok is not None:
+            return unpack_map(reply.ok.payload.to_bytes(), "admin")
+        raise RuntimeError(unpack_map(reply.err.payload.to_bytes(), "admin").get("error"))
+    raise TimeoutError(f"no answer on {keys.admin(op)}")
+

@@ -1,0 +1,78 @@
+"""The progress display of a Zenoh run: a rich live bar on a terminal, plain lines otherwise."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+
+class Progress:
+    """Fed with run_swarm()'s notes: ('phase', {text}), ('agents_ready', ...), ('progress', status)."""
+
+    def __init__(self, robots: int, stream: TextIO | None = None, *, live: bool | None = None) -> None:
+        self.stream = stream or sys.stdout
+        self.robots = robots
+        self.live = self.stream.isatty() if live is None else live
+        self._last_plain = 0.0
+        self._bar = None
+        if self.live:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeElapsedColumn(),
+                console=Console(file=self.stream),
+                transient=False,
+            )
+            self._start = self._bar.add_task("agents ready", total=None, info="")
+            self._settle = None
+            self._bar.start()
+
+    def __call__(self, kind: str, data: dict) -> None:
+        if self._bar is not None:
+            self._live(kind, data)
+        else:
+            self._plain(kind, data)
+
+    def _live(self, kind: str, data: dict) -> None:
+        bar = self._bar
+        if kind == "phase":
+            bar.console.print(f"[dim]{data['text']}[/]")
+        elif kind == "agents_ready":
+            bar.update(self._start, total=data["processes"], completed=data["ready"])
+        elif kind == "started":
+            bar.console.print(f"[dim]swarm started with {data['alive']} robots alive[/]")
+        elif kind == "progress":
+            if self._settle is None:
+                self._settle = bar.add_task("robots settled", total=data["robots"], info="")
+            cost = data["path_cost"]
+            info = f"round {data['round']}  path cost {'-' if cost is None else f'{cost:.3f}'}"
+            bar.update(self._settle, total=data["robots"], completed=data["settled"], info=info)
+
+    def _plain(self, kind: str, data: dict) -> None:
+        out = self.stream
+        if kind == "phase":
+            print(data["text"], file=out, flush=True)
+        elif kind == "started":
+            print(f"swarm started with {data['alive']} robots alive", file=out, flush=True)
+        elif kind == "progress":
+            now = time.monotonic()
+            if now - self._last_plain >= 2.0:
+                self._last_plain = now
+                cost = data["path_cost"]
+                print(
+                    f"round {data['round']}: {data['settled']}/{data['robots']} robots settled, "
+                    f"path cost {'-' if cost is None else f'{cost:.3f}'}",
+                    file=out,
+                    flush=True,
+                )
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None

@@ -33,6 +33,10 @@ class MemoryBus:
             w._alive(rid, True)
         return t
 
+    def alive(self) -> set[int]:
+        """Robots whose transport is open (their 'liveliness token')."""
+        return set(self._open)
+
     def inject(self, rid: int, payload: bytes) -> None:
         """Publish a payload on robot rid's state key as if rid had sent it (garbage tests)."""
         self._deliver(rid, payload)

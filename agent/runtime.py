@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import random
-import statistics
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
@@ -205,7 +204,7 @@ class Agent:
                 continue
             if sync.repeat_due(now):
                 self.counters["repeats"] += 1
-                self._publish(self._payload, now)
+                self._publish(self._payload, now, repeat=True)
             deadline = sync.deadline(now)
             self.transport.expect(sync.blocking(now) if sync.started else self._watched)
             if self.transport.poll():
@@ -240,8 +239,8 @@ class Agent:
         self._report(report)
         return True
 
-    def _publish(self, payload: bytes, now: float) -> None:
-        self.sync.sent(now)
+    def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
+        self.sync.sent(now, repeat=repeat)
         if self._loss and self._rng.random() < self._loss:
             self.counters["lost"] += 1
             return
@@ -290,5 +289,5 @@ class Agent:
             "dropped_liveliness": s["dropped_liveliness"],
             "rejoined": s["rejoined"],
             "jumps": s["jumps"],
-            "round_ms": round(1000 * statistics.median(self._durations), 3) if self._durations else None,
+            "round_ms": round(1000 * sorted(self._durations)[len(self._durations) // 2], 3) if self._durations else None,
         }

@@ -28,12 +28,12 @@ class AsyncOutcome:
     bus: MemoryBus
 
 
-def settled(reps: dict[int, Report], ids: list[int], quiet: int = QUIET_ROUNDS) -> tuple[bool, int]:
-    """(every robot ran `quiet` rounds past the last change anywhere, that last change round)."""
-    if len(reps) < len(ids):
+def settled(reps: dict[int, Report], live: set[int], quiet: int = QUIET_ROUNDS) -> tuple[bool, int]:
+    """(every live robot ran `quiet` rounds past the last change anywhere, that last change round)."""
+    if not live or any(i not in reps for i in live):
         return False, 0
-    last = max(r.changed for r in reps.values())
-    return all(r.node.round >= last + quiet for r in reps.values()), last
+    last = max(reps[i].changed for i in live)
+    return all(reps[i].node.round >= last + quiet for i in live), last
 
 
 async def run_async_memory(
@@ -55,9 +55,9 @@ async def run_async_memory(
     def on_report(rid: int, payload: bytes) -> None:
         reps[rid] = decode_report(payload)
         now = time.perf_counter()
-        if now - check[0] > 0.01 or len(reps) == len(ids):  # an O(N) check, at most every 10 ms
+        if now - check[0] > 0.01 or len(reps) >= len(ids) - 1:  # an O(N) check, at most every 10 ms
             check[0] = now
-            if settled(reps, ids)[0]:
+            if settled(reps, bus.alive())[0]:
                 settle.set()
 
     bus.on_report = on_report
@@ -78,8 +78,8 @@ async def run_async_memory(
                 a.stop()
         del tasks
     wall = time.perf_counter() - t0
+    _, last = settled(reps, bus.alive())
     for a in agents.values():
         a.transport.close()
-    _, last = settled(reps, ids)
     reports = {i: a.report for i, a in agents.items() if a.report is not None}
     return AsyncOutcome(reports, converged, last, wall, agents, bus)

@@ -53,6 +53,17 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def ensure_bytecode() -> None:
+    """Compile swarmpath's modules once, so that hundreds of children do not each compile them again
+    (PYTHONDONTWRITEBYTECODE stops a child from caching what it compiled: ~50 ms and ~1 MB a process)."""
+    import compileall
+
+    root = Path(__file__).resolve().parents[1]
+    for pkg in ("agent", "deploy", "sim_world"):
+        if (root / pkg).is_dir():
+            compileall.compile_dir(root / pkg, quiet=2)
+
+
 def python_argv(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
@@ -69,6 +80,7 @@ class Supervisor:
     async def __aenter__(self) -> Supervisor:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
+            (self.log_dir / "pids").write_text("")
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -88,6 +100,9 @@ class Supervisor:
             )
         child = Child(name, proc, log)
         self.children.append(child)
+        if self.log_dir is not None:  # what was started, for whoever must check that it ended
+            with open(self.log_dir / "pids", "a") as f:
+                f.write(f"{name} {proc.pid}\n")
         return child
 
     async def wait_ready(self, child: Child, timeout: float) -> str:
@@ -146,7 +161,7 @@ class Supervisor:
                 with contextlib.suppress(Exception):
                     c.proc.stdin.close()
         if running:
-            t0 = time.perf_counter()
+
             try:
                 async with asyncio.timeout(grace):
                     await asyncio.gather(*(c.proc.wait() for c in running))

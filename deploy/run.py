@@ -134,7 +134,7 @@ def demo_command(args: argparse.Namespace) -> int:
     scenario = parse_scenario(data)
     demo_args = argparse.Namespace(
         out=args.out, transport="zenoh", verify=True, agents_per_process=1, period=0.0, timeout=2.0,
-        repeat=0.25, max_wait=120.0, swarm="demo", session_per_agent=False,
+        repeat=0.5, max_wait=120.0, swarm="demo", session_per_agent=False,
     )  # fmt: skip
     import time
 

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy.launch import ChildFailed, Supervisor, free_port, python_argv
+from deploy.launch import ChildFailed, Supervisor, ensure_bytecode, free_port, python_argv
 
 RouterPortAttempts = 3
 
@@ -27,7 +27,7 @@ class SwarmOptions:
     agents_per_process: int = 1
     period: float = 0.0  # [s]
     timeout: float = 2.0  # [s] silence timeout of the synchronizer
-    repeat: float = 0.25  # [s]
+    repeat: float = 0.5  # [s]
     max_wait: float = 120.0  # [s] after the start, before the monitor gives up
     ready_timeout: float = 180.0  # [s] for all processes to be ready
     swarm: str = "default"
@@ -88,6 +88,7 @@ async def run_swarm(
 ) -> SwarmRun:
     """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
     agent_flags = ["--swarm", opts.swarm, "--period", str(opts.period), "--timeout", str(opts.timeout),
@@ -175,6 +176,7 @@ def agents_command(args) -> int:
     async def main() -> int:
         stop = stop_event(stdin_eof_exit=args.stdin_eof_exit)
         groups = id_groups(args.ids, args.agents_per_process)
+        ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
                 await sup.spawn(f"agents-{k}", python_argv("agent.host", "--ids", id_spec(g), *flags))

@@ -17,8 +17,9 @@ Rules, in the order they apply:
 - A message `jump` or more rounds ahead means the sender did not wait for us (we joined late or were
   dropped): the next round jumps forward to the sender's round.
 - A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
-  for (an isolated robot idles instead of spinning). While waiting, the current message is re-published every
-  `repeat` seconds, so that one lost message cannot deadlock two neighbours.
+  for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
+  every `repeat` seconds (or three round durations, if rounds are slower), so that one lost message
+  cannot deadlock two neighbours.
 - Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
   has heard nobody yet reads every round as ahead of its own, so a late joiner always moves forward.
 """
@@ -38,7 +39,7 @@ _HALF16 = 1 << 15
 class SyncConfig:
     timeout: float = 2.0  # [s] silence after which a neighbour we wait for is dropped
     period: float = 0.0  # [s] minimum round duration (the paper's robots: 2 s)
-    repeat: float = 0.25  # [s] re-publish interval while waiting
+    repeat: float = 0.5  # [s] re-publish interval while waiting (at least 3 times the last round's duration)
     jump: int = 2  # a neighbour this many rounds ahead makes us jump forward
     liveliness: bool = True  # the transport reports liveliness tokens; unseen neighbours are not waited for
 
@@ -73,6 +74,8 @@ class AlphaSynchronizer:
         self._sensed: frozenset[int] | None = None  # newer sensing, applied at the next boundary
         self._waiting: set[int] = set()  # wait-set members without a message of round >= ours
         self._round_start = 0.0
+        self._last_round = 0.0  # [s] duration of the last round that needed no repeat
+        self._repeated = False  # this round's message had to be re-published
         self._last_sent: float | None = None
         self._jump_to = -1
         self._heard_any = False
@@ -147,9 +150,11 @@ class AlphaSynchronizer:
             p.since = max(p.since, now)  # a fresh token: the silence timer starts now
         self._update(sender, p)
 
-    def sent(self, now: float) -> None:
-        """The current message was (re-)published at `now`."""
+    def sent(self, now: float, *, repeat: bool = False) -> None:
+        """The current message was published (repeat: re-published) at `now`."""
         self._last_sent = now
+        if repeat:
+            self._repeated = True
 
     # --- decisions -----------------------------------------------------------------------------------
 
@@ -186,7 +191,7 @@ class AlphaSynchronizer:
         """
         if self._waiting:
             timeout = self.config.timeout
-            for j in [j for j in self._waiting if now - self._peers[j].last() >= timeout]:
+            for j in [j for j in self._waiting if now >= self._peers[j].last() + timeout]:
                 self._drop(j, self._peers[j])
                 self.counters["dropped_timeout"] += 1
         return self._waiting
@@ -207,14 +212,20 @@ class AlphaSynchronizer:
             return now >= self._round_start + self.config.repeat  # nobody to wait for: idle pace
         return True
 
+    @property
+    def repeat_interval(self) -> float:
+        """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
+        host) stretch it, so that repeats do not add load to a swarm that is merely slow."""
+        return max(self.config.repeat, 3.0 * self._last_round)
+
     def repeat_due(self, now: float) -> bool:
-        return self._last_sent is not None and now - self._last_sent >= self.config.repeat
+        return self._last_sent is not None and now >= self._last_sent + self.repeat_interval
 
     def deadline(self, now: float) -> float | None:
         """The earliest time at which time alone can change what ready() or repeat_due() say."""
         times = []
         if self._last_sent is not None:
-            times.append(self._last_sent + self.config.repeat)
+            times.append(self._last_sent + self.repeat_interval)
         if not self.started or self.round < 0:
             return min(times, default=None)
         period_end = self._round_start + self.config.period
@@ -256,6 +267,9 @@ class AlphaSynchronizer:
                 continue
             before = [q for q in msgs if q < new]
             inbox[j] = msgs[max(before) if before else min(msgs)]
+        if self.round >= 0 and not self._repeated:  # a round slowed by losses must not stretch repeats
+            self._last_round = now - self._round_start
+        self._repeated = False
         self.round = new
         self._round_start = now
         for p in peers.values():

@@ -1,0 +1,91 @@
+"""The asyncio agent (synchronizer + node + handlers) over the in-memory bus: fast, no sockets."""
+
+from __future__ import annotations
+
+import asyncio
+
+import msgpack
+
+from agent.core.synchronizer import SyncConfig
+from agent.core.types import SafetyClass, StateMessage
+from agent.core.wire import encode
+from agent.memnet import MemoryBus
+from agent.messages import decode_report
+from agent.runtime import AgentConfig
+from deploy.asyncmem import run_async_memory
+from deploy.run import mission_of
+from sim_world.reference import compare, plan
+from sim_world.result import build_result
+from sim_world.scenario import load_scenario
+from sim_world.world import World
+
+
+def _check(world: World, out) -> list[str]:
+    scn = world.scenario
+    result = build_result(world, out.reports, converged=out.converged, rounds=out.rounds, messages=0,
+                          bytes_sent=0, wall_s=out.wall_s, transport="memory")  # fmt: skip
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    assert out.converged
+    assert out.rounds <= ref.hop_depth + 3
+    return compare(result, ref)
+
+
+async def test_agents_over_the_memory_bus_match_the_reference():
+    world = World(load_scenario("fig8_doors"))
+    out = await run_async_memory(world, mission_of(world.scenario))
+    assert _check(world, out) == []
+    assert out.rounds == 9  # the lock-step model's rounds: the synchronizer adds none
+
+
+async def test_delays_and_losses_still_match_the_reference():
+    world = World(load_scenario("fig11b_rotation_collision"))
+    bus = MemoryBus(delay=0.002, loss=0.1, seed=4)
+    cfg = AgentConfig(sync=SyncConfig(repeat=0.02, timeout=5.0))
+    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg)
+    assert _check(world, out) == []
+    assert sum(a.counters["repeats"] for a in out.agents.values()) > 0
+
+
+async def test_garbage_is_counted_and_ignored():
+    world = World(load_scenario("fig11a_rotation_penalty"))
+    bus = MemoryBus()
+    victim = 3
+    garbage = [b"", b"\xff" * 30, msgpack.packb([1, 2, 3]), b"\xc1", msgpack.packb({"cost": float("nan")})]
+    nan_cost = bytearray(encode(StateMessage(round=1, cls=SafetyClass.S, cost=1.0)))
+    nan_cost[-10:-1] = b"\xcb\x7f\xf8\x00\x00\x00\x00\x00\x00"  # the float64 cost, now NaN
+    garbage.append(bytes(nan_cost))
+
+    async def inject() -> None:
+        await asyncio.sleep(0.01)
+        for payload in garbage:
+            bus.inject(victim, payload)
+
+    task = asyncio.create_task(inject())
+    out = await run_async_memory(world, mission_of(world.scenario), bus=bus)
+    await task
+    assert _check(world, out) == []
+    nbrs = [i for i, a in out.agents.items() if victim in (a.report.neighbors if a.report else ())]
+    assert nbrs
+    for i in nbrs:
+        stats = decode_report(bus.reports[i]).stats
+        assert stats["bad"] >= len(garbage) - 1, stats  # every garbage payload counted by each neighbour
+
+
+async def test_a_closed_agent_does_not_stall_its_neighbours():
+    world = World(load_scenario("fig8_doors"))
+    bus = MemoryBus()
+    cfg = AgentConfig(sync=SyncConfig(timeout=30.0))  # liveliness, not the timeout, must do it
+    victim = 40
+
+    async def kill() -> None:
+        await asyncio.sleep(0.02)
+        bus._open[victim].close()  # like a crash: its liveliness token goes
+
+    task = asyncio.create_task(kill())
+    out = await asyncio.wait_for(
+        run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg, max_wait=10.0), 15.0
+    )
+    await task
+    assert out.converged
+    dropped = sum(a.sync.counters["dropped_liveliness"] for a in out.agents.values())
+    assert dropped >= 1

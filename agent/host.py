@@ -53,7 +53,9 @@ def parse_ids(spec: str) -> list[int]:
 def add_agent_args(parser: argparse.ArgumentParser) -> None:
     """Flags shared by every command that starts agents."""
     d = SyncConfig()
-    parser.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    parser.add_argument(
+        "--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/"
+    )
     parser.add_argument(
         "--period", type=float, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
     )
@@ -82,7 +84,9 @@ def agent_config(args: argparse.Namespace) -> AgentConfig:
     for name in ("period", "timeout", "repeat"):
         if getattr(args, name) < 0:
             raise SystemExit(f"--{name} must be >= 0")
-    return AgentConfig(sync=SyncConfig(timeout=args.timeout, period=args.period, repeat=max(args.repeat, 0.01)))
+    return AgentConfig(
+        sync=SyncConfig(timeout=args.timeout, period=args.period, repeat=max(args.repeat, 0.01))
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,8 +121,15 @@ def _started(payload: bytes) -> bool:
         return False
 
 
-async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: AgentConfig, *,
-                   session_per_agent: bool = False, stdin_eof_exit: bool = False) -> int:  # fmt: skip
+async def run_host(
+    ids: list[int],
+    conf: zenoh.Config,
+    keys: Keys,
+    config: AgentConfig,
+    *,
+    session_per_agent: bool = False,
+    stdin_eof_exit: bool = False,
+) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
     with contextlib.ExitStack() as stack:
@@ -131,7 +142,9 @@ async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: Agent
         for k, rid in enumerate(ids):
             hub = hubs[k % n_sessions]
             agents.append(
-                Agent(rid, mission, ZenohTransport(hub, keys, rid), WorldServiceSensors(hub, keys, rid), config)
+                Agent(
+                    rid, mission, ZenohTransport(hub, keys, rid), WorldServiceSensors(hub, keys, rid), config
+                )
             )
 
         def on_start(payload: bytes) -> None:

@@ -107,9 +107,7 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
             obs.append(
                 NeighborObs(_int(j, "id"), _num(rng, "range"), _num(bearing, "bearing"), _num(rel, "rel"))
             )
-        return ReadingUpdate(
-            SensorReading(tuple(obs), _num(ob_range, "ob"), _num(ob_bearing, "ob")), version
-        )
+        return ReadingUpdate(SensorReading(tuple(obs), _num(ob_range, "ob"), _num(ob_bearing, "ob")), version)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, MessageError):
             raise

@@ -19,7 +19,7 @@ import random
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import msgpack
@@ -78,7 +78,7 @@ class Sensors(Protocol):
 
 @dataclass(frozen=True)
 class AgentConfig:
-    sync: SyncConfig = SyncConfig()
+    sync: SyncConfig = field(default_factory=SyncConfig)
     report_every: int = 4  # [rounds] an unchanged robot still reports this often
     start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
 
@@ -166,7 +166,7 @@ class Agent:
         try:
             m = msgpack.unpackb(payload, raw=False)
             if not isinstance(m, dict):
-                raise ValueError("not a map")
+                raise TypeError("not a map")
             loss = float(m.get("loss", self._loss))
             delay = float(m.get("delay", self._delay))
             if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
@@ -263,7 +263,10 @@ class Agent:
             self._last_report_round = r
             self.transport.publish_report(
                 encode_report(
-                    report, changed=self._changed_round, sense_version=self.sensors.version, stats=self.statistics()
+                    report,
+                    changed=self._changed_round,
+                    sense_version=self.sensors.version,
+                    stats=self.statistics(),
                 )
             )
 
@@ -289,5 +292,7 @@ class Agent:
             "dropped_liveliness": s["dropped_liveliness"],
             "rejoined": s["rejoined"],
             "jumps": s["jumps"],
-            "round_ms": round(1000 * sorted(self._durations)[len(self._durations) // 2], 3) if self._durations else None,
+            "round_ms": round(1000 * sorted(self._durations)[len(self._durations) // 2], 3)
+            if self._durations
+            else None,
         }

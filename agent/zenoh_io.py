@@ -251,8 +251,8 @@ class ZenohTransport:
         on_state, on_alive = self._on_state, self._on_alive
         assert on_state is not None and on_alive is not None, "bind() first"
         for j in want - self._watched.keys():
-            state_h = lambda payload, j=j: on_state(j, payload)  # noqa: E731
-            alive_h = lambda ev, j=j: on_alive(j, ev[1])  # noqa: E731
+            state_h = lambda payload, j=j: on_state(j, payload)
+            alive_h = lambda ev, j=j: on_alive(j, ev[1])
             self._watched[j] = (state_h, alive_h)
             self.hub.subscribe(self.keys.state(j), state_h, urgent=False)
             self.hub.subscribe_alive(self.keys.alive(j), alive_h)

@@ -40,13 +40,14 @@ async def run_async_memory(
     world: World,
     mission: Mission,
     *,
-    config: AgentConfig = AgentConfig(),
+    config: AgentConfig | None = None,
     bus: MemoryBus | None = None,
     max_wait: float = 60.0,
     stop_when_settled: bool = True,
 ) -> AsyncOutcome:
     bus = bus or MemoryBus()
     ids = world.robot_ids()
+    config = config or AgentConfig()
     agents = {i: Agent(i, mission, bus.transport(i), WorldSensors(world, i), config) for i in ids}
     settle = asyncio.Event()
     reps: dict[int, Report] = {}

@@ -15,10 +15,10 @@ import os
 import signal
 import socket
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 
@@ -77,7 +77,7 @@ class Supervisor:
         self.on_line = on_line
         self._readers: list[asyncio.Task] = []
 
-    async def __aenter__(self) -> Supervisor:
+    async def __aenter__(self) -> Self:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
             (self.log_dir / "pids").write_text("")
@@ -89,7 +89,7 @@ class Supervisor:
     async def spawn(self, name: str, argv: Sequence[str], *, env: dict | None = None) -> Child:
         """Start a child without waiting for it to be ready."""
         log = self.log_dir / f"{name}.log" if self.log_dir is not None else None
-        with open(log, "wb") if log is not None else open(os.devnull, "wb") as err:
+        with _open_log(log) as err:
             proc = await asyncio.create_subprocess_exec(
                 *argv,
                 stdin=asyncio.subprocess.PIPE,
@@ -101,8 +101,7 @@ class Supervisor:
         child = Child(name, proc, log)
         self.children.append(child)
         if self.log_dir is not None:  # what was started, for whoever must check that it ended
-            with open(self.log_dir / "pids", "a") as f:
-                f.write(f"{name} {proc.pid}\n")
+            _append(self.log_dir / "pids", f"{name} {proc.pid}\n")
         return child
 
     async def wait_ready(self, child: Child, timeout: float) -> str:
@@ -123,7 +122,9 @@ class Supervisor:
                         child.ready_line = line
                         break
         except TimeoutError:
-            raise ChildFailed(f"{child.name} was not ready after {timeout:g} s\n" + child.log_tail()) from None
+            raise ChildFailed(
+                f"{child.name} was not ready after {timeout:g} s\n" + child.log_tail()
+            ) from None
         self._readers.append(asyncio.create_task(self._read(child)))
         return child.ready_line
 
@@ -161,7 +162,6 @@ class Supervisor:
                 with contextlib.suppress(Exception):
                     c.proc.stdin.close()
         if running:
-
             try:
                 async with asyncio.timeout(grace):
                     await asyncio.gather(*(c.proc.wait() for c in running))
@@ -171,6 +171,15 @@ class Supervisor:
             if c.proc.returncode is None:
                 _signal_group(c.pid, signal.SIGKILL)
         await asyncio.gather(*(c.proc.wait() for c in children))
+
+
+def _open_log(path: Path | None):
+    return open(path if path is not None else os.devnull, "wb")
+
+
+def _append(path: Path, text: str) -> None:
+    with open(path, "a") as f:
+        f.write(text)
 
 
 def _signal_group(pgid: int, sig: int) -> None:

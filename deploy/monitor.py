@@ -144,7 +144,9 @@ class SwarmView:
         return result
 
 
-async def _get_map(hub: Hub, key: str, what: str, payload: bytes | None = None, timeout: float = 10.0) -> dict:
+async def _get_map(
+    hub: Hub, key: str, what: str, payload: bytes | None = None, timeout: float = 10.0
+) -> dict:
     for _key, ok, data in await hub.get(key, payload, timeout=timeout):
         if not ok:
             raise RuntimeError(f"{what}: {unpack_map(data, what).get('error', 'error reply')}")
@@ -152,9 +154,18 @@ async def _get_map(hub: Hub, key: str, what: str, payload: bytes | None = None, 
     raise TimeoutError(f"no answer on {key} (is the world service running?)")
 
 
-async def monitor(conf: zenoh.Config, keys: Keys, out: Path | None, *, start: bool = True,
-                  start_timeout: float = 120.0, max_wait: float = 300.0, progress: str = "text",
-                  stdin_eof_exit: bool = False, world_wait: float = 30.0) -> int:  # fmt: skip
+async def monitor(
+    conf: zenoh.Config,
+    keys: Keys,
+    out: Path | None,
+    *,
+    start: bool = True,
+    start_timeout: float = 120.0,
+    max_wait: float = 300.0,
+    progress: str = "text",
+    stdin_eof_exit: bool = False,
+    world_wait: float = 30.0,
+) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
 
@@ -260,8 +271,12 @@ def _finish(view: SwarmView, out: Path | None, converged: bool, wall_s: float, e
 
 
 def add_monitor_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR", help="write result.json, network.png")
-    parser.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    parser.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="write result.json, network.png"
+    )
+    parser.add_argument(
+        "--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/"
+    )
     parser.add_argument("--no-start", action="store_true", help="only observe; never start the swarm")
     parser.add_argument(
         "--start-timeout",
@@ -308,4 +323,3 @@ def admin_request(conf: zenoh.Config, keys: Keys, op: str, args: dict, timeout: 
             return unpack_map(reply.ok.payload.to_bytes(), "admin")
         raise RuntimeError(unpack_map(reply.err.payload.to_bytes(), "admin").get("error"))
     raise TimeoutError(f"no answer on {keys.admin(op)}")
-

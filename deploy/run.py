@@ -99,7 +99,9 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     progress = Progress(len(scenario.robots))
     try:
         run = asyncio.run(
-            run_swarm(str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress)
+            run_swarm(
+                str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
+            )
         )
     finally:
         progress.close()
@@ -133,14 +135,24 @@ def demo_command(args: argparse.Namespace) -> int:
     path.write_text(json.dumps(data, indent=1))
     scenario = parse_scenario(data)
     demo_args = argparse.Namespace(
-        out=args.out, transport="zenoh", verify=True, agents_per_process=1, period=0.0, timeout=2.0,
-        repeat=0.5, max_wait=120.0, swarm="demo", session_per_agent=False,
-    )  # fmt: skip
+        out=args.out,
+        transport="zenoh",
+        verify=True,
+        agents_per_process=1,
+        period=0.0,
+        timeout=2.0,
+        repeat=0.5,
+        max_wait=120.0,
+        swarm="demo",
+        session_per_agent=False,
+    )
     import time
 
     t0 = time.perf_counter()
     status = _run_zenoh(demo_args, str(path), scenario, World(scenario))
-    result = json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else None
+    result = (
+        json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else None
+    )
     if result is not None:
         print(
             f"demo: {len(scenario.robots)} robots, one process each: rounds {result['rounds']}, "

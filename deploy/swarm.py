@@ -10,8 +10,8 @@ out, whatever the way out is.
 from __future__ import annotations
 
 import asyncio
-import sys
 import json
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -91,8 +91,17 @@ async def run_swarm(
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
-    agent_flags = ["--swarm", opts.swarm, "--period", str(opts.period), "--timeout", str(opts.timeout),
-                   "--repeat", str(opts.repeat), "--stdin-eof-exit"]  # fmt: skip
+    agent_flags = [
+        "--swarm",
+        opts.swarm,
+        "--period",
+        str(opts.period),
+        "--timeout",
+        str(opts.timeout),
+        "--repeat",
+        str(opts.repeat),
+        "--stdin-eof-exit",
+    ]
     if opts.session_per_agent:
         agent_flags.append("--session-per-agent")
 
@@ -106,25 +115,48 @@ async def run_swarm(
         for attempt in range(RouterPortAttempts):
             endpoint = f"tcp/127.0.0.1:{free_port()}"
             try:
-                await sup.start(f"router-{attempt}" if attempt else "router",
-                                python_argv("deploy.cli", "router", "--listen", endpoint, "--stdin-eof-exit"),
-                                timeout=30)  # fmt: skip
+                await sup.start(
+                    f"router-{attempt}" if attempt else "router",
+                    python_argv("deploy.cli", "router", "--listen", endpoint, "--stdin-eof-exit"),
+                    timeout=30,
+                )
                 break
             except ChildFailed:  # the port was taken in between: try another one
                 if attempt == RouterPortAttempts - 1:
                     raise
         conn = ["--connect", endpoint]
         note("phase", {"text": "starting the world service"})
-        await sup.start("world", python_argv("deploy.cli", "world", scenario, "--swarm", opts.swarm,
-                                             "--stdin-eof-exit", *conn), timeout=60)  # fmt: skip
-        monitor = await sup.start("monitor", python_argv(
-            "deploy.cli", "monitor", "--out", str(out_dir), "--swarm", opts.swarm, "--progress", "json",
-            "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.ready_timeout),
-            "--stdin-eof-exit", *conn), timeout=60)  # fmt: skip
+        await sup.start(
+            "world",
+            python_argv("deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit", *conn),
+            timeout=60,
+        )
+        monitor = await sup.start(
+            "monitor",
+            python_argv(
+                "deploy.cli",
+                "monitor",
+                "--out",
+                str(out_dir),
+                "--swarm",
+                opts.swarm,
+                "--progress",
+                "json",
+                "--max-wait",
+                str(opts.max_wait),
+                "--start-timeout",
+                str(opts.ready_timeout),
+                "--stdin-eof-exit",
+                *conn,
+            ),
+            timeout=60,
+        )
         groups = id_groups(robot_ids, opts.agents_per_process)
         note("phase", {"text": f"starting {len(robot_ids)} agents in {len(groups)} processes"})
         agents = [
-            await sup.spawn(f"agents-{k}", python_argv("agent.host", "--ids", id_spec(g), *agent_flags, *conn))
+            await sup.spawn(
+                f"agents-{k}", python_argv("agent.host", "--ids", id_spec(g), *agent_flags, *conn)
+            )
             for k, g in enumerate(groups)
         ]
         ready = 0
@@ -168,8 +200,18 @@ def agents_command(args) -> int:
 
     if args.agents_per_process < 1:
         raise SystemExit("--agents-per-process must be >= 1")
-    flags = ["--swarm", args.swarm, "--period", str(args.period), "--timeout", str(args.timeout),
-             "--repeat", str(args.repeat), "--stdin-eof-exit", *zenoh_argv(args)]  # fmt: skip
+    flags = [
+        "--swarm",
+        args.swarm,
+        "--period",
+        str(args.period),
+        "--timeout",
+        str(args.timeout),
+        "--repeat",
+        str(args.repeat),
+        "--stdin-eof-exit",
+        *zenoh_argv(args),
+    ]
     if args.session_per_agent:
         flags.append("--session-per-agent")
 

@@ -31,21 +31,34 @@ class AdminError(ValueError):
     pass
 
 
+_OP_FIELDS = {
+    "door": {"name": str, "closed": bool},
+    "add": {"x": float, "y": float, "heading": float},
+    "remove": {"id": int},
+}
+
+
 def apply_op(world: World, op: dict) -> dict:
     """Apply one recorded change to a world (the service and observers replay the same list)."""
     kind = op.get("op")
+    fields = _OP_FIELDS.get(kind)
+    if fields is None:
+        raise AdminError(f"unknown operation {kind!r} (door, add, remove)")
+    for name, typ in fields.items():
+        value = op.get(name)
+        ok = isinstance(value, (int, float)) if typ is float else isinstance(value, typ)
+        if not ok or (typ is not bool and isinstance(value, bool)):
+            raise AdminError(f"{kind}: field {name!r} must be a {typ.__name__}, got {value!r}")
     try:
         if kind == "door":
-            world.set_door(str(op["name"]), bool(op["closed"]))
+            world.set_door(op["name"], op["closed"])
             return {}
         if kind == "add":
             return {"id": world.add_robot(op["x"], op["y"], op["heading"])}
-        if kind == "remove":
-            world.remove_robot(op["id"])
-            return {}
-    except (KeyError, ValueError, TypeError) as exc:
+        world.remove_robot(op["id"])
+        return {}
+    except (KeyError, ValueError) as exc:
         raise AdminError(str(exc.args[0]) if exc.args else repr(exc)) from None
-    raise AdminError(f"unknown operation {kind!r}")
 
 
 def world_from_truth(truth: dict) -> World:
@@ -158,12 +171,14 @@ class WorldService:
             if not self.started:
                 self.started = True
                 self.hub.session.put(self.keys.start, self._start_payload())
-                self.hub.session.put(self.keys.events, pack({"v": VERSION, "version": self.world.version,
-                                                             "op": {"op": "start"}}))  # fmt: skip
+                self.hub.session.put(
+                    self.keys.events,
+                    pack({"v": VERSION, "version": self.world.version, "op": {"op": "start"}}),
+                )
             return {}
         if op not in ("door", "add", "remove"):
             raise AdminError(f"unknown admin operation {op!r} (start, door, add, remove)")
-        record = {"op": op, **{k: v for k, v in args.items() if k != "v"}}
+        record = {"op": op, **{k: args[k] for k in _OP_FIELDS[op] if k in args}}
         answer = apply_op(self.world, record)
         if op == "add":
             record["id"] = answer["id"]
@@ -197,9 +212,10 @@ def run_world(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)  # ScenarioError -> message, exit 2 (deploy.cli)
     mode = "router" if args.listen and not args.connect else "client"  # listening alone: be the router
     try:
-        return asyncio.run(serve(scenario, config_from_args(args, mode), Keys(args.swarm),
-                                 stdin_eof_exit=args.stdin_eof_exit))  # fmt: skip
+        return asyncio.run(
+            serve(
+                scenario, config_from_args(args, mode), Keys(args.swarm), stdin_eof_exit=args.stdin_eof_exit
+            )
+        )
     except KeyboardInterrupt:
         return 130
-
-

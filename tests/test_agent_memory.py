@@ -22,8 +22,16 @@ from sim_world.world import World
 
 def _check(world: World, out) -> list[str]:
     scn = world.scenario
-    result = build_result(world, out.reports, converged=out.converged, rounds=out.rounds, messages=0,
-                          bytes_sent=0, wall_s=out.wall_s, transport="memory")  # fmt: skip
+    result = build_result(
+        world,
+        out.reports,
+        converged=out.converged,
+        rounds=out.rounds,
+        messages=0,
+        bytes_sent=0,
+        wall_s=out.wall_s,
+        transport="memory",
+    )
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     assert out.converged
     assert out.rounds <= ref.hop_depth + 3

@@ -128,8 +128,7 @@ class AlphaSynchronizer:
                 for q in [q for q in msgs if q <= self.round]:
                     del msgs[q]
             msgs[r] = msg
-            if r > p.top:
-                p.top = r
+            p.top = max(p.top, r)
             self._heard_any = True
             if r >= self.round + self.config.jump and r > self._jump_to:
                 self._jump_to = r

@@ -1,0 +1,291 @@
+"""Real processes over Zenoh on loopback: the launchers, the hand-started commands, faults, no orphans.
+
+Every test uses its own free port and swarm name, and checks that every process it started is gone.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+import zenoh
+
+from agent.keys import Keys
+from agent.zconfig import make_config
+from deploy.bench import corner_ids, generated_scenario
+from deploy.launch import free_port
+from sim_world.reference import compare, plan
+from sim_world.scenario import load_scenario
+from sim_world.world import World
+
+N_ROBOTS = 24
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory) -> Path:
+    data = generated_scenario(N_ROBOTS, seed=3)
+    from sim_world.scenario import parse_scenario
+
+    scn = parse_scenario(data)
+    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
+    data["robots"] = [list(p) for p in scn.robots]
+    path = tmp_path_factory.mktemp("scn") / "small.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return not any(line.startswith("State:") and "Z" in line.split()[1] for line in f)
+    except OSError:
+        return False
+
+
+def _assert_gone(pids: list[int], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    assert not [p for p in pids if _alive(p)], "processes left behind"
+
+
+def _logged_pids(out: Path) -> list[int]:
+    text = (out / "logs" / "pids").read_text()
+    return [int(line.split()[1]) for line in text.splitlines() if line.strip()]
+
+
+def _check_result(out: Path, scenario: Path) -> dict:
+    result = json.loads((out / "result.json").read_text())
+    world = World(load_scenario(scenario))
+    scn = world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    assert result["transport"] == "zenoh" and result["converged"]
+    assert compare(result, ref) == []
+    assert result["rounds"] <= ref.hop_depth + 3
+    assert (out / "network.png").stat().st_size > 0
+    return result
+
+
+class _Procs:
+    """Processes a test starts by hand, each in its own process group, always ended."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, name: str, argv: list[str], *, wait_ready: bool = True, timeout: float = 60.0):
+        with open(self.log_dir / f"{name}.log", "wb") as log:
+            p = subprocess.Popen(
+                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, start_new_session=True
+            )
+        self.procs.append(p)
+        if wait_ready:
+            t_end = time.monotonic() + timeout
+            line = b""
+            while not line.startswith(b"ready"):
+                line = p.stdout.readline()
+                if not line and p.poll() is not None:
+                    raise AssertionError(f"{name} exited: {(self.log_dir / f'{name}.log').read_text()}")
+                assert time.monotonic() < t_end, f"{name} not ready"
+        return p
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            for f in (p.stdin, p.stdout):
+                if f is not None:
+                    f.close()
+        _assert_gone([p.pid for p in self.procs])
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = _Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_file, tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--verify", "--swarm", "t1"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "verify: all 24 robots match" in proc.stdout
+    _check_result(out, scenario_file)
+    pids = _logged_pids(out)
+    assert len(pids) == 3 + N_ROBOTS  # router, world, monitor, one process per robot
+    _assert_gone(pids)
+
+
+def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", "t2"]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", str(scenario_file), *conn])
+    agents = procs.start(
+        "agents",
+        [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "8", *conn],
+        timeout=120,
+    )
+    # garbage on robot 5's state key and on a report key, from a plain Zenoh session
+    keys = Keys("t2")
+    with zenoh.open(make_config("client", connect=[ep])) as s:
+        for payload in (b"\x00garbage", b"\xff" * 40, msgpack.packb([9, 9, 9, 9, 9])):
+            s.put(keys.state(5), payload)
+        s.put(keys.report(7), b"not a report")
+        time.sleep(0.3)
+    out = tmp_path / "hand"
+    mon = procs.start("monitor", [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn])
+    lines = mon.communicate(timeout=120)[0].decode().splitlines()
+    assert mon.returncode == 0
+    final = json.loads(next(line for line in lines if line.startswith("result ")).split(" ", 1)[1])
+    assert final["bad"] >= 3  # each of robot 5's neighbours counted them
+    _check_result(out, scenario_file)
+    agents.send_signal(signal.SIGTERM)
+    assert agents.wait(30) == 0
+
+
+def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("t3")
+    conn = ["--connect", ep, "--swarm", "t3"]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", str(scenario_file), *conn])
+    agent = {
+        i: procs.start(
+            f"agent-{i}",
+            [*SWARMPATH, "agent", "--id", str(i), "--period", "0.05", "--timeout", "1.0", *conn],
+            wait_ready=False,
+        )
+        for i in range(N_ROBOTS)
+    }
+    for i, p in agent.items():
+        assert p.stdout.readline().startswith(b"ready"), f"agent {i}"
+    world = World(load_scenario(scenario_file))
+    nbrs = world.neighbors()
+    killed, hung = sorted(nbrs, key=lambda i: -len(nbrs[i]))[:2]
+    reports: dict[int, dict] = {}
+    lock = threading.Lock()
+
+    def on_report(sample: zenoh.Sample) -> None:
+        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        with lock:
+            reports[m["id"]] = m
+
+    def rounds_of(ids) -> dict[int, int]:
+        with lock:
+            return {i: reports[i]["round"] for i in ids if i in reports}
+
+    with zenoh.open(make_config("client", connect=[ep])) as s:
+        sub = s.declare_subscriber(keys.report_all, on_report)
+        replies = list(s.get(keys.admin("start"), payload=msgpack.packb({"v": 1}), timeout=10))
+        assert replies and replies[0].ok is not None
+        t_end = time.monotonic() + 20
+        while min(rounds_of(range(N_ROBOTS)).values(), default=-1) < 5:
+            assert time.monotonic() < t_end, "the swarm did not get going"
+            time.sleep(0.05)
+        os.killpg(agent[killed].pid, signal.SIGKILL)
+        os.killpg(agent[hung].pid, signal.SIGSTOP)
+        try:
+            others = [i for i in set(nbrs[killed]) | set(nbrs[hung]) if i not in (killed, hung)]
+            before = rounds_of(others)
+            time.sleep(3.0)  # the timeout is 1 s; rounds are >= 50 ms
+            after = rounds_of(others)
+            stalled = [i for i in others if after[i] - before[i] < 10]
+            assert not stalled, (before, after)
+            with lock:
+                stats = [reports[i]["stats"] for i in others]
+            assert any(st["dropped_liveliness"] >= 1 for st in stats)  # the killed one: at once
+            assert any(st["dropped_timeout"] >= 1 for st in stats)  # the hung one: after the timeout
+        finally:
+            os.killpg(agent[hung].pid, signal.SIGCONT)
+            sub.undeclare()
+
+
+def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
+    out = tmp_path / "intr"
+    with open(tmp_path / "launcher.log", "wb") as log:
+        launcher = subprocess.Popen(
+            [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--period", "0.2", "--swarm", "t4"],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    try:
+        t_end = time.monotonic() + 120
+        while not (out / "logs" / "pids").exists() or len(_logged_pids(out)) < 3 + N_ROBOTS:
+            assert time.monotonic() < t_end and launcher.poll() is None
+            time.sleep(0.2)
+        time.sleep(1.0)
+        os.killpg(launcher.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
+        assert launcher.wait(30) == 130, (tmp_path / "launcher.log").read_text()
+    finally:
+        if launcher.poll() is None:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    _assert_gone(_logged_pids(out))
+
+
+def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
+    out = tmp_path / "orphans"
+    launcher = subprocess.Popen(
+        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--swarm", "t5"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        t_end = time.monotonic() + 120
+        while not (out / "logs" / "pids").exists() or len(_logged_pids(out)) < 3:
+            assert time.monotonic() < t_end and launcher.poll() is None
+            time.sleep(0.1)
+    finally:
+        launcher.kill()  # SIGKILL: no chance to clean up; the children see their stdin close
+        launcher.wait()
+    _assert_gone(_logged_pids(out), timeout=20)
+
+
+def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("world", [*SWARMPATH, "world", "fig11a_rotation_penalty", "--listen", ep, "--swarm", "t6"])
+    keys = Keys("t6")
+    with zenoh.open(make_config("client", connect=[ep])) as s:
+        reading = msgpack.unpackb(next(iter(s.get(keys.sense(3), timeout=5))).ok.payload.to_bytes())
+        assert reading["v"] == 1 and all(len(n) == 4 for n in reading["nb"])
+        every = list(s.get(keys.sense_all, timeout=5))
+        assert len(every) == 10
+        bad_door = msgpack.packb({"v": 1, "name": "nope", "closed": True})
+        err = next(iter(s.get(keys.admin("door"), payload=bad_door, timeout=5)))
+        assert err.err is not None and b"no door" in err.err.payload.to_bytes()
+        err = next(iter(s.get(keys.admin("door"), payload=msgpack.packb({"v": 1}), timeout=5)))
+        assert err.err is not None and b"field 'name'" in err.err.payload.to_bytes()
+        ok = next(iter(s.get(keys.admin("remove"), payload=msgpack.packb({"v": 1, "id": 2}), timeout=5)))
+        assert ok.ok is not None
+        reply = next(iter(s.get(keys.truth, timeout=5)))
+        truth = msgpack.unpackb(reply.ok.payload.to_bytes(), strict_map_key=False)
+        assert truth["ops"] == [{"op": "remove", "id": 2}] and 2 not in truth["sv"]
+        gone = msgpack.unpackb(next(iter(s.get(keys.sense(2), timeout=5))).ok.payload.to_bytes())
+        assert gone["removed"] is True
+    assert not math.isnan(reading["ob"][0])

@@ -1,4 +1,7 @@
-"""Benchmarks that print numbers: `python -m deploy.bench memory [--sizes 1000,10000]`.
+"""Benchmarks that print numbers.
+
+    python -m deploy.bench memory [--sizes 1000,10000]
+    python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000] [--processes 4]
 
 Each size runs in a fresh interpreter so its peak memory is its own. Worlds are generated (seeded):
 a square field at ~4 robots/m^2 with scattered square obstacles, the range set for a mean degree ~12.
@@ -13,6 +16,7 @@ import resource
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -99,6 +103,60 @@ def bench_memory(sizes: list[int]) -> None:
         )
 
 
+def _write_generated(n: int, path: Path) -> None:
+    from sim_world.scenario import parse_scenario
+
+    data = generated_scenario(n)
+    scn = parse_scenario(data)
+    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
+    data["robots"] = [list(p) for p in scn.robots]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+
+
+def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Path) -> int:
+    """Each size end to end over Zenoh on loopback (router, world, monitor, agents), verified."""
+    import asyncio
+
+    from deploy.swarm import SwarmOptions, run_swarm
+    from sim_world.reference import compare, plan
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    print(
+        f"{'robots':>7} {'procs':>6} {'rounds':>6} {'depth':>6} {'round [ms]':>10} {'converge [s]':>12} "
+        f"{'start-up [s]':>12} {'msg/s':>9} {'B/msg':>6} {'PSS/robot [MB]':>14}  reference"
+    )
+    status = 0
+    runs = [(n, 1) for n in per_robot] + [(n, max(1, math.ceil(n / processes))) for n in packed]
+    for n, k in runs:
+        path = out / f"generated-{n}.json"
+        _write_generated(n, path)
+        world = World(load_scenario(path))
+        scn = world.scenario
+        ref = plan(world, scn.obj, scn.cost, scn.goal)
+        opts = SwarmOptions(agents_per_process=k, measure_pss=True, swarm=f"bench{n}", max_wait=120.0)
+        run = asyncio.run(run_swarm(str(path), world.robot_ids(), out / f"zenoh-{n}-{k}", opts))
+        res, mon = run.result, run.monitor
+        if res is None or not mon:
+            print(f"{n:>7} {run.processes:>6} failed (logs in {out / f'zenoh-{n}-{k}' / 'logs'})")
+            status = 1
+            continue
+        problems = compare(res, ref)
+        ok = res["converged"] and not problems
+        status |= not ok
+        msgs, wall = max(res["messages"], 1), max(res["wall_s"], 1e-9)
+        pss = run.pss_kb.get("agents", 0) / 1024 / n
+        print(
+            f"{n:>7} {run.processes:>6} {res['rounds']:>6} {ref.hop_depth:>6} "
+            f"{mon.get('round_ms_median') or float('nan'):>10.1f} {res['wall_s']:>12.2f} "
+            f"{run.startup_s:>12.1f} {res['messages'] / wall:>9.0f} {res['bytes'] / msgs:>6.1f} {pss:>14.1f}  "
+            + ("match" if ok else f"{len(problems)} mismatches" + ("" if res["converged"] else ", NOT converged"))
+        )
+        sys.stdout.flush()
+    return status
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -106,7 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
     one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
     one.add_argument("n", type=int)
+    z = sub.add_parser("zenoh", help="over Zenoh: one process per robot, and packed agents")
+    z.add_argument("--per-robot", default="100,300", help="sizes run with one process per robot")
+    z.add_argument("--packed", default="1000,3000", help="sizes run packed into --processes processes")
+    z.add_argument("--processes", type=int, default=4, help="agent processes of a packed run (default 4)")
+    z.add_argument("--out", type=Path, default=Path("out/bench"), help="scenarios, results and logs")
     args = parser.parse_args(argv)
+    sizes = lambda text: [int(x) for x in text.split(",") if x.strip()]
+    if args.what == "zenoh":
+        return bench_zenoh(sizes(args.per_robot), sizes(args.packed), args.processes, args.out)
     if args.what == "memory":
         bench_memory([int(s) for s in args.sizes.split(",")])
     else:

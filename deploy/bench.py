@@ -103,15 +103,40 @@ def bench_memory(sizes: list[int]) -> None:
         )
 
 
-def _write_generated(n: int, path: Path) -> None:
+def generated_with_path(n: int, seed: int = 1) -> dict:
+    """generated_scenario(n) with explicit robots, goal and start near opposite corners, both of class
+    S (a robot right in a corner is often U, next to two walls, and would leave nothing to plan)."""
+    from agent.core.classify import classify
+    from agent.core.types import SafetyClass
+    from sim_world.reference import plan
     from sim_world.scenario import parse_scenario
+    from sim_world.world import World
 
-    data = generated_scenario(n)
+    data = generated_scenario(n, seed)
     scn = parse_scenario(data)
-    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
+    world = World(scn)
+    side = data["bounds"][2]
+    xy = np.array([(x, y) for x, y, _ in scn.robots])
+
+    def nearest_s(px: float, py: float, among=None) -> int:
+        for i in np.argsort(np.hypot(xy[:, 0] - px, xy[:, 1] - py)).tolist():
+            if (among is None or i in among) and classify(
+                world.nearest_obstacle(i)[0], scn.obj
+            ) is SafetyClass.S:
+                return i
+        raise ValueError("no S robot")
+
+    goal = nearest_s(side, side)
+    ref = plan(world, scn.obj, scn.cost, goal)
+    data["goal"] = goal
+    data["start"] = nearest_s(0.0, 0.0, {i for i, r in ref.robots.items() if r.cost is not None})
     data["robots"] = [list(p) for p in scn.robots]
+    return data
+
+
+def _write_generated(n: int, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data))
+    path.write_text(json.dumps(generated_with_path(n)))
 
 
 def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Path) -> int:
@@ -151,7 +176,11 @@ def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Pa
             f"{n:>7} {run.processes:>6} {res['rounds']:>6} {ref.hop_depth:>6} "
             f"{mon.get('round_ms_median') or float('nan'):>10.1f} {res['wall_s']:>12.2f} "
             f"{run.startup_s:>12.1f} {res['messages'] / wall:>9.0f} {res['bytes'] / msgs:>6.1f} {pss:>14.1f}  "
-            + ("match" if ok else f"{len(problems)} mismatches" + ("" if res["converged"] else ", NOT converged"))
+            + (
+                "match"
+                if ok
+                else f"{len(problems)} mismatches" + ("" if res["converged"] else ", NOT converged")
+            )
         )
         sys.stdout.flush()
     return status

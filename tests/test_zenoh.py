@@ -21,7 +21,7 @@ import zenoh
 
 from agent.keys import Keys
 from agent.zconfig import make_config
-from deploy.bench import corner_ids, generated_scenario
+from deploy.bench import generated_with_path
 from deploy.launch import free_port
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
@@ -33,12 +33,7 @@ SWARMPATH = [sys.executable, "-m", "deploy.cli"]
 
 @pytest.fixture(scope="module")
 def scenario_file(tmp_path_factory) -> Path:
-    data = generated_scenario(N_ROBOTS, seed=3)
-    from sim_world.scenario import parse_scenario
-
-    scn = parse_scenario(data)
-    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
-    data["robots"] = [list(p) for p in scn.robots]
+    data = generated_with_path(N_ROBOTS, seed=3)
     path = tmp_path_factory.mktemp("scn") / "small.json"
     path.write_text(json.dumps(data))
     return path
@@ -72,6 +67,7 @@ def _check_result(out: Path, scenario: Path) -> dict:
     assert result["transport"] == "zenoh" and result["converged"]
     assert compare(result, ref) == []
     assert result["rounds"] <= ref.hop_depth + 3
+    assert ref.hop_depth >= 3 and result["path"]  # a real tree, a real path
     assert (out / "network.png").stat().st_size > 0
     return result
 

@@ -250,9 +250,9 @@ class Agent:
     def _report(self, report: NodeReport) -> None:
         prev = self.report
         self.report = report
-        if prev is None or (prev.cost, prev.next_hop) != (report.cost, report.next_hop):
+        if prev is None or prev.settled_state() != report.settled_state():
             self._changed_round = report.round
-        key = (report.cls, report.cost, report.next_hop, report.theta_d, report.neighbors)
+        key = (report.cls, report.settled_state(), report.theta_d, report.neighbors)
         r = report.round
         if (
             key != self._last_key

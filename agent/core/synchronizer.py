@@ -20,8 +20,9 @@ Rules, in the order they apply:
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
   every `repeat` seconds (or three round durations, if rounds are slower), so that one lost message
   cannot deadlock two neighbours.
-- Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
-  has heard nobody yet reads every round as ahead of its own, so a late joiner always moves forward.
+- Rounds travel as ROUND_BITS bits (agent/core/wire.py); `near_round` is what the wire decoder needs
+  to unwrap them. A robot that has heard nobody yet reads every round as ahead of its own, so a late
+  joiner always moves forward (to a round congruent with its neighbours' on the wire).
 """
 
 from __future__ import annotations
@@ -31,8 +32,9 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from agent.core.types import StateMessage
+from agent.core.wire import ROUND_BITS
 
-_HALF16 = 1 << 15
+_HALF_CYCLE = 1 << (ROUND_BITS - 1)
 
 
 @dataclass(frozen=True)
@@ -105,8 +107,8 @@ class AlphaSynchronizer:
 
     @property
     def near_round(self) -> int:
-        """Reference for unwrapping 16-bit rounds: ours, or (having heard nobody) half a cycle ahead."""
-        return self.round if self._heard_any else self.round + _HALF16 - 1
+        """Reference for unwrapping wire rounds: ours, or (having heard nobody) half a cycle ahead."""
+        return self.round if self._heard_any else self.round + _HALF_CYCLE - 1
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""

@@ -38,9 +38,13 @@ def _check(world: World, out) -> list[str]:
     return compare(result, ref)
 
 
+# Correctness tests must not depend on how busy the machine is: no silence timeout can fire in them.
+PATIENT = AgentConfig(sync=SyncConfig(timeout=60.0))
+
+
 async def test_agents_over_the_memory_bus_match_the_reference():
     world = World(load_scenario("fig8_doors"))
-    out = await run_async_memory(world, mission_of(world.scenario))
+    out = await run_async_memory(world, mission_of(world.scenario), config=PATIENT)
     assert _check(world, out) == []
     assert out.rounds == 9  # the lock-step model's rounds: the synchronizer adds none
 
@@ -48,7 +52,7 @@ async def test_agents_over_the_memory_bus_match_the_reference():
 async def test_delays_and_losses_still_match_the_reference():
     world = World(load_scenario("fig11b_rotation_collision"))
     bus = MemoryBus(delay=0.002, loss=0.1, seed=4)
-    cfg = AgentConfig(sync=SyncConfig(repeat=0.02, timeout=5.0))
+    cfg = AgentConfig(sync=SyncConfig(repeat=0.02, timeout=60.0))
     out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg)
     assert _check(world, out) == []
     assert sum(a.counters["repeats"] for a in out.agents.values()) > 0
@@ -69,7 +73,7 @@ async def test_garbage_is_counted_and_ignored():
             bus.inject(victim, payload)
 
     task = asyncio.create_task(inject())
-    out = await run_async_memory(world, mission_of(world.scenario), bus=bus)
+    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=PATIENT)
     await task
     assert _check(world, out) == []
     nbrs = [i for i, a in out.agents.items() if victim in (a.report.neighbors if a.report else ())]
@@ -97,3 +101,22 @@ async def test_a_closed_agent_does_not_stall_its_neighbours():
     assert out.converged
     dropped = sum(a.sync.counters["dropped_liveliness"] for a in out.agents.values())
     assert dropped >= 1
+
+
+async def test_control_hook_drops_messages_and_stops_an_agent():
+    world = World(load_scenario("fig11a_rotation_penalty"))
+    bus = MemoryBus()
+    cfg = AgentConfig(sync=SyncConfig(timeout=0.2, repeat=0.02))
+
+    async def control() -> None:
+        await asyncio.sleep(0.01)
+        bus.control(2, msgpack.packb({"loss": 1.0}))
+        bus.control(4, b"\xc1 not msgpack")
+        bus.control(5, msgpack.packb({"stop": True}))
+
+    task = asyncio.create_task(control())
+    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg, max_wait=5.0)
+    await task
+    assert out.agents[2].counters["lost"] > 0  # everything it sent was dropped
+    assert out.agents[4].bad["control"] == 1
+    assert out.agents[5].sync.round < max(a.sync.round for a in out.agents.values())

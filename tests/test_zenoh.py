@@ -29,6 +29,7 @@ from sim_world.world import World
 
 N_ROBOTS = 24
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+PATIENT = ["--timeout", "30"]  # correctness must not depend on how busy the machine is
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +122,7 @@ def procs(tmp_path):
 def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_file, tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
-        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--verify", "--swarm", "t1"],
+        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--verify", "--swarm", "t1", *PATIENT],
         check=False,
         capture_output=True,
         text=True,
@@ -142,7 +143,7 @@ def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs
     procs.start("world", [*SWARMPATH, "world", str(scenario_file), *conn])
     agents = procs.start(
         "agents",
-        [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "8", *conn],
+        [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "8", *PATIENT, *conn],
         timeout=120,
     )
     # garbage on robot 5's state key and on a report key, from a plain Zenoh session

@@ -14,7 +14,6 @@ only the sampling changes, and the continuous reference is the same for all of t
 from __future__ import annotations
 
 import csv
-import importlib
 import json
 import math
 import multiprocessing
@@ -28,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.types import Mission, SafetyClass
-from deploy.memory import Outcome, run_memory
+from agent.core.types import SafetyClass
+from deploy.memory import run_memory
 from deploy.run import mission_of
 from sim_world.continuous import ContinuousPath, continuous_shortest_path
 from sim_world.result import build_result
@@ -64,46 +63,43 @@ class TransportUnavailable(RuntimeError):
 # One plan.
 
 
-def _run_zenoh(world: World, mission: Mission) -> Outcome:
-    runner = _zenoh_runner()
-    return runner(world, mission)
+def _plan_zenoh(scenario: Scenario) -> tuple[dict, World]:
+    """The same plan as real processes over Zenoh on loopback: router, world, monitor, one process per
+    robot (or packed), ended when the monitor has judged the swarm settled."""
+    import asyncio
+    import json
+    import tempfile
+    from pathlib import Path
 
+    from deploy.swarm import SwarmOptions, run_swarm
 
-def _zenoh_runner() -> Callable[[World, Mission], Outcome]:
-    """deploy.local.run_zenoh(world, mission) -> Outcome, the contract the Zenoh launcher is to offer."""
-    try:
-        local = importlib.import_module("deploy.local")
-    except ImportError:
-        raise TransportUnavailable(
-            "transport 'zenoh' is not available yet for sweeps (no deploy.local Zenoh runner); "
-            "use --transport memory"
-        ) from None
-    runner = getattr(local, "run_zenoh", None)
-    if not callable(runner):
-        raise TransportUnavailable(
-            "transport 'zenoh' is not available yet for sweeps: deploy.local has no "
-            "run_zenoh(world, mission) -> Outcome; use --transport memory"
+    world = World(scenario)
+    with tempfile.TemporaryDirectory(prefix="swarmpath-sweep-") as tmp:
+        path = Path(tmp) / "scenario.json"
+        path.write_text(json.dumps(scenario.to_json()))
+        per_process = max(1, len(scenario.robots) // 4)  # about one agent process per core, and a few
+        run = asyncio.run(
+            run_swarm(str(path), world.robot_ids(), Path(tmp) / "run", SwarmOptions(per_process))
         )
-    return runner
-
-
-_RUNNERS: dict[str, Callable[[World, Mission], Outcome]] = {"memory": run_memory, "zenoh": _run_zenoh}
+    if run.result is None:
+        raise RuntimeError(f"the Zenoh run of {scenario.name} produced no result (exit {run.exit_status})")
+    return run.result, world
 
 
 def check_transport(transport: str) -> None:
     """Raise TransportUnavailable now rather than in the middle of a sweep."""
-    if transport not in _RUNNERS:
+    if transport not in TRANSPORTS:
         raise TransportUnavailable(f"unknown transport {transport!r} (choose from {', '.join(TRANSPORTS)})")
-    if transport == "zenoh":
-        _zenoh_runner()
 
 
 def plan_once(scenario: Scenario, transport: str = "memory") -> tuple[dict, World]:
     """Plan on a static scenario (events are not applied) and assemble its result.json dict."""
     check_transport(transport)
     scenario = replace(scenario, events=())
+    if transport == "zenoh":
+        return _plan_zenoh(scenario)
     world = World(scenario)
-    outcome = _RUNNERS[transport](world, mission_of(scenario))
+    outcome = run_memory(world, mission_of(scenario))
     result = build_result(
         world,
         outcome.reports,

@@ -22,11 +22,10 @@ from deploy.sweep import (
     plan_once,
     random_network,
     range_for_degree,
-    sweep_alpha,
 )
 from sim_world.continuous import continuous_shortest_path
 from sim_world.reference import plan
-from sim_world.scenario import parse_scenario
+from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
 
@@ -222,21 +221,29 @@ def test_bad_arguments_exit_2_with_a_message(args, message, tmp_path, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_missing_out_and_unknown_scenario_and_unavailable_transport_exit_2(tmp_path, capsys):
+def test_missing_out_and_unknown_scenario_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["sweep", "alpha", "fig9_arena"])
     assert exc.value.code == 2 and "--out" in capsys.readouterr().err
     assert main(["sweep", "alpha", "no_such_world", "--out", str(tmp_path)]) == 2
     assert "no such file and no shipped scenario" in capsys.readouterr().err
-    assert main(["sweep", "degree", "fig9_arena", "--transport", "zenoh", "--out", str(tmp_path)]) == 2
-    assert "not available yet" in capsys.readouterr().err
     assert not (tmp_path / "degree.csv").exists()
+
+
+def test_a_zenoh_plan_equals_the_memory_plan():
+    scn = load_scenario("fig11a_rotation_penalty")
+    over_zenoh, _ = plan_once(scn, "zenoh")
+    in_memory, _ = plan_once(scn, "memory")
+    assert over_zenoh["transport"] == "zenoh"
+    assert over_zenoh["path"] == in_memory["path"]
+    assert over_zenoh["psi"] == pytest.approx(in_memory["psi"])
+    assert [r["cost"] for r in over_zenoh["robots"]] == pytest.approx(
+        [r["cost"] for r in in_memory["robots"]]
+    )
 
 
 def test_the_transport_is_checked_before_any_plan(tmp_path):
     scn = parse_scenario({**held_out(), "cost": {"alpha": 1.0}})
-    with pytest.raises(TransportUnavailable, match="not available yet"):
-        sweep_alpha([scn], [1.0], tmp_path, transport="zenoh", quiet=True)
     with pytest.raises(TransportUnavailable, match="unknown transport"):
         plan_once(scn, "carrier-pigeon")
     assert CostParams().alpha == 1.0  # untouched defaults: the sweep replaces alpha per plan only

@@ -94,11 +94,15 @@ class Hub:
 
     # --- subscriptions -----------------------------------------------------------------------------------
 
-    def subscribe(self, key: str, handler: Callable[[bytes], None], *, urgent: bool = True) -> None:
+    def subscribe(
+        self, key: str, handler: Callable[[bytes], None], *, urgent: bool = True, remote: bool = False
+    ) -> None:
         """Deliver every payload put on key (a concrete key or a key expression) to handler.
 
         With urgent=False the samples of this key do not wake the event loop by themselves: they are
         handled at the next wake-up or poll(), until set_urgent(key, +1) says somebody waits for them.
+        With remote=True Zenoh delivers only other sessions' samples; this session's own go through
+        put_looped() (see there).
         """
         fan = self._subs.get(key)
         if fan is None:
@@ -108,10 +112,21 @@ class Hub:
                 zenoh.handlers.Callback(
                     lambda s, fan=fan: self._handoff_sample(fan, s.payload.to_bytes()), indirect=False
                 ),
+                allowed_origin=zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY,
             )
         fan.handlers.append(handler)
         if urgent:
             fan.urgent += 1
+
+    def put_looped(self, publisher: zenoh.Publisher, key: str, payload: bytes) -> None:
+        """Publish to other sessions (publisher declared with allowed_destination REMOTE) and hand the
+        payload to this session's own subscribers of key directly. Zenoh's own local delivery would run
+        their callbacks inside put(), which in a process hosting hundreds of agents made put() wait on
+        the GIL behind Zenoh's receive threads (stalls of up to a second were measured)."""
+        publisher.put(payload)
+        fan = self._subs.get(key)
+        if fan is not None:
+            self._handoff_sample(fan, payload)
 
     def set_urgent(self, key: str, delta: int) -> None:
         """One more (+1) or one fewer (-1) local waiter for the samples of a subscribed key."""
@@ -225,7 +240,8 @@ class ZenohTransport:
         self.keys = keys
         self.id = rid
         s = hub.session
-        self._state_pub = s.declare_publisher(keys.state(rid))
+        self._state_key = keys.state(rid)
+        self._state_pub = s.declare_publisher(self._state_key, allowed_destination=zenoh.Locality.REMOTE)
         self._report_pub = s.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW)
         self._token = s.liveliness().declare_token(keys.alive(rid))
         self._watched: dict[int, tuple[Callable, Callable]] = {}
@@ -254,7 +270,7 @@ class ZenohTransport:
             state_h = lambda payload, j=j: on_state(j, payload)
             alive_h = lambda ev, j=j: on_alive(j, ev[1])
             self._watched[j] = (state_h, alive_h)
-            self.hub.subscribe(self.keys.state(j), state_h, urgent=False)
+            self.hub.subscribe(self.keys.state(j), state_h, urgent=False, remote=True)
             self.hub.subscribe_alive(self.keys.alive(j), alive_h)
 
     def expect(self, ids: Iterable[int]) -> None:
@@ -270,7 +286,7 @@ class ZenohTransport:
         return self.hub.poll()
 
     def publish_state(self, payload: bytes) -> None:
-        self._state_pub.put(payload)
+        self.hub.put_looped(self._state_pub, self._state_key, payload)
 
     def publish_report(self, payload: bytes) -> None:
         self._report_pub.put(payload)
@@ -289,7 +305,7 @@ class ZenohTransport:
 class WorldServiceSensors:
     """Sensing from the world service: one query at start, then the readings it pushes on change."""
 
-    def __init__(self, hub: Hub, keys: Keys, rid: int, *, timeout: float = 30.0) -> None:
+    def __init__(self, hub: Hub, keys: Keys, rid: int, *, timeout: float = 120.0) -> None:
         self.hub = hub
         self.key = keys.sense(rid)
         self.timeout = timeout  # [s] how long wait_ready keeps asking a world that does not answer
@@ -324,7 +340,7 @@ class WorldServiceSensors:
         loop = asyncio.get_running_loop()
         give_up = loop.time() + self.timeout
         while not self._known.is_set():
-            replies = await self.hub.get(self.key, timeout=min(5.0, self.timeout))
+            replies = await self.hub.get(self.key, timeout=min(15.0, self.timeout))
             for _key, ok, payload in replies:
                 if ok:
                     self._on_payload(payload)

@@ -164,8 +164,9 @@ def test_repeat_interval_stretches_with_slow_rounds():
     s.on_message(1, msg(0), 1.0)
     s.advance(1.0, [1])  # that round took 1 s
     s.sent(1.0)
-    assert s.repeat_interval == pytest.approx(3.0)
-    assert not s.repeat_due(3.9) and s.repeat_due(4.0)
+    assert s.timeout == pytest.approx(5.0)  # five slow rounds, not the configured 2 s
+    assert s.repeat_interval == pytest.approx(5.0 / 3)  # three rounds, capped at a third of the timeout
+    assert not s.repeat_due(2.6) and s.repeat_due(1.0 + 5.0 / 3)
 
 
 def test_a_neighbour_far_ahead_makes_us_jump():
@@ -190,6 +191,15 @@ def test_a_fresh_robot_reads_16_bit_rounds_forward():
     assert s.near_round == rnd  # after hearing someone, unwrap around our own round
     nxt = decode(encode(msg(far + 1)), near_round=s.near_round)
     assert nxt.round == rnd + 1
+
+
+def test_a_fresh_robot_reads_a_slightly_older_round_as_older():
+    s = started([1])
+    for _ in range(5):  # alone for a while: its own round ran ahead
+        s.advance(0.0, [1])
+    m = decode(encode(msg(2)), near_round=s.near_round)
+    assert m.round == 2
+    assert s.on_message(1, m, 0.1) == "accepted" and s.next_round == s.round + 1  # no jump
 
 
 def test_neighbourhood_changes_enter_at_round_boundaries():

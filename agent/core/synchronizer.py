@@ -12,16 +12,17 @@ Rules, in the order they apply:
   dropped ones, minus (with liveliness) neighbours that have neither a liveliness token nor spoken.
 - Messages of later rounds are buffered; a repeated round is a duplicate and an older one is stale;
   both are ignored (they still prove the sender alive).
-- A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds while we
-  wait for it, is dropped: no longer waited for and left out of the node's inbox until it speaks again.
+- A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds (or five
+  round durations, if rounds are slower) while we wait for it, is dropped: no longer waited for and left out of the node's inbox until it speaks again.
 - A message `jump` or more rounds ahead means the sender did not wait for us (we joined late or were
   dropped): the next round jumps forward to the sender's round.
 - A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
-  every `repeat` seconds (or three round durations, if rounds are slower), so that one lost message
-  cannot deadlock two neighbours.
+  every `repeat` seconds (or three round durations, if rounds are slower, but at most a third of the
+  timeout), so that one lost message cannot deadlock two neighbours.
 - Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
-  has heard nobody yet reads every round as ahead of its own, so a late joiner always moves forward.
+  has heard nobody yet reads every round as ahead of its own (but for the last 64), so a late joiner
+  always moves forward.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from dataclasses import dataclass, field
 from agent.core.types import StateMessage
 
 _HALF16 = 1 << 15
+_BEHIND = 64  # a fresh robot still reads a round this much older than its own as older
 
 
 @dataclass(frozen=True)
@@ -105,8 +107,9 @@ class AlphaSynchronizer:
 
     @property
     def near_round(self) -> int:
-        """Reference for unwrapping 16-bit rounds: ours, or (having heard nobody) half a cycle ahead."""
-        return self.round if self._heard_any else self.round + _HALF16 - 1
+        """Reference for unwrapping 16-bit rounds: ours; or, having heard nobody yet, almost half a cycle
+        ahead, so that any round but a slightly older one reads as later (a late joiner moves forward)."""
+        return self.round if self._heard_any else self.round + _HALF16 - _BEHIND
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""
@@ -189,7 +192,7 @@ class AlphaSynchronizer:
         The set is the synchronizer's own: read it, do not keep or change it.
         """
         if self._waiting:
-            timeout = self.config.timeout
+            timeout = self.timeout
             for j in [j for j in self._waiting if now >= self._peers[j].last() + timeout]:
                 self._drop(j, self._peers[j])
                 self.counters["dropped_timeout"] += 1
@@ -212,10 +215,17 @@ class AlphaSynchronizer:
         return True
 
     @property
+    def timeout(self) -> float:
+        """[s] The silence timeout: the configured one, or five round durations on a host so busy that
+        rounds are slower than that (a merely slow neighbour must not look dead)."""
+        return max(self.config.timeout, 5.0 * self._last_round)
+
+    @property
     def repeat_interval(self) -> float:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
-        host) stretch it, so that repeats do not add load to a swarm that is merely slow."""
-        return max(self.config.repeat, 3.0 * self._last_round)
+        host) stretch it, so that repeats do not add load to a swarm that is merely slow; it stays below
+        a third of the timeout, so that a waiting neighbour never looks silent."""
+        return min(max(self.config.repeat, 3.0 * self._last_round), self.timeout / 3.0)
 
     def repeat_due(self, now: float) -> bool:
         return self._last_sent is not None and now >= self._last_sent + self.repeat_interval
@@ -231,7 +241,7 @@ class AlphaSynchronizer:
         if now < period_end:
             times.append(period_end)
         elif self._waiting:
-            timeout = self.config.timeout
+            timeout = self.timeout
             times.append(min(self._peers[j].last() for j in self._waiting) + timeout)
         else:
             times.append(self._round_start + self.config.repeat)  # the idle pace, if that is why

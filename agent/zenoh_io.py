@@ -215,10 +215,6 @@ class Hub:
 
     # --- declarations owned by the hub -------------------------------------------------------------------
 
-    def keep(self, entity) -> None:
-        """Undeclare entity (publisher, token, ...) when the hub closes."""
-        self._declared.append(entity)
-
     def close(self) -> None:
         for table in (self._subs, self._alive_subs):
             for fan in table.values():

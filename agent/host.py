@@ -62,9 +62,10 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout",
         type=float,
-        default=d.timeout,
+        default=None,
         metavar="S",
-        help=f"drop a neighbour silent this long while waited for [s] (default {d.timeout:g})",
+        help=f"drop a neighbour silent this long while waited for [s] (default {d.timeout:g}; launchers "
+        "give big packed processes 0.01 s per robot)",
     )
     parser.add_argument(
         "--repeat",

@@ -140,7 +140,7 @@ def demo_command(args: argparse.Namespace) -> int:
         verify=True,
         agents_per_process=1,
         period=0.0,
-        timeout=2.0,
+        timeout=None,
         repeat=0.5,
         max_wait=120.0,
         swarm="demo",

@@ -26,7 +26,7 @@ RouterPortAttempts = 3
 class SwarmOptions:
     agents_per_process: int = 1
     period: float = 0.0  # [s]
-    timeout: float = 2.0  # [s] silence timeout of the synchronizer
+    timeout: float | None = None  # [s] silence timeout; None: 2 s, longer for big packed processes
     repeat: float = 0.5  # [s]
     max_wait: float = 120.0  # [s] after the start, before the monitor gives up
     ready_timeout: float = 180.0  # [s] for all processes to be ready
@@ -91,13 +91,15 @@ async def run_swarm(
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
+    # A process hosting hundreds of robots needs longer for its first rounds than a lone robot.
+    timeout = opts.timeout if opts.timeout is not None else max(2.0, 0.01 * opts.agents_per_process)
     agent_flags = [
         "--swarm",
         opts.swarm,
         "--period",
         str(opts.period),
         "--timeout",
-        str(opts.timeout),
+        str(timeout),
         "--repeat",
         str(opts.repeat),
         "--stdin-eof-exit",
@@ -206,7 +208,7 @@ def agents_command(args) -> int:
         "--period",
         str(args.period),
         "--timeout",
-        str(args.timeout),
+        str(args.timeout if args.timeout is not None else max(2.0, 0.01 * args.agents_per_process)),
         "--repeat",
         str(args.repeat),
         "--stdin-eof-exit",

@@ -193,9 +193,9 @@ def test_a_fresh_robot_reads_16_bit_rounds_forward():
     assert nxt.round == rnd + 1
 
 
-def test_a_fresh_robot_reads_a_slightly_older_round_as_older():
+def test_a_robot_that_ran_alone_reads_older_rounds_as_older():
     s = started([1])
-    for _ in range(5):  # alone for a while: its own round ran ahead
+    for _ in range(200):  # alone for a while: its own round ran far ahead
         s.advance(0.0, [1])
     m = decode(encode(msg(2)), near_round=s.near_round)
     assert m.round == 2

@@ -20,9 +20,9 @@ Rules, in the order they apply:
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
   every `repeat` seconds (or three round durations, if rounds are slower, but at most a third of the
   timeout), so that one lost message cannot deadlock two neighbours.
-- Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
-  has heard nobody yet reads every round as ahead of its own (but for the last 64), so a late joiner
-  always moves forward.
+- Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot still
+  at round 0 that has heard nobody reads every round as ahead of its own (but for the last 64), so a
+  late joiner always moves forward.
 """
 
 from __future__ import annotations
@@ -107,9 +107,10 @@ class AlphaSynchronizer:
 
     @property
     def near_round(self) -> int:
-        """Reference for unwrapping 16-bit rounds: ours; or, having heard nobody yet, almost half a cycle
-        ahead, so that any round but a slightly older one reads as later (a late joiner moves forward)."""
-        return self.round if self._heard_any else self.round + _HALF16 - _BEHIND
+        """Reference for unwrapping 16-bit rounds: ours; or, for a robot that has not got past round 0 and
+        heard nobody yet, almost half a cycle ahead, so that any round but a slightly older one reads as
+        later (a late joiner moves forward)."""
+        return self.round if self._heard_any or self.round > 0 else self.round + _HALF16 - _BEHIND
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""

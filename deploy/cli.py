@@ -183,6 +183,35 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     return run_monitor(args)
 
 
+def _add_certs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "certs",
+        help="make the CA and one certificate per router, robot, world and monitor of an inventory",
+        description="Write DIR/ca.crt, DIR/ca.key and DIR/<name>.crt/.key for every identity of the "
+        "inventory (router-<host>, robot-<id>, agents-<host>-<k>, world, monitor). Existing files that "
+        "still match are kept and missing ones issued; a mismatch is an error unless --force, which "
+        "re-creates everything, the CA included. See deploy/README.md.",
+    )
+    p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: security.cert_dir)")
+    p.add_argument("--force", action="store_true", help="re-create the CA and every certificate")
+    p.add_argument("--days", type=int, default=825, help="validity of the certificates (default: 825)")
+    p.set_defaults(func=_cmd_certs)
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from deploy.certs import certs_command
+
+    return certs_command(args)
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
+    from deploy.sweep_args import add_sweep_parser
+
+    add_sweep_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -198,6 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_agent(sub)
     _add_agents(sub)
     _add_monitor(sub)
+
+    _add_certs(sub)
+    _add_sweep(sub)
     return parser
 
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.cost import edge_cost
 from agent.core.geometry import delta, mod_pi, wrap_angle
-from agent.core.node import BellmanFordNode, Route, best_route
+from agent.core.node import BellmanFordNode, Route, Rule, best_route
 from agent.core.types import (
     CostParams,
     Metric,
@@ -159,12 +159,68 @@ class TestNode:
         rep, msg = node.step(4, reading([(1, 0.4, 0.0, 0.0)], d_min=0.01), {1: StateMessage(3, S, 1.0)})
         assert rep.cls is U and rep.cost is None and msg.cost is None
 
-    def test_recomputes_rather_than_keeping_a_minimum(self):
-        node = BellmanFordNode(5, self.mission)
+    def test_plain_rule_recomputes_rather_than_keeping_a_minimum(self):
+        node = BellmanFordNode(5, self.mission, rule=Rule.PLAIN)
         r = reading([(1, 0.5, 0.0, 0.0)])
         rep1, _ = node.step(1, r, {1: StateMessage(0, S, 1.0)})
         rep2, _ = node.step(2, r, {1: StateMessage(1, S, 9.0)})
         assert rep1.cost == pytest.approx(1.5) and rep2.cost == pytest.approx(9.5)
+
+
+class TestFeasibility:
+    mission = Mission(OBJ, CostParams(), goal=0)
+    two = reading([(1, 0.5, 0.0, 0.0), (2, 0.5, 1.0, 0.0)])
+
+    def test_a_worse_route_under_the_same_seq_is_refused_and_a_newer_seq_asked_for(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=2, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 9.0, hops=2, seq=4)})
+        assert rep.cost is None and msg.request and msg.seq == 4
+
+    def test_a_newer_seq_is_feasible_whatever_its_cost(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=2, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 9.0, hops=2, seq=5)})
+        assert rep.cost == pytest.approx(9.5) and not msg.request and msg.seq == 5
+
+    def test_a_cheaper_route_under_the_same_seq_is_taken_at_once(self):
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 3.0, hops=2, seq=4)})
+        rep, _ = node.step(
+            2, self.two, {1: StateMessage(1, S, 3.0, hops=2, seq=4), 2: StateMessage(1, S, 1.0, seq=4)}
+        )
+        assert rep.next_hop == 2 and rep.cost == pytest.approx(1.5)
+
+    def test_own_stale_route_echoed_back_is_not_feasible(self):
+        # 5 routed via 1 at cost 1.5; 1 loses its route and now offers 5's old cost plus a hop: a loop.
+        node = BellmanFordNode(5, self.mission)
+        node.step(1, self.two, {1: StateMessage(0, S, 1.0, hops=1, seq=4)})
+        rep, msg = node.step(2, self.two, {1: StateMessage(1, S, 2.0, hops=3, seq=4)})
+        assert rep.cost is None and msg.request
+
+    def test_the_goal_answers_a_request_with_a_newer_seq_once(self):
+        goal = BellmanFordNode(0, self.mission)
+        one = reading([(1, 0.5, 0.0, 0.0)])
+        _, m0 = goal.step(1, one, {})
+        _, m1 = goal.step(2, one, {1: StateMessage(1, S, None, seq=m0.seq, request=True)})
+        _, m2 = goal.step(3, one, {1: StateMessage(2, S, None, seq=m0.seq, request=True)})
+        assert m1.seq == m0.seq + 1 and m2.seq == m1.seq and m1.cost == 0.0
+
+    def test_the_goal_jumps_past_a_corrupted_future_seq(self):
+        goal = BellmanFordNode(0, self.mission)
+        _, m = goal.step(
+            1, reading([(1, 0.5, 0.0, 0.0)]), {1: StateMessage(0, S, None, seq=90, request=True)}
+        )
+        assert m.seq == 91
+
+    def test_requests_travel_through_routed_nodes_that_cannot_answer_them(self):
+        node = BellmanFordNode(5, self.mission)
+        inbox = {1: StateMessage(0, S, 1.0, seq=4), 2: StateMessage(0, S, None, seq=4, request=True)}
+        _, msg = node.step(1, self.two, inbox)
+        assert msg.request and msg.cost is not None and msg.seq == 4
+        inbox[1] = StateMessage(1, S, 1.0, seq=5)
+        _, msg = node.step(2, self.two, inbox)
+        assert not msg.request and msg.seq == 5
 
     def test_messages_from_non_neighbours_are_ignored(self):
         node = BellmanFordNode(5, self.mission)
@@ -195,14 +251,18 @@ class TestNode:
         assert r1.next_hop == 0 and r1.hops == 1
 
 
+def control(cls=0, request=0, rnd=0, seq=0, hops=0, version=1):
+    return version << 30 | cls << 28 | request << 27 | rnd << 20 | seq << 12 | hops
+
+
 class TestWire:
     @given(
         st.integers(0, 10**6),
         st.sampled_from([S, SM, U]),
         st.one_of(st.none(), st.floats(0, 1e6)),
-        st.floats(0, math.pi),
+        st.floats(-10, 10),
         st.integers(0, 10**6),
-        st.integers(0, 65535),
+        st.integers(0, 4095),
         st.booleans(),
     )
     def test_round_trip_and_size(self, rnd, cls, cost, theta, seq, hops, request):
@@ -210,38 +270,36 @@ class TestWire:
         msg = StateMessage(rnd, cls, cost, theta if cls is SM else None, hops, seq, request)
         payload = encode(msg)
         assert len(payload) <= MAX_PAYLOAD
-        back = decode(payload, near_round=rnd, near_seq=seq)
-        assert (back.round, back.cls, back.cost, back.seq, back.hops, back.request) == (
-            rnd,
-            cls,
-            cost,
-            seq,
-            hops,
-            request,
-        )
-        if cls is SM:
-            assert back.theta_d == pytest.approx(theta, abs=1e-6)
+        # the receiver is a round behind or ahead at most, and within a few sequence numbers
+        back = decode(payload, near_round=rnd + 1, near_seq=seq - 3)
+        assert back == msg  # floats travel exactly
 
-    def test_unwrap_across_the_16_bit_boundary(self):
-        assert unwrap(2, 65534) == 65538
-        assert unwrap(65535, 65537) == 65535
+    def test_unwrap_across_the_boundary(self):
+        assert unwrap(2, 126, 7) == 130
+        assert unwrap(127, 129, 7) == 127
+        assert unwrap(0, 1000, 8) == 1024
+
+    def test_hops_saturate(self):
+        assert decode(encode(StateMessage(0, S, 1.0, hops=10**5))).hops == 4095
 
     @pytest.mark.parametrize(
         "payload,reason",
         [
             (b"\xc1", "undecodable"),
             (b"garbage that is far too long for a state message", "oversize"),
-            (msgpack.packb([2 << 5, 0, 1.0, None, 0]), "version"),
-            (msgpack.packb([1 << 5, 0, float("nan"), None, 0]), "nan"),
-            (msgpack.packb([1 << 5, 0, -1.0, None, 0]), "negative_cost"),
-            (msgpack.packb([1 << 5, 0, "x", None, 0]), "types"),
-            (msgpack.packb([1 << 5 | 1, 0, 1.0, None, 0]), "types"),  # SM without theta_d
-            (msgpack.packb([1 << 5 | 2, 0, 1.0, None, 0]), "types"),  # U with a cost
-            (msgpack.packb([1 << 5, -1, 1.0, None, 0]), "types"),
-            (msgpack.packb([1 << 5, 0, 1.0, None, 1 << 20]), "types"),
-            (msgpack.packb([1 << 5, 0, 1.0]), "shape"),
+            (msgpack.packb([control(version=2), 1.0, None]), "version"),
+            (msgpack.packb([control(), float("nan"), None]), "nan"),
+            (msgpack.packb([control(), -1.0, None]), "negative_cost"),
+            (msgpack.packb([control(), "x", None]), "types"),
+            (msgpack.packb([control(), 1, None]), "types"),
+            (msgpack.packb([control(cls=1), 1.0, None]), "types"),  # SM without theta_d
+            (msgpack.packb([control(cls=0), 1.0, 0.5]), "types"),  # S with theta_d
+            (msgpack.packb([control(cls=2), 1.0, None]), "types"),  # U with a cost
+            (msgpack.packb([control(cls=3), 1.0, None]), "types"),
+            (msgpack.packb([-1, 1.0, None]), "types"),
+            (msgpack.packb([True, 1.0, None]), "types"),
+            (msgpack.packb([control(), 1.0]), "shape"),
             (msgpack.packb({"a": 1}), "shape"),
-            (msgpack.packb([True, 0, 1.0, None, 0]), "version"),
         ],
     )
     def test_bad_payloads_are_named_rejections(self, payload, reason):

@@ -205,6 +205,26 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return certs_command(args)
 
 
+def _add_host(sub: argparse._SubParsersAction) -> None:
+    from deploy.host import add_host_args
+
+    p = sub.add_parser(
+        "host",
+        help="start what an inventory assigns to this machine (router, world, agents, monitor), supervised",
+        description="Start, on this machine, exactly what the inventory assigns to host NAME: its router, "
+        "the world service, its agent processes and the monitor, in that order, each with its Zenoh "
+        "config from the inventory (mTLS, endpoints). Restarts a child that dies; ends all on SIGTERM.",
+    )
+    add_host_args(p)
+    p.set_defaults(func=_cmd_host)
+
+
+def _cmd_host(args: argparse.Namespace) -> int:
+    from deploy.host import host_command
+
+    return host_command(args)
+
+
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
     from deploy.sweep_args import add_sweep_parser
@@ -229,6 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_monitor(sub)
 
     _add_certs(sub)
+    _add_host(sub)
     _add_sweep(sub)
     return parser
 

@@ -86,6 +86,7 @@ class KeySpace:
     alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
     sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
     mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
+    start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
     world: str = "swarmpath/{swarm}/world/**"  # everything the world serves or publishes
     control: str = "swarmpath/{swarm}/control/**"  # start/stop and other operator commands
 
@@ -127,6 +128,8 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "state", ANY),
         ("query", "mission", None),
         ("subscribe", "mission", None),
+        ("query", "start", None),
+        ("subscribe", "start", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
     ),

@@ -1,0 +1,222 @@
+"""`swarmpath host --inventory FILE --name HOST`: start, on this machine, exactly what the inventory assigns.
+
+    swarmpath host --inventory lab.toml --name b [--out DIR]
+
+In plan order (deploy.inventory.plan_host), each kind only once the one before said `ready`: the
+host's router (listening on its inventory endpoints, linked to the routers of its `connect` hosts), the
+world service, the agent processes (all at once), the monitor. Every child gets the Zenoh config the
+inventory gives it (DIR/cfg/<name>.json5: mTLS identity, endpoints, lease), logs to DIR/logs/<name>.log,
+runs in a process group of its own and ends when this process ends (stdin pipe + --stdin-eof-exit).
+
+Supervision: a router, world or agent process that exits is started again (at most RESTARTS times in
+RESTART_WINDOW seconds, then the host gives up and ends everything with status 1). The monitor is an
+observer that exits by itself once it has written DIR/result.json; it is not restarted. SIGTERM or
+SIGINT ends every child (SIGTERM to its group, SIGKILL after a grace period) and exits 0.
+
+Prints `ready host <name>: <what>` on stdout once every child is ready, `exit <name> <status>` and
+`restart <name>` as they happen, and the monitor's `result {...}` line when it has one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from deploy.inventory import Inventory, InventoryError, Process, load_inventory, plan_host
+from deploy.launch import Child, ChildFailed, Supervisor, python_argv
+
+RESTARTS = 5  # per child, within RESTART_WINDOW
+RESTART_WINDOW = 60.0  # [s]
+READY_TIMEOUT = {"router": 30.0, "world": 60.0, "agents": 180.0, "monitor": 60.0}  # [s]
+
+
+@dataclass(frozen=True)
+class HostOptions:
+    out: Path
+    period: float = 0.0  # [s] minimum round duration of the agents
+    timeout: float = 2.0  # [s] synchronizer silence timeout
+    repeat: float = 0.25  # [s]
+    max_wait: float = 300.0  # [s] the monitor gives up this long after the start
+    start_timeout: float = 120.0  # [s] the monitor starts the swarm at the latest this long after it is up
+
+
+@dataclass
+class _Slot:
+    """One planned process and its current child."""
+
+    proc: Process
+    argv: list[str]
+    child: Child | None = None
+    restarts: deque[float] = field(default_factory=deque)
+
+
+def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list[str]:
+    """The command line of one planned process (a router's listen endpoints are repeated: --listen
+    on the command line would otherwise default to loopback)."""
+    swarm = ["--swarm", inv.swarm]
+    common = ["--cfg", str(cfg), "--stdin-eof-exit"]
+    if p.kind == "router":
+        listen = [a for ep in p.config["listen"]["endpoints"] for a in ("--listen", ep)]
+        return python_argv("deploy.cli", "router", *listen, *common)
+    if p.kind == "world":
+        if inv.scenario is None:
+            raise InventoryError("world.scenario", "the world's host needs a scenario to serve")
+        return python_argv("deploy.cli", "world", inv.scenario, *swarm, *common)
+    if p.kind == "agents":
+        from deploy.swarm import id_spec
+
+        sync = ["--period", str(opts.period), "--timeout", str(opts.timeout), "--repeat", str(opts.repeat)]
+        return python_argv("agent.host", "--ids", id_spec(list(p.robots)), *swarm, *sync, *common)
+    if p.kind == "monitor":
+        return python_argv(
+            "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",
+            "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.start_timeout), *common,
+        )  # fmt: skip
+    raise ValueError(f"unknown process kind {p.kind!r}")
+
+
+def plan_slots(inv: Inventory, name: str, opts: HostOptions) -> list[_Slot]:
+    """Write every process's Zenoh config under out/cfg and build its command line."""
+    cfg_dir = opts.out / "cfg"
+    cfg_dir.mkdir(parents=True, exist_ok=True)
+    slots = []
+    for p in plan_host(inv, name):
+        cfg = cfg_dir / f"{p.name}.json5"
+        cfg.write_text(json.dumps(p.config, indent=2) + "\n", encoding="utf-8")
+        slots.append(_Slot(p, child_argv(inv, p, cfg, opts)))
+    return slots
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
+    from agent.process import stop_event
+
+    stop = stop_event()
+    slots = plan_slots(inv, name, opts)
+    if not slots:
+        say(f"host {name}: the inventory assigns nothing to this host")
+        return 0
+
+    def on_line(child: Child, line: str) -> None:
+        if child.name == "monitor" and line.startswith(("result ", "started ", "gave_up ")):
+            say(line)
+
+    async with Supervisor(opts.out / "logs", on_line=on_line) as sup:
+
+        async def start(slot: _Slot, attempt: int = 0) -> None:
+            log_name = slot.proc.name if not attempt else f"{slot.proc.name}.{attempt}"
+            slot.child = await sup.spawn(log_name, slot.argv)
+
+        async def ready(slot: _Slot) -> None:
+            assert slot.child is not None
+            await sup.wait_ready(slot.child, READY_TIMEOUT[slot.proc.kind])
+
+        async def start_all() -> None:
+            for kind in ("router", "world", "agents", "monitor"):
+                batch = [s for s in slots if s.proc.kind == kind]
+                for s in batch:
+                    await start(s)
+                async with asyncio.TaskGroup() as tg:
+                    for s in batch:
+                        tg.create_task(ready(s))
+
+        stopper = asyncio.ensure_future(stop.wait())
+        try:
+            starting = asyncio.ensure_future(start_all())
+            await asyncio.wait([stopper, starting], return_when=asyncio.FIRST_COMPLETED)
+            if not starting.done():  # SIGTERM while starting: end what was started
+                starting.cancel()
+                await asyncio.gather(starting, return_exceptions=True)
+                return 0
+            starting.result()
+            say(f"ready host {name}: {', '.join(s.proc.name for s in slots)}")
+            while True:
+                waits = {asyncio.ensure_future(s.child.proc.wait()): s for s in slots if s.child is not None}
+                if not waits:
+                    await stopper
+                    break
+                done, _ = await asyncio.wait([stopper, *waits], return_when=asyncio.FIRST_COMPLETED)
+                for w in waits:
+                    w.cancel()
+                if stopper in done:
+                    break
+                for fut, slot in waits.items():
+                    if fut not in done:
+                        continue
+                    child = slot.child
+                    assert child is not None
+                    say(f"exit {slot.proc.name} {child.proc.returncode}")
+                    if slot.proc.kind == "monitor":
+                        slot.child = None  # an observer that has finished its job
+                        continue
+                    now = time.monotonic()
+                    while slot.restarts and now - slot.restarts[0] > RESTART_WINDOW:
+                        slot.restarts.popleft()
+                    if len(slot.restarts) >= RESTARTS:
+                        say(f"giving up: {slot.proc.name} exited {RESTARTS} times in {RESTART_WINDOW:g} s")
+                        return 1
+                    slot.restarts.append(now)
+                    say(f"restart {slot.proc.name}")
+                    await start(slot, len(slot.restarts))
+                    try:
+                        await ready(slot)
+                    except ChildFailed as exc:
+                        print(f"host: {exc}", file=sys.stderr)
+        finally:
+            stopper.cancel()
+    return 0
+
+
+def add_host_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
+    p.add_argument("--name", required=True, metavar="HOST", help="this machine's host name in the inventory")
+    p.add_argument(
+        "--out", type=Path, default=None, metavar="DIR", help="configs, logs, result.json (default host-NAME)"
+    )
+    p.add_argument(
+        "--period", type=float, default=0.0, metavar="S", help="agents: minimum round duration [s]"
+    )
+    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="agents: silence timeout [s]")
+    p.add_argument("--repeat", type=float, default=0.25, metavar="S", help="agents: re-publish period [s]")
+    p.add_argument("--max-wait", type=float, default=300.0, metavar="S", help="monitor: give up after [s]")
+    p.add_argument(
+        "--start-timeout", type=float, default=120.0, metavar="S",
+        help="monitor: start the swarm after this long even if not every robot is alive [s]",
+    )  # fmt: skip
+
+
+def host_command(args: argparse.Namespace) -> int:
+    try:
+        inv = load_inventory(args.inventory)
+        inv.host(args.name)
+    except InventoryError as exc:
+        print(f"host: error: {exc}", file=sys.stderr)
+        return 2
+    opts = HostOptions(
+        out=(args.out or Path(f"host-{args.name}")).resolve(),
+        period=args.period,
+        timeout=args.timeout,
+        repeat=args.repeat,
+        max_wait=args.max_wait,
+        start_timeout=args.start_timeout,
+    )
+    code = 1
+    try:
+        code = asyncio.run(run_host(inv, args.name, opts))
+    except* ChildFailed as group:
+        for exc in group.exceptions:
+            print(f"host: {exc}", file=sys.stderr)
+    except* InventoryError as group:
+        for exc in group.exceptions:
+            print(f"host: error: {exc}", file=sys.stderr)
+        code = 2
+    return code

@@ -106,9 +106,14 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
         say(f"host {name}: the inventory assigns nothing to this host")
         return 0
 
+    progress_log = opts.out / "logs" / "monitor.progress"
+
     def on_line(child: Child, line: str) -> None:
-        if child.name == "monitor" and line.startswith(("result ", "started ", "gave_up ")):
-            say(line)
+        if child.name.startswith("monitor"):
+            if line.startswith(("result ", "started ", "gave_up ")):
+                say(line)
+            with progress_log.open("a") as f:  # the monitor's progress lines, for whoever debugs a run
+                f.write(line + "\n")
 
     async with Supervisor(opts.out / "logs", on_line=on_line) as sup:
 

@@ -102,6 +102,11 @@ VERBS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     "publish": (("ingress", ("put", "delete")),),
     "subscribe": (("ingress", ("declare_subscriber",)), ("egress", ("put", "delete"))),
     "query": (("ingress", ("query",)), ("egress", ("reply",))),
+    # A Zenoh 1.x client learns of the subscribers matching its puts through the declarations the router
+    # forwards to it, and a publisher that knows of none drops its puts at the source. The declarations
+    # carry the subscriber's own key expression (the monitor's report/* for a robot's report/17), so
+    # this grant is on the whole swarm's key space: it reveals who listens, never any data.
+    "learn": (("egress", ("declare_subscriber", "declare_queryable")),),
     "serve": (("ingress", ("declare_queryable", "reply")), ("egress", ("query",))),
     "token": (("ingress", ("liveliness_token",)),),
     "watch": (
@@ -132,18 +137,21 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "start", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
+        ("learn", "root", None),
     ),
     "world": (
         ("serve", "world", None),
         ("publish", "world", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
+        ("learn", "root", None),
     ),
     "monitor": (
         ("subscribe", "root", None),
         ("query", "root", None),
         ("watch", "alive", ANY),
         ("publish", "control", None),
+        ("learn", "root", None),
     ),
 }
 

@@ -1,0 +1,113 @@
+"""`python -m deploy.observe --cfg FILE --alive N --out DIR`: the tree of the robots alive now.
+
+An observer like the monitor (deploy.monitor.SwarmView), but for a swarm that is already running and
+keeps running: it never starts the swarm and does not exit when the monitor would. It waits until
+exactly N robots hold a liveliness token (e.g. after a host was cut off: only the others), then until
+every live robot has run 2 * QUIET_ROUNDS rounds past that moment and the swarm is quiet again
+(SwarmView.converged over the live robots), and writes DIR/result.json for the live robots only: the
+world of the ground truth without the robots that are gone, and each reported neighbour list without
+them. That file compares with the reference planner run on the same reduced world.
+
+Prints `ready observe` once subscribed and `result {...}` when the file is written; exits 1 on timeout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import zenoh
+
+from agent.keys import DEFAULT_SWARM, Keys
+from agent.messages import QUIET_ROUNDS
+from agent.zconfig import add_zenoh_args, config_from_args
+from agent.zenoh_io import Hub
+
+
+async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, timeout: float = 60.0) -> int:
+    from deploy.monitor import SwarmView, _get_map
+    from sim_world.result import build_result, write_result
+    from sim_world.service import world_from_truth
+
+    loop = asyncio.get_running_loop()
+    wake = asyncio.Event()
+    with zenoh.open(conf) as session:
+        hub = Hub(session, loop)
+        try:
+            view = SwarmView(await _get_map(hub, keys.truth, "truth", timeout=10.0))
+
+            def on_report(item: tuple[str, bytes]) -> None:
+                view.on_report(item[0], item[1], loop.time())
+                wake.set()
+
+            def on_alive(item: tuple[str, bool]) -> None:
+                view.on_alive(*item)
+                wake.set()
+
+            hub.subscribe_samples(keys.report_all, on_report)
+            hub.subscribe_alive(keys.alive_all, on_alive)
+            print("ready observe", flush=True)
+            give_up = loop.time() + timeout
+            baseline: dict[int, int] | None = None  # per live robot: its round when the count was reached
+            while loop.time() < give_up:
+                live = view.live()
+                if len(live) != alive:
+                    baseline = None
+                elif baseline is None or set(baseline) != set(live):
+                    baseline = {i: (view.reports[i].node.round if i in view.reports else -1) for i in live}
+                elif view.converged() and all(
+                    i in view.reports and view.reports[i].node.round >= r0 + 2 * QUIET_ROUNDS
+                    for i, r0 in baseline.items()
+                ):
+                    world = world_from_truth(view.truth)
+                    keep = set(live)
+                    for i in world.robot_ids():
+                        if i not in keep:
+                            world.remove_robot(i)
+                    nodes = {
+                        i: dataclasses.replace(
+                            view.reports[i].node,
+                            neighbors=tuple(j for j in view.reports[i].node.neighbors if j in keep),
+                        )
+                        for i in live
+                    }
+                    result = build_result(world, nodes, converged=True, rounds=view.last_change(),
+                                          messages=0, bytes_sent=0, wall_s=0.0, transport="zenoh")  # fmt: skip
+                    path = write_result(out, result)
+                    print(f"result {json.dumps({'alive': len(live), 'result': str(path)})}", flush=True)
+                    return 0
+                wake.clear()
+                timer = loop.call_later(0.25, wake.set)
+                await wake.wait()
+                timer.cancel()
+            print(f"observe: {len(view.live())} robots alive, not {alive} and quiet, after {timeout:g} s",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+        finally:
+            hub.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m deploy.observe", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where result.json goes")
+    p.add_argument("--alive", type=int, required=True, metavar="N", help="wait for exactly N live robots")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    p.add_argument("--wait", type=float, default=60.0, metavar="S", help="give up after this long [s]")
+    add_zenoh_args(p)
+    args = p.parse_args(argv)
+    try:
+        return asyncio.run(
+            observe(config_from_args(args, "client"), Keys(args.swarm), args.out, alive=args.alive,
+                    timeout=args.wait)  # fmt: skip
+        )
+    except (TimeoutError, RuntimeError) as exc:
+        print(f"observe: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -101,8 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         return asyncio.run(
-            observe(config_from_args(args, "client"), Keys(args.swarm), args.out, alive=args.alive,
-                    timeout=args.wait)  # fmt: skip
+            observe(
+                config_from_args(args, "client"),
+                Keys(args.swarm),
+                args.out,
+                alive=args.alive,
+                timeout=args.wait,
+            )  # fmt: skip
         )
     except (TimeoutError, RuntimeError) as exc:
         print(f"observe: {exc}", file=sys.stderr)

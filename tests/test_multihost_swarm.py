@@ -113,7 +113,9 @@ class Lines:
             if line.startswith(prefix):
                 return line
         err = self.log.read_text(errors="replace")[-1500:] if self.log.exists() else ""
-        raise AssertionError(f"{self.name}: no {prefix!r} in {timeout:g} s; stdout {self.seen[-8:]}; stderr {err}")
+        raise AssertionError(
+            f"{self.name}: no {prefix!r} in {timeout:g} s; stdout {self.seen[-8:]}; stderr {err}"
+        )
 
 
 class Lab:

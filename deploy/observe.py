@@ -100,15 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_args(p)
     args = p.parse_args(argv)
     try:
-        return asyncio.run(
-            observe(
-                config_from_args(args, "client"),
-                Keys(args.swarm),
-                args.out,
-                alive=args.alive,
-                timeout=args.wait,
-            )  # fmt: skip
-        )
+        conf = config_from_args(args, "client")
+        return asyncio.run(observe(conf, Keys(args.swarm), args.out, alive=args.alive, timeout=args.wait))
     except (TimeoutError, RuntimeError) as exc:
         print(f"observe: {exc}", file=sys.stderr)
         return 1

@@ -37,7 +37,7 @@ from sim_world.world import World
 HERE = Path(__file__).parent
 SWARM = "ms"
 N = 32
-B_IDS, C_IDS = list(range(0, 16)), list(range(16, 32))
+B_IDS, C_IDS = list(range(16)), list(range(16, 32))
 LEASE_MS = 2000
 WAIT_S = 60.0
 

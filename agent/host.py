@@ -90,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    p.add_argument("--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service")
     add_zenoh_args(p)
     return p
 
@@ -118,7 +119,8 @@ def _started(payload: bytes) -> bool:
 
 
 async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: AgentConfig, *,
-                   session_per_agent: bool = False, stdin_eof_exit: bool = False) -> int:  # fmt: skip
+                   session_per_agent: bool = False, stdin_eof_exit: bool = False,
+                   sensors_log: str | None = None) -> int:  # fmt: skip
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
     with contextlib.ExitStack() as stack:
@@ -126,13 +128,17 @@ async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: Agent
         hubs = [Hub(stack.enter_context(zenoh.open(conf)), loop) for _ in range(n_sessions)]
         for hub in hubs:
             stack.callback(hub.close)
-        mission = await fetch_mission(hubs[0], keys)
+        replay = None
+        if sensors_log is not None:  # sensing from a recorded log instead of the world (agent/replay.py)
+            from agent.replay import ReplaySensors, load_sensor_log
+
+            replay = load_sensor_log(sensors_log)
+        mission = replay.mission if replay else await fetch_mission(hubs[0], keys)
         agents: list[Agent] = []
         for k, rid in enumerate(ids):
             hub = hubs[k % n_sessions]
-            agents.append(
-                Agent(rid, mission, ZenohTransport(hub, keys, rid), WorldServiceSensors(hub, keys, rid), config)
-            )
+            sensors = ReplaySensors(replay, rid) if replay else WorldServiceSensors(hub, keys, rid)
+            agents.append(Agent(rid, mission, ZenohTransport(hub, keys, rid), sensors, config))
 
         def on_start(payload: bytes) -> None:
             if _started(payload):
@@ -152,6 +158,9 @@ async def run_host(ids: list[int], conf: zenoh.Config, keys: Keys, config: Agent
             for a in agents:
                 await a.ready.wait()
             print(f"ready {len(agents)}", flush=True)
+            if replay is not None:  # no world to start the swarm: the log is the world
+                for a in agents:
+                    a.start()
             for _key, ok, payload in await hubs[0].get(keys.start, timeout=5.0):
                 if ok:
                     on_start(payload)
@@ -187,6 +196,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
                 agent_config(args),
                 session_per_agent=args.session_per_agent,
                 stdin_eof_exit=args.stdin_eof_exit,
+                sensors_log=getattr(args, "sensors_log", None),
             )
         )
     except* TimeoutError as group:

@@ -128,6 +128,7 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
     p.add_argument("--id", type=int, required=True, metavar="I", help="robot id")
+    p.add_argument("--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service")
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
     add_zenoh_args(p)
@@ -225,6 +226,25 @@ def _cmd_host(args: argparse.Namespace) -> int:
     return host_command(args)
 
 
+def _add_record(sub: argparse._SubParsersAction) -> None:
+    from deploy.record import add_record_args
+
+    p = sub.add_parser(
+        "record",
+        help="record every robot's sensing from a running world service into a sensor log",
+        description="Write a sensor log (agent/replay.py) from the world service reached through the "
+        "connection flags: every robot's current reading, then (with --duration) each pushed change.",
+    )
+    add_record_args(p)
+    p.set_defaults(func=_cmd_record)
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from deploy.record import record_command
+
+    return record_command(args)
+
+
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
     from deploy.sweep_args import add_sweep_parser
@@ -250,6 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_certs(sub)
     _add_host(sub)
+    _add_record(sub)
     _add_sweep(sub)
     return parser
 

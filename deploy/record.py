@@ -1,0 +1,97 @@
+"""`swarmpath record --connect ENDPOINT --out FILE`: record every robot's sensing from a running world.
+
+The recorder is an observer of a world service (sim_world/service.py): it asks for the mission and for
+every robot's reading (one wildcard query on world/sense/*), then writes down each reading the world
+pushes on a change (a door, a robot added or removed), with the time since the recording began, until
+--duration seconds have passed or it gets SIGTERM/SIGINT. The file is a sensor log (agent/replay.py
+describes the format), which `swarmpath agent --sensors-log FILE` and agent.replay.ReplaySensors replay
+without any world service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import json
+import sys
+from pathlib import Path
+
+import zenoh
+
+from agent.keys import DEFAULT_SWARM, Keys, robot_id
+from agent.replay import FORMAT, LOG_VERSION
+from agent.zconfig import add_zenoh_args, config_from_args
+
+
+async def record(conf: zenoh.Config, keys: Keys, out: Path, *, duration: float = 0.0) -> int:
+    """Write the sensor log; returns how many readings it holds."""
+    from agent.host import fetch_mission
+    from agent.messages import encode_mission
+    from agent.process import stop_event
+    from agent.zenoh_io import Hub
+
+    loop = asyncio.get_running_loop()
+    stop = stop_event()
+    lines: list[dict] = []
+    with zenoh.open(conf) as session:
+        hub = Hub(session, loop)
+        try:
+            mission = await fetch_mission(hub, keys)
+            t0 = loop.time()
+
+            def keep(key: str, payload: bytes) -> None:
+                try:
+                    rid = robot_id(key)
+                except ValueError:
+                    return
+                lines.append(
+                    {
+                        "t": round(loop.time() - t0, 6),
+                        "id": rid,
+                        "reading": base64.b64encode(payload).decode(),
+                    }
+                )
+
+            hub.subscribe_samples(keys.sense_all, lambda item: keep(*item))  # pushes from now on
+            for key, ok, payload in await hub.get(keys.sense_all, timeout=10.0):
+                if ok:
+                    keep(key, payload)
+            if duration > 0:
+                try:
+                    async with asyncio.timeout(duration):
+                        await stop.wait()
+                except TimeoutError:
+                    pass
+        finally:
+            hub.close()
+    head = {"format": FORMAT, "v": LOG_VERSION, "swarm": keys.swarm,
+            "mission": base64.b64encode(encode_mission(mission)).decode()}  # fmt: skip
+    lines.sort(key=lambda item: (item["t"], item["id"]))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(out.suffix + ".tmp")
+    tmp.write_text("\n".join(json.dumps(x) for x in [head, *lines]) + "\n", encoding="utf-8")
+    tmp.replace(out)
+    return len(lines)
+
+
+def add_record_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the sensor log to write")
+    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    p.add_argument(
+        "--duration", type=float, default=0.0, metavar="S",
+        help="keep recording pushed changes this long [s] (default 0: the current readings only)",
+    )  # fmt: skip
+    add_zenoh_args(p)
+
+
+def record_command(args: argparse.Namespace) -> int:
+    try:
+        n = asyncio.run(
+            record(config_from_args(args, "client"), Keys(args.swarm), args.out, duration=args.duration)
+        )
+    except TimeoutError as exc:
+        print(f"record: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {n} readings to {args.out}")
+    return 0

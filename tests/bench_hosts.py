@@ -1,0 +1,145 @@
+"""Benchmark (not a test): a swarm on three network-namespace hosts versus the same swarm on one host.
+
+    sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 250] [--repeat 1]
+
+Both layouts run `swarmpath host` from an inventory over mTLS with the routers' access control, in
+namespaces of their own (tests/netns.py: created here, always deleted): "three" is host a (router,
+world, monitor) + hosts b and c (a router and half the robots each); "one" is a single host running
+router, world, monitor and every robot. The world is deploy.bench.generated_scenario(N). Printed, one
+JSON line per run: convergence time after the start as the monitor measures it (wall_s), the time from
+launch to result, rounds, messages, and whether result.json equals the reference planner's tree.
+All namespace hosts share this machine's cores: the comparison is the cost of the routers and links
+(TLS, router-to-router forwarding), not the gain of more machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from netns import NetnsLab, sweep_stale, unavailable_reason
+
+HEAD = """
+swarm = "bench"
+robot_count = {n}
+[security]
+mode = "tls"
+cert_dir = "certs"
+[zenoh]
+lease_ms = 4000
+accept_pending = 1000
+[world]
+host = "a"
+scenario = "./world.json"
+[monitor]
+host = "a"
+"""
+
+
+def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
+    if layout == "one":
+        return HEAD.format(n=n) + (
+            f'[[hosts]]\nname = "a"\naddress = "{lab.address(0)}"\nrobots = "0-{n - 1}"\n'
+            f"agents_per_process = {per}\n"
+        )
+    half = n // 2
+    text = HEAD.format(n=n) + f'[[hosts]]\nname = "a"\naddress = "{lab.address(0)}"\n'
+    for k, (name, lo, hi) in enumerate((("b", 0, half - 1), ("c", half, n - 1)), start=1):
+        text += (
+            f'[[hosts]]\nname = "{name}"\naddress = "{lab.address(k)}"\nconnect = ["a"]\n'
+            f'robots = "{lo}-{hi}"\nagents_per_process = {per}\n'
+        )
+    return text
+
+
+def run(layout: str, n: int, per: int, root: Path) -> dict:
+    from deploy.bench import generated_scenario
+    from deploy.certs import issue_for_inventory
+    from deploy.inventory import load_inventory
+    from sim_world.reference import compare, plan
+    from sim_world.scenario import parse_scenario
+    from sim_world.world import World
+
+    scenario = generated_scenario(n)
+    hosts = ["a"] if layout == "one" else ["a", "b", "c"]
+    with NetnsLab(len(hosts)) as lab:
+        (root / "world.json").write_text(json.dumps(scenario))
+        (root / "inventory.toml").write_text(inventory(layout, lab, n, per))
+        inv = load_inventory(root / "inventory.toml")
+        issue_for_inventory(inv, root / "certs")
+        t0 = time.monotonic()
+        procs = {
+            h: lab.run_in(
+                k,
+                [
+                    sys.executable,
+                    "-m",
+                    "deploy.cli",
+                    "host",
+                    "--inventory",
+                    str(root / "inventory.toml"),
+                    "--name",
+                    h,
+                    "--out",
+                    str(root / h),
+                    "--max-wait",
+                    "300",
+                ],
+                stderr=None,
+            )
+            for k, h in enumerate(hosts)
+        }
+        summary = None
+        assert procs["a"].stdout is not None
+        for line in procs["a"].stdout:
+            if line.startswith("result "):
+                summary = json.loads(line.partition(" ")[2])
+                break
+        total = time.monotonic() - t0
+        for p in procs.values():
+            lab.stop(p)
+    if summary is None:
+        return {"layout": layout, "robots": n, "error": "no result"}
+    result = json.loads((root / "a" / "result.json").read_text())
+    s = parse_scenario(scenario)
+    world = World(s)
+    problems = compare(result, plan(world, s.obj, s.cost, s.goal))
+    return {
+        "layout": layout,
+        "robots": n,
+        "agent_processes": -(-n // per),
+        "converged": summary["converged"],
+        "wall_s": round(summary["wall_s"], 3),
+        "launch_to_result_s": round(total, 1),
+        "rounds": summary["rounds"],
+        "messages": summary["messages"],
+        "matches_reference": problems == [],
+        "mismatches": len(problems),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robots", type=int, default=1000)
+    ap.add_argument("--per-process", type=int, default=250, help="robots per agent process")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--layouts", default="three,one")
+    args = ap.parse_args()
+    reason = unavailable_reason()
+    if reason:
+        print(f"bench_hosts: {reason}", file=sys.stderr)
+        return 2
+    sweep_stale()
+    for _ in range(args.repeat):
+        for layout in args.layouts.split(","):
+            with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
+                print(json.dumps(run(layout, args.robots, args.per_process, Path(d))), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,6 +1,6 @@
 """Benchmark (not a test): a swarm on three network-namespace hosts versus the same swarm on one host.
 
-    sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 250] [--repeat 1]
+    sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 500] [--timeout 10] [--repeat 1]
 
 Both layouts run `swarmpath host` from an inventory over mTLS with the routers' access control, in
 namespaces of their own (tests/netns.py: created here, always deleted): "three" is host a (router,
@@ -56,7 +56,7 @@ def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
     return text
 
 
-def run(layout: str, n: int, per: int, root: Path) -> dict:
+def run(layout: str, n: int, per: int, root: Path, timeout: float) -> dict:
     from deploy.bench import generated_scenario
     from deploy.certs import issue_for_inventory
     from deploy.inventory import load_inventory
@@ -88,6 +88,8 @@ def run(layout: str, n: int, per: int, root: Path) -> dict:
                     str(root / h),
                     "--max-wait",
                     "300",
+                    "--timeout",
+                    str(timeout),
                 ],
                 stderr=None,
             )
@@ -112,6 +114,7 @@ def run(layout: str, n: int, per: int, root: Path) -> dict:
         "layout": layout,
         "robots": n,
         "agent_processes": -(-n // per),
+        "sync_timeout_s": timeout,
         "converged": summary["converged"],
         "wall_s": round(summary["wall_s"], 3),
         "launch_to_result_s": round(total, 1),
@@ -125,8 +128,14 @@ def run(layout: str, n: int, per: int, root: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", type=int, default=1000)
-    ap.add_argument("--per-process", type=int, default=250, help="robots per agent process")
+    ap.add_argument("--per-process", type=int, default=500, help="robots per agent process")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="agents' silence timeout [s]: rounds of ~1 s at 1,000 robots",
+    )
     ap.add_argument("--layouts", default="three,one")
     args = ap.parse_args()
     reason = unavailable_reason()
@@ -137,7 +146,9 @@ def main() -> int:
     for _ in range(args.repeat):
         for layout in args.layouts.split(","):
             with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
-                print(json.dumps(run(layout, args.robots, args.per_process, Path(d))), flush=True)
+                print(
+                    json.dumps(run(layout, args.robots, args.per_process, Path(d), args.timeout)), flush=True
+                )
     return 0
 
 

@@ -134,6 +134,13 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                     for s in batch:
                         tg.create_task(ready(s))
 
+        readying: set[asyncio.Future] = set()
+
+        def _report_ready(t: asyncio.Future) -> None:
+            readying.discard(t)
+            if not t.cancelled() and t.exception() is not None:
+                print(f"host: {t.exception()}", file=sys.stderr)  # it exited again: the loop restarts it
+
         stopper = asyncio.ensure_future(stop.wait())
         try:
             starting = asyncio.ensure_future(start_all())
@@ -172,12 +179,13 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                     slot.restarts.append(now)
                     say(f"restart {slot.proc.name}")
                     await start(slot, len(slot.restarts))
-                    try:
-                        await ready(slot)
-                    except ChildFailed as exc:
-                        print(f"host: {exc}", file=sys.stderr)
+                    t = asyncio.ensure_future(ready(slot))  # not awaited: a SIGTERM meanwhile still ends all
+                    readying.add(t)
+                    t.add_done_callback(_report_ready)
         finally:
             stopper.cancel()
+            for t in readying:
+                t.cancel()
     return 0
 
 

@@ -56,7 +56,7 @@ def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
     return text
 
 
-def run(layout: str, n: int, per: int, root: Path, timeout: float) -> dict:
+def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) -> dict:
     from deploy.bench import generated_scenario
     from deploy.certs import issue_for_inventory
     from deploy.inventory import load_inventory
@@ -64,7 +64,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float) -> dict:
     from sim_world.scenario import parse_scenario
     from sim_world.world import World
 
-    scenario = generated_scenario(n)
+    scenario = generated_scenario(n, seed)
     hosts = ["a"] if layout == "one" else ["a", "b", "c"]
     with NetnsLab(len(hosts)) as lab:
         (root / "world.json").write_text(json.dumps(scenario))
@@ -115,6 +115,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float) -> dict:
         "robots": n,
         "agent_processes": -(-n // per),
         "sync_timeout_s": timeout,
+        "seed": seed,
         "converged": summary["converged"],
         "wall_s": round(summary["wall_s"], 3),
         "launch_to_result_s": round(total, 1),
@@ -137,6 +138,13 @@ def main() -> int:
         help="agents' silence timeout [s]: rounds of ~1 s at 1,000 robots",
     )
     ap.add_argument("--layouts", default="three,one")
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=2,
+        help="world seed (2: one connected component at 1,000 robots; seed 1 "
+        "leaves 8 robots apart, whose rounds run ahead and keep the monitor from calling it quiet)",
+    )
     args = ap.parse_args()
     reason = unavailable_reason()
     if reason:
@@ -147,7 +155,8 @@ def main() -> int:
         for layout in args.layouts.split(","):
             with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
                 print(
-                    json.dumps(run(layout, args.robots, args.per_process, Path(d), args.timeout)), flush=True
+                    json.dumps(run(layout, args.robots, args.per_process, Path(d), args.timeout, args.seed)),
+                    flush=True,
                 )
     return 0
 

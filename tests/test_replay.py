@@ -8,6 +8,7 @@ import base64
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -87,8 +88,13 @@ async def run_replayed(log_path: Path, max_wait: float = 30.0) -> dict:
     return {i: a.report for i, a in agents.items() if a.report is not None}
 
 
-def test_agents_driven_by_a_recorded_log_build_the_reference_tree(tmp_path):
-    log_path = record_from_world_service(tmp_path)
+@pytest.fixture(scope="module")
+def recorded_log(tmp_path_factory) -> Path:
+    return record_from_world_service(tmp_path_factory.mktemp("record"))
+
+
+def test_agents_driven_by_a_recorded_log_build_the_reference_tree(recorded_log):
+    log_path = recorded_log
     log = load_sensor_log(log_path)
     s = parse_scenario(scenario_dict())
     assert log.robots == list(range(N))
@@ -100,6 +106,58 @@ def test_agents_driven_by_a_recorded_log_build_the_reference_tree(tmp_path):
     ref = plan(world, s.obj, s.cost, s.goal)
     assert sum(r.cost is not None for r in ref.robots.values()) > N // 2
     assert compare(result, ref) == []
+
+
+def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.0) -> dict:
+    """A router and one `python -m agent.host --sensors-log` process on loopback, no world service; the
+    agents' reports are collected here until the swarm is quiet."""
+    import zenoh
+
+    from agent.zconfig import make_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cli = [sys.executable, "-m", "deploy.cli"]
+    procs = []
+    reps: dict = {}
+    try:
+        router = subprocess.Popen([*cli, "router", "--listen", endpoint, "--stdin-eof-exit"], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
+        procs.append(router)
+        assert router.stdout is not None and router.stdout.readline().startswith("ready")
+        with zenoh.open(make_config("client", connect=[endpoint])) as session:
+            sub = session.declare_subscriber(
+                "swarmpath/default/report/*",
+                lambda smp: reps.__setitem__(
+                    int(str(smp.key_expr).rsplit("/", 1)[1]), smp.payload.to_bytes()
+                ),
+            )
+            agents = subprocess.Popen(
+                [sys.executable, "-m", "agent.host", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
+                 "--connect", endpoint, "--stdin-eof-exit"],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+            )  # fmt: skip
+            procs.append(agents)
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                decoded = {i: decode_report(b) for i, b in list(reps.items())}
+                if settled(decoded, ids)[0]:
+                    break
+                time.sleep(0.1)
+            sub.undeclare()
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.communicate(timeout=10)
+    return {i: r.node for i, r in decoded.items()}
+
+
+def test_agent_processes_replaying_a_log_over_zenoh_build_the_reference_tree(recorded_log):
+    reports = run_replayed_over_zenoh(recorded_log, list(range(N)))
+    s = parse_scenario(scenario_dict())
+    world = World(s)
+    result = build_result(world, reports, converged=True, rounds=0, messages=0, bytes_sent=0, wall_s=0.0,
+                          transport="zenoh")  # fmt: skip
+    assert compare(result, plan(world, s.obj, s.cost, s.goal)) == []
 
 
 def _write_log(path: Path, mission: bytes, items: list[tuple[float, int, bytes]]) -> None:

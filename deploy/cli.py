@@ -128,7 +128,9 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
     p.add_argument("--id", type=int, required=True, metavar="I", help="robot id")
-    p.add_argument("--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service")
+    p.add_argument(
+        "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
+    )
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
     add_zenoh_args(p)

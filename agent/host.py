@@ -90,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
-    p.add_argument("--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service")
+    p.add_argument(
+        "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
+    )
     add_zenoh_args(p)
     return p
 

@@ -85,35 +85,6 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_certs(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "certs",
-        help="make the CA and one certificate per router, robot, world and monitor of an inventory",
-        description="Write DIR/ca.crt, DIR/ca.key and DIR/<name>.crt/.key for every identity of the "
-        "inventory (router-<host>, robot-<id>, agents-<host>-<k>, world, monitor). Existing files that "
-        "still match are kept and missing ones issued; a mismatch is an error unless --force, which "
-        "re-creates everything, the CA included. See deploy/README.md.",
-    )
-    p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
-    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: security.cert_dir)")
-    p.add_argument("--force", action="store_true", help="re-create the CA and every certificate")
-    p.add_argument("--days", type=int, default=825, help="validity of the certificates (default: 825)")
-    p.set_defaults(func=_cmd_certs)
-
-
-def _cmd_certs(args: argparse.Namespace) -> int:
-    from deploy.certs import certs_command
-
-    return certs_command(args)
-
-
-def _add_sweep(sub: argparse._SubParsersAction) -> None:
-    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
-    from deploy.sweep_args import add_sweep_parser
-
-    add_sweep_parser(sub)
-
-
 def _add_router(sub: argparse._SubParsersAction) -> None:
     from deploy.router import add_router_args
 
@@ -157,6 +128,9 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
     p.add_argument("--id", type=int, required=True, metavar="I", help="robot id")
+    p.add_argument(
+        "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
+    )
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
     add_zenoh_args(p)
@@ -212,6 +186,74 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     return run_monitor(args)
 
 
+def _add_certs(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "certs",
+        help="make the CA and one certificate per router, robot, world and monitor of an inventory",
+        description="Write DIR/ca.crt, DIR/ca.key and DIR/<name>.crt/.key for every identity of the "
+        "inventory (router-<host>, robot-<id>, agents-<host>-<k>, world, monitor). Existing files that "
+        "still match are kept and missing ones issued; a mismatch is an error unless --force, which "
+        "re-creates everything, the CA included. See deploy/README.md.",
+    )
+    p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: security.cert_dir)")
+    p.add_argument("--force", action="store_true", help="re-create the CA and every certificate")
+    p.add_argument("--days", type=int, default=825, help="validity of the certificates (default: 825)")
+    p.set_defaults(func=_cmd_certs)
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from deploy.certs import certs_command
+
+    return certs_command(args)
+
+
+def _add_host(sub: argparse._SubParsersAction) -> None:
+    from deploy.host import add_host_args
+
+    p = sub.add_parser(
+        "host",
+        help="start what an inventory assigns to this machine (router, world, agents, monitor), supervised",
+        description="Start, on this machine, exactly what the inventory assigns to host NAME: its router, "
+        "the world service, its agent processes and the monitor, in that order, each with its Zenoh "
+        "config from the inventory (mTLS, endpoints). Restarts a child that dies; ends all on SIGTERM.",
+    )
+    add_host_args(p)
+    p.set_defaults(func=_cmd_host)
+
+
+def _cmd_host(args: argparse.Namespace) -> int:
+    from deploy.host import host_command
+
+    return host_command(args)
+
+
+def _add_record(sub: argparse._SubParsersAction) -> None:
+    from deploy.record import add_record_args
+
+    p = sub.add_parser(
+        "record",
+        help="record every robot's sensing from a running world service into a sensor log",
+        description="Write a sensor log (agent/replay.py) from the world service reached through the "
+        "connection flags: every robot's current reading, then (with --duration) each pushed change.",
+    )
+    add_record_args(p)
+    p.set_defaults(func=_cmd_record)
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from deploy.record import record_command
+
+    return record_command(args)
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
+    from deploy.sweep_args import add_sweep_parser
+
+    add_sweep_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -222,14 +264,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_demo(sub)
     _add_run(sub)
     _add_scenarios(sub)
-    _add_certs(sub)
-    _add_sweep(sub)
-
     _add_router(sub)
     _add_world(sub)
     _add_agent(sub)
     _add_agents(sub)
     _add_monitor(sub)
+
+    _add_certs(sub)
+    _add_host(sub)
+    _add_record(sub)
+    _add_sweep(sub)
     return parser
 
 

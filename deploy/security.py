@@ -86,6 +86,7 @@ class KeySpace:
     alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
     sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
     mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
+    start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
     world: str = "swarmpath/{swarm}/world/**"  # everything the world serves or publishes
     control: str = "swarmpath/{swarm}/control/**"  # start/stop and other operator commands
 
@@ -101,6 +102,11 @@ VERBS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
     "publish": (("ingress", ("put", "delete")),),
     "subscribe": (("ingress", ("declare_subscriber",)), ("egress", ("put", "delete"))),
     "query": (("ingress", ("query",)), ("egress", ("reply",))),
+    # A Zenoh 1.x client learns of the subscribers matching its puts through the declarations the router
+    # forwards to it, and a publisher that knows of none drops its puts at the source. The declarations
+    # carry the subscriber's own key expression (the monitor's report/* for a robot's report/17), so
+    # this grant is on the whole swarm's key space: it reveals who listens, never any data.
+    "learn": (("egress", ("declare_subscriber", "declare_queryable")),),
     "serve": (("ingress", ("declare_queryable", "reply")), ("egress", ("query",))),
     "token": (("ingress", ("liveliness_token",)),),
     "watch": (
@@ -127,20 +133,25 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "state", ANY),
         ("query", "mission", None),
         ("subscribe", "mission", None),
+        ("query", "start", None),
+        ("subscribe", "start", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
+        ("learn", "root", None),
     ),
     "world": (
         ("serve", "world", None),
         ("publish", "world", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
+        ("learn", "root", None),
     ),
     "monitor": (
         ("subscribe", "root", None),
         ("query", "root", None),
         ("watch", "alive", ANY),
         ("publish", "control", None),
+        ("learn", "root", None),
     ),
 }
 

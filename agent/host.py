@@ -82,12 +82,11 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
 
 
 def agent_config(args: argparse.Namespace) -> AgentConfig:
-    for name in ("period", "timeout", "repeat"):
-        if getattr(args, name) < 0:
+    timeout = SyncConfig().timeout if args.timeout is None else args.timeout
+    for name, value in (("period", args.period), ("timeout", timeout), ("repeat", args.repeat)):
+        if value < 0:
             raise SystemExit(f"--{name} must be >= 0")
-    return AgentConfig(
-        sync=SyncConfig(timeout=args.timeout, period=args.period, repeat=max(args.repeat, 0.01))
-    )
+    return AgentConfig(sync=SyncConfig(timeout=timeout, period=args.period, repeat=max(args.repeat, 0.01)))
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,252 @@
+"""The sweep figures, drawn from the recorded CSV / JSON files a sweep writes (never from inside a plan).
+
+alpha.png   Fig. 7 (left) / Fig. 10: psi (blue, left axis) and path gamma (red, right axis) against alpha,
+            mean and a band of one standard deviation over the environments and seeds in the CSV.
+alpha_paths.png   Fig. 6 / Fig. 9: one panel per distinct route, labelled with the alphas that take it.
+degree.png  Fig. 7 (right): mean psi against the network's mean degree, and the fraction of networks in
+            which start and goal are disconnected.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Polygon, Rectangle
+
+from sim_world.scenario import Scenario
+
+PSI_COLOUR = "#1f5fd6"
+GAMMA_COLOUR = "#d62728"
+CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
+PATH_COLUMNS = 3  # panels per row of alpha_paths.png
+
+
+def _read(path: Path) -> list[dict[str, str]]:
+    import csv
+
+    with Path(path).open(newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def _num(text: str) -> float:
+    return math.nan if text in ("", "nan") else float(text)
+
+
+def _stats(rows: list[dict[str, str]], column: str, xs: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    mean, std = [], []
+    for x in xs:
+        vals = np.array([_num(r[column]) for r in rows if float(r["alpha"]) == x])
+        vals = vals[np.isfinite(vals)]
+        mean.append(vals.mean() if len(vals) else math.nan)
+        std.append(vals.std() if len(vals) else math.nan)
+    return np.array(mean), np.array(std)
+
+
+def _band(ax, xs, mean, std, colour, label, ls="-", marker="o"):
+    ax.plot(xs, mean, color=colour, ls=ls, marker=marker, lw=2, ms=5, label=label)
+    if np.nanmax(std, initial=0.0) > 0:
+        ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.18, lw=0)
+
+
+def draw_alpha(csv_path: Path, out: Path) -> Path:
+    everything = _read(csv_path)
+    # A network whose start and goal are disconnected has no path at any alpha: it says nothing about alpha
+    rows = [r for r in everything if r["connected"] == "1"]
+    xs = sorted({float(r["alpha"]) for r in everything})
+    names = sorted({r["scenario"] for r in everything})
+    samples = len({(r["scenario"], r["seed"]) for r in rows})
+    total = len({(r["scenario"], r["seed"]) for r in everything})
+    psi, psi_sd = _stats(rows, "psi", xs)
+    psi_c, psi_c_sd = _stats(rows, "psi_continuous", xs)
+    gam, gam_sd = _stats(rows, "path_gamma", xs)
+
+    fig, ax = plt.subplots(figsize=(8.0, 4.6))
+    _band(ax, xs, psi, psi_sd, PSI_COLOUR, "psi (vs the robots' own shortest path)")
+    if np.isfinite(psi_c).any():
+        _band(ax, xs, psi_c, psi_c_sd, PSI_COLOUR, "psi (vs the continuous disk path)", ls="--", marker="s")
+    if xs and xs[0] < 1 < xs[-1]:  # the paper takes alpha >= 1; below, SM moves are cheaper than S ones
+        ax.axvspan(xs[0], 1.0, color="#888888", alpha=0.08, lw=0)
+        ax.text((xs[0] + 1.0) / 2, 0.03, "alpha < 1:\nSM moves\ndiscounted", ha="center", va="bottom",
+                fontsize=7, color="#555555")  # fmt: skip
+    ax.set_xlabel("alpha (minor translation control multiplier)")
+    ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
+    ax.tick_params(axis="y", colors=PSI_COLOUR)
+    top = max(1.05, float(np.nanmax(psi_c + np.nan_to_num(psi_c_sd), initial=0.0)) + 0.03)
+    ax.set_ylim(0, top)
+    if len(xs) <= 8:  # few values: tick each; many: matplotlib's ticks, the markers show the values
+        ax.set_xticks(xs)
+        ax.set_xticklabels([f"{x:g}" for x in xs])
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    _band(ax2, xs, gam, gam_sd, GAMMA_COLOUR, "path gamma (mean safety factor)", marker="^")
+    if rows and "path_gamma_min" in rows[0]:
+        gmin, _ = _stats(rows, "path_gamma_min", xs)
+        ax2.plot(
+            xs, gmin, color=GAMMA_COLOUR, ls=":", marker="v", ms=4, lw=1.5, label="min gamma on the path"
+        )
+    ax2.set_ylabel("safety factor gamma", color=GAMMA_COLOUR)
+    ax2.tick_params(axis="y", colors=GAMMA_COLOUR)
+    ax2.set_ylim(0, float(np.nanmax(gam + np.nan_to_num(gam_sd), initial=1.0)) * 1.15)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8, framealpha=0.9)
+    band = f"band: 1 std over {samples} networks" if samples > 1 else "one network"
+    if samples < total:
+        band += f"; {total - samples} disconnected left out"
+    ax.set_title(f"{', '.join(names)}: psi and gamma vs alpha ({band})", fontsize=10)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def _draw_world(ax, scenario: Scenario) -> None:
+    xmin, ymin, xmax, ymax = scenario.bounds
+    ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=2, ec="black"))
+    for poly in scenario.obstacles:
+        ax.add_patch(Polygon(poly, closed=True, fc="black", ec="black"))
+    for door in scenario.doors:
+        if door.closed:
+            ax.add_patch(Polygon(door.polygon, closed=True, fc="#8b4513", ec="#8b4513"))
+    pad = 0.02 * max(xmax - xmin, ymax - ymin)
+    ax.set_xlim(xmin - pad, xmax + pad)
+    ax.set_ylim(ymin - pad, ymax + pad)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _alpha_label(alphas: list[float]) -> str:
+    if len(alphas) == 1:
+        return f"alpha = {alphas[0]:g}"
+    if len(alphas) == 2:
+        return f"alpha = {alphas[0]:g}, {alphas[1]:g}"
+    return f"alpha = {alphas[0]:g} ... {alphas[-1]:g}"
+
+
+def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path) -> Path:
+    """One row per scenario, one panel per distinct route (consecutive alphas with the same path)."""
+    data = json.loads(Path(paths_json).read_text())
+    by_name = {s.name: s for s in scenarios}
+    table = []
+    for entry in data["scenarios"]:
+        groups: list[tuple[list[float], dict]] = []
+        for run in entry["runs"]:
+            if groups and groups[-1][1]["path"] == run["path"]:
+                groups[-1][0].append(run["alpha"])
+            else:
+                groups.append(([run["alpha"]], run))
+        table.append((by_name[entry["scenario"]], groups, entry.get("continuous_path")))
+    cols = min(PATH_COLUMNS, max((len(g) for _, g, _ in table), default=1))
+    layout = []  # (scenario, its groups in this figure row, continuous path)
+    for scn, groups, cont in table:
+        for k in range(0, max(len(groups), 1), cols):
+            layout.append((scn, groups[k : k + cols], cont))
+    panel_w = 4.2  # [in]
+    aspects = [(s.bounds[3] - s.bounds[1]) / (s.bounds[2] - s.bounds[0]) for s, _, _ in layout] or [1.0]
+    fig, axes = plt.subplots(
+        len(layout),
+        cols,
+        figsize=(panel_w * cols, sum(panel_w * a + 0.9 for a in aspects) + 0.5),
+        squeeze=False,
+        gridspec_kw={"height_ratios": aspects},
+    )
+    for r, (scn, groups, cont) in enumerate(layout):
+        xmin, ymin, xmax, ymax = scn.bounds
+        for c in range(cols):
+            ax = axes[r][c]
+            if c >= len(groups):
+                ax.axis("off")
+                continue
+            alphas, run = groups[c]
+            _draw_world(ax, scn)
+            robots = run["robots"]
+            # marker diameter ~ 0.4 of the mean robot spacing, in points of this panel
+            spacing = math.sqrt((xmax - xmin) * (ymax - ymin) / max(len(robots), 1))  # [m]
+            size = (0.35 * spacing * panel_w * 72 / (xmax - xmin)) ** 2
+            for cls in ("U", "SM", "S"):
+                pts = [(x, y) for x, y, k in robots if k == cls]
+                if pts:
+                    ax.scatter(*zip(*pts), s=size, c=CLASS_COLOUR[cls], edgecolors="black", linewidths=0.3)
+            if cont:
+                ax.plot(*zip(*cont), color="#ff7f0e", lw=1.2, ls="--", zorder=4)
+            path = run["path"]
+            if path:
+                ax.plot([robots[i][0] for i in path], [robots[i][1] for i in path], color=PSI_COLOUR, lw=2.2)
+                ax.scatter([robots[path[0]][0]], [robots[path[0]][1]], s=2.5 * size, c="red", edgecolors="black",
+                           zorder=6)  # fmt: skip
+                ax.scatter([robots[path[-1]][0]], [robots[path[-1]][1]], s=2.5 * size, c=PSI_COLOUR,
+                           edgecolors="black", zorder=6)  # fmt: skip
+                sm = sum(1 for i in path if robots[i][2] == "SM")
+                text = f"psi {run['psi']:.3f}   gamma {run['path_gamma']:.2f}   {sm} SM robots"
+            else:
+                text = "no path"
+            ax.set_title(f"{scn.name}: {_alpha_label(alphas)}\n{text}", fontsize=10)
+    handles = [
+        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U robot"),
+        plt.Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=8, label="start"),
+        plt.Line2D([], [], marker="o", ls="", mfc=PSI_COLOUR, mec="black", ms=8, label="goal"),
+        plt.Line2D([], [], color=PSI_COLOUR, lw=2.2, label="planned path"),
+        plt.Line2D([], [], color="#ff7f0e", lw=1.2, ls="--", label="continuous disk path (reference)"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.5 / fig.get_size_inches()[1], 1, 1))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def draw_degree(summary_csv: Path, out: Path) -> Path:
+    rows = _read(summary_csv)
+    names = sorted({r["scenario"] for r in rows})
+    fig, ax = plt.subplots(figsize=(7.5, 4.6))
+    ax2 = ax.twinx()
+    for name in names:
+        sub = sorted((r for r in rows if r["scenario"] == name), key=lambda r: float(r["target_degree"]))
+        x = np.array([float(r["mean_degree"]) for r in sub])  # realized, averaged over the networks
+        suffix = f" [{name}]" if len(names) > 1 else ""
+        psi = np.array([_num(r["psi_mean"]) for r in sub])
+        psi_sd = np.array([_num(r["psi_std"]) for r in sub])
+        _band(ax, x, psi, psi_sd, PSI_COLOUR, "mean psi (vs own graph; 0 if disconnected)" + suffix)
+        psi_c = np.array([_num(r["psi_continuous_mean"]) for r in sub])
+        if np.isfinite(psi_c).any():
+            ax.plot(x, psi_c, color=PSI_COLOUR, ls="--", marker="s", ms=4, lw=1.6,
+                    label="mean psi (vs continuous disk path)" + suffix)  # fmt: skip
+        disc = np.array([_num(r["disconnected_fraction"]) for r in sub])
+        ax2.plot(x, disc, color="#444444", ls=":", marker="x", lw=1.6, label="fraction disconnected" + suffix)
+        networks = sub[0]["networks"] if sub else "?"
+    ax.axhline(0.9, color=PSI_COLOUR, lw=0.8, ls=(0, (1, 3)))
+    for d, text in ((5, "paper: disconnected below 5"), (12, "paper: psi near 1 above 12")):
+        ax.axvline(d, color="#888888", lw=0.8, ls="-.")
+        ax.text(d, 1.075, text, fontsize=7, color="#555555", ha="center", va="center",
+                bbox={"fc": "white", "ec": "none", "pad": 1})  # fmt: skip
+    ax.set_xlabel("mean degree of the network (neighbours per robot, mean over the networks)")
+    ax.set_ylabel("path efficiency psi", color=PSI_COLOUR)
+    ax.tick_params(axis="y", colors=PSI_COLOUR)
+    ax.set_ylim(0, 1.12)
+    ax.grid(alpha=0.3)
+    ax2.set_ylabel("fraction of networks disconnected", color="#444444")
+    ax2.set_ylim(0, 1.12)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower right", bbox_to_anchor=(1.0, 0.06), fontsize=8, framealpha=0.9)
+    ax.set_title(
+        f"{', '.join(names)}: psi vs mean degree ({networks} networks per degree, band 1 std)", fontsize=10
+    )
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out

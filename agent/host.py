@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
+import signal
 import sys
 
 import zenoh
@@ -146,6 +148,12 @@ async def run_host(
                     rid, mission, ZenohTransport(hub, keys, rid), WorldServiceSensors(hub, keys, rid), config
                 )
             )
+
+        def kill_self() -> None:  # inject kill: a robot alone in its process dies like a crash
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        if len(agents) == 1:
+            agents[0].on_kill = kill_self
 
         def on_start(payload: bytes) -> None:
             if _started(payload):

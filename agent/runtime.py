@@ -119,6 +119,7 @@ class Agent:
         self._rng = random.Random(rid)
         self._round_began: float | None = None
         self._durations: deque[float] = deque(maxlen=64)  # [s] of the latest rounds
+        self.on_kill: Callable[[], None] | None = None  # set by a host that can SIGKILL itself
 
     # --- control from outside --------------------------------------------------------------------------
 
@@ -162,20 +163,31 @@ class Agent:
         self._wake.set()
 
     def _on_control(self, payload: bytes) -> None:
-        """Fault-injection hook: {"loss": p, "delay": seconds, "stop": bool} (any subset)."""
+        """Fault-injection hook: {"loss": p, "delay": seconds, "seed": int, "stop": bool, "kill": bool}
+        (any subset). `kill` calls on_kill (the host SIGKILLs a one-robot process) or else ends the
+        agent as a crashed task would: no further message, its liveliness token withdrawn."""
         try:
             m = msgpack.unpackb(payload, raw=False)
             if not isinstance(m, dict):
                 raise TypeError("not a map")
             loss = float(m.get("loss", self._loss))
             delay = float(m.get("delay", self._delay))
+            seed = m.get("seed")
             if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
                 raise ValueError("out of range")
+            if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool)):
+                raise ValueError("seed must be an integer")
         except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
             self.bad["control"] += 1
             return
         self._loss, self._delay = loss, delay
-        if m.get("stop"):
+        if seed is not None:
+            self._rng = random.Random(seed * 1_000_003 + self.id)
+        if m.get("kill"):
+            if self.on_kill is not None:
+                self.on_kill()
+            self.stop("killed")
+        elif m.get("stop"):
             self.stop("stopped by control")
 
     # --- the loop ---------------------------------------------------------------------------------------
@@ -250,9 +262,9 @@ class Agent:
     def _report(self, report: NodeReport) -> None:
         prev = self.report
         self.report = report
-        if prev is None or (prev.cost, prev.next_hop) != (report.cost, report.next_hop):
+        if prev is None or prev.settled_state() != report.settled_state():  # a seq flooding is work too
             self._changed_round = report.round
-        key = (report.cls, report.cost, report.next_hop, report.theta_d, report.neighbors)
+        key = (report.cls, *report.settled_state(), report.theta_d, report.neighbors)
         r = report.round
         if (
             key != self._last_key

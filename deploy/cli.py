@@ -212,6 +212,12 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     add_sweep_parser(sub)
 
 
+def _add_inject(sub: argparse._SubParsersAction) -> None:
+    from deploy.faults import add_inject_parser
+
+    add_inject_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -227,6 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_agent(sub)
     _add_agents(sub)
     _add_monitor(sub)
+    _add_inject(sub)
     _add_certs(sub)
     _add_sweep(sub)
     return parser

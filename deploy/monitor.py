@@ -77,12 +77,13 @@ class SwarmView:
         live = self.live()
         return max((self.reports[i].changed for i in live if i in self.reports), default=0)
 
-    def converged(self) -> bool:
+    def converged(self, since: int = 0) -> bool:
+        """Settled: see the module doc; `since` is a round before which nothing counts (an event)."""
         live = self.live()
         if not live:
             return False
         sv = self.truth["sv"]
-        last = self.last_change()
+        last = max(self.last_change(), since)
         for i in live:
             rep = self.reports.get(i)
             if rep is None or rep.node.round < last + self.quiet:
@@ -165,6 +166,7 @@ async def monitor(
     progress: str = "text",
     stdin_eof_exit: bool = False,
     world_wait: float = 30.0,
+    run_events: bool = False,
 ) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
@@ -200,6 +202,9 @@ async def monitor(
                         raise
                     await asyncio.sleep(0.2)
             view = SwarmView(truth)
+            from deploy.faults import EventRunner
+
+            runner = EventRunner(list(view.world.scenario.events) if run_events else [])
             import deploy.run  # noqa: F401 - matplotlib & co. now, not while a busy swarm waits for us
 
             refresh = asyncio.Event()
@@ -220,6 +225,7 @@ async def monitor(
             t_open = loop.time()
             t0 = loop.time() if view.truth["started"] else None
             last_emit = 0.0
+            t_phase = 0.0  # when the last event fired: max_wait counts from there
             while not stop.is_set():
                 now = loop.time()
                 if refresh.is_set():
@@ -236,10 +242,24 @@ async def monitor(
                 if now - last_emit > 0.25:
                     last_emit = now
                     emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
-                if t0 is not None and view.converged():
-                    return _finish(view, out, True, loop.time() - t0, emit, progress)
-                if t0 is not None and now - t0 > max_wait:
-                    return _finish(view, out, False, now - t0, emit, progress)
+                if t0 is not None and view.converged(runner.floor) and runner.settled_ok(view, now):
+                    if runner.current is not None:
+                        runner.close_current(view, True, out)
+                        emit("event", runner.records[-1])
+                    if runner.done:
+                        return _finish(view, out, True, loop.time() - t0, emit, progress, runner.records)
+                    if runner.due(view):
+                        added = await runner.fire_next(hub, keys, view, now)
+                        if added:  # the launcher starts agents for them
+                            emit("spawn", {"ids": added})
+                            if progress == "text":
+                                print(f"monitor: start agents for robots {added}", file=sys.stderr)
+                        view.set_truth(await _get_map(hub, keys.truth, "truth"))
+                        t_phase = loop.time()
+                        continue
+                if t0 is not None and now - max(t0, t_phase) > max_wait:
+                    runner.close_current(view, False, out)
+                    return _finish(view, out, False, now - t0, emit, progress, runner.records)
                 await asyncio.sleep(0.01)  # evaluate at most every 10 ms, however many reports arrive
                 wake.clear()
                 timer = loop.call_later(0.25, wake.set)
@@ -251,10 +271,21 @@ async def monitor(
             hub.close()
 
 
-def _finish(view: SwarmView, out: Path | None, converged: bool, wall_s: float, emit, progress: str) -> int:
+def _finish(
+    view: SwarmView,
+    out: Path | None,
+    converged: bool,
+    wall_s: float,
+    emit,
+    progress: str,
+    events: list[dict] | None = None,
+) -> int:
     from deploy.run import finish, summary
 
     result = view.result(converged=converged, wall_s=wall_s)
+    if events:
+        result["events"] = events
+        result["converged"] = converged and all(e["converged"] for e in events)
     totals = view.totals()
     outcome = {"converged": converged, "wall_s": wall_s, "rounds": result["rounds"], **totals}
     emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
@@ -289,6 +320,11 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         "--max-wait", type=float, default=300.0, metavar="S", help="give up this long after the start [s]"
     )
     parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
+    parser.add_argument(
+        "--events",
+        action="store_true",
+        help="fire the scenario's events in order, each once the swarm settled after the previous one",
+    )
     parser.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
     add_zenoh_args(parser)
 
@@ -305,6 +341,7 @@ def run_monitor(args: argparse.Namespace) -> int:
                 max_wait=args.max_wait,
                 progress=args.progress,
                 stdin_eof_exit=args.stdin_eof_exit,
+                run_events=args.events,
             )
         )
     except KeyboardInterrupt:

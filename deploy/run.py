@@ -125,6 +125,11 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
         f"converged {result['wall_s']:.2f} s after the start; "
         f"{run.monitor.get('bad', 0)} bad messages counted"
     )
+    for ev in result.get("events", []):
+        print(
+            f"event {describe(ev)}: fired at round {ev['fired_round']}, settled at round "
+            f"{ev['reconverged_round']}, path cost {ev['path_cost']}"
+        )
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     ok = result["converged"]
     if args.verify:

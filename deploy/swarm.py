@@ -33,6 +33,7 @@ class SwarmOptions:
     swarm: str = "default"
     session_per_agent: bool = False
     measure_pss: bool = False
+    events: bool = True  # run the scenario's events (the monitor fires them; we start added robots)
 
 
 @dataclass
@@ -147,6 +148,7 @@ async def run_swarm(
                 "--start-timeout",
                 str(opts.ready_timeout),
                 "--stdin-eof-exit",
+                *(["--events"] if opts.events else []),
                 *conn,
             ),
             timeout=60,
@@ -175,8 +177,18 @@ async def run_swarm(
 
         closing: dict = {}
         pss: dict[str, int] = {}
+        joining: list[asyncio.Task] = []
         while (line := await monitor.lines.get()) is not None:
             kind, _, data = line.partition(" ")
+            if kind == "spawn":  # robots added by an event: their agents join the running swarm
+                new_ids = json.loads(data)["ids"]
+                for g in id_groups(new_ids, opts.agents_per_process):
+                    child = await sup.spawn(
+                        f"agents-{len(agents)}",
+                        python_argv("agent.host", "--ids", id_spec(g), *agent_flags, *conn),
+                    )
+                    agents.append(child)
+                    joining.append(asyncio.create_task(sup.wait_ready(child, opts.ready_timeout)))
             if kind in ("converged", "gave_up"):
                 if opts.measure_pss:
                     pss["agents"] = sum(pss_kb(c.pid) for c in agents)
@@ -188,6 +200,9 @@ async def run_swarm(
                 closing = json.loads(data)
                 break
         status = await monitor.proc.wait()
+        for t in joining:
+            t.cancel()
+        await asyncio.gather(*joining, return_exceptions=True)
     result_path = out_dir / "result.json"
     result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
     return SwarmRun(result, closing, startup_s, len(agents), pss, status)

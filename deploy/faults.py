@@ -51,6 +51,10 @@ async def fire_event(hub, keys: Keys, event: dict, live: list[int]) -> list[int]
     if action in ("close_door", "open_door"):
         await _admin(hub, keys, "door", {"name": event["door"], "closed": action == "close_door"})
     elif action == "remove_robots":
+        kill = control_payload(kill=True)
+        for rid in event["ids"]:  # a crash first (SIGKILL of a one-robot process), then the world forgets
+            if rid in live:
+                hub.session.put(keys.control(rid), kill)
         for rid in event["ids"]:
             try:
                 await _admin(hub, keys, "remove", {"id": int(rid)})
@@ -255,13 +259,8 @@ class EventRunner:
         }
         self.records.append(rec)
         self.current = None
-        if out is not None:  # the whole state after each event, for whoever checks every robot
-            import json
-
-            snap = view.result(converged=converged, wall_s=0.0)
-            d = out / "events"
-            d.mkdir(parents=True, exist_ok=True)
-            (d / f"event-{len(self.records) - 1}.json").write_text(json.dumps(snap, indent=1))
+        if out is not None:
+            snapshot(view, out, f"event-{len(self.records) - 1}", converged)
 
     def due(self, view) -> bool:
         """May the next event fire now (the swarm has settled)?"""
@@ -270,7 +269,9 @@ class EventRunner:
         at = self.pending[0].get("round")
         return at is None or view.status()["round"] + 1 >= at
 
-    async def fire_next(self, hub, keys: Keys, view, now: float) -> list[int]:
+    async def fire_next(self, hub, keys: Keys, view, now: float, out=None) -> list[int]:
+        if out is not None and not self.records:
+            snapshot(view, out, "before", True)
         event = self.pending.pop(0)
         fired = view.status()["round"] + 1
         added = await fire_event(hub, keys, event, view.live())
@@ -283,3 +284,13 @@ class EventRunner:
             self.current["added_ids"] = added
         self.floor = fired
         return added
+
+
+def snapshot(view, out, name: str, converged: bool) -> None:
+    """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
+    import json
+
+    d = out / "events"
+    d.mkdir(parents=True, exist_ok=True)
+    result = view.result(converged=converged, wall_s=0.0)
+    (d / f"{name}.json").write_text(json.dumps(result, indent=1))

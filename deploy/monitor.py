@@ -42,6 +42,7 @@ class SwarmView:
         self.alive: set[int] = set()
         self.bad_reports = 0
         self.last_report_at = 0.0
+        self._components: tuple = (None, [])
 
     def set_truth(self, truth: dict) -> None:
         from sim_world.service import world_from_truth
@@ -77,20 +78,66 @@ class SwarmView:
         live = self.live()
         return max((self.reports[i].changed for i in live if i in self.reports), default=0)
 
+    def components(self) -> list[list[int]]:
+        """Connected groups of live robots. Rounds are counted per group: a robot that arrived alone,
+        or a group cut off from the rest, keeps its own round numbers."""
+        live = self.live()
+        key = (self.truth.get("version"), tuple(live))
+        if self._components[0] != key:
+            nbrs = self.world.neighbors()
+            alive, seen, groups = set(live), set(), []
+            for i in live:
+                if i in seen:
+                    continue
+                seen.add(i)
+                group, todo = [], [i]
+                while todo:
+                    j = todo.pop()
+                    group.append(j)
+                    for k in nbrs.get(j, ()):
+                        if k in alive and k not in seen:
+                            seen.add(k)
+                            todo.append(k)
+                groups.append(group)
+            self._components = (key, groups)
+        return self._components[1]
+
     def converged(self, since: int = 0) -> bool:
-        """Settled: see the module doc; `since` is a round before which nothing counts (an event)."""
+        """Settled: see the module doc; `since` is a round before which nothing counts (an event),
+        applied to each group of robots whose rounds have reached it."""
         live = self.live()
         if not live:
             return False
         sv = self.truth["sv"]
-        last = max(self.last_change(), since)
-        for i in live:
-            rep = self.reports.get(i)
-            if rep is None or rep.node.round < last + self.quiet:
+        reports = self.reports
+        for group in self.components():
+            reps = [reports.get(i) for i in group]
+            if any(r is None for r in reps):
                 return False
-            if rep.sense_version is not None and rep.sense_version != sv.get(i):
-                return False
+            last = max(r.changed for r in reps)
+            if max(r.node.round for r in reps) >= since:
+                last = max(last, since)
+            for i, rep in zip(group, reps, strict=True):
+                if rep.node.round < last + self.quiet:
+                    return False
+                if rep.sense_version is not None and rep.sense_version != sv.get(i):
+                    return False
         return True
+
+    def blockers(self, since: int = 0) -> list[str]:
+        """Why converged(since) is False, robot by robot (for the log of a run that gave up)."""
+        sv = self.truth["sv"]
+        last = max(self.last_change(), since)
+        out = []
+        for i in self.live():
+            rep = self.reports.get(i)
+            if rep is None:
+                out.append(f"robot {i}: no report")
+            elif rep.node.round < last + self.quiet:
+                out.append(f"robot {i}: round {rep.node.round} < {last} + {self.quiet}")
+            elif rep.sense_version is not None and rep.sense_version != sv.get(i):
+                out.append(f"robot {i}: reading version {rep.sense_version}, world {sv.get(i)}")
+        return out
 
     def status(self) -> dict:
         live = self.live()
@@ -249,7 +296,7 @@ async def monitor(
                     if runner.done:
                         return _finish(view, out, True, loop.time() - t0, emit, progress, runner.records)
                     if runner.due(view):
-                        added = await runner.fire_next(hub, keys, view, now)
+                        added = await runner.fire_next(hub, keys, view, now, out)
                         if added:  # the launcher starts agents for them
                             emit("spawn", {"ids": added})
                             if progress == "text":
@@ -258,6 +305,8 @@ async def monitor(
                         t_phase = loop.time()
                         continue
                 if t0 is not None and now - max(t0, t_phase) > max_wait:
+                    for why in view.blockers(runner.floor)[:20]:
+                        print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
                     runner.close_current(view, False, out)
                     return _finish(view, out, False, now - t0, emit, progress, runner.records)
                 await asyncio.sleep(0.01)  # evaluate at most every 10 ms, however many reports arrive

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from agent.core.types import Mission
 from deploy.memory import run_memory
-from sim_world.events import describe
+from sim_world.events import apply_to_world, describe
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
 from sim_world.result import build_result, write_result
@@ -133,6 +133,8 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     ok = result["converged"]
     if args.verify:
+        for ev in scenario.events if result.get("events") else ():  # the world after the events
+            apply_to_world(world, ev)
         ok = verify(result, world) and ok
     return 0 if ok else 1
 

@@ -1,0 +1,217 @@
+"""Fault injection on real processes over Zenoh: scenario events in `swarmpath run`, `swarmpath inject`.
+
+Every state the runs pass through (before the first event, after each) is compared robot by robot with
+the reference planner on the world as it then was. Every test checks that its processes are gone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy.bench import corner_ids, generated_scenario
+from deploy.launch import free_port
+from sim_world.events import apply_to_world
+from sim_world.reference import compare, plan
+from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.world import World
+
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return not any(line.startswith("State:") and "Z" in line.split()[1] for line in f)
+    except OSError:
+        return False
+
+
+def _assert_gone(pids: list[int], timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    assert not [p for p in pids if _alive(p)], "processes left behind"
+
+
+def _logged_pids(out: Path) -> list[int]:
+    text = (out / "logs" / "pids").read_text()
+    return [int(line.split()[1]) for line in text.splitlines() if line.strip()]
+
+
+def _run(scenario: Path | str, out: Path, swarm: str, *extra: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(scenario), "--out", str(out), "--verify", "--swarm", swarm, *extra],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    _assert_gone(_logged_pids(out))
+    return proc
+
+
+def _states(out: Path, scenario) -> list[tuple[dict, World]]:
+    """(result, world) before the first event and after each, the world replayed from the events."""
+    pairs = [(json.loads((out / "events" / "before.json").read_text()), World(scenario))]
+    for k in range(len(scenario.events)):
+        snap = World(scenario)
+        for e in scenario.events[: k + 1]:
+            apply_to_world(snap, e)
+        pairs.append((json.loads((out / "events" / f"event-{k}.json").read_text()), snap))
+    return pairs
+
+
+def _check(result: dict, world: World) -> None:
+    scn = world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    assert compare(result, ref) == []
+
+
+def test_fig8_doors_path_moves_to_the_other_door_and_back(tmp_path):
+    out = tmp_path / "fig8"
+    proc = _run("fig8_doors", out, "f1", "--agents-per-process", "45")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "verify: all 89 robots match" in proc.stdout
+    scenario = load_scenario("fig8_doors")
+    states = _states(out, scenario)
+    for result, world in states:
+        _check(result, world)
+    before, closed, reopened = (r for r, _ in states)
+    assert closed["path_cost"] > before["path_cost"] * 1.2  # the longer way, through the lower door
+    assert reopened["path_cost"] == pytest.approx(before["path_cost"])
+    assert reopened["path"] != closed["path"]
+    final = json.loads((out / "result.json").read_text())
+    assert [e["action"] for e in final["events"]] == ["close_door", "open_door"]
+    assert all(e["converged"] and e["reconverged_round"] >= e["fired_round"] for e in final["events"])
+
+
+def _small_scenario(n: int, events_of) -> dict:
+    data = generated_scenario(n, seed=3)
+    scn = parse_scenario(data)
+    data["goal"], data["start"] = corner_ids(list(scn.robots), data["bounds"][2])
+    data["robots"] = [list(p) for p in scn.robots]
+    data["events"] = events_of(data)
+    return data
+
+
+def test_loss_kill_20_percent_and_arrivals_match_the_reference(tmp_path):
+    n = 24
+
+    def events(data):
+        rng = random.Random(7)
+        others = [i for i in range(n) if i not in (data["goal"], data["start"])]
+        removed = sorted(rng.sample(others, n // 5))
+        kept = [i for i in others if i not in removed]
+        near = [data["robots"][i] for i in kept[:2]]  # newcomers next to robots that stay
+        return [
+            {"action": "set_loss", "probability": 0.2},
+            {"action": "remove_robots", "ids": removed},
+            {"action": "add_robots", "robots": [[x + 0.04, y + 0.03, h + 0.5] for x, y, h in near]},
+        ]
+
+    path = tmp_path / "faults.json"
+    path.write_text(json.dumps(_small_scenario(n, events)))
+    out = tmp_path / "run"
+    # 20% of state messages are lost; removed robots' agents are killed (tasks: 6 robots per process)
+    proc = _run(path, out, "f2", "--repeat", "0.1", "--agents-per-process", "6")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    scenario = load_scenario(path)
+    for result, world in _states(out, scenario):
+        _check(result, world)
+    final = json.loads((out / "result.json").read_text())
+    removed = set(scenario.events[1]["ids"])
+    assert not removed & {r["id"] for r in final["robots"]}
+    assert {n, n + 1} <= {r["id"] for r in final["robots"]}  # the new robots joined and are in the tree
+    assert final["events"][2]["added_ids"] == [n, n + 1]
+    logs = (out / "logs" / "pids").read_text()
+    assert logs.count("agents-") == n // 6 + 1  # the launcher started agents for the two newcomers
+
+
+class _Procs:
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, name: str, argv: list[str], timeout: float = 60.0) -> subprocess.Popen:
+        with open(self.log_dir / f"{name}.log", "wb") as log:
+            p = subprocess.Popen(
+                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, start_new_session=True
+            )
+        self.procs.append(p)
+        t_end = time.monotonic() + timeout
+        line = b""
+        while not line.startswith(b"ready"):
+            line = p.stdout.readline()
+            if not line and p.poll() is not None:
+                raise AssertionError(f"{name} exited: {(self.log_dir / f'{name}.log').read_text()}")
+            assert time.monotonic() < t_end, f"{name} not ready"
+        return p
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            for f in (p.stdin, p.stdout):
+                if f is not None:
+                    f.close()
+        _assert_gone([p.pid for p in self.procs])
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = _Procs(tmp_path)
+    yield ps
+    ps.close()
+
+
+def _inject(ep: str, swarm: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*SWARMPATH, "inject", "--connect", ep, "--swarm", swarm, *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+def test_inject_kill_door_loss_delay_add_and_errors(tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sw = "f3"
+    conn = ["--connect", ep, "--swarm", sw]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", "fig11a_rotation_penalty", *conn])
+    packed = procs.start("packed", [*SWARMPATH, "agents", "--ids", "0-7", "--agents-per-process", "8", *conn])
+    single = procs.start("single", [*SWARMPATH, "agent", "--id", "9", *conn])
+    procs.start("agent8", [*SWARMPATH, "agent", "--id", "8", *conn])
+
+    r = _inject(ep, sw, "kill", "9")
+    assert r.returncode == 0, r.stderr
+    assert single.wait(10) == -signal.SIGKILL  # its process died like a crash
+    r = _inject(ep, sw, "kill", "3")
+    assert r.returncode == 0, r.stderr
+    assert packed.poll() is None  # packed: only the agent task ended
+    assert _inject(ep, sw, "kill", "3").returncode == 1  # no live agent any more
+    assert _inject(ep, sw, "door", "nope", "close").returncode == 1
+    assert _inject(ep, sw, "loss", "1.5").returncode == 2
+    assert _inject(ep, sw, "loss", "0.2", "--seed", "4").returncode == 0
+    assert _inject(ep, sw, "delay", "20", "--ids", "0-2").returncode == 0
+    added = _inject(ep, sw, "add", "0.5", "0.5", "0.0")
+    assert added.returncode == 0 and "added robot 10" in added.stdout, added.stderr
+    assert _inject(ep, sw, "add", "-5", "0.5", "0.0").returncode == 1  # outside the bounds
+    help_ = _inject(ep, sw, "--help")
+    assert help_.returncode == 0 and "kill" in help_.stdout

@@ -207,6 +207,61 @@ def bench_reconverge(show_trace: bool) -> None:
     print("holding a cost while cut off from the goal (counting to infinity).")
 
 
+def zenoh_reconvergence_cases() -> list[tuple[str, str, list[dict]]]:
+    """(label, scenario, events) for the Zenoh benchmark: one event each, fired once settled."""
+    from sim_world.scenario import load_scenario
+
+    rng = np.random.default_rng(7)
+    cases = [("fig8: close the door on the path", "fig8_doors", [{"action": "close_door", "door": "upper"}])]
+    for name in ("fig5_simple", "fig8_doors"):
+        scn = load_scenario(name)
+        ids = [i for i in range(len(scn.robots)) if i not in (scn.goal, scn.start)]
+        dead = sorted(int(i) for i in rng.choice(ids, size=len(scn.robots) // 5, replace=False))
+        cases.append((f"{name}: kill 20% of robots", name, [{"action": "remove_robots", "ids": dead}]))
+    return cases
+
+
+def bench_zenoh_reconverge(per_process: int) -> None:
+    """Rounds to reconverge over Zenoh (real processes, one router on loopback), vs the new tree's depth."""
+    import asyncio
+    import tempfile
+    from pathlib import Path
+
+    from deploy.swarm import SwarmOptions, run_swarm
+    from sim_world.events import apply_to_world
+    from sim_world.reference import compare, plan
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    print(f"rounds to reconverge over Zenoh ({per_process} robots per agent process), feasibility rule")
+    print(f"{'case':36} {'rounds':>7} {'depth':>6} {'2d+5':>5} {'exact':>6} {'wall_s':>7}")
+    for k, (label, name, events) in enumerate(zenoh_reconvergence_cases()):
+        data = load_scenario(name).to_json()
+        data["events"] = events
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / f"{name}.json"
+            path.write_text(json.dumps(data))
+            opts = SwarmOptions(agents_per_process=per_process, swarm=f"bench{k}", max_wait=120.0)
+            scn = load_scenario(path)
+            t0 = time.perf_counter()
+            run = asyncio.run(run_swarm(str(path), list(range(len(scn.robots))), Path(tmp) / "out", opts))
+            wall = time.perf_counter() - t0
+        world = World(scn)
+        for ev in events:
+            apply_to_world(world, ev)
+        ref = plan(world, scn.obj, scn.cost, scn.goal)
+        if run.result is None or not run.result.get("events"):
+            print(f"{label:36} {'failed':>7} {ref.hop_depth:>6}")
+            continue
+        ev = run.result["events"][-1]
+        rounds = ev["reconverged_round"] - ev["fired_round"] + 1
+        shown = f"{rounds}" if ev["converged"] else f">{rounds}"
+        exact = "yes" if not compare(run.result, ref) else "NO"
+        print(f"{label:36} {shown:>7} {ref.hop_depth:>6} {2 * ref.hop_depth + 5:>5} {exact:>6} {wall:>7.1f}")
+    print("rounds: from the round the event fired (the highest round reported then, + 1) to the last")
+    print("round in which any robot's cost, next hop, seq or request changed; depth: hops of the new tree.")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -214,6 +269,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
     p = sub.add_parser("reconverge", help="rounds to reconverge after doors close, robots die or arrive")
     p.add_argument("--trace", action="store_true", help="print the start robot's cost round by round")
+    p = sub.add_parser(
+        "zenoh-reconverge", help="the same over Zenoh, real processes: door closed, 20% killed"
+    )
+    p.add_argument("--agents-per-process", type=int, default=30, metavar="K", help="robots per process")
     one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
     one.add_argument("n", type=int)
     args = parser.parse_args(argv)
@@ -221,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_memory([int(s) for s in args.sizes.split(",")])
     elif args.what == "reconverge":
         bench_reconverge(args.trace)
+    elif args.what == "zenoh-reconverge":
+        bench_zenoh_reconverge(args.agents_per_process)
     else:
         print(json.dumps(_one_memory(args.n)))
     return 0

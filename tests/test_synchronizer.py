@@ -178,12 +178,15 @@ def test_a_neighbour_far_ahead_makes_us_jump():
     assert s.counters["jumps"] == 1
 
 
-def test_a_fresh_robot_reads_16_bit_rounds_forward():
+def test_a_fresh_robot_reads_wire_rounds_forward():
+    from agent.core.wire import ROUND_BITS
+
     s = started([1])
-    far = 70_000 + 123  # a swarm that has run past one 16-bit wrap
+    far = 70_000 + 123  # a swarm that has run past many wraps of the wire's round counter
     payload = encode(msg(far))
     m = decode(payload, near_round=s.near_round)
-    assert m.round % 65536 == far % 65536 and m.round >= 0
+    mod = 1 << ROUND_BITS
+    assert m.round % mod == far % mod and m.round >= 0
     s.on_message(1, m, 0.1)
     rnd, _ = s.advance(0.1, [1])
     assert rnd == m.round

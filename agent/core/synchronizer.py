@@ -20,7 +20,7 @@ Rules, in the order they apply:
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
   every `repeat` seconds (or three round durations, if rounds are slower), so that one lost message
   cannot deadlock two neighbours.
-- Rounds travel as 16 bits; `near_round` is what the wire decoder needs to unwrap them. A robot that
+- Rounds travel as ROUND_BITS bits (agent/core/wire.py); `near_round` is what the wire decoder needs to unwrap them. A robot that
   has heard nobody yet reads every round as ahead of its own, so a late joiner always moves forward.
 """
 
@@ -31,8 +31,10 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from agent.core.types import StateMessage
+from agent.core.wire import ROUND_BITS
 
-_HALF16 = 1 << 15
+_HALF = 1 << (ROUND_BITS - 1)  # half the wire's round cycle
+_BEHIND = _HALF // 2  # a robot that has heard nobody still reads rounds up to this far back as behind
 
 
 @dataclass(frozen=True)
@@ -105,8 +107,11 @@ class AlphaSynchronizer:
 
     @property
     def near_round(self) -> int:
-        """Reference for unwrapping 16-bit rounds: ours, or (having heard nobody) half a cycle ahead."""
-        return self.round if self._heard_any else self.round + _HALF16 - 1
+        """Reference for unwrapping wire rounds: ours, or (having heard nobody) a good part of a cycle
+        ahead, so that a late joiner moves forward."""
+        # Having heard nobody, read a round as ahead unless it is at most _BEHIND rounds back: a robot
+        # that idled a few rounds alone must not read a neighbour's round 0 as 65536 and jump there.
+        return self.round if self._heard_any else self.round + _HALF - min(_BEHIND, self.round + 1)
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""

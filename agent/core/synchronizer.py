@@ -219,8 +219,12 @@ class AlphaSynchronizer:
     @property
     def repeat_interval(self) -> float:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
-        host) stretch it, so that repeats do not add load to a swarm that is merely slow."""
-        return max(self.config.repeat, 3.0 * self._last_round)
+        host) stretch it, so that repeats do not add load to a swarm that is merely slow; but never past
+        a third of the timeout, or one lost message would get us dropped by a neighbour."""
+        stretched = max(self.config.repeat, 3.0 * self._last_round)
+        if self.config.timeout > 0:
+            stretched = min(stretched, max(self.config.repeat, self.config.timeout / 3.0))
+        return stretched
 
     def repeat_due(self, now: float) -> bool:
         return self._last_sent is not None and now >= self._last_sent + self.repeat_interval

@@ -157,7 +157,7 @@ def test_minimum_round_period():
 
 
 def test_repeat_interval_stretches_with_slow_rounds():
-    s = started([1], repeat=0.5, timeout=12.0)
+    s = started([1], repeat=0.5, timeout=24.0)
     s.advance(0.0, [1])
     s.sent(0.0)
     assert not s.repeat_due(0.4) and s.repeat_due(0.5)
@@ -168,12 +168,12 @@ def test_repeat_interval_stretches_with_slow_rounds():
     assert not s.repeat_due(3.9) and s.repeat_due(4.0)
 
 
-def test_repeat_interval_stays_under_a_third_of_the_timeout():
+def test_repeat_interval_stays_under_an_eighth_of_the_timeout():
     s = started([1], repeat=0.5, timeout=2.0)
     s.advance(0.0, [1])
     s.on_message(1, msg(0), 1.5)
     s.advance(1.5, [1])  # a slow round: 3 x 1.5 s would outlast the neighbours' 2 s timeout
-    assert s.repeat_interval == pytest.approx(2.0 / 3.0)
+    assert s.repeat_interval == pytest.approx(2.0 / 8.0)
 
 
 def test_a_neighbour_far_ahead_makes_us_jump():

@@ -220,10 +220,10 @@ class AlphaSynchronizer:
     def repeat_interval(self) -> float:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
         host) stretch it, so that repeats do not add load to a swarm that is merely slow; but never past
-        a third of the timeout, or one lost message would get us dropped by a neighbour."""
+        an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses in a row."""
         stretched = max(self.config.repeat, 3.0 * self._last_round)
         if self.config.timeout > 0:
-            stretched = min(stretched, max(self.config.repeat, self.config.timeout / 3.0))
+            stretched = min(stretched, self.config.timeout / 8.0)
         return stretched
 
     def repeat_due(self, now: float) -> bool:

@@ -17,6 +17,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
+import signal
 import sys
 
 import zenoh
@@ -152,6 +154,12 @@ async def run_host(
             hub = hubs[k % n_sessions]
             sensors = ReplaySensors(replay, rid) if replay else WorldServiceSensors(hub, keys, rid)
             agents.append(Agent(rid, mission, ZenohTransport(hub, keys, rid), sensors, config))
+
+        def kill_self() -> None:  # inject kill: a robot alone in its process dies like a crash
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        if len(agents) == 1:
+            agents[0].on_kill = kill_self
 
         def on_start(payload: bytes) -> None:
             if _started(payload):

@@ -42,6 +42,7 @@ class SwarmView:
         self.alive: set[int] = set()
         self.bad_reports = 0
         self.last_report_at = 0.0
+        self._components: tuple = (None, [])
 
     def set_truth(self, truth: dict) -> None:
         from sim_world.service import world_from_truth
@@ -77,19 +78,66 @@ class SwarmView:
         live = self.live()
         return max((self.reports[i].changed for i in live if i in self.reports), default=0)
 
-    def converged(self) -> bool:
+    def components(self) -> list[list[int]]:
+        """Connected groups of live robots. Rounds are counted per group: a robot that arrived alone,
+        or a group cut off from the rest, keeps its own round numbers."""
+        live = self.live()
+        key = (self.truth.get("version"), tuple(live))
+        if self._components[0] != key:
+            nbrs = self.world.neighbors()
+            alive, seen, groups = set(live), set(), []
+            for i in live:
+                if i in seen:
+                    continue
+                seen.add(i)
+                group, todo = [], [i]
+                while todo:
+                    j = todo.pop()
+                    group.append(j)
+                    for k in nbrs.get(j, ()):
+                        if k in alive and k not in seen:
+                            seen.add(k)
+                            todo.append(k)
+                groups.append(group)
+            self._components = (key, groups)
+        return self._components[1]
+
+    def converged(self, since: int = 0) -> bool:
+        """Settled: see the module doc; `since` is a round before which nothing counts (an event),
+        applied to each group of robots whose rounds have reached it."""
         live = self.live()
         if not live:
             return False
         sv = self.truth["sv"]
-        last = self.last_change()
-        for i in live:
-            rep = self.reports.get(i)
-            if rep is None or rep.node.round < last + self.quiet:
+        reports = self.reports
+        for group in self.components():
+            reps = [reports.get(i) for i in group]
+            if any(r is None for r in reps):
                 return False
-            if rep.sense_version is not None and rep.sense_version != sv.get(i):
-                return False
+            last = max(r.changed for r in reps)
+            if max(r.node.round for r in reps) >= since:
+                last = max(last, since)
+            for i, rep in zip(group, reps, strict=True):
+                if rep.node.round < last + self.quiet:
+                    return False
+                if rep.sense_version is not None and rep.sense_version != sv.get(i):
+                    return False
         return True
+
+    def blockers(self, since: int = 0) -> list[str]:
+        """Why converged(since) is False, robot by robot (for the log of a run that gave up)."""
+        sv = self.truth["sv"]
+        last = max(self.last_change(), since)
+        out = []
+        for i in self.live():
+            rep = self.reports.get(i)
+            if rep is None:
+                out.append(f"robot {i}: no report")
+            elif rep.node.round < last + self.quiet:
+                out.append(f"robot {i}: round {rep.node.round} < {last} + {self.quiet}")
+            elif rep.sense_version is not None and rep.sense_version != sv.get(i):
+                out.append(f"robot {i}: reading version {rep.sense_version}, world {sv.get(i)}")
+        return out
 
     def status(self) -> dict:
         live = self.live()
@@ -165,6 +213,7 @@ async def monitor(
     progress: str = "text",
     stdin_eof_exit: bool = False,
     world_wait: float = 30.0,
+    run_events: bool = False,
 ) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
@@ -200,6 +249,9 @@ async def monitor(
                         raise
                     await asyncio.sleep(0.2)
             view = SwarmView(truth)
+            from deploy.faults import EventRunner
+
+            runner = EventRunner(list(view.world.scenario.events) if run_events else [])
             import deploy.run  # noqa: F401 - matplotlib & co. now, not while a busy swarm waits for us
 
             refresh = asyncio.Event()
@@ -220,6 +272,7 @@ async def monitor(
             t_open = loop.time()
             t0 = loop.time() if view.truth["started"] else None
             last_emit = 0.0
+            t_phase = 0.0  # when the last event fired: max_wait counts from there
             while not stop.is_set():
                 now = loop.time()
                 if refresh.is_set():
@@ -236,10 +289,26 @@ async def monitor(
                 if now - last_emit > 0.25:
                     last_emit = now
                     emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
-                if t0 is not None and view.converged():
-                    return _finish(view, out, True, loop.time() - t0, emit, progress)
-                if t0 is not None and now - t0 > max_wait:
-                    return _finish(view, out, False, now - t0, emit, progress)
+                if t0 is not None and view.converged(runner.floor) and runner.settled_ok(view, now):
+                    if runner.current is not None:
+                        runner.close_current(view, True, out)
+                        emit("event", runner.records[-1])
+                    if runner.done:
+                        return _finish(view, out, True, loop.time() - t0, emit, progress, runner.records)
+                    if runner.due(view):
+                        added = await runner.fire_next(hub, keys, view, now, out)
+                        if added:  # the launcher starts agents for them
+                            emit("spawn", {"ids": added})
+                            if progress == "text":
+                                print(f"monitor: start agents for robots {added}", file=sys.stderr)
+                        view.set_truth(await _get_map(hub, keys.truth, "truth"))
+                        t_phase = loop.time()
+                        continue
+                if t0 is not None and now - max(t0, t_phase) > max_wait:
+                    for why in view.blockers(runner.floor)[:20]:
+                        print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
+                    runner.close_current(view, False, out)
+                    return _finish(view, out, False, now - t0, emit, progress, runner.records)
                 await asyncio.sleep(0.01)  # evaluate at most every 10 ms, however many reports arrive
                 wake.clear()
                 timer = loop.call_later(0.25, wake.set)
@@ -251,10 +320,21 @@ async def monitor(
             hub.close()
 
 
-def _finish(view: SwarmView, out: Path | None, converged: bool, wall_s: float, emit, progress: str) -> int:
+def _finish(
+    view: SwarmView,
+    out: Path | None,
+    converged: bool,
+    wall_s: float,
+    emit,
+    progress: str,
+    events: list[dict] | None = None,
+) -> int:
     from deploy.run import finish, summary
 
     result = view.result(converged=converged, wall_s=wall_s)
+    if events:
+        result["events"] = events
+        result["converged"] = converged and all(e["converged"] for e in events)
     totals = view.totals()
     outcome = {"converged": converged, "wall_s": wall_s, "rounds": result["rounds"], **totals}
     emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
@@ -289,6 +369,11 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         "--max-wait", type=float, default=300.0, metavar="S", help="give up this long after the start [s]"
     )
     parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
+    parser.add_argument(
+        "--events",
+        action="store_true",
+        help="fire the scenario's events in order, each once the swarm settled after the previous one",
+    )
     parser.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
     add_zenoh_args(parser)
 
@@ -305,6 +390,7 @@ def run_monitor(args: argparse.Namespace) -> int:
                 max_wait=args.max_wait,
                 progress=args.progress,
                 stdin_eof_exit=args.stdin_eof_exit,
+                run_events=args.events,
             )
         )
     except KeyboardInterrupt:

@@ -226,9 +226,10 @@ class AlphaSynchronizer:
     @property
     def repeat_interval(self) -> float:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
-        host) stretch it, so that repeats do not add load to a swarm that is merely slow; it stays below
-        a third of the timeout, so that a waiting neighbour never looks silent."""
-        return min(max(self.config.repeat, 3.0 * self._last_round), self.timeout / 3.0)
+        host) stretch it, so that repeats do not add load to a swarm that is merely slow; but never past
+        an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses in a row."""
+        stretched = max(self.config.repeat, 3.0 * self._last_round)
+        return min(stretched, self.timeout / 8.0) if self.timeout > 0 else stretched
 
     def repeat_due(self, now: float) -> bool:
         return self._last_sent is not None and now >= self._last_sent + self.repeat_interval

@@ -239,7 +239,8 @@ class ZenohTransport:
         self._state_key = keys.state(rid)
         self._state_pub = s.declare_publisher(self._state_key, allowed_destination=zenoh.Locality.REMOTE)
         self._report_pub = s.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW)
-        self._token = s.liveliness().declare_token(keys.alive(rid))
+        self._token = None  # declared once the neighbours are watched: "alive" means ready to take part
+        self._closed = False
         self._watched: dict[int, tuple[Callable, Callable]] = {}
         self._expected: set[int] = set()
         self._control: Callable | None = None
@@ -268,6 +269,8 @@ class ZenohTransport:
             self._watched[j] = (state_h, alive_h)
             self.hub.subscribe(self.keys.state(j), state_h, urgent=False, remote=True)
             self.hub.subscribe_alive(self.keys.alive(j), alive_h)
+        if self._token is None and not self._closed:
+            self._token = self.hub.session.liveliness().declare_token(self.keys.alive(self.id))
 
     def expect(self, ids: Iterable[int]) -> None:
         """Only these neighbours' next messages need to wake the loop (others are handled later)."""
@@ -288,10 +291,13 @@ class ZenohTransport:
         self._report_pub.put(payload)
 
     def close(self) -> None:
+        self._closed = True
         self.set_neighbors(())
         if self._control is not None:
             self.hub.unsubscribe(self.keys.control(self.id), self._control)
         for d in (self._token, self._state_pub, self._report_pub):
+            if d is None:
+                continue
             try:
                 d.undeclare()
             except zenoh.ZError:

@@ -157,24 +157,25 @@ def test_minimum_round_period():
 
 
 def test_repeat_interval_stretches_with_slow_rounds():
-    s = started([1], repeat=0.5, timeout=24.0)
+    s = started([1], repeat=0.05, timeout=2.0)
     s.advance(0.0, [1])
     s.sent(0.0)
-    assert not s.repeat_due(0.4) and s.repeat_due(0.5)
+    assert not s.repeat_due(0.04) and s.repeat_due(0.05)
     s.on_message(1, msg(0), 1.0)
     s.advance(1.0, [1])  # that round took 1 s
     s.sent(1.0)
     assert s.timeout == pytest.approx(5.0)  # five slow rounds, not the configured 2 s
-    assert s.repeat_interval == pytest.approx(5.0 / 3)  # three rounds, capped at a third of the timeout
-    assert not s.repeat_due(2.6) and s.repeat_due(1.0 + 5.0 / 3)
+    assert s.repeat_interval == pytest.approx(5.0 / 8)  # stretched, but capped at an eighth of it
+    assert not s.repeat_due(1.6) and s.repeat_due(1.0 + 5.0 / 8)
 
 
 def test_repeat_interval_stays_under_an_eighth_of_the_timeout():
     s = started([1], repeat=0.5, timeout=2.0)
     s.advance(0.0, [1])
     s.on_message(1, msg(0), 1.5)
-    s.advance(1.5, [1])  # a slow round: 3 x 1.5 s would outlast the neighbours' 2 s timeout
-    assert s.repeat_interval == pytest.approx(2.0 / 8.0)
+    s.advance(1.5, [1])  # a slow round: 3 x 1.5 s would outlast most of the (stretched) timeout
+    assert s.timeout == pytest.approx(7.5)
+    assert s.repeat_interval == pytest.approx(7.5 / 8.0)
 
 
 def test_a_neighbour_far_ahead_makes_us_jump():

@@ -7,15 +7,15 @@ the reference planner on the world as it then was. Every test checks that its pr
 from __future__ import annotations
 
 import json
-import os
 import random
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from processes import assert_gone as _assert_gone
+from processes import logged_pids as _logged_pids
 
 from deploy.bench import corner_ids, generated_scenario
 from deploy.launch import free_port
@@ -25,26 +25,6 @@ from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            return not any(line.startswith("State:") and "Z" in line.split()[1] for line in f)
-    except OSError:
-        return False
-
-
-def _assert_gone(pids: list[int], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
-        time.sleep(0.1)
-    assert not [p for p in pids if _alive(p)], "processes left behind"
-
-
-def _logged_pids(out: Path) -> list[int]:
-    text = (out / "logs" / "pids").read_text()
-    return [int(line.split()[1]) for line in text.splitlines() if line.strip()]
 
 
 def _run(scenario: Path | str, out: Path, swarm: str, *extra: str) -> subprocess.CompletedProcess:
@@ -134,49 +114,6 @@ def test_loss_kill_20_percent_and_arrivals_match_the_reference(tmp_path):
     assert final["events"][2]["added_ids"] == [n, n + 1]
     logs = (out / "logs" / "pids").read_text()
     assert logs.count("agents-") == n // 6 + 1  # the launcher started agents for the two newcomers
-
-
-class _Procs:
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, name: str, argv: list[str], timeout: float = 60.0) -> subprocess.Popen:
-        with open(self.log_dir / f"{name}.log", "wb") as log:
-            p = subprocess.Popen(
-                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, start_new_session=True
-            )
-        self.procs.append(p)
-        t_end = time.monotonic() + timeout
-        line = b""
-        while not line.startswith(b"ready"):
-            line = p.stdout.readline()
-            if not line and p.poll() is not None:
-                raise AssertionError(f"{name} exited: {(self.log_dir / f'{name}.log').read_text()}")
-            assert time.monotonic() < t_end, f"{name} not ready"
-        return p
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            for f in (p.stdin, p.stdout):
-                if f is not None:
-                    f.close()
-        _assert_gone([p.pid for p in self.procs])
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = _Procs(tmp_path)
-    yield ps
-    ps.close()
 
 
 def _inject(ep: str, swarm: str, *args: str) -> subprocess.CompletedProcess:

@@ -18,6 +18,8 @@ from pathlib import Path
 import msgpack
 import pytest
 import zenoh
+from processes import assert_gone as _assert_gone
+from processes import logged_pids as _logged_pids
 
 from agent.keys import Keys
 from agent.zconfig import make_config
@@ -40,26 +42,6 @@ def scenario_file(tmp_path_factory) -> Path:
     return path
 
 
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            return not any(line.startswith("State:") and "Z" in line.split()[1] for line in f)
-    except OSError:
-        return False
-
-
-def _assert_gone(pids: list[int], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
-        time.sleep(0.1)
-    assert not [p for p in pids if _alive(p)], "processes left behind"
-
-
-def _logged_pids(out: Path) -> list[int]:
-    text = (out / "logs" / "pids").read_text()
-    return [int(line.split()[1]) for line in text.splitlines() if line.strip()]
-
-
 def _check_result(out: Path, scenario: Path) -> dict:
     result = json.loads((out / "result.json").read_text())
     world = World(load_scenario(scenario))
@@ -71,52 +53,6 @@ def _check_result(out: Path, scenario: Path) -> dict:
     assert ref.hop_depth >= 3 and result["path"]  # a real tree, a real path
     assert (out / "network.png").stat().st_size > 0
     return result
-
-
-class _Procs:
-    """Processes a test starts by hand, each in its own process group, always ended."""
-
-    def __init__(self, log_dir: Path) -> None:
-        self.log_dir = log_dir
-        self.procs: list[subprocess.Popen] = []
-
-    def start(self, name: str, argv: list[str], *, wait_ready: bool = True, timeout: float = 60.0):
-        with open(self.log_dir / f"{name}.log", "wb") as log:
-            p = subprocess.Popen(
-                argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log, start_new_session=True
-            )
-        self.procs.append(p)
-        if wait_ready:
-            t_end = time.monotonic() + timeout
-            line = b""
-            while not line.startswith(b"ready"):
-                line = p.stdout.readline()
-                if not line and p.poll() is not None:
-                    raise AssertionError(f"{name} exited: {(self.log_dir / f'{name}.log').read_text()}")
-                assert time.monotonic() < t_end, f"{name} not ready"
-        return p
-
-    def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-            for f in (p.stdin, p.stdout):
-                if f is not None:
-                    f.close()
-        _assert_gone([p.pid for p in self.procs])
-
-
-@pytest.fixture
-def procs(tmp_path):
-    ps = _Procs(tmp_path)
-    yield ps
-    ps.close()
 
 
 def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_file, tmp_path):

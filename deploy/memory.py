@@ -16,7 +16,7 @@ from agent.core.node import BellmanFordNode, Rule
 from agent.core.types import Mission, NodeReport, StateMessage
 from agent.core.wire import decode, encode
 from sim_world.events import apply_to_world
-from sim_world.result import follow_path
+from sim_world.result import build_result, follow_path
 from sim_world.world import World
 
 QUIET_ROUNDS = 3  # rounds without any change of cost or next hop before the swarm counts as settled
@@ -39,6 +39,22 @@ class Outcome:
     wall_s: float
     trace: list[RoundStats] = field(default_factory=list)
     events: list[dict] = field(default_factory=list)  # per scenario event: when it fired, when it settled
+
+    def result(self, world: World, transport: str = "memory") -> dict:
+        """result.json for this run, assembled with the world's ground truth."""
+        result = build_result(
+            world,
+            self.reports,
+            converged=self.converged,
+            rounds=self.rounds,
+            messages=self.messages,
+            bytes_sent=self.bytes_sent,
+            wall_s=self.wall_s,
+            transport=transport,
+        )
+        if self.events:
+            result["events"] = self.events
+        return result
 
 
 class MemorySwarm:

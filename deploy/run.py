@@ -11,7 +11,7 @@ from deploy.memory import run_memory
 from sim_world.events import apply_to_world, describe
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
-from sim_world.result import build_result, write_result
+from sim_world.result import write_result
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
@@ -70,18 +70,7 @@ def run_command(args: argparse.Namespace) -> int:
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
     outcome = run_memory(world, mission_of(scenario), events=scenario.events, max_rounds=args.max_rounds)
-    result = build_result(
-        world,
-        outcome.reports,
-        converged=outcome.converged,
-        rounds=outcome.rounds,
-        messages=outcome.messages,
-        bytes_sent=outcome.bytes_sent,
-        wall_s=outcome.wall_s,
-        transport="memory",
-    )
-    if scenario.events:
-        result["events"] = outcome.events
+    result = outcome.result(world)
     res_path, png = finish(result, world, args.out)
     print(summary(result))
     print(f"wrote {res_path} and {png}")

@@ -31,7 +31,6 @@ from agent.core.types import SafetyClass
 from deploy.memory import run_memory
 from deploy.run import mission_of
 from sim_world.continuous import ContinuousPath, continuous_shortest_path
-from sim_world.result import build_result
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
 
@@ -99,18 +98,7 @@ def plan_once(scenario: Scenario, transport: str = "memory") -> tuple[dict, Worl
     if transport == "zenoh":
         return _plan_zenoh(scenario)
     world = World(scenario)
-    outcome = run_memory(world, mission_of(scenario))
-    result = build_result(
-        world,
-        outcome.reports,
-        converged=outcome.converged,
-        rounds=outcome.rounds,
-        messages=outcome.messages,
-        bytes_sent=outcome.bytes_sent,
-        wall_s=outcome.wall_s,
-        transport=transport,
-    )
-    return result, world
+    return run_memory(world, mission_of(scenario)).result(world), world
 
 
 def measure(result: dict, world: World, continuous_length: float | None) -> dict[str, Any]:

@@ -18,25 +18,13 @@ from agent.core.types import CostParams, Metric
 from deploy.memory import run_memory
 from deploy.run import mission_of
 from sim_world.reference import compare, plan
-from sim_world.result import build_result
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World
 
 
 def memory_result(scn: Scenario) -> tuple[dict, World]:
     world = World(scn)
-    out = run_memory(world, mission_of(scn))
-    res = build_result(
-        world,
-        out.reports,
-        converged=out.converged,
-        rounds=out.rounds,
-        messages=out.messages,
-        bytes_sent=out.bytes_sent,
-        wall_s=out.wall_s,
-        transport="memory",
-    )
-    return res, world
+    return run_memory(world, mission_of(scn)).result(world), world
 
 
 def assert_matches_reference(scn: Scenario) -> dict:

@@ -192,6 +192,22 @@ class SwarmView:
         return result
 
 
+def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
+    """Feed every agent's reports and liveliness into `view`, waking `wake` on each."""
+    loop = asyncio.get_running_loop()
+
+    def on_report(item: tuple[str, bytes]) -> None:
+        view.on_report(item[0], item[1], loop.time())
+        wake.set()
+
+    def on_alive(item: tuple[str, bool]) -> None:
+        view.on_alive(*item)
+        wake.set()
+
+    hub.subscribe_samples(keys.report_all, on_report)
+    hub.subscribe_alive(keys.alive_all, on_alive)
+
+
 async def _get_map(
     hub: Hub, key: str, what: str, payload: bytes | None = None, timeout: float = 10.0
 ) -> dict:
@@ -256,16 +272,7 @@ async def monitor(
 
             refresh = asyncio.Event()
 
-            def on_report(item: tuple[str, bytes]) -> None:
-                view.on_report(item[0], item[1], loop.time())
-                wake.set()
-
-            def on_alive(item: tuple[str, bool]) -> None:
-                view.on_alive(*item)
-                wake.set()
-
-            hub.subscribe_samples(keys.report_all, on_report)
-            hub.subscribe_alive(keys.alive_all, on_alive)
+            watch(hub, keys, view, wake)
             hub.subscribe(keys.events, lambda _payload: (refresh.set(), wake.set()))
             print("ready monitor", flush=True)
 

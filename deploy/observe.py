@@ -29,7 +29,7 @@ from agent.zenoh_io import Hub
 
 
 async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, timeout: float = 60.0) -> int:
-    from deploy.monitor import SwarmView, _get_map
+    from deploy.monitor import SwarmView, _get_map, watch
     from sim_world.result import build_result, write_result
     from sim_world.service import world_from_truth
 
@@ -40,16 +40,7 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
         try:
             view = SwarmView(await _get_map(hub, keys.truth, "truth", timeout=10.0))
 
-            def on_report(item: tuple[str, bytes]) -> None:
-                view.on_report(item[0], item[1], loop.time())
-                wake.set()
-
-            def on_alive(item: tuple[str, bool]) -> None:
-                view.on_alive(*item)
-                wake.set()
-
-            hub.subscribe_samples(keys.report_all, on_report)
-            hub.subscribe_alive(keys.alive_all, on_alive)
+            watch(hub, keys, view, wake)
             print("ready observe", flush=True)
             give_up = loop.time() + timeout
             baseline: dict[int, int] | None = None  # per live robot: its round when the count was reached

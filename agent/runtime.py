@@ -143,10 +143,13 @@ class Agent:
         self.counters["received"] += 1
         self.counters["bytes_received"] += len(payload)
         now = self.clock()
-        self.sync.on_message(sender, msg, now)
-        if not self.sync.started and self.config.start_on_message:
-            self.sync.start(now)
-        self._wake.set()
+        sync = self.sync
+        sync.on_message(sender, msg, now)
+        if not sync.started and self.config.start_on_message:
+            sync.start(now)
+            self._wake.set()
+        elif sync.unblocked:  # waking for every message cost more than the rest of the agent's work
+            self._wake.set()
 
     def _on_alive(self, rid: int, alive: bool) -> None:
         self.sync.on_liveliness(rid, alive, self.clock())

@@ -164,18 +164,28 @@ def test_repeat_interval_stretches_with_slow_rounds():
     s.on_message(1, msg(0), 1.0)
     s.advance(1.0, [1])  # that round took 1 s
     s.sent(1.0)
-    assert s.timeout == pytest.approx(5.0)  # five slow rounds, not the configured 2 s
-    assert s.repeat_interval == pytest.approx(5.0 / 8)  # stretched, but capped at an eighth of it
-    assert not s.repeat_due(1.6) and s.repeat_due(1.0 + 5.0 / 8)
+    assert s.timeout == pytest.approx(24.0)  # 24 slow rounds, not the configured 2 s
+    assert s.repeat_interval == pytest.approx(3.0)  # three slow rounds: never faster than rounds go
+    assert not s.repeat_due(3.9) and s.repeat_due(4.0)
 
 
 def test_repeat_interval_stays_under_an_eighth_of_the_timeout():
     s = started([1], repeat=0.5, timeout=2.0)
     s.advance(0.0, [1])
-    s.on_message(1, msg(0), 1.5)
-    s.advance(1.5, [1])  # a slow round: 3 x 1.5 s would outlast most of the (stretched) timeout
-    assert s.timeout == pytest.approx(7.5)
-    assert s.repeat_interval == pytest.approx(7.5 / 8.0)
+    s.on_message(1, msg(0), 0.05)
+    s.advance(0.05, [1])  # a fast round: the configured timeout holds
+    assert s.timeout == pytest.approx(2.0)
+    assert s.repeat_interval == pytest.approx(2.0 / 8.0)  # not the configured 0.5 s
+
+
+def test_unblocked_once_every_awaited_message_is_in():
+    s = started([1, 2])
+    s.advance(0.0, [1, 2])
+    assert not s.unblocked
+    s.on_message(1, msg(0), 0.1)
+    assert not s.unblocked
+    s.on_message(2, msg(0), 0.2)
+    assert s.unblocked and s.ready(0.2)
 
 
 def test_a_neighbour_far_ahead_makes_us_jump():

@@ -12,13 +12,13 @@ Rules, in the order they apply:
   dropped ones, minus (with liveliness) neighbours that have neither a liveliness token nor spoken.
 - Messages of later rounds are buffered; a repeated round is a duplicate and an older one is stale;
   both are ignored (they still prove the sender alive).
-- A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds (or five
+- A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds (or 24
   round durations, if rounds are slower) while we wait for it, is dropped: no longer waited for and left out of the node's inbox until it speaks again.
 - A message `jump` or more rounds ahead means the sender did not wait for us (we joined late or were
   dropped): the next round jumps forward to the sender's round.
 - A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
-  every `repeat` seconds (or three round durations, if rounds are slower, but at most a third of the
+  every `repeat` seconds (or three round durations, if rounds are slower, but at most an eighth of the
   timeout), so that one lost message cannot deadlock two neighbours.
 - Rounds travel as ROUND_BITS bits (agent/core/wire.py); `near_round` is what the wire decoder needs
   to unwrap them. A robot that has heard nobody yet reads every round as ahead of its own (but for a
@@ -219,17 +219,26 @@ class AlphaSynchronizer:
 
     @property
     def timeout(self) -> float:
-        """[s] The silence timeout: the configured one, or five round durations on a host so busy that
-        rounds are slower than that (a merely slow neighbour must not look dead)."""
-        return max(self.config.timeout, 5.0 * self._last_round)
+        """[s] The silence timeout: the configured one, or 24 round durations on a host so busy that
+        rounds are slower than that. A merely slow neighbour must not look dead, and the timeout must
+        leave room for eight stretched repeat intervals (see repeat_interval)."""
+        return max(self.config.timeout, 24.0 * self._last_round)
 
     @property
     def repeat_interval(self) -> float:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
-        host) stretch it, so that repeats do not add load to a swarm that is merely slow; but never past
-        an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses in a row."""
+        host) stretch it to three round durations, so that repeats do not add load to a swarm that is
+        merely slow (with a timeout of five rounds, the cap below brought repeats faster than rounds and
+        doubled the traffic of 1,000 packed robots); but never past an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses
+        in a row."""
         stretched = max(self.config.repeat, 3.0 * self._last_round)
         return min(stretched, self.timeout / 8.0) if self.timeout > 0 else stretched
+
+    @property
+    def unblocked(self) -> bool:
+        """Nobody's message is awaited any more (or a jump is due): only then can a message make the
+        next round ready, so only then is it worth waking the robot's loop."""
+        return not self._waiting or self._jump_to > self.round + 1
 
     def repeat_due(self, now: float) -> bool:
         return self._last_sent is not None and now >= self._last_sent + self.repeat_interval

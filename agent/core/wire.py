@@ -69,52 +69,60 @@ def unwrap(value: int, near: int, bits: int) -> int:
     return near + diff
 
 
-def _is_int(x: object) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
+_CLASSES = (SafetyClass.S, SafetyClass.SM, SafetyClass.U, None)  # by class code; 3 is not a class
+_ROUND_MOD, _SEQ_MOD = 1 << ROUND_BITS, 1 << SEQ_BITS
+_isfinite = math.isfinite
+_unpackb = msgpack.unpackb
 
 
 def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessage:
     """Parse and validate; raises WireError (never anything else) for a bad payload.
 
     near_round / near_seq are the receiver's own counters: the short wire counters are unwrapped to
-    the full values nearest to them.
+    the full values nearest to them. Every robot decodes about a dozen of these a round, so the checks
+    are written for speed (exact type tests; `type(x) is int` also refuses bool).
     """
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
-        fields = msgpack.unpackb(payload, raw=True, strict_map_key=True)
+        fields = _unpackb(payload, raw=True, strict_map_key=True)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise WireError("undecodable", type(exc).__name__) from None
-    if not isinstance(fields, list) or len(fields) != 3:
+    if type(fields) is not list or len(fields) != 3:
         raise WireError("shape")
     control, cost, theta = fields
-    if not _is_int(control) or not 0 <= control < 1 << 32:
+    if type(control) is not int or not 0 <= control < 1 << 32:
         raise WireError("types", "control word")
     if control >> _VERSION_SHIFT != VERSION:
         raise WireError("version", str(control >> _VERSION_SHIFT))
-    code = _field(control >> _CLASS_SHIFT, 2)
-    if code not in _CODE_CLASS:
+    cls = _CLASSES[control >> _CLASS_SHIFT & 3]
+    if cls is None:
         raise WireError("types", "class")
-    cls = _CODE_CLASS[code]
-    for name, value in (("cost", cost), ("theta_d", theta)):
-        if value is None:
-            continue
-        if not isinstance(value, float):
-            raise WireError("types", name)
-        if not math.isfinite(value):
-            raise WireError("nan", name)
-    if cost is not None and cost < 0:
-        raise WireError("negative_cost")
+    if cost is not None:
+        if type(cost) is not float:
+            raise WireError("types", "cost")
+        if not _isfinite(cost):
+            raise WireError("nan", "cost")
+        if cost < 0:
+            raise WireError("negative_cost")
+        if cls is SafetyClass.U:
+            raise WireError("types", "a U robot has no cost")
+    if theta is not None:
+        if type(theta) is not float:
+            raise WireError("types", "theta_d")
+        if not _isfinite(theta):
+            raise WireError("nan", "theta_d")
     if (cls is SafetyClass.SM) != (theta is not None):
         raise WireError("types", "theta_d present exactly for SM")
-    if cls is SafetyClass.U and cost is not None:
-        raise WireError("types", "a U robot has no cost")
+    # unwrap() inlined for the two counters
+    d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD
+    d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD
     return StateMessage(
-        round=unwrap(_field(control >> _ROUND_SHIFT, ROUND_BITS), near_round, ROUND_BITS),
-        cls=cls,
-        cost=cost,
-        theta_d=theta,
-        hops=_field(control, HOPS_BITS),
-        seq=unwrap(_field(control >> _SEQ_SHIFT, SEQ_BITS), near_seq, SEQ_BITS),
-        request=bool(control >> _REQUEST_SHIFT & 1),
+        near_round + (d_round - _ROUND_MOD if d_round >= _ROUND_MOD >> 1 else d_round),
+        cls,
+        cost,
+        theta,
+        control & MAX_HOPS,
+        near_seq + (d_seq - _SEQ_MOD if d_seq >= _SEQ_MOD >> 1 else d_seq),
+        bool(control >> _REQUEST_SHIFT & 1),
     )

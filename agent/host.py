@@ -30,7 +30,7 @@ from agent.messages import MessageError, decode_mission, unpack_map
 from agent.process import stop_event
 from agent.runtime import Agent, AgentConfig
 from agent.zconfig import add_zenoh_args, config_from_args
-from agent.zenoh_io import Hub, WorldServiceSensors, ZenohTransport
+from agent.zenoh_io import Hub, StateBus, WorldServiceSensors, ZenohTransport
 
 
 def parse_ids(spec: str) -> list[int]:
@@ -150,10 +150,14 @@ async def run_host(
             replay = load_sensor_log(sensors_log)
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys)
         agents: list[Agent] = []
+        share = [ids[k::n_sessions] for k in range(n_sessions)]  # the robots of each session
+        buses = [StateBus(hub, keys, own) for hub, own in zip(hubs, share)]
+        for bus in buses:
+            stack.callback(bus.close)
         for k, rid in enumerate(ids):
-            hub = hubs[k % n_sessions]
-            sensors = ReplaySensors(replay, rid) if replay else WorldServiceSensors(hub, keys, rid)
-            agents.append(Agent(rid, mission, ZenohTransport(hub, keys, rid), sensors, config))
+            bus = buses[k % n_sessions]
+            sensors = ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid)
+            agents.append(Agent(rid, mission, ZenohTransport(bus, rid), sensors, config))
 
         def kill_self() -> None:  # inject kill: a robot alone in its process dies like a crash
             os.kill(os.getpid(), signal.SIGKILL)

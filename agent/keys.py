@@ -34,6 +34,15 @@ class Keys:
         """Liveliness token of a running agent."""
         return f"{self.base}/alive/{rid}"
 
+    def batch(self, lo: int, hi: int) -> str:
+        """One packed agent process's states of robots lo..hi in one sample (and its liveliness token,
+        which tells the other processes where those robots' states travel)."""
+        return f"{self.base}/batch/{lo}-{hi}"
+
+    @property
+    def batch_all(self) -> str:
+        return f"{self.base}/batch/*"
+
     @property
     def report_all(self) -> str:
         return f"{self.base}/report/*"
@@ -90,3 +99,27 @@ def robot_id(key: str) -> int:
     if not tail.isdigit():
         raise ValueError(f"no robot id at the end of {key!r}")
     return int(tail)
+
+
+def batch_range(key: str) -> tuple[int, int]:
+    """(lo, hi) at the end of a batch key such as swarmpath/s/batch/10-19."""
+    lo, sep, hi = key.rsplit("/", 1)[-1].partition("-")
+    if not (sep and lo.isdigit() and hi.isdigit()) or int(hi) <= int(lo):
+        raise ValueError(f"no robot id range at the end of {key!r}")
+    return int(lo), int(hi)
+
+
+def batch_runs(ids) -> list[tuple[int, int]]:
+    """The runs of two or more consecutive ids, as (lo, hi): what a process hosting `ids` batches.
+    A robot alone (in its process, or between gaps) keeps its own state key."""
+    runs: list[tuple[int, int]] = []
+    ordered = sorted(set(ids))
+    i = 0
+    while i < len(ordered):
+        j = i
+        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
+            j += 1
+        if j > i:
+            runs.append((ordered[i], ordered[j]))
+        i = j + 1
+    return runs

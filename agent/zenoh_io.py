@@ -16,10 +16,11 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
+import msgpack
 import zenoh
 
 from agent.core.types import SensorReading
-from agent.keys import Keys
+from agent.keys import Keys, batch_range, batch_runs, robot_id
 from agent.messages import MessageError, decode_reading
 from agent.runtime import AliveHandler, ControlHandler, StateHandler
 
@@ -101,8 +102,10 @@ class Hub:
 
         With urgent=False the samples of this key do not wake the event loop by themselves: they are
         handled at the next wake-up or poll(), until set_urgent(key, +1) says somebody waits for them.
-        With remote=True Zenoh delivers only other sessions' samples; this session's own go through
-        put_looped() (see there).
+        With remote=True Zenoh delivers only other sessions' samples (StateBus hands this session's own
+        to their local handlers directly: Zenoh's local delivery would run their callbacks inside put(),
+        which in a process hosting hundreds of agents made put() wait on the GIL behind Zenoh's receive
+        threads, with stalls of up to a second measured).
         """
         fan = self._subs.get(key)
         if fan is None:
@@ -117,16 +120,6 @@ class Hub:
         fan.handlers.append(handler)
         if urgent:
             fan.urgent += 1
-
-    def put_looped(self, publisher: zenoh.Publisher, key: str, payload: bytes) -> None:
-        """Publish to other sessions (publisher declared with allowed_destination REMOTE) and hand the
-        payload to this session's own subscribers of key directly. Zenoh's own local delivery would run
-        their callbacks inside put(), which in a process hosting hundreds of agents made put() wait on
-        the GIL behind Zenoh's receive threads (stalls of up to a second were measured)."""
-        publisher.put(payload)
-        fan = self._subs.get(key)
-        if fan is not None:
-            self._handoff_sample(fan, payload)
 
     def set_urgent(self, key: str, delta: int) -> None:
         """One more (+1) or one fewer (-1) local waiter for the samples of a subscribed key."""
@@ -228,17 +221,225 @@ class Hub:
         self._declared.clear()
 
 
-class ZenohTransport:
-    """An agent's network over Zenoh: state/<id> out, its neighbours' state and alive keys in."""
+class StateBus:
+    """How the states of one session's robots travel, both ways (docs/protocol.md, "Batches").
 
-    def __init__(self, hub: Hub, keys: Keys, rid: int) -> None:
+    A robot alone publishes on its own key state/<id>. A process hosting a run of consecutive ids
+    lo..hi (packed agents) instead puts all their states of one event-loop pass into one sample on
+    batch/<lo>-<hi>, and declares a liveliness token on that key. Per-sample work (a put, a router
+    hop, a callback into Python) dominated packed runs, and a batch pays it once for a few hundred
+    robots. A receiver listens, for every neighbour j, to the announced batch whose range holds j, or
+    else to state/<j>. Entries outside the batch's range are dropped and counted, so a batch publisher
+    speaks only for its own robots (the routers' access control grants it just its own batch keys).
+
+    Neighbours' liveliness tokens come through here too: a robot alone watches alive/<j> of each
+    neighbour; a packed process watches alive/* once and hands each token to the robots that watch it.
+    Declarations are what a packed process spends its start-up on (each one travels to the router
+    and on to every other session): 3,000 robots with per-neighbour declarations took 28 s to start.
+    """
+
+    def __init__(self, hub: Hub, keys: Keys, own: Iterable[int]) -> None:
         self.hub = hub
         self.keys = keys
-        self.id = rid
+        self._own_runs = batch_runs(own)
+        self._run_of = {rid: run for run in self._own_runs for rid in range(run[0], run[1] + 1)}
+        self._outbox: dict[tuple[int, int], dict[int, bytes]] = {run: {} for run in self._own_runs}
+        self._flush_due = False
+        self._publishers: dict[object, zenoh.Publisher] = {}
+        self._tokens = []
         s = hub.session
-        self._state_key = keys.state(rid)
-        self._state_pub = s.declare_publisher(self._state_key, allowed_destination=zenoh.Locality.REMOTE)
-        self._report_pub = s.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW)
+        for lo, hi in self._own_runs:
+            key = keys.batch(lo, hi)
+            self._publishers[(lo, hi)] = s.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+            self._tokens.append(s.liveliness().declare_token(key))
+        self._handlers: dict[int, list[Callable[[bytes], None]]] = {}  # watched robot -> local handlers
+        self._robot_subs: dict[int, Callable[[bytes], None]] = {}  # watched robot -> its state/<j> handler
+        self._ranges: set[tuple[int, int]] = set()  # announced by other processes
+        self._batch_subs: dict[tuple[int, int], Callable[[bytes], None]] = {}
+        self._alive_handlers: dict[int, list[Callable[[tuple[str, bool]], None]]] = {}
+        self._alive: set[int] = set()  # tokens present (packed: all robots; else unused)
+        hub.subscribe_alive(keys.batch_all, self._on_batch_token)
+        if self._own_runs:
+            hub.subscribe_alive(keys.alive_all, self._on_any_token)
+
+    # --- out ----------------------------------------------------------------------------------------
+
+    def publish(self, rid: int, payload: bytes) -> None:
+        run = self._run_of.get(rid)
+        if run is None:
+            pub = self._publishers.get(rid)
+            if pub is None:
+                pub = self._publishers[rid] = self.hub.session.declare_publisher(
+                    self.keys.state(rid), allowed_destination=zenoh.Locality.REMOTE
+                )
+            pub.put(payload)
+        else:
+            self._outbox[run][rid] = payload
+            if not self._flush_due:
+                self._flush_due = True
+                self.hub.loop.call_soon(self._flush)  # after every robot that runs in this loop pass
+        for h in self._handlers.get(rid, ()):  # robots of this process hear each other directly
+            h(payload)
+
+    def _flush(self) -> None:
+        self._flush_due = False
+        for run, box in self._outbox.items():
+            if box:
+                flat: list = []
+                for rid, payload in box.items():
+                    flat += (rid, payload)
+                box.clear()
+                self._publishers[run].put(msgpack.packb(flat, use_bin_type=True))
+
+    # --- in -----------------------------------------------------------------------------------------
+
+    def watch(self, rid: int, handler: Callable[[bytes], None]) -> None:
+        hs = self._handlers.setdefault(rid, [])
+        hs.append(handler)
+        if len(hs) > 1 or rid in self._run_of:
+            return
+        run = self._announced_run(rid)
+        if run is None:
+            self._subscribe_robot(rid)
+        elif run not in self._batch_subs:
+            self._subscribe_batch(run)
+
+    def unwatch(self, rid: int, handler: Callable[[bytes], None]) -> None:
+        hs = self._handlers.get(rid)
+        if hs is None or handler not in hs:
+            return
+        hs.remove(handler)
+        if hs:
+            return
+        del self._handlers[rid]
+        self._unsubscribe_robot(rid)
+        run = self._announced_run(rid)
+        if run in self._batch_subs and not self._watched_in(run):
+            self.hub.unsubscribe(self.keys.batch(*run), self._batch_subs.pop(run))
+
+    def watch_alive(self, rid: int, handler: Callable[[tuple[str, bool]], None]) -> None:
+        """handler((key, present)) for rid's liveliness token, a present one included."""
+        if not self._own_runs:
+            self.hub.subscribe_alive(self.keys.alive(rid), handler)
+            return
+        self._alive_handlers.setdefault(rid, []).append(handler)
+        if rid in self._alive:  # seen already: say so, from the loop like any token event
+            self.hub._handoff(handler, (self.keys.alive(rid), True))
+
+    def unwatch_alive(self, rid: int, handler: Callable[[tuple[str, bool]], None]) -> None:
+        if not self._own_runs:
+            self.hub.unsubscribe_alive(self.keys.alive(rid), handler)
+            return
+        hs = self._alive_handlers.get(rid)
+        if hs is not None and handler in hs:
+            hs.remove(handler)
+            if not hs:
+                del self._alive_handlers[rid]
+
+    def _on_any_token(self, ev: tuple[str, bool]) -> None:
+        try:
+            rid = robot_id(ev[0])
+        except ValueError:
+            return
+        if ev[1]:
+            self._alive.add(rid)
+        else:
+            self._alive.discard(rid)
+        for h in list(self._alive_handlers.get(rid, ())):
+            h(ev)
+
+    def _subscribe_robot(self, rid: int) -> None:
+        sub = self._robot_subs[rid] = lambda p: self._deliver(rid, p)
+        self.hub.subscribe(self.keys.state(rid), sub, urgent=False, remote=True)
+
+    def _unsubscribe_robot(self, rid: int) -> None:
+        sub = self._robot_subs.pop(rid, None)
+        if sub is not None:
+            self.hub.unsubscribe(self.keys.state(rid), sub)
+
+    def set_urgent(self, rid: int, delta: int) -> None:
+        self.hub.set_urgent(self.keys.state(rid), delta)
+
+    def _deliver(self, rid: int, payload: bytes) -> None:
+        for h in self._handlers.get(rid, ()):
+            h(payload)
+
+    def _on_batch_token(self, ev: tuple[str, bool]) -> None:
+        key, present = ev
+        try:
+            run = batch_range(key)
+        except ValueError:
+            self.hub.counters["bad_batch_token"] += 1
+            return
+        if run in self._own_runs:
+            return
+        if present:
+            self._ranges.add(run)
+            watched = self._watched_in(run)
+            if watched and run not in self._batch_subs:
+                self._subscribe_batch(run)
+            for j in watched:  # their states travel in the batch from now on
+                self._unsubscribe_robot(j)
+        else:
+            self._ranges.discard(run)
+            h = self._batch_subs.pop(run, None)
+            if h is not None:
+                self.hub.unsubscribe(self.keys.batch(*run), h)
+            for j in self._watched_in(run):
+                self._subscribe_robot(j)
+
+    def _announced_run(self, rid: int) -> tuple[int, int] | None:
+        for run in self._ranges:
+            if run[0] <= rid <= run[1]:
+                return run
+        return None
+
+    def _watched_in(self, run: tuple[int, int]) -> list[int]:
+        lo, hi = run
+        return [j for j in self._handlers if lo <= j <= hi]
+
+    def _subscribe_batch(self, run: tuple[int, int]) -> None:
+        h = self._batch_subs[run] = lambda p: self._on_batch(p, run)
+        self.hub.subscribe(self.keys.batch(*run), h, remote=True)
+
+    def _on_batch(self, payload: bytes, run: tuple[int, int]) -> None:
+        try:
+            flat = msgpack.unpackb(payload, raw=True)
+            if type(flat) is not list or len(flat) % 2:
+                raise ValueError("not an id/payload list")
+        except Exception:  # noqa: BLE001 - garbage on a batch key is counted, never raised
+            self.hub.counters["bad_batch"] += 1
+            return
+        lo, hi = run
+        handlers = self._handlers
+        for k in range(0, len(flat), 2):
+            rid, p = flat[k], flat[k + 1]
+            if type(rid) is not int or not lo <= rid <= hi or type(p) is not bytes:
+                self.hub.counters["bad_batch_entry"] += 1
+                continue
+            for h in handlers.get(rid, ()):
+                h(p)
+
+    def close(self) -> None:
+        for d in [*self._tokens, *self._publishers.values()]:
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        self._tokens.clear()
+        self._publishers.clear()
+
+
+class ZenohTransport:
+    """An agent's network over Zenoh: its state out and its neighbours' states and alive keys in,
+    through the process's StateBus."""
+
+    def __init__(self, bus: StateBus, rid: int) -> None:
+        self.bus = bus
+        self.hub = hub = bus.hub
+        self.keys = keys = bus.keys
+        self.id = rid
+        self._report_pub = hub.session.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW)
         self._token = None  # declared once the neighbours are watched: "alive" means ready to take part
         self._closed = False
         self._watched: dict[int, tuple[Callable, Callable]] = {}
@@ -257,18 +458,18 @@ class ZenohTransport:
         for j in [j for j in self._watched if j not in want]:
             if j in self._expected:
                 self._expected.discard(j)
-                self.hub.set_urgent(self.keys.state(j), -1)
+                self.bus.set_urgent(j, -1)
             state_h, alive_h = self._watched.pop(j)
-            self.hub.unsubscribe(self.keys.state(j), state_h)
-            self.hub.unsubscribe_alive(self.keys.alive(j), alive_h)
+            self.bus.unwatch(j, state_h)
+            self.bus.unwatch_alive(j, alive_h)
         on_state, on_alive = self._on_state, self._on_alive
         assert on_state is not None and on_alive is not None, "bind() first"
         for j in want - self._watched.keys():
             state_h = lambda payload, j=j: on_state(j, payload)
             alive_h = lambda ev, j=j: on_alive(j, ev[1])
             self._watched[j] = (state_h, alive_h)
-            self.hub.subscribe(self.keys.state(j), state_h, urgent=False, remote=True)
-            self.hub.subscribe_alive(self.keys.alive(j), alive_h)
+            self.bus.watch(j, state_h)
+            self.bus.watch_alive(j, alive_h)
         if self._token is None and not self._closed:
             self._token = self.hub.session.liveliness().declare_token(self.keys.alive(self.id))
 
@@ -276,16 +477,16 @@ class ZenohTransport:
         """Only these neighbours' next messages need to wake the loop (others are handled later)."""
         want = {j for j in ids if j in self._watched}
         for j in self._expected - want:
-            self.hub.set_urgent(self.keys.state(j), -1)
+            self.bus.set_urgent(j, -1)
         for j in want - self._expected:
-            self.hub.set_urgent(self.keys.state(j), +1)
+            self.bus.set_urgent(j, +1)
         self._expected = want
 
     def poll(self) -> bool:
         return self.hub.poll()
 
     def publish_state(self, payload: bytes) -> None:
-        self.hub.put_looped(self._state_pub, self._state_key, payload)
+        self.bus.publish(self.id, payload)
 
     def publish_report(self, payload: bytes) -> None:
         self._report_pub.put(payload)
@@ -295,7 +496,7 @@ class ZenohTransport:
         self.set_neighbors(())
         if self._control is not None:
             self.hub.unsubscribe(self.keys.control(self.id), self._control)
-        for d in (self._token, self._state_pub, self._report_pub):
+        for d in (self._token, self._report_pub):
             if d is None:
                 continue
             try:

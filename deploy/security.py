@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from agent.keys import batch_runs
+
 CA_FILE = "ca.crt"
 
 
@@ -84,6 +86,7 @@ class KeySpace:
     state: str = "swarmpath/{swarm}/state/{id}"  # what a robot tells its neighbours each round
     report: str = "swarmpath/{swarm}/report/{id}"  # what a robot tells observers (NodeReport)
     alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
+    batch: str = "swarmpath/{swarm}/batch/{id}"  # a packed process's states of robots lo..hi ({id} = lo-hi)
     sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
     mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
     start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
@@ -120,6 +123,7 @@ ALL_MESSAGES = (
 )  # fmt: skip
 
 OWN = "own"  # the grant names each of the subject's own robot ids
+RUNS = "runs"  # the grant names each run lo-hi of consecutive own ids (agent/keys.py batch_runs)
 ANY = "*"  # the grant names every robot id (a wildcard chunk)
 
 # role -> (verb, KeySpace field, whose ids); None for keys without an id.
@@ -127,16 +131,20 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
     "agents": (
         ("publish", "state", OWN),
         ("publish", "report", OWN),
+        ("publish", "batch", RUNS),
         ("token", "alive", OWN),
+        ("token", "batch", RUNS),
         ("query", "sense", OWN),
         ("subscribe", "sense", OWN),
         ("subscribe", "state", ANY),
+        ("subscribe", "batch", ANY),
         ("query", "mission", None),
         ("subscribe", "mission", None),
         ("query", "start", None),
         ("subscribe", "start", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
+        ("watch", "batch", ANY),
         ("learn", "root", None),
     ),
     "world": (
@@ -173,9 +181,14 @@ def _triples(
     """(flow, message, key expression) a role's grants allow; own=True: only the id-specific ones."""
     out = set()
     for verb, field, whose in ROLE_GRANTS[role]:
-        if (whose == OWN) != own:
+        if (whose in (OWN, RUNS)) != own:
             continue
-        exprs = [keys.key(field, swarm, r) for r in robots] if whose == OWN else [keys.key(field, swarm)]
+        if whose == OWN:
+            exprs = [keys.key(field, swarm, r) for r in robots]
+        elif whose == RUNS:
+            exprs = [keys.key(field, swarm, f"{lo}-{hi}") for lo, hi in batch_runs(robots)]
+        else:
+            exprs = [keys.key(field, swarm)]
         for flow, messages in VERBS[verb]:
             out |= {(flow, m, e) for m in messages for e in exprs}
     return out

@@ -25,6 +25,7 @@ USES = {
         ("query", K.mission), ("query", K.start), ("subscribe", K.start),
         ("subscribe", K.control(ME)), ("watch", K.alive(OTHER)), ("learn", K.state(ME)),
         ("learn", K.report_all),  # the monitor's subscription, forwarded to the robot's publisher
+        ("subscribe", K.batch(10, 19)), ("watch", K.batch_all),
     ],
     "world": [
         ("serve", K.sense_all), ("serve", K.mission), ("serve", K.start), ("serve", K.truth),
@@ -80,3 +81,16 @@ def test_a_robot_may_not_write_another_robots_keys():
     assert not allowed(acl, cn, "ingress", "liveliness_token", K.alive(OTHER))
     assert not allowed(acl, cn, "ingress", "put", K.start)  # only the world says the swarm runs
     assert not allowed(acl, cn, "ingress", "declare_queryable", K.sense(OTHER))  # nor impersonates it
+
+
+def test_a_packed_process_may_batch_only_its_own_runs():
+    packed = Identity("agents-a-0", "agents", "a", (10, 11, 12, 20))  # a run 10-12 and a robot alone
+    acl = access_control([*SUBJECTS, packed], SWARM)
+    for verb in ("publish", "token"):
+        for flow, messages in VERBS[verb]:
+            assert all(allowed(acl, packed.cn, flow, m, K.batch(10, 12)) for m in messages)
+    assert allowed(acl, packed.cn, "ingress", "put", K.state(20))
+    for key in (K.batch(10, 13), K.batch(11, 12), K.batch(20, 21), K.batch(0, 99)):
+        assert not allowed(acl, packed.cn, "ingress", "put", key)
+        assert not allowed(acl, packed.cn, "ingress", "liveliness_token", key)
+    assert not allowed(acl, CN["agents"], "ingress", "put", K.batch(3, 4))  # one robot batches nothing

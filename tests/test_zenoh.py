@@ -82,11 +82,13 @@ def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs
         [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "8", *PATIENT, *conn],
         timeout=120,
     )
-    # garbage on robot 5's state key and on a report key, from a plain Zenoh session
+    # garbage as robot 5's state (it travels in the batch of robots 0-7), a batch that is garbage
+    # itself, and a bad report key, from a plain Zenoh session
     keys = Keys("t2")
     with zenoh.open(make_config("client", connect=[ep])) as s:
         for payload in (b"\x00garbage", b"\xff" * 40, msgpack.packb([9, 9, 9, 9, 9])):
-            s.put(keys.state(5), payload)
+            s.put(keys.batch(0, 7), msgpack.packb([5, payload]))
+        s.put(keys.batch(0, 7), b"\xc1 not a batch")
         s.put(keys.report(7), b"not a report")
         time.sleep(0.3)
     out = tmp_path / "hand"

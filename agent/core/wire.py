@@ -14,6 +14,7 @@ away is read as behind. Hops saturate at 4095; they only break cost ties.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import msgpack
 
@@ -75,13 +76,10 @@ _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
 
-def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessage:
-    """Parse and validate; raises WireError (never anything else) for a bad payload.
-
-    near_round / near_seq are the receiver's own counters: the short wire counters are unwrapped to
-    the full values nearest to them. Every robot decodes about a dozen of these a round, so the checks
-    are written for speed (exact type tests; `type(x) is int` also refuses bool).
-    """
+@lru_cache(maxsize=1 << 14)
+def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
+    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached: every
+    message is decoded by each of the sender's neighbours, several of them in one packed process."""
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
@@ -91,31 +89,39 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
     if type(fields) is not list or len(fields) != 3:
         raise WireError("shape")
     control, cost, theta = fields
-    if type(control) is not int or not 0 <= control < 1 << 32:
+    if type(control) is not int or not 0 <= control < 1 << 32:  # type() is int also refuses bool
         raise WireError("types", "control word")
     if control >> _VERSION_SHIFT != VERSION:
         raise WireError("version", str(control >> _VERSION_SHIFT))
     cls = _CLASSES[control >> _CLASS_SHIFT & 3]
     if cls is None:
         raise WireError("types", "class")
-    if cost is not None:
-        if type(cost) is not float:
-            raise WireError("types", "cost")
-        if not _isfinite(cost):
-            raise WireError("nan", "cost")
-        if cost < 0:
-            raise WireError("negative_cost")
-        if cls is SafetyClass.U:
-            raise WireError("types", "a U robot has no cost")
-    if theta is not None:
-        if type(theta) is not float:
-            raise WireError("types", "theta_d")
-        if not _isfinite(theta):
-            raise WireError("nan", "theta_d")
+    for name, value in (("cost", cost), ("theta_d", theta)):
+        if value is None:
+            continue
+        if type(value) is not float:
+            raise WireError("types", name)
+        if not _isfinite(value):
+            raise WireError("nan", name)
+    if cost is not None and cost < 0:
+        raise WireError("negative_cost")
     if (cls is SafetyClass.SM) != (theta is not None):
         raise WireError("types", "theta_d present exactly for SM")
-    # unwrap() inlined for the two counters
-    d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD
+    if cls is SafetyClass.U and cost is not None:
+        raise WireError("types", "a U robot has no cost")
+    return control, cls, cost, theta
+
+
+def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessage:
+    """Parse and validate; raises WireError (never anything else) for a bad payload.
+
+    near_round / near_seq are the receiver's own counters: the short wire counters are unwrapped to
+    the full values nearest to them.
+    """
+    if type(payload) is not bytes:
+        payload = bytes(payload)  # hashable for the cache
+    control, cls, cost, theta = _parse(payload)
+    d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD  # unwrap(), inlined
     d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD
     return StateMessage(
         near_round + (d_round - _ROUND_MOD if d_round >= _ROUND_MOD >> 1 else d_round),

@@ -1,0 +1,159 @@
+"""StateBus: which keys a process listens to, and what a batch may carry (no Zenoh session needed)."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import msgpack
+
+from agent.keys import Keys, batch_range, batch_runs
+from agent.zenoh_io import StateBus
+
+K = Keys("t")
+
+
+class FakeDeclared:
+    def __init__(self, log: list, key: str) -> None:
+        self.log, self.key = log, key
+
+    def put(self, payload: bytes) -> None:
+        self.log.append((self.key, payload))
+
+    def undeclare(self) -> None:
+        pass
+
+
+class FakeSession:
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, bytes]] = []
+        self.tokens: list[str] = []
+
+    def declare_publisher(self, key: str, **_kw) -> FakeDeclared:
+        return FakeDeclared(self.puts, key)
+
+    def liveliness(self) -> FakeSession:
+        return self
+
+    def declare_token(self, key: str) -> FakeDeclared:
+        self.tokens.append(key)
+        return FakeDeclared([], key)
+
+
+class FakeLoop:
+    def __init__(self) -> None:
+        self.soon: list = []
+
+    def call_soon(self, fn) -> None:
+        self.soon.append(fn)
+
+    def run_once(self) -> None:
+        todo, self.soon = self.soon, []
+        for fn in todo:
+            fn()
+
+
+class FakeHub:
+    """What StateBus uses of agent.zenoh_io.Hub, with deliveries made by hand."""
+
+    def __init__(self) -> None:
+        self.session = FakeSession()
+        self.loop = FakeLoop()
+        self.subs: dict[str, list] = {}
+        self.alive_subs: dict[str, list] = {}
+        self.counters: Counter[str] = Counter()
+
+    def subscribe(self, key, handler, *, urgent=True, remote=False) -> None:
+        self.subs.setdefault(key, []).append(handler)
+
+    def unsubscribe(self, key, handler) -> None:
+        self.subs[key].remove(handler)
+        if not self.subs[key]:
+            del self.subs[key]
+
+    def subscribe_alive(self, key, handler) -> None:
+        self.alive_subs.setdefault(key, []).append(handler)
+
+    def unsubscribe_alive(self, key, handler) -> None:
+        self.alive_subs[key].remove(handler)
+
+    def set_urgent(self, key, delta) -> None:
+        pass
+
+    def _handoff(self, fn, arg) -> None:
+        fn(arg)
+
+    def put(self, key: str, payload: bytes) -> None:
+        for h in list(self.subs.get(key, ())):
+            h(payload)
+
+    def token(self, key: str, present: bool) -> None:
+        for pattern, hs in self.alive_subs.items():
+            if pattern == key or (pattern.endswith("/*") and key.rsplit("/", 1)[0] == pattern[:-2]):
+                for h in list(hs):
+                    h((key, present))
+
+
+def test_batch_runs_and_ranges():
+    assert batch_runs([3, 0, 1, 2, 7, 9, 10]) == [(0, 3), (9, 10)]
+    assert batch_runs([5]) == []
+    assert batch_range(K.batch(10, 19)) == (10, 19)
+
+
+def test_a_neighbour_is_heard_on_its_own_key_until_its_batch_is_announced():
+    hub = FakeHub()
+    bus = StateBus(hub, K, [100])  # a robot alone: no batch of its own
+    got: list[bytes] = []
+    bus.watch(5, got.append)
+    assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
+    hub.token(K.batch(0, 7), True)
+    assert K.batch(0, 7) in hub.subs and K.state(5) not in hub.subs  # one declaration for the batch
+    hub.put(K.batch(0, 7), msgpack.packb([5, b"s5", 6, b"s6"]))
+    assert got == [b"s5"]  # robot 6 is nobody's neighbour here
+    hub.token(K.batch(0, 7), False)  # that process is gone
+    assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
+    bus.unwatch(5, got.append)
+    assert not hub.subs
+
+
+def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():
+    hub = FakeHub()
+    bus = StateBus(hub, K, [100])
+    got: list[tuple[int, bytes]] = []
+    for j in (5, 12):
+        bus.watch(j, lambda p, j=j: got.append((j, p)))
+    hub.token(K.batch(0, 7), True)
+    hub.put(K.batch(0, 7), msgpack.packb([12, b"forged", 5, 17, 5, b"ok"]))
+    hub.put(K.batch(0, 7), b"\xc1 garbage")
+    hub.put(K.batch(0, 7), msgpack.packb([5]))  # odd length
+    assert got == [(5, b"ok")]
+    assert hub.counters == Counter(bad_batch_entry=2, bad_batch=2)
+
+
+def test_a_packed_process_sends_one_sample_per_loop_pass_and_hears_itself_directly():
+    hub = FakeHub()
+    bus = StateBus(hub, K, range(10, 20))
+    assert hub.session.tokens == [K.batch(10, 19)]
+    local: list[bytes] = []
+    bus.watch(11, local.append)  # robot 11's neighbour in the same process
+    assert K.state(11) not in hub.subs  # never listened to on the network
+    for rid in (10, 11, 12):
+        bus.publish(rid, f"m{rid}".encode())
+    bus.publish(11, b"m11 again")  # a repeat in the same pass replaces the first
+    assert local == [b"m11", b"m11 again"] and hub.session.puts == []
+    hub.loop.run_once()
+    ((key, payload),) = hub.session.puts
+    assert key == K.batch(10, 19)
+    assert msgpack.unpackb(payload) == [10, b"m10", 11, b"m11 again", 12, b"m12"]
+
+
+def test_a_packed_process_watches_liveliness_once_for_all_its_robots():
+    hub = FakeHub()
+    bus = StateBus(hub, K, range(10, 20))
+    seen: list[tuple[int, bool]] = []
+    hub.token(K.alive(3), True)  # before anybody watches robot 3
+    bus.watch_alive(3, lambda ev: seen.append((3, ev[1])))
+    bus.watch_alive(4, lambda ev: seen.append((4, ev[1])))
+    hub.token(K.alive(4), True)
+    hub.token(K.alive(3), False)
+    assert seen == [(3, True), (4, True), (3, False)]
+    assert list(hub.alive_subs) == [K.batch_all, K.alive_all]

@@ -316,7 +316,10 @@ async def monitor(
                         print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
                     runner.close_current(view, False, out)
                     return _finish(view, out, False, now - t0, emit, progress, runner.records)
-                await asyncio.sleep(0.01)  # evaluate at most every 10 ms, however many reports arrive
+                # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
+                # of the time on it: for thousands of robots one look at every report takes
+                # milliseconds, and the monitor shares the CPU with the swarm it watches.
+                await asyncio.sleep(max(0.01, 4.0 * (loop.time() - now)))
                 wake.clear()
                 timer = loop.call_later(0.25, wake.set)
                 await wake.wait()

@@ -43,6 +43,14 @@ class Keys:
     def batch_all(self) -> str:
         return f"{self.base}/batch/*"
 
+    def report_batch(self, lo: int, hi: int) -> str:
+        """One packed agent process's reports of robots lo..hi in one sample."""
+        return f"{self.base}/reports/{lo}-{hi}"
+
+    @property
+    def report_batch_all(self) -> str:
+        return f"{self.base}/reports/*"
+
     @property
     def report_all(self) -> str:
         return f"{self.base}/report/*"

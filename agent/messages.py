@@ -6,6 +6,7 @@ MessageError (a ValueError) for anything that is not a valid payload, never anot
 - reading: a robot's sensing in its own frame, as the world service serves it
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics)
+- batch:   the state messages or reports of a packed process's robots lo..hi, as one array
 """
 
 from __future__ import annotations
@@ -210,3 +211,29 @@ def decode_report(payload: bytes) -> Report:
         if isinstance(exc, MessageError):
             raise
         raise MessageError(f"report: {exc!r}") from None
+
+
+def encode_batch(payloads: dict[int, bytes]) -> bytes:
+    """[id, payload, id, payload, ...]: one sample for many robots (docs/protocol.md, "Batches")."""
+    flat: list = []
+    for rid, payload in payloads.items():
+        flat += (rid, payload)
+    return msgpack.packb(flat, use_bin_type=True)
+
+
+def decode_batch(payload: bytes, lo: int, hi: int) -> tuple[list[tuple[int, bytes]], int]:
+    """(entries, how many were refused) of a batch from the process of robots lo..hi. An entry for a
+    robot outside lo..hi is refused: a batch speaks only for its own robots. Raises MessageError if
+    the batch itself is not an id/payload array."""
+    try:
+        flat = msgpack.unpackb(payload, raw=True)
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
+        raise MessageError(f"batch: {type(exc).__name__}") from None
+    if type(flat) is not list or len(flat) % 2:
+        raise MessageError("batch: not an id/payload array")
+    entries = []
+    for k in range(0, len(flat), 2):
+        rid, p = flat[k], flat[k + 1]
+        if type(rid) is int and lo <= rid <= hi and type(p) is bytes:
+            entries.append((rid, p))
+    return entries, len(flat) // 2 - len(entries)

@@ -16,12 +16,11 @@ from collections import Counter, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-import msgpack
 import zenoh
 
 from agent.core.types import SensorReading
 from agent.keys import Keys, batch_range, batch_runs, robot_id
-from agent.messages import MessageError, decode_reading
+from agent.messages import MessageError, decode_batch, decode_reading, encode_batch
 from agent.runtime import AliveHandler, ControlHandler, StateHandler
 
 log = logging.getLogger(__name__)
@@ -243,15 +242,17 @@ class StateBus:
         self.keys = keys
         self._own_runs = batch_runs(own)
         self._run_of = {rid: run for run in self._own_runs for rid in range(run[0], run[1] + 1)}
-        self._outbox: dict[tuple[int, int], dict[int, bytes]] = {run: {} for run in self._own_runs}
+        # (kind, run) -> this loop pass's payloads by robot; kind "state" or "report"
+        self._outbox: dict[tuple[str, tuple[int, int]], dict[int, bytes]] = {}
         self._flush_due = False
         self._publishers: dict[object, zenoh.Publisher] = {}
         self._tokens = []
         s = hub.session
-        for lo, hi in self._own_runs:
-            key = keys.batch(lo, hi)
-            self._publishers[(lo, hi)] = s.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
-            self._tokens.append(s.liveliness().declare_token(key))
+        for run in self._own_runs:
+            for kind, key in (("state", keys.batch(*run)), ("report", keys.report_batch(*run))):
+                self._outbox[(kind, run)] = {}
+                self._publishers[(kind, run)] = self._declare(key, kind)
+            self._tokens.append(s.liveliness().declare_token(keys.batch(*run)))
         self._handlers: dict[int, list[Callable[[bytes], None]]] = {}  # watched robot -> local handlers
         self._robot_subs: dict[int, Callable[[bytes], None]] = {}  # watched robot -> its state/<j> handler
         self._ranges: set[tuple[int, int]] = set()  # announced by other processes
@@ -265,31 +266,46 @@ class StateBus:
     # --- out ----------------------------------------------------------------------------------------
 
     def publish(self, rid: int, payload: bytes) -> None:
+        """Robot rid's state message, to its neighbours."""
         run = self._run_of.get(rid)
         if run is None:
-            pub = self._publishers.get(rid)
-            if pub is None:
-                pub = self._publishers[rid] = self.hub.session.declare_publisher(
-                    self.keys.state(rid), allowed_destination=zenoh.Locality.REMOTE
-                )
-            pub.put(payload)
+            self._publisher(("state", rid), self.keys.state(rid)).put(payload)
         else:
-            self._outbox[run][rid] = payload
-            if not self._flush_due:
-                self._flush_due = True
-                self.hub.loop.call_soon(self._flush)  # after every robot that runs in this loop pass
+            self._queue("state", run, rid, payload)
         for h in self._handlers.get(rid, ()):  # robots of this process hear each other directly
             h(payload)
 
+    def publish_report(self, rid: int, payload: bytes) -> None:
+        """Robot rid's report, to observers."""
+        run = self._run_of.get(rid)
+        if run is None:
+            self._publisher(("report", rid), self.keys.report(rid)).put(payload)
+        else:
+            self._queue("report", run, rid, payload)
+
+    def _publisher(self, name: tuple[str, int], key: str) -> zenoh.Publisher:
+        pub = self._publishers.get(name)
+        if pub is None:
+            pub = self._publishers[name] = self._declare(key, name[0])
+        return pub
+
+    def _declare(self, key: str, kind: str) -> zenoh.Publisher:
+        if kind == "state":  # this process's own robots get their neighbours' states directly
+            return self.hub.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+        return self.hub.session.declare_publisher(key, priority=zenoh.Priority.DATA_LOW)
+
+    def _queue(self, kind: str, run: tuple[int, int], rid: int, payload: bytes) -> None:
+        self._outbox[(kind, run)][rid] = payload
+        if not self._flush_due:
+            self._flush_due = True
+            self.hub.loop.call_soon(self._flush)  # after every robot that runs in this loop pass
+
     def _flush(self) -> None:
         self._flush_due = False
-        for run, box in self._outbox.items():
+        for name, box in self._outbox.items():
             if box:
-                flat: list = []
-                for rid, payload in box.items():
-                    flat += (rid, payload)
+                self._publishers[name].put(encode_batch(box))
                 box.clear()
-                self._publishers[run].put(msgpack.packb(flat, use_bin_type=True))
 
     # --- in -----------------------------------------------------------------------------------------
 
@@ -404,19 +420,14 @@ class StateBus:
 
     def _on_batch(self, payload: bytes, run: tuple[int, int]) -> None:
         try:
-            flat = msgpack.unpackb(payload, raw=True)
-            if type(flat) is not list or len(flat) % 2:
-                raise ValueError("not an id/payload list")
-        except Exception:  # noqa: BLE001 - garbage on a batch key is counted, never raised
+            entries, refused = decode_batch(payload, *run)
+        except MessageError:
             self.hub.counters["bad_batch"] += 1
             return
-        lo, hi = run
+        if refused:
+            self.hub.counters["bad_batch_entry"] += refused
         handlers = self._handlers
-        for k in range(0, len(flat), 2):
-            rid, p = flat[k], flat[k + 1]
-            if type(rid) is not int or not lo <= rid <= hi or type(p) is not bytes:
-                self.hub.counters["bad_batch_entry"] += 1
-                continue
+        for rid, p in entries:
             for h in handlers.get(rid, ()):
                 h(p)
 
@@ -436,10 +447,9 @@ class ZenohTransport:
 
     def __init__(self, bus: StateBus, rid: int) -> None:
         self.bus = bus
-        self.hub = hub = bus.hub
-        self.keys = keys = bus.keys
+        self.hub = bus.hub
+        self.keys = bus.keys
         self.id = rid
-        self._report_pub = hub.session.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW)
         self._token = None  # declared once the neighbours are watched: "alive" means ready to take part
         self._closed = False
         self._watched: dict[int, tuple[Callable, Callable]] = {}
@@ -489,18 +499,16 @@ class ZenohTransport:
         self.bus.publish(self.id, payload)
 
     def publish_report(self, payload: bytes) -> None:
-        self._report_pub.put(payload)
+        self.bus.publish_report(self.id, payload)
 
     def close(self) -> None:
         self._closed = True
         self.set_neighbors(())
         if self._control is not None:
             self.hub.unsubscribe(self.keys.control(self.id), self._control)
-        for d in (self._token, self._report_pub):
-            if d is None:
-                continue
+        if self._token is not None:
             try:
-                d.undeclare()
+                self._token.undeclare()
             except zenoh.ZError:
                 pass
 

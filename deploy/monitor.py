@@ -22,8 +22,8 @@ from pathlib import Path
 
 import zenoh
 
-from agent.keys import DEFAULT_SWARM, Keys, robot_id
-from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_report, pack, unpack_map
+from agent.keys import DEFAULT_SWARM, Keys, batch_range, robot_id
+from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report, pack, unpack_map
 from agent.process import stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_io import Hub
@@ -204,7 +204,20 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
         view.on_alive(*item)
         wake.set()
 
+    def on_report_batch(item: tuple[str, bytes]) -> None:
+        try:
+            entries, refused = decode_batch(item[1], *batch_range(item[0]))
+        except (MessageError, ValueError):
+            view.bad_reports += 1
+            return
+        view.bad_reports += refused
+        now = loop.time()
+        for rid, payload in entries:
+            view.on_report(keys.report(rid), payload, now)
+        wake.set()
+
     hub.subscribe_samples(keys.report_all, on_report)
+    hub.subscribe_samples(keys.report_batch_all, on_report_batch)
     hub.subscribe_alive(keys.alive_all, on_alive)
 
 

@@ -87,6 +87,7 @@ class KeySpace:
     report: str = "swarmpath/{swarm}/report/{id}"  # what a robot tells observers (NodeReport)
     alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
     batch: str = "swarmpath/{swarm}/batch/{id}"  # a packed process's states of robots lo..hi ({id} = lo-hi)
+    report_batch: str = "swarmpath/{swarm}/reports/{id}"  # and its reports
     sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
     mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
     start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
@@ -132,6 +133,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("publish", "state", OWN),
         ("publish", "report", OWN),
         ("publish", "batch", RUNS),
+        ("publish", "report_batch", RUNS),
         ("token", "alive", OWN),
         ("token", "batch", RUNS),
         ("query", "sense", OWN),

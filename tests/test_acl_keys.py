@@ -33,7 +33,7 @@ USES = {
         ("learn", K.sense(OTHER)),
     ],
     "monitor": [
-        ("subscribe", K.report_all), ("subscribe", K.events), ("query", K.truth), ("query", K.admin("start")),
+        ("subscribe", K.report_all), ("subscribe", K.report_batch_all), ("subscribe", K.events), ("query", K.truth), ("query", K.admin("start")),
         ("query", K.sense_all), ("watch", K.alive_all), ("publish", K.control(OTHER)), ("learn", K.control(OTHER)),
     ],
 }  # fmt: skip
@@ -89,6 +89,8 @@ def test_a_packed_process_may_batch_only_its_own_runs():
     for verb in ("publish", "token"):
         for flow, messages in VERBS[verb]:
             assert all(allowed(acl, packed.cn, flow, m, K.batch(10, 12)) for m in messages)
+    assert allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 12))
+    assert not allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 13))
     assert allowed(acl, packed.cn, "ingress", "put", K.state(20))
     for key in (K.batch(10, 13), K.batch(11, 12), K.batch(20, 21), K.batch(0, 99)):
         assert not allowed(acl, packed.cn, "ingress", "put", key)

@@ -15,6 +15,7 @@ class Progress:
         self.robots = robots
         self.live = self.stream.isatty() if live is None else live
         self._last_plain = 0.0
+        self._last_line = ""
         self._bar = None
         if self.live:
             from rich.console import Console
@@ -60,17 +61,24 @@ class Progress:
             print(data["text"], file=out, flush=True)
         elif kind == "started":
             print(f"swarm started with {data['alive']} robots alive", file=out, flush=True)
+        elif kind == "agents_ready":
+            self._throttled(f"agent processes ready: {data['ready']}/{data['processes']}")
         elif kind == "progress":
-            now = time.monotonic()
-            if now - self._last_plain >= 2.0:
-                self._last_plain = now
-                cost = data["path_cost"]
-                print(
-                    f"round {data['round']}: {data['settled']}/{data['robots']} robots settled, "
-                    f"path cost {'-' if cost is None else f'{cost:.3f}'}",
-                    file=out,
-                    flush=True,
-                )
+            if data["round"] < 0:  # not started yet: say who is there, not a round that is none
+                self._throttled(f"waiting for the swarm: {data['alive']}/{data['robots']} robots alive")
+                return
+            cost = data["path_cost"]
+            self._throttled(
+                f"round {data['round']}: {data['settled']}/{data['robots']} robots settled, "
+                f"path cost {'-' if cost is None else f'{cost:.3f}'}"
+            )
+
+    def _throttled(self, line: str) -> None:
+        """A line at most every 2 s, and never the same line twice in a row (a log, not a ticker)."""
+        now = time.monotonic()
+        if line != self._last_line and now - self._last_plain >= 2.0:
+            self._last_plain, self._last_line = now, line
+            print(line, file=self.stream, flush=True)
 
     def close(self) -> None:
         if self._bar is not None:

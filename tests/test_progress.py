@@ -1,0 +1,35 @@
+"""The plain progress log (stdout not a terminal): informative lines, no ticker of repeats."""
+
+from __future__ import annotations
+
+import io
+
+import deploy.progress as progress_mod
+from deploy.progress import Progress
+
+
+def status(rnd: int, alive: int = 10, settled: int = 0, cost=None) -> dict:
+    return {"round": rnd, "alive": alive, "robots": 10, "settled": settled, "path_cost": cost}
+
+
+def test_plain_progress_says_who_is_there_before_the_start_and_never_repeats_a_line(monkeypatch):
+    clock = [0.0]
+    monkeypatch.setattr(progress_mod.time, "monotonic", lambda: clock[0])
+    out = io.StringIO()
+    p = Progress(10, out, live=False)
+    for t, kind, data in [
+        (0.0, "agents_ready", {"ready": 1, "processes": 4}),
+        (2.5, "progress", status(-1, alive=3)),
+        (5.0, "progress", status(-1, alive=3)),  # nothing new: no line
+        (7.5, "progress", status(-1, alive=10)),
+        (8.0, "progress", status(2, settled=1)),  # under 2 s after the last line: no line
+        (10.0, "progress", status(4, settled=10, cost=1.5)),
+    ]:
+        clock[0] = t
+        p(kind, data)
+    assert out.getvalue().splitlines() == [
+        "agent processes ready: 1/4",
+        "waiting for the swarm: 3/10 robots alive",
+        "waiting for the swarm: 10/10 robots alive",
+        "round 4: 10/10 robots settled, path cost 1.500",
+    ]

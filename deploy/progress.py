@@ -14,7 +14,7 @@ class Progress:
         self.stream = stream or sys.stdout
         self.robots = robots
         self.live = self.stream.isatty() if live is None else live
-        self._last_plain = 0.0
+        self._last_plain = float("-inf")
         self._last_line = ""
         self._bar = None
         if self.live:

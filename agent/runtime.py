@@ -135,15 +135,18 @@ class Agent:
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
     def _on_state(self, sender: int, payload: bytes) -> None:
+        sync = self.sync
         try:
-            msg = decode(payload, near_round=self.sync.near_round)
+            # seq unwraps near this robot's own: the swarm's seqs differ by a few, and a robot that
+            # unwrapped near 0 would read a seq past 127 as old
+            msg = decode(payload, sync.near_round, self.node.seq)
         except WireError as exc:
             self.bad[exc.reason] += 1
             return
-        self.counters["received"] += 1
-        self.counters["bytes_received"] += len(payload)
+        counters = self.counters
+        counters["received"] += 1
+        counters["bytes_received"] += len(payload)
         now = self.clock()
-        sync = self.sync
         sync.on_message(sender, msg, now)
         if not sync.started and self.config.start_on_message:
             sync.start(now)

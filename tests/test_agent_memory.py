@@ -11,9 +11,10 @@ from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import encode
 from agent.memnet import MemoryBus
 from agent.messages import decode_report
-from agent.runtime import AgentConfig
+from agent.runtime import Agent, AgentConfig
 from deploy.asyncmem import run_async_memory
 from deploy.run import mission_of
+from sim_world.local_sensors import WorldSensors
 from sim_world.reference import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario
@@ -120,3 +121,13 @@ async def test_control_hook_drops_messages_and_stops_an_agent():
     assert out.agents[2].counters["lost"] > 0  # everything it sent was dropped
     assert out.agents[4].bad["control"] == 1
     assert out.agents[5].sync.round < max(a.sync.round for a in out.agents.values())
+
+
+def test_an_agent_unwraps_sequence_numbers_near_its_own():
+    # 8 bits of seq on the wire: after 128 requests the goal's seq must still read as newer
+    world = World(load_scenario("fig11a"))
+    mission = mission_of(world.scenario)
+    agent = Agent(1, mission, MemoryBus().transport(1), WorldSensors(world, 1))
+    agent.node.seq = 299
+    agent._on_state(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))
+    assert agent.sync._peers[2].msgs[0].seq == 300

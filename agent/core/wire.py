@@ -76,10 +76,8 @@ _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
 
-@lru_cache(maxsize=1 << 14)
 def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
-    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached: every
-    message is decoded by each of the sender's neighbours, several of them in one packed process."""
+    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise."""
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
@@ -120,6 +118,13 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
     """
     if type(payload) is not bytes:
         payload = bytes(payload)  # hashable for the cache
+    return _decode(payload, near_round, near_seq)
+
+
+@lru_cache(maxsize=1 << 15)
+def _decode(payload: bytes, near_round: int, near_seq: int) -> StateMessage:
+    # Cached: every message is decoded by each of the sender's neighbours, in a packed process
+    # several of them at once, nearly all at the same round. Errors are not cached (they raise).
     control, cls, cost, theta = _parse(payload)
     d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD  # unwrap(), inlined
     d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD

@@ -125,7 +125,7 @@ async def test_control_hook_drops_messages_and_stops_an_agent():
 
 def test_an_agent_unwraps_sequence_numbers_near_its_own():
     # 8 bits of seq on the wire: after 128 requests the goal's seq must still read as newer
-    world = World(load_scenario("fig11a"))
+    world = World(load_scenario("fig11a_rotation_penalty"))
     mission = mission_of(world.scenario)
     agent = Agent(1, mission, MemoryBus().transport(1), WorldSensors(world, 1))
     agent.node.seq = 299

@@ -2,6 +2,7 @@
 
     python -m deploy.bench memory [--sizes 1000,10000]
     python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000] [--processes 4]
+    python -m deploy.bench core [--neighbors 12]
 
 Each size runs in a fresh interpreter so its peak memory is its own. Worlds are generated (seeded):
 a square field at ~4 robots/m^2 with scattered square obstacles, the range set for a mean degree ~12.
@@ -349,6 +350,111 @@ def bench_zenoh_reconverge(per_process: int) -> None:
     print("round in which any robot's cost, next hop, seq or request changed; depth: hops of the new tree.")
 
 
+def _core_case(k: int, seed: int = 3):
+    """A robot with k neighbours, a mix of S and SM around it, all routed under one seq."""
+    import random
+
+    from agent.core.types import (
+        CostParams,
+        Mission,
+        NeighborObs,
+        ObjectSpec,
+        SafetyClass,
+        SensorReading,
+        StateMessage,
+    )
+
+    rng = random.Random(seed)
+    mission = Mission(ObjectSpec(0.6, 0.25), CostParams(alpha=2.0, torque=0.5), goal=0)
+    nbs = tuple(
+        NeighborObs(
+            10 + j, rng.uniform(0.1, 0.5), rng.uniform(-math.pi, math.pi), rng.uniform(-math.pi, math.pi)
+        )
+        for j in range(k)
+    )
+    reading = SensorReading(nbs, 0.2, 0.3)  # SM itself: the costliest edge rule
+    inbox = {}
+    for j, nb in enumerate(nbs):
+        sm = j % 3 == 0
+        cls = SafetyClass.SM if sm else SafetyClass.S
+        theta = rng.uniform(0, math.pi) if sm else None
+        inbox[nb.id] = StateMessage(5, cls, rng.uniform(2.0, 4.0), theta, hops=rng.randrange(5, 9), seq=3)
+    return mission, reading, inbox
+
+
+def _per_call_us(fn, calls: int, repeat: int = 5) -> float:
+    """[us] the best of `repeat` timings of `calls` calls: the least disturbed by the shared machine."""
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, time.perf_counter() - t0)
+    return 1e6 * best / calls
+
+
+def bench_core(k: int) -> None:
+    """Per-robot, per-round CPU of the agent core: node.step and the alpha-synchronizer."""
+    from agent.core.node import BellmanFordNode
+    from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
+    from agent.core.types import SensorReading
+
+    mission, reading, inbox = _core_case(k)
+    node = BellmanFordNode(1, mission)
+    rnd = iter(range(10**9))
+    node.step(next(rnd), reading, inbox)
+    steady = _per_call_us(lambda: node.step(next(rnd), reading, inbox), 20_000)
+    fresh = _per_call_us(  # a new reading object every round: what a changed world costs
+        lambda: node.step(next(rnd), SensorReading(reading.neighbors, 0.2, 0.3), inbox), 20_000
+    )
+
+    ids = [nb.id for nb in reading.neighbors]
+    msgs = [inbox[j] for j in ids]
+    sync = AlphaSynchronizer(SyncConfig(timeout=2.0, repeat=0.5))
+    clock = [0.0]
+    sync.sensed(ids, 0.0)
+    sync.start(0.0)
+    for j in ids:
+        sync.on_liveliness(j, True, 0.0)
+    frozen = frozenset(ids)
+
+    def one_round() -> None:
+        now = clock[0] = clock[0] + 1e-3
+        sync.ready(now)
+        sync.advance(now, frozen)
+        sync.sent(now)
+        sync.repeat_due(now)  # the agent's loop waits once per round
+        sync.deadline(now)
+        sync.blocking(now)
+
+    rounds = 5_000
+    by_round = [[(j, m._replace(round=r)) for j, m in zip(ids, msgs)] for r in range(6 * rounds + 2)]
+
+    def messages() -> None:
+        now = clock[0]
+        for j, m in by_round[sync.round]:
+            sync.on_message(j, m, now)
+            _ = sync.unblocked  # the agent asks after every message
+
+    # Time a round's calls and its messages apart, round after round, as the agent meets them.
+    t_round = t_msg = float("inf")
+    for _ in range(5):
+        a = b = 0.0
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            one_round()
+            t1 = time.perf_counter()
+            messages()
+            b += time.perf_counter() - t1
+            a += t1 - t0
+        t_round, t_msg = min(t_round, a), min(t_msg, b)
+    print(f"agent core, one robot with {k} neighbours (best of 5, microseconds)")
+    print(f"  node.step, same reading as last round   {steady:8.2f} us")
+    print(f"  node.step, new reading object           {fresh:8.2f} us")
+    print(f"  synchronizer, per message (+unblocked)  {1e6 * t_msg / rounds / k:8.2f} us")
+    print(f"  synchronizer, per round without them    {1e6 * t_round / rounds:8.2f} us")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -362,6 +468,8 @@ def main(argv: list[str] | None = None) -> int:
         "zenoh-reconverge", help="the same over Zenoh, real processes: door closed, 20%% killed"
     )
     p.add_argument("--agents-per-process", type=int, default=30, metavar="K", help="robots per process")
+    c = sub.add_parser("core", help="microseconds per node.step and per synchronizer message and round")
+    c.add_argument("--neighbors", type=int, default=12, help="neighbours of the benchmarked robot")
     z = sub.add_parser("zenoh", help="over Zenoh: one process per robot, and packed agents")
     z.add_argument("--per-robot", default="100,300", help="sizes run with one process per robot")
     z.add_argument("--packed", default="1000,3000", help="sizes run packed into --processes processes")
@@ -371,7 +479,9 @@ def main(argv: list[str] | None = None) -> int:
     sizes = lambda text: [int(x) for x in text.split(",") if x.strip()]
     if args.what == "zenoh":
         return bench_zenoh(sizes(args.per_robot), sizes(args.packed), args.processes, args.out)
-    if args.what == "memory":
+    if args.what == "core":
+        bench_core(args.neighbors)
+    elif args.what == "memory":
         bench_memory([int(s) for s in args.sizes.split(",")])
     elif args.what == "reconverge":
         bench_reconverge(args.trace)

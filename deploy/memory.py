@@ -117,7 +117,7 @@ class MemorySwarm:
                     changed += 1
                 self.reports[i] = report
             else:  # a pure node fed the same inputs says the same thing; only the round moves on
-                self.reports[i] = NodeReport(**{**prev.__dict__, "round": self.round})
+                self.reports[i] = prev._replace(round=self.round)
                 msg = StateMessage(self.round, *self._content[i])
             payload = encode(msg)
             outgoing[i] = payload

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -60,9 +59,8 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                         if i not in keep:
                             world.remove_robot(i)
                     nodes = {
-                        i: dataclasses.replace(
-                            view.reports[i].node,
-                            neighbors=tuple(j for j in view.reports[i].node.neighbors if j in keep),
+                        i: view.reports[i].node._replace(
+                            neighbors=tuple(j for j in view.reports[i].node.neighbors if j in keep)
                         )
                         for i in live
                     }

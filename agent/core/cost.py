@@ -12,10 +12,14 @@ from agent.core.types import CostParams, Metric, SafetyClass
 # what the geometry says.
 ANGLE_NOISE = 1e-9  # [rad]
 
+# Enum members as module constants: looking one up on its class takes ~0.2 us on Python 3.11.
+_S, _U, _HOPS = SafetyClass.S, SafetyClass.U, Metric.HOPS
+_HALF_PI = math.pi / 2.0
+
 
 def distance_term(range_m: float, params: CostParams) -> float:
     """d(u, v): the Euclidean range [m], or 1 per hop in the "hops" metric."""
-    return 1.0 if params.metric is Metric.HOPS else range_m
+    return 1.0 if params.metric is _HOPS else range_m
 
 
 def edge_cost(
@@ -31,14 +35,14 @@ def edge_cost(
     Both orientations are in the same frame (u's, in the agent). The table is directed: w(u, v) and
     w(v, u) differ between S and SM.
     """
-    if u_cls is SafetyClass.U or v_cls is SafetyClass.U:
+    if u_cls is _U or v_cls is _U:
         return None
-    d = distance_term(range_m, params)
+    d = 1.0 if params.metric is _HOPS else range_m  # distance_term(), inlined: a dozen edges a round
     F, tau, alpha = params.force, params.torque, params.alpha
-    if v_cls is SafetyClass.S:  # S->S and SM->S: free rotation, no control penalty
+    if v_cls is _S:  # S->S and SM->S: free rotation, no control penalty
         return F * d
-    if u_cls is SafetyClass.S:  # S->SM: the object's heading at u is unknown, assume the worst case
-        return alpha * F * d + tau * (math.pi / 2.0)
+    if u_cls is _S:  # S->SM: the object's heading at u is unknown, assume the worst case
+        return alpha * F * d + tau * _HALF_PI
     assert u_theta_d is not None and v_theta_d is not None, "an SM robot always has theta_d"
     theta_delta = delta(u_theta_d, v_theta_d)
     if theta_delta < ANGLE_NOISE:

@@ -24,9 +24,11 @@ numbers:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
+from typing import NamedTuple
 
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.cost import edge_cost
@@ -42,25 +44,34 @@ class Rule(str, Enum):
     FEASIBLE = "feasible"  # plus the feasibility condition and sequence numbers described above
 
 
-@dataclass(frozen=True)
-class Route:
+class Route(NamedTuple):
+    """A route via one neighbour. A NamedTuple: the node weighs a dozen a round, as plain tuples of
+    this layout, and a frozen dataclass takes ten times longer to build."""
+
     cost: float
     hops: int
     next_hop: int
     seq: int = 0
 
 
-def best_route(candidates: list[Route]) -> Route | None:
+def best_route(candidates: Sequence[tuple]) -> tuple | None:
     """The cheapest candidate; among equal costs the fewest hops, then the lowest neighbour id.
 
-    Preferring fewer hops keeps the tree loop-free where edges cost nothing (alpha = 0 into SM robots):
-    along a next-hop chain the hop count strictly falls.
+    Candidates are Routes or tuples laid out like them. Preferring fewer hops keeps the tree loop-free
+    where edges cost nothing (alpha = 0 into SM robots): along a next-hop chain the hop count strictly
+    falls.
     """
-    if not candidates:
-        return None
-    lowest = min(r.cost for r in candidates)
+    return _pick(candidates, min(r[0] for r in candidates)) if candidates else None
+
+
+def _pick(candidates: Sequence[tuple], lowest: float) -> tuple | None:
+    """best_route() given the lowest cost among the candidates."""
     bound = lowest + abs(lowest) * TIE_RELATIVE
-    return min((r for r in candidates if r.cost <= bound), key=lambda r: (r.hops, r.next_hop))
+    best = None
+    for r in candidates:  # the first of the fewest hops, then the lowest id, within the bound
+        if r[0] <= bound and (best is None or (r[1], r[2]) < (best[1], best[2])):
+            best = r
+    return best
 
 
 @dataclass(frozen=True)
@@ -81,6 +92,19 @@ class Feasibility:
         return self
 
 
+_U, _SM, _FEASIBLE = SafetyClass.U, SafetyClass.SM, Rule.FEASIBLE  # enum lookups cost ~0.2 us on 3.11
+
+
+class _View(NamedTuple):
+    """What a node makes of one sensor reading, kept while the reading stays the same object."""
+
+    cls: SafetyClass
+    gamma: float
+    theta_d: float | None
+    ids: tuple[int, ...]
+    neighbors: tuple[tuple[int, float, float], ...]  # (id, range [m], rel_heading [rad])
+
+
 class BellmanFordNode:
     """One robot's planner state. Knows its own id, the mission, and nothing global.
 
@@ -94,77 +118,130 @@ class BellmanFordNode:
         self.is_goal = node_id == mission.goal
         self.seq = 0  # the goal's own counter; elsewhere the seq of the current route
         self.fd: Feasibility | None = None  # None until the first route: then anything is feasible
+        self._reading: SensorReading | None = None
+        self._view: _View | None = None
+        # Edge cost per neighbour of the current reading (by position), as (its cls, its theta_d, w):
+        # sensors hand the same reading round after round, and neighbours rarely change class or theta.
+        self._edges: list[tuple | None] = []
+        self._memo: tuple | None = None  # (inputs, seq and fd after, report and message fields)
+
+    def _see(self, reading: SensorReading) -> _View:
+        if reading is not self._reading:
+            obj = self.mission.obj
+            cls = classify(reading.obstacle_range, obj)
+            self._view = _View(
+                cls,
+                gamma(reading.obstacle_range, obj),
+                theta_d(reading.obstacle_bearing) if cls is _SM else None,
+                tuple(nb.id for nb in reading.neighbors),
+                tuple((nb.id, nb.range, nb.rel_heading) for nb in reading.neighbors),
+            )
+            self._reading = reading
+            self._edges = [None] * len(reading.neighbors)
+            self._memo = None
+        return self._view
+
+    def _edge(self, view: _View, k: int, cls: SafetyClass, theta: float | None) -> float | None:
+        """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame)."""
+        _, range_m, rel_heading = view.neighbors[k]
+        nb_theta = None if theta is None else theta + rel_heading  # turned into our frame
+        w = edge_cost(view.cls, view.theta_d, cls, nb_theta, range_m, self.mission.cost)
+        self._edges[k] = (cls, theta, w)
+        return w
 
     def step(
         self, round_no: int, reading: SensorReading, inbox: Mapping[int, StateMessage]
     ) -> tuple[NodeReport, StateMessage]:
-        obj, params = self.mission.obj, self.mission.cost
-        cls = classify(reading.obstacle_range, obj)
-        own_theta = theta_d(reading.obstacle_bearing) if cls is SafetyClass.SM else None
-        heard = [(nb, inbox[nb.id]) for nb in reading.neighbors if nb.id in inbox]
-        feasible_only = self.rule is Rule.FEASIBLE
+        view = self._see(reading)
+        heard = [inbox.get(j) for j in view.ids]  # by position in the reading, None: not heard
+        # A pure step fed what it was fed last round says what it said then, with the round moved on;
+        # once the wave has passed that is most rounds, and comparing costs a tenth of recomputing.
+        inputs = ([None if m is None else m[1:] for m in heard], self.seq, self.fd, self.rule)
+        memo = self._memo
+        if memo is not None and memo[0] == inputs:
+            _, self.seq, self.fd, said, told = memo
+        else:
+            said, told = self._decide(view, heard)
+            self._memo = (inputs, self.seq, self.fd, said, told)
+        return NodeReport(self.id, round_no, *said), StateMessage(round_no, *told)
 
+    def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[tuple, tuple]:
+        """This round's NodeReport fields after (id, round), and its StateMessage fields after round."""
+        cls = view.cls
         route: Route | None = None
         request = False
-        if cls is SafetyClass.U:
+        if cls is _U:
             route = None  # never part of the tree, not even as the goal
         elif self.is_goal:
-            asked = [m.seq for _, m in heard if m.request and m.seq >= self.seq]
+            asked = [m.seq for m in heard if m is not None and m.request and m.seq >= self.seq]
             if asked:
                 self.seq = max(asked) + 1
             route = Route(0.0, 0, -1, self.seq)
         else:
-            candidates: list[Route] = []
-            offers: list[tuple[Route, StateMessage]] = []
-            for nb, msg in heard:
-                if msg.cost is None:
-                    continue
-                # The neighbour's orientation is in its own frame; rotate it into ours.
-                nb_theta = None if msg.theta_d is None else msg.theta_d + nb.rel_heading
-                w = edge_cost(cls, own_theta, msg.cls, nb_theta, nb.range, params)
-                if w is None:
-                    continue
-                r = Route(w + msg.cost, msg.hops + 1, nb.id, msg.seq)
-                offers.append((r, msg))
-                if not feasible_only or self.fd is None or self.fd.admits(msg):
-                    candidates.append(r)
-            route = best_route(candidates)
-            if feasible_only:
-                request = self._update_feasibility(route, heard)
-                # A refused route that beats ours would stay refused until the seq moves on: ask for
-                # a newer one (RFC 8966, 3.8.2.2), or the tree could settle short of the optimum.
+            route, request = self._choose(view, heard)
+
+        if route is None:
+            cost = next_hop = hops = None
+        else:
+            cost, hops = route.cost, route.hops
+            next_hop = route.next_hop if route.next_hop >= 0 else None
+        theta, seq = view.theta_d, self.seq
+        said = (cls, view.gamma, theta, cost, next_hop, hops, view.ids, seq, request)
+        return said, (cls, cost, theta, hops or 0, seq, request)
+
+    def _choose(self, view: _View, heard: list[StateMessage | None]) -> tuple[Route | None, bool]:
+        """This round's route from the neighbours' offers, and whether to ask the goal for a newer seq."""
+        feasible_only = self.rule is _FEASIBLE
+        fd = self.fd if feasible_only else None  # None admits every offer
+        if fd is not None:
+            fd_seq, fd_key = fd.seq, (fd.cost, fd.hops)
+        edges = self._edges
+        offers = []  # (cost, hops, next_hop, seq, its cost, its hops) via every neighbour with a route
+        candidates = []  # the feasible ones
+        refused = []  # offers of FD's seq that FD refuses
+        asking = []  # messages that carry a request
+        lowest = math.inf
+        for k, msg in enumerate(heard):
+            if msg is None:
+                continue
+            _, m_cls, m_cost, m_theta, m_hops, m_seq, m_request = msg
+            if m_request:
+                asking.append(msg)
+            if m_cost is None:
+                continue
+            known = edges[k]  # inlined lookup of the edge cost: this loop is most of a robot's round
+            if known is not None and known[0] is m_cls and known[1] == m_theta:
+                w = known[2]
+            else:
+                w = self._edge(view, k, m_cls, m_theta)
+            if w is None:
+                continue
+            offer = (w + m_cost, m_hops + 1, view.ids[k], m_seq, m_cost, m_hops)
+            offers.append(offer)
+            # Feasibility.admits(), inlined
+            if fd is None or m_seq > fd_seq or (m_seq == fd_seq and (m_cost, m_hops) < fd_key):
+                candidates.append(offer)
+                if offer[0] < lowest:  # noqa: PLR1730 - cheaper than min() in this loop
+                    lowest = offer[0]
+            elif m_seq == fd_seq:
+                refused.append(offer)
+        best = _pick(candidates, lowest)
+        route = None if best is None else Route(best[0], best[1], best[2], best[3])
+        if not feasible_only:
+            return route, False
+        request = self._update_feasibility(route, asking)
+        if route is not None and not request:
+            # A refused route that beats ours would stay refused until the seq moves on: ask for a
+            # newer one (RFC 8966, 3.8.2.2), or the tree could settle short of the optimum.
+            if self.fd is not fd:  # FD moved: refuse again by the new one
                 fd = self.fd
-                refused = [r for r, m in offers if fd is not None and m.seq == fd.seq and not fd.admits(m)]
-                better = best_route(refused)
-                if route is not None and better is not None and better.cost < route.cost * (1 - TIE_RELATIVE):
-                    request = True
+                assert fd is not None
+                refused = [o for o in offers if o[3] == fd.seq and not (o[4], o[5]) < (fd.cost, fd.hops)]
+            better = best_route(refused)
+            request = better is not None and better[0] < route.cost * (1 - TIE_RELATIVE)
+        return route, request
 
-        next_hop = route.next_hop if route is not None and route.next_hop >= 0 else None
-        report = NodeReport(
-            id=self.id,
-            round=round_no,
-            cls=cls,
-            gamma=gamma(reading.obstacle_range, obj),
-            theta_d=own_theta,
-            cost=route.cost if route is not None else None,
-            next_hop=next_hop,
-            hops=route.hops if route is not None else None,
-            neighbors=tuple(nb.id for nb in reading.neighbors),
-            seq=self.seq,
-            request=request,
-        )
-        message = StateMessage(
-            round=round_no,
-            cls=cls,
-            cost=report.cost,
-            theta_d=own_theta,
-            hops=report.hops or 0,
-            seq=self.seq,
-            request=request,
-        )
-        return report, message
-
-    def _update_feasibility(self, route: Route | None, heard: list) -> bool:
+    def _update_feasibility(self, route: Route | None, asking: list[StateMessage]) -> bool:
         """Advance FD and seq after choosing `route`; True if this node asks the goal for a newer seq."""
         if route is not None:
             self.seq = route.seq
@@ -176,9 +253,7 @@ class BellmanFordNode:
             # Pass a request on toward the goal, unless this route already answers it. Only requests
             # from farther out (more hops, or no route) go on, so requests run downhill to the goal
             # and two neighbours cannot keep one alive by echoing it to each other.
-            return any(
-                m.request and m.seq >= self.seq and (m.cost is None or m.hops > route.hops) for _, m in heard
-            )
+            return any(m.seq >= self.seq and (m.cost is None or m.hops > route.hops) for m in asking)
         if self.fd is None:
             return False  # never routed: nothing is stale, the goal's first wave is still coming
         # Retracted: ask for a seq newer than the one this node's stale routes carry.

@@ -7,7 +7,7 @@ in that robot's own frame (x-axis = its heading); nothing here carries a global 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
@@ -96,9 +96,11 @@ class StateMessage(NamedTuple):
     request: bool = False  # asks the goal for a sequence number newer than seq
 
 
-@dataclass(frozen=True)
-class NodeReport:
-    """What a node knows after a round, for observers (monitor, result writer). Own frame only."""
+class NodeReport(NamedTuple):
+    """What a node knows after a round, for observers (monitor, result writer). Own frame only.
+
+    A NamedTuple like StateMessage (every robot builds one a round); change one with _replace().
+    """
 
     id: int
     round: int
@@ -108,7 +110,7 @@ class NodeReport:
     cost: float | None
     next_hop: int | None
     hops: int | None = None  # hops to the goal along the tree
-    neighbors: tuple[int, ...] = field(default=())
+    neighbors: tuple[int, ...] = ()
     seq: int = 0  # the route's sequence number
     request: bool = False  # asking the goal for a newer seq (no feasible route, or passing a request on)
 

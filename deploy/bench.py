@@ -404,6 +404,9 @@ def bench_core(k: int) -> None:
     rnd = iter(range(10**9))
     node.step(next(rnd), reading, inbox)
     steady = _per_call_us(lambda: node.step(next(rnd), reading, inbox), 20_000)
+    other = {j: m._replace(cost=m.cost + 0.01) for j, m in inbox.items()}
+    both = [inbox, other]
+    changed = _per_call_us(lambda: node.step(r := next(rnd), reading, both[r % 2]), 20_000)
     fresh = _per_call_us(  # a new reading object every round: what a changed world costs
         lambda: node.step(next(rnd), SensorReading(reading.neighbors, 0.2, 0.3), inbox), 20_000
     )
@@ -449,7 +452,8 @@ def bench_core(k: int) -> None:
             a += t1 - t0
         t_round, t_msg = min(t_round, a), min(t_msg, b)
     print(f"agent core, one robot with {k} neighbours (best of 5, microseconds)")
-    print(f"  node.step, same reading as last round   {steady:8.2f} us")
+    print(f"  node.step, nothing changed              {steady:8.2f} us")
+    print(f"  node.step, neighbours' costs changed    {changed:8.2f} us")
     print(f"  node.step, new reading object           {fresh:8.2f} us")
     print(f"  synchronizer, per message (+unblocked)  {1e6 * t_msg / rounds / k:8.2f} us")
     print(f"  synchronizer, per round without them    {1e6 * t_round / rounds:8.2f} us")

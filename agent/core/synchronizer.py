@@ -50,7 +50,7 @@ class SyncConfig:
 _NEVER = -(1 << 62)
 
 
-@dataclass
+@dataclass(slots=True)
 class _Peer:
     alive: bool | None = None  # liveliness token present; None = not known (yet)
     dropped: bool = False
@@ -76,8 +76,13 @@ class AlphaSynchronizer:
         self._nbrs: frozenset[int] = frozenset()  # neighbourhood of the current round
         self._sensed: frozenset[int] | None = None  # newer sensing, applied at the next boundary
         self._waiting: set[int] = set()  # wait-set members without a message of round >= ours
+        # min(last()) over _waiting, None: to be recomputed. The agent asks for timeouts several times a
+        # round while messages only ever shrink the set, so the scan runs about once a round.
+        self._silent_from: float | None = None
+        self._multi: set[int] = set()  # peers that may hold more than one message
         self._round_start = 0.0
         self._last_round = 0.0  # [s] duration of the last round that needed no repeat
+        self._set_intervals()
         self._repeated = False  # this round's message had to be re-published
         self._last_sent: float | None = None
         self._jump_to = -1
@@ -93,6 +98,7 @@ class AlphaSynchronizer:
             self._round_start = now
             for p in self._peers.values():  # silence before the start does not count
                 p.since = max(p.since, now)
+            self._silent_from = None
 
     def sensed(self, neighbors: Iterable[int], now: float) -> None:
         """The neighbourhood sensing now reports. It becomes the wait set at the next round boundary."""
@@ -105,6 +111,7 @@ class AlphaSynchronizer:
         else:
             self._sensed = ids
             self._waiting &= ids  # a neighbour that left is not waited for any longer
+            self._silent_from = None
 
     @property
     def near_round(self) -> int:
@@ -116,7 +123,9 @@ class AlphaSynchronizer:
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""
-        p = self._peer(sender, now)
+        p = self._peers.get(sender)  # _peer() and _update() are inlined: a dozen messages a round
+        if p is None:
+            p = self._peers[sender] = _Peer(since=now)
         p.heard = now
         if p.dropped:
             p.dropped = False
@@ -124,22 +133,29 @@ class AlphaSynchronizer:
             self.counters["rejoined"] += 1
         r = msg.round
         msgs = p.msgs
+        own = self.round
         if r in msgs:
             verdict = "duplicate"
-        elif r <= self.round and p.top >= r:
+        elif r <= own and p.top >= r:
             verdict = "stale"
         else:
             verdict = "accepted"
-            if r <= self.round:  # the newest message of a past round replaces the older one
-                for q in [q for q in msgs if q <= self.round]:
+            if r <= own:  # the newest message of a past round replaces the older one
+                for q in [q for q in msgs if q <= own]:
                     del msgs[q]
             msgs[r] = msg
+            if len(msgs) > 1:
+                self._multi.add(sender)
             p.top = max(p.top, r)
             self._heard_any = True
-            if r >= self.round + self.config.jump and r > self._jump_to:
+            if r >= own + self.config.jump and r > self._jump_to:
                 self._jump_to = r
         self.counters[verdict] += 1
-        self._update(sender, p)
+        if p.top < own and sender in self._nbrs and (self._sensed is None or sender in self._sensed):
+            self._waiting.add(sender)  # a member (_member(), inlined: it is not dropped and has spoken)
+        else:
+            self._waiting.discard(sender)
+        self._silent_from = None
         return verdict
 
     def on_liveliness(self, sender: int, alive: bool, now: float) -> None:
@@ -178,12 +194,14 @@ class AlphaSynchronizer:
             self._waiting.add(j)
         else:
             self._waiting.discard(j)
+        self._silent_from = None
 
     def _drop(self, j: int, p: _Peer) -> None:
         p.dropped = True
         p.msgs.clear()
         p.top = _NEVER
         self._waiting.discard(j)
+        self._silent_from = None
 
     def wait_set(self) -> frozenset[int]:
         """Neighbours whose round-r message the next round needs (dropped and unseen ones excluded)."""
@@ -194,12 +212,25 @@ class AlphaSynchronizer:
 
         The set is the synchronizer's own: read it, do not keep or change it.
         """
-        if self._waiting:
-            timeout = self.timeout
+        if self._waiting and now >= self._silence_start() + self._timeout:
+            timeout = self._timeout
             for j in [j for j in self._waiting if now >= self._peers[j].last() + timeout]:
                 self._drop(j, self._peers[j])
                 self.counters["dropped_timeout"] += 1
         return self._waiting
+
+    def _silence_start(self) -> float:
+        """[s] The earliest last() over the peers waited for (there is at least one)."""
+        earliest = self._silent_from
+        if earliest is None:
+            peers = self._peers
+            for j in self._waiting:
+                p = peers[j]
+                last = p.since if p.heard is None or p.since > p.heard else p.heard  # _Peer.last(), inlined
+                if earliest is None or last < earliest:
+                    earliest = last
+            self._silent_from = earliest
+        return earliest
 
     def ready(self, now: float) -> bool:
         """May the next round start now?"""
@@ -213,16 +244,18 @@ class AlphaSynchronizer:
             return True
         if self.blocking(now):
             return False
-        if not any(self._member(j, self._peers[j]) for j in self._nbrs):
-            return now >= self._round_start + self.config.repeat  # nobody to wait for: idle pace
-        return True
+        peers = self._peers
+        for j in self._nbrs:
+            if self._member(j, peers[j]):
+                return True
+        return now >= self._round_start + self.config.repeat  # nobody to wait for: idle pace
 
     @property
     def timeout(self) -> float:
         """[s] The silence timeout: the configured one, or 24 round durations on a host so busy that
         rounds are slower than that. A merely slow neighbour must not look dead, and the timeout must
         leave room for eight stretched repeat intervals (see repeat_interval)."""
-        return max(self.config.timeout, 24.0 * self._last_round)
+        return self._timeout
 
     @property
     def repeat_interval(self) -> float:
@@ -231,8 +264,13 @@ class AlphaSynchronizer:
         merely slow (with a timeout of five rounds, the cap below brought repeats faster than rounds and
         doubled the traffic of 1,000 packed robots); but never past an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses
         in a row."""
+        return self._repeat_interval
+
+    def _set_intervals(self) -> None:
+        """timeout and repeat_interval, worked out once per round: the loop asks for them on every wake."""
+        self._timeout = timeout = max(self.config.timeout, 24.0 * self._last_round)
         stretched = max(self.config.repeat, 3.0 * self._last_round)
-        return min(stretched, self.timeout / 8.0) if self.timeout > 0 else stretched
+        self._repeat_interval = min(stretched, timeout / 8.0) if timeout > 0 else stretched
 
     @property
     def unblocked(self) -> bool:
@@ -241,24 +279,21 @@ class AlphaSynchronizer:
         return not self._waiting or self._jump_to > self.round + 1
 
     def repeat_due(self, now: float) -> bool:
-        return self._last_sent is not None and now >= self._last_sent + self.repeat_interval
+        return self._last_sent is not None and now >= self._last_sent + self._repeat_interval
 
     def deadline(self, now: float) -> float | None:
         """The earliest time at which time alone can change what ready() or repeat_due() say."""
-        times = []
-        if self._last_sent is not None:
-            times.append(self._last_sent + self.repeat_interval)
+        repeat_at = None if self._last_sent is None else self._last_sent + self._repeat_interval
         if not self.started or self.round < 0:
-            return min(times, default=None)
+            return repeat_at
         period_end = self._round_start + self.config.period
         if now < period_end:
-            times.append(period_end)
+            at = period_end
         elif self._waiting:
-            timeout = self.timeout
-            times.append(min(self._peers[j].last() for j in self._waiting) + timeout)
+            at = self._silence_start() + self._timeout
         else:
-            times.append(self._round_start + self.config.repeat)  # the idle pace, if that is why
-        return min(times, default=None)
+            at = self._round_start + self.config.repeat  # the idle pace, if that is why
+        return at if repeat_at is None or at < repeat_at else repeat_at
 
     def advance(self, now: float, neighbors: Iterable[int]) -> tuple[int, dict[int, StateMessage]]:
         """Enter the next round with the neighbourhood sensed for it; returns (round, inbox).
@@ -271,39 +306,46 @@ class AlphaSynchronizer:
             self.counters["jumps"] += 1
             self.counters["rounds_skipped"] += new - self.round - 1
         ids = frozenset(neighbors)
-        if ids != self._nbrs:
+        if ids is not self._nbrs and ids != self._nbrs:
             for j in ids - self._nbrs:
                 self._peer(j, now).since = now
             self._nbrs = ids
         self._sensed = None
-        inbox: dict[int, StateMessage] = {}
-        peers = self._peers
-        for j in ids:
-            p = peers[j]
-            if p.dropped or not p.msgs:
-                continue
-            msgs = p.msgs
-            if len(msgs) == 1:
-                ((q, m),) = msgs.items()
-                inbox[j] = m
-                continue
-            before = [q for q in msgs if q < new]
-            inbox[j] = msgs[max(before) if before else min(msgs)]
         if self.round >= 0 and not self._repeated:  # a round slowed by losses must not stretch repeats
             self._last_round = now - self._round_start
+            self._set_intervals()
         self._repeated = False
         self.round = new
         self._round_start = now
-        for p in peers.values():
+        # One pass for the inbox and the new wait set (_member() inlined: the sensing is now ids).
+        inbox: dict[int, StateMessage] = {}
+        waiting = set()
+        peers = self._peers
+        liveliness = self.config.liveliness
+        for j in ids:
+            p = peers[j]
+            if p.dropped:
+                continue
             msgs = p.msgs
-            if len(msgs) > 1:
-                past = [q for q in msgs if q <= new]
-                if len(past) > 1:
-                    keep = max(past)
-                    for q in past:
-                        if q != keep:
-                            del msgs[q]
-        self._waiting = {j for j in ids if self._member(j, peers[j]) and peers[j].top < new}
+            if len(msgs) == 1:
+                ((_, inbox[j]),) = msgs.items()
+            elif msgs:
+                before = [q for q in msgs if q < new]
+                inbox[j] = msgs[max(before) if before else min(msgs)]
+            if p.top < new and (not liveliness or p.alive is True or p.heard is not None):
+                waiting.add(j)
+        for j in self._multi:  # only a peer holding several messages can have past rounds to forget
+            msgs = peers[j].msgs
+            past = [q for q in msgs if q <= new]
+            if len(past) > 1:
+                keep = max(past)
+                for q in past:
+                    if q != keep:
+                        del msgs[q]
+        if self._multi:
+            self._multi = {j for j in self._multi if len(peers[j].msgs) > 1}
+        self._waiting = waiting
+        self._silent_from = None
         return new, inbox
 
     def statistics(self) -> dict[str, int]:

@@ -431,7 +431,13 @@ def bench_core(k: int) -> None:
         sync.blocking(now)
 
     rounds = 5_000
-    by_round = [[(j, m._replace(round=r)) for j, m in zip(ids, msgs)] for r in range(6 * rounds + 2)]
+    # Every other neighbour runs a round ahead, as on a busy host: its next message is already in.
+    by_round = [
+        [(j, m._replace(round=r + n % 2)) for n, (j, m) in enumerate(zip(ids, msgs))]
+        for r in range(6 * rounds + 2)
+    ]
+    for j, m in by_round[0][1::2]:
+        sync.on_message(j, m._replace(round=0), 0.0)
 
     def messages() -> None:
         now = clock[0]

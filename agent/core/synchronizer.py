@@ -141,7 +141,11 @@ class AlphaSynchronizer:
         else:
             verdict = "accepted"
             if r <= own:  # the newest message of a past round replaces the older one
-                for q in [q for q in msgs if q <= own]:
+                old = []  # a loop rather than a comprehension: half the cost, once per message
+                for q in msgs:
+                    if q <= own:
+                        old.append(q)
+                for q in old:
                     del msgs[q]
             msgs[r] = msg
             if len(msgs) > 1:
@@ -329,19 +333,31 @@ class AlphaSynchronizer:
             msgs = p.msgs
             if len(msgs) == 1:
                 ((_, inbox[j]),) = msgs.items()
-            elif msgs:
-                before = [q for q in msgs if q < new]
-                inbox[j] = msgs[max(before) if before else min(msgs)]
+            elif msgs:  # a neighbour that ran ahead, the usual case on a busy host: no comprehensions here
+                before = after = None  # the newest round before the new one; the oldest from it on
+                for q in msgs:
+                    if q < new:
+                        if before is None or q > before:
+                            before = q
+                    elif after is None or q < after:
+                        after = q
+                inbox[j] = msgs[after if before is None else before]
             if p.top < new and (not liveliness or p.alive is True or p.heard is not None):
                 waiting.add(j)
         for j in self._multi:  # only a peer holding several messages can have past rounds to forget
             msgs = peers[j].msgs
-            past = [q for q in msgs if q <= new]
-            if len(past) > 1:
-                keep = max(past)
-                for q in past:
-                    if q != keep:
-                        del msgs[q]
+            keep, old = None, []  # the newest round <= the new one stays, older ones go
+            for q in msgs:
+                if q <= new:
+                    if keep is None:
+                        keep = q
+                    elif q > keep:
+                        old.append(keep)
+                        keep = q
+                    else:
+                        old.append(q)
+            for q in old:
+                del msgs[q]
         if self._multi:
             self._multi = {j for j in self._multi if len(peers[j].msgs) > 1}
         self._waiting = waiting

@@ -15,6 +15,7 @@ A payload that does not decode is counted by its WireError reason and otherwise 
 from __future__ import annotations
 
 import asyncio
+import bisect
 import random
 import time
 from collections import Counter, deque
@@ -112,6 +113,7 @@ class Agent:
         self._watched: frozenset[int] = frozenset()
         self._round_nbrs: frozenset[int] = frozenset()
         self._changed_round = 0
+        self._settled: tuple | None = None  # settled_state() of the last report
         self._last_key: tuple | None = None
         self._last_report_round = -1
         self._loss = 0.0  # fault injection: probability of dropping an outgoing state message
@@ -119,6 +121,9 @@ class Agent:
         self._rng = random.Random(rid)
         self._round_began: float | None = None
         self._durations: deque[float] = deque(maxlen=64)  # [s] of the latest rounds
+        self._durations_sorted: list[float] = []  # the same, sorted: every report quotes the median
+        self._reading: SensorReading | None = None  # the reading of the last round, and its ids:
+        self._reading_ids: frozenset[int] = frozenset()  # one set while the reading stays the same
         self.on_kill: Callable[[], None] | None = None  # set by a host that can SIGKILL itself
 
     # --- control from outside --------------------------------------------------------------------------
@@ -209,6 +214,8 @@ class Agent:
         self.ready.set()
         loop = asyncio.get_running_loop()
         sync = self.sync
+        timer: asyncio.TimerHandle | None = None
+        armed: float | None = None  # the deadline the timer is set for, kept while it stays the same
         while self._stop is None:
             self.transport.poll()
             now = self.clock()
@@ -225,10 +232,16 @@ class Agent:
             if self.transport.poll():
                 continue  # something was held back: look again before sleeping
             self._wake.clear()
-            timer = None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
+            if deadline != armed or timer is None or timer.cancelled() or timer.when() <= loop.time():
+                if timer is not None:
+                    timer.cancel()
+                timer = (
+                    None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
+                )
+                armed = deadline
             await self._wake.wait()
-            if timer is not None:
-                timer.cancel()
+        if timer is not None:
+            timer.cancel()
         return self._stop or "removed"
 
     async def _step(self, now: float) -> bool:
@@ -237,12 +250,15 @@ class Agent:
         if reading is None:
             self._stop = "removed"
             return False
-        ids = frozenset(nb.id for nb in reading.neighbors)
+        if reading is not self._reading:
+            self._reading = reading
+            self._reading_ids = frozenset(nb.id for nb in reading.neighbors)
+        ids = self._reading_ids
         self._round_nbrs = ids
         self._watch(ids)
         rnd, inbox = sync.advance(now, ids)
         if self._round_began is not None:
-            self._durations.append(now - self._round_began)
+            self._add_duration(now - self._round_began)
         self._round_began = now
         report, msg = self.node.step(rnd, reading, inbox)
         self._payload = encode(msg)
@@ -262,12 +278,20 @@ class Agent:
         self.counters["sent"] += 1
         self.transport.publish_state(payload)
 
+    def _add_duration(self, d: float) -> None:
+        if len(self._durations) == self._durations.maxlen:
+            del self._durations_sorted[bisect.bisect_left(self._durations_sorted, self._durations[0])]
+        self._durations.append(d)
+        bisect.insort(self._durations_sorted, d)
+
     def _report(self, report: NodeReport) -> None:
         prev = self.report
         self.report = report
-        if prev is None or prev.settled_state() != report.settled_state():  # a seq flooding is work too
+        settled = report.settled_state()
+        if prev is None or settled != self._settled:  # a seq flooding is work too
             self._changed_round = report.round
-        key = (report.cls, *report.settled_state(), report.theta_d, report.neighbors)
+        self._settled = settled
+        key = (report.cls, *settled, report.theta_d, report.neighbors)
         r = report.round
         if (
             key != self._last_key
@@ -286,28 +310,28 @@ class Agent:
             )
 
     def _watch(self, ids: frozenset[int]) -> None:
-        if ids != self._watched:
+        if ids is not self._watched and ids != self._watched:
             self._watched = ids
             self.transport.set_neighbors(ids)
 
     def statistics(self) -> dict:
         s = self.sync.counters
-        return {
+        c = self.counters
+        durations = self._durations_sorted
+        return {  # .get(): a Counter's missing key goes through a Python __missing__
             "round": self.sync.round,
-            "sent": self.counters["sent"],
-            "repeats": self.counters["repeats"],
-            "lost": self.counters["lost"],
-            "received": self.counters["received"],
-            "bytes_received": self.counters["bytes_received"],
+            "sent": c.get("sent", 0),
+            "repeats": c.get("repeats", 0),
+            "lost": c.get("lost", 0),
+            "received": c.get("received", 0),
+            "bytes_received": c.get("bytes_received", 0),
             "bad": sum(self.bad.values()),
             "bad_reasons": dict(self.bad),
-            "duplicate": s["duplicate"],
-            "stale": s["stale"],
-            "dropped_timeout": s["dropped_timeout"],
-            "dropped_liveliness": s["dropped_liveliness"],
-            "rejoined": s["rejoined"],
-            "jumps": s["jumps"],
-            "round_ms": round(1000 * sorted(self._durations)[len(self._durations) // 2], 3)
-            if self._durations
-            else None,
+            "duplicate": s.get("duplicate", 0),
+            "stale": s.get("stale", 0),
+            "dropped_timeout": s.get("dropped_timeout", 0),
+            "dropped_liveliness": s.get("dropped_liveliness", 0),
+            "rejoined": s.get("rejoined", 0),
+            "jumps": s.get("jumps", 0),
+            "round_ms": round(1000 * durations[len(durations) // 2], 3) if durations else None,
         }

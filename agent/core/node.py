@@ -194,13 +194,13 @@ class BellmanFordNode:
         feasible_only = self.rule is _FEASIBLE
         fd = self.fd if feasible_only else None  # None admits every offer
         if fd is not None:
-            fd_seq, fd_key = fd.seq, (fd.cost, fd.hops)
+            fd_seq, fd_cost, fd_hops = fd.seq, fd.cost, fd.hops
         edges = self._edges
         offers = []  # (cost, hops, next_hop, seq, its cost, its hops) via every neighbour with a route
         candidates = []  # the feasible ones
         refused = []  # offers of FD's seq that FD refuses
         asking = []  # messages that carry a request
-        lowest = math.inf
+        lowest = refused_lowest = math.inf
         for k, msg in enumerate(heard):
             if msg is None:
                 continue
@@ -219,12 +219,18 @@ class BellmanFordNode:
             offer = (w + m_cost, m_hops + 1, view.ids[k], m_seq, m_cost, m_hops)
             offers.append(offer)
             # Feasibility.admits(), inlined
-            if fd is None or m_seq > fd_seq or (m_seq == fd_seq and (m_cost, m_hops) < fd_key):
+            if (
+                fd is None
+                or m_seq > fd_seq
+                or (m_seq == fd_seq and (m_cost < fd_cost or (m_cost == fd_cost and m_hops < fd_hops)))
+            ):
                 candidates.append(offer)
                 if offer[0] < lowest:  # noqa: PLR1730 - cheaper than min() in this loop
                     lowest = offer[0]
             elif m_seq == fd_seq:
                 refused.append(offer)
+                if offer[0] < refused_lowest:  # noqa: PLR1730
+                    refused_lowest = offer[0]
         best = _pick(candidates, lowest)
         route = None if best is None else Route(best[0], best[1], best[2], best[3])
         if not feasible_only:
@@ -237,8 +243,11 @@ class BellmanFordNode:
                 fd = self.fd
                 assert fd is not None
                 refused = [o for o in offers if o[3] == fd.seq and not (o[4], o[5]) < (fd.cost, fd.hops)]
-            better = best_route(refused)
-            request = better is not None and better[0] < route.cost * (1 - TIE_RELATIVE)
+                refused_lowest = min((o[0] for o in refused), default=math.inf)
+            threshold = route.cost * (1 - TIE_RELATIVE)
+            if refused_lowest < threshold:  # else nothing refused can beat ours: skip the tie rules
+                better = _pick(refused, refused_lowest)
+                request = better is not None and better[0] < threshold
         return route, request
 
     def _update_feasibility(self, route: Route | None, asking: list[StateMessage]) -> bool:
@@ -253,7 +262,9 @@ class BellmanFordNode:
             # Pass a request on toward the goal, unless this route already answers it. Only requests
             # from farther out (more hops, or no route) go on, so requests run downhill to the goal
             # and two neighbours cannot keep one alive by echoing it to each other.
-            return any(m.seq >= self.seq and (m.cost is None or m.hops > route.hops) for m in asking)
+            return bool(asking) and any(
+                m.seq >= self.seq and (m.cost is None or m.hops > route.hops) for m in asking
+            )
         if self.fd is None:
             return False  # never routed: nothing is stale, the goal's first wave is still coming
         # Retracted: ask for a seq newer than the one this node's stale routes carry.

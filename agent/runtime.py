@@ -214,8 +214,6 @@ class Agent:
         self.ready.set()
         loop = asyncio.get_running_loop()
         sync = self.sync
-        timer: asyncio.TimerHandle | None = None
-        armed: float | None = None  # the deadline the timer is set for, kept while it stays the same
         while self._stop is None:
             self.transport.poll()
             now = self.clock()
@@ -232,16 +230,10 @@ class Agent:
             if self.transport.poll():
                 continue  # something was held back: look again before sleeping
             self._wake.clear()
-            if deadline != armed or timer is None or timer.cancelled() or timer.when() <= loop.time():
-                if timer is not None:
-                    timer.cancel()
-                timer = (
-                    None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
-                )
-                armed = deadline
+            timer = None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
             await self._wake.wait()
-        if timer is not None:
-            timer.cancel()
+            if timer is not None:
+                timer.cancel()
         return self._stop or "removed"
 
     async def _step(self, now: float) -> bool:

@@ -150,7 +150,8 @@ class AlphaSynchronizer:
             msgs[r] = msg
             if len(msgs) > 1:
                 self._multi.add(sender)
-            p.top = max(p.top, r)
+            if r > p.top:  # noqa: PLR1730 - an if is cheaper than max() here
+                p.top = r
             self._heard_any = True
             if r >= own + self.config.jump and r > self._jump_to:
                 self._jump_to = r
@@ -333,7 +334,12 @@ class AlphaSynchronizer:
             msgs = p.msgs
             if len(msgs) == 1:
                 ((_, inbox[j]),) = msgs.items()
-            elif msgs:  # a neighbour that ran ahead, the usual case on a busy host: no comprehensions here
+            elif len(msgs) == 2:  # a neighbour a round ahead, the usual case on a busy host
+                lo, hi = msgs
+                if lo > hi:
+                    lo, hi = hi, lo
+                inbox[j] = msgs[hi if hi < new else lo]
+            elif msgs:  # no comprehensions in this loop: it runs for every neighbour, every round
                 before = after = None  # the newest round before the new one; the oldest from it on
                 for q in msgs:
                     if q < new:
@@ -344,8 +350,18 @@ class AlphaSynchronizer:
                 inbox[j] = msgs[after if before is None else before]
             if p.top < new and (not liveliness or p.alive is True or p.heard is not None):
                 waiting.add(j)
-        for j in self._multi:  # only a peer holding several messages can have past rounds to forget
+        multi, self._multi = self._multi, set()
+        for j in multi:  # only a peer holding several messages can have past rounds to forget
             msgs = peers[j].msgs
+            if len(msgs) == 2:
+                lo, hi = msgs
+                if lo > hi:
+                    lo, hi = hi, lo
+                if hi <= new:
+                    del msgs[lo]
+                else:
+                    self._multi.add(j)
+                continue
             keep, old = None, []  # the newest round <= the new one stays, older ones go
             for q in msgs:
                 if q <= new:
@@ -358,8 +374,8 @@ class AlphaSynchronizer:
                         old.append(q)
             for q in old:
                 del msgs[q]
-        if self._multi:
-            self._multi = {j for j in self._multi if len(peers[j].msgs) > 1}
+            if len(msgs) > 1:
+                self._multi.add(j)
         self._waiting = waiting
         self._silent_from = None
         return new, inbox

@@ -102,7 +102,6 @@ class _View(NamedTuple):
     gamma: float
     theta_d: float | None
     ids: tuple[int, ...]
-    neighbors: tuple[tuple[int, float, float], ...]  # (id, range [m], rel_heading [rad])
 
 
 class BellmanFordNode:
@@ -134,7 +133,6 @@ class BellmanFordNode:
                 gamma(reading.obstacle_range, obj),
                 theta_d(reading.obstacle_bearing) if cls is _SM else None,
                 tuple(nb.id for nb in reading.neighbors),
-                tuple((nb.id, nb.range, nb.rel_heading) for nb in reading.neighbors),
             )
             self._reading = reading
             self._edges = [None] * len(reading.neighbors)
@@ -143,9 +141,9 @@ class BellmanFordNode:
 
     def _edge(self, view: _View, k: int, cls: SafetyClass, theta: float | None) -> float | None:
         """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame)."""
-        _, range_m, rel_heading = view.neighbors[k]
-        nb_theta = None if theta is None else theta + rel_heading  # turned into our frame
-        w = edge_cost(view.cls, view.theta_d, cls, nb_theta, range_m, self.mission.cost)
+        nb = self._reading.neighbors[k]
+        nb_theta = None if theta is None else theta + nb.rel_heading  # turned into our frame
+        w = edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
         self._edges[k] = (cls, theta, w)
         return w
 

@@ -68,7 +68,10 @@ async def test_garbage_is_counted_and_ignored():
     garbage.append(bytes(nan_cost))
 
     async def inject() -> None:
-        await asyncio.sleep(0.01)
+        # Once every robot has reported (all handlers bound), long before the swarm settles: a fixed
+        # 10 ms was sometimes after a neighbour's last report, the whole swarm settling in ~13 ms.
+        while len(bus.reports) < len(world.robot_ids()):
+            await asyncio.sleep(0.001)
         for payload in garbage:
             bus.inject(victim, payload)
 

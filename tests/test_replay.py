@@ -15,8 +15,9 @@ import pytest
 from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
+from agent.keys import Keys, batch_range, robot_id
 from agent.memnet import MemoryBus
-from agent.messages import decode_report, encode_mission, encode_reading
+from agent.messages import decode_batch, decode_report, encode_mission, encode_reading
 from agent.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
 from agent.runtime import Agent
 from deploy.asyncmem import settled
@@ -125,12 +126,19 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
         procs.append(router)
         assert router.stdout is not None and router.stdout.readline().startswith("ready")
         with zenoh.open(make_config("client", connect=[endpoint])) as session:
-            sub = session.declare_subscriber(
-                "swarmpath/default/report/*",
-                lambda smp: reps.__setitem__(
-                    int(str(smp.key_expr).rsplit("/", 1)[1]), smp.payload.to_bytes()
+            keys = Keys()
+
+            def on_batch(smp: zenoh.Sample) -> None:  # a packed process sends its reports in batches
+                entries, _ = decode_batch(smp.payload.to_bytes(), *batch_range(str(smp.key_expr)))
+                reps.update(entries)
+
+            subs = [
+                session.declare_subscriber(
+                    keys.report_all,
+                    lambda smp: reps.__setitem__(robot_id(str(smp.key_expr)), smp.payload.to_bytes()),
                 ),
-            )
+                session.declare_subscriber(keys.report_batch_all, on_batch),
+            ]
             agents = subprocess.Popen(
                 [sys.executable, "-m", "agent.host", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
                  "--connect", endpoint, "--stdin-eof-exit"],
@@ -143,7 +151,8 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
                 if settled(decoded, ids)[0]:
                     break
                 time.sleep(0.1)
-            sub.undeclare()
+            for sub in subs:
+                sub.undeclare()
     finally:
         for p in reversed(procs):
             p.terminate()

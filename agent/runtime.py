@@ -106,6 +106,8 @@ class Agent:
         self.report: NodeReport | None = None
         self.ready = asyncio.Event()  # first reading known and neighbours watched
         self.counters: Counter[str] = Counter()
+        self.received = 0  # state messages taken (plain ints: counted for every message)
+        self.bytes_received = 0
         self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
         self._wake = asyncio.Event()
         self._stop: str | None = None
@@ -148,9 +150,8 @@ class Agent:
         except WireError as exc:
             self.bad[exc.reason] += 1
             return
-        counters = self.counters
-        counters["received"] += 1
-        counters["bytes_received"] += len(payload)
+        self.received += 1
+        self.bytes_received += len(payload)
         now = self.clock()
         sync.on_message(sender, msg, now)
         if not sync.started and self.config.start_on_message:
@@ -318,8 +319,8 @@ class Agent:
             "sent": c.get("sent", 0),
             "repeats": c.get("repeats", 0),
             "lost": c.get("lost", 0),
-            "received": c.get("received", 0),
-            "bytes_received": c.get("bytes_received", 0),
+            "received": self.received,
+            "bytes_received": self.bytes_received,
             "bad": sum(self.bad.values()),
             "bad_reasons": dict(self.bad),
             "duplicate": s.get("duplicate", 0),

@@ -373,6 +373,11 @@ class StateBus:
         if sub is not None:
             self.hub.unsubscribe(self.keys.state(rid), sub)
 
+    @property
+    def robot_keys_watched(self) -> bool:
+        """Does any neighbour speak on its own state key (rather than in a batch)?"""
+        return bool(self._robot_subs)
+
     def set_urgent(self, rid: int, delta: int) -> None:
         self.hub.set_urgent(self.keys.state(rid), delta)
 
@@ -485,6 +490,9 @@ class ZenohTransport:
 
     def expect(self, ids: Iterable[int]) -> None:
         """Only these neighbours' next messages need to wake the loop (others are handled later)."""
+        if not self.bus.robot_keys_watched:  # batches always wake the loop: nothing to choose
+            self._expected = set()
+            return
         want = {j for j in ids if j in self._watched}
         for j in self._expected - want:
             self.bus.set_urgent(j, -1)

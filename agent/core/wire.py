@@ -76,8 +76,10 @@ _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
 
+@lru_cache(maxsize=1 << 14)
 def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
-    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise."""
+    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached as well:
+    receivers at other rounds than the cached decode's miss that one, not this."""
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:

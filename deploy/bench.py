@@ -4,6 +4,9 @@
     python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000] [--processes 4]
     python -m deploy.bench core [--neighbors 12]
 
+zenoh prints "final": when the last report with a change reached the monitor (the tree stood from
+then on), and "converge": when the monitor decided it, QUIET_ROUNDS rounds of silence later.
+
 Each size runs in a fresh interpreter so its peak memory is its own. Worlds are generated (seeded):
 a square field at ~4 robots/m^2 with scattered square obstacles, the range set for a mean degree ~12.
 """
@@ -258,7 +261,7 @@ def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Pa
     from sim_world.world import World
 
     print(
-        f"{'robots':>7} {'procs':>6} {'rounds':>6} {'depth':>6} {'round [ms]':>10} {'converge [s]':>12} "
+        f"{'robots':>7} {'procs':>6} {'rounds':>6} {'depth':>6} {'round [ms]':>10} {'final [s]':>9} {'converge [s]':>12} "
         f"{'start-up [s]':>12} {'msg/s':>9} {'B/msg':>6} {'PSS/robot [MB]':>14}  reference"
     )
     status = 0
@@ -283,7 +286,8 @@ def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Pa
         pss = run.pss_kb.get("agents", 0) / 1024 / n
         print(
             f"{n:>7} {run.processes:>6} {res['rounds']:>6} {ref.hop_depth:>6} "
-            f"{mon.get('round_ms_median') or float('nan'):>10.1f} {res['wall_s']:>12.2f} "
+            f"{mon.get('round_ms_median') or float('nan'):>10.1f} {mon.get('final_s', float('nan')):>9.2f} "
+            f"{res['wall_s']:>12.2f} "
             f"{run.startup_s:>12.1f} {res['messages'] / wall:>9.0f} {res['bytes'] / msgs:>6.1f} {pss:>14.1f}  "
             + (
                 "match"

@@ -42,6 +42,7 @@ class SwarmView:
         self.alive: set[int] = set()
         self.bad_reports = 0
         self.last_report_at = 0.0
+        self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
         self._components: tuple = (None, [])
 
     def set_truth(self, truth: dict) -> None:
@@ -62,6 +63,8 @@ class SwarmView:
         if prev is None or rep.node.round >= prev.node.round:
             self.reports[rep.node.id] = rep
             self.last_report_at = now
+            if prev is None or rep.changed != prev.changed:
+                self.last_change_at = now  # the tree as it stands was complete from here on
 
     def on_alive(self, key: str, present: bool) -> None:
         try:
@@ -314,7 +317,7 @@ async def monitor(
                         runner.close_current(view, True, out)
                         emit("event", runner.records[-1])
                     if runner.done:
-                        return _finish(view, out, True, loop.time() - t0, emit, progress, runner.records)
+                        return _finish(view, out, True, loop.time() - t0, emit, progress, runner.records, t0)
                     if runner.due(view):
                         added = await runner.fire_next(hub, keys, view, now, out)
                         if added:  # the launcher starts agents for them
@@ -328,7 +331,7 @@ async def monitor(
                     for why in view.blockers(runner.floor)[:20]:
                         print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
                     runner.close_current(view, False, out)
-                    return _finish(view, out, False, now - t0, emit, progress, runner.records)
+                    return _finish(view, out, False, now - t0, emit, progress, runner.records, t0)
                 # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
                 # of the time on it: for thousands of robots one look at every report takes
                 # milliseconds, and the monitor shares the CPU with the swarm it watches.
@@ -351,6 +354,7 @@ def _finish(
     emit,
     progress: str,
     events: list[dict] | None = None,
+    t0: float | None = None,
 ) -> int:
     from deploy.run import finish, summary
 
@@ -360,6 +364,8 @@ def _finish(
         result["converged"] = converged and all(e["converged"] for e in events)
     totals = view.totals()
     outcome = {"converged": converged, "wall_s": wall_s, "rounds": result["rounds"], **totals}
+    if t0 is not None:  # the final tree stood from its last change; wall_s adds the quiet rounds
+        outcome["final_s"] = round(max(0.0, view.last_change_at - t0), 3)
     emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
     files = {}
     if out is not None:

@@ -80,7 +80,9 @@ class Sensors(Protocol):
 @dataclass(frozen=True)
 class AgentConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
-    report_every: int = 4  # [rounds] an unchanged robot still reports this often
+    report_every: int = 2  # [rounds] an unchanged robot still reports this often: the monitor can
+    # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change
+    # (every 4 rounds kept 300 robots waiting 0.8 s longer)
     start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
 
 

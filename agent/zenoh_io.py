@@ -54,9 +54,10 @@ class Hub:
         self._declared: list = []
         self.counters: Counter[str] = Counter()
 
-    # --- the hand-off (runs on Zenoh threads, or inside put() for local subscribers) --------------------
+    # --- the hand-off (runs on Zenoh threads) -----------------------------------------------------------
 
-    def _handoff(self, fn: Callable, arg: object) -> None:
+    def handoff(self, fn: Callable, arg: object) -> None:
+        """Run fn(arg) on the loop thread, at the next drain (safe from any thread)."""
         self._queue.append((fn, arg))
         if not self._scheduled:
             self._scheduled = True
@@ -131,7 +132,7 @@ class Hub:
         sub = self.session.declare_subscriber(
             key,
             zenoh.handlers.Callback(
-                lambda s: self._handoff(handler, (str(s.key_expr), s.payload.to_bytes())), indirect=False
+                lambda s: self.handoff(handler, (str(s.key_expr), s.payload.to_bytes())), indirect=False
             ),
         )
         self._declared.append(sub)
@@ -147,7 +148,7 @@ class Hub:
             fan.sub = self.session.liveliness().declare_subscriber(
                 key,
                 zenoh.handlers.Callback(
-                    lambda s, fan=fan: self._handoff(fan, (str(s.key_expr), s.kind == _PUT)), indirect=False
+                    lambda s, fan=fan: self.handoff(fan, (str(s.key_expr), s.kind == _PUT)), indirect=False
                 ),
                 history=True,
             )
@@ -174,7 +175,7 @@ class Hub:
     def declare_queryable(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
         """handler(query) runs on the loop thread; it must reply and then query.drop()."""
         q = self.session.declare_queryable(
-            key, zenoh.handlers.Callback(lambda query: self._handoff(handler, query), indirect=False)
+            key, zenoh.handlers.Callback(lambda query: self.handoff(handler, query), indirect=False)
         )
         self._declared.append(q)
 
@@ -191,10 +192,10 @@ class Hub:
                 item = (str(ok.key_expr), True, ok.payload.to_bytes())
             else:
                 item = ("", False, reply.err.payload.to_bytes())
-            self._handoff(replies.append, item)
+            self.handoff(replies.append, item)
 
         def on_done() -> None:
-            self._handoff(lambda _: fut.done() or fut.set_result(replies), None)
+            self.handoff(lambda _: fut.done() or fut.set_result(replies), None)
 
         self.session.get(
             selector,
@@ -340,7 +341,7 @@ class StateBus:
             return
         self._alive_handlers.setdefault(rid, []).append(handler)
         if rid in self._alive:  # seen already: say so, from the loop like any token event
-            self.hub._handoff(handler, (self.keys.alive(rid), True))
+            self.hub.handoff(handler, (self.keys.alive(rid), True))
 
     def unwatch_alive(self, rid: int, handler: Callable[[tuple[str, bool]], None]) -> None:
         if not self._own_runs:

@@ -98,7 +98,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
         "alpha",
         help="psi, path gamma, cost, length and SM robots on the path for each alpha",
         description="Plan once per alpha (and per random placement with --seeds N > 1) and write "
-        "DIR/alphcsv, DIR/alphpng (psi and gamma vs alpha) and DIR/alpha_paths.png (the routes).",
+        "DIR/alpha.csv, DIR/alpha.png (psi and gamma vs alpha) and DIR/alpha_paths.png (the routes).",
     )
     alpha.add_argument("scenario", nargs="+", help="scenario file(s) or shipped name(s); several give a band")
     alpha.add_argument(

@@ -79,7 +79,7 @@ class FakeHub:
     def set_urgent(self, key, delta) -> None:
         pass
 
-    def _handoff(self, fn, arg) -> None:
+    def handoff(self, fn, arg) -> None:
         fn(arg)
 
     def put(self, key: str, payload: bytes) -> None:

@@ -71,7 +71,6 @@ def unwrap(value: int, near: int, bits: int) -> int:
 
 
 _CLASSES = (SafetyClass.S, SafetyClass.SM, SafetyClass.U, None)  # by class code; 3 is not a class
-_ROUND_MOD, _SEQ_MOD = 1 << ROUND_BITS, 1 << SEQ_BITS
 _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
@@ -128,14 +127,12 @@ def _decode(payload: bytes, near_round: int, near_seq: int) -> StateMessage:
     # Cached: every message is decoded by each of the sender's neighbours, in a packed process
     # several of them at once, nearly all at the same round. Errors are not cached (they raise).
     control, cls, cost, theta = _parse(payload)
-    d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD  # unwrap(), inlined
-    d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD
     return StateMessage(
-        near_round + (d_round - _ROUND_MOD if d_round >= _ROUND_MOD >> 1 else d_round),
+        unwrap(_field(control >> _ROUND_SHIFT, ROUND_BITS), near_round, ROUND_BITS),
         cls,
         cost,
         theta,
         control & MAX_HOPS,
-        near_seq + (d_seq - _SEQ_MOD if d_seq >= _SEQ_MOD >> 1 else d_seq),
+        unwrap(_field(control >> _SEQ_SHIFT, SEQ_BITS), near_seq, SEQ_BITS),
         bool(control >> _REQUEST_SHIFT & 1),
     )

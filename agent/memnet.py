@@ -69,13 +69,13 @@ class MemoryTransport:
         self.bus = bus
         self.id = rid
         self._watched: set[int] = set()
-        self._on_state: StateHandler | None = None
+        self._on_states: StateHandler | None = None
         self._on_alive: AliveHandler | None = None
         self._on_control: ControlHandler | None = None
         self.closed = False
 
-    def bind(self, on_state: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
-        self._on_state, self._on_alive, self._on_control = on_state, on_alive, on_control
+    def bind(self, on_states: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
+        self._on_states, self._on_alive, self._on_control = on_states, on_alive, on_control
 
     def set_neighbors(self, ids: Iterable[int]) -> None:
         want = set(ids)
@@ -110,8 +110,8 @@ class MemoryTransport:
             self.bus._close(self)
 
     def _state(self, sender: int, payload: bytes) -> None:
-        if not self.closed and sender in self._watched and self._on_state is not None:
-            self._on_state(sender, payload)
+        if not self.closed and sender in self._watched and self._on_states is not None:
+            self._on_states([(sender, payload)])
 
     def _alive(self, rid: int, alive: bool) -> None:
         if not self.closed and rid in self._watched and self._on_alive is not None:

@@ -31,7 +31,7 @@ from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError, decode, encode
 from agent.messages import QUIET_ROUNDS, encode_report
 
-StateHandler = Callable[[int, bytes], None]  # (sender id, payload)
+StateHandler = Callable[[list[tuple[int, bytes]]], None]  # a burst of (sender id, payload)
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
 ControlHandler = Callable[[bytes], None]
 
@@ -39,8 +39,10 @@ ControlHandler = Callable[[bytes], None]
 class Transport(Protocol):
     """What one agent needs from the network."""
 
-    def bind(self, on_state: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
-        """Where incoming states, liveliness changes and control requests go (called once)."""
+    def bind(self, on_states: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
+        """Where incoming states, liveliness changes and control requests go (called once). States come
+        in bursts, in arrival order: a packed process receives a few hundred at once, and one call per
+        robot and burst instead of one per message was the largest saving left in its receive path."""
 
     def set_neighbors(self, ids: Iterable[int]) -> None:
         """Watch exactly these robots' states and liveliness tokens (existing tokens are reported)."""
@@ -112,6 +114,8 @@ class Agent:
         self.bytes_received = 0
         self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
         self._wake = asyncio.Event()
+        self._timer: asyncio.TimerHandle | None = None  # wakes the loop at _timer_at (agent clock)
+        self._timer_at = 0.0
         self._stop: str | None = None
         self._payload = b""
         self._watched: frozenset[int] = frozenset()
@@ -143,19 +147,25 @@ class Agent:
 
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
-    def _on_state(self, sender: int, payload: bytes) -> None:
+    def _on_states(self, items: list[tuple[int, bytes]]) -> None:
         sync = self.sync
-        try:
-            # seq unwraps near this robot's own: the swarm's seqs differ by a few, and a robot that
-            # unwrapped near 0 would read a seq past 127 as old
-            msg = decode(payload, sync.near_round, self.node.seq)
-        except WireError as exc:
-            self.bad[exc.reason] += 1
-            return
-        self.received += 1
-        self.bytes_received += len(payload)
+        seq = self.node.seq
         now = self.clock()
-        sync.on_message(sender, msg, now)
+        taken = 0
+        for sender, payload in items:
+            try:
+                # seq unwraps near this robot's own: the swarm's seqs differ by a few, and a robot that
+                # unwrapped near 0 would read a seq past 127 as old
+                msg = decode(payload, sync.near_round, seq)
+            except WireError as exc:
+                self.bad[exc.reason] += 1
+                continue
+            taken += 1
+            self.bytes_received += len(payload)
+            sync.on_message(sender, msg, now)
+        if not taken:
+            return
+        self.received += taken
         if not sync.started and self.config.start_on_message:
             sync.start(now)
             self._wake.set()
@@ -207,7 +217,7 @@ class Agent:
     # --- the loop ---------------------------------------------------------------------------------------
 
     async def run(self) -> str:
-        self.transport.bind(self._on_state, self._on_alive, self._on_control)
+        self.transport.bind(self._on_states, self._on_alive, self._on_control)
         self.sensors.bind(self._on_sensed)
         await self.sensors.wait_ready()
         first = self.sensors.reading(0)
@@ -236,11 +246,21 @@ class Agent:
             if self.transport.poll():
                 continue  # something was held back: look again before sleeping
             self._wake.clear()
-            timer = None if deadline is None else loop.call_later(max(0.0, deadline - now), self._wake.set)
+            # Deadlines mostly move later (every send pushes the repeat back): a timer armed earlier is
+            # kept and, if it fires too soon, re-armed then, instead of a new timer every round.
+            if deadline is not None and (self._timer is None or deadline < self._timer_at):
+                if self._timer is not None:
+                    self._timer.cancel()
+                self._timer_at = deadline
+                self._timer = loop.call_later(max(0.0, deadline - now), self._on_timer)
             await self._wake.wait()
-            if timer is not None:
-                timer.cancel()
+        if self._timer is not None:
+            self._timer.cancel()
         return self._stop or "removed"
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        self._wake.set()
 
     async def _step(self, now: float) -> bool:
         sync = self.sync

@@ -245,6 +245,7 @@ class StateBus:
         self._run_of = {rid: run for run in self._own_runs for rid in range(run[0], run[1] + 1)}
         # (kind, run) -> this loop pass's payloads by robot; kind "state" or "report"
         self._outbox: dict[tuple[str, tuple[int, int]], dict[int, bytes]] = {}
+        self._local: list[tuple[int, bytes]] = []  # this pass's states that robots of this process watch
         self._flush_due = False
         self._publishers: dict[object, zenoh.Publisher] = {}
         self._tokens = []
@@ -254,7 +255,8 @@ class StateBus:
                 self._outbox[(kind, run)] = {}
                 self._publishers[(kind, run)] = self._declare(key, kind)
             self._tokens.append(s.liveliness().declare_token(keys.batch(*run)))
-        self._handlers: dict[int, list[Callable[[bytes], None]]] = {}  # watched robot -> local handlers
+        # watched robot -> the burst handlers (StateHandler) of the local robots that watch it
+        self._handlers: dict[int, list[StateHandler]] = {}
         self._robot_subs: dict[int, Callable[[bytes], None]] = {}  # watched robot -> its state/<j> handler
         self._ranges: set[tuple[int, int]] = set()  # announced by other processes
         self._batch_subs: dict[tuple[int, int], Callable[[bytes], None]] = {}
@@ -273,8 +275,9 @@ class StateBus:
             self._publisher(("state", rid), self.keys.state(rid)).put(payload)
         else:
             self._queue("state", run, rid, payload)
-        for h in self._handlers.get(rid, ()):  # robots of this process hear each other directly
-            h(payload)
+        if rid in self._handlers:  # robots of this process hear each other directly, at the flush
+            self._local.append((rid, payload))
+            self._flush_soon()
 
     def publish_report(self, rid: int, payload: bytes) -> None:
         """Robot rid's report, to observers."""
@@ -297,6 +300,9 @@ class StateBus:
 
     def _queue(self, kind: str, run: tuple[int, int], rid: int, payload: bytes) -> None:
         self._outbox[(kind, run)][rid] = payload
+        self._flush_soon()
+
+    def _flush_soon(self) -> None:
         if not self._flush_due:
             self._flush_due = True
             self.hub.loop.call_soon(self._flush)  # after every robot that runs in this loop pass
@@ -307,10 +313,29 @@ class StateBus:
             if box:
                 self._publishers[name].put(encode_batch(box))
                 box.clear()
+        if self._local:
+            local, self._local = self._local, []
+            self._dispatch(local)
+
+    def _dispatch(self, entries: Iterable[tuple[int, bytes]]) -> None:
+        """Hand (robot, payload) entries to the local robots watching them, one burst per robot."""
+        handlers = self._handlers
+        bursts: dict[StateHandler, list[tuple[int, bytes]]] = {}
+        for entry in entries:
+            for h in handlers.get(entry[0], ()):
+                burst = bursts.get(h)
+                if burst is None:
+                    bursts[h] = [entry]
+                else:
+                    burst.append(entry)
+        for h, burst in bursts.items():
+            h(burst)
 
     # --- in -----------------------------------------------------------------------------------------
 
-    def watch(self, rid: int, handler: Callable[[bytes], None]) -> None:
+    def watch(self, rid: int, handler: StateHandler) -> None:
+        """Hand robot rid's states to handler, in bursts (a robot watching several neighbours passes the
+        same handler for each and gets one call per burst)."""
         hs = self._handlers.setdefault(rid, [])
         hs.append(handler)
         if len(hs) > 1 or rid in self._run_of:
@@ -321,7 +346,7 @@ class StateBus:
         elif run not in self._batch_subs:
             self._subscribe_batch(run)
 
-    def unwatch(self, rid: int, handler: Callable[[bytes], None]) -> None:
+    def unwatch(self, rid: int, handler: StateHandler) -> None:
         hs = self._handlers.get(rid)
         if hs is None or handler not in hs:
             return
@@ -383,8 +408,9 @@ class StateBus:
         self.hub.set_urgent(self.keys.state(rid), delta)
 
     def _deliver(self, rid: int, payload: bytes) -> None:
+        burst = [(rid, payload)]
         for h in self._handlers.get(rid, ()):
-            h(payload)
+            h(burst)
 
     def _on_batch_token(self, ev: tuple[str, bool]) -> None:
         key, present = ev
@@ -432,10 +458,7 @@ class StateBus:
             return
         if refused:
             self.hub.counters["bad_batch_entry"] += refused
-        handlers = self._handlers
-        for rid, p in entries:
-            for h in handlers.get(rid, ()):
-                h(p)
+        self._dispatch(entries)
 
     def close(self) -> None:
         for d in [*self._tokens, *self._publishers.values()]:
@@ -458,14 +481,14 @@ class ZenohTransport:
         self.id = rid
         self._token = None  # declared once the neighbours are watched: "alive" means ready to take part
         self._closed = False
-        self._watched: dict[int, tuple[Callable, Callable]] = {}
+        self._watched: dict[int, Callable] = {}  # neighbour -> its liveliness handler
         self._expected: set[int] = set()
         self._control: Callable | None = None
-        self._on_state: StateHandler | None = None
+        self._on_states: StateHandler | None = None
         self._on_alive: AliveHandler | None = None
 
-    def bind(self, on_state: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
-        self._on_state, self._on_alive = on_state, on_alive
+    def bind(self, on_states: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
+        self._on_states, self._on_alive = on_states, on_alive
         self._control = on_control
         self.hub.subscribe(self.keys.control(self.id), on_control)
 
@@ -475,16 +498,13 @@ class ZenohTransport:
             if j in self._expected:
                 self._expected.discard(j)
                 self.bus.set_urgent(j, -1)
-            state_h, alive_h = self._watched.pop(j)
-            self.bus.unwatch(j, state_h)
-            self.bus.unwatch_alive(j, alive_h)
-        on_state, on_alive = self._on_state, self._on_alive
-        assert on_state is not None and on_alive is not None, "bind() first"
+            self.bus.unwatch(j, self._on_states)
+            self.bus.unwatch_alive(j, self._watched.pop(j))
+        on_states, on_alive = self._on_states, self._on_alive
+        assert on_states is not None and on_alive is not None, "bind() first"
         for j in want - self._watched.keys():
-            state_h = lambda payload, j=j: on_state(j, payload)
-            alive_h = lambda ev, j=j: on_alive(j, ev[1])
-            self._watched[j] = (state_h, alive_h)
-            self.bus.watch(j, state_h)
+            alive_h = self._watched[j] = lambda ev, j=j: on_alive(j, ev[1])
+            self.bus.watch(j, on_states)
             self.bus.watch_alive(j, alive_h)
         if self._token is None and not self._closed:
             self._token = self.hub.session.liveliness().declare_token(self.keys.alive(self.id))

@@ -59,6 +59,13 @@ async def test_delays_and_losses_still_match_the_reference():
     assert sum(a.counters["repeats"] for a in out.agents.values()) > 0
 
 
+async def every_robot_reported(bus: MemoryBus, world: World) -> None:
+    """Until every robot has reported once (all handlers bound), long before the swarm settles: a fixed
+    10 ms was sometimes after the last report, the whole swarm settling in a few ms."""
+    while len(bus.reports) < len(world.robot_ids()):
+        await asyncio.sleep(0.001)
+
+
 async def test_garbage_is_counted_and_ignored():
     world = World(load_scenario("fig11a_rotation_penalty"))
     bus = MemoryBus()
@@ -69,10 +76,7 @@ async def test_garbage_is_counted_and_ignored():
     garbage.append(bytes(nan_cost))
 
     async def inject() -> None:
-        # Once every robot has reported (all handlers bound), long before the swarm settles: a fixed
-        # 10 ms was sometimes after a neighbour's last report, the whole swarm settling in ~13 ms.
-        while len(bus.reports) < len(world.robot_ids()):
-            await asyncio.sleep(0.001)
+        await every_robot_reported(bus, world)
         for payload in garbage:
             bus.inject(victim, payload)
 
@@ -94,7 +98,7 @@ async def test_a_closed_agent_does_not_stall_its_neighbours():
     victim = 40
 
     async def kill() -> None:
-        await asyncio.sleep(0.02)
+        await every_robot_reported(bus, world)
         bus._open[victim].close()  # like a crash: its liveliness token goes
 
     task = asyncio.create_task(kill())
@@ -113,7 +117,7 @@ async def test_control_hook_drops_messages_and_stops_an_agent():
     cfg = AgentConfig(sync=SyncConfig(timeout=0.2, repeat=0.02))
 
     async def control() -> None:
-        await asyncio.sleep(0.01)
+        await every_robot_reported(bus, world)
         bus.control(2, msgpack.packb({"loss": 1.0}))
         bus.control(4, b"\xc1 not msgpack")
         bus.control(5, msgpack.packb({"stop": True}))
@@ -132,5 +136,5 @@ def test_an_agent_unwraps_sequence_numbers_near_its_own():
     mission = mission_of(world.scenario)
     agent = Agent(1, mission, MemoryBus().transport(1), WorldSensors(world, 1))
     agent.node.seq = 299
-    agent._on_state(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))
+    agent._on_states([(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))])
     assert agent.sync._peers[2].msgs[0].seq == 300

@@ -102,13 +102,13 @@ def test_batch_runs_and_ranges():
 def test_a_neighbour_is_heard_on_its_own_key_until_its_batch_is_announced():
     hub = FakeHub()
     bus = StateBus(hub, K, [100])  # a robot alone: no batch of its own
-    got: list[bytes] = []
+    got: list[list[tuple[int, bytes]]] = []
     bus.watch(5, got.append)
     assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
     hub.token(K.batch(0, 7), True)
     assert K.batch(0, 7) in hub.subs and K.state(5) not in hub.subs  # one declaration for the batch
     hub.put(K.batch(0, 7), msgpack.packb([5, b"s5", 6, b"s6"]))
-    assert got == [b"s5"]  # robot 6 is nobody's neighbour here
+    assert got == [[(5, b"s5")]]  # robot 6 is nobody's neighbour here
     hub.token(K.batch(0, 7), False)  # that process is gone
     assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
     bus.unwatch(5, got.append)
@@ -118,14 +118,14 @@ def test_a_neighbour_is_heard_on_its_own_key_until_its_batch_is_announced():
 def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():
     hub = FakeHub()
     bus = StateBus(hub, K, [100])
-    got: list[tuple[int, bytes]] = []
+    got: list[list[tuple[int, bytes]]] = []
     for j in (5, 12):
-        bus.watch(j, lambda p, j=j: got.append((j, p)))
+        bus.watch(j, got.append)
     hub.token(K.batch(0, 7), True)
     hub.put(K.batch(0, 7), msgpack.packb([12, b"forged", 5, 17, 5, b"ok"]))
     hub.put(K.batch(0, 7), b"\xc1 garbage")
     hub.put(K.batch(0, 7), msgpack.packb([5]))  # odd length
-    assert got == [(5, b"ok")]
+    assert got == [[(5, b"ok")]]
     assert hub.counters == Counter(bad_batch_entry=2, bad_batch=2)
 
 
@@ -133,14 +133,19 @@ def test_a_packed_process_sends_one_sample_per_loop_pass_and_hears_itself_direct
     hub = FakeHub()
     bus = StateBus(hub, K, range(10, 20))
     assert hub.session.tokens == [K.batch(10, 19)]
-    local: list[bytes] = []
-    bus.watch(11, local.append)  # robot 11's neighbour in the same process
+    near: list[list[tuple[int, bytes]]] = []  # robot 11 and 12's neighbour in the same process
+    far: list[list[tuple[int, bytes]]] = []  # robot 12's other neighbour
+    for j in (11, 12):
+        bus.watch(j, near.append)
+    bus.watch(12, far.append)
     assert K.state(11) not in hub.subs  # never listened to on the network
     for rid in (10, 11, 12):
         bus.publish(rid, f"m{rid}".encode())
-    bus.publish(11, b"m11 again")  # a repeat in the same pass replaces the first
-    assert local == [b"m11", b"m11 again"] and hub.session.puts == []
+    bus.publish(11, b"m11 again")  # a repeat in the same pass replaces the first on the network
+    assert near == [] and hub.session.puts == []
     hub.loop.run_once()
+    # one burst per local robot per pass, every message in the order sent
+    assert near == [[(11, b"m11"), (12, b"m12"), (11, b"m11 again")]] and far == [[(12, b"m12")]]
     ((key, payload),) = hub.session.puts
     assert key == K.batch(10, 19)
     assert msgpack.unpackb(payload) == [10, b"m10", 11, b"m11 again", 12, b"m12"]

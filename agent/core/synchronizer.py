@@ -136,17 +136,17 @@ class AlphaSynchronizer:
         own = self.round
         if r in msgs:
             verdict = "duplicate"
+            self.counters[verdict] += 1
         elif r <= own and p.top >= r:
             verdict = "stale"
+            self.counters[verdict] += 1
         else:
-            verdict = "accepted"
-            if r <= own:  # the newest message of a past round replaces the older one
-                old = []  # a loop rather than a comprehension: half the cost, once per message
+            verdict = "accepted"  # not counted: every message but a few is, and it cost a tenth of this
+            if r <= own:  # the newest message of a past round replaces the older one (at most one)
                 for q in msgs:
                     if q <= own:
-                        old.append(q)
-                for q in old:
-                    del msgs[q]
+                        del msgs[q]
+                        break
             msgs[r] = msg
             if len(msgs) > 1:
                 self._multi.add(sender)
@@ -155,7 +155,6 @@ class AlphaSynchronizer:
             self._heard_any = True
             if r >= own + self.config.jump and r > self._jump_to:
                 self._jump_to = r
-        self.counters[verdict] += 1
         if p.top < own and sender in self._nbrs and (self._sensed is None or sender in self._sensed):
             self._waiting.add(sender)  # a member (_member(), inlined: it is not dropped and has spoken)
         else:

@@ -75,10 +75,10 @@ _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
 
-@lru_cache(maxsize=1 << 14)
+@lru_cache(maxsize=1 << 12)
 def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
-    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached as well:
-    receivers at other rounds than the cached decode's miss that one, not this."""
+    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached: the few
+    receivers too far from decode()'s last counters for it to stand miss that one, not this."""
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
@@ -111,23 +111,31 @@ def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None
     return control, cls, cost, theta
 
 
+_ROUND_HALF, _SEQ_HALF = 1 << (ROUND_BITS - 1), 1 << (SEQ_BITS - 1)
+_RECENT_MAX = 1 << 15
+_recent: dict[bytes, StateMessage] = {}  # payload -> its last decode
+
+
 def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessage:
     """Parse and validate; raises WireError (never anything else) for a bad payload.
 
     near_round / near_seq are the receiver's own counters: the short wire counters are unwrapped to
     the full values nearest to them.
     """
+    # Every message is decoded by each of the sender's neighbours, in a packed process a dozen of them
+    # at once and at nearly the same round. A decode near other counters stands for this receiver too
+    # when its unwrapped counters are within half a cycle of this receiver's (what unwrap() would give).
+    msg = _recent.get(payload) if type(payload) is bytes else None
+    if (
+        msg is not None
+        and -_ROUND_HALF <= msg.round - near_round < _ROUND_HALF
+        and -_SEQ_HALF <= msg.seq - near_seq < _SEQ_HALF
+    ):
+        return msg
     if type(payload) is not bytes:
-        payload = bytes(payload)  # hashable for the cache
-    return _decode(payload, near_round, near_seq)
-
-
-@lru_cache(maxsize=1 << 15)
-def _decode(payload: bytes, near_round: int, near_seq: int) -> StateMessage:
-    # Cached: every message is decoded by each of the sender's neighbours, in a packed process
-    # several of them at once, nearly all at the same round. Errors are not cached (they raise).
+        payload = bytes(payload)  # hashable for the caches
     control, cls, cost, theta = _parse(payload)
-    return StateMessage(
+    msg = StateMessage(
         unwrap(_field(control >> _ROUND_SHIFT, ROUND_BITS), near_round, ROUND_BITS),
         cls,
         cost,
@@ -136,3 +144,7 @@ def _decode(payload: bytes, near_round: int, near_seq: int) -> StateMessage:
         unwrap(_field(control >> _SEQ_SHIFT, SEQ_BITS), near_seq, SEQ_BITS),
         bool(control >> _REQUEST_SHIFT & 1),
     )
+    if len(_recent) >= _RECENT_MAX:  # older payloads are of rounds long past: start afresh
+        _recent.clear()
+    _recent[payload] = msg
+    return msg

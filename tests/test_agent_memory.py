@@ -137,4 +137,4 @@ def test_an_agent_unwraps_sequence_numbers_near_its_own():
     agent = Agent(1, mission, MemoryBus().transport(1), WorldSensors(world, 1))
     agent.node.seq = 299
     agent._on_states([(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))])
-    assert agent.sync._peers[2].msgs[0].seq == 300
+    assert agent.sync._peers[2].ahead[0].seq == 300  # round 0 is ahead of a robot yet to start

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from agent.core.types import StateMessage
 from agent.core.wire import ROUND_BITS
@@ -56,9 +56,12 @@ class _Peer:
     dropped: bool = False
     heard: float | None = None  # [s] time of its last message
     since: float = 0.0  # [s] when we began waiting for it
-    # At most one message of a round <= ours (the newest) plus any of later rounds.
-    msgs: dict[int, StateMessage] = field(default_factory=dict)
-    top: int = _NEVER  # highest round in msgs
+    cur: StateMessage | None = None  # its newest message of a round <= ours
+    ahead: dict[int, StateMessage] | None = None  # its messages of later rounds, by round (kept once made)
+    top: int = _NEVER  # the highest round held
+
+    # cur is a plain slot rather than one more dict entry: the receive path of a packed process
+    # touches a few hundred robots' peers in turn, and the fewer objects a message touches the better.
 
     def last(self) -> float:
         """[s] the start of the silence a timeout is measured from."""
@@ -79,7 +82,7 @@ class AlphaSynchronizer:
         # min(last()) over _waiting, None: to be recomputed. The agent asks for timeouts several times a
         # round while messages only ever shrink the set, so the scan runs about once a round.
         self._silent_from: float | None = None
-        self._multi: set[int] = set()  # peers that may hold more than one message
+        self._multi: set[int] = set()  # peers holding messages of later rounds (p.ahead)
         self._round_start = 0.0
         self._last_round = 0.0  # [s] duration of the last round that needed no repeat
         self._set_intervals()
@@ -132,24 +135,33 @@ class AlphaSynchronizer:
             p.since = now
             self.counters["rejoined"] += 1
         r = msg.round
-        msgs = p.msgs
         own = self.round
-        if r in msgs:
-            verdict = "duplicate"
-            self.counters[verdict] += 1
-        elif r <= own and p.top >= r:
-            verdict = "stale"
-            self.counters[verdict] += 1
+        if r <= own:
+            cur = p.cur
+            if cur is not None and cur.round == r:
+                verdict = "duplicate"
+                self.counters[verdict] += 1
+            elif p.top >= r:
+                verdict = "stale"
+                self.counters[verdict] += 1
+            else:  # not counted: every message but a few is accepted, and counting cost a tenth of this
+                verdict = "accepted"
+                p.cur = msg  # the newest message of a past round replaces the older one
         else:
-            verdict = "accepted"  # not counted: every message but a few is, and it cost a tenth of this
-            if r <= own:  # the newest message of a past round replaces the older one (at most one)
-                for q in msgs:
-                    if q <= own:
-                        del msgs[q]
-                        break
-            msgs[r] = msg
-            if len(msgs) > 1:
+            ahead = p.ahead
+            if not ahead:
+                if ahead is None:
+                    ahead = p.ahead = {}
+                ahead[r] = msg
                 self._multi.add(sender)
+                verdict = "accepted"
+            elif r in ahead:
+                verdict = "duplicate"
+                self.counters[verdict] += 1
+            else:
+                ahead[r] = msg
+                verdict = "accepted"
+        if verdict == "accepted":
             if r > p.top:  # noqa: PLR1730 - an if is cheaper than max() here
                 p.top = r
             self._heard_any = True
@@ -202,7 +214,9 @@ class AlphaSynchronizer:
 
     def _drop(self, j: int, p: _Peer) -> None:
         p.dropped = True
-        p.msgs.clear()
+        p.cur = None
+        if p.ahead:
+            p.ahead.clear()
         p.top = _NEVER
         self._waiting.discard(j)
         self._silent_from = None
@@ -330,50 +344,49 @@ class AlphaSynchronizer:
             p = peers[j]
             if p.dropped:
                 continue
-            msgs = p.msgs
-            if len(msgs) == 1:
-                ((_, inbox[j]),) = msgs.items()
-            elif len(msgs) == 2:  # a neighbour a round ahead, the usual case on a busy host
-                lo, hi = msgs
-                if lo > hi:
-                    lo, hi = hi, lo
-                inbox[j] = msgs[hi if hi < new else lo]
-            elif msgs:  # no comprehensions in this loop: it runs for every neighbour, every round
-                before = after = None  # the newest round before the new one; the oldest from it on
-                for q in msgs:
+            ahead = p.ahead
+            if not ahead:
+                if p.cur is not None:
+                    inbox[j] = p.cur
+            else:  # no comprehensions in this loop: it runs for every neighbour, every round
+                pick = cur = p.cur  # the newest message before the new round, else the oldest after
+                before = None if cur is None else cur.round
+                after = None
+                for q in ahead:
                     if q < new:
                         if before is None or q > before:
-                            before = q
+                            before, pick = q, ahead[q]
                     elif after is None or q < after:
                         after = q
-                inbox[j] = msgs[after if before is None else before]
+                if pick is None and after is not None:
+                    pick = ahead[after]
+                if pick is not None:
+                    inbox[j] = pick
             if p.top < new and (not liveliness or p.alive is True or p.heard is not None):
                 waiting.add(j)
         multi, self._multi = self._multi, set()
-        for j in multi:  # only a peer holding several messages can have past rounds to forget
-            msgs = peers[j].msgs
-            if len(msgs) == 2:
-                lo, hi = msgs
-                if lo > hi:
-                    lo, hi = hi, lo
-                if hi <= new:
-                    del msgs[lo]
+        for j in multi:  # messages of rounds up to the new one are past now: the newest becomes cur
+            ahead = peers[j].ahead
+            if not ahead:  # dropped meanwhile
+                continue
+            if len(ahead) == 1:  # a neighbour a round ahead, the usual case on a busy host
+                ((q, m),) = ahead.items()
+                if q <= new:
+                    peers[j].cur = m
+                    ahead.clear()
                 else:
                     self._multi.add(j)
                 continue
-            keep, old = None, []  # the newest round <= the new one stays, older ones go
-            for q in msgs:
-                if q <= new:
-                    if keep is None:
-                        keep = q
-                    elif q > keep:
-                        old.append(keep)
-                        keep = q
-                    else:
-                        old.append(q)
-            for q in old:
-                del msgs[q]
-            if len(msgs) > 1:
+            p = peers[j]
+            due = None
+            for q in ahead:
+                if q <= new and (due is None or q > due):
+                    due = q
+            if due is not None:
+                p.cur = ahead[due]
+                for q in [q for q in ahead if q <= new]:
+                    del ahead[q]
+            if ahead:
                 self._multi.add(j)
         self._waiting = waiting
         self._silent_from = None

@@ -1,19 +1,22 @@
 """msgpack payloads other than the per-round state message (which is agent/core/wire.py).
 
-Each is a map with a version field "v"; docs/protocol.md lists every field. Decoders raise
-MessageError (a ValueError) for anything that is not a valid payload, never another exception.
+Each is a map with a version field "v", but for the report, a positional array led by its version
+(every robot sends one every round or two, and the monitor decodes them all); docs/protocol.md lists
+every field. Decoders raise MessageError (a ValueError) for anything that is not a valid payload,
+never another exception.
 
 - reading: a robot's sensing in its own frame, as the world service serves it
 - mission: the object, the cost model and the goal robot
-- report:  what an agent tells observers (its NodeReport, its last change and its statistics)
+- report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
+           short form leaves out a node part that is unchanged since the robot's latest full report
 - batch:   the state messages or reports of a packed process's robots lo..hi, as one array
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import msgpack
 
@@ -152,65 +155,142 @@ def decode_mission(payload: bytes) -> Mission:
 
 # --- reports --------------------------------------------------------------------------------------------
 
+REPORT_VERSION = 2  # a report is an array led by its own version: v1 was a string-keyed map
+NODE_PART = slice(2, 9)  # NodeReport's cls .. neighbors: what a full report carries besides id and round
+_FULL, _SHORT = 13, 7  # elements of the two forms
+_STATS = 14  # elements of the stats array
+_CLASSES = {c.value: c for c in SafetyClass}
+# One packer for every report: reusing it saves a third of the encoding. Packing runs in C without
+# calling back into Python (plain ints, floats, str, tuples), so it never interleaves with another pack.
+_packer = msgpack.Packer(use_bin_type=True)
+# What NamedTuple._make does, without its Python-level call: the monitor builds these for every report.
+# The caller passes every field (no defaults are applied).
+_new = tuple.__new__
 
-@dataclass(frozen=True)
-class Report:
-    """An agent's report as observers receive it."""
 
-    node: NodeReport
-    changed: int  # the round in which cost or next hop last changed
+class Stats(NamedTuple):
+    """An agent's counters, in the order its reports carry them (docs/protocol.md, "report")."""
+
+    sent: int  # state messages published
+    repeats: int  # of them re-published while waiting
+    lost: int  # dropped by fault injection
+    received: int  # neighbours' state messages taken
+    bytes_received: int
+    bad: int  # payloads rejected
+    duplicate: int
+    stale: int
+    dropped_timeout: int
+    dropped_liveliness: int
+    rejoined: int
+    jumps: int
+    round_ms: float | None  # median of the latest round durations (None: no round finished yet)
+    bad_reasons: dict[str, int] | None  # the rejected payloads by reason; None while there are none
+
+
+class Report(NamedTuple):
+    """A robot's latest report as an observer holds it: round, last change, reading version and
+    statistics of the latest report, the node as of the robot's latest full report."""
+
+    id: int
+    round: int
+    changed: int  # the round in which cost, next hop, seq or request last changed
     sense_version: int | None  # version of the reading the round used (None: not from the world service)
-    stats: dict = field(default_factory=dict)
+    stats: Stats
+    node: NodeReport  # node.round is the round of the full report it came in
 
 
-def encode_report(report: NodeReport, *, changed: int, sense_version: int | None, stats: dict) -> bytes:
-    return pack(
-        {
-            "v": VERSION,
-            "id": report.id,
-            "round": report.round,
-            "cls": report.cls.value,
-            "gamma": report.gamma,
-            "theta_d": report.theta_d,
-            "cost": report.cost,
-            "next_hop": report.next_hop,
-            "hops": report.hops,
-            "nbrs": list(report.neighbors),
-            "changed": changed,
-            "sv": sense_version,
-            "stats": stats,
-        }
-    )
+def encode_report(
+    report: NodeReport, *, changed: int, sense_version: int | None, stats: Stats, base: int | None = None
+) -> bytes:
+    """The full form, or with `base` (the round of this robot's latest full report, whose node part
+    this one repeats) the short form without the node part."""
+    head = (REPORT_VERSION, report.id, report.round, changed, sense_version, stats)
+    return _packer.pack(head + report[NODE_PART] if base is None else (*head, base))
 
 
-def decode_report(payload: bytes) -> Report:
-    m = unpack_map(payload, "report")
+def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Report | None:
+    """The report in `payload`, which came on robot rid's key (report/<rid> or its batch entry);
+    `known` is this observer's latest Report of robot rid, which a short report refers to. None: a
+    short report whose full report the observer has not got (it joined late or lost it); the robot's
+    next full report will do. Raises MessageError if malformed or about another robot.
+
+    The checks are written out rather than one call per field: the monitor decodes every report of
+    the swarm, and a function call costs as much as the check it makes."""
     try:
-        cost = _opt(m["cost"], _num, "cost")
-        if cost is not None and cost < 0:
-            raise MessageError("report: negative cost")
-        nbrs = m["nbrs"]
-        if not isinstance(nbrs, list):
-            raise MessageError("report: nbrs is not a list")
-        stats = m.get("stats") or {}
-        if not isinstance(stats, dict):
-            raise MessageError("report: stats is not a map")
-        node = NodeReport(
-            id=_int(m["id"], "id"),
-            round=_int(m["round"], "round"),
-            cls=SafetyClass(m["cls"]),
-            gamma=_num(m["gamma"], "gamma"),
-            theta_d=_opt(m["theta_d"], _num, "theta_d"),
-            cost=cost,
-            next_hop=_opt(m["next_hop"], _int, "next_hop"),
-            hops=_opt(m["hops"], _int, "hops"),
-            neighbors=tuple(_int(j, "nbrs") for j in nbrs),
-        )
-        return Report(node, _int(m["changed"], "changed"), _opt(m.get("sv"), _int, "sv"), stats)
-    except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, MessageError):
-            raise
-        raise MessageError(f"report: {exc!r}") from None
+        m = msgpack.unpackb(payload, use_list=False)  # tuples: nbrs is the NodeReport's tuple as it is
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
+        raise MessageError(f"report: undecodable ({type(exc).__name__})") from None
+    if type(m) is not tuple or len(m) not in (_FULL, _SHORT):
+        raise MessageError("report: not a report array")
+    v, named, rnd, changed, sv, stats = m[:6]
+    if type(v) is not int or v != REPORT_VERSION:
+        raise MessageError(f"report: unknown version {v!r}")
+    if type(named) is not int or named != rid:
+        raise MessageError(f"report: id {named!r} on robot {rid}'s key")
+    if not (_naturals((rnd, changed)) and (sv is None or type(sv) is int and sv >= 0)):
+        raise MessageError("report: round, changed or sv is not a natural number")
+    stats = _stats(stats)
+    if len(m) == _SHORT:
+        base = m[6]
+        if type(base) is not int or not 0 <= base <= rnd:
+            raise MessageError("report: base is not a round up to this one")
+        if known is None or known.node.round != base:
+            return None
+        return _new(Report, (rid, rnd, changed, sv, stats, known.node))
+    return _new(Report, (rid, rnd, changed, sv, stats, _node(rid, rnd, m)))
+
+
+def _naturals(xs: tuple) -> bool:
+    """Is every x an int >= 0 (a bool is not)?"""
+    for x in xs:
+        if type(x) is not int or x < 0:
+            return False
+    return True
+
+
+def _finite(x: Any) -> bool:
+    """A finite int or float (not a bool)."""
+    return (type(x) is float or type(x) is int) and math.isfinite(x)
+
+
+def _stats(s: Any) -> Stats:
+    if type(s) is not tuple or len(s) != _STATS:
+        raise MessageError("report: stats is not a stats array")
+    if not _naturals(s[:-2]):
+        raise MessageError("report: a counter is not a natural number")
+    ms, reasons = s[-2:]
+    if ms is not None and not (_finite(ms) and ms >= 0):
+        raise MessageError("report: round_ms is not a duration")
+    if reasons is not None and not (
+        type(reasons) is dict
+        and reasons
+        and all(type(k) is str for k in reasons)
+        and _naturals(tuple(reasons.values()))
+    ):
+        raise MessageError("report: bad_reasons is not a map of counts")
+    return _new(Stats, s)
+
+
+def _node(rid: int, rnd: int, m: tuple) -> NodeReport:
+    """The node part of a full report m, validated."""
+    cls, gamma, theta_d, cost, next_hop, hops, nbrs = m[6:]
+    if type(cls) is not str or cls not in _CLASSES:
+        raise MessageError(f"report: unknown class {cls!r}")
+    if not (_finite(gamma) and (theta_d is None or _finite(theta_d))):
+        raise MessageError("report: gamma or theta_d is not a finite number")
+    if cost is not None and not (_finite(cost) and cost >= 0):
+        raise MessageError("report: cost is not a finite number >= 0")
+    if not (
+        (next_hop is None or type(next_hop) is int and next_hop >= 0)
+        and (hops is None or type(hops) is int and hops >= 0)
+    ):
+        raise MessageError("report: next_hop or hops is not a natural number")
+    if type(nbrs) is not tuple or not _naturals(nbrs):
+        raise MessageError("report: nbrs is not an array of robot ids")
+    theta_d = None if theta_d is None else float(theta_d)
+    cost = None if cost is None else float(cost)
+    # seq and request stay the defaults: a report does not carry them
+    return _new(NodeReport, (rid, rnd, _CLASSES[cls], float(gamma), theta_d, cost, next_hop, hops, nbrs, 0, False))
 
 
 def encode_batch(payloads: dict[int, bytes]) -> bytes:

@@ -29,7 +29,7 @@ from agent.core.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError, decode, encode
-from agent.messages import QUIET_ROUNDS, encode_report
+from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
 
 StateHandler = Callable[[list[tuple[int, bytes]]], None]  # a burst of (sender id, payload)
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
@@ -85,6 +85,9 @@ class AgentConfig:
     report_every: int = 2  # [rounds] an unchanged robot still reports this often: the monitor can
     # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change
     # (every 4 rounds kept 300 robots waiting 0.8 s longer)
+    full_every: int = 8  # [rounds] an unchanged node is still reported in full this often: between
+    # full reports the short form leaves it out, and an observer that joined late or lost a full
+    # report learns the node at the next one
     start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
 
 
@@ -124,6 +127,8 @@ class Agent:
         self._settled: tuple | None = None  # settled_state() of the last report
         self._last_key: tuple | None = None
         self._last_report_round = -1
+        self._full_node: tuple | None = None  # NODE_PART of the latest full report
+        self._full_round = -1  # and its round
         self._loss = 0.0  # fault injection: probability of dropping an outgoing state message
         self._delay = 0.0  # fault injection: extra delay before each round's message [s]
         self._rng = random.Random(rid)
@@ -318,12 +323,19 @@ class Agent:
         ):
             self._last_key = key
             self._last_report_round = r
+            node = report[NODE_PART]  # gamma and hops count too: they are in the report, not the key
+            if node != self._full_node or r - self._full_round >= self.config.full_every:
+                self._full_node, self._full_round = node, r
+                base = None
+            else:
+                base = self._full_round
             self.transport.publish_report(
                 encode_report(
                     report,
                     changed=self._changed_round,
                     sense_version=self.sensors.version,
                     stats=self.statistics(),
+                    base=base,
                 )
             )
 
@@ -332,24 +344,24 @@ class Agent:
             self._watched = ids
             self.transport.set_neighbors(ids)
 
-    def statistics(self) -> dict:
+    def statistics(self) -> Stats:
+        """The counters a report carries (its round is the report's own)."""
         s = self.sync.counters
         c = self.counters
         durations = self._durations_sorted
-        return {  # .get(): a Counter's missing key goes through a Python __missing__
-            "round": self.sync.round,
-            "sent": c.get("sent", 0),
-            "repeats": c.get("repeats", 0),
-            "lost": c.get("lost", 0),
-            "received": self.received,
-            "bytes_received": self.bytes_received,
-            "bad": sum(self.bad.values()),
-            "bad_reasons": dict(self.bad),
-            "duplicate": s.get("duplicate", 0),
-            "stale": s.get("stale", 0),
-            "dropped_timeout": s.get("dropped_timeout", 0),
-            "dropped_liveliness": s.get("dropped_liveliness", 0),
-            "rejoined": s.get("rejoined", 0),
-            "jumps": s.get("jumps", 0),
-            "round_ms": round(1000 * durations[len(durations) // 2], 3) if durations else None,
-        }
+        return Stats(  # .get(): a Counter's missing key goes through a Python __missing__
+            c.get("sent", 0),
+            c.get("repeats", 0),
+            c.get("lost", 0),
+            self.received,
+            self.bytes_received,
+            sum(self.bad.values()),
+            s.get("duplicate", 0),
+            s.get("stale", 0),
+            s.get("dropped_timeout", 0),
+            s.get("dropped_liveliness", 0),
+            s.get("rejoined", 0),
+            s.get("jumps", 0),
+            round(1000 * durations[len(durations) // 2], 3) if durations else None,
+            dict(self.bad) if self.bad else None,
+        )

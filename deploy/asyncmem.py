@@ -26,6 +26,7 @@ class AsyncOutcome:
     wall_s: float
     agents: dict[int, Agent]
     bus: MemoryBus
+    observed: dict[int, Report]  # every robot's latest report as an observer decoded it
 
 
 def settled(reps: dict[int, Report], live: set[int], quiet: int = QUIET_ROUNDS) -> tuple[bool, int]:
@@ -33,7 +34,7 @@ def settled(reps: dict[int, Report], live: set[int], quiet: int = QUIET_ROUNDS) 
     if not live or any(i not in reps for i in live):
         return False, 0
     last = max(reps[i].changed for i in live)
-    return all(reps[i].node.round >= last + quiet for i in live), last
+    return all(reps[i].round >= last + quiet for i in live), last
 
 
 async def run_async_memory(
@@ -54,7 +55,10 @@ async def run_async_memory(
     check = [0.0]
 
     def on_report(rid: int, payload: bytes) -> None:
-        reps[rid] = decode_report(payload)
+        rep = decode_report(payload, rid, reps.get(rid))
+        if rep is None:  # a short report can always be resolved here: the bus loses nothing
+            raise RuntimeError(f"robot {rid}: a short report before its full report")
+        reps[rid] = rep
         now = time.perf_counter()
         if now - check[0] > 0.01 or len(reps) >= len(ids) - 1:  # an O(N) check, at most every 10 ms
             check[0] = now
@@ -83,4 +87,4 @@ async def run_async_memory(
     for a in agents.values():
         a.transport.close()
     reports = {i: a.report for i, a in agents.items() if a.report is not None}
-    return AsyncOutcome(reports, converged, last, wall, agents, bus)
+    return AsyncOutcome(reports, converged, last, wall, agents, bus, reps)

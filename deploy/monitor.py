@@ -41,6 +41,7 @@ class SwarmView:
         self.reports: dict[int, Report] = {}
         self.alive: set[int] = set()
         self.bad_reports = 0
+        self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
         self._components: tuple = (None, [])
@@ -51,17 +52,21 @@ class SwarmView:
         self.truth = truth
         self.world = world_from_truth(truth)
 
-    def on_report(self, key: str, payload: bytes, now: float) -> None:
+    def on_report(self, rid: int, payload: bytes, now: float) -> None:
+        """A report that came on robot rid's key (report/<rid>, or its entry in a batch). A malformed
+        one, or one that names another robot, is counted in bad_reports and otherwise ignored; so is a
+        short one whose full report this view has not got, in unresolved_reports."""
+        prev = self.reports.get(rid)
         try:
-            rep = decode_report(payload)
-            if rep.node.id != robot_id(key):
-                raise MessageError("report id does not match its key")
-        except (MessageError, ValueError):
+            rep = decode_report(payload, rid, prev)
+        except MessageError:
             self.bad_reports += 1
             return
-        prev = self.reports.get(rep.node.id)
-        if prev is None or rep.node.round >= prev.node.round:
-            self.reports[rep.node.id] = rep
+        if rep is None:
+            self.unresolved_reports += 1
+            return
+        if prev is None or rep.round >= prev.round:
+            self.reports[rid] = rep
             self.last_report_at = now
             if prev is None or rep.changed != prev.changed:
                 self.last_change_at = now  # the tree as it stands was complete from here on
@@ -118,10 +123,10 @@ class SwarmView:
             if any(r is None for r in reps):
                 return False
             last = max(r.changed for r in reps)
-            if max(r.node.round for r in reps) >= since:
+            if max(r.round for r in reps) >= since:
                 last = max(last, since)
             for i, rep in zip(group, reps, strict=True):
-                if rep.node.round < last + self.quiet:
+                if rep.round < last + self.quiet:
                     return False
                 if rep.sense_version is not None and rep.sense_version != sv.get(i):
                     return False
@@ -136,8 +141,8 @@ class SwarmView:
             rep = self.reports.get(i)
             if rep is None:
                 out.append(f"robot {i}: no report")
-            elif rep.node.round < last + self.quiet:
-                out.append(f"robot {i}: round {rep.node.round} < {last} + {self.quiet}")
+            elif rep.round < last + self.quiet:
+                out.append(f"robot {i}: round {rep.round} < {last} + {self.quiet}")
             elif rep.sense_version is not None and rep.sense_version != sv.get(i):
                 out.append(f"robot {i}: reading version {rep.sense_version}, world {sv.get(i)}")
         return out
@@ -148,7 +153,7 @@ class SwarmView:
         last = self.last_change()
         start = self.world.scenario.start
         path_cost = self.reports[start].node.cost if start in self.reports else None
-        rounds = [r.node.round for r in reps]
+        rounds = [r.round for r in reps]
         return {
             "robots": len(self.world.robot_ids()),
             "alive": len(live),
@@ -156,25 +161,25 @@ class SwarmView:
             "round": max(rounds, default=-1),
             "min_round": min(rounds, default=-1),
             "last_change": last,
-            "settled": sum(1 for r in reps if r.node.round - r.changed >= self.quiet),
+            "settled": sum(1 for r in reps if r.round - r.changed >= self.quiet),
             "reachable": sum(1 for r in reps if r.node.cost is not None),
             "path_cost": path_cost,
-            "bad_messages": sum(int(r.stats.get("bad", 0)) for r in reps) + self.bad_reports,
+            "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
         }
 
     def totals(self) -> dict:
         reps = [self.reports[i] for i in self.live() if i in self.reports]
-        st = [r.stats for r in reps]
-        medians = [s["round_ms"] for s in st if isinstance(s.get("round_ms"), (int, float))]
+        st = [r.stats for r in reps]  # decode_report validated them: counts are ints >= 0
+        medians = [s.round_ms for s in st if s.round_ms is not None]
         return {
-            "messages": sum(int(s.get("received", 0)) for s in st),
-            "bytes": sum(int(s.get("bytes_received", 0)) for s in st),
-            "sent": sum(int(s.get("sent", 0)) for s in st),
-            "bad": sum(int(s.get("bad", 0)) for s in st),
-            "dropped_timeout": sum(int(s.get("dropped_timeout", 0)) for s in st),
-            "dropped_liveliness": sum(int(s.get("dropped_liveliness", 0)) for s in st),
-            "jumps": sum(int(s.get("jumps", 0)) for s in st),
-            "repeats": sum(int(s.get("repeats", 0)) for s in st),
+            "messages": sum(s.received for s in st),
+            "bytes": sum(s.bytes_received for s in st),
+            "sent": sum(s.sent for s in st),
+            "bad": sum(s.bad for s in st),
+            "dropped_timeout": sum(s.dropped_timeout for s in st),
+            "dropped_liveliness": sum(s.dropped_liveliness for s in st),
+            "jumps": sum(s.jumps for s in st),
+            "repeats": sum(s.repeats for s in st),
             "round_ms_median": statistics.median(medians) if medians else None,
         }
 
@@ -200,7 +205,12 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
     loop = asyncio.get_running_loop()
 
     def on_report(item: tuple[str, bytes]) -> None:
-        view.on_report(item[0], item[1], loop.time())
+        try:
+            rid = robot_id(item[0])
+        except ValueError:
+            view.bad_reports += 1
+            return
+        view.on_report(rid, item[1], loop.time())
         wake.set()
 
     def on_alive(item: tuple[str, bool]) -> None:
@@ -216,7 +226,7 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
         view.bad_reports += refused
         now = loop.time()
         for rid, payload in entries:
-            view.on_report(keys.report(rid), payload, now)
+            view.on_report(rid, payload, now)
         wake.set()
 
     hub.subscribe_samples(keys.report_all, on_report)

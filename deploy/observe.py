@@ -48,9 +48,9 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                 if len(live) != alive:
                     baseline = None
                 elif baseline is None or set(baseline) != set(live):
-                    baseline = {i: (view.reports[i].node.round if i in view.reports else -1) for i in live}
+                    baseline = {i: (view.reports[i].round if i in view.reports else -1) for i in live}
                 elif view.converged() and all(
-                    i in view.reports and view.reports[i].node.round >= r0 + 2 * QUIET_ROUNDS
+                    i in view.reports and view.reports[i].round >= r0 + 2 * QUIET_ROUNDS
                     for i, r0 in baseline.items()
                 ):
                     world = world_from_truth(view.truth)

@@ -10,7 +10,6 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import encode
 from agent.memnet import MemoryBus
-from agent.messages import decode_report
 from agent.runtime import Agent, AgentConfig
 from deploy.asyncmem import run_async_memory
 from deploy.run import mission_of
@@ -87,8 +86,9 @@ async def test_garbage_is_counted_and_ignored():
     nbrs = [i for i, a in out.agents.items() if victim in (a.report.neighbors if a.report else ())]
     assert nbrs
     for i in nbrs:
-        stats = decode_report(bus.reports[i]).stats
-        assert stats["bad"] >= len(garbage) - 1, stats  # every garbage payload counted by each neighbour
+        stats = out.observed[i].stats  # as its reports told an observer
+        assert stats.bad >= len(garbage) - 1, stats  # every garbage payload counted by each neighbour
+        assert sum(stats.bad_reasons.values()) == stats.bad
 
 
 async def test_a_closed_agent_does_not_stall_its_neighbours():

@@ -8,6 +8,7 @@ import base64
 import json
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -69,7 +70,7 @@ async def run_replayed(log_path: Path, max_wait: float = 30.0) -> dict:
     settle = asyncio.Event()
 
     def on_report(rid: int, payload: bytes) -> None:
-        reps[rid] = decode_report(payload)
+        reps[rid] = decode_report(payload, rid, reps.get(rid))
         if settled(reps, ids)[0]:
             settle.set()
 
@@ -120,6 +121,13 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
     cli = [sys.executable, "-m", "deploy.cli"]
     procs = []
     reps: dict = {}
+    lock = threading.Lock()  # Zenoh calls back on its own threads
+
+    def take(rid: int, payload: bytes) -> None:
+        with lock:
+            rep = decode_report(payload, rid, reps.get(rid))
+            if rep is not None and (rid not in reps or rep.round >= reps[rid].round):
+                reps[rid] = rep
     try:
         router = subprocess.Popen([*cli, "router", "--listen", endpoint, "--stdin-eof-exit"], stdin=subprocess.PIPE,
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip
@@ -130,12 +138,12 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
 
             def on_batch(smp: zenoh.Sample) -> None:  # a packed process sends its reports in batches
                 entries, _ = decode_batch(smp.payload.to_bytes(), *batch_range(str(smp.key_expr)))
-                reps.update(entries)
+                for rid, payload in entries:
+                    take(rid, payload)
 
             subs = [
                 session.declare_subscriber(
-                    keys.report_all,
-                    lambda smp: reps.__setitem__(robot_id(str(smp.key_expr)), smp.payload.to_bytes()),
+                    keys.report_all, lambda smp: take(robot_id(str(smp.key_expr)), smp.payload.to_bytes())
                 ),
                 session.declare_subscriber(keys.report_batch_all, on_batch),
             ]
@@ -147,7 +155,8 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
             procs.append(agents)
             deadline = time.monotonic() + timeout
             while time.monotonic() < deadline:
-                decoded = {i: decode_report(b) for i, b in list(reps.items())}
+                with lock:
+                    decoded = dict(reps)
                 if settled(decoded, ids)[0]:
                     break
                 time.sleep(0.1)

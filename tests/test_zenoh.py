@@ -21,7 +21,8 @@ import zenoh
 from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 
-from agent.keys import Keys
+from agent.keys import Keys, robot_id
+from agent.messages import Report, decode_report
 from agent.zconfig import make_config
 from deploy.bench import generated_with_path
 from deploy.launch import free_port
@@ -121,17 +122,19 @@ def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp
     world = World(load_scenario(scenario_file))
     nbrs = world.neighbors()
     killed, hung = sorted(nbrs, key=lambda i: -len(nbrs[i]))[:2]
-    reports: dict[int, dict] = {}
+    reports: dict[int, Report] = {}
     lock = threading.Lock()
 
     def on_report(sample: zenoh.Sample) -> None:
-        m = msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        rid = robot_id(str(sample.key_expr))
         with lock:
-            reports[m["id"]] = m
+            rep = decode_report(sample.payload.to_bytes(), rid, reports.get(rid))
+            if rep is not None:
+                reports[rid] = rep
 
     def rounds_of(ids) -> dict[int, int]:
         with lock:
-            return {i: reports[i]["round"] for i in ids if i in reports}
+            return {i: reports[i].round for i in ids if i in reports}
 
     with zenoh.open(make_config("client", connect=[ep])) as s:
         sub = s.declare_subscriber(keys.report_all, on_report)
@@ -151,9 +154,9 @@ def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp
             stalled = [i for i in others if after[i] - before[i] < 10]
             assert not stalled, (before, after)
             with lock:
-                stats = [reports[i]["stats"] for i in others]
-            assert any(st["dropped_liveliness"] >= 1 for st in stats)  # the killed one: at once
-            assert any(st["dropped_timeout"] >= 1 for st in stats)  # the hung one: after the timeout
+                stats = [reports[i].stats for i in others]
+            assert any(st.dropped_liveliness >= 1 for st in stats)  # the killed one: at once
+            assert any(st.dropped_timeout >= 1 for st in stats)  # the hung one: after the timeout
         finally:
             os.killpg(agent[hung].pid, signal.SIGCONT)
             sub.undeclare()

@@ -1,0 +1,198 @@
+"""Reports (agent/messages.py, docs/protocol.md "report"): the two forms on the wire, what the agent
+sends when, and what the monitor's SwarmView takes or counts as bad."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.core.types import NodeReport, SafetyClass
+from agent.memnet import MemoryBus
+from agent.messages import NODE_PART, REPORT_VERSION, MessageError, Stats, decode_report, encode_report
+from agent.runtime import Agent, AgentConfig
+from deploy.monitor import SwarmView
+from deploy.run import mission_of
+from sim_world.local_sensors import WorldSensors
+from sim_world.scenario import load_scenario
+from sim_world.world import World
+
+NODE = NodeReport(7, 40, SafetyClass.SM, 0.73, 1.25, 12.5, 3, 9, (3, 8, 11))
+STATS = Stats(41, 2, 0, 480, 9000, 1, 3, 1, 0, 2, 0, 1, 12.5, {"undecodable": 1})
+
+
+def full(node: NodeReport = NODE, changed: int = 30, stats: Stats = STATS) -> bytes:
+    return encode_report(node, changed=changed, sense_version=2, stats=stats)
+
+
+def short(rnd: int, base: int, changed: int = 30, stats: Stats = STATS, rid: int = 7) -> bytes:
+    return encode_report(NODE._replace(id=rid, round=rnd), changed=changed, sense_version=2, stats=stats, base=base)
+
+
+def raw(*items) -> bytes:
+    return msgpack.packb(list(items), use_bin_type=True)
+
+
+def view() -> SwarmView:
+    scn = load_scenario("fig11a_rotation_penalty")
+    truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    return SwarmView(truth)
+
+
+# --- the wire ----------------------------------------------------------------------------------------
+
+
+def test_node_part_is_what_a_full_report_carries():
+    # NodeReport is the core's; if its fields move, NODE_PART and the decoder must follow
+    assert NodeReport._fields[NODE_PART] == ("cls", "gamma", "theta_d", "cost", "next_hop", "hops", "neighbors")
+
+
+def test_a_full_report_round_trips():
+    node = NODE._replace(seq=5, request=True)  # not reported: the decoded node has the defaults
+    rep = decode_report(full(node), 7)
+    assert rep.node == node._replace(seq=0, request=False)
+    assert type(rep.node) is NodeReport and rep.node.cls is SafetyClass.SM
+    assert (rep.id, rep.round, rep.changed, rep.sense_version, rep.stats) == (7, 40, 30, 2, STATS)
+    assert rep.stats.bad_reasons == {"undecodable": 1} and rep.stats.dropped_liveliness == 2
+
+
+def test_a_full_report_without_theta_cost_or_route_round_trips():
+    node = NODE._replace(cls=SafetyClass.U, theta_d=None, cost=None, next_hop=None, hops=None, neighbors=())
+    stats = STATS._replace(round_ms=None, bad_reasons=None)
+    rep = decode_report(encode_report(node, changed=0, sense_version=None, stats=stats), 7)
+    assert rep.node == node and rep.stats == stats and rep.sense_version is None
+
+
+def test_the_short_form_leaves_out_the_node_and_takes_the_known_one():
+    known = decode_report(full(), 7)
+    stats = STATS._replace(sent=99)
+    payload = short(44, base=40, changed=41, stats=stats)
+    assert len(payload) <= len(full()) - 30  # three floats, the class, the route and the neighbours fewer
+    rep = decode_report(payload, 7, known)
+    assert (rep.round, rep.changed, rep.stats) == (44, 41, stats)
+    assert rep.node is known.node  # node.round: the full report's round
+
+
+def test_a_short_report_without_its_full_one_is_unresolved():
+    known = decode_report(full(), 7)
+    assert decode_report(short(44, base=40), 7) is None  # joined late
+    assert decode_report(short(44, base=42), 7, known) is None  # the full report of round 42 was lost
+
+
+# --- the monitor ---------------------------------------------------------------------------------------
+
+MALFORMED = {
+    "not msgpack": b"\xc1",
+    "truncated": full()[:-3],
+    "empty": b"",
+    "a map (the old format)": msgpack.packb({"v": 1, "id": 7, "round": 41}),
+    "unknown version": raw(1, *msgpack.unpackb(full())[1:]),
+    "version as a float": raw(2.0, *msgpack.unpackb(full())[1:]),
+    "wrong length": raw(*msgpack.unpackb(full())[:-1]),
+    "another robot's id": full(NODE._replace(id=8)),
+    "id as a string": raw(REPORT_VERSION, "7", *msgpack.unpackb(full())[2:]),
+    "negative round": full(NODE._replace(round=-1)),
+    "round as a bool": raw(REPORT_VERSION, 7, True, *msgpack.unpackb(full())[3:]),
+    "negative cost": full(NODE._replace(cost=-1.0)),
+    "NaN cost": full(NODE._replace(cost=math.nan)),
+    "infinite gamma": full(NODE._replace(gamma=math.inf)),
+    "cost as a string": full(NODE._replace(cost="1")),
+    "unknown class": full(NODE._replace(cls="X")),
+    "class as a number": full(NODE._replace(cls=1)),
+    "nbrs not an array": full(NODE._replace(neighbors=5)),
+    "a float neighbour": full(NODE._replace(neighbors=(3, 8.0))),
+    "a negative next hop": full(NODE._replace(next_hop=-3)),
+    "stats too short": full(stats=STATS[:-1]),
+    "stats a map": full(stats={"bad": 0}),
+    "a negative counter": full(stats=STATS._replace(received=-1)),
+    "a float counter": full(stats=STATS._replace(received=1.5)),
+    "NaN round_ms": full(stats=STATS._replace(round_ms=math.nan)),
+    "empty bad_reasons": full(stats=STATS._replace(bad_reasons={})),
+    "bad_reasons counts a string": full(stats=STATS._replace(bad_reasons={"x": "1"})),
+    "short: base after its round": short(41, base=42),
+    "short: another robot": short(44, base=40, rid=8),
+}
+
+
+@pytest.mark.parametrize("what", list(MALFORMED))
+def test_a_malformed_report_is_counted_and_ignored(what):
+    v = view()
+    v.on_report(7, full(), 1.0)
+    before = v.reports[7]
+    v.on_report(7, MALFORMED[what], 2.0)
+    assert v.bad_reports == 1, what
+    assert v.reports[7] is before and v.last_report_at == 1.0
+
+
+@pytest.mark.parametrize("what", list(MALFORMED))
+def test_decode_raises_only_message_error(what):
+    with pytest.raises(MessageError):
+        decode_report(MALFORMED[what], 7, decode_report(full(), 7))
+
+
+_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=3),
+    lambda inner: st.lists(inner, max_size=14) | st.dictionaries(st.text(max_size=3), inner, max_size=3),
+    max_leaves=30,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(_VALUES, min_size=6, max_size=13))
+def test_the_monitor_never_raises_on_an_arbitrary_array(items):
+    v = view()
+    v.on_report(7, full(), 1.0)
+    v.on_report(7, raw(REPORT_VERSION, 7, *items[2:]), 2.0)  # past the version and id checks
+    v.on_report(7, raw(*items), 2.0)
+    rep = v.reports[7]  # whatever was taken is well-formed
+    assert type(rep.stats) is Stats and type(rep.node) is NodeReport and rep.round >= 0
+
+
+def test_the_monitor_keeps_the_node_a_short_report_repeats():
+    v = view()
+    v.on_report(7, full(), 1.0)
+    stats = STATS._replace(received=600)
+    v.on_report(7, short(44, base=40, changed=42, stats=stats), 2.0)
+    rep = v.reports[7]
+    assert (rep.round, rep.changed, rep.stats.received, rep.node) == (44, 42, 600, decode_report(full(), 7).node)
+    assert v.last_change_at == 2.0 and v.bad_reports == 0
+    v.on_report(7, short(46, base=42), 3.0)  # refers to a full report this view never got
+    assert v.reports[7].round == 44 and v.unresolved_reports == 1 and v.bad_reports == 0
+    v.on_report(7, full(NODE._replace(round=48, cost=11.0)), 4.0)
+    assert v.reports[7].node.cost == 11.0 and v.reports[7].round == 48
+
+
+def test_the_monitor_ignores_an_older_report():
+    v = view()
+    v.on_report(7, full(NODE._replace(round=44)), 1.0)
+    v.on_report(7, full(), 2.0)  # round 40, delivered late
+    assert v.reports[7].round == 44 and v.bad_reports == 0
+
+
+# --- the agent -----------------------------------------------------------------------------------------
+
+
+def test_the_agent_sends_the_short_form_while_its_node_stands():
+    world = World(load_scenario("fig11a_rotation_penalty"))
+    bus = MemoryBus()
+    agent = Agent(7, mission_of(world.scenario), bus.transport(7), WorldSensors(world, 7), AgentConfig())
+    sent: list[tuple[int, bool]] = []  # (round, full)
+    bus.on_report = lambda rid, payload: sent.append(
+        (msgpack.unpackb(payload)[2], len(msgpack.unpackb(payload)) == 13)
+    )
+    node = NODE
+    for r in range(20):
+        if r == 4:
+            node = node._replace(gamma=0.5)  # not a change that triggers a report, but part of the node
+        agent._report(node._replace(round=r))
+    # every 2 rounds and QUIET_ROUNDS after the last change (round 0); the node in full at the
+    # start, once gamma moved, and again after full_every = 8 rounds
+    assert sent == [(0, True), (2, False), (3, False), (5, True), (7, False), (9, False), (11, False),
+                    (13, True), (15, False), (17, False), (19, False)]  # fmt: skip
+    v = view()
+    for payload in bus.reports.values():  # the latest, a short one, needs the full one before it
+        v.on_report(7, payload, 1.0)
+    assert v.unresolved_reports == 1

@@ -348,20 +348,27 @@ class Agent:
         """The counters a report carries (its round is the report's own)."""
         s = self.sync.counters
         c = self.counters
+        bad = self.bad
         durations = self._durations_sorted
-        return Stats(  # .get(): a Counter's missing key goes through a Python __missing__
-            c.get("sent", 0),
-            c.get("repeats", 0),
-            c.get("lost", 0),
-            self.received,
-            self.bytes_received,
-            sum(self.bad.values()),
-            s.get("duplicate", 0),
-            s.get("stale", 0),
-            s.get("dropped_timeout", 0),
-            s.get("dropped_liveliness", 0),
-            s.get("rejoined", 0),
-            s.get("jumps", 0),
-            round(1000 * durations[len(durations) // 2], 3) if durations else None,
-            dict(self.bad) if self.bad else None,
+        # tuple.__new__: Stats(...) without its Python-level __new__, which cost a third of this, as
+        # round() to 3 digits did (the monitor rounds the one median it prints); Counter.get() because a
+        # missing key goes through a Python __missing__
+        return tuple.__new__(
+            Stats,
+            (
+                c.get("sent", 0),
+                c.get("repeats", 0),
+                c.get("lost", 0),
+                self.received,
+                self.bytes_received,
+                sum(bad.values()) if bad else 0,
+                s.get("duplicate", 0),
+                s.get("stale", 0),
+                s.get("dropped_timeout", 0),
+                s.get("dropped_liveliness", 0),
+                s.get("rejoined", 0),
+                s.get("jumps", 0),
+                1000 * durations[len(durations) // 2] if durations else None,
+                dict(bad) if bad else None,
+            ),
         )

@@ -180,7 +180,7 @@ class SwarmView:
             "dropped_liveliness": sum(s.dropped_liveliness for s in st),
             "jumps": sum(s.jumps for s in st),
             "repeats": sum(s.repeats for s in st),
-            "round_ms_median": statistics.median(medians) if medians else None,
+            "round_ms_median": round(statistics.median(medians), 3) if medians else None,
         }
 
     def result(self, *, converged: bool, wall_s: float) -> dict:

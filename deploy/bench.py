@@ -467,6 +467,106 @@ def bench_core(k: int) -> None:
     print(f"  node.step, new reading object           {fresh:8.2f} us")
     print(f"  synchronizer, per message (+unblocked)  {1e6 * t_msg / rounds / k:8.2f} us")
     print(f"  synchronizer, per round without them    {1e6 * t_round / rounds:8.2f} us")
+    bench_reports(k)
+
+
+def _v1_report(report, changed: int, sv: int | None, stats: dict) -> bytes:
+    """The report map before v2, with the statistics dict the agent built for it: kept only as the
+    yardstick of bench_reports (docs/protocol.md has the format in use)."""
+    import msgpack
+
+    return msgpack.packb(
+        {"v": 1, "id": report.id, "round": report.round, "cls": report.cls.value, "gamma": report.gamma,
+         "theta_d": report.theta_d, "cost": report.cost, "next_hop": report.next_hop, "hops": report.hops,
+         "nbrs": list(report.neighbors), "changed": changed, "sv": sv, "stats": stats},
+        use_bin_type=True,
+    )  # fmt: skip
+
+
+def _v1_decode(payload: bytes) -> tuple:
+    """v1's decoder, as it was: a map, one validator call per field."""
+    import msgpack
+
+    from agent.core.types import NodeReport, SafetyClass
+
+    def num(x):
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError
+        return float(x)
+
+    def nat(x):
+        if isinstance(x, bool) or not isinstance(x, int):
+            raise ValueError
+        return x
+
+    m = msgpack.unpackb(payload, raw=False, strict_map_key=False)
+    if not isinstance(m, dict) or m.get("v") != 1:
+        raise ValueError
+    cost = None if m["cost"] is None else num(m["cost"])
+    stats = m.get("stats") or {}
+    node = NodeReport(nat(m["id"]), nat(m["round"]), SafetyClass(m["cls"]), num(m["gamma"]),
+                      None if m["theta_d"] is None else num(m["theta_d"]), cost,
+                      None if m["next_hop"] is None else nat(m["next_hop"]),
+                      None if m["hops"] is None else nat(m["hops"]), tuple(nat(j) for j in m["nbrs"]))  # fmt: skip
+    return node, nat(m["changed"]), None if m.get("sv") is None else nat(m["sv"]), stats
+
+
+def bench_reports(k: int) -> None:
+    """Per-report CPU on both ends, v1 (map) against the current array: the agent's statistics and
+    encoding, the monitor's decoding (SwarmView.on_report's share). Each case in turn, many times
+    over, best of each: the machine is shared, and interleaving keeps the ratios fair."""
+    from agent.core.types import NodeReport, SafetyClass
+    from agent.memnet import MemoryBus
+    from agent.messages import decode_report, encode_report
+    from agent.runtime import Agent
+
+    mission, reading, _ = _core_case(k)
+    agent = Agent(1, mission, MemoryBus().transport(1), None)  # only its counters are used
+    agent.counters.update(sent=41, repeats=2, rounds=40)
+    agent.received, agent.bytes_received = 40 * k, 40 * k * 21
+    agent.sync.counters.update(duplicate=3, accepted=40 * k)
+    agent._durations_sorted = [0.1] * 64
+    node = NodeReport(1, 40, SafetyClass.SM, 0.73, 1.25, 12.5, 11, 9, tuple(nb.id for nb in reading.neighbors))
+
+    def v1_stats() -> dict:  # what Agent.statistics() built for v1
+        s, c, d = agent.sync.counters, agent.counters, agent._durations_sorted
+        return {"round": agent.sync.round, "sent": c.get("sent", 0), "repeats": c.get("repeats", 0),
+                "lost": c.get("lost", 0), "received": agent.received, "bytes_received": agent.bytes_received,
+                "bad": sum(agent.bad.values()), "bad_reasons": dict(agent.bad),
+                "duplicate": s.get("duplicate", 0), "stale": s.get("stale", 0),
+                "dropped_timeout": s.get("dropped_timeout", 0),
+                "dropped_liveliness": s.get("dropped_liveliness", 0), "rejoined": s.get("rejoined", 0),
+                "jumps": s.get("jumps", 0), "round_ms": round(1000 * d[len(d) // 2], 3)}  # fmt: skip
+
+    old = _v1_report(node, 30, 2, v1_stats())
+    full = encode_report(node, changed=30, sense_version=2, stats=agent.statistics())
+    short = encode_report(node, changed=30, sense_version=2, stats=agent.statistics(), base=40)
+    known = decode_report(full, 1)
+    cases = {
+        "v1 map:     stats dict + encode": lambda: _v1_report(node, 30, 2, v1_stats()),
+        "v2 full:    stats + encode": lambda: encode_report(
+            node, changed=30, sense_version=2, stats=agent.statistics()
+        ),
+        "v2 short:   stats + encode": lambda: encode_report(
+            node, changed=30, sense_version=2, stats=agent.statistics(), base=40
+        ),
+        "v1 map:     decode": lambda: _v1_decode(old),
+        "v2 full:    decode": lambda: decode_report(full, 1),
+        "v2 short:   decode": lambda: decode_report(short, 1, known),
+    }
+    best = dict.fromkeys(cases, float("inf"))
+    for _ in range(100):
+        for name, fn in cases.items():
+            t0 = time.perf_counter()
+            for _ in range(200):
+                fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    print(f"reports, a robot with {k} neighbours (best of 100 x 200, microseconds; bytes)")
+    sizes = {"v1 map": len(old), "v2 full": len(full), "v2 short": len(short)}
+    for name, t in best.items():
+        side = "agent  " if "encode" in name else "monitor"
+        size = sizes[name.split(":")[0]]
+        print(f"  {side} {name:34} {1e6 * t / 200:8.2f} us  {size:4} B")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -482,7 +582,9 @@ def main(argv: list[str] | None = None) -> int:
         "zenoh-reconverge", help="the same over Zenoh, real processes: door closed, 20%% killed"
     )
     p.add_argument("--agents-per-process", type=int, default=30, metavar="K", help="robots per process")
-    c = sub.add_parser("core", help="microseconds per node.step and per synchronizer message and round")
+    c = sub.add_parser(
+        "core", help="microseconds per node.step, per synchronizer message and round, per report on both ends"
+    )
     c.add_argument("--neighbors", type=int, default=12, help="neighbours of the benchmarked robot")
     z = sub.add_parser("zenoh", help="over Zenoh: one process per robot, and packed agents")
     z.add_argument("--per-robot", default="100,300", help="sizes run with one process per robot")

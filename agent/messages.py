@@ -169,7 +169,7 @@ _new = tuple.__new__
 
 
 class Stats(NamedTuple):
-    """An agent's counters, in the order its reports carry them (docs/protocol.md, "report")."""
+    """An agent's counters, in the order its reports carry them (docs/protocol.md, "Reports")."""
 
     sent: int  # state messages published
     repeats: int  # of them re-published while waiting
@@ -254,6 +254,7 @@ def _finite(x: Any) -> bool:
 
 
 def _stats(s: Any) -> Stats:
+    """The stats array of a report, validated."""
     if type(s) is not tuple or len(s) != _STATS:
         raise MessageError("report: stats is not a stats array")
     if not _naturals(s[:-2]):
@@ -290,7 +291,9 @@ def _node(rid: int, rnd: int, m: tuple) -> NodeReport:
     theta_d = None if theta_d is None else float(theta_d)
     cost = None if cost is None else float(cost)
     # seq and request stay the defaults: a report does not carry them
-    return _new(NodeReport, (rid, rnd, _CLASSES[cls], float(gamma), theta_d, cost, next_hop, hops, nbrs, 0, False))
+    return _new(
+        NodeReport, (rid, rnd, _CLASSES[cls], float(gamma), theta_d, cost, next_hop, hops, nbrs, 0, False)
+    )
 
 
 def encode_batch(payloads: dict[int, bytes]) -> bytes:

@@ -507,7 +507,8 @@ def _v1_decode(payload: bytes) -> tuple:
     node = NodeReport(nat(m["id"]), nat(m["round"]), SafetyClass(m["cls"]), num(m["gamma"]),
                       None if m["theta_d"] is None else num(m["theta_d"]), cost,
                       None if m["next_hop"] is None else nat(m["next_hop"]),
-                      None if m["hops"] is None else nat(m["hops"]), tuple(nat(j) for j in m["nbrs"]))  # fmt: skip
+                      None if m["hops"] is None else nat(m["hops"]),
+                      tuple(nat(j) for j in m["nbrs"]))  # fmt: skip
     return node, nat(m["changed"]), None if m.get("sv") is None else nat(m["sv"]), stats
 
 
@@ -526,7 +527,8 @@ def bench_reports(k: int) -> None:
     agent.received, agent.bytes_received = 40 * k, 40 * k * 21
     agent.sync.counters.update(duplicate=3, accepted=40 * k)
     agent._durations_sorted = [0.1] * 64
-    node = NodeReport(1, 40, SafetyClass.SM, 0.73, 1.25, 12.5, 11, 9, tuple(nb.id for nb in reading.neighbors))
+    nbrs = tuple(nb.id for nb in reading.neighbors)
+    node = NodeReport(1, 40, SafetyClass.SM, 0.73, 1.25, 12.5, 11, 9, nbrs)
 
     def v1_stats() -> dict:  # what Agent.statistics() built for v1
         s, c, d = agent.sync.counters, agent.counters, agent._durations_sorted

@@ -29,7 +29,8 @@ def full(node: NodeReport = NODE, changed: int = 30, stats: Stats = STATS) -> by
 
 
 def short(rnd: int, base: int, changed: int = 30, stats: Stats = STATS, rid: int = 7) -> bytes:
-    return encode_report(NODE._replace(id=rid, round=rnd), changed=changed, sense_version=2, stats=stats, base=base)
+    node = NODE._replace(id=rid, round=rnd)
+    return encode_report(node, changed=changed, sense_version=2, stats=stats, base=base)
 
 
 def raw(*items) -> bytes:
@@ -47,7 +48,8 @@ def view() -> SwarmView:
 
 def test_node_part_is_what_a_full_report_carries():
     # NodeReport is the core's; if its fields move, NODE_PART and the decoder must follow
-    assert NodeReport._fields[NODE_PART] == ("cls", "gamma", "theta_d", "cost", "next_hop", "hops", "neighbors")
+    part = ("cls", "gamma", "theta_d", "cost", "next_hop", "hops", "neighbors")
+    assert NodeReport._fields[NODE_PART] == part
 
 
 def test_a_full_report_round_trips():
@@ -157,7 +159,8 @@ def test_the_monitor_keeps_the_node_a_short_report_repeats():
     stats = STATS._replace(received=600)
     v.on_report(7, short(44, base=40, changed=42, stats=stats), 2.0)
     rep = v.reports[7]
-    assert (rep.round, rep.changed, rep.stats.received, rep.node) == (44, 42, 600, decode_report(full(), 7).node)
+    assert (rep.round, rep.changed, rep.stats.received) == (44, 42, 600)
+    assert rep.node == decode_report(full(), 7).node
     assert v.last_change_at == 2.0 and v.bad_reports == 0
     v.on_report(7, short(46, base=42), 3.0)  # refers to a full report this view never got
     assert v.reports[7].round == 44 and v.unresolved_reports == 1 and v.bad_reports == 0

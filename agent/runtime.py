@@ -79,6 +79,36 @@ class Sensors(Protocol):
     def close(self) -> None: ...
 
 
+class _Wake:
+    """asyncio.Event for its one waiter, the agent's loop: set after most message bursts, so the
+    Event's waiter list and loop checks were a few per cent of a packed process's time."""
+
+    __slots__ = ("_fut", "_set")
+
+    def __init__(self) -> None:
+        self._fut: asyncio.Future | None = None
+        self._set = False
+
+    def set(self) -> None:
+        if not self._set:
+            self._set = True
+            fut = self._fut
+            if fut is not None and not fut.done():
+                fut.set_result(None)
+
+    def clear(self) -> None:
+        self._set = False
+
+    async def wait(self) -> None:
+        if self._set:
+            return
+        fut = self._fut = asyncio.get_running_loop().create_future()
+        try:
+            await fut
+        finally:
+            self._fut = None
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
@@ -116,7 +146,7 @@ class Agent:
         self.received = 0  # state messages taken (plain ints: counted for every message)
         self.bytes_received = 0
         self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
-        self._wake = asyncio.Event()
+        self._wake = _Wake()
         self._timer: asyncio.TimerHandle | None = None  # wakes the loop at _timer_at (agent clock)
         self._timer_at = 0.0
         self._stop: str | None = None

@@ -470,52 +470,11 @@ def bench_core(k: int) -> None:
     bench_reports(k)
 
 
-def _v1_report(report, changed: int, sv: int | None, stats: dict) -> bytes:
-    """The report map before v2, with the statistics dict the agent built for it: kept only as the
-    yardstick of bench_reports (docs/protocol.md has the format in use)."""
-    import msgpack
-
-    return msgpack.packb(
-        {"v": 1, "id": report.id, "round": report.round, "cls": report.cls.value, "gamma": report.gamma,
-         "theta_d": report.theta_d, "cost": report.cost, "next_hop": report.next_hop, "hops": report.hops,
-         "nbrs": list(report.neighbors), "changed": changed, "sv": sv, "stats": stats},
-        use_bin_type=True,
-    )  # fmt: skip
-
-
-def _v1_decode(payload: bytes) -> tuple:
-    """v1's decoder, as it was: a map, one validator call per field."""
-    import msgpack
-
-    from agent.core.types import NodeReport, SafetyClass
-
-    def num(x):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ValueError
-        return float(x)
-
-    def nat(x):
-        if isinstance(x, bool) or not isinstance(x, int):
-            raise ValueError
-        return x
-
-    m = msgpack.unpackb(payload, raw=False, strict_map_key=False)
-    if not isinstance(m, dict) or m.get("v") != 1:
-        raise ValueError
-    cost = None if m["cost"] is None else num(m["cost"])
-    stats = m.get("stats") or {}
-    node = NodeReport(nat(m["id"]), nat(m["round"]), SafetyClass(m["cls"]), num(m["gamma"]),
-                      None if m["theta_d"] is None else num(m["theta_d"]), cost,
-                      None if m["next_hop"] is None else nat(m["next_hop"]),
-                      None if m["hops"] is None else nat(m["hops"]),
-                      tuple(nat(j) for j in m["nbrs"]))  # fmt: skip
-    return node, nat(m["changed"]), None if m.get("sv") is None else nat(m["sv"]), stats
-
-
 def bench_reports(k: int) -> None:
-    """Per-report CPU on both ends, v1 (map) against the current array: the agent's statistics and
-    encoding, the monitor's decoding (SwarmView.on_report's share). Each case in turn, many times
-    over, best of each: the machine is shared, and interleaving keeps the ratios fair."""
+    """Per-report CPU on both ends: the agent's statistics and encoding, the monitor's decoding
+    (SwarmView.on_report's share), full and short form. Each case in turn, many times over, best of
+    each: the machine is shared, and interleaving keeps the ratios fair. (The v1 map these replaced
+    cost 10.0 us to build and 21.9 us to decode, measured the same way.)"""
     from agent.core.types import NodeReport, SafetyClass
     from agent.memnet import MemoryBus
     from agent.messages import decode_report, encode_report
@@ -530,29 +489,16 @@ def bench_reports(k: int) -> None:
     nbrs = tuple(nb.id for nb in reading.neighbors)
     node = NodeReport(1, 40, SafetyClass.SM, 0.73, 1.25, 12.5, 11, 9, nbrs)
 
-    def v1_stats() -> dict:  # what Agent.statistics() built for v1
-        s, c, d = agent.sync.counters, agent.counters, agent._durations_sorted
-        return {"round": agent.sync.round, "sent": c.get("sent", 0), "repeats": c.get("repeats", 0),
-                "lost": c.get("lost", 0), "received": agent.received, "bytes_received": agent.bytes_received,
-                "bad": sum(agent.bad.values()), "bad_reasons": dict(agent.bad),
-                "duplicate": s.get("duplicate", 0), "stale": s.get("stale", 0),
-                "dropped_timeout": s.get("dropped_timeout", 0),
-                "dropped_liveliness": s.get("dropped_liveliness", 0), "rejoined": s.get("rejoined", 0),
-                "jumps": s.get("jumps", 0), "round_ms": round(1000 * d[len(d) // 2], 3)}  # fmt: skip
-
-    old = _v1_report(node, 30, 2, v1_stats())
     full = encode_report(node, changed=30, sense_version=2, stats=agent.statistics())
     short = encode_report(node, changed=30, sense_version=2, stats=agent.statistics(), base=40)
     known = decode_report(full, 1)
     cases = {
-        "v1 map:     stats dict + encode": lambda: _v1_report(node, 30, 2, v1_stats()),
         "v2 full:    stats + encode": lambda: encode_report(
             node, changed=30, sense_version=2, stats=agent.statistics()
         ),
         "v2 short:   stats + encode": lambda: encode_report(
             node, changed=30, sense_version=2, stats=agent.statistics(), base=40
         ),
-        "v1 map:     decode": lambda: _v1_decode(old),
         "v2 full:    decode": lambda: decode_report(full, 1),
         "v2 short:   decode": lambda: decode_report(short, 1, known),
     }
@@ -564,7 +510,7 @@ def bench_reports(k: int) -> None:
                 fn()
             best[name] = min(best[name], time.perf_counter() - t0)
     print(f"reports, a robot with {k} neighbours (best of 100 x 200, microseconds; bytes)")
-    sizes = {"v1 map": len(old), "v2 full": len(full), "v2 short": len(short)}
+    sizes = {"v2 full": len(full), "v2 short": len(short)}
     for name, t in best.items():
         side = "agent  " if "encode" in name else "monitor"
         size = sizes[name.split(":")[0]]

@@ -128,6 +128,7 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
             rep = decode_report(payload, rid, reps.get(rid))
             if rep is not None and (rid not in reps or rep.round >= reps[rid].round):
                 reps[rid] = rep
+
     try:
         router = subprocess.Popen([*cli, "router", "--listen", endpoint, "--stdin-eof-exit"], stdin=subprocess.PIPE,
                                   stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)  # fmt: skip

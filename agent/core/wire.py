@@ -14,7 +14,6 @@ away is read as behind. Hops saturate at 4095; they only break cost ties.
 from __future__ import annotations
 
 import math
-from functools import lru_cache
 
 import msgpack
 
@@ -71,14 +70,13 @@ def unwrap(value: int, near: int, bits: int) -> int:
 
 
 _CLASSES = (SafetyClass.S, SafetyClass.SM, SafetyClass.U, None)  # by class code; 3 is not a class
+_SM, _U = SafetyClass.SM, SafetyClass.U
 _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 
 
-@lru_cache(maxsize=1 << 12)
 def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
-    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise. Cached: the few
-    receivers too far from decode()'s last counters for it to stand miss that one, not this."""
+    """(control, class, cost, theta_d) of a valid payload; raises WireError otherwise."""
     if len(payload) > MAX_PAYLOAD:
         raise WireError("oversize", f"{len(payload)} bytes")
     try:
@@ -95,18 +93,21 @@ def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None
     cls = _CLASSES[control >> _CLASS_SHIFT & 3]
     if cls is None:
         raise WireError("types", "class")
-    for name, value in (("cost", cost), ("theta_d", theta)):
-        if value is None:
-            continue
-        if type(value) is not float:
-            raise WireError("types", name)
-        if not _isfinite(value):
-            raise WireError("nan", name)
-    if cost is not None and cost < 0:
-        raise WireError("negative_cost")
-    if (cls is SafetyClass.SM) != (theta is not None):
+    if cost is not None:  # each receiving process parses every payload once: no loop, no helper
+        if type(cost) is not float:
+            raise WireError("types", "cost")
+        if not _isfinite(cost):
+            raise WireError("nan", "cost")
+        if cost < 0:
+            raise WireError("negative_cost")
+    if theta is not None:
+        if type(theta) is not float:
+            raise WireError("types", "theta_d")
+        if not _isfinite(theta):
+            raise WireError("nan", "theta_d")
+    if (cls is _SM) != (theta is not None):
         raise WireError("types", "theta_d present exactly for SM")
-    if cls is SafetyClass.U and cost is not None:
+    if cls is _U and cost is not None:
         raise WireError("types", "a U robot has no cost")
     return control, cls, cost, theta
 
@@ -135,13 +136,16 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
     if type(payload) is not bytes:
         payload = bytes(payload)  # hashable for the caches
     control, cls, cost, theta = _parse(payload)
+    # unwrap(), inlined for both counters: a receiving process meets each payload once, here
+    d_round = ((control >> _ROUND_SHIFT) - near_round) % (2 * _ROUND_HALF)
+    d_seq = ((control >> _SEQ_SHIFT) - near_seq) % (2 * _SEQ_HALF)
     msg = StateMessage(
-        unwrap(_field(control >> _ROUND_SHIFT, ROUND_BITS), near_round, ROUND_BITS),
+        near_round + (d_round - 2 * _ROUND_HALF if d_round >= _ROUND_HALF else d_round),
         cls,
         cost,
         theta,
         control & MAX_HOPS,
-        unwrap(_field(control >> _SEQ_SHIFT, SEQ_BITS), near_seq, SEQ_BITS),
+        near_seq + (d_seq - 2 * _SEQ_HALF if d_seq >= _SEQ_HALF else d_seq),
         bool(control >> _REQUEST_SHIFT & 1),
     )
     if len(_recent) >= _RECENT_MAX:  # older payloads are of rounds long past: start afresh

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -126,6 +127,16 @@ def _started(payload: bytes) -> bool:
         return False
 
 
+def settle_garbage_collector() -> None:
+    """Start-up built nearly every object that lives through the run. Once running, an agent makes
+    hardly any cyclic garbage (a few hundred objects a run), yet the collector kept traversing young
+    messages and, now and then, everything: freeze what exists and look at young objects rarely.
+    3,000 packed robots converged 6% sooner (14.37 -> 13.48 s, three interleaved pairs)."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 10, 10)
+
+
 async def run_host(
     ids: list[int],
     conf: zenoh.Config,
@@ -182,6 +193,7 @@ async def run_host(
         async def announce() -> None:
             for a in agents:
                 await a.ready.wait()
+            settle_garbage_collector()
             print(f"ready {len(agents)}", flush=True)
             if replay is not None:  # no world to start the swarm: the log is the world
                 for a in agents:

@@ -28,7 +28,7 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.keys import DEFAULT_SWARM, Keys
 from agent.messages import MessageError, decode_mission, unpack_map
-from agent.process import stop_event
+from agent.process import run_event_loop, stop_event
 from agent.runtime import Agent, AgentConfig
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_io import Hub, StateBus, WorldServiceSensors, ZenohTransport
@@ -225,13 +225,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
     conf = config_from_args(args, "client")
     code = 1
     try:
-        import uvloop  # ~20% less CPU per round than the default loop, measured here
-
-        runner = uvloop.run
-    except ImportError:
-        runner = asyncio.run
-    try:
-        code = runner(
+        code = run_event_loop(
             run_host(
                 ids,
                 conf,

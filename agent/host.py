@@ -78,10 +78,29 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
         help=f"re-publish the current state this often while waiting [s] (default {d.repeat:g})",
     )
     parser.add_argument(
+        "--nice",
+        type=nice_level,
+        default=None,
+        metavar="N",
+        help="run the agent processes N steps lower in CPU priority (0-19; default 0, `swarmpath run` 5: on "
+        "a host shared with the router and the observer, hundreds of agents must not starve them)",
+    )
+    parser.add_argument(
         "--session-per-agent",
         action="store_true",
         help="open one Zenoh session per robot instead of one per process",
     )
+
+
+def nice_level(text: str) -> int:
+    if not text.isdigit() or int(text) > 19:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a niceness step within 0..19")
+    return int(text)
+
+
+def lower_priority(args: argparse.Namespace) -> None:
+    if args.nice:
+        os.nice(args.nice)
 
 
 def agent_config(args: argparse.Namespace) -> AgentConfig:
@@ -223,6 +242,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
         print(f"agent: {exc}", file=sys.stderr)
         return 2
     conf = config_from_args(args, "client")
+    lower_priority(args)
     code = 1
     try:
         code = run_event_loop(

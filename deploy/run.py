@@ -94,6 +94,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
         max_wait=args.max_wait,
         swarm=args.swarm,
         session_per_agent=args.session_per_agent,
+        **({} if args.nice is None else {"nice": args.nice}),
     )
     progress = Progress(len(scenario.robots))
     try:

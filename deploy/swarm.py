@@ -34,6 +34,10 @@ class SwarmOptions:
     session_per_agent: bool = False
     measure_pss: bool = False
     events: bool = True  # run the scenario's events (the monitor fires them; we start added robots)
+    # Agents run this much lower in CPU priority than router, world and monitor on the same host: 300
+    # one-robot processes on 2 cores otherwise starved the router and the monitor (converged 4.97 ->
+    # 4.30 s, three interleaved pairs; no change for 4 packed processes).
+    nice: int = 5
 
 
 @dataclass
@@ -103,6 +107,8 @@ async def run_swarm(
         str(timeout),
         "--repeat",
         str(opts.repeat),
+        "--nice",
+        str(opts.nice),
         "--stdin-eof-exit",
     ]
     if opts.session_per_agent:
@@ -226,6 +232,8 @@ def agents_command(args) -> int:
         str(args.timeout if args.timeout is not None else max(2.0, 0.01 * args.agents_per_process)),
         "--repeat",
         str(args.repeat),
+        "--nice",
+        str(args.nice or 0),
         "--stdin-eof-exit",
         *zenoh_argv(args),
     ]

@@ -227,3 +227,18 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
         gone = msgpack.unpackb(next(iter(s.get(keys.sense(2), timeout=5))).ok.payload.to_bytes())
         assert gone["removed"] is True
     assert not math.isnan(reading["ob"][0])
+
+
+def test_agents_can_run_at_a_lower_cpu_priority():
+    from agent.host import build_parser
+
+    for bad in ("20", "-1", "x"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["--ids", "1", "--nice", bad])
+    code = (
+        "import os; from agent.host import build_parser, lower_priority; "
+        "before = os.nice(0); lower_priority(build_parser().parse_args(['--ids', '1', '--nice', '3'])); "
+        "print(os.nice(0) - before)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "3"

@@ -1,7 +1,7 @@
 """Benchmarks that print numbers.
 
     python -m deploy.bench memory [--sizes 1000,10000]
-    python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000] [--processes 4]
+    python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000,3000:2] [--processes 4]
     python -m deploy.bench core [--neighbors 12]
 
 zenoh prints "final": when the last report with a change reached the monitor (the tree stood from
@@ -251,7 +251,7 @@ def _write_generated(n: int, path: Path) -> None:
     path.write_text(json.dumps(generated_with_path(n)))
 
 
-def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Path) -> int:
+def bench_zenoh(per_robot: list[int], packed: list[tuple[int, int]], out: Path) -> int:
     """Each size end to end over Zenoh on loopback (router, world, monitor, agents), verified."""
     import asyncio
 
@@ -265,7 +265,7 @@ def bench_zenoh(per_robot: list[int], packed: list[int], processes: int, out: Pa
         f"{'start-up [s]':>12} {'msg/s':>9} {'B/msg':>6} {'PSS/robot [MB]':>14}  reference"
     )
     status = 0
-    runs = [(n, 1) for n in per_robot] + [(n, max(1, math.ceil(n / processes))) for n in packed]
+    runs = [(n, 1) for n in per_robot] + [(n, max(1, math.ceil(n / procs))) for n, procs in packed]
     for n, k in runs:
         path = out / f"generated-{n}.json"
         _write_generated(n, path)
@@ -517,6 +517,19 @@ def bench_reports(k: int) -> None:
         print(f"  {side} {name:34} {1e6 * t / 200:8.2f} us  {size:4} B")
 
 
+def _runs(text: str, processes: int) -> list[tuple[int, int]]:
+    """'1000,3000:2' -> [(1000, processes), (3000, 2)]: robots and agent processes of each run."""
+    runs = []
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        n, _, procs = part.partition(":")
+        if not n.isdigit() or int(n) < 1 or (procs and (not procs.isdigit() or int(procs) < 1)):
+            raise ValueError(f"bad run {part!r}: expected robots or robots:processes, e.g. 3000:2")
+        runs.append((int(n), int(procs) if procs else processes))
+    if processes < 1:
+        raise ValueError("--processes must be >= 1")
+    return runs
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
@@ -536,13 +549,22 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--neighbors", type=int, default=12, help="neighbours of the benchmarked robot")
     z = sub.add_parser("zenoh", help="over Zenoh: one process per robot, and packed agents")
     z.add_argument("--per-robot", default="100,300", help="sizes run with one process per robot")
-    z.add_argument("--packed", default="1000,3000", help="sizes run packed into --processes processes")
+    z.add_argument(
+        "--packed",
+        default="1000,3000,3000:2",
+        help="sizes run packed, N (into --processes processes) or N:P (into P processes); 3,000 robots "
+        "run both ways by default: 4 processes as the target names, 2 as there are 2 cores here",
+    )
     z.add_argument("--processes", type=int, default=4, help="agent processes of a packed run (default 4)")
     z.add_argument("--out", type=Path, default=Path("out/bench"), help="scenarios, results and logs")
     args = parser.parse_args(argv)
-    sizes = lambda text: [int(x) for x in text.split(",") if x.strip()]
     if args.what == "zenoh":
-        return bench_zenoh(sizes(args.per_robot), sizes(args.packed), args.processes, args.out)
+        try:
+            per_robot = [n for n, _ in _runs(args.per_robot, 1)]
+            packed = _runs(args.packed, args.processes)
+        except ValueError as exc:
+            parser.error(str(exc))
+        return bench_zenoh(per_robot, packed, args.out)
     if args.what == "core":
         bench_core(args.neighbors)
     elif args.what == "memory":

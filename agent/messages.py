@@ -301,7 +301,7 @@ def encode_batch(payloads: dict[int, bytes]) -> bytes:
     flat: list = []
     for rid, payload in payloads.items():
         flat += (rid, payload)
-    return msgpack.packb(flat, use_bin_type=True)
+    return _packer.pack(flat)
 
 
 def decode_batch(payload: bytes, lo: int, hi: int) -> tuple[list[tuple[int, bytes]], int]:

@@ -40,22 +40,28 @@ class WireError(ValueError):
         self.reason = reason
 
 
-def _field(value: int, bits: int) -> int:
-    return value & ((1 << bits) - 1)
+_S, _SM, _U = SafetyClass.S, SafetyClass.SM, SafetyClass.U
+_HEAD = VERSION << _VERSION_SHIFT
+_ROUND_MASK, _SEQ_MASK = (1 << ROUND_BITS) - 1, (1 << SEQ_BITS) - 1
+# One packer for every message (msgpack.packb makes a Packer per call: 2.5x the cost). Packing plain
+# ints and floats runs in C without calling back into Python, so two packs never interleave.
+_pack = msgpack.Packer().pack
 
 
 def encode(msg: StateMessage) -> bytes:
+    rnd, cls, cost, theta, hops, seq, request = msg
+    # Every robot encodes once a round. SafetyClass is an Enum, whose hash runs in Python: the class
+    # code comes from identity tests rather than a dict lookup (half the cost of this function).
+    code = 0 if cls is _S else 1 if cls is _SM else 2 if cls is _U else _CLASS_CODE[cls]
     control = (
-        VERSION << _VERSION_SHIFT
-        | _CLASS_CODE[msg.cls] << _CLASS_SHIFT
-        | int(msg.request) << _REQUEST_SHIFT
-        | _field(msg.round, ROUND_BITS) << _ROUND_SHIFT
-        | _field(msg.seq, SEQ_BITS) << _SEQ_SHIFT
-        | min(max(msg.hops, 0), MAX_HOPS)
+        _HEAD
+        | code << _CLASS_SHIFT
+        | (1 << _REQUEST_SHIFT if request else 0)
+        | (rnd & _ROUND_MASK) << _ROUND_SHIFT
+        | (seq & _SEQ_MASK) << _SEQ_SHIFT
+        | (hops if 0 <= hops <= MAX_HOPS else 0 if hops < 0 else MAX_HOPS)
     )
-    cost = None if msg.cost is None else float(msg.cost)
-    theta = None if msg.theta_d is None else float(msg.theta_d)
-    out = msgpack.packb([control, cost, theta])
+    out = _pack([control, None if cost is None else float(cost), None if theta is None else float(theta)])
     assert len(out) <= MAX_PAYLOAD
     return out
 
@@ -70,7 +76,6 @@ def unwrap(value: int, near: int, bits: int) -> int:
 
 
 _CLASSES = (SafetyClass.S, SafetyClass.SM, SafetyClass.U, None)  # by class code; 3 is not a class
-_SM, _U = SafetyClass.SM, SafetyClass.U
 _isfinite = math.isfinite
 _unpackb = msgpack.unpackb
 

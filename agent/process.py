@@ -13,7 +13,8 @@ T = TypeVar("T")
 
 def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     """asyncio.run, on uvloop where it is installed: ~20% less CPU per round for agents, measured
-    here, and the monitor takes every report of the swarm through the same loop machinery."""
+    here. (The monitor stays on asyncio's loop: on uvloop the three-host partition-and-heal test
+    failed in about one run of three, cause not found.)"""
     try:
         import uvloop
     except ImportError:

@@ -24,7 +24,7 @@ import zenoh
 
 from agent.keys import DEFAULT_SWARM, Keys, batch_range, robot_id
 from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report, pack, unpack_map
-from agent.process import run_event_loop, stop_event
+from agent.process import stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_io import Hub
 
@@ -419,7 +419,7 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
 
 def run_monitor(args: argparse.Namespace) -> int:
     try:
-        return run_event_loop(
+        return asyncio.run(
             monitor(
                 config_from_args(args, "client"),
                 Keys(args.swarm),

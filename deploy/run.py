@@ -152,6 +152,7 @@ def demo_command(args: argparse.Namespace) -> int:
         max_wait=120.0,
         swarm="demo",
         session_per_agent=False,
+        nice=None,
     )
     import time
 

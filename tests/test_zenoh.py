@@ -242,3 +242,15 @@ def test_agents_can_run_at_a_lower_cpu_priority():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "3"
+
+
+def test_the_demo_runs_end_to_end_and_matches_the_reference(tmp_path):
+    # The README's main command: 200 processes, about 30 s here
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [*SWARMPATH, "demo", "--out", str(out)], check=False, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["converged"] and result["psi"] > 0
+    assert (out / "network.png").stat().st_size > 0

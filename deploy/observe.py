@@ -42,16 +42,30 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
             watch(hub, keys, view, wake)
             print("ready observe", flush=True)
             give_up = loop.time() + timeout
-            baseline: dict[int, int] | None = None  # per live robot: its round when the count was reached
+            # Per live robot: its round when the count was reached, or when its first report came after.
+            # A robot without a report then must not count as quiet on its first one: right after a
+            # partition heals, that report can still show the state from before (a robot's node comes
+            # only in its full reports, at least every 8 rounds), and 24 robots were once taken as
+            # settled on cost None that way.
+            baseline: dict[int, int | None] | None = None
             while loop.time() < give_up:
                 live = view.live()
                 if len(live) != alive:
                     baseline = None
                 elif baseline is None or set(baseline) != set(live):
-                    baseline = {i: (view.reports[i].round if i in view.reports else -1) for i in live}
-                elif view.converged() and all(
-                    i in view.reports and view.reports[i].round >= r0 + 2 * QUIET_ROUNDS
-                    for i, r0 in baseline.items()
+                    baseline = {i: (view.reports[i].round if i in view.reports else None) for i in live}
+                else:
+                    for i, r0 in baseline.items():
+                        if r0 is None and i in view.reports:
+                            baseline[i] = view.reports[i].round
+                if (
+                    baseline is not None
+                    and len(live) == alive
+                    and view.converged()
+                    and all(
+                        r0 is not None and view.reports[i].round >= r0 + 2 * QUIET_ROUNDS
+                        for i, r0 in baseline.items()
+                    )
                 ):
                     world = world_from_truth(view.truth)
                     keep = set(live)

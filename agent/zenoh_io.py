@@ -270,22 +270,22 @@ class StateBus:
 
     def publish(self, rid: int, payload: bytes) -> None:
         """Robot rid's state message, to its neighbours."""
-        run = self._run_of.get(rid)
-        if run is None:
-            self._publisher(("state", rid), self.keys.state(rid)).put(payload)
-        else:
-            self._queue("state", run, rid, payload)
+        self._send("state", rid, payload, self.keys.state)
         if rid in self._handlers:  # robots of this process hear each other directly, at the flush
             self._local.append((rid, payload))
             self._flush_soon()
 
     def publish_report(self, rid: int, payload: bytes) -> None:
         """Robot rid's report, to observers."""
+        self._send("report", rid, payload, self.keys.report)
+
+    def _send(self, kind: str, rid: int, payload: bytes, key_of: Callable[[int], str]) -> None:
+        """On the robot's own key if it is alone, else into this pass's batch of its run."""
         run = self._run_of.get(rid)
         if run is None:
-            self._publisher(("report", rid), self.keys.report(rid)).put(payload)
+            self._publisher((kind, rid), key_of(rid)).put(payload)
         else:
-            self._queue("report", run, rid, payload)
+            self._queue(kind, run, rid, payload)
 
     def _publisher(self, name: tuple[str, int], key: str) -> zenoh.Publisher:
         pub = self._publishers.get(name)

@@ -59,8 +59,7 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                         if r0 is None and i in view.reports:
                             baseline[i] = view.reports[i].round
                 if (
-                    baseline is not None
-                    and len(live) == alive
+                    baseline is not None  # set only while all `alive` robots are
                     and view.converged()
                     and all(
                         r0 is not None and view.reports[i].round >= r0 + 2 * QUIET_ROUNDS

@@ -117,7 +117,8 @@ def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None
     return control, cls, cost, theta
 
 
-_ROUND_HALF, _SEQ_HALF = 1 << (ROUND_BITS - 1), 1 << (SEQ_BITS - 1)
+_ROUND_MOD, _SEQ_MOD = 1 << ROUND_BITS, 1 << SEQ_BITS
+_ROUND_HALF, _SEQ_HALF = _ROUND_MOD >> 1, _SEQ_MOD >> 1
 _RECENT_MAX = 1 << 15
 _recent: dict[bytes, StateMessage] = {}  # payload -> its last decode
 
@@ -142,15 +143,15 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
         payload = bytes(payload)  # hashable for the caches
     control, cls, cost, theta = _parse(payload)
     # unwrap(), inlined for both counters: a receiving process meets each payload once, here
-    d_round = ((control >> _ROUND_SHIFT) - near_round) % (2 * _ROUND_HALF)
-    d_seq = ((control >> _SEQ_SHIFT) - near_seq) % (2 * _SEQ_HALF)
+    d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD
+    d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD
     msg = StateMessage(
-        near_round + (d_round - 2 * _ROUND_HALF if d_round >= _ROUND_HALF else d_round),
+        near_round + (d_round - _ROUND_MOD if d_round >= _ROUND_HALF else d_round),
         cls,
         cost,
         theta,
         control & MAX_HOPS,
-        near_seq + (d_seq - 2 * _SEQ_HALF if d_seq >= _SEQ_HALF else d_seq),
+        near_seq + (d_seq - _SEQ_MOD if d_seq >= _SEQ_HALF else d_seq),
         bool(control >> _REQUEST_SHIFT & 1),
     )
     if len(_recent) >= _RECENT_MAX:  # older payloads are of rounds long past: start afresh

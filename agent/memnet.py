@@ -12,7 +12,7 @@ import random
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 
-from agent.runtime import AliveHandler, ControlHandler, StateHandler
+from agent.interfaces import AliveHandler, ControlHandler, StateHandler
 
 
 class MemoryBus:

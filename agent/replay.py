@@ -1,6 +1,6 @@
 """A sensors binding that does not use the world service: it replays a recorded sensor log.
 
-The log (written by `swarmpath record`, deploy/record.py) is JSON lines:
+The log (written by `swarmpath record`, deploy/observe/record.py) is JSON lines:
 
     {"format": "swarmpath-sensor-log", "v": 1, "swarm": "lab", "mission": "<base64 mission payload>"}
     {"t": 0.0, "id": 17, "reading": "<base64 reading payload>"}       one line per reading, t ascending

@@ -1,12 +1,8 @@
 """One robot as an asyncio task: transport -> alpha-synchronizer -> Bellman-Ford node -> transport.
 
 The agent knows its id, the mission and what its sensors say, nothing global. I/O sits behind two
-small interfaces, so the same agent runs over Zenoh, over the in-memory bus of the tests, and later
-on a robot with real sensors or a sensor-log replay:
-
-- Transport: publish this robot's state and report; watch exactly the given neighbours' states and
-  liveliness; deliver incoming payloads by calling the handlers given to bind().
-- Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
+small interfaces (agent/interfaces.py: Transport and Sensors), so the same agent runs over Zenoh, over
+the in-memory bus of the tests, and later on a robot with real sensors or a sensor-log replay.
 
 Every handler runs on the event-loop thread (the Zenoh binding hands samples over to the loop first).
 A payload that does not decode is counted by its WireError reason and otherwise ignored.
@@ -19,9 +15,8 @@ import bisect
 import random
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import msgpack
 
@@ -29,54 +24,8 @@ from agent.core.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError, decode, encode
+from agent.interfaces import Sensors, Transport
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
-
-StateHandler = Callable[[list[tuple[int, bytes]]], None]  # a burst of (sender id, payload)
-AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
-ControlHandler = Callable[[bytes], None]
-
-
-class Transport(Protocol):
-    """What one agent needs from the network."""
-
-    def bind(self, on_states: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
-        """Where incoming states, liveliness changes and control requests go (called once). States come
-        in bursts, in arrival order: a packed process receives a few hundred at once, and one call per
-        robot and burst instead of one per message was the largest saving left in its receive path."""
-
-    def set_neighbors(self, ids: Iterable[int]) -> None:
-        """Watch exactly these robots' states and liveliness tokens (existing tokens are reported)."""
-
-    def publish_state(self, payload: bytes) -> None: ...
-
-    def publish_report(self, payload: bytes) -> None: ...
-
-    def expect(self, ids: Iterable[int]) -> None:
-        """A hint: only these neighbours' messages are awaited now. A transport may hold back the others
-        until the next poll() (the Zenoh one does, to wake the process once per round, not per message)."""
-
-    def poll(self) -> bool:
-        """Deliver whatever the transport holds back; True if it delivered anything."""
-
-    def close(self) -> None:
-        """Stop watching and withdraw this robot's liveliness token."""
-
-
-class Sensors(Protocol):
-    """Where the robot's readings come from: the world service, hardware, or a replayed log."""
-
-    version: int | None  # version of the latest reading, if the source numbers them
-
-    async def wait_ready(self) -> None:
-        """Until the first reading is known."""
-
-    def reading(self, round_no: int) -> SensorReading | None:
-        """The reading to use for round round_no; None once the robot is no longer part of the world."""
-
-    def bind(self, on_change: Callable[[], None]) -> None:
-        """Call on_change (on the loop thread) whenever a newer reading is available."""
-
-    def close(self) -> None: ...
 
 
 class _Wake:

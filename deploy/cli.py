@@ -14,7 +14,7 @@ EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
-    from agent.host import add_agent_args
+    from agent.agent_process import add_agent_args
 
     p = sub.add_parser(
         "run",
@@ -48,7 +48,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from deploy.run import run_command
+    from deploy.launch.run import run_command
 
     return run_command(args)
 
@@ -66,7 +66,7 @@ def _add_demo(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from deploy.run import demo_command
+    from deploy.launch.run import demo_command
 
     return demo_command(args)
 
@@ -86,7 +86,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _add_router(sub: argparse._SubParsersAction) -> None:
-    from deploy.router import add_router_args
+    from deploy.launch.router import add_router_args
 
     p = sub.add_parser("router", help="a Zenoh router for agents, world and monitor")
     add_router_args(p)
@@ -94,7 +94,7 @@ def _add_router(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
-    from deploy.router import run_router
+    from deploy.launch.router import run_router
 
     return run_router(args)
 
@@ -123,7 +123,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
 
 def _add_agent(sub: argparse._SubParsersAction) -> None:
-    from agent.host import add_agent_args
+    from agent.agent_process import add_agent_args
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
@@ -138,13 +138,13 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from agent.host import run_agents_from_args
+    from agent.agent_process import run_agents_from_args
 
     return run_agents_from_args(args, [args.id])
 
 
 def _add_agents(sub: argparse._SubParsersAction) -> None:
-    from agent.host import add_agent_args, parse_ids
+    from agent.agent_process import add_agent_args, parse_ids
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser(
@@ -164,13 +164,13 @@ def _add_agents(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_agents(args: argparse.Namespace) -> int:
-    from deploy.swarm import agents_command
+    from deploy.launch.swarm import agents_command
 
     return agents_command(args)
 
 
 def _add_monitor(sub: argparse._SubParsersAction) -> None:
-    from deploy.monitor import add_monitor_args
+    from deploy.observe.monitor import add_monitor_args
 
     p = sub.add_parser(
         "monitor",
@@ -181,7 +181,7 @@ def _add_monitor(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_monitor(args: argparse.Namespace) -> int:
-    from deploy.monitor import run_monitor
+    from deploy.observe.monitor import run_monitor
 
     return run_monitor(args)
 
@@ -203,13 +203,13 @@ def _add_certs(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_certs(args: argparse.Namespace) -> int:
-    from deploy.certs import certs_command
+    from deploy.hosts.certs import certs_command
 
     return certs_command(args)
 
 
 def _add_host(sub: argparse._SubParsersAction) -> None:
-    from deploy.host import add_host_args
+    from deploy.hosts.host import add_host_args
 
     p = sub.add_parser(
         "host",
@@ -223,13 +223,13 @@ def _add_host(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_host(args: argparse.Namespace) -> int:
-    from deploy.host import host_command
+    from deploy.hosts.host import host_command
 
     return host_command(args)
 
 
 def _add_record(sub: argparse._SubParsersAction) -> None:
-    from deploy.record import add_record_args
+    from deploy.observe.record import add_record_args
 
     p = sub.add_parser(
         "record",
@@ -242,20 +242,20 @@ def _add_record(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from deploy.record import record_command
+    from deploy.observe.record import record_command
 
     return record_command(args)
 
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
-    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.sweep_args)."""
-    from deploy.sweep_args import add_sweep_parser
+    """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.experiments.sweep_args)."""
+    from deploy.experiments.sweep_args import add_sweep_parser
 
     add_sweep_parser(sub)
 
 
 def _add_inject(sub: argparse._SubParsersAction) -> None:
-    from deploy.faults import add_inject_parser
+    from deploy.observe.faults import add_inject_parser
 
     add_inject_parser(sub)
 

@@ -18,11 +18,11 @@ import asyncio
 
 import zenoh
 
+from agent.hub import Hub
 from agent.keys import Keys, robot_id
+from agent.lifecycle import stop_event
 from agent.messages import VERSION, MessageError, encode_mission, encode_reading, pack, unpack_map
-from agent.process import stop_event
 from agent.zconfig import config_from_args
-from agent.zenoh_io import Hub
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 

@@ -20,8 +20,8 @@ import time
 
 import zenoh
 
+from agent.agent_process import parse_ids
 from agent.core.wire import WireError, decode, encode
-from agent.host import parse_ids
 from agent.keys import Keys, batch_range
 from agent.messages import MessageError, decode_batch, encode_batch
 

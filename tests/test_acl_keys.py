@@ -11,8 +11,8 @@ import pytest
 import zenoh
 
 from agent.keys import Keys
-from deploy.inventory import Identity
-from deploy.security import VERBS, access_control
+from deploy.hosts.inventory import Identity
+from deploy.hosts.security import VERBS, access_control
 
 SWARM = "lab"
 K = Keys(SWARM)

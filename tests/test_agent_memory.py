@@ -11,8 +11,8 @@ from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import encode
 from agent.memnet import MemoryBus
 from agent.runtime import Agent, AgentConfig
-from deploy.asyncmem import run_async_memory
-from deploy.run import mission_of
+from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.run import mission_of
 from sim_world.local_sensors import WorldSensors
 from sim_world.reference import compare, plan
 from sim_world.result import build_result

@@ -9,7 +9,8 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from deploy.certs import (
+from deploy.cli import main as cli_main
+from deploy.hosts.certs import (
     CertError,
     CertSpec,
     cert_matches,
@@ -18,8 +19,7 @@ from deploy.certs import (
     issue_for_inventory,
     read_pair,
 )
-from deploy.cli import main as cli_main
-from deploy.inventory import load_inventory
+from deploy.hosts.inventory import load_inventory
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "deploy" / "inventory.example.toml"
 

@@ -13,9 +13,9 @@ import threading
 import time
 from pathlib import Path
 
-from deploy.host import HostOptions, plan_slots
-from deploy.inventory import load_inventory
-from deploy.launch import free_port
+from deploy.hosts.host import HostOptions, plan_slots
+from deploy.hosts.inventory import load_inventory
+from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
@@ -104,7 +104,7 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
         children = [int(x) for x in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True,
                                                    text=True, check=False).stdout.split()]  # fmt: skip
         assert len(children) == 4  # router, world, two agent processes (the monitor has finished)
-        agents = [c for c in children if "agent.host" in Path(f"/proc/{c}/cmdline").read_text()]
+        agents = [c for c in children if "agent.agent_process" in Path(f"/proc/{c}/cmdline").read_text()]
         os.kill(agents[0], signal.SIGKILL)
         _wait(q, "restart agents-", 10)
         p.send_signal(signal.SIGTERM)

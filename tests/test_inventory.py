@@ -13,7 +13,7 @@ import pytest
 import zenoh
 
 from deploy.cli import main as cli_main
-from deploy.inventory import (
+from deploy.hosts.inventory import (
     Endpoint,
     InventoryError,
     client_config,
@@ -302,7 +302,7 @@ def test_cli_reports_a_bad_inventory_with_exit_2_and_no_traceback(tmp_path, caps
 
 
 def test_module_cli_check_and_configs(tmp_path):
-    run = [sys.executable, "-m", "deploy.inventory"]
+    run = [sys.executable, "-m", "deploy.hosts.inventory"]
     ok = subprocess.run([*run, "check", str(EXAMPLE)], check=False, capture_output=True, text=True, cwd=REPO)
     assert ok.returncode == 0 and "robot100 (10.213.0.100): clients of c, a" in ok.stdout
     out = tmp_path / "cfg"

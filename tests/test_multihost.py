@@ -4,8 +4,8 @@
     h1 "b": router b, linked to a over mTLS; robot 4's agent, a client of router b
     h2 "c": no router ("this machine is robot 3"): robot 3's agent, a client of router b over the network
 
-Every config comes from deploy.inventory (router_config/client_config via write_configs), every
-certificate from deploy.certs; the programs are plain zenoh-python (tests/zenoh_probe.py). The lease is
+Every config comes from deploy.hosts.inventory (router_config/client_config via write_configs), every
+certificate from deploy.hosts.certs; the programs are plain zenoh-python (tests/zenoh_probe.py). The lease is
 set to LEASE_MS (transport/link/tx/lease) so a cut link is noticed in about that long. Skipped unless
 root with iproute2.
 """
@@ -24,8 +24,8 @@ from pathlib import Path
 import pytest
 from netns import NetnsLab, sweep_stale, unavailable_reason
 
-from deploy.certs import issue_for_inventory
-from deploy.inventory import load_inventory, write_configs
+from deploy.hosts.certs import issue_for_inventory
+from deploy.hosts.inventory import load_inventory, write_configs
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 LEASE_MS = 2000
@@ -256,7 +256,7 @@ def _client_cfg(dep: Deployment, name: str, tls: dict | None, endpoint: str | No
 
 def test_clients_without_a_valid_certificate_cannot_connect(dep):
     """A certificate from another CA, no certificate, or plain TCP: the session does not open."""
-    from deploy.certs import CertSpec, issue
+    from deploy.hosts.certs import CertSpec, issue
 
     rogue_dir = dep.root / "rogue"
     issue([CertSpec("robot-3")], rogue_dir)  # right name, wrong CA

@@ -28,8 +28,8 @@ import pytest
 from netns import NetnsLab, _pids_in, sweep_stale, unavailable_reason
 from worlds import random_scenario
 
-from deploy.certs import CertSpec, issue, issue_for_inventory
-from deploy.inventory import load_inventory
+from deploy.hosts.certs import CertSpec, issue, issue_for_inventory
+from deploy.hosts.inventory import load_inventory
 from sim_world.reference import compare, plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
@@ -148,7 +148,7 @@ class Lab:
     def observe(self, alive: int, tag: str) -> dict:
         """The tree of the `alive` live robots, as an observer on host a writes it."""
         out = self.root / tag
-        argv = [sys.executable, "-m", "deploy.observe", "--cfg", str(self.root / "a" / "cfg" / "monitor.json5"),
+        argv = [sys.executable, "-m", "deploy.observe.observer", "--cfg", str(self.root / "a" / "cfg" / "monitor.json5"),
                 "--swarm", SWARM, "--alive", str(alive), "--out", str(out), "--wait", str(WAIT_S)]  # fmt: skip
         obs = self.run("a", argv, f"observe-{tag}")
         obs.wait("result ", WAIT_S + 10)

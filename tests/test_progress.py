@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import io
 
-import deploy.progress as progress_mod
-from deploy.progress import Progress
+import deploy.launch.progress as progress_mod
+from deploy.launch.progress import Progress
 
 
 def status(rnd: int, alive: int = 10, settled: int = 0, cost=None) -> dict:

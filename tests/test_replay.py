@@ -21,8 +21,8 @@ from agent.memnet import MemoryBus
 from agent.messages import decode_batch, decode_report, encode_mission, encode_reading
 from agent.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
 from agent.runtime import Agent
-from deploy.asyncmem import settled
-from deploy.launch import free_port
+from deploy.launch.asyncmem import settled
+from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import parse_scenario
@@ -111,7 +111,7 @@ def test_agents_driven_by_a_recorded_log_build_the_reference_tree(recorded_log):
 
 
 def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.0) -> dict:
-    """A router and one `python -m agent.host --sensors-log` process on loopback, no world service; the
+    """A router and one `python -m agent.agent_process --sensors-log` process on loopback, no world service; the
     agents' reports are collected here until the swarm is quiet."""
     import zenoh
 
@@ -149,7 +149,7 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
                 session.declare_subscriber(keys.report_batch_all, on_batch),
             ]
             agents = subprocess.Popen(
-                [sys.executable, "-m", "agent.host", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
+                [sys.executable, "-m", "agent.agent_process", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
                  "--connect", endpoint, "--stdin-eof-exit"],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
             )  # fmt: skip

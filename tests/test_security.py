@@ -13,15 +13,15 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from deploy.certs import issue_for_inventory
-from deploy.inventory import (
+from deploy.hosts.certs import issue_for_inventory
+from deploy.hosts.inventory import (
     Identity,
     client_config,
     identities,
     parse_inventory,
     router_config,
 )
-from deploy.security import ROLE_GRANTS, VERBS, KeySpace, access_control, client_tls, router_tls
+from deploy.hosts.security import ROLE_GRANTS, VERBS, KeySpace, access_control, client_tls, router_tls
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 S = "swarmpath/lab"

@@ -7,7 +7,7 @@ from collections import Counter
 import msgpack
 
 from agent.keys import Keys, batch_range, batch_runs
-from agent.zenoh_io import StateBus
+from agent.statebus import StateBus
 
 K = Keys("t")
 
@@ -53,7 +53,7 @@ class FakeLoop:
 
 
 class FakeHub:
-    """What StateBus uses of agent.zenoh_io.Hub, with deliveries made by hand."""
+    """What StateBus uses of agent.hub.Hub, with deliveries made by hand."""
 
     def __init__(self) -> None:
         self.session = FakeSession()

@@ -14,7 +14,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from agent.core.types import CostParams, SafetyClass
 from deploy.cli import main
-from deploy.sweep import (
+from deploy.experiments.sweep import (
     ALPHA_COLUMNS,
     DEGREE_COLUMNS,
     DEGREE_SUMMARY_COLUMNS,

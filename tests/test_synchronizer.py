@@ -11,8 +11,8 @@ from agent.core.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import ROUND_BITS, decode, encode
-from deploy.memory import MemorySwarm
-from deploy.run import mission_of
+from deploy.launch.memory import MemorySwarm
+from deploy.launch.run import mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

@@ -24,8 +24,8 @@ from processes import logged_pids as _logged_pids
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.zconfig import make_config
-from deploy.bench import generated_with_path
-from deploy.launch import free_port
+from deploy.experiments.bench import generated_with_path
+from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
@@ -230,13 +230,13 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
 
 
 def test_agents_can_run_at_a_lower_cpu_priority():
-    from agent.host import build_parser
+    from agent.agent_process import build_parser
 
     for bad in ("20", "-1", "x"):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["--ids", "1", "--nice", bad])
     code = (
-        "import os; from agent.host import build_parser, lower_priority; "
+        "import os; from agent.agent_process import build_parser, lower_priority; "
         "before = os.nice(0); lower_priority(build_parser().parse_args(['--ids', '1', '--nice', '3'])); "
         "print(os.nice(0) - before)"
     )

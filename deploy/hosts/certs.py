@@ -32,7 +32,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from deploy.inventory import Inventory, InventoryError, identities, load_inventory, router_names
+from deploy.hosts.inventory import Inventory, InventoryError, identities, load_inventory, router_names
 
 CA_NAME = "ca"  # files ca.crt and ca.key
 CA_DAYS = 3650
@@ -325,7 +325,7 @@ def issue(
 
 
 def inventory_specs(inv: Inventory) -> list[CertSpec]:
-    """One CertSpec per identity of the inventory (deploy.inventory.identities)."""
+    """One CertSpec per identity of the inventory (deploy.hosts.inventory.identities)."""
     specs = []
     for ident in identities(inv):
         if ident.role == "router":

@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy.launch import ChildFailed, Supervisor, ensure_bytecode, free_port, python_argv
+from deploy.launch.supervisor import ChildFailed, Supervisor, ensure_bytecode, free_port, python_argv
 
 RouterPortAttempts = 3
 
@@ -165,7 +165,7 @@ async def run_swarm(
         note("phase", {"text": f"starting {len(robot_ids)} agents in {len(groups)} processes"})
         agents = [
             await sup.spawn(
-                f"agents-{k}", python_argv("agent.host", "--ids", id_spec(g), *agent_flags, *conn)
+                f"agents-{k}", python_argv("agent.agent_process", "--ids", id_spec(g), *agent_flags, *conn)
             )
             for k, g in enumerate(groups)
         ]
@@ -193,7 +193,7 @@ async def run_swarm(
                 for g in id_groups(new_ids, opts.agents_per_process):
                     child = await sup.spawn(
                         f"agents-{len(agents)}",
-                        python_argv("agent.host", "--ids", id_spec(g), *agent_flags, *conn),
+                        python_argv("agent.agent_process", "--ids", id_spec(g), *agent_flags, *conn),
                     )
                     agents.append(child)
                     joining.append(asyncio.create_task(sup.wait_ready(child, opts.ready_timeout)))
@@ -218,7 +218,7 @@ async def run_swarm(
 
 def agents_command(args) -> int:
     """`swarmpath agents`: start robots on this host, print `ready` when all are, end them on a stop."""
-    from agent.process import stop_event
+    from agent.lifecycle import stop_event
     from agent.zconfig import zenoh_argv
 
     if args.agents_per_process < 1:
@@ -246,7 +246,9 @@ def agents_command(args) -> int:
         ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
-                await sup.spawn(f"agents-{k}", python_argv("agent.host", "--ids", id_spec(g), *flags))
+                await sup.spawn(
+                    f"agents-{k}", python_argv("agent.agent_process", "--ids", id_spec(g), *flags)
+                )
                 for k, g in enumerate(groups)
             ]
             async with asyncio.TaskGroup() as tg:

@@ -2,7 +2,7 @@
 
 World changes (doors, robots removed or added) go through the world service's admin requests; link
 faults (message loss, extra delay) and kills go to the agents' control keys, where the process that
-hosts the robot handles them (agent/runtime.py `_on_control`, agent/host.py for `kill`).
+hosts the robot handles them (agent/runtime.py `_on_control`, agent/agent_process.py for `kill`).
 
     swarmpath inject --connect tcp/127.0.0.1:7447 door upper close
     swarmpath inject --connect ... kill 3 17          # SIGKILL of each robot's process (packed: its task)
@@ -161,7 +161,7 @@ def _ms(text: str) -> float:
 
 
 def add_inject_parser(sub: argparse._SubParsersAction) -> None:
-    from agent.host import parse_ids
+    from agent.agent_process import parse_ids
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser(

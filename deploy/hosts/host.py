@@ -2,7 +2,7 @@
 
     swarmpath host --inventory lab.toml --name b [--out DIR]
 
-In plan order (deploy.inventory.plan_host), each kind only once the one before said `ready`: the
+In plan order (deploy.hosts.inventory.plan_host), each kind only once the one before said `ready`: the
 host's router (listening on its inventory endpoints, linked to the routers of its `connect` hosts), the
 world service, the agent processes (all at once), the monitor. Every child gets the Zenoh config the
 inventory gives it (DIR/cfg/<name>.json5: mTLS identity, endpoints, lease), logs to DIR/logs/<name>.log,
@@ -28,8 +28,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from deploy.inventory import Inventory, InventoryError, Process, load_inventory, plan_host
-from deploy.launch import Child, ChildFailed, Supervisor, python_argv
+from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host
+from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
 
 RESTARTS = 5  # per child, within RESTART_WINDOW
 RESTART_WINDOW = 60.0  # [s]
@@ -69,10 +69,10 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
             raise InventoryError("world.scenario", "the world's host needs a scenario to serve")
         return python_argv("deploy.cli", "world", inv.scenario, *swarm, *common)
     if p.kind == "agents":
-        from deploy.swarm import id_spec
+        from deploy.launch.swarm import id_spec
 
         sync = ["--period", str(opts.period), "--timeout", str(opts.timeout), "--repeat", str(opts.repeat)]
-        return python_argv("agent.host", "--ids", id_spec(list(p.robots)), *swarm, *sync, *common)
+        return python_argv("agent.agent_process", "--ids", id_spec(list(p.robots)), *swarm, *sync, *common)
     if p.kind == "monitor":
         return python_argv(
             "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",
@@ -98,7 +98,7 @@ def say(text: str) -> None:
 
 
 async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
-    from agent.process import stop_event
+    from agent.lifecycle import stop_event
 
     stop = stop_event()
     slots = plan_slots(inv, name, opts)

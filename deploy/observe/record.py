@@ -26,10 +26,10 @@ from agent.zconfig import add_zenoh_args, config_from_args
 
 async def record(conf: zenoh.Config, keys: Keys, out: Path, *, duration: float = 0.0) -> int:
     """Write the sensor log; returns how many readings it holds."""
-    from agent.host import fetch_mission
+    from agent.agent_process import fetch_mission
+    from agent.hub import Hub
+    from agent.lifecycle import stop_event
     from agent.messages import encode_mission
-    from agent.process import stop_event
-    from agent.zenoh_io import Hub
 
     loop = asyncio.get_running_loop()
     stop = stop_event()

@@ -1,6 +1,6 @@
 """An agent process: one or more robots, one asyncio event loop, one Zenoh session (or one per robot).
 
-    python -m agent.host --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
+    python -m agent.agent_process --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
 
 (`swarmpath agent --id I` runs this with one id.) The process asks the world service for the mission
 and each robot's first reading, prints one line `ready <n>` on stdout once every robot's neighbours
@@ -26,12 +26,15 @@ import zenoh
 
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
+from agent.hub import Hub
 from agent.keys import DEFAULT_SWARM, Keys
+from agent.lifecycle import run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
-from agent.process import run_event_loop, stop_event
 from agent.runtime import Agent, AgentConfig
+from agent.statebus import StateBus
+from agent.world_sensors import WorldServiceSensors
 from agent.zconfig import add_zenoh_args, config_from_args
-from agent.zenoh_io import Hub, StateBus, WorldServiceSensors, ZenohTransport
+from agent.zenoh_transport import ZenohTransport
 
 
 def parse_ids(spec: str) -> list[int]:
@@ -112,7 +115,7 @@ def agent_config(args: argparse.Namespace) -> AgentConfig:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m agent.host", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m agent.agent_process", description=__doc__.split("\n\n")[0])
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
     p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")

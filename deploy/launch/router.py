@@ -12,7 +12,7 @@ import asyncio
 
 import zenoh
 
-from agent.process import stop_event
+from agent.lifecycle import stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import zenoh
 
+from agent.hub import Hub
 from agent.keys import DEFAULT_SWARM, Keys, batch_range, robot_id
+from agent.lifecycle import stop_event
 from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report, pack, unpack_map
-from agent.process import stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
-from agent.zenoh_io import Hub
 
 
 class SwarmView:
@@ -291,10 +291,10 @@ async def monitor(
                         raise
                     await asyncio.sleep(0.2)
             view = SwarmView(truth)
-            from deploy.faults import EventRunner
+            from deploy.observe.faults import EventRunner
 
             runner = EventRunner(list(view.world.scenario.events) if run_events else [])
-            import deploy.run  # noqa: F401 - matplotlib & co. now, not while a busy swarm waits for us
+            import deploy.launch.run  # noqa: F401 - matplotlib & co. now, not while a busy swarm waits for us
 
             refresh = asyncio.Event()
 
@@ -366,7 +366,7 @@ def _finish(
     events: list[dict] | None = None,
     t0: float | None = None,
 ) -> int:
-    from deploy.run import finish, summary
+    from deploy.launch.run import finish, summary
 
     result = view.result(converged=converged, wall_s=wall_s)
     if events:

@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 
 from agent.core.types import SafetyClass
-from deploy.memory import run_memory
-from deploy.run import mission_of
+from deploy.launch.memory import run_memory
+from deploy.launch.run import mission_of
 from sim_world.continuous import ContinuousPath, continuous_shortest_path
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
@@ -70,7 +70,7 @@ def _plan_zenoh(scenario: Scenario) -> tuple[dict, World]:
     import tempfile
     from pathlib import Path
 
-    from deploy.swarm import SwarmOptions, run_swarm
+    from deploy.launch.swarm import SwarmOptions, run_swarm
 
     world = World(scenario)
     with tempfile.TemporaryDirectory(prefix="swarmpath-sweep-") as tmp:
@@ -392,7 +392,7 @@ def sweep_alpha(
     paths_json = out_dir / "alpha_paths.json"
     paths_json.write_text(json.dumps(paths))
     wall = time.perf_counter() - t0
-    from sim_world.sweep_plot import draw_alpha, draw_alpha_paths
+    from deploy.experiments.sweep_plot import draw_alpha, draw_alpha_paths
 
     png = draw_alpha(csv_path, out_dir / "alpha.png")
     paths_png = draw_alpha_paths(paths_json, scenarios, out_dir / "alpha_paths.png")
@@ -506,7 +506,7 @@ def sweep_degree(
     csv_path = write_csv(out_dir / "degree.csv", DEGREE_COLUMNS, rows)
     summary = write_csv(out_dir / "degree_summary.csv", DEGREE_SUMMARY_COLUMNS, summarize_degree(rows))
     wall = time.perf_counter() - t0
-    from sim_world.sweep_plot import draw_degree
+    from deploy.experiments.sweep_plot import draw_degree
 
     png = draw_degree(summary, out_dir / "degree.png")
     info = out_dir / "sweep.json"

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from agent.core.types import Mission
-from deploy.memory import run_memory
+from deploy.launch.memory import run_memory
 from sim_world.events import apply_to_world, describe
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
@@ -83,8 +83,8 @@ def run_command(args: argparse.Namespace) -> int:
 def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, world: World) -> int:
     import asyncio
 
-    from deploy.progress import Progress
-    from deploy.swarm import SwarmOptions, run_swarm
+    from deploy.launch.progress import Progress
+    from deploy.launch.swarm import SwarmOptions, run_swarm
 
     opts = SwarmOptions(
         agents_per_process=args.agents_per_process,
@@ -130,10 +130,10 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
 
 
 def demo_command(args: argparse.Namespace) -> int:
-    """The embedded demo: deploy/demo.py's scenario, one Zenoh agent process per robot, verified."""
+    """The embedded demo: deploy/launch/demo.py's scenario, one Zenoh agent process per robot, verified."""
     import json
 
-    from deploy.demo import demo_scenario
+    from deploy.launch.demo import demo_scenario
     from sim_world.scenario import parse_scenario
 
     data = demo_scenario()

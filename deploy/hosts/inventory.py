@@ -24,7 +24,7 @@ clients, which use the routers of the hosts in `connect` as a fail-over list. Ot
 its first listen endpoint, a wildcard address (0.0.0.0, [::]) replaced by the host's address.
 
 Identity: every agent process, the world and the monitor is a client with a certificate of its own
-(its common name is what the routers' access control knows it by, see deploy/security.py):
+(its common name is what the routers' access control knows it by, see deploy/hosts/security.py):
 robot-<id> for a process that is one robot, agents-<host>-<k> for a host's k-th process when
 agents_per_process > 1, "world", "monitor"; routers are router-<host>.
 """
@@ -41,7 +41,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from deploy import security
+from deploy.hosts import security
 from sim_world import fields
 from sim_world.fields import check_keys
 
@@ -728,7 +728,7 @@ def _merge(into: dict, extra: dict) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# python -m deploy.inventory check FILE [--name HOST] | configs FILE --name HOST --out DIR
+# python -m deploy.hosts.inventory check FILE [--name HOST] | configs FILE --name HOST --out DIR
 
 
 def describe(inv: Inventory) -> str:
@@ -763,7 +763,8 @@ def _ranges(ids: tuple[int, ...]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m deploy.inventory", description="Check an inventory, or write a host's Zenoh configs."
+        prog="python -m deploy.hosts.inventory",
+        description="Check an inventory, or write a host's Zenoh configs.",
     )
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("check", help="validate FILE and print what each host runs")

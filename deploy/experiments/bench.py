@@ -1,8 +1,8 @@
 """Benchmarks that print numbers.
 
-    python -m deploy.bench memory [--sizes 1000,10000]
-    python -m deploy.bench zenoh [--per-robot 100,300] [--packed 1000,3000,3000:2] [--processes 4]
-    python -m deploy.bench core [--neighbors 12]
+    python -m deploy.experiments.bench memory [--sizes 1000,10000]
+    python -m deploy.experiments.bench zenoh [--per-robot 100,300] [--packed 1000,3000,3000:2] [--processes 4]
+    python -m deploy.experiments.bench core [--neighbors 12]
 
 zenoh prints "final": when the last report with a change reached the monitor (the tree stood from
 then on), and "converge": when the monitor decided it, QUIET_ROUNDS rounds of silence later.
@@ -58,8 +58,8 @@ def corner_ids(poses: list[tuple[float, float, float]], side: float) -> tuple[in
 
 
 def _one_memory(n: int) -> dict:
-    from deploy.memory import run_memory
-    from deploy.run import mission_of
+    from deploy.launch.memory import run_memory
+    from deploy.launch.run import mission_of
     from sim_world.scenario import parse_scenario
     from sim_world.world import World
 
@@ -91,7 +91,7 @@ def bench_memory(sizes: list[int]) -> None:
     )
     for n in sizes:
         proc = subprocess.run(
-            [sys.executable, "-m", "deploy.bench", "_memory-one", str(n)],
+            [sys.executable, "-m", "deploy.experiments.bench", "_memory-one", str(n)],
             capture_output=True,
             text=True,
             check=False,
@@ -136,8 +136,8 @@ def reconvergence_cases() -> list[tuple[str, str, list[dict]]]:
 
 
 def _reconverge_one(name: str, events: list[dict], rule, max_rounds: int = 300) -> dict:
-    from deploy.memory import MemorySwarm
-    from deploy.run import mission_of
+    from deploy.launch.memory import MemorySwarm
+    from deploy.launch.run import mission_of
     from sim_world.reference import compare, plan
     from sim_world.result import build_result
     from sim_world.scenario import load_scenario
@@ -255,7 +255,7 @@ def bench_zenoh(per_robot: list[int], packed: list[tuple[int, int]], out: Path) 
     """Each size end to end over Zenoh on loopback (router, world, monitor, agents), verified."""
     import asyncio
 
-    from deploy.swarm import SwarmOptions, run_swarm
+    from deploy.launch.swarm import SwarmOptions, run_swarm
     from sim_world.reference import compare, plan
     from sim_world.scenario import load_scenario
     from sim_world.world import World
@@ -319,7 +319,7 @@ def bench_zenoh_reconverge(per_process: int) -> None:
     import tempfile
     from pathlib import Path
 
-    from deploy.swarm import SwarmOptions, run_swarm
+    from deploy.launch.swarm import SwarmOptions, run_swarm
     from sim_world.events import apply_to_world
     from sim_world.reference import compare, plan
     from sim_world.scenario import load_scenario
@@ -531,7 +531,7 @@ def _runs(text: str, processes: int) -> list[tuple[int, int]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m deploy.experiments.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")

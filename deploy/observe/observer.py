@@ -1,6 +1,6 @@
-"""`python -m deploy.observe --cfg FILE --alive N --out DIR`: the tree of the robots alive now.
+"""`python -m deploy.observe.observer --cfg FILE --alive N --out DIR`: the tree of the robots alive now.
 
-An observer like the monitor (deploy.monitor.SwarmView), but for a swarm that is already running and
+An observer like the monitor (deploy.observe.monitor.SwarmView), but for a swarm that is already running and
 keeps running: it never starts the swarm and does not exit when the monitor would. It waits until
 exactly N robots hold a liveliness token (e.g. after a host was cut off: only the others), then until
 every live robot has run 2 * QUIET_ROUNDS rounds past that moment and the swarm is quiet again
@@ -21,14 +21,14 @@ from pathlib import Path
 
 import zenoh
 
+from agent.hub import Hub
 from agent.keys import DEFAULT_SWARM, Keys
 from agent.messages import QUIET_ROUNDS
 from agent.zconfig import add_zenoh_args, config_from_args
-from agent.zenoh_io import Hub
 
 
 async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, timeout: float = 60.0) -> int:
-    from deploy.monitor import SwarmView, _get_map, watch
+    from deploy.observe.monitor import SwarmView, _get_map, watch
     from sim_world.result import build_result, write_result
     from sim_world.service import world_from_truth
 
@@ -94,7 +94,9 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m deploy.observe", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m deploy.observe.observer", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where result.json goes")
     p.add_argument("--alive", type=int, required=True, metavar="N", help="wait for exactly N live robots")
     p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")

@@ -41,7 +41,7 @@ CA_FILE = "ca.crt"
 
 
 def cert_files(cert_dir: Path, cn: str) -> tuple[str, str, str]:
-    """(CA certificate, certificate, private key) of identity `cn`, as deploy.certs writes them."""
+    """(CA certificate, certificate, private key) of identity `cn`, as deploy.hosts.certs writes them."""
     d = Path(cert_dir)
     return str(d / CA_FILE), str(d / f"{cn}.crt"), str(d / f"{cn}.key")
 
@@ -167,7 +167,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
 
 
 class Subject(Protocol):
-    """What the access control needs of an identity (deploy.inventory.Identity has it)."""
+    """What the access control needs of an identity (deploy.hosts.inventory.Identity has it)."""
 
     @property
     def cn(self) -> str: ...

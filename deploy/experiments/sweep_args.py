@@ -178,7 +178,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
-    from deploy.sweep import TransportUnavailable, print_done, sweep_alpha, sweep_degree
+    from deploy.experiments.sweep import TransportUnavailable, print_done, sweep_alpha, sweep_degree
     from sim_world.scenario import load_scenario
 
     scenarios = [load_scenario(s) for s in args.scenario]  # ScenarioError: the CLI reports it, exit 2

@@ -1,0 +1,1 @@
+"""Experiments: the paper's sweeps, the benchmarks and their plots."""

@@ -1,0 +1,1 @@
+"""Deploying across hosts: the inventory, certificates, access control and `swarmpath host`."""

@@ -150,6 +150,21 @@ class Hub:
     def unsubscribe_alive(self, key: str, handler: Callable) -> None:
         self._remove(self._alive_subs, key, handler)
 
+    async def wait_token(self, key: str) -> None:
+        """Until a liveliness token matching key is present (at once if it already is). Callers bound
+        the wait with asyncio.timeout where giving up is right."""
+        present = asyncio.Event()
+
+        def on_token(ev: tuple[str, bool]) -> None:
+            if ev[1]:
+                present.set()
+
+        self.subscribe_alive(key, on_token)
+        try:
+            await present.wait()
+        finally:
+            self.unsubscribe_alive(key, on_token)
+
     @staticmethod
     def _remove(table: dict[str, _Fanout], key: str, handler: Callable) -> None:
         fan = table.get(key)

@@ -69,6 +69,12 @@ class Keys:
         return f"{self.base}/world/sense/*"
 
     @property
+    def world_alive(self) -> str:
+        """Liveliness token of the world service, declared once every queryable is: what agents,
+        monitors and tools wait on before they ask the world anything."""
+        return f"{self.base}/world/alive"
+
+    @property
     def mission(self) -> str:
         return f"{self.base}/world/mission"
 

@@ -201,8 +201,10 @@ async def serve(scenario: Scenario, conf: zenoh.Config, keys: Keys, *, stdin_eof
         try:
             service = WorldService(scenario, hub, keys)
             service.declare()
+            token = session.liveliness().declare_token(keys.world_alive)  # every queryable is up
             print(f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots", flush=True)
             await stop.wait()
+            token.undeclare()
         finally:
             hub.close()
     return 0

@@ -91,6 +91,7 @@ class KeySpace:
     sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
     mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
     start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
+    world_alive: str = "swarmpath/{swarm}/world/alive"  # the world service's liveliness token
     world: str = "swarmpath/{swarm}/world/**"  # everything the world serves or publishes
     control: str = "swarmpath/{swarm}/control/**"  # start/stop and other operator commands
 
@@ -147,11 +148,13 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
         ("watch", "batch", ANY),
+        ("watch", "world_alive", None),
         ("learn", "root", None),
     ),
     "world": (
         ("serve", "world", None),
         ("publish", "world", None),
+        ("token", "world_alive", None),
         ("subscribe", "control", None),
         ("watch", "alive", ANY),
         ("learn", "root", None),
@@ -160,6 +163,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "root", None),
         ("query", "root", None),
         ("watch", "alive", ANY),
+        ("watch", "world_alive", None),
         ("publish", "control", None),
         ("learn", "root", None),
     ),

@@ -27,8 +27,8 @@ import zenoh
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.hub import Hub
-from agent.keys import DEFAULT_SWARM, Keys
-from agent.lifecycle import run_event_loop, stop_event
+from agent.keys import Keys, add_swarm_arg
+from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
 from agent.runtime import Agent, AgentConfig
 from agent.statebus import StateBus
@@ -59,9 +59,7 @@ def parse_ids(spec: str) -> list[int]:
 def add_agent_args(parser: argparse.ArgumentParser) -> None:
     """Flags shared by every command that starts agents."""
     d = SyncConfig()
-    parser.add_argument(
-        "--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/"
-    )
+    add_swarm_arg(parser)
     parser.add_argument(
         "--period", type=float, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
     )
@@ -118,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m agent.agent_process", description=__doc__.split("\n\n")[0])
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
-    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_stdin_eof_exit_arg(p)
     p.add_argument(
         "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
     )

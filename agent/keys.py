@@ -5,6 +5,7 @@ All keys live under `swarmpath/<swarm>/`, so several swarms can share one router
 
 from __future__ import annotations
 
+import argparse
 import re
 
 ROOT = "swarmpath"
@@ -12,13 +13,32 @@ _SWARM_NAME = re.compile(r"[A-Za-z0-9_-]+")
 DEFAULT_SWARM = "default"
 
 
+def swarm_name(text: str) -> str:
+    """A valid swarm name, or ValueError naming the rule (argparse turns it into a usage error)."""
+    if not _SWARM_NAME.fullmatch(text):
+        raise ValueError(f"swarm name must match [A-Za-z0-9_-]+, got {text!r}")
+    return text
+
+
+def add_swarm_arg(parser: argparse.ArgumentParser) -> None:
+    """--swarm, as every command that talks to a swarm takes it."""
+
+    def checked(text: str) -> str:
+        try:
+            return swarm_name(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parser.add_argument(
+        "--swarm", type=checked, default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/"
+    )
+
+
 class Keys:
     """The key expressions of one swarm."""
 
     def __init__(self, swarm: str = DEFAULT_SWARM) -> None:
-        if not _SWARM_NAME.fullmatch(swarm):
-            raise ValueError(f"swarm name must match [A-Za-z0-9_-]+, got {swarm!r}")
-        self.swarm = swarm
+        self.swarm = swarm_name(swarm)
         self.base = f"{ROOT}/{swarm}"
 
     # --- written by agents ---------------------------------------------------------------------------

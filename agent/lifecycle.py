@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import os
 import signal
@@ -19,6 +20,14 @@ def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     except ImportError:
         return asyncio.run(main)
     return uvloop.run(main)
+
+
+def add_stdin_eof_exit_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stdin-eof-exit",
+        action="store_true",
+        help="exit when stdin is closed (launchers pass it, so that no child outlives them)",
+    )
 
 
 def stop_event(*, stdin_eof_exit: bool = False) -> asyncio.Event:

@@ -10,6 +10,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from agent.keys import add_swarm_arg
+from agent.lifecycle import add_stdin_eof_exit_arg
+
 EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
@@ -100,7 +103,6 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _add_world(sub: argparse._SubParsersAction) -> None:
-    from agent.keys import DEFAULT_SWARM
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser(
@@ -110,8 +112,8 @@ def _add_world(sub: argparse._SubParsersAction) -> None:
         "it opens in router mode, so agents may connect to it directly.",
     )
     p.add_argument("scenario", help="scenario file, or a shipped name (see `swarmpath scenarios`)")
-    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
-    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_swarm_arg(p)
+    add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_world)
 
@@ -132,7 +134,7 @@ def _add_agent(sub: argparse._SubParsersAction) -> None:
         "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
     )
     add_agent_args(p)
-    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_agent)
 
@@ -158,7 +160,7 @@ def _add_agents(sub: argparse._SubParsersAction) -> None:
         "--agents-per-process", type=int, default=1, metavar="K", help="robots per process (default 1)"
     )
     add_agent_args(p)
-    p.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_agents)
 

@@ -12,7 +12,7 @@ import asyncio
 
 import zenoh
 
-from agent.lifecycle import stop_event
+from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
@@ -28,7 +28,7 @@ async def serve(conf: zenoh.Config, *, stdin_eof_exit: bool = False) -> int:
 
 
 def add_router_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_stdin_eof_exit_arg(parser)
     add_zenoh_args(parser, listen_default=[DEFAULT_LISTEN])
 
 

@@ -20,7 +20,7 @@ import time
 import msgpack
 import zenoh
 
-from agent.keys import DEFAULT_SWARM, Keys, robot_id
+from agent.keys import Keys, add_swarm_arg, robot_id
 from agent.messages import VERSION, pack, unpack_map
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -172,7 +172,7 @@ def add_inject_parser(sub: argparse._SubParsersAction) -> None:
         "world, or set per-agent message loss and extra delay. Exit status 0 on success, 1 when the "
         "swarm refused or did not answer, 2 on bad arguments.",
     )
-    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    add_swarm_arg(p)
     add_zenoh_args(p)
     what = p.add_subparsers(dest="what", required=True, metavar="FAULT")
     d = what.add_parser("door", help="close or open a door: door NAME close|open")

@@ -23,8 +23,8 @@ from pathlib import Path
 import zenoh
 
 from agent.hub import Hub
-from agent.keys import DEFAULT_SWARM, Keys, batch_range, robot_id
-from agent.lifecycle import stop_event
+from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
+from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
 from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report, pack, unpack_map
 from agent.zconfig import add_zenoh_args, config_from_args
 
@@ -393,9 +393,7 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", type=Path, default=None, metavar="DIR", help="write result.json, network.png"
     )
-    parser.add_argument(
-        "--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/"
-    )
+    add_swarm_arg(parser)
     parser.add_argument("--no-start", action="store_true", help="only observe; never start the swarm")
     parser.add_argument(
         "--start-timeout",
@@ -413,7 +411,7 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fire the scenario's events in order, each once the swarm settled after the previous one",
     )
-    parser.add_argument("--stdin-eof-exit", action="store_true", help="exit when stdin is closed")
+    add_stdin_eof_exit_arg(parser)
     add_zenoh_args(parser)
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import zenoh
 
 from agent.hub import Hub
-from agent.keys import DEFAULT_SWARM, Keys
+from agent.keys import Keys, add_swarm_arg
 from agent.messages import QUIET_ROUNDS
 from agent.zconfig import add_zenoh_args, config_from_args
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where result.json goes")
     p.add_argument("--alive", type=int, required=True, metavar="N", help="wait for exactly N live robots")
-    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    add_swarm_arg(p)
     p.add_argument("--wait", type=float, default=60.0, metavar="S", help="give up after this long [s]")
     add_zenoh_args(p)
     args = p.parse_args(argv)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from agent.keys import DEFAULT_SWARM, Keys, robot_id
+from agent.keys import Keys, add_swarm_arg, robot_id
 from agent.replay import FORMAT, LOG_VERSION
 from agent.zconfig import add_zenoh_args, config_from_args
 
@@ -77,7 +77,7 @@ async def record(conf: zenoh.Config, keys: Keys, out: Path, *, duration: float =
 
 def add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the sensor log to write")
-    p.add_argument("--swarm", default=DEFAULT_SWARM, help="swarm name, the key prefix swarmpath/<swarm>/")
+    add_swarm_arg(p)
     p.add_argument(
         "--duration", type=float, default=0.0, metavar="S",
         help="keep recording pushed changes this long [s] (default 0: the current readings only)",

@@ -13,7 +13,7 @@ import random
 class MessageLoss:
     """Independent losses with probability `probability`, drawn from random.Random(seed)."""
 
-    __slots__ = ("probability", "_rng")
+    __slots__ = ("_rng", "probability")
 
     def __init__(self, probability: float = 0.0, seed: int = 0) -> None:
         if not 0.0 <= probability <= 1.0:

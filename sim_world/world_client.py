@@ -1,0 +1,53 @@
+"""The client side of the world service's protocol, for observers and tools (never for agents).
+
+One way to ask the world anything: wait for its liveliness token (declared once every queryable is
+up, docs/protocol.md), then query a key and decode the msgpack map it answers. A world that refuses
+(an error reply) raises WorldRefused with its message; a world that does not answer raises TimeoutError.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from agent.hub import Hub
+from agent.keys import Keys
+from agent.messages import VERSION, pack, unpack_map
+
+
+class WorldRefused(RuntimeError):
+    """The world service answered with an error reply (its message is the exception's)."""
+
+
+async def wait_world(hub: Hub, keys: Keys, timeout: float) -> None:
+    """Until the world service of this swarm is up; TimeoutError after `timeout` seconds [s]."""
+    try:
+        async with asyncio.timeout(timeout):
+            await hub.wait_token(keys.world_alive)
+    except TimeoutError:
+        raise TimeoutError(
+            f"no world service on {keys.world_alive} after {timeout:g} s (is it running?)"
+        ) from None
+
+
+async def ask(
+    hub: Hub, key: str, what: str, payload: bytes | None = None, *, timeout: float = 10.0
+) -> dict[str, Any]:
+    """The world's answer on `key`, a map; `what` names it in error messages."""
+    for _key, ok, data in await hub.get(key, payload, timeout=timeout):
+        if not ok:
+            raise WorldRefused(f"{what}: {unpack_map(data, what).get('error', 'error reply')}")
+        return unpack_map(data, what)
+    raise TimeoutError(f"no answer on {key} (is the world service running?)")
+
+
+async def truth(hub: Hub, keys: Keys, *, timeout: float = 10.0) -> dict[str, Any]:
+    """The world's ground truth (world/truth): its scenario, the changes since, the versions."""
+    return await ask(hub, keys.truth, "truth", timeout=timeout)
+
+
+async def admin(
+    hub: Hub, keys: Keys, op: str, args: dict[str, Any], *, timeout: float = 10.0
+) -> dict[str, Any]:
+    """One world/admin/<op> request (start, door, add, remove) and the world's answer."""
+    return await ask(hub, keys.admin(op), op, pack({"v": VERSION, **args}), timeout=timeout)

@@ -4,19 +4,21 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")  # no screen on robots' computers or CI
 import matplotlib.pyplot as plt
-from matplotlib.patches import Polygon, Rectangle
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Polygon, Rectangle
 
 from sim_world.scenario import Scenario
 
 CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
 
 
-def draw_network(result: dict, scenario: Scenario, out: Path, title: str | None = None) -> Path:
+def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: str | None = None) -> Path:
     xmin, ymin, xmax, ymax = scenario.bounds
     width = xmax - xmin
     height = ymax - ymin
@@ -46,7 +48,7 @@ def draw_network(result: dict, scenario: Scenario, out: Path, title: str | None 
             ax.plot([r["x"], robots[nh]["x"]], [r["y"], robots[nh]["y"]], color="#c6dbef", lw=0.6, zorder=1)
     for r in robots.values():
         colour = CLASS_COLOUR.get(r["class"] or "U", "white")
-        ax.add_patch(plt.Circle((r["x"], r["y"]), radius, fc=colour, ec="black", lw=0.4, zorder=3))
+        ax.add_patch(Circle((r["x"], r["y"]), radius, fc=colour, ec="black", lw=0.4, zorder=3))
         if r["class"] == "SM" and r["theta_d"] is not None:
             dx, dy = tick * math.cos(r["theta_d"]) / 2, tick * math.sin(r["theta_d"]) / 2
             ax.plot([r["x"] - dx, r["x"] + dx], [r["y"] - dy, r["y"] + dy], color="red", lw=0.9, zorder=4)
@@ -58,9 +60,7 @@ def draw_network(result: dict, scenario: Scenario, out: Path, title: str | None 
     for rid, colour in ((result.get("start"), "red"), (result.get("goal"), "#1f5fd6")):
         if rid in robots:
             ax.add_patch(
-                plt.Circle(
-                    (robots[rid]["x"], robots[rid]["y"]), 2.2 * radius, fc=colour, ec="black", zorder=6
-                )
+                Circle((robots[rid]["x"], robots[rid]["y"]), 2.2 * radius, fc=colour, ec="black", zorder=6)
             )
     params = result.get("cost_params", {})
     ax.set_title(
@@ -76,12 +76,12 @@ def draw_network(result: dict, scenario: Scenario, out: Path, title: str | None 
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     handles = [
-        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S"),
-        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM (red: theta_d)"),
-        plt.Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U"),
-        plt.Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=9, label="start"),
-        plt.Line2D([], [], marker="o", ls="", mfc="#1f5fd6", mec="black", ms=9, label="goal"),
-        plt.Line2D([], [], color="#1f5fd6", lw=2.5, label="planned path"),
+        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S"),
+        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM (red: theta_d)"),
+        Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U"),
+        Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=9, label="start"),
+        Line2D([], [], marker="o", ls="", mfc="#1f5fd6", mec="black", ms=9, label="goal"),
+        Line2D([], [], color="#1f5fd6", lw=2.5, label="planned path"),
     ]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()

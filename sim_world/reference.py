@@ -7,15 +7,16 @@ rounds it is there to check.
 
 from __future__ import annotations
 
-import heapq
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from agent.core.classify import classify, gamma
 from agent.core.cost import edge_cost
 from agent.core.geometry import delta, mod_pi
 from agent.core.node import TIE_RELATIVE
 from agent.core.types import CostParams, ObjectSpec, SafetyClass
+from sim_world.graph import dijkstra
 from sim_world.world import World
 
 
@@ -76,16 +77,7 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Refere
     cost: dict[int, float] = {}
     hops: dict[int, int] = {}
     if goal in cls and cls[goal] is not SafetyClass.U:
-        heap = [(0.0, 0, goal)]
-        while heap:
-            c, h, v = heapq.heappop(heap)
-            if v in cost:
-                continue
-            cost[v], hops[v] = c, h
-            for u in adjacency[v]:
-                wuv = w.get((u, v))
-                if wuv is not None and u not in cost:
-                    heapq.heappush(heap, (c + wuv, h + 1, u))
+        cost, hops = dijkstra(goal, adjacency.__getitem__, lambda v, u: w.get((u, v)))
 
     next_hop: dict[int, int | None] = {}
     for u in ids:
@@ -103,7 +95,9 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Refere
     return Reference(robots, hop_depth, w)
 
 
-def compare(result: dict, ref: Reference, *, theta_tol: float = 2e-3, cost_rel: float = 1e-6) -> list[str]:
+def compare(
+    result: dict[str, Any], ref: Reference, *, theta_tol: float = 2e-3, cost_rel: float = 1e-6
+) -> list[str]:
     """Every way a run's result.json differs from the reference; empty when they agree."""
     problems: list[str] = []
     got = {r["id"]: r for r in result["robots"]}

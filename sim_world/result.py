@@ -6,20 +6,26 @@ report with the robot's true pose, so theta_d is turned into the global frame an
 
 from __future__ import annotations
 
-import heapq
 import itertools
 import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
-from agent.core.types import NodeReport, SafetyClass
+from agent.core.types import Mission, NodeReport, SafetyClass
+from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
 RESULT_VERSION = 1
+
+
+def mission_of(scenario: Scenario) -> Mission:
+    """The mission a scenario gives its agents: the object, the cost parameters, the goal robot."""
+    return Mission(obj=scenario.obj, cost=scenario.cost, goal=scenario.goal)
 
 
 def follow_path(next_hop: Mapping[int, int | None], start: int, goal: int) -> list[int]:
@@ -47,21 +53,11 @@ def shortest_length(world: World, start: int, goal: int) -> float | None:
     if start not in ok or goal not in ok:
         return None
     poses, adj = world.poses(), world.neighbors()
-    dist: dict[int, float] = {}
-    heap = [(0.0, start)]
-    while heap:
-        d, u = heapq.heappop(heap)
-        if u in dist:
-            continue
-        dist[u] = d
-        if u == goal:
-            return d
-        for v in adj[u]:
-            if v in ok and v not in dist:
-                heapq.heappush(
-                    heap, (d + math.hypot(poses[v][0] - poses[u][0], poses[v][1] - poses[u][1]), v)
-                )
-    return None
+
+    def length(u: int, v: int) -> float | None:
+        return math.hypot(poses[v][0] - poses[u][0], poses[v][1] - poses[u][1]) if v in ok else None
+
+    return dijkstra(start, adj.__getitem__, length, target=goal)[0].get(goal)
 
 
 def build_result(
@@ -74,10 +70,10 @@ def build_result(
     bytes_sent: int,
     wall_s: float,
     transport: str,
-) -> dict:
+) -> dict[str, Any]:
     scn: Scenario = world.scenario
     poses = world.poses()
-    robots = []
+    robots: list[dict[str, Any]] = []
     for i in world.robot_ids():
         x, y, heading = poses[i]
         rep = reports.get(i)
@@ -129,7 +125,7 @@ def build_result(
     }
 
 
-def write_result(out_dir: Path, result: dict) -> Path:
+def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / "result.json"
     tmp = path.with_suffix(".json.tmp")

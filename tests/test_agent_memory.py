@@ -12,10 +12,9 @@ from agent.core.wire import encode
 from agent.memnet import MemoryBus
 from agent.runtime import Agent, AgentConfig
 from deploy.launch.asyncmem import run_async_memory
-from deploy.launch.run import mission_of
 from sim_world.local_sensors import WorldSensors
 from sim_world.reference import compare, plan
-from sim_world.result import build_result
+from sim_world.result import build_result, mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

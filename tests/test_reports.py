@@ -14,9 +14,9 @@ from agent.core.types import NodeReport, SafetyClass
 from agent.memnet import MemoryBus
 from agent.messages import NODE_PART, REPORT_VERSION, MessageError, Stats, decode_report, encode_report
 from agent.runtime import Agent, AgentConfig
-from deploy.launch.run import mission_of
-from deploy.observe.monitor import SwarmView
+from deploy.observe.view import SwarmView
 from sim_world.local_sensors import WorldSensors
+from sim_world.result import mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

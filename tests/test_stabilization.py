@@ -12,9 +12,8 @@ from worlds import random_scenario
 from agent.core.node import Feasibility, Rule
 from agent.core.types import StateMessage
 from deploy.launch.memory import MemorySwarm
-from deploy.launch.run import mission_of
 from sim_world.reference import compare, plan
-from sim_world.result import build_result
+from sim_world.result import build_result, mission_of
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 

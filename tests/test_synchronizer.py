@@ -12,7 +12,7 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import ROUND_BITS, decode, encode
 from deploy.launch.memory import MemorySwarm
-from deploy.launch.run import mission_of
+from sim_world.result import mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

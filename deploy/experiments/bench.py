@@ -59,7 +59,7 @@ def corner_ids(poses: list[tuple[float, float, float]], side: float) -> tuple[in
 
 def _one_memory(n: int) -> dict:
     from deploy.launch.memory import run_memory
-    from deploy.launch.run import mission_of
+    from sim_world.result import mission_of
     from sim_world.scenario import parse_scenario
     from sim_world.world import World
 
@@ -137,9 +137,8 @@ def reconvergence_cases() -> list[tuple[str, str, list[dict]]]:
 
 def _reconverge_one(name: str, events: list[dict], rule, max_rounds: int = 300) -> dict:
     from deploy.launch.memory import MemorySwarm
-    from deploy.launch.run import mission_of
     from sim_world.reference import compare, plan
-    from sim_world.result import build_result
+    from sim_world.result import build_result, mission_of
     from sim_world.scenario import load_scenario
     from sim_world.world import World
 

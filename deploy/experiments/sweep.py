@@ -29,8 +29,8 @@ import numpy as np
 
 from agent.core.types import SafetyClass
 from deploy.launch.memory import run_memory
-from deploy.launch.run import mission_of
 from sim_world.continuous import ContinuousPath, continuous_shortest_path
+from sim_world.result import mission_of
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
 

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 from agent.core.types import Mission, NodeReport
 from agent.memnet import MemoryBus
-from agent.messages import QUIET_ROUNDS, Report, decode_report
+from agent.messages import Report, decode_report
 from agent.runtime import Agent, AgentConfig
+from sim_world.convergence import settled
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
 
@@ -27,14 +28,6 @@ class AsyncOutcome:
     agents: dict[int, Agent]
     bus: MemoryBus
     observed: dict[int, Report]  # every robot's latest report as an observer decoded it
-
-
-def settled(reps: dict[int, Report], live: set[int], quiet: int = QUIET_ROUNDS) -> tuple[bool, int]:
-    """(every live robot ran `quiet` rounds past the last change anywhere, that last change round)."""
-    if not live or any(i not in reps for i in live):
-        return False, 0
-    last = max(reps[i].changed for i in live)
-    return all(reps[i].round >= last + quiet for i in live), last
 
 
 async def run_async_memory(

@@ -7,19 +7,20 @@ wire format, so sizes and validation are the same as on the network.
 
 from __future__ import annotations
 
-import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from agent.core.node import BellmanFordNode, Rule
 from agent.core.types import Mission, NodeReport, StateMessage
 from agent.core.wire import decode, encode
+from agent.loss import MessageLoss
+from agent.messages import QUIET_ROUNDS
+from sim_world.convergence import quiet
 from sim_world.events import apply_to_world
 from sim_world.result import build_result, follow_path
 from sim_world.world import World
-
-QUIET_ROUNDS = 3  # rounds without any change of cost or next hop before the swarm counts as settled
 
 
 @dataclass
@@ -38,9 +39,11 @@ class Outcome:
     bytes_sent: int
     wall_s: float
     trace: list[RoundStats] = field(default_factory=list)
-    events: list[dict] = field(default_factory=list)  # per scenario event: when it fired, when it settled
+    events: list[dict[str, Any]] = field(
+        default_factory=list
+    )  # per scenario event: when it fired, when it settled
 
-    def result(self, world: World, transport: str = "memory") -> dict:
+    def result(self, world: World, transport: str = "memory") -> dict[str, Any]:
         """result.json for this run, assembled with the world's ground truth."""
         result = build_result(
             world,
@@ -64,8 +67,7 @@ class MemorySwarm:
         self.world = world
         self.mission = mission
         self.rule = rule
-        self.loss = 0.0  # probability that one delivery of one message is lost
-        self._rng = random.Random(seed)
+        self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
         # With loss every receiver has its own view of its neighbours; without, all share one.
         self._inbox_of: dict[int, dict[int, StateMessage]] = {}
         self.nodes: dict[int, BellmanFordNode] = {}
@@ -75,7 +77,9 @@ class MemorySwarm:
         self.messages = 0
         self.bytes_sent = 0
         self._sensed_version = -1
-        self._content: dict[int, tuple] = {}  # message content without the round, to skip idle nodes
+        self._content: dict[
+            int, tuple[Any, ...]
+        ] = {}  # message content without the round, to skip idle nodes
         self._dirty: set[int] = set()
 
     def _sync_membership(self) -> None:
@@ -88,6 +92,15 @@ class MemorySwarm:
             self._inbox_of.pop(gone, None)
         for new in live - set(self.nodes):
             self.nodes[new] = BellmanFordNode(new, self.mission, self.rule)
+
+    @property
+    def loss(self) -> float:
+        """The probability that one delivery of one message is lost."""
+        return self._loss.probability
+
+    @loss.setter
+    def loss(self, probability: float) -> None:
+        self._loss.probability = probability
 
     def step(self) -> RoundStats:
         """One synchronous round for every live robot."""
@@ -129,7 +142,7 @@ class MemorySwarm:
             self.inbox[i] = msg
             if self.loss:
                 for nb in readings[i].neighbors:
-                    if self._rng.random() >= self.loss:  # a lost delivery leaves the older message
+                    if not self._loss.lost():  # a lost delivery leaves the older message
                         self._inbox_of.setdefault(nb.id, {})[i] = msg
         self._dirty = next_dirty
         reachable = sum(1 for r in self.reports.values() if r.cost is not None)
@@ -153,7 +166,7 @@ class MemorySwarm:
                 on_round(stats)
             if stats.changed:
                 last_change = stats.round
-            elif stats.round - last_change >= quiet_rounds:
+            elif quiet(stats.round, last_change, quiet_rounds):
                 return True, last_change, trace
         return False, last_change, trace
 

@@ -4,64 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
-from agent.core.types import Mission
 from deploy.launch.memory import run_memory
 from sim_world.events import apply_to_world, describe
-from sim_world.plot import draw_network
-from sim_world.reference import compare, plan
-from sim_world.result import write_result
+from sim_world.outputs import finish, summary, verify
+from sim_world.result import mission_of
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
-
-
-def mission_of(scenario: Scenario) -> Mission:
-    return Mission(obj=scenario.obj, cost=scenario.cost, goal=scenario.goal)
-
-
-def verify(result: dict, world: World, out=sys.stdout) -> bool:
-    """Print how the run compares with the reference planner; True when every robot agrees."""
-    scn = world.scenario
-    ref = plan(world, scn.obj, scn.cost, scn.goal)
-    problems = compare(result, ref)
-    # Without events the tree is built from nothing, one hop per round; events are timed per event.
-    depth_ok = bool(result.get("events")) or result["rounds"] <= ref.hop_depth + 2
-    if problems:
-        print(f"verify: {len(problems)} mismatches with the reference planner:", file=out)
-        for p in problems[:20]:
-            print(f"  {p}", file=out)
-    else:
-        print(f"verify: all {len(ref.robots)} robots match the reference planner", file=out)
-    print(f"verify: rounds {result['rounds']}, reference tree hop depth {ref.hop_depth}", file=out)
-    for ev in result.get("events", []):
-        print(
-            f"verify: event {describe(ev)} at round {ev['fired_round']}: settled after "
-            f"{ev['reconverged_round'] - ev['fired_round']} rounds",
-            file=out,
-        )
-    return not problems and depth_ok
-
-
-def finish(result: dict, world: World, out_dir: Path) -> tuple[Path, Path]:
-    path = write_result(out_dir, result)
-    png = draw_network(result, world.scenario, out_dir / "network.png")
-    return path, png
-
-
-def summary(result: dict) -> str:
-    path = result["path"]
-    return (
-        f"{result['scenario']}: {'converged' if result['converged'] else 'NOT converged'} "
-        f"in {result['rounds']} rounds, {len(result['robots'])} robots; "
-        + (
-            f"path of {len(path)} robots, cost {result['path_cost']:.3f}, length {result['path_length']:.3f} m, "
-            f"psi {result['psi']:.3f}, gamma {result['path_gamma']:.2f}"
-            if path
-            else "no path from start to goal"
-        )
-        + f"; {result['messages']} messages, {result['bytes']} bytes, {result['wall_s']:.2f} s"
-    )
 
 
 def run_command(args: argparse.Namespace) -> int:

@@ -1,10 +1,10 @@
 """`python -m deploy.observe.observer --cfg FILE --alive N --out DIR`: the tree of the robots alive now.
 
-An observer like the monitor (deploy.observe.monitor.SwarmView), but for a swarm that is already running and
+An observer like the monitor (deploy.observe.view.SwarmView), but for a swarm that is already running and
 keeps running: it never starts the swarm and does not exit when the monitor would. It waits until
 exactly N robots hold a liveliness token (e.g. after a host was cut off: only the others), then until
 every live robot has run 2 * QUIET_ROUNDS rounds past that moment and the swarm is quiet again
-(SwarmView.converged over the live robots), and writes DIR/result.json for the live robots only: the
+(sim_world.convergence.Baseline, then SwarmView.converged over the live robots), and writes DIR/result.json for the live robots only: the
 world of the ground truth without the robots that are gone, and each reported neighbour list without
 them. That file compares with the reference planner run on the same reduced world.
 
@@ -23,50 +23,31 @@ import zenoh
 
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
-from agent.messages import QUIET_ROUNDS
 from agent.zconfig import add_zenoh_args, config_from_args
+from deploy.observe.view import SwarmView, watch
+from sim_world import world_client
+from sim_world.convergence import Baseline
+from sim_world.result import build_result, write_result
 
 
 async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, timeout: float = 60.0) -> int:
-    from deploy.observe.monitor import SwarmView, _get_map, watch
-    from sim_world.result import build_result, write_result
-    from sim_world.service import world_from_truth
-
     loop = asyncio.get_running_loop()
     wake = asyncio.Event()
     with zenoh.open(conf) as session:
         hub = Hub(session, loop)
         try:
-            view = SwarmView(await _get_map(hub, keys.truth, "truth", timeout=10.0))
+            await world_client.wait_world(hub, keys, timeout=10.0)
+            view = SwarmView(await world_client.truth(hub, keys))
 
             watch(hub, keys, view, wake)
             print("ready observe", flush=True)
             give_up = loop.time() + timeout
-            # Per live robot: its round when the count was reached, or when its first report came after.
-            # A robot without a report then must not count as quiet on its first one: right after a
-            # partition heals, that report can still show the state from before (a robot's node comes
-            # only in its full reports, at least every 8 rounds), and 24 robots were once taken as
-            # settled on cost None that way.
-            baseline: dict[int, int | None] | None = None
+            baseline = Baseline(alive)
             while loop.time() < give_up:
                 live = view.live()
-                if len(live) != alive:
-                    baseline = None
-                elif baseline is None or set(baseline) != set(live):
-                    baseline = {i: (view.reports[i].round if i in view.reports else None) for i in live}
-                else:
-                    for i, r0 in baseline.items():
-                        if r0 is None and i in view.reports:
-                            baseline[i] = view.reports[i].round
-                if (
-                    baseline is not None  # set only while all `alive` robots are
-                    and view.converged()
-                    and all(
-                        r0 is not None and view.reports[i].round >= r0 + 2 * QUIET_ROUNDS
-                        for i, r0 in baseline.items()
-                    )
-                ):
-                    world = world_from_truth(view.truth)
+                baseline.update(live, view.reports)
+                if baseline.passed(view.reports) and view.converged():
+                    world = view.world_now()
                     keep = set(live)
                     for i in world.robot_ids():
                         if i not in keep:

@@ -16,6 +16,7 @@ import base64
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
@@ -24,19 +25,23 @@ from agent.replay import FORMAT, LOG_VERSION
 from agent.zconfig import add_zenoh_args, config_from_args
 
 
-async def record(conf: zenoh.Config, keys: Keys, out: Path, *, duration: float = 0.0) -> int:
+async def record(
+    conf: zenoh.Config, keys: Keys, out: Path, *, duration: float = 0.0, world_wait: float = 30.0
+) -> int:
     """Write the sensor log; returns how many readings it holds."""
     from agent.agent_process import fetch_mission
     from agent.hub import Hub
     from agent.lifecycle import stop_event
     from agent.messages import encode_mission
+    from sim_world.world_client import wait_world
 
     loop = asyncio.get_running_loop()
     stop = stop_event()
-    lines: list[dict] = []
+    lines: list[dict[str, Any]] = []
     with zenoh.open(conf) as session:
         hub = Hub(session, loop)
         try:
+            await wait_world(hub, keys, world_wait)
             mission = await fetch_mission(hub, keys)
             t0 = loop.time()
 

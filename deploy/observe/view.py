@@ -1,0 +1,200 @@
+"""The swarm as an observer sees it: the world's ground truth, every robot's latest report, liveliness.
+
+SwarmView is the model the monitor and the observer share; `watch` feeds it from Zenoh. An observer
+is not a robot: it reads world/truth (the scenario and every change applied since) to place the
+robots' own-frame reports in the global frame, and sim_world.convergence judges when they settled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import statistics
+from typing import Any
+
+from agent.hub import Hub
+from agent.keys import Keys, batch_range, robot_id
+from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report
+from sim_world import convergence
+from sim_world.graph import connected_components
+from sim_world.scenario import Scenario, parse_scenario
+from sim_world.service import apply_op
+from sim_world.world import World
+
+
+class SwarmView:
+    """What the observer knows: the world's ground truth, every robot's latest report and liveliness."""
+
+    def __init__(self, truth: dict[str, Any], quiet: int = QUIET_ROUNDS) -> None:
+        self.quiet = quiet
+        self.reports: dict[int, Report] = {}
+        self.alive: set[int] = set()
+        self.bad_reports = 0
+        self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
+        self.last_report_at = 0.0
+        self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
+        self._components: tuple[Any, list[list[int]]] = (None, [])
+        self._scenario_json: Any = None  # the scenario as the truth gives it, to tell a new world
+        self._applied = 0  # how many of the truth's changes self.world has
+        self.scenario: Scenario
+        self.world: World
+        self.truth: dict[str, Any]
+        self.set_truth(truth)
+
+    def set_truth(self, truth: dict[str, Any]) -> None:
+        """A newer world/truth. The scenario is parsed once; only the changes not yet applied are."""
+        if truth["scenario"] != self._scenario_json or len(truth["ops"]) < self._applied:
+            self._scenario_json = truth["scenario"]
+            self.scenario = parse_scenario(truth["scenario"])
+            self.world = World(self.scenario)
+            self._applied = 0
+        for op in truth["ops"][self._applied :]:
+            apply_op(self.world, op)
+        self._applied = len(truth["ops"])
+        self.truth = truth
+
+    def world_now(self) -> World:
+        """A world of its own in the state of the latest truth, for a caller that changes it."""
+        world = World(self.scenario)
+        for op in self.truth["ops"]:
+            apply_op(world, op)
+        return world
+
+    def on_report(self, rid: int, payload: bytes, now: float) -> None:
+        """A report that came on robot rid's key (report/<rid>, or its entry in a batch). A malformed
+        one, or one that names another robot, is counted in bad_reports and otherwise ignored; so is a
+        short one whose full report this view has not got, in unresolved_reports."""
+        prev = self.reports.get(rid)
+        try:
+            rep = decode_report(payload, rid, prev)
+        except MessageError:
+            self.bad_reports += 1
+            return
+        if rep is None:
+            self.unresolved_reports += 1
+            return
+        if prev is None or rep.round >= prev.round:
+            self.reports[rid] = rep
+            self.last_report_at = now
+            if prev is None or rep.changed != prev.changed:
+                self.last_change_at = now  # the tree as it stands was complete from here on
+
+    def on_alive(self, key: str, present: bool) -> None:
+        try:
+            rid = robot_id(key)
+        except ValueError:
+            return
+        (self.alive.add if present else self.alive.discard)(rid)
+
+    def live(self) -> list[int]:
+        """Robots of the world whose agent holds a liveliness token."""
+        return [i for i in self.world.robot_ids() if i in self.alive]
+
+    def last_change(self) -> int:
+        live = self.live()
+        return max((self.reports[i].changed for i in live if i in self.reports), default=0)
+
+    def components(self) -> list[list[int]]:
+        """Connected groups of live robots, in the world's current neighbour graph."""
+        live = self.live()
+        key = (self.truth.get("version"), tuple(live))
+        if self._components[0] != key:
+            self._components = (key, connected_components(live, self.world.neighbors()))
+        return self._components[1]
+
+    def converged(self, since: int = 0) -> bool:
+        """Settled (sim_world.convergence.converged); `since` is a round before which nothing counts
+        (an event), applied to each group of robots whose rounds have reached it."""
+        return convergence.converged(
+            self.reports, self.components(), self.truth["sv"], since=since, rounds=self.quiet
+        )
+
+    def blockers(self, since: int = 0) -> list[str]:
+        """Why converged(since) is False, robot by robot (for the log of a run that gave up)."""
+        return convergence.blockers(
+            self.reports, self.live(), self.truth["sv"], since=since, rounds=self.quiet
+        )
+
+    def status(self) -> dict[str, Any]:
+        live = self.live()
+        reps = [self.reports[i] for i in live if i in self.reports]
+        last = self.last_change()
+        start = self.scenario.start
+        path_cost = self.reports[start].node.cost if start in self.reports else None
+        rounds = [r.round for r in reps]
+        return {
+            "robots": len(self.world.robot_ids()),
+            "alive": len(live),
+            "reported": len(reps),
+            "round": max(rounds, default=-1),
+            "min_round": min(rounds, default=-1),
+            "last_change": last,
+            "settled": sum(1 for r in reps if convergence.quiet(r.round, r.changed, self.quiet)),
+            "reachable": sum(1 for r in reps if r.node.cost is not None),
+            "path_cost": path_cost,
+            "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
+        }
+
+    def totals(self) -> dict[str, Any]:
+        reps = [self.reports[i] for i in self.live() if i in self.reports]
+        st = [r.stats for r in reps]  # decode_report validated them: counts are ints >= 0
+        medians = [s.round_ms for s in st if s.round_ms is not None]
+        return {
+            "messages": sum(s.received for s in st),
+            "bytes": sum(s.bytes_received for s in st),
+            "sent": sum(s.sent for s in st),
+            "bad": sum(s.bad for s in st),
+            "dropped_timeout": sum(s.dropped_timeout for s in st),
+            "dropped_liveliness": sum(s.dropped_liveliness for s in st),
+            "jumps": sum(s.jumps for s in st),
+            "repeats": sum(s.repeats for s in st),
+            "round_ms_median": round(statistics.median(medians), 3) if medians else None,
+        }
+
+    def result(self, *, converged: bool, wall_s: float) -> dict[str, Any]:
+        from sim_world.result import build_result
+
+        totals = self.totals()
+        return build_result(
+            self.world,
+            {i: r.node for i, r in self.reports.items() if i in set(self.world.robot_ids())},
+            converged=converged,
+            rounds=self.last_change(),
+            messages=totals["messages"],
+            bytes_sent=totals["bytes"],
+            wall_s=wall_s,
+            transport="zenoh",
+        )
+
+
+def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
+    """Feed every agent's reports and liveliness into `view`, waking `wake` on each."""
+    loop = asyncio.get_running_loop()
+
+    def on_report(item: tuple[str, bytes]) -> None:
+        try:
+            rid = robot_id(item[0])
+        except ValueError:
+            view.bad_reports += 1
+            return
+        view.on_report(rid, item[1], loop.time())
+        wake.set()
+
+    def on_alive(item: tuple[str, bool]) -> None:
+        view.on_alive(*item)
+        wake.set()
+
+    def on_report_batch(item: tuple[str, bytes]) -> None:
+        try:
+            entries, refused = decode_batch(item[1], *batch_range(item[0]))
+        except (MessageError, ValueError):
+            view.bad_reports += 1
+            return
+        view.bad_reports += refused
+        now = loop.time()
+        for rid, payload in entries:
+            view.on_report(rid, payload, now)
+        wake.set()
+
+    hub.subscribe_samples(keys.report_all, on_report)
+    hub.subscribe_samples(keys.report_batch_all, on_report_batch)
+    hub.subscribe_alive(keys.alive_all, on_alive)

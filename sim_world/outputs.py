@@ -1,0 +1,64 @@
+"""What a run leaves behind, for every launcher and the monitor alike: result.json and network.png
+(finish), the one-line summary, and the check against the reference planner (verify).
+
+Importing this module loads the plotting library: a monitor does so before the swarm starts, not
+while a busy swarm waits for it.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from sim_world.events import describe
+from sim_world.plot import draw_network
+from sim_world.reference import compare, plan
+from sim_world.result import write_result
+from sim_world.world import World
+
+
+def finish(result: dict[str, Any], world: World, out_dir: Path) -> tuple[Path, Path]:
+    """Write out_dir/result.json and out_dir/network.png; returns their paths."""
+    path = write_result(out_dir, result)
+    png = draw_network(result, world.scenario, out_dir / "network.png")
+    return path, png
+
+
+def summary(result: dict[str, Any]) -> str:
+    path = result["path"]
+    return (
+        f"{result['scenario']}: {'converged' if result['converged'] else 'NOT converged'} "
+        f"in {result['rounds']} rounds, {len(result['robots'])} robots; "
+        + (
+            f"path of {len(path)} robots, cost {result['path_cost']:.3f}, length {result['path_length']:.3f} m, "
+            f"psi {result['psi']:.3f}, gamma {result['path_gamma']:.2f}"
+            if path
+            else "no path from start to goal"
+        )
+        + f"; {result['messages']} messages, {result['bytes']} bytes, {result['wall_s']:.2f} s"
+    )
+
+
+def verify(result: dict[str, Any], world: World, out: TextIO | None = None) -> bool:
+    """Print how the run compares with the reference planner; True when every robot agrees."""
+    out = out or sys.stdout
+    scn = world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    problems = compare(result, ref)
+    # Without events the tree is built from nothing, one hop per round; events are timed per event.
+    depth_ok = bool(result.get("events")) or result["rounds"] <= ref.hop_depth + 2
+    if problems:
+        print(f"verify: {len(problems)} mismatches with the reference planner:", file=out)
+        for p in problems[:20]:
+            print(f"  {p}", file=out)
+    else:
+        print(f"verify: all {len(ref.robots)} robots match the reference planner", file=out)
+    print(f"verify: rounds {result['rounds']}, reference tree hop depth {ref.hop_depth}", file=out)
+    for ev in result.get("events", []):
+        print(
+            f"verify: event {describe(ev)} at round {ev['fired_round']}: settled after "
+            f"{ev['reconverged_round'] - ev['fired_round']} rounds",
+            file=out,
+        )
+    return not problems and depth_ok

@@ -175,6 +175,32 @@ def test_the_monitor_ignores_an_older_report():
     assert v.reports[7].round == 44 and v.bad_reports == 0
 
 
+def test_the_view_parses_the_scenario_once_and_applies_only_new_changes(monkeypatch):
+    import deploy.observe.view
+    from sim_world.service import world_from_truth
+
+    scn = load_scenario("fig8_doors")
+    ops = [{"op": "door", "name": "upper", "closed": True}, {"op": "remove", "id": 3}]
+    ops.append({"op": "add", "x": 0.5, "y": 0.5, "heading": 0.0, "id": len(scn.robots)})
+
+    def truth(n: int) -> dict:
+        return {"v": 1, "scenario": scn.to_json(), "ops": ops[:n], "version": n, "sv": {}, "started": True}
+
+    built = []
+    monkeypatch.setattr(
+        deploy.observe.view, "world_from_truth", lambda t: built.append(1) or world_from_truth(t)
+    )
+    v = SwarmView(truth(0))
+    for n in (1, 1, 3):
+        v.set_truth(truth(n))
+        want = world_from_truth(truth(n))
+        assert (v.world.version, v.world.poses()) == (want.version, want.poses())
+        assert [v.world.door_closed(d) for d in ("upper", "lower")] == [True, False]
+    assert len(built) == 1  # the scenario parsed once
+    mine = v.world_now()
+    assert mine is not v.world and mine.poses() == v.world.poses() and mine.version == v.world.version
+
+
 # --- the agent -----------------------------------------------------------------------------------------
 
 

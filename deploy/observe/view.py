@@ -16,8 +16,8 @@ from agent.keys import Keys, batch_range, robot_id
 from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report
 from sim_world import convergence
 from sim_world.graph import connected_components
-from sim_world.scenario import Scenario, parse_scenario
-from sim_world.service import apply_op
+from sim_world.scenario import Scenario
+from sim_world.service import apply_op, world_from_truth
 from sim_world.world import World
 
 
@@ -43,12 +43,12 @@ class SwarmView:
     def set_truth(self, truth: dict[str, Any]) -> None:
         """A newer world/truth. The scenario is parsed once; only the changes not yet applied are."""
         if truth["scenario"] != self._scenario_json or len(truth["ops"]) < self._applied:
+            self.world = world_from_truth(truth)  # another world: parse its scenario
+            self.scenario = self.world.scenario
             self._scenario_json = truth["scenario"]
-            self.scenario = parse_scenario(truth["scenario"])
-            self.world = World(self.scenario)
-            self._applied = 0
-        for op in truth["ops"][self._applied :]:
-            apply_op(self.world, op)
+        else:
+            for op in truth["ops"][self._applied :]:
+                apply_op(self.world, op)
         self._applied = len(truth["ops"])
         self.truth = truth
 

@@ -1,11 +1,13 @@
 """`swarmpath monitor --connect ENDPOINT --out DIR`: observe a swarm, decide convergence, write results.
 
-The monitor is an observer, not a robot: it subscribes to every report/<id> and alive/<id> token and
-reads world/truth, the ground truth it needs to place the robots' own-frame reports in the global
-frame. Unless told otherwise it also starts the swarm (world/admin/start) once every robot of the world
-is alive. Converged: every live robot has reported on its current reading and has run QUIET_ROUNDS
-rounds past the last round in which any robot's cost or next hop changed. It then writes DIR/result.json
-and DIR/network.png like the in-memory runner and exits 0 (1 if it gave up).
+The monitor is an observer, not a robot (deploy/observe/view.py holds what it sees): it waits for
+the world service's token, subscribes to every report/<id> and alive/<id> token and reads
+world/truth, the ground truth it needs to place the robots' own-frame reports in the global frame.
+Unless told otherwise it also starts the swarm (world/admin/start) once every robot of the world is
+alive. Converged (sim_world/convergence.py): every live robot has reported on its current reading
+and has run QUIET_ROUNDS rounds past the last round in which any robot's cost or next hop changed.
+It then writes DIR/result.json and DIR/network.png like the in-memory runner and exits 0 (1 if it
+gave up).
 
 With --progress json it prints machine-readable lines on stdout (`ready`, `progress {...}`,
 `result {...}`), which `swarmpath run` turns into its progress display.
@@ -20,7 +22,7 @@ import json
 import sys
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -28,8 +30,10 @@ from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
 from agent.zconfig import add_zenoh_args, config_from_args
-from deploy.observe.view import SwarmView, watch
 from sim_world import world_client
+
+if TYPE_CHECKING:  # the view loads the world model: every swarmpath command builds this parser
+    from deploy.observe.view import SwarmView
 
 
 @contextlib.asynccontextmanager
@@ -61,6 +65,8 @@ async def monitor(
     world_wait: float = 30.0,
     run_events: bool = False,
 ) -> int:
+    from deploy.observe.view import SwarmView, watch
+
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
 

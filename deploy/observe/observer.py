@@ -1,12 +1,13 @@
 """`python -m deploy.observe.observer --cfg FILE --alive N --out DIR`: the tree of the robots alive now.
 
-An observer like the monitor (deploy.observe.view.SwarmView), but for a swarm that is already running and
-keeps running: it never starts the swarm and does not exit when the monitor would. It waits until
+An observer like the monitor (deploy.observe.view.SwarmView), but for a swarm that is already running
+and keeps running: it never starts the swarm and does not exit when the monitor would. It waits until
 exactly N robots hold a liveliness token (e.g. after a host was cut off: only the others), then until
-every live robot has run 2 * QUIET_ROUNDS rounds past that moment and the swarm is quiet again
-(sim_world.convergence.Baseline, then SwarmView.converged over the live robots), and writes DIR/result.json for the live robots only: the
-world of the ground truth without the robots that are gone, and each reported neighbour list without
-them. That file compares with the reference planner run on the same reduced world.
+every live robot has run 2 * QUIET_ROUNDS rounds past that moment (sim_world.convergence.Baseline)
+and the swarm is quiet again (SwarmView.converged over the live robots), and writes DIR/result.json
+for the live robots only: the world of the ground truth without the robots that are gone, and each
+reported neighbour list without them. That file compares with the reference planner run on the same
+reduced world.
 
 Prints `ready observe` once subscribed and `result {...}` when the file is written; exits 1 on timeout.
 """

@@ -24,16 +24,20 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import shapely
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Point, Polygon, box
+from shapely.geometry.base import BaseGeometry
 from shapely.geometry.polygon import orient
 
 from sim_world.scenario import Scenario
 
 QUAD_SEGS = 16  # chords per quarter circle of a grown corner
 _COVER_TOL = 1e-9  # [m] a boundary-hugging segment may stray this far outside F by rounding
+
+Points = npt.NDArray[np.float64]  # rows of x, y [m]
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,7 @@ class ContinuousPath:
 
 def free_space(
     scenario: Scenario, *, door_closed: Mapping[str, bool] | None = None, quad_segs: int = QUAD_SEGS
-):
+) -> BaseGeometry:
     """F: where the disk of radius MinDim/2 fits (walls, obstacles and closed doors kept clear)."""
     rho = scenario.obj.min_dim / 2.0  # [m]
     xmin, ymin, xmax, ymax = scenario.bounds
@@ -61,7 +65,7 @@ def free_space(
     return inner.difference(grown)
 
 
-def _reflex_vertices(poly: Polygon) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _reflex_vertices(poly: Polygon) -> tuple[Points, Points, Points]:
     """Vertices where F's interior angle exceeds pi, with their ring neighbours (prev, next)."""
     poly = orient(poly, sign=1.0)  # exterior CCW, holes CW: F lies left of every ring
     vs, prevs, nexts = [], [], []
@@ -81,7 +85,7 @@ def _reflex_vertices(poly: Polygon) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return np.concatenate(vs), np.concatenate(prevs), np.concatenate(nexts)
 
 
-def _tangent(v: np.ndarray, prev: np.ndarray, nxt: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _tangent(v: Points, prev: Points, nxt: Points, u: Points) -> npt.NDArray[np.bool_]:
     """Whether the line v-u leaves both ring neighbours of v on one side (rows of equal-length arrays)."""
     d = u - v
     s1 = d[:, 0] * (prev[:, 1] - v[:, 1]) - d[:, 1] * (prev[:, 0] - v[:, 0])

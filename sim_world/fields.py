@@ -20,7 +20,9 @@ def join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
-def check_keys(value: dict, path: str, allowed: set[str], required: set[str], error: type[Exception]) -> None:
+def check_keys(
+    value: dict[str, Any], path: str, allowed: set[str], required: set[str], error: type[Exception]
+) -> None:
     """Raise error(field path, message) for an unknown key (with a did-you-mean) or a missing one."""
     for key in value:
         if key not in allowed:

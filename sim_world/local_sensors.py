@@ -30,9 +30,10 @@ class WorldSensors:
     def __init__(self, world: World, rid: int) -> None:
         self.world = world
         self.rid = rid
-        self._all = _shared.get(id(world))
-        if self._all is None or self._all.world is not world:
-            self._all = _shared[id(world)] = _Readings(world)
+        shared = _shared.get(id(world))
+        if shared is None or shared.world is not world:
+            shared = _shared[id(world)] = _Readings(world)
+        self._all = shared
         self.version: int | None = world.version
         self._on_change: Callable[[], None] | None = None
 

@@ -19,17 +19,23 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
+from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import NeighborObs, SensorReading
 from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
 
+Floats = npt.NDArray[np.float64]  # coordinates [m], angles [rad], distances [m]
+Ints = npt.NDArray[np.int64]  # robot ids or indices
+Bools = npt.NDArray[np.bool_]
 
-def wrap_angle(a: np.ndarray) -> np.ndarray:
+
+def wrap_angle(a: npt.ArrayLike) -> Floats:
     """Wrap angles [rad] to [-pi, pi)."""
     w = np.mod(np.asarray(a, dtype=float) + math.pi, _TWO_PI) - math.pi
     # mod of a tiny negative number rounds up to 2*pi, which would give +pi
@@ -54,7 +60,7 @@ class _Obstacles:
         self.tree = shapely.STRtree(self.parts) if parts else None
         self.union = shapely.union_all(self.parts) if parts else shapely.GeometryCollection()
 
-    def blocked(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    def blocked(self, a: Floats, b: Floats) -> Bools:
         """For segments a[k]-b[k] (arrays (m, 2) [m]), whether each intersects O."""
         out = np.zeros(len(a), dtype=bool)
         if self.tree is None or len(a) == 0:
@@ -64,7 +70,7 @@ class _Obstacles:
         out[hit] = True
         return out
 
-    def nearest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def nearest(self, xy: Floats) -> tuple[Floats, Floats]:
         """Distance [m] from each point to O and the nearest point of O; inf where O is empty."""
         n = len(xy)
         dist = np.full(n, np.inf)
@@ -167,11 +173,11 @@ class World:
             self._obstacles = _Obstacles(self._static + closed)
         return self._obstacles
 
-    def obstacle_geometry(self):
+    def obstacle_geometry(self) -> BaseGeometry:
         """Shapely geometry of O: obstacles plus closed doors (the outer walls are not included)."""
         return self._obs().union
 
-    def _nearest(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _nearest(self, xy: Floats) -> tuple[Floats, Floats]:
         """d_min [m] and the nearest point of O or the walls, for points strictly inside the bounds."""
         xmin, ymin, xmax, ymax = self.bounds
         x, y = xy[:, 0], xy[:, 1]
@@ -211,7 +217,7 @@ class World:
         self.pose(rid)
         return self._snap().nearest[rid]
 
-    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+    def _arrays(self) -> tuple[Ints, Floats]:
         ids = np.array(sorted(self._poses), dtype=np.int64)
         poses = np.array([self._poses[i] for i in ids.tolist()], dtype=float).reshape(-1, 3)
         return ids, poses
@@ -290,7 +296,7 @@ class World:
         )
 
 
-def _relative(obs: np.ndarray, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _relative(obs: Floats, nb: Floats) -> tuple[Floats, Floats, Floats]:
     """Range [m], bearing [rad] and relative heading [rad] of poses nb as seen from poses obs (rows)."""
     dx = nb[:, 0] - obs[:, 0]
     dy = nb[:, 1] - obs[:, 1]
@@ -301,7 +307,7 @@ def _relative(obs: np.ndarray, nb: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     )
 
 
-def _obstacle_bearing(poses: np.ndarray, d_min: np.ndarray, p_near: np.ndarray) -> np.ndarray:
+def _obstacle_bearing(poses: Floats, d_min: Floats, p_near: Floats) -> Floats:
     """Bearing [rad] of the nearest obstacle point in each robot's frame; 0.0 when the robot is on O."""
     bearing = wrap_angle(np.arctan2(p_near[:, 1] - poses[:, 1], p_near[:, 0] - poses[:, 0]) - poses[:, 2])
     return np.where(d_min == 0.0, 0.0, bearing)

@@ -5,7 +5,7 @@
 Both layouts run `swarmpath host` from an inventory over mTLS with the routers' access control, in
 namespaces of their own (tests/netns.py: created here, always deleted): "three" is host a (router,
 world, monitor) + hosts b and c (a router and half the robots each); "one" is a single host running
-router, world, monitor and every robot. The world is deploy.experiments.bench.generated_scenario(N). Printed, one
+router, world, monitor and every robot. The world is sim_world.generated_worlds.generated_scenario(N). Printed, one
 JSON line per run: convergence time after the start as the monitor measures it (wall_s), the time from
 launch to result, rounds, messages, and whether result.json equals the reference planner's tree.
 All namespace hosts share this machine's cores: the comparison is the cost of the routers and links
@@ -57,9 +57,9 @@ def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
 
 
 def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) -> dict:
-    from deploy.experiments.bench import generated_scenario
     from deploy.hosts.certs import issue_for_inventory
     from deploy.hosts.inventory import load_inventory
+    from sim_world.generated_worlds import generated_scenario
     from sim_world.reference import compare, plan
     from sim_world.scenario import parse_scenario
     from sim_world.world import World

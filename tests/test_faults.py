@@ -17,9 +17,9 @@ import pytest
 from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 
-from deploy.experiments.bench import corner_ids, generated_scenario
 from deploy.launch.supervisor import free_port
 from sim_world.events import apply_to_world
+from sim_world.generated_worlds import corner_ids, generated_scenario
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World

@@ -14,16 +14,10 @@ from scipy.sparse.csgraph import dijkstra
 
 from agent.core.types import CostParams, SafetyClass
 from deploy.cli import main
-from deploy.experiments.sweep import (
-    ALPHA_COLUMNS,
-    DEGREE_COLUMNS,
-    DEGREE_SUMMARY_COLUMNS,
-    TransportUnavailable,
-    plan_once,
-    random_network,
-    range_for_degree,
-)
+from deploy.experiments.jobs import TransportUnavailable, plan_once
+from deploy.experiments.sweep import ALPHA_COLUMNS, DEGREE_COLUMNS, DEGREE_SUMMARY_COLUMNS
 from sim_world.continuous import continuous_shortest_path
+from sim_world.random_networks import random_network, range_for_degree
 from sim_world.reference import plan
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World

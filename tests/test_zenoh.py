@@ -24,8 +24,8 @@ from processes import logged_pids as _logged_pids
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.zconfig import make_config
-from deploy.experiments.bench import generated_with_path
 from deploy.launch.supervisor import free_port
+from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World

@@ -85,7 +85,7 @@ def non_negative_int(text: str) -> int:
     return n
 
 
-def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+def add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser(
         "sweep",
@@ -178,7 +178,8 @@ def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_sweep_command(args: argparse.Namespace) -> int:
-    from deploy.experiments.sweep import TransportUnavailable, print_done, sweep_alpha, sweep_degree
+    from deploy.experiments.jobs import TransportUnavailable
+    from deploy.experiments.sweep import print_done, sweep_alpha, sweep_degree
     from sim_world.scenario import load_scenario
 
     scenarios = [load_scenario(s) for s in args.scenario]  # ScenarioError: the CLI reports it, exit 2

@@ -13,12 +13,16 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import numpy.typing as npt
+from matplotlib.axes import Axes
+from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon, Rectangle
 
 from sim_world.scenario import Scenario
@@ -27,6 +31,8 @@ PSI_COLOUR = "#1f5fd6"
 GAMMA_COLOUR = "#d62728"
 CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
 PATH_COLUMNS = 3  # panels per row of alpha_paths.png
+
+Floats = npt.NDArray[np.float64]
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -40,8 +46,9 @@ def _num(text: str) -> float:
     return math.nan if text in ("", "nan") else float(text)
 
 
-def _stats(rows: list[dict[str, str]], column: str, xs: list[float]) -> tuple[np.ndarray, np.ndarray]:
-    mean, std = [], []
+def _stats(rows: list[dict[str, str]], column: str, xs: list[float]) -> tuple[Floats, Floats]:
+    mean: list[float] = []
+    std: list[float] = []
     for x in xs:
         vals = np.array([_num(r[column]) for r in rows if float(r["alpha"]) == x])
         vals = vals[np.isfinite(vals)]
@@ -50,7 +57,16 @@ def _stats(rows: list[dict[str, str]], column: str, xs: list[float]) -> tuple[np
     return np.array(mean), np.array(std)
 
 
-def _band(ax, xs, mean, std, colour, label, ls="-", marker="o"):
+def _band(
+    ax: Axes,
+    xs: Sequence[float] | Floats,
+    mean: Floats,
+    std: Floats,
+    colour: str,
+    label: str,
+    ls: str = "-",
+    marker: str = "o",
+) -> None:
     ax.plot(xs, mean, color=colour, ls=ls, marker=marker, lw=2, ms=5, label=label)
     if np.nanmax(std, initial=0.0) > 0:
         ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.18, lw=0)
@@ -109,7 +125,7 @@ def draw_alpha(csv_path: Path, out: Path) -> Path:
     return out
 
 
-def _draw_world(ax, scenario: Scenario) -> None:
+def _draw_world(ax: Axes, scenario: Scenario) -> None:
     xmin, ymin, xmax, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=2, ec="black"))
     for poly in scenario.obstacles:
@@ -139,7 +155,7 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
     by_name = {s.name: s for s in scenarios}
     table = []
     for entry in data["scenarios"]:
-        groups: list[tuple[list[float], dict]] = []
+        groups: list[tuple[list[float], dict[str, Any]]] = []
         for run in entry["runs"]:
             if groups and groups[-1][1]["path"] == run["path"]:
                 groups[-1][0].append(run["alpha"])
@@ -192,13 +208,13 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
                 text = "no path"
             ax.set_title(f"{scn.name}: {_alpha_label(alphas)}\n{text}", fontsize=10)
     handles = [
-        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S robot"),
-        plt.Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM robot"),
-        plt.Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U robot"),
-        plt.Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=8, label="start"),
-        plt.Line2D([], [], marker="o", ls="", mfc=PSI_COLOUR, mec="black", ms=8, label="goal"),
-        plt.Line2D([], [], color=PSI_COLOUR, lw=2.2, label="planned path"),
-        plt.Line2D([], [], color="#ff7f0e", lw=1.2, ls="--", label="continuous disk path (reference)"),
+        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S robot"),
+        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM robot"),
+        Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U robot"),
+        Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=8, label="start"),
+        Line2D([], [], marker="o", ls="", mfc=PSI_COLOUR, mec="black", ms=8, label="goal"),
+        Line2D([], [], color=PSI_COLOUR, lw=2.2, label="planned path"),
+        Line2D([], [], color="#ff7f0e", lw=1.2, ls="--", label="continuous disk path (reference)"),
     ]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.5 / fig.get_size_inches()[1], 1, 1))

@@ -7,6 +7,7 @@ import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 EXIT_USAGE = 2
 
@@ -65,99 +66,76 @@ def degree_values(text: str) -> list[float]:
     return values
 
 
-def positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int, expected: str) -> int:
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        n = low - 1
+    if n < low:
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     return n
+
+
+def positive_int(text: str) -> int:
+    return _int_at_least(text, 1, "a positive integer")
 
 
 def non_negative_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
-    return n
+    return _int_at_least(text, 0, "an integer >= 0")
+
+
+SWEEP_HELP = "reproduce the paper's experiments: psi and gamma vs alpha, psi vs network degree"
+SWEEP_DESCRIPTION = (
+    "Run many plans and write a CSV and a figure: `sweep alpha` (Fig. 7 left / Fig. 10) "
+    "or `sweep degree` (Fig. 7 right). See docs/reproduction.md."
+)
+# Each kind of sweep: its help and description, the help of its scenario arguments, and its own
+# options (flag: add_argument's keywords); the options every kind shares follow in add_sweep_parser.
+KINDS: dict[str, dict[str, Any]] = {
+    "alpha": {
+        "help": "psi, path gamma, cost, length and SM robots on the path for each alpha",
+        "description": ("Plan once per alpha (and per random placement with --seeds N > 1) and write "
+                        "DIR/alpha.csv, DIR/alpha.png (psi and gamma vs alpha) and DIR/alpha_paths.png "
+                        "(the routes)."),
+        "scenario": "scenario file(s) or shipped name(s); several give a band",
+        "options": {
+            "--values": {"type": alpha_values, "default": alpha_values("0,0.5,1,2,4,8"), "metavar": "A,B,...",
+                         "help": "alpha values, comma-separated (default: 0,0.5,1,2,4,8)"},
+            "--seeds": {"type": positive_int, "default": 1, "metavar": "N",
+                        "help": "1 (default): the scenario's own robots; N > 1: N random placements of as "
+                                "many robots, start and goal kept"},
+            "--robots": {"type": positive_int, "default": None, "metavar": "N",
+                         "help": "with random placements: N robots each (default: the scenario's count)"},
+        },
+    },
+    "degree": {
+        "help": "mean psi and fraction disconnected for each target mean degree of the network",
+        "description": ("For each target mean degree, plan on --networks random networks and write "
+                        "DIR/degree.csv (one row per network), DIR/degree_summary.csv and DIR/degree.png."),
+        "scenario": "scenario file(s) or shipped name(s)",
+        "options": {
+            "--degrees": {"type": degree_values, "default": degree_values("3:20"), "metavar": "LO:HI",
+                          "help": "target mean degrees: LO:HI[:STEP] (inclusive) or a comma list (default 3:20)"},
+            "--networks": {"type": positive_int, "default": 10, "metavar": "N",
+                           "help": "random networks per degree (default 10)"},
+            "--vary": {"choices": ["count", "range"], "default": "count",
+                       "help": "reach the degree by the robot count at the scenario's range (default, as "
+                               "the paper) or by the range at the scenario's robot count"},
+            "--alpha": {"type": alpha_value, "default": None,
+                        "help": "alpha for every plan (default: the scenario's; the paper's Fig. 7 uses 0)"},
+        },
+    },
+}  # fmt: skip
 
 
 def add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-
-    p = sub.add_parser(
-        "sweep",
-        help="reproduce the paper's experiments: psi and gamma vs alpha, psi vs network degree",
-        description="Run many plans and write a CSV and a figure: `sweep alpha` (Fig. 7 left / Fig. 10) "
-        "or `sweep degree` (Fig. 7 right). See docs/reproduction.md.",
-    )
+    p = sub.add_parser("sweep", help=SWEEP_HELP, description=SWEEP_DESCRIPTION)
     kinds = p.add_subparsers(dest="sweep", required=True, metavar="KIND")
-    alpha = kinds.add_parser(
-        "alpha",
-        help="psi, path gamma, cost, length and SM robots on the path for each alpha",
-        description="Plan once per alpha (and per random placement with --seeds N > 1) and write "
-        "DIR/alpha.csv, DIR/alpha.png (psi and gamma vs alpha) and DIR/alpha_paths.png (the routes).",
-    )
-    alpha.add_argument("scenario", nargs="+", help="scenario file(s) or shipped name(s); several give a band")
-    alpha.add_argument(
-        "--values",
-        type=alpha_values,
-        default=alpha_values("0,0.5,1,2,4,8"),
-        metavar="A,B,...",
-        help="alpha values, comma-separated (default: 0,0.5,1,2,4,8)",
-    )
-    alpha.add_argument(
-        "--seeds",
-        type=positive_int,
-        default=1,
-        metavar="N",
-        help="1 (default): the scenario's own robots; N > 1: N random placements of as many "
-        "robots, start and goal kept",
-    )
-    alpha.add_argument(
-        "--robots",
-        type=positive_int,
-        default=None,
-        metavar="N",
-        help="with random placements: N robots each (default: the scenario's count)",
-    )
-    degree = kinds.add_parser(
-        "degree",
-        help="mean psi and fraction disconnected for each target mean degree of the network",
-        description="For each target mean degree, plan on --networks random networks and write "
-        "DIR/degree.csv (one row per network), DIR/degree_summary.csv and DIR/degree.png.",
-    )
-    degree.add_argument("scenario", nargs="+", help="scenario file(s) or shipped name(s)")
-    degree.add_argument(
-        "--degrees",
-        type=degree_values,
-        default=degree_values("3:20"),
-        metavar="LO:HI",
-        help="target mean degrees: LO:HI[:STEP] (inclusive) or a comma list (default 3:20)",
-    )
-    degree.add_argument(
-        "--networks",
-        type=positive_int,
-        default=10,
-        metavar="N",
-        help="random networks per degree (default 10)",
-    )
-    degree.add_argument(
-        "--vary",
-        choices=["count", "range"],
-        default="count",
-        help="reach the degree by the robot count at the scenario's range (default, as "
-        "the paper) or by the range at the scenario's robot count",
-    )
-    degree.add_argument(
-        "--alpha",
-        type=alpha_value,
-        default=None,
-        help="alpha for every plan (default: the scenario's; the paper's Fig. 7 uses 0)",
-    )
-    for q in (alpha, degree):
+    for name, kind in KINDS.items():
+        q = kinds.add_parser(name, help=kind["help"], description=kind["description"])
+        q.add_argument("scenario", nargs="+", help=kind["scenario"])
+        for flag, keywords in kind["options"].items():
+            q.add_argument(flag, **keywords)
         q.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
         q.add_argument("--seed", type=non_negative_int, default=0, help="base seed of the placements")
         q.add_argument(

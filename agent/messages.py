@@ -15,8 +15,9 @@ never another exception.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 import msgpack
 
@@ -39,11 +40,15 @@ class MessageError(ValueError):
     pass
 
 
+_T = TypeVar("_T")
+
+
 def pack(value: Any) -> bytes:
-    return msgpack.packb(value, use_bin_type=True)
+    packed: bytes = msgpack.packb(value, use_bin_type=True)
+    return packed
 
 
-def unpack_map(payload: bytes, what: str) -> dict:
+def unpack_map(payload: bytes, what: str) -> dict[str, Any]:
     try:
         value = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
@@ -65,10 +70,6 @@ def _int(x: Any, what: str) -> int:
     if isinstance(x, bool) or not isinstance(x, int):
         raise MessageError(f"{what}: not an integer")
     return x
-
-
-def _opt(x: Any, conv, what: str):
-    return None if x is None else conv(x, what)
 
 
 # --- sensing --------------------------------------------------------------------------------------------
@@ -119,15 +120,79 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
 
 
 # --- mission --------------------------------------------------------------------------------------------
+# The object and the cost parameters have one map form each, the same in the scenario file (JSON), the
+# mission payload (msgpack) and result.json: object_to_map/cost_to_map write it, object_from_map and
+# cost_from_map read and validate it (missing cost fields take CostParams' defaults).
+
+COST_FIELDS = ("alpha", "force", "torque", "metric")
+OBJECT_FIELDS = ("length", "width")
+
+
+class FieldError(MessageError):
+    """A field of a map form that does not validate: its path, what was expected and what came. Each
+    format renders `value` its own way; `got`, when given, is the offending value already as text."""
+
+    def __init__(self, field: str, expected: str, value: Any, got: str | None = None) -> None:
+        detail = f"expected {expected}, got {got if got is not None else repr(value)}"
+        super().__init__(f"{field}: {detail}" if field else detail)
+        self.field = field  # "" when the problem is the map as a whole
+        self.expected = expected
+        self.value = value
+        self.got = got
+
+
+def _field_number(m: Mapping[str, Any], key: str, default: float | None, positive: bool) -> float:
+    value = m.get(key, default)
+    if value is None:
+        raise FieldError(key, "a number", value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise FieldError(key, "a number", value)
+    if not math.isfinite(value):
+        raise FieldError(key, "a finite number", value)
+    if positive and value <= 0:
+        raise FieldError(key, "a positive number", value)
+    if value < 0:
+        raise FieldError(key, "a number >= 0", value)
+    return float(value)
+
+
+def object_to_map(obj: ObjectSpec) -> dict[str, float]:
+    return {"length": obj.length, "width": obj.width}
+
+
+def object_from_map(m: Mapping[str, Any]) -> ObjectSpec:
+    length = _field_number(m, "length", None, positive=True)
+    width = _field_number(m, "width", None, positive=True)
+    if length < width:
+        # the object's local x-axis is its long side (reading note 3); MinDim must be the width
+        raise FieldError("", "length >= width", m, got=f"length={length:g}, width={width:g}")
+    return ObjectSpec(length=length, width=width)
+
+
+def cost_to_map(cost: CostParams) -> dict[str, float | str]:
+    return {"alpha": cost.alpha, "force": cost.force, "torque": cost.torque, "metric": cost.metric.value}
+
+
+def cost_from_map(m: Mapping[str, Any]) -> CostParams:
+    metric = m.get("metric", Metric.EUCLIDEAN.value)
+    names = [x.value for x in Metric]
+    if metric not in names:
+        raise FieldError("metric", f"one of {names}", metric)
+    defaults = CostParams()
+    return CostParams(
+        alpha=_field_number(m, "alpha", defaults.alpha, positive=False),
+        force=_field_number(m, "force", defaults.force, positive=False),
+        torque=_field_number(m, "torque", defaults.torque, positive=False),
+        metric=Metric(metric),
+    )
 
 
 def encode_mission(mission: Mission) -> bytes:
-    c = mission.cost
     return pack(
         {
             "v": VERSION,
-            "object": {"length": mission.obj.length, "width": mission.obj.width},
-            "cost": {"alpha": c.alpha, "force": c.force, "torque": c.torque, "metric": c.metric.value},
+            "object": object_to_map(mission.obj),
+            "cost": cost_to_map(mission.cost),
             "goal": mission.goal,
         }
     )
@@ -136,21 +201,23 @@ def encode_mission(mission: Mission) -> bytes:
 def decode_mission(payload: bytes) -> Mission:
     m = unpack_map(payload, "mission")
     try:
-        o, c = m["object"], m["cost"]
         return Mission(
-            obj=ObjectSpec(_num(o["length"], "length"), _num(o["width"], "width")),
-            cost=CostParams(
-                alpha=_num(c["alpha"], "alpha"),
-                force=_num(c["force"], "force"),
-                torque=_num(c["torque"], "torque"),
-                metric=Metric(c["metric"]),
-            ),
+            obj=_section(object_from_map, m, "object"),
+            cost=_section(cost_from_map, m, "cost"),
             goal=_int(m["goal"], "goal"),
         )
-    except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, MessageError):
-            raise
+    except KeyError as exc:
         raise MessageError(f"mission: {exc!r}") from None
+
+
+def _section(read: Callable[[Mapping[str, Any]], _T], m: Mapping[str, Any], key: str) -> _T:
+    value = m[key]
+    if not isinstance(value, dict):
+        raise MessageError(f"mission: {key} is not a map")
+    try:
+        return read(value)
+    except FieldError as exc:
+        raise MessageError(f"mission: {key}{'.' if exc.field else ': '}{exc}") from None
 
 
 # --- reports --------------------------------------------------------------------------------------------

@@ -1,33 +1,351 @@
-"""Scenario events applied to the world model (the world-side half of fault injection)."""
+"""Events: the changes a swarm goes through while it plans, one frozen dataclass each.
+
+Each event class holds everything about its kind of change: its fields, how they are read and validated
+from a scenario file (the `action` names the class), its JSON form (to_json), the world admin operations
+that make it (ops; apply runs them on a World) and its one-line description. Consumers dispatch on the
+class: the memory runner (deploy/launch/memory.py), the Zenoh firing (deploy/observe/faults.py) and
+`swarmpath inject`. Adding a kind of event is one class here, plus its Zenoh firing in faults.py when it
+is not a change of the world.
+
+Kill and SetDelay are `swarmpath inject`'s alone: a scenario file cannot name them.
+
+The world service changes its world only through op records ({"op": "door" | "add" | "remove", ...},
+docs/protocol.md): apply_op is the one place a World is changed by an event, for the service, for the
+observers that replay its records and for the in-memory runners.
+"""
 
 from __future__ import annotations
 
-from sim_world.world import World
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from sim_world.checks import (
+    Bounds,
+    Pose,
+    ScenarioError,
+    integer,
+    list_of,
+    natural,
+    number,
+    object_with,
+    poses_inside,
+    string,
+)
+from sim_world.fields import describe
+
+if TYPE_CHECKING:
+    from sim_world.world import World
+
+# --- the world's operations -------------------------------------------------------------------------------
 
 
-def apply_to_world(world: World, event: dict) -> list[int]:
-    """Change the world as `event` says; returns the ids of robots it added (else empty).
-
-    set_loss is not a change of the world but of the links: the transport applies it.
-    """
-    action = event["action"]
-    if action in ("close_door", "open_door"):
-        world.set_door(event["door"], action == "close_door")
-    elif action == "remove_robots":
-        for rid in event["ids"]:
-            if rid in world.poses():
-                world.remove_robot(rid)
-    elif action == "add_robots":
-        return [world.add_robot(x, y, h) for x, y, h in event["robots"]]
-    return []
+class OpError(ValueError):
+    """An op record that is malformed, or that the world refuses (an unknown door or robot, a bad pose)."""
 
 
-def describe(event: dict) -> str:
-    action = event["action"]
-    if action in ("close_door", "open_door"):
-        return f"{action.replace('_', ' ')} {event['door']}"
-    if action == "remove_robots":
-        return f"remove {len(event['ids'])} robots"
-    if action == "add_robots":
-        return f"add {len(event['robots'])} robots"
-    return f"message loss {event['probability']:g}"
+_OP_FIELDS: dict[str, dict[str, type]] = {
+    "door": {"name": str, "closed": bool},
+    "add": {"x": float, "y": float, "heading": float},
+    "remove": {"id": int},
+}
+OPS = tuple(_OP_FIELDS)
+
+
+def op_record(kind: str, args: Mapping[str, Any]) -> dict[str, Any]:
+    """The record of world operation `kind` (one of OPS) from a request's arguments; others are dropped."""
+    return {"op": kind, **{k: args[k] for k in _OP_FIELDS[kind] if k in args}}
+
+
+def apply_op(world: World, op: Mapping[str, Any]) -> dict[str, Any]:
+    """Apply one op record to a world; the answer is {"id": new id} for "add", else empty."""
+    kind = op.get("op")
+    fields = _OP_FIELDS.get(kind) if isinstance(kind, str) else None
+    if fields is None:
+        raise OpError(f"unknown operation {kind!r} (door, add, remove)")
+    for name, typ in fields.items():
+        value = op.get(name)
+        ok = isinstance(value, (int, float)) if typ is float else isinstance(value, typ)
+        if not ok or (typ is not bool and isinstance(value, bool)):
+            raise OpError(f"{kind}: field {name!r} must be a {typ.__name__}, got {value!r}")
+    try:
+        if kind == "door":
+            world.set_door(op["name"], op["closed"])
+            return {}
+        if kind == "add":
+            return {"id": world.add_robot(op["x"], op["y"], op["heading"])}
+        world.remove_robot(op["id"])
+        return {}
+    except (KeyError, ValueError) as exc:
+        raise OpError(str(exc.args[0]) if exc.args else repr(exc)) from None
+
+
+# --- events -----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What an event in a scenario file is checked against (None: not checked)."""
+
+    doors: Collection[str] | None = None
+    bounds: Bounds | None = None
+
+
+SCENARIO_EVENTS: dict[str, type[Event]] = {}  # action -> class, for the events a scenario file may name
+
+
+@dataclass(frozen=True)
+class Event:
+    action: ClassVar[str]
+    json_fields: ClassVar[frozenset[str]] = frozenset()  # besides action and round, in a scenario file
+    round: int | None = field(default=None, kw_only=True)  # fire at this round (None: once settled)
+
+    def __init_subclass__(cls, *, action: str | None = None, scenario: bool = True, **kw: Any) -> None:
+        super().__init_subclass__(**kw)
+        if action is not None:
+            cls.action = action
+            if scenario:
+                SCENARIO_EVENTS[action] = cls
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        """The world's op records that make this change; none for a change of the links or agents."""
+        return ()
+
+    def apply(self, world: World) -> list[int]:
+        """Change the world as this event says; returns the ids of robots it added (else empty)."""
+        answers = [apply_op(world, op) for op in self.ops()]
+        return [int(a["id"]) for a in answers if "id" in a]
+
+    def describe(self) -> str:
+        raise NotImplementedError
+
+    def to_json(self) -> dict[str, Any]:
+        """The scenario file's form: action, the event's fields, round (only when given)."""
+        out: dict[str, Any] = {"action": self.action, **self._fields_json()}
+        if self.round is not None:
+            out["round"] = self.round
+        return out
+
+    def record(
+        self,
+        *,
+        fired_round: int,
+        reconverged_round: int,
+        converged: bool,
+        path: list[int],
+        path_cost: float | None,
+        added_ids: list[int] | None = None,
+    ) -> dict[str, Any]:
+        """result.json's record of this event: when it fired, when the swarm settled again and on what."""
+        out = {**self.to_json(), "fired_round": fired_round}
+        if added_ids:
+            out["added_ids"] = added_ids
+        out.update(reconverged_round=reconverged_round, converged=converged, path=path, path_cost=path_cost)
+        return out
+
+    def _fields_json(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        raise NotImplementedError
+
+
+_RECORD_FIELDS = frozenset(
+    {"fired_round", "added_ids", "reconverged_round", "converged", "path", "path_cost"}
+)
+
+
+@dataclass(frozen=True)
+class DoorEvent(Event):
+    door: str
+    closed: ClassVar[bool]
+    json_fields = frozenset({"door"})
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        return ({"op": "door", "name": self.door, "closed": self.closed},)
+
+    def describe(self) -> str:
+        return f"{self.action.replace('_', ' ')} {self.door}"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"door": self.door}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        door = string(item["door"], f"{where}.door")
+        if ctx.doors is not None and door not in ctx.doors:
+            known = ", ".join(sorted(ctx.doors)) or "none"
+            raise ScenarioError(f"{where}.door", f"no door named {door!r} (doors: {known})")
+        return {"door": door}
+
+
+@dataclass(frozen=True)
+class CloseDoor(DoorEvent, action="close_door"):
+    """The door becomes an obstacle."""
+
+    closed = True
+
+
+@dataclass(frozen=True)
+class OpenDoor(DoorEvent, action="open_door"):
+    """The door becomes free space."""
+
+    closed = False
+
+
+def _ids(value: Any, where: str) -> tuple[int, ...]:
+    ids = [integer(v, f"{where}[{j}]") for j, v in enumerate(list_of(value, where, "ids"))]
+    if not ids:
+        raise ScenarioError(where, "expected at least one robot id")
+    for j, rid in enumerate(ids):
+        # ids are not checked against the robot list: add_robots events may create later ids
+        if rid < 0:
+            raise ScenarioError(f"{where}[{j}]", f"expected a robot id >= 0, got {rid}")
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(where, f"duplicate robot ids in {ids}")
+    return tuple(ids)
+
+
+@dataclass(frozen=True)
+class RemoveRobots(Event, action="remove_robots"):
+    """Those robots leave the world (over Zenoh their agents are killed first, like a crash)."""
+
+    ids: tuple[int, ...]
+    json_fields = frozenset({"ids"})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ids", tuple(self.ids))
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        return tuple({"op": "remove", "id": rid} for rid in self.ids)
+
+    def apply(self, world: World) -> list[int]:
+        live = world.poses()
+        for op in self.ops():
+            if op["id"] in live:  # already gone: removing twice is not an error of the run
+                apply_op(world, op)
+        return []
+
+    def describe(self) -> str:
+        return f"remove {len(self.ids)} robots"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"ids": list(self.ids)}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        return {"ids": _ids(item["ids"], f"{where}.ids")}
+
+
+@dataclass(frozen=True)
+class AddRobots(Event, action="add_robots"):
+    """New robots; their ids continue after the largest id ever used, in list order."""
+
+    robots: tuple[Pose, ...]  # x [m], y [m], heading [rad]
+    json_fields = frozenset({"robots"})
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "robots", tuple((float(x), float(y), float(h)) for x, y, h in self.robots))
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        return tuple({"op": "add", "x": x, "y": y, "heading": h} for x, y, h in self.robots)
+
+    def describe(self) -> str:
+        return f"add {len(self.robots)} robots"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"robots": [list(r) for r in self.robots]}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        path = f"{where}.robots"
+        robots = poses_inside(list_of(item["robots"], path, "[x, y, heading]"), path, ctx.bounds)
+        if not robots:
+            raise ScenarioError(path, "expected at least one robot")
+        return {"robots": robots}
+
+
+@dataclass(frozen=True)
+class SetLoss(Event, action="set_loss"):
+    """Every live agent drops this share of its outgoing state messages from then on."""
+
+    probability: float
+    seed: int | None = (
+        None  # `swarmpath inject loss --seed`: re-seed each agent's draws; not in scenario files
+    )
+    json_fields = frozenset({"probability"})
+
+    def describe(self) -> str:
+        return f"message loss {self.probability:g}"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"probability": self.probability, **({} if self.seed is None else {"seed": self.seed})}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        p = number(item["probability"], f"{where}.probability")
+        if not 0 <= p < 1:
+            raise ScenarioError(f"{where}.probability", f"expected 0 <= probability < 1, got {p:g}")
+        return {"probability": p}
+
+
+@dataclass(frozen=True)
+class Kill(Event, action="kill", scenario=False):
+    """SIGKILL of each robot's agent process (its task alone in a packed process); the world keeps the
+    robot, as it keeps a robot whose controller crashed."""
+
+    ids: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ids", tuple(self.ids))
+
+    def describe(self) -> str:
+        return f"kill {len(self.ids)} robots"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"ids": list(self.ids)}
+
+
+@dataclass(frozen=True)
+class SetDelay(Event, action="set_delay", scenario=False):
+    """Every agent it is fired at waits this long more before each round's message."""
+
+    ms: float  # [ms]
+
+    def describe(self) -> str:
+        return f"extra delay {self.ms:g} ms"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"ms": self.ms}
+
+
+def event_from_json(
+    value: Any,
+    where: str = "event",
+    *,
+    doors: Collection[str] | None = None,
+    bounds: Bounds | None = None,
+) -> Event:
+    """Read and validate one event of a scenario file; `doors` and `bounds`, when given, are the
+    scenario's (a door must exist, a new robot must be inside). Raises ScenarioError."""
+    if not isinstance(value, dict):
+        raise ScenarioError(where, f"expected an object, got {describe(value)}")
+    if "action" not in value:
+        raise ScenarioError(f"{where}.action", "missing required field")
+    action = value["action"]
+    cls = SCENARIO_EVENTS.get(action) if isinstance(action, str) else None
+    if cls is None:
+        raise ScenarioError(
+            f"{where}.action", f"expected one of {sorted(SCENARIO_EVENTS)}, got {describe(action)}"
+        )
+    allowed = {"action", "round", *cls.json_fields}
+    object_with(value, where, allowed, allowed - {"round"})
+    kwargs = cls._fields_from_json(value, where, _Context(doors, bounds))
+    rnd = natural(value["round"], f"{where}.round") if "round" in value else None
+    return cls(**kwargs, round=rnd)
+
+
+def event_from_record(record: Mapping[str, Any]) -> Event:
+    """The event of one of result.json's "events" records (Event.record wrote it)."""
+    return event_from_json({k: v for k, v in record.items() if k not in _RECORD_FIELDS}, "record")

@@ -17,6 +17,7 @@ from sim_world.scenario import (
     parse_scenario,
     shipped_scenarios,
 )
+from sim_world.events import AddRobots, CloseDoor, OpenDoor, RemoveRobots, SetLoss
 from sim_world.world import World
 
 SQUARE = [[4.0, 4.0], [6.0, 4.0], [6.0, 6.0], [4.0, 6.0]]
@@ -82,9 +83,20 @@ def test_valid_scenario_is_parsed_into_typed_fields():
     assert s.robots == ((1.0, 1.0, 0.0), (2.0, 1.0, 0.5), (3.0, 1.0, -1.0))
     assert (s.goal, s.start) == (0, 2)
     assert s.cost == CostParams(alpha=2.0, force=1.0, torque=0.5, metric=Metric.HOPS)
-    assert s.events[0] == {"action": "close_door", "door": "d1", "round": 5}
-    assert s.events[1] == {"action": "set_loss", "probability": 0.1}
-    assert s.events[3] == {"action": "add_robots", "robots": [[8.0, 8.0, 0.0]], "round": 7}
+    assert s.events == (
+        CloseDoor("d1", round=5),
+        SetLoss(0.1),
+        RemoveRobots((1,), round=7),
+        AddRobots(((8.0, 8.0, 0.0),), round=7),
+        OpenDoor("d1"),
+    )
+    assert [e.to_json() for e in s.events] == [
+        {"action": "close_door", "door": "d1", "round": 5},
+        {"action": "set_loss", "probability": 0.1},
+        {"action": "remove_robots", "ids": [1], "round": 7},
+        {"action": "add_robots", "robots": [[8.0, 8.0, 0.0]], "round": 7},
+        {"action": "open_door", "door": "d1"},
+    ]
 
 
 def test_optional_fields_have_defaults():
@@ -376,10 +388,10 @@ def test_shipped_scenario_loads_round_trips_and_has_a_path(name):
 
 def test_fig8_has_door_events_and_stays_connected_with_upper_door_closed():
     s = load_scenario("fig8_doors")
-    assert [e["action"] for e in s.events] == ["close_door", "open_door"]
+    assert [type(e) for e in s.events] == [CloseDoor, OpenDoor]
     world = World(s)
     for event in s.events:
-        world.set_door(event["door"], event["action"] == "close_door")
+        event.apply(world)
         assert s.start in _non_u_reachable(world, s.goal)
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
 from agent.core.types import NodeReport, SafetyClass
+from agent.messages import cost_to_map
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
@@ -108,12 +109,7 @@ def build_result(
         "rounds": rounds,
         "start": scn.start,
         "goal": scn.goal,
-        "cost_params": {
-            "alpha": scn.cost.alpha,
-            "force": scn.cost.force,
-            "torque": scn.cost.torque,
-            "metric": scn.cost.metric.value,
-        },
+        "cost_params": cost_to_map(scn.cost),
         "doors": {d.name: world.door_closed(d.name) for d in scn.doors},
         "robots": robots,
         "path": path,

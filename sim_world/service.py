@@ -15,53 +15,28 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+from typing import Any
 
 import zenoh
 
+from agent.core.types import SensorReading
 from agent.hub import Hub
 from agent.keys import Keys, robot_id
 from agent.lifecycle import stop_event
 from agent.messages import VERSION, MessageError, encode_mission, encode_reading, pack, unpack_map
 from agent.zconfig import config_from_args
+from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 
+__all__ = ["WorldService", "apply_op", "encode_mission_of", "run_world", "serve", "world_from_truth"]
+
 
 class AdminError(ValueError):
-    pass
+    """A world/admin request the service refuses (its message goes back in the error reply)."""
 
 
-_OP_FIELDS = {
-    "door": {"name": str, "closed": bool},
-    "add": {"x": float, "y": float, "heading": float},
-    "remove": {"id": int},
-}
-
-
-def apply_op(world: World, op: dict) -> dict:
-    """Apply one recorded change to a world (the service and observers replay the same list)."""
-    kind = op.get("op")
-    fields = _OP_FIELDS.get(kind)
-    if fields is None:
-        raise AdminError(f"unknown operation {kind!r} (door, add, remove)")
-    for name, typ in fields.items():
-        value = op.get(name)
-        ok = isinstance(value, (int, float)) if typ is float else isinstance(value, typ)
-        if not ok or (typ is not bool and isinstance(value, bool)):
-            raise AdminError(f"{kind}: field {name!r} must be a {typ.__name__}, got {value!r}")
-    try:
-        if kind == "door":
-            world.set_door(op["name"], op["closed"])
-            return {}
-        if kind == "add":
-            return {"id": world.add_robot(op["x"], op["y"], op["heading"])}
-        world.remove_robot(op["id"])
-        return {}
-    except (KeyError, ValueError) as exc:
-        raise AdminError(str(exc.args[0]) if exc.args else repr(exc)) from None
-
-
-def world_from_truth(truth: dict) -> World:
+def world_from_truth(truth: dict[str, Any]) -> World:
     """Rebuild the service's world from a world/truth payload."""
     world = World(parse_scenario(truth["scenario"]))
     for op in truth["ops"]:
@@ -75,10 +50,10 @@ class WorldService:
         self.world = World(scenario)
         self.hub = hub
         self.keys = keys
-        self.ops: list[dict] = []
+        self.ops: list[dict[str, Any]] = []  # the op records applied, in order (sim_world/events.py)
         self.started = False
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
-        self._readings: dict = {}
+        self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
         self._mission = encode_mission_of(scenario)
         self._refresh(push=False)
@@ -93,7 +68,7 @@ class WorldService:
 
     # --- state ---------------------------------------------------------------------------------------
 
-    def truth(self) -> dict:
+    def truth(self) -> dict[str, Any]:
         return {
             "v": VERSION,
             "scenario": self.scenario.to_json(),
@@ -122,7 +97,7 @@ class WorldService:
                 if push:
                     self.hub.session.put(self.keys.sense(rid), self._payloads[rid])
 
-    def _changed(self, op: dict) -> None:
+    def _changed(self, op: dict[str, Any]) -> None:
         self._refresh(push=True)
         self.hub.session.put(self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": op}))
 
@@ -133,7 +108,7 @@ class WorldService:
         try:
             query.reply(key, payload)
         finally:
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
 
     def _on_sense(self, query: zenoh.Query) -> None:
         try:
@@ -150,7 +125,7 @@ class WorldService:
                 else:
                     query.reply(self.keys.sense(rid), payload)
         finally:
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
 
     def _on_admin(self, query: zenoh.Query) -> None:
         try:
@@ -159,14 +134,14 @@ class WorldService:
             try:
                 args = unpack_map(query.payload.to_bytes(), "admin") if query.payload is not None else {}
                 answer = self.admin(op, args)
-            except (AdminError, MessageError) as exc:
+            except (AdminError, OpError, MessageError) as exc:
                 query.reply_err(pack({"v": VERSION, "error": str(exc)}))
             else:
                 query.reply(key, pack({"v": VERSION, "ok": True, **answer}))
         finally:
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
 
-    def admin(self, op: str, args: dict) -> dict:
+    def admin(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
         if op == "start":
             if not self.started:
                 self.started = True
@@ -176,9 +151,9 @@ class WorldService:
                     pack({"v": VERSION, "version": self.world.version, "op": {"op": "start"}}),
                 )
             return {}
-        if op not in ("door", "add", "remove"):
-            raise AdminError(f"unknown admin operation {op!r} (start, door, add, remove)")
-        record = {"op": op, **{k: args[k] for k in _OP_FIELDS[op] if k in args}}
+        if op not in OPS:
+            raise AdminError(f"unknown admin operation {op!r} (start, {', '.join(OPS)})")
+        record = op_record(op, args)
         answer = apply_op(self.world, record)
         if op == "add":
             record["id"] = answer["id"]
@@ -188,9 +163,7 @@ class WorldService:
 
 
 def encode_mission_of(scenario: Scenario) -> bytes:
-    from agent.core.types import Mission
-
-    return encode_mission(Mission(obj=scenario.obj, cost=scenario.cost, goal=scenario.goal))
+    return encode_mission(scenario.mission)
 
 
 async def serve(scenario: Scenario, conf: zenoh.Config, keys: Keys, *, stdin_eof_exit: bool = False) -> int:
@@ -204,7 +177,7 @@ async def serve(scenario: Scenario, conf: zenoh.Config, keys: Keys, *, stdin_eof
             token = session.liveliness().declare_token(keys.world_alive)  # every queryable is up
             print(f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots", flush=True)
             await stop.wait()
-            token.undeclare()
+            token.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
         finally:
             hub.close()
     return 0

@@ -19,7 +19,6 @@ from processes import logged_pids as _logged_pids
 
 from deploy.experiments.bench import corner_ids, generated_scenario
 from deploy.launch.supervisor import free_port
-from sim_world.events import apply_to_world
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
@@ -45,7 +44,7 @@ def _states(out: Path, scenario) -> list[tuple[dict, World]]:
     for k in range(len(scenario.events)):
         snap = World(scenario)
         for e in scenario.events[: k + 1]:
-            apply_to_world(snap, e)
+            e.apply(snap)
         pairs.append((json.loads((out / "events" / f"event-{k}.json").read_text()), snap))
     return pairs
 
@@ -108,7 +107,7 @@ def test_loss_kill_20_percent_and_arrivals_match_the_reference(tmp_path):
     for result, world in _states(out, scenario):
         _check(result, world)
     final = json.loads((out / "result.json").read_text())
-    removed = set(scenario.events[1]["ids"])
+    removed = set(scenario.events[1].ids)
     assert not removed & {r["id"] for r in final["robots"]}
     assert {n, n + 1} <= {r["id"] for r in final["robots"]}  # the new robots joined and are in the tree
     assert final["events"][2]["added_ids"] == [n, n + 1]

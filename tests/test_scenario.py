@@ -9,6 +9,7 @@ import math
 import pytest
 
 from agent.core.types import CostParams, Metric, ObjectSpec, SafetyClass
+from sim_world.events import AddRobots, CloseDoor, OpenDoor, RemoveRobots, SetLoss
 from sim_world.scenario import (
     Door,
     Scenario,
@@ -17,7 +18,6 @@ from sim_world.scenario import (
     parse_scenario,
     shipped_scenarios,
 )
-from sim_world.events import AddRobots, CloseDoor, OpenDoor, RemoveRobots, SetLoss
 from sim_world.world import World
 
 SQUARE = [[4.0, 4.0], [6.0, 4.0], [6.0, 6.0], [4.0, 6.0]]

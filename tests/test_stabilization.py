@@ -13,6 +13,7 @@ from agent.core.node import Feasibility, Rule
 from agent.core.types import StateMessage
 from deploy.launch.memory import MemorySwarm
 from deploy.launch.run import mission_of
+from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
 from sim_world.reference import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario, parse_scenario
@@ -29,7 +30,7 @@ def check_against_reference(swarm: MemorySwarm) -> int:
     return ref.hop_depth
 
 
-def settle_after(swarm: MemorySwarm, *events: dict) -> int:
+def settle_after(swarm: MemorySwarm, *events: Event) -> int:
     """Fire the events, settle, check every robot; returns the rounds the swarm took to settle."""
     for ev in events:
         swarm.fire(ev)
@@ -55,24 +56,24 @@ def test_fig8_door_closes_the_path_moves_to_the_other_door_and_back():
     scn = load_scenario("fig8_doors")
     swarm = settled_swarm(scn)
     through_upper, _ = swarm.path_now()
-    settle_after(swarm, {"action": "close_door", "door": "upper"})
+    settle_after(swarm, CloseDoor("upper"))
     through_lower, cost_lower = swarm.path_now()
     assert through_lower and cost_lower > swarm.reports[scn.start].cost - 1e-9
     assert set(through_lower) != set(through_upper)
-    settle_after(swarm, {"action": "open_door", "door": "upper"})
+    settle_after(swarm, OpenDoor("upper"))
     assert swarm.path_now()[0] == through_upper
 
 
 def test_a_room_cut_off_becomes_unreachable_instead_of_counting():
     swarm = settled_swarm(load_scenario("fig8_doors"))
-    settle_after(swarm, {"action": "close_door", "door": "upper"}, {"action": "close_door", "door": "lower"})
+    settle_after(swarm, CloseDoor("upper"), CloseDoor("lower"))
     assert swarm.reports[swarm.world.scenario.start].cost is None
 
 
 def test_the_plain_rule_counts_to_infinity_where_the_feasible_one_does_not():
     swarm = settled_swarm(load_scenario("fig8_doors"), Rule.PLAIN)
-    swarm.fire({"action": "close_door", "door": "upper"})
-    swarm.fire({"action": "close_door", "door": "lower"})
+    swarm.fire(CloseDoor("upper"))
+    swarm.fire(CloseDoor("lower"))
     converged, _, _ = swarm.run_until_settled(max_rounds=60)
     assert not converged and swarm.reports[swarm.world.scenario.start].cost is not None
 
@@ -84,7 +85,7 @@ def test_removing_a_fifth_of_the_robots(seed, alpha):
     swarm = settled_swarm(scn)
     rng = random.Random(seed)
     dead = rng.sample([i for i in range(150) if i != scn.goal], 30)
-    settle_after(swarm, {"action": "remove_robots", "ids": dead})
+    settle_after(swarm, RemoveRobots(dead))
 
 
 def test_arriving_robots_are_integrated():
@@ -93,7 +94,7 @@ def test_arriving_robots_are_integrated():
     rng = random.Random(3)
     xmin, ymin, xmax, ymax = scn.bounds
     new = [[rng.uniform(xmin + 0.1, xmax - 0.1), rng.uniform(ymin + 0.1, ymax - 0.1), 0.0] for _ in range(30)]
-    settle_after(swarm, {"action": "add_robots", "robots": new})
+    settle_after(swarm, AddRobots(new))
     assert len(swarm.reports) == len(scn.robots) + 30
 
 
@@ -101,10 +102,10 @@ def test_arriving_robots_are_integrated():
 def test_lossy_links_still_reach_the_exact_optimum(loss):
     scn = load_scenario("fig6_complex")
     swarm = MemorySwarm(World(scn), mission_of(scn), seed=11)
-    swarm.fire({"action": "set_loss", "probability": loss})
+    swarm.fire(SetLoss(loss))
     assert swarm.run_until_settled(max_rounds=400, quiet_rounds=8)[0]
     check_against_reference(swarm)
-    swarm.fire({"action": "remove_robots", "ids": [5, 6, 7]})
+    swarm.fire(RemoveRobots((5, 6, 7)))
     assert swarm.run_until_settled(max_rounds=400, quiet_rounds=8)[0]
     check_against_reference(swarm)
 

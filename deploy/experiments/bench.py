@@ -138,6 +138,7 @@ def reconvergence_cases() -> list[tuple[str, str, list[dict]]]:
 def _reconverge_one(name: str, events: list[dict], rule, max_rounds: int = 300) -> dict:
     from deploy.launch.memory import MemorySwarm
     from deploy.launch.run import mission_of
+    from sim_world.events import event_from_json
     from sim_world.reference import compare, plan
     from sim_world.result import build_result
     from sim_world.scenario import load_scenario
@@ -148,7 +149,7 @@ def _reconverge_one(name: str, events: list[dict], rule, max_rounds: int = 300) 
     swarm = MemorySwarm(world, mission_of(scn), rule)
     swarm.run_until_settled(max_rounds=max_rounds)
     for ev in events:
-        swarm.fire(ev)
+        swarm.fire(event_from_json(ev))
     fired = swarm.round + 1
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     truth = {i: r.cost for i, r in ref.robots.items()}
@@ -320,7 +321,7 @@ def bench_zenoh_reconverge(per_process: int) -> None:
     from pathlib import Path
 
     from deploy.launch.swarm import SwarmOptions, run_swarm
-    from sim_world.events import apply_to_world
+    from sim_world.events import event_from_json
     from sim_world.reference import compare, plan
     from sim_world.scenario import load_scenario
     from sim_world.world import World
@@ -340,7 +341,7 @@ def bench_zenoh_reconverge(per_process: int) -> None:
             wall = time.perf_counter() - t0
         world = World(scn)
         for ev in events:
-            apply_to_world(world, ev)
+            event_from_json(ev).apply(world)
         ref = plan(world, scn.obj, scn.cost, scn.goal)
         if run.result is None or not run.result.get("events"):
             print(f"{label:36} {'failed':>7} {ref.hop_depth:>6}")

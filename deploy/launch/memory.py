@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from agent.core.node import BellmanFordNode, Rule
 from agent.core.types import Mission, NodeReport, StateMessage
 from agent.core.wire import decode, encode
-from sim_world.events import apply_to_world
+from sim_world.events import Event, SetLoss
 from sim_world.result import build_result, follow_path
 from sim_world.world import World
 
@@ -157,13 +157,13 @@ class MemorySwarm:
                 return True, last_change, trace
         return False, last_change, trace
 
-    def fire(self, event: dict) -> None:
-        if event["action"] == "set_loss":
-            if event["probability"] and not self.loss:
+    def fire(self, event: Event) -> None:
+        if isinstance(event, SetLoss):
+            if event.probability and not self.loss:
                 self._inbox_of = {i: dict(self.inbox) for i in self.nodes}
-            self.loss = event["probability"]
+            self.loss = event.probability
         else:
-            apply_to_world(self.world, event)
+            event.apply(self.world)
 
     def path_now(self) -> tuple[list[int], float | None]:
         scn = self.world.scenario
@@ -175,7 +175,7 @@ def run_memory(
     world: World,
     mission: Mission,
     *,
-    events: tuple[dict, ...] = (),
+    events: tuple[Event, ...] = (),
     rule: Rule = Rule.FEASIBLE,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
@@ -187,7 +187,7 @@ def run_memory(
     converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
     records = []
     for event in events:
-        at = event.get("round")
+        at = event.round
         while at is not None and swarm.round + 1 < at:
             trace.append(swarm.step())
         swarm.fire(event)
@@ -197,14 +197,13 @@ def run_memory(
         trace.extend(more)
         path, cost = swarm.path_now()
         records.append(
-            {
-                **event,
-                "fired_round": fired,
-                "reconverged_round": max(last_change, fired),
-                "converged": converged,
-                "path": path,
-                "path_cost": cost,
-            }
+            event.record(
+                fired_round=fired,
+                reconverged_round=max(last_change, fired),
+                converged=converged,
+                path=path,
+                path_cost=cost,
+            )
         )
     return Outcome(
         reports=dict(swarm.reports),

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from agent.core.types import Mission
 from deploy.launch.memory import run_memory
-from sim_world.events import apply_to_world, describe
+from sim_world.events import event_from_record
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
 from sim_world.result import write_result
@@ -17,7 +17,7 @@ from sim_world.world import World
 
 
 def mission_of(scenario: Scenario) -> Mission:
-    return Mission(obj=scenario.obj, cost=scenario.cost, goal=scenario.goal)
+    return scenario.mission
 
 
 def verify(result: dict, world: World, out=sys.stdout) -> bool:
@@ -36,7 +36,7 @@ def verify(result: dict, world: World, out=sys.stdout) -> bool:
     print(f"verify: rounds {result['rounds']}, reference tree hop depth {ref.hop_depth}", file=out)
     for ev in result.get("events", []):
         print(
-            f"verify: event {describe(ev)} at round {ev['fired_round']}: settled after "
+            f"verify: event {event_from_record(ev).describe()} at round {ev['fired_round']}: settled after "
             f"{ev['reconverged_round'] - ev['fired_round']} rounds",
             file=out,
         )
@@ -117,14 +117,14 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     )
     for ev in result.get("events", []):
         print(
-            f"event {describe(ev)}: fired at round {ev['fired_round']}, settled at round "
+            f"event {event_from_record(ev).describe()}: fired at round {ev['fired_round']}, settled at round "
             f"{ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     ok = result["converged"]
     if args.verify:
         for ev in scenario.events if result.get("events") else ():  # the world after the events
-            apply_to_world(world, ev)
+            ev.apply(world)
         ok = verify(result, world) and ok
     return 0 if ok else 1
 

@@ -3,6 +3,8 @@
 World changes (doors, robots removed or added) go through the world service's admin requests; link
 faults (message loss, extra delay) and kills go to the agents' control keys, where the process that
 hosts the robot handles them (agent/runtime.py `_on_control`, agent/agent_process.py for `kill`).
+Each fault `swarmpath inject` offers is one of sim_world/events.py's events, fired by fire_event like
+the scenario's own.
 
     swarmpath inject --connect tcp/127.0.0.1:7447 door upper close
     swarmpath inject --connect ... kill 3 17          # SIGKILL of each robot's process (packed: its task)
@@ -14,64 +16,79 @@ hosts the robot handles them (agent/runtime.py `_on_control`, agent/agent_proces
 from __future__ import annotations
 
 import argparse
+import asyncio
 import sys
-import time
+from collections.abc import Collection
+from dataclasses import dataclass
+from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
 import zenoh
 
+from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, robot_id
-from agent.messages import VERSION, pack, unpack_map
+from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
+from sim_world.world_client import WorldRefused, admin
+
+if TYPE_CHECKING:
+    from pathlib import Path
+
+    from deploy.observe.monitor import SwarmView
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
-def control_payload(**fields) -> bytes:
-    return msgpack.packb(fields)
+def control_payload(**fields: Any) -> bytes:
+    payload: bytes = msgpack.packb(fields)
+    return payload
 
 
-async def _admin(hub, keys: Keys, op: str, args: dict) -> dict:
-    for _key, ok, data in await hub.get(keys.admin(op), pack({"v": VERSION, **args}), timeout=10.0):
-        m = unpack_map(data, "admin")
-        if not ok:
-            raise RuntimeError(f"{op}: {m.get('error', 'error reply')}")
-        return m
-    raise TimeoutError(f"no answer on {keys.admin(op)} (is the world service running?)")
+async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]) -> list[int]:
+    """Apply one event to a running swarm; returns the ids of robots it added. `agents`: the robots
+    whose agents are live, those a link fault goes to.
 
-
-async def fire_event(hub, keys: Keys, event: dict, live: list[int]) -> list[int]:
-    """Apply one scenario event to a running swarm; returns the ids of robots it added.
-
-    remove_robots: the world forgets them, their agents see their reading vanish and stop (the
-    launcher's process ends once all the robots it hosts are gone). add_robots: the world adds them;
-    the caller must start agents for the returned ids. set_loss: every live agent drops that share of
-    its outgoing state messages (seeded per robot).
+    A change of the world goes to the world service as its op records (the world pushes the new
+    readings). RemoveRobots kills the live agents first (a crash: SIGKILL of a one-robot process),
+    then the world forgets them; an agent that sees its reading vanish stops too, and a launcher's
+    process ends once all the robots it hosts are gone. For AddRobots the caller must start agents
+    for the returned ids. SetLoss: every agent drops that share of its outgoing state messages
+    (seeded per robot).
     """
-    action = event["action"]
-    if action in ("close_door", "open_door"):
-        await _admin(hub, keys, "door", {"name": event["door"], "closed": action == "close_door"})
-    elif action == "remove_robots":
-        kill = control_payload(kill=True)
-        for rid in event["ids"]:  # a crash first (SIGKILL of a one-robot process), then the world forgets
-            if rid in live:
-                hub.session.put(keys.control(rid), kill)
-        for rid in event["ids"]:
-            try:
-                await _admin(hub, keys, "remove", {"id": int(rid)})
-            except RuntimeError:  # already gone: removing twice is not an error of the run
-                pass
-    elif action == "add_robots":
-        added = []
-        for x, y, h in event["robots"]:
-            added.append(int((await _admin(hub, keys, "add", {"x": x, "y": y, "heading": h}))["id"]))
-        return added
-    elif action == "set_loss":
-        payload = control_payload(loss=float(event["probability"]))
-        for rid in live:
-            hub.session.put(keys.control(rid), payload)
-    else:
-        raise ValueError(f"unknown event action {action!r}")
-    return []
+    match event:
+        case SetLoss(probability=p, seed=seed):
+            _control(hub, keys, agents, loss=p, **({} if seed is None else {"seed": seed}))
+            return []
+        case SetDelay(ms=ms):
+            _control(hub, keys, agents, delay=ms / 1000.0)
+            return []
+        case Kill(ids=ids):
+            _control(hub, keys, ids, kill=True)
+            return []
+        case RemoveRobots(ids=ids):
+            _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
+            return await _world_ops(hub, keys, event, tolerate_refusal=True)
+    return await _world_ops(hub, keys, event)
+
+
+def _control(hub: Hub, keys: Keys, rids: Collection[int], **fields: Any) -> None:
+    payload = control_payload(**fields)
+    for rid in rids:
+        hub.session.put(keys.control(rid), payload)
+
+
+async def _world_ops(hub: Hub, keys: Keys, event: Event, *, tolerate_refusal: bool = False) -> list[int]:
+    added = []
+    for op in event.ops():
+        args = {k: v for k, v in op.items() if k != "op"}
+        try:
+            answer = await admin(hub, keys, op["op"], args)
+        except WorldRefused:
+            if not tolerate_refusal:
+                raise
+            continue  # already gone: removing twice is not an error of the run
+        if "id" in answer:
+            added.append(int(answer["id"]))
+    return added
 
 
 # --- swarmpath inject ----------------------------------------------------------------------------------
@@ -81,69 +98,87 @@ class InjectError(RuntimeError):
     pass
 
 
-def _alive_ids(session: zenoh.Session, keys: Keys, timeout: float = 3.0) -> set[int]:
-    ids = set()
-    for reply in session.liveliness().get(keys.alive_all, timeout=timeout):
-        if reply.ok is not None:
+async def _alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> set[int]:
+    """The robots whose agents' liveliness tokens are declared now."""
+
+    def ask() -> set[int]:  # a blocking get, iterated off the event loop
+        ids = set()
+        for reply in hub.session.liveliness().get(keys.alive_all, timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    ids.add(robot_id(str(reply.ok.key_expr)))
+                except ValueError:
+                    pass
+        return ids
+
+    return await asyncio.to_thread(ask)
+
+
+async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
+    """Kill the agents of `ids` and wait until each one's liveliness token is gone (at most `wait` [s])."""
+    left = set(ids)
+    all_gone = asyncio.Event()
+
+    def on_token(ev: tuple[str, bool]) -> None:
+        key, present = ev
+        if not present:
             try:
-                ids.add(robot_id(str(reply.ok.key_expr)))
+                left.discard(robot_id(key))
             except ValueError:
-                pass
-    return ids
+                return
+            if not left:
+                all_gone.set()
+
+    hub.subscribe_alive(keys.alive_all, on_token)  # before the kill: no disappearance goes unseen
+    try:
+        alive = await _alive_ids(hub, keys)
+        missing = [i for i in ids if i not in alive]
+        if missing:
+            raise InjectError(f"no live agent for robot(s) {missing}")
+        await fire_event(hub, keys, Kill(tuple(ids)), alive)
+        try:
+            async with asyncio.timeout(wait):
+                await all_gone.wait()
+        except TimeoutError:
+            raise InjectError(f"robot(s) {sorted(left)} still alive after {wait:g} s") from None
+    finally:
+        hub.unsubscribe_alive(keys.alive_all, on_token)
 
 
-def _admin_blocking(session: zenoh.Session, keys: Keys, op: str, args: dict) -> dict:
-    replies = list(session.get(keys.admin(op), payload=pack({"v": VERSION, **args}), timeout=10.0))
-    for reply in replies:
-        if reply.ok is not None:
-            return unpack_map(reply.ok.payload.to_bytes(), "admin")
-        raise InjectError(str(unpack_map(reply.err.payload.to_bytes(), "admin").get("error")))
-    raise InjectError(f"no answer on {keys.admin(op)} (is the world service running?)")
-
-
-def inject(conf: zenoh.Config, keys: Keys, args: argparse.Namespace, out=sys.stdout) -> int:
-    with zenoh.open(conf) as session:
-        what = args.what
-        if what == "door":
-            _admin_blocking(session, keys, "door", {"name": args.name, "closed": args.state == "close"})
-            print(f"door {args.name} {'closed' if args.state == 'close' else 'open'}", file=out)
-            return EXIT_OK
-        if what == "add":
-            m = _admin_blocking(session, keys, "add", {"x": args.x, "y": args.y, "heading": args.heading})
-            print(f"added robot {m['id']} (start an agent for it: swarmpath agent --id {m['id']})", file=out)
-            return EXIT_OK
-        alive = _alive_ids(session, keys)
-        if what == "kill":
-            missing = [i for i in args.ids if i not in alive]
-            if missing:
-                raise InjectError(f"no live agent for robot(s) {missing}")
-            for rid in args.ids:
-                session.put(keys.control(rid), control_payload(kill=True))
-            deadline = time.monotonic() + args.wait
-            left = set(args.ids)
-            while left and time.monotonic() < deadline:
-                time.sleep(0.1)
-                left &= _alive_ids(session, keys, timeout=1.0)
-            if left:
-                raise InjectError(f"robot(s) {sorted(left)} still alive after {args.wait:g} s")
-            print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
-            return EXIT_OK
-        ids = sorted(alive) if args.ids is None else args.ids
-        if not ids:
-            raise InjectError("no live agents to apply it to")
-        if what == "loss":
-            payload = control_payload(
-                loss=args.probability, **({"seed": args.seed} if args.seed is not None else {})
-            )
-            text = f"message loss {args.probability:g}"
-        else:
-            payload = control_payload(delay=args.ms / 1000.0)
-            text = f"extra delay {args.ms:g} ms"
-        for rid in ids:
-            session.put(keys.control(rid), payload)
-        time.sleep(0.2)  # a put from a session about to close may be dropped
-        print(f"{text} on {len(ids)} robot(s)", file=out)
+async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
+    what = args.what
+    if what == "door":
+        closing = args.state == "close"
+        await fire_event(hub, keys, CloseDoor(args.name) if closing else OpenDoor(args.name), ())
+        print(f"door {args.name} {'closed' if closing else 'open'}", file=out)
         return EXIT_OK
+    if what == "add":
+        (rid,) = await fire_event(hub, keys, AddRobots(((args.x, args.y, args.heading),)), ())
+        print(f"added robot {rid} (start an agent for it: swarmpath agent --id {rid})", file=out)
+        return EXIT_OK
+    if what == "kill":
+        await _kill(hub, keys, args.ids, args.wait)
+        print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
+        return EXIT_OK
+    ids = sorted(await _alive_ids(hub, keys)) if args.ids is None else args.ids
+    if not ids:
+        raise InjectError("no live agents to apply it to")
+    event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)
+    await fire_event(hub, keys, event, ids)
+    # Nothing acknowledges a control message (agents do not answer it, and zenoh-python 1.x has no
+    # flush), and a put still queued when the session closes may be dropped: give it a bounded moment.
+    await asyncio.sleep(0.2)
+    print(f"{event.describe()} on {len(ids)} robot(s)", file=out)
+    return EXIT_OK
+
+
+async def inject(conf: zenoh.Config, keys: Keys, args: argparse.Namespace, out: IO[str] = sys.stdout) -> int:
+    with zenoh.open(conf) as session:
+        hub = Hub(session, asyncio.get_running_loop())
+        try:
+            return await _inject(hub, keys, args, out)
+        finally:
+            hub.close()
 
 
 def _probability(text: str) -> float:
@@ -160,7 +195,7 @@ def _ms(text: str) -> float:
     return v
 
 
-def add_inject_parser(sub: argparse._SubParsersAction) -> None:
+def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import parse_ids
     from agent.zconfig import add_zenoh_args
 
@@ -207,30 +242,36 @@ def inject_command(args: argparse.Namespace) -> int:
         print("inject: --connect ENDPOINT is required", file=sys.stderr)
         return EXIT_USAGE
     try:
-        return inject(config_from_args(args, "client"), keys, args)
-    except (InjectError, zenoh.ZError) as exc:
+        return asyncio.run(inject(config_from_args(args, "client"), keys, args))
+    except (InjectError, WorldRefused, TimeoutError, zenoh.ZError) as exc:
         print(f"inject: {exc}", file=sys.stderr)
         return EXIT_FAILED
+
+
+@dataclass(frozen=True)
+class _Fired:
+    event: Event
+    fired_round: int
+    added_ids: list[int]
 
 
 class EventRunner:
     """The monitor's side of scenario events: fire each once the swarm settled after the previous one
     (and its "round", if given, is reached), and record when it fired and when the swarm settled again."""
 
-    def __init__(self, events: list[dict], *, alive_wait: float = 60.0) -> None:
+    def __init__(self, events: list[Event], *, alive_wait: float = 60.0) -> None:
         self.pending = list(events)
-        self.records: list[dict] = []
-        self.current: dict | None = None
+        self.records: list[dict[str, Any]] = []  # result.json's "events" (Event.record)
+        self.current: _Fired | None = None
         self.floor = 0  # convergence counts only rounds after the last event fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
-        self.loss: float | None = None
 
     @property
     def done(self) -> bool:
         return self.current is None and not self.pending
 
-    def settled_ok(self, view, now: float) -> bool:
+    def settled_ok(self, view: SwarmView, now: float) -> bool:
         """Extra conditions for "settled" after an event: the added robots' agents are alive."""
         if self._need_alive_until is None:
             return True
@@ -239,7 +280,7 @@ class EventRunner:
             return True
         return False
 
-    def close_current(self, view, converged: bool, out=None) -> None:
+    def close_current(self, view: SwarmView, converged: bool, out: Path | None = None) -> None:
         if self.current is None:
             return
         from sim_world.result import follow_path
@@ -249,44 +290,44 @@ class EventRunner:
         hops = {i: r.node.next_hop for i, r in view.reports.items() if i in live}
         path = follow_path(hops, scn.start, scn.goal) if scn.start in live else []
         cost = view.reports[scn.start].node.cost if path else None
-        fired = self.current["fired_round"]
-        rec = {
-            **self.current,
-            "reconverged_round": max(view.last_change(), fired),
-            "converged": converged,
-            "path": path,
-            "path_cost": cost,
-        }
-        self.records.append(rec)
+        fired = self.current.fired_round
+        self.records.append(
+            self.current.event.record(
+                fired_round=fired,
+                added_ids=self.current.added_ids,
+                reconverged_round=max(view.last_change(), fired),
+                converged=converged,
+                path=path,
+                path_cost=cost,
+            )
+        )
         self.current = None
         if out is not None:
             snapshot(view, out, f"event-{len(self.records) - 1}", converged)
 
-    def due(self, view) -> bool:
+    def due(self, view: SwarmView) -> bool:
         """May the next event fire now (the swarm has settled)?"""
         if not self.pending:
             return False
-        at = self.pending[0].get("round")
+        at = self.pending[0].round
         return at is None or view.status()["round"] + 1 >= at
 
-    async def fire_next(self, hub, keys: Keys, view, now: float, out=None) -> list[int]:
+    async def fire_next(
+        self, hub: Hub, keys: Keys, view: SwarmView, now: float, out: Path | None = None
+    ) -> list[int]:
         if out is not None and not self.records:
             snapshot(view, out, "before", True)
         event = self.pending.pop(0)
         fired = view.status()["round"] + 1
         added = await fire_event(hub, keys, event, view.live())
-        if event["action"] == "set_loss":
-            self.loss = float(event["probability"])
         if added:
             self._need_alive_until = now + self.alive_wait
-        self.current = {**event, "fired_round": fired}
-        if added:
-            self.current["added_ids"] = added
+        self.current = _Fired(event, fired, added)
         self.floor = fired
         return added
 
 
-def snapshot(view, out, name: str, converged: bool) -> None:
+def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:
     """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
     import json
 

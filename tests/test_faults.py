@@ -13,12 +13,17 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgpack
 import pytest
 from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 
+from agent.keys import Keys
+from agent.messages import pack, unpack_map
 from deploy.experiments.bench import corner_ids, generated_scenario
 from deploy.launch.supervisor import free_port
+from deploy.observe.faults import fire_event
+from sim_world.events import AddRobots, CloseDoor, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
@@ -151,3 +156,58 @@ def test_inject_kill_door_loss_delay_add_and_errors(tmp_path, procs):
     assert _inject(ep, sw, "add", "-5", "0.5", "0.0").returncode == 1  # outside the bounds
     help_ = _inject(ep, sw, "--help")
     assert help_.returncode == 0 and "kill" in help_.stdout
+
+
+class _FakeHub:
+    """A Hub's put and get, recorded: what fire_event sends, byte for byte. The world answers every
+    admin request, refusing to remove robot 99 (gone already)."""
+
+    def __init__(self) -> None:
+        self.session = self
+        self.sent: list[tuple[str, bytes]] = []
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.sent.append((key, payload))
+
+    async def get(
+        self, key: str, payload: bytes | None = None, *, timeout: float
+    ) -> list[tuple[str, bool, bytes]]:
+        self.sent.append((key, payload))
+        args = unpack_map(payload, "admin")
+        if args.get("id") == 99:
+            return [("", False, pack({"v": 1, "error": "no live robot with id 99"}))]
+        return [(key, True, pack({"v": 1, "ok": True, **({"id": 10} if key.endswith("/add") else {})}))]
+
+
+async def test_each_event_type_fires_the_same_messages_as_before():
+    keys = Keys("fake")
+    cases = [
+        (CloseDoor("upper"), [], [(keys.admin("door"), pack({"v": 1, "name": "upper", "closed": True}))]),
+        (OpenDoor("upper"), [], [(keys.admin("door"), pack({"v": 1, "name": "upper", "closed": False}))]),
+        (
+            AddRobots(((0.5, 0.4, 1.5),)),
+            [10],
+            [(keys.admin("add"), pack({"v": 1, "x": 0.5, "y": 0.4, "heading": 1.5}))],
+        ),
+        (
+            RemoveRobots((3, 99)),  # 99's agent is not live and the world refuses it: neither is an error
+            [],
+            [
+                (keys.control(3), msgpack.packb({"kill": True})),
+                (keys.admin("remove"), pack({"v": 1, "id": 3})),
+                (keys.admin("remove"), pack({"v": 1, "id": 99})),
+            ],
+        ),
+        (SetLoss(0.2), [], [(keys.control(i), msgpack.packb({"loss": 0.2})) for i in (3, 4)]),
+        (
+            SetLoss(0.2, seed=4),
+            [],
+            [(keys.control(i), msgpack.packb({"loss": 0.2, "seed": 4})) for i in (3, 4)],
+        ),
+        (SetDelay(20), [], [(keys.control(i), msgpack.packb({"delay": 0.02})) for i in (3, 4)]),
+        (Kill((7,)), [], [(keys.control(7), msgpack.packb({"kill": True}))]),
+    ]
+    for event, added, sent in cases:
+        hub = _FakeHub()
+        assert await fire_event(hub, keys, event, [3, 4]) == added, event
+        assert hub.sent == sent, event

@@ -8,8 +8,31 @@ import math
 
 import pytest
 
-from agent.core.types import CostParams, Metric, ObjectSpec, SafetyClass
-from sim_world.events import AddRobots, CloseDoor, OpenDoor, RemoveRobots, SetLoss
+from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass
+from agent.messages import (
+    MessageError,
+    cost_from_map,
+    cost_to_map,
+    decode_mission,
+    encode_mission,
+    object_from_map,
+    object_to_map,
+    pack,
+)
+from sim_world.events import (
+    SCENARIO_EVENTS,
+    AddRobots,
+    CloseDoor,
+    Kill,
+    OpenDoor,
+    OpError,
+    RemoveRobots,
+    SetDelay,
+    SetLoss,
+    apply_op,
+    event_from_json,
+    event_from_record,
+)
 from sim_world.scenario import (
     Door,
     Scenario,
@@ -408,3 +431,101 @@ def test_documented_example_parses():
     assert example is not None
     s = parse_scenario(json.loads(example.group(1)))
     assert len(s.robots) == 80 and len(s.events) == 5
+
+
+# --- typed events ---------------------------------------------------------------------------------------
+
+
+def test_event_json_round_trips_and_records_read_back():
+    s = parse_scenario(valid())
+    for event in s.events:
+        assert event_from_json(event.to_json()) == event
+        record = event.record(fired_round=3, reconverged_round=9, converged=True, path=[2, 0], path_cost=1.5)
+        assert list(record) == [
+            *event.to_json(),
+            "fired_round",
+            "reconverged_round",
+            "converged",
+            "path",
+            "path_cost",
+        ]
+        assert event_from_record(record) == event
+    added = AddRobots(((1, 2, 0),)).record(
+        fired_round=3, reconverged_round=9, converged=True, path=[], path_cost=None, added_ids=[7]
+    )
+    assert list(added)[:3] == ["action", "robots", "fired_round"] and added["added_ids"] == [7]
+
+
+def test_scenario_files_name_only_the_scenario_events():
+    assert sorted(SCENARIO_EVENTS) == ["add_robots", "close_door", "open_door", "remove_robots", "set_loss"]
+    for inject_only in ({"action": "kill", "ids": [1]}, {"action": "set_delay", "ms": 20}):
+        assert "events[1].action: expected one of" in error_of(with_("events.1", inject_only))
+    seeded = {"action": "set_loss", "probability": 0.1, "seed": 3}
+    assert "events[1].seed: unknown field" in error_of(with_("events.1", seeded))
+
+
+def test_events_change_the_world_through_the_op_records():
+    s = parse_scenario(valid())
+    world = World(s)
+    assert CloseDoor("d1").ops() == ({"op": "door", "name": "d1", "closed": True},)
+    assert AddRobots(((8, 8, 0),)).ops() == ({"op": "add", "x": 8.0, "y": 8.0, "heading": 0.0},)
+    assert RemoveRobots((1, 2)).ops() == ({"op": "remove", "id": 1}, {"op": "remove", "id": 2})
+    assert SetLoss(0.1).ops() == () and Kill((1,)).ops() == () and SetDelay(5).ops() == ()
+    CloseDoor("d1").apply(world)
+    assert world.door_closed("d1")
+    assert AddRobots(((8, 8, 0), (8, 9, 0))).apply(world) == [3, 4]
+    RemoveRobots((1, 1_000)).apply(world)  # an id already gone is no error
+    assert world.robot_ids() == [0, 2, 3, 4]
+    with pytest.raises(OpError, match="no live robot with id 1"):
+        apply_op(world, {"op": "remove", "id": 1})
+    with pytest.raises(OpError, match="unknown operation"):
+        apply_op(world, {"op": "explode"})
+    assert [e.describe() for e in s.events] == [
+        "close door d1", "message loss 0.1", "remove 1 robots", "add 1 robots", "open door d1",
+    ]  # fmt: skip
+    assert Kill((1, 2)).describe() == "kill 2 robots" and SetDelay(20).describe() == "extra delay 20 ms"
+
+
+# --- the object and cost map forms, the mission payload --------------------------------------------------
+
+
+def test_cost_and_object_have_one_map_form_in_scenario_mission_and_result():
+    s = parse_scenario(valid())
+    j = s.to_json()
+    assert j["cost"] == cost_to_map(s.cost) == {"alpha": 2.0, "force": 1.0, "torque": 0.5, "metric": "hops"}
+    assert j["object"] == object_to_map(s.obj) == {"length": 0.8, "width": 0.4}
+    assert cost_from_map(j["cost"]) == s.cost and object_from_map(j["object"]) == s.obj
+    assert decode_mission(encode_mission(s.mission)) == s.mission
+
+
+# The payload as main wrote it before the map forms had one writer: the wire bytes must not move.
+MISSION_PAYLOAD = bytes.fromhex(
+    "84a17601a66f626a65637482a66c656e677468cb3fe999999999999aa57769647468cb3fd999999999999aa4636f737484"
+    "a5616c706861cb4000000000000000a5666f726365cb3ff8000000000000a6746f72717565cb3fd0000000000000a66d65"
+    "74726963a4686f7073a4676f616c07"
+)
+
+
+def test_mission_payload_bytes_are_unchanged():
+    mission = Mission(
+        ObjectSpec(0.8, 0.4), CostParams(alpha=2.0, force=1.5, torque=0.25, metric=Metric.HOPS), 7
+    )
+    assert encode_mission(mission) == MISSION_PAYLOAD
+    assert decode_mission(MISSION_PAYLOAD) == mission
+
+
+@pytest.mark.parametrize(
+    ("mission", "expected"),
+    [
+        ({"object": {"length": 0.3, "width": 0.6}}, "mission: object: expected length >= width"),
+        ({"cost": {"alpha": -1.0}}, "mission: cost.alpha: expected a number >= 0"),
+        ({"cost": {"metric": "manhattan"}}, "mission: cost.metric: expected one of ['euclidean', 'hops']"),
+        ({"cost": 3}, "mission: cost is not a map"),
+        ({"goal": None}, "goal: not an integer"),
+    ],
+)
+def test_bad_mission_payloads_are_message_errors(mission, expected):
+    m = {"v": 1, "object": {"length": 0.8, "width": 0.4}, "cost": {}, "goal": 0, **mission}
+    with pytest.raises(MessageError) as info:
+        decode_mission(pack(m))
+    assert str(info.value).startswith(expected)

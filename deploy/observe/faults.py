@@ -129,12 +129,14 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
             if not left:
                 all_gone.set()
 
-    hub.subscribe_alive(keys.alive_all, on_token)  # before the kill: no disappearance goes unseen
+    alive = await _alive_ids(hub, keys)
+    missing = [i for i in ids if i not in alive]
+    if missing:
+        raise InjectError(f"no live agent for robot(s) {missing}")
+    # After the get: a liveliness subscriber declared just before it made the get miss tokens at times.
+    # Before the kill, so that no disappearance goes unseen.
+    hub.subscribe_alive(keys.alive_all, on_token)
     try:
-        alive = await _alive_ids(hub, keys)
-        missing = [i for i in ids if i not in alive]
-        if missing:
-            raise InjectError(f"no live agent for robot(s) {missing}")
         await fire_event(hub, keys, Kill(tuple(ids)), alive)
         try:
             async with asyncio.timeout(wait):

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, Literal, NamedTuple, TypeVar
 
 import msgpack
 
@@ -141,18 +141,16 @@ class FieldError(MessageError):
         self.got = got
 
 
-def _field_number(m: Mapping[str, Any], key: str, default: float | None, positive: bool) -> float:
-    value = m.get(key, default)
-    if value is None:
-        raise FieldError(key, "a number", value)
+def number_field(value: Any, field: str, sign: Literal["any", "positive", "non-negative"] = "any") -> float:
+    """A finite number (a bool is not one), > 0 or >= 0 if `sign` says so; raises FieldError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise FieldError(key, "a number", value)
+        raise FieldError(field, "a number", value)
     if not math.isfinite(value):
-        raise FieldError(key, "a finite number", value)
-    if positive and value <= 0:
-        raise FieldError(key, "a positive number", value)
-    if value < 0:
-        raise FieldError(key, "a number >= 0", value)
+        raise FieldError(field, "a finite number", value)
+    if sign == "positive" and value <= 0:
+        raise FieldError(field, "a positive number", value)
+    if sign == "non-negative" and value < 0:
+        raise FieldError(field, "a number >= 0", value)
     return float(value)
 
 
@@ -161,8 +159,8 @@ def object_to_map(obj: ObjectSpec) -> dict[str, float]:
 
 
 def object_from_map(m: Mapping[str, Any]) -> ObjectSpec:
-    length = _field_number(m, "length", None, positive=True)
-    width = _field_number(m, "width", None, positive=True)
+    length = number_field(m.get("length"), "length", "positive")
+    width = number_field(m.get("width"), "width", "positive")
     if length < width:
         # the object's local x-axis is its long side (reading note 3); MinDim must be the width
         raise FieldError("", "length >= width", m, got=f"length={length:g}, width={width:g}")
@@ -180,9 +178,9 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
         raise FieldError("metric", f"one of {names}", metric)
     defaults = CostParams()
     return CostParams(
-        alpha=_field_number(m, "alpha", defaults.alpha, positive=False),
-        force=_field_number(m, "force", defaults.force, positive=False),
-        torque=_field_number(m, "torque", defaults.torque, positive=False),
+        alpha=number_field(m.get("alpha", defaults.alpha), "alpha", "non-negative"),
+        force=number_field(m.get("force", defaults.force), "force", "non-negative"),
+        torque=number_field(m.get("torque", defaults.torque), "torque", "non-negative"),
         metric=Metric(metric),
     )
 

@@ -7,11 +7,10 @@ from them.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
-from agent.messages import FieldError
+from agent.messages import FieldError, number_field
 from sim_world.fields import check_keys, describe
 
 Point = tuple[float, float]
@@ -38,25 +37,22 @@ def is_number(value: Any) -> bool:
 
 
 def number(value: Any, path: str) -> float:
-    if not is_number(value):
-        raise ScenarioError(path, f"expected a number, got {describe(value)}")
-    if not math.isfinite(value):
-        raise ScenarioError(path, f"expected a finite number, got {describe(value)}")
-    return float(value)
+    return _number(value, path, "any")
 
 
 def positive(value: Any, path: str) -> float:
-    x = number(value, path)
-    if x <= 0:
-        raise ScenarioError(path, f"expected a positive number, got {describe(value)}")
-    return x
+    return _number(value, path, "positive")
 
 
 def non_negative(value: Any, path: str) -> float:
-    x = number(value, path)
-    if x < 0:
-        raise ScenarioError(path, f"expected a number >= 0, got {describe(value)}")
-    return x
+    return _number(value, path, "non-negative")
+
+
+def _number(value: Any, path: str, sign: Literal["any", "positive", "non-negative"]) -> float:
+    try:
+        return number_field(value, "", sign)
+    except FieldError as e:
+        raise ScenarioError(path, f"expected {e.expected}, got {describe(value)}") from None
 
 
 def integer(value: Any, path: str) -> int:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from sim_world.events import describe
+from sim_world.events import event_from_record
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
 from sim_world.result import write_result
@@ -57,7 +57,7 @@ def verify(result: dict[str, Any], world: World, out: TextIO | None = None) -> b
     print(f"verify: rounds {result['rounds']}, reference tree hop depth {ref.hop_depth}", file=out)
     for ev in result.get("events", []):
         print(
-            f"verify: event {describe(ev)} at round {ev['fired_round']}: settled after "
+            f"verify: event {event_from_record(ev).describe()} at round {ev['fired_round']}: settled after "
             f"{ev['reconverged_round'] - ev['fired_round']} rounds",
             file=out,
         )

@@ -15,17 +15,13 @@ from typing import Any
 
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
-from agent.core.types import Mission, NodeReport, SafetyClass
+from agent.core.types import NodeReport, SafetyClass
+from agent.messages import cost_to_map
 from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
 RESULT_VERSION = 1
-
-
-def mission_of(scenario: Scenario) -> Mission:
-    """The mission a scenario gives its agents: the object, the cost parameters, the goal robot."""
-    return Mission(obj=scenario.obj, cost=scenario.cost, goal=scenario.goal)
 
 
 def follow_path(next_hop: Mapping[int, int | None], start: int, goal: int) -> list[int]:
@@ -104,12 +100,7 @@ def build_result(
         "rounds": rounds,
         "start": scn.start,
         "goal": scn.goal,
-        "cost_params": {
-            "alpha": scn.cost.alpha,
-            "force": scn.cost.force,
-            "torque": scn.cost.torque,
-            "metric": scn.cost.metric.value,
-        },
+        "cost_params": cost_to_map(scn.cost),
         "doors": {d.name: world.door_closed(d.name) for d in scn.doors},
         "robots": robots,
         "path": path,

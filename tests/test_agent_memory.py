@@ -14,7 +14,7 @@ from agent.runtime import Agent, AgentConfig
 from deploy.launch.asyncmem import run_async_memory
 from sim_world.local_sensors import WorldSensors
 from sim_world.reference import compare, plan
-from sim_world.result import build_result, mission_of
+from sim_world.result import build_result
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 
@@ -43,7 +43,7 @@ PATIENT = AgentConfig(sync=SyncConfig(timeout=60.0))
 
 async def test_agents_over_the_memory_bus_match_the_reference():
     world = World(load_scenario("fig8_doors"))
-    out = await run_async_memory(world, mission_of(world.scenario), config=PATIENT)
+    out = await run_async_memory(world, world.scenario.mission, config=PATIENT)
     assert _check(world, out) == []
     assert out.rounds == 9  # the lock-step model's rounds: the synchronizer adds none
 
@@ -52,7 +52,7 @@ async def test_delays_and_losses_still_match_the_reference():
     world = World(load_scenario("fig11b_rotation_collision"))
     bus = MemoryBus(delay=0.002, loss=0.1, seed=4)
     cfg = AgentConfig(sync=SyncConfig(repeat=0.02, timeout=60.0))
-    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg)
+    out = await run_async_memory(world, world.scenario.mission, bus=bus, config=cfg)
     assert _check(world, out) == []
     assert sum(a.counters["repeats"] for a in out.agents.values()) > 0
 
@@ -79,7 +79,7 @@ async def test_garbage_is_counted_and_ignored():
             bus.inject(victim, payload)
 
     task = asyncio.create_task(inject())
-    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=PATIENT)
+    out = await run_async_memory(world, world.scenario.mission, bus=bus, config=PATIENT)
     await task
     assert _check(world, out) == []
     nbrs = [i for i, a in out.agents.items() if victim in (a.report.neighbors if a.report else ())]
@@ -102,7 +102,7 @@ async def test_a_closed_agent_does_not_stall_its_neighbours():
 
     task = asyncio.create_task(kill())
     out = await asyncio.wait_for(
-        run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg, max_wait=10.0), 15.0
+        run_async_memory(world, world.scenario.mission, bus=bus, config=cfg, max_wait=10.0), 15.0
     )
     await task
     assert out.converged
@@ -122,7 +122,7 @@ async def test_control_hook_drops_messages_and_stops_an_agent():
         bus.control(5, msgpack.packb({"stop": True}))
 
     task = asyncio.create_task(control())
-    out = await run_async_memory(world, mission_of(world.scenario), bus=bus, config=cfg, max_wait=5.0)
+    out = await run_async_memory(world, world.scenario.mission, bus=bus, config=cfg, max_wait=5.0)
     await task
     assert out.agents[2].counters["lost"] > 0  # everything it sent was dropped
     assert out.agents[4].bad["control"] == 1
@@ -132,7 +132,7 @@ async def test_control_hook_drops_messages_and_stops_an_agent():
 def test_an_agent_unwraps_sequence_numbers_near_its_own():
     # 8 bits of seq on the wire: after 128 requests the goal's seq must still read as newer
     world = World(load_scenario("fig11a_rotation_penalty"))
-    mission = mission_of(world.scenario)
+    mission = world.scenario.mission
     agent = Agent(1, mission, MemoryBus().transport(1), WorldSensors(world, 1))
     agent.node.seq = 299
     agent._on_states([(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))])

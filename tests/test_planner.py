@@ -17,14 +17,13 @@ from agent.core.geometry import delta
 from agent.core.types import CostParams, Metric
 from deploy.launch.memory import run_memory
 from sim_world.reference import compare, plan
-from sim_world.result import mission_of
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World
 
 
 def memory_result(scn: Scenario) -> tuple[dict, World]:
     world = World(scn)
-    return run_memory(world, mission_of(scn)).result(world), world
+    return run_memory(world, scn.mission).result(world), world
 
 
 def assert_matches_reference(scn: Scenario) -> dict:

@@ -26,7 +26,6 @@ from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import parse_scenario
-from sim_world.service import encode_mission_of
 from sim_world.world import World
 
 N = 24
@@ -100,7 +99,7 @@ def test_agents_driven_by_a_recorded_log_build_the_reference_tree(recorded_log):
     log = load_sensor_log(log_path)
     s = parse_scenario(scenario_dict())
     assert log.robots == list(range(N))
-    assert log.mission_payload == encode_mission_of(s)
+    assert log.mission_payload == encode_mission(s.mission)
     reports = asyncio.run(run_replayed(log_path))
     world = World(s)
     result = build_result(world, reports, converged=True, rounds=0, messages=0, bytes_sent=0, wall_s=0.0,
@@ -187,7 +186,7 @@ def _write_log(path: Path, mission: bytes, items: list[tuple[float, int, bytes]]
 
 def test_replay_delivers_later_readings_at_their_recorded_time(tmp_path):
     s = parse_scenario(scenario_dict())
-    mission = encode_mission_of(s)
+    mission = encode_mission(s.mission)
     alone = SensorReading((), 1.0, 0.0)
     paired = SensorReading((NeighborObs(2, 0.5, 0.1, 0.2),), 1.0, 0.0)
     path = tmp_path / "log.jsonl"

@@ -16,7 +16,6 @@ from agent.messages import NODE_PART, REPORT_VERSION, MessageError, Stats, decod
 from agent.runtime import Agent, AgentConfig
 from deploy.observe.view import SwarmView
 from sim_world.local_sensors import WorldSensors
-from sim_world.result import mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 
@@ -207,7 +206,7 @@ def test_the_view_parses_the_scenario_once_and_applies_only_new_changes(monkeypa
 def test_the_agent_sends_the_short_form_while_its_node_stands():
     world = World(load_scenario("fig11a_rotation_penalty"))
     bus = MemoryBus()
-    agent = Agent(7, mission_of(world.scenario), bus.transport(7), WorldSensors(world, 7), AgentConfig())
+    agent = Agent(7, world.scenario.mission, bus.transport(7), WorldSensors(world, 7), AgentConfig())
     sent: list[tuple[int, bool]] = []  # (round, full)
     bus.on_report = lambda rid, payload: sent.append(
         (msgpack.unpackb(payload)[2], len(msgpack.unpackb(payload)) == 13)

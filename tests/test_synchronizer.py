@@ -12,7 +12,6 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import ROUND_BITS, decode, encode
 from deploy.launch.memory import MemorySwarm
-from sim_world.result import mission_of
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 
@@ -242,7 +241,7 @@ ROUNDS = 30
 def _async_swarm(world: World, seed: int, max_delay: float, loss: float = 0.0) -> dict:
     """Discrete-event simulation: every message delivered after a random delay (out of order)."""
     rng = random.Random(seed)
-    mission = mission_of(world.scenario)
+    mission = world.scenario.mission
     readings = world.sense_all()
     ids = world.robot_ids()
     cfg = SyncConfig(timeout=1e9, repeat=0.05)
@@ -304,7 +303,7 @@ def _async_swarm(world: World, seed: int, max_delay: float, loss: float = 0.0) -
 @pytest.mark.parametrize("seed", [1])
 def test_random_delays_give_exactly_the_lock_step_rounds(seed):
     world = World(load_scenario("fig8_doors"))
-    swarm = MemorySwarm(world, mission_of(world.scenario))
+    swarm = MemorySwarm(world, world.scenario.mission)
     _, last, _ = swarm.run_until_settled(max_rounds=ROUNDS)
     got = _async_swarm(world, seed, max_delay=0.01)
     assert got["last_change"] == last
@@ -315,7 +314,7 @@ def test_random_delays_give_exactly_the_lock_step_rounds(seed):
 
 def test_losses_are_recovered_by_repeats():
     world = World(load_scenario("fig8_doors"))
-    swarm = MemorySwarm(world, mission_of(world.scenario))
+    swarm = MemorySwarm(world, world.scenario.mission)
     swarm.run_until_settled(max_rounds=ROUNDS)
     got = _async_swarm(world, 3, max_delay=0.01, loss=0.1)
     for i, rep in swarm.reports.items():

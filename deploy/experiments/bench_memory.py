@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.node import Rule
+from sim_world.events import event_from_json
 from sim_world.generated_worlds import corner_ids, generated_scenario
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
@@ -23,7 +24,6 @@ Case = tuple[str, str, list[dict[str, Any]]]  # label, scenario, events fired to
 def one_memory(n: int) -> dict[str, Any]:
     """One size in this interpreter, so that the peak memory is its own."""
     from deploy.launch.memory import run_memory
-    from sim_world.result import mission_of
 
     t0 = time.perf_counter()
     data = generated_scenario(n)
@@ -34,7 +34,7 @@ def one_memory(n: int) -> dict[str, Any]:
     world = World(scn)
     world.sense_all()
     setup = time.perf_counter() - t0
-    out = run_memory(world, mission_of(scn))
+    out = run_memory(world, scn.mission)
     reachable = sum(1 for r in out.reports.values() if r.cost is not None)
     return {
         "robots": n,
@@ -112,14 +112,14 @@ def _reconverge_one(
 ) -> dict[str, Any]:
     from deploy.launch.memory import MemorySwarm
     from sim_world.reference import compare, plan
-    from sim_world.result import build_result, mission_of
+    from sim_world.result import build_result
 
     scn = load_scenario(name)
     world = World(scn)
-    swarm = MemorySwarm(world, mission_of(scn), rule)
+    swarm = MemorySwarm(world, scn.mission, rule)
     swarm.run_until_settled(max_rounds=max_rounds)
     for ev in events:
-        swarm.fire(ev)
+        swarm.fire(event_from_json(ev))
     fired = swarm.round + 1
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     truth = {i: r.cost for i, r in ref.robots.items()}

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from deploy.experiments.bench_memory import CLOSE_UPPER, Case, removal_case
-from sim_world.events import apply_to_world
+from sim_world.events import event_from_json
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
@@ -98,7 +98,7 @@ def bench_zenoh_reconverge(per_process: int) -> None:
             wall = time.perf_counter() - t0
         world = World(scn)
         for ev in events:
-            apply_to_world(world, ev)
+            event_from_json(ev).apply(world)
         ref = plan(world, scn.obj, scn.cost, scn.goal)
         if run.result is None or not run.result.get("events"):
             print(f"{label:36} {'failed':>7} {ref.hop_depth:>6}")

@@ -17,7 +17,6 @@ from typing import Any
 from agent.core.types import SafetyClass
 from deploy.launch.memory import run_memory
 from sim_world.random_networks import mean_degree, random_network, range_for_degree
-from sim_world.result import mission_of
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
@@ -69,7 +68,7 @@ def plan_once(scenario: Scenario, transport: str = "memory") -> tuple[dict[str, 
     if transport == "zenoh":
         return _plan_zenoh(scenario)
     world = World(scenario)
-    return run_memory(world, mission_of(scenario)).result(world), world
+    return run_memory(world, scenario.mission).result(world), world
 
 
 def measure(result: dict[str, Any], world: World, continuous_length: float | None) -> Row:

@@ -6,9 +6,8 @@ import argparse
 import sys
 
 from deploy.launch.memory import run_memory
-from sim_world.events import apply_to_world, describe
+from sim_world.events import event_from_record
 from sim_world.outputs import finish, summary, verify
-from sim_world.result import mission_of
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
@@ -18,7 +17,7 @@ def run_command(args: argparse.Namespace) -> int:
     world = World(scenario)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
-    outcome = run_memory(world, mission_of(scenario), events=scenario.events, max_rounds=args.max_rounds)
+    outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
     result = outcome.result(world)
     res_path, png = finish(result, world, args.out)
     print(summary(result))
@@ -66,14 +65,14 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     )
     for ev in result.get("events", []):
         print(
-            f"event {describe(ev)}: fired at round {ev['fired_round']}, settled at round "
+            f"event {event_from_record(ev).describe()}: fired at round {ev['fired_round']}, settled at round "
             f"{ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     ok = result["converged"]
     if args.verify:
         for ev in scenario.events if result.get("events") else ():  # the world after the events
-            apply_to_world(world, ev)
+            ev.apply(world)
         ok = verify(result, world) and ok
     return 0 if ok else 1
 

@@ -21,13 +21,14 @@ import gc
 import os
 import signal
 import sys
+from dataclasses import dataclass
 
 import zenoh
 
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.hub import Hub
-from agent.keys import Keys, add_swarm_arg
+from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
 from agent.runtime import Agent, AgentConfig
@@ -56,8 +57,65 @@ def parse_ids(spec: str) -> list[int]:
     return sorted(set(out))
 
 
+def id_spec(ids: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0-2,5' (what parse_ids reads)."""
+    runs: list[list[int]] = []  # [first, last] of each run of consecutive ids
+    for i in sorted(ids):
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ",".join(f"{a}-{b}" if b != a else f"{a}" for a, b in runs)
+
+
+SECONDS_PER_PACKED_ROBOT = 0.01  # [s] of silence timeout per robot a process hosts, beyond the default
+
+
+def packed_timeout(robots_per_process: int) -> float:
+    """[s] the silence timeout launchers give a process of this many robots: one hosting hundreds needs
+    longer for its first rounds than a lone robot."""
+    return max(SyncConfig().timeout, SECONDS_PER_PACKED_ROBOT * robots_per_process)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentOptions:
+    """What a launcher chooses for the agent processes it starts: the flags of add_agent_args."""
+
+    swarm: str = DEFAULT_SWARM
+    period: float = SyncConfig().period  # [s] minimum round duration
+    timeout: float | None = None  # [s] silence timeout; None: packed_timeout(robots per process)
+    repeat: float = SyncConfig().repeat  # [s] re-publish interval while waiting
+    nice: int = 0  # CPU priority steps below the launcher
+    session_per_agent: bool = False
+
+    def argv(self, ids: list[int], robots_per_process: int | None = None) -> list[str]:
+        """The agent process's flags for robots `ids` (--ids first); the packed timeout counts
+        robots_per_process robots (default: len(ids))."""
+        per_process = len(ids) if robots_per_process is None else robots_per_process
+        timeout = self.timeout if self.timeout is not None else packed_timeout(per_process)
+        out = ["--ids", id_spec(ids), "--swarm", self.swarm, "--period", str(self.period)]
+        out += ["--timeout", str(timeout), "--repeat", str(self.repeat)]
+        if self.nice:
+            out += ["--nice", str(self.nice)]
+        if self.session_per_agent:
+            out.append("--session-per-agent")
+        return out
+
+
+def agent_options(args: argparse.Namespace) -> AgentOptions:
+    """The AgentOptions that add_agent_args's flags ask for."""
+    return AgentOptions(
+        swarm=args.swarm,
+        period=args.period,
+        timeout=args.timeout,
+        repeat=args.repeat,
+        nice=args.nice or 0,
+        session_per_agent=args.session_per_agent,
+    )
+
+
 def add_agent_args(parser: argparse.ArgumentParser) -> None:
-    """Flags shared by every command that starts agents."""
+    """Flags shared by every command that starts agents (AgentOptions.argv writes them)."""
     d = SyncConfig()
     add_swarm_arg(parser)
     parser.add_argument(
@@ -69,7 +127,7 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S",
         help=f"drop a neighbour silent this long while waited for [s] (default {d.timeout:g}; launchers "
-        "give big packed processes 0.01 s per robot)",
+        f"give big packed processes {SECONDS_PER_PACKED_ROBOT:g} s per robot)",
     )
     parser.add_argument(
         "--repeat",
@@ -125,19 +183,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
-    """Ask the world service for the mission, again until it answers (it may still be starting)."""
-    loop = asyncio.get_running_loop()
-    give_up = loop.time() + timeout
-    while True:
-        for _key, ok, payload in await hub.get(keys.mission, timeout=5.0):
-            if ok:
-                try:
-                    return decode_mission(payload)
-                except MessageError as exc:
-                    print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
-        if loop.time() > give_up:
-            raise TimeoutError(f"no world service answered on {keys.mission}")
-        await asyncio.sleep(0.2)
+    """The mission, asked of the world service once its liveliness token says it is up."""
+    try:
+        async with asyncio.timeout(timeout):
+            await hub.wait_token(keys.world_alive)
+            for _attempt in range(2):  # once more: a reply can still time out under load
+                for _key, ok, payload in await hub.get(keys.mission, timeout=5.0):
+                    if ok:
+                        try:
+                            return decode_mission(payload)
+                        except MessageError as exc:
+                            print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
+    except TimeoutError:
+        pass
+    raise TimeoutError(f"no world service answered on {keys.mission}")
 
 
 def _started(payload: bytes) -> bool:
@@ -150,8 +209,7 @@ def _started(payload: bytes) -> bool:
 def settle_garbage_collector() -> None:
     """Start-up built nearly every object that lives through the run. Once running, an agent makes
     hardly any cyclic garbage (a few hundred objects a run), yet the collector kept traversing young
-    messages and, now and then, everything: freeze what exists and look at young objects rarely.
-    3,000 packed robots converged 6% sooner (14.37 -> 13.48 s, three interleaved pairs)."""
+    messages and, now and then, everything: freeze what exists and look at young objects rarely."""
     gc.collect()
     gc.freeze()
     gc.set_threshold(20_000, 10, 10)
@@ -258,8 +316,8 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
             )
         )
     except* TimeoutError as group:
-        for exc in group.exceptions:
-            print(f"agent: {exc}", file=sys.stderr)
+        for err in group.exceptions:
+            print(f"agent: {err}", file=sys.stderr)
     except* KeyboardInterrupt:
         code = 130
     return code

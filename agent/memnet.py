@@ -8,18 +8,17 @@ open. Used by the tests to exercise agent + synchronizer + node quickly and dete
 from __future__ import annotations
 
 import asyncio
-import random
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 
 from agent.interfaces import AliveHandler, ControlHandler, StateHandler
+from agent.loss import MessageLoss
 
 
 class MemoryBus:
     def __init__(self, *, delay: float = 0.0, loss: float = 0.0, seed: int = 0) -> None:
         self.delay = delay  # [s] per delivery
-        self.loss = loss  # probability that one delivery is lost
-        self.rng = random.Random(seed)
+        self.loss = MessageLoss(loss, seed)  # each delivery is lost independently
         self.reports: dict[int, bytes] = {}  # latest report payload per robot
         self.on_report: Callable[[int, bytes], None] | None = None
         self._open: dict[int, MemoryTransport] = {}
@@ -49,7 +48,7 @@ class MemoryBus:
     def _deliver(self, sender: int, payload: bytes) -> None:
         loop = asyncio.get_running_loop()
         for w in list(self._watchers[sender]):
-            if self.loss and self.rng.random() < self.loss:
+            if self.loss.lost():
                 continue
             self.delivered += 1
             if self.delay:

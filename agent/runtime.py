@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import random
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError, decode, encode
 from agent.interfaces import Sensors, Transport
+from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
 
 
@@ -108,9 +108,8 @@ class Agent:
         self._last_report_round = -1
         self._full_node: tuple | None = None  # NODE_PART of the latest full report
         self._full_round = -1  # and its round
-        self._loss = 0.0  # fault injection: probability of dropping an outgoing state message
+        self._loss = MessageLoss(0.0, rid)  # fault injection: outgoing state messages dropped
         self._delay = 0.0  # fault injection: extra delay before each round's message [s]
-        self._rng = random.Random(rid)
         self._round_began: float | None = None
         self._durations: deque[float] = deque(maxlen=64)  # [s] of the latest rounds
         self._durations_sorted: list[float] = []  # the same, sorted: every report quotes the median
@@ -178,7 +177,7 @@ class Agent:
             m = msgpack.unpackb(payload, raw=False)
             if not isinstance(m, dict):
                 raise TypeError("not a map")
-            loss = float(m.get("loss", self._loss))
+            loss = float(m.get("loss", self._loss.probability))
             delay = float(m.get("delay", self._delay))
             seed = m.get("seed")
             if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
@@ -188,9 +187,9 @@ class Agent:
         except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
             self.bad["control"] += 1
             return
-        self._loss, self._delay = loss, delay
+        self._loss.probability, self._delay = loss, delay
         if seed is not None:
-            self._rng = random.Random(seed * 1_000_003 + self.id)
+            self._loss.reseed(seed * 1_000_003 + self.id)
         if m.get("kill"):
             if self.on_kill is not None:
                 self.on_kill()
@@ -274,7 +273,7 @@ class Agent:
 
     def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
-        if self._loss and self._rng.random() < self._loss:
+        if self._loss.lost():
             self.counters["lost"] += 1
             return
         self.counters["sent"] += 1

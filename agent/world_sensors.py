@@ -16,8 +16,9 @@ class WorldServiceSensors:
 
     def __init__(self, hub: Hub, keys: Keys, rid: int, *, timeout: float = 120.0) -> None:
         self.hub = hub
+        self.keys = keys
         self.key = keys.sense(rid)
-        self.timeout = timeout  # [s] how long wait_ready keeps asking a world that does not answer
+        self.timeout = timeout  # [s] how long wait_ready waits for a world that does not answer
         self.version: int | None = None
         self.bad = 0
         self._reading: SensorReading | None = None
@@ -46,18 +47,22 @@ class WorldServiceSensors:
             self._on_change()
 
     async def wait_ready(self) -> None:
-        loop = asyncio.get_running_loop()
-        give_up = loop.time() + self.timeout
-        while not self._known.is_set():
-            replies = await self.hub.get(self.key, timeout=min(15.0, self.timeout))
-            for _key, ok, payload in replies:
-                if ok:
-                    self._on_payload(payload)
-            if self._known.is_set():
-                break
-            if loop.time() > give_up:
-                raise TimeoutError(f"no reading on {self.key} from the world service")
-            await asyncio.sleep(0.2)  # the world service is not up yet: ask again
+        """Until the first reading is known: asked of the world once its liveliness token is up (or
+        pushed by it meanwhile); TimeoutError after `timeout` seconds."""
+        try:
+            async with asyncio.timeout(self.timeout):
+                await self.hub.wait_token(self.keys.world_alive)
+                for _attempt in range(2):  # once more: a reply can still time out under load
+                    if self._known.is_set():
+                        return
+                    for _key, ok, payload in await self.hub.get(self.key, timeout=min(15.0, self.timeout)):
+                        if ok:
+                            self._on_payload(payload)
+                await self._known.wait()  # both replies lost: a push may still come
+        except TimeoutError:
+            pass
+        if not self._known.is_set():
+            raise TimeoutError(f"no reading on {self.key} from the world service")
 
     def reading(self, round_no: int) -> SensorReading | None:
         return None if self._removed else self._reading

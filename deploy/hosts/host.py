@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import sys
 import time
@@ -28,6 +29,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from agent.agent_process import AgentOptions
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
 
@@ -39,9 +41,9 @@ READY_TIMEOUT = {"router": 30.0, "world": 60.0, "agents": 180.0, "monitor": 60.0
 @dataclass(frozen=True)
 class HostOptions:
     out: Path
-    period: float = 0.0  # [s] minimum round duration of the agents
-    timeout: float = 2.0  # [s] synchronizer silence timeout
-    repeat: float = 0.25  # [s]
+    agents: AgentOptions = field(
+        default_factory=AgentOptions
+    )  # the agent processes' flags (the swarm is the inventory's)
     max_wait: float = 300.0  # [s] the monitor gives up this long after the start
     start_timeout: float = 120.0  # [s] the monitor starts the swarm at the latest this long after it is up
 
@@ -69,10 +71,8 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
             raise InventoryError("world.scenario", "the world's host needs a scenario to serve")
         return python_argv("deploy.cli", "world", inv.scenario, *swarm, *common)
     if p.kind == "agents":
-        from deploy.launch.swarm import id_spec
-
-        sync = ["--period", str(opts.period), "--timeout", str(opts.timeout), "--repeat", str(opts.repeat)]
-        return python_argv("agent.agent_process", "--ids", id_spec(list(p.robots)), *swarm, *sync, *common)
+        agent_flags = dataclasses.replace(opts.agents, swarm=inv.swarm).argv(list(p.robots))
+        return python_argv("agent.agent_process", *agent_flags, *common)
     if p.kind == "monitor":
         return python_argv(
             "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",
@@ -216,9 +216,7 @@ def host_command(args: argparse.Namespace) -> int:
         return 2
     opts = HostOptions(
         out=(args.out or Path(f"host-{args.name}")).resolve(),
-        period=args.period,
-        timeout=args.timeout,
-        repeat=args.repeat,
+        agents=AgentOptions(period=args.period, timeout=args.timeout, repeat=args.repeat),
         max_wait=args.max_wait,
         start_timeout=args.start_timeout,
     )

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Self
+from typing import BinaryIO, Self
 
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 
@@ -32,7 +32,7 @@ class Child:
     name: str
     proc: asyncio.subprocess.Process
     log: Path | None
-    lines: asyncio.Queue = field(default_factory=asyncio.Queue)  # stdout lines after the ready line
+    lines: asyncio.Queue[str | None] = field(default_factory=asyncio.Queue)  # stdout after ready; None: EOF
     ready_line: str = ""
 
     @property
@@ -50,7 +50,8 @@ def free_port() -> int:
     """A TCP port on 127.0.0.1 that nobody listens on right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+        port: int = s.getsockname()[1]
+        return port
 
 
 def ensure_bytecode() -> None:
@@ -75,7 +76,7 @@ class Supervisor:
         self.log_dir = log_dir
         self.children: list[Child] = []
         self.on_line = on_line
-        self._readers: list[asyncio.Task] = []
+        self._tasks: list[asyncio.Task[None]] = []  # stdout readers and ready waits: ended on the way out
 
     async def __aenter__(self) -> Self:
         if self.log_dir is not None:
@@ -83,10 +84,10 @@ class Supervisor:
             (self.log_dir / "pids").write_text("")
         return self
 
-    async def __aexit__(self, *exc) -> None:
+    async def __aexit__(self, *exc: object) -> None:
         await asyncio.shield(self.stop_all())
 
-    async def spawn(self, name: str, argv: Sequence[str], *, env: dict | None = None) -> Child:
+    async def spawn(self, name: str, argv: Sequence[str], *, env: dict[str, str] | None = None) -> Child:
         """Start a child without waiting for it to be ready."""
         log = self.log_dir / f"{name}.log" if self.log_dir is not None else None
         with _open_log(log) as err:
@@ -125,8 +126,17 @@ class Supervisor:
             raise ChildFailed(
                 f"{child.name} was not ready after {timeout:g} s\n" + child.log_tail()
             ) from None
-        self._readers.append(asyncio.create_task(self._read(child)))
+        self._tasks.append(asyncio.create_task(self._read(child)))
         return child.ready_line
+
+    def watch_ready(self, child: Child, timeout: float) -> None:
+        """wait_ready without waiting for it: the supervisor owns the wait and ends it on the way out. A
+        child that fails to get ready is left to whoever watches the swarm (its robots stay missing)."""
+        self._tasks.append(asyncio.create_task(self._wait_ready_quietly(child, timeout)))
+
+    async def _wait_ready_quietly(self, child: Child, timeout: float) -> None:
+        with contextlib.suppress(ChildFailed):
+            await self.wait_ready(child, timeout)
 
     async def start(self, name: str, argv: Sequence[str], *, timeout: float = 60.0) -> Child:
         child = await self.spawn(name, argv)
@@ -142,16 +152,14 @@ class Supervisor:
             child.lines.put_nowait(line)
         child.lines.put_nowait(None)  # end of output
 
-    def pids(self) -> list[int]:
-        return [c.pid for c in self.children]
-
     async def stop_all(self, grace: float = TERM_GRACE) -> None:
         """SIGTERM every child's process group, SIGKILL what is left after `grace` seconds, reap all."""
         await self.stop(self.children, grace)
-        for t in self._readers:
-            t.cancel()
-        await asyncio.gather(*self._readers, return_exceptions=True)
-        self._readers.clear()
+        while self._tasks:  # a ready wait that ends now starts a reader: end that one too
+            tasks, self._tasks = self._tasks, []
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
 
     async def stop(self, children: Sequence[Child], grace: float = TERM_GRACE) -> None:
         """End these children: SIGTERM to each process group, SIGKILL after `grace` seconds, reap."""
@@ -173,7 +181,7 @@ class Supervisor:
         await asyncio.gather(*(c.proc.wait() for c in children))
 
 
-def _open_log(path: Path | None):
+def _open_log(path: Path | None) -> BinaryIO:
     return open(path if path is not None else os.devnull, "wb")
 
 

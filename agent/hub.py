@@ -98,7 +98,7 @@ class Hub:
         With remote=True Zenoh delivers only other sessions' samples (StateBus hands this session's own
         to their local handlers directly: Zenoh's local delivery would run their callbacks inside put(),
         which in a process hosting hundreds of agents made put() wait on the GIL behind Zenoh's receive
-        threads, with stalls of up to a second measured).
+        threads, with long stalls).
         """
         fan = self._subs.get(key)
         if fan is None:

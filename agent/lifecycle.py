@@ -13,8 +13,8 @@ T = TypeVar("T")
 
 
 def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
-    """asyncio.run, on uvloop where it is installed: ~20% less CPU per round for agents, measured
-    here. (The monitor stays on asyncio's loop: on uvloop it used no less CPU in a 3,000-robot run.)"""
+    """asyncio.run, on uvloop where it is installed: agents spend less CPU per round on it. (The monitor
+    stays on asyncio's loop: uvloop did not lower its CPU use.)"""
     try:
         import uvloop
     except ImportError:

@@ -62,8 +62,8 @@ class _Wake:
 class AgentConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
     report_every: int = 2  # [rounds] an unchanged robot still reports this often: the monitor can
-    # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change
-    # (every 4 rounds kept 300 robots waiting 0.8 s longer)
+    # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change,
+    # so rarer reports make every run end later
     full_every: int = 8  # [rounds] an unchanged node is still reported in full this often: between
     # full reports the short form leaves it out, and an observer that joined late or lost a full
     # report learns the node at the next one
@@ -328,8 +328,8 @@ class Agent:
         c = self.counters
         bad = self.bad
         durations = self._durations_sorted
-        # tuple.__new__: Stats(...) without its Python-level __new__, which cost a third of this, as
-        # round() to 3 digits did (the monitor rounds the one median it prints); Counter.get() because a
+        # tuple.__new__: Stats(...) without its Python-level __new__, a large part of this otherwise, and
+        # no round() to 3 digits (the monitor rounds the one median it prints); Counter.get() because a
         # missing key goes through a Python __missing__
         return tuple.__new__(
             Stats,

@@ -2,11 +2,30 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
+
+
+def wait_until(condition: Callable[[], object], timeout: float, *, every: float = 0.05) -> bool:
+    """Until condition() holds (True) or `timeout` seconds have passed without it (False) [s]."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(every)
+    return True
+
+
+async def until(condition: Callable[[], object], timeout: float, *, every: float = 0.001) -> None:
+    """Until condition() holds, looking again every `every` seconds; TimeoutError after `timeout` [s]."""
+    async with asyncio.timeout(timeout):
+        while not condition():
+            await asyncio.sleep(every)
 
 
 def alive(pid: int) -> bool:
@@ -18,9 +37,7 @@ def alive(pid: int) -> bool:
 
 
 def assert_gone(pids: list[int], timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and any(alive(p) for p in pids):
-        time.sleep(0.1)
+    wait_until(lambda: not any(alive(p) for p in pids), timeout, every=0.1)
     assert not [p for p in pids if alive(p)], "processes left behind"
 
 

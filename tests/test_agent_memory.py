@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import msgpack
+from processes import until
 
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
@@ -60,9 +61,8 @@ async def test_delays_and_losses_still_match_the_reference():
 
 async def every_robot_reported(bus: MemoryBus, world: World) -> None:
     """Until every robot has reported once (all handlers bound), long before the swarm settles: a fixed
-    10 ms was sometimes after the last report, the whole swarm settling in a few ms."""
-    while len(bus.reports) < len(world.robot_ids()):
-        await asyncio.sleep(0.001)
+    wait was sometimes after the last report, the whole swarm settling in a few ms."""
+    await until(lambda: len(bus.reports) >= len(world.robot_ids()), timeout=30.0)
 
 
 async def test_garbage_is_counted_and_ignored():

@@ -25,7 +25,7 @@ from agent.core.types import (
     SensorReading,
     StateMessage,
 )
-from agent.core.wire import MAX_PAYLOAD, WireError, decode, encode, unwrap
+from agent.core.wire import MAX_PAYLOAD, ROUND_BITS, SEQ_BITS, WireError, decode, encode, unwrap
 
 OBJ = ObjectSpec(length=0.8, width=0.3)
 S, SM, U = SafetyClass.S, SafetyClass.SM, SafetyClass.U
@@ -273,6 +273,20 @@ class TestWire:
         # the receiver is a round behind or ahead at most, and within a few sequence numbers
         back = decode(payload, near_round=rnd + 1, near_seq=seq - 3)
         assert back == msg  # floats travel exactly
+
+    @given(
+        st.integers(0, 10**6),
+        st.integers(0, 10**6),
+        st.lists(st.tuples(st.integers(-500, 10**6), st.integers(-500, 10**6)), min_size=1, max_size=4),
+    )
+    def test_decode_unwraps_as_unwrap_does(self, rnd, seq, receivers):
+        """decode() unwraps both counters by hand, and reuses one decode for receivers near the same
+        counters: every receiver must read what unwrap(), the specification, gives it."""
+        payload = encode(StateMessage(rnd, S, 1.0, None, 3, seq))
+        for near_round, near_seq in receivers:  # the first decodes afresh, later ones may hit the cache
+            back = decode(payload, near_round, near_seq)
+            assert back.round == unwrap(rnd % 2**ROUND_BITS, near_round, ROUND_BITS)
+            assert back.seq == unwrap(seq % 2**SEQ_BITS, near_seq, SEQ_BITS)
 
     def test_unwrap_across_the_boundary(self):
         assert unwrap(2, 126, 7) == 130

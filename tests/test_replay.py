@@ -9,10 +9,10 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
+from processes import wait_until
 from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
@@ -154,13 +154,14 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
             )  # fmt: skip
             procs.append(agents)
-            deadline = time.monotonic() + timeout
-            while time.monotonic() < deadline:
+
+            def quiet() -> bool:
                 with lock:
-                    decoded = dict(reps)
-                if settled(decoded, ids)[0]:
-                    break
-                time.sleep(0.1)
+                    return settled(dict(reps), ids)[0]
+
+            wait_until(quiet, timeout, every=0.1)  # the caller compares what has arrived by then
+            with lock:
+                decoded = dict(reps)
             for sub in subs:
                 sub.undeclare()
     finally:
@@ -201,7 +202,10 @@ def test_replay_delivers_later_readings_at_their_recorded_time(tmp_path):
         sensors.bind(lambda: (seen.append((sensors.version, sensors.reading(0))), changed.set()))
         await sensors.wait_ready()
         assert (sensors.version, sensors.reading(0)) == (0, alone)
-        await asyncio.sleep(0.2)
+        async with asyncio.timeout(5.0):  # the log's two later readings, 50 and 100 ms on
+            while len(seen) < 2:
+                changed.clear()
+                await changed.wait()
         sensors.close()
 
     asyncio.run(go())

@@ -321,3 +321,39 @@ def test_losses_are_recovered_by_repeats():
     for i, rep in swarm.reports.items():
         assert got["reports"][i].round >= 20  # well past convergence (round 9)
         assert (got["reports"][i].cost, got["reports"][i].next_hop) == (rep.cost, rep.next_hop)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_kept_wait_set_is_what_member_says(seed):
+    """The synchronizer keeps the set it waits for up to date by hand on every input (on_message and
+    advance write out _member() and _Peer.last() for speed). After any inputs it must hold exactly
+    the members, by _member(), that have not yet sent our round, and the silence timeouts count from
+    must be the earliest last() among them. (At most one sensing a round here: a second one never
+    restores a neighbour that the first took out, which _member() alone does not know.)"""
+    rng = random.Random(seed)
+    peers = range(1, 7)
+    s = AlphaSynchronizer(SyncConfig(timeout=1e9, liveliness=rng.random() < 0.7))
+    now = 0.0
+    s.sensed(rng.sample(peers, 3), now)
+    s.start(now)
+    s.advance(now, rng.sample(peers, 3))
+    sensed_this_round = False
+    for _ in range(300):
+        now += rng.random() * 0.1
+        op = rng.random()
+        j = rng.choice(peers)
+        if op < 0.5:
+            s.on_message(j, msg(max(0, s.round + rng.randint(-2, 3))), now)
+        elif op < 0.65:
+            s.on_liveliness(j, rng.random() < 0.7, now)
+        elif op < 0.8 and not sensed_this_round:
+            s.sensed(rng.sample(peers, rng.randint(0, 5)), now)
+            sensed_this_round = True
+        else:
+            s.advance(now, rng.sample(peers, rng.randint(0, 5)))
+            sensed_this_round = False
+        p = s._peers
+        expected = {k for k in s._nbrs if s._member(k, p[k]) and p[k].top < s.round}
+        assert s.blocking(now) == expected
+        if expected:
+            assert s._silence_start() == min(p[k].last() for k in expected)

@@ -12,7 +12,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import msgpack
@@ -20,6 +19,7 @@ import pytest
 import zenoh
 from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
+from processes import wait_until
 
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
@@ -86,15 +86,14 @@ def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs
     # garbage as robot 5's state (it travels in the batch of robots 0-7), a batch that is garbage
     # itself, and a bad report key, from a plain Zenoh session
     keys = Keys("t2")
-    with zenoh.open(make_config("client", connect=[ep])) as s:
+    out = tmp_path / "hand"
+    with zenoh.open(make_config("client", connect=[ep])) as s:  # open until the monitor has its result
         for payload in (b"\x00garbage", b"\xff" * 40, msgpack.packb([9, 9, 9, 9, 9])):
             s.put(keys.batch(0, 7), msgpack.packb([5, payload]))
         s.put(keys.batch(0, 7), b"\xc1 not a batch")
         s.put(keys.report(7), b"not a report")
-        time.sleep(0.3)
-    out = tmp_path / "hand"
-    mon = procs.start("monitor", [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn])
-    lines = mon.communicate(timeout=120)[0].decode().splitlines()
+        mon = procs.start("monitor", [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn])
+        lines = mon.communicate(timeout=120)[0].decode().splitlines()
     assert mon.returncode == 0
     final = json.loads(next(line for line in lines if line.startswith("result ")).split(" ", 1)[1])
     assert final["bad"] >= 3  # each of robot 5's neighbours counted them
@@ -140,19 +139,20 @@ def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp
         sub = s.declare_subscriber(keys.report_all, on_report)
         replies = list(s.get(keys.admin("start"), payload=msgpack.packb({"v": 1}), timeout=10))
         assert replies and replies[0].ok is not None
-        t_end = time.monotonic() + 20
-        while min(rounds_of(range(N_ROBOTS)).values(), default=-1) < 5:
-            assert time.monotonic() < t_end, "the swarm did not get going"
-            time.sleep(0.05)
+        going = wait_until(lambda: min(rounds_of(range(N_ROBOTS)).values(), default=-1) >= 5, 20)
+        assert going, "the swarm did not get going"
         os.killpg(agent[killed].pid, signal.SIGKILL)
         os.killpg(agent[hung].pid, signal.SIGSTOP)
         try:
             others = [i for i in set(nbrs[killed]) | set(nbrs[hung]) if i not in (killed, hung)]
             before = rounds_of(others)
-            time.sleep(3.0)  # the timeout is 1 s; rounds are >= 50 ms
-            after = rounds_of(others)
-            stalled = [i for i in others if after[i] - before[i] < 10]
-            assert not stalled, (before, after)
+
+            def moved_on() -> bool:  # ten rounds past the loss: the hung one was dropped on the way
+                after = rounds_of(others)
+                return all(after[i] - before[i] >= 10 for i in others)
+
+            # the timeout is 1 s and rounds last >= 50 ms: 10 s leaves room for a loaded machine
+            assert wait_until(moved_on, 10.0), (before, rounds_of(others))
             with lock:
                 stats = [reports[i].stats for i in others]
             assert any(st.dropped_liveliness >= 1 for st in stats)  # the killed one: at once
@@ -172,11 +172,15 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
             start_new_session=True,
         )
     try:
-        t_end = time.monotonic() + 120
-        while not (out / "logs" / "pids").exists() or len(_logged_pids(out)) < 3 + N_ROBOTS:
-            assert time.monotonic() < t_end and launcher.poll() is None
-            time.sleep(0.2)
-        time.sleep(1.0)
+        started = wait_until(
+            lambda: (
+                launcher.poll() is not None
+                or ((out / "logs" / "pids").exists() and len(_logged_pids(out)) >= 3 + N_ROBOTS)
+            ),
+            120,
+            every=0.2,
+        )
+        assert started and launcher.poll() is None  # every process started, the swarm not yet settled
         os.killpg(launcher.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
         assert launcher.wait(30) == 130, (tmp_path / "launcher.log").read_text()
     finally:
@@ -195,10 +199,15 @@ def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
         start_new_session=True,
     )
     try:
-        t_end = time.monotonic() + 120
-        while not (out / "logs" / "pids").exists() or len(_logged_pids(out)) < 3:
-            assert time.monotonic() < t_end and launcher.poll() is None
-            time.sleep(0.1)
+        started = wait_until(
+            lambda: (
+                launcher.poll() is not None
+                or ((out / "logs" / "pids").exists() and len(_logged_pids(out)) >= 3)
+            ),
+            120,
+            every=0.1,
+        )
+        assert started and launcher.poll() is None
     finally:
         launcher.kill()  # SIGKILL: no chance to clean up; the children see their stdin close
         launcher.wait()

@@ -12,14 +12,9 @@ from agent.core.types import CostParams, Metric, SafetyClass
 # what the geometry says.
 ANGLE_NOISE = 1e-9  # [rad]
 
-# Enum members as module constants: looking one up on its class takes ~0.2 us on Python 3.11.
+# Enum members as module constants: looking one up on its class is a slow attribute lookup.
 _S, _U, _HOPS = SafetyClass.S, SafetyClass.U, Metric.HOPS
 _HALF_PI = math.pi / 2.0
-
-
-def distance_term(range_m: float, params: CostParams) -> float:
-    """d(u, v): the Euclidean range [m], or 1 per hop in the "hops" metric."""
-    return 1.0 if params.metric is _HOPS else range_m
 
 
 def edge_cost(
@@ -37,7 +32,7 @@ def edge_cost(
     """
     if u_cls is _U or v_cls is _U:
         return None
-    d = 1.0 if params.metric is _HOPS else range_m  # distance_term(), inlined: a dozen edges a round
+    d = 1.0 if params.metric is _HOPS else range_m  # d(u, v): the range [m], or 1 per hop
     F, tau, alpha = params.force, params.torque, params.alpha
     if v_cls is _S:  # S->S and SM->S: free rotation, no control penalty
         return F * d

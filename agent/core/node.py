@@ -46,7 +46,7 @@ class Rule(str, Enum):
 
 class Route(NamedTuple):
     """A route via one neighbour. A NamedTuple: the node weighs a dozen a round, as plain tuples of
-    this layout, and a frozen dataclass takes ten times longer to build."""
+    this layout, and a frozen dataclass takes far longer to build."""
 
     cost: float
     hops: int
@@ -82,17 +82,13 @@ class Feasibility:
     cost: float
     hops: int
 
-    def admits(self, msg: StateMessage) -> bool:
-        assert msg.cost is not None
-        return msg.seq > self.seq or (msg.seq == self.seq and (msg.cost, msg.hops) < (self.cost, self.hops))
-
     def after_advertising(self, route: Route) -> Feasibility:
         if route.seq > self.seq or (route.cost, route.hops) < (self.cost, self.hops):
             return Feasibility(route.seq, route.cost, route.hops)
         return self
 
 
-_U, _SM, _FEASIBLE = SafetyClass.U, SafetyClass.SM, Rule.FEASIBLE  # enum lookups cost ~0.2 us on 3.11
+_U, _SM, _FEASIBLE = SafetyClass.U, SafetyClass.SM, Rule.FEASIBLE  # enum lookups are slow attribute lookups
 
 
 class _View(NamedTuple):
@@ -153,7 +149,7 @@ class BellmanFordNode:
         view = self._see(reading)
         heard = [inbox.get(j) for j in view.ids]  # by position in the reading, None: not heard
         # A pure step fed what it was fed last round says what it said then, with the round moved on;
-        # once the wave has passed that is most rounds, and comparing costs a tenth of recomputing.
+        # once the wave has passed that is most rounds, and comparing is much cheaper than recomputing.
         inputs = ([None if m is None else m[1:] for m in heard], self.seq, self.fd, self.rule)
         memo = self._memo
         if memo is not None and memo[0] == inputs:
@@ -216,7 +212,7 @@ class BellmanFordNode:
                 continue
             offer = (w + m_cost, m_hops + 1, view.ids[k], m_seq, m_cost, m_hops)
             offers.append(offer)
-            # Feasibility.admits(), inlined
+            # feasible: a newer seq than FD's, or FD's seq with a smaller (cost, hops)
             if (
                 fd is None
                 or m_seq > fd_seq

@@ -8,12 +8,14 @@ synchronizer answers when the next round may start and with which inbox. It neve
 
 Rules, in the order they apply:
 - The wait set is the neighbourhood sensed at the last round boundary, minus neighbours that a newer
-  sensing no longer reports (shrinking is always safe; additions wait for the next boundary), minus
-  dropped ones, minus (with liveliness) neighbours that have neither a liveliness token nor spoken.
+  sensing no longer reports (shrinking is always safe; additions, and a neighbour that a later sensing
+  reports again, wait for the next boundary), minus dropped ones, minus (with liveliness) neighbours
+  that have neither a liveliness token nor spoken.
 - Messages of later rounds are buffered; a repeated round is a duplicate and an older one is stale;
   both are ignored (they still prove the sender alive).
 - A neighbour whose liveliness token disappears, or that stays silent for `timeout` seconds (or 24
-  round durations, if rounds are slower) while we wait for it, is dropped: no longer waited for and left out of the node's inbox until it speaks again.
+  round durations, if rounds are slower) while we wait for it, is dropped: no longer waited for and
+  left out of the node's inbox until it speaks again.
 - A message `jump` or more rounds ahead means the sender did not wait for us (we joined late or were
   dropped): the next round jumps forward to the sender's round.
 - A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
@@ -126,7 +128,8 @@ class AlphaSynchronizer:
 
     def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""
-        p = self._peers.get(sender)  # _peer() and _update() are inlined: a dozen messages a round
+        # _peer() and _update() written out (a dozen messages a round); tests check them against those
+        p = self._peers.get(sender)
         if p is None:
             p = self._peers[sender] = _Peer(since=now)
         p.heard = now
@@ -144,7 +147,7 @@ class AlphaSynchronizer:
             elif p.top >= r:
                 verdict = "stale"
                 self.counters[verdict] += 1
-            else:  # not counted: every message but a few is accepted, and counting cost a tenth of this
+            else:  # not counted: every message but a few is accepted, and counting was a large part of this
                 verdict = "accepted"
                 p.cur = msg  # the newest message of a past round replaces the older one
         else:
@@ -168,7 +171,7 @@ class AlphaSynchronizer:
             if r >= own + self.config.jump and r > self._jump_to:
                 self._jump_to = r
         if p.top < own and sender in self._nbrs and (self._sensed is None or sender in self._sensed):
-            self._waiting.add(sender)  # a member (_member(), inlined: it is not dropped and has spoken)
+            self._waiting.add(sender)  # a member by _member(): it is not dropped and has spoken
         else:
             self._waiting.discard(sender)
         self._silent_from = None
@@ -221,10 +224,6 @@ class AlphaSynchronizer:
         self._waiting.discard(j)
         self._silent_from = None
 
-    def wait_set(self) -> frozenset[int]:
-        """Neighbours whose round-r message the next round needs (dropped and unseen ones excluded)."""
-        return frozenset(j for j in self._nbrs if self._member(j, self._peers[j]))
-
     def blocking(self, now: float) -> set[int]:
         """Neighbours we are still waiting for, after dropping those silent past the timeout.
 
@@ -244,7 +243,7 @@ class AlphaSynchronizer:
             peers = self._peers
             for j in self._waiting:
                 p = peers[j]
-                last = p.since if p.heard is None or p.since > p.heard else p.heard  # _Peer.last(), inlined
+                last = p.since if p.heard is None or p.since > p.heard else p.heard  # p.last(), written out
                 if earliest is None or last < earliest:
                     earliest = last
             self._silent_from = earliest
@@ -280,8 +279,8 @@ class AlphaSynchronizer:
         """[s] Re-publish this long after the last send. Rounds that were slow without any loss (a busy
         host) stretch it to three round durations, so that repeats do not add load to a swarm that is
         merely slow (with a timeout of five rounds, the cap below brought repeats faster than rounds and
-        doubled the traffic of 1,000 packed robots); but never past an eighth of the timeout: with 20% loss, a neighbour drops us only after 8 losses
-        in a row."""
+        multiplied the traffic of big packed swarms); but never past an eighth of the timeout, so that
+        a neighbour drops us only after eight losses in a row."""
         return self._repeat_interval
 
     def _set_intervals(self) -> None:
@@ -335,7 +334,7 @@ class AlphaSynchronizer:
         self._repeated = False
         self.round = new
         self._round_start = now
-        # One pass for the inbox and the new wait set (_member() inlined: the sensing is now ids).
+        # One pass for the inbox and the new wait set (_member() written out: the sensing is now ids).
         inbox: dict[int, StateMessage] = {}
         waiting = set()
         peers = self._peers

@@ -84,7 +84,7 @@ class StateMessage(NamedTuple):
 
     theta_d is in the sender's own frame; the receiver turns it into its own with rel_heading.
     cost is None for a robot that is U or has no route to the goal. A NamedTuple rather than a frozen
-    dataclass: every robot builds about a dozen of these a round, and this builds five times faster.
+    dataclass: every robot builds about a dozen of these a round, and a tuple builds much faster.
     """
 
     round: int

@@ -43,7 +43,7 @@ class WireError(ValueError):
 _S, _SM, _U = SafetyClass.S, SafetyClass.SM, SafetyClass.U
 _HEAD = VERSION << _VERSION_SHIFT
 _ROUND_MASK, _SEQ_MASK = (1 << ROUND_BITS) - 1, (1 << SEQ_BITS) - 1
-# One packer for every message (msgpack.packb makes a Packer per call: 2.5x the cost). Packing plain
+# One packer for every message (msgpack.packb makes a Packer per call, most of its cost). Packing plain
 # ints and floats runs in C without calling back into Python, so two packs never interleave.
 _pack = msgpack.Packer().pack
 
@@ -51,7 +51,7 @@ _pack = msgpack.Packer().pack
 def encode(msg: StateMessage) -> bytes:
     rnd, cls, cost, theta, hops, seq, request = msg
     # Every robot encodes once a round. SafetyClass is an Enum, whose hash runs in Python: the class
-    # code comes from identity tests rather than a dict lookup (half the cost of this function).
+    # code comes from identity tests rather than a dict lookup (otherwise much of this function's cost).
     code = 0 if cls is _S else 1 if cls is _SM else 2 if cls is _U else _CLASS_CODE[cls]
     control = (
         _HEAD
@@ -142,7 +142,8 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
     if type(payload) is not bytes:
         payload = bytes(payload)  # hashable for the caches
     control, cls, cost, theta = _parse(payload)
-    # unwrap(), inlined for both counters: a receiving process meets each payload once, here
+    # unwrap() written out for both counters (a receiving process meets each payload once, here);
+    # tests/test_core.py checks it against unwrap()
     d_round = ((control >> _ROUND_SHIFT) - near_round) % _ROUND_MOD
     d_seq = ((control >> _SEQ_SHIFT) - near_seq) % _SEQ_MOD
     msg = StateMessage(

@@ -56,7 +56,7 @@ def free_port() -> int:
 
 def ensure_bytecode() -> None:
     """Compile swarmpath's modules once, so that hundreds of children do not each compile them again
-    (PYTHONDONTWRITEBYTECODE stops a child from caching what it compiled: ~50 ms and ~1 MB a process)."""
+    (PYTHONDONTWRITEBYTECODE stops a child from caching what it compiled: time and memory in each)."""
     import compileall
 
     root = Path(__file__).resolve().parents[1]

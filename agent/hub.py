@@ -13,6 +13,7 @@ import logging
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import zenoh
 
@@ -20,16 +21,23 @@ log = logging.getLogger(__name__)
 
 _PUT = zenoh.SampleKind.PUT
 
+Declared = zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken | zenoh.Publisher
+
+
+def undeclare(entity: Declared) -> None:
+    """entity.undeclare(), typed (zenoh's stubs declare it without annotations)."""
+    entity.undeclare()  # type: ignore[no-untyped-call]
+
 
 @dataclass
 class _Fanout:
     """One Zenoh subscriber and the local handlers it feeds."""
 
-    sub: object = None
-    handlers: list[Callable] = field(default_factory=list)
+    sub: zenoh.Subscriber[None] | None = None
+    handlers: list[Callable[[Any], None]] = field(default_factory=list)
     urgent: int = 1  # > 0: a sample wakes the loop at once; 0: it waits for the next wake-up
 
-    def __call__(self, arg) -> None:
+    def __call__(self, arg: Any) -> None:
         for h in self.handlers:
             h(arg)
 
@@ -40,16 +48,16 @@ class Hub:
     def __init__(self, session: zenoh.Session, loop: asyncio.AbstractEventLoop | None = None) -> None:
         self.session = session
         self.loop = loop or asyncio.get_running_loop()
-        self._queue: deque[tuple[Callable, object]] = deque()
+        self._queue: deque[tuple[Callable[[Any], object], Any]] = deque()
         self._scheduled = False
         self._subs: dict[str, _Fanout] = {}
         self._alive_subs: dict[str, _Fanout] = {}
-        self._declared: list = []
+        self._declared: list[Declared] = []
         self.counters: Counter[str] = Counter()
 
     # --- the hand-off (runs on Zenoh threads) -----------------------------------------------------------
 
-    def handoff(self, fn: Callable, arg: object) -> None:
+    def handoff(self, fn: Callable[[Any], object], arg: Any) -> None:
         """Run fn(arg) on the loop thread, at the next drain (safe from any thread)."""
         self._queue.append((fn, arg))
         if not self._scheduled:
@@ -103,11 +111,13 @@ class Hub:
         fan = self._subs.get(key)
         if fan is None:
             fan = self._subs[key] = _Fanout(urgent=0)
+
+            def on_sample(s: zenoh.Sample, fan: _Fanout = fan) -> None:
+                self._handoff_sample(fan, s.payload.to_bytes())
+
             fan.sub = self.session.declare_subscriber(
                 key,
-                zenoh.handlers.Callback(
-                    lambda s, fan=fan: self._handoff_sample(fan, s.payload.to_bytes()), indirect=False
-                ),
+                zenoh.handlers.Callback(on_sample, indirect=False),
                 allowed_origin=zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY,
             )
         fan.handlers.append(handler)
@@ -122,15 +132,15 @@ class Hub:
 
     def subscribe_samples(self, key: str, handler: Callable[[tuple[str, bytes]], None]) -> None:
         """Like subscribe, for key expressions: the handler gets (key, payload)."""
-        sub = self.session.declare_subscriber(
-            key,
-            zenoh.handlers.Callback(
-                lambda s: self.handoff(handler, (str(s.key_expr), s.payload.to_bytes())), indirect=False
-            ),
-        )
-        self._declared.append(sub)
 
-    def unsubscribe(self, key: str, handler: Callable) -> None:
+        def on_sample(s: zenoh.Sample) -> None:
+            self.handoff(handler, (str(s.key_expr), s.payload.to_bytes()))
+
+        self._declared.append(
+            self.session.declare_subscriber(key, zenoh.handlers.Callback(on_sample, indirect=False))
+        )
+
+    def unsubscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
         self._remove(self._subs, key, handler)
 
     def subscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
@@ -138,16 +148,16 @@ class Hub:
         fan = self._alive_subs.get(key)
         if fan is None:
             fan = self._alive_subs[key] = _Fanout()
+
+            def on_token(s: zenoh.Sample, fan: _Fanout = fan) -> None:
+                self.handoff(fan, (str(s.key_expr), s.kind == _PUT))
+
             fan.sub = self.session.liveliness().declare_subscriber(
-                key,
-                zenoh.handlers.Callback(
-                    lambda s, fan=fan: self.handoff(fan, (str(s.key_expr), s.kind == _PUT)), indirect=False
-                ),
-                history=True,
+                key, zenoh.handlers.Callback(on_token, indirect=False), history=True
             )
         fan.handlers.append(handler)
 
-    def unsubscribe_alive(self, key: str, handler: Callable) -> None:
+    def unsubscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
         self._remove(self._alive_subs, key, handler)
 
     async def wait_token(self, key: str) -> None:
@@ -166,7 +176,7 @@ class Hub:
             self.unsubscribe_alive(key, on_token)
 
     @staticmethod
-    def _remove(table: dict[str, _Fanout], key: str, handler: Callable) -> None:
+    def _remove(table: dict[str, _Fanout], key: str, handler: Callable[[Any], None]) -> None:
         fan = table.get(key)
         if fan is None:
             return
@@ -176,34 +186,42 @@ class Hub:
             return
         if not fan.handlers:
             del table[key]
-            fan.sub.undeclare()
+            if fan.sub is not None:
+                undeclare(fan.sub)
 
     # --- queries -----------------------------------------------------------------------------------------
 
     def declare_queryable(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
         """handler(query) runs on the loop thread; it must reply and then query.drop()."""
-        q = self.session.declare_queryable(
-            key, zenoh.handlers.Callback(lambda query: self.handoff(handler, query), indirect=False)
+
+        def on_query(query: zenoh.Query) -> None:
+            self.handoff(handler, query)
+
+        self._declared.append(
+            self.session.declare_queryable(key, zenoh.handlers.Callback(on_query, indirect=False))
         )
-        self._declared.append(q)
 
     async def get(
         self, selector: str, payload: bytes | None = None, *, timeout: float = 5.0
     ) -> list[tuple[str, bool, bytes]]:
         """All replies to one query as (key, ok, payload); empty when nobody answers."""
-        fut = self.loop.create_future()
+        fut: asyncio.Future[list[tuple[str, bool, bytes]]] = self.loop.create_future()
         replies: list[tuple[str, bool, bytes]] = []
 
         def on_reply(reply: zenoh.Reply) -> None:
-            ok = reply.ok
+            ok, err = reply.ok, reply.err
             if ok is not None:
                 item = (str(ok.key_expr), True, ok.payload.to_bytes())
             else:
-                item = ("", False, reply.err.payload.to_bytes())
+                item = ("", False, b"" if err is None else err.payload.to_bytes())
             self.handoff(replies.append, item)
 
+        def done(_: None) -> None:
+            if not fut.done():
+                fut.set_result(replies)
+
         def on_done() -> None:
-            self.handoff(lambda _: fut.done() or fut.set_result(replies), None)
+            self.handoff(done, None)
 
         self.session.get(
             selector,
@@ -219,11 +237,12 @@ class Hub:
     def close(self) -> None:
         for table in (self._subs, self._alive_subs):
             for fan in table.values():
-                fan.sub.undeclare()
+                if fan.sub is not None:
+                    undeclare(fan.sub)
             table.clear()
         for d in reversed(self._declared):
             try:
-                d.undeclare()
+                undeclare(d)
             except zenoh.ZError:
                 pass
         self._declared.clear()

@@ -16,6 +16,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import msgpack
 
@@ -35,7 +36,7 @@ class _Wake:
     __slots__ = ("_fut", "_set")
 
     def __init__(self) -> None:
-        self._fut: asyncio.Future | None = None
+        self._fut: asyncio.Future[None] | None = None
         self._set = False
 
     def set(self) -> None:
@@ -103,10 +104,10 @@ class Agent:
         self._watched: frozenset[int] = frozenset()
         self._round_nbrs: frozenset[int] = frozenset()
         self._changed_round = 0
-        self._settled: tuple | None = None  # settled_state() of the last report
-        self._last_key: tuple | None = None
+        self._settled: tuple[float | None, int | None, int, bool] | None = None  # of the last report
+        self._last_key: tuple[object, ...] | None = None
         self._last_report_round = -1
-        self._full_node: tuple | None = None  # NODE_PART of the latest full report
+        self._full_node: tuple[object, ...] | None = None  # NODE_PART of the latest full report
         self._full_round = -1  # and its round
         self._loss = MessageLoss(0.0, rid)  # fault injection: outgoing state messages dropped
         self._delay = 0.0  # fault injection: extra delay before each round's message [s]
@@ -301,7 +302,9 @@ class Agent:
         ):
             self._last_key = key
             self._last_report_round = r
-            node = report[NODE_PART]  # gamma and hops count too: they are in the report, not the key
+            node = cast(
+                "tuple[object, ...]", report[NODE_PART]
+            )  # gamma and hops count too: they are in the report, not the key
             if node != self._full_node or r - self._full_round >= self.config.full_every:
                 self._full_node, self._full_round = node, r
                 base = None

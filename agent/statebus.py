@@ -6,7 +6,7 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from agent.hub import Hub
+from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
 from agent.keys import Keys, batch_range, batch_runs, robot_id
 from agent.messages import MessageError, decode_batch, encode_batch
@@ -39,7 +39,7 @@ class StateBus:
         self._local: list[tuple[int, bytes]] = []  # this pass's states that robots of this process watch
         self._flush_due = False
         self._publishers: dict[object, zenoh.Publisher] = {}
-        self._tokens = []
+        self._tokens: list[zenoh.LivelinessToken] = []
         s = hub.session
         for run in self._own_runs:
             for kind, key in (("state", keys.batch(*run)), ("report", keys.report_batch(*run))):
@@ -252,9 +252,10 @@ class StateBus:
         self._dispatch(entries)
 
     def close(self) -> None:
-        for d in [*self._tokens, *self._publishers.values()]:
+        declared: list[Declared] = [*self._tokens, *self._publishers.values()]
+        for d in declared:
             try:
-                d.undeclare()
+                undeclare(d)
             except zenoh.ZError:
                 pass
         self._tokens.clear()

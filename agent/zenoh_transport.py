@@ -6,6 +6,7 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
+from agent.hub import undeclare
 from agent.interfaces import AliveHandler, ControlHandler, StateHandler
 from agent.statebus import StateBus
 
@@ -19,11 +20,15 @@ class ZenohTransport:
         self.hub = bus.hub
         self.keys = bus.keys
         self.id = rid
-        self._token = None  # declared once the neighbours are watched: "alive" means ready to take part
+        self._token: zenoh.LivelinessToken | None = (
+            None  # declared once the neighbours are watched: "alive" means ready to take part
+        )
         self._closed = False
-        self._watched: dict[int, Callable] = {}  # neighbour -> its liveliness handler
+        self._watched: dict[
+            int, Callable[[tuple[str, bool]], None]
+        ] = {}  # neighbour -> its liveliness handler
         self._expected: set[int] = set()
-        self._control: Callable | None = None
+        self._control: ControlHandler | None = None
         self._on_states: StateHandler | None = None
         self._on_alive: AliveHandler | None = None
 
@@ -34,16 +39,20 @@ class ZenohTransport:
 
     def set_neighbors(self, ids: Iterable[int]) -> None:
         want = set(ids)
+        on_states, on_alive = self._on_states, self._on_alive
+        assert on_states is not None and on_alive is not None, "bind() first"
         for j in [j for j in self._watched if j not in want]:
             if j in self._expected:
                 self._expected.discard(j)
                 self.bus.set_urgent(j, -1)
-            self.bus.unwatch(j, self._on_states)
+            self.bus.unwatch(j, on_states)
             self.bus.unwatch_alive(j, self._watched.pop(j))
-        on_states, on_alive = self._on_states, self._on_alive
-        assert on_states is not None and on_alive is not None, "bind() first"
         for j in want - self._watched.keys():
-            alive_h = self._watched[j] = lambda ev, j=j: on_alive(j, ev[1])
+
+            def alive_h(ev: tuple[str, bool], j: int = j) -> None:
+                on_alive(j, ev[1])
+
+            self._watched[j] = alive_h
             self.bus.watch(j, on_states)
             self.bus.watch_alive(j, alive_h)
         if self._token is None and not self._closed:
@@ -77,6 +86,6 @@ class ZenohTransport:
             self.hub.unsubscribe(self.keys.control(self.id), self._control)
         if self._token is not None:
             try:
-                self._token.undeclare()
+                undeclare(self._token)
             except zenoh.ZError:
                 pass

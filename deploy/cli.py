@@ -16,7 +16,7 @@ from agent.lifecycle import add_stdin_eof_exit_arg
 EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
-def _add_run(sub: argparse._SubParsersAction) -> None:
+def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args
 
     p = sub.add_parser(
@@ -56,7 +56,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return run_command(args)
 
 
-def _add_demo(sub: argparse._SubParsersAction) -> None:
+def _add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "demo",
         help="the embedded demo: a Fig. 6-like world, one Zenoh agent process per robot",
@@ -74,7 +74,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return demo_command(args)
 
 
-def _add_scenarios(sub: argparse._SubParsersAction) -> None:
+def _add_scenarios(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("scenarios", help="list the shipped scenarios")
     p.set_defaults(func=_cmd_scenarios)
 
@@ -88,7 +88,7 @@ def _cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_router(sub: argparse._SubParsersAction) -> None:
+def _add_router(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.launch.router import add_router_args
 
     p = sub.add_parser("router", help="a Zenoh router for agents, world and monitor")
@@ -102,7 +102,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return run_router(args)
 
 
-def _add_world(sub: argparse._SubParsersAction) -> None:
+def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser(
@@ -124,7 +124,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
     return run_world(args)
 
 
-def _add_agent(sub: argparse._SubParsersAction) -> None:
+def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args
     from agent.zconfig import add_zenoh_args
 
@@ -145,7 +145,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     return run_agents_from_args(args, [args.id])
 
 
-def _add_agents(sub: argparse._SubParsersAction) -> None:
+def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args, parse_ids
     from agent.zconfig import add_zenoh_args
 
@@ -171,7 +171,7 @@ def _cmd_agents(args: argparse.Namespace) -> int:
     return agents_command(args)
 
 
-def _add_monitor(sub: argparse._SubParsersAction) -> None:
+def _add_monitor(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.observe.monitor import add_monitor_args
 
     p = sub.add_parser(
@@ -188,7 +188,7 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
     return run_monitor(args)
 
 
-def _add_certs(sub: argparse._SubParsersAction) -> None:
+def _add_certs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "certs",
         help="make the CA and one certificate per router, robot, world and monitor of an inventory",
@@ -210,7 +210,7 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return certs_command(args)
 
 
-def _add_host(sub: argparse._SubParsersAction) -> None:
+def _add_host(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.hosts.host import add_host_args
 
     p = sub.add_parser(
@@ -230,7 +230,7 @@ def _cmd_host(args: argparse.Namespace) -> int:
     return host_command(args)
 
 
-def _add_record(sub: argparse._SubParsersAction) -> None:
+def _add_record(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.observe.record import add_record_args
 
     p = sub.add_parser(
@@ -249,14 +249,14 @@ def _cmd_record(args: argparse.Namespace) -> int:
     return record_command(args)
 
 
-def _add_sweep(sub: argparse._SubParsersAction) -> None:
+def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.experiments.sweep_args)."""
     from deploy.experiments.sweep_args import add_sweep_parser
 
     add_sweep_parser(sub)
 
 
-def _add_inject(sub: argparse._SubParsersAction) -> None:
+def _add_inject(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.observe.faults import add_inject_parser
 
     add_inject_parser(sub)
@@ -290,7 +290,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        code: int = args.func(args)
+        return code
     except KeyboardInterrupt:
         print("swarmpath: interrupted", file=sys.stderr)
         return 130

@@ -28,7 +28,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from enum import Enum
-from typing import NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.cost import edge_cost
@@ -54,7 +54,17 @@ class Route(NamedTuple):
     seq: int = 0
 
 
-def best_route(candidates: Sequence[tuple]) -> tuple | None:
+_Candidate = TypeVar(
+    "_Candidate", bound=tuple[Any, ...]
+)  # laid out like a Route: (cost, hops, next_hop, ...)
+# What _decide works out: the NodeReport fields after (id, round), the StateMessage fields after round.
+_Said = tuple[
+    SafetyClass, float, float | None, float | None, int | None, int | None, tuple[int, ...], int, bool
+]
+_Told = tuple[SafetyClass, float | None, float | None, int, int, bool]
+
+
+def best_route(candidates: Sequence[_Candidate]) -> _Candidate | None:
     """The cheapest candidate; among equal costs the fewest hops, then the lowest neighbour id.
 
     Candidates are Routes or tuples laid out like them. Preferring fewer hops keeps the tree loop-free
@@ -64,7 +74,7 @@ def best_route(candidates: Sequence[tuple]) -> tuple | None:
     return _pick(candidates, min(r[0] for r in candidates)) if candidates else None
 
 
-def _pick(candidates: Sequence[tuple], lowest: float) -> tuple | None:
+def _pick(candidates: Sequence[_Candidate], lowest: float) -> _Candidate | None:
     """best_route() given the lowest cost among the candidates."""
     bound = lowest + abs(lowest) * TIE_RELATIVE
     best = None
@@ -117,14 +127,16 @@ class BellmanFordNode:
         self._view: _View | None = None
         # Edge cost per neighbour of the current reading (by position), as (its cls, its theta_d, w):
         # sensors hand the same reading round after round, and neighbours rarely change class or theta.
-        self._edges: list[tuple | None] = []
-        self._memo: tuple | None = None  # (inputs, seq and fd after, report and message fields)
+        self._edges: list[tuple[SafetyClass, float | None, float | None] | None] = []
+        # (inputs, seq and fd after, report and message fields)
+        self._memo: tuple[object, int, Feasibility | None, _Said, _Told] | None = None
 
     def _see(self, reading: SensorReading) -> _View:
-        if reading is not self._reading:
+        view = self._view
+        if reading is not self._reading or view is None:
             obj = self.mission.obj
             cls = classify(reading.obstacle_range, obj)
-            self._view = _View(
+            view = self._view = _View(
                 cls,
                 gamma(reading.obstacle_range, obj),
                 theta_d(reading.obstacle_bearing) if cls is _SM else None,
@@ -133,10 +145,11 @@ class BellmanFordNode:
             self._reading = reading
             self._edges = [None] * len(reading.neighbors)
             self._memo = None
-        return self._view
+        return view
 
     def _edge(self, view: _View, k: int, cls: SafetyClass, theta: float | None) -> float | None:
         """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame)."""
+        assert self._reading is not None, "called after _see()"
         nb = self._reading.neighbors[k]
         nb_theta = None if theta is None else theta + nb.rel_heading  # turned into our frame
         w = edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
@@ -159,7 +172,7 @@ class BellmanFordNode:
             self._memo = (inputs, self.seq, self.fd, said, told)
         return NodeReport(self.id, round_no, *said), StateMessage(round_no, *told)
 
-    def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[tuple, tuple]:
+    def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[_Said, _Told]:
         """This round's NodeReport fields after (id, round), and its StateMessage fields after round."""
         cls = view.cls
         route: Route | None = None

@@ -247,6 +247,7 @@ class AlphaSynchronizer:
                 if earliest is None or last < earliest:
                     earliest = last
             self._silent_from = earliest
+        assert earliest is not None, "called with nobody waited for"
         return earliest
 
     def ready(self, now: float) -> bool:

@@ -114,7 +114,7 @@ class NodeReport(NamedTuple):
     seq: int = 0  # the route's sequence number
     request: bool = False  # asking the goal for a newer seq (no feasible route, or passing a request on)
 
-    def settled_state(self) -> tuple:
+    def settled_state(self) -> tuple[float | None, int | None, int, bool]:
         """What must stay unchanged for a few rounds before the swarm counts as converged: a seq
         flooding or a request travelling is still work in progress even while no cost moves."""
         return (self.cost, self.next_hop, self.seq, self.request)

@@ -61,7 +61,9 @@ def encode(msg: StateMessage) -> bytes:
         | (seq & _SEQ_MASK) << _SEQ_SHIFT
         | (hops if 0 <= hops <= MAX_HOPS else 0 if hops < 0 else MAX_HOPS)
     )
-    out = _pack([control, None if cost is None else float(cost), None if theta is None else float(theta)])
+    out: bytes = _pack(
+        [control, None if cost is None else float(cost), None if theta is None else float(theta)]
+    )
     assert len(out) <= MAX_PAYLOAD
     return out
 

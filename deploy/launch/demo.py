@@ -7,14 +7,15 @@ longer communication range to keep the swarm connected; goal and start sit where
 from __future__ import annotations
 
 import json
+from typing import Any
 
 from sim_world.scenario import SCENARIO_DIR
 
 DEMO_ROBOTS = 200
 
 
-def demo_scenario() -> dict:
-    data = json.loads((SCENARIO_DIR / "fig6_complex.json").read_text())
+def demo_scenario() -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((SCENARIO_DIR / "fig6_complex.json").read_text())
     data.update(
         name="demo_fig6_200",
         comm_range=1.4,  # [m]

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import TextIO
+from typing import TYPE_CHECKING, Any, TextIO
+
+if TYPE_CHECKING:
+    from rich.progress import Progress as Bar
+    from rich.progress import TaskID
 
 
 class Progress:
@@ -16,7 +20,8 @@ class Progress:
         self.live = self.stream.isatty() if live is None else live
         self._last_plain = float("-inf")
         self._last_line = ""
-        self._bar = None
+        self._bar: Bar | None = None
+        self._settle: TaskID | None = None
         if self.live:
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -31,17 +36,15 @@ class Progress:
                 transient=False,
             )
             self._start = self._bar.add_task("agents ready", total=None, info="")
-            self._settle = None
             self._bar.start()
 
-    def __call__(self, kind: str, data: dict) -> None:
+    def __call__(self, kind: str, data: dict[str, Any]) -> None:
         if self._bar is not None:
-            self._live(kind, data)
+            self._live(self._bar, kind, data)
         else:
             self._plain(kind, data)
 
-    def _live(self, kind: str, data: dict) -> None:
-        bar = self._bar
+    def _live(self, bar: Bar, kind: str, data: dict[str, Any]) -> None:
         if kind == "phase":
             bar.console.print(f"[dim]{data['text']}[/]")
         elif kind == "agents_ready":
@@ -55,7 +58,7 @@ class Progress:
             info = f"round {data['round']}  path cost {'-' if cost is None else f'{cost:.3f}'}"
             bar.update(self._settle, total=data["robots"], completed=data["settled"], info=info)
 
-    def _plain(self, kind: str, data: dict) -> None:
+    def _plain(self, kind: str, data: dict[str, Any]) -> None:
         out = self.stream
         if kind == "phase":
             print(data["text"], file=out, flush=True)

@@ -162,6 +162,17 @@ def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp
             sub.undeclare()
 
 
+def _wait_started(launcher: subprocess.Popen, out: Path, children: int) -> None:
+    """Until the launcher, still running, has logged that many children as started."""
+    pids = out / "logs" / "pids"
+    started = wait_until(
+        lambda: launcher.poll() is not None or (pids.exists() and len(_logged_pids(out)) >= children),
+        120,
+        every=0.1,
+    )
+    assert started and launcher.poll() is None
+
+
 def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
     out = tmp_path / "intr"
     with open(tmp_path / "launcher.log", "wb") as log:
@@ -172,15 +183,7 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
             start_new_session=True,
         )
     try:
-        started = wait_until(
-            lambda: (
-                launcher.poll() is not None
-                or ((out / "logs" / "pids").exists() and len(_logged_pids(out)) >= 3 + N_ROBOTS)
-            ),
-            120,
-            every=0.2,
-        )
-        assert started and launcher.poll() is None  # every process started, the swarm not yet settled
+        _wait_started(launcher, out, 3 + N_ROBOTS)  # every process started, the swarm not yet settled
         os.killpg(launcher.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends
         assert launcher.wait(30) == 130, (tmp_path / "launcher.log").read_text()
     finally:
@@ -199,15 +202,7 @@ def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
         start_new_session=True,
     )
     try:
-        started = wait_until(
-            lambda: (
-                launcher.poll() is not None
-                or ((out / "logs" / "pids").exists() and len(_logged_pids(out)) >= 3)
-            ),
-            120,
-            every=0.1,
-        )
-        assert started and launcher.poll() is None
+        _wait_started(launcher, out, 3)
     finally:
         launcher.kill()  # SIGKILL: no chance to clean up; the children see their stdin close
         launcher.wait()

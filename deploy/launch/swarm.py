@@ -54,6 +54,11 @@ def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
     return [ids[i : i + k] for i in range(0, len(ids), k)]
 
 
+def agent_process_argv(opts: AgentOptions, ids: list[int], per_process: int, conn: list[str]) -> list[str]:
+    """The command line of one agent process of a launcher (ended when the launcher's pipe closes)."""
+    return python_argv("agent.agent_process", *opts.argv(ids, per_process), "--stdin-eof-exit", *conn)
+
+
 def pss_kb(pid: int) -> int:
     """Proportional set size of one process [kB] (0 if it is gone)."""
     try:
@@ -81,8 +86,7 @@ async def run_swarm(
     t_launch = time.perf_counter()
 
     def agents_argv(ids: list[int], conn: list[str]) -> list[str]:
-        flags = opts.argv(ids, opts.agents_per_process)
-        return python_argv("agent.agent_process", *flags, "--stdin-eof-exit", *conn)
+        return agent_process_argv(opts, ids, opts.agents_per_process, conn)
 
     def on_line(child: Child, line: str) -> None:
         if child.name == "monitor":
@@ -190,15 +194,7 @@ def agents_command(args: argparse.Namespace) -> int:
         ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
-                await sup.spawn(
-                    f"agents-{k}",
-                    python_argv(
-                        "agent.agent_process",
-                        *opts.argv(g, args.agents_per_process),
-                        "--stdin-eof-exit",
-                        *conn,
-                    ),
-                )
+                await sup.spawn(f"agents-{k}", agent_process_argv(opts, g, args.agents_per_process, conn))
                 for k, g in enumerate(groups)
             ]
             async with asyncio.TaskGroup() as tg:

@@ -20,13 +20,10 @@ class ZenohTransport:
         self.hub = bus.hub
         self.keys = bus.keys
         self.id = rid
-        self._token: zenoh.LivelinessToken | None = (
-            None  # declared once the neighbours are watched: "alive" means ready to take part
-        )
+        # declared once the neighbours are watched: "alive" means ready to take part
+        self._token: zenoh.LivelinessToken | None = None
         self._closed = False
-        self._watched: dict[
-            int, Callable[[tuple[str, bool]], None]
-        ] = {}  # neighbour -> its liveliness handler
+        self._watched: dict[int, Callable[[tuple[str, bool]], None]] = {}  # neighbour -> liveliness handler
         self._expected: set[int] = set()
         self._control: ControlHandler | None = None
         self._on_states: StateHandler | None = None

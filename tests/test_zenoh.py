@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import threading
+from dataclasses import replace
 from pathlib import Path
 
 import msgpack
@@ -21,6 +22,7 @@ from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 from processes import wait_until
 
+from agent.agent_process import AgentOptions, agent_options, build_parser
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.zconfig import make_config
@@ -54,6 +56,15 @@ def _check_result(out: Path, scenario: Path) -> dict:
     assert ref.hop_depth >= 3 and result["path"]  # a real tree, a real path
     assert (out / "network.png").stat().st_size > 0
     return result
+
+
+def test_launchers_write_the_flags_the_agent_process_reads():
+    assert agent_options(build_parser().parse_args(["--ids", "0"])) == AgentOptions()  # same defaults
+    opts = AgentOptions(swarm="s1", period=0.25, repeat=0.75, nice=3, session_per_agent=True)
+    args = build_parser().parse_args(opts.argv([0, 1, 2, 7], robots_per_process=500))
+    assert args.ids == [0, 1, 2, 7]
+    assert agent_options(args) == replace(opts, timeout=5.0)  # a big packed process waits longer
+    assert agent_options(build_parser().parse_args(replace(opts, timeout=1.5).argv([3]))).timeout == 1.5
 
 
 def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_file, tmp_path):

@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import random
 import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import cast
 
 import msgpack
 
@@ -25,6 +25,7 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError, decode, encode
 from agent.interfaces import Sensors, Transport
+from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
 
 
@@ -35,7 +36,7 @@ class _Wake:
     __slots__ = ("_fut", "_set")
 
     def __init__(self) -> None:
-        self._fut: asyncio.Future | None = None
+        self._fut: asyncio.Future[None] | None = None
         self._set = False
 
     def set(self) -> None:
@@ -62,8 +63,8 @@ class _Wake:
 class AgentConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
     report_every: int = 2  # [rounds] an unchanged robot still reports this often: the monitor can
-    # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change
-    # (every 4 rounds kept 300 robots waiting 0.8 s longer)
+    # only call the swarm settled once every robot has shown a round QUIET_ROUNDS past the last change,
+    # so rarer reports make every run end later
     full_every: int = 8  # [rounds] an unchanged node is still reported in full this often: between
     # full reports the short form leaves it out, and an observer that joined late or lost a full
     # report learns the node at the next one
@@ -103,14 +104,13 @@ class Agent:
         self._watched: frozenset[int] = frozenset()
         self._round_nbrs: frozenset[int] = frozenset()
         self._changed_round = 0
-        self._settled: tuple | None = None  # settled_state() of the last report
-        self._last_key: tuple | None = None
+        self._settled: tuple[float | None, int | None, int, bool] | None = None  # of the last report
+        self._last_key: tuple[object, ...] | None = None
         self._last_report_round = -1
-        self._full_node: tuple | None = None  # NODE_PART of the latest full report
+        self._full_node: tuple[object, ...] | None = None  # NODE_PART of the latest full report
         self._full_round = -1  # and its round
-        self._loss = 0.0  # fault injection: probability of dropping an outgoing state message
+        self._loss = MessageLoss(0.0, rid)  # fault injection: outgoing state messages dropped
         self._delay = 0.0  # fault injection: extra delay before each round's message [s]
-        self._rng = random.Random(rid)
         self._round_began: float | None = None
         self._durations: deque[float] = deque(maxlen=64)  # [s] of the latest rounds
         self._durations_sorted: list[float] = []  # the same, sorted: every report quotes the median
@@ -178,7 +178,7 @@ class Agent:
             m = msgpack.unpackb(payload, raw=False)
             if not isinstance(m, dict):
                 raise TypeError("not a map")
-            loss = float(m.get("loss", self._loss))
+            loss = float(m.get("loss", self._loss.probability))
             delay = float(m.get("delay", self._delay))
             seed = m.get("seed")
             if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
@@ -188,9 +188,9 @@ class Agent:
         except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
             self.bad["control"] += 1
             return
-        self._loss, self._delay = loss, delay
+        self._loss.probability, self._delay = loss, delay
         if seed is not None:
-            self._rng = random.Random(seed * 1_000_003 + self.id)
+            self._loss.reseed(seed * 1_000_003 + self.id)
         if m.get("kill"):
             if self.on_kill is not None:
                 self.on_kill()
@@ -274,7 +274,7 @@ class Agent:
 
     def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
-        if self._loss and self._rng.random() < self._loss:
+        if self._loss.lost():
             self.counters["lost"] += 1
             return
         self.counters["sent"] += 1
@@ -302,7 +302,9 @@ class Agent:
         ):
             self._last_key = key
             self._last_report_round = r
-            node = report[NODE_PART]  # gamma and hops count too: they are in the report, not the key
+            node = cast(
+                "tuple[object, ...]", report[NODE_PART]
+            )  # gamma and hops count too: they are in the report, not the key
             if node != self._full_node or r - self._full_round >= self.config.full_every:
                 self._full_node, self._full_round = node, r
                 base = None
@@ -329,8 +331,8 @@ class Agent:
         c = self.counters
         bad = self.bad
         durations = self._durations_sorted
-        # tuple.__new__: Stats(...) without its Python-level __new__, which cost a third of this, as
-        # round() to 3 digits did (the monitor rounds the one median it prints); Counter.get() because a
+        # tuple.__new__: Stats(...) without its Python-level __new__, a large part of this otherwise, and
+        # no round() to 3 digits (the monitor rounds the one median it prints); Counter.get() because a
         # missing key goes through a Python __missing__
         return tuple.__new__(
             Stats,

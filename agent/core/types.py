@@ -84,7 +84,7 @@ class StateMessage(NamedTuple):
 
     theta_d is in the sender's own frame; the receiver turns it into its own with rel_heading.
     cost is None for a robot that is U or has no route to the goal. A NamedTuple rather than a frozen
-    dataclass: every robot builds about a dozen of these a round, and this builds five times faster.
+    dataclass: every robot builds about a dozen of these a round, and a tuple builds much faster.
     """
 
     round: int
@@ -114,7 +114,7 @@ class NodeReport(NamedTuple):
     seq: int = 0  # the route's sequence number
     request: bool = False  # asking the goal for a newer seq (no feasible route, or passing a request on)
 
-    def settled_state(self) -> tuple:
+    def settled_state(self) -> tuple[float | None, int | None, int, bool]:
         """What must stay unchanged for a few rounds before the swarm counts as converged: a seq
         flooding or a request travelling is still work in progress even while no cost moves."""
         return (self.cost, self.next_hop, self.seq, self.request)

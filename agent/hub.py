@@ -26,7 +26,7 @@ Declared = zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToke
 
 def undeclare(entity: Declared) -> None:
     """entity.undeclare(), typed (zenoh's stubs declare it without annotations)."""
-    entity.undeclare()  # type: ignore[no-untyped-call]
+    entity.undeclare()
 
 
 @dataclass

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple, TypeVar
+from typing import Any, Literal, NamedTuple, TypeVar, cast
 
 import msgpack
 
@@ -225,7 +225,7 @@ NODE_PART = slice(2, 9)  # NodeReport's cls .. neighbors: what a full report car
 _FULL, _SHORT = 13, 7  # elements of the two forms
 _STATS = 14  # elements of the stats array
 _CLASSES = {c.value: c for c in SafetyClass}
-# One packer for every report: reusing it saves a third of the encoding. Packing runs in C without
+# One packer for every report, reused: a Packer per call was a large part of the encoding. Packing runs in C without
 # calling back into Python (plain ints, floats, str, tuples), so it never interleaves with another pack.
 _packer = msgpack.Packer(use_bin_type=True)
 # What NamedTuple._make does, without its Python-level call: the monitor builds these for every report.
@@ -270,7 +270,8 @@ def encode_report(
     """The full form, or with `base` (the round of this robot's latest full report, whose node part
     this one repeats) the short form without the node part."""
     head = (REPORT_VERSION, report.id, report.round, changed, sense_version, stats)
-    return _packer.pack(head + report[NODE_PART] if base is None else (*head, base))
+    node = cast("tuple[object, ...]", report[NODE_PART])
+    return _packer.pack(head + node if base is None else (*head, base))
 
 
 def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Report | None:

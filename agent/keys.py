@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from collections.abc import Iterable
 
 ROOT = "swarmpath"
 _SWARM_NAME = re.compile(r"[A-Za-z0-9_-]+")
@@ -41,10 +42,19 @@ class Keys:
         self.swarm = swarm_name(swarm)
         self.base = f"{ROOT}/{swarm}"
 
+    @property
+    def all(self) -> str:
+        """Every key of the swarm (what the monitor reads, and the routers' access control grants)."""
+        return f"{self.base}/**"
+
     # --- written by agents ---------------------------------------------------------------------------
     def state(self, rid: int) -> str:
         """The per-round state message (agent/core/wire.py, <= 24 bytes)."""
         return f"{self.base}/state/{rid}"
+
+    @property
+    def state_all(self) -> str:
+        return f"{self.base}/state/*"
 
     def report(self, rid: int) -> str:
         """The agent's report for observers (msgpack map)."""
@@ -80,6 +90,11 @@ class Keys:
         return f"{self.base}/alive/*"
 
     # --- served by the world service -----------------------------------------------------------------
+    @property
+    def world_all(self) -> str:
+        """Everything the world service serves or publishes."""
+        return f"{self.base}/world/**"
+
     def sense(self, rid: int) -> str:
         """Queryable and push channel of robot rid's sensor reading, in its own frame."""
         return f"{self.base}/world/sense/{rid}"
@@ -126,6 +141,11 @@ class Keys:
         """Per-agent control: message loss, extra delay, stop (docs/protocol.md)."""
         return f"{self.base}/control/{rid}"
 
+    @property
+    def control_all(self) -> str:
+        """Every robot's control key, and any operator command below control/."""
+        return f"{self.base}/control/**"
+
 
 def robot_id(key: str) -> int:
     """The robot id at the end of a per-robot key such as swarmpath/s/state/12."""
@@ -143,7 +163,7 @@ def batch_range(key: str) -> tuple[int, int]:
     return int(lo), int(hi)
 
 
-def batch_runs(ids) -> list[tuple[int, int]]:
+def batch_runs(ids: Iterable[int]) -> list[tuple[int, int]]:
     """The runs of two or more consecutive ids, as (lo, hi): what a process hosting `ids` batches.
     A robot alone (in its process, or between gaps) keeps its own state key."""
     runs: list[tuple[int, int]] = []

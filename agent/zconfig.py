@@ -7,13 +7,19 @@
 
 Multicast scouting is always disabled: every endpoint is explicit. Our tuning defaults below only
 replace values the --cfg file left at Zenoh's defaults.
+
+config_dict() is the one place that knows where each setting lives in a Zenoh config: make_config()
+inserts its values into a zenoh.Config, and the inventory (deploy/hosts/inventory) writes it as the
+--cfg files of a deployment.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -28,6 +34,87 @@ ROUTER_DEFAULTS: Mapping[str, object] = {
 CLIENT_DEFAULTS: Mapping[str, object] = {
     "transport/unicast/open_timeout": 60_000,
 }
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Transport knobs a deployment may set; None leaves the setting out of the config."""
+
+    lease_ms: int | None = None  # transport/link/tx/lease: how long a silent link lives (default 10000)
+    keep_alive: int | None = None  # transport/link/tx/keep_alive: keep-alives per lease (default 4)
+    accept_pending: int | None = None  # routers: transport/unicast/accept_pending (default 100)
+    max_sessions: int | None = None  # routers: transport/unicast/max_sessions (default 1000)
+    retry_max_ms: int | None = None  # connect/retry/period_max_ms: longest wait between reconnects
+
+
+def config_dict(
+    mode: str,
+    *,
+    connect: Sequence[str] | None = None,
+    listen: Sequence[str] | None = None,
+    persistent_links: bool = False,
+    gossip: bool | None = None,
+    tuning: Tuning = Tuning(),
+    tls: Mapping[str, object] | None = None,
+    access_control: Mapping[str, object] | None = None,
+) -> dict[str, Any]:
+    """A Zenoh config as a JSON-able dict (zenoh.Config.from_json5(json.dumps(...)) opens it).
+
+    None leaves a setting out (Zenoh's default, or the --cfg file's); an empty list is written.
+    persistent_links: a router keeps dialling its `connect` routers forever instead of giving up;
+    tls is the transport/link/tls table, access_control the router's rule table.
+    """
+    cfg: dict[str, Any] = {"mode": mode}
+    if listen is not None:
+        cfg["listen"] = {"endpoints": list(listen)}
+    if connect is not None:
+        cfg["connect"] = {"endpoints": list(connect)}
+        if persistent_links:
+            cfg["connect"] |= {"timeout_ms": -1, "exit_on_failure": False}
+    scouting: dict[str, Any] = {"multicast": {"enabled": False}}
+    if gossip is not None:
+        scouting["gossip"] = {"enabled": gossip}
+    cfg["scouting"] = scouting
+    tx = {k: v for k, v in (("lease", tuning.lease_ms), ("keep_alive", tuning.keep_alive)) if v is not None}
+    if tx:
+        _merge(cfg, {"transport": {"link": {"tx": tx}}})
+    unicast = {
+        k: v
+        for k, v in (("accept_pending", tuning.accept_pending), ("max_sessions", tuning.max_sessions))
+        if v is not None
+    }
+    if unicast:
+        _merge(cfg, {"transport": {"unicast": unicast}})
+    if tuning.retry_max_ms is not None:
+        retry = {
+            "period_init_ms": min(1000, tuning.retry_max_ms),
+            "period_max_ms": tuning.retry_max_ms,
+            "period_increase_factor": 2,
+        }
+        _merge(cfg, {"connect": {"retry": retry}})
+    if tls is not None:
+        _merge(cfg, {"transport": {"link": {"tls": dict(tls)}}})
+    if access_control is not None:
+        cfg["access_control"] = dict(access_control)
+    return cfg
+
+
+def _merge(into: dict[str, Any], extra: Mapping[str, Any]) -> None:
+    """Deep-merge `extra` into `into` (tables merge, anything else replaces)."""
+    for k, v in extra.items():
+        if isinstance(v, Mapping) and isinstance(into.get(k), dict):
+            _merge(into[k], v)
+        else:
+            into[k] = v
+
+
+def _leaves(cfg: Mapping[str, Any], prefix: str = "") -> Iterator[tuple[str, object]]:
+    """(path, value) of every non-table value, e.g. ("scouting/multicast/enabled", False)."""
+    for k, v in cfg.items():
+        if isinstance(v, Mapping):
+            yield from _leaves(v, f"{prefix}{k}/")
+        else:
+            yield f"{prefix}{k}", v
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser, *, listen_default: Sequence[str] = ()) -> None:
@@ -70,15 +157,14 @@ def make_config(
     """A Zenoh config: the file (if any), then mode/endpoints/scouting, our defaults, then cfg_set."""
     conf = zenoh.Config.from_file(cfg_file) if cfg_file else zenoh.Config()
     pristine = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
     connect, listen = list(connect), list(listen)
-    if connect:
-        conf.insert_json5("connect/endpoints", json.dumps(connect))
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps(listen))
-    elif mode != "router" and not cfg_file:
-        conf.insert_json5("listen/endpoints", json.dumps([]))  # clients and peers listen on nothing
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    if not listen and mode != "router" and not cfg_file:
+        listen_on: list[str] | None = []  # clients and peers listen on nothing
+    else:
+        listen_on = listen or None  # nothing given: the file's (or a router's default) stays
+    # Value by value, so that the file's other settings in the same tables stay.
+    for key, value in _leaves(config_dict(mode, connect=connect or None, listen=listen_on)):
+        conf.insert_json5(key, json.dumps(value))
     for key, value in (ROUTER_DEFAULTS if mode == "router" else CLIENT_DEFAULTS).items():
         if conf.get_json(key) == pristine.get_json(key):
             conf.insert_json5(key, json.dumps(value))

@@ -18,25 +18,43 @@ SWARM = "lab"
 K = Keys(SWARM)
 ME, OTHER = 3, 7
 
+# role -> (verb, Keys builder, its arguments): every use of a key, named by the runtime's own builder.
 USES = {
     "agents": [
-        ("publish", K.state(ME)), ("publish", K.report(ME)), ("token", K.alive(ME)),
-        ("query", K.sense(ME)), ("subscribe", K.sense(ME)), ("subscribe", K.state(OTHER)),
-        ("query", K.mission), ("query", K.start), ("subscribe", K.start),
-        ("subscribe", K.control(ME)), ("watch", K.alive(OTHER)), ("learn", K.state(ME)),
-        ("learn", K.report_all),  # the monitor's subscription, forwarded to the robot's publisher
-        ("subscribe", K.batch(10, 19)), ("watch", K.batch_all),
+        ("publish", "state", ME), ("publish", "report", ME), ("token", "alive", ME),
+        ("query", "sense", ME), ("subscribe", "sense", ME), ("subscribe", "state", OTHER),
+        ("query", "mission"), ("query", "start"), ("subscribe", "start"),
+        ("subscribe", "control", ME), ("watch", "alive", OTHER), ("watch", "world_alive"), ("learn", "state", ME),
+        ("learn", "report_all"),  # the monitor's subscription, forwarded to the robot's publisher
+        ("subscribe", "batch", 10, 19), ("watch", "batch_all"), ("subscribe", "state_all"),
     ],
     "world": [
-        ("serve", K.sense_all), ("serve", K.mission), ("serve", K.start), ("serve", K.truth),
-        ("serve", K.admin_all), ("publish", K.sense(OTHER)), ("publish", K.start), ("publish", K.events),
-        ("learn", K.sense(OTHER)),
+        ("serve", "sense_all"), ("serve", "mission"), ("serve", "start"), ("serve", "truth"),
+        ("serve", "admin_all"), ("serve", "admin", "door"), ("publish", "sense", OTHER), ("publish", "start"),
+        ("publish", "events"), ("token", "world_alive"), ("learn", "sense", OTHER), ("serve", "world_all"),
     ],
     "monitor": [
-        ("subscribe", K.report_all), ("subscribe", K.report_batch_all), ("subscribe", K.events), ("query", K.truth), ("query", K.admin("start")),
-        ("query", K.sense_all), ("watch", K.alive_all), ("publish", K.control(OTHER)), ("learn", K.control(OTHER)),
+        ("subscribe", "report_all"), ("subscribe", "report_batch_all"), ("subscribe", "events"),
+        ("query", "truth"), ("query", "admin", "start"), ("query", "sense_all"), ("watch", "alive_all"),
+        ("publish", "control", OTHER), ("publish", "control_all"), ("learn", "control", OTHER), ("subscribe", "all"),
     ],
 }  # fmt: skip
+# Keys of a packed process, checked with its own identity below.
+PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12)]
+
+
+def key_of(builder: str, *args: object) -> str:
+    member = getattr(K, builder)
+    return member(*args) if args else member
+
+
+def builders() -> set[str]:
+    """Every key builder of Keys (methods and properties), whatever is added to it later."""
+    return {
+        name
+        for name, member in vars(Keys).items()
+        if not name.startswith("_") and (isinstance(member, property) or callable(member))
+    }
 
 
 def allowed(acl: dict, cn: str, flow: str, message: str, key: str) -> bool:
@@ -62,19 +80,26 @@ CN = {"agents": f"robot-{ME}", "world": "world", "monitor": "monitor"}
 
 @pytest.mark.parametrize("role", sorted(USES))
 def test_every_key_the_runtime_uses_is_granted(role):
-    acl = access_control(SUBJECTS, SWARM)
+    acl = access_control(SUBJECTS, K)
     missing = [
-        (verb, key, flow, m)
-        for verb, key in USES[role]
+        (verb, builder, args, flow, m)
+        for verb, builder, *args in USES[role]
         for flow, messages in VERBS[verb]
         for m in messages
-        if not allowed(acl, CN[role], flow, m, key)
+        if not allowed(acl, CN[role], flow, m, key_of(builder, *args))
     ]
     assert missing == []
 
 
+def test_every_key_builder_is_checked_against_the_rules():
+    """A key added to agent/keys.py fails here until its uses are in USES (and so granted)."""
+    used = {builder for uses in USES.values() for _, builder, *_ in uses}
+    used |= {builder for _, builder, *_ in PACKED_USES}
+    assert builders() - used == set()
+
+
 def test_a_robot_may_not_write_another_robots_keys():
-    acl = access_control(SUBJECTS, SWARM)
+    acl = access_control(SUBJECTS, K)
     cn = CN["agents"]
     for key in (K.state(OTHER), K.report(OTHER)):
         assert not allowed(acl, cn, "ingress", "put", key)
@@ -85,11 +110,10 @@ def test_a_robot_may_not_write_another_robots_keys():
 
 def test_a_packed_process_may_batch_only_its_own_runs():
     packed = Identity("agents-a-0", "agents", "a", (10, 11, 12, 20))  # a run 10-12 and a robot alone
-    acl = access_control([*SUBJECTS, packed], SWARM)
-    for verb in ("publish", "token"):
+    acl = access_control([*SUBJECTS, packed], K)
+    for verb, builder, *args in PACKED_USES:
         for flow, messages in VERBS[verb]:
-            assert all(allowed(acl, packed.cn, flow, m, K.batch(10, 12)) for m in messages)
-    assert allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 12))
+            assert all(allowed(acl, packed.cn, flow, m, key_of(builder, *args)) for m in messages)
     assert not allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 13))
     assert allowed(acl, packed.cn, "ingress", "put", K.state(20))
     for key in (K.batch(10, 13), K.batch(11, 12), K.batch(20, 21), K.batch(0, 99)):

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from agent.keys import Keys
 from deploy.cli import main as cli_main
 from deploy.hosts.inventory import (
     Endpoint,
@@ -50,23 +51,26 @@ def parse(data: dict) -> object:
     return parse_inventory(data, where="inv.toml", base=Path("/srv/deploy"))
 
 
-def with_(path: str, value) -> dict:
-    data = valid()
+def _parent(data: dict, path: str) -> tuple:
+    """The table (or list) holding the field at a dotted path such as "hosts.1.connect", and its key."""
     keys = [int(k) if k.isdigit() else k for k in path.split(".")]
     target = data
     for k in keys[:-1]:
         target = target[k]
-    target[keys[-1]] = value
+    return target, keys[-1]
+
+
+def with_(path: str, value) -> dict:
+    data = valid()
+    target, key = _parent(data, path)
+    target[key] = value
     return data
 
 
 def without(path: str) -> dict:
     data = valid()
-    keys = [int(k) if k.isdigit() else k for k in path.split(".")]
-    target = data
-    for k in keys[:-1]:
-        target = target[k]
-    del target[keys[-1]]
+    target, key = _parent(data, path)
+    del target[key]
     return data
 
 
@@ -181,6 +185,7 @@ def test_big_host_raises_max_sessions():
     "data, where, text",
     [
         (with_("swarm", "a/b"), "swarm", "one key chunk"),
+        (with_("swarm", "lab.v2"), "swarm", "one key chunk"),  # Keys() would refuse it at run time
         (with_("swarm", ""), "swarm", "non-empty string"),
         (without("security"), "security", "missing required field"),
         (with_("security.mode", "ssl"), "security.mode", '"tls" or "tcp"'),
@@ -229,6 +234,16 @@ def test_rejects_with_the_field_named(data, where, text):
         parse(data)
     assert e.value.path == f"inv.toml: {where}"
     assert text in str(e.value)
+
+
+def test_every_swarm_name_the_inventory_accepts_is_one_the_runtime_accepts():
+    for name in ("lab", "lab_2", "Lab-3"):
+        assert Keys(parse(with_("swarm", name)).swarm).swarm == name
+    for name in ("lab.v2", "a b", "a*", "a/b"):
+        with pytest.raises(ValueError):
+            Keys(name)
+        with pytest.raises(InventoryError):
+            parse(with_("swarm", name))
 
 
 def test_tcp_beyond_loopback_is_refused_unless_asked_for():

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from agent.keys import Keys
 from deploy.hosts.certs import issue_for_inventory
 from deploy.hosts.inventory import (
     Identity,
@@ -21,7 +22,7 @@ from deploy.hosts.inventory import (
     parse_inventory,
     router_config,
 )
-from deploy.hosts.security import ROLE_GRANTS, VERBS, KeySpace, access_control, client_tls, router_tls
+from deploy.hosts.security import OWN, ROLE_GRANTS, RUNS, VERBS, access_control, client_tls, router_tls
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 S = "swarmpath/lab"
@@ -53,7 +54,7 @@ def acl():
         Identity("world", "world", "a"),
         Identity("monitor", "monitor", "a"),
     ]
-    return access_control(subjects, "lab")
+    return access_control(subjects, Keys("lab"))
 
 
 def test_acl_is_well_formed(acl):
@@ -122,18 +123,23 @@ def test_who_may_do_what(acl, cn, flow, message, key, ok):
     assert allowed(acl, cn, flow, message, key) is ok
 
 
-def test_keyspace_is_the_one_place_for_keys():
-    keys = KeySpace(state="fleet/{swarm}/s/{id}")
-    acl = access_control([Identity("robot-3", "agents", "c", (3,))], "x", keys)
+def test_the_rules_take_every_key_from_the_runtimes_keys():
+    class FleetKeys(Keys):
+        def state(self, rid: int) -> str:
+            return f"fleet/{self.swarm}/s/{rid}"
+
+    acl = access_control([Identity("robot-3", "agents", "c", (3,))], FleetKeys("x"))
     assert allowed(acl, "robot-3", "ingress", "put", "fleet/x/s/3")
     assert not allowed(acl, "robot-3", "ingress", "put", "swarmpath/x/state/3")
     for role, grants in ROLE_GRANTS.items():
-        for verb, field, _ in grants:
-            assert verb in VERBS and hasattr(keys, field), (role, verb, field)
+        for verb, builder, whose in grants:
+            member = getattr(Keys, builder)
+            assert verb in VERBS and whose in (OWN, RUNS, None), (role, verb, builder)
+            assert isinstance(member, property) == (whose is None), (role, builder)  # ids only for a method
 
 
 def test_tls_fragments():
-    c = client_tls(Path("/c"), "robot-3")["transport"]["link"]["tls"]
+    c = client_tls(Path("/c"), "robot-3")
     assert c == {
         "root_ca_certificate": "/c/ca.crt",
         "enable_mtls": True,
@@ -141,7 +147,7 @@ def test_tls_fragments():
         "connect_private_key": "/c/robot-3.key",
         "verify_name_on_connect": True,
     }
-    r = router_tls(Path("/c"), "router-a", verify_names=False)["transport"]["link"]["tls"]
+    r = router_tls(Path("/c"), "router-a", verify_names=False)
     assert r["listen_certificate"] == r["connect_certificate"] == "/c/router-a.crt"
     assert r["enable_mtls"] is True and r["verify_name_on_connect"] is False
 

@@ -18,6 +18,7 @@ everything, the CA included.
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 import ipaddress
 import os
@@ -342,7 +343,7 @@ def issue_for_inventory(
     return issue(inventory_specs(inv), out_dir, force=force, ca_cn=f"swarmpath CA ({inv.swarm})", days=days)
 
 
-def certs_command(args) -> int:
+def certs_command(args: argparse.Namespace) -> int:
     """`swarmpath certs`: the argparse layer's body (deploy/cli.py); InventoryError/CertError -> exit 2."""
     try:
         if args.days < 1:

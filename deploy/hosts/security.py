@@ -23,19 +23,18 @@ watching liveliness needs ingress declare_liveliness_subscriber and egress livel
 rule by rule with zenoh 1.10.2: drop one half and the delivery stops.) A session's own puts reach its own
 subscribers without crossing a router, so they are never filtered.
 
-Every key string lives in KeySpace (templates with {swarm} and {id}); point it at the runtime's key
-module by building a KeySpace from it.
+The rules name keys only through agent.keys.Keys, the runtime's own key builders: ROLE_GRANTS says
+which builder, and for which robot ids, so the ACL cannot drift from the keys the runtime uses.
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
-from agent.keys import batch_runs
+from agent.keys import Keys, batch_runs
 
 CA_FILE = "ca.crt"
 
@@ -46,8 +45,8 @@ def cert_files(cert_dir: Path, cn: str) -> tuple[str, str, str]:
     return str(d / CA_FILE), str(d / f"{cn}.crt"), str(d / f"{cn}.key")
 
 
-def client_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
-    """Config fragment for a client that dials `tls/...` endpoints with identity `cn`."""
+def client_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict[str, object]:
+    """The transport/link/tls table of a client that dials `tls/...` endpoints with identity `cn`."""
     ca, cert, key = cert_files(cert_dir, cn)
     tls = {
         "root_ca_certificate": ca,
@@ -56,11 +55,11 @@ def client_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
         "connect_private_key": key,
         "verify_name_on_connect": verify_names,
     }
-    return {"transport": {"link": {"tls": tls}}}
+    return tls
 
 
-def router_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
-    """Config fragment for a router: it listens (server side) and links to routers (client side)."""
+def router_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict[str, object]:
+    """The transport/link/tls table of a router: it listens (server side) and links to routers (client side)."""
     ca, cert, key = cert_files(cert_dir, cn)
     tls = {
         "root_ca_certificate": ca,
@@ -71,36 +70,8 @@ def router_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict:
         "connect_private_key": key,
         "verify_name_on_connect": verify_names,
     }
-    return {"transport": {"link": {"tls": tls}}}
+    return tls
 
-
-# ---------------------------------------------------------------------------------------------------------
-# Key expressions.
-
-
-@dataclass(frozen=True)
-class KeySpace:
-    """Every key expression the access rules name. {swarm} is the swarm, {id} a robot id or "*"."""
-
-    root: str = "swarmpath/{swarm}/**"
-    state: str = "swarmpath/{swarm}/state/{id}"  # what a robot tells its neighbours each round
-    report: str = "swarmpath/{swarm}/report/{id}"  # what a robot tells observers (NodeReport)
-    alive: str = "swarmpath/{swarm}/alive/{id}"  # liveliness token, one per robot
-    batch: str = "swarmpath/{swarm}/batch/{id}"  # a packed process's states of robots lo..hi ({id} = lo-hi)
-    report_batch: str = "swarmpath/{swarm}/reports/{id}"  # and its reports
-    sense: str = "swarmpath/{swarm}/world/sense/{id}"  # the world's sensing service for one robot
-    mission: str = "swarmpath/{swarm}/world/mission"  # object, cost model, goal
-    start: str = "swarmpath/{swarm}/world/start"  # whether the swarm runs (queried, then pushed)
-    world_alive: str = "swarmpath/{swarm}/world/alive"  # the world service's liveliness token
-    world: str = "swarmpath/{swarm}/world/**"  # everything the world serves or publishes
-    control: str = "swarmpath/{swarm}/control/**"  # start/stop and other operator commands
-
-    def key(self, name: str, swarm: str, robot: int | str = "*") -> str:
-        template: str = getattr(self, name)
-        return template.format(swarm=swarm, id=robot)
-
-
-DEFAULT_KEYS = KeySpace()
 
 # What a grant lets a subject do, as the router's (flow, messages) pairs; see the module docstring.
 VERBS: dict[str, tuple[tuple[str, tuple[str, ...]], ...]] = {
@@ -124,11 +95,10 @@ ALL_MESSAGES = (
     "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
 )  # fmt: skip
 
-OWN = "own"  # the grant names each of the subject's own robot ids
-RUNS = "runs"  # the grant names each run lo-hi of consecutive own ids (agent/keys.py batch_runs)
-ANY = "*"  # the grant names every robot id (a wildcard chunk)
+OWN = "own"  # the grant names Keys.<builder>(id) for each of the subject's own robot ids
+RUNS = "runs"  # ... Keys.<builder>(lo, hi) for each run of consecutive own ids (agent/keys.py batch_runs)
 
-# role -> (verb, KeySpace field, whose ids); None for keys without an id.
+# role -> (verb, Keys builder, whose ids); None: the builder is a property, one key (expression).
 ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
     "agents": (
         ("publish", "state", OWN),
@@ -139,33 +109,33 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("token", "batch", RUNS),
         ("query", "sense", OWN),
         ("subscribe", "sense", OWN),
-        ("subscribe", "state", ANY),
-        ("subscribe", "batch", ANY),
+        ("subscribe", "state_all", None),
+        ("subscribe", "batch_all", None),
         ("query", "mission", None),
         ("subscribe", "mission", None),
         ("query", "start", None),
         ("subscribe", "start", None),
-        ("subscribe", "control", None),
-        ("watch", "alive", ANY),
-        ("watch", "batch", ANY),
+        ("subscribe", "control_all", None),
+        ("watch", "alive_all", None),
+        ("watch", "batch_all", None),
         ("watch", "world_alive", None),
-        ("learn", "root", None),
+        ("learn", "all", None),
     ),
     "world": (
-        ("serve", "world", None),
-        ("publish", "world", None),
+        ("serve", "world_all", None),
+        ("publish", "world_all", None),
         ("token", "world_alive", None),
-        ("subscribe", "control", None),
-        ("watch", "alive", ANY),
-        ("learn", "root", None),
+        ("subscribe", "control_all", None),
+        ("watch", "alive_all", None),
+        ("learn", "all", None),
     ),
     "monitor": (
-        ("subscribe", "root", None),
-        ("query", "root", None),
-        ("watch", "alive", ANY),
+        ("subscribe", "all", None),
+        ("query", "all", None),
+        ("watch", "alive_all", None),
         ("watch", "world_alive", None),
-        ("publish", "control", None),
-        ("learn", "root", None),
+        ("publish", "control_all", None),
+        ("learn", "all", None),
     ),
 }
 
@@ -181,26 +151,28 @@ class Subject(Protocol):
     def robots(self) -> tuple[int, ...]: ...
 
 
-def _triples(
-    role: str, robots: Iterable[int], swarm: str, keys: KeySpace, *, own: bool
-) -> set[tuple[str, str, str]]:
+def _exprs(keys: Keys, builder: str, whose: str | None, robots: Iterable[int]) -> list[str]:
+    build = getattr(keys, builder)
+    if whose == OWN:
+        return [build(r) for r in robots]
+    if whose == RUNS:
+        return [build(lo, hi) for lo, hi in batch_runs(robots)]
+    return [build]
+
+
+def _triples(role: str, robots: Iterable[int], keys: Keys, *, own: bool) -> set[tuple[str, str, str]]:
     """(flow, message, key expression) a role's grants allow; own=True: only the id-specific ones."""
     out = set()
-    for verb, field, whose in ROLE_GRANTS[role]:
-        if (whose in (OWN, RUNS)) != own:
+    for verb, builder, whose in ROLE_GRANTS[role]:
+        if (whose is not None) != own:
             continue
-        if whose == OWN:
-            exprs = [keys.key(field, swarm, r) for r in robots]
-        elif whose == RUNS:
-            exprs = [keys.key(field, swarm, f"{lo}-{hi}") for lo, hi in batch_runs(robots)]
-        else:
-            exprs = [keys.key(field, swarm)]
+        exprs = _exprs(keys, builder, whose, robots)
         for flow, messages in VERBS[verb]:
             out |= {(flow, m, e) for m in messages for e in exprs}
     return out
 
 
-def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict]:
+def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict[str, Any]]:
     """Few rules for a set of triples: messages of one flow that share the same keys share a rule."""
     keys_of: dict[tuple[str, str], set[str]] = defaultdict(set)
     for flow, message, expr in triples:
@@ -209,25 +181,25 @@ def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict]:
     for (flow, message), exprs in keys_of.items():
         grouped[(flow, tuple(sorted(exprs)))].append(message)
     rules = []
-    for n, ((flow, exprs), messages) in enumerate(sorted(grouped.items())):
+    for n, ((flow, sorted_exprs), messages) in enumerate(sorted(grouped.items())):
         rules.append(
             {
                 "id": f"{prefix}-{flow}-{n}",
                 "permission": "allow",
                 "flows": [flow],
                 "messages": sorted(messages),
-                "key_exprs": list(exprs),
+                "key_exprs": list(sorted_exprs),
             }
         )
     return rules
 
 
-def access_control(subjects: Iterable[Subject], swarm: str, keys: KeySpace = DEFAULT_KEYS) -> dict:
-    """The `access_control` block for every router of a deployment (default deny)."""
+def access_control(subjects: Iterable[Subject], keys: Keys) -> dict[str, Any]:
+    """The `access_control` block for every router of a deployment (default deny) of swarm keys.swarm."""
     subjects = list(subjects)
-    rules: list[dict] = []
-    subj: list[dict] = []
-    policies: list[dict] = []
+    rules: list[dict[str, Any]] = []
+    subj: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
     routers = sorted(s.cn for s in subjects if s.role == "router")
     if routers:
         rules.append(
@@ -239,7 +211,7 @@ def access_control(subjects: Iterable[Subject], swarm: str, keys: KeySpace = DEF
     shared: dict[str, list[str]] = {}
     for role in ROLE_GRANTS:
         if any(s.role == role for s in subjects):
-            role_rules = _rules(role, _triples(role, (), swarm, keys, own=False))
+            role_rules = _rules(role, _triples(role, (), keys, own=False))
             rules += role_rules
             shared[role] = [r["id"] for r in role_rules]
     for s in subjects:
@@ -247,7 +219,7 @@ def access_control(subjects: Iterable[Subject], swarm: str, keys: KeySpace = DEF
             continue
         if s.role not in ROLE_GRANTS:
             raise ValueError(f"no access rules for role {s.role!r} (of {s.cn!r})")
-        own_rules = _rules(s.cn, _triples(s.role, s.robots, swarm, keys, own=True))
+        own_rules = _rules(s.cn, _triples(s.role, s.robots, keys, own=True))
         rules += own_rules
         subj.append({"id": s.cn, "cert_common_names": [s.cn]})
         policies.append(

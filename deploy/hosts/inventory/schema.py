@@ -1,4 +1,4 @@
-"""The deployment inventory: which machine runs which router, robots, world and monitor, and how they link.
+"""The inventory's format: parse and validate the TOML file of a deployment into a frozen Inventory.
 
 One TOML file describes a whole deployment (deploy/inventory.example.toml is a commented example):
 
@@ -11,44 +11,28 @@ One TOML file describes a whole deployment (deploy/inventory.example.toml is a c
     [[hosts]]   name, address, router = true, listen = [...], connect = [...],
                 robots = "0-49" | ["0-9", 12] | robot = 17, agents_per_process = 1
 
-parse_inventory() turns the TOML value into a frozen Inventory or raises InventoryError naming the field
+parse_inventory() turns the TOML value into an Inventory or raises InventoryError naming the field
 (e.g. "inventory.toml: hosts[1].connect[0]: no host named 'x' (hosts: a, b)"), like sim_world.scenario
-does for scenarios. From an Inventory, pure functions derive for one host what it starts (plan_host), the
-router's Zenoh config (router_config) and the config of each of its clients (client_config); configs are
-JSON-able dicts (zenoh.Config.from_json5(json.dumps(cfg)), or a --cfg file).
-
-Topology: a host with `router = true` (the default) runs one Zenoh router listening on `listen` and
-linking to the routers of the hosts in `connect`; its agents, world and monitor are clients of that
-router. A host with `router = false` (a robot's own computer, "this machine is robot 17") runs only
-clients, which use the routers of the hosts in `connect` as a fail-over list. Others reach a router at
-its first listen endpoint, a wildcard address (0.0.0.0, [::]) replaced by the host's address.
-
-Identity: every agent process, the world and the monitor is a client with a certificate of its own
-(its common name is what the routers' access control knows it by, see deploy/hosts/security.py):
-robot-<id> for a process that is one robot, agents-<host>-<k> for a host's k-th process when
-agents_per_process > 1, "world", "monitor"; routers are router-<host>.
+does for scenarios. What each host runs is derived in topology.py, the Zenoh configs in configs.py.
 """
 
 from __future__ import annotations
 
-import argparse
 import ipaddress
-import json
 import re
-import sys
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from deploy.hosts import security
+from agent.keys import swarm_name
+from agent.zconfig import Tuning
 from sim_world import fields
 from sim_world.fields import check_keys
 
 DEFAULT_PORT = 7447
 PROTOCOLS = ("tls", "tcp")
 _NAME_RE = re.compile(r"^[a-z0-9]([a-z0-9-]{0,61}[a-z0-9])?$")  # a DNS label: also a CN part and a file name
-_SWARM_RE = re.compile(r"^[A-Za-z0-9_.-]+$")  # one key-expression chunk, no wildcard or separator
 _DNS_RE = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")  # fmt: skip
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\[\]]+):(?P<port>\d+)$")
 _WILDCARDS = {"0.0.0.0", "::"}
@@ -85,7 +69,7 @@ class Endpoint:
             raise ValueError(f"expected protocol tls or tcp, got {proto!r} in {text!r}")
         if not 1 <= port <= 65535:
             raise ValueError(f"expected a port in 1..65535, got {port} in {text!r}")
-        if not (_is_ip(host) or _DNS_RE.match(host)):
+        if not (is_ip(host) or _DNS_RE.match(host)):
             raise ValueError(f"expected an IP address or a DNS name, got {host!r} in {text!r}")
         return cls(proto, host, port)
 
@@ -137,43 +121,11 @@ class Security:
 
 
 @dataclass(frozen=True)
-class ZenohTuning:
-    """Zenoh transport knobs the inventory may set; None keeps Zenoh's default."""
-
-    lease_ms: int | None = None  # transport/link/tx/lease: how long a silent link lives (default 10000)
-    keep_alive: int | None = None  # transport/link/tx/keep_alive: keep-alives per lease (default 4)
-    accept_pending: int | None = None  # routers: transport/unicast/accept_pending (default 100)
-    max_sessions: int | None = None  # routers: transport/unicast/max_sessions (default 1000)
-    retry_max_ms: int | None = None  # connect/retry/period_max_ms: longest wait between reconnects
-
-
-@dataclass(frozen=True)
-class Identity:
-    """One certificate holder; `cn` is its certificate's common name and the access-control subject."""
-
-    cn: str
-    role: str  # "router", "agents", "world" or "monitor"
-    host: str
-    robots: tuple[int, ...] = ()
-
-
-@dataclass(frozen=True)
-class Process:
-    """One thing `swarmpath host` starts on a host, in plan order."""
-
-    kind: str  # "router", "world", "agents" or "monitor"
-    name: str  # unique on the host: "router", "world", "agents-0", ..., "monitor"; also its log/cfg name
-    identity: Identity
-    robots: tuple[int, ...] = ()
-    config: dict = field(default_factory=dict, compare=False)  # the Zenoh config of its session
-
-
-@dataclass(frozen=True)
 class Inventory:
     swarm: str
     hosts: tuple[Host, ...]
     security: Security
-    zenoh: ZenohTuning = ZenohTuning()
+    zenoh: Tuning = field(default_factory=Tuning)
     world_host: str | None = None
     scenario: str | None = None  # a shipped scenario name or an absolute path
     monitor_host: str | None = None
@@ -203,7 +155,7 @@ class Inventory:
 # Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).
 
 
-def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict:
+def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise InventoryError(path, f"expected a table, got {fields.describe(value)}")
     check_keys(value, path, allowed, required, InventoryError)
@@ -231,13 +183,13 @@ def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
     return value
 
 
-def _list(value: Any, path: str, what: str) -> list:
+def _list(value: Any, path: str, what: str) -> list[Any]:
     if not isinstance(value, list):
         raise InventoryError(path, f"expected a list of {what}, got {fields.describe(value)}")
     return value
 
 
-def _is_ip(text: str) -> bool:
+def is_ip(text: str) -> bool:
     try:
         ipaddress.ip_address(text)
     except ValueError:
@@ -265,7 +217,7 @@ def _name(value: Any, path: str) -> str:
 
 def _address(value: Any, path: str) -> str:
     addr = _str(value, path)
-    if _is_ip(addr):
+    if is_ip(addr):
         if ipaddress.ip_address(addr).is_unspecified:
             raise InventoryError(path, f"expected the address others reach this host at, not {addr!r}")
         return str(ipaddress.ip_address(addr))
@@ -336,11 +288,11 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
     return Security(mode=mode, cert_dir=cert_dir, verify_names=verify), beyond
 
 
-def _zenoh(value: Any, path: str) -> ZenohTuning:
+def _zenoh(value: Any, path: str) -> Tuning:
     _table(value, path, _ZENOH_FIELDS, set())
     lows = {"lease_ms": 100, "keep_alive": 1, "accept_pending": 1, "max_sessions": 1, "retry_max_ms": 10}
     highs = {"keep_alive": 100}
-    return ZenohTuning(**{k: _int(v, f"{path}.{k}", lows[k], highs.get(k)) for k, v in value.items()})
+    return Tuning(**{k: _int(v, f"{path}.{k}", lows[k], highs.get(k)) for k, v in value.items()})
 
 
 def _host(value: Any, path: str, mode: str) -> Host:
@@ -398,12 +350,12 @@ def _bracket(address: str) -> str:
     return f"[{address}]" if ":" in address else address
 
 
-def _role_host(value: Any, path: str, names: list[str], fields: set[str]) -> dict:
-    _table(value, path, fields, {"host"})
+def _role_host(value: Any, path: str, names: list[str], fields: set[str]) -> dict[str, Any]:
+    table = _table(value, path, fields, {"host"})
     host = _name(value["host"], f"{path}.host")
     if host not in names:
         raise InventoryError(f"{path}.host", f"no host named {host!r} (hosts: {', '.join(names)})")
-    return value
+    return table
 
 
 def _check_links(hosts: list[Host]) -> None:
@@ -501,10 +453,12 @@ def parse_inventory(data: Any, *, where: str = "inventory", base: Path | None = 
 def _parse(data: Any, base: Path) -> Inventory:
     _table(data, "", _TOP_FIELDS, {"swarm", "security", "hosts"})
     swarm = _str(data["swarm"], "swarm")
-    if not _SWARM_RE.match(swarm):
+    try:
+        swarm_name(swarm)  # the runtime's own rule (agent/keys.py): Keys(swarm) must accept it
+    except ValueError:
         raise InventoryError(
-            "swarm", f"expected letters, digits, '_', '.' or '-' (one key chunk), got {swarm!r}"
-        )
+            "swarm", f"expected letters, digits, '_' or '-' (one key chunk), got {swarm!r}"
+        ) from None
     robot_count = _int(data["robot_count"], "robot_count", 1) if "robot_count" in data else None
     sec, beyond = _security(data["security"], "security", base)
     tuning = _zenoh(data.get("zenoh", {}), "zenoh")
@@ -569,223 +523,4 @@ def load_inventory(path: str | Path) -> Inventory:
     except tomllib.TOMLDecodeError as e:
         raise InventoryError(str(path), f"invalid TOML: {e}") from None
     inv = parse_inventory(data, where=path.name, base=path.resolve().parent)
-    return _with_source(inv, path.resolve())
-
-
-def _with_source(inv: Inventory, source: Path) -> Inventory:
-    return replace(inv, source=source)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Public entry points: what a host runs, and the Zenoh configs of it.
-
-
-def identities(inv: Inventory) -> list[Identity]:
-    """Every certificate holder of the deployment, routers first."""
-    out = [Identity(f"router-{h.name}", "router", h.name) for h in inv.hosts if h.router]
-    for h in inv.hosts:
-        out += [_agent_identity(h, k, g) for k, g in enumerate(h.agent_groups())]
-    if inv.world_host:
-        out.append(Identity("world", "world", inv.world_host))
-    if inv.monitor_host:
-        out.append(Identity("monitor", "monitor", inv.monitor_host))
-    return out
-
-
-def _agent_identity(h: Host, k: int, robots: tuple[int, ...]) -> Identity:
-    cn = f"robot-{robots[0]}" if len(robots) == 1 else f"agents-{h.name}-{k}"
-    return Identity(cn, "agents", h.name, robots)
-
-
-def router_names(inv: Inventory, host: Host) -> tuple[list[str], list[str]]:
-    """DNS names and IP addresses a host's router certificate must carry (what clients may dial)."""
-    dns, ips = [host.name, "localhost"], ["127.0.0.1"]
-    for a in [host.address] + [ep.host for ep in host.listen if not ep.wildcard]:
-        bucket = ips if _is_ip(a) else dns
-        if a not in bucket:
-            bucket.append(a)
-    return dns, ips
-
-
-def _tuning(inv: Inventory, *, router: bool, local_clients: int = 0) -> dict:
-    t = inv.zenoh
-    cfg: dict = {}
-    tx = {k: v for k, v in (("lease", t.lease_ms), ("keep_alive", t.keep_alive)) if v is not None}
-    if tx:
-        _merge(cfg, {"transport": {"link": {"tx": tx}}})
-    if router:
-        unicast = {}
-        if t.accept_pending is not None:
-            unicast["accept_pending"] = t.accept_pending
-        sessions = t.max_sessions
-        if sessions is None and local_clients + len(inv.hosts) > 900:  # Zenoh's default is 1000
-            sessions = local_clients + len(inv.hosts) + 100
-        if sessions is not None:
-            unicast["max_sessions"] = sessions
-        if unicast:
-            _merge(cfg, {"transport": {"unicast": unicast}})
-    if t.retry_max_ms is not None:
-        retry = {
-            "period_init_ms": min(1000, t.retry_max_ms),
-            "period_max_ms": t.retry_max_ms,
-            "period_increase_factor": 2,
-        }
-        _merge(cfg, {"connect": {"retry": retry}})
-    return cfg
-
-
-_NO_SCOUTING = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}}
-
-
-def router_config(inv: Inventory, name: str) -> dict:
-    """The Zenoh config of a host's router: listen, links to the `connect` routers, TLS and access control."""
-    host = inv.host(name)
-    if not host.router:
-        raise InventoryError("--name", f"host {name!r} has router = false")
-    targets = [inv.host(c).endpoint for c in host.connect]
-    cfg: dict = {
-        "mode": "router",
-        "listen": {"endpoints": [str(ep) for ep in host.listen]},
-        "connect": {"endpoints": [str(ep) for ep in targets], "timeout_ms": -1, "exit_on_failure": False},
-    }
-    _merge(cfg, _NO_SCOUTING)
-    local = sum(
-        len(h.agent_groups()) for h in inv.hosts if h.name == name or (name in h.connect and not h.router)
-    )
-    _merge(cfg, _tuning(inv, router=True, local_clients=local + 2))
-    if inv.security.tls:
-        d = inv.security.cert_dir
-        assert d is not None
-        _merge(cfg, security.router_tls(d, f"router-{name}", verify_names=inv.security.verify_names))
-        _merge(cfg, {"access_control": security.access_control(identities(inv), inv.swarm)})
-    return cfg
-
-
-def client_endpoints(inv: Inventory, host: Host) -> list[str]:
-    """Where a host's clients connect: its own router, or (router = false) the `connect` routers."""
-    if host.router:
-        return [str(host.endpoint)]
-    return [str(inv.host(c).endpoint) for c in host.connect]
-
-
-def client_config(inv: Inventory, name: str, identity: Identity | str) -> dict:
-    """The Zenoh config of one client session on host `name` (an agent process, the world, the monitor)."""
-    host = inv.host(name)
-    cn = identity.cn if isinstance(identity, Identity) else identity
-    cfg: dict = {"mode": "client", "connect": {"endpoints": client_endpoints(inv, host)}}
-    _merge(cfg, _NO_SCOUTING)
-    _merge(cfg, _tuning(inv, router=False))
-    if inv.security.tls:
-        d = inv.security.cert_dir
-        assert d is not None
-        _merge(cfg, security.client_tls(d, cn, verify_names=inv.security.verify_names))
-    return cfg
-
-
-def plan_host(inv: Inventory, name: str) -> list[Process]:
-    """What `swarmpath host --name NAME` starts, in order: router, world, agent processes, monitor.
-
-    Each later process depends only on the router before it (the world must also be ready before the
-    agents ask it for sensing); the runtime waits for each child's "ready" before starting the next kind.
-    """
-    host = inv.host(name)
-    procs: list[Process] = []
-    if host.router:
-        ident = Identity(f"router-{name}", "router", name)
-        procs.append(Process("router", "router", ident, config=router_config(inv, name)))
-    if inv.world_host == name:
-        ident = Identity("world", "world", name)
-        procs.append(Process("world", "world", ident, config=client_config(inv, name, ident)))
-    for k, group in enumerate(host.agent_groups()):
-        ident = _agent_identity(host, k, group)
-        procs.append(Process("agents", f"agents-{k}", ident, group, client_config(inv, name, ident)))
-    if inv.monitor_host == name:
-        ident = Identity("monitor", "monitor", name)
-        procs.append(Process("monitor", "monitor", ident, config=client_config(inv, name, ident)))
-    return procs
-
-
-def write_configs(inv: Inventory, name: str, out_dir: Path) -> dict[str, Path]:
-    """Write <process name>.json5 for every process of a host (JSON is JSON5); returns name -> path."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {}
-    for p in plan_host(inv, name):
-        path = out_dir / f"{p.name}.json5"
-        path.write_text(json.dumps(p.config, indent=2) + "\n", encoding="utf-8")
-        written[p.name] = path
-    return written
-
-
-def _merge(into: dict, extra: dict) -> dict:
-    """Deep-merge `extra` into `into` (tables merge, anything else replaces)."""
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        else:
-            into[k] = v
-    return into
-
-
-# ---------------------------------------------------------------------------------------------------------
-# python -m deploy.hosts.inventory check FILE [--name HOST] | configs FILE --name HOST --out DIR
-
-
-def describe(inv: Inventory) -> str:
-    lines = [
-        f"swarm {inv.swarm!r}: {len(inv.hosts)} hosts, {len(inv.robots)} robots, security {inv.security.mode}"
-    ]
-    for h in inv.hosts:
-        kinds = [p.name for p in plan_host(inv, h.name)]
-        where = f"router {h.endpoint}" if h.router else f"clients of {', '.join(h.connect)}"
-        links = f", links to {', '.join(h.connect)}" if h.router and h.connect else ""
-        robots = f", robots {_ranges(h.robots)}" if h.robots else ""
-        lines.append(
-            f"  {h.name} ({h.address}): {where}{links}{robots}; starts {', '.join(kinds) or 'nothing'}"
-        )
-    return "\n".join(lines)
-
-
-def _ranges(ids: tuple[int, ...]) -> str:
-    parts: list[str] = []
-    start = prev = None
-    for i in ids:
-        if prev is not None and i == prev + 1:
-            prev = i
-            continue
-        if start is not None:
-            parts.append(f"{start}-{prev}" if start != prev else f"{start}")
-        start = prev = i
-    if start is not None:
-        parts.append(f"{start}-{prev}" if start != prev else f"{start}")
-    return ",".join(parts)
-
-
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m deploy.hosts.inventory",
-        description="Check an inventory, or write a host's Zenoh configs.",
-    )
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    c = sub.add_parser("check", help="validate FILE and print what each host runs")
-    c.add_argument("file", type=Path)
-    w = sub.add_parser("configs", help="write DIR/<process>.json5 for every process of host NAME")
-    w.add_argument("file", type=Path)
-    w.add_argument("--name", required=True, help="host name in the inventory")
-    w.add_argument("--out", type=Path, required=True, metavar="DIR")
-    args = ap.parse_args(argv)
-    try:
-        inv = load_inventory(args.file)
-        if args.cmd == "check":
-            print(describe(inv))
-        else:
-            for proc, path in write_configs(inv, args.name, args.out).items():
-                print(f"{proc:12s} {path}")
-    except InventoryError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return replace(inv, source=path.resolve())

@@ -1,0 +1,5 @@
+import sys
+
+from deploy.hosts.inventory.cli import main
+
+sys.exit(main())

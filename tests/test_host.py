@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
+
+from child_output import ChildOutput, starts
+from processes import assert_gone, logged_pids
 
 from deploy.hosts.host import HostOptions, plan_slots
 from deploy.hosts.inventory import load_inventory
@@ -58,44 +59,26 @@ def test_plan_gives_each_child_its_config_and_the_routers_endpoints(tmp_path):
     assert cfg["mode"] == "client" and cfg["connect"]["endpoints"] == [str(inv.host("a").endpoint)]
 
 
-def _lines(p: subprocess.Popen) -> queue.Queue:
-    q: queue.Queue = queue.Queue()
-
-    def read() -> None:
-        assert p.stdout is not None
-        for line in p.stdout:
-            q.put(line.rstrip("\n"))
-        q.put(None)
-
-    threading.Thread(target=read, daemon=True).start()
-    return q
-
-
-def _wait(q: queue.Queue, prefix: str, timeout: float) -> str:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            line = q.get(timeout=0.2)
-        except queue.Empty:
-            continue
-        assert line is not None, f"host exited before printing {prefix!r}"
-        if line.startswith(prefix):
-            return line
-    raise AssertionError(f"no {prefix!r} within {timeout:g} s")
+def start_host(tmp: Path) -> subprocess.Popen:
+    """`swarmpath host --name a` of the loopback inventory, its output under tmp/a."""
+    inv = write_inventory(tmp)
+    argv = ["host", "--inventory", str(inv), "--name", "a", "--out", str(tmp / "a")]
+    return subprocess.Popen(
+        [sys.executable, "-m", "deploy.cli", *argv],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+    )  # fmt: skip
 
 
 def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_path):
-    inv = write_inventory(tmp_path)
     out = tmp_path / "a"
-    p = subprocess.Popen(
-        [sys.executable, "-m", "deploy.cli", "host", "--inventory", str(inv), "--name", "a", "--out", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-    )  # fmt: skip
+    p = start_host(tmp_path)
     try:
-        q = _lines(p)
-        _wait(q, "ready host a", 60)
-        _wait(q, "result ", 60)
-        assert _wait(q, "exit monitor", 20) == "exit monitor 0"  # an observer that is done: not restarted
+        out_a = ChildOutput(p, "host a", str)
+        out_a.wait_for(starts("ready host a"), 60)
+        out_a.wait_for(starts("result "), 60)
+        assert (
+            out_a.wait_for(starts("exit monitor"), 20) == "exit monitor 0"
+        )  # an observer that is done: not restarted
         s = load_scenario(SCENARIO)
         world = World(s)
         assert (
@@ -106,7 +89,7 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
         assert len(children) == 4  # router, world, two agent processes (the monitor has finished)
         agents = [c for c in children if "agent.agent_process" in Path(f"/proc/{c}/cmdline").read_text()]
         os.kill(agents[0], signal.SIGKILL)
-        _wait(q, "restart agents-", 10)
+        out_a.wait_for(starts("restart agents-"), 10)
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=20) == 0
         for c in children:
@@ -117,3 +100,22 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
             p.wait()
         p.stdout.close()
         p.stderr.close()
+
+
+def test_sigterm_while_starting_ends_what_was_started_and_exits_0(tmp_path):
+    p = start_host(tmp_path)
+    pids = tmp_path / "a" / "logs" / "pids"
+    try:
+        deadline = time.monotonic() + 30
+        while not (pids.exists() and "world" in pids.read_text()):  # the router is up, the world starting
+            assert time.monotonic() < deadline and p.poll() is None, "the host never started its world"
+            time.sleep(0.05)  # a file has no event to wait on
+        p.send_signal(signal.SIGTERM)
+        stdout, _ = p.communicate(timeout=20)
+        assert p.returncode == 0
+        assert "ready host" not in stdout
+        assert_gone(logged_pids(tmp_path / "a"))
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()

@@ -13,15 +13,14 @@ root with iproute2.
 from __future__ import annotations
 
 import json
-import queue
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from child_output import ChildOutput
 from netns import NetnsLab, sweep_stale, unavailable_reason
 
 from deploy.hosts.certs import issue_for_inventory
@@ -37,74 +36,18 @@ _reason = unavailable_reason()
 pytestmark = pytest.mark.skipif(_reason is not None, reason=_reason or "")
 
 
-class Probe:
-    """A running zenoh_probe.py: its JSON events, read on a thread, waited for with a timeout."""
+def _event(line: str) -> dict:
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError:
+        return {"event": "noise", "line": line}
+
+
+class Probe(ChildOutput[dict]):
+    """A running zenoh_probe.py: its JSON events."""
 
     def __init__(self, popen: subprocess.Popen, name: str, err: Path) -> None:
-        self.p, self.name, self.err = popen, name, err
-        self.events: list[dict] = []
-        self._q: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            try:
-                self._q.put(json.loads(line))
-            except json.JSONDecodeError:
-                self._q.put({"event": "noise", "line": line})
-        self._q.put({"event": "eof"})
-
-    def _drain(self, timeout: float) -> dict | None:
-        try:
-            ev = self._q.get(timeout=timeout)
-        except queue.Empty:
-            return None
-        self.events.append(ev)
-        return ev
-
-    def wait_for(self, pred: Callable[[dict], bool], timeout: float, what: str = "") -> dict:
-        """The first event (already seen or new) that satisfies pred; fails after timeout seconds."""
-        for ev in self.events:
-            if pred(ev):
-                return ev
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            ev = self._drain(min(left, 0.1))
-            if ev is not None and pred(ev):
-                return ev
-            if ev is not None and ev["event"] == "eof":
-                break
-        raise AssertionError(
-            f"{self.name}: no {what or 'matching event'} within {timeout:g} s; {self._tail()}"
-        )
-
-    def wait_new(self, pred: Callable[[dict], bool], timeout: float, what: str = "") -> dict:
-        """Like wait_for, but only among events that arrive from now on."""
-        self.pump()
-        start = len(self.events)
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            ev = self._drain(min(left, 0.1))
-            if ev is not None and pred(ev):
-                return ev
-        raise AssertionError(
-            f"{self.name}: no new {what or 'matching event'} within {timeout:g} s; seen {self.events[start:][-5:]}"
-        )
-
-    def pump(self) -> list[dict]:
-        while self._drain(0) is not None:
-            pass
-        return self.events
-
-    def wait_exit(self, timeout: float) -> int:
-        rc = self.p.wait(timeout=timeout)
-        self.pump()
-        return rc
-
-    def _tail(self) -> str:
-        err = self.err.read_text(errors="replace")[-800:] if self.err.exists() else ""
-        return f"last events {self.events[-5:]}; exit {self.p.poll()}; stderr {err!r}"
+        super().__init__(popen, name, _event, err)
 
 
 def is_(event: str, key: str | None = None, payload_prefix: str | None = None) -> Callable[[dict], bool]:
@@ -276,10 +219,30 @@ def test_clients_without_a_valid_certificate_cannot_connect(dep):
     }
     for name, p in probes.items():
         rc = p.wait_exit(READY_S)
-        assert rc == 1, f"{name}: expected the session to fail to open, exit {rc}, events {p.events}"
-        assert [ev["event"] for ev in p.events] == ["error", "eof"], f"{name}: {p.events}"
+        assert rc == 1, f"{name}: expected the session to fail to open, exit {rc}, events {p.seen}"
+        assert [ev["event"] for ev in p.seen] == ["error"] and p.ended, f"{name}: {p.seen}"
     # they never opened a session, so they sent nothing; the subscriber confirms it
     assert [ev for ev in dep.monitor_sub.pump()[before:] if ev["event"] == "sample"] == []
+
+
+def cut_and_heal(dep: Deployment, host: int, key: str, also: str | None = None) -> tuple[float, float]:
+    """Cut host's cable: key's token (and also's) goes; restore it: they return. (detect, heal) [s]."""
+    lab, watch = dep.lab, dep.watch
+
+    def after(event: str, k: str, t: float) -> Callable[[dict], bool]:
+        return lambda ev: is_(event, k)(ev) and ev["t"] > t
+
+    cut = time.time()
+    lab.link_down(host)
+    gone = watch.wait_new(is_("gone", key), 3 * LEASE_MS / 1000, f"{key} gone")
+    if also:
+        watch.wait_for(after("gone", also, cut), 2.0, f"{also} gone")
+    healed = time.time()
+    lab.link_up(host)
+    back = watch.wait_new(is_("alive", key), 5 * LEASE_MS / 1000, f"{key} back")
+    if also:
+        watch.wait_for(after("alive", also, healed), 5.0, f"{also} back")
+    return gone["t"] - cut, back["t"] - healed
 
 
 def test_cut_link_drops_the_token_within_the_lease_and_heal_restores_it(dep, record_property):
@@ -292,30 +255,9 @@ def test_cut_link_drops_the_token_within_the_lease_and_heal_restores_it(dep, rec
         watch.wait_for(is_("alive", f"{KEY}/alive/3"), READY_S, "robot 3 alive")
         watch.wait_for(is_("alive", f"{KEY}/alive/4"), READY_S, "robot 4 alive")
 
-        cut = time.time()
-        lab.link_down(2)
-        gone = watch.wait_new(is_("gone", f"{KEY}/alive/3"), 3 * LEASE_MS / 1000, "robot 3 gone")
-        detect_c = gone["t"] - cut
+        detect_c, heal_c = cut_and_heal(dep, 2, f"{KEY}/alive/3")
         assert [ev for ev in watch.pump() if ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/4"] == []
-        healed = time.time()
-        lab.link_up(2)
-        back = watch.wait_new(is_("alive", f"{KEY}/alive/3"), 5 * LEASE_MS / 1000, "robot 3 back")
-        heal_c = back["t"] - healed
-
-        cut = time.time()
-        lab.link_down(1)
-        gone4 = watch.wait_new(is_("gone", f"{KEY}/alive/4"), 3 * LEASE_MS / 1000, "robot 4 gone")
-        watch.wait_for(
-            lambda ev: ev["event"] == "gone" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > cut, 2.0
-        )
-        detect_b = gone4["t"] - cut
-        healed = time.time()
-        lab.link_up(1)
-        back4 = watch.wait_new(is_("alive", f"{KEY}/alive/4"), 5 * LEASE_MS / 1000, "robot 4 back")
-        watch.wait_for(
-            lambda ev: ev["event"] == "alive" and ev["key"] == f"{KEY}/alive/3" and ev["t"] > healed, 5.0
-        )
-        heal_b = back4["t"] - healed
+        detect_b, heal_b = cut_and_heal(dep, 1, f"{KEY}/alive/4", also=f"{KEY}/alive/3")
     finally:
         lab.stop(t3.p)
         lab.stop(t4.p)

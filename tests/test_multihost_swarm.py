@@ -17,14 +17,12 @@ Skipped unless root with iproute2.
 from __future__ import annotations
 
 import json
-import queue
-import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
+from child_output import ChildOutput, starts
 from netns import NetnsLab, _pids_in, sweep_stale, unavailable_reason
 from worlds import random_scenario
 
@@ -82,42 +80,6 @@ def scenario_dict() -> dict:
     return d
 
 
-class Lines:
-    """A child's stdout lines, read on a thread, waited for with a timeout."""
-
-    def __init__(self, p: subprocess.Popen, name: str, log: Path) -> None:
-        self.p, self.name, self.log = p, name, log
-        self.seen: list[str] = []
-        self._q: queue.Queue = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self._q.put(line.rstrip("\n"))
-        self._q.put(None)
-
-    def wait(self, prefix: str, timeout: float) -> str:
-        for line in self.seen:
-            if line.startswith(prefix):
-                return line
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self._q.get(timeout=min(left, 0.2))
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            self.seen.append(line)
-            if line.startswith(prefix):
-                return line
-        err = self.log.read_text(errors="replace")[-1500:] if self.log.exists() else ""
-        raise AssertionError(
-            f"{self.name}: no {prefix!r} in {timeout:g} s; stdout {self.seen[-8:]}; stderr {err}"
-        )
-
-
 class Lab:
     def __init__(self, net: NetnsLab, root: Path) -> None:
         self.net, self.root = net, root
@@ -128,18 +90,18 @@ class Lab:
         self.inv = load_inventory(root / "inventory.toml")
         issue_for_inventory(self.inv, root / "certs")
         self.ns = {"a": 0, "b": 1, "c": 2}
-        self.hosts: dict[str, Lines] = {}
+        self.hosts: dict[str, ChildOutput[str]] = {}
         self.n_started = 0
 
-    def run(self, host: str, argv: list[str], name: str) -> Lines:
+    def run(self, host: str, argv: list[str], name: str) -> ChildOutput[str]:
         self.n_started += 1
         log = self.root / "logs" / f"{self.n_started:02d}-{name}.err"
         log.parent.mkdir(exist_ok=True)
         with log.open("w") as err:
             p = self.net.run_in(self.ns[host], argv, stderr=err, cwd=str(HERE))
-        return Lines(p, name, log)
+        return ChildOutput(p, name, str, log)
 
-    def start_host(self, host: str) -> Lines:
+    def start_host(self, host: str) -> ChildOutput[str]:
         argv = [sys.executable, "-m", "deploy.cli", "host", "--inventory", str(self.root / "inventory.toml"),
                 "--name", host, "--out", str(self.root / host)]  # fmt: skip
         self.hosts[host] = h = self.run(host, argv, f"host-{host}")
@@ -151,7 +113,7 @@ class Lab:
         argv = [sys.executable, "-m", "deploy.observe.observer", "--cfg", str(self.root / "a" / "cfg" / "monitor.json5"),
                 "--swarm", SWARM, "--alive", str(alive), "--out", str(out), "--wait", str(WAIT_S)]  # fmt: skip
         obs = self.run("a", argv, f"observe-{tag}")
-        obs.wait("result ", WAIT_S + 10)
+        obs.wait_for(starts("result "), WAIT_S + 10)
         assert obs.p.wait(timeout=10) == 0
         return json.loads((out / "result.json").read_text())
 
@@ -181,8 +143,8 @@ def test_three_hosts_over_mtls_forgery_partition_and_heal(lab, record_property):
     for host in ("a", "b", "c"):  # by hand, in any order: the monitor starts the swarm when all are alive
         lab.start_host(host)
     for host, h in lab.hosts.items():
-        h.wait("ready host", 90)
-    line = lab.hosts["a"].wait("result ", WAIT_S)
+        h.wait_for(starts("ready host"), 90)
+    line = lab.hosts["a"].wait_for(starts("result "), WAIT_S)
     summary = json.loads(line.partition(" ")[2])
     assert summary["converged"], summary
     result = json.loads((lab.root / "a" / "result.json").read_text())
@@ -204,8 +166,10 @@ def test_three_hosts_over_mtls_forgery_partition_and_heal(lab, record_property):
     forge = [sys.executable, str(HERE / "forger.py"), "--swarm", SWARM, "--victims", "1-15", "--cfg"]
     forger = lab.run("c", [*forge, str(lab.root / "c" / "cfg" / "agents-0.json5")], "forger")
     outsider = lab.run("c", [*forge, str(lab.root / "rogue.json5")], "outsider")
-    forger.wait('{"event": "ready"', 20)
-    forger.wait('{"event": "forged"', 20)  # it does receive b's states (reading is allowed) and lies
+    forger.wait_for(starts('{"event": "ready"'), 20)
+    forger.wait_for(
+        starts('{"event": "forged"'), 20
+    )  # it does receive b's states (reading is allowed) and lies
     assert outsider.p.wait(timeout=20) == 1  # no session without a certificate of the deployment's CA
     assert compare(lab.observe(N, "forged"), full) == []
     lab.net.stop(forger.p)

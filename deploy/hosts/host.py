@@ -21,15 +21,18 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import sys
 import time
 from collections import deque
+from collections.abc import Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, Self, TypeVar
 
-from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host
+from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
+
+T = TypeVar("T")
 
 RESTARTS = 5  # per child, within RESTART_WINDOW
 RESTART_WINDOW = 60.0  # [s]
@@ -85,16 +88,32 @@ def plan_slots(inv: Inventory, name: str, opts: HostOptions) -> list[_Slot]:
     """Write every process's Zenoh config under out/cfg and build its command line."""
     cfg_dir = opts.out / "cfg"
     cfg_dir.mkdir(parents=True, exist_ok=True)
-    slots = []
-    for p in plan_host(inv, name):
-        cfg = cfg_dir / f"{p.name}.json5"
-        cfg.write_text(json.dumps(p.config, indent=2) + "\n", encoding="utf-8")
-        slots.append(_Slot(p, child_argv(inv, p, cfg, opts)))
-    return slots
+    return [_Slot(p, child_argv(inv, p, write_config(p, cfg_dir), opts)) for p in plan_host(inv, name)]
 
 
 def say(text: str) -> None:
     print(text, flush=True)
+
+
+class _Owned:
+    """Tasks that live no longer than an `async with` block: on every exit it cancels and awaits them."""
+
+    def __init__(self) -> None:
+        self._tasks: set[asyncio.Task[Any]] = set()
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self._tasks:
+            t.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    def start(self, coro: Coroutine[Any, Any, T]) -> asyncio.Task[T]:
+        task = asyncio.create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return task
 
 
 async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
@@ -115,15 +134,29 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
             with progress_log.open("a") as f:  # the monitor's progress lines, for whoever debugs a run
                 f.write(line + "\n")
 
-    async with Supervisor(opts.out / "logs", on_line=on_line) as sup:
+    async with Supervisor(opts.out / "logs", on_line=on_line) as sup, _Owned() as owned:
+        exits: asyncio.Queue[_Slot] = asyncio.Queue()  # slots whose child has exited, in order
 
         async def start(slot: _Slot, attempt: int = 0) -> None:
             log_name = slot.proc.name if not attempt else f"{slot.proc.name}.{attempt}"
-            slot.child = await sup.spawn(log_name, slot.argv)
+            slot.child = child = await sup.spawn(log_name, slot.argv)
+
+            async def exited() -> None:
+                await child.proc.wait()
+                exits.put_nowait(slot)
+
+            owned.start(exited())
 
         async def ready(slot: _Slot) -> None:
             assert slot.child is not None
             await sup.wait_ready(slot.child, READY_TIMEOUT[slot.proc.kind])
+
+        async def ready_again(slot: _Slot) -> None:
+            """A restarted child's readiness, reported; not awaited, so a SIGTERM meanwhile still ends all."""
+            try:
+                await ready(slot)
+            except ChildFailed as exc:  # it exited again: its exit is queued, and the loop restarts it
+                print(f"host: {exc}", file=sys.stderr)
 
         async def start_all() -> None:
             for kind in ("router", "world", "agents", "monitor"):
@@ -134,59 +167,32 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                     for s in batch:
                         tg.create_task(ready(s))
 
-        readying: set[asyncio.Future] = set()
-
-        def _report_ready(t: asyncio.Future) -> None:
-            readying.discard(t)
-            if not t.cancelled() and t.exception() is not None:
-                print(f"host: {t.exception()}", file=sys.stderr)  # it exited again: the loop restarts it
-
-        stopper = asyncio.ensure_future(stop.wait())
-        try:
-            starting = asyncio.ensure_future(start_all())
-            await asyncio.wait([stopper, starting], return_when=asyncio.FIRST_COMPLETED)
-            if not starting.done():  # SIGTERM while starting: end what was started
-                starting.cancel()
-                await asyncio.gather(starting, return_exceptions=True)
-                return 0
-            starting.result()
+        async def supervise() -> int:
+            await start_all()
             say(f"ready host {name}: {', '.join(s.proc.name for s in slots)}")
             while True:
-                waits = {asyncio.ensure_future(s.child.proc.wait()): s for s in slots if s.child is not None}
-                if not waits:
-                    await stopper
-                    break
-                done, _ = await asyncio.wait([stopper, *waits], return_when=asyncio.FIRST_COMPLETED)
-                for w in waits:
-                    w.cancel()
-                if stopper in done:
-                    break
-                for fut, slot in waits.items():
-                    if fut not in done:
-                        continue
-                    child = slot.child
-                    assert child is not None
-                    say(f"exit {slot.proc.name} {child.proc.returncode}")
-                    if slot.proc.kind == "monitor":
-                        slot.child = None  # an observer that has finished its job
-                        continue
-                    now = time.monotonic()
-                    while slot.restarts and now - slot.restarts[0] > RESTART_WINDOW:
-                        slot.restarts.popleft()
-                    if len(slot.restarts) >= RESTARTS:
-                        say(f"giving up: {slot.proc.name} exited {RESTARTS} times in {RESTART_WINDOW:g} s")
-                        return 1
-                    slot.restarts.append(now)
-                    say(f"restart {slot.proc.name}")
-                    await start(slot, len(slot.restarts))
-                    t = asyncio.ensure_future(ready(slot))  # not awaited: a SIGTERM meanwhile still ends all
-                    readying.add(t)
-                    t.add_done_callback(_report_ready)
-        finally:
-            stopper.cancel()
-            for t in readying:
-                t.cancel()
-    return 0
+                slot = await exits.get()
+                child = slot.child
+                assert child is not None
+                say(f"exit {slot.proc.name} {child.proc.returncode}")
+                if slot.proc.kind == "monitor":
+                    slot.child = None  # an observer that has finished its job
+                    continue
+                now = time.monotonic()
+                while slot.restarts and now - slot.restarts[0] > RESTART_WINDOW:
+                    slot.restarts.popleft()
+                if len(slot.restarts) >= RESTARTS:
+                    say(f"giving up: {slot.proc.name} exited {RESTARTS} times in {RESTART_WINDOW:g} s")
+                    return 1
+                slot.restarts.append(now)
+                say(f"restart {slot.proc.name}")
+                await start(slot, len(slot.restarts))
+                owned.start(ready_again(slot))
+
+        # SIGTERM or SIGINT, while starting or after: leaving the block ends every child, and exits 0
+        running, stopped = owned.start(supervise()), owned.start(stop.wait())
+        await asyncio.wait([running, stopped], return_when=asyncio.FIRST_COMPLETED)
+        return running.result() if running.done() else 0
 
 
 def add_host_args(p: argparse.ArgumentParser) -> None:
@@ -226,10 +232,10 @@ def host_command(args: argparse.Namespace) -> int:
     try:
         code = asyncio.run(run_host(inv, args.name, opts))
     except* ChildFailed as group:
-        for exc in group.exceptions:
-            print(f"host: {exc}", file=sys.stderr)
+        for failed in group.exceptions:
+            print(f"host: {failed}", file=sys.stderr)
     except* InventoryError as group:
-        for exc in group.exceptions:
-            print(f"host: error: {exc}", file=sys.stderr)
+        for bad in group.exceptions:
+            print(f"host: error: {bad}", file=sys.stderr)
         code = 2
     return code

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
-_END = object()  # the child closed its stdout
 
 
 class ChildOutput(Generic[T]):
@@ -24,25 +23,25 @@ class ChildOutput(Generic[T]):
         self.seen: list[T] = []
         self.ended = False
         self._parse = parse
-        self._q: queue.Queue[object] = queue.Queue()
+        self._q: queue.Queue[str | None] = queue.Queue()  # None: the child closed its stdout
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self) -> None:
         assert self.p.stdout is not None
         for line in self.p.stdout:
-            self._q.put(self._parse(line.rstrip("\n")))
-        self._q.put(_END)
+            self._q.put(line.rstrip("\n"))
+        self._q.put(None)
 
     def _take(self, timeout: float) -> bool:
         """Move the next line (if one comes within timeout) to seen; False if none came."""
         try:
-            item = self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
+            line = self._q.get(timeout=timeout) if timeout > 0 else self._q.get_nowait()
         except queue.Empty:
             return False
-        if item is _END:
+        if line is None:
             self.ended = True
             return False
-        self.seen.append(item)  # type: ignore[arg-type]  # everything else in the queue is a parsed line
+        self.seen.append(self._parse(line))
         return True
 
     def pump(self) -> list[T]:

@@ -317,26 +317,17 @@ def test_cli_reports_a_bad_inventory_with_exit_2_and_no_traceback(tmp_path, caps
 
 
 def test_module_cli_check_and_configs(tmp_path):
-    run = [sys.executable, "-m", "deploy.hosts.inventory"]
-    ok = subprocess.run([*run, "check", str(EXAMPLE)], check=False, capture_output=True, text=True, cwd=REPO)
+    def run(*args: str) -> subprocess.CompletedProcess:
+        argv = [sys.executable, "-m", "deploy.hosts.inventory", *args]
+        return subprocess.run(argv, check=False, capture_output=True, text=True, cwd=REPO)
+
+    ok = run("check", str(EXAMPLE))
     assert ok.returncode == 0 and "robot100 (10.213.0.100): clients of c, a" in ok.stdout
     out = tmp_path / "cfg"
-    w = subprocess.run(
-        [*run, "configs", str(EXAMPLE), "--name", "b", "--out", str(out)],
-        check=False,
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-    )
+    w = run("configs", str(EXAMPLE), "--name", "b", "--out", str(out))
     assert w.returncode == 0, w.stderr
     assert sorted(p.name for p in out.iterdir()) == ["agents-0.json5", "agents-1.json5", "router.json5"]
-    bad = subprocess.run(
-        [*run, "configs", str(EXAMPLE), "--name", "zz", "--out", str(out)],
-        check=False,
-        capture_output=True,
-        text=True,
-        cwd=REPO,
-    )
+    bad = run("configs", str(EXAMPLE), "--name", "zz", "--out", str(out))
     assert bad.returncode == 2 and "no host named 'zz'" in bad.stderr and "Traceback" not in bad.stderr
 
 

@@ -34,8 +34,8 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from deploy.hosts.inventory import Inventory, InventoryError, identities, load_inventory, router_names
+from deploy.hosts.security import CA_NAME, ca_path, cert_path, key_path
 
-CA_NAME = "ca"  # files ca.crt and ca.key
 CA_DAYS = 3650
 LEAF_DAYS = 825
 _CLOCK_SKEW = dt.timedelta(minutes=5)  # not-before in the past: a robot's clock a little behind still accepts
@@ -63,18 +63,6 @@ class CertReport:
     ca_created: bool = False
 
 
-def cert_path(cert_dir: Path, cn: str) -> Path:
-    return Path(cert_dir) / f"{cn}.crt"
-
-
-def key_path(cert_dir: Path, cn: str) -> Path:
-    return Path(cert_dir) / f"{cn}.key"
-
-
-def ca_path(cert_dir: Path) -> Path:
-    return cert_path(cert_dir, CA_NAME)
-
-
 # ---------------------------------------------------------------------------------------------------------
 # Building blocks (no inventory): a CA, a leaf, reading them back.
 
@@ -96,6 +84,21 @@ def new_key() -> ec.EllipticCurvePrivateKey:
     return ec.generate_private_key(ec.SECP256R1())
 
 
+def _key_usage(*, ca: bool) -> x509.KeyUsage:
+    """A leaf signs its TLS handshakes; a CA also signs certificates and CRLs."""
+    return x509.KeyUsage(
+        digital_signature=True,
+        content_commitment=False,
+        key_encipherment=False,
+        data_encipherment=False,
+        key_agreement=False,
+        key_cert_sign=ca,
+        crl_sign=ca,
+        encipher_only=False,
+        decipher_only=False,
+    )
+
+
 def make_ca(
     cn: str = "swarmpath CA", days: int = CA_DAYS
 ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
@@ -111,20 +114,7 @@ def make_ca(
         .not_valid_before(now - _CLOCK_SKEW)
         .not_valid_after(now + dt.timedelta(days=days))
         .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
+        .add_extension(_key_usage(ca=True), critical=True)
         .add_extension(ski, critical=False)
         .sign(key, hashes.SHA256())
     )
@@ -149,20 +139,7 @@ def make_leaf(
         .not_valid_before(now - _CLOCK_SKEW)
         .not_valid_after(min(now + dt.timedelta(days=days), ca_cert.not_valid_after_utc))
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=False,
-                crl_sign=False,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
+        .add_extension(_key_usage(ca=False), critical=True)
         .add_extension(x509.ExtendedKeyUsage(usages), critical=False)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .add_extension(

@@ -36,13 +36,25 @@ from typing import Any, Protocol
 
 from agent.keys import Keys, batch_runs
 
-CA_FILE = "ca.crt"
+# A certificate directory (deploy.hosts.certs writes it): <cn>.crt and <cn>.key per identity, and the CA's.
+CA_NAME = "ca"  # files ca.crt and ca.key
+
+
+def cert_path(cert_dir: Path, cn: str) -> Path:
+    return Path(cert_dir) / f"{cn}.crt"
+
+
+def key_path(cert_dir: Path, cn: str) -> Path:
+    return Path(cert_dir) / f"{cn}.key"
+
+
+def ca_path(cert_dir: Path) -> Path:
+    return cert_path(cert_dir, CA_NAME)
 
 
 def cert_files(cert_dir: Path, cn: str) -> tuple[str, str, str]:
-    """(CA certificate, certificate, private key) of identity `cn`, as deploy.hosts.certs writes them."""
-    d = Path(cert_dir)
-    return str(d / CA_FILE), str(d / f"{cn}.crt"), str(d / f"{cn}.key")
+    """(CA certificate, certificate, private key) of identity `cn`, as config values."""
+    return str(ca_path(cert_dir)), str(cert_path(cert_dir, cn)), str(key_path(cert_dir, cn))
 
 
 def client_tls(cert_dir: Path, cn: str, *, verify_names: bool = True) -> dict[str, object]:

@@ -144,12 +144,6 @@ class Inventory:
     def robots(self) -> tuple[int, ...]:
         return tuple(sorted(r for h in self.hosts for r in h.robots))
 
-    def robot_host(self, robot: int) -> Host:
-        for h in self.hosts:
-            if robot in h.robots:
-                return h
-        raise KeyError(robot)
-
 
 # ---------------------------------------------------------------------------------------------------------
 # Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).

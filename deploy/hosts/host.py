@@ -65,7 +65,7 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
     swarm = ["--swarm", inv.swarm]
     common = ["--cfg", str(cfg), "--stdin-eof-exit"]
     if p.kind == "router":
-        listen = [a for ep in p.config["listen"]["endpoints"] for a in ("--listen", ep)]
+        listen = [a for ep in inv.host(p.identity.host).listen for a in ("--listen", str(ep))]
         return python_argv("deploy.cli", "router", *listen, *common)
     if p.kind == "world":
         if inv.scenario is None:

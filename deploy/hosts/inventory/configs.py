@@ -28,14 +28,16 @@ from deploy.hosts.inventory.topology import (
 )
 
 ZENOH_MAX_SESSIONS = 1000  # Zenoh's default transport/unicast/max_sessions
+SESSION_MARGIN = 100
 
 
 def _router_tuning(inv: Inventory, name: str) -> Tuning:
     """The inventory's tuning, with room for every session should Zenoh's default be too small."""
     t = inv.zenoh
-    sessions = router_clients(inv, name) + 2 + len(inv.hosts)  # + the world and the monitor
-    if t.max_sessions is None and sessions > ZENOH_MAX_SESSIONS - 100:
-        return replace(t, max_sessions=sessions + 100)
+    # its agent processes, the world and the monitor, and at most one link per other router
+    sessions = router_clients(inv, name) + 2 + len(inv.hosts)
+    if t.max_sessions is None and sessions > ZENOH_MAX_SESSIONS - SESSION_MARGIN:
+        return replace(t, max_sessions=sessions + SESSION_MARGIN)
     return t
 
 

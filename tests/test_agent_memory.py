@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import msgpack
+import pytest
 from processes import until
 
 from agent.core.synchronizer import SyncConfig
@@ -110,6 +111,7 @@ async def test_a_closed_agent_does_not_stall_its_neighbours():
     assert dropped >= 1
 
 
+@pytest.mark.slow
 async def test_control_hook_drops_messages_and_stops_an_agent():
     world = World(load_scenario("fig11a_rotation_penalty"))
     bus = MemoryBus()

@@ -60,6 +60,8 @@ def _check(result: dict, world: World) -> None:
     assert compare(result, ref) == []
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_fig8_doors_path_moves_to_the_other_door_and_back(tmp_path):
     out = tmp_path / "fig8"
     proc = _run("fig8_doors", out, "f1", "--agents-per-process", "45")
@@ -87,6 +89,8 @@ def _small_scenario(n: int, events_of) -> dict:
     return data
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_loss_kill_20_percent_and_arrivals_match_the_reference(tmp_path):
     n = 24
 
@@ -130,6 +134,8 @@ def _inject(ep: str, swarm: str, *args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_inject_kill_door_loss_delay_add_and_errors(tmp_path, procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
     sw = "f3"

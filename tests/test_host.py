@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from child_output import ChildOutput, starts
 from processes import assert_gone, logged_pids
 
@@ -69,6 +70,8 @@ def start_host(tmp: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_path):
     out = tmp_path / "a"
     p = start_host(tmp_path)
@@ -102,6 +105,7 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
         p.stderr.close()
 
 
+@pytest.mark.zenoh
 def test_sigterm_while_starting_ends_what_was_started_and_exits_0(tmp_path):
     p = start_host(tmp_path)
     pids = tmp_path / "a" / "logs" / "pids"

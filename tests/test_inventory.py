@@ -316,6 +316,7 @@ def test_cli_reports_a_bad_inventory_with_exit_2_and_no_traceback(tmp_path, caps
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.zenoh
 def test_module_cli_check_and_configs(tmp_path):
     def run(*args: str) -> subprocess.CompletedProcess:
         argv = [sys.executable, "-m", "deploy.hosts.inventory", *args]

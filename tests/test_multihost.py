@@ -140,6 +140,8 @@ def dep(lab, tmp_path_factory):
     return d
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_plan_matches_the_namespaces(dep):
     """The inventory gives what each namespace host starts."""
     assert set(dep.cfg["a"]) == {"router", "monitor"}
@@ -150,6 +152,8 @@ def test_plan_matches_the_namespaces(dep):
     assert robot3["transport"]["link"]["tls"]["connect_certificate"].endswith("robot-3.crt")
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_mtls_pub_sub_across_two_routers(dep):
     """Robot 3 on host c publishes; the monitor on host a receives it through router b and router a."""
     pub = dep.start_ready("c", "agents-0", "pub", f"{KEY}/state/3", f"{KEY}/report/3", name="robot3-pub")
@@ -160,6 +164,8 @@ def test_mtls_pub_sub_across_two_routers(dep):
         dep.lab.stop(pub.p)
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_robot_cannot_publish_another_robots_state(dep):
     """robot-3's certificate putting on state/4 is dropped by router b; its own state/3, interleaved, is not."""
     forger = dep.start_ready(
@@ -197,6 +203,8 @@ def _client_cfg(dep: Deployment, name: str, tls: dict | None, endpoint: str | No
     return path
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_clients_without_a_valid_certificate_cannot_connect(dep):
     """A certificate from another CA, no certificate, or plain TCP: the session does not open."""
     from deploy.hosts.certs import CertSpec, issue
@@ -245,6 +253,8 @@ def cut_and_heal(dep: Deployment, host: int, key: str, also: str | None = None) 
     return gone["t"] - cut, back["t"] - healed
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_cut_link_drops_the_token_within_the_lease_and_heal_restores_it(dep, record_property):
     """Cut c's cable: robot 3's token is gone at a after ~lease; b's robot stays; restore: it returns.
     Then cut b (a router link): both robots' tokens go; restore: both return."""

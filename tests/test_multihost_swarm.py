@@ -138,6 +138,9 @@ def lab(tmp_path):
         assert net.leftovers() == [], "namespaces left behind"
 
 
+@pytest.mark.slow
+@pytest.mark.netns
+@pytest.mark.zenoh
 def test_three_hosts_over_mtls_forgery_partition_and_heal(lab, record_property):
     t0 = time.monotonic()
     for host in ("a", "b", "c"):  # by hand, in any order: the monitor starts the swarm when all are alive

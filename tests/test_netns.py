@@ -45,6 +45,8 @@ def test_skip_reasons(monkeypatch):
     assert unavailable_reason() == "network namespace tests need iproute2 (the `ip` command)"
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 @needs_netns
 def test_hosts_talk_and_a_cut_link_stops_them():
     before = _root_network()
@@ -68,6 +70,8 @@ def test_hosts_talk_and_a_cut_link_stops_them():
     assert _root_network() == before
 
 
+@pytest.mark.netns
+@pytest.mark.zenoh
 @needs_netns
 def test_cleanup_also_on_failure():
     lab = NetnsLab(2)

@@ -120,6 +120,7 @@ def cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.zenoh
 def test_cli_run_writes_result_and_picture(tmp_path):
     proc = cli("run", "fig8_doors", "--transport", "memory", "--out", str(tmp_path), "--verify")
     assert proc.returncode == 0, proc.stderr
@@ -129,6 +130,7 @@ def test_cli_run_writes_result_and_picture(tmp_path):
     assert "all 89 robots match" in proc.stdout
 
 
+@pytest.mark.zenoh
 def test_cli_rejects_a_bad_scenario_without_traceback(tmp_path):
     bad = tmp_path / "bad.json"
     data = random_scenario(1, 10, 1.0, 0.0, "euclidean", False)

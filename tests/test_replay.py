@@ -94,6 +94,7 @@ def recorded_log(tmp_path_factory) -> Path:
     return record_from_world_service(tmp_path_factory.mktemp("record"))
 
 
+@pytest.mark.zenoh
 def test_agents_driven_by_a_recorded_log_build_the_reference_tree(recorded_log):
     log_path = recorded_log
     log = load_sensor_log(log_path)
@@ -170,6 +171,7 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
     return {i: r.node for i, r in decoded.items()}
 
 
+@pytest.mark.zenoh
 def test_agent_processes_replaying_a_log_over_zenoh_build_the_reference_tree(recorded_log):
     reports = run_replayed_over_zenoh(recorded_log, list(range(N)))
     s = parse_scenario(scenario_dict())

@@ -141,6 +141,7 @@ _VALUES = st.recursive(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(st.lists(_VALUES, min_size=6, max_size=13))
 def test_the_monitor_never_raises_on_an_arbitrary_array(items):

@@ -235,6 +235,7 @@ def _until_seen(session: zenoh.Session, key: str, inbox: Inbox, timeout: float =
         inbox.wait_for_any(0.05)
 
 
+@pytest.mark.zenoh
 def test_live_acl_through_a_tls_router(loopback):
     inv = loopback
     assert [i.cn for i in identities(inv)] == ["router-a", "robot-3", "robot-4", "world", "monitor"]

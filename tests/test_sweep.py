@@ -136,6 +136,7 @@ def test_alpha_sweep_matches_the_reference_on_a_held_out_world(held_out_file, tm
         assert (tmp_path / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_sweeps_are_deterministic_for_a_seed_whatever_the_jobs(held_out_file, tmp_path):
     base = ["--seed", "3", "--quiet"]
     alpha = ["sweep", "alpha", str(held_out_file), "--values", "0.5,3", "--seeds", "2", *base]
@@ -224,6 +225,8 @@ def test_missing_out_and_unknown_scenario_exit_2(tmp_path, capsys):
     assert not (tmp_path / "degree.csv").exists()
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_a_zenoh_plan_equals_the_memory_plan():
     scn = load_scenario("fig11a_rotation_penalty")
     over_zenoh, _ = plan_once(scn, "zenoh")

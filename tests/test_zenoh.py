@@ -67,6 +67,8 @@ def test_launchers_write_the_flags_the_agent_process_reads():
     assert agent_options(build_parser().parse_args(replace(opts, timeout=1.5).argv([3]))).timeout == 1.5
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_file, tmp_path):
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -84,6 +86,8 @@ def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_fil
     _assert_gone(pids)
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
     conn = ["--connect", ep, "--swarm", "t2"]
@@ -113,6 +117,8 @@ def test_hand_started_router_world_agents_monitor(scenario_file, tmp_path, procs
     assert agents.wait(30) == 0
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_killed_and_hung_agents_do_not_stall_their_neighbours(scenario_file, tmp_path, procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("t3")
@@ -184,6 +190,8 @@ def _wait_started(launcher: subprocess.Popen, out: Path, children: int) -> None:
     assert started and launcher.poll() is None
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
     out = tmp_path / "intr"
     with open(tmp_path / "launcher.log", "wb") as log:
@@ -204,6 +212,8 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
     _assert_gone(_logged_pids(out))
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
     out = tmp_path / "orphans"
     launcher = subprocess.Popen(
@@ -220,6 +230,7 @@ def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
     _assert_gone(_logged_pids(out), timeout=20)
 
 
+@pytest.mark.zenoh
 def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
     procs.start("world", [*SWARMPATH, "world", "fig11a_rotation_penalty", "--listen", ep, "--swarm", "t6"])
@@ -244,6 +255,7 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
     assert not math.isnan(reading["ob"][0])
 
 
+@pytest.mark.zenoh
 def test_agents_can_run_at_a_lower_cpu_priority():
     from agent.agent_process import build_parser
 
@@ -259,6 +271,8 @@ def test_agents_can_run_at_a_lower_cpu_priority():
     assert out.stdout.strip() == "3"
 
 
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_the_demo_runs_end_to_end_and_matches_the_reference(tmp_path):
     # The README's main command: 200 processes, about 30 s here
     out = tmp_path / "demo"

@@ -33,7 +33,7 @@ from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
 from agent.runtime import Agent, AgentConfig
 from agent.statebus import StateBus
-from agent.world_sensors import WorldServiceSensors
+from agent.world_sensors import WorldServiceSensors, ask_world
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_transport import ZenohTransport
 
@@ -183,17 +183,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
-    """The mission, asked of the world service once its liveliness token says it is up."""
+    """The mission, asked of the world service (waiting for it to come up, for `timeout` seconds)."""
     try:
         async with asyncio.timeout(timeout):
-            await hub.wait_token(keys.world_alive)
-            for _attempt in range(2):  # once more: a reply can still time out under load
-                for _key, ok, payload in await hub.get(keys.mission, timeout=5.0):
-                    if ok:
-                        try:
-                            return decode_mission(payload)
-                        except MessageError as exc:
-                            print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
+            for payload in await ask_world(hub, keys, keys.mission, 5.0):
+                try:
+                    return decode_mission(payload)
+                except MessageError as exc:
+                    print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
     except TimeoutError:
         pass
     raise TimeoutError(f"no world service answered on {keys.mission}")

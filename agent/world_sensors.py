@@ -47,18 +47,13 @@ class WorldServiceSensors:
             self._on_change()
 
     async def wait_ready(self) -> None:
-        """Until the first reading is known: asked of the world once its liveliness token is up (or
-        pushed by it meanwhile); TimeoutError after `timeout` seconds."""
+        """Until the first reading is known (answered, or pushed meanwhile); TimeoutError after
+        `timeout` seconds."""
         try:
             async with asyncio.timeout(self.timeout):
-                await self.hub.wait_token(self.keys.world_alive)
-                for _attempt in range(2):  # once more: a reply can still time out under load
-                    if self._known.is_set():
-                        return
-                    for _key, ok, payload in await self.hub.get(self.key, timeout=min(15.0, self.timeout)):
-                        if ok:
-                            self._on_payload(payload)
-                await self._known.wait()  # both replies lost: a push may still come
+                for payload in await ask_world(self.hub, self.keys, self.key, min(15.0, self.timeout)):
+                    self._on_payload(payload)
+                await self._known.wait()  # every reply lost: a push may still come
         except TimeoutError:
             pass
         if not self._known.is_set():
@@ -69,3 +64,15 @@ class WorldServiceSensors:
 
     def close(self) -> None:
         self.hub.unsubscribe(self.key, self._on_payload)
+
+
+async def ask_world(hub: Hub, keys: Keys, key: str, query_timeout: float, attempts: int = 3) -> list[bytes]:
+    """The payloads the world service answers on `key` (empty if it never did). A world that is up
+    answers the first query, as most do at start-up; while nobody answers, the next query waits for
+    the world's liveliness token, declared once all its queryables are. The caller bounds the wait."""
+    for _ in range(attempts):
+        answers = [payload for _key, ok, payload in await hub.get(key, timeout=query_timeout) if ok]
+        if answers:
+            return answers
+        await hub.wait_token(keys.world_alive)  # at once if the world is up: then a reply was lost
+    return []

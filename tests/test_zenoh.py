@@ -283,3 +283,21 @@ def test_the_demo_runs_end_to_end_and_matches_the_reference(tmp_path):
     result = json.loads((out / "result.json").read_text())
     assert result["converged"] and result["psi"] > 0
     assert (out / "network.png").stat().st_size > 0
+
+
+def test_launchers_leave_every_module_compiled(tmp_path, monkeypatch):
+    """Children do not write bytecode (PYTHONDONTWRITEBYTECODE): what the launcher compiles is all they
+    get, so it must be every module of the three packages, wherever they live."""
+    import importlib.util
+
+    import agent
+    import deploy
+    import sim_world
+    from deploy.launch.supervisor import ensure_bytecode
+
+    monkeypatch.setenv("PYTHONPYCACHEPREFIX", str(tmp_path))  # fresh caches, not the developer's
+    monkeypatch.setattr(sys, "pycache_prefix", str(tmp_path))
+    ensure_bytecode()
+    for pkg in (agent, deploy, sim_world):
+        for src in Path(pkg.__file__).parent.rglob("*.py"):
+            assert Path(importlib.util.cache_from_source(str(src))).is_file(), src

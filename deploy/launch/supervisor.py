@@ -59,10 +59,13 @@ def ensure_bytecode() -> None:
     (PYTHONDONTWRITEBYTECODE stops a child from caching what it compiled: time and memory in each)."""
     import compileall
 
-    root = Path(__file__).resolve().parents[1]
-    for pkg in ("agent", "deploy", "sim_world"):
-        if (root / pkg).is_dir():
-            compileall.compile_dir(root / pkg, quiet=2)
+    import agent
+    import deploy
+    import sim_world
+
+    for pkg in (agent, deploy, sim_world):
+        for where in pkg.__path__:
+            compileall.compile_dir(where, quiet=2)
 
 
 def python_argv(module: str, *args: str) -> list[str]:

@@ -12,7 +12,7 @@ from typing import Any
 
 from agent.hub import Hub
 from agent.keys import Keys
-from agent.messages import VERSION, pack, unpack_map
+from agent.messages import VERSION, MessageError, pack, unpack_map
 
 
 class WorldRefused(RuntimeError):
@@ -31,14 +31,29 @@ async def wait_world(hub: Hub, keys: Keys, timeout: float) -> None:
 
 
 async def ask(
-    hub: Hub, key: str, what: str, payload: bytes | None = None, *, timeout: float = 10.0
+    hub: Hub,
+    key: str,
+    what: str,
+    payload: bytes | None = None,
+    *,
+    timeout: float = 10.0,
+    attempts: int = 3,
 ) -> dict[str, Any]:
-    """The world's answer on `key`, a map; `what` names it in error messages."""
-    for _key, ok, data in await hub.get(key, payload, timeout=timeout):
-        if not ok:
-            raise WorldRefused(f"{what}: {unpack_map(data, what).get('error', 'error reply')}")
-        return unpack_map(data, what)
-    raise TimeoutError(f"no answer on {key} (is the world service running?)")
+    """The world's answer on `key`, a map; `what` names it in error messages. A query that gets no
+    answer in `timeout` seconds [s] is asked again, `attempts` times in all: a world busy serving a
+    few hundred robots at start-up can be slower than one query's timeout."""
+    for _ in range(attempts):
+        for _key, ok, data in await hub.get(key, payload, timeout=timeout):
+            if ok:
+                return unpack_map(data, what)
+            try:
+                refusal = unpack_map(data, what)
+            except MessageError:
+                continue  # not the world's: Zenoh's own error reply (the query timed out)
+            raise WorldRefused(f"{what}: {refusal.get('error', 'error reply')}")
+    raise TimeoutError(
+        f"no answer on {key} after {attempts} queries of {timeout:g} s (is the world service running?)"
+    )
 
 
 async def truth(hub: Hub, keys: Keys, *, timeout: float = 10.0) -> dict[str, Any]:
@@ -49,5 +64,6 @@ async def truth(hub: Hub, keys: Keys, *, timeout: float = 10.0) -> dict[str, Any
 async def admin(
     hub: Hub, keys: Keys, op: str, args: dict[str, Any], *, timeout: float = 10.0
 ) -> dict[str, Any]:
-    """One world/admin/<op> request (start, door, add, remove) and the world's answer."""
-    return await ask(hub, keys.admin(op), op, pack({"v": VERSION, **args}), timeout=timeout)
+    """One world/admin/<op> request (start, door, add, remove) and the world's answer. Asked once: an
+    add whose answer was lost must not add a second robot."""
+    return await ask(hub, keys.admin(op), op, pack({"v": VERSION, **args}), timeout=timeout, attempts=1)

@@ -183,14 +183,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
-    """The mission, asked of the world service (waiting for it to come up, for `timeout` seconds)."""
+    """The mission, asked of the world service (waiting for it to come up, for `timeout` seconds;
+    a world too busy to answer one query in time is asked again, not given up on)."""
     try:
         async with asyncio.timeout(timeout):
-            for payload in await ask_world(hub, keys, keys.mission, 5.0):
-                try:
-                    return decode_mission(payload)
-                except MessageError as exc:
-                    print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
+            while True:
+                for payload in await ask_world(hub, keys, keys.mission, 5.0):
+                    try:
+                        return decode_mission(payload)
+                    except MessageError as exc:
+                        print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
     except TimeoutError:
         pass
     raise TimeoutError(f"no world service answered on {keys.mission}")

@@ -18,13 +18,15 @@ EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args
+    from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
     p = sub.add_parser(
         "run",
         help="plan on a scenario and write DIR/result.json and DIR/network.png",
         description="Plan a path on SCENARIO (a JSON file or the name of a shipped scenario) and write "
-        "DIR/result.json and DIR/network.png. With the zenoh transport (the default) every robot is an "
-        "agent process talking over a Zenoh router on loopback, with a world service and a monitor; "
+        "DIR/result.json and DIR/network.png. With the zenoh transport (the default) the robots run in agent "
+        "processes (one per robot, or packed into one per core for a swarm bigger than this machine holds: "
+        "--agents-per-process) talking over a Zenoh router on loopback, with a world service and a monitor; "
         "with --transport memory the robots run in lock-step in this process. With --verify the run is "
         "compared robot by robot with the centralized reference planner, and a mismatch makes the exit "
         "status 1.",
@@ -36,13 +38,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
     p.add_argument("--max-rounds", type=int, default=None, help="memory: give up after this many rounds")
-    p.add_argument(
-        "--agents-per-process",
-        type=int,
-        default=1,
-        metavar="K",
-        help="zenoh: robots per agent process (default 1: one process per robot)",
-    )
+    add_layout_args(p, ready_timeout=READY_TIMEOUT)
     p.add_argument(
         "--max-wait", type=float, default=120.0, metavar="S", help="zenoh: give up this long after the start"
     )
@@ -148,17 +144,16 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args, parse_ids
     from agent.zconfig import add_zenoh_args
+    from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
     p = sub.add_parser(
         "agents",
-        help="start many robots on this host: one process each, or K per process",
+        help="start many robots on this host: one process each, K per process, or as this machine holds",
         description="Start the robots --ids on this host as agent processes connected to ENDPOINT, wait "
         "until all are ready (then print `ready`), and end them all on Ctrl-C or SIGTERM.",
     )
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
-    p.add_argument(
-        "--agents-per-process", type=int, default=1, metavar="K", help="robots per process (default 1)"
-    )
+    add_layout_args(p, ready_timeout=READY_TIMEOUT)
     add_agent_args(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)

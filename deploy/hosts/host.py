@@ -163,9 +163,8 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                 batch = [s for s in slots if s.proc.kind == kind]
                 for s in batch:
                     await start(s)
-                async with asyncio.TaskGroup() as tg:
-                    for s in batch:
-                        tg.create_task(ready(s))
+                children = [s.child for s in batch if s.child is not None]
+                await sup.wait_all_ready(children, READY_TIMEOUT[kind])  # one failure: one message
 
         async def supervise() -> int:
             await start_all()

@@ -32,10 +32,13 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     import asyncio
 
     from deploy.launch.progress import Progress
+    from deploy.launch.supervisor import LaunchError
     from deploy.launch.swarm import SwarmOptions, run_swarm
 
     opts = SwarmOptions(
         agents_per_process=args.agents_per_process,
+        force=args.force,
+        ready_timeout=args.ready_timeout,
         period=args.period,
         timeout=args.timeout,
         repeat=args.repeat,
@@ -51,6 +54,9 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
                 str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
             )
         )
+    except LaunchError as exc:
+        print(f"swarmpath: {exc}", file=sys.stderr)
+        return exc.exit_status
     finally:
         progress.close()
     result = run.result
@@ -82,6 +88,7 @@ def demo_command(args: argparse.Namespace) -> int:
     import json
 
     from deploy.launch.demo import demo_scenario
+    from deploy.launch.layout import READY_TIMEOUT
     from sim_world.scenario import parse_scenario
 
     data = demo_scenario()
@@ -94,6 +101,8 @@ def demo_command(args: argparse.Namespace) -> int:
         transport="zenoh",
         verify=True,
         agents_per_process=1,
+        force=False,
+        ready_timeout=READY_TIMEOUT,
         period=0.0,
         timeout=None,
         repeat=0.5,

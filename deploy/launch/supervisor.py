@@ -23,8 +23,23 @@ from typing import BinaryIO, Self
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 
 
-class ChildFailed(RuntimeError):
-    """A child exited, or did not get ready in time."""
+class LaunchError(RuntimeError):
+    """A launcher cannot go on; its message is a line or two for the user, and exit_status its code."""
+
+    exit_status = 1
+
+
+class ChildFailed(LaunchError):
+    """A child exited, or did not get ready in time: `<name> <why>: <its last log line> (log: <path>)`."""
+
+    def __init__(self, child: Child, why: str, more: str = "") -> None:
+        self.child = child
+        self.why = why
+        last = child.last_log_line()
+        text = f"{child.name} {why}" + (f": {last}" if last else "")
+        if child.log is not None:
+            text += f" (log: {child.log})"
+        super().__init__(text + (f"\n{more}" if more else ""))
 
 
 @dataclass
@@ -39,11 +54,14 @@ class Child:
     def pid(self) -> int:
         return self.proc.pid
 
-    def log_tail(self, n: int = 15) -> str:
+    def last_log_line(self) -> str:
+        """The last non-blank line of the child's log (a traceback's last line says what went wrong)."""
         if self.log is None or not self.log.exists():
             return ""
-        lines = self.log.read_text(errors="replace").splitlines()[-n:]
-        return "\n".join(f"  {self.name}| {line}" for line in lines)
+        with open(self.log, "rb") as f:
+            f.seek(max(0, self.log.stat().st_size - 4096))
+            lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines() if ln.strip()]
+        return _printable(lines[-1])[:300] if lines else ""
 
 
 def free_port() -> int:
@@ -118,8 +136,7 @@ class Supervisor:
                     if not raw:
                         await child.proc.wait()
                         raise ChildFailed(
-                            f"{child.name} exited with status {child.proc.returncode} before it was ready\n"
-                            + child.log_tail()
+                            child, f"exited with status {child.proc.returncode} before it was ready"
                         )
                     line = raw.decode(errors="replace").rstrip("\n")
                     if line.startswith("ready"):
@@ -127,10 +144,42 @@ class Supervisor:
                         break
         except TimeoutError:
             raise ChildFailed(
-                f"{child.name} was not ready after {timeout:g} s\n" + child.log_tail()
+                child, f"was not ready after {timeout:g} s (a longer --ready-timeout gives it more time)"
             ) from None
         self._tasks.append(asyncio.create_task(self._read(child)))
         return child.ready_line
+
+    async def wait_all_ready(
+        self, children: Sequence[Child], timeout: float, on_ready: Callable[[int], None] | None = None
+    ) -> None:
+        """Until every child is ready (on_ready(k) as the k-th is). On the first failure, the others'
+        waits end and one ChildFailed says which child, why, and how many others had failed too."""
+        ready = 0
+
+        async def one(child: Child) -> None:
+            nonlocal ready
+            await self.wait_ready(child, timeout)
+            ready += 1
+            if on_ready is not None:
+                on_ready(ready)
+
+        tasks = [asyncio.create_task(one(c)) for c in children]
+        try:
+            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+        finally:
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+        failed = [e for t in done if not t.cancelled() and (e := t.exception()) is not None]
+        if failed:
+            first = failed[0]
+            if not isinstance(first, ChildFailed):  # a bug, not a child: let it show
+                raise first
+            gone = sum(1 for c in children if c is not first.child and c.proc.returncode not in (None, 0))
+            more = (
+                f"{gone} other {'process has' if gone == 1 else 'processes have'} exited too" if gone else ""
+            )
+            raise ChildFailed(first.child, first.why, more) from None
 
     def watch_ready(self, child: Child, timeout: float) -> None:
         """wait_ready without waiting for it: the supervisor owns the wait and ends it on the way out. A
@@ -191,6 +240,11 @@ def _open_log(path: Path | None) -> BinaryIO:
 def _append(path: Path, text: str) -> None:
     with open(path, "a") as f:
         f.write(text)
+
+
+def _printable(text: str) -> str:
+    """A child's log line made safe for a terminal: control characters shown, not sent."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
 
 
 def _signal_group(pgid: int, sig: int) -> None:

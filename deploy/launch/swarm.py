@@ -20,7 +20,16 @@ from pathlib import Path
 from typing import Any
 
 from agent.agent_process import AgentOptions, agent_options
-from deploy.launch.supervisor import Child, ChildFailed, Supervisor, ensure_bytecode, free_port, python_argv
+from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
+from deploy.launch.supervisor import (
+    Child,
+    ChildFailed,
+    LaunchError,
+    Supervisor,
+    ensure_bytecode,
+    free_port,
+    python_argv,
+)
 
 RouterPortAttempts = 3
 
@@ -29,9 +38,10 @@ RouterPortAttempts = 3
 class SwarmOptions(AgentOptions):
     """How run_swarm launches a swarm: the agents' options (AgentOptions, keyword-only) and the rest."""
 
-    agents_per_process: int = 1
+    agents_per_process: int | None = None  # robots per process; None: auto (deploy/launch/layout.py)
+    force: bool = False  # start as many processes as asked, even more than this machine holds
     max_wait: float = 120.0  # [s] after the start, before the monitor gives up
-    ready_timeout: float = 180.0  # [s] for all processes to be ready
+    ready_timeout: float = READY_TIMEOUT  # [s] each process has to say it is ready
     measure_pss: bool = False
     events: bool = True  # run the scenario's events (the monitor fires them; we start added robots)
     # Agents run this much lower in CPU priority than router, world and monitor on the same host: on 2
@@ -79,14 +89,17 @@ async def run_swarm(
     *,
     on_progress: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> SwarmRun:
-    """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/."""
+    """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/.
+    Raises LaunchError (deploy/launch/supervisor.py) if it cannot: too many processes asked for, or a
+    process that exited or did not get ready within opts.ready_timeout."""
+    layout = choose_layout(len(robot_ids), opts.agents_per_process, this_machine(), force=opts.force)
     out_dir.mkdir(parents=True, exist_ok=True)
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
 
     def agents_argv(ids: list[int], conn: list[str]) -> list[str]:
-        return agent_process_argv(opts, ids, opts.agents_per_process, conn)
+        return agent_process_argv(opts, ids, layout.per_process, conn)
 
     def on_line(child: Child, line: str) -> None:
         if child.name == "monitor":
@@ -101,7 +114,7 @@ async def run_swarm(
                 await sup.start(
                     f"router-{attempt}" if attempt else "router",
                     python_argv("deploy.cli", "router", "--listen", endpoint, "--stdin-eof-exit"),
-                    timeout=30,
+                    timeout=opts.ready_timeout,
                 )
                 break
             except ChildFailed:  # the port was taken in between: try another one
@@ -112,7 +125,7 @@ async def run_swarm(
         await sup.start(
             "world",
             python_argv("deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit", *conn),
-            timeout=60,
+            timeout=opts.ready_timeout,
         )
         monitor = await sup.start(
             "monitor",
@@ -133,22 +146,14 @@ async def run_swarm(
                 *(["--events"] if opts.events else []),
                 *conn,
             ),
-            timeout=60,
+            timeout=opts.ready_timeout,
         )
-        groups = id_groups(robot_ids, opts.agents_per_process)
-        note("phase", {"text": f"starting {len(robot_ids)} agents in {len(groups)} processes"})
+        note("phase", {"text": layout.describe(len(robot_ids))})
+        groups = id_groups(robot_ids, layout.per_process)
         agents = [await sup.spawn(f"agents-{k}", agents_argv(g, conn)) for k, g in enumerate(groups)]
-        ready = 0
-
-        async def one_ready(child: Child) -> None:
-            nonlocal ready
-            await sup.wait_ready(child, opts.ready_timeout)
-            ready += 1
-            note("agents_ready", {"ready": ready, "processes": len(agents)})
-
-        async with asyncio.TaskGroup() as tg:
-            for child in agents:
-                tg.create_task(one_ready(child))
+        await sup.wait_all_ready(
+            agents, opts.ready_timeout, lambda k: note("agents_ready", {"ready": k, "processes": len(agents)})
+        )
         startup_s = time.perf_counter() - t_launch
         note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
 
@@ -158,7 +163,7 @@ async def run_swarm(
             kind, _, data = line.partition(" ")
             if kind == "spawn":  # robots added by an event: their agents join the running swarm
                 new_ids = json.loads(data)["ids"]
-                for g in id_groups(new_ids, opts.agents_per_process):
+                for g in id_groups(new_ids, layout.per_process):
                     child = await sup.spawn(f"agents-{len(agents)}", agents_argv(g, conn))
                     agents.append(child)
                     sup.watch_ready(child, opts.ready_timeout)
@@ -183,23 +188,21 @@ def agents_command(args: argparse.Namespace) -> int:
     from agent.lifecycle import stop_event
     from agent.zconfig import zenoh_argv
 
-    if args.agents_per_process < 1:
-        raise SystemExit("--agents-per-process must be >= 1")
     opts = agent_options(args)
     conn = zenoh_argv(args)
 
     async def main() -> int:
         stop = stop_event(stdin_eof_exit=args.stdin_eof_exit)
-        groups = id_groups(args.ids, args.agents_per_process)
+        layout = choose_layout(len(args.ids), args.agents_per_process, this_machine(), force=args.force)
+        print(f"agents: {layout.describe(len(args.ids))}", file=sys.stderr, flush=True)
+        groups = id_groups(args.ids, layout.per_process)
         ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
-                await sup.spawn(f"agents-{k}", agent_process_argv(opts, g, args.agents_per_process, conn))
+                await sup.spawn(f"agents-{k}", agent_process_argv(opts, g, layout.per_process, conn))
                 for k, g in enumerate(groups)
             ]
-            async with asyncio.TaskGroup() as tg:
-                for c in children:
-                    tg.create_task(sup.wait_ready(c, 300.0))
+            await sup.wait_all_ready(children, args.ready_timeout)
             print(f"ready {len(args.ids)} agents in {len(children)} processes", flush=True)
             async with asyncio.TaskGroup() as tg:  # until a stop, or the first child's exit
                 waits = [tg.create_task(stop.wait()), *(tg.create_task(c.proc.wait()) for c in children)]
@@ -210,8 +213,8 @@ def agents_command(args: argparse.Namespace) -> int:
 
     try:
         return asyncio.run(main())
-    except ChildFailed as exc:
+    except LaunchError as exc:
         print(f"agents: {exc}", file=sys.stderr)
-        return 1
+        return exc.exit_status
     except KeyboardInterrupt:
         return 130

@@ -1,0 +1,132 @@
+"""How many agent processes a swarm gets on this machine: `--agents-per-process auto|K` and `--force`.
+
+A one-robot process costs memory and, above all, a share of the CPU: a few hundred of them on two
+cores starve the router, the world service and the monitor until start-up queries time out. So
+`auto` (the default) keeps one process per robot while the machine holds them (the demo's 200 robots
+on two cores) and packs a bigger swarm into one process per core. An explicit K that asks for more
+processes than the machine holds is refused at once, before anything starts, unless forced.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from dataclasses import dataclass
+
+from deploy.launch.supervisor import LaunchError
+
+AUTO = "auto"
+ONE_ROBOT_PROCESSES_PER_CORE = 100  # what two cores carry beside router, world and monitor: the demo
+PROCESS_PSS_KB = 15_000  # [kB] measured proportional set size of one one-robot agent process
+READY_TIMEOUT = 180.0  # [s] default of --ready-timeout
+MEMORY_SHARE = 0.8  # of MemAvailable the agent processes may take; the rest for router, world, monitor
+
+
+class TooManyProcesses(LaunchError):
+    """An explicit --agents-per-process asks for more processes than this machine holds."""
+
+    exit_status = 2  # bad input: refused before anything starts
+
+
+@dataclass(frozen=True)
+class Machine:
+    cores: int
+    mem_available_kb: int
+
+    @property
+    def max_processes(self) -> int:
+        """The agent processes this machine holds: the CPU bound or the memory bound, the lower."""
+        by_cpu = ONE_ROBOT_PROCESSES_PER_CORE * self.cores
+        by_memory = int(MEMORY_SHARE * self.mem_available_kb) // PROCESS_PSS_KB
+        return max(1, min(by_cpu, by_memory))
+
+    def describe(self) -> str:
+        return (
+            f"{self.max_processes} on {self.cores} cores and {self.mem_available_kb / 1e6:.1f} GB available "
+            f"({ONE_ROBOT_PROCESSES_PER_CORE} per core, {PROCESS_PSS_KB // 1000} MB each)"
+        )
+
+
+def this_machine() -> Machine:
+    cores = os.cpu_count() or 1
+    try:
+        with open("/proc/meminfo") as f:
+            fields = dict(line.split(":", 1) for line in f if ":" in line)
+        mem_kb = int(fields["MemAvailable"].split()[0])
+    except (OSError, KeyError, ValueError):  # not Linux: assume memory is not what binds
+        mem_kb = PROCESS_PSS_KB * ONE_ROBOT_PROCESSES_PER_CORE * cores
+    return Machine(cores, mem_kb)
+
+
+@dataclass(frozen=True)
+class Layout:
+    per_process: int  # robots per agent process
+    processes: int
+    reason: str  # what was chosen and why, for the start-up line
+
+    def describe(self, robots: int) -> str:
+        if self.per_process == 1:
+            return f"starting {robots} agents in {self.processes} processes, one robot each ({self.reason})"
+        return (
+            f"starting {robots} agents in {self.processes} processes of up to {self.per_process} robots "
+            f"({self.reason})"
+        )
+
+
+def per_process_arg(text: str) -> int | None:
+    """--agents-per-process: `auto` (None) or a positive number of robots."""
+    if text == AUTO:
+        return None
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {AUTO} or a whole number >= 1")
+    return int(text)
+
+
+def choose_layout(robots: int, per_process: int | None, machine: Machine, *, force: bool = False) -> Layout:
+    """The agent processes for `robots` robots; per_process None is `auto`. TooManyProcesses if an
+    explicit per_process needs more processes than the machine holds and force is not set."""
+    robots = max(1, robots)
+    if per_process is None:
+        if robots <= machine.max_processes:
+            return Layout(1, robots, f"--agents-per-process {AUTO}: this machine holds that many")
+        k = math.ceil(robots / machine.cores)
+        return Layout(
+            k,
+            math.ceil(robots / k),
+            f"--agents-per-process {AUTO}: one process per core; this machine holds at most "
+            f"{machine.max_processes} one-robot processes",
+        )
+    processes = math.ceil(robots / per_process)
+    if processes > machine.max_processes and not force:
+        raise TooManyProcesses(
+            f"--agents-per-process {per_process} would start {processes} agent processes; this machine "
+            f"holds {machine.describe()}: use --agents-per-process {AUTO} or at least "
+            f"{math.ceil(robots / machine.max_processes)}, or --force"
+        )
+    return Layout(per_process, processes, f"--agents-per-process {per_process}")
+
+
+def add_layout_args(parser: argparse.ArgumentParser, *, ready_timeout: float) -> None:
+    """The flags of every command that starts a swarm's agent processes on this host."""
+    parser.add_argument(
+        "--agents-per-process",
+        type=per_process_arg,
+        default=None,
+        metavar="K",
+        help=f"robots per agent process (default {AUTO}: one process per robot while this machine holds "
+        f"them, {ONE_ROBOT_PROCESSES_PER_CORE} per core and {PROCESS_PSS_KB // 1000} MB each, else one "
+        "process per core)",
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="start the processes --agents-per-process asks for even if this machine cannot hold them",
+    )
+    parser.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=ready_timeout,
+        metavar="S",
+        help=f"give each process this long to say it is ready, then end the run [s] (default {ready_timeout:g})",
+    )

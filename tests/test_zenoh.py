@@ -5,6 +5,7 @@ Every test uses its own free port and swarm name, and checks that every process 
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -26,8 +27,9 @@ from agent.agent_process import AgentOptions, agent_options, build_parser
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.zconfig import make_config
+from deploy.launch.layout import Machine, TooManyProcesses, choose_layout, per_process_arg
 from deploy.launch.supervisor import free_port
-from sim_world.generated_worlds import generated_with_path
+from sim_world.generated_worlds import generated_scenario, generated_with_path
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
@@ -65,6 +67,75 @@ def test_launchers_write_the_flags_the_agent_process_reads():
     assert args.ids == [0, 1, 2, 7]
     assert agent_options(args) == replace(opts, timeout=5.0)  # a big packed process waits longer
     assert agent_options(build_parser().parse_args(replace(opts, timeout=1.5).argv([3]))).timeout == 1.5
+
+
+TWO_CORES = Machine(cores=2, mem_available_kb=24_000_000)
+
+
+def test_auto_keeps_one_process_per_robot_while_the_machine_holds_them_and_packs_bigger_swarms():
+    assert choose_layout(24, None, TWO_CORES).processes == 24
+    demo = choose_layout(200, None, TWO_CORES)  # the demo's size: one process each, as it was
+    assert (demo.per_process, demo.processes) == (1, 200)
+    for robots, per_process in ((201, 101), (500, 250), (1000, 500)):  # then one process per core
+        layout = choose_layout(robots, None, TWO_CORES)
+        assert (layout.per_process, layout.processes) == (per_process, 2)
+        assert "one process per core" in layout.describe(robots)
+    small_memory = Machine(cores=2, mem_available_kb=1_500_000)  # 80 processes of 15 MB in 80 % of it
+    assert small_memory.max_processes == 80 and choose_layout(100, None, small_memory).processes == 2
+    assert choose_layout(500, 25, TWO_CORES).processes == 20  # an explicit K the machine holds
+
+
+def test_an_explicit_layout_the_machine_cannot_hold_is_refused_unless_forced():
+    with pytest.raises(TooManyProcesses) as refused:
+        choose_layout(500, 1, TWO_CORES)
+    text = str(refused.value)
+    assert "\n" not in text and "--agents-per-process 1" in text and "500 agent processes" in text
+    assert "holds 200" in text and "--force" in text and refused.value.exit_status == 2
+    assert choose_layout(500, 1, TWO_CORES, force=True).processes == 500
+    assert per_process_arg("auto") is None and per_process_arg("7") == 7
+    for bad in ("0", "-3", "x", "1.5", ""):
+        with pytest.raises(argparse.ArgumentTypeError):
+            per_process_arg(bad)
+
+
+def test_run_refuses_at_once_what_the_machine_cannot_hold(tmp_path, monkeypatch, capsys):
+    from deploy.cli import main
+    from deploy.launch import swarm
+
+    monkeypatch.setattr(swarm, "this_machine", lambda: TWO_CORES)
+    path = tmp_path / "big.json"
+    path.write_text(json.dumps(generated_scenario(500)))
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--out", str(out), "--agents-per-process", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--agents-per-process 1" in err, err
+    assert not out.exists()  # nothing started
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_process(scenario_file, tmp_path):
+    out = tmp_path / "bad"
+    inject = (  # every agent process gets a flag it does not know, and exits at once
+        "import sys; import deploy.launch.swarm as s; real = s.agent_process_argv; "
+        "s.agent_process_argv = lambda *a: [*real(*a), '--no-such-flag']; "
+        "from deploy.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7"],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) <= 3 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].startswith("swarmpath: agents-") and "before it was ready" in lines[0], lines
+    assert "--no-such-flag" in lines[0]  # why: the child's own last word
+    log = Path(lines[0].split("(log: ", 1)[1].split(")", 1)[0])
+    assert log.is_file() and log.parent == out / "logs"
+    _assert_gone(_logged_pids(out))
 
 
 @pytest.mark.slow
@@ -274,7 +345,7 @@ def test_agents_can_run_at_a_lower_cpu_priority():
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_the_demo_runs_end_to_end_and_matches_the_reference(tmp_path):
-    # The README's main command: 200 processes, about 30 s here
+    # The README's main command: 200 processes, one robot each
     out = tmp_path / "demo"
     proc = subprocess.run(
         [*SWARMPATH, "demo", "--out", str(out)], check=False, capture_output=True, text=True, timeout=300

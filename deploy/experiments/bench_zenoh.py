@@ -46,7 +46,9 @@ def bench_zenoh(per_robot: list[int], packed: list[tuple[int, int]], out: Path) 
         world = World(load_scenario(path))
         scn = world.scenario
         ref = plan(world, scn.obj, scn.cost, scn.goal)
-        opts = SwarmOptions(agents_per_process=k, measure_pss=True, swarm=f"bench{n}", max_wait=120.0)
+        opts = SwarmOptions(
+            agents_per_process=k, force=True, measure_pss=True, swarm=f"bench{n}", max_wait=120.0
+        )
         run = asyncio.run(run_swarm(str(path), world.robot_ids(), out / f"zenoh-{n}-{k}", opts))
         res, mon = run.result, run.monitor
         if res is None or not mon:
@@ -91,7 +93,7 @@ def bench_zenoh_reconverge(per_process: int) -> None:
         with tempfile.TemporaryDirectory() as tmp:
             path = Path(tmp) / f"{name}.json"
             path.write_text(json.dumps(data))
-            opts = SwarmOptions(agents_per_process=per_process, swarm=f"bench{k}", max_wait=120.0)
+            opts = SwarmOptions(agents_per_process=per_process, force=True, swarm=f"bench{k}", max_wait=120.0)
             scn = load_scenario(path)
             t0 = time.perf_counter()
             run = asyncio.run(run_swarm(str(path), list(range(len(scn.robots))), Path(tmp) / "out", opts))

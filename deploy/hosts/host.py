@@ -49,6 +49,7 @@ class HostOptions:
     )  # the agent processes' flags (the swarm is the inventory's)
     max_wait: float = 300.0  # [s] the monitor gives up this long after the start
     start_timeout: float = 120.0  # [s] the monitor starts the swarm at the latest this long after it is up
+    ready_timeout: float | None = None  # [s] each child has to say it is ready; None: READY_TIMEOUT by kind
 
 
 @dataclass
@@ -149,7 +150,7 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
 
         async def ready(slot: _Slot) -> None:
             assert slot.child is not None
-            await sup.wait_ready(slot.child, READY_TIMEOUT[slot.proc.kind])
+            await sup.wait_ready(slot.child, opts.ready_timeout or READY_TIMEOUT[slot.proc.kind])
 
         async def ready_again(slot: _Slot) -> None:
             """A restarted child's readiness, reported; not awaited, so a SIGTERM meanwhile still ends all."""
@@ -164,7 +165,7 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                 for s in batch:
                     await start(s)
                 children = [s.child for s in batch if s.child is not None]
-                await sup.wait_all_ready(children, READY_TIMEOUT[kind])  # one failure: one message
+                await sup.wait_all_ready(children, opts.ready_timeout or READY_TIMEOUT[kind])  # one message
 
         async def supervise() -> int:
             await start_all()
@@ -210,6 +211,11 @@ def add_host_args(p: argparse.ArgumentParser) -> None:
         "--start-timeout", type=float, default=120.0, metavar="S",
         help="monitor: start the swarm after this long even if not every robot is alive [s]",
     )  # fmt: skip
+    p.add_argument(
+        "--ready-timeout", type=float, default=None, metavar="S",
+        help="give each child this long to say it is ready [s] (default: router 30, world and monitor 60, "
+        "agents 180)",
+    )  # fmt: skip
 
 
 def host_command(args: argparse.Namespace) -> int:
@@ -224,6 +230,7 @@ def host_command(args: argparse.Namespace) -> int:
         agents=AgentOptions(period=args.period, timeout=args.timeout, repeat=args.repeat),
         max_wait=args.max_wait,
         start_timeout=args.start_timeout,
+        ready_timeout=args.ready_timeout,
     )
     code = 1
     try:

@@ -178,6 +178,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
     )
+    p.add_argument(
+        "--ready-timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wait this long for the world service's mission and first readings [s] (default 30 and 120; "
+        "launchers pass their --ready-timeout)",
+    )
     add_zenoh_args(p)
     return p
 
@@ -223,8 +231,10 @@ async def run_host(
     session_per_agent: bool = False,
     stdin_eof_exit: bool = False,
     sensors_log: str | None = None,
+    ready_timeout: float | None = None,
 ) -> int:
     loop = asyncio.get_running_loop()
+    waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
     with contextlib.ExitStack() as stack:
         n_sessions = len(ids) if session_per_agent else 1
@@ -236,7 +246,7 @@ async def run_host(
             from agent.replay import ReplaySensors, load_sensor_log
 
             replay = load_sensor_log(sensors_log)
-        mission = replay.mission if replay else await fetch_mission(hubs[0], keys)
+        mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
         agents: list[Agent] = []
         share = [ids[k::n_sessions] for k in range(n_sessions)]  # the robots of each session
         buses = [StateBus(hub, keys, own) for hub, own in zip(hubs, share)]
@@ -244,7 +254,9 @@ async def run_host(
             stack.callback(bus.close)
         for k, rid in enumerate(ids):
             bus = buses[k % n_sessions]
-            sensors = ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid)
+            sensors = (
+                ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
+            )
             agents.append(Agent(rid, mission, ZenohTransport(bus, rid), sensors, config))
 
         def kill_self() -> None:  # inject kill: a robot alone in its process dies like a crash
@@ -312,6 +324,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
                 session_per_agent=args.session_per_agent,
                 stdin_eof_exit=args.stdin_eof_exit,
                 sensors_log=getattr(args, "sensors_log", None),
+                ready_timeout=getattr(args, "ready_timeout", None),
             )
         )
     except* TimeoutError as group:

@@ -56,6 +56,9 @@ def test_plan_gives_each_child_its_config_and_the_routers_endpoints(tmp_path):
     assert router[router.index("--listen") + 1] == str(inv.host("a").listen[0])
     agents = slots[2].argv
     assert agents[agents.index("--ids") + 1] == "0-4" and "--stdin-eof-exit" in agents
+    assert agents[agents.index("--ready-timeout") + 1] == "180.0"  # it waits for the world as long
+    patient = plan_slots(inv, "a", HostOptions(out=tmp_path / "out", ready_timeout=42.0))[2].argv
+    assert patient[patient.index("--ready-timeout") + 1] == "42.0"
     cfg = json.loads(Path(agents[agents.index("--cfg") + 1]).read_text())
     assert cfg["mode"] == "client" and cfg["connect"]["endpoints"] == [str(inv.host("a").endpoint)]
 

@@ -114,15 +114,29 @@ def test_run_refuses_at_once_what_the_machine_cannot_hold(tmp_path, monkeypatch,
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_process(scenario_file, tmp_path):
+@pytest.mark.parametrize(
+    ("agent_argv", "flags", "why"),
+    [  # every agent process gets a flag it does not know and exits at once, or hangs silent
+        ("[*real(*a), '--no-such-flag']", [], "exited with status 2 before it was ready: "),
+        (
+            "[sys.executable, '-c', 'import time; time.sleep(60)']",
+            ["--ready-timeout", "2"],
+            "not ready after 2 s",
+        ),
+    ],
+    ids=["exits", "hangs"],
+)
+def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_process(
+    scenario_file, tmp_path, agent_argv, flags, why
+):
     out = tmp_path / "bad"
-    inject = (  # every agent process gets a flag it does not know, and exits at once
+    inject = (
         "import sys; import deploy.launch.swarm as s; real = s.agent_process_argv; "
-        "s.agent_process_argv = lambda *a: [*real(*a), '--no-such-flag']; "
+        f"s.agent_process_argv = lambda *a: {agent_argv}; "
         "from deploy.cli import main; sys.exit(main(sys.argv[1:]))"
     )
     proc = subprocess.run(
-        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7"],
+        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7", *flags],
         check=False,
         capture_output=True,
         text=True,
@@ -131,8 +145,7 @@ def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_proc
     assert proc.returncode == 1, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) <= 3 and "Traceback" not in proc.stderr, proc.stderr
-    assert lines[0].startswith("swarmpath: agents-") and "before it was ready" in lines[0], lines
-    assert "--no-such-flag" in lines[0]  # why: the child's own last word
+    assert lines[0].startswith("swarmpath: agents-") and why in lines[0], lines
     log = Path(lines[0].split("(log: ", 1)[1].split(")", 1)[0])
     assert log.is_file() and log.parent == out / "logs"
     _assert_gone(_logged_pids(out))

@@ -76,7 +76,8 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
         return python_argv("deploy.cli", "world", inv.scenario, *swarm, *common)
     if p.kind == "agents":
         agent_flags = dataclasses.replace(opts.agents, swarm=inv.swarm).argv(list(p.robots))
-        return python_argv("agent.agent_process", *agent_flags, *common)
+        waits = ["--ready-timeout", str(opts.ready_timeout or READY_TIMEOUT["agents"])]
+        return python_argv("agent.agent_process", *agent_flags, *waits, *common)
     if p.kind == "monitor":
         return python_argv(
             "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",

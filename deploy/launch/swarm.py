@@ -64,9 +64,13 @@ def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
     return [ids[i : i + k] for i in range(0, len(ids), k)]
 
 
-def agent_process_argv(opts: AgentOptions, ids: list[int], per_process: int, conn: list[str]) -> list[str]:
-    """The command line of one agent process of a launcher (ended when the launcher's pipe closes)."""
-    return python_argv("agent.agent_process", *opts.argv(ids, per_process), "--stdin-eof-exit", *conn)
+def agent_process_argv(
+    opts: AgentOptions, ids: list[int], per_process: int, conn: list[str], ready_timeout: float
+) -> list[str]:
+    """The command line of one agent process of a launcher (ended when the launcher's pipe closes; it
+    waits for the world as long as the launcher waits for it)."""
+    waits = ["--ready-timeout", str(ready_timeout)]
+    return python_argv("agent.agent_process", *opts.argv(ids, per_process), *waits, "--stdin-eof-exit", *conn)
 
 
 def pss_kb(pid: int) -> int:
@@ -99,7 +103,7 @@ async def run_swarm(
     t_launch = time.perf_counter()
 
     def agents_argv(ids: list[int], conn: list[str]) -> list[str]:
-        return agent_process_argv(opts, ids, layout.per_process, conn)
+        return agent_process_argv(opts, ids, layout.per_process, conn, opts.ready_timeout)
 
     def on_line(child: Child, line: str) -> None:
         if child.name == "monitor":
@@ -199,7 +203,9 @@ def agents_command(args: argparse.Namespace) -> int:
         ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
-                await sup.spawn(f"agents-{k}", agent_process_argv(opts, g, layout.per_process, conn))
+                await sup.spawn(
+                    f"agents-{k}", agent_process_argv(opts, g, layout.per_process, conn, args.ready_timeout)
+                )
                 for k, g in enumerate(groups)
             ]
             await sup.wait_all_ready(children, args.ready_timeout)

@@ -33,3 +33,18 @@ def test_plain_progress_says_who_is_there_before_the_start_and_never_repeats_a_l
         "waiting for the swarm: 10/10 robots alive",
         "round 4: 10/10 robots settled, path cost 1.500",
     ]
+
+
+def test_a_thousand_processes_getting_ready_make_a_line_every_two_seconds_not_a_thousand(monkeypatch):
+    clock = [0.0]
+    monkeypatch.setattr(progress_mod.time, "monotonic", lambda: clock[0])
+    out = io.StringIO()
+    p = Progress(1000, out, live=False)
+    for k in range(1, 1001):
+        clock[0] = k * 0.005  # [s] 1,000 processes ready within 5 s (the launcher then says "all ... ready")
+        p("agents_ready", {"ready": k, "processes": 1000})
+    assert out.getvalue().splitlines() == [
+        "agent processes ready: 1/1000",
+        "agent processes ready: 401/1000",
+        "agent processes ready: 801/1000",
+    ]

@@ -112,31 +112,36 @@ def test_run_refuses_at_once_what_the_machine_cannot_hold(tmp_path, monkeypatch,
     assert not out.exists()  # nothing started
 
 
+HANG = "[sys.executable, '-c', 'import time; time.sleep(60)']"
+SHORT_AGENT_WAIT = (  # 2 s for the agents alone: router, world and monitor keep the default however busy
+    "from deploy.launch.supervisor import Supervisor as S; w = S.wait_all_ready; "
+    "S.wait_all_ready = lambda self, c, t, *a: w(self, c, 2.0, *a)"
+)
+
+
 @pytest.mark.slow
 @pytest.mark.zenoh
 @pytest.mark.parametrize(
-    ("agent_argv", "flags", "why"),
+    ("inject", "why"),
     [  # every agent process gets a flag it does not know and exits at once, or hangs silent
-        ("[*real(*a), '--no-such-flag']", [], "exited with status 2 before it was ready: "),
         (
-            "[sys.executable, '-c', 'import time; time.sleep(60)']",
-            ["--ready-timeout", "2"],
-            "not ready after 2 s",
+            "s.agent_process_argv = lambda *a: [*real(*a), '--no-such-flag']",
+            "exited with status 2 before it was ready: ",
         ),
+        (f"s.agent_process_argv = lambda *a: {HANG}; {SHORT_AGENT_WAIT}", "not ready after 2 s"),
     ],
     ids=["exits", "hangs"],
 )
 def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_process(
-    scenario_file, tmp_path, agent_argv, flags, why
+    scenario_file, tmp_path, inject, why
 ):
     out = tmp_path / "bad"
     inject = (
-        "import sys; import deploy.launch.swarm as s; real = s.agent_process_argv; "
-        f"s.agent_process_argv = lambda *a: {agent_argv}; "
+        f"import sys; import deploy.launch.swarm as s; real = s.agent_process_argv; {inject}; "
         "from deploy.cli import main; sys.exit(main(sys.argv[1:]))"
     )
     proc = subprocess.run(
-        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7", *flags],
+        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7"],
         check=False,
         capture_output=True,
         text=True,

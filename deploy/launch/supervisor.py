@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import BinaryIO, Self
 
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
+FAILURE_GRACE = 1.0  # [s] after a child failed to get ready, for its siblings to show whether they fail too
 
 
 class LaunchError(RuntimeError):
@@ -165,20 +166,21 @@ class Supervisor:
 
         tasks = [asyncio.create_task(one(c)) for c in children]
         try:
-            done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+            done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+            if pending and any(not t.cancelled() and t.exception() is not None for t in done):
+                # a moment for the others that fail for the same reason, to say how many they are
+                done |= (await asyncio.wait(pending, timeout=FAILURE_GRACE))[0]
         finally:
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
-        failed = [e for t in done if not t.cancelled() and (e := t.exception()) is not None]
+        failed = [e for t in tasks if t in done and not t.cancelled() and (e := t.exception()) is not None]
         if failed:
             first = failed[0]
             if not isinstance(first, ChildFailed):  # a bug, not a child: let it show
                 raise first
-            gone = sum(1 for c in children if c is not first.child and c.proc.returncode not in (None, 0))
-            more = (
-                f"{gone} other {'process has' if gone == 1 else 'processes have'} exited too" if gone else ""
-            )
+            n = len(failed) - 1
+            more = f"{n} other {'process' if n == 1 else 'processes'} failed too" if n else ""
             raise ChildFailed(first.child, first.why, more) from None
 
     def watch_ready(self, child: Child, timeout: float) -> None:

@@ -98,6 +98,14 @@ def test_an_explicit_layout_the_machine_cannot_hold_is_refused_unless_forced():
             per_process_arg(bad)
 
 
+def test_waiting_for_no_children_is_done_at_once():  # a host the inventory gives no agents, say
+    import asyncio
+
+    from deploy.launch.supervisor import Supervisor
+
+    asyncio.run(Supervisor(None).wait_all_ready([], 1.0))
+
+
 def test_run_refuses_at_once_what_the_machine_cannot_hold(tmp_path, monkeypatch, capsys):
     from deploy.cli import main
     from deploy.launch import swarm

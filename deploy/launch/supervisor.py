@@ -165,6 +165,8 @@ class Supervisor:
                 on_ready(ready)
 
         tasks = [asyncio.create_task(one(c)) for c in children]
+        if not tasks:
+            return
         try:
             done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
             if pending and any(not t.cancelled() and t.exception() is not None for t in done):

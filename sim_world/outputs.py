@@ -14,18 +14,20 @@ from typing import Any, TextIO
 from sim_world.events import event_from_record
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
-from sim_world.result import write_result
+from sim_world.result import FAILED, PICTURE_NAME, write_result
 from sim_world.world import World
 
 
 def finish(result: dict[str, Any], world: World, out_dir: Path) -> tuple[Path, Path]:
     """Write out_dir/result.json and out_dir/network.png; returns their paths."""
     path = write_result(out_dir, result)
-    png = draw_network(result, world.scenario, out_dir / "network.png")
+    png = draw_network(result, world.scenario, out_dir / PICTURE_NAME)
     return path, png
 
 
 def summary(result: dict[str, Any]) -> str:
+    if result["status"] == FAILED:
+        return f"{result['scenario']}: FAILED: {result['reason']}"
     path = result["path"]
     return (
         f"{result['scenario']}: {'converged' if result['converged'] else 'NOT converged'} "
@@ -37,6 +39,7 @@ def summary(result: dict[str, Any]) -> str:
             else "no path from start to goal"
         )
         + f"; {result['messages']} messages, {result['bytes']} bytes, {result['wall_s']:.2f} s"
+        + (f"; {result['reason']}" if result["reason"] else "")
     )
 
 

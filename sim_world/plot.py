@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon, Rectangle
 
+from sim_world.result import write_atomically
 from sim_world.scenario import Scenario
 
 CLASS_COLOUR = {"S": "#2ca02c", "SM": "#9a9a9a", "U": "white"}
@@ -85,7 +86,7 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
     ]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
-    plt.close(fig)
-    return out
+    try:
+        return write_atomically(out, lambda f: fig.savefig(f, format="png", dpi=130))
+    finally:
+        plt.close(fig)

@@ -9,9 +9,12 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Mapping
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
@@ -21,7 +24,18 @@ from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
-RESULT_VERSION = 1
+RESULT_VERSION = 2  # 2: status, reason and totals
+
+# A run's status (docs/result-format.md): it settled; it ran and gave up; it never got to plan.
+CONVERGED, NOT_CONVERGED, FAILED = "converged", "not converged", "failed"
+
+RESULT_NAME, PICTURE_NAME = "result.json", "network.png"
+# What a run writes into its folder besides those two, by name: clear_outputs touches nothing else.
+_EVENT_SNAPSHOTS = ("events", ("before.json", "event-*.json"))  # deploy/observe/faults.py snapshot
+_LAUNCHER_LOGS = ("logs", ("*.log", "pids", "monitor.progress"))  # deploy/launch/supervisor.py
+# A temporary file of write_atomically is this old before clear_outputs takes it for a killed
+# writer's: a younger one may be another run's, about to be renamed into place.
+_ABANDONED_TEMP_S = 60.0
 
 
 def follow_path(next_hop: Mapping[int, int | None], start: int, goal: int) -> list[int]:
@@ -66,7 +80,12 @@ def build_result(
     bytes_sent: int,
     wall_s: float,
     transport: str,
+    status: str | None = None,
+    reason: str | None = None,
+    totals: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
+    """The result of a run; status defaults to what `converged` says, reason says why it is not
+    converged (None when it is)."""
     scn: Scenario = world.scenario
     poses = world.poses()
     robots: list[dict[str, Any]] = []
@@ -95,6 +114,8 @@ def build_result(
     return {
         "version": RESULT_VERSION,
         "scenario": scn.name,
+        "status": status or (CONVERGED if converged else NOT_CONVERGED),
+        "reason": reason,
         "transport": transport,
         "converged": converged,
         "rounds": rounds,
@@ -113,13 +134,79 @@ def build_result(
         "messages": messages,
         "bytes": bytes_sent,
         "wall_s": wall_s,
+        "totals": dict(totals or {}),
     }
 
 
-def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "result.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1))
-    tmp.replace(path)  # a reader never sees half a file
+def failed_result(world: World, reason: str, *, transport: str, wall_s: float = 0.0) -> dict[str, Any]:
+    """The result of a run that never got to plan (or whose planning nobody observed to its end):
+    every robot where the world puts it, nothing computed, status "failed" and why."""
+    return build_result(
+        world,
+        {},
+        converged=False,
+        rounds=0,
+        messages=0,
+        bytes_sent=0,
+        wall_s=wall_s,
+        transport=transport,
+        status=FAILED,
+        reason=reason,
+    )
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp gives 0600)
+
+
+def write_atomically(path: Path, write: Callable[[IO[bytes]], object]) -> Path:
+    """Write `path` by write(f) into a temporary file of a unique name beside it, then rename that over
+    `path`: a reader sees the old file or the whole new one, never half of one, and two writers into
+    one folder never share a temporary file (the later rename wins). A writer that fails leaves no
+    temporary file; one killed in the middle leaves `.NAME.*.tmp`, which clear_outputs removes."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, _FILE_MODE)
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
+
+
+def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
+    data = json.dumps(result, indent=1).encode()
+    return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data))
+
+
+def clear_outputs(out_dir: Path, *, logs: bool = True) -> None:
+    """Remove what an earlier run left in out_dir, so that nothing of it stands beside this run's
+    files: result.json, network.png, the event snapshots (events/) and, with `logs`, a launcher's logs
+    (logs/). Only the names a run writes are removed; whatever else is in the folder stays."""
+    for name in (RESULT_NAME, PICTURE_NAME):
+        (out_dir / name).unlink(missing_ok=True)
+        for tmp in out_dir.glob(f".{name}.*.tmp"):
+            try:
+                if time.time() - tmp.stat().st_mtime > _ABANDONED_TEMP_S:
+                    tmp.unlink()
+            except FileNotFoundError:  # its writer renamed it meanwhile
+                pass
+    for sub, patterns in (_EVENT_SNAPSHOTS, *([_LAUNCHER_LOGS] if logs else [])):
+        folder = out_dir / sub
+        if not folder.is_dir():
+            continue
+        for pattern in patterns:
+            for f in folder.glob(pattern):
+                f.unlink(missing_ok=True)
+        try:
+            folder.rmdir()
+        except OSError:  # something else lives there: it stays, and so does the folder
+            pass

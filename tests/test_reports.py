@@ -168,6 +168,62 @@ def test_the_monitor_keeps_the_node_a_short_report_repeats():
     assert v.reports[7].node.cost == 11.0 and v.reports[7].round == 48
 
 
+def test_a_robot_whose_full_report_was_lost_is_unresolved_until_the_next_one():
+    from agent.keys import Keys
+
+    alive = Keys().alive(7)
+    v = view()
+    v.on_alive(alive, True)
+    v.on_report(7, full(), 1.0)
+    assert v.status()["unresolved"] == 0
+    v.on_report(7, short(46, base=42), 2.0)  # the full report of round 42 was lost
+    assert v.unresolved_live() == [7]
+    assert v.status()["unresolved"] == 1 and v.totals()["unresolved"] == 1
+    v.on_alive(alive, False)  # a robot gone is nobody's concern
+    assert v.status()["unresolved"] == 0
+    v.on_alive(alive, True)
+    v.on_report(7, full(NODE._replace(round=48)), 3.0)
+    assert v.unresolved_live() == [] and v.status()["unresolved"] == 0
+
+
+def test_the_monitor_counts_what_it_refuses_by_reason_and_sums_the_agents_reasons():
+    import asyncio
+
+    from agent.keys import Keys
+    from deploy.observe.view import watch
+
+    keys = Keys()
+
+    class FakeHub:
+        def __init__(self) -> None:
+            self.samples: dict[str, object] = {}
+
+        def subscribe_samples(self, key: str, cb: object) -> None:
+            self.samples[key] = cb
+
+        def subscribe_alive(self, key: str, cb: object) -> None:
+            pass
+
+    v = view()
+    hub = FakeHub()
+
+    async def feed() -> None:
+        watch(hub, keys, v, asyncio.Event())  # type: ignore[arg-type]
+        on_report, on_batch = hub.samples[keys.report_all], hub.samples[keys.report_batch_all]
+        on_report((keys.report(7), b"not a report"))
+        on_report((keys.report(7).replace("/7", "/x"), full()))
+        on_batch((keys.report_batch(0, 7), b"\xc1"))
+        on_batch((keys.report_batch(0, 7), msgpack.packb([7, full(), 9, full()])))
+
+    asyncio.run(feed())
+    assert dict(v.refused) == {"report": 1, "report_key": 1, "batch": 1, "batch_entry": 1}
+    assert v.bad_reports == 4 and v.status()["bad_messages"] == 4  # robot 7 is not alive: its own count aside
+    v.on_alive(keys.alive(7), True)
+    totals = v.totals()
+    assert totals["refused_reports"] == {"batch": 1, "batch_entry": 1, "report": 1, "report_key": 1}
+    assert totals["bad_reasons"] == {"undecodable": 1} and totals["bad"] == 1
+
+
 def test_the_monitor_ignores_an_older_report():
     v = view()
     v.on_report(7, full(NODE._replace(round=44)), 1.0)

@@ -1,13 +1,20 @@
-"""`swarmpath run` and `swarmpath demo`: plan on one scenario, write the result and the picture, verify."""
+"""`swarmpath run` and `swarmpath demo`: plan on one scenario, write the result and the picture, verify.
+
+A run first clears what an earlier run left in its folder (sim_world.result.clear_outputs), so that
+whatever it leaves there is its own; a run that fails writes a result.json that says so.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+from typing import Any
 
-from deploy.launch.memory import run_memory
+from deploy.launch.memory import Outcome, run_memory
 from sim_world.events import event_from_record
 from sim_world.outputs import finish, summary, verify
+from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
@@ -15,10 +22,17 @@ from sim_world.world import World
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     world = World(scenario)
+    clear_outputs(args.out)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
-    outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
+    try:
+        outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
+    except BaseException as exc:
+        _write_failed(args.out, world, _failure(exc), "memory")
+        raise
     result = outcome.result(world)
+    if not result["converged"]:
+        result["reason"] = _unsettled(outcome, args.max_rounds)
     res_path, png = finish(result, world, args.out)
     print(summary(result))
     print(f"wrote {res_path} and {png}")
@@ -26,6 +40,34 @@ def run_command(args: argparse.Namespace) -> int:
     if args.verify:
         ok = verify(result, world) and ok
     return 0 if ok else 1
+
+
+def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:
+    limit = f"--max-rounds {max_rounds}" if max_rounds is not None else "the round limit"
+    late = [e for e in outcome.events if not e["converged"]]
+    if late:
+        return f"{len(late)} of {len(outcome.events)} events did not settle within {limit}"
+    return f"the swarm did not settle within {limit}"
+
+
+def _failure(exc: BaseException) -> str:
+    """Why a launch failed, in one line: the first line of its first failure (a group of them, as a
+    TaskGroup raises, counts the rest)."""
+    from deploy.launch.supervisor import ChildFailed
+
+    leaves = _leaves(exc)
+    first = leaves[0]
+    if isinstance(first, KeyboardInterrupt):
+        return "the run was interrupted"
+    text = next(iter(str(first).splitlines()), "")
+    line = text if isinstance(first, ChildFailed) else f"{type(first).__name__}: {text}".removesuffix(": ")
+    return line + (f" (and {len(leaves) - 1} more)" if len(leaves) > 1 else "")
+
+
+def _leaves(exc: BaseException) -> list[BaseException]:
+    if isinstance(exc, BaseExceptionGroup):
+        return [leaf for e in exc.exceptions for leaf in _leaves(e)]
+    return [exc]
 
 
 def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, world: World) -> int:
@@ -51,17 +93,26 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
                 str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
             )
         )
+    except BaseException as exc:  # the launcher knows what the monitor, if it ran, could not say
+        _write_failed(args.out, world, _failure(exc), "zenoh")
+        raise
     finally:
         progress.close()
     result = run.result
     if result is None:
+        _write_failed(
+            args.out,
+            world,
+            f"the monitor exited with status {run.exit_status} before it wrote a result",
+            "zenoh",
+        )
         print(f"swarmpath: the monitor wrote no result (logs in {args.out / 'logs'})", file=sys.stderr)
         return 1
     print(summary(result))
     print(
         f"zenoh: {run.processes} agent processes ready {run.startup_s:.1f} s after launch; "
-        f"converged {result['wall_s']:.2f} s after the start; "
-        f"{run.monitor.get('bad', 0)} bad messages counted"
+        f"{'converged' if result['converged'] else 'ended'} {result['wall_s']:.2f} s after the start; "
+        + _refusals(result["totals"])
     )
     for ev in result.get("events", []):
         print(
@@ -77,6 +128,23 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     return 0 if ok else 1
 
 
+def _refusals(totals: dict[str, Any]) -> str:
+    """What the robots and the monitor refused, by reason."""
+
+    def by_reason(counts: dict[str, int]) -> str:
+        return f" ({', '.join(f'{why} {n}' for why, n in counts.items())})" if counts else ""
+
+    refused = totals.get("refused_reports", {})
+    return (
+        f"{totals.get('bad', 0)} bad messages counted{by_reason(totals.get('bad_reasons', {}))}, "
+        f"{sum(refused.values())} reports refused{by_reason(refused)}"
+    )
+
+
+def _write_failed(out: Path, world: World, reason: str, transport: str) -> None:
+    write_result(out, failed_result(world, reason, transport=transport))
+
+
 def demo_command(args: argparse.Namespace) -> int:
     """The embedded demo: deploy/launch/demo.py's scenario, one Zenoh agent process per robot, verified."""
     import json
@@ -85,6 +153,7 @@ def demo_command(args: argparse.Namespace) -> int:
     from sim_world.scenario import parse_scenario
 
     data = demo_scenario()
+    clear_outputs(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "scenario.json"
     path.write_text(json.dumps(data, indent=1))
@@ -109,7 +178,7 @@ def demo_command(args: argparse.Namespace) -> int:
     result = (
         json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else None
     )
-    if result is not None:
+    if result is not None and result["status"] != FAILED:
         print(
             f"demo: {len(scenario.robots)} robots, one process each: rounds {result['rounds']}, "
             f"psi {result['psi']:.3f}, gamma {result['path_gamma']:.2f}, "

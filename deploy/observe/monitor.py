@@ -19,6 +19,8 @@ import argparse
 import asyncio
 import contextlib
 import json
+import os
+import stat
 import sys
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
@@ -66,9 +68,12 @@ async def monitor(
     run_events: bool = False,
 ) -> int:
     from deploy.observe.view import SwarmView, watch
+    from sim_world.result import FAILED, clear_outputs, write_result
 
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
+    if out is not None:  # a run that fails from here on leaves no earlier run's result beside its own
+        clear_outputs(out, logs=not _logging_into(out / "logs"))
 
     def emit(kind: str, data: dict[str, Any]) -> None:
         if progress == "json":
@@ -76,7 +81,7 @@ async def monitor(
         elif kind == "progress":
             print(
                 f"monitor: {data['alive']}/{data['robots']} alive, round {data['round']}, "
-                f"{data['settled']} settled, path cost {data['path_cost']}",
+                f"{data['settled']} settled, {data['unresolved']} unresolved, path cost {data['path_cost']}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -142,10 +147,11 @@ async def monitor(
                             t_phase = loop.time()
                             continue
                     if t0 is not None and now - max(t0, t_phase) > max_wait:
-                        for why in view.blockers(runner.floor)[:20]:
-                            print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
+                        reason = _give_up(view, runner.floor, max_wait, after_event=t_phase > t0)
                         runner.close_current(view, False, out)
-                        return _finish(view, out, False, now - t0, emit, progress, runner.records, t0)
+                        return _finish(
+                            view, out, False, now - t0, emit, progress, runner.records, t0, reason=reason
+                        )
                     # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
                     # of the time on it: for thousands of robots one look at every report takes
                     # milliseconds, and the monitor shares the CPU with the swarm it watches.
@@ -154,9 +160,47 @@ async def monitor(
                     timer = loop.call_later(0.25, wake.set)
                     await wake.wait()
                     timer.cancel()
+                if out is not None:  # whoever stopped us may write a better reason over it
+                    stopped = "the monitor was stopped before the swarm converged"
+                    write_result(out, view.result(converged=False, wall_s=0.0, status=FAILED, reason=stopped))
                 return 1
         finally:
             hub.close()
+
+
+def _logging_into(logs: Path) -> bool:
+    """Is this process's stderr one of the logs in `logs`? Then a launcher is writing that folder for
+    this run and it stays; otherwise what is there is an earlier run's."""
+    try:
+        err = os.fstat(sys.stderr.fileno())
+    except (OSError, ValueError):
+        return False
+    if not stat.S_ISREG(err.st_mode):
+        return False
+    for log in logs.glob("*.log"):
+        with contextlib.suppress(OSError):
+            if os.path.samestat(err, log.stat()):
+                return True
+    return False
+
+
+def _give_up(view: SwarmView, floor: int, max_wait: float, *, after_event: bool) -> str:
+    """Print why the swarm has not settled, robot by robot; return the reason in one line."""
+    blockers = view.blockers(floor)
+    unresolved = view.unresolved_live()
+    for why in blockers[:20]:
+        print(f"monitor: not settled: {why}", file=sys.stderr, flush=True)
+    if unresolved:
+        shown = " ".join(map(str, unresolved[:20])) + (" ..." if len(unresolved) > 20 else "")
+        print(
+            f"monitor: unresolved (their full report did not reach the monitor): {shown}",
+            file=sys.stderr,
+            flush=True,
+        )
+    since = "the last event" if after_event else "the start"
+    return f"the monitor gave up {max_wait:g} s after {since}: {len(blockers)} robots not settled" + (
+        f", {len(unresolved)} unresolved" if unresolved else ""
+    )
 
 
 def _finish(
@@ -168,15 +212,29 @@ def _finish(
     progress: str,
     events: list[dict[str, Any]] | None = None,
     t0: float | None = None,
+    *,
+    reason: str | None = None,
 ) -> int:
     from sim_world.outputs import finish, summary
+    from sim_world.result import NOT_CONVERGED
 
-    result = view.result(converged=converged, wall_s=wall_s)
+    result = view.result(converged=converged, wall_s=wall_s, reason=reason)
     if events:
         result["events"] = events
-        result["converged"] = converged and all(e["converged"] for e in events)
-    totals = view.totals()
-    outcome = {"converged": converged, "wall_s": wall_s, "rounds": result["rounds"], **totals}
+        unsettled = [e for e in events if not e["converged"]]
+        if converged and unsettled:
+            result["converged"] = False
+            result["status"] = NOT_CONVERGED
+            result["reason"] = f"{len(unsettled)} of {len(events)} events did not settle"
+    totals = result["totals"]
+    outcome = {
+        "converged": result["converged"],
+        "status": result["status"],
+        "reason": result["reason"],
+        "wall_s": wall_s,
+        "rounds": result["rounds"],
+        **totals,
+    }
     if t0 is not None:  # the final tree stood from its last change; wall_s adds the quiet rounds
         outcome["final_s"] = round(max(0.0, view.last_change_at - t0), 3)
     emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already

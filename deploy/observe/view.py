@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import statistics
+from collections import Counter
 from typing import Any
 
 from agent.hub import Hub
@@ -28,8 +29,14 @@ class SwarmView:
         self.quiet = quiet
         self.reports: dict[int, Report] = {}
         self.alive: set[int] = set()
-        self.bad_reports = 0
+        # Refused reports and report batches by reason: "report" (malformed, or naming another robot),
+        # "report_key" (a key that names no robot), "batch" (a batch undecodable or on a bad key),
+        # "batch_entry" (an entry for a robot outside its batch's range).
+        self.refused: Counter[str] = Counter()
         self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
+        # Robots whose latest report was such a short one: what this view holds of them (if anything)
+        # is older than what they said, until their next full report.
+        self.unresolved: set[int] = set()
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
         self._components: tuple[Any, list[list[int]]] = (None, [])
@@ -61,22 +68,34 @@ class SwarmView:
 
     def on_report(self, rid: int, payload: bytes, now: float) -> None:
         """A report that came on robot rid's key (report/<rid>, or its entry in a batch). A malformed
-        one, or one that names another robot, is counted in bad_reports and otherwise ignored; so is a
-        short one whose full report this view has not got, in unresolved_reports."""
+        one, or one that names another robot, is counted in refused["report"] and otherwise ignored; so
+        is a short one whose full report this view has not got, in unresolved_reports, and the robot is
+        unresolved until a report of it can be read again."""
         prev = self.reports.get(rid)
         try:
             rep = decode_report(payload, rid, prev)
         except MessageError:
-            self.bad_reports += 1
+            self.refused["report"] += 1
             return
         if rep is None:
             self.unresolved_reports += 1
+            self.unresolved.add(rid)
             return
         if prev is None or rep.round >= prev.round:
+            self.unresolved.discard(rid)
             self.reports[rid] = rep
             self.last_report_at = now
             if prev is None or rep.changed != prev.changed:
                 self.last_change_at = now  # the tree as it stands was complete from here on
+
+    @property
+    def bad_reports(self) -> int:
+        """Reports and report batches refused, whatever the reason."""
+        return sum(self.refused.values())
+
+    def unresolved_live(self) -> list[int]:
+        """Live robots whose state this view has not resolved (their full report was lost to it)."""
+        return [i for i in self.live() if i in self.unresolved]
 
     def on_alive(self, key: str, present: bool) -> None:
         try:
@@ -131,6 +150,7 @@ class SwarmView:
             "settled": sum(1 for r in reps if convergence.quiet(r.round, r.changed, self.quiet)),
             "reachable": sum(1 for r in reps if r.node.cost is not None),
             "path_cost": path_cost,
+            "unresolved": len(self.unresolved_live()),
             "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
         }
 
@@ -138,11 +158,18 @@ class SwarmView:
         reps = [self.reports[i] for i in self.live() if i in self.reports]
         st = [r.stats for r in reps]  # decode_report validated them: counts are ints >= 0
         medians = [s.round_ms for s in st if s.round_ms is not None]
+        bad_reasons: Counter[str] = Counter()
+        for s in st:
+            if s.bad_reasons:
+                bad_reasons.update(s.bad_reasons)
         return {
             "messages": sum(s.received for s in st),
             "bytes": sum(s.bytes_received for s in st),
             "sent": sum(s.sent for s in st),
             "bad": sum(s.bad for s in st),
+            "bad_reasons": dict(sorted(bad_reasons.items())),  # the agents' rejected payloads
+            "refused_reports": dict(sorted(self.refused.items())),  # what this view refused
+            "unresolved": len(self.unresolved_live()),
             "dropped_timeout": sum(s.dropped_timeout for s in st),
             "dropped_liveliness": sum(s.dropped_liveliness for s in st),
             "jumps": sum(s.jumps for s in st),
@@ -150,7 +177,9 @@ class SwarmView:
             "round_ms_median": round(statistics.median(medians), 3) if medians else None,
         }
 
-    def result(self, *, converged: bool, wall_s: float) -> dict[str, Any]:
+    def result(
+        self, *, converged: bool, wall_s: float, status: str | None = None, reason: str | None = None
+    ) -> dict[str, Any]:
         from sim_world.result import build_result
 
         totals = self.totals()
@@ -163,6 +192,9 @@ class SwarmView:
             bytes_sent=totals["bytes"],
             wall_s=wall_s,
             transport="zenoh",
+            status=status,
+            reason=reason,
+            totals=totals,
         )
 
 
@@ -174,7 +206,7 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
         try:
             rid = robot_id(item[0])
         except ValueError:
-            view.bad_reports += 1
+            view.refused["report_key"] += 1
             return
         view.on_report(rid, item[1], loop.time())
         wake.set()
@@ -187,9 +219,10 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
         try:
             entries, refused = decode_batch(item[1], *batch_range(item[0]))
         except (MessageError, ValueError):
-            view.bad_reports += 1
+            view.refused["batch"] += 1
             return
-        view.bad_reports += refused
+        if refused:
+            view.refused["batch_entry"] += refused
         now = loop.time()
         for rid, payload in entries:
             view.on_report(rid, payload, now)

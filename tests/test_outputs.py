@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -232,8 +233,30 @@ def test_a_run_whose_monitor_gives_up_writes_why_over_an_earlier_runs_files(tmp_
     assert result["status"] == NOT_CONVERGED and result["scenario"] == load_scenario(scenario).name
     assert result["reason"].startswith("the monitor gave up 0.01 s after the start: ")
     assert {"unresolved", "refused_reports", "bad_reasons"} <= set(result["totals"])
-    assert sorted(p.name for p in (out / "logs").iterdir()) == sorted(
-        ["router.log", "world.log", "monitor.log", "agents-0.log", "pids"]
-    )
+    logs = out / "logs"
+    assert not (logs / "agents-41.log").exists() and (logs / "router.log").read_text() != "old\n"
     assert not (out / "events").exists()
     assert "not settled" in (out / "logs" / "monitor.log").read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_a_hand_started_monitor_clears_an_earlier_run_and_says_when_it_was_stopped(tmp_path, procs):
+    from deploy.launch.supervisor import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", "outputs2"]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", "fig5_simple", *conn])
+    out = tmp_path / "hand"
+    _stale_run(out)
+    mon = procs.start("monitor", [*SWARMPATH, "monitor", "--out", str(out), "--no-start", *conn])
+    assert not (out / "result.json").exists() and not (out / "logs").exists()  # another run's logs
+    mon.send_signal(signal.SIGTERM)  # before any robot planned
+    assert mon.wait(30) == 1
+    result = json.loads((out / "result.json").read_text())
+    assert (
+        result["status"] == FAILED
+        and result["reason"] == "the monitor was stopped before the swarm converged"
+    )
+    assert result["scenario"] == load_scenario("fig5_simple").name

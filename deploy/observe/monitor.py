@@ -7,7 +7,9 @@ Unless told otherwise it also starts the swarm (world/admin/start) once every ro
 alive. Converged (sim_world/convergence.py): every live robot has reported on its current reading
 and has run QUIET_ROUNDS rounds past the last round in which any robot's cost or next hop changed.
 It then writes DIR/result.json and DIR/network.png like the in-memory runner and exits 0 (1 if it
-gave up).
+gave up: the result then says "not converged" and why). It clears an earlier run's files from DIR
+when it starts, and if stopped before the swarm converged it writes a "failed" result
+(docs/result-format.md, "The run's folder").
 
 With --progress json it prints machine-readable lines on stdout (`ready`, `progress {...}`,
 `result {...}`), which `swarmpath run` turns into its progress display.

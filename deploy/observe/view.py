@@ -150,7 +150,7 @@ class SwarmView:
             "settled": sum(1 for r in reps if convergence.quiet(r.round, r.changed, self.quiet)),
             "reachable": sum(1 for r in reps if r.node.cost is not None),
             "path_cost": path_cost,
-            "unresolved": len(self.unresolved_live()),
+            "unresolved": len(self.unresolved.intersection(live)),
             "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
         }
 

@@ -33,6 +33,13 @@ from sim_world.world import World
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
 
 
+class Failed(ChildFailed):
+    """A ChildFailed with the given message, however ChildFailed builds its own."""
+
+    def __init__(self, text: str) -> None:
+        RuntimeError.__init__(self, text)
+
+
 def _stale_run(out: Path) -> None:
     """What an earlier run of another scenario left: its result, picture, snapshots and logs."""
     (out / "logs").mkdir(parents=True)
@@ -156,13 +163,13 @@ def _zenoh_args(out: Path) -> object:
     ("raised", "reason"),
     [
         (
-            ChildFailed("agents-3 exited with status 1 before it was ready\n  agents-3| Traceback"),
+            Failed("agents-3 exited with status 1 before it was ready\n  agents-3| Traceback"),
             "agents-3 exited with status 1 before it was ready",
         ),
         (
             ExceptionGroup(
                 "unhandled errors in a TaskGroup",
-                [ChildFailed(f"agents-{k} was not ready after 180 s\n  tail") for k in range(3)],
+                [Failed(f"agents-{k} was not ready after 180 s\n  tail") for k in range(3)],
             ),
             "agents-0 was not ready after 180 s (and 2 more)",
         ),
@@ -260,3 +267,20 @@ def test_a_hand_started_monitor_clears_an_earlier_run_and_says_when_it_was_stopp
         and result["reason"] == "the monitor was stopped before the swarm converged"
     )
     assert result["scenario"] == load_scenario("fig5_simple").name
+
+
+def test_a_memory_run_that_breaks_leaves_a_failed_result_naming_the_error(tmp_path, monkeypatch):
+    def broken(*args: object, **kwargs: object) -> None:
+        raise OverflowError("math range error")
+
+    monkeypatch.setattr(run_module, "run_memory", broken)
+    _stale_run(tmp_path)
+    with pytest.raises(OverflowError):
+        run_module.run_command(_run_args("fig5_simple", tmp_path, "--transport", "memory"))
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert (result["status"], result["reason"], result["transport"]) == (
+        FAILED,
+        "OverflowError: math range error",
+        "memory",
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]

@@ -7,7 +7,9 @@ whatever it leaves there is its own; a run that fails writes a result.json that 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +27,8 @@ def run_command(args: argparse.Namespace) -> int:
     clear_outputs(args.out)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
-    try:
+    with _failure_written(args.out, world, "memory"):
         outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
-    except BaseException as exc:
-        _write_failed(args.out, world, _failure(exc), "memory")
-        raise
     result = outcome.result(world)
     if not result["converged"]:
         result["reason"] = _unsettled(outcome, args.max_rounds)
@@ -53,14 +52,14 @@ def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:
 def _failure(exc: BaseException) -> str:
     """Why a launch failed, in one line: the first line of its first failure (a group of them, as a
     TaskGroup raises, counts the rest)."""
-    from deploy.launch.supervisor import ChildFailed
-
     leaves = _leaves(exc)
     first = leaves[0]
     if isinstance(first, KeyboardInterrupt):
         return "the run was interrupted"
     text = next(iter(str(first).splitlines()), "")
-    line = text if isinstance(first, ChildFailed) else f"{type(first).__name__}: {text}".removesuffix(": ")
+    # The supervisor's exceptions are written for the user; anything else is named by its type.
+    told = any(c.__module__ == "deploy.launch.supervisor" for c in type(first).__mro__)
+    line = text if told else f"{type(first).__name__}: {text}".removesuffix(": ")
     return line + (f" (and {len(leaves) - 1} more)" if len(leaves) > 1 else "")
 
 
@@ -88,24 +87,18 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     )
     progress = Progress(len(scenario.robots))
     try:
-        run = asyncio.run(
-            run_swarm(
-                str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
+        with _failure_written(args.out, world, "zenoh"):  # what the monitor, if it ran, could not say
+            run = asyncio.run(
+                run_swarm(
+                    str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
+                )
             )
-        )
-    except BaseException as exc:  # the launcher knows what the monitor, if it ran, could not say
-        _write_failed(args.out, world, _failure(exc), "zenoh")
-        raise
     finally:
         progress.close()
     result = run.result
     if result is None:
-        _write_failed(
-            args.out,
-            world,
-            f"the monitor exited with status {run.exit_status} before it wrote a result",
-            "zenoh",
-        )
+        reason = f"the monitor exited with status {run.exit_status} before it wrote a result"
+        write_result(args.out, failed_result(world, reason, transport="zenoh"))
         print(f"swarmpath: the monitor wrote no result (logs in {args.out / 'logs'})", file=sys.stderr)
         return 1
     print(summary(result))
@@ -141,8 +134,14 @@ def _refusals(totals: dict[str, Any]) -> str:
     )
 
 
-def _write_failed(out: Path, world: World, reason: str, transport: str) -> None:
-    write_result(out, failed_result(world, reason, transport=transport))
+@contextlib.contextmanager
+def _failure_written(out: Path, world: World, transport: str) -> Iterator[None]:
+    """If the block raises, out/result.json says the run failed and why; the exception goes on."""
+    try:
+        yield
+    except BaseException as exc:
+        write_result(out, failed_result(world, _failure(exc), transport=transport))
+        raise
 
 
 def demo_command(args: argparse.Namespace) -> int:

@@ -216,7 +216,7 @@ def test_the_monitor_counts_what_it_refuses_by_reason_and_sums_the_agents_reason
         on_batch((keys.report_batch(0, 7), msgpack.packb([7, full(), 9, full()])))
 
     asyncio.run(feed())
-    assert dict(v.refused) == {"report": 1, "report_key": 1, "batch": 1, "batch_entry": 1}
+    assert v.status()["refused_reports"] == {"report": 1, "report_key": 1, "batch": 1, "batch_entry": 1}
     assert v.bad_reports == 4 and v.status()["bad_messages"] == 4  # robot 7 is not alive: its own count aside
     v.on_alive(keys.alive(7), True)
     totals = v.totals()

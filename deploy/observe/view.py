@@ -152,6 +152,7 @@ class SwarmView:
             "path_cost": path_cost,
             "unresolved": len(self.unresolved.intersection(live)),
             "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
+            "refused_reports": dict(self.refused),
         }
 
     def totals(self) -> dict[str, Any]:

@@ -138,7 +138,7 @@ def build_result(
     }
 
 
-def failed_result(world: World, reason: str, *, transport: str, wall_s: float = 0.0) -> dict[str, Any]:
+def failed_result(world: World, reason: str, *, transport: str) -> dict[str, Any]:
     """The result of a run that never got to plan (or whose planning nobody observed to its end):
     every robot where the world puts it, nothing computed, status "failed" and why."""
     return build_result(
@@ -148,7 +148,7 @@ def failed_result(world: World, reason: str, *, transport: str, wall_s: float = 
         rounds=0,
         messages=0,
         bytes_sent=0,
-        wall_s=wall_s,
+        wall_s=0.0,
         transport=transport,
         status=FAILED,
         reason=reason,

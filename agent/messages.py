@@ -48,14 +48,15 @@ def pack(value: Any) -> bytes:
     return packed
 
 
-def unpack_map(payload: bytes, what: str) -> dict[str, Any]:
+def unpack_map(payload: bytes, what: str, versions: tuple[int, ...] = (VERSION,)) -> dict[str, Any]:
     try:
         value = msgpack.unpackb(payload, raw=False, strict_map_key=False)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise MessageError(f"{what}: undecodable ({type(exc).__name__})") from None
     if not isinstance(value, dict):
         raise MessageError(f"{what}: not a map")
-    if value.get("v") != VERSION:
+    v = value.get("v")
+    if isinstance(v, bool) or v not in versions:
         raise MessageError(f"{what}: unknown version {value.get('v')!r}")
     return value
 
@@ -75,21 +76,25 @@ def _int(x: Any, what: str) -> int:
 # --- sensing --------------------------------------------------------------------------------------------
 
 
+READING_VERSION = 2  # v2 added the epoch "ep"; a v1 reading still decodes, as epoch 0
+
+
 @dataclass(frozen=True)
 class ReadingUpdate:
     """One sensing payload: the reading, its version, or the news that the robot left the world."""
 
     reading: SensorReading | None  # None: removed
     version: int  # world version at which this robot's reading last changed
+    epoch: int = 0  # which start of the world service sent it (0: a v1 payload, which has none)
 
 
-def encode_reading(reading: SensorReading | None, version: int) -> bytes:
+def encode_reading(reading: SensorReading | None, version: int, epoch: int = 0) -> bytes:
+    head = {"v": READING_VERSION, "ep": epoch, "sv": version}
     if reading is None:
-        return pack({"v": VERSION, "sv": version, "removed": True})
+        return pack({**head, "removed": True})
     return pack(
         {
-            "v": VERSION,
-            "sv": version,
+            **head,
             "nb": [[n.id, n.range, n.bearing, n.rel_heading] for n in reading.neighbors],
             "ob": [reading.obstacle_range, reading.obstacle_bearing],
         }
@@ -97,11 +102,14 @@ def encode_reading(reading: SensorReading | None, version: int) -> bytes:
 
 
 def decode_reading(payload: bytes) -> ReadingUpdate:
-    m = unpack_map(payload, "reading")
+    m = unpack_map(payload, "reading", versions=(VERSION, READING_VERSION))
     try:
         version = _int(m["sv"], "sv")
+        epoch = _int(m["ep"], "ep") if m["v"] == READING_VERSION else 0
+        if version < 0 or epoch < 0:
+            raise MessageError("reading: sv and ep are natural numbers")
         if m.get("removed"):
-            return ReadingUpdate(None, version)
+            return ReadingUpdate(None, version, epoch)
         nbs = m["nb"]
         ob_range, ob_bearing = m["ob"]
         if not isinstance(nbs, list):
@@ -112,7 +120,8 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
             obs.append(
                 NeighborObs(_int(j, "id"), _num(rng, "range"), _num(bearing, "bearing"), _num(rel, "rel"))
             )
-        return ReadingUpdate(SensorReading(tuple(obs), _num(ob_range, "ob"), _num(ob_bearing, "ob")), version)
+        reading = SensorReading(tuple(obs), _num(ob_range, "ob"), _num(ob_bearing, "ob"))
+        return ReadingUpdate(reading, version, epoch)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, MessageError):
             raise

@@ -112,6 +112,13 @@ def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "it opens in router mode, so agents may connect to it directly.",
     )
     p.add_argument("scenario", help="scenario file, or a shipped name (see `swarmpath scenarios`)")
+    p.add_argument(
+        "--state",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep a journal of every change in DIR and replay it on start: a restart loses nothing",
+    )
     add_swarm_arg(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)

@@ -9,12 +9,23 @@ Queryables (docs/protocol.md has every payload):
     world/truth        the scenario and every change applied since: for observers, never for agents
     world/admin/<op>   start, door, add, remove (msgpack arguments, msgpack answer or an error reply)
 After every change it publishes on world/events.
+
+With --state DIR the service keeps a journal of every change it accepted (DIR/world.journal: doors,
+removals, additions, the start, the link-loss setting), one JSON line each, written and fsync'd
+before the change is answered or pushed; a service started on the same DIR replays it and carries on
+from the same world and the same versions. Every start of the service has a new epoch, which every
+reading carries, so agents tell a restarted world from a stale or forged push (agent/world_sensors.py).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
+import os
+import secrets
+import sys
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -29,11 +40,66 @@ from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 
-__all__ = ["WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
+__all__ = ["Journal", "JournalError", "WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
+
+JOURNAL_VERSION = 1
 
 
 class AdminError(ValueError):
     """A world/admin request the service refuses (its message goes back in the error reply)."""
+
+
+class JournalError(ValueError):
+    """A journal that cannot be replayed: another scenario's, or damaged before its last line."""
+
+
+class Journal:
+    """The service's changes, one JSON line each: a header {"journal": 1, "scenario": name}, then the
+    op records (sim_world/events.py), {"op": "start"} and {"op": "loss", "probability": p, ...}.
+    Each line is fsync'd before the change it records is answered: a change the world confirmed is on
+    disk. A crash while writing can leave a last line cut short: replay ignores it and says so."""
+
+    def __init__(self, path: Path, scenario: str) -> None:
+        self.path = path
+        self.scenario = scenario
+        self.records: list[dict[str, Any]] = []
+        self.warning: str | None = None  # what replay had to ignore
+        good = 0  # bytes of whole, valid lines
+        if path.exists():
+            data = path.read_bytes()
+            lines = data.split(b"\n")
+            for k, line in enumerate(lines):
+                last = k == len(lines) - 1
+                if not line and last:
+                    break
+                try:
+                    record = json.loads(line)
+                except ValueError:
+                    record = None
+                if not isinstance(record, dict):
+                    if last:  # no newline after it: the write was cut short
+                        self.warning = f"{path}: ignored a cut-short last line ({len(line)} bytes)"
+                        break
+                    raise JournalError(f"{path}: line {k + 1} is not a JSON object") from None
+                if k == 0:
+                    if record != {"journal": JOURNAL_VERSION, "scenario": scenario}:
+                        raise JournalError(f"{path}: not a journal of scenario {scenario!r}: {record}")
+                else:
+                    self.records.append(record)
+                good += len(line) + 1
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(path, "ab")  # noqa: SIM115 - open for the service's lifetime, closed by close()
+        self._file.truncate(good)  # a cut-short line would spoil the next one appended after it
+        if good == 0:
+            self.append({"journal": JOURNAL_VERSION, "scenario": scenario})
+
+    def append(self, record: dict[str, Any]) -> None:
+        self._file.write(json.dumps(record, separators=(",", ":")).encode() + b"\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
 
 
 def world_from_truth(truth: dict[str, Any]) -> World:
@@ -45,18 +111,52 @@ def world_from_truth(truth: dict[str, Any]) -> World:
 
 
 class WorldService:
-    def __init__(self, scenario: Scenario, hub: Hub, keys: Keys) -> None:
+    def __init__(self, scenario: Scenario, hub: Hub, keys: Keys, journal: Journal | None = None) -> None:
         self.scenario = scenario
         self.world = World(scenario)
         self.hub = hub
         self.keys = keys
+        self.epoch = 1 + secrets.randbelow(2**63 - 1)  # this start's; a v1 reading counts as epoch 0
+        self.journal = journal
         self.ops: list[dict[str, Any]] = []  # the op records applied, in order (sim_world/events.py)
         self.started = False
+        self.loss: dict[str, Any] | None = None  # the swarm's link-loss setting {"probability", "seed"?}
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
         self._mission = encode_mission(scenario.mission)
         self._refresh(push=False)
+        for record in journal.records if journal is not None else ():
+            self._replay(record)
+
+    def _replay(self, record: dict[str, Any]) -> None:
+        """One journal record, as it was applied (each change refreshes the readings, so every robot
+        keeps the version at which its reading last changed)."""
+        op = record.get("op")
+        if op == "start":
+            self.started = True
+        elif op == "loss":
+            self.loss = {k: v for k, v in record.items() if k != "op"}
+        else:
+            try:
+                apply_op(self.world, record)
+            except OpError as exc:
+                raise JournalError(f"journal record {record}: {exc}") from None
+            self.ops.append(record)
+            self._refresh(push=False)
+
+    def push_all(self) -> None:
+        """Every robot's reading, and the start, once: agents of a previous start of the service
+        follow this one (its epoch is new) without waiting for a change."""
+        for rid, payload in self._payloads.items():
+            self.hub.session.put(self.keys.sense(rid), payload)
+        for rid in self._removed_ids():
+            self.hub.session.put(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
+        if self.started:
+            self.hub.session.put(self.keys.start, self._start_payload())
+
+    def _removed_ids(self) -> list[int]:
+        return sorted({op["id"] for op in self.ops if op["op"] == "remove"})
 
     def declare(self) -> None:
         h, k = self.hub, self.keys
@@ -76,6 +176,8 @@ class WorldService:
             "version": self.world.version,
             "sv": dict(self.sense_version),
             "started": self.started,
+            "epoch": self.epoch,
+            "loss": self.loss,
         }
 
     def _start_payload(self) -> bytes:
@@ -88,12 +190,12 @@ class WorldService:
             del self._readings[rid], self._payloads[rid]
             self.sense_version.pop(rid, None)
             if push:
-                self.hub.session.put(self.keys.sense(rid), encode_reading(None, version))
+                self.hub.session.put(self.keys.sense(rid), encode_reading(None, version, self.epoch))
         for rid, reading in readings.items():
             if self._readings.get(rid) != reading:
                 self._readings[rid] = reading
                 self.sense_version[rid] = version
-                self._payloads[rid] = encode_reading(reading, version)
+                self._payloads[rid] = encode_reading(reading, version, self.epoch)
                 if push:
                     self.hub.session.put(self.keys.sense(rid), self._payloads[rid])
 
@@ -121,7 +223,7 @@ class WorldService:
             for rid in rids:
                 payload = self._payloads.get(rid)
                 if payload is None:
-                    query.reply(self.keys.sense(rid), encode_reading(None, self.world.version))
+                    query.reply(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
                 else:
                     query.reply(self.keys.sense(rid), payload)
         finally:
@@ -144,6 +246,7 @@ class WorldService:
     def admin(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
         if op == "start":
             if not self.started:
+                self._journal({"op": "start"})
                 self.started = True
                 self.hub.session.put(self.keys.start, self._start_payload())
                 self.hub.session.put(
@@ -151,32 +254,78 @@ class WorldService:
                     pack({"v": VERSION, "version": self.world.version, "op": {"op": "start"}}),
                 )
             return {}
+        if op == "loss":
+            self.loss = _loss_setting(args)
+            self._journal({"op": "loss", **self.loss})
+            self.hub.session.put(
+                self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "loss"}})
+            )
+            return {}
         if op not in OPS:
-            raise AdminError(f"unknown admin operation {op!r} (start, {', '.join(OPS)})")
+            raise AdminError(f"unknown admin operation {op!r} (start, loss, {', '.join(OPS)})")
         record = op_record(op, args)
         answer = apply_op(self.world, record)
         if op == "add":
             record["id"] = answer["id"]
+        self._journal(record)
         self.ops.append(record)
         self._changed(record)
         return answer
 
+    def _journal(self, record: dict[str, Any]) -> None:
+        if self.journal is not None:
+            self.journal.append(record)
 
-async def serve(scenario: Scenario, conf: zenoh.Config, keys: Keys, *, stdin_eof_exit: bool = False) -> int:
+
+def _loss_setting(args: dict[str, Any]) -> dict[str, Any]:
+    """The world/admin/loss arguments as the setting the service keeps: {"probability", "seed"?}."""
+    p, seed = args.get("probability"), args.get("seed")
+    if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+        raise AdminError(f"loss: field 'probability' must be a number in [0, 1], got {p!r}")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+        raise AdminError(f"loss: field 'seed' must be an integer, got {seed!r}")
+    return {"probability": float(p), **({} if seed is None else {"seed": seed})}
+
+
+async def serve(
+    scenario: Scenario,
+    conf: zenoh.Config,
+    keys: Keys,
+    *,
+    stdin_eof_exit: bool = False,
+    state: Path | None = None,
+) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
+    journal = Journal(state / JOURNAL_FILE, scenario.name) if state is not None else None
+    if journal is not None and journal.warning:
+        print(f"world: {journal.warning}", file=sys.stderr, flush=True)
     with zenoh.open(conf) as session:
         hub = Hub(session, loop)
         try:
-            service = WorldService(scenario, hub, keys)
+            service = WorldService(scenario, hub, keys, journal)
             service.declare()
             token = session.liveliness().declare_token(keys.world_alive)  # every queryable is up
-            print(f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots", flush=True)
+            if service.ops or service.started:  # agents of the previous start may be waiting
+                service.push_all()
+            session.put(
+                keys.events, pack({"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}})
+            )
+            replayed = f", {len(journal.records)} changes replayed" if journal is not None else ""
+            print(
+                f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots{replayed}",
+                flush=True,
+            )
             await stop.wait()
             token.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
         finally:
             hub.close()
+            if journal is not None:
+                journal.close()
     return 0
+
+
+JOURNAL_FILE = "world.journal"
 
 
 def run_world(args: argparse.Namespace) -> int:
@@ -185,8 +334,15 @@ def run_world(args: argparse.Namespace) -> int:
     try:
         return asyncio.run(
             serve(
-                scenario, config_from_args(args, mode), Keys(args.swarm), stdin_eof_exit=args.stdin_eof_exit
+                scenario,
+                config_from_args(args, mode),
+                Keys(args.swarm),
+                stdin_eof_exit=args.stdin_eof_exit,
+                state=getattr(args, "state", None),
             )
         )
+    except JournalError as exc:
+        print(f"world: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130

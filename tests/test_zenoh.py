@@ -237,7 +237,7 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
     keys = Keys("t6")
     with zenoh.open(make_config("client", connect=[ep])) as s:
         reading = msgpack.unpackb(next(iter(s.get(keys.sense(3), timeout=5))).ok.payload.to_bytes())
-        assert reading["v"] == 1 and all(len(n) == 4 for n in reading["nb"])
+        assert reading["v"] == 2 and all(len(n) == 4 for n in reading["nb"])
         every = list(s.get(keys.sense_all, timeout=5))
         assert len(every) == 10
         bad_door = msgpack.packb({"v": 1, "name": "nope", "closed": True})

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -81,6 +82,8 @@ async def run_swarm(
 ) -> SwarmRun:
     """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    state = out_dir / "state"  # the world's journal: a new run starts a new world
+    shutil.rmtree(state, ignore_errors=True)
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
@@ -111,7 +114,17 @@ async def run_swarm(
         note("phase", {"text": "starting the world service"})
         await sup.start(
             "world",
-            python_argv("deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit", *conn),
+            python_argv(
+                "deploy.cli",
+                "world",
+                scenario,
+                "--swarm",
+                opts.swarm,
+                "--stdin-eof-exit",
+                *conn,
+                "--state",
+                str(state),
+            ),
             timeout=60,
         )
         monitor = await sup.start(

@@ -1,0 +1,256 @@
+"""Restarts survived, nothing lost: the world service's journal and epochs, on real processes, and the
+acceptance rules of a robot's readings (agent/world_sensors.py) on a fake hub.
+
+Each process test starts a small swarm by hand (router, world with --state, agents), changes the
+world, kills a part with SIGKILL, starts it again, and checks that the final tree equals the
+reference for the world with every change applied and that no process is left.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+import zenoh
+from processes import assert_gone
+
+from agent.core.types import NeighborObs, SensorReading
+from agent.hub import Hub
+from agent.keys import Keys
+from agent.messages import decode_reading, encode_reading
+from agent.world_sensors import MAX_AHEAD, WorldServiceSensors
+from agent.zconfig import make_config
+from deploy.launch.supervisor import free_port
+from sim_world import world_client
+from sim_world.reference import compare, plan
+from sim_world.service import Journal, JournalError
+
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+PATIENT = ["--timeout", "30"]  # correctness must not depend on how busy the machine is
+SCENARIO = "fig8_doors"  # 89 robots, doors upper and lower
+N_ROBOTS = 89
+
+
+# --- the journal -----------------------------------------------------------------------------------------
+
+
+def test_journal_replays_whole_lines_and_reports_a_cut_short_last_one(tmp_path):
+    path = tmp_path / "state" / "world.journal"
+    j = Journal(path, "s")
+    j.append({"op": "door", "name": "upper", "closed": True})
+    j.append({"op": "remove", "id": 3})
+    j.close()
+    with open(path, "ab") as f:
+        f.write(b'{"op": "remo')  # the crash came in the middle of a write
+    j = Journal(path, "s")
+    assert j.records == [{"op": "door", "name": "upper", "closed": True}, {"op": "remove", "id": 3}]
+    assert j.warning is not None and "cut-short" in j.warning
+    j.append({"op": "start"})  # appended after the whole lines, not after the cut one
+    j.close()
+    j = Journal(path, "s")
+    assert j.warning is None and j.records[-1] == {"op": "start"} and len(j.records) == 3
+    j.close()
+    with pytest.raises(JournalError, match="scenario"):
+        Journal(path, "another")
+    path.write_bytes(path.read_bytes().replace(b'"remove"', b"garbage", 1))
+    with pytest.raises(JournalError, match="line 3"):
+        Journal(path, "s")
+
+
+# --- a robot's readings: epochs and versions ------------------------------------------------------------
+
+
+class _FakeHub:
+    """What WorldServiceSensors uses of a Hub: one subscription and queries the test answers."""
+
+    def __init__(self) -> None:
+        self.handler: Callable[[bytes], None] | None = None
+        self.answer: bytes | None = None  # what the world answers a query with
+        self.queries = 0
+
+    def subscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        self.handler = handler
+
+    def unsubscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        self.handler = None
+
+    async def get(self, key: str, payload: bytes | None = None, *, timeout: float) -> list:
+        self.queries += 1
+        await asyncio.sleep(0)
+        return [] if self.answer is None else [(key, True, self.answer)]
+
+    async def wait_token(self, key: str) -> None:
+        return None
+
+
+def _reading(*nbrs: int) -> SensorReading:
+    return SensorReading(tuple(NeighborObs(j, 1.0, 0.0, 0.0) for j in nbrs), 2.0, 0.0)
+
+
+def test_a_robot_follows_a_restarted_world_and_a_forged_push_does_not_hold_it():
+    async def main() -> None:
+        hub = _FakeHub()
+        s = WorldServiceSensors(hub, Keys("t"), 1)  # type: ignore[arg-type]
+        changes: list[int | None] = []
+        s.bind(lambda: changes.append(s.version))
+        hub.answer = encode_reading(_reading(2), 5, epoch=7)
+        await s.wait_ready()
+        assert (s.epoch, s.version) == (7, 5)
+        push = hub.handler
+        assert push is not None
+
+        push(encode_reading(_reading(2, 3), 6, epoch=7))  # an ordinary push: taken as it comes
+        assert s.version == 6 and hub.queries == 1
+        push(encode_reading(_reading(2), 5, epoch=7))  # older than the held one: the world is asked
+        await asyncio.sleep(0.01)
+        assert hub.queries == 2 and s.version == 6  # the world still says 5 < 6: kept
+
+        # a forged push far ahead is not taken: the world's answer is
+        hub.answer = encode_reading(_reading(4), 7, epoch=7)
+        push(encode_reading(_reading(), 6 + MAX_AHEAD + 1, epoch=7))
+        await asyncio.sleep(0.01)
+        assert s.version == 7 and s.reading(0) == _reading(4)
+        push(encode_reading(_reading(4, 5), 8, epoch=7))  # and pushes are taken again afterwards
+        assert s.version == 8
+
+        # the world restarted: a new epoch, and its versions start again from lower
+        hub.answer = encode_reading(_reading(9), 0, epoch=11)
+        push(hub.answer)
+        await asyncio.sleep(0.01)
+        assert (s.epoch, s.version) == (11, 0) and s.reading(0) == _reading(9)
+        push(encode_reading(_reading(9), 3, epoch=7))  # the old world's (or a replayed) push
+        await asyncio.sleep(0.01)
+        assert (s.epoch, s.version) == (11, 0)
+        assert changes == [6, 7, 8, 0]  # the answer that kept version 6 was no change
+        s.close()
+
+    asyncio.run(main())
+
+
+def test_a_version_1_reading_still_decodes_as_epoch_0():
+    import msgpack
+
+    v1 = msgpack.packb({"v": 1, "sv": 4, "nb": [[2, 1.0, 0.0, 0.0]], "ob": [2.0, 0.0]})
+    upd = decode_reading(v1)
+    assert (upd.epoch, upd.version, upd.reading) == (0, 4, _reading(2))
+    assert decode_reading(encode_reading(None, 9, 3)) == type(upd)(None, 9, 3)
+
+
+# --- on real processes -----------------------------------------------------------------------------------
+
+
+class _Swarm:
+    """A test's own observer of the swarm it started: the monitor's view, fed by its own session."""
+
+    def __init__(self, hub: Hub, keys: Keys) -> None:
+        self.hub = hub
+        self.keys = keys
+
+    async def open(self) -> None:
+        from deploy.observe.view import SwarmView, watch
+
+        self.wake = asyncio.Event()
+        await world_client.wait_world(self.hub, self.keys, 30.0)
+        self.view = SwarmView(await world_client.truth(self.hub, self.keys))
+        watch(self.hub, self.keys, self.view, self.wake)
+
+    async def admin(self, op: str, **args: Any) -> dict[str, Any]:
+        answer = await world_client.admin(self.hub, self.keys, op, args)
+        await self.refresh()
+        return answer
+
+    async def refresh(self) -> None:
+        self.view.set_truth(await world_client.truth(self.hub, self.keys))
+
+    async def wait_settled(self, timeout: float = 120.0) -> None:
+        try:
+            async with asyncio.timeout(timeout):
+                while not self.view.converged():
+                    await asyncio.sleep(0.1)
+        except TimeoutError:
+            raise AssertionError(f"not settled: {self.view.blockers()[:10]}") from None
+
+    def check_against_reference(self) -> None:
+        world = self.view.world_now()
+        scn = world.scenario
+        result = self.view.result(converged=True, wall_s=0.0)
+        ref = plan(world, scn.obj, scn.cost, scn.goal)
+        assert compare(result, ref) == []
+        assert result["path"]
+
+
+def _start_swarm(procs: Any, name: str, swarm: str, state: Path) -> tuple[str, list[str], list[str]]:
+    """Router, world and agents; (the endpoint, the world's command, the router's command)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", swarm]
+    router_argv = [*SWARMPATH, "router", "--listen", ep]
+    procs.start("router", router_argv)
+    world_argv = [*SWARMPATH, "world", SCENARIO, "--state", str(state), *conn]
+    procs.start(name, world_argv)
+    ids = f"0-{N_ROBOTS - 1}"
+    procs.start("agents", [*SWARMPATH, "agents", "--ids", ids, "--agents-per-process", "45", *PATIENT, *conn],
+                timeout=120)  # fmt: skip
+    return ep, world_argv, router_argv
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
+    state = tmp_path / "state"
+    ep, world_argv, _ = _start_swarm(procs, "world", "r1", state)
+    keys = Keys("r1")
+
+    async def main() -> None:
+        with zenoh.open(make_config("client", connect=[ep])) as session:
+            hub = Hub(session, asyncio.get_running_loop())
+            try:
+                swarm = _Swarm(hub, keys)
+                await swarm.open()
+                await swarm.admin("start")
+                await swarm.admin("door", name="upper", closed=True)
+                await swarm.admin("remove", id=20)
+                await swarm.admin("remove", id=21)
+                await swarm.wait_settled()
+                before = swarm.view.truth
+
+                world = procs.procs[1]
+                os.killpg(world.pid, signal.SIGKILL)
+                world.wait(10)
+                procs.start("world-again", world_argv)
+                await world_client.wait_world(hub, keys, 30.0)
+                await swarm.refresh()
+                after = swarm.view.truth
+                assert after["ops"] == before["ops"] and after["sv"] == before["sv"] and after["started"]
+                assert after["epoch"] != before["epoch"]
+
+                await swarm.admin("door", name="lower", closed=True)  # changes after the restart
+                await swarm.admin("door", name="upper", closed=False)
+                await swarm.admin("remove", id=40)
+                await swarm.wait_settled()
+                assert swarm.view.world.door_closed("lower") and not swarm.view.world.door_closed("upper")
+                assert not {20, 21, 40} & set(swarm.view.world.robot_ids())
+                swarm.check_against_reference()
+            finally:
+                hub.close()
+
+    asyncio.run(main())
+    journal = [json.loads(line) for line in (state / "world.journal").read_text().splitlines()]
+    assert [r.get("op") for r in journal[1:]] == [
+        "start",
+        "door",
+        "remove",
+        "remove",
+        "door",
+        "door",
+        "remove",
+    ]
+    pids = [p.pid for p in procs.procs]
+    procs.close()
+    assert_gone(pids)

@@ -217,6 +217,7 @@ def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
                 await swarm.admin("door", name="upper", closed=True)
                 await swarm.admin("remove", id=20)
                 await swarm.admin("remove", id=21)
+                await swarm.admin("loss", probability=0.0, seed=3)  # kept, as the doors are
                 await swarm.wait_settled()
                 before = swarm.view.truth
 
@@ -228,7 +229,7 @@ def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
                 await swarm.refresh()
                 after = swarm.view.truth
                 assert after["ops"] == before["ops"] and after["sv"] == before["sv"] and after["started"]
-                assert after["epoch"] != before["epoch"]
+                assert after["epoch"] != before["epoch"] and after["loss"] == {"probability": 0.0, "seed": 3}
 
                 await swarm.admin("door", name="lower", closed=True)  # changes after the restart
                 await swarm.admin("door", name="upper", closed=False)
@@ -247,6 +248,7 @@ def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
         "door",
         "remove",
         "remove",
+        "loss",
         "door",
         "door",
         "remove",
@@ -254,3 +256,49 @@ def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
     pids = [p.pid for p in procs.procs]
     procs.close()
     assert_gone(pids)
+
+
+# --- the loss setting reaches robots that come later -----------------------------------------------------
+
+
+class _PutRecorder:
+    """A Hub whose session only records puts (what EventRunner.resend_loss uses of it)."""
+
+    def __init__(self) -> None:
+        self.puts: list[tuple[str, dict]] = []
+        self.session = self
+
+    def put(self, key: str, payload: bytes) -> None:
+        import msgpack
+
+        self.puts.append((key, msgpack.unpackb(payload)))
+
+
+def test_the_loss_setting_reaches_agents_that_appear_after_it_was_set():
+    from deploy.observe.faults import EventRunner
+    from deploy.observe.view import SwarmView
+    from sim_world.scenario import load_scenario
+
+    scn = load_scenario("fig11a_rotation_penalty")
+    truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    view = SwarmView({**truth, "loss": None})
+    keys = Keys("t")
+    hub = _PutRecorder()
+    runner = EventRunner([])
+    view.alive = {0, 1}
+    runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
+    assert hub.puts == []  # no setting: nothing to send
+
+    view.set_truth({**truth, "loss": {"probability": 0.2, "seed": 5}})  # set before this monitor came
+    runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
+    assert hub.puts == [(keys.control(i), {"loss": 0.2, "seed": 5}) for i in (0, 1)]
+    hub.puts.clear()
+    view.alive = {0, 1, 2}  # a robot that joins later
+    runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
+    assert hub.puts == [(keys.control(2), {"loss": 0.2, "seed": 5})]
+    hub.puts.clear()
+    view.alive = {0, 2}
+    runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
+    view.alive = {0, 1, 2}  # robot 1's agent was restarted
+    runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
+    assert hub.puts == [(keys.control(1), {"loss": 0.2, "seed": 5})]

@@ -55,8 +55,8 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
     (seeded per robot).
     """
     match event:
-        case SetLoss(probability=p, seed=seed):
-            _control(hub, keys, agents, loss=p, **({} if seed is None else {"seed": seed}))
+        case SetLoss():
+            _control(hub, keys, agents, **_loss_control(loss_setting(event)))
             return []
         case SetDelay(ms=ms):
             _control(hub, keys, agents, delay=ms / 1000.0)
@@ -68,6 +68,16 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
             _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
             return await _world_ops(hub, keys, event, tolerate_refusal=True)
     return await _world_ops(hub, keys, event)
+
+
+def loss_setting(event: SetLoss) -> dict[str, Any]:
+    """The swarm's loss setting as the world keeps it (world/admin/loss, world/truth "loss")."""
+    return {"probability": event.probability, **({} if event.seed is None else {"seed": event.seed})}
+
+
+def _loss_control(setting: dict[str, Any]) -> dict[str, Any]:
+    """The control fields (agent/runtime.py `_on_control`) that give an agent the loss setting."""
+    return {"loss": setting["probability"], **({"seed": setting["seed"]} if "seed" in setting else {})}
 
 
 def _control(hub: Hub, keys: Keys, rids: Collection[int], **fields: Any) -> None:
@@ -268,6 +278,8 @@ class EventRunner:
         self.floor = 0  # convergence counts only rounds after the last event fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
+        self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
+        self._loss_sent: set[int] = set()  # the robots it was sent to
 
     @property
     def done(self) -> bool:
@@ -321,12 +333,32 @@ class EventRunner:
             snapshot(view, out, "before", True)
         event = self.pending.pop(0)
         fired = view.status()["round"] + 1
+        if isinstance(event, SetLoss):  # the world keeps it: for robots that come later, and restarts
+            setting = loss_setting(event)
+            await admin(hub, keys, "loss", setting)
+            self._loss, self._loss_sent = setting, set(view.live())
         added = await fire_event(hub, keys, event, view.live())
         if added:
             self._need_alive_until = now + self.alive_wait
         self.current = _Fired(event, fired, added)
         self.floor = fired
         return added
+
+    def resend_loss(self, hub: Hub, keys: Keys, view: SwarmView) -> None:
+        """The world's loss setting (world/truth "loss") to every live agent that has not had it: a
+        robot added or restarted after a set_loss event, or every robot once for a monitor that
+        started after it."""
+        setting = view.truth.get("loss")
+        if setting is None:
+            return
+        if setting != self._loss:
+            self._loss, self._loss_sent = setting, set()
+        live = view.live()
+        self._loss_sent.intersection_update(live)  # an agent that went and came back needs it again
+        new = [rid for rid in live if rid not in self._loss_sent]
+        if new:
+            _control(hub, keys, new, **_loss_control(setting))
+            self._loss_sent.update(new)
 
 
 def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:

@@ -121,6 +121,7 @@ async def monitor(
                             await world_client.ask(hub, keys.admin("start"), "start")
                             t0 = loop.time()
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
+                    runner.resend_loss(hub, keys, view)
                     if now - last_emit > 0.25:
                         last_emit = now
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})

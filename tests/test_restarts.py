@@ -302,3 +302,51 @@ def test_the_loss_setting_reaches_agents_that_appear_after_it_was_set():
     view.alive = {0, 1, 2}  # robot 1's agent was restarted
     runner.resend_loss(hub, keys, view)  # type: ignore[arg-type]
     assert hub.puts == [(keys.control(1), {"loss": 0.2, "seed": 5})]
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_router_killed_and_restarted_the_swarm_resumes(tmp_path, procs):
+    ep, _, router_argv = _start_swarm(procs, "world", "r2", tmp_path / "state")
+    keys = Keys("r2")
+
+    async def main() -> None:
+        with zenoh.open(make_config("client", connect=[ep])) as session:
+            hub = Hub(session, asyncio.get_running_loop())
+            try:
+                swarm = _Swarm(hub, keys)
+                await swarm.open()
+                await swarm.admin("start")
+                await swarm.admin("remove", id=20)
+                await swarm.wait_settled()
+
+                router = procs.procs[0]
+                os.killpg(router.pid, signal.SIGKILL)
+                router.wait(10)
+                procs.start("router-again", router_argv)
+                # every client reconnects by itself (the world, the agents, this session)
+                await world_client.wait_world(hub, keys, 60.0)
+                await _until_answered(swarm)
+                await swarm.admin("door", name="upper", closed=True)  # a change after the restart
+                await swarm.admin("remove", id=40)
+                await swarm.wait_settled()
+                assert swarm.view.world.door_closed("upper")
+                swarm.check_against_reference()
+            finally:
+                hub.close()
+
+    asyncio.run(main())
+    pids = [p.pid for p in procs.procs]
+    procs.close()
+    assert_gone(pids)
+
+
+async def _until_answered(swarm: _Swarm, timeout: float = 60.0) -> None:
+    """Until the world answers this session again (a token can come back before the queryables' routes)."""
+    async with asyncio.timeout(timeout):
+        while True:
+            try:
+                await swarm.refresh()
+                return
+            except TimeoutError:
+                await asyncio.sleep(0.2)

@@ -5,8 +5,8 @@ counts that world's changes. A push is taken as it comes only when it is of the 
 holds and a little ahead of its version; any other push (another epoch: the world restarted, or a
 stale or forged one; a version that went back, or one further ahead than a world changes between two
 readings) is not trusted, and the robot asks the world instead and takes its answer, whatever its
-epoch and version. So a restarted world is followed at once, and no forged push can hold a robot
-for longer than until the world's next answer (docs/protocol.md, "Readings and restarts").
+epoch and version. So a restarted world is followed at once, and a forged push holds a robot only
+until the world's next push to it (docs/protocol.md, "Readings and restarts").
 """
 
 from __future__ import annotations
@@ -40,7 +40,9 @@ class WorldServiceSensors:
         self._known = asyncio.Event()
         self._asking: asyncio.Task[None] | None = None  # a query that checks a push it did not trust
         self._held: ReadingUpdate | None = None  # the latest push that came while asking
+        self._world_gone = False  # its token vanished: pushes may have been lost until it is back
         hub.subscribe(self.key, self._on_push)
+        hub.subscribe_alive(keys.world_alive, self._on_world_token)
 
     def bind(self, on_change: Callable[[], None]) -> None:
         self._on_change = on_change
@@ -58,6 +60,20 @@ class WorldServiceSensors:
             self._take(upd)
         elif not (upd.epoch == self.epoch and upd.version == self.version):  # a repeat: nothing new
             self.refused += 1
+            self._ask()
+
+    def _on_world_token(self, ev: tuple[str, bool]) -> None:
+        """The world's token came back (the world or the router restarted): a push sent while this
+        robot's subscription was not yet routed again is lost, so ask."""
+        present = ev[1]
+        if not present:
+            self._world_gone = True
+        elif self._world_gone:
+            self._world_gone = False
+            self._ask()
+
+    def _ask(self) -> None:
+        if self._asking is None and self.version is not None:
             self._asking = asyncio.get_running_loop().create_task(self._ask_again())
 
     def _expected(self, upd: ReadingUpdate) -> bool:
@@ -74,17 +90,23 @@ class WorldServiceSensors:
         if not first and self._on_change is not None:
             self._on_change()
 
-    def _on_answer(self, payload: bytes) -> None:
-        """The world's own answer: taken unless it is no newer than a push of its epoch already held
-        (the push overtook the answer)."""
+    def _on_answer(self, payload: bytes, *, checking: bool = False) -> None:
+        """The world's own answer. At start it is taken unless a push of its epoch, not older,
+        overtook it; when `checking` a push it did not trust, it is taken whatever it says."""
         try:
             upd = decode_reading(payload)
         except MessageError:
             self.bad += 1
             return
-        if upd.epoch == self.epoch and self.version is not None and upd.version <= self.version:
-            return
+        if upd.epoch == self.epoch and self.version is not None:
+            if upd.version < self.version and not checking:
+                return
+            if upd.version == self.version and upd.reading == self._held_reading():
+                return  # what it holds already
         self._take(upd)
+
+    def _held_reading(self) -> SensorReading | None:
+        return None if self._removed else self._reading
 
     async def _ask_again(self) -> None:
         try:
@@ -92,7 +114,7 @@ class WorldServiceSensors:
         finally:
             self._asking = None
         for payload in answers:
-            self._on_answer(payload)
+            self._on_answer(payload, checking=True)
         held, self._held = self._held, None
         if held is not None and self.version is not None and self._expected(held):
             self._take(held)  # a push newer than the answer; anything else the answer settled
@@ -111,10 +133,11 @@ class WorldServiceSensors:
             raise TimeoutError(f"no reading on {self.key} from the world service")
 
     def reading(self, round_no: int) -> SensorReading | None:
-        return None if self._removed else self._reading
+        return self._held_reading()
 
     def close(self) -> None:
         self.hub.unsubscribe(self.key, self._on_push)
+        self.hub.unsubscribe_alive(self.keys.world_alive, self._on_world_token)
         if self._asking is not None:
             self._asking.cancel()
 

@@ -81,6 +81,12 @@ class _FakeHub:
     def unsubscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
         self.handler = None
 
+    def subscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
+        self.token = handler
+
+    def unsubscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
+        pass
+
     async def get(self, key: str, payload: bytes | None = None, *, timeout: float) -> list:
         self.queries += 1
         await asyncio.sleep(0)
@@ -108,9 +114,18 @@ def test_a_robot_follows_a_restarted_world_and_a_forged_push_does_not_hold_it():
 
         push(encode_reading(_reading(2, 3), 6, epoch=7))  # an ordinary push: taken as it comes
         assert s.version == 6 and hub.queries == 1
+        hub.answer = encode_reading(_reading(2, 3), 6, epoch=7)
         push(encode_reading(_reading(2), 5, epoch=7))  # older than the held one: the world is asked
         await asyncio.sleep(0.01)
-        assert hub.queries == 2 and s.version == 6  # the world still says 5 < 6: kept
+        assert hub.queries == 2 and s.version == 6  # and says what the robot holds: no change
+
+        # a forged push that looks like the next one is taken, but the next real push asks the world
+        push(encode_reading(_reading(), 16, epoch=7))
+        assert s.version == 16 and s.reading(0) == _reading()
+        hub.answer = encode_reading(_reading(2, 3), 6, epoch=7)
+        push(hub.answer)
+        await asyncio.sleep(0.01)
+        assert s.version == 6 and s.reading(0) == _reading(2, 3)
 
         # a forged push far ahead is not taken: the world's answer is
         hub.answer = encode_reading(_reading(4), 7, epoch=7)
@@ -128,7 +143,15 @@ def test_a_robot_follows_a_restarted_world_and_a_forged_push_does_not_hold_it():
         push(encode_reading(_reading(9), 3, epoch=7))  # the old world's (or a replayed) push
         await asyncio.sleep(0.01)
         assert (s.epoch, s.version) == (11, 0)
-        assert changes == [6, 7, 8, 0]  # the answer that kept version 6 was no change
+        # the router restarted: the world's token went and came back, and the robot asks again
+        hub.answer = encode_reading(_reading(9, 1), 1, epoch=11)
+        hub.token(("w", True))
+        assert hub.queries == 6  # a token seen from the start is no news
+        hub.token(("w", False))
+        hub.token(("w", True))
+        await asyncio.sleep(0.01)
+        assert hub.queries == 7 and s.version == 1
+        assert changes == [6, 16, 6, 7, 8, 0, 1]  # the answer that kept version 6 was no change
         s.close()
 
     asyncio.run(main())

@@ -373,3 +373,31 @@ async def _until_answered(swarm: _Swarm, timeout: float = 60.0) -> None:
                 return
             except TimeoutError:
                 await asyncio.sleep(0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_monitor_killed_and_started_again_writes_a_correct_result(tmp_path, procs):
+    ep, _, _ = _start_swarm(procs, "world", "r3", tmp_path / "state")
+    conn = ["--connect", ep, "--swarm", "r3"]
+    out = tmp_path / "out"
+    monitor_argv = [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn]
+    first = procs.start("monitor", monitor_argv)
+    line = b""
+    while not line.startswith(b"started"):  # it started the swarm: now it dies
+        line = first.stdout.readline()
+        assert line, (tmp_path / "monitor.log").read_text()
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait(10)
+    again = procs.start("monitor-again", monitor_argv)
+    assert again.wait(120) == 0, (tmp_path / "monitor-again.log").read_text()
+    result = json.loads((out / "result.json").read_text())
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    world = World(load_scenario(SCENARIO))
+    scn = world.scenario
+    assert result["converged"] and compare(result, plan(world, scn.obj, scn.cost, scn.goal)) == []
+    pids = [p.pid for p in procs.procs]
+    procs.close()
+    assert_gone(pids)

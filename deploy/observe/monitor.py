@@ -29,6 +29,7 @@ import zenoh
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
+from agent.messages import MessageError
 from agent.zconfig import add_zenoh_args, config_from_args
 from sim_world import world_client
 
@@ -86,8 +87,7 @@ async def monitor(
         hub = Hub(session, loop)
         try:
             async with _waking_on(stop, wake):
-                await world_client.wait_world(hub, keys, world_wait)
-                view = SwarmView(await world_client.truth(hub, keys, timeout=5.0))
+                view = SwarmView(await _truth(hub, keys, world_wait))
                 from deploy.observe.faults import EventRunner
 
                 runner = EventRunner(list(view.world.scenario.events) if run_events else [])
@@ -112,7 +112,7 @@ async def monitor(
                     now = loop.time()
                     if refresh.is_set():
                         refresh.clear()
-                        view.set_truth(await world_client.truth(hub, keys))
+                        view.set_truth(await _truth(hub, keys, world_wait))
                         if t0 is None and view.truth["started"]:
                             t0 = now
                     if t0 is None and start:
@@ -139,7 +139,7 @@ async def monitor(
                                 emit("spawn", {"ids": added})
                                 if progress == "text":
                                     print(f"monitor: start agents for robots {added}", file=sys.stderr)
-                            view.set_truth(await world_client.truth(hub, keys))
+                            view.set_truth(await _truth(hub, keys, world_wait))
                             t_phase = loop.time()
                             continue
                     if t0 is not None and now - max(t0, t_phase) > max_wait:
@@ -158,6 +158,21 @@ async def monitor(
                 return 1
         finally:
             hub.close()
+
+
+async def _truth(hub: Hub, keys: Keys, wait: float) -> dict[str, Any]:
+    """world/truth, waiting up to `wait` seconds [s] while the world service is not there (not up
+    yet, or restarting: it comes back with its journal) or its answer is lost."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + wait
+    while True:
+        await world_client.wait_world(hub, keys, max(0.0, deadline - loop.time()))
+        try:
+            return await world_client.truth(hub, keys, timeout=max(1.0, min(10.0, deadline - loop.time())))
+        except (TimeoutError, MessageError) as exc:
+            if loop.time() >= deadline:
+                raise RuntimeError(str(exc)) from None
+            await asyncio.sleep(0.2)  # a token back before its queryables' routes: no answer at once
 
 
 def _finish(

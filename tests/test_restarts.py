@@ -9,11 +9,12 @@ reference for the world with every change applied and that no process is left.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +210,20 @@ class _Swarm:
         assert result["path"]
 
 
+@contextlib.asynccontextmanager
+async def _observing(ep: str, keys: Keys) -> AsyncIterator[tuple[Hub, _Swarm]]:
+    """A session of the test's own on the swarm, which it has started."""
+    with zenoh.open(make_config("client", connect=[ep])) as session:
+        hub = Hub(session, asyncio.get_running_loop())
+        try:
+            swarm = _Swarm(hub, keys)
+            await swarm.open()
+            await swarm.admin("start")
+            yield hub, swarm
+        finally:
+            hub.close()
+
+
 def _start_swarm(procs: Any, name: str, swarm: str, state: Path) -> tuple[str, list[str], list[str]]:
     """Router, world and agents; (the endpoint, the world's command, the router's command)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
@@ -231,38 +246,31 @@ def test_world_killed_and_restarted_loses_no_change(tmp_path, procs):
     keys = Keys("r1")
 
     async def main() -> None:
-        with zenoh.open(make_config("client", connect=[ep])) as session:
-            hub = Hub(session, asyncio.get_running_loop())
-            try:
-                swarm = _Swarm(hub, keys)
-                await swarm.open()
-                await swarm.admin("start")
-                await swarm.admin("door", name="upper", closed=True)
-                await swarm.admin("remove", id=20)
-                await swarm.admin("remove", id=21)
-                await swarm.admin("loss", probability=0.0, seed=3)  # kept, as the doors are
-                await swarm.wait_settled()
-                before = swarm.view.truth
+        async with _observing(ep, keys) as (hub, swarm):
+            await swarm.admin("door", name="upper", closed=True)
+            await swarm.admin("remove", id=20)
+            await swarm.admin("remove", id=21)
+            await swarm.admin("loss", probability=0.0, seed=3)  # kept, as the doors are
+            await swarm.wait_settled()
+            before = swarm.view.truth
 
-                world = procs.procs[1]
-                os.killpg(world.pid, signal.SIGKILL)
-                world.wait(10)
-                procs.start("world-again", world_argv)
-                await world_client.wait_world(hub, keys, 30.0)
-                await swarm.refresh()
-                after = swarm.view.truth
-                assert after["ops"] == before["ops"] and after["sv"] == before["sv"] and after["started"]
-                assert after["epoch"] != before["epoch"] and after["loss"] == {"probability": 0.0, "seed": 3}
+            world = procs.procs[1]
+            os.killpg(world.pid, signal.SIGKILL)
+            world.wait(10)
+            procs.start("world-again", world_argv)
+            await world_client.wait_world(hub, keys, 30.0)
+            await swarm.refresh()
+            after = swarm.view.truth
+            assert after["ops"] == before["ops"] and after["sv"] == before["sv"] and after["started"]
+            assert after["epoch"] != before["epoch"] and after["loss"] == {"probability": 0.0, "seed": 3}
 
-                await swarm.admin("door", name="lower", closed=True)  # changes after the restart
-                await swarm.admin("door", name="upper", closed=False)
-                await swarm.admin("remove", id=40)
-                await swarm.wait_settled()
-                assert swarm.view.world.door_closed("lower") and not swarm.view.world.door_closed("upper")
-                assert not {20, 21, 40} & set(swarm.view.world.robot_ids())
-                swarm.check_against_reference()
-            finally:
-                hub.close()
+            await swarm.admin("door", name="lower", closed=True)  # changes after the restart
+            await swarm.admin("door", name="upper", closed=False)
+            await swarm.admin("remove", id=40)
+            await swarm.wait_settled()
+            assert swarm.view.world.door_closed("lower") and not swarm.view.world.door_closed("upper")
+            assert not {20, 21, 40} & set(swarm.view.world.robot_ids())
+            swarm.check_against_reference()
 
     asyncio.run(main())
     journal = [json.loads(line) for line in (state / "world.journal").read_text().splitlines()]
@@ -334,29 +342,22 @@ def test_router_killed_and_restarted_the_swarm_resumes(tmp_path, procs):
     keys = Keys("r2")
 
     async def main() -> None:
-        with zenoh.open(make_config("client", connect=[ep])) as session:
-            hub = Hub(session, asyncio.get_running_loop())
-            try:
-                swarm = _Swarm(hub, keys)
-                await swarm.open()
-                await swarm.admin("start")
-                await swarm.admin("remove", id=20)
-                await swarm.wait_settled()
+        async with _observing(ep, keys) as (hub, swarm):
+            await swarm.admin("remove", id=20)
+            await swarm.wait_settled()
 
-                router = procs.procs[0]
-                os.killpg(router.pid, signal.SIGKILL)
-                router.wait(10)
-                procs.start("router-again", router_argv)
-                # every client reconnects by itself (the world, the agents, this session)
-                await world_client.wait_world(hub, keys, 60.0)
-                await _until_answered(swarm)
-                await swarm.admin("door", name="upper", closed=True)  # a change after the restart
-                await swarm.admin("remove", id=40)
-                await swarm.wait_settled()
-                assert swarm.view.world.door_closed("upper")
-                swarm.check_against_reference()
-            finally:
-                hub.close()
+            router = procs.procs[0]
+            os.killpg(router.pid, signal.SIGKILL)
+            router.wait(10)
+            procs.start("router-again", router_argv)
+            # every client reconnects by itself (the world, the agents, this session)
+            await world_client.wait_world(hub, keys, 60.0)
+            await _until_answered(swarm)
+            await swarm.admin("door", name="upper", closed=True)  # a change after the restart
+            await swarm.admin("remove", id=40)
+            await swarm.wait_settled()
+            assert swarm.view.world.door_closed("upper")
+            swarm.check_against_reference()
 
     asyncio.run(main())
     pids = [p.pid for p in procs.procs]

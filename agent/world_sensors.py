@@ -33,7 +33,6 @@ class WorldServiceSensors:
         self.version: int | None = None
         self.epoch: int | None = None
         self.bad = 0
-        self.refused = 0  # pushes not taken as they came (the world was asked instead)
         self._reading: SensorReading | None = None
         self._removed = False
         self._on_change: Callable[[], None] | None = None
@@ -59,7 +58,6 @@ class WorldServiceSensors:
         if self.version is None or self._expected(upd):
             self._take(upd)
         elif not (upd.epoch == self.epoch and upd.version == self.version):  # a repeat: nothing new
-            self.refused += 1
             self._ask()
 
     def _on_world_token(self, ev: tuple[str, bool]) -> None:

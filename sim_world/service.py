@@ -61,7 +61,6 @@ class Journal:
 
     def __init__(self, path: Path, scenario: str) -> None:
         self.path = path
-        self.scenario = scenario
         self.records: list[dict[str, Any]] = []
         self.warning: str | None = None  # what replay had to ignore
         good = 0  # bytes of whole, valid lines

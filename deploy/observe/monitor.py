@@ -33,6 +33,7 @@ import zenoh
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
+from agent.messages import MessageError
 from agent.zconfig import add_zenoh_args, config_from_args
 from sim_world import world_client
 
@@ -93,8 +94,7 @@ async def monitor(
         hub = Hub(session, loop)
         try:
             async with _waking_on(stop, wake):
-                await world_client.wait_world(hub, keys, world_wait)
-                view = SwarmView(await world_client.truth(hub, keys, timeout=5.0))
+                view = SwarmView(await _truth(hub, keys, world_wait))
                 from deploy.observe.faults import EventRunner
 
                 runner = EventRunner(list(view.world.scenario.events) if run_events else [])
@@ -119,7 +119,7 @@ async def monitor(
                     now = loop.time()
                     if refresh.is_set():
                         refresh.clear()
-                        view.set_truth(await world_client.truth(hub, keys))
+                        view.set_truth(await _truth(hub, keys, world_wait))
                         if t0 is None and view.truth["started"]:
                             t0 = now
                     if t0 is None and start:
@@ -128,6 +128,7 @@ async def monitor(
                             await world_client.ask(hub, keys.admin("start"), "start")
                             t0 = loop.time()
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
+                    runner.resend_loss(hub, keys, view)
                     if now - last_emit > 0.25:
                         last_emit = now
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
@@ -145,7 +146,7 @@ async def monitor(
                                 emit("spawn", {"ids": added})
                                 if progress == "text":
                                     print(f"monitor: start agents for robots {added}", file=sys.stderr)
-                            view.set_truth(await world_client.truth(hub, keys))
+                            view.set_truth(await _truth(hub, keys, world_wait))
                             t_phase = loop.time()
                             continue
                     if t0 is not None and now - max(t0, t_phase) > max_wait:
@@ -203,6 +204,21 @@ def _give_up(view: SwarmView, floor: int, max_wait: float, *, after_event: bool)
     return f"the monitor gave up {max_wait:g} s after {since}: {len(blockers)} robots not settled" + (
         f", {len(unresolved)} unresolved" if unresolved else ""
     )
+
+
+async def _truth(hub: Hub, keys: Keys, wait: float) -> dict[str, Any]:
+    """world/truth, waiting up to `wait` seconds [s] while the world service is not there (not up
+    yet, or restarting: it comes back with its journal) or its answer is lost."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + wait
+    while True:
+        await world_client.wait_world(hub, keys, max(0.0, deadline - loop.time()))
+        try:
+            return await world_client.truth(hub, keys, timeout=max(1.0, min(10.0, deadline - loop.time())))
+        except (TimeoutError, MessageError) as exc:
+            if loop.time() >= deadline:
+                raise RuntimeError(str(exc)) from None
+            await asyncio.sleep(0.2)  # a token back before its queryables' routes: no answer at once
 
 
 def _finish(

@@ -14,7 +14,7 @@ import pytest
 
 from deploy.cli import build_parser
 from deploy.launch import run as run_module
-from deploy.launch.supervisor import ChildFailed
+from deploy.launch.supervisor import ChildFailed, LaunchError
 from deploy.launch.swarm import SwarmRun
 from deploy.observe import monitor
 from sim_world.generated_worlds import generated_with_path
@@ -184,8 +184,11 @@ def test_a_launch_that_fails_before_the_monitor_wrote_leaves_a_failed_result(
 
     monkeypatch.setattr("deploy.launch.swarm.run_swarm", failing_run_swarm)
     _stale_run(tmp_path)
-    with pytest.raises(type(raised)):
-        run_module.run_command(_zenoh_args(tmp_path))
+    if isinstance(raised, LaunchError):  # the launcher's own failures end the command with its status
+        assert run_module.run_command(_zenoh_args(tmp_path)) == raised.exit_status
+    else:
+        with pytest.raises(type(raised)):
+            run_module.run_command(_zenoh_args(tmp_path))
     result = json.loads((tmp_path / "result.json").read_text())
     assert result["status"] == FAILED and result["reason"] == reason and result["transport"] == "zenoh"
     assert result["scenario"] == load_scenario("fig5_simple").name and result["path"] == []

@@ -24,6 +24,10 @@ from sim_world.world import World
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     world = World(scenario)
+    if args.transport == "zenoh":
+        refusal = _layout_refusal(args, len(scenario.robots))
+        if refusal is not None:  # refused at once: nothing started, the folder as it was
+            return refusal
     clear_outputs(args.out)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
@@ -39,6 +43,20 @@ def run_command(args: argparse.Namespace) -> int:
     if args.verify:
         ok = verify(result, world) and ok
     return 0 if ok else 1
+
+
+def _layout_refusal(args: argparse.Namespace, robots: int) -> int | None:
+    """The exit status of a layout this machine cannot hold (its one line printed), else None."""
+    from deploy.launch import swarm
+    from deploy.launch.layout import choose_layout
+    from deploy.launch.supervisor import LaunchError
+
+    try:
+        choose_layout(robots, args.agents_per_process, swarm.this_machine(), force=args.force)
+    except LaunchError as exc:
+        print(f"swarmpath: {exc}", file=sys.stderr)
+        return exc.exit_status
+    return None
 
 
 def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:

@@ -2,7 +2,7 @@
 
 Each check takes the value and its field path and returns the normalized value, or raises ScenarioError
 naming the path and what was expected. sim_world/scenario.py and sim_world/events.py build the format
-from them.
+from them. The limits of the format are here too, in one place.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Literal, TypeVar
 
 from agent.messages import FieldError, number_field
-from sim_world.fields import check_keys, describe
+from sim_world.fields import Checks, FieldPathError, describe
 
 Point = tuple[float, float]
 Pose = tuple[float, float, float]
@@ -19,16 +19,31 @@ Bounds = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
 
 _T = TypeVar("_T")
 
+# --- limits -----------------------------------------------------------------------------------------------
+# What a scenario may ask for, generous for real use and small enough that nothing downstream overflows,
+# hangs or runs out of memory (docs/scenario-format.md, "Limits", lists them).
 
-class ScenarioError(ValueError):
+MAX_FILE_BYTES = 64 * 1024 * 1024  # a scenario file
+MAX_NESTING = 16  # lists and objects inside each other; the format itself needs 5
+MAX_NAME_LENGTH = 200  # [characters] the scenario's and the doors' names
+MAX_ROBOTS = 100_000  # robots at the start, and every robot id ever used (events add robots)
+MAX_COORDINATE = 1e6  # [m] |x|, |y| of bounds, vertices and robots; |heading| [rad]
+MAX_DISTANCE = 1e7  # [m] comm_range, the object's length and width, min_separation
+MAX_COST_FACTOR = 1e6  # alpha, force, torque: a path of MAX_ROBOTS edges then costs < 1e30, never inf
+MAX_POLYGONS = 10_000  # obstacles; also doors
+MAX_VERTICES = 10_000  # per polygon
+MAX_EVENTS = 10_000
+MAX_ROUND = 100_000  # an event's round; a run settles in about 4 rounds per robot
+
+
+class ScenarioError(FieldPathError):
     """A scenario that does not follow the format; the message starts with the field path."""
 
-    def __init__(self, path: str, message: str | None = None) -> None:
-        if message is None:  # ScenarioError("whole message") also works
-            path, message = "", path
-        super().__init__(f"{path}: {message}" if path else message)
-        self.path = path  # e.g. "robots[3]"; "" when the problem is the whole document
-        self.detail = message
+
+_CHECKS = Checks(ScenarioError, "an object")
+object_with = _CHECKS.mapping_with
+boolean = _CHECKS.boolean
+integer = _CHECKS.integer
 
 
 def is_number(value: Any) -> bool:
@@ -36,67 +51,58 @@ def is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def number(value: Any, path: str) -> float:
-    return _number(value, path, "any")
+def number(value: Any, path: str, at_most: float | None = None) -> float:
+    """A finite number; with `at_most`, |value| <= at_most."""
+    return _number(value, path, "any", at_most)
 
 
-def positive(value: Any, path: str) -> float:
-    return _number(value, path, "positive")
+def positive(value: Any, path: str, at_most: float | None = None) -> float:
+    return _number(value, path, "positive", at_most)
 
 
-def non_negative(value: Any, path: str) -> float:
-    return _number(value, path, "non-negative")
+def non_negative(value: Any, path: str, at_most: float | None = None) -> float:
+    return _number(value, path, "non-negative", at_most)
 
 
-def _number(value: Any, path: str, sign: Literal["any", "positive", "non-negative"]) -> float:
+def _number(
+    value: Any, path: str, sign: Literal["any", "positive", "non-negative"], at_most: float | None
+) -> float:
     try:
-        return number_field(value, "", sign)
+        x = number_field(value, "", sign)
     except FieldError as e:
         raise ScenarioError(path, f"expected {e.expected}, got {describe(value)}") from None
+    if at_most is not None and abs(x) > at_most:
+        bound = f"|x| <= {at_most:g}" if sign == "any" else f"at most {at_most:g}"
+        raise ScenarioError(path, f"expected a number {bound}, got {x:g}")
+    return x
 
 
-def integer(value: Any, path: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(path, f"expected an integer, got {describe(value)}")
-    return value
-
-
-def natural(value: Any, path: str) -> int:
-    n = integer(value, path)
-    if n < 0:
-        raise ScenarioError(path, f"expected an integer >= 0, got {n}")
-    return n
+def natural(value: Any, path: str, hi: int | None = None) -> int:
+    return integer(value, path, 0, hi)
 
 
 def string(value: Any, path: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise ScenarioError(path, f"expected a non-empty string, got {describe(value)}")
-    return value
+    return _CHECKS.string(value, path, MAX_NAME_LENGTH)
 
 
-def list_of(value: Any, path: str, what: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise ScenarioError(path, f"expected a list of {what}, got {describe(value)}")
-    return value
+def list_of(value: Any, path: str, what: str, max_length: int | None = None) -> list[Any]:
+    return _CHECKS.list_of(value, path, what, max_length)
 
 
-def object_with(value: Any, path: str, allowed: set[str], required: set[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ScenarioError(path, f"expected an object, got {describe(value)}")
-    check_keys(value, path, allowed, required, ScenarioError)
-    return value
+def coordinate(value: Any, path: str) -> float:
+    return number(value, path, MAX_COORDINATE)
 
 
 def point(value: Any, path: str) -> Point:
     if not isinstance(value, list) or len(value) != 2 or not all(is_number(v) for v in value):
         raise ScenarioError(path, f"expected [x, y] of 2 numbers, got {describe(value)}")
-    return (number(value[0], f"{path}[0]"), number(value[1], f"{path}[1]"))
+    return (coordinate(value[0], f"{path}[0]"), coordinate(value[1], f"{path}[1]"))
 
 
 def pose(value: Any, path: str) -> Pose:
     if not isinstance(value, list) or len(value) != 3 or not all(is_number(v) for v in value):
         raise ScenarioError(path, f"expected [x, y, heading] of 3 numbers, got {describe(value)}")
-    return (number(value[0], f"{path}[0]"), number(value[1], f"{path}[1]"), number(value[2], f"{path}[2]"))
+    return (coordinate(value[0], f"{path}[0]"), coordinate(value[1], f"{path}[1]"), coordinate(value[2], f"{path}[2]"))
 
 
 def strictly_inside(p: Pose | Point, bounds: Bounds) -> bool:
@@ -107,7 +113,7 @@ def strictly_inside(p: Pose | Point, bounds: Bounds) -> bool:
 def poses_inside(value: list[Any], path: str, bounds: Bounds | None) -> tuple[Pose, ...]:
     """[x, y, heading] poses, each strictly inside `bounds` (None: not checked)."""
     poses = []
-    for k, item in enumerate(value):
+    for k, item in enumerate(list_of(value, path, "[x, y, heading]", MAX_ROBOTS)):
         p = pose(item, f"{path}[{k}]")
         if bounds is not None and not strictly_inside(p, bounds):
             raise ScenarioError(

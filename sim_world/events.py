@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from sim_world.checks import (
+    MAX_ROBOTS,
+    MAX_ROUND,
     Bounds,
     Pose,
     ScenarioError,
@@ -32,7 +34,7 @@ from sim_world.checks import (
     poses_inside,
     string,
 )
-from sim_world.fields import describe
+from sim_world.fields import describe, printable
 
 if TYPE_CHECKING:
     from sim_world.world import World
@@ -166,7 +168,7 @@ class DoorEvent(Event):
         return ({"op": "door", "name": self.door, "closed": self.closed},)
 
     def describe(self) -> str:
-        return f"{self.action.replace('_', ' ')} {self.door}"
+        return f"{self.action.replace('_', ' ')} {printable(self.door)}"
 
     def _fields_json(self) -> dict[str, Any]:
         return {"door": self.door}
@@ -195,15 +197,17 @@ class OpenDoor(DoorEvent, action="open_door"):
 
 
 def _ids(value: Any, where: str) -> tuple[int, ...]:
-    ids = [integer(v, f"{where}[{j}]") for j, v in enumerate(list_of(value, where, "ids"))]
+    ids = [integer(v, f"{where}[{j}]") for j, v in enumerate(list_of(value, where, "ids", MAX_ROBOTS))]
     if not ids:
         raise ScenarioError(where, "expected at least one robot id")
     for j, rid in enumerate(ids):
         # ids are not checked against the robot list: add_robots events may create later ids
         if rid < 0:
             raise ScenarioError(f"{where}[{j}]", f"expected a robot id >= 0, got {rid}")
+        if rid >= MAX_ROBOTS:
+            raise ScenarioError(f"{where}[{j}]", f"expected a robot id < {MAX_ROBOTS}, got {rid}")
     if len(set(ids)) != len(ids):
-        raise ScenarioError(where, f"duplicate robot ids in {ids}")
+        raise ScenarioError(where, f"duplicate robot ids in {describe(ids)}")
     return tuple(ids)
 
 
@@ -342,7 +346,7 @@ def event_from_json(
     allowed = {"action", "round", *cls.json_fields}
     object_with(value, where, allowed, allowed - {"round"})
     kwargs = cls._fields_from_json(value, where, _Context(doors, bounds))
-    rnd = natural(value["round"], f"{where}.round") if "round" in value else None
+    rnd = natural(value["round"], f"{where}.round", MAX_ROUND) if "round" in value else None
     return cls(**kwargs, round=rnd)
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from sim_world.events import event_from_record
+from sim_world.fields import printable
 from sim_world.plot import draw_network
 from sim_world.reference import compare, plan
 from sim_world.result import write_result
@@ -28,7 +29,7 @@ def finish(result: dict[str, Any], world: World, out_dir: Path) -> tuple[Path, P
 def summary(result: dict[str, Any]) -> str:
     path = result["path"]
     return (
-        f"{result['scenario']}: {'converged' if result['converged'] else 'NOT converged'} "
+        f"{printable(result['scenario'])}: {'converged' if result['converged'] else 'NOT converged'} "
         f"in {result['rounds']} rounds, {len(result['robots'])} robots; "
         + (
             f"path of {len(path)} robots, cost {result['path_cost']:.3f}, length {result['path_length']:.3f} m, "

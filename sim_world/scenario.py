@@ -28,16 +28,25 @@ from agent.messages import (
     object_to_map,
 )
 from sim_world.checks import (
+    MAX_COST_FACTOR,
+    MAX_DISTANCE,
+    MAX_EVENTS,
+    MAX_FILE_BYTES,
+    MAX_NESTING,
+    MAX_POLYGONS,
+    MAX_ROBOTS,
+    MAX_VERTICES,
     Bounds,
     Point,
     Pose,
     ScenarioError,
+    boolean,
+    coordinate,
     integer,
     is_number,
     list_of,
     natural,
     non_negative,
-    number,
     object_with,
     point,
     poses_inside,
@@ -45,8 +54,8 @@ from sim_world.checks import (
     read_map,
     string,
 )
-from sim_world.events import Event, event_from_json
-from sim_world.fields import describe
+from sim_world.events import AddRobots, Event, event_from_json
+from sim_world.fields import describe, nesting_depth
 
 __all__ = ["Door", "Scenario", "ScenarioError", "load_scenario", "parse_scenario", "shipped_scenarios"]
 
@@ -115,7 +124,7 @@ class Scenario:
 
 
 def _polygon(value: Any, path: str) -> Ring:
-    points = list_of(value, path, "[x, y] vertices")
+    points = list_of(value, path, "[x, y] vertices", MAX_VERTICES)
     ring = tuple(point(p, f"{path}[{k}]") for k, p in enumerate(points))
     # an explicitly closed ring (last vertex == first) is fine
     distinct = ring[:-1] if len(ring) > 1 and ring[0] == ring[-1] else ring
@@ -139,7 +148,7 @@ _TOP_REQUIRED = {"name", "bounds", "object", "comm_range", "robots", "goal", "st
 def _bounds(value: Any, path: str) -> Bounds:
     if not isinstance(value, list) or len(value) != 4 or not all(is_number(v) for v in value):
         raise ScenarioError(path, f"expected [xmin, ymin, xmax, ymax] of 4 numbers, got {describe(value)}")
-    xmin, ymin, xmax, ymax = (number(v, f"{path}[{k}]") for k, v in enumerate(value))
+    xmin, ymin, xmax, ymax = (coordinate(v, f"{path}[{k}]") for k, v in enumerate(value))
     if not xmin < xmax:
         raise ScenarioError(path, f"expected xmin < xmax, got xmin={xmin:g}, xmax={xmax:g}")
     if not ymin < ymax:
@@ -150,28 +159,33 @@ def _bounds(value: Any, path: str) -> Bounds:
 def _doors(value: Any, path: str) -> tuple[Door, ...]:
     doors = []
     seen: set[str] = set()
-    for k, item in enumerate(list_of(value, path, "doors")):
+    for k, item in enumerate(list_of(value, path, "doors", MAX_POLYGONS)):
         where = f"{path}[{k}]"
         object_with(item, where, {"name", "polygon", "closed"}, {"name", "polygon"})
         name = string(item["name"], f"{where}.name")
         if name in seen:
             raise ScenarioError(f"{where}.name", f"duplicate door name {name!r}")
         seen.add(name)
-        closed = item.get("closed", False)
-        if not isinstance(closed, bool):
-            raise ScenarioError(f"{where}.closed", f"expected true or false, got {describe(closed)}")
+        closed = boolean(item.get("closed", False), f"{where}.closed")
         doors.append(Door(name=name, polygon=_polygon(item["polygon"], f"{where}.polygon"), closed=closed))
     return tuple(doors)
 
 
 def _object_spec(value: Any, path: str) -> ObjectSpec:
     object_with(value, path, set(OBJECT_FIELDS), set(OBJECT_FIELDS))
-    return read_map(object_from_map, value, path)
+    obj = read_map(object_from_map, value, path)
+    for name in OBJECT_FIELDS:
+        positive(value[name], f"{path}.{name}", MAX_DISTANCE)
+    return obj
 
 
 def _cost(value: Any, path: str) -> CostParams:
     object_with(value, path, set(COST_FIELDS), set())
-    return read_map(cost_from_map, value, path)
+    cost = read_map(cost_from_map, value, path)
+    for name in ("alpha", "force", "torque"):
+        if name in value:  # so that no path cost can overflow to inf (agent/core/cost.py multiplies them)
+            non_negative(value[name], f"{path}.{name}", MAX_COST_FACTOR)
+    return cost
 
 
 def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon]) -> tuple[Pose, ...]:
@@ -182,11 +196,9 @@ def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon])
         return robots
     if isinstance(value, dict):
         object_with(value, path, {"count", "seed", "min_separation"}, {"count", "seed"})
-        count = integer(value["count"], f"{path}.count")
-        if count < 1:
-            raise ScenarioError(f"{path}.count", f"expected an integer >= 1, got {count}")
+        count = integer(value["count"], f"{path}.count", 1, MAX_ROBOTS)
         seed = natural(value["seed"], f"{path}.seed")
-        min_sep = non_negative(value.get("min_separation", 0.0), f"{path}.min_separation")
+        min_sep = non_negative(value.get("min_separation", 0.0), f"{path}.min_separation", MAX_DISTANCE)
         return _place_random(count, seed, min_sep, bounds, blocked_geoms, path)
     raise ScenarioError(
         path, f"expected a list of [x, y, heading] or {{count, seed, min_separation}}, got {describe(value)}"
@@ -251,12 +263,20 @@ def _robot_id(value: Any, path: str, n: int) -> int:
     return rid
 
 
-def _events(value: Any, path: str, door_names: set[str], bounds: Bounds) -> tuple[Event, ...]:
+def _events(
+    value: Any, path: str, door_names: set[str], bounds: Bounds, n_robots: int
+) -> tuple[Event, ...]:
     events = []
     last_round = -1
-    for k, item in enumerate(list_of(value, path, "events")):
+    for k, item in enumerate(list_of(value, path, "events", MAX_EVENTS)):
         where = f"{path}[{k}]"
         event = event_from_json(item, where, doors=door_names, bounds=bounds)
+        if isinstance(event, AddRobots):
+            n_robots += len(event.robots)
+            if n_robots > MAX_ROBOTS:  # ids continue after the last one: every robot ever counts
+                raise ScenarioError(
+                    f"{where}.robots", f"expected at most {MAX_ROBOTS} robots in all, got {n_robots}"
+                )
         if event.round is not None:
             if event.round < last_round:
                 # events run in list order; a round going backwards is a contradiction, not a sort request
@@ -290,22 +310,24 @@ def _join_where(where: str, path: str) -> str:
 def _parse(data: Any) -> Scenario:
     if not isinstance(data, dict):
         raise ScenarioError("", f"expected a JSON object at the top level, got {describe(data)}")
+    if nesting_depth(data, MAX_NESTING) > MAX_NESTING:
+        raise ScenarioError("", f"expected lists and objects nested at most {MAX_NESTING} deep")
     object_with(data, "", _TOP_FIELDS, _TOP_REQUIRED)
     name = string(data["name"], "name")
     bounds = _bounds(data["bounds"], "bounds")
     obstacles = tuple(
         _polygon(p, f"obstacles[{k}]")
-        for k, p in enumerate(list_of(data.get("obstacles", []), "obstacles", "polygons"))
+        for k, p in enumerate(list_of(data.get("obstacles", []), "obstacles", "polygons", MAX_POLYGONS))
     )
     doors = _doors(data.get("doors", []), "doors")
     obj = _object_spec(data["object"], "object")
-    comm_range = positive(data["comm_range"], "comm_range")
+    comm_range = positive(data["comm_range"], "comm_range", MAX_DISTANCE)
     blocked = [Polygon(p) for p in obstacles] + [Polygon(d.polygon) for d in doors]
     robots = _robots(data["robots"], "robots", bounds, blocked)
     goal = _robot_id(data["goal"], "goal", len(robots))
     start = _robot_id(data["start"], "start", len(robots))
     cost = _cost(data.get("cost", {}), "cost")
-    events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds)
+    events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots))
     return Scenario(
         name=name,
         bounds=bounds,
@@ -349,11 +371,18 @@ def load_scenario(path_or_name: str | Path) -> Scenario:
                 f"no such file and no shipped scenario of that name (shipped: {', '.join(shipped_scenarios())})",
             )
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ScenarioError(str(path), f"expected a file of at most {MAX_FILE_BYTES} bytes, got {size}")
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
         raise ScenarioError(str(path), f"cannot read file: {e}") from None
     try:
         data = json.loads(text, object_pairs_hook=_no_duplicate_keys)
+    except RecursionError:  # the parser recurses once per level: a deep document exhausts the stack
+        raise ScenarioError(
+            str(path), f"invalid JSON: lists and objects nested deeper than {MAX_NESTING}"
+        ) from None
     except json.JSONDecodeError as e:
         raise ScenarioError(
             str(path), f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}"

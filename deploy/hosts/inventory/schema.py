@@ -28,7 +28,7 @@ from typing import Any
 from agent.keys import swarm_name
 from agent.zconfig import Tuning
 from sim_world import fields
-from sim_world.fields import check_keys
+from sim_world.fields import Checks, FieldPathError
 
 DEFAULT_PORT = 7447
 PROTOCOLS = ("tls", "tcp")
@@ -38,15 +38,8 @@ _ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\
 _WILDCARDS = {"0.0.0.0", "::"}
 
 
-class InventoryError(ValueError):
+class InventoryError(FieldPathError):
     """An inventory that does not follow the format; the message starts with the field path."""
-
-    def __init__(self, path: str, message: str | None = None) -> None:
-        if message is None:
-            path, message = "", path
-        super().__init__(f"{path}: {message}" if path else message)
-        self.path = path
-        self.detail = message
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -146,41 +139,15 @@ class Inventory:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).
+# Primitive checks: the same as the scenario format's (sim_world/fields.py), with TOML's words.
 
 
-def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise InventoryError(path, f"expected a table, got {fields.describe(value)}")
-    check_keys(value, path, allowed, required, InventoryError)
-    return value
-
-
-def _str(value: Any, path: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise InventoryError(path, f"expected a non-empty string, got {fields.describe(value)}")
-    return value
-
-
-def _bool(value: Any, path: str) -> bool:
-    if not isinstance(value, bool):
-        raise InventoryError(path, f"expected true or false, got {fields.describe(value)}")
-    return value
-
-
-def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise InventoryError(path, f"expected an integer, got {fields.describe(value)}")
-    if value < lo or (hi is not None and value > hi):
-        want = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
-        raise InventoryError(path, f"expected an integer {want}, got {value}")
-    return value
-
-
-def _list(value: Any, path: str, what: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise InventoryError(path, f"expected a list of {what}, got {fields.describe(value)}")
-    return value
+_CHECKS = Checks(InventoryError, "a table")
+_table = _CHECKS.mapping_with
+_str = _CHECKS.string
+_bool = _CHECKS.boolean
+_int = _CHECKS.integer
+_list = _CHECKS.list_of
 
 
 def is_ip(text: str) -> bool:

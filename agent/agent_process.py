@@ -27,6 +27,7 @@ import zenoh
 
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
+from agent.flags import MAX_ROBOTS, seconds
 from agent.hub import Hub
 from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
@@ -51,6 +52,8 @@ def parse_ids(spec: str) -> list[int]:
         a, b = int(lo), int(hi) if sep else int(lo)
         if b < a:
             raise argparse.ArgumentTypeError(f"bad id range {part!r}")
+        if b >= MAX_ROBOTS:  # checked before the range is made: "0-999999999" must not fill the memory
+            raise argparse.ArgumentTypeError(f"bad id range {part!r} (robot ids are < {MAX_ROBOTS})")
         out.extend(range(a, b + 1))
     if not out:
         raise argparse.ArgumentTypeError("no robot ids given")
@@ -119,11 +122,11 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
     d = SyncConfig()
     add_swarm_arg(parser)
     parser.add_argument(
-        "--period", type=float, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
+        "--period", type=seconds, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
     )
     parser.add_argument(
         "--timeout",
-        type=float,
+        type=seconds,
         default=None,
         metavar="S",
         help=f"drop a neighbour silent this long while waited for [s] (default {d.timeout:g}; launchers "
@@ -131,7 +134,7 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--repeat",
-        type=float,
+        type=seconds,
         default=d.repeat,
         metavar="S",
         help=f"re-publish the current state this often while waiting [s] (default {d.repeat:g})",

@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from agent.flags import integer, positive_int, positive_seconds, robot_id_arg
 from agent.keys import add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg
 
@@ -35,16 +36,22 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--transport", choices=["zenoh", "memory"], default="zenoh", help="how robots talk (default: zenoh)"
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
-    p.add_argument("--max-rounds", type=int, default=None, help="memory: give up after this many rounds")
+    p.add_argument(
+        "--max-rounds", type=positive_int, default=None, help="memory: give up after this many rounds"
+    )
     p.add_argument(
         "--agents-per-process",
-        type=int,
+        type=positive_int,
         default=1,
         metavar="K",
         help="zenoh: robots per agent process (default 1: one process per robot)",
     )
     p.add_argument(
-        "--max-wait", type=float, default=120.0, metavar="S", help="zenoh: give up this long after the start"
+        "--max-wait",
+        type=positive_seconds,
+        default=120.0,
+        metavar="S",
+        help="zenoh: give up this long after the start",
     )
     add_agent_args(p)
     p.set_defaults(func=_cmd_run)
@@ -80,11 +87,12 @@ def _add_scenarios(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from sim_world.fields import printable
     from sim_world.scenario import load_scenario, shipped_scenarios
 
     for name in shipped_scenarios():
         s = load_scenario(name)
-        print(f"{name:28s} {len(s.robots):5d} robots  r={s.comm_range:g} m  {s.name}")
+        print(f"{name:28s} {len(s.robots):5d} robots  r={s.comm_range:g} m  {printable(s.name)}")
     return 0
 
 
@@ -129,7 +137,7 @@ def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
-    p.add_argument("--id", type=int, required=True, metavar="I", help="robot id")
+    p.add_argument("--id", type=robot_id_arg, required=True, metavar="I", help="robot id")
     p.add_argument(
         "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
     )
@@ -157,7 +165,11 @@ def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     )
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     p.add_argument(
-        "--agents-per-process", type=int, default=1, metavar="K", help="robots per process (default 1)"
+        "--agents-per-process",
+        type=positive_int,
+        default=1,
+        metavar="K",
+        help="robots per process (default 1)",
     )
     add_agent_args(p)
     add_stdin_eof_exit_arg(p)
@@ -200,7 +212,9 @@ def _add_certs(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("--inventory", type=Path, required=True, metavar="FILE", help="inventory TOML file")
     p.add_argument("--out", type=Path, metavar="DIR", help="output directory (default: security.cert_dir)")
     p.add_argument("--force", action="store_true", help="re-create the CA and every certificate")
-    p.add_argument("--days", type=int, default=825, help="validity of the certificates (default: 825)")
+    p.add_argument(
+        "--days", type=integer(1, 36_500), default=825, help="validity of the certificates (default: 825)"
+    )
     p.set_defaults(func=_cmd_certs)
 
 

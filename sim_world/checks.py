@@ -102,7 +102,11 @@ def point(value: Any, path: str) -> Point:
 def pose(value: Any, path: str) -> Pose:
     if not isinstance(value, list) or len(value) != 3 or not all(is_number(v) for v in value):
         raise ScenarioError(path, f"expected [x, y, heading] of 3 numbers, got {describe(value)}")
-    return (coordinate(value[0], f"{path}[0]"), coordinate(value[1], f"{path}[1]"), coordinate(value[2], f"{path}[2]"))
+    return (
+        coordinate(value[0], f"{path}[0]"),
+        coordinate(value[1], f"{path}[1]"),
+        coordinate(value[2], f"{path}[2]"),
+    )
 
 
 def strictly_inside(p: Pose | Point, bounds: Bounds) -> bool:

@@ -263,9 +263,7 @@ def _robot_id(value: Any, path: str, n: int) -> int:
     return rid
 
 
-def _events(
-    value: Any, path: str, door_names: set[str], bounds: Bounds, n_robots: int
-) -> tuple[Event, ...]:
+def _events(value: Any, path: str, door_names: set[str], bounds: Bounds, n_robots: int) -> tuple[Event, ...]:
     events = []
     last_round = -1
     for k, item in enumerate(list_of(value, path, "events", MAX_EVENTS)):

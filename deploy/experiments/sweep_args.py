@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from agent.flags import non_negative_int, positive_int
+
 EXIT_USAGE = 2
 
 
@@ -64,24 +66,6 @@ def degree_values(text: str) -> list[float]:
     if values[0] <= 0:
         raise argparse.ArgumentTypeError(f"mean degrees must be > 0, got {values[0]:g}")
     return values
-
-
-def _int_at_least(text: str, low: int, expected: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = low - 1
-    if n < low:
-        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
-    return n
-
-
-def positive_int(text: str) -> int:
-    return _int_at_least(text, 1, "a positive integer")
-
-
-def non_negative_int(text: str) -> int:
-    return _int_at_least(text, 0, "an integer >= 0")
 
 
 SWEEP_HELP = "reproduce the paper's experiments: psi and gamma vs alpha, psi vs network degree"

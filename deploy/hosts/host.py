@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any, Self, TypeVar
 
 from agent.agent_process import AgentOptions
+from agent.flags import positive_seconds, seconds
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
 
@@ -202,13 +203,15 @@ def add_host_args(p: argparse.ArgumentParser) -> None:
         "--out", type=Path, default=None, metavar="DIR", help="configs, logs, result.json (default host-NAME)"
     )
     p.add_argument(
-        "--period", type=float, default=0.0, metavar="S", help="agents: minimum round duration [s]"
+        "--period", type=seconds, default=0.0, metavar="S", help="agents: minimum round duration [s]"
     )
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="agents: silence timeout [s]")
-    p.add_argument("--repeat", type=float, default=0.25, metavar="S", help="agents: re-publish period [s]")
-    p.add_argument("--max-wait", type=float, default=300.0, metavar="S", help="monitor: give up after [s]")
+    p.add_argument("--timeout", type=seconds, default=2.0, metavar="S", help="agents: silence timeout [s]")
+    p.add_argument("--repeat", type=seconds, default=0.25, metavar="S", help="agents: re-publish period [s]")
     p.add_argument(
-        "--start-timeout", type=float, default=120.0, metavar="S",
+        "--max-wait", type=positive_seconds, default=300.0, metavar="S", help="monitor: give up after [s]"
+    )
+    p.add_argument(
+        "--start-timeout", type=seconds, default=120.0, metavar="S",
         help="monitor: start the swarm after this long even if not every robot is alive [s]",
     )  # fmt: skip
 

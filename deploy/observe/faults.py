@@ -25,9 +25,11 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import zenoh
 
+from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, robot_id
 from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
+from sim_world.fields import printable
 from sim_world.world_client import WorldRefused, admin
 
 if TYPE_CHECKING:
@@ -152,7 +154,7 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
     if what == "door":
         closing = args.state == "close"
         await fire_event(hub, keys, CloseDoor(args.name) if closing else OpenDoor(args.name), ())
-        print(f"door {args.name} {'closed' if closing else 'open'}", file=out)
+        print(f"door {printable(args.name)} {'closed' if closing else 'open'}", file=out)
         return EXIT_OK
     if what == "add":
         (rid,) = await fire_event(hub, keys, AddRobots(((args.x, args.y, args.heading),)), ())
@@ -183,20 +185,6 @@ async def inject(conf: zenoh.Config, keys: Keys, args: argparse.Namespace, out: 
             hub.close()
 
 
-def _probability(text: str) -> float:
-    p = float(text)
-    if not 0.0 <= p <= 1.0:
-        raise argparse.ArgumentTypeError(f"a probability is in [0, 1], got {text}")
-    return p
-
-
-def _ms(text: str) -> float:
-    v = float(text)
-    if not 0.0 <= v < 3_600_000:
-        raise argparse.ArgumentTypeError(f"a delay is >= 0 ms, got {text}")
-    return v
-
-
 def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import parse_ids
     from agent.zconfig import add_zenoh_args
@@ -216,18 +204,20 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     d.add_argument("name")
     d.add_argument("state", choices=["close", "open"])
     k = what.add_parser("kill", help="SIGKILL robots: kill ID...")
-    k.add_argument("ids", type=int, nargs="+", metavar="ID")
-    k.add_argument("--wait", type=float, default=5.0, metavar="S", help="wait for their tokens to vanish")
+    k.add_argument("ids", type=robot_id_arg, nargs="+", metavar="ID")
+    k.add_argument("--wait", type=seconds, default=5.0, metavar="S", help="wait for their tokens to vanish")
     a = what.add_parser("add", help="a new robot joins: add X Y HEADING ([m], [m], [rad])")
-    a.add_argument("x", type=float)
-    a.add_argument("y", type=float)
-    a.add_argument("heading", type=float)
+    a.add_argument("x", type=finite)
+    a.add_argument("y", type=finite)
+    a.add_argument("heading", type=finite)
     lo = what.add_parser("loss", help="per-agent probability of dropping an outgoing message: loss P")
-    lo.add_argument("probability", type=_probability, metavar="P")
-    lo.add_argument("--seed", type=int, default=None, help="re-seed each agent's loss draws (seed, id)")
+    lo.add_argument("probability", type=real(0.0, 1.0), metavar="P")
+    lo.add_argument(
+        "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
+    )
     lo.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
     de = what.add_parser("delay", help="extra delay before each round's message: delay MS")
-    de.add_argument("ms", type=_ms, metavar="MS")
+    de.add_argument("ms", type=real(0.0, 1000 * MAX_SECONDS), metavar="MS")
     de.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
     p.set_defaults(func=inject_command)
 

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import zenoh
 
+from agent.flags import positive_seconds, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
@@ -200,13 +201,17 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-start", action="store_true", help="only observe; never start the swarm")
     parser.add_argument(
         "--start-timeout",
-        type=float,
+        type=seconds,
         default=120.0,
         metavar="S",
         help="start the swarm after this long even if not every robot is alive [s] (default 120)",
     )
     parser.add_argument(
-        "--max-wait", type=float, default=300.0, metavar="S", help="give up this long after the start [s]"
+        "--max-wait",
+        type=positive_seconds,
+        default=300.0,
+        metavar="S",
+        help="give up this long after the start [s]",
     )
     parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
     parser.add_argument(

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import zenoh
 
+from agent.flags import non_negative_int, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg
 from agent.zconfig import add_zenoh_args, config_from_args
@@ -80,9 +81,11 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m deploy.observe.observer", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="where result.json goes")
-    p.add_argument("--alive", type=int, required=True, metavar="N", help="wait for exactly N live robots")
+    p.add_argument(
+        "--alive", type=non_negative_int, required=True, metavar="N", help="wait for exactly N live robots"
+    )
     add_swarm_arg(p)
-    p.add_argument("--wait", type=float, default=60.0, metavar="S", help="give up after this long [s]")
+    p.add_argument("--wait", type=seconds, default=60.0, metavar="S", help="give up after this long [s]")
     add_zenoh_args(p)
     args = p.parse_args(argv)
     try:

@@ -20,6 +20,7 @@ from typing import Any
 
 import zenoh
 
+from agent.flags import seconds
 from agent.keys import Keys, add_swarm_arg, robot_id
 from agent.replay import FORMAT, LOG_VERSION
 from agent.zconfig import add_zenoh_args, config_from_args
@@ -84,7 +85,7 @@ def add_record_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the sensor log to write")
     add_swarm_arg(p)
     p.add_argument(
-        "--duration", type=float, default=0.0, metavar="S",
+        "--duration", type=seconds, default=0.0, metavar="S",
         help="keep recording pushed changes this long [s] (default 0: the current readings only)",
     )  # fmt: skip
     add_zenoh_args(p)

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from agent.flags import MAX_ROBOTS
 from agent.keys import swarm_name
 from agent.zconfig import Tuning
 from sim_world import fields
@@ -36,6 +37,12 @@ _NAME_RE = re.compile(r"^[a-z0-9]([a-z0-9-]{0,61}[a-z0-9])?$")  # a DNS label: a
 _DNS_RE = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")  # fmt: skip
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\[\]]+):(?P<port>\d+)$")
 _WILDCARDS = {"0.0.0.0", "::"}
+# limits, so that a typo cannot fill the memory or overflow Zenoh's integers (robot ids as in scenarios)
+MAX_FILE_BYTES = 4 * 1024 * 1024
+MAX_NESTING = 16
+MAX_HOSTS = 1000
+MAX_ENDPOINTS = 100  # a host's listen and connect lists
+MAX_MS = 3_600_000  # [ms] lease_ms, retry_max_ms
 
 
 class InventoryError(FieldPathError):
@@ -189,17 +196,19 @@ def _address(value: Any, path: str) -> str:
 
 def _robot_ids(value: Any, path: str) -> list[int]:
     """ "0-49", 17, or a list of those; ranges are inclusive."""
-    items = value if isinstance(value, list) else [value]
+    items = _list(value, path, "robot ids", MAX_ROBOTS) if isinstance(value, list) else [value]
     ids: list[int] = []
     for k, item in enumerate(items):
         where = f"{path}[{k}]" if isinstance(value, list) else path
         if isinstance(item, int) and not isinstance(item, bool):
-            ids.append(_int(item, where, 0))
+            ids.append(_int(item, where, 0, MAX_ROBOTS - 1))
         elif isinstance(item, str) and re.fullmatch(r"\s*\d+\s*(-\s*\d+\s*)?", item):
             lo_s, _, hi_s = item.partition("-")
             lo, hi = int(lo_s), int(hi_s) if hi_s else int(lo_s)
             if lo > hi:
                 raise InventoryError(where, f"expected a range 'first-last' with first <= last, got {item!r}")
+            if hi >= MAX_ROBOTS:  # before the range is made: "0-999999999" must not fill the memory
+                raise InventoryError(where, f"expected robot ids < {MAX_ROBOTS}, got {item!r}")
             ids.extend(range(lo, hi + 1))
         else:
             raise InventoryError(
@@ -252,7 +261,8 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
 def _zenoh(value: Any, path: str) -> Tuning:
     _table(value, path, _ZENOH_FIELDS, set())
     lows = {"lease_ms": 100, "keep_alive": 1, "accept_pending": 1, "max_sessions": 1, "retry_max_ms": 10}
-    highs = {"keep_alive": 100}
+    highs = {"lease_ms": MAX_MS, "keep_alive": 100, "accept_pending": 10 * MAX_ROBOTS,
+             "max_sessions": 10 * MAX_ROBOTS, "retry_max_ms": MAX_MS}  # fmt: skip
     return Tuning(**{k: _int(v, f"{path}.{k}", lows[k], highs.get(k)) for k, v in value.items()})
 
 
@@ -263,7 +273,10 @@ def _host(value: Any, path: str, mode: str) -> Host:
     router = _bool(value.get("router", True), f"{path}.router")
     if router:
         raw = _list(
-            value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]), f"{path}.listen", "endpoints"
+            value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]),
+            f"{path}.listen",
+            "endpoints",
+            MAX_ENDPOINTS,
         )
         if not raw:
             raise InventoryError(f"{path}.listen", "expected at least one endpoint for a host with a router")
@@ -285,7 +298,7 @@ def _host(value: Any, path: str, mode: str) -> Host:
         listen = []
     connect = tuple(
         _name(c, f"{path}.connect[{k}]")
-        for k, c in enumerate(_list(value.get("connect", []), f"{path}.connect", "host names"))
+        for k, c in enumerate(_list(value.get("connect", []), f"{path}.connect", "host names", MAX_ENDPOINTS))
     )
     if len(set(connect)) != len(connect):
         raise InventoryError(f"{path}.connect", f"a host is listed twice in {list(connect)}")
@@ -298,12 +311,12 @@ def _host(value: Any, path: str, mode: str) -> Host:
             f"{path}.robot", "give either robot (this machine is one robot) or robots, not both"
         )
     if "robot" in value:
-        robots = [_int(value["robot"], f"{path}.robot", 0)]
+        robots = [_int(value["robot"], f"{path}.robot", 0, MAX_ROBOTS - 1)]
     elif "robots" in value:
         robots = _robot_ids(value["robots"], f"{path}.robots")
     else:
         robots = []
-    per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1)
+    per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1, MAX_ROBOTS)
     return Host(name, address, router, tuple(listen), connect, tuple(robots), per)
 
 
@@ -413,6 +426,8 @@ def parse_inventory(data: Any, *, where: str = "inventory", base: Path | None = 
 
 def _parse(data: Any, base: Path) -> Inventory:
     _table(data, "", _TOP_FIELDS, {"swarm", "security", "hosts"})
+    if fields.nesting_depth(data, MAX_NESTING) > MAX_NESTING:
+        raise InventoryError("", f"expected arrays and tables nested at most {MAX_NESTING} deep")
     swarm = _str(data["swarm"], "swarm")
     try:
         swarm_name(swarm)  # the runtime's own rule (agent/keys.py): Keys(swarm) must accept it
@@ -420,10 +435,10 @@ def _parse(data: Any, base: Path) -> Inventory:
         raise InventoryError(
             "swarm", f"expected letters, digits, '_' or '-' (one key chunk), got {swarm!r}"
         ) from None
-    robot_count = _int(data["robot_count"], "robot_count", 1) if "robot_count" in data else None
+    robot_count = _int(data["robot_count"], "robot_count", 1, MAX_ROBOTS) if "robot_count" in data else None
     sec, beyond = _security(data["security"], "security", base)
     tuning = _zenoh(data.get("zenoh", {}), "zenoh")
-    raw_hosts = _list(data["hosts"], "hosts", "[[hosts]] tables")
+    raw_hosts = _list(data["hosts"], "hosts", "[[hosts]] tables", MAX_HOSTS)
     if not raw_hosts:
         raise InventoryError("hosts", "expected at least one [[hosts]] table")
     hosts = [_host(h, f"hosts[{i}]", sec.mode) for i, h in enumerate(raw_hosts)]
@@ -474,6 +489,9 @@ def load_inventory(path: str | Path) -> Inventory:
     """Read and validate an inventory TOML file; relative paths in it are relative to the file."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InventoryError(str(path), f"expected a file of at most {MAX_FILE_BYTES} bytes, got {size}")
         raw = path.read_bytes()
     except OSError as e:
         raise InventoryError(str(path), f"cannot read file: {e.strerror or e}") from None
@@ -483,5 +501,9 @@ def load_inventory(path: str | Path) -> Inventory:
         raise InventoryError(str(path), f"not UTF-8 text: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise InventoryError(str(path), f"invalid TOML: {e}") from None
+    except RecursionError:  # the parser recurses once per level: a deep document exhausts the stack
+        raise InventoryError(
+            str(path), f"invalid TOML: arrays and tables nested deeper than {MAX_NESTING}"
+        ) from None
     inv = parse_inventory(data, where=path.name, base=path.resolve().parent)
     return replace(inv, source=path.resolve())

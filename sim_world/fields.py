@@ -35,9 +35,11 @@ class FieldPathError(ValueError):
 
 def describe(value: Any) -> str:
     """A short rendering of a bad value for an error message."""
+    if nesting_depth(value, 20) > 20:  # rendering it would recurse as deep as it nests
+        return ("[" if isinstance(value, list) else "{") * 20 + "..."
     try:
         text = json.dumps(value, allow_nan=True, default=str)
-    except (TypeError, ValueError, RecursionError):
+    except (TypeError, ValueError):
         text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+import tempfile
 import time
 from datetime import timedelta
 from pathlib import Path
@@ -120,7 +121,7 @@ bad_values = st.one_of(
     st.sampled_from([1e308, -1e308, 1e300, 1e18, 1e9, float("nan"), float("inf"), 2.5]),
     st.text(max_size=12),
     st.sampled_from(["x\x1b[31m", "a\nb", "\x00", "close_door", "0-999999999", " "]),
-    st.builds(_nested, st.integers(MAX_NESTING + 1, 5000)),
+    st.builds(_nested, st.integers(MAX_NESTING + 1, 300)),  # deeper: test_json_nested_100000_deep
     st.just(LONG_LIST),
     st.lists(st.one_of(st.integers(-2, 20), st.floats(), st.text(max_size=3)), max_size=5),
     st.dictionaries(st.text(max_size=6), st.integers(-2, 5), max_size=3),
@@ -186,6 +187,32 @@ def test_a_malformed_inventory_is_an_inventory_error(path, value):
     else:
         assert isinstance(parsed, Inventory)
     assert time.monotonic() - start < PER_EXAMPLE_S
+
+
+def test_a_value_nested_5000_deep_anywhere_is_refused():
+    deep = _nested(5000)
+    for path in SCENARIO_PATHS:
+        with pytest.raises(ScenarioError) as info:
+            parse_scenario(_set(copy.deepcopy(scenario()), path, deep))
+        _refused_cleanly(info.value)
+    for path in INVENTORY_PATHS:
+        with pytest.raises(InventoryError) as info:
+            parse_inventory(_set(copy.deepcopy(inventory()), path, deep), base=Path("/srv"))
+        _refused_cleanly(info.value)
+
+
+@GENERATED
+@given(content=st.one_of(st.binary(max_size=200), st.text(max_size=200), st.just("1" * 5000)))
+def test_any_bytes_in_a_file_are_a_scenario_error_or_a_scenario(content):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "f.json"
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        else:
+            path.write_text(content, encoding="utf-8", errors="surrogatepass")
+        with pytest.raises(ScenarioError) as info:
+            load_scenario(path)
+        _refused_cleanly(info.value)
 
 
 def test_the_base_documents_are_valid():

@@ -33,6 +33,7 @@ MAX_COST_FACTOR = 1e6  # alpha, force, torque: a path of MAX_ROBOTS edges then c
 MAX_POLYGONS = 10_000  # obstacles; also doors
 MAX_VERTICES = 10_000  # per polygon
 MAX_EVENTS = 10_000
+MAX_LINKS = 5_000_000  # pairs of robots within comm_range: the world keeps a sight line for each
 MAX_ROUND = 10_000  # an event's round: the memory runner steps every round up to it, idle or not
 
 

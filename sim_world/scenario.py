@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import shapely
+from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from agent.core.types import CostParams, Mission, ObjectSpec
@@ -32,6 +33,7 @@ from sim_world.checks import (
     MAX_DISTANCE,
     MAX_EVENTS,
     MAX_FILE_BYTES,
+    MAX_LINKS,
     MAX_NESTING,
     MAX_POLYGONS,
     MAX_ROBOTS,
@@ -256,6 +258,22 @@ def _place_random(
     return tuple(placed)
 
 
+def _check_links(robots: tuple[Pose, ...], comm_range: float, path: str) -> None:
+    """Refuse a swarm so dense that the world's links would fill the memory; counting the pairs does not
+    make them (the tree counts whole blocks of robots at once)."""
+    if len(robots) < 2:
+        return
+    tree = cKDTree(np.array([(x, y) for x, y, _ in robots]))
+    # ordered pairs, each robot with itself included: (count - n) / 2 links
+    links = (int(tree.count_neighbors(tree, comm_range)) - len(robots)) // 2
+    if links > MAX_LINKS:
+        raise ScenarioError(
+            path,
+            f"expected at most {MAX_LINKS} pairs of robots within comm_range, got {links} "
+            f"(mean degree {2 * links / len(robots):.0f}); lower comm_range or spread the robots",
+        )
+
+
 def _robot_id(value: Any, path: str, n: int) -> int:
     rid = integer(value, path)
     if not 0 <= rid < n:
@@ -322,6 +340,7 @@ def _parse(data: Any) -> Scenario:
     comm_range = positive(data["comm_range"], "comm_range", MAX_DISTANCE)
     blocked = [Polygon(p) for p in obstacles] + [Polygon(d.polygon) for d in doors]
     robots = _robots(data["robots"], "robots", bounds, blocked)
+    _check_links(robots, comm_range, "comm_range")
     goal = _robot_id(data["goal"], "goal", len(robots))
     start = _robot_id(data["start"], "start", len(robots))
     cost = _cost(data.get("cost", {}), "cost")

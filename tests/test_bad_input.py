@@ -243,6 +243,17 @@ CLI_CASES = [
     (_with(events__0__round=10**18), f"events[0].round: expected an integer <= {MAX_ROUND}"),
     (_with(comm_range=1e300), "comm_range: expected a number at most 1e+07, got 1e+300"),
     (_with(robots=[[1, 1, 0]] * (MAX_ROBOTS + 1)), "robots: expected at most 100000 [x, y, heading]"),
+    (
+        _with(
+            bounds=[0, 0, 1, 1],
+            obstacles=[],
+            doors=[],
+            events=[],
+            comm_range=5,
+            robots={"count": 5000, "seed": 1},
+        ),
+        "comm_range: expected at most 5000000 pairs of robots within comm_range, got 12497500",
+    ),
     (_with(events__2__ids=[10**12]), "events[2].ids[0]: expected a robot id < 100000"),
     (_with(name=_nested(100)), "expected lists and objects nested at most 16 deep"),
     (_with(doors=[{"name": "a\x1b[2J", "polygon": DOOR}] * 2), "duplicate door name 'a\\x1b[2J'"),

@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any, Literal, TypeVar
 
+from agent import flags
 from agent.messages import FieldError, number_field
 from sim_world.fields import Checks, FieldPathError, describe
 
@@ -26,7 +27,7 @@ _T = TypeVar("_T")
 MAX_FILE_BYTES = 64 * 1024 * 1024  # a scenario file
 MAX_NESTING = 16  # lists and objects inside each other; the format itself needs 5
 MAX_NAME_LENGTH = 200  # [characters] the scenario's and the doors' names
-MAX_ROBOTS = 100_000  # robots at the start, and every robot id ever used (events add robots)
+MAX_ROBOTS = flags.MAX_ROBOTS  # at the start, and every robot id ever used; the agents' --ids share it
 MAX_COORDINATE = 1e6  # [m] |x|, |y| of bounds, vertices and robots; |heading| [rad]
 MAX_DISTANCE = 1e7  # [m] comm_range, the object's length and width, min_separation
 MAX_COST_FACTOR = 1e6  # alpha, force, torque: a path of MAX_ROBOTS edges then costs < 1e30, never inf

@@ -14,6 +14,7 @@ import math
 import os
 from dataclasses import dataclass
 
+from agent.flags import MAX_ROBOTS, positive_seconds
 from deploy.launch.supervisor import LaunchError
 
 AUTO = "auto"
@@ -78,8 +79,8 @@ def per_process_arg(text: str) -> int | None:
     """--agents-per-process: `auto` (None) or a positive number of robots."""
     if text == AUTO:
         return None
-    if not text.isdigit() or int(text) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected {AUTO} or a whole number >= 1")
+    if not text.isdigit() or not 1 <= int(text) <= MAX_ROBOTS:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected {AUTO} or a whole number in 1..{MAX_ROBOTS}")
     return int(text)
 
 
@@ -125,7 +126,7 @@ def add_layout_args(parser: argparse.ArgumentParser, *, ready_timeout: float) ->
     )
     parser.add_argument(
         "--ready-timeout",
-        type=float,
+        type=positive_seconds,
         default=ready_timeout,
         metavar="S",
         help=f"give each process this long to say it is ready, then end the run [s] (default {ready_timeout:g})",

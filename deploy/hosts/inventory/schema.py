@@ -25,10 +25,11 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from agent.flags import MAX_ROBOTS
 from agent.keys import swarm_name
 from agent.zconfig import Tuning
 from sim_world import fields
-from sim_world.fields import check_keys
+from sim_world.fields import Checks, FieldPathError
 
 DEFAULT_PORT = 7447
 PROTOCOLS = ("tls", "tcp")
@@ -36,17 +37,16 @@ _NAME_RE = re.compile(r"^[a-z0-9]([a-z0-9-]{0,61}[a-z0-9])?$")  # a DNS label: a
 _DNS_RE = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)(\.[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*$")  # fmt: skip
 _ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z]+)/(?P<host>\[[0-9A-Fa-f:.]+\]|[^/:\[\]]+):(?P<port>\d+)$")
 _WILDCARDS = {"0.0.0.0", "::"}
+# limits, so that a typo cannot fill the memory or overflow Zenoh's integers (robot ids as in scenarios)
+MAX_FILE_BYTES = 4 * 1024 * 1024
+MAX_NESTING = 16
+MAX_HOSTS = 1000
+MAX_ENDPOINTS = 100  # a host's listen and connect lists
+MAX_MS = 3_600_000  # [ms] lease_ms, retry_max_ms
 
 
-class InventoryError(ValueError):
+class InventoryError(FieldPathError):
     """An inventory that does not follow the format; the message starts with the field path."""
-
-    def __init__(self, path: str, message: str | None = None) -> None:
-        if message is None:
-            path, message = "", path
-        super().__init__(f"{path}: {message}" if path else message)
-        self.path = path
-        self.detail = message
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -146,41 +146,15 @@ class Inventory:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Primitive checks (same shape as sim_world.scenario's: value and field path in, value out).
+# Primitive checks: the same as the scenario format's (sim_world/fields.py), with TOML's words.
 
 
-def _table(value: Any, path: str, allowed: set[str], required: set[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise InventoryError(path, f"expected a table, got {fields.describe(value)}")
-    check_keys(value, path, allowed, required, InventoryError)
-    return value
-
-
-def _str(value: Any, path: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise InventoryError(path, f"expected a non-empty string, got {fields.describe(value)}")
-    return value
-
-
-def _bool(value: Any, path: str) -> bool:
-    if not isinstance(value, bool):
-        raise InventoryError(path, f"expected true or false, got {fields.describe(value)}")
-    return value
-
-
-def _int(value: Any, path: str, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise InventoryError(path, f"expected an integer, got {fields.describe(value)}")
-    if value < lo or (hi is not None and value > hi):
-        want = f"in {lo}..{hi}" if hi is not None else f">= {lo}"
-        raise InventoryError(path, f"expected an integer {want}, got {value}")
-    return value
-
-
-def _list(value: Any, path: str, what: str) -> list[Any]:
-    if not isinstance(value, list):
-        raise InventoryError(path, f"expected a list of {what}, got {fields.describe(value)}")
-    return value
+_CHECKS = Checks(InventoryError, "a table")
+_table = _CHECKS.mapping_with
+_str = _CHECKS.string
+_bool = _CHECKS.boolean
+_int = _CHECKS.integer
+_list = _CHECKS.list_of
 
 
 def is_ip(text: str) -> bool:
@@ -222,17 +196,19 @@ def _address(value: Any, path: str) -> str:
 
 def _robot_ids(value: Any, path: str) -> list[int]:
     """ "0-49", 17, or a list of those; ranges are inclusive."""
-    items = value if isinstance(value, list) else [value]
+    items = _list(value, path, "robot ids", MAX_ROBOTS) if isinstance(value, list) else [value]
     ids: list[int] = []
     for k, item in enumerate(items):
         where = f"{path}[{k}]" if isinstance(value, list) else path
         if isinstance(item, int) and not isinstance(item, bool):
-            ids.append(_int(item, where, 0))
+            ids.append(_int(item, where, 0, MAX_ROBOTS - 1))
         elif isinstance(item, str) and re.fullmatch(r"\s*\d+\s*(-\s*\d+\s*)?", item):
             lo_s, _, hi_s = item.partition("-")
             lo, hi = int(lo_s), int(hi_s) if hi_s else int(lo_s)
             if lo > hi:
                 raise InventoryError(where, f"expected a range 'first-last' with first <= last, got {item!r}")
+            if hi >= MAX_ROBOTS:  # before the range is made: "0-999999999" must not fill the memory
+                raise InventoryError(where, f"expected robot ids < {MAX_ROBOTS}, got {item!r}")
             ids.extend(range(lo, hi + 1))
         else:
             raise InventoryError(
@@ -285,7 +261,8 @@ def _security(value: Any, path: str, base: Path) -> tuple[Security, bool]:
 def _zenoh(value: Any, path: str) -> Tuning:
     _table(value, path, _ZENOH_FIELDS, set())
     lows = {"lease_ms": 100, "keep_alive": 1, "accept_pending": 1, "max_sessions": 1, "retry_max_ms": 10}
-    highs = {"keep_alive": 100}
+    highs = {"lease_ms": MAX_MS, "keep_alive": 100, "accept_pending": 10 * MAX_ROBOTS,
+             "max_sessions": 10 * MAX_ROBOTS, "retry_max_ms": MAX_MS}  # fmt: skip
     return Tuning(**{k: _int(v, f"{path}.{k}", lows[k], highs.get(k)) for k, v in value.items()})
 
 
@@ -296,7 +273,10 @@ def _host(value: Any, path: str, mode: str) -> Host:
     router = _bool(value.get("router", True), f"{path}.router")
     if router:
         raw = _list(
-            value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]), f"{path}.listen", "endpoints"
+            value.get("listen", [f"{mode}/{_bracket(address)}:{DEFAULT_PORT}"]),
+            f"{path}.listen",
+            "endpoints",
+            MAX_ENDPOINTS,
         )
         if not raw:
             raise InventoryError(f"{path}.listen", "expected at least one endpoint for a host with a router")
@@ -318,7 +298,7 @@ def _host(value: Any, path: str, mode: str) -> Host:
         listen = []
     connect = tuple(
         _name(c, f"{path}.connect[{k}]")
-        for k, c in enumerate(_list(value.get("connect", []), f"{path}.connect", "host names"))
+        for k, c in enumerate(_list(value.get("connect", []), f"{path}.connect", "host names", MAX_ENDPOINTS))
     )
     if len(set(connect)) != len(connect):
         raise InventoryError(f"{path}.connect", f"a host is listed twice in {list(connect)}")
@@ -331,12 +311,12 @@ def _host(value: Any, path: str, mode: str) -> Host:
             f"{path}.robot", "give either robot (this machine is one robot) or robots, not both"
         )
     if "robot" in value:
-        robots = [_int(value["robot"], f"{path}.robot", 0)]
+        robots = [_int(value["robot"], f"{path}.robot", 0, MAX_ROBOTS - 1)]
     elif "robots" in value:
         robots = _robot_ids(value["robots"], f"{path}.robots")
     else:
         robots = []
-    per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1)
+    per = _int(value.get("agents_per_process", 1), f"{path}.agents_per_process", 1, MAX_ROBOTS)
     return Host(name, address, router, tuple(listen), connect, tuple(robots), per)
 
 
@@ -446,6 +426,8 @@ def parse_inventory(data: Any, *, where: str = "inventory", base: Path | None = 
 
 def _parse(data: Any, base: Path) -> Inventory:
     _table(data, "", _TOP_FIELDS, {"swarm", "security", "hosts"})
+    if fields.nesting_depth(data, MAX_NESTING) > MAX_NESTING:
+        raise InventoryError("", f"expected arrays and tables nested at most {MAX_NESTING} deep")
     swarm = _str(data["swarm"], "swarm")
     try:
         swarm_name(swarm)  # the runtime's own rule (agent/keys.py): Keys(swarm) must accept it
@@ -453,10 +435,10 @@ def _parse(data: Any, base: Path) -> Inventory:
         raise InventoryError(
             "swarm", f"expected letters, digits, '_' or '-' (one key chunk), got {swarm!r}"
         ) from None
-    robot_count = _int(data["robot_count"], "robot_count", 1) if "robot_count" in data else None
+    robot_count = _int(data["robot_count"], "robot_count", 1, MAX_ROBOTS) if "robot_count" in data else None
     sec, beyond = _security(data["security"], "security", base)
     tuning = _zenoh(data.get("zenoh", {}), "zenoh")
-    raw_hosts = _list(data["hosts"], "hosts", "[[hosts]] tables")
+    raw_hosts = _list(data["hosts"], "hosts", "[[hosts]] tables", MAX_HOSTS)
     if not raw_hosts:
         raise InventoryError("hosts", "expected at least one [[hosts]] table")
     hosts = [_host(h, f"hosts[{i}]", sec.mode) for i, h in enumerate(raw_hosts)]
@@ -507,6 +489,9 @@ def load_inventory(path: str | Path) -> Inventory:
     """Read and validate an inventory TOML file; relative paths in it are relative to the file."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise InventoryError(str(path), f"expected a file of at most {MAX_FILE_BYTES} bytes, got {size}")
         raw = path.read_bytes()
     except OSError as e:
         raise InventoryError(str(path), f"cannot read file: {e.strerror or e}") from None
@@ -516,5 +501,9 @@ def load_inventory(path: str | Path) -> Inventory:
         raise InventoryError(str(path), f"not UTF-8 text: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise InventoryError(str(path), f"invalid TOML: {e}") from None
+    except RecursionError:  # the parser recurses once per level: a deep document exhausts the stack
+        raise InventoryError(
+            str(path), f"invalid TOML: arrays and tables nested deeper than {MAX_NESTING}"
+        ) from None
     inv = parse_inventory(data, where=path.name, base=path.resolve().parent)
     return replace(inv, source=path.resolve())

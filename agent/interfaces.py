@@ -10,7 +10,7 @@ agent/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Protocol
 
 from agent.core.types import SensorReading
@@ -41,6 +41,10 @@ class Transport(Protocol):
 
     def poll(self) -> bool:
         """Deliver whatever the transport holds back; True if it delivered anything."""
+
+    def refused(self) -> Mapping[str, int] | None:
+        """Payloads the transport refused before any robot saw them, by reason, if this robot is the
+        one that reports them for its process (a packed process's bad batches); else None."""
 
     def close(self) -> None:
         """Stop watching and withdraw this robot's liveliness token."""

@@ -102,6 +102,9 @@ class MemoryTransport:
     def poll(self) -> bool:
         return False
 
+    def refused(self) -> None:
+        return None  # nothing travels but the robots' own messages
+
     def close(self) -> None:
         if not self.closed:
             self.closed = True

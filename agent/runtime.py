@@ -330,6 +330,10 @@ class Agent:
         s = self.sync.counters
         c = self.counters
         bad = self.bad
+        process_refused = self.transport.refused()
+        if process_refused:  # this robot reports its process's refusals too
+            bad = Counter(bad)
+            bad.update(process_refused)
         durations = self._durations_sorted
         # tuple.__new__: Stats(...) without its Python-level __new__, a large part of this otherwise, and
         # no round() to 3 digits (the monitor rounds the one median it prints); Counter.get() because a

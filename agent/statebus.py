@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable
 
 import zenoh
@@ -53,9 +54,31 @@ class StateBus:
         self._batch_subs: dict[tuple[int, int], Callable[[bytes], None]] = {}
         self._alive_handlers: dict[int, list[Callable[[tuple[str, bool]], None]]] = {}
         self._alive: set[int] = set()  # tokens present (packed: all robots; else unused)
+        # What this bus refused before any robot saw it, by reason ("batch": a state batch that does not
+        # decode, "batch_entry": an entry outside its batch's range, "batch_token": a batch token on a
+        # key that names no range). No robot's own counters hold them, so the lowest id among this
+        # bus's robots carries them in its reports (docs/protocol.md, "Reports").
+        self.refused: Counter[str] = Counter()
+        self._robots: set[int] = set()  # of the transports open on this bus
+        self._carrier: int | None = None
         hub.subscribe_alive(keys.batch_all, self._on_batch_token)
         if self._own_runs:
             hub.subscribe_alive(keys.alive_all, self._on_any_token)
+
+    # --- this bus's robots ---------------------------------------------------------------------------
+
+    def attach(self, rid: int) -> None:
+        """Robot rid's transport is open on this bus."""
+        self._robots.add(rid)
+        self._carrier = min(self._robots)
+
+    def detach(self, rid: int) -> None:
+        self._robots.discard(rid)
+        self._carrier = min(self._robots, default=None)
+
+    def refused_for(self, rid: int) -> Counter[str] | None:
+        """The bus's refusals if robot rid is the one that reports them (and there are any)."""
+        return self.refused if rid == self._carrier and self.refused else None
 
     # --- out ----------------------------------------------------------------------------------------
 
@@ -208,7 +231,7 @@ class StateBus:
         try:
             run = batch_range(key)
         except ValueError:
-            self.hub.counters["bad_batch_token"] += 1
+            self.refused["batch_token"] += 1
             return
         if run in self._own_runs:
             return
@@ -245,10 +268,10 @@ class StateBus:
         try:
             entries, refused = decode_batch(payload, *run)
         except MessageError:
-            self.hub.counters["bad_batch"] += 1
+            self.refused["batch"] += 1
             return
         if refused:
-            self.hub.counters["bad_batch_entry"] += refused
+            self.refused["batch_entry"] += refused
         self._dispatch(entries)
 
     def close(self) -> None:

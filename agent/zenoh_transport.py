@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Callable, Iterable
 
 import zenoh
@@ -28,6 +29,7 @@ class ZenohTransport:
         self._control: ControlHandler | None = None
         self._on_states: StateHandler | None = None
         self._on_alive: AliveHandler | None = None
+        bus.attach(rid)
 
     def bind(self, on_states: StateHandler, on_alive: AliveHandler, on_control: ControlHandler) -> None:
         self._on_states, self._on_alive = on_states, on_alive
@@ -76,7 +78,12 @@ class ZenohTransport:
     def publish_report(self, payload: bytes) -> None:
         self.bus.publish_report(self.id, payload)
 
+    def refused(self) -> Counter[str] | None:
+        return self.bus.refused_for(self.id)
+
     def close(self) -> None:
+        if not self._closed:
+            self.bus.detach(self.id)
         self._closed = True
         self.set_neighbors(())
         if self._control is not None:

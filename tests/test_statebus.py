@@ -126,7 +126,51 @@ def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():
     hub.put(K.batch(0, 7), b"\xc1 garbage")
     hub.put(K.batch(0, 7), msgpack.packb([5]))  # odd length
     assert got == [[(5, b"ok")]]
-    assert hub.counters == Counter(bad_batch_entry=2, bad_batch=2)
+    hub.token(K.batch_all[:-1] + "not-a-range", True)
+    assert bus.refused == Counter(batch_entry=2, batch=2, batch_token=1)
+
+
+def test_a_process_reports_its_bad_batches_by_reason_through_one_robot():
+    from agent.messages import NodeReport, SafetyClass, encode_report
+    from agent.runtime import Agent
+    from agent.zenoh_transport import ZenohTransport
+    from deploy.observe.view import SwarmView
+    from sim_world.local_sensors import WorldSensors
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    world = World(load_scenario("fig11a_rotation_penalty"))
+    hub = FakeHub()
+    bus = StateBus(hub, K, range(2, 5))
+    agents = {
+        rid: Agent(rid, world.scenario.mission, ZenohTransport(bus, rid), WorldSensors(world, rid))
+        for rid in range(2, 5)
+    }
+    for a in agents.values():
+        a.transport.bind(lambda burst: None, lambda j, present: None, lambda p: None)
+    agents[3].bad["undecodable"] += 1  # a robot's own refusal
+    bus.watch(12, lambda burst: None)
+    hub.token(K.batch(10, 19), True)
+    hub.put(K.batch(10, 19), msgpack.packb([12, b"ok", 3, b"forged"]))
+    hub.put(K.batch(10, 19), b"\xc1")
+    truth = {"v": 1, "scenario": world.scenario.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    v = SwarmView(truth)
+
+    def report_all() -> None:
+        for rid, a in agents.items():
+            node = NodeReport(rid, 5, SafetyClass.S, 1.0, None, 2.0, 0, 1, ())
+            v.on_report(rid, encode_report(node, changed=1, sense_version=0, stats=a.statistics()), 0.0)
+            v.on_alive(K.alive(rid), True)
+
+    report_all()
+    assert v.totals()["bad_reasons"] == {"batch": 1, "batch_entry": 1, "undecodable": 1}
+    assert v.totals()["bad"] == 3 and v.status()["bad_messages"] == 3
+    assert agents[2].statistics().bad_reasons == {"batch": 1, "batch_entry": 1}  # the lowest id carries them
+    agents[2].transport.close()  # robot 2 leaves the world: robot 3 carries them now, once
+    v.set_truth({**truth, "ops": [{"op": "remove", "id": 2}], "version": 1})
+    del agents[2]
+    report_all()
+    assert v.totals()["bad_reasons"] == {"batch": 1, "batch_entry": 1, "undecodable": 1}
 
 
 def test_a_packed_process_sends_one_sample_per_loop_pass_and_hears_itself_directly():

@@ -217,3 +217,29 @@ async def test_each_event_type_fires_the_same_messages_as_before():
         hub = _FakeHub()
         assert await fire_event(hub, keys, event, [3, 4]) == added, event
         assert hub.sent == sent, event
+
+
+async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkeypatch):
+    import argparse
+    import io
+
+    from deploy.observe import faults
+
+    async def alive(hub, keys) -> set[int]:
+        return {3, 4}
+
+    monkeypatch.setattr(faults, "_alive_ids", alive)
+    keys = Keys("fake")
+    for ids, world in (
+        (None, [(keys.admin("loss"), pack({"v": 1, "probability": 0.2, "seed": 4}))]),
+        ([4], []),
+    ):
+        hub = _FakeHub()
+        out = io.StringIO()
+        args = argparse.Namespace(what="loss", probability=0.2, seed=4, ids=ids)
+        assert await faults._inject(hub, keys, args, out) == 0  # type: ignore[arg-type]
+        # the swarm's setting is kept by the world (journaled, in world/truth) before the live agents
+        # get it; a monitor hands it to later ones. A setting for some robots is theirs alone.
+        controls = [(keys.control(i), msgpack.packb({"loss": 0.2, "seed": 4})) for i in ids or (3, 4)]
+        assert hub.sent == world + controls
+        assert out.getvalue() == f"message loss 0.2 on {len(ids or (3, 4))} robot(s)\n"

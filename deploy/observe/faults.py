@@ -9,7 +9,7 @@ the scenario's own.
     swarmpath inject --connect tcp/127.0.0.1:7447 door upper close
     swarmpath inject --connect ... kill 3 17          # SIGKILL of each robot's process (packed: its task)
     swarmpath inject --connect ... add 0.5 0.4 1.57   # a new robot joins (the world service adds it)
-    swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]
+    swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]   # without --ids: kept by the world
     swarmpath inject --connect ... delay 50 [--ids ...]
 """
 
@@ -75,6 +75,15 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
 def loss_setting(event: SetLoss) -> dict[str, Any]:
     """The swarm's loss setting as the world keeps it (world/admin/loss, world/truth "loss")."""
     return {"probability": event.probability, **({} if event.seed is None else {"seed": event.seed})}
+
+
+async def keep_loss(hub: Hub, keys: Keys, event: SetLoss) -> dict[str, Any]:
+    """Give the world the swarm's loss setting to keep (world/admin/loss: journaled, in world/truth),
+    for robots that come later and for restarts: a monitor hands it to every agent that has not had
+    it (EventRunner.resend_loss). Returns the setting."""
+    setting = loss_setting(event)
+    await admin(hub, keys, "loss", setting)
+    return setting
 
 
 def _loss_control(setting: dict[str, Any]) -> dict[str, Any]:
@@ -178,6 +187,8 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
     if not ids:
         raise InjectError("no live agents to apply it to")
     event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)
+    if isinstance(event, SetLoss) and args.ids is None:  # the swarm's setting, like a scenario's set_loss
+        await keep_loss(hub, keys, event)
     await fire_event(hub, keys, event, ids)
     # Nothing acknowledges a control message (agents do not answer it, and zenoh-python 1.x has no
     # flush), and a put still queued when the session closes may be dropped: give it a bounded moment.
@@ -220,7 +231,11 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     a.add_argument("x", type=finite)
     a.add_argument("y", type=finite)
     a.add_argument("heading", type=finite)
-    lo = what.add_parser("loss", help="per-agent probability of dropping an outgoing message: loss P")
+    lo = what.add_parser(
+        "loss",
+        help="per-agent probability of dropping an outgoing message: loss P (without --ids the world "
+        "keeps it, and a running monitor hands it to robots that come later)",
+    )
     lo.add_argument("probability", type=real(0.0, 1.0), metavar="P")
     lo.add_argument(
         "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
@@ -323,10 +338,8 @@ class EventRunner:
             snapshot(view, out, "before", True)
         event = self.pending.pop(0)
         fired = view.status()["round"] + 1
-        if isinstance(event, SetLoss):  # the world keeps it: for robots that come later, and restarts
-            setting = loss_setting(event)
-            await admin(hub, keys, "loss", setting)
-            self._loss, self._loss_sent = setting, set(view.live())
+        if isinstance(event, SetLoss):
+            self._loss, self._loss_sent = await keep_loss(hub, keys, event), set(view.live())
         added = await fire_event(hub, keys, event, view.live())
         if added:
             self._need_alive_until = now + self.alive_wait

@@ -187,18 +187,24 @@ def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
     return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data))
 
 
+def _remove_abandoned(folder: Path, name: str) -> None:
+    """write_atomically's temporaries of `name` (a glob pattern) in folder that no writer will rename
+    any more: older than a minute."""
+    for tmp in folder.glob(f".{name}.*.tmp"):
+        try:
+            if time.time() - tmp.stat().st_mtime > _ABANDONED_TEMP_S:
+                tmp.unlink()
+        except FileNotFoundError:  # its writer renamed it meanwhile
+            pass
+
+
 def clear_outputs(out_dir: Path, *, logs: bool = True) -> None:
     """Remove what an earlier run left in out_dir, so that nothing of it stands beside this run's
     files: result.json, network.png, the event snapshots (events/) and, with `logs`, a launcher's logs
     (logs/). Only the names a run writes are removed; whatever else is in the folder stays."""
     for name in (RESULT_NAME, PICTURE_NAME):
         (out_dir / name).unlink(missing_ok=True)
-        for tmp in out_dir.glob(f".{name}.*.tmp"):
-            try:
-                if time.time() - tmp.stat().st_mtime > _ABANDONED_TEMP_S:
-                    tmp.unlink()
-            except FileNotFoundError:  # its writer renamed it meanwhile
-                pass
+        _remove_abandoned(out_dir, name)
     for sub, patterns in (_EVENT_SNAPSHOTS, *([_LAUNCHER_LOGS] if logs else [])):
         folder = out_dir / sub
         if not folder.is_dir():
@@ -206,6 +212,7 @@ def clear_outputs(out_dir: Path, *, logs: bool = True) -> None:
         for pattern in patterns:
             for f in folder.glob(pattern):
                 f.unlink(missing_ok=True)
+            _remove_abandoned(folder, pattern)  # snapshots are written by write_atomically too
         try:
             folder.rmdir()
         except OSError:  # something else lives there: it stays, and so does the folder

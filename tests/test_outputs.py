@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -287,3 +288,37 @@ def test_a_memory_run_that_breaks_leaves_a_failed_result_naming_the_error(tmp_pa
         "memory",
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]
+
+
+def test_event_snapshots_and_sensor_logs_are_written_atomically_and_observers_clear(tmp_path, monkeypatch):
+    from agent.keys import Keys
+    from deploy.observe import faults, observer
+    from deploy.observe.view import SwarmView
+
+    scn = load_scenario("fig11a_rotation_penalty")
+    view = SwarmView({"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True})
+    written: list[Path] = []
+
+    def spy(path: Path, write):  # type: ignore[no-untyped-def]
+        written.append(path)
+        return write_atomically(path, write)
+
+    monkeypatch.setattr("sim_world.result.write_atomically", spy)
+    faults.snapshot(view, tmp_path, "before", True)
+    assert written == [tmp_path / "events" / "before.json"]
+    assert json.loads(written[0].read_text())["scenario"] == scn.name
+    abandoned = tmp_path / "events" / ".event-0.json.x1.tmp"  # a snapshot writer killed midway
+    abandoned.write_text("{")
+    os.utime(abandoned, (0, 0))
+    clear_outputs(tmp_path)
+    assert not (tmp_path / "events").exists()
+
+    _stale_run(tmp_path)
+
+    def no_router(conf: object) -> None:
+        raise RuntimeError("no router")
+
+    monkeypatch.setattr(observer.zenoh, "open", no_router)
+    with pytest.raises(RuntimeError):
+        asyncio.run(observer.observe(None, Keys("t"), tmp_path, alive=1))  # type: ignore[arg-type]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["logs"]  # the earlier result went first

@@ -368,7 +368,7 @@ def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:
     """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
     import json
 
-    d = out / "events"
-    d.mkdir(parents=True, exist_ok=True)
-    result = view.result(converged=converged, wall_s=0.0)
-    (d / f"{name}.json").write_text(json.dumps(result, indent=1))
+    from sim_world.result import write_atomically
+
+    data = json.dumps(view.result(converged=converged, wall_s=0.0), indent=1).encode()
+    write_atomically(out / "events" / f"{name}.json", lambda f: f.write(data))

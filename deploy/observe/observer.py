@@ -9,6 +9,7 @@ for the live robots only: the world of the ground truth without the robots that 
 reported neighbour list without them. That file compares with the reference planner run on the same
 reduced world.
 
+It clears an earlier run's result from DIR first (docs/result-format.md, "The run's folder").
 Prints `ready observe` once subscribed and `result {...}` when the file is written; exits 1 on timeout.
 """
 
@@ -29,12 +30,13 @@ from agent.zconfig import add_zenoh_args, config_from_args
 from deploy.observe.view import SwarmView, watch
 from sim_world import world_client
 from sim_world.convergence import Baseline
-from sim_world.result import build_result, write_result
+from sim_world.result import build_result, clear_outputs, write_result
 
 
 async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, timeout: float = 60.0) -> int:
     loop = asyncio.get_running_loop()
     wake = asyncio.Event()
+    clear_outputs(out, logs=False)  # a result left in DIR from before is never taken for this one's
     with zenoh.open(conf) as session:
         hub = Hub(session, loop)
         try:

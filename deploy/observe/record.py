@@ -74,10 +74,10 @@ async def record(
     head = {"format": FORMAT, "v": LOG_VERSION, "swarm": keys.swarm,
             "mission": base64.b64encode(encode_mission(mission)).decode()}  # fmt: skip
     lines.sort(key=lambda item: (item["t"], item["id"]))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text("\n".join(json.dumps(x) for x in [head, *lines]) + "\n", encoding="utf-8")
-    tmp.replace(out)
+    from sim_world.result import write_atomically  # not at import: every command builds this parser
+
+    data = ("\n".join(json.dumps(x) for x in [head, *lines]) + "\n").encode()
+    write_atomically(out, lambda f: f.write(data))
     return len(lines)
 
 

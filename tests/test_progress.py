@@ -8,8 +8,9 @@ import deploy.launch.progress as progress_mod
 from deploy.launch.progress import Progress
 
 
-def status(rnd: int, alive: int = 10, settled: int = 0, cost=None) -> dict:
-    return {"round": rnd, "alive": alive, "robots": 10, "settled": settled, "path_cost": cost}
+def status(rnd: int, alive: int = 10, settled: int = 0, cost=None, unresolved: int = 0) -> dict:
+    return {"round": rnd, "alive": alive, "robots": 10, "settled": settled, "path_cost": cost,
+            "unresolved": unresolved}  # fmt: skip
 
 
 def test_plain_progress_says_who_is_there_before_the_start_and_never_repeats_a_line(monkeypatch):
@@ -24,6 +25,7 @@ def test_plain_progress_says_who_is_there_before_the_start_and_never_repeats_a_l
         (7.5, "progress", status(-1, alive=10)),
         (8.0, "progress", status(2, settled=1)),  # under 2 s after the last line: no line
         (10.0, "progress", status(4, settled=10, cost=1.5)),
+        (12.0, "progress", status(5, settled=9, cost=1.5, unresolved=2)),
     ]:
         clock[0] = t
         p(kind, data)
@@ -32,6 +34,7 @@ def test_plain_progress_says_who_is_there_before_the_start_and_never_repeats_a_l
         "waiting for the swarm: 3/10 robots alive",
         "waiting for the swarm: 10/10 robots alive",
         "round 4: 10/10 robots settled, path cost 1.500",
+        "round 5: 9/10 robots settled, 2 unresolved, path cost 1.500",
     ]
 
 

@@ -55,7 +55,8 @@ class Progress:
             if self._settle is None:
                 self._settle = bar.add_task("robots settled", total=data["robots"], info="")
             cost = data["path_cost"]
-            info = f"round {data['round']}  path cost {'-' if cost is None else f'{cost:.3f}'}"
+            shown = "-" if cost is None else f"{cost:.3f}"
+            info = f"round {data['round']}{_unresolved(data, '  ')}  path cost {shown}"
             bar.update(self._settle, total=data["robots"], completed=data["settled"], info=info)
 
     def _plain(self, kind: str, data: dict[str, Any]) -> None:
@@ -72,8 +73,8 @@ class Progress:
                 return
             cost = data["path_cost"]
             self._throttled(
-                f"round {data['round']}: {data['settled']}/{data['robots']} robots settled, "
-                f"path cost {'-' if cost is None else f'{cost:.3f}'}"
+                f"round {data['round']}: {data['settled']}/{data['robots']} robots settled"
+                f"{_unresolved(data, ', ')}, path cost {'-' if cost is None else f'{cost:.3f}'}"
             )
 
     def _throttled(self, line: str) -> None:
@@ -87,3 +88,10 @@ class Progress:
         if self._bar is not None:
             self._bar.stop()
             self._bar = None
+
+
+def _unresolved(status: dict[str, Any], sep: str) -> str:
+    """The monitor's count of robots whose full report it lost (SwarmView.status), when there are any:
+    what it holds of them may be older than what they computed, and they may hold the run back."""
+    n = status.get("unresolved", 0)
+    return f"{sep}{n} unresolved" if n else ""

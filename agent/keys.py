@@ -129,7 +129,7 @@ class Keys:
         return f"{self.base}/world/events"
 
     def admin(self, op: str) -> str:
-        """World administration requests: start, door, add, remove."""
+        """World administration requests: start, door, add, remove, loss, fired."""
         return f"{self.base}/world/admin/{op}"
 
     @property

@@ -198,14 +198,14 @@ def _remove_abandoned(folder: Path, name: str) -> None:
             pass
 
 
-def clear_outputs(out_dir: Path, *, logs: bool = True) -> None:
+def clear_outputs(out_dir: Path, *, logs: bool = True, events: bool = True) -> None:
     """Remove what an earlier run left in out_dir, so that nothing of it stands beside this run's
-    files: result.json, network.png, the event snapshots (events/) and, with `logs`, a launcher's logs
-    (logs/). Only the names a run writes are removed; whatever else is in the folder stays."""
+    files: result.json, network.png, with `events` the event snapshots (events/) and with `logs` a
+    launcher's logs (logs/). Only the names a run writes are removed; whatever else in the folder stays."""
     for name in (RESULT_NAME, PICTURE_NAME):
         (out_dir / name).unlink(missing_ok=True)
         _remove_abandoned(out_dir, name)
-    for sub, patterns in (_EVENT_SNAPSHOTS, *([_LAUNCHER_LOGS] if logs else [])):
+    for sub, patterns in [*([_EVENT_SNAPSHOTS] if events else []), *([_LAUNCHER_LOGS] if logs else [])]:
         folder = out_dir / sub
         if not folder.is_dir():
             continue

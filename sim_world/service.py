@@ -7,11 +7,13 @@ Queryables (docs/protocol.md has every payload):
     world/mission      object, cost parameters, goal id
     world/start        whether the swarm was started; pushed there when it starts
     world/truth        the scenario and every change applied since: for observers, never for agents
-    world/admin/<op>   start, door, add, remove (msgpack arguments, msgpack answer or an error reply)
+    world/admin/<op>   start, door, add, remove, loss, fired (msgpack arguments, msgpack answer or an
+                       error reply)
 After every change it publishes on world/events.
 
 With --state DIR the service keeps a journal of every change it accepted (DIR/world.journal: doors,
-removals, additions, the start, the link-loss setting), one JSON line each, written and fsync'd
+removals, additions, the start, the link-loss setting, the scenario events a monitor fired), one JSON
+line each, written and fsync'd
 before the change is answered or pushed; a service started on the same DIR replays it and carries on
 from the same world and the same versions. Every start of the service has a new epoch, which every
 reading carries, so agents tell a restarted world from a stale or forged push (agent/world_sensors.py).
@@ -55,7 +57,8 @@ class JournalError(ValueError):
 
 class Journal:
     """The service's changes, one JSON line each: a header {"journal": 1, "scenario": name}, then the
-    op records (sim_world/events.py), {"op": "start"} and {"op": "loss", "probability": p, ...}.
+    op records (sim_world/events.py), {"op": "start"}, {"op": "loss", "probability": p, ...} and
+    {"op": "fired", "index": k, "round": r}.
     Each line is fsync'd before the change it records is answered: a change the world confirmed is on
     disk. A crash while writing can leave a last line cut short: replay ignores it and says so."""
 
@@ -120,6 +123,9 @@ class WorldService:
         self.ops: list[dict[str, Any]] = []  # the op records applied, in order (sim_world/events.py)
         self.started = False
         self.loss: dict[str, Any] | None = None  # the swarm's link-loss setting {"probability", "seed"?}
+        # The round at which a monitor fired each of the scenario's events, in order: a monitor that
+        # starts again resumes the event list after them (deploy/observe/faults.py EventRunner).
+        self.fired: list[int] = []
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
@@ -136,6 +142,8 @@ class WorldService:
             self.started = True
         elif op == "loss":
             self.loss = {k: v for k, v in record.items() if k != "op"}
+        elif op == "fired":
+            self.fired.append(record["round"])
         else:
             try:
                 apply_op(self.world, record)
@@ -177,6 +185,7 @@ class WorldService:
             "started": self.started,
             "epoch": self.epoch,
             "loss": self.loss,
+            "fired": list(self.fired),
         }
 
     def _start_payload(self) -> bytes:
@@ -260,8 +269,16 @@ class WorldService:
                 self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "loss"}})
             )
             return {}
+        if op == "fired":
+            index, rnd = _fired(args, len(self.fired))
+            self._journal({"op": "fired", "index": index, "round": rnd})
+            self.fired.append(rnd)
+            self.hub.session.put(
+                self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "fired"}})
+            )
+            return {}
         if op not in OPS:
-            raise AdminError(f"unknown admin operation {op!r} (start, loss, {', '.join(OPS)})")
+            raise AdminError(f"unknown admin operation {op!r} (start, loss, fired, {', '.join(OPS)})")
         record = op_record(op, args)
         answer = apply_op(self.world, record)
         if op == "add":
@@ -284,6 +301,22 @@ def _loss_setting(args: dict[str, Any]) -> dict[str, Any]:
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
         raise AdminError(f"loss: field 'seed' must be an integer, got {seed!r}")
     return {"probability": float(p), **({} if seed is None else {"seed": seed})}
+
+
+def _fired(args: dict[str, Any], expected: int) -> tuple[int, int]:
+    """The world/admin/fired arguments: (index, round). The index must be the next event's, so an
+    event is recorded at most once however many monitors try."""
+    index, rnd = _natural(args, "index"), _natural(args, "round")
+    if index != expected:
+        raise AdminError(f"fired: event {index} is not the next one (event {expected} is)")
+    return index, rnd
+
+
+def _natural(args: dict[str, Any], name: str) -> int:
+    value = args.get(name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise AdminError(f"fired: field {name!r} must be an integer >= 0, got {value!r}")
+    return value
 
 
 async def serve(

@@ -243,3 +243,63 @@ async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkey
         controls = [(keys.control(i), msgpack.packb({"loss": 0.2, "seed": 4})) for i in ids or (3, 4)]
         assert hub.sent == world + controls
         assert out.getvalue() == f"message loss 0.2 on {len(ids or (3, 4))} robot(s)\n"
+
+
+async def test_a_monitor_started_again_resumes_the_events_where_the_world_says_they_stand(tmp_path):
+    from deploy.observe.faults import EventRunner
+    from deploy.observe.view import SwarmView
+
+    scn = load_scenario("fig8_doors")
+    events = [CloseDoor("upper"), AddRobots(((0.5, 0.4, 1.5),)), OpenDoor("upper")]
+    truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    view = SwarmView({**truth, "fired": [12, 30]})  # the first two fired (rounds 12 and 30), then it died
+    keys = Keys("fake")
+    runner = EventRunner(events, fired=view.truth["fired"])
+    assert runner.pending == events[2:] and runner.floor == 30
+    assert runner.current is not None and runner.current.event == events[1]  # waited for to settle
+    runner.close_current(view, True, tmp_path)
+    assert runner.due(view) and not runner.done
+    hub = _FakeHub()
+    assert await runner.fire_next(hub, keys, view, 0.0, tmp_path) == []  # type: ignore[arg-type]
+    # the world records it before it fires: a monitor that dies in between never fires it twice
+    assert hub.sent == [
+        (keys.admin("fired"), pack({"v": 1, "index": 2, "round": 0})),
+        (keys.admin("door"), pack({"v": 1, "name": "upper", "closed": False})),
+    ]
+    runner.close_current(view, True, tmp_path)
+    assert runner.done and [r["action"] for r in runner.records] == ["add_robots", "open_door"]
+    assert sorted(p.name for p in (tmp_path / "events").iterdir()) == ["event-1.json", "event-2.json"]
+
+    fresh = EventRunner(events)  # a world that fired nothing: from the first, after a "before" snapshot
+    assert fresh.pending == events and fresh.current is None and fresh.floor == 0
+
+
+def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(tmp_path):
+    from sim_world.service import AdminError, Journal, WorldService
+
+    class Puts:
+        def __init__(self) -> None:
+            self.session = self
+
+        def put(self, key: str, payload: bytes) -> None:
+            pass
+
+    scn = load_scenario("fig8_doors")
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    svc = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
+    assert svc.truth()["fired"] == []
+    assert svc.admin("fired", {"index": 0, "round": 12}) == {}
+    for bad in (
+        {"index": 0, "round": 13},
+        {"index": 2, "round": 13},
+        {"index": 1, "round": -1},
+        {"index": 1},
+    ):
+        with pytest.raises(AdminError):  # another monitor's repeat, a gap, not a round
+            svc.admin("fired", bad)
+    svc.admin("fired", {"index": 1, "round": 30})
+    journal.close()
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    again = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
+    journal.close()
+    assert again.truth()["fired"] == [12, 30]

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
-from collections.abc import Collection
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from typing import IO, TYPE_CHECKING, Any
 
@@ -267,6 +267,7 @@ def inject_command(args: argparse.Namespace) -> int:
 
 @dataclass(frozen=True)
 class _Fired:
+    index: int  # in the scenario's list
     event: Event
     fired_round: int
     added_ids: list[int]
@@ -274,13 +275,20 @@ class _Fired:
 
 class EventRunner:
     """The monitor's side of scenario events: fire each once the swarm settled after the previous one
-    (and its "round", if given, is reached), and record when it fired and when the swarm settled again."""
+    (and its "round", if given, is reached), and record when it fired and when the swarm settled again.
 
-    def __init__(self, events: list[Event], *, alive_wait: float = 60.0) -> None:
-        self.pending = list(events)
+    The world keeps which events fired (world/admin/fired before each fires: journaled, world/truth
+    "fired" holds the round of each), so a monitor that starts again resumes the list where it stands:
+    `fired` is that list. The last event fired is then the current one, waited for to settle again;
+    the earlier ones settled under the previous monitor, whose records of them are gone with it."""
+
+    def __init__(self, events: list[Event], *, fired: Sequence[int] = (), alive_wait: float = 60.0) -> None:
+        n = min(len(fired), len(events))
+        self.pending = list(events[n:])
+        self.next_index = n  # pending[0]'s index in the scenario's list
         self.records: list[dict[str, Any]] = []  # result.json's "events" (Event.record)
-        self.current: _Fired | None = None
-        self.floor = 0  # convergence counts only rounds after the last event fired
+        self.current: _Fired | None = _Fired(n - 1, events[n - 1], fired[n - 1], []) if n else None
+        self.floor = fired[n - 1] if n else 0  # convergence counts only rounds after the last event fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
@@ -320,9 +328,9 @@ class EventRunner:
                 path_cost=cost,
             )
         )
-        self.current = None
+        index, self.current = self.current.index, None
         if out is not None:
-            snapshot(view, out, f"event-{len(self.records) - 1}", converged)
+            snapshot(view, out, f"event-{index}", converged)
 
     def due(self, view: SwarmView) -> bool:
         """May the next event fire now (the swarm has settled)?"""
@@ -334,16 +342,20 @@ class EventRunner:
     async def fire_next(
         self, hub: Hub, keys: Keys, view: SwarmView, now: float, out: Path | None = None
     ) -> list[int]:
-        if out is not None and not self.records:
+        if out is not None and self.next_index == 0:
             snapshot(view, out, "before", True)
+        index, fired = self.next_index, view.status()["round"] + 1
+        # Recorded before it fires: a monitor that dies in between and starts again does not fire it
+        # twice (adding robots twice); at worst an event it cut short is not finished.
+        await admin(hub, keys, "fired", {"index": index, "round": fired})
         event = self.pending.pop(0)
-        fired = view.status()["round"] + 1
+        self.next_index += 1
         if isinstance(event, SetLoss):
             self._loss, self._loss_sent = await keep_loss(hub, keys, event), set(view.live())
         added = await fire_event(hub, keys, event, view.live())
         if added:
             self._need_alive_until = now + self.alive_wait
-        self.current = _Fired(event, fired, added)
+        self.current = _Fired(index, event, fired, added)
         self.floor = fired
         return added
 

@@ -8,8 +8,11 @@ alive. Converged (sim_world/convergence.py): every live robot has reported on it
 and has run QUIET_ROUNDS rounds past the last round in which any robot's cost or next hop changed.
 It then writes DIR/result.json and DIR/network.png like the in-memory runner and exits 0 (1 if it
 gave up: the result then says "not converged" and why). It clears an earlier run's files from DIR
-when it starts, and if stopped before the swarm converged it writes a "failed" result
-(docs/result-format.md, "The run's folder").
+when it starts (not the event snapshots of a run whose events it resumes), and if stopped before
+the swarm converged it writes a "failed" result (docs/result-format.md, "The run's folder").
+
+With --events it fires the scenario's events (deploy/observe/faults.py EventRunner); started again
+against a world that fired some already, it resumes after them.
 
 With --progress json it prints machine-readable lines on stdout (`ready`, `progress {...}`,
 `result {...}`), which `swarmpath run` turns into its progress display.
@@ -77,7 +80,7 @@ async def monitor(
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
     if out is not None:  # a run that fails from here on leaves no earlier run's result beside its own
-        clear_outputs(out, logs=not _logging_into(out / "logs"))
+        clear_outputs(out, logs=not _logging_into(out / "logs"), events=False)
 
     def emit(kind: str, data: dict[str, Any]) -> None:
         if progress == "json":
@@ -98,7 +101,11 @@ async def monitor(
                 view = SwarmView(await _truth(hub, keys, world_wait))
                 from deploy.observe.faults import EventRunner
 
-                runner = EventRunner(list(view.world.scenario.events) if run_events else [])
+                # A monitor started again resumes the events where the world says they stand.
+                events = list(view.world.scenario.events) if run_events else []
+                runner = EventRunner(events, fired=view.truth.get("fired", []))
+                if out is not None and runner.next_index == 0:  # else they are this run's, from before
+                    clear_outputs(out, logs=False)
                 # The plotting library now, not while a busy swarm waits for the result.
                 import sim_world.outputs  # noqa: F401
 

@@ -135,3 +135,31 @@ def test_corrupted_state_washes_out(seed):
     swarm._dirty = set(swarm.nodes)
     assert swarm.run_until_settled(max_rounds=600)[0]
     check_against_reference(swarm)
+
+
+def test_idle_rounds_up_to_an_events_round_are_counted_not_run_and_match_stepping():
+    import time
+
+    from deploy.launch.memory import run_memory
+
+    scn = load_scenario("fig8_doors")
+    stepped, jumped = MemorySwarm(World(scn), scn.mission), MemorySwarm(World(scn), scn.mission)
+    trace = [stepped.step() for _ in range(300)]  # from the start: planning, then idle rounds
+    assert jumped.advance_to(299) == trace
+    assert (stepped.round, stepped.messages, stepped.bytes_sent) == (
+        jumped.round,
+        jumped.messages,
+        jumped.bytes_sent,
+    )
+    assert stepped.reports == jumped.reports and stepped.inbox == jumped.inbox
+    settled = [swarm.run_until_settled(max_rounds=400)[:2] for swarm in (stepped, jumped)]
+    for swarm in (stepped, jumped):  # and both go on alike after an event
+        swarm.fire(CloseDoor("upper"))
+        settled.append(swarm.run_until_settled(max_rounds=400)[:2])
+    assert settled[0] == settled[1] and settled[2] == settled[3] and settled[2][0]
+    assert stepped.reports == jumped.reports and stepped.bytes_sent == jumped.bytes_sent
+
+    t0 = time.perf_counter()
+    far = run_memory(World(scn), scn.mission, events=(CloseDoor("upper", round=10_000),))
+    assert time.perf_counter() - t0 < 2.0  # stepping every round takes seconds
+    assert far.events[0]["fired_round"] == 10_000 and far.converged

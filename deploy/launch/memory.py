@@ -170,6 +170,29 @@ class MemorySwarm:
                 return True, last_change, trace
         return False, last_change, trace
 
+    def advance_to(self, last: int) -> list[RoundStats]:
+        """Step until round `last` has run (an event due at round last + 1 waits for it).
+
+        A settled lock-step swarm whose inputs do not change says the same every round: no node
+        steps, each repeats its message with the round moved on (step's idle branch). So once a round
+        left no node with new input, no loss and no world change, the rounds before the last are
+        counted rather than run, each with the deliveries and bytes of the round that went idle (a
+        message's size does not depend on its round); the last one runs, so reports and inboxes
+        carry its round. The result and round numbers are those of stepping every round, and an
+        event's distant round costs no time."""
+        trace: list[RoundStats] = []
+        while self.round < last:
+            messages, bytes_sent = self.messages, self.bytes_sent
+            stats = self.step()
+            trace.append(stats)
+            skip = last - 1 - self.round
+            if skip > 0 and not self._dirty and not self.loss and self.world.version == self._sensed_version:
+                trace.extend(RoundStats(self.round + k, 0, stats.reachable) for k in range(1, skip + 1))
+                self.round += skip
+                self.messages += skip * (self.messages - messages)
+                self.bytes_sent += skip * (self.bytes_sent - bytes_sent)
+        return trace
+
     def fire(self, event: Event) -> None:
         if isinstance(event, SetLoss):
             if event.probability and not self.loss:
@@ -200,9 +223,8 @@ def run_memory(
     converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
     records = []
     for event in events:
-        at = event.round
-        while at is not None and swarm.round + 1 < at:
-            trace.append(swarm.step())
+        if event.round is not None:
+            trace.extend(swarm.advance_to(event.round - 1))
         swarm.fire(event)
         fired = swarm.round + 1
         limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20

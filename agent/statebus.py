@@ -27,7 +27,7 @@ class StateBus:
     Neighbours' liveliness tokens come through here too: a robot alone watches alive/<j> of each
     neighbour; a packed process watches alive/* once and hands each token to the robots that watch it.
     Declarations are what a packed process spends its start-up on (each one travels to the router
-    and on to every other session): 3,000 robots with per-neighbour declarations took 28 s to start.
+    and on to every other session), so there are as few as can be.
     """
 
     def __init__(self, hub: Hub, keys: Keys, own: Iterable[int]) -> None:

@@ -291,6 +291,8 @@ def test_a_memory_run_that_breaks_leaves_a_failed_result_naming_the_error(tmp_pa
 
 
 def test_event_snapshots_and_sensor_logs_are_written_atomically_and_observers_clear(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
     from agent.keys import Keys
     from deploy.observe import faults, observer
     from deploy.observe.view import SwarmView
@@ -318,7 +320,7 @@ def test_event_snapshots_and_sensor_logs_are_written_atomically_and_observers_cl
     def no_router(conf: object) -> None:
         raise RuntimeError("no router")
 
-    monkeypatch.setattr(observer.zenoh, "open", no_router)
+    monkeypatch.setattr(observer, "zenoh", SimpleNamespace(open=no_router))  # its own name only
     with pytest.raises(RuntimeError):
         asyncio.run(observer.observe(None, Keys("t"), tmp_path, alive=1))  # type: ignore[arg-type]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["logs"]  # the earlier result went first

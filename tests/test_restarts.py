@@ -402,3 +402,50 @@ def test_monitor_killed_and_started_again_writes_a_correct_result(tmp_path, proc
     pids = [p.pid for p in procs.procs]
     procs.close()
     assert_gone(pids)
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_a_monitor_started_again_resumes_the_events_and_fires_none_twice(tmp_path, procs):
+    from sim_world.scenario import load_scenario
+    from sim_world.world import World
+
+    scenario = load_scenario(SCENARIO).to_json()
+    scenario["events"] = [{"action": "close_door", "door": "upper"}, {"action": "open_door", "door": "upper"}]
+    path = tmp_path / "doors.json"
+    path.write_text(json.dumps(scenario))
+    state = tmp_path / "state"
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", "r4"]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", str(path), "--state", str(state), *conn])
+    procs.start("agents", [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "45",
+                           *PATIENT, *conn], timeout=120)  # fmt: skip
+    out = tmp_path / "out"
+    monitor_argv = [*SWARMPATH, "monitor", "--events", "--out", str(out), *conn]
+    first = procs.start("monitor", [*monitor_argv, "--progress", "json"])
+    line = b""
+    while not line.startswith(b"event "):  # the first event settled: now it dies
+        line = first.stdout.readline()
+        assert line, (tmp_path / "monitor.log").read_text()
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait(10)
+    # text progress goes to its log: nobody reads its stdout while it runs
+    again = procs.start("monitor-again", [*monitor_argv, "--progress", "text"])
+    assert again.wait(120) == 0, (tmp_path / "monitor-again.log").read_text()
+    result = json.loads((out / "result.json").read_text())
+    assert [e["action"] for e in result["events"]] == ["open_door"]  # not the close again
+    journal = [json.loads(line) for line in (state / "world.journal").read_text().splitlines()]
+    assert [(r["op"], r.get("closed")) for r in journal[1:] if r["op"] != "fired"] == [
+        ("start", None),
+        ("door", True),
+        ("door", False),
+    ]
+    assert [r["index"] for r in journal if r.get("op") == "fired"] == [0, 1]
+    assert (out / "events" / "event-0.json").exists() and (out / "events" / "event-1.json").exists()
+    world = World(load_scenario(SCENARIO))
+    scn = world.scenario
+    assert result["converged"] and compare(result, plan(world, scn.obj, scn.cost, scn.goal)) == []
+    pids = [p.pid for p in procs.procs]
+    procs.close()
+    assert_gone(pids)

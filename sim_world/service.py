@@ -58,7 +58,7 @@ class JournalError(ValueError):
 class Journal:
     """The service's changes, one JSON line each: a header {"journal": 1, "scenario": name}, then the
     op records (sim_world/events.py), {"op": "start"}, {"op": "loss", "probability": p, ...} and
-    {"op": "fired", "index": k, "round": r}.
+    {"op": "fired", "index": k, "round": r, "ops": n}.
     Each line is fsync'd before the change it records is answered: a change the world confirmed is on
     disk. A crash while writing can leave a last line cut short: replay ignores it and says so."""
 
@@ -123,9 +123,10 @@ class WorldService:
         self.ops: list[dict[str, Any]] = []  # the op records applied, in order (sim_world/events.py)
         self.started = False
         self.loss: dict[str, Any] | None = None  # the swarm's link-loss setting {"probability", "seed"?}
-        # The round at which a monitor fired each of the scenario's events, in order: a monitor that
-        # starts again resumes the event list after them (deploy/observe/faults.py EventRunner).
-        self.fired: list[int] = []
+        # The scenario's events a monitor fired, in order: {"round": r, "ops": n}, the round it fired at
+        # and how many changes the world had then. A monitor that starts again resumes the event list
+        # after them, and finishes the last one's changes (deploy/observe/faults.py EventRunner).
+        self.fired: list[dict[str, int]] = []
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
@@ -143,7 +144,7 @@ class WorldService:
         elif op == "loss":
             self.loss = {k: v for k, v in record.items() if k != "op"}
         elif op == "fired":
-            self.fired.append(record["round"])
+            self.fired.append({"round": record["round"], "ops": record["ops"]})
         else:
             try:
                 apply_op(self.world, record)
@@ -185,7 +186,7 @@ class WorldService:
             "started": self.started,
             "epoch": self.epoch,
             "loss": self.loss,
-            "fired": list(self.fired),
+            "fired": [dict(f) for f in self.fired],
         }
 
     def _start_payload(self) -> bytes:
@@ -271,8 +272,8 @@ class WorldService:
             return {}
         if op == "fired":
             index, rnd = _fired(args, len(self.fired))
-            self._journal({"op": "fired", "index": index, "round": rnd})
-            self.fired.append(rnd)
+            self._journal({"op": "fired", "index": index, "round": rnd, "ops": len(self.ops)})
+            self.fired.append({"round": rnd, "ops": len(self.ops)})
             self.hub.session.put(
                 self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "fired"}})
             )

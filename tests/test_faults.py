@@ -252,11 +252,23 @@ async def test_a_monitor_started_again_resumes_the_events_where_the_world_says_t
     scn = load_scenario("fig8_doors")
     events = [CloseDoor("upper"), AddRobots(((0.5, 0.4, 1.5),)), OpenDoor("upper")]
     truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
-    view = SwarmView({**truth, "fired": [12, 30]})  # the first two fired (rounds 12 and 30), then it died
+    # the first two fired (rounds 12 and 30, the world had 0 and 1 changes), then the monitor died
+    # before the second's robot was added
+    view = SwarmView(
+        {**truth, "ops": [events[0].ops()[0]], "fired": [{"round": 12, "ops": 0}, {"round": 30, "ops": 1}]}
+    )
     keys = Keys("fake")
     runner = EventRunner(events, fired=view.truth["fired"])
     assert runner.pending == events[2:] and runner.floor == 30
     assert runner.current is not None and runner.current.event == events[1]  # waited for to settle
+    hub = _FakeHub()
+    assert await runner.resume(hub, keys, view, 0.0) == [10]  # type: ignore[arg-type]
+    assert hub.sent == [(keys.admin("add"), pack({"v": 1, "x": 0.5, "y": 0.4, "heading": 1.5}))]
+    assert runner.current.added_ids == [10] and await runner.resume(hub, keys, view, 0.0) == []  # type: ignore[arg-type]
+    view.set_truth({**view.truth, "ops": [*view.truth["ops"], {**events[1].ops()[0], "id": 10}]})
+    done = EventRunner(events, fired=view.truth["fired"])  # and a monitor that starts after it was added
+    hub = _FakeHub()
+    assert await done.resume(hub, keys, view, 0.0) == [] and hub.sent == []  # type: ignore[arg-type]
     runner.close_current(view, True, tmp_path)
     assert runner.due(view) and not runner.done
     hub = _FakeHub()
@@ -289,6 +301,7 @@ def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(t
     svc = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
     assert svc.truth()["fired"] == []
     assert svc.admin("fired", {"index": 0, "round": 12}) == {}
+    svc.admin("door", {"name": "upper", "closed": True})
     for bad in (
         {"index": 0, "round": 13},
         {"index": 2, "round": 13},
@@ -302,4 +315,4 @@ def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(t
     journal = Journal(tmp_path / "world.journal", scn.name)
     again = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
     journal.close()
-    assert again.truth()["fired"] == [12, 30]
+    assert again.truth()["fired"] == [{"round": 12, "ops": 0}, {"round": 30, "ops": 1}]

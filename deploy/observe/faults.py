@@ -19,7 +19,7 @@ import argparse
 import asyncio
 import sys
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
@@ -68,8 +68,8 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
             return []
         case RemoveRobots(ids=ids):
             _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
-            return await _world_ops(hub, keys, event, tolerate_refusal=True)
-    return await _world_ops(hub, keys, event)
+            return await _world_ops(hub, keys, event.ops(), tolerate_refusal=True)
+    return await _world_ops(hub, keys, event.ops())
 
 
 def loss_setting(event: SetLoss) -> dict[str, Any]:
@@ -97,9 +97,11 @@ def _control(hub: Hub, keys: Keys, rids: Collection[int], **fields: Any) -> None
         hub.session.put(keys.control(rid), payload)
 
 
-async def _world_ops(hub: Hub, keys: Keys, event: Event, *, tolerate_refusal: bool = False) -> list[int]:
+async def _world_ops(
+    hub: Hub, keys: Keys, ops: Sequence[dict[str, Any]], *, tolerate_refusal: bool = False
+) -> list[int]:
     added = []
-    for op in event.ops():
+    for op in ops:
         args = {k: v for k, v in op.items() if k != "op"}
         try:
             answer = await admin(hub, keys, op["op"], args)
@@ -277,22 +279,47 @@ class EventRunner:
     """The monitor's side of scenario events: fire each once the swarm settled after the previous one
     (and its "round", if given, is reached), and record when it fired and when the swarm settled again.
 
-    The world keeps which events fired (world/admin/fired before each fires: journaled, world/truth
-    "fired" holds the round of each), so a monitor that starts again resumes the list where it stands:
-    `fired` is that list. The last event fired is then the current one, waited for to settle again;
-    the earlier ones settled under the previous monitor, whose records of them are gone with it."""
+    The world keeps which events fired (world/admin/fired before each fires: journaled; world/truth
+    "fired" holds, for each, the round and how many changes the world had then), so a monitor that
+    starts again resumes the list where it stands: `fired` is that list. The last event fired is then
+    the current one: resume() finishes what of it the previous monitor may not have done, and it is
+    waited for to settle. The earlier ones settled under the previous monitor, whose records of them
+    went with it."""
 
-    def __init__(self, events: list[Event], *, fired: Sequence[int] = (), alive_wait: float = 60.0) -> None:
+    def __init__(
+        self, events: list[Event], *, fired: Sequence[dict[str, int]] = (), alive_wait: float = 60.0
+    ) -> None:
         n = min(len(fired), len(events))
         self.pending = list(events[n:])
         self.next_index = n  # pending[0]'s index in the scenario's list
         self.records: list[dict[str, Any]] = []  # result.json's "events" (Event.record)
-        self.current: _Fired | None = _Fired(n - 1, events[n - 1], fired[n - 1], []) if n else None
-        self.floor = fired[n - 1] if n else 0  # convergence counts only rounds after the last event fired
+        self.current: _Fired | None = _Fired(n - 1, events[n - 1], fired[n - 1]["round"], []) if n else None
+        self.floor = fired[n - 1]["round"] if n else 0  # convergence counts only rounds after the last event
+        self._resume_from = fired[n - 1]["ops"] if n else None  # the world's changes when it fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
         self._loss_sent: set[int] = set()  # the robots it was sent to
+
+    async def resume(self, hub: Hub, keys: Keys, view: SwarmView, now: float) -> list[int]:
+        """For a monitor started again: finish the world's part of the event in flight, which the
+        previous monitor may have died in the middle of (it was recorded before it fired). Its world
+        changes since it fired are the truth's ops after the count recorded with it; those still
+        missing are made now (a robot removed already is no error). Returns the ids of robots added."""
+        at, self._resume_from = self._resume_from, None
+        if at is None or self.current is None:
+            return []
+        event = self.current.event
+        if isinstance(event, SetLoss):  # resend_loss gives it to the agents
+            if view.truth.get("loss") != loss_setting(event):
+                await keep_loss(hub, keys, event)
+            return []
+        missing = event.ops()[max(0, len(view.truth["ops"]) - at) :]
+        added = await _world_ops(hub, keys, missing, tolerate_refusal=isinstance(event, RemoveRobots))
+        if added:
+            self.current = replace(self.current, added_ids=added)
+            self._need_alive_until = now + self.alive_wait
+        return added
 
     @property
     def done(self) -> bool:

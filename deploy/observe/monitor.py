@@ -118,6 +118,11 @@ async def monitor(
                 watch(hub, keys, view, wake)
                 hub.subscribe(keys.events, on_world_change)
                 print("ready monitor", flush=True)
+                # Started again in the middle of an event: its changes the world saw come back on
+                # world/events like any; robots it adds now need agents, as after fire_next.
+                added = await runner.resume(hub, keys, view, loop.time())
+                if added:
+                    emit("spawn", {"ids": added})
 
                 t_open = loop.time()
                 t0 = loop.time() if view.truth["started"] else None

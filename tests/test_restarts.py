@@ -224,13 +224,15 @@ async def _observing(ep: str, keys: Keys) -> AsyncIterator[tuple[Hub, _Swarm]]:
             hub.close()
 
 
-def _start_swarm(procs: Any, name: str, swarm: str, state: Path) -> tuple[str, list[str], list[str]]:
+def _start_swarm(
+    procs: Any, name: str, swarm: str, state: Path, scenario: str = SCENARIO
+) -> tuple[str, list[str], list[str]]:
     """Router, world and agents; (the endpoint, the world's command, the router's command)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     conn = ["--connect", ep, "--swarm", swarm]
     router_argv = [*SWARMPATH, "router", "--listen", ep]
     procs.start("router", router_argv)
-    world_argv = [*SWARMPATH, "world", SCENARIO, "--state", str(state), *conn]
+    world_argv = [*SWARMPATH, "world", scenario, "--state", str(state), *conn]
     procs.start(name, world_argv)
     ids = f"0-{N_ROBOTS - 1}"
     procs.start("agents", [*SWARMPATH, "agents", "--ids", ids, "--agents-per-process", "45", *PATIENT, *conn],
@@ -376,23 +378,23 @@ async def _until_answered(swarm: _Swarm, timeout: float = 60.0) -> None:
                 await asyncio.sleep(0.2)
 
 
-@pytest.mark.slow
-@pytest.mark.zenoh
-def test_monitor_killed_and_started_again_writes_a_correct_result(tmp_path, procs):
-    ep, _, _ = _start_swarm(procs, "world", "r3", tmp_path / "state")
-    conn = ["--connect", ep, "--swarm", "r3"]
-    out = tmp_path / "out"
-    monitor_argv = [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn]
-    first = procs.start("monitor", monitor_argv)
+def _kill_monitor_and_start_again(procs: Any, logs: Path, argv: list[str], at: bytes) -> None:
+    """Start a monitor, SIGKILL it once it printed a line beginning with `at`, start it again and
+    wait for it to end well."""
+    first = procs.start("monitor", [*argv, "--progress", "json"])
     line = b""
-    while not line.startswith(b"started"):  # it started the swarm: now it dies
+    while not line.startswith(at):
         line = first.stdout.readline()
-        assert line, (tmp_path / "monitor.log").read_text()
+        assert line, (logs / "monitor.log").read_text()
     os.killpg(first.pid, signal.SIGKILL)
     first.wait(10)
-    again = procs.start("monitor-again", monitor_argv)
-    assert again.wait(120) == 0, (tmp_path / "monitor-again.log").read_text()
-    result = json.loads((out / "result.json").read_text())
+    # text progress goes to its log: nobody reads its stdout while it runs
+    again = procs.start("monitor-again", [*argv, "--progress", "text"])
+    assert again.wait(120) == 0, (logs / "monitor-again.log").read_text()
+
+
+def _on_the_scenarios_tree_and_closed(result: dict[str, Any], procs: Any) -> None:
+    """The result converged on the reference tree of the scenario's world; then no process is left."""
     from sim_world.scenario import load_scenario
     from sim_world.world import World
 
@@ -406,35 +408,35 @@ def test_monitor_killed_and_started_again_writes_a_correct_result(tmp_path, proc
 
 @pytest.mark.slow
 @pytest.mark.zenoh
+def test_monitor_killed_and_started_again_writes_a_correct_result(tmp_path, procs):
+    ep, _, _ = _start_swarm(procs, "world", "r3", tmp_path / "state")
+    conn = ["--connect", ep, "--swarm", "r3"]
+    out = tmp_path / "out"
+    _kill_monitor_and_start_again(
+        procs, tmp_path, [*SWARMPATH, "monitor", "--out", str(out), *conn], b"started"
+    )
+    result = json.loads((out / "result.json").read_text())
+    _on_the_scenarios_tree_and_closed(result, procs)
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
 def test_a_monitor_started_again_resumes_the_events_and_fires_none_twice(tmp_path, procs):
     from sim_world.scenario import load_scenario
-    from sim_world.world import World
 
     scenario = load_scenario(SCENARIO).to_json()
     scenario["events"] = [{"action": "close_door", "door": "upper"}, {"action": "open_door", "door": "upper"}]
     path = tmp_path / "doors.json"
     path.write_text(json.dumps(scenario))
     state = tmp_path / "state"
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    conn = ["--connect", ep, "--swarm", "r4"]
-    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
-    procs.start("world", [*SWARMPATH, "world", str(path), "--state", str(state), *conn])
-    procs.start("agents", [*SWARMPATH, "agents", "--ids", f"0-{N_ROBOTS - 1}", "--agents-per-process", "45",
-                           *PATIENT, *conn], timeout=120)  # fmt: skip
+    ep, _, _ = _start_swarm(procs, "world", "r4", state, str(path))
     out = tmp_path / "out"
-    monitor_argv = [*SWARMPATH, "monitor", "--events", "--out", str(out), *conn]
-    first = procs.start("monitor", [*monitor_argv, "--progress", "json"])
-    line = b""
-    while not line.startswith(b"event "):  # the first event settled: now it dies
-        line = first.stdout.readline()
-        assert line, (tmp_path / "monitor.log").read_text()
-    os.killpg(first.pid, signal.SIGKILL)
-    first.wait(10)
-    # text progress goes to its log: nobody reads its stdout while it runs
-    again = procs.start("monitor-again", [*monitor_argv, "--progress", "text"])
-    assert again.wait(120) == 0, (tmp_path / "monitor-again.log").read_text()
+    monitor_argv = [*SWARMPATH, "monitor", "--events", "--out", str(out), "--connect", ep, "--swarm", "r4"]
+    _kill_monitor_and_start_again(procs, tmp_path, monitor_argv, b"event ")  # as the first event settled
     result = json.loads((out / "result.json").read_text())
-    assert [e["action"] for e in result["events"]] == ["open_door"]  # not the close again
+    # From the event in flight when the second monitor started: the close (settled, but its record went
+    # with the first monitor) or, if the first had fired the open already, the open.
+    assert [e["action"] for e in result["events"]] in (["close_door", "open_door"], ["open_door"])
     journal = [json.loads(line) for line in (state / "world.journal").read_text().splitlines()]
     assert [(r["op"], r.get("closed")) for r in journal[1:] if r["op"] != "fired"] == [
         ("start", None),
@@ -443,9 +445,4 @@ def test_a_monitor_started_again_resumes_the_events_and_fires_none_twice(tmp_pat
     ]
     assert [r["index"] for r in journal if r.get("op") == "fired"] == [0, 1]
     assert (out / "events" / "event-0.json").exists() and (out / "events" / "event-1.json").exists()
-    world = World(load_scenario(SCENARIO))
-    scn = world.scenario
-    assert result["converged"] and compare(result, plan(world, scn.obj, scn.cost, scn.goal)) == []
-    pids = [p.pid for p in procs.procs]
-    procs.close()
-    assert_gone(pids)
+    _on_the_scenarios_tree_and_closed(result, procs)

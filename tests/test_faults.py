@@ -217,3 +217,102 @@ async def test_each_event_type_fires_the_same_messages_as_before():
         hub = _FakeHub()
         assert await fire_event(hub, keys, event, [3, 4]) == added, event
         assert hub.sent == sent, event
+
+
+async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkeypatch):
+    import argparse
+    import io
+
+    from deploy.observe import faults
+
+    async def alive(hub, keys) -> set[int]:
+        return {3, 4}
+
+    monkeypatch.setattr(faults, "_alive_ids", alive)
+    keys = Keys("fake")
+    for ids, world in (
+        (None, [(keys.admin("loss"), pack({"v": 1, "probability": 0.2, "seed": 4}))]),
+        ([4], []),
+    ):
+        hub = _FakeHub()
+        out = io.StringIO()
+        args = argparse.Namespace(what="loss", probability=0.2, seed=4, ids=ids)
+        assert await faults._inject(hub, keys, args, out) == 0  # type: ignore[arg-type]
+        # the swarm's setting is kept by the world (journaled, in world/truth) before the live agents
+        # get it; a monitor hands it to later ones. A setting for some robots is theirs alone.
+        controls = [(keys.control(i), msgpack.packb({"loss": 0.2, "seed": 4})) for i in ids or (3, 4)]
+        assert hub.sent == world + controls
+        assert out.getvalue() == f"message loss 0.2 on {len(ids or (3, 4))} robot(s)\n"
+
+
+async def test_a_monitor_started_again_resumes_the_events_where_the_world_says_they_stand(tmp_path):
+    from deploy.observe.faults import EventRunner
+    from deploy.observe.view import SwarmView
+
+    scn = load_scenario("fig8_doors")
+    events = [CloseDoor("upper"), AddRobots(((0.5, 0.4, 1.5),)), OpenDoor("upper")]
+    truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    # the first two fired (rounds 12 and 30, the world had 0 and 1 changes), then the monitor died
+    # before the second's robot was added
+    view = SwarmView(
+        {**truth, "ops": [events[0].ops()[0]], "fired": [{"round": 12, "ops": 0}, {"round": 30, "ops": 1}]}
+    )
+    keys = Keys("fake")
+    runner = EventRunner(events, fired=view.truth["fired"])
+    assert runner.pending == events[2:] and runner.floor == 30
+    assert runner.current is not None and runner.current.event == events[1]  # waited for to settle
+    hub = _FakeHub()
+    assert await runner.resume(hub, keys, view, 0.0) == [10]  # type: ignore[arg-type]
+    assert hub.sent == [(keys.admin("add"), pack({"v": 1, "x": 0.5, "y": 0.4, "heading": 1.5}))]
+    assert runner.current.added_ids == [10] and await runner.resume(hub, keys, view, 0.0) == []  # type: ignore[arg-type]
+    view.set_truth({**view.truth, "ops": [*view.truth["ops"], {**events[1].ops()[0], "id": 10}]})
+    done = EventRunner(events, fired=view.truth["fired"])  # and a monitor that starts after it was added
+    hub = _FakeHub()
+    assert await done.resume(hub, keys, view, 0.0) == [] and hub.sent == []  # type: ignore[arg-type]
+    runner.close_current(view, True, tmp_path)
+    assert runner.due(view) and not runner.done
+    hub = _FakeHub()
+    assert await runner.fire_next(hub, keys, view, 0.0, tmp_path) == []  # type: ignore[arg-type]
+    # the world records it before it fires: a monitor that dies in between never fires it twice
+    assert hub.sent == [
+        (keys.admin("fired"), pack({"v": 1, "index": 2, "round": 0})),
+        (keys.admin("door"), pack({"v": 1, "name": "upper", "closed": False})),
+    ]
+    runner.close_current(view, True, tmp_path)
+    assert runner.done and [r["action"] for r in runner.records] == ["add_robots", "open_door"]
+    assert sorted(p.name for p in (tmp_path / "events").iterdir()) == ["event-1.json", "event-2.json"]
+
+    fresh = EventRunner(events)  # a world that fired nothing: from the first, after a "before" snapshot
+    assert fresh.pending == events and fresh.current is None and fresh.floor == 0
+
+
+def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(tmp_path):
+    from sim_world.service import AdminError, Journal, WorldService
+
+    class Puts:
+        def __init__(self) -> None:
+            self.session = self
+
+        def put(self, key: str, payload: bytes) -> None:
+            pass
+
+    scn = load_scenario("fig8_doors")
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    svc = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
+    assert svc.truth()["fired"] == []
+    assert svc.admin("fired", {"index": 0, "round": 12}) == {}
+    svc.admin("door", {"name": "upper", "closed": True})
+    for bad in (
+        {"index": 0, "round": 13},
+        {"index": 2, "round": 13},
+        {"index": 1, "round": -1},
+        {"index": 1},
+    ):
+        with pytest.raises(AdminError):  # another monitor's repeat, a gap, not a round
+            svc.admin("fired", bad)
+    svc.admin("fired", {"index": 1, "round": 30})
+    journal.close()
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    again = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
+    journal.close()
+    assert again.truth()["fired"] == [{"round": 12, "ops": 0}, {"round": 30, "ops": 1}]

@@ -9,7 +9,7 @@ the scenario's own.
     swarmpath inject --connect tcp/127.0.0.1:7447 door upper close
     swarmpath inject --connect ... kill 3 17          # SIGKILL of each robot's process (packed: its task)
     swarmpath inject --connect ... add 0.5 0.4 1.57   # a new robot joins (the world service adds it)
-    swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]
+    swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]   # without --ids: kept by the world
     swarmpath inject --connect ... delay 50 [--ids ...]
 """
 
@@ -18,8 +18,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
-from collections.abc import Collection
-from dataclasses import dataclass
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, replace
 from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
@@ -68,13 +68,22 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
             return []
         case RemoveRobots(ids=ids):
             _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
-            return await _world_ops(hub, keys, event, tolerate_refusal=True)
-    return await _world_ops(hub, keys, event)
+            return await _world_ops(hub, keys, event.ops(), tolerate_refusal=True)
+    return await _world_ops(hub, keys, event.ops())
 
 
 def loss_setting(event: SetLoss) -> dict[str, Any]:
     """The swarm's loss setting as the world keeps it (world/admin/loss, world/truth "loss")."""
     return {"probability": event.probability, **({} if event.seed is None else {"seed": event.seed})}
+
+
+async def keep_loss(hub: Hub, keys: Keys, event: SetLoss) -> dict[str, Any]:
+    """Give the world the swarm's loss setting to keep (world/admin/loss: journaled, in world/truth),
+    for robots that come later and for restarts: a monitor hands it to every agent that has not had
+    it (EventRunner.resend_loss). Returns the setting."""
+    setting = loss_setting(event)
+    await admin(hub, keys, "loss", setting)
+    return setting
 
 
 def _loss_control(setting: dict[str, Any]) -> dict[str, Any]:
@@ -88,9 +97,11 @@ def _control(hub: Hub, keys: Keys, rids: Collection[int], **fields: Any) -> None
         hub.session.put(keys.control(rid), payload)
 
 
-async def _world_ops(hub: Hub, keys: Keys, event: Event, *, tolerate_refusal: bool = False) -> list[int]:
+async def _world_ops(
+    hub: Hub, keys: Keys, ops: Sequence[dict[str, Any]], *, tolerate_refusal: bool = False
+) -> list[int]:
     added = []
-    for op in event.ops():
+    for op in ops:
         args = {k: v for k, v in op.items() if k != "op"}
         try:
             answer = await admin(hub, keys, op["op"], args)
@@ -178,6 +189,8 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
     if not ids:
         raise InjectError("no live agents to apply it to")
     event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)
+    if isinstance(event, SetLoss) and args.ids is None:  # the swarm's setting, like a scenario's set_loss
+        await keep_loss(hub, keys, event)
     await fire_event(hub, keys, event, ids)
     # Nothing acknowledges a control message (agents do not answer it, and zenoh-python 1.x has no
     # flush), and a put still queued when the session closes may be dropped: give it a bounded moment.
@@ -220,7 +233,11 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
     a.add_argument("x", type=finite)
     a.add_argument("y", type=finite)
     a.add_argument("heading", type=finite)
-    lo = what.add_parser("loss", help="per-agent probability of dropping an outgoing message: loss P")
+    lo = what.add_parser(
+        "loss",
+        help="per-agent probability of dropping an outgoing message: loss P (without --ids the world "
+        "keeps it, and a running monitor hands it to robots that come later)",
+    )
     lo.add_argument("probability", type=real(0.0, 1.0), metavar="P")
     lo.add_argument(
         "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
@@ -252,6 +269,7 @@ def inject_command(args: argparse.Namespace) -> int:
 
 @dataclass(frozen=True)
 class _Fired:
+    index: int  # in the scenario's list
     event: Event
     fired_round: int
     added_ids: list[int]
@@ -259,17 +277,49 @@ class _Fired:
 
 class EventRunner:
     """The monitor's side of scenario events: fire each once the swarm settled after the previous one
-    (and its "round", if given, is reached), and record when it fired and when the swarm settled again."""
+    (and its "round", if given, is reached), and record when it fired and when the swarm settled again.
 
-    def __init__(self, events: list[Event], *, alive_wait: float = 60.0) -> None:
-        self.pending = list(events)
+    The world keeps which events fired (world/admin/fired before each fires: journaled; world/truth
+    "fired" holds, for each, the round and how many changes the world had then), so a monitor that
+    starts again resumes the list where it stands: `fired` is that list. The last event fired is then
+    the current one: resume() finishes what of it the previous monitor may not have done, and it is
+    waited for to settle. The earlier ones settled under the previous monitor, whose records of them
+    went with it."""
+
+    def __init__(
+        self, events: list[Event], *, fired: Sequence[dict[str, int]] = (), alive_wait: float = 60.0
+    ) -> None:
+        n = min(len(fired), len(events))
+        self.pending = list(events[n:])
+        self.next_index = n  # pending[0]'s index in the scenario's list
         self.records: list[dict[str, Any]] = []  # result.json's "events" (Event.record)
-        self.current: _Fired | None = None
-        self.floor = 0  # convergence counts only rounds after the last event fired
+        self.current: _Fired | None = _Fired(n - 1, events[n - 1], fired[n - 1]["round"], []) if n else None
+        self.floor = fired[n - 1]["round"] if n else 0  # convergence counts only rounds after the last event
+        self._resume_from = fired[n - 1]["ops"] if n else None  # the world's changes when it fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
         self._loss_sent: set[int] = set()  # the robots it was sent to
+
+    async def resume(self, hub: Hub, keys: Keys, view: SwarmView, now: float) -> list[int]:
+        """For a monitor started again: finish the world's part of the event in flight, which the
+        previous monitor may have died in the middle of (it was recorded before it fired). Its world
+        changes since it fired are the truth's ops after the count recorded with it; those still
+        missing are made now (a robot removed already is no error). Returns the ids of robots added."""
+        at, self._resume_from = self._resume_from, None
+        if at is None or self.current is None:
+            return []
+        event = self.current.event
+        if isinstance(event, SetLoss):  # resend_loss gives it to the agents
+            if view.truth.get("loss") != loss_setting(event):
+                await keep_loss(hub, keys, event)
+            return []
+        missing = event.ops()[max(0, len(view.truth["ops"]) - at) :]
+        added = await _world_ops(hub, keys, missing, tolerate_refusal=isinstance(event, RemoveRobots))
+        if added:
+            self.current = replace(self.current, added_ids=added)
+            self._need_alive_until = now + self.alive_wait
+        return added
 
     @property
     def done(self) -> bool:
@@ -305,9 +355,9 @@ class EventRunner:
                 path_cost=cost,
             )
         )
-        self.current = None
+        index, self.current = self.current.index, None
         if out is not None:
-            snapshot(view, out, f"event-{len(self.records) - 1}", converged)
+            snapshot(view, out, f"event-{index}", converged)
 
     def due(self, view: SwarmView) -> bool:
         """May the next event fire now (the swarm has settled)?"""
@@ -319,18 +369,20 @@ class EventRunner:
     async def fire_next(
         self, hub: Hub, keys: Keys, view: SwarmView, now: float, out: Path | None = None
     ) -> list[int]:
-        if out is not None and not self.records:
+        if out is not None and self.next_index == 0:
             snapshot(view, out, "before", True)
+        index, fired = self.next_index, view.status()["round"] + 1
+        # Recorded before it fires: a monitor that dies in between and starts again does not fire it
+        # twice (adding robots twice); at worst an event it cut short is not finished.
+        await admin(hub, keys, "fired", {"index": index, "round": fired})
         event = self.pending.pop(0)
-        fired = view.status()["round"] + 1
-        if isinstance(event, SetLoss):  # the world keeps it: for robots that come later, and restarts
-            setting = loss_setting(event)
-            await admin(hub, keys, "loss", setting)
-            self._loss, self._loss_sent = setting, set(view.live())
+        self.next_index += 1
+        if isinstance(event, SetLoss):
+            self._loss, self._loss_sent = await keep_loss(hub, keys, event), set(view.live())
         added = await fire_event(hub, keys, event, view.live())
         if added:
             self._need_alive_until = now + self.alive_wait
-        self.current = _Fired(event, fired, added)
+        self.current = _Fired(index, event, fired, added)
         self.floor = fired
         return added
 
@@ -355,7 +407,7 @@ def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:
     """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
     import json
 
-    d = out / "events"
-    d.mkdir(parents=True, exist_ok=True)
-    result = view.result(converged=converged, wall_s=0.0)
-    (d / f"{name}.json").write_text(json.dumps(result, indent=1))
+    from sim_world.result import write_atomically
+
+    data = json.dumps(view.result(converged=converged, wall_s=0.0), indent=1).encode()
+    write_atomically(out / "events" / f"{name}.json", lambda f: f.write(data))

@@ -1,13 +1,15 @@
 """Benchmark (not a test): a swarm on three network-namespace hosts versus the same swarm on one host.
 
-    sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 500] [--timeout 10] [--repeat 1]
+    sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 500,250] [--repeat 1]
 
 Both layouts run `swarmpath host` from an inventory over mTLS with the routers' access control, in
 namespaces of their own (tests/netns.py: created here, always deleted): "three" is host a (router,
 world, monitor) + hosts b and c (a router and half the robots each); "one" is a single host running
 router, world, monitor and every robot. The world is sim_world.generated_worlds.generated_scenario(N). Printed, one
 JSON line per run: convergence time after the start as the monitor measures it (wall_s), the time from
-launch to result, rounds, messages, and whether result.json equals the reference planner's tree.
+launch to result, rounds, messages, and whether result.json equals the reference planner's tree; then
+one table, a row per layout (agent processes x robots) with the one-host and three-host times and their
+ratio. Exit status 1 if a run did not converge or does not match the reference.
 All namespace hosts share this machine's cores: the comparison is the cost of the routers and links
 (TLS, router-to-router forwarding), not the gain of more machines.
 """
@@ -20,6 +22,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from statistics import median
 
 from netns import NetnsLab, sweep_stale, unavailable_reason
 
@@ -56,7 +59,7 @@ def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
     return text
 
 
-def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) -> dict:
+def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: int) -> dict:
     from deploy.hosts.certs import issue_for_inventory
     from deploy.hosts.inventory import load_inventory
     from sim_world.generated_worlds import generated_scenario
@@ -88,8 +91,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) ->
                     str(root / h),
                     "--max-wait",
                     "300",
-                    "--timeout",
-                    str(timeout),
+                    *(["--timeout", str(timeout)] if timeout is not None else []),
                 ],
                 stderr=None,
             )
@@ -105,7 +107,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) ->
         for p in procs.values():
             lab.stop(p)
     if summary is None:
-        return {"layout": layout, "robots": n, "error": "no result"}
+        return {"layout": layout, "robots": n, "agent_processes": -(-n // per), "error": "no result"}
     result = json.loads((root / "a" / "result.json").read_text())
     s = parse_scenario(scenario)
     world = World(s)
@@ -114,7 +116,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) ->
         "layout": layout,
         "robots": n,
         "agent_processes": -(-n // per),
-        "sync_timeout_s": timeout,
+        "sync_timeout_s": timeout if timeout is not None else "host default",
         "seed": seed,
         "converged": summary["converged"],
         "wall_s": round(summary["wall_s"], 3),
@@ -126,16 +128,50 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float, seed: int) ->
     }
 
 
+def ok(row: dict) -> bool:
+    return bool(row.get("converged") and row.get("matches_reference"))
+
+
+HEADER = (
+    "| robots | agent processes | one host wall_s | three hosts wall_s | three / one "
+    "| launch to result (one / three) | every run converged and matches the reference |\n"
+    "| --- | --- | --- | --- | --- | --- | --- |"
+)
+
+
+def table(rows: list[dict]) -> str:
+    """One line per layout, one host against three: the median of the converged runs of each (the machine
+    is shared, so a repeated run smooths another job's load)."""
+    out = [HEADER]
+    for n, procs in sorted({(r["robots"], r["agent_processes"]) for r in rows}):
+        mine = [r for r in rows if (r["robots"], r["agent_processes"]) == (n, procs)]
+        med = {}
+        for lay in ("one", "three"):
+            good = [r for r in mine if r["layout"] == lay and ok(r)]
+            if good:
+                med[lay] = (median(r["wall_s"] for r in good), median(r["launch_to_result_s"] for r in good))
+        wall = [f"{med[lay][0]:.2f} s" if lay in med else "failed" for lay in ("one", "three")]
+        ratio = f"{med['three'][0] / med['one'][0]:.2f}" if len(med) == 2 else "-"
+        launch = " / ".join(f"{med[lay][1]:.1f} s" if lay in med else "-" for lay in ("one", "three"))
+        every = "yes" if all(ok(r) for r in mine) else "no"
+        out.append(
+            f"| {n:,} | {procs} x {-(-n // procs)} | {wall[0]} | {wall[1]} | {ratio} | {launch} | {every} |"
+        )
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", type=int, default=1000)
-    ap.add_argument("--per-process", type=int, default=500, help="robots per agent process")
+    ap.add_argument(
+        "--per-process", default="500,250", help="robots per agent process, one layout each (comma-separated)"
+    )
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument(
         "--timeout",
         type=float,
-        default=10.0,
-        help="agents' silence timeout [s]: rounds of ~1 s at 1,000 robots",
+        default=None,
+        help="agents' silence timeout [s] (default: swarmpath host's, 0.01 s per robot of the process)",
     )
     ap.add_argument("--layouts", default="three,one")
     ap.add_argument(
@@ -151,14 +187,15 @@ def main() -> int:
         print(f"bench_hosts: {reason}", file=sys.stderr)
         return 2
     sweep_stale()
+    rows = []
     for _ in range(args.repeat):
-        for layout in args.layouts.split(","):
-            with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
-                print(
-                    json.dumps(run(layout, args.robots, args.per_process, Path(d), args.timeout, args.seed)),
-                    flush=True,
-                )
-    return 0
+        for per in (int(p) for p in args.per_process.split(",")):
+            for layout in args.layouts.split(","):
+                with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
+                    rows.append(run(layout, args.robots, per, Path(d), args.timeout, args.seed))
+                print(json.dumps(rows[-1]), flush=True)
+    print(table(rows), flush=True)
+    return 0 if all(ok(r) for r in rows) else 1
 
 
 if __name__ == "__main__":

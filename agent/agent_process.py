@@ -119,8 +119,26 @@ def agent_options(args: argparse.Namespace) -> AgentOptions:
 
 def add_agent_args(parser: argparse.ArgumentParser) -> None:
     """Flags shared by every command that starts agents (AgentOptions.argv writes them)."""
-    d = SyncConfig()
     add_swarm_arg(parser)
+    add_round_args(parser)
+    parser.add_argument(
+        "--nice",
+        type=nice_level,
+        default=None,
+        metavar="N",
+        help="run the agent processes N steps lower in CPU priority (0-19; default 0, `swarmpath run` 5: on "
+        "a host shared with the router and the observer, hundreds of agents must not starve them)",
+    )
+    parser.add_argument(
+        "--session-per-agent",
+        action="store_true",
+        help="open one Zenoh session per robot instead of one per process",
+    )
+
+
+def add_round_args(parser: argparse.ArgumentParser) -> None:
+    """The agents' round timing (SyncConfig): also given by `swarmpath host` for the agents it starts."""
+    d = SyncConfig()
     parser.add_argument(
         "--period", type=seconds, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
     )
@@ -138,19 +156,6 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
         default=d.repeat,
         metavar="S",
         help=f"re-publish the current state this often while waiting [s] (default {d.repeat:g})",
-    )
-    parser.add_argument(
-        "--nice",
-        type=nice_level,
-        default=None,
-        metavar="N",
-        help="run the agent processes N steps lower in CPU priority (0-19; default 0, `swarmpath run` 5: on "
-        "a host shared with the router and the observer, hundreds of agents must not starve them)",
-    )
-    parser.add_argument(
-        "--session-per-agent",
-        action="store_true",
-        help="open one Zenoh session per robot instead of one per process",
     )
 
 

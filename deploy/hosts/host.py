@@ -30,8 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self, TypeVar
 
-from agent.agent_process import SECONDS_PER_PACKED_ROBOT, AgentOptions
-from agent.core.synchronizer import SyncConfig
+from agent.agent_process import AgentOptions, add_round_args
 from agent.flags import positive_seconds, seconds
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
@@ -204,15 +203,7 @@ def add_host_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR", help="configs, logs, result.json (default host-NAME)"
     )
-    p.add_argument(
-        "--period", type=seconds, default=0.0, metavar="S", help="agents: minimum round duration [s]"
-    )
-    p.add_argument(
-        "--timeout", type=seconds, default=None, metavar="S",
-        help=f"agents: silence timeout [s] (default: as every launcher, {SECONDS_PER_PACKED_ROBOT:g} s per robot of "
-        f"the process, at least {SyncConfig().timeout:g})",
-    )  # fmt: skip
-    p.add_argument("--repeat", type=seconds, default=0.25, metavar="S", help="agents: re-publish period [s]")
+    add_round_args(p)  # the agents' round timing, as every launcher gives it
     p.add_argument(
         "--max-wait", type=positive_seconds, default=300.0, metavar="S", help="monitor: give up after [s]"
     )

@@ -136,9 +136,10 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def add_round_args(parser: argparse.ArgumentParser) -> None:
-    """The agents' round timing (SyncConfig): also given by `swarmpath host` for the agents it starts."""
-    d = SyncConfig()
+def add_round_args(parser: argparse.ArgumentParser, *, repeat: float | None = None) -> None:
+    """The agents' round timing (SyncConfig): also given by `swarmpath host` for the agents it starts.
+    `repeat` replaces the synchronizer's default re-publish interval where a launcher needs another."""
+    d = SyncConfig(repeat=SyncConfig().repeat if repeat is None else repeat)
     parser.add_argument(
         "--period", type=seconds, default=d.period, metavar="S", help="minimum round duration [s] (default 0)"
     )

@@ -203,7 +203,9 @@ def add_host_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out", type=Path, default=None, metavar="DIR", help="configs, logs, result.json (default host-NAME)"
     )
-    add_round_args(p)  # the agents' round timing, as every launcher gives it
+    # Hosts linked by routers re-publish twice as often as one host's agents: a healed link is crossed
+    # sooner, and the partition-and-heal test was steadier so (docs/performance.md, 2026-12-15).
+    add_round_args(p, repeat=0.25)
     p.add_argument(
         "--max-wait", type=positive_seconds, default=300.0, metavar="S", help="monitor: give up after [s]"
     )

@@ -210,6 +210,9 @@ async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
                         return decode_mission(payload)
                     except MessageError as exc:
                         print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
+                # No answer at once although the world's token is up (its queryables' routes are not
+                # yet), or a bad mission: pause, or this loop would spin until the deadline.
+                await asyncio.sleep(0.2)
     except TimeoutError:
         pass
     raise TimeoutError(f"no world service answered on {keys.mission}")

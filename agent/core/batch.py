@@ -1,0 +1,434 @@
+"""The Bellman-Ford node of agent/core/node.py for many robots at once, as numpy arrays.
+
+A process that hosts K robots steps them together: their classification, theta_d and gamma, the
+Table 1 cost of every (robot, neighbour) edge, the feasibility condition, sequence numbers, requests
+and tie-breaks are columns, and one round is a few dozen array operations instead of K Python steps.
+
+BellmanFordNode stays the specification. This module computes, for every robot, exactly what that
+node would compute from the same reading and the same inbox: the same floats from the same operations
+in the same order (tests/test_batch_core.py drives both on random worlds, losses, membership changes
+and corrupted state, and requires identical reports and messages, round by round). Each robot's round
+still uses only its own reading and its neighbours' messages: the arrays only hold many robots' rounds
+side by side.
+
+Layout: robots by position k in `ids` (ascending); the edges of robot k, one per neighbour of its
+reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays (CSR). An inbox is
+given per edge (`Inbox`): the message robot k holds from that neighbour, or none.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.core.classify import classify, gamma, theta_d
+from agent.core.cost import ANGLE_NOISE
+from agent.core.node import TIE_RELATIVE, Rule
+from agent.core.types import Metric, Mission, NodeReport, SafetyClass, SensorReading, StateMessage
+
+Floats = npt.NDArray[np.float64]
+Ints = npt.NDArray[np.int64]
+Bools = npt.NDArray[np.bool_]
+Codes = npt.NDArray[np.int8]
+
+S_CODE, SM_CODE, U_CODE = 0, 1, 2
+CLASS_CODE = {SafetyClass.S: S_CODE, SafetyClass.SM: SM_CODE, SafetyClass.U: U_CODE}
+CODE_CLASS = (SafetyClass.S, SafetyClass.SM, SafetyClass.U)
+NONE = -1  # next_hop / hops of a robot without a route
+_ID_SPAN = np.int64(1) << 32  # (hops, id) as one int64 key: ids are below 2**32
+_HALF_PI = math.pi / 2.0
+
+
+@dataclass
+class Messages:
+    """StateMessages without their round, as columns: what robots say (a batch's rows) or what a
+    robot holds from each neighbour (an inbox's rows, with `heard`)."""
+
+    cls: Codes  # S_CODE / SM_CODE / U_CODE
+    cost: Floats  # NaN: no cost
+    theta: Floats  # [rad] in the sender's frame; NaN unless SM
+    hops: Ints
+    seq: Ints
+    request: Bools
+
+    @classmethod
+    def empty(cls, n: int) -> Messages:
+        return cls(
+            np.full(n, U_CODE, np.int8),
+            np.full(n, np.nan),
+            np.full(n, np.nan),
+            np.zeros(n, np.int64),
+            np.zeros(n, np.int64),
+            np.zeros(n, bool),
+        )
+
+    @classmethod
+    def of(cls, msgs: Sequence[StateMessage | None]) -> tuple[Messages, Bools]:
+        """Columns of these messages (None: a row with nothing heard), and which rows hold one."""
+        out = cls.empty(len(msgs))
+        heard = np.zeros(len(msgs), bool)
+        for k, m in enumerate(msgs):
+            if m is None:
+                continue
+            heard[k] = True
+            out.cls[k] = CLASS_CODE[m.cls]
+            out.cost[k] = np.nan if m.cost is None else m.cost
+            out.theta[k] = np.nan if m.theta_d is None else m.theta_d
+            out.hops[k], out.seq[k], out.request[k] = m.hops, m.seq, m.request
+        return out, heard
+
+    def take(self, index: Ints) -> Messages:
+        """The rows at `index` (gathering a table of senders onto edges)."""
+        return Messages(
+            self.cls[index],
+            self.cost[index],
+            self.theta[index],
+            self.hops[index],
+            self.seq[index],
+            self.request[index],
+        )
+
+    def message(self, k: int, round_no: int) -> StateMessage:
+        cost, theta = float(self.cost[k]), float(self.theta[k])
+        return StateMessage(
+            round_no,
+            CODE_CLASS[self.cls[k]],
+            None if math.isnan(cost) else cost,
+            None if math.isnan(theta) else theta,
+            int(self.hops[k]),
+            int(self.seq[k]),
+            bool(self.request[k]),
+        )
+
+
+@dataclass
+class Inbox:
+    """Per edge: whether robot owner[e] holds a message from neighbour nbr[e], and that message."""
+
+    heard: Bools
+    msgs: Messages
+
+
+@dataclass
+class Round:
+    """What a round gives for every robot (by position): its reports' fields and its message."""
+
+    said: Messages  # the StateMessage fields after the round (hops 0 without a route)
+    gamma: Floats
+    next_hop: Ints  # NONE: no route (or the goal)
+    hops: Ints  # NONE: no route
+
+    def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:
+        """Robot k's NodeReport, as BellmanFordNode.step would give it."""
+        m = self.said.message(k, round_no)
+        hops, nxt = int(self.hops[k]), int(self.next_hop[k])
+        return NodeReport(
+            int(nodes.ids[k]),
+            round_no,
+            m.cls,
+            float(self.gamma[k]),
+            m.theta_d,
+            m.cost,
+            None if nxt == NONE else nxt,
+            None if hops == NONE else hops,
+            nodes.neighbors_of(k),
+            m.seq,
+            m.request,
+        )
+
+
+def _segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) -> Floats | Ints:
+    """Per segment (CSR starts), the minimum of `values`, `fill` for an empty segment."""
+    # A sentinel at the end keeps every start a valid index (reduceat needs that); it is `fill`, so
+    # the last segment's minimum does not change.
+    padded = np.concatenate([values, np.array([fill], dtype=values.dtype)])
+    out = np.minimum.reduceat(padded, starts)
+    out[empty] = fill
+    return out
+
+
+class BatchNodes:
+    """The planner state of K robots (BellmanFordNode's, as arrays). Knows their ids and the mission.
+
+    `set_reading` gives a robot its (new) reading; robots join with `add` and leave with `remove`
+    (keeping everyone else's state); `step` runs one round for all of them.
+    """
+
+    def __init__(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
+        self.mission = mission
+        self.rule = rule
+        self.ids: Ints = np.array(sorted(set(ids)), np.int64)
+        k = len(self.ids)
+        self.seq: Ints = np.zeros(k, np.int64)
+        # the feasibility distance (seq, cost, hops); has_fd False until the first route
+        self.has_fd: Bools = np.zeros(k, bool)
+        self.fd_seq: Ints = np.zeros(k, np.int64)
+        self.fd_cost: Floats = np.zeros(k)
+        self.fd_hops: Ints = np.zeros(k, np.int64)
+        self._readings: dict[int, SensorReading] = {}
+        self._built = False
+        self.is_goal: Bools = np.zeros(0, bool)
+        # per robot, from its reading
+        self.cls: Codes = np.zeros(0, np.int8)
+        self.gamma: Floats = np.zeros(0)
+        self.theta: Floats = np.zeros(0)
+        # edges (CSR)
+        self.off: Ints = np.zeros(1, np.int64)
+        self.owner: Ints = np.zeros(0, np.int64)  # position of the robot an edge belongs to
+        self.nbr: Ints = np.zeros(0, np.int64)  # the neighbour's id
+        self.range: Floats = np.zeros(0)
+        self.rel_heading: Floats = np.zeros(0)
+
+    # --- membership and readings ----------------------------------------------------------------------
+
+    def position(self, rid: int) -> int:
+        k = int(np.searchsorted(self.ids, rid))
+        if k == len(self.ids) or self.ids[k] != rid:
+            raise KeyError(rid)
+        return k
+
+    def set_reading(self, rid: int, reading: SensorReading) -> None:
+        self.position(rid)
+        self._readings[rid] = reading
+        self._built = False
+
+    def add(self, rid: int, reading: SensorReading) -> None:
+        """A robot joins with a fresh node (no route, seq 0)."""
+        if rid in self._readings or (len(self.ids) and np.any(self.ids == rid)):
+            raise ValueError(f"robot {rid} is hosted already")
+        self._remap(np.array(sorted({*self.ids.tolist(), rid}), np.int64))
+        self._readings[rid] = reading
+
+    def remove(self, rid: int) -> None:
+        self.position(rid)
+        self._readings.pop(rid, None)
+        self._remap(self.ids[self.ids != rid])
+
+    def _remap(self, ids: Ints) -> None:
+        keep = np.isin(ids, self.ids)
+        old = np.searchsorted(self.ids, ids[keep])
+        for name, fill in (("seq", 0), ("has_fd", False), ("fd_seq", 0), ("fd_cost", 0.0), ("fd_hops", 0)):
+            was = getattr(self, name)
+            new = np.full(len(ids), fill, dtype=was.dtype)
+            new[keep] = was[old]
+            setattr(self, name, new)
+        self.ids = ids
+        self._built = False
+
+    def _build(self) -> None:
+        """Per-robot and per-edge arrays from the readings (whenever one changed)."""
+        missing = [int(r) for r in self.ids if int(r) not in self._readings]
+        if missing:
+            raise ValueError(f"no reading for robots {missing[:5]}")
+        obj = self.mission.obj
+        k = len(self.ids)
+        cls = np.zeros(k, np.int8)
+        gam = np.zeros(k)
+        theta = np.full(k, np.nan)
+        degree = np.zeros(k, np.int64)
+        nbr: list[int] = []
+        rng: list[float] = []
+        rel: list[float] = []
+        for pos, rid in enumerate(self.ids.tolist()):
+            reading = self._readings[rid]
+            c = classify(reading.obstacle_range, obj)
+            cls[pos] = CLASS_CODE[c]
+            gam[pos] = gamma(reading.obstacle_range, obj)
+            if c is SafetyClass.SM:
+                theta[pos] = theta_d(reading.obstacle_bearing)
+            degree[pos] = len(reading.neighbors)
+            for nb in reading.neighbors:
+                nbr.append(nb.id)
+                rng.append(nb.range)
+                rel.append(nb.rel_heading)
+        self.cls, self.gamma, self.theta = cls, gam, theta
+        self.off = np.zeros(k + 1, np.int64)
+        np.cumsum(degree, out=self.off[1:])
+        self.owner = np.repeat(np.arange(k, dtype=np.int64), degree)
+        self.nbr = np.array(nbr, np.int64)
+        self.range = np.array(rng, np.float64)
+        self.rel_heading = np.array(rel, np.float64)
+        self.is_goal = self.ids == self.mission.goal
+        self._built = True
+
+    def edges(self) -> tuple[Ints, Ints]:
+        """(owner position, neighbour id) of every edge, for callers that gather an Inbox."""
+        if not self._built:
+            self._build()
+        return self.owner, self.nbr
+
+    def neighbors_of(self, k: int) -> tuple[int, ...]:
+        if not self._built:
+            self._build()
+        return tuple(self.nbr[self.off[k] : self.off[k + 1]].tolist())
+
+    # --- one round --------------------------------------------------------------------------------------
+
+    def _weights(self, m: Messages) -> tuple[Floats, Bools]:
+        """w(u, v) along every edge from the neighbour's class and theta_d, and where it exists.
+
+        agent/core/cost.py edge_cost as columns, with the neighbour's theta turned into u's frame."""
+        p = self.mission.cost
+        u_cls = self.cls[self.owner]
+        exists = (u_cls != U_CODE) & (m.cls != U_CODE)
+        d = np.ones(len(self.range)) if p.metric is Metric.HOPS else self.range
+        force, tau, alpha = p.force, p.torque, p.alpha
+        w = force * d  # v in S
+        minor = alpha * force * d
+        to_sm = m.cls == SM_CODE
+        from_s = to_sm & (u_cls == S_CODE)
+        w = np.where(from_s, minor + tau * _HALF_PI, w)
+        both = to_sm & (u_cls == SM_CODE)
+        if np.any(both):
+            turned = m.theta[both] + self.rel_heading[both]
+            gap = np.abs(self.theta[self.owner[both]] - turned) % math.pi
+            gap = np.minimum(gap, math.pi - gap)
+            gap[gap < ANGLE_NOISE] = 0.0
+            w[both] = minor[both] + tau * gap
+        return w, exists
+
+    def step(self, inbox: Inbox) -> Round:
+        """One round for every robot from its inbox (per edge, in the order of edges())."""
+        if not self._built:
+            self._build()
+        k = len(self.ids)
+        m, heard = inbox.msgs, inbox.heard
+        owner, starts = self.owner, self.off[:-1]
+        empty = self.off[1:] == starts
+        u_cls = self.cls
+        feasible_rule = self.rule is Rule.FEASIBLE
+
+        w, exists = self._weights(m)
+        m_has_cost = ~np.isnan(m.cost)
+        valid = heard & m_has_cost & exists  # an offer: w + its cost, hops + 1, via nbr, its seq
+        offer = w + m.cost
+        o_hops = m.hops + 1
+        asking = heard & m.request
+
+        # FD before this round, per edge
+        e_has, e_seq = self.has_fd[owner], self.fd_seq[owner]
+        e_cost, e_hops = self.fd_cost[owner], self.fd_hops[owner]
+        below_fd = (m.cost < e_cost) | ((m.cost == e_cost) & (m.hops < e_hops))
+        if feasible_rule:
+            feasible = valid & (~e_has | (m.seq > e_seq) | ((m.seq == e_seq) & below_fd))
+        else:
+            feasible = valid
+
+        route_cost, route_hops, route_next, route_seq, has_route = self._pick(
+            feasible, offer, o_hops, m.seq, starts, empty
+        )
+        chooses = (u_cls != U_CODE) & ~self.is_goal
+        has_route &= chooses
+        seq = self.seq.copy()
+        request = np.zeros(k, bool)
+
+        # the goal: answers the newest request with a newer seq
+        goal = self.is_goal & (u_cls != U_CODE)
+        if np.any(goal):
+            for g in np.flatnonzero(goal).tolist():
+                lo, hi = self.off[g], self.off[g + 1]
+                ask = asking[lo:hi] & (m.seq[lo:hi] >= seq[g])
+                if np.any(ask):
+                    seq[g] = int(m.seq[lo:hi][ask].max()) + 1
+            has_route |= goal
+            route_cost[goal], route_hops[goal], route_next[goal] = 0.0, 0, NONE
+            route_seq[goal] = seq[goal]
+
+        if feasible_rule:
+            request = self._feasibility(
+                chooses, has_route, route_cost, route_hops, route_seq, seq, valid, offer, m, asking,
+                starts, empty,
+            )  # fmt: skip
+        self.seq = seq
+
+        cost = np.where(has_route, route_cost, np.nan)
+        hops = np.where(has_route, route_hops, NONE)
+        next_hop = np.where(has_route, route_next, NONE)
+        said = Messages(
+            u_cls.copy(), cost, self.theta.copy(), np.where(has_route, route_hops, 0), seq.copy(), request
+        )
+        return Round(said, self.gamma.copy(), next_hop, hops)
+
+    def _pick(
+        self, eligible: Bools, offer: Floats, o_hops: Ints, o_seq: Ints, starts: Ints, empty: Bools
+    ) -> tuple[Floats, Ints, Ints, Ints, Bools]:
+        """node._pick per robot: the cheapest eligible offer, ties (within TIE_RELATIVE) to the fewest
+        hops, then the lowest neighbour id. Returns (cost, hops, next hop, seq, has one)."""
+        k = len(self.ids)
+        lowest = _segment_min(np.where(eligible, offer, np.inf), starts, empty, np.inf)
+        bound = lowest + np.abs(lowest) * TIE_RELATIVE
+        within = eligible & (offer <= bound[self.owner])
+        key = np.where(within, o_hops * _ID_SPAN + self.nbr, np.iinfo(np.int64).max)
+        best = _segment_min(key, starts, empty, np.iinfo(np.int64).max)
+        chosen = np.flatnonzero(within & (key == best[self.owner]))
+        at = self.owner[chosen]
+        cost, hops, nxt, seq = np.zeros(k), np.zeros(k, np.int64), np.full(k, NONE), np.zeros(k, np.int64)
+        cost[at], hops[at], nxt[at], seq[at] = offer[chosen], o_hops[chosen], self.nbr[chosen], o_seq[chosen]
+        has = np.zeros(k, bool)
+        has[at] = True
+        return cost, hops, nxt, seq, has
+
+    def _feasibility(
+        self,
+        chooses: Bools,
+        has_route: Bools,
+        route_cost: Floats,
+        route_hops: Ints,
+        route_seq: Ints,
+        seq: Ints,
+        valid: Bools,
+        offer: Floats,
+        m: Messages,
+        asking: Bools,
+        starts: Ints,
+        empty: Bools,
+    ) -> Bools:
+        """node._update_feasibility and the refused-route request of node._choose, for the robots that
+        choose a route (not U, not the goal). Updates seq and FD in place; returns the requests."""
+        k = len(self.ids)
+        owner = self.owner
+        routed = chooses & has_route
+        retracted = chooses & ~has_route
+        # a route: take its seq, move FD if it is newer or smaller
+        moved = routed & (
+            ~self.has_fd
+            | (route_seq > self.fd_seq)
+            | (route_cost < self.fd_cost)
+            | ((route_cost == self.fd_cost) & (route_hops < self.fd_hops))
+        )
+        seq[routed] = route_seq[routed]
+        self.fd_seq = np.where(moved, route_seq, self.fd_seq)
+        self.fd_cost = np.where(moved, route_cost, self.fd_cost)
+        self.fd_hops = np.where(moved, route_hops, self.fd_hops)
+        self.has_fd = self.has_fd | moved
+        # pass requests on from farther out, unless this route answers them
+        e_routed = routed[owner]
+        onward = asking & e_routed & (m.seq >= seq[owner]) & (np.isnan(m.cost) | (m.hops > route_hops[owner]))
+        request = np.bincount(owner[onward], minlength=k) > 0
+        # retracted after having routed: ask for a seq newer than the stale routes'
+        stale = retracted & self.has_fd
+        seq[stale] = self.fd_seq[stale]
+        request |= stale
+        # a refused offer that beats the route asks for a newer seq too (RFC 8966, 3.8.2.2)
+        e_seq, e_cost, e_hops = self.fd_seq[owner], self.fd_cost[owner], self.fd_hops[owner]
+        below = (m.cost < e_cost) | ((m.cost == e_cost) & (m.hops < e_hops))
+        refused = valid & (routed & ~request)[owner] & (m.seq == e_seq) & ~below
+        if np.any(refused):
+            r_cost, _, _, _, r_has = self._pick(refused, offer, m.hops + 1, m.seq, starts, empty)
+            threshold = route_cost * (1 - TIE_RELATIVE)
+            request |= routed & r_has & (r_cost < threshold)
+        return request
+
+
+def inbox_of(nodes: BatchNodes, held: Mapping[int, Mapping[int, StateMessage]]) -> Inbox:
+    """The Inbox of `held` (robot id -> {neighbour id -> message}), for tests and small callers."""
+    owner, nbr = nodes.edges()
+    ids = nodes.ids
+    msgs, heard = Messages.of(
+        [held.get(int(ids[o]), {}).get(int(j)) for o, j in zip(owner.tolist(), nbr.tolist())]
+    )
+    return Inbox(heard, msgs)

@@ -21,7 +21,9 @@ import gc
 import os
 import signal
 import sys
+from collections.abc import Coroutine
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 import zenoh
 
@@ -29,9 +31,11 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.hub import Hub
+from agent.interfaces import Sensors
 from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
+from agent.replay import ReplaySensors, SensorLog, load_sensor_log
 from agent.runtime import Agent, AgentConfig
 from agent.statebus import StateBus
 from agent.world_sensors import WorldServiceSensors, ask_world
@@ -234,6 +238,114 @@ def settle_garbage_collector() -> None:
     gc.set_threshold(20_000, 10, 10)
 
 
+def kill_self() -> None:
+    """inject kill: a robot alone in its process dies like a crash."""
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+class _Robots(Protocol):
+    """The robots of this process: one Agent each, or one PackedAgents for them all."""
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+    async def wait_ready(self) -> None: ...
+
+    def runs(self) -> list[Coroutine[Any, Any, str]]: ...
+
+    def close(self) -> None: ...
+
+
+class _EachAlone:
+    """One Agent (scalar node, own synchronizer) per robot: a robot alone in its process, a session
+    per robot, or a sensor-log replay."""
+
+    def __init__(
+        self,
+        ids: list[int],
+        mission: Mission,
+        hubs: list[Hub],
+        keys: Keys,
+        config: AgentConfig,
+        waits: dict[str, float],
+        replay: SensorLog | None,
+    ) -> None:
+        share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
+        self.buses = [StateBus(hub, keys, own) for hub, own in zip(hubs, share)]
+        self.agents: list[Agent] = []
+        for k, rid in enumerate(ids):
+            bus = self.buses[k % len(hubs)]
+            sensors: Sensors = (
+                ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
+            )
+            self.agents.append(Agent(rid, mission, ZenohTransport(bus, rid), sensors, config))
+        if len(self.agents) == 1:
+            self.agents[0].on_kill = kill_self
+
+    def start(self) -> None:
+        for a in self.agents:
+            a.start()
+
+    def stop(self) -> None:
+        for a in self.agents:
+            a.stop()
+
+    async def wait_ready(self) -> None:
+        for a in self.agents:
+            await a.ready.wait()
+
+    def runs(self) -> list[Coroutine[Any, Any, str]]:
+        return [self._run_one(a) for a in self.agents]
+
+    @staticmethod
+    async def _run_one(a: Agent) -> str:
+        try:
+            return await a.run()
+        finally:
+            a.transport.close()
+            a.sensors.close()
+
+    def close(self) -> None:
+        for bus in self.buses:
+            bus.close()
+
+
+class _Packed:
+    """All the robots of the process stepped as one batch (agent/packed.py)."""
+
+    def __init__(
+        self,
+        ids: list[int],
+        mission: Mission,
+        hub: Hub,
+        keys: Keys,
+        config: AgentConfig,
+        waits: dict[str, float],
+    ) -> None:
+        # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
+        # has no use for.
+        from agent.packed import EachRobotSensors, PackedAgents
+
+        sensors = EachRobotSensors({rid: WorldServiceSensors(hub, keys, rid, **waits) for rid in ids})
+        self.agents = PackedAgents(ids, mission, hub, keys, sensors, config)
+
+    def start(self) -> None:
+        self.agents.start()
+
+    def stop(self) -> None:
+        self.agents.stop()
+
+    async def wait_ready(self) -> None:
+        await self.agents.ready.wait()
+
+    def runs(self) -> list[Coroutine[Any, Any, str]]:
+        return [self.agents.run()]
+
+    def close(self) -> None:
+        self.agents.close()
+
+
 async def run_host(
     ids: list[int],
     conf: zenoh.Config,
@@ -253,58 +365,33 @@ async def run_host(
         hubs = [Hub(stack.enter_context(zenoh.open(conf)), loop) for _ in range(n_sessions)]
         for hub in hubs:
             stack.callback(hub.close)
-        replay = None
-        if sensors_log is not None:  # sensing from a recorded log instead of the world (agent/replay.py)
-            from agent.replay import ReplaySensors, load_sensor_log
-
-            replay = load_sensor_log(sensors_log)
+        # sensing from a recorded log instead of the world (agent/replay.py)
+        replay = None if sensors_log is None else load_sensor_log(sensors_log)
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
-        agents: list[Agent] = []
-        share = [ids[k::n_sessions] for k in range(n_sessions)]  # the robots of each session
-        buses = [StateBus(hub, keys, own) for hub, own in zip(hubs, share)]
-        for bus in buses:
-            stack.callback(bus.close)
-        for k, rid in enumerate(ids):
-            bus = buses[k % n_sessions]
-            sensors = (
-                ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
-            )
-            agents.append(Agent(rid, mission, ZenohTransport(bus, rid), sensors, config))
-
-        def kill_self() -> None:  # inject kill: a robot alone in its process dies like a crash
-            os.kill(os.getpid(), signal.SIGKILL)
-
-        if len(agents) == 1:
-            agents[0].on_kill = kill_self
+        if len(ids) > 1 and n_sessions == 1 and replay is None:
+            swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits)
+        else:
+            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay)
+        stack.callback(swarm.close)
 
         def on_start(payload: bytes) -> None:
             if _started(payload):
-                for a in agents:
-                    a.start()
+                swarm.start()
 
         hubs[0].subscribe(keys.start, on_start)
 
-        async def run_one(a: Agent) -> str:
-            try:
-                return await a.run()
-            finally:
-                a.transport.close()
-                a.sensors.close()
-
         async def announce() -> None:
-            for a in agents:
-                await a.ready.wait()
+            await swarm.wait_ready()
             settle_garbage_collector()
-            print(f"ready {len(agents)}", flush=True)
+            print(f"ready {len(ids)}", flush=True)
             if replay is not None:  # no world to start the swarm: the log is the world
-                for a in agents:
-                    a.start()
+                swarm.start()
             for _key, ok, payload in await hubs[0].get(keys.start, timeout=5.0):
                 if ok:
                     on_start(payload)
 
         async with asyncio.TaskGroup() as tg:
-            runs = [tg.create_task(run_one(a)) for a in agents]
+            runs = [tg.create_task(run) for run in swarm.runs()]
             tg.create_task(announce())
             stopper = tg.create_task(stop.wait())
             running = set(runs)
@@ -312,8 +399,7 @@ async def run_host(
                 await asyncio.wait([stopper, *running], return_when=asyncio.FIRST_COMPLETED)
                 running = {t for t in running if not t.done()}
             stopper.cancel()
-            for a in agents:
-                a.stop()
+            swarm.stop()
     return 0
 
 

@@ -65,3 +65,22 @@ class Sensors(Protocol):
         """Call on_change (on the loop thread) whenever a newer reading is available."""
 
     def close(self) -> None: ...
+
+
+class BulkSensors(Protocol):
+    """The readings of all the robots one packed process hosts, from one source (agent/packed.py)."""
+
+    @property
+    def versions(self) -> Mapping[int, int]:
+        """Per robot, the version of its latest reading."""
+
+    async def wait_ready(self) -> None:
+        """Until every robot's first reading is known."""
+
+    def readings(self) -> Mapping[int, SensorReading | None]:
+        """The latest reading of every robot; None for one no longer part of the world."""
+
+    def bind(self, on_change: Callable[[set[int]], None]) -> None:
+        """Call on_change(ids) (on the loop thread) when newer readings of those robots are available."""
+
+    def close(self) -> None: ...

@@ -16,20 +16,20 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
+from typing import NamedTuple, cast
 
 import msgpack
 
 from agent.core.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
-from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.core.wire import WireError, decode, encode
 from agent.interfaces import Sensors, Transport
 from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
 
 
-class _Wake:
+class Wake:
     """asyncio.Event for its one waiter, the agent's loop: set after most message bursts, so the
     Event's waiter list and loop checks were a few per cent of a packed process's time."""
 
@@ -59,6 +59,34 @@ class _Wake:
             self._fut = None
 
 
+class Control(NamedTuple):
+    loss: float
+    delay: float  # [s]
+    seed: int | None
+    kill: bool
+    stop: bool
+
+
+def decode_control(payload: bytes, loss: float, delay: float) -> Control | None:
+    """A fault-injection command on a robot's control key: {"loss": p, "delay": seconds, "seed": int,
+    "stop": bool, "kill": bool}, any subset (what is left out keeps the given loss and delay). None:
+    garbage, which the robot counts and otherwise ignores."""
+    try:
+        m = msgpack.unpackb(payload, raw=False)
+        if not isinstance(m, dict):
+            raise TypeError("not a map")
+        loss = float(m.get("loss", loss))
+        delay = float(m.get("delay", delay))
+        seed = m.get("seed")
+        if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
+            raise ValueError("out of range")
+        if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool)):
+            raise ValueError("seed must be an integer")
+    except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
+        return None
+    return Control(loss, delay, seed, bool(m.get("kill")), bool(m.get("stop")))
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     sync: SyncConfig = field(default_factory=SyncConfig)
@@ -85,7 +113,7 @@ class Agent:
     ) -> None:
         self.id = rid
         self.node = BellmanFordNode(rid, mission)
-        self.sync = AlphaSynchronizer(config.sync)
+        self.sync: AlphaSynchronizer[StateMessage] = AlphaSynchronizer(config.sync)
         self.transport = transport
         self.sensors = sensors
         self.config = config
@@ -96,7 +124,7 @@ class Agent:
         self.received = 0  # state messages taken (plain ints: counted for every message)
         self.bytes_received = 0
         self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
-        self._wake = _Wake()
+        self._wake = Wake()
         self._timer: asyncio.TimerHandle | None = None  # wakes the loop at _timer_at (agent clock)
         self._timer_at = 0.0
         self._stop: str | None = None
@@ -171,31 +199,21 @@ class Agent:
         self._wake.set()
 
     def _on_control(self, payload: bytes) -> None:
-        """Fault-injection hook: {"loss": p, "delay": seconds, "seed": int, "stop": bool, "kill": bool}
-        (any subset). `kill` calls on_kill (the host SIGKILLs a one-robot process) or else ends the
-        agent as a crashed task would: no further message, its liveliness token withdrawn."""
-        try:
-            m = msgpack.unpackb(payload, raw=False)
-            if not isinstance(m, dict):
-                raise TypeError("not a map")
-            loss = float(m.get("loss", self._loss.probability))
-            delay = float(m.get("delay", self._delay))
-            seed = m.get("seed")
-            if not (0.0 <= loss <= 1.0 and 0.0 <= delay < 3600.0):
-                raise ValueError("out of range")
-            if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool)):
-                raise ValueError("seed must be an integer")
-        except Exception:  # noqa: BLE001 - garbage on the control key is counted, never raised
+        """Fault injection (decode_control); `kill` calls on_kill (the host SIGKILLs a one-robot
+        process) or else ends the agent as a crashed task would: no further message, its liveliness
+        token withdrawn."""
+        control = decode_control(payload, self._loss.probability, self._delay)
+        if control is None:
             self.bad["control"] += 1
             return
-        self._loss.probability, self._delay = loss, delay
-        if seed is not None:
-            self._loss.reseed(seed * 1_000_003 + self.id)
-        if m.get("kill"):
+        self._loss.probability, self._delay = control.loss, control.delay
+        if control.seed is not None:
+            self._loss.reseed(control.seed * 1_000_003 + self.id)
+        if control.kill:
             if self.on_kill is not None:
                 self.on_kill()
             self.stop("killed")
-        elif m.get("stop"):
+        elif control.stop:
             self.stop("stopped by control")
 
     # --- the loop ---------------------------------------------------------------------------------------

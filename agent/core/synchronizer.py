@@ -32,8 +32,8 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
-from agent.core.types import StateMessage
 from agent.core.wire import ROUND_BITS
 
 _HALF = 1 << (ROUND_BITS - 1)  # half the wire's round cycle
@@ -52,14 +52,25 @@ class SyncConfig:
 _NEVER = -(1 << 62)
 
 
+class Rounded(Protocol):
+    """What the synchronizer reads of a message: its round. A robot's peers send StateMessages; the
+    peers of a packed process are other processes, whose messages are whole batches."""
+
+    @property
+    def round(self) -> int: ...
+
+
+M = TypeVar("M", bound=Rounded)
+
+
 @dataclass(slots=True)
-class _Peer:
+class _Peer(Generic[M]):
     alive: bool | None = None  # liveliness token present; None = not known (yet)
     dropped: bool = False
     heard: float | None = None  # [s] time of its last message
     since: float = 0.0  # [s] when we began waiting for it
-    cur: StateMessage | None = None  # its newest message of a round <= ours
-    ahead: dict[int, StateMessage] | None = None  # its messages of later rounds, by round (kept once made)
+    cur: M | None = None  # its newest message of a round <= ours
+    ahead: dict[int, M] | None = None  # its messages of later rounds, by round (kept once made)
     top: int = _NEVER  # the highest round held
 
     # cur is a plain slot rather than one more dict entry: the receive path of a packed process
@@ -70,14 +81,15 @@ class _Peer:
         return self.since if self.heard is None else max(self.heard, self.since)
 
 
-class AlphaSynchronizer:
-    """Round bookkeeping of one robot. `round` is the round of the message it last published (-1: none)."""
+class AlphaSynchronizer(Generic[M]):
+    """Round bookkeeping of one robot (or of one packed process, its peers other processes). `round`
+    is the round of the message it last published (-1: none)."""
 
     def __init__(self, config: SyncConfig = SyncConfig()) -> None:
         self.config = config
         self.round = -1
         self.started = False
-        self._peers: dict[int, _Peer] = {}
+        self._peers: dict[int, _Peer[M]] = {}
         self._nbrs: frozenset[int] = frozenset()  # neighbourhood of the current round
         self._sensed: frozenset[int] | None = None  # newer sensing, applied at the next boundary
         self._waiting: set[int] = set()  # wait-set members without a message of round >= ours
@@ -92,6 +104,7 @@ class AlphaSynchronizer:
         self._last_sent: float | None = None
         self._jump_to = -1
         self._heard_any = False
+        self.busy_alone = False
         self.counters: Counter[str] = Counter()
 
     # --- inputs --------------------------------------------------------------------------------------
@@ -126,12 +139,13 @@ class AlphaSynchronizer:
         # that idled a few rounds alone must not read a neighbour's round 0 as far ahead and jump there.
         return self.round if self._heard_any else self.round + _HALF - min(_BEHIND, self.round + 1)
 
-    def on_message(self, sender: int, msg: StateMessage, now: float) -> str:
+    def on_message(self, sender: int, msg: M, now: float) -> str:
         """Take a decoded neighbour message; returns 'accepted', 'duplicate' or 'stale'."""
         # _peer() and _update() written out (a dozen messages a round); tests check them against those
         p = self._peers.get(sender)
         if p is None:
-            p = self._peers[sender] = _Peer(since=now)
+            p = _Peer(since=now)
+            self._peers[sender] = p
         p.heard = now
         if p.dropped:
             p.dropped = False
@@ -202,20 +216,20 @@ class AlphaSynchronizer:
     def next_round(self) -> int:
         return max(self.round + 1, self._jump_to)
 
-    def _member(self, j: int, p: _Peer) -> bool:
+    def _member(self, j: int, p: _Peer[M]) -> bool:
         """Is j in the wait set (sensed now, not dropped, and known to exist)?"""
         if p.dropped or j not in self._nbrs or (self._sensed is not None and j not in self._sensed):
             return False
         return not self.config.liveliness or p.alive is True or p.heard is not None
 
-    def _update(self, j: int, p: _Peer) -> None:
+    def _update(self, j: int, p: _Peer[M]) -> None:
         if self._member(j, p) and p.top < self.round:
             self._waiting.add(j)
         else:
             self._waiting.discard(j)
         self._silent_from = None
 
-    def _drop(self, j: int, p: _Peer) -> None:
+    def _drop(self, j: int, p: _Peer[M]) -> None:
         p.dropped = True
         p.cur = None
         if p.ahead:
@@ -266,7 +280,9 @@ class AlphaSynchronizer:
         for j in self._nbrs:
             if self._member(j, peers[j]):
                 return True
-        return now >= self._round_start + self.config.repeat  # nobody to wait for: idle pace
+        # nobody to wait for: idle pace, unless there is work without peers (a packed process whose
+        # robots' neighbours are all its own)
+        return self.busy_alone or now >= self._round_start + self.config.repeat
 
     @property
     def timeout(self) -> float:
@@ -313,7 +329,7 @@ class AlphaSynchronizer:
             at = self._round_start + self.config.repeat  # the idle pace, if that is why
         return at if repeat_at is None or at < repeat_at else repeat_at
 
-    def advance(self, now: float, neighbors: Iterable[int]) -> tuple[int, dict[int, StateMessage]]:
+    def advance(self, now: float, neighbors: Iterable[int]) -> tuple[int, dict[int, M]]:
         """Enter the next round with the neighbourhood sensed for it; returns (round, inbox).
 
         The inbox holds, for each neighbour not dropped, its newest message of a round before the new
@@ -336,7 +352,7 @@ class AlphaSynchronizer:
         self.round = new
         self._round_start = now
         # One pass for the inbox and the new wait set (_member() written out: the sensing is now ids).
-        inbox: dict[int, StateMessage] = {}
+        inbox: dict[int, M] = {}
         waiting = set()
         peers = self._peers
         liveliness = self.config.liveliness
@@ -395,8 +411,9 @@ class AlphaSynchronizer:
     def statistics(self) -> dict[str, int]:
         return {"round": self.round, **self.counters}
 
-    def _peer(self, j: int, now: float) -> _Peer:
+    def _peer(self, j: int, now: float) -> _Peer[M]:
         p = self._peers.get(j)
         if p is None:
-            p = self._peers[j] = _Peer(since=now)
+            p = _Peer(since=now)
+            self._peers[j] = p
         return p

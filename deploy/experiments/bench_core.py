@@ -69,7 +69,7 @@ def bench_core(k: int) -> None:
 
     ids = [nb.id for nb in reading.neighbors]
     msgs = [inbox[j] for j in ids]
-    sync = AlphaSynchronizer(SyncConfig(timeout=2.0, repeat=0.5))
+    sync: AlphaSynchronizer[StateMessage] = AlphaSynchronizer(SyncConfig(timeout=2.0, repeat=0.5))
     clock = [0.0]
     sync.sensed(ids, 0.0)
     sync.start(0.0)

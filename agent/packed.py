@@ -1,0 +1,568 @@
+"""The robots of one packed agent process, stepped as one batch (agent/core/batch.py) over Zenoh.
+
+A process hosting K robots runs one alpha-synchronizer whose peers are the *sources* of its robots'
+neighbours: other packed processes (each publishes one columnar batch per round on its batch key,
+agent/core/batch_wire.py) and robots alone in their process (state/<id>). Round r+1 starts once every
+source it waits for has sent round r (or was dropped), the same rules as a robot's own synchronizer
+with processes in place of robots (agent/core/synchronizer.py). Every hosted robot then steps on the
+messages its own neighbours sent: remote ones from the sources' batches, local ones from this
+process's previous round, in memory. A robot's round still uses only its own reading and its
+neighbours' messages; the process only keeps its robots in step with each other.
+
+What a robot alone in its process does per message, this does per batch: decode (a few numpy views),
+file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping
+from typing import NamedTuple, cast
+
+import numpy as np
+import zenoh
+
+from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
+from agent.core.synchronizer import AlphaSynchronizer
+from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.wire import WireError, decode, encode
+from agent.hub import Declared, Hub, undeclare
+from agent.interfaces import BulkSensors, Sensors
+from agent.keys import Keys, batch_range, batch_runs, robot_id
+from agent.loss import MessageLoss
+from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
+from agent.messages import encode_batch as encode_report_batch
+from agent.runtime import AgentConfig, Wake, decode_control
+
+
+class Sample(NamedTuple):
+    """One source's messages of one round: a batch, or a lone robot's message as a batch of one."""
+
+    round: int
+    ids: Ints
+    sent: Bools
+    msgs: Messages
+
+
+class _Held:
+    """The newest message this process holds from every robot it hears, by robot id (columns)."""
+
+    def __init__(self) -> None:
+        self.heard: Bools = np.zeros(0, bool)
+        self.msgs = Messages.empty(0)
+
+    def _fit(self, top: int) -> None:
+        n = len(self.heard)
+        if top < n:
+            return
+        size = max(top + 1, 2 * n)
+        grown = Messages.empty(size)
+        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
+            getattr(grown, name)[:n] = getattr(self.msgs, name)
+        heard = np.zeros(size, bool)
+        heard[:n] = self.heard
+        self.heard, self.msgs = heard, grown
+
+    def put(self, ids: Ints, sent: Bools, msgs: Messages) -> None:
+        if len(ids) == 0:
+            return
+        self._fit(int(ids[-1]))
+        rows = np.flatnonzero(sent)
+        at = ids[rows]
+        self.heard[at] = True
+        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
+            getattr(self.msgs, name)[at] = getattr(msgs, name)[rows]
+
+    def clear(self, ids: Ints) -> None:
+        ids = ids[ids < len(self.heard)]
+        self.heard[ids] = False
+
+    def inbox(self, nbr: Ints) -> Inbox:
+        if len(nbr):
+            self._fit(int(nbr.max()))
+        return Inbox(self.heard[nbr], self.msgs.take(nbr))
+
+
+class PackedAgents:
+    """Robots `ids` of one process. `await run()` returns when they all left the world or on stop()."""
+
+    def __init__(
+        self,
+        ids: list[int],
+        mission: Mission,
+        hub: Hub,
+        keys: Keys,
+        sensors: BulkSensors,
+        config: AgentConfig | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.hub, self.keys, self.sensors, self.clock = hub, keys, sensors, clock
+        self.config = config = config or AgentConfig()
+        self.nodes = BatchNodes(ids, mission)
+        self.sync: AlphaSynchronizer[Sample] = AlphaSynchronizer(config.sync)
+        self.ready = asyncio.Event()
+        self.counters: Counter[str] = Counter()
+        self.bad: Counter[str] = Counter()
+        self._own = set(ids)
+        self._runs = batch_runs(ids)  # own runs of consecutive ids: one batch key each
+        in_runs = {r for lo, hi in self._runs for r in range(lo, hi + 1)}
+        self._singles = sorted(set(ids) - in_runs)  # own robots between gaps: their own state key
+        self._held = _Held()
+        self._last: Round | None = None  # the previous round's outcome, by position in nodes.ids
+        self._last_sent: Bools = np.zeros(0, bool)
+        self._wake = Wake()
+        self._stop: str | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = 0.0
+        self._loss: dict[int, MessageLoss] = {}  # fault injection per robot
+        self._delay: dict[int, float] = {}
+        self._killed: set[int] = set()
+        self._payloads: list[tuple[zenoh.Publisher, bytes]] = []  # this round's, for repeats
+        # sources (_source_of): a remote batch run lo..hi as ~lo, a lone remote robot by its id
+        self._announced: dict[int, int] = {}  # lo -> hi of remote runs with a batch token
+        self._los: list[int] = []  # sorted keys of _announced
+        self._sources: frozenset[int] = frozenset()
+        self._source_ids: dict[int, Ints] = {}  # a source's robots in its latest sample
+        self._subs: dict[int, tuple[str, Callable[[bytes], None]]] = {}
+        self._alive: set[int] = set()  # robot tokens present
+        self._declared: list[Declared] = []
+        self._robot_tokens: dict[int, zenoh.LivelinessToken] = {}
+        self._reports = _Reporter(self)
+        self._pending: set[int] = set()  # robots whose reading changed since the last round
+        self._routed = False  # readings known: neighbours (and so sources) can be worked out
+        self._publishers: dict[tuple[int, int], tuple[zenoh.Publisher, zenoh.Publisher]] = {}
+        self.on_kill: Callable[[], None] | None = None
+
+    # --- control from outside ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        self.sync.start(self.clock())
+        self._wake.set()
+
+    def stop(self, why: str = "stopped") -> None:
+        self._stop = why
+        self._wake.set()
+
+    # --- sources --------------------------------------------------------------------------------------------
+
+    def _source_of(self, j: int) -> int:
+        """The source robot j speaks through: ~lo (a negative id) for the remote run lo..hi that holds
+        it, j itself for a robot alone (run and robot ids never collide in the synchronizer)."""
+        k = bisect.bisect_right(self._los, j) - 1
+        if k >= 0 and j <= self._announced[self._los[k]]:
+            return ~self._los[k]
+        return j
+
+    def _key_of(self, src: int) -> str:
+        if src < 0:
+            return self.keys.batch(~src, self._announced[~src])
+        return self.keys.state(src)
+
+    def _route(self) -> None:
+        """Subscribe to exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
+        _, nbr = self.nodes.edges()
+        heard = {int(j) for j in np.unique(nbr)}
+        remote = heard - self._own
+        self.sync.busy_alone = len(heard) > len(remote)  # local neighbours: rounds are work, not idling
+        sources = frozenset(self._source_of(j) for j in remote)
+        want = {src: self._key_of(src) for src in sources}
+        for src in [src for src, (key, _) in self._subs.items() if want.get(src) != key]:
+            key, h = self._subs.pop(src)
+            self.hub.unsubscribe(key, h)
+        for src in sources - set(self._subs):
+            if src < 0:
+                run = (~src, self._announced[~src])
+
+                def on_batch(payload: bytes, run: tuple[int, int] = run) -> None:
+                    self._on_batch(run, payload)
+
+                handler: Callable[[bytes], None] = on_batch
+            else:
+
+                def on_state(payload: bytes, j: int = src) -> None:
+                    self._on_state(j, payload)
+
+                handler = on_state
+            self._subs[src] = (want[src], handler)
+            self.hub.subscribe(want[src], handler, remote=True)
+        self._routed = True
+        if sources != self._sources:
+            now = self.clock()
+            for src in sources - self._sources:  # a lone robot's token may be known already
+                if src >= 0 and src in self._alive:
+                    self.sync.on_liveliness(src, True, now)
+            self._sources = sources
+            self.sync.sensed(sources, now)
+
+    def _on_batch_token(self, ev: tuple[str, bool]) -> None:
+        key, present = ev
+        try:
+            lo, hi = batch_range(key)
+        except ValueError:
+            self.bad["batch_token"] += 1
+            return
+        if any(lo <= r <= hi for r in self._own):
+            return  # our own (or a forged one over our robots: ours speak for themselves)
+        if present:
+            self._announced[lo] = hi
+        else:
+            self._announced.pop(lo, None)
+        self._los = sorted(self._announced)
+        if self._routed:
+            self._route()
+        self.sync.on_liveliness(~lo, present, self.clock())
+        self._wake.set()
+
+    def _on_robot_token(self, ev: tuple[str, bool]) -> None:
+        try:
+            j = robot_id(ev[0])
+        except ValueError:
+            return
+        if ev[1]:
+            self._alive.add(j)
+        else:
+            self._alive.discard(j)
+        if j in self._sources:
+            self.sync.on_liveliness(j, ev[1], self.clock())
+            self._wake.set()
+
+    # --- in -------------------------------------------------------------------------------------------------
+
+    def _on_batch(self, run: tuple[int, int], payload: bytes) -> None:
+        if not is_state_batch(payload):
+            self.bad["batch_format"] += 1
+            return
+        try:
+            batch = decode_batch(payload, *run)
+        except BatchError:
+            self.bad["batch"] += 1
+            return
+        if batch.refused:
+            self.bad["batch_entry"] += batch.refused
+        self._take(~run[0], Sample(batch.round, batch.ids, batch.sent, batch.msgs), len(payload))
+
+    def _on_state(self, j: int, payload: bytes) -> None:
+        seq = int(self.nodes.seq.max()) if len(self.nodes.seq) else 0
+        try:
+            msg = decode(payload, self.sync.near_round, seq)
+        except WireError as exc:
+            self.bad[exc.reason] += 1
+            return
+        msgs, sent = Messages.of([msg])
+        self._take(j, Sample(msg.round, np.array([j], np.int64), sent, msgs), len(payload))
+
+    def _take(self, src: int, sample: Sample, size: int) -> None:
+        now = self.clock()
+        self.counters["received"] += int(np.count_nonzero(sample.sent))
+        self.counters["bytes_received"] += size
+        self.sync.on_message(src, sample, now)
+        if not self.sync.started and self.config.start_on_message:
+            self.sync.start(now)
+            self._wake.set()
+        elif self.sync.unblocked:
+            self._wake.set()
+
+    def _on_control(self, payload: bytes, rid: int) -> None:
+        control = decode_control(
+            payload, self._loss.get(rid, MessageLoss()).probability, self._delay.get(rid, 0.0)
+        )
+        if control is None:
+            self.bad["control"] += 1
+            return
+        loss = self._loss.setdefault(rid, MessageLoss(0.0, rid))
+        loss.probability = control.loss
+        self._delay[rid] = control.delay
+        if control.seed is not None:
+            loss.reseed(control.seed * 1_000_003 + rid)
+        if control.kill or control.stop:
+            if control.kill and self.on_kill is not None and len(self.nodes.ids) == 1:
+                self.on_kill()
+            self._killed.add(rid)
+            self._wake.set()
+
+    def _on_any_control(self, sample: tuple[str, bytes]) -> None:
+        try:
+            rid = robot_id(sample[0])
+        except ValueError:
+            return
+        if rid in self._own:
+            self._on_control(sample[1], rid)
+
+    # --- the loop -------------------------------------------------------------------------------------------
+
+    async def run(self) -> str:
+        hub, keys = self.hub, self.keys
+        s = hub.session
+        hub.subscribe_alive(keys.batch_all, self._on_batch_token)
+        hub.subscribe_alive(keys.alive_all, self._on_robot_token)
+        hub.subscribe_samples(keys.control_all, self._on_any_control)
+        for run in self._runs:
+            self._publishers[run] = (
+                s.declare_publisher(keys.batch(*run), allowed_destination=zenoh.Locality.REMOTE),
+                s.declare_publisher(keys.report_batch(*run), priority=zenoh.Priority.DATA_LOW),
+            )
+            self._declared.append(s.liveliness().declare_token(keys.batch(*run)))
+        for rid in self._singles:
+            self._publishers[(rid, rid)] = (
+                s.declare_publisher(keys.state(rid), allowed_destination=zenoh.Locality.REMOTE),
+                s.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW),
+            )
+        for pub in self._publishers.values():
+            self._declared.extend(pub)
+        self.sensors.bind(self._on_sensed)
+        await self.sensors.wait_ready()
+        if not self._apply_readings(set(self._own)):
+            return "removed"
+        self._route()
+        for rid in self.nodes.ids.tolist():
+            self._robot_tokens[rid] = s.liveliness().declare_token(keys.alive(rid))
+        self.ready.set()
+        try:
+            await self._loop()
+        finally:
+            if self._timer is not None:
+                self._timer.cancel()
+        return self._stop or "removed"
+
+    def _on_sensed(self, changed: set[int]) -> None:
+        self._pending |= changed
+        self._wake.set()
+
+    def _apply_readings(self, changed: set[int]) -> bool:
+        """Take the changed readings (a robot with none has left the world); False once none is left."""
+        readings = self.sensors.readings()
+        ids = self._hosted()
+        for rid in sorted(changed & (ids | self._own)):
+            reading = readings.get(rid)
+            if reading is None or rid in self._killed:
+                if rid in ids:
+                    self._leave(rid)
+                    ids.discard(rid)
+            elif rid in ids:
+                self.nodes.set_reading(rid, reading)
+        return bool(len(self.nodes.ids))
+
+    def _hosted(self) -> set[int]:
+        return set(self.nodes.ids.tolist())
+
+    def _leave(self, rid: int) -> None:
+        """Robot rid is no longer hosted (removed from the world, or killed): its state goes with it."""
+        self.nodes.remove(rid)
+        self._held.clear(np.array([rid], np.int64))
+        # positions moved: the others hear this round's local messages from what is held (a round older)
+        self._last = None
+        token = self._robot_tokens.pop(rid, None)
+        if token is not None:
+            try:
+                undeclare(token)
+            except zenoh.ZError:
+                pass
+
+    async def _loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        sync = self.sync
+        while self._stop is None:
+            self.hub.poll()
+            now = self.clock()
+            if self._pending or self._killed & self._hosted():
+                pending, self._pending = self._pending, set()
+                if not self._apply_readings(pending | self._killed):
+                    self._stop = "killed" if self._killed else "removed"
+                    break
+                self._route()
+            if sync.ready(now):
+                await self._step(now)
+                await asyncio.sleep(0)
+                continue
+            if sync.repeat_due(now):
+                self.counters["repeats"] += 1
+                self._publish(now, repeat=True)
+            deadline = sync.deadline(now)
+            if self.hub.poll():
+                continue
+            self._wake.clear()
+            if deadline is not None and (self._timer is None or deadline < self._timer_at):
+                if self._timer is not None:
+                    self._timer.cancel()
+                self._timer_at = deadline
+                self._timer = loop.call_later(max(0.0, deadline - now), self._on_timer)
+            await self._wake.wait()
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        self._wake.set()
+
+    async def _step(self, now: float) -> None:
+        nodes, held = self.nodes, self._held
+        rnd, inbox = self.sync.advance(now, self._sources)
+        for src in self._sources:
+            sample = inbox.get(src)
+            before = self._source_ids.get(src)
+            if sample is None:
+                if before is not None:
+                    held.clear(before)
+                    del self._source_ids[src]
+                continue
+            if before is not None and not np.array_equal(before, sample.ids):
+                held.clear(np.setdiff1d(before, sample.ids))
+            self._source_ids[src] = sample.ids
+            held.put(sample.ids, sample.sent, sample.msgs)
+        if self._last is not None and len(self._last_sent) == len(nodes.ids):
+            held.put(nodes.ids, self._last_sent, self._last.said)
+        out = nodes.step(held.inbox(nodes.nbr))
+        sent = np.ones(len(nodes.ids), bool)
+        for rid, loss in self._loss.items():
+            if loss and rid in self._own:
+                try:
+                    k = nodes.position(rid)
+                except KeyError:
+                    continue
+                if loss.lost():
+                    sent[k] = False
+        self.counters["lost"] += int(np.count_nonzero(~sent))
+        self._last, self._last_sent = out, sent
+        self._encode(rnd, out, sent)
+        delay = max(self._delay.values(), default=0.0)
+        if delay:
+            await asyncio.sleep(delay)
+            now = self.clock()
+        self._publish(now)
+        self.counters["rounds"] += 1
+        self._reports.report(rnd, out)
+
+    def _encode(self, rnd: int, out: Round, sent: Bools) -> None:
+        ids = self.nodes.ids
+        self._payloads = []
+        for run, (pub, _) in self._publishers.items():
+            lo, hi = run
+            a, b = np.searchsorted(ids, lo), np.searchsorted(ids, hi, side="right")
+            if b <= a:
+                continue
+            if lo == hi:  # a lone robot: its own key, the 24-byte message
+                if sent[a]:
+                    self._payloads.append((pub, encode(out.said.message(int(a), rnd))))
+                continue
+            rows = np.arange(a, b)
+            self._payloads.append((pub, encode_batch(rnd, ids[rows], sent[rows], out.said.take(rows))))
+        self.counters["sent"] += int(np.count_nonzero(sent))
+
+    def _publish(self, now: float, *, repeat: bool = False) -> None:
+        self.sync.sent(now, repeat=repeat)
+        for pub, payload in self._payloads:
+            pub.put(payload)
+
+    def statistics(self) -> Stats:
+        s, c = self.sync.counters, self.counters
+        return Stats(
+            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"], sum(self.bad.values()),
+            s["duplicate"], s["stale"], s["dropped_timeout"], s["dropped_liveliness"], s["rejoined"],
+            s["jumps"], None, dict(self.bad) or None,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        for key, h in self._subs.values():
+            self.hub.unsubscribe(key, h)
+        self._subs.clear()
+        for d in [*self._declared, *self._robot_tokens.values()]:
+            try:
+                undeclare(d)
+            except zenoh.ZError:
+                pass
+        self._declared.clear()
+        self._robot_tokens.clear()
+        self.sensors.close()
+
+
+class _Reporter:
+    """Reports of the hosted robots, per robot in the report batch of its run (docs/protocol.md)."""
+
+    def __init__(self, agents: PackedAgents) -> None:
+        self.agents = agents
+        self._last: dict[int, tuple[object, ...]] = {}  # robot -> key of its last report
+        self._last_round: dict[int, int] = {}
+        self._settled: dict[int, tuple[object, ...]] = {}
+        self._changed: dict[int, int] = {}
+        self._full: dict[int, tuple[tuple[object, ...], int]] = {}
+
+    def report(self, rnd: int, out: Round) -> None:
+        a = self.agents
+        nodes, config = a.nodes, a.config
+        ids = nodes.ids.tolist()
+        versions: Mapping[int, int] = a.sensors.versions
+        stats = a.statistics()
+        zero = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+        boxes: dict[tuple[int, int], dict[int, bytes]] = {}
+        carrier = ids[0] if ids else None
+        for k, rid in enumerate(ids):
+            report: NodeReport = out.report(nodes, k, rnd)
+            settled = report.settled_state()
+            if self._settled.get(rid) != settled:
+                self._changed[rid] = rnd
+                self._settled[rid] = settled
+            changed = self._changed[rid]
+            key = (report.cls, *settled, report.theta_d, report.neighbors)
+            if not (
+                key != self._last.get(rid)
+                or rnd - self._last_round.get(rid, -(1 << 30)) >= config.report_every
+                or rnd == changed + QUIET_ROUNDS
+            ):
+                continue
+            self._last[rid], self._last_round[rid] = key, rnd
+            node = cast("tuple[object, ...]", report[NODE_PART])
+            full = self._full.get(rid)
+            if full is None or node != full[0] or rnd - full[1] >= config.full_every:
+                self._full[rid] = (node, rnd)
+                base = None
+            else:
+                base = full[1]
+            payload = encode_report(
+                report,
+                changed=changed,
+                sense_version=versions.get(rid),
+                stats=stats if rid == carrier else zero,
+                base=base,
+            )
+            run = next(r for r in a._publishers if r[0] <= rid <= r[1])
+            boxes.setdefault(run, {})[rid] = payload
+        for run, box in boxes.items():
+            pub = a._publishers[run][1]
+            if run[0] == run[1]:
+                pub.put(box[run[0]])
+            else:
+                pub.put(encode_report_batch(box))
+
+
+class EachRobotSensors:
+    """BulkSensors over one Sensors per robot."""
+
+    def __init__(self, sensors: Mapping[int, Sensors]) -> None:
+        self._sensors = dict(sensors)
+        self._on_change: Callable[[set[int]], None] | None = None
+
+    @property
+    def versions(self) -> Mapping[int, int]:
+        return {rid: s.version for rid, s in self._sensors.items() if s.version is not None}
+
+    async def wait_ready(self) -> None:
+        async with asyncio.TaskGroup() as tg:
+            for s in self._sensors.values():
+                tg.create_task(s.wait_ready())
+
+    def readings(self) -> Mapping[int, SensorReading | None]:
+        return {rid: s.reading(0) for rid, s in self._sensors.items()}
+
+    def bind(self, on_change: Callable[[set[int]], None]) -> None:
+        for rid, s in self._sensors.items():
+
+            def changed(rid: int = rid) -> None:
+                on_change({rid})
+
+            s.bind(changed)
+
+    def close(self) -> None:
+        for s in self._sensors.values():
+            s.close()

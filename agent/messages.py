@@ -10,6 +10,8 @@ never another exception.
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
            short form leaves out a node part that is unchanged since the robot's latest full report
 - batch:   the state messages or reports of a packed process's robots lo..hi, as one array
+(the columnar report batch of a packed process that steps its robots as one batch is
+agent/report_batch.py)
 """
 
 from __future__ import annotations
@@ -304,7 +306,7 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
         raise MessageError(f"report: id {named!r} on robot {rid}'s key")
     if not (_naturals((rnd, changed)) and (sv is None or type(sv) is int and sv >= 0)):
         raise MessageError("report: round, changed or sv is not a natural number")
-    stats = _stats(stats)
+    stats = decode_stats(stats)
     if len(m) == _SHORT:
         base = m[6]
         if type(base) is not int or not 0 <= base <= rnd:
@@ -328,8 +330,8 @@ def _finite(x: Any) -> bool:
     return (type(x) is float or type(x) is int) and math.isfinite(x)
 
 
-def _stats(s: Any) -> Stats:
-    """The stats array of a report, validated."""
+def decode_stats(s: Any) -> Stats:
+    """The stats array of a report or a report batch (msgpack-decoded with tuples), validated."""
     if type(s) is not tuple or len(s) != _STATS:
         raise MessageError("report: stats is not a stats array")
     if not _naturals(s[:-2]):

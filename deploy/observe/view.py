@@ -12,14 +12,102 @@ import statistics
 from collections import Counter
 from typing import Any
 
+import numpy as np
+
+from agent.core.types import NodeReport, SafetyClass
 from agent.hub import Hub
 from agent.keys import Keys, batch_range, robot_id
-from agent.messages import QUIET_ROUNDS, MessageError, Report, decode_batch, decode_report
+from agent.messages import QUIET_ROUNDS, MessageError, Report, Stats, decode_batch, decode_report
+from agent.report_batch import CLASS_CODES, ReportBatch, decode_report_batch, is_report_batch
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
 from sim_world.service import apply_op, world_from_truth
 from sim_world.world import World
+
+_CLASS_OF = tuple(SafetyClass(c) for c in CLASS_CODES)
+_new = tuple.__new__  # NamedTuple._make without its Python-level call: one NodeReport per row taken
+
+
+class _Source:
+    """What an observer holds of one packed process's report batches (reports/<lo>-<hi>), as columns
+    indexed by id - lo: the judge reads round, changed and sense_version here through PackedReport."""
+
+    def __init__(self, lo: int, hi: int) -> None:
+        width = hi - lo + 1
+        self.lo = lo
+        self.round: int | None = None  # of the latest batch taken
+        self.stats: Stats | None = None  # the process's totals in it
+        self.rounds = np.zeros(width, dtype=np.int64)
+        self.changed = np.zeros(width, dtype=np.int64)
+        self.sense_version = np.full(width, -1, dtype=np.int64)
+        # A robot whose row this view may have missed (it lost a batch, or joined after the last full
+        # one): its round stays where it was until a row of it comes.
+        self.unresolved = np.zeros(width, dtype=np.bool_)
+        self.nodes: list[NodeReport | None] = [None] * width
+        self.entries: list[PackedReport | None] = [None] * width
+
+
+class PackedReport:
+    """A robot's latest report from its process's report batches: Report's fields, read from the
+    source's columns, so that one batch moves every hosted robot's round with one numpy assignment."""
+
+    __slots__ = ("_at", "_src", "id")
+
+    def __init__(self, src: _Source, rid: int) -> None:
+        self.id = rid
+        self._src = src
+        self._at = rid - src.lo
+
+    @property
+    def round(self) -> int:
+        return int(self._src.rounds[self._at])
+
+    @property
+    def changed(self) -> int:
+        return int(self._src.changed[self._at])
+
+    @property
+    def sense_version(self) -> int | None:
+        sv = int(self._src.sense_version[self._at])
+        return None if sv < 0 else sv
+
+    @property
+    def stats(self) -> Stats:
+        stats = self._src.stats
+        assert stats is not None  # set with the batch that brought the robot's first row
+        return stats
+
+    @property
+    def node(self) -> NodeReport:
+        node = self._src.nodes[self._at]
+        assert node is not None  # likewise
+        return node
+
+    @property
+    def source(self) -> object:
+        """The process it came from: its stats are the process's, to be counted once."""
+        return self._src
+
+
+def _nullable(col: np.ndarray, missing: np.ndarray) -> list[Any]:
+    """col as Python numbers, None where `missing`."""
+    out = col.astype(object)
+    out[missing] = None
+    return list(out.tolist())
+
+
+def _stats_once(reps: list[Report | PackedReport]) -> list[Stats]:
+    """The stats of these reports, a packed process's totals once however many of its robots are here."""
+    seen: set[int] = set()
+    out = []
+    for r in reps:
+        if type(r) is PackedReport:
+            if id(r.source) in seen:
+                continue
+            seen.add(id(r.source))
+        out.append(r.stats)
+    return out
 
 
 class SwarmView:
@@ -27,7 +115,8 @@ class SwarmView:
 
     def __init__(self, truth: dict[str, Any], quiet: int = QUIET_ROUNDS) -> None:
         self.quiet = quiet
-        self.reports: dict[int, Report] = {}
+        self.reports: dict[int, Report | PackedReport] = {}
+        self._sources: dict[tuple[int, int], _Source] = {}
         self.alive: set[int] = set()
         # Refused reports and report batches by reason: "report" (malformed, or naming another robot),
         # "report_key" (a key that names no robot), "batch" (a batch undecodable or on a bad key),
@@ -35,7 +124,7 @@ class SwarmView:
         self.refused: Counter[str] = Counter()
         self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
         # Robots whose latest report was such a short one: what this view holds of them (if anything)
-        # is older than what they said, until their next full report.
+        # is older than what they said, until their next full report (packed robots: _Source.unresolved).
         self.unresolved: set[int] = set()
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
@@ -73,7 +162,7 @@ class SwarmView:
         unresolved until a report of it can be read again."""
         prev = self.reports.get(rid)
         try:
-            rep = decode_report(payload, rid, prev)
+            rep = decode_report(payload, rid, prev if type(prev) is Report else None)
         except MessageError:
             self.refused["report"] += 1
             return
@@ -88,14 +177,89 @@ class SwarmView:
             if prev is None or rep.changed != prev.changed:
                 self.last_change_at = now  # the tree as it stands was complete from here on
 
+    def on_report_batch(self, lo: int, hi: int, batch: ReportBatch, now: float) -> None:
+        """A report batch from the packed process of robots lo..hi. Every hosted robot this view is
+        sure of moves to the batch's round. Rows are taken when they changed, and all of a full batch
+        when this view is not in step with the process (a batch lost, or the first one it gets) or
+        still has unresolved robots of it. Out of step, the hosted robots without a row are unresolved
+        until the next full batch.
+        Python work is per row taken; the rest is numpy."""
+        key = (lo, hi)
+        src = self._sources.get(key)
+        if src is None:
+            src = self._sources[key] = _Source(lo, hi)
+        if src.round is not None and batch.round <= src.round:
+            return  # late or repeated
+        in_step = src.round is not None and batch.prev == src.round
+        catch_up = batch.full and (not in_step or bool(src.unresolved.any()))
+        take = len(batch.ids) if catch_up else batch.n
+        at = batch.ids[:take] - lo
+        if not in_step:
+            src.unresolved[batch.hosted - lo] = True
+        src.unresolved[at] = False
+        moved = bool(np.any(src.changed[at] != batch.changed[:take]))
+        src.changed[at] = batch.changed[:take]
+        src.sense_version[at] = batch.sense_version[:take]
+        src.round, src.stats = batch.round, batch.stats
+        hosted = batch.hosted - lo
+        src.rounds[hosted[~src.unresolved[hosted]]] = batch.round
+        moved |= self._take_rows(src, batch, take)
+        if not in_step:
+            self.unresolved_reports += int(src.unresolved[hosted].sum())
+        self.last_report_at = now
+        if moved:
+            self.last_change_at = now
+
+    def _take_rows(self, src: _Source, batch: ReportBatch, take: int) -> bool:
+        """Build the NodeReports of the first `take` rows; True if one of them is a robot new here."""
+        rnd = batch.round
+        off = batch.nbr_offsets[: take + 1].tolist()
+        nbrs = batch.nbr_ids[: off[-1]].tolist()
+        hops, nh = batch.hops[:take], batch.next_hop[:take]
+        theta, cost = batch.theta_d[:take], batch.cost[:take]
+        rows = zip(
+            batch.ids[:take].tolist(),
+            batch.cls[:take].tolist(),
+            batch.gamma[:take].tolist(),
+            _nullable(theta, np.isnan(theta)),
+            _nullable(cost, np.isnan(cost)),
+            _nullable(nh, nh < 0),
+            _nullable(hops, hops < 0),
+            off,
+            off[1:],
+            strict=False,  # off has one more entry than there are rows
+        )
+        fresh = False
+        reports, unresolved = self.reports, self.unresolved
+        for rid, cls, gamma, theta_d, c, nh, hp, a, b in rows:
+            i = rid - src.lo
+            src.nodes[i] = _new(
+                NodeReport, (rid, rnd, _CLASS_OF[cls], gamma, theta_d, c, nh, hp, tuple(nbrs[a:b]), 0, False)
+            )
+            entry = src.entries[i]
+            if entry is None:
+                entry = src.entries[i] = PackedReport(src, rid)
+            if reports.get(rid) is not entry:
+                reports[rid] = entry
+                fresh = True
+            unresolved.discard(rid)
+        return fresh
+
     @property
     def bad_reports(self) -> int:
         """Reports and report batches refused, whatever the reason."""
         return sum(self.refused.values())
 
+    def _unresolved(self) -> set[int]:
+        out = set(self.unresolved)
+        for src in self._sources.values():
+            out.update((np.flatnonzero(src.unresolved) + src.lo).tolist())
+        return out
+
     def unresolved_live(self) -> list[int]:
         """Live robots whose state this view has not resolved (their full report was lost to it)."""
-        return [i for i in self.live() if i in self.unresolved]
+        unresolved = self._unresolved()
+        return [i for i in self.live() if i in unresolved]
 
     def on_alive(self, key: str, present: bool) -> None:
         try:
@@ -150,14 +314,14 @@ class SwarmView:
             "settled": sum(1 for r in reps if convergence.quiet(r.round, r.changed, self.quiet)),
             "reachable": sum(1 for r in reps if r.node.cost is not None),
             "path_cost": path_cost,
-            "unresolved": len(self.unresolved.intersection(live)),
-            "bad_messages": sum(r.stats.bad for r in reps) + self.bad_reports,
+            "unresolved": len(self._unresolved().intersection(live)),
+            "bad_messages": sum(s.bad for s in _stats_once(reps)) + self.bad_reports,
             "refused_reports": dict(self.refused),
         }
 
     def totals(self) -> dict[str, Any]:
         reps = [self.reports[i] for i in self.live() if i in self.reports]
-        st = [r.stats for r in reps]  # decode_report validated them: counts are ints >= 0
+        st = _stats_once(reps)  # decoding validated them: counts are ints >= 0
         medians = [s.round_ms for s in st if s.round_ms is not None]
         bad_reasons: Counter[str] = Counter()
         for s in st:
@@ -217,16 +381,27 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
         wake.set()
 
     def on_report_batch(item: tuple[str, bytes]) -> None:
+        """Either a packed process's columnar report batch or an [id, report, ...] array."""
+        key, payload = item
+        batch: ReportBatch | None = None
+        entries: list[tuple[int, bytes]] = []
         try:
-            entries, refused = decode_batch(item[1], *batch_range(item[0]))
+            lo, hi = batch_range(key)
+            if is_report_batch(payload):
+                batch = decode_report_batch(payload, lo, hi)
+                refused = batch.refused
+            else:
+                entries, refused = decode_batch(payload, lo, hi)
         except (MessageError, ValueError):
             view.refused["batch"] += 1
             return
         if refused:
             view.refused["batch_entry"] += refused
         now = loop.time()
-        for rid, payload in entries:
-            view.on_report(rid, payload, now)
+        if batch is not None:
+            view.on_report_batch(lo, hi, batch, now)
+        for rid, p in entries:
+            view.on_report(rid, p, now)
         wake.set()
 
     hub.subscribe_samples(keys.report_all, on_report)

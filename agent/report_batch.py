@@ -1,0 +1,358 @@
+"""The columnar report batch: one report per packed process per round, for all the robots it hosts.
+
+A process that steps its K robots as one numpy batch (agent/packed.py) hands ReportBatcher whole
+columns each round; the batcher works out each robot's `changed` round by the rules of a robot's own
+reports (agent/runtime.py `Agent._report`) and returns one payload for `reports/<lo>-<hi>`, or None
+when nothing is due. The payload names the round once for every hosted robot (a bitmap of the ids
+hosted over lo..hi) and carries rows only for the robots whose report changed since the process's
+previous batch, and for all of them every `full_every` rounds, so an observer that joined late or lost
+a batch catches up. The columns travel as raw little-endian arrays: a round in which few robots
+changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
+format; decode_report_batch is its strict decoder.
+
+The per-robot reports of agent/messages.py stay: a robot alone in its process and the scalar runtime
+send them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+import numpy.typing as npt
+
+from agent.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
+
+REPORT_BATCH_VERSION = 1
+CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value
+
+I64 = npt.NDArray[np.int64]
+F64 = npt.NDArray[np.float64]
+I8 = npt.NDArray[np.int8]
+Bools = npt.NDArray[np.bool_]
+
+# The row columns: payload key, wire dtype (little-endian). "deg" is each row's neighbour count, "nb"
+# (not a row column) their ids one row after another.
+_COLUMNS = (
+    ("id", "<i8"),
+    ("cls", "<i1"),
+    ("g", "<f8"),
+    ("th", "<f8"),
+    ("c", "<f8"),
+    ("nh", "<i8"),
+    ("hp", "<i8"),
+    ("ch", "<i8"),
+    ("sv", "<i8"),
+    ("deg", "<i4"),
+)
+_KEYS = frozenset({"v", "r", "p", "full", "n", "h", "st", "nb"} | {k for k, _ in _COLUMNS})
+
+
+def is_report_batch(payload: bytes) -> bool:
+    """Is this a columnar report batch (a msgpack map) rather than an [id, payload, ...] batch (an
+    array)? Both travel on reports/<lo>-<hi>; the first byte tells them apart without decoding."""
+    return bool(payload) and (0x80 <= payload[0] <= 0x8F or payload[0] in (0xDE, 0xDF))
+
+
+@dataclass(frozen=True)
+class ReportBatch:
+    """A decoded report batch. Row columns are aligned (one entry per row); rows[:n] are the robots
+    whose report changed since the batch of round `prev`, rows[n:] (a full batch only) the others."""
+
+    round: int
+    prev: int  # the round of the process's previous report batch (-1: none)
+    full: bool  # every hosted robot has a row
+    n: int
+    hosted: I64  # the ids of the robots the process hosts, ascending
+    stats: Stats  # the process's totals
+    ids: I64
+    cls: I8  # index into CLASS_CODES
+    gamma: F64
+    theta_d: F64  # NaN: None
+    cost: F64  # NaN: None (no route)
+    next_hop: I64  # -1: None
+    hops: I64  # -1: None
+    changed: I64
+    sense_version: I64  # -1: None
+    nbr_offsets: I64  # CSR into nbr_ids, length rows + 1
+    nbr_ids: I64
+    refused: int  # rows for a robot outside lo..hi, dropped
+
+
+def _same(a: F64, b: F64) -> Bools:
+    """a == b elementwise, NaN (None) equal to NaN."""
+    return (a == b) | (np.isnan(a) & np.isnan(b))
+
+
+def _gather(offsets: I64, values: I64, rows: I64) -> tuple[I64, I64]:
+    """(the CSR segments of `rows` one after another, each element's index into `rows`)."""
+    lens = offsets[rows + 1] - offsets[rows]
+    owner = np.repeat(np.arange(len(rows), dtype=np.int64), lens)
+    within = np.arange(len(owner), dtype=np.int64) - np.repeat(np.cumsum(lens) - lens, lens)
+    return values[offsets[rows][owner] + within], owner
+
+
+@dataclass
+class _Columns:
+    """One round's columns as the batcher last saw them (copies: the caller may reuse its arrays)."""
+
+    ids: I64
+    cls: I8
+    gamma: F64
+    theta_d: F64
+    cost: F64
+    next_hop: I64
+    hops: I64
+    seq: I64
+    request: Bools
+    sense_version: I64
+    changed: I64
+    offsets: I64
+    nbr_ids: I64
+
+
+class ReportBatcher:
+    """The report batches of the packed process of robots lo..hi. Call encode once every round, with
+    the columns of every robot the process hosts now.
+
+    A batch is due when a robot's row (node part, changed round or reading version) differs from the
+    previous round's, the set of hosted robots changed, `report_every` rounds passed since the last
+    batch, a robot reached QUIET_ROUNDS past its change (the round the judge waits for), or a full
+    batch is due (every `full_every` rounds)."""
+
+    def __init__(self, lo: int, hi: int, *, report_every: int = 2, full_every: int = 8) -> None:
+        if hi < lo or lo < 0:
+            raise ValueError(f"report batch of robots {lo}..{hi}")
+        self.lo, self.hi = lo, hi
+        self.report_every = report_every
+        self.full_every = full_every
+        self._prev: _Columns | None = None
+        self._sent_round = -1
+        self._full_round: int | None = None
+
+    def encode(
+        self,
+        round_no: int,
+        ids: np.ndarray,
+        cls: np.ndarray,
+        gamma: np.ndarray,
+        theta_d: np.ndarray,
+        cost: np.ndarray,
+        next_hop: np.ndarray,
+        hops: np.ndarray,
+        seq: np.ndarray,
+        request: np.ndarray,
+        nbr_offsets: np.ndarray,
+        nbr_ids: np.ndarray,
+        sense_version: np.ndarray,
+        stats: Stats,
+    ) -> bytes | None:
+        """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due."""
+        k = len(ids)
+        cur = _Columns(
+            ids=np.array(ids, dtype=np.int64),
+            cls=np.array(cls, dtype=np.int8),
+            gamma=np.array(gamma, dtype=np.float64),
+            theta_d=np.array(theta_d, dtype=np.float64),
+            cost=np.array(cost, dtype=np.float64),
+            next_hop=np.array(next_hop, dtype=np.int64),
+            hops=np.array(hops, dtype=np.int64),
+            seq=np.array(seq, dtype=np.int64),
+            request=np.array(request, dtype=np.bool_),
+            sense_version=np.array(sense_version, dtype=np.int64),
+            changed=np.empty(k, dtype=np.int64),
+            offsets=np.array(nbr_offsets, dtype=np.int64),
+            nbr_ids=np.array(nbr_ids, dtype=np.int64),
+        )
+        columns = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops, cur.seq)
+        if any(len(c) != k for c in (*columns, cur.request, cur.sense_version)) or len(cur.offsets) != k + 1:
+            raise ValueError("report batch: columns of different lengths")
+        if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
+            raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
+
+        prev = self._prev
+        hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
+        if prev is None or len(prev.ids) == 0:
+            new, at = np.ones(k, dtype=np.bool_), np.zeros(k, dtype=np.int64)
+            prev = cur  # compared only where `new` is False: nowhere
+        elif not hosted_changed:
+            new, at = np.zeros(k, dtype=np.bool_), np.arange(k, dtype=np.int64)
+        else:
+            at = np.minimum(np.searchsorted(prev.ids, cur.ids), len(prev.ids) - 1)
+            new = prev.ids[at] != cur.ids
+
+        # A robot's change is a change of its settled state (NodeReport.settled_state) from its
+        # previous round, a seq flooding or a request included.
+        settled_moved = (
+            new
+            | ~_same(cur.cost, prev.cost[at])
+            | (cur.next_hop != prev.next_hop[at])
+            | (cur.seq != prev.seq[at])
+            | (cur.request != prev.request[at])
+        )
+        cur.changed = np.where(settled_moved, round_no, prev.changed[at])
+        differs = (
+            settled_moved
+            | (cur.cls != prev.cls[at])
+            | ~_same(cur.gamma, prev.gamma[at])
+            | ~_same(cur.theta_d, prev.theta_d[at])
+            | (cur.hops != prev.hops[at])
+            | (cur.sense_version != prev.sense_version[at])
+        )
+        deg = np.diff(cur.offsets)
+        differs |= deg != np.diff(prev.offsets)[at]
+        same_deg = np.flatnonzero(~differs)  # and not new: a new robot's row differs
+        if len(same_deg):
+            mine, owner = _gather(cur.offsets, cur.nbr_ids, same_deg)
+            theirs, _ = _gather(prev.offsets, prev.nbr_ids, at[same_deg])
+            differs[same_deg[np.bincount(owner[mine != theirs], minlength=len(same_deg)) > 0]] = True
+        self._prev = cur
+
+        full = self._full_round is None or round_no - self._full_round >= self.full_every
+        due = (
+            full
+            or hosted_changed
+            or bool(differs.any())
+            or round_no - self._sent_round >= self.report_every
+            or bool(np.any(cur.changed + QUIET_ROUNDS == round_no))
+        )
+        if not due:
+            return None
+        rows = np.flatnonzero(differs)
+        n = len(rows)
+        if full:
+            rows = np.concatenate((rows, np.flatnonzero(~differs)))
+            self._full_round = round_no
+        payload = self._pack(round_no, cur, rows, n, full, stats)
+        self._sent_round = round_no
+        return payload
+
+    def _pack(self, round_no: int, cur: _Columns, rows: I64, n: int, full: bool, stats: Stats) -> bytes:
+        bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
+        bits[cur.ids - self.lo] = True
+        nb, _ = _gather(cur.offsets, cur.nbr_ids, rows)
+        values = (
+            cur.ids,
+            cur.cls,
+            cur.gamma,
+            cur.theta_d,
+            cur.cost,
+            cur.next_hop,
+            cur.hops,
+            cur.changed,
+            cur.sense_version,
+            np.diff(cur.offsets),
+        )
+        m: dict[str, Any] = {
+            "v": REPORT_BATCH_VERSION,
+            "r": round_no,
+            "p": self._sent_round,
+            "full": full,
+            "n": n,
+            "h": np.packbits(bits, bitorder="little").tobytes(),
+            "st": tuple(stats),
+            "nb": nb.astype("<i8").tobytes(),
+        }
+        for (key, dtype), col in zip(_COLUMNS, values, strict=True):
+            m[key] = col[rows].astype(dtype).tobytes()
+        packed: bytes = msgpack.packb(m, use_bin_type=True)
+        return packed
+
+
+def _natural(x: Any) -> bool:
+    return type(x) is int and x >= 0
+
+
+def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
+    """The report batch in `payload`, which came on reports/<lo>-<hi>. Rows for a robot outside
+    lo..hi are dropped and counted in `refused` (a batch speaks only for its own robots); anything
+    else that is not a valid batch raises MessageError. No length in the payload is trusted: every
+    column must hold exactly one entry per row, the bitmap exactly one bit per id of lo..hi."""
+    try:
+        m = msgpack.unpackb(payload, use_list=False, raw=False)
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
+        raise MessageError(f"report batch: undecodable ({type(exc).__name__})") from None
+    if type(m) is not dict or set(m) != _KEYS:
+        raise MessageError("report batch: not a report batch map")
+    v, rnd, prev, full, n = m["v"], m["r"], m["p"], m["full"], m["n"]
+    if type(v) is not int or v != REPORT_BATCH_VERSION:
+        raise MessageError(f"report batch: unknown version {v!r}")
+    if not (_natural(rnd) and type(prev) is int and -1 <= prev < rnd and _natural(n) and type(full) is bool):
+        raise MessageError("report batch: r, p, n or full out of range")
+    stats = decode_stats(m["st"])
+    if any(type(m[key]) is not bytes for key in ("h", "nb", *(k for k, _ in _COLUMNS))):
+        raise MessageError("report batch: a column is not a byte string")
+    width = hi - lo + 1
+    h = m["h"]
+    if len(h) != (width + 7) // 8:
+        raise MessageError("report batch: the hosted bitmap does not match the key's range")
+    bits = np.unpackbits(np.frombuffer(h, dtype=np.uint8), bitorder="little")
+    if bits[width:].any():
+        raise MessageError("report batch: the hosted bitmap has bits past the range")
+    hosted_at = np.flatnonzero(bits[:width])
+    rows = len(m["id"]) // 8
+    cols: dict[str, np.ndarray] = {}
+    for key, dtype in _COLUMNS:
+        b = m[key]
+        if len(b) != rows * np.dtype(dtype).itemsize:
+            raise MessageError(f"report batch: column {key} does not have one entry per row")
+        cols[key] = np.frombuffer(b, dtype=dtype)
+    if len(m["nb"]) % 8:
+        raise MessageError("report batch: nb is not an array of ids")
+    nb = np.frombuffer(m["nb"], dtype="<i8").astype(np.int64)
+    ids = cols["id"].astype(np.int64)
+    deg = cols["deg"].astype(np.int64)
+    if n > rows or (not full and n != rows):
+        raise MessageError("report batch: n does not count its changed rows")
+    if np.any(np.diff(ids[:n]) <= 0) or np.any(np.diff(ids[n:]) <= 0):
+        raise MessageError("report batch: row ids are not ascending")
+    if np.any(deg < 0) or int(deg.sum()) != len(nb) or np.any(nb < 0):
+        raise MessageError("report batch: the neighbour lists do not add up")
+    offsets = np.zeros(rows + 1, dtype=np.int64)
+    np.cumsum(deg, out=offsets[1:])
+    keep = (ids >= lo) & (ids <= hi)
+    refused = rows - int(keep.sum())
+    if refused:
+        kept = np.flatnonzero(keep)
+        nb, _ = _gather(offsets, nb, kept)
+        offsets = np.zeros(len(kept) + 1, dtype=np.int64)
+        np.cumsum(deg[kept], out=offsets[1:])
+        n = int(keep[:n].sum())
+        ids = ids[kept]
+        cols = {key: col[kept] for key, col in cols.items()}
+    if not bits[ids - lo].all():
+        raise MessageError("report batch: a row for a robot the process does not host")
+    if full and not np.array_equal(np.sort(ids), hosted_at + lo):
+        raise MessageError("report batch: a full batch without a row for every hosted robot")
+    cls, gamma, theta, cost = cols["cls"], cols["g"], cols["th"], cols["c"]
+    nh, hp, ch, sv = cols["nh"], cols["hp"], cols["ch"], cols["sv"]
+    if np.any((cls < 0) | (cls >= len(CLASS_CODES))):
+        raise MessageError("report batch: unknown class")
+    if not np.isfinite(gamma).all() or np.any(np.isinf(theta)):
+        raise MessageError("report batch: gamma or theta_d is not a finite number")
+    if np.any(np.isinf(cost) | (cost < 0)):
+        raise MessageError("report batch: cost is not a finite number >= 0")
+    if np.any(nh < -1) or np.any(hp < -1) or np.any(sv < -1) or np.any((ch < 0) | (ch > rnd)):
+        raise MessageError("report batch: next_hop, hops, changed or sv out of range")
+    return ReportBatch(
+        round=rnd,
+        prev=prev,
+        full=full,
+        n=n,
+        hosted=hosted_at.astype(np.int64) + lo,
+        stats=stats,
+        ids=ids,
+        cls=cls.astype(np.int8),
+        gamma=gamma.astype(np.float64),
+        theta_d=theta.astype(np.float64),
+        cost=cost.astype(np.float64),
+        next_hop=nh.astype(np.int64),
+        hops=hp.astype(np.int64),
+        changed=ch.astype(np.int64),
+        sense_version=sv.astype(np.int64),
+        nbr_offsets=offsets,
+        nbr_ids=nb,
+        refused=refused,
+    )

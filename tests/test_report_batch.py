@@ -1,0 +1,388 @@
+"""The columnar report batch (agent/report_batch.py, docs/protocol.md "Report batches"): what the
+batcher sends when, its strict decoder, and SwarmView taking it in bulk as if it had got the same
+robots' own reports."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from agent.core.types import NodeReport, SafetyClass
+from agent.keys import Keys
+from agent.messages import MessageError, Stats, encode_report
+from agent.report_batch import (
+    CLASS_CODES,
+    ReportBatch,
+    ReportBatcher,
+    decode_report_batch,
+    is_report_batch,
+)
+from deploy.launch.memory import MemorySwarm
+from deploy.observe.view import PackedReport, SwarmView, watch
+from sim_world.events import CloseDoor, RemoveRobots
+from sim_world.scenario import Scenario, load_scenario
+from sim_world.world import World
+
+STATS = Stats(41, 2, 0, 480, 9000, 1, 3, 1, 0, 2, 0, 1, 12.5, {"undecodable": 1})
+
+
+def columns(nodes: list[NodeReport], sv: int | None = 0, stats: Stats = STATS) -> dict:
+    """The batcher's columns of these NodeReports (sorted by id), as agent/packed.py hands them."""
+    nbrs = [n.neighbors for n in nodes]
+    return {
+        "ids": np.array([n.id for n in nodes], dtype=np.int64),
+        "cls": np.array([CLASS_CODES.index(n.cls.value) for n in nodes], dtype=np.int8),
+        "gamma": np.array([n.gamma for n in nodes], dtype=np.float64),
+        "theta_d": np.array([math.nan if n.theta_d is None else n.theta_d for n in nodes], dtype=np.float64),
+        "cost": np.array([math.nan if n.cost is None else n.cost for n in nodes], dtype=np.float64),
+        "next_hop": np.array([-1 if n.next_hop is None else n.next_hop for n in nodes], dtype=np.int64),
+        "hops": np.array([-1 if n.hops is None else n.hops for n in nodes], dtype=np.int64),
+        "seq": np.array([n.seq for n in nodes], dtype=np.int64),
+        "request": np.array([n.request for n in nodes], dtype=np.bool_),
+        "nbr_offsets": np.concatenate(([0], np.cumsum([len(x) for x in nbrs]))).astype(np.int64),
+        "nbr_ids": np.array([j for x in nbrs for j in x], dtype=np.int64),
+        "sense_version": np.full(len(nodes), -1 if sv is None else sv, dtype=np.int64),
+        "stats": stats,
+    }
+
+
+def node(rid: int, rnd: int = 0, **kw) -> NodeReport:
+    base = NodeReport(rid, rnd, SafetyClass.S, 0.5, None, 2.0 + rid, rid + 1, 3, (rid + 1, rid + 2))
+    return base._replace(**kw)
+
+
+def view_of(scn: Scenario, ids: list[int], sv: int = 0) -> SwarmView:
+    truth = {
+        "v": 1,
+        "scenario": scn.to_json(),
+        "ops": [],
+        "version": 0,
+        "sv": dict.fromkeys(ids, sv),
+        "started": True,
+    }
+    v = SwarmView(truth)
+    keys = Keys()
+    for i in ids:
+        v.on_alive(keys.alive(i), True)
+    return v
+
+
+def small_view() -> SwarmView:
+    scn = load_scenario("fig11a_rotation_penalty")
+    return view_of(scn, World(scn).robot_ids())
+
+
+def comparable(rep) -> tuple:
+    """What an observer knows of a robot, but the round of the report its node came in."""
+    return (rep.id, rep.round, rep.changed, rep.sense_version, rep.node._replace(round=0))
+
+
+# --- the batcher -----------------------------------------------------------------------------------------
+
+
+def test_a_batch_round_trips_and_the_first_is_full():
+    nodes = [
+        node(i, theta_d=0.25 if i % 2 else None, cost=None if i == 12 else 1.5 * i) for i in range(10, 15)
+    ]
+    nodes[2] = nodes[2]._replace(next_hop=None, hops=None, neighbors=(), cls=SafetyClass.U)
+    b = ReportBatcher(10, 19)
+    payload = b.encode(0, **columns(nodes))
+    assert payload is not None and is_report_batch(payload)
+    d = decode_report_batch(payload, 10, 19)
+    assert (d.round, d.prev, d.full, d.n, d.refused) == (0, -1, True, 5, 0)
+    assert d.hosted.tolist() == d.ids.tolist() == list(range(10, 15)) and d.stats == STATS
+    assert d.changed.tolist() == [0] * 5 and d.sense_version.tolist() == [0] * 5
+    got = [d.nbr_ids[d.nbr_offsets[k] : d.nbr_offsets[k + 1]].tolist() for k in range(5)]
+    assert got == [list(n.neighbors) for n in nodes]
+    assert np.isnan(d.cost[2]) and d.next_hop[2] == -1 and CLASS_CODES[d.cls[2]] == "U"
+    assert np.isnan(d.theta_d[0]) and d.theta_d[1] == 0.25 and d.gamma.tolist() == [0.5] * 5
+
+
+def test_nothing_is_due_in_a_quiet_round_and_a_change_is_one_row():
+    nodes = [node(i) for i in range(100)]
+    b = ReportBatcher(0, 99, report_every=2, full_every=8)
+    sent = {r: b.encode(r, **columns([n._replace(round=r) for n in nodes])) for r in range(1, 10)}
+    # full at 1 (the first), QUIET_ROUNDS past the change at 1 (4), every 2 rounds since the last, full at 9
+    assert [r for r, p in sent.items() if p is not None] == [1, 3, 4, 6, 8, 9]
+    assert decode_report_batch(sent[8], 0, 99).ids.tolist() == [] and decode_report_batch(sent[9], 0, 99).full
+    quiet = sent[8]
+    assert quiet is not None and len(quiet) < 200  # the header: the round and 100 bits of hosted ids
+    nodes[42] = nodes[42]._replace(cost=1.0)
+    d = decode_report_batch(b.encode(10, **columns(nodes)) or b"", 0, 99)
+    assert (d.ids.tolist(), d.changed.tolist(), d.prev, d.full) == ([42], [10], 9, False)
+
+
+def test_changed_is_the_round_of_the_last_change_of_the_settled_state():
+    b = ReportBatcher(0, 9, report_every=100, full_every=100)
+    base = [node(i) for i in range(4)]
+    b.encode(0, **columns(base))
+    later = [
+        base[0]._replace(seq=1),
+        base[1]._replace(request=True),
+        base[2]._replace(gamma=0.9, hops=7),
+        base[3],
+    ]
+    d = decode_report_batch(b.encode(5, **columns(later)) or b"", 0, 9)
+    # a seq flooding or a request is work too; gamma and hops are reported, but are not a change
+    assert d.ids.tolist() == [0, 1, 2] and d.changed.tolist() == [5, 5, 0]
+
+
+def test_a_neighbour_list_of_the_same_length_that_changed_is_a_row():
+    b = ReportBatcher(0, 9, report_every=100, full_every=100)
+    nodes = [node(i) for i in range(5)]
+    b.encode(0, **columns(nodes))
+    nodes[3] = nodes[3]._replace(neighbors=(4, 9))
+    d = decode_report_batch(b.encode(1, **columns(nodes)) or b"", 0, 9)
+    assert d.ids.tolist() == [3] and d.nbr_ids.tolist() == [4, 9] and d.changed.tolist() == [0]
+
+
+def test_robots_joining_and_leaving_the_process_change_the_hosted_ids():
+    b = ReportBatcher(0, 19, report_every=100, full_every=100)
+    b.encode(0, **columns([node(i) for i in range(5)]))
+    d = decode_report_batch(b.encode(1, **columns([node(i) for i in (0, 1, 3, 4, 7)])) or b"", 0, 19)
+    assert d.hosted.tolist() == [0, 1, 3, 4, 7] and d.ids.tolist() == [7] and d.changed.tolist() == [1]
+
+
+def test_a_round_with_few_changes_costs_bytes_per_change():
+    k = 5000
+    nodes = [node(i) for i in range(k)]
+    b = ReportBatcher(0, k - 1)
+    full = b.encode(0, **columns(nodes)) or b""
+    nodes = [n._replace(cost=n.cost + 1.0) if n.id % 20 == 0 else n for n in nodes]
+    part = b.encode(1, **columns(nodes)) or b""
+    assert len(decode_report_batch(part, 0, k - 1).ids) == k // 20
+    assert len(part) < len(full) / 15 and len(part) < k // 20 * 100 + k // 8 + 200
+
+
+def test_the_batcher_refuses_columns_that_do_not_fit():
+    b = ReportBatcher(10, 19)
+    with pytest.raises(ValueError):
+        b.encode(0, **columns([node(i) for i in (9, 10)]))
+    cols = columns([node(i) for i in (11, 12)])
+    with pytest.raises(ValueError):
+        b.encode(0, **{**cols, "cost": cols["cost"][:1]})
+
+
+# --- the decoder -----------------------------------------------------------------------------------------
+
+
+def valid() -> dict:
+    b = ReportBatcher(10, 19)
+    payload = b.encode(3, **columns([node(i, cost=None if i == 11 else 1.0) for i in (10, 11, 14)]))
+    return msgpack.unpackb(payload or b"", raw=False)
+
+
+def i64(*xs: int) -> bytes:
+    return np.array(xs, dtype="<i8").tobytes()
+
+
+def f64(*xs: float) -> bytes:
+    return np.array(xs, dtype="<f8").tobytes()
+
+
+MALFORMED = {
+    "version": {"v": 2},
+    "bool version": {"v": True},
+    "round": {"r": -1},
+    "prev not before round": {"p": 3},
+    "n past the rows": {"n": 4},
+    "full not a bool": {"full": 1},
+    "bitmap too short": {"h": b""},
+    "bitmap past the range": {"h": bytes([0b00010011, 0b00001100])},
+    "column too short": {"g": f64(0.5, 0.5)},
+    "column not bytes": {"c": [1.0, 2.0, 3.0]},
+    "ids not ascending": {"id": i64(10, 14, 11), "h": bytes([0b00010011, 0])},
+    "a row not hosted": {"id": i64(10, 11, 15)},
+    "full without every hosted robot": {"h": bytes([0b00110011, 0])},
+    "unknown class": {"cls": np.array([0, 3, 0], dtype="<i1").tobytes()},
+    "NaN gamma": {"g": f64(0.5, math.nan, 0.5)},
+    "infinite cost": {"c": f64(1.0, math.inf, 1.0)},
+    "negative cost": {"c": f64(1.0, -1.0, 1.0)},
+    "infinite theta": {"th": f64(math.nan, -math.inf, math.nan)},
+    "next hop below -1": {"nh": i64(11, -2, 15)},
+    "changed after the round": {"ch": i64(3, 4, 3)},
+    "sv below -1": {"sv": i64(0, -5, 0)},
+    "degrees past the ids": {"deg": np.array([2, 2, 3], dtype="<i4").tobytes()},
+    "negative degree": {"deg": np.array([2, -2, 6], dtype="<i4").tobytes()},
+    "negative neighbour": {"nb": i64(11, 12, 12, 13, -15, 16)},
+    "nb not ids": {"nb": b"\x00" * 47},
+    "stats": {"st": [1, 2]},
+    "an extra key": {"x": 1},
+}
+
+
+@pytest.mark.parametrize("what", MALFORMED)
+def test_a_malformed_batch_is_refused(what):
+    payload = msgpack.packb({**valid(), **MALFORMED[what]}, use_bin_type=True)
+    with pytest.raises(MessageError):
+        decode_report_batch(payload, 10, 19)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x80", msgpack.packb({"v": 1}), msgpack.packb([1, 2])])
+def test_garbage_is_refused(payload):
+    with pytest.raises(MessageError):
+        decode_report_batch(payload, 10, 19)
+
+
+def test_a_missing_key_is_refused():
+    m = valid()
+    del m["sv"]
+    with pytest.raises(MessageError):
+        decode_report_batch(msgpack.packb(m, use_bin_type=True), 10, 19)
+
+
+def test_rows_outside_the_range_are_dropped_and_counted():
+    m = valid()
+    m.update(full=False, id=i64(8, 11, 14), n=3)  # robot 8 is not this process's: its row goes
+    d = decode_report_batch(msgpack.packb(m, use_bin_type=True), 10, 19)
+    assert d.refused == 1 and d.ids.tolist() == [11, 14] and d.n == 2
+    assert d.nbr_offsets.tolist() == [0, 2, 4] and d.nbr_ids.tolist() == [12, 13, 15, 16]
+    assert np.isnan(d.cost[0]) and d.cost[1] == 1.0
+
+
+# --- the observer ----------------------------------------------------------------------------------------
+
+
+def feed(v: SwarmView, lo: int, hi: int, payload: bytes | None, now: float = 0.0) -> ReportBatch | None:
+    if payload is None:
+        return None
+    batch = decode_report_batch(payload, lo, hi)
+    v.on_report_batch(lo, hi, batch, now)
+    return batch
+
+
+def test_the_view_takes_a_batch_as_if_it_got_each_robots_own_report():
+    """A swarm run in memory, with a door closing and two robots leaving, its robots packed in two
+    processes: the view fed their batches holds what a view fed the same robots' own reports holds,
+    round after round, and the judge says the same. A view fed every robot's report every round
+    calls the swarm settled at most one round before the batches' view."""
+    scn = load_scenario("fig8_doors")
+    ids = World(scn).robot_ids()
+    procs = [(0, 44), (45, max(ids))]
+    swarm = MemorySwarm(World(scn), scn.mission)
+    batchers = {p: ReportBatcher(*p) for p in procs}
+    packed, same, every = (view_of(scn, ids, sv=1) for _ in range(3))
+    settled: dict[int, tuple] = {}
+    changed: dict[int, int] = {}
+    verdicts = []
+    keys = Keys()
+    for rnd in range(110):
+        if rnd == 30:
+            swarm.fire(CloseDoor("upper"))
+        if rnd == 60:
+            swarm.fire(RemoveRobots((5, 50)))
+            for v in (packed, same, every):
+                for i in (5, 50):
+                    v.on_alive(keys.alive(i), False)
+        swarm.step()
+        reports = swarm.reports
+        sv = 0 if rnd < 10 else 1  # the reading's version moves on, to the world's
+        for i, rep in reports.items():
+            if settled.get(i) != rep.settled_state():
+                changed[i] = rep.round
+            settled[i] = rep.settled_state()
+
+        own = {
+            i: encode_report(rep, changed=changed[i], sense_version=sv, stats=STATS)
+            for i, rep in reports.items()
+        }
+
+        for lo, hi in procs:
+            mine = [reports[i] for i in sorted(reports) if lo <= i <= hi]
+            if feed(packed, lo, hi, batchers[(lo, hi)].encode(rnd, **columns(mine, sv))) is not None:
+                for n in mine:
+                    same.on_report(n.id, own[n.id], 0.0)
+        for i in reports:
+            every.on_report(i, own[i], 0.0)
+        assert sorted(packed.reports) == sorted(same.reports)
+        assert [comparable(packed.reports[i]) for i in reports] == [
+            comparable(same.reports[i]) for i in reports
+        ]
+        assert packed.converged() == same.converged()
+        verdicts.append((every.converged(), packed.converged()))
+        # the same but for the totals: a process's stats are its robots' together, counted once
+        assert {**packed.status(), "bad_messages": 0} == {**same.status(), "bad_messages": 0}
+    assert verdicts[-1] == (True, True)
+    for r in range(1, len(verdicts)):
+        if verdicts[r][0] and not verdicts[r - 1][0]:  # the freshest view calls it settled
+            assert verdicts[r][1] or verdicts[r + 1][1], f"round {r}"
+
+
+def test_a_lost_batch_leaves_the_robots_unresolved_until_the_next_full_one():
+    v = small_view()
+    lo, hi = 0, len(v.world.robot_ids()) - 1
+    b = ReportBatcher(lo, hi, report_every=1, full_every=4)
+    nodes = [node(i) for i in range(lo, hi + 1)]
+    feed(v, lo, hi, b.encode(0, **columns(nodes)))
+    assert v.reports[3].round == 0 and v.unresolved_live() == []
+    nodes[3] = nodes[3]._replace(cost=0.5)
+    b.encode(1, **columns(nodes))  # lost
+    nodes[4] = nodes[4]._replace(cost=0.5)
+    feed(v, lo, hi, b.encode(2, **columns(nodes)))  # robot 4's row; robot 3's change is not in it
+    assert v.reports[4].round == 2 and v.reports[4].node.cost == 0.5
+    assert v.reports[3].round == 0 and v.reports[3].node.cost == 5.0  # not moved on stale state
+    assert 3 in v.unresolved_live() and 4 not in v.unresolved_live() and v.unresolved_reports == hi
+    assert not v.converged()
+    feed(v, lo, hi, b.encode(3, **columns(nodes)))  # in step again, but robot 3 is still unknown
+    assert v.reports[3].round == 0 and v.status()["unresolved"] == hi
+    feed(v, lo, hi, b.encode(4, **columns(nodes)))  # full
+    assert v.unresolved_live() == [] and v.reports[3].round == 4 and v.reports[3].node.cost == 0.5
+    assert v.reports[3].changed == 1
+
+
+def test_a_late_or_repeated_batch_is_ignored():
+    v = small_view()
+    b = ReportBatcher(0, 9, report_every=1)
+    nodes = [node(i) for i in range(10)]
+    first = b.encode(0, **columns(nodes))
+    nodes[2] = nodes[2]._replace(cost=0.5)
+    feed(v, 0, 9, b.encode(1, **columns(nodes)))
+    feed(v, 0, 9, first)
+    assert v.reports[2].node.cost == 0.5 and v.reports[2].round == 1
+
+
+def test_a_process_s_stats_count_once_in_the_totals():
+    v = small_view()
+    stats = STATS._replace(sent=100, bad=2, bad_reasons={"x": 2})
+    feed(v, 0, 9, ReportBatcher(0, 9).encode(0, **columns([node(i) for i in range(10)], stats=stats)))
+    assert type(v.reports[0]) is PackedReport and v.reports[0].stats == stats
+    totals = v.totals()
+    assert (totals["sent"], totals["bad"], totals["bad_reasons"]) == (100, 2, {"x": 2})
+    assert v.status()["bad_messages"] == 2
+
+
+def test_watch_takes_both_kinds_of_batch_and_counts_what_it_refuses():
+    keys = Keys()
+
+    class FakeHub:
+        def __init__(self) -> None:
+            self.samples: dict[str, object] = {}
+
+        def subscribe_samples(self, key: str, cb: object) -> None:
+            self.samples[key] = cb
+
+        def subscribe_alive(self, key: str, cb: object) -> None:
+            pass
+
+    v = small_view()
+    hub = FakeHub()
+    m = valid()
+    m.update(full=False, id=i64(8, 11, 14), n=3)
+    outside = msgpack.packb(m, use_bin_type=True)
+    own = encode_report(node(12), changed=0, sense_version=0, stats=STATS)
+
+    async def run() -> None:
+        watch(hub, keys, v, asyncio.Event())  # type: ignore[arg-type]
+        on_batch = hub.samples[keys.report_batch_all]
+        on_batch((keys.report_batch(10, 19), outside))
+        on_batch((keys.report_batch(10, 19), msgpack.packb({**m, "v": 9})))
+        on_batch((keys.report_batch(10, 19), msgpack.packb([12, own])))
+
+    asyncio.run(run())
+    assert v.refused == {"batch_entry": 1, "batch": 1}
+    assert type(v.reports[11]) is PackedReport and v.reports[11].round == 3
+    assert type(v.reports[12]) is not PackedReport and v.reports[12].node.cost == 14.0

@@ -34,17 +34,19 @@ I8 = npt.NDArray[np.int8]
 Bools = npt.NDArray[np.bool_]
 
 # The row columns: payload key, wire dtype (little-endian). "deg" is each row's neighbour count, "nb"
-# (not a row column) their ids one row after another.
+# (not a row column) their ids one row after another. Ids, rounds and hops travel as int32: half the
+# bytes of a full batch, most of which are neighbour ids.
+_INT32 = 2**31 - 1
 _COLUMNS = (
-    ("id", "<i8"),
+    ("id", "<i4"),
     ("cls", "<i1"),
     ("g", "<f8"),
     ("th", "<f8"),
     ("c", "<f8"),
-    ("nh", "<i8"),
-    ("hp", "<i8"),
-    ("ch", "<i8"),
-    ("sv", "<i8"),
+    ("nh", "<i4"),
+    ("hp", "<i4"),
+    ("ch", "<i4"),
+    ("sv", "<i4"),
     ("deg", "<i4"),
 )
 _KEYS = frozenset({"v", "r", "p", "full", "n", "h", "st", "nb"} | {k for k, _ in _COLUMNS})
@@ -123,7 +125,7 @@ class ReportBatcher:
     batch is due (every `full_every` rounds)."""
 
     def __init__(self, lo: int, hi: int, *, report_every: int = 2, full_every: int = 8) -> None:
-        if hi < lo or lo < 0:
+        if hi < lo or lo < 0 or hi > _INT32:
             raise ValueError(f"report batch of robots {lo}..{hi}")
         self.lo, self.hi = lo, hi
         self.report_every = report_every
@@ -171,6 +173,10 @@ class ReportBatcher:
             raise ValueError("report batch: columns of different lengths")
         if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
+        if round_no > _INT32 or any(
+            len(c) and c.max() > _INT32 for c in (cur.next_hop, cur.hops, cur.nbr_ids)
+        ):
+            raise ValueError("report batch: a round, id or hop count past int32")
 
         prev = self._prev
         hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
@@ -233,7 +239,7 @@ class ReportBatcher:
         bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
         bits[cur.ids - self.lo] = True
         nb, _ = _gather(cur.offsets, cur.nbr_ids, rows)
-        values = (
+        values: tuple[np.ndarray, ...] = (
             cur.ids,
             cur.cls,
             cur.gamma,
@@ -253,7 +259,7 @@ class ReportBatcher:
             "n": n,
             "h": np.packbits(bits, bitorder="little").tobytes(),
             "st": tuple(stats),
-            "nb": nb.astype("<i8").tobytes(),
+            "nb": nb.astype("<i4").tobytes(),
         }
         for (key, dtype), col in zip(_COLUMNS, values, strict=True):
             m[key] = col[rows].astype(dtype).tobytes()
@@ -292,16 +298,16 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
     if bits[width:].any():
         raise MessageError("report batch: the hosted bitmap has bits past the range")
     hosted_at = np.flatnonzero(bits[:width])
-    rows = len(m["id"]) // 8
+    rows = len(m["id"]) // 4
     cols: dict[str, np.ndarray] = {}
     for key, dtype in _COLUMNS:
         b = m[key]
         if len(b) != rows * np.dtype(dtype).itemsize:
             raise MessageError(f"report batch: column {key} does not have one entry per row")
         cols[key] = np.frombuffer(b, dtype=dtype)
-    if len(m["nb"]) % 8:
+    if len(m["nb"]) % 4:
         raise MessageError("report batch: nb is not an array of ids")
-    nb = np.frombuffer(m["nb"], dtype="<i8").astype(np.int64)
+    nb = np.frombuffer(m["nb"], dtype="<i4").astype(np.int64)
     ids = cols["id"].astype(np.int64)
     deg = cols["deg"].astype(np.int64)
     if n > rows or (not full and n != rows):

@@ -176,8 +176,8 @@ def valid() -> dict:
     return msgpack.unpackb(payload or b"", raw=False)
 
 
-def i64(*xs: int) -> bytes:
-    return np.array(xs, dtype="<i8").tobytes()
+def i32(*xs: int) -> bytes:
+    return np.array(xs, dtype="<i4").tobytes()
 
 
 def f64(*xs: float) -> bytes:
@@ -195,21 +195,21 @@ MALFORMED = {
     "bitmap past the range": {"h": bytes([0b00010011, 0b00001100])},
     "column too short": {"g": f64(0.5, 0.5)},
     "column not bytes": {"c": [1.0, 2.0, 3.0]},
-    "ids not ascending": {"id": i64(10, 14, 11), "h": bytes([0b00010011, 0])},
-    "a row not hosted": {"id": i64(10, 11, 15)},
+    "ids not ascending": {"id": i32(10, 14, 11), "h": bytes([0b00010011, 0])},
+    "a row not hosted": {"id": i32(10, 11, 15)},
     "full without every hosted robot": {"h": bytes([0b00110011, 0])},
     "unknown class": {"cls": np.array([0, 3, 0], dtype="<i1").tobytes()},
     "NaN gamma": {"g": f64(0.5, math.nan, 0.5)},
     "infinite cost": {"c": f64(1.0, math.inf, 1.0)},
     "negative cost": {"c": f64(1.0, -1.0, 1.0)},
     "infinite theta": {"th": f64(math.nan, -math.inf, math.nan)},
-    "next hop below -1": {"nh": i64(11, -2, 15)},
-    "changed after the round": {"ch": i64(3, 4, 3)},
-    "sv below -1": {"sv": i64(0, -5, 0)},
+    "next hop below -1": {"nh": i32(11, -2, 15)},
+    "changed after the round": {"ch": i32(3, 4, 3)},
+    "sv below -1": {"sv": i32(0, -5, 0)},
     "degrees past the ids": {"deg": np.array([2, 2, 3], dtype="<i4").tobytes()},
     "negative degree": {"deg": np.array([2, -2, 6], dtype="<i4").tobytes()},
-    "negative neighbour": {"nb": i64(11, 12, 12, 13, -15, 16)},
-    "nb not ids": {"nb": b"\x00" * 47},
+    "negative neighbour": {"nb": i32(11, 12, 12, 13, -15, 16)},
+    "nb not ids": {"nb": b"\x00" * 23},
     "stats": {"st": [1, 2]},
     "an extra key": {"x": 1},
 }
@@ -237,7 +237,7 @@ def test_a_missing_key_is_refused():
 
 def test_rows_outside_the_range_are_dropped_and_counted():
     m = valid()
-    m.update(full=False, id=i64(8, 11, 14), n=3)  # robot 8 is not this process's: its row goes
+    m.update(full=False, id=i32(8, 11, 14), n=3)  # robot 8 is not this process's: its row goes
     d = decode_report_batch(msgpack.packb(m, use_bin_type=True), 10, 19)
     assert d.refused == 1 and d.ids.tolist() == [11, 14] and d.n == 2
     assert d.nbr_offsets.tolist() == [0, 2, 4] and d.nbr_ids.tolist() == [12, 13, 15, 16]
@@ -371,7 +371,7 @@ def test_watch_takes_both_kinds_of_batch_and_counts_what_it_refuses():
     v = small_view()
     hub = FakeHub()
     m = valid()
-    m.update(full=False, id=i64(8, 11, 14), n=3)
+    m.update(full=False, id=i32(8, 11, 14), n=3)
     outside = msgpack.packb(m, use_bin_type=True)
     own = encode_report(node(12), changed=0, sense_version=0, stats=STATS)
 

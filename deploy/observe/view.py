@@ -46,6 +46,18 @@ class _Source:
         self.unresolved = np.zeros(width, dtype=np.bool_)
         self.nodes: list[NodeReport | None] = [None] * width
         self.entries: list[PackedReport | None] = [None] * width
+        # rounds, changed and sense_version as Python lists, made when the judge first reads them after
+        # a batch: it reads every robot's, and a list costs a third of a numpy element's read
+        self.lists: tuple[list[int], list[int], list[int | None]] | None = None
+
+    def read(self) -> tuple[list[int], list[int], list[int | None]]:
+        if self.lists is None:
+            self.lists = (
+                self.rounds.tolist(),
+                self.changed.tolist(),
+                _nullable(self.sense_version, self.sense_version < 0),
+            )
+        return self.lists
 
 
 class PackedReport:
@@ -61,16 +73,18 @@ class PackedReport:
 
     @property
     def round(self) -> int:
-        return int(self._src.rounds[self._at])
+        lists = self._src.lists or self._src.read()
+        return lists[0][self._at]
 
     @property
     def changed(self) -> int:
-        return int(self._src.changed[self._at])
+        lists = self._src.lists or self._src.read()
+        return lists[1][self._at]
 
     @property
     def sense_version(self) -> int | None:
-        sv = int(self._src.sense_version[self._at])
-        return None if sv < 0 else sv
+        lists = self._src.lists or self._src.read()
+        return lists[2][self._at]
 
     @property
     def stats(self) -> Stats:
@@ -200,7 +214,7 @@ class SwarmView:
         moved = bool(np.any(src.changed[at] != batch.changed[:take]))
         src.changed[at] = batch.changed[:take]
         src.sense_version[at] = batch.sense_version[:take]
-        src.round, src.stats = batch.round, batch.stats
+        src.round, src.stats, src.lists = batch.round, batch.stats, None
         hosted = batch.hosted - lo
         src.rounds[hosted[~src.unresolved[hosted]]] = batch.round
         moved |= self._take_rows(src, batch, take)

@@ -1,7 +1,8 @@
 """`swarmpath monitor --connect ENDPOINT --out DIR`: observe a swarm, decide convergence, write results.
 
 The monitor is an observer, not a robot (deploy/observe/view.py holds what it sees): it waits for
-the world service's token, subscribes to every report/<id> and alive/<id> token and reads
+the world service's token, subscribes to every report/<id>, reports/<lo>-<hi> (a packed process's
+reports together) and alive/<id> token and reads
 world/truth, the ground truth it needs to place the robots' own-frame reports in the global frame.
 Unless told otherwise it also starts the swarm (world/admin/start) once every robot of the world is
 alive. Converged (sim_world/convergence.py): every live robot has reported on its current reading

@@ -256,7 +256,8 @@ class SwarmView:
             if reports.get(rid) is not entry:
                 reports[rid] = entry
                 fresh = True
-            unresolved.discard(rid)
+                if unresolved:  # a robot that sent its own reports before
+                    unresolved.discard(rid)
         return fresh
 
     @property

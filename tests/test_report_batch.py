@@ -10,6 +10,7 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from test_reports import FakeHub
 
 from agent.core.types import NodeReport, SafetyClass
 from agent.keys import Keys
@@ -358,16 +359,6 @@ def test_a_process_s_stats_count_once_in_the_totals():
 def test_watch_takes_both_kinds_of_batch_and_counts_what_it_refuses():
     keys = Keys()
 
-    class FakeHub:
-        def __init__(self) -> None:
-            self.samples: dict[str, object] = {}
-
-        def subscribe_samples(self, key: str, cb: object) -> None:
-            self.samples[key] = cb
-
-        def subscribe_alive(self, key: str, cb: object) -> None:
-            pass
-
     v = small_view()
     hub = FakeHub()
     m = valid()
@@ -386,3 +377,36 @@ def test_watch_takes_both_kinds_of_batch_and_counts_what_it_refuses():
     assert v.refused == {"batch_entry": 1, "batch": 1}
     assert type(v.reports[11]) is PackedReport and v.reports[11].round == 3
     assert type(v.reports[12]) is not PackedReport and v.reports[12].node.cost == 14.0
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_whatever_changes_the_view_holds_every_robot_as_it_is_now(seed):
+    """Random rounds of random changes (any field, neighbour lists, robots joining and leaving): after
+    each round, sent or not, the view's node of every hosted robot is the robot's node now."""
+    rng = np.random.default_rng(seed)
+    lo, hi = 0, 39
+    v = small_view()
+    b = ReportBatcher(lo, hi, report_every=int(rng.integers(1, 4)), full_every=int(rng.integers(2, 9)))
+    nodes = {i: node(i) for i in range(lo, hi + 1) if rng.random() < 0.7}
+    sent = -1
+    for rnd in range(25):
+        for i in list(nodes):
+            if rng.random() < 0.15:
+                n = nodes[i]
+                nodes[i] = n._replace(
+                    cost=None if rng.random() < 0.2 else float(rng.integers(0, 4)),
+                    gamma=float(rng.integers(0, 2)) / 2,
+                    theta_d=None if rng.random() < 0.5 else 0.5,
+                    neighbors=tuple(sorted(rng.choice(60, int(rng.integers(0, 4)), replace=False).tolist())),
+                    seq=n.seq + int(rng.integers(0, 2)),
+                )
+        if rng.random() < 0.1:
+            nodes.pop(int(rng.choice(list(nodes))), None)
+        if rng.random() < 0.1:
+            nodes.setdefault(int(rng.integers(lo, hi + 1)), node(0)._replace(id=0))
+        hosted = [nodes[i]._replace(id=i) for i in sorted(nodes)]
+        if feed(v, lo, hi, b.encode(rnd, **columns(hosted))) is not None:
+            sent = rnd
+        for n in hosted:
+            got = v.reports[n.id]
+            assert got.round == sent and got.node == n._replace(round=got.node.round, seq=0, request=False)

@@ -36,6 +36,19 @@ def raw(*items) -> bytes:
     return msgpack.packb(list(items), use_bin_type=True)
 
 
+class FakeHub:
+    """What deploy.observe.view.watch asks of a Hub: its callbacks, for a test to call."""
+
+    def __init__(self) -> None:
+        self.samples: dict[str, object] = {}
+
+    def subscribe_samples(self, key: str, cb: object) -> None:
+        self.samples[key] = cb
+
+    def subscribe_alive(self, key: str, cb: object) -> None:
+        pass
+
+
 def view() -> SwarmView:
     scn = load_scenario("fig11a_rotation_penalty")
     truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
@@ -193,16 +206,6 @@ def test_the_monitor_counts_what_it_refuses_by_reason_and_sums_the_agents_reason
     from deploy.observe.view import watch
 
     keys = Keys()
-
-    class FakeHub:
-        def __init__(self) -> None:
-            self.samples: dict[str, object] = {}
-
-        def subscribe_samples(self, key: str, cb: object) -> None:
-            self.samples[key] = cb
-
-        def subscribe_alive(self, key: str, cb: object) -> None:
-            pass
 
     v = view()
     hub = FakeHub()

@@ -174,9 +174,9 @@ class ReportBatcher:
         if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
         if round_no > _INT32 or any(
-            len(c) and c.max() > _INT32 for c in (cur.next_hop, cur.hops, cur.nbr_ids)
+            len(c) and c.max() > _INT32 for c in (cur.next_hop, cur.hops, cur.sense_version, cur.nbr_ids)
         ):
-            raise ValueError("report batch: a round, id or hop count past int32")
+            raise ValueError("report batch: a round, id, hop count or reading version past int32")
 
         prev = self._prev
         hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)

@@ -20,7 +20,7 @@ import bisect
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
-from typing import NamedTuple, cast
+from typing import NamedTuple
 
 import numpy as np
 import zenoh
@@ -28,14 +28,14 @@ import zenoh
 from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
 from agent.core.synchronizer import AlphaSynchronizer
-from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.types import Mission, SensorReading
 from agent.core.wire import WireError, decode, encode
 from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import BulkSensors, Sensors
 from agent.keys import Keys, batch_range, batch_runs, robot_id
 from agent.loss import MessageLoss
-from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
-from agent.messages import encode_batch as encode_report_batch
+from agent.messages import Stats, encode_report
+from agent.report_batch import ReportBatcher
 from agent.runtime import AgentConfig, Wake, decode_control
 
 
@@ -282,6 +282,7 @@ class PackedAgents:
             if control.kill and self.on_kill is not None and len(self.nodes.ids) == 1:
                 self.on_kill()
             self._killed.add(rid)
+            self._pending.add(rid)
             self._wake.set()
 
     def _on_any_control(self, sample: tuple[str, bytes]) -> None:
@@ -335,6 +336,7 @@ class PackedAgents:
     def _apply_readings(self, changed: set[int]) -> bool:
         """Take the changed readings (a robot with none has left the world); False once none is left."""
         readings = self.sensors.readings()
+        self._reports.stale = True
         ids = self._hosted()
         for rid in sorted(changed & (ids | self._own)):
             reading = readings.get(rid)
@@ -368,7 +370,7 @@ class PackedAgents:
         while self._stop is None:
             self.hub.poll()
             now = self.clock()
-            if self._pending or self._killed & self._hosted():
+            if self._pending:
                 pending, self._pending = self._pending, set()
                 if not self._apply_readings(pending | self._killed):
                     self._stop = "killed" if self._killed else "removed"
@@ -478,62 +480,64 @@ class PackedAgents:
 
 
 class _Reporter:
-    """Reports of the hosted robots, per robot in the report batch of its run (docs/protocol.md)."""
+    """The hosted robots' reports: one report batch per run and round (agent/report_batch.py), and
+    a full report every round for a robot alone between gaps of the process's ids."""
 
     def __init__(self, agents: PackedAgents) -> None:
         self.agents = agents
-        self._last: dict[int, tuple[object, ...]] = {}  # robot -> key of its last report
-        self._last_round: dict[int, int] = {}
-        self._settled: dict[int, tuple[object, ...]] = {}
+        every, full = agents.config.report_every, agents.config.full_every
+        self._batchers = {
+            run: ReportBatcher(*run, report_every=every, full_every=full) for run in agents._runs
+        }
+        self._settled: dict[int, tuple[float | None, int | None, int, bool]] = {}  # of lone robots
         self._changed: dict[int, int] = {}
-        self._full: dict[int, tuple[tuple[object, ...], int]] = {}
+        self._versions: Ints = np.zeros(0, np.int64)
+        self._versions_of: Ints | None = None  # the ids _versions is for
+        self.stale = True  # readings changed: versions to be looked up again
+
+    def _sense_versions(self, ids: Ints) -> Ints:
+        if self.stale or self._versions_of is None or not np.array_equal(self._versions_of, ids):
+            versions = self.agents.sensors.versions
+            self._versions = np.array([versions.get(rid, -1) for rid in ids.tolist()], np.int64)
+            self._versions_of, self.stale = ids, False
+        return self._versions
 
     def report(self, rnd: int, out: Round) -> None:
         a = self.agents
-        nodes, config = a.nodes, a.config
-        ids = nodes.ids.tolist()
-        versions: Mapping[int, int] = a.sensors.versions
+        nodes, said = a.nodes, out.said
+        ids, off = nodes.ids, nodes.off
+        versions = self._sense_versions(ids)
         stats = a.statistics()
-        zero = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
-        boxes: dict[tuple[int, int], dict[int, bytes]] = {}
-        carrier = ids[0] if ids else None
-        for k, rid in enumerate(ids):
-            report: NodeReport = out.report(nodes, k, rnd)
+        for run, batcher in self._batchers.items():
+            lo, hi = int(np.searchsorted(ids, run[0])), int(np.searchsorted(ids, run[1], side="right"))
+            rows = slice(lo, hi)
+            payload = batcher.encode(
+                rnd, ids[rows], said.cls[rows], out.gamma[rows], said.theta[rows], said.cost[rows],
+                out.next_hop[rows], out.hops[rows], said.seq[rows], said.request[rows],
+                off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats,
+            )  # fmt: skip
+            if payload is not None:
+                a._publishers[run][1].put(payload)
+        for rid in a._singles:
+            try:
+                k = nodes.position(rid)
+            except KeyError:
+                continue
+            report = out.report(nodes, k, rnd)
             settled = report.settled_state()
             if self._settled.get(rid) != settled:
-                self._changed[rid] = rnd
-                self._settled[rid] = settled
-            changed = self._changed[rid]
-            key = (report.cls, *settled, report.theta_d, report.neighbors)
-            if not (
-                key != self._last.get(rid)
-                or rnd - self._last_round.get(rid, -(1 << 30)) >= config.report_every
-                or rnd == changed + QUIET_ROUNDS
-            ):
-                continue
-            self._last[rid], self._last_round[rid] = key, rnd
-            node = cast("tuple[object, ...]", report[NODE_PART])
-            full = self._full.get(rid)
-            if full is None or node != full[0] or rnd - full[1] >= config.full_every:
-                self._full[rid] = (node, rnd)
-                base = None
-            else:
-                base = full[1]
+                self._settled[rid], self._changed[rid] = settled, rnd
+            version = int(versions[k])
             payload = encode_report(
                 report,
-                changed=changed,
-                sense_version=versions.get(rid),
-                stats=stats if rid == carrier else zero,
-                base=base,
+                changed=self._changed[rid],
+                sense_version=None if version < 0 else version,
+                stats=stats if not self._batchers and rid == a._singles[0] else _NO_STATS,
             )
-            run = next(r for r in a._publishers if r[0] <= rid <= r[1])
-            boxes.setdefault(run, {})[rid] = payload
-        for run, box in boxes.items():
-            pub = a._publishers[run][1]
-            if run[0] == run[1]:
-                pub.put(box[run[0]])
-            else:
-                pub.put(encode_report_batch(box))
+            a._publishers[(rid, rid)][1].put(payload)
+
+
+_NO_STATS = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)  # the process's are in its batches
 
 
 class EachRobotSensors:

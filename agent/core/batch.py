@@ -28,7 +28,7 @@ import numpy.typing as npt
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.cost import ANGLE_NOISE
 from agent.core.node import TIE_RELATIVE, Rule
-from agent.core.types import Metric, Mission, NodeReport, SafetyClass, SensorReading, StateMessage
+from agent.core.types import CostParams, Metric, Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
@@ -122,6 +122,16 @@ class Round:
     next_hop: Ints  # NONE: no route (or the goal)
     hops: Ints  # NONE: no route
 
+    def merged(self, rows: Ints, sub: Round) -> Round:
+        """This round with the robots at positions `rows` replaced by `sub`'s."""
+        said = Messages(self.said.cls.copy(), self.said.cost.copy(), self.said.theta.copy(),
+                        self.said.hops.copy(), self.said.seq.copy(), self.said.request.copy())  # fmt: skip
+        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
+            getattr(said, name)[rows] = getattr(sub.said, name)
+        out = Round(said, self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
+        out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
+        return out
+
     def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:
         """Robot k's NodeReport, as BellmanFordNode.step would give it."""
         m = self.said.message(k, round_no)
@@ -171,6 +181,7 @@ class BatchNodes:
         self.fd_hops: Ints = np.zeros(k, np.int64)
         self._readings: dict[int, SensorReading] = {}
         self._built = False
+        self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
         self.is_goal: Bools = np.zeros(0, bool)
         # per robot, from its reading
         self.cls: Codes = np.zeros(0, np.int8)
@@ -218,6 +229,7 @@ class BatchNodes:
             setattr(self, name, new)
         self.ids = ids
         self._built = False
+        self._memo = None
 
     def _build(self) -> None:
         """Per-robot and per-edge arrays from the readings (whenever one changed)."""
@@ -254,6 +266,7 @@ class BatchNodes:
         self.rel_heading = np.array(rel, np.float64)
         self.is_goal = self.ids == self.mission.goal
         self._built = True
+        self._memo = None
 
     def edges(self) -> tuple[Ints, Ints]:
         """(owner position, neighbour id) of every edge, for callers that gather an Inbox."""
@@ -268,11 +281,144 @@ class BatchNodes:
 
     # --- one round --------------------------------------------------------------------------------------
 
-    def _weights(self, m: Messages) -> tuple[Floats, Bools]:
+    def step(self, inbox: Inbox) -> Round:
+        """One round for every robot from its inbox (per edge, in the order of edges()).
+
+        Like BellmanFordNode.step's memo: a robot whose inbox and state are those of the previous
+        round says what it said then, so only the others are computed (once the wave has passed a
+        robot, and before it reaches it, that is most robots of most rounds)."""
+        if not self._built:
+            self._build()
+        before = _State(self.seq.copy(), self.has_fd.copy(), self.fd_seq.copy(), self.fd_cost.copy(),
+                        self.fd_hops.copy())  # fmt: skip
+        memo = self._memo
+        if memo is None:
+            frame = self._frame(None)
+            out = frame.round(inbox, self.mission, self.rule)
+            after = frame.state
+        else:
+            dirty = before.differs(memo.before)
+            changed = _edges_differ(inbox, memo.inbox)
+            dirty[self.owner[changed]] = True
+            robots = np.flatnonzero(dirty)
+            out, after = memo.out, memo.after
+            if len(robots):
+                frame = self._frame(robots)
+                sub = frame.round(_take_inbox(inbox, frame.edges), self.mission, self.rule)
+                out = out.merged(robots, sub)
+                after = after.merged(robots, frame.state)
+        self._memo = _Memo(inbox, before, after, out)
+        self.seq, self.has_fd, self.fd_seq = after.seq.copy(), after.has_fd.copy(), after.fd_seq.copy()
+        self.fd_cost, self.fd_hops = after.fd_cost.copy(), after.fd_hops.copy()
+        return out
+
+    def _frame(self, robots: Ints | None) -> _Frame:
+        """The arrays of the robots at positions `robots` (None: all), their edges renumbered."""
+        state = _State(self.seq, self.has_fd, self.fd_seq, self.fd_cost, self.fd_hops)
+        if robots is None:
+            edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
+            return _Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
+                          self.nbr, self.range, self.rel_heading, edges)  # fmt: skip
+        degree = self.off[robots + 1] - self.off[robots]
+        off = np.zeros(len(robots) + 1, np.int64)
+        np.cumsum(degree, out=off[1:])
+        owner = np.repeat(np.arange(len(robots), dtype=np.int64), degree)
+        edges = self.off[robots][owner] + (np.arange(off[-1], dtype=np.int64) - off[:-1][owner])
+        return _Frame(
+            self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
+            state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges], edges,
+        )  # fmt: skip
+
+
+@dataclass
+class _State:
+    """The node state that outlives a round: seq and the feasibility distance, per robot."""
+
+    seq: Ints
+    has_fd: Bools
+    fd_seq: Ints
+    fd_cost: Floats
+    fd_hops: Ints
+
+    def copy(self) -> _State:
+        return _State(self.seq.copy(), self.has_fd.copy(), self.fd_seq.copy(), self.fd_cost.copy(),
+                      self.fd_hops.copy())  # fmt: skip
+
+    def take(self, rows: Ints) -> _State:
+        return _State(
+            self.seq[rows], self.has_fd[rows], self.fd_seq[rows], self.fd_cost[rows], self.fd_hops[rows]
+        )
+
+    def differs(self, other: _State) -> Bools:
+        out: Bools = (
+            (self.seq != other.seq)
+            | (self.has_fd != other.has_fd)
+            | (self.fd_seq != other.fd_seq)
+            | (self.fd_cost != other.fd_cost)
+            | (self.fd_hops != other.fd_hops)
+        )
+        return out
+
+    def merged(self, rows: Ints, sub: _State) -> _State:
+        out = self.copy()
+        out.seq[rows], out.has_fd[rows], out.fd_seq[rows] = sub.seq, sub.has_fd, sub.fd_seq
+        out.fd_cost[rows], out.fd_hops[rows] = sub.fd_cost, sub.fd_hops
+        return out
+
+
+@dataclass
+class _Memo:
+    inbox: Inbox
+    before: _State
+    after: _State
+    out: Round
+
+
+def _same_floats(a: Floats, b: Floats) -> Bools:
+    out: Bools = (a == b) | (np.isnan(a) & np.isnan(b))
+    return out
+
+
+def _edges_differ(a: Inbox, b: Inbox) -> Bools:
+    """Per edge: does robot owner[e] hold something else from nbr[e] than last round?"""
+    ma, mb = a.msgs, b.msgs
+    out: Bools = (
+        (a.heard != b.heard)
+        | (ma.cls != mb.cls)
+        | ~_same_floats(ma.cost, mb.cost)
+        | ~_same_floats(ma.theta, mb.theta)
+        | (ma.hops != mb.hops)
+        | (ma.seq != mb.seq)
+        | (ma.request != mb.request)
+    )
+    return out
+
+
+def _take_inbox(inbox: Inbox, edges: Ints) -> Inbox:
+    return Inbox(inbox.heard[edges], inbox.msgs.take(edges))
+
+
+@dataclass
+class _Frame:
+    """Some robots (all, or those with new inputs) with their edges renumbered 0.. (CSR): what one
+    round computes from. `state` is theirs, updated by round()."""
+
+    cls: Codes
+    theta: Floats
+    gamma: Floats
+    is_goal: Bools
+    state: _State
+    off: Ints
+    owner: Ints
+    nbr: Ints
+    range: Floats
+    rel_heading: Floats
+    edges: Ints  # the positions of these edges among all of BatchNodes' edges
+
+    def weights(self, m: Messages, p: CostParams) -> tuple[Floats, Bools]:
         """w(u, v) along every edge from the neighbour's class and theta_d, and where it exists.
 
         agent/core/cost.py edge_cost as columns, with the neighbour's theta turned into u's frame."""
-        p = self.mission.cost
         u_cls = self.cls[self.owner]
         exists = (u_cls != U_CODE) & (m.cls != U_CODE)
         d = np.ones(len(self.range)) if p.metric is Metric.HOPS else self.range
@@ -291,39 +437,34 @@ class BatchNodes:
             w[both] = minor[both] + tau * gap
         return w, exists
 
-    def step(self, inbox: Inbox) -> Round:
-        """One round for every robot from its inbox (per edge, in the order of edges())."""
-        if not self._built:
-            self._build()
-        k = len(self.ids)
+    def round(self, inbox: Inbox, mission: Mission, rule: Rule) -> Round:
+        k = len(self.cls)
+        st = self.state
         m, heard = inbox.msgs, inbox.heard
         owner, starts = self.owner, self.off[:-1]
         empty = self.off[1:] == starts
         u_cls = self.cls
-        feasible_rule = self.rule is Rule.FEASIBLE
+        feasible_rule = rule is Rule.FEASIBLE
 
-        w, exists = self._weights(m)
-        m_has_cost = ~np.isnan(m.cost)
-        valid = heard & m_has_cost & exists  # an offer: w + its cost, hops + 1, via nbr, its seq
+        w, exists = self.weights(m, mission.cost)
+        valid = heard & ~np.isnan(m.cost) & exists  # an offer: w + its cost, hops + 1, via nbr, its seq
         offer = w + m.cost
         o_hops = m.hops + 1
         asking = heard & m.request
 
-        # FD before this round, per edge
-        e_has, e_seq = self.has_fd[owner], self.fd_seq[owner]
-        e_cost, e_hops = self.fd_cost[owner], self.fd_hops[owner]
-        below_fd = (m.cost < e_cost) | ((m.cost == e_cost) & (m.hops < e_hops))
-        if feasible_rule:
-            feasible = valid & (~e_has | (m.seq > e_seq) | ((m.seq == e_seq) & below_fd))
+        if feasible_rule:  # by FD before this round
+            e_seq, e_cost, e_hops = st.fd_seq[owner], st.fd_cost[owner], st.fd_hops[owner]
+            below_fd = (m.cost < e_cost) | ((m.cost == e_cost) & (m.hops < e_hops))
+            feasible = valid & (~st.has_fd[owner] | (m.seq > e_seq) | ((m.seq == e_seq) & below_fd))
         else:
             feasible = valid
 
-        route_cost, route_hops, route_next, route_seq, has_route = self._pick(
+        route_cost, route_hops, route_next, route_seq, has_route = self.pick(
             feasible, offer, o_hops, m.seq, starts, empty
         )
         chooses = (u_cls != U_CODE) & ~self.is_goal
         has_route &= chooses
-        seq = self.seq.copy()
+        seq = st.seq.copy()
         request = np.zeros(k, bool)
 
         # the goal: answers the newest request with a newer seq
@@ -339,11 +480,11 @@ class BatchNodes:
             route_seq[goal] = seq[goal]
 
         if feasible_rule:
-            request = self._feasibility(
+            request = self.feasibility(
                 chooses, has_route, route_cost, route_hops, route_seq, seq, valid, offer, m, asking,
                 starts, empty,
             )  # fmt: skip
-        self.seq = seq
+        st.seq = seq
 
         cost = np.where(has_route, route_cost, np.nan)
         hops = np.where(has_route, route_hops, NONE)
@@ -353,12 +494,12 @@ class BatchNodes:
         )
         return Round(said, self.gamma.copy(), next_hop, hops)
 
-    def _pick(
+    def pick(
         self, eligible: Bools, offer: Floats, o_hops: Ints, o_seq: Ints, starts: Ints, empty: Bools
     ) -> tuple[Floats, Ints, Ints, Ints, Bools]:
         """node._pick per robot: the cheapest eligible offer, ties (within TIE_RELATIVE) to the fewest
         hops, then the lowest neighbour id. Returns (cost, hops, next hop, seq, has one)."""
-        k = len(self.ids)
+        k = len(self.cls)
         lowest = _segment_min(np.where(eligible, offer, np.inf), starts, empty, np.inf)
         bound = lowest + np.abs(lowest) * TIE_RELATIVE
         within = eligible & (offer <= bound[self.owner])
@@ -372,7 +513,7 @@ class BatchNodes:
         has[at] = True
         return cost, hops, nxt, seq, has
 
-    def _feasibility(
+    def feasibility(
         self,
         chooses: Bools,
         has_route: Bools,
@@ -389,36 +530,36 @@ class BatchNodes:
     ) -> Bools:
         """node._update_feasibility and the refused-route request of node._choose, for the robots that
         choose a route (not U, not the goal). Updates seq and FD in place; returns the requests."""
-        k = len(self.ids)
-        owner = self.owner
+        k = len(self.cls)
+        st, owner = self.state, self.owner
         routed = chooses & has_route
         retracted = chooses & ~has_route
         # a route: take its seq, move FD if it is newer or smaller
         moved = routed & (
-            ~self.has_fd
-            | (route_seq > self.fd_seq)
-            | (route_cost < self.fd_cost)
-            | ((route_cost == self.fd_cost) & (route_hops < self.fd_hops))
+            ~st.has_fd
+            | (route_seq > st.fd_seq)
+            | (route_cost < st.fd_cost)
+            | ((route_cost == st.fd_cost) & (route_hops < st.fd_hops))
         )
         seq[routed] = route_seq[routed]
-        self.fd_seq = np.where(moved, route_seq, self.fd_seq)
-        self.fd_cost = np.where(moved, route_cost, self.fd_cost)
-        self.fd_hops = np.where(moved, route_hops, self.fd_hops)
-        self.has_fd = self.has_fd | moved
+        st.fd_seq = np.where(moved, route_seq, st.fd_seq)
+        st.fd_cost = np.where(moved, route_cost, st.fd_cost)
+        st.fd_hops = np.where(moved, route_hops, st.fd_hops)
+        st.has_fd = st.has_fd | moved
         # pass requests on from farther out, unless this route answers them
         e_routed = routed[owner]
         onward = asking & e_routed & (m.seq >= seq[owner]) & (np.isnan(m.cost) | (m.hops > route_hops[owner]))
         request = np.bincount(owner[onward], minlength=k) > 0
         # retracted after having routed: ask for a seq newer than the stale routes'
-        stale = retracted & self.has_fd
-        seq[stale] = self.fd_seq[stale]
+        stale = retracted & st.has_fd
+        seq[stale] = st.fd_seq[stale]
         request |= stale
         # a refused offer that beats the route asks for a newer seq too (RFC 8966, 3.8.2.2)
-        e_seq, e_cost, e_hops = self.fd_seq[owner], self.fd_cost[owner], self.fd_hops[owner]
+        e_seq, e_cost, e_hops = st.fd_seq[owner], st.fd_cost[owner], st.fd_hops[owner]
         below = (m.cost < e_cost) | ((m.cost == e_cost) & (m.hops < e_hops))
         refused = valid & (routed & ~request)[owner] & (m.seq == e_seq) & ~below
         if np.any(refused):
-            r_cost, _, _, _, r_has = self._pick(refused, offer, m.hops + 1, m.seq, starts, empty)
+            r_cost, _, _, _, r_has = self.pick(refused, offer, m.hops + 1, m.seq, starts, empty)
             threshold = route_cost * (1 - TIE_RELATIVE)
             request |= routed & r_has & (r_cost < threshold)
         return request

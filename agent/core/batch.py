@@ -323,7 +323,9 @@ class BatchNodes:
         off = np.zeros(len(robots) + 1, np.int64)
         np.cumsum(degree, out=off[1:])
         owner = np.repeat(np.arange(len(robots), dtype=np.int64), degree)
-        edges = self.off[robots][owner] + (np.arange(off[-1], dtype=np.int64) - off[:-1][owner])
+        edges = (self.off[robots][owner] + (np.arange(off[-1], dtype=np.int64) - off[:-1][owner])).astype(
+            np.int64
+        )
         return _Frame(
             self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
             state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges], edges,

@@ -103,6 +103,15 @@ class Keys:
     def sense_all(self) -> str:
         return f"{self.base}/world/sense/*"
 
+    def sense_bulk(self, lo: int, hi: int) -> str:
+        """Queryable and push channel of the readings of robots lo..hi (lo <= hi) in one payload: one
+        per run of consecutive ids a packed process hosts (id_spans)."""
+        return f"{self.base}/world/sense_bulk/{lo}-{hi}"
+
+    @property
+    def sense_bulk_all(self) -> str:
+        return f"{self.base}/world/sense_bulk/*"
+
     @property
     def world_alive(self) -> str:
         """Liveliness token of the world service, declared once every queryable is: what agents,
@@ -155,25 +164,34 @@ def robot_id(key: str) -> int:
     return int(tail)
 
 
-def batch_range(key: str) -> tuple[int, int]:
-    """(lo, hi) at the end of a batch key such as swarmpath/s/batch/10-19."""
+def id_span(key: str) -> tuple[int, int]:
+    """(lo, hi), lo <= hi, at the end of a key such as swarmpath/s/world/sense_bulk/10-19."""
     lo, sep, hi = key.rsplit("/", 1)[-1].partition("-")
-    if not (sep and lo.isdigit() and hi.isdigit()) or int(hi) <= int(lo):
+    if not (sep and lo.isdigit() and hi.isdigit()) or int(hi) < int(lo):
         raise ValueError(f"no robot id range at the end of {key!r}")
     return int(lo), int(hi)
+
+
+def batch_range(key: str) -> tuple[int, int]:
+    """(lo, hi) at the end of a batch key such as swarmpath/s/batch/10-19 (a batch has lo < hi)."""
+    lo, hi = id_span(key)
+    if hi == lo:
+        raise ValueError(f"no robot id range at the end of {key!r}")
+    return lo, hi
+
+
+def id_spans(ids: Iterable[int]) -> list[tuple[int, int]]:
+    """The runs of consecutive ids, as (lo, hi), a robot between gaps a run of its own."""
+    spans: list[tuple[int, int]] = []
+    for rid in sorted(set(ids)):
+        if spans and spans[-1][1] == rid - 1:
+            spans[-1] = (spans[-1][0], rid)
+        else:
+            spans.append((rid, rid))
+    return spans
 
 
 def batch_runs(ids: Iterable[int]) -> list[tuple[int, int]]:
     """The runs of two or more consecutive ids, as (lo, hi): what a process hosting `ids` batches.
     A robot alone (in its process, or between gaps) keeps its own state key."""
-    runs: list[tuple[int, int]] = []
-    ordered = sorted(set(ids))
-    i = 0
-    while i < len(ordered):
-        j = i
-        while j + 1 < len(ordered) and ordered[j + 1] == ordered[j] + 1:
-            j += 1
-        if j > i:
-            runs.append((ordered[i], ordered[j]))
-        i = j + 1
-    return runs
+    return [(lo, hi) for lo, hi in id_spans(ids) if hi > lo]

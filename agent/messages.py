@@ -6,6 +6,7 @@ every field. Decoders raise MessageError (a ValueError) for anything that is not
 never another exception.
 
 - reading: a robot's sensing in its own frame, as the world service serves it
+- readings: the readings of robots lo..hi in one payload, for a process that hosts many robots
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
            short form leaves out a node part that is unchanged since the robot's latest full report
@@ -126,6 +127,54 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
         if isinstance(exc, MessageError):
             raise
         raise MessageError(f"reading: {exc!r}") from None
+
+
+READINGS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Readings:
+    """The readings of robots lo..hi in one payload (docs/protocol.md, "Readings in bulk")."""
+
+    epoch: int  # the world service's start that sent it; every entry is of this epoch
+    version: int  # the world's version when it was sent; no entry is newer
+    lo: int
+    hi: int
+    entries: list[tuple[int, ReadingUpdate]]  # ids ascending, each in lo..hi
+
+
+def encode_readings(epoch: int, version: int, lo: int, hi: int, flat: list[int | bytes]) -> bytes:
+    """`flat` is [id, reading, id, reading, ...], ids ascending in lo..hi, each reading a payload of
+    encode_reading: the world sends the payloads it holds for world/sense/<id> as they are."""
+    return pack({"v": READINGS_VERSION, "ep": epoch, "wv": version, "lo": lo, "hi": hi, "rd": flat})
+
+
+def decode_readings(payload: bytes) -> Readings:
+    """Strict: a payload the world would not send (an entry that does not decode, of another epoch,
+    newer than the payload, outside lo..hi or out of order) raises MessageError as a whole."""
+    m = unpack_map(payload, "readings", versions=(READINGS_VERSION,))
+    try:
+        epoch, version = _int(m["ep"], "ep"), _int(m["wv"], "wv")
+        lo, hi = _int(m["lo"], "lo"), _int(m["hi"], "hi")
+        flat = m["rd"]
+    except KeyError as exc:
+        raise MessageError(f"readings: {exc!r}") from None
+    if min(epoch, version, lo) < 0 or hi < lo:
+        raise MessageError("readings: ep, wv, lo and hi are natural numbers, lo <= hi")
+    if not isinstance(flat, list) or len(flat) % 2:
+        raise MessageError("readings: rd is not an id/reading array")
+    entries = []
+    last = lo - 1
+    for k in range(0, len(flat), 2):
+        rid, p = flat[k], flat[k + 1]
+        if type(rid) is not int or not last < rid <= hi or type(p) is not bytes:
+            raise MessageError(f"readings: entry {k // 2} is not a new id of {lo}..{hi} and a reading")
+        upd = decode_reading(p)
+        if upd.epoch != epoch or upd.version > version:
+            raise MessageError(f"readings: robot {rid}'s reading is of another epoch or newer than wv")
+        entries.append((rid, upd))
+        last = rid
+    return Readings(epoch, version, lo, hi, entries)
 
 
 # --- mission --------------------------------------------------------------------------------------------

@@ -4,6 +4,8 @@
 
 Queryables (docs/protocol.md has every payload):
     world/sense/<id>   that robot's SensorReading (msgpack); also pushed there whenever it changes
+    world/sense_bulk/<lo>-<hi>  the readings of robots lo..hi in one payload (or a few); once asked,
+                       the changed readings of lo..hi are pushed there too, one sample per change
     world/mission      object, cost parameters, goal id
     world/start        whether the swarm was started; pushed there when it starts
     world/truth        the scenario and every change applied since: for observers, never for agents
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import bisect
 import json
 import os
 import secrets
@@ -34,9 +37,17 @@ import zenoh
 
 from agent.core.types import SensorReading
 from agent.hub import Hub
-from agent.keys import Keys, robot_id
+from agent.keys import Keys, id_span, robot_id
 from agent.lifecycle import stop_event
-from agent.messages import VERSION, MessageError, encode_mission, encode_reading, pack, unpack_map
+from agent.messages import (
+    VERSION,
+    MessageError,
+    encode_mission,
+    encode_reading,
+    encode_readings,
+    pack,
+    unpack_map,
+)
 from agent.zconfig import config_from_args
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
@@ -45,6 +56,7 @@ from sim_world.world import World
 __all__ = ["Journal", "JournalError", "WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
 
 JOURNAL_VERSION = 1
+BULK_CHUNK = 2048  # readings per reply to a bulk query: a 10,000-robot process gets a few replies
 
 
 class AdminError(ValueError):
@@ -130,6 +142,10 @@ class WorldService:
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
+        self._ids: list[int] = []  # the robots of the world, ascending: the keys of _payloads
+        # The runs lo..hi a bulk query asked about: after a change, each gets its changed readings in
+        # one push. A restarted service learns them again from the queries its agents make then.
+        self._spans: set[tuple[int, int]] = set()
         self._mission = encode_mission(scenario.mission)
         self._refresh(push=False)
         for record in journal.records if journal is not None else ():
@@ -169,6 +185,7 @@ class WorldService:
     def declare(self) -> None:
         h, k = self.hub, self.keys
         h.declare_queryable(k.sense_all, self._on_sense)
+        h.declare_queryable(k.sense_bulk_all, self._on_sense_bulk)
         h.declare_queryable(k.mission, lambda q: self._reply(q, k.mission, self._mission))
         h.declare_queryable(k.start, lambda q: self._reply(q, k.start, self._start_payload()))
         h.declare_queryable(k.truth, lambda q: self._reply(q, k.truth, pack(self.truth())))
@@ -195,18 +212,55 @@ class WorldService:
     def _refresh(self, push: bool) -> None:
         readings = self.world.sense_all()
         version = self.world.version
+        changed: dict[int, bytes] = {}  # what robots hear: their new reading, or that they left
+        joined_or_left = False
         for rid in [r for r in self._readings if r not in readings]:  # removed robots hear it once
             del self._readings[rid], self._payloads[rid]
             self.sense_version.pop(rid, None)
-            if push:
-                self.hub.session.put(self.keys.sense(rid), encode_reading(None, version, self.epoch))
+            changed[rid] = encode_reading(None, version, self.epoch)
+            joined_or_left = True
         for rid, reading in readings.items():
             if self._readings.get(rid) != reading:
+                joined_or_left = joined_or_left or rid not in self._readings
                 self._readings[rid] = reading
                 self.sense_version[rid] = version
-                self._payloads[rid] = encode_reading(reading, version, self.epoch)
-                if push:
-                    self.hub.session.put(self.keys.sense(rid), self._payloads[rid])
+                changed[rid] = self._payloads[rid] = encode_reading(reading, version, self.epoch)
+        if joined_or_left:
+            self._ids = sorted(self._payloads)
+        if push:
+            for rid, payload in changed.items():
+                self.hub.session.put(self.keys.sense(rid), payload)
+            self._push_spans(changed)
+
+    def _push_spans(self, changed: dict[int, bytes]) -> None:
+        """One sample per asked run lo..hi with changes: its robots' changed readings."""
+        ids = sorted(changed)
+        for lo, hi in self._spans:
+            flat: list[int | bytes] = []
+            for rid in ids[bisect.bisect_left(ids, lo) : bisect.bisect_right(ids, hi)]:
+                flat += (rid, changed[rid])
+            if flat:
+                self.hub.session.put(
+                    self.keys.sense_bulk(lo, hi),
+                    encode_readings(self.epoch, self.world.version, lo, hi, flat),
+                )
+
+    def _bulk_answer(self, lo: int, hi: int) -> list[bytes]:
+        """The readings of lo..hi, BULK_CHUNK a payload; together they cover lo..hi, and a robot of it
+        without an entry is not in the world."""
+        ids = self._ids
+        i, j = bisect.bisect_left(ids, lo), bisect.bisect_right(ids, hi)
+        out = []
+        start = lo
+        for k in range(i, max(j, i + 1), BULK_CHUNK):
+            part = ids[k : min(k + BULK_CHUNK, j)]
+            end = hi if k + BULK_CHUNK >= j else part[-1]
+            flat: list[int | bytes] = []
+            for rid in part:
+                flat += (rid, self._payloads[rid])
+            out.append(encode_readings(self.epoch, self.world.version, start, end, flat))
+            start = end + 1
+        return out
 
     def _changed(self, op: dict[str, Any]) -> None:
         self._refresh(push=True)
@@ -228,13 +282,30 @@ class WorldService:
                 rids = [robot_id(key)]
             except ValueError:  # a wildcard: every robot it matches
                 ke = query.key_expr
-                rids = [r for r in self._payloads if ke.intersects(zenoh.KeyExpr(self.keys.sense(r)))]
+                if key == self.keys.sense_all:
+                    rids = list(self._payloads)
+                else:
+                    rids = [r for r in self._payloads if ke.intersects(zenoh.KeyExpr(self.keys.sense(r)))]
             for rid in rids:
                 payload = self._payloads.get(rid)
                 if payload is None:
                     query.reply(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
                 else:
                     query.reply(self.keys.sense(rid), payload)
+        finally:
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+
+    def _on_sense_bulk(self, query: zenoh.Query) -> None:
+        try:
+            key = str(query.key_expr)
+            try:
+                lo, hi = id_span(key)
+            except ValueError as exc:  # a wildcard, or no range: bulk readings are asked run by run
+                query.reply_err(pack({"v": VERSION, "error": str(exc)}))
+                return
+            self._spans.add((lo, hi))
+            for payload in self._bulk_answer(lo, hi):
+                query.reply(key, payload)
         finally:
             query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
 

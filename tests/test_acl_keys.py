@@ -27,11 +27,13 @@ USES = {
         ("subscribe", "control", ME), ("watch", "alive", OTHER), ("watch", "world_alive"), ("learn", "state", ME),
         ("learn", "report_all"),  # the monitor's subscription, forwarded to the robot's publisher
         ("subscribe", "batch", 10, 19), ("watch", "batch_all"), ("subscribe", "state_all"),
+        ("query", "sense_bulk", ME, ME), ("subscribe", "sense_bulk", ME, ME),
     ],
     "world": [
         ("serve", "sense_all"), ("serve", "mission"), ("serve", "start"), ("serve", "truth"),
         ("serve", "admin_all"), ("serve", "admin", "door"), ("publish", "sense", OTHER), ("publish", "start"),
         ("publish", "events"), ("token", "world_alive"), ("learn", "sense", OTHER), ("serve", "world_all"),
+        ("serve", "sense_bulk_all"), ("publish", "sense_bulk", 10, 19),
     ],
     "monitor": [
         ("subscribe", "report_all"), ("subscribe", "report_batch_all"), ("subscribe", "events"),
@@ -40,7 +42,8 @@ USES = {
     ],
 }  # fmt: skip
 # Keys of a packed process, checked with its own identity below.
-PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12)]
+PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12),
+               ("query", "sense_bulk", 10, 12), ("subscribe", "sense_bulk", 10, 12), ("query", "sense_bulk", 20, 20)]  # fmt: skip
 
 
 def key_of(builder: str, *args: object) -> str:
@@ -115,6 +118,8 @@ def test_a_packed_process_may_batch_only_its_own_runs():
         for flow, messages in VERBS[verb]:
             assert all(allowed(acl, packed.cn, flow, m, key_of(builder, *args)) for m in messages)
     assert not allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 13))
+    for key in (K.sense_bulk(10, 13), K.sense_bulk(11, 12), K.sense_bulk(10, 20), K.sense_bulk_all):
+        assert not allowed(acl, packed.cn, "ingress", "query", key)  # nor another robot's readings
     assert allowed(acl, packed.cn, "ingress", "put", K.state(20))
     for key in (K.batch(10, 13), K.batch(11, 12), K.batch(20, 21), K.batch(0, 99)):
         assert not allowed(acl, packed.cn, "ingress", "put", key)

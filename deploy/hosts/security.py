@@ -11,7 +11,7 @@ Access control (the same `access_control` block on every router, default deny): 
 common name is a subject, and a subject may do only what its role grants (ROLE_GRANTS, a table):
 
 - a robot's agent process may put its own state and report keys, declare its own liveliness token,
-  ask the world for its own sensing, and read what every robot needs (all states, the mission, ...);
+  ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every robot needs (all states, the mission, ...);
 - the world serves and publishes under world/**; the monitor reads everything and writes control/**;
 - routers (the links between hosts) may pass everything.
 
@@ -34,7 +34,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Protocol
 
-from agent.keys import Keys, batch_runs
+from agent.keys import Keys, batch_runs, id_spans
 
 # A certificate directory (deploy.hosts.certs writes it): <cn>.crt and <cn>.key per identity, and the CA's.
 CA_NAME = "ca"  # files ca.crt and ca.key
@@ -109,6 +109,7 @@ ALL_MESSAGES = (
 
 OWN = "own"  # the grant names Keys.<builder>(id) for each of the subject's own robot ids
 RUNS = "runs"  # ... Keys.<builder>(lo, hi) for each run of consecutive own ids (agent/keys.py batch_runs)
+SPANS = "spans"  # ... as RUNS, a robot between gaps a run of its own (agent/keys.py id_spans)
 
 # role -> (verb, Keys builder, whose ids); None: the builder is a property, one key (expression).
 ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
@@ -121,6 +122,8 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("token", "batch", RUNS),
         ("query", "sense", OWN),
         ("subscribe", "sense", OWN),
+        ("query", "sense_bulk", SPANS),
+        ("subscribe", "sense_bulk", SPANS),
         ("subscribe", "state_all", None),
         ("subscribe", "batch_all", None),
         ("query", "mission", None),
@@ -169,6 +172,8 @@ def _exprs(keys: Keys, builder: str, whose: str | None, robots: Iterable[int]) -
         return [build(r) for r in robots]
     if whose == RUNS:
         return [build(lo, hi) for lo, hi in batch_runs(robots)]
+    if whose == SPANS:
+        return [build(lo, hi) for lo, hi in id_spans(robots)]
     return [build]
 
 

@@ -1,0 +1,265 @@
+"""A packed process's sensing in bulk (agent/world_sensors.py BulkWorldSensors, sim_world/service.py):
+one query per run of its robots' ids, the world's pushes of a run's changed readings in one sample,
+and the rules of docs/protocol.md "Readings and restarts" for every robot of it.
+
+The decoder tests are pure; the others run a router, the world service and the sensors in this
+process, each on its own session, over loopback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+import zenoh
+
+from agent.core.types import NeighborObs, SensorReading
+from agent.hub import Hub
+from agent.keys import Keys, batch_range, id_span, id_spans
+from agent.messages import MessageError, decode_readings, encode_reading, encode_readings
+from agent.world_sensors import MAX_AHEAD, BulkWorldSensors
+from agent.zconfig import make_config
+from deploy.launch.supervisor import free_port
+from sim_world.scenario import load_scenario
+from sim_world.service import Journal, WorldService
+
+SCENARIO = "fig8_doors"  # 89 robots, doors upper and lower
+
+
+def _reading(*nbrs: int) -> SensorReading:
+    return SensorReading(tuple(NeighborObs(j, 1.0, 0.0, 0.0) for j in nbrs), 2.0, 0.0)
+
+
+# --- the payload and the key ------------------------------------------------------------------------------
+
+
+def test_a_bulk_payload_decodes_to_its_entries():
+    flat: list[int | bytes] = [3, encode_reading(_reading(4), 2, 9), 5, encode_reading(None, 7, 9)]
+    r = decode_readings(encode_readings(9, 7, 2, 6, flat))
+    assert (r.epoch, r.version, r.lo, r.hi) == (9, 7, 2, 6)
+    assert [(rid, u.reading, u.version, u.epoch) for rid, u in r.entries] == [
+        (3, _reading(4), 2, 9),
+        (5, None, 7, 9),
+    ]
+    assert decode_readings(encode_readings(9, 7, 4, 4, [])).entries == []
+
+
+def _packed(**fields: Any) -> bytes:
+    m = {"v": 1, "ep": 9, "wv": 7, "lo": 2, "hi": 6, "rd": [3, encode_reading(_reading(4), 2, 9)]}
+    m.update(fields)
+    return msgpack.packb({k: v for k, v in m.items() if v is not ...})
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xc1",
+        msgpack.packb([1, 2]),
+        _packed(v=2),
+        _packed(v=True),
+        _packed(ep=...),
+        _packed(ep=-1),
+        _packed(wv=1.5),
+        _packed(lo=7),  # hi < lo
+        _packed(hi=True),
+        _packed(rd={3: b""}),
+        _packed(rd=[3]),  # not id/reading pairs
+        _packed(rd=[1, encode_reading(_reading(), 0, 9)]),  # outside lo..hi
+        _packed(rd=[7, encode_reading(_reading(), 0, 9)]),
+        _packed(rd=[4, encode_reading(_reading(), 0, 9), 3, encode_reading(_reading(), 0, 9)]),  # order
+        _packed(rd=[3, encode_reading(_reading(), 0, 9), 3, encode_reading(_reading(), 0, 9)]),  # twice
+        _packed(rd=[3, "a reading"]),
+        _packed(rd=[3, b"\x93\x01"]),  # an entry that is not a reading
+        _packed(rd=[3.0, encode_reading(_reading(), 0, 9)]),
+        _packed(rd=[3, encode_reading(_reading(), 0, 8)]),  # of another epoch than the payload
+        _packed(rd=[3, encode_reading(_reading(), 8, 9)]),  # newer than the payload's world version
+    ],
+)
+def test_a_malformed_bulk_payload_is_refused_as_a_whole(payload):
+    with pytest.raises(MessageError):
+        decode_readings(payload)
+
+
+def test_runs_of_ids_and_their_keys():
+    assert id_spans([5, 0, 1, 2, 9, 7, 8, 2]) == [(0, 2), (5, 5), (7, 9)]
+    k = Keys("t")
+    assert id_span(k.sense_bulk(7, 7)) == (7, 7) and id_span(k.sense_bulk(0, 99)) == (0, 99)
+    for bad in (k.sense_bulk_all, k.sense_bulk(5, 4), k.sense(3), "x/1-", "x/-1"):
+        with pytest.raises(ValueError):
+            id_span(bad)
+    with pytest.raises(ValueError):
+        batch_range(k.batch(7, 7))  # a batch still needs two robots
+
+
+# --- over Zenoh -------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _world(
+    ep: str, keys: Keys, loop: asyncio.AbstractEventLoop, state: Path | None = None
+) -> Iterator[WorldService]:
+    """The world service as `swarmpath world` runs it (sim_world/service.py serve), on a session here."""
+    scenario = load_scenario(SCENARIO)
+    journal = Journal(state / "world.journal", scenario.name) if state is not None else None
+    with zenoh.open(make_config("client", connect=[ep])) as session:
+        hub = Hub(session, loop)
+        service = WorldService(scenario, hub, keys, journal)
+        service.declare()
+        token = session.liveliness().declare_token(keys.world_alive)
+        if service.ops or service.started:
+            service.push_all()
+        try:
+            yield service
+        finally:
+            token.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            hub.close()
+            if journal is not None:
+                journal.close()
+
+
+class _Counted(Hub):
+    """A Hub that counts the queries it makes."""
+
+    queries = 0
+
+    async def get(self, selector: str, payload: bytes | None = None, *, timeout: float = 5.0) -> list:
+        self.queries += 1
+        return await super().get(selector, payload, timeout=timeout)
+
+
+async def _until(cond: Callable[[], bool], timeout: float = 10.0) -> None:
+    async with asyncio.timeout(timeout):
+        while not cond():
+            await asyncio.sleep(0.01)
+
+
+def _run(main: Callable[[str, asyncio.AbstractEventLoop], Awaitable[None]]) -> None:
+    """main(endpoint, loop) beside a router on a free loopback port."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+
+    async def with_router() -> None:
+        with zenoh.open(make_config("router", listen=[ep])):
+            await main(ep, asyncio.get_running_loop())
+
+    asyncio.run(with_router())
+
+
+def _expected(service: WorldService, ids: list[int]) -> dict[int, SensorReading | None]:
+    readings = service.world.sense_all()
+    return {rid: readings.get(rid) for rid in ids}
+
+
+IDS = [*range(41), *range(42, 89), 200]  # two runs and a robot the world does not have: three runs
+
+
+@pytest.mark.zenoh
+def test_a_packed_process_learns_every_first_reading_in_one_query_per_run_and_follows_changes():
+    keys = Keys("bulk1")
+
+    async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
+        with _world(ep, keys, loop) as service, zenoh.open(make_config("client", connect=[ep])) as session:
+            hub = _Counted(session, loop)
+            sensors = BulkWorldSensors(hub, keys, IDS, timeout=20.0)
+            changes: list[set[int]] = []
+            sensors.bind(changes.append)
+            await sensors.wait_ready()
+            assert hub.queries == 3 and sensors.bad == 0
+            assert dict(sensors.readings()) == _expected(service, IDS)
+            assert sensors.readings()[200] is None  # not in the world
+            assert all(sensors.versions[r] == service.sense_version[r] for r in IDS if r != 200)
+
+            before = dict(service.sense_version)
+            service.admin("door", {"name": "upper", "closed": True})
+            moved = {r for r in IDS if r in before and service.sense_version[r] != before[r]}
+            assert moved  # the door changed some readings
+            await _until(lambda: set().union(*changes) >= moved)
+            assert set().union(*changes) == moved and len(changes) <= 2  # one push per run with changes
+            assert dict(sensors.readings()) == _expected(service, IDS)
+
+            service.admin("remove", {"id": 5})
+            await _until(lambda: sensors.readings()[5] is None)
+            assert 5 in changes[-1] and dict(sensors.readings()) == _expected(service, IDS)
+            assert hub.queries == 3  # pushes alone: nothing needed asking
+            sensors.close()
+            hub.close()
+
+    _run(main)
+
+
+@pytest.mark.zenoh
+def test_a_forged_bulk_push_is_not_trusted():
+    keys = Keys("bulk2")
+
+    async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
+        with (
+            _world(ep, keys, loop) as service,
+            zenoh.open(make_config("client", connect=[ep])) as session,
+            zenoh.open(make_config("client", connect=[ep])) as forger,
+        ):
+            hub = _Counted(session, loop)
+            ids = list(range(10, 30))
+            sensors = BulkWorldSensors(hub, keys, ids, timeout=20.0)
+            changes: list[set[int]] = []
+            sensors.bind(changes.append)
+            await sensors.wait_ready()
+            truth = _expected(service, ids)
+            v = sensors.versions[12]
+            epoch = service.epoch
+            asked = hub.queries
+            for forged_epoch, forged_version in (
+                (epoch + 1, v),
+                (epoch + 1, v + 1),
+                (epoch, v + MAX_AHEAD + 1),
+            ):
+                flat: list[int | bytes] = [12, encode_reading(None, forged_version, forged_epoch)]
+                forger.put(
+                    keys.sense_bulk(10, 29), encode_readings(forged_epoch, forged_version, 10, 29, flat)
+                )
+                asked += 1
+                await _until(lambda n=asked: hub.queries == n and sensors._asking is None)
+                assert dict(sensors.readings()) == truth and sensors.versions[12] == v and changes == []
+            forger.put(keys.sense_bulk(10, 29), b"garbage")  # counted, not taken, nothing asked
+            forger.put(keys.sense_bulk(12, 12), encode_readings(epoch, v, 12, 12, []))  # not a key it watches
+            flat = [12, encode_reading(None, v + 1, epoch)]
+            forger.put(
+                keys.sense_bulk(10, 29), encode_readings(epoch, v + 1, 10, 20, flat)
+            )  # not the key's run
+            await _until(lambda: sensors.bad == 2)
+            assert dict(sensors.readings()) == truth and hub.queries == asked
+            sensors.close()
+            hub.close()
+
+    _run(main)
+
+
+@pytest.mark.zenoh
+def test_a_packed_process_follows_a_restarted_world(tmp_path):
+    keys = Keys("bulk3")
+
+    async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
+        with zenoh.open(make_config("client", connect=[ep])) as session:
+            hub = Hub(session, loop)
+            sensors = BulkWorldSensors(hub, keys, IDS, timeout=20.0)
+            with _world(ep, keys, loop, state=tmp_path) as first:
+                await sensors.wait_ready()
+                first.admin("door", {"name": "upper", "closed": True})
+                await _until(lambda: dict(sensors.readings()) == _expected(first, IDS))
+                old_epoch = first.epoch
+            with _world(ep, keys, loop, state=tmp_path) as second:  # the same world, a new epoch
+                assert second.epoch != old_epoch
+                await _until(lambda: all(sensors.book.epoch[r] == second.epoch for r in IDS))
+                assert dict(sensors.readings()) == _expected(second, IDS)
+                second.admin("remove", {"id": 7})  # the new world pushes to this process too
+                await _until(lambda: sensors.readings()[7] is None)
+                assert dict(sensors.readings()) == _expected(second, IDS)
+                assert sensors.versions[7] == second.world.version
+            sensors.close()
+            hub.close()
+
+    _run(main)

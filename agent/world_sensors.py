@@ -161,20 +161,28 @@ class _WorldSensing:
             self._asking = asyncio.get_running_loop().create_task(self._ask_while_in_doubt())
 
     async def _ask_while_in_doubt(self) -> None:
+        """Ask until every robot in doubt is answered. One the world left unanswered while its token
+        is up is asked again after a pause: a world whose token came back before its queryables'
+        routes answers nothing at first, and a process in bulk hears its pushes only once asked."""
         book = self.book
         try:
-            while self._doubt:
-                doubt, self._doubt = self._doubt, set()
+            again: set[int] = set()
+            while self._doubt or again:
+                if again:
+                    await asyncio.sleep(RETRY_PAUSE)
+                doubt, self._doubt = self._doubt | again, set()
                 try:
                     answers = await self._query(doubt, ASK_TIMEOUT, attempts=1)
                 except BaseException:  # closed, or a failure: no push may wait for this question
                     book.asking.clear()
                     self._doubt.clear()
                     raise
+                answered = {rid for rid, _upd in answers if rid in doubt}
                 self._apply(
                     (rid, book.answer(rid, upd, checking=True)) for rid, upd in answers if rid in doubt
                 )
-                self._apply((rid, book.settle(rid)) for rid in doubt)
+                again = set() if self._world_gone else doubt - answered
+                self._apply((rid, book.settle(rid)) for rid in doubt - again)
         finally:
             self._asking = None
 

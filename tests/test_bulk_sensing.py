@@ -97,6 +97,87 @@ def test_runs_of_ids_and_their_keys():
         batch_range(k.batch(7, 7))  # a batch still needs two robots
 
 
+# --- the rules, on a fake hub ----------------------------------------------------------------------------
+
+
+class _FakeHub:
+    """What the sensors use of a Hub; each query takes the next of `answers` (a list of payloads)."""
+
+    def __init__(self) -> None:
+        self.handlers: dict[str, Callable[[bytes], None]] = {}
+        self.answers: list[list[bytes]] = []
+        self.queries: list[str] = []
+        self.gate: asyncio.Event | None = None  # set: queries wait for it
+
+    def subscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        self.handlers[key] = handler
+
+    def unsubscribe(self, key: str, handler: Callable[[bytes], None]) -> None:
+        del self.handlers[key]
+
+    def subscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
+        self.token = handler
+
+    def unsubscribe_alive(self, key: str, handler: Callable[[tuple[str, bool]], None]) -> None:
+        pass
+
+    async def get(self, key: str, payload: bytes | None = None, *, timeout: float) -> list:
+        self.queries.append(key)
+        if self.gate is not None:
+            await self.gate.wait()
+        await asyncio.sleep(0)
+        return [(key, True, p) for p in (self.answers.pop(0) if self.answers else [])]
+
+    async def wait_token(self, key: str) -> None:
+        return None
+
+
+def _answer(epoch: int, version: int, lo: int, hi: int, entries: dict[int, SensorReading | None]) -> bytes:
+    flat: list[int | bytes] = []
+    for rid, reading in sorted(entries.items()):
+        flat += (rid, encode_reading(reading, version, epoch))
+    return encode_readings(epoch, version, lo, hi, flat)
+
+
+def test_robots_in_doubt_are_asked_about_together_until_the_world_answers():
+    async def main() -> None:
+        hub = _FakeHub()
+        keys = Keys("t")
+        sensors = BulkWorldSensors(hub, keys, [0, 1, 2, 3, 9], timeout=5.0)  # type: ignore[arg-type]
+        changes: list[set[int]] = []
+        sensors.bind(changes.append)
+        first = {0: _reading(1), 1: _reading(0, 2), 2: _reading(1)}
+        hub.answers = [[_answer(7, 5, 0, 1, {0: first[0], 1: first[1]}), _answer(7, 5, 2, 3, {2: first[2]})]]
+        hub.answers.append([_answer(7, 5, 9, 9, {})])  # two chunks for 0-3, one for 9-9
+        await sensors.wait_ready()
+        assert sorted(hub.queries) == [keys.sense_bulk(0, 3), keys.sense_bulk(9, 9)]
+        assert dict(sensors.readings()) == {**first, 3: None, 9: None} and sensors.versions[3] == 5
+
+        push = hub.handlers[keys.sense_bulk(0, 3)]
+        hub.gate = asyncio.Event()
+        push(_answer(8, 5, 0, 3, {0: None, 1: None}))  # another epoch: not trusted, both asked about
+        push(_answer(7, 6, 0, 3, {1: _reading(0), 2: _reading()}))  # 1 waits for the answer; 2 is taken
+        assert sensors.readings()[2] == _reading() and changes == [{2}]
+        hub.answers = [[], [_answer(7, 5, 0, 3, first)]]  # no answer at first: asked again
+        hub.gate.set()
+        await _until(lambda: sensors._asking is None)
+        assert hub.queries[2:] == [keys.sense_bulk(0, 3)] * 2
+        assert sensors.readings()[0] == first[0] and sensors.versions[0] == 5
+        assert sensors.readings()[1] == _reading(0) and sensors.versions[1] == 6  # the push that waited
+        assert changes == [{2}, {1}]
+
+        hub.answers = [[_answer(11, 0, 0, 3, first)], [_answer(11, 0, 9, 9, {})]]  # a restarted world
+        hub.token(("w", False))
+        hub.token(("w", True))
+        await _until(lambda: sensors._asking is None)
+        assert {sensors.book.epoch[r] for r in [0, 1, 2, 3, 9]} == {11} and len(hub.queries) == 6
+        assert dict(sensors.readings()) == {**first, 3: None, 9: None}
+        sensors.close()
+        assert hub.handlers == {}
+
+    asyncio.run(main())
+
+
 # --- over Zenoh -------------------------------------------------------------------------------------------
 
 

@@ -30,6 +30,7 @@ import json
 import os
 import secrets
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -184,12 +185,12 @@ class WorldService:
 
     def declare(self) -> None:
         h, k = self.hub, self.keys
-        h.declare_queryable(k.sense_all, self._on_sense)
-        h.declare_queryable(k.sense_bulk_all, self._on_sense_bulk)
-        h.declare_queryable(k.mission, lambda q: self._reply(q, k.mission, self._mission))
-        h.declare_queryable(k.start, lambda q: self._reply(q, k.start, self._start_payload()))
-        h.declare_queryable(k.truth, lambda q: self._reply(q, k.truth, pack(self.truth())))
-        h.declare_queryable(k.admin_all, self._on_admin)
+        h.declare_queryable(k.sense_all, _finishing(self._on_sense))
+        h.declare_queryable(k.sense_bulk_all, _finishing(self._on_sense_bulk))
+        h.declare_queryable(k.mission, _finishing(lambda q: q.reply(k.mission, self._mission)))
+        h.declare_queryable(k.start, _finishing(lambda q: q.reply(k.start, self._start_payload())))
+        h.declare_queryable(k.truth, _finishing(lambda q: q.reply(k.truth, pack(self.truth()))))
+        h.declare_queryable(k.admin_all, _finishing(self._on_admin))
 
     # --- state ---------------------------------------------------------------------------------------
 
@@ -268,60 +269,44 @@ class WorldService:
 
     # --- queries -------------------------------------------------------------------------------------
 
-    @staticmethod
-    def _reply(query: zenoh.Query, key: str, payload: bytes) -> None:
-        try:
-            query.reply(key, payload)
-        finally:
-            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
-
     def _on_sense(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
         try:
-            key = str(query.key_expr)
-            try:
-                rids = [robot_id(key)]
-            except ValueError:  # a wildcard: every robot it matches
-                ke = query.key_expr
-                if key == self.keys.sense_all:
-                    rids = list(self._payloads)
-                else:
-                    rids = [r for r in self._payloads if ke.intersects(zenoh.KeyExpr(self.keys.sense(r)))]
-            for rid in rids:
-                payload = self._payloads.get(rid)
-                if payload is None:
-                    query.reply(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
-                else:
-                    query.reply(self.keys.sense(rid), payload)
-        finally:
-            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            rids = [robot_id(key)]
+        except ValueError:  # a wildcard: every robot it matches
+            ke = query.key_expr
+            if key == self.keys.sense_all:
+                rids = list(self._payloads)
+            else:
+                rids = [r for r in self._payloads if ke.intersects(zenoh.KeyExpr(self.keys.sense(r)))]
+        for rid in rids:
+            payload = self._payloads.get(rid)
+            if payload is None:
+                query.reply(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
+            else:
+                query.reply(self.keys.sense(rid), payload)
 
     def _on_sense_bulk(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
         try:
-            key = str(query.key_expr)
-            try:
-                lo, hi = id_span(key)
-            except ValueError as exc:  # a wildcard, or no range: bulk readings are asked run by run
-                query.reply_err(pack({"v": VERSION, "error": str(exc)}))
-                return
-            self._spans.add((lo, hi))
-            for payload in self._bulk_answer(lo, hi):
-                query.reply(key, payload)
-        finally:
-            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            lo, hi = id_span(key)
+        except ValueError as exc:  # a wildcard, or no range: bulk readings are asked run by run
+            query.reply_err(pack({"v": VERSION, "error": str(exc)}))
+            return
+        self._spans.add((lo, hi))
+        for payload in self._bulk_answer(lo, hi):
+            query.reply(key, payload)
 
     def _on_admin(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        op = key.rsplit("/", 1)[-1]
         try:
-            key = str(query.key_expr)
-            op = key.rsplit("/", 1)[-1]
-            try:
-                args = unpack_map(query.payload.to_bytes(), "admin") if query.payload is not None else {}
-                answer = self.admin(op, args)
-            except (AdminError, OpError, MessageError) as exc:
-                query.reply_err(pack({"v": VERSION, "error": str(exc)}))
-            else:
-                query.reply(key, pack({"v": VERSION, "ok": True, **answer}))
-        finally:
-            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            args = unpack_map(query.payload.to_bytes(), "admin") if query.payload is not None else {}
+            answer = self.admin(op, args)
+        except (AdminError, OpError, MessageError) as exc:
+            query.reply_err(pack({"v": VERSION, "error": str(exc)}))
+        else:
+            query.reply(key, pack({"v": VERSION, "ok": True, **answer}))
 
     def admin(self, op: str, args: dict[str, Any]) -> dict[str, Any]:
         if op == "start":
@@ -363,6 +348,19 @@ class WorldService:
     def _journal(self, record: dict[str, Any]) -> None:
         if self.journal is not None:
             self.journal.append(record)
+
+
+def _finishing(handler: Callable[[zenoh.Query], object]) -> Callable[[zenoh.Query], None]:
+    """handler, then the query finished whatever happened: with the default consolidation, a query
+    left open keeps its asker waiting until its timeout."""
+
+    def answer(query: zenoh.Query) -> None:
+        try:
+            handler(query)
+        finally:
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+
+    return answer
 
 
 def _loss_setting(args: dict[str, Any]) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from deploy.hosts.inventory import (
     parse_inventory,
     router_config,
 )
-from deploy.hosts.security import OWN, ROLE_GRANTS, RUNS, VERBS, access_control, client_tls, router_tls
+from deploy.hosts.security import OWN, ROLE_GRANTS, RUNS, SPANS, VERBS, access_control, client_tls, router_tls
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 S = "swarmpath/lab"
@@ -134,7 +134,7 @@ def test_the_rules_take_every_key_from_the_runtimes_keys():
     for role, grants in ROLE_GRANTS.items():
         for verb, builder, whose in grants:
             member = getattr(Keys, builder)
-            assert verb in VERBS and whose in (OWN, RUNS, None), (role, verb, builder)
+            assert verb in VERBS and whose in (OWN, RUNS, SPANS, None), (role, verb, builder)
             assert isinstance(member, property) == (whose is None), (role, builder)  # ids only for a method
 
 

@@ -120,6 +120,8 @@ def test_a_packed_process_may_batch_only_its_own_runs():
     assert not allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 13))
     for key in (K.sense_bulk(10, 13), K.sense_bulk(11, 12), K.sense_bulk(10, 20), K.sense_bulk_all):
         assert not allowed(acl, packed.cn, "ingress", "query", key)  # nor another robot's readings
+    for message in ("put", "declare_queryable"):  # nor push or answer as the world would
+        assert not allowed(acl, packed.cn, "ingress", message, K.sense_bulk(10, 12))
     assert allowed(acl, packed.cn, "ingress", "put", K.state(20))
     for key in (K.batch(10, 13), K.batch(11, 12), K.batch(20, 21), K.batch(0, 99)):
         assert not allowed(acl, packed.cn, "ingress", "put", key)

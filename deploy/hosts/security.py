@@ -11,7 +11,8 @@ Access control (the same `access_control` block on every router, default deny): 
 common name is a subject, and a subject may do only what its role grants (ROLE_GRANTS, a table):
 
 - a robot's agent process may put its own state and report keys, declare its own liveliness token,
-  ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every robot needs (all states, the mission, ...);
+  ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every robot
+  needs (all states, the mission, ...);
 - the world serves and publishes under world/**; the monitor reads everything and writes control/**;
 - routers (the links between hosts) may pass everything.
 

@@ -38,7 +38,7 @@ from agent.messages import MessageError, decode_mission, unpack_map
 from agent.replay import ReplaySensors, SensorLog, load_sensor_log
 from agent.runtime import Agent, AgentConfig
 from agent.statebus import StateBus
-from agent.world_sensors import WorldServiceSensors, ask_world
+from agent.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_transport import ZenohTransport
 
@@ -325,9 +325,9 @@ class _Packed:
     ) -> None:
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
-        from agent.packed import EachRobotSensors, PackedAgents
+        from agent.packed import PackedAgents
 
-        sensors = EachRobotSensors({rid: WorldServiceSensors(hub, keys, rid, **waits) for rid in ids})
+        sensors = BulkWorldSensors(hub, keys, ids, **waits)
         self.agents = PackedAgents(ids, mission, hub, keys, sensors, config)
 
     def start(self) -> None:

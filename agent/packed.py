@@ -19,7 +19,7 @@ import asyncio
 import bisect
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -28,10 +28,10 @@ import zenoh
 from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
 from agent.core.synchronizer import AlphaSynchronizer
-from agent.core.types import Mission, SensorReading
+from agent.core.types import Mission
 from agent.core.wire import WireError, decode, encode
 from agent.hub import Declared, Hub, undeclare
-from agent.interfaces import BulkSensors, Sensors
+from agent.interfaces import BulkSensors
 from agent.keys import Keys, batch_range, batch_runs, robot_id
 from agent.loss import MessageLoss
 from agent.messages import Stats, encode_report
@@ -538,35 +538,3 @@ class _Reporter:
 
 
 _NO_STATS = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)  # the process's are in its batches
-
-
-class EachRobotSensors:
-    """BulkSensors over one Sensors per robot."""
-
-    def __init__(self, sensors: Mapping[int, Sensors]) -> None:
-        self._sensors = dict(sensors)
-        self._on_change: Callable[[set[int]], None] | None = None
-
-    @property
-    def versions(self) -> Mapping[int, int]:
-        return {rid: s.version for rid, s in self._sensors.items() if s.version is not None}
-
-    async def wait_ready(self) -> None:
-        async with asyncio.TaskGroup() as tg:
-            for s in self._sensors.values():
-                tg.create_task(s.wait_ready())
-
-    def readings(self) -> Mapping[int, SensorReading | None]:
-        return {rid: s.reading(0) for rid, s in self._sensors.items()}
-
-    def bind(self, on_change: Callable[[set[int]], None]) -> None:
-        for rid, s in self._sensors.items():
-
-            def changed(rid: int = rid) -> None:
-                on_change({rid})
-
-            s.bind(changed)
-
-    def close(self) -> None:
-        for s in self._sensors.values():
-            s.close()

@@ -32,7 +32,7 @@ from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.hub import Hub
 from agent.interfaces import Sensors
-from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg
+from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
 from agent.replay import ReplaySensors, SensorLog, load_sensor_log
@@ -326,9 +326,10 @@ class _Packed:
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
         from agent.packed import PackedAgents
+        from agent.zenoh_batches import ZenohBatchTransport
 
-        sensors = BulkWorldSensors(hub, keys, ids, **waits)
-        self.agents = PackedAgents(ids, mission, hub, keys, sensors, config)
+        net = ZenohBatchTransport(hub, keys, id_spans(ids))
+        self.agents = PackedAgents(ids, mission, net, BulkWorldSensors(hub, keys, ids, **waits), config)
 
     def start(self) -> None:
         self.agents.start()

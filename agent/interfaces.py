@@ -84,3 +84,48 @@ class BulkSensors(Protocol):
         """Call on_change(ids) (on the loop thread) when newer readings of those robots are available."""
 
     def close(self) -> None: ...
+
+
+Run = tuple[int, int]  # robots lo..hi of one packed process's batch; (id, id) for a robot alone
+
+
+class BatchTransport(Protocol):
+    """What a packed process (agent/packed.py) needs from the network: its runs' batches out, the
+    batches and lone robots' states it watches in, and who is alive."""
+
+    @property
+    def refused(self) -> Mapping[str, int]:
+        """What the transport refused before the process saw it, by reason."""
+
+    def bind(
+        self,
+        on_batch: Callable[[Run, bytes], None],
+        on_state: Callable[[int, bytes], None],
+        on_run: Callable[[Run, bool], None],
+        on_alive: Callable[[int, bool], None],
+        on_control: Callable[[int, bytes], None],
+    ) -> None:
+        """Where watched batches and states, batch tokens (any run's), robot tokens (any robot's) and
+        control requests for the process's own robots go. Called once, first."""
+
+    def watch_run(self, run: Run) -> None: ...
+
+    def unwatch_run(self, run: Run) -> None: ...
+
+    def watch_robot(self, rid: int) -> None: ...
+
+    def unwatch_robot(self, rid: int) -> None: ...
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        """One of the process's own runs: its batch, or (id, id) a lone robot's state message."""
+
+    def publish_report(self, run: Run, payload: bytes) -> None: ...
+
+    def declare_alive(self, rid: int) -> None: ...
+
+    def withdraw_alive(self, rid: int) -> None: ...
+
+    def poll(self) -> bool:
+        """Deliver whatever the transport holds back; True if it delivered anything."""
+
+    def close(self) -> None: ...

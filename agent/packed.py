@@ -23,16 +23,14 @@ from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-import zenoh
 
 from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
 from agent.core.wire import WireError, decode, encode
-from agent.hub import Declared, Hub, undeclare
-from agent.interfaces import BulkSensors
-from agent.keys import Keys, batch_range, batch_runs, robot_id
+from agent.interfaces import BatchTransport, BulkSensors, Run
+from agent.keys import id_spans
 from agent.loss import MessageLoss
 from agent.messages import Stats, encode_report
 from agent.report_batch import ReportBatcher
@@ -94,13 +92,12 @@ class PackedAgents:
         self,
         ids: list[int],
         mission: Mission,
-        hub: Hub,
-        keys: Keys,
+        net: BatchTransport,
         sensors: BulkSensors,
         config: AgentConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.hub, self.keys, self.sensors, self.clock = hub, keys, sensors, clock
+        self.net, self.sensors, self.clock = net, sensors, clock
         self.config = config = config or AgentConfig()
         self.nodes = BatchNodes(ids, mission)
         self.sync: AlphaSynchronizer[Sample] = AlphaSynchronizer(config.sync)
@@ -108,9 +105,9 @@ class PackedAgents:
         self.counters: Counter[str] = Counter()
         self.bad: Counter[str] = Counter()
         self._own = set(ids)
-        self._runs = batch_runs(ids)  # own runs of consecutive ids: one batch key each
-        in_runs = {r for lo, hi in self._runs for r in range(lo, hi + 1)}
-        self._singles = sorted(set(ids) - in_runs)  # own robots between gaps: their own state key
+        self._spans = id_spans(ids)  # runs of consecutive ids: a batch each; (id, id): a robot alone
+        self._runs = [(lo, hi) for lo, hi in self._spans if hi > lo]
+        self._singles = [lo for lo, hi in self._spans if hi == lo]  # between gaps: their own state key
         self._held = _Held()
         self._last: Round | None = None  # the previous round's outcome, by position in nodes.ids
         self._last_sent: Bools = np.zeros(0, bool)
@@ -121,20 +118,17 @@ class PackedAgents:
         self._loss: dict[int, MessageLoss] = {}  # fault injection per robot
         self._delay: dict[int, float] = {}
         self._killed: set[int] = set()
-        self._payloads: list[tuple[zenoh.Publisher, bytes]] = []  # this round's, for repeats
+        self._payloads: list[tuple[Run, bytes]] = []  # this round's, for repeats
         # sources (_source_of): a remote batch run lo..hi as ~lo, a lone remote robot by its id
         self._announced: dict[int, int] = {}  # lo -> hi of remote runs with a batch token
         self._los: list[int] = []  # sorted keys of _announced
         self._sources: frozenset[int] = frozenset()
         self._source_ids: dict[int, Ints] = {}  # a source's robots in its latest sample
-        self._subs: dict[int, tuple[str, Callable[[bytes], None]]] = {}
+        self._watched: dict[int, Run] = {}  # source -> what the transport watches for it
         self._alive: set[int] = set()  # robot tokens present
-        self._declared: list[Declared] = []
-        self._robot_tokens: dict[int, zenoh.LivelinessToken] = {}
         self._reports = _Reporter(self)
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
-        self._publishers: dict[tuple[int, int], tuple[zenoh.Publisher, zenoh.Publisher]] = {}
         self.on_kill: Callable[[], None] | None = None
 
     # --- control from outside ----------------------------------------------------------------------------
@@ -157,38 +151,30 @@ class PackedAgents:
             return ~self._los[k]
         return j
 
-    def _key_of(self, src: int) -> str:
-        if src < 0:
-            return self.keys.batch(~src, self._announced[~src])
-        return self.keys.state(src)
+    def _feed_of(self, src: int) -> Run:
+        """What the transport watches for a source: the run's batch, or (j, j) robot j's state."""
+        return (~src, self._announced[~src]) if src < 0 else (src, src)
 
     def _route(self) -> None:
-        """Subscribe to exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
+        """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
         _, nbr = self.nodes.edges()
         heard = {int(j) for j in np.unique(nbr)}
         remote = heard - self._own
         self.sync.busy_alone = len(heard) > len(remote)  # local neighbours: rounds are work, not idling
         sources = frozenset(self._source_of(j) for j in remote)
-        want = {src: self._key_of(src) for src in sources}
-        for src in [src for src, (key, _) in self._subs.items() if want.get(src) != key]:
-            key, h = self._subs.pop(src)
-            self.hub.unsubscribe(key, h)
-        for src in sources - set(self._subs):
+        want = {src: self._feed_of(src) for src in sources}
+        for src in [src for src, feed in self._watched.items() if want.get(src) != feed]:
+            feed = self._watched.pop(src)
             if src < 0:
-                run = (~src, self._announced[~src])
-
-                def on_batch(payload: bytes, run: tuple[int, int] = run) -> None:
-                    self._on_batch(run, payload)
-
-                handler: Callable[[bytes], None] = on_batch
+                self.net.unwatch_run(feed)
             else:
-
-                def on_state(payload: bytes, j: int = src) -> None:
-                    self._on_state(j, payload)
-
-                handler = on_state
-            self._subs[src] = (want[src], handler)
-            self.hub.subscribe(want[src], handler, remote=True)
+                self.net.unwatch_robot(src)
+        for src in sources - set(self._watched):
+            self._watched[src] = want[src]
+            if src < 0:
+                self.net.watch_run(want[src])
+            else:
+                self.net.watch_robot(src)
         self._routed = True
         if sources != self._sources:
             now = self.clock()
@@ -198,13 +184,8 @@ class PackedAgents:
             self._sources = sources
             self.sync.sensed(sources, now)
 
-    def _on_batch_token(self, ev: tuple[str, bool]) -> None:
-        key, present = ev
-        try:
-            lo, hi = batch_range(key)
-        except ValueError:
-            self.bad["batch_token"] += 1
-            return
+    def _on_run(self, run: Run, present: bool) -> None:
+        lo, hi = run
         if any(lo <= r <= hi for r in self._own):
             return  # our own (or a forged one over our robots: ours speak for themselves)
         if present:
@@ -217,17 +198,13 @@ class PackedAgents:
         self.sync.on_liveliness(~lo, present, self.clock())
         self._wake.set()
 
-    def _on_robot_token(self, ev: tuple[str, bool]) -> None:
-        try:
-            j = robot_id(ev[0])
-        except ValueError:
-            return
-        if ev[1]:
+    def _on_alive(self, j: int, present: bool) -> None:
+        if present:
             self._alive.add(j)
         else:
             self._alive.discard(j)
         if j in self._sources:
-            self.sync.on_liveliness(j, ev[1], self.clock())
+            self.sync.on_liveliness(j, present, self.clock())
             self._wake.set()
 
     # --- in -------------------------------------------------------------------------------------------------
@@ -266,7 +243,9 @@ class PackedAgents:
         elif self.sync.unblocked:
             self._wake.set()
 
-    def _on_control(self, payload: bytes, rid: int) -> None:
+    def _on_control(self, rid: int, payload: bytes) -> None:
+        if rid not in self._own:
+            return
         control = decode_control(
             payload, self._loss.get(rid, MessageLoss()).probability, self._delay.get(rid, 0.0)
         )
@@ -285,42 +264,17 @@ class PackedAgents:
             self._pending.add(rid)
             self._wake.set()
 
-    def _on_any_control(self, sample: tuple[str, bytes]) -> None:
-        try:
-            rid = robot_id(sample[0])
-        except ValueError:
-            return
-        if rid in self._own:
-            self._on_control(sample[1], rid)
-
     # --- the loop -------------------------------------------------------------------------------------------
 
     async def run(self) -> str:
-        hub, keys = self.hub, self.keys
-        s = hub.session
-        hub.subscribe_alive(keys.batch_all, self._on_batch_token)
-        hub.subscribe_alive(keys.alive_all, self._on_robot_token)
-        hub.subscribe_samples(keys.control_all, self._on_any_control)
-        for run in self._runs:
-            self._publishers[run] = (
-                s.declare_publisher(keys.batch(*run), allowed_destination=zenoh.Locality.REMOTE),
-                s.declare_publisher(keys.report_batch(*run), priority=zenoh.Priority.DATA_LOW),
-            )
-            self._declared.append(s.liveliness().declare_token(keys.batch(*run)))
-        for rid in self._singles:
-            self._publishers[(rid, rid)] = (
-                s.declare_publisher(keys.state(rid), allowed_destination=zenoh.Locality.REMOTE),
-                s.declare_publisher(keys.report(rid), priority=zenoh.Priority.DATA_LOW),
-            )
-        for pub in self._publishers.values():
-            self._declared.extend(pub)
+        self.net.bind(self._on_batch, self._on_state, self._on_run, self._on_alive, self._on_control)
         self.sensors.bind(self._on_sensed)
         await self.sensors.wait_ready()
         if not self._apply_readings(set(self._own)):
             return "removed"
         self._route()
         for rid in self.nodes.ids.tolist():
-            self._robot_tokens[rid] = s.liveliness().declare_token(keys.alive(rid))
+            self.net.declare_alive(rid)
         self.ready.set()
         try:
             await self._loop()
@@ -357,18 +311,13 @@ class PackedAgents:
         self._held.clear(np.array([rid], np.int64))
         # positions moved: the others hear this round's local messages from what is held (a round older)
         self._last = None
-        token = self._robot_tokens.pop(rid, None)
-        if token is not None:
-            try:
-                undeclare(token)
-            except zenoh.ZError:
-                pass
+        self.net.withdraw_alive(rid)
 
     async def _loop(self) -> None:
         loop = asyncio.get_running_loop()
         sync = self.sync
         while self._stop is None:
-            self.hub.poll()
+            self.net.poll()
             now = self.clock()
             if self._pending:
                 pending, self._pending = self._pending, set()
@@ -384,7 +333,7 @@ class PackedAgents:
                 self.counters["repeats"] += 1
                 self._publish(now, repeat=True)
             deadline = sync.deadline(now)
-            if self.hub.poll():
+            if self.net.poll():
                 continue
             self._wake.clear()
             if deadline is not None and (self._timer is None or deadline < self._timer_at):
@@ -439,43 +388,35 @@ class PackedAgents:
     def _encode(self, rnd: int, out: Round, sent: Bools) -> None:
         ids = self.nodes.ids
         self._payloads = []
-        for run, (pub, _) in self._publishers.items():
+        for run in self._spans:
             lo, hi = run
             a, b = np.searchsorted(ids, lo), np.searchsorted(ids, hi, side="right")
             if b <= a:
                 continue
             if lo == hi:  # a lone robot: its own key, the 24-byte message
                 if sent[a]:
-                    self._payloads.append((pub, encode(out.said.message(int(a), rnd))))
+                    self._payloads.append((run, encode(out.said.message(int(a), rnd))))
                 continue
             rows = np.arange(a, b)
-            self._payloads.append((pub, encode_batch(rnd, ids[rows], sent[rows], out.said.take(rows))))
+            self._payloads.append((run, encode_batch(rnd, ids[rows], sent[rows], out.said.take(rows))))
         self.counters["sent"] += int(np.count_nonzero(sent))
 
     def _publish(self, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
-        for pub, payload in self._payloads:
-            pub.put(payload)
+        for run, payload in self._payloads:
+            self.net.publish_state(run, payload)
 
     def statistics(self) -> Stats:
         s, c = self.sync.counters, self.counters
         return Stats(
-            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"], sum(self.bad.values()),
+            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"],
+            sum(self.bad.values()) + sum(self.net.refused.values()),
             s["duplicate"], s["stale"], s["dropped_timeout"], s["dropped_liveliness"], s["rejoined"],
-            s["jumps"], None, dict(self.bad) or None,
+            s["jumps"], None, dict(self.bad + Counter(self.net.refused)) or None,
         )  # fmt: skip
 
     def close(self) -> None:
-        for key, h in self._subs.values():
-            self.hub.unsubscribe(key, h)
-        self._subs.clear()
-        for d in [*self._declared, *self._robot_tokens.values()]:
-            try:
-                undeclare(d)
-            except zenoh.ZError:
-                pass
-        self._declared.clear()
-        self._robot_tokens.clear()
+        self.net.close()
         self.sensors.close()
 
 
@@ -517,7 +458,7 @@ class _Reporter:
                 off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats,
             )  # fmt: skip
             if payload is not None:
-                a._publishers[run][1].put(payload)
+                a.net.publish_report(run, payload)
         for rid in a._singles:
             try:
                 k = nodes.position(rid)
@@ -534,7 +475,7 @@ class _Reporter:
                 sense_version=None if version < 0 else version,
                 stats=stats if not self._batchers and rid == a._singles[0] else _NO_STATS,
             )
-            a._publishers[(rid, rid)][1].put(payload)
+            a.net.publish_report((rid, rid), payload)
 
 
 _NO_STATS = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)  # the process's are in its batches

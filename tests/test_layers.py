@@ -74,7 +74,15 @@ def test_arrows_point_down(layer, banned):
 
 
 @pytest.mark.parametrize(
-    "binding", ["agent.hub", "agent.statebus", "agent.zenoh_transport", "agent.world_sensors", "agent.memnet"]
+    "binding",
+    [
+        "agent.hub",
+        "agent.statebus",
+        "agent.zenoh_transport",
+        "agent.zenoh_batches",
+        "agent.world_sensors",
+        "agent.memnet",
+    ],
 )
 def test_bindings_do_not_import_the_agent_runtime(binding):
     assert not any(_under(i, "agent.runtime") for i in imports(binding))
@@ -82,7 +90,13 @@ def test_bindings_do_not_import_the_agent_runtime(binding):
 
 def test_within_agent_only_the_zenoh_bindings_and_the_process_know_the_hub():
     users = {m for m in MODULES if _under(m, "agent") and "agent.hub" in imports(m)}
-    assert users <= {"agent.statebus", "agent.zenoh_transport", "agent.world_sensors", "agent.agent_process"}
+    assert users <= {
+        "agent.statebus",
+        "agent.zenoh_transport",
+        "agent.zenoh_batches",
+        "agent.world_sensors",
+        "agent.agent_process",
+    }
 
 
 def test_services_and_observers_reach_zenoh_without_the_agent_runtime():
@@ -94,3 +108,8 @@ def test_the_monitor_does_not_import_its_launcher():
     for m in MODULES:
         if _under(m, "deploy.observe"):
             assert not any(_under(i, "deploy.launch") for i in imports(m)), m
+
+
+@pytest.mark.parametrize("runtime", ["agent.runtime", "agent.packed"])
+def test_the_runtimes_know_their_network_only_through_an_interface(runtime):
+    assert not any(_under(i, m) for i in imports(runtime) for m in ("zenoh", "agent.hub", "agent.statebus"))

@@ -1,0 +1,214 @@
+"""The packed runtime (agent/packed.py) without Zenoh: several PackedAgents in one event loop over an
+in-memory BatchTransport, sensing from a World, must plan the reference tree; and the batch wire
+format's decoder refuses what is not a batch, row by row where it can."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import Counter
+from collections.abc import Callable, Mapping
+
+import msgpack
+import numpy as np
+import pytest
+
+from agent.core.batch import Messages
+from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
+from agent.core.synchronizer import SyncConfig
+from agent.core.types import Mission, SensorReading
+from agent.interfaces import Run
+from agent.keys import id_spans
+from agent.packed import PackedAgents
+from agent.runtime import AgentConfig
+from sim_world.reference import plan
+from sim_world.scenario import parse_scenario
+from sim_world.world import World
+from tests.worlds import random_scenario
+
+
+class Bus:
+    """The network between in-memory transports: every put reaches the others' watchers next pass."""
+
+    def __init__(self) -> None:
+        self.nets: list[MemoryBatchNet] = []
+        self.runs: set[Run] = set()
+
+    def announce(self, run: Run) -> None:
+        self.runs.add(run)
+        for net in self.nets:
+            net.told_run(run, True)
+
+    def put(self, sender: MemoryBatchNet, run: Run, payload: bytes) -> None:
+        for net in self.nets:
+            if net is not sender:
+                asyncio.get_running_loop().call_soon(net.deliver, run, payload)
+
+
+class MemoryBatchNet:
+    """agent.interfaces.BatchTransport in memory."""
+
+    def __init__(self, bus: Bus, runs: list[Run]) -> None:
+        self.bus, self.runs = bus, runs
+        self.refused: Counter[str] = Counter()
+        self.watched: set[Run] = set()
+        self.reports = 0
+        self._handlers: tuple[Callable[..., None], ...] = ()
+        bus.nets.append(self)
+
+    def bind(self, on_batch, on_state, on_run, on_alive, on_control) -> None:  # type: ignore[no-untyped-def]
+        self._handlers = (on_batch, on_state, on_run, on_alive, on_control)
+        for run in self.runs:
+            if run[1] > run[0]:
+                self.bus.announce(run)
+        for run in self.bus.runs:
+            on_run(run, True)
+
+    def told_run(self, run: Run, present: bool) -> None:
+        if self._handlers:
+            self._handlers[2](run, present)
+
+    def deliver(self, run: Run, payload: bytes) -> None:
+        if run in self.watched:
+            on_batch, on_state = self._handlers[:2]
+            on_batch(run, payload) if run[1] > run[0] else on_state(run[0], payload)
+
+    def watch_run(self, run: Run) -> None:
+        self.watched.add(run)
+
+    def unwatch_run(self, run: Run) -> None:
+        self.watched.discard(run)
+
+    def watch_robot(self, rid: int) -> None:
+        self.watched.add((rid, rid))
+
+    def unwatch_robot(self, rid: int) -> None:
+        self.watched.discard((rid, rid))
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        self.bus.put(self, run, payload)
+
+    def publish_report(self, run: Run, payload: bytes) -> None:
+        self.reports += 1
+
+    def declare_alive(self, rid: int) -> None: ...
+
+    def withdraw_alive(self, rid: int) -> None: ...
+
+    def poll(self) -> bool:
+        return False
+
+    def close(self) -> None: ...
+
+
+class WorldSensors:
+    """agent.interfaces.BulkSensors from a World."""
+
+    def __init__(self, world: World, ids: list[int]) -> None:
+        self.world, self.ids = world, ids
+
+    @property
+    def versions(self) -> Mapping[int, int]:
+        return dict.fromkeys(self.ids, self.world.version)
+
+    async def wait_ready(self) -> None: ...
+
+    def readings(self) -> Mapping[int, SensorReading | None]:
+        everyone = self.world.sense_all()
+        return {rid: everyone.get(rid) for rid in self.ids}
+
+    def bind(self, on_change: Callable[[set[int]], None]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+async def _plan_packed(world: World, parts: list[list[int]], rounds: int) -> dict[int, float | None]:
+    scn = world.scenario
+    mission = Mission(scn.obj, scn.cost, scn.goal)
+    bus = Bus()
+    config = AgentConfig(sync=SyncConfig(timeout=30.0))
+    swarm = [
+        PackedAgents(ids, mission, MemoryBatchNet(bus, id_spans(ids)), WorldSensors(world, ids), config)
+        for ids in parts
+    ]
+    async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
+        for a in swarm:
+            tg.create_task(a.run())
+        for a in swarm:
+            await a.ready.wait()
+        for a in swarm:
+            a.start()
+        while min(a.sync.round for a in swarm) < rounds:
+            await asyncio.sleep(0.01)
+        for a in swarm:
+            a.stop()
+    costs: dict[int, float | None] = {}
+    for a in swarm:
+        assert a._last is not None
+        for k, rid in enumerate(a.nodes.ids.tolist()):
+            cost = float(a._last.said.cost[k])
+            costs[rid] = None if math.isnan(cost) else cost
+    return costs
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_packed_processes_plan_the_reference_tree(seed: int) -> None:
+    world = World(
+        parse_scenario(random_scenario(seed, 60, [0.0, 1.0, 0.5, 2.0][seed], seed % 2, "euclidean", False))
+    )
+    ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    ids = world.robot_ids()
+    # contiguous runs, and one process with a gap (robots alone between gaps keep their own key)
+    parts = [ids[:20], ids[20:45], [*ids[45:50], *ids[52:]], ids[50:52]]
+    costs = asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10))
+    for rid, truth in ref.robots.items():
+        if truth.cost is None:
+            assert costs[rid] is None, rid
+        else:
+            assert costs[rid] == pytest.approx(truth.cost, rel=1e-9), rid
+
+
+def _batch(n: int = 5) -> bytes:
+    msgs = Messages.empty(n)
+    msgs.cls[:] = 0
+    msgs.cost[:] = np.arange(n, dtype=float)
+    return encode_batch(7, np.arange(10, 10 + n), np.ones(n, bool), msgs)
+
+
+def test_a_batch_round_trips_and_is_told_from_the_older_form() -> None:
+    payload = _batch()
+    assert is_state_batch(payload)
+    assert not is_state_batch(msgpack.packb([10, b"x", 11, b"y"]))
+    batch = decode_batch(payload, 10, 14)
+    assert batch.round == 7 and batch.refused == 0
+    assert batch.ids.tolist() == [10, 11, 12, 13, 14]
+    assert batch.msgs.cost.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+def test_rows_outside_the_publishers_range_or_invalid_are_refused_one_by_one() -> None:
+    n = 4
+    msgs = Messages.empty(n)
+    msgs.cls[:] = [0, 2, 1, 0]
+    msgs.cost[:] = [1.0, 2.0, 3.0, -1.0]  # a U with a cost, an SM without theta, a negative cost
+    batch = decode_batch(encode_batch(3, np.array([10, 11, 12, 13]), np.ones(n, bool), msgs), 10, 13)
+    assert batch.ids.tolist() == [10] and batch.refused == 3
+    batch = decode_batch(_batch(), 11, 20)  # robot 10 is not the publisher's
+    assert batch.ids.tolist() == [11, 12, 13, 14] and batch.refused == 1
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"",
+        b"\xc1",
+        msgpack.packb([b"SB", 2, 0, b"", b"", b"", b"", b"", b"", b"", b""]),  # another version
+        msgpack.packb([b"SB", 1, -1, b"", b"", b"", b"", b"", b"", b"", b""]),  # a negative round
+        msgpack.packb([b"SB", 1, 0, b"\0\0\0\0", b"", b"", b"", b"", b"", b"", b""]),  # short columns
+        msgpack.packb([b"SB", 1, 0, "text", b"", b"", b"", b"", b"", b"", b""]),
+        msgpack.packb([b"XX", 1, 0]),
+        msgpack.packb({"a": 1}),
+    ],
+)
+def test_what_is_not_a_batch_is_refused_whole(payload: bytes) -> None:
+    with pytest.raises(BatchError):
+        decode_batch(payload, 0, 100)

@@ -25,10 +25,10 @@ from typing import NamedTuple
 import numpy as np
 
 from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
-from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
+from agent.core.batch_wire import BatchError, decode_batch, encode_batch
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
-from agent.core.wire import WireError, decode, encode
+from agent.core.wire import WireError, decode, encode, is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.keys import id_spans
 from agent.loss import MessageLoss

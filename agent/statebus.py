@@ -7,6 +7,7 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
+from agent.core.wire import encode, is_state_batch
 from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
 from agent.keys import Keys, batch_range, batch_runs, robot_id
@@ -266,13 +267,32 @@ class StateBus:
 
     def _on_batch(self, payload: bytes, run: tuple[int, int]) -> None:
         try:
-            entries, refused = decode_batch(payload, *run)
-        except MessageError:
+            if is_state_batch(payload):
+                entries, refused = self._watched_rows(payload, run)
+            else:
+                entries, refused = decode_batch(payload, *run)
+        except (MessageError, ValueError):  # ValueError: batch_wire.BatchError
             self.refused["batch"] += 1
             return
         if refused:
             self.refused["batch_entry"] += refused
         self._dispatch(entries)
+
+    def _watched_rows(self, payload: bytes, run: tuple[int, int]) -> tuple[list[tuple[int, bytes]], int]:
+        """The entries of a packed process's columnar batch (agent/core/batch_wire.py) that robots
+        here watch, each as the state message it would have sent alone."""
+        # Imported here: numpy comes with it, which a robot alone in its process needs only once it
+        # hears a packed neighbour.
+        from agent.core.batch_wire import decode_batch as decode_state_batch
+
+        batch = decode_state_batch(payload, *run)
+        handlers, ids = self._handlers, batch.ids.tolist()
+        entries = [
+            (rid, encode(batch.msgs.message(k, batch.round)))
+            for k, rid in enumerate(ids)
+            if rid in handlers and batch.sent[k]
+        ]
+        return entries, batch.refused
 
     def close(self) -> None:
         declared: list[Declared] = [*self._tokens, *self._publishers.values()]

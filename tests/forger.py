@@ -18,10 +18,15 @@ import sys
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from agent.agent_process import parse_ids
-from agent.core.wire import WireError, decode, encode
+from agent.core.batch import Messages
+from agent.core.batch_wire import BatchError
+from agent.core.batch_wire import decode_batch as decode_state_batch
+from agent.core.batch_wire import encode_batch as encode_state_batch
+from agent.core.wire import WireError, decode, encode, is_state_batch
 from agent.keys import Keys, batch_range
 from agent.messages import MessageError, decode_batch, encode_batch
 
@@ -45,7 +50,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         # victims alone in a process speak on state/<v>, packed ones inside batch/<lo>-<hi>
         subs = [
             session.declare_subscriber(
-                keys.state(v), lambda s, v=v: inbox.put_nowait((None, [(v, s.payload.to_bytes())]))
+                keys.state(v), lambda s, v=v: inbox.put_nowait((None, [(v, s.payload.to_bytes())], False))
             )
             for v in victims
         ]
@@ -54,7 +59,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
         n = 0
         while not stop.is_set():
             try:
-                batch_key, entries = inbox.get(timeout=0.05)
+                batch_key, entries, columnar = inbox.get(timeout=0.05)
             except queue.Empty:
                 continue
             lies = {}
@@ -69,7 +74,7 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
             for v, lie in lies.items():
                 session.put(keys.state(v), lie)
             if batch_key is not None and lies:
-                session.put(batch_key, encode_batch(lies))
+                session.put(batch_key, _lie_batch(lies, columnar))
             before, n = n, n + len(lies)
             if lies and (before == 0 or before // 50 != n // 50):
                 emit("forged", n=n)
@@ -77,15 +82,31 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     return 0
 
 
+def _lie_batch(lies: dict[int, bytes], columnar: bool) -> bytes:
+    """The lies as a batch of the form the victims' process speaks."""
+    if not columnar:
+        return encode_batch(lies)
+    msgs = [decode(p) for p in lies.values()]
+    cols, sent = Messages.of(msgs)
+    return encode_state_batch(msgs[0].round, np.array(sorted(lies), np.int64), sent, cols)
+
+
 def _queue_batch(sample: zenoh.Sample, victims: set[int], inbox: queue.Queue) -> None:
     key = str(sample.key_expr)
+    payload = sample.payload.to_bytes()
     try:
-        entries, _ = decode_batch(sample.payload.to_bytes(), *batch_range(key))
-    except (MessageError, ValueError):
+        run = batch_range(key)
+        if is_state_batch(payload):  # a packed process's columns: its victims' rows as messages
+            batch = decode_state_batch(payload, *run)
+            rows = [k for k, rid in enumerate(batch.ids.tolist()) if rid in victims and batch.sent[k]]
+            entries = [(int(batch.ids[k]), encode(batch.msgs.message(k, batch.round))) for k in rows]
+        else:
+            entries, _ = decode_batch(payload, *run)
+    except (MessageError, BatchError, ValueError):
         return
     mine = [(v, p) for v, p in entries if v in victims]
     if mine:
-        inbox.put_nowait((key, mine))
+        inbox.put_nowait((key, mine, is_state_batch(payload)))
 
 
 if __name__ == "__main__":

@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 
 from agent.core.batch import Messages
-from agent.core.batch_wire import BatchError, decode_batch, encode_batch, is_state_batch
+from agent.core.batch_wire import BatchError, decode_batch, encode_batch
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission, SensorReading
+from agent.core.wire import is_state_batch
 from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents

@@ -21,8 +21,8 @@ import msgpack
 import numpy as np
 
 from agent.core.batch import SM_CODE, U_CODE, Bools, Ints, Messages
+from agent.core.wire import BATCH_TAG as TAG
 
-TAG = b"SB"
 VERSION = 1
 _COLUMNS: tuple[tuple[str, str], ...] = (
     ("ids", "<u4"), ("sent", "u1"), ("cls", "u1"), ("cost", "<f8"), ("theta", "<f8"),
@@ -41,11 +41,6 @@ class StateBatch(NamedTuple):
     sent: Bools  # rows whose message was sent
     msgs: Messages
     refused: int  # rows refused by the checks (taken as not sent)
-
-
-def is_state_batch(payload: bytes) -> bool:
-    """Is this the columnar form (not the older [id, payload, ...] one)?"""
-    return payload[1:5] == b"\xc4\x02" + TAG  # after the array header: bin8 of two bytes, the tag
 
 
 def encode_batch(round_no: int, ids: Ints, sent: Bools, msgs: Messages) -> bytes:

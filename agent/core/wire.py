@@ -32,6 +32,15 @@ _CLASS_SHIFT = _REQUEST_SHIFT + 1
 _VERSION_SHIFT = _CLASS_SHIFT + 2  # = 30: the control word is exactly 32 bits
 
 
+BATCH_TAG = b"SB"  # first field of a packed process's columnar batch (agent/core/batch_wire.py)
+
+
+def is_state_batch(payload: bytes) -> bool:
+    """Is this a columnar batch (not the older [id, payload, ...] one)? Told here, without numpy,
+    for the one-robot processes that hear packed neighbours."""
+    return payload[1:5] == b"\xc4\x02" + BATCH_TAG  # after the array header: bin8 of two bytes, the tag
+
+
 class WireError(ValueError):
     """A neighbour's message that is not a valid state message. `reason` is a short counter name."""
 

@@ -26,6 +26,7 @@ from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError
 from agent.core.batch_wire import decode_batch as decode_state_batch
 from agent.core.batch_wire import encode_batch as encode_state_batch
+from agent.core.types import StateMessage
 from agent.core.wire import WireError, decode, encode, is_state_batch
 from agent.keys import Keys, batch_range
 from agent.messages import MessageError, decode_batch, encode_batch
@@ -70,9 +71,9 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
                     continue
                 if msg.cost == 0.0:
                     continue  # our own lie coming back (a session's own puts are not filtered)
-                lies[v] = encode(msg._replace(cost=0.0, hops=0, request=False))
+                lies[v] = msg._replace(cost=0.0, hops=0, request=False)
             for v, lie in lies.items():
-                session.put(keys.state(v), lie)
+                session.put(keys.state(v), encode(lie))
             if batch_key is not None and lies:
                 session.put(batch_key, _lie_batch(lies, columnar))
             before, n = n, n + len(lies)
@@ -82,13 +83,13 @@ def main(conf: zenoh.Config, args: argparse.Namespace) -> int:
     return 0
 
 
-def _lie_batch(lies: dict[int, bytes], columnar: bool) -> bytes:
+def _lie_batch(lies: dict[int, StateMessage], columnar: bool) -> bytes:
     """The lies as a batch of the form the victims' process speaks."""
     if not columnar:
-        return encode_batch(lies)
-    msgs = [decode(p) for p in lies.values()]
-    cols, sent = Messages.of(msgs)
-    return encode_state_batch(msgs[0].round, np.array(sorted(lies), np.int64), sent, cols)
+        return encode_batch({v: encode(m) for v, m in lies.items()})
+    ids = sorted(lies)
+    cols, sent = Messages.of([lies[v] for v in ids])
+    return encode_state_batch(lies[ids[0]].round, np.array(ids, np.int64), sent, cols)
 
 
 def _queue_batch(sample: zenoh.Sample, victims: set[int], inbox: queue.Queue) -> None:

@@ -6,12 +6,16 @@ from __future__ import annotations
 
 import asyncio
 import math
+import subprocess
+import sys
 from collections import Counter
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
+from processes import assert_gone, logged_pids
 
 from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch
@@ -26,6 +30,8 @@ from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.worlds import random_scenario
+
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
 
 
 class Bus:
@@ -213,3 +219,20 @@ def test_rows_outside_the_publishers_range_or_invalid_are_refused_one_by_one() -
 def test_what_is_not_a_batch_is_refused_whole(payload: bytes) -> None:
     with pytest.raises(BatchError):
         decode_batch(payload, 0, 100)
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: Path) -> None:
+    """fig5_simple's 275 robots in processes of 137, 137 and 1: two batches and a one-robot process
+    (scalar node, its own key) that hears its packed neighbours through StateBus."""
+    out = tmp_path / "mixed"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", "fig5_simple", "--out", str(out), "--verify", "--swarm", "mixed",
+         "--agents-per-process", "137"],
+        check=False, capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert_gone(logged_pids(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3 agent processes" in proc.stdout
+    assert "verify: all 275 robots match" in proc.stdout

@@ -210,7 +210,13 @@ class ReportBatcher:
         deg = np.diff(cur.offsets)
         differs |= deg != np.diff(prev.offsets)[at]
         same_deg = np.flatnonzero(~differs)  # and not new: a new robot's row differs
-        if len(same_deg):
+        # Neighbourhoods change only with readings: most rounds every list is what it was.
+        same_lists = (
+            not hosted_changed
+            and np.array_equal(cur.offsets, prev.offsets)
+            and np.array_equal(cur.nbr_ids, prev.nbr_ids)
+        )
+        if len(same_deg) and not same_lists:
             mine, owner = _gather(cur.offsets, cur.nbr_ids, same_deg)
             theirs, _ = _gather(prev.offsets, prev.nbr_ids, at[same_deg])
             differs[same_deg[np.bincount(owner[mine != theirs], minlength=len(same_deg)) > 0]] = True

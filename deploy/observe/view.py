@@ -363,9 +363,10 @@ class SwarmView:
         from sim_world.result import build_result
 
         totals = self.totals()
+        ids = set(self.world.robot_ids())
         return build_result(
             self.world,
-            {i: r.node for i, r in self.reports.items() if i in set(self.world.robot_ids())},
+            {i: r.node for i, r in self.reports.items() if i in ids},
             converged=converged,
             rounds=self.last_change(),
             messages=totals["messages"],

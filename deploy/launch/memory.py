@@ -1,20 +1,32 @@
 """The in-memory transport: every robot's agent core in lock-step rounds over a shared bus.
 
 This is the synchronous model that the alpha-synchronizer realises over Zenoh: in round r every robot
-reads its neighbours' round r-1 messages, steps its node, and publishes. Messages go through the real
-wire format, so sizes and validation are the same as on the network.
+reads its neighbours' round r-1 messages, steps its node, and publishes. All robots of the world step
+together as one BatchNodes (agent/core/batch.py), which computes what one BellmanFordNode per robot
+would. The bus carries what the wire would: each message is as a receiver decodes it (hops saturated
+at the wire's 12 bits, seq and round exact while within the wire's window), and is counted with its
+encoded size. tests/test_memory_batch.py holds this runner to a plain loop of BellmanFordNodes whose
+messages really go through encode and decode.
+
+Without loss every receiver holds each sender's latest message; with loss each receiver holds, per
+sender, the last message that reached it (each delivery lost on its own, one draw per delivery in the
+order of senders by id and of each sender's neighbours as it senses them).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, field
+from math import isnan
 from typing import Any
 
-from agent.core.node import BellmanFordNode, Rule
-from agent.core.types import Mission, NodeReport, StateMessage
-from agent.core.wire import decode, encode
+import numpy as np
+
+from agent.core.batch import CODE_CLASS, NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.node import Feasibility, Rule
+from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
+from agent.core.wire import MAX_HOPS, encode
 from agent.loss import MessageLoss
 from agent.messages import QUIET_ROUNDS
 from sim_world.convergence import quiet
@@ -60,38 +72,266 @@ class Outcome:
         return result
 
 
+def _wire_sizes() -> Ints:
+    """Encoded size [bytes] of a message by (has a cost) * 2 + (has a theta_d).
+
+    Nothing else changes a message's size: the version bits make every control word 32 bits wide,
+    so msgpack always packs it in the same width (checked here at both ends of its range)."""
+    sizes = []
+    for has_cost in (False, True):
+        for has_theta in (False, True):
+            cost, theta = (0.0 if has_cost else None), (0.0 if has_theta else None)
+            low = encode(StateMessage(0, SafetyClass.S, cost, theta, 0, 0, False))
+            high = encode(StateMessage(-1, SafetyClass.U, cost, theta, MAX_HOPS, -1, True))
+            assert len(low) == len(high)
+            sizes.append(len(low))
+    return np.array(sizes, np.int64)
+
+
+_WIRE_SIZE = _wire_sizes()
+_PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
+
+
+def _as_received(said: Messages) -> Messages:
+    """What a receiver decodes of these messages (hops saturate at the wire's 12 bits), in arrays of
+    its own: the bus's table is written in place, the round's outcome must stay as it was."""
+    return Messages(
+        said.cls.copy(),
+        said.cost.copy(),
+        said.theta.copy(),
+        np.clip(said.hops, 0, MAX_HOPS),
+        said.seq.copy(),
+        said.request.copy(),
+    )
+
+
+def _same(a: Messages, b: Messages) -> bool:
+    return (
+        np.array_equal(a.cls, b.cls)
+        and np.array_equal(a.cost, b.cost, equal_nan=True)
+        and np.array_equal(a.theta, b.theta, equal_nan=True)
+        and np.array_equal(a.hops, b.hops)
+        and np.array_equal(a.seq, b.seq)
+        and np.array_equal(a.request, b.request)
+    )
+
+
+def _put(dst: Messages, at: Ints, src: Messages, rows: Ints) -> None:
+    """dst[at] = src[rows], column by column."""
+    dst.cls[at], dst.cost[at], dst.theta[at] = src.cls[rows], src.cost[rows], src.theta[rows]
+    dst.hops[at], dst.seq[at], dst.request[at] = src.hops[rows], src.seq[rows], src.request[rows]
+
+
+def _relaid(msgs: Messages, heard: Bools, at: Ints, found: Bools) -> tuple[Messages, Bools]:
+    """Rows at[k] of (msgs, heard) where found[k], nothing heard elsewhere: a table moved to new rows."""
+    out = Messages.empty(len(at))
+    rows = np.flatnonzero(found)
+    _put(out, rows, msgs, at[rows])
+    return out, (found & heard[at]) if len(heard) else found
+
+
+def _lookup(keys: Ints, wanted: Ints) -> tuple[Ints, Bools]:
+    """Positions of `wanted` in the sorted `keys`, and which are there at all."""
+    at = np.searchsorted(keys, wanted)
+    found = at < len(keys)
+    found[found] = keys[at[found]] == wanted[found]
+    return np.where(found, at, 0), found
+
+
+@dataclass
+class _Topology:
+    """The edges of the robots' current readings, as BatchNodes lays them out, and what the bus
+    derives from them."""
+
+    ids: Ints  # robots by position
+    owner: Ints  # per edge: the position of the robot that senses the neighbour
+    nbr: Ints  # per edge: the neighbour's id
+    sender: Ints  # per edge: the neighbour's position (whose message the owner reads)
+    keys: Ints  # per edge: (owner id, neighbour id) as a pair key
+    reverse: Ints  # per edge: the edge on which the neighbour reads the owner, -1 if it does not sense it
+    degree: Ints  # per robot: its deliveries per broadcast
+
+    @classmethod
+    def of(cls, nodes: BatchNodes) -> _Topology:
+        owner, nbr = nodes.edges()
+        ids = nodes.ids
+        sender = np.searchsorted(ids, nbr)
+        keys = ids[owner] * _PAIR_SPAN + nbr
+        order = np.argsort(keys, kind="stable")
+        back, found = _lookup(keys[order], nbr * _PAIR_SPAN + ids[owner])
+        reverse = np.where(found, order[back], -1)
+        return cls(ids, owner, nbr, sender, keys, reverse, np.bincount(owner, minlength=len(ids)))
+
+    def neighbors(self) -> list[tuple[int, ...]]:
+        bounds = np.searchsorted(self.owner, np.arange(len(self.ids) + 1)).tolist()
+        nbr = self.nbr.tolist()
+        return [tuple(nbr[bounds[k] : bounds[k + 1]]) for k in range(len(self.ids))]
+
+
+@dataclass
+class _Held:
+    """With loss: what each receiver holds from each sender. Per edge of the current topology, plus
+    every other pair ever held (a link that breaks and comes back finds the older message again),
+    plus the swarm's latest messages as they were when loss began (what every robot held then)."""
+
+    edges: Inbox
+    pair_keys: Ints  # sorted (receiver, sender) keys of pairs held off the current edges
+    pairs: Messages
+    base_senders: Ints  # sorted ids
+    base: Messages
+    base_receivers: Ints  # sorted ids
+
+    @classmethod
+    def nothing(cls, topo: _Topology) -> _Held:
+        none = np.zeros(0, np.int64)
+        e = len(topo.owner)
+        return cls(
+            Inbox(np.zeros(e, bool), Messages.empty(e)),
+            none,
+            Messages.empty(0),
+            none,
+            Messages.empty(0),
+            none,
+        )
+
+    def store(self, keys: Ints, msgs: Messages) -> None:
+        """Pairs `keys` (distinct) now hold `msgs`, whether held before or not."""
+        both = np.concatenate([keys, self.pair_keys])
+        self.pair_keys, first = np.unique(both, return_index=True)  # the first of a key is the newer
+        pairs = Messages.empty(len(both))
+        _put(pairs, np.arange(len(keys)), msgs, np.arange(len(keys)))
+        _put(pairs, np.arange(len(keys), len(both)), self.pairs, np.arange(len(self.pairs.cls)))
+        self.pairs = pairs.take(first)
+
+    def moved(self, old: _Topology, new: _Topology) -> None:
+        """The same pairs' messages laid out on the edges of a new topology."""
+        rows = np.flatnonzero(self.edges.heard)
+        self.store(old.keys[rows], self.edges.msgs.take(rows))
+        at, found = _lookup(self.pair_keys, new.keys)
+        msgs, heard = _relaid(self.pairs, np.ones(len(self.pair_keys), bool), at, found)
+        if len(self.base_receivers):
+            _, knows = _lookup(self.base_receivers, new.ids[new.owner])
+            b_at, b_found = _lookup(self.base_senders, new.nbr)
+            fall = np.flatnonzero(~heard & knows & b_found)
+            _put(msgs, fall, self.base, b_at[fall])
+            heard[fall] = True
+        self.edges = Inbox(heard, msgs)
+
+
+class _NodeState:
+    """One robot's planner state inside the batch, spelled as BellmanFordNode's (seq, fd)."""
+
+    def __init__(self, swarm: MemorySwarm, rid: int) -> None:
+        self._swarm, self.id = swarm, rid
+
+    @property
+    def seq(self) -> int:
+        nodes = self._swarm.batch
+        return int(nodes.seq[nodes.position(self.id)])
+
+    @seq.setter
+    def seq(self, value: int) -> None:
+        nodes = self._swarm.batch
+        nodes.seq[nodes.position(self.id)] = value
+        self._swarm._fixed = False
+
+    @property
+    def fd(self) -> Feasibility | None:
+        nodes = self._swarm.batch
+        k = nodes.position(self.id)
+        if not nodes.has_fd[k]:
+            return None
+        return Feasibility(int(nodes.fd_seq[k]), float(nodes.fd_cost[k]), int(nodes.fd_hops[k]))
+
+    @fd.setter
+    def fd(self, value: Feasibility | None) -> None:
+        nodes = self._swarm.batch
+        k = nodes.position(self.id)
+        nodes.has_fd[k] = value is not None
+        if value is not None:
+            nodes.fd_seq[k], nodes.fd_cost[k], nodes.fd_hops[k] = value.seq, value.cost, value.hops
+        self._swarm._fixed = False
+
+
+class _Nodes(Mapping[int, _NodeState]):
+    """The robots' planner states by id (for tests that corrupt them)."""
+
+    def __init__(self, swarm: MemorySwarm) -> None:
+        self._swarm = swarm
+
+    def __getitem__(self, rid: int) -> _NodeState:
+        self._swarm.batch.position(rid)
+        return _NodeState(self._swarm, rid)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._swarm.batch.ids.tolist())
+
+    def __len__(self) -> int:
+        return len(self._swarm.batch.ids)
+
+
+class _Latest(MutableMapping[int, StateMessage]):
+    """The latest message of each robot as its receivers decode it, by sender id (the lossless bus)."""
+
+    def __init__(self, swarm: MemorySwarm) -> None:
+        self._swarm = swarm
+
+    def _position(self, rid: int) -> int:
+        swarm = self._swarm
+        k = int(np.searchsorted(swarm.batch.ids, rid))
+        if k == len(swarm.batch.ids) or swarm.batch.ids[k] != rid or not swarm._has_said[k]:
+            raise KeyError(rid)
+        return k
+
+    def __getitem__(self, rid: int) -> StateMessage:
+        return self._swarm._said.message(self._position(rid), self._swarm.round)
+
+    def __setitem__(self, rid: int, msg: StateMessage) -> None:
+        swarm = self._swarm
+        k = swarm.batch.position(rid)
+        one, _ = Messages.of([msg])  # as given, like a message put straight into a receiver's inbox
+        _put(swarm._said, np.array([k]), one, np.array([0]))
+        swarm._has_said[k] = True
+        swarm._fixed = False
+
+    def __delitem__(self, rid: int) -> None:
+        self._swarm._has_said[self._position(rid)] = False
+        self._swarm._fixed = False
+
+    def __iter__(self) -> Iterator[int]:
+        swarm = self._swarm
+        return iter(swarm.batch.ids[swarm._has_said].tolist())
+
+    def __len__(self) -> int:
+        return int(np.count_nonzero(self._swarm._has_said))
+
+
 class MemorySwarm:
-    """Nodes plus the bus between them. The world is only asked for each robot's own-frame reading."""
+    """All robots' nodes as one batch, plus the bus between them. The world is only asked for each
+    robot's own-frame reading."""
 
     def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
         self.world = world
         self.mission = mission
         self.rule = rule
         self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
-        # With loss every receiver has its own view of its neighbours; without, all share one.
-        self._inbox_of: dict[int, dict[int, StateMessage]] = {}
-        self.nodes: dict[int, BellmanFordNode] = {}
-        self.inbox: dict[int, StateMessage] = {}  # latest decoded message per sender
-        self.reports: dict[int, NodeReport] = {}
+        self.batch = BatchNodes((), mission, rule)
+        self._readings: dict[int, SensorReading] = {}
+        self._topo = _Topology.of(self.batch)
+        self._said = Messages.empty(0)  # per robot (by position): its latest message, as received
+        self._has_said: Bools = np.zeros(0, bool)
+        self._held: _Held | None = None  # None: no receiver holds anything of its own yet
+        self._last: Round | None = None  # the last round's outcome, by position in _last_ids
+        self._last_ids: Ints = np.zeros(0, np.int64)
+        self._last_neighbors: list[tuple[int, ...]] | None = None  # of _last_ids, once asked for
+        self._reports: dict[int, NodeReport] | None = None  # built when asked for, until the next round
+        # True once a round's inputs were those of the round before: every later round says the same
+        self._fixed = False
         self.round = -1
         self.messages = 0
         self.bytes_sent = 0
+        self._bytes_per_round = 0
         self._sensed_version = -1
-        self._content: dict[
-            int, tuple[Any, ...]
-        ] = {}  # message content without the round, to skip idle nodes
-        self._dirty: set[int] = set()
-
-    def _sync_membership(self) -> None:
-        live = set(self.world.robot_ids())
-        for gone in set(self.nodes) - live:
-            del self.nodes[gone]
-            self.inbox.pop(gone, None)
-            self.reports.pop(gone, None)
-            self._content.pop(gone, None)
-            self._inbox_of.pop(gone, None)
-        for new in live - set(self.nodes):
-            self.nodes[new] = BellmanFordNode(new, self.mission, self.rule)
 
     @property
     def loss(self) -> float:
@@ -102,51 +342,164 @@ class MemorySwarm:
     def loss(self, probability: float) -> None:
         self._loss.probability = probability
 
+    @property
+    def nodes(self) -> Mapping[int, _NodeState]:
+        return _Nodes(self)
+
+    @property
+    def inbox(self) -> MutableMapping[int, StateMessage]:
+        """The latest message of each robot, as its neighbours decode it (seq and round exact)."""
+        return _Latest(self)
+
+    @property
+    def reports(self) -> dict[int, NodeReport]:
+        """Every robot's NodeReport after the last round, as its BellmanFordNode would give it."""
+        if self._reports is None:
+            self._reports = self._build_reports()
+        return self._reports
+
+    # --- the world --------------------------------------------------------------------------------------
+
+    def _sense(self) -> None:
+        """Membership and readings after a change of the world; the others keep their state."""
+        readings = self.world.sense_all()
+        old_ids = self.batch.ids
+        if not len(old_ids):
+            self.batch = BatchNodes(readings, self.mission, self.rule)
+            for rid, reading in readings.items():
+                self.batch.set_reading(rid, reading)
+        else:
+            live = set(readings)
+            for gone in set(old_ids.tolist()) - live:
+                self.batch.remove(gone)
+            for rid, reading in readings.items():
+                known = self._readings.get(rid)
+                if known is None:
+                    self.batch.add(rid, reading)
+                elif known != reading:
+                    self.batch.set_reading(rid, reading)
+        self._readings = readings
+        new_ids = self.batch.ids
+        at, found = _lookup(old_ids, new_ids)
+        self._said, self._has_said = _relaid(self._said, self._has_said, at, found)
+        topo = _Topology.of(self.batch)
+        if self._held is not None:
+            self._held.moved(self._topo, topo)
+        self._topo = topo
+        self._sensed_version = self.world.version
+        self._fixed = False
+
+    # --- one round --------------------------------------------------------------------------------------
+
     def step(self) -> RoundStats:
         """One synchronous round for every live robot."""
         self.round += 1
-        readings = self.world.sense_all()
+        self._reports = None
         if self.world.version != self._sensed_version:
-            self._sync_membership()
-            self._sensed_version = self.world.version
-            self._dirty = set(self.nodes)  # every reading may have changed
-        changed = 0
-        outgoing: dict[int, bytes] = {}
-        # Every receiver would unwrap the 8-bit wire seq near its own; decoding once near the sender's
-        # gives the same value as long as the swarm's seqs are within the wire's window.
-        seqs: dict[int, int] = {}
-        next_dirty: set[int] = set()
-        for i in sorted(self.nodes):
-            reading = readings[i]
-            prev = self.reports.get(i)
-            if i in self._dirty or prev is None or self.loss:
-                inbox = self._inbox_of.setdefault(i, {}) if self.loss else self.inbox
-                report, msg = self.nodes[i].step(self.round, reading, inbox)
-                content = (msg.cls, msg.cost, msg.theta_d, msg.hops, msg.seq, msg.request)
-                if content != self._content.get(i):
-                    self._content[i] = content
-                    next_dirty.update(nb.id for nb in reading.neighbors)
-                if prev is None or prev.settled_state() != report.settled_state():
-                    changed += 1
-                self.reports[i] = report
-            else:  # a pure node fed the same inputs says the same thing; only the round moves on
-                self.reports[i] = prev._replace(round=self.round)
-                msg = StateMessage(self.round, *self._content[i])
-            payload = encode(msg)
-            outgoing[i] = payload
-            seqs[i] = msg.seq
-            self.messages += len(reading.neighbors)
-            self.bytes_sent += len(payload) * len(reading.neighbors)
-        for i, payload in outgoing.items():
-            msg = decode(payload, near_round=self.round, near_seq=seqs[i])
-            self.inbox[i] = msg
-            if self.loss:
-                for nb in readings[i].neighbors:
-                    if not self._loss.lost():  # a lost delivery leaves the older message
-                        self._inbox_of.setdefault(nb.id, {})[i] = msg
-        self._dirty = next_dirty
-        reachable = sum(1 for r in self.reports.values() if r.cost is not None)
-        return RoundStats(self.round, changed, reachable)
+            self._sense()
+        topo = self._topo
+        if self._fixed and not self.loss:  # the same inputs as last round: the same round again
+            self.messages += len(topo.owner)
+            self.bytes_sent += self._bytes_per_round
+            assert self._last is not None
+            return RoundStats(self.round, 0, int(np.count_nonzero(~np.isnan(self._last.said.cost))))
+        lossy = bool(self.loss)
+        if lossy:
+            if self._held is None:
+                self._held = _Held.nothing(topo)
+            inbox = self._held.edges
+        else:
+            inbox = Inbox(self._has_said[topo.sender], self._said.take(topo.sender))
+        nodes = self.batch
+        state = (
+            nodes.seq.copy(),
+            nodes.has_fd.copy(),
+            nodes.fd_seq.copy(),
+            nodes.fd_cost.copy(),
+            nodes.fd_hops.copy(),
+        )
+        out = nodes.step(inbox)
+        said = _as_received(out.said)
+        changed = self._count_changed(out)
+        self._fixed = (
+            not lossy
+            and bool(np.all(self._has_said))
+            and _same(said, self._said)
+            and all(
+                np.array_equal(a, b)
+                for a, b in zip(state, (nodes.seq, nodes.has_fd, nodes.fd_seq, nodes.fd_cost, nodes.fd_hops))
+            )
+        )
+        self._last, self._last_ids, self._last_neighbors = out, topo.ids, None
+        self._said, self._has_said = said, np.ones(len(topo.ids), bool)
+        sizes = _WIRE_SIZE[(~np.isnan(said.cost)) * 2 + ~np.isnan(said.theta)]
+        self._bytes_per_round = int(sizes @ topo.degree)
+        self.messages += len(topo.owner)
+        self.bytes_sent += self._bytes_per_round
+        if lossy:
+            assert self._held is not None
+            self._deliver(self._held, said)
+        return RoundStats(self.round, changed, int(np.count_nonzero(~np.isnan(said.cost))))
+
+    def _deliver(self, held: _Held, said: Messages) -> None:
+        """Each delivery of this round's messages lost on its own; a lost one leaves the older message."""
+        topo = self._topo
+        draw = self._loss.lost
+        lost = np.fromiter((draw() for _ in range(len(topo.owner))), bool, len(topo.owner))
+        arrived = np.flatnonzero(~lost)
+        to = topo.reverse[arrived]
+        on_edge = to >= 0
+        _put(held.edges.msgs, to[on_edge], said, topo.owner[arrived[on_edge]])
+        held.edges.heard[to[on_edge]] = True
+        off = arrived[~on_edge]  # a receiver that does not sense its sender keeps it for later
+        if len(off):
+            held.store(topo.nbr[off] * _PAIR_SPAN + topo.ids[topo.owner[off]], said.take(topo.owner[off]))
+
+    def _count_changed(self, out: Round) -> int:
+        """Robots whose settled state (cost, next hop, seq, request) differs from last round's; a new
+        robot counts as changed."""
+        ids, last = self._topo.ids, self._last
+        if last is None or not len(self._last_ids):
+            return len(ids)
+        at, found = _lookup(self._last_ids, ids)
+        was = last.said
+        same = (
+            found
+            & ((out.said.cost == was.cost[at]) | (np.isnan(out.said.cost) & np.isnan(was.cost[at])))
+            & (out.next_hop == last.next_hop[at])
+            & (out.said.seq == was.seq[at])
+            & (out.said.request == was.request[at])
+        )
+        return len(ids) - int(np.count_nonzero(same))
+
+    def _build_reports(self) -> dict[int, NodeReport]:
+        out = self._last
+        if out is None:
+            return {}
+        if self._last_neighbors is None:
+            self._last_neighbors = self._topo.neighbors()
+        said = out.said
+        rnd = self.round
+        cls = [CODE_CLASS[c] for c in said.cls.tolist()]
+        theta = [None if isnan(t) else t for t in said.theta.tolist()]  # NaN: no theta_d
+        cost = [None if isnan(c) else c for c in said.cost.tolist()]
+        nxt = [None if n == NONE else n for n in out.next_hop.tolist()]
+        hops = [None if h == NONE else h for h in out.hops.tolist()]
+        rows = zip(
+            self._last_ids.tolist(),
+            cls,
+            out.gamma.tolist(),
+            theta,
+            cost,
+            nxt,
+            hops,
+            self._last_neighbors,
+            said.seq.tolist(),
+            said.request.tolist(),
+        )
+        return {i: NodeReport(i, rnd, c, g, t, co, n, h, nb, s, r) for i, c, g, t, co, n, h, nb, s, r in rows}
+
+    # --- runs -------------------------------------------------------------------------------------------
 
     def run_until_settled(
         self,
@@ -173,37 +526,44 @@ class MemorySwarm:
     def advance_to(self, last: int) -> list[RoundStats]:
         """Step until round `last` has run (an event due at round last + 1 waits for it).
 
-        A settled lock-step swarm whose inputs do not change says the same every round: no node
-        steps, each repeats its message with the round moved on (step's idle branch). So once a round
-        left no node with new input, no loss and no world change, the rounds before the last are
-        counted rather than run, each with the deliveries and bytes of the round that went idle (a
-        message's size does not depend on its round); the last one runs, so reports and inboxes
-        carry its round. The result and round numbers are those of stepping every round, and an
-        event's distant round costs no time."""
+        Once a round's inputs are those of the round before (no robot's message or state moved, no
+        loss, no world change), every later round says the same with the round moved on. So the
+        rounds before the last are counted rather than run, each with the deliveries and bytes of the
+        round that went idle (a message's size does not depend on its round); the last one runs, so
+        reports and inboxes carry its round. The result and round numbers are those of stepping every
+        round, and an event's distant round costs no time."""
         trace: list[RoundStats] = []
         while self.round < last:
-            messages, bytes_sent = self.messages, self.bytes_sent
             stats = self.step()
             trace.append(stats)
             skip = last - 1 - self.round
-            if skip > 0 and not self._dirty and not self.loss and self.world.version == self._sensed_version:
+            if skip > 0 and self._fixed and not self.loss and self.world.version == self._sensed_version:
                 trace.extend(RoundStats(self.round + k, 0, stats.reachable) for k in range(1, skip + 1))
                 self.round += skip
-                self.messages += skip * (self.messages - messages)
-                self.bytes_sent += skip * (self.bytes_sent - bytes_sent)
+                self.messages += skip * len(self._topo.owner)
+                self.bytes_sent += skip * self._bytes_per_round
         return trace
 
     def fire(self, event: Event) -> None:
         if isinstance(event, SetLoss):
-            if event.probability and not self.loss:
-                self._inbox_of = {i: dict(self.inbox) for i in self.nodes}
+            if event.probability and not self.loss:  # from now on every receiver holds its own
+                held = _Held.nothing(self._topo)
+                senders = np.flatnonzero(self._has_said)
+                held.base_senders, held.base = self.batch.ids[senders], self._said.take(senders)
+                held.base_receivers = self.batch.ids.copy()
+                held.edges = Inbox(self._has_said[self._topo.sender], self._said.take(self._topo.sender))
+                self._held = held
             self.loss = event.probability
         else:
             event.apply(self.world)
 
     def path_now(self) -> tuple[list[int], float | None]:
         scn = self.world.scenario
-        path = follow_path({i: r.next_hop for i, r in self.reports.items()}, scn.start, scn.goal)
+        out = self._last
+        if out is None:
+            return [], None
+        nxt = {i: None if n == NONE else n for i, n in zip(self._last_ids.tolist(), out.next_hop.tolist())}
+        path = follow_path(nxt, scn.start, scn.goal)
         return path, (self.reports[scn.start].cost if path else None)
 
 

@@ -461,7 +461,10 @@ class MemorySwarm:
         ids, last = self._topo.ids, self._last
         if last is None or not len(self._last_ids):
             return len(ids)
-        at, found = _lookup(self._last_ids, ids)
+        if self._last_ids is ids:  # no robot joined or left
+            at, found = np.arange(len(ids)), np.ones(len(ids), bool)
+        else:
+            at, found = _lookup(self._last_ids, ids)
         was = last.said
         same = (
             found

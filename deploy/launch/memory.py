@@ -174,9 +174,9 @@ class _Held:
     every other pair ever held (a link that breaks and comes back finds the older message again),
     plus the swarm's latest messages as they were when loss began (what every robot held then)."""
 
-    edges: Inbox
-    pair_keys: Ints  # sorted (receiver, sender) keys of pairs held off the current edges
-    pairs: Messages
+    edges: Inbox  # per edge of the current topology, kept up to date by every delivery
+    pair_keys: Ints  # sorted (receiver, sender) keys of every pair held when the edges last changed
+    pairs: Messages  # ...and what each held then
     base_senders: Ints  # sorted ids
     base: Messages
     base_receivers: Ints  # sorted ids

@@ -565,9 +565,14 @@ class MemorySwarm:
         out = self._last
         if out is None:
             return [], None
-        nxt = {i: None if n == NONE else n for i, n in zip(self._last_ids.tolist(), out.next_hop.tolist())}
-        path = follow_path(nxt, scn.start, scn.goal)
-        return path, (self.reports[scn.start].cost if path else None)
+        ids = self._last_ids.tolist()
+        path = follow_path(
+            {i: None if n == NONE else n for i, n in zip(ids, out.next_hop.tolist())}, scn.start, scn.goal
+        )
+        if not path:
+            return [], None
+        cost = float(out.said.cost[ids.index(scn.start)])
+        return path, None if isnan(cost) else cost  # None: the start is the goal, and U
 
 
 def run_memory(

@@ -19,6 +19,7 @@ from agent.core.node import BellmanFordNode, Feasibility, Rule
 from agent.core.types import Mission, NodeReport, StateMessage
 from agent.core.wire import decode, encode
 from agent.loss import MessageLoss
+from deploy.launch import memory
 from deploy.launch.memory import MemorySwarm, RoundStats, run_memory
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
 from sim_world.result import follow_path
@@ -30,7 +31,7 @@ class SpecSwarm:
     """The specification: every node steps every round on what it holds, and what it sends is
     encoded and decoded as on the network."""
 
-    def __init__(self, world: World, mission: Mission, rule: Rule, seed: int) -> None:
+    def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
         self.world, self.mission, self.rule = world, mission, rule
         self.loss = MessageLoss(0.0, seed)
         self.nodes: dict[int, BellmanFordNode] = {}
@@ -77,16 +78,21 @@ class SpecSwarm:
         else:
             event.apply(self.world)
 
-    def run_until_settled(self, max_rounds: int) -> tuple[bool, int, list[RoundStats]]:
+    def run_until_settled(
+        self, *, max_rounds: int, quiet_rounds: int = 3, on_round: None = None
+    ) -> tuple[bool, int, list[RoundStats]]:
         trace, last_change, start = [], self.round, self.round
         while self.round - start < max_rounds:
             stats = self.step()
             trace.append(stats)
             if stats.changed:
                 last_change = stats.round
-            elif stats.round - last_change >= 3:
+            elif stats.round - last_change >= quiet_rounds:
                 return True, last_change, trace
         return False, last_change, trace
+
+    def advance_to(self, last: int) -> list[RoundStats]:
+        return [self.step() for _ in range(last - self.round)]
 
     def path_now(self) -> tuple[list[int], float | None]:
         scn = self.world.scenario
@@ -192,43 +198,10 @@ def test_the_batch_runner_says_what_one_node_per_robot_says(seed: int) -> None:
         assert fast.path_now() == spec.path_now(), what
 
 
-def _spec_run(world: World, mission: Mission, events: tuple[Event, ...]) -> dict[str, Any]:
-    """run_memory's schedule on the specification."""
-    spec = SpecSwarm(world, mission, Rule.FEASIBLE, seed=0)
-    limit = 4 * len(world.robot_ids()) + 20
-    converged, last_change, trace = spec.run_until_settled(limit)
-    records = []
-    for event in events:
-        if event.round is not None:
-            while spec.round < event.round - 1:
-                trace.append(spec.step())
-        spec.fire(event)
-        fired = spec.round + 1
-        converged, last_change, more = spec.run_until_settled(4 * len(world.robot_ids()) + 20)
-        trace.extend(more)
-        path, cost = spec.path_now()
-        records.append(
-            event.record(
-                fired_round=fired,
-                reconverged_round=max(last_change, fired),
-                converged=converged,
-                path=path,
-                path_cost=cost,
-            )
-        )
-    return {
-        "reports": spec.reports,
-        "converged": converged,
-        "rounds": max(last_change, 0),
-        "messages": spec.messages,
-        "bytes_sent": spec.bytes_sent,
-        "trace": trace,
-        "events": records,
-    }
-
-
 @pytest.mark.parametrize("seed", _cases(60, 5))
-def test_run_memory_with_events_matches_the_specification(seed: int) -> None:
+def test_run_memory_with_events_matches_the_specification(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """run_memory's schedule (settle, each event at its round or once settled) on the runner and on
+    the specification."""
     rng = random.Random(1000 + seed)
     scn = _scenario(rng, seed)
     world = World(scn)
@@ -238,10 +211,11 @@ def test_run_memory_with_events_matches_the_specification(seed: int) -> None:
         if rng.random() < 0.4:  # due at a round rather than once settled
             event = type(event)(**{**vars(event), "round": rng.randint(1, 200)})
         events.append(event)
-    out = run_memory(World(scn), scn.mission, events=tuple(events))
-    want = _spec_run(World(scn), scn.mission, tuple(events))
-    got = {k: getattr(out, k) for k in want}
-    assert got == want
+    got = run_memory(World(scn), scn.mission, events=tuple(events))
+    monkeypatch.setattr(memory, "MemorySwarm", SpecSwarm)
+    want = run_memory(World(scn), scn.mission, events=tuple(events))
+    fields = ("reports", "converged", "rounds", "messages", "bytes_sent", "trace", "events")
+    assert [getattr(got, k) for k in fields] == [getattr(want, k) for k in fields]
 
 
 def test_hops_saturate_on_the_wire_as_a_decode_gives_them() -> None:

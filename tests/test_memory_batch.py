@@ -10,13 +10,14 @@ must give the same reports, round statistics, message and byte counts, round by 
 from __future__ import annotations
 
 import random
-from typing import Any
+from dataclasses import replace
+from typing import Any, cast
 
 import pytest
 from worlds import random_scenario
 
 from agent.core.node import BellmanFordNode, Feasibility, Rule
-from agent.core.types import Mission, NodeReport, StateMessage
+from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.core.wire import decode, encode
 from agent.loss import MessageLoss
 from deploy.launch import memory
@@ -253,3 +254,42 @@ def test_with_loss_a_link_that_comes_back_finds_what_its_receiver_held(seed: int
             _same(fast, spec, f"case {seed} round {spec.round}")
         for swarm in (fast, spec):
             swarm.fire(event)
+
+
+class _OneWayWorld:
+    """A world whose robots miss some of their neighbours one way (the other still senses them)."""
+
+    def __init__(self, world: World, seed: int) -> None:
+        self.world, self.scenario, self.version = world, world.scenario, world.version
+        rng = random.Random(seed)
+        self.readings = {
+            i: replace(r, neighbors=tuple(nb for nb in r.neighbors if rng.random() < 0.7))
+            for i, r in world.sense_all().items()
+        }
+
+    def sense_all(self) -> dict[int, SensorReading]:
+        return dict(self.readings)
+
+    def heal(self) -> None:
+        """Every robot senses all its neighbours again."""
+        self.readings, self.version = self.world.sense_all(), self.version + 1
+
+    def robot_ids(self) -> list[int]:
+        return sorted(self.readings)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_neighbourhoods_that_are_not_symmetric_with_and_without_loss(seed: int) -> None:
+    scn = _scenario(random.Random(seed), seed)
+    worlds = _OneWayWorld(World(scn), seed), _OneWayWorld(World(scn), seed)
+    # the runners ask a world only for its readings, version, scenario and robot ids
+    fast = MemorySwarm(cast(World, worlds[0]), scn.mission, seed=seed)
+    spec = SpecSwarm(cast(World, worlds[1]), scn.mission, seed=seed)
+    for p, heal in ((0.0, False), (0.3, False), (0.3, True), (0.0, False)):
+        fast.loss = spec.loss.probability = p
+        if heal:  # what a receiver kept from a sender it did not sense now counts
+            for world in worlds:
+                world.heal()
+        for _ in range(10):
+            assert fast.step() == spec.step()
+            _same(fast, spec, f"case {seed} round {spec.round}")

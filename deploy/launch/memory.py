@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.batch import CODE_CLASS, NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.node import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
@@ -161,11 +161,6 @@ class _Topology:
         back, found = _lookup(keys[order], nbr * _PAIR_SPAN + ids[owner])
         reverse = np.where(found, order[back], -1)
         return cls(ids, owner, nbr, sender, keys, reverse, np.bincount(owner, minlength=len(ids)))
-
-    def neighbors(self) -> list[tuple[int, ...]]:
-        bounds = np.searchsorted(self.owner, np.arange(len(self.ids) + 1)).tolist()
-        nbr = self.nbr.tolist()
-        return [tuple(nbr[bounds[k] : bounds[k + 1]]) for k in range(len(self.ids))]
 
 
 @dataclass
@@ -323,7 +318,6 @@ class MemorySwarm:
         self._held: _Held | None = None  # None: no receiver holds anything of its own yet
         self._last: Round | None = None  # the last round's outcome, by position in _last_ids
         self._last_ids: Ints = np.zeros(0, np.int64)
-        self._last_neighbors: list[tuple[int, ...]] | None = None  # of _last_ids, once asked for
         self._reports: dict[int, NodeReport] | None = None  # built when asked for, until the next round
         # True once a round's inputs were those of the round before: every later round says the same
         self._fixed = False
@@ -430,7 +424,7 @@ class MemorySwarm:
                 for a, b in zip(state, (nodes.seq, nodes.has_fd, nodes.fd_seq, nodes.fd_cost, nodes.fd_hops))
             )
         )
-        self._last, self._last_ids, self._last_neighbors = out, topo.ids, None
+        self._last, self._last_ids = out, topo.ids
         self._said, self._has_said = said, np.ones(len(topo.ids), bool)
         sizes = _WIRE_SIZE[(~np.isnan(said.cost)) * 2 + ~np.isnan(said.theta)]
         self._bytes_per_round = int(sizes @ topo.degree)
@@ -479,28 +473,8 @@ class MemorySwarm:
         out = self._last
         if out is None:
             return {}
-        if self._last_neighbors is None:
-            self._last_neighbors = self._topo.neighbors()
-        said = out.said
-        rnd = self.round
-        cls = [CODE_CLASS[c] for c in said.cls.tolist()]
-        theta = [None if isnan(t) else t for t in said.theta.tolist()]  # NaN: no theta_d
-        cost = [None if isnan(c) else c for c in said.cost.tolist()]
-        nxt = [None if n == NONE else n for n in out.next_hop.tolist()]
-        hops = [None if h == NONE else h for h in out.hops.tolist()]
-        rows = zip(
-            self._last_ids.tolist(),
-            cls,
-            out.gamma.tolist(),
-            theta,
-            cost,
-            nxt,
-            hops,
-            self._last_neighbors,
-            said.seq.tolist(),
-            said.request.tolist(),
-        )
-        return {i: NodeReport(i, rnd, c, g, t, co, n, h, nb, s, r) for i, c, g, t, co, n, h, nb, s, r in rows}
+        nodes = self.batch  # as it was in the last round: membership and readings change as one steps
+        return {rid: out.report(nodes, k, self.round) for k, rid in enumerate(nodes.ids.tolist())}
 
     # --- runs -------------------------------------------------------------------------------------------
 

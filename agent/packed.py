@@ -383,7 +383,7 @@ class PackedAgents:
             now = self.clock()
         self._publish(now)
         self.counters["rounds"] += 1
-        self._reports.report(rnd, out)
+        self._reports.report(rnd, out, now)
 
     def _encode(self, rnd: int, out: Round, sent: Bools) -> None:
         ids = self.nodes.ids
@@ -420,6 +420,11 @@ class PackedAgents:
         self.sensors.close()
 
 
+# [s] An unchanged packed process reports at most this often, and in full at most this often: its
+# rounds can be milliseconds, and its observers need the rounds only to see it stay quiet.
+REPORT_GAP, FULL_GAP = 0.05, 1.0
+
+
 class _Reporter:
     """The hosted robots' reports: one report batch per run and round (agent/report_batch.py), and
     a full report every round for a robot alone between gaps of the process's ids."""
@@ -428,7 +433,10 @@ class _Reporter:
         self.agents = agents
         every, full = agents.config.report_every, agents.config.full_every
         self._batchers = {
-            run: ReportBatcher(*run, report_every=every, full_every=full) for run in agents._runs
+            run: ReportBatcher(
+                *run, report_every=every, full_every=full, report_gap=REPORT_GAP, full_gap=FULL_GAP
+            )
+            for run in agents._runs
         }
         self._settled: dict[int, tuple[float | None, int | None, int, bool]] = {}  # of lone robots
         self._changed: dict[int, int] = {}
@@ -443,7 +451,7 @@ class _Reporter:
             self._versions_of, self.stale = ids, False
         return self._versions
 
-    def report(self, rnd: int, out: Round) -> None:
+    def report(self, rnd: int, out: Round, now: float) -> None:
         a = self.agents
         nodes, said = a.nodes, out.said
         ids, off = nodes.ids, nodes.off
@@ -455,7 +463,7 @@ class _Reporter:
             payload = batcher.encode(
                 rnd, ids[rows], said.cls[rows], out.gamma[rows], said.theta[rows], said.cost[rows],
                 out.next_hop[rows], out.hops[rows], said.seq[rows], said.request[rows],
-                off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats,
+                off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
             )  # fmt: skip
             if payload is not None:
                 a.net.publish_report(run, payload)

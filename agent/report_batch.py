@@ -124,12 +124,26 @@ class ReportBatcher:
     batch, a robot reached QUIET_ROUNDS past its change (the round the judge waits for), or a full
     batch is due (every `full_every` rounds)."""
 
-    def __init__(self, lo: int, hi: int, *, report_every: int = 2, full_every: int = 8) -> None:
+    def __init__(
+        self,
+        lo: int,
+        hi: int,
+        *,
+        report_every: int = 2,
+        full_every: int = 8,
+        report_gap: float = 0.0,
+        full_gap: float = 0.0,
+    ) -> None:
         if hi < lo or lo < 0 or hi > _INT32:
             raise ValueError(f"report batch of robots {lo}..{hi}")
         self.lo, self.hi = lo, hi
         self.report_every = report_every
         self.full_every = full_every
+        # [s] and at least this long apart, on the caller's clock (`now`): a process that runs a
+        # hundred rounds a second must not send its observers a hundred unchanged batches, and a
+        # full one every eighth
+        self.report_gap, self.full_gap = report_gap, full_gap
+        self._sent_at = self._full_at = 0.0
         self._prev: _Columns | None = None
         self._sent_round = -1
         self._full_round: int | None = None
@@ -150,6 +164,7 @@ class ReportBatcher:
         nbr_ids: np.ndarray,
         sense_version: np.ndarray,
         stats: Stats,
+        now: float = 0.0,
     ) -> bytes | None:
         """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due."""
         k = len(ids)
@@ -222,12 +237,14 @@ class ReportBatcher:
             differs[same_deg[np.bincount(owner[mine != theirs], minlength=len(same_deg)) > 0]] = True
         self._prev = cur
 
-        full = self._full_round is None or round_no - self._full_round >= self.full_every
+        full = self._full_round is None or (
+            round_no - self._full_round >= self.full_every and now - self._full_at >= self.full_gap
+        )
         due = (
             full
             or hosted_changed
             or bool(differs.any())
-            or round_no - self._sent_round >= self.report_every
+            or (round_no - self._sent_round >= self.report_every and now - self._sent_at >= self.report_gap)
             or bool(np.any(cur.changed + QUIET_ROUNDS == round_no))
         )
         if not due:
@@ -236,9 +253,9 @@ class ReportBatcher:
         n = len(rows)
         if full:
             rows = np.concatenate((rows, np.flatnonzero(~differs)))
-            self._full_round = round_no
+            self._full_round, self._full_at = round_no, now
         payload = self._pack(round_no, cur, rows, n, full, stats)
-        self._sent_round = round_no
+        self._sent_round, self._sent_at = round_no, now
         return payload
 
     def _pack(self, round_no: int, cur: _Columns, rows: I64, n: int, full: bool, stats: Stats) -> bytes:

@@ -368,7 +368,11 @@ async def run_host(
             stack.callback(hub.close)
         # sensing from a recorded log instead of the world (agent/replay.py)
         replay = None if sensors_log is None else load_sensor_log(sensors_log)
+        import time as _t
+
+        _t0 = _t.monotonic()
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
+        print("DBG mission", _t.monotonic() - _t0, file=sys.stderr, flush=True)
         if len(ids) > 1 and n_sessions == 1 and replay is None:
             swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits)
         else:

@@ -105,8 +105,8 @@ class BatchTransport(Protocol):
         on_alive: Callable[[int, bool], None],
         on_control: Callable[[int, bytes], None],
     ) -> None:
-        """Where watched batches and states, batch tokens (any run's), robot tokens (any robot's) and
-        control requests for the process's own robots go. Called once, first."""
+        """Where watched batches and states, batch tokens (any run's), robot tokens (of robots alone)
+        and control requests for the process's own robots go. Called once, first."""
 
     def watch_run(self, run: Run) -> None: ...
 
@@ -121,9 +121,11 @@ class BatchTransport(Protocol):
 
     def publish_report(self, run: Run, payload: bytes) -> None: ...
 
-    def declare_alive(self, rid: int) -> None: ...
+    def announce(self) -> None:
+        """Declare the batch tokens of the process's runs: its robots are ready and alive."""
 
-    def withdraw_alive(self, rid: int) -> None: ...
+    def gone(self, rid: int) -> None:
+        """Robot rid of the process no longer runs (killed), though its run's token stays."""
 
     def poll(self) -> bool:
         """Deliver whatever the transport holds back; True if it delivered anything."""

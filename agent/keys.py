@@ -61,12 +61,21 @@ class Keys:
         return f"{self.base}/report/{rid}"
 
     def alive(self, rid: int) -> str:
-        """Liveliness token of a running agent."""
+        """Liveliness token of a running agent alone in its process."""
         return f"{self.base}/alive/{rid}"
+
+    def gone(self, rid: int) -> str:
+        """Liveliness token of a robot that its packed process no longer runs (killed): the process's
+        robots live by its batch token, all but these."""
+        return f"{self.base}/gone/{rid}"
+
+    @property
+    def gone_all(self) -> str:
+        return f"{self.base}/gone/*"
 
     def batch(self, lo: int, hi: int) -> str:
         """One packed agent process's states of robots lo..hi in one sample (and its liveliness token,
-        which tells the other processes where those robots' states travel)."""
+        which tells the other processes where those robots' states travel, and that they are alive)."""
         return f"{self.base}/batch/{lo}-{hi}"
 
     @property

@@ -205,7 +205,7 @@ class PackedAgents:
             self._alive.discard(j)
         if j in self._sources:
             self.sync.on_liveliness(j, present, self.clock())
-            self._wake.set()
+        self._wake.set()
 
     # --- in -------------------------------------------------------------------------------------------------
 
@@ -272,9 +272,9 @@ class PackedAgents:
         await self.sensors.wait_ready()
         if not self._apply_readings(set(self._own)):
             return "removed"
+        self.net.announce()  # first: the processes starting beside this one wait for it too
+        await self._accounted(ACCOUNT_WAIT)
         self._route()
-        for rid in self.nodes.ids.tolist():
-            self.net.declare_alive(rid)
         self.ready.set()
         try:
             await self._loop()
@@ -282,6 +282,21 @@ class PackedAgents:
             if self._timer is not None:
                 self._timer.cancel()
         return self._stop or "removed"
+
+    async def _accounted(self, wait: float) -> None:
+        """Until every remote neighbour is known to speak in a batch or alone (its batch token or its
+        own token is seen), at most `wait` seconds: a neighbour of unknown source is watched on its
+        own key, a subscription per robot, and processes starting side by side announce themselves
+        within moments of each other."""
+        _, nbr = self.nodes.edges()
+        remote = {int(j) for j in np.unique(nbr)} - self._own
+        try:
+            async with asyncio.timeout(wait):
+                while any(self._source_of(j) == j and j not in self._alive for j in remote):
+                    self._wake.clear()
+                    await self._wake.wait()
+        except TimeoutError:
+            pass
 
     def _on_sensed(self, changed: set[int]) -> None:
         self._pending |= changed
@@ -306,12 +321,14 @@ class PackedAgents:
         return set(self.nodes.ids.tolist())
 
     def _leave(self, rid: int) -> None:
-        """Robot rid is no longer hosted (removed from the world, or killed): its state goes with it."""
+        """Robot rid is no longer hosted (removed from the world, or killed): its state goes with it,
+        and the process's batches and report batches no longer list it."""
         self.nodes.remove(rid)
+        if rid in self._killed:
+            self.net.gone(rid)
         self._held.clear(np.array([rid], np.int64))
         # positions moved: the others hear this round's local messages from what is held (a round older)
         self._last = None
-        self.net.withdraw_alive(rid)
 
     async def _loop(self) -> None:
         loop = asyncio.get_running_loop()
@@ -419,6 +436,8 @@ class PackedAgents:
         self.net.close()
         self.sensors.close()
 
+
+ACCOUNT_WAIT = 10.0  # [s] for the sources of a process's neighbours to announce themselves at start
 
 # [s] An unchanged packed process reports at most this often, and in full at most this often: its
 # rounds can be milliseconds, and its observers need the rounds only to see it stay quiet.

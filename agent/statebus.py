@@ -55,6 +55,8 @@ class StateBus:
         self._batch_subs: dict[tuple[int, int], Callable[[bytes], None]] = {}
         self._alive_handlers: dict[int, list[Callable[[tuple[str, bool]], None]]] = {}
         self._alive: set[int] = set()  # tokens present (packed: all robots; else unused)
+        # watched robot -> liveliness handlers, told of the batch token of the run that holds it
+        self._run_handlers: dict[int, list[Callable[[tuple[str, bool]], None]]] = {}
         # What this bus refused before any robot saw it, by reason ("batch": a state batch that does not
         # decode, "batch_entry": an entry outside its batch's range, "batch_token": a batch token on a
         # key that names no range). No robot's own counters hold them, so the lowest id among this
@@ -175,7 +177,11 @@ class StateBus:
             self.hub.unsubscribe(self.keys.batch(*run), self._batch_subs.pop(run))
 
     def watch_alive(self, rid: int, handler: Callable[[tuple[str, bool]], None]) -> None:
-        """handler((key, present)) for rid's liveliness token, a present one included."""
+        """handler((key, present)) for rid's liveliness token, a present one included. A robot of a
+        packed process has none of its own: it lives by its process's batch token."""
+        self._run_handlers.setdefault(rid, []).append(handler)
+        if self._announced_run(rid) is not None:
+            self.hub.handoff(handler, (self.keys.alive(rid), True))
         if not self._own_runs:
             self.hub.subscribe_alive(self.keys.alive(rid), handler)
             return
@@ -184,6 +190,11 @@ class StateBus:
             self.hub.handoff(handler, (self.keys.alive(rid), True))
 
     def unwatch_alive(self, rid: int, handler: Callable[[tuple[str, bool]], None]) -> None:
+        hs = self._run_handlers.get(rid)
+        if hs is not None and handler in hs:
+            hs.remove(handler)
+            if not hs:
+                del self._run_handlers[rid]
         if not self._own_runs:
             self.hub.unsubscribe_alive(self.keys.alive(rid), handler)
             return
@@ -236,6 +247,9 @@ class StateBus:
             return
         if run in self._own_runs:
             return
+        for j in [j for j in self._run_handlers if run[0] <= j <= run[1]]:
+            for tell in list(self._run_handlers[j]):
+                tell((self.keys.alive(j), present))
         if present:
             self._ranges.add(run)
             watched = self._watched_in(run)

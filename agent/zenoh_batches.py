@@ -43,10 +43,8 @@ class ZenohBatchTransport:
             )
             self._publishers[run] = pubs
             self._declared.extend(pubs)
-            if lo != hi:
-                self._declared.append(s.liveliness().declare_token(keys.batch(lo, hi)))
-        self._alive: dict[int, zenoh.LivelinessToken] = {}
         self._subs: dict[str, Callable[[bytes], None]] = {}
+        self._robots: set[int] = set()  # robots alone whose states and tokens are watched
         self._on_batch: Callable[[Run, bytes], None] | None = None
         self._on_state: Callable[[int, bytes], None] | None = None
         self._bound: list[tuple[str, Callable[[tuple[str, bool]], None]]] = []
@@ -82,6 +80,7 @@ class ZenohBatchTransport:
                 return
             on_control(rid, sample[1])
 
+        # Robots alone declare alive/<id>; the robots of a packed process live by its batch token.
         self._bound = [(self.keys.batch_all, run_token), (self.keys.alive_all, robot_token)]
         for key, h in self._bound:
             self.hub.subscribe_alive(key, h)
@@ -108,10 +107,14 @@ class ZenohBatchTransport:
     def watch_robot(self, rid: int) -> None:
         on_state = self._on_state
         assert on_state is not None, "bind() first"
-        self._watch(self.keys.state(rid), lambda payload: on_state(rid, payload))
+        if rid not in self._robots:
+            self._robots.add(rid)
+            self._watch(self.keys.state(rid), lambda payload: on_state(rid, payload))
 
     def unwatch_robot(self, rid: int) -> None:
-        self._unwatch(self.keys.state(rid))
+        if rid in self._robots:
+            self._robots.discard(rid)
+            self._unwatch(self.keys.state(rid))
 
     def publish_state(self, run: Run, payload: bytes) -> None:
         self._publishers[run][0].put(payload)
@@ -119,25 +122,25 @@ class ZenohBatchTransport:
     def publish_report(self, run: Run, payload: bytes) -> None:
         self._publishers[run][1].put(payload)
 
-    def declare_alive(self, rid: int) -> None:
-        if rid not in self._alive:
-            self._alive[rid] = self.hub.session.liveliness().declare_token(self.keys.alive(rid))
+    def announce(self) -> None:
+        for lo, hi in self._publishers:
+            if hi > lo:
+                self._declared.append(self.hub.session.liveliness().declare_token(self.keys.batch(lo, hi)))
 
-    def withdraw_alive(self, rid: int) -> None:
-        token = self._alive.pop(rid, None)
-        if token is not None:
-            _withdraw(token)
+    def gone(self, rid: int) -> None:
+        self._declared.append(self.hub.session.liveliness().declare_token(self.keys.gone(rid)))
 
     def poll(self) -> bool:
         return self.hub.poll()
 
     def close(self) -> None:
+        for rid in list(self._robots):
+            self.unwatch_robot(rid)
         for key in list(self._subs):
             self._unwatch(key)
         for key, h in self._bound:
             self.hub.unsubscribe_alive(key, h)
         self._bound = []
-        for d in [*self._declared, *self._alive.values()]:
+        for d in self._declared:
             _withdraw(d)
         self._declared.clear()
-        self._alive.clear()

@@ -27,7 +27,7 @@ USES = {
         ("subscribe", "control", ME), ("watch", "alive", OTHER), ("watch", "world_alive"), ("learn", "state", ME),
         ("learn", "report_all"),  # the monitor's subscription, forwarded to the robot's publisher
         ("subscribe", "batch", 10, 19), ("watch", "batch_all"), ("subscribe", "state_all"),
-        ("query", "sense_bulk", ME, ME), ("subscribe", "sense_bulk", ME, ME),
+        ("query", "sense_bulk", ME, ME), ("subscribe", "sense_bulk", ME, ME), ("token", "gone", ME),
     ],
     "world": [
         ("serve", "sense_all"), ("serve", "mission"), ("serve", "start"), ("serve", "truth"),
@@ -39,6 +39,7 @@ USES = {
         ("subscribe", "report_all"), ("subscribe", "report_batch_all"), ("subscribe", "events"),
         ("query", "truth"), ("query", "admin", "start"), ("query", "sense_all"), ("watch", "alive_all"),
         ("publish", "control", OTHER), ("publish", "control_all"), ("learn", "control", OTHER), ("subscribe", "all"),
+        ("watch", "batch_all"), ("watch", "gone_all"), ("watch", "gone", OTHER),
     ],
 }  # fmt: skip
 # Keys of a packed process, checked with its own identity below.

@@ -225,8 +225,8 @@ async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkey
 
     from deploy.observe import faults
 
-    async def alive(hub, keys) -> set[int]:
-        return {3, 4}
+    async def alive(hub, keys) -> tuple[set[int], set[int]]:
+        return {3}, {4}  # a robot alone, a packed one
 
     monkeypatch.setattr(faults, "_alive_ids", alive)
     keys = Keys("fake")

@@ -40,6 +40,7 @@ class Bus:
     def __init__(self) -> None:
         self.nets: list[MemoryBatchNet] = []
         self.runs: set[Run] = set()
+        self.alone: set[int] = set()  # robots alone in their process, their tokens declared
 
     def announce(self, run: Run) -> None:
         self.runs.add(run)
@@ -65,11 +66,18 @@ class MemoryBatchNet:
 
     def bind(self, on_batch, on_state, on_run, on_alive, on_control) -> None:  # type: ignore[no-untyped-def]
         self._handlers = (on_batch, on_state, on_run, on_alive, on_control)
+        for run in self.bus.runs:
+            on_run(run, True)
+
+    def announce(self) -> None:
         for run in self.runs:
             if run[1] > run[0]:
                 self.bus.announce(run)
-        for run in self.bus.runs:
-            on_run(run, True)
+        self.bus.alone.update(lo for lo, hi in self.runs if lo == hi)
+        for net in self.bus.nets:
+            for lo in self.bus.alone:
+                if net._handlers:
+                    net._handlers[3](lo, True)
 
     def told_run(self, run: Run, present: bool) -> None:
         if self._handlers:
@@ -98,9 +106,8 @@ class MemoryBatchNet:
     def publish_report(self, run: Run, payload: bytes) -> None:
         self.reports += 1
 
-    def declare_alive(self, rid: int) -> None: ...
 
-    def withdraw_alive(self, rid: int) -> None: ...
+    def gone(self, rid: int) -> None: ...
 
     def poll(self) -> bool:
         return False

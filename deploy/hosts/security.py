@@ -120,6 +120,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("publish", "batch", RUNS),
         ("publish", "report_batch", RUNS),
         ("token", "alive", OWN),
+        ("token", "gone", OWN),
         ("token", "batch", RUNS),
         ("query", "sense", OWN),
         ("subscribe", "sense", OWN),
@@ -149,6 +150,8 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "all", None),
         ("query", "all", None),
         ("watch", "alive_all", None),
+        ("watch", "batch_all", None),  # a packed process's robots live by its batch token...
+        ("watch", "gone_all", None),  # ...but those it declared gone
         ("watch", "world_alive", None),
         ("publish", "control_all", None),
         ("learn", "all", None),

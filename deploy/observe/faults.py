@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import sys
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, replace
@@ -27,7 +28,7 @@ import zenoh
 
 from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.hub import Hub
-from agent.keys import Keys, add_swarm_arg, robot_id
+from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
 from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
 from sim_world.fields import printable
 from sim_world.world_client import WorldRefused, admin
@@ -121,30 +122,43 @@ class InjectError(RuntimeError):
     pass
 
 
-async def _alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> set[int]:
-    """The robots whose agents' liveliness tokens are declared now."""
+async def _alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
+    """(robots alone whose agents hold their liveliness tokens, robots of packed processes that hold
+    their batch tokens and have not declared them gone) now."""
 
-    def ask() -> set[int]:  # a blocking get, iterated off the event loop
-        ids = set()
-        for reply in hub.session.liveliness().get(keys.alive_all, timeout=timeout):
-            if reply.ok is not None:
-                try:
-                    ids.add(robot_id(str(reply.ok.key_expr)))
-                except ValueError:
-                    pass
-        return ids
+    def tokens(key: str) -> list[str]:  # a blocking get, iterated off the event loop
+        return [
+            str(r.ok.key_expr) for r in hub.session.liveliness().get(key, timeout=timeout) if r.ok is not None
+        ]
+
+    def ask() -> tuple[set[int], set[int]]:
+        alone: set[int] = set()
+        packed: set[int] = set()
+        gone: set[int] = set()
+        for key in tokens(keys.alive_all):
+            with contextlib.suppress(ValueError):
+                alone.add(robot_id(key))
+        for key in tokens(keys.batch_all):
+            with contextlib.suppress(ValueError):
+                lo, hi = batch_range(key)
+                packed.update(range(lo, hi + 1))
+        for key in tokens(keys.gone_all):
+            with contextlib.suppress(ValueError):
+                gone.add(robot_id(key))
+        return alone, packed - gone
 
     return await asyncio.to_thread(ask)
 
 
 async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
-    """Kill the agents of `ids` and wait until each one's liveliness token is gone (at most `wait` [s])."""
+    """Kill the agents of `ids` and wait until each one is gone (at most `wait` [s]): a robot alone
+    withdraws its liveliness token, a packed process declares the robot gone."""
     left = set(ids)
     all_gone = asyncio.Event()
 
-    def on_token(ev: tuple[str, bool]) -> None:
+    def on_token(ev: tuple[str, bool], gone_when: bool) -> None:
         key, present = ev
-        if not present:
+        if present == gone_when:
             try:
                 left.discard(robot_id(key))
             except ValueError:
@@ -152,22 +166,31 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
             if not left:
                 all_gone.set()
 
-    alive = await _alive_ids(hub, keys)
-    missing = [i for i in ids if i not in alive]
+    def on_alive(ev: tuple[str, bool]) -> None:
+        on_token(ev, False)
+
+    def on_gone(ev: tuple[str, bool]) -> None:
+        on_token(ev, True)
+
+    alone, packed = await _alive_ids(hub, keys)
+    missing = [i for i in ids if i not in alone and i not in packed]
     if missing:
         raise InjectError(f"no live agent for robot(s) {missing}")
     # After the get: a liveliness subscriber declared just before it made the get miss tokens at times.
     # Before the kill, so that no disappearance goes unseen.
-    hub.subscribe_alive(keys.alive_all, on_token)
+    watched = [(keys.alive_all, on_alive), (keys.gone_all, on_gone)]
+    for key, h in watched:
+        hub.subscribe_alive(key, h)
     try:
-        await fire_event(hub, keys, Kill(tuple(ids)), alive)
+        await fire_event(hub, keys, Kill(tuple(ids)), alone | packed)
         try:
             async with asyncio.timeout(wait):
                 await all_gone.wait()
         except TimeoutError:
             raise InjectError(f"robot(s) {sorted(left)} still alive after {wait:g} s") from None
     finally:
-        hub.unsubscribe_alive(keys.alive_all, on_token)
+        for key, h in watched:
+            hub.unsubscribe_alive(key, h)
 
 
 async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
@@ -185,7 +208,7 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
         await _kill(hub, keys, args.ids, args.wait)
         print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
         return EXIT_OK
-    ids = sorted(await _alive_ids(hub, keys)) if args.ids is None else args.ids
+    ids = sorted(set().union(*await _alive_ids(hub, keys))) if args.ids is None else args.ids
     if not ids:
         raise InjectError("no live agents to apply it to")
     event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)

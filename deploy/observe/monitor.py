@@ -118,6 +118,9 @@ async def monitor(
 
                 watch(hub, keys, view, wake)
                 hub.subscribe(keys.events, on_world_change)
+                # The world's graph now, while the agents start: the judge's first look needs it, and
+                # for thousands of robots it takes seconds that the swarm would spend waiting.
+                view.components()
                 print("ready monitor", flush=True)
                 # Started again in the middle of an event: its changes the world saw come back on
                 # world/events like any; robots it adds now need agents, as after fire_next.

@@ -132,6 +132,9 @@ class SwarmView:
         self.reports: dict[int, Report | PackedReport] = {}
         self._sources: dict[tuple[int, int], _Source] = {}
         self.alive: set[int] = set()
+        self._runs: set[tuple[int, int]] = set()  # of packed processes with a batch token
+        self.gone: set[int] = set()  # robots their processes declared gone
+        self._run_alive: set[int] | None = None  # their robots but the gone ones, made when asked
         # Refused reports and report batches by reason: "report" (malformed, or naming another robot),
         # "report_key" (a key that names no robot), "batch" (a batch undecodable or on a bad key),
         # "batch_entry" (an entry for a robot outside its batch's range).
@@ -283,9 +286,42 @@ class SwarmView:
             return
         (self.alive.add if present else self.alive.discard)(rid)
 
+    def on_run_token(self, key: str, present: bool) -> None:
+        """A packed process's batch token: its robots live by it (docs/protocol.md, "Batches")."""
+        try:
+            run = batch_range(key)
+        except ValueError:
+            self.refused["batch_token"] += 1
+            return
+        if present:
+            self._runs.add(run)
+        else:
+            self._runs.discard(run)
+        self._run_alive = None
+
+    def on_gone(self, key: str, present: bool) -> None:
+        """A packed process's token for a robot it no longer runs (killed)."""
+        try:
+            rid = robot_id(key)
+        except ValueError:
+            return
+        (self.gone.add if present else self.gone.discard)(rid)
+        self._run_alive = None
+
+    def _alive_in_runs(self) -> set[int]:
+        if self._run_alive is None:
+            out: set[int] = set()
+            for lo, hi in self._runs:
+                out.update(range(lo, hi + 1))
+            self._run_alive = out - self.gone
+        return self._run_alive
+
     def live(self) -> list[int]:
-        """Robots of the world whose agent holds a liveliness token."""
-        return [i for i in self.world.robot_ids() if i in self.alive]
+        """Robots of the world whose agent is alive: it holds a liveliness token, or its packed
+        process holds its batch token and has not declared it gone."""
+        in_runs = self._alive_in_runs()
+        alive = self.alive
+        return [i for i in self.world.robot_ids() if i in alive or i in in_runs]
 
     def last_change(self) -> int:
         live = self.live()
@@ -423,3 +459,15 @@ def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
     hub.subscribe_samples(keys.report_all, on_report)
     hub.subscribe_samples(keys.report_batch_all, on_report_batch)
     hub.subscribe_alive(keys.alive_all, on_alive)
+
+    def on_run_token(item: tuple[str, bool]) -> None:
+        view.on_run_token(*item)
+        wake.set()
+
+    hub.subscribe_alive(keys.batch_all, on_run_token)
+
+    def on_gone(item: tuple[str, bool]) -> None:
+        view.on_gone(*item)
+        wake.set()
+
+    hub.subscribe_alive(keys.gone_all, on_gone)

@@ -66,9 +66,11 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Refere
 
     w: dict[tuple[int, int], float] = {}
     for u in ids:
+        xu, yu, _ = poses[u]
+        cu, tu = cls[u], theta[u]
         for v in adjacency[u]:
-            d = math.hypot(poses[v][0] - poses[u][0], poses[v][1] - poses[u][1])
-            c = edge_cost(cls[u], theta[u], cls[v], theta[v], d, params)
+            xv, yv, _ = poses[v]
+            c = edge_cost(cu, tu, cls[v], theta[v], math.hypot(xv - xu, yv - yu), params)
             if c is not None:
                 w[(u, v)] = c
 

@@ -260,12 +260,11 @@ class World:
         neighbors: dict[int, tuple[int, ...]] = {}
         nearest: dict[int, tuple[float, tuple[float, float]]] = {}
         d_l, ob_l, p_l = d_min.tolist(), ob_bearing.tolist(), p_near.tolist()
+        # one pass builds every observation (fields in NeighborObs order); each robot takes its slice
+        every = list(map(NeighborObs, dst_ids, rng_l, bearing_l, rel_l))
         for k, rid in enumerate(id_list):
             lo, hi = bounds[k], bounds[k + 1]
-            obs = tuple(
-                NeighborObs(id=dst_ids[m], range=rng_l[m], bearing=bearing_l[m], rel_heading=rel_l[m])
-                for m in range(lo, hi)
-            )
+            obs = tuple(every[lo:hi])
             readings[rid] = SensorReading(neighbors=obs, obstacle_range=d_l[k], obstacle_bearing=ob_l[k])
             neighbors[rid] = tuple(dst_ids[lo:hi])
             nearest[rid] = (d_l[k], (p_l[k][0], p_l[k][1]))

@@ -1,40 +1,61 @@
 """Benchmarks that print numbers.
 
-    python -m deploy.experiments.bench memory [--sizes 1000,10000]
-    python -m deploy.experiments.bench zenoh [--per-robot 100,300] [--packed 1000,3000,3000:2] [--processes 4]
-    python -m deploy.experiments.bench core [--neighbors 12]
+    python -m deploy.bench zenoh [--sizes 1000,3000,10000] [--per-robot 100,300] [--floor PATH]
+    python -m deploy.bench memory [--sizes 1000,10000]
+    python -m deploy.bench core [--neighbors 12]
 
-zenoh prints "final": when the last report with a change reached the monitor (the tree stood from
-then on), and "converge": when the monitor decided it, QUIET_ROUNDS rounds of silence later.
+(`python -m deploy.experiments.bench` is the same program.)
 
-Each size runs in a fresh interpreter so its peak memory is its own. Worlds are generated (seeded,
-sim_world.generated_worlds): a square field at ~4 robots/m^2 with scattered square obstacles, the range
-set for a mean degree ~12.
+zenoh runs each size end to end over Zenoh on loopback with the packing `swarmpath run` chooses
+(deploy/launch/layout.py), and the --per-robot sizes with one agent process per robot; see its --help
+for the columns. Each memory size runs in a fresh interpreter so its peak memory is its own. Worlds are
+generated (seeded, sim_world.generated_worlds): a square field at ~4 robots/m^2 with scattered square
+obstacles, the range set for a mean degree ~12.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
+from agent.flags import positive_seconds
 
-def _runs(text: str, processes: int) -> list[tuple[int, int]]:
-    """'1000,3000:2' -> [(1000, processes), (3000, 2)]: robots and agent processes of each run."""
-    runs = []
+# The floor lives beside the checkout (../shared/bench/floor.py), never inside it: it is not the product.
+DEFAULT_FLOOR = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "floor.py"
+
+ZENOH_HELP = """\
+One row per run: robots, agent processes, then
+  rounds, depth   the last round in which a robot changed, and the reference tree's hop depth
+  final [s]       from the start until the last report with a change reached the monitor
+  conv. [s]       result.json wall_s: until the monitor decided convergence (quiet rounds later)
+  floor [s]       the floor's final time on the same world and processes (--floor), and conv./floor
+  start-up [s]    from launch until every agent process was ready
+  CPU [us]        agent processes' CPU from the start to convergence / (robots x rounds to it)
+  peak [MB]       sum of the peak RSS of every process (agents, router, world, monitor): an upper bound
+  PSS [MB]        their proportional set size at convergence, agents alone then all together
+  reference       whether every robot matched the centralized reference
+"""
+
+
+def _runs(text: str, *, per_robot: bool = False) -> list[tuple[int, int | None]]:
+    """'1000,3000:2' -> [(1000, None), (3000, 1500)]: robots and robots per process of each run (None:
+    the default packing); per_robot: plain sizes only, one process per robot."""
+    runs: list[tuple[int, int | None]] = []
     for part in filter(None, (p.strip() for p in text.split(","))):
         n, _, procs = part.partition(":")
-        if not n.isdigit() or int(n) < 1 or (procs and (not procs.isdigit() or int(procs) < 1)):
-            raise ValueError(f"bad run {part!r}: expected robots or robots:processes, e.g. 3000:2")
-        runs.append((int(n), int(procs) if procs else processes))
-    if processes < 1:
-        raise ValueError("--processes must be >= 1")
+        if not n.isdigit() or int(n) < 1 or (procs and (per_robot or not procs.isdigit() or int(procs) < 1)):
+            expected = "robots, e.g. 300" if per_robot else "robots or robots:processes, e.g. 3000:2"
+            raise ValueError(f"bad run {part!r}: expected {expected}")
+        robots = int(n)
+        runs.append((robots, 1 if per_robot else (math.ceil(robots / int(procs)) if procs else None)))
     return runs
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m deploy.experiments.bench", description=__doc__)
+    parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
@@ -50,26 +71,57 @@ def main(argv: list[str] | None = None) -> int:
         "core", help="microseconds per node.step, per synchronizer message and round, per report on both ends"
     )
     c.add_argument("--neighbors", type=int, default=12, help="neighbours of the benchmarked robot")
-    z = sub.add_parser("zenoh", help="over Zenoh: one process per robot, and packed agents")
-    z.add_argument("--per-robot", default="100,300", help="sizes run with one process per robot")
-    z.add_argument(
-        "--packed",
-        default="1000,3000,3000:2",
-        help="sizes run packed, N (into --processes processes) or N:P (into P processes); 3,000 robots "
-        "run both ways by default: 4 processes as the target names, 2 as there are 2 cores here",
+    z = sub.add_parser(
+        "zenoh",
+        help="over Zenoh, real processes: default packing, one process per robot, the floor beside",
+        description=ZENOH_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    z.add_argument("--processes", type=int, default=4, help="agent processes of a packed run (default 4)")
+    z.add_argument(
+        "--sizes",
+        default="1000,3000,10000",
+        help="robots of the packed runs, comma-separated (100000 allowed): N is packed as `swarmpath run` "
+        "packs it (--agents-per-process auto), N:P into P agent processes (default 1000,3000,10000)",
+    )
+    z.add_argument(
+        "--per-robot",
+        default="100,300",
+        help="robots of the runs with one agent process per robot, run first; '' for none (default 100,300)",
+    )
+    z.add_argument(
+        "--floor",
+        type=Path,
+        default=DEFAULT_FLOOR,
+        metavar="PATH",
+        help="the floor program, run on each world with this interpreter if it has numpy, scipy, shapely "
+        "and zenoh (default ../shared/bench/floor.py beside the checkout; skipped if missing)",
+    )
+    z.add_argument("--no-floor", action="store_true", help="do not run the floor")
+    z.add_argument(
+        "--max-wait",
+        type=positive_seconds,
+        default=300.0,
+        metavar="S",
+        help="after the start, before a run gives up [s] (default 300)",
+    )
+    z.add_argument(
+        "--ready-timeout",
+        type=positive_seconds,
+        default=300.0,
+        metavar="S",
+        help="for each process to say it is ready [s] (default 300)",
+    )
     z.add_argument("--out", type=Path, default=Path("out/bench"), help="scenarios, results and logs")
     args = parser.parse_args(argv)
     if args.what == "zenoh":
         try:
-            per_robot = [n for n, _ in _runs(args.per_robot, 1)]
-            packed = _runs(args.packed, args.processes)
+            runs = _runs(args.per_robot, per_robot=True) + _runs(args.sizes)
         except ValueError as exc:
             parser.error(str(exc))
-        from deploy.experiments.bench_zenoh import bench_zenoh
+        from deploy.experiments.bench_zenoh import ZenohBench, bench_zenoh
 
-        return bench_zenoh(per_robot, packed, args.out)
+        floor = None if args.no_floor else args.floor
+        return bench_zenoh(runs, ZenohBench(args.out, floor, args.max_wait, args.ready_timeout))
     if args.what == "core":
         from deploy.experiments.bench_core import bench_core
 

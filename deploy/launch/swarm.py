@@ -1,9 +1,9 @@
 """A whole swarm on this host over Zenoh: router, world service, monitor and agent processes.
 
 run_swarm() is what `swarmpath run --transport zenoh`, `swarmpath demo` and the benchmark use. It
-starts, in order and each only once the previous one said `ready`: a router on a free loopback port,
-the world service, the monitor, then every agent process at once. The monitor starts the swarm once
-all robots are alive and exits when it has written result.json. Every process is ended on the way
+starts a router on a free loopback port; once it is ready, the world service and every agent process at
+once (the agents wait for the world); once the world is ready, the monitor. The monitor starts the
+swarm once all robots are alive and exits when it has written result.json. Every process is ended on the way
 out, whatever the way out is.
 """
 
@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from deploy.launch.supervisor import (
 )
 
 RouterPortAttempts = 3
+STARTUP_TICK = 10.0  # [s] between start-up progress lines
 
 
 @dataclass(frozen=True)
@@ -43,7 +45,6 @@ class SwarmOptions(AgentOptions):
     force: bool = False  # start as many processes as asked, even more than this machine holds
     max_wait: float = 120.0  # [s] after the start, before the monitor gives up
     ready_timeout: float = READY_TIMEOUT  # [s] each process has to say it is ready
-    measure_pss: bool = False
     events: bool = True  # run the scenario's events (the monitor fires them; we start added robots)
     # Agents run this much lower in CPU priority than router, world and monitor on the same host: on 2
     # cores, hundreds of one-robot processes otherwise starved the router and the monitor.
@@ -56,7 +57,6 @@ class SwarmRun:
     monitor: dict[str, Any]  # the monitor's closing line: converged, wall_s, message totals, files
     startup_s: float  # [s] from launch until every agent process was ready
     processes: int  # agent processes
-    pss_kb: dict[str, int] = field(default_factory=dict)  # PSS per role at convergence [kB]
     exit_status: int = 0
 
 
@@ -74,16 +74,27 @@ def agent_process_argv(
     return python_argv("agent.agent_process", *opts.argv(ids, per_process), *waits, "--stdin-eof-exit", *conn)
 
 
-def pss_kb(pid: int) -> int:
-    """Proportional set size of one process [kB] (0 if it is gone)."""
+@contextlib.asynccontextmanager
+async def _ticking(
+    note: Callable[[str, dict[str, Any]], None], t_launch: float, ready: list[int], processes: int
+) -> AsyncIterator[None]:
+    """A line every STARTUP_TICK seconds while agent processes start: a packed process says nothing
+    until all its robots are ready, and a big swarm's start-up would otherwise be minutes of silence."""
+
+    async def tick() -> None:
+        while True:
+            await asyncio.sleep(STARTUP_TICK)
+            waited = time.perf_counter() - t_launch
+            text = f"waiting for agent processes: {ready[0]}/{processes} ready after {waited:.0f} s"
+            note("phase", {"text": text})
+
+    ticker = asyncio.create_task(tick())
     try:
-        with open(f"/proc/{pid}/smaps_rollup") as f:
-            for line in f:
-                if line.startswith("Pss:"):
-                    return int(line.split()[1])
-    except OSError:
-        pass
-    return 0
+        yield
+    finally:
+        ticker.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await ticker
 
 
 async def run_swarm(
@@ -129,7 +140,7 @@ async def run_swarm(
                     raise
         conn = ["--connect", endpoint]
         note("phase", {"text": "starting the world service"})
-        await sup.start(
+        world = await sup.spawn(
             "world",
             python_argv(
                 "deploy.cli",
@@ -142,8 +153,13 @@ async def run_swarm(
                 "--state",
                 str(state),
             ),
-            timeout=opts.ready_timeout,
         )
+        # The agents start at once: their interpreters, imports and sessions come up while the world
+        # loads the scenario, and they wait for its liveliness token as long as we wait for them.
+        note("phase", {"text": layout.describe(len(robot_ids))})
+        groups = id_groups(robot_ids, layout.per_process)
+        agents = [await sup.spawn(f"agents-{k}", agents_argv(g, conn)) for k, g in enumerate(groups)]
+        await sup.wait_ready(world, opts.ready_timeout)
         monitor = await sup.start(
             "monitor",
             python_argv(
@@ -165,17 +181,18 @@ async def run_swarm(
             ),
             timeout=opts.ready_timeout,
         )
-        note("phase", {"text": layout.describe(len(robot_ids))})
-        groups = id_groups(robot_ids, layout.per_process)
-        agents = [await sup.spawn(f"agents-{k}", agents_argv(g, conn)) for k, g in enumerate(groups)]
-        await sup.wait_all_ready(
-            agents, opts.ready_timeout, lambda k: note("agents_ready", {"ready": k, "processes": len(agents)})
-        )
+        ready = [0]
+
+        def on_ready(k: int) -> None:
+            ready[0] = k
+            note("agents_ready", {"ready": k, "processes": len(agents)})
+
+        async with _ticking(note, t_launch, ready, len(agents)):
+            await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
         startup_s = time.perf_counter() - t_launch
         note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
 
         closing: dict[str, Any] = {}
-        pss: dict[str, int] = {}
         while (line := await monitor.lines.get()) is not None:
             kind, _, data = line.partition(" ")
             if kind == "spawn":  # robots added by an event: their agents join the running swarm
@@ -185,11 +202,6 @@ async def run_swarm(
                     agents.append(child)
                     sup.watch_ready(child, opts.ready_timeout)
             if kind in ("converged", "gave_up"):
-                if opts.measure_pss:
-                    pss["agents"] = sum(pss_kb(c.pid) for c in agents)
-                    for c in sup.children:
-                        if c.name in ("router", "world"):
-                            pss[c.name] = pss_kb(c.pid)
                 await sup.stop(agents)  # the monitor has every report it needs: free the CPU
             if kind == "result":
                 closing = json.loads(data)
@@ -197,7 +209,7 @@ async def run_swarm(
         status = await monitor.proc.wait()
     result_path = out_dir / "result.json"
     result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
-    return SwarmRun(result, closing, startup_s, len(agents), pss, status)
+    return SwarmRun(result, closing, startup_s, len(agents), status)
 
 
 def agents_command(args: argparse.Namespace) -> int:

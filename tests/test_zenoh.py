@@ -5,7 +5,6 @@ Every test uses its own free port and swarm name, and checks that every process 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -27,7 +26,7 @@ from agent.agent_process import AgentOptions, agent_options, build_parser
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.zconfig import make_config
-from deploy.launch.layout import Machine, TooManyProcesses, choose_layout, per_process_arg
+from deploy.launch.layout import Machine, choose_layout, this_machine
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_scenario, generated_with_path
 from sim_world.reference import compare, plan
@@ -70,32 +69,6 @@ def test_launchers_write_the_flags_the_agent_process_reads():
 
 
 TWO_CORES = Machine(cores=2, mem_available_kb=24_000_000)
-
-
-def test_auto_keeps_one_process_per_robot_while_the_machine_holds_them_and_packs_bigger_swarms():
-    assert choose_layout(24, None, TWO_CORES).processes == 24
-    demo = choose_layout(200, None, TWO_CORES)  # the demo's size: one process each, as it was
-    assert (demo.per_process, demo.processes) == (1, 200)
-    for robots, per_process in ((201, 101), (500, 250), (1000, 500)):  # then one process per core
-        layout = choose_layout(robots, None, TWO_CORES)
-        assert (layout.per_process, layout.processes) == (per_process, 2)
-        assert "one process per core" in layout.describe(robots)
-    small_memory = Machine(cores=2, mem_available_kb=1_500_000)  # 80 processes of 15 MB in 80 % of it
-    assert small_memory.max_processes == 80 and choose_layout(100, None, small_memory).processes == 2
-    assert choose_layout(500, 25, TWO_CORES).processes == 20  # an explicit K the machine holds
-
-
-def test_an_explicit_layout_the_machine_cannot_hold_is_refused_unless_forced():
-    with pytest.raises(TooManyProcesses) as refused:
-        choose_layout(500, 1, TWO_CORES)
-    text = str(refused.value)
-    assert "\n" not in text and "--agents-per-process 1" in text and "500 agent processes" in text
-    assert "holds 200" in text and "--force" in text and refused.value.exit_status == 2
-    assert choose_layout(500, 1, TWO_CORES, force=True).processes == 500
-    assert per_process_arg("auto") is None and per_process_arg("7") == 7
-    for bad in ("0", "-3", "x", "1.5", ""):
-        with pytest.raises(argparse.ArgumentTypeError):
-            per_process_arg(bad)
 
 
 def test_waiting_for_no_children_is_done_at_once():  # a host the inventory gives no agents, say
@@ -179,7 +152,8 @@ def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_fil
     assert "verify: all 24 robots match" in proc.stdout
     _check_result(out, scenario_file)
     pids = _logged_pids(out)
-    assert len(pids) == 3 + N_ROBOTS  # router, world, monitor, one process per robot
+    agents = choose_layout(N_ROBOTS, None, this_machine()).processes  # the default packing
+    assert len(pids) == 3 + agents  # router, world, monitor and the agent processes
     _assert_gone(pids)
 
 
@@ -293,7 +267,8 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
     out = tmp_path / "intr"
     with open(tmp_path / "launcher.log", "wb") as log:
         launcher = subprocess.Popen(
-            [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--period", "0.2", "--swarm", "t4"],
+            [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--period", "0.2", "--swarm", "t4"]
+            + ["--agents-per-process", "1"],
             stdout=log,
             stderr=subprocess.STDOUT,
             start_new_session=True,

@@ -1,10 +1,12 @@
 """How many agent processes a swarm gets on this machine: `--agents-per-process auto|K` and `--force`.
 
 A one-robot process costs memory and, above all, a share of the CPU: a few hundred of them on two
-cores starve the router, the world service and the monitor until start-up queries time out. So
-`auto` (the default) keeps one process per robot while the machine holds them (the demo's 200 robots
-on two cores) and packs a bigger swarm into one process per core. An explicit K that asks for more
-processes than the machine holds is refused at once, before anything starts, unless forced.
+cores starve the router, the world service and the monitor until start-up queries time out, and even
+a few dozen start far slower than one packed process hosting them all. So `auto` (the default) packs
+the swarm into one process per core (never more processes than robots); `--agents-per-process 1`
+still gives every robot its own process, as the demo does. A layout the machine cannot hold (an
+explicit K asking for more processes than it carries, or a swarm bigger than its memory) is refused at
+once, before anything starts, unless forced.
 """
 
 from __future__ import annotations
@@ -22,10 +24,14 @@ ONE_ROBOT_PROCESSES_PER_CORE = 100  # what two cores carry beside router, world 
 PROCESS_PSS_KB = 15_000  # [kB] measured proportional set size of one one-robot agent process
 READY_TIMEOUT = 180.0  # [s] default of --ready-timeout
 MEMORY_SHARE = 0.8  # of MemAvailable the agent processes may take; the rest for router, world, monitor
+# [kB] what one more robot costs beside the processes' own: its share of a packed agent process, of the
+# world service and of the monitor (measured with `python -m deploy.bench zenoh`, PSS at convergence)
+ROBOT_PSS_KB = 150
 
 
 class TooManyProcesses(LaunchError):
-    """An explicit --agents-per-process asks for more processes than this machine holds."""
+    """An explicit --agents-per-process asks for more processes than this machine holds, or the swarm
+    needs more memory than it has."""
 
     exit_status = 2  # bad input: refused before anything starts
 
@@ -39,8 +45,13 @@ class Machine:
     def max_processes(self) -> int:
         """The agent processes this machine holds: the CPU bound or the memory bound, the lower."""
         by_cpu = ONE_ROBOT_PROCESSES_PER_CORE * self.cores
-        by_memory = int(MEMORY_SHARE * self.mem_available_kb) // PROCESS_PSS_KB
+        by_memory = self.memory_kb // PROCESS_PSS_KB
         return max(1, min(by_cpu, by_memory))
+
+    @property
+    def memory_kb(self) -> int:
+        """[kB] what the agent processes may take of the available memory."""
+        return int(MEMORY_SHARE * self.mem_available_kb)
 
     def describe(self) -> str:
         return (
@@ -84,28 +95,37 @@ def per_process_arg(text: str) -> int | None:
     return int(text)
 
 
+def needed_kb(robots: int, processes: int) -> int:
+    """[kB] the memory a swarm of `robots` in `processes` agent processes takes, by the measured sizes."""
+    return processes * PROCESS_PSS_KB + robots * ROBOT_PSS_KB
+
+
 def choose_layout(robots: int, per_process: int | None, machine: Machine, *, force: bool = False) -> Layout:
-    """The agent processes for `robots` robots; per_process None is `auto`. TooManyProcesses if an
-    explicit per_process needs more processes than the machine holds and force is not set."""
+    """The agent processes for `robots` robots; per_process None is `auto`. TooManyProcesses if the
+    layout needs more processes or memory than the machine holds and force is not set."""
     robots = max(1, robots)
     if per_process is None:
-        if robots <= machine.max_processes:
-            return Layout(1, robots, f"--agents-per-process {AUTO}: this machine holds that many")
-        k = math.ceil(robots / machine.cores)
-        return Layout(
-            k,
-            math.ceil(robots / k),
-            f"--agents-per-process {AUTO}: one process per core; this machine holds at most "
-            f"{machine.max_processes} one-robot processes",
-        )
-    processes = math.ceil(robots / per_process)
-    if processes > machine.max_processes and not force:
+        k = math.ceil(robots / min(robots, machine.cores))
+        layout = Layout(k, math.ceil(robots / k), f"--agents-per-process {AUTO}: one process per core")
+    else:
+        processes = math.ceil(robots / per_process)
+        if processes > machine.max_processes and not force:
+            raise TooManyProcesses(
+                f"--agents-per-process {per_process} would start {processes} agent processes; this machine "
+                f"holds {machine.describe()}: use --agents-per-process {AUTO} or at least "
+                f"{math.ceil(robots / machine.max_processes)}, or --force"
+            )
+        layout = Layout(per_process, processes, f"--agents-per-process {per_process}")
+    need = needed_kb(robots, layout.processes)
+    if need > machine.memory_kb and not force:
+        fits = max(0, (machine.memory_kb - layout.processes * PROCESS_PSS_KB) // ROBOT_PSS_KB)
         raise TooManyProcesses(
-            f"--agents-per-process {per_process} would start {processes} agent processes; this machine "
-            f"holds {machine.describe()}: use --agents-per-process {AUTO} or at least "
-            f"{math.ceil(robots / machine.max_processes)}, or --force"
+            f"{robots} robots in {layout.processes} agent processes need about {need / 1e6:.1f} GB "
+            f"({ROBOT_PSS_KB} kB per robot, {PROCESS_PSS_KB // 1000} MB per process); this machine has "
+            f"{machine.memory_kb / 1e6:.1f} GB for them ({MEMORY_SHARE:.0%} of what is available): run at "
+            f"most {fits} robots here, or --force"
         )
-    return Layout(per_process, processes, f"--agents-per-process {per_process}")
+    return layout
 
 
 def add_layout_args(parser: argparse.ArgumentParser, *, ready_timeout: float) -> None:
@@ -115,14 +135,15 @@ def add_layout_args(parser: argparse.ArgumentParser, *, ready_timeout: float) ->
         type=per_process_arg,
         default=None,
         metavar="K",
-        help=f"robots per agent process (default {AUTO}: one process per robot while this machine holds "
-        f"them, {ONE_ROBOT_PROCESSES_PER_CORE} per core and {PROCESS_PSS_KB // 1000} MB each, else one "
-        "process per core)",
+        help=f"robots per agent process (default {AUTO}: one process per core; 1: one process per robot, "
+        f"while this machine holds them, {ONE_ROBOT_PROCESSES_PER_CORE} per core and "
+        f"{PROCESS_PSS_KB // 1000} MB each)",
     )
     parser.add_argument(
         "--force",
         action="store_true",
-        help="start the processes --agents-per-process asks for even if this machine cannot hold them",
+        help="start the processes --agents-per-process asks for even if this machine cannot hold them "
+        "(processes or memory)",
     )
     parser.add_argument(
         "--ready-timeout",

@@ -31,9 +31,11 @@ One row per run: robots, agent processes, then
   rounds, depth   the last round in which a robot changed, and the reference tree's hop depth
   final [s]       from the start until the last report with a change reached the monitor
   conv. [s]       result.json wall_s: until the monitor decided convergence (quiet rounds later)
-  floor [s]       the floor's final time on the same world and processes (--floor), and conv./floor
+  floor [s]       the floor's final time on the same world (--floor), in as many processes as the run
+                  (at most one per core), and the ratio conv. / floor
   start-up [s]    from launch until every agent process was ready
-  CPU [us]        agent processes' CPU from the start to convergence / (robots x rounds to it)
+  CPU [us]        agent processes' CPU time from the start to convergence, per robot and round run
+                  (rounds + the monitor's quiet rounds)
   peak [MB]       sum of the peak RSS of every process (agents, router, world, monitor): an upper bound
   PSS [MB]        their proportional set size at convergence, agents alone then all together
   reference       whether every robot matched the centralized reference

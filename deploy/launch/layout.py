@@ -25,8 +25,9 @@ PROCESS_PSS_KB = 15_000  # [kB] measured proportional set size of one one-robot 
 READY_TIMEOUT = 180.0  # [s] default of --ready-timeout
 MEMORY_SHARE = 0.8  # of MemAvailable the agent processes may take; the rest for router, world, monitor
 # [kB] what one more robot costs beside the processes' own: its share of a packed agent process, of the
-# world service and of the monitor (measured with `python -m deploy.bench zenoh`, PSS at convergence)
-ROBOT_PSS_KB = 150
+# world service and of the monitor (`python -m deploy.bench zenoh`: the PSS of every process at
+# convergence over the robots, rounded up; the runtime of the day sets it, so measure it again)
+ROBOT_PSS_KB = 100
 
 
 class TooManyProcesses(LaunchError):

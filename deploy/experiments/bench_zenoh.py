@@ -51,6 +51,7 @@ class _Meter:
         self.cpu_converged: float | None = None  # [s] at the monitor's decision
         self.peak_kb = 0  # sum of the peak RSS of every process
         self.pss_kb: dict[str, int] = {}  # "agents" and "all" at convergence
+        self.started: dict[str, Any] = {}  # the monitor's start: robots alive, how long it waited
 
     def _pids(self) -> dict[str, int]:
         try:
@@ -66,7 +67,7 @@ class _Meter:
         agents = [pid for name, pid in pids.items() if name.startswith("agents-")]
         cpu = sum(cpu_seconds(pid) for pid in agents)
         if kind == "started":
-            self.cpu_started = cpu
+            self.cpu_started, self.started = cpu, data
             return
         self.cpu_converged = cpu
         self.peak_kb = sum(proc_kb(pid, "status", "VmHWM") for pid in pids.values())
@@ -200,6 +201,9 @@ def bench_zenoh(runs: list[tuple[int, int | None]], bench: ZenohBench) -> int:
         verdict = (
             "match" if ok else f"{len(problems)} mismatches" + ("" if res["converged"] else ", NOT converged")
         )
+        alive = meter.started.get("alive", robots)
+        if alive < robots:  # the monitor gave up waiting for the rest (its --start-timeout)
+            verdict += f", started with {alive}/{robots} alive after {meter.started.get('waited_s', 0):.0f} s"
         print(
             f"{robots:>7} {run.processes:>6} {res['rounds']:>6} {ref.hop_depth:>5} "
             f"{mon.get('final_s', math.nan):>9.2f} {res['wall_s']:>9.2f} {floor_s:>9} {ratio:>6} "

@@ -1,4 +1,5 @@
-"""deploy/launch/layout.py: how many agent processes a swarm gets, and what is refused at once."""
+"""deploy/launch/layout.py: how many agent processes a swarm gets, what is refused at once; and the
+launcher's start-up lines."""
 
 from __future__ import annotations
 
@@ -66,3 +67,27 @@ def test_a_swarm_bigger_than_the_memory_is_refused_in_one_line_that_says_how_man
     assert "\n" not in text and f"run at most {fits} robots here, or --force" in text, text
     assert f"{fits + 1} robots in 2 agent processes need about" in text and refused.value.exit_status == 2
     assert choose_layout(fits + 1, None, small, force=True).processes == 2
+
+
+def test_a_long_start_up_says_how_far_it_is_every_few_seconds(monkeypatch):
+    import asyncio
+    import time
+
+    from deploy.launch import swarm
+
+    monkeypatch.setattr(swarm, "STARTUP_TICK", 0.01)
+    notes: list[tuple[str, dict]] = []
+    ready = [1]
+
+    async def start_up() -> None:
+        async with swarm._ticking(
+            lambda kind, data: notes.append((kind, data)), time.perf_counter(), ready, 2
+        ):
+            await asyncio.sleep(0.1)
+
+    asyncio.run(start_up())
+    assert notes and all(kind == "phase" for kind, _ in notes)
+    assert notes[0][1]["text"].startswith("waiting for agent processes: 1/2 ready after ")
+    count = len(notes)
+    asyncio.run(asyncio.sleep(0.05))
+    assert len(notes) == count  # the ticker ended with the start-up

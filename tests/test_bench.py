@@ -93,3 +93,16 @@ def test_one_packed_row_end_to_end(tmp_path, capsys):
     assert len(scenario["robots"]) == 30  # an explicit list, as the floor needs
     scenario_arg, procs_flag, procs = json.loads((tmp_path / "argv.json").read_text())
     assert scenario_arg.endswith("generated-30.json") and procs_flag == "--procs" and 1 <= int(procs) <= 2
+
+
+def test_a_size_the_machine_cannot_hold_is_a_failed_row_not_a_traceback(tmp_path, monkeypatch, capsys):
+    from deploy.launch import layout, swarm
+
+    tiny = layout.Machine(cores=2, mem_available_kb=10_000)
+    monkeypatch.setattr(swarm, "this_machine", lambda: tiny)
+    monkeypatch.setattr(layout, "this_machine", lambda: tiny)
+    assert bench_zenoh([(30, None)], ZenohBench(tmp_path / "out", None)) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "floor: not run (--no-floor)" and out[1] == HEADER
+    row = out[2]
+    assert row.split()[:2] == ["30", "failed:"] and "run at most 0 robots here, or --force" in row, row

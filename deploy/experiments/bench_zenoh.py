@@ -150,6 +150,7 @@ def bench_zenoh(runs: list[tuple[int, int | None]], bench: ZenohBench) -> int:
     """Each (robots, robots per process or None for the default packing) end to end over Zenoh on
     loopback (router, world, monitor, agents), verified against the reference, the floor beside it."""
     from deploy.launch.layout import this_machine
+    from deploy.launch.supervisor import LaunchError
     from deploy.launch.swarm import SwarmOptions, run_swarm
 
     no_floor = floor_unavailable(bench.floor)
@@ -169,9 +170,14 @@ def bench_zenoh(runs: list[tuple[int, int | None]], bench: ZenohBench) -> int:
             ready_timeout=bench.ready_timeout,
         )
         meter = _Meter(bench.out / name / "logs")
-        run = asyncio.run(
-            run_swarm(str(path), list(range(robots)), bench.out / name, opts, on_progress=meter)
-        )
+        try:
+            run = asyncio.run(
+                run_swarm(str(path), list(range(robots)), bench.out / name, opts, on_progress=meter)
+            )
+        except LaunchError as exc:  # refused by the layout, or a process that could not start
+            print(f"{robots:>7} failed: {str(exc).splitlines()[0]}", flush=True)
+            status = 1
+            continue
         res, mon = run.result, run.monitor
         if res is None or not mon:
             print(f"{n:>7} {run.processes:>6} failed (logs in {bench.out / name / 'logs'})", flush=True)

@@ -1,10 +1,10 @@
 """A whole swarm on this host over Zenoh: router, world service, monitor and agent processes.
 
 run_swarm() is what `swarmpath run --transport zenoh`, `swarmpath demo` and the benchmark use. It
-starts a router on a free loopback port; once it is ready, the world service and every agent process at
-once (the agents wait for the world); once the world is ready, the monitor. The monitor starts the
-swarm once all robots are alive and exits when it has written result.json. Every process is ended on the way
-out, whatever the way out is.
+starts a router on a free loopback port; once it is ready, the world service and every agent process
+at once (the agents wait for the world); once the world is ready, the monitor. The monitor starts the
+swarm once all robots are alive and exits when it has written result.json. Every process is ended on
+the way out, whatever the way out is.
 """
 
 from __future__ import annotations
@@ -159,28 +159,6 @@ async def run_swarm(
         note("phase", {"text": layout.describe(len(robot_ids))})
         groups = id_groups(robot_ids, layout.per_process)
         agents = [await sup.spawn(f"agents-{k}", agents_argv(g, conn)) for k, g in enumerate(groups)]
-        await sup.wait_ready(world, opts.ready_timeout)
-        monitor = await sup.start(
-            "monitor",
-            python_argv(
-                "deploy.cli",
-                "monitor",
-                "--out",
-                str(out_dir),
-                "--swarm",
-                opts.swarm,
-                "--progress",
-                "json",
-                "--max-wait",
-                str(opts.max_wait),
-                "--start-timeout",
-                str(opts.ready_timeout),
-                "--stdin-eof-exit",
-                *(["--events"] if opts.events else []),
-                *conn,
-            ),
-            timeout=opts.ready_timeout,
-        )
         ready = [0]
 
         def on_ready(k: int) -> None:
@@ -188,6 +166,28 @@ async def run_swarm(
             note("agents_ready", {"ready": k, "processes": len(agents)})
 
         async with _ticking(note, t_launch, ready, len(agents)):
+            await sup.wait_ready(world, opts.ready_timeout)
+            monitor = await sup.start(
+                "monitor",
+                python_argv(
+                    "deploy.cli",
+                    "monitor",
+                    "--out",
+                    str(out_dir),
+                    "--swarm",
+                    opts.swarm,
+                    "--progress",
+                    "json",
+                    "--max-wait",
+                    str(opts.max_wait),
+                    "--start-timeout",
+                    str(opts.ready_timeout),
+                    "--stdin-eof-exit",
+                    *(["--events"] if opts.events else []),
+                    *conn,
+                ),
+                timeout=opts.ready_timeout,
+            )
             await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
         startup_s = time.perf_counter() - t_launch
         note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})

@@ -106,7 +106,6 @@ class MemoryBatchNet:
     def publish_report(self, run: Run, payload: bytes) -> None:
         self.reports += 1
 
-
     def gone(self, rid: int) -> None: ...
 
     def poll(self) -> bool:

@@ -81,6 +81,16 @@ class Messages:
             out.hops[k], out.seq[k], out.request[k] = m.hops, m.seq, m.request
         return out, heard
 
+    def copy(self) -> Messages:
+        return Messages(
+            self.cls.copy(),
+            self.cost.copy(),
+            self.theta.copy(),
+            self.hops.copy(),
+            self.seq.copy(),
+            self.request.copy(),
+        )
+
     def take(self, index: Ints) -> Messages:
         """The rows at `index` (gathering a table of senders onto edges)."""
         return Messages(
@@ -112,6 +122,15 @@ class Inbox:
     heard: Bools
     msgs: Messages
 
+    def copy(self) -> Inbox:
+        m = self.msgs
+        return Inbox(
+            self.heard.copy(),
+            Messages(
+                m.cls.copy(), m.cost.copy(), m.theta.copy(), m.hops.copy(), m.seq.copy(), m.request.copy()
+            ),
+        )
+
 
 @dataclass
 class Round:
@@ -122,13 +141,18 @@ class Round:
     next_hop: Ints  # NONE: no route (or the goal)
     hops: Ints  # NONE: no route
 
+    def copy(self) -> Round:
+        s = self.said
+        said = Messages(
+            s.cls.copy(), s.cost.copy(), s.theta.copy(), s.hops.copy(), s.seq.copy(), s.request.copy()
+        )
+        return Round(said, self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
+
     def merged(self, rows: Ints, sub: Round) -> Round:
         """This round with the robots at positions `rows` replaced by `sub`'s."""
-        said = Messages(self.said.cls.copy(), self.said.cost.copy(), self.said.theta.copy(),
-                        self.said.hops.copy(), self.said.seq.copy(), self.said.request.copy())  # fmt: skip
+        out = self.copy()
         for name in ("cls", "cost", "theta", "hops", "seq", "request"):
-            getattr(said, name)[rows] = getattr(sub.said, name)
-        out = Round(said, self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
+            getattr(out.said, name)[rows] = getattr(sub.said, name)
         out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
         return out
 
@@ -307,7 +331,8 @@ class BatchNodes:
                 sub = frame.round(_take_inbox(inbox, frame.edges), self.mission, self.rule)
                 out = out.merged(robots, sub)
                 after = after.merged(robots, frame.state)
-        self._memo = _Memo(inbox, before, after, out)
+        # Copies: callers refill their inbox arrays in place and may keep or change what they got.
+        self._memo = _Memo(inbox.copy(), before, after, out.copy())
         self.seq, self.has_fd, self.fd_seq = after.seq.copy(), after.has_fd.copy(), after.fd_seq.copy()
         self.fd_cost, self.fd_hops = after.fd_cost.copy(), after.fd_hops.copy()
         return out

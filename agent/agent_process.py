@@ -397,14 +397,19 @@ async def run_host(
 
         async with asyncio.TaskGroup() as tg:
             runs = [tg.create_task(run) for run in swarm.runs()]
-            tg.create_task(announce())
+            announcer = tg.create_task(announce())
             stopper = tg.create_task(stop.wait())
             running = set(runs)
             while running and not stop.is_set():  # until a stop, or every robot has left the world
                 await asyncio.wait([stopper, *running], return_when=asyncio.FIRST_COMPLETED)
                 running = {t for t in running if not t.done()}
             stopper.cancel()
+            announcer.cancel()
             swarm.stop()
+            # A robot still starting up (waiting for the world, or for its neighbours' sources) does
+            # not look at its stop flag: end it.
+            for task in runs:
+                task.cancel()
     return 0
 
 

@@ -227,7 +227,10 @@ class Agent:
             return "removed"
         ids = frozenset(nb.id for nb in first.neighbors)
         self._round_nbrs = ids
-        self._watch(ids)
+        # Always, even for no neighbours at all: the transport declares the robot alive once its
+        # neighbours are watched, and a robot alone must not stay unannounced.
+        self._watched = ids
+        self.transport.set_neighbors(ids)
         self.sync.sensed(ids, self.clock())
         self.ready.set()
         loop = asyncio.get_running_loop()

@@ -9,7 +9,7 @@ import pytest
 from processes import until
 
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import SafetyClass, StateMessage
+from agent.core.types import CostParams, Mission, ObjectSpec, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import encode
 from agent.memnet import MemoryBus
 from agent.runtime import Agent, AgentConfig
@@ -139,3 +139,31 @@ def test_an_agent_unwraps_sequence_numbers_near_its_own():
     agent.node.seq = 299
     agent._on_states([(2, encode(StateMessage(0, SafetyClass.S, 1.0, seq=300)))])
     assert agent.sync._peers[2].ahead[0].seq == 300  # round 0 is ahead of a robot yet to start
+
+
+async def test_a_robot_without_neighbours_is_announced_too():
+    """The transport declares a robot alive once its neighbours are watched: a robot that senses
+    none must be watched (and announced) all the same, or observers wait for it forever."""
+    bus = MemoryBus()
+    transport = bus.transport(7)
+    told: list[frozenset[int]] = []
+    transport.set_neighbors = lambda ids: told.append(frozenset(ids))  # type: ignore[method-assign]
+
+    class Alone:
+        version = 1
+
+        async def wait_ready(self) -> None: ...
+
+        def reading(self, round_no: int) -> SensorReading:
+            return SensorReading((), 5.0, 0.0)
+
+        def bind(self, on_change) -> None: ...  # type: ignore[no-untyped-def]
+
+        def close(self) -> None: ...
+
+    agent = Agent(7, Mission(ObjectSpec(0.8, 0.3), CostParams(), goal=7), transport, Alone())
+    task = asyncio.create_task(agent.run())
+    await asyncio.wait_for(agent.ready.wait(), 5.0)
+    agent.stop()
+    await asyncio.wait_for(task, 5.0)
+    assert told and told[0] == frozenset()

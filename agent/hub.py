@@ -84,20 +84,15 @@ class Hub:
         return True
 
     def _drain(self) -> None:
-        """Run what was queued when the drain began; what comes meanwhile waits for the next pass, so
-        a steady stream (an observer of thousands of robots) cannot keep the loop from its own work."""
         self._scheduled = False
         q = self._queue
-        for _ in range(len(q)):
+        while q:
             fn, arg = q.popleft()
             try:
                 fn(arg)
             except Exception:  # a handler bug must not stop delivery to every other agent
                 self.counters["handler_errors"] += 1
                 log.exception("handler failed")
-        if q and not self._scheduled:
-            self._scheduled = True
-            self.loop.call_soon(self._drain)
 
     # --- subscriptions -----------------------------------------------------------------------------------
 

@@ -113,8 +113,6 @@ class PackedAgents:
         self._last_sent: Bools = np.zeros(0, bool)
         self._wake = Wake()
         self._stop: str | None = None
-        self._timer: asyncio.TimerHandle | None = None
-        self._timer_at = 0.0
         self._loss: dict[int, MessageLoss] = {}  # fault injection per robot
         self._delay: dict[int, float] = {}
         self._killed: set[int] = set()
@@ -279,8 +277,7 @@ class PackedAgents:
         try:
             await self._loop()
         finally:
-            if self._timer is not None:
-                self._timer.cancel()
+            self._wake.disarm()
         return self._stop or "removed"
 
     async def _accounted(self, wait: float) -> None:
@@ -331,7 +328,6 @@ class PackedAgents:
         self._last = None
 
     async def _loop(self) -> None:
-        loop = asyncio.get_running_loop()
         sync = self.sync
         while self._stop is None:
             self.net.poll()
@@ -353,16 +349,8 @@ class PackedAgents:
             if self.net.poll():
                 continue
             self._wake.clear()
-            if deadline is not None and (self._timer is None or deadline < self._timer_at):
-                if self._timer is not None:
-                    self._timer.cancel()
-                self._timer_at = deadline
-                self._timer = loop.call_later(max(0.0, deadline - now), self._on_timer)
+            self._wake.arm(deadline, now)
             await self._wake.wait()
-
-    def _on_timer(self) -> None:
-        self._timer = None
-        self._wake.set()
 
     async def _step(self, now: float) -> None:
         nodes, held = self.nodes, self._held

@@ -31,13 +31,35 @@ from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
 
 class Wake:
     """asyncio.Event for its one waiter, the agent's loop: set after most message bursts, so the
-    Event's waiter list and loop checks were a few per cent of a packed process's time."""
+    Event's waiter list and loop checks were a few per cent of a packed process's time. It also sets
+    itself at a deadline (arm)."""
 
-    __slots__ = ("_fut", "_set")
+    __slots__ = ("_fut", "_set", "_timer", "_timer_at")
 
     def __init__(self) -> None:
         self._fut: asyncio.Future[None] | None = None
         self._set = False
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = 0.0  # on the caller's clock
+
+    def arm(self, deadline: float | None, now: float) -> None:
+        """Set this at `deadline` (on the caller's clock, whose present is `now`), if sooner than
+        armed. Deadlines mostly move later (every send pushes the repeat back): a timer armed earlier
+        is kept and, if it fires too soon, the loop arms again then, instead of a new timer a round."""
+        if deadline is not None and (self._timer is None or deadline < self._timer_at):
+            if self._timer is not None:
+                self._timer.cancel()
+            self._timer_at = deadline
+            self._timer = asyncio.get_running_loop().call_later(max(0.0, deadline - now), self._fire)
+
+    def _fire(self) -> None:
+        self._timer = None
+        self.set()
+
+    def disarm(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
 
     def set(self) -> None:
         if not self._set:
@@ -125,8 +147,6 @@ class Agent:
         self.bytes_received = 0
         self.bad: Counter[str] = Counter()  # rejected payloads by WireError reason
         self._wake = Wake()
-        self._timer: asyncio.TimerHandle | None = None  # wakes the loop at _timer_at (agent clock)
-        self._timer_at = 0.0
         self._stop: str | None = None
         self._payload = b""
         self._watched: frozenset[int] = frozenset()
@@ -233,7 +253,6 @@ class Agent:
         self.transport.set_neighbors(ids)
         self.sync.sensed(ids, self.clock())
         self.ready.set()
-        loop = asyncio.get_running_loop()
         sync = self.sync
         while self._stop is None:
             self.transport.poll()
@@ -251,21 +270,10 @@ class Agent:
             if self.transport.poll():
                 continue  # something was held back: look again before sleeping
             self._wake.clear()
-            # Deadlines mostly move later (every send pushes the repeat back): a timer armed earlier is
-            # kept and, if it fires too soon, re-armed then, instead of a new timer every round.
-            if deadline is not None and (self._timer is None or deadline < self._timer_at):
-                if self._timer is not None:
-                    self._timer.cancel()
-                self._timer_at = deadline
-                self._timer = loop.call_later(max(0.0, deadline - now), self._on_timer)
+            self._wake.arm(deadline, now)
             await self._wake.wait()
-        if self._timer is not None:
-            self._timer.cancel()
+        self._wake.disarm()
         return self._stop or "removed"
-
-    def _on_timer(self) -> None:
-        self._timer = None
-        self._wake.set()
 
     async def _step(self, now: float) -> bool:
         sync = self.sync

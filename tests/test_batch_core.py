@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from agent.core.batch import BatchNodes, Inbox, Messages, inbox_of
+from agent.core.batch import BatchNodes, Inbox, Messages, Round, inbox_of
 from agent.core.node import BellmanFordNode, Feasibility, Rule
 from agent.core.types import (
     CostParams,
@@ -129,24 +129,32 @@ class Pair:
                         node.fd.cost,
                         node.fd.hops,
                     )
+        self._corrupt_held()
+
+    def _corrupt_held(self) -> None:
+        rng = self.case.rng
+        for i in self.scalar:
             for nb in self.readings[i].neighbors:
                 if rng.random() < 0.3:
                     self.held[i][nb.id] = _random_message(rng, max(self.round, 0))
 
-    def step(self) -> None:
-        self.round += 1
+    def _compare(self, out: Round, views: dict[int, dict[int, StateMessage]]) -> dict[int, StateMessage]:
+        """Step the scalar nodes on `views` and require what the batch said in `out`; their messages."""
         r = self.round
-        inbox = inbox_of(self.batch, self.held)
-        out = self.batch.step(inbox)
         sent = {}
         for i, node in self.scalar.items():
             k = self.batch.position(i)
-            want_report, want_msg = node.step(r, self.readings[i], self.held[i])
+            want_report, want_msg = node.step(r, self.readings[i], views[i])
             got_report, got_msg = out.report(self.batch, k, r), out.said.message(k, r)
             assert got_report == want_report, f"case {self.case.seed} round {r} robot {i}"
             assert got_msg == want_msg, f"case {self.case.seed} round {r} robot {i}"
             assert node.seq == self.batch.seq[k]
             sent[i] = want_msg
+        return sent
+
+    def step(self) -> None:
+        self.round += 1
+        sent = self._compare(self.batch.step(inbox_of(self.batch, self.held)), self.held)
         rng = self.case.rng
         for i, msg in sent.items():  # each delivery lost on its own; a lost one leaves the older message
             for nb in self.readings[i].neighbors:
@@ -188,10 +196,53 @@ class Pair:
             self.held[i] = {j: m for j, m in self.held[i].items() if j in ids}
 
 
+class SharedPair(Pair):
+    """Every receiver holds the same from each sender, as the robots of a packed process do: the batch
+    core's step_held, fed a table by sender id and told which senders changed (or, now and then, a
+    superset of them, or nothing: then it must look at everyone). A lost message is lost for all."""
+
+    SIZE = 512  # ids of a case stay below this, joiners included
+
+    def __init__(self, case: Case) -> None:
+        super().__init__(case)
+        self.table: dict[int, StateMessage] = {}
+        self.changed: set[int] = set()
+
+    def _corrupt_held(self) -> None:
+        rng = self.case.rng
+        for j in self.scalar:
+            if rng.random() < 0.3:
+                self.table[j] = _random_message(rng, max(self.round, 0))
+                self.changed.add(j)
+
+    def step(self) -> None:
+        self.round += 1
+        rng = self.case.rng
+        views = {
+            i: {nb.id: self.table[nb.id] for nb in self.readings[i].neighbors if nb.id in self.table}
+            for i in self.scalar
+        }
+        msgs, heard = Messages.of([self.table.get(j) for j in range(self.SIZE)])
+        hint = self.changed | ({rng.randrange(self.SIZE)} if rng.random() < 0.3 else set())
+        changed = None if rng.random() < 0.1 else np.array(sorted(hint), np.int64)
+        self.changed = set()
+        sent = self._compare(self.batch.step_held(Inbox(heard, msgs), changed), views)
+        for i, msg in sent.items():
+            if not (self.case.loss and rng.random() < self.case.loss) and self.table.get(i) != msg:
+                self.table[i] = msg
+                self.changed.add(i)
+
+    def remove(self, i: int) -> None:
+        super().remove(i)
+        if self.table.pop(i, None) is not None:
+            self.changed.add(i)
+
+
+@pytest.mark.parametrize("shared", [False, True], ids=["per-receiver", "shared"])
 @pytest.mark.parametrize("seed", range(300))
-def test_batch_core_says_what_the_scalar_nodes_say(seed: int) -> None:
+def test_batch_core_says_what_the_scalar_nodes_say(seed: int, shared: bool) -> None:
     case = Case(seed)
-    pair = Pair(case)
+    pair = SharedPair(case) if shared else Pair(case)
     rng = case.rng
     if rng.random() < 0.3:
         pair.corrupt()

@@ -19,7 +19,7 @@ given per edge (`Inbox`): the message robot k holds from that neighbour, or none
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -206,6 +206,7 @@ class BatchNodes:
         self._readings: dict[int, SensorReading] = {}
         self._built = False
         self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
+        self._by_sender: tuple[Ints, Ints] | None = None  # edges ordered by neighbour, and those ids
         self.is_goal: Bools = np.zeros(0, bool)
         # per robot, from its reading
         self.cls: Codes = np.zeros(0, np.int8)
@@ -291,6 +292,7 @@ class BatchNodes:
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None
+        self._by_sender = None
 
     def edges(self) -> tuple[Ints, Ints]:
         """(owner position, neighbour id) of every edge, for callers that gather an Inbox."""
@@ -313,26 +315,73 @@ class BatchNodes:
         robot, and before it reaches it, that is most robots of most rounds)."""
         if not self._built:
             self._build()
+        memo = self._memo
+        moved = None
+        if memo is not None and memo.inbox is not None:
+            moved = np.zeros(len(self.ids), bool)
+            moved[self.owner[_edges_differ(inbox, memo.inbox)]] = True
+
+        # A copy: callers refill their inbox arrays in place.
+        def gather(edges: Ints | None) -> Inbox:
+            return inbox if edges is None else _take_inbox(inbox, edges)
+
+        return self._round(moved, gather, inbox.copy())
+
+    def step_held(self, held: Inbox, changed: Ints | None) -> Round:
+        """One round when every robot holds the same from each sender (a packed process): `held` is
+        indexed by sender id, not by edge, and `changed` names the senders whose row may differ from
+        what `held` said at the previous step_held (None: any). Only the robots that hear one of those
+        (or whose state moved) are computed, and only their edges are gathered."""
+        if not self._built:
+            self._build()
+        memo = self._memo
+        moved = None
+        if memo is not None and memo.inbox is None and changed is not None:
+            moved = np.zeros(len(self.ids), bool)
+            moved[self.owner[self._edges_from(changed)]] = True
+
+        def gather(edges: Ints | None) -> Inbox:
+            nbr = self.nbr if edges is None else self.nbr[edges]
+            return Inbox(held.heard[nbr], held.msgs.take(nbr))
+
+        return self._round(moved, gather, None)
+
+    def _edges_from(self, senders: Ints) -> Ints:
+        """The edges whose neighbour is one of `senders`."""
+        if self._by_sender is None:
+            order = np.argsort(self.nbr, kind="stable")
+            self._by_sender = (order, self.nbr[order])
+        order, ordered = self._by_sender
+        senders = np.unique(senders)
+        lo = np.searchsorted(ordered, senders, side="left")
+        hi = np.searchsorted(ordered, senders, side="right")
+        counts = hi - lo
+        starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
+        picked: Ints = order[starts + np.arange(int(counts.sum()), dtype=np.int64)]
+        return picked
+
+    def _round(
+        self, moved: Bools | None, gather: Callable[[Ints | None], Inbox], keep: Inbox | None
+    ) -> Round:
+        """The round for every robot: all computed (moved None), or only the robots whose inbox moved
+        or whose state did since the previous round, the others saying what they said then."""
         before = _State(self.seq.copy(), self.has_fd.copy(), self.fd_seq.copy(), self.fd_cost.copy(),
                         self.fd_hops.copy())  # fmt: skip
         memo = self._memo
-        if memo is None:
+        if memo is None or moved is None:
             frame = self._frame(None)
-            out = frame.round(inbox, self.mission, self.rule)
+            out = frame.round(gather(None), self.mission, self.rule)
             after = frame.state
         else:
-            dirty = before.differs(memo.before)
-            changed = _edges_differ(inbox, memo.inbox)
-            dirty[self.owner[changed]] = True
-            robots = np.flatnonzero(dirty)
+            robots = np.flatnonzero(moved | before.differs(memo.before))
             out, after = memo.out, memo.after
             if len(robots):
                 frame = self._frame(robots)
-                sub = frame.round(_take_inbox(inbox, frame.edges), self.mission, self.rule)
+                sub = frame.round(gather(frame.edges), self.mission, self.rule)
                 out = out.merged(robots, sub)
                 after = after.merged(robots, frame.state)
-        # Copies: callers refill their inbox arrays in place and may keep or change what they got.
-        self._memo = _Memo(inbox.copy(), before, after, out.copy())
+        # Copies: callers may keep or change what they got.
+        self._memo = _Memo(keep, before, after, out.copy())
         self.seq, self.has_fd, self.fd_seq = after.seq.copy(), after.has_fd.copy(), after.fd_seq.copy()
         self.fd_cost, self.fd_hops = after.fd_cost.copy(), after.fd_hops.copy()
         return out
@@ -395,7 +444,7 @@ class _State:
 
 @dataclass
 class _Memo:
-    inbox: Inbox
+    inbox: Inbox | None  # of step(); None after step_held(), whose caller says what changed
     before: _State
     after: _State
     out: Round

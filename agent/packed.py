@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round, same_floats
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
@@ -47,11 +47,13 @@ class Sample(NamedTuple):
 
 
 class _Held:
-    """The newest message this process holds from every robot it hears, by robot id (columns)."""
+    """The newest message this process holds from every robot it hears, by robot id (columns), and
+    which robots' rows changed since the last round took them (BatchNodes.step_held)."""
 
     def __init__(self) -> None:
         self.heard: Bools = np.zeros(0, bool)
         self.msgs = Messages.empty(0)
+        self._changed: list[Ints] = []
 
     def _fit(self, top: int) -> None:
         n = len(self.heard)
@@ -71,18 +73,32 @@ class _Held:
         self._fit(int(ids[-1]))
         rows = np.flatnonzero(sent)
         at = ids[rows]
+        held, new = self.msgs.take(at), msgs.take(rows)
+        moved = ~self.heard[at] | (held.cls != new.cls) | (held.hops != new.hops) | (held.seq != new.seq)
+        moved |= (
+            (held.request != new.request)
+            | ~same_floats(held.cost, new.cost)
+            | ~same_floats(held.theta, new.theta)
+        )
+        if np.any(moved):
+            self._changed.append(at[moved])
         self.heard[at] = True
         for name in ("cls", "cost", "theta", "hops", "seq", "request"):
-            getattr(self.msgs, name)[at] = getattr(msgs, name)[rows]
+            getattr(self.msgs, name)[at] = getattr(new, name)
 
     def clear(self, ids: Ints) -> None:
         ids = ids[ids < len(self.heard)]
+        self._changed.append(ids[self.heard[ids]])
         self.heard[ids] = False
 
-    def inbox(self, nbr: Ints) -> Inbox:
+    def table(self, nbr: Ints) -> tuple[Inbox, Ints]:
+        """Everything held, by robot id (at least up to the largest of `nbr`), and the robots whose
+        rows changed since the last call."""
         if len(nbr):
             self._fit(int(nbr.max()))
-        return Inbox(self.heard[nbr], self.msgs.take(nbr))
+        changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
+        self._changed = []
+        return Inbox(self.heard, self.msgs), changed
 
 
 class PackedAgents:
@@ -369,7 +385,8 @@ class PackedAgents:
             held.put(sample.ids, sample.sent, sample.msgs)
         if self._last is not None and len(self._last_sent) == len(nodes.ids):
             held.put(nodes.ids, self._last_sent, self._last.said)
-        out = nodes.step(held.inbox(nodes.nbr))
+        table, changed = held.table(nodes.nbr)
+        out = nodes.step_held(table, changed)
         sent = np.ones(len(nodes.ids), bool)
         for rid, loss in self._loss.items():
             if loss and rid in self._own:

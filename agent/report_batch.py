@@ -23,6 +23,7 @@ import msgpack
 import numpy as np
 import numpy.typing as npt
 
+from agent.core.batch import same_floats
 from agent.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
 
 REPORT_BATCH_VERSION = 1
@@ -81,11 +82,6 @@ class ReportBatch:
     nbr_offsets: I64  # CSR into nbr_ids, length rows + 1
     nbr_ids: I64
     refused: int  # rows for a robot outside lo..hi, dropped
-
-
-def _same(a: F64, b: F64) -> Bools:
-    """a == b elementwise, NaN (None) equal to NaN."""
-    return (a == b) | (np.isnan(a) & np.isnan(b))
 
 
 def _gather(offsets: I64, values: I64, rows: I64) -> tuple[I64, I64]:
@@ -208,7 +204,7 @@ class ReportBatcher:
         # previous round, a seq flooding or a request included.
         settled_moved = (
             new
-            | ~_same(cur.cost, prev.cost[at])
+            | ~same_floats(cur.cost, prev.cost[at])
             | (cur.next_hop != prev.next_hop[at])
             | (cur.seq != prev.seq[at])
             | (cur.request != prev.request[at])
@@ -217,8 +213,8 @@ class ReportBatcher:
         differs = (
             settled_moved
             | (cur.cls != prev.cls[at])
-            | ~_same(cur.gamma, prev.gamma[at])
-            | ~_same(cur.theta_d, prev.theta_d[at])
+            | ~same_floats(cur.gamma, prev.gamma[at])
+            | ~same_floats(cur.theta_d, prev.theta_d[at])
             | (cur.hops != prev.hops[at])
             | (cur.sense_version != prev.sense_version[at])
         )

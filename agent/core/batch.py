@@ -450,7 +450,8 @@ class _Memo:
     out: Round
 
 
-def _same_floats(a: Floats, b: Floats) -> Bools:
+def same_floats(a: Floats, b: Floats) -> Bools:
+    """a == b elementwise, NaN (None) equal to NaN."""
     out: Bools = (a == b) | (np.isnan(a) & np.isnan(b))
     return out
 
@@ -461,8 +462,8 @@ def _edges_differ(a: Inbox, b: Inbox) -> Bools:
     out: Bools = (
         (a.heard != b.heard)
         | (ma.cls != mb.cls)
-        | ~_same_floats(ma.cost, mb.cost)
-        | ~_same_floats(ma.theta, mb.theta)
+        | ~same_floats(ma.cost, mb.cost)
+        | ~same_floats(ma.theta, mb.theta)
         | (ma.hops != mb.hops)
         | (ma.seq != mb.seq)
         | (ma.request != mb.request)

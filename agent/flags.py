@@ -11,7 +11,8 @@ import argparse
 import math
 from collections.abc import Callable
 
-MAX_ROBOTS = 100_000  # robots in one swarm, and every id ever used; sim_world/checks.py's limit too
+from agent.core.limits import MAX_ROBOTS  # sim_world/checks.py and deploy/ share it
+
 MAX_SECONDS = 1e6  # [s] about 11 days: any wait, period or timeout beyond it is a typo
 
 

@@ -24,6 +24,7 @@ from typing import Any, Literal, NamedTuple, TypeVar, cast
 
 import msgpack
 
+from agent.core.limits import MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.types import (
     CostParams,
     Metric,
@@ -68,6 +69,13 @@ def _num(x: Any, what: str) -> float:
     if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
         raise MessageError(f"{what}: not a finite number")
     return float(x)
+
+
+def _distance(x: Any, what: str) -> float:
+    d = _num(x, what)
+    if not 0.0 <= d <= MAX_DISTANCE:
+        raise MessageError(f"{what}: not a distance in [0, {MAX_DISTANCE:g}] m")
+    return d
 
 
 def _int(x: Any, what: str) -> int:
@@ -119,11 +127,16 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
             raise MessageError("reading: nb is not a list")
         obs = []
         for item in nbs:
+            if type(item) is not list or len(item) != 4:
+                raise MessageError("reading: a neighbour is not [id, range, bearing, rel_heading]")
             j, rng, bearing, rel = item
-            obs.append(
-                NeighborObs(_int(j, "id"), _num(rng, "range"), _num(bearing, "bearing"), _num(rel, "rel"))
-            )
-        reading = SensorReading(tuple(obs), _num(ob_range, "ob"), _num(ob_bearing, "ob"))
+            if type(j) is not int or not 0 <= j < MAX_ROBOTS:
+                raise MessageError(f"reading: neighbour id {j!r} is not a robot id")
+            # a negative range would make a negative edge cost, a longer one a cost past MAX_COST
+            obs.append(NeighborObs(j, _distance(rng, "range"), _num(bearing, "bearing"), _num(rel, "rel")))
+        if len({o.id for o in obs}) != len(obs):
+            raise MessageError("reading: a neighbour is listed twice")
+        reading = SensorReading(tuple(obs), _distance(ob_range, "ob"), _num(ob_bearing, "ob"))
         return ReadingUpdate(reading, version, epoch)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, MessageError):
@@ -201,8 +214,14 @@ class FieldError(MessageError):
         self.got = got
 
 
-def number_field(value: Any, field: str, sign: Literal["any", "positive", "non-negative"] = "any") -> float:
-    """A finite number (a bool is not one), > 0 or >= 0 if `sign` says so; raises FieldError."""
+def number_field(
+    value: Any,
+    field: str,
+    sign: Literal["any", "positive", "non-negative"] = "any",
+    at_most: float | None = None,
+) -> float:
+    """A finite number (a bool is not one), > 0 or >= 0 if `sign` says so, <= at_most if given;
+    raises FieldError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise FieldError(field, "a number", value)
     if not math.isfinite(value):
@@ -211,6 +230,8 @@ def number_field(value: Any, field: str, sign: Literal["any", "positive", "non-n
         raise FieldError(field, "a positive number", value)
     if sign == "non-negative" and value < 0:
         raise FieldError(field, "a number >= 0", value)
+    if at_most is not None and value > at_most:
+        raise FieldError(field, f"a number at most {at_most:g}", value)
     return float(value)
 
 
@@ -219,8 +240,8 @@ def object_to_map(obj: ObjectSpec) -> dict[str, float]:
 
 
 def object_from_map(m: Mapping[str, Any]) -> ObjectSpec:
-    length = number_field(m.get("length"), "length", "positive")
-    width = number_field(m.get("width"), "width", "positive")
+    length = number_field(m.get("length"), "length", "positive", MAX_DISTANCE)
+    width = number_field(m.get("width"), "width", "positive", MAX_DISTANCE)
     if length < width:
         # the object's local x-axis is its long side (reading note 3); MinDim must be the width
         raise FieldError("", "length >= width", m, got=f"length={length:g}, width={width:g}")
@@ -237,10 +258,11 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
     if metric not in names:
         raise FieldError("metric", f"one of {names}", metric)
     defaults = CostParams()
+    # bounded so that no path can cost more than a state message may carry (agent/core/limits.py)
     return CostParams(
-        alpha=number_field(m.get("alpha", defaults.alpha), "alpha", "non-negative"),
-        force=number_field(m.get("force", defaults.force), "force", "non-negative"),
-        torque=number_field(m.get("torque", defaults.torque), "torque", "non-negative"),
+        alpha=number_field(m.get("alpha", defaults.alpha), "alpha", "non-negative", MAX_COST_FACTOR),
+        force=number_field(m.get("force", defaults.force), "force", "non-negative", MAX_COST_FACTOR),
+        torque=number_field(m.get("torque", defaults.torque), "torque", "non-negative", MAX_COST_FACTOR),
         metric=Metric(metric),
     )
 
@@ -259,13 +281,14 @@ def encode_mission(mission: Mission) -> bytes:
 def decode_mission(payload: bytes) -> Mission:
     m = unpack_map(payload, "mission")
     try:
-        return Mission(
-            obj=_section(object_from_map, m, "object"),
-            cost=_section(cost_from_map, m, "cost"),
-            goal=_int(m["goal"], "goal"),
-        )
+        obj = _section(object_from_map, m, "object")
+        cost = _section(cost_from_map, m, "cost")
+        goal = _int(m["goal"], "goal")
     except KeyError as exc:
         raise MessageError(f"mission: {exc!r}") from None
+    if not 0 <= goal < MAX_ROBOTS:
+        raise MessageError(f"goal: not a robot id 0..{MAX_ROBOTS - 1}: {goal}")
+    return Mission(obj=obj, cost=cost, goal=goal)
 
 
 def _section(read: Callable[[Mapping[str, Any]], _T], m: Mapping[str, Any], key: str) -> _T:

@@ -11,6 +11,7 @@ from collections.abc import Callable, Mapping
 from typing import Any, Literal, TypeVar
 
 from agent import flags
+from agent.core import limits
 from agent.messages import FieldError, number_field
 from sim_world.fields import Checks, FieldPathError, describe
 
@@ -29,8 +30,8 @@ MAX_NESTING = 16  # lists and objects inside each other; the format itself needs
 MAX_NAME_LENGTH = 200  # [characters] the scenario's and the doors' names
 MAX_ROBOTS = flags.MAX_ROBOTS  # at the start, and every robot id ever used; the agents' --ids share it
 MAX_COORDINATE = 1e6  # [m] |x|, |y| of bounds, vertices and robots; |heading| [rad]
-MAX_DISTANCE = 1e7  # [m] comm_range, the object's length and width, min_separation
-MAX_COST_FACTOR = 1e6  # alpha, force, torque: a path of MAX_ROBOTS edges then costs < 1e30, never inf
+MAX_DISTANCE = limits.MAX_DISTANCE  # [m] comm_range, the object's length and width, min_separation
+MAX_COST_FACTOR = limits.MAX_COST_FACTOR  # alpha, force, torque: no path then costs more than limits.MAX_COST
 MAX_POLYGONS = 10_000  # obstacles; also doors
 MAX_VERTICES = 10_000  # per polygon
 MAX_EVENTS = 10_000

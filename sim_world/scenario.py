@@ -29,7 +29,6 @@ from agent.messages import (
     object_to_map,
 )
 from sim_world.checks import (
-    MAX_COST_FACTOR,
     MAX_DISTANCE,
     MAX_EVENTS,
     MAX_FILE_BYTES,
@@ -175,19 +174,12 @@ def _doors(value: Any, path: str) -> tuple[Door, ...]:
 
 def _object_spec(value: Any, path: str) -> ObjectSpec:
     object_with(value, path, set(OBJECT_FIELDS), set(OBJECT_FIELDS))
-    obj = read_map(object_from_map, value, path)
-    for name in OBJECT_FIELDS:
-        positive(value[name], f"{path}.{name}", MAX_DISTANCE)
-    return obj
+    return read_map(object_from_map, value, path)
 
 
 def _cost(value: Any, path: str) -> CostParams:
     object_with(value, path, set(COST_FIELDS), set())
-    cost = read_map(cost_from_map, value, path)
-    for name in ("alpha", "force", "torque"):
-        if name in value:  # so that no path cost can overflow to inf (agent/core/cost.py multiplies them)
-            non_negative(value[name], f"{path}.{name}", MAX_COST_FACTOR)
-    return cost
+    return read_map(cost_from_map, value, path)  # it applies the limits of agent/core/limits.py
 
 
 def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon]) -> tuple[Pose, ...]:

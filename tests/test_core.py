@@ -260,7 +260,7 @@ class TestWire:
         st.integers(0, 10**6),
         st.sampled_from([S, SM, U]),
         st.one_of(st.none(), st.floats(0, 1e6)),
-        st.floats(-10, 10),
+        st.floats(0, math.pi, exclude_max=True),  # theta_d is mod_pi of a bearing
         st.integers(0, 10**6),
         st.integers(0, 4095),
         st.booleans(),

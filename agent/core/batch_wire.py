@@ -9,18 +9,21 @@ Layout: a msgpack array [b"SB", VERSION, round, ids, sent, cls, cost, theta_d, h
     cost     float64, NaN for no cost;  theta_d float64 in the sender's frame, NaN unless SM
     hops     uint32;  seq int64;  request uint8 0/1
 Column payloads are raw little-endian bytes, so a receiving process decodes a batch with a few numpy
-views, whatever its size. The checks of agent/core/wire.py apply row by row: a row that fails them (or
+views, whatever its size. The checks of agent/core/wire.py apply row by row, its bounds included (a
+cost NaN or in [0, MAX_COST] and never -0.0, theta_d in [0, pi) for SM): a row that fails them (or
 names a robot outside the publisher's range) is refused and counted, the others are taken.
 """
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import msgpack
 import numpy as np
 
 from agent.core.batch import SM_CODE, U_CODE, Bools, Ints, Messages
+from agent.core.limits import MAX_COST
 from agent.core.wire import BATCH_TAG as TAG
 
 VERSION = 1
@@ -66,7 +69,7 @@ def decode_batch(payload: bytes, lo: int, hi: int) -> StateBatch:
         raise BatchError(f"undecodable: {type(exc).__name__}") from None
     if type(fields) is not list or len(fields) != 3 + len(_COLUMNS) or fields[0] != TAG:
         raise BatchError("not a state batch")
-    if fields[1] != VERSION:
+    if type(fields[1]) is not int or fields[1] != VERSION:  # type(): True == 1
         raise BatchError(f"version {fields[1]!r}")
     rnd = fields[2]
     if type(rnd) is not int or rnd < 0:
@@ -86,11 +89,11 @@ def decode_batch(payload: bytes, lo: int, hi: int) -> StateBatch:
     ok = (ids >= lo) & (ids <= hi) & (cls <= U_CODE) & (sent <= 1) & (request <= 1)
     if n > 1:
         ok &= np.concatenate([[True], ids[1:] > ids[:-1]])
-    has_cost = ~np.isnan(cost)
-    ok &= ~has_cost | (np.isfinite(cost) & (cost >= 0))
-    ok &= (cls == SM_CODE) == np.isfinite(theta)
-    ok &= ~((cls == U_CODE) & has_cost)
-    ok &= (cls == SM_CODE) | np.isnan(theta)
+    no_cost = np.isnan(cost)
+    # a comparison with NaN or inf is false, and the sign bit refuses -0.0 along with the negatives
+    ok &= no_cost | (~np.signbit(cost) & (cost <= MAX_COST))
+    ok &= ~((cls == U_CODE) & ~no_cost)
+    ok &= np.where(cls == SM_CODE, (theta >= 0.0) & (theta < math.pi), np.isnan(theta))
     refused = int(np.count_nonzero(~ok))
     msgs = Messages(
         cls.astype(np.int8),

@@ -9,6 +9,13 @@ tau * theta_delta must come out exact where two robots face the same wall. The c
 and compared by serial-number arithmetic (RFC 1982): neighbours of an alpha-synchronizer are at most a
 round apart, and sequence numbers of one swarm differ by a few; a counter 2**6 (round) or 2**7 (seq)
 away is read as behind. Hops saturate at 4095; they only break cost ties.
+
+What decode refuses besides the shape and the types: a cost that is not in [0, MAX_COST] (NaN, inf,
+negative, -0.0, above agent/core/limits.py's bound) and a theta_d outside [0, pi), the range of
+geometry.mod_pi. -0.0 is refused rather than read as 0: no robot sends it (costs are sums of
+non-negative terms starting at the goal's 0.0), and a payload that decodes to the message of another
+payload would let two different payloads stand for one message. decode_batch
+(agent/core/batch_wire.py) applies the same bounds to its columns.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import math
 
 import msgpack
 
+from agent.core.limits import MAX_COST
 from agent.core.types import SafetyClass, StateMessage
 
 VERSION = 1
@@ -88,7 +96,18 @@ def unwrap(value: int, near: int, bits: int) -> int:
 
 _CLASSES = (SafetyClass.S, SafetyClass.SM, SafetyClass.U, None)  # by class code; 3 is not a class
 _isfinite = math.isfinite
+_copysign = math.copysign
 _unpackb = msgpack.unpackb
+_PI = math.pi
+
+
+def _bad_number(x: float, field: str) -> WireError:
+    """The refusal of a float cost or theta_d out of its range, by what is wrong with it."""
+    if not _isfinite(x):
+        return WireError("nan", field)
+    if x < 0.0 or _copysign(1.0, x) < 0.0:
+        return WireError("negative_cost" if field == "cost" else "range", field)
+    return WireError("range", f"{field} {x!r}")
 
 
 def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None]:
@@ -112,15 +131,14 @@ def _parse(payload: bytes) -> tuple[int, SafetyClass, float | None, float | None
     if cost is not None:  # each receiving process parses every payload once: no loop, no helper
         if type(cost) is not float:
             raise WireError("types", "cost")
-        if not _isfinite(cost):
-            raise WireError("nan", "cost")
-        if cost < 0:
-            raise WireError("negative_cost")
+        # one chained comparison for every cost but the goal's 0.0 (whose sign is then looked at)
+        if not 0.0 < cost <= MAX_COST and (cost != 0.0 or _copysign(1.0, cost) < 0.0):
+            raise _bad_number(cost, "cost")
     if theta is not None:
         if type(theta) is not float:
             raise WireError("types", "theta_d")
-        if not _isfinite(theta):
-            raise WireError("nan", "theta_d")
+        if not 0.0 <= theta < _PI:
+            raise _bad_number(theta, "theta_d")
     if (cls is _SM) != (theta is not None):
         raise WireError("types", "theta_d present exactly for SM")
     if cls is _U and cost is not None:
@@ -143,15 +161,17 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> StateMessa
     # Every message is decoded by each of the sender's neighbours, in a packed process a dozen of them
     # at once and at nearly the same round. A decode near other counters stands for this receiver too
     # when its unwrapped counters are within half a cycle of this receiver's (what unwrap() would give).
-    msg = _recent.get(payload) if type(payload) is bytes else None
+    if type(payload) is not bytes:
+        if not isinstance(payload, (bytes, bytearray, memoryview)):
+            raise WireError("types", f"payload {type(payload).__name__}")
+        payload = bytes(payload)  # hashable for the caches
+    msg = _recent.get(payload)
     if (
         msg is not None
         and -_ROUND_HALF <= msg.round - near_round < _ROUND_HALF
         and -_SEQ_HALF <= msg.seq - near_seq < _SEQ_HALF
     ):
         return msg
-    if type(payload) is not bytes:
-        payload = bytes(payload)  # hashable for the caches
     control, cls, cost, theta = _parse(payload)
     # unwrap() written out for both counters (a receiving process meets each payload once, here);
     # tests/test_core.py checks it against unwrap()

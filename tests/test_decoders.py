@@ -1,0 +1,361 @@
+"""The decoders refuse every malformed or out-of-range value, and take every value the system produces.
+
+Each refused case is one row: the state message (agent/core/wire.py), the columnar batch
+(agent/core/batch_wire.py), the mission and the reading (agent/messages.py). The bounds come from
+agent/core/limits.py, which the scenario format shares.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agent.core.batch import Messages
+from agent.core.batch_wire import BatchError, decode_batch, encode_batch
+from agent.core.limits import MAX_COST, MAX_COST_FACTOR, MAX_DISTANCE, MAX_PATH_COST, MAX_ROBOTS
+from agent.core.node import BellmanFordNode
+from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
+from agent.core.wire import BATCH_TAG, WireError, decode, encode
+from agent.messages import MessageError, decode_mission, decode_reading, encode_mission, encode_reading, pack
+from sim_world.scenario import load_scenario, shipped_scenarios
+from sim_world.world import World
+
+S, SM, U = SafetyClass.S, SafetyClass.SM, SafetyClass.U
+HEAD = 1 << 30  # version 1, class S, round 0, seq 0, hops 0
+SM_HEAD = HEAD | 1 << 28
+BELOW_PI = math.nextafter(math.pi, 0.0)
+
+
+# --- the state message ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (None, "types"),
+        (5, "types"),  # bytes(5) would be five zero bytes, bytes(10**9) a gigabyte
+        ("a str", "types"),
+        ([HEAD, 1.0, None], "types"),
+        (msgpack.packb([HEAD, -0.0, None]), "negative_cost"),
+        (msgpack.packb([HEAD, -1e-300, None]), "negative_cost"),
+        (msgpack.packb([HEAD, -math.inf, None]), "nan"),
+        (msgpack.packb([HEAD, math.inf, None]), "nan"),
+        (msgpack.packb([HEAD, 1e308, None]), "range"),
+        (msgpack.packb([HEAD, math.nextafter(MAX_COST, math.inf), None]), "range"),
+        (msgpack.packb([SM_HEAD, 1.0, -1e-9]), "range"),
+        (msgpack.packb([SM_HEAD, 1.0, math.pi]), "range"),
+        (msgpack.packb([SM_HEAD, 1.0, 4.0]), "range"),
+        (msgpack.packb([SM_HEAD, 1.0, -math.inf]), "nan"),
+        (msgpack.packb([SM_HEAD, 1.0, math.nan]), "nan"),
+        (msgpack.packb([SM_HEAD, None, 7.0]), "range"),  # no route, but still a theta_d
+        (msgpack.packb([HEAD, True, None]), "types"),
+    ],
+)
+def test_a_bad_state_message_is_a_wire_error(payload: Any, reason: str) -> None:
+    with pytest.raises(WireError) as info:
+        decode(payload)
+    assert info.value.reason == reason
+
+
+@pytest.mark.parametrize(
+    ("cost", "theta"),
+    [(0.0, 0.0), (MAX_COST, BELOW_PI), (5e-324, -0.0), (MAX_PATH_COST, 1.0), (None, 0.5)],
+)
+def test_the_bounds_themselves_decode(cost: float | None, theta: float) -> None:
+    msg = StateMessage(3, SM, cost, theta, 7, 2, False)
+    assert decode(encode(msg)) == msg
+
+
+@pytest.mark.parametrize("wrap", [bytearray, memoryview])
+def test_a_bytes_like_payload_decodes(wrap: Any) -> None:
+    msg = StateMessage(1, S, 2.5, None, 1, 0, True)
+    assert decode(wrap(encode(msg))) == msg
+
+
+def _messages() -> st.SearchStrategy[StateMessage]:
+    """Every state message a robot may send: the costs a node computes, theta_d of geometry.mod_pi."""
+
+    def build(rnd: int, cls: SafetyClass, cost: float | None, theta: float, hops: int, seq: int, r: bool):
+        return StateMessage(rnd, cls, None if cls is U else cost, theta if cls is SM else None, hops, seq, r)
+
+    return st.builds(
+        build,
+        st.integers(0, 10**6),
+        st.sampled_from([S, SM, U]),
+        st.one_of(st.none(), st.floats(0.0, MAX_COST)),
+        st.floats(0.0, math.pi, exclude_max=True),
+        st.integers(0, 4095),
+        st.integers(0, 10**6),
+        st.booleans(),
+    )
+
+
+@given(_messages())
+def test_every_message_a_robot_sends_decodes(msg: StateMessage) -> None:
+    assert decode(encode(msg), msg.round, msg.seq) == msg
+
+
+# --- the columnar batch -----------------------------------------------------------------------------------
+
+
+def _batch_of(msgs: list[StateMessage], round_no: int = 4) -> bytes:
+    cols, _ = Messages.of(msgs)
+    ids = np.arange(10, 10 + len(msgs))
+    return encode_batch(round_no, ids, np.ones(len(msgs), bool), cols)
+
+
+def _raw_row(cls: int, cost: float, theta: float) -> bytes:
+    """A one-row batch with these columns as they are (encode_batch takes Messages as given)."""
+    cols = Messages(
+        np.array([cls], np.int8),
+        np.array([cost]),
+        np.array([theta]),
+        np.zeros(1, np.int64),
+        np.zeros(1, np.int64),
+        np.zeros(1, bool),
+    )
+    return encode_batch(4, np.array([10]), np.ones(1, bool), cols)
+
+
+@pytest.mark.parametrize(
+    ("cls", "cost", "theta"),
+    [
+        (0, -0.0, math.nan),
+        (0, -1.0, math.nan),
+        (0, math.inf, math.nan),
+        (0, -math.inf, math.nan),
+        (0, 1e308, math.nan),
+        (0, math.nextafter(MAX_COST, math.inf), math.nan),
+        (1, 1.0, -1e-9),
+        (1, 1.0, math.pi),
+        (1, 1.0, 4.0),
+        (1, 1.0, math.inf),
+        (1, 1.0, math.nan),  # SM without theta_d
+        (0, 1.0, 0.5),  # S with theta_d
+        (2, 1.0, math.nan),  # U with a cost
+        (3, 1.0, math.nan),  # no such class
+    ],
+)
+def test_a_bad_batch_row_is_refused_and_counted(cls: int, cost: float, theta: float) -> None:
+    batch = decode_batch(_raw_row(cls, cost, theta), 10, 10)
+    assert batch.refused == 1 and len(batch.ids) == 0
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        [BATCH_TAG, True, 4, *[b""] * 8],  # True == 1, but it is not the version
+        [BATCH_TAG, 1, -1, *[b""] * 8],
+        [BATCH_TAG, 1, True, *[b""] * 8],
+        [BATCH_TAG, 1, 4, *[b""] * 7],
+        [BATCH_TAG, 1, 4, b"\0\0\0", *[b""] * 7],
+    ],
+)
+def test_a_batch_that_is_not_one_is_a_batch_error(fields: list[Any]) -> None:
+    with pytest.raises(BatchError):
+        decode_batch(msgpack.packb(fields), 0, 100)
+
+
+@given(st.floats(allow_nan=True), st.floats(allow_nan=True), st.sampled_from([S, SM]))
+def test_a_batch_row_is_refused_exactly_when_its_message_would_be(
+    cost: float, theta: float, cls: SafetyClass
+):
+    """One bound, two decoders: the scalar checks of wire.py and the columns of batch_wire.py agree."""
+    code = 0 if cls is S else 1
+    wire_theta = theta if cls is SM else None
+    try:
+        decode(msgpack.packb([HEAD | code << 28, cost, wire_theta]))
+        scalar_ok = True
+    except WireError:
+        scalar_ok = False
+    batch = decode_batch(_raw_row(code, cost, theta if cls is SM else math.nan), 10, 10)
+    assert (batch.refused == 0) == scalar_ok or math.isnan(cost)  # NaN is "no cost" in a column
+
+
+@given(st.lists(_messages(), min_size=1, max_size=20))
+def test_every_batch_a_process_sends_decodes(msgs: list[StateMessage]) -> None:
+    batch = decode_batch(_batch_of(msgs), 10, 10 + len(msgs) - 1)
+    assert batch.refused == 0
+    back = [
+        StateMessage(
+            4,
+            [S, SM, U][int(batch.msgs.cls[k])],
+            None if math.isnan(batch.msgs.cost[k]) else float(batch.msgs.cost[k]),
+            None if math.isnan(batch.msgs.theta[k]) else float(batch.msgs.theta[k]),
+            int(batch.msgs.hops[k]),
+            int(batch.msgs.seq[k]),
+            bool(batch.msgs.request[k]),
+        )
+        for k in range(len(msgs))
+    ]
+    assert back == [m._replace(round=4) for m in msgs]
+
+
+# --- the mission ------------------------------------------------------------------------------------------
+
+
+def _mission(**changes: Any) -> bytes:
+    m: dict[str, Any] = {
+        "v": 1,
+        "object": {"length": 0.8, "width": 0.4},
+        "cost": {"alpha": 2.0, "force": 1.0, "torque": 0.5, "metric": "euclidean"},
+        "goal": 3,
+    }
+    for dotted, value in changes.items():
+        section, _, field = dotted.partition("__")
+        if field:
+            m[section][field] = value
+        else:
+            m[section] = value
+    return pack(m)
+
+
+@pytest.mark.parametrize(
+    ("payload", "expected"),
+    [
+        (_mission(cost__force=-1.0), "mission: cost.force: expected a number >= 0"),
+        (_mission(cost__alpha=-0.5), "mission: cost.alpha: expected a number >= 0"),
+        (_mission(cost__torque=-1), "mission: cost.torque: expected a number >= 0"),
+        (_mission(cost__force=math.inf), "mission: cost.force: expected a finite number"),
+        (_mission(cost__alpha=math.nan), "mission: cost.alpha: expected a finite number"),
+        (_mission(cost__torque=-math.inf), "mission: cost.torque: expected a finite number"),
+        (_mission(cost__force=1e308), "mission: cost.force: expected a number at most 1e+06"),
+        (_mission(cost__alpha=MAX_COST_FACTOR * 2), "mission: cost.alpha: expected a number at most 1e+06"),
+        (_mission(cost__torque=1e7), "mission: cost.torque: expected a number at most 1e+06"),
+        (_mission(cost__alpha=True), "mission: cost.alpha: expected a number"),
+        (_mission(cost__force="1"), "mission: cost.force: expected a number"),
+        (_mission(cost__metric="manhattan"), "mission: cost.metric: expected one of"),
+        (_mission(cost__metric=3), "mission: cost.metric: expected one of"),
+        (
+            _mission(object__length=0.0, object__width=0.0),
+            "mission: object.length: expected a positive number",
+        ),
+        (_mission(object__width=-0.4), "mission: object.width: expected a positive number"),
+        (_mission(object__width=0), "mission: object.width: expected a positive number"),
+        (_mission(object__length=math.inf), "mission: object.length: expected a finite number"),
+        (_mission(object__length=1e8), "mission: object.length: expected a number at most 1e+07"),
+        (_mission(object__width=None), "mission: object.width: expected a number"),
+        (_mission(object__length=0.3), "mission: object: expected length >= width"),
+        (_mission(object=[0.8, 0.4]), "mission: object is not a map"),
+        (_mission(cost=None), "mission: cost is not a map"),
+        (_mission(goal=-1), "goal: not a robot id 0..99999"),
+        (_mission(goal=MAX_ROBOTS), "goal: not a robot id 0..99999"),
+        (_mission(goal=2**64 - 1), "goal: not a robot id 0..99999"),
+        (_mission(goal=True), "goal: not an integer"),
+        (_mission(goal=3.0), "goal: not an integer"),
+        (pack({"v": 1, "object": {"length": 0.8, "width": 0.4}, "cost": {}}), "mission: KeyError('goal')"),
+        (pack({"v": 2, "object": {}, "cost": {}, "goal": 0}), "mission: unknown version 2"),
+        (pack({"v": True, "object": {}, "cost": {}, "goal": 0}), "mission: unknown version True"),
+        (b"\xc1", "mission: undecodable"),
+        (pack([1, 2]), "mission: not a map"),
+    ],
+)
+def test_a_bad_mission_is_a_message_error_naming_its_field(payload: bytes, expected: str) -> None:
+    with pytest.raises(MessageError) as info:
+        decode_mission(payload)
+    assert str(info.value).startswith(expected)
+
+
+def test_decode_mission_refuses_what_is_not_bytes() -> None:
+    with pytest.raises(MessageError):
+        decode_mission(None)
+
+
+@given(
+    st.floats(0.0, MAX_DISTANCE, exclude_min=True),
+    st.floats(0.0, 1.0, exclude_min=True),
+    st.floats(0.0, MAX_COST_FACTOR),
+    st.floats(0.0, MAX_COST_FACTOR),
+    st.floats(0.0, MAX_COST_FACTOR),
+    st.sampled_from(list(Metric)),
+    st.integers(0, MAX_ROBOTS - 1),
+)
+def test_every_mission_within_the_limits_decodes(
+    length: float, share: float, alpha: float, force: float, torque: float, metric: Metric, goal: int
+) -> None:
+    width = max(length * share, 5e-324)
+    mission = Mission(ObjectSpec(length, width), CostParams(alpha, force, torque, metric), goal)
+    assert decode_mission(encode_mission(mission)) == mission
+
+
+# --- the reading ------------------------------------------------------------------------------------------
+
+
+def _reading(nb: Any = None, ob: Any = None) -> bytes:
+    return pack(
+        {"v": 2, "ep": 0, "sv": 1, "nb": [[1, 0.5, 0.1, 0.2]] if nb is None else nb, "ob": ob or [0.3, 1.0]}
+    )
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [
+        _reading(nb=[[1, -0.5, 0.1, 0.2]]),  # a negative range: a negative edge cost
+        _reading(nb=[[1, MAX_DISTANCE * 2, 0.1, 0.2]]),
+        _reading(nb=[[1, math.inf, 0.1, 0.2]]),
+        _reading(nb=[[1, 0.5, math.nan, 0.2]]),
+        _reading(nb=[[1, 0.5, 0.1, math.inf]]),
+        _reading(nb=[[-1, 0.5, 0.1, 0.2]]),
+        _reading(nb=[[MAX_ROBOTS, 0.5, 0.1, 0.2]]),
+        _reading(nb=[[True, 0.5, 0.1, 0.2]]),
+        _reading(nb=[[1.0, 0.5, 0.1, 0.2]]),
+        _reading(nb=[[1, 0.5, 0.1]]),
+        _reading(nb=[[1, 0.5, 0.1, 0.2, 0.3]]),
+        _reading(nb=["abcd"]),  # four characters unpack like four fields
+        _reading(nb=[{1: 0, 2: 0, 3: 0, 4: 0}]),
+        _reading(nb=[[1, 0.5, 0.1, 0.2], [1, 0.7, 0.3, 0.2]]),  # one neighbour twice
+        _reading(nb={"1": [0.5, 0.1, 0.2]}),
+        _reading(ob=[-0.3, 1.0]),
+        _reading(ob=[math.inf, 1.0]),
+        _reading(ob=[0.3, math.nan]),
+        _reading(ob=[0.3]),
+        _reading(ob="ab"),
+        pack({"v": 2, "ep": -1, "sv": 1, "removed": True}),
+        pack({"v": 2, "ep": 0, "sv": True, "removed": True}),
+        pack({"v": 2, "ep": 0, "sv": 1}),
+        None,
+    ],
+)
+def test_a_bad_reading_is_a_message_error(payload: Any) -> None:
+    with pytest.raises(MessageError):
+        decode_reading(payload)
+
+
+# --- what the system itself produces ----------------------------------------------------------------------
+
+
+def test_the_cost_bound_is_above_every_path_the_limits_allow() -> None:
+    assert MAX_PATH_COST < MAX_COST and math.isfinite(MAX_COST * 1e6)
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_a_shipped_scenario_decodes_throughout(name: str) -> None:
+    """Its mission and readings, and every state message its robots send until the tree settles."""
+    scenario = load_scenario(name)
+    mission = scenario.mission
+    assert decode_mission(encode_mission(mission)) == mission
+    world = World(scenario)
+    readings = world.sense_all()
+    for reading in readings.values():
+        assert decode_reading(encode_reading(reading, 1)).reading == reading
+    nodes = {i: BellmanFordNode(i, mission) for i in readings}
+    said: dict[int, StateMessage] = {}
+    for rnd in range(60):
+        sent = {}
+        for i, node in nodes.items():
+            inbox = {j.id: said[j.id] for j in readings[i].neighbors if j.id in said}
+            _, msg = node.step(rnd, readings[i], inbox)
+            assert decode(encode(msg), rnd, msg.seq) == msg._replace(hops=min(msg.hops, 4095))
+            sent[i] = msg
+        settled = sent.keys() == said.keys() and all(sent[i][1:] == said[i][1:] for i in sent)
+        said = sent
+        if settled:
+            break
+    msgs = [said[i] for i in sorted(said)]
+    assert decode_batch(_batch_of(msgs), 10, 10 + len(msgs) - 1).refused == 0

@@ -91,11 +91,10 @@ class _Held:
         self._changed.append(ids[self.heard[ids]])
         self.heard[ids] = False
 
-    def table(self, nbr: Ints) -> tuple[Inbox, Ints]:
-        """Everything held, by robot id (at least up to the largest of `nbr`), and the robots whose
-        rows changed since the last call."""
-        if len(nbr):
-            self._fit(int(nbr.max()))
+    def table(self, top: int) -> tuple[Inbox, Ints]:
+        """Everything held, by robot id (at least up to `top`), and the robots whose rows changed
+        since the last call."""
+        self._fit(top)
         changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
         self._changed = []
         return Inbox(self.heard, self.msgs), changed
@@ -143,6 +142,7 @@ class PackedAgents:
         self._reports = _Reporter(self)
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
+        self._top = 0
         self.on_kill: Callable[[], None] | None = None
 
     # --- control from outside ----------------------------------------------------------------------------
@@ -173,6 +173,7 @@ class PackedAgents:
         """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
         _, nbr = self.nodes.edges()
         heard = {int(j) for j in np.unique(nbr)}
+        self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
         remote = heard - self._own
         self.sync.busy_alone = len(heard) > len(remote)  # local neighbours: rounds are work, not idling
         sources = frozenset(self._source_of(j) for j in remote)
@@ -385,7 +386,7 @@ class PackedAgents:
             held.put(sample.ids, sample.sent, sample.msgs)
         if self._last is not None and len(self._last_sent) == len(nodes.ids):
             held.put(nodes.ids, self._last_sent, self._last.said)
-        table, changed = held.table(nodes.nbr)
+        table, changed = held.table(self._top)
         out = nodes.step_held(table, changed)
         sent = np.ones(len(nodes.ids), bool)
         for rid, loss in self._loss.items():

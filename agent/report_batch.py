@@ -177,19 +177,27 @@ class ReportBatcher:
             sense_version=np.array(sense_version, dtype=np.int64),
             changed=np.empty(k, dtype=np.int64),
             offsets=np.array(nbr_offsets, dtype=np.int64),
-            nbr_ids=np.array(nbr_ids, dtype=np.int64),
+            nbr_ids=np.empty(0, dtype=np.int64),
         )
+        # Neighbourhoods change only with readings: most rounds the lists are the previous ones,
+        # kept rather than copied and checked again (at 50,000 robots, some 600,000 ids a round).
+        prev = self._prev
+        lists_kept = (
+            prev is not None
+            and np.array_equal(prev.offsets, cur.offsets)
+            and np.array_equal(prev.nbr_ids, nbr_ids)
+        )
+        cur.nbr_ids = prev.nbr_ids if prev is not None and lists_kept else np.array(nbr_ids, dtype=np.int64)
         columns = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops, cur.seq)
         if any(len(c) != k for c in (*columns, cur.request, cur.sense_version)) or len(cur.offsets) != k + 1:
             raise ValueError("report batch: columns of different lengths")
         if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
-        if round_no > _INT32 or any(
-            len(c) and c.max() > _INT32 for c in (cur.next_hop, cur.hops, cur.sense_version, cur.nbr_ids)
-        ):
+        checked = (cur.next_hop, cur.hops, cur.sense_version) if lists_kept else (cur.next_hop, cur.hops,
+                   cur.sense_version, cur.nbr_ids)  # fmt: skip
+        if round_no > _INT32 or any(len(c) and c.max() > _INT32 for c in checked):
             raise ValueError("report batch: a round, id, hop count or reading version past int32")
 
-        prev = self._prev
         hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
         if prev is None or len(prev.ids) == 0:
             new, at = np.ones(k, dtype=np.bool_), np.zeros(k, dtype=np.int64)
@@ -221,12 +229,7 @@ class ReportBatcher:
         deg = np.diff(cur.offsets)
         differs |= deg != np.diff(prev.offsets)[at]
         same_deg = np.flatnonzero(~differs)  # and not new: a new robot's row differs
-        # Neighbourhoods change only with readings: most rounds every list is what it was.
-        same_lists = (
-            not hosted_changed
-            and np.array_equal(cur.offsets, prev.offsets)
-            and np.array_equal(cur.nbr_ids, prev.nbr_ids)
-        )
+        same_lists = not hosted_changed and lists_kept
         if len(same_deg) and not same_lists:
             mine, owner = _gather(cur.offsets, cur.nbr_ids, same_deg)
             theirs, _ = _gather(prev.offsets, prev.nbr_ids, at[same_deg])

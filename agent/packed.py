@@ -372,8 +372,10 @@ class PackedAgents:
     async def _step(self, now: float) -> None:
         nodes, held = self.nodes, self._held
         rnd, inbox = self.sync.advance(now, self._sources)
-        for src in self._sources:
-            sample = inbox.get(src)
+        # Every source held from: a source no longer watched (its process vanished: its robots now
+        # count as robots alone, silent) or dropped is heard no more, so what it said goes too.
+        for src in self._sources | self._source_ids.keys():
+            sample = inbox.get(src) if src in self._sources else None
             before = self._source_ids.get(src)
             if sample is None:
                 if before is not None:

@@ -47,7 +47,17 @@ class Bus:
         for net in self.nets:
             net.told_run(run, True)
 
+    def vanish(self, gone: MemoryBatchNet) -> None:
+        """A process cut off (its host's cable pulled): its batch tokens go, nothing it says arrives."""
+        self.nets.remove(gone)
+        for run in gone.runs:
+            self.runs.discard(run)
+            for net in self.nets:
+                net.told_run(run, False)
+
     def put(self, sender: MemoryBatchNet, run: Run, payload: bytes) -> None:
+        if sender not in self.nets:
+            return
         for net in self.nets:
             if net is not sender:
                 asyncio.get_running_loop().call_soon(net.deliver, run, payload)
@@ -135,14 +145,18 @@ class WorldSensors:
     def close(self) -> None: ...
 
 
-async def _plan_packed(world: World, parts: list[list[int]], rounds: int) -> dict[int, float | None]:
+async def _plan_packed(
+    world: World, parts: list[list[int]], rounds: int, vanish: int | None = None
+) -> dict[int, float | None]:
+    """Each part a packed process; run `rounds` rounds (and, with `vanish`, cut that process off
+    then and run `rounds` more); the costs of the processes still running."""
     scn = world.scenario
     mission = Mission(scn.obj, scn.cost, scn.goal)
     bus = Bus()
     config = AgentConfig(sync=SyncConfig(timeout=30.0))
+    nets = [MemoryBatchNet(bus, id_spans(ids)) for ids in parts]
     swarm = [
-        PackedAgents(ids, mission, MemoryBatchNet(bus, id_spans(ids)), WorldSensors(world, ids), config)
-        for ids in parts
+        PackedAgents(ids, mission, net, WorldSensors(world, ids), config) for ids, net in zip(parts, nets)
     ]
     async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
         for a in swarm:
@@ -153,6 +167,12 @@ async def _plan_packed(world: World, parts: list[list[int]], rounds: int) -> dic
             a.start()
         while min(a.sync.round for a in swarm) < rounds:
             await asyncio.sleep(0.01)
+        if vanish is not None:
+            bus.vanish(nets[vanish])
+            swarm.pop(vanish).stop()
+            target = max(a.sync.round for a in swarm) + rounds
+            while min(a.sync.round for a in swarm) < target:
+                await asyncio.sleep(0.01)
         for a in swarm:
             a.stop()
     costs: dict[int, float | None] = {}
@@ -179,6 +199,23 @@ def test_packed_processes_plan_the_reference_tree(seed: int) -> None:
             assert costs[rid] is None, rid
         else:
             assert costs[rid] == pytest.approx(truth.cost, rel=1e-9), rid
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_when_a_process_is_cut_off_the_others_forget_what_its_robots_said(seed: int) -> None:
+    """Its batch token goes and its batches stop (a partition): the other processes must plan the
+    tree of the world without its robots, not keep routing through their last messages."""
+    world = World(parse_scenario(random_scenario(seed, 60, 1.0, 0.0, "euclidean", False)))
+    ids = world.robot_ids()
+    parts = [ids[:20], ids[20:40], ids[40:]]
+    cut = 1 + seed % 2  # never the goal's (robot 0's) process
+    ref_world = World(parse_scenario(random_scenario(seed, 60, 1.0, 0.0, "euclidean", False)))
+    for i in parts[cut]:
+        ref_world.remove_robot(i)
+    ref = plan(ref_world, ref_world.scenario.obj, ref_world.scenario.cost, ref_world.scenario.goal)
+    costs = asyncio.run(_plan_packed(world, parts, 2 * len(ids) + 10, vanish=cut))
+    for rid, truth in ref.robots.items():
+        assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
 
 
 def _batch(n: int = 5) -> bytes:

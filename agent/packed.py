@@ -175,7 +175,9 @@ class PackedAgents:
         heard = {int(j) for j in np.unique(nbr)}
         self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
         remote = heard - self._own
-        self.sync.busy_alone = len(heard) > len(remote)  # local neighbours: rounds are work, not idling
+        # Rounds back to back only for a process whose robots hear nobody outside it: one that waits
+        # for sources not yet heard (or never to be: robots alone that are silent) idles like a robot.
+        self.sync.busy_alone = bool(heard) and not remote
         sources = frozenset(self._source_of(j) for j in remote)
         want = {src: self._feed_of(src) for src in sources}
         for src in [src for src, feed in self._watched.items() if want.get(src) != feed]:

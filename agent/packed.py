@@ -24,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round, same_floats
+from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
@@ -61,8 +61,7 @@ class _Held:
             return
         size = max(top + 1, 2 * n)
         grown = Messages.empty(size)
-        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
-            getattr(grown, name)[:n] = getattr(self.msgs, name)
+        grown.put(slice(0, n), self.msgs)
         heard = np.zeros(size, bool)
         heard[:n] = self.heard
         self.heard, self.msgs = heard, grown
@@ -73,18 +72,12 @@ class _Held:
         self._fit(int(ids[-1]))
         rows = np.flatnonzero(sent)
         at = ids[rows]
-        held, new = self.msgs.take(at), msgs.take(rows)
-        moved = ~self.heard[at] | (held.cls != new.cls) | (held.hops != new.hops) | (held.seq != new.seq)
-        moved |= (
-            (held.request != new.request)
-            | ~same_floats(held.cost, new.cost)
-            | ~same_floats(held.theta, new.theta)
-        )
+        new = msgs.take(rows)
+        moved = ~self.heard[at] | self.msgs.take(at).differs(new)
         if np.any(moved):
             self._changed.append(at[moved])
         self.heard[at] = True
-        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
-            getattr(self.msgs, name)[at] = getattr(new, name)
+        self.msgs.put(at, new)
 
     def clear(self, ids: Ints) -> None:
         ids = ids[ids < len(self.heard)]
@@ -143,7 +136,6 @@ class PackedAgents:
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
         self._top = 0
-        self.on_kill: Callable[[], None] | None = None
 
     # --- control from outside ----------------------------------------------------------------------------
 
@@ -169,12 +161,16 @@ class PackedAgents:
         """What the transport watches for a source: the run's batch, or (j, j) robot j's state."""
         return (~src, self._announced[~src]) if src < 0 else (src, src)
 
-    def _route(self) -> None:
-        """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
+    def _heard(self) -> tuple[set[int], set[int]]:
+        """(every robot the hosted robots hear, those of them hosted elsewhere)."""
         _, nbr = self.nodes.edges()
         heard = {int(j) for j in np.unique(nbr)}
+        return heard, heard - self._own
+
+    def _route(self) -> None:
+        """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
+        heard, remote = self._heard()
         self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
-        remote = heard - self._own
         # Rounds back to back only for a process whose robots hear nobody outside it: one that waits
         # for sources not yet heard (or never to be: robots alone that are silent) idles like a robot.
         self.sync.busy_alone = bool(heard) and not remote
@@ -274,9 +270,7 @@ class PackedAgents:
         self._delay[rid] = control.delay
         if control.seed is not None:
             loss.reseed(control.seed * 1_000_003 + rid)
-        if control.kill or control.stop:
-            if control.kill and self.on_kill is not None and len(self.nodes.ids) == 1:
-                self.on_kill()
+        if control.kill or control.stop:  # the robot's task ends as a crashed one would
             self._killed.add(rid)
             self._pending.add(rid)
             self._wake.set()
@@ -304,8 +298,7 @@ class PackedAgents:
         own token is seen), at most `wait` seconds: a neighbour of unknown source is watched on its
         own key, a subscription per robot, and processes starting side by side announce themselves
         within moments of each other."""
-        _, nbr = self.nodes.edges()
-        remote = {int(j) for j in np.unique(nbr)} - self._own
+        _, remote = self._heard()
         try:
             async with asyncio.timeout(wait):
                 while any(self._source_of(j) == j and j not in self._alive for j in remote):

@@ -43,6 +43,9 @@ _ID_SPAN = np.int64(1) << 32  # (hops, id) as one int64 key: ids are below 2**32
 _HALF_PI = math.pi / 2.0
 
 
+COLUMNS = ("cls", "cost", "theta", "hops", "seq", "request")  # of Messages, in its field order
+
+
 @dataclass
 class Messages:
     """StateMessages without their round, as columns: what robots say (a batch's rows) or what a
@@ -82,25 +85,28 @@ class Messages:
         return out, heard
 
     def copy(self) -> Messages:
-        return Messages(
-            self.cls.copy(),
-            self.cost.copy(),
-            self.theta.copy(),
-            self.hops.copy(),
-            self.seq.copy(),
-            self.request.copy(),
-        )
+        return Messages(*(getattr(self, c).copy() for c in COLUMNS))
 
     def take(self, index: Ints) -> Messages:
         """The rows at `index` (gathering a table of senders onto edges)."""
-        return Messages(
-            self.cls[index],
-            self.cost[index],
-            self.theta[index],
-            self.hops[index],
-            self.seq[index],
-            self.request[index],
+        return Messages(*(getattr(self, c)[index] for c in COLUMNS))
+
+    def put(self, rows: Ints | slice, other: Messages) -> None:
+        """Rows `rows` become `other`'s, in order."""
+        for c in COLUMNS:
+            getattr(self, c)[rows] = getattr(other, c)
+
+    def differs(self, other: Messages) -> Bools:
+        """Per row: is it another message than `other`'s row (NaN, for None, equal to NaN)?"""
+        out: Bools = (
+            (self.cls != other.cls)
+            | ~same_floats(self.cost, other.cost)
+            | ~same_floats(self.theta, other.theta)
+            | (self.hops != other.hops)
+            | (self.seq != other.seq)
+            | (self.request != other.request)
         )
+        return out
 
     def message(self, k: int, round_no: int) -> StateMessage:
         cost, theta = float(self.cost[k]), float(self.theta[k])
@@ -123,13 +129,7 @@ class Inbox:
     msgs: Messages
 
     def copy(self) -> Inbox:
-        m = self.msgs
-        return Inbox(
-            self.heard.copy(),
-            Messages(
-                m.cls.copy(), m.cost.copy(), m.theta.copy(), m.hops.copy(), m.seq.copy(), m.request.copy()
-            ),
-        )
+        return Inbox(self.heard.copy(), self.msgs.copy())
 
 
 @dataclass
@@ -142,17 +142,12 @@ class Round:
     hops: Ints  # NONE: no route
 
     def copy(self) -> Round:
-        s = self.said
-        said = Messages(
-            s.cls.copy(), s.cost.copy(), s.theta.copy(), s.hops.copy(), s.seq.copy(), s.request.copy()
-        )
-        return Round(said, self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
+        return Round(self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
 
     def merged(self, rows: Ints, sub: Round) -> Round:
         """This round with the robots at positions `rows` replaced by `sub`'s."""
         out = self.copy()
-        for name in ("cls", "cost", "theta", "hops", "seq", "request"):
-            getattr(out.said, name)[rows] = getattr(sub.said, name)
+        out.said.put(rows, sub.said)
         out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
         return out
 
@@ -458,16 +453,7 @@ def same_floats(a: Floats, b: Floats) -> Bools:
 
 def _edges_differ(a: Inbox, b: Inbox) -> Bools:
     """Per edge: does robot owner[e] hold something else from nbr[e] than last round?"""
-    ma, mb = a.msgs, b.msgs
-    out: Bools = (
-        (a.heard != b.heard)
-        | (ma.cls != mb.cls)
-        | ~same_floats(ma.cost, mb.cost)
-        | ~same_floats(ma.theta, mb.theta)
-        | (ma.hops != mb.hops)
-        | (ma.seq != mb.seq)
-        | (ma.request != mb.request)
-    )
+    out: Bools = (a.heard != b.heard) | a.msgs.differs(b.msgs)
     return out
 
 

@@ -84,7 +84,9 @@ def test_one_packed_row_end_to_end(tmp_path, capsys):
     assert cols[:2] == ["30", "2"] and cols[-1] == "match", lines
     rounds, depth, final, conv, floor_s, ratio = cols[2:8]
     assert 0 <= float(final) <= float(conv)
-    assert 0 < int(depth) <= int(rounds) <= int(depth) + 5
+    # rounds is the last round anything changed, counted from round 0: rounds a process idled alone
+    # before the other one was up count too, so only the lower bound is a property of the run
+    assert 0 < int(depth) <= int(rounds)
     assert floor_s == "0.250" and float(ratio) == pytest.approx(float(conv) / 0.25, abs=0.1)
     startup, cpu, peak = (float(c) for c in cols[8:11])
     agents_pss, all_pss = (float(c) for c in cols[11].split("/"))

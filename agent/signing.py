@@ -1,0 +1,405 @@
+"""Signed routing state: keys, the roster, and the signed formats of a robot that speaks alone.
+
+A signer is an agent process identity (`robot-<id>` for a process hosting one robot, `agents-...` for a
+packed one) holding one Ed25519 key. The public roster maps each signer to its key and to the robot ids
+it hosts, so every robot id has exactly one signer.
+
+Formats (docs/protocol.md, "Signed state"):
+    core      msgpack [i, state24, next_hop | nil, heard]: robot i's round, state24 its
+              agent/core/wire.encode bytes, heard the sorted ids of the neighbours of its reading
+    adv sig   Ed25519 by signer_of(i) over b"swarmpath/adv/1/" + swarm + b"\\0" + core
+    token     [seq_full, sig]: sig by the goal's signer over
+              b"swarmpath/seq/1/" + swarm + b"\\0" + msgpack [goal, seq_full]
+    envelope  msgpack [b"SS", 1, core, sig, token | nil, proof | nil] on state/<i>, proof = [core_j, sig_j]
+              the signed core of the next hop j that i used
+
+Only the goal's signer can issue a sequence number, so nobody else can inflate one; every claim carries
+its next hop's signed word (agent/core/evidence.py says when it backs the claim).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import NamedTuple
+
+import msgpack
+from cryptography.exceptions import InvalidSignature
+from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
+from cryptography.hazmat.primitives.serialization import (
+    Encoding,
+    NoEncryption,
+    PrivateFormat,
+    PublicFormat,
+)
+
+from agent.core import wire
+from agent.core.evidence import Advert
+from agent.core.limits import MAX_ROBOTS
+from agent.core.types import StateMessage
+from agent.core.wire import WireError
+
+ROSTER_VERSION = 1
+ROSTER_NAME = "roster.json"
+SIGN_SUFFIX = ".sign"
+ENVELOPE_TAG = b"SS"
+ENVELOPE_VERSION = 1
+SIG_BYTES = 64
+ADV_CONTEXT = b"swarmpath/adv/1/"
+SEQ_CONTEXT = b"swarmpath/seq/1/"
+# A robot's reading names its line-of-sight neighbours; far more than any swarm packs around one robot,
+# small enough that a hostile envelope cannot make a receiver build a huge set.
+MAX_HEARD = 4096
+MAX_ENVELOPE = 2 * (64 + 8 * MAX_HEARD) + 256  # [bytes] two cores, two signatures, a token
+_CACHE_MAX = 1 << 14  # verified tokens, verified cores: entries of rounds long past are simply dropped
+
+_pack = msgpack.Packer().pack
+
+
+# --- keys and roster ---------------------------------------------------------------------------------
+
+
+def verify(pubkey: Ed25519PublicKey | bytes, sig: bytes, data: bytes) -> bool:
+    """Does sig sign data under pubkey (an Ed25519 key, or its 32 raw bytes)?"""
+    try:
+        key = Ed25519PublicKey.from_public_bytes(pubkey) if isinstance(pubkey, bytes) else pubkey
+        key.verify(sig, data)
+    except (InvalidSignature, ValueError):
+        return False
+    return True
+
+
+class SigningKey:
+    """One signer's private key."""
+
+    def __init__(self, key: Ed25519PrivateKey) -> None:
+        self._key = key
+        self.public = key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)  # 32 bytes
+
+    @classmethod
+    def generate(cls) -> SigningKey:
+        return cls(Ed25519PrivateKey.generate())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> SigningKey:
+        """A `<cn>.sign` file: the raw 32-byte seed as hex."""
+        text = Path(path).read_text(encoding="ascii").strip()
+        try:
+            seed = bytes.fromhex(text)
+        except ValueError:
+            raise ValueError(f"{path}: not a hex seed") from None
+        if len(seed) != 32:
+            raise ValueError(f"{path}: a seed is 32 bytes, not {len(seed)}")
+        return cls(Ed25519PrivateKey.from_private_bytes(seed))
+
+    def seed_hex(self) -> str:
+        return self._key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption()).hex()
+
+    def sign(self, data: bytes) -> bytes:
+        return self._key.sign(data)
+
+
+class Roster:
+    """Who signs for which robot: signer cn -> public key and hosted ids (public, roster.json)."""
+
+    def __init__(self, swarm: str, signers: Iterable[tuple[str, bytes, Iterable[int]]]) -> None:
+        self.swarm = swarm
+        self.context = swarm.encode() + b"\0"  # what every signed statement of this swarm carries
+        self._keys: dict[str, Ed25519PublicKey] = {}
+        self._raw: dict[str, bytes] = {}
+        self._ids: dict[str, tuple[int, ...]] = {}
+        self._signer: dict[int, str] = {}
+        for cn, key, ids in signers:
+            if cn in self._keys:
+                raise ValueError(f"signer {cn!r} listed twice")
+            self._keys[cn] = Ed25519PublicKey.from_public_bytes(key)
+            self._raw[cn] = key
+            self._ids[cn] = tuple(sorted(ids))
+            for i in self._ids[cn]:
+                if i in self._signer:
+                    raise ValueError(f"robot {i} has two signers: {self._signer[i]!r}, {cn!r}")
+                self._signer[i] = cn
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Roster:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        if not isinstance(data, dict) or data.get("version") != ROSTER_VERSION:
+            raise ValueError(f"{path}: not a version-{ROSTER_VERSION} roster")
+        swarm = data.get("swarm")
+        signers = data.get("signers")
+        if not isinstance(swarm, str) or not isinstance(signers, list):
+            raise ValueError(  # noqa: TRY004 - a bad file, like every other refusal here
+                f"{path}: a roster needs a swarm name and a list of signers"
+            )
+        rows = []
+        for s in signers:
+            if not isinstance(s, dict):
+                raise ValueError(f"{path}: bad signer entry {s!r}")  # noqa: TRY004 - as above
+            cn, key, ids = s.get("cn"), s.get("key"), s.get("ids")
+            if not isinstance(cn, str) or not isinstance(key, str) or len(key) != 64:
+                raise ValueError(f"{path}: bad signer entry {s!r}")
+            if not isinstance(ids, list) or not all(type(i) is int and 0 <= i < MAX_ROBOTS for i in ids):
+                raise ValueError(f"{path}: bad ids of signer {cn!r}")
+            rows.append((cn, bytes.fromhex(key), ids))
+        return cls(swarm, rows)
+
+    def to_json(self) -> str:
+        signers = [{"cn": cn, "key": self._raw[cn].hex(), "ids": list(ids)} for cn, ids in self._ids.items()]
+        return json.dumps({"version": ROSTER_VERSION, "swarm": self.swarm, "signers": signers}, indent=1)
+
+    def signer_of(self, robot: int) -> str | None:
+        """The cn that signs for robot, None for a robot nobody signs for (its word is refused)."""
+        return self._signer.get(robot)
+
+    def key_of(self, cn: str) -> Ed25519PublicKey:
+        return self._keys[cn]
+
+    def ids_of(self, cn: str) -> tuple[int, ...]:
+        return self._ids[cn]
+
+    @property
+    def signers(self) -> tuple[str, ...]:
+        return tuple(self._keys)
+
+
+def write_signing_material(
+    directory: str | os.PathLike[str], signers: list[tuple[str, list[int]]], swarm: str
+) -> Path:
+    """Fresh keys for every (cn, ids): `<cn>.sign` files (0600) and roster.json; returns the roster's path."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for cn, ids in signers:
+        key = SigningKey.generate()
+        path = out / f"{cn}{SIGN_SUFFIX}"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="ascii") as f:
+            f.write(key.seed_hex() + "\n")
+        os.chmod(path, 0o600)  # an existing file keeps its mode through O_CREAT
+        rows.append((cn, key.public, ids))
+    roster_path = out / ROSTER_NAME
+    roster_path.write_text(Roster(swarm, rows).to_json() + "\n", encoding="utf-8")
+    return roster_path
+
+
+# --- statements --------------------------------------------------------------------------------------
+
+
+class Token(NamedTuple):
+    seq: int  # the full sequence number
+    sig: bytes
+
+
+class Proof(NamedTuple):
+    core: bytes
+    sig: bytes
+
+
+class Envelope(NamedTuple):
+    """A decoded lone envelope. advert.msg carries the token's full seq."""
+
+    advert: Advert
+    core: bytes
+    sig: bytes
+    token: Token | None
+    proof: Proof | None
+
+
+def encode_core(robot: int, state24: bytes, next_hop: int | None, heard: Iterable[int]) -> bytes:
+    out: bytes = _pack([robot, state24, next_hop, sorted(heard)])
+    return out
+
+
+def adv_bytes(roster: Roster, core: bytes) -> bytes:
+    return ADV_CONTEXT + roster.context + core
+
+
+def seq_bytes(roster: Roster, goal: int, seq: int) -> bytes:
+    return SEQ_CONTEXT + roster.context + _pack([goal, seq])
+
+
+def sign_core(key: SigningKey, roster: Roster, core: bytes) -> Proof:
+    return Proof(core, key.sign(adv_bytes(roster, core)))
+
+
+def make_token(key: SigningKey, roster: Roster, goal: int, seq: int) -> Token:
+    """The goal's signer's word that seq is a sequence number of this swarm."""
+    return Token(seq, key.sign(seq_bytes(roster, goal, seq)))
+
+
+def encode_envelope(signed: Proof, token: Token | None, proof: Proof | None) -> bytes:
+    out: bytes = _pack(
+        [
+            ENVELOPE_TAG,
+            ENVELOPE_VERSION,
+            signed.core,
+            signed.sig,
+            None if token is None else [token.seq, token.sig],
+            None if proof is None else [proof.core, proof.sig],
+        ]
+    )
+    return out
+
+
+def is_envelope(payload: bytes) -> bool:
+    """A signed envelope (not a bare 24-byte state message, not a batch)? By its tag after the header."""
+    return payload[1:5] == b"\xc4\x02" + ENVELOPE_TAG
+
+
+def _is_id(x: object) -> bool:
+    return type(x) is int and 0 <= x < MAX_ROBOTS  # type() is int also refuses bool
+
+
+def _pair(x: object, what: str) -> tuple[object, bytes] | None:
+    if x is None:
+        return None
+    if type(x) is not list or len(x) != 2 or type(x[1]) is not bytes or len(x[1]) != SIG_BYTES:
+        raise WireError("shape", what)
+    return x[0], x[1]
+
+
+def parse_core(
+    core: bytes, near_round: int = 0, near_seq: int = 0
+) -> tuple[int, bytes, int | None, frozenset[int], StateMessage]:
+    """(robot, state24, next_hop, heard, message) of a core; raises WireError."""
+    try:
+        fields = msgpack.unpackb(core, raw=True, strict_map_key=True, max_array_len=MAX_HEARD)
+    except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
+        raise WireError("undecodable", f"core {type(exc).__name__}") from None
+    if type(fields) is not list or len(fields) != 4:
+        raise WireError("shape", "core")
+    robot, state24, next_hop, heard = fields
+    if not _is_id(robot) or type(state24) is not bytes:
+        raise WireError("types", "core id or state")
+    if next_hop is not None and (not _is_id(next_hop) or next_hop == robot):
+        raise WireError("types", "core next_hop")
+    if type(heard) is not list or not all(_is_id(j) for j in heard):
+        raise WireError("types", "core heard")
+    if any(a >= b for a, b in itertools.pairwise(heard)):
+        raise WireError("types", "core heard not strictly ascending")
+    msg = wire.decode(state24, near_round, near_seq)
+    return robot, state24, next_hop, frozenset(heard), msg
+
+
+class _Bounded:
+    """A dict that forgets everything when full (what it holds is of rounds long past by then)."""
+
+    def __init__(self, limit: int = _CACHE_MAX) -> None:
+        self.limit = limit
+        self.data: dict[bytes, bytes] = {}
+
+    def get(self, key: bytes) -> bytes | None:
+        return self.data.get(key)
+
+    def put(self, key: bytes, value: bytes) -> None:
+        if len(self.data) >= self.limit:
+            self.data.clear()
+        self.data[key] = value
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+class Verifier:
+    """One receiver's checks of signed statements, with caches so each is verified at most once.
+
+    Verified tokens are kept by their signature (with their seq), verified cores by signature (with
+    their bytes), both bounded.
+    """
+
+    def __init__(self, roster: Roster, goal: int, cache_max: int = _CACHE_MAX) -> None:
+        self.roster = roster
+        self.goal = goal
+        self._tokens = _Bounded(cache_max)
+        self._cores = _Bounded(cache_max)
+        self.verified = 0  # Ed25519 verifications actually run (the rest came from the caches)
+
+    def token_ok(self, token: Token) -> bool:
+        seq_b = token.seq.to_bytes(8, "little", signed=True)
+        if self._tokens.get(token.sig) == seq_b:
+            return True
+        cn = self.roster.signer_of(self.goal)
+        if cn is None or not 0 < token.seq < 1 << 62:
+            return False
+        self.verified += 1
+        if not verify(self.roster.key_of(cn), token.sig, seq_bytes(self.roster, self.goal, token.seq)):
+            return False
+        self._tokens.put(token.sig, seq_b)
+        return True
+
+    def core_ok(self, signed: Proof, robot: int) -> bool:
+        """Is signed.core signed by signer_of(robot)? (The caller has parsed it and knows its robot.)"""
+        if self._cores.get(signed.sig) == signed.core:
+            return True
+        cn = self.roster.signer_of(robot)
+        if cn is None:
+            return False
+        self.verified += 1
+        if not verify(self.roster.key_of(cn), signed.sig, adv_bytes(self.roster, signed.core)):
+            return False
+        self.trust(signed)
+        return True
+
+    def trust(self, signed: Proof) -> None:
+        """Take signed.core as verified (a packed process's certified row, a batch already checked)."""
+        self._cores.put(signed.sig, signed.core)
+
+    def open(
+        self, payload: bytes, sender: int, near_round: int = 0, near_seq: int = 0, check_sig: bool = False
+    ) -> Envelope:
+        """Decode robot `sender`'s envelope; raises WireError (reason "seq_token" for a missing or bad
+        token) and refuses it whole if malformed, not about sender, or sender has no signer. The
+        sender's own signature is checked only with check_sig (the transport vouches for state/<i>)."""
+        if type(payload) is not bytes:
+            raise WireError("types", f"payload {type(payload).__name__}")
+        if len(payload) > MAX_ENVELOPE:
+            raise WireError("oversize", f"{len(payload)} bytes")
+        try:
+            fields = msgpack.unpackb(payload, raw=True, strict_map_key=True, max_array_len=8)
+        except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
+            raise WireError("undecodable", type(exc).__name__) from None
+        if type(fields) is not list or len(fields) != 6 or fields[0] != ENVELOPE_TAG:
+            raise WireError("shape", "envelope")
+        _, version, core, sig, tok, prf = fields
+        if type(version) is not int or version != ENVELOPE_VERSION:
+            raise WireError("version", f"envelope {version!r}")
+        if type(core) is not bytes or type(sig) is not bytes or len(sig) != SIG_BYTES:
+            raise WireError("types", "core or signature")
+        token_pair = _pair(tok, "token")
+        proof_pair = _pair(prf, "proof")
+        token = None
+        if token_pair is not None:
+            if type(token_pair[0]) is not int:
+                raise WireError("types", "token seq")
+            token = Token(token_pair[0], token_pair[1])
+        proof = None
+        if proof_pair is not None:
+            if type(proof_pair[0]) is not bytes:
+                raise WireError("types", "proof core")
+            proof = Proof(proof_pair[0], proof_pair[1])
+        robot, _, next_hop, heard, msg = parse_core(core, near_round, near_seq)
+        if robot != sender:
+            raise WireError("signer", f"core of robot {robot} on robot {sender}'s key")
+        if self.roster.signer_of(sender) is None:
+            raise WireError("signer", f"robot {sender} has no signer")
+        wire_seq = msg.seq & 0xFF
+        if token is None:
+            if wire_seq != 0:
+                raise WireError("seq_token", "no token")
+            msg = msg._replace(seq=0)
+        else:
+            if token.seq & 0xFF != wire_seq or not self.token_ok(token):
+                raise WireError("seq_token", f"token of seq {token.seq}")
+            msg = msg._replace(seq=token.seq)
+        signed = Proof(core, sig)
+        if check_sig and not self.core_ok(signed, sender):
+            raise WireError("signature", f"robot {sender}")
+        return Envelope(Advert(sender, msg, next_hop, heard), core, sig, token, proof)
+
+    def proof_advert(self, proof: Proof, claim: Advert) -> Advert:
+        """The proof's advert, its counters read near the claim's; raises WireError if malformed."""
+        robot, _, next_hop, heard, msg = parse_core(proof.core, claim.msg.round, claim.msg.seq)
+        return Advert(robot, msg, next_hop, heard)

@@ -20,6 +20,7 @@ from typing import NamedTuple, cast
 
 import msgpack
 
+from agent.core.evidence import refused
 from agent.core.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
@@ -27,6 +28,7 @@ from agent.core.wire import WireError, decode, encode
 from agent.interfaces import Sensors, Transport
 from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
+from agent.signing import LoneSigner
 
 
 class Wake:
@@ -132,8 +134,10 @@ class Agent:
         sensors: Sensors,
         config: AgentConfig = AgentConfig(),
         clock: Callable[[], float] = time.monotonic,
+        signer: LoneSigner | None = None,
     ) -> None:
         self.id = rid
+        self.signer = signer  # signed mode (agent/signing.py): envelopes in and out, claims checked
         self.node = BellmanFordNode(rid, mission)
         self.sync: AlphaSynchronizer[StateMessage] = AlphaSynchronizer(config.sync)
         self.transport = transport
@@ -184,11 +188,15 @@ class Agent:
         seq = self.node.seq
         now = self.clock()
         taken = 0
+        signer = self.signer
         for sender, payload in items:
             try:
                 # seq unwraps near this robot's own: the swarm's seqs differ by a few, and a robot that
                 # unwrapped near 0 would read a seq past 127 as old
-                msg = decode(payload, sync.near_round, seq)
+                if signer is None:
+                    msg = decode(payload, sync.near_round, seq)
+                else:
+                    msg = signer.open(sender, payload, sync.near_round, seq)
             except WireError as exc:
                 self.bad[exc.reason] += 1
                 continue
@@ -291,8 +299,13 @@ class Agent:
         if self._round_began is not None:
             self._add_duration(now - self._round_began)
         self._round_began = now
-        report, msg = self.node.step(rnd, reading, inbox)
-        self._payload = encode(msg)
+        signer = self.signer
+        if signer is None:
+            report, msg = self.node.step(rnd, reading, inbox)
+            self._payload = encode(msg)
+        else:
+            report, msg, inbox = self._signed_step(signer, rnd, reading, inbox)
+            self._payload = signer.seal(encode(msg), msg, report.next_hop, ids, inbox)
         if self._delay:
             await asyncio.sleep(self._delay)
             now = self.clock()
@@ -300,6 +313,23 @@ class Agent:
         self.counters["rounds"] += 1
         self._report(report)
         return True
+
+    def _signed_step(
+        self, signer: LoneSigner, rnd: int, reading: SensorReading, inbox: dict[int, StateMessage]
+    ) -> tuple[NodeReport, StateMessage, dict[int, StateMessage]]:
+        """The node's step on the claims that check_claim admits; a chosen next hop whose proof does
+        not verify is refused and the step redone from the state before it (each redo refuses one more
+        neighbour, so this ends)."""
+        node = self.node
+        saved = node.seq, node.fd
+        inbox = signer.screen(inbox)
+        report, msg = node.step(rnd, reading, inbox)
+        while not signer.chosen_ok(report.next_hop, inbox):
+            assert report.next_hop is not None
+            node.seq, node.fd = saved
+            inbox = {**inbox, report.next_hop: refused(inbox[report.next_hop])}
+            report, msg = node.step(rnd, reading, inbox)
+        return report, msg, inbox
 
     def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
@@ -353,15 +383,20 @@ class Agent:
         if ids is not self._watched and ids != self._watched:
             self._watched = ids
             self.transport.set_neighbors(ids)
+            if self.signer is not None:
+                self.signer.forget(ids)
 
     def statistics(self) -> Stats:
         """The counters a report carries (its round is the report's own)."""
         s = self.sync.counters
         c = self.counters
         bad = self.bad
+        if self.signer is not None and self.signer.counters:
+            bad = Counter(bad)
+            bad.update(self.signer.counters)
         process_refused = self.transport.refused()
         if process_refused:  # this robot reports its process's refusals too
-            bad = Counter(bad)
+            bad = Counter(bad) if bad is self.bad else bad
             bad.update(process_refused)
         durations = self._durations_sorted
         # tuple.__new__: Stats(...) without its Python-level __new__, a large part of this otherwise, and

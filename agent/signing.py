@@ -19,10 +19,11 @@ its next hop's signed word (agent/core/evidence.py says when it backs the claim)
 
 from __future__ import annotations
 
-import itertools
 import json
+import operator
 import os
-from collections.abc import Iterable
+from collections import Counter
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import NamedTuple
 
@@ -37,7 +38,7 @@ from cryptography.hazmat.primitives.serialization import (
 )
 
 from agent.core import wire
-from agent.core.evidence import Advert
+from agent.core.evidence import PROOF_WINDOW, Advert, check_claim, refused
 from agent.core.limits import MAX_ROBOTS
 from agent.core.types import StateMessage
 from agent.core.wire import WireError
@@ -206,6 +207,7 @@ class Envelope(NamedTuple):
     sig: bytes
     token: Token | None
     proof: Proof | None
+    vouched: bool = False  # checked by this process's StateBus (a packed neighbour's row)
 
 
 def encode_core(robot: int, state24: bytes, next_hop: int | None, heard: Iterable[int]) -> bytes:
@@ -261,10 +263,24 @@ def _pair(x: object, what: str) -> tuple[object, bytes] | None:
     return x[0], x[1]
 
 
+_Core = tuple[int, bytes, int | None, frozenset[int]]  # robot, state24, next_hop, heard
+_parsed: dict[bytes, _Core] = {}  # core -> its fields: a core arrives from its robot and again as proofs
+
+
 def parse_core(
     core: bytes, near_round: int = 0, near_seq: int = 0
 ) -> tuple[int, bytes, int | None, frozenset[int], StateMessage]:
     """(robot, state24, next_hop, heard, message) of a core; raises WireError."""
+    fields = _parsed.get(core)
+    if fields is None:
+        fields = _parse_core(core)
+        if len(_parsed) >= _CACHE_MAX:
+            _parsed.clear()
+        _parsed[core] = fields
+    return (*fields, wire.decode(fields[1], near_round, near_seq))
+
+
+def _parse_core(core: bytes) -> _Core:
     try:
         fields = msgpack.unpackb(core, raw=True, strict_map_key=True, max_array_len=MAX_HEARD)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
@@ -276,12 +292,12 @@ def parse_core(
         raise WireError("types", "core id or state")
     if next_hop is not None and (not _is_id(next_hop) or next_hop == robot):
         raise WireError("types", "core next_hop")
-    if type(heard) is not list or not all(_is_id(j) for j in heard):
+    if type(heard) is not list or (heard and set(map(type, heard)) != {int}):
         raise WireError("types", "core heard")
-    if any(a >= b for a, b in itertools.pairwise(heard)):
-        raise WireError("types", "core heard not strictly ascending")
-    msg = wire.decode(state24, near_round, near_seq)
-    return robot, state24, next_hop, frozenset(heard), msg
+    if heard and not (0 <= heard[0] and heard[-1] < MAX_ROBOTS and all(map(operator.lt, heard, heard[1:]))):
+        raise WireError("types", "core heard not ascending ids")
+    wire.decode(state24)  # refuses a bad state before the core is cached
+    return robot, state24, next_hop, frozenset(heard)
 
 
 class _Bounded:
@@ -403,3 +419,171 @@ class Verifier:
         """The proof's advert, its counters read near the claim's; raises WireError if malformed."""
         robot, _, next_hop, heard, msg = parse_core(proof.core, claim.msg.round, claim.msg.seq)
         return Advert(robot, msg, next_hop, heard)
+
+
+# --- a robot that speaks alone ------------------------------------------------------------------------
+
+HOLD_ROUNDS = PROOF_WINDOW + 2  # rounds of each neighbour's envelopes kept: a proof is at most this old
+_TOKENS_KEPT = 8  # the newest seqs' tokens a robot keeps to attach to its own messages
+
+
+class _Held:
+    """A neighbour's envelope of one round and, once screened, the verdict on its claim."""
+
+    __slots__ = ("env", "screened", "verdict")
+
+    def __init__(self, env: Envelope) -> None:
+        self.env = env
+        self.screened = False
+        self.verdict: str | None = None  # once screened: None admitted, else the reason
+
+
+class LoneSigner:
+    """The signed state of one robot that speaks alone (agent/runtime.py Agent in signed mode).
+
+    In: each neighbour's envelope is opened (token checked) and kept by round; at the step every inbox
+    message is screened with check_claim, and the proof of the neighbour the node chose is verified
+    (screen, then chosen_ok). Out: seal() signs this round's core and attaches the token of its seq and
+    the proof it used.
+    """
+
+    def __init__(
+        self, rid: int, roster: Roster, key: SigningKey, goal: int, *, verify_direct: bool = False
+    ) -> None:
+        self.id = rid
+        self.roster = roster
+        self.key = key
+        self.goal = goal
+        self.verifier = Verifier(roster, goal)
+        self.verify_direct = verify_direct  # also verify the chosen next hop's own signature
+        self.counters: Counter[str] = Counter()  # claims refused and proofs failed, by reason
+        self._held: dict[int, dict[int, _Held]] = {}  # neighbour -> round -> its envelope
+        self._tokens: dict[int, Token] = {}  # seq -> token, the newest few
+        self._heard_of: frozenset[int] | None = None
+        self._heard: list[int] = []
+
+    # --- in ----------------------------------------------------------------------------------------
+
+    def open(self, sender: int, payload: bytes | Envelope, near_round: int, near_seq: int) -> StateMessage:
+        """The state message of sender's envelope (kept for the step); raises WireError. An Envelope
+        object comes from this process's StateBus, which checked it (a packed neighbour's row)."""
+        env = (
+            payload
+            if isinstance(payload, Envelope)
+            else self.verifier.open(payload, sender, near_round, near_seq)
+        )
+        if env.token is not None:
+            self._learn(env.token)
+        msg = env.advert.msg
+        rounds = self._held.get(sender)
+        if rounds is None:
+            rounds = self._held[sender] = {}
+        rounds[msg.round] = _Held(env)
+        if len(rounds) > HOLD_ROUNDS:
+            del rounds[min(rounds)]
+        return msg
+
+    def forget(self, keep: frozenset[int]) -> None:
+        """Drop what neighbours no longer watched said."""
+        for j in [j for j in self._held if j not in keep]:
+            del self._held[j]
+
+    def _learn(self, token: Token) -> None:
+        if token.seq not in self._tokens:
+            self._tokens[token.seq] = token
+            if len(self._tokens) > _TOKENS_KEPT:
+                del self._tokens[min(self._tokens)]
+
+    def _entry(self, j: int, msg: StateMessage) -> _Held | None:
+        rounds = self._held.get(j)
+        h = None if rounds is None else rounds.get(msg.round)
+        return h if h is not None and h.env.advert.msg == msg else None
+
+    def screen(self, inbox: dict[int, StateMessage]) -> dict[int, StateMessage]:
+        """The inbox with every claim check_claim refuses turned into no route (counted by reason)."""
+        out = inbox
+        for j, msg in inbox.items():
+            if msg.cost is None:
+                continue
+            h = self._entry(j, msg)
+            reason = "unheld" if h is None else self._verdict(h)
+            if reason is not None:
+                self.counters[reason] += 1
+                if out is inbox:
+                    out = dict(inbox)
+                out[j] = refused(msg)
+        return out
+
+    def _verdict(self, h: _Held) -> str | None:
+        if not h.screened:
+            env = h.env
+            if env.vouched:
+                v = None
+            else:
+                try:
+                    proof = None if env.proof is None else self.verifier.proof_advert(env.proof, env.advert)
+                except WireError:
+                    v = "proof_malformed"
+                else:
+                    v = check_claim(env.advert, proof, self.goal)
+            h.verdict, h.screened = v, True
+        return h.verdict
+
+    def chosen_ok(self, next_hop: int | None, inbox: Mapping[int, StateMessage]) -> bool:
+        """Is the relayed proof of the chosen next hop genuine? False: refuse that claim (counted) and
+        step again without it."""
+        if next_hop is None:
+            return True
+        h = self._entry(next_hop, inbox[next_hop])
+        if h is None:  # screened out already: the node cannot have chosen it
+            return True
+        env = h.env
+        ok = (
+            env.vouched
+            or next_hop == self.goal
+            or (  # the goal's claim needs no relayed proof
+                env.proof is not None
+                and env.advert.next_hop is not None
+                and (
+                    self._held_directly(env.advert.next_hop, env.proof.core)
+                    or self.verifier.core_ok(env.proof, env.advert.next_hop)
+                )
+            )
+        )
+        if ok and self.verify_direct and not env.vouched:
+            ok = self.verifier.core_ok(Proof(env.core, env.sig), next_hop)
+        if not ok:
+            h.verdict, h.screened = "proof_signature", True
+            self.counters["proof_signature"] += 1
+        return ok
+
+    def _held_directly(self, j: int, core: bytes) -> bool:
+        rounds = self._held.get(j)
+        return rounds is not None and any(h.env.core == core and not h.env.vouched for h in rounds.values())
+
+    # --- out ---------------------------------------------------------------------------------------
+
+    def seal(
+        self,
+        state24: bytes,
+        msg: StateMessage,
+        next_hop: int | None,
+        heard: frozenset[int],
+        inbox: Mapping[int, StateMessage],
+    ) -> bytes:
+        """This round's envelope: the signed core, the token of msg's seq, the proof it used."""
+        if heard is not self._heard_of:
+            self._heard_of, self._heard = heard, sorted(heard)
+        signed = sign_core(self.key, self.roster, encode_core(self.id, state24, next_hop, self._heard))
+        token = None
+        if msg.seq > 0:
+            token = self._tokens.get(msg.seq)
+            if token is None and self.id == self.goal:
+                token = make_token(self.key, self.roster, self.goal, msg.seq)
+                self._learn(token)
+        proof = None
+        if next_hop is not None and next_hop in inbox:
+            h = self._entry(next_hop, inbox[next_hop])
+            if h is not None:
+                proof = Proof(h.env.core, h.env.sig)
+        return encode_envelope(signed, token, proof)

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from agent.core.types import Mission, NodeReport
 from agent.memnet import MemoryBus
 from agent.messages import Report, decode_report
 from agent.runtime import Agent, AgentConfig
+from agent.signing import LoneSigner
 from sim_world.convergence import settled
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
@@ -38,11 +40,22 @@ async def run_async_memory(
     bus: MemoryBus | None = None,
     max_wait: float = 60.0,
     stop_when_settled: bool = True,
+    signers: Mapping[int, LoneSigner] | None = None,
 ) -> AsyncOutcome:
     bus = bus or MemoryBus()
     ids = world.robot_ids()
     config = config or AgentConfig()
-    agents = {i: Agent(i, mission, bus.transport(i), WorldSensors(world, i), config) for i in ids}
+    agents = {
+        i: Agent(
+            i,
+            mission,
+            bus.transport(i),
+            WorldSensors(world, i),
+            config,
+            signer=None if signers is None else signers[i],
+        )
+        for i in ids
+    }
     settle = asyncio.Event()
     reps: dict[int, Report] = {}
     check = [0.0]

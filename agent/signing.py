@@ -186,6 +186,36 @@ def write_signing_material(
     return roster_path
 
 
+class Signing:
+    """One agent process's signing material: the roster and its own key, checked to sign for its robots."""
+
+    def __init__(self, roster: Roster, key: SigningKey, cn: str) -> None:
+        self.roster = roster
+        self.key = key
+        self.cn = cn
+
+    @classmethod
+    def load(
+        cls, roster_path: str | os.PathLike[str], key_path: str | os.PathLike[str], ids: Iterable[int]
+    ) -> Signing:
+        """ValueError unless the key is the roster's signer of every robot in ids."""
+        roster = Roster.load(roster_path)
+        key = SigningKey.load(key_path)
+        cns = {roster.signer_of(i) for i in ids}
+        if len(cns) != 1 or None in cns:
+            raise ValueError(
+                f"{roster_path}: these robots do not have exactly one signer: {sorted(map(str, cns))}"
+            )
+        cn = cns.pop()
+        assert cn is not None
+        if roster.key_of(cn).public_bytes(Encoding.Raw, PublicFormat.Raw) != key.public:
+            raise ValueError(f"{key_path}: not the key of signer {cn!r} in {roster_path}")
+        return cls(roster, key, cn)
+
+    def lone(self, rid: int, goal: int) -> LoneSigner:
+        return LoneSigner(rid, self.roster, self.key, goal)
+
+
 # --- statements --------------------------------------------------------------------------------------
 
 

@@ -23,7 +23,7 @@ import signal
 import sys
 from collections.abc import Coroutine
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
 
@@ -41,6 +41,9 @@ from agent.statebus import StateBus
 from agent.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
 from agent.zconfig import add_zenoh_args, config_from_args
 from agent.zenoh_transport import ZenohTransport
+
+if TYPE_CHECKING:  # agent.signing brings cryptography: loaded only in signed mode
+    from agent.signing import Signing
 
 
 def parse_ids(spec: str) -> list[int]:
@@ -199,8 +202,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="wait this long for the world service's mission and first readings [s] (default 30 and 120; "
         "launchers pass their --ready-timeout)",
     )
+    add_signing_args(p)
     add_zenoh_args(p)
     return p
+
+
+def add_signing_args(parser: argparse.ArgumentParser) -> None:
+    """Signed mode (docs/security.md, "Signed routing state"): on iff both are given."""
+    parser.add_argument("--roster", metavar="FILE", help="the swarm's public signing roster (roster.json)")
+    parser.add_argument(
+        "--sign-key", metavar="FILE", help="this process's private signing key (<cn>.sign, mode 0600)"
+    )
+
+
+def signing_from_args(args: argparse.Namespace, ids: list[int]) -> Signing | None:
+    """The process's signing material, None for the unsigned wire; ValueError if only half given, or
+    the key does not sign for these robots."""
+    roster, key = getattr(args, "roster", None), getattr(args, "sign_key", None)
+    if roster is None and key is None:
+        return None
+    if roster is None or key is None:
+        raise ValueError("signed mode needs both --roster and --sign-key")
+    from agent.signing import Signing
+
+    return Signing.load(roster, key, ids)
 
 
 async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
@@ -270,16 +295,19 @@ class _EachAlone:
         config: AgentConfig,
         waits: dict[str, float],
         replay: SensorLog | None,
+        signing: Signing | None,
     ) -> None:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
-        self.buses = [StateBus(hub, keys, own) for hub, own in zip(hubs, share)]
+        self.buses = [StateBus(hub, keys, own, signing) for hub, own in zip(hubs, share)]
         self.agents: list[Agent] = []
         for k, rid in enumerate(ids):
             bus = self.buses[k % len(hubs)]
             sensors: Sensors = (
                 ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
             )
-            self.agents.append(Agent(rid, mission, ZenohTransport(bus, rid), sensors, config))
+            signer = None if signing is None else signing.lone(rid, mission.goal)
+            transport = ZenohTransport(bus, rid)
+            self.agents.append(Agent(rid, mission, transport, sensors, config, signer=signer))
         if len(self.agents) == 1:
             self.agents[0].on_kill = kill_self
 
@@ -322,7 +350,10 @@ class _Packed:
         keys: Keys,
         config: AgentConfig,
         waits: dict[str, float],
+        signing: Signing | None,
     ) -> None:
+        if signing is not None:
+            raise SystemExit("agent: signed mode for a packed process is not wired yet")
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
         from agent.packed import PackedAgents
@@ -357,6 +388,7 @@ async def run_host(
     stdin_eof_exit: bool = False,
     sensors_log: str | None = None,
     ready_timeout: float | None = None,
+    signing: Signing | None = None,
 ) -> int:
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
@@ -368,15 +400,11 @@ async def run_host(
             stack.callback(hub.close)
         # sensing from a recorded log instead of the world (agent/replay.py)
         replay = None if sensors_log is None else load_sensor_log(sensors_log)
-        import time as _t
-
-        _t0 = _t.monotonic()
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
-        print("DBG mission", _t.monotonic() - _t0, file=sys.stderr, flush=True)
         if len(ids) > 1 and n_sessions == 1 and replay is None:
-            swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits)
+            swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits, signing)
         else:
-            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay)
+            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay, signing)
         stack.callback(swarm.close)
 
         def on_start(payload: bytes) -> None:
@@ -419,6 +447,11 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
     except ValueError as exc:
         print(f"agent: {exc}", file=sys.stderr)
         return 2
+    try:
+        signing = signing_from_args(args, ids)
+    except ValueError as exc:
+        print(f"agent: {exc}", file=sys.stderr)
+        return 2
     conf = config_from_args(args, "client")
     lower_priority(args)
     code = 1
@@ -433,6 +466,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
                 stdin_eof_exit=args.stdin_eof_exit,
                 sensors_log=getattr(args, "sensors_log", None),
                 ready_timeout=getattr(args, "ready_timeout", None),
+                signing=signing,
             )
         )
     except* TimeoutError as group:

@@ -10,12 +10,17 @@ agent/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
-from typing import Protocol
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Protocol
 
 from agent.core.types import SensorReading
 
-StateHandler = Callable[[list[tuple[int, bytes]]], None]  # a burst of (sender id, payload)
+if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
+    from agent.signing import Envelope
+
+# A burst of (sender id, payload). In signed mode a payload from a packed neighbour is the Envelope
+# its row stands for, made and checked by the process's StateBus (agent/statebus.py).
+StateHandler = Callable[[Sequence[tuple[int, "bytes | Envelope"]]], None]
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
 ControlHandler = Callable[[bytes], None]
 

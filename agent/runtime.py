@@ -14,9 +14,9 @@ import asyncio
 import bisect
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, cast
+from typing import TYPE_CHECKING, NamedTuple, cast
 
 import msgpack
 
@@ -28,7 +28,9 @@ from agent.core.wire import WireError, decode, encode
 from agent.interfaces import Sensors, Transport
 from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
-from agent.signing import LoneSigner
+
+if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
+    from agent.signing import Envelope, LoneSigner
 
 
 class Wake:
@@ -183,7 +185,7 @@ class Agent:
 
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
-    def _on_states(self, items: list[tuple[int, bytes]]) -> None:
+    def _on_states(self, items: Sequence[tuple[int, bytes | Envelope]]) -> None:
         sync = self.sync
         seq = self.node.seq
         now = self.clock()
@@ -194,6 +196,7 @@ class Agent:
                 # seq unwraps near this robot's own: the swarm's seqs differ by a few, and a robot that
                 # unwrapped near 0 would read a seq past 127 as old
                 if signer is None:
+                    assert isinstance(payload, bytes), "an Envelope only comes to a robot in signed mode"
                     msg = decode(payload, sync.near_round, seq)
                 else:
                     msg = signer.open(sender, payload, sync.near_round, seq)
@@ -201,7 +204,7 @@ class Agent:
                 self.bad[exc.reason] += 1
                 continue
             taken += 1
-            self.bytes_received += len(payload)
+            self.bytes_received += len(payload) if isinstance(payload, bytes) else len(payload.core)
             sync.on_message(sender, msg, now)
         if not taken:
             return

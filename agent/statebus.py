@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -12,6 +13,15 @@ from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
 from agent.keys import Keys, batch_range, batch_runs, robot_id
 from agent.messages import MessageError, decode_batch, encode_batch
+
+if TYPE_CHECKING:
+    from agent.batch_signing import BatchReader
+    from agent.signing import Envelope, Signing
+
+_Entry = tuple[int, "bytes | Envelope"]
+
+
+_BATCH_REASONS = frozenset({"unsigned", "signer", "signature"})  # a signed batch refused whole, counted
 
 
 class StateBus:
@@ -31,14 +41,21 @@ class StateBus:
     and on to every other session), so there are as few as can be.
     """
 
-    def __init__(self, hub: Hub, keys: Keys, own: Iterable[int]) -> None:
+    def __init__(
+        self, hub: Hub, keys: Keys, own: Iterable[int], signing: Signing | None = None, goal: int = 0
+    ) -> None:
         self.hub = hub
         self.keys = keys
+        # Signed mode: a packed neighbour's row reaches a robot here as the Envelope it stands for,
+        # checked against its batch's evidence (agent/batch_signing.py); unsigned batches are refused.
+        self._signing = signing
+        self._goal = goal
+        self._reader: BatchReader | None = None
         self._own_runs = batch_runs(own)
         self._run_of = {rid: run for run in self._own_runs for rid in range(run[0], run[1] + 1)}
         # (kind, run) -> this loop pass's payloads by robot; kind "state" or "report"
         self._outbox: dict[tuple[str, tuple[int, int]], dict[int, bytes]] = {}
-        self._local: list[tuple[int, bytes]] = []  # this pass's states that robots of this process watch
+        self._local: list[_Entry] = []  # this pass's states that robots of this process watch
         self._flush_due = False
         self._publishers: dict[object, zenoh.Publisher] = {}
         self._tokens: list[zenoh.LivelinessToken] = []
@@ -134,10 +151,10 @@ class StateBus:
             local, self._local = self._local, []
             self._dispatch(local)
 
-    def _dispatch(self, entries: Iterable[tuple[int, bytes]]) -> None:
+    def _dispatch(self, entries: Iterable[_Entry]) -> None:
         """Hand (robot, payload) entries to the local robots watching them, one burst per robot."""
         handlers = self._handlers
-        bursts: dict[StateHandler, list[tuple[int, bytes]]] = {}
+        bursts: dict[StateHandler, list[_Entry]] = {}
         for entry in entries:
             for h in handlers.get(entry[0], ()):
                 burst = bursts.get(h)
@@ -234,7 +251,7 @@ class StateBus:
         self.hub.set_urgent(self.keys.state(rid), delta)
 
     def _deliver(self, rid: int, payload: bytes) -> None:
-        burst = [(rid, payload)]
+        burst: list[_Entry] = [(rid, payload)]
         for h in self._handlers.get(rid, ()):
             h(burst)
 
@@ -280,6 +297,9 @@ class StateBus:
         self.hub.subscribe(self.keys.batch(*run), h, remote=True)
 
     def _on_batch(self, payload: bytes, run: tuple[int, int]) -> None:
+        if self._signing is not None:
+            self._on_signed_batch(payload, run)
+            return
         try:
             if is_state_batch(payload):
                 entries, refused = self._watched_rows(payload, run)
@@ -290,6 +310,27 @@ class StateBus:
             return
         if refused:
             self.refused["batch_entry"] += refused
+        self._dispatch(entries)
+
+    def _on_signed_batch(self, payload: bytes, run: tuple[int, int]) -> None:
+        """The rows robots here watch, as checked Envelopes; a batch refused whole is counted by why."""
+        reader = self._reader
+        if reader is None:
+            # Imported here: numpy comes with it, which a robot alone needs only once it hears a packed
+            # neighbour.
+            from agent.batch_signing import BatchReader
+
+            assert self._signing is not None
+            reader = self._reader = BatchReader(self._signing.roster, self._goal)
+        if not is_state_batch(payload):
+            self.refused["batch_unsigned"] += 1
+            return
+        try:
+            entries, counts = reader.lone_rows(payload, run, self._handlers)
+        except ValueError as exc:  # batch_wire.BatchError
+            self.refused[f"batch_{exc}" if str(exc) in _BATCH_REASONS else "batch"] += 1
+            return
+        self.refused.update(counts)
         self._dispatch(entries)
 
     def _watched_rows(self, payload: bytes, run: tuple[int, int]) -> tuple[list[tuple[int, bytes]], int]:

@@ -10,15 +10,18 @@ import asyncio
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from agent.core.types import Mission, NodeReport
 from agent.memnet import MemoryBus
 from agent.messages import Report, decode_report
 from agent.runtime import Agent, AgentConfig
-from agent.signing import LoneSigner
 from sim_world.convergence import settled
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
+
+if TYPE_CHECKING:
+    from agent.signing import LoneSigner
 
 
 @dataclass

@@ -136,7 +136,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
 
 def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.agent_process import add_agent_args
+    from agent.agent_process import add_agent_args, add_signing_args
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
@@ -145,6 +145,7 @@ def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
     )
     add_agent_args(p)
+    add_signing_args(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_agent)

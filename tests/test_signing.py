@@ -5,17 +5,25 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import queue
 import stat
+import sys
+import tempfile
+import threading
 from collections import Counter
 from pathlib import Path
 
 import msgpack
 import pytest
+import zenoh
+from processes import wait_until
 
 from agent.core.evidence import Advert
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import WireError, encode
+from agent.keys import Keys, robot_id
+from agent.messages import Report, decode_report
 from agent.runtime import AgentConfig
 from agent.signing import (
     Envelope,
@@ -35,7 +43,10 @@ from agent.signing import (
     verify,
     write_signing_material,
 )
+from agent.zconfig import make_config
 from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.supervisor import free_port
+from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario
@@ -206,8 +217,6 @@ def test_a_lone_signer_screens_claims_and_checks_the_chosen_proof(creds):
 def _signed_run(name: str, tamper=None):
     world = World(load_scenario(name))
     ids = world.robot_ids()
-    import tempfile
-
     d = Path(tempfile.mkdtemp())
     roster = Roster.load(write_signing_material(d, [(f"robot-{i}", [i]) for i in ids], "mem"))
     goal = world.scenario.goal
@@ -262,3 +271,161 @@ def test_an_envelope_object_from_the_bus_is_taken_as_checked(creds):
     env = Envelope(Advert(11, msg, 10, frozenset({2})), b"c", bytes(64), None, None, vouched=True)
     inbox = {11: me.open(11, env, 10, 0)}
     assert me.screen(inbox) == inbox and me.chosen_ok(11, inbox)
+
+
+# --- over Zenoh: one process per robot, signed ------------------------------------------------------
+
+N_ZENOH = 24
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+PATIENT = ["--timeout", "30"]  # correctness must not depend on how busy the machine is
+
+
+def _signed_agents(
+    procs, scenario: Path, creds_dir: Path, conn: list[str], skip: frozenset[int] = frozenset()
+):
+    world = World(load_scenario(scenario))
+    ids = world.robot_ids()
+    roster = write_signing_material(creds_dir, [(f"robot-{i}", [i]) for i in ids], conn[-1])
+    started = {}
+    for i in ids:
+        if i not in skip:
+            key = ["--roster", str(roster), "--sign-key", str(creds_dir / f"robot-{i}.sign")]
+            argv = [*SWARMPATH, "agent", "--id", str(i), *key, *PATIENT, *conn]
+            started[i] = procs.start(f"agent-{i}", argv, wait_ready=False)
+    for i, p in started.items():
+        assert p.stdout.readline().startswith(b"ready"), f"agent {i}"
+    return world, Roster.load(roster)
+
+
+@pytest.fixture(scope="module")
+def small_scenario(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("scn") / "small.json"
+    path.write_text(json.dumps(generated_with_path(N_ZENOH, seed=3)))
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_a_signed_swarm_over_zenoh_matches_the_reference(small_scenario, tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", "sg1"]
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", str(small_scenario), *conn])
+    _signed_agents(procs, small_scenario, tmp_path / "creds", conn)
+    out = tmp_path / "out"
+    mon = procs.start("monitor", [*SWARMPATH, "monitor", "--out", str(out), "--progress", "json", *conn])
+    lines = mon.communicate(timeout=120)[0].decode().splitlines()
+    assert mon.returncode == 0, lines[-5:]
+    final = json.loads(next(line for line in lines if line.startswith("result ")).split(" ", 1)[1])
+    assert final["bad"] == 0
+    result = json.loads((out / "result.json").read_text())
+    world = World(load_scenario(small_scenario))
+    scn = world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    assert result["converged"] and compare(result, ref) == []
+
+
+class _Forger:
+    """Speaks for robots whose agents are not running, with their real keys, from the test process:
+    `below` claims half the cost of its neighbour's genuine signed core (carried as its proof); `forged`
+    carries a core of that neighbour rewritten to a quarter of its cost, signed with its own key."""
+
+    def __init__(self, session, keys, roster, creds, goal, below, forged, nbrs) -> None:
+        self.session, self.keys, self.roster, self.goal = session, keys, roster, goal
+        self.below, self.forged, self.nbrs = below, forged, nbrs
+        self.key = {i: SigningKey.load(creds / f"robot-{i}.sign") for i in (below, forged)}
+        self.queue: queue.Queue = queue.Queue()
+        self.sent = 0
+        self.subs = []
+        for liar in (below, forged):
+            for j in nbrs[liar]:
+                if j not in (below, forged):
+                    cb = lambda s, j=j, liar=liar: self.queue.put((liar, j, s.payload.to_bytes()))
+                    self.subs.append(session.declare_subscriber(keys.state(j), cb))
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                liar, j, payload = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            fields = msgpack.unpackb(payload, raw=True)
+            core, sig, token = fields[2], fields[3], fields[4]
+            _, _, nh, heard, msg = parse_core(core)
+            if msg.cost is None or msg.cost <= 0.0 or j == self.goal:
+                continue
+            if liar == self.below:
+                cost, proof = msg.cost / 2, Proof(core, sig)
+            else:
+                fake = encode_core(j, encode(msg._replace(cost=msg.cost / 4)), nh, heard | {liar})
+                cost, proof = (
+                    msg.cost / 4,
+                    Proof(fake, self.key[liar].sign(b"swarmpath/adv/1/" + self.roster.context + fake)),
+                )
+            claim = msg._replace(cost=cost, hops=msg.hops + 1)
+            mine = encode_core(liar, encode(claim), j, self.nbrs[liar])
+            tok = None if token is None else Token(token[0], token[1])
+            env = encode_envelope(sign_core(self.key[liar], self.roster, mine), tok, proof)
+            self.session.put(self.keys.state(liar), env)
+            self.sent += 1
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_forged_proofs_and_claims_below_their_proof_are_refused_over_zenoh(small_scenario, tmp_path, procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    swarm = "sg2"
+    conn = ["--connect", ep, "--swarm", swarm]
+    world = World(load_scenario(small_scenario))
+    goal, nbrs = world.scenario.goal, world.neighbors()
+    inner = [i for i in sorted(nbrs, key=lambda i: -len(nbrs[i])) if i not in (goal, world.scenario.start)]
+    below, forged = inner[0], next(i for i in inner[1:] if i not in nbrs[inner[0]])
+    procs.start("router", [*SWARMPATH, "router", "--listen", ep])
+    procs.start("world", [*SWARMPATH, "world", str(small_scenario), *conn])
+    creds = tmp_path / "creds"
+    _, roster = _signed_agents(procs, small_scenario, creds, conn, skip=frozenset({below, forged}))
+    keys = Keys(swarm)
+    reports: dict[int, Report] = {}
+    lock = threading.Lock()
+
+    def on_report(sample: zenoh.Sample) -> None:
+        rid = robot_id(str(sample.key_expr))
+        with lock:
+            rep = decode_report(sample.payload.to_bytes(), rid, reports.get(rid))
+            if rep is not None:
+                reports[rid] = rep
+
+    honest = [i for i in world.robot_ids() if i not in (below, forged)]
+    stop = threading.Event()
+    with zenoh.open(make_config("client", connect=[ep])) as s:
+        sub = s.declare_subscriber(keys.report_all, on_report)
+        forger = _Forger(s, keys, roster, creds, goal, below, forged, nbrs)
+        worker = threading.Thread(target=forger.run, args=(stop,), daemon=True)
+        worker.start()
+        try:
+            replies = list(s.get(keys.admin("start"), payload=msgpack.packb({"v": 1}), timeout=10))
+            assert replies and replies[0].ok is not None
+
+            def refused() -> Counter[str]:
+                c: Counter[str] = Counter()
+                with lock:
+                    for i in honest:
+                        if i in reports and reports[i].stats.bad_reasons:
+                            c.update(reports[i].stats.bad_reasons)
+                return c
+
+            def done() -> bool:
+                with lock:
+                    far = all(i in reports and reports[i].round >= 40 for i in honest)
+                c = refused()
+                return far and c["below_proof"] > 0 and c["proof_signature"] > 0
+
+            assert wait_until(done, 90), (refused(), forger.sent)
+            with lock:
+                hops = {i: reports[i].node.next_hop for i in honest}
+            assert not {below, forged} & set(hops.values()), hops
+        finally:
+            stop.set()
+            worker.join(5)
+            for x in [sub, *forger.subs]:
+                x.undeclare()

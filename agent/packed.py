@@ -24,8 +24,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from agent.core.batch import BatchNodes, Bools, Inbox, Ints, Messages, Round
-from agent.core.batch_wire import BatchError, decode_batch, encode_batch
+from agent.batch_signing import BatchSigner
+from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.batch_evidence import REASONS, Claims, Proofs, check_claims, no_proofs
+from agent.core.batch_wire import BatchError, Evidence, StateBatch, decode_batch, encode_batch
+from agent.core.evidence import Advert, check_claim
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
 from agent.core.wire import WireError, decode, encode, is_state_batch
@@ -35,6 +38,7 @@ from agent.loss import MessageLoss
 from agent.messages import Stats, encode_report
 from agent.report_batch import ReportBatcher
 from agent.runtime import AgentConfig, Wake, decode_control
+from agent.signing import Envelope, Proof, encode_core, encode_envelope
 
 
 class Sample(NamedTuple):
@@ -44,6 +48,8 @@ class Sample(NamedTuple):
     ids: Ints
     sent: Bools
     msgs: Messages
+    batch: StateBatch | None = None  # signed mode: the checked batch it came in
+    envelope: Envelope | None = None  # signed mode: the lone robot's envelope
 
 
 class _Held:
@@ -104,8 +110,10 @@ class PackedAgents:
         sensors: BulkSensors,
         config: AgentConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
+        signer: BatchSigner | None = None,
     ) -> None:
         self.net, self.sensors, self.clock = net, sensors, clock
+        self.signer = signer  # signed mode (agent/batch_signing.py): batches signed and checked
         self.config = config = config or AgentConfig()
         self.nodes = BatchNodes(ids, mission)
         self.sync: AlphaSynchronizer[Sample] = AlphaSynchronizer(config.sync)
@@ -136,6 +144,15 @@ class PackedAgents:
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
         self._top = 0
+        # signed mode
+        self._hear_ids: Ints = np.zeros(0, np.int64)  # every robot a hosted robot hears, sorted
+        self._edge_keys: Ints = np.zeros(0, np.int64)  # (hosted id, neighbour id) of every edge, sorted
+        self._lone: Ints = np.zeros(0, np.int64)  # remote robots heard that speak alone, sorted
+        self._cert_rows: Ints = np.zeros(0, np.int64)  # positions of the hosted robots that hear one
+        self._said: dict[int, tuple[Ints, Messages, Ints]] = {}  # round -> (ids, said, next_hop)
+        self._relay: dict[int, Proof] = {}  # remote robot -> the signed core of what is held from it
+        self._checked: dict[int, Sample] = {}  # source -> its sample whose claims were checked last
+        self._held_before = Messages.empty(0)  # the held rows before the previous step's
 
     # --- control from outside ----------------------------------------------------------------------------
 
@@ -171,6 +188,8 @@ class PackedAgents:
         """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
         heard, remote = self._heard()
         self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
+        if self.signer is not None:
+            self._route_signed(heard, remote)
         # Rounds back to back only for a process whose robots hear nobody outside it: one that waits
         # for sources not yet heard (or never to be: robots alone that are silent) idles like a robot.
         self.sync.busy_alone = bool(heard) and not remote
@@ -196,6 +215,13 @@ class PackedAgents:
                     self.sync.on_liveliness(src, True, now)
             self._sources = sources
             self.sync.sensed(sources, now)
+
+    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+        owner, nbr = self.nodes.edges()
+        self._hear_ids = np.array(sorted(heard), np.int64)
+        self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
+        self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
+        self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
 
     def _on_run(self, run: Run, present: bool) -> None:
         lo, hi = run
@@ -227,23 +253,35 @@ class PackedAgents:
             self.bad["batch_format"] += 1
             return
         try:
-            batch = decode_batch(payload, *run)
-        except BatchError:
-            self.bad["batch"] += 1
+            if self.signer is None:
+                batch = decode_batch(payload, *run)
+            else:
+                batch, dropped = self.signer.reader.open(payload, run)
+                self.bad.update(dropped)
+        except BatchError as exc:
+            self.bad[_BATCH_REFUSALS.get(str(exc), "batch")] += 1
             return
         if batch.refused:
             self.bad["batch_entry"] += batch.refused
-        self._take(~run[0], Sample(batch.round, batch.ids, batch.sent, batch.msgs), len(payload))
+        signed = None if self.signer is None else batch
+        self._take(~run[0], Sample(batch.round, batch.ids, batch.sent, batch.msgs, signed), len(payload))
 
     def _on_state(self, j: int, payload: bytes) -> None:
         seq = int(self.nodes.seq.max()) if len(self.nodes.seq) else 0
+        env = None
         try:
-            msg = decode(payload, self.sync.near_round, seq)
+            if self.signer is None:
+                msg = decode(payload, self.sync.near_round, seq)
+            else:
+                env = self.signer.reader.verifier.open(payload, j, self.sync.near_round, seq)
+                msg = env.advert.msg
+                if env.token is not None:
+                    self.signer.reader.take_token(env.token)
         except WireError as exc:
             self.bad[exc.reason] += 1
             return
         msgs, sent = Messages.of([msg])
-        self._take(j, Sample(msg.round, np.array([j], np.int64), sent, msgs), len(payload))
+        self._take(j, Sample(msg.round, np.array([j], np.int64), sent, msgs, None, env), len(payload))
 
     def _take(self, src: int, sample: Sample, size: int) -> None:
         now = self.clock()
@@ -367,6 +405,8 @@ class PackedAgents:
     async def _step(self, now: float) -> None:
         nodes, held = self.nodes, self._held
         rnd, inbox = self.sync.advance(now, self._sources)
+        if self.signer is not None:
+            self._check_inbox(inbox)
         # Every source held from: a source no longer watched (its process vanished: its robots now
         # count as robots alone, silent) or dropped is heard no more, so what it said goes too.
         for src in self._sources | self._source_ids.keys():
@@ -381,6 +421,7 @@ class PackedAgents:
                 held.clear(np.setdiff1d(before, sample.ids))
             self._source_ids[src] = sample.ids
             held.put(sample.ids, sample.sent, sample.msgs)
+            self._relay_from(sample)
         if self._last is not None and len(self._last_sent) == len(nodes.ids):
             held.put(nodes.ids, self._last_sent, self._last.said)
         table, changed = held.table(self._top)
@@ -396,6 +437,9 @@ class PackedAgents:
                     sent[k] = False
         self.counters["lost"] += int(np.count_nonzero(~sent))
         self._last, self._last_sent = out, sent
+        if self.signer is not None:
+            self._said[rnd] = (nodes.ids, out.said, out.next_hop)
+            self._said.pop(rnd - _OWN_ROUNDS, None)
         self._encode(rnd, out, sent)
         delay = max(self._delay.values(), default=0.0)
         if delay:
@@ -413,13 +457,212 @@ class PackedAgents:
             a, b = np.searchsorted(ids, lo), np.searchsorted(ids, hi, side="right")
             if b <= a:
                 continue
-            if lo == hi:  # a lone robot: its own key, the 24-byte message
+            if lo == hi:  # a lone robot: its own key, the 24-byte message (signed: its envelope)
                 if sent[a]:
-                    self._payloads.append((run, encode(out.said.message(int(a), rnd))))
+                    self._payloads.append((run, self._lone_payload(int(a), rnd, out)))
                 continue
             rows = np.arange(a, b)
-            self._payloads.append((run, encode_batch(rnd, ids[rows], sent[rows], out.said.take(rows))))
+            said = out.said.take(rows)
+            if self.signer is None:
+                payload = encode_batch(rnd, ids[rows], sent[rows], said)
+            else:
+                evidence = self._evidence(rnd, rows, out)
+                payload = encode_batch(rnd, ids[rows], sent[rows], said, evidence, self.signer.sign_batch)
+            self._payloads.append((run, payload))
         self.counters["sent"] += int(np.count_nonzero(sent))
+
+    # --- signed mode ----------------------------------------------------------------------------------
+
+    def _check_inbox(self, inbox: dict[int, Sample]) -> None:
+        """Check the claims of every new sample of the round's inbox before any is held: a claim
+        through a robot of a third process is checked against what was held from it until now."""
+        for src, sample in inbox.items():
+            if self._checked.get(src) is sample:
+                continue
+            self._checked[src] = sample
+            if sample.batch is not None:
+                self._check_batch(sample, sample.batch)
+            elif sample.envelope is not None:
+                self._check_lone(sample, sample.envelope)
+        self._held_before = self._held.msgs.copy()
+
+    def _refuse(self, sample: Sample, rows: Ints, reasons: list[str | None]) -> None:
+        for k, reason in zip(rows.tolist(), reasons):
+            if reason is not None:
+                self.bad[reason] += 1
+                sample.msgs.cost[k], sample.msgs.hops[k] = np.nan, 0
+
+    def _check_lone(self, sample: Sample, env: Envelope) -> None:
+        signer = self.signer
+        assert signer is not None
+        claim, proof = env.advert, env.proof
+        if proof is None or claim.next_hop is None or claim.msg.cost is None:
+            reason = check_claim(claim, None, signer.reader.goal)
+        else:
+            reason = self._carried(claim, proof)
+        self._refuse(sample, np.zeros(1, np.int64), [reason])
+
+    def _proof_genuine(self, proof: Proof, j: int) -> bool:
+        """Is proof robot j's signed core? Held directly from j (its own key), or verified."""
+        held = self._relay.get(j)
+        assert self.signer is not None
+        return (held is not None and held.core == proof.core) or self.signer.reader.verifier.core_ok(proof, j)
+
+    def _check_batch(self, sample: Sample, batch: StateBatch) -> None:
+        """The claims of the rows this process's robots hear (agent/core/batch_evidence.py)."""
+        signer = self.signer
+        assert signer is not None and batch.evidence is not None
+        reader, ev = signer.reader, batch.evidence
+        rows = np.flatnonzero(sample.sent & np.isin(sample.ids, self._hear_ids))
+        if not len(rows):
+            return
+        m, ids, nxt = sample.msgs, sample.ids[rows], ev.next_hop[rows]
+        n = len(rows)
+        claims = Claims(ids, np.full(n, sample.round, np.int64), m.cost[rows], m.hops[rows], m.seq[rows], nxt)
+        codes = check_claims(claims, no_proofs(n), reader.goal)
+        needs = np.flatnonzero(codes == _NO_PROOF)
+        verdict: list[str | None] = [REASONS[c] for c in codes.tolist()]
+        if len(needs):
+            self._check_proofs(sample, rows, claims, needs, ev, verdict)
+        self._refuse(sample, rows, verdict)
+
+    def _check_proofs(
+        self, sample: Sample, rows: Ints, claims: Claims, needs: Ints, ev: Evidence, verdict: list[str | None]
+    ) -> None:
+        """The rows that need a proof, by where their next hop is: a robot alone (the proof they
+        carry), here (this process's own rows of the rounds they may have used), their own signer
+        (vouched), another process's held rows; else the sender's signed word."""
+        signer = self.signer
+        assert signer is not None
+        reader, rnd = signer.reader, sample.round
+        nxt = claims.next_hop[needs]
+        carried = np.array([int(i) in ev.proofs for i in claims.sender[needs].tolist()], bool)
+        own = ~carried & np.isin(nxt, self.nodes.ids)
+        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(claims.sender[needs]))
+        alone = ~carried & ~own & ~same & np.array([reader.is_alone(int(j)) for j in nxt.tolist()], bool)
+        held = self._held
+        inside = nxt < len(held.heard)
+        third = ~carried & ~own & ~same & ~alone & inside & held.heard[np.where(inside, nxt, 0)]
+        for k in np.flatnonzero(same | ~(carried | own | alone | third)).tolist():
+            verdict[int(needs[k])] = None  # vouched, or on the sender's signed word
+        for k in np.flatnonzero(carried).tolist():
+            e = int(needs[k])
+            claim = Advert(
+                int(claims.sender[e]), sample.msgs.message(int(rows[e]), rnd), int(nxt[k]), frozenset()
+            )
+            verdict[e] = self._carried(claim, Proof(*ev.proofs[claim.sender]))
+        sub = needs[own]
+        if len(sub):
+            tries = [self._own_proofs(claims, sub, r) for r in (rnd - 1, rnd - 2)]
+            self._settle(claims, sub, tries, verdict)
+        sub = needs[third]
+        if len(sub):
+            tries = [_held_proofs(claims, sub, msgs) for msgs in (held.msgs, self._held_before)]
+            self._settle(claims, sub, tries, verdict)
+
+    def _settle(
+        self, claims: Claims, sub: Ints, tries: list[Proofs | None], verdict: list[str | None]
+    ) -> None:
+        """Admitted if any of the proofs tried admits it; else the first try's reason."""
+        goal = self.signer.reader.goal if self.signer else 0
+        codes = [check_claims(_rows(claims, sub), p, goal) for p in tries if p is not None]
+        if not codes:
+            return
+        best = np.where(np.any(np.stack(codes) == 0, axis=0), 0, codes[0])
+        for e, c in zip(sub.tolist(), best.tolist()):
+            verdict[e] = REASONS[c]
+
+    def _own_proofs(self, claims: Claims, sub: Ints, rnd: int) -> Proofs | None:
+        said_of = self._said.get(rnd)
+        if said_of is None:
+            return None
+        ids, said, _ = said_of
+        nxt, sender = claims.next_hop[sub], claims.sender[sub]
+        pos = np.clip(np.searchsorted(ids, nxt), 0, max(len(ids) - 1, 0))
+        present = ids[pos] == nxt if len(ids) else np.zeros(len(sub), bool)
+        keys = nxt * _SPAN + sender
+        at = np.clip(np.searchsorted(self._edge_keys, keys), 0, max(len(self._edge_keys) - 1, 0))
+        hears = self._edge_keys[at] == keys if len(self._edge_keys) else np.zeros(len(sub), bool)
+        return Proofs(present, nxt, np.full(len(sub), rnd, np.int64), said.cost[pos], said.hops[pos],
+                      said.seq[pos], hears)  # fmt: skip
+
+    def _carried(self, claim: Advert, proof: Proof) -> str | None:
+        """check_claim on the proof a claim carries, then (only if it passes) its signature."""
+        signer = self.signer
+        assert signer is not None and claim.next_hop is not None
+        try:
+            evidence = signer.reader.verifier.proof_advert(proof, claim)
+        except WireError:
+            return "proof_malformed"
+        reason = check_claim(claim, evidence, signer.reader.goal)
+        if reason is None and not self._proof_genuine(proof, claim.next_hop):
+            return "proof_signature"
+        return reason
+
+    def _relay_from(self, sample: Sample) -> None:
+        """Keep the signed cores of what is now held, for the proofs of the rows routed through them."""
+        if sample.envelope is not None:
+            env = sample.envelope
+            self._relay[env.advert.sender] = Proof(env.core, env.sig)
+        elif sample.batch is not None and self._singles and self.signer is not None:
+            for rid, (core, sig, _) in self.signer.reader.certs(sample.batch).items():
+                self._relay[rid] = Proof(core, sig)
+
+    def _evidence(self, rnd: int, rows: Ints, out: Round) -> Evidence:
+        """A batch's evidence: its rows' next hops, the tokens of their seqs, the cores of the robots
+        alone they route through, and the certs of its rows that robots alone hear."""
+        signer = self.signer
+        assert signer is not None
+        nxt, seq, ids = out.next_hop[rows], out.said.seq[rows], self.nodes.ids[rows]
+        tokens = [t for s in np.unique(seq[seq > 0]).tolist() if (t := signer.token(s)) is not None]
+        proofs: dict[int, tuple[bytes, bytes]] = {}
+        for k in np.flatnonzero(np.isin(nxt, self._lone)).tolist():
+            relay = self._relay.get(int(nxt[k]))
+            if relay is not None:
+                proofs[int(ids[k])] = (relay.core, relay.sig)
+        lo, hi = int(rows[0]), int(rows[-1])
+        certs: list[tuple[bytes, bytes]] = [
+            self._signed_core(int(k), rnd, out)
+            for k in self._cert_rows[(self._cert_rows >= lo) & (self._cert_rows <= hi)].tolist()
+        ]
+        return Evidence(nxt, [(t.seq, t.sig) for t in tokens], proofs, certs)
+
+    def _signed_core(self, k: int, rnd: int, out: Round) -> Proof:
+        """Robot k's round signed on its own (a cert; a robot alone's core)."""
+        assert self.signer is not None
+        msg = out.said.message(k, rnd)
+        j = int(out.next_hop[k])
+        core = encode_core(
+            int(self.nodes.ids[k]), encode(msg), None if j == NONE else j, self.nodes.neighbors_of(k)
+        )
+        return self.signer.sign_core(core)
+
+    def _lone_payload(self, k: int, rnd: int, out: Round) -> bytes:
+        """A robot of this process between gaps of its ids speaks alone: its message, or its envelope."""
+        msg = out.said.message(k, rnd)
+        signer = self.signer
+        if signer is None:
+            return encode(msg)
+        token = signer.token(msg.seq) if msg.seq > 0 else None
+        j = int(out.next_hop[k])
+        return encode_envelope(
+            self._signed_core(k, rnd, out), token, None if j == NONE else self._proof_for(j, rnd)
+        )
+
+    def _proof_for(self, j: int, rnd: int) -> Proof | None:
+        """The signed core of next hop j that this round used: this process's own of the round
+        before, or the one held from another."""
+        said_of = self._said.get(rnd - 1)
+        if said_of is not None and j in self._own:
+            ids, said, nxt = said_of
+            k = int(np.searchsorted(ids, j))
+            if k < len(ids) and ids[k] == j:
+                h = int(nxt[k])
+                core = encode_core(j, encode(said.message(k, rnd - 1)), None if h == NONE else h,
+                                   self.nodes.neighbors_of(self.nodes.position(j)))  # fmt: skip
+                assert self.signer is not None
+                return self.signer.sign_core(core)
+        return self._relay.get(j)
 
     def _publish(self, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
@@ -438,6 +681,29 @@ class PackedAgents:
     def close(self) -> None:
         self.net.close()
         self.sensors.close()
+
+
+_SPAN = np.int64(1) << 32  # (robot id, neighbour id) as one int64 key: ids are below 2**32
+_OWN_ROUNDS = 3  # rounds of this process's own rows kept: a neighbour's claim used one of the last two
+_NO_PROOF = REASONS.index("no_proof")
+# a refused batch's counter, by BatchError's message (any other: "batch")
+_BATCH_REFUSALS = {"signature": "batch_signature", "signer": "batch_signer", "unsigned": "batch_unsigned"}
+
+
+def _rows(claims: Claims, sub: Ints) -> Claims:
+    c = claims
+    return Claims(c.sender[sub], c.round[sub], c.cost[sub], c.hops[sub], c.seq[sub], c.next_hop[sub])
+
+
+def _held_proofs(claims: Claims, sub: Ints, msgs: Messages) -> Proofs | None:
+    """The rows held from another process as proofs (assumed of the round before the claim's: held
+    within the last two rounds; whom they hear is not known, a documented limit)."""
+    nxt = claims.next_hop[sub]
+    if not len(msgs.cost) or int(nxt.max()) >= len(msgs.cost):
+        return None
+    n = len(sub)
+    return Proofs(np.ones(n, bool), nxt, claims.round[sub] - 1, msgs.cost[nxt], msgs.hops[nxt], msgs.seq[nxt],
+                  np.ones(n, bool))  # fmt: skip
 
 
 ACCOUNT_WAIT = 10.0  # [s] for the sources of a process's neighbours to announce themselves at start

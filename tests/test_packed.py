@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from processes import assert_gone, logged_pids
 
+from agent.batch_signing import BatchReader, BatchSigner
 from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch
 from agent.core.synchronizer import SyncConfig
@@ -26,12 +27,14 @@ from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents
 from agent.runtime import AgentConfig
+from agent.signing import Roster, SigningKey, write_signing_material
 from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.worlds import random_scenario
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+_SWARMS: list[list[PackedAgents]] = []  # of the last runs, for tests that look at their counters
 
 
 class Bus:
@@ -146,18 +149,30 @@ class WorldSensors:
 
 
 async def _plan_packed(
-    world: World, parts: list[list[int]], rounds: int, vanish: int | None = None
+    world: World,
+    parts: list[list[int]],
+    rounds: int,
+    vanish: int | None = None,
+    signers: list[BatchSigner] | None = None,
+    nets: list[MemoryBatchNet] | None = None,
 ) -> dict[int, float | None]:
-    """Each part a packed process; run `rounds` rounds (and, with `vanish`, cut that process off
-    then and run `rounds` more); the costs of the processes still running."""
+    """Each part a packed process (signed by `signers`, if given); run `rounds` rounds (and, with
+    `vanish`, cut that process off then and run `rounds` more); the costs of the processes still
+    running."""
     scn = world.scenario
     mission = Mission(scn.obj, scn.cost, scn.goal)
-    bus = Bus()
     config = AgentConfig(sync=SyncConfig(timeout=30.0))
-    nets = [MemoryBatchNet(bus, id_spans(ids)) for ids in parts]
+    if nets is None:
+        bus = Bus()
+        nets = [MemoryBatchNet(bus, id_spans(ids)) for ids in parts]
+    bus = nets[0].bus
     swarm = [
-        PackedAgents(ids, mission, net, WorldSensors(world, ids), config) for ids, net in zip(parts, nets)
+        PackedAgents(
+            ids, mission, net, WorldSensors(world, ids), config, signer=None if signers is None else s
+        )
+        for ids, net, s in zip(parts, nets, signers or [None] * len(parts))
     ]
+    _SWARMS.append(swarm)
     async with asyncio.timeout(60), asyncio.TaskGroup() as tg:
         for a in swarm:
             tg.create_task(a.run())
@@ -279,3 +294,63 @@ def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: P
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "3 agent processes" in proc.stdout
     assert "verify: all 275 robots match" in proc.stdout
+
+
+def _signers(tmp_path: Path, parts: list[list[int]], goal: int) -> list[BatchSigner]:
+    cns = [f"agents-{k}" if len(ids) > 1 else f"robot-{ids[0]}" for k, ids in enumerate(parts)]
+    roster_path = write_signing_material(tmp_path, list(zip(cns, parts)), "default")
+    roster = Roster.load(roster_path)
+    return [
+        BatchSigner(BatchReader(roster, goal), SigningKey.load(tmp_path / f"{cn}.sign"), cn) for cn in cns
+    ]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_signed_packed_processes_plan_the_reference_tree(seed: int, tmp_path: Path) -> None:
+    """Signed batches between packed processes, a robot alone of another signer (a process of one)
+    and a robot alone between the gaps of a packed process's ids: the same tree, and nothing refused."""
+    world = World(
+        parse_scenario(random_scenario(seed, 60, [0.0, 1.0, 0.5][seed], seed % 2, "euclidean", False))
+    )
+    ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    ids = world.robot_ids()
+    parts = [ids[:20], [*ids[20:40], ids[41]], ids[42:], [ids[40]]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    costs = asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers))
+    for rid, truth in ref.robots.items():
+        assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
+    for a in _SWARMS[-1]:
+        assert not a.bad, a.bad
+
+
+class LyingNet(MemoryBatchNet):
+    """A packed process that signs, with its real key, rows claiming half the cost they computed."""
+
+    def __init__(self, bus: Bus, runs: list[Run], signer: BatchSigner) -> None:
+        super().__init__(bus, runs)
+        self.signer = signer
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0]:
+            batch = decode_batch(payload, *run)
+            assert batch.evidence is not None
+            batch.msgs.cost[:] = np.where(batch.msgs.cost > 0, batch.msgs.cost / 2, batch.msgs.cost)
+            payload = encode_batch(batch.round, batch.ids, batch.sent, batch.msgs, batch.evidence,
+                                   self.signer.sign_batch)  # fmt: skip
+        super().publish_state(run, payload)
+
+
+def test_a_packed_process_lying_about_its_rows_is_refused_where_the_proof_is_held(tmp_path: Path) -> None:
+    """Its rows routed through the goal's process claim less than the rows they route through: the
+    goal's process refuses them (below_proof). (Its rows routed through its own robots it vouches
+    for: a packed process is one trust unit.)"""
+    world = World(parse_scenario(random_scenario(1, 60, 1.0, 0.0, "euclidean", False)))
+    ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    ids = world.robot_ids()
+    parts = [ids[:30], ids[30:]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    bus = Bus()
+    nets = [MemoryBatchNet(bus, id_spans(parts[0])), LyingNet(bus, id_spans(parts[1]), signers[1])]
+    asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers, nets=nets))
+    honest = _SWARMS[-1][0]
+    assert honest.bad["below_proof"] > 0

@@ -26,7 +26,7 @@ import numpy as np
 
 from agent.batch_signing import BatchSigner
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
-from agent.core.batch_evidence import REASONS, Claims, Proofs, check_claims, no_proofs
+from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
 from agent.core.batch_wire import BatchError, Evidence, StateBatch, decode_batch, encode_batch
 from agent.core.evidence import Advert, check_claim
 from agent.core.synchronizer import AlphaSynchronizer
@@ -438,8 +438,8 @@ class PackedAgents:
         self.counters["lost"] += int(np.count_nonzero(~sent))
         self._last, self._last_sent = out, sent
         if self.signer is not None:
+            self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
             self._said[rnd] = (nodes.ids, out.said, out.next_hop)
-            self._said.pop(rnd - _OWN_ROUNDS, None)
         self._encode(rnd, out, sent)
         delay = max(self._delay.values(), default=0.0)
         if delay:
@@ -486,11 +486,16 @@ class PackedAgents:
                 self._check_lone(sample, sample.envelope)
         self._held_before = self._held.msgs.copy()
 
-    def _refuse(self, sample: Sample, rows: Ints, reasons: list[str | None]) -> None:
-        for k, reason in zip(rows.tolist(), reasons):
-            if reason is not None:
-                self.bad[reason] += 1
-                sample.msgs.cost[k], sample.msgs.hops[k] = np.nan, 0
+    def _refuse(self, sample: Sample, rows: Ints, codes: Codes) -> None:
+        """Rows refused (a verdict other than admitted) offer no route; counted by reason."""
+        bad = codes != ADMITTED
+        if not np.any(bad):
+            return
+        for code, n in enumerate(np.bincount(codes[bad], minlength=len(VERDICTS)).tolist()):
+            if n:
+                self.bad[str(VERDICTS[code])] += n
+        at = rows[bad]
+        sample.msgs.cost[at], sample.msgs.hops[at] = np.nan, 0
 
     def _check_lone(self, sample: Sample, env: Envelope) -> None:
         signer = self.signer
@@ -500,7 +505,7 @@ class PackedAgents:
             reason = check_claim(claim, None, signer.reader.goal)
         else:
             reason = self._carried(claim, proof)
-        self._refuse(sample, np.zeros(1, np.int64), [reason])
+        self._refuse(sample, np.zeros(1, np.int64), np.array([VERDICTS.index(reason)], np.int8))
 
     def _proof_genuine(self, proof: Proof, j: int) -> bool:
         """Is proof robot j's signed core? Held directly from j (its own key), or verified."""
@@ -512,79 +517,68 @@ class PackedAgents:
         """The claims of the rows this process's robots hear (agent/core/batch_evidence.py)."""
         signer = self.signer
         assert signer is not None and batch.evidence is not None
-        reader, ev = signer.reader, batch.evidence
         rows = np.flatnonzero(sample.sent & np.isin(sample.ids, self._hear_ids))
         if not len(rows):
             return
-        m, ids, nxt = sample.msgs, sample.ids[rows], ev.next_hop[rows]
-        n = len(rows)
-        claims = Claims(ids, np.full(n, sample.round, np.int64), m.cost[rows], m.hops[rows], m.seq[rows], nxt)
-        codes = check_claims(claims, no_proofs(n), reader.goal)
+        m, n = sample.msgs, len(rows)
+        claims = Claims(sample.ids[rows], np.full(n, sample.round, np.int64), m.cost[rows], m.hops[rows],
+                        m.seq[rows], batch.evidence.next_hop[rows])  # fmt: skip
+        codes = check_claims(claims, no_proofs(n), signer.reader.goal)
         needs = np.flatnonzero(codes == _NO_PROOF)
-        verdict: list[str | None] = [REASONS[c] for c in codes.tolist()]
         if len(needs):
-            self._check_proofs(sample, rows, claims, needs, ev, verdict)
-        self._refuse(sample, rows, verdict)
+            self._check_proofs(sample, rows, claims, needs, batch.evidence, codes)
+        self._refuse(sample, rows, codes)
 
     def _check_proofs(
-        self, sample: Sample, rows: Ints, claims: Claims, needs: Ints, ev: Evidence, verdict: list[str | None]
+        self, sample: Sample, rows: Ints, claims: Claims, needs: Ints, ev: Evidence, codes: Codes
     ) -> None:
-        """The rows that need a proof, by where their next hop is: a robot alone (the proof they
-        carry), here (this process's own rows of the rounds they may have used), their own signer
-        (vouched), another process's held rows; else the sender's signed word."""
+        """The verdicts of the rows that need a proof, by where their next hop is: a robot alone (the
+        proof they carry), here (this process's own rows of the rounds they may have used), their own
+        signer (vouched), another process's held rows; else the sender's signed word."""
         signer = self.signer
         assert signer is not None
-        reader, rnd = signer.reader, sample.round
-        nxt = claims.next_hop[needs]
-        carried = np.array([int(i) in ev.proofs for i in claims.sender[needs].tolist()], bool)
+        reader, rnd, held = signer.reader, sample.round, self._held
+        nxt, senders = claims.next_hop[needs], claims.sender[needs]
+        carried = np.isin(senders, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
         own = ~carried & np.isin(nxt, self.nodes.ids)
-        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(claims.sender[needs]))
-        alone = ~carried & ~own & ~same & np.array([reader.is_alone(int(j)) for j in nxt.tolist()], bool)
-        held = self._held
+        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(senders))
+        alone = ~carried & ~own & ~same & reader.alone[np.clip(nxt, 0, len(reader.alone) - 1)]
         inside = nxt < len(held.heard)
         third = ~carried & ~own & ~same & ~alone & inside & held.heard[np.where(inside, nxt, 0)]
-        for k in np.flatnonzero(same | ~(carried | own | alone | third)).tolist():
-            verdict[int(needs[k])] = None  # vouched, or on the sender's signed word
-        for k in np.flatnonzero(carried).tolist():
-            e = int(needs[k])
-            claim = Advert(
-                int(claims.sender[e]), sample.msgs.message(int(rows[e]), rnd), int(nxt[k]), frozenset()
-            )
-            verdict[e] = self._carried(claim, Proof(*ev.proofs[claim.sender]))
+        codes[needs[~(carried | own | alone | third)]] = ADMITTED  # vouched, or on the sender's word
+        for e in needs[carried].tolist():
+            i, j = int(claims.sender[e]), int(claims.next_hop[e])
+            claim = Advert(i, sample.msgs.message(int(rows[e]), rnd), j, frozenset())
+            codes[e] = VERDICTS.index(self._carried(claim, Proof(*ev.proofs[i])))
         sub = needs[own]
         if len(sub):
-            tries = [self._own_proofs(claims, sub, r) for r in (rnd - 1, rnd - 2)]
-            self._settle(claims, sub, tries, verdict)
+            self._settle(claims, sub, [self._own_proofs(claims, sub, r) for r in (rnd - 1, rnd - 2)], codes)
         sub = needs[third]
         if len(sub):
-            tries = [_held_proofs(claims, sub, msgs) for msgs in (held.msgs, self._held_before)]
-            self._settle(claims, sub, tries, verdict)
+            self._settle(
+                claims, sub, [_held_proofs(claims, sub, m) for m in (held.msgs, self._held_before)], codes
+            )
 
-    def _settle(
-        self, claims: Claims, sub: Ints, tries: list[Proofs | None], verdict: list[str | None]
-    ) -> None:
+    def _settle(self, claims: Claims, sub: Ints, tries: list[Proofs | None], codes: Codes) -> None:
         """Admitted if any of the proofs tried admits it; else the first try's reason."""
-        goal = self.signer.reader.goal if self.signer else 0
-        codes = [check_claims(_rows(claims, sub), p, goal) for p in tries if p is not None]
-        if not codes:
-            return
-        best = np.where(np.any(np.stack(codes) == 0, axis=0), 0, codes[0])
-        for e, c in zip(sub.tolist(), best.tolist()):
-            verdict[e] = REASONS[c]
+        assert self.signer is not None
+        goal = self.signer.reader.goal
+        tried = [check_claims(_rows(claims, sub), p, goal) for p in tries if p is not None]
+        if tried:
+            codes[sub] = np.where(np.any(np.stack(tried) == ADMITTED, axis=0), ADMITTED, tried[0])
 
     def _own_proofs(self, claims: Claims, sub: Ints, rnd: int) -> Proofs | None:
+        """This process's own rows of round rnd as the proofs of claims routed through them."""
         said_of = self._said.get(rnd)
-        if said_of is None:
+        if said_of is None or not len(said_of[0]) or not len(self._edge_keys):
             return None
         ids, said, _ = said_of
         nxt, sender = claims.next_hop[sub], claims.sender[sub]
-        pos = np.clip(np.searchsorted(ids, nxt), 0, max(len(ids) - 1, 0))
-        present = ids[pos] == nxt if len(ids) else np.zeros(len(sub), bool)
+        pos = np.clip(np.searchsorted(ids, nxt), 0, len(ids) - 1)
         keys = nxt * _SPAN + sender
-        at = np.clip(np.searchsorted(self._edge_keys, keys), 0, max(len(self._edge_keys) - 1, 0))
-        hears = self._edge_keys[at] == keys if len(self._edge_keys) else np.zeros(len(sub), bool)
-        return Proofs(present, nxt, np.full(len(sub), rnd, np.int64), said.cost[pos], said.hops[pos],
-                      said.seq[pos], hears)  # fmt: skip
+        at = np.clip(np.searchsorted(self._edge_keys, keys), 0, len(self._edge_keys) - 1)
+        return Proofs(ids[pos] == nxt, nxt, np.full(len(sub), rnd, np.int64), said.cost[pos], said.hops[pos],
+                      said.seq[pos], self._edge_keys[at] == keys)  # fmt: skip
 
     def _carried(self, claim: Advert, proof: Proof) -> str | None:
         """check_claim on the proof a claim carries, then (only if it passes) its signature."""
@@ -686,6 +680,11 @@ class PackedAgents:
 _SPAN = np.int64(1) << 32  # (robot id, neighbour id) as one int64 key: ids are below 2**32
 _OWN_ROUNDS = 3  # rounds of this process's own rows kept: a neighbour's claim used one of the last two
 _NO_PROOF = REASONS.index("no_proof")
+VERDICTS = (
+    *REASONS,
+    "proof_malformed",
+    "proof_signature",
+)  # a row's verdict by code: the claim rule's, then ours
 # a refused batch's counter, by BatchError's message (any other: "batch")
 _BATCH_REFUSALS = {"signature": "batch_signature", "signer": "batch_signer", "unsigned": "batch_unsigned"}
 

@@ -19,7 +19,7 @@ from processes import assert_gone, logged_pids
 
 from agent.batch_signing import BatchReader, BatchSigner
 from agent.core.batch import Messages
-from agent.core.batch_wire import BatchError, decode_batch, encode_batch
+from agent.core.batch_wire import BatchError, Evidence, decode_batch, encode_batch
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission, SensorReading
 from agent.core.wire import is_state_batch
@@ -27,7 +27,7 @@ from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents
 from agent.runtime import AgentConfig
-from agent.signing import Roster, SigningKey, write_signing_material
+from agent.signing import Roster, SigningKey, make_token, write_signing_material
 from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
@@ -354,3 +354,79 @@ def test_a_packed_process_lying_about_its_rows_is_refused_where_the_proof_is_hel
     asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers, nets=nets))
     honest = _SWARMS[-1][0]
     assert honest.bad["below_proof"] > 0
+
+
+def _signed_setup(tmp_path: Path) -> tuple[BatchSigner, BatchSigner]:
+    """Two signers: agents-0 hosting 10..14 (and the goal, 10), agents-1 hosting 20..24."""
+    goal_side, other = _signers(tmp_path, [list(range(10, 15)), list(range(20, 25))], 10)
+    return goal_side, other
+
+
+def _signed_batch(signer: BatchSigner, ids: list[int], seq: int = 0) -> bytes:
+    n = len(ids)
+    msgs = Messages.empty(n)
+    msgs.cls[:] = 0
+    msgs.cost[:] = np.arange(n, dtype=float)
+    msgs.seq[:] = seq
+    tokens = [] if seq == 0 or (t := signer.token(seq)) is None else [(t.seq, t.sig)]
+    ev = Evidence(np.full(n, -1, np.int64), tokens, {}, [])
+    return encode_batch(7, np.array(ids), np.ones(n, bool), msgs, ev, signer.sign_batch)
+
+
+def test_a_signed_batch_round_trips_and_is_checked_whole(tmp_path: Path) -> None:
+    goal_side, other = _signed_setup(tmp_path)
+    reader = other.reader
+    payload = _signed_batch(goal_side, [10, 11, 12], seq=3)  # the goal's signer issues seq 3's token
+    assert is_state_batch(payload)
+    batch, dropped = reader.open(payload, (10, 14))
+    assert batch.round == 7 and batch.sent.all() and not dropped
+    assert batch.evidence is not None and batch.evidence.next_hop.tolist() == [-1, -1, -1]
+    # one byte changed anywhere: the signature fails
+    for at in (5, len(payload) // 2, len(payload) - 70):
+        tampered = bytearray(payload)
+        tampered[at] ^= 1
+        with pytest.raises(BatchError):
+            reader.open(bytes(tampered), (10, 14))
+    # signed by another process's real key: refused whole
+    with pytest.raises(BatchError, match="signature"):
+        reader.open(_signed_batch(other, [10, 11]), (10, 14))
+    # rows of another signer's robots
+    with pytest.raises(BatchError, match="signer"):
+        reader.open(_signed_batch(goal_side, [13, 14, 20]), (10, 20))
+    # the unsigned form, in signed mode
+    with pytest.raises(BatchError, match="unsigned"):
+        reader.open(_batch(), (10, 14))
+
+
+def test_rows_whose_seq_has_no_valid_token_are_dropped(tmp_path: Path) -> None:
+    goal_side, other = _signed_setup(tmp_path)
+    # a process that does not sign for the goal has no token to give: its rows of seq 5 are dropped
+    batch, dropped = goal_side.reader.open(_signed_batch(other, [20, 21], seq=5), (20, 24))
+    assert not batch.sent.any() and dropped == Counter(seq_token=2)
+    # a token it made itself is not the goal's
+    n = 2
+    msgs = Messages.empty(n)
+    msgs.seq[:] = 5
+    forged = make_token(other.key, other.roster, 10, 5)
+    ev = Evidence(np.full(n, -1, np.int64), [(forged.seq, forged.sig)], {}, [])
+    payload = encode_batch(7, np.array([20, 21]), np.ones(n, bool), msgs, ev, other.sign_batch)
+    batch, dropped = goal_side.reader.open(payload, (20, 24))
+    assert not batch.sent.any() and dropped == Counter(seq_token=2)
+
+
+@pytest.mark.parametrize(
+    "lists",
+    [
+        [[[0, bytes(64)]], [], []],  # a token of seq 0
+        [[[1, bytes(63)]], [], []],  # a short signature
+        [[], [[99, b"core", bytes(64)]], []],  # a proof for a robot not in the batch
+        [[], [], [[b"", bytes(64)]]],  # an empty cert
+        [[], [], [[b"c", bytes(64)]] * 3],  # more certs than rows
+        [[], []],
+    ],
+)
+def test_malformed_evidence_refuses_the_batch(lists: list[object]) -> None:
+    cols = [b"\x0a\0\0\0\x0b\0\0\0", b"\1\1", b"\0\0", bytes(16), bytes(16), bytes(8), bytes(16), b"\0\0"]
+    fields = [b"SB", 2, 1, *cols, b"\xff\xff\xff\xff" * 2, lists, bytes(64)]
+    with pytest.raises(BatchError):
+        decode_batch(msgpack.packb(fields), 10, 11)

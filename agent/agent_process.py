@@ -298,7 +298,7 @@ class _EachAlone:
         signing: Signing | None,
     ) -> None:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
-        self.buses = [StateBus(hub, keys, own, signing) for hub, own in zip(hubs, share)]
+        self.buses = [StateBus(hub, keys, own, signing, mission.goal) for hub, own in zip(hubs, share)]
         self.agents: list[Agent] = []
         for k, rid in enumerate(ids):
             bus = self.buses[k % len(hubs)]
@@ -352,15 +352,16 @@ class _Packed:
         waits: dict[str, float],
         signing: Signing | None,
     ) -> None:
-        if signing is not None:
-            raise SystemExit("agent: signed mode for a packed process is not wired yet")
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
+        from agent.batch_signing import batch_signer
         from agent.packed import PackedAgents
         from agent.zenoh_batches import ZenohBatchTransport
 
         net = ZenohBatchTransport(hub, keys, id_spans(ids))
-        self.agents = PackedAgents(ids, mission, net, BulkWorldSensors(hub, keys, ids, **waits), config)
+        signer = None if signing is None else batch_signer(signing, mission.goal)
+        sensors = BulkWorldSensors(hub, keys, ids, **waits)
+        self.agents = PackedAgents(ids, mission, net, sensors, config, signer=signer)
 
     def start(self) -> None:
         self.agents.start()

@@ -23,6 +23,7 @@ from agent.signing import (
     Envelope,
     Proof,
     Roster,
+    Signing,
     SigningKey,
     Token,
     Verifier,
@@ -182,3 +183,8 @@ class BatchSigner:
         token = make_token(self.key, self.roster, self.reader.goal, seq)
         self.reader.tokens[seq] = token.sig
         return token
+
+
+def batch_signer(signing: Signing, goal: int) -> BatchSigner:
+    """A packed process's signer from its signing material (agent/agent_process.py --roster, --sign-key)."""
+    return BatchSigner(BatchReader(signing.roster, goal), signing.key, signing.cn)

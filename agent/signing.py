@@ -361,6 +361,9 @@ class Verifier:
         self.goal = goal
         self._tokens = _Bounded(cache_max)
         self._cores = _Bounded(cache_max)
+        self._cache_max = cache_max
+        # what a verified proof said but its round -> its newest round verified (proof_ok)
+        self._values: dict[tuple[int, StateMessage, int | None, frozenset[int]], int] = {}
         self.verified = 0  # Ed25519 verifications actually run (the rest came from the caches)
 
     def token_ok(self, token: Token) -> bool:
@@ -387,6 +390,27 @@ class Verifier:
         if not verify(self.roster.key_of(cn), signed.sig, adv_bytes(self.roster, signed.core)):
             return False
         self.trust(signed)
+        return True
+
+    def proof_ok(self, signed: Proof, proof: Advert, claim_round: int) -> bool:
+        """Is signed (parsed as proof) its robot's word, for a claim of claim_round?
+
+        A proof that says what a verified proof of its robot said, but for the round, needs no crypto
+        when that verified one is itself fresh enough for the claim: the claim rule would admit the
+        claim on the verified proof, so the re-dated one gives its sender nothing more. Once the tree
+        has settled, next hops repeat themselves round after round, and this spares a verification
+        a round.
+        """
+        key = (proof.sender, proof.msg._replace(round=0), proof.next_hop, proof.heard)
+        seen = self._values.get(key)
+        if seen is not None and claim_round - PROOF_WINDOW <= seen <= claim_round:
+            return True
+        if not self.core_ok(signed, proof.sender):
+            return False
+        if seen is None or proof.msg.round > seen:
+            if len(self._values) >= self._cache_max:
+                self._values.clear()
+            self._values[key] = proof.msg.round
         return True
 
     def trust(self, signed: Proof) -> None:
@@ -460,12 +484,13 @@ _TOKENS_KEPT = 8  # the newest seqs' tokens a robot keeps to attach to its own m
 class _Held:
     """A neighbour's envelope of one round and, once screened, the verdict on its claim."""
 
-    __slots__ = ("env", "screened", "verdict")
+    __slots__ = ("env", "proof", "screened", "verdict")
 
     def __init__(self, env: Envelope) -> None:
         self.env = env
         self.screened = False
         self.verdict: str | None = None  # once screened: None admitted, else the reason
+        self.proof: Advert | None = None  # env.proof parsed, once screened
 
 
 class LoneSigner:
@@ -556,6 +581,7 @@ class LoneSigner:
                     v = "proof_malformed"
                 else:
                     v = check_claim(env.advert, proof, self.goal)
+                    h.proof = proof
             h.verdict, h.screened = v, True
         return h.verdict
 
@@ -573,10 +599,10 @@ class LoneSigner:
             or next_hop == self.goal
             or (  # the goal's claim needs no relayed proof
                 env.proof is not None
-                and env.advert.next_hop is not None
+                and h.proof is not None
                 and (
-                    self._held_directly(env.advert.next_hop, env.proof.core)
-                    or self.verifier.core_ok(env.proof, env.advert.next_hop)
+                    self._held_directly(h.proof.sender, env.proof.core)
+                    or self.verifier.proof_ok(env.proof, h.proof, env.advert.msg.round)
                 )
             )
         )

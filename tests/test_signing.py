@@ -207,11 +207,38 @@ def test_a_lone_signer_screens_claims_and_checks_the_chosen_proof(creds):
     assert me.chosen_ok(1, inbox)  # the goal's core verified by its signature
     inbox = {1: me.open(1, below, 10, 0)}
     assert me.screen(inbox)[1].cost is None and me.counters["below_proof"] == 1
-    forged = Proof(goal_core, keys[1].sign(b"swarmpath/adv/1/t\0" + goal_core))
+    # a core of the goal that the goal never signed (it hears robot 3 too), signed by robot 1 itself
+    fake = encode_core(0, encode(StateMessage(9, S, 0.0, seq=3)), None, [1, 2, 3])
+    forged = Proof(fake, keys[1].sign(b"swarmpath/adv/1/t\0" + fake))
     inbox = {1: me.open(1, _envelope(roster, keys, proof=forged), 10, 0)}
     assert me.screen(inbox) == inbox  # the values are fine ...
     assert not me.chosen_ok(1, inbox)  # ... the signature is not
     assert me.counters["proof_signature"] == 1
+
+
+def test_a_proof_repeating_a_verified_one_but_for_its_round_needs_no_crypto(creds):
+    _, roster, keys = creds
+    v = Verifier(roster, GOAL)
+    said = StateMessage(9, S, 4.0, hops=2, seq=3)
+
+    def proof(rnd: int, key: SigningKey) -> tuple[Proof, Advert]:
+        core = encode_core(3, encode(said._replace(round=rnd)), 0, [1, 2])
+        return Proof(core, key.sign(b"swarmpath/adv/1/t\0" + core)), parse_advert(core, rnd)
+
+    assert v.proof_ok(*proof(9, keys[3]), claim_round=10) and v.verified == 1
+    assert v.proof_ok(*proof(10, keys[1]), claim_round=11)  # would pass on round 9's proof anyway
+    assert v.verified == 1
+    assert not v.proof_ok(*proof(30, keys[1]), claim_round=30)  # round 9 is too old for this claim
+    assert not v.proof_ok(
+        *proof(9, keys[1])[:1],
+        parse_advert(encode_core(3, encode(said._replace(cost=3.0)), 0, [1, 2]), 9),
+        claim_round=10,
+    )
+
+
+def parse_advert(core: bytes, rnd: int) -> Advert:
+    robot, _, next_hop, heard, msg = parse_core(core, rnd, 3)
+    return Advert(robot, msg, next_hop, heard)
 
 
 def _signed_run(name: str, tamper=None):

@@ -206,3 +206,55 @@ def test_a_packed_process_watches_liveliness_once_for_all_its_robots():
     hub.token(K.alive(3), False)
     assert seen == [(3, True), (4, True), (3, False)]
     assert list(hub.alive_subs) == [K.batch_all, K.alive_all]
+
+
+def _signed_bus(tmp_path):
+    from agent.signing import Signing, write_signing_material
+
+    roster = write_signing_material(tmp_path, [("agents-0", list(range(8))), ("robot-100", [100])], "t")
+    packed = Signing.load(roster, tmp_path / "agents-0.sign", range(8))
+    alone = Signing.load(roster, tmp_path / "robot-100.sign", [100])
+    return packed, alone
+
+
+def _signed_batch(packed, sign=None, version=2) -> bytes:
+    import numpy as np
+
+    from agent.batch_signing import batch_signer
+    from agent.core.batch import Messages
+    from agent.core.batch_wire import Evidence, encode_batch
+    from agent.core.types import SafetyClass, StateMessage
+    from agent.core.wire import encode
+    from agent.signing import encode_core
+
+    ids = np.arange(8)
+    msgs = [StateMessage(3, SafetyClass.S, 0.0 if i == 0 else float(i), hops=min(i, 1)) for i in range(8)]
+    cols, sent = Messages.of(msgs)
+    if version == 1:
+        return encode_batch(3, ids, sent, cols)
+    signer = batch_signer(packed, goal=0)
+    next_hop = np.array([-1, *([0] * 7)])
+    cert = signer.sign_core(encode_core(5, encode(msgs[5]), 0, [0, 4, 100]))
+    ev = Evidence(next_hop, [], {}, [(cert.core, cert.sig)])
+    return encode_batch(3, ids, sent, cols, ev, sign or signer.sign_batch)
+
+
+def test_a_signed_bus_hands_a_robot_alone_its_packed_neighbours_rows_as_checked_envelopes(tmp_path):
+    from agent.signing import Envelope, SigningKey
+
+    packed, alone = _signed_bus(tmp_path)
+    hub = FakeHub()
+    bus = StateBus(hub, K, [100], alone, goal=0)
+    got: list = []
+    bus.watch(5, got.extend)
+    hub.token(K.batch(0, 7), True)
+    hub.put(K.batch(0, 7), _signed_batch(packed))
+    [(rid, env)] = got
+    assert rid == 5 and isinstance(env, Envelope)
+    assert env.vouched and env.advert.next_hop == 0 and env.advert.heard == {0, 4, 100}  # its cert
+    assert env.advert.msg.cost == 5.0
+    hub.put(K.batch(0, 7), _signed_batch(packed, version=1))
+    hub.put(K.batch(0, 7), _signed_batch(packed, sign=SigningKey.generate().sign))
+    hub.put(K.batch(0, 7), msgpack.packb([5, b"s5"]))  # the older form of batch: unsigned too
+    assert len(got) == 1
+    assert bus.refused == Counter(batch_unsigned=2, batch_signature=1)

@@ -302,12 +302,14 @@ def parse_core(
 ) -> tuple[int, bytes, int | None, frozenset[int], StateMessage]:
     """(robot, state24, next_hop, heard, message) of a core; raises WireError."""
     fields = _parsed.get(core)
-    if fields is None:
-        fields = _parse_core(core)
-        if len(_parsed) >= _CACHE_MAX:
-            _parsed.clear()
-        _parsed[core] = fields
-    return (*fields, wire.decode(fields[1], near_round, near_seq))
+    if fields is not None:
+        return (*fields, wire.decode(fields[1], near_round, near_seq))
+    fields = _parse_core(core)
+    msg = wire.decode(fields[1], near_round, near_seq)  # a core with a bad state is not cached
+    if len(_parsed) >= _CACHE_MAX:
+        _parsed.clear()
+    _parsed[core] = fields
+    return (*fields, msg)
 
 
 def _parse_core(core: bytes) -> _Core:
@@ -326,7 +328,6 @@ def _parse_core(core: bytes) -> _Core:
         raise WireError("types", "core heard")
     if heard and not (0 <= heard[0] and heard[-1] < MAX_ROBOTS and all(map(operator.lt, heard, heard[1:]))):
         raise WireError("types", "core heard not ascending ids")
-    wire.decode(state24)  # refuses a bad state before the core is cached
     return robot, state24, next_hop, frozenset(heard)
 
 

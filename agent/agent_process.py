@@ -1,11 +1,13 @@
 """An agent process: one or more robots, one asyncio event loop, one Zenoh session (or one per robot).
 
     python -m agent.agent_process --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
+        [--roster FILE --sign-key FILE]
 
 (`swarmpath agent --id I` runs this with one id.) The process asks the world service for the mission
 and each robot's first reading, prints one line `ready <n>` on stdout once every robot's neighbours
 are watched, and starts round 0 when the world says the swarm was started (or a neighbour's message
-shows it already runs). It ends on SIGTERM/SIGINT, when stdin closes (with --stdin-eof-exit, which the
+shows it already runs). Given a roster and its signing key, it speaks the signed wire (docs/security.md,
+"Signed routing state"). It ends on SIGTERM/SIGINT, when stdin closes (with --stdin-eof-exit, which the
 launchers use so that no agent outlives them), or when all its robots have left the world.
 
 This module imports only asyncio, msgpack, zenoh and the agent package: it is what hundreds of

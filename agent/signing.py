@@ -193,6 +193,7 @@ class Signing:
         self.roster = roster
         self.key = key
         self.cn = cn
+        self._verifiers: dict[int, Verifier] = {}
 
     @classmethod
     def load(
@@ -212,8 +213,15 @@ class Signing:
             raise ValueError(f"{key_path}: not the key of signer {cn!r} in {roster_path}")
         return cls(roster, key, cn)
 
+    def verifier(self, goal: int) -> Verifier:
+        """The process's one Verifier (and its caches) for the swarm of this goal."""
+        v = self._verifiers.get(goal)
+        if v is None:
+            v = self._verifiers[goal] = Verifier(self.roster, goal)
+        return v
+
     def lone(self, rid: int, goal: int) -> LoneSigner:
-        return LoneSigner(rid, self.roster, self.key, goal)
+        return LoneSigner(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
 # --- statements --------------------------------------------------------------------------------------
@@ -479,7 +487,9 @@ class Verifier:
 # --- a robot that speaks alone ------------------------------------------------------------------------
 
 HOLD_ROUNDS = PROOF_WINDOW + 2  # rounds of each neighbour's envelopes kept: a proof is at most this old
-_TOKENS_KEPT = 8  # the newest seqs' tokens a robot keeps to attach to its own messages
+# The newest seqs' tokens a robot keeps to attach to its own messages: a robot that retracts goes back to
+# the seq of its feasibility distance, which may be a few seqs old by then.
+_TOKENS_KEPT = 32
 
 
 class _Held:
@@ -504,13 +514,21 @@ class LoneSigner:
     """
 
     def __init__(
-        self, rid: int, roster: Roster, key: SigningKey, goal: int, *, verify_direct: bool = False
+        self,
+        rid: int,
+        roster: Roster,
+        key: SigningKey,
+        goal: int,
+        *,
+        verify_direct: bool = False,
+        verifier: Verifier | None = None,
     ) -> None:
         self.id = rid
         self.roster = roster
         self.key = key
         self.goal = goal
-        self.verifier = Verifier(roster, goal)
+        # shared by a process's robots and its StateBus: what one of them verified, none verifies again
+        self.verifier = verifier or Verifier(roster, goal)
         self.verify_direct = verify_direct  # also verify the chosen next hop's own signature
         self.counters: Counter[str] = Counter()  # claims refused and proofs failed, by reason
         self._held: dict[int, dict[int, _Held]] = {}  # neighbour -> round -> its envelope

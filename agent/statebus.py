@@ -320,8 +320,9 @@ class StateBus:
             # neighbour.
             from agent.batch_signing import BatchReader
 
-            assert self._signing is not None
-            reader = self._reader = BatchReader(self._signing.roster, self._goal)
+            signing = self._signing
+            assert signing is not None
+            reader = self._reader = BatchReader(signing.roster, self._goal, signing.verifier(self._goal))
         if not is_state_batch(payload):
             self.refused["batch_unsigned"] += 1
             return

@@ -284,11 +284,6 @@ def encode_envelope(signed: Proof, token: Token | None, proof: Proof | None) -> 
     return out
 
 
-def is_envelope(payload: bytes) -> bool:
-    """A signed envelope (not a bare 24-byte state message, not a batch)? By its tag after the header."""
-    return payload[1:5] == b"\xc4\x02" + ENVELOPE_TAG
-
-
 def _is_id(x: object) -> bool:
     return type(x) is int and 0 <= x < MAX_ROBOTS  # type() is int also refuses bool
 

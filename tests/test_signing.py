@@ -36,7 +36,6 @@ from agent.signing import (
     Verifier,
     encode_core,
     encode_envelope,
-    is_envelope,
     make_token,
     parse_core,
     sign_core,
@@ -120,7 +119,6 @@ def test_an_envelope_round_trips(creds):
     _, roster, keys = creds
     proof = sign_core(keys[0], roster, encode_core(0, encode(StateMessage(9, S, 0.0, seq=3)), None, [1]))
     payload = _envelope(roster, keys, proof=proof)
-    assert is_envelope(payload) and not is_envelope(encode(StateMessage(1, S, 1.0)))
     env = Verifier(roster, GOAL).open(payload, 1, 10, 0, check_sig=True)
     assert env.advert == Advert(1, StateMessage(10, S, 2.5, hops=1, seq=3), 0, frozenset({0, 2}))
     assert env.proof == proof and env.token is not None and env.token.seq == 3

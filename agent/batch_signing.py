@@ -89,7 +89,9 @@ class BatchReader:
         counts: Counter[str] = Counter()
         valid = [s for s, t in batch.evidence.tokens if self.take_token(Token(s, t))]
         seq = batch.msgs.seq
-        untokened = batch.sent & (seq > 0) & ~np.isin(seq, np.array(valid, np.int64))
+        untokened = batch.sent & (seq > 0)
+        for s in valid:  # a handful of seqs at most: the goal's newest ones
+            untokened &= seq != s
         if np.any(untokened):
             counts["seq_token"] += int(np.count_nonzero(untokened))
             batch = batch._replace(sent=batch.sent & ~untokened)

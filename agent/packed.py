@@ -19,7 +19,7 @@ import asyncio
 import bisect
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import numpy as np
@@ -145,7 +145,8 @@ class PackedAgents:
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
         self._top = 0
         # signed mode
-        self._hear_ids: Ints = np.zeros(0, np.int64)  # every robot a hosted robot hears, sorted
+        self._hears: Bools = np.zeros(0, bool)  # by robot id: does a hosted robot hear it
+        self._hosts: Bools = np.zeros(0, bool)  # by robot id: is it hosted here
         self._edge_keys: Ints = np.zeros(0, np.int64)  # (hosted id, neighbour id) of every edge, sorted
         self._lone: Ints = np.zeros(0, np.int64)  # remote robots heard that speak alone, sorted
         self._cert_rows: Ints = np.zeros(0, np.int64)  # positions of the hosted robots that hear one
@@ -218,7 +219,8 @@ class PackedAgents:
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
         owner, nbr = self.nodes.edges()
-        self._hear_ids = np.array(sorted(heard), np.int64)
+        self._hears = _mask(heard)
+        self._hosts = _mask(self.nodes.ids.tolist())
         self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
         self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
         self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
@@ -514,71 +516,61 @@ class PackedAgents:
         return (held is not None and held.core == proof.core) or self.signer.reader.verifier.core_ok(proof, j)
 
     def _check_batch(self, sample: Sample, batch: StateBatch) -> None:
-        """The claims of the rows this process's robots hear (agent/core/batch_evidence.py)."""
+        """The claims of the rows this process's robots hear (agent/core/batch_evidence.py), each by
+        where its next hop is: a robot alone (the proof the row carries), here (this process's own
+        rows of the round before the batch's, or the one before), the row's own signer (vouched), a
+        third process whose rows are held (those, as held over the last two rounds); else the
+        sender's signed word."""
         signer = self.signer
         assert signer is not None and batch.evidence is not None
-        rows = np.flatnonzero(sample.sent & np.isin(sample.ids, self._hear_ids))
+        reader, ev, held = signer.reader, batch.evidence, self._held
+        rows = np.flatnonzero(sample.sent & _lookup(self._hears, sample.ids))
         if not len(rows):
             return
-        m, n = sample.msgs, len(rows)
-        claims = Claims(sample.ids[rows], np.full(n, sample.round, np.int64), m.cost[rows], m.hops[rows],
-                        m.seq[rows], batch.evidence.next_hop[rows])  # fmt: skip
-        codes = check_claims(claims, no_proofs(n), signer.reader.goal)
-        needs = np.flatnonzero(codes == _NO_PROOF)
-        if len(needs):
-            self._check_proofs(sample, rows, claims, needs, batch.evidence, codes)
-        self._refuse(sample, rows, codes)
-
-    def _check_proofs(
-        self, sample: Sample, rows: Ints, claims: Claims, needs: Ints, ev: Evidence, codes: Codes
-    ) -> None:
-        """The verdicts of the rows that need a proof, by where their next hop is: a robot alone (the
-        proof they carry), here (this process's own rows of the rounds they may have used), their own
-        signer (vouched), another process's held rows; else the sender's signed word."""
-        signer = self.signer
-        assert signer is not None
-        reader, rnd, held = signer.reader, sample.round, self._held
-        nxt, senders = claims.next_hop[needs], claims.sender[needs]
-        carried = np.isin(senders, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
-        own = ~carried & np.isin(nxt, self.nodes.ids)
-        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(senders))
+        m, n, rnd = sample.msgs, len(rows), sample.round
+        nxt = ev.next_hop[rows]
+        claims = Claims(
+            sample.ids[rows], np.full(n, rnd, np.int64), m.cost[rows], m.hops[rows], m.seq[rows], nxt
+        )
+        carried = np.zeros(n, bool)
+        if ev.proofs:
+            carried = np.isin(claims.sender, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
+        own = ~carried & _lookup(self._hosts, nxt)
+        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(claims.sender[:1]))
         alone = ~carried & ~own & ~same & reader.alone[np.clip(nxt, 0, len(reader.alone) - 1)]
         inside = nxt < len(held.heard)
         third = ~carried & ~own & ~same & ~alone & inside & held.heard[np.where(inside, nxt, 0)]
-        codes[needs[~(carried | own | alone | third)]] = ADMITTED  # vouched, or on the sender's word
-        for e in needs[carried].tolist():
-            i, j = int(claims.sender[e]), int(claims.next_hop[e])
-            claim = Advert(i, sample.msgs.message(int(rows[e]), rnd), j, frozenset())
+        proofs = no_proofs(n)
+        self._own_proofs(proofs, claims, own, rnd - 1)
+        _held_proofs(proofs, claims, third, held.msgs)
+        codes = check_claims(claims, proofs, reader.goal)
+        codes[~(carried | own | alone | third) & (codes == _NO_PROOF)] = ADMITTED  # vouched, or its word
+        retry = (own | third) & (codes != ADMITTED)
+        if np.any(retry):  # a claim that used a row a round older
+            proofs = no_proofs(n)
+            self._own_proofs(proofs, claims, own & retry, rnd - 2)
+            _held_proofs(proofs, claims, third & retry, self._held_before)
+            codes[retry & (check_claims(claims, proofs, reader.goal) == ADMITTED)] = ADMITTED
+        for e in np.flatnonzero(carried).tolist():
+            i = int(claims.sender[e])
+            claim = Advert(i, m.message(int(rows[e]), rnd), int(nxt[e]), frozenset())
             codes[e] = VERDICTS.index(self._carried(claim, Proof(*ev.proofs[i])))
-        sub = needs[own]
-        if len(sub):
-            self._settle(claims, sub, [self._own_proofs(claims, sub, r) for r in (rnd - 1, rnd - 2)], codes)
-        sub = needs[third]
-        if len(sub):
-            self._settle(
-                claims, sub, [_held_proofs(claims, sub, m) for m in (held.msgs, self._held_before)], codes
-            )
+        self._refuse(sample, rows, codes)
 
-    def _settle(self, claims: Claims, sub: Ints, tries: list[Proofs | None], codes: Codes) -> None:
-        """Admitted if any of the proofs tried admits it; else the first try's reason."""
-        assert self.signer is not None
-        goal = self.signer.reader.goal
-        tried = [check_claims(_rows(claims, sub), p, goal) for p in tries if p is not None]
-        if tried:
-            codes[sub] = np.where(np.any(np.stack(tried) == ADMITTED, axis=0), ADMITTED, tried[0])
-
-    def _own_proofs(self, claims: Claims, sub: Ints, rnd: int) -> Proofs | None:
-        """This process's own rows of round rnd as the proofs of claims routed through them."""
+    def _own_proofs(self, proofs: Proofs, claims: Claims, mask: Bools, rnd: int) -> None:
+        """This process's own rows of round rnd as the proofs of the claims `mask` routed through them."""
         said_of = self._said.get(rnd)
-        if said_of is None or not len(said_of[0]) or not len(self._edge_keys):
-            return None
+        if said_of is None or not len(said_of[0]) or not len(self._edge_keys) or not np.any(mask):
+            return
         ids, said, _ = said_of
-        nxt, sender = claims.next_hop[sub], claims.sender[sub]
+        sub = np.flatnonzero(mask)
+        nxt = claims.next_hop[sub]
         pos = np.clip(np.searchsorted(ids, nxt), 0, len(ids) - 1)
-        keys = nxt * _SPAN + sender
+        keys = nxt * _SPAN + claims.sender[sub]
         at = np.clip(np.searchsorted(self._edge_keys, keys), 0, len(self._edge_keys) - 1)
-        return Proofs(ids[pos] == nxt, nxt, np.full(len(sub), rnd, np.int64), said.cost[pos], said.hops[pos],
-                      said.seq[pos], self._edge_keys[at] == keys)  # fmt: skip
+        proofs.present[sub], proofs.sender[sub], proofs.round[sub] = ids[pos] == nxt, nxt, rnd
+        proofs.cost[sub], proofs.hops[sub], proofs.seq[sub] = said.cost[pos], said.hops[pos], said.seq[pos]
+        proofs.hears[sub] = self._edge_keys[at] == keys
 
     def _carried(self, claim: Advert, proof: Proof) -> str | None:
         """check_claim on the proof a claim carries, then (only if it passes) its signature."""
@@ -610,7 +602,7 @@ class PackedAgents:
         nxt, seq, ids = out.next_hop[rows], out.said.seq[rows], self.nodes.ids[rows]
         tokens = [t for s in np.unique(seq[seq > 0]).tolist() if (t := signer.token(s)) is not None]
         proofs: dict[int, tuple[bytes, bytes]] = {}
-        for k in np.flatnonzero(np.isin(nxt, self._lone)).tolist():
+        for k in np.flatnonzero(np.isin(nxt, self._lone) if len(self._lone) else []).tolist():
             relay = self._relay.get(int(nxt[k]))
             if relay is not None:
                 proofs[int(ids[k])] = (relay.core, relay.sig)
@@ -689,20 +681,31 @@ VERDICTS = (
 _BATCH_REFUSALS = {"signature": "batch_signature", "signer": "batch_signer", "unsigned": "batch_unsigned"}
 
 
-def _rows(claims: Claims, sub: Ints) -> Claims:
-    c = claims
-    return Claims(c.sender[sub], c.round[sub], c.cost[sub], c.hops[sub], c.seq[sub], c.next_hop[sub])
+def _mask(ids: Iterable[int]) -> Bools:
+    """A lookup table by robot id: True for `ids`."""
+    ids = np.fromiter(ids, np.int64)
+    out = np.zeros(int(ids.max()) + 1 if len(ids) else 0, bool)
+    out[ids] = True
+    return out
 
 
-def _held_proofs(claims: Claims, sub: Ints, msgs: Messages) -> Proofs | None:
-    """The rows held from another process as proofs (assumed of the round before the claim's: held
-    within the last two rounds; whom they hear is not known, a documented limit)."""
+def _lookup(mask: Bools, ids: Ints) -> Bools:
+    """mask[ids], False for an id beyond it or none (-1)."""
+    inside = (ids >= 0) & (ids < len(mask))
+    out: Bools = inside.copy()
+    out[inside] = mask[ids[inside]]
+    return out
+
+
+def _held_proofs(proofs: Proofs, claims: Claims, mask: Bools, held: Messages) -> None:
+    """Rows held from a third process as the proofs of the claims `mask` routed through them: of the
+    round before the claim's, as far as this process knows (held within the last two rounds), and
+    whom they hear is not known there (a documented limit)."""
+    sub = np.flatnonzero(mask & (claims.next_hop < len(held.cost)))
     nxt = claims.next_hop[sub]
-    if not len(msgs.cost) or int(nxt.max()) >= len(msgs.cost):
-        return None
-    n = len(sub)
-    return Proofs(np.ones(n, bool), nxt, claims.round[sub] - 1, msgs.cost[nxt], msgs.hops[nxt], msgs.seq[nxt],
-                  np.ones(n, bool))  # fmt: skip
+    proofs.present[sub], proofs.sender[sub], proofs.round[sub] = True, nxt, claims.round[sub] - 1
+    proofs.cost[sub], proofs.hops[sub], proofs.seq[sub] = held.cost[nxt], held.hops[nxt], held.seq[nxt]
+    proofs.hears[sub] = True
 
 
 ACCOUNT_WAIT = 10.0  # [s] for the sources of a process's neighbours to announce themselves at start

@@ -5,6 +5,7 @@ format's decoder refuses what is not a batch, row by row where it can."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import subprocess
 import sys
@@ -281,19 +282,24 @@ def test_what_is_not_a_batch_is_refused_whole(payload: bytes) -> None:
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signed", [True, False], ids=["signed", "insecure"])
+def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: Path, signed: bool) -> None:
     """fig5_simple's 275 robots in processes of 137, 137 and 1: two batches and a one-robot process
-    (scalar node, its own key) that hears its packed neighbours through StateBus."""
+    (scalar node, its own key) that hears its packed neighbours through StateBus. Signed (the
+    default): signed batches and envelopes, each process its own signer, and nothing refused."""
     out = tmp_path / "mixed"
     proc = subprocess.run(
         [*SWARMPATH, "run", "fig5_simple", "--out", str(out), "--verify", "--swarm", "mixed",
-         "--agents-per-process", "137"],
+         "--agents-per-process", "137", *([] if signed else ["--insecure"])],
         check=False, capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert_gone(logged_pids(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "3 agent processes" in proc.stdout
     assert "verify: all 275 robots match" in proc.stdout
+    assert (out / "creds" / "roster.json").exists() == signed
+    totals = json.loads((out / "result.json").read_text())["totals"]
+    assert totals["bad"] == 0, totals["bad_reasons"]
 
 
 def _signers(tmp_path: Path, parts: list[list[int]], goal: int) -> list[BatchSigner]:

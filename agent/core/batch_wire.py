@@ -151,7 +151,7 @@ def _evidence(fields: list[object], ids: Ints, n: int) -> Evidence:
             raise BatchError("token")
         tokens.append((t[0], t[1]))
     proofs: dict[int, tuple[bytes, bytes]] = {}
-    row_ids = set(ids.tolist())
+    row_ids = set(ids.tolist()) if lists[1] else set()
     for p in lists[1]:
         if type(p) is not list or len(p) != 3 or type(p[0]) is not int or p[0] not in row_ids:
             raise BatchError("proof")

@@ -10,6 +10,7 @@ the tokens: a row whose seq has no valid token is dropped), then the claims of t
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from collections.abc import Container
 
@@ -69,7 +70,9 @@ class BatchReader:
         return 0 <= j < len(self.alone) and bool(self.alone[j])
 
     def batch_bytes(self, body: bytes) -> bytes:
-        return self._context + body
+        """What a batch's signature signs: the context, then a digest of the batch (SHA-256 runs in
+        hardware here, where Ed25519 would hash a batch of thousands of rows twice itself)."""
+        return self._context + hashlib.sha256(body).digest()
 
     def open(self, payload: bytes, run: tuple[int, int]) -> tuple[StateBatch, Counter[str]]:
         """The batch of run's publisher, checked whole (BatchError: refused), its rows without a valid

@@ -50,6 +50,12 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="zenoh: give up this long after the start",
     )
     add_agent_args(p)
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="zenoh: plain tcp, no certificates, nothing signed: ANY process on this machine can join the "
+        "run, forge robots' states and change the world (default: per-run credentials in DIR/creds)",
+    )
     p.set_defaults(func=_cmd_run)
 
 
@@ -108,6 +114,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.zconfig import add_zenoh_args
+    from deploy.launch import credentials
 
     p = sub.add_parser(
         "world",
@@ -126,6 +133,7 @@ def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_swarm_arg(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
+    credentials.add_run_arg(p, credentials.WORLD)
     p.set_defaults(func=_cmd_world)
 
 
@@ -159,6 +167,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.agent_process import add_agent_args, parse_ids
     from agent.zconfig import add_zenoh_args
+    from deploy.launch import credentials
     from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
     p = sub.add_parser(
@@ -172,6 +181,7 @@ def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     add_agent_args(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
+    credentials.add_run_arg(p, None)  # the identities of the run's processes that host --ids
     p.set_defaults(func=_cmd_agents)
 
 
@@ -182,6 +192,7 @@ def _cmd_agents(args: argparse.Namespace) -> int:
 
 
 def _add_monitor(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from deploy.launch import credentials
     from deploy.observe.monitor import add_monitor_args
 
     p = sub.add_parser(
@@ -189,6 +200,7 @@ def _add_monitor(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> No
         help="observe a swarm, start it, decide convergence, write result.json and network.png",
     )
     add_monitor_args(p)
+    credentials.add_run_arg(p, credentials.MONITOR)
     p.set_defaults(func=_cmd_monitor)
 
 
@@ -269,9 +281,11 @@ def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def _add_inject(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from deploy.launch import credentials
     from deploy.observe.faults import add_inject_parser
 
     add_inject_parser(sub)
+    credentials.add_run_arg(sub.choices["inject"], credentials.OPERATOR)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -301,6 +315,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "run", None) is not None and args.run_as is not None:
+        from deploy.launch import credentials
+
+        try:
+            credentials.apply_run(args)  # --run DIR: the connection flags of its identity in that run
+        except credentials.RunError as exc:
+            print(f"swarmpath: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     try:
         code: int = args.func(args)
         return code

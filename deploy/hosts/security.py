@@ -13,7 +13,9 @@ common name is a subject, and a subject may do only what its role grants (ROLE_G
 - a robot's agent process may put its own state and report keys, declare its own liveliness token,
   ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every robot
   needs (all states, the mission, ...);
-- the world serves and publishes under world/**; the monitor reads everything and writes control/**;
+- the world serves and publishes under world/**; the monitor reads everything, asks the world anything
+  (its admin operations, ground truth) and writes control/**; so does a local run's operator (inject,
+  the view); nobody else may do any of these;
 - routers (the links between hosts) may pass everything.
 
 A router filters what crosses it, in both directions: "ingress" is what a client sends to the router
@@ -157,6 +159,9 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("learn", "all", None),
     ),
 }
+# The operator of a local run (`swarmpath inject`, the view) watches and acts as the monitor does: it
+# reads everything, asks the world's admin operations and ground truth, and controls robots.
+ROLE_GRANTS["operator"] = ROLE_GRANTS["monitor"]
 
 
 class Subject(Protocol):

@@ -20,6 +20,11 @@ from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
+INSECURE_WARNING = (
+    "swarmpath: WARNING: --insecure: plain tcp, no certificates, nothing signed: any process on this "
+    "machine can join this run, forge any robot's state, kill robots and change the world"
+)
+
 
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
@@ -92,7 +97,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
 
     from deploy.launch.progress import Progress
     from deploy.launch.supervisor import LaunchError
-    from deploy.launch.swarm import SwarmOptions, run_swarm
+    from deploy.launch.swarm import SwarmOptions, added_ids, run_swarm
 
     opts = SwarmOptions(
         agents_per_process=args.agents_per_process,
@@ -104,14 +109,23 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
         max_wait=args.max_wait,
         swarm=args.swarm,
         session_per_agent=args.session_per_agent,
+        insecure=args.insecure,
         **({} if args.nice is None else {"nice": args.nice}),
     )
+    if opts.insecure:
+        print(INSECURE_WARNING, file=sys.stderr, flush=True)
+    ids = list(range(len(scenario.robots)))
     progress = Progress(len(scenario.robots))
     try:
         with _failure_written(args.out, world, "zenoh"):  # what the monitor, if it ran, could not say
             run = asyncio.run(
                 run_swarm(
-                    str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
+                    str(scenario_arg),
+                    ids,
+                    args.out,
+                    opts,
+                    added=added_ids(scenario.events, len(ids)),
+                    on_progress=progress,
                 )
             )
     except LaunchError as exc:
@@ -196,6 +210,7 @@ def demo_command(args: argparse.Namespace) -> int:
         swarm="demo",
         session_per_agent=False,
         nice=None,
+        insecure=False,
     )
     import time
 

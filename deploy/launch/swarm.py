@@ -1,10 +1,12 @@
 """A whole swarm on this host over Zenoh: router, world service, monitor and agent processes.
 
 run_swarm() is what `swarmpath run --transport zenoh`, `swarmpath demo` and the benchmark use. It
-starts a router on a free loopback port; once it is ready, the world service and every agent process
-at once (the agents wait for the world); once the world is ready, the monitor. The monitor starts the
-swarm once all robots are alive and exits when it has written result.json. Every process is ended on
-the way out, whatever the way out is.
+makes the run's credentials (deploy/launch/credentials.py: a CA of its own, a certificate and a Zenoh
+config per process, the agents' signing keys) and starts a router on a free loopback port, tls with
+mTLS and the access control (plain tcp, nothing signed, with `insecure`); once it is ready, the world
+service and every agent process at once (the agents wait for the world); once the world is ready, the
+monitor. The monitor starts the swarm once all robots are alive and exits when it has written
+result.json. Every process is ended on the way out, whatever the way out is.
 """
 
 from __future__ import annotations
@@ -16,12 +18,14 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from agent.agent_process import AgentOptions, agent_options
+from deploy.launch import credentials
+from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
 from deploy.launch.supervisor import (
     Child,
@@ -32,6 +36,7 @@ from deploy.launch.supervisor import (
     free_port,
     python_argv,
 )
+from sim_world.events import AddRobots, Event
 
 RouterPortAttempts = 3
 STARTUP_TICK = 10.0  # [s] between start-up progress lines
@@ -49,6 +54,8 @@ class SwarmOptions(AgentOptions):
     # Agents run this much lower in CPU priority than router, world and monitor on the same host: on 2
     # cores, hundreds of one-robot processes otherwise starved the router and the monitor.
     nice: int = field(default=5, kw_only=True)
+    # Plain tcp, no certificates, nothing signed: any process on this machine may join the run.
+    insecure: bool = field(default=False, kw_only=True)
 
 
 @dataclass
@@ -63,6 +70,40 @@ class SwarmRun:
 def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
     k = max(1, per_process)
     return [ids[i : i + k] for i in range(0, len(ids), k)]
+
+
+def added_ids(events: Sequence[Event], first: int) -> list[list[int]]:
+    """The ids each add event gives its robots, in order (they continue from first, never reused)."""
+    out = []
+    for ev in events:
+        if isinstance(ev, AddRobots):
+            out.append(list(range(first, first + len(ev.robots))))
+            first += len(ev.robots)
+    return out
+
+
+@dataclass
+class ProcessPlan:
+    """The agent processes of a run, the later ones (robots that events add) named up front, so that
+    their credentials exist before the router starts."""
+
+    first: list[tuple[str, list[int]]]  # (identity, ids) started at launch
+    later: list[tuple[str, list[int]]]  # started when the monitor says their robots were added
+
+    @classmethod
+    def of(cls, ids: list[int], added: Sequence[list[int]], per_process: int) -> ProcessPlan:
+        first = id_groups(ids, per_process)
+        later = [g for new in added for g in id_groups(new, per_process)]
+        named = [(agent_cn(k, g), g) for k, g in enumerate(first + later)]
+        return cls(named[: len(first)], named[len(first) :])
+
+    def take(self, new_ids: list[int]) -> tuple[list[tuple[str, list[int]]], list[int]]:
+        """The planned processes of robots new_ids (no longer pending), and the ids none was planned for."""
+        new = set(new_ids)
+        due = [p for p in self.later if set(p[1]) <= new]
+        self.later = [p for p in self.later if p not in due]
+        planned = {i for _, g in due for i in g}
+        return due, sorted(new - planned)
 
 
 def agent_process_argv(
@@ -103,20 +144,35 @@ async def run_swarm(
     out_dir: Path,
     opts: SwarmOptions = SwarmOptions(),
     *,
+    added: Sequence[list[int]] | None = None,
     on_progress: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> SwarmRun:
     """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/.
+    `added`: the ids of the robots each of its add events brings (None: read from the scenario).
     Raises LaunchError (deploy/launch/supervisor.py) if it cannot: too many processes asked for, or a
     process that exited or did not get ready within opts.ready_timeout."""
     layout = choose_layout(len(robot_ids), opts.agents_per_process, this_machine(), force=opts.force)
     out_dir.mkdir(parents=True, exist_ok=True)
     state = out_dir / "state"  # the world's journal: a new run starts a new world
     shutil.rmtree(state, ignore_errors=True)
+    (out_dir / credentials.RUN_FILE).unlink(missing_ok=True)  # written again once the router listens
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
+    if added is None:
+        from sim_world.scenario import load_scenario
 
-    def agents_argv(ids: list[int], conn: list[str]) -> list[str]:
+        added = added_ids(load_scenario(scenario).events, max(robot_ids, default=-1) + 1)
+    plan = ProcessPlan.of(robot_ids, added, layout.per_process)
+    creds: RunCredentials | None = None
+    if opts.insecure:
+        shutil.rmtree(out_dir / credentials.CREDS_DIR, ignore_errors=True)
+    else:
+        note("phase", {"text": "making the run's credentials"})
+        creds = credentials.make_credentials(out_dir, opts.swarm, plan.first + plan.later)
+
+    def agents_argv(cn: str, ids: list[int]) -> list[str]:
+        conn = _conn(creds, endpoint, cn, agent=True)
         return agent_process_argv(opts, ids, layout.per_process, conn, opts.ready_timeout)
 
     def on_line(child: Child, line: str) -> None:
@@ -127,18 +183,22 @@ async def run_swarm(
 
     async with Supervisor(out_dir / "logs", on_line=on_line) as sup:
         for attempt in range(RouterPortAttempts):
-            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            endpoint = f"{'tcp' if creds is None else 'tls'}/{credentials.HOST}:{free_port()}"
+            router = ["--listen", endpoint, "--stdin-eof-exit"]
+            if creds is not None:
+                creds.write_configs(endpoint)
+                router += creds.client_argv(ROUTER)
             try:
                 await sup.start(
                     f"router-{attempt}" if attempt else "router",
-                    python_argv("deploy.cli", "router", "--listen", endpoint, "--stdin-eof-exit"),
+                    python_argv("deploy.cli", "router", *router),
                     timeout=opts.ready_timeout,
                 )
                 break
             except ChildFailed:  # the port was taken in between: try another one
                 if attempt == RouterPortAttempts - 1:
                     raise
-        conn = ["--connect", endpoint]
+        credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
         note("phase", {"text": "starting the world service"})
         world = await sup.spawn(
             "world",
@@ -149,7 +209,7 @@ async def run_swarm(
                 "--swarm",
                 opts.swarm,
                 "--stdin-eof-exit",
-                *conn,
+                *_conn(creds, endpoint, WORLD),
                 "--state",
                 str(state),
             ),
@@ -157,8 +217,7 @@ async def run_swarm(
         # The agents start at once: their interpreters, imports and sessions come up while the world
         # loads the scenario, and they wait for its liveliness token as long as we wait for them.
         note("phase", {"text": layout.describe(len(robot_ids))})
-        groups = id_groups(robot_ids, layout.per_process)
-        agents = [await sup.spawn(f"agents-{k}", agents_argv(g, conn)) for k, g in enumerate(groups)]
+        agents = [await sup.spawn(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
         ready = [0]
 
         def on_ready(k: int) -> None:
@@ -184,7 +243,7 @@ async def run_swarm(
                     str(opts.ready_timeout),
                     "--stdin-eof-exit",
                     *(["--events"] if opts.events else []),
-                    *conn,
+                    *_conn(creds, endpoint, MONITOR),
                 ),
                 timeout=opts.ready_timeout,
             )
@@ -196,9 +255,14 @@ async def run_swarm(
         while (line := await monitor.lines.get()) is not None:
             kind, _, data = line.partition(" ")
             if kind == "spawn":  # robots added by an event: their agents join the running swarm
-                new_ids = json.loads(data)["ids"]
-                for g in id_groups(new_ids, layout.per_process):
-                    child = await sup.spawn(f"agents-{len(agents)}", agents_argv(g, conn))
+                due, unplanned = plan.take(json.loads(data)["ids"])
+                if unplanned and creds is None:
+                    due += [(agent_cn(len(agents), g), g) for g in id_groups(unplanned, layout.per_process)]
+                elif unplanned:
+                    text = f"robots {unplanned} were added, but this run has no credentials for them"
+                    note("phase", {"text": text})
+                for cn, g in due:
+                    child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g))
                     agents.append(child)
                     sup.watch_ready(child, opts.ready_timeout)
             if kind in ("converged", "gave_up"):
@@ -212,26 +276,39 @@ async def run_swarm(
     return SwarmRun(result, closing, startup_s, len(agents), status)
 
 
-def agents_command(args: argparse.Namespace) -> int:
-    """`swarmpath agents`: start robots on this host, print `ready` when all are, end them on a stop."""
-    from agent.lifecycle import stop_event
-    from agent.zconfig import zenoh_argv
+def _conn(creds: RunCredentials | None, endpoint: str, cn: str, *, agent: bool = False) -> list[str]:
+    """A child's connection flags: its identity's config (and an agent's signing material), or, in an
+    insecure run, the router's plain endpoint."""
+    if creds is None:
+        return ["--connect", endpoint]
+    return creds.agent_argv(cn) if agent else creds.client_argv(cn)
 
+
+def agents_command(args: argparse.Namespace) -> int:
+    """`swarmpath agents`: start robots on this host, print `ready` when all are, end them on a stop.
+    With --run DIR, one process per agent identity of that run that hosts the robots asked for."""
+    from agent.lifecycle import stop_event
+
+    try:
+        procs = _agent_processes(args)
+    except credentials.RunError as exc:
+        print(f"agents: {exc}", file=sys.stderr)
+        return 2
+    except LaunchError as exc:
+        print(f"agents: {exc}", file=sys.stderr)
+        return exc.exit_status
     opts = agent_options(args)
-    conn = zenoh_argv(args)
+    per_process = max(len(ids) for ids, _ in procs)
 
     async def main() -> int:
         stop = stop_event(stdin_eof_exit=args.stdin_eof_exit)
-        layout = choose_layout(len(args.ids), args.agents_per_process, this_machine(), force=args.force)
-        print(f"agents: {layout.describe(len(args.ids))}", file=sys.stderr, flush=True)
-        groups = id_groups(args.ids, layout.per_process)
         ensure_bytecode()
         async with Supervisor(None) as sup:
             children = [
                 await sup.spawn(
-                    f"agents-{k}", agent_process_argv(opts, g, layout.per_process, conn, args.ready_timeout)
+                    f"agents-{k}", agent_process_argv(opts, g, per_process, conn, args.ready_timeout)
                 )
-                for k, g in enumerate(groups)
+                for k, (g, conn) in enumerate(procs)
             ]
             await sup.wait_all_ready(children, args.ready_timeout)
             print(f"ready {len(args.ids)} agents in {len(children)} processes", flush=True)
@@ -249,3 +326,18 @@ def agents_command(args: argparse.Namespace) -> int:
         return exc.exit_status
     except KeyboardInterrupt:
         return 130
+
+
+def _agent_processes(args: argparse.Namespace) -> list[tuple[list[int], list[str]]]:
+    """The processes `swarmpath agents` starts: (robot ids, connection flags) each."""
+    from agent.zconfig import zenoh_argv
+
+    conn = zenoh_argv(args)
+    if args.run is not None:
+        run = credentials.run_of(args)
+        if run.creds is not None:
+            return credentials.hosting(run, args.ids)
+        conn = ["--connect", run.endpoint]
+    layout = choose_layout(len(args.ids), args.agents_per_process, this_machine(), force=args.force)
+    print(f"agents: {layout.describe(len(args.ids))}", file=sys.stderr, flush=True)
+    return [(g, conn) for g in id_groups(args.ids, layout.per_process)]

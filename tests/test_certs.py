@@ -1,14 +1,18 @@
-"""`swarmpath certs`: a CA and one certificate per identity; keys 0600; no silent overwrite."""
+"""`swarmpath certs`: a CA and one certificate per identity, each agent process's signing key and the
+roster; keys 0600; no silent overwrite."""
 
 from __future__ import annotations
 
+import json
 import stat
 from pathlib import Path
 
 import pytest
 from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from agent.signing import ROSTER_NAME, Roster, SigningKey
 from deploy.cli import main as cli_main
 from deploy.hosts.certs import (
     CertError,
@@ -19,7 +23,7 @@ from deploy.hosts.certs import (
     issue_for_inventory,
     read_pair,
 )
-from deploy.hosts.inventory import load_inventory
+from deploy.hosts.inventory import identities, load_inventory
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "deploy" / "inventory.example.toml"
 
@@ -153,3 +157,30 @@ def test_cli(tmp_path, capsys):
     assert "world.key: cannot read the private key" in err and "Traceback" not in err
     assert cli_main(["certs", "--inventory", str(EXAMPLE), "--out", str(out), "--force"]) == 0
     assert "created a new CA" in capsys.readouterr().out
+
+
+def test_signing_material_for_every_agent_process(issued):
+    out, report = issued
+    roster = Roster.load(out / ROSTER_NAME)
+    agents = [i for i in identities(load_inventory(EXAMPLE)) if i.role == "agents"]
+    assert list(roster.signers) == [i.cn for i in agents] and not report.signing_kept
+    raw = serialization.Encoding.Raw, serialization.PublicFormat.Raw
+    for ident in agents:
+        assert roster.ids_of(ident.cn) == ident.robots
+        key = out / f"{ident.cn}.sign"
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600
+        assert SigningKey.load(key).public == roster.key_of(ident.cn).public_bytes(*raw)
+
+
+def test_a_roster_that_no_longer_matches_is_not_overwritten_without_force(tmp_path):
+    inv = load_inventory(EXAMPLE)
+    issue_for_inventory(inv, tmp_path)
+    assert issue_for_inventory(inv, tmp_path).signing_kept
+    roster = json.loads((tmp_path / ROSTER_NAME).read_text())
+    roster["signers"][0]["ids"] = [0]  # as if the inventory had moved robots between processes
+    (tmp_path / ROSTER_NAME).write_text(json.dumps(roster))
+    with pytest.raises(CertError, match=r"roster.json: exists but no longer matches .*--force"):
+        issue_for_inventory(inv, tmp_path)
+    before = (tmp_path / "robot-100.sign").read_text()
+    assert not issue_for_inventory(inv, tmp_path, force=True).signing_kept
+    assert (tmp_path / "robot-100.sign").read_text() != before

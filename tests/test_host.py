@@ -15,8 +15,9 @@ import pytest
 from child_output import ChildOutput, starts
 from processes import assert_gone, logged_pids
 
+from deploy.hosts.certs import issue_for_inventory
 from deploy.hosts.host import HostOptions, plan_slots
-from deploy.hosts.inventory import load_inventory
+from deploy.hosts.inventory import InventoryError, load_inventory
 from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario
@@ -61,6 +62,22 @@ def test_plan_gives_each_child_its_config_and_the_routers_endpoints(tmp_path):
     assert patient[patient.index("--ready-timeout") + 1] == "42.0"
     cfg = json.loads(Path(agents[agents.index("--cfg") + 1]).read_text())
     assert cfg["mode"] == "client" and cfg["connect"]["endpoints"] == [str(inv.host("a").endpoint)]
+
+
+def test_a_tls_hosts_agents_sign_with_their_own_key(tmp_path):
+    text = tmp_path / "inventory.toml"
+    text.write_text(
+        INVENTORY.format(scenario=SCENARIO, port=free_port())
+        .replace('mode = "tcp"', 'mode = "tls"\ncert_dir = "certs"')
+        .replace("tcp/127.0.0.1", "tls/127.0.0.1")
+    )
+    inv = load_inventory(text)
+    with pytest.raises(InventoryError, match="no roster.json in .*swarmpath certs"):
+        plan_slots(inv, "a", HostOptions(out=tmp_path / "out"))
+    issue_for_inventory(inv, tmp_path / "certs")
+    agents = plan_slots(inv, "a", HostOptions(out=tmp_path / "out"))[3].argv
+    assert agents[agents.index("--roster") + 1] == str(tmp_path / "certs" / "roster.json")
+    assert agents[agents.index("--sign-key") + 1] == str(tmp_path / "certs" / "agents-a-1.sign")
 
 
 def start_host(tmp: Path) -> subprocess.Popen:

@@ -9,11 +9,15 @@ name (CN), which is also the name the routers' access control knows it by:
     robot-<id>.crt/.key             one agent process that is one robot: client auth
     agents-<host>-<k>.crt/.key      an agent process that hosts several robots (agents_per_process > 1)
     world.crt/.key, monitor.crt/.key
+    robot-<id>.sign, agents-<host>-<k>.sign   an agent process's Ed25519 signing key (agent/signing.py)
+    roster.json                     public: every agent process's signing key and the robots it hosts
 
 Keys are ECDSA P-256 (rustls, which Zenoh uses, accepts them), written 0600. Re-running keeps the CA and
 every certificate that still matches the inventory, issues the missing ones, and refuses (CertError) to
 replace one that no longer matches (e.g. a host's address changed) unless force=True, which re-creates
-everything, the CA included.
+everything, the CA included. The signing keys are kept while the roster names exactly the inventory's
+agent processes; a roster that no longer matches is refused in the same way (a new CA: new keys too).
+A host needs only its own processes' keys and certificates, ca.crt and roster.json.
 """
 
 from __future__ import annotations
@@ -33,6 +37,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from agent.signing import ROSTER_NAME, SIGN_SUFFIX, Roster, SigningKey, write_signing_material
 from deploy.hosts.inventory import Inventory, InventoryError, identities, load_inventory, router_names
 from deploy.hosts.security import CA_NAME, ca_path, cert_path, key_path
 
@@ -61,6 +66,7 @@ class CertReport:
     issued: list[str] = field(default_factory=list)  # CNs written this time
     kept: list[str] = field(default_factory=list)  # CNs already there and still matching
     ca_created: bool = False
+    signing_kept: bool = False  # the signing keys and roster were there and still match
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -317,7 +323,37 @@ def inventory_specs(inv: Inventory) -> list[CertSpec]:
 def issue_for_inventory(
     inv: Inventory, out_dir: Path, *, force: bool = False, days: int = LEAF_DAYS
 ) -> CertReport:
-    return issue(inventory_specs(inv), out_dir, force=force, ca_cn=f"swarmpath CA ({inv.swarm})", days=days)
+    """The certificates of every identity, and the agent processes' signing material beside them."""
+    report = issue(inventory_specs(inv), out_dir, force=force, ca_cn=f"swarmpath CA ({inv.swarm})", days=days)
+    signers = [(i.cn, list(i.robots)) for i in identities(inv) if i.role == "agents"]
+    report.signing_kept = not (force or report.ca_created) and _signing_matches(Path(out_dir), signers)
+    if not report.signing_kept:
+        write_signing_material(out_dir, signers, inv.swarm)
+    return report
+
+
+def _signing_matches(out_dir: Path, signers: list[tuple[str, list[int]]]) -> bool:
+    """Does out_dir hold a roster of exactly these signers and each one's key? False if it holds none;
+    CertError if it holds another one (the inventory changed: re-running must not swap keys silently)."""
+    path = out_dir / ROSTER_NAME
+    if not path.exists():
+        return False
+    try:
+        roster = Roster.load(path)
+        have = {cn: list(roster.ids_of(cn)) for cn in roster.signers}
+        raw = serialization.Encoding.Raw, serialization.PublicFormat.Raw
+        keys_ok = all(
+            SigningKey.load(out_dir / f"{cn}{SIGN_SUFFIX}").public == roster.key_of(cn).public_bytes(*raw)
+            for cn in have
+        )
+    except (OSError, ValueError) as e:
+        raise CertError(f"{path}: cannot read the signing material: {e}") from None
+    if have != {cn: sorted(ids) for cn, ids in signers} or not keys_ok:
+        raise CertError(
+            f"{path}: exists but no longer matches the inventory's agent processes; "
+            "use --force to re-create everything"
+        )
+    return True
 
 
 def certs_command(args: argparse.Namespace) -> int:
@@ -336,7 +372,10 @@ def certs_command(args: argparse.Namespace) -> int:
         print(f"swarmpath: error: {e}", file=sys.stderr)
         return 2
     what = "created a new CA" if report.ca_created else "kept the CA"
-    print(f"{report.out_dir}: {what}; issued {len(report.issued)} certificates, kept {len(report.kept)}")
+    signing = "kept the signing keys" if report.signing_kept else "wrote new signing keys and roster.json"
+    print(
+        f"{report.out_dir}: {what}; issued {len(report.issued)} certificates, kept {len(report.kept)}; {signing}"
+    )
     if inv.security.cert_dir is not None and Path(out).resolve() != inv.security.cert_dir:
         print(f"note: the inventory's security.cert_dir is {inv.security.cert_dir}; the configs point there")
     print(f"keep {key_path(report.out_dir, CA_NAME)} off the robots: it can issue any identity")

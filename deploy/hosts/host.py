@@ -5,7 +5,9 @@
 In plan order (deploy.hosts.inventory.plan_host), each kind only once the one before said `ready`: the
 host's router (listening on its inventory endpoints, linked to the routers of its `connect` hosts), the
 world service, the agent processes (all at once), the monitor. Every child gets the Zenoh config the
-inventory gives it (DIR/cfg/<name>.json5: mTLS identity, endpoints, lease), logs to DIR/logs/<name>.log,
+inventory gives it (DIR/cfg/<name>.json5: mTLS identity, endpoints, lease), and in a tls deployment an
+agent process also its signing key and the roster (`swarmpath certs` wrote them beside the
+certificates: the robots sign what they advertise); it logs to DIR/logs/<name>.log,
 runs in a process group of its own and ends when this process ends (stdin pipe + --stdin-eof-exit).
 
 Supervision: a router, world or agent process that exits is started again (at most RESTARTS times in
@@ -32,6 +34,7 @@ from typing import Any, Self, TypeVar
 
 from agent.agent_process import AgentOptions, add_round_args
 from agent.flags import positive_seconds, seconds
+from agent.signing import ROSTER_NAME, SIGN_SUFFIX
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
 
@@ -78,13 +81,27 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
     if p.kind == "agents":
         agent_flags = dataclasses.replace(opts.agents, swarm=inv.swarm).argv(list(p.robots))
         waits = ["--ready-timeout", str(opts.ready_timeout or READY_TIMEOUT["agents"])]
-        return python_argv("agent.agent_process", *agent_flags, *waits, *common)
+        return python_argv("agent.agent_process", *agent_flags, *waits, *common, *_signing(inv, p))
     if p.kind == "monitor":
         return python_argv(
             "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",
             "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.start_timeout), *common,
         )  # fmt: skip
     raise ValueError(f"unknown process kind {p.kind!r}")
+
+
+def _signing(inv: Inventory, p: Process) -> list[str]:
+    """An agent process's signed mode (tls deployments): the roster and its own key from cert_dir."""
+    cert_dir = inv.security.cert_dir
+    if not inv.security.tls or cert_dir is None:
+        return []
+    roster, key = cert_dir / ROSTER_NAME, cert_dir / f"{p.identity.cn}{SIGN_SUFFIX}"
+    for path in (roster, key):
+        if not path.is_file():
+            raise InventoryError(
+                "security.cert_dir", f"no {path.name} in {cert_dir}: run `swarmpath certs` again"
+            )
+    return ["--roster", str(roster), "--sign-key", str(key)]
 
 
 def plan_slots(inv: Inventory, name: str, opts: HostOptions) -> list[_Slot]:

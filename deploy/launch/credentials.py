@@ -95,9 +95,6 @@ class RunCredentials:
         fixed = [Identity(WORLD, "world"), Identity(MONITOR, "monitor"), Identity(OPERATOR, "operator")]
         return [*fixed, *self.agents]
 
-    def agent_of(self, robot: int) -> Identity | None:
-        return next((a for a in self.agents if robot in a.robots), None)
-
     def write_configs(self, endpoint: str) -> None:
         """Every identity's Zenoh config for a router at endpoint (again when the port changes)."""
         acl = security.access_control(self.identities(), Keys(self.swarm))
@@ -113,7 +110,6 @@ def make_credentials(
 ) -> RunCredentials:
     """A fresh out_dir/creds for a run of swarm whose agent processes are agents [(cn, ids), ...]."""
     from agent.signing import write_signing_material
-
     from deploy.hosts.certs import CertSpec, issue
 
     creds = Path(out_dir) / CREDS_DIR
@@ -232,9 +228,8 @@ def run_of(args: argparse.Namespace) -> RunInfo:
 def hosting(run: RunInfo, ids: Sequence[int]) -> list[tuple[list[int], list[str]]]:
     """`swarmpath agents --run`: the run's agent processes that host robots ids, as (their ids, their
     connection flags); RunError if ids ask for part of a packed process (its identity is all of it)."""
-    from agent.signing import Roster
-
     from agent.agent_process import id_spec
+    from agent.signing import Roster
 
     assert run.creds is not None
     try:
@@ -243,7 +238,7 @@ def hosting(run: RunInfo, ids: Sequence[int]) -> list[tuple[list[int], list[str]
         raise RunError(f"{run.creds / ROSTER_FILE}: cannot read the roster ({exc})") from None
     creds = RunCredentials(run.creds, run.swarm, ())
     want, out = set(ids), []
-    for cn in roster.signers():
+    for cn in roster.signers:
         hosted = list(roster.ids_of(cn))
         if not want & set(hosted):
             continue

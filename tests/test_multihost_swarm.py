@@ -5,7 +5,8 @@
     h2 "c": router c (linked to a over mTLS), robots 16-31 in one agent process
 
 Checked against the centralized reference planner, robot by robot:
-1. the monitor's result.json (over mTLS and the routers' access control);
+1. the monitor's result.json (over mTLS and the routers' access control, the robots signing what they
+   advertise);
 2. with a forger holding c's real certificate re-publishing b's robots' states with cost 0, and a
    client with a certificate of another CA: the tree is still the reference;
 3. c's cable cut: c's robots drop out (lease), the others' tree is the reference without c's robots;
@@ -27,6 +28,7 @@ from netns import NetnsLab, _pids_in, sweep_stale, unavailable_reason
 from worlds import random_scenario
 
 from deploy.hosts.certs import CertSpec, issue, issue_for_inventory
+from deploy.hosts.host import HostOptions, plan_slots
 from deploy.hosts.inventory import load_inventory
 from sim_world.reference import compare, plan
 from sim_world.scenario import parse_scenario
@@ -157,6 +159,8 @@ def test_three_hosts_over_mtls_forgery_partition_and_heal(lab, record_property):
     converged_s = time.monotonic() - t0
     tls = json.loads((lab.root / "b" / "cfg" / "agents-0.json5").read_text())["transport"]["link"]["tls"]
     assert tls["enable_mtls"] and tls["connect_certificate"].endswith("agents-b-0.crt")
+    signed = plan_slots(lab.inv, "b", HostOptions(out=lab.root / "plan"))[-1].argv  # as `host` started it
+    assert signed[signed.index("--sign-key") + 1].endswith("agents-b-0.sign") and "--roster" in signed
 
     # --- forgery: c's own certificate lying about b's robots, and a certificate of another CA ---------
     rogue = lab.root / "rogue"

@@ -22,13 +22,13 @@ from agent.batch_signing import BatchReader, BatchSigner
 from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError, Evidence, decode_batch, encode_batch
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import Mission, SensorReading
-from agent.core.wire import is_state_batch
+from agent.core.types import Mission, SafetyClass, SensorReading, StateMessage
+from agent.core.wire import encode, is_state_batch
 from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents
 from agent.runtime import AgentConfig
-from agent.signing import Roster, SigningKey, make_token, write_signing_material
+from agent.signing import Roster, SigningKey, encode_core, make_token, write_signing_material
 from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
@@ -436,3 +436,36 @@ def test_malformed_evidence_refuses_the_batch(lists: list[object]) -> None:
     fields = [b"SB", 2, 1, *cols, b"\xff\xff\xff\xff" * 2, lists, bytes(64)]
     with pytest.raises(BatchError):
         decode_batch(msgpack.packb(fields), 10, 11)
+
+
+def test_statebus_gets_a_packed_neighbours_rows_as_the_envelopes_they_stand_for(tmp_path: Path) -> None:
+    """lone_rows: each watched row with its cert as its signed core and its token; vouched for by the
+    batch's signer when its next hop is of that signer, left to the robot's claim check (with the
+    proof the row carries) when its next hop is a robot alone."""
+    parts = [list(range(10, 15)), [30]]
+    packed, lone = _signers(tmp_path, parts, 10)
+    reader = lone.reader
+    lone_core = lone.sign_core(
+        encode_core(30, encode(StateMessage(6, SafetyClass.S, 1.0, None, 1, 2, False)), 10, [12, 13])
+    )
+    n = 5
+    msgs = Messages.empty(n)
+    msgs.cls[:] = 0
+    msgs.cost[:] = [0.0, 1.0, 2.0, 1.5, 9.0]
+    msgs.hops[:] = [0, 1, 2, 2, 3]
+    msgs.seq[:] = 2
+    nxt = np.array([-1, 10, 11, 30, 13], np.int64)
+    cert = packed.sign_core(encode_core(12, encode(msgs.message(2, 7)), 11, [11, 30]))
+    token = packed.token(2)
+    assert token is not None
+    ev = Evidence(nxt, [(token.seq, token.sig)], {13: lone_core}, [cert])
+    payload = encode_batch(7, np.arange(10, 15), np.ones(n, bool), msgs, ev, packed.sign_batch)
+    entries, dropped = reader.lone_rows(payload, (10, 14), {10, 12, 13})
+    assert not dropped
+    got = dict(entries)
+    assert sorted(got) == [10, 12, 13]
+    assert got[12].core == cert.core and got[12].sig == cert.sig and got[12].advert.heard == {11, 30}
+    assert got[12].vouched and got[12].token == token  # next hop 11: the batch's own signer's
+    assert not got[10].vouched  # the goal: the claim rule's goal check
+    assert not got[13].vouched and got[13].proof == lone_core  # through robot 30, alone
+    assert got[13].advert.msg.cost == 1.5 and got[13].advert.next_hop == 30

@@ -469,3 +469,51 @@ def test_statebus_gets_a_packed_neighbours_rows_as_the_envelopes_they_stand_for(
     assert not got[10].vouched  # the goal: the claim rule's goal check
     assert not got[13].vouched and got[13].proof == lone_core  # through robot 30, alone
     assert got[13].advert.msg.cost == 1.5 and got[13].advert.next_hop == 30
+
+
+class ForgingNet(MemoryBatchNet):
+    """A packed process whose every row claims a cheap route through robot `alone`, each carrying a
+    made-up core of that robot (cost 0.25, hearing everybody) signed with the process's own key."""
+
+    def __init__(self, bus: Bus, runs: list[Run], signer: BatchSigner, alone: int) -> None:
+        super().__init__(bus, runs)
+        self.signer, self.alone = signer, alone
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0]:
+            b = decode_batch(payload, *run)
+            assert b.evidence is not None
+            routed = ~np.isnan(b.msgs.cost) & (b.msgs.cost > 0)
+            b.msgs.cost[routed], b.msgs.hops[routed] = 0.5, 1
+            nxt = np.where(routed, self.alone, b.evidence.next_hop)
+            proofs = {}
+            for k in np.flatnonzero(routed).tolist():
+                fake = StateMessage(b.round - 1, SafetyClass.S, 0.25, None, 0, int(b.msgs.seq[k]), False)
+                core = encode_core(self.alone, encode(fake), 0, range(200))
+                proofs[int(b.ids[k])] = (core, self.signer.key.sign(b"anything" + core))
+            ev = b.evidence._replace(next_hop=nxt, proofs=proofs)
+            payload = encode_batch(b.round, b.ids, b.sent, b.msgs, ev, self.signer.sign_batch)
+        super().publish_state(run, payload)
+
+
+@pytest.mark.slow
+def test_a_forged_proof_of_a_robot_alone_is_refused_by_its_signature(tmp_path: Path) -> None:
+    """The claims pass the claim rule against the proofs they carry, but those proofs are not signed by
+    the robot alone's key: refused (proof_signature), and no honest robot takes the route."""
+    world = World(parse_scenario(random_scenario(1, 60, 1.0, 0.0, "euclidean", False)))
+    ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    ids = world.robot_ids()
+    parts = [ids[:30], [ids[30]], ids[31:]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    bus = Bus()
+    nets = [
+        MemoryBatchNet(bus, id_spans(parts[0])),
+        MemoryBatchNet(bus, id_spans(parts[1])),
+        ForgingNet(bus, id_spans(parts[2]), signers[2], ids[30]),
+    ]
+    costs = asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers, nets=nets))
+    honest = _SWARMS[-1][0]
+    assert honest.bad["proof_signature"] > 0
+    for rid in parts[0]:
+        truth = ref.robots[rid].cost
+        assert costs[rid] is None or truth is None or costs[rid] >= truth * (1 - 1e-9), rid

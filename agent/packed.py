@@ -25,7 +25,7 @@ from typing import NamedTuple
 import numpy as np
 
 from agent.batch_signing import BatchSigner
-from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round, same_floats
 from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
 from agent.core.batch_wire import BatchError, Evidence, StateBatch, decode_batch, encode_batch
 from agent.core.evidence import Advert, check_claim
@@ -60,6 +60,7 @@ class _Held:
         self.heard: Bools = np.zeros(0, bool)
         self.msgs = Messages.empty(0)
         self._changed: list[Ints] = []
+        self.version = 0  # counts the changes of what is held
 
     def _fit(self, top: int) -> None:
         n = len(self.heard)
@@ -82,12 +83,14 @@ class _Held:
         moved = ~self.heard[at] | self.msgs.take(at).differs(new)
         if np.any(moved):
             self._changed.append(at[moved])
+            self.version += 1
         self.heard[at] = True
         self.msgs.put(at, new)
 
     def clear(self, ids: Ints) -> None:
         ids = ids[ids < len(self.heard)]
         self._changed.append(ids[self.heard[ids]])
+        self.version += 1
         self.heard[ids] = False
 
     def table(self, top: int) -> tuple[Inbox, Ints]:
@@ -150,10 +153,14 @@ class PackedAgents:
         self._edge_keys: Ints = np.zeros(0, np.int64)  # (hosted id, neighbour id) of every edge, sorted
         self._lone: Ints = np.zeros(0, np.int64)  # remote robots heard that speak alone, sorted
         self._cert_rows: Ints = np.zeros(0, np.int64)  # positions of the hosted robots that hear one
-        self._said: dict[int, tuple[Ints, Messages, Ints]] = {}  # round -> (ids, said, next_hop)
+        self._said: dict[int, _Said] = {}  # this process's rows by round
+        self._said_version = 0  # counts the rounds whose rows differ from the round before's
+        self._route_version = 0  # counts the changes of the readings' edges
         self._relay: dict[int, Proof] = {}  # remote robot -> the signed core of what is held from it
         self._checked: dict[int, Sample] = {}  # source -> its sample whose claims were checked last
+        self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
+        self._held_before_version = -1
 
     # --- control from outside ----------------------------------------------------------------------------
 
@@ -224,6 +231,7 @@ class PackedAgents:
         self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
         self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
         self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
+        self._route_version += 1
 
     def _on_run(self, run: Run, present: bool) -> None:
         lo, hi = run
@@ -440,8 +448,11 @@ class PackedAgents:
         self.counters["lost"] += int(np.count_nonzero(~sent))
         self._last, self._last_sent = out, sent
         if self.signer is not None:
+            last = self._said.get(rnd - 1)
+            if last is None or not np.array_equal(last.ids, nodes.ids) or np.any(last.said.differs(out.said)):
+                self._said_version += 1
             self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
-            self._said[rnd] = (nodes.ids, out.said, out.next_hop)
+            self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
         self._encode(rnd, out, sent)
         delay = max(self._delay.values(), default=0.0)
         if delay:
@@ -483,10 +494,11 @@ class PackedAgents:
                 continue
             self._checked[src] = sample
             if sample.batch is not None:
-                self._check_batch(sample, sample.batch)
+                self._check_batch(src, sample, sample.batch)
             elif sample.envelope is not None:
                 self._check_lone(sample, sample.envelope)
-        self._held_before = self._held.msgs.copy()
+        if self._held_before_version != self._held.version:
+            self._held_before, self._held_before_version = self._held.msgs.copy(), self._held.version
 
     def _refuse(self, sample: Sample, rows: Ints, codes: Codes) -> None:
         """Rows refused (a verdict other than admitted) offer no route; counted by reason."""
@@ -515,15 +527,14 @@ class PackedAgents:
         assert self.signer is not None
         return (held is not None and held.core == proof.core) or self.signer.reader.verifier.core_ok(proof, j)
 
-    def _check_batch(self, sample: Sample, batch: StateBatch) -> None:
+    def _check_batch(self, src: int, sample: Sample, batch: StateBatch) -> None:
         """The claims of the rows this process's robots hear (agent/core/batch_evidence.py), each by
         where its next hop is: a robot alone (the proof the row carries), here (this process's own
         rows of the round before the batch's, or the one before), the row's own signer (vouched), a
         third process whose rows are held (those, as held over the last two rounds); else the
         sender's signed word."""
-        signer = self.signer
-        assert signer is not None and batch.evidence is not None
-        reader, ev, held = signer.reader, batch.evidence, self._held
+        assert batch.evidence is not None
+        ev, held = batch.evidence, self._held
         rows = np.flatnonzero(sample.sent & _lookup(self._hears, sample.ids))
         if not len(rows):
             return
@@ -532,6 +543,22 @@ class PackedAgents:
         claims = Claims(
             sample.ids[rows], np.full(n, rnd, np.int64), m.cost[rows], m.hops[rows], m.seq[rows], nxt
         )
+        # The same claims against the same proofs as the source's last batch (a quiet swarm): the same
+        # verdicts, without working them out again.
+        basis = (*(self._said[r].version if r in self._said else -1 for r in (rnd - 1, rnd - 2)),
+                 held.version, self._held_before_version, self._route_version)  # fmt: skip
+        last = self._verdicts.get(src)
+        if last is not None and last.holds(basis, rows, claims, ev):
+            self._refuse(sample, rows, last.codes)
+            return
+        codes = self._verdicts_of(sample, rows, claims, ev)
+        self._verdicts[src] = _Verdicts(basis, rows, claims, ev.proofs, codes)
+        self._refuse(sample, rows, codes)
+
+    def _verdicts_of(self, sample: Sample, rows: Ints, claims: Claims, ev: Evidence) -> Codes:
+        signer = self.signer
+        assert signer is not None
+        reader, held, rnd, n, nxt = signer.reader, self._held, sample.round, len(rows), claims.next_hop
         carried = np.zeros(n, bool)
         if ev.proofs:
             carried = np.isin(claims.sender, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
@@ -553,16 +580,16 @@ class PackedAgents:
             codes[retry & (check_claims(claims, proofs, reader.goal) == ADMITTED)] = ADMITTED
         for e in np.flatnonzero(carried).tolist():
             i = int(claims.sender[e])
-            claim = Advert(i, m.message(int(rows[e]), rnd), int(nxt[e]), frozenset())
+            claim = Advert(i, sample.msgs.message(int(rows[e]), rnd), int(nxt[e]), frozenset())
             codes[e] = VERDICTS.index(self._carried(claim, Proof(*ev.proofs[i])))
-        self._refuse(sample, rows, codes)
+        return codes
 
     def _own_proofs(self, proofs: Proofs, claims: Claims, mask: Bools, rnd: int) -> None:
         """This process's own rows of round rnd as the proofs of the claims `mask` routed through them."""
         said_of = self._said.get(rnd)
-        if said_of is None or not len(said_of[0]) or not len(self._edge_keys) or not np.any(mask):
+        if said_of is None or not len(said_of.ids) or not len(self._edge_keys) or not np.any(mask):
             return
-        ids, said, _ = said_of
+        ids, said = said_of.ids, said_of.said
         sub = np.flatnonzero(mask)
         nxt = claims.next_hop[sub]
         pos = np.clip(np.searchsorted(ids, nxt), 0, len(ids) - 1)
@@ -640,7 +667,7 @@ class PackedAgents:
         before, or the one held from another."""
         said_of = self._said.get(rnd - 1)
         if said_of is not None and j in self._own:
-            ids, said, nxt = said_of
+            ids, said, nxt = said_of.ids, said_of.said, said_of.next_hop
             k = int(np.searchsorted(ids, j))
             if k < len(ids) and ids[k] == j:
                 h = int(nxt[k])
@@ -679,6 +706,40 @@ VERDICTS = (
 )  # a row's verdict by code: the claim rule's, then ours
 # a refused batch's counter, by BatchError's message (any other: "batch")
 _BATCH_REFUSALS = {"signature": "batch_signature", "signer": "batch_signer", "unsigned": "batch_unsigned"}
+
+
+class _Said(NamedTuple):
+    """This process's rows of one round."""
+
+    ids: Ints
+    said: Messages
+    next_hop: Ints
+    version: int  # PackedAgents._said_version: equal versions, equal rows
+
+
+class _Verdicts(NamedTuple):
+    """The verdicts on one source's batch, and what they were worked out on."""
+
+    basis: tuple[int, ...]  # versions of the own rows, held rows and edges used
+    rows: Ints
+    claims: Claims
+    proofs: dict[int, tuple[bytes, bytes]]
+    codes: Codes
+
+    def holds(self, basis: tuple[int, ...], rows: Ints, claims: Claims, ev: Evidence) -> bool:
+        """Do these verdicts stand for these claims? (A claim's round only moves its window, which
+        moves its proofs' with it.)"""
+        a, b = self.claims, claims
+        return (
+            basis == self.basis
+            and np.array_equal(rows, self.rows)
+            and np.array_equal(a.sender, b.sender)
+            and bool(np.all(same_floats(a.cost, b.cost)))
+            and np.array_equal(a.hops, b.hops)
+            and np.array_equal(a.seq, b.seq)
+            and np.array_equal(a.next_hop, b.next_hop)
+            and ev.proofs == self.proofs
+        )
 
 
 def _mask(ids: Iterable[int]) -> Bools:

@@ -36,6 +36,7 @@ from agent.signing import (
 )
 
 BATCH_CONTEXT = b"swarmpath/batch/2/"
+_TOKENS_KEPT = 64  # the newest seqs' tokens a process keeps to attach to its rows
 _NO_SIG = bytes(64)  # of a row the publisher sent no cert for: no receiver takes it as a proof
 
 
@@ -105,8 +106,13 @@ class BatchReader:
             return True
         if not self.verifier.token_ok(token):
             return False
-        self.tokens[token.seq] = token.sig
+        self.keep(token.seq, token.sig)
         return True
+
+    def keep(self, seq: int, sig: bytes) -> None:
+        self.tokens[seq] = sig
+        if len(self.tokens) > _TOKENS_KEPT:  # the oldest seqs are long out of use
+            del self.tokens[min(self.tokens)]
 
     def certs(self, batch: StateBatch) -> dict[int, tuple[bytes, bytes, frozenset[int]]]:
         """A batch's certs by robot (core, signature, heard), those that name one of its rows."""
@@ -186,7 +192,7 @@ class BatchSigner:
         if not self.goal_signer:
             return None
         token = make_token(self.key, self.roster, self.reader.goal, seq)
-        self.reader.tokens[seq] = token.sig
+        self.reader.keep(seq, token.sig)
         return token
 
 

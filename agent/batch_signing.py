@@ -198,4 +198,4 @@ class BatchSigner:
 
 def batch_signer(signing: Signing, goal: int) -> BatchSigner:
     """A packed process's signer from its signing material (agent/agent_process.py --roster, --sign-key)."""
-    return BatchSigner(BatchReader(signing.roster, goal), signing.key, signing.cn)
+    return BatchSigner(BatchReader(signing.roster, goal, signing.verifier(goal)), signing.key, signing.cn)

@@ -564,9 +564,8 @@ class PackedAgents:
             carried = np.isin(claims.sender, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
         own = ~carried & _lookup(self._hosts, nxt)
         same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(claims.sender[:1]))
-        alone = ~carried & ~own & ~same & reader.alone[np.clip(nxt, 0, len(reader.alone) - 1)]
-        inside = nxt < len(held.heard)
-        third = ~carried & ~own & ~same & ~alone & inside & held.heard[np.where(inside, nxt, 0)]
+        alone = ~carried & ~own & ~same & _lookup(reader.alone, nxt)
+        third = ~carried & ~own & ~same & ~alone & _lookup(held.heard, nxt)
         proofs = no_proofs(n)
         self._own_proofs(proofs, claims, own, rnd - 1)
         _held_proofs(proofs, claims, third, held.msgs)

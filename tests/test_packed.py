@@ -517,3 +517,31 @@ def test_a_forged_proof_of_a_robot_alone_is_refused_by_its_signature(tmp_path: P
     for rid in parts[0]:
         truth = ref.robots[rid].cost
         assert costs[rid] is None or truth is None or costs[rid] >= truth * (1 - 1e-9), rid
+
+
+class NoNextHopNet(MemoryBatchNet):
+    """A packed process whose rows claim costs without naming a next hop, from its first batch on."""
+
+    def __init__(self, bus: Bus, runs: list[Run], signer: BatchSigner) -> None:
+        super().__init__(bus, runs)
+        self.signer = signer
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0]:
+            b = decode_batch(payload, *run)
+            assert b.evidence is not None
+            b.msgs.cls[:], b.msgs.theta[:], b.msgs.cost[:], b.msgs.hops[:] = 0, np.nan, 1.0, 1
+            ev = b.evidence._replace(next_hop=np.full(len(b.ids), -1, np.int64))
+            payload = encode_batch(b.round, b.ids, b.sent, b.msgs, ev, self.signer.sign_batch)
+        super().publish_state(run, payload)
+
+
+def test_claims_without_a_next_hop_are_refused_from_the_first_round(tmp_path: Path) -> None:
+    world = World(parse_scenario(random_scenario(2, 30, 1.0, 0.0, "euclidean", False)))
+    ids = world.robot_ids()
+    parts = [ids[:15], ids[15:]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    bus = Bus()
+    nets = [MemoryBatchNet(bus, id_spans(parts[0])), NoNextHopNet(bus, id_spans(parts[1]), signers[1])]
+    asyncio.run(_plan_packed(world, parts, 5, signers=signers, nets=nets))
+    assert _SWARMS[-1][0].bad["no_next_hop"] > 0

@@ -668,10 +668,14 @@ class PackedAgents:
         if said_of is not None and j in self._own:
             ids, said, nxt = said_of.ids, said_of.said, said_of.next_hop
             k = int(np.searchsorted(ids, j))
+            try:
+                now = self.nodes.position(j)  # (a robot that left since has no reading to name)
+            except KeyError:
+                return None
             if k < len(ids) and ids[k] == j:
                 h = int(nxt[k])
                 core = encode_core(j, encode(said.message(k, rnd - 1)), None if h == NONE else h,
-                                   self.nodes.neighbors_of(self.nodes.position(j)))  # fmt: skip
+                                   self.nodes.neighbors_of(now))  # fmt: skip
                 assert self.signer is not None
                 return self.signer.sign_core(core)
         return self._relay.get(j)

@@ -10,6 +10,7 @@ the tokens: a row whose seq has no valid token is dropped), then the claims of t
 
 from __future__ import annotations
 
+import hashlib
 from collections import Counter
 from collections.abc import Container
 
@@ -35,6 +36,7 @@ from agent.signing import (
 )
 
 BATCH_CONTEXT = b"swarmpath/batch/2/"
+_TOKENS_KEPT = 64  # the newest seqs' tokens a process keeps to attach to its rows
 _NO_SIG = bytes(64)  # of a row the publisher sent no cert for: no receiver takes it as a proof
 
 
@@ -69,7 +71,9 @@ class BatchReader:
         return 0 <= j < len(self.alone) and bool(self.alone[j])
 
     def batch_bytes(self, body: bytes) -> bytes:
-        return self._context + body
+        """What a batch's signature signs: the context, then a digest of the batch (SHA-256 runs in
+        hardware here, where Ed25519 would hash a batch of thousands of rows twice itself)."""
+        return self._context + hashlib.sha256(body).digest()
 
     def open(self, payload: bytes, run: tuple[int, int]) -> tuple[StateBatch, Counter[str]]:
         """The batch of run's publisher, checked whole (BatchError: refused), its rows without a valid
@@ -89,7 +93,9 @@ class BatchReader:
         counts: Counter[str] = Counter()
         valid = [s for s, t in batch.evidence.tokens if self.take_token(Token(s, t))]
         seq = batch.msgs.seq
-        untokened = batch.sent & (seq > 0) & ~np.isin(seq, np.array(valid, np.int64))
+        untokened = batch.sent & (seq > 0)
+        for s in valid:  # a handful of seqs at most: the goal's newest ones
+            untokened &= seq != s
         if np.any(untokened):
             counts["seq_token"] += int(np.count_nonzero(untokened))
             batch = batch._replace(sent=batch.sent & ~untokened)
@@ -100,8 +106,13 @@ class BatchReader:
             return True
         if not self.verifier.token_ok(token):
             return False
-        self.tokens[token.seq] = token.sig
+        self.keep(token.seq, token.sig)
         return True
+
+    def keep(self, seq: int, sig: bytes) -> None:
+        self.tokens[seq] = sig
+        if len(self.tokens) > _TOKENS_KEPT:  # the oldest seqs are long out of use
+            del self.tokens[min(self.tokens)]
 
     def certs(self, batch: StateBatch) -> dict[int, tuple[bytes, bytes, frozenset[int]]]:
         """A batch's certs by robot (core, signature, heard), those that name one of its rows."""
@@ -181,10 +192,10 @@ class BatchSigner:
         if not self.goal_signer:
             return None
         token = make_token(self.key, self.roster, self.reader.goal, seq)
-        self.reader.tokens[seq] = token.sig
+        self.reader.keep(seq, token.sig)
         return token
 
 
 def batch_signer(signing: Signing, goal: int) -> BatchSigner:
     """A packed process's signer from its signing material (agent/agent_process.py --roster, --sign-key)."""
-    return BatchSigner(BatchReader(signing.roster, goal), signing.key, signing.cn)
+    return BatchSigner(BatchReader(signing.roster, goal, signing.verifier(goal)), signing.key, signing.cn)

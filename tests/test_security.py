@@ -53,6 +53,7 @@ def acl():
         Identity("agents-b-0", "agents", "b", (10, 11)),
         Identity("world", "world", "a"),
         Identity("monitor", "monitor", "a"),
+        Identity("operator", "operator", "a"),
     ]
     return access_control(subjects, Keys("lab"))
 
@@ -112,6 +113,19 @@ def test_acl_is_well_formed(acl):
         ("monitor", "ingress", "put", f"{S}/control/stop", True),
         ("monitor", "ingress", "put", f"{S}/state/3", False),
         ("monitor", "ingress", "liveliness_token", f"{S}/alive/3", False),
+        # world admin, ground truth and robot control: the monitor's and the operator's alone
+        ("monitor", "ingress", "query", f"{S}/world/admin/remove", True),
+        ("operator", "ingress", "query", f"{S}/world/admin/remove", True),
+        ("operator", "ingress", "query", f"{S}/world/truth", True),
+        ("operator", "ingress", "put", f"{S}/control/3", True),
+        ("operator", "ingress", "put", f"{S}/state/3", False),
+        ("operator", "ingress", "liveliness_token", f"{S}/alive/3", False),
+        ("robot-3", "ingress", "query", f"{S}/world/admin/remove", False),
+        ("robot-3", "ingress", "query", f"{S}/world/truth", False),
+        ("robot-3", "ingress", "put", f"{S}/control/3", False),
+        ("robot-3", "ingress", "put", f"{S}/world/sense/4", False),
+        ("robot-3", "ingress", "liveliness_token", f"{S}/gone/4", False),
+        ("world", "ingress", "query", f"{S}/world/admin/remove", False),
         # routers pass everything between hosts; a stranger nothing
         ("router-a", "ingress", "put", f"{S}/state/3", True),
         ("router-a", "egress", "liveliness_token", f"{S}/alive/3", True),

@@ -105,6 +105,13 @@ class RunCredentials:
             _write_json(self.cfg(ident.cn), config_dict("client", connect=[endpoint], tls=tls))
 
 
+def forget_run(out_dir: Path) -> None:
+    """Remove an earlier run's run.json and credentials from out_dir: nobody joins a run that is over,
+    and none of its identities joins the next one."""
+    (Path(out_dir) / RUN_FILE).unlink(missing_ok=True)
+    shutil.rmtree(Path(out_dir) / CREDS_DIR, ignore_errors=True)
+
+
 def make_credentials(
     out_dir: Path, swarm: str, agents: Sequence[tuple[str, Sequence[int]]]
 ) -> RunCredentials:
@@ -112,8 +119,8 @@ def make_credentials(
     from agent.signing import write_signing_material
     from deploy.hosts.certs import CertSpec, issue
 
+    forget_run(out_dir)
     creds = Path(out_dir) / CREDS_DIR
-    shutil.rmtree(creds, ignore_errors=True)  # an earlier run's identities must not join this one
     creds.mkdir(mode=0o700, parents=True)
     run = RunCredentials(creds, swarm, tuple(Identity(cn, "agents", tuple(ids)) for cn, ids in agents))
     names = CertSpec(ROUTER, server=True, dns_names=HOST_NAMES, ip_addresses=(HOST,))

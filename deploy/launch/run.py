@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from deploy.launch.credentials import forget_run
 from deploy.launch.memory import Outcome, run_memory
 from sim_world.events import event_from_record
 from sim_world.outputs import finish, summary, verify
@@ -36,6 +37,7 @@ def run_command(args: argparse.Namespace) -> int:
     clear_outputs(args.out)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
+    forget_run(args.out)
     with _failure_written(args.out, world, "memory"):
         outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
     result = outcome.result(world)

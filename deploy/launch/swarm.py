@@ -155,7 +155,7 @@ async def run_swarm(
     out_dir.mkdir(parents=True, exist_ok=True)
     state = out_dir / "state"  # the world's journal: a new run starts a new world
     shutil.rmtree(state, ignore_errors=True)
-    (out_dir / credentials.RUN_FILE).unlink(missing_ok=True)  # written again once the router listens
+    credentials.forget_run(out_dir)  # run.json is written again once the router listens
     ensure_bytecode()
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
@@ -165,9 +165,7 @@ async def run_swarm(
         added = added_ids(load_scenario(scenario).events, max(robot_ids, default=-1) + 1)
     plan = ProcessPlan.of(robot_ids, added, layout.per_process)
     creds: RunCredentials | None = None
-    if opts.insecure:
-        shutil.rmtree(out_dir / credentials.CREDS_DIR, ignore_errors=True)
-    else:
+    if not opts.insecure:
         note("phase", {"text": "making the run's credentials"})
         creds = credentials.make_credentials(out_dir, opts.swarm, plan.first + plan.later)
 

@@ -193,6 +193,7 @@ class Signing:
         self.roster = roster
         self.key = key
         self.cn = cn
+        self._verifiers: dict[int, Verifier] = {}
 
     @classmethod
     def load(
@@ -212,8 +213,15 @@ class Signing:
             raise ValueError(f"{key_path}: not the key of signer {cn!r} in {roster_path}")
         return cls(roster, key, cn)
 
+    def verifier(self, goal: int) -> Verifier:
+        """The process's one Verifier (and its caches) for the swarm of this goal."""
+        v = self._verifiers.get(goal)
+        if v is None:
+            v = self._verifiers[goal] = Verifier(self.roster, goal)
+        return v
+
     def lone(self, rid: int, goal: int) -> LoneSigner:
-        return LoneSigner(rid, self.roster, self.key, goal)
+        return LoneSigner(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
 # --- statements --------------------------------------------------------------------------------------
@@ -302,12 +310,14 @@ def parse_core(
 ) -> tuple[int, bytes, int | None, frozenset[int], StateMessage]:
     """(robot, state24, next_hop, heard, message) of a core; raises WireError."""
     fields = _parsed.get(core)
-    if fields is None:
-        fields = _parse_core(core)
-        if len(_parsed) >= _CACHE_MAX:
-            _parsed.clear()
-        _parsed[core] = fields
-    return (*fields, wire.decode(fields[1], near_round, near_seq))
+    if fields is not None:
+        return (*fields, wire.decode(fields[1], near_round, near_seq))
+    fields = _parse_core(core)
+    msg = wire.decode(fields[1], near_round, near_seq)  # a core with a bad state is not cached
+    if len(_parsed) >= _CACHE_MAX:
+        _parsed.clear()
+    _parsed[core] = fields
+    return (*fields, msg)
 
 
 def _parse_core(core: bytes) -> _Core:
@@ -326,7 +336,6 @@ def _parse_core(core: bytes) -> _Core:
         raise WireError("types", "core heard")
     if heard and not (0 <= heard[0] and heard[-1] < MAX_ROBOTS and all(map(operator.lt, heard, heard[1:]))):
         raise WireError("types", "core heard not ascending ids")
-    wire.decode(state24)  # refuses a bad state before the core is cached
     return robot, state24, next_hop, frozenset(heard)
 
 
@@ -361,6 +370,9 @@ class Verifier:
         self.goal = goal
         self._tokens = _Bounded(cache_max)
         self._cores = _Bounded(cache_max)
+        self._cache_max = cache_max
+        # what a verified proof said but its round -> its newest round verified (proof_ok)
+        self._values: dict[tuple[int, StateMessage, int | None, frozenset[int]], int] = {}
         self.verified = 0  # Ed25519 verifications actually run (the rest came from the caches)
 
     def token_ok(self, token: Token) -> bool:
@@ -387,6 +399,27 @@ class Verifier:
         if not verify(self.roster.key_of(cn), signed.sig, adv_bytes(self.roster, signed.core)):
             return False
         self.trust(signed)
+        return True
+
+    def proof_ok(self, signed: Proof, proof: Advert, claim_round: int) -> bool:
+        """Is signed (parsed as proof) its robot's word, for a claim of claim_round?
+
+        A proof that says what a verified proof of its robot said, but for the round, needs no crypto
+        when that verified one is itself fresh enough for the claim: the claim rule would admit the
+        claim on the verified proof, so the re-dated one gives its sender nothing more. Once the tree
+        has settled, next hops repeat themselves round after round, and this spares a verification
+        a round.
+        """
+        key = (proof.sender, proof.msg._replace(round=0), proof.next_hop, proof.heard)
+        seen = self._values.get(key)
+        if seen is not None and claim_round - PROOF_WINDOW <= seen <= claim_round:
+            return True
+        if not self.core_ok(signed, proof.sender):
+            return False
+        if seen is None or proof.msg.round > seen:
+            if len(self._values) >= self._cache_max:
+                self._values.clear()
+            self._values[key] = proof.msg.round
         return True
 
     def trust(self, signed: Proof) -> None:
@@ -454,18 +487,21 @@ class Verifier:
 # --- a robot that speaks alone ------------------------------------------------------------------------
 
 HOLD_ROUNDS = PROOF_WINDOW + 2  # rounds of each neighbour's envelopes kept: a proof is at most this old
-_TOKENS_KEPT = 8  # the newest seqs' tokens a robot keeps to attach to its own messages
+# The newest seqs' tokens a robot keeps to attach to its own messages: a robot that retracts goes back to
+# the seq of its feasibility distance, which may be a few seqs old by then.
+_TOKENS_KEPT = 32
 
 
 class _Held:
     """A neighbour's envelope of one round and, once screened, the verdict on its claim."""
 
-    __slots__ = ("env", "screened", "verdict")
+    __slots__ = ("env", "proof", "screened", "verdict")
 
     def __init__(self, env: Envelope) -> None:
         self.env = env
         self.screened = False
         self.verdict: str | None = None  # once screened: None admitted, else the reason
+        self.proof: Advert | None = None  # env.proof parsed, once screened
 
 
 class LoneSigner:
@@ -478,13 +514,21 @@ class LoneSigner:
     """
 
     def __init__(
-        self, rid: int, roster: Roster, key: SigningKey, goal: int, *, verify_direct: bool = False
+        self,
+        rid: int,
+        roster: Roster,
+        key: SigningKey,
+        goal: int,
+        *,
+        verify_direct: bool = False,
+        verifier: Verifier | None = None,
     ) -> None:
         self.id = rid
         self.roster = roster
         self.key = key
         self.goal = goal
-        self.verifier = Verifier(roster, goal)
+        # shared by a process's robots and its StateBus: what one of them verified, none verifies again
+        self.verifier = verifier or Verifier(roster, goal)
         self.verify_direct = verify_direct  # also verify the chosen next hop's own signature
         self.counters: Counter[str] = Counter()  # claims refused and proofs failed, by reason
         self._held: dict[int, dict[int, _Held]] = {}  # neighbour -> round -> its envelope
@@ -556,6 +600,7 @@ class LoneSigner:
                     v = "proof_malformed"
                 else:
                     v = check_claim(env.advert, proof, self.goal)
+                    h.proof = proof
             h.verdict, h.screened = v, True
         return h.verdict
 
@@ -573,10 +618,10 @@ class LoneSigner:
             or next_hop == self.goal
             or (  # the goal's claim needs no relayed proof
                 env.proof is not None
-                and env.advert.next_hop is not None
+                and h.proof is not None
                 and (
-                    self._held_directly(env.advert.next_hop, env.proof.core)
-                    or self.verifier.core_ok(env.proof, env.advert.next_hop)
+                    self._held_directly(h.proof.sender, env.proof.core)
+                    or self.verifier.proof_ok(env.proof, h.proof, env.advert.msg.round)
                 )
             )
         )

@@ -5,6 +5,7 @@ format's decoder refuses what is not a batch, row by row where it can."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import subprocess
 import sys
@@ -21,13 +22,13 @@ from agent.batch_signing import BatchReader, BatchSigner
 from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError, Evidence, decode_batch, encode_batch
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import Mission, SensorReading
-from agent.core.wire import is_state_batch
+from agent.core.types import Mission, SafetyClass, SensorReading, StateMessage
+from agent.core.wire import encode, is_state_batch
 from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents
 from agent.runtime import AgentConfig
-from agent.signing import Roster, SigningKey, make_token, write_signing_material
+from agent.signing import Roster, SigningKey, encode_core, make_token, write_signing_material
 from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
@@ -281,19 +282,24 @@ def test_what_is_not_a_batch_is_refused_whole(payload: bytes) -> None:
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signed", [True, False], ids=["signed", "insecure"])
+def test_packed_processes_and_a_robot_alone_plan_together_over_zenoh(tmp_path: Path, signed: bool) -> None:
     """fig5_simple's 275 robots in processes of 137, 137 and 1: two batches and a one-robot process
-    (scalar node, its own key) that hears its packed neighbours through StateBus."""
+    (scalar node, its own key) that hears its packed neighbours through StateBus. Signed (the
+    default): signed batches and envelopes, each process its own signer, and nothing refused."""
     out = tmp_path / "mixed"
     proc = subprocess.run(
         [*SWARMPATH, "run", "fig5_simple", "--out", str(out), "--verify", "--swarm", "mixed",
-         "--agents-per-process", "137"],
+         "--agents-per-process", "137", *([] if signed else ["--insecure"])],
         check=False, capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert_gone(logged_pids(out))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "3 agent processes" in proc.stdout
     assert "verify: all 275 robots match" in proc.stdout
+    assert (out / "creds" / "roster.json").exists() == signed
+    totals = json.loads((out / "result.json").read_text())["totals"]
+    assert totals["bad"] == 0, totals["bad_reasons"]
 
 
 def _signers(tmp_path: Path, parts: list[list[int]], goal: int) -> list[BatchSigner]:
@@ -430,3 +436,112 @@ def test_malformed_evidence_refuses_the_batch(lists: list[object]) -> None:
     fields = [b"SB", 2, 1, *cols, b"\xff\xff\xff\xff" * 2, lists, bytes(64)]
     with pytest.raises(BatchError):
         decode_batch(msgpack.packb(fields), 10, 11)
+
+
+def test_statebus_gets_a_packed_neighbours_rows_as_the_envelopes_they_stand_for(tmp_path: Path) -> None:
+    """lone_rows: each watched row with its cert as its signed core and its token; vouched for by the
+    batch's signer when its next hop is of that signer, left to the robot's claim check (with the
+    proof the row carries) when its next hop is a robot alone."""
+    parts = [list(range(10, 15)), [30]]
+    packed, lone = _signers(tmp_path, parts, 10)
+    reader = lone.reader
+    lone_core = lone.sign_core(
+        encode_core(30, encode(StateMessage(6, SafetyClass.S, 1.0, None, 1, 2, False)), 10, [12, 13])
+    )
+    n = 5
+    msgs = Messages.empty(n)
+    msgs.cls[:] = 0
+    msgs.cost[:] = [0.0, 1.0, 2.0, 1.5, 9.0]
+    msgs.hops[:] = [0, 1, 2, 2, 3]
+    msgs.seq[:] = 2
+    nxt = np.array([-1, 10, 11, 30, 13], np.int64)
+    cert = packed.sign_core(encode_core(12, encode(msgs.message(2, 7)), 11, [11, 30]))
+    token = packed.token(2)
+    assert token is not None
+    ev = Evidence(nxt, [(token.seq, token.sig)], {13: lone_core}, [cert])
+    payload = encode_batch(7, np.arange(10, 15), np.ones(n, bool), msgs, ev, packed.sign_batch)
+    entries, dropped = reader.lone_rows(payload, (10, 14), {10, 12, 13})
+    assert not dropped
+    got = dict(entries)
+    assert sorted(got) == [10, 12, 13]
+    assert got[12].core == cert.core and got[12].sig == cert.sig and got[12].advert.heard == {11, 30}
+    assert got[12].vouched and got[12].token == token  # next hop 11: the batch's own signer's
+    assert not got[10].vouched  # the goal: the claim rule's goal check
+    assert not got[13].vouched and got[13].proof == lone_core  # through robot 30, alone
+    assert got[13].advert.msg.cost == 1.5 and got[13].advert.next_hop == 30
+
+
+class ForgingNet(MemoryBatchNet):
+    """A packed process whose every row claims a cheap route through robot `alone`, each carrying a
+    made-up core of that robot (cost 0.25, hearing everybody) signed with the process's own key."""
+
+    def __init__(self, bus: Bus, runs: list[Run], signer: BatchSigner, alone: int) -> None:
+        super().__init__(bus, runs)
+        self.signer, self.alone = signer, alone
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0]:
+            b = decode_batch(payload, *run)
+            assert b.evidence is not None
+            routed = ~np.isnan(b.msgs.cost) & (b.msgs.cost > 0)
+            b.msgs.cost[routed], b.msgs.hops[routed] = 0.5, 1
+            nxt = np.where(routed, self.alone, b.evidence.next_hop)
+            proofs = {}
+            for k in np.flatnonzero(routed).tolist():
+                fake = StateMessage(b.round - 1, SafetyClass.S, 0.25, None, 0, int(b.msgs.seq[k]), False)
+                core = encode_core(self.alone, encode(fake), 0, range(200))
+                proofs[int(b.ids[k])] = (core, self.signer.key.sign(b"anything" + core))
+            ev = b.evidence._replace(next_hop=nxt, proofs=proofs)
+            payload = encode_batch(b.round, b.ids, b.sent, b.msgs, ev, self.signer.sign_batch)
+        super().publish_state(run, payload)
+
+
+@pytest.mark.slow
+def test_a_forged_proof_of_a_robot_alone_is_refused_by_its_signature(tmp_path: Path) -> None:
+    """The claims pass the claim rule against the proofs they carry, but those proofs are not signed by
+    the robot alone's key: refused (proof_signature), and no honest robot takes the route."""
+    world = World(parse_scenario(random_scenario(1, 60, 1.0, 0.0, "euclidean", False)))
+    ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    ids = world.robot_ids()
+    parts = [ids[:30], [ids[30]], ids[31:]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    bus = Bus()
+    nets = [
+        MemoryBatchNet(bus, id_spans(parts[0])),
+        MemoryBatchNet(bus, id_spans(parts[1])),
+        ForgingNet(bus, id_spans(parts[2]), signers[2], ids[30]),
+    ]
+    costs = asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers, nets=nets))
+    honest = _SWARMS[-1][0]
+    assert honest.bad["proof_signature"] > 0
+    for rid in parts[0]:
+        truth = ref.robots[rid].cost
+        assert costs[rid] is None or truth is None or costs[rid] >= truth * (1 - 1e-9), rid
+
+
+class NoNextHopNet(MemoryBatchNet):
+    """A packed process whose rows claim costs without naming a next hop, from its first batch on."""
+
+    def __init__(self, bus: Bus, runs: list[Run], signer: BatchSigner) -> None:
+        super().__init__(bus, runs)
+        self.signer = signer
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0]:
+            b = decode_batch(payload, *run)
+            assert b.evidence is not None
+            b.msgs.cls[:], b.msgs.theta[:], b.msgs.cost[:], b.msgs.hops[:] = 0, np.nan, 1.0, 1
+            ev = b.evidence._replace(next_hop=np.full(len(b.ids), -1, np.int64))
+            payload = encode_batch(b.round, b.ids, b.sent, b.msgs, ev, self.signer.sign_batch)
+        super().publish_state(run, payload)
+
+
+def test_claims_without_a_next_hop_are_refused_from_the_first_round(tmp_path: Path) -> None:
+    world = World(parse_scenario(random_scenario(2, 30, 1.0, 0.0, "euclidean", False)))
+    ids = world.robot_ids()
+    parts = [ids[:15], ids[15:]]
+    signers = _signers(tmp_path, parts, world.scenario.goal)
+    bus = Bus()
+    nets = [MemoryBatchNet(bus, id_spans(parts[0])), NoNextHopNet(bus, id_spans(parts[1]), signers[1])]
+    asyncio.run(_plan_packed(world, parts, 5, signers=signers, nets=nets))
+    assert _SWARMS[-1][0].bad["no_next_hop"] > 0

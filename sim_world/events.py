@@ -7,7 +7,9 @@ class: the memory runner (deploy/launch/memory.py), the Zenoh firing (deploy/obs
 `swarmpath inject`. Adding a kind of event is one class here, plus its Zenoh firing in faults.py when it
 is not a change of the world.
 
-Kill and SetDelay are `swarmpath inject`'s alone: a scenario file cannot name them.
+Kill and SetDelay are `swarmpath inject`'s alone: a scenario file cannot name them. Rogue and RogueStop
+are the adversary of docs/security.md: robot N's agent replaced by a liar holding N's credentials, and
+the liar gone with N out of the world.
 
 The world service changes its world only through op records ({"op": "door" | "add" | "remove", ...},
 docs/protocol.md): apply_op is the one place a World is changed by an event, for the service, for the
@@ -20,6 +22,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from agent.core.limits import MAX_COST
 from sim_world.checks import (
     MAX_ROBOTS,
     MAX_ROUND,
@@ -29,6 +32,7 @@ from sim_world.checks import (
     integer,
     list_of,
     natural,
+    non_negative,
     number,
     object_with,
     poses_inside,
@@ -91,6 +95,7 @@ class _Context:
 
     doors: Collection[str] | None = None
     bounds: Bounds | None = None
+    goal: int | None = None
 
 
 SCENARIO_EVENTS: dict[str, type[Event]] = {}  # action -> class, for the events a scenario file may name
@@ -137,12 +142,16 @@ class Event:
         path: list[int],
         path_cost: float | None,
         added_ids: list[int] | None = None,
+        snapshot: list[list[Any]] | None = None,
     ) -> dict[str, Any]:
-        """result.json's record of this event: when it fired, when the swarm settled again and on what."""
+        """result.json's record of this event: when it fired, when the swarm settled again and on what;
+        `snapshot` is every robot's [id, cost, next_hop] then (snapshot_of)."""
         out = {**self.to_json(), "fired_round": fired_round}
         if added_ids:
             out["added_ids"] = added_ids
         out.update(reconverged_round=reconverged_round, converged=converged, path=path, path_cost=path_cost)
+        if snapshot is not None:
+            out["snapshot"] = snapshot
         return out
 
     def _fields_json(self) -> dict[str, Any]:
@@ -154,8 +163,14 @@ class Event:
 
 
 _RECORD_FIELDS = frozenset(
-    {"fired_round", "added_ids", "reconverged_round", "converged", "path", "path_cost"}
+    {"fired_round", "added_ids", "reconverged_round", "converged", "path", "path_cost", "snapshot"}
 )
+
+
+def snapshot_of(routes: Mapping[int, tuple[float | None, int | None]]) -> list[list[Any]]:
+    """An event record's "snapshot": [id, cost, next_hop] of every robot (id -> (cost, next hop)),
+    by id; None where a robot has no route."""
+    return [[rid, *routes[rid]] for rid in sorted(routes)]
 
 
 @dataclass(frozen=True)
@@ -196,16 +211,20 @@ class OpenDoor(DoorEvent, action="open_door"):
     closed = False
 
 
+def _robot(value: Any, where: str) -> int:
+    # ids are not checked against the robot list: add_robots events may create later ids
+    rid = integer(value, where)
+    if rid < 0:
+        raise ScenarioError(where, f"expected a robot id >= 0, got {rid}")
+    if rid >= MAX_ROBOTS:
+        raise ScenarioError(where, f"expected a robot id < {MAX_ROBOTS}, got {rid}")
+    return rid
+
+
 def _ids(value: Any, where: str) -> tuple[int, ...]:
-    ids = [integer(v, f"{where}[{j}]") for j, v in enumerate(list_of(value, where, "ids", MAX_ROBOTS))]
+    ids = [_robot(v, f"{where}[{j}]") for j, v in enumerate(list_of(value, where, "ids", MAX_ROBOTS))]
     if not ids:
         raise ScenarioError(where, "expected at least one robot id")
-    for j, rid in enumerate(ids):
-        # ids are not checked against the robot list: add_robots events may create later ids
-        if rid < 0:
-            raise ScenarioError(f"{where}[{j}]", f"expected a robot id >= 0, got {rid}")
-        if rid >= MAX_ROBOTS:
-            raise ScenarioError(f"{where}[{j}]", f"expected a robot id < {MAX_ROBOTS}, got {rid}")
     if len(set(ids)) != len(ids):
         raise ScenarioError(where, f"duplicate robot ids in {describe(ids)}")
     return tuple(ids)
@@ -295,6 +314,56 @@ class SetLoss(Event, action="set_loss"):
 
 
 @dataclass(frozen=True)
+class Rogue(Event, action="rogue"):
+    """Robot N's agent is replaced by a liar holding N's credentials: it advertises cost C through its
+    cheapest neighbour, tries to advance the sequence number and replays old messages (the adversary
+    of docs/security.md). The world keeps the robot: it still senses and is sensed."""
+
+    id: int
+    claim_cost: float
+    json_fields = frozenset({"id", "claim_cost"})
+
+    def describe(self) -> str:
+        return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"id": self.id, "claim_cost": self.claim_cost}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        rid = _robot(item["id"], f"{where}.id")
+        if rid == ctx.goal:
+            # The goal's signer issues the sequence numbers: a compromised goal is beyond what the
+            # signed state can bound (docs/security.md).
+            raise ScenarioError(f"{where}.id", f"the goal ({rid}) cannot be made a rogue")
+        return {"id": rid, "claim_cost": non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST)}
+
+
+@dataclass(frozen=True)
+class RogueStop(Event, action="rogue_stop"):
+    """The liar of robot N leaves, and so does robot N: the world removes it."""
+
+    id: int
+    json_fields = frozenset({"id"})
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        return ({"op": "remove", "id": self.id},)
+
+    def apply(self, world: World) -> list[int]:
+        return RemoveRobots((self.id,)).apply(world)
+
+    def describe(self) -> str:
+        return f"the rogue robot {self.id} leaves"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"id": self.id}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        return {"id": _robot(item["id"], f"{where}.id")}
+
+
+@dataclass(frozen=True)
 class Kill(Event, action="kill", scenario=False):
     """SIGKILL of each robot's agent process (its task alone in a packed process); the world keeps the
     robot, as it keeps a robot whose controller crashed."""
@@ -330,9 +399,11 @@ def event_from_json(
     *,
     doors: Collection[str] | None = None,
     bounds: Bounds | None = None,
+    goal: int | None = None,
 ) -> Event:
-    """Read and validate one event of a scenario file; `doors` and `bounds`, when given, are the
-    scenario's (a door must exist, a new robot must be inside). Raises ScenarioError."""
+    """Read and validate one event of a scenario file; `doors`, `bounds` and `goal`, when given, are
+    the scenario's (a door must exist, a new robot must be inside, the goal is no rogue). Raises
+    ScenarioError."""
     if not isinstance(value, dict):
         raise ScenarioError(where, f"expected an object, got {describe(value)}")
     if "action" not in value:
@@ -345,7 +416,7 @@ def event_from_json(
         )
     allowed = {"action", "round", *cls.json_fields}
     object_with(value, where, allowed, allowed - {"round"})
-    kwargs = cls._fields_from_json(value, where, _Context(doors, bounds))
+    kwargs = cls._fields_from_json(value, where, _Context(doors, bounds, goal))
     rnd = natural(value["round"], f"{where}.round", MAX_ROUND) if "round" in value else None
     return cls(**kwargs, round=rnd)
 

@@ -273,12 +273,14 @@ def _robot_id(value: Any, path: str, n: int) -> int:
     return rid
 
 
-def _events(value: Any, path: str, door_names: set[str], bounds: Bounds, n_robots: int) -> tuple[Event, ...]:
+def _events(
+    value: Any, path: str, door_names: set[str], bounds: Bounds, n_robots: int, goal: int
+) -> tuple[Event, ...]:
     events = []
     last_round = -1
     for k, item in enumerate(list_of(value, path, "events", MAX_EVENTS)):
         where = f"{path}[{k}]"
-        event = event_from_json(item, where, doors=door_names, bounds=bounds)
+        event = event_from_json(item, where, doors=door_names, bounds=bounds, goal=goal)
         if isinstance(event, AddRobots):
             n_robots += len(event.robots)
             if n_robots > MAX_ROBOTS:  # ids continue after the last one: every robot ever counts
@@ -336,7 +338,7 @@ def _parse(data: Any) -> Scenario:
     goal = _robot_id(data["goal"], "goal", len(robots))
     start = _robot_id(data["start"], "start", len(robots))
     cost = _cost(data.get("cost", {}), "cost")
-    events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots))
+    events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots), goal)
     return Scenario(
         name=name,
         bounds=bounds,

@@ -11,11 +11,19 @@ messages really go through encode and decode.
 Without loss every receiver holds each sender's latest message; with loss each receiver holds, per
 sender, the last message that reached it (each delivery lost on its own, one draw per delivery in the
 order of senders by id and of each sender's neighbours as it senses them).
+
+The adversary (sim_world/events.py Rogue, docs/security.md) is modelled as the signed wire would meet
+it: a rogue robot's row says what agent/liar.py says (its claim, its seq tries, its replays), and in a
+scenario with rogue events every receiver applies agent/core/evidence.py's claim rule to every
+message, the proof being what the sender held from the next hop it names. A message the wire would
+refuse whole (a seq without the goal's token, a replay of an older round, a neighbour's core on the
+liar's key) is as if lost on every delivery; a refused claim reaches its receivers with no cost.
 """
 
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, field
 from math import isnan
@@ -24,13 +32,15 @@ from typing import Any
 import numpy as np
 
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
+from agent.core.evidence import Advert, check_claim
 from agent.core.node import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
+from agent.liar import REFUSED_AS, Move, move
 from agent.loss import MessageLoss
 from agent.messages import QUIET_ROUNDS
 from sim_world.convergence import quiet
-from sim_world.events import Event, SetLoss
+from sim_world.events import Event, Rogue, RogueStop, SetLoss, snapshot_of
 from sim_world.result import build_result, follow_path
 from sim_world.world import World
 
@@ -54,6 +64,7 @@ class Outcome:
     events: list[dict[str, Any]] = field(
         default_factory=list
     )  # per scenario event: when it fired, when it settled
+    refused: Counter[str] = field(default_factory=Counter)  # deliveries refused, by reason (claims checked)
 
     def result(self, world: World, transport: str = "memory") -> dict[str, Any]:
         """result.json for this run, assembled with the world's ground truth."""
@@ -305,10 +316,23 @@ class MemorySwarm:
     """All robots' nodes as one batch, plus the bus between them. The world is only asked for each
     robot's own-frame reading."""
 
-    def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
+    def __init__(
+        self,
+        world: World,
+        mission: Mission,
+        rule: Rule = Rule.FEASIBLE,
+        seed: int = 0,
+        *,
+        checked: bool = False,
+    ) -> None:
         self.world = world
         self.mission = mission
         self.rule = rule
+        # Every receiver applies the claim rule to every message (as the signed wire does); always to
+        # a rogue's messages.
+        self.checked = checked
+        self._rogues: dict[int, tuple[float, int]] = {}  # id -> (its claimed cost, the round it turned)
+        self.refused: Counter[str] = Counter()  # deliveries refused, by reason (agent/core/evidence.py's)
         self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
         self.batch = BatchNodes((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
@@ -414,9 +438,13 @@ class MemorySwarm:
         )
         out = nodes.step(inbox)
         said = _as_received(out.said)
+        blocked = self._lie(out, said, inbox) if self._rogues else np.zeros(len(topo.ids), bool)
+        if self.checked or self._rogues:
+            self._check_claims(out, said, inbox, blocked)
         changed = self._count_changed(out)
         self._fixed = (
-            not lossy
+            not self._rogues  # a liar's cycle goes on, even when what its receivers hold does not
+            and not lossy
             and bool(np.all(self._has_said))
             and _same(said, self._said)
             and all(
@@ -425,21 +453,25 @@ class MemorySwarm:
             )
         )
         self._last, self._last_ids = out, topo.ids
-        self._said, self._has_said = said, np.ones(len(topo.ids), bool)
+        has_said = np.ones(len(topo.ids), bool)
+        has_said[blocked] = self._has_said[blocked]
+        self._said, self._has_said = said, has_said
         sizes = _WIRE_SIZE[(~np.isnan(said.cost)) * 2 + ~np.isnan(said.theta)]
         self._bytes_per_round = int(sizes @ topo.degree)
         self.messages += len(topo.owner)
         self.bytes_sent += self._bytes_per_round
         if lossy:
             assert self._held is not None
-            self._deliver(self._held, said)
+            self._deliver(self._held, said, blocked)
         return RoundStats(self.round, changed, int(np.count_nonzero(~np.isnan(said.cost))))
 
-    def _deliver(self, held: _Held, said: Messages) -> None:
-        """Each delivery of this round's messages lost on its own; a lost one leaves the older message."""
+    def _deliver(self, held: _Held, said: Messages, refused: Bools) -> None:
+        """Each delivery of this round's messages lost on its own; a lost one leaves the older message,
+        as does every delivery of a message refused whole (`refused`, by sender position)."""
         topo = self._topo
         draw = self._loss.lost
         lost = np.fromiter((draw() for _ in range(len(topo.owner))), bool, len(topo.owner))
+        lost |= refused[topo.owner]
         arrived = np.flatnonzero(~lost)
         to = topo.reverse[arrived]
         on_edge = to >= 0
@@ -448,6 +480,73 @@ class MemorySwarm:
         off = arrived[~on_edge]  # a receiver that does not sense its sender keeps it for later
         if len(off):
             held.store(topo.nbr[off] * _PAIR_SPAN + topo.ids[topo.owner[off]], said.take(topo.owner[off]))
+
+    # --- the adversary --------------------------------------------------------------------------------
+
+    def _lie(self, out: Round, said: Messages, inbox: Inbox) -> Bools:
+        """Each rogue's row becomes what its liar says this round (agent/liar.py's cycle): its claim,
+        in `out` and in `said`; a move the wire refuses whole leaves what its receivers held (returned:
+        per position, refused whole), and in `out` the rogue's claim of the round before."""
+        topo, nodes = self._topo, self.batch
+        blocked = np.zeros(len(topo.ids), bool)
+        for rid, (claim, since) in self._rogues.items():
+            k = int(np.searchsorted(topo.ids, rid))
+            if k == len(topo.ids) or topo.ids[k] != rid:
+                continue
+            what = move(self.round - since)
+            if what is not Move.CLAIM:
+                blocked[k] = True
+                self.refused[REFUSED_AS[what]] += int(topo.degree[k])
+                continue
+            said.cost[k] = out.said.cost[k] = claim
+            said.request[k] = out.said.request[k] = False
+            lo, hi = int(nodes.off[k]), int(nodes.off[k + 1])
+            offers = lo + np.flatnonzero(inbox.heard[lo:hi] & ~np.isnan(inbox.msgs.cost[lo:hi]))
+            if not len(offers):  # nobody to name as next hop: the claim rule refuses it
+                out.next_hop[k], out.hops[k] = NONE, 0
+                said.hops[k] = out.said.hops[k] = 0
+                continue
+            e = offers[np.lexsort((topo.nbr[offers], inbox.msgs.cost[offers]))[0]]  # cheapest, lowest id
+            hops = min(int(inbox.msgs.hops[e]) + 1, MAX_HOPS)
+            out.next_hop[k], out.hops[k] = topo.nbr[e], hops
+            said.hops[k] = out.said.hops[k] = hops
+            said.seq[k] = out.said.seq[k] = inbox.msgs.seq[e]
+        rows = np.flatnonzero(blocked)
+        if len(rows):
+            said.put(rows, self._said.take(rows))
+            if self._last is not None:
+                at, found = _lookup(self._last_ids, topo.ids[rows])
+                rows, at = rows[found], at[found]
+                out.said.put(rows, self._last.said.take(at))
+                out.next_hop[rows], out.hops[rows] = self._last.next_hop[at], self._last.hops[at]
+        return blocked
+
+    def _check_claims(self, out: Round, said: Messages, inbox: Inbox, blocked: Bools) -> None:
+        """The claim rule at every receiver (agent/core/evidence.py check_claim) for the claims of this
+        round (all robots when `checked`, else the rogues'), not those refused whole: the proof is the
+        message the sender held from the next hop it names, of the round before (the lock-step bus's
+        proofs are never older), naming the sender if that next hop senses it. A refused claim reaches
+        its receivers with no cost and hops 0; a rogue's own report says so too."""
+        topo, goal = self._topo, self.mission.goal
+        rogue = np.isin(topo.ids, list(self._rogues))
+        ask = (rogue | self.checked) & ~blocked & ~np.isnan(said.cost)
+        on_path = topo.nbr == out.next_hop[topo.owner]  # per robot, at most one edge: to its next hop
+        proof_edge = np.full(len(topo.ids), -1, np.int64)
+        proof_edge[topo.owner[on_path]] = np.flatnonzero(on_path)
+        for k in np.flatnonzero(ask).tolist():
+            rid, nxt, e = int(topo.ids[k]), int(out.next_hop[k]), int(proof_edge[k])
+            claim = Advert(rid, said.message(k, self.round), None if nxt == NONE else nxt, frozenset())
+            proof = None
+            if e >= 0 and inbox.heard[e]:
+                names = frozenset((rid,)) if topo.reverse[e] >= 0 else frozenset()
+                proof = Advert(nxt, inbox.msgs.message(e, self.round - 1), None, names)
+            reason = check_claim(claim, proof, goal)
+            if reason is None:
+                continue
+            self.refused[reason] += int(topo.degree[k])
+            said.cost[k], said.hops[k] = np.nan, 0
+            if rogue[k]:
+                out.said.cost[k], out.said.hops[k], out.next_hop[k], out.hops[k] = np.nan, 0, NONE, NONE
 
     def _count_changed(self, out: Round) -> int:
         """Robots whose settled state (cost, next hop, seq, request) differs from last round's; a new
@@ -522,7 +621,14 @@ class MemorySwarm:
         return trace
 
     def fire(self, event: Event) -> None:
-        if isinstance(event, SetLoss):
+        if isinstance(event, Rogue):  # a robot not in the world cannot turn: nothing happens
+            if event.id in self._readings:
+                self._rogues[event.id] = (event.claim_cost, self.round + 1)
+                self._fixed = False
+        elif isinstance(event, RogueStop):
+            self._rogues.pop(event.id, None)
+            event.apply(self.world)
+        elif isinstance(event, SetLoss):
             if event.probability and not self.loss:  # from now on every receiver holds its own
                 held = _Held.nothing(self._topo)
                 senders = np.flatnonzero(self._has_said)
@@ -548,6 +654,10 @@ class MemorySwarm:
         cost = float(out.said.cost[ids.index(scn.start)])
         return path, None if isnan(cost) else cost  # None: the start is the goal, and U
 
+    def snapshot(self) -> list[list[Any]]:
+        """Every robot's [id, cost, next_hop] after the last round (an event record's "snapshot")."""
+        return snapshot_of({rid: (r.cost, r.next_hop) for rid, r in self.reports.items()})
+
 
 def run_memory(
     world: World,
@@ -560,7 +670,7 @@ def run_memory(
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again."""
     t0 = time.perf_counter()
-    swarm = MemorySwarm(world, mission, rule)
+    swarm = MemorySwarm(world, mission, rule, checked=any(isinstance(e, Rogue) for e in events))
     limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
     converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
     records = []
@@ -580,6 +690,7 @@ def run_memory(
                 converged=converged,
                 path=path,
                 path_cost=cost,
+                snapshot=swarm.snapshot(),
             )
         )
     return Outcome(
@@ -591,4 +702,5 @@ def run_memory(
         wall_s=time.perf_counter() - t0,
         trace=trace,
         events=records,
+        refused=swarm.refused,
     )

@@ -526,7 +526,7 @@ class MemorySwarm:
         round (all robots when `checked`, else the rogues'), not those refused whole: the proof is the
         message the sender held from the next hop it names, of the round before (the lock-step bus's
         proofs are never older), naming the sender if that next hop senses it. A refused claim reaches
-        its receivers with no cost and hops 0; a rogue's own report says so too."""
+        its receivers with no cost and hops 0; the sender's report still says what it claimed."""
         topo, goal = self._topo, self.mission.goal
         rogue = np.isin(topo.ids, list(self._rogues))
         ask = (rogue | self.checked) & ~blocked & ~np.isnan(said.cost)
@@ -545,8 +545,6 @@ class MemorySwarm:
                 continue
             self.refused[reason] += int(topo.degree[k])
             said.cost[k], said.hops[k] = np.nan, 0
-            if rogue[k]:
-                out.said.cost[k], out.said.hops[k], out.next_hop[k], out.hops[k] = np.nan, 0, NONE, NONE
 
     def _count_changed(self, out: Round) -> int:
         """Robots whose settled state (cost, next hop, seq, request) differs from last round's; a new

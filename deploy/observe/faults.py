@@ -29,7 +29,19 @@ import zenoh
 from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
-from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
+from sim_world.events import (
+    AddRobots,
+    CloseDoor,
+    Event,
+    Kill,
+    OpenDoor,
+    RemoveRobots,
+    Rogue,
+    RogueStop,
+    SetDelay,
+    SetLoss,
+    snapshot_of,
+)
 from sim_world.fields import printable
 from sim_world.world_client import WorldRefused, admin
 
@@ -55,7 +67,8 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
     then the world forgets them; an agent that sees its reading vanish stops too, and a launcher's
     process ends once all the robots it hosts are gone. For AddRobots the caller must start agents
     for the returned ids. SetLoss: every agent drops that share of its outgoing state messages
-    (seeded per robot).
+    (seeded per robot). Rogue kills robot N's agent, and the caller starts the liar in its place
+    (deploy/launch/rogue.py); RogueStop kills the liar and the world forgets N, as RemoveRobots.
     """
     match event:
         case SetLoss():
@@ -70,6 +83,11 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
         case RemoveRobots(ids=ids):
             _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
             return await _world_ops(hub, keys, event.ops(), tolerate_refusal=True)
+        case Rogue(id=rid):
+            _control(hub, keys, [rid], kill=True)
+            return []
+        case RogueStop(id=rid):
+            return await fire_event(hub, keys, RemoveRobots((rid,)), agents)
     return await _world_ops(hub, keys, event.ops())
 
 
@@ -321,6 +339,7 @@ class EventRunner:
         self._resume_from = fired[n - 1]["ops"] if n else None  # the world's changes when it fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
+        self._swap: tuple[int, bool] | None = None  # a rogue's id, and whether its agent was seen gone
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
         self._loss_sent: set[int] = set()  # the robots it was sent to
 
@@ -349,13 +368,28 @@ class EventRunner:
         return self.current is None and not self.pending
 
     def settled_ok(self, view: SwarmView, now: float) -> bool:
-        """Extra conditions for "settled" after an event: the added robots' agents are alive."""
+        """Extra conditions for "settled" after an event: the added robots' agents are alive; a rogue's
+        agent was seen gone and its liar is alive in its place."""
         if self._need_alive_until is None:
             return True
-        if len(view.live()) == len(view.world.robot_ids()) or now > self._need_alive_until:
-            self._need_alive_until = None
+        if (
+            self._swap is None and len(view.live()) == len(view.world.robot_ids())
+        ) or now > self._need_alive_until:
+            self._need_alive_until = self._swap = None
             return True
         return False
+
+    def follow(self, view: SwarmView) -> None:
+        """Called on every look at the swarm: follows a rogue's swap, its honest agent's token gone,
+        then the liar's there."""
+        if self._swap is None:
+            return
+        rid, seen_gone = self._swap
+        alive = rid in view.live()
+        if not seen_gone and not alive:
+            self._swap = (rid, True)
+        elif seen_gone and alive:
+            self._swap = None
 
     def close_current(self, view: SwarmView, converged: bool, out: Path | None = None) -> None:
         if self.current is None:
@@ -368,6 +402,13 @@ class EventRunner:
         path = follow_path(hops, scn.start, scn.goal) if scn.start in live else []
         cost = view.reports[scn.start].node.cost if path else None
         fired = self.current.fired_round
+        reports = view.reports
+        routes = {
+            i: (reports[i].node.cost, reports[i].node.next_hop)
+            if i in live and i in reports
+            else (None, None)
+            for i in view.world.robot_ids()
+        }
         self.records.append(
             self.current.event.record(
                 fired_round=fired,
@@ -376,6 +417,7 @@ class EventRunner:
                 converged=converged,
                 path=path,
                 path_cost=cost,
+                snapshot=snapshot_of(routes),
             )
         )
         index, self.current = self.current.index, None
@@ -403,11 +445,18 @@ class EventRunner:
         if isinstance(event, SetLoss):
             self._loss, self._loss_sent = await keep_loss(hub, keys, event), set(view.live())
         added = await fire_event(hub, keys, event, view.live())
-        if added:
+        if isinstance(event, Rogue):
+            self._swap = (event.id, False)
+        if added or isinstance(event, Rogue):
             self._need_alive_until = now + self.alive_wait
         self.current = _Fired(index, event, fired, added)
         self.floor = fired
         return added
+
+    def fired_event(self) -> Event:
+        """The event fire_next fired last."""
+        assert self.current is not None
+        return self.current.event
 
     def resend_loss(self, hub: Hub, keys: Keys, view: SwarmView) -> None:
         """The world's loss setting (world/truth "loss") to every live agent that has not had it: a

@@ -41,6 +41,9 @@ from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
 from agent.messages import MessageError
 from agent.zconfig import add_zenoh_args, config_from_args
 from sim_world import world_client
+from sim_world.events import Rogue, RogueStop
+
+ROGUE_LINES = (Rogue.action, RogueStop.action)  # lines for the launcher (deploy/launch/rogue.py)
 
 if TYPE_CHECKING:  # the view loads the world model: every swarmpath command builds this parser
     from deploy.observe.view import SwarmView
@@ -146,6 +149,7 @@ async def monitor(
                             t0 = loop.time()
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
                     runner.resend_loss(hub, keys, view)
+                    runner.follow(view)
                     if now - last_emit > 0.25:
                         last_emit = now
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
@@ -163,6 +167,11 @@ async def monitor(
                                 emit("spawn", {"ids": added})
                                 if progress == "text":
                                     print(f"monitor: start agents for robots {added}", file=sys.stderr)
+                            fired = runner.fired_event()
+                            if fired.action in ROGUE_LINES:  # the launcher starts or stops the liar
+                                emit(fired.action, fired.to_json())
+                                if progress == "text":
+                                    print(f"monitor: {fired.describe()}", file=sys.stderr)
                             view.set_truth(await _truth(hub, keys, world_wait))
                             t_phase = loop.time()
                             continue

@@ -96,6 +96,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
     import asyncio
 
     from deploy.launch.progress import Progress
+    from deploy.launch.rogue import rogue_ids
     from deploy.launch.supervisor import LaunchError
     from deploy.launch.swarm import SwarmOptions, added_ids, run_swarm
 
@@ -125,6 +126,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
                     args.out,
                     opts,
                     added=added_ids(scenario.events, len(ids)),
+                    rogues=rogue_ids(scenario.events),
                     on_progress=progress,
                 )
             )

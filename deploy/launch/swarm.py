@@ -18,7 +18,7 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +27,7 @@ from agent.agent_process import AgentOptions, agent_options
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
+from deploy.launch.rogue import UNSIGNED, Rogues, apart, rogue_ids
 from deploy.launch.supervisor import (
     Child,
     ChildFailed,
@@ -91,9 +92,12 @@ class ProcessPlan:
     later: list[tuple[str, list[int]]]  # started when the monitor says their robots were added
 
     @classmethod
-    def of(cls, ids: list[int], added: Sequence[list[int]], per_process: int) -> ProcessPlan:
-        first = id_groups(ids, per_process)
-        later = [g for new in added for g in id_groups(new, per_process)]
+    def of(
+        cls, ids: list[int], added: Sequence[list[int]], per_process: int, alone: Collection[int] = ()
+    ) -> ProcessPlan:
+        """`alone`: robots that get a process of their own (rogues: deploy/launch/rogue.py)."""
+        first = apart(id_groups(ids, per_process), alone)
+        later = [g for new in added for g in apart(id_groups(new, per_process), alone)]
         named = [(agent_cn(k, g), g) for k, g in enumerate(first + later)]
         return cls(named[: len(first)], named[len(first) :])
 
@@ -145,10 +149,12 @@ async def run_swarm(
     opts: SwarmOptions = SwarmOptions(),
     *,
     added: Sequence[list[int]] | None = None,
+    rogues: Collection[int] = (),
     on_progress: Callable[[str, dict[str, Any]], None] | None = None,
 ) -> SwarmRun:
     """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/.
-    `added`: the ids of the robots each of its add events brings (None: read from the scenario).
+    `added`: the ids of the robots each of its add events brings (None: read from the scenario, and
+    `rogues` with them), `rogues` the robots its rogue events turn.
     Raises LaunchError (deploy/launch/supervisor.py) if it cannot: too many processes asked for, or a
     process that exited or did not get ready within opts.ready_timeout."""
     layout = choose_layout(len(robot_ids), opts.agents_per_process, this_machine(), force=opts.force)
@@ -162,8 +168,11 @@ async def run_swarm(
     if added is None:
         from sim_world.scenario import load_scenario
 
-        added = added_ids(load_scenario(scenario).events, max(robot_ids, default=-1) + 1)
-    plan = ProcessPlan.of(robot_ids, added, layout.per_process)
+        events = load_scenario(scenario).events
+        added, rogues = added_ids(events, max(robot_ids, default=-1) + 1), rogue_ids(events)
+    if rogues and opts.insecure:
+        raise LaunchError(UNSIGNED)
+    plan = ProcessPlan.of(robot_ids, added, layout.per_process, rogues)
     creds: RunCredentials | None = None
     if opts.insecure:
         shutil.rmtree(out_dir / credentials.CREDS_DIR, ignore_errors=True)
@@ -182,6 +191,7 @@ async def run_swarm(
                 note(kind, json.loads(data))
 
     async with Supervisor(out_dir / "logs", on_line=on_line) as sup:
+        liars = Rogues(sup, agents_argv, opts.ready_timeout)
         for attempt in range(RouterPortAttempts):
             endpoint = f"{'tcp' if creds is None else 'tls'}/{credentials.HOST}:{free_port()}"
             router = ["--listen", endpoint, "--stdin-eof-exit"]
@@ -254,6 +264,8 @@ async def run_swarm(
         closing: dict[str, Any] = {}
         while (line := await monitor.lines.get()) is not None:
             kind, _, data = line.partition(" ")
+            if await liars.on_line(kind, data):
+                continue
             if kind == "spawn":  # robots added by an event: their agents join the running swarm
                 due, unplanned = plan.take(json.loads(data)["ids"])
                 if unplanned and creds is None:
@@ -266,7 +278,9 @@ async def run_swarm(
                     agents.append(child)
                     sup.watch_ready(child, opts.ready_timeout)
             if kind in ("converged", "gave_up"):
-                await sup.stop(agents)  # the monitor has every report it needs: free the CPU
+                await sup.stop(
+                    agents + liars.children()
+                )  # the monitor has every report it needs: free the CPU
             if kind == "result":
                 closing = json.loads(data)
                 break

@@ -21,7 +21,7 @@ import gc
 import os
 import signal
 import sys
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -296,6 +296,7 @@ class _EachAlone:
         waits: dict[str, float],
         replay: SensorLog | None,
         signing: Signing | None,
+        make_agent: Callable[..., Agent] = Agent,
     ) -> None:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
         self.buses = [StateBus(hub, keys, own, signing) for hub, own in zip(hubs, share)]
@@ -307,7 +308,7 @@ class _EachAlone:
             )
             signer = None if signing is None else signing.lone(rid, mission.goal)
             transport = ZenohTransport(bus, rid)
-            self.agents.append(Agent(rid, mission, transport, sensors, config, signer=signer))
+            self.agents.append(make_agent(rid, mission, transport, sensors, config, signer=signer))
         if len(self.agents) == 1:
             self.agents[0].on_kill = kill_self
 
@@ -389,6 +390,7 @@ async def run_host(
     sensors_log: str | None = None,
     ready_timeout: float | None = None,
     signing: Signing | None = None,
+    make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/liar.py) makes its own
 ) -> int:
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
@@ -404,7 +406,7 @@ async def run_host(
         if len(ids) > 1 and n_sessions == 1 and replay is None:
             swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits, signing)
         else:
-            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay, signing)
+            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay, signing, make_agent)
         stack.callback(swarm.close)
 
         def on_start(payload: bytes) -> None:
@@ -441,7 +443,9 @@ async def run_host(
     return 0
 
 
-def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
+def run_agents_from_args(
+    args: argparse.Namespace, ids: list[int], make_agent: Callable[..., Agent] = Agent
+) -> int:
     try:
         keys = Keys(args.swarm)
     except ValueError as exc:
@@ -467,6 +471,7 @@ def run_agents_from_args(args: argparse.Namespace, ids: list[int]) -> int:
                 sensors_log=getattr(args, "sensors_log", None),
                 ready_timeout=getattr(args, "ready_timeout", None),
                 signing=signing,
+                make_agent=make_agent,
             )
         )
     except* TimeoutError as group:

@@ -6,48 +6,181 @@ advertisement, which it carries as its proof), and, in its cycle of rounds, a se
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
 key). The claim rule (agent/core/evidence.py) admits the claim only when it is at least the proof's
 cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory.py) models the same
-cycle.
+cycle (agent/core/adversary.py).
 """
 
 from __future__ import annotations
 
-from enum import Enum
+import asyncio
+import functools
+import sys
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING
+
+from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
+from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
+from agent.core.wire import MAX_HOPS, encode
+from agent.interfaces import Sensors, Transport
+from agent.keys import Keys
+from agent.runtime import Agent, AgentConfig
+from agent.signing import LoneSigner, Proof, encode_core, encode_envelope, make_token, sign_core
+
+if TYPE_CHECKING:
+    import zenoh
 
 
-class Move(str, Enum):
-    """What the liar sends in one round."""
+class LiarSigner(LoneSigner):
+    """A LoneSigner whose seal makes the liar's move of the round (set in `move` before each seal)."""
 
-    CLAIM = "claim"  # cost C through its cheapest neighbour, that neighbour's advertisement as proof
-    SEQ = "seq"  # the claim with seq + SEQ_JUMP and no token
-    SEQ_SIGNED = "seq_signed"  # the same with a token signed by its own key
-    REPLAY = "replay"  # its own envelope of some rounds ago
-    REPLAY_OTHER = "replay_other"  # a neighbour's old envelope, put on its own key
+    def __init__(self, honest: LoneSigner) -> None:
+        super().__init__(honest.id, honest.roster, honest.key, honest.goal)
+        self.move = Move.CLAIM
+        self._claims: deque[bytes] = deque(maxlen=REPLAY_AGE // 2)  # its latest claims' envelopes
+        self.sent: Counter[str] = Counter()  # moves made, by name
+
+    def cheapest(self, inbox: Mapping[int, StateMessage]) -> tuple[int, StateMessage] | None:
+        """The neighbour with the lowest cost (then the lowest id) whose envelope it holds."""
+        held = [(m.cost, j, m) for j, m in inbox.items() if m.cost is not None and self._entry(j, m)]
+        if not held:
+            return None
+        _, j, m = min(held, key=lambda c: (c[0], c[1]))
+        return j, m
+
+    def seal(
+        self,
+        state24: bytes,
+        msg: StateMessage,
+        next_hop: int | None,
+        heard: frozenset[int],
+        inbox: Mapping[int, StateMessage],
+    ) -> bytes:
+        what, payload = self.move, None
+        if what is Move.REPLAY and len(self._claims) == self._claims.maxlen:
+            payload = self._claims[0]
+        elif what is Move.REPLAY_OTHER:
+            payload = self._old_of_a_neighbour()
+        elif what in (Move.SEQ, Move.SEQ_SIGNED):
+            payload = self._seq_try(msg, next_hop, heard, inbox, signed=what is Move.SEQ_SIGNED)
+        if payload is None:  # nothing old enough to replay yet: the claim
+            what = Move.CLAIM
+            payload = super().seal(state24, msg, next_hop, heard, inbox)
+            self._claims.append(payload)
+        self.sent[what.value] += 1
+        return payload
+
+    def _proof_of(self, next_hop: int | None, inbox: Mapping[int, StateMessage]) -> Proof | None:
+        h = None if next_hop is None or next_hop not in inbox else self._entry(next_hop, inbox[next_hop])
+        return None if h is None else Proof(h.env.core, h.env.sig)
+
+    def _seq_try(
+        self,
+        msg: StateMessage,
+        next_hop: int | None,
+        heard: frozenset[int],
+        inbox: Mapping[int, StateMessage],
+        *,
+        signed: bool,
+    ) -> bytes:
+        """The claim under seq + SEQ_JUMP: with no token, or with one it signed itself."""
+        seq = msg.seq + SEQ_JUMP
+        core = encode_core(self.id, encode(msg._replace(seq=seq)), next_hop, sorted(heard))
+        token = make_token(self.key, self.roster, self.goal, seq) if signed else None
+        return encode_envelope(sign_core(self.key, self.roster, core), token, self._proof_of(next_hop, inbox))
+
+    def _old_of_a_neighbour(self) -> bytes | None:
+        """The oldest envelope it holds of the neighbour it heard longest, as that neighbour sent it."""
+        for rounds in sorted(self._held.values(), key=len, reverse=True):
+            for rnd in sorted(rounds):
+                env = rounds[rnd].env
+                if not env.vouched:  # a packed neighbour's row has no envelope of its own
+                    return encode_envelope(Proof(env.core, env.sig), env.token, env.proof)
+        return None
 
 
-CYCLE = (
-    Move.CLAIM,
-    Move.CLAIM,
-    Move.CLAIM,
-    Move.SEQ,
-    Move.CLAIM,
-    Move.SEQ_SIGNED,
-    Move.REPLAY,
-    Move.REPLAY_OTHER,
-)
-SEQ_JUMP = 5  # how far it tries to advance the sequence number
-REPLAY_AGE = 6  # [rounds] how old the messages it replays are
+class Liar(Agent):
+    """Robot N's agent, lying: the honest step (sensing, class, the claims it hears screened), then
+    its own word instead of the node's. Its reports say what it claims."""
 
-# Why a receiver refuses each move that is not a claim, whole (a claim goes through the claim rule):
-# a seq > 0 needs the goal's token, an older round than held is stale for the synchronizer, and a
-# core of robot j is refused on robot N's key.
-REFUSED_AS = {
-    Move.SEQ: "seq_token",
-    Move.SEQ_SIGNED: "seq_token",
-    Move.REPLAY: "stale",
-    Move.REPLAY_OTHER: "signer",
-}
+    def __init__(
+        self,
+        rid: int,
+        mission: Mission,
+        transport: Transport,
+        sensors: Sensors,
+        config: AgentConfig,
+        clock: Callable[[], float] = time.monotonic,
+        signer: LoneSigner | None = None,
+        *,
+        claim_cost: float,
+    ) -> None:
+        if signer is None:
+            raise ValueError("the liar lies in signed mode: it needs its robot's --roster and --sign-key")
+        self.liar = LiarSigner(signer)
+        super().__init__(rid, mission, transport, sensors, config, clock, signer=self.liar)
+        self.claim_cost = claim_cost
+        self.rounds_lied = 0
+
+    def _signed_step(
+        self, signer: LoneSigner, rnd: int, reading: SensorReading, inbox: dict[int, StateMessage]
+    ) -> tuple[NodeReport, StateMessage, dict[int, StateMessage]]:
+        report, msg, inbox = super()._signed_step(signer, rnd, reading, inbox)
+        self.liar.move = move(self.rounds_lied)
+        self.rounds_lied += 1
+        best = self.liar.cheapest(inbox)
+        if best is None:  # nobody to name: the claim rule refuses it, it claims all the same
+            nxt, hops, seq = None, 0, msg.seq
+        else:
+            nxt, m = best
+            hops, seq = min(m.hops + 1, MAX_HOPS), m.seq
+        msg = msg._replace(cost=self.claim_cost, hops=hops, seq=seq, request=False)
+        report = report._replace(cost=self.claim_cost, next_hop=nxt, hops=hops, seq=seq, request=False)
+        return report, msg, inbox
 
 
-def move(rounds_since: int) -> Move:
-    """The liar's move in its `rounds_since`-th round as a liar (0: the first)."""
-    return CYCLE[rounds_since % len(CYCLE)]
+async def wait_gone(conf: zenoh.Config, keys: Keys, rid: int, timeout: float) -> None:
+    """Until robot rid's agent holds no liveliness token (the one it replaces was killed); TimeoutError
+    after `timeout` [s]."""
+
+    import zenoh
+
+    def present() -> bool:  # a blocking get, off the event loop
+        with zenoh.open(conf) as session:
+            replies = session.liveliness().get(keys.alive(rid), timeout=2.0)
+            return any(r.ok is not None for r in replies)
+
+    async with asyncio.timeout(timeout):
+        while await asyncio.to_thread(present):
+            await asyncio.sleep(0.1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from agent.agent_process import build_parser, run_agents_from_args
+    from agent.core.limits import MAX_COST
+    from agent.flags import real
+    from agent.zconfig import config_from_args
+
+    parser = build_parser()
+    parser.prog = "python -m agent.liar"
+    parser.description = __doc__.split("\n\n")[0]
+    parser.add_argument(
+        "--claim-cost", type=real(0.0, MAX_COST), required=True, metavar="C", help="the cost it advertises"
+    )
+    args = parser.parse_args(argv)
+    if len(args.ids) != 1:
+        parser.error("a liar is one robot: --ids N")
+    if args.roster is None or args.sign_key is None:
+        parser.error("the liar lies in signed mode: give its robot's --roster and --sign-key")
+    (rid,) = args.ids
+    wait = 30.0 if args.ready_timeout is None else args.ready_timeout
+    try:
+        asyncio.run(wait_gone(config_from_args(args, "client"), Keys(args.swarm), rid, wait))
+    except TimeoutError:
+        print(f"liar: robot {rid}'s agent is still alive after {wait:g} s", file=sys.stderr)
+        return 1
+    return run_agents_from_args(args, args.ids, functools.partial(Liar, claim_cost=args.claim_cost))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

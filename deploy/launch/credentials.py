@@ -113,7 +113,6 @@ def make_credentials(
 ) -> RunCredentials:
     """A fresh out_dir/creds for a run of swarm whose agent processes are agents [(cn, ids), ...]."""
     from agent.signing import write_signing_material
-
     from deploy.hosts.certs import CertSpec, issue
 
     creds = Path(out_dir) / CREDS_DIR
@@ -232,9 +231,8 @@ def run_of(args: argparse.Namespace) -> RunInfo:
 def hosting(run: RunInfo, ids: Sequence[int]) -> list[tuple[list[int], list[str]]]:
     """`swarmpath agents --run`: the run's agent processes that host robots ids, as (their ids, their
     connection flags); RunError if ids ask for part of a packed process (its identity is all of it)."""
-    from agent.signing import Roster
-
     from agent.agent_process import id_spec
+    from agent.signing import Roster
 
     assert run.creds is not None
     try:

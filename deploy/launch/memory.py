@@ -31,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.evidence import Advert, check_claim
 from agent.core.node import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
-from agent.liar import REFUSED_AS, Move, move
 from agent.loss import MessageLoss
 from agent.messages import QUIET_ROUNDS
 from sim_world.convergence import quiet

@@ -79,9 +79,8 @@ class Rogues:
             self.sup.watch_ready(child, self.ready_timeout)
             self.liars[rid] = child
         else:
-            child = self.liars.pop(rid, None)
-            if child is not None:
-                await self.sup.stop([child])
+            if rid in self.liars:
+                await self.sup.stop([self.liars.pop(rid)])
         return True
 
     def children(self) -> list[Child]:

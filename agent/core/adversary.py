@@ -1,0 +1,50 @@
+"""The liar's moves (agent/liar.py over Zenoh, deploy/launch/memory.py in memory), pure.
+
+What a rogue robot sends in each of its rounds, and why a receiver refuses each move that is not a
+claim, whole (a claim goes through the claim rule of agent/core/evidence.py): a seq > 0 needs the
+goal's token, a round older than held is stale for the synchronizer, and a core of robot j is refused
+on robot N's key.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class Move(str, Enum):
+    """What the liar sends in one round."""
+
+    CLAIM = "claim"  # cost C through its cheapest neighbour, that neighbour's advertisement as proof
+    SEQ = "seq"  # the claim with seq + SEQ_JUMP and no token
+    SEQ_SIGNED = "seq_signed"  # the same with a token signed by its own key
+    REPLAY = "replay"  # its own envelope of some rounds ago
+    REPLAY_OTHER = "replay_other"  # a neighbour's old envelope, put on its own key
+
+
+# Never two refused moves in a row: the neighbours wait for the liar's next round as for a lost message,
+# and two missing rounds would hold them until they drop it (they do, but only after their timeout).
+CYCLE = (
+    Move.CLAIM,
+    Move.CLAIM,
+    Move.SEQ,
+    Move.CLAIM,
+    Move.SEQ_SIGNED,
+    Move.CLAIM,
+    Move.REPLAY,
+    Move.CLAIM,
+    Move.REPLAY_OTHER,
+)
+SEQ_JUMP = 5  # how far it tries to advance the sequence number
+REPLAY_AGE = 6  # [rounds] how old the messages it replays are
+
+REFUSED_AS = {
+    Move.SEQ: "seq_token",
+    Move.SEQ_SIGNED: "seq_token",
+    Move.REPLAY: "stale",
+    Move.REPLAY_OTHER: "signer",
+}
+
+
+def move(rounds_since: int) -> Move:
+    """The liar's move in its `rounds_since`-th round as a liar (0: the first)."""
+    return CYCLE[rounds_since % len(CYCLE)]

@@ -228,7 +228,7 @@ async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkey
     async def alive(hub, keys) -> tuple[set[int], set[int]]:
         return {3}, {4}  # a robot alone, a packed one
 
-    monkeypatch.setattr(faults, "_alive_ids", alive)
+    monkeypatch.setattr(faults, "alive_ids", alive)
     keys = Keys("fake")
     for ids, world in (
         (None, [(keys.admin("loss"), pack({"v": 1, "probability": 0.2, "seed": 4}))]),

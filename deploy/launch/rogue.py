@@ -7,19 +7,29 @@ says so on a line; the launcher then starts the liar (agent/liar.py) with that r
 and the liar takes the robot's keys once its agent's liveliness token is gone. On `rogue_stop` the
 monitor has killed the liar and the world has removed the robot; the launcher makes sure its process
 is gone.
+
+`swarmpath inject --run DIR rogue N C [--for S]` does the same by hand against a running swarm
+(inject_rogue): it kills N's agent, runs the liar with N's credentials from the run's folder until
+--for S has passed or it is stopped, then stops it and has the world remove N. It refuses a robot
+that shares its process with others: their credentials are the process's, not the robot's.
 """
 
 from __future__ import annotations
 
+import argparse
+import asyncio
 import json
 from collections.abc import Callable, Collection, Iterable
-from typing import TYPE_CHECKING
+from typing import IO, TYPE_CHECKING
 
-from deploy.launch.credentials import agent_cn
+from deploy.launch.credentials import ROSTER_FILE, RunCredentials, agent_cn, read_run
+from deploy.launch.supervisor import LaunchError, Supervisor, python_argv
 from sim_world.events import Event, Rogue, RogueStop
 
 if TYPE_CHECKING:
-    from deploy.launch.supervisor import Child, Supervisor
+    from agent.hub import Hub
+    from agent.keys import Keys
+    from deploy.launch.supervisor import Child
 
 LIAR_MODULE = "agent.liar"
 _AGENT_MODULE = "agent.agent_process"
@@ -85,3 +95,61 @@ class Rogues:
 
     def children(self) -> list[Child]:
         return list(self.liars.values())
+
+
+async def inject_rogue(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
+    """`swarmpath inject --run DIR rogue N C [--for S]` (the module's docstring says what it does)."""
+    from agent.lifecycle import stop_event
+    from agent.signing import Roster
+    from deploy.observe.faults import EXIT_OK, InjectError, alive_ids, fire_event
+
+    rid = args.id
+    if getattr(args, "run", None) is None:
+        raise InjectError(
+            "rogue needs --run DIR: the liar holds the robot's credentials, in the run's folder"
+        )
+    try:
+        run = read_run(args.run)
+        roster = None if run.creds is None else Roster.load(run.creds / ROSTER_FILE)
+    except (OSError, ValueError) as exc:
+        raise InjectError(str(exc)) from None
+    if run.creds is None or roster is None:
+        raise InjectError(UNSIGNED)
+    cn = roster.signer_of(rid)
+    if cn is None:
+        raise InjectError(f"the run in {args.run} has no credentials for robot {rid}")
+    if roster.ids_of(cn) != (rid,):
+        raise InjectError(
+            f"robot {rid} shares process {cn} with {len(roster.ids_of(cn)) - 1} others: its credentials are "
+            "its process's (a scenario's rogue event lays a robot out alone)"
+        )
+    alone, _ = await alive_ids(hub, keys)
+    if rid not in alone:
+        raise InjectError(f"no live agent for robot {rid}")
+    creds = RunCredentials(run.creds, run.swarm, ())
+    agent = python_argv(
+        _AGENT_MODULE, "--ids", str(rid), "--swarm", run.swarm, "--ready-timeout", str(args.ready_timeout),
+        "--stdin-eof-exit", *creds.agent_argv(cn),
+    )  # fmt: skip
+    stop = stop_event()
+    async with Supervisor(None) as sup:
+        await fire_event(hub, keys, Rogue(rid, args.claim_cost), {rid})
+        try:
+            liar = await sup.start(
+                f"liar-{rid}", liar_argv(agent, args.claim_cost), timeout=args.ready_timeout
+            )
+        except LaunchError as exc:
+            raise InjectError(str(exc)) from None
+        how_long = "" if args.lie_for is None else f" for {args.lie_for:g} s"
+        print(
+            f"robot {rid} is a rogue{how_long}, claiming cost {args.claim_cost:g} (pid {liar.pid})", file=out
+        )
+        waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(liar.proc.wait())]
+        try:
+            await asyncio.wait(waits, timeout=args.lie_for, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for w in waits:
+                w.cancel()
+        await fire_event(hub, keys, RogueStop(rid), {rid})
+    print(f"robot {rid}'s liar stopped, and the world removed the robot", file=out)
+    return EXIT_OK

@@ -11,6 +11,8 @@ the scenario's own.
     swarmpath inject --connect ... add 0.5 0.4 1.57   # a new robot joins (the world service adds it)
     swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]   # without --ids: kept by the world
     swarmpath inject --connect ... delay 50 [--ids ...]
+    swarmpath inject --run DIR rogue 17 0.5 [--for 30]   # robot 17's agent replaced by a liar (rogue.py)
+    swarmpath inject --run DIR rogue_stop 17             # the liar leaves, the world removes robot 17
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from typing import IO, TYPE_CHECKING, Any
 import msgpack
 import zenoh
 
-from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
+from agent.core.limits import MAX_COST
+from agent.flags import MAX_SECONDS, finite, non_negative_int, positive_seconds, real, robot_id_arg, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
 from sim_world.events import (
@@ -140,7 +143,7 @@ class InjectError(RuntimeError):
     pass
 
 
-async def _alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
+async def alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
     """(robots alone whose agents hold their liveliness tokens, robots of packed processes that hold
     their batch tokens and have not declared them gone) now."""
 
@@ -190,7 +193,7 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
     def on_gone(ev: tuple[str, bool]) -> None:
         on_token(ev, True)
 
-    alone, packed = await _alive_ids(hub, keys)
+    alone, packed = await alive_ids(hub, keys)
     missing = [i for i in ids if i not in alone and i not in packed]
     if missing:
         raise InjectError(f"no live agent for robot(s) {missing}")
@@ -213,6 +216,14 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
 
 async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
     what = args.what
+    if what == "rogue":
+        from deploy.launch.rogue import inject_rogue
+
+        return await inject_rogue(hub, keys, args, out)
+    if what == "rogue_stop":
+        await fire_event(hub, keys, RogueStop(args.id), {args.id})
+        print(f"robot {args.id}'s liar stopped, and the world removed the robot", file=out)
+        return EXIT_OK
     if what == "door":
         closing = args.state == "close"
         await fire_event(hub, keys, CloseDoor(args.name) if closing else OpenDoor(args.name), ())
@@ -226,7 +237,7 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
         await _kill(hub, keys, args.ids, args.wait)
         print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
         return EXIT_OK
-    ids = sorted(set().union(*await _alive_ids(hub, keys))) if args.ids is None else args.ids
+    ids = sorted(set().union(*await alive_ids(hub, keys))) if args.ids is None else args.ids
     if not ids:
         raise InjectError("no live agents to apply it to")
     event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)
@@ -255,11 +266,12 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
     p = sub.add_parser(
         "inject",
-        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay",
+        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay, rogues",
         description="Change a running swarm: close or open a door, kill robots (SIGKILL of the robot's "
         "process; the agent task alone when several robots share a process), add a robot to the "
-        "world, or set per-agent message loss and extra delay. Exit status 0 on success, 1 when the "
-        "swarm refused or did not answer, 2 on bad arguments.",
+        "world, set per-agent message loss and extra delay, or replace a robot's agent by a liar "
+        "(docs/security.md). Exit status 0 on success, 1 when the swarm refused or did not answer, 2 on "
+        "bad arguments.",
     )
     add_swarm_arg(p)
     add_zenoh_args(p)
@@ -284,6 +296,22 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
     )
     lo.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
+    ro = what.add_parser(
+        "rogue",
+        help="replace robot N's agent by a liar that holds its credentials and claims cost C (with --run DIR;"
+        " the robot must be alone in its process): rogue N C",
+    )
+    ro.add_argument("id", type=robot_id_arg, metavar="N")
+    ro.add_argument("claim_cost", type=real(0.0, MAX_COST), metavar="C")
+    ro.add_argument(
+        "--for", dest="lie_for", type=positive_seconds, default=None, metavar="S",
+        help="then the liar leaves and the world removes the robot (default: when stopped)",
+    )  # fmt: skip
+    ro.add_argument(
+        "--ready-timeout", type=positive_seconds, default=60.0, metavar="S", help="for the liar to start [s]"
+    )
+    rs = what.add_parser("rogue_stop", help="robot N's liar leaves, and the world removes N: rogue_stop N")
+    rs.add_argument("id", type=robot_id_arg, metavar="N")
     de = what.add_parser("delay", help="extra delay before each round's message: delay MS")
     de.add_argument("ms", type=real(0.0, 1000 * MAX_SECONDS), metavar="MS")
     de.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")

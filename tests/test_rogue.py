@@ -36,27 +36,27 @@ from sim_world.world import World
 LIE_ROUNDS = 40  # rounds the rogue lies for, several of the liar's cycles
 
 
-def _reference(world: World) -> Reference:
+def reference(world: World) -> Reference:
     scn = world.scenario
     return plan(world, scn.obj, scn.cost, scn.goal)
 
 
-def _rogue_of(ref: Reference, scn: Scenario) -> int:
+def rogue_of(ref: Reference, scn: Scenario) -> int:
     """The robot with the most robots routed through it (neither the goal nor the start)."""
     below = Counter(r.next_hop for r in ref.robots.values() if r.next_hop is not None)
     return max((i for i in below if i not in (scn.goal, scn.start)), key=lambda i: (below[i], -i))
 
 
-def _strongest_lie(ref: Reference, n: int) -> float:
+def strongest_lie(ref: Reference, n: int) -> float:
     """The lowest cost the claim rule lets N claim: its cheapest neighbour's."""
     return min(c for j in ref.robots[n].neighbors if (c := ref.robots[j].cost) is not None)
 
 
-def _costliest_edge_out(ref: Reference, n: int) -> float:
+def costliest_edge_out(ref: Reference, n: int) -> float:
     return max(w for (u, _), w in ref.edge_costs.items() if u == n)
 
 
-def _tree_is(swarm: MemorySwarm, ref: Reference) -> bool:
+def tree_is(swarm: MemorySwarm, ref: Reference) -> bool:
     reports = swarm.reports
     if set(reports) != set(ref.robots):
         return False
@@ -76,14 +76,14 @@ def _tree_is(swarm: MemorySwarm, ref: Reference) -> bool:
 def test_a_rogue_pulls_no_honest_robot_below_one_edge_and_the_tree_heals(seed: int, lie: str) -> None:
     scn = parse_scenario(generated_with_path(150, seed=seed))
     world = World(scn)
-    ref = _reference(world)
-    n = _rogue_of(ref, scn)
-    claim = {"strongest": _strongest_lie(ref, n), "zero": 0.0, "truth": ref.robots[n].cost}[lie]
+    ref = reference(world)
+    n = rogue_of(ref, scn)
+    claim = {"strongest": strongest_lie(ref, n), "zero": 0.0, "truth": ref.robots[n].cost}[lie]
     assert claim is not None
-    slack = _costliest_edge_out(ref, n)
+    slack = costliest_edge_out(ref, n)
     swarm = MemorySwarm(world, scn.mission, checked=True)
     converged, _, _ = swarm.run_until_settled(max_rounds=400)
-    assert converged and _tree_is(swarm, ref)
+    assert converged and tree_is(swarm, ref)
 
     swarm.fire(Rogue(n, claim))
     pulled = False
@@ -104,11 +104,11 @@ def test_a_rogue_pulls_no_honest_robot_below_one_edge_and_the_tree_heals(seed: i
 
     swarm.fire(RogueStop(n))
     assert n not in world.robot_ids()
-    healed = _reference(world)
+    healed = reference(world)
     bound = 2 * healed.hop_depth + 5
     for _ in range(bound):
         swarm.step()
-        if _tree_is(swarm, healed):
+        if tree_is(swarm, healed):
             break
     else:
         pytest.fail(f"the tree without robot {n} is not the reference after {bound} rounds")
@@ -158,10 +158,10 @@ def test_the_claim_rule_changes_nothing_where_nobody_lies(seed: int) -> None:
 def test_run_memory_records_a_snapshot_per_event_and_the_rogue_leaves() -> None:
     data = generated_with_path(80, seed=6)
     scn = parse_scenario(data)
-    ref = _reference(World(scn))
-    n = _rogue_of(ref, scn)
+    ref = reference(World(scn))
+    n = rogue_of(ref, scn)
     data["events"] = [
-        {"action": "rogue", "id": n, "claim_cost": _strongest_lie(ref, n)},
+        {"action": "rogue", "id": n, "claim_cost": strongest_lie(ref, n)},
         {"action": "rogue_stop", "id": n},
     ]
     scn = parse_scenario(data)
@@ -173,7 +173,7 @@ def test_run_memory_records_a_snapshot_per_event_and_the_rogue_leaves() -> None:
     assert [row[0] for row in left["snapshot"]] == sorted(set(ref.robots) - {n})
     final = {i: (r.cost, r.next_hop) for i, r in out.reports.items()}
     assert left["snapshot"] == [[i, *final[i]] for i in sorted(final)]
-    healed = _reference(world)
+    healed = reference(world)
     for i, cost, nxt in left["snapshot"]:
         assert cost == pytest.approx(healed.robots[i].cost) and healed.argmin_ok(i, nxt)
     assert event_from_record(lied) == scn.events[0]

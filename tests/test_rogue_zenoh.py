@@ -1,0 +1,77 @@
+"""The adversary on real processes, authenticated (per-run credentials, signed state): a rogue robot
+replaced by a liar with its own real credentials, one process per robot and with the others packed.
+
+While the rogue lies, no honest robot's settled cost is below its reference cost (the world with the
+rogue honest) minus the costliest edge out of the rogue; once it has left (and the world removed it),
+the tree is the reference of the world without it within 2 x depth + 5 rounds; its seq tries and its
+replays of a neighbour's envelope are refused (counted).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+from processes import assert_gone, logged_pids
+from test_rogue import costliest_edge_out, reference, rogue_of, strongest_lie
+
+from sim_world.generated_worlds import generated_with_path
+from sim_world.scenario import parse_scenario
+from sim_world.world import World
+
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+@pytest.mark.parametrize("per_process", [1, 10])
+def test_a_rogue_is_bounded_by_one_edge_and_the_swarm_heals_once_it_left(tmp_path, per_process):
+    data = generated_with_path(30, seed=3)
+    scn = parse_scenario(data)
+    ref = reference(World(scn))
+    n = rogue_of(ref, scn)
+    claim = strongest_lie(ref, n)
+    slack = costliest_edge_out(ref, n)
+    data["events"] = [{"action": "rogue", "id": n, "claim_cost": claim}, {"action": "rogue_stop", "id": n}]
+    path = tmp_path / "rogue.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", f"rogue{per_process}",
+         "--agents-per-process", str(per_process)],
+        capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert_gone(logged_pids(out))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    pids = (out / "logs" / "pids").read_text()
+    assert f"liar-{n} " in pids
+    result = json.loads((out / "result.json").read_text())
+    lied, left = result["events"]
+
+    drawn = 0
+    for i, cost, nxt in lied["snapshot"]:
+        if i == n or cost is None:
+            continue
+        floor = ref.robots[i].cost
+        assert floor is not None and cost >= floor - slack - 1e-9 * max(1.0, floor), (i, cost, floor)
+        drawn += nxt == n
+    assert drawn, "the lie is within the bound, so it is admitted and draws its neighbours"
+
+    healed = World(scn)
+    for event in parse_scenario(data).events:
+        event.apply(healed)
+    after = reference(healed)
+    assert [row[0] for row in left["snapshot"]] == sorted(after.robots)
+    for i, cost, nxt in left["snapshot"]:
+        truth = after.robots[i]
+        assert (cost is None) == (truth.cost is None), i
+        if truth.cost is not None:
+            assert math.isclose(cost, truth.cost, rel_tol=1e-6) and after.argmin_ok(i, nxt), i
+    assert left["reconverged_round"] - left["fired_round"] <= 2 * after.hop_depth + 5
+
+    refused = result["totals"]["bad_reasons"]
+    assert refused.get("seq_token", 0) > 0  # its seq + 5, without a token and with one of its own
+    assert refused.get("signer", 0) > 0  # a neighbour's old envelope, put on its own key

@@ -22,7 +22,17 @@ from agent.keys import Keys
 from agent.messages import pack, unpack_map
 from deploy.launch.supervisor import free_port
 from deploy.observe.faults import fire_event
-from sim_world.events import AddRobots, CloseDoor, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
+from sim_world.events import (
+    AddRobots,
+    CloseDoor,
+    Kill,
+    OpenDoor,
+    RemoveRobots,
+    Rogue,
+    RogueStop,
+    SetDelay,
+    SetLoss,
+)
 from sim_world.generated_worlds import corner_ids, generated_scenario
 from sim_world.reference import compare, plan
 from sim_world.scenario import load_scenario, parse_scenario
@@ -212,6 +222,15 @@ async def test_each_event_type_fires_the_same_messages_as_before():
         ),
         (SetDelay(20), [], [(keys.control(i), msgpack.packb({"delay": 0.02})) for i in (3, 4)]),
         (Kill((7,)), [], [(keys.control(7), msgpack.packb({"kill": True}))]),
+        (Rogue(3, 0.5), [], [(keys.control(3), msgpack.packb({"kill": True}))]),  # the liar comes next
+        (
+            RogueStop(3),
+            [],
+            [
+                (keys.control(3), msgpack.packb({"kill": True})),
+                (keys.admin("remove"), pack({"v": 1, "id": 3})),
+            ],
+        ),
     ]
     for event, added, sent in cases:
         hub = _FakeHub()
@@ -316,3 +335,72 @@ def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(t
     again = WorldService(scn, Puts(), Keys("t"), journal)  # type: ignore[arg-type]
     journal.close()
     assert again.truth()["fired"] == [{"round": 12, "ops": 0}, {"round": 30, "ops": 1}]
+
+
+async def test_a_rogue_event_settles_only_once_the_liar_stands_in_for_its_robot():
+    from deploy.observe.faults import EventRunner
+    from deploy.observe.view import SwarmView
+
+    scn = load_scenario("fig8_doors")
+    truth = {"v": 1, "scenario": scn.to_json(), "ops": [], "version": 0, "sv": {}, "started": True}
+    view = SwarmView(truth)
+    view.alive = set(view.world.robot_ids())
+    runner = EventRunner([Rogue(5, 0.0)])
+    hub = _FakeHub()
+    assert await runner.fire_next(hub, Keys("fake"), view, 0.0) == []  # type: ignore[arg-type]
+    assert (Keys("fake").control(5), msgpack.packb({"kill": True})) in hub.sent
+    for alive, settled in ((True, False), (False, False), (True, True)):  # before the kill, gone, liar
+        (view.alive.add if alive else view.alive.discard)(5)
+        runner.follow(view)
+        assert runner.settled_ok(view, 1.0) is settled
+    runner.close_current(view, True)
+    (record,) = runner.records
+    assert [row[0] for row in record["snapshot"]] == sorted(view.world.robot_ids())
+
+
+async def test_inject_rogue_refuses_a_robot_that_shares_its_process(tmp_path, monkeypatch):
+    import argparse
+    import io
+
+    from agent.signing import write_signing_material
+    from deploy.launch import rogue
+    from deploy.observe import faults
+
+    run = tmp_path / "run"
+    (run / "creds").mkdir(parents=True)
+    write_signing_material(run / "creds", [("agents-0", [0, 1, 2]), ("robot-3", [3])], "fake")
+    info = {"endpoint": "tls/127.0.0.1:1", "swarm": "fake", "insecure": False, "creds": "creds"}
+    (run / "run.json").write_text(json.dumps(info))
+
+    async def nobody(hub, keys) -> tuple[set[int], set[int]]:
+        return set(), {0, 1, 2}
+
+    monkeypatch.setattr(faults, "alive_ids", nobody)
+
+    def args(rid: int, where=run) -> argparse.Namespace:
+        return argparse.Namespace(
+            what="rogue", id=rid, claim_cost=0.0, lie_for=None, ready_timeout=5.0, run=where
+        )
+
+    keys = Keys("fake")
+    for rid, why in (
+        (1, "shares process agents-0 with 2 others"),
+        (3, "no live agent"),
+        (7, "no credentials"),
+    ):
+        with pytest.raises(faults.InjectError, match=why):
+            await rogue.inject_rogue(_FakeHub(), keys, args(rid), io.StringIO())  # type: ignore[arg-type]
+    with pytest.raises(faults.InjectError, match="needs --run"):
+        await rogue.inject_rogue(_FakeHub(), keys, args(3, None), io.StringIO())  # type: ignore[arg-type]
+
+
+def test_rogues_get_a_process_of_their_own():
+    from deploy.launch.rogue import apart, liar_argv
+    from deploy.launch.swarm import ProcessPlan
+
+    assert apart([[0, 1, 2], [3, 4, 5]], {1, 5}) == [[0, 2], [1], [3, 4], [5]]
+    plan = ProcessPlan.of(list(range(6)), [[6, 7]], 3, alone={4, 7})
+    assert plan.first == [("agents-0", [0, 1, 2]), ("agents-1", [3, 5]), ("robot-4", [4])]
+    assert plan.later == [("robot-6", [6]), ("robot-7", [7])]
+    argv = liar_argv(["py", "-m", "agent.agent_process", "--ids", "4"], 0.5)
+    assert argv == ["py", "-m", "agent.liar", "--ids", "4", "--claim-cost", "0.5"]

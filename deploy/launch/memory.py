@@ -15,9 +15,10 @@ order of senders by id and of each sender's neighbours as it senses them).
 The adversary (sim_world/events.py Rogue, docs/security.md) is modelled as the signed wire would meet
 it: a rogue robot's row says what agent/liar.py says (its claim, its seq tries, its replays), and in a
 scenario with rogue events every receiver applies agent/core/evidence.py's claim rule to every
-message, the proof being what the sender held from the next hop it names. A message the wire would
-refuse whole (a seq without the goal's token, a replay of an older round, a neighbour's core on the
-liar's key) is as if lost on every delivery; a refused claim reaches its receivers with no cost.
+message (as columns: agent/core/batch_evidence.py), the proof being what the sender held from the
+next hop it names. A message the wire would refuse whole (a seq without the goal's token, a replay
+of an older round, a neighbour's core on the liar's key) is as if lost on every delivery; a refused
+claim reaches its receivers with no cost.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import numpy as np
 
 from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
-from agent.core.evidence import Advert, check_claim
+from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
 from agent.core.node import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
@@ -522,29 +523,37 @@ class MemorySwarm:
         return blocked
 
     def _check_claims(self, out: Round, said: Messages, inbox: Inbox, blocked: Bools) -> None:
-        """The claim rule at every receiver (agent/core/evidence.py check_claim) for the claims of this
-        round (all robots when `checked`, else the rogues'), not those refused whole: the proof is the
-        message the sender held from the next hop it names, of the round before (the lock-step bus's
-        proofs are never older), naming the sender if that next hop senses it. A refused claim reaches
-        its receivers with no cost and hops 0; the sender's report still says what it claimed."""
-        topo, goal = self._topo, self.mission.goal
+        """The claim rule at every receiver (agent/core/batch_evidence.py, check_claim as columns) for
+        the claims of this round (all robots' when `checked`, else the rogues'), not those refused
+        whole: the proof is the message the sender held from the next hop it names, of the round
+        before (the lock-step bus's proofs are never older), naming the sender if that next hop senses
+        it. A refused claim reaches its receivers with no cost and hops 0; the sender's report still
+        says what it claimed."""
+        topo = self._topo
         rogue = np.isin(topo.ids, list(self._rogues))
-        ask = (rogue | self.checked) & ~blocked & ~np.isnan(said.cost)
+        rows = np.flatnonzero((rogue | self.checked) & ~blocked & ~np.isnan(said.cost))
         on_path = topo.nbr == out.next_hop[topo.owner]  # per robot, at most one edge: to its next hop
         proof_edge = np.full(len(topo.ids), -1, np.int64)
         proof_edge[topo.owner[on_path]] = np.flatnonzero(on_path)
-        for k in np.flatnonzero(ask).tolist():
-            rid, nxt, e = int(topo.ids[k]), int(out.next_hop[k]), int(proof_edge[k])
-            claim = Advert(rid, said.message(k, self.round), None if nxt == NONE else nxt, frozenset())
-            proof = None
-            if e >= 0 and inbox.heard[e]:
-                names = frozenset((rid,)) if topo.reverse[e] >= 0 else frozenset()
-                proof = Advert(nxt, inbox.msgs.message(e, self.round - 1), None, names)
-            reason = check_claim(claim, proof, goal)
-            if reason is None:
-                continue
+        edge = proof_edge[rows]
+        has = edge >= 0
+        e = np.where(has, edge, 0)
+        now = np.full(len(rows), self.round, np.int64)
+        claims = Claims(
+            topo.ids[rows], now, said.cost[rows], said.hops[rows], said.seq[rows], out.next_hop[rows]
+        )
+        held = inbox.msgs
+        proofs = Proofs(
+            has & inbox.heard[e], np.where(has, topo.nbr[e], NONE), now - 1, held.cost[e], held.hops[e],
+            held.seq[e], has & (topo.reverse[e] >= 0),
+        )  # fmt: skip
+        codes = check_claims(claims, proofs, self.mission.goal)
+        bad = codes != ADMITTED
+        for code, k in zip(codes[bad].tolist(), rows[bad].tolist()):
+            reason = REASONS[code]
+            assert reason is not None
             self.refused[reason] += int(topo.degree[k])
-            said.cost[k], said.hops[k] = np.nan, 0
+        said.cost[rows[bad]], said.hops[rows[bad]] = np.nan, 0
 
     def _count_changed(self, out: Round) -> int:
         """Robots whose settled state (cost, next hop, seq, request) differs from last round's; a new

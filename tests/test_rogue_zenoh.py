@@ -48,6 +48,7 @@ def test_a_rogue_is_bounded_by_one_edge_and_the_swarm_heals_once_it_left(tmp_pat
     assert proc.returncode == 0, proc.stdout + proc.stderr
     pids = (out / "logs" / "pids").read_text()
     assert f"liar-{n} " in pids
+    assert pids.count("agents-") == (30 if per_process == 1 else 4)  # three packed, the rogue alone
     result = json.loads((out / "result.json").read_text())
     lied, left = result["events"]
 
@@ -75,3 +76,52 @@ def test_a_rogue_is_bounded_by_one_edge_and_the_swarm_heals_once_it_left(tmp_pat
     refused = result["totals"]["bad_reasons"]
     assert refused.get("seq_token", 0) > 0  # its seq + 5, without a token and with one of its own
     assert refused.get("signer", 0) > 0  # a neighbour's old envelope, put on its own key
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
+    data = generated_with_path(20, seed=3)
+    scn = parse_scenario(data)
+    ref = reference(World(scn))
+    n = rogue_of(ref, scn)
+    # an event far ahead keeps the run going while the rogue is injected by hand
+    data["events"] = [{"action": "set_loss", "probability": 0.0, "round": 600}]
+    path = tmp_path / "live.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    run = subprocess.Popen(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "rogueinj", "--agents-per-process", "1",
+         "--period", "0.05", "--max-wait", "200"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        assert run.stdout is not None
+        for line in run.stdout:
+            if "swarm started" in line:
+                break
+        inject = [*SWARMPATH, "inject", "--run", str(out)]
+        lie = subprocess.run(
+            [*inject, "rogue", str(n), str(strongest_lie(ref, n)), "--for", "3"],
+            capture_output=True, text=True, timeout=120, check=False,
+        )  # fmt: skip
+        assert lie.returncode == 0, lie.stdout + lie.stderr
+        assert f"robot {n} is a rogue for 3 s" in lie.stdout
+        assert f"robot {n}'s liar stopped, and the world removed the robot" in lie.stdout
+        again = subprocess.run(
+            [*inject, "rogue_stop", str(n)], capture_output=True, text=True, timeout=60, check=False
+        )
+        assert again.returncode == 0, again.stderr  # stopping it again is no error
+        rest, _ = run.communicate(timeout=240)
+        assert run.returncode == 0, rest
+    finally:
+        if run.poll() is None:
+            run.terminate()
+            run.wait(30)
+    assert_gone(logged_pids(out))
+    result = json.loads((out / "result.json").read_text())
+    healed = World(scn)
+    healed.remove_robot(n)
+    from sim_world.reference import compare
+
+    assert compare(result, reference(healed)) == []

@@ -10,6 +10,7 @@ must give the same reports, round statistics, message and byte counts, round by 
 from __future__ import annotations
 
 import random
+from collections import Counter
 from dataclasses import replace
 from typing import Any, cast
 
@@ -40,6 +41,7 @@ class SpecSwarm:
         self.inbox_of: dict[int, dict[int, StateMessage]] = {}  # with loss, each its own
         self.reports: dict[int, NodeReport] = {}
         self.round, self.messages, self.bytes_sent = -1, 0, 0
+        self.refused: Counter[str] = Counter()  # nobody lies here: the claim rule refuses nothing
 
     def step(self) -> RoundStats:
         self.round += 1

@@ -117,28 +117,11 @@ def _as_received(said: Messages) -> Messages:
     )
 
 
-def _same(a: Messages, b: Messages) -> bool:
-    return (
-        np.array_equal(a.cls, b.cls)
-        and np.array_equal(a.cost, b.cost, equal_nan=True)
-        and np.array_equal(a.theta, b.theta, equal_nan=True)
-        and np.array_equal(a.hops, b.hops)
-        and np.array_equal(a.seq, b.seq)
-        and np.array_equal(a.request, b.request)
-    )
-
-
-def _put(dst: Messages, at: Ints, src: Messages, rows: Ints) -> None:
-    """dst[at] = src[rows], column by column."""
-    dst.cls[at], dst.cost[at], dst.theta[at] = src.cls[rows], src.cost[rows], src.theta[rows]
-    dst.hops[at], dst.seq[at], dst.request[at] = src.hops[rows], src.seq[rows], src.request[rows]
-
-
 def _relaid(msgs: Messages, heard: Bools, at: Ints, found: Bools) -> tuple[Messages, Bools]:
     """Rows at[k] of (msgs, heard) where found[k], nothing heard elsewhere: a table moved to new rows."""
     out = Messages.empty(len(at))
     rows = np.flatnonzero(found)
-    _put(out, rows, msgs, at[rows])
+    out.put(rows, msgs.take(at[rows]))
     return out, (found & heard[at]) if len(heard) else found
 
 
@@ -206,8 +189,8 @@ class _Held:
         both = np.concatenate([keys, self.pair_keys])
         self.pair_keys, first = np.unique(both, return_index=True)  # the first of a key is the newer
         pairs = Messages.empty(len(both))
-        _put(pairs, np.arange(len(keys)), msgs, np.arange(len(keys)))
-        _put(pairs, np.arange(len(keys), len(both)), self.pairs, np.arange(len(self.pairs.cls)))
+        pairs.put(slice(0, len(keys)), msgs)
+        pairs.put(slice(len(keys), len(both)), self.pairs)
         self.pairs = pairs.take(first)
 
     def moved(self, old: _Topology, new: _Topology) -> None:
@@ -220,7 +203,7 @@ class _Held:
             _, knows = _lookup(self.base_receivers, new.ids[new.owner])
             b_at, b_found = _lookup(self.base_senders, new.nbr)
             fall = np.flatnonzero(~heard & knows & b_found)
-            _put(msgs, fall, self.base, b_at[fall])
+            msgs.put(fall, self.base.take(b_at[fall]))
             heard[fall] = True
         self.edges = Inbox(heard, msgs)
 
@@ -297,7 +280,7 @@ class _Latest(MutableMapping[int, StateMessage]):
         swarm = self._swarm
         k = swarm.batch.position(rid)
         one, _ = Messages.of([msg])  # as given, like a message put straight into a receiver's inbox
-        _put(swarm._said, np.array([k]), one, np.array([0]))
+        swarm._said.put(np.array([k]), one)
         swarm._has_said[k] = True
         swarm._fixed = False
 
@@ -447,7 +430,8 @@ class MemorySwarm:
             not self._rogues  # a liar's cycle goes on, even when what its receivers hold does not
             and not lossy
             and bool(np.all(self._has_said))
-            and _same(said, self._said)
+            and len(said.cls) == len(self._said.cls)
+            and not np.any(said.differs(self._said))
             and all(
                 np.array_equal(a, b)
                 for a, b in zip(state, (nodes.seq, nodes.has_fd, nodes.fd_seq, nodes.fd_cost, nodes.fd_hops))
@@ -476,7 +460,7 @@ class MemorySwarm:
         arrived = np.flatnonzero(~lost)
         to = topo.reverse[arrived]
         on_edge = to >= 0
-        _put(held.edges.msgs, to[on_edge], said, topo.owner[arrived[on_edge]])
+        held.edges.msgs.put(to[on_edge], said.take(topo.owner[arrived[on_edge]]))
         held.edges.heard[to[on_edge]] = True
         off = arrived[~on_edge]  # a receiver that does not sense its sender keeps it for later
         if len(off):
@@ -661,10 +645,6 @@ class MemorySwarm:
         cost = float(out.said.cost[ids.index(scn.start)])
         return path, None if isnan(cost) else cost  # None: the start is the goal, and U
 
-    def snapshot(self) -> list[list[Any]]:
-        """Every robot's [id, cost, next_hop] after the last round (an event record's "snapshot")."""
-        return snapshot_of({rid: (r.cost, r.next_hop) for rid, r in self.reports.items()})
-
 
 def run_memory(
     world: World,
@@ -677,7 +657,8 @@ def run_memory(
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again."""
     t0 = time.perf_counter()
-    swarm = MemorySwarm(world, mission, rule, checked=any(isinstance(e, Rogue) for e in events))
+    swarm = MemorySwarm(world, mission, rule)
+    swarm.checked = any(isinstance(e, Rogue) for e in events)
     limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
     converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
     records = []
@@ -697,7 +678,7 @@ def run_memory(
                 converged=converged,
                 path=path,
                 path_cost=cost,
-                snapshot=swarm.snapshot(),
+                snapshot=snapshot_of({rid: (r.cost, r.next_hop) for rid, r in swarm.reports.items()}),
             )
         )
     return Outcome(

@@ -457,7 +457,9 @@ def test_event_json_round_trips_and_records_read_back():
 
 
 def test_scenario_files_name_only_the_scenario_events():
-    assert sorted(SCENARIO_EVENTS) == ["add_robots", "close_door", "open_door", "remove_robots", "set_loss"]
+    assert sorted(SCENARIO_EVENTS) == [
+        "add_robots", "close_door", "open_door", "remove_robots", "rogue", "rogue_stop", "set_loss",
+    ]  # fmt: skip
     for inject_only in ({"action": "kill", "ids": [1]}, {"action": "set_delay", "ms": 20}):
         assert "events[1].action: expected one of" in error_of(with_("events.1", inject_only))
     seeded = {"action": "set_loss", "probability": 0.1, "seed": 3}

@@ -153,3 +153,31 @@ async def inject_rogue(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[s
         await fire_event(hub, keys, RogueStop(rid), {rid})
     print(f"robot {rid}'s liar stopped, and the world removed the robot", file=out)
     return EXIT_OK
+
+
+def add_inject_rogue(what: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """`swarmpath inject ... rogue N C` among inject's faults (deploy/observe/faults.py)."""
+    from agent.core.limits import MAX_COST
+    from agent.flags import positive_seconds, real, robot_id_arg
+
+    ro = what.add_parser(
+        "rogue",
+        help="replace robot N's agent by a liar that holds its credentials and claims cost C (with --run DIR;"
+        " the robot must be alone in its process): rogue N C",
+    )
+    ro.add_argument("id", type=robot_id_arg, metavar="N", help="the robot whose agent the liar replaces")
+    ro.add_argument("claim_cost", type=real(0.0, MAX_COST), metavar="C", help="the cost it advertises")
+    ro.add_argument(
+        "--for", dest="lie_for", type=positive_seconds, default=None, metavar="S",
+        help="then the liar leaves and the world removes the robot (default: when stopped)",
+    )  # fmt: skip
+    ro.add_argument(
+        "--ready-timeout", type=positive_seconds, default=60.0, metavar="S", help="for the liar to start [s]"
+    )
+    ro.set_defaults(func=_inject_rogue_command)
+
+
+def _inject_rogue_command(args: argparse.Namespace) -> int:
+    from deploy.observe.faults import inject_command
+
+    return inject_command(args, inject_rogue)

@@ -11,7 +11,7 @@ the scenario's own.
     swarmpath inject --connect ... add 0.5 0.4 1.57   # a new robot joins (the world service adds it)
     swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]   # without --ids: kept by the world
     swarmpath inject --connect ... delay 50 [--ids ...]
-    swarmpath inject --run DIR rogue 17 0.5 [--for 30]   # robot 17's agent replaced by a liar (rogue.py)
+    swarmpath inject --run DIR rogue 17 0.5 [--for 30]   # a liar for robot 17 (deploy/launch/rogue.py)
     swarmpath inject --run DIR rogue_stop 17             # the liar leaves, the world removes robot 17
 """
 
@@ -21,15 +21,14 @@ import argparse
 import asyncio
 import contextlib
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Awaitable, Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from typing import IO, TYPE_CHECKING, Any
 
 import msgpack
 import zenoh
 
-from agent.core.limits import MAX_COST
-from agent.flags import MAX_SECONDS, finite, non_negative_int, positive_seconds, real, robot_id_arg, seconds
+from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
 from sim_world.events import (
@@ -216,10 +215,6 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
 
 async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
     what = args.what
-    if what == "rogue":
-        from deploy.launch.rogue import inject_rogue
-
-        return await inject_rogue(hub, keys, args, out)
     if what == "rogue_stop":
         await fire_event(hub, keys, RogueStop(args.id), {args.id})
         print(f"robot {args.id}'s liar stopped, and the world removed the robot", file=out)
@@ -251,16 +246,29 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
     return EXIT_OK
 
 
-async def inject(conf: zenoh.Config, keys: Keys, args: argparse.Namespace, out: IO[str] = sys.stdout) -> int:
+Injector = Callable[[Hub, Keys, argparse.Namespace, IO[str]], Awaitable[int]]
+
+
+async def inject(
+    conf: zenoh.Config,
+    keys: Keys,
+    args: argparse.Namespace,
+    out: IO[str] = sys.stdout,
+    how: Injector = _inject,
+) -> int:
     with zenoh.open(conf) as session:
         hub = Hub(session, asyncio.get_running_loop())
         try:
-            return await _inject(hub, keys, args, out)
+            return await how(hub, keys, args, out)
         finally:
             hub.close()
 
 
-def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_inject_parser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse._SubParsersAction[argparse.ArgumentParser]:
+    """The inject command; returns its faults' subparsers (deploy/launch/rogue.py adds `rogue`, which
+    starts a process)."""
     from agent.agent_process import parse_ids
     from agent.zconfig import add_zenoh_args
 
@@ -296,29 +304,16 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
     )
     lo.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
-    ro = what.add_parser(
-        "rogue",
-        help="replace robot N's agent by a liar that holds its credentials and claims cost C (with --run DIR;"
-        " the robot must be alone in its process): rogue N C",
-    )
-    ro.add_argument("id", type=robot_id_arg, metavar="N")
-    ro.add_argument("claim_cost", type=real(0.0, MAX_COST), metavar="C")
-    ro.add_argument(
-        "--for", dest="lie_for", type=positive_seconds, default=None, metavar="S",
-        help="then the liar leaves and the world removes the robot (default: when stopped)",
-    )  # fmt: skip
-    ro.add_argument(
-        "--ready-timeout", type=positive_seconds, default=60.0, metavar="S", help="for the liar to start [s]"
-    )
     rs = what.add_parser("rogue_stop", help="robot N's liar leaves, and the world removes N: rogue_stop N")
     rs.add_argument("id", type=robot_id_arg, metavar="N")
     de = what.add_parser("delay", help="extra delay before each round's message: delay MS")
     de.add_argument("ms", type=real(0.0, 1000 * MAX_SECONDS), metavar="MS")
     de.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
     p.set_defaults(func=inject_command)
+    return what
 
 
-def inject_command(args: argparse.Namespace) -> int:
+def inject_command(args: argparse.Namespace, how: Injector = _inject) -> int:
     from agent.zconfig import config_from_args
 
     try:
@@ -330,7 +325,7 @@ def inject_command(args: argparse.Namespace) -> int:
         print("inject: --connect ENDPOINT is required", file=sys.stderr)
         return EXIT_USAGE
     try:
-        return asyncio.run(inject(config_from_args(args, "client"), keys, args))
+        return asyncio.run(inject(config_from_args(args, "client"), keys, args, how=how))
     except (InjectError, WorldRefused, TimeoutError, zenoh.ZError) as exc:
         print(f"inject: {exc}", file=sys.stderr)
         return EXIT_FAILED

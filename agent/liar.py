@@ -15,7 +15,7 @@ import asyncio
 import functools
 import sys
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
@@ -38,7 +38,6 @@ class LiarSigner(LoneSigner):
         super().__init__(honest.id, honest.roster, honest.key, honest.goal)
         self.move = Move.CLAIM
         self._claims: deque[bytes] = deque(maxlen=REPLAY_AGE // 2)  # its latest claims' envelopes
-        self.sent: Counter[str] = Counter()  # moves made, by name
 
     def cheapest(self, inbox: Mapping[int, StateMessage]) -> tuple[int, StateMessage] | None:
         """The neighbour with the lowest cost (then the lowest id) whose envelope it holds."""
@@ -64,10 +63,8 @@ class LiarSigner(LoneSigner):
         elif what in (Move.SEQ, Move.SEQ_SIGNED):
             payload = self._seq_try(msg, next_hop, heard, inbox, signed=what is Move.SEQ_SIGNED)
         if payload is None:  # nothing old enough to replay yet: the claim
-            what = Move.CLAIM
             payload = super().seal(state24, msg, next_hop, heard, inbox)
             self._claims.append(payload)
-        self.sent[what.value] += 1
         return payload
 
     def _proof_of(self, next_hop: int | None, inbox: Mapping[int, StateMessage]) -> Proof | None:

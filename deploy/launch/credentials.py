@@ -95,9 +95,6 @@ class RunCredentials:
         fixed = [Identity(WORLD, "world"), Identity(MONITOR, "monitor"), Identity(OPERATOR, "operator")]
         return [*fixed, *self.agents]
 
-    def agent_of(self, robot: int) -> Identity | None:
-        return next((a for a in self.agents if robot in a.robots), None)
-
     def write_configs(self, endpoint: str) -> None:
         """Every identity's Zenoh config for a router at endpoint (again when the port changes)."""
         acl = security.access_control(self.identities(), Keys(self.swarm))
@@ -108,6 +105,13 @@ class RunCredentials:
             _write_json(self.cfg(ident.cn), config_dict("client", connect=[endpoint], tls=tls))
 
 
+def forget_run(out_dir: Path) -> None:
+    """Remove an earlier run's run.json and credentials from out_dir: nobody joins a run that is over,
+    and none of its identities joins the next one."""
+    (Path(out_dir) / RUN_FILE).unlink(missing_ok=True)
+    shutil.rmtree(Path(out_dir) / CREDS_DIR, ignore_errors=True)
+
+
 def make_credentials(
     out_dir: Path, swarm: str, agents: Sequence[tuple[str, Sequence[int]]]
 ) -> RunCredentials:
@@ -115,8 +119,8 @@ def make_credentials(
     from agent.signing import write_signing_material
     from deploy.hosts.certs import CertSpec, issue
 
+    forget_run(out_dir)
     creds = Path(out_dir) / CREDS_DIR
-    shutil.rmtree(creds, ignore_errors=True)  # an earlier run's identities must not join this one
     creds.mkdir(mode=0o700, parents=True)
     run = RunCredentials(creds, swarm, tuple(Identity(cn, "agents", tuple(ids)) for cn, ids in agents))
     names = CertSpec(ROUTER, server=True, dns_names=HOST_NAMES, ip_addresses=(HOST,))
@@ -241,7 +245,7 @@ def hosting(run: RunInfo, ids: Sequence[int]) -> list[tuple[list[int], list[str]
         raise RunError(f"{run.creds / ROSTER_FILE}: cannot read the roster ({exc})") from None
     creds = RunCredentials(run.creds, run.swarm, ())
     want, out = set(ids), []
-    for cn in roster.signers():
+    for cn in roster.signers:
         hosted = list(roster.ids_of(cn))
         if not want & set(hosted):
             continue

@@ -193,6 +193,7 @@ class Signing:
         self.roster = roster
         self.key = key
         self.cn = cn
+        self._verifiers: dict[int, Verifier] = {}
 
     @classmethod
     def load(
@@ -212,8 +213,15 @@ class Signing:
             raise ValueError(f"{key_path}: not the key of signer {cn!r} in {roster_path}")
         return cls(roster, key, cn)
 
+    def verifier(self, goal: int) -> Verifier:
+        """The process's one Verifier (and its caches) for the swarm of this goal."""
+        v = self._verifiers.get(goal)
+        if v is None:
+            v = self._verifiers[goal] = Verifier(self.roster, goal)
+        return v
+
     def lone(self, rid: int, goal: int) -> LoneSigner:
-        return LoneSigner(rid, self.roster, self.key, goal)
+        return LoneSigner(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
 # --- statements --------------------------------------------------------------------------------------
@@ -276,11 +284,6 @@ def encode_envelope(signed: Proof, token: Token | None, proof: Proof | None) -> 
     return out
 
 
-def is_envelope(payload: bytes) -> bool:
-    """A signed envelope (not a bare 24-byte state message, not a batch)? By its tag after the header."""
-    return payload[1:5] == b"\xc4\x02" + ENVELOPE_TAG
-
-
 def _is_id(x: object) -> bool:
     return type(x) is int and 0 <= x < MAX_ROBOTS  # type() is int also refuses bool
 
@@ -302,12 +305,14 @@ def parse_core(
 ) -> tuple[int, bytes, int | None, frozenset[int], StateMessage]:
     """(robot, state24, next_hop, heard, message) of a core; raises WireError."""
     fields = _parsed.get(core)
-    if fields is None:
-        fields = _parse_core(core)
-        if len(_parsed) >= _CACHE_MAX:
-            _parsed.clear()
-        _parsed[core] = fields
-    return (*fields, wire.decode(fields[1], near_round, near_seq))
+    if fields is not None:
+        return (*fields, wire.decode(fields[1], near_round, near_seq))
+    fields = _parse_core(core)
+    msg = wire.decode(fields[1], near_round, near_seq)  # a core with a bad state is not cached
+    if len(_parsed) >= _CACHE_MAX:
+        _parsed.clear()
+    _parsed[core] = fields
+    return (*fields, msg)
 
 
 def _parse_core(core: bytes) -> _Core:
@@ -326,7 +331,6 @@ def _parse_core(core: bytes) -> _Core:
         raise WireError("types", "core heard")
     if heard and not (0 <= heard[0] and heard[-1] < MAX_ROBOTS and all(map(operator.lt, heard, heard[1:]))):
         raise WireError("types", "core heard not ascending ids")
-    wire.decode(state24)  # refuses a bad state before the core is cached
     return robot, state24, next_hop, frozenset(heard)
 
 
@@ -478,7 +482,9 @@ class Verifier:
 # --- a robot that speaks alone ------------------------------------------------------------------------
 
 HOLD_ROUNDS = PROOF_WINDOW + 2  # rounds of each neighbour's envelopes kept: a proof is at most this old
-_TOKENS_KEPT = 8  # the newest seqs' tokens a robot keeps to attach to its own messages
+# The newest seqs' tokens a robot keeps to attach to its own messages: a robot that retracts goes back to
+# the seq of its feasibility distance, which may be a few seqs old by then.
+_TOKENS_KEPT = 32
 
 
 class _Held:
@@ -503,13 +509,21 @@ class LoneSigner:
     """
 
     def __init__(
-        self, rid: int, roster: Roster, key: SigningKey, goal: int, *, verify_direct: bool = False
+        self,
+        rid: int,
+        roster: Roster,
+        key: SigningKey,
+        goal: int,
+        *,
+        verify_direct: bool = False,
+        verifier: Verifier | None = None,
     ) -> None:
         self.id = rid
         self.roster = roster
         self.key = key
         self.goal = goal
-        self.verifier = Verifier(roster, goal)
+        # shared by a process's robots and its StateBus: what one of them verified, none verifies again
+        self.verifier = verifier or Verifier(roster, goal)
         self.verify_direct = verify_direct  # also verify the chosen next hop's own signature
         self.counters: Counter[str] = Counter()  # claims refused and proofs failed, by reason
         self._held: dict[int, dict[int, _Held]] = {}  # neighbour -> round -> its envelope

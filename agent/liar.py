@@ -35,7 +35,10 @@ class LiarSigner(LoneSigner):
     """A LoneSigner whose seal makes the liar's move of the round (set in `move` before each seal)."""
 
     def __init__(self, honest: LoneSigner) -> None:
-        super().__init__(honest.id, honest.roster, honest.key, honest.goal)
+        super().__init__(
+            honest.id, honest.roster, honest.key, honest.goal, verify_direct=honest.verify_direct,
+            verifier=honest.verifier,
+        )  # fmt: skip
         self.move = Move.CLAIM
         self._claims: deque[bytes] = deque(maxlen=REPLAY_AGE // 2)  # its latest claims' envelopes
 

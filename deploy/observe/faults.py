@@ -11,6 +11,8 @@ the scenario's own.
     swarmpath inject --connect ... add 0.5 0.4 1.57   # a new robot joins (the world service adds it)
     swarmpath inject --connect ... loss 0.2 [--ids 0-9] [--seed 1]   # without --ids: kept by the world
     swarmpath inject --connect ... delay 50 [--ids ...]
+    swarmpath inject --run DIR rogue 17 0.5 [--for 30]   # a liar for robot 17 (deploy/launch/rogue.py)
+    swarmpath inject --run DIR rogue_stop 17             # the liar leaves, the world removes robot 17
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import argparse
 import asyncio
 import contextlib
 import sys
-from collections.abc import Collection, Sequence
+from collections.abc import Awaitable, Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from typing import IO, TYPE_CHECKING, Any
 
@@ -29,7 +31,19 @@ import zenoh
 from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.hub import Hub
 from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
-from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, RemoveRobots, SetDelay, SetLoss
+from sim_world.events import (
+    AddRobots,
+    CloseDoor,
+    Event,
+    Kill,
+    OpenDoor,
+    RemoveRobots,
+    Rogue,
+    RogueStop,
+    SetDelay,
+    SetLoss,
+    snapshot_of,
+)
 from sim_world.fields import printable
 from sim_world.world_client import WorldRefused, admin
 
@@ -55,7 +69,8 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
     then the world forgets them; an agent that sees its reading vanish stops too, and a launcher's
     process ends once all the robots it hosts are gone. For AddRobots the caller must start agents
     for the returned ids. SetLoss: every agent drops that share of its outgoing state messages
-    (seeded per robot).
+    (seeded per robot). Rogue kills robot N's agent, and the caller starts the liar in its place
+    (deploy/launch/rogue.py); RogueStop kills the liar and the world forgets N, as RemoveRobots.
     """
     match event:
         case SetLoss():
@@ -70,6 +85,11 @@ async def fire_event(hub: Hub, keys: Keys, event: Event, agents: Collection[int]
         case RemoveRobots(ids=ids):
             _control(hub, keys, [rid for rid in ids if rid in agents], kill=True)
             return await _world_ops(hub, keys, event.ops(), tolerate_refusal=True)
+        case Rogue(id=rid):
+            _control(hub, keys, [rid], kill=True)
+            return []
+        case RogueStop(id=rid):
+            return await fire_event(hub, keys, RemoveRobots((rid,)), agents)
     return await _world_ops(hub, keys, event.ops())
 
 
@@ -122,7 +142,7 @@ class InjectError(RuntimeError):
     pass
 
 
-async def _alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
+async def alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
     """(robots alone whose agents hold their liveliness tokens, robots of packed processes that hold
     their batch tokens and have not declared them gone) now."""
 
@@ -172,7 +192,7 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
     def on_gone(ev: tuple[str, bool]) -> None:
         on_token(ev, True)
 
-    alone, packed = await _alive_ids(hub, keys)
+    alone, packed = await alive_ids(hub, keys)
     missing = [i for i in ids if i not in alone and i not in packed]
     if missing:
         raise InjectError(f"no live agent for robot(s) {missing}")
@@ -195,6 +215,10 @@ async def _kill(hub: Hub, keys: Keys, ids: list[int], wait: float) -> None:
 
 async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
     what = args.what
+    if what == "rogue_stop":
+        await fire_event(hub, keys, RogueStop(args.id), {args.id})
+        print(f"robot {args.id}'s liar stopped, and the world removed the robot", file=out)
+        return EXIT_OK
     if what == "door":
         closing = args.state == "close"
         await fire_event(hub, keys, CloseDoor(args.name) if closing else OpenDoor(args.name), ())
@@ -208,7 +232,7 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
         await _kill(hub, keys, args.ids, args.wait)
         print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
         return EXIT_OK
-    ids = sorted(set().union(*await _alive_ids(hub, keys))) if args.ids is None else args.ids
+    ids = sorted(set().union(*await alive_ids(hub, keys))) if args.ids is None else args.ids
     if not ids:
         raise InjectError("no live agents to apply it to")
     event: Event = SetLoss(args.probability, args.seed) if what == "loss" else SetDelay(args.ms)
@@ -222,26 +246,40 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
     return EXIT_OK
 
 
-async def inject(conf: zenoh.Config, keys: Keys, args: argparse.Namespace, out: IO[str] = sys.stdout) -> int:
+Injector = Callable[[Hub, Keys, argparse.Namespace, IO[str]], Awaitable[int]]
+
+
+async def inject(
+    conf: zenoh.Config,
+    keys: Keys,
+    args: argparse.Namespace,
+    out: IO[str] = sys.stdout,
+    how: Injector = _inject,
+) -> int:
     with zenoh.open(conf) as session:
         hub = Hub(session, asyncio.get_running_loop())
         try:
-            return await _inject(hub, keys, args, out)
+            return await how(hub, keys, args, out)
         finally:
             hub.close()
 
 
-def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_inject_parser(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser],
+) -> argparse._SubParsersAction[argparse.ArgumentParser]:
+    """The inject command; returns its faults' subparsers (deploy/launch/rogue.py adds `rogue`, which
+    starts a process)."""
     from agent.agent_process import parse_ids
     from agent.zconfig import add_zenoh_args
 
     p = sub.add_parser(
         "inject",
-        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay",
+        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay, rogues",
         description="Change a running swarm: close or open a door, kill robots (SIGKILL of the robot's "
         "process; the agent task alone when several robots share a process), add a robot to the "
-        "world, or set per-agent message loss and extra delay. Exit status 0 on success, 1 when the "
-        "swarm refused or did not answer, 2 on bad arguments.",
+        "world, set per-agent message loss and extra delay, or replace a robot's agent by a liar "
+        "(docs/security.md). Exit status 0 on success, 1 when the swarm refused or did not answer, 2 on "
+        "bad arguments.",
     )
     add_swarm_arg(p)
     add_zenoh_args(p)
@@ -266,13 +304,16 @@ def add_inject_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) 
         "--seed", type=non_negative_int, default=None, help="re-seed each agent's loss draws (seed, id)"
     )
     lo.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
+    rs = what.add_parser("rogue_stop", help="robot N's liar leaves, and the world removes N: rogue_stop N")
+    rs.add_argument("id", type=robot_id_arg, metavar="N")
     de = what.add_parser("delay", help="extra delay before each round's message: delay MS")
     de.add_argument("ms", type=real(0.0, 1000 * MAX_SECONDS), metavar="MS")
     de.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
     p.set_defaults(func=inject_command)
+    return what
 
 
-def inject_command(args: argparse.Namespace) -> int:
+def inject_command(args: argparse.Namespace, how: Injector = _inject) -> int:
     from agent.zconfig import config_from_args
 
     try:
@@ -284,7 +325,7 @@ def inject_command(args: argparse.Namespace) -> int:
         print("inject: --connect ENDPOINT is required", file=sys.stderr)
         return EXIT_USAGE
     try:
-        return asyncio.run(inject(config_from_args(args, "client"), keys, args))
+        return asyncio.run(inject(config_from_args(args, "client"), keys, args, how=how))
     except (InjectError, WorldRefused, TimeoutError, zenoh.ZError) as exc:
         print(f"inject: {exc}", file=sys.stderr)
         return EXIT_FAILED
@@ -321,6 +362,7 @@ class EventRunner:
         self._resume_from = fired[n - 1]["ops"] if n else None  # the world's changes when it fired
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
+        self._swap: tuple[int, bool] | None = None  # a rogue's id, and whether its agent was seen gone
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
         self._loss_sent: set[int] = set()  # the robots it was sent to
 
@@ -349,13 +391,28 @@ class EventRunner:
         return self.current is None and not self.pending
 
     def settled_ok(self, view: SwarmView, now: float) -> bool:
-        """Extra conditions for "settled" after an event: the added robots' agents are alive."""
+        """Extra conditions for "settled" after an event: the added robots' agents are alive; a rogue's
+        agent was seen gone and its liar is alive in its place."""
         if self._need_alive_until is None:
             return True
-        if len(view.live()) == len(view.world.robot_ids()) or now > self._need_alive_until:
-            self._need_alive_until = None
+        if (
+            self._swap is None and len(view.live()) == len(view.world.robot_ids())
+        ) or now > self._need_alive_until:
+            self._need_alive_until = self._swap = None
             return True
         return False
+
+    def follow(self, view: SwarmView) -> None:
+        """Called on every look at the swarm: follows a rogue's swap, its honest agent's token gone,
+        then the liar's there."""
+        if self._swap is None:
+            return
+        rid, seen_gone = self._swap
+        alive = rid in view.live()
+        if not seen_gone and not alive:
+            self._swap = (rid, True)
+        elif seen_gone and alive:
+            self._swap = None
 
     def close_current(self, view: SwarmView, converged: bool, out: Path | None = None) -> None:
         if self.current is None:
@@ -368,6 +425,13 @@ class EventRunner:
         path = follow_path(hops, scn.start, scn.goal) if scn.start in live else []
         cost = view.reports[scn.start].node.cost if path else None
         fired = self.current.fired_round
+        reports = view.reports
+        routes = {
+            i: (reports[i].node.cost, reports[i].node.next_hop)
+            if i in live and i in reports
+            else (None, None)
+            for i in view.world.robot_ids()
+        }
         self.records.append(
             self.current.event.record(
                 fired_round=fired,
@@ -376,6 +440,7 @@ class EventRunner:
                 converged=converged,
                 path=path,
                 path_cost=cost,
+                snapshot=snapshot_of(routes),
             )
         )
         index, self.current = self.current.index, None
@@ -403,11 +468,18 @@ class EventRunner:
         if isinstance(event, SetLoss):
             self._loss, self._loss_sent = await keep_loss(hub, keys, event), set(view.live())
         added = await fire_event(hub, keys, event, view.live())
-        if added:
+        if isinstance(event, Rogue):
+            self._swap = (event.id, False)
+        if added or isinstance(event, Rogue):
             self._need_alive_until = now + self.alive_wait
         self.current = _Fired(index, event, fired, added)
         self.floor = fired
         return added
+
+    def fired_event(self) -> Event:
+        """The event fire_next fired last."""
+        assert self.current is not None
+        return self.current.event
 
     def resend_loss(self, hub: Hub, keys: Keys, view: SwarmView) -> None:
         """The world's loss setting (world/truth "loss") to every live agent that has not had it: a

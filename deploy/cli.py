@@ -39,6 +39,12 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
     p.add_argument(
+        "--view",
+        action="store_true",
+        help="zenoh: serve a live web view of the run (swarmpath view), pace rounds at --period or 0.05 s, "
+        "and keep the swarm up after the result until Ctrl-C",
+    )
+    p.add_argument(
         "--max-rounds", type=positive_int, default=None, help="memory: give up after this many rounds"
     )
     add_layout_args(p, ready_timeout=READY_TIMEOUT)
@@ -274,6 +280,12 @@ def _add_inject(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     add_inject_parser(sub)
 
 
+def _add_view(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from deploy.web.cli import add_view_parser
+
+    add_view_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="swarmpath",
@@ -295,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_record(sub)
 
     _add_inject(sub)
+    _add_view(sub)
     _add_sweep(sub)
     return parser
 

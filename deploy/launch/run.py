@@ -20,6 +20,8 @@ from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
+VIEW_PERIOD = 0.05  # [s] a round lasts at least this long with --view (unless --period says): watchable
+
 
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
@@ -98,12 +100,14 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
         agents_per_process=args.agents_per_process,
         force=args.force,
         ready_timeout=args.ready_timeout,
-        period=args.period,
+        period=args.period or (VIEW_PERIOD if getattr(args, "view", False) else 0.0),
         timeout=args.timeout,
         repeat=args.repeat,
         max_wait=args.max_wait,
         swarm=args.swarm,
         session_per_agent=args.session_per_agent,
+        view=getattr(args, "view", False),
+        keep_up=getattr(args, "view", False),
         **({} if args.nice is None else {"nice": args.nice}),
     )
     progress = Progress(len(scenario.robots))

@@ -46,6 +46,8 @@ class SwarmOptions(AgentOptions):
     max_wait: float = 120.0  # [s] after the start, before the monitor gives up
     ready_timeout: float = READY_TIMEOUT  # [s] each process has to say it is ready
     events: bool = True  # run the scenario's events (the monitor fires them; we start added robots)
+    view: bool = False  # start the live web view (deploy/web) beside the monitor
+    keep_up: bool = False  # after the result, keep the swarm running until SIGINT/SIGTERM (for the view)
     # Agents run this much lower in CPU priority than router, world and monitor on the same host: on 2
     # cores, hundreds of one-robot processes otherwise starved the router and the monitor.
     nice: int = field(default=5, kw_only=True)
@@ -167,6 +169,10 @@ async def run_swarm(
 
         async with _ticking(note, t_launch, ready, len(agents)):
             await sup.wait_ready(world, opts.ready_timeout)
+            if opts.view:  # a client of the router like the monitor; its ready line holds the page's URL
+                argv = python_argv("deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn)
+                viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
+                note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
             monitor = await sup.start(
                 "monitor",
                 python_argv(
@@ -201,12 +207,17 @@ async def run_swarm(
                     child = await sup.spawn(f"agents-{len(agents)}", agents_argv(g, conn))
                     agents.append(child)
                     sup.watch_ready(child, opts.ready_timeout)
-            if kind in ("converged", "gave_up"):
+            if kind in ("converged", "gave_up") and not opts.keep_up:
                 await sup.stop(agents)  # the monitor has every report it needs: free the CPU
             if kind == "result":
                 closing = json.loads(data)
                 break
         status = await monitor.proc.wait()
+        if opts.keep_up:
+            note("phase", {"text": "the swarm stays up for the view: Ctrl-C ends it"})
+            from agent.lifecycle import stop_event
+
+            await stop_event().wait()
     result_path = out_dir / "result.json"
     result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
     return SwarmRun(result, closing, startup_s, len(agents), status)

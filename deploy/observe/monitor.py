@@ -121,6 +121,9 @@ async def monitor(
                 # The world's graph now, while the agents start: the judge's first look needs it, and
                 # for thousands of robots it takes seconds that the swarm would spend waiting.
                 view.components()
+                from deploy.observe.timeline import Timeline  # what `swarmpath view --replay` plays
+
+                timeline = Timeline(out, view, loop.time()) if out is not None else None
                 print("ready monitor", flush=True)
                 # Started again in the middle of an event: its changes the world saw come back on
                 # world/events like any; robots it adds now need agents, as after fire_next.
@@ -146,6 +149,8 @@ async def monitor(
                             t0 = loop.time()
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
                     runner.resend_loss(hub, keys, view)
+                    if timeline is not None:
+                        timeline.note(view, now)
                     if now - last_emit > 0.25:
                         last_emit = now
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})

@@ -1,0 +1,95 @@
+"""The view of a finished run: its recorded timeline (deploy/observe/timeline.py), record by record.
+
+Each page seeks on its own ({"seek": k} over its WebSocket: play, pause, step and the round slider are
+the page's); the server keeps one Scene per page and answers a step forward with the rows of that
+record alone, any other jump with the whole scene at record k, rebuilt from the start.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from deploy.observe.timeline import read_timeline
+from deploy.web.scene import Scene
+from deploy.web.server import ControlError
+from sim_world.events import apply_op
+from sim_world.service import world_from_truth
+
+
+class Replay:
+    mode = "replay"
+
+    def __init__(self, folder: Path) -> None:
+        header, self.records = read_timeline(folder)
+        self.truth = header["truth"]
+        self.folder = folder
+        self._last: Scene | None = None  # the scene a page last moved: what /api/status shows
+
+    def _fresh(self) -> Scene:
+        return Scene(world_from_truth(self.truth))
+
+    def scene_for(self, client: dict[str, Any]) -> Scene:
+        scene = client.get("scene")
+        if isinstance(scene, Scene):
+            return scene
+        if self._last is None:
+            self._last = self._fresh()
+            self._apply(self._last, range(len(self.records)))
+        return self._last
+
+    def opening(self, client: dict[str, Any]) -> list[dict[str, Any]]:
+        scene = client["scene"] = self._fresh()
+        client["at"] = -1
+        hello = {
+            "type": "hello",
+            "mode": self.mode,
+            "name": str(self.folder),
+            "rounds": [r.get("round", -1) for r in self.records],
+            "t": [r.get("t", 0.0) for r in self.records],
+        }
+        return [hello, *self._seek(client, scene, 0 if self.records else -1, full=True)]
+
+    def on_message(self, client: dict[str, Any], msg: dict[str, Any]) -> list[dict[str, Any]]:
+        k = msg.get("seek")
+        scene = client.get("scene")
+        if type(k) is not int or not isinstance(scene, Scene) or not self.records:
+            return []
+        return self._seek(client, scene, max(0, min(k, len(self.records) - 1)))
+
+    def _seek(
+        self, client: dict[str, Any], scene: Scene, k: int, *, full: bool = False
+    ) -> list[dict[str, Any]]:
+        at = client["at"]
+        if k == at + 1 and not full:
+            before = scene.world.version
+            rows, dead = self._apply(scene, [k])
+            client["at"] = k
+            self._last = scene
+            out = [scene.world_message()] if scene.world.version != before else []
+            return [*out, {**scene.update_message(rows, dead), "at": k}]
+        if k <= at or full:
+            scene = client["scene"] = self._fresh()
+            at = -1
+        self._apply(scene, range(at + 1, k + 1))
+        client["at"] = k
+        self._last = scene
+        return [scene.world_message(), {**scene.update_message([], None, full=True), "at": k}]
+
+    def _apply(self, scene: Scene, ks: Any) -> tuple[list[Any], frozenset[int] | None]:
+        """Records ks (ascending) into the scene; the rows of the last one and its dead set, if any."""
+        rows: list[Any] = []
+        dead: frozenset[int] | None = None
+        for k in ks:
+            rec = self.records[k]
+            ops = rec.get("ops", [])
+            for op in ops:
+                apply_op(scene.world, op)
+            dead = frozenset(rec["dead"]) if "dead" in rec else None
+            rows = scene.take((tuple(r[:6]) + (tuple(r[6]),) for r in rec.get("rows", [])), dead,
+                              rec.get("status", {}))  # fmt: skip
+            scene.ops_done(ops)
+        return rows, dead
+
+    async def control(self, cmd: dict[str, Any]) -> str:
+        raise ControlError("a replay has no swarm to change")

@@ -87,6 +87,11 @@ def status_of(view: SwarmView) -> dict[str, Any]:
     return {k: status[k] for k in STATUS_FIELDS}
 
 
+def all_settled(status: dict[str, Any]) -> bool:
+    """Does SwarmView.status (or a record's figures) say every live robot has settled?"""
+    return bool(status.get("alive")) and status.get("settled") == status.get("alive")
+
+
 class Timeline:
     """DIR/timeline.msgpack for one run: `note` from the observer's loop, as often as it likes; it
     records at most every MIN_INTERVAL seconds, and only when something changed."""
@@ -126,9 +131,7 @@ class Timeline:
 
     def _settling(self, view: SwarmView) -> bool:
         """Has every live robot settled since the last record (SwarmView.status's count)?"""
-        settled = view.status()
-        was = self._status
-        return settled["settled"] == settled["alive"] and was.get("settled") != was.get("alive")
+        return all_settled(view.status()) and not all_settled(self._status)
 
     def _write(self, item: dict[str, Any], mode: str = "ab") -> None:
         with self.path.open(mode) as f:

@@ -96,7 +96,8 @@ class LiveSwarm:
         if added:
             await self.spawn(added)
             text += f": robot {', '.join(map(str, added))}"
-        self.scene.note(self.scene.figures.get("round", -1), "fired", text)
+        if isinstance(event, Kill | SetLoss):  # a change of the world is noted when the world says it
+            self.scene.note(self.scene.figures.get("round", -1), "fired", text)
         return text
 
     def _event(self, cmd: dict[str, Any]) -> tuple[Event, str]:

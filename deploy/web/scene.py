@@ -2,7 +2,7 @@
 
 A Scene holds a world (ground truth: obstacles, doors, where each robot is) and every robot's row
 (deploy/observe/timeline.py); its feeder (live.py, replay.py) gives it the rows that changed, and it
-answers with the messages the page takes (docs in deploy/web/README.md):
+answers with the messages the page takes (deploy/web/static/view.js draws them):
 
     {"type": "world", ...}   the geometry, the doors and every robot's pose; again after a world change
     {"type": "update", "full": bool, "rows": [row, ...], "dead": [id, ...] | null, "status": {...}}
@@ -17,7 +17,7 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from deploy.observe.timeline import Row
+from deploy.observe.timeline import Row, all_settled
 from sim_world.result import path_length, shortest_length
 from sim_world.world import World
 
@@ -59,7 +59,7 @@ class Scene:
         if dead is not None:
             self.dead = dead
         self.figures = figures
-        settled = figures.get("alive", 0) > 0 and figures.get("settled") == figures.get("alive")
+        settled = all_settled(figures)
         if settled and not self._settled:
             self.note(rnd, "settled", f"all {figures['alive']} robots settled")
         self._settled = settled

@@ -1,0 +1,205 @@
+"""The view in a real browser: Debian's headless chromium, driven over the DevTools protocol (a
+WebSocket, with aiohttp's client), on a swarm run by `swarmpath run fig8_doors --view`.
+
+Skipped when chromium is not installed (.ci/run installs it). With SWARMPATH_VIEW_FIGURE=FILE the
+screenshot is also written there (docs/figures/view.png is made so).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import contextlib
+import itertools
+import json
+import os
+import re
+import shutil
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import aiohttp
+import pytest
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+pytestmark = [
+    pytest.mark.zenoh,
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
+]
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class Page:
+    """One browser tab over the DevTools protocol: commands by id, events ignored."""
+
+    def __init__(self, ws: aiohttp.ClientWebSocketResponse) -> None:
+        self.ws = ws
+        self._ids = itertools.count(1)
+
+    async def call(self, method: str, **params: Any) -> dict[str, Any]:
+        n = next(self._ids)
+        await self.ws.send_json({"id": n, "method": method, "params": params})
+        async for msg in self.ws:
+            data = json.loads(msg.data)
+            if data.get("id") == n:
+                if "error" in data:
+                    raise RuntimeError(f"{method}: {data['error']}")
+                result: dict[str, Any] = data["result"]
+                return result
+        raise RuntimeError("the browser closed the connection")
+
+    async def eval(self, expr: str) -> Any:
+        r = await self.call("Runtime.evaluate", expression=expr, returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in r:
+            raise RuntimeError(f"{expr}: {r['exceptionDetails']}")
+        return r["result"].get("value")
+
+    async def wait_for(self, expr: str, timeout: float) -> Any:
+        async with asyncio.timeout(timeout):
+            while not (value := await self.eval(expr)):
+                await asyncio.sleep(0.1)
+        return value
+
+    async def click(self, x: float, y: float) -> None:
+        for kind in ("mousePressed", "mouseReleased"):
+            await self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
+    async def click_element(self, selector: str) -> None:
+        box = await self.eval(
+            f"(() => {{ const r = document.querySelector({json.dumps(selector)}).getBoundingClientRect();"
+            " return [r.x + r.width / 2, r.y + r.height / 2]; })()"
+        )
+        await self.click(*box)
+
+    async def screenshot(self, path: Path) -> None:
+        shot = await self.call("Page.captureScreenshot", format="png")
+        path.write_bytes(base64.b64decode(shot["data"]))
+
+
+@contextlib.asynccontextmanager
+async def browser(tmp: Path):
+    """A headless chromium in its own process group, and a tab of it."""
+    proc = await asyncio.create_subprocess_exec(
+        CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
+        "--window-size=1280,760", "--remote-debugging-port=0", f"--user-data-dir={tmp / 'chromium'}",
+        "about:blank", stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
+        start_new_session=True,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        async with asyncio.timeout(30):
+            while not (
+                m := re.search(rb"DevTools listening on ws://[^:]+:(\d+)/", await proc.stderr.readline())
+            ):
+                pass
+        port = int(m.group(1))
+        async with aiohttp.ClientSession() as http:
+            async with http.get(f"http://127.0.0.1:{port}/json/list") as r:
+                targets = await r.json()
+            url = next(t["webSocketDebuggerUrl"] for t in targets if t["type"] == "page")
+            async with http.ws_connect(url, max_msg_size=0) as ws:
+                yield Page(ws)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        await proc.wait()
+
+
+async def _run_with_view(out: Path) -> tuple[asyncio.subprocess.Process, str]:
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "deploy.cli", "run", "fig8_doors", "--out", str(out), "--view",
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT, cwd=ROOT,
+    )  # fmt: skip
+    assert proc.stdout is not None
+    async with asyncio.timeout(120):
+        while True:
+            line = (await proc.stdout.readline()).decode()
+            assert line, "swarmpath run ended before it printed the view's URL"
+            if line.startswith("live view: "):
+                return proc, line.split()[2]
+
+
+def _same(page: dict[str, Any], result: dict[str, Any]) -> None:
+    assert page["path"] == result["path"]
+    assert page["path_cost"] == pytest.approx(result["path_cost"])
+    assert page["psi"] == pytest.approx(result["psi"])
+    assert page["path_gamma"] == pytest.approx(result["path_gamma"])
+    assert page["doors"] == result["doors"]
+    assert page["robots"] == len(result["robots"])
+
+
+async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    run, url = await _run_with_view(out)
+    try:
+        async with browser(tmp_path) as page:
+            await page.call("Page.enable")
+            await page.call("Emulation.setDeviceMetricsOverride", width=1280, height=860, deviceScaleFactor=1,
+                            mobile=False)  # fmt: skip
+            await page.call("Page.navigate", url=url)
+            await page.wait_for("window.swarmview && window.swarmview.pathDrawn", 120)
+            # the run ends its events (the door closes and opens again) and writes its result
+            async with asyncio.timeout(120):
+                while not (out / "result.json").exists():
+                    await asyncio.sleep(0.2)
+            result = json.loads((out / "result.json").read_text())
+            assert result["converged"] and len(result["events"]) == 2
+            expected = json.dumps(result["path"], separators=(",", ":"))
+            await page.wait_for(
+                f"JSON.stringify(window.swarmview.status.path) === {json.dumps(expected)}", 30
+            )
+            status = await page.eval("window.swarmview.status")
+            _same(status, result)
+            async with aiohttp.ClientSession() as http, http.get(url.replace("/?", "/api/status?")) as r:
+                _same(await r.json(), result)
+            kinds = [e["kind"] for e in status["events"]]
+            assert kinds.count("fired") >= 2 and "settled" in kinds
+
+            # the page's door control: the upper door closes, the tree grows around it
+            hops = await page.eval(
+                "JSON.stringify([...window.swarmview.rows.values()].map(r => [r[0], r[3]]))"
+            )
+            await page.click_element("#door-upper")
+            await page.wait_for("window.swarmview.status.doors.upper === true", 30)
+            await page.wait_for(f"window.swarmview.status.path_cost > {result['path_cost'] + 0.1}", 60)
+            await page.wait_for("window.swarmview.status.settled_all", 60)
+            after = await page.eval(
+                "JSON.stringify([...window.swarmview.rows.values()].map(r => [r[0], r[3]]))"
+            )
+            moved = {
+                i for (i, a), (_, b) in zip(sorted(json.loads(hops)), sorted(json.loads(after))) if a != b
+            }
+            assert moved, "no robot changed its next hop after the door closed"
+            assert await page.eval("document.querySelector('#msg').textContent") == "door upper closed"
+
+            # hover and click a robot: its details
+            box = await page.eval(
+                "(() => { const c = document.getElementById('canvas').getBoundingClientRect();"
+                " const p = window.swarmview.pos.get(window.swarmview.world.start);"
+                " return [c.x + px(p[0]), c.y + py(p[1])]; })()"
+            )
+            await page.click(*box)
+            text = await page.wait_for("document.getElementById('robot').innerText.includes('next hop') &&"
+                                       " document.getElementById('robot').innerText", 10)  # fmt: skip
+            assert f"{result['start']}" in text and "theta_d" in text and "neighbours" in text
+            shot = tmp_path / "view.png"
+            await page.screenshot(shot)
+            assert shot.stat().st_size > 10_000
+            figure = os.environ.get("SWARMPATH_VIEW_FIGURE")
+            if figure:
+                shutil.copyfile(shot, figure)
+    finally:
+        if run.returncode is None:
+            # the run keeps the swarm up for the view until Ctrl-C, once it has said so
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(60):
+                    while (line := await run.stdout.readline()) and b"Ctrl-C" not in line:
+                        pass
+            run.send_signal(signal.SIGINT)
+        async with asyncio.timeout(30):
+            rest, _ = await run.communicate()
+    assert run.returncode == 0, rest.decode()
+    assert b"wrote " in rest

@@ -8,12 +8,9 @@ screenshot is also written there (docs/figures/view.png is made so).
 from __future__ import annotations
 
 import asyncio
-import base64
 import contextlib
-import itertools
 import json
 import os
-import re
 import shutil
 import signal
 import sys
@@ -23,89 +20,14 @@ from typing import Any
 import aiohttp
 import pytest
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+from deploy.web.browser import chromium, open_browser
+
 pytestmark = [
     pytest.mark.zenoh,
     pytest.mark.slow,
-    pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
+    pytest.mark.skipif(chromium() is None, reason="no chromium (apt-get install chromium)"),
 ]
 ROOT = Path(__file__).resolve().parent.parent
-
-
-class Page:
-    """One browser tab over the DevTools protocol: commands by id, events ignored."""
-
-    def __init__(self, ws: aiohttp.ClientWebSocketResponse) -> None:
-        self.ws = ws
-        self._ids = itertools.count(1)
-
-    async def call(self, method: str, **params: Any) -> dict[str, Any]:
-        n = next(self._ids)
-        await self.ws.send_json({"id": n, "method": method, "params": params})
-        async for msg in self.ws:
-            data = json.loads(msg.data)
-            if data.get("id") == n:
-                if "error" in data:
-                    raise RuntimeError(f"{method}: {data['error']}")
-                result: dict[str, Any] = data["result"]
-                return result
-        raise RuntimeError("the browser closed the connection")
-
-    async def eval(self, expr: str) -> Any:
-        r = await self.call("Runtime.evaluate", expression=expr, returnByValue=True, awaitPromise=True)
-        if "exceptionDetails" in r:
-            raise RuntimeError(f"{expr}: {r['exceptionDetails']}")
-        return r["result"].get("value")
-
-    async def wait_for(self, expr: str, timeout: float) -> Any:
-        async with asyncio.timeout(timeout):
-            while not (value := await self.eval(expr)):
-                await asyncio.sleep(0.1)
-        return value
-
-    async def click(self, x: float, y: float) -> None:
-        for kind in ("mousePressed", "mouseReleased"):
-            await self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
-
-    async def click_element(self, selector: str) -> None:
-        box = await self.eval(
-            f"(() => {{ const r = document.querySelector({json.dumps(selector)}).getBoundingClientRect();"
-            " return [r.x + r.width / 2, r.y + r.height / 2]; })()"
-        )
-        await self.click(*box)
-
-    async def screenshot(self, path: Path) -> None:
-        shot = await self.call("Page.captureScreenshot", format="png")
-        path.write_bytes(base64.b64decode(shot["data"]))
-
-
-@contextlib.asynccontextmanager
-async def browser(tmp: Path):
-    """A headless chromium in its own process group, and a tab of it."""
-    proc = await asyncio.create_subprocess_exec(
-        CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
-        "--window-size=1280,760", "--remote-debugging-port=0", f"--user-data-dir={tmp / 'chromium'}",
-        "about:blank", stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
-        start_new_session=True,
-    )  # fmt: skip
-    try:
-        assert proc.stderr is not None
-        async with asyncio.timeout(30):
-            while not (
-                m := re.search(rb"DevTools listening on ws://[^:]+:(\d+)/", await proc.stderr.readline())
-            ):
-                pass
-        port = int(m.group(1))
-        async with aiohttp.ClientSession() as http:
-            async with http.get(f"http://127.0.0.1:{port}/json/list") as r:
-                targets = await r.json()
-            url = next(t["webSocketDebuggerUrl"] for t in targets if t["type"] == "page")
-            async with http.ws_connect(url, max_msg_size=0) as ws:
-                yield Page(ws)
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        await proc.wait()
 
 
 async def _run_with_view(out: Path) -> tuple[asyncio.subprocess.Process, str]:
@@ -135,7 +57,7 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
     out = tmp_path / "run"
     run, url = await _run_with_view(out)
     try:
-        async with browser(tmp_path) as page:
+        async with open_browser(tmp_path / "chromium") as page:
             await page.call("Page.enable")
             await page.call("Emulation.setDeviceMetricsOverride", width=1280, height=860, deviceScaleFactor=1,
                             mobile=False)  # fmt: skip

@@ -97,13 +97,14 @@ def _record(tmp_path: Path) -> tuple[SwarmView, Path]:
     timeline = Timeline(tmp_path, view, 0.0)
     timeline.note(view, 0.0)  # nobody has reported yet
     _planned(view)
-    timeline.note(view, 0.05)  # within MIN_INTERVAL of the last, but every robot settled: recorded
+    timeline.note(view, 0.1)  # within MIN_INTERVAL of the last: left for the next
+    timeline.note(view, 0.3)
     view.set_truth(_truth(ops=[{"op": "door", "name": "upper", "closed": True}]))
     _planned(view, {"upper"})
-    timeline.note(view, 0.1)  # a world change: recorded at once
+    timeline.note(view, 0.4)  # a world change: recorded at once
     view.alive.discard(3)
-    timeline.note(view, 0.15)  # too soon
-    timeline.note(view, 0.3)
+    timeline.note(view, 0.5)  # too soon
+    timeline.note(view, 0.8)
     return view, tmp_path
 
 
@@ -196,3 +197,18 @@ async def test_server_needs_its_token_and_serves_page_status_and_websocket(tmp_p
             await ws.send_json({"seek": 3})
             got = [await ws.receive_json(), await ws.receive_json()]
             assert got[-1]["full"] and got[-1]["at"] == 3 and got[-1]["dead"] == [3]
+
+
+def test_replay_ends_with_what_result_json_says_the_timeline_missed(tmp_path: Path) -> None:
+    view, folder = _record(tmp_path)
+    _planned(view)  # the door's change undone in the rows, after the last record
+    result = view.result(converged=True, wall_s=0.0)
+    (folder / "result.json").write_text(json.dumps(result))
+    replay = Replay(folder)
+    assert len(replay.records) == 5 and replay.records[-1]["rows"]
+    client: dict[str, Any] = {}
+    replay.opening(client)
+    replay.on_message(client, {"seek": 4})
+    assert client["scene"].status()["path"] == result["path"]
+    (folder / "result.json").write_text(json.dumps({**result, "robots": result["robots"][:0]}))
+    assert len(Replay(folder).records) == 4  # nothing more to say: no record added

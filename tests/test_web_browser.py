@@ -125,3 +125,86 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
             rest, _ = await run.communicate()
     assert run.returncode == 0, rest.decode()
     assert b"wrote " in rest
+
+
+def _big_timeline(folder: Path, n: int) -> int:
+    """A recorded run of a generated world of n robots, made without a swarm: a breadth-first tree
+    from the goal for a plan, then a few robots killed. Returns the number of robots."""
+    from collections import deque
+
+    from agent.core.types import NodeReport, SafetyClass
+    from agent.messages import QUIET_ROUNDS, Report, Stats
+    from deploy.observe.timeline import Timeline
+    from deploy.observe.view import SwarmView
+    from sim_world.generated_worlds import generated_with_path
+
+    data = generated_with_path(n)
+    truth = {"v": 1, "scenario": data, "ops": [], "version": 0, "sv": {}, "started": True, "epoch": 1,
+             "loss": None, "fired": []}  # fmt: skip
+    view = SwarmView(truth)
+    nbrs = view.world.neighbors()
+    goal = view.scenario.goal
+    parent: dict[int, int | None] = {goal: None}
+    hops = {goal: 0}
+    todo = deque([goal])
+    while todo:
+        i = todo.popleft()
+        for j in nbrs[i]:
+            if j not in parent:
+                parent[j], hops[j] = i, hops[i] + 1
+                todo.append(j)
+    timeline = Timeline(folder, view, 0.0)
+    stats = Stats(1, 0, 0, 1, 24, 0, 0, 0, 0, 0, 0, 0, 1.0, None)
+    classes = (SafetyClass.S, SafetyClass.SM, SafetyClass.U)
+    for i in view.world.robot_ids():
+        cls = classes[0] if i in (goal, view.scenario.start) else classes[i % 3]
+        node = NodeReport(i, 9, cls, 1.0 + i % 5, 0.5 if cls is SafetyClass.SM else None,
+                          float(hops[i]) if i in hops else None, parent.get(i), hops.get(i), nbrs[i])  # fmt: skip
+        view.reports[i] = Report(i, 9 + QUIET_ROUNDS, 9, 0, stats, node)
+        view.alive.add(i)
+    timeline.note(view, 1.0)
+    for i in range(0, n, 97):
+        if i not in (goal, view.scenario.start):
+            view.alive.discard(i)
+    timeline.note(view, 2.0)
+    return len(view.world.robot_ids())
+
+
+async def test_replay_page_of_ten_thousand_robots(tmp_path: Path) -> None:
+    from deploy.web.replay import Replay
+    from deploy.web.server import open_server
+
+    robots = _big_timeline(tmp_path, 10_000)
+    async with open_server(Replay(tmp_path)) as server, open_browser(tmp_path / "chromium") as page:
+        await page.call("Page.enable")
+        await page.call("Emulation.setDeviceMetricsOverride", width=1280, height=860, deviceScaleFactor=1,
+                        mobile=False)  # fmt: skip
+        await page.call("Page.navigate", url=server.url)
+        await page.wait_for(
+            "window.swarmview && window.swarmview.mode === 'replay' && window.swarmview.draws", 60
+        )
+        assert await page.eval("window.swarmview.pos.size") == robots
+        assert await page.eval("window.swarmview.at") == 0 and not await page.eval(
+            "window.swarmview.pathDrawn"
+        )
+        await page.click_element("#step")
+        await page.wait_for("window.swarmview.at === 1 && window.swarmview.pathDrawn", 30)
+        assert await page.eval("window.swarmview.rows.size") == robots
+        await page.eval("(() => { const s = document.getElementById('slider'); s.value = 0;"
+                        " s.dispatchEvent(new Event('input')); })()")  # fmt: skip
+        await page.wait_for("window.swarmview.at === 0", 30)
+        await page.click_element("#play")
+        await page.wait_for("window.swarmview.at === 2 && window.swarmview.dead.size > 0", 30)
+        # a frame of 10,000 robots: drawn again on a resize, timed by the page itself
+        draws = await page.eval("window.swarmview.draws")
+        for _ in range(5):
+            await page.eval("window.dispatchEvent(new Event('resize'))")
+            await page.wait_for(f"window.swarmview.draws > {draws}", 10)
+            draws = await page.eval("window.swarmview.draws")
+        ms = await page.eval("window.swarmview.drawMs")
+        print(f"one frame of {robots} robots: {ms:.1f} ms")
+        assert ms < 250  # ten frames a second on a loaded CI machine, with room
+        await page.screenshot(tmp_path / "replay.png")
+        shot = os.environ.get("SWARMPATH_VIEW_REPLAY_FIGURE")
+        if shot:
+            shutil.copyfile(tmp_path / "replay.png", shot)

@@ -3,7 +3,7 @@
 A `Tracker` holds, robot by robot, what the view draws of it (a row: class, cost, next hop, theta_d in
 the global frame, gamma, neighbours) as last taken from a SwarmView, and hands out only the rows that
 changed since. The live view pushes those to the page; a `Timeline` appends them to DIR/timeline.msgpack
-(a few per second at most), so a replay needs only the rows that changed, the world's changes and a
+(four a second at most), so a replay needs only the rows that changed, the world's changes and a
 few status figures per record:
 
     header  {"format": "swarmpath-timeline", "v": 1, "truth": world/truth when the recording began}
@@ -34,7 +34,7 @@ TIMELINE_NAME = "timeline.msgpack"
 CLASS_CODE = {SafetyClass.S: 0, SafetyClass.SM: 1, SafetyClass.U: 2}
 Row = tuple[int, int, float | None, int | None, float | None, float, tuple[int, ...]]
 STATUS_FIELDS = ("robots", "alive", "reported", "round", "settled", "reachable", "path_cost")
-MIN_INTERVAL = 0.1  # [s] between two records: the view's own pace, ~10 updates a second
+MIN_INTERVAL = 0.25  # [s] between two records: the monitor's progress pace; its status() costs ms
 
 
 def row_of(node: NodeReport, heading: float) -> Row:
@@ -109,10 +109,11 @@ class Timeline:
             self._write({"format": FORMAT, "v": VERSION, "truth": view.truth}, mode="wb")
 
     def note(self, view: SwarmView, now: float) -> None:
-        """A record of what changed, if MIN_INTERVAL passed since the last one, or at once if the
-        world changed or every robot just settled: a run may end a moment after either."""
+        """A record of what changed, if MIN_INTERVAL passed since the last one, or at once if the world
+        changed. What changed after the last record of a run that ended is in its result.json, which
+        a replay takes as its last record."""
         ops = view.truth["ops"][self._ops :]
-        if now - self._last < MIN_INTERVAL and not ops and not self._settling(view):
+        if now - self._last < MIN_INTERVAL and not ops:
             return
         self._last = now
         rows, dead = self.tracker.changes(view)
@@ -128,10 +129,6 @@ class Timeline:
             record["dead"] = sorted(dead)
         record["status"] = status
         self._write(record)
-
-    def _settling(self, view: SwarmView) -> bool:
-        """Has every live robot settled since the last record (SwarmView.status's count)?"""
-        return all_settled(view.status()) and not all_settled(self._status)
 
     def _write(self, item: dict[str, Any], mode: str = "ab") -> None:
         with self.path.open(mode) as f:

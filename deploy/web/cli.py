@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import os
 import sys
 from pathlib import Path
 
 from agent.flags import integer
 from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
+
+VIEW_NICE = 19
 
 
 def add_view_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -33,6 +36,13 @@ def add_view_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--host", default="127.0.0.1", help="address to serve the page on (default 127.0.0.1)")
     p.add_argument(
         "--port", type=integer(0, 65535), default=0, help="port to serve on (default 0: a free one)"
+    )
+    p.add_argument(
+        "--nice",
+        type=integer(0, 19),
+        default=VIEW_NICE,
+        help=f"live: run this many steps lower in CPU priority (default {VIEW_NICE}: below the agents, "
+        "so that on a busy machine the view falls behind rather than the swarm)",
     )
     add_swarm_arg(p)
     add_stdin_eof_exit_arg(p)
@@ -73,6 +83,7 @@ def _live(args: argparse.Namespace) -> int:
         print("view: --connect ENDPOINT (or --cfg FILE), or --replay DIR, is required", file=sys.stderr)
         return 2
     conn = zenoh_argv(args)
+    os.nice(args.nice)  # the agents it starts for robots the page adds inherit it (README: the view)
 
     def agent_argv(ids: list[int]) -> list[str]:
         ids_arg = ",".join(map(str, ids))

@@ -28,7 +28,7 @@ from agent.keys import Keys
 from agent.lifecycle import stop_event
 from agent.messages import MessageError
 from deploy.observe.faults import fire_event, keep_loss
-from deploy.observe.timeline import MIN_INTERVAL, Tracker, status_of
+from deploy.observe.timeline import Tracker, status_of
 from deploy.observe.view import SwarmView, watch
 from deploy.web.scene import Scene
 from deploy.web.server import ControlError, open_server
@@ -36,6 +36,7 @@ from sim_world import world_client
 from sim_world.events import AddRobots, CloseDoor, Event, Kill, OpenDoor, SetLoss
 from sim_world.world_client import WorldRefused
 
+PUSH_INTERVAL = 0.1  # [s] between two pushes to the page: ten a second at most
 WORK_SHARE = 4.0  # sleep this many times the work of a tick: the view takes at most a fifth of a core
 
 
@@ -50,6 +51,7 @@ class LiveSwarm:
         self.hub, self.keys, self.view = hub, keys, view
         self.spawn = spawn  # starts agents for robots the page added
         self.scene = Scene(view.world)
+        self.scene.shortest()  # now, before the swarm starts
         self.tracker = Tracker()
         self._ops = len(view.truth["ops"])
         self._world_version = view.world.version
@@ -181,7 +183,7 @@ async def run_live(
                             with contextlib.suppress(TimeoutError, WorldRefused, MessageError):
                                 view.set_truth(await world_client.truth(hub, keys, timeout=5.0))
                         await server.publish(feed.tick())
-                        await asyncio.sleep(max(MIN_INTERVAL, WORK_SHARE * (loop.time() - t)))
+                        await asyncio.sleep(max(PUSH_INTERVAL, WORK_SHARE * (loop.time() - t)))
                         wake.clear()
                         with contextlib.suppress(TimeoutError):
                             async with asyncio.timeout(0.5):

@@ -7,13 +7,15 @@ record alone, any other jump with the whole scene at record k, rebuilt from the 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 from deploy.observe.timeline import read_timeline
-from deploy.web.scene import Scene
+from deploy.web.scene import CLASS_NAMES, Scene
 from deploy.web.server import ControlError
 from sim_world.events import apply_op
+from sim_world.result import FAILED, RESULT_NAME
 from sim_world.service import world_from_truth
 
 
@@ -23,8 +25,41 @@ class Replay:
     def __init__(self, folder: Path) -> None:
         header, self.records = read_timeline(folder)
         self.truth = header["truth"]
+        self._add_result(folder / RESULT_NAME)
         self.folder = folder
         self._last: Scene | None = None  # the scene a page last moved: what /api/status shows
+
+    def _add_result(self, path: Path) -> None:
+        """The run's result.json as its last record, if it says more than the timeline's last one: a
+        run that ended a moment after a change did not record it."""
+        try:
+            result = json.loads(path.read_text())
+            robots = result["robots"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return
+        if result.get("status") == FAILED or not self.records:
+            return
+        rows: dict[int, list[Any]] = {}
+        for rec in self.records:
+            rows.update((r[0], r) for r in rec.get("rows", []))
+        code = {name: k for k, name in enumerate(CLASS_NAMES)}
+        final = [
+            [r["id"], code[r["class"]], r["cost"], r["next_hop"], r["theta_d"], r["gamma"], r["neighbors"]]
+            for r in robots
+            if r.get("class") in code
+        ]
+
+        def same(a: list[Any] | None, b: list[Any]) -> bool:  # result.json sorts the neighbours
+            return a is not None and a[:6] == b[:6] and sorted(a[6]) == b[6]
+
+        changed = [row for row in final if not same(rows.get(row[0]), row)]
+        if changed:
+            last = self.records[-1]
+            status = dict(last.get("status", {}))
+            if result.get("converged"):
+                status["settled"] = status.get("alive", 0)
+            self.records.append({"t": last.get("t", 0.0), "round": last.get("round", -1), "rows": changed,
+                                 "status": status})  # fmt: skip
 
     def _fresh(self) -> Scene:
         return Scene(world_from_truth(self.truth))

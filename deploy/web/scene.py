@@ -18,7 +18,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from deploy.observe.timeline import Row, all_settled
-from sim_world.result import path_length, shortest_length
+from sim_world.result import follow_path, path_length, shortest_length
 from sim_world.world import World
 
 HISTORY = 6  # a robot's last rows kept for its detail panel
@@ -109,29 +109,30 @@ class Scene:
         ids = self.world.robot_ids()
         if scn.start not in ids or scn.goal not in ids:
             return []
-        rows = self.rows
-        path, seen = [scn.start], {scn.start}
-        while path[-1] != scn.goal:
-            row = rows.get(path[-1])
-            nxt = None if row is None else row[3]
-            if nxt is None or nxt in seen:
-                return []
-            path.append(nxt)
-            seen.add(nxt)
-        return path
+        return follow_path({i: r[3] for i, r in self.rows.items()}, scn.start, scn.goal)
+
+    def shortest(self) -> None:
+        """The shortest start-to-goal length in the world as it is, for psi. The reference planner's
+        work on the whole graph (a second for thousands of robots): done while the swarm starts, and
+        after a world change only once the swarm has settled again, never while it is busy planning."""
+        scn = self.world.scenario
+        self._shortest = (self.world.version, shortest_length(self.world, scn.start, scn.goal))
 
     def status(self) -> dict[str, Any]:
         path = self.path()
         scn = self.world.scenario
-        psi, gamma = 0.0, 0.0
+        psi: float | None = 0.0
+        gamma = 0.0
         if path:
-            version = self.world.version
-            if self._shortest[0] != version:
-                self._shortest = (version, shortest_length(self.world, scn.start, scn.goal))
-            shortest = self._shortest[1]
-            planned = path_length(path, self.world.poses())
-            if shortest is not None:
-                psi = shortest / planned if planned > 0 else 1.0  # as result.json's psi
+            if self._shortest[0] != self.world.version and self._settled:
+                self.shortest()
+            if self._shortest[0] == self.world.version:
+                shortest = self._shortest[1]
+                planned = path_length(path, self.world.poses())
+                if shortest is not None:
+                    psi = shortest / planned if planned > 0 else 1.0  # as result.json's psi
+            else:
+                psi = None  # not yet: see shortest()
             gamma = sum(self.rows[i][5] for i in path) / len(path)
         return {
             **self.figures,

@@ -12,7 +12,7 @@ const $ = (id) => document.getElementById(id);
 const state = {
   mode: null, world: null, pos: new Map(), rows: new Map(), dead: new Set(), status: null,
   selected: null, hover: null, addMode: false, grid: null, at: -1, rounds: [], playing: null,
-  draws: 0, pathDrawn: false, updates: 0,
+  draws: 0, drawMs: 0, pathDrawn: false, updates: 0,
 };
 window.swarmview = state; // read by the browser tests
 
@@ -49,6 +49,7 @@ function take(m) {
     if (m.full) state.rows = new Map();
     for (const r of m.rows) state.rows.set(r[0], r);
     if (m.dead) state.dead = new Set(m.dead);
+    const samePath = state.status && state.status.path.join() === m.status.path.join();
     state.status = m.status;
     if (m.at !== undefined) {
       state.at = m.at;
@@ -57,6 +58,8 @@ function take(m) {
     }
     showStatus();
     if (state.selected !== null) showRobot(state.selected, false);
+    // the figures alone moved (the round): the canvas stays as it is
+    if (!m.full && !m.rows.length && !m.dead && samePath) return;
   }
   redraw();
 }
@@ -96,6 +99,7 @@ function poly(points) {
 function draw() {
   pending = false;
   if (!state.world) return;
+  const t0 = performance.now();
   fit();
   ctx.setTransform(view.dpr, 0, 0, view.dpr, 0, 0);
   ctx.clearRect(0, 0, canvas.clientWidth, canvas.clientHeight);
@@ -151,10 +155,18 @@ function draw() {
   const fills = [...CLASS_COLOUR, "#e8e8e8", "#e33"];
   for (let g = 0; g < groups.length; g++) {
     if (!groups[g].length) continue;
+    ctx.fillStyle = fills[g];
+    if (r < 2.5) { // too small to tell a disc from a square, and squares are cheap: tens of thousands
+      for (const p of groups[g]) ctx.fillRect(px(p[0]) - r, py(p[1]) - r, 2 * r, 2 * r);
+      if (g === 2) { // white on white: an outline says where a U robot is
+        ctx.strokeStyle = "#555"; ctx.lineWidth = 0.5;
+        for (const p of groups[g]) ctx.strokeRect(px(p[0]) - r, py(p[1]) - r, 2 * r, 2 * r);
+      }
+      continue;
+    }
     ctx.beginPath();
     for (const p of groups[g]) { const X = px(p[0]), Y = py(p[1]); ctx.moveTo(X + r, Y); ctx.arc(X, Y, r, 0, 2 * Math.PI); }
-    ctx.fillStyle = fills[g]; ctx.fill();
-    if (r >= 2.5) { ctx.strokeStyle = "#333"; ctx.lineWidth = 0.6; ctx.stroke(); }
+    ctx.fill(); ctx.strokeStyle = "#333"; ctx.lineWidth = 0.6; ctx.stroke();
   }
   // theta_d of SM robots: a short red tick, when there is room to see it
   if (r >= 3) {
@@ -177,6 +189,7 @@ function draw() {
   if (state.hover !== null) ring(state.hover, "#f0a030", 1.2);
   if (state.selected !== null) ring(state.selected, "#000", 1.4);
   state.draws++;
+  state.drawMs = performance.now() - t0; // the browser tests read it: a frame must stay well under 100 ms
 }
 
 // --- picking: a grid of robots, rebuilt with the world ----------------------------------------------------

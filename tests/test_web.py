@@ -152,7 +152,7 @@ class _NoSwarm:
 
 
 async def test_live_controls_are_checked_before_they_reach_the_swarm(view: SwarmView) -> None:
-    async def spawn(_ids: list[int]) -> None:
+    async def spawn(_ids: list[int]) -> str:
         raise AssertionError("no robot was added")
 
     live = LiveSwarm(_NoSwarm(), _NoSwarm(), view, spawn)  # type: ignore[arg-type]

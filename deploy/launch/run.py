@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from deploy.launch.credentials import forget_run
 from deploy.launch.memory import Outcome, run_memory
 from sim_world.events import event_from_record
 from sim_world.outputs import finish, summary, verify
@@ -21,6 +22,10 @@ from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World
 
 VIEW_PERIOD = 0.05  # [s] a round lasts at least this long with --view (unless --period says): watchable
+INSECURE_WARNING = (
+    "swarmpath: WARNING: --insecure: plain tcp, no certificates, nothing signed: any process on this "
+    "machine can join this run, forge any robot's state, kill robots and change the world"
+)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -33,6 +38,7 @@ def run_command(args: argparse.Namespace) -> int:
     clear_outputs(args.out)
     if args.transport == "zenoh":
         return _run_zenoh(args, args.scenario, scenario, world)
+    forget_run(args.out)
     with _failure_written(args.out, world, "memory"):
         outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
     result = outcome.result(world)
@@ -94,7 +100,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
 
     from deploy.launch.progress import Progress
     from deploy.launch.supervisor import LaunchError
-    from deploy.launch.swarm import SwarmOptions, run_swarm
+    from deploy.launch.swarm import SwarmOptions, added_ids, run_swarm
 
     opts = SwarmOptions(
         agents_per_process=args.agents_per_process,
@@ -108,14 +114,23 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, 
         session_per_agent=args.session_per_agent,
         view=getattr(args, "view", False),
         keep_up=getattr(args, "view", False),
+        insecure=args.insecure,
         **({} if args.nice is None else {"nice": args.nice}),
     )
+    if opts.insecure:
+        print(INSECURE_WARNING, file=sys.stderr, flush=True)
+    ids = list(range(len(scenario.robots)))
     progress = Progress(len(scenario.robots))
     try:
         with _failure_written(args.out, world, "zenoh"):  # what the monitor, if it ran, could not say
             run = asyncio.run(
                 run_swarm(
-                    str(scenario_arg), list(range(len(scenario.robots))), args.out, opts, on_progress=progress
+                    str(scenario_arg),
+                    ids,
+                    args.out,
+                    opts,
+                    added=added_ids(scenario.events, len(ids)),
+                    on_progress=progress,
                 )
             )
     except LaunchError as exc:
@@ -200,6 +215,7 @@ def demo_command(args: argparse.Namespace) -> int:
         swarm="demo",
         session_per_agent=False,
         nice=None,
+        insecure=False,
     )
     import time
 

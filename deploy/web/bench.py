@@ -18,10 +18,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from agent.flags import positive_int
+from agent.flags import integer, positive_int
 
 
-async def _one(path: Path, robots: int, out: Path, *, view: bool, profile: Path) -> float:
+async def _one(path: Path, robots: int, out: Path, *, view: bool, profile: Path, browser_nice: int) -> float:
     from deploy.launch.swarm import SwarmOptions, run_swarm
     from deploy.web.browser import open_browser
 
@@ -38,7 +38,7 @@ async def _one(path: Path, robots: int, out: Path, *, view: bool, profile: Path)
         either: list[asyncio.Future[Any]] = [run, url]
         await asyncio.wait(either, return_when=asyncio.FIRST_COMPLETED)
         if url.done():
-            async with open_browser(profile) as page:
+            async with open_browser(profile, nice=browser_nice) as page:
                 await page.call("Page.navigate", url=url.result())
                 await asyncio.wait([run])
     result = (await run).result
@@ -54,6 +54,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m deploy.web.bench", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=positive_int, default=3000)
     p.add_argument("--pairs", type=positive_int, default=3)
+    p.add_argument(
+        "--browser-nice",
+        type=integer(0, 19),
+        default=0,
+        help="run the page's browser this much lower in priority",
+    )
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -66,14 +72,26 @@ def main(argv: list[str] | None = None) -> int:
             times = {}
             for view in (k % 2 == 1, k % 2 == 0):  # the first run of a pair alternates
                 out = folder / f"run-{k}-{'view' if view else 'plain'}"
-                times[view] = asyncio.run(_one(path, robots, out, view=view, profile=folder / "chromium"))
+                times[view] = asyncio.run(
+                    _one(
+                        path,
+                        robots,
+                        out,
+                        view=view,
+                        profile=folder / "chromium",
+                        browser_nice=args.browser_nice,
+                    )
+                )
             ratios.append(times[True] / times[False])
             print(
                 f"pair {k}: without the view {times[False]:.2f} s, with it {times[True]:.2f} s "
                 f"(x{ratios[-1]:.3f})",
                 flush=True,
             )
-        print(f"{robots} robots, {args.pairs} pairs: median ratio {statistics.median(ratios):.3f}")
+        print(
+            f"{robots} robots, {args.pairs} pairs, browser nice {args.browser_nice}: "
+            f"median ratio {statistics.median(ratios):.3f}"
+        )
     return 0
 
 

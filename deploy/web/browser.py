@@ -74,14 +74,16 @@ class Page:
 
 
 @contextlib.asynccontextmanager
-async def open_browser(profile: Path) -> AsyncIterator[Page]:
-    """A headless chromium (its profile in `profile`) in its own process group, and a tab of it."""
+async def open_browser(profile: Path, *, nice: int = 0) -> AsyncIterator[Page]:
+    """A headless chromium (its profile in `profile`, `nice` steps lower in CPU priority) in its own
+    process group, and a tab of it."""
     command = chromium()
     if command is None:
         raise RuntimeError("no chromium installed (apt-get install chromium)")
     root = ["--no-sandbox"] if os.geteuid() == 0 else []
+    lower = ["nice", "-n", str(nice)] if nice else []
     proc = await asyncio.create_subprocess_exec(
-        command, *root, "--headless=new", "--disable-gpu", "--no-first-run",
+        *lower, command, *root, "--headless=new", "--disable-gpu", "--no-first-run",
         "--window-size=1280,760", "--remote-debugging-port=0", f"--user-data-dir={profile}",
         "about:blank", stdout=asyncio.subprocess.DEVNULL, stderr=asyncio.subprocess.PIPE,
         start_new_session=True,

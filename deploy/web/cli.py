@@ -99,7 +99,9 @@ def _live(args: argparse.Namespace) -> int:
             keys,
             host=args.host,
             port=args.port,
-            agent_argv=agent_argv,
+            # An authenticated run (--cfg, or --run of a run with credentials) has no identity for a robot
+            # it did not plan: the page may add one to the world, but this view cannot start its agent.
+            agent_argv=None if args.cfg else agent_argv,
             stdin_eof_exit=args.stdin_eof_exit,
         )
     )

@@ -46,7 +46,7 @@ class LiveSwarm:
     mode = "live"
 
     def __init__(
-        self, hub: Hub, keys: Keys, view: SwarmView, spawn: Callable[[list[int]], Awaitable[None]]
+        self, hub: Hub, keys: Keys, view: SwarmView, spawn: Callable[[list[int]], Awaitable[str]]
     ) -> None:
         self.hub, self.keys, self.view = hub, keys, view
         self.spawn = spawn  # starts agents for robots the page added
@@ -96,8 +96,8 @@ class LiveSwarm:
         except (WorldRefused, TimeoutError, zenoh.ZError) as exc:
             raise ControlError(str(exc)) from None
         if added:
-            await self.spawn(added)
-            text += f": robot {', '.join(map(str, added))}"
+            started = await self.spawn(added)
+            text += f": robot {', '.join(map(str, added))}, {started}"
         if isinstance(event, Kill | SetLoss):  # a change of the world is noted when the world says it
             self.scene.note(self.scene.figures.get("round", -1), "fired", text)
         return text
@@ -144,12 +144,13 @@ async def run_live(
     *,
     host: str,
     port: int,
-    agent_argv: Callable[[list[int]], list[str]],
+    agent_argv: Callable[[list[int]], list[str]] | None,
     stdin_eof_exit: bool = False,
     world_wait: float = 30.0,
 ) -> int:
     """Serve the view of the swarm reached through `conf` until SIGINT/SIGTERM (or stdin's EOF).
-    `agent_argv(ids)`: the command line of an agent process for robots the page adds."""
+    `agent_argv(ids)`: the command line of an agent process for robots the page adds (None: there
+    is none to start)."""
     from deploy.launch.supervisor import Supervisor
 
     loop = asyncio.get_running_loop()
@@ -169,9 +170,12 @@ async def run_live(
                 watch(hub, keys, view, wake)
                 hub.subscribe(keys.events, on_world_change)
 
-                async def spawn(ids: list[int]) -> None:
+                async def spawn(ids: list[int]) -> str:
+                    if agent_argv is None:
+                        return "no agent: this run has no credentials for a robot it did not plan"
                     child = await sup.spawn(f"agents-{ids[0]}", agent_argv(ids))
                     sup.watch_ready(child, world_wait)  # the supervisor owns the wait and the child
+                    return "its agent started"
 
                 feed = LiveSwarm(hub, keys, view, spawn)
                 async with open_server(feed, host, port) as server:

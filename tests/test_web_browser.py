@@ -154,6 +154,7 @@ def _big_timeline(folder: Path, n: int) -> int:
                 parent[j], hops[j] = i, hops[i] + 1
                 todo.append(j)
     timeline = Timeline(folder, view, 0.0)
+    timeline.note(view, 0.0)  # before anybody reported
     stats = Stats(1, 0, 0, 1, 24, 0, 0, 0, 0, 0, 0, 0, 1.0, None)
     classes = (SafetyClass.S, SafetyClass.SM, SafetyClass.U)
     for i in view.world.robot_ids():
@@ -180,9 +181,7 @@ async def test_replay_page_of_ten_thousand_robots(tmp_path: Path) -> None:
         await page.call("Emulation.setDeviceMetricsOverride", width=1280, height=860, deviceScaleFactor=1,
                         mobile=False)  # fmt: skip
         await page.call("Page.navigate", url=server.url)
-        await page.wait_for(
-            "window.swarmview && window.swarmview.mode === 'replay' && window.swarmview.draws", 60
-        )
+        await page.wait_for("window.swarmview && window.swarmview.at === 0 && window.swarmview.draws", 60)
         assert await page.eval("window.swarmview.pos.size") == robots
         assert await page.eval("window.swarmview.at") == 0 and not await page.eval(
             "window.swarmview.pathDrawn"
@@ -195,6 +194,7 @@ async def test_replay_page_of_ten_thousand_robots(tmp_path: Path) -> None:
         await page.wait_for("window.swarmview.at === 0", 30)
         await page.click_element("#play")
         await page.wait_for("window.swarmview.at === 2 && window.swarmview.dead.size > 0", 30)
+        assert await page.eval("window.swarmview.dead.size") < robots / 50  # every 97th robot killed
         # a frame of 10,000 robots: drawn again on a resize, timed by the page itself
         draws = await page.eval("window.swarmview.draws")
         for _ in range(5):

@@ -98,12 +98,24 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
             assert await page.eval("document.querySelector('#msg').textContent") == "door upper closed"
 
             # hover and click a robot: its details
-            box = await page.eval(
-                "(() => { const c = document.getElementById('canvas').getBoundingClientRect();"
-                " const p = window.swarmview.pos.get(window.swarmview.world.start);"
-                " return [c.x + px(p[0]), c.y + py(p[1])]; })()"
+            async def click_robot(rid: int) -> None:
+                box = await page.eval(
+                    "(() => { const c = document.getElementById('canvas').getBoundingClientRect();"
+                    f" const p = window.swarmview.pos.get({rid}); return [c.x + px(p[0]), c.y + py(p[1])]; }})()"
+                )
+                await page.click(*box)
+
+            # kill a leaf of the tree from the page: it turns dead
+            victim = await page.eval(
+                "(() => { const s = window.swarmview, on = new Set(s.status.path);"
+                " const hops = new Set([...s.rows.values()].map(r => r[3]));"
+                " for (const id of s.rows.keys()) if (!on.has(id) && !hops.has(id)) return id; })()"
             )
-            await page.click(*box)
+            await click_robot(victim)
+            await page.click_element("#kill")
+            await page.wait_for(f"window.swarmview.dead.has({victim})", 30)
+            assert await page.eval("document.querySelector('#msg').textContent") == f"robot {victim} killed"
+            await click_robot(result["start"])
             text = await page.wait_for("document.getElementById('robot').innerText.includes('next hop') &&"
                                        " document.getElementById('robot').innerText", 10)  # fmt: skip
             assert f"{result['start']}" in text and "theta_d" in text and "neighbours" in text

@@ -226,13 +226,9 @@ async def run_swarm(
 
         async with _ticking(note, t_launch, ready, len(agents)):
             await sup.wait_ready(world, opts.ready_timeout)
-            if opts.view:  # a client of the router like the monitor; its ready line holds the page's URL
-                view_conn = _conn(
-                    creds, endpoint, credentials.OPERATOR
-                )  # the identity of inject and the view
-                argv = python_argv(
-                    "deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *view_conn
-                )
+            if opts.view:  # a client like the monitor, as the operator; its ready line holds the page's URL
+                conn = _conn(creds, endpoint, credentials.OPERATOR)
+                argv = python_argv("deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn)
                 viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
                 note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
             monitor = await sup.start(

@@ -71,7 +71,9 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
             assert result["converged"] and len(result["events"]) == 2
             expected = json.dumps(result["path"], separators=(",", ":"))
             await page.wait_for(
-                f"JSON.stringify(window.swarmview.status.path) === {json.dumps(expected)}", 30
+                f"JSON.stringify(window.swarmview.status.path) === {json.dumps(expected)}"
+                " && window.swarmview.status.settled_all && window.swarmview.status.psi !== null",  # psi: once settled
+                30,
             )
             status = await page.eval("window.swarmview.status")
             _same(status, result)
@@ -116,9 +118,10 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
             await page.wait_for(f"window.swarmview.dead.has({victim})", 30)
             assert await page.eval("document.querySelector('#msg').textContent") == f"robot {victim} killed"
             await click_robot(result["start"])
-            text = await page.wait_for("document.getElementById('robot').innerText.includes('next hop') &&"
-                                       " document.getElementById('robot').innerText", 10)  # fmt: skip
-            assert f"{result['start']}" in text and "theta_d" in text and "neighbours" in text
+            panel = "document.querySelector('#robot td:nth-child(2)')"
+            await page.wait_for(f"{panel} && {panel}.textContent === '{result['start']}'", 10)
+            text = await page.eval("document.getElementById('robot').innerText")
+            assert "theta_d" in text and "next hop" in text and "neighbours" in text
             shot = tmp_path / "view.png"
             await page.screenshot(shot)
             assert shot.stat().st_size > 10_000

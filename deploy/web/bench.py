@@ -21,7 +21,9 @@ from typing import Any
 from agent.flags import integer, positive_int
 
 
-async def _one(path: Path, robots: int, out: Path, *, view: bool, profile: Path, browser_nice: int) -> float:
+async def _one(
+    path: Path, robots: int, out: Path, *, view: bool, profile: Path, browser_nice: int | None
+) -> float:
     from deploy.launch.swarm import SwarmOptions, run_swarm
     from deploy.web.browser import open_browser
 
@@ -37,7 +39,7 @@ async def _one(path: Path, robots: int, out: Path, *, view: bool, profile: Path,
     if view:
         either: list[asyncio.Future[Any]] = [run, url]
         await asyncio.wait(either, return_when=asyncio.FIRST_COMPLETED)
-        if url.done():
+        if url.done() and browser_nice is not None:
             async with open_browser(profile, nice=browser_nice) as page:
                 await page.call("Page.navigate", url=url.result())
                 await asyncio.wait([run])
@@ -60,7 +62,9 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="run the page's browser this much lower in priority",
     )
+    p.add_argument("--no-browser", action="store_true", help="the view's server alone, no page open on it")
     args = p.parse_args(argv)
+    browser_nice = None if args.no_browser else args.browser_nice
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         path = folder / "world.json"
@@ -79,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                         out,
                         view=view,
                         profile=folder / "chromium",
-                        browser_nice=args.browser_nice,
+                        browser_nice=browser_nice,
                     )
                 )
             ratios.append(times[True] / times[False])
@@ -89,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
         print(
-            f"{robots} robots, {args.pairs} pairs, browser nice {args.browser_nice}: "
+            f"{robots} robots, {args.pairs} pairs, browser {'none' if browser_nice is None else browser_nice}: "
             f"median ratio {statistics.median(ratios):.3f}"
         )
     return 0

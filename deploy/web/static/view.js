@@ -11,7 +11,7 @@ const $ = (id) => document.getElementById(id);
 
 const state = {
   mode: null, world: null, pos: new Map(), rows: new Map(), dead: new Set(), status: null,
-  selected: null, hover: null, addMode: false, grid: null, at: -1, rounds: [], playing: null,
+  selected: null, hover: null, addMode: false, grid: null, at: -1, rounds: [], playing: null, seeking: false,
   draws: 0, drawMs: 0, pathDrawn: false, updates: 0,
 };
 window.swarmview = state; // read by the browser tests
@@ -53,6 +53,7 @@ function take(m) {
     state.status = m.status;
     if (m.at !== undefined) {
       state.at = m.at;
+      state.seeking = false;
       $("slider").value = m.at;
       $("pos").textContent = `record ${m.at + 1}/${state.rounds.length}, round ${state.rounds[m.at]}`;
     }
@@ -319,7 +320,12 @@ $("kill").onclick = () => state.selected !== null && control({ action: "kill", i
 $("add").onclick = () => { state.addMode = !state.addMode; $("add").classList.toggle("on", state.addMode); };
 $("setloss").onclick = () => control({ action: "loss", probability: Number($("loss").value) });
 
-const seek = (k) => ws && ws.readyState === 1 && ws.send(JSON.stringify({ seek: k }));
+// one seek in flight at a time: a busy server (or a page of 10,000 robots) is not sent a queue of them
+function seek(k) {
+  if (!ws || ws.readyState !== 1 || state.seeking) return;
+  state.seeking = true;
+  ws.send(JSON.stringify({ seek: k }));
+}
 function play() {
   if (state.playing) { clearInterval(state.playing); state.playing = null; $("play").textContent = "play"; return; }
   $("play").textContent = "pause";
@@ -330,6 +336,6 @@ function play() {
 }
 $("play").onclick = play;
 $("step").onclick = () => seek(state.at + 1);
-$("slider").oninput = () => seek(Number($("slider").value));
+$("slider").oninput = () => { state.seeking = false; seek(Number($("slider").value)); };
 
 connect();

@@ -18,13 +18,14 @@ agent/report_batch.py)
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple, TypeVar, cast
 
 import msgpack
 
-from agent.core.limits import MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
+from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.types import (
     CostParams,
     Metric,
@@ -88,6 +89,7 @@ def _int(x: Any, what: str) -> int:
 
 
 READING_VERSION = 2  # v2 added the epoch "ep"; a v1 reading still decodes, as epoch 0
+SCAN_READING_VERSION = 3  # v3 is v2 with the range scan "sc"; a reading without a scan stays v2
 
 
 @dataclass(frozen=True)
@@ -103,20 +105,23 @@ def encode_reading(reading: SensorReading | None, version: int, epoch: int = 0) 
     head = {"v": READING_VERSION, "ep": epoch, "sv": version}
     if reading is None:
         return pack({**head, "removed": True})
-    return pack(
-        {
-            **head,
-            "nb": [[n.id, n.range, n.bearing, n.rel_heading] for n in reading.neighbors],
-            "ob": [reading.obstacle_range, reading.obstacle_bearing],
-        }
-    )
+    body = {
+        "nb": [[n.id, n.range, n.bearing, n.rel_heading] for n in reading.neighbors],
+        "ob": [reading.obstacle_range, reading.obstacle_bearing],
+    }
+    if not reading.scan:
+        return pack({**head, **body})
+    # the beams as float64 bytes: the agents plan on the very floats the world computed
+    beams = struct.pack(f"<{len(reading.scan)}d", *reading.scan)
+    scan = [reading.scan_range, reading.scan_noise, beams]
+    return pack({**head, "v": SCAN_READING_VERSION, **body, "sc": scan})
 
 
 def decode_reading(payload: bytes) -> ReadingUpdate:
-    m = unpack_map(payload, "reading", versions=(VERSION, READING_VERSION))
+    m = unpack_map(payload, "reading", versions=(VERSION, READING_VERSION, SCAN_READING_VERSION))
     try:
         version = _int(m["sv"], "sv")
-        epoch = _int(m["ep"], "ep") if m["v"] == READING_VERSION else 0
+        epoch = _int(m["ep"], "ep") if m["v"] != VERSION else 0
         if version < 0 or epoch < 0:
             raise MessageError("reading: sv and ep are natural numbers")
         if m.get("removed"):
@@ -136,12 +141,39 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
             obs.append(NeighborObs(j, _distance(rng, "range"), _num(bearing, "bearing"), _num(rel, "rel")))
         if len({o.id for o in obs}) != len(obs):
             raise MessageError("reading: a neighbour is listed twice")
+        if (m["v"] == SCAN_READING_VERSION) != ("sc" in m):
+            raise MessageError("reading: a scan is carried by a version 3 reading, and by it only")
         reading = SensorReading(tuple(obs), _distance(ob_range, "ob"), _num(ob_bearing, "ob"))
+        if "sc" in m:
+            reading = _with_scan(reading, m["sc"])
         return ReadingUpdate(reading, version, epoch)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, MessageError):
             raise
         raise MessageError(f"reading: {exc!r}") from None
+
+
+def _with_scan(reading: SensorReading, sc: Any) -> SensorReading:
+    """The reading with the scan of a v3 payload's "sc": [R, sigma, beams as float64 bytes], every
+    beam in [0, R]."""
+    if type(sc) is not list or len(sc) != 3:
+        raise MessageError("reading: sc is not [max_range, noise, beams]")
+    max_range, noise, beams = _distance(sc[0], "scan max_range"), _distance(sc[1], "scan noise"), sc[2]
+    if max_range == 0.0:
+        raise MessageError("reading: scan max_range is 0")
+    if type(beams) is not bytes or len(beams) % 8 or not 0 < len(beams) <= 8 * MAX_BEAMS:
+        raise MessageError(f"reading: scan beams are not 1..{MAX_BEAMS} float64 values")
+    scan = struct.unpack(f"<{len(beams) // 8}d", beams)
+    if not all(0.0 <= d <= max_range for d in scan):  # a NaN fails too
+        raise MessageError("reading: a scan beam is not a distance in [0, max_range]")
+    return SensorReading(
+        reading.neighbors,
+        reading.obstacle_range,
+        reading.obstacle_bearing,
+        scan=scan,
+        scan_range=max_range,
+        scan_noise=noise,
+    )
 
 
 READINGS_VERSION = 1

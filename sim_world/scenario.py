@@ -19,6 +19,7 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
+from agent.core.limits import MAX_BEAMS
 from agent.core.types import CostParams, Mission, ObjectSpec
 from agent.messages import (
     COST_FIELDS,
@@ -58,7 +59,10 @@ from sim_world.checks import (
 from sim_world.events import AddRobots, Event, event_from_json
 from sim_world.fields import describe, nesting_depth
 
-__all__ = ["Door", "Scenario", "ScenarioError", "load_scenario", "parse_scenario", "shipped_scenarios"]
+__all__ = [
+    "Door", "Scan", "Scenario", "ScenarioError", "default_scan", "load_scenario", "parse_scenario",
+    "shipped_scenarios",
+]  # fmt: skip
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -82,6 +86,30 @@ class Door:
 
 
 @dataclass(frozen=True)
+class Scan:
+    """The robots' range scan (`sensing.scan`; sim_world/world.py casts it): `beams` beams evenly
+    spaced over a full turn in each robot's own frame, each reading the first obstacle point within
+    `max_range`, with seeded Gaussian noise on the beams that hit."""
+
+    beams: int
+    max_range: float  # [m] R: a beam that saw nothing reads exactly R
+    noise: float = 0.0  # [m] sigma
+    seed: int = 0  # with the world's epoch and the robot's id, it seeds the noise
+
+    def to_json(self) -> dict[str, Any]:
+        return {"beams": self.beams, "max_range": self.max_range, "noise": self.noise, "seed": self.seed}
+
+
+DEFAULT_BEAMS = 90
+
+
+def default_scan(comm_range: float, obj: ObjectSpec) -> Scan:
+    """The scan a `sensing.scan` block gets for the fields it leaves out: 90 beams that reach every
+    neighbour's far side of the object (R = comm_range + MaxDim/2), no noise."""
+    return Scan(beams=DEFAULT_BEAMS, max_range=comm_range + obj.max_dim / 2)
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
@@ -94,6 +122,7 @@ class Scenario:
     start: int
     cost: CostParams
     events: tuple[Event, ...] = ()
+    scan: Scan | None = None  # None: the readings carry no scan
 
     @property
     def mission(self) -> Mission:
@@ -117,7 +146,7 @@ class Scenario:
             "start": self.start,
             "cost": cost_to_map(self.cost),
             "events": [e.to_json() for e in self.events],
-        }
+        } | ({} if self.scan is None else {"sensing": {"scan": self.scan.to_json()}})
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -142,6 +171,7 @@ def _polygon(value: Any, path: str) -> Ring:
 
 _TOP_FIELDS = {
     "name", "bounds", "obstacles", "doors", "object", "comm_range", "robots", "goal", "start", "cost", "events",
+    "sensing",
 }  # fmt: skip
 _TOP_REQUIRED = {"name", "bounds", "object", "comm_range", "robots", "goal", "start"}
 
@@ -180,6 +210,33 @@ def _object_spec(value: Any, path: str) -> ObjectSpec:
 def _cost(value: Any, path: str) -> CostParams:
     object_with(value, path, set(COST_FIELDS), set())
     return read_map(cost_from_map, value, path)  # it applies the limits of agent/core/limits.py
+
+
+_SCAN_FIELDS = {"beams", "max_range", "noise", "seed"}
+MAX_SEED = 2**63 - 1  # the noise hashes it as a 64-bit word
+
+
+def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: CostParams) -> Scan | None:
+    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields.
+    The swept model plans from the scans, so a swept scenario without a scan gets the default one."""
+    object_with(value, path, {"scan"}, set())
+    if "scan" not in value:
+        return default_scan(comm_range, obj) if _plans_from_scans(cost) else None
+    where = f"{path}.scan"
+    scan = object_with(value["scan"], where, _SCAN_FIELDS, set())
+    default = default_scan(comm_range, obj)
+    return Scan(
+        beams=integer(scan.get("beams", default.beams), f"{where}.beams", 1, MAX_BEAMS),
+        max_range=positive(scan.get("max_range", default.max_range), f"{where}.max_range", MAX_DISTANCE),
+        noise=non_negative(scan.get("noise", default.noise), f"{where}.noise", MAX_DISTANCE),
+        seed=natural(scan.get("seed", default.seed), f"{where}.seed", MAX_SEED),
+    )
+
+
+def _plans_from_scans(cost: CostParams) -> bool:
+    """Whether the cost model plans from the range scans (the swept model does; the paper's does not)."""
+    model: object = getattr(cost, "model", "paper")  # a str enum: it equals its value
+    return model == "swept"
 
 
 def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon]) -> tuple[Pose, ...]:
@@ -337,6 +394,7 @@ def _parse(data: Any) -> Scenario:
     start = _robot_id(data["start"], "start", len(robots))
     cost = _cost(data.get("cost", {}), "cost")
     events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots))
+    scan = _sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
     return Scenario(
         name=name,
         bounds=bounds,
@@ -349,6 +407,7 @@ def _parse(data: Any) -> Scenario:
         start=start,
         cost=cost,
         events=events,
+        scan=scan,
     )
 
 

@@ -3,7 +3,8 @@
     swarmpath world SCENARIO --connect tcp/127.0.0.1:7447
 
 Queryables (docs/protocol.md has every payload):
-    world/sense/<id>   that robot's SensorReading (msgpack); also pushed there whenever it changes
+    world/sense/<id>   that robot's SensorReading (msgpack; with its range scan when the scenario has
+                       one); also pushed there whenever it changes
     world/sense_bulk/<lo>-<hi>  the readings of robots lo..hi in one payload (or a few); once asked,
                        the changed readings of lo..hi are pushed there too, one sample per change
     world/mission      object, cost parameters, goal id
@@ -119,7 +120,7 @@ class Journal:
 
 def world_from_truth(truth: dict[str, Any]) -> World:
     """Rebuild the service's world from a world/truth payload."""
-    world = World(parse_scenario(truth["scenario"]))
+    world = World(parse_scenario(truth["scenario"]), epoch=truth.get("epoch", 0))  # its scans' noise too
     for op in truth["ops"]:
         apply_op(world, op)
     return world
@@ -128,10 +129,10 @@ def world_from_truth(truth: dict[str, Any]) -> World:
 class WorldService:
     def __init__(self, scenario: Scenario, hub: Hub, keys: Keys, journal: Journal | None = None) -> None:
         self.scenario = scenario
-        self.world = World(scenario)
+        self.epoch = 1 + secrets.randbelow(2**63 - 1)  # this start's; a v1 reading counts as epoch 0
+        self.world = World(scenario, epoch=self.epoch)  # a new start draws the scans' noise anew
         self.hub = hub
         self.keys = keys
-        self.epoch = 1 + secrets.randbelow(2**63 - 1)  # this start's; a v1 reading counts as epoch 0
         self.journal = journal
         self.ops: list[dict[str, Any]] = []  # the op records applied, in order (sim_world/events.py)
         self.started = False

@@ -11,6 +11,15 @@ The rules, which an independent implementation must reproduce:
 - d_min = distance from p_i to the nearest point of O or of the walls (0 inside or on O). On a tie the
   obstacle point wins over a wall point, and walls are tried in the order left, right, bottom, top.
 - Angles are wrapped to [-pi, pi).
+- The range scan (only with a `sensing.scan` block: B beams, maximum range R, noise sigma, seed):
+  beam k looks along bearing 2*pi*k/B in the robot's own frame (global angle heading + 2*pi*k/B);
+  its true value is the distance from p_i to the first point of O or of the walls on that ray, R
+  if there is none within R, and 0 for a robot inside or on O. The walls count here, as for d_min.
+  Noise is added to the beams whose true value is below R (a beam that saw nothing reads exactly R):
+  sigma * g with g a standard Gaussian drawn by Box-Muller from two counter-hashed uniforms,
+  seeded by (seed, the world's epoch, robot id, beam) (`_gaussian`), the sum clipped to [0, R]. So a
+  robot's noise stays the same while its surroundings do, and a new epoch (a restarted world
+  service) draws it anew.
 """
 
 from __future__ import annotations
@@ -29,10 +38,14 @@ from agent.core.types import NeighborObs, SensorReading
 from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
+_RAY_CELLS = 1 << 18  # (robot, edge, beam) triples per block of the ray cast: a few MB of temporaries
+_ON_EDGE = 1e-9  # a ray meeting an edge this close past its end (a fraction of it) hits it: no ray
+# slips between two edges through the vertex they share
 
 Floats = npt.NDArray[np.float64]  # coordinates [m], angles [rad], distances [m]
 Ints = npt.NDArray[np.int64]  # robot ids or indices
 Bools = npt.NDArray[np.bool_]
+Words = npt.NDArray[np.uint64]
 
 
 def wrap_angle(a: npt.ArrayLike) -> Floats:
@@ -50,6 +63,7 @@ class _Snapshot:
     readings: dict[int, SensorReading]
     neighbors: dict[int, tuple[int, ...]]
     nearest: dict[int, tuple[float, tuple[float, float]]]
+    true_scans: dict[int, tuple[float, ...]]  # noise-free; empty without a scan
 
 
 class _Obstacles:
@@ -59,6 +73,12 @@ class _Obstacles:
         self.parts = np.array(parts, dtype=object)
         self.tree = shapely.STRtree(self.parts) if parts else None
         self.union = shapely.union_all(self.parts) if parts else shapely.GeometryCollection()
+        rings = [np.asarray(p.exterior.coords, dtype=float) for p in parts]
+        # every boundary edge of every part, as x0, y0, x1, y1 [m]
+        self.edges = (
+            np.concatenate([np.hstack([r[:-1], r[1:]]) for r in rings]) if rings else np.empty((0, 4))
+        )
+        self.edge_tree = shapely.STRtree(shapely.linestrings(self.edges.reshape(-1, 2, 2))) if rings else None
 
     def blocked(self, a: Floats, b: Floats) -> Bools:
         """For segments a[k]-b[k] (arrays (m, 2) [m]), whether each intersects O."""
@@ -85,12 +105,43 @@ class _Obstacles:
         pts[src] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1, :]
         return dist, pts
 
+    def ray_hits(self, xy: Floats, cos: Floats, sin: Floats, reach: float) -> Floats:
+        """Distance [m] along each ray (row i: from xy[i] along the unit vectors (cos[i], sin[i])) to
+        the first point of O's boundary, inf where it meets none; exact for every hit within `reach`
+        (edges farther than that from a robot are not tried). Robot by robot, edge by edge, beam by
+        beam, in blocks: the same floats whichever robots are asked together."""
+        out = np.full(cos.shape, np.inf)
+        if self.edge_tree is None or len(xy) == 0:
+            return out
+        rob, edge = self.edge_tree.query(shapely.points(xy), predicate="dwithin", distance=reach)
+        order = np.argsort(rob, kind="stable")
+        rob, edge = rob[order], edge[order]
+        step = max(1, _RAY_CELLS // cos.shape[1])
+        for lo in range(0, len(rob), step):
+            r, e = rob[lo : lo + step], self.edges[edge[lo : lo + step]]
+            c, s = cos[r], sin[r]
+            ex, ey = (e[:, 2] - e[:, 0])[:, None], (e[:, 3] - e[:, 1])[:, None]
+            wx, wy = (e[:, 0] - xy[r, 0])[:, None], (e[:, 1] - xy[r, 1])[:, None]
+            # p + t*d = a + u*(b - a), solved by Cramer's rule: t along the ray, u along the edge
+            with np.errstate(divide="ignore", invalid="ignore"):
+                denom = c * ey - s * ex
+                t = (wx * ey - wy * ex) / denom
+                u = (wx * s - wy * c) / denom
+            # a ray along its edge (denom 0) meets it first at an end, which the next edge holds
+            hit = (denom != 0.0) & (t >= 0.0) & (u >= -_ON_EDGE) & (u <= 1.0 + _ON_EDGE)
+            t = np.where(hit, t, np.inf)
+            who, first = np.unique(r, return_index=True)
+            out[who] = np.minimum(out[who], np.minimum.reduceat(t, first, axis=0))
+        return out
+
 
 class World:
     """Poses, obstacles and doors; answers what each robot's sensors read, in its own frame."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, *, epoch: int = 0) -> None:
         self.scenario = scenario
+        self.scan = scenario.scan
+        self.epoch = epoch  # seeds the scan's noise with the scenario's seed (the service's epoch)
         self.comm_range = scenario.comm_range  # [m]
         self.bounds = scenario.bounds  # xmin, ymin, xmax, ymax [m]
         self._static = [Polygon(p) for p in scenario.obstacles]
@@ -217,6 +268,34 @@ class World:
         self.pose(rid)
         return self._snap().nearest[rid]
 
+    def true_scans(self) -> dict[int, tuple[float, ...]]:
+        """Every live robot's range scan without noise (empty without a scan): ground truth, for the
+        reference planner; the readings carry the noisy one."""
+        return dict(self._snap().true_scans)
+
+    def _scans(self, ids: Ints, poses: Floats, d_min: Floats) -> tuple[Floats, Floats]:
+        """The true and the noisy scans (rows of B beams [m]) of robots `ids` at `poses`, whose d_min
+        is given; the rules are the module's."""
+        assert self.scan is not None
+        spec = self.scan
+        angle = poses[:, 2:3] + _TWO_PI * np.arange(spec.beams) / spec.beams  # [rad] global
+        cos, sin = np.cos(angle), np.sin(angle)
+        xy = poses[:, :2]
+        xmin, ymin, xmax, ymax = self.bounds
+        x, y = xy[:, 0:1], xy[:, 1:2]
+        with np.errstate(divide="ignore"):  # a ray parallel to a wall never meets it: inf
+            # robots are strictly inside the bounds: the wall ahead gives the positive quotient
+            walls = np.minimum(
+                np.maximum((xmax - x) / cos, (xmin - x) / cos), np.maximum((ymax - y) / sin, (ymin - y) / sin)
+            )
+        hits = np.minimum(self._obs().ray_hits(xy, cos, sin, spec.max_range), walls)
+        true = np.where(d_min[:, None] == 0.0, 0.0, np.minimum(hits, spec.max_range))
+        if spec.noise == 0.0:
+            return true, true
+        g = _gaussian(spec.seed, self.epoch, ids, spec.beams)
+        noisy = np.where(true < spec.max_range, np.clip(true + spec.noise * g, 0.0, spec.max_range), true)
+        return true, noisy
+
     def _arrays(self) -> tuple[Ints, Floats]:
         ids = np.array(sorted(self._poses), dtype=np.int64)
         poses = np.array([self._poses[i] for i in ids.tolist()], dtype=float).reshape(-1, 3)
@@ -268,7 +347,33 @@ class World:
             readings[rid] = SensorReading(neighbors=obs, obstacle_range=d_l[k], obstacle_bearing=ob_l[k])
             neighbors[rid] = tuple(dst_ids[lo:hi])
             nearest[rid] = (d_l[k], (p_l[k][0], p_l[k][1]))
-        return _Snapshot(version=self.version, readings=readings, neighbors=neighbors, nearest=nearest)
+        true_scans: dict[int, tuple[float, ...]] = {}
+        if self.scan is not None and len(ids):
+            true, noisy = self._scans(ids, poses, d_min)
+            true_scans = dict(zip(id_list, map(tuple, true.tolist()), strict=True))
+            scans = (
+                true_scans if noisy is true else dict(zip(id_list, map(tuple, noisy.tolist()), strict=True))
+            )
+            for rid in id_list:
+                readings[rid] = self._with_scan(readings[rid], scans[rid])
+        return _Snapshot(
+            version=self.version,
+            readings=readings,
+            neighbors=neighbors,
+            nearest=nearest,
+            true_scans=true_scans,
+        )
+
+    def _with_scan(self, reading: SensorReading, scan: tuple[float, ...]) -> SensorReading:
+        assert self.scan is not None
+        return SensorReading(
+            reading.neighbors,
+            reading.obstacle_range,
+            reading.obstacle_bearing,
+            scan=scan,
+            scan_range=self.scan.max_range,
+            scan_noise=self.scan.noise,
+        )
 
     def _sense_one(self, rid: int) -> SensorReading:
         """One robot's reading without building the whole snapshot (same arithmetic as _compute_all)."""
@@ -290,9 +395,13 @@ class World:
             NeighborObs(id=j, range=r_, bearing=b_, rel_heading=h_)
             for j, r_, b_, h_ in zip(ids[dst].tolist(), rng.tolist(), bearing.tolist(), rel.tolist())
         )
-        return SensorReading(
+        reading = SensorReading(
             neighbors=obs, obstacle_range=float(d_min[0]), obstacle_bearing=float(ob_bearing[0])
         )
+        if self.scan is None:
+            return reading
+        _true, noisy = self._scans(ids[k : k + 1], poses[k : k + 1], d_min)
+        return self._with_scan(reading, tuple(noisy[0].tolist()))
 
 
 def _relative(obs: Floats, nb: Floats) -> tuple[Floats, Floats, Floats]:
@@ -310,3 +419,21 @@ def _obstacle_bearing(poses: Floats, d_min: Floats, p_near: Floats) -> Floats:
     """Bearing [rad] of the nearest obstacle point in each robot's frame; 0.0 when the robot is on O."""
     bearing = wrap_angle(np.arctan2(p_near[:, 1] - poses[:, 1], p_near[:, 0] - poses[:, 0]) - poses[:, 2])
     return np.where(d_min == 0.0, 0.0, bearing)
+
+
+def _mix(x: Words) -> Words:
+    """splitmix64's finaliser: a 64-bit word hashed into a well-spread one (arithmetic mod 2**64)."""
+    x = x + np.uint64(0x9E3779B97F4A7C15)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+def _gaussian(seed: int, epoch: int, ids: Ints, beams: int) -> Floats:
+    """Standard Gaussians, one per (robot, beam): a pure function of (seed, epoch, id, beam), so a
+    robot's noise does not depend on which other robots are sensed with it, nor on any order."""
+    key = _mix(_mix(np.array([seed], dtype=np.uint64)) ^ np.uint64(epoch))
+    per_robot = _mix(key ^ ids.astype(np.uint64))
+    words = _mix(per_robot[:, None] ^ np.arange(2 * beams, dtype=np.uint64))
+    u = ((words >> np.uint64(11)).astype(float) + 0.5) * 2.0**-53  # uniform in (0, 1)
+    return np.sqrt(-2.0 * np.log(u[:, 0::2])) * np.cos(_TWO_PI * u[:, 1::2])

@@ -12,6 +12,7 @@ import math
 MAX_ROBOTS = 100_000  # robots in one swarm, and every id ever used: robot ids are 0..MAX_ROBOTS - 1
 MAX_DISTANCE = 1e7  # [m] comm_range (so every sensed range), the object's length and width
 MAX_COST_FACTOR = 1e6  # alpha, force, torque
+MAX_BEAMS = 3600  # beams of a range scan: a tenth of a degree apart
 
 # The costliest edge the limits allow: S->SM, alpha * F * d + tau * pi/2 (agent/core/cost.py), and a
 # path visits each robot at most once.

@@ -77,6 +77,11 @@ class SensorReading:
     neighbors: tuple[NeighborObs, ...]
     obstacle_range: float  # [m] d_min: distance to the nearest obstacle point (walls, closed doors included)
     obstacle_bearing: float  # [rad] direction to that point
+    # The range scan (empty without one): beam k looks along bearing 2*pi*k/len(scan) and reads the
+    # distance [m] to the first obstacle point on it, or scan_range where it saw nothing within that.
+    scan: tuple[float, ...] = ()
+    scan_range: float = 0.0  # [m] R, the scan's maximum range (0.0 without a scan)
+    scan_noise: float = 0.0  # [m] sigma of the Gaussian noise on the beams that hit
 
 
 class StateMessage(NamedTuple):

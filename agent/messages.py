@@ -5,7 +5,7 @@ Each is a map with a version field "v", but for the report, a positional array l
 every field. Decoders raise MessageError (a ValueError) for anything that is not a valid payload,
 never another exception.
 
-- reading: a robot's sensing in its own frame, as the world service serves it
+- reading: a robot's sensing in its own frame, as the world service serves it (version 3 with a range scan)
 - readings: the readings of robots lo..hi in one payload, for a process that hosts many robots
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the

@@ -6,8 +6,8 @@ The log (written by `swarmpath record`, deploy/observe/record.py) is JSON lines:
     {"t": 0.0, "id": 17, "reading": "<base64 reading payload>"}       one line per reading, t ascending
 
 t [s] is when the reading was recorded, relative to the start of the recording; a payload is exactly
-what the world service sends on world/sense/<id> (agent.messages.encode_reading), so a removed robot is
-a line too. Replaying, robot i sees at time t after the replay began the latest of its lines with a
+what the world service sends on world/sense/<id> (agent.messages.encode_reading, with the range scan
+when the scenario has one), so a removed robot is a line too. Replaying, robot i sees at time t after the replay began the latest of its lines with a
 time <= t; the Agent learns of each newer line through the bound handler, on the loop thread, at its
 recorded time. A real robot's binding (deploy/README.md) implements the same four members.
 """

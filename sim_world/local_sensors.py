@@ -35,7 +35,6 @@ class WorldSensors:
             shared = _shared[id(world)] = _Readings(world)
         self._all = shared
         self.version: int | None = world.version
-        self._on_change: Callable[[], None] | None = None
 
     async def wait_ready(self) -> None:
         return None
@@ -44,13 +43,7 @@ class WorldSensors:
         return self._all.get(self.rid)  # None: removed from the world
 
     def bind(self, on_change: Callable[[], None]) -> None:
-        self._on_change = on_change
-
-    def world_changed(self) -> None:
-        """Call after changing the world: the robot learns of it like a pushed reading."""
-        self.version = self.world.version
-        if self._on_change is not None:
-            self._on_change()
+        """Nothing to tell: the in-memory runs of the asyncio agents do not change their world."""
 
     def close(self) -> None:
         pass

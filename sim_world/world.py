@@ -39,8 +39,9 @@ from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
 _RAY_CELLS = 1 << 18  # (robot, edge, beam) triples per block of the ray cast: a few MB of temporaries
-_ON_EDGE = 1e-9  # a ray meeting an edge this close past its end (a fraction of it) hits it: no ray
-# slips between two edges through the vertex they share
+# A ray that meets an edge's line this little past one of its ends (a fraction of the edge) hits the
+# edge: no ray slips through the vertex two edges share between their two rounded solutions.
+_ON_EDGE = 1e-9
 
 Floats = npt.NDArray[np.float64]  # coordinates [m], angles [rad], distances [m]
 Ints = npt.NDArray[np.int64]  # robot ids or indices

@@ -407,7 +407,7 @@ class Verifier:
         """
         key = (proof.sender, proof.msg._replace(round=0), proof.next_hop, proof.heard)
         seen = self._values.get(key)
-        if seen is not None and claim_round - PROOF_WINDOW <= seen <= claim_round:
+        if seen is not None and claim_round - PROOF_WINDOW <= seen <= claim_round + PROOF_WINDOW:
             return True
         if not self.core_ok(signed, proof.sender):
             return False

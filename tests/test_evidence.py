@@ -35,6 +35,8 @@ def test_an_honest_claim_passes():
     assert check_claim(_claim(cost=2.0), _proof(), GOAL) is None  # a zero-cost edge
     assert check_claim(_claim(rnd=9 + PROOF_WINDOW), _proof(), GOAL) is None  # the oldest proof taken
     assert check_claim(_claim(rnd=9), _proof(), GOAL) is None  # a proof of the claim's own round
+    # a next hop that ran ahead: the synchronizer hands over its oldest later message
+    assert check_claim(_claim(rnd=9 - PROOF_WINDOW), _proof(), GOAL) is None
 
 
 def test_no_cost_claims_nothing():
@@ -57,7 +59,7 @@ def test_the_goal_claims_zero_with_no_hops_and_no_next_hop():
         (_claim(next_hop=8), _proof(), "proof_sender"),  # a proof of someone else than the next hop
         (_claim()._replace(sender=3), _proof(), "not_heard"),  # a robot two hops away relayed
         (_claim(rnd=10 + PROOF_WINDOW), _proof(), "proof_round"),  # a replayed old proof
-        (_claim(rnd=8), _proof(), "proof_round"),  # a proof from the claim's future
+        (_claim(rnd=8 - PROOF_WINDOW), _proof(), "proof_round"),  # a proof from past the window ahead
         (_claim(), _proof(cost=None), "proof_no_cost"),
         (_claim(seq=4), _proof(), "proof_seq"),  # a seq the next hop does not have
         (_claim(seq=2), _proof(), "proof_seq"),

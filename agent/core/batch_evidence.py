@@ -57,7 +57,7 @@ def check_claims(claims: Claims, proofs: Proofs, goal: int, window: int = PROOF_
     """Per claim, the index in REASONS of check_claim's verdict (0: admitted)."""
     c, p = claims, proofs
     at_goal = c.sender == goal
-    in_window = (c.round - window <= p.round) & (p.round <= c.round)
+    in_window = (c.round - window <= p.round) & (p.round <= c.round + window)
     # first true condition wins, as check_claim's early returns do; NaN compares false
     conditions = [
         np.isnan(c.cost),

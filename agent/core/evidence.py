@@ -18,9 +18,11 @@ from typing import NamedTuple
 from agent.core.types import StateMessage
 from agent.core.wire import MAX_HOPS
 
-# How many rounds old a proof may be. A robot's next hop is at most a round apart from it under the
-# alpha-synchronizer, and a proof is the next hop's latest advertisement the robot held when it
-# stepped; a few rounds of slack cover a next hop heard late or a message lost.
+# How many rounds a proof may be apart from its claim. A robot's next hop is at most a round apart from
+# it under the alpha-synchronizer, and a proof is the next hop's advertisement the robot stepped on; the
+# slack covers a next hop heard late, a robot that jumped forward, and a next hop that ran ahead (the
+# synchronizer then hands over its oldest later message). Only the lower bound is about replays: a
+# proof from ahead of its claim is as fresh as any.
 PROOF_WINDOW = 8
 
 
@@ -50,7 +52,7 @@ def check_claim(claim: Advert, proof: Advert | None, goal: int, window: int = PR
         return "proof_sender"
     if claim.sender not in proof.heard:
         return "not_heard"
-    if not msg.round - window <= proof.msg.round <= msg.round:
+    if not msg.round - window <= proof.msg.round <= msg.round + window:
         return "proof_round"
     p = proof.msg
     if p.cost is None:

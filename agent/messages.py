@@ -29,6 +29,7 @@ from agent.core.types import (
     CostParams,
     Metric,
     Mission,
+    Model,
     NeighborObs,
     NodeReport,
     ObjectSpec,
@@ -197,7 +198,7 @@ def decode_readings(payload: bytes) -> Readings:
 # mission payload (msgpack) and result.json: object_to_map/cost_to_map write it, object_from_map and
 # cost_from_map read and validate it (missing cost fields take CostParams' defaults).
 
-COST_FIELDS = ("alpha", "force", "torque", "metric")
+COST_FIELDS = ("alpha", "force", "torque", "metric", "model")
 OBJECT_FIELDS = ("length", "width")
 
 
@@ -249,7 +250,15 @@ def object_from_map(m: Mapping[str, Any]) -> ObjectSpec:
 
 
 def cost_to_map(cost: CostParams) -> dict[str, float | str]:
-    return {"alpha": cost.alpha, "force": cost.force, "torque": cost.torque, "metric": cost.metric.value}
+    m: dict[str, float | str] = {
+        "alpha": cost.alpha,
+        "force": cost.force,
+        "torque": cost.torque,
+        "metric": cost.metric.value,
+    }
+    if cost.model is not Model.PAPER:  # absent means "paper": the paper model's files stay as they were
+        m["model"] = cost.model.value
+    return m
 
 
 def cost_from_map(m: Mapping[str, Any]) -> CostParams:
@@ -257,6 +266,10 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
     names = [x.value for x in Metric]
     if metric not in names:
         raise FieldError("metric", f"one of {names}", metric)
+    model = m.get("model", Model.PAPER.value)
+    models = [x.value for x in Model]
+    if model not in models:
+        raise FieldError("model", f"one of {models}", model)
     defaults = CostParams()
     # bounded so that no path can cost more than a state message may carry (agent/core/limits.py)
     return CostParams(
@@ -264,6 +277,7 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
         force=number_field(m.get("force", defaults.force), "force", "non-negative", MAX_COST_FACTOR),
         torque=number_field(m.get("torque", defaults.torque), "torque", "non-negative", MAX_COST_FACTOR),
         metric=Metric(metric),
+        model=Model(model),
     )
 
 

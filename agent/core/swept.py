@@ -19,6 +19,7 @@ docs/scenario-format.md ("The swept model") states the rules for users.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -119,33 +120,56 @@ def blocked_headings(points: Sequence[Point], box: Box) -> tuple[Interval, ...]:
     return tuple(merged)
 
 
+Gaps = tuple[Interval, ...] | None  # the free headings between blocked ones; None: all are free
+Where = tuple[int, float] | None  # (which gap, the heading unrolled into it); None: a blocked heading
+
+
+def free_gaps(blocked: Sequence[Interval]) -> Gaps:
+    """The open arcs of headings between the blocked intervals, unrolled: the last one, across pi = 0,
+    runs past pi. Two headings can be turned between in place iff they lie in the same gap."""
+    if not blocked:
+        return None
+    gaps = [(hi, lo) for (_, hi), (lo, _) in itertools.pairwise(blocked)]
+    gaps.append((blocked[-1][1], blocked[0][0] + math.pi))
+    return tuple((lo, hi) for lo, hi in gaps if lo < hi)
+
+
+def locate(gaps: Gaps, theta: float) -> Where:
+    """Which free gap heading theta [rad, any] lies in, and theta unrolled into it."""
+    t = mod_pi(theta)
+    if gaps is None:
+        return (0, t)
+    for k, (lo, hi) in enumerate(gaps):
+        if lo < t < hi:
+            return (k, t)
+        if lo < t + math.pi < hi:
+            return (k, t + math.pi)
+    return None
+
+
 def fits(blocked: Sequence[Interval], theta: float) -> bool:
     """True if heading theta [rad, any] is blocked by none of the intervals."""
-    t = mod_pi(theta)
-    # 0 and pi are one heading: an interval that ends at pi blocks 0 as well
-    return not any(lo <= t <= hi or (t == 0.0 and hi >= math.pi) for lo, hi in blocked)
+    return locate(free_gaps(blocked), theta) is not None
 
 
-def _arc_free(blocked: Sequence[Interval], start: float, length: float) -> bool:
-    """True if no blocked interval meets the closed arc from start [rad, in [0, pi)] going up by length."""
-    end = start + length
-    pieces = [(start, end)] if end <= math.pi else [(start, math.pi), (0.0, end - math.pi)]
-    return not any(lo <= p_hi and p_lo <= hi for lo, hi in blocked for p_lo, p_hi in pieces)
+def turn_between(gaps: Gaps, start: Where, end: Where) -> float | None:
+    """The signed turn [rad] (counter-clockwise positive) in place from one located heading to
+    another, None if no free arc joins them. Inside a gap the arc within it is the only free one;
+    where nothing is blocked both are, and the shorter is taken (counter-clockwise on a tie)."""
+    if start is None or end is None or start[0] != end[0]:
+        return None
+    turn = end[1] - start[1]
+    if gaps is None:
+        turn = mod_pi(turn)
+        return turn if turn <= math.pi - turn else turn - math.pi
+    return turn
 
 
 def rotation(blocked: Sequence[Interval], start: float, end: float) -> float | None:
-    """The signed turn [rad] (counter-clockwise positive) of the shorter free arc from heading start to
-    heading end, in place; None if both arcs are blocked. Headings repeat after pi."""
-    a, b = mod_pi(start), mod_pi(end)
-    up = mod_pi(b - a)  # the counter-clockwise arc's length
-    if up == 0.0:
-        return 0.0 if fits(blocked, a) else None
-    down = math.pi - up
-    arcs = [(up, a, up), (down, b, -down)] if up <= down else [(down, b, -down), (up, a, up)]
-    for length, lowest, signed in arcs:
-        if _arc_free(blocked, lowest, length):
-            return signed
-    return None
+    """The signed turn [rad] of the shorter free arc from heading start to heading end, in place; None
+    if both arcs are blocked. Headings repeat after pi."""
+    gaps = free_gaps(blocked)
+    return turn_between(gaps, locate(gaps, start), locate(gaps, end))
 
 
 def sweep_clear(points: Sequence[Point], box: Box, theta: float, dx: float, dy: float) -> bool:
@@ -180,7 +204,9 @@ class Place:
 
     points: tuple[Point, ...]
     blocked: tuple[Interval, ...]
+    gaps: Gaps
     fitting: tuple[int, ...]  # the heading bins at which the box fits
+    bins: tuple[Where, ...]  # each bin located among the gaps
 
     @property
     def turns_freely(self) -> bool:
@@ -190,7 +216,9 @@ class Place:
 
 def place(points: tuple[Point, ...], box: Box) -> Place:
     blocked = blocked_headings(points, box)
-    return Place(points, blocked, tuple(k for k in range(BINS) if fits(blocked, HEADINGS[k])))
+    gaps = free_gaps(blocked)
+    bins = tuple(locate(gaps, h) for h in HEADINGS)
+    return Place(points, blocked, gaps, tuple(k for k in range(BINS) if bins[k] is not None), bins)
 
 
 def swept_class(p: Place) -> SafetyClass:
@@ -251,17 +279,21 @@ def moves(
             clear[theta] = sweep_clear(near, box, theta, dx, dy)
         return clear[theta]
 
+    # where each heading a turn starts or ends lies among the free gaps, worked out once per edge
+    ends_at_u = [locate(u.gaps, h2 + phi) for h2 in HEADINGS]  # h' in u's frame, option A
+    starts_at_v = [locate(v.gaps, h - phi) for h in HEADINGS]  # h in v's frame, option B
     table: list[tuple[Move | None, ...]] = []
     for h in range(BINS):
         row: list[Move | None] = [None] * BINS
-        if h in u.fitting:
+        if u.bins[h] is not None:
             for h2 in v.fitting:
                 best: Move | None = None
-                at_u = mod_pi(HEADINGS[h2] + phi)  # h' in u's frame
-                turn = rotation(u.blocked, HEADINGS[h], at_u)
-                if turn is not None and translates(at_u):
-                    best = Move(translation + params.torque * abs(turn), "A", turn, at_u)
-                turn = rotation(v.blocked, HEADINGS[h] - phi, HEADINGS[h2])
+                turn = turn_between(u.gaps, u.bins[h], ends_at_u[h2])
+                if turn is not None:
+                    at_u = mod_pi(HEADINGS[h2] + phi)
+                    if translates(at_u):
+                        best = Move(translation + params.torque * abs(turn), "A", turn, at_u)
+                turn = turn_between(v.gaps, starts_at_v[h], v.bins[h2])
                 if (
                     turn is not None
                     and (best is None or abs(turn) < abs(best.turn))

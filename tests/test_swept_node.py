@@ -1,0 +1,213 @@
+"""SweptNode in lock step against the swept reference (sim_world/swept_reference.py), on generated and
+shipped worlds, and the feasibility rule after the world changes."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import box
+
+from agent.core.node import BellmanFordNode
+from agent.core.swept import BINS, ScanSpec
+from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.types import CostParams, Metric, Mission, Model, SensorReading, StateMessage
+from sim_world.generated_worlds import generated_with_path
+from sim_world.reference import plan as paper_plan
+from sim_world.scenario import Scenario, load_scenario, parse_scenario
+from sim_world.swept_reference import SweptReference, plan
+from sim_world.world import World
+
+
+def true_scans(world: World, spec: ScanSpec) -> dict[int, tuple[float, ...]]:
+    """Noise-free scans by ray casting against the obstacles, closed doors and the arena's edge."""
+    xmin, ymin, xmax, ymax = world.bounds
+    geom = shapely.union(world.obstacle_geometry(), box(xmin, ymin, xmax, ymax).exterior)
+    bearings = 2 * np.pi * np.arange(spec.beams) / spec.beams
+    out = {}
+    for i, (x, y, th) in world.poses().items():
+        a = bearings + th
+        ends = np.stack([x + spec.max_range * np.cos(a), y + spec.max_range * np.sin(a)], axis=1)
+        rays = shapely.linestrings(np.stack([np.tile([x, y], (spec.beams, 1)), ends], axis=1))
+        hit = shapely.intersection(rays, geom)
+        d = np.where(shapely.is_empty(hit), spec.max_range, shapely.distance(shapely.points(x, y), hit))
+        out[i] = tuple(min(float(r), spec.max_range) for r in d)
+    return out
+
+
+def default_scan(scn: Scenario) -> ScanSpec:
+    return ScanSpec(90, scn.comm_range + scn.obj.max_dim / 2)
+
+
+def readings_of(world: World, spec: ScanSpec) -> dict[int, SensorReading]:
+    scans = true_scans(world, spec)
+    return {
+        i: SensorReading(r.neighbors, r.obstacle_range, r.obstacle_bearing, scans[i])
+        for i, r in world.sense_all().items()
+    }
+
+
+class Swarm:
+    """SweptNodes stepped in lock step: every robot hears its neighbours' messages of the round before."""
+
+    def __init__(self, world: World, mission: Mission, spec: ScanSpec) -> None:
+        self.world, self.mission, self.spec = world, mission, spec
+        self.nodes = {i: SweptNode(i, mission, spec) for i in world.robot_ids()}
+        self.messages: dict[int, SweptMessage] = {}
+        self.reports: dict[int, SweptReport] = {}
+        self.round = 0
+        self.sense()
+
+    def sense(self) -> None:
+        self.readings = readings_of(self.world, self.spec)
+        for i in list(self.nodes):
+            if i not in self.readings:
+                del self.nodes[i]
+                self.messages.pop(i, None)
+                self.reports.pop(i, None)
+
+    def run(self, rounds: int) -> None:
+        for _ in range(rounds):
+            told = {}
+            for i, node in self.nodes.items():
+                self.reports[i], told[i] = node.step(self.round, self.readings[i], self.messages)
+            self.messages = told
+            self.round += 1
+
+
+def reference_of(world: World, mission: Mission, spec: ScanSpec) -> SweptReference:
+    return plan(world, mission.obj, mission.cost, mission.goal, spec, true_scans(world, spec))
+
+
+def differences(swarm: Swarm, ref: SweptReference) -> list[str]:
+    problems = []
+    for i, rep in swarm.reports.items():
+        for k in range(BINS):
+            got, want = rep.costs[k], ref.cost.get((i, k))
+            if (got is None) != (want is None) or (
+                got is not None
+                and want is not None
+                and not math.isclose(got, want, rel_tol=1e-6, abs_tol=1e-9)
+            ):
+                problems.append(f"({i}, {k}): cost {got}, reference {want}")
+            elif got is not None and not ref.argmin_ok((i, k), rep.next[k]):
+                problems.append(
+                    f"({i}, {k}): next {rep.next[k]} is not optimal, reference {ref.next[(i, k)]}"
+                )
+        if rep.cls is not ref.robots[i].cls:
+            problems.append(f"{i}: class {rep.cls}, reference {ref.robots[i].cls}")
+    return problems
+
+
+def check_equal(world: World, mission: Mission, spec: ScanSpec) -> tuple[Swarm, SweptReference]:
+    ref = reference_of(world, mission, spec)
+    swarm = Swarm(world, mission, spec)
+    swarm.run(ref.hop_depth + 2 + 1)  # round 0 has an empty inbox
+    assert differences(swarm, ref) == []
+    assert ref.cost, "nothing planned: the test would prove nothing"
+    return swarm, ref
+
+
+SWEPT = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("seed", "cost"),
+    [
+        (1, SWEPT),
+        (2, CostParams(alpha=1.0, model=Model.SWEPT)),
+        (3, CostParams(alpha=3.0, torque=0.5, metric=Metric.HOPS, model=Model.SWEPT)),
+    ],
+)
+def test_lock_step_equals_the_reference_on_generated_worlds(seed: int, cost: CostParams) -> None:
+    scn = parse_scenario(generated_with_path(60, seed))
+    world = World(scn)
+    _, ref = check_equal(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
+    path = ref.path(scn.start)
+    assert path and path[-1][0] == scn.goal
+    assert all(ref.move(a, b) is not None for a, b in itertools.pairwise(path))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name", ["fig11a_rotation_penalty", "fig11b_rotation_collision", "fig8_doors", "fig9_arena"]
+)
+def test_lock_step_equals_the_reference_on_shipped_worlds(name: str) -> None:
+    scn = load_scenario(name)
+    world = World(scn)
+    cost = CostParams(scn.cost.alpha, scn.cost.force, scn.cost.torque, scn.cost.metric, Model.SWEPT)
+    check_equal(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
+
+
+@pytest.mark.slow
+def test_fig11b_has_no_swept_path_round_the_narrow_corner() -> None:
+    # A 0.8 x 0.3 box cannot turn an L of two 0.4 m corridors (issue 14): the paper plans through it.
+    scn = load_scenario("fig11b_rotation_collision")
+    world = World(scn)
+    cost = CostParams(scn.cost.alpha, scn.cost.force, scn.cost.torque, scn.cost.metric, Model.SWEPT)
+    ref = reference_of(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
+    assert paper_plan(world, scn.obj, scn.cost, scn.goal).robots[scn.start].cost is not None
+    assert ref.path(scn.start) == []
+
+
+@pytest.mark.slow
+def test_after_a_door_closes_the_tree_follows_the_new_reference() -> None:
+    scn = load_scenario("fig8_doors")
+    world = World(scn)
+    spec = default_scan(scn)
+    mission = Mission(scn.obj, CostParams(alpha=2.0, model=Model.SWEPT), scn.goal)
+    swarm, ref = check_equal(world, mission, spec)
+    for name in world.door_names():
+        world.set_door(name, not world.door_closed(name))
+    swarm.sense()
+    after = reference_of(world, mission, spec)
+    assert after.cost != ref.cost  # the doors matter, or this would test nothing
+    swarm.run(3 * (max(after.hop_depth, ref.hop_depth) + 2))
+    assert differences(swarm, after) == []
+
+
+@pytest.mark.slow
+def test_after_robots_leave_the_tree_follows_the_new_reference() -> None:
+    scn = parse_scenario(generated_with_path(60, 1))
+    world = World(scn)
+    spec = default_scan(scn)
+    mission = Mission(scn.obj, SWEPT, scn.goal)
+    swarm, ref = check_equal(world, mission, spec)
+    path = ref.path(scn.start)
+    for robot, _ in path[1:-1]:  # the whole planned path but its ends leaves
+        world.remove_robot(robot)
+    swarm.sense()
+    after = reference_of(world, mission, spec)
+    swarm.run(3 * (max(after.hop_depth, ref.hop_depth) + 2))
+    assert differences(swarm, after) == []
+    settled = [r.seq for r in swarm.reports.values()]
+    swarm.run(5)
+    assert [r.seq for r in swarm.reports.values()] == settled  # no request keeps the goal counting
+
+
+def test_lock_step_equals_the_reference_in_a_small_world() -> None:
+    scn = parse_scenario(generated_with_path(24, 4))
+    check_equal(World(scn), Mission(scn.obj, SWEPT, scn.goal), default_scan(scn))
+
+
+def test_the_paper_model_is_unchanged() -> None:
+    scn = parse_scenario(generated_with_path(60, 1))
+    world = World(scn)
+    mission = Mission(scn.obj, scn.cost, scn.goal)
+    assert scn.cost.model is Model.PAPER
+    ref = paper_plan(world, scn.obj, scn.cost, scn.goal)
+    nodes = {i: BellmanFordNode(i, mission) for i in world.robot_ids()}
+    readings: Mapping[int, SensorReading] = world.sense_all()
+    inbox: dict[int, StateMessage] = {}
+    for rnd in range(ref.hop_depth + 3):
+        out = {i: n.step(rnd, readings[i], inbox) for i, n in nodes.items()}
+        inbox = {i: m for i, (_, m) in out.items()}
+    for i, (rep, _) in out.items():
+        want = ref.robots[i].cost
+        assert (rep.cost is None) == (want is None)
+        assert rep.cost is None or want is None or math.isclose(rep.cost, want, rel_tol=1e-9)

@@ -9,7 +9,6 @@ costs from a global search, not from rounds of messages.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from agent.core.classify import gamma
@@ -21,10 +20,10 @@ from agent.core.swept import (
     Move,
     Moves,
     Place,
-    ScanSpec,
     moved_points,
     moves,
     place,
+    scan_margin,
     scan_points,
     swept_class,
     swept_theta_d,
@@ -84,20 +83,18 @@ class SweptReference:
         return out
 
 
-def plan(
-    world: World,
-    obj: ObjectSpec,
-    params: CostParams,
-    goal: int,
-    scan: ScanSpec,
-    scans: Mapping[int, Sequence[float]],
-) -> SweptReference:
-    """The swept tree on ground truth; scans[i] is robot i's noise-free scan in its own frame."""
-    box = Box.inflated(obj, scan.margin)
+def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> SweptReference:
+    """The swept tree on ground truth: the world's noise-free scans, inflated by the margin its scan's
+    noise asks for (the agents', so both build the same graph where the noise happens to be small)."""
+    scan = world.scan
+    if scan is None:
+        raise ValueError("the swept model plans from range scans: the world has none")
+    box = Box.inflated(obj, scan_margin(scan.beams, scan.max_range, scan.noise))
     ids = world.robot_ids()
     poses = world.poses()
     adjacency = world.neighbors()
     robots: dict[int, SweptRobotTruth] = {}
+    scans = world.true_scans()
     points = {i: scan_points(scans[i], scan.max_range) for i in ids}
     for i in ids:
         d_min, (qx, qy) = world.nearest_obstacle(i)

@@ -14,10 +14,10 @@ from shapely.geometry import MultiPoint, Point, box
 from agent.core.geometry import mod_pi
 from agent.core.swept import (
     BINS,
+    BLIND,
     HEADINGS,
     Box,
     Move,
-    ScanSpec,
     blocked_headings,
     fits,
     move_motion,
@@ -26,6 +26,7 @@ from agent.core.swept import (
     place,
     point_blocks,
     rotation,
+    scan_margin,
     scan_points,
     sweep_clear,
     swept_class,
@@ -134,8 +135,8 @@ def test_sweep_test_matches_the_convex_hull_of_the_two_boxes() -> None:
 
 
 def test_scan_points_and_margin() -> None:
-    spec = ScanSpec(beams=4, max_range=2.0, noise=0.01)
-    assert spec.margin == pytest.approx(2.0 * math.sin(math.pi / 4) + 0.03)
+    assert scan_margin(4, 2.0, 0.01) == pytest.approx(2.0 * math.sin(math.pi / 4) + 0.03)
+    assert scan_points((), 2.0) == BLIND and swept_class(place(BLIND, BOX)) is SafetyClass.U
     pts = scan_points((1.0, 2.0, 0.5, 2.0), 2.0)  # beams at 0 and pi hit; the others saw nothing
     assert [c for p in pts for c in p] == pytest.approx([1.0, 0.0, -0.5, 0.0])
     assert moved_points([(1.0, 0.0)], 1.0, 2.0, math.pi / 2)[0] == pytest.approx((1.0, 3.0))

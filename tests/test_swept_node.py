@@ -6,16 +6,15 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping
+from typing import Any
 
-import numpy as np
 import pytest
-import shapely
-from shapely.geometry import box
 
 from agent.core.node import BellmanFordNode
-from agent.core.swept import BINS, ScanSpec
+from agent.core.swept import BINS
 from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import CostParams, Metric, Mission, Model, SensorReading, StateMessage
+from agent.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import plan as paper_plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
@@ -23,47 +22,34 @@ from sim_world.swept_reference import SweptReference, plan
 from sim_world.world import World
 
 
-def true_scans(world: World, spec: ScanSpec) -> dict[int, tuple[float, ...]]:
-    """Noise-free scans by ray casting against the obstacles, closed doors and the arena's edge."""
-    xmin, ymin, xmax, ymax = world.bounds
-    geom = shapely.union(world.obstacle_geometry(), box(xmin, ymin, xmax, ymax).exterior)
-    bearings = 2 * np.pi * np.arange(spec.beams) / spec.beams
-    out = {}
-    for i, (x, y, th) in world.poses().items():
-        a = bearings + th
-        ends = np.stack([x + spec.max_range * np.cos(a), y + spec.max_range * np.sin(a)], axis=1)
-        rays = shapely.linestrings(np.stack([np.tile([x, y], (spec.beams, 1)), ends], axis=1))
-        hit = shapely.intersection(rays, geom)
-        d = np.where(shapely.is_empty(hit), spec.max_range, shapely.distance(shapely.points(x, y), hit))
-        out[i] = tuple(min(float(r), spec.max_range) for r in d)
-    return out
+def swept_world(data: dict[str, Any], cost: CostParams) -> tuple[Scenario, World]:
+    """The scenario with cost `cost` (model swept): it gets the default scan, which the world casts."""
+    scn = parse_scenario(data | {"cost": cost_to_map(cost)})
+    assert scn.scan is not None
+    return scn, World(scn)
 
 
-def default_scan(scn: Scenario) -> ScanSpec:
-    return ScanSpec(90, scn.comm_range + scn.obj.max_dim / 2)
+def shipped(name: str) -> dict[str, Any]:
+    return load_scenario(name).to_json()
 
 
-def readings_of(world: World, spec: ScanSpec) -> dict[int, SensorReading]:
-    scans = true_scans(world, spec)
-    return {
-        i: SensorReading(r.neighbors, r.obstacle_range, r.obstacle_bearing, scans[i])
-        for i, r in world.sense_all().items()
-    }
+def swept_of(cost: CostParams) -> CostParams:
+    return CostParams(cost.alpha, cost.force, cost.torque, cost.metric, Model.SWEPT)
 
 
 class Swarm:
     """SweptNodes stepped in lock step: every robot hears its neighbours' messages of the round before."""
 
-    def __init__(self, world: World, mission: Mission, spec: ScanSpec) -> None:
-        self.world, self.mission, self.spec = world, mission, spec
-        self.nodes = {i: SweptNode(i, mission, spec) for i in world.robot_ids()}
+    def __init__(self, world: World, mission: Mission) -> None:
+        self.world, self.mission = world, mission
+        self.nodes = {i: SweptNode(i, mission) for i in world.robot_ids()}
         self.messages: dict[int, SweptMessage] = {}
         self.reports: dict[int, SweptReport] = {}
         self.round = 0
         self.sense()
 
     def sense(self) -> None:
-        self.readings = readings_of(self.world, self.spec)
+        self.readings = self.world.sense_all()
         for i in list(self.nodes):
             if i not in self.readings:
                 del self.nodes[i]
@@ -79,8 +65,8 @@ class Swarm:
             self.round += 1
 
 
-def reference_of(world: World, mission: Mission, spec: ScanSpec) -> SweptReference:
-    return plan(world, mission.obj, mission.cost, mission.goal, spec, true_scans(world, spec))
+def reference_of(world: World, mission: Mission) -> SweptReference:
+    return plan(world, mission.obj, mission.cost, mission.goal)
 
 
 def differences(swarm: Swarm, ref: SweptReference) -> list[str]:
@@ -103,9 +89,9 @@ def differences(swarm: Swarm, ref: SweptReference) -> list[str]:
     return problems
 
 
-def check_equal(world: World, mission: Mission, spec: ScanSpec) -> tuple[Swarm, SweptReference]:
-    ref = reference_of(world, mission, spec)
-    swarm = Swarm(world, mission, spec)
+def check_equal(world: World, mission: Mission) -> tuple[Swarm, SweptReference]:
+    ref = reference_of(world, mission)
+    swarm = Swarm(world, mission)
     swarm.run(ref.hop_depth + 2 + 1)  # round 0 has an empty inbox
     assert differences(swarm, ref) == []
     assert ref.cost, "nothing planned: the test would prove nothing"
@@ -125,9 +111,8 @@ SWEPT = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
     ],
 )
 def test_lock_step_equals_the_reference_on_generated_worlds(seed: int, cost: CostParams) -> None:
-    scn = parse_scenario(generated_with_path(60, seed))
-    world = World(scn)
-    _, ref = check_equal(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
+    scn, world = swept_world(generated_with_path(60, seed), cost)
+    _, ref = check_equal(world, scn.mission)
     path = ref.path(scn.start)
     assert path and path[-1][0] == scn.goal
     assert all(ref.move(a, b) is not None for a, b in itertools.pairwise(path))
@@ -138,34 +123,29 @@ def test_lock_step_equals_the_reference_on_generated_worlds(seed: int, cost: Cos
     "name", ["fig11a_rotation_penalty", "fig11b_rotation_collision", "fig8_doors", "fig9_arena"]
 )
 def test_lock_step_equals_the_reference_on_shipped_worlds(name: str) -> None:
-    scn = load_scenario(name)
-    world = World(scn)
-    cost = CostParams(scn.cost.alpha, scn.cost.force, scn.cost.torque, scn.cost.metric, Model.SWEPT)
-    check_equal(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
+    scn, world = swept_world(shipped(name), swept_of(load_scenario(name).cost))
+    check_equal(world, scn.mission)
 
 
 @pytest.mark.slow
 def test_fig11b_has_no_swept_path_round_the_narrow_corner() -> None:
     # A 0.8 x 0.3 box cannot turn an L of two 0.4 m corridors (issue 14): the paper plans through it.
-    scn = load_scenario("fig11b_rotation_collision")
-    world = World(scn)
-    cost = CostParams(scn.cost.alpha, scn.cost.force, scn.cost.torque, scn.cost.metric, Model.SWEPT)
-    ref = reference_of(world, Mission(scn.obj, cost, scn.goal), default_scan(scn))
-    assert paper_plan(world, scn.obj, scn.cost, scn.goal).robots[scn.start].cost is not None
+    paper = load_scenario("fig11b_rotation_collision")
+    scn, world = swept_world(paper.to_json(), swept_of(paper.cost))
+    ref = reference_of(world, scn.mission)
+    assert paper_plan(world, paper.obj, paper.cost, scn.goal).robots[scn.start].cost is not None
     assert ref.path(scn.start) == []
 
 
 @pytest.mark.slow
 def test_after_a_door_closes_the_tree_follows_the_new_reference() -> None:
-    scn = load_scenario("fig8_doors")
-    world = World(scn)
-    spec = default_scan(scn)
-    mission = Mission(scn.obj, CostParams(alpha=2.0, model=Model.SWEPT), scn.goal)
-    swarm, ref = check_equal(world, mission, spec)
+    scn, world = swept_world(shipped("fig8_doors"), CostParams(alpha=2.0, model=Model.SWEPT))
+    mission = scn.mission
+    swarm, ref = check_equal(world, mission)
     for name in world.door_names():
         world.set_door(name, not world.door_closed(name))
     swarm.sense()
-    after = reference_of(world, mission, spec)
+    after = reference_of(world, mission)
     assert after.cost != ref.cost  # the doors matter, or this would test nothing
     swarm.run(3 * (max(after.hop_depth, ref.hop_depth) + 2))
     assert differences(swarm, after) == []
@@ -173,16 +153,14 @@ def test_after_a_door_closes_the_tree_follows_the_new_reference() -> None:
 
 @pytest.mark.slow
 def test_after_robots_leave_the_tree_follows_the_new_reference() -> None:
-    scn = parse_scenario(generated_with_path(60, 1))
-    world = World(scn)
-    spec = default_scan(scn)
-    mission = Mission(scn.obj, SWEPT, scn.goal)
-    swarm, ref = check_equal(world, mission, spec)
+    scn, world = swept_world(generated_with_path(60, 1), SWEPT)
+    mission = scn.mission
+    swarm, ref = check_equal(world, mission)
     path = ref.path(scn.start)
     for robot, _ in path[1:-1]:  # the whole planned path but its ends leaves
         world.remove_robot(robot)
     swarm.sense()
-    after = reference_of(world, mission, spec)
+    after = reference_of(world, mission)
     swarm.run(3 * (max(after.hop_depth, ref.hop_depth) + 2))
     assert differences(swarm, after) == []
     settled = [r.seq for r in swarm.reports.values()]
@@ -191,8 +169,8 @@ def test_after_robots_leave_the_tree_follows_the_new_reference() -> None:
 
 
 def test_lock_step_equals_the_reference_in_a_small_world() -> None:
-    scn = parse_scenario(generated_with_path(24, 4))
-    check_equal(World(scn), Mission(scn.obj, SWEPT, scn.goal), default_scan(scn))
+    scn, world = swept_world(generated_with_path(24, 4), SWEPT)
+    check_equal(world, scn.mission)
 
 
 def test_the_paper_model_is_unchanged() -> None:

@@ -37,19 +37,10 @@ Point = tuple[float, float]  # [m] in one robot's own frame
 Interval = tuple[float, float]  # [rad] a closed arc of headings lo <= hi within [0, pi]
 
 
-@dataclass(frozen=True)
-class ScanSpec:
-    """A range scan's shape (the scenario's sensing.scan): beam k looks along 2*pi*k/beams."""
-
-    beams: int
-    max_range: float  # [m] a beam this long saw nothing
-    noise: float = 0.0  # [m] the standard deviation of each beam's Gaussian error
-
-    @property
-    def margin(self) -> float:
-        """[m] how far the box is inflated on every side: a wall between two adjacent beams can come
-        no closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
-        return self.max_range * math.sin(math.pi / self.beams) + 3.0 * self.noise
+def scan_margin(beams: int, max_range: float, noise: float) -> float:
+    """[m] how far the box is inflated on every side: a wall between two adjacent beams can come no
+    closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
+    return (max_range * math.sin(math.pi / beams) if beams else 0.0) + 3.0 * noise
 
 
 @dataclass(frozen=True)
@@ -64,10 +55,18 @@ class Box:
         return cls(obj.length / 2.0 + margin, obj.width / 2.0 + margin)
 
 
+# What a robot without a scan takes as its points: one on itself blocks every heading, so it holds
+# none and no move passes through it; knowing nothing of its surroundings, it cannot vouch for any.
+BLIND: tuple[Point, ...] = ((0.0, 0.0),)
+
+
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
-    """The obstacle points of one scan in the scanning robot's frame: every beam that hit something."""
+    """The obstacle points of one scan in the scanning robot's frame: every beam that hit something
+    (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing); BLIND without a scan."""
+    if not scan:
+        return BLIND
     n = len(scan)
-    step = 2.0 * math.pi / n if n else 0.0
+    step = 2.0 * math.pi / n
     return tuple(
         (r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < max_range
     )

@@ -32,10 +32,10 @@ from agent.core.swept import (
     Box,
     Place,
     Point,
-    ScanSpec,
     moved_points,
     moves,
     place,
+    scan_margin,
     scan_points,
     swept_class,
     swept_theta_d,
@@ -94,6 +94,7 @@ class SweptReport(NamedTuple):
 class _View(NamedTuple):
     """What a node makes of one sensor reading, kept while the reading stays the same object."""
 
+    box: Box  # the object inflated by this reading's scan margin
     place: Place
     cls: SafetyClass
     gamma: float
@@ -118,11 +119,9 @@ def _offers(
 class SweptNode:
     """One robot's planner state in the swept model. Round 0 is a step with an empty inbox."""
 
-    def __init__(self, node_id: int, mission: Mission, scan: ScanSpec, rule: Rule = Rule.FEASIBLE) -> None:
+    def __init__(self, node_id: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
         self.id = node_id
         self.mission = mission
-        self.scan = scan
-        self.box = Box.inflated(mission.obj, scan.margin)
         self.rule = rule
         self.is_goal = node_id == mission.goal
         self.seq = 0
@@ -136,9 +135,14 @@ class SweptNode:
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
         if reading is not self._reading or view is None:
-            p = place(scan_points(reading.scan, self.scan.max_range), self.box)
+            scan = reading.scan
+            box = Box.inflated(
+                self.mission.obj, scan_margin(len(scan), reading.scan_range, reading.scan_noise)
+            )
+            p = place(scan_points(scan, reading.scan_range), box)
             cls = swept_class(p)
             view = self._view = _View(
+                box,
                 p,
                 cls,
                 gamma(reading.obstacle_range, self.mission.obj),
@@ -157,7 +161,7 @@ class SweptNode:
         assert self._reading is not None, "called after _see()"
         nb = self._reading.neighbors[k]
         dx, dy = nb.range * math.cos(nb.bearing), nb.range * math.sin(nb.bearing)
-        offers = _offers(view.place, points, dx, dy, nb.rel_heading, self.box, self.mission)
+        offers = _offers(view.place, points, dx, dy, nb.rel_heading, view.box, self.mission)
         self._moves[k] = (points, offers)
         return offers
 

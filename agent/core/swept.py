@@ -271,34 +271,35 @@ def moves(
     # Only points near the segment can meet a swept box: the rest is skipped for all 24 headings.
     reach = math.hypot(box.a, box.b)
     near = [q for q in (*u.points, *v_points) if _segment_distance(q, dx, dy) <= reach]
-    clear: dict[float, bool] = {}
-
-    def translates(theta: float) -> bool:
-        if theta not in clear:
-            clear[theta] = sweep_clear(near, box, theta, dx, dy)
-        return clear[theta]
-
-    # where each heading a turn starts or ends lies among the free gaps, worked out once per edge
-    ends_at_u = [locate(u.gaps, h2 + phi) for h2 in HEADINGS]  # h' in u's frame, option A
-    starts_at_v = [locate(v.gaps, h - phi) for h in HEADINGS]  # h in v's frame, option B
+    # Where each turn starts or ends among the free gaps, and which translations are clear, once per
+    # edge: a None or False rules a whole column (option A, by h') or row (option B, by h) out.
+    at_u = [mod_pi(h2 + phi) for h2 in HEADINGS]  # h' in u's frame
+    ends_at_u = [
+        locate(u.gaps, at_u[h2])
+        if v.bins[h2] is not None and sweep_clear(near, box, at_u[h2], dx, dy)
+        else None
+        for h2 in range(BINS)
+    ]  # option A: turn at u into h', translate at it
+    starts_at_v = [
+        locate(v.gaps, HEADINGS[h] - phi)
+        if u.bins[h] is not None and sweep_clear(near, box, HEADINGS[h], dx, dy)
+        else None
+        for h in range(BINS)
+    ]  # option B: translate at h, turn at v from it
+    torque = params.torque
     table: list[tuple[Move | None, ...]] = []
     for h in range(BINS):
         row: list[Move | None] = [None] * BINS
-        if u.bins[h] is not None:
+        start_u, start_v = u.bins[h], starts_at_v[h]
+        if start_u is not None:
             for h2 in v.fitting:
                 best: Move | None = None
-                turn = turn_between(u.gaps, u.bins[h], ends_at_u[h2])
+                turn = turn_between(u.gaps, start_u, ends_at_u[h2])
                 if turn is not None:
-                    at_u = mod_pi(HEADINGS[h2] + phi)
-                    if translates(at_u):
-                        best = Move(translation + params.torque * abs(turn), "A", turn, at_u)
-                turn = turn_between(v.gaps, starts_at_v[h], v.bins[h2])
-                if (
-                    turn is not None
-                    and (best is None or abs(turn) < abs(best.turn))
-                    and translates(HEADINGS[h])
-                ):
-                    best = Move(translation + params.torque * abs(turn), "B", turn, HEADINGS[h])
+                    best = Move(translation + torque * abs(turn), "A", turn, at_u[h2])
+                turn = turn_between(v.gaps, start_v, v.bins[h2])
+                if turn is not None and (best is None or abs(turn) < abs(best.turn)):
+                    best = Move(translation + torque * abs(turn), "B", turn, HEADINGS[h])
                 row[h2] = best
         table.append(tuple(row))
     return tuple(table)

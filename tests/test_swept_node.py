@@ -170,7 +170,11 @@ def test_after_robots_leave_the_tree_follows_the_new_reference() -> None:
 
 def test_lock_step_equals_the_reference_in_a_small_world() -> None:
     scn, world = swept_world(generated_with_path(24, 4), SWEPT)
-    check_equal(world, scn.mission)
+    swarm, ref = check_equal(world, scn.mission)
+    start = swarm.reports[scn.start].node_report()  # the best bin, as the paper's report shows one
+    first = ref.path(scn.start)
+    best = swarm.reports[scn.start].next[first[0][1]]
+    assert start.cost == pytest.approx(ref.cost[first[0]]) and best is not None and start.next_hop == best[0]
 
 
 def test_the_paper_model_is_unchanged() -> None:

@@ -13,16 +13,18 @@ from typing import Any, TextIO
 
 from sim_world.events import event_from_record
 from sim_world.fields import printable
-from sim_world.plot import draw_network
+from sim_world.plot import draw_network, draw_transport
 from sim_world.reference import compare, plan
-from sim_world.result import FAILED, PICTURE_NAME, write_result
+from sim_world.result import ANIMATION_NAME, FAILED, PICTURE_NAME, write_result
 from sim_world.world import World
 
 
 def finish(result: dict[str, Any], world: World, out_dir: Path) -> tuple[Path, Path]:
-    """Write out_dir/result.json and out_dir/network.png; returns their paths."""
+    """Write out_dir/result.json, out_dir/network.png and (with a path) out_dir/transport.gif; returns
+    the first two's paths."""
     path = write_result(out_dir, result)
     png = draw_network(result, world.scenario, out_dir / PICTURE_NAME)
+    draw_transport(result, world.scenario, out_dir / ANIMATION_NAME)
     return path, png
 
 

@@ -20,16 +20,17 @@ from agent.core.classify import classify
 from agent.core.geometry import mod_pi
 from agent.core.types import NodeReport, SafetyClass
 from agent.messages import cost_to_map
+from sim_world.carry import paper_carry
 from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
 from sim_world.world import World
 
-RESULT_VERSION = 2  # 2: status, reason and totals
+RESULT_VERSION = 3  # 2: status, reason and totals; 3: carry
 
 # A run's status (docs/result-format.md): it settled; it ran and gave up; it never got to plan.
 CONVERGED, NOT_CONVERGED, FAILED = "converged", "not converged", "failed"
 
-RESULT_NAME, PICTURE_NAME = "result.json", "network.png"
+RESULT_NAME, PICTURE_NAME, ANIMATION_NAME = "result.json", "network.png", "transport.gif"
 # What a run writes into its folder besides those two, by name: clear_outputs touches nothing else.
 _EVENT_SNAPSHOTS = ("events", ("before.json", "event-*.json"))  # deploy/observe/faults.py snapshot
 _LAUNCHER_LOGS = ("logs", ("*.log", "pids", "monitor.progress"))  # deploy/launch/supervisor.py
@@ -131,6 +132,7 @@ def build_result(
         # psi = P_shortest / P_planned; a start that is the goal has psi 1, no path has psi 0.
         "psi": (shortest / planned if planned > 0 else 1.0) if path and shortest is not None else 0.0,
         "path_gamma": sum(gam[i] for i in path) / len(path) if path else 0.0,
+        "carry": paper_carry(world, path),
         "messages": messages,
         "bytes": bytes_sent,
         "wall_s": wall_s,
@@ -200,9 +202,9 @@ def _remove_abandoned(folder: Path, name: str) -> None:
 
 def clear_outputs(out_dir: Path, *, logs: bool = True, events: bool = True) -> None:
     """Remove what an earlier run left in out_dir, so that nothing of it stands beside this run's
-    files: result.json, network.png, with `events` the event snapshots (events/) and with `logs` a
+    files: result.json, network.png, transport.gif, with `events` the event snapshots (events/) and with `logs` a
     launcher's logs (logs/). Only the names a run writes are removed; whatever else in the folder stays."""
-    for name in (RESULT_NAME, PICTURE_NAME):
+    for name in (RESULT_NAME, PICTURE_NAME, ANIMATION_NAME):
         (out_dir / name).unlink(missing_ok=True)
         _remove_abandoned(out_dir, name)
     for sub, patterns in [*([_EVENT_SNAPSHOTS] if events else []), *([_LAUNCHER_LOGS] if logs else [])]:

@@ -13,6 +13,7 @@ import numpy as np
 matplotlib.use("Agg")  # no screen on robots' computers or CI
 import matplotlib.pyplot as plt
 from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image, ImageColor, ImageDraw
@@ -160,8 +161,10 @@ def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Pat
         ax.plot([r["x"] for r in path], [r["y"] for r in path], color="#1f5fd6", lw=1.5)
         ax.set_title(f"{result['scenario']}: the object along the path", fontsize=9)
         _frame(ax, scenario)
-        fig.canvas.draw()
-        still = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB")  # type: ignore[attr-defined]
+        canvas = fig.canvas
+        assert isinstance(canvas, FigureCanvasAgg)  # matplotlib.use("Agg") above
+        canvas.draw()
+        still = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
         # data coordinates to pixels, whose y axis points down
         px = ax.transData.transform(footprints(poses, scenario.obj).reshape(-1, 2)).reshape(-1, 4, 2)
         px[..., 1] = still.height - px[..., 1]

@@ -17,8 +17,9 @@ Classes and theta_d come from the world's ground truth (the same rule as the rob
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -28,8 +29,11 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.classify import classify, theta_d
+from agent.core.swept import HEADINGS, Move, ScanSpec, move_motion
 from agent.core.types import ObjectSpec, SafetyClass
-from sim_world.scenario import Scenario
+from sim_world.scenario import Scenario, default_scan
+from sim_world.swept_reference import State, SweptReference
+from sim_world.swept_reference import plan as swept_plan
 from sim_world.world import World
 
 Floats = npt.NDArray[np.float64]
@@ -152,3 +156,39 @@ def carry_block(poses: Floats, obj: ObjectSpec, world: World) -> dict[str, Any]:
 def paper_carry(world: World, path: Sequence[int]) -> dict[str, Any]:
     """The carry block of the paper model's path (robot ids, start to goal; empty: no path)."""
     return carry_block(keyframes_to_poses(paper_keyframes(world, path)), world.scenario.obj, world)
+
+
+def swept_poses(world: World, states: Sequence[State], move: Callable[[State, State], Move | None]) -> Floats:
+    """Poses of the swept model's motion along `states` ((robot, heading bin), start to goal), each move
+    as move(a, b) says it goes (option A or B, its signed turn); bin k of robot i is the global heading
+    HEADINGS[k] + robot i's heading."""
+    poses = world.poses()
+    if not states:
+        return np.empty((0, 3))
+    first, k = states[0]
+    out: list[tuple[float, float, float]] = [(*poses[first][:2], HEADINGS[k] + poses[first][2])]
+    for a, b in itertools.pairwise(states):
+        m = move(a, b)
+        if m is None:
+            raise ValueError(f"no admissible move from {a} to {b}")
+        ua, ub = poses[a[0]], poses[b[0]]
+        heading = HEADINGS[a[1]] + ua[2]
+        out += move_motion(ua[:2], ub[:2], m, heading, max_step=_STEP, max_turn=_TURN)[1:]
+    return np.array(out, dtype=float)
+
+
+def swept_reference_carry(world: World) -> tuple[SweptReference, list[State], dict[str, Any]]:
+    """The swept reference on the world's ground truth (noise-free scans), its path from the
+    scenario's start and that path's carry block."""
+    scn = world.scenario
+    scan = scn.scan or default_scan(scn.comm_range, scn.obj)
+    ref = swept_plan(
+        world,
+        scn.obj,
+        scn.cost,
+        scn.goal,
+        ScanSpec(scan.beams, scan.max_range, scan.noise),
+        world.true_scans(),
+    )
+    path = ref.path(scn.start) if scn.start in ref.robots else []
+    return ref, path, carry_block(swept_poses(world, path, ref.move), scn.obj, world)

@@ -163,8 +163,8 @@ def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Pat
         _frame(ax, scenario)
         canvas = fig.canvas
         assert isinstance(canvas, FigureCanvasAgg)  # matplotlib.use("Agg") above
-        canvas.draw()
-        still = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")
+        canvas.draw()  # type: ignore[no-untyped-call]  # the Agg canvas is not annotated
+        still = Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB")  # type: ignore[no-untyped-call]
         # data coordinates to pixels, whose y axis points down
         px = ax.transData.transform(footprints(poses, scenario.obj).reshape(-1, 2)).reshape(-1, 4, 2)
         px[..., 1] = still.height - px[..., 1]

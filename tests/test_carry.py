@@ -103,7 +103,7 @@ def test_keyframes_turn_in_place_the_way_they_say_even_the_long_way():
 
 def test_a_swept_path_follows_each_moves_option_and_turn():
     world = open_world()
-    (x0, y0, h0), (x1, y1, h1), (x2, y2, h2) = (world.pose(i) for i in range(3))
+    (x0, y0, h0), (x1, _, h1), (x2, y2, h2) = (world.pose(i) for i in range(3))
     # 0 -> 1: turn at robot 0 from its bin 0 onto robot 1's bin 1, then translate (A);
     # 1 -> 2: translate at that heading, then turn at robot 2 onto its bin 11 (B)
     turn_a = HEADINGS[1] + h1 - (HEADINGS[0] + h0)
@@ -162,6 +162,7 @@ def test_clearances_see_obstacles_and_the_arena_edge():
     assert clearances([[0.1, 3.0, 0.0]], obj, geometry, bounds)[0] == 0.0
 
 
+@pytest.mark.slow
 def test_a_run_folder_gets_the_animation_and_a_new_run_clears_it(tmp_path):
     world = open_world()
     result = run_memory(world, world.scenario.mission).result(world)

@@ -93,3 +93,16 @@ def test_fig11b_the_paper_path_collides_and_the_swept_model_finds_none():
     data["cost"]["model"] = "swept"
     _, path, carry = swept_reference_carry(World(parse_scenario(data)))
     assert path == [] and carry == {"poses": [], "collision_free": True, "min_clearance": None}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fig8_doors", "fig9_arena"])
+def test_the_swept_references_path_is_collision_free_where_the_paper_path_may_hit(name):
+    scn = load_scenario(name)
+    data = scn.to_json()
+    data["cost"]["model"] = "swept"
+    _, path, carry = swept_reference_carry(World(parse_scenario(data)))
+    assert path and carry["collision_free"] is True and carry["min_clearance"] > 0.0
+    if name == "fig9_arena":  # the middle SM gap: the paper's path clips a corner there
+        world = World(scn)
+        assert paper_result(world)["carry"]["collision_free"] is False

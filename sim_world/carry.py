@@ -1,18 +1,24 @@
 """The carried object along a planned path, on ground truth: its poses, and whether it hits anything.
 
 The planner's path is a list of robots (the paper model) or of (robot, heading bin) states (the swept
-model). Either becomes a list of keyframes: object poses (x [m], y [m], theta [rad]) in the global
-frame, theta the object's long-axis angle, kept unwrapped so that a keyframe pair also says which way
-the object turns. Between two keyframes the object moves linearly in x, y and theta together; a pair
-with equal x, y is a rotation in place. The keyframes are cut into poses at most MAX_STEP apart and at
-most MAX_TURN apart in angle, and every pose's footprint (the length x width box centred on the pose)
-is checked against the true obstacles (obstacles, closed doors, the arena's edge) with shapely.
+model). Either becomes object poses (x [m], y [m], theta [rad]) in the global frame, theta the
+object's long-axis angle, at most MAX_STEP apart and at most MAX_TURN apart in angle, and every pose's
+footprint (the length x width box centred on the pose) is checked against the true obstacles
+(obstacles, closed doors, the arena's edge) with shapely.
+
+Keyframes are poses with theta kept unwrapped, so that a pair also says which way the object turns:
+between two the object moves linearly in x, y and theta together, and a pair with equal x, y is a
+rotation in place (keyframes_to_poses).
 
 Paper model (section 3.3): the object starts at the start robot with its long axis along the bearing
 to the next hop; arriving at an SM robot it has turned to theta_d or theta_d + pi, whichever is nearer;
 arriving at an S robot it keeps its heading. Along each link the heading turns linearly with the
 distance travelled, since the paper says where the object must be aligned but not when it turns.
 Classes and theta_d come from the world's ground truth (the same rule as the robots', reading notes 1-3).
+
+Swept model: each move goes as agent/core/swept.py move_motion lays it out (option A turns in place at
+the robot it leaves, then translates; B translates, then turns at the robot it reaches), the turn the
+plan chose, the longer way round where only that arc is free.
 """
 
 from __future__ import annotations

@@ -71,7 +71,7 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
     poses, hit = _carried(result, scenario)
     if len(poses):
         every = max(1, len(poses) // FOOTPRINTS)
-        # every colliding pose drawn at least as densely as the rest, so no collision goes unseen
+        # colliding poses drawn three times as densely as the rest, so that no collision goes unseen
         show = np.zeros(len(poses), dtype=bool)
         show[::every] = show[-1] = True
         show |= hit & (np.arange(len(poses)) % max(1, every // 3) == 0)

@@ -19,6 +19,7 @@ docs/scenario-format.md ("The swept model") states the rules for users.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,19 +37,10 @@ Point = tuple[float, float]  # [m] in one robot's own frame
 Interval = tuple[float, float]  # [rad] a closed arc of headings lo <= hi within [0, pi]
 
 
-@dataclass(frozen=True)
-class ScanSpec:
-    """A range scan's shape (the scenario's sensing.scan): beam k looks along 2*pi*k/beams."""
-
-    beams: int
-    max_range: float  # [m] a beam this long saw nothing
-    noise: float = 0.0  # [m] the standard deviation of each beam's Gaussian error
-
-    @property
-    def margin(self) -> float:
-        """[m] how far the box is inflated on every side: a wall between two adjacent beams can come
-        no closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
-        return self.max_range * math.sin(math.pi / self.beams) + 3.0 * self.noise
+def scan_margin(beams: int, max_range: float, noise: float) -> float:
+    """[m] how far the box is inflated on every side: a wall between two adjacent beams can come no
+    closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
+    return (max_range * math.sin(math.pi / beams) if beams else 0.0) + 3.0 * noise
 
 
 @dataclass(frozen=True)
@@ -63,10 +55,18 @@ class Box:
         return cls(obj.length / 2.0 + margin, obj.width / 2.0 + margin)
 
 
+# What a robot without a scan takes as its points: one on itself blocks every heading, so it holds
+# none and no move passes through it; knowing nothing of its surroundings, it cannot vouch for any.
+BLIND: tuple[Point, ...] = ((0.0, 0.0),)
+
+
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
-    """The obstacle points of one scan in the scanning robot's frame: every beam that hit something."""
+    """The obstacle points of one scan in the scanning robot's frame: every beam that hit something
+    (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing); BLIND without a scan."""
+    if not scan:
+        return BLIND
     n = len(scan)
-    step = 2.0 * math.pi / n if n else 0.0
+    step = 2.0 * math.pi / n
     return tuple(
         (r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < max_range
     )
@@ -119,33 +119,56 @@ def blocked_headings(points: Sequence[Point], box: Box) -> tuple[Interval, ...]:
     return tuple(merged)
 
 
+Gaps = tuple[Interval, ...] | None  # the free headings between blocked ones; None: all are free
+Where = tuple[int, float] | None  # (which gap, the heading unrolled into it); None: a blocked heading
+
+
+def free_gaps(blocked: Sequence[Interval]) -> Gaps:
+    """The open arcs of headings between the blocked intervals, unrolled: the last one, across pi = 0,
+    runs past pi. Two headings can be turned between in place iff they lie in the same gap."""
+    if not blocked:
+        return None
+    gaps = [(hi, lo) for (_, hi), (lo, _) in itertools.pairwise(blocked)]
+    gaps.append((blocked[-1][1], blocked[0][0] + math.pi))
+    return tuple((lo, hi) for lo, hi in gaps if lo < hi)
+
+
+def locate(gaps: Gaps, theta: float) -> Where:
+    """Which free gap heading theta [rad, any] lies in, and theta unrolled into it."""
+    t = mod_pi(theta)
+    if gaps is None:
+        return (0, t)
+    for k, (lo, hi) in enumerate(gaps):
+        if lo < t < hi:
+            return (k, t)
+        if lo < t + math.pi < hi:
+            return (k, t + math.pi)
+    return None
+
+
 def fits(blocked: Sequence[Interval], theta: float) -> bool:
     """True if heading theta [rad, any] is blocked by none of the intervals."""
-    t = mod_pi(theta)
-    # 0 and pi are one heading: an interval that ends at pi blocks 0 as well
-    return not any(lo <= t <= hi or (t == 0.0 and hi >= math.pi) for lo, hi in blocked)
+    return locate(free_gaps(blocked), theta) is not None
 
 
-def _arc_free(blocked: Sequence[Interval], start: float, length: float) -> bool:
-    """True if no blocked interval meets the closed arc from start [rad, in [0, pi)] going up by length."""
-    end = start + length
-    pieces = [(start, end)] if end <= math.pi else [(start, math.pi), (0.0, end - math.pi)]
-    return not any(lo <= p_hi and p_lo <= hi for lo, hi in blocked for p_lo, p_hi in pieces)
+def turn_between(gaps: Gaps, start: Where, end: Where) -> float | None:
+    """The signed turn [rad] (counter-clockwise positive) in place from one located heading to
+    another, None if no free arc joins them. Inside a gap the arc within it is the only free one;
+    where nothing is blocked both are, and the shorter is taken (counter-clockwise on a tie)."""
+    if start is None or end is None or start[0] != end[0]:
+        return None
+    turn = end[1] - start[1]
+    if gaps is None:
+        turn = mod_pi(turn)
+        return turn if turn <= math.pi - turn else turn - math.pi
+    return turn
 
 
 def rotation(blocked: Sequence[Interval], start: float, end: float) -> float | None:
-    """The signed turn [rad] (counter-clockwise positive) of the shorter free arc from heading start to
-    heading end, in place; None if both arcs are blocked. Headings repeat after pi."""
-    a, b = mod_pi(start), mod_pi(end)
-    up = mod_pi(b - a)  # the counter-clockwise arc's length
-    if up == 0.0:
-        return 0.0 if fits(blocked, a) else None
-    down = math.pi - up
-    arcs = [(up, a, up), (down, b, -down)] if up <= down else [(down, b, -down), (up, a, up)]
-    for length, lowest, signed in arcs:
-        if _arc_free(blocked, lowest, length):
-            return signed
-    return None
+    """The signed turn [rad] of the shorter free arc from heading start to heading end, in place; None
+    if both arcs are blocked. Headings repeat after pi."""
+    gaps = free_gaps(blocked)
+    return turn_between(gaps, locate(gaps, start), locate(gaps, end))
 
 
 def sweep_clear(points: Sequence[Point], box: Box, theta: float, dx: float, dy: float) -> bool:
@@ -180,7 +203,9 @@ class Place:
 
     points: tuple[Point, ...]
     blocked: tuple[Interval, ...]
+    gaps: Gaps
     fitting: tuple[int, ...]  # the heading bins at which the box fits
+    bins: tuple[Where, ...]  # each bin located among the gaps
 
     @property
     def turns_freely(self) -> bool:
@@ -190,7 +215,9 @@ class Place:
 
 def place(points: tuple[Point, ...], box: Box) -> Place:
     blocked = blocked_headings(points, box)
-    return Place(points, blocked, tuple(k for k in range(BINS) if fits(blocked, HEADINGS[k])))
+    gaps = free_gaps(blocked)
+    bins = tuple(locate(gaps, h) for h in HEADINGS)
+    return Place(points, blocked, gaps, tuple(k for k in range(BINS) if bins[k] is not None), bins)
 
 
 def swept_class(p: Place) -> SafetyClass:
@@ -244,30 +271,35 @@ def moves(
     # Only points near the segment can meet a swept box: the rest is skipped for all 24 headings.
     reach = math.hypot(box.a, box.b)
     near = [q for q in (*u.points, *v_points) if _segment_distance(q, dx, dy) <= reach]
-    clear: dict[float, bool] = {}
-
-    def translates(theta: float) -> bool:
-        if theta not in clear:
-            clear[theta] = sweep_clear(near, box, theta, dx, dy)
-        return clear[theta]
-
+    # Where each turn starts or ends among the free gaps, and which translations are clear, once per
+    # edge: a None or False rules a whole column (option A, by h') or row (option B, by h) out.
+    at_u = [mod_pi(h2 + phi) for h2 in HEADINGS]  # h' in u's frame
+    ends_at_u = [
+        locate(u.gaps, at_u[h2])
+        if v.bins[h2] is not None and sweep_clear(near, box, at_u[h2], dx, dy)
+        else None
+        for h2 in range(BINS)
+    ]  # option A: turn at u into h', translate at it
+    starts_at_v = [
+        locate(v.gaps, HEADINGS[h] - phi)
+        if u.bins[h] is not None and sweep_clear(near, box, HEADINGS[h], dx, dy)
+        else None
+        for h in range(BINS)
+    ]  # option B: translate at h, turn at v from it
+    torque = params.torque
     table: list[tuple[Move | None, ...]] = []
     for h in range(BINS):
         row: list[Move | None] = [None] * BINS
-        if h in u.fitting:
+        start_u, start_v = u.bins[h], starts_at_v[h]
+        if start_u is not None:
             for h2 in v.fitting:
                 best: Move | None = None
-                at_u = mod_pi(HEADINGS[h2] + phi)  # h' in u's frame
-                turn = rotation(u.blocked, HEADINGS[h], at_u)
-                if turn is not None and translates(at_u):
-                    best = Move(translation + params.torque * abs(turn), "A", turn, at_u)
-                turn = rotation(v.blocked, HEADINGS[h] - phi, HEADINGS[h2])
-                if (
-                    turn is not None
-                    and (best is None or abs(turn) < abs(best.turn))
-                    and translates(HEADINGS[h])
-                ):
-                    best = Move(translation + params.torque * abs(turn), "B", turn, HEADINGS[h])
+                turn = turn_between(u.gaps, start_u, ends_at_u[h2])
+                if turn is not None:
+                    best = Move(translation + torque * abs(turn), "A", turn, at_u[h2])
+                turn = turn_between(v.gaps, start_v, v.bins[h2])
+                if turn is not None and (best is None or abs(turn) < abs(best.turn)):
+                    best = Move(translation + torque * abs(turn), "B", turn, HEADINGS[h])
                 row[h2] = best
         table.append(tuple(row))
     return tuple(table)

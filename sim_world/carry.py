@@ -35,9 +35,9 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.classify import classify, theta_d
-from agent.core.swept import HEADINGS, Move, ScanSpec, move_motion
+from agent.core.swept import HEADINGS, Move, move_motion
 from agent.core.types import ObjectSpec, SafetyClass
-from sim_world.scenario import Scenario, default_scan
+from sim_world.scenario import Scenario
 from sim_world.swept_reference import State, SweptReference
 from sim_world.swept_reference import plan as swept_plan
 from sim_world.world import World
@@ -187,14 +187,6 @@ def swept_reference_carry(world: World) -> tuple[SweptReference, list[State], di
     """The swept reference on the world's ground truth (noise-free scans), its path from the
     scenario's start and that path's carry block."""
     scn = world.scenario
-    scan = scn.scan or default_scan(scn.comm_range, scn.obj)
-    ref = swept_plan(
-        world,
-        scn.obj,
-        scn.cost,
-        scn.goal,
-        ScanSpec(scan.beams, scan.max_range, scan.noise),
-        world.true_scans(),
-    )
+    ref = swept_plan(world, scn.obj, scn.cost, scn.goal)
     path = ref.path(scn.start) if scn.start in ref.robots else []
     return ref, path, carry_block(swept_poses(world, path, ref.move), scn.obj, world)

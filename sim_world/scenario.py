@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from agent.core.limits import MAX_BEAMS
-from agent.core.types import CostParams, Mission, ObjectSpec
+from agent.core.types import CostParams, Mission, Model, ObjectSpec
 from agent.messages import (
     COST_FIELDS,
     OBJECT_FIELDS,
@@ -221,7 +221,7 @@ def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: Co
     The swept model plans from the scans, so a swept scenario without a scan gets the default one."""
     object_with(value, path, {"scan"}, set())
     if "scan" not in value:
-        return default_scan(comm_range, obj) if _plans_from_scans(cost) else None
+        return default_scan(comm_range, obj) if cost.model is Model.SWEPT else None
     where = f"{path}.scan"
     scan = object_with(value["scan"], where, _SCAN_FIELDS, set())
     default = default_scan(comm_range, obj)
@@ -231,12 +231,6 @@ def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: Co
         noise=non_negative(scan.get("noise", default.noise), f"{where}.noise", MAX_DISTANCE),
         seed=natural(scan.get("seed", default.seed), f"{where}.seed", MAX_SEED),
     )
-
-
-def _plans_from_scans(cost: CostParams) -> bool:
-    """Whether the cost model plans from the range scans (the swept model does; the paper's does not)."""
-    model: object = getattr(cost, "model", "paper")  # a str enum: it equals its value
-    return model == "swept"
 
 
 def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon]) -> tuple[Pose, ...]:

@@ -23,7 +23,6 @@ from agent.core.types import NeighborObs, SensorReading
 from agent.hub import Hub
 from agent.keys import Keys
 from agent.messages import (
-    COST_FIELDS,
     MessageError,
     decode_reading,
     decode_readings,
@@ -248,7 +247,6 @@ def test_a_bad_scan_block_is_refused_naming_the_field(sensing, message):
     assert str(err.value).startswith(f"s.json: {message}")
 
 
-@pytest.mark.skipif("model" not in COST_FIELDS, reason="the swept model is not in this tree yet")
 def test_a_swept_scenario_without_a_scan_gets_the_default_one():
     data = _with({})
     data["cost"] = {"model": "swept"}

@@ -23,8 +23,11 @@ class Move(str, Enum):
 
 # Never two refused moves in a row: the neighbours wait for the liar's next round as for a lost message,
 # and two missing rounds would hold them until they drop it (they do, but only after their timeout).
+# Every kind of move early on (a neighbour's envelope needs only one held, its own old one REPLAY_AGE
+# rounds of lying): a rogue the swarm settles around within a few rounds has tried them all.
 CYCLE = (
     Move.CLAIM,
+    Move.REPLAY_OTHER,
     Move.CLAIM,
     Move.SEQ,
     Move.CLAIM,
@@ -32,7 +35,6 @@ CYCLE = (
     Move.CLAIM,
     Move.REPLAY,
     Move.CLAIM,
-    Move.REPLAY_OTHER,
 )
 SEQ_JUMP = 5  # how far it tries to advance the sequence number
 REPLAY_AGE = 6  # [rounds] how old the messages it replays are

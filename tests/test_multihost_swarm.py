@@ -83,10 +83,10 @@ def scenario_dict() -> dict:
 
 
 class Lab:
-    def __init__(self, net: NetnsLab, root: Path) -> None:
+    def __init__(self, net: NetnsLab, root: Path, inventory: str = INVENTORY) -> None:
         self.net, self.root = net, root
         (root / "world.json").write_text(json.dumps(scenario_dict()))
-        text = INVENTORY.format(swarm=SWARM, n=N, lease=LEASE_MS, a=net.address(0), b=net.address(1),
+        text = inventory.format(swarm=SWARM, n=N, lease=LEASE_MS, a=net.address(0), b=net.address(1),
                                 c=net.address(2))  # fmt: skip
         (root / "inventory.toml").write_text(text)
         self.inv = load_inventory(root / "inventory.toml")

@@ -6,8 +6,8 @@ exactly N robots hold a liveliness token (e.g. after a host was cut off: only th
 every live robot has run 2 * QUIET_ROUNDS rounds past that moment (sim_world.convergence.Baseline)
 and the swarm is quiet again (SwarmView.converged over the live robots), and writes DIR/result.json
 for the live robots only: the world of the ground truth without the robots that are gone, and each
-reported neighbour list without them. That file compares with the reference planner run on the same
-reduced world.
+reported neighbour list without them, with the live robots' totals (their refused messages by reason
+among them). That file compares with the reference planner run on the same reduced world.
 
 It clears an earlier run's result from DIR first (docs/result-format.md, "The run's folder").
 Prints `ready observe` once subscribed and `result {...}` when the file is written; exits 1 on timeout.
@@ -63,7 +63,8 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                         for i in live
                     }
                     result = build_result(world, nodes, converged=True, rounds=view.last_change(),
-                                          messages=0, bytes_sent=0, wall_s=0.0, transport="zenoh")  # fmt: skip
+                                          messages=0, bytes_sent=0, wall_s=0.0, transport="zenoh",
+                                          totals=view.totals())  # fmt: skip
                     path = write_result(out, result)
                     print(f"result {json.dumps({'alive': len(live), 'result': str(path)})}", flush=True)
                     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from worlds import random_scenario
 
@@ -31,6 +31,7 @@ def check_against_reference(swarm: MemorySwarm) -> int:
 
 def settle_after(swarm: MemorySwarm, *events: Event) -> int:
     """Fire the events, settle, check every robot; returns the rounds the swarm took to settle."""
+    before = check_against_reference(swarm)  # settled: the tree the events break
     for ev in events:
         swarm.fire(ev)
     fired = swarm.round + 1
@@ -39,8 +40,11 @@ def settle_after(swarm: MemorySwarm, *events: Event) -> int:
     depth = check_against_reference(swarm)
     rounds = last_change - fired + 1
     # One request to the goal and the fresh seq back take about 2 x depth; a route refused under the
-    # fresh seq can ask once more (hypothesis found 27 rounds at depth 10 after removing a fifth).
-    assert rounds <= 3 * depth + 5, f"{rounds} rounds to reconverge, new tree depth {depth}"
+    # fresh seq can ask once more (hypothesis found 27 rounds at depth 10 after removing a fifth). The
+    # stale routes wash out along the old tree, which can be much deeper than the new one when the
+    # events cut most robots off (seed 6266: depth 12 before, 3 after, 15 rounds).
+    longest = max(before, depth)
+    assert rounds <= 3 * longest + 5, f"{rounds} rounds to reconverge, tree depth {before} -> {depth}"
     return rounds
 
 
@@ -79,6 +83,7 @@ def test_the_plain_rule_counts_to_infinity_where_the_feasible_one_does_not():
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000), alpha=st.sampled_from([0.0, 1.0, 3.0]))
+@example(seed=6266, alpha=1.0)  # most of the swarm cut off: the old tree far deeper than the new
 def test_removing_a_fifth_of_the_robots(seed, alpha):
     scn = parse_scenario(random_scenario(seed, 150, alpha, 0.3, "euclidean", False))
     swarm = settled_swarm(scn)

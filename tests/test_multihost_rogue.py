@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pytest
 from child_output import ChildOutput, starts
-from netns import NetnsLab, _pids_in, sweep_stale, unavailable_reason
+from netns import NetnsLab, _pids_in, unavailable_reason
 from test_multihost_swarm import (
     INVENTORY,
     SWARM,
@@ -33,6 +33,7 @@ from test_multihost_swarm import (
     Lab,
     reference,
     scenario_dict,
+    three_hosts,
 )
 from test_rogue import costliest_edge_out, rogue_of, strongest_lie
 
@@ -66,14 +67,7 @@ robot = {rogue}
 
 @pytest.fixture
 def lab(tmp_path):
-    sweep_stale()
-    net = NetnsLab(3)
-    try:
-        net.start()
-        yield _rogue_lab(net, tmp_path)
-    finally:
-        net.close()
-        assert net.leftovers() == [], "namespaces left behind"
+    yield from three_hosts(tmp_path, _rogue_lab)
 
 
 def _rogue_lab(net: NetnsLab, root: Path) -> Lab:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -128,16 +129,21 @@ def reference(without: list[int] = ()):
     return plan(world, s.obj, s.cost, s.goal)
 
 
-@pytest.fixture
-def lab(tmp_path):
+def three_hosts(tmp_path: Path, make: Callable[[NetnsLab, Path], Lab] = Lab) -> Iterator[Lab]:
+    """The three namespace hosts with the lab `make` builds on them, torn down whatever happens."""
     sweep_stale()
     net = NetnsLab(3)
     try:
         net.start()
-        yield Lab(net, tmp_path)
+        yield make(net, tmp_path)
     finally:
         net.close()
         assert net.leftovers() == [], "namespaces left behind"
+
+
+@pytest.fixture
+def lab(tmp_path):
+    yield from three_hosts(tmp_path)
 
 
 @pytest.mark.slow

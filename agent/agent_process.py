@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import zenoh
 
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import Mission
+from agent.core.types import Mission, Model
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.hub import Hub
 from agent.interfaces import Sensors
@@ -38,7 +38,7 @@ from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
 from agent.messages import MessageError, decode_mission, unpack_map
 from agent.replay import ReplaySensors, SensorLog, load_sensor_log
-from agent.runtime import Agent, AgentConfig
+from agent.runtime import Agent, AgentConfig, UnfitMission
 from agent.statebus import StateBus
 from agent.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
 from agent.zconfig import add_zenoh_args, config_from_args
@@ -308,7 +308,8 @@ class _EachAlone:
             sensors: Sensors = (
                 ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
             )
-            signer = None if signing is None else signing.lone(rid, mission.goal)
+            swept = mission.cost.model is Model.SWEPT
+            signer = None if signing is None else signing.lone(rid, mission.goal, swept=swept)
             transport = ZenohTransport(bus, rid)
             self.agents.append(make_agent(rid, mission, transport, sensors, config, signer=signer))
         if len(self.agents) == 1:
@@ -358,13 +359,13 @@ class _Packed:
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
         from agent.batch_signing import batch_signer
-        from agent.packed import PackedAgents
+        from agent.packed import packed_kind
         from agent.zenoh_batches import ZenohBatchTransport
 
         net = ZenohBatchTransport(hub, keys, id_spans(ids))
         signer = None if signing is None else batch_signer(signing, mission.goal)
         sensors = BulkWorldSensors(hub, keys, ids, **waits)
-        self.agents = PackedAgents(ids, mission, net, sensors, config, signer=signer)
+        self.agents = packed_kind(mission)(ids, mission, net, sensors, config, signer=signer)
 
     def start(self) -> None:
         self.agents.start()
@@ -477,9 +478,10 @@ def run_agents_from_args(
                 make_agent=make_agent,
             )
         )
-    except* TimeoutError as group:
+    except* (TimeoutError, UnfitMission) as group:
         for err in group.exceptions:
             print(f"agent: {err}", file=sys.stderr)
+        code = 2 if group.subgroup(UnfitMission) else 1
     except* KeyboardInterrupt:
         code = 130
     return code

@@ -6,6 +6,7 @@ core of every next hop that speaks alone (proofs) and its rows' own signed cores
 that hear them (certs). A receiver checks a batch whole (its signature, that every row is its signer's,
 the tokens: a row whose seq has no valid token is dropped), then the claims of the rows it uses
 (agent/packed.py with agent/core/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
+A swept batch (version 4) is signed and tokened the same way; it carries no claim evidence.
 """
 
 from __future__ import annotations
@@ -16,8 +17,16 @@ from collections.abc import Container
 
 import numpy as np
 
+from agent.core import swept_wire
 from agent.core.batch import NONE, Bools, Ints
-from agent.core.batch_wire import BatchError, StateBatch, decode_batch
+from agent.core.batch_wire import (
+    BatchError,
+    StateBatch,
+    SweptBatch,
+    decode_batch,
+    decode_swept_batch,
+    is_swept_batch,
+)
 from agent.core.evidence import Advert
 from agent.core.wire import WireError, encode
 from agent.signing import (
@@ -26,6 +35,7 @@ from agent.signing import (
     Roster,
     Signing,
     SigningKey,
+    SweptEnvelope,
     Token,
     Verifier,
     encode_core,
@@ -81,25 +91,48 @@ class BatchReader:
         batch = decode_batch(payload, *run)
         if batch.signed is None or batch.evidence is None:
             raise BatchError("unsigned")
+        sent, counts = self._checked(
+            run, batch.ids, batch.sent, batch.msgs.seq, batch.evidence.tokens, batch.signed
+        )
+        return batch._replace(sent=sent), counts
+
+    def open_swept(self, payload: bytes, run: tuple[int, int]) -> tuple[SweptBatch, Counter[str]]:
+        """open() for a swept batch (version 4): its signature and tokens as the paper's."""
+        batch = decode_swept_batch(payload, *run)
+        if batch.signed is None or batch.tokens is None:
+            raise BatchError("unsigned")
+        sent, counts = self._checked(run, batch.ids, batch.sent, batch.msgs.seq, batch.tokens, batch.signed)
+        return batch._replace(sent=sent), counts
+
+    def _checked(
+        self,
+        run: tuple[int, int],
+        ids: Ints,
+        sent: Bools,
+        seq: Ints,
+        tokens: list[tuple[int, bytes]],
+        signed: tuple[bytes, bytes],
+    ) -> tuple[Bools, Counter[str]]:
+        """A signed batch's rows checked whole: every row its publisher's signer's, the signature; the
+        rows taken (sent) less those whose seq has no valid token, counted."""
         cn = self.roster.signer_of(run[0])
         if cn is None:
             raise BatchError("signer")
         k = self.roster.signers.index(cn)
-        if np.any(self.signer_of(batch.ids) != k):
+        if np.any(self.signer_of(ids) != k):
             raise BatchError("signer")
-        body, sig = batch.signed
+        body, sig = signed
         if not verify_with(self.roster, cn, sig, self.batch_bytes(body)):
             raise BatchError("signature")
         counts: Counter[str] = Counter()
-        valid = [s for s, t in batch.evidence.tokens if self.take_token(Token(s, t))]
-        seq = batch.msgs.seq
-        untokened = batch.sent & (seq > 0)
+        valid = [s for s, t in tokens if self.take_token(Token(s, t))]
+        untokened = sent & (seq > 0)
         for s in valid:  # a handful of seqs at most: the goal's newest ones
             untokened &= seq != s
         if np.any(untokened):
             counts["seq_token"] += int(np.count_nonzero(untokened))
-            batch = batch._replace(sent=batch.sent & ~untokened)
-        return batch, counts
+            sent = sent & ~untokened
+        return sent, counts
 
     def take_token(self, token: Token) -> bool:
         if self.tokens.get(token.seq) == token.sig:
@@ -130,18 +163,21 @@ class BatchReader:
 
     def lone_rows(
         self, payload: bytes, run: tuple[int, int], watched: Container[int]
-    ) -> tuple[list[tuple[int, Envelope]], Counter[str]]:
+    ) -> tuple[list[tuple[int, Envelope | SweptEnvelope]], Counter[str]]:
         """The rows of a signed batch that robots alone of this process watch, each as the Envelope
         its robot would have sent alone (agent/signing.py): its cert as its signed core, its token,
         the proof it carries. A row whose next hop is hosted by its own signer, or by another packed
         one, is vouched for by the batch's signer (checked here: the batch's signature); one through
         a robot alone must carry that robot's core, which the receiving robot checks (check_claim).
-        BatchError: refused whole."""
+        A swept batch's rows come as SweptEnvelopes, vouched for by the batch's signature (no claim is
+        screened in the swept model). BatchError: refused whole."""
+        if is_swept_batch(payload):
+            return self._lone_swept_rows(payload, run, watched)
         batch, counts = self.open(payload, run)
         assert batch.evidence is not None
         ev = batch.evidence
         certs = self.certs(batch)
-        entries: list[tuple[int, Envelope]] = []
+        entries: list[tuple[int, Envelope | SweptEnvelope]] = []
         for k, rid in enumerate(batch.ids.tolist()):
             if rid not in watched or not batch.sent[k]:
                 continue
@@ -160,6 +196,20 @@ class BatchReader:
             token = None if msg.seq <= 0 else Token(msg.seq, self.tokens[msg.seq])
             advert = Advert(rid, msg, nh, heard)
             entries.append((rid, Envelope(advert, core, sig, token, proof, vouched=not needs_proof)))
+        return entries, counts
+
+    def _lone_swept_rows(
+        self, payload: bytes, run: tuple[int, int], watched: Container[int]
+    ) -> tuple[list[tuple[int, Envelope | SweptEnvelope]], Counter[str]]:
+        batch, counts = self.open_swept(payload, run)
+        entries: list[tuple[int, Envelope | SweptEnvelope]] = []
+        for k, rid in enumerate(batch.ids.tolist()):
+            if rid not in watched or not batch.sent[k]:
+                continue
+            msg = batch.msgs.message(k, batch.round)
+            token = None if msg.seq <= 0 else Token(msg.seq, self.tokens[msg.seq])
+            core = encode_core(rid, swept_wire.encode(msg), None, ())
+            entries.append((rid, SweptEnvelope(msg, core, _NO_SIG, token, vouched=True)))
         return entries, counts
 
 

@@ -16,11 +16,12 @@ from typing import TYPE_CHECKING, Protocol
 from agent.core.types import SensorReading
 
 if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
-    from agent.signing import Envelope
+    from agent.signing import Envelope, SweptEnvelope
 
 # A burst of (sender id, payload). In signed mode a payload from a packed neighbour is the Envelope
-# its row stands for, made and checked by the process's StateBus (agent/statebus.py).
-StateHandler = Callable[[Sequence[tuple[int, "bytes | Envelope"]]], None]
+# (SweptEnvelope in the swept model) its row stands for, made and checked by the process's StateBus
+# (agent/statebus.py).
+StateHandler = Callable[[Sequence[tuple[int, "bytes | Envelope | SweptEnvelope"]]], None]
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
 ControlHandler = Callable[[bytes], None]
 

@@ -20,15 +20,26 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
 from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
-from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
+from agent.core.types import Mission, Model, NodeReport, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
 from agent.interfaces import Sensors, Transport
 from agent.keys import Keys
-from agent.runtime import Agent, AgentConfig
-from agent.signing import LoneSigner, Proof, encode_core, encode_envelope, make_token, sign_core
+from agent.runtime import Agent, AgentConfig, UnfitMission
+from agent.signing import (
+    LoneSigner,
+    Proof,
+    SweptSigner,
+    encode_core,
+    encode_envelope,
+    make_token,
+    sign_core,
+)
 
 if TYPE_CHECKING:
     import zenoh
+
+# The claim rule that bounds a liar is the paper model's (docs/security.md, "Limits")
+SWEPT_REFUSED = "a rogue robot is refused in the swept model: swept claims carry no evidence yet"
 
 
 class LiarSigner(LoneSigner):
@@ -111,11 +122,13 @@ class Liar(Agent):
         sensors: Sensors,
         config: AgentConfig,
         clock: Callable[[], float] = time.monotonic,
-        signer: LoneSigner | None = None,
+        signer: LoneSigner | SweptSigner | None = None,
         *,
         claim_cost: float,
     ) -> None:
-        if signer is None:
+        if mission.cost.model is not Model.PAPER:
+            raise UnfitMission(SWEPT_REFUSED)
+        if signer is None or not isinstance(signer, LoneSigner):
             raise ValueError("the liar lies in signed mode: it needs its robot's --roster and --sign-key")
         self.liar = LiarSigner(signer)
         super().__init__(rid, mission, transport, sensors, config, clock, signer=self.liar)

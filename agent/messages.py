@@ -9,7 +9,8 @@ never another exception.
 - readings: the readings of robots lo..hi in one payload, for a process that hosts many robots
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
-           short form leaves out a node part that is unchanged since the robot's latest full report
+           short form leaves out a node part that is unchanged since the robot's latest full report;
+           a robot of the swept model reports its SweptReport (costs, next and hops per heading bin)
 - batch:   the state messages or reports of a packed process's robots lo..hi, as one array
 (the columnar report batch of a packed process that steps its robots as one batch is
 agent/report_batch.py)
@@ -26,6 +27,8 @@ from typing import Any, Literal, NamedTuple, TypeVar, cast
 import msgpack
 
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
+from agent.core.swept import BINS
+from agent.core.swept_node import SweptReport
 from agent.core.types import (
     CostParams,
     Metric,
@@ -350,7 +353,9 @@ def _section(read: Callable[[Mapping[str, Any]], _T], m: Mapping[str, Any], key:
 # --- reports --------------------------------------------------------------------------------------------
 
 REPORT_VERSION = 2  # a report is an array led by its own version: v1 was a string-keyed map
-NODE_PART = slice(2, 9)  # NodeReport's cls .. neighbors: what a full report carries besides id and round
+SWEPT_REPORT_VERSION = 3  # v2's array with a SweptReport's node part: per-bin costs, next and hops
+# NodeReport's (and SweptReport's) cls .. neighbors: what a full report carries besides id and round
+NODE_PART = slice(2, 9)
 _FULL, _SHORT = 13, 7  # elements of the two forms
 _STATS = 14  # elements of the stats array
 _CLASSES = {c.value: c for c in SafetyClass}
@@ -387,18 +392,56 @@ class Report(NamedTuple):
 
     id: int
     round: int
-    changed: int  # the round in which cost, next hop, seq or request last changed
+    changed: int  # the round in which cost, next hop, seq or request last changed, or it jumped to
     sense_version: int | None  # version of the reading the round used (None: not from the world service)
     stats: Stats
-    node: NodeReport  # node.round is the round of the full report it came in
+    node: NodeReport  # node.round is the round of the full report it came in; swept: its best bin
+    swept: SweptReport | None = None  # the swept model's report, per heading bin (None: the paper's)
+
+
+def settled_state(report: NodeReport | SweptReport) -> tuple[object, ...]:
+    """What must stay unchanged for a report's changed round to stay: cost, next hop, seq and request
+    (NodeReport.settled_state), or in the swept model every bin's cost and next state."""
+    if isinstance(report, SweptReport):
+        return (report.costs, report.next, report.seq, report.request)
+    return report.settled_state()
+
+
+class ChangeRound:
+    """A robot's `changed` round, as its reports carry it: the round in which its settled state last
+    changed (a seq flooding or a request is work too), or the round it jumped to. Rounds skipped by a
+    jump (it joined late, or its neighbours had dropped it) were not run, so they are not quiet
+    rounds: the state from before the jump may be all it has yet, with neighbours still unheard.
+    agent/report_batch.py applies the same rule to a packed process's rows at once."""
+
+    __slots__ = ("_round", "changed", "state")
+
+    def __init__(self) -> None:
+        self.changed = 0
+        self.state: tuple[object, ...] = ()  # the settled state of the latest report
+        self._round: int | None = None
+
+    def see(self, report: NodeReport | SweptReport) -> int:
+        """Take the robot's report of its next round; returns its changed round."""
+        state = settled_state(report)
+        if self._round is None or report.round != self._round + 1 or state != self.state:
+            self.changed = report.round
+        self._round, self.state = report.round, state
+        return self.changed
 
 
 def encode_report(
-    report: NodeReport, *, changed: int, sense_version: int | None, stats: Stats, base: int | None = None
+    report: NodeReport | SweptReport,
+    *,
+    changed: int,
+    sense_version: int | None,
+    stats: Stats,
+    base: int | None = None,
 ) -> bytes:
     """The full form, or with `base` (the round of this robot's latest full report, whose node part
     this one repeats) the short form without the node part."""
-    head = (REPORT_VERSION, report.id, report.round, changed, sense_version, stats)
+    v = SWEPT_REPORT_VERSION if type(report) is SweptReport else REPORT_VERSION
+    head = (v, report.id, report.round, changed, sense_version, stats)
     node = cast("tuple[object, ...]", report[NODE_PART])
     return _packer.pack(head + node if base is None else (*head, base))
 
@@ -418,7 +461,7 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
     if type(m) is not tuple or len(m) not in (_FULL, _SHORT):
         raise MessageError("report: not a report array")
     v, named, rnd, changed, sv, stats = m[:6]
-    if type(v) is not int or v != REPORT_VERSION:
+    if type(v) is not int or v not in (REPORT_VERSION, SWEPT_REPORT_VERSION):
         raise MessageError(f"report: unknown version {v!r}")
     if type(named) is not int or named != rid:
         raise MessageError(f"report: id {named!r} on robot {rid}'s key")
@@ -429,10 +472,13 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
         base = m[6]
         if type(base) is not int or not 0 <= base <= rnd:
             raise MessageError("report: base is not a round up to this one")
-        if known is None or known.node.round != base:
+        if known is None or known.node.round != base or (known.swept is None) != (v == REPORT_VERSION):
             return None
-        return _new(Report, (rid, rnd, changed, sv, stats, known.node))
-    return _new(Report, (rid, rnd, changed, sv, stats, _node(rid, rnd, m)))
+        return _new(Report, (rid, rnd, changed, sv, stats, known.node, known.swept))
+    if v == SWEPT_REPORT_VERSION:
+        swept = _swept_node(rid, rnd, m)
+        return _new(Report, (rid, rnd, changed, sv, stats, swept.node_report(), swept))
+    return _new(Report, (rid, rnd, changed, sv, stats, _node(rid, rnd, m), None))
 
 
 def _naturals(xs: tuple) -> bool:
@@ -488,6 +534,44 @@ def _node(rid: int, rnd: int, m: tuple) -> NodeReport:
     # seq and request stay the defaults: a report does not carry them
     return _new(
         NodeReport, (rid, rnd, _CLASSES[cls], float(gamma), theta_d, cost, next_hop, hops, nbrs, 0, False)
+    )
+
+
+def _swept_node(rid: int, rnd: int, m: tuple) -> SweptReport:
+    """The node part of a full swept report m, validated: BINS costs (finite, >= 0, or nil), next
+    hops ([robot, bin] or nil) and hop counts (natural or nil), nil together."""
+    cls, gamma, theta_d, costs, nxt, hops, nbrs = m[6:]
+    if type(cls) is not str or cls not in _CLASSES:
+        raise MessageError(f"report: unknown class {cls!r}")
+    if not (_finite(gamma) and (theta_d is None or _finite(theta_d))):
+        raise MessageError("report: gamma or theta_d is not a finite number")
+    if not (type(costs) is tuple and type(nxt) is tuple and type(hops) is tuple) or not (
+        len(costs) == len(nxt) == len(hops) == BINS
+    ):
+        raise MessageError(f"report: costs, next and hops are not {BINS} bins each")
+    for c, n, h in zip(costs, nxt, hops, strict=True):
+        if c is None:
+            if n is not None or h is not None:
+                raise MessageError("report: next or hops on a bin without a cost")
+            continue
+        if not (_finite(c) and c >= 0 and type(h) is int and h >= 0):
+            raise MessageError("report: a bin's cost or hops is out of range")
+        if n is not None and not (
+            type(n) is tuple and len(n) == 2 and _naturals(n) and n[1] < BINS and n[0] < MAX_ROBOTS
+        ):
+            raise MessageError("report: a bin's next is not [robot, bin]")
+    if type(nbrs) is not tuple or not _naturals(nbrs):
+        raise MessageError("report: nbrs is not an array of robot ids")
+    return SweptReport(
+        rid,
+        rnd,
+        _CLASSES[cls],
+        float(gamma),
+        None if theta_d is None else float(theta_d),
+        tuple(None if c is None else float(c) for c in costs),
+        nxt,
+        hops,
+        nbrs,
     )
 
 

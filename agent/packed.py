@@ -11,6 +11,12 @@ neighbours' messages; the process only keeps its robots in step with each other.
 
 What a robot alone in its process does per message, this does per batch: decode (a few numpy views),
 file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch.
+
+The mission's cost model chooses the batch core: PackedAgents steps BatchNodes (the paper's model),
+PackedSwept steps BatchSwept (agent/core/batch_swept.py, the swept model: per heading bin, the beams
+in every row, versions 3 and 4 of the batch); `packed_kind` picks one. Both share everything but
+the core, the wire and the reports (_Packed). Signed swept batches are signed and tokened like the
+paper's, without claim evidence (docs/security.md, limits).
 """
 
 from __future__ import annotations
@@ -20,45 +26,64 @@ import bisect
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
-from typing import NamedTuple
+from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
 from agent.batch_signing import BatchSigner
-from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round, same_floats
+from agent.core import swept_wire
+from agent.core.batch import NONE, BatchNodes, Bools, Floats, Inbox, Ints, Messages, Round, same_floats
 from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
-from agent.core.batch_wire import BatchError, Evidence, StateBatch, decode_batch, encode_batch
+from agent.core.batch_swept import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.batch_wire import (
+    BatchError,
+    Evidence,
+    StateBatch,
+    SweptBatch,
+    decode_batch,
+    decode_swept_batch,
+    encode_batch,
+    encode_swept_batch,
+    on_the_wire,
+)
 from agent.core.evidence import Advert, check_claim
+from agent.core.swept_node import SweptReport
 from agent.core.synchronizer import AlphaSynchronizer
-from agent.core.types import Mission
+from agent.core.types import Mission, Model, NodeReport
 from agent.core.wire import WireError, decode, encode, is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.keys import id_spans
 from agent.loss import MessageLoss
-from agent.messages import Stats, encode_report
-from agent.report_batch import ReportBatcher
-from agent.runtime import AgentConfig, Wake, decode_control
-from agent.signing import Envelope, Proof, encode_core, encode_envelope
+from agent.messages import ChangeRound, Stats, encode_report
+from agent.report_batch import Bins, ReportBatcher
+from agent.runtime import AgentConfig, UnfitMission, Wake, decode_control
+from agent.signing import Envelope, Proof, Token, encode_core, encode_envelope
+
+C = TypeVar("C", Messages, SweptColumns)  # what robots say, as columns (the model's)
+N = TypeVar("N", BatchNodes, BatchSwept)  # the batch core
+R = TypeVar("R", Round, SweptRound)  # what its round gives
+B = TypeVar("B", StateBatch, SweptBatch)  # a decoded batch
 
 
-class Sample(NamedTuple):
+class Sample(NamedTuple, Generic[C]):
     """One source's messages of one round: a batch, or a lone robot's message as a batch of one."""
 
     round: int
     ids: Ints
     sent: Bools
-    msgs: Messages
-    batch: StateBatch | None = None  # signed mode: the checked batch it came in
-    envelope: Envelope | None = None  # signed mode: the lone robot's envelope
+    msgs: C
+    batch: StateBatch | None = None  # signed mode, paper model: the checked batch it came in
+    envelope: Envelope | None = None  # signed mode, paper model: the lone robot's envelope
 
 
-class _Held:
+class _Held(Generic[C]):
     """The newest message this process holds from every robot it hears, by robot id (columns), and
-    which robots' rows changed since the last round took them (BatchNodes.step_held)."""
+    which robots' rows changed since the last round took them (step_held of the batch core)."""
 
-    def __init__(self) -> None:
+    def __init__(self, empty: Callable[[int], C]) -> None:
+        self._empty: Callable[[int], C] = empty  # columns of n rows that hold nothing
         self.heard: Bools = np.zeros(0, bool)
-        self.msgs = Messages.empty(0)
+        self.msgs: C = empty(0)
         self._changed: list[Ints] = []
         self.version = 0  # counts the changes of what is held
 
@@ -67,13 +92,14 @@ class _Held:
         if top < n:
             return
         size = max(top + 1, 2 * n)
-        grown = Messages.empty(size)
-        grown.put(slice(0, n), self.msgs)
+        grown = self._empty(size)
+        if n:
+            grown.put(slice(0, n), self.msgs)
         heard = np.zeros(size, bool)
         heard[:n] = self.heard
         self.heard, self.msgs = heard, grown
 
-    def put(self, ids: Ints, sent: Bools, msgs: Messages) -> None:
+    def put(self, ids: Ints, sent: Bools, msgs: C) -> None:
         if len(ids) == 0:
             return
         self._fit(int(ids[-1]))
@@ -93,17 +119,19 @@ class _Held:
         self.version += 1
         self.heard[ids] = False
 
-    def table(self, top: int) -> tuple[Inbox, Ints]:
-        """Everything held, by robot id (at least up to `top`), and the robots whose rows changed
-        since the last call."""
+    def table(self, top: int) -> tuple[Bools, C, Ints]:
+        """Everything held, by robot id (at least up to `top`): whether heard and what, and the robots
+        whose rows changed since the last call."""
         self._fit(top)
         changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
         self._changed = []
-        return Inbox(self.heard, self.msgs), changed
+        return self.heard, self.msgs, changed
 
 
-class PackedAgents:
-    """Robots `ids` of one process. `await run()` returns when they all left the world or on stop()."""
+class _Packed(Generic[N, C, R]):
+    """Robots `ids` of one process, stepped by the batch core `nodes`: what both models' packed
+    processes share (sources, the synchronizer, readings, membership, the loop, fault injection).
+    `await run()` returns when they all left the world or on stop()."""
 
     def __init__(
         self,
@@ -118,8 +146,9 @@ class PackedAgents:
         self.net, self.sensors, self.clock = net, sensors, clock
         self.signer = signer  # signed mode (agent/batch_signing.py): batches signed and checked
         self.config = config = config or AgentConfig()
-        self.nodes = BatchNodes(ids, mission)
-        self.sync: AlphaSynchronizer[Sample] = AlphaSynchronizer(config.sync)
+        nodes, held = self._begin(ids, mission)
+        self.nodes: N = nodes
+        self.sync: AlphaSynchronizer[Sample[C]] = AlphaSynchronizer(config.sync)
         self.ready = asyncio.Event()
         self.counters: Counter[str] = Counter()
         self.bad: Counter[str] = Counter()
@@ -127,8 +156,8 @@ class PackedAgents:
         self._spans = id_spans(ids)  # runs of consecutive ids: a batch each; (id, id): a robot alone
         self._runs = [(lo, hi) for lo, hi in self._spans if hi > lo]
         self._singles = [lo for lo, hi in self._spans if hi == lo]  # between gaps: their own state key
-        self._held = _Held()
-        self._last: Round | None = None  # the previous round's outcome, by position in nodes.ids
+        self._held: _Held[C] = held
+        self._last: R | None = None  # the previous round's outcome, by position in nodes.ids
         self._last_sent: Bools = np.zeros(0, bool)
         self._wake = Wake()
         self._stop: str | None = None
@@ -143,24 +172,10 @@ class PackedAgents:
         self._source_ids: dict[int, Ints] = {}  # a source's robots in its latest sample
         self._watched: dict[int, Run] = {}  # source -> what the transport watches for it
         self._alive: set[int] = set()  # robot tokens present
-        self._reports = _Reporter(self)
+        self._reports: _Reporter[N, C, R] = _Reporter(self)
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
         self._top = 0
-        # signed mode
-        self._hears: Bools = np.zeros(0, bool)  # by robot id: does a hosted robot hear it
-        self._hosts: Bools = np.zeros(0, bool)  # by robot id: is it hosted here
-        self._edge_keys: Ints = np.zeros(0, np.int64)  # (hosted id, neighbour id) of every edge, sorted
-        self._lone: Ints = np.zeros(0, np.int64)  # remote robots heard that speak alone, sorted
-        self._cert_rows: Ints = np.zeros(0, np.int64)  # positions of the hosted robots that hear one
-        self._said: dict[int, _Said] = {}  # this process's rows by round
-        self._said_version = 0  # counts the rounds whose rows differ from the round before's
-        self._route_version = 0  # counts the changes of the readings' edges
-        self._relay: dict[int, Proof] = {}  # remote robot -> the signed core of what is held from it
-        self._checked: dict[int, Sample] = {}  # source -> its sample whose claims were checked last
-        self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
-        self._held_before = Messages.empty(0)  # the held rows before the previous step's
-        self._held_before_version = -1
 
     # --- control from outside ----------------------------------------------------------------------------
 
@@ -224,15 +239,6 @@ class PackedAgents:
             self._sources = sources
             self.sync.sensed(sources, now)
 
-    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
-        owner, nbr = self.nodes.edges()
-        self._hears = _mask(heard)
-        self._hosts = _mask(self.nodes.ids.tolist())
-        self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
-        self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
-        self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
-        self._route_version += 1
-
     def _on_run(self, run: Run, present: bool) -> None:
         lo, hi = run
         if any(lo <= r <= hi for r in self._own):
@@ -262,38 +268,42 @@ class PackedAgents:
         if not is_state_batch(payload):
             self.bad["batch_format"] += 1
             return
+        sample = self._batch_sample(run, payload)
+        if sample is not None:
+            self._take(~run[0], sample, len(payload))
+
+    def _on_state(self, j: int, payload: bytes) -> None:
+        sample = self._state_sample(j, payload)
+        if sample is not None:
+            self._take(j, sample, len(payload))
+
+    def _open(
+        self,
+        payload: bytes,
+        run: Run,
+        decode: Callable[[bytes, int, int], B],
+        open_signed: Callable[[bytes, Run], tuple[B, Counter[str]]] | None,
+    ) -> B | None:
+        """A batch decoded (signed mode: opened, its rows without a token dropped); None if refused
+        whole. Refusals are counted."""
         try:
-            if self.signer is None:
-                batch = decode_batch(payload, *run)
+            if open_signed is None:
+                batch = decode(payload, *run)
             else:
-                batch, dropped = self.signer.reader.open(payload, run)
+                batch, dropped = open_signed(payload, run)
                 self.bad.update(dropped)
         except BatchError as exc:
             self.bad[_BATCH_REFUSALS.get(str(exc), "batch")] += 1
-            return
+            return None
         if batch.refused:
             self.bad["batch_entry"] += batch.refused
-        signed = None if self.signer is None else batch
-        self._take(~run[0], Sample(batch.round, batch.ids, batch.sent, batch.msgs, signed), len(payload))
+        return batch
 
-    def _on_state(self, j: int, payload: bytes) -> None:
-        seq = int(self.nodes.seq.max()) if len(self.nodes.seq) else 0
-        env = None
-        try:
-            if self.signer is None:
-                msg = decode(payload, self.sync.near_round, seq)
-            else:
-                env = self.signer.reader.verifier.open(payload, j, self.sync.near_round, seq)
-                msg = env.advert.msg
-                if env.token is not None:
-                    self.signer.reader.take_token(env.token)
-        except WireError as exc:
-            self.bad[exc.reason] += 1
-            return
-        msgs, sent = Messages.of([msg])
-        self._take(j, Sample(msg.round, np.array([j], np.int64), sent, msgs, None, env), len(payload))
+    def _near_seq(self) -> int:
+        """The seq a lone neighbour's short wire seq is unwrapped near: the newest of the robots here."""
+        return int(self.nodes.seq.max()) if len(self.nodes.seq) else 0
 
-    def _take(self, src: int, sample: Sample, size: int) -> None:
+    def _take(self, src: int, sample: Sample[C], size: int) -> None:
         now = self.clock()
         self.counters["received"] += int(np.count_nonzero(sample.sent))
         self.counters["bytes_received"] += size
@@ -331,6 +341,7 @@ class PackedAgents:
         await self.sensors.wait_ready()
         if not self._apply_readings(set(self._own)):
             return "removed"
+        self._check_fit()
         self.net.announce()  # first: the processes starting beside this one wait for it too
         await self._accounted(ACCOUNT_WAIT)
         self._route()
@@ -415,10 +426,37 @@ class PackedAgents:
     async def _step(self, now: float) -> None:
         nodes, held = self.nodes, self._held
         rnd, inbox = self.sync.advance(now, self._sources)
-        if self.signer is not None:
-            self._check_inbox(inbox)
-        # Every source held from: a source no longer watched (its process vanished: its robots now
-        # count as robots alone, silent) or dropped is heard no more, so what it said goes too.
+        self._hold(self._checked_inbox(inbox))
+        if self._last is not None and len(self._last_sent) == len(nodes.ids):
+            held.put(nodes.ids, self._last_sent, self._heard_own(self._last))
+        heard, msgs, changed = held.table(self._top)
+        out = self._core_step(heard, msgs, changed)
+        sent = np.ones(len(nodes.ids), bool)
+        for rid, loss in self._loss.items():
+            if loss and rid in self._own:
+                try:
+                    k = nodes.position(rid)
+                except KeyError:
+                    continue
+                if loss.lost():
+                    sent[k] = False
+        self.counters["lost"] += int(np.count_nonzero(~sent))
+        self._last, self._last_sent = out, sent
+        self._stepped(rnd, out)
+        self._encode(rnd, out, sent)
+        delay = max(self._delay.values(), default=0.0)
+        if delay:
+            await asyncio.sleep(delay)
+            now = self.clock()
+        self._publish(now)
+        self.counters["rounds"] += 1
+        self._reports.report(rnd, self._report_rows(out), lambda k: self._report_of(out, k, rnd), now)
+
+    def _hold(self, inbox: dict[int, Sample[C]]) -> None:
+        """Every source's rows of the round into what is held. A source no longer watched (its process
+        vanished: its robots now count as robots alone, silent) or dropped is heard no more, so what it
+        said goes too."""
+        held = self._held
         for src in self._sources | self._source_ids.keys():
             sample = inbox.get(src) if src in self._sources else None
             before = self._source_ids.get(src)
@@ -432,37 +470,8 @@ class PackedAgents:
             self._source_ids[src] = sample.ids
             held.put(sample.ids, sample.sent, sample.msgs)
             self._relay_from(sample)
-        if self._last is not None and len(self._last_sent) == len(nodes.ids):
-            held.put(nodes.ids, self._last_sent, self._last.said)
-        table, changed = held.table(self._top)
-        out = nodes.step_held(table, changed)
-        sent = np.ones(len(nodes.ids), bool)
-        for rid, loss in self._loss.items():
-            if loss and rid in self._own:
-                try:
-                    k = nodes.position(rid)
-                except KeyError:
-                    continue
-                if loss.lost():
-                    sent[k] = False
-        self.counters["lost"] += int(np.count_nonzero(~sent))
-        self._last, self._last_sent = out, sent
-        if self.signer is not None:
-            last = self._said.get(rnd - 1)
-            if last is None or not np.array_equal(last.ids, nodes.ids) or np.any(last.said.differs(out.said)):
-                self._said_version += 1
-            self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
-            self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
-        self._encode(rnd, out, sent)
-        delay = max(self._delay.values(), default=0.0)
-        if delay:
-            await asyncio.sleep(delay)
-            now = self.clock()
-        self._publish(now)
-        self.counters["rounds"] += 1
-        self._reports.report(rnd, out, now)
 
-    def _encode(self, rnd: int, out: Round, sent: Bools) -> None:
+    def _encode(self, rnd: int, out: R, sent: Bools) -> None:
         ids = self.nodes.ids
         self._payloads = []
         for run in self._spans:
@@ -470,19 +479,184 @@ class PackedAgents:
             a, b = np.searchsorted(ids, lo), np.searchsorted(ids, hi, side="right")
             if b <= a:
                 continue
-            if lo == hi:  # a lone robot: its own key, the 24-byte message (signed: its envelope)
+            if lo == hi:  # a lone robot: its own key, its own message (signed: its envelope)
                 if sent[a]:
                     self._payloads.append((run, self._lone_payload(int(a), rnd, out)))
                 continue
-            rows = np.arange(a, b)
-            said = out.said.take(rows)
-            if self.signer is None:
-                payload = encode_batch(rnd, ids[rows], sent[rows], said)
-            else:
-                evidence = self._evidence(rnd, rows, out)
-                payload = encode_batch(rnd, ids[rows], sent[rows], said, evidence, self.signer.sign_batch)
-            self._payloads.append((run, payload))
+            self._payloads.append((run, self._run_payload(rnd, np.arange(a, b), sent, out)))
         self.counters["sent"] += int(np.count_nonzero(sent))
+
+    def _tokens(self, seq: Ints) -> list[Token]:
+        """Signed mode: the goal's tokens of these seqs (those this process holds or issues)."""
+        signer = self.signer
+        assert signer is not None
+        return [t for s in np.unique(seq[seq > 0]).tolist() if (t := signer.token(s)) is not None]
+
+    def _publish(self, now: float, *, repeat: bool = False) -> None:
+        self.sync.sent(now, repeat=repeat)
+        for run, payload in self._payloads:
+            self.net.publish_state(run, payload)
+
+    def statistics(self) -> Stats:
+        s, c = self.sync.counters, self.counters
+        return Stats(
+            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"],
+            sum(self.bad.values()) + sum(self.net.refused.values()),
+            s["duplicate"], s["stale"], s["dropped_timeout"], s["dropped_liveliness"], s["rejoined"],
+            s["jumps"], None, dict(self.bad + Counter(self.net.refused)) or None,
+        )  # fmt: skip
+
+    def close(self) -> None:
+        self.net.close()
+        self.sensors.close()
+
+    # --- what each model does its own way ------------------------------------------------------------------
+
+    def _begin(self, ids: list[int], mission: Mission) -> tuple[N, _Held[C]]:
+        """The batch core of robots `ids` and the table of what they hear (and what else the model
+        keeps)."""
+        raise NotImplementedError
+
+    def _batch_sample(self, run: Run, payload: bytes) -> Sample[C] | None:
+        """A batch of run's publisher as a sample; None (counted in bad) if refused."""
+        raise NotImplementedError
+
+    def _state_sample(self, j: int, payload: bytes) -> Sample[C] | None:
+        """Robot j's message (it speaks alone) as a sample of one; None (counted) if refused."""
+        raise NotImplementedError
+
+    def _checked_inbox(self, inbox: dict[int, Sample[C]]) -> dict[int, Sample[C]]:
+        """The round's inbox as it may be held (signed mode, paper: its claims checked)."""
+        return inbox
+
+    def _heard_own(self, out: R) -> C:
+        """What this process's robots hear of each other from the previous round."""
+        raise NotImplementedError
+
+    def _core_step(self, heard: Bools, msgs: C, changed: Ints) -> R:
+        """The batch core's round on what is held (by sender id) and the senders whose rows changed."""
+        raise NotImplementedError
+
+    def _stepped(self, rnd: int, out: R) -> None:
+        """After round rnd's step, before its batch is encoded (signed mode, paper: its own rows kept)."""
+
+    def _report_rows(self, out: R) -> _ReportRows:
+        raise NotImplementedError
+
+    def _report_of(self, out: R, k: int, rnd: int) -> NodeReport | SweptReport:
+        """Robot k's report of the round (a robot alone between gaps reports on its own key)."""
+        raise NotImplementedError
+
+    def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: R) -> bytes:
+        """The batch of this round's rows `rows` (positions in nodes.ids, a run of ids)."""
+        raise NotImplementedError
+
+    def _lone_payload(self, k: int, rnd: int, out: R) -> bytes:
+        """A robot of this process between gaps of its ids speaks alone: its message, or its envelope."""
+        raise NotImplementedError
+
+    def _check_fit(self) -> None:
+        """Raise UnfitMission if the robots' first readings cannot plan the mission."""
+
+    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+        """What signed mode works out from the edges, once they change (the paper's claim checks)."""
+
+    def _relay_from(self, sample: Sample[C]) -> None:
+        """Signed mode: keep what a sample vouches for, once it is held (the paper's proofs)."""
+
+
+class PackedAgents(_Packed[BatchNodes, Messages, Round]):
+    """The paper model's robots of one process (BatchNodes), with the claim checks of signed mode."""
+
+    def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchNodes, _Held[Messages]]:
+        # signed mode
+        self._hears: Bools = np.zeros(0, bool)  # by robot id: does a hosted robot hear it
+        self._hosts: Bools = np.zeros(0, bool)  # by robot id: is it hosted here
+        self._edge_keys: Ints = np.zeros(0, np.int64)  # (hosted id, neighbour id) of every edge, sorted
+        self._lone: Ints = np.zeros(0, np.int64)  # remote robots heard that speak alone, sorted
+        self._cert_rows: Ints = np.zeros(0, np.int64)  # positions of the hosted robots that hear one
+        self._said: dict[int, _Said] = {}  # this process's rows by round
+        self._said_version = 0  # counts the rounds whose rows differ from the round before's
+        self._route_version = 0  # counts the changes of the readings' edges
+        self._relay: dict[int, Proof] = {}  # remote robot -> the signed core of what is held from it
+        self._checked: dict[int, Sample] = {}  # source -> its sample whose claims were checked last
+        self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
+        self._held_before = Messages.empty(0)  # the held rows before the previous step's
+        self._held_before_version = -1
+        return BatchNodes(ids, mission), _Held(Messages.empty)
+
+    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+        owner, nbr = self.nodes.edges()
+        self._hears = _mask(heard)
+        self._hosts = _mask(self.nodes.ids.tolist())
+        self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
+        self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
+        self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
+        self._route_version += 1
+
+    # --- the paper model's core, wire and reports ------------------------------------------------------
+
+    def _batch_sample(self, run: Run, payload: bytes) -> Sample[Messages] | None:
+        batch = self._open(
+            payload, run, decode_batch, None if self.signer is None else self.signer.reader.open
+        )
+        if batch is None:
+            return None
+        signed = None if self.signer is None else batch
+        return Sample(batch.round, batch.ids, batch.sent, batch.msgs, signed)
+
+    def _state_sample(self, j: int, payload: bytes) -> Sample[Messages] | None:
+        seq = self._near_seq()
+        env = None
+        try:
+            if self.signer is None:
+                msg = decode(payload, self.sync.near_round, seq)
+            else:
+                env = self.signer.reader.verifier.open(payload, j, self.sync.near_round, seq)
+                msg = env.advert.msg
+                if env.token is not None:
+                    self.signer.reader.take_token(env.token)
+        except WireError as exc:
+            self.bad[exc.reason] += 1
+            return None
+        msgs, sent = Messages.of([msg])
+        return Sample(msg.round, np.array([j], np.int64), sent, msgs, None, env)
+
+    def _checked_inbox(self, inbox: dict[int, Sample[Messages]]) -> dict[int, Sample[Messages]]:
+        if self.signer is not None:
+            self._check_inbox(inbox)
+        return inbox
+
+    def _heard_own(self, out: Round) -> Messages:
+        return out.said
+
+    def _core_step(self, heard: Bools, msgs: Messages, changed: Ints) -> Round:
+        return self.nodes.step_held(Inbox(heard, msgs), changed)
+
+    def _stepped(self, rnd: int, out: Round) -> None:
+        if self.signer is None:
+            return
+        nodes = self.nodes
+        last = self._said.get(rnd - 1)
+        if last is None or not np.array_equal(last.ids, nodes.ids) or np.any(last.said.differs(out.said)):
+            self._said_version += 1
+        self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
+        self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
+
+    def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: Round) -> bytes:
+        ids, said = self.nodes.ids[rows], out.said.take(rows)
+        if self.signer is None:
+            return encode_batch(rnd, ids, sent[rows], said)
+        evidence = self._evidence(rnd, rows, out)
+        return encode_batch(rnd, ids, sent[rows], said, evidence, self.signer.sign_batch)
+
+    def _report_rows(self, out: Round) -> _ReportRows:
+        said = out.said
+        return _ReportRows(said.cls, out.gamma, said.theta, said.cost, out.next_hop, out.hops, said.seq,
+                           said.request, None)  # fmt: skip
+
+    def _report_of(self, out: Round, k: int, rnd: int) -> NodeReport:
+        return out.report(self.nodes, k, rnd)
 
     # --- signed mode ----------------------------------------------------------------------------------
 
@@ -626,7 +800,7 @@ class PackedAgents:
         signer = self.signer
         assert signer is not None
         nxt, seq, ids = out.next_hop[rows], out.said.seq[rows], self.nodes.ids[rows]
-        tokens = [t for s in np.unique(seq[seq > 0]).tolist() if (t := signer.token(s)) is not None]
+        tokens = self._tokens(seq)
         proofs: dict[int, tuple[bytes, bytes]] = {}
         for k in np.flatnonzero(np.isin(nxt, self._lone) if len(self._lone) else []).tolist():
             relay = self._relay.get(int(nxt[k]))
@@ -650,7 +824,6 @@ class PackedAgents:
         return self.signer.sign_core(core)
 
     def _lone_payload(self, k: int, rnd: int, out: Round) -> bytes:
-        """A robot of this process between gaps of its ids speaks alone: its message, or its envelope."""
         msg = out.said.message(k, rnd)
         signer = self.signer
         if signer is None:
@@ -680,23 +853,112 @@ class PackedAgents:
                 return self.signer.sign_core(core)
         return self._relay.get(j)
 
-    def _publish(self, now: float, *, repeat: bool = False) -> None:
-        self.sync.sent(now, repeat=repeat)
-        for run, payload in self._payloads:
-            self.net.publish_state(run, payload)
 
-    def statistics(self) -> Stats:
-        s, c = self.sync.counters, self.counters
-        return Stats(
-            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"],
-            sum(self.bad.values()) + sum(self.net.refused.values()),
-            s["duplicate"], s["stale"], s["dropped_timeout"], s["dropped_liveliness"], s["rejoined"],
-            s["jumps"], None, dict(self.bad + Counter(self.net.refused)) or None,
+class PackedSwept(_Packed[BatchSwept, SweptColumns, SweptRound]):
+    """The swept model's robots of one process (BatchSwept): per heading bin, the beams in every row.
+    Signed mode signs and tokens the batches and envelopes as the paper's; no claim is screened."""
+
+    def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, _Held[SweptColumns]]:
+        nodes = BatchSwept(ids, mission)
+        # every robot scans with the same beams: nodes.beams is known once the readings are
+        return nodes, _Held(lambda n: SweptColumns.empty(n, nodes.beams))
+
+    def _check_fit(self) -> None:
+        self.nodes.edges()  # built from the readings: their beams
+        if not self.nodes.beams:  # as a robot alone refuses it (agent/runtime.py)
+            ids = self.nodes.ids
+            raise UnfitMission(
+                f"robots {ids[0]}..{ids[-1]}: the mission plans with the swept model, which needs a range "
+                "scan, and these robots' readings have none (docs/scenario-format.md, the scenario's scan)"
+            )
+
+    def _batch_sample(self, run: Run, payload: bytes) -> Sample[SweptColumns] | None:
+        reader = None if self.signer is None else self.signer.reader
+        batch = self._open(payload, run, decode_swept_batch, None if reader is None else reader.open_swept)
+        if batch is None:
+            return None
+        if self._routed and batch.msgs.beams != self.nodes.beams:
+            self.bad["batch_beams"] += 1  # another scanner: its beams are not points here
+            return None
+        return Sample(batch.round, batch.ids, batch.sent, batch.msgs)
+
+    def _state_sample(self, j: int, payload: bytes) -> Sample[SweptColumns] | None:
+        near_round, seq = self.sync.near_round, self._near_seq()
+        try:
+            if self.signer is None:
+                msg = swept_wire.decode(payload, near_round, seq)
+            else:
+                env = self.signer.reader.verifier.open_swept(payload, j, near_round, seq)
+                msg = env.msg
+                if env.token is not None:
+                    self.signer.reader.take_token(env.token)
+        except WireError as exc:
+            self.bad[exc.reason] += 1
+            return None
+        msgs, sent = SweptColumns.of([msg])
+        return Sample(msg.round, np.array([j], np.int64), sent, msgs)
+
+    def _checked_inbox(self, inbox: dict[int, Sample[SweptColumns]]) -> dict[int, Sample[SweptColumns]]:
+        # a sample taken before the readings (beams unknown then) of another scanner is not held
+        beams = self.nodes.beams
+        return {src: sample for src, sample in inbox.items() if sample.msgs.beams == beams}
+
+    def _heard_own(self, out: SweptRound) -> SweptColumns:
+        said = out.said
+        costs, hops = on_the_wire(said.costs, said.hops)
+        return SweptColumns(costs, hops, said.seq, said.request, said.scan)
+
+    def _core_step(self, heard: Bools, msgs: SweptColumns, changed: Ints) -> SweptRound:
+        return self.nodes.step_held(SweptInbox(heard, msgs), changed)
+
+    def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: SweptRound) -> bytes:
+        ids, said = self.nodes.ids[rows], out.said.take(rows)
+        if self.signer is None:
+            return encode_swept_batch(rnd, ids, sent[rows], said)
+        tokens = [(t.seq, t.sig) for t in self._tokens(said.seq)]
+        return encode_swept_batch(rnd, ids, sent[rows], said, tokens, self.signer.sign_batch)
+
+    def _lone_payload(self, k: int, rnd: int, out: SweptRound) -> bytes:
+        msg = out.said.message(k, rnd)
+        state = swept_wire.encode(msg)
+        signer = self.signer
+        if signer is None:
+            return state
+        token = signer.token(msg.seq) if msg.seq > 0 else None
+        core = encode_core(int(self.nodes.ids[k]), state, None, self.nodes.neighbors_of(k))
+        return encode_envelope(signer.sign_core(core), token, None)
+
+    def _report_rows(self, out: SweptRound) -> _ReportRows:
+        said = out.said
+        hops = np.where(np.isnan(said.costs), NONE, said.hops)
+        best, routed = best_bins(said.costs, hops)
+        rows = np.arange(len(best))
+        return _ReportRows(
+            out.cls, out.gamma, out.theta_d,
+            np.where(routed, said.costs[rows, best], np.nan),
+            np.where(routed, out.next_id[rows, best], NONE),
+            np.where(routed, hops[rows, best], NONE),
+            said.seq, said.request, Bins(said.costs, out.next_id, out.next_bin, hops),
         )  # fmt: skip
 
-    def close(self) -> None:
-        self.net.close()
-        self.sensors.close()
+    def _report_of(self, out: SweptRound, k: int, rnd: int) -> SweptReport:
+        return out.report(self.nodes, k, rnd)
+
+
+def best_bins(costs: Floats, hops: Ints) -> tuple[Ints, Bools]:
+    """Per robot, SweptReport.node_report's bin: the lowest cost, then the fewest hops, then the lowest
+    bin; and whether it has a route at all. costs (n, BINS), NaN: none."""
+    c = np.where(np.isnan(costs), np.inf, costs)
+    low = c.min(axis=1, initial=np.inf, keepdims=True)
+    tied = np.where(c == low, hops, np.iinfo(np.int64).max)
+    best: Ints = np.argmin(tied, axis=1)  # the first of the fewest hops: the lowest bin
+    routed: Bools = np.isfinite(low[:, 0])
+    return best, routed
+
+
+def packed_kind(mission: Mission) -> type[PackedAgents | PackedSwept]:
+    """The packed process of the mission's cost model."""
+    return PackedSwept if mission.cost.model is Model.SWEPT else PackedAgents
 
 
 _SPAN = np.int64(1) << 32  # (robot id, neighbour id) as one int64 key: ids are below 2**32
@@ -779,12 +1041,26 @@ ACCOUNT_WAIT = 10.0  # [s] for the sources of a process's neighbours to announce
 REPORT_GAP, FULL_GAP = 0.05, 1.0
 
 
-class _Reporter:
+class _ReportRows(NamedTuple):
+    """A round's report columns of every hosted robot, by position (agent/report_batch.py)."""
+
+    cls: Codes
+    gamma: Floats
+    theta_d: Floats
+    cost: Floats  # swept: the best bin's, as SweptReport.node_report
+    next_hop: Ints
+    hops: Ints
+    seq: Ints
+    request: Bools
+    bins: Bins | None  # the swept model's, per bin
+
+
+class _Reporter(Generic[N, C, R]):
     """The hosted robots' reports: one report batch per run and round (agent/report_batch.py), and
     a full report every round for a robot alone between gaps of the process's ids."""
 
-    def __init__(self, agents: PackedAgents) -> None:
-        self.agents = agents
+    def __init__(self, agents: _Packed[N, C, R]) -> None:
+        self.agents: _Packed[N, C, R] = agents
         every, full = agents.config.report_every, agents.config.full_every
         self._batchers = {
             run: ReportBatcher(
@@ -792,8 +1068,7 @@ class _Reporter:
             )
             for run in agents._runs
         }
-        self._settled: dict[int, tuple[float | None, int | None, int, bool]] = {}  # of lone robots
-        self._changed: dict[int, int] = {}
+        self._changes: dict[int, ChangeRound] = {}  # of lone robots
         self._versions: Ints = np.zeros(0, np.int64)
         self._versions_of: Ints | None = None  # the ids _versions is for
         self.stale = True  # readings changed: versions to be looked up again
@@ -805,9 +1080,12 @@ class _Reporter:
             self._versions_of, self.stale = ids, False
         return self._versions
 
-    def report(self, rnd: int, out: Round, now: float) -> None:
+    def report(
+        self, rnd: int, cols: _ReportRows, single: Callable[[int], NodeReport | SweptReport], now: float
+    ) -> None:
+        """Round rnd's report batches of `cols`; `single(k)` is robot k's own report (a robot alone)."""
         a = self.agents
-        nodes, said = a.nodes, out.said
+        nodes = a.nodes
         ids, off = nodes.ids, nodes.off
         versions = self._sense_versions(ids)
         stats = a.statistics()
@@ -815,9 +1093,10 @@ class _Reporter:
             lo, hi = int(np.searchsorted(ids, run[0])), int(np.searchsorted(ids, run[1], side="right"))
             rows = slice(lo, hi)
             payload = batcher.encode(
-                rnd, ids[rows], said.cls[rows], out.gamma[rows], said.theta[rows], said.cost[rows],
-                out.next_hop[rows], out.hops[rows], said.seq[rows], said.request[rows],
+                rnd, ids[rows], cols.cls[rows], cols.gamma[rows], cols.theta_d[rows], cols.cost[rows],
+                cols.next_hop[rows], cols.hops[rows], cols.seq[rows], cols.request[rows],
                 off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
+                None if cols.bins is None else cols.bins.take(rows),
             )  # fmt: skip
             if payload is not None:
                 a.net.publish_report(run, payload)
@@ -826,14 +1105,14 @@ class _Reporter:
                 k = nodes.position(rid)
             except KeyError:
                 continue
-            report = out.report(nodes, k, rnd)
-            settled = report.settled_state()
-            if self._settled.get(rid) != settled:
-                self._settled[rid], self._changed[rid] = settled, rnd
+            report = single(k)
+            change = self._changes.get(rid)
+            if change is None:
+                change = self._changes[rid] = ChangeRound()
             version = int(versions[k])
             payload = encode_report(
                 report,
-                changed=self._changed[rid],
+                changed=change.see(report),
                 sense_version=None if version < 0 else version,
                 stats=stats if not self._batchers and rid == a._singles[0] else _NO_STATS,
             )

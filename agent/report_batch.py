@@ -10,23 +10,31 @@ a batch catches up. The columns travel as raw little-endian arrays: a round in w
 changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
 format; decode_report_batch is its strict decoder.
 
+Robots of the swept model (agent/core/swept_node.py) report per heading bin: version 2 adds each
+row's costs, next states and hops per bin (`Bins`); its `c`, `nh` and `hp` are the best bin's, as
+SweptReport.node_report gives them, so an observer that draws one cost per robot reads either version.
+
 The per-robot reports of agent/messages.py stay: a robot alone in its process and the scalar runtime
 send them.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
 import numpy.typing as npt
 
 from agent.core.batch import same_floats
+from agent.core.swept import BINS
+from agent.core.swept_node import SweptReport
+from agent.core.types import SafetyClass
 from agent.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
 
-REPORT_BATCH_VERSION = 1
+REPORT_BATCH_VERSION, SWEPT_REPORT_BATCH_VERSION = 1, 2
 CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value
 
 I64 = npt.NDArray[np.int64]
@@ -51,6 +59,41 @@ _COLUMNS = (
     ("deg", "<i4"),
 )
 _KEYS = frozenset({"v", "r", "p", "full", "n", "h", "st", "nb"} | {k for k, _ in _COLUMNS})
+# version 2's per-bin columns, BINS entries per row: cost, next robot, next bin, hops
+_BIN_COLUMNS = (("sc", "<f8"), ("sn", "<i4"), ("sk", "<i1"), ("sh", "<i4"))
+_SWEPT_KEYS = _KEYS | {k for k, _ in _BIN_COLUMNS}
+
+
+class Bins(NamedTuple):
+    """The swept model's per-bin columns of a report batch, each (rows, BINS)."""
+
+    cost: F64  # NaN: no route at that bin
+    next_id: I64  # the next state's robot, -1: none (no route, or the goal)
+    next_bin: I64  # its bin, -1: none
+    hops: I64  # -1: no route
+
+    def take(self, rows: I64 | slice) -> Bins:
+        return Bins(self.cost[rows], self.next_id[rows], self.next_bin[rows], self.hops[rows])
+
+    def differs(self, other: Bins) -> Bools:
+        """Per row: does any bin's cost, next state or hops differ?"""
+        out: Bools = np.any(
+            ~same_floats(self.cost, other.cost)
+            | (self.next_id != other.next_id)
+            | (self.next_bin != other.next_bin)
+            | (self.hops != other.hops),
+            axis=1,
+        )
+        return out
+
+
+def _copied(bins: Bins) -> Bins:
+    return Bins(
+        np.array(bins.cost, dtype=np.float64).reshape(-1, BINS),
+        np.array(bins.next_id, dtype=np.int64).reshape(-1, BINS),
+        np.array(bins.next_bin, dtype=np.int64).reshape(-1, BINS),
+        np.array(bins.hops, dtype=np.int64).reshape(-1, BINS),
+    )
 
 
 def is_report_batch(payload: bytes) -> bool:
@@ -82,6 +125,7 @@ class ReportBatch:
     nbr_offsets: I64  # CSR into nbr_ids, length rows + 1
     nbr_ids: I64
     refused: int  # rows for a robot outside lo..hi, dropped
+    bins: Bins | None = None  # version 2 (the swept model): per row and bin
 
 
 def _gather(offsets: I64, values: I64, rows: I64) -> tuple[I64, I64]:
@@ -109,6 +153,7 @@ class _Columns:
     changed: I64
     offsets: I64
     nbr_ids: I64
+    bins: Bins | None = None
 
 
 class ReportBatcher:
@@ -141,6 +186,7 @@ class ReportBatcher:
         self.report_gap, self.full_gap = report_gap, full_gap
         self._sent_at = self._full_at = 0.0
         self._prev: _Columns | None = None
+        self._round = -1  # the round of the last call
         self._sent_round = -1
         self._full_round: int | None = None
 
@@ -161,8 +207,10 @@ class ReportBatcher:
         sense_version: np.ndarray,
         stats: Stats,
         now: float = 0.0,
+        bins: Bins | None = None,
     ) -> bytes | None:
-        """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due."""
+        """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due;
+        version 2 with the swept model's `bins`."""
         k = len(ids)
         cur = _Columns(
             ids=np.array(ids, dtype=np.int64),
@@ -178,6 +226,7 @@ class ReportBatcher:
             changed=np.empty(k, dtype=np.int64),
             offsets=np.array(nbr_offsets, dtype=np.int64),
             nbr_ids=np.empty(0, dtype=np.int64),
+            bins=None if bins is None else _copied(bins),
         )
         # Neighbourhoods change only with readings: most rounds the lists are the previous ones,
         # kept rather than copied and checked again (at 50,000 robots, some 600,000 ids a round).
@@ -188,13 +237,19 @@ class ReportBatcher:
             and np.array_equal(prev.nbr_ids, nbr_ids)
         )
         cur.nbr_ids = prev.nbr_ids if prev is not None and lists_kept else np.array(nbr_ids, dtype=np.int64)
-        columns = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops, cur.seq)
-        if any(len(c) != k for c in (*columns, cur.request, cur.sense_version)) or len(cur.offsets) != k + 1:
+        b = cur.bins
+        columns: tuple[np.ndarray, ...] = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops,
+                                           cur.seq, cur.request, cur.sense_version)  # fmt: skip
+        if b is not None:
+            columns = (*columns, b.cost, b.next_id, b.next_bin, b.hops)
+        if any(len(c) != k for c in columns) or len(cur.offsets) != k + 1:
             raise ValueError("report batch: columns of different lengths")
         if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
         checked = (cur.next_hop, cur.hops, cur.sense_version) if lists_kept else (cur.next_hop, cur.hops,
                    cur.sense_version, cur.nbr_ids)  # fmt: skip
+        if cur.bins is not None:
+            checked = (*checked, cur.bins.next_id, cur.bins.hops)
         if round_no > _INT32 or any(len(c) and c.max() > _INT32 for c in checked):
             raise ValueError("report batch: a round, id, hop count or reading version past int32")
 
@@ -208,15 +263,21 @@ class ReportBatcher:
             at = np.minimum(np.searchsorted(prev.ids, cur.ids), len(prev.ids) - 1)
             new = prev.ids[at] != cur.ids
 
-        # A robot's change is a change of its settled state (NodeReport.settled_state) from its
-        # previous round, a seq flooding or a request included.
+        # A robot's change is a change of its settled state from its previous round, or a jump
+        # (agent.messages.ChangeRound, the rule for one robot): a process that skipped rounds did
+        # not run them, so every row changes in the round it jumped to.
+        jumped = self._round >= 0 and round_no != self._round + 1
+        self._round = round_no
         settled_moved = (
             new
+            | jumped
             | ~same_floats(cur.cost, prev.cost[at])
             | (cur.next_hop != prev.next_hop[at])
             | (cur.seq != prev.seq[at])
             | (cur.request != prev.request[at])
         )
+        if cur.bins is not None:
+            settled_moved |= True if prev.bins is None else prev.bins.take(at).differs(cur.bins)
         cur.changed = np.where(settled_moved, round_no, prev.changed[at])
         differs = (
             settled_moved
@@ -274,7 +335,7 @@ class ReportBatcher:
             np.diff(cur.offsets),
         )
         m: dict[str, Any] = {
-            "v": REPORT_BATCH_VERSION,
+            "v": REPORT_BATCH_VERSION if cur.bins is None else SWEPT_REPORT_BATCH_VERSION,
             "r": round_no,
             "p": self._sent_round,
             "full": full,
@@ -285,8 +346,34 @@ class ReportBatcher:
         }
         for (key, dtype), col in zip(_COLUMNS, values, strict=True):
             m[key] = col[rows].astype(dtype).tobytes()
+        if cur.bins is not None:
+            for (key, dtype), col in zip(_BIN_COLUMNS, cur.bins, strict=True):
+                m[key] = col[rows].astype(dtype).tobytes()
         packed: bytes = msgpack.packb(m, use_bin_type=True)
         return packed
+
+
+def swept_reports(batch: ReportBatch, take: int) -> list[SweptReport]:
+    """The SweptReports of a swept report batch's first `take` rows (seq and request are not in a
+    report batch: 0 and False, as in the NodeReports an observer builds of its rows)."""
+    bins = batch.bins
+    assert bins is not None, "a report batch of the swept model (version 2)"
+    off = batch.nbr_offsets.tolist()
+    nbrs = batch.nbr_ids.tolist()
+    out = []
+    for k in range(take):
+        costs = tuple(None if math.isnan(c) else c for c in bins.cost[k].tolist())
+        nxt = tuple(
+            None if i < 0 else (i, b)
+            for i, b in zip(bins.next_id[k].tolist(), bins.next_bin[k].tolist(), strict=True)
+        )
+        hops = tuple(None if c is None else h for c, h in zip(costs, bins.hops[k].tolist(), strict=True))
+        theta = float(batch.theta_d[k])
+        cls = SafetyClass(CLASS_CODES[batch.cls[k]])
+        rid, gamma, nb = int(batch.ids[k]), float(batch.gamma[k]), tuple(nbrs[off[k] : off[k + 1]])
+        theta_d = None if math.isnan(theta) else theta
+        out.append(SweptReport(rid, batch.round, cls, gamma, theta_d, costs, nxt, hops, nb))
+    return out
 
 
 def _natural(x: Any) -> bool:
@@ -302,15 +389,18 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         m = msgpack.unpackb(payload, use_list=False, raw=False)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise MessageError(f"report batch: undecodable ({type(exc).__name__})") from None
-    if type(m) is not dict or set(m) != _KEYS:
+    if type(m) is not dict or set(m) not in (_KEYS, _SWEPT_KEYS):
         raise MessageError("report batch: not a report batch map")
     v, rnd, prev, full, n = m["v"], m["r"], m["p"], m["full"], m["n"]
-    if type(v) is not int or v != REPORT_BATCH_VERSION:
+    if type(v) is not int or v != (REPORT_BATCH_VERSION if set(m) == _KEYS else SWEPT_REPORT_BATCH_VERSION):
         raise MessageError(f"report batch: unknown version {v!r}")
+    swept = v == SWEPT_REPORT_BATCH_VERSION
     if not (_natural(rnd) and type(prev) is int and -1 <= prev < rnd and _natural(n) and type(full) is bool):
         raise MessageError("report batch: r, p, n or full out of range")
     stats = decode_stats(m["st"])
-    if any(type(m[key]) is not bytes for key in ("h", "nb", *(k for k, _ in _COLUMNS))):
+    if any(type(m[key]) is not bytes for key in ("h", "nb", *(k for k, _ in _COLUMNS))) or (
+        swept and any(type(m[key]) is not bytes for key, _ in _BIN_COLUMNS)
+    ):
         raise MessageError("report batch: a column is not a byte string")
     width = hi - lo + 1
     h = m["h"]
@@ -327,6 +417,11 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         if len(b) != rows * np.dtype(dtype).itemsize:
             raise MessageError(f"report batch: column {key} does not have one entry per row")
         cols[key] = np.frombuffer(b, dtype=dtype)
+    for key, dtype in _BIN_COLUMNS if swept else ():
+        b = m[key]
+        if len(b) != rows * BINS * np.dtype(dtype).itemsize:
+            raise MessageError(f"report batch: column {key} does not have {BINS} entries per row")
+        cols[key] = np.frombuffer(b, dtype=dtype).reshape(rows, BINS)
     if len(m["nb"]) % 4:
         raise MessageError("report batch: nb is not an array of ids")
     nb = np.frombuffer(m["nb"], dtype="<i4").astype(np.int64)
@@ -364,6 +459,18 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         raise MessageError("report batch: cost is not a finite number >= 0")
     if np.any(nh < -1) or np.any(hp < -1) or np.any(sv < -1) or np.any((ch < 0) | (ch > rnd)):
         raise MessageError("report batch: next_hop, hops, changed or sv out of range")
+    bins = None
+    if swept:
+        bins = Bins(cols["sc"].astype(np.float64), cols["sn"].astype(np.int64), cols["sk"].astype(np.int64),
+                    cols["sh"].astype(np.int64))  # fmt: skip
+        routed = ~np.isnan(bins.cost)
+        if np.any(np.isinf(bins.cost) | (bins.cost < 0)):
+            raise MessageError("report batch: a bin's cost is not a finite number >= 0")
+        # a routed bin has hops >= 0 and a next state or none (the goal's); an unrouted one has neither
+        nxt_ok = np.where(bins.next_id < 0, (bins.next_id == -1) & (bins.next_bin == -1),
+                          (bins.next_bin >= 0) & (bins.next_bin < BINS))  # fmt: skip
+        if not np.all(nxt_ok & np.where(routed, bins.hops >= 0, (bins.hops == -1) & (bins.next_id == -1))):
+            raise MessageError("report batch: a bin's next state or hops out of range")
     return ReportBatch(
         round=rnd,
         prev=prev,
@@ -383,4 +490,5 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         nbr_offsets=offsets,
         nbr_ids=nb,
         refused=refused,
+        bins=bins,
     )

@@ -20,17 +20,19 @@ from typing import TYPE_CHECKING, NamedTuple, cast
 
 import msgpack
 
+from agent.core import swept_wire, wire
 from agent.core.evidence import refused
 from agent.core.node import BellmanFordNode
+from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
-from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
-from agent.core.wire import WireError, decode, encode
+from agent.core.types import Mission, Model, NodeReport, SensorReading, StateMessage
+from agent.core.wire import WireError
 from agent.interfaces import Sensors, Transport
 from agent.loss import MessageLoss
-from agent.messages import NODE_PART, QUIET_ROUNDS, Stats, encode_report
+from agent.messages import NODE_PART, QUIET_ROUNDS, ChangeRound, Stats, encode_report
 
 if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
-    from agent.signing import Envelope, LoneSigner
+    from agent.signing import Envelope, LoneSigner, SweptEnvelope, SweptSigner
 
 
 class Wake:
@@ -125,8 +127,17 @@ class AgentConfig:
     start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
 
 
+class UnfitMission(ValueError):
+    """This agent cannot run the mission it was given (e.g. the swept model without a range scan)."""
+
+
 class Agent:
-    """One robot. `await agent.run()` returns when the robot is removed from the world or stopped."""
+    """One robot. `await agent.run()` returns when the robot is removed from the world or stopped.
+
+    The mission's cost model chooses the node: BellmanFordNode over robots (the paper's), or SweptNode
+    over (robot, heading bin) with its own message (agent/core/swept_wire.py) and report; the
+    synchronizer, the transport and the sensors are the same for both.
+    """
 
     def __init__(
         self,
@@ -136,17 +147,25 @@ class Agent:
         sensors: Sensors,
         config: AgentConfig = AgentConfig(),
         clock: Callable[[], float] = time.monotonic,
-        signer: LoneSigner | None = None,
+        signer: LoneSigner | SweptSigner | None = None,
     ) -> None:
         self.id = rid
-        self.signer = signer  # signed mode (agent/signing.py): envelopes in and out, claims checked
-        self.node = BellmanFordNode(rid, mission)
-        self.sync: AlphaSynchronizer[StateMessage] = AlphaSynchronizer(config.sync)
+        # signed mode (agent/signing.py): envelopes in and out; the paper's claims checked
+        self.signer = signer
+        self.swept = mission.cost.model is Model.SWEPT
+        if signer is not None and signer.swept != self.swept:
+            raise ValueError(f"robot {rid}: a signer of the {'paper' if self.swept else 'swept'} model")
+        self.node: BellmanFordNode | SweptNode = (
+            SweptNode(rid, mission) if self.swept else BellmanFordNode(rid, mission)
+        )
+        self._decode = swept_wire.decode if self.swept else wire.decode
+        self.sync: AlphaSynchronizer[StateMessage | SweptMessage] = AlphaSynchronizer(config.sync)
         self.transport = transport
         self.sensors = sensors
         self.config = config
         self.clock = clock
-        self.report: NodeReport | None = None
+        self.report: NodeReport | None = None  # the latest; a swept robot's best bin
+        self.swept_report: SweptReport | None = None  # the latest of a swept robot
         self.ready = asyncio.Event()  # first reading known and neighbours watched
         self.counters: Counter[str] = Counter()
         self.received = 0  # state messages taken (plain ints: counted for every message)
@@ -157,8 +176,7 @@ class Agent:
         self._payload = b""
         self._watched: frozenset[int] = frozenset()
         self._round_nbrs: frozenset[int] = frozenset()
-        self._changed_round = 0
-        self._settled: tuple[float | None, int | None, int, bool] | None = None  # of the last report
+        self._change = ChangeRound()
         self._last_key: tuple[object, ...] | None = None
         self._last_report_round = -1
         self._full_node: tuple[object, ...] | None = None  # NODE_PART of the latest full report
@@ -185,7 +203,7 @@ class Agent:
 
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
-    def _on_states(self, items: Sequence[tuple[int, bytes | Envelope]]) -> None:
+    def _on_states(self, items: Sequence[tuple[int, bytes | Envelope | SweptEnvelope]]) -> None:
         sync = self.sync
         seq = self.node.seq
         now = self.clock()
@@ -197,7 +215,7 @@ class Agent:
                 # unwrapped near 0 would read a seq past 127 as old
                 if signer is None:
                     assert isinstance(payload, bytes), "an Envelope only comes to a robot in signed mode"
-                    msg = decode(payload, sync.near_round, seq)
+                    msg = self._decode(payload, sync.near_round, seq)
                 else:
                     msg = signer.open(sender, payload, sync.near_round, seq)
             except WireError as exc:
@@ -256,6 +274,11 @@ class Agent:
         first = self.sensors.reading(0)
         if first is None:
             return "removed"
+        if self.swept and not first.scan:
+            raise UnfitMission(
+                f"robot {self.id}: the mission plans with the swept model, which needs a range scan, "
+                "and this robot's reading has none (docs/scenario-format.md, the scenario's scan)"
+            )
         ids = frozenset(nb.id for nb in first.neighbors)
         self._round_nbrs = ids
         # Always, even for no neighbours at all: the transport declares the robot alive once its
@@ -303,12 +326,23 @@ class Agent:
             self._add_duration(now - self._round_began)
         self._round_began = now
         signer = self.signer
-        if signer is None:
-            report, msg = self.node.step(rnd, reading, inbox)
-            self._payload = encode(msg)
+        node = self.node
+        report: NodeReport | SweptReport
+        if isinstance(node, SweptNode):
+            swept_inbox = cast("dict[int, SweptMessage]", inbox)
+            report, swept_msg = node.step(rnd, reading, swept_inbox)
+            self._payload = swept_wire.encode(swept_msg)
+            if signer is not None:
+                self._payload = cast("SweptSigner", signer).seal(self._payload, swept_msg, ids)
+        elif signer is None:
+            report, msg = node.step(rnd, reading, cast("dict[int, StateMessage]", inbox))
+            self._payload = wire.encode(msg)
         else:
-            report, msg, inbox = self._signed_step(signer, rnd, reading, inbox)
-            self._payload = signer.seal(encode(msg), msg, report.next_hop, ids, inbox)
+            lone = cast("LoneSigner", signer)
+            report, msg, paper_inbox = self._signed_step(
+                lone, rnd, reading, cast("dict[int, StateMessage]", inbox)
+            )
+            self._payload = lone.seal(wire.encode(msg), msg, report.next_hop, ids, paper_inbox)
         if self._delay:
             await asyncio.sleep(self._delay)
             now = self.clock()
@@ -324,6 +358,7 @@ class Agent:
         not verify is refused and the step redone from the state before it (each redo refuses one more
         neighbour, so this ends)."""
         node = self.node
+        assert isinstance(node, BellmanFordNode), "claims are checked in the paper model only"
         saved = node.seq, node.fd
         inbox = signer.screen(inbox)
         report, msg = node.step(rnd, reading, inbox)
@@ -348,19 +383,19 @@ class Agent:
         self._durations.append(d)
         bisect.insort(self._durations_sorted, d)
 
-    def _report(self, report: NodeReport) -> None:
-        prev = self.report
-        self.report = report
-        settled = report.settled_state()
-        if prev is None or settled != self._settled:  # a seq flooding is work too
-            self._changed_round = report.round
-        self._settled = settled
-        key = (report.cls, *settled, report.theta_d, report.neighbors)
+    def _report(self, report: NodeReport | SweptReport) -> None:
+        if isinstance(report, SweptReport):
+            self.swept_report = report
+            self.report = report.node_report()
+        else:
+            self.report = report
+        changed = self._change.see(report)
+        key = (report.cls, *self._change.state, report.theta_d, report.neighbors)
         r = report.round
         if (
             key != self._last_key
             or r - self._last_report_round >= self.config.report_every
-            or r == self._changed_round + QUIET_ROUNDS
+            or r == changed + QUIET_ROUNDS
         ):
             self._last_key = key
             self._last_report_round = r
@@ -375,7 +410,7 @@ class Agent:
             self.transport.publish_report(
                 encode_report(
                     report,
-                    changed=self._changed_round,
+                    changed=changed,
                     sense_version=self.sensors.version,
                     stats=self.statistics(),
                     base=base,

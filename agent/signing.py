@@ -13,6 +13,10 @@ Formats (docs/protocol.md, "Signed state"):
     envelope  msgpack [b"SS", 1, core, sig, token | nil, proof | nil] on state/<i>, proof = [core_j, sig_j]
               the signed core of the next hop j that i used
 
+In the swept model (SweptSigner) the core's state is the agent/core/swept_wire.py message, its next hop
+nil and the envelope has no proof: the claim rule is not applied to swept claims yet (docs/security.md,
+"Limits"); the token and the signature are as above.
+
 Only the goal's signer can issue a sequence number, so nobody else can inflate one; every claim carries
 its next hop's signed word (agent/core/evidence.py says when it backs the claim).
 """
@@ -37,9 +41,10 @@ from cryptography.hazmat.primitives.serialization import (
     PublicFormat,
 )
 
-from agent.core import wire
+from agent.core import swept_wire, wire
 from agent.core.evidence import PROOF_WINDOW, Advert, check_claim, refused
 from agent.core.limits import MAX_ROBOTS
+from agent.core.swept_node import SweptMessage
 from agent.core.types import StateMessage
 from agent.core.wire import WireError
 
@@ -220,8 +225,10 @@ class Signing:
             v = self._verifiers[goal] = Verifier(self.roster, goal)
         return v
 
-    def lone(self, rid: int, goal: int) -> LoneSigner:
-        return LoneSigner(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
+    def lone(self, rid: int, goal: int, *, swept: bool = False) -> LoneSigner | SweptSigner:
+        """The signer of robot rid alone in its process; `swept`: of the swept model."""
+        kind = SweptSigner if swept else LoneSigner
+        return kind(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
 # --- statements --------------------------------------------------------------------------------------
@@ -245,6 +252,16 @@ class Envelope(NamedTuple):
     sig: bytes
     token: Token | None
     proof: Proof | None
+    vouched: bool = False  # checked by this process's StateBus (a packed neighbour's row)
+
+
+class SweptEnvelope(NamedTuple):
+    """A decoded lone envelope of the swept model. msg carries the token's full seq."""
+
+    msg: SweptMessage
+    core: bytes
+    sig: bytes
+    token: Token | None
     vouched: bool = False  # checked by this process's StateBus (a packed neighbour's row)
 
 
@@ -309,10 +326,14 @@ def parse_core(
         return (*fields, wire.decode(fields[1], near_round, near_seq))
     fields = _parse_core(core)
     msg = wire.decode(fields[1], near_round, near_seq)  # a core with a bad state is not cached
+    _remember(core, fields)
+    return (*fields, msg)
+
+
+def _remember(core: bytes, fields: _Core) -> None:
     if len(_parsed) >= _CACHE_MAX:
         _parsed.clear()
     _parsed[core] = fields
-    return (*fields, msg)
 
 
 def _parse_core(core: bytes) -> _Core:
@@ -427,6 +448,55 @@ class Verifier:
         """Decode robot `sender`'s envelope; raises WireError (reason "seq_token" for a missing or bad
         token) and refuses it whole if malformed, not about sender, or sender has no signer. The
         sender's own signature is checked only with check_sig (the transport vouches for state/<i>)."""
+        core, sig, token, proof = self._fields(payload)
+        robot, _, next_hop, heard, msg = parse_core(core, near_round, near_seq)
+        self._check_sender(robot, sender)
+        msg = msg._replace(seq=self._full_seq(msg.seq, token))
+        self._check_sig(core, sig, sender, check_sig)
+        return Envelope(Advert(sender, msg, next_hop, heard), core, sig, token, proof)
+
+    def open_swept(
+        self, payload: bytes, sender: int, near_round: int = 0, near_seq: int = 0, check_sig: bool = False
+    ) -> SweptEnvelope:
+        """open() for the swept model: the core's state is a swept message and there is neither a next
+        hop nor a proof (no claim evidence for swept claims yet)."""
+        core, sig, token, proof = self._fields(payload)
+        fields = _parsed.get(core)
+        if fields is None:
+            fields = _parse_core(core)
+        robot, state, next_hop, _ = fields
+        if next_hop is not None or proof is not None:
+            raise WireError("shape", "a swept envelope with a next hop or a proof")
+        msg = swept_wire.decode(state, near_round, near_seq)
+        _remember(core, fields)
+        self._check_sender(robot, sender)
+        msg = msg._replace(seq=self._full_seq(msg.seq, token))
+        self._check_sig(core, sig, sender, check_sig)
+        return SweptEnvelope(msg, core, sig, token)
+
+    def _check_sender(self, robot: int, sender: int) -> None:
+        if robot != sender:
+            raise WireError("signer", f"core of robot {robot} on robot {sender}'s key")
+        if self.roster.signer_of(sender) is None:
+            raise WireError("signer", f"robot {sender} has no signer")
+
+    def _check_sig(self, core: bytes, sig: bytes, sender: int, check_sig: bool) -> None:
+        if check_sig and not self.core_ok(Proof(core, sig), sender):
+            raise WireError("signature", f"robot {sender}")
+
+    def _full_seq(self, seq: int, token: Token | None) -> int:
+        """The full seq of a message whose wire seq is `seq`: its token's; 0 without one."""
+        wire_seq = seq & 0xFF
+        if token is None:
+            if wire_seq != 0:
+                raise WireError("seq_token", "no token")
+            return 0
+        if token.seq & 0xFF != wire_seq or not self.token_ok(token):
+            raise WireError("seq_token", f"token of seq {token.seq}")
+        return token.seq
+
+    def _fields(self, payload: bytes) -> tuple[bytes, bytes, Token | None, Proof | None]:
+        """(core, sig, token, proof) of an envelope; raises WireError."""
         if type(payload) is not bytes:
             raise WireError("types", f"payload {type(payload).__name__}")
         if len(payload) > MAX_ENVELOPE:
@@ -454,24 +524,7 @@ class Verifier:
             if type(proof_pair[0]) is not bytes:
                 raise WireError("types", "proof core")
             proof = Proof(proof_pair[0], proof_pair[1])
-        robot, _, next_hop, heard, msg = parse_core(core, near_round, near_seq)
-        if robot != sender:
-            raise WireError("signer", f"core of robot {robot} on robot {sender}'s key")
-        if self.roster.signer_of(sender) is None:
-            raise WireError("signer", f"robot {sender} has no signer")
-        wire_seq = msg.seq & 0xFF
-        if token is None:
-            if wire_seq != 0:
-                raise WireError("seq_token", "no token")
-            msg = msg._replace(seq=0)
-        else:
-            if token.seq & 0xFF != wire_seq or not self.token_ok(token):
-                raise WireError("seq_token", f"token of seq {token.seq}")
-            msg = msg._replace(seq=token.seq)
-        signed = Proof(core, sig)
-        if check_sig and not self.core_ok(signed, sender):
-            raise WireError("signature", f"robot {sender}")
-        return Envelope(Advert(sender, msg, next_hop, heard), core, sig, token, proof)
+        return core, sig, token, proof
 
     def proof_advert(self, proof: Proof, claim: Advert) -> Advert:
         """The proof's advert, its counters read near the claim's; raises WireError if malformed."""
@@ -499,14 +552,11 @@ class _Held:
         self.proof: Advert | None = None  # env.proof parsed, once screened
 
 
-class LoneSigner:
-    """The signed state of one robot that speaks alone (agent/runtime.py Agent in signed mode).
+class _Speaker:
+    """What every signer of a robot alone holds: its identity, the tokens of the newest seqs it heard
+    (to attach to its own messages) and the sorted ids of its reading."""
 
-    In: each neighbour's envelope is opened (token checked) and kept by round; at the step every inbox
-    message is screened with check_claim, and the proof of the neighbour the node chose is verified
-    (screen, then chosen_ok). Out: seal() signs this round's core and attaches the token of its seq and
-    the proof it used.
-    """
+    swept = False  # the cost model whose messages it signs
 
     def __init__(
         self,
@@ -526,31 +576,12 @@ class LoneSigner:
         self.verifier = verifier or Verifier(roster, goal)
         self.verify_direct = verify_direct  # also verify the chosen next hop's own signature
         self.counters: Counter[str] = Counter()  # claims refused and proofs failed, by reason
-        self._held: dict[int, dict[int, _Held]] = {}  # neighbour -> round -> its envelope
         self._tokens: dict[int, Token] = {}  # seq -> token, the newest few
         self._heard_of: frozenset[int] | None = None
         self._heard: list[int] = []
-
-    # --- in ----------------------------------------------------------------------------------------
-
-    def open(self, sender: int, payload: bytes | Envelope, near_round: int, near_seq: int) -> StateMessage:
-        """The state message of sender's envelope (kept for the step); raises WireError. An Envelope
-        object comes from this process's StateBus, which checked it (a packed neighbour's row)."""
-        env = (
-            payload
-            if isinstance(payload, Envelope)
-            else self.verifier.open(payload, sender, near_round, near_seq)
-        )
-        if env.token is not None:
-            self._learn(env.token)
-        msg = env.advert.msg
-        rounds = self._held.get(sender)
-        if rounds is None:
-            rounds = self._held[sender] = {}
-        rounds[msg.round] = _Held(env)
-        if len(rounds) > HOLD_ROUNDS:
-            del rounds[min(rounds)]
-        return msg
+        # neighbour -> round -> its envelope: the paper's claims are checked on them (LoneSigner); the
+        # swept model keeps none
+        self._held: dict[int, dict[int, _Held]] = {}
 
     def forget(self, keep: frozenset[int]) -> None:
         """Drop what neighbours no longer watched said."""
@@ -562,6 +593,83 @@ class LoneSigner:
             self._tokens[token.seq] = token
             if len(self._tokens) > _TOKENS_KEPT:
                 del self._tokens[min(self._tokens)]
+
+    def _signed(
+        self, state: bytes, seq: int, next_hop: int | None, heard: frozenset[int]
+    ) -> tuple[Proof, Token | None]:
+        """This round's signed core and the token of its seq (the goal makes its own)."""
+        if heard is not self._heard_of:
+            self._heard_of, self._heard = heard, sorted(heard)
+        signed = sign_core(self.key, self.roster, encode_core(self.id, state, next_hop, self._heard))
+        token = None
+        if seq > 0:
+            token = self._tokens.get(seq)
+            if token is None and self.id == self.goal:
+                token = make_token(self.key, self.roster, self.goal, seq)
+                self._learn(token)
+        return signed, token
+
+
+class SweptSigner(_Speaker):
+    """The signed state of one robot of the swept model that speaks alone: every envelope opened
+    (token checked, as in the paper model), its own messages sealed with the token of their seq. No
+    claim is screened: the claim rule is the paper model's (docs/security.md, "Limits")."""
+
+    swept = True
+
+    def open(
+        self, sender: int, payload: bytes | Envelope | SweptEnvelope, near_round: int, near_seq: int
+    ) -> SweptMessage:
+        """The swept message of sender's envelope; raises WireError. A SweptEnvelope object comes from
+        this process's StateBus, which checked it (a packed neighbour's row)."""
+        if isinstance(payload, SweptEnvelope):
+            env = payload
+        elif isinstance(payload, Envelope):
+            raise WireError("types", "a paper model's row in the swept model")
+        else:
+            env = self.verifier.open_swept(payload, sender, near_round, near_seq, self.verify_direct)
+        if env.token is not None:
+            self._learn(env.token)
+        return env.msg
+
+    def seal(self, state: bytes, msg: SweptMessage, heard: frozenset[int]) -> bytes:
+        """This round's envelope: the signed core and the token of msg's seq."""
+        signed, token = self._signed(state, msg.seq, None, heard)
+        return encode_envelope(signed, token, None)
+
+
+class LoneSigner(_Speaker):
+    """The signed state of one robot that speaks alone (agent/runtime.py Agent in signed mode).
+
+    In: each neighbour's envelope is opened (token checked) and kept by round; at the step every inbox
+    message is screened with check_claim, and the proof of the neighbour the node chose is verified
+    (screen, then chosen_ok). Out: seal() signs this round's core and attaches the token of its seq and
+    the proof it used.
+    """
+
+    # --- in ----------------------------------------------------------------------------------------
+
+    def open(
+        self, sender: int, payload: bytes | Envelope | SweptEnvelope, near_round: int, near_seq: int
+    ) -> StateMessage:
+        """The state message of sender's envelope (kept for the step); raises WireError. An Envelope
+        object comes from this process's StateBus, which checked it (a packed neighbour's row)."""
+        if isinstance(payload, Envelope):
+            env = payload
+        elif isinstance(payload, SweptEnvelope):
+            raise WireError("types", "a swept model's row in the paper model")
+        else:
+            env = self.verifier.open(payload, sender, near_round, near_seq)
+        if env.token is not None:
+            self._learn(env.token)
+        msg = env.advert.msg
+        rounds = self._held.get(sender)
+        if rounds is None:
+            rounds = self._held[sender] = {}
+        rounds[msg.round] = _Held(env)
+        if len(rounds) > HOLD_ROUNDS:
+            del rounds[min(rounds)]
+        return msg
 
     def _entry(self, j: int, msg: StateMessage) -> _Held | None:
         rounds = self._held.get(j)
@@ -642,15 +750,7 @@ class LoneSigner:
         inbox: Mapping[int, StateMessage],
     ) -> bytes:
         """This round's envelope: the signed core, the token of msg's seq, the proof it used."""
-        if heard is not self._heard_of:
-            self._heard_of, self._heard = heard, sorted(heard)
-        signed = sign_core(self.key, self.roster, encode_core(self.id, state24, next_hop, self._heard))
-        token = None
-        if msg.seq > 0:
-            token = self._tokens.get(msg.seq)
-            if token is None and self.id == self.goal:
-                token = make_token(self.key, self.roster, self.goal, msg.seq)
-                self._learn(token)
+        signed, token = self._signed(state24, msg.seq, next_hop, heard)
         proof = None
         if next_hop is not None and next_hop in inbox:
             h = self._entry(next_hop, inbox[next_hop])

@@ -8,6 +8,9 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
+from agent.core import swept_wire
+from agent.core.swept_node import SweptMessage
+from agent.core.types import StateMessage
 from agent.core.wire import encode, is_state_batch
 from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
@@ -16,9 +19,9 @@ from agent.messages import MessageError, decode_batch, encode_batch
 
 if TYPE_CHECKING:
     from agent.batch_signing import BatchReader
-    from agent.signing import Envelope, Signing
+    from agent.signing import Envelope, Signing, SweptEnvelope
 
-_Entry = tuple[int, "bytes | Envelope"]
+_Entry = tuple[int, "bytes | Envelope | SweptEnvelope"]
 
 
 _BATCH_REASONS = frozenset({"unsigned", "signer", "signature"})  # a signed batch refused whole, counted
@@ -340,11 +343,12 @@ class StateBus:
         # Imported here: numpy comes with it, which a robot alone in its process needs only once it
         # hears a packed neighbour.
         from agent.core.batch_wire import decode_batch as decode_state_batch
+        from agent.core.batch_wire import decode_swept_batch, is_swept_batch
 
-        batch = decode_state_batch(payload, *run)
+        batch = (decode_swept_batch if is_swept_batch(payload) else decode_state_batch)(payload, *run)
         handlers, ids = self._handlers, batch.ids.tolist()
         entries = [
-            (rid, encode(batch.msgs.message(k, batch.round)))
+            (rid, _encode(batch.msgs.message(k, batch.round)))
             for k, rid in enumerate(ids)
             if rid in handlers and batch.sent[k]
         ]
@@ -359,3 +363,8 @@ class StateBus:
                 pass
         self._tokens.clear()
         self._publishers.clear()
+
+
+def _encode(msg: StateMessage | SweptMessage) -> bytes:
+    """A packed neighbour's row as the message it would have sent alone, in its model's wire."""
+    return swept_wire.encode(msg) if isinstance(msg, SweptMessage) else encode(msg)

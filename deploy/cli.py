@@ -39,6 +39,14 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
     p.add_argument(
+        "--model",
+        choices=["paper", "swept"],
+        default=None,
+        help="the cost model to plan with, overriding the scenario's cost.model (either transport): paper "
+        "(the paper's Table 1 over robots) or swept (over robot and heading, the carried box's sweep "
+        "checked against the robots' scans)",
+    )
+    p.add_argument(
         "--view",
         action="store_true",
         help="zenoh: serve a live web view of the run (swarmpath view), pace rounds at --period or 0.05 s, "

@@ -16,7 +16,8 @@ arriving at an S robot it keeps its heading. Along each link the heading turns l
 distance travelled, since the paper says where the object must be aligned but not when it turns.
 Classes and theta_d come from the world's ground truth (the same rule as the robots', reading notes 1-3).
 
-Swept model: each move goes as agent/core/swept.py move_motion lays it out (option A turns in place at
+Swept model: bin k of robot i is the global heading place.headings[k] + robot i's heading (each robot
+has its own bins, agent/core/swept.py heading_bins); each move goes as agent/core/swept.py move_motion lays it out (option A turns in place at
 the robot it leaves, then translates; B translates, then turns at the robot it reaches), the turn the
 plan chose, the longer way round where only that arc is free.
 """
@@ -35,7 +36,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.classify import classify, theta_d
-from agent.core.swept import HEADINGS, Move, move_motion
+from agent.core.swept import Move, move_motion
 from agent.core.types import ObjectSpec, SafetyClass
 from sim_world.scenario import Scenario
 from sim_world.swept_reference import State, SweptReference
@@ -164,22 +165,25 @@ def paper_carry(world: World, path: Sequence[int]) -> dict[str, Any]:
     return carry_block(keyframes_to_poses(paper_keyframes(world, path)), world.scenario.obj, world)
 
 
-def swept_poses(world: World, states: Sequence[State], move: Callable[[State, State], Move | None]) -> Floats:
+def swept_poses(
+    world: World,
+    states: Sequence[State],
+    move: Callable[[State, State], Move | None],
+    heading: Callable[[State], float],
+) -> Floats:
     """Poses of the swept model's motion along `states` ((robot, heading bin), start to goal), each move
-    as move(a, b) says it goes (option A or B, its signed turn); bin k of robot i is the global heading
-    HEADINGS[k] + robot i's heading."""
+    as move(a, b) says it goes (option A or B, its signed turn), heading(s) being state s's global
+    heading [rad] (its robot's place.headings of the bin plus the robot's heading: SweptReference.heading)."""
     poses = world.poses()
     if not states:
         return np.empty((0, 3))
-    first, k = states[0]
-    out: list[tuple[float, float, float]] = [(*poses[first][:2], HEADINGS[k] + poses[first][2])]
+    out: list[tuple[float, float, float]] = [(*poses[states[0][0]][:2], heading(states[0]))]
     for a, b in itertools.pairwise(states):
         m = move(a, b)
         if m is None:
             raise ValueError(f"no admissible move from {a} to {b}")
         ua, ub = poses[a[0]], poses[b[0]]
-        heading = HEADINGS[a[1]] + ua[2]
-        out += move_motion(ua[:2], ub[:2], m, heading, max_step=_STEP, max_turn=_TURN)[1:]
+        out += move_motion(ua[:2], ub[:2], m, heading(a), max_step=_STEP, max_turn=_TURN)[1:]
     return np.array(out, dtype=float)
 
 
@@ -189,4 +193,4 @@ def swept_reference_carry(world: World) -> tuple[SweptReference, list[State], di
     scn = world.scenario
     ref = swept_plan(world, scn.obj, scn.cost, scn.goal)
     path = ref.path(scn.start) if scn.start in ref.robots else []
-    return ref, path, carry_block(swept_poses(world, path, ref.move), scn.obj, world)
+    return ref, path, carry_block(swept_poses(world, path, ref.move, ref.heading), scn.obj, world)

@@ -50,7 +50,14 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
 
     robots = {r["id"]: r for r in result["robots"]}
     # Robot markers scale with the spacing of the swarm so dense and sparse worlds both read well.
+    # A sparse swarm (a few robots along corridors) would get huge markers from the area alone: the
+    # distance between neighbours bounds them too (worked out for small swarms only, where it matters).
     spacing = math.sqrt(width * height / max(len(robots), 1))
+    xy = np.array([(r["x"], r["y"]) for r in robots.values()], dtype=float).reshape(-1, 2)
+    if 1 < len(xy) <= 1000:
+        gaps = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+        np.fill_diagonal(gaps, np.inf)
+        spacing = min(spacing, 1.2 * float(np.median(gaps.min(axis=1))))
     radius = 0.18 * spacing
     tick = 0.45 * spacing
     for r in robots.values():  # the tree, faint
@@ -84,13 +91,13 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
     for rid, colour in ((result.get("start"), "red"), (result.get("goal"), "#1f5fd6")):
         if rid in robots:
             ax.add_patch(
-                Circle((robots[rid]["x"], robots[rid]["y"]), 2.2 * radius, fc=colour, ec="black", zorder=6)
+                Circle((robots[rid]["x"], robots[rid]["y"]), 1.5 * radius, fc=colour, ec="black", zorder=6)
             )
     params = result.get("cost_params", {})
     carry = result.get("carry") or {}
     ax.set_title(
         title
-        or f"{result['scenario']}   alpha={params.get('alpha')}   "
+        or f"{result['scenario']}{_model_note(result, '   model=')}   alpha={params.get('alpha')}   "
         f"psi={result['psi']:.3f}   gamma={result['path_gamma']:.2f}   rounds={result['rounds']}"
         + ("" if path else "   (no path)")
         + ("   object collides" if carry.get("poses") and not carry.get("collision_free") else ""),
@@ -112,6 +119,12 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
         return write_atomically(out, lambda f: fig.savefig(f, format="png", dpi=130))
     finally:
         plt.close(fig)
+
+
+def _model_note(result: dict[str, Any], prefix: str) -> str:
+    """prefix + the cost model of a run that is not the paper's (whose pictures stay as they were)."""
+    model = result.get("cost_params", {}).get("model", "paper")
+    return "" if model == "paper" else f"{prefix}{model}"
 
 
 def _frame(ax: Axes, scenario: Scenario) -> None:
@@ -159,7 +172,9 @@ def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Pat
             [r["x"] for r in robots.values()], [r["y"] for r in robots.values()], ".", color="#bbbbbb", ms=2
         )
         ax.plot([r["x"] for r in path], [r["y"] for r in path], color="#1f5fd6", lw=1.5)
-        ax.set_title(f"{result['scenario']}: the object along the path", fontsize=9)
+        ax.set_title(
+            f"{result['scenario']}: the object along the path{_model_note(result, ', model ')}", fontsize=9
+        )
         _frame(ax, scenario)
         canvas = fig.canvas
         assert isinstance(canvas, FigureCanvasAgg)  # matplotlib.use("Agg") above

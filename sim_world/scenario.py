@@ -125,6 +125,11 @@ class Scenario:
     scan: Scan | None = None  # None: the readings carry no scan
 
     @property
+    def noisy_scan(self) -> bool:
+        """Do the robots' scans carry noise (so that what they sense is not ground truth)?"""
+        return self.scan is not None and self.scan.noise > 0
+
+    @property
     def mission(self) -> Mission:
         """What every robot is told: the object, the cost model and the goal."""
         return Mission(obj=self.obj, cost=self.cost, goal=self.goal)

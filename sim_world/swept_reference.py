@@ -27,6 +27,7 @@ from agent.core.swept import (
     scan_points,
     swept_class,
     swept_theta_d,
+    wire_scan,
 )
 from agent.core.types import CostParams, ObjectSpec, SafetyClass
 from sim_world.graph import dijkstra
@@ -41,7 +42,7 @@ class SweptRobotTruth:
     cls: SafetyClass
     theta_d: float | None  # [rad] global, in [0, pi)
     gamma: float
-    heading: float  # [rad] the robot's own heading: bin k is HEADINGS[k] + heading, globally
+    heading: float  # [rad] the robot's own heading: bin k is place.headings[k] + heading, globally
     place: Place
     neighbors: tuple[int, ...]
 
@@ -54,6 +55,11 @@ class SweptReference:
     hops: dict[State, int]
     moves: dict[tuple[int, int], Moves]  # robot u, robot v: the moves from u's bins to v's
     hop_depth: int
+
+    def heading(self, state: State) -> float:
+        """The global heading [rad] of a (robot, bin) state."""
+        robot = self.robots[state[0]]
+        return robot.place.headings[state[1]] + robot.heading
 
     def move(self, a: State, b: State) -> Move | None:
         table = self.moves.get((a[0], b[0]))
@@ -83,9 +89,13 @@ class SweptReference:
         return out
 
 
-def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> SweptReference:
+def plan(
+    world: World, obj: ObjectSpec, params: CostParams, goal: int, *, sensed: bool = False
+) -> SweptReference:
     """The swept tree on ground truth: the world's noise-free scans, inflated by the margin its scan's
-    noise asks for (the agents', so both build the same graph where the noise happens to be small)."""
+    noise asks for (the agents', so both build the same graph where the noise happens to be small).
+    With `sensed`, from the scans as the robots' readings carry them, noise included: the tree the
+    swarm must build from what it sensed (the judge's); without noise the two are the same."""
     scan = world.scan
     if scan is None:
         raise ValueError("the swept model plans from range scans: the world has none")
@@ -94,8 +104,9 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> SweptR
     poses = world.poses()
     adjacency = world.neighbors()
     robots: dict[int, SweptRobotTruth] = {}
-    scans = world.true_scans()
-    points = {i: scan_points(scans[i], scan.max_range) for i in ids}
+    scans = world.sensed_scans() if sensed else world.true_scans()
+    # the beams as the robots send them (wire_scan), so that both plan from the same numbers
+    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in ids}
     for i in ids:
         d_min, (qx, qy) = world.nearest_obstacle(i)
         x, y, th = poses[i]
@@ -112,7 +123,9 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> SweptR
         )
 
     table: dict[tuple[int, int], Moves] = {}
-    into: dict[State, list[tuple[State, float]]] = {}  # reversed edges: who moves into a state, at what cost
+    # States are numbered id * BINS + bin, so that the search's tie-break on the lower node is the
+    # agents' tie-break on the lower (id, bin). Reversed edges: who moves into a state, at what cost.
+    into: dict[int, dict[int, float]] = {}
     for u in ids:
         xu, yu, th = poses[u]
         c, s = math.cos(th), math.sin(th)
@@ -131,25 +144,23 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> SweptR
                 params,
             )
             for h, row in enumerate(m):
+                state = u * BINS + h
                 for h2, mv in enumerate(row):
                     if mv is not None:
-                        into.setdefault((v, h2), []).append(((u, h), mv.cost))
+                        into.setdefault(v * BINS + h2, {})[state] = mv.cost
 
     # One search from a virtual source joined to every fitting goal bin at no cost; its hop counts
-    # are one too many. States are numbered id * BINS + bin so that the search's tie-break on the
-    # lower node is the agents' tie-break on the lower (id, bin).
+    # are one too many.
     source = -1
-    goal_bins = [goal * BINS + k for k in robots[goal].place.fitting] if goal in robots else []
+    goal_bins = {goal * BINS + k: 0.0 for k in robots[goal].place.fitting} if goal in robots else {}
+    into[source] = goal_bins
+    nothing: dict[int, float] = {}
 
-    def neighbors(n: int) -> list[int]:
-        if n == source:
-            return goal_bins
-        return [a * BINS + h for (a, h), _ in into.get((n // BINS, n % BINS), ())]
-
-    weights = {(b * BINS + h2, a * BINS + h): w for (b, h2), ins in into.items() for (a, h), w in ins}
+    def neighbors(n: int) -> dict[int, float]:
+        return into.get(n, nothing)
 
     def weight(n: int, m: int) -> float | None:
-        return 0.0 if n == source else weights.get((n, m))
+        return into[n][m]
 
     dist, hop = dijkstra(source, neighbors, weight)
     cost = {(n // BINS, n % BINS): d for n, d in dist.items() if n != source}

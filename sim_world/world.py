@@ -274,6 +274,18 @@ class World:
         reference planner; the readings carry the noisy one."""
         return dict(self._snap().true_scans)
 
+    def sensed_scans(self) -> dict[int, tuple[float, ...]]:
+        """Every live robot's range scan as its reading carries it, noise included (empty without a
+        scan): what the robots plan from."""
+        return {i: r.scan for i, r in self._snap().readings.items() if r.scan is not None}
+
+    def set_epoch(self, epoch: int) -> None:
+        """Take another world service start's epoch: the scans' noise is drawn anew (as the service
+        drew it), nothing else changes."""
+        if epoch != self.epoch:
+            self.epoch = epoch
+            self._snapshot = None
+
     def _scans(self, ids: Ints, poses: Floats, d_min: Floats) -> tuple[Floats, Floats]:
         """The true and the noisy scans (rows of B beams [m]) of robots `ids` at `poses`, whose d_min
         is given; the rules are the module's."""

@@ -246,6 +246,11 @@ def test_a_packed_process_learns_every_first_reading_in_one_query_per_run_and_fo
     async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
         with _world(ep, keys, loop) as service, zenoh.open(make_config("client", connect=[ep])) as session:
             hub = _Counted(session, loop)
+            # The world declares its token after its queryables: once this session sees the token,
+            # the router routes queries to them. A query before that goes unanswered and is asked
+            # again (ask_world), which is right, but not the one query per run this test counts.
+            async with asyncio.timeout(10.0):
+                await hub.wait_token(keys.world_alive)
             sensors = BulkWorldSensors(hub, keys, IDS, timeout=20.0)
             changes: list[set[int]] = []
             sensors.bind(changes.append)
@@ -334,11 +339,17 @@ def test_a_packed_process_follows_a_restarted_world(tmp_path):
                 old_epoch = first.epoch
             with _world(ep, keys, loop, state=tmp_path) as second:  # the same world, a new epoch
                 assert second.epoch != old_epoch
-                await _until(lambda: all(sensors.book.epoch[r] == second.epoch for r in IDS))
-                assert dict(sensors.readings()) == _expected(second, IDS)
+                # each run of robots hears the new world on its own: wait for all of them
+                await _until(
+                    lambda: (
+                        all(sensors.book.epoch[r] == second.epoch for r in IDS)
+                        and dict(sensors.readings()) == _expected(second, IDS)
+                    )
+                )
                 second.admin("remove", {"id": 7})  # the new world pushes to this process too
-                await _until(lambda: sensors.readings()[7] is None)
-                assert dict(sensors.readings()) == _expected(second, IDS)
+                # robot 7's neighbours change with it, and some are in another run
+                await _until(lambda: dict(sensors.readings()) == _expected(second, IDS))
+                assert sensors.readings()[7] is None
                 assert sensors.versions[7] == second.world.version
             sensors.close()
             hub.close()

@@ -109,7 +109,11 @@ def test_a_swept_path_follows_each_moves_option_and_turn():
     turn_a = HEADINGS[1] + h1 - (HEADINGS[0] + h0)
     turn_b = (HEADINGS[11] + h2 - (HEADINGS[1] + h1) + math.pi / 2) % math.pi - math.pi / 2
     moves = {((0, 0), (1, 1)): Move(1.0, "A", turn_a, 0.0), ((1, 1), (2, 11)): Move(1.0, "B", turn_b, 0.0)}
-    poses = swept_poses(world, [(0, 0), (1, 1), (2, 11)], lambda a, b: moves.get((a, b)))
+
+    def heading(s: tuple[int, int]) -> float:  # an open world's places keep the uniform bins
+        return HEADINGS[s[1]] + world.pose(s[0])[2]
+
+    poses = swept_poses(world, [(0, 0), (1, 1), (2, 11)], lambda a, b: moves.get((a, b)), heading)
     at0 = poses[np.hypot(poses[:, 0] - x0, poses[:, 1] - y0) < 1e-9]
     assert delta(at0[0, 2], h0) < 1e-9 and delta(at0[-1, 2], h1 + HEADINGS[1]) < 1e-9 and len(at0) > 1
     between = (poses[:, 0] > x0 + 1e-9) & (poses[:, 0] < x1 - 1e-9)
@@ -119,7 +123,7 @@ def test_a_swept_path_follows_each_moves_option_and_turn():
     assert delta(at2[-1, 2], h2 + HEADINGS[11]) < 1e-9 and len(at2) > 1  # ... and turns there
     assert_spaced(np.column_stack([poses[:, :2], poses[:, 2] % math.pi]))
     with pytest.raises(ValueError, match="no admissible move"):
-        swept_poses(world, [(0, 0), (2, 0)], lambda a, b: None)
+        swept_poses(world, [(0, 0), (2, 0)], lambda a, b: None, heading)
 
 
 def test_an_open_world_is_collision_free_with_the_clearance_of_the_tightest_pose():

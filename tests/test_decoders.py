@@ -1,6 +1,7 @@
 """The decoders refuse every malformed or out-of-range value, and take every value the system produces.
 
-Each refused case is one row: the state message (agent/core/wire.py), the columnar batch
+Each refused case is one row: the state message (agent/core/wire.py) and the swept model's
+(agent/core/swept_wire.py) and its report, the columnar batch
 (agent/core/batch_wire.py), the mission and the reading (agent/messages.py). The bounds come from
 agent/core/limits.py, which the scenario format shares.
 """
@@ -8,6 +9,7 @@ agent/core/limits.py, which the scenario format shares.
 from __future__ import annotations
 
 import math
+import struct
 from typing import Any
 
 import msgpack
@@ -16,13 +18,34 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agent.core import swept_wire
 from agent.core.batch import Messages
 from agent.core.batch_wire import BatchError, decode_batch, encode_batch
-from agent.core.limits import MAX_COST, MAX_COST_FACTOR, MAX_DISTANCE, MAX_PATH_COST, MAX_ROBOTS
+from agent.core.limits import (
+    MAX_BEAMS,
+    MAX_COST,
+    MAX_COST_FACTOR,
+    MAX_DISTANCE,
+    MAX_PATH_COST,
+    MAX_ROBOTS,
+)
 from agent.core.node import BellmanFordNode
+from agent.core.swept import BINS, wire_scan
+from agent.core.swept_node import SweptMessage, SweptReport
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
 from agent.core.wire import BATCH_TAG, WireError, decode, encode
-from agent.messages import MessageError, decode_mission, decode_reading, encode_mission, encode_reading, pack
+from agent.messages import (
+    SWEPT_REPORT_VERSION,
+    MessageError,
+    Stats,
+    decode_mission,
+    decode_reading,
+    decode_report,
+    encode_mission,
+    encode_reading,
+    encode_report,
+    pack,
+)
 from sim_world.scenario import load_scenario, shipped_scenarios
 from sim_world.world import World
 
@@ -195,6 +218,206 @@ def test_every_batch_a_process_sends_decodes(msgs: list[StateMessage]) -> None:
         for k in range(len(msgs))
     ]
     assert back == [m._replace(round=4) for m in msgs]
+
+
+# --- the swept model's state message ---------------------------------------------------------------------
+
+
+SCAN = wire_scan([0.5 + 0.01 * k for k in range(90)])
+SWEPT = SweptMessage(9, (None, 0.0) + (2.5,) * (BINS - 2), (0, 0) + (3,) * (BINS - 2), 4, False, SCAN)
+
+
+def _swept_fields(**changes: Any) -> list[Any]:
+    """The six fields of SWEPT's payload, some replaced (by name) with raw values."""
+    fields = dict(
+        zip(
+            ("tag", "version", "control", "costs", "hops", "scan"),
+            msgpack.unpackb(swept_wire.encode(SWEPT), raw=True),
+            strict=True,
+        )
+    )
+    fields.update(changes)
+    return list(fields.values())
+
+
+def _costs(*values: float) -> bytes:
+    return struct.pack(f"<{BINS}d", *values, *(2.5,) * (BINS - len(values)))
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (None, "types"),
+        ("a str", "types"),
+        (b"", "undecodable"),
+        (swept_wire.encode(SWEPT)[:-1], "undecodable"),  # truncated
+        (swept_wire.encode(SWEPT)[:40], "undecodable"),
+        (msgpack.packb([HEAD, 1.0, None]), "shape"),  # the paper model's message
+        (msgpack.packb(_swept_fields()[:5]), "shape"),
+        (msgpack.packb([*_swept_fields(), b""]), "shape"),
+        (msgpack.packb(_swept_fields(tag=b"SB")), "shape"),
+        (msgpack.packb(_swept_fields(version=2)), "version"),
+        (msgpack.packb(_swept_fields(version=0)), "version"),
+        (msgpack.packb(_swept_fields(version=True)), "version"),
+        (msgpack.packb(_swept_fields(control=-1)), "types"),
+        (msgpack.packb(_swept_fields(control=1 << 16)), "types"),
+        (msgpack.packb(_swept_fields(control=1.0)), "types"),
+        (msgpack.packb(_swept_fields(costs=_costs(1.0)[:-8])), "shape"),
+        (msgpack.packb(_swept_fields(costs=_costs(1.0) + b"\0" * 8)), "shape"),
+        (msgpack.packb(_swept_fields(costs=[1.0] * 2)), "shape"),
+        (msgpack.packb(_swept_fields(costs=[1.0] * BINS)), "undecodable"),  # no long arrays at all
+        (msgpack.packb(_swept_fields(costs=_costs(-0.0))), "negative_cost"),
+        (msgpack.packb(_swept_fields(costs=_costs(-1.0))), "negative_cost"),
+        (msgpack.packb(_swept_fields(costs=_costs(math.inf))), "nan"),
+        (msgpack.packb(_swept_fields(costs=_costs(-math.inf))), "nan"),
+        (msgpack.packb(_swept_fields(costs=_costs(3e38))), "range"),
+        (msgpack.packb(_swept_fields(costs=struct.pack("<Q", 0x7FF8000000000001) + _costs(1.0)[8:])), "nan"),
+        (msgpack.packb(_swept_fields(costs=struct.pack("<Q", 0xFFF8000000000000) + _costs(1.0)[8:])), "nan"),
+        (msgpack.packb(_swept_fields(hops=b"\x01" * (BINS - 1))), "shape"),
+        (msgpack.packb(_swept_fields(hops=b"\x01" * (BINS + 1))), "shape"),
+        (msgpack.packb(_swept_fields(hops=b"\x01" * (3 * BINS))), "shape"),
+        (msgpack.packb(_swept_fields(hops=b"\x01\x00" * BINS)), "types"),  # uint16 that fit uint8
+        (msgpack.packb(_swept_fields(hops=b"\x01" * BINS)), "types"),  # hops on a bin without a route
+        (msgpack.packb(_swept_fields(hops=[1] * 2)), "types"),
+        (msgpack.packb(_swept_fields(scan=b"")), "shape"),
+        (msgpack.packb(_swept_fields(scan=b"\0\0\0")), "shape"),
+        (msgpack.packb(_swept_fields(scan=b"\0" * (4 * MAX_BEAMS + 4))), "shape"),
+        (msgpack.packb(_swept_fields(scan=b"\0" * (4 * MAX_BEAMS + 128))), "oversize"),
+        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, -0.0))), "range"),
+        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, -1.0))), "range"),
+        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, 1e8))), "range"),
+        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, math.nan))), "nan"),
+        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", math.inf, 1.0))), "nan"),
+        (msgpack.packb(_swept_fields(scan=[1.0])), "types"),
+    ],
+)
+def test_a_bad_swept_message_is_a_wire_error(payload: Any, reason: str) -> None:
+    with pytest.raises(WireError) as info:
+        swept_wire.decode(payload)
+    assert info.value.reason == reason
+
+
+def test_the_swept_bounds_themselves_decode() -> None:
+    msg = SWEPT._replace(
+        costs=(0.0, MAX_COST, 5e-324) + (None,) * (BINS - 3),
+        hops=(0, swept_wire.MAX_HOPS, 1) + (0,) * (BINS - 3),
+        scan=(0.0, MAX_DISTANCE, 1.0),
+        request=True,
+    )
+    got = swept_wire.decode(swept_wire.encode(msg), msg.round, msg.seq)
+    assert got == msg
+
+
+def test_hops_go_as_uint8_until_one_passes_255_and_saturate() -> None:
+    small = swept_wire.encode(SWEPT._replace(hops=(0, 0) + (255,) * (BINS - 2)))
+    large = swept_wire.encode(SWEPT._replace(hops=(0, 0) + (256,) * (BINS - 2)))
+    assert len(large) == len(small) + BINS
+    huge = SWEPT._replace(hops=(0, 0) + (10**6,) * (BINS - 2))
+    assert swept_wire.decode(swept_wire.encode(huge), 9, 4).hops[2:] == (swept_wire.MAX_HOPS,) * (BINS - 2)
+
+
+def test_a_swept_message_of_90_beams_is_484_bytes() -> None:
+    assert len(swept_wire.encode(SWEPT)) == 484
+
+
+def _swept_messages() -> st.SearchStrategy[SweptMessage]:
+    """Every swept message a robot may send: costs a node computes, hops, wire_scan beams."""
+    cost = st.one_of(st.none(), st.floats(0.0, MAX_COST))
+    return st.builds(
+        lambda rnd, costs, hops, seq, request, scan: SweptMessage(
+            rnd,
+            tuple(costs),
+            tuple(0 if c is None else h for c, h in zip(costs, hops, strict=True)),
+            seq,
+            request,
+            wire_scan(scan),
+        ),
+        st.integers(0, 10**6),
+        st.lists(cost, min_size=BINS, max_size=BINS),
+        st.lists(st.integers(0, swept_wire.MAX_HOPS), min_size=BINS, max_size=BINS),
+        st.integers(0, 10**6),
+        st.booleans(),
+        st.lists(st.floats(0.0, 1e3), min_size=1, max_size=MAX_BEAMS),
+    )
+
+
+@given(_swept_messages())
+def test_every_swept_message_a_robot_sends_decodes_to_itself(msg: SweptMessage) -> None:
+    assert swept_wire.decode(swept_wire.encode(msg), msg.round, msg.seq) == msg
+
+
+# --- the swept model's report ------------------------------------------------------------------------------
+
+REPORT_STATS = Stats(41, 2, 0, 480, 9000, 1, 3, 1, 0, 2, 0, 1, 12.5, None)
+SWEPT_REPORT = SweptReport(
+    7,
+    40,
+    SM,
+    0.73,
+    1.25,
+    (None, 3.5, 2.25) + (None,) * (BINS - 3),
+    (None, (3, 4), (8, 0)) + (None,) * (BINS - 3),
+    (None, 4, 3) + (None,) * (BINS - 3),
+    (3, 8),
+)
+
+
+def _swept_report(**node: Any) -> bytes:
+    """SWEPT_REPORT's full report with some node fields replaced by raw values."""
+    fields = dict(zip(SweptReport._fields, SWEPT_REPORT, strict=True)) | node
+    head = (SWEPT_REPORT_VERSION, 7, 40, 30, 2, REPORT_STATS)
+    part = [fields[f] for f in ("cls", "gamma", "theta_d", "costs", "next", "hops", "neighbors")]
+    return msgpack.packb([*head, *part], use_bin_type=True)
+
+
+def test_a_swept_report_round_trips_with_its_best_bin_as_the_node() -> None:
+    payload = encode_report(SWEPT_REPORT, changed=30, sense_version=2, stats=REPORT_STATS)
+    assert payload == _swept_report()
+    rep = decode_report(payload, 7)
+    assert rep is not None and rep.swept == SWEPT_REPORT
+    assert rep.node == SWEPT_REPORT.node_report()
+    assert (rep.node.cost, rep.node.next_hop, rep.node.hops) == (2.25, 8, 3)
+    short = encode_report(
+        SWEPT_REPORT._replace(round=44), changed=30, sense_version=2, stats=REPORT_STATS, base=40
+    )
+    again = decode_report(short, 7, rep)
+    assert again is not None and again.round == 44 and again.swept == SWEPT_REPORT
+
+
+def test_a_short_report_applies_only_to_a_full_one_of_its_model() -> None:
+    paper = decode_report(
+        encode_report(SWEPT_REPORT.node_report(), changed=30, sense_version=2, stats=REPORT_STATS), 7
+    )
+    short = encode_report(
+        SWEPT_REPORT._replace(round=44), changed=30, sense_version=2, stats=REPORT_STATS, base=40
+    )
+    assert paper is not None and paper.swept is None and decode_report(short, 7, paper) is None
+
+
+@pytest.mark.parametrize(
+    "node",
+    [
+        {"costs": (1.0,) * (BINS - 1)},
+        {"costs": [1.0] * BINS},
+        {"costs": (math.nan,) + (None,) * (BINS - 1)},
+        {"costs": (-1.0,) + (None,) * (BINS - 1)},
+        {"costs": (True,) + (None,) * (BINS - 1)},
+        {"next": ((3, 4),) + (None,) * (BINS - 1)},  # a next hop on a bin without a cost
+        {"hops": (None,) * BINS},  # a cost without hops
+        {"hops": (None, -1, 3) + (None,) * (BINS - 3)},
+        {"next": (None, (3, BINS), (8, 0)) + (None,) * (BINS - 3)},
+        {"next": (None, (3,), (8, 0)) + (None,) * (BINS - 3)},
+        {"next": (None, (-3, 1), (8, 0)) + (None,) * (BINS - 3)},
+        {"next": (None, (MAX_ROBOTS, 1), (8, 0)) + (None,) * (BINS - 3)},
+        {"cls": "X"},
+        {"gamma": math.inf},
+        {"theta_d": "1"},
+        {"neighbors": (3, -8)},
+    ],
+)
+def test_a_bad_swept_report_is_a_message_error(node: dict[str, Any]) -> None:
+    with pytest.raises(MessageError):
+        decode_report(_swept_report(**node), 7)
 
 
 # --- the mission ------------------------------------------------------------------------------------------

@@ -349,8 +349,21 @@ async def test_a_rogue_event_settles_only_once_the_liar_stands_in_for_its_robot(
     hub = _FakeHub()
     assert await runner.fire_next(hub, Keys("fake"), view, 0.0) == []  # type: ignore[arg-type]
     assert (Keys("fake").control(5), msgpack.packb({"kill": True})) in hub.sent
-    for alive, settled in ((True, False), (False, False), (True, True)):  # before the kill, gone, liar
+    from agent.core.types import NodeReport, SafetyClass
+    from agent.messages import Stats, encode_report
+
+    node = NodeReport(5, 4, SafetyClass.S, 1.0, None, 2.0, 16, 2, (4, 6))
+    liar = encode_report(node, changed=4, sense_version=None, stats=Stats(4, *[0] * 11, None, None))
+    # before the kill, gone, the liar's token, the liar's first report
+    for alive, report, settled in (
+        (True, False, False),
+        (False, False, False),
+        (True, False, False),
+        (True, True, True),
+    ):
         (view.alive.add if alive else view.alive.discard)(5)
+        if report:
+            view.on_report(5, liar, 1.0)
         runner.follow(view)
         assert runner.settled_ok(view, 1.0) is settled
     runner.close_current(view, True)

@@ -143,7 +143,7 @@ def test_a_memory_run_that_does_not_settle_says_so_and_leaves_nothing_stale(tmp_
     args = _run_args("fig5_simple", tmp_path, "--transport", "memory", "--max-rounds", "1")
     assert run_module.run_command(args) == 1
     result = json.loads((tmp_path / "result.json").read_text())
-    assert result["version"] == 3 and result["scenario"] == load_scenario("fig5_simple").name
+    assert result["version"] == 4 and result["scenario"] == load_scenario("fig5_simple").name
     assert result["status"] == NOT_CONVERGED and not result["converged"]
     assert result["reason"] == "the swarm did not settle within --max-rounds 1"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["network.png", "result.json"]

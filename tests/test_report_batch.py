@@ -120,7 +120,8 @@ def test_nothing_is_due_in_a_quiet_round_and_a_change_is_one_row():
 def test_changed_is_the_round_of_the_last_change_of_the_settled_state():
     b = ReportBatcher(0, 9, report_every=100, full_every=100)
     base = [node(i) for i in range(4)]
-    b.encode(0, **columns(base))
+    for r in range(5):
+        b.encode(r, **columns(base))
     later = [
         base[0]._replace(seq=1),
         base[1]._replace(request=True),
@@ -130,6 +131,17 @@ def test_changed_is_the_round_of_the_last_change_of_the_settled_state():
     d = decode_report_batch(b.encode(5, **columns(later)) or b"", 0, 9)
     # a seq flooding or a request is work too; gamma and hops are reported, but are not a change
     assert d.ids.tolist() == [0, 1, 2] and d.changed.tolist() == [5, 5, 0]
+
+
+def test_rounds_skipped_by_a_jump_are_not_quiet_rounds():
+    # A process that started alone at round 0 and jumped to its neighbours' round 90 has run one round
+    # on its state from before: its rows change there, so the judge waits QUIET_ROUNDS past it.
+    b = ReportBatcher(0, 9, report_every=100, full_every=100)
+    alone = [node(i, cost=None) for i in range(3)]
+    b.encode(0, **columns(alone))
+    d = decode_report_batch(b.encode(90, **columns(alone)) or b"", 0, 9)
+    assert d.ids.tolist() == [0, 1, 2] and d.changed.tolist() == [90] * 3
+    assert b.encode(91, **columns(alone)) is None  # and then quiet, as in any round
 
 
 def test_a_neighbour_list_of_the_same_length_that_changed_is_a_row():

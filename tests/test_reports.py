@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.core.types import NodeReport, SafetyClass
+from agent.keys import Keys
 from agent.memnet import MemoryBus
 from agent.messages import NODE_PART, REPORT_VERSION, MessageError, Stats, decode_report, encode_report
 from agent.runtime import Agent, AgentConfig
@@ -234,6 +235,51 @@ def test_the_monitor_ignores_an_older_report():
     assert v.reports[7].round == 44 and v.bad_reports == 0
 
 
+async def test_a_rogues_liar_is_judged_by_its_own_reports_not_its_victims_last(monkeypatch):
+    """The robot's honest agent may run a few rounds past the event before its kill lands: its last
+    report is then quiet for good, and must not count. The liar's neighbours stopped waiting for the
+    robot when its agent went, so its first message may reach them rounds after the round it names:
+    the swarm is settled only quiet rounds past the swarm's round when the liar's first report came."""
+    from deploy.observe import faults
+    from sim_world.events import Rogue
+
+    async def nothing(*args: object, **kwargs: object) -> list[int]:
+        return []
+
+    monkeypatch.setattr(faults, "admin", nothing)
+    monkeypatch.setattr(faults, "fire_event", nothing)
+    v = view()
+    ids = v.world.robot_ids()
+    others = [i for i in ids if i != 3]
+
+    def at(rnd: int, changed: int, only: list[int]) -> None:
+        for i in only:
+            node = NODE._replace(id=i, round=rnd)
+            v.on_report(i, encode_report(node, changed=changed, sense_version=None, stats=STATS), 0.0)
+
+    v.alive = set(ids)
+    at(20, 5, ids)
+    runner = faults.EventRunner([Rogue(3, 0.0)])
+    assert v.converged(runner.floor) and runner.due(v)
+    await runner.fire_next(None, Keys("t"), v, 0.0)  # type: ignore[arg-type]
+    assert runner.floor == 21
+    at(25, 5, ids)  # the victim too: its kill took a few rounds
+    v.alive.discard(3)
+    runner.follow(v)
+    v.alive.add(3)  # the liar's token
+    runner.follow(v)
+    assert not runner.settled_ok(v, 1.0) and not v.converged(runner.floor)  # nothing of the liar yet
+    at(30, 5, others)
+    at(26, 26, [3])  # its first report, of a round the swarm is past
+    runner.follow(v)
+    assert runner.floor == 30 and runner.settled_ok(v, 1.0)
+    at(32, 5, others)
+    at(29, 26, [3])
+    assert not v.converged(runner.floor)  # its neighbours may not have stepped on its word yet
+    at(33, 5, ids)
+    assert v.converged(runner.floor)
+
+
 def test_the_view_parses_the_scenario_once_and_applies_only_new_changes(monkeypatch):
     import deploy.observe.view
     from sim_world.service import world_from_truth
@@ -284,3 +330,19 @@ def test_the_agent_sends_the_short_form_while_its_node_stands():
     for payload in bus.reports.values():  # the latest, a short one, needs the full one before it
         v.on_report(7, payload, 1.0)
     assert v.unresolved_reports == 1
+
+
+def test_an_agent_that_jumped_rounds_counts_its_quiet_rounds_from_the_jump():
+    # A late joiner runs round 0 alone (no route), then jumps to its neighbours' round 90, where it may
+    # not have heard everyone yet: the rounds it skipped are not quiet ones, or a judge would take the
+    # state from before the jump as settled.
+    world = World(load_scenario("fig11a_rotation_penalty"))
+    bus = MemoryBus()
+    agent = Agent(7, world.scenario.mission, bus.transport(7), WorldSensors(world, 7), AgentConfig())
+    sent: list[tuple[int, int]] = []  # (round, changed)
+    bus.on_report = lambda rid, payload: sent.append(tuple(msgpack.unpackb(payload)[2:4]))
+    alone = NODE._replace(cost=None, next_hop=None, hops=None)
+    for r in (0, 1, 2, 90, 91, 92, 93):
+        agent._report(alone._replace(round=r))
+    # reported at the start, every 2 rounds, and QUIET_ROUNDS past the change: past the jump, not round 0
+    assert sent == [(0, 0), (2, 0), (90, 90), (92, 90), (93, 90)]

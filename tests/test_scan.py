@@ -180,6 +180,22 @@ def test_noise_is_seeded_per_robot_and_epoch_clipped_and_leaves_beams_that_saw_n
         assert all(other[r].scan != readings[r].scan for r in world.robot_ids() if true[r] != (1.5,) * 90)
 
 
+def test_the_sensed_scans_are_the_readings_and_a_new_epoch_draws_them_anew():
+    data = random_scenario(6, beams=90, max_range=1.5, noise=0.02)
+    world = World(parse_scenario(data), epoch=3)
+    readings = world.sense_all()
+    assert world.sensed_scans() == {r: readings[r].scan for r in world.robot_ids()}
+    assert world.sensed_scans() != world.true_scans()
+    world.set_epoch(4)  # as the world service of another start drew them
+    assert world.sensed_scans() == {
+        r: s.scan for r, s in World(parse_scenario(data), epoch=4).sense_all().items()
+    }
+    assert world.true_scans() == World(parse_scenario(data)).true_scans()
+    data["sensing"]["scan"]["noise"] = 0.0
+    clean = World(parse_scenario(data), epoch=3)
+    assert clean.sensed_scans() == clean.true_scans()
+
+
 def test_a_robots_noise_does_not_depend_on_the_others():
     world = World(parse_scenario(random_scenario(7, noise=0.05)), epoch=11)
     before = world.sense_all()

@@ -363,6 +363,8 @@ SHIPPED = [
     "fig6_complex",
     "fig8_doors",
     "fig9_arena",
+    "fig9b_wall_openings",
+    "fig9c_slotted_block",
 ]
 
 
@@ -416,6 +418,36 @@ def test_fig8_has_door_events_and_stays_connected_with_upper_door_closed():
     for event in s.events:
         event.apply(world)
         assert s.start in _non_u_reachable(world, s.goal)
+
+
+# Fig. 9/10's second and third environments: per alpha, (SM robots on the path, robots on the path) as
+# docs/scenario-format.md describes the three routes of each
+FIG10_ROUTES = {
+    "fig9b_wall_openings": {0.0: (3, 11), 2.0: (3, 11), 3.0: (2, 12), 4.0: (0, 16), 8.0: (0, 16)},
+    "fig9c_slotted_block": {0.0: (7, 13), 1.0: (7, 13), 1.5: (3, 14), 2.0: (0, 16), 8.0: (0, 16)},
+}
+
+
+@pytest.mark.parametrize("name", sorted(FIG10_ROUTES))
+def test_the_fig10_environments_take_three_routes_and_the_swept_box_fits_along_its_own(name):
+    from dataclasses import replace
+
+    from deploy.experiments.jobs import plan_once
+    from sim_world.carry import swept_reference_carry
+
+    scn = load_scenario(name)
+    assert scn.bounds == (0, 0, 2.6, 2.6) and len(scn.robots) <= 60 and scn.cost.metric is Metric.HOPS
+    lengths = []
+    for alpha, (sm, robots) in FIG10_ROUTES[name].items():
+        result, _ = plan_once(replace(scn, cost=replace(scn.cost, alpha=alpha)))
+        cls = {r["id"]: r["class"] for r in result["robots"]}
+        assert (sum(cls[i] == "SM" for i in result["path"]), len(result["path"])) == (sm, robots), alpha
+        lengths.append(result["path_length"])
+    assert lengths == sorted(lengths)  # the safer the longer
+    data = scn.to_json()
+    data["cost"]["model"] = "swept"
+    _, path, carry = swept_reference_carry(World(parse_scenario(data)))
+    assert path and carry["collision_free"] is True and carry["min_clearance"] > 0.0
 
 
 def test_load_by_file_name_of_shipped():

@@ -10,13 +10,18 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+import sim_world
 from deploy.launch.memory import run_memory
-from sim_world.carry import swept_reference_carry
+from sim_world.carry import carry_block, swept_poses, swept_reference_carry
+from sim_world.generated_worlds import generated_with_path
 from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.swept_reference import plan as swept_plan
 from sim_world.world import World
 
 LEFT, RIGHT = [2, 3, 4, 5], [6, 7, 8, 9]
@@ -83,6 +88,17 @@ def test_fig11a_the_swept_model_takes_the_other_route_collision_free():
     assert ref.cost[path[0]] < paper_result(fig11a_like("paper"))["path_cost"]
 
 
+def test_the_shipped_fig11a_at_alpha_1_tau_1_the_swept_model_takes_the_left_route_collision_free():
+    # Robots 2 and 4 leave the box a few degrees of play only (a heading moved into that gap) and the
+    # box gets from the start past the block's corner into robot 2 only by turning on its way (option C).
+    data = load_scenario("fig11a_rotation_penalty").to_json()
+    data["cost"] |= {"alpha": 1.0, "torque": 1.0, "model": "swept"}
+    ref, path, carry = swept_reference_carry(World(parse_scenario(data)))
+    assert [rid for rid, _ in path] == [0, *LEFT, 1]
+    assert carry["collision_free"] is True and carry["min_clearance"] > 0.0
+    assert ref.move(path[0], path[1]).option == "C"
+
+
 def test_fig11b_the_paper_path_collides_and_the_swept_model_finds_none():
     scn = load_scenario("fig11b_rotation_collision")
     world = World(scn)
@@ -95,14 +111,41 @@ def test_fig11b_the_paper_path_collides_and_the_swept_model_finds_none():
     assert path == [] and carry == {"poses": [], "collision_free": True, "min_clearance": None}
 
 
+def swept_data(data: dict[str, Any], **cost: float) -> dict[str, Any]:
+    return data | {"cost": data.get("cost", {}) | cost | {"model": "swept"}}
+
+
+SHIPPED = sorted(p.stem for p in (Path(sim_world.__file__).parent / "scenarios").glob("*.json"))
+WORLDS = [
+    *((name, lambda name=name: swept_data(load_scenario(name).to_json())) for name in SHIPPED),
+    ("fig11a_at_alpha_1_tau_1", lambda: swept_data(load_scenario("fig11a_rotation_penalty").to_json(), alpha=1.0, torque=1.0)),
+    *((f"generated_60_{seed}", lambda seed=seed: swept_data(generated_with_path(60, seed), alpha=2.0, torque=1.0)) for seed in (1, 2, 3)),
+]  # fmt: skip
+NO_PATH = {"fig11b_rotation_collision"}  # the box cannot turn its narrow L: there is none
+# worlds known to have a swept path from their start (a world added to the folder need not)
+HAS_PATH = {"fig5_simple", "fig6_complex", "fig8_doors", "fig9_arena", "fig11a_rotation_penalty"}
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["fig8_doors", "fig9_arena"])
-def test_the_swept_references_path_is_collision_free_where_the_paper_path_may_hit(name):
-    scn = load_scenario(name)
-    data = scn.to_json()
-    data["cost"]["model"] = "swept"
-    _, path, carry = swept_reference_carry(World(parse_scenario(data)))
-    assert path and carry["collision_free"] is True and carry["min_clearance"] > 0.0
-    if name == "fig9_arena":  # the middle SM gap: the paper's path clips a corner there
-        world = World(scn)
-        assert paper_result(world)["carry"]["collision_free"] is False
+@pytest.mark.parametrize(("name", "data"), WORLDS, ids=[name for name, _ in WORLDS])
+def test_every_swept_path_is_collision_free_on_ground_truth(name: str, data: Callable[[], dict[str, Any]]):
+    """Target 1 of the issue, on every shipped world (and any added to the folder) and on generated
+    ones: the swept reference's path from the start, and from a spread of other robots, carried with
+    the moves as planned, touches no true obstacle."""
+    world = World(parse_scenario(data()))
+    scn = world.scenario
+    ref = swept_plan(world, scn.obj, scn.cost, scn.goal)
+    routed = sorted({rid for rid, _ in ref.cost})
+    starts = [scn.start, *routed[:: max(1, len(routed) // 6)]]
+    paths = [p for p in (ref.path(s) for s in starts) if p]
+    if name in NO_PATH or name in HAS_PATH or name.startswith(("fig11a_at", "generated")):
+        assert bool(ref.path(scn.start)) is (name not in NO_PATH)
+    for path in paths:
+        carry = carry_block(swept_poses(world, path, ref.move, ref.heading), scn.obj, world)
+        assert carry["collision_free"] is True and carry["min_clearance"] >= 0.0, (name, path[0])
+
+
+@pytest.mark.slow
+def test_the_paper_path_clips_a_corner_in_the_arena():
+    # fig9's middle SM gap; the swept reference's path there is collision-free (the test above)
+    assert paper_result(World(load_scenario("fig9_arena")))["carry"]["collision_free"] is False

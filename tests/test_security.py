@@ -297,8 +297,11 @@ def test_live_acl_through_a_tls_router(loopback):
     assert own == ["reading"] and other == []
     assert ("SampleKind.PUT", f"{S}/alive/4") not in alive.items  # robot 3's forged token never arrived
     # only the rightful owners' puts crossed the router (the monitor's own puts reach its own subscriber
-    # without crossing it: a session's local delivery is never filtered)
-    assert sorted(seen.payloads[before:]) == sorted(
+    # without crossing it: a session's local delivery is never filtered). A "warm" put of _until_seen
+    # may still have been on its way at `before`: it is a rightful owner's, and not what is counted.
+    crossed = [(key, payload) for key, payload in seen.payloads[before:] if payload != "warm"]
+    assert all(key in (f"{S}/state/3", f"{S}/state/4") for key, payload in seen.payloads if payload == "warm")
+    assert sorted(crossed) == sorted(
         [(f"{S}/state/3", "own")] * 5 + [(f"{S}/state/4", "own")] * 5 + [(f"{S}/state/4", "monitor-forged")] * 5
         + [(f"{S}/state/3", "end"), (f"{S}/state/4", "end"), (f"{S}/world/mission", "end")]
     )  # fmt: skip

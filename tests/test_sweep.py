@@ -16,6 +16,7 @@ from agent.core.types import CostParams, SafetyClass
 from deploy.cli import main
 from deploy.experiments.jobs import TransportUnavailable, plan_once
 from deploy.experiments.sweep import ALPHA_COLUMNS, DEGREE_COLUMNS, DEGREE_SUMMARY_COLUMNS
+from sim_world.carry import paper_carry, swept_reference_carry
 from sim_world.continuous import continuous_shortest_path
 from sim_world.random_networks import random_network, range_for_degree
 from sim_world.reference import plan
@@ -65,7 +66,7 @@ def read(path):
         return list(csv.DictReader(f))
 
 
-def independent(data: dict, alpha: float, path: list[int]) -> dict:
+def independent(data: dict, alpha: float, path: list[int], tau: float | None = None) -> dict:
     """The reference's optimum and, for `path`, psi, gamma, length and SM count, computed from scratch.
 
     The centralized reference gives classes, gamma and edge costs; scipy's Dijkstra the shortest
@@ -73,6 +74,8 @@ def independent(data: dict, alpha: float, path: list[int]) -> dict:
     differently (theta_d travels as float32), so `path` is the run's own and is checked for optimality.
     """
     data = {**data, "cost": {**data["cost"], "alpha": alpha}}
+    if tau is not None:
+        data["cost"]["torque"] = tau
     scn = parse_scenario(data)
     world = World(scn)
     ref = plan(world, scn.obj, scn.cost, scn.goal)
@@ -127,6 +130,9 @@ def test_alpha_sweep_matches_the_reference_on_a_held_out_world(held_out_file, tm
         for key in ("sm_robots", "path_robots"):
             assert int(row[key]) == want[key], (row["alpha"], key)
         assert row["seed"] == "-1" and row["connected"] == "1" and row["converged"] == "1"
+        assert float(row["tau"]) == 0.3  # the scenario's own
+        world = World(parse_scenario({**data, "cost": {**data["cost"], "alpha": float(row["alpha"])}}))
+        assert float(row["min_clearance"]) == pytest.approx(paper_carry(world, run["path"])["min_clearance"])
         same += want["same_path"]
     assert same >= len(rows) - 1  # only alpha = 0 has equal-cost routes through the SM slot here
     # the world does what it was built for: the slot at low alpha, the way round at high alpha
@@ -134,6 +140,31 @@ def test_alpha_sweep_matches_the_reference_on_a_held_out_world(held_out_file, tm
     assert float(rows[-1]["path_gamma"]) > float(rows[1]["path_gamma"])
     for name in ("alpha.png", "alpha_paths.png", "alpha_paths.json", "sweep.json"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_alpha_sweep_over_tau_matches_the_reference(held_out_file, tmp_path):
+    code = main(["sweep", "alpha", str(held_out_file), "--values", "0,2.5", "--tau", "2,0", "--out",
+                 str(tmp_path), "--jobs", "1", "--quiet"])  # fmt: skip
+    assert code == 0
+    rows = read(tmp_path / "alpha.csv")
+    assert [(float(r["tau"]), float(r["alpha"])) for r in rows] == [
+        (0.0, 0.0),
+        (0.0, 2.5),
+        (2.0, 0.0),
+        (2.0, 2.5),
+    ]
+    entries = json.loads((tmp_path / "alpha_paths.json").read_text())["scenarios"]
+    assert [e["tau"] for e in entries] == [0.0, 2.0]
+    runs = [run for e in entries for run in e["runs"]]
+    data = held_out()
+    for row, run in zip(rows, runs, strict=True):
+        want = independent(data, float(row["alpha"]), run["path"], tau=float(row["tau"]))
+        assert float(row["path_cost"]) == pytest.approx(want["optimum"], rel=1e-6)
+        assert float(row["psi"]) == pytest.approx(want["psi"], rel=1e-9)
+    # the rotation term matters: at alpha 0 and tau 2 the SM moves stop being free
+    assert float(rows[2]["path_cost"]) > float(rows[0]["path_cost"])
+    assert json.loads((tmp_path / "sweep.json").read_text())["taus"] == [0.0, 2.0]
+    assert (tmp_path / "alpha.png").stat().st_size > 0 and (tmp_path / "alpha_paths.png").stat().st_size > 0
 
 
 @pytest.mark.slow
@@ -199,6 +230,8 @@ def test_disconnected_plan_has_psi_zero():
         (["alpha", "fig9_arena", "--values", "1,,2"], "comma-separated alpha values"),
         (["alpha", "fig9_arena", "--values", "nan"], "finite"),
         (["alpha", "fig9_arena", "--seeds", "0"], "positive integer"),
+        (["alpha", "fig9_arena", "--tau", "1,-1"], "tau must be >= 0"),
+        (["alpha", "fig9_arena", "--tau", ""], "comma-separated tau values"),
         (["alpha", "fig9_arena", "--jobs", "two"], "positive integer"),
         (["degree", "fig9_arena", "--degrees", "20:3"], "LO <= HI"),
         (["degree", "fig9_arena", "--degrees", "a:5"], "expected a number for LO"),
@@ -244,3 +277,47 @@ def test_the_transport_is_checked_before_any_plan(tmp_path):
     with pytest.raises(TransportUnavailable, match="unknown transport"):
         plan_once(scn, "carrier-pigeon")
     assert CostParams().alpha == 1.0  # untouched defaults: the sweep replaces alpha per plan only
+
+
+@pytest.mark.slow
+def test_fig8_before_and_after_the_door_closes(tmp_path):
+    from shapely.geometry import LineString, Polygon
+
+    from agent.core.types import Model
+    from deploy.experiments.before_after import draw_before_after, panels
+    from deploy.launch.run import with_model
+    from sim_world.carry import clearances, obstacles, swept_reference_carry
+
+    scn = load_scenario("fig8_doors")
+    upper = Polygon(next(d.polygon for d in scn.doors if d.name == "upper"))
+    drawn = panels(scn, Model.PAPER) + panels(scn, Model.SWEPT)
+    for k, panel in enumerate(drawn):
+        after = k % 2 == 1
+        assert {d.name: d.closed for d in panel.scenario.doors} == {"upper": after, "lower": False}
+        line = LineString([panel.robots[i][:2] for i in panel.path])
+        assert panel.path[0] == scn.start and panel.path[-1] == scn.goal
+        assert line.intersects(upper) is not after  # through the upper door, then round by the lower one
+        clear = clearances(panel.poses, scn.obj, obstacles(panel.scenario, {}), scn.bounds)
+        if k >= 2:  # the swept swarm's box never touches anything, and its path is its reference's
+            assert clear.min() > 0.0
+            _, states, _ = swept_reference_carry(World(with_model(panel.scenario, Model.SWEPT)))
+            assert [rid for rid, _ in states] == panel.path
+    assert draw_before_after(drawn, tmp_path / "fig8.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_a_sweep_plans_the_swept_model_when_asked(tmp_path):
+    code = main(["sweep", "alpha", "fig9b_wall_openings", "--values", "0,8", "--model", "swept", "--out",
+                 str(tmp_path), "--jobs", "1", "--quiet"])  # fmt: skip
+    assert code == 0
+    assert json.loads((tmp_path / "sweep.json").read_text())["model"] == "swept"
+    runs = json.loads((tmp_path / "alpha_paths.json").read_text())["scenarios"][0]["runs"]
+    scn = load_scenario("fig9b_wall_openings")
+    for row, run in zip(read(tmp_path / "alpha.csv"), runs, strict=True):
+        data = scn.to_json()
+        data["cost"]["model"] = "swept"
+        data["cost"]["alpha"] = float(row["alpha"])
+        _, states, _ = swept_reference_carry(World(parse_scenario(data)))
+        assert row["converged"] == "1" and run["path"] == [rid for rid, _ in states]
+        assert float(row["min_clearance"]) > 0.0  # the swept model's box never touches anything
+    assert [int(r["sm_robots"]) for r in read(tmp_path / "alpha.csv")][-1] == 0  # the safe way at alpha 8

@@ -6,6 +6,7 @@ import itertools
 import math
 import random
 
+import numpy as np
 import pytest
 import shapely
 from shapely import affinity
@@ -16,10 +17,16 @@ from agent.core.swept import (
     BINS,
     BLIND,
     HEADINGS,
+    SCREW_STEP,
     Box,
     Move,
+    Moves,
+    Place,
     blocked_headings,
     fits,
+    heading_bins,
+    locate,
+    move_costs,
     move_motion,
     moved_points,
     moves,
@@ -28,9 +35,12 @@ from agent.core.swept import (
     rotation,
     scan_margin,
     scan_points,
+    screw_clear,
     sweep_clear,
     swept_class,
     swept_theta_d,
+    turn_between,
+    wire_scan,
 )
 from agent.core.types import CostParams, Metric, Mission, Model, ObjectSpec, SafetyClass
 from agent.messages import FieldError, cost_from_map, cost_to_map, decode_mission, encode_mission
@@ -80,7 +90,7 @@ def test_fit_means_no_point_in_the_box() -> None:
         pts = _cloud(rng, rng.randint(0, 10), 0.8)
         p = place(tuple(pts), BOX)
         for k in range(BINS):
-            footprint = _shapely_box(BOX, HEADINGS[k])
+            footprint = _shapely_box(BOX, p.headings[k])
             touched = bool(pts) and footprint.intersects(MultiPoint(pts))
             if k in p.fitting:
                 assert not touched
@@ -222,3 +232,159 @@ def test_the_cost_map_carries_the_model_only_when_it_is_not_paper() -> None:
     assert decode_mission(encode_mission(paper)) == paper
     assert b"model" not in encode_mission(paper)
     assert decode_mission(encode_mission(Mission(obj, swept, 3))).cost.model is Model.SWEPT
+
+
+def test_the_wire_scan_is_float32_and_a_rounded_max_range_beam_saw_nothing() -> None:
+    scan = (0.1, 1.9, 0.7, 1.9)
+    wired = wire_scan(scan)
+    assert wired == tuple(float(np.float32(r)) for r in scan) and wired != scan
+    assert wire_scan(wired) == wired
+    pts = scan_points(wired, 1.9)  # 1.9 rounds down in float32, yet it is the range: no hit
+    assert (
+        len(pts) == 2
+        and pts[0] == pytest.approx((0.1, 0.0))
+        and pts[1] == pytest.approx((-0.7, 0.0), abs=1e-7)
+    )
+    assert len(scan_points(scan, 1.9)) == 2
+
+
+def test_a_gap_narrower_than_the_bins_gets_a_heading_at_its_middle() -> None:
+    # two walls 0.22 m either side along x leave the box (half extents 0.45 x 0.2) a few degrees of
+    # play round 0.4 rad, between the uniform bins 1 (0.26) and 2 (0.52)
+    walls = moved_points(_corridor(0.22), 0.0, 0.0, 0.4)
+    p = place(walls, BOX)
+    assert p.gaps is not None and len(p.gaps) == 1
+    lo, hi = p.gaps[0]
+    assert hi - lo < math.pi / BINS and not any(lo < h < hi for h in HEADINGS)
+    assert p.fitting == (2,) and p.headings[2] == pytest.approx((lo + hi) / 2)
+    assert [h for k, h in enumerate(p.headings) if k != 2] == [h for k, h in enumerate(HEADINGS) if k != 2]
+    assert place(walls, BOX) == p  # a function of the points: a neighbour gets the same
+    assert heading_bins(None) == HEADINGS and place((), BOX).headings == HEADINGS
+    assert place(_corridor(0.3), BOX).headings == HEADINGS  # bin 0 lies in that gap already
+
+
+def _screw_gap(pts: list[tuple[float, float]], theta: float, turn: float, dx: float, dy: float) -> float:
+    """The least distance [m] from the points to the box at 4,001 poses along the screw, 0 if touching."""
+    s = np.linspace(0.0, 1.0, 4001)[:, None]
+    th = theta + turn * s
+    q = np.asarray(pts)
+    px, py = q[:, 0] - s * dx, q[:, 1] - s * dy
+    along = np.abs(np.cos(th) * px + np.sin(th) * py) - BOX.a
+    across = np.abs(-np.sin(th) * px + np.cos(th) * py) - BOX.b
+    return float(np.min(np.hypot(along.clip(min=0.0), across.clip(min=0.0))))
+
+
+def test_the_screw_test_is_safe_and_nearly_exact_against_dense_sampling() -> None:
+    rng = random.Random(13)
+    clear = blocked = 0
+    for _ in range(120):
+        theta, turn = rng.uniform(0, math.pi), rng.uniform(-math.pi, math.pi)
+        dx, dy = rng.uniform(-1, 1), rng.uniform(-1, 1)
+        pts = _cloud(rng, rng.randint(1, 3), 1.5)
+        gap = _screw_gap(pts, theta, turn, dx, dy)
+        ok = screw_clear(pts, BOX, theta, turn, dx, dy)
+        if gap == 0.0:
+            assert not ok, (pts, theta, turn, dx, dy)  # never admits a touch
+            blocked += 1
+        elif gap > 2 * SCREW_STEP:
+            assert ok, (pts, theta, turn, dx, dy)  # errs by no more than its step
+            clear += 1
+    assert clear > 20 and blocked > 20
+    assert screw_clear([], BOX, 0.0, 1.0, 1.0, 0.0)
+
+
+def test_a_move_turns_while_translating_only_where_neither_end_lets_it_turn_in_place() -> None:
+    # v sits in a 0.6 m gap of a wall across the way (a door): the box fits there upright only, and
+    # only a screw gets it from u (out in the open, at 45 degrees) through the door's posts
+    door = tuple((x, 0.8) for x in (-1.5 + 0.05 * i for i in range(61)) if abs(x) > 0.3)
+    u = place(door, BOX)
+    v_pts = moved_points(door, 0.0, -0.8, 0.0)  # the same wall seen from v at (0, 0.8)
+    v = place(v_pts, BOX)
+    assert u.turns_freely and v.fitting and not v.turns_freely
+    table = moves(u, v, door, 0.0, 0.8, 0.0, BOX, CostParams(torque=1.0))
+    options = {m.option for row in table for m in row if m is not None}
+    assert options == {"A", "B", "C"}
+    for h, row in enumerate(table):
+        for h2, m in enumerate(row):
+            if m is not None and m.option == "C":
+                assert screw_clear(door, BOX, u.headings[h], m.turn, 0.0, 0.8)
+                assert not sweep_clear(door, BOX, u.headings[h], 0.0, 0.8)  # B's translation hits
+                assert m.cost == pytest.approx(0.8 + abs(m.turn))
+
+
+def test_a_screw_moves_poses_turn_with_the_distance() -> None:
+    poses = move_motion((0.0, 0.0), (1.0, 0.0), Move(1.0, "C", 0.7, 0.2), 0.2)
+    assert poses[0] == pytest.approx((0.0, 0.0, 0.2)) and poses[-1] == pytest.approx((1.0, 0.0, 0.9))
+    assert all(p[2] == pytest.approx(0.2 + 0.7 * p[0]) for p in poses)
+    assert len(poses) == 51  # 0.02 m steps bind here, not 0.035 rad ones
+
+
+def _moves_cell_by_cell(
+    u: Place,
+    v: Place,
+    v_points: tuple[tuple[float, float], ...],
+    dx: float,
+    dy: float,
+    phi: float,
+    box: Box,
+    params: CostParams,
+) -> Moves:
+    """moves() as its docstring reads, one (h, h') at a time: the translations against every point,
+    the screws against the points within the box's reach of the segment, as moves() gives them."""
+    d = 1.0 if params.metric is Metric.HOPS else math.hypot(dx, dy)
+    translation = (1.0 if v.turns_freely else params.alpha) * params.force * d
+    pts = [*u.points, *v_points]
+    reach = math.hypot(box.a, box.b)
+    near = [q for q in pts if _segment_gap(q, dx, dy) <= reach]  # what screw_clear's sampling sees
+    table = []
+    for h in range(BINS):
+        row: list[Move | None] = []
+        for h2 in range(BINS):
+            best: Move | None = None
+            if h in u.fitting and h2 in v.fitting:
+                end = mod_pi(v.headings[h2] + phi)
+                if sweep_clear(pts, box, end, dx, dy):
+                    turn = turn_between(u.gaps, u.bins[h], locate(u.gaps, end))
+                    if turn is not None:
+                        best = Move(translation + params.torque * abs(turn), "A", turn, end)
+                if sweep_clear(pts, box, u.headings[h], dx, dy):
+                    turn = turn_between(v.gaps, locate(v.gaps, u.headings[h] - phi), v.bins[h2])
+                    if turn is not None and (best is None or abs(turn) < abs(best.turn)):
+                        best = Move(translation + params.torque * abs(turn), "B", turn, u.headings[h])
+                if best is None:
+                    short = (end - u.headings[h] + math.pi / 2) % math.pi - math.pi / 2
+                    for turn in (short, short - math.copysign(math.pi, short)):
+                        if turn != 0.0 and screw_clear(near, box, u.headings[h], turn, dx, dy):
+                            best = Move(translation + params.torque * abs(turn), "C", turn, u.headings[h])
+                            break
+            row.append(best)
+        table.append(tuple(row))
+    return tuple(table)
+
+
+def _segment_gap(q: tuple[float, float], dx: float, dy: float) -> float:
+    ll = dx * dx + dy * dy
+    t = 0.0 if ll == 0.0 else min(1.0, max(0.0, (q[0] * dx + q[1] * dy) / ll))
+    return math.hypot(q[0] - t * dx, q[1] - t * dy)
+
+
+def test_moves_equal_the_cell_by_cell_reading_of_their_rules() -> None:
+    rng = random.Random(17)
+    params = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+    seen = set()
+    for _ in range(24):
+        u_pts = tuple(_cloud(rng, rng.randint(0, 8), 1.2))
+        dx, dy, phi = rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(-math.pi, math.pi)
+        v_own = tuple(_cloud(rng, rng.randint(0, 8), 1.2))
+        v_pts = moved_points(v_own, dx, dy, phi)
+        u, v = place(u_pts, BOX), place(v_own, BOX)
+        table = moves(u, v, v_pts, dx, dy, phi, BOX, params)
+        assert table == _moves_cell_by_cell(u, v, v_pts, dx, dy, phi, BOX, params)
+        seen |= {m.option for row in table for m in row if m is not None}
+        # the batch core's costs alone are the very floats of the records, NaN where there is none
+        costs = move_costs(u, v, v_pts, dx, dy, phi, BOX, params)
+        assert costs.shape == (BINS, BINS)
+        assert [[None if math.isnan(c) else c for c in row] for row in costs.tolist()] == [
+            [None if m is None else m.cost for m in row] for row in table
+        ]
+    assert seen == {"A", "B", "C"}

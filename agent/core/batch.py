@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Generic, Protocol, Self, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -121,15 +122,35 @@ class Messages:
         )
 
 
+class EdgeColumns(Protocol):
+    """Message columns, one row per edge: Messages here, SweptColumns in the swept batch core."""
+
+    def copy(self) -> Self: ...
+    def take(self, index: Ints) -> Self: ...
+    def differs(self, other: Self) -> Bools: ...
+
+
+C = TypeVar("C", bound=EdgeColumns)
+
+
 @dataclass
-class Inbox:
+class Inbox(Generic[C]):
     """Per edge: whether robot owner[e] holds a message from neighbour nbr[e], and that message."""
 
     heard: Bools
-    msgs: Messages
+    msgs: C
 
-    def copy(self) -> Inbox:
+    def copy(self) -> Inbox[C]:
         return Inbox(self.heard.copy(), self.msgs.copy())
+
+    def take(self, edges: Ints) -> Inbox[C]:
+        """The inbox of these edges only (their positions, in this order)."""
+        return Inbox(self.heard[edges], self.msgs.take(edges))
+
+    def differs(self, other: Inbox[C]) -> Bools:
+        """Per edge: does robot owner[e] hold something else from nbr[e] than in `other`?"""
+        out: Bools = (self.heard != other.heard) | self.msgs.differs(other.msgs)
+        return out
 
 
 @dataclass
@@ -170,49 +191,31 @@ class Round:
         )
 
 
-def _segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) -> Floats | Ints:
-    """Per segment (CSR starts), the minimum of `values`, `fill` for an empty segment."""
+def segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) -> Floats | Ints:
+    """Per segment (CSR starts) of the first axis, the minimum of `values`, `fill` for an empty segment."""
     # A sentinel at the end keeps every start a valid index (reduceat needs that); it is `fill`, so
     # the last segment's minimum does not change.
-    padded = np.concatenate([values, np.array([fill], dtype=values.dtype)])
+    padded = np.concatenate([values, np.full((1, *values.shape[1:]), fill, dtype=values.dtype)])
     out = np.minimum.reduceat(padded, starts)
     out[empty] = fill
     return out
 
 
-class BatchNodes:
-    """The planner state of K robots (BellmanFordNode's, as arrays). Knows their ids and the mission.
+class Hosted:
+    """What both batch cores (this one and agent/core/batch_swept.py) do alike: the robots they host,
+    by position k in ascending `ids`, with their readings, and the edges of those readings (CSR: robot
+    k's are off[k]..off[k+1] of owner and nbr). The per-robot state arrays named in `state` keep their
+    rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""
 
-    `set_reading` gives a robot its (new) reading; robots join with `add` and leave with `remove`
-    (keeping everyone else's state); `step` runs one round for all of them.
-    """
-
-    def __init__(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
-        self.mission = mission
-        self.rule = rule
+    def __init__(self, ids: Iterable[int], state: tuple[str, ...]) -> None:
         self.ids: Ints = np.array(sorted(set(ids)), np.int64)
-        k = len(self.ids)
-        self.seq: Ints = np.zeros(k, np.int64)
-        # the feasibility distance (seq, cost, hops); has_fd False until the first route
-        self.has_fd: Bools = np.zeros(k, bool)
-        self.fd_seq: Ints = np.zeros(k, np.int64)
-        self.fd_cost: Floats = np.zeros(k)
-        self.fd_hops: Ints = np.zeros(k, np.int64)
+        self._state_names = state
         self._readings: dict[int, SensorReading] = {}
         self._built = False
-        self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
-        self._by_sender: tuple[Ints, Ints] | None = None  # edges ordered by neighbour, and those ids
-        self.is_goal: Bools = np.zeros(0, bool)
-        # per robot, from its reading
-        self.cls: Codes = np.zeros(0, np.int8)
-        self.gamma: Floats = np.zeros(0)
-        self.theta: Floats = np.zeros(0)
         # edges (CSR)
         self.off: Ints = np.zeros(1, np.int64)
         self.owner: Ints = np.zeros(0, np.int64)  # position of the robot an edge belongs to
         self.nbr: Ints = np.zeros(0, np.int64)  # the neighbour's id
-        self.range: Floats = np.zeros(0)
-        self.rel_heading: Floats = np.zeros(0)
 
     # --- membership and readings ----------------------------------------------------------------------
 
@@ -242,20 +245,74 @@ class BatchNodes:
     def _remap(self, ids: Ints) -> None:
         keep = np.isin(ids, self.ids)
         old = np.searchsorted(self.ids, ids[keep])
-        for name, fill in (("seq", 0), ("has_fd", False), ("fd_seq", 0), ("fd_cost", 0.0), ("fd_hops", 0)):
+        for name in self._state_names:
             was = getattr(self, name)
-            new = np.full(len(ids), fill, dtype=was.dtype)
+            new = np.zeros((len(ids), *was.shape[1:]), dtype=was.dtype)
             new[keep] = was[old]
             setattr(self, name, new)
         self.ids = ids
+        self._forget()
+
+    def _forget(self) -> None:
+        """The readings or the robots changed: whatever was worked out from them is stale."""
+        self._built = False
+
+    def _check_readings(self) -> None:
+        missing = [int(r) for r in self.ids if int(r) not in self._readings]
+        if missing:
+            raise ValueError(f"no reading for robots {missing[:5]}")
+
+    def _build(self) -> None:
+        raise NotImplementedError
+
+    def edges(self) -> tuple[Ints, Ints]:
+        """(owner position, neighbour id) of every edge, for callers that gather an inbox."""
+        if not self._built:
+            self._build()
+        return self.owner, self.nbr
+
+    def neighbors_of(self, k: int) -> tuple[int, ...]:
+        if not self._built:
+            self._build()
+        return tuple(self.nbr[self.off[k] : self.off[k + 1]].tolist())
+
+
+class BatchNodes(Hosted):
+    """The planner state of K robots (BellmanFordNode's, as arrays). Knows their ids and the mission.
+
+    `set_reading` gives a robot its (new) reading; robots join with `add` and leave with `remove`
+    (keeping everyone else's state); `step` runs one round for all of them.
+    """
+
+    def __init__(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
+        super().__init__(ids, ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops"))
+        self.mission = mission
+        self.rule = rule
+        k = len(self.ids)
+        self.seq: Ints = np.zeros(k, np.int64)
+        # the feasibility distance (seq, cost, hops); has_fd False until the first route
+        self.has_fd: Bools = np.zeros(k, bool)
+        self.fd_seq: Ints = np.zeros(k, np.int64)
+        self.fd_cost: Floats = np.zeros(k)
+        self.fd_hops: Ints = np.zeros(k, np.int64)
+        self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
+        self._by_sender: tuple[Ints, Ints] | None = None  # edges ordered by neighbour, and those ids
+        self.is_goal: Bools = np.zeros(0, bool)
+        # per robot, from its reading
+        self.cls: Codes = np.zeros(0, np.int8)
+        self.gamma: Floats = np.zeros(0)
+        self.theta: Floats = np.zeros(0)
+        # per edge
+        self.range: Floats = np.zeros(0)
+        self.rel_heading: Floats = np.zeros(0)
+
+    def _forget(self) -> None:
         self._built = False
         self._memo = None
 
     def _build(self) -> None:
         """Per-robot and per-edge arrays from the readings (whenever one changed)."""
-        missing = [int(r) for r in self.ids if int(r) not in self._readings]
-        if missing:
-            raise ValueError(f"no reading for robots {missing[:5]}")
+        self._check_readings()
         obj = self.mission.obj
         k = len(self.ids)
         cls = np.zeros(k, np.int8)
@@ -289,20 +346,9 @@ class BatchNodes:
         self._memo = None
         self._by_sender = None
 
-    def edges(self) -> tuple[Ints, Ints]:
-        """(owner position, neighbour id) of every edge, for callers that gather an Inbox."""
-        if not self._built:
-            self._build()
-        return self.owner, self.nbr
-
-    def neighbors_of(self, k: int) -> tuple[int, ...]:
-        if not self._built:
-            self._build()
-        return tuple(self.nbr[self.off[k] : self.off[k + 1]].tolist())
-
     # --- one round --------------------------------------------------------------------------------------
 
-    def step(self, inbox: Inbox) -> Round:
+    def step(self, inbox: Inbox[Messages]) -> Round:
         """One round for every robot from its inbox (per edge, in the order of edges()).
 
         Like BellmanFordNode.step's memo: a robot whose inbox and state are those of the previous
@@ -314,15 +360,15 @@ class BatchNodes:
         moved = None
         if memo is not None and memo.inbox is not None:
             moved = np.zeros(len(self.ids), bool)
-            moved[self.owner[_edges_differ(inbox, memo.inbox)]] = True
+            moved[self.owner[inbox.differs(memo.inbox)]] = True
 
         # A copy: callers refill their inbox arrays in place.
-        def gather(edges: Ints | None) -> Inbox:
-            return inbox if edges is None else _take_inbox(inbox, edges)
+        def gather(edges: Ints | None) -> Inbox[Messages]:
+            return inbox if edges is None else inbox.take(edges)
 
         return self._round(moved, gather, inbox.copy())
 
-    def step_held(self, held: Inbox, changed: Ints | None) -> Round:
+    def step_held(self, held: Inbox[Messages], changed: Ints | None) -> Round:
         """One round when every robot holds the same from each sender (a packed process): `held` is
         indexed by sender id, not by edge, and `changed` names the senders whose row may differ from
         what `held` said at the previous step_held (None: any). Only the robots that hear one of those
@@ -335,28 +381,23 @@ class BatchNodes:
             moved = np.zeros(len(self.ids), bool)
             moved[self.owner[self._edges_from(changed)]] = True
 
-        def gather(edges: Ints | None) -> Inbox:
+        def gather(edges: Ints | None) -> Inbox[Messages]:
             nbr = self.nbr if edges is None else self.nbr[edges]
-            return Inbox(held.heard[nbr], held.msgs.take(nbr))
+            return held.take(nbr)
 
         return self._round(moved, gather, None)
 
     def _edges_from(self, senders: Ints) -> Ints:
         """The edges whose neighbour is one of `senders`."""
         if self._by_sender is None:
-            order = np.argsort(self.nbr, kind="stable")
-            self._by_sender = (order, self.nbr[order])
-        order, ordered = self._by_sender
-        senders = np.unique(senders)
-        lo = np.searchsorted(ordered, senders, side="left")
-        hi = np.searchsorted(ordered, senders, side="right")
-        counts = hi - lo
-        starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
-        picked: Ints = order[starts + np.arange(int(counts.sum()), dtype=np.int64)]
-        return picked
+            self._by_sender = by_sender(self.nbr)
+        return edges_from(self._by_sender, senders)
 
     def _round(
-        self, moved: Bools | None, gather: Callable[[Ints | None], Inbox], keep: Inbox | None
+        self,
+        moved: Bools | None,
+        gather: Callable[[Ints | None], Inbox[Messages]],
+        keep: Inbox[Messages] | None,
     ) -> Round:
         """The round for every robot: all computed (moved None), or only the robots whose inbox moved
         or whose state did since the previous round, the others saying what they said then."""
@@ -388,17 +429,39 @@ class BatchNodes:
             edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
             return _Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
                           self.nbr, self.range, self.rel_heading, edges)  # fmt: skip
-        degree = self.off[robots + 1] - self.off[robots]
-        off = np.zeros(len(robots) + 1, np.int64)
-        np.cumsum(degree, out=off[1:])
-        owner = np.repeat(np.arange(len(robots), dtype=np.int64), degree)
-        edges = (self.off[robots][owner] + (np.arange(off[-1], dtype=np.int64) - off[:-1][owner])).astype(
-            np.int64
-        )
+        off, owner, edges = sub_edges(self.off, robots)
         return _Frame(
             self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
             state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges], edges,
         )  # fmt: skip
+
+
+def by_sender(nbr: Ints) -> tuple[Ints, Ints]:
+    """The edges ordered by neighbour id, and those ids: what edges_from looks senders up in."""
+    order = np.argsort(nbr, kind="stable")
+    return order, nbr[order]
+
+
+def edges_from(ordered_by_sender: tuple[Ints, Ints], senders: Ints) -> Ints:
+    """The edges (by_sender of their neighbour ids) whose neighbour is one of `senders`."""
+    order, ordered = ordered_by_sender
+    senders = np.unique(senders)
+    lo = np.searchsorted(ordered, senders, side="left")
+    hi = np.searchsorted(ordered, senders, side="right")
+    counts = hi - lo
+    starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
+    picked: Ints = order[starts + np.arange(int(counts.sum()), dtype=np.int64)]
+    return picked
+
+
+def sub_edges(off: Ints, robots: Ints) -> tuple[Ints, Ints, Ints]:
+    """The CSR of the robots at positions `robots` alone: (off, owner, the edges' old positions)."""
+    degree = off[robots + 1] - off[robots]
+    sub = np.zeros(len(robots) + 1, np.int64)
+    np.cumsum(degree, out=sub[1:])
+    owner = np.repeat(np.arange(len(robots), dtype=np.int64), degree)
+    edges = (off[robots][owner] + (np.arange(sub[-1], dtype=np.int64) - sub[:-1][owner])).astype(np.int64)
+    return sub, owner, edges
 
 
 @dataclass
@@ -439,7 +502,7 @@ class _State:
 
 @dataclass
 class _Memo:
-    inbox: Inbox | None  # of step(); None after step_held(), whose caller says what changed
+    inbox: Inbox[Messages] | None  # of step(); None after step_held(), whose caller says what changed
     before: _State
     after: _State
     out: Round
@@ -449,16 +512,6 @@ def same_floats(a: Floats, b: Floats) -> Bools:
     """a == b elementwise, NaN (None) equal to NaN."""
     out: Bools = (a == b) | (np.isnan(a) & np.isnan(b))
     return out
-
-
-def _edges_differ(a: Inbox, b: Inbox) -> Bools:
-    """Per edge: does robot owner[e] hold something else from nbr[e] than last round?"""
-    out: Bools = (a.heard != b.heard) | a.msgs.differs(b.msgs)
-    return out
-
-
-def _take_inbox(inbox: Inbox, edges: Ints) -> Inbox:
-    return Inbox(inbox.heard[edges], inbox.msgs.take(edges))
 
 
 @dataclass
@@ -500,7 +553,7 @@ class _Frame:
             w[both] = minor[both] + tau * gap
         return w, exists
 
-    def round(self, inbox: Inbox, mission: Mission, rule: Rule) -> Round:
+    def round(self, inbox: Inbox[Messages], mission: Mission, rule: Rule) -> Round:
         k = len(self.cls)
         st = self.state
         m, heard = inbox.msgs, inbox.heard
@@ -563,11 +616,11 @@ class _Frame:
         """node._pick per robot: the cheapest eligible offer, ties (within TIE_RELATIVE) to the fewest
         hops, then the lowest neighbour id. Returns (cost, hops, next hop, seq, has one)."""
         k = len(self.cls)
-        lowest = _segment_min(np.where(eligible, offer, np.inf), starts, empty, np.inf)
+        lowest = segment_min(np.where(eligible, offer, np.inf), starts, empty, np.inf)
         bound = lowest + np.abs(lowest) * TIE_RELATIVE
         within = eligible & (offer <= bound[self.owner])
         key = np.where(within, o_hops * _ID_SPAN + self.nbr, np.iinfo(np.int64).max)
-        best = _segment_min(key, starts, empty, np.iinfo(np.int64).max)
+        best = segment_min(key, starts, empty, np.iinfo(np.int64).max)
         chosen = np.flatnonzero(within & (key == best[self.owner]))
         at = self.owner[chosen]
         cost, hops, nxt, seq = np.zeros(k), np.zeros(k, np.int64), np.full(k, NONE), np.zeros(k, np.int64)
@@ -628,7 +681,7 @@ class _Frame:
         return request
 
 
-def inbox_of(nodes: BatchNodes, held: Mapping[int, Mapping[int, StateMessage]]) -> Inbox:
+def inbox_of(nodes: BatchNodes, held: Mapping[int, Mapping[int, StateMessage]]) -> Inbox[Messages]:
     """The Inbox of `held` (robot id -> {neighbour id -> message}), for tests and small callers."""
     owner, nbr = nodes.edges()
     ids = nodes.ids

@@ -13,7 +13,28 @@ The geometry, with the box inflated by the scan's margin m on every side (half e
   closed form, and a robot's blocked set is their union;
 - a rotation in place from a to b must sweep an arc free of blocked headings, and costs its length;
 - a translation at heading theta from u to v must leave the box swept along the segment (a convex
-  hexagon: the Minkowski sum of box and segment) free of u's and v's points.
+  hexagon: the Minkowski sum of box and segment) free of u's and v's points;
+- a screw (option C: the box turns while it translates, linearly with the distance) is checked at
+  samples close enough that no point moves more than SCREW_STEP relative to the box between two, with
+  the box grown by that much (screw_clear).
+
+Each robot's BINS headings are the uniform k * pi / BINS except where a free gap narrower than the
+bin spacing holds none of them: then the nearest blocked bin is moved to the gap's middle
+(heading_bins). In a corridor that leaves the box a few degrees of play, or a door it just fits
+through, the robot holds a heading at all only so.
+
+Why an admitted plan does not touch what the robots cannot see. A real obstacle within range meets
+the beams' rays; if a wall's part between two adjacent beams pokes in closer than both hits, it is
+within the chord the two beams leave open at its range, at most R sin(pi/B) for range R, and noise
+shortens a beam by more than 3 sigma rarely: every test runs against the box inflated by that margin
+(scan_margin) on every side. Each test of a state or a move is exact for the inflated box (the blocked
+arcs in closed form, the translation's hexagon by its slab test) or errs toward refusing (the
+screw's samples), so an admitted pose is clear of every seen point by the margin, and of the unseen
+wall between them. Choosing which headings a robot holds (heading_bins) changes nothing of this: a
+moved bin is tested like any other. What it does assume: walls, not posts thinner than the gap
+between two beams, and that what the box sweeps along a move lies within range of u's or v's scan
+(the default R = comm_range + MaxDim/2 gives that for any two neighbours). The target of the issue, every planned path collision-free on ground truth, is checked on every shipped
+world and on generated ones (tests/test_section5.py).
 docs/scenario-format.md ("The swept model") states the rules for users.
 """
 
@@ -21,17 +42,22 @@ from __future__ import annotations
 
 import itertools
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
+import numpy.typing as npt
+
 from agent.core.classify import theta_d as paper_theta_d
 from agent.core.geometry import delta, mod_pi
-from agent.core.types import CostParams, Metric, ObjectSpec, SafetyClass
+from agent.core.types import CostParams, Metric, NeighborObs, ObjectSpec, SafetyClass, SensorReading
 
 BINS = 12  # H: heading bins over [0, pi)
 BIN_WIDTH = math.pi / BINS  # [rad]
-HEADINGS = tuple(k * BIN_WIDTH for k in range(BINS))  # h_k [rad] in the robot's own frame
+# The uniform bins k * pi / BINS [rad, own frame]: a place's headings (Place.headings) start from them.
+HEADINGS = tuple(k * BIN_WIDTH for k in range(BINS))
 
 Point = tuple[float, float]  # [m] in one robot's own frame
 Interval = tuple[float, float]  # [rad] a closed arc of headings lo <= hi within [0, pi]
@@ -41,6 +67,16 @@ def scan_margin(beams: int, max_range: float, noise: float) -> float:
     """[m] how far the box is inflated on every side: a wall between two adjacent beams can come no
     closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
     return (max_range * math.sin(math.pi / beams) if beams else 0.0) + 3.0 * noise
+
+
+def reading_box(reading: SensorReading, obj: ObjectSpec) -> Box:
+    """The object inflated by the margin of this reading's scan: the box a robot plans with."""
+    return Box.inflated(obj, scan_margin(len(reading.scan), reading.scan_range, reading.scan_noise))
+
+
+def neighbour_pose(nb: NeighborObs) -> tuple[float, float, float]:
+    """A neighbour's position (dx, dy) [m] and heading phi [rad] in our frame, from our reading of it."""
+    return nb.range * math.cos(nb.bearing), nb.range * math.sin(nb.bearing), nb.rel_heading
 
 
 @dataclass(frozen=True)
@@ -60,16 +96,23 @@ class Box:
 BLIND: tuple[Point, ...] = ((0.0, 0.0),)
 
 
+def wire_scan(scan: Sequence[float]) -> tuple[float, ...]:
+    """The beams [m] as the swept message carries them: each rounded to the nearest float32. A robot
+    plans its own place from these too, and so does the reference, so that a sender, its receivers and
+    the reference all see the very same numbers."""
+    return tuple(struct.unpack(f"<{len(scan)}f", struct.pack(f"<{len(scan)}f", *scan)))
+
+
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
     """The obstacle points of one scan in the scanning robot's frame: every beam that hit something
-    (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing); BLIND without a scan."""
+    (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing, also once rounded by
+    wire_scan); BLIND without a scan."""
     if not scan:
         return BLIND
     n = len(scan)
     step = 2.0 * math.pi / n
-    return tuple(
-        (r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < max_range
-    )
+    limit = min(max_range, wire_scan((max_range,))[0])
+    return tuple((r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < limit)
 
 
 def moved_points(points: Sequence[Point], dx: float, dy: float, phi: float) -> tuple[Point, ...]:
@@ -171,28 +214,65 @@ def rotation(blocked: Sequence[Interval], start: float, end: float) -> float | N
     return turn_between(gaps, locate(gaps, start), locate(gaps, end))
 
 
+def sweeps_clear(
+    points: npt.ArrayLike, box: Box, thetas: Sequence[float], dx: float, dy: float
+) -> list[bool]:
+    """For each heading theta: True if the box at theta, translated from the origin to (dx, dy),
+    touches none of the points (rows x, y). Point q is inside the swept hexagon iff some t in [0, 1]
+    puts q - t*(dx, dy) inside the box: on each of the box's axes the t that do form an interval (all
+    of them, or none, where the segment runs across that axis), and q is inside iff these meet in [0, 1]."""
+    q = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(q) == 0:
+        return [True] * len(thetas)
+    c = np.array([math.cos(t) for t in thetas])[:, None]
+    s = np.array([math.sin(t) for t in thetas])[:, None]
+    x, y = q[:, 0], q[:, 1]
+    lo, hi = np.zeros((len(thetas), len(q))), np.ones((len(thetas), len(q)))
+    inside = np.ones((len(thetas), len(q)), dtype=bool)
+    # the points and the segment in each box's frame, axis by axis
+    for qq, e, half in ((c * x + s * y, c * dx + s * dy, box.a), (-s * x + c * y, -s * dx + c * dy, box.b)):
+        moving = e != 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (qq - half) / e, (qq + half) / e
+        lo = np.where(moving, np.maximum(lo, np.minimum(t1, t2)), lo)
+        hi = np.where(moving, np.minimum(hi, np.maximum(t1, t2)), hi)
+        inside &= moving | (np.abs(qq) <= half)
+    clear: list[bool] = np.logical_not(np.any(inside & (lo <= hi), axis=1)).tolist()
+    return clear
+
+
 def sweep_clear(points: Sequence[Point], box: Box, theta: float, dx: float, dy: float) -> bool:
     """True if the box at heading theta, translated from the origin to (dx, dy), touches none of the
-    points: point q is inside the swept hexagon iff some t in [0, 1] puts q - t*(dx, dy) inside the box."""
-    c, s = math.cos(theta), math.sin(theta)
-    ex, ey = c * dx + s * dy, -s * dx + c * dy  # the segment in the box's frame
-    a, b = box.a, box.b
-    for x, y in points:
-        qx, qy = c * x + s * y, -s * x + c * y
-        lo, hi = 0.0, 1.0
-        for q, e, half in ((qx, ex, a), (qy, ey, b)):
-            if e == 0.0:
-                if abs(q) > half:
-                    lo, hi = 1.0, 0.0
-                    break
-                continue
-            t1, t2 = (q - half) / e, (q + half) / e
-            if t1 > t2:
-                t1, t2 = t2, t1
-            lo, hi = max(lo, t1), min(hi, t2)
-            if lo > hi:
-                break
-        if lo <= hi:
+    points (sweeps_clear for one heading)."""
+    return sweeps_clear(points, box, (theta,), dx, dy)[0]
+
+
+# [m] how far a point may move relative to the turning box between two of screw_clear's samples
+SCREW_STEP = 0.005
+
+
+def screw_clear(points: npt.ArrayLike, box: Box, theta: float, turn: float, dx: float, dy: float) -> bool:
+    """True if the box, its centre going from the origin to (dx, dy) while its heading turns linearly
+    from theta by turn [rad], touches none of the points. Checked at samples so close that no point
+    moves more than SCREW_STEP relative to the box between two, against the box grown by that much:
+    a point inside the box between two samples is inside the grown box at the nearer one, so the test
+    errs only on the safe side."""
+    q = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(q) == 0:
+        return True
+    # |q - s*(dx, dy)| is convex in s: its largest value is at one end
+    farthest = float(np.max(np.maximum(np.hypot(q[:, 0], q[:, 1]), np.hypot(q[:, 0] - dx, q[:, 1] - dy))))
+    speed = math.hypot(dx, dy) + abs(turn) * farthest  # [m] per unit s, for any point in the box frame
+    n = max(1, math.ceil(speed / (2.0 * SCREW_STEP)))
+    grow = speed / (2.0 * n)  # <= SCREW_STEP: a point is within this of where it is at the nearest sample
+    s = np.linspace(0.0, 1.0, n + 1)
+    # every 16th sample first: most screws that fail, fail there, and a touch at any sample is one
+    for part in (s[::16], s[np.arange(n + 1) % 16 != 0]):
+        k = part[:, None]
+        th = theta + turn * k
+        c, sn = np.cos(th), np.sin(th)
+        px, py = q[:, 0] - k * dx, q[:, 1] - k * dy
+        if np.any((np.abs(c * px + sn * py) <= box.a + grow) & (np.abs(-sn * px + c * py) <= box.b + grow)):
             return False
     return True
 
@@ -204,6 +284,7 @@ class Place:
     points: tuple[Point, ...]
     blocked: tuple[Interval, ...]
     gaps: Gaps
+    headings: tuple[float, ...]  # [rad] in [0, pi), own frame: bin k's heading (heading_bins)
     fitting: tuple[int, ...]  # the heading bins at which the box fits
     bins: tuple[Where, ...]  # each bin located among the gaps
 
@@ -213,11 +294,32 @@ class Place:
         return not self.blocked
 
 
+def heading_bins(gaps: Gaps) -> tuple[float, ...]:
+    """The headings [rad, own frame, in [0, pi)] of a place's BINS bins: the uniform ones, except that
+    every free gap holding none of them gets one, the nearest bin that lies in no gap (blocked anyway)
+    moved to the gap's middle, gaps taken in order, ties to the lower bin. Only gaps narrower than
+    the bin spacing can hold no uniform bin, and without this a robot between two walls that leave the
+    box a few degrees of play would hold no heading at all. A function of the free gaps alone, so that
+    a neighbour computes the same from the same beams."""
+    if not gaps:
+        return HEADINGS
+    headings = list(HEADINGS)
+    spare = [k for k, h in enumerate(HEADINGS) if locate(gaps, h) is None]
+    for lo, hi in gaps:
+        if spare and not any(locate(((lo, hi),), h) is not None for h in HEADINGS):
+            middle = mod_pi((lo + hi) / 2.0)
+            k = min(spare, key=lambda j: (delta(HEADINGS[j], middle), j))
+            spare.remove(k)
+            headings[k] = middle
+    return tuple(headings)
+
+
 def place(points: tuple[Point, ...], box: Box) -> Place:
     blocked = blocked_headings(points, box)
     gaps = free_gaps(blocked)
-    bins = tuple(locate(gaps, h) for h in HEADINGS)
-    return Place(points, blocked, gaps, tuple(k for k in range(BINS) if bins[k] is not None), bins)
+    headings = heading_bins(gaps)
+    bins = tuple(locate(gaps, h) for h in headings)
+    return Place(points, blocked, gaps, headings, tuple(k for k in range(BINS) if bins[k] is not None), bins)
 
 
 def swept_class(p: Place) -> SafetyClass:
@@ -233,19 +335,77 @@ def swept_theta_d(p: Place, obstacle_bearing: float) -> float | None:
     if swept_class(p) is not SafetyClass.SM:
         return None
     wall = paper_theta_d(obstacle_bearing)
-    return min((HEADINGS[k] for k in p.fitting), key=lambda h: (delta(h, wall), h))
+    return min((p.headings[k] for k in p.fitting), key=lambda h: (delta(h, wall), h))
 
 
 class Move(NamedTuple):
     """An admissible move (u, h) -> (v, h'): its cost and how it goes."""
 
     cost: float
-    option: str  # "A": turn at u, then translate; "B": translate, then turn at v
-    turn: float  # [rad] signed rotation in place (counter-clockwise positive), |turn| is charged
-    heading: float  # [rad] the translation's heading, in u's frame
+    # "A": turn at u, then translate; "B": translate, then turn at v; "C": turn while translating
+    option: str
+    turn: float  # [rad] signed rotation (counter-clockwise positive), |turn| is charged
+    heading: float  # [rad] the translation's heading (C: at its start), in u's frame
 
 
 Moves = tuple[tuple[Move | None, ...], ...]  # [h][h'] for every bin pair
+
+
+class _Cells(NamedTuple):
+    """What moves() works out for every (h, h') cell of one edge at once, before any cell's record."""
+
+    cost: npt.NDArray[np.float64]  # [h][h'] of A or B, where `admitted`
+    turn: npt.NDArray[np.float64]  # [h][h'] [rad] the signed rotation of that option
+    by_b: npt.NDArray[np.bool_]  # [h][h'] B rather than A
+    admitted: npt.NDArray[np.bool_]  # [h][h'] A or B admitted
+    at_u: list[float]  # [h'] v's bin h' in u's frame [rad]
+    near: npt.NDArray[np.float64]  # the points a box on the edge can meet
+    translation: float  # c * F * d
+    torque: float
+
+
+def _cells(
+    u: Place,
+    v: Place,
+    v_points: Sequence[Point],
+    dx: float,
+    dy: float,
+    phi: float,
+    box: Box,
+    params: CostParams,
+) -> _Cells | None:
+    """moves()' options A and B for every cell as arrays; None where no move passes at all."""
+    d = 1.0 if params.metric is Metric.HOPS else math.hypot(dx, dy)
+    c = 1.0 if v.turns_freely else params.alpha
+    translation = c * params.force * d
+    near = _near(u.points, v_points, dx, dy, box)
+    if near is None:
+        return None
+    # Where each turn starts or ends among the free gaps, and which translations are clear, once per
+    # edge: a None rules a whole column (option A, by h') or row (option B, by h) out.
+    at_u = [mod_pi(h2 + phi) for h2 in v.headings]  # h' in u's frame
+    clear = sweeps_clear(
+        near, box, [at_u[h2] for h2 in v.fitting] + [u.headings[h] for h in u.fitting], dx, dy
+    )
+    ends_at_u: list[Where] = [None] * BINS  # option A: turn at u into h', translate at it
+    for h2, ok in zip(v.fitting, clear, strict=False):
+        ends_at_u[h2] = locate(u.gaps, at_u[h2]) if ok else None
+    starts_at_v: list[Where] = [None] * BINS  # option B: translate at h, turn at v from it
+    for h, ok in zip(u.fitting, clear[len(v.fitting) :], strict=True):
+        starts_at_v[h] = locate(v.gaps, u.headings[h] - phi) if ok else None
+    # every (h, h') at once: A turns in u's gap from h to h', B in v's from h to h'
+    ug, ut = _located(u.bins)
+    eg, et = _located(ends_at_u)
+    sg, st = _located(starts_at_v)
+    vg, vt = _located(v.bins)
+    a_ok = (ug[:, None] >= 0) & (ug[:, None] == eg[None, :])
+    b_ok = (sg[:, None] >= 0) & (sg[:, None] == vg[None, :])
+    turn_a = _turns(u.gaps, et[None, :] - ut[:, None])
+    turn_b = _turns(v.gaps, vt[None, :] - st[:, None])
+    use_b = b_ok & (~a_ok | (np.abs(turn_b) < np.abs(turn_a)))
+    turn = np.where(use_b, turn_b, turn_a)
+    cost = translation + params.torque * np.abs(turn)
+    return _Cells(cost, turn, use_b, a_ok | b_ok, at_u, near, translation, params.torque)
 
 
 def moves(
@@ -262,47 +422,142 @@ def moves(
     u's and v_points being v's points turned into u's frame (moved_points).
 
     (A) turns at u from h to h' + phi and translates at that heading; (B) translates at h and turns at
-    v from h - phi to h'. A move is admitted if either is; its cost is c*F*d + tau*|turn| of the one
-    that turns less (A on a tie), with c = alpha unless the object can turn all round at v.
+    v from h - phi to h'; (C), only where neither A nor B is admitted, turns from h to h' + phi while
+    it translates, the shorter way round or else the longer (screw_clear). A move is admitted if one
+    is; its cost is c*F*d + tau*|turn| of the one that turns less (A, then B, on a tie), with
+    c = alpha unless the object can turn all round at v. C is what gets the box past a corner into a
+    robot where it fits at a few headings only, none of them clear of the corner (a door in a wall).
     """
-    d = 1.0 if params.metric is Metric.HOPS else math.hypot(dx, dy)
-    c = 1.0 if v.turns_freely else params.alpha
-    translation = c * params.force * d
-    # Only points near the segment can meet a swept box: the rest is skipped for all 24 headings.
-    reach = math.hypot(box.a, box.b)
-    near = [q for q in (*u.points, *v_points) if _segment_distance(q, dx, dy) <= reach]
-    # Where each turn starts or ends among the free gaps, and which translations are clear, once per
-    # edge: a None or False rules a whole column (option A, by h') or row (option B, by h) out.
-    at_u = [mod_pi(h2 + phi) for h2 in HEADINGS]  # h' in u's frame
-    ends_at_u = [
-        locate(u.gaps, at_u[h2])
-        if v.bins[h2] is not None and sweep_clear(near, box, at_u[h2], dx, dy)
-        else None
-        for h2 in range(BINS)
-    ]  # option A: turn at u into h', translate at it
-    starts_at_v = [
-        locate(v.gaps, HEADINGS[h] - phi)
-        if u.bins[h] is not None and sweep_clear(near, box, HEADINGS[h], dx, dy)
-        else None
-        for h in range(BINS)
-    ]  # option B: translate at h, turn at v from it
-    torque = params.torque
+    cells = _cells(u, v, v_points, dx, dy, phi, box, params)
+    if cells is None:
+        return _NO_MOVES
+    at_u = cells.at_u
+    cost, turns, admitted, by_b = (
+        cells.cost.tolist(),
+        cells.turn.tolist(),
+        cells.admitted.tolist(),
+        cells.by_b.tolist(),
+    )
+    new = tuple.__new__  # Move(...) without the named constructor's call, half the cost of a cell
     table: list[tuple[Move | None, ...]] = []
-    for h in range(BINS):
+    for h, heading in enumerate(u.headings):
+        if u.bins[h] is None:
+            table.append(_NO_MOVES[h])
+            continue
         row: list[Move | None] = [None] * BINS
-        start_u, start_v = u.bins[h], starts_at_v[h]
-        if start_u is not None:
-            for h2 in v.fitting:
-                best: Move | None = None
-                turn = turn_between(u.gaps, start_u, ends_at_u[h2])
-                if turn is not None:
-                    best = Move(translation + torque * abs(turn), "A", turn, at_u[h2])
-                turn = turn_between(v.gaps, start_v, v.bins[h2])
-                if turn is not None and (best is None or abs(turn) < abs(best.turn)):
-                    best = Move(translation + torque * abs(turn), "B", turn, HEADINGS[h])
-                row[h2] = best
+        costs, turned, ok, b_first = cost[h], turns[h], admitted[h], by_b[h]
+        for h2 in v.fitting:
+            if not ok[h2]:
+                row[h2] = _screw(cells.near, box, heading, at_u[h2], dx, dy, cells.translation, cells.torque)
+            elif b_first[h2]:
+                row[h2] = new(Move, (costs[h2], "B", turned[h2], heading))
+            else:
+                row[h2] = new(Move, (costs[h2], "A", turned[h2], at_u[h2]))
         table.append(tuple(row))
     return tuple(table)
+
+
+def move_costs(
+    u: Place,
+    v: Place,
+    v_points: Sequence[Point],
+    dx: float,
+    dy: float,
+    phi: float,
+    box: Box,
+    params: CostParams,
+) -> npt.NDArray[np.float64]:
+    """moves()' costs alone, [h][h'] with NaN for no move: what a Bellman-Ford step reads of a table,
+    without a record per cell (the same cells, the same arithmetic)."""
+    out = np.full((BINS, BINS), math.nan)
+    cells = _cells(u, v, v_points, dx, dy, phi, box, params)
+    if cells is None:
+        return out
+    rows = np.array([b is not None for b in u.bins])
+    cols = np.zeros(BINS, dtype=bool)
+    cols[list(v.fitting)] = True
+    live = rows[:, None] & cols[None, :]
+    taken = live & cells.admitted
+    out[taken] = cells.cost[taken]
+    for h, h2 in zip(*np.nonzero(live & ~cells.admitted), strict=True):
+        m = _screw(cells.near, box, u.headings[h], cells.at_u[h2], dx, dy, cells.translation, cells.torque)
+        if m is not None:
+            out[h, h2] = m.cost
+    return out
+
+
+_NO_MOVES: Moves = ((None,) * BINS,) * BINS
+
+
+def neighbour_moves(u: Place, v: Place, nb: NeighborObs, box: Box, params: CostParams) -> Moves:
+    """moves() into the neighbour nb of u's reading, whose place v comes from its beams."""
+    dx, dy, phi = neighbour_pose(nb)
+    return moves(u, v, moved_points(v.points, dx, dy, phi), dx, dy, phi, box, params)
+
+
+def neighbour_move_costs(
+    u: Place, v: Place, nb: NeighborObs, box: Box, params: CostParams
+) -> npt.NDArray[np.float64]:
+    """move_costs() into the neighbour nb of u's reading, whose place v comes from its beams."""
+    dx, dy, phi = neighbour_pose(nb)
+    return move_costs(u, v, moved_points(v.points, dx, dy, phi), dx, dy, phi, box, params)
+
+
+def _located(where: Sequence[Where]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:
+    """Located headings as arrays: the gap (-1 for a blocked heading) and the unrolled heading."""
+    return (
+        np.array([-1 if w is None else w[0] for w in where], dtype=np.int64),
+        np.array([0.0 if w is None else w[1] for w in where], dtype=float),
+    )
+
+
+def _turns(gaps: Gaps, turn: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """turn_between's turns from unrolled differences within one gap: as they are inside a gap; where
+    nothing is blocked, the shorter way round (counter-clockwise on a tie)."""
+    if gaps is not None:
+        return turn
+    t = np.remainder(turn, math.pi)  # mod_pi, element by element
+    t = np.where(t >= math.pi, 0.0, t)
+    return np.where(t <= math.pi - t, t, t - math.pi)
+
+
+def _near(
+    u_points: Sequence[Point], v_points: Sequence[Point], dx: float, dy: float, box: Box
+) -> npt.NDArray[np.float64] | None:
+    """The points of u and v (in u's frame) that a box centred on the segment from the origin to
+    (dx, dy) can meet, those within its reach of the segment; None if one is within its half width
+    of the segment, inside the box wherever it goes, so that no move passes at all."""
+    q = np.array([*u_points, *v_points], dtype=float).reshape(-1, 2)
+    ll = dx * dx + dy * dy
+    t = np.zeros(len(q)) if ll == 0.0 else np.clip((q[:, 0] * dx + q[:, 1] * dy) / ll, 0.0, 1.0)
+    dist = np.hypot(q[:, 0] - t * dx, q[:, 1] - t * dy)
+    if np.any(dist < box.b * (1.0 - 1e-9)):  # clear of float noise at the boundary
+        return None
+    reach = math.hypot(box.a, box.b)
+    near = dist <= reach
+    # within rounding of the reach, decide as the scalar distance does, so that no output depends on it
+    for k in np.flatnonzero(np.abs(dist - reach) <= 1e-9 * reach).tolist():
+        near[k] = _segment_distance((float(q[k, 0]), float(q[k, 1])), dx, dy) <= reach
+    return q[near]
+
+
+def _screw(
+    near: npt.ArrayLike,
+    box: Box,
+    start: float,
+    end: float,
+    dx: float,
+    dy: float,
+    translation: float,
+    torque: float,
+) -> Move | None:
+    """Option C from heading start to end [rad, u's frame]: the shorter turn if it is clear, else the
+    longer; None if neither is (a turn of 0 is option A's translation, already refused)."""
+    short = (end - start + math.pi / 2) % math.pi - math.pi / 2  # in [-pi/2, pi/2)
+    for turn in (short, short - math.copysign(math.pi, short)):
+        if turn != 0.0 and screw_clear(near, box, start, turn, dx, dy):
+            return Move(translation + torque * abs(turn), "C", turn, start)
+    return None
 
 
 def _segment_distance(q: Point, dx: float, dy: float) -> float:
@@ -324,10 +579,16 @@ def move_motion(
     """The object's poses (x, y, theta) along one move, in whatever frame start, end and headings are
     given (the observer's: global), first and last included, consecutive ones at most max_step [m] and
     max_turn [rad] apart. heading_from is the heading at start in that frame; the move's turn and
-    option say how it turns and where. theta is given mod pi, in [0, pi)."""
+    option say how it turns and where (C: all the way, linearly with the distance). theta is given mod pi, in [0, pi)."""
     (x0, y0), (x1, y1) = start, end
     turns = max(1, math.ceil(abs(move.turn) / max_turn))
     steps = max(1, math.ceil(math.hypot(x1 - x0, y1 - y0) / max_step))
+    if move.option == "C":
+        n = max(turns, steps)
+        return [
+            (x0 + (x1 - x0) * i / n, y0 + (y1 - y0) * i / n, mod_pi(heading_from + move.turn * i / n))
+            for i in range(n + 1)
+        ]
     travel = heading_from + move.turn if move.option == "A" else heading_from
     poses: list[tuple[float, float, float]] = [(x0, y0, mod_pi(heading_from))]
     if move.option == "A":

@@ -16,12 +16,14 @@ one goal-issued seq per robot:
   bins (that falls strictly along the best bin's next hops), so they run downhill as in node.py.
 
 Neighbours need each other's obstacle points for the move test, so the message carries the sender's
-scan points in its own frame; moves to a neighbour are worked out once per reading and per points.
+beams (wire_scan: rounded to float32), from which a receiver gets the points with its own reading's
+scan range (every robot has the same scanner); a robot plans its own place from the same rounded beams,
+so that its neighbours and the reference see what it sees. Moves to a neighbour are worked out once per
+reading and per beams.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
@@ -31,14 +33,13 @@ from agent.core.swept import (
     BINS,
     Box,
     Place,
-    Point,
-    moved_points,
-    moves,
+    neighbour_moves,
     place,
-    scan_margin,
+    reading_box,
     scan_points,
     swept_class,
     swept_theta_d,
+    wire_scan,
 )
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading
 
@@ -53,7 +54,7 @@ class SweptMessage(NamedTuple):
     hops: tuple[int, ...]  # per own bin: hops of that bin's route (0 without one)
     seq: int = 0  # goal-issued route sequence number, one per robot
     request: bool = False  # asks the goal for a sequence number newer than seq
-    points: tuple[Point, ...] = ()  # [m] the sender's scan hits, which the move test needs
+    scan: tuple[float, ...] = ()  # [m] the sender's beams (wire_scan), which the move test needs
 
 
 class SweptReport(NamedTuple):
@@ -95,6 +96,7 @@ class _View(NamedTuple):
     """What a node makes of one sensor reading, kept while the reading stays the same object."""
 
     box: Box  # the object inflated by this reading's scan margin
+    scan: tuple[float, ...]  # the reading's beams as the message carries them (wire_scan)
     place: Place
     cls: SafetyClass
     gamma: float
@@ -105,15 +107,6 @@ class _View(NamedTuple):
 _U = SafetyClass.U
 _NONE_COSTS: tuple[float | None, ...] = (None,) * BINS
 _NO_HOPS: tuple[int, ...] = (0,) * BINS
-
-
-def _offers(
-    u: Place, v_points: tuple[Point, ...], dx: float, dy: float, phi: float, box: Box, mission: Mission
-) -> Offers:
-    table = moves(
-        u, place(v_points, box), moved_points(v_points, dx, dy, phi), dx, dy, phi, box, mission.cost
-    )
-    return tuple(tuple((h2, m.cost) for h2, m in enumerate(row) if m is not None) for row in table)
 
 
 class SweptNode:
@@ -128,21 +121,20 @@ class SweptNode:
         self.fd: list[Feasibility | None] = [None] * BINS  # per bin; None: anything is feasible
         self._reading: SensorReading | None = None
         self._view: _View | None = None
-        # Per neighbour of the current reading (by position): its points and the offers they allow.
-        self._moves: list[tuple[tuple[Point, ...], Offers] | None] = []
+        # Per neighbour of the current reading (by position): its beams and the offers they allow.
+        self._moves: list[tuple[tuple[float, ...], Offers] | None] = []
         self._memo: tuple[object, int, list[Feasibility | None], SweptReport, SweptMessage] | None = None
 
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
         if reading is not self._reading or view is None:
-            scan = reading.scan
-            box = Box.inflated(
-                self.mission.obj, scan_margin(len(scan), reading.scan_range, reading.scan_noise)
-            )
+            scan = wire_scan(reading.scan)
+            box = reading_box(reading, self.mission.obj)
             p = place(scan_points(scan, reading.scan_range), box)
             cls = swept_class(p)
             view = self._view = _View(
                 box,
+                scan,
                 p,
                 cls,
                 gamma(reading.obstacle_range, self.mission.obj),
@@ -154,15 +146,15 @@ class SweptNode:
             self._memo = None
         return view
 
-    def _offers_of(self, view: _View, k: int, points: tuple[Point, ...]) -> Offers:
+    def _offers_of(self, view: _View, k: int, scan: tuple[float, ...]) -> Offers:
         known = self._moves[k]
-        if known is not None and known[0] == points:
+        if known is not None and known[0] == scan:
             return known[1]
         assert self._reading is not None, "called after _see()"
-        nb = self._reading.neighbors[k]
-        dx, dy = nb.range * math.cos(nb.bearing), nb.range * math.sin(nb.bearing)
-        offers = _offers(view.place, points, dx, dy, nb.rel_heading, view.box, self.mission)
-        self._moves[k] = (points, offers)
+        v = place(scan_points(scan, self._reading.scan_range), view.box)
+        table = neighbour_moves(view.place, v, self._reading.neighbors[k], view.box, self.mission.cost)
+        offers = tuple(tuple((h2, m.cost) for h2, m in enumerate(row) if m is not None) for row in table)
+        self._moves[k] = (scan, offers)
         return offers
 
     def step(
@@ -202,9 +194,7 @@ class SweptNode:
             self.seq,
             request,
         )
-        told = SweptMessage(
-            round_no, costs, tuple(h or 0 for h in hops), self.seq, request, view.place.points
-        )
+        told = SweptMessage(round_no, costs, tuple(h or 0 for h in hops), self.seq, request, view.scan)
         return said, told
 
     def _decide(self, view: _View, heard: list[SweptMessage | None]) -> tuple[list[Route | None], bool]:
@@ -231,7 +221,7 @@ class SweptNode:
             if all(c is None for c in msg.costs):
                 continue
             base = view.ids[k] * BINS
-            for h, row in enumerate(self._offers_of(view, k, msg.points)):
+            for h, row in enumerate(self._offers_of(view, k, msg.scan)):
                 for h2, w in row:
                     c = msg.costs[h2]
                     if c is not None:

@@ -1,8 +1,9 @@
 """Benchmarks that print numbers.
 
     python -m deploy.bench zenoh [--sizes 1000,3000,10000] [--per-robot 100,300] [--floor PATH]
-    python -m deploy.bench memory [--sizes 1000,10000]
+    python -m deploy.bench memory [--sizes 1000,10000] [--model paper|swept]
     python -m deploy.bench core [--neighbors 12]
+    python -m deploy.bench quality [--worlds fig5_simple,...] [--seconds 10] [--planner bitstar|rrtstar]
 
 (`python -m deploy.experiments.bench` is the same program.)
 
@@ -21,6 +22,7 @@ import math
 import sys
 from pathlib import Path
 
+from agent.core.types import Model
 from agent.flags import positive_seconds
 
 # The floor lives beside the checkout (../shared/bench/floor.py), never inside it: it is not the product.
@@ -61,10 +63,14 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
+    p.add_argument(
+        "--model", choices=[m.value for m in Model], default="paper", help="the cost model (default: paper)"
+    )
     p = sub.add_parser("reconverge", help="rounds to reconverge after doors close, robots die or arrive")
     p.add_argument("--trace", action="store_true", help="print the start robot's cost round by round")
     one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
     one.add_argument("n", type=int)
+    one.add_argument("--model", choices=[m.value for m in Model], default="paper")
     p = sub.add_parser(
         "zenoh-reconverge", help="the same over Zenoh, real processes: door closed, 20%% killed"
     )
@@ -114,7 +120,22 @@ def main(argv: list[str] | None = None) -> int:
         help="for each process to say it is ready [s] (default 300)",
     )
     z.add_argument("--out", type=Path, default=Path("out/bench"), help="scenarios, results and logs")
+    q = sub.add_parser(
+        "quality",
+        help="path lengths per shipped world: paper, swept, smoothed, the lower bound and OMPL's (needs ompl)",
+        description="For each world, the length of the object centre's path planned by the paper model, by "
+        "the swept model, that one smoothed by its robots, the continuous lower bound and OMPL's BIT* or "
+        "RRT* on SE(2) with the true box, each checked on ground truth; the table explains its columns. "
+        "Needs the optional extra `quality` (ompl): without it, says how to install it and exits 2.",
+    )
+    q.add_argument("--worlds", help="comma-separated shipped scenario names (default: every shipped one)")
+    q.add_argument("--seconds", type=positive_seconds, default=10.0, help="OMPL's budget per world [s]")
+    q.add_argument("--planner", choices=("bitstar", "rrtstar"), default="bitstar", help="OMPL's planner")
     args = parser.parse_args(argv)
+    if args.what == "quality":
+        from deploy.experiments.quality import bench_quality
+
+        return bench_quality(args.worlds, args.seconds, args.planner)
     if args.what == "zenoh":
         try:
             runs = _runs(args.per_robot, per_robot=True) + _runs(args.sizes)
@@ -131,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "memory":
         from deploy.experiments.bench_memory import bench_memory
 
-        bench_memory([int(s) for s in args.sizes.split(",")])
+        bench_memory([int(s) for s in args.sizes.split(",")], Model(args.model))
     elif args.what == "reconverge":
         from deploy.experiments.bench_memory import bench_reconverge
 
@@ -143,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from deploy.experiments.bench_memory import one_memory
 
-        print(json.dumps(one_memory(args.n)))
+        print(json.dumps(one_memory(args.n, Model(args.model))))
     return 0
 
 

@@ -1,5 +1,5 @@
-"""One plan of a sweep: a picklable recipe (scenario, alpha, placement seed, range) planned on a transport
-and measured, run in this process or on a spawn-started pool, outputs sorted by their key.
+"""One plan of a sweep: a picklable recipe (scenario, alpha, tau, placement seed, range) planned on a
+transport and measured, run in this process or on a spawn-started pool, outputs sorted by their key.
 
 Every plan goes through plan_once(scenario, transport), so a sweep runs on any transport that can plan
 one scenario.
@@ -14,8 +14,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from agent.core.types import SafetyClass
+from agent.core.types import Model, SafetyClass
 from deploy.launch.memory import run_memory
+from deploy.launch.run import with_model
 from sim_world.random_networks import mean_degree, random_network, range_for_degree
 from sim_world.scenario import Scenario
 from sim_world.world import World
@@ -93,6 +94,7 @@ def measure(result: dict[str, Any], world: World, continuous_length: float | Non
         "psi_continuous": psi_c,
         "path_robots": len(path),
         "sm_robots": sum(1 for i in path if robots[i]["class"] == SafetyClass.SM.value),
+        "min_clearance": (result.get("carry") or {}).get("min_clearance"),  # the box's, on ground truth
         "connected": int(bool(path)),
         "robots": len(robots),
         "mean_degree": mean_degree(world),
@@ -113,6 +115,8 @@ class Job:
     seed: int = 0  # its placement seed
     target_degree: float | None = None  # with count: pick the comm range for this mean degree
     keep_path: bool = False  # return the path's coordinates for the paths figure
+    tau: float | None = None  # torque constant (None: the scenario's)
+    model: str | None = None  # cost model, "paper" or "swept" (None: the scenario's)
 
 
 def run_job(job: Job) -> Done:
@@ -122,10 +126,14 @@ def run_job(job: Job) -> Done:
         scn = random_network(scn, job.count, job.seed)
         if job.target_degree is not None:
             scn = replace(scn, comm_range=range_for_degree(scn, job.target_degree))
-    scn = replace(scn, cost=replace(scn.cost, alpha=job.alpha))
+    tau = scn.cost.torque if job.tau is None else job.tau
+    scn = replace(scn, cost=replace(scn.cost, alpha=job.alpha, torque=tau))
+    if job.model is not None:
+        scn = with_model(scn, Model(job.model))
     result, world = plan_once(scn, job.transport)
     row = dict(job.fields)
     row["alpha"] = job.alpha
+    row["tau"] = tau
     row["comm_range"] = scn.comm_range
     row.update(measure(result, world, job.continuous_length))
     drawn = None

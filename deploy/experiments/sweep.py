@@ -11,6 +11,7 @@ stays the same and the continuous reference is the same for all of them.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import sys
@@ -28,8 +29,8 @@ from sim_world.random_networks import count_for_degree, degree_per_robot, derive
 from sim_world.scenario import Scenario
 
 ALPHA_COLUMNS = (
-    "scenario", "seed", "alpha", "psi", "path_gamma", "path_gamma_min", "path_cost", "path_length", "shortest_length",
-    "continuous_length", "psi_continuous", "path_robots", "sm_robots", "connected", "robots",
+    "scenario", "seed", "alpha", "tau", "psi", "path_gamma", "path_gamma_min", "path_cost", "path_length", "shortest_length",
+    "continuous_length", "psi_continuous", "path_robots", "sm_robots", "min_clearance", "connected", "robots",
     "mean_degree", "rounds", "converged",
 )  # fmt: skip
 DEGREE_COLUMNS = (
@@ -72,6 +73,7 @@ def _write_info(
     asked: dict[str, Any],
     base_seed: int,
     transport: str,
+    model: str | None,
     n_jobs: int,
     plans: int,
     wall: float,
@@ -79,7 +81,7 @@ def _write_info(
     """sweep.json: what was asked and how long it took [s]."""
     info = out_dir / "sweep.json"
     head = {"sweep": sweep, "scenarios": [s.name for s in scenarios], **asked}
-    run = {"base_seed": base_seed, "transport": transport, "jobs": n_jobs, "plans": plans}
+    run = {"base_seed": base_seed, "transport": transport, "model": model, "jobs": n_jobs, "plans": plans}
     info.write_text(json.dumps({**head, **run, "wall_s": round(wall, 3)}, indent=1))
     return info
 
@@ -101,15 +103,18 @@ def sweep_alpha(
     *,
     seeds: int = 1,
     robots: int | None = None,
+    taus: Sequence[float] | None = None,
     base_seed: int = 0,
     transport: str = "memory",
+    model: str | None = None,
     n_jobs: int = 1,
     quiet: bool = False,
 ) -> dict[str, Path]:
-    """Fig. 7 (left) / Fig. 10: psi and gamma for each alpha, over environments and seeds.
+    """Fig. 7 (left) / Fig. 10: psi and gamma for each alpha (and each tau), over environments and seeds.
 
     seeds=1 and robots=None plan on the scenario's own robots (seed -1 in the CSV); otherwise each of
-    `seeds` placements scatters `robots` robots (default: as many as the scenario has).
+    `seeds` placements scatters `robots` robots (default: as many as the scenario has). taus=None plans
+    at each scenario's own tau; a list plans every alpha at every tau (Table 1's rotation column).
     """
     check_transport(transport)
     t0 = time.perf_counter()
@@ -119,14 +124,19 @@ def sweep_alpha(
     for s_idx, scn in enumerate(scenarios):
         found = continuous[scn.name] = _continuous(scn)
         job = partial(
-            Job, scenario=scn, transport=transport, continuous_length=None if found is None else found.length
+            Job,
+            scenario=scn,
+            transport=transport,
+            model=model,
+            continuous_length=None if found is None else found.length,
         )
         for k in [-1] if own else range(seeds):
-            for alpha in values:
+            for tau, alpha in itertools.product(taus or [scn.cost.torque], values):
                 jobs.append(
                     job(
-                        key=(s_idx, k, alpha),
+                        key=(s_idx, k, tau, alpha),
                         alpha=alpha,
+                        tau=tau,
                         fields=(("scenario", scn.name), ("seed", k)),
                         count=None if k < 0 else (robots or len(scn.robots)),
                         seed=0 if k < 0 else derived_seed(base_seed, 0, k),
@@ -140,14 +150,16 @@ def sweep_alpha(
             {
                 "scenario": scn.name,
                 "seed": -1 if own else 0,
+                "tau": tau,
                 "continuous_path": None if (found := continuous[scn.name]) is None else found.points,
                 "runs": [
                     {"alpha": row["alpha"], "psi": row["psi"], "path_gamma": row["path_gamma"], **drawn}
-                    for (s_idx, _, _), row, drawn in done
-                    if drawn is not None and s_idx == idx
+                    for (s_idx, _, t, _), row, drawn in done
+                    if drawn is not None and s_idx == idx and t == tau
                 ],
             }
             for idx, scn in enumerate(scenarios)
+            for tau in taus or [scn.cost.torque]
         ]
     }
     paths_json = out_dir / "alpha_paths.json"
@@ -157,8 +169,15 @@ def sweep_alpha(
 
     png = draw_alpha(csv_path, out_dir / "alpha.png")
     paths_png = draw_alpha_paths(paths_json, scenarios, out_dir / "alpha_paths.png")
-    asked = {"values": list(values), "seeds": seeds, "robots": robots}
-    info = _write_info(out_dir, "alpha", scenarios, asked, base_seed, transport, n_jobs, len(jobs), wall)
+    asked = {
+        "values": list(values),
+        "taus": None if taus is None else list(taus),
+        "seeds": seeds,
+        "robots": robots,
+    }
+    info = _write_info(
+        out_dir, "alpha", scenarios, asked, base_seed, transport, model, n_jobs, len(jobs), wall
+    )
     return {"csv": csv_path, "png": png, "paths_png": paths_png, "paths_json": paths_json, "info": info}
 
 
@@ -201,6 +220,7 @@ def sweep_degree(
     alpha: float | None = None,
     base_seed: int = 0,
     transport: str = "memory",
+    model: str | None = None,
     n_jobs: int = 1,
     quiet: bool = False,
 ) -> dict[str, Path]:
@@ -222,6 +242,7 @@ def sweep_degree(
             scenario=scn,
             alpha=scn.cost.alpha if alpha is None else alpha,
             transport=transport,
+            model=model,
             continuous_length=None if found is None else found.length,
         )
         per_robot = degree_per_robot(scn, derived_seed(base_seed, 2)) if vary == "count" else 0.0
@@ -251,7 +272,9 @@ def sweep_degree(
 
     png = draw_degree(summary, out_dir / "degree.png")
     asked = {"degrees": list(degrees), "networks": networks, "vary": vary, "alpha": alpha}
-    info = _write_info(out_dir, "degree", scenarios, asked, base_seed, transport, n_jobs, len(jobs), wall)
+    info = _write_info(
+        out_dir, "degree", scenarios, asked, base_seed, transport, model, n_jobs, len(jobs), wall
+    )
     return {"csv": csv_path, "summary": summary, "png": png, "info": info}
 
 

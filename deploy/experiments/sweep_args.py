@@ -28,19 +28,31 @@ def _finite(text: str, what: str) -> float:
     return x
 
 
-def alpha_value(text: str) -> float:
-    x = _finite(text.strip(), "alpha")
+def _non_negative(text: str, what: str) -> float:
+    x = _finite(text.strip(), what)
     if x < 0:
-        raise argparse.ArgumentTypeError(f"alpha must be >= 0, got {text.strip()!r}")
+        raise argparse.ArgumentTypeError(f"{what} must be >= 0, got {text.strip()!r}")
     return x
 
 
-def alpha_values(text: str) -> list[float]:
+def _non_negative_values(text: str, what: str) -> list[float]:
     """'0,0.5,1' -> [0.0, 0.5, 1.0]: sorted, duplicates dropped."""
     items = [t for t in text.split(",")]
     if not text.strip() or any(not t.strip() for t in items):
-        raise argparse.ArgumentTypeError(f"expected comma-separated alpha values like 0,0.5,1, got {text!r}")
-    return sorted({alpha_value(t) for t in items})
+        raise argparse.ArgumentTypeError(f"expected comma-separated {what} values like 0,0.5,1, got {text!r}")
+    return sorted({_non_negative(t, what) for t in items})
+
+
+def alpha_value(text: str) -> float:
+    return _non_negative(text, "alpha")
+
+
+def alpha_values(text: str) -> list[float]:
+    return _non_negative_values(text, "alpha")
+
+
+def tau_values(text: str) -> list[float]:
+    return _non_negative_values(text, "tau")
 
 
 def degree_values(text: str) -> list[float]:
@@ -77,10 +89,10 @@ SWEEP_DESCRIPTION = (
 # options (flag: add_argument's keywords); the options every kind shares follow in add_sweep_parser.
 KINDS: dict[str, dict[str, Any]] = {
     "alpha": {
-        "help": "psi, path gamma, cost, length and SM robots on the path for each alpha",
-        "description": ("Plan once per alpha (and per random placement with --seeds N > 1) and write "
-                        "DIR/alpha.csv, DIR/alpha.png (psi and gamma vs alpha) and DIR/alpha_paths.png "
-                        "(the routes)."),
+        "help": "psi, path gamma, cost, length and SM robots on the path for each alpha (and tau)",
+        "description": ("Plan once per alpha (and per tau with --tau, per random placement with --seeds "
+                        "N > 1) and write DIR/alpha.csv, DIR/alpha.png (psi and gamma vs alpha, one curve "
+                        "per tau) and DIR/alpha_paths.png (the routes)."),
         "scenario": "scenario file(s) or shipped name(s); several give a band",
         "options": {
             "--values": {"type": alpha_values, "default": alpha_values("0,0.5,1,2,4,8"), "metavar": "A,B,...",
@@ -90,6 +102,9 @@ KINDS: dict[str, dict[str, Any]] = {
                                 "many robots, start and goal kept"},
             "--robots": {"type": positive_int, "default": None, "metavar": "N",
                          "help": "with random placements: N robots each (default: the scenario's count)"},
+            "--tau": {"type": tau_values, "default": None, "metavar": "T,U,...",
+                      "help": "torque constants tau, comma-separated: every alpha is planned at each "
+                              "(default: the scenario's own tau)"},
         },
     },
     "degree": {
@@ -135,6 +150,12 @@ def add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
             default="memory",
             help="how robots talk in each plan (default: memory)",
         )
+        q.add_argument(
+            "--model",
+            choices=["paper", "swept"],
+            default=None,
+            help="cost model of every plan (default: each scenario's cost.model)",
+        )
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.set_defaults(func=run_sweep_command)
 
@@ -149,7 +170,13 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     if len(set(names)) != len(names):
         print(f"swarmpath: error: scenario names must differ within one sweep, got {names}", file=sys.stderr)
         return EXIT_USAGE
-    common = {"base_seed": args.seed, "transport": args.transport, "n_jobs": args.jobs, "quiet": args.quiet}
+    common = {
+        "base_seed": args.seed,
+        "transport": args.transport,
+        "model": args.model,
+        "n_jobs": args.jobs,
+        "quiet": args.quiet,
+    }
     try:
         if args.sweep == "alpha":
             if args.robots is not None and args.robots < 2:
@@ -158,7 +185,13 @@ def run_sweep_command(args: argparse.Namespace) -> int:
                 )
                 return EXIT_USAGE
             paths = sweep_alpha(
-                scenarios, args.values, args.out, seeds=args.seeds, robots=args.robots, **common
+                scenarios,
+                args.values,
+                args.out,
+                seeds=args.seeds,
+                robots=args.robots,
+                taus=args.tau,
+                **common,
             )
         else:
             paths = sweep_degree(

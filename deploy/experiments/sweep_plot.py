@@ -1,7 +1,8 @@
 """The sweep figures, drawn from the recorded CSV / JSON files a sweep writes (never from inside a plan).
 
 alpha.png   Fig. 7 (left) / Fig. 10: psi (blue, left axis) and path gamma (red, right axis) against alpha,
-            mean and a band of one standard deviation over the environments and seeds in the CSV.
+            mean and a band of one standard deviation over the environments and seeds in the CSV; with
+            several taus in the CSV, psi above and gamma below, one curve (and band) per tau.
 alpha_paths.png   Fig. 6 / Fig. 9: one panel per distinct route, labelled with the alphas that take it.
 degree.png  Fig. 7 (right): mean psi against the network's mean degree, and the fraction of networks in
             which start and goal are disconnected.
@@ -22,6 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
 from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon, Rectangle
 
@@ -72,14 +74,40 @@ def _band(
         ax.fill_between(xs, mean - std, mean + std, color=colour, alpha=0.18, lw=0)
 
 
+def _what(everything: list[dict[str, str]], rows: list[dict[str, str]]) -> str:
+    """The title: the scenarios, and what the band is over."""
+    names = sorted({r["scenario"] for r in everything})
+    samples = len({(r["scenario"], r["seed"]) for r in rows})
+    total = len({(r["scenario"], r["seed"]) for r in everything})
+    unit = "environments" if all(r["seed"] == "-1" for r in everything) else "networks"  # -1: own robots
+    band = f"band: 1 std over {samples} {unit}" if samples > 1 else "one network"
+    if samples < total:
+        band += f"; {total - samples} disconnected left out"
+    return f"{', '.join(names)}: psi and gamma vs alpha ({band})"
+
+
+def _alpha_ticks(ax: Axes, xs: list[float]) -> None:
+    if len(xs) <= 8:  # few values: tick each; many: matplotlib's ticks, the markers show the values
+        ax.set_xticks(xs)
+        ax.set_xticklabels([f"{x:g}" for x in xs])
+
+
+def _save(fig: Figure, out: Path) -> Path:
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
 def draw_alpha(csv_path: Path, out: Path) -> Path:
     everything = _read(csv_path)
     # A network whose start and goal are disconnected has no path at any alpha: it says nothing about alpha
     rows = [r for r in everything if r["connected"] == "1"]
     xs = sorted({float(r["alpha"]) for r in everything})
-    names = sorted({r["scenario"] for r in everything})
-    samples = len({(r["scenario"], r["seed"]) for r in rows})
-    total = len({(r["scenario"], r["seed"]) for r in everything})
+    taus = sorted({r.get("tau", "") for r in everything}, key=_num)  # "": a CSV from before the column
+    if len(taus) > 1:
+        return _draw_alpha_by_tau(everything, rows, xs, taus, out)
     psi, psi_sd = _stats(rows, "psi", xs)
     psi_c, psi_c_sd = _stats(rows, "psi_continuous", xs)
     gam, gam_sd = _stats(rows, "path_gamma", xs)
@@ -97,9 +125,7 @@ def draw_alpha(csv_path: Path, out: Path) -> Path:
     ax.tick_params(axis="y", colors=PSI_COLOUR)
     top = max(1.05, float(np.nanmax(psi_c + np.nan_to_num(psi_c_sd), initial=0.0)) + 0.03)
     ax.set_ylim(0, top)
-    if len(xs) <= 8:  # few values: tick each; many: matplotlib's ticks, the markers show the values
-        ax.set_xticks(xs)
-        ax.set_xticklabels([f"{x:g}" for x in xs])
+    _alpha_ticks(ax, xs)
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
     _band(ax2, xs, gam, gam_sd, GAMMA_COLOUR, "path gamma (mean safety factor)", marker="^")
@@ -114,18 +140,38 @@ def draw_alpha(csv_path: Path, out: Path) -> Path:
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="lower right", fontsize=8, framealpha=0.9)
-    band = f"band: 1 std over {samples} networks" if samples > 1 else "one network"
-    if samples < total:
-        band += f"; {total - samples} disconnected left out"
-    ax.set_title(f"{', '.join(names)}: psi and gamma vs alpha ({band})", fontsize=10)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
-    plt.close(fig)
-    return out
+    ax.set_title(_what(everything, rows), fontsize=10)
+    return _save(fig, out)
 
 
-def _draw_world(ax: Axes, scenario: Scenario) -> None:
+def _draw_alpha_by_tau(
+    everything: list[dict[str, str]], rows: list[dict[str, str]], xs: list[float], taus: list[str], out: Path
+) -> Path:
+    """psi (top) and mean path gamma (bottom) against alpha, one curve per tau, darker for larger tau."""
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(8.0, 7.0), sharex=True)
+    shades = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, len(taus)))
+    for tau, shade in zip(taus, shades, strict=True):
+        colour = matplotlib.colors.to_hex(shade)
+        sub = [r for r in rows if r["tau"] == tau]
+        psi, psi_sd = _stats(sub, "psi", xs)
+        gam, gam_sd = _stats(sub, "path_gamma", xs)
+        _band(ax, xs, psi, psi_sd, colour, f"tau = {_num(tau):g}")
+        _band(ax2, xs, gam, gam_sd, colour, f"tau = {_num(tau):g}", marker="^")
+    ax.set_ylabel("path efficiency psi")
+    ax.set_ylim(0, 1.05)
+    ax2.set_ylabel("path gamma (mean safety factor)")
+    ax2.set_ylim(bottom=0)
+    ax2.set_xlabel("alpha (minor translation control multiplier)")
+    _alpha_ticks(ax2, xs)
+    for a in (ax, ax2):
+        a.grid(alpha=0.3)
+        a.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    ax.set_title(_what(everything, rows).replace("vs alpha", "vs alpha for each tau"), fontsize=10)
+    return _save(fig, out)
+
+
+def draw_world(ax: Axes, scenario: Scenario, *, open_doors: bool = False) -> None:
+    """The arena, its obstacles and its closed doors (and, with open_doors, the open ones dashed)."""
     xmin, ymin, xmax, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=2, ec="black"))
     for poly in scenario.obstacles:
@@ -133,6 +179,8 @@ def _draw_world(ax: Axes, scenario: Scenario) -> None:
     for door in scenario.doors:
         if door.closed:
             ax.add_patch(Polygon(door.polygon, closed=True, fc="#8b4513", ec="#8b4513"))
+        elif open_doors:
+            ax.add_patch(Polygon(door.polygon, closed=True, fill=False, ec="#8b4513", ls="--", lw=1))
     pad = 0.02 * max(xmax - xmin, ymax - ymin)
     ax.set_xlim(xmin - pad, xmax + pad)
     ax.set_ylim(ymin - pad, ymax + pad)
@@ -150,9 +198,11 @@ def _alpha_label(alphas: list[float]) -> str:
 
 
 def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path) -> Path:
-    """One row per scenario, one panel per distinct route (consecutive alphas with the same path)."""
+    """One row per scenario (and tau), one panel per distinct route (consecutive alphas with the same
+    path)."""
     data = json.loads(Path(paths_json).read_text())
     by_name = {s.name: s for s in scenarios}
+    several_taus = len({(e.get("tau")) for e in data["scenarios"]}) > 1
     table = []
     for entry in data["scenarios"]:
         groups: list[tuple[list[float], dict[str, Any]]] = []
@@ -161,14 +211,15 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
                 groups[-1][0].append(run["alpha"])
             else:
                 groups.append(([run["alpha"]], run))
-        table.append((by_name[entry["scenario"]], groups, entry.get("continuous_path")))
-    cols = min(PATH_COLUMNS, max((len(g) for _, g, _ in table), default=1))
-    layout = []  # (scenario, its groups in this figure row, continuous path)
-    for scn, groups, cont in table:
+        label = f", tau = {entry['tau']:g}" if several_taus else ""
+        table.append((by_name[entry["scenario"]], label, groups, entry.get("continuous_path")))
+    cols = min(PATH_COLUMNS, max((len(g) for _, _, g, _ in table), default=1))
+    layout = []  # (scenario, its tau label, its groups in this figure row, continuous path)
+    for scn, label, groups, cont in table:
         for k in range(0, max(len(groups), 1), cols):
-            layout.append((scn, groups[k : k + cols], cont))
+            layout.append((scn, label, groups[k : k + cols], cont))
     panel_w = 4.2  # [in]
-    aspects = [(s.bounds[3] - s.bounds[1]) / (s.bounds[2] - s.bounds[0]) for s, _, _ in layout] or [1.0]
+    aspects = [(s.bounds[3] - s.bounds[1]) / (s.bounds[2] - s.bounds[0]) for s, _, _, _ in layout] or [1.0]
     fig, axes = plt.subplots(
         len(layout),
         cols,
@@ -176,7 +227,7 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
         squeeze=False,
         gridspec_kw={"height_ratios": aspects},
     )
-    for r, (scn, groups, cont) in enumerate(layout):
+    for r, (scn, label, groups, cont) in enumerate(layout):
         xmin, ymin, xmax, ymax = scn.bounds
         for c in range(cols):
             ax = axes[r][c]
@@ -184,7 +235,7 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
                 ax.axis("off")
                 continue
             alphas, run = groups[c]
-            _draw_world(ax, scn)
+            draw_world(ax, scn)
             robots = run["robots"]
             # marker diameter ~ 0.4 of the mean robot spacing, in points of this panel
             spacing = math.sqrt((xmax - xmin) * (ymax - ymin) / max(len(robots), 1))  # [m]
@@ -206,20 +257,31 @@ def draw_alpha_paths(paths_json: Path, scenarios: Sequence[Scenario], out: Path)
                 text = f"psi {run['psi']:.3f}   gamma {run['path_gamma']:.2f}   {sm} SM robots"
             else:
                 text = "no path"
-            ax.set_title(f"{scn.name}: {_alpha_label(alphas)}\n{text}", fontsize=10)
+            ax.set_title(f"{scn.name}: {_alpha_label(alphas)}{label}\n{text}", fontsize=10)
     handles = [
-        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["S"], mec="black", label="S robot"),
-        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR["SM"], mec="black", label="SM robot"),
-        Line2D([], [], marker="o", ls="", mfc="white", mec="black", label="U robot"),
+        *robot_handles(),
         Line2D([], [], marker="o", ls="", mfc="red", mec="black", ms=8, label="start"),
         Line2D([], [], marker="o", ls="", mfc=PSI_COLOUR, mec="black", ms=8, label="goal"),
         Line2D([], [], color=PSI_COLOUR, lw=2.2, label="planned path"),
         Line2D([], [], color="#ff7f0e", lw=1.2, ls="--", label="continuous disk path (reference)"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
+    return save_with_legend(fig, handles, out, fontsize=9, dpi=110)
+
+
+def robot_handles() -> list[Line2D]:
+    """Legend entries of the three safety classes, as the panels draw them."""
+    return [
+        Line2D([], [], marker="o", ls="", mfc=CLASS_COLOUR[c], mec="black", label=f"{c} robot")
+        for c in ("S", "SM", "U")
+    ]
+
+
+def save_with_legend(fig: Figure, handles: list[Line2D], out: Path, *, fontsize: float, dpi: int) -> Path:
+    """A figure of panels with one legend below them all."""
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=fontsize, frameon=False)
     fig.tight_layout(rect=(0, 0.5 / fig.get_size_inches()[1], 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out
 
@@ -261,8 +323,4 @@ def draw_degree(summary_csv: Path, out: Path) -> Path:
     ax.set_title(
         f"{', '.join(names)}: psi vs mean degree ({networks} networks per degree, band 1 std)", fontsize=10
     )
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=130)
-    plt.close(fig)
-    return out
+    return _save(fig, out)

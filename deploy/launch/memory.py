@@ -26,9 +26,8 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, MutableMapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from math import isnan
-from typing import Any
 
 import numpy as np
 
@@ -36,52 +35,26 @@ from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
 from agent.core.node import Feasibility, Rule
-from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
+from agent.core.types import Mission, Model, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
-from agent.loss import MessageLoss
-from agent.messages import QUIET_ROUNDS
-from sim_world.convergence import quiet
-from sim_world.events import Event, Rogue, RogueStop, SetLoss, snapshot_of
-from sim_world.result import build_result, follow_path
+from deploy.launch.lockstep import (
+    PAIR_SPAN,
+    LockStep,
+    Outcome,
+    RoundStats,
+    drive,
+    lookup,
+    outcome,
+    relaid,
+    resync,
+    same_state,
+    state_of,
+)
+from sim_world.events import Event, Rogue, RogueStop
+from sim_world.result import follow_path
 from sim_world.world import World
 
-
-@dataclass
-class RoundStats:
-    round: int
-    changed: int  # robots whose cost, next hop, seq or request changed this round
-    reachable: int  # robots with a cost
-
-
-@dataclass
-class Outcome:
-    reports: dict[int, NodeReport]
-    converged: bool
-    rounds: int  # the last round in which anything changed
-    messages: int  # deliveries: one per neighbour per broadcast
-    bytes_sent: int
-    wall_s: float
-    trace: list[RoundStats] = field(default_factory=list)
-    events: list[dict[str, Any]] = field(
-        default_factory=list
-    )  # per scenario event: when it fired, when it settled
-    refused: Counter[str] = field(default_factory=Counter)  # deliveries refused, by reason (claims checked)
-
-    def result(self, world: World, transport: str = "memory") -> dict[str, Any]:
-        """result.json for this run, assembled with the world's ground truth."""
-        result = build_result(
-            world,
-            self.reports,
-            converged=self.converged,
-            rounds=self.rounds,
-            messages=self.messages,
-            bytes_sent=self.bytes_sent,
-            wall_s=self.wall_s,
-            transport=transport,
-        )
-        if self.events:
-            result["events"] = self.events
-        return result
+__all__ = ["MemorySwarm", "Outcome", "RoundStats", "run_memory"]
 
 
 def _wire_sizes() -> Ints:
@@ -101,7 +74,6 @@ def _wire_sizes() -> Ints:
 
 
 _WIRE_SIZE = _wire_sizes()
-_PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
 
 
 def _as_received(said: Messages) -> Messages:
@@ -115,22 +87,6 @@ def _as_received(said: Messages) -> Messages:
         said.seq.copy(),
         said.request.copy(),
     )
-
-
-def _relaid(msgs: Messages, heard: Bools, at: Ints, found: Bools) -> tuple[Messages, Bools]:
-    """Rows at[k] of (msgs, heard) where found[k], nothing heard elsewhere: a table moved to new rows."""
-    out = Messages.empty(len(at))
-    rows = np.flatnonzero(found)
-    out.put(rows, msgs.take(at[rows]))
-    return out, (found & heard[at]) if len(heard) else found
-
-
-def _lookup(keys: Ints, wanted: Ints) -> tuple[Ints, Bools]:
-    """Positions of `wanted` in the sorted `keys`, and which are there at all."""
-    at = np.searchsorted(keys, wanted)
-    found = at < len(keys)
-    found[found] = keys[at[found]] == wanted[found]
-    return np.where(found, at, 0), found
 
 
 @dataclass
@@ -151,9 +107,9 @@ class _Topology:
         owner, nbr = nodes.edges()
         ids = nodes.ids
         sender = np.searchsorted(ids, nbr)
-        keys = ids[owner] * _PAIR_SPAN + nbr
+        keys = ids[owner] * PAIR_SPAN + nbr
         order = np.argsort(keys, kind="stable")
-        back, found = _lookup(keys[order], nbr * _PAIR_SPAN + ids[owner])
+        back, found = lookup(keys[order], nbr * PAIR_SPAN + ids[owner])
         reverse = np.where(found, order[back], -1)
         return cls(ids, owner, nbr, sender, keys, reverse, np.bincount(owner, minlength=len(ids)))
 
@@ -197,11 +153,13 @@ class _Held:
         """The same pairs' messages laid out on the edges of a new topology."""
         rows = np.flatnonzero(self.edges.heard)
         self.store(old.keys[rows], self.edges.msgs.take(rows))
-        at, found = _lookup(self.pair_keys, new.keys)
-        msgs, heard = _relaid(self.pairs, np.ones(len(self.pair_keys), bool), at, found)
+        at, found = lookup(self.pair_keys, new.keys)
+        msgs, heard = relaid(
+            self.pairs, np.ones(len(self.pair_keys), bool), at, found, Messages.empty(len(at))
+        )
         if len(self.base_receivers):
-            _, knows = _lookup(self.base_receivers, new.ids[new.owner])
-            b_at, b_found = _lookup(self.base_senders, new.nbr)
+            _, knows = lookup(self.base_receivers, new.ids[new.owner])
+            b_at, b_found = lookup(self.base_senders, new.nbr)
             fall = np.flatnonzero(~heard & knows & b_found)
             msgs.put(fall, self.base.take(b_at[fall]))
             heard[fall] = True
@@ -296,7 +254,7 @@ class _Latest(MutableMapping[int, StateMessage]):
         return int(np.count_nonzero(self._swarm._has_said))
 
 
-class MemorySwarm:
+class MemorySwarm(LockStep[NodeReport]):
     """All robots' nodes as one batch, plus the bus between them. The world is only asked for each
     robot's own-frame reading."""
 
@@ -309,15 +267,12 @@ class MemorySwarm:
         *,
         checked: bool = False,
     ) -> None:
-        self.world = world
-        self.mission = mission
-        self.rule = rule
+        super().__init__(world, mission, rule, seed)
         # Every receiver applies the claim rule to every message (as the signed wire does); always to
         # a rogue's messages.
         self.checked = checked
         self._rogues: dict[int, tuple[float, int]] = {}  # id -> (its claimed cost, the round it turned)
         self.refused: Counter[str] = Counter()  # deliveries refused, by reason (agent/core/evidence.py's)
-        self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
         self.batch = BatchNodes((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
         self._topo = _Topology.of(self.batch)
@@ -326,23 +281,6 @@ class MemorySwarm:
         self._held: _Held | None = None  # None: no receiver holds anything of its own yet
         self._last: Round | None = None  # the last round's outcome, by position in _last_ids
         self._last_ids: Ints = np.zeros(0, np.int64)
-        self._reports: dict[int, NodeReport] | None = None  # built when asked for, until the next round
-        # True once a round's inputs were those of the round before: every later round says the same
-        self._fixed = False
-        self.round = -1
-        self.messages = 0
-        self.bytes_sent = 0
-        self._bytes_per_round = 0
-        self._sensed_version = -1
-
-    @property
-    def loss(self) -> float:
-        """The probability that one delivery of one message is lost."""
-        return self._loss.probability
-
-    @loss.setter
-    def loss(self, probability: float) -> None:
-        self._loss.probability = probability
 
     @property
     def nodes(self) -> Mapping[int, _NodeState]:
@@ -353,17 +291,9 @@ class MemorySwarm:
         """The latest message of each robot, as its neighbours decode it (seq and round exact)."""
         return _Latest(self)
 
-    @property
-    def reports(self) -> dict[int, NodeReport]:
-        """Every robot's NodeReport after the last round, as its BellmanFordNode would give it."""
-        if self._reports is None:
-            self._reports = self._build_reports()
-        return self._reports
-
     # --- the world --------------------------------------------------------------------------------------
 
     def _sense(self) -> None:
-        """Membership and readings after a change of the world; the others keep their state."""
         readings = self.world.sense_all()
         old_ids = self.batch.ids
         if not len(old_ids):
@@ -371,19 +301,11 @@ class MemorySwarm:
             for rid, reading in readings.items():
                 self.batch.set_reading(rid, reading)
         else:
-            live = set(readings)
-            for gone in set(old_ids.tolist()) - live:
-                self.batch.remove(gone)
-            for rid, reading in readings.items():
-                known = self._readings.get(rid)
-                if known is None:
-                    self.batch.add(rid, reading)
-                elif known != reading:
-                    self.batch.set_reading(rid, reading)
+            resync(self.batch, old_ids.tolist(), self._readings, readings)
         self._readings = readings
         new_ids = self.batch.ids
-        at, found = _lookup(old_ids, new_ids)
-        self._said, self._has_said = _relaid(self._said, self._has_said, at, found)
+        at, found = lookup(old_ids, new_ids)
+        self._said, self._has_said = relaid(self._said, self._has_said, at, found, Messages.empty(len(at)))
         topo = _Topology.of(self.batch)
         if self._held is not None:
             self._held.moved(self._topo, topo)
@@ -393,18 +315,8 @@ class MemorySwarm:
 
     # --- one round --------------------------------------------------------------------------------------
 
-    def step(self) -> RoundStats:
-        """One synchronous round for every live robot."""
-        self.round += 1
-        self._reports = None
-        if self.world.version != self._sensed_version:
-            self._sense()
+    def _round(self) -> RoundStats:
         topo = self._topo
-        if self._fixed and not self.loss:  # the same inputs as last round: the same round again
-            self.messages += len(topo.owner)
-            self.bytes_sent += self._bytes_per_round
-            assert self._last is not None
-            return RoundStats(self.round, 0, int(np.count_nonzero(~np.isnan(self._last.said.cost))))
         lossy = bool(self.loss)
         if lossy:
             if self._held is None:
@@ -413,13 +325,7 @@ class MemorySwarm:
         else:
             inbox = Inbox(self._has_said[topo.sender], self._said.take(topo.sender))
         nodes = self.batch
-        state = (
-            nodes.seq.copy(),
-            nodes.has_fd.copy(),
-            nodes.fd_seq.copy(),
-            nodes.fd_cost.copy(),
-            nodes.fd_hops.copy(),
-        )
+        state = state_of(nodes)
         out = nodes.step(inbox)
         said = _as_received(out.said)
         blocked = self._lie(out, said, inbox) if self._rogues else np.zeros(len(topo.ids), bool)
@@ -432,10 +338,7 @@ class MemorySwarm:
             and bool(np.all(self._has_said))
             and len(said.cls) == len(self._said.cls)
             and not np.any(said.differs(self._said))
-            and all(
-                np.array_equal(a, b)
-                for a, b in zip(state, (nodes.seq, nodes.has_fd, nodes.fd_seq, nodes.fd_cost, nodes.fd_hops))
-            )
+            and same_state(state, nodes)
         )
         self._last, self._last_ids = out, topo.ids
         has_said = np.ones(len(topo.ids), bool)
@@ -448,7 +351,8 @@ class MemorySwarm:
         if lossy:
             assert self._held is not None
             self._deliver(self._held, said, blocked)
-        return RoundStats(self.round, changed, int(np.count_nonzero(~np.isnan(said.cost))))
+        self._reachable = int(np.count_nonzero(~np.isnan(said.cost)))
+        return RoundStats(self.round, changed, self._reachable)
 
     def _deliver(self, held: _Held, said: Messages, refused: Bools) -> None:
         """Each delivery of this round's messages lost on its own; a lost one leaves the older message,
@@ -464,7 +368,7 @@ class MemorySwarm:
         held.edges.heard[to[on_edge]] = True
         off = arrived[~on_edge]  # a receiver that does not sense its sender keeps it for later
         if len(off):
-            held.store(topo.nbr[off] * _PAIR_SPAN + topo.ids[topo.owner[off]], said.take(topo.owner[off]))
+            held.store(topo.nbr[off] * PAIR_SPAN + topo.ids[topo.owner[off]], said.take(topo.owner[off]))
 
     # --- the adversary --------------------------------------------------------------------------------
 
@@ -500,7 +404,7 @@ class MemorySwarm:
         if len(rows):
             said.put(rows, self._said.take(rows))
             if self._last is not None:
-                at, found = _lookup(self._last_ids, topo.ids[rows])
+                at, found = lookup(self._last_ids, topo.ids[rows])
                 rows, at = rows[found], at[found]
                 out.said.put(rows, self._last.said.take(at))
                 out.next_hop[rows], out.hops[rows] = self._last.next_hop[at], self._last.hops[at]
@@ -548,7 +452,7 @@ class MemorySwarm:
         if self._last_ids is ids:  # no robot joined or left
             at, found = np.arange(len(ids)), np.ones(len(ids), bool)
         else:
-            at, found = _lookup(self._last_ids, ids)
+            at, found = lookup(self._last_ids, ids)
         was = last.said
         same = (
             found
@@ -568,48 +472,16 @@ class MemorySwarm:
 
     # --- runs -------------------------------------------------------------------------------------------
 
-    def run_until_settled(
-        self,
-        *,
-        max_rounds: int,
-        quiet_rounds: int = QUIET_ROUNDS,
-        on_round: Callable[[RoundStats], None] | None = None,
-    ) -> tuple[bool, int, list[RoundStats]]:
-        """Step until nothing changed for quiet_rounds rounds; returns (converged, last change, trace)."""
-        trace: list[RoundStats] = []
-        last_change = self.round
-        start_round = self.round
-        while self.round - start_round < max_rounds:
-            stats = self.step()
-            trace.append(stats)
-            if on_round:
-                on_round(stats)
-            if stats.changed:
-                last_change = stats.round
-            elif quiet(stats.round, last_change, quiet_rounds):
-                return True, last_change, trace
-        return False, last_change, trace
+    def deliveries(self) -> int:
+        return len(self._topo.owner)
 
-    def advance_to(self, last: int) -> list[RoundStats]:
-        """Step until round `last` has run (an event due at round last + 1 waits for it).
-
-        Once a round's inputs are those of the round before (no robot's message or state moved, no
-        loss, no world change), every later round says the same with the round moved on. So the
-        rounds before the last are counted rather than run, each with the deliveries and bytes of the
-        round that went idle (a message's size does not depend on its round); the last one runs, so
-        reports and inboxes carry its round. The result and round numbers are those of stepping every
-        round, and an event's distant round costs no time."""
-        trace: list[RoundStats] = []
-        while self.round < last:
-            stats = self.step()
-            trace.append(stats)
-            skip = last - 1 - self.round
-            if skip > 0 and self._fixed and not self.loss and self.world.version == self._sensed_version:
-                trace.extend(RoundStats(self.round + k, 0, stats.reachable) for k in range(1, skip + 1))
-                self.round += skip
-                self.messages += skip * len(self._topo.owner)
-                self.bytes_sent += skip * self._bytes_per_round
-        return trace
+    def hold(self) -> None:
+        held = _Held.nothing(self._topo)
+        senders = np.flatnonzero(self._has_said)
+        held.base_senders, held.base = self.batch.ids[senders], self._said.take(senders)
+        held.base_receivers = self.batch.ids.copy()
+        held.edges = Inbox(self._has_said[self._topo.sender], self._said.take(self._topo.sender))
+        self._held = held
 
     def fire(self, event: Event) -> None:
         if isinstance(event, Rogue):  # a robot not in the world cannot turn: nothing happens
@@ -619,17 +491,8 @@ class MemorySwarm:
         elif isinstance(event, RogueStop):
             self._rogues.pop(event.id, None)
             event.apply(self.world)
-        elif isinstance(event, SetLoss):
-            if event.probability and not self.loss:  # from now on every receiver holds its own
-                held = _Held.nothing(self._topo)
-                senders = np.flatnonzero(self._has_said)
-                held.base_senders, held.base = self.batch.ids[senders], self._said.take(senders)
-                held.base_receivers = self.batch.ids.copy()
-                held.edges = Inbox(self._has_said[self._topo.sender], self._said.take(self._topo.sender))
-                self._held = held
-            self.loss = event.probability
         else:
-            event.apply(self.world)
+            super().fire(event)
 
     def path_now(self) -> tuple[list[int], float | None]:
         scn = self.world.scenario
@@ -655,40 +518,16 @@ def run_memory(
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
 ) -> Outcome:
-    """Plan until settled; then fire each event (when settled, or at its "round") and settle again."""
+    """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
+    The mission's cost model says which planner: the paper's (here) or the swept one
+    (deploy/launch/memory_swept.py)."""
+    if mission.cost.model is Model.SWEPT:
+        from deploy.launch.memory_swept import run_memory_swept
+
+        return run_memory_swept(
+            world, mission, events=events, rule=rule, max_rounds=max_rounds, on_round=on_round
+        )
     t0 = time.perf_counter()
     swarm = MemorySwarm(world, mission, rule)
     swarm.checked = any(isinstance(e, Rogue) for e in events)
-    limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
-    converged, last_change, trace = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
-    records = []
-    for event in events:
-        if event.round is not None:
-            trace.extend(swarm.advance_to(event.round - 1))
-        swarm.fire(event)
-        fired = swarm.round + 1
-        limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20
-        converged, last_change, more = swarm.run_until_settled(max_rounds=limit, on_round=on_round)
-        trace.extend(more)
-        path, cost = swarm.path_now()
-        records.append(
-            event.record(
-                fired_round=fired,
-                reconverged_round=max(last_change, fired),
-                converged=converged,
-                path=path,
-                path_cost=cost,
-                snapshot=snapshot_of({rid: (r.cost, r.next_hop) for rid, r in swarm.reports.items()}),
-            )
-        )
-    return Outcome(
-        reports=dict(swarm.reports),
-        converged=converged,
-        rounds=max(last_change, 0),
-        messages=swarm.messages,
-        bytes_sent=swarm.bytes_sent,
-        wall_s=time.perf_counter() - t0,
-        trace=trace,
-        events=records,
-        refused=swarm.refused,
-    )
+    return outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused)

@@ -2,24 +2,36 @@
 
 A run first clears what an earlier run left in its folder (sim_world.result.clear_outputs), so that
 whatever it leaves there is its own; a run that fails writes a result.json that says so.
+
+The scenario's `cost.model` chooses the planner; `--model paper|swept` overrides it for either
+transport (a Zenoh run then serves DIR/scenario.json, the scenario with that model, so that the world
+service, the agents and the monitor all plan the same one).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import json
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from agent.core.types import Model
+from agent.messages import cost_to_map
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory import Outcome, run_memory
+from deploy.launch.memory_swept import ROGUE_REFUSAL, has_rogues
 from sim_world.events import event_from_record
 from sim_world.outputs import finish, summary, verify
 from sim_world.result import FAILED, clear_outputs, failed_result, write_result
-from sim_world.scenario import Scenario, load_scenario
+from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
+
+# A Zenoh run's scenario under --model, in the run's folder: every run removes an earlier run's.
+SCENARIO_NAME = "model-scenario.json"
 
 VIEW_PERIOD = 0.05  # [s] a round lasts at least this long with --view (unless --period says): watchable
 INSECURE_WARNING = (
@@ -30,14 +42,27 @@ INSECURE_WARNING = (
 
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
+    model = getattr(args, "model", None)
+    overridden = model is not None and Model(model) is not scenario.cost.model
+    if overridden:
+        scenario = with_model(scenario, Model(model))
+    if scenario.cost.model is Model.SWEPT and has_rogues(scenario.events):
+        print(f"swarmpath: {ROGUE_REFUSAL}", file=sys.stderr)
+        return 2
     world = World(scenario)
     if args.transport == "zenoh":
-        refusal = _layout_refusal(args, len(scenario.robots))
+        refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
             return refusal
     clear_outputs(args.out)
+    (args.out / SCENARIO_NAME).unlink(missing_ok=True)
     if args.transport == "zenoh":
-        return _run_zenoh(args, args.scenario, scenario, world)
+        scenario_arg = args.scenario
+        if overridden:
+            args.out.mkdir(parents=True, exist_ok=True)
+            scenario_arg = args.out / SCENARIO_NAME
+            scenario_arg.write_text(json.dumps(scenario.to_json(), indent=1))
+        return _run_zenoh(args, scenario_arg, scenario, world)
     forget_run(args.out)
     with _failure_written(args.out, world, "memory"):
         outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
@@ -49,18 +74,25 @@ def run_command(args: argparse.Namespace) -> int:
     print(f"wrote {res_path} and {png}")
     ok = result["converged"]
     if args.verify:
-        ok = verify(result, world) and ok
+        ok = verify(result, world, swept_reference=outcome.reference) and ok
     return 0 if ok else 1
 
 
-def _layout_refusal(args: argparse.Namespace, robots: int) -> int | None:
+def with_model(scenario: Scenario, model: Model) -> Scenario:
+    """The scenario planned with another cost model (a swept one gets the default scan if it has none)."""
+    data = scenario.to_json()
+    data["cost"] = cost_to_map(dataclasses.replace(scenario.cost, model=model))
+    return parse_scenario(data)
+
+
+def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:
     """The exit status of a layout this machine cannot hold (its one line printed), else None."""
     from deploy.launch import swarm
     from deploy.launch.layout import choose_layout
     from deploy.launch.supervisor import LaunchError
 
     try:
-        choose_layout(robots, args.agents_per_process, swarm.this_machine(), force=args.force)
+        choose_layout(len(scenario.robots), args.agents_per_process, swarm.this_machine(), force=args.force)
     except LaunchError as exc:
         print(f"swarmpath: {exc}", file=sys.stderr)
         return exc.exit_status
@@ -68,6 +100,11 @@ def _layout_refusal(args: argparse.Namespace, robots: int) -> int | None:
 
 
 def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:
+    if outcome.mismatches:
+        return (
+            f"the swarm settled on another tree than the swept reference's: {len(outcome.mismatches)} "
+            f"(robot, bin) states differ, first {outcome.mismatches[0]}"
+        )
     limit = f"--max-rounds {max_rounds}" if max_rounds is not None else "the round limit"
     late = [e for e in outcome.events if not e["converged"]]
     if late:
@@ -95,7 +132,7 @@ def _leaves(exc: BaseException) -> list[BaseException]:
     return [exc]
 
 
-def _run_zenoh(args: argparse.Namespace, scenario_arg: str, scenario: Scenario, world: World) -> int:
+def _run_zenoh(args: argparse.Namespace, scenario_arg: str | Path, scenario: Scenario, world: World) -> int:
     import asyncio
 
     from deploy.launch.progress import Progress

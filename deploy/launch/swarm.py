@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.agent_process import AgentOptions, agent_options
+from agent.core.types import Model
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
@@ -159,6 +160,10 @@ async def run_swarm(
     `rogues` with them), `rogues` the robots its rogue events turn.
     Raises LaunchError (deploy/launch/supervisor.py) if it cannot: too many processes asked for, or a
     process that exited or did not get ready within opts.ready_timeout."""
+    from sim_world.scenario import load_scenario
+
+    scn = load_scenario(scenario)  # what the world service will serve: its cost model, its events
+    model = scn.cost.model
     layout = choose_layout(len(robot_ids), opts.agents_per_process, this_machine(), force=opts.force)
     out_dir.mkdir(parents=True, exist_ok=True)
     state = out_dir / "state"  # the world's journal: a new run starts a new world
@@ -168,12 +173,13 @@ async def run_swarm(
     note = on_progress or (lambda kind, data: None)
     t_launch = time.perf_counter()
     if added is None:
-        from sim_world.scenario import load_scenario
-
-        events = load_scenario(scenario).events
-        added, rogues = added_ids(events, max(robot_ids, default=-1) + 1), rogue_ids(events)
+        added, rogues = added_ids(scn.events, max(robot_ids, default=-1) + 1), rogue_ids(scn.events)
     if rogues and opts.insecure:
         raise LaunchError(UNSIGNED)
+    if rogues and model is Model.SWEPT:
+        from agent.liar import SWEPT_REFUSED
+
+        raise LaunchError(SWEPT_REFUSED)
     plan = ProcessPlan.of(robot_ids, added, layout.per_process, rogues)
     creds: RunCredentials | None = None
     if not opts.insecure:

@@ -392,7 +392,7 @@ class EventRunner:
 
     def settled_ok(self, view: SwarmView, now: float) -> bool:
         """Extra conditions for "settled" after an event: the added robots' agents are alive; a rogue's
-        agent was seen gone and its liar is alive in its place."""
+        agent was seen gone, its liar is alive in its place and has reported."""
         if self._need_alive_until is None:
             return True
         if (
@@ -404,14 +404,22 @@ class EventRunner:
 
     def follow(self, view: SwarmView) -> None:
         """Called on every look at the swarm: follows a rogue's swap, its honest agent's token gone,
-        then the liar's there."""
+        then the liar's there and its first report in."""
         if self._swap is None:
             return
         rid, seen_gone = self._swap
         alive = rid in view.live()
         if not seen_gone and not alive:
+            # Its last report stays quiet forever: without it, the swarm is settled only once the
+            # liar has reported and its neighbours have had quiet rounds past its lie.
+            view.forget(rid)
             self._swap = (rid, True)
-        elif seen_gone and alive:
+        elif seen_gone and alive and rid in view.reports:
+            # The liar's first report. Its neighbours stopped waiting for the robot when its agent
+            # went, and hear the liar only once its first message reaches them, which on a busy host
+            # can be rounds after the round it names (they do not wait for it): so nothing before the
+            # swarm's round now counts, as after an event.
+            self.floor = max(self.floor, view.status()["round"])
             self._swap = None
 
     def close_current(self, view: SwarmView, converged: bool, out: Path | None = None) -> None:

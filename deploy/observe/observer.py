@@ -56,12 +56,11 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                     for i in world.robot_ids():
                         if i not in keep:
                             world.remove_robot(i)
-                    nodes = {
-                        i: view.reports[i].node._replace(
-                            neighbors=tuple(j for j in view.reports[i].node.neighbors if j in keep)
-                        )
-                        for i in live
-                    }
+                    nodes = {}
+                    for i in live:
+                        rep = view.reports[i]
+                        node = rep.swept or rep.node  # a swept robot's bins
+                        nodes[i] = node._replace(neighbors=tuple(j for j in node.neighbors if j in keep))
                     result = build_result(world, nodes, converged=True, rounds=view.last_change(),
                                           messages=0, bytes_sent=0, wall_s=0.0, transport="zenoh",
                                           totals=view.totals())  # fmt: skip

@@ -3,6 +3,8 @@
 SwarmView is the model the monitor and the observer share; `watch` feeds it from Zenoh. An observer
 is not a robot: it reads world/truth (the scenario and every change applied since) to place the
 robots' own-frame reports in the global frame, and sim_world.convergence judges when they settled.
+In the swept model a robot's Report also holds its SweptReport (per heading bin; `node` is then its
+best bin), from which the result and the swept judge read the (robot, bin) states.
 """
 
 from __future__ import annotations
@@ -14,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.swept_node import SweptReport
 from agent.core.types import NodeReport, SafetyClass
 from agent.hub import Hub
 from agent.keys import Keys, batch_range, robot_id
 from agent.messages import QUIET_ROUNDS, MessageError, Report, Stats, decode_batch, decode_report
-from agent.report_batch import CLASS_CODES, ReportBatch, decode_report_batch, is_report_batch
+from agent.report_batch import CLASS_CODES, ReportBatch, decode_report_batch, is_report_batch, swept_reports
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
@@ -45,9 +48,10 @@ class _Source:
         # one): its round stays where it was until a row of it comes.
         self.unresolved = np.zeros(width, dtype=np.bool_)
         self.nodes: list[NodeReport | None] = [None] * width
+        self.swept: list[SweptReport | None] = [None] * width  # of a swept process's robots
         self.entries: list[PackedReport | None] = [None] * width
         # rounds, changed and sense_version as Python lists, made when the judge first reads them after
-        # a batch: it reads every robot's, and a list costs a third of a numpy element's read
+        # a batch: it reads every robot's, and a Python list reads faster than numpy elements one by one
         self.lists: tuple[list[int], list[int], list[int | None]] | None = None
 
     def read(self) -> tuple[list[int], list[int], list[int | None]]:
@@ -97,6 +101,10 @@ class PackedReport:
         node = self._src.nodes[self._at]
         assert node is not None  # likewise
         return node
+
+    @property
+    def swept(self) -> SweptReport | None:
+        return self._src.swept[self._at]
 
     @property
     def source(self) -> object:
@@ -187,6 +195,17 @@ class SwarmView:
             self.unresolved_reports += 1
             self.unresolved.add(rid)
             return
+        self.update(rid, rep, now)
+
+    def forget(self, rid: int) -> None:
+        """Drop what this view holds of robot rid's reports: the agent that sent them is gone and another
+        takes its place (a rogue's liar), whose own reports are the ones to judge it by."""
+        self.reports.pop(rid, None)
+        self.unresolved.discard(rid)
+
+    def update(self, rid: int, rep: Report, now: float) -> None:
+        """Robot rid's decoded report: taken unless older than the one held."""
+        prev = self.reports.get(rid)
         if prev is None or rep.round >= prev.round:
             self.unresolved.discard(rid)
             self.reports[rid] = rep
@@ -261,6 +280,9 @@ class SwarmView:
                 fresh = True
                 if unresolved:  # a robot that sent its own reports before
                     unresolved.discard(rid)
+        if batch.bins is not None:
+            for r in swept_reports(batch, take):
+                src.swept[r.id - src.lo] = r
         return fresh
 
     @property
@@ -393,6 +415,26 @@ class SwarmView:
             "round_ms_median": round(statistics.median(medians), 3) if medians else None,
         }
 
+    def swept_mismatches(self) -> list[str]:
+        """Where the swept robots' tree differs from the swept reference of the world as it stands,
+        planned from the scans the robots sensed (sim_world.convergence.swept_mismatches; a robot whose
+        report is not swept counts as missing)."""
+        from sim_world.swept_reference import plan
+
+        scn = self.scenario
+        ref = plan(self.world, scn.obj, scn.cost, scn.goal, sensed=True)  # from what they sensed
+        live = set(self.live())
+        return convergence.swept_mismatches(self.swept_reports(live), ref)
+
+    def swept_reports(self, among: set[int]) -> dict[int, SweptReport]:
+        """The SweptReports held of the robots `among` (those whose reports are swept)."""
+        out = {}
+        for i in among:
+            r = self.reports.get(i)
+            if r is not None and r.swept is not None:
+                out[i] = r.swept
+        return out
+
     def result(
         self, *, converged: bool, wall_s: float, status: str | None = None, reason: str | None = None
     ) -> dict[str, Any]:
@@ -400,9 +442,11 @@ class SwarmView:
 
         totals = self.totals()
         ids = set(self.world.robot_ids())
+        nodes: dict[int, NodeReport | SweptReport] = {i: r.node for i, r in self.reports.items() if i in ids}
+        nodes.update(self.swept_reports(ids))
         return build_result(
             self.world,
-            {i: r.node for i, r in self.reports.items() if i in ids},
+            nodes,
             converged=converged,
             rounds=self.last_change(),
             messages=totals["messages"],

@@ -1,0 +1,647 @@
+"""The swept node of agent/core/swept_node.py for many robots at once, as numpy columns.
+
+BatchSwept is to SweptNode what BatchNodes (agent/core/batch.py) is to BellmanFordNode: a process
+that hosts many robots steps them together, and gets for every robot exactly what its SweptNode
+would give from the same reading and the same inbox (the same floats; tests/test_batch_swept.py
+drives both round by round). SweptNode stays the specification.
+
+Layout, as in batch.py: robots by position k in `ids` (ascending); the edges of robot k, one per
+neighbour of its reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays
+(CSR), `edges()` gives (owner position, neighbour id) per edge. Per (robot, bin) columns are
+(n, BINS) arrays, bin h being the robot's own heading bin h (agent/core/swept.py).
+
+- SweptColumns: SweptMessages without their round, one row per robot (what robots say) or per edge
+  (what a robot holds from that neighbour). costs NaN = None, hops 0 without a route, scan the
+  sender's beams as float32 (n, beams): every robot of a batch has the same number of beams.
+- SweptInbox: per edge, whether anything was heard, and the columns heard.
+- SweptRound: what a round gives per robot: the columns it says, its class, gamma and theta_d (from
+  its reading), and per bin the next state (next_id, next_bin; NONE without a route or at the goal).
+  `report(nodes, k, round)` is robot k's SweptReport, `said.message(k, round)` its SweptMessage.
+
+The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
+seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
+
+A round: each edge's move costs [h][h'] (swept.move_costs) is kept until the edge's robot gets a
+new reading or the neighbour's beams change, which in a steady swarm is never; the offers (edge, h,
+h') are that table plus the neighbour's costs, and the per-bin feasibility filter, the relative tie
+bound, fewest hops and lowest (id, bin), the one seq per robot and the requests are array operations
+over them. As in BatchNodes, a robot whose inbox and state are those of the round before says what it
+said then without being computed again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.core.batch import (
+    CLASS_CODE,
+    CODE_CLASS,
+    NONE,
+    U_CODE,
+    Bools,
+    Codes,
+    Floats,
+    Hosted,
+    Inbox,
+    Ints,
+    by_sender,
+    edges_from,
+    same_floats,
+    segment_min,
+    sub_edges,
+)
+from agent.core.classify import gamma
+from agent.core.node import TIE_RELATIVE, Rule
+from agent.core.swept import (
+    BINS,
+    Box,
+    Place,
+    neighbour_move_costs,
+    place,
+    reading_box,
+    scan_points,
+    swept_class,
+    swept_theta_d,
+    wire_scan,
+)
+from agent.core.swept_node import SweptMessage, SweptReport
+from agent.core.types import Mission, SensorReading
+
+Scans = npt.NDArray[np.float32]
+
+COLUMNS = ("costs", "hops", "seq", "request", "scan")  # of SweptColumns, in its field order
+
+
+@dataclass
+class SweptColumns:
+    """SweptMessages without their round, as columns (one row per robot or per edge)."""
+
+    costs: Floats  # (n, BINS) per own bin; NaN: None
+    hops: Ints  # (n, BINS) 0 without a route
+    seq: Ints  # (n,)
+    request: Bools  # (n,)
+    scan: Scans  # (n, beams) [m] the sender's beams, as the wire carries them
+
+    @classmethod
+    def empty(cls, n: int, beams: int = 0) -> SweptColumns:
+        return cls(
+            np.full((n, BINS), np.nan),
+            np.zeros((n, BINS), np.int64),
+            np.zeros(n, np.int64),
+            np.zeros(n, bool),
+            np.zeros((n, beams), np.float32),
+        )
+
+    @classmethod
+    def of(cls, msgs: Sequence[SweptMessage | None], beams: int | None = None) -> tuple[SweptColumns, Bools]:
+        """Columns of these messages (None: a row with nothing heard), and which rows hold one.
+        `beams` defaults to the messages' (ValueError if they differ)."""
+        widths = {len(m.scan) for m in msgs if m is not None}
+        if beams is not None:
+            widths.add(beams)
+        if len(widths) > 1:
+            raise ValueError(f"scans of different lengths: {sorted(widths)}")
+        out = cls.empty(len(msgs), widths.pop() if widths else 0)
+        heard = np.zeros(len(msgs), bool)
+        for k, m in enumerate(msgs):
+            if m is None:
+                continue
+            heard[k] = True
+            out.costs[k] = [np.nan if c is None else c for c in m.costs]
+            out.hops[k] = m.hops
+            out.seq[k], out.request[k] = m.seq, m.request
+            out.scan[k] = m.scan
+        return out, heard
+
+    @property
+    def beams(self) -> int:
+        return int(self.scan.shape[1])
+
+    def copy(self) -> SweptColumns:
+        return SweptColumns(*(getattr(self, c).copy() for c in COLUMNS))
+
+    def take(self, index: Ints) -> SweptColumns:
+        """The rows at `index` (gathering a table of senders onto edges)."""
+        return SweptColumns(*(getattr(self, c)[index] for c in COLUMNS))
+
+    def put(self, rows: Ints | slice, other: SweptColumns) -> None:
+        """Rows `rows` become `other`'s, in order."""
+        for c in COLUMNS:
+            getattr(self, c)[rows] = getattr(other, c)
+
+    def differs(self, other: SweptColumns) -> Bools:
+        """Per row: is it another message than `other`'s row (NaN, for None, equal to NaN)?"""
+        out: Bools = (
+            ~np.all(same_floats(self.costs, other.costs), axis=1)
+            | np.any(self.hops != other.hops, axis=1)
+            | (self.seq != other.seq)
+            | (self.request != other.request)
+            | np.any(self.scan != other.scan, axis=1)
+        )
+        return out
+
+    def message(self, k: int, round_no: int) -> SweptMessage:
+        return SweptMessage(
+            round_no,
+            tuple(None if math.isnan(c) else c for c in self.costs[k].tolist()),
+            tuple(self.hops[k].tolist()),
+            int(self.seq[k]),
+            bool(self.request[k]),
+            tuple(self.scan[k].tolist()),
+        )
+
+
+SweptInbox = Inbox[SweptColumns]
+
+
+@dataclass
+class SweptRound:
+    """What a round gives for every robot (by position): its reports' fields and its message."""
+
+    said: SweptColumns  # the SweptMessage fields after the round (hops 0 without a route)
+    cls: Codes  # (n,) S_CODE / SM_CODE / U_CODE by the swept model
+    gamma: Floats  # (n,)
+    theta_d: Floats  # (n,) [rad] NaN unless SM
+    next_id: Ints  # (n, BINS) the next state's robot; NONE without a route (or at the goal)
+    next_bin: Ints  # (n, BINS) the next state's bin; NONE likewise
+
+    def copy(self) -> SweptRound:
+        return SweptRound(
+            self.said.copy(),
+            self.cls.copy(),
+            self.gamma.copy(),
+            self.theta_d.copy(),
+            self.next_id.copy(),
+            self.next_bin.copy(),
+        )
+
+    def merged(self, rows: Ints, sub: SweptRound) -> SweptRound:
+        """This round with the robots at positions `rows` replaced by `sub`'s."""
+        out = self.copy()
+        out.said.put(rows, sub.said)
+        out.cls[rows], out.gamma[rows], out.theta_d[rows] = sub.cls, sub.gamma, sub.theta_d
+        out.next_id[rows], out.next_bin[rows] = sub.next_id, sub.next_bin
+        return out
+
+    def routed(self) -> Bools:
+        """Per robot: does any of its bins have a cost?"""
+        out: Bools = ~np.all(np.isnan(self.said.costs), axis=1)
+        return out
+
+    def report(self, nodes: BatchSwept, k: int, round_no: int) -> SweptReport:
+        """Robot k's SweptReport, as SweptNode.step would give it."""
+        m = self.said.message(k, round_no)
+        theta = float(self.theta_d[k])
+        nxt = tuple(
+            None if i == NONE else (i, b)
+            for i, b in zip(self.next_id[k].tolist(), self.next_bin[k].tolist(), strict=True)
+        )
+        return SweptReport(
+            int(nodes.ids[k]),
+            round_no,
+            CODE_CLASS[self.cls[k]],
+            float(self.gamma[k]),
+            None if math.isnan(theta) else theta,
+            m.costs,
+            nxt,
+            tuple(None if c is None else h for c, h in zip(m.costs, m.hops, strict=True)),
+            nodes.neighbors_of(k),
+            m.seq,
+            m.request,
+        )
+
+
+_KEY_SPAN = np.int64(1) << 40  # (hops, id * BINS + bin) as one int64 key: ids are below 2**32
+_NO_KEY = np.iinfo(np.int64).max
+_NO_SEQ = np.iinfo(np.int64).min
+_HEADS = np.arange(BINS, dtype=np.int64)
+
+
+class _View(NamedTuple):
+    """What a robot makes of one reading, as SweptNode's view; kept while the reading is the same object."""
+
+    reading: SensorReading
+    box: Box  # the object inflated by this reading's scan margin
+    scan: tuple[float, ...]  # wire_scan of the reading's beams
+    place: Place
+    cls: int  # S_CODE / SM_CODE / U_CODE
+    gamma: float
+    theta_d: float  # [rad] NaN unless SM
+
+
+def _view(reading: SensorReading, mission: Mission) -> _View:
+    scan = wire_scan(reading.scan)
+    box = reading_box(reading, mission.obj)
+    p = place(scan_points(scan, reading.scan_range), box)
+    theta = swept_theta_d(p, reading.obstacle_bearing)
+    return _View(
+        reading,
+        box,
+        scan,
+        p,
+        CLASS_CODE[swept_class(p)],
+        gamma(reading.obstacle_range, mission.obj),
+        math.nan if theta is None else theta,
+    )
+
+
+@dataclass
+class _State:
+    """The node state that outlives a round: seq per robot and the feasibility distance per bin."""
+
+    seq: Ints  # (n,)
+    has_fd: Bools  # (n, BINS)
+    fd_seq: Ints
+    fd_cost: Floats
+    fd_hops: Ints
+
+    def copy(self) -> _State:
+        return _State(*(getattr(self, f).copy() for f in _STATE))
+
+    def take(self, rows: Ints) -> _State:
+        return _State(*(getattr(self, f)[rows] for f in _STATE))
+
+    def differs(self, other: _State) -> Bools:
+        out: Bools = self.seq != other.seq
+        for f in _STATE[1:]:
+            out |= np.any(getattr(self, f) != getattr(other, f), axis=1)
+        return out
+
+    def merged(self, rows: Ints, sub: _State) -> _State:
+        out = self.copy()
+        for f in _STATE:
+            getattr(out, f)[rows] = getattr(sub, f)
+        return out
+
+
+_STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")
+
+
+@dataclass
+class _Memo:
+    inbox: SweptInbox | None  # of step(); None after step_held(), whose caller says what changed
+    before: _State
+    after: _State
+    out: SweptRound
+
+
+class BatchSwept(Hosted):
+    """The planner state of many robots in the swept model (SweptNode's, as arrays).
+
+    `set_reading` gives a robot its (new) reading; robots join with `add` and leave with `remove`
+    (keeping everyone else's state); `step` runs one round for all of them, `step_held` one round
+    when every robot holds the same from each sender (a packed process). The arrays a caller passes
+    are not kept: it may refill them in place after a step.
+    """
+
+    def __init__(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
+        super().__init__(ids, _STATE)
+        self.mission = mission
+        self.rule = rule
+        n = len(self.ids)
+        self.seq: Ints = np.zeros(n, np.int64)
+        # the feasibility distance per bin (seq, cost, hops); has_fd False until the bin's first route
+        self.has_fd: Bools = np.zeros((n, BINS), bool)
+        self.fd_seq: Ints = np.zeros((n, BINS), np.int64)
+        self.fd_cost: Floats = np.zeros((n, BINS))
+        self.fd_hops: Ints = np.zeros((n, BINS), np.int64)
+        self._views: dict[int, _View] = {}
+        self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
+        self._by_sender: tuple[Ints, Ints] | None = None
+        self._beams = 0  # of every reading's scan, as of the last build
+        # per robot, from its reading
+        self.is_goal: Bools = np.zeros(0, bool)
+        self.cls: Codes = np.zeros(0, np.int8)
+        self.gamma: Floats = np.zeros(0)
+        self.theta_d: Floats = np.zeros(0)
+        self.fitting: Bools = np.zeros((0, BINS), bool)
+        self.scan: Scans = np.zeros((0, 0), np.float32)  # wire_scan of each robot's own beams
+        # per edge: the move costs [h][h'] (NaN: no move) for the beams in _table_scan, if _has_table
+        self._table: Floats = np.zeros((0, BINS, BINS))
+        self._table_scan: Scans = np.zeros((0, 0), np.float32)
+        self._has_table: Bools = np.zeros(0, bool)
+        self._built_views: dict[int, tuple[_View, int, int]] = {}  # per robot: its view and edges then
+        self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams
+
+    def remove(self, rid: int) -> None:
+        super().remove(rid)
+        self._views.pop(rid, None)
+
+    @property
+    def beams(self) -> int:
+        """The number of beams of every hosted robot's scan (0 without scans or readings)."""
+        if self._built:
+            return self._beams
+        return _width(len(r.scan) for r in self._readings.values())
+
+    def _forget(self) -> None:
+        self._built = False
+        self._memo = None
+
+    def _build(self) -> None:
+        """Per-robot and per-edge arrays from the readings (whenever one changed); the move tables of
+        robots whose reading is the same object stay."""
+        self._check_readings()
+        ids = self.ids.tolist()
+        views = []
+        for rid in ids:
+            reading = self._readings[rid]
+            view = self._views.get(rid)
+            if view is None or view.reading is not reading:
+                view = self._views[rid] = _view(reading, self.mission)
+            views.append(view)
+        self._beams = beams = _width(len(v.scan) for v in views)
+        n = len(views)
+        degree = np.array([len(v.reading.neighbors) for v in views], np.int64)
+        off = np.zeros(n + 1, np.int64)
+        np.cumsum(degree, out=off[1:])
+        e = int(off[-1])
+        table, table_scan = np.full((e, BINS, BINS), np.nan), np.zeros((e, beams), np.float32)
+        has_table = np.zeros(e, bool)
+        built: dict[int, tuple[_View, int, int]] = {}
+        for k, (rid, view) in enumerate(zip(ids, views, strict=True)):
+            lo, hi = int(off[k]), int(off[k + 1])
+            before = self._built_views.get(rid)
+            if before is not None and before[0] is view and self._table_scan.shape[1] == beams:
+                _, was_lo, was_hi = before
+                table[lo:hi] = self._table[was_lo:was_hi]
+                table_scan[lo:hi] = self._table_scan[was_lo:was_hi]
+                has_table[lo:hi] = self._has_table[was_lo:was_hi]
+            built[rid] = (view, lo, hi)
+        self._table, self._table_scan, self._has_table, self._built_views = (
+            table,
+            table_scan,
+            has_table,
+            built,
+        )
+        self.off = off
+        self.owner = np.repeat(np.arange(n, dtype=np.int64), degree)
+        self.nbr = np.array([nb.id for v in views for nb in v.reading.neighbors], np.int64)
+        self.is_goal = self.ids == self.mission.goal
+        self.cls = np.array([v.cls for v in views], np.int8)
+        self.gamma = np.array([v.gamma for v in views], np.float64)
+        self.theta_d = np.array([v.theta_d for v in views], np.float64)
+        self.fitting = np.zeros((n, BINS), bool)
+        for k, v in enumerate(views):
+            self.fitting[k, list(v.place.fitting)] = True
+        self.scan = np.array([v.scan for v in views], np.float32).reshape(n, beams)
+        self._places = {}
+        self._built = True
+        self._memo = None
+        self._by_sender = None
+
+    # --- the moves --------------------------------------------------------------------------------------
+
+    def _tables(self, edges: Ints, scans: Scans) -> Floats:
+        """The move costs [e][h][h'] (NaN: no move) of these edges for their senders' beams: what
+        SweptNode's offers hold, worked out again only where an edge's beams changed."""
+        stale = ~self._has_table[edges]
+        if self.beams:
+            stale |= np.any(self._table_scan[edges] != scans, axis=1)
+        for i in np.flatnonzero(stale).tolist():
+            e = int(edges[i])
+            self._table[e] = self._moves(e, tuple(scans[i].tolist()))
+            self._table_scan[e] = scans[i]
+            self._has_table[e] = True
+        out: Floats = self._table[edges]
+        return out
+
+    def _moves(self, e: int, scan: tuple[float, ...]) -> Floats:
+        """swept.move_costs along edge e for the sender's beams `scan` (NaN: no move)."""
+        k = int(self.owner[e])
+        u = self._views[int(self.ids[k])]
+        nb = u.reading.neighbors[e - int(self.off[k])]
+        key = (np.array(scan, np.float32).tobytes(), u.reading.scan_range, u.box)
+        known = self._places.get(key)
+        if known is None:
+            if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
+                self._places.clear()
+            known = self._places[key] = place(scan_points(scan, u.reading.scan_range), u.box)
+        return neighbour_move_costs(u.place, known, nb, u.box, self.mission.cost)
+
+    # --- one round --------------------------------------------------------------------------------------
+
+    def step(self, inbox: SweptInbox) -> SweptRound:
+        """One round for every robot from its inbox (per edge, in the order of edges()).
+
+        Like SweptNode.step's memo: a robot whose inbox and state are those of the previous round says
+        what it said then, so only the others are computed."""
+        if not self._built:
+            self._build()
+        memo = self._memo
+        moved = None
+        if memo is not None and memo.inbox is not None:
+            moved = np.zeros(len(self.ids), bool)
+            moved[self.owner[inbox.differs(memo.inbox)]] = True
+
+        def gather(edges: Ints | None) -> SweptInbox:
+            return inbox if edges is None else inbox.take(edges)
+
+        return self._round(moved, gather, inbox.copy())
+
+    def step_held(self, held: SweptInbox, changed: Ints | None) -> SweptRound:
+        """One round when every robot holds the same from each sender (a packed process): `held` is
+        indexed by sender id, not by edge, and `changed` names the senders whose row may differ from
+        what `held` said at the previous step_held (None: any). Only the robots that hear one of those
+        (or whose state moved) are computed, and only their edges are gathered."""
+        if not self._built:
+            self._build()
+        memo = self._memo
+        moved = None
+        if memo is not None and memo.inbox is None and changed is not None:
+            if self._by_sender is None:
+                self._by_sender = by_sender(self.nbr)
+            moved = np.zeros(len(self.ids), bool)
+            moved[self.owner[edges_from(self._by_sender, changed)]] = True
+
+        def gather(edges: Ints | None) -> SweptInbox:
+            nbr = self.nbr if edges is None else self.nbr[edges]
+            return held.take(nbr)
+
+        return self._round(moved, gather, None)
+
+    def _state(self) -> _State:
+        return _State(*(getattr(self, f) for f in _STATE))
+
+    def _round(
+        self, moved: Bools | None, gather: Callable[[Ints | None], SweptInbox], keep: SweptInbox | None
+    ) -> SweptRound:
+        """The round for every robot: all computed (moved None), or only the robots whose inbox moved
+        or whose state did since the previous round, the others saying what they said then."""
+        before = self._state().copy()
+        memo = self._memo
+        if memo is None or moved is None:
+            n = len(self.ids)
+            edges = np.arange(len(self.nbr), dtype=np.int64)
+            out, after = self._compute(
+                np.arange(n, dtype=np.int64), self.off, self.owner, edges, gather(None)
+            )
+        else:
+            robots = np.flatnonzero(moved | before.differs(memo.before))
+            out, after = memo.out, memo.after
+            if len(robots):
+                off, owner, edges = sub_edges(self.off, robots)
+                sub, state = self._compute(robots, off, owner, edges, gather(edges))
+                out, after = out.merged(robots, sub), after.merged(robots, state)
+        # Copies: callers may keep or change what they got.
+        self._memo = _Memo(keep, before, after, out.copy())
+        for f in _STATE:
+            setattr(self, f, getattr(after, f).copy())
+        return out
+
+    def _compute(
+        self, rows: Ints, off: Ints, owner: Ints, edges: Ints, inbox: SweptInbox
+    ) -> tuple[SweptRound, _State]:
+        """SweptNode.step for the robots at positions `rows`, whose edges (CSR off/owner, renumbered
+        from 0) are `edges` of all, `inbox` holding what they heard on them."""
+        n = len(rows)
+        st = self._state().take(rows)
+        m, heard = inbox.msgs, inbox.heard
+        cls = self.cls[rows]
+        goal = self.is_goal[rows] & (cls != U_CODE)
+        chooses = (cls != U_CODE) & ~self.is_goal[rows]
+        asking = heard & m.request
+        seq = st.seq.copy()
+
+        # offers: an edge with some cost, heard by a robot that chooses; (edge, h, h') its move + cost
+        priced = np.flatnonzero(heard & ~np.all(np.isnan(m.costs), axis=1) & chooses[owner])
+        c = m.costs[priced][:, None, :]
+        offer = self._tables(edges[priced], m.scan[priced]) + c
+        valid = ~np.isnan(offer)
+        at = owner[priced]  # the robot of each priced edge, ascending
+        o_seq = m.seq[priced][:, None, None]
+        o_hops = m.hops[priced][:, None, :]
+        starts = np.searchsorted(at, np.arange(n, dtype=np.int64))
+        empty = np.bincount(at, minlength=n) == 0
+
+        def fd_of(state: _State) -> tuple[Bools, Ints, Bools]:
+            """Per offer, against the robot's FD of the offer's bin: has one, its seq, below it."""
+            fc, fh = state.fd_cost[at][:, :, None], state.fd_hops[at][:, :, None]
+            below: Bools = (c < fc) | ((c == fc) & (o_hops < fh))
+            return state.has_fd[at][:, :, None], state.fd_seq[at][:, :, None], below
+
+        feasible_rule = self.rule is Rule.FEASIBLE
+        if feasible_rule:
+            has, fs, below = fd_of(st)
+            mine = valid & (~has | (o_seq > fs) | ((o_seq == fs) & below))
+            refused = valid & has & (o_seq == fs) & ~below
+        else:
+            mine = valid
+        lowest = segment_min(np.where(mine, offer, np.inf).min(axis=2), starts, empty, np.inf)
+        bound = lowest + np.abs(lowest) * TIE_RELATIVE
+        within = mine & (offer <= bound[at][:, :, None])
+        key = np.where(
+            within,
+            (o_hops + 1) * _KEY_SPAN + (self.nbr[edges[priced]] * BINS)[:, None, None] + _HEADS,
+            _NO_KEY,
+        )
+        best = segment_min(key.min(axis=2), starts, empty, _NO_KEY)
+        e_i, h_i, h2_i = np.nonzero(within & (key == best[at][:, :, None]))
+        r_at = at[e_i]
+        route = np.zeros((n, BINS), bool)
+        r_cost, r_hops = np.zeros((n, BINS)), np.zeros((n, BINS), np.int64)
+        r_seq, r_id, r_bin = (np.zeros((n, BINS), np.int64) for _ in range(3))
+        route[r_at, h_i] = True
+        r_cost[r_at, h_i] = offer[e_i, h_i, h2_i]
+        r_hops[r_at, h_i] = o_hops[e_i, 0, h2_i] + 1
+        r_seq[r_at, h_i] = o_seq[e_i, 0, 0]
+        r_id[r_at, h_i] = self.nbr[edges[priced[e_i]]]
+        r_bin[r_at, h_i] = h2_i
+        routed = route.any(axis=1)
+        request: Bools = np.zeros(n, bool)
+
+        if not feasible_rule:
+            seq = np.where(routed, np.where(route, r_seq, _NO_SEQ).max(axis=1), seq)
+        else:
+            # one seq per robot: the newest route's, else the newest FD's; only routes under it are said
+            any_fd = st.has_fd.any(axis=1)
+            stale = np.where(st.has_fd, st.fd_seq, _NO_SEQ).max(axis=1)
+            newest = np.where(route, r_seq, _NO_SEQ).max(axis=1)
+            seq = np.where(chooses, np.where(routed, newest, np.where(any_fd, stale, seq)), seq)
+            old_has_fd, chosen = st.has_fd, route
+            route = route & (r_seq == seq[:, None])
+            moves_fd = route & (
+                ~st.has_fd
+                | (r_seq > st.fd_seq)
+                | (r_cost < st.fd_cost)
+                | ((r_cost == st.fd_cost) & (r_hops < st.fd_hops))
+            )
+            st.fd_seq = np.where(moves_fd, r_seq, st.fd_seq)
+            st.fd_cost = np.where(moves_fd, r_cost, st.fd_cost)
+            st.fd_hops = np.where(moves_fd, r_hops, st.fd_hops)
+            st.has_fd = st.has_fd | moves_fd
+            # a refused route that beats ours stays refused until the seq moves on (RFC 8966, 3.8.2.2)
+            has, fs, below = fd_of(st)
+            threshold = (r_cost * (1 - TIE_RELATIVE))[at][:, :, None]
+            beats = refused & (offer < threshold) & (o_seq == fs) & ~below
+            asks = route & _per_bin(beats, at, n)
+            asks |= ~chosen & old_has_fd & _per_bin(refused, at, n)
+            request = np.any(asks, axis=1)
+            # requests from farther out pass on toward the goal
+            fewest = np.where(route, r_hops, _NO_KEY).min(axis=1)
+            theirs = np.where(np.isnan(m.costs), _NO_KEY, m.hops).min(axis=1)  # no cost: farther than any
+            onward = asking & (m.seq >= seq[owner]) & (theirs > fewest[owner])
+            request |= route.any(axis=1) & (np.bincount(owner[onward], minlength=n) > 0)
+
+        # the goal: answers the newest request with a newer seq, holds cost 0 where the object fits
+        for g in np.flatnonzero(goal).tolist():
+            lo, hi = int(off[g]), int(off[g + 1])
+            ask = asking[lo:hi] & (m.seq[lo:hi] >= seq[g])
+            if np.any(ask):
+                seq[g] = int(m.seq[lo:hi][ask].max()) + 1
+        fits = goal[:, None] & self.fitting[rows]
+        route |= fits
+        r_cost[fits], r_hops[fits] = 0.0, 0
+        st.seq = seq
+
+        said = SweptColumns(
+            np.where(route, r_cost, np.nan),
+            np.where(route, r_hops, 0),
+            seq.copy(),
+            request,
+            self.scan[rows],
+        )
+        nexts = route & ~fits
+        return (
+            SweptRound(
+                said,
+                cls.copy(),
+                self.gamma[rows],
+                self.theta_d[rows],
+                np.where(nexts, r_id, NONE),
+                np.where(nexts, r_bin, NONE),
+            ),
+            st,
+        )
+
+
+def _width(lengths: Iterable[int]) -> int:
+    widths = set(lengths)
+    if len(widths) > 1:
+        raise ValueError(f"readings with scans of different lengths: {sorted(widths)}")
+    return widths.pop() if widths else 0
+
+
+def _per_bin(offers: Bools, at: Ints, n: int) -> Bools:
+    """Per (robot, bin): does any of its offers (edge at[e], bin, neighbour's bin) hold?"""
+    out = np.zeros((n, BINS), bool)
+    e_i, h_i = np.nonzero(offers.any(axis=2))
+    out[at[e_i], h_i] = True
+    return out
+
+
+def swept_inbox_of(nodes: BatchSwept, held: Mapping[int, Mapping[int, SweptMessage]]) -> SweptInbox:
+    """The SweptInbox of `held` (robot id -> {neighbour id -> message}), for tests and small callers."""
+    owner, nbr = nodes.edges()
+    ids = nodes.ids
+    msgs, heard = SweptColumns.of(
+        [held.get(int(ids[o]), {}).get(int(j)) for o, j in zip(owner.tolist(), nbr.tolist(), strict=True)],
+        nodes.beams,
+    )
+    return SweptInbox(heard, msgs)

@@ -1,0 +1,327 @@
+"""What the two in-memory runners share: lock-step rounds over a batch core, settling, events, the outcome.
+
+A runner (deploy/launch/memory.py MemorySwarm for the paper model, deploy/launch/memory_swept.py
+SweptMemorySwarm for the swept one) is a LockStep: it knows its batch core and its bus, that is how to
+follow a change of the world (`_sense`), run one round (`_round`, which also says whether the next
+round would repeat it), start holding per-receiver messages when loss begins (`hold`), and read its
+reports and path. Written once, here: the round's prelude and the repeat of an idle round, the
+settling loop and the skipping of idle rounds up to an event, the core's membership after a change
+(`resync`), the tables moved onto new rows (`lookup`, `relaid`), the events and the Outcome.
+
+What the two buses do not share: their columns (the paper's Messages carry class and theta_d, the
+swept ones per-bin costs and the beams), the paper bus's memory of every pair ever held under loss,
+and the adversary (rogues and the claim rule), which only the paper model has.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Generic, Protocol, Self, TypeVar
+
+import numpy as np
+
+from agent.core.batch import Bools, Ints
+from agent.core.node import Rule
+from agent.core.swept_node import SweptReport
+from agent.core.types import Mission, NodeReport, SensorReading
+from agent.loss import MessageLoss
+from agent.messages import QUIET_ROUNDS
+from sim_world.convergence import quiet
+from sim_world.events import Event, SetLoss, snapshot_of
+from sim_world.result import best, build_result
+from sim_world.swept_reference import SweptReference
+from sim_world.world import World
+
+AnyReport = NodeReport | SweptReport
+R = TypeVar("R", NodeReport, SweptReport)
+PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
+STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")  # what of a batch core outlives a round
+
+
+@dataclass
+class RoundStats:
+    round: int
+    changed: int  # robots whose cost, next hop, seq or request changed this round
+    reachable: int  # robots with a cost
+
+
+@dataclass
+class Outcome:
+    reports: dict[int, AnyReport]
+    converged: bool
+    rounds: int  # the last round in which anything changed
+    messages: int  # deliveries: one per neighbour per broadcast
+    bytes_sent: int
+    wall_s: float
+    trace: list[RoundStats] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(
+        default_factory=list
+    )  # per scenario event: when it fired, when it settled
+    refused: Counter[str] = field(default_factory=Counter)  # deliveries refused, by reason (claims checked)
+    # The swept model: the reference the run was judged against, and where the tree differs from it
+    reference: SweptReference | None = None
+    mismatches: list[str] = field(default_factory=list)
+
+    def result(self, world: World, transport: str = "memory") -> dict[str, Any]:
+        """result.json for this run, assembled with the world's ground truth."""
+        result = build_result(
+            world,
+            self.reports,
+            converged=self.converged,
+            rounds=self.rounds,
+            messages=self.messages,
+            bytes_sent=self.bytes_sent,
+            wall_s=self.wall_s,
+            transport=transport,
+            reference=self.reference,
+        )
+        if self.events:
+            result["events"] = self.events
+        return result
+
+
+class Core(Protocol):
+    """The membership side of a batch core (BatchNodes, BatchSwept)."""
+
+    def add(self, rid: int, reading: SensorReading) -> None: ...
+    def remove(self, rid: int) -> None: ...
+    def set_reading(self, rid: int, reading: SensorReading) -> None: ...
+
+
+def resync(
+    core: Core, ids: list[int], known: Mapping[int, SensorReading], now: Mapping[int, SensorReading]
+) -> None:
+    """The core's robots and readings as the world's `now`, from `known` (robots `ids` hosted): the
+    gone ones leave, new ones join, a changed reading is set; the others keep their state."""
+    for gone in set(ids) - set(now):
+        core.remove(gone)
+    for rid, reading in now.items():
+        was = known.get(rid)
+        if was is None:
+            core.add(rid, reading)
+        elif was != reading:
+            core.set_reading(rid, reading)
+
+
+def lookup(keys: Ints, wanted: Ints) -> tuple[Ints, Bools]:
+    """Positions of `wanted` in the sorted `keys`, and which are there at all."""
+    at = np.searchsorted(keys, wanted)
+    found = at < len(keys)
+    found[found] = keys[at[found]] == wanted[found]
+    return np.where(found, at, 0), found
+
+
+class Columns(Protocol):
+    """What the buses need of a core's message columns (batch.Messages, batch_swept.SweptColumns)."""
+
+    def take(self, index: Ints) -> Self: ...
+    def put(self, rows: Ints | slice, other: Self) -> None: ...
+
+
+C = TypeVar("C", bound=Columns)
+
+
+def relaid(cols: C, heard: Bools, at: Ints, found: Bools, blank: C) -> tuple[C, Bools]:
+    """Rows at[k] of (cols, heard) where found[k], nothing heard elsewhere: a table moved to new rows
+    (`blank`, as many rows as `at` with nothing in them, is filled and returned)."""
+    rows = np.flatnonzero(found)
+    if len(rows):
+        blank.put(rows, cols.take(at[rows]))
+    return blank, (found & heard[at]) if len(heard) else found
+
+
+def state_of(core: object) -> list[np.ndarray]:
+    """A copy of the batch core's state that outlives a round (seq and feasibility distances)."""
+    return [getattr(core, name).copy() for name in STATE]
+
+
+def same_state(before: list[np.ndarray], core: object) -> bool:
+    """Is the core's state still `before` (state_of)?"""
+    return all(np.array_equal(a, getattr(core, name)) for a, name in zip(before, STATE, strict=True))
+
+
+class LockStep(ABC, Generic[R]):
+    """Lock-step rounds of one batch core over an in-memory bus (subclasses: the core and the bus)."""
+
+    def __init__(self, world: World, mission: Mission, rule: Rule, seed: int) -> None:
+        self.world = world
+        self.mission = mission
+        self.rule = rule
+        self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
+        # True once a round's inputs were those of the round before: every later round says the same
+        self._fixed = False
+        self.round = -1
+        self.messages = 0
+        self.bytes_sent = 0
+        self._bytes_per_round = 0
+        self._reachable = 0  # robots with a cost after the last round
+        self._sensed_version = -1
+        self._reports: dict[int, R] | None = None  # built when asked for, until the next round
+
+    @property
+    def loss(self) -> float:
+        """The probability that one delivery of one message is lost."""
+        return self._loss.probability
+
+    @loss.setter
+    def loss(self, probability: float) -> None:
+        self._loss.probability = probability
+
+    @property
+    def reports(self) -> dict[int, R]:
+        """Every robot's report after the last round, as its node would give it."""
+        if self._reports is None:
+            self._reports = self._build_reports()
+        return self._reports
+
+    @abstractmethod
+    def _build_reports(self) -> dict[int, R]: ...
+
+    @abstractmethod
+    def _sense(self) -> None:
+        """Membership and readings after a change of the world; the others keep their state."""
+
+    @abstractmethod
+    def _round(self) -> RoundStats:
+        """Run this round (self.round) of the core over the bus; sets _fixed, _reachable and
+        _bytes_per_round, and counts the deliveries."""
+
+    def step(self) -> RoundStats:
+        """One synchronous round for every live robot."""
+        self.round += 1
+        self._reports = None
+        if self.world.version != self._sensed_version:
+            self._sense()
+        if self._fixed and not self.loss:  # the same inputs as last round: the same round again
+            self.messages += self.deliveries()
+            self.bytes_sent += self._bytes_per_round
+            return RoundStats(self.round, 0, self._reachable)
+        return self._round()
+
+    @abstractmethod
+    def deliveries(self) -> int:
+        """Deliveries of one broadcast round on the current topology (one per edge)."""
+
+    @abstractmethod
+    def hold(self) -> None:
+        """Loss begins: from now on every receiver holds its own copy of what it heard."""
+
+    @abstractmethod
+    def path_now(self) -> tuple[list[int], float | None]:
+        """The planned path (robot ids) from start to goal after the last round, and its cost."""
+
+    def _idle(self) -> bool:
+        return self._fixed and not self.loss and self.world.version == self._sensed_version
+
+    def run_until_settled(
+        self,
+        *,
+        max_rounds: int,
+        quiet_rounds: int = QUIET_ROUNDS,
+        on_round: Callable[[RoundStats], None] | None = None,
+    ) -> tuple[bool, int, list[RoundStats]]:
+        """Step until nothing changed for quiet_rounds rounds; returns (converged, last change, trace)."""
+        trace: list[RoundStats] = []
+        last_change = self.round
+        start_round = self.round
+        while self.round - start_round < max_rounds:
+            stats = self.step()
+            trace.append(stats)
+            if on_round:
+                on_round(stats)
+            if stats.changed:
+                last_change = stats.round
+            elif quiet(stats.round, last_change, quiet_rounds):
+                return True, last_change, trace
+        return False, last_change, trace
+
+    def advance_to(self, last: int) -> list[RoundStats]:
+        """Step until round `last` has run (an event due at round last + 1 waits for it).
+
+        Once a round's inputs are those of the round before (no robot's message or state moved, no
+        loss, no world change), every later round says the same with the round moved on. So the
+        rounds before the last are counted rather than run, each with the deliveries and bytes of the
+        round that went idle (a message's size does not depend on its round); the last one runs, so
+        reports and inboxes carry its round. The result and round numbers are those of stepping every
+        round, and an event's distant round costs no time."""
+        trace: list[RoundStats] = []
+        while self.round < last:
+            stats = self.step()
+            trace.append(stats)
+            skip = last - 1 - self.round
+            if skip > 0 and self._idle():
+                trace.extend(RoundStats(self.round + k, 0, stats.reachable) for k in range(1, skip + 1))
+                self.round += skip
+                self.messages += skip * self.deliveries()
+                self.bytes_sent += skip * self._bytes_per_round
+        return trace
+
+    def fire(self, event: Event) -> None:
+        """A scenario event: loss changes the bus, anything else the world (which the next round senses)."""
+        if isinstance(event, SetLoss):
+            if event.probability and not self.loss:
+                self.hold()
+            self.loss = event.probability
+        else:
+            event.apply(self.world)
+
+
+def drive(
+    swarm: LockStep[Any],
+    events: tuple[Event, ...],
+    max_rounds: int | None,
+    on_round: Callable[[RoundStats], None] | None,
+) -> tuple[bool, int, list[RoundStats], list[dict[str, Any]]]:
+    """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
+    Returns (converged, the last change, the trace, the events' records)."""
+
+    def limit() -> int:
+        return max_rounds if max_rounds is not None else 4 * len(swarm.world.robot_ids()) + 20
+
+    converged, last_change, trace = swarm.run_until_settled(max_rounds=limit(), on_round=on_round)
+    records = []
+    for event in events:
+        if event.round is not None:
+            trace.extend(swarm.advance_to(event.round - 1))
+        swarm.fire(event)
+        fired = swarm.round + 1
+        converged, last_change, more = swarm.run_until_settled(max_rounds=limit(), on_round=on_round)
+        trace.extend(more)
+        path, cost = swarm.path_now()
+        routes = {rid: best(r) for rid, r in swarm.reports.items()}
+        records.append(
+            event.record(
+                fired_round=fired,
+                reconverged_round=max(last_change, fired),
+                converged=converged,
+                path=path,
+                path_cost=cost,
+                snapshot=snapshot_of({rid: (r.cost, r.next_hop) for rid, r in routes.items()}),
+            )
+        )
+    return converged, last_change, trace, records
+
+
+def outcome(
+    swarm: LockStep[Any],
+    t0: float,
+    run: tuple[bool, int, list[RoundStats], list[dict[str, Any]]],
+    refused: Counter[str] | None = None,
+) -> Outcome:
+    """The Outcome of a driven run (drive's answer), its wall time from t0 (time.perf_counter)."""
+    converged, last_change, trace, records = run
+    return Outcome(
+        reports=dict(swarm.reports),
+        converged=converged,
+        rounds=max(last_change, 0),
+        messages=swarm.messages,
+        bytes_sent=swarm.bytes_sent,
+        wall_s=time.perf_counter() - t0,
+        trace=trace,
+        events=records,
+        refused=refused if refused is not None else Counter(),
+    )

@@ -1,0 +1,241 @@
+"""The swept model in the lone agent (agent/runtime.py Agent with SweptNode): in memory with the real
+agents and their synchronizers, signed and not; over Zenoh one process per robot, authenticated and
+--insecure, against the swept reference, with a door that closes; and what is refused in one line."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import pytest
+from processes import assert_gone, logged_pids
+
+from agent.core.swept_node import SweptReport
+from agent.core.types import CostParams, Mission, Model, ObjectSpec, SensorReading
+from agent.liar import SWEPT_REFUSED, Liar
+from agent.memnet import MemoryBus
+from agent.runtime import Agent, AgentConfig, UnfitMission
+from agent.signing import Roster, SigningKey, SweptSigner, write_signing_material
+from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.supervisor import LaunchError
+from deploy.launch.swarm import SwarmOptions, run_swarm
+from sim_world.convergence import swept_mismatches
+from sim_world.generated_worlds import generated_with_path
+from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.swept_reference import SweptReference, plan
+from sim_world.world import World
+
+SWARMPATH = [sys.executable, "-m", "deploy.cli"]
+PATIENT = ["--timeout", "30"]  # correctness must not depend on how busy the machine is
+SWEPT = {"alpha": 2.0, "force": 1.0, "torque": 1.0, "model": "swept"}
+
+
+def swept_generated(n: int, seed: int) -> dict[str, Any]:
+    return generated_with_path(n, seed) | {"cost": SWEPT}
+
+
+def door_world() -> dict[str, Any]:
+    """26 robots either side of a wall with two gaps, the upper one a door that closes at round 20:
+    the path goes through the door (9 hops) and then round through the lower gap (10 hops)."""
+    robots = [
+        [0.125 + 0.25 * ix + (0.05 if ix >= 4 else 0.0), 0.2 + 0.4 * iy, 0.3 * ix - 0.2 * iy]
+        for ix in range(8)
+        for iy in range(3)
+    ]
+    robots[12:12] = [[1.025, 0.975, 0.4], [1.025, 0.275, -0.3]]  # in the door and in the gap
+    return {
+        "name": "door-swept",
+        "bounds": [0, 0, 2.1, 1.2],
+        "obstacles": [
+            [[1.0, 0.0], [1.05, 0.0], [1.05, 0.1], [1.0, 0.1]],
+            [[1.0, 0.45], [1.05, 0.45], [1.05, 0.75], [1.0, 0.75]],
+        ],
+        "doors": [{"name": "upper", "polygon": [[1.0, 0.75], [1.05, 0.75], [1.05, 1.2], [1.0, 1.2]]}],
+        "object": {"length": 0.2, "width": 0.1},
+        "comm_range": 0.45,
+        "robots": robots,
+        "goal": len(robots) - 1,
+        "start": 2,
+        "cost": {"alpha": 1.0, "force": 1.0, "torque": 1.0, "model": "swept"},
+        "events": [{"action": "close_door", "door": "upper", "round": 20}],
+    }
+
+
+def reference(world: World) -> SweptReference:
+    scn = world.scenario
+    return plan(world, scn.obj, scn.cost, scn.goal)
+
+
+def signers_of(world: World, tmp: Path) -> dict[int, SweptSigner]:
+    ids = world.robot_ids()
+    roster = Roster.load(write_signing_material(tmp, [(f"robot-{i}", [i]) for i in ids], "sw"))
+    goal = world.scenario.goal
+    return {i: SweptSigner(i, roster, SigningKey.load(tmp / f"robot-{i}.sign"), goal) for i in ids}
+
+
+# --- in memory: the real agents ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path: Path) -> None:
+    world = World(parse_scenario(swept_generated(24, 4)))
+    signers = signers_of(world, tmp_path) if signed else None
+    out = asyncio.run(run_async_memory(world, world.scenario.mission, max_wait=30, signers=signers))
+    assert out.converged
+    swept = {i: a.swept_report for i, a in out.agents.items()}
+    assert all(type(r) is SweptReport for r in swept.values())
+    ref = reference(world)
+    assert ref.cost and swept_mismatches(swept, ref) == []
+    # what an observer decodes is the same tree, and its best bin stands for the robot
+    observed = {i: r.swept for i, r in out.observed.items()}
+    assert swept_mismatches(observed, ref) == []
+    assert all(
+        r.node == r.swept.node_report()._replace(seq=0, request=False)
+        for r in out.observed.values()
+        if r.swept
+    )
+    assert sum(sum(a.bad.values()) for a in out.agents.values()) == 0
+    per_message = sum(a.bytes_received for a in out.agents.values()) / sum(
+        a.received for a in out.agents.values()
+    )
+    assert 478 < per_message < (650 if signed else 488)  # 90 beams: 484 bytes bare
+
+
+# --- refused in one line -----------------------------------------------------------------------------
+
+
+class _NoScan:
+    version = None
+
+    def __init__(self, reading: SensorReading) -> None:
+        self._reading = reading
+
+    async def wait_ready(self) -> None:
+        return None
+
+    def reading(self, round_no: int) -> SensorReading:
+        return self._reading
+
+    def bind(self, on_change: object) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_swept_robot_without_a_scan_stops_at_start_saying_why() -> None:
+    mission = Mission(ObjectSpec(0.2, 0.1), CostParams(model=Model.SWEPT), 0)
+    agent = Agent(1, mission, MemoryBus().transport(1), _NoScan(SensorReading((), 1.0, 0.0)), AgentConfig())
+    with pytest.raises(UnfitMission, match="swept model, which needs a range scan"):
+        asyncio.run(agent.run())
+
+
+def test_the_liar_refuses_a_swept_mission(tmp_path: Path) -> None:
+    world = World(parse_scenario(swept_generated(24, 4)))
+    signer = signers_of(world, tmp_path)[3]
+    with pytest.raises(UnfitMission, match="refused in the swept model"):
+        Liar(3, world.scenario.mission, MemoryBus().transport(3), _NoScan(SensorReading((), 1.0, 0.0)),
+             AgentConfig(), signer=signer, claim_cost=0.0)  # fmt: skip
+
+
+def test_a_swept_scenario_with_a_rogue_event_is_refused_at_launch(tmp_path: Path) -> None:
+    data = swept_generated(24, 4) | {"events": [{"action": "rogue", "id": 3, "claim_cost": 0.0, "round": 5}]}
+    path = tmp_path / "rogue.json"
+    path.write_text(json.dumps(data))
+    with pytest.raises(LaunchError) as info:
+        asyncio.run(
+            run_swarm(str(path), list(range(24)), tmp_path / "out", SwarmOptions(agents_per_process=1))
+        )
+    assert str(info.value) == SWEPT_REFUSED
+    assert not (tmp_path / "out" / "logs").exists()  # refused before anything started
+
+
+# --- over Zenoh: one process per robot ---------------------------------------------------------------
+
+
+class _Bins(NamedTuple):
+    costs: tuple[float | None, ...]
+    next: tuple[tuple[int, int] | None, ...]
+
+
+def _bins(result: dict[str, Any]) -> dict[int, _Bins]:
+    """The robots' per-bin costs and next states of result.json, as the judge reads them."""
+    return {
+        r["id"]: _Bins(tuple(r["costs"]), tuple(None if n is None else (n[0], n[1]) for n in r["next"]))
+        for r in result["robots"]
+        if r["class"] is not None
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+@pytest.mark.parametrize(
+    ("world", "insecure"),
+    [("door", False), ("generated", True)],
+    ids=["authenticated-door", "insecure"],
+)
+def test_a_swept_swarm_one_process_per_robot_plans_the_swept_reference(
+    world: str, insecure: bool, tmp_path: Path
+) -> None:
+    data = door_world() if world == "door" else swept_generated(20, 1)
+    path = tmp_path / "swept.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    flags = [
+        "--agents-per-process",
+        "1",
+        "--swarm",
+        f"sw-{world}",
+        *PATIENT,
+        *(["--insecure"] if insecure else []),
+    ]
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), *flags],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert result["converged"] and result["transport"] == "zenoh"
+    assert result["totals"]["bad"] == 0 and not result["totals"]["refused_reports"]
+    truth = World(load_scenario(path))
+    if world == "door":  # the door closed after the first tree settled: the tree is the new world's
+        assert [e["converged"] for e in result["events"]] == [True]
+        before = reference(truth).path(truth.scenario.start)
+        truth.set_door("upper", True)
+        assert reference(truth).path(truth.scenario.start) != before  # it re-planned, round the wall
+    ref = reference(truth)
+    assert ref.hop_depth >= 3 and swept_mismatches(_bins(result), ref) == []
+    assert [s[0] for s in result["states"]][:1] == [truth.scenario.start] and result["states"][-1][
+        0
+    ] == truth.scenario.goal
+    assert result["carry"]["collision_free"] and result["carry"]["min_clearance"] >= 0
+    assert_gone(logged_pids(out))
+
+
+@pytest.mark.zenoh
+def test_with_scan_noise_a_zenoh_run_is_verified_on_the_scans_its_world_service_drew(tmp_path: Path) -> None:
+    """The world service draws the scans' noise with its own epoch: result.json keeps it, and --verify
+    plans the reference from the very scans the robots planned from."""
+    path = tmp_path / "noisy.json"
+    path.write_text(json.dumps(swept_generated(20, 1) | {"sensing": {"scan": {"noise": 0.01, "seed": 3}}}))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "sw-noisy", "--verify", *PATIENT],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "all 20 robots match the reference planner" in proc.stdout
+    result = json.loads((out / "result.json").read_text())
+    assert result["noise_epoch"] > 0  # a service's, never the memory runner's 0
+    world = World(load_scenario(path))
+    scn = world.scenario
+    world.set_epoch(result["noise_epoch"])
+    assert swept_mismatches(_bins(result), plan(world, scn.obj, scn.cost, scn.goal, sensed=True)) == []
+    assert_gone(logged_pids(out))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import bisect
+import contextlib
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from enum import Enum
 
@@ -188,7 +189,8 @@ class _WorldSensing:
 
     async def wait_ready(self) -> None:
         """Until every robot's first reading is known (answered, or pushed meanwhile); TimeoutError
-        after `timeout` seconds. Robots the world's answers left out are asked about again."""
+        after `timeout` seconds. While any is unknown (nobody answered, or the answers left some out)
+        the world is asked again after a pause."""
         book = self.book
         try:
             async with asyncio.timeout(self.timeout):
@@ -196,10 +198,13 @@ class _WorldSensing:
                     unknown = set(self._unknown)
                     answers = await self._query(unknown, min(FIRST_TIMEOUT, self.timeout), attempts=3)
                     self._apply((rid, book.answer(rid, upd)) for rid, upd in answers if rid in unknown)
-                    if not answers:
-                        await self._known.wait()  # every reply lost: a push may still come
-                    elif self._unknown:
-                        await asyncio.sleep(RETRY_PAUSE)
+                    if self._unknown:
+                        # Nobody answered (a world whose token is routed before its queryables
+                        # answers nothing at first) or some were left out: ask again after a
+                        # pause, taking a push that comes meanwhile.
+                        with contextlib.suppress(TimeoutError):
+                            async with asyncio.timeout(RETRY_PAUSE):
+                                await self._known.wait()
         except TimeoutError:
             pass
         if self._unknown:

@@ -178,6 +178,24 @@ def test_robots_in_doubt_are_asked_about_together_until_the_world_answers():
     asyncio.run(main())
 
 
+def test_a_world_whose_token_is_up_before_its_queryables_is_asked_until_it_answers():
+    """Its first queries end empty at once, more of them than one question's attempts: the robot
+    keeps asking (after a pause each time) and does not wait for a push that a still world never
+    sends. Seen in CI: the binding gave up after its timeout."""
+
+    async def main() -> None:
+        hub = _FakeHub()
+        keys = Keys("t")
+        sensors = BulkWorldSensors(hub, keys, [0, 1], timeout=5.0)  # type: ignore[arg-type]
+        first = {0: _reading(1), 1: _reading(0)}
+        hub.answers = [[]] * 7 + [[_answer(7, 5, 0, 1, first)]]
+        await sensors.wait_ready()
+        assert dict(sensors.readings()) == first and len(hub.queries) == 8
+        sensors.close()
+
+    asyncio.run(main())
+
+
 # --- over Zenoh -------------------------------------------------------------------------------------------
 
 

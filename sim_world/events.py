@@ -118,6 +118,11 @@ class Event:
         """The world's op records that make this change; none for a change of the links or agents."""
         return ()
 
+    def ends_agents(self) -> tuple[int, ...]:
+        """The robots whose agents this event ends (kills): over Zenoh they are gone only a moment
+        after it fired, and the record says when (`gone_round`)."""
+        return ()
+
     def apply(self, world: World) -> list[int]:
         """Change the world as this event says; returns the ids of robots it added (else empty)."""
         answers = [apply_op(world, op) for op in self.ops()]
@@ -143,10 +148,14 @@ class Event:
         path_cost: float | None,
         added_ids: list[int] | None = None,
         snapshot: list[list[Any]] | None = None,
+        gone_round: int | None = None,
     ) -> dict[str, Any]:
-        """result.json's record of this event: when it fired, when the swarm settled again and on what;
+        """result.json's record of this event: when it fired, when the agents it ended were seen gone
+        (`gone_round`, for an event that ends agents), when the swarm settled again and on what;
         `snapshot` is every robot's [id, cost, next_hop] then (snapshot_of)."""
         out = {**self.to_json(), "fired_round": fired_round}
+        if gone_round is not None:
+            out["gone_round"] = gone_round
         if added_ids:
             out["added_ids"] = added_ids
         out.update(reconverged_round=reconverged_round, converged=converged, path=path, path_cost=path_cost)
@@ -163,7 +172,16 @@ class Event:
 
 
 _RECORD_FIELDS = frozenset(
-    {"fired_round", "added_ids", "reconverged_round", "converged", "path", "path_cost", "snapshot"}
+    {
+        "fired_round",
+        "gone_round",
+        "added_ids",
+        "reconverged_round",
+        "converged",
+        "path",
+        "path_cost",
+        "snapshot",
+    }
 )
 
 
@@ -242,6 +260,9 @@ class RemoveRobots(Event, action="remove_robots"):
 
     def ops(self) -> tuple[dict[str, Any], ...]:
         return tuple({"op": "remove", "id": rid} for rid in self.ids)
+
+    def ends_agents(self) -> tuple[int, ...]:
+        return self.ids
 
     def apply(self, world: World) -> list[int]:
         live = world.poses()
@@ -349,6 +370,9 @@ class RogueStop(Event, action="rogue_stop"):
     def ops(self) -> tuple[dict[str, Any], ...]:
         return ({"op": "remove", "id": self.id},)
 
+    def ends_agents(self) -> tuple[int, ...]:
+        return (self.id,)
+
     def apply(self, world: World) -> list[int]:
         return RemoveRobots((self.id,)).apply(world)
 
@@ -372,6 +396,9 @@ class Kill(Event, action="kill", scenario=False):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ids", tuple(self.ids))
+
+    def ends_agents(self) -> tuple[int, ...]:
+        return self.ids
 
     def describe(self) -> str:
         return f"kill {len(self.ids)} robots"

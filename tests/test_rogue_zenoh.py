@@ -3,8 +3,8 @@ replaced by a liar with its own real credentials, one process per robot and with
 
 While the rogue lies, no honest robot's settled cost is below its reference cost (the world with the
 rogue honest) minus the costliest edge out of the rogue; once it has left (and the world removed it),
-the tree is the reference of the world without it within 2 x depth + 5 rounds; its seq tries and its
-replays of a neighbour's envelope are refused (counted).
+the tree is the reference of the world without it within 2 x depth + 5 rounds of the round its liar
+was seen gone; its seq tries and its replays of a neighbour's envelope are refused (counted).
 """
 
 from __future__ import annotations
@@ -71,7 +71,8 @@ def test_a_rogue_is_bounded_by_one_edge_and_the_swarm_heals_once_it_left(tmp_pat
         assert (cost is None) == (truth.cost is None), i
         if truth.cost is not None:
             assert math.isclose(cost, truth.cost, rel_tol=1e-6) and after.argmin_ok(i, nxt), i
-    assert left["reconverged_round"] - left["fired_round"] <= 2 * after.hop_depth + 5
+    assert left["fired_round"] <= left["gone_round"] <= left["reconverged_round"]
+    assert left["reconverged_round"] - left["gone_round"] <= 2 * after.hop_depth + 5
 
     refused = result["totals"]["bad_reasons"]
     assert refused.get("seq_token", 0) > 0  # its seq + 5, without a token and with one of its own

@@ -27,6 +27,8 @@ from sim_world.events import (
     OpenDoor,
     OpError,
     RemoveRobots,
+    Rogue,
+    RogueStop,
     SetDelay,
     SetLoss,
     apply_op,
@@ -486,6 +488,17 @@ def test_event_json_round_trips_and_records_read_back():
         fired_round=3, reconverged_round=9, converged=True, path=[], path_cost=None, added_ids=[7]
     )
     assert list(added)[:3] == ["action", "robots", "fired_round"] and added["added_ids"] == [7]
+    gone = RemoveRobots((4,)).record(
+        fired_round=3, gone_round=5, reconverged_round=9, converged=True, path=[], path_cost=None
+    )
+    assert list(gone)[:4] == ["action", "ids", "fired_round", "gone_round"]
+    assert event_from_record(gone) == RemoveRobots((4,))
+    assert [e.ends_agents() for e in (RemoveRobots((4, 5)), RogueStop(3), Kill((1,)), Rogue(3, 1.0))] == [
+        (4, 5),
+        (3,),
+        (1,),
+        (),
+    ]
 
 
 def test_scenario_files_name_only_the_scenario_events():

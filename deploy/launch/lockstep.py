@@ -296,6 +296,7 @@ def drive(
         records.append(
             event.record(
                 fired_round=fired,
+                gone_round=fired if event.ends_agents() else None,  # in lockstep, gone as it fires
                 reconverged_round=max(last_change, fired),
                 converged=converged,
                 path=path,

@@ -363,6 +363,9 @@ class EventRunner:
         self.alive_wait = alive_wait  # [s] for the agents of added robots to come up
         self._need_alive_until: float | None = None
         self._swap: tuple[int, bool] | None = None  # a rogue's id, and whether its agent was seen gone
+        self._leaving: set[int] = set()  # the live agents the current event ends, not yet seen gone
+        self._leaving_until = 0.0  # [s] loop time after which they are no longer waited for
+        self._gone_round: int | None = None  # the round at which the last of them was seen gone
         self._loss: dict[str, Any] | None = None  # the world's loss setting last sent to agents
         self._loss_sent: set[int] = set()  # the robots it was sent to
 
@@ -391,8 +394,11 @@ class EventRunner:
         return self.current is None and not self.pending
 
     def settled_ok(self, view: SwarmView, now: float) -> bool:
-        """Extra conditions for "settled" after an event: the added robots' agents are alive; a rogue's
-        agent was seen gone, its liar is alive in its place and has reported."""
+        """Extra conditions for "settled" after an event: the agents it ended are seen gone; the added
+        robots' agents are alive; a rogue's agent was seen gone, its liar is alive in its place and
+        has reported. Each is waited for alive_wait seconds at most."""
+        if self._leaving and now <= self._leaving_until:
+            return False
         if self._need_alive_until is None:
             return True
         if (
@@ -403,8 +409,14 @@ class EventRunner:
         return False
 
     def follow(self, view: SwarmView) -> None:
-        """Called on every look at the swarm: follows a rogue's swap, its honest agent's token gone,
-        then the liar's there and its first report in."""
+        """Called on every look at the swarm: notes when the agents the current event ends are seen
+        gone; follows a rogue's swap, its honest agent's token gone, then the liar's there and its
+        first report in."""
+        if self._leaving and not self._leaving.intersection(view.live()):
+            # A kill takes its time to reach a process and end it; till then the swarm runs rounds
+            # with it: how long the swarm took to heal counts from here, and so do quiet rounds.
+            self._leaving, self._gone_round = set(), view.status()["round"]
+            self.floor = max(self.floor, self._gone_round)
         if self._swap is None:
             return
         rid, seen_gone = self._swap
@@ -443,6 +455,7 @@ class EventRunner:
         self.records.append(
             self.current.event.record(
                 fired_round=fired,
+                gone_round=self._gone_round,
                 added_ids=self.current.added_ids,
                 reconverged_round=max(view.last_change(), fired),
                 converged=converged,
@@ -482,6 +495,9 @@ class EventRunner:
             self._need_alive_until = now + self.alive_wait
         self.current = _Fired(index, event, fired, added)
         self.floor = fired
+        self._leaving = set(event.ends_agents()).intersection(view.live())
+        self._leaving_until = now + self.alive_wait
+        self._gone_round = None if self._leaving or not event.ends_agents() else fired
         return added
 
     def fired_event(self) -> Event:

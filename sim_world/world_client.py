@@ -14,6 +14,8 @@ from agent.hub import Hub
 from agent.keys import Keys
 from agent.messages import VERSION, MessageError, pack, unpack_map
 
+UNREACHED_PAUSE = 0.2  # [s] before asking again a query that reached nobody
+
 
 class WorldRefused(RuntimeError):
     """The world service answered with an error reply (its message is the exception's)."""
@@ -41,9 +43,15 @@ async def ask(
 ) -> dict[str, Any]:
     """The world's answer on `key`, a map; `what` names it in error messages. A query that gets no
     answer in `timeout` seconds [s] is asked again, `attempts` times in all: a world busy serving a
-    few hundred robots at start-up can be slower than one query's timeout."""
-    for _ in range(attempts):
-        for _key, ok, data in await hub.get(key, payload, timeout=timeout):
+    few hundred robots at start-up can be slower than one query's timeout. A query that reached
+    nobody (it ends at once without a reply: the world's token can be routed before its queryables)
+    is asked again after a pause, within the same attempts x timeout, unless `attempts` is 1."""
+    loop = asyncio.get_running_loop()
+    end = loop.time() + attempts * timeout
+    timed_out = 0
+    while True:
+        replies = await hub.get(key, payload, timeout=timeout)
+        for _key, ok, data in replies:
             if ok:
                 return unpack_map(data, what)
             try:
@@ -51,8 +59,15 @@ async def ask(
             except MessageError:
                 continue  # not the world's: Zenoh's own error reply (the query timed out)
             raise WorldRefused(f"{what}: {refusal.get('error', 'error reply')}")
+        timed_out += bool(replies)
+        if timed_out >= attempts or attempts == 1 or loop.time() + UNREACHED_PAUSE >= end:
+            break
+        if not replies:
+            await asyncio.sleep(UNREACHED_PAUSE)
     raise TimeoutError(
         f"no answer on {key} after {attempts} queries of {timeout:g} s (is the world service running?)"
+        if timed_out >= attempts
+        else f"no answer on {key} within {attempts * timeout:g} s (is the world service running?)"
     )
 
 

@@ -37,10 +37,21 @@ async def test_the_worlds_refusal_is_raised_with_its_message():
 
 
 async def test_silence_gives_up_after_the_attempts():
-    hub = FakeHub()
+    timeout = ("", False, b"Timeout")
+    hub = FakeHub([timeout], [timeout], [timeout], [("k", True, TRUTH)])
     with pytest.raises(TimeoutError, match="after 3 queries"):
         await ask(hub, "k", "truth", timeout=0.1)
     assert len(hub.asked) == 3
+
+
+async def test_a_query_that_reached_nobody_is_asked_again_after_a_pause_within_the_time():
+    hub = FakeHub([], [], [], [], [("k", True, TRUTH)])  # the world's queryable not routed yet
+    assert (await ask(hub, "k", "truth", timeout=1.0))["version"] == 3
+    assert len(hub.asked) == 5
+    hub = FakeHub()  # nobody, ever
+    with pytest.raises(TimeoutError, match="within 0.9 s"):
+        await ask(hub, "k", "truth", timeout=0.3)
+    assert 2 <= len(hub.asked) <= 5
 
 
 async def test_an_admin_request_is_asked_once():

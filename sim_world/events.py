@@ -119,8 +119,8 @@ class Event:
         return ()
 
     def ends_agents(self) -> tuple[int, ...]:
-        """The robots whose agents this event ends (kills): over Zenoh they are gone only a moment
-        after it fired, and the record says when (`gone_round`)."""
+        """The robots whose agents this event ends (kills, or removes from the world): over Zenoh they
+        are gone only a moment after it fired, and the record says when (`gone_round`)."""
         return ()
 
     def apply(self, world: World) -> list[int]:

@@ -130,6 +130,9 @@ def test_loss_kill_20_percent_and_arrivals_match_the_reference(tmp_path):
     assert not removed & {r["id"] for r in final["robots"]}
     assert {n, n + 1} <= {r["id"] for r in final["robots"]}  # the new robots joined and are in the tree
     assert final["events"][2]["added_ids"] == [n, n + 1]
+    assert ["gone_round" in e for e in final["events"]] == [False, True, False]  # only the removal's
+    gone = final["events"][1]
+    assert gone["fired_round"] <= gone["gone_round"] <= gone["reconverged_round"]
     logs = (out / "logs" / "pids").read_text()
     assert logs.count("agents-") == n // 6 + 1  # the launcher started agents for the two newcomers
 

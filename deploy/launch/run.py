@@ -192,7 +192,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str | Path, scenario: Sce
     for ev in result.get("events", []):
         print(
             f"event {event_from_record(ev).describe()}: fired at round {ev['fired_round']}, "
-            + (f"its agents gone by round {ev['gone_round']}, " if "gone_round" in ev else "")
+            + (f"the agents it ends gone by round {ev['gone_round']}, " if "gone_round" in ev else "")
             + f"settled at round {ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")

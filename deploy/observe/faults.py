@@ -415,8 +415,9 @@ class EventRunner:
         if self._leaving and not self._leaving.intersection(view.live()):
             # A kill takes its time to reach a process and end it; till then the swarm runs rounds
             # with it: how long the swarm took to heal counts from here, and so do quiet rounds.
-            self._leaving, self._gone_round = set(), view.status()["round"]
-            self.floor = max(self.floor, self._gone_round)
+            # (The swarm's round is its live robots' highest: the one that left may have been ahead.)
+            self._leaving = set()
+            self._gone_round = self.floor = max(self.floor, view.status()["round"])
         if self._swap is None:
             return
         rid, seen_gone = self._swap

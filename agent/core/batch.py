@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Generic, Protocol, Self, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -44,13 +44,40 @@ _ID_SPAN = np.int64(1) << 32  # (hops, id) as one int64 key: ids are below 2**32
 _HALF_PI = math.pi / 2.0
 
 
-COLUMNS = ("cls", "cost", "theta", "hops", "seq", "request")  # of Messages, in its field order
+class Columns:
+    """Message columns, one row per robot or per edge: a dataclass of arrays whose fields, in order,
+    are `columns` (Messages here, SweptColumns in the swept batch core). A subclass says when two
+    rows are other messages (`differs`)."""
+
+    columns: ClassVar[tuple[str, ...]]
+
+    if TYPE_CHECKING:
+
+        def __init__(self, *arrays: Any) -> None: ...  # the subclass's dataclass __init__
+
+    def copy(self) -> Self:
+        return type(self)(*(getattr(self, c).copy() for c in self.columns))
+
+    def take(self, index: Ints) -> Self:
+        """The rows at `index` (gathering a table of senders onto edges)."""
+        return type(self)(*(getattr(self, c)[index] for c in self.columns))
+
+    def put(self, rows: Ints | slice, other: Self) -> None:
+        """Rows `rows` become `other`'s, in order."""
+        for c in self.columns:
+            getattr(self, c)[rows] = getattr(other, c)
+
+    def differs(self, other: Self) -> Bools:
+        """Per row: is it another message than `other`'s row?"""
+        raise NotImplementedError
 
 
 @dataclass
-class Messages:
+class Messages(Columns):
     """StateMessages without their round, as columns: what robots say (a batch's rows) or what a
     robot holds from each neighbour (an inbox's rows, with `heard`)."""
+
+    columns = ("cls", "cost", "theta", "hops", "seq", "request")
 
     cls: Codes  # S_CODE / SM_CODE / U_CODE
     cost: Floats  # NaN: no cost
@@ -85,18 +112,6 @@ class Messages:
             out.hops[k], out.seq[k], out.request[k] = m.hops, m.seq, m.request
         return out, heard
 
-    def copy(self) -> Messages:
-        return Messages(*(getattr(self, c).copy() for c in COLUMNS))
-
-    def take(self, index: Ints) -> Messages:
-        """The rows at `index` (gathering a table of senders onto edges)."""
-        return Messages(*(getattr(self, c)[index] for c in COLUMNS))
-
-    def put(self, rows: Ints | slice, other: Messages) -> None:
-        """Rows `rows` become `other`'s, in order."""
-        for c in COLUMNS:
-            getattr(self, c)[rows] = getattr(other, c)
-
     def differs(self, other: Messages) -> Bools:
         """Per row: is it another message than `other`'s row (NaN, for None, equal to NaN)?"""
         out: Bools = (
@@ -122,15 +137,7 @@ class Messages:
         )
 
 
-class EdgeColumns(Protocol):
-    """Message columns, one row per edge: Messages here, SweptColumns in the swept batch core."""
-
-    def copy(self) -> Self: ...
-    def take(self, index: Ints) -> Self: ...
-    def differs(self, other: Self) -> Bools: ...
-
-
-C = TypeVar("C", bound=EdgeColumns)
+C = TypeVar("C", bound=Columns)
 
 
 @dataclass

@@ -46,6 +46,7 @@ from agent.core.batch import (
     U_CODE,
     Bools,
     Codes,
+    Columns,
     Floats,
     Hosted,
     Inbox,
@@ -75,12 +76,12 @@ from agent.core.types import Mission, SensorReading
 
 Scans = npt.NDArray[np.float32]
 
-COLUMNS = ("costs", "hops", "seq", "request", "scan")  # of SweptColumns, in its field order
-
 
 @dataclass
-class SweptColumns:
+class SweptColumns(Columns):
     """SweptMessages without their round, as columns (one row per robot or per edge)."""
+
+    columns = ("costs", "hops", "seq", "request", "scan")
 
     costs: Floats  # (n, BINS) per own bin; NaN: None
     hops: Ints  # (n, BINS) 0 without a route
@@ -122,18 +123,6 @@ class SweptColumns:
     @property
     def beams(self) -> int:
         return int(self.scan.shape[1])
-
-    def copy(self) -> SweptColumns:
-        return SweptColumns(*(getattr(self, c).copy() for c in COLUMNS))
-
-    def take(self, index: Ints) -> SweptColumns:
-        """The rows at `index` (gathering a table of senders onto edges)."""
-        return SweptColumns(*(getattr(self, c)[index] for c in COLUMNS))
-
-    def put(self, rows: Ints | slice, other: SweptColumns) -> None:
-        """Rows `rows` become `other`'s, in order."""
-        for c in COLUMNS:
-            getattr(self, c)[rows] = getattr(other, c)
 
     def differs(self, other: SweptColumns) -> Bools:
         """Per row: is it another message than `other`'s row (NaN, for None, equal to NaN)?"""

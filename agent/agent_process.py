@@ -29,8 +29,9 @@ from typing import TYPE_CHECKING, Any, Protocol
 
 import zenoh
 
+from agent.core.models import model_of, model_part
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import Mission, Model
+from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.hub import Hub
 from agent.interfaces import Sensors
@@ -303,13 +304,13 @@ class _EachAlone:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
         self.buses = [StateBus(hub, keys, own, signing, mission.goal) for hub, own in zip(hubs, share)]
         self.agents: list[Agent] = []
+        signer_kind = model_part(model_of(mission), lambda p: p.lone_signer)
         for k, rid in enumerate(ids):
             bus = self.buses[k % len(hubs)]
             sensors: Sensors = (
                 ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
             )
-            swept = mission.cost.model is Model.SWEPT
-            signer = None if signing is None else signing.lone(rid, mission.goal, swept=swept)
+            signer = None if signing is None else signing.lone(rid, mission.goal, signer_kind)
             transport = ZenohTransport(bus, rid)
             self.agents.append(make_agent(rid, mission, transport, sensors, config, signer=signer))
         if len(self.agents) == 1:

@@ -61,3 +61,14 @@ finite = real()  # a coordinate or an angle; the world checks where it must lie
 positive_int = integer(1)
 non_negative_int = integer(0)
 robot_id_arg = integer(0, MAX_ROBOTS - 1)
+
+
+def add_model_arg(parser: argparse.ArgumentParser, what: str, default: str | None = None) -> None:
+    """--model NAME: one of the registered cost models (agent/core/models.py), each listed with its
+    one-line summary; `what` says what it sets."""
+    import agent.plugins  # noqa: F401 - the models of SWARMPATH_MODELS are choices too
+    from agent.core.models import model_names, plan_model
+
+    names = model_names()
+    listed = "; ".join(f"{n}: {plan_model(n).summary}" for n in names)
+    parser.add_argument("--model", choices=names, default=default, help=f"{what} ({listed})")

@@ -20,15 +20,16 @@ from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
 from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
-from agent.core.types import Mission, Model, NodeReport, SensorReading, StateMessage
+from agent.core.models import model_of, rogue_refusal
+from agent.core.node import BellmanFordNode
+from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
 from agent.interfaces import Sensors, Transport
 from agent.keys import Keys
-from agent.runtime import Agent, AgentConfig, UnfitMission
+from agent.runtime import Agent, AgentConfig, Signer, UnfitMission
 from agent.signing import (
     LoneSigner,
     Proof,
-    SweptSigner,
     encode_core,
     encode_envelope,
     make_token,
@@ -39,7 +40,6 @@ if TYPE_CHECKING:
     import zenoh
 
 # The claim rule that bounds a liar is the paper model's (docs/security.md, "Limits")
-SWEPT_REFUSED = "a rogue robot is refused in the swept model: swept claims carry no evidence yet"
 
 
 class LiarSigner(LoneSigner):
@@ -122,12 +122,13 @@ class Liar(Agent):
         sensors: Sensors,
         config: AgentConfig,
         clock: Callable[[], float] = time.monotonic,
-        signer: LoneSigner | SweptSigner | None = None,
+        signer: Signer | None = None,
         *,
         claim_cost: float,
     ) -> None:
-        if mission.cost.model is not Model.PAPER:
-            raise UnfitMission(SWEPT_REFUSED)
+        refusal = rogue_refusal(model_of(mission))
+        if refusal is not None:
+            raise UnfitMission(refusal)
         if signer is None or not isinstance(signer, LoneSigner):
             raise ValueError("the liar lies in signed mode: it needs its robot's --roster and --sign-key")
         self.liar = LiarSigner(signer)
@@ -136,9 +137,16 @@ class Liar(Agent):
         self.rounds_lied = 0
 
     def _signed_step(
-        self, signer: LoneSigner, rnd: int, reading: SensorReading, inbox: dict[int, StateMessage]
-    ) -> tuple[NodeReport, StateMessage, dict[int, StateMessage]]:
-        report, msg, inbox = super()._signed_step(signer, rnd, reading, inbox)
+        self,
+        signer: Signer,
+        rnd: int,
+        reading: SensorReading,
+        inbox: dict[int, StateMessage],
+        heard: frozenset[int],
+    ) -> tuple[NodeReport, bytes]:
+        node = self.node
+        assert isinstance(node, BellmanFordNode), "the liar lies in models of robots and Table 1's kind"
+        report, msg, inbox = self.liar.checked_step(node, rnd, reading, inbox)
         self.liar.move = move(self.rounds_lied)
         self.rounds_lied += 1
         best = self.liar.cheapest(inbox)
@@ -149,7 +157,7 @@ class Liar(Agent):
             hops, seq = min(m.hops + 1, MAX_HOPS), m.seq
         msg = msg._replace(cost=self.claim_cost, hops=hops, seq=seq, request=False)
         report = report._replace(cost=self.claim_cost, next_hop=nxt, hops=hops, seq=seq, request=False)
-        return report, msg, inbox
+        return report, self.liar.seal(encode(msg), msg, report.next_hop, heard, inbox)
 
 
 async def wait_gone(conf: zenoh.Config, keys: Keys, rid: int, timeout: float) -> None:

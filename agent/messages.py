@@ -26,14 +26,15 @@ from typing import Any, Literal, NamedTuple, TypeVar, cast
 
 import msgpack
 
+import agent.plugins  # noqa: F401 - models from outside the package are known by their names
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
+from agent.core.models import model_names
 from agent.core.swept import BINS
 from agent.core.swept_node import SweptReport
 from agent.core.types import (
     CostParams,
     Metric,
     Mission,
-    Model,
     NeighborObs,
     NodeReport,
     ObjectSpec,
@@ -291,8 +292,8 @@ def cost_to_map(cost: CostParams) -> dict[str, float | str]:
         "torque": cost.torque,
         "metric": cost.metric.value,
     }
-    if cost.model is not Model.PAPER:  # absent means "paper": the paper model's files stay as they were
-        m["model"] = cost.model.value
+    if cost.model != CostParams.model:  # absent means "paper": the paper model's files stay as they were
+        m["model"] = cost.model
     return m
 
 
@@ -301,9 +302,9 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
     names = [x.value for x in Metric]
     if metric not in names:
         raise FieldError("metric", f"one of {names}", metric)
-    model = m.get("model", Model.PAPER.value)
-    models = [x.value for x in Model]
-    if model not in models:
+    model = m.get("model", CostParams.model)
+    models = list(model_names())
+    if not isinstance(model, str) or model not in models:
         raise FieldError("model", f"one of {models}", model)
     defaults = CostParams()
     # bounded so that no path can cost more than a state message may carry (agent/core/limits.py)
@@ -312,7 +313,7 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
         force=number_field(m.get("force", defaults.force), "force", "non-negative", MAX_COST_FACTOR),
         torque=number_field(m.get("torque", defaults.torque), "torque", "non-negative", MAX_COST_FACTOR),
         metric=Metric(metric),
-        model=Model(model),
+        model=model,
     )
 
 

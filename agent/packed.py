@@ -26,7 +26,7 @@ import bisect
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
-from typing import Generic, NamedTuple, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -47,9 +47,10 @@ from agent.core.batch_wire import (
     on_the_wire,
 )
 from agent.core.evidence import Advert, check_claim
+from agent.core.models import model_of, model_part
 from agent.core.swept_node import SweptReport
 from agent.core.synchronizer import AlphaSynchronizer
-from agent.core.types import Mission, Model, NodeReport
+from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError, decode, encode, is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.keys import id_spans
@@ -583,7 +584,7 @@ class PackedAgents(_Packed[BatchNodes, Messages, Round]):
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
-        return BatchNodes(ids, mission), _Held(Messages.empty)
+        return model_of(mission).batch(ids, mission), _Held(Messages.empty)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
         owner, nbr = self.nodes.edges()
@@ -859,7 +860,7 @@ class PackedSwept(_Packed[BatchSwept, SweptColumns, SweptRound]):
     Signed mode signs and tokens the batches and envelopes as the paper's; no claim is screened."""
 
     def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, _Held[SweptColumns]]:
-        nodes = BatchSwept(ids, mission)
+        nodes = model_of(mission).batch(ids, mission)
         # every robot scans with the same beams: nodes.beams is known once the readings are
         return nodes, _Held(lambda n: SweptColumns.empty(n, nodes.beams))
 
@@ -956,9 +957,10 @@ def best_bins(costs: Floats, hops: Ints) -> tuple[Ints, Bools]:
     return best, routed
 
 
-def packed_kind(mission: Mission) -> type[PackedAgents | PackedSwept]:
-    """The packed process of the mission's cost model."""
-    return PackedSwept if mission.cost.model is Model.SWEPT else PackedAgents
+def packed_kind(mission: Mission) -> type[_Packed[Any, Any, Any]]:
+    """The packed process of the mission's cost model (its `packed` part)."""
+    kind: type[_Packed[Any, Any, Any]] = model_part(model_of(mission), lambda p: p.packed)
+    return kind
 
 
 _SPAN = np.int64(1) << 32  # (robot id, neighbour id) as one int64 key: ids are below 2**32

@@ -16,23 +16,38 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, NamedTuple, cast
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, cast
 
 import msgpack
 
-from agent.core import swept_wire, wire
-from agent.core.evidence import refused
-from agent.core.node import BellmanFordNode
-from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
-from agent.core.types import Mission, Model, NodeReport, SensorReading, StateMessage
+from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
 from agent.interfaces import Sensors, Transport
 from agent.loss import MessageLoss
 from agent.messages import NODE_PART, QUIET_ROUNDS, ChangeRound, Stats, encode_report
 
 if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
-    from agent.signing import Envelope, LoneSigner, SweptEnvelope, SweptSigner
+    from agent.signing import Envelope, SweptEnvelope
+
+
+class Signer(Protocol):
+    """A robot's signed mode (agent/signing.py; the cost model's `lone_signer` part)."""
+
+    counters: Counter[str]  # what it refused, by reason
+
+    def open(self, sender: int, payload: Any, near_round: int, near_seq: int) -> Any:
+        """The message of sender's envelope; raises WireError."""
+        ...
+
+    def step(
+        self, node: Any, rnd: int, reading: SensorReading, inbox: dict[int, Any], heard: frozenset[int]
+    ) -> tuple[Any, bytes]:
+        """The node's step (its claims checked where the model has a rule) and this round's envelope."""
+        ...
+
+    def forget(self, keep: frozenset[int]) -> None: ...
 
 
 class Wake:
@@ -128,15 +143,14 @@ class AgentConfig:
 
 
 class UnfitMission(ValueError):
-    """This agent cannot run the mission it was given (e.g. the swept model without a range scan)."""
+    """This agent cannot run the mission it was given (e.g. a model that needs a range scan, without one)."""
 
 
 class Agent:
     """One robot. `await agent.run()` returns when the robot is removed from the world or stopped.
 
-    The mission's cost model chooses the node: BellmanFordNode over robots (the paper's), or SweptNode
-    over (robot, heading bin) with its own message (agent/core/swept_wire.py) and report; the
-    synchronizer, the transport and the sensors are the same for both.
+    The mission's cost model (agent/core/models.py) gives the node, its message's wire form and, in
+    signed mode, the kind of signer; the synchronizer, the transport and the sensors are every model's.
     """
 
     def __init__(
@@ -147,25 +161,22 @@ class Agent:
         sensors: Sensors,
         config: AgentConfig = AgentConfig(),
         clock: Callable[[], float] = time.monotonic,
-        signer: LoneSigner | SweptSigner | None = None,
+        signer: Signer | None = None,
     ) -> None:
         self.id = rid
-        # signed mode (agent/signing.py): envelopes in and out; the paper's claims checked
+        self.model = model = model_of(mission)
+        # signed mode (agent/signing.py): envelopes in and out; the claims checked where the model has a rule
         self.signer = signer
-        self.swept = mission.cost.model is Model.SWEPT
-        if signer is not None and signer.swept != self.swept:
-            raise ValueError(f"robot {rid}: a signer of the {'paper' if self.swept else 'swept'} model")
-        self.node: BellmanFordNode | SweptNode = (
-            SweptNode(rid, mission) if self.swept else BellmanFordNode(rid, mission)
-        )
-        self._decode = swept_wire.decode if self.swept else wire.decode
-        self.sync: AlphaSynchronizer[StateMessage | SweptMessage] = AlphaSynchronizer(config.sync)
+        if signer is not None and not isinstance(signer, model_part(model, lambda p: p.lone_signer)):
+            raise ValueError(f"robot {rid}: a {type(signer).__name__} does not sign the {model.name} model")
+        self.node = model.node(rid, mission)
+        self.sync: AlphaSynchronizer[Any] = AlphaSynchronizer(config.sync)
         self.transport = transport
         self.sensors = sensors
         self.config = config
         self.clock = clock
-        self.report: NodeReport | None = None  # the latest; a swept robot's best bin
-        self.swept_report: SweptReport | None = None  # the latest of a swept robot
+        self.report: NodeReport | None = None  # the latest, as one cost and next hop (model.best)
+        self.plan_report: Any = None  # the latest, as the model's node gave it
         self.ready = asyncio.Event()  # first reading known and neighbours watched
         self.counters: Counter[str] = Counter()
         self.received = 0  # state messages taken (plain ints: counted for every message)
@@ -215,7 +226,7 @@ class Agent:
                 # unwrapped near 0 would read a seq past 127 as old
                 if signer is None:
                     assert isinstance(payload, bytes), "an Envelope only comes to a robot in signed mode"
-                    msg = self._decode(payload, sync.near_round, seq)
+                    msg = self.model.decode(payload, sync.near_round, seq)
                 else:
                     msg = signer.open(sender, payload, sync.near_round, seq)
             except WireError as exc:
@@ -274,10 +285,10 @@ class Agent:
         first = self.sensors.reading(0)
         if first is None:
             return "removed"
-        if self.swept and not first.scan:
+        if self.model.needs_scan and not first.scan:
             raise UnfitMission(
-                f"robot {self.id}: the mission plans with the swept model, which needs a range scan, "
-                "and this robot's reading has none (docs/scenario-format.md, the scenario's scan)"
+                f"robot {self.id}: the mission plans with the {self.model.name} model, which needs a range "
+                "scan, and this robot's reading has none (docs/scenario-format.md, the scenario's scan)"
             )
         ids = frozenset(nb.id for nb in first.neighbors)
         self._round_nbrs = ids
@@ -326,23 +337,11 @@ class Agent:
             self._add_duration(now - self._round_began)
         self._round_began = now
         signer = self.signer
-        node = self.node
-        report: NodeReport | SweptReport
-        if isinstance(node, SweptNode):
-            swept_inbox = cast("dict[int, SweptMessage]", inbox)
-            report, swept_msg = node.step(rnd, reading, swept_inbox)
-            self._payload = swept_wire.encode(swept_msg)
-            if signer is not None:
-                self._payload = cast("SweptSigner", signer).seal(self._payload, swept_msg, ids)
-        elif signer is None:
-            report, msg = node.step(rnd, reading, cast("dict[int, StateMessage]", inbox))
-            self._payload = wire.encode(msg)
+        if signer is None:
+            report, msg = self.node.step(rnd, reading, inbox)
+            self._payload = self.model.encode(msg)
         else:
-            lone = cast("LoneSigner", signer)
-            report, msg, paper_inbox = self._signed_step(
-                lone, rnd, reading, cast("dict[int, StateMessage]", inbox)
-            )
-            self._payload = lone.seal(wire.encode(msg), msg, report.next_hop, ids, paper_inbox)
+            report, self._payload = self._signed_step(signer, rnd, reading, inbox, ids)
         if self._delay:
             await asyncio.sleep(self._delay)
             now = self.clock()
@@ -352,22 +351,11 @@ class Agent:
         return True
 
     def _signed_step(
-        self, signer: LoneSigner, rnd: int, reading: SensorReading, inbox: dict[int, StateMessage]
-    ) -> tuple[NodeReport, StateMessage, dict[int, StateMessage]]:
-        """The node's step on the claims that check_claim admits; a chosen next hop whose proof does
-        not verify is refused and the step redone from the state before it (each redo refuses one more
-        neighbour, so this ends)."""
-        node = self.node
-        assert isinstance(node, BellmanFordNode), "claims are checked in the paper model only"
-        saved = node.seq, node.fd
-        inbox = signer.screen(inbox)
-        report, msg = node.step(rnd, reading, inbox)
-        while not signer.chosen_ok(report.next_hop, inbox):
-            assert report.next_hop is not None
-            node.seq, node.fd = saved
-            inbox = {**inbox, report.next_hop: refused(inbox[report.next_hop])}
-            report, msg = node.step(rnd, reading, inbox)
-        return report, msg, inbox
+        self, signer: Signer, rnd: int, reading: SensorReading, inbox: dict[int, Any], heard: frozenset[int]
+    ) -> tuple[Any, bytes]:
+        """The node's step in signed mode and its envelope: the signer checks what the model's claim
+        rule asks of the inbox (agent/signing.py)."""
+        return signer.step(self.node, rnd, reading, inbox, heard)
 
     def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)
@@ -383,12 +371,9 @@ class Agent:
         self._durations.append(d)
         bisect.insort(self._durations_sorted, d)
 
-    def _report(self, report: NodeReport | SweptReport) -> None:
-        if isinstance(report, SweptReport):
-            self.swept_report = report
-            self.report = report.node_report()
-        else:
-            self.report = report
+    def _report(self, report: Any) -> None:
+        self.plan_report = report
+        self.report = self.model.best(report)
         changed = self._change.see(report)
         key = (report.cls, *self._change.state, report.theta_d, report.neighbors)
         r = report.round

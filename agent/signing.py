@@ -29,7 +29,7 @@ import os
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from pathlib import Path
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import msgpack
 from cryptography.exceptions import InvalidSignature
@@ -44,8 +44,9 @@ from cryptography.hazmat.primitives.serialization import (
 from agent.core import swept_wire, wire
 from agent.core.evidence import PROOF_WINDOW, Advert, check_claim, refused
 from agent.core.limits import MAX_ROBOTS
-from agent.core.swept_node import SweptMessage
-from agent.core.types import StateMessage
+from agent.core.node import BellmanFordNode
+from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.types import NodeReport, SensorReading, StateMessage
 from agent.core.wire import WireError
 
 ROSTER_VERSION = 1
@@ -63,6 +64,7 @@ MAX_ENVELOPE = 2 * (64 + 8 * MAX_HEARD) + 256  # [bytes] two cores, two signatur
 _CACHE_MAX = 1 << 14  # verified tokens, verified cores: entries of rounds long past are simply dropped
 
 _pack = msgpack.Packer().pack
+S = TypeVar("S", bound="_Speaker")
 
 
 # --- keys and roster ---------------------------------------------------------------------------------
@@ -225,9 +227,9 @@ class Signing:
             v = self._verifiers[goal] = Verifier(self.roster, goal)
         return v
 
-    def lone(self, rid: int, goal: int, *, swept: bool = False) -> LoneSigner | SweptSigner:
-        """The signer of robot rid alone in its process; `swept`: of the swept model."""
-        kind = SweptSigner if swept else LoneSigner
+    def lone(self, rid: int, goal: int, kind: type[S]) -> S:
+        """The signer of robot rid alone in its process, of the kind its cost model signs with (the
+        model's `lone_signer` part: LoneSigner, SweptSigner)."""
         return kind(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
@@ -556,8 +558,6 @@ class _Speaker:
     """What every signer of a robot alone holds: its identity, the tokens of the newest seqs it heard
     (to attach to its own messages) and the sorted ids of its reading."""
 
-    swept = False  # the cost model whose messages it signs
-
     def __init__(
         self,
         rid: int,
@@ -615,8 +615,6 @@ class SweptSigner(_Speaker):
     (token checked, as in the paper model), its own messages sealed with the token of their seq. No
     claim is screened: the claim rule is the paper model's (docs/security.md, "Limits")."""
 
-    swept = True
-
     def open(
         self, sender: int, payload: bytes | Envelope | SweptEnvelope, near_round: int, near_seq: int
     ) -> SweptMessage:
@@ -636,6 +634,18 @@ class SweptSigner(_Speaker):
         """This round's envelope: the signed core and the token of msg's seq."""
         signed, token = self._signed(state, msg.seq, None, heard)
         return encode_envelope(signed, token, None)
+
+    def step(
+        self,
+        node: SweptNode,
+        rnd: int,
+        reading: SensorReading,
+        inbox: dict[int, SweptMessage],
+        heard: frozenset[int],
+    ) -> tuple[SweptReport, bytes]:
+        """The node's step and its envelope (no claim to check)."""
+        report, msg = node.step(rnd, reading, inbox)
+        return report, self.seal(swept_wire.encode(msg), msg, heard)
 
 
 class LoneSigner(_Speaker):
@@ -738,6 +748,34 @@ class LoneSigner(_Speaker):
     def _held_directly(self, j: int, core: bytes) -> bool:
         rounds = self._held.get(j)
         return rounds is not None and any(h.env.core == core and not h.env.vouched for h in rounds.values())
+
+    def checked_step(
+        self, node: BellmanFordNode, rnd: int, reading: SensorReading, inbox: dict[int, StateMessage]
+    ) -> tuple[NodeReport, StateMessage, dict[int, StateMessage]]:
+        """The node's step on the claims that check_claim admits; a chosen next hop whose proof does
+        not verify is refused and the step redone from the state before it (each redo refuses one more
+        neighbour, so this ends). Also the inbox it stepped on."""
+        saved = node.seq, node.fd
+        inbox = self.screen(inbox)
+        report, msg = node.step(rnd, reading, inbox)
+        while not self.chosen_ok(report.next_hop, inbox):
+            assert report.next_hop is not None
+            node.seq, node.fd = saved
+            inbox = {**inbox, report.next_hop: refused(inbox[report.next_hop])}
+            report, msg = node.step(rnd, reading, inbox)
+        return report, msg, inbox
+
+    def step(
+        self,
+        node: BellmanFordNode,
+        rnd: int,
+        reading: SensorReading,
+        inbox: dict[int, StateMessage],
+        heard: frozenset[int],
+    ) -> tuple[NodeReport, bytes]:
+        """The checked step and its envelope."""
+        report, msg, inbox = self.checked_step(node, rnd, reading, inbox)
+        return report, self.seal(wire.encode(msg), msg, report.next_hop, heard, inbox)
 
     # --- out ---------------------------------------------------------------------------------------
 

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from agent.flags import integer, positive_int, positive_seconds, robot_id_arg
+from agent.flags import add_model_arg, integer, positive_int, positive_seconds, robot_id_arg
 from agent.keys import add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg
 
@@ -38,14 +38,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--transport", choices=["zenoh", "memory"], default="zenoh", help="how robots talk (default: zenoh)"
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
-    p.add_argument(
-        "--model",
-        choices=["paper", "swept"],
-        default=None,
-        help="the cost model to plan with, overriding the scenario's cost.model (either transport): paper "
-        "(the paper's Table 1 over robots) or swept (over robot and heading, the carried box's sweep "
-        "checked against the robots' scans)",
-    )
+    add_model_arg(p, "the cost model to plan with, overriding the scenario's cost.model (either transport)")
     p.add_argument(
         "--view",
         action="store_true",

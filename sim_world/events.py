@@ -451,3 +451,8 @@ def event_from_json(
 def event_from_record(record: Mapping[str, Any]) -> Event:
     """The event of one of result.json's "events" records (Event.record wrote it)."""
     return event_from_json({k: v for k, v in record.items() if k not in _RECORD_FIELDS}, "record")
+
+
+def has_rogues(events: Collection[Event]) -> bool:
+    """Does an event list turn a robot rogue (which a cost model without a claim rule refuses)?"""
+    return any(isinstance(e, Rogue | RogueStop) for e in events)

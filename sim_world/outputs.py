@@ -9,17 +9,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any, NamedTuple, TextIO
+from typing import Any, TextIO
 
-from agent.core.types import Model
-from sim_world.convergence import swept_mismatches
+from agent.core.types import CostParams
 from sim_world.events import event_from_record
 from sim_world.fields import printable
 from sim_world.plot import draw_network, draw_transport
-from sim_world.reference import Reference, compare, plan
 from sim_world.result import ANIMATION_NAME, FAILED, PICTURE_NAME, write_result
-from sim_world.swept_reference import SweptReference
-from sim_world.swept_reference import plan as swept_plan
+from sim_world.truth import Planned, truth_of
 from sim_world.world import World
 
 
@@ -36,11 +33,11 @@ def summary(result: dict[str, Any]) -> str:
     if result["status"] == FAILED:
         return f"{printable(result['scenario'])}: FAILED: {printable(result['reason'] or '')}"
     path = result["path"]
-    model = result.get("cost_params", {}).get("model", Model.PAPER.value)
+    model = result.get("cost_params", {}).get("model", CostParams.model)
     return (
         f"{printable(result['scenario'])}: {'converged' if result['converged'] else 'NOT converged'} "
         f"in {result['rounds']} rounds, {len(result['robots'])} robots"
-        + ("" if model == Model.PAPER.value else f", {printable(str(model))} model")
+        + ("" if model == CostParams.model else f", {printable(str(model))} model")
         + "; "
         + (
             f"path of {len(path)} robots, cost {result['path_cost']:.3f}, length {result['path_length']:.3f} m, "
@@ -53,43 +50,18 @@ def summary(result: dict[str, Any]) -> str:
     )
 
 
-class _Bins(NamedTuple):
-    """A swept robot's bins as result.json has them."""
-
-    costs: list[float | None]
-    next: list[tuple[int, int] | None]
-
-
 def verify(
     result: dict[str, Any],
     world: World,
     out: TextIO | None = None,
     *,
-    swept_reference: SweptReference | None = None,
+    reference: Planned | None = None,
 ) -> bool:
-    """Print how the run compares with the reference planner of its cost model (the swept one per
-    (robot, bin), sim_world.convergence.swept_mismatches; `swept_reference` if the caller planned it
-    on this world already; with scan noise, planned from the scans the robots sensed, in the result's
-    `noise_epoch`, which `world` takes); True when every robot agrees."""
+    """Print how the run compares with the reference planner of its cost model (its Truth's
+    `problems`; `reference` if the caller planned it on this world already); True when every robot
+    agrees."""
     out = out or sys.stdout
-    scn = world.scenario
-    ref: Reference | SweptReference
-    if scn.cost.model is Model.SWEPT:
-        if scn.noisy_scan:
-            # the robots planned from noisy scans, drawn with the world service's epoch
-            world.set_epoch(result.get("noise_epoch", 0))
-            ref = swept_plan(world, scn.obj, scn.cost, scn.goal, sensed=True)
-        else:
-            ref = swept_reference or swept_plan(world, scn.obj, scn.cost, scn.goal)
-        bins = {
-            r["id"]: _Bins(r["costs"], [None if n is None else (n[0], n[1]) for n in r["next"]])
-            for r in result["robots"]
-            if r["class"] is not None
-        }
-        problems = swept_mismatches(bins, ref)
-    else:
-        ref = plan(world, scn.obj, scn.cost, scn.goal)
-        problems = compare(result, ref)
+    problems, ref = truth_of(world.scenario.cost).problems(result, world, reference)
     # Without events the tree is built from nothing, one hop per round; events are timed per event.
     depth_ok = bool(result.get("events")) or result["rounds"] <= ref.hop_depth + 2
     if problems:

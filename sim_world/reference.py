@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from agent.core.classify import classify, gamma
-from agent.core.cost import edge_cost
 from agent.core.geometry import delta, mod_pi
 from agent.core.node import TIE_RELATIVE
+from agent.core.paper_model import edge_cost_of
 from agent.core.types import CostParams, ObjectSpec, SafetyClass
 from sim_world.graph import dijkstra
 from sim_world.world import World
@@ -50,6 +50,8 @@ class Reference:
 
 
 def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Reference:
+    """The tree of params' model (Table 1, or the edge cost of another model over robots)."""
+    edge_cost = edge_cost_of(params)
     ids = world.robot_ids()
     poses = world.poses()
     adjacency = world.neighbors()

@@ -1,9 +1,9 @@
 """result.json: the run as an observer assembles it, global coordinates from the world's ground truth.
 
-Agents report only what they know in their own frames (NodeReport, or SweptReport in the swept
-model); here the observer pairs each report with the robot's true pose, so theta_d is turned into the
-global frame and the path drawn. In the swept model the path is a chain of (robot, heading bin) states,
-and the object is carried along it with each move as ground truth has it (the swept reference's moves).
+Agents report only what they know in their own frames (their cost model's reports); here the
+observer pairs each report with the robot's true pose, so theta_d is turned into the global frame and
+the path drawn. What a model adds (per-bin costs, a path of states, how the object is carried along
+it) is its Truth's (sim_world/truth.py).
 """
 
 from __future__ import annotations
@@ -18,22 +18,16 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
-from agent.core.swept import BINS, Move
-from agent.core.swept_node import SweptReport
-from agent.core.types import Model, NodeReport, SafetyClass
+from agent.core.types import SafetyClass
 from agent.messages import cost_to_map
-from sim_world.carry import carry_block, paper_carry, swept_poses, turn
 from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
-from sim_world.swept_reference import State, SweptReference
-from sim_world.swept_reference import plan as swept_plan
+from sim_world.truth import Planned, truth_of
 from sim_world.world import World
 
-RESULT_VERSION = 4  # 2: status, reason and totals; 3: carry; 4: the swept model's states and bins
+RESULT_VERSION = 4  # 2: status, reason and totals; 3: carry; 4: a model's states and bins
 
 # A run's status (docs/result-format.md): it settled; it ran and gave up; it never got to plan.
 CONVERGED, NOT_CONVERGED, FAILED = "converged", "not converged", "failed"
@@ -59,57 +53,6 @@ def follow_path(next_hop: Mapping[int, int | None], start: int, goal: int) -> li
     return path
 
 
-def best(node: NodeReport | SweptReport) -> NodeReport:
-    """One cost and next hop per robot: a swept robot's best bin (SweptReport.node_report)."""
-    return node.node_report() if isinstance(node, SweptReport) else node
-
-
-def best_bin(rep: SweptReport) -> int | None:
-    """A swept robot's bin the path starts from: lowest cost, then fewest hops, then lowest bin."""
-    routed = [(c, rep.hops[k] or 0, k) for k, c in enumerate(rep.costs) if c is not None]
-    return min(routed)[2] if routed else None
-
-
-def follow_states(reports: Mapping[int, SweptReport], start: int, goal: int) -> list[State]:
-    """(start, its best bin), its next, ... up to a state of the goal; empty if the chain breaks or
-    loops before the goal, or the start has no route."""
-    first = reports.get(start)
-    k = None if first is None else best_bin(first)
-    if k is None:
-        return []
-    state: State = (start, k)
-    path, seen = [state], {state}
-    while state[0] != goal:
-        rep = reports.get(state[0])
-        nxt = None if rep is None else rep.next[state[1]]
-        if nxt is None or nxt in seen:
-            return []
-        state = nxt
-        path.append(state)
-        seen.add(state)
-    return path
-
-
-def robots_of(states: list[State]) -> list[int]:
-    """The robot ids of a states path, a robot once however many of its bins follow each other."""
-    return [rid for rid, _ in itertools.groupby(s[0] for s in states)]
-
-
-def truth_move(ref: SweptReference) -> Callable[[State, State], Move]:
-    """The move between two states as ground truth has it (the reference's); a move ground truth does
-    not admit is carried straight (turning the shorter way while it translates) so that its collision
-    shows in the carry block instead of vanishing from the path."""
-
-    def move(a: State, b: State) -> Move:
-        m = ref.move(a, b)
-        if m is not None:
-            return m
-        end = ref.heading(b)
-        return Move(math.nan, "A", turn(ref.heading(a), end), end)
-
-    return move
-
-
 def path_length(path: list[int], poses: Mapping[int, tuple[float, float, float]]) -> float:
     return sum(
         math.hypot(poses[b][0] - poses[a][0], poses[b][1] - poses[a][1]) for a, b in itertools.pairwise(path)
@@ -132,7 +75,7 @@ def shortest_length(world: World, start: int, goal: int) -> float | None:
 
 def build_result(
     world: World,
-    reports: Mapping[int, NodeReport | SweptReport],
+    reports: Mapping[int, Any],
     *,
     converged: bool,
     rounds: int,
@@ -143,64 +86,44 @@ def build_result(
     status: str | None = None,
     reason: str | None = None,
     totals: Mapping[str, Any] | None = None,
-    reference: SweptReference | None = None,
+    reference: Planned | None = None,
 ) -> dict[str, Any]:
     """The result of a run; status defaults to what `converged` says, reason says why it is not
-    converged (None when it is). The scenario's cost model says how to read the reports: a swept run
-    takes SweptReports (anything else counts as no report) and, for its carry block, the swept
-    reference of this world (`reference`, planned here when not given)."""
+    converged (None when it is). The scenario's cost model (its Truth, sim_world/truth.py) reads the
+    reports (one of another model counts as none), follows the path and carries the object along it
+    (with `reference`, the model's reference of this world, if the caller planned it already)."""
     scn: Scenario = world.scenario
-    swept = scn.cost.model is Model.SWEPT
+    truth = truth_of(scn.cost)
     poses = world.poses()
     robots: list[dict[str, Any]] = []
     for i in world.robot_ids():
         x, y, heading = poses[i]
-        got = reports.get(i)
-        bins = got if isinstance(got, SweptReport) else None
-        rep: NodeReport | None
-        if swept:
-            rep = None if bins is None else bins.node_report()
-        else:
-            rep = got if isinstance(got, NodeReport) else None
-        robot: dict[str, Any] = {
-            "id": i,
-            "x": x,
-            "y": y,
-            "heading": heading,
-            "class": rep.cls.value if rep else None,
-            "theta_d": mod_pi(rep.theta_d + heading) if rep and rep.theta_d is not None else None,
-            "gamma": rep.gamma if rep else None,
-            "cost": rep.cost if rep else None,
-            "next_hop": rep.next_hop if rep else None,
-            "neighbors": sorted(rep.neighbors) if rep else [],
-        }
-        if swept:
-            robot |= {
-                "costs": list(bins.costs) if bins else [None] * BINS,
-                "next": [None if n is None else list(n) for n in bins.next] if bins else [None] * BINS,
-                "hops": list(bins.hops) if bins else [None] * BINS,
+        rep, own = truth.robot(reports.get(i))
+        robots.append(
+            {
+                "id": i,
+                "x": x,
+                "y": y,
+                "heading": heading,
+                "class": rep.cls.value if rep else None,
+                "theta_d": mod_pi(rep.theta_d + heading) if rep and rep.theta_d is not None else None,
+                "gamma": rep.gamma if rep else None,
+                "cost": rep.cost if rep else None,
+                "next_hop": rep.next_hop if rep else None,
+                "neighbors": sorted(rep.neighbors) if rep else [],
+                **own,
             }
-        robots.append(robot)
-    states: list[State] = []
-    if not (scn.start in poses and scn.goal in poses):
-        path = []
-    elif swept:
-        swept_reports = {i: r for i, r in reports.items() if isinstance(r, SweptReport) and i in poses}
-        states = follow_states(swept_reports, scn.start, scn.goal)
-        path = robots_of(states)
-    else:
-        path = follow_path({r["id"]: r["next_hop"] for r in robots}, scn.start, scn.goal)
+        )
+    path: list[int] = []
+    states: list[Any] | None = None
+    if scn.start in poses and scn.goal in poses:
+        path, states = truth.path(
+            {i: r for i, r in reports.items() if i in poses}, robots, scn.start, scn.goal
+        )
     planned = path_length(path, poses)
     shortest = shortest_length(world, scn.start, scn.goal) if path else None
     gam = {r["id"]: r["gamma"] for r in robots}
-    if swept:
-        carried = np.empty((0, 3))
-        if states:
-            ref = reference or swept_plan(world, scn.obj, scn.cost, scn.goal)
-            carried = swept_poses(world, states, truth_move(ref), ref.heading)
-        carry = carry_block(carried, scn.obj, world)
-    else:
-        carry = paper_carry(world, path)
+    carry = truth.carry(world, path, states, reference)
     return {
         "version": RESULT_VERSION,
         "scenario": scn.name,
@@ -215,7 +138,7 @@ def build_result(
         "doors": {d.name: world.door_closed(d.name) for d in scn.doors},
         "robots": robots,
         "path": path,
-        **({"states": [list(s) for s in states]} if swept else {}),
+        **({} if states is None else {"states": [list(s) for s in states]}),
         "path_cost": next((r["cost"] for r in robots if r["id"] == scn.start), None) if path else None,
         "path_length": planned,
         "shortest_length": shortest,

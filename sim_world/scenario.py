@@ -8,6 +8,7 @@ describes every field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import dataclass
@@ -20,7 +21,8 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from agent.core.limits import MAX_BEAMS
-from agent.core.types import CostParams, Mission, Model, ObjectSpec
+from agent.core.models import plan_model
+from agent.core.types import CostParams, Mission, ObjectSpec
 from agent.messages import (
     COST_FIELDS,
     OBJECT_FIELDS,
@@ -134,6 +136,14 @@ class Scenario:
         """What every robot is told: the object, the cost model and the goal."""
         return Mission(obj=self.obj, cost=self.cost, goal=self.goal)
 
+    def with_model(self, model: str) -> Scenario:
+        """This scenario planned with another registered cost model (agent/core/models.py); one that
+        plans from scans gets the default scan where this has none, as a scenario file naming it would."""
+        scan = self.scan
+        if scan is None and plan_model(model).needs_scan:
+            scan = default_scan(self.comm_range, self.obj)
+        return dataclasses.replace(self, cost=dataclasses.replace(self.cost, model=model), scan=scan)
+
     def to_json(self) -> dict[str, Any]:
         """The JSON value of this scenario with an explicit robot list; parse_scenario() reads it back equal."""
         return {
@@ -223,10 +233,10 @@ MAX_SEED = 2**63 - 1  # the noise hashes it as a 64-bit word
 
 def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: CostParams) -> Scan | None:
     """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields.
-    The swept model plans from the scans, so a swept scenario without a scan gets the default one."""
+    A cost model that plans from the scans (needs_scan) gets the default one where the scenario has none."""
     object_with(value, path, {"scan"}, set())
     if "scan" not in value:
-        return default_scan(comm_range, obj) if cost.model is Model.SWEPT else None
+        return default_scan(comm_range, obj) if plan_model(cost.model).needs_scan else None
     where = f"{path}.scan"
     scan = object_with(value["scan"], where, _SCAN_FIELDS, set())
     default = default_scan(comm_range, obj)

@@ -28,7 +28,7 @@ from agent.core.batch_swept import (
 from agent.core.node import Feasibility, Rule
 from agent.core.swept import BINS, wire_scan
 from agent.core.swept_node import SweptMessage, SweptNode
-from agent.core.types import CostParams, Metric, Mission, Model, ObjectSpec, SensorReading
+from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SensorReading
 from agent.messages import cost_to_map
 from sim_world.checks import ScenarioError
 from sim_world.generated_worlds import generated_scenario
@@ -68,7 +68,7 @@ class Case:
             force=rng.choice([1.0, 0.7]),
             torque=rng.choice([0.0, 1.0, 1.0, 0.3]),
             metric=rng.choice([Metric.EUCLIDEAN, Metric.EUCLIDEAN, Metric.HOPS]),
-            model=Model.SWEPT,
+            model="swept",
         )
         self.readings, self.mission = _world(rng, rng.randint(4, 36), cost)
         self.rule = Rule.PLAIN if rng.random() < 0.15 else Rule.FEASIBLE
@@ -302,7 +302,7 @@ def test_columns_round_trip_messages() -> None:
 
 def test_a_robot_without_neighbours_and_an_empty_batch_step() -> None:
     rng = random.Random(3)
-    readings, mission = _world(rng, 20, CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT))
+    readings, mission = _world(rng, 20, CostParams(alpha=2.0, torque=1.0, model="swept"))
     free = replace(next(iter(readings.values())), neighbors=(), scan=(10.0,) * 90, scan_range=10.0)
     nodes = BatchSwept([3, 9], replace(mission, goal=3))
     assert nodes.beams == 0
@@ -321,7 +321,7 @@ def test_a_robot_without_neighbours_and_an_empty_batch_step() -> None:
 
 
 def test_a_robot_needs_a_reading_and_ids_are_unique() -> None:
-    mission = Mission(ObjectSpec(0.6, 0.25), CostParams(model=Model.SWEPT), goal=1)
+    mission = Mission(ObjectSpec(0.6, 0.25), CostParams(model="swept"), goal=1)
     nodes = BatchSwept([1, 2], mission)
     lone = SensorReading((), 1.0, 0.0)
     nodes.set_reading(1, lone)

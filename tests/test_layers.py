@@ -57,7 +57,7 @@ def offenders(from_prefix: str, banned: tuple[str, ...]) -> list[str]:
 
 
 def test_the_imports_are_read():
-    assert "agent.core.node" in imports("agent.runtime")
+    assert "agent.core.synchronizer" in imports("agent.runtime")
     assert imports("deploy.cli")  # lazy imports inside functions count
 
 

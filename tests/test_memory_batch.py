@@ -22,7 +22,7 @@ from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.core.wire import decode, encode
 from agent.loss import MessageLoss
 from deploy.launch import memory
-from deploy.launch.memory import MemorySwarm, RoundStats, run_memory
+from deploy.launch.memory import MemorySwarm, Outcome, RoundStats, run_memory
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
 from sim_world.result import follow_path
 from sim_world.scenario import Scenario, parse_scenario
@@ -33,7 +33,15 @@ class SpecSwarm:
     """The specification: every node steps every round on what it holds, and what it sends is
     encoded and decoded as on the network."""
 
-    def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
+    def __init__(
+        self,
+        world: World,
+        mission: Mission,
+        rule: Rule = Rule.FEASIBLE,
+        seed: int = 0,
+        *,
+        events: object = (),
+    ) -> None:
         self.world, self.mission, self.rule = world, mission, rule
         self.loss = MessageLoss(0.0, seed)
         self.nodes: dict[int, BellmanFordNode] = {}
@@ -42,6 +50,9 @@ class SpecSwarm:
         self.reports: dict[int, NodeReport] = {}
         self.round, self.messages, self.bytes_sent = -1, 0, 0
         self.refused: Counter[str] = Counter()  # nobody lies here: the claim rule refuses nothing
+
+    def judged(self, done: Outcome) -> Outcome:  # the paper model's runs are judged on result.json
+        return done
 
     def step(self) -> RoundStats:
         self.round += 1

@@ -42,7 +42,7 @@ from agent.core.batch_wire import (
 from agent.core.swept import BINS
 from agent.core.swept_node import SweptMessage, SweptReport
 from agent.core.synchronizer import SyncConfig
-from agent.core.types import CostParams, Mission, Model, SafetyClass, SensorReading
+from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch
 from agent.keys import id_spans
 from agent.messages import Stats
@@ -57,7 +57,7 @@ from sim_world.swept_reference import SweptReference, plan
 from sim_world.world import World
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
-SWEPT = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+SWEPT = CostParams(alpha=2.0, torque=1.0, model="swept")
 BEAMS = 6
 
 
@@ -418,7 +418,7 @@ def test_signed_packed_swept_processes_plan_the_reference(tmp_path: Path) -> Non
 
 @pytest.mark.slow
 def test_after_a_door_closes_packed_processes_follow_the_new_reference() -> None:
-    _, world = swept_world(load_scenario("fig8_doors").to_json(), CostParams(alpha=2.0, model=Model.SWEPT))
+    _, world = swept_world(load_scenario("fig8_doors").to_json(), CostParams(alpha=2.0, model="swept"))
     before = reference(world)
     ids = world.robot_ids()
     half = len(ids) // 2

@@ -28,9 +28,9 @@ from sim_world.carry import carry_block, swept_poses, turn
 from sim_world.convergence import swept_mismatches
 from sim_world.events import AddRobots, CloseDoor, RemoveRobots
 from sim_world.generated_worlds import generated_with_path
-from sim_world.result import robots_of, truth_move
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.swept_reference import SweptReference, plan
+from sim_world.swept_truth import robots_of, truth_move
 from sim_world.world import World
 
 DOOR = {"name": "left", "polygon": [[-1.85, 2.45], [-0.8, 2.45], [-0.8, 2.55], [-1.85, 2.55]]}

@@ -283,14 +283,12 @@ def test_the_transport_is_checked_before_any_plan(tmp_path):
 def test_fig8_before_and_after_the_door_closes(tmp_path):
     from shapely.geometry import LineString, Polygon
 
-    from agent.core.types import Model
     from deploy.experiments.before_after import draw_before_after, panels
-    from deploy.launch.run import with_model
     from sim_world.carry import clearances, obstacles, swept_reference_carry
 
     scn = load_scenario("fig8_doors")
     upper = Polygon(next(d.polygon for d in scn.doors if d.name == "upper"))
-    drawn = panels(scn, Model.PAPER) + panels(scn, Model.SWEPT)
+    drawn = panels(scn, "paper") + panels(scn, "swept")
     for k, panel in enumerate(drawn):
         after = k % 2 == 1
         assert {d.name: d.closed for d in panel.scenario.doors} == {"upper": after, "lower": False}
@@ -300,7 +298,7 @@ def test_fig8_before_and_after_the_door_closes(tmp_path):
         clear = clearances(panel.poses, scn.obj, obstacles(panel.scenario, {}), scn.bounds)
         if k >= 2:  # the swept swarm's box never touches anything, and its path is its reference's
             assert clear.min() > 0.0
-            _, states, _ = swept_reference_carry(World(with_model(panel.scenario, Model.SWEPT)))
+            _, states, _ = swept_reference_carry(World(panel.scenario.with_model("swept")))
             assert [rid for rid, _ in states] == panel.path
     assert draw_before_after(drawn, tmp_path / "fig8.png").stat().st_size > 0
 

@@ -42,7 +42,7 @@ from agent.core.swept import (
     turn_between,
     wire_scan,
 )
-from agent.core.types import CostParams, Metric, Mission, Model, ObjectSpec, SafetyClass
+from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass
 from agent.messages import FieldError, cost_from_map, cost_to_map, decode_mission, encode_mission
 
 BOX = Box(0.45, 0.2)
@@ -169,7 +169,7 @@ def test_a_corridor_holds_only_the_headings_along_it() -> None:
 
 def test_moves_in_a_corridor_keep_the_heading_and_pay_alpha() -> None:
     u = place(_corridor(0.3), BOX)
-    params = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+    params = CostParams(alpha=2.0, torque=1.0, model="swept")
     # v 0.5 m ahead along the corridor, turned by pi/2: its bin 6 is u's bin 0
     v_pts = moved_points(_corridor(0.3), 0.0, 0.0, -math.pi / 2)  # the same walls in v's frame
     v = place(v_pts, BOX)
@@ -221,7 +221,7 @@ def test_move_motion_steps_are_small_and_end_where_the_move_does() -> None:
 
 def test_the_cost_map_carries_the_model_only_when_it_is_not_paper() -> None:
     assert "model" not in cost_to_map(CostParams())
-    swept = CostParams(alpha=2.0, model=Model.SWEPT)
+    swept = CostParams(alpha=2.0, model="swept")
     assert cost_to_map(swept)["model"] == "swept"
     assert cost_from_map(cost_to_map(swept)) == swept
     assert cost_from_map({"model": "paper"}) == CostParams()
@@ -231,7 +231,7 @@ def test_the_cost_map_carries_the_model_only_when_it_is_not_paper() -> None:
     paper = Mission(obj, CostParams(), 3)
     assert decode_mission(encode_mission(paper)) == paper
     assert b"model" not in encode_mission(paper)
-    assert decode_mission(encode_mission(Mission(obj, swept, 3))).cost.model is Model.SWEPT
+    assert decode_mission(encode_mission(Mission(obj, swept, 3))).cost.model == "swept"
 
 
 def test_the_wire_scan_is_float32_and_a_rounded_max_range_beam_saw_nothing() -> None:
@@ -370,7 +370,7 @@ def _segment_gap(q: tuple[float, float], dx: float, dy: float) -> float:
 
 def test_moves_equal_the_cell_by_cell_reading_of_their_rules() -> None:
     rng = random.Random(17)
-    params = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+    params = CostParams(alpha=2.0, torque=1.0, model="swept")
     seen = set()
     for _ in range(24):
         u_pts = tuple(_cloud(rng, rng.randint(0, 8), 1.2))

@@ -13,7 +13,7 @@ import pytest
 from agent.core.node import BellmanFordNode
 from agent.core.swept import BINS
 from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
-from agent.core.types import CostParams, Metric, Mission, Model, SensorReading, StateMessage
+from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
 from agent.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import plan as paper_plan
@@ -34,7 +34,7 @@ def shipped(name: str) -> dict[str, Any]:
 
 
 def swept_of(cost: CostParams) -> CostParams:
-    return CostParams(cost.alpha, cost.force, cost.torque, cost.metric, Model.SWEPT)
+    return CostParams(cost.alpha, cost.force, cost.torque, cost.metric, "swept")
 
 
 class Swarm:
@@ -98,7 +98,7 @@ def check_equal(world: World, mission: Mission) -> tuple[Swarm, SweptReference]:
     return swarm, ref
 
 
-SWEPT = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
+SWEPT = CostParams(alpha=2.0, torque=1.0, model="swept")
 
 
 @pytest.mark.slow
@@ -106,8 +106,8 @@ SWEPT = CostParams(alpha=2.0, torque=1.0, model=Model.SWEPT)
     ("seed", "cost"),
     [
         (1, SWEPT),
-        (2, CostParams(alpha=1.0, model=Model.SWEPT)),
-        (3, CostParams(alpha=3.0, torque=0.5, metric=Metric.HOPS, model=Model.SWEPT)),
+        (2, CostParams(alpha=1.0, model="swept")),
+        (3, CostParams(alpha=3.0, torque=0.5, metric=Metric.HOPS, model="swept")),
     ],
 )
 def test_lock_step_equals_the_reference_on_generated_worlds(seed: int, cost: CostParams) -> None:
@@ -139,7 +139,7 @@ def test_fig11b_has_no_swept_path_round_the_narrow_corner() -> None:
 
 @pytest.mark.slow
 def test_after_a_door_closes_the_tree_follows_the_new_reference() -> None:
-    scn, world = swept_world(shipped("fig8_doors"), CostParams(alpha=2.0, model=Model.SWEPT))
+    scn, world = swept_world(shipped("fig8_doors"), CostParams(alpha=2.0, model="swept"))
     mission = scn.mission
     swarm, ref = check_equal(world, mission)
     for name in world.door_names():
@@ -181,7 +181,7 @@ def test_the_paper_model_is_unchanged() -> None:
     scn = parse_scenario(generated_with_path(60, 1))
     world = World(scn)
     mission = Mission(scn.obj, scn.cost, scn.goal)
-    assert scn.cost.model is Model.PAPER
+    assert scn.cost.model == "paper"
     ref = paper_plan(world, scn.obj, scn.cost, scn.goal)
     nodes = {i: BellmanFordNode(i, mission) for i in world.robot_ids()}
     readings: Mapping[int, SensorReading] = world.sense_all()

@@ -14,9 +14,10 @@ from typing import Any, NamedTuple
 import pytest
 from processes import assert_gone, logged_pids
 
+from agent.core.models import plan_model, rogue_refusal
 from agent.core.swept_node import SweptReport
-from agent.core.types import CostParams, Mission, Model, ObjectSpec, SensorReading
-from agent.liar import SWEPT_REFUSED, Liar
+from agent.core.types import CostParams, Mission, ObjectSpec, SensorReading
+from agent.liar import Liar
 from agent.memnet import MemoryBus
 from agent.runtime import Agent, AgentConfig, UnfitMission
 from agent.signing import Roster, SigningKey, SweptSigner, write_signing_material
@@ -86,7 +87,7 @@ def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path:
     signers = signers_of(world, tmp_path) if signed else None
     out = asyncio.run(run_async_memory(world, world.scenario.mission, max_wait=30, signers=signers))
     assert out.converged
-    swept = {i: a.swept_report for i, a in out.agents.items()}
+    swept = {i: a.plan_report for i, a in out.agents.items()}
     assert all(type(r) is SweptReport for r in swept.values())
     ref = reference(world)
     assert ref.cost and swept_mismatches(swept, ref) == []
@@ -128,7 +129,7 @@ class _NoScan:
 
 
 def test_a_swept_robot_without_a_scan_stops_at_start_saying_why() -> None:
-    mission = Mission(ObjectSpec(0.2, 0.1), CostParams(model=Model.SWEPT), 0)
+    mission = Mission(ObjectSpec(0.2, 0.1), CostParams(model="swept"), 0)
     agent = Agent(1, mission, MemoryBus().transport(1), _NoScan(SensorReading((), 1.0, 0.0)), AgentConfig())
     with pytest.raises(UnfitMission, match="swept model, which needs a range scan"):
         asyncio.run(agent.run())
@@ -150,7 +151,7 @@ def test_a_swept_scenario_with_a_rogue_event_is_refused_at_launch(tmp_path: Path
         asyncio.run(
             run_swarm(str(path), list(range(24)), tmp_path / "out", SwarmOptions(agents_per_process=1))
         )
-    assert str(info.value) == SWEPT_REFUSED
+    assert str(info.value) == rogue_refusal(plan_model("swept"))
     assert not (tmp_path / "out" / "logs").exists()  # refused before anything started
 
 

@@ -291,10 +291,17 @@ class BatchNodes(Hosted):
     (keeping everyone else's state); `step` runs one round for all of them.
     """
 
-    def __init__(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
+    def __init__(
+        self,
+        ids: Iterable[int],
+        mission: Mission,
+        rule: Rule = Rule.FEASIBLE,
+        edge: EdgeColumns | None = None,
+    ) -> None:
         super().__init__(ids, ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops"))
         self.mission = mission
         self.rule = rule
+        self.edge: EdgeColumns = edge or table1_columns  # the node's edge cost as columns
         k = len(self.ids)
         self.seq: Ints = np.zeros(k, np.int64)
         # the feasibility distance (seq, cost, hops); has_fd False until the first route
@@ -413,14 +420,14 @@ class BatchNodes(Hosted):
         memo = self._memo
         if memo is None or moved is None:
             frame = self._frame(None)
-            out = frame.round(gather(None), self.mission, self.rule)
+            out = frame.round(gather(None), self.mission, self.rule, self.edge)
             after = frame.state
         else:
             robots = np.flatnonzero(moved | before.differs(memo.before))
             out, after = memo.out, memo.after
             if len(robots):
                 frame = self._frame(robots)
-                sub = frame.round(gather(frame.edges), self.mission, self.rule)
+                sub = frame.round(gather(frame.edges), self.mission, self.rule, self.edge)
                 out = out.merged(robots, sub)
                 after = after.merged(robots, frame.state)
         # Copies: callers may keep or change what they got.
@@ -429,15 +436,15 @@ class BatchNodes(Hosted):
         self.fd_cost, self.fd_hops = after.fd_cost.copy(), after.fd_hops.copy()
         return out
 
-    def _frame(self, robots: Ints | None) -> _Frame:
+    def _frame(self, robots: Ints | None) -> Frame:
         """The arrays of the robots at positions `robots` (None: all), their edges renumbered."""
         state = _State(self.seq, self.has_fd, self.fd_seq, self.fd_cost, self.fd_hops)
         if robots is None:
             edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
-            return _Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
+            return Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
                           self.nbr, self.range, self.rel_heading, edges)  # fmt: skip
         off, owner, edges = sub_edges(self.off, robots)
-        return _Frame(
+        return Frame(
             self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
             state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges], edges,
         )  # fmt: skip
@@ -522,7 +529,7 @@ def same_floats(a: Floats, b: Floats) -> Bools:
 
 
 @dataclass
-class _Frame:
+class Frame:
     """Some robots (all, or those with new inputs) with their edges renumbered 0.. (CSR): what one
     round computes from. `state` is theirs, updated by round()."""
 
@@ -538,29 +545,7 @@ class _Frame:
     rel_heading: Floats
     edges: Ints  # the positions of these edges among all of BatchNodes' edges
 
-    def weights(self, m: Messages, p: CostParams) -> tuple[Floats, Bools]:
-        """w(u, v) along every edge from the neighbour's class and theta_d, and where it exists.
-
-        agent/core/cost.py edge_cost as columns, with the neighbour's theta turned into u's frame."""
-        u_cls = self.cls[self.owner]
-        exists = (u_cls != U_CODE) & (m.cls != U_CODE)
-        d = np.ones(len(self.range)) if p.metric is Metric.HOPS else self.range
-        force, tau, alpha = p.force, p.torque, p.alpha
-        w = force * d  # v in S
-        minor = alpha * force * d
-        to_sm = m.cls == SM_CODE
-        from_s = to_sm & (u_cls == S_CODE)
-        w = np.where(from_s, minor + tau * _HALF_PI, w)
-        both = to_sm & (u_cls == SM_CODE)
-        if np.any(both):
-            turned = m.theta[both] + self.rel_heading[both]
-            gap = np.abs(self.theta[self.owner[both]] - turned) % math.pi
-            gap = np.minimum(gap, math.pi - gap)
-            gap[gap < ANGLE_NOISE] = 0.0
-            w[both] = minor[both] + tau * gap
-        return w, exists
-
-    def round(self, inbox: Inbox[Messages], mission: Mission, rule: Rule) -> Round:
+    def round(self, inbox: Inbox[Messages], mission: Mission, rule: Rule, edge: EdgeColumns) -> Round:
         k = len(self.cls)
         st = self.state
         m, heard = inbox.msgs, inbox.heard
@@ -569,7 +554,7 @@ class _Frame:
         u_cls = self.cls
         feasible_rule = rule is Rule.FEASIBLE
 
-        w, exists = self.weights(m, mission.cost)
+        w, exists = edge(self, m, mission.cost)
         valid = heard & ~np.isnan(m.cost) & exists  # an offer: w + its cost, hops + 1, via nbr, its seq
         offer = w + m.cost
         o_hops = m.hops + 1
@@ -686,6 +671,34 @@ class _Frame:
             threshold = route_cost * (1 - TIE_RELATIVE)
             request |= routed & r_has & (r_cost < threshold)
         return request
+
+
+def table1_columns(f: Frame, m: Messages, p: CostParams) -> tuple[Floats, Bools]:
+    """w(u, v) along every edge from the neighbour's class and theta_d, and where it exists.
+
+    agent/core/cost.py edge_cost as columns, with the neighbour's theta turned into u's frame."""
+    u_cls = f.cls[f.owner]
+    exists = (u_cls != U_CODE) & (m.cls != U_CODE)
+    d = np.ones(len(f.range)) if p.metric is Metric.HOPS else f.range
+    force, tau, alpha = p.force, p.torque, p.alpha
+    w = force * d  # v in S
+    minor = alpha * force * d
+    to_sm = m.cls == SM_CODE
+    from_s = to_sm & (u_cls == S_CODE)
+    w = np.where(from_s, minor + tau * _HALF_PI, w)
+    both = to_sm & (u_cls == SM_CODE)
+    if np.any(both):
+        turned = m.theta[both] + f.rel_heading[both]
+        gap = np.abs(f.theta[f.owner[both]] - turned) % math.pi
+        gap = np.minimum(gap, math.pi - gap)
+        gap[gap < ANGLE_NOISE] = 0.0
+        w[both] = minor[both] + tau * gap
+    return w, exists
+
+
+# w(u, v) and where it exists along a Frame's edges, given the neighbours' messages: an EdgeCost
+# (agent/core/cost.py) as columns, computing for each edge the same float
+EdgeColumns = Callable[[Frame, Messages, CostParams], tuple[Floats, Bools]]
 
 
 def inbox_of(nodes: BatchNodes, held: Mapping[int, Mapping[int, StateMessage]]) -> Inbox[Messages]:

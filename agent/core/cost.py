@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from agent.core.geometry import delta
 from agent.core.types import CostParams, Metric, SafetyClass
@@ -15,6 +16,10 @@ ANGLE_NOISE = 1e-9  # [rad]
 # Enum members as module constants: looking one up on its class is a slow attribute lookup.
 _S, _U, _HOPS = SafetyClass.S, SafetyClass.U, Metric.HOPS
 _HALF_PI = math.pi / 2.0
+
+# w(u, v) from (u's class, u's theta_d, v's class, v's theta_d in u's frame, the range [m], the
+# parameters): Table 1 (edge_cost), or another model over robots' classes (agent/core/paper_model.py)
+EdgeCost = Callable[[SafetyClass, float | None, SafetyClass, float | None, float, CostParams], float | None]
 
 
 def edge_cost(

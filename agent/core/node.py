@@ -31,7 +31,7 @@ from enum import Enum
 from typing import Any, NamedTuple, TypeVar
 
 from agent.core.classify import classify, gamma, theta_d
-from agent.core.cost import edge_cost
+from agent.core.cost import EdgeCost, edge_cost
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 
 # Two candidate routes whose costs differ by less than this (relative) are a tie: equal paths summed in
@@ -116,10 +116,13 @@ class BellmanFordNode:
     Round 0 is a step with an empty inbox: only the goal then has a cost (zero).
     """
 
-    def __init__(self, node_id: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> None:
+    def __init__(
+        self, node_id: int, mission: Mission, rule: Rule = Rule.FEASIBLE, edge: EdgeCost = edge_cost
+    ) -> None:
         self.id = node_id
         self.mission = mission
         self.rule = rule
+        self._edge_cost = edge  # w(u, v): Table 1, or another model's of the same kind
         self.is_goal = node_id == mission.goal
         self.seq = 0  # the goal's own counter; elsewhere the seq of the current route
         self.fd: Feasibility | None = None  # None until the first route: then anything is feasible
@@ -152,7 +155,7 @@ class BellmanFordNode:
         assert self._reading is not None, "called after _see()"
         nb = self._reading.neighbors[k]
         nb_theta = None if theta is None else theta + nb.rel_heading  # turned into our frame
-        w = edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
+        w = self._edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
         self._edges[k] = (cls, theta, w)
         return w
 

@@ -20,13 +20,6 @@ class SafetyClass(str, Enum):
     U = "U"  # the object collides in any orientation
 
 
-class Model(str, Enum):
-    """What the tree plans over (docs/scenario-format.md, `cost.model`)."""
-
-    PAPER = "paper"  # robots, with Table 1's costs and its worst-case pi/2 (the paper's model)
-    SWEPT = "swept"  # (robot, object heading) pairs, moves checked against the scans (agent/core/swept.py)
-
-
 class Metric(str, Enum):
     EUCLIDEAN = "euclidean"  # d(u, v) = range to the neighbour [m]
     HOPS = "hops"  # d(u, v) = 1 per hop, as in the r-one experiments
@@ -56,7 +49,7 @@ class CostParams:
     force: float = 1.0  # F: scales distance to translation work
     torque: float = 0.0  # tau: scales rotation angle to rotation work
     metric: Metric = Metric.EUCLIDEAN
-    model: Model = Model.PAPER
+    model: str = "paper"  # what the tree plans over: a registered cost model (agent/core/models.py)
 
 
 @dataclass(frozen=True)

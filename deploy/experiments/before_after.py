@@ -27,7 +27,6 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 from matplotlib.patches import Polygon
 
-from agent.core.types import Model
 from deploy.experiments.sweep_plot import (
     CLASS_COLOUR,
     PSI_COLOUR,
@@ -36,7 +35,6 @@ from deploy.experiments.sweep_plot import (
     save_with_legend,
 )
 from deploy.launch.memory import run_memory
-from deploy.launch.run import with_model
 from sim_world.carry import clearances, footprints, obstacles
 from sim_world.events import DoorEvent
 from sim_world.plot import HIT_COLOUR, OBJECT_COLOUR
@@ -83,9 +81,9 @@ def _closed(scenario: Scenario, name: str) -> bool:
     return next(d.closed for d in scenario.doors if d.name == name)
 
 
-def panels(scenario: Scenario, model: Model) -> list[Panel]:
+def panels(scenario: Scenario, model: str) -> list[Panel]:
     """The swarm's path in `model` before the scenario's first door event and after it settled again."""
-    scenario = with_model(scenario, model)
+    scenario = scenario.with_model(model)
     event = _door_event(scenario)
     out = []
     for when, events in (("before", ()), ("after", (event,))):
@@ -100,7 +98,7 @@ def panels(scenario: Scenario, model: Model) -> list[Panel]:
             doors += (
                 f" in round {record['fired_round']}, settled again by round {record['reconverged_round']}"
             )
-        title = f"{model.value} model, {when}: {doors}\n{_summary(result['path'], poses, world)}"
+        title = f"{model} model, {when}: {doors}\n{_summary(result['path'], poses, world)}"
         out.append(Panel(title, _with_door(scenario, event.door, closed), robots, result["path"], poses))
     return out
 
@@ -160,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("scenario", nargs="?", default="fig8_doors", help="a scenario with a door event")
     args = p.parse_args(argv)
     scenario = load_scenario(args.scenario)
-    drawn = panels(scenario, Model.PAPER) + panels(scenario, Model.SWEPT)
+    drawn = panels(scenario, "paper") + panels(scenario, "swept")
     for panel in drawn:
         print(panel.title.replace("\n", ": "))
     print(f"wrote {draw_before_after(drawn, args.out)}")

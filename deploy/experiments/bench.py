@@ -22,8 +22,7 @@ import math
 import sys
 from pathlib import Path
 
-from agent.core.types import Model
-from agent.flags import positive_seconds
+from agent.flags import add_model_arg, positive_seconds
 
 # The floor lives beside the checkout (../shared/bench/floor.py), never inside it: it is not the product.
 DEFAULT_FLOOR = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "floor.py"
@@ -63,14 +62,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="what", required=True)
     p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
-    p.add_argument(
-        "--model", choices=[m.value for m in Model], default="paper", help="the cost model (default: paper)"
-    )
+    add_model_arg(p, "the cost model (default: paper)", "paper")
     p = sub.add_parser("reconverge", help="rounds to reconverge after doors close, robots die or arrive")
     p.add_argument("--trace", action="store_true", help="print the start robot's cost round by round")
     one = sub.add_parser("_memory-one")  # internal: one size in this interpreter, JSON on stdout
     one.add_argument("n", type=int)
-    one.add_argument("--model", choices=[m.value for m in Model], default="paper")
+    add_model_arg(one, "the cost model", "paper")
     p = sub.add_parser(
         "zenoh-reconverge", help="the same over Zenoh, real processes: door closed, 20%% killed"
     )
@@ -152,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     elif args.what == "memory":
         from deploy.experiments.bench_memory import bench_memory
 
-        bench_memory([int(s) for s in args.sizes.split(",")], Model(args.model))
+        bench_memory([int(s) for s in args.sizes.split(",")], args.model)
     elif args.what == "reconverge":
         from deploy.experiments.bench_memory import bench_reconverge
 
@@ -164,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         from deploy.experiments.bench_memory import one_memory
 
-        print(json.dumps(one_memory(args.n, Model(args.model))))
+        print(json.dumps(one_memory(args.n, args.model)))
     return 0
 
 

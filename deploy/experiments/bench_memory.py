@@ -12,33 +12,31 @@ from typing import Any
 
 import numpy as np
 
+from agent.core.models import model_of
 from agent.core.node import Rule
-from agent.core.types import Model
 from sim_world.events import event_from_json
 from sim_world.generated_worlds import corner_ids, generated_scenario
-from sim_world.result import best
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
 Case = tuple[str, str, list[dict[str, Any]]]  # label, scenario, events fired together once settled
 
 
-def one_memory(n: int, model: Model = Model.PAPER) -> dict[str, Any]:
+def one_memory(n: int, model: str = "paper") -> dict[str, Any]:
     """One size in this interpreter, so that the peak memory is its own."""
     from deploy.launch.memory import run_memory
-    from deploy.launch.run import with_model
 
     t0 = time.perf_counter()
     data = generated_scenario(n)
     scn = parse_scenario(data)
     data["goal"], data["start"] = corner_ids(scn.robots, data["bounds"][2])
     data["robots"] = [list(p) for p in scn.robots]
-    scn = with_model(parse_scenario(data), model)
+    scn = parse_scenario(data).with_model(model)
     world = World(scn)
     world.sense_all()
     setup = time.perf_counter() - t0
     out = run_memory(world, scn.mission)
-    reachable = sum(1 for r in out.reports.values() if best(r).cost is not None)
+    reachable = sum(1 for r in out.reports.values() if model_of(scn.mission).best(r).cost is not None)
     return {
         "robots": n,
         "setup_s": round(setup, 3),
@@ -50,15 +48,15 @@ def one_memory(n: int, model: Model = Model.PAPER) -> dict[str, Any]:
     }
 
 
-def bench_memory(sizes: list[int], model: Model = Model.PAPER) -> None:
+def bench_memory(sizes: list[int], model: str = "paper") -> None:
     """Each size in a fresh interpreter (`bench _memory-one N`), one line each."""
-    print(f"cost model: {model.value}")
+    print(f"cost model: {model}")
     print(
         f"{'robots':>7} {'setup [s]':>10} {'plan [s]':>9} {'total [s]':>10} {'rounds':>7} {'reachable':>10} {'peak RSS [MB]':>14}"
     )
     for n in sizes:
         proc = subprocess.run(
-            [sys.executable, "-m", "deploy.experiments.bench", "_memory-one", str(n), "--model", model.value],
+            [sys.executable, "-m", "deploy.experiments.bench", "_memory-one", str(n), "--model", model],
             capture_output=True,
             text=True,
             check=False,

@@ -14,9 +14,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from agent.core.types import Model, SafetyClass
+from agent.core.types import SafetyClass
 from deploy.launch.memory import run_memory
-from deploy.launch.run import with_model
 from sim_world.random_networks import mean_degree, random_network, range_for_degree
 from sim_world.scenario import Scenario
 from sim_world.world import World
@@ -116,7 +115,7 @@ class Job:
     target_degree: float | None = None  # with count: pick the comm range for this mean degree
     keep_path: bool = False  # return the path's coordinates for the paths figure
     tau: float | None = None  # torque constant (None: the scenario's)
-    model: str | None = None  # cost model, "paper" or "swept" (None: the scenario's)
+    model: str | None = None  # a registered cost model (None: the scenario's)
 
 
 def run_job(job: Job) -> Done:
@@ -129,7 +128,7 @@ def run_job(job: Job) -> Done:
     tau = scn.cost.torque if job.tau is None else job.tau
     scn = replace(scn, cost=replace(scn.cost, alpha=job.alpha, torque=tau))
     if job.model is not None:
-        scn = with_model(scn, Model(job.model))
+        scn = scn.with_model(job.model)
     result, world = plan_once(scn, job.transport)
     row = dict(job.fields)
     row["alpha"] = job.alpha

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from agent.flags import non_negative_int, positive_int
+from agent.flags import add_model_arg, non_negative_int, positive_int
 
 EXIT_USAGE = 2
 
@@ -150,12 +150,7 @@ def add_sweep_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -
             default="memory",
             help="how robots talk in each plan (default: memory)",
         )
-        q.add_argument(
-            "--model",
-            choices=["paper", "swept"],
-            default=None,
-            help="cost model of every plan (default: each scenario's cost.model)",
-        )
+        add_model_arg(q, "cost model of every plan (default: each scenario's cost.model)")
         q.add_argument("--quiet", action="store_true", help="no progress bar")
         q.set_defaults(func=run_sweep_command)
 

@@ -25,19 +25,18 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 import numpy as np
 
 from agent.core.batch import Bools, Ints
+from agent.core.models import model_of
 from agent.core.node import Rule
-from agent.core.swept_node import SweptReport
-from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.types import Mission, SensorReading
 from agent.loss import MessageLoss
 from agent.messages import QUIET_ROUNDS
 from sim_world.convergence import quiet
 from sim_world.events import Event, SetLoss, snapshot_of
-from sim_world.result import best, build_result
-from sim_world.swept_reference import SweptReference
+from sim_world.result import build_result
+from sim_world.truth import Planned
 from sim_world.world import World
 
-AnyReport = NodeReport | SweptReport
-R = TypeVar("R", NodeReport, SweptReport)
+R = TypeVar("R")  # a report of the runner's cost model
 PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
 STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")  # what of a batch core outlives a round
 
@@ -51,7 +50,7 @@ class RoundStats:
 
 @dataclass
 class Outcome:
-    reports: dict[int, AnyReport]
+    reports: dict[int, Any]  # the model's reports
     converged: bool
     rounds: int  # the last round in which anything changed
     messages: int  # deliveries: one per neighbour per broadcast
@@ -62,8 +61,9 @@ class Outcome:
         default_factory=list
     )  # per scenario event: when it fired, when it settled
     refused: Counter[str] = field(default_factory=Counter)  # deliveries refused, by reason (claims checked)
-    # The swept model: the reference the run was judged against, and where the tree differs from it
-    reference: SweptReference | None = None
+    # Where the runner judged the tree itself (LockStep.judged): the reference it was judged against,
+    # and where the tree differs from it
+    reference: Planned | None = None
     mismatches: list[str] = field(default_factory=list)
 
     def result(self, world: World, transport: str = "memory") -> dict[str, Any]:
@@ -150,7 +150,9 @@ class LockStep(ABC, Generic[R]):
     def __init__(self, world: World, mission: Mission, rule: Rule, seed: int) -> None:
         self.world = world
         self.mission = mission
+        self.model = model_of(mission)
         self.rule = rule
+        self.refused: Counter[str] = Counter()  # deliveries refused, by reason (where claims are checked)
         self._loss = MessageLoss(0.0, seed)  # of each delivery of each message
         # True once a round's inputs were those of the round before: every later round says the same
         self._fixed = False
@@ -180,6 +182,11 @@ class LockStep(ABC, Generic[R]):
 
     @abstractmethod
     def _build_reports(self) -> dict[int, R]: ...
+
+    def judged(self, done: Outcome) -> Outcome:
+        """The outcome of a run, judged by the runner if its model judges the tree itself (the others'
+        are judged on their result.json: sim_world/outputs.py verify)."""
+        return done
 
     @abstractmethod
     def _sense(self) -> None:
@@ -292,6 +299,7 @@ def drive(
         converged, last_change, more = swarm.run_until_settled(max_rounds=limit(), on_round=on_round)
         trace.extend(more)
         path, cost = swarm.path_now()
+        best = model_of(swarm.mission).best
         routes = {rid: best(r) for rid, r in swarm.reports.items()}
         records.append(
             event.record(

@@ -24,18 +24,19 @@ claim reaches its receivers with no cost.
 from __future__ import annotations
 
 import time
-from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, MutableMapping
 from dataclasses import dataclass
 from math import isnan
+from typing import Any
 
 import numpy as np
 
 from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
+from agent.core.models import model_of, model_part, rogue_refusal
 from agent.core.node import Feasibility, Rule
-from agent.core.types import Mission, Model, NodeReport, SafetyClass, SensorReading, StateMessage
+from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
 from deploy.launch.lockstep import (
     PAIR_SPAN,
@@ -50,7 +51,7 @@ from deploy.launch.lockstep import (
     same_state,
     state_of,
 )
-from sim_world.events import Event, Rogue, RogueStop
+from sim_world.events import Event, Rogue, RogueStop, has_rogues
 from sim_world.result import follow_path
 from sim_world.world import World
 
@@ -266,14 +267,14 @@ class MemorySwarm(LockStep[NodeReport]):
         seed: int = 0,
         *,
         checked: bool = False,
+        events: tuple[Event, ...] = (),
     ) -> None:
         super().__init__(world, mission, rule, seed)
         # Every receiver applies the claim rule to every message (as the signed wire does); always to
-        # a rogue's messages.
-        self.checked = checked
+        # a rogue's messages, so to all where the events bring one.
+        self.checked = checked or any(isinstance(e, Rogue) for e in events)
         self._rogues: dict[int, tuple[float, int]] = {}  # id -> (its claimed cost, the round it turned)
-        self.refused: Counter[str] = Counter()  # deliveries refused, by reason (agent/core/evidence.py's)
-        self.batch = BatchNodes((), mission, rule)
+        self.batch = model_of(mission).batch((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
         self._topo = _Topology.of(self.batch)
         self._said = Messages.empty(0)  # per robot (by position): its latest message, as received
@@ -297,7 +298,7 @@ class MemorySwarm(LockStep[NodeReport]):
         readings = self.world.sense_all()
         old_ids = self.batch.ids
         if not len(old_ids):
-            self.batch = BatchNodes(readings, self.mission, self.rule)
+            self.batch = model_of(self.mission).batch(readings, self.mission, self.rule)
             for rid, reading in readings.items():
                 self.batch.set_reading(rid, reading)
         else:
@@ -519,15 +520,12 @@ def run_memory(
     on_round: Callable[[RoundStats], None] | None = None,
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
-    The mission's cost model says which planner: the paper's (here) or the swept one
-    (deploy/launch/memory_swept.py)."""
-    if mission.cost.model is Model.SWEPT:
-        from deploy.launch.memory_swept import run_memory_swept
-
-        return run_memory_swept(
-            world, mission, events=events, rule=rule, max_rounds=max_rounds, on_round=on_round
-        )
+    The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
+    over robots, deploy/launch/memory_swept.py for the swept one), which judges the outcome its way."""
+    model = model_of(mission)
+    refusal = rogue_refusal(model) if has_rogues(events) else None
+    if refusal is not None:
+        raise ValueError(refusal)
     t0 = time.perf_counter()
-    swarm = MemorySwarm(world, mission, rule)
-    swarm.checked = any(isinstance(e, Rogue) for e in events)
-    return outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused)
+    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
+    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))

@@ -16,15 +16,12 @@ no longer senses.
 
 A swept run is judged twice: it settles by the quiet rule (sim_world/convergence.py) and then must
 plan what the robots sensed, every (robot, bin) as the swept reference planned from the same scans
-(swept_mismatches); without scan noise that is ground truth. The adversary is not modelled in the
-swept model: a scenario with rogue events is refused (the claim rule does not cover swept claims,
-docs/security.md).
+(swept_mismatches, in `judged`); without scan noise that is ground truth. The swept model has no
+claim rule: run_memory refuses a scenario with rogue events (docs/security.md).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from math import isnan
 
 import numpy as np
@@ -40,25 +37,31 @@ from deploy.launch.lockstep import (
     LockStep,
     Outcome,
     RoundStats,
-    drive,
     lookup,
-    outcome,
     relaid,
     resync,
     same_state,
     state_of,
 )
 from sim_world.convergence import swept_mismatches
-from sim_world.events import Event, Rogue, RogueStop
-from sim_world.result import follow_states, robots_of
+from sim_world.events import Event
 from sim_world.swept_reference import plan
+from sim_world.swept_truth import follow_states, robots_of
 from sim_world.world import World
 
 
 class SweptMemorySwarm(LockStep[SweptReport]):
     """All robots' swept nodes as one BatchSwept, plus the bus between them."""
 
-    def __init__(self, world: World, mission: Mission, rule: Rule = Rule.FEASIBLE, seed: int = 0) -> None:
+    def __init__(
+        self,
+        world: World,
+        mission: Mission,
+        rule: Rule = Rule.FEASIBLE,
+        seed: int = 0,
+        *,
+        events: tuple[Event, ...] = (),
+    ) -> None:
         super().__init__(world, mission, rule, seed)
         self.batch = BatchSwept((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
@@ -85,6 +88,18 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         if cols.beams != beams:
             found = np.zeros(len(at), bool)
         return relaid(cols, heard, at, found, SweptColumns.empty(len(at), beams))
+
+    def judged(self, done: Outcome) -> Outcome:
+        """The tree against the swept reference of the world as it ended: planned from the scans the
+        robots sensed (the judge), and on ground truth (the carry's moves)."""
+        scn = self.world.scenario
+        done.reference = plan(self.world, scn.obj, scn.cost, scn.goal)
+        judge = (
+            plan(self.world, scn.obj, scn.cost, scn.goal, sensed=True) if scn.noisy_scan else done.reference
+        )
+        done.mismatches = swept_mismatches(self.reports, judge)
+        done.converged = done.converged and not done.mismatches
+        return done
 
     def deliveries(self) -> int:
         return len(self._owner)
@@ -192,37 +207,3 @@ class SweptMemorySwarm(LockStep[SweptReport]):
             return [], None
         cost = reports[scn.start].costs[states[0][1]]
         return robots_of(states), None if cost is None or isnan(cost) else cost
-
-
-ROGUE_REFUSAL = (
-    "the swept model takes no rogue events: the claim rule does not check swept claims yet (docs/security.md)"
-)
-
-
-def has_rogues(events: tuple[Event, ...]) -> bool:
-    """Does a scenario's event list turn a robot rogue (which the swept model refuses)?"""
-    return any(isinstance(e, Rogue | RogueStop) for e in events)
-
-
-def run_memory_swept(
-    world: World,
-    mission: Mission,
-    *,
-    events: tuple[Event, ...] = (),
-    rule: Rule = Rule.FEASIBLE,
-    max_rounds: int | None = None,
-    on_round: Callable[[RoundStats], None] | None = None,
-) -> Outcome:
-    """Plan until settled, fire each event and settle again (lockstep.drive), then judge the tree
-    against the swept reference of the world as it ended."""
-    if has_rogues(events):
-        raise ValueError(ROGUE_REFUSAL)
-    t0 = time.perf_counter()
-    swarm = SweptMemorySwarm(world, mission, rule)
-    done = outcome(swarm, t0, drive(swarm, events, max_rounds, on_round))
-    scn = world.scenario
-    done.reference = plan(world, scn.obj, scn.cost, scn.goal)  # ground truth: the carry's moves
-    judge = plan(world, scn.obj, scn.cost, scn.goal, sensed=True) if scn.noisy_scan else done.reference
-    done.mismatches = swept_mismatches(swarm.reports, judge)
-    done.converged = done.converged and not done.mismatches
-    return done

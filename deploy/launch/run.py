@@ -3,7 +3,7 @@
 A run first clears what an earlier run left in its folder (sim_world.result.clear_outputs), so that
 whatever it leaves there is its own; a run that fails writes a result.json that says so.
 
-The scenario's `cost.model` chooses the planner; `--model paper|swept` overrides it for either
+The scenario's `cost.model` chooses the planner; `--model NAME` overrides it for either
 transport (a Zenoh run then serves DIR/scenario.json, the scenario with that model, so that the world
 service, the agents and the monitor all plan the same one).
 """
@@ -12,19 +12,16 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import json
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from agent.core.types import Model
-from agent.messages import cost_to_map
+from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory import Outcome, run_memory
-from deploy.launch.memory_swept import ROGUE_REFUSAL, has_rogues
-from sim_world.events import event_from_record
+from sim_world.events import event_from_record, has_rogues
 from sim_world.outputs import finish, summary, verify
 from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
@@ -42,12 +39,13 @@ INSECURE_WARNING = (
 
 def run_command(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
-    model = getattr(args, "model", None)
-    overridden = model is not None and Model(model) is not scenario.cost.model
-    if overridden:
-        scenario = with_model(scenario, Model(model))
-    if scenario.cost.model is Model.SWEPT and has_rogues(scenario.events):
-        print(f"swarmpath: {ROGUE_REFUSAL}", file=sys.stderr)
+    model: str | None = getattr(args, "model", None)
+    overridden = model is not None and model != scenario.cost.model
+    if model is not None and overridden:
+        scenario = scenario.with_model(model)
+    rogue = rogue_refusal(plan_model(scenario.cost.model)) if has_rogues(scenario.events) else None
+    if rogue is not None:
+        print(f"swarmpath: {rogue}", file=sys.stderr)
         return 2
     world = World(scenario)
     if args.transport == "zenoh":
@@ -74,15 +72,8 @@ def run_command(args: argparse.Namespace) -> int:
     print(f"wrote {res_path} and {png}")
     ok = result["converged"]
     if args.verify:
-        ok = verify(result, world, swept_reference=outcome.reference) and ok
+        ok = verify(result, world, reference=outcome.reference) and ok
     return 0 if ok else 1
-
-
-def with_model(scenario: Scenario, model: Model) -> Scenario:
-    """The scenario planned with another cost model (a swept one gets the default scan if it has none)."""
-    data = scenario.to_json()
-    data["cost"] = cost_to_map(dataclasses.replace(scenario.cost, model=model))
-    return parse_scenario(data)
 
 
 def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:
@@ -102,8 +93,8 @@ def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:
 def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:
     if outcome.mismatches:
         return (
-            f"the swarm settled on another tree than the swept reference's: {len(outcome.mismatches)} "
-            f"(robot, bin) states differ, first {outcome.mismatches[0]}"
+            f"the swarm settled on another tree than its model's reference: {len(outcome.mismatches)} "
+            f"states differ, first {outcome.mismatches[0]}"
         )
     limit = f"--max-rounds {max_rounds}" if max_rounds is not None else "the round limit"
     late = [e for e in outcome.events if not e["converged"]]
@@ -233,7 +224,6 @@ def demo_command(args: argparse.Namespace) -> int:
 
     from deploy.launch.demo import demo_scenario
     from deploy.launch.layout import READY_TIMEOUT
-    from sim_world.scenario import parse_scenario
 
     data = demo_scenario()
     clear_outputs(args.out)

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.agent_process import AgentOptions, agent_options
-from agent.core.types import Model
+from agent.core.models import plan_model, rogue_refusal
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
@@ -176,10 +176,9 @@ async def run_swarm(
         added, rogues = added_ids(scn.events, max(robot_ids, default=-1) + 1), rogue_ids(scn.events)
     if rogues and opts.insecure:
         raise LaunchError(UNSIGNED)
-    if rogues and model is Model.SWEPT:
-        from agent.liar import SWEPT_REFUSED
-
-        raise LaunchError(SWEPT_REFUSED)
+    refusal = rogue_refusal(plan_model(model)) if rogues else None
+    if refusal is not None:
+        raise LaunchError(refusal)
     plan = ProcessPlan.of(robot_ids, added, layout.per_process, rogues)
     creds: RunCredentials | None = None
     if not opts.insecure:

@@ -1,0 +1,168 @@
+"""The seam of the cost models: what a model gives every runtime, and the registry that finds it by name.
+
+A cost model says what the tree plans over and what a move costs: the paper's (robots, Table 1;
+agent/core/paper_model.py) and the swept transport model ((robot, object heading), moves checked
+against the scans; agent/core/swept_model.py) ship with swarmpath. Every runtime, runner and observer
+looks its mission's model up once (`plan_model`) and asks it, instead of asking which model it is.
+
+A model registers itself (`register`) when its module is imported. The shipped models' modules are
+imported on the first lookup, and so are the modules a plugin source names (agent/plugins.py installs
+one that reads them from the environment variable SWARMPATH_MODELS, which every swarmpath process,
+children included, inherits): a model from elsewhere then runs in every runtime (tests/toy_model.py).
+
+The parts of a model in the layers above agent/core (the signer of a robot alone, the packed process's
+adapter, the in-memory runner, the reference planner) are named by import path ("module:attribute"):
+agent/core imports none of them, and each layer resolves its own part (`part`).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from agent.core.node import Rule
+from agent.core.types import Mission, NodeReport, SensorReading
+
+_SHIPPED = ("agent.core.paper_model", "agent.core.swept_model")
+
+
+class UnknownModel(ValueError):
+    """A model name that no registered model has."""
+
+
+@dataclass(frozen=True)
+class Parts:
+    """A model's parts above agent/core, each as "module:attribute"."""
+
+    lone_signer: str  # agent: the signer of a robot alone in its process (signed mode)
+    packed: str  # agent: the packed process's robots (a subclass of agent/packed.py _Packed)
+    lockstep: str  # deploy: the in-memory lock-step runner (a deploy/launch/lockstep.py LockStep)
+    truth: str  # sim_world: the reference planner, the judge and the model's part of result.json
+
+
+class Node(Protocol):
+    """One robot's planner (the specification of its model): a pure step per round."""
+
+    id: int
+    seq: int
+
+    def step(self, round_no: int, reading: SensorReading, inbox: Mapping[int, Any]) -> tuple[Any, Any]:
+        """(the robot's report, its message) for round round_no from its reading and inbox."""
+        ...
+
+
+class PlanModel(Protocol):
+    """What a cost model gives every runtime."""
+
+    @property
+    def name(self) -> str:
+        """Its key in the registry and in scenarios (`cost.model`)."""
+        ...
+
+    @property
+    def summary(self) -> str:
+        """One line for --help."""
+        ...
+
+    @property
+    def needs_scan(self) -> bool:
+        """Does it plan from a range scan? (A scenario without one then gets the default scan.)"""
+        ...
+
+    @property
+    def claim_rule(self) -> bool:
+        """Does signed mode check its claims (agent/core/evidence.py)? A model without a claim rule
+        refuses the adversary (a rogue robot): nothing would bound what a liar says."""
+        ...
+
+    @property
+    def parts(self) -> Parts: ...
+
+    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> Node:
+        """The planner of robot rid alone (the specification)."""
+        ...
+
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> Any:
+        """The planner of many robots as columns, computing what node() computes for each."""
+        ...
+
+    def encode(self, msg: Any) -> bytes:
+        """A node's message on the wire."""
+        ...
+
+    def decode(self, payload: bytes, near_round: int, near_seq: int) -> Any:
+        """The message of a payload (raises agent/core/wire.py WireError); round and seq unwrap near
+        the receiver's."""
+        ...
+
+    def best(self, report: Any) -> NodeReport:
+        """One cost and next hop per robot, for observers that draw one (a report of this model)."""
+        ...
+
+    def is_report(self, report: object) -> bool:
+        """Is this a report of this model's nodes?"""
+        ...
+
+
+_registry: dict[str, PlanModel] = {}
+_loaded = False
+_plugin_source: Callable[[], Iterable[str]] = tuple  # the modules of models from elsewhere
+
+
+def set_plugin_source(source: Callable[[], Iterable[str]]) -> None:
+    """Where the modules of models from outside the package are named (asked at the first lookup)."""
+    global _plugin_source
+    _plugin_source = source
+
+
+def register(model: PlanModel) -> PlanModel:
+    """Add a model under its name (called by the model's own module; a second one of a name is a bug)."""
+    known = _registry.get(model.name)
+    if known is not None and known is not model:
+        raise ValueError(f"a cost model named {model.name!r} is registered already")
+    _registry[model.name] = model
+    return model
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for module in (*_SHIPPED, *_plugin_source()):
+        importlib.import_module(module)
+
+
+def model_names() -> tuple[str, ...]:
+    """The registered models' names, the shipped ones first."""
+    _load()
+    return tuple(_registry)
+
+
+def plan_model(name: str) -> PlanModel:
+    """The model registered under name; UnknownModel if there is none."""
+    _load()
+    model = _registry.get(name)
+    if model is None:
+        known = ", ".join(repr(n) for n in _registry)
+        raise UnknownModel(f"unknown cost model {name!r} (known: {known})")
+    return model
+
+
+def model_of(mission: Mission) -> PlanModel:
+    return plan_model(mission.cost.model)
+
+
+def rogue_refusal(model: PlanModel) -> str | None:
+    """Why a rogue robot (docs/security.md, the adversary) is refused in this model; None: it is not."""
+    if model.claim_rule:
+        return None
+    return f"a rogue robot is refused in the {model.name} model: its claims carry no evidence yet (docs/security.md)"
+
+
+def model_part(model: PlanModel, which: Callable[[Parts], str]) -> Any:
+    """One of the model's parts above agent/core, imported: model_part(model, lambda p: p.packed)."""
+    module, _, attribute = which(model.parts).partition(":")
+    return getattr(importlib.import_module(module), attribute)

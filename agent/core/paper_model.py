@@ -1,0 +1,84 @@
+"""The paper's cost model: the tree over robots, with Table 1's edge cost (agent/core/cost.py).
+
+Its node is BellmanFordNode (the specification), its batch node BatchNodes, its message the <= 24-byte
+StateMessage (agent/core/wire.py), and signed mode checks its claims (agent/core/evidence.py).
+
+`EdgeModel` is the family: a model over the same robots, classes and messages whose edge cost is
+another (a scalar EdgeCost and the same as columns) is one instance more, registered under its name.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+from agent.core import wire
+from agent.core.cost import EdgeCost, edge_cost
+from agent.core.models import Parts, plan_model, register
+from agent.core.node import BellmanFordNode, Rule
+from agent.core.types import CostParams, Mission, NodeReport, StateMessage
+
+if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not with a robot alone
+    from agent.core.batch import BatchNodes
+
+PAPER_PARTS = Parts(
+    lone_signer="agent.signing:LoneSigner",
+    packed="agent.packed:PackedAgents",
+    lockstep="deploy.launch.memory:MemorySwarm",
+    truth="sim_world.paper_truth:PAPER_TRUTH",
+)
+
+
+@dataclass(frozen=True)
+class EdgeModel:
+    """A cost model over robots with the paper's classes and messages and its own edge cost."""
+
+    name: str
+    summary: str
+    edge_cost: EdgeCost
+    # edge_cost as columns, the same float on every edge (an agent/core/batch.py EdgeColumns), as
+    # "module:function"
+    edge_columns: str
+    needs_scan: bool = False
+    claim_rule: bool = True
+    parts: Parts = field(default=PAPER_PARTS)
+
+    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> BellmanFordNode:
+        return BellmanFordNode(rid, mission, rule, self.edge_cost)
+
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchNodes:
+        from agent.core.batch import BatchNodes
+
+        module, _, name = self.edge_columns.partition(":")
+        return BatchNodes(ids, mission, rule, getattr(importlib.import_module(module), name))
+
+    def encode(self, msg: StateMessage) -> bytes:
+        return wire.encode(msg)
+
+    def decode(self, payload: bytes, near_round: int, near_seq: int) -> StateMessage:
+        return wire.decode(payload, near_round, near_seq)
+
+    def best(self, report: NodeReport) -> NodeReport:
+        return report
+
+    def is_report(self, report: object) -> bool:
+        return isinstance(report, NodeReport)
+
+
+PAPER = register(
+    EdgeModel(
+        "paper",
+        "robots, with Table 1's costs and its worst-case pi/2 (the paper's model)",
+        edge_cost,
+        "agent.core.batch:table1_columns",
+    )
+)
+
+
+def edge_cost_of(params: CostParams) -> EdgeCost:
+    """The edge cost of params' model; Table 1's for a model of another kind (the swept one planned
+    over robots, as the comparisons of the two models do)."""
+    model = plan_model(params.model)
+    return model.edge_cost if isinstance(model, EdgeModel) else edge_cost

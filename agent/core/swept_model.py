@@ -1,0 +1,56 @@
+"""The swept transport model: the tree over (robot, object heading), moves checked against the scans.
+
+Its node is SweptNode (agent/core/swept_node.py, the specification), its batch node BatchSwept, its
+message the per-bin SweptMessage (agent/core/swept_wire.py). It needs a range scan, and it has no
+claim rule: swept claims carry no evidence yet, so signed mode refuses the adversary (docs/security.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
+
+from agent.core import swept_wire
+from agent.core.models import Parts, register
+from agent.core.node import Rule
+from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.types import Mission, NodeReport
+
+if TYPE_CHECKING:
+    from agent.core.batch_swept import BatchSwept
+
+
+class SweptModel:
+    name = "swept"
+    summary = "(robot, object heading) pairs, the carried box's sweep checked against the scans"
+    needs_scan = True
+    claim_rule = False
+    parts = Parts(
+        lone_signer="agent.signing:SweptSigner",
+        packed="agent.packed:PackedSwept",
+        lockstep="deploy.launch.memory_swept:SweptMemorySwarm",
+        truth="sim_world.swept_truth:SWEPT_TRUTH",
+    )
+
+    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> SweptNode:
+        return SweptNode(rid, mission, rule)
+
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchSwept:
+        from agent.core.batch_swept import BatchSwept
+
+        return BatchSwept(ids, mission, rule)
+
+    def encode(self, msg: SweptMessage) -> bytes:
+        return swept_wire.encode(msg)
+
+    def decode(self, payload: bytes, near_round: int, near_seq: int) -> SweptMessage:
+        return swept_wire.decode(payload, near_round, near_seq)
+
+    def best(self, report: SweptReport) -> NodeReport:
+        return report.node_report()
+
+    def is_report(self, report: object) -> bool:
+        return isinstance(report, SweptReport)
+
+
+SWEPT = register(SweptModel())

@@ -22,10 +22,11 @@ import math
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal, NamedTuple, TypeVar, cast
+from typing import Any, NamedTuple, TypeVar, cast
 
 import msgpack
 
+from agent.core.fields import FieldError, MessageError, number_field
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.swept import BINS
 from agent.core.swept_node import SweptReport
@@ -43,10 +44,6 @@ from agent.core.types import (
 
 VERSION = 1
 QUIET_ROUNDS = 3  # rounds without a change of cost or next hop after which a robot counts as settled
-
-
-class MessageError(ValueError):
-    pass
 
 
 _T = TypeVar("_T")
@@ -235,40 +232,6 @@ def decode_readings(payload: bytes) -> Readings:
 
 COST_FIELDS = ("alpha", "force", "torque", "metric", "model")
 OBJECT_FIELDS = ("length", "width")
-
-
-class FieldError(MessageError):
-    """A field of a map form that does not validate: its path, what was expected and what came. Each
-    format renders `value` its own way; `got`, when given, is the offending value already as text."""
-
-    def __init__(self, field: str, expected: str, value: Any, got: str | None = None) -> None:
-        detail = f"expected {expected}, got {got if got is not None else repr(value)}"
-        super().__init__(f"{field}: {detail}" if field else detail)
-        self.field = field  # "" when the problem is the map as a whole
-        self.expected = expected
-        self.value = value
-        self.got = got
-
-
-def number_field(
-    value: Any,
-    field: str,
-    sign: Literal["any", "positive", "non-negative"] = "any",
-    at_most: float | None = None,
-) -> float:
-    """A finite number (a bool is not one), > 0 or >= 0 if `sign` says so, <= at_most if given;
-    raises FieldError."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise FieldError(field, "a number", value)
-    if not math.isfinite(value):
-        raise FieldError(field, "a finite number", value)
-    if sign == "positive" and value <= 0:
-        raise FieldError(field, "a positive number", value)
-    if sign == "non-negative" and value < 0:
-        raise FieldError(field, "a number >= 0", value)
-    if at_most is not None and value > at_most:
-        raise FieldError(field, f"a number at most {at_most:g}", value)
-    return float(value)
 
 
 def object_to_map(obj: ObjectSpec) -> dict[str, float]:

@@ -12,7 +12,7 @@ from typing import Any, Literal, TypeVar
 
 from agent import flags
 from agent.core import limits
-from agent.messages import FieldError, number_field
+from agent.core.fields import FieldError, number_field
 from sim_world.fields import Checks, FieldPathError, describe
 
 Point = tuple[float, float]

@@ -12,6 +12,7 @@ import shapely
 from shapely import affinity
 from shapely.geometry import MultiPoint, Point, box
 
+from agent.core.fields import FieldError
 from agent.core.geometry import mod_pi
 from agent.core.swept import (
     BINS,
@@ -43,7 +44,7 @@ from agent.core.swept import (
     wire_scan,
 )
 from agent.core.types import CostParams, Metric, Mission, Model, ObjectSpec, SafetyClass
-from agent.messages import FieldError, cost_from_map, cost_to_map, decode_mission, encode_mission
+from agent.messages import cost_from_map, cost_to_map, decode_mission, encode_mission
 
 BOX = Box(0.45, 0.2)
 SAMPLES = 1440  # headings tried over [0, pi) by the brute-force checks

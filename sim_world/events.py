@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 from agent.core.limits import MAX_COST
 from sim_world.checks import (
@@ -40,10 +40,20 @@ from sim_world.checks import (
 )
 from sim_world.fields import describe, printable
 
-if TYPE_CHECKING:
-    from sim_world.world import World
-
 # --- the world's operations -------------------------------------------------------------------------------
+
+
+class WorldOps(Protocol):
+    """What apply_op and the events' apply use of a world: sim_world/world.py's World has it (events do
+    not import World, as the world's scenario imports the events)."""
+
+    def poses(self) -> Mapping[int, Pose]: ...
+
+    def add_robot(self, x: float, y: float, heading: float) -> int: ...
+
+    def remove_robot(self, rid: int) -> None: ...
+
+    def set_door(self, name: str, closed: bool) -> None: ...
 
 
 class OpError(ValueError):
@@ -63,7 +73,7 @@ def op_record(kind: str, args: Mapping[str, Any]) -> dict[str, Any]:
     return {"op": kind, **{k: args[k] for k in _OP_FIELDS[kind] if k in args}}
 
 
-def apply_op(world: World, op: Mapping[str, Any]) -> dict[str, Any]:
+def apply_op(world: WorldOps, op: Mapping[str, Any]) -> dict[str, Any]:
     """Apply one op record to a world; the answer is {"id": new id} for "add", else empty."""
     kind = op.get("op")
     fields = _OP_FIELDS.get(kind) if isinstance(kind, str) else None
@@ -123,7 +133,7 @@ class Event:
         are gone only a moment after it fired, and the record says when (`gone_round`)."""
         return ()
 
-    def apply(self, world: World) -> list[int]:
+    def apply(self, world: WorldOps) -> list[int]:
         """Change the world as this event says; returns the ids of robots it added (else empty)."""
         answers = [apply_op(world, op) for op in self.ops()]
         return [int(a["id"]) for a in answers if "id" in a]
@@ -264,7 +274,7 @@ class RemoveRobots(Event, action="remove_robots"):
     def ends_agents(self) -> tuple[int, ...]:
         return self.ids
 
-    def apply(self, world: World) -> list[int]:
+    def apply(self, world: WorldOps) -> list[int]:
         live = world.poses()
         for op in self.ops():
             if op["id"] in live:  # already gone: removing twice is not an error of the run
@@ -373,7 +383,7 @@ class RogueStop(Event, action="rogue_stop"):
     def ends_agents(self) -> tuple[int, ...]:
         return (self.id,)
 
-    def apply(self, world: World) -> list[int]:
+    def apply(self, world: WorldOps) -> list[int]:
         return RemoveRobots((self.id,)).apply(world)
 
     def describe(self) -> str:

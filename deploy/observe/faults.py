@@ -50,7 +50,7 @@ from sim_world.world_client import WorldRefused, admin
 if TYPE_CHECKING:
     from pathlib import Path
 
-    from deploy.observe.monitor import SwarmView
+    from deploy.observe.view import SwarmView
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 

@@ -15,6 +15,7 @@ from dataclasses import replace
 from typing import Any, cast
 
 import pytest
+from memory_views import inbox_of, nodes_of
 from worlds import random_scenario
 
 from agent.core.node import BellmanFordNode, Feasibility, Rule
@@ -144,7 +145,7 @@ def _corrupt(rng: random.Random, fast: MemorySwarm, spec: SpecSwarm) -> None:
                 if rng.random() < 0.3
                 else Feasibility(rng.randrange(-5, 40), rng.uniform(0, 6), rng.randrange(30))
             )
-            fast.nodes[i].seq, fast.nodes[i].fd = node.seq, node.fd
+            nodes_of(fast)[i].seq, nodes_of(fast)[i].fd = node.seq, node.fd
     for i, msg in list(spec.inbox.items()):
         if rng.random() < 0.4:
             cost = None if msg.cost is None or rng.random() < 0.3 else rng.uniform(0, 12)
@@ -152,7 +153,7 @@ def _corrupt(rng: random.Random, fast: MemorySwarm, spec: SpecSwarm) -> None:
             bad = StateMessage(
                 msg.round, msg.cls, cost, msg.theta_d, hops, rng.randrange(-5, 40), rng.random() < 0.3
             )
-            spec.inbox[i] = fast.inbox[i] = bad
+            spec.inbox[i] = inbox_of(fast)[i] = bad
 
 
 def _same(fast: MemorySwarm, spec: SpecSwarm, what: str) -> None:
@@ -160,7 +161,7 @@ def _same(fast: MemorySwarm, spec: SpecSwarm, what: str) -> None:
     assert fast.reports == spec.reports, what
     assert (fast.messages, fast.bytes_sent) == (spec.messages, spec.bytes_sent), what
     if not spec.loss:
-        assert fast.inbox == spec.inbox, what
+        assert inbox_of(fast) == spec.inbox, what
 
 
 def _cases(n: int, fast: int) -> list[Any]:
@@ -231,10 +232,10 @@ def test_hops_saturate_on_the_wire_as_a_decode_gives_them() -> None:
     for i, msg in list(spec.inbox.items()):
         if msg.cost is not None:
             far = msg._replace(hops=5000)
-            spec.inbox[i] = fast.inbox[i] = far
+            spec.inbox[i] = inbox_of(fast)[i] = far
     fast.step(), spec.step()
     assert max(m.hops for m in spec.inbox.values()) == 4095  # what the neighbours of those now hear
-    assert fast.inbox == spec.inbox and fast.reports == spec.reports
+    assert inbox_of(fast) == spec.inbox and fast.reports == spec.reports
 
 
 # 6 and 78: a receiver's held message decides a route once its link is back (from when loss began;

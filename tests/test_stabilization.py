@@ -7,6 +7,7 @@ import random
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from memory_views import inbox_of, nodes_of
 from worlds import random_scenario
 
 from agent.core.node import Feasibility, Rule
@@ -121,14 +122,14 @@ def test_corrupted_state_washes_out(seed):
     scn = load_scenario("fig9_arena")
     swarm = settled_swarm(scn)
     rng = random.Random(seed)
-    for node in swarm.nodes.values():
+    for node in nodes_of(swarm).values():
         node.seq = rng.randrange(-20, 60)
         node.fd = rng.choice(
             [None, Feasibility(rng.randrange(-20, 60), rng.uniform(0, 5), rng.randrange(30))]
         )
-    for i, msg in list(swarm.inbox.items()):
+    for i, msg in list(inbox_of(swarm).items()):
         cost = None if msg.cost is None or rng.random() < 0.3 else rng.uniform(0, 20)
-        swarm.inbox[i] = StateMessage(
+        inbox_of(swarm)[i] = StateMessage(
             msg.round,
             msg.cls,
             cost,
@@ -137,7 +138,7 @@ def test_corrupted_state_washes_out(seed):
             rng.randrange(-20, 60),
             rng.random() < 0.3,
         )
-    swarm._dirty = set(swarm.nodes)
+    swarm._dirty = set(nodes_of(swarm))
     assert swarm.run_until_settled(max_rounds=600)[0]
     check_against_reference(swarm)
 
@@ -156,7 +157,7 @@ def test_idle_rounds_up_to_an_events_round_are_counted_not_run_and_match_steppin
         jumped.messages,
         jumped.bytes_sent,
     )
-    assert stepped.reports == jumped.reports and stepped.inbox == jumped.inbox
+    assert stepped.reports == jumped.reports and inbox_of(stepped) == inbox_of(jumped)
     settled = [swarm.run_until_settled(max_rounds=400)[:2] for swarm in (stepped, jumped)]
     for swarm in (stepped, jumped):  # and both go on alike after an event
         swarm.fire(CloseDoor("upper"))

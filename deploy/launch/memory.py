@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Mapping, MutableMapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from math import isnan
 
@@ -34,7 +34,7 @@ import numpy as np
 from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
 from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
-from agent.core.node import Feasibility, Rule
+from agent.core.node import Rule
 from agent.core.types import Mission, Model, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import MAX_HOPS, encode
 from deploy.launch.lockstep import (
@@ -166,94 +166,6 @@ class _Held:
         self.edges = Inbox(heard, msgs)
 
 
-class _NodeState:
-    """One robot's planner state inside the batch, spelled as BellmanFordNode's (seq, fd)."""
-
-    def __init__(self, swarm: MemorySwarm, rid: int) -> None:
-        self._swarm, self.id = swarm, rid
-
-    @property
-    def seq(self) -> int:
-        nodes = self._swarm.batch
-        return int(nodes.seq[nodes.position(self.id)])
-
-    @seq.setter
-    def seq(self, value: int) -> None:
-        nodes = self._swarm.batch
-        nodes.seq[nodes.position(self.id)] = value
-        self._swarm._fixed = False
-
-    @property
-    def fd(self) -> Feasibility | None:
-        nodes = self._swarm.batch
-        k = nodes.position(self.id)
-        if not nodes.has_fd[k]:
-            return None
-        return Feasibility(int(nodes.fd_seq[k]), float(nodes.fd_cost[k]), int(nodes.fd_hops[k]))
-
-    @fd.setter
-    def fd(self, value: Feasibility | None) -> None:
-        nodes = self._swarm.batch
-        k = nodes.position(self.id)
-        nodes.has_fd[k] = value is not None
-        if value is not None:
-            nodes.fd_seq[k], nodes.fd_cost[k], nodes.fd_hops[k] = value.seq, value.cost, value.hops
-        self._swarm._fixed = False
-
-
-class _Nodes(Mapping[int, _NodeState]):
-    """The robots' planner states by id (for tests that corrupt them)."""
-
-    def __init__(self, swarm: MemorySwarm) -> None:
-        self._swarm = swarm
-
-    def __getitem__(self, rid: int) -> _NodeState:
-        self._swarm.batch.position(rid)
-        return _NodeState(self._swarm, rid)
-
-    def __iter__(self) -> Iterator[int]:
-        return iter(self._swarm.batch.ids.tolist())
-
-    def __len__(self) -> int:
-        return len(self._swarm.batch.ids)
-
-
-class _Latest(MutableMapping[int, StateMessage]):
-    """The latest message of each robot as its receivers decode it, by sender id (the lossless bus)."""
-
-    def __init__(self, swarm: MemorySwarm) -> None:
-        self._swarm = swarm
-
-    def _position(self, rid: int) -> int:
-        swarm = self._swarm
-        k = int(np.searchsorted(swarm.batch.ids, rid))
-        if k == len(swarm.batch.ids) or swarm.batch.ids[k] != rid or not swarm._has_said[k]:
-            raise KeyError(rid)
-        return k
-
-    def __getitem__(self, rid: int) -> StateMessage:
-        return self._swarm._said.message(self._position(rid), self._swarm.round)
-
-    def __setitem__(self, rid: int, msg: StateMessage) -> None:
-        swarm = self._swarm
-        k = swarm.batch.position(rid)
-        one, _ = Messages.of([msg])  # as given, like a message put straight into a receiver's inbox
-        swarm._said.put(np.array([k]), one)
-        swarm._has_said[k] = True
-        swarm._fixed = False
-
-    def __delitem__(self, rid: int) -> None:
-        self._swarm._has_said[self._position(rid)] = False
-        self._swarm._fixed = False
-
-    def __iter__(self) -> Iterator[int]:
-        swarm = self._swarm
-        return iter(swarm.batch.ids[swarm._has_said].tolist())
-
-    def __len__(self) -> int:
-        return int(np.count_nonzero(self._swarm._has_said))
-
-
 class MemorySwarm(LockStep[NodeReport]):
     """All robots' nodes as one batch, plus the bus between them. The world is only asked for each
     robot's own-frame reading."""
@@ -281,15 +193,6 @@ class MemorySwarm(LockStep[NodeReport]):
         self._held: _Held | None = None  # None: no receiver holds anything of its own yet
         self._last: Round | None = None  # the last round's outcome, by position in _last_ids
         self._last_ids: Ints = np.zeros(0, np.int64)
-
-    @property
-    def nodes(self) -> Mapping[int, _NodeState]:
-        return _Nodes(self)
-
-    @property
-    def inbox(self) -> MutableMapping[int, StateMessage]:
-        """The latest message of each robot, as its neighbours decode it (seq and round exact)."""
-        return _Latest(self)
 
     # --- the world --------------------------------------------------------------------------------------
 

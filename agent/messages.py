@@ -29,7 +29,7 @@ import msgpack
 import agent.plugins  # noqa: F401 - models from outside the package are known by their names
 from agent.core.fields import FieldError, MessageError, number_field
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
-from agent.core.models import model_names
+from agent.core.models import UnknownModel, model_names, plan_model
 from agent.core.swept import BINS
 from agent.core.swept_node import SweptReport
 from agent.core.types import (
@@ -260,15 +260,22 @@ def cost_to_map(cost: CostParams) -> dict[str, float | str]:
     return m
 
 
+def known_model(name: str) -> bool:
+    try:
+        plan_model(name)
+    except UnknownModel:
+        return False
+    return True
+
+
 def cost_from_map(m: Mapping[str, Any]) -> CostParams:
     metric = m.get("metric", Metric.EUCLIDEAN.value)
     names = [x.value for x in Metric]
     if metric not in names:
         raise FieldError("metric", f"one of {names}", metric)
     model = m.get("model", CostParams.model)
-    models = list(model_names())
-    if not isinstance(model, str) or model not in models:
-        raise FieldError("model", f"one of {models}", model)
+    if not isinstance(model, str) or not known_model(model):
+        raise FieldError("model", f"one of {list(model_names())}", model)
     defaults = CostParams()
     # bounded so that no path can cost more than a state message may carry (agent/core/limits.py)
     return CostParams(

@@ -25,7 +25,8 @@ from typing import Any, Protocol
 from agent.core.node import Rule
 from agent.core.types import Mission, NodeReport, SensorReading
 
-_SHIPPED = ("agent.core.paper_model", "agent.core.swept_model")
+# The shipped models by name, and the module that registers each: the one line a new shipped model adds
+SHIPPED = {"paper": "agent.core.paper_model", "swept": "agent.core.swept_model"}
 
 
 class UnknownModel(ValueError):
@@ -131,20 +132,25 @@ def _load() -> None:
     if _loaded:
         return
     _loaded = True
-    for module in (*_SHIPPED, *_plugin_source()):
+    for module in (*SHIPPED.values(), *_plugin_source()):
         importlib.import_module(module)
 
 
 def model_names() -> tuple[str, ...]:
     """The registered models' names, the shipped ones first."""
     _load()
-    return tuple(_registry)
+    return (*SHIPPED, *(n for n in _registry if n not in SHIPPED))
 
 
 def plan_model(name: str) -> PlanModel:
     """The model registered under name; UnknownModel if there is none."""
-    _load()
     model = _registry.get(name)
+    if model is None:
+        if name in SHIPPED:  # only its module: a robot of one model loads no other
+            importlib.import_module(SHIPPED[name])
+        else:
+            _load()
+        model = _registry.get(name)
     if model is None:
         known = ", ".join(repr(n) for n in _registry)
         raise UnknownModel(f"unknown cost model {name!r} (known: {known})")

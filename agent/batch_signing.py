@@ -5,7 +5,7 @@ its signer's key (agent/signing.py), attaches the goal's token of every seq its 
 core of every next hop that speaks alone (proofs) and its rows' own signed cores for the robots alone
 that hear them (certs). A receiver checks a batch whole (its signature, that every row is its signer's,
 the tokens: a row whose seq has no valid token is dropped), then the claims of the rows it uses
-(agent/packed.py with agent/core/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
+(agent/packed.py with agent/core/paper/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
 A swept batch (version 4) is signed and tokened the same way; it carries no claim evidence.
 """
 
@@ -17,18 +17,14 @@ from collections.abc import Container
 
 import numpy as np
 
-from agent.core import swept_wire
-from agent.core.batch import NONE, Bools, Ints
-from agent.core.batch_wire import (
-    BatchError,
-    StateBatch,
-    SweptBatch,
-    decode_batch,
-    decode_swept_batch,
-    is_swept_batch,
-)
-from agent.core.evidence import Advert
-from agent.core.wire import WireError, encode
+from agent.core.batch_frame import BatchError
+from agent.core.columns import NONE, Bools, Ints
+from agent.core.paper.batch_wire import StateBatch, decode_batch
+from agent.core.paper.evidence import Advert
+from agent.core.paper.wire import encode
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.batch_wire import SweptBatch, decode_swept_batch, is_swept_batch
+from agent.core.wire import WireError
 from agent.signing import (
     Envelope,
     Proof,

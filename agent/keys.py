@@ -49,7 +49,7 @@ class Keys:
 
     # --- written by agents ---------------------------------------------------------------------------
     def state(self, rid: int) -> str:
-        """The per-round state message (agent/core/wire.py, <= 24 bytes)."""
+        """The per-round state message (agent/core/paper/wire.py, <= 24 bytes)."""
         return f"{self.base}/state/{rid}"
 
     @property

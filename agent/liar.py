@@ -4,9 +4,9 @@ It runs rounds like an honest robot (the same synchronizer, the same sensing), b
 its own: cost `claim_cost` through its cheapest neighbour (hops and seq of that neighbour's latest
 advertisement, which it carries as its proof), and, in its cycle of rounds, a seq it has no token for
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
-key). The claim rule (agent/core/evidence.py) admits the claim only when it is at least the proof's
+key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
 cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory.py) models the same
-cycle (agent/core/adversary.py).
+cycle (agent/core/paper/adversary.py).
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
-from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.models import model_of, rogue_refusal
-from agent.core.node import BellmanFordNode
+from agent.core.paper.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
-from agent.core.wire import MAX_HOPS, encode
 from agent.interfaces import Sensors, Transport
 from agent.keys import Keys
 from agent.runtime import Agent, AgentConfig, Signer, UnfitMission

@@ -1,4 +1,4 @@
-"""msgpack payloads other than the per-round state message (which is agent/core/wire.py).
+"""msgpack payloads other than the per-round state message (which is agent/core/paper/wire.py).
 
 Each is a map with a version field "v", but for the report, a positional array led by its version
 (every robot sends one every round or two, and the monitor decodes them all); docs/protocol.md lists
@@ -30,8 +30,8 @@ import agent.plugins  # noqa: F401 - models from outside the package are known b
 from agent.core.fields import FieldError, MessageError, number_field
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.models import UnknownModel, model_names, plan_model
-from agent.core.swept import BINS
-from agent.core.swept_node import SweptReport
+from agent.core.swept.moves import BINS
+from agent.core.swept.node import SweptReport
 from agent.core.types import (
     CostParams,
     Metric,

@@ -1,8 +1,8 @@
-"""The robots of one packed agent process, stepped as one batch (agent/core/batch.py) over Zenoh.
+"""The robots of one packed agent process, stepped as one batch (agent/core/paper/batch.py) over Zenoh.
 
 A process hosting K robots runs one alpha-synchronizer whose peers are the *sources* of its robots'
 neighbours: other packed processes (each publishes one columnar batch per round on its batch key,
-agent/core/batch_wire.py) and robots alone in their process (state/<id>). Round r+1 starts once every
+agent/core/paper/batch_wire.py) and robots alone in their process (state/<id>). Round r+1 starts once every
 source it waits for has sent round r (or was dropped), the same rules as a robot's own synchronizer
 with processes in place of robots (agent/core/synchronizer.py). Every hosted robot then steps on the
 messages its own neighbours sent: remote ones from the sources' batches, local ones from this
@@ -13,7 +13,7 @@ What a robot alone in its process does per message, this does per batch: decode 
 file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch.
 
 The mission's cost model chooses the batch core: PackedAgents steps BatchNodes (the paper's model),
-PackedSwept steps BatchSwept (agent/core/batch_swept.py, the swept model: per heading bin, the beams
+PackedSwept steps BatchSwept (agent/core/swept/batch.py, the swept model: per heading bin, the beams
 in every row, versions 3 and 4 of the batch); `packed_kind` picks one. Both share everything but
 the core, the wire and the reports (_Packed). Signed swept batches are signed and tokened like the
 paper's, without claim evidence (docs/security.md, limits).
@@ -31,27 +31,21 @@ from typing import Any, Generic, NamedTuple, TypeVar
 import numpy as np
 
 from agent.batch_signing import BatchSigner
-from agent.core import swept_wire
-from agent.core.batch import NONE, BatchNodes, Bools, Floats, Inbox, Ints, Messages, Round, same_floats
-from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
-from agent.core.batch_swept import BatchSwept, SweptColumns, SweptInbox, SweptRound
-from agent.core.batch_wire import (
-    BatchError,
-    Evidence,
-    StateBatch,
-    SweptBatch,
-    decode_batch,
-    decode_swept_batch,
-    encode_batch,
-    encode_swept_batch,
-    on_the_wire,
-)
-from agent.core.evidence import Advert, check_claim
+from agent.core.batch_frame import BatchError
+from agent.core.columns import NONE, Bools, Floats, Inbox, Ints, same_floats
 from agent.core.models import model_of, model_part
-from agent.core.swept_node import SweptReport
+from agent.core.paper.batch import BatchNodes, Messages, Round
+from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
+from agent.core.paper.batch_wire import Evidence, StateBatch, decode_batch, encode_batch
+from agent.core.paper.evidence import Advert, check_claim
+from agent.core.paper.wire import decode, encode
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.batch_wire import SweptBatch, decode_swept_batch, encode_swept_batch, on_the_wire
+from agent.core.swept.node import SweptReport
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission, NodeReport
-from agent.core.wire import WireError, decode, encode, is_state_batch
+from agent.core.wire import WireError, is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.keys import id_spans
 from agent.loss import MessageLoss
@@ -703,7 +697,7 @@ class PackedAgents(_Packed[BatchNodes, Messages, Round]):
         return (held is not None and held.core == proof.core) or self.signer.reader.verifier.core_ok(proof, j)
 
     def _check_batch(self, src: int, sample: Sample, batch: StateBatch) -> None:
-        """The claims of the rows this process's robots hear (agent/core/batch_evidence.py), each by
+        """The claims of the rows this process's robots hear (agent/core/paper/batch_evidence.py), each by
         where its next hop is: a robot alone (the proof the row carries), here (this process's own
         rows of the round before the batch's, or the one before), the row's own signer (vouched), a
         third process whose rows are held (those, as held over the last two rounds); else the

@@ -10,7 +10,7 @@ a batch catches up. The columns travel as raw little-endian arrays: a round in w
 changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
 format; decode_report_batch is its strict decoder.
 
-Robots of the swept model (agent/core/swept_node.py) report per heading bin: version 2 adds each
+Robots of the swept model (agent/core/swept/node.py) report per heading bin: version 2 adds each
 row's costs, next states and hops per bin (`Bins`); its `c`, `nh` and `hp` are the best bin's, as
 SweptReport.node_report gives them, so an observer that draws one cost per robot reads either version.
 
@@ -28,9 +28,9 @@ import msgpack
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.batch import same_floats
-from agent.core.swept import BINS
-from agent.core.swept_node import SweptReport
+from agent.core.columns import same_floats
+from agent.core.swept.moves import BINS
+from agent.core.swept.node import SweptReport
 from agent.core.types import SafetyClass
 from agent.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
 

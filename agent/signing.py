@@ -13,12 +13,12 @@ Formats (docs/protocol.md, "Signed state"):
     envelope  msgpack [b"SS", 1, core, sig, token | nil, proof | nil] on state/<i>, proof = [core_j, sig_j]
               the signed core of the next hop j that i used
 
-In the swept model (SweptSigner) the core's state is the agent/core/swept_wire.py message, its next hop
+In the swept model (SweptSigner) the core's state is the agent/core/swept/wire.py message, its next hop
 nil and the envelope has no proof: the claim rule is not applied to swept claims yet (docs/security.md,
 "Limits"); the token and the signature are as above.
 
 Only the goal's signer can issue a sequence number, so nobody else can inflate one; every claim carries
-its next hop's signed word (agent/core/evidence.py says when it backs the claim).
+its next hop's signed word (agent/core/paper/evidence.py says when it backs the claim).
 """
 
 from __future__ import annotations
@@ -41,11 +41,12 @@ from cryptography.hazmat.primitives.serialization import (
     PublicFormat,
 )
 
-from agent.core import swept_wire, wire
-from agent.core.evidence import PROOF_WINDOW, Advert, check_claim, refused
 from agent.core.limits import MAX_ROBOTS
-from agent.core.node import BellmanFordNode
-from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.paper import wire
+from agent.core.paper.evidence import PROOF_WINDOW, Advert, check_claim, refused
+from agent.core.paper.node import BellmanFordNode
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import NodeReport, SensorReading, StateMessage
 from agent.core.wire import WireError
 

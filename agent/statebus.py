@@ -8,10 +8,11 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from agent.core import swept_wire
-from agent.core.swept_node import SweptMessage
+from agent.core.paper.wire import encode
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.node import SweptMessage
 from agent.core.types import StateMessage
-from agent.core.wire import encode, is_state_batch
+from agent.core.wire import is_state_batch
 from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
 from agent.keys import Keys, batch_range, batch_runs, robot_id
@@ -338,12 +339,12 @@ class StateBus:
         self._dispatch(entries)
 
     def _watched_rows(self, payload: bytes, run: tuple[int, int]) -> tuple[list[tuple[int, bytes]], int]:
-        """The entries of a packed process's columnar batch (agent/core/batch_wire.py) that robots
+        """The entries of a packed process's columnar batch (agent/core/paper/batch_wire.py) that robots
         here watch, each as the state message it would have sent alone."""
         # Imported here: numpy comes with it, which a robot alone in its process needs only once it
         # hears a packed neighbour.
-        from agent.core.batch_wire import decode_batch as decode_state_batch
-        from agent.core.batch_wire import decode_swept_batch, is_swept_batch
+        from agent.core.paper.batch_wire import decode_batch as decode_state_batch
+        from agent.core.swept.batch_wire import decode_swept_batch, is_swept_batch
 
         batch = (decode_swept_batch if is_swept_batch(payload) else decode_state_batch)(payload, *run)
         handlers, ids = self._handlers, batch.ids.tolist()

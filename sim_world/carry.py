@@ -17,7 +17,7 @@ distance travelled, since the paper says where the object must be aligned but no
 Classes and theta_d come from the world's ground truth (the same rule as the robots', reading notes 1-3).
 
 Swept model: bin k of robot i is the global heading place.headings[k] + robot i's heading (each robot
-has its own bins, agent/core/swept.py heading_bins); each move goes as agent/core/swept.py move_motion lays it out (option A turns in place at
+has its own bins, agent/core/swept/moves.py heading_bins); each move goes as agent/core/swept/moves.py move_motion lays it out (option A turns in place at
 the robot it leaves, then translates; B translates, then turns at the robot it reaches), the turn the
 plan chose, the longer way round where only that arc is free.
 """
@@ -36,7 +36,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.classify import classify, theta_d
-from agent.core.swept import Move, move_motion
+from agent.core.swept.moves import Move, move_motion
 from agent.core.types import ObjectSpec, SafetyClass
 from sim_world.scenario import Scenario
 from sim_world.swept_reference import State, SweptReference

@@ -20,7 +20,7 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
-from agent.core.swept import BINS
+from agent.core.swept.moves import BINS
 from agent.messages import QUIET_ROUNDS
 from sim_world.swept_reference import SweptReference
 

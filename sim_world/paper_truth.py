@@ -1,4 +1,4 @@
-"""The Truth (sim_world/truth.py) of the models over robots (agent/core/paper_model.py EdgeModel):
+"""The Truth (sim_world/truth.py) of the models over robots (agent/core/paper/model.py EdgeModel):
 the reference is Dijkstra with the model's own edge cost (sim_world/reference.py), the path follows
 each robot's next hop, and the object is carried by the paper's headings (sim_world/carry.py)."""
 

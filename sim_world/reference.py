@@ -13,8 +13,8 @@ from typing import Any
 
 from agent.core.classify import classify, gamma
 from agent.core.geometry import delta, mod_pi
-from agent.core.node import TIE_RELATIVE
-from agent.core.paper_model import edge_cost_of
+from agent.core.paper.model import edge_cost_of
+from agent.core.routes import TIE_RELATIVE
 from agent.core.types import CostParams, ObjectSpec, SafetyClass
 from sim_world.graph import dijkstra
 from sim_world.world import World

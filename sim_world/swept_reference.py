@@ -1,7 +1,7 @@
 """The centralized oracle of the swept model: Dijkstra over (robot, heading bin) on ground truth.
 
 It takes the robots' true poses from the world and noise-free scans, and builds the product graph with
-the very functions the agents use (agent/core/swept.py): one robot's place, the moves between two
+the very functions the agents use (agent/core/swept/moves.py): one robot's place, the moves between two
 places. What it shares with SweptNode is thus only the model; the frames come from global poses and the
 costs from a global search, not from rounds of messages.
 """
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 from agent.core.classify import gamma
 from agent.core.geometry import mod_pi
-from agent.core.node import TIE_RELATIVE
-from agent.core.swept import (
+from agent.core.routes import TIE_RELATIVE
+from agent.core.swept.moves import (
     BINS,
     Box,
     Move,

@@ -12,8 +12,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from agent.core.swept import BINS, Move
-from agent.core.swept_node import SweptReport
+from agent.core.swept.moves import BINS, Move
+from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport
 from sim_world.carry import carry_block, swept_poses, turn
 from sim_world.convergence import swept_mismatches

@@ -22,12 +22,13 @@ import numpy as np
 import zenoh
 
 from agent.agent_process import parse_ids
-from agent.core.batch import Messages
-from agent.core.batch_wire import BatchError
-from agent.core.batch_wire import decode_batch as decode_state_batch
-from agent.core.batch_wire import encode_batch as encode_state_batch
+from agent.core.batch_frame import BatchError
+from agent.core.paper.batch import Messages
+from agent.core.paper.batch_wire import decode_batch as decode_state_batch
+from agent.core.paper.batch_wire import encode_batch as encode_state_batch
+from agent.core.paper.wire import decode, encode
 from agent.core.types import StateMessage
-from agent.core.wire import WireError, decode, encode, is_state_batch
+from agent.core.wire import WireError, is_state_batch
 from agent.keys import Keys, batch_range
 from agent.messages import MessageError, decode_batch, encode_batch
 

@@ -12,8 +12,8 @@ from collections.abc import Iterator, Mapping, MutableMapping
 
 import numpy as np
 
-from agent.core.batch import Messages
-from agent.core.node import Feasibility
+from agent.core.paper.batch import Messages
+from agent.core.routes import Feasibility
 from agent.core.types import StateMessage
 from deploy.launch.memory import MemorySwarm
 

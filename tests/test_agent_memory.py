@@ -8,9 +8,9 @@ import msgpack
 import pytest
 from processes import until
 
+from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, ObjectSpec, SafetyClass, SensorReading, StateMessage
-from agent.core.wire import encode
 from agent.memnet import MemoryBus
 from agent.runtime import Agent, AgentConfig
 from deploy.launch.asyncmem import run_async_memory

@@ -16,8 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from agent.core.batch import BatchNodes, Inbox, Messages, Round, inbox_of
-from agent.core.node import BellmanFordNode, Feasibility, Rule
+from agent.core.columns import Inbox
+from agent.core.paper.batch import BatchNodes, Messages, Round, inbox_of
+from agent.core.paper.node import BellmanFordNode
+from agent.core.routes import Feasibility, Rule
 from agent.core.types import (
     CostParams,
     Metric,

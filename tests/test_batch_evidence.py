@@ -1,5 +1,5 @@
-"""The vectorised claim rule (agent/core/batch_evidence.py) against the specification
-(agent/core/evidence.py check_claim): the same random claims and proofs, honest and forged, must get
+"""The vectorised claim rule (agent/core/paper/batch_evidence.py) against the specification
+(agent/core/paper/evidence.py check_claim): the same random claims and proofs, honest and forged, must get
 the same verdict, claim by claim."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import random
 import numpy as np
 import pytest
 
-from agent.core.batch import NONE
-from agent.core.batch_evidence import REASONS, Claims, Proofs, check_claims
-from agent.core.evidence import Advert, check_claim
+from agent.core.columns import NONE
+from agent.core.paper.batch_evidence import REASONS, Claims, Proofs, check_claims
+from agent.core.paper.evidence import Advert, check_claim
+from agent.core.paper.wire import MAX_HOPS
 from agent.core.types import SafetyClass, StateMessage
-from agent.core.wire import MAX_HOPS
 
 GOAL = 0
 

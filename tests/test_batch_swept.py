@@ -18,16 +18,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agent.core.batch_swept import (
-    BatchSwept,
-    SweptColumns,
-    SweptInbox,
-    SweptRound,
-    swept_inbox_of,
-)
-from agent.core.node import Feasibility, Rule
-from agent.core.swept import BINS, wire_scan
-from agent.core.swept_node import SweptMessage, SweptNode
+from agent.core.routes import Feasibility, Rule
+from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound, swept_inbox_of
+from agent.core.swept.moves import BINS, wire_scan
+from agent.core.swept.node import SweptMessage, SweptNode
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SensorReading
 from agent.messages import cost_to_map
 from sim_world.checks import ScenarioError

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agent.core.geometry import delta
-from agent.core.swept import HEADINGS, Move
+from agent.core.swept.moves import HEADINGS, Move
 from deploy.launch.memory import run_memory
 from sim_world.carry import (
     MAX_STEP,

@@ -12,9 +12,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from agent.core.classify import classify, gamma, theta_d
-from agent.core.cost import edge_cost
 from agent.core.geometry import delta, mod_pi, wrap_angle
-from agent.core.node import BellmanFordNode, Route, Rule, best_route
+from agent.core.paper.cost import edge_cost
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import MAX_PAYLOAD, decode, encode
+from agent.core.routes import Route, Rule, best_route
 from agent.core.types import (
     CostParams,
     Metric,
@@ -25,7 +27,7 @@ from agent.core.types import (
     SensorReading,
     StateMessage,
 )
-from agent.core.wire import MAX_PAYLOAD, ROUND_BITS, SEQ_BITS, WireError, decode, encode, unwrap
+from agent.core.wire import ROUND_BITS, SEQ_BITS, WireError, unwrap
 
 OBJ = ObjectSpec(length=0.8, width=0.3)
 S, SM, U = SafetyClass.S, SafetyClass.SM, SafetyClass.U

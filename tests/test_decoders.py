@@ -1,8 +1,8 @@
 """The decoders refuse every malformed or out-of-range value, and take every value the system produces.
 
-Each refused case is one row: the state message (agent/core/wire.py) and the swept model's
-(agent/core/swept_wire.py) and its report, the columnar batch
-(agent/core/batch_wire.py), the mission and the reading (agent/messages.py). The bounds come from
+Each refused case is one row: the state message (agent/core/paper/wire.py) and the swept model's
+(agent/core/swept/wire.py) and its report, the columnar batch
+(agent/core/paper/batch_wire.py), the mission and the reading (agent/messages.py). The bounds come from
 agent/core/limits.py, which the scenario format shares.
 """
 
@@ -18,9 +18,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agent.core import swept_wire
-from agent.core.batch import Messages
-from agent.core.batch_wire import BatchError, decode_batch, encode_batch
+from agent.core.batch_frame import BatchError
 from agent.core.limits import (
     MAX_BEAMS,
     MAX_COST,
@@ -29,11 +27,15 @@ from agent.core.limits import (
     MAX_PATH_COST,
     MAX_ROBOTS,
 )
-from agent.core.node import BellmanFordNode
-from agent.core.swept import BINS, wire_scan
-from agent.core.swept_node import SweptMessage, SweptReport
+from agent.core.paper.batch import Messages
+from agent.core.paper.batch_wire import decode_batch, encode_batch
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import decode, encode
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.moves import BINS, wire_scan
+from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
-from agent.core.wire import BATCH_TAG, WireError, decode, encode
+from agent.core.wire import BATCH_TAG, WireError
 from agent.messages import (
     SWEPT_REPORT_VERSION,
     MessageError,

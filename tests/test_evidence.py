@@ -1,4 +1,4 @@
-"""The claim rule (agent/core/evidence.py): every rule refuses its forgery, and honest claims always pass."""
+"""The claim rule (agent/core/paper/evidence.py): every rule refuses its forgery, and honest claims always pass."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from worlds import random_scenario
 
-from agent.core.evidence import PROOF_WINDOW, Advert, check_claim, refused
-from agent.core.node import BellmanFordNode
+from agent.core.paper.evidence import PROOF_WINDOW, Advert, check_claim, refused
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import MAX_HOPS
 from agent.core.types import SafetyClass, StateMessage
-from agent.core.wire import MAX_HOPS
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 

@@ -22,8 +22,8 @@ import zenoh
 from processes import Procs
 from worlds import random_scenario
 
+from agent.core.paper.wire import encode
 from agent.core.types import SafetyClass, StateMessage
-from agent.core.wire import encode
 from agent.keys import Keys
 from agent.messages import READING_VERSION, pack
 from agent.zconfig import config_dict

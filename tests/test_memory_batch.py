@@ -18,9 +18,10 @@ import pytest
 from memory_views import inbox_of, nodes_of
 from worlds import random_scenario
 
-from agent.core.node import BellmanFordNode, Feasibility, Rule
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import decode, encode
+from agent.core.routes import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
-from agent.core.wire import decode, encode
 from agent.loss import MessageLoss
 from deploy.launch import memory
 from deploy.launch.memory import MemorySwarm, Outcome, RoundStats, run_memory

@@ -19,11 +19,13 @@ import pytest
 from processes import assert_gone, logged_pids
 
 from agent.batch_signing import BatchReader, BatchSigner
-from agent.core.batch import Messages
-from agent.core.batch_wire import BatchError, Evidence, decode_batch, encode_batch
+from agent.core.batch_frame import BatchError
+from agent.core.paper.batch import Messages
+from agent.core.paper.batch_wire import Evidence, decode_batch, encode_batch
+from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission, SafetyClass, SensorReading, StateMessage
-from agent.core.wire import encode, is_state_batch
+from agent.core.wire import is_state_batch
 from agent.interfaces import Run
 from agent.keys import id_spans
 from agent.packed import PackedAgents

@@ -1,5 +1,5 @@
 """Packed processes in the swept model (agent/packed.py PackedSwept): the swept batch on the wire
-(agent/core/batch_wire.py, versions 3 and 4) and its strict decoder, the per-bin report batch
+(agent/core/paper/batch_wire.py, versions 3 and 4) and its strict decoder, the per-bin report batch
 (agent/report_batch.py, version 2), and packed processes, mixed with robots alone, planning the swept
 reference's tree (sim_world/swept_reference.py), signed and not, and again after a door closes."""
 
@@ -26,21 +26,20 @@ from test_zenoh_swept import PATIENT, swept_generated
 from test_zenoh_swept import _bins as result_bins
 
 from agent.batch_signing import BatchSigner
-from agent.core import swept_wire
-from agent.core.batch import Messages
-from agent.core.batch_swept import SweptColumns
-from agent.core.batch_wire import (
+from agent.core.batch_frame import BatchError
+from agent.core.paper.batch import Messages
+from agent.core.paper.batch_wire import decode_batch, encode_batch
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.batch import SweptColumns
+from agent.core.swept.batch_wire import (
     MAX_WIRE_HOPS,
-    BatchError,
-    decode_batch,
     decode_swept_batch,
-    encode_batch,
     encode_swept_batch,
     is_swept_batch,
     on_the_wire,
 )
-from agent.core.swept import BINS
-from agent.core.swept_node import SweptMessage, SweptReport
+from agent.core.swept.moves import BINS
+from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch

@@ -15,7 +15,7 @@ from collections import Counter
 import pytest
 from worlds import random_scenario
 
-from agent.core.node import Rule
+from agent.core.routes import Rule
 from deploy.launch.memory import MemorySwarm, run_memory
 from sim_world.events import (
     CloseDoor,

@@ -18,10 +18,11 @@ import pytest
 import zenoh
 from processes import wait_until
 
-from agent.core.evidence import Advert
+from agent.core.paper.evidence import Advert
+from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
-from agent.core.wire import WireError, encode
+from agent.core.wire import WireError
 from agent.keys import Keys, robot_id
 from agent.messages import Report, decode_report
 from agent.runtime import AgentConfig

@@ -1,4 +1,4 @@
-"""Smoothing a swept path by its robots (agent/core/smoothing.py): never longer, still collision-free
+"""Smoothing a swept path by its robots (agent/core/swept/smoothing.py): never longer, still collision-free
 on ground truth, and a straight corridor's zig-zag collapses to one move."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from agent.core.smoothing import smooth
+from agent.core.swept.smoothing import smooth
 from deploy.experiments.quality import smoothed_poses, swept_world
 from sim_world.carry import clearances, swept_reference_carry
 from sim_world.scenario import load_scenario, parse_scenario, shipped_scenarios

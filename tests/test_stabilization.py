@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from memory_views import inbox_of, nodes_of
 from worlds import random_scenario
 
-from agent.core.node import Feasibility, Rule
+from agent.core.routes import Feasibility, Rule
 from agent.core.types import StateMessage
 from deploy.launch.memory import MemorySwarm
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss

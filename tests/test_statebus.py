@@ -221,10 +221,10 @@ def _signed_batch(packed, sign=None, version=2) -> bytes:
     import numpy as np
 
     from agent.batch_signing import batch_signer
-    from agent.core.batch import Messages
-    from agent.core.batch_wire import Evidence, encode_batch
+    from agent.core.paper.batch import Messages
+    from agent.core.paper.batch_wire import Evidence, encode_batch
+    from agent.core.paper.wire import encode
     from agent.core.types import SafetyClass, StateMessage
-    from agent.core.wire import encode
     from agent.signing import encode_core
 
     ids = np.arange(8)

@@ -1,4 +1,4 @@
-"""The swept model's geometry (agent/core/swept.py) against brute force, and its place in the cost map."""
+"""The swept model's geometry (agent/core/swept/moves.py) against brute force, and its place in the cost map."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from shapely.geometry import MultiPoint, Point, box
 
 from agent.core.fields import FieldError
 from agent.core.geometry import mod_pi
-from agent.core.swept import (
+from agent.core.swept.moves import (
     BINS,
     BLIND,
     HEADINGS,

@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 
-from agent.core.node import BellmanFordNode
-from agent.core.swept import BINS
-from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.paper.node import BellmanFordNode
+from agent.core.swept.moves import BINS
+from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
 from agent.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path

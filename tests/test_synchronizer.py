@@ -7,10 +7,11 @@ import random
 
 import pytest
 
-from agent.core.node import BellmanFordNode
+from agent.core.paper.node import BellmanFordNode
+from agent.core.paper.wire import decode, encode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import SafetyClass, StateMessage
-from agent.core.wire import ROUND_BITS, decode, encode
+from agent.core.wire import ROUND_BITS
 from deploy.launch.memory import MemorySwarm
 from sim_world.scenario import load_scenario
 from sim_world.world import World

@@ -15,7 +15,7 @@ import pytest
 from processes import assert_gone, logged_pids
 
 from agent.core.models import plan_model, rogue_refusal
-from agent.core.swept_node import SweptReport
+from agent.core.swept.node import SweptReport
 from agent.core.types import CostParams, Mission, ObjectSpec, SensorReading
 from agent.liar import Liar
 from agent.memnet import MemoryBus

@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.core.batch import U_CODE, Bools, Floats, Frame, Messages
+from agent.core.columns import U_CODE, Bools, Floats
 from agent.core.models import register
-from agent.core.paper_model import EdgeModel
+from agent.core.paper.batch import Frame, Messages
+from agent.core.paper.model import EdgeModel
 from agent.core.types import CostParams, SafetyClass
 
 NAME = "toy-squared"

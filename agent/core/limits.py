@@ -14,7 +14,7 @@ MAX_DISTANCE = 1e7  # [m] comm_range (so every sensed range), the object's lengt
 MAX_COST_FACTOR = 1e6  # alpha, force, torque
 MAX_BEAMS = 3600  # beams of a range scan: a tenth of a degree apart
 
-# The costliest edge the limits allow: S->SM, alpha * F * d + tau * pi/2 (agent/core/cost.py), and a
+# The costliest edge the limits allow: S->SM, alpha * F * d + tau * pi/2 (agent/core/paper/cost.py), and a
 # path visits each robot at most once.
 MAX_EDGE_COST = MAX_COST_FACTOR * MAX_COST_FACTOR * MAX_DISTANCE + MAX_COST_FACTOR * math.pi / 2
 MAX_PATH_COST = (MAX_ROBOTS - 1) * MAX_EDGE_COST  # about 1e24

@@ -1,8 +1,8 @@
 """The seam of the cost models: what a model gives every runtime, and the registry that finds it by name.
 
 A cost model says what the tree plans over and what a move costs: the paper's (robots, Table 1;
-agent/core/paper_model.py) and the swept transport model ((robot, object heading), moves checked
-against the scans; agent/core/swept_model.py) ship with swarmpath. Every runtime, runner and observer
+agent/core/paper/model.py) and the swept transport model ((robot, object heading), moves checked
+against the scans; agent/core/swept/model.py) ship with swarmpath. Every runtime, runner and observer
 looks its mission's model up once (`plan_model`) and asks it, instead of asking which model it is.
 
 A model registers itself (`register`) when its module is imported. The shipped models' modules are
@@ -22,11 +22,11 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from agent.core.node import Rule
+from agent.core.routes import Rule
 from agent.core.types import Mission, NodeReport, SensorReading
 
 # The shipped models by name, and the module that registers each: the one line a new shipped model adds
-SHIPPED = {"paper": "agent.core.paper_model", "swept": "agent.core.swept_model"}
+SHIPPED = {"paper": "agent.core.paper.model", "swept": "agent.core.swept.model"}
 
 
 class UnknownModel(ValueError):
@@ -74,7 +74,7 @@ class PlanModel(Protocol):
 
     @property
     def claim_rule(self) -> bool:
-        """Does signed mode check its claims (agent/core/evidence.py)? A model without a claim rule
+        """Does signed mode check its claims (agent/core/paper/evidence.py)? A model without a claim rule
         refuses the adversary (a rogue robot): nothing would bound what a liar says."""
         ...
 
@@ -94,7 +94,7 @@ class PlanModel(Protocol):
         ...
 
     def decode(self, payload: bytes, near_round: int, near_seq: int) -> Any:
-        """The message of a payload (raises agent/core/wire.py WireError); round and seq unwrap near
+        """The message of a payload (raises agent/core/paper/wire.py WireError); round and seq unwrap near
         the receiver's."""
         ...
 

@@ -22,7 +22,7 @@ Rules, in the order they apply:
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
   every `repeat` seconds (or three round durations, if rounds are slower, but at most an eighth of the
   timeout), so that one lost message cannot deadlock two neighbours.
-- Rounds travel as ROUND_BITS bits (agent/core/wire.py); `near_round` is what the wire decoder needs
+- Rounds travel as ROUND_BITS bits (agent/core/paper/wire.py); `near_round` is what the wire decoder needs
   to unwrap them. A robot that has heard nobody yet reads every round as ahead of its own (but for a
   few just behind), so a late joiner always moves forward.
 """

@@ -8,7 +8,7 @@ import random
 import time
 from collections.abc import Callable
 
-from agent.core.node import BellmanFordNode
+from agent.core.paper.node import BellmanFordNode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import (
     CostParams,

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from agent.core.models import model_of
-from agent.core.node import Rule
+from agent.core.routes import Rule
 from sim_world.events import event_from_json
 from sim_world.generated_worlds import corner_ids, generated_scenario
 from sim_world.scenario import load_scenario, parse_scenario

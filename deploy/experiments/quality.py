@@ -2,7 +2,7 @@
 
 For each world: the path the paper model plans (the reference tree on ground truth), the one the
 swept model plans (the swept reference), that path smoothed by its own robots from their readings
-(agent/core/smoothing.py), the continuous lower bound (sim_world/continuous.py: the shortest path of
+(agent/core/swept/smoothing.py), the continuous lower bound (sim_world/continuous.py: the shortest path of
 the MinDim/2 disk, which every footprint of the box contains, so no box path is shorter), and OMPL's
 BIT* or RRT* on SE(2) with the true rectangle against the scenario's obstacles and closed doors, with
 a time budget. Lengths are the object centre's translation [m] from the start robot to the goal
@@ -35,8 +35,8 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from agent.core.smoothing import Smoothed, smooth
-from agent.core.swept import BINS
+from agent.core.swept.moves import BINS
+from agent.core.swept.smoothing import Smoothed, smooth
 from agent.core.types import ObjectSpec
 from sim_world.carry import (
     Floats,
@@ -228,7 +228,7 @@ def _paper_path(world: World) -> list[int]:
 
 
 def smoothed_poses(world: World, states: Sequence[State]) -> tuple[Smoothed, Floats]:
-    """The swept path `states` smoothed from the robots' readings (agent/core/smoothing.py), and its
+    """The swept path `states` smoothed from the robots' readings (agent/core/swept/smoothing.py), and its
     poses in the global frame (the keyframes come in the start robot's frame), spaced as carry's."""
     result = smooth(states, world.sense_all(), world.scenario.mission)
     if not states:

@@ -24,9 +24,9 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 
 import numpy as np
 
-from agent.core.batch import Bools, Ints
+from agent.core.columns import Bools, Ints
 from agent.core.models import model_of
-from agent.core.node import Rule
+from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
 from agent.loss import MessageLoss
 from agent.messages import QUIET_ROUNDS

@@ -2,7 +2,7 @@
 
 This is the synchronous model that the alpha-synchronizer realises over Zenoh: in round r every robot
 reads its neighbours' round r-1 messages, steps its node, and publishes. All robots of the world step
-together as one BatchNodes (agent/core/batch.py), which computes what one BellmanFordNode per robot
+together as one BatchNodes (agent/core/paper/batch.py), which computes what one BellmanFordNode per robot
 would. The bus carries what the wire would: each message is as a receiver decodes it (hops saturated
 at the wire's 12 bits, seq and round exact while within the wire's window), and is counted with its
 encoded size. tests/test_memory_batch.py holds this runner to a plain loop of BellmanFordNodes whose
@@ -14,8 +14,8 @@ order of senders by id and of each sender's neighbours as it senses them).
 
 The adversary (sim_world/events.py Rogue, docs/security.md) is modelled as the signed wire would meet
 it: a rogue robot's row says what agent/liar.py says (its claim, its seq tries, its replays), and in a
-scenario with rogue events every receiver applies agent/core/evidence.py's claim rule to every
-message (as columns: agent/core/batch_evidence.py), the proof being what the sender held from the
+scenario with rogue events every receiver applies agent/core/paper/evidence.py's claim rule to every
+message (as columns: agent/core/paper/batch_evidence.py), the proof being what the sender held from the
 next hop it names. A message the wire would refuse whole (a seq without the goal's token, a replay
 of an older round, a neighbour's core on the liar's key) is as if lost on every delivery; a refused
 claim reaches its receivers with no cost.
@@ -31,13 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.adversary import REFUSED_AS, Move, move
-from agent.core.batch import NONE, BatchNodes, Bools, Inbox, Ints, Messages, Round
-from agent.core.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
+from agent.core.columns import NONE, Bools, Inbox, Ints
 from agent.core.models import model_of, model_part, rogue_refusal
-from agent.core.node import Rule
+from agent.core.paper.adversary import REFUSED_AS, Move, move
+from agent.core.paper.batch import BatchNodes, Messages, Round
+from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
+from agent.core.paper.wire import MAX_HOPS, encode
+from agent.core.routes import Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
-from agent.core.wire import MAX_HOPS, encode
 from deploy.launch.lockstep import (
     PAIR_SPAN,
     LockStep,
@@ -315,7 +316,7 @@ class MemorySwarm(LockStep[NodeReport]):
         return blocked
 
     def _check_claims(self, out: Round, said: Messages, inbox: Inbox, blocked: Bools) -> None:
-        """The claim rule at every receiver (agent/core/batch_evidence.py, check_claim as columns) for
+        """The claim rule at every receiver (agent/core/paper/batch_evidence.py, check_claim as columns) for
         the claims of this round (all robots' when `checked`, else the rogues'), not those refused
         whole: the proof is the message the sender held from the next hop it names, of the round
         before (the lock-step bus's proofs are never older), naming the sender if that next hop senses

@@ -1,10 +1,10 @@
 """The in-memory runner of the swept model: every robot's swept node in lock-step rounds over a bus.
 
 The paper runner's synchronous model (deploy/launch/memory.py) for the swept planner: all robots of
-the world step together as one BatchSwept (agent/core/batch_swept.py), which computes what one
+the world step together as one BatchSwept (agent/core/swept/batch.py), which computes what one
 SweptNode per robot would. The rounds, the settling, the events and the outcome are the paper
 runner's (deploy/launch/lockstep.py); the bus here carries swept columns. Each message is counted
-with its encoded size on the wire (agent/core/swept_wire.py), computed for every round that runs;
+with its encoded size on the wire (agent/core/swept/wire.py), computed for every round that runs;
 the idle rounds that advance_to counts rather than runs take the size of the round that went idle
 (the wire's round counter can change a message's size by a byte or two every 128 rounds).
 
@@ -26,11 +26,11 @@ from math import isnan
 
 import numpy as np
 
-from agent.core.batch import Bools, Ints
-from agent.core.batch_swept import BatchSwept, SweptColumns, SweptInbox, SweptRound
-from agent.core.node import Rule
-from agent.core.swept_node import SweptReport
-from agent.core.swept_wire import encode
+from agent.core.columns import Bools, Ints
+from agent.core.routes import Rule
+from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.node import SweptReport
+from agent.core.swept.wire import encode
 from agent.core.types import Mission, SensorReading
 from deploy.launch.lockstep import (
     PAIR_SPAN,

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.swept_node import SweptReport
+from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport, SafetyClass
 from agent.hub import Hub
 from agent.keys import Keys, batch_range, robot_id

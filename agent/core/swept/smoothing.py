@@ -4,7 +4,7 @@ The swept tree moves the object from robot to robot, so its path bends at every 
 where the space around is open. Every robot on the path can straighten its own corner: it sees the
 path robots before and after it (line-of-sight neighbours in its reading), it hears their beams
 (SweptMessage.scan), and so it can run on a shorter line the very tests a planned move passes
-(agent/core/swept.py: the rectangle's swept box free of the scan points, rotations in place only
+(agent/core/swept/moves.py: the rectangle's swept box free of the scan points, rotations in place only
 along a free arc of headings).
 
 The path is kept as stops: positions where the object may turn in place, joined by translations at
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from agent.core.geometry import mod_pi
-from agent.core.swept import (
+from agent.core.swept.moves import (
     Box,
     Move,
     Place,

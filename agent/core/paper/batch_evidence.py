@@ -1,4 +1,4 @@
-"""The claim rule of agent/core/evidence.py for many claims at once, as numpy columns.
+"""The claim rule of agent/core/paper/evidence.py for many claims at once, as numpy columns.
 
 A packed process checks every row it uses of every batch it receives, each round: thousands of
 claims. `check_claims` gives, claim by claim, the verdict `check_claim` gives for the same claim and
@@ -16,9 +16,9 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.batch import NONE, Bools, Floats, Ints
-from agent.core.evidence import PROOF_WINDOW
-from agent.core.wire import MAX_HOPS
+from agent.core.columns import NONE, Bools, Floats, Ints
+from agent.core.paper.evidence import PROOF_WINDOW
+from agent.core.paper.wire import MAX_HOPS
 
 Codes = npt.NDArray[np.int8]
 

@@ -1,7 +1,7 @@
 """The liar's moves (agent/liar.py over Zenoh, deploy/launch/memory.py in memory), pure.
 
 What a rogue robot sends in each of its rounds, and why a receiver refuses each move that is not a
-claim, whole (a claim goes through the claim rule of agent/core/evidence.py): a seq > 0 needs the
+claim, whole (a claim goes through the claim rule of agent/core/paper/evidence.py): a seq > 0 needs the
 goal's token, a round older than held is stale for the synchronizer, and a core of robot j is refused
 on robot N's key.
 """

@@ -25,77 +25,19 @@ numbers:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from enum import Enum
-from typing import Any, NamedTuple, TypeVar
+from collections.abc import Mapping
+from typing import NamedTuple
 
 from agent.core.classify import classify, gamma, theta_d
-from agent.core.cost import EdgeCost, edge_cost
+from agent.core.paper.cost import EdgeCost, edge_cost
+from agent.core.routes import TIE_RELATIVE, Feasibility, Route, Rule, pick_route
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 
-# Two candidate routes whose costs differ by less than this (relative) are a tie: equal paths summed in
-# a different order must not flip the tree on float noise.
-TIE_RELATIVE = 1e-10
-
-
-class Rule(str, Enum):
-    PLAIN = "plain"  # the paper's recompute-from-neighbours rule alone
-    FEASIBLE = "feasible"  # plus the feasibility condition and sequence numbers described above
-
-
-class Route(NamedTuple):
-    """A route via one neighbour. A NamedTuple: the node weighs a dozen a round, as plain tuples of
-    this layout, and a frozen dataclass takes far longer to build."""
-
-    cost: float
-    hops: int
-    next_hop: int
-    seq: int = 0
-
-
-_Candidate = TypeVar(
-    "_Candidate", bound=tuple[Any, ...]
-)  # laid out like a Route: (cost, hops, next_hop, ...)
 # What _decide works out: the NodeReport fields after (id, round), the StateMessage fields after round.
 _Said = tuple[
     SafetyClass, float, float | None, float | None, int | None, int | None, tuple[int, ...], int, bool
 ]
 _Told = tuple[SafetyClass, float | None, float | None, int, int, bool]
-
-
-def best_route(candidates: Sequence[_Candidate]) -> _Candidate | None:
-    """The cheapest candidate; among equal costs the fewest hops, then the lowest neighbour id.
-
-    Candidates are Routes or tuples laid out like them. Preferring fewer hops keeps the tree loop-free
-    where edges cost nothing (alpha = 0 into SM robots): along a next-hop chain the hop count strictly
-    falls.
-    """
-    return _pick(candidates, min(r[0] for r in candidates)) if candidates else None
-
-
-def _pick(candidates: Sequence[_Candidate], lowest: float) -> _Candidate | None:
-    """best_route() given the lowest cost among the candidates."""
-    bound = lowest + abs(lowest) * TIE_RELATIVE
-    best = None
-    for r in candidates:  # the first of the fewest hops, then the lowest id, within the bound
-        if r[0] <= bound and (best is None or (r[1], r[2]) < (best[1], best[2])):
-            best = r
-    return best
-
-
-@dataclass(frozen=True)
-class Feasibility:
-    """The feasibility distance: what this node advertised, at its best, under the newest seq."""
-
-    seq: int
-    cost: float
-    hops: int
-
-    def after_advertising(self, route: Route) -> Feasibility:
-        if route.seq > self.seq or (route.cost, route.hops) < (self.cost, self.hops):
-            return Feasibility(route.seq, route.cost, route.hops)
-        return self
 
 
 _U, _SM, _FEASIBLE = SafetyClass.U, SafetyClass.SM, Rule.FEASIBLE  # enum lookups are slow attribute lookups
@@ -241,7 +183,7 @@ class BellmanFordNode:
                 refused.append(offer)
                 if offer[0] < refused_lowest:  # noqa: PLR1730
                     refused_lowest = offer[0]
-        best = _pick(candidates, lowest)
+        best = pick_route(candidates, lowest)
         route = None if best is None else Route(best[0], best[1], best[2], best[3])
         if not feasible_only:
             return route, False
@@ -256,7 +198,7 @@ class BellmanFordNode:
                 refused_lowest = min((o[0] for o in refused), default=math.inf)
             threshold = route.cost * (1 - TIE_RELATIVE)
             if refused_lowest < threshold:  # else nothing refused can beat ours: skip the tie rules
-                better = _pick(refused, refused_lowest)
+                better = pick_route(refused, refused_lowest)
                 request = better is not None and better[0] < threshold
         return route, request
 

@@ -1,7 +1,7 @@
-"""The paper's cost model: the tree over robots, with Table 1's edge cost (agent/core/cost.py).
+"""The paper's cost model: the tree over robots, with Table 1's edge cost (agent/core/paper/cost.py).
 
 Its node is BellmanFordNode (the specification), its batch node BatchNodes, its message the <= 24-byte
-StateMessage (agent/core/wire.py), and signed mode checks its claims (agent/core/evidence.py).
+StateMessage (agent/core/paper/wire.py), and signed mode checks its claims (agent/core/paper/evidence.py).
 
 `EdgeModel` is the family: a model over the same robots, classes and messages whose edge cost is
 another (a scalar EdgeCost and the same as columns) is one instance more, registered under its name.
@@ -14,14 +14,15 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from agent.core import wire
-from agent.core.cost import EdgeCost, edge_cost
 from agent.core.models import Parts, plan_model, register
-from agent.core.node import BellmanFordNode, Rule
+from agent.core.paper import wire
+from agent.core.paper.cost import EdgeCost, edge_cost
+from agent.core.paper.node import BellmanFordNode
+from agent.core.routes import Rule
 from agent.core.types import CostParams, Mission, NodeReport, StateMessage
 
 if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not with a robot alone
-    from agent.core.batch import BatchNodes
+    from agent.core.paper.batch import BatchNodes
 
 PAPER_PARTS = Parts(
     lone_signer="agent.signing:LoneSigner",
@@ -38,7 +39,7 @@ class EdgeModel:
     name: str
     summary: str
     edge_cost: EdgeCost
-    # edge_cost as columns, the same float on every edge (an agent/core/batch.py EdgeColumns), as
+    # edge_cost as columns, the same float on every edge (an agent/core/paper/batch.py EdgeColumns), as
     # "module:function"
     edge_columns: str
     needs_scan: bool = False
@@ -49,7 +50,7 @@ class EdgeModel:
         return BellmanFordNode(rid, mission, rule, self.edge_cost)
 
     def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchNodes:
-        from agent.core.batch import BatchNodes
+        from agent.core.paper.batch import BatchNodes
 
         module, _, name = self.edge_columns.partition(":")
         return BatchNodes(ids, mission, rule, getattr(importlib.import_module(module), name))
@@ -72,7 +73,7 @@ PAPER = register(
         "paper",
         "robots, with Table 1's costs and its worst-case pi/2 (the paper's model)",
         edge_cost,
-        "agent.core.batch:table1_columns",
+        "agent.core.paper.batch:table1_columns",
     )
 )
 

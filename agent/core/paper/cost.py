@@ -18,7 +18,7 @@ _S, _U, _HOPS = SafetyClass.S, SafetyClass.U, Metric.HOPS
 _HALF_PI = math.pi / 2.0
 
 # w(u, v) from (u's class, u's theta_d, v's class, v's theta_d in u's frame, the range [m], the
-# parameters): Table 1 (edge_cost), or another model over robots' classes (agent/core/paper_model.py)
+# parameters): Table 1 (edge_cost), or another model over robots' classes (agent/core/paper/model.py)
 EdgeCost = Callable[[SafetyClass, float | None, SafetyClass, float | None, float, CostParams], float | None]
 
 

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from agent.core.paper.wire import MAX_HOPS
 from agent.core.types import StateMessage
-from agent.core.wire import MAX_HOPS
 
 # How many rounds a proof may be apart from its claim. A robot's next hop is at most a round apart from
 # it under the alpha-synchronizer, and a proof is the next hop's advertisement the robot stepped on; the

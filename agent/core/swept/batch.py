@@ -1,6 +1,6 @@
-"""The swept node of agent/core/swept_node.py for many robots at once, as numpy columns.
+"""The swept node of agent/core/swept/node.py for many robots at once, as numpy columns.
 
-BatchSwept is to SweptNode what BatchNodes (agent/core/batch.py) is to BellmanFordNode: a process
+BatchSwept is to SweptNode what BatchNodes (agent/core/paper/batch.py) is to BellmanFordNode: a process
 that hosts many robots steps them together, and gets for every robot exactly what its SweptNode
 would give from the same reading and the same inbox (the same floats; tests/test_batch_swept.py
 drives both round by round). SweptNode stays the specification.
@@ -8,7 +8,7 @@ drives both round by round). SweptNode stays the specification.
 Layout, as in batch.py: robots by position k in `ids` (ascending); the edges of robot k, one per
 neighbour of its reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays
 (CSR), `edges()` gives (owner position, neighbour id) per edge. Per (robot, bin) columns are
-(n, BINS) arrays, bin h being the robot's own heading bin h (agent/core/swept.py).
+(n, BINS) arrays, bin h being the robot's own heading bin h (agent/core/swept/moves.py).
 
 - SweptColumns: SweptMessages without their round, one row per robot (what robots say) or per edge
   (what a robot holds from that neighbour). costs NaN = None, hops 0 without a route, scan the
@@ -39,7 +39,8 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.batch import (
+from agent.core.classify import gamma
+from agent.core.columns import (
     CLASS_CODE,
     CODE_CLASS,
     NONE,
@@ -57,9 +58,8 @@ from agent.core.batch import (
     segment_min,
     sub_edges,
 )
-from agent.core.classify import gamma
-from agent.core.node import TIE_RELATIVE, Rule
-from agent.core.swept import (
+from agent.core.routes import TIE_RELATIVE, Rule
+from agent.core.swept.moves import (
     BINS,
     Box,
     Place,
@@ -71,7 +71,7 @@ from agent.core.swept import (
     swept_theta_d,
     wire_scan,
 )
-from agent.core.swept_node import SweptMessage, SweptReport
+from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.types import Mission, SensorReading
 
 Scans = npt.NDArray[np.float32]

@@ -1,7 +1,7 @@
 """The swept transport model: the tree over (robot, object heading), moves checked against the scans.
 
-Its node is SweptNode (agent/core/swept_node.py, the specification), its batch node BatchSwept, its
-message the per-bin SweptMessage (agent/core/swept_wire.py). It needs a range scan, and it has no
+Its node is SweptNode (agent/core/swept/node.py, the specification), its batch node BatchSwept, its
+message the per-bin SweptMessage (agent/core/swept/wire.py). It needs a range scan, and it has no
 claim rule: swept claims carry no evidence yet, so signed mode refuses the adversary (docs/security.md).
 """
 
@@ -10,14 +10,14 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TYPE_CHECKING
 
-from agent.core import swept_wire
 from agent.core.models import Parts, register
-from agent.core.node import Rule
-from agent.core.swept_node import SweptMessage, SweptNode, SweptReport
+from agent.core.routes import Rule
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import Mission, NodeReport
 
 if TYPE_CHECKING:
-    from agent.core.batch_swept import BatchSwept
+    from agent.core.swept.batch import BatchSwept
 
 
 class SweptModel:
@@ -36,7 +36,7 @@ class SweptModel:
         return SweptNode(rid, mission, rule)
 
     def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchSwept:
-        from agent.core.batch_swept import BatchSwept
+        from agent.core.swept.batch import BatchSwept
 
         return BatchSwept(ids, mission, rule)
 

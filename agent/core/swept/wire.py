@@ -1,19 +1,19 @@
-"""The swept model's per-round state message on the wire (agent/core/swept_node.py SweptMessage).
+"""The swept model's per-round state message on the wire (agent/core/swept/node.py SweptMessage).
 
 Layout: a 6-element msgpack array  [b"SW", version, control, costs, hops, scan]
-    control  uint16: request (1) | round mod 2**7 | seq mod 2**8, the counters of agent/core/wire.py
+    control  uint16: request (1) | round mod 2**7 | seq mod 2**8, the counters of agent/core/paper/wire.py
     costs    bin: BINS float64 little-endian, one per heading bin of the sender; NaN: no route there
     hops     bin: BINS uint8, or BINS uint16 little-endian when a count passes 255 (they saturate at
              65535; they only break cost ties); 0 for a bin without a route
-    scan     bin: the sender's beams as float32 little-endian (agent/core/swept.py wire_scan), which a
+    scan     bin: the sender's beams as float32 little-endian (agent/core/swept/moves.py wire_scan), which a
              receiver turns into obstacle points with its own reading's scan range
 
-Costs go as full float64, like agent/core/wire.py's: a cost is summed along the path, and a rounded one
+Costs go as full float64, like agent/core/paper/wire.py's: a cost is summed along the path, and a rounded one
 would drift from the reference's sum by a rounding per hop, and from what the in-memory runner plans.
 The 48 bytes that float32 would save are a tenth of a message whose beams take 360. The beams are
 rounded to float32 at the source (wire_scan), so sender, receiver and reference plan on the same numbers.
 
-The decoder is strict like agent/core/wire.py's, and raises its WireError: besides the shape and the
+The decoder is strict like agent/core/paper/wire.py's, and raises its WireError: besides the shape and the
 types it refuses a cost that is not in [0, MAX_COST] (inf, negative, -0.0, a NaN other than the one the
 encoder writes), a hop count on a bin without a route, hops as uint16 when every count fits uint8, and
 a beam that is not a distance in [0, MAX_DISTANCE] (-0.0, NaN, inf): no two payloads stand for one
@@ -28,8 +28,8 @@ import struct
 import msgpack
 
 from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
-from agent.core.swept import BINS
-from agent.core.swept_node import SweptMessage
+from agent.core.swept.moves import BINS
+from agent.core.swept.node import SweptMessage
 from agent.core.wire import ROUND_BITS, SEQ_BITS, WireError, unwrap
 
 TAG = b"SW"

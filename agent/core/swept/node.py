@@ -1,7 +1,7 @@
 """Bellman-Ford over (robot, heading bin) for the swept model, as a pure state machine.
 
-The same protocol as agent/core/node.py, one level finer: each robot holds a cost, a next hop
-(robot, bin) and a hop count for each of its own heading bins (agent/core/swept.py), the goal holds
+The same protocol as agent/core/paper/node.py, one level finer: each robot holds a cost, a next hop
+(robot, bin) and a hop count for each of its own heading bins (agent/core/swept/moves.py), the goal holds
 cost 0 at every bin where the object fits, and a bin's cost is the cheapest admissible move into a
 neighbour's bin plus that bin's cost. The feasibility rule is node.py's with a distance FD per bin and
 one goal-issued seq per robot:
@@ -28,8 +28,8 @@ from collections.abc import Mapping, Sequence
 from typing import NamedTuple
 
 from agent.core.classify import gamma
-from agent.core.node import TIE_RELATIVE, Feasibility, Route, Rule, best_route
-from agent.core.swept import (
+from agent.core.routes import TIE_RELATIVE, Feasibility, Route, Rule, best_route
+from agent.core.swept.moves import (
     BINS,
     Box,
     Place,
@@ -62,7 +62,7 @@ class SweptReport(NamedTuple):
 
     id: int
     round: int
-    cls: SafetyClass  # by the swept model (agent/core/swept.py, swept_class)
+    cls: SafetyClass  # by the swept model (agent/core/swept/moves.py, swept_class)
     gamma: float
     theta_d: float | None  # [rad] SM only: the fitting heading nearest the paper's theta_d
     costs: tuple[float | None, ...]  # per own bin

@@ -1,0 +1,198 @@
+"""Many robots' rounds as numpy columns: what every batch core shares (agent/core/paper/batch.py,
+agent/core/swept/batch.py).
+
+Layout: robots by position k in `ids` (ascending); the edges of robot k, one per neighbour of its
+reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays (CSR). An inbox is
+given per edge (`Inbox`): the message robot k holds from that neighbour, or none. Hosted keeps the
+robots, their readings and their edges; Columns are a model's message columns."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.core.types import SafetyClass, SensorReading
+
+Floats = npt.NDArray[np.float64]
+Ints = npt.NDArray[np.int64]
+Bools = npt.NDArray[np.bool_]
+Codes = npt.NDArray[np.int8]
+S_CODE, SM_CODE, U_CODE = 0, 1, 2
+CLASS_CODE = {SafetyClass.S: S_CODE, SafetyClass.SM: SM_CODE, SafetyClass.U: U_CODE}
+CODE_CLASS = (SafetyClass.S, SafetyClass.SM, SafetyClass.U)
+NONE = -1  # next_hop / hops of a robot without a route
+
+
+class Columns:
+    """Message columns, one row per robot or per edge: a dataclass of arrays whose fields, in order,
+    are `columns` (Messages here, SweptColumns in the swept batch core). A subclass says when two
+    rows are other messages (`differs`)."""
+
+    columns: ClassVar[tuple[str, ...]]
+
+    if TYPE_CHECKING:
+
+        def __init__(self, *arrays: Any) -> None: ...  # the subclass's dataclass __init__
+
+    def copy(self) -> Self:
+        return type(self)(*(getattr(self, c).copy() for c in self.columns))
+
+    def take(self, index: Ints) -> Self:
+        """The rows at `index` (gathering a table of senders onto edges)."""
+        return type(self)(*(getattr(self, c)[index] for c in self.columns))
+
+    def put(self, rows: Ints | slice, other: Self) -> None:
+        """Rows `rows` become `other`'s, in order."""
+        for c in self.columns:
+            getattr(self, c)[rows] = getattr(other, c)
+
+    def differs(self, other: Self) -> Bools:
+        """Per row: is it another message than `other`'s row?"""
+        raise NotImplementedError
+
+
+C = TypeVar("C", bound=Columns)
+
+
+@dataclass
+class Inbox(Generic[C]):
+    """Per edge: whether robot owner[e] holds a message from neighbour nbr[e], and that message."""
+
+    heard: Bools
+    msgs: C
+
+    def copy(self) -> Inbox[C]:
+        return Inbox(self.heard.copy(), self.msgs.copy())
+
+    def take(self, edges: Ints) -> Inbox[C]:
+        """The inbox of these edges only (their positions, in this order)."""
+        return Inbox(self.heard[edges], self.msgs.take(edges))
+
+    def differs(self, other: Inbox[C]) -> Bools:
+        """Per edge: does robot owner[e] hold something else from nbr[e] than in `other`?"""
+        out: Bools = (self.heard != other.heard) | self.msgs.differs(other.msgs)
+        return out
+
+
+def segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) -> Floats | Ints:
+    """Per segment (CSR starts) of the first axis, the minimum of `values`, `fill` for an empty segment."""
+    # A sentinel at the end keeps every start a valid index (reduceat needs that); it is `fill`, so
+    # the last segment's minimum does not change.
+    padded = np.concatenate([values, np.full((1, *values.shape[1:]), fill, dtype=values.dtype)])
+    out = np.minimum.reduceat(padded, starts)
+    out[empty] = fill
+    return out
+
+
+class Hosted:
+    """What both batch cores (this one and agent/core/swept/batch.py) do alike: the robots they host,
+    by position k in ascending `ids`, with their readings, and the edges of those readings (CSR: robot
+    k's are off[k]..off[k+1] of owner and nbr). The per-robot state arrays named in `state` keep their
+    rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""
+
+    def __init__(self, ids: Iterable[int], state: tuple[str, ...]) -> None:
+        self.ids: Ints = np.array(sorted(set(ids)), np.int64)
+        self._state_names = state
+        self._readings: dict[int, SensorReading] = {}
+        self._built = False
+        # edges (CSR)
+        self.off: Ints = np.zeros(1, np.int64)
+        self.owner: Ints = np.zeros(0, np.int64)  # position of the robot an edge belongs to
+        self.nbr: Ints = np.zeros(0, np.int64)  # the neighbour's id
+
+    # --- membership and readings ----------------------------------------------------------------------
+
+    def position(self, rid: int) -> int:
+        k = int(np.searchsorted(self.ids, rid))
+        if k == len(self.ids) or self.ids[k] != rid:
+            raise KeyError(rid)
+        return k
+
+    def set_reading(self, rid: int, reading: SensorReading) -> None:
+        self.position(rid)
+        self._readings[rid] = reading
+        self._built = False
+
+    def add(self, rid: int, reading: SensorReading) -> None:
+        """A robot joins with a fresh node (no route, seq 0)."""
+        if rid in self._readings or (len(self.ids) and np.any(self.ids == rid)):
+            raise ValueError(f"robot {rid} is hosted already")
+        self._remap(np.array(sorted({*self.ids.tolist(), rid}), np.int64))
+        self._readings[rid] = reading
+
+    def remove(self, rid: int) -> None:
+        self.position(rid)
+        self._readings.pop(rid, None)
+        self._remap(self.ids[self.ids != rid])
+
+    def _remap(self, ids: Ints) -> None:
+        keep = np.isin(ids, self.ids)
+        old = np.searchsorted(self.ids, ids[keep])
+        for name in self._state_names:
+            was = getattr(self, name)
+            new = np.zeros((len(ids), *was.shape[1:]), dtype=was.dtype)
+            new[keep] = was[old]
+            setattr(self, name, new)
+        self.ids = ids
+        self._forget()
+
+    def _forget(self) -> None:
+        """The readings or the robots changed: whatever was worked out from them is stale."""
+        self._built = False
+
+    def _check_readings(self) -> None:
+        missing = [int(r) for r in self.ids if int(r) not in self._readings]
+        if missing:
+            raise ValueError(f"no reading for robots {missing[:5]}")
+
+    def _build(self) -> None:
+        raise NotImplementedError
+
+    def edges(self) -> tuple[Ints, Ints]:
+        """(owner position, neighbour id) of every edge, for callers that gather an inbox."""
+        if not self._built:
+            self._build()
+        return self.owner, self.nbr
+
+    def neighbors_of(self, k: int) -> tuple[int, ...]:
+        if not self._built:
+            self._build()
+        return tuple(self.nbr[self.off[k] : self.off[k + 1]].tolist())
+
+
+def by_sender(nbr: Ints) -> tuple[Ints, Ints]:
+    """The edges ordered by neighbour id, and those ids: what edges_from looks senders up in."""
+    order = np.argsort(nbr, kind="stable")
+    return order, nbr[order]
+
+
+def edges_from(ordered_by_sender: tuple[Ints, Ints], senders: Ints) -> Ints:
+    """The edges (by_sender of their neighbour ids) whose neighbour is one of `senders`."""
+    order, ordered = ordered_by_sender
+    senders = np.unique(senders)
+    lo = np.searchsorted(ordered, senders, side="left")
+    hi = np.searchsorted(ordered, senders, side="right")
+    counts = hi - lo
+    starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
+    picked: Ints = order[starts + np.arange(int(counts.sum()), dtype=np.int64)]
+    return picked
+
+
+def sub_edges(off: Ints, robots: Ints) -> tuple[Ints, Ints, Ints]:
+    """The CSR of the robots at positions `robots` alone: (off, owner, the edges' old positions)."""
+    degree = off[robots + 1] - off[robots]
+    sub = np.zeros(len(robots) + 1, np.int64)
+    np.cumsum(degree, out=sub[1:])
+    owner = np.repeat(np.arange(len(robots), dtype=np.int64), degree)
+    edges = (off[robots][owner] + (np.arange(sub[-1], dtype=np.int64) - sub[:-1][owner])).astype(np.int64)
+    return sub, owner, edges
+
+
+def same_floats(a: Floats, b: Floats) -> Bools:
+    """a == b elementwise, NaN (None) equal to NaN."""
+    out: Bools = (a == b) | (np.isnan(a) & np.isnan(b))
+    return out

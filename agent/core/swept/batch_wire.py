@@ -1,0 +1,176 @@
+"""One packed process's round on the wire in the swept model (agent/core/swept/node.py), in the frame
+every model's batches share (agent/core/batch_frame.py).
+
+The swept model says more per robot than the paper's (agent/core/paper/batch_wire.py): a cost and a hop
+count per heading bin and the sender's beams. Its batches are versions 3 (unsigned) and 4 (signed):
+    [b"SB", 3, round, beams, ids, sent, costs, hops, seq, request, scan]
+    [b"SB", 4, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, sig]
+    beams    the scan's beams per row (every robot the same, agent/core/swept/moves.py wire_scan), 0..MAX_BEAMS
+    ids, sent, seq, request as in the paper's batches (version 1)
+    costs    float64 (rows x BINS), NaN where the bin has no route; hops uint16 (rows x BINS), 0 there
+             (saturating at 65535: hops order offers and requests, no path is that long)
+    scan     float32 (rows x beams), each beam a finite range >= 0 (a beam of the receiver's scan_range
+             or more saw nothing)
+    tokens   [[seq, sig], ...] as in the paper's signed batches (version 2); no next hops, proofs or certs: the claim rule is not
+             applied to swept claims (docs/security.md, limits)
+A row whose costs, hops or scan break these bounds is refused and counted, as in the paper's.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from agent.core.batch_frame import (
+    SIG_BYTES,
+    SIG_FIELD,
+    BatchError,
+    Sign,
+    fields_of,
+    pack,
+    packer,
+    read_tokens,
+    signature_of,
+)
+from agent.core.columns import Bools, Floats, Ints
+from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
+from agent.core.swept.batch import SweptColumns
+from agent.core.swept.moves import BINS
+from agent.core.wire import BATCH_TAG as TAG
+from agent.core.wire import is_state_batch
+
+SWEPT_VERSION, SIGNED_SWEPT_VERSION = 3, 4
+MAX_WIRE_HOPS = 2**16 - 1  # a swept batch's hops saturate here (uint16)
+_NAN64 = np.uint64(0x7FF8000000000000)  # the one NaN a swept batch's costs carry (the quiet one)
+_SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
+    ("ids", "<u4", 1),
+    ("sent", "u1", 1),
+    ("costs", "<f8", BINS),
+    ("hops", "<u2", BINS),
+    ("seq", "<i8", 1),
+    ("request", "u1", 1),
+)  # fmt: skip  (name, dtype, entries per row); then the scan, `beams` float32 per row
+
+
+_SWEPT_FIELDS = 4 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, beams, the columns, the scan
+_SIGNED_SWEPT_FIELDS = _SWEPT_FIELDS + 2  # the tokens, the signature
+
+
+class SweptBatch(NamedTuple):
+    round: int
+    ids: Ints  # every robot the publisher hosts (its taken rows)
+    sent: Bools
+    msgs: SweptColumns
+    refused: int  # rows refused by the checks (left out)
+    tokens: list[tuple[int, bytes]] | None = None  # of a signed batch: (seq, goal's signature)
+    signed: tuple[bytes, bytes] | None = None  # of a signed batch: (signed bytes, signature)
+
+
+def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
+    """The costs and hops a receiver of a swept batch reads (the costs as they are, hops saturated):
+    what a process's own robots are told too, so that packing robots together changes nothing they hear."""
+    return costs, np.clip(hops, 0, MAX_WIRE_HOPS)
+
+
+def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
+    cols = (
+        ids.astype("<u4"),
+        sent.astype("u1"),
+        np.where(np.isnan(rows.costs), np.nan, rows.costs).astype("<f8"),
+        np.clip(rows.hops, 0, MAX_WIRE_HOPS).astype("<u2"),
+        rows.seq.astype("<i8"),
+        rows.request.astype("u1"),
+        rows.scan.astype("<f4"),
+    )
+    return [np.ascontiguousarray(c).tobytes() for c in cols]
+
+
+def encode_swept_batch(
+    round_no: int,
+    ids: Ints,
+    sent: Bools,
+    rows: SweptColumns,
+    tokens: list[tuple[int, bytes]] | None = None,
+    sign: Sign | None = None,
+) -> bytes:
+    """Version 3 without a signer; version 4, with the goal's `tokens` of the rows' seqs, signed by `sign`."""
+    head = [TAG, SWEPT_VERSION if sign is None else SIGNED_SWEPT_VERSION, int(round_no), rows.beams]
+    cols = _swept_columns(ids, sent, rows)
+    if sign is None:
+        out: bytes = pack([*head, *cols])
+        return out
+    body = b"".join(
+        [
+            packer.pack_array_header(_SIGNED_SWEPT_FIELDS),
+            *(pack(x) for x in head),
+            *(pack(c) for c in cols),
+            pack([[s, sig] for s, sig in tokens or ()]),
+        ]
+    )
+    sig = sign(body)
+    assert len(sig) == SIG_BYTES
+    return body + SIG_FIELD + sig
+
+
+def is_swept_batch(payload: bytes) -> bool:
+    """Is this a swept batch (version 3 or 4)? Told from the header, before decoding."""
+    return (
+        is_state_batch(payload) and len(payload) > 5 and payload[5] in (SWEPT_VERSION, SIGNED_SWEPT_VERSION)
+    )
+
+
+def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
+    """The swept batch of the publisher of robots lo..hi; BatchError if it is not one. Rows that break
+    the bounds are refused and counted; a signed batch comes with its tokens and the (bytes,
+    signature) pair to verify."""
+    fields = fields_of(payload)
+    version = fields[1]
+    if type(version) is not int or version not in (SWEPT_VERSION, SIGNED_SWEPT_VERSION):
+        raise BatchError(f"version {version!r}")
+    if len(fields) != (_SWEPT_FIELDS if version == SWEPT_VERSION else _SIGNED_SWEPT_FIELDS):
+        raise BatchError("not a state batch")
+    signed = signature_of(fields, payload) if version == SIGNED_SWEPT_VERSION else None
+    rnd, beams = fields[2], fields[3]
+    if type(rnd) is not int or rnd < 0:
+        raise BatchError("round")
+    if type(beams) is not int or not 0 <= beams <= MAX_BEAMS:
+        raise BatchError("beams")
+    raw = fields[4:_SWEPT_FIELDS]
+    if any(type(b) is not bytes for b in raw):
+        raise BatchError("column types")
+    n = len(raw[0]) // 4
+    cols = []
+    for b, (_name, dtype, per_row) in zip(raw, (*_SWEPT_COLUMNS, ("scan", "<f4", beams)), strict=True):
+        if len(b) != n * per_row * np.dtype(dtype).itemsize:
+            raise BatchError("column lengths")
+        cols.append(
+            np.frombuffer(b, dtype).reshape((n, per_row)) if per_row != 1 else np.frombuffer(b, dtype)
+        )
+    ids32, sent, costs, hops16, seq, request, scan = cols
+    scan = scan.reshape((n, beams))
+    tokens = None
+    if signed is not None:
+        items = fields[_SWEPT_FIELDS]
+        if type(items) is not list or len(items) > n:
+            raise BatchError("evidence lists")
+        tokens = read_tokens(items)
+    ids = ids32.astype(np.int64)
+    costs = costs.astype(np.float64)  # a writable copy, as every other column
+    hops = hops16.astype(np.int64)
+    no_cost = np.isnan(costs)
+    ok = (ids >= lo) & (ids <= hi) & (sent <= 1) & (request <= 1) & (seq >= 0)
+    if n > 1:
+        ok &= np.concatenate([[True], ids[1:] > ids[:-1]])
+    # as in the paper's columns: a comparison with NaN or inf is false, the sign bit refuses -0.0
+    ok &= np.all(no_cost | (~np.signbit(costs) & (costs <= MAX_COST)), axis=1)
+    ok &= np.all(~no_cost | (costs.view("<u8") == _NAN64), axis=1)  # one NaN: one encoding
+    ok &= np.all(~no_cost | (hops == 0), axis=1)  # one encoding per message: no hops without a route
+    ok &= np.all(~np.signbit(scan) & (scan <= MAX_DISTANCE), axis=1)  # NaN fails the comparison
+    refused = int(np.count_nonzero(~ok))
+    taken = ok & (sent == 1)
+    msgs = SweptColumns(costs, hops, seq.astype(np.int64), request.astype(bool), scan)
+    if refused:  # a refused row is left out: its robot is taken as silent, as if not hosted
+        keep = np.flatnonzero(ok)
+        return SweptBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, tokens, signed)
+    return SweptBatch(rnd, ids, taken, msgs, 0, tokens, signed)

@@ -4,8 +4,8 @@
   liveliness; deliver incoming payloads by calling the handlers given to bind().
 - Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
 
-Implementations: agent/zenoh_transport.py and agent/memnet.py (Transport); agent/world_sensors.py,
-agent/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
+Implementations: agent/zenoh/transport.py and agent/run/memnet.py (Transport); agent/zenoh/world_sensors.py,
+agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING, Protocol
 
 from agent.core.types import SensorReading
 
-if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
-    from agent.signing import Envelope, SweptEnvelope
+if TYPE_CHECKING:  # agent.signing.material brings cryptography, which an unsigned robot never loads
+    from agent.signing.envelope import Envelope, SweptEnvelope
 
 # A burst of (sender id, payload). In signed mode a payload from a packed neighbour is the Envelope
 # (SweptEnvelope in the swept model) its row stands for, made and checked by the process's StateBus
-# (agent/statebus.py).
+# (agent/zenoh/statebus.py).
 StateHandler = Callable[[Sequence[tuple[int, "bytes | Envelope | SweptEnvelope"]]], None]
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
 ControlHandler = Callable[[bytes], None]
@@ -74,7 +74,7 @@ class Sensors(Protocol):
 
 
 class BulkSensors(Protocol):
-    """The readings of all the robots one packed process hosts, from one source (agent/packed.py)."""
+    """The readings of all the robots one packed process hosts, from one source (agent/run/packed/loop.py)."""
 
     @property
     def versions(self) -> Mapping[int, int]:
@@ -96,7 +96,7 @@ Run = tuple[int, int]  # robots lo..hi of one packed process's batch; (id, id) f
 
 
 class BatchTransport(Protocol):
-    """What a packed process (agent/packed.py) needs from the network: its runs' batches out, the
+    """What a packed process (agent/run/packed/loop.py) needs from the network: its runs' batches out, the
     batches and lone robots' states it watches in, and who is alive."""
 
     @property

@@ -2,7 +2,7 @@
 (comma-separated), imported at the first model lookup of every process (agent/core/models.py), children
 included since they inherit it. agent/core reads no environment: this module gives it the names.
 
-Imported by agent/messages.py, which every process uses before it meets a model's name (a mission, a
+Imported by agent/protocol/messages.py, which every process uses before it meets a model's name (a mission, a
 scenario, a report), and by the --model flag.
 """
 

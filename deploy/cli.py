@@ -11,14 +11,14 @@ import sys
 from pathlib import Path
 
 from agent.flags import add_model_arg, integer, positive_int, positive_seconds, robot_id_arg
-from agent.keys import add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg
+from agent.protocol.keys import add_swarm_arg
 
 EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
 def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.agent_process import add_agent_args
+    from agent.run.process import add_agent_args
     from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
     p = sub.add_parser(
@@ -120,7 +120,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.zconfig import add_zenoh_args
+    from agent.zenoh.config import add_zenoh_args
     from deploy.launch import credentials
 
     p = sub.add_parser(
@@ -151,8 +151,8 @@ def _cmd_world(args: argparse.Namespace) -> int:
 
 
 def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.agent_process import add_agent_args, add_signing_args
-    from agent.zconfig import add_zenoh_args
+    from agent.run.process import add_agent_args, add_signing_args
+    from agent.zenoh.config import add_zenoh_args
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
     p.add_argument("--id", type=robot_id_arg, required=True, metavar="I", help="robot id")
@@ -167,14 +167,14 @@ def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def _cmd_agent(args: argparse.Namespace) -> int:
-    from agent.agent_process import run_agents_from_args
+    from agent.run.process import run_agents_from_args
 
     return run_agents_from_args(args, [args.id])
 
 
 def _add_agents(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.agent_process import add_agent_args, parse_ids
-    from agent.zconfig import add_zenoh_args
+    from agent.run.process import add_agent_args, parse_ids
+    from agent.zenoh.config import add_zenoh_args
     from deploy.launch import credentials
     from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
@@ -268,7 +268,7 @@ def _add_record(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Non
     p = sub.add_parser(
         "record",
         help="record every robot's sensing from a running world service into a sensor log",
-        description="Write a sensor log (agent/replay.py) from the world service reached through the "
+        description="Write a sensor log (agent/run/replay.py) from the world service reached through the "
         "connection flags: every robot's current reading, then (with --duration) each pushed change.",
     )
     add_record_args(p)

@@ -132,7 +132,7 @@ def poses_inside(value: list[Any], path: str, bounds: Bounds | None) -> tuple[Po
 
 
 def read_map(read: Callable[[Mapping[str, Any]], _T], value: dict[str, Any], path: str) -> _T:
-    """A map form of agent/messages.py (object, cost) read by its own reader, errors as ScenarioError."""
+    """A map form of agent/protocol/messages.py (object, cost) read by its own reader, errors as ScenarioError."""
     try:
         return read(value)
     except FieldError as e:

@@ -21,7 +21,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
 from agent.core.swept.moves import BINS
-from agent.messages import QUIET_ROUNDS
+from agent.protocol.messages import QUIET_ROUNDS
 from sim_world.swept_reference import SweptReference
 
 __all__ = [
@@ -40,7 +40,7 @@ COST_REL = 1e-6  # a (robot, bin) cost equals the reference's within this relati
 
 
 class Progress(Protocol):
-    """What the judge reads of a robot's report (agent.messages.Report has it)."""
+    """What the judge reads of a robot's report (agent.protocol.messages.Report has it)."""
 
     @property
     def round(self) -> int: ...

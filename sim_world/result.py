@@ -21,7 +21,7 @@ from typing import IO, Any
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
 from agent.core.types import SafetyClass
-from agent.messages import cost_to_map
+from agent.protocol.messages import cost_to_map
 from sim_world.graph import dijkstra
 from sim_world.scenario import Scenario
 from sim_world.truth import Planned, truth_of

@@ -23,7 +23,7 @@ from shapely.geometry import Polygon
 from agent.core.limits import MAX_BEAMS
 from agent.core.models import plan_model
 from agent.core.types import CostParams, Mission, ObjectSpec
-from agent.messages import (
+from agent.protocol.messages import (
     COST_FIELDS,
     OBJECT_FIELDS,
     cost_from_map,

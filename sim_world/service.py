@@ -19,7 +19,7 @@ removals, additions, the start, the link-loss setting, the scenario events a mon
 line each, written and fsync'd
 before the change is answered or pushed; a service started on the same DIR replays it and carries on
 from the same world and the same versions. Every start of the service has a new epoch, which every
-reading carries, so agents tell a restarted world from a stale or forged push (agent/world_sensors.py).
+reading carries, so agents tell a restarted world from a stale or forged push (agent/zenoh/world_sensors.py).
 """
 
 from __future__ import annotations
@@ -38,10 +38,9 @@ from typing import Any
 import zenoh
 
 from agent.core.types import SensorReading
-from agent.hub import Hub
-from agent.keys import Keys, id_span, robot_id
 from agent.lifecycle import stop_event
-from agent.messages import (
+from agent.protocol.keys import Keys, id_span, robot_id
+from agent.protocol.messages import (
     VERSION,
     MessageError,
     encode_mission,
@@ -50,7 +49,8 @@ from agent.messages import (
     pack,
     unpack_map,
 )
-from agent.zconfig import config_from_args
+from agent.zenoh.config import config_from_args
+from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World

@@ -10,9 +10,9 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
-from agent.hub import Hub
-from agent.keys import Keys
-from agent.messages import VERSION, MessageError, pack, unpack_map
+from agent.protocol.keys import Keys
+from agent.protocol.messages import VERSION, MessageError, pack, unpack_map
+from agent.zenoh.hub import Hub
 
 UNREACHED_PAUSE = 0.2  # [s] before asking again a query that reached nobody
 

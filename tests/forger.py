@@ -21,7 +21,6 @@ import time
 import numpy as np
 import zenoh
 
-from agent.agent_process import parse_ids
 from agent.core.batch_frame import BatchError
 from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import decode_batch as decode_state_batch
@@ -29,8 +28,9 @@ from agent.core.paper.batch_wire import encode_batch as encode_state_batch
 from agent.core.paper.wire import decode, encode
 from agent.core.types import StateMessage
 from agent.core.wire import WireError, is_state_batch
-from agent.keys import Keys, batch_range
-from agent.messages import MessageError, decode_batch, encode_batch
+from agent.protocol.keys import Keys, batch_range
+from agent.protocol.messages import MessageError, decode_batch, encode_batch
+from agent.run.process import parse_ids
 
 
 def emit(event: str, **fields: object) -> None:

@@ -1,4 +1,4 @@
-"""The routers' access-control table grants every key the runtime uses (agent/keys.py), role by role.
+"""The routers' access-control table grants every key the runtime uses (agent/protocol/keys.py), role by role.
 
 With default deny a missing grant is silent: the put or declaration is dropped and the swarm just never
 converges. So the uses are listed here from the runtime's own key builders and each one is checked
@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 import zenoh
 
-from agent.keys import Keys
+from agent.protocol.keys import Keys
 from deploy.hosts.inventory import Identity
 from deploy.hosts.security import VERBS, access_control
 
@@ -96,7 +96,7 @@ def test_every_key_the_runtime_uses_is_granted(role):
 
 
 def test_every_key_builder_is_checked_against_the_rules():
-    """A key added to agent/keys.py fails here until its uses are in USES (and so granted)."""
+    """A key added to agent/protocol/keys.py fails here until its uses are in USES (and so granted)."""
     used = {builder for uses in USES.values() for _, builder, *_ in uses}
     used |= {builder for _, builder, *_ in PACKED_USES}
     assert builders() - used == set()

@@ -11,8 +11,8 @@ from processes import until
 from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, ObjectSpec, SafetyClass, SensorReading, StateMessage
-from agent.memnet import MemoryBus
-from agent.runtime import Agent, AgentConfig
+from agent.run.agent import Agent, AgentConfig
+from agent.run.memnet import MemoryBus
 from deploy.launch.asyncmem import run_async_memory
 from sim_world.local_sensors import WorldSensors
 from sim_world.reference import compare, plan

@@ -23,7 +23,7 @@ from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRo
 from agent.core.swept.moves import BINS, wire_scan
 from agent.core.swept.node import SweptMessage, SweptNode
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SensorReading
-from agent.messages import cost_to_map
+from agent.protocol.messages import cost_to_map
 from sim_world.checks import ScenarioError
 from sim_world.generated_worlds import generated_scenario
 from sim_world.scenario import parse_scenario

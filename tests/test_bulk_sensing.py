@@ -1,4 +1,4 @@
-"""A packed process's sensing in bulk (agent/world_sensors.py BulkWorldSensors, sim_world/service.py):
+"""A packed process's sensing in bulk (agent/zenoh/world_sensors.py BulkWorldSensors, sim_world/service.py):
 one query per run of its robots' ids, the world's pushes of a run's changed readings in one sample,
 and the rules of docs/protocol.md "Readings and restarts" for every robot of it.
 
@@ -19,11 +19,11 @@ import pytest
 import zenoh
 
 from agent.core.types import NeighborObs, SensorReading
-from agent.hub import Hub
-from agent.keys import Keys, batch_range, id_span, id_spans
-from agent.messages import MessageError, decode_readings, encode_reading, encode_readings
-from agent.world_sensors import MAX_AHEAD, BulkWorldSensors
-from agent.zconfig import make_config
+from agent.protocol.keys import Keys, batch_range, id_span, id_spans
+from agent.protocol.messages import MessageError, decode_readings, encode_reading, encode_readings
+from agent.zenoh.config import make_config
+from agent.zenoh.hub import Hub
+from agent.zenoh.world_sensors import MAX_AHEAD, BulkWorldSensors
 from deploy.launch.supervisor import free_port
 from sim_world.scenario import load_scenario
 from sim_world.service import Journal, WorldService

@@ -12,7 +12,7 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from agent.signing import ROSTER_NAME, Roster, SigningKey
+from agent.signing.material import ROSTER_NAME, Roster, SigningKey
 from deploy.cli import main as cli_main
 from deploy.hosts.certs import (
     CertError,

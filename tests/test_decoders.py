@@ -2,7 +2,7 @@
 
 Each refused case is one row: the state message (agent/core/paper/wire.py) and the swept model's
 (agent/core/swept/wire.py) and its report, the columnar batch
-(agent/core/paper/batch_wire.py), the mission and the reading (agent/messages.py). The bounds come from
+(agent/core/paper/batch_wire.py), the mission and the reading (agent/protocol/messages.py). The bounds come from
 agent/core/limits.py, which the scenario format shares.
 """
 
@@ -36,7 +36,7 @@ from agent.core.swept.moves import BINS, wire_scan
 from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
 from agent.core.wire import BATCH_TAG, WireError
-from agent.messages import (
+from agent.protocol.messages import (
     SWEPT_REPORT_VERSION,
     MessageError,
     Stats,

@@ -18,8 +18,8 @@ import pytest
 from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 
-from agent.keys import Keys
-from agent.messages import pack, unpack_map
+from agent.protocol.keys import Keys
+from agent.protocol.messages import pack, unpack_map
 from deploy.launch.supervisor import free_port
 from deploy.observe.faults import fire_event
 from sim_world.events import (
@@ -353,7 +353,7 @@ async def test_a_rogue_event_settles_only_once_the_liar_stands_in_for_its_robot(
     assert await runner.fire_next(hub, Keys("fake"), view, 0.0) == []  # type: ignore[arg-type]
     assert (Keys("fake").control(5), msgpack.packb({"kill": True})) in hub.sent
     from agent.core.types import NodeReport, SafetyClass
-    from agent.messages import Stats, encode_report
+    from agent.protocol.messages import Stats, encode_report
 
     node = NodeReport(5, 4, SafetyClass.S, 1.0, None, 2.0, 16, 2, (4, 6))
     liar = encode_report(node, changed=4, sense_version=None, stats=Stats(4, *[0] * 11, None, None))
@@ -378,7 +378,7 @@ async def test_inject_rogue_refuses_a_robot_that_shares_its_process(tmp_path, mo
     import argparse
     import io
 
-    from agent.signing import write_signing_material
+    from agent.signing.material import write_signing_material
     from deploy.launch import rogue
     from deploy.observe import faults
 
@@ -418,5 +418,5 @@ def test_rogues_get_a_process_of_their_own():
     plan = ProcessPlan.of(list(range(6)), [[6, 7]], 3, alone={4, 7})
     assert plan.first == [("agents-0", [0, 1, 2]), ("agents-1", [3, 5]), ("robot-4", [4])]
     assert plan.later == [("robot-6", [6]), ("robot-7", [7])]
-    argv = liar_argv(["py", "-m", "agent.agent_process", "--ids", "4"], 0.5)
-    assert argv == ["py", "-m", "agent.liar", "--ids", "4", "--claim-cost", "0.5"]
+    argv = liar_argv(["py", "-m", "agent.run.process", "--ids", "4"], 0.5)
+    assert argv == ["py", "-m", "agent.run.liar", "--ids", "4", "--claim-cost", "0.5"]

@@ -110,7 +110,7 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
         children = [int(x) for x in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True,
                                                    text=True, check=False).stdout.split()]  # fmt: skip
         assert len(children) == 4  # router, world, two agent processes (the monitor has finished)
-        agents = [c for c in children if "agent.agent_process" in Path(f"/proc/{c}/cmdline").read_text()]
+        agents = [c for c in children if "agent.run.process" in Path(f"/proc/{c}/cmdline").read_text()]
         os.kill(agents[0], signal.SIGKILL)
         out_a.wait_for(starts("restart agents-"), 10)
         p.send_signal(signal.SIGTERM)

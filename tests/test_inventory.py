@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from agent.keys import Keys
+from agent.protocol.keys import Keys
 from deploy.cli import main as cli_main
 from deploy.hosts.inventory import (
     Endpoint,

@@ -57,7 +57,7 @@ def offenders(from_prefix: str, banned: tuple[str, ...]) -> list[str]:
 
 
 def test_the_imports_are_read():
-    assert "agent.core.synchronizer" in imports("agent.runtime")
+    assert "agent.core.synchronizer" in imports("agent.run.agent")
     assert imports("deploy.cli")  # lazy imports inside functions count
 
 
@@ -66,7 +66,10 @@ def test_the_imports_are_read():
     [
         ("agent", ("sim_world", "deploy")),
         ("sim_world", ("deploy",)),
-        ("agent.core", ("agent.runtime", "agent.hub", "agent.statebus", "agent.interfaces", "zenoh")),
+        (
+            "agent.core",
+            ("agent.run.agent", "agent.zenoh.hub", "agent.zenoh.statebus", "agent.interfaces", "zenoh"),
+        ),
     ],
 )
 def test_arrows_point_down(layer, banned):
@@ -76,32 +79,32 @@ def test_arrows_point_down(layer, banned):
 @pytest.mark.parametrize(
     "binding",
     [
-        "agent.hub",
-        "agent.statebus",
-        "agent.zenoh_transport",
-        "agent.zenoh_batches",
-        "agent.world_sensors",
-        "agent.memnet",
+        "agent.zenoh.hub",
+        "agent.zenoh.statebus",
+        "agent.zenoh.transport",
+        "agent.zenoh.batches",
+        "agent.zenoh.world_sensors",
+        "agent.run.memnet",
     ],
 )
 def test_bindings_do_not_import_the_agent_runtime(binding):
-    assert not any(_under(i, "agent.runtime") for i in imports(binding))
+    assert not any(_under(i, "agent.run.agent") for i in imports(binding))
 
 
 def test_within_agent_only_the_zenoh_bindings_and_the_process_know_the_hub():
-    users = {m for m in MODULES if _under(m, "agent") and "agent.hub" in imports(m)}
+    users = {m for m in MODULES if _under(m, "agent") and "agent.zenoh.hub" in imports(m)}
     assert users <= {
-        "agent.statebus",
-        "agent.zenoh_transport",
-        "agent.zenoh_batches",
-        "agent.world_sensors",
-        "agent.agent_process",
+        "agent.zenoh.statebus",
+        "agent.zenoh.transport",
+        "agent.zenoh.batches",
+        "agent.zenoh.world_sensors",
+        "agent.run.process",
     }
 
 
 def test_services_and_observers_reach_zenoh_without_the_agent_runtime():
-    assert offenders("sim_world", ("agent.runtime",)) == []
-    assert offenders("deploy.observe", ("agent.runtime",)) == []
+    assert offenders("sim_world", ("agent.run.agent",)) == []
+    assert offenders("deploy.observe", ("agent.run.agent",)) == []
 
 
 def test_the_monitor_does_not_import_its_launcher():
@@ -110,6 +113,8 @@ def test_the_monitor_does_not_import_its_launcher():
             assert not any(_under(i, "deploy.launch") for i in imports(m)), m
 
 
-@pytest.mark.parametrize("runtime", ["agent.runtime", "agent.packed"])
+@pytest.mark.parametrize("runtime", ["agent.run.agent", "agent.run.packed.loop"])
 def test_the_runtimes_know_their_network_only_through_an_interface(runtime):
-    assert not any(_under(i, m) for i in imports(runtime) for m in ("zenoh", "agent.hub", "agent.statebus"))
+    assert not any(
+        _under(i, m) for i in imports(runtime) for m in ("zenoh", "agent.zenoh.hub", "agent.zenoh.statebus")
+    )

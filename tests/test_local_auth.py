@@ -24,9 +24,9 @@ from worlds import random_scenario
 
 from agent.core.paper.wire import encode
 from agent.core.types import SafetyClass, StateMessage
-from agent.keys import Keys
-from agent.messages import READING_VERSION, pack
-from agent.zconfig import config_dict
+from agent.protocol.keys import Keys
+from agent.protocol.messages import READING_VERSION, pack
+from agent.zenoh.config import config_dict
 from deploy.hosts.certs import CertSpec, issue
 from deploy.hosts.security import ca_path, client_tls
 from deploy.launch import credentials
@@ -220,7 +220,7 @@ def test_a_robots_certificate_cannot_act_for_the_world_the_monitor_or_another_ro
 
 
 def _ops(truth: bytes) -> list:
-    from agent.messages import unpack_map
+    from agent.protocol.messages import unpack_map
 
     return unpack_map(truth, "truth")["ops"]
 

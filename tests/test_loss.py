@@ -2,7 +2,7 @@ import random
 
 import pytest
 
-from agent.loss import MessageLoss
+from agent.run.loss import MessageLoss
 
 
 def test_draws_match_a_seeded_generator_and_none_are_made_at_zero():

@@ -22,7 +22,7 @@ from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import decode, encode
 from agent.core.routes import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
-from agent.loss import MessageLoss
+from agent.run.loss import MessageLoss
 from deploy.launch import memory
 from deploy.launch.memory import MemorySwarm, Outcome, RoundStats, run_memory
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss

@@ -7,7 +7,7 @@ gives it a computer of its own, host "d" (router = false, on c's namespace, a cl
 its process is robot-N with its own certificate and signing key. Once the swarm has converged:
 
 1. d's `swarmpath host` is stopped (N's agent ends with it) and the liar takes its place on the same
-   namespace with N's real credentials (the same command line, agent.liar's module, a claim of cost C);
+   namespace with N's real credentials (the same command line, agent.run.liar's module, a claim of cost C);
    while it lies, no honest robot's settled cost is below its reference cost (N honest) minus the
    costliest edge out of N, the lie draws some of them, and its seq tries are refused (`seq_token`);
 2. the liar stopped and `inject rogue_stop N` (the world removes N): the tree is the reference of the

@@ -293,7 +293,7 @@ def test_a_memory_run_that_breaks_leaves_a_failed_result_naming_the_error(tmp_pa
 def test_event_snapshots_and_sensor_logs_are_written_atomically_and_observers_clear(tmp_path, monkeypatch):
     from types import SimpleNamespace
 
-    from agent.keys import Keys
+    from agent.protocol.keys import Keys
     from deploy.observe import faults, observer
     from deploy.observe.view import SwarmView
 

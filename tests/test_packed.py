@@ -1,4 +1,4 @@
-"""The packed runtime (agent/packed.py) without Zenoh: several PackedAgents in one event loop over an
+"""The packed runtime (agent/run/packed/loop.py) without Zenoh: several PackedAgents in one event loop over an
 in-memory BatchTransport, sensing from a World, must plan the reference tree; and the batch wire
 format's decoder refuses what is not a batch, row by row where it can."""
 
@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 from processes import assert_gone, logged_pids
 
-from agent.batch_signing import BatchReader, BatchSigner
 from agent.core.batch_frame import BatchError
 from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import Evidence, decode_batch, encode_batch
@@ -27,10 +26,12 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission, SafetyClass, SensorReading, StateMessage
 from agent.core.wire import is_state_batch
 from agent.interfaces import Run
-from agent.keys import id_spans
-from agent.packed import PackedAgents
-from agent.runtime import AgentConfig
-from agent.signing import Roster, SigningKey, encode_core, make_token, write_signing_material
+from agent.protocol.keys import id_spans
+from agent.run.agent import AgentConfig
+from agent.run.packed.paper import PackedAgents
+from agent.signing.batches import BatchReader, BatchSigner
+from agent.signing.envelope import encode_core, make_token
+from agent.signing.material import Roster, SigningKey, write_signing_material
 from sim_world.reference import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World

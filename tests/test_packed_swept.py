@@ -1,6 +1,6 @@
-"""Packed processes in the swept model (agent/packed.py PackedSwept): the swept batch on the wire
+"""Packed processes in the swept model (agent/run/packed/loop.py PackedSwept): the swept batch on the wire
 (agent/core/paper/batch_wire.py, versions 3 and 4) and its strict decoder, the per-bin report batch
-(agent/report_batch.py, version 2), and packed processes, mixed with robots alone, planning the swept
+(agent/protocol/report_batch.py, version 2), and packed processes, mixed with robots alone, planning the swept
 reference's tree (sim_world/swept_reference.py), signed and not, and again after a door closes."""
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from test_swept_node import swept_world
 from test_zenoh_swept import PATIENT, swept_generated
 from test_zenoh_swept import _bins as result_bins
 
-from agent.batch_signing import BatchSigner
 from agent.core.batch_frame import BatchError
 from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import decode_batch, encode_batch
@@ -43,12 +42,15 @@ from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch
-from agent.keys import id_spans
-from agent.messages import Stats
-from agent.packed import PackedAgents, PackedSwept, best_bins, packed_kind
-from agent.report_batch import Bins, ReportBatcher, decode_report_batch, swept_reports
-from agent.runtime import AgentConfig, UnfitMission
-from agent.signing import SweptEnvelope
+from agent.protocol.keys import id_spans
+from agent.protocol.messages import Stats
+from agent.protocol.report_batch import Bins, ReportBatcher, decode_report_batch, swept_reports
+from agent.run.agent import AgentConfig, UnfitMission
+from agent.run.packed.loop import packed_kind
+from agent.run.packed.paper import PackedAgents
+from agent.run.packed.swept import PackedSwept, best_bins
+from agent.signing.batches import BatchSigner
+from agent.signing.envelope import SweptEnvelope
 from sim_world.convergence import swept_mismatches
 from sim_world.generated_worlds import generated_with_path
 from sim_world.scenario import load_scenario
@@ -294,7 +296,7 @@ def test_a_swept_report_batch_carries_every_bin_and_a_bins_change_is_a_row() -> 
     ],
 )
 def test_a_malformed_swept_report_batch_is_refused(change: dict[str, Any]) -> None:
-    from agent.messages import MessageError
+    from agent.protocol.messages import MessageError
 
     m = msgpack.unpackb(_report(ReportBatcher(0, 3), 0, _bins(4)) or b"")
     m.update(change)

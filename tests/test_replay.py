@@ -1,5 +1,5 @@
 """A second sensors binding: `swarmpath record` writes a sensor log from a running world service, and
-agents driven by agent.replay.ReplaySensors (no world service at all) build the reference tree."""
+agents driven by agent.run.replay.ReplaySensors (no world service at all) build the reference tree."""
 
 from __future__ import annotations
 
@@ -16,11 +16,11 @@ from processes import wait_until
 from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
-from agent.keys import Keys, batch_range, robot_id
-from agent.memnet import MemoryBus
-from agent.messages import decode_batch, decode_report, encode_mission, encode_reading
-from agent.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
-from agent.runtime import Agent
+from agent.protocol.keys import Keys, batch_range, robot_id
+from agent.protocol.messages import decode_batch, decode_report, encode_mission, encode_reading
+from agent.run.agent import Agent
+from agent.run.memnet import MemoryBus
+from agent.run.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
 from deploy.launch.asyncmem import settled
 from deploy.launch.supervisor import free_port
 from sim_world.reference import compare, plan
@@ -111,11 +111,11 @@ def test_agents_driven_by_a_recorded_log_build_the_reference_tree(recorded_log):
 
 
 def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.0) -> dict:
-    """A router and one `python -m agent.agent_process --sensors-log` process on loopback, no world service; the
+    """A router and one `python -m agent.run.process --sensors-log` process on loopback, no world service; the
     agents' reports are collected here until the swarm is quiet."""
     import zenoh
 
-    from agent.zconfig import make_config
+    from agent.zenoh.config import make_config
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cli = [sys.executable, "-m", "deploy.cli"]
@@ -149,7 +149,7 @@ def run_replayed_over_zenoh(log_path: Path, ids: list[int], timeout: float = 40.
                 session.declare_subscriber(keys.report_batch_all, on_batch),
             ]
             agents = subprocess.Popen(
-                [sys.executable, "-m", "agent.agent_process", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
+                [sys.executable, "-m", "agent.run.process", "--ids", f"{ids[0]}-{ids[-1]}", "--sensors-log", str(log_path),
                  "--connect", endpoint, "--stdin-eof-exit"],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
             )  # fmt: skip

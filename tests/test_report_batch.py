@@ -1,4 +1,4 @@
-"""The columnar report batch (agent/report_batch.py, docs/protocol.md "Report batches"): what the
+"""The columnar report batch (agent/protocol/report_batch.py, docs/protocol.md "Report batches"): what the
 batcher sends when, its strict decoder, and SwarmView taking it in bulk as if it had got the same
 robots' own reports."""
 
@@ -13,9 +13,9 @@ import pytest
 from test_reports import FakeHub
 
 from agent.core.types import NodeReport, SafetyClass
-from agent.keys import Keys
-from agent.messages import MessageError, Stats, encode_report
-from agent.report_batch import (
+from agent.protocol.keys import Keys
+from agent.protocol.messages import MessageError, Stats, encode_report
+from agent.protocol.report_batch import (
     CLASS_CODES,
     ReportBatch,
     ReportBatcher,
@@ -32,7 +32,7 @@ STATS = Stats(41, 2, 0, 480, 9000, 1, 3, 1, 0, 2, 0, 1, 12.5, {"undecodable": 1}
 
 
 def columns(nodes: list[NodeReport], sv: int | None = 0, stats: Stats = STATS) -> dict:
-    """The batcher's columns of these NodeReports (sorted by id), as agent/packed.py hands them."""
+    """The batcher's columns of these NodeReports (sorted by id), as agent/run/packed/loop.py hands them."""
     nbrs = [n.neighbors for n in nodes]
     return {
         "ids": np.array([n.id for n in nodes], dtype=np.int64),

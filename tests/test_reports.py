@@ -1,4 +1,4 @@
-"""Reports (agent/messages.py, docs/protocol.md "report"): the two forms on the wire, what the agent
+"""Reports (agent/protocol/messages.py, docs/protocol.md "report"): the two forms on the wire, what the agent
 sends when, and what the monitor's SwarmView takes or counts as bad."""
 
 from __future__ import annotations
@@ -11,10 +11,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.core.types import NodeReport, SafetyClass
-from agent.keys import Keys
-from agent.memnet import MemoryBus
-from agent.messages import NODE_PART, REPORT_VERSION, MessageError, Stats, decode_report, encode_report
-from agent.runtime import Agent, AgentConfig
+from agent.protocol.keys import Keys
+from agent.protocol.messages import (
+    NODE_PART,
+    REPORT_VERSION,
+    MessageError,
+    Stats,
+    decode_report,
+    encode_report,
+)
+from agent.run.agent import Agent, AgentConfig
+from agent.run.memnet import MemoryBus
 from deploy.observe.view import SwarmView
 from sim_world.local_sensors import WorldSensors
 from sim_world.scenario import load_scenario
@@ -183,7 +190,7 @@ def test_the_monitor_keeps_the_node_a_short_report_repeats():
 
 
 def test_a_robot_whose_full_report_was_lost_is_unresolved_until_the_next_one():
-    from agent.keys import Keys
+    from agent.protocol.keys import Keys
 
     alive = Keys().alive(7)
     v = view()
@@ -203,7 +210,7 @@ def test_a_robot_whose_full_report_was_lost_is_unresolved_until_the_next_one():
 def test_the_monitor_counts_what_it_refuses_by_reason_and_sums_the_agents_reasons():
     import asyncio
 
-    from agent.keys import Keys
+    from agent.protocol.keys import Keys
     from deploy.observe.view import watch
 
     keys = Keys()

@@ -1,5 +1,5 @@
 """Restarts survived, nothing lost: the world service's journal and epochs, on real processes, and the
-acceptance rules of a robot's readings (agent/world_sensors.py) on a fake hub.
+acceptance rules of a robot's readings (agent/zenoh/world_sensors.py) on a fake hub.
 
 Each process test starts a small swarm by hand (router, world with --state, agents), changes the
 world, kills a part with SIGKILL, starts it again, and checks that the final tree equals the
@@ -23,11 +23,11 @@ import zenoh
 from processes import assert_gone
 
 from agent.core.types import NeighborObs, SensorReading
-from agent.hub import Hub
-from agent.keys import Keys
-from agent.messages import decode_reading, encode_reading
-from agent.world_sensors import MAX_AHEAD, WorldServiceSensors
-from agent.zconfig import make_config
+from agent.protocol.keys import Keys
+from agent.protocol.messages import decode_reading, encode_reading
+from agent.zenoh.config import make_config
+from agent.zenoh.hub import Hub
+from agent.zenoh.world_sensors import MAX_AHEAD, WorldServiceSensors
 from deploy.launch.supervisor import free_port
 from sim_world import world_client
 from sim_world.reference import compare, plan

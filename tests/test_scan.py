@@ -20,9 +20,8 @@ from shapely.geometry import Point, Polygon, box
 
 from agent.core.limits import MAX_BEAMS
 from agent.core.types import NeighborObs, SensorReading
-from agent.hub import Hub
-from agent.keys import Keys
-from agent.messages import (
+from agent.protocol.keys import Keys
+from agent.protocol.messages import (
     MessageError,
     decode_reading,
     decode_readings,
@@ -31,9 +30,10 @@ from agent.messages import (
     encode_readings,
     pack,
 )
-from agent.replay import FORMAT, ReplaySensors, load_sensor_log
-from agent.world_sensors import BulkWorldSensors, WorldServiceSensors
-from agent.zconfig import make_config
+from agent.run.replay import FORMAT, ReplaySensors, load_sensor_log
+from agent.zenoh.config import make_config
+from agent.zenoh.hub import Hub
+from agent.zenoh.world_sensors import BulkWorldSensors, WorldServiceSensors
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_scenario
 from sim_world.local_sensors import WorldSensors

@@ -9,7 +9,7 @@ import math
 import pytest
 
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass
-from agent.messages import (
+from agent.protocol.messages import (
     MessageError,
     cost_from_map,
     cost_to_map,

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from agent.keys import Keys
+from agent.protocol.keys import Keys
 from deploy.hosts.certs import issue_for_inventory
 from deploy.hosts.inventory import (
     Identity,

@@ -1,4 +1,4 @@
-"""Signed routing state of robots alone (agent/signing.py): keys, roster, envelopes, and agents using them."""
+"""Signed routing state of robots alone (agent/signing/material.py): keys, roster, envelopes, and agents using them."""
 
 from __future__ import annotations
 
@@ -23,27 +23,23 @@ from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import WireError
-from agent.keys import Keys, robot_id
-from agent.messages import Report, decode_report
-from agent.runtime import AgentConfig
-from agent.signing import (
+from agent.protocol.keys import Keys, robot_id
+from agent.protocol.messages import Report, decode_report
+from agent.run.agent import AgentConfig
+from agent.signing.envelope import (
     Envelope,
-    LoneSigner,
     Proof,
-    Roster,
-    Signing,
-    SigningKey,
     Token,
-    Verifier,
     encode_core,
     encode_envelope,
     make_token,
     parse_core,
     sign_core,
-    verify,
-    write_signing_material,
 )
-from agent.zconfig import make_config
+from agent.signing.material import Roster, SigningKey, verify, write_signing_material
+from agent.signing.signers import LoneSigner, Signing
+from agent.signing.verifier import Verifier
+from agent.zenoh.config import make_config
 from deploy.launch.asyncmem import run_async_memory
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_with_path

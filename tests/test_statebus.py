@@ -6,8 +6,8 @@ from collections import Counter
 
 import msgpack
 
-from agent.keys import Keys, batch_range, batch_runs
-from agent.statebus import StateBus
+from agent.protocol.keys import Keys, batch_range, batch_runs
+from agent.zenoh.statebus import StateBus
 
 K = Keys("t")
 
@@ -53,7 +53,7 @@ class FakeLoop:
 
 
 class FakeHub:
-    """What StateBus uses of agent.hub.Hub, with deliveries made by hand."""
+    """What StateBus uses of agent.zenoh.hub.Hub, with deliveries made by hand."""
 
     def __init__(self) -> None:
         self.session = FakeSession()
@@ -131,9 +131,9 @@ def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():
 
 
 def test_a_process_reports_its_bad_batches_by_reason_through_one_robot():
-    from agent.messages import NodeReport, SafetyClass, encode_report
-    from agent.runtime import Agent
-    from agent.zenoh_transport import ZenohTransport
+    from agent.protocol.messages import NodeReport, SafetyClass, encode_report
+    from agent.run.agent import Agent
+    from agent.zenoh.transport import ZenohTransport
     from deploy.observe.view import SwarmView
     from sim_world.local_sensors import WorldSensors
     from sim_world.scenario import load_scenario
@@ -209,7 +209,8 @@ def test_a_packed_process_watches_liveliness_once_for_all_its_robots():
 
 
 def _signed_bus(tmp_path):
-    from agent.signing import Signing, write_signing_material
+    from agent.signing.material import write_signing_material
+    from agent.signing.signers import Signing
 
     roster = write_signing_material(tmp_path, [("agents-0", list(range(8))), ("robot-100", [100])], "t")
     packed = Signing.load(roster, tmp_path / "agents-0.sign", range(8))
@@ -220,12 +221,12 @@ def _signed_bus(tmp_path):
 def _signed_batch(packed, sign=None, version=2) -> bytes:
     import numpy as np
 
-    from agent.batch_signing import batch_signer
     from agent.core.paper.batch import Messages
     from agent.core.paper.batch_wire import Evidence, encode_batch
     from agent.core.paper.wire import encode
     from agent.core.types import SafetyClass, StateMessage
-    from agent.signing import encode_core
+    from agent.signing.batches import batch_signer
+    from agent.signing.envelope import encode_core
 
     ids = np.arange(8)
     msgs = [StateMessage(3, SafetyClass.S, 0.0 if i == 0 else float(i), hops=min(i, 1)) for i in range(8)]
@@ -240,7 +241,8 @@ def _signed_batch(packed, sign=None, version=2) -> bytes:
 
 
 def test_a_signed_bus_hands_a_robot_alone_its_packed_neighbours_rows_as_checked_envelopes(tmp_path):
-    from agent.signing import Envelope, SigningKey
+    from agent.signing.envelope import Envelope
+    from agent.signing.material import SigningKey
 
     packed, alone = _signed_bus(tmp_path)
     hub = FakeHub()

@@ -44,7 +44,7 @@ from agent.core.swept.moves import (
     wire_scan,
 )
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass
-from agent.messages import cost_from_map, cost_to_map, decode_mission, encode_mission
+from agent.protocol.messages import cost_from_map, cost_to_map, decode_mission, encode_mission
 
 BOX = Box(0.45, 0.2)
 SAMPLES = 1440  # headings tried over [0, pi) by the brute-force checks

@@ -14,7 +14,7 @@ from agent.core.paper.node import BellmanFordNode
 from agent.core.swept.moves import BINS
 from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
-from agent.messages import cost_to_map
+from agent.protocol.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference import plan as paper_plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario

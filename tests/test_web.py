@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
 
-from agent.messages import QUIET_ROUNDS, Report, Stats
+from agent.protocol.messages import QUIET_ROUNDS, Report, Stats
 from deploy.launch.memory import run_memory
 from deploy.observe.timeline import TIMELINE_NAME, Timeline, Tracker, read_timeline
 from deploy.observe.view import SwarmView

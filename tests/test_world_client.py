@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from agent.keys import Keys
-from agent.messages import pack
+from agent.protocol.keys import Keys
+from agent.protocol.messages import pack
 from sim_world.world_client import WorldRefused, admin, ask
 
 

@@ -22,10 +22,10 @@ from processes import assert_gone as _assert_gone
 from processes import logged_pids as _logged_pids
 from processes import wait_until
 
-from agent.agent_process import AgentOptions, agent_options, build_parser
-from agent.keys import Keys, robot_id
-from agent.messages import Report, decode_report
-from agent.zconfig import make_config
+from agent.protocol.keys import Keys, robot_id
+from agent.protocol.messages import Report, decode_report
+from agent.run.process import AgentOptions, agent_options, build_parser
+from agent.zenoh.config import make_config
 from deploy.launch.layout import Machine, choose_layout, this_machine
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_scenario, generated_with_path
@@ -329,13 +329,13 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
 
 @pytest.mark.zenoh
 def test_agents_can_run_at_a_lower_cpu_priority():
-    from agent.agent_process import build_parser
+    from agent.run.process import build_parser
 
     for bad in ("20", "-1", "x"):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["--ids", "1", "--nice", bad])
     code = (
-        "import os; from agent.agent_process import build_parser, lower_priority; "
+        "import os; from agent.run.process import build_parser, lower_priority; "
         "before = os.nice(0); lower_priority(build_parser().parse_args(['--ids', '1', '--nice', '3'])); "
         "print(os.nice(0) - before)"
     )

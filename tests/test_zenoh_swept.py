@@ -1,4 +1,4 @@
-"""The swept model in the lone agent (agent/runtime.py Agent with SweptNode): in memory with the real
+"""The swept model in the lone agent (agent/run/agent.py Agent with SweptNode): in memory with the real
 agents and their synchronizers, signed and not; over Zenoh one process per robot, authenticated and
 --insecure, against the swept reference, with a door that closes; and what is refused in one line."""
 
@@ -17,10 +17,11 @@ from processes import assert_gone, logged_pids
 from agent.core.models import plan_model, rogue_refusal
 from agent.core.swept.node import SweptReport
 from agent.core.types import CostParams, Mission, ObjectSpec, SensorReading
-from agent.liar import Liar
-from agent.memnet import MemoryBus
-from agent.runtime import Agent, AgentConfig, UnfitMission
-from agent.signing import Roster, SigningKey, SweptSigner, write_signing_material
+from agent.run.agent import Agent, AgentConfig, UnfitMission
+from agent.run.liar import Liar
+from agent.run.memnet import MemoryBus
+from agent.signing.material import Roster, SigningKey, write_signing_material
+from agent.signing.signers import SweptSigner
 from deploy.launch.asyncmem import run_async_memory
 from deploy.launch.supervisor import LaunchError
 from deploy.launch.swarm import SwarmOptions, run_swarm

@@ -1,4 +1,4 @@
-"""The field checks shared by the map forms of agent/messages.py and the scenario format of sim_world/.
+"""The field checks shared by the map forms of agent/protocol/messages.py and the scenario format of sim_world/.
 
 Defined here, below both (sim_world may import agent, agent never imports sim_world), so that the scenario
 format checks a number as the decoders do without reaching into the payload module. MessageError, the error

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from agent.messages import QUIET_ROUNDS
+from agent.protocol.messages import QUIET_ROUNDS
 from deploy.experiments.bench_memory import CLOSE_UPPER, Case, removal_case
 from sim_world.events import event_from_json
 from sim_world.generated_worlds import generated_with_path

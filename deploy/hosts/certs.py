@@ -9,7 +9,7 @@ name (CN), which is also the name the routers' access control knows it by:
     robot-<id>.crt/.key             one agent process that is one robot: client auth
     agents-<host>-<k>.crt/.key      an agent process that hosts several robots (agents_per_process > 1)
     world.crt/.key, monitor.crt/.key
-    robot-<id>.sign, agents-<host>-<k>.sign   an agent process's Ed25519 signing key (agent/signing.py)
+    robot-<id>.sign, agents-<host>-<k>.sign   an agent process's Ed25519 signing key (agent/signing/material.py)
     roster.json                     public: every agent process's signing key and the robots it hosts
 
 Keys are ECDSA P-256 (rustls, which Zenoh uses, accepts them), written 0600. Re-running keeps the CA and
@@ -37,7 +37,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from agent.signing import ROSTER_NAME, SIGN_SUFFIX, Roster, SigningKey, write_signing_material
+from agent.signing.material import ROSTER_NAME, SIGN_SUFFIX, Roster, SigningKey, write_signing_material
 from deploy.hosts.inventory import Inventory, InventoryError, identities, load_inventory, router_names
 from deploy.hosts.security import CA_NAME, ca_path, cert_path, key_path
 

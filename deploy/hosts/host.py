@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Self, TypeVar
 
-from agent.agent_process import AgentOptions, add_round_args
 from agent.flags import positive_seconds, seconds
-from agent.signing import ROSTER_NAME, SIGN_SUFFIX
+from agent.run.process import AgentOptions, add_round_args
+from agent.signing.material import ROSTER_NAME, SIGN_SUFFIX
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
 from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
 
@@ -81,7 +81,7 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
     if p.kind == "agents":
         agent_flags = dataclasses.replace(opts.agents, swarm=inv.swarm).argv(list(p.robots))
         waits = ["--ready-timeout", str(opts.ready_timeout or READY_TIMEOUT["agents"])]
-        return python_argv("agent.agent_process", *agent_flags, *waits, *common, *_signing(inv, p))
+        return python_argv("agent.run.process", *agent_flags, *waits, *common, *_signing(inv, p))
     if p.kind == "monitor":
         return python_argv(
             "deploy.cli", "monitor", "--out", str(opts.out), *swarm, "--progress", "json",

@@ -26,7 +26,7 @@ watching liveliness needs ingress declare_liveliness_subscriber and egress livel
 rule by rule with zenoh 1.10.2: drop one half and the delivery stops.) A session's own puts reach its own
 subscribers without crossing a router, so they are never filtered.
 
-The rules name keys only through agent.keys.Keys, the runtime's own key builders: ROLE_GRANTS says
+The rules name keys only through agent.protocol.keys.Keys, the runtime's own key builders: ROLE_GRANTS says
 which builder, and for which robot ids, so the ACL cannot drift from the keys the runtime uses.
 """
 
@@ -37,7 +37,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, Protocol
 
-from agent.keys import Keys, batch_runs, id_spans
+from agent.protocol.keys import Keys, batch_runs, id_spans
 
 # A certificate directory (deploy.hosts.certs writes it): <cn>.crt and <cn>.key per identity, and the CA's.
 CA_NAME = "ca"  # files ca.crt and ca.key
@@ -111,8 +111,8 @@ ALL_MESSAGES = (
 )  # fmt: skip
 
 OWN = "own"  # the grant names Keys.<builder>(id) for each of the subject's own robot ids
-RUNS = "runs"  # ... Keys.<builder>(lo, hi) for each run of consecutive own ids (agent/keys.py batch_runs)
-SPANS = "spans"  # ... as RUNS, a robot between gaps a run of its own (agent/keys.py id_spans)
+RUNS = "runs"  # ... Keys.<builder>(lo, hi) for each run of consecutive own ids (agent/protocol/keys.py batch_runs)
+SPANS = "spans"  # ... as RUNS, a robot between gaps a run of its own (agent/protocol/keys.py id_spans)
 
 # role -> (verb, Keys builder, whose ids); None: the builder is a property, one key (expression).
 ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {

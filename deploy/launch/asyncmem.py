@@ -13,15 +13,15 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from agent.core.types import Mission, NodeReport
-from agent.memnet import MemoryBus
-from agent.messages import Report, decode_report
-from agent.runtime import Agent, AgentConfig
+from agent.protocol.messages import Report, decode_report
+from agent.run.agent import Agent, AgentConfig
+from agent.run.memnet import MemoryBus
 from sim_world.convergence import settled
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
 
 if TYPE_CHECKING:
-    from agent.signing import LoneSigner
+    from agent.signing.signers import LoneSigner
 
 
 @dataclass

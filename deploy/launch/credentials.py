@@ -14,7 +14,7 @@ machine can join the run's router, and the robots sign what they advertise:
                                  endpoint with mTLS and the access control (deploy/hosts/security.py),
                                  everyone else's dials it with the identity's certificate
       <cn>.sign (0600), roster.json   the agent processes' signing keys and the public roster
-                                 (agent/signing.py)
+                                 (agent/signing/material.py)
 
 A by-hand command given `--run DIR` (inject, monitor, agents, world, the view) reads DIR/run.json and
 connects with the identity it stands for: the operator for inject and the view, the monitor, the world,
@@ -34,15 +34,15 @@ from typing import Any
 
 import zenoh
 
-from agent.keys import DEFAULT_SWARM, Keys
-from agent.zconfig import config_dict, make_config
+from agent.protocol.keys import DEFAULT_SWARM, Keys
+from agent.zenoh.config import config_dict, make_config
 from deploy.hosts import security
 
 OPERATOR = "operator"  # the identity of inject and the view
 ROUTER, WORLD, MONITOR = "router", "world", "monitor"
 RUN_FILE = "run.json"
 CREDS_DIR = "creds"
-ROSTER_FILE = "roster.json"  # agent/signing.py writes it under this name
+ROSTER_FILE = "roster.json"  # agent/signing/material.py writes it under this name
 HOST = "127.0.0.1"
 HOST_NAMES = ("localhost",)  # the router's certificate names both: a client may dial either
 
@@ -116,7 +116,7 @@ def make_credentials(
     out_dir: Path, swarm: str, agents: Sequence[tuple[str, Sequence[int]]]
 ) -> RunCredentials:
     """A fresh out_dir/creds for a run of swarm whose agent processes are agents [(cn, ids), ...]."""
-    from agent.signing import write_signing_material
+    from agent.signing.material import write_signing_material
     from deploy.hosts.certs import CertSpec, issue
 
     forget_run(out_dir)
@@ -235,8 +235,8 @@ def run_of(args: argparse.Namespace) -> RunInfo:
 def hosting(run: RunInfo, ids: Sequence[int]) -> list[tuple[list[int], list[str]]]:
     """`swarmpath agents --run`: the run's agent processes that host robots ids, as (their ids, their
     connection flags); RunError if ids ask for part of a packed process (its identity is all of it)."""
-    from agent.agent_process import id_spec
-    from agent.signing import Roster
+    from agent.run.process import id_spec
+    from agent.signing.material import Roster
 
     assert run.creds is not None
     try:

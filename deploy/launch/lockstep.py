@@ -28,8 +28,8 @@ from agent.core.columns import Bools, Ints
 from agent.core.models import model_of
 from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
-from agent.loss import MessageLoss
-from agent.messages import QUIET_ROUNDS
+from agent.protocol.messages import QUIET_ROUNDS
+from agent.run.loss import MessageLoss
 from sim_world.convergence import quiet
 from sim_world.events import Event, SetLoss, snapshot_of
 from sim_world.result import build_result

@@ -13,7 +13,7 @@ sender, the last message that reached it (each delivery lost on its own, one dra
 order of senders by id and of each sender's neighbours as it senses them).
 
 The adversary (sim_world/events.py Rogue, docs/security.md) is modelled as the signed wire would meet
-it: a rogue robot's row says what agent/liar.py says (its claim, its seq tries, its replays), and in a
+it: a rogue robot's row says what agent/run/liar.py says (its claim, its seq tries, its replays), and in a
 scenario with rogue events every receiver applies agent/core/paper/evidence.py's claim rule to every
 message (as columns: agent/core/paper/batch_evidence.py), the proof being what the sender held from the
 next hop it names. A message the wire would refuse whole (a seq without the goal's token, a replay
@@ -278,7 +278,7 @@ class MemorySwarm(LockStep[NodeReport]):
     # --- the adversary --------------------------------------------------------------------------------
 
     def _lie(self, out: Round, said: Messages, inbox: Inbox) -> Bools:
-        """Each rogue's row becomes what its liar says this round (agent/liar.py's cycle): its claim,
+        """Each rogue's row becomes what its liar says this round (agent/run/liar.py's cycle): its claim,
         in `out` and in `said`; a move the wire refuses whole leaves what its receivers held (returned:
         per position, refused whole), and in `out` the rogue's claim of the round before."""
         topo, nodes = self._topo, self.batch

@@ -3,7 +3,7 @@
 A rogue robot lies with its own credentials, so it must have credentials of its own: a robot that the
 scenario turns rogue is laid out alone in its process (identity `robot-<id>`, its own signing key)
 whatever the layout packs around it. When the monitor fires `rogue` it kills the robot's agent and
-says so on a line; the launcher then starts the liar (agent/liar.py) with that robot's credentials,
+says so on a line; the launcher then starts the liar (agent/run/liar.py) with that robot's credentials,
 and the liar takes the robot's keys once its agent's liveliness token is gone. On `rogue_stop` the
 monitor has killed the liar and the world has removed the robot; the launcher makes sure its process
 is gone.
@@ -27,12 +27,12 @@ from deploy.launch.supervisor import LaunchError, Supervisor, python_argv
 from sim_world.events import Event, Rogue, RogueStop
 
 if TYPE_CHECKING:
-    from agent.hub import Hub
-    from agent.keys import Keys
+    from agent.protocol.keys import Keys
+    from agent.zenoh.hub import Hub
     from deploy.launch.supervisor import Child
 
-LIAR_MODULE = "agent.liar"
-_AGENT_MODULE = "agent.agent_process"
+LIAR_MODULE = "agent.run.liar"
+_AGENT_MODULE = "agent.run.process"
 UNSIGNED = (
     "rogue events need the run's credentials (the liar holds its robot's signing key): leave out --insecure"
 )
@@ -100,7 +100,7 @@ class Rogues:
 async def inject_rogue(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) -> int:
     """`swarmpath inject --run DIR rogue N C [--for S]` (the module's docstring says what it does)."""
     from agent.lifecycle import stop_event
-    from agent.signing import Roster
+    from agent.signing.material import Roster
     from deploy.observe.faults import EXIT_OK, InjectError, alive_ids, fire_event
 
     rid = args.id

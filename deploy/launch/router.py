@@ -13,7 +13,7 @@ import asyncio
 import zenoh
 
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
-from agent.zconfig import add_zenoh_args, config_from_args
+from agent.zenoh.config import add_zenoh_args, config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 

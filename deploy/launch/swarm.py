@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent.agent_process import AgentOptions, agent_options
 from agent.core.models import plan_model, rogue_refusal
+from agent.run.process import AgentOptions, agent_options
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
@@ -119,7 +119,7 @@ def agent_process_argv(
     """The command line of one agent process of a launcher (ended when the launcher's pipe closes; it
     waits for the world as long as the launcher waits for it)."""
     waits = ["--ready-timeout", str(ready_timeout)]
-    return python_argv("agent.agent_process", *opts.argv(ids, per_process), *waits, "--stdin-eof-exit", *conn)
+    return python_argv("agent.run.process", *opts.argv(ids, per_process), *waits, "--stdin-eof-exit", *conn)
 
 
 @contextlib.asynccontextmanager
@@ -358,7 +358,7 @@ def agents_command(args: argparse.Namespace) -> int:
 
 def _agent_processes(args: argparse.Namespace) -> list[tuple[list[int], list[str]]]:
     """The processes `swarmpath agents` starts: (robot ids, connection flags) each."""
-    from agent.zconfig import zenoh_argv
+    from agent.zenoh.config import zenoh_argv
 
     conn = zenoh_argv(args)
     if args.run is not None:

@@ -2,7 +2,7 @@
 
 World changes (doors, robots removed or added) go through the world service's admin requests; link
 faults (message loss, extra delay) and kills go to the agents' control keys, where the process that
-hosts the robot handles them (agent/runtime.py `_on_control`, agent/agent_process.py for `kill`).
+hosts the robot handles them (agent/run/agent.py `_on_control`, agent/run/process.py for `kill`).
 Each fault `swarmpath inject` offers is one of sim_world/events.py's events, fired by fire_event like
 the scenario's own.
 
@@ -29,8 +29,8 @@ import msgpack
 import zenoh
 
 from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
-from agent.hub import Hub
-from agent.keys import Keys, add_swarm_arg, batch_range, robot_id
+from agent.protocol.keys import Keys, add_swarm_arg, batch_range, robot_id
+from agent.zenoh.hub import Hub
 from sim_world.events import (
     AddRobots,
     CloseDoor,
@@ -108,7 +108,7 @@ async def keep_loss(hub: Hub, keys: Keys, event: SetLoss) -> dict[str, Any]:
 
 
 def _loss_control(setting: dict[str, Any]) -> dict[str, Any]:
-    """The control fields (agent/runtime.py `_on_control`) that give an agent the loss setting."""
+    """The control fields (agent/run/agent.py `_on_control`) that give an agent the loss setting."""
     return {"loss": setting["probability"], **({"seed": setting["seed"]} if "seed" in setting else {})}
 
 
@@ -269,8 +269,8 @@ def add_inject_parser(
 ) -> argparse._SubParsersAction[argparse.ArgumentParser]:
     """The inject command; returns its faults' subparsers (deploy/launch/rogue.py adds `rogue`, which
     starts a process)."""
-    from agent.agent_process import parse_ids
-    from agent.zconfig import add_zenoh_args
+    from agent.run.process import parse_ids
+    from agent.zenoh.config import add_zenoh_args
 
     p = sub.add_parser(
         "inject",
@@ -314,7 +314,7 @@ def add_inject_parser(
 
 
 def inject_command(args: argparse.Namespace, how: Injector = _inject) -> int:
-    from agent.zconfig import config_from_args
+    from agent.zenoh.config import config_from_args
 
     try:
         keys = Keys(args.swarm)

@@ -35,11 +35,11 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from agent.flags import positive_seconds, seconds
-from agent.hub import Hub
-from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
-from agent.messages import MessageError
-from agent.zconfig import add_zenoh_args, config_from_args
+from agent.protocol.keys import Keys, add_swarm_arg
+from agent.protocol.messages import MessageError
+from agent.zenoh.config import add_zenoh_args, config_from_args
+from agent.zenoh.hub import Hub
 from sim_world import world_client
 from sim_world.events import Rogue, RogueStop
 

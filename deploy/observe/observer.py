@@ -24,9 +24,9 @@ from pathlib import Path
 import zenoh
 
 from agent.flags import non_negative_int, seconds
-from agent.hub import Hub
-from agent.keys import Keys, add_swarm_arg
-from agent.zconfig import add_zenoh_args, config_from_args
+from agent.protocol.keys import Keys, add_swarm_arg
+from agent.zenoh.config import add_zenoh_args, config_from_args
+from agent.zenoh.hub import Hub
 from deploy.observe.view import SwarmView, watch
 from sim_world import world_client
 from sim_world.convergence import Baseline

@@ -3,8 +3,8 @@
 The recorder is an observer of a world service (sim_world/service.py): it asks for the mission and for
 every robot's reading (one wildcard query on world/sense/*), then writes down each reading the world
 pushes on a change (a door, a robot added or removed), with the time since the recording began, until
---duration seconds have passed or it gets SIGTERM/SIGINT. The file is a sensor log (agent/replay.py
-describes the format), which `swarmpath agent --sensors-log FILE` and agent.replay.ReplaySensors replay
+--duration seconds have passed or it gets SIGTERM/SIGINT. The file is a sensor log (agent/run/replay.py
+describes the format), which `swarmpath agent --sensors-log FILE` and agent.run.replay.ReplaySensors replay
 without any world service.
 """
 
@@ -21,19 +21,19 @@ from typing import Any
 import zenoh
 
 from agent.flags import seconds
-from agent.keys import Keys, add_swarm_arg, robot_id
-from agent.replay import FORMAT, LOG_VERSION
-from agent.zconfig import add_zenoh_args, config_from_args
+from agent.protocol.keys import Keys, add_swarm_arg, robot_id
+from agent.run.replay import FORMAT, LOG_VERSION
+from agent.zenoh.config import add_zenoh_args, config_from_args
 
 
 async def record(
     conf: zenoh.Config, keys: Keys, out: Path, *, duration: float = 0.0, world_wait: float = 30.0
 ) -> int:
     """Write the sensor log; returns how many readings it holds."""
-    from agent.agent_process import fetch_mission
-    from agent.hub import Hub
     from agent.lifecycle import stop_event
-    from agent.messages import encode_mission
+    from agent.protocol.messages import encode_mission
+    from agent.run.process import fetch_mission
+    from agent.zenoh.hub import Hub
     from sim_world.world_client import wait_world
 
     loop = asyncio.get_running_loop()

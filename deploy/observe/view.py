@@ -18,10 +18,16 @@ import numpy as np
 
 from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport, SafetyClass
-from agent.hub import Hub
-from agent.keys import Keys, batch_range, robot_id
-from agent.messages import QUIET_ROUNDS, MessageError, Report, Stats, decode_batch, decode_report
-from agent.report_batch import CLASS_CODES, ReportBatch, decode_report_batch, is_report_batch, swept_reports
+from agent.protocol.keys import Keys, batch_range, robot_id
+from agent.protocol.messages import QUIET_ROUNDS, MessageError, Report, Stats, decode_batch, decode_report
+from agent.protocol.report_batch import (
+    CLASS_CODES,
+    ReportBatch,
+    decode_report_batch,
+    is_report_batch,
+    swept_reports,
+)
+from agent.zenoh.hub import Hub
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario

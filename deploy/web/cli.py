@@ -14,14 +14,14 @@ import sys
 from pathlib import Path
 
 from agent.flags import integer
-from agent.keys import Keys, add_swarm_arg
 from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
+from agent.protocol.keys import Keys, add_swarm_arg
 
 VIEW_NICE = 19
 
 
 def add_view_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    from agent.zconfig import add_zenoh_args
+    from agent.zenoh.config import add_zenoh_args
 
     p = sub.add_parser(
         "view",
@@ -75,7 +75,7 @@ def view_command(args: argparse.Namespace) -> int:
 
 
 def _live(args: argparse.Namespace) -> int:
-    from agent.zconfig import config_from_args, zenoh_argv
+    from agent.zenoh.config import config_from_args, zenoh_argv
     from deploy.launch.supervisor import python_argv
     from deploy.web.live import run_live
 
@@ -88,7 +88,7 @@ def _live(args: argparse.Namespace) -> int:
     def agent_argv(ids: list[int]) -> list[str]:
         ids_arg = ",".join(map(str, ids))
         return python_argv(
-            "agent.agent_process", "--ids", ids_arg, "--swarm", args.swarm, "--stdin-eof-exit", *conn
+            "agent.run.process", "--ids", ids_arg, "--swarm", args.swarm, "--stdin-eof-exit", *conn
         )
 
     keys = Keys(args.swarm)

@@ -23,10 +23,10 @@ from typing import Any
 
 import zenoh
 
-from agent.hub import Hub
-from agent.keys import Keys
 from agent.lifecycle import stop_event
-from agent.messages import MessageError
+from agent.protocol.keys import Keys
+from agent.protocol.messages import MessageError
+from agent.zenoh.hub import Hub
 from deploy.observe.faults import fire_event, keep_loss
 from deploy.observe.timeline import Tracker, status_of
 from deploy.observe.view import SwarmView, watch

@@ -25,8 +25,8 @@ if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not wit
     from agent.core.paper.batch import BatchNodes
 
 PAPER_PARTS = Parts(
-    lone_signer="agent.signing:LoneSigner",
-    packed="agent.packed:PackedAgents",
+    lone_signer="agent.signing.signers:LoneSigner",
+    packed="agent.run.packed.paper:PackedAgents",
     lockstep="deploy.launch.memory:MemorySwarm",
     truth="sim_world.paper_truth:PAPER_TRUTH",
 )

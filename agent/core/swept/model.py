@@ -26,8 +26,8 @@ class SweptModel:
     needs_scan = True
     claim_rule = False
     parts = Parts(
-        lone_signer="agent.signing:SweptSigner",
-        packed="agent.packed:PackedSwept",
+        lone_signer="agent.signing.signers:SweptSigner",
+        packed="agent.run.packed.swept:PackedSwept",
         lockstep="deploy.launch.memory_swept:SweptMemorySwarm",
         truth="sim_world.swept_truth:SWEPT_TRUTH",
     )

@@ -2,7 +2,7 @@
 
 schema.py     the TOML format: parse and validate it into a frozen Inventory (errors name the field)
 topology.py   what it means: identities, which host runs which processes, who dials whom
-configs.py    the Zenoh config of each process (built by agent/zconfig.py), and writing them out
+configs.py    the Zenoh config of each process (built by agent/zenoh/config.py), and writing them out
 cli.py        python -m deploy.hosts.inventory check FILE | configs FILE --name HOST --out DIR
 """
 

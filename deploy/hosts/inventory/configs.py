@@ -1,4 +1,4 @@
-"""The Zenoh config of every process of a host, asked of agent/zconfig.py with what the inventory says.
+"""The Zenoh config of every process of a host, asked of agent/zenoh/config.py with what the inventory says.
 
 Configs are JSON-able dicts (zenoh.Config.from_json5(json.dumps(cfg)), or a --cfg file): a router
 listens on its endpoints, keeps dialling the routers of its `connect` hosts, and (mode "tls") carries
@@ -13,8 +13,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from agent.keys import Keys
-from agent.zconfig import Tuning, config_dict
+from agent.protocol.keys import Keys
+from agent.zenoh.config import Tuning, config_dict
 from deploy.hosts import security
 from deploy.hosts.inventory.schema import Inventory, InventoryError
 from deploy.hosts.inventory.topology import (

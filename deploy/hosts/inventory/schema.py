@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from agent.flags import MAX_ROBOTS
-from agent.keys import swarm_name
-from agent.zconfig import Tuning
+from agent.protocol.keys import swarm_name
+from agent.zenoh.config import Tuning
 from sim_world import fields
 from sim_world.fields import Checks, FieldPathError
 
@@ -430,7 +430,7 @@ def _parse(data: Any, base: Path) -> Inventory:
         raise InventoryError("", f"expected arrays and tables nested at most {MAX_NESTING} deep")
     swarm = _str(data["swarm"], "swarm")
     try:
-        swarm_name(swarm)  # the runtime's own rule (agent/keys.py): Keys(swarm) must accept it
+        swarm_name(swarm)  # the runtime's own rule (agent/protocol/keys.py): Keys(swarm) must accept it
     except ValueError:
         raise InventoryError(
             "swarm", f"expected letters, digits, '_' or '-' (one key chunk), got {swarm!r}"

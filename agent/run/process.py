@@ -1,6 +1,6 @@
 """An agent process: one or more robots, one asyncio event loop, one Zenoh session (or one per robot).
 
-    python -m agent.agent_process --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
+    python -m agent.run.process --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
         [--roster FILE --sign-key FILE]
 
 (`swarmpath agent --id I` runs this with one id.) The process asks the world service for the mission
@@ -33,20 +33,20 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
-from agent.hub import Hub
 from agent.interfaces import Sensors
-from agent.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
-from agent.messages import MessageError, decode_mission, unpack_map
-from agent.replay import ReplaySensors, SensorLog, load_sensor_log
-from agent.runtime import Agent, AgentConfig, UnfitMission
-from agent.statebus import StateBus
-from agent.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
-from agent.zconfig import add_zenoh_args, config_from_args
-from agent.zenoh_transport import ZenohTransport
+from agent.protocol.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
+from agent.protocol.messages import MessageError, decode_mission, unpack_map
+from agent.run.agent import Agent, AgentConfig, UnfitMission
+from agent.run.replay import ReplaySensors, SensorLog, load_sensor_log
+from agent.zenoh.config import add_zenoh_args, config_from_args
+from agent.zenoh.hub import Hub
+from agent.zenoh.statebus import StateBus
+from agent.zenoh.transport import ZenohTransport
+from agent.zenoh.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
 
-if TYPE_CHECKING:  # agent.signing brings cryptography: loaded only in signed mode
-    from agent.signing import Signing
+if TYPE_CHECKING:  # agent.signing.material brings cryptography: loaded only in signed mode
+    from agent.signing.signers import Signing
 
 
 def parse_ids(spec: str) -> list[int]:
@@ -190,7 +190,7 @@ def agent_config(args: argparse.Namespace) -> AgentConfig:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m agent.agent_process", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m agent.run.process", description=__doc__.split("\n\n")[0])
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
     add_stdin_eof_exit_arg(p)
@@ -226,7 +226,7 @@ def signing_from_args(args: argparse.Namespace, ids: list[int]) -> Signing | Non
         return None
     if roster is None or key is None:
         raise ValueError("signed mode needs both --roster and --sign-key")
-    from agent.signing import Signing
+    from agent.signing.signers import Signing
 
     return Signing.load(roster, key, ids)
 
@@ -345,7 +345,7 @@ class _EachAlone:
 
 
 class _Packed:
-    """All the robots of the process stepped as one batch (agent/packed.py)."""
+    """All the robots of the process stepped as one batch (agent/run/packed/loop.py)."""
 
     def __init__(
         self,
@@ -359,9 +359,9 @@ class _Packed:
     ) -> None:
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
-        from agent.batch_signing import batch_signer
-        from agent.packed import packed_kind
-        from agent.zenoh_batches import ZenohBatchTransport
+        from agent.run.packed.loop import packed_kind
+        from agent.signing.batches import batch_signer
+        from agent.zenoh.batches import ZenohBatchTransport
 
         net = ZenohBatchTransport(hub, keys, id_spans(ids))
         signer = None if signing is None else batch_signer(signing, mission.goal)
@@ -395,7 +395,7 @@ async def run_host(
     sensors_log: str | None = None,
     ready_timeout: float | None = None,
     signing: Signing | None = None,
-    make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/liar.py) makes its own
+    make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/run/liar.py) makes its own
 ) -> int:
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
@@ -405,7 +405,7 @@ async def run_host(
         hubs = [Hub(stack.enter_context(zenoh.open(conf)), loop) for _ in range(n_sessions)]
         for hub in hubs:
             stack.callback(hub.close)
-        # sensing from a recorded log instead of the world (agent/replay.py)
+        # sensing from a recorded log instead of the world (agent/run/replay.py)
         replay = None if sensors_log is None else load_sensor_log(sensors_log)
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
         if len(ids) > 1 and n_sessions == 1 and replay is None:

@@ -8,9 +8,9 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import Run
-from agent.keys import Keys, batch_range, robot_id
+from agent.protocol.keys import Keys, batch_range, robot_id
+from agent.zenoh.hub import Declared, Hub, undeclare
 
 
 def _withdraw(d: Declared) -> None:

@@ -13,14 +13,15 @@ from agent.core.swept import wire as swept_wire
 from agent.core.swept.node import SweptMessage
 from agent.core.types import StateMessage
 from agent.core.wire import is_state_batch
-from agent.hub import Declared, Hub, undeclare
 from agent.interfaces import StateHandler
-from agent.keys import Keys, batch_range, batch_runs, robot_id
-from agent.messages import MessageError, decode_batch, encode_batch
+from agent.protocol.keys import Keys, batch_range, batch_runs, robot_id
+from agent.protocol.messages import MessageError, decode_batch, encode_batch
+from agent.zenoh.hub import Declared, Hub, undeclare
 
 if TYPE_CHECKING:
-    from agent.batch_signing import BatchReader
-    from agent.signing import Envelope, Signing, SweptEnvelope
+    from agent.signing.batches import BatchReader
+    from agent.signing.envelope import Envelope, SweptEnvelope
+    from agent.signing.signers import Signing
 
 _Entry = tuple[int, "bytes | Envelope | SweptEnvelope"]
 
@@ -51,7 +52,7 @@ class StateBus:
         self.hub = hub
         self.keys = keys
         # Signed mode: a packed neighbour's row reaches a robot here as the Envelope it stands for,
-        # checked against its batch's evidence (agent/batch_signing.py); unsigned batches are refused.
+        # checked against its batch's evidence (agent/signing/batches.py); unsigned batches are refused.
         self._signing = signing
         self._goal = goal
         self._reader: BatchReader | None = None
@@ -322,7 +323,7 @@ class StateBus:
         if reader is None:
             # Imported here: numpy comes with it, which a robot alone needs only once it hears a packed
             # neighbour.
-            from agent.batch_signing import BatchReader
+            from agent.signing.batches import BatchReader
 
             signing = self._signing
             assert signing is not None

@@ -13,7 +13,7 @@ never another exception.
            a robot of the swept model reports its SweptReport (costs, next and hops per heading bin)
 - batch:   the state messages or reports of a packed process's robots lo..hi, as one array
 (the columnar report batch of a packed process that steps its robots as one batch is
-agent/report_batch.py)
+agent/protocol/report_batch.py)
 """
 
 from __future__ import annotations
@@ -383,7 +383,7 @@ class ChangeRound:
     changed (a seq flooding or a request is work too), or the round it jumped to. Rounds skipped by a
     jump (it joined late, or its neighbours had dropped it) were not run, so they are not quiet
     rounds: the state from before the jump may be all it has yet, with neighbours still unheard.
-    agent/report_batch.py applies the same rule to a packed process's rows at once."""
+    agent/protocol/report_batch.py applies the same rule to a packed process's rows at once."""
 
     __slots__ = ("_round", "changed", "state")
 

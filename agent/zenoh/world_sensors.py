@@ -23,9 +23,9 @@ from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from enum import Enum
 
 from agent.core.types import SensorReading
-from agent.hub import Hub
-from agent.keys import Keys, id_spans
-from agent.messages import MessageError, ReadingUpdate, decode_reading, decode_readings
+from agent.protocol.keys import Keys, id_spans
+from agent.protocol.messages import MessageError, ReadingUpdate, decode_reading, decode_readings
+from agent.zenoh.hub import Hub
 
 MAX_AHEAD = 1 << 16  # versions a push may be ahead of the held one and still be taken without asking
 ASK_TIMEOUT = 5.0  # [s] one question about a push that was not trusted

@@ -6,7 +6,7 @@ The log (written by `swarmpath record`, deploy/observe/record.py) is JSON lines:
     {"t": 0.0, "id": 17, "reading": "<base64 reading payload>"}       one line per reading, t ascending
 
 t [s] is when the reading was recorded, relative to the start of the recording; a payload is exactly
-what the world service sends on world/sense/<id> (agent.messages.encode_reading, with the range scan
+what the world service sends on world/sense/<id> (agent.protocol.messages.encode_reading, with the range scan
 when the scenario has one), so a removed robot is a line too. Replaying, robot i sees at time t after the replay began the latest of its lines with a
 time <= t; the Agent learns of each newer line through the bound handler, on the loop thread, at its
 recorded time. A real robot's binding (deploy/README.md) implements the same four members.
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from agent.core.types import Mission, SensorReading
-from agent.messages import MessageError, ReadingUpdate, decode_mission, decode_reading
+from agent.protocol.messages import MessageError, ReadingUpdate, decode_mission, decode_reading
 
 FORMAT = "swarmpath-sensor-log"
 LOG_VERSION = 1
@@ -74,7 +74,7 @@ def load_sensor_log(path: str | Path) -> SensorLog:
 
 
 class ReplaySensors:
-    """agent.runtime.Sensors from a SensorLog: robot rid's recorded readings, at their recorded times."""
+    """agent.run.agent.Sensors from a SensorLog: robot rid's recorded readings, at their recorded times."""
 
     def __init__(self, log: SensorLog, rid: int, *, speed: float = 1.0) -> None:
         self.rid = rid

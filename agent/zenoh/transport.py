@@ -7,9 +7,9 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from agent.hub import undeclare
 from agent.interfaces import AliveHandler, ControlHandler, StateHandler
-from agent.statebus import StateBus
+from agent.zenoh.hub import undeclare
+from agent.zenoh.statebus import StateBus
 
 
 class ZenohTransport:

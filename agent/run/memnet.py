@@ -12,7 +12,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable
 
 from agent.interfaces import AliveHandler, ControlHandler, StateHandler
-from agent.loss import MessageLoss
+from agent.run.loss import MessageLoss
 
 
 class MemoryBus:

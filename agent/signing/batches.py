@@ -1,11 +1,11 @@
 """Signed batches: a packed process's signer, and the checks of other processes' batches.
 
 In signed mode (docs/protocol.md, "Signed batches") a packed process signs one batch per round with
-its signer's key (agent/signing.py), attaches the goal's token of every seq its rows carry, the signed
+its signer's key (agent/signing/material.py), attaches the goal's token of every seq its rows carry, the signed
 core of every next hop that speaks alone (proofs) and its rows' own signed cores for the robots alone
 that hear them (certs). A receiver checks a batch whole (its signature, that every row is its signer's,
 the tokens: a row whose seq has no valid token is dropped), then the claims of the rows it uses
-(agent/packed.py with agent/core/paper/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
+(agent/run/packed/loop.py with agent/core/paper/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
 A swept batch (version 4) is signed and tokened the same way; it carries no claim evidence.
 """
 
@@ -25,21 +25,19 @@ from agent.core.paper.wire import encode
 from agent.core.swept import wire as swept_wire
 from agent.core.swept.batch_wire import SweptBatch, decode_swept_batch, is_swept_batch
 from agent.core.wire import WireError
-from agent.signing import (
+from agent.signing.envelope import (
     Envelope,
     Proof,
-    Roster,
-    Signing,
-    SigningKey,
     SweptEnvelope,
     Token,
-    Verifier,
     encode_core,
     make_token,
     parse_core,
     sign_core,
-    verify,
 )
+from agent.signing.material import Roster, SigningKey, verify
+from agent.signing.signers import Signing
+from agent.signing.verifier import Verifier
 
 BATCH_CONTEXT = b"swarmpath/batch/2/"
 _TOKENS_KEPT = 64  # the newest seqs' tokens a process keeps to attach to its rows
@@ -161,7 +159,7 @@ class BatchReader:
         self, payload: bytes, run: tuple[int, int], watched: Container[int]
     ) -> tuple[list[tuple[int, Envelope | SweptEnvelope]], Counter[str]]:
         """The rows of a signed batch that robots alone of this process watch, each as the Envelope
-        its robot would have sent alone (agent/signing.py): its cert as its signed core, its token,
+        its robot would have sent alone (agent/signing/material.py): its cert as its signed core, its token,
         the proof it carries. A row whose next hop is hosted by its own signer, or by another packed
         one, is vouched for by the batch's signer (checked here: the batch's signature); one through
         a robot alone must carry that robot's core, which the receiving robot checks (check_claim).
@@ -243,5 +241,5 @@ class BatchSigner:
 
 
 def batch_signer(signing: Signing, goal: int) -> BatchSigner:
-    """A packed process's signer from its signing material (agent/agent_process.py --roster, --sign-key)."""
+    """A packed process's signer from its signing material (agent/run/process.py --roster, --sign-key)."""
     return BatchSigner(BatchReader(signing.roster, goal, signing.verifier(goal)), signing.key, signing.cn)

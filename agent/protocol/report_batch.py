@@ -1,8 +1,8 @@
 """The columnar report batch: one report per packed process per round, for all the robots it hosts.
 
-A process that steps its K robots as one numpy batch (agent/packed.py) hands ReportBatcher whole
+A process that steps its K robots as one numpy batch (agent/run/packed/loop.py) hands ReportBatcher whole
 columns each round; the batcher works out each robot's `changed` round by the rules of a robot's own
-reports (agent/runtime.py `Agent._report`) and returns one payload for `reports/<lo>-<hi>`, or None
+reports (agent/run/agent.py `Agent._report`) and returns one payload for `reports/<lo>-<hi>`, or None
 when nothing is due. The payload names the round once for every hosted robot (a bitmap of the ids
 hosted over lo..hi) and carries rows only for the robots whose report changed since the process's
 previous batch, and for all of them every `full_every` rounds, so an observer that joined late or lost
@@ -14,7 +14,7 @@ Robots of the swept model (agent/core/swept/node.py) report per heading bin: ver
 row's costs, next states and hops per bin (`Bins`); its `c`, `nh` and `hp` are the best bin's, as
 SweptReport.node_report gives them, so an observer that draws one cost per robot reads either version.
 
-The per-robot reports of agent/messages.py stay: a robot alone in its process and the scalar runtime
+The per-robot reports of agent/protocol/messages.py stay: a robot alone in its process and the scalar runtime
 send them.
 """
 
@@ -32,7 +32,7 @@ from agent.core.columns import same_floats
 from agent.core.swept.moves import BINS
 from agent.core.swept.node import SweptReport
 from agent.core.types import SafetyClass
-from agent.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
+from agent.protocol.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
 
 REPORT_BATCH_VERSION, SWEPT_REPORT_BATCH_VERSION = 1, 2
 CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value
@@ -264,7 +264,7 @@ class ReportBatcher:
             new = prev.ids[at] != cur.ids
 
         # A robot's change is a change of its settled state from its previous round, or a jump
-        # (agent.messages.ChangeRound, the rule for one robot): a process that skipped rounds did
+        # (agent.protocol.messages.ChangeRound, the rule for one robot): a process that skipped rounds did
         # not run them, so every row changes in the round it jumped to.
         jumped = self._round >= 0 and round_no != self._round + 1
         self._round = round_no

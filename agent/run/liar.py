@@ -25,16 +25,10 @@ from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.interfaces import Sensors, Transport
-from agent.keys import Keys
-from agent.runtime import Agent, AgentConfig, Signer, UnfitMission
-from agent.signing import (
-    LoneSigner,
-    Proof,
-    encode_core,
-    encode_envelope,
-    make_token,
-    sign_core,
-)
+from agent.protocol.keys import Keys
+from agent.run.agent import Agent, AgentConfig, Signer, UnfitMission
+from agent.signing.envelope import Proof, encode_core, encode_envelope, make_token, sign_core
+from agent.signing.signers import LoneSigner
 
 if TYPE_CHECKING:
     import zenoh
@@ -177,13 +171,13 @@ async def wait_gone(conf: zenoh.Config, keys: Keys, rid: int, timeout: float) ->
 
 
 def main(argv: list[str] | None = None) -> int:
-    from agent.agent_process import build_parser, run_agents_from_args
     from agent.core.limits import MAX_COST
     from agent.flags import real
-    from agent.zconfig import config_from_args
+    from agent.run.process import build_parser, run_agents_from_args
+    from agent.zenoh.config import config_from_args
 
     parser = build_parser()
-    parser.prog = "python -m agent.liar"
+    parser.prog = "python -m agent.run.liar"
     parser.description = __doc__.split("\n\n")[0]
     parser.add_argument(
         "--claim-cost", type=real(0.0, MAX_COST), required=True, metavar="C", help="the cost it advertises"

@@ -25,15 +25,15 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
 from agent.interfaces import Sensors, Transport
-from agent.loss import MessageLoss
-from agent.messages import NODE_PART, QUIET_ROUNDS, ChangeRound, Stats, encode_report
+from agent.protocol.messages import NODE_PART, QUIET_ROUNDS, ChangeRound, Stats, encode_report
+from agent.run.loss import MessageLoss
 
-if TYPE_CHECKING:  # agent.signing brings cryptography, which an unsigned robot never loads
-    from agent.signing import Envelope, SweptEnvelope
+if TYPE_CHECKING:  # agent.signing.material brings cryptography, which an unsigned robot never loads
+    from agent.signing.envelope import Envelope, SweptEnvelope
 
 
 class Signer(Protocol):
-    """A robot's signed mode (agent/signing.py; the cost model's `lone_signer` part)."""
+    """A robot's signed mode (agent/signing/material.py; the cost model's `lone_signer` part)."""
 
     counters: Counter[str]  # what it refused, by reason
 
@@ -165,7 +165,7 @@ class Agent:
     ) -> None:
         self.id = rid
         self.model = model = model_of(mission)
-        # signed mode (agent/signing.py): envelopes in and out; the claims checked where the model has a rule
+        # signed mode (agent/signing/material.py): envelopes in and out; the claims checked where the model has a rule
         self.signer = signer
         if signer is not None and not isinstance(signer, model_part(model, lambda p: p.lone_signer)):
             raise ValueError(f"robot {rid}: a {type(signer).__name__} does not sign the {model.name} model")
@@ -354,7 +354,7 @@ class Agent:
         self, signer: Signer, rnd: int, reading: SensorReading, inbox: dict[int, Any], heard: frozenset[int]
     ) -> tuple[Any, bytes]:
         """The node's step in signed mode and its envelope: the signer checks what the model's claim
-        rule asks of the inbox (agent/signing.py)."""
+        rule asks of the inbox (agent/signing/material.py)."""
         return signer.step(self.node, rnd, reading, inbox, heard)
 
     def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:

@@ -1,0 +1,104 @@
+"""A packed process's reports: every robot's, as one columnar report batch per round
+(agent/protocol/report_batch.py), with the full form now and then and the quiet rounds the monitor counts."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
+
+from agent.core.columns import Bools, Floats, Ints
+from agent.core.paper.batch_evidence import Codes
+from agent.core.swept.node import SweptReport
+from agent.core.types import NodeReport
+from agent.protocol.messages import ChangeRound, Stats, encode_report
+from agent.protocol.report_batch import Bins, ReportBatcher
+
+if TYPE_CHECKING:  # the loop makes its reporter
+    from agent.run.packed.loop import Packed
+
+# [s] An unchanged packed process reports at most this often, and in full at most this often: its
+# rounds can be milliseconds, and its observers need the rounds only to see it stay quiet.
+REPORT_GAP, FULL_GAP = 0.05, 1.0
+
+
+class ReportRows(NamedTuple):
+    """A round's report columns of every hosted robot, by position (agent/protocol/report_batch.py)."""
+
+    cls: Codes
+    gamma: Floats
+    theta_d: Floats
+    cost: Floats  # swept: the best bin's, as SweptReport.node_report
+    next_hop: Ints
+    hops: Ints
+    seq: Ints
+    request: Bools
+    bins: Bins | None  # the swept model's, per bin
+
+
+class Reporter:
+    """The hosted robots' reports: one report batch per run and round (agent/protocol/report_batch.py), and
+    a full report every round for a robot alone between gaps of the process's ids."""
+
+    def __init__(self, agents: Packed[Any, Any, Any]) -> None:
+        self.agents = agents
+        every, full = agents.config.report_every, agents.config.full_every
+        self._batchers = {
+            run: ReportBatcher(
+                *run, report_every=every, full_every=full, report_gap=REPORT_GAP, full_gap=FULL_GAP
+            )
+            for run in agents._runs
+        }
+        self._changes: dict[int, ChangeRound] = {}  # of lone robots
+        self._versions: Ints = np.zeros(0, np.int64)
+        self._versions_of: Ints | None = None  # the ids _versions is for
+        self.stale = True  # readings changed: versions to be looked up again
+
+    def _sense_versions(self, ids: Ints) -> Ints:
+        if self.stale or self._versions_of is None or not np.array_equal(self._versions_of, ids):
+            versions = self.agents.sensors.versions
+            self._versions = np.array([versions.get(rid, -1) for rid in ids.tolist()], np.int64)
+            self._versions_of, self.stale = ids, False
+        return self._versions
+
+    def report(
+        self, rnd: int, cols: ReportRows, single: Callable[[int], NodeReport | SweptReport], now: float
+    ) -> None:
+        """Round rnd's report batches of `cols`; `single(k)` is robot k's own report (a robot alone)."""
+        a = self.agents
+        nodes = a.nodes
+        ids, off = nodes.ids, nodes.off
+        versions = self._sense_versions(ids)
+        stats = a.statistics()
+        for run, batcher in self._batchers.items():
+            lo, hi = int(np.searchsorted(ids, run[0])), int(np.searchsorted(ids, run[1], side="right"))
+            rows = slice(lo, hi)
+            payload = batcher.encode(
+                rnd, ids[rows], cols.cls[rows], cols.gamma[rows], cols.theta_d[rows], cols.cost[rows],
+                cols.next_hop[rows], cols.hops[rows], cols.seq[rows], cols.request[rows],
+                off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
+                None if cols.bins is None else cols.bins.take(rows),
+            )  # fmt: skip
+            if payload is not None:
+                a.net.publish_report(run, payload)
+        for rid in a._singles:
+            try:
+                k = nodes.position(rid)
+            except KeyError:
+                continue
+            report = single(k)
+            change = self._changes.get(rid)
+            if change is None:
+                change = self._changes[rid] = ChangeRound()
+            version = int(versions[k])
+            payload = encode_report(
+                report,
+                changed=change.see(report),
+                sense_version=None if version < 0 else version,
+                stats=stats if not self._batchers and rid == a._singles[0] else _NO_STATS,
+            )
+            a.net.publish_report((rid, rid), payload)
+
+
+_NO_STATS = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)  # the process's are in its batches

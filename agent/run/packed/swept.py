@@ -1,0 +1,124 @@
+"""The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
+bin, the beams in every row (batches of versions 3 and 4). Signed swept batches are signed and tokened
+like the paper's, without claim evidence (docs/security.md, limits)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent.core.columns import NONE, Bools, Floats, Ints
+from agent.core.models import model_of
+from agent.core.swept import wire as swept_wire
+from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch, on_the_wire
+from agent.core.swept.node import SweptReport
+from agent.core.types import Mission
+from agent.core.wire import WireError
+from agent.interfaces import Run
+from agent.protocol.report_batch import Bins
+from agent.run.agent import UnfitMission
+from agent.run.packed.loop import Held, Packed, Sample
+from agent.run.packed.reports import ReportRows
+from agent.signing.envelope import encode_core, encode_envelope
+
+
+class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
+    """The swept model's robots of one process (BatchSwept): per heading bin, the beams in every row.
+    Signed mode signs and tokens the batches and envelopes as the paper's; no claim is screened."""
+
+    def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, Held[SweptColumns]]:
+        nodes = model_of(mission).batch(ids, mission)
+        # every robot scans with the same beams: nodes.beams is known once the readings are
+        return nodes, Held(lambda n: SweptColumns.empty(n, nodes.beams))
+
+    def _check_fit(self) -> None:
+        self.nodes.edges()  # built from the readings: their beams
+        if not self.nodes.beams:  # as a robot alone refuses it (agent/run/agent.py)
+            ids = self.nodes.ids
+            raise UnfitMission(
+                f"robots {ids[0]}..{ids[-1]}: the mission plans with the swept model, which needs a range "
+                "scan, and these robots' readings have none (docs/scenario-format.md, the scenario's scan)"
+            )
+
+    def _batch_sample(self, run: Run, payload: bytes) -> Sample[SweptColumns] | None:
+        reader = None if self.signer is None else self.signer.reader
+        batch = self._open(payload, run, decode_swept_batch, None if reader is None else reader.open_swept)
+        if batch is None:
+            return None
+        if self._routed and batch.msgs.beams != self.nodes.beams:
+            self.bad["batch_beams"] += 1  # another scanner: its beams are not points here
+            return None
+        return Sample(batch.round, batch.ids, batch.sent, batch.msgs)
+
+    def _state_sample(self, j: int, payload: bytes) -> Sample[SweptColumns] | None:
+        near_round, seq = self.sync.near_round, self._near_seq()
+        try:
+            if self.signer is None:
+                msg = swept_wire.decode(payload, near_round, seq)
+            else:
+                env = self.signer.reader.verifier.open_swept(payload, j, near_round, seq)
+                msg = env.msg
+                if env.token is not None:
+                    self.signer.reader.take_token(env.token)
+        except WireError as exc:
+            self.bad[exc.reason] += 1
+            return None
+        msgs, sent = SweptColumns.of([msg])
+        return Sample(msg.round, np.array([j], np.int64), sent, msgs)
+
+    def _checked_inbox(self, inbox: dict[int, Sample[SweptColumns]]) -> dict[int, Sample[SweptColumns]]:
+        # a sample taken before the readings (beams unknown then) of another scanner is not held
+        beams = self.nodes.beams
+        return {src: sample for src, sample in inbox.items() if sample.msgs.beams == beams}
+
+    def _heard_own(self, out: SweptRound) -> SweptColumns:
+        said = out.said
+        costs, hops = on_the_wire(said.costs, said.hops)
+        return SweptColumns(costs, hops, said.seq, said.request, said.scan)
+
+    def _core_step(self, heard: Bools, msgs: SweptColumns, changed: Ints) -> SweptRound:
+        return self.nodes.step_held(SweptInbox(heard, msgs), changed)
+
+    def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: SweptRound) -> bytes:
+        ids, said = self.nodes.ids[rows], out.said.take(rows)
+        if self.signer is None:
+            return encode_swept_batch(rnd, ids, sent[rows], said)
+        tokens = [(t.seq, t.sig) for t in self._tokens(said.seq)]
+        return encode_swept_batch(rnd, ids, sent[rows], said, tokens, self.signer.sign_batch)
+
+    def _lone_payload(self, k: int, rnd: int, out: SweptRound) -> bytes:
+        msg = out.said.message(k, rnd)
+        state = swept_wire.encode(msg)
+        signer = self.signer
+        if signer is None:
+            return state
+        token = signer.token(msg.seq) if msg.seq > 0 else None
+        core = encode_core(int(self.nodes.ids[k]), state, None, self.nodes.neighbors_of(k))
+        return encode_envelope(signer.sign_core(core), token, None)
+
+    def _report_rows(self, out: SweptRound) -> ReportRows:
+        said = out.said
+        hops = np.where(np.isnan(said.costs), NONE, said.hops)
+        best, routed = best_bins(said.costs, hops)
+        rows = np.arange(len(best))
+        return ReportRows(
+            out.cls, out.gamma, out.theta_d,
+            np.where(routed, said.costs[rows, best], np.nan),
+            np.where(routed, out.next_id[rows, best], NONE),
+            np.where(routed, hops[rows, best], NONE),
+            said.seq, said.request, Bins(said.costs, out.next_id, out.next_bin, hops),
+        )  # fmt: skip
+
+    def _report_of(self, out: SweptRound, k: int, rnd: int) -> SweptReport:
+        return out.report(self.nodes, k, rnd)
+
+
+def best_bins(costs: Floats, hops: Ints) -> tuple[Ints, Bools]:
+    """Per robot, SweptReport.node_report's bin: the lowest cost, then the fewest hops, then the lowest
+    bin; and whether it has a route at all. costs (n, BINS), NaN: none."""
+    c = np.where(np.isnan(costs), np.inf, costs)
+    low = c.min(axis=1, initial=np.inf, keepdims=True)
+    tied = np.where(c == low, hops, np.iinfo(np.int64).max)
+    best: Ints = np.argmin(tied, axis=1)  # the first of the fewest hops: the lowest bin
+    routed: Bools = np.isfinite(low[:, 0])
+    return best, routed

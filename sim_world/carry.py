@@ -1,7 +1,6 @@
 """The carried object along a planned path, on ground truth: its poses, and whether it hits anything.
 
-The planner's path is a list of robots (the paper model) or of (robot, heading bin) states (the swept
-model). Either becomes object poses (x [m], y [m], theta [rad]) in the global frame, theta the
+A planner's path becomes object poses (x [m], y [m], theta [rad]) in the global frame, theta the
 object's long-axis angle, at most MAX_STEP apart and at most MAX_TURN apart in angle, and every pose's
 footprint (the length x width box centred on the pose) is checked against the true obstacles
 (obstacles, closed doors, the arena's edge) with shapely.
@@ -10,23 +9,14 @@ Keyframes are poses with theta kept unwrapped, so that a pair also says which wa
 between two the object moves linearly in x, y and theta together, and a pair with equal x, y is a
 rotation in place (keyframes_to_poses).
 
-Paper model (section 3.3): the object starts at the start robot with its long axis along the bearing
-to the next hop; arriving at an SM robot it has turned to theta_d or theta_d + pi, whichever is nearer;
-arriving at an S robot it keeps its heading. Along each link the heading turns linearly with the
-distance travelled, since the paper says where the object must be aligned but not when it turns.
-Classes and theta_d come from the world's ground truth (the same rule as the robots', reading notes 1-3).
-
-Swept model: bin k of robot i is the global heading place.headings[k] + robot i's heading (each robot
-has its own bins, agent/core/swept/moves.py heading_bins); each move goes as agent/core/swept/moves.py move_motion lays it out (option A turns in place at
-the robot it leaves, then translates; B translates, then turns at the robot it reaches), the turn the
-plan chose, the longer way round where only that arc is free.
+Each cost model lays its path out as keyframes or poses its own way (its Truth's carry: the paper's
+headings in sim_world/reference/paper.py, the swept moves in sim_world/reference/swept.py).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -35,12 +25,8 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
-from agent.core.classify import classify, theta_d
-from agent.core.swept.moves import Move, move_motion
-from agent.core.types import ObjectSpec, SafetyClass
+from agent.core.types import ObjectSpec
 from sim_world.scenario import Scenario
-from sim_world.swept_reference import State, SweptReference
-from sim_world.swept_reference import plan as swept_plan
 from sim_world.world import World
 
 Floats = npt.NDArray[np.float64]
@@ -49,8 +35,8 @@ MAX_STEP = 0.02  # [m] between consecutive poses
 MAX_TURN = 0.035  # [rad] between consecutive poses
 _DIGITS = 6  # poses in result.json to the micrometre and microradian
 # Cut a little finer than the bounds so that rounding to _DIGITS cannot push a step over them.
-_STEP = MAX_STEP - 2 * 10.0**-_DIGITS
-_TURN = MAX_TURN - 2 * 10.0**-_DIGITS
+CUT_STEP = MAX_STEP - 2 * 10.0**-_DIGITS
+CUT_TURN = MAX_TURN - 2 * 10.0**-_DIGITS
 
 
 def turn(a: float, b: float) -> float:
@@ -66,42 +52,13 @@ def keyframes_to_poses(keys: npt.ArrayLike) -> Floats:
         return np.empty((0, 3))
     d = np.diff(k, axis=0)
     n = np.maximum(
-        np.ceil(np.maximum(np.hypot(d[:, 0], d[:, 1]) / _STEP, np.abs(d[:, 2]) / _TURN)), 1
+        np.ceil(np.maximum(np.hypot(d[:, 0], d[:, 1]) / CUT_STEP, np.abs(d[:, 2]) / CUT_TURN)), 1
     ).astype(np.int64)
     n[np.all(d == 0.0, axis=1)] = 0  # a repeated keyframe adds nothing
     seg = np.repeat(np.arange(len(d)), n)
     # fraction of its segment that each pose has covered: 1/n, 2/n, ... 1
     frac = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n) + 1) / np.repeat(n, n)
     return np.concatenate([k[:1], k[seg] + frac[:, None] * d[seg]])
-
-
-def paper_keyframes(world: World, path: Sequence[int]) -> Floats:
-    """Keyframes of the paper model's motion along `path` (robot ids, start to goal): one per robot."""
-    if not path:
-        return np.empty((0, 3))
-    obj = world.scenario.obj
-    poses = world.poses()
-    xy = np.array([poses[i][:2] for i in path], dtype=float)
-    if len(path) > 1:
-        heading = math.atan2(xy[1, 1] - xy[0, 1], xy[1, 0] - xy[0, 0])
-    else:  # the start is the goal: no next hop to face, only its own class
-        heading = _aligned(world, path[0], obj) or 0.0
-    thetas = [heading]
-    for rid in path[1:]:
-        want = _aligned(world, rid, obj)
-        if want is not None:
-            heading += turn(heading, want)
-        thetas.append(heading)
-    return np.column_stack([xy, thetas])
-
-
-def _aligned(world: World, rid: int, obj: ObjectSpec) -> float | None:
-    """theta_d [rad, global] of an SM robot on ground truth; None where the object need not align."""
-    d_min, (qx, qy) = world.nearest_obstacle(rid)
-    if classify(d_min, obj) is not SafetyClass.SM:
-        return None
-    x, y, _ = world.pose(rid)
-    return theta_d(math.atan2(qy - y, qx - x))
 
 
 def footprints(poses: npt.ArrayLike, obj: ObjectSpec) -> Floats:
@@ -158,39 +115,3 @@ def carry_block(poses: Floats, obj: ObjectSpec, world: World) -> dict[str, Any]:
         "collision_free": bool(np.all(clear > 0.0)),
         "min_clearance": float(clear.min()) if len(clear) else None,
     }
-
-
-def paper_carry(world: World, path: Sequence[int]) -> dict[str, Any]:
-    """The carry block of the paper model's path (robot ids, start to goal; empty: no path)."""
-    return carry_block(keyframes_to_poses(paper_keyframes(world, path)), world.scenario.obj, world)
-
-
-def swept_poses(
-    world: World,
-    states: Sequence[State],
-    move: Callable[[State, State], Move | None],
-    heading: Callable[[State], float],
-) -> Floats:
-    """Poses of the swept model's motion along `states` ((robot, heading bin), start to goal), each move
-    as move(a, b) says it goes (option A or B, its signed turn), heading(s) being state s's global
-    heading [rad] (its robot's place.headings of the bin plus the robot's heading: SweptReference.heading)."""
-    poses = world.poses()
-    if not states:
-        return np.empty((0, 3))
-    out: list[tuple[float, float, float]] = [(*poses[states[0][0]][:2], heading(states[0]))]
-    for a, b in itertools.pairwise(states):
-        m = move(a, b)
-        if m is None:
-            raise ValueError(f"no admissible move from {a} to {b}")
-        ua, ub = poses[a[0]], poses[b[0]]
-        out += move_motion(ua[:2], ub[:2], m, heading(a), max_step=_STEP, max_turn=_TURN)[1:]
-    return np.array(out, dtype=float)
-
-
-def swept_reference_carry(world: World) -> tuple[SweptReference, list[State], dict[str, Any]]:
-    """The swept reference on the world's ground truth (noise-free scans), its path from the
-    scenario's start and that path's carry block."""
-    scn = world.scenario
-    ref = swept_plan(world, scn.obj, scn.cost, scn.goal)
-    path = ref.path(scn.start) if scn.start in ref.robots else []
-    return ref, path, carry_block(swept_poses(world, path, ref.move, ref.heading), scn.obj, world)

@@ -7,36 +7,28 @@ settled when every live robot is quiet. Observers add what they cannot take for 
 robot has reported, on its current reading, and rounds are counted per connected group of robots
 (a robot that arrived alone, or a group cut off from the rest, keeps its own round numbers).
 
-In the swept model a settled swarm has also converged only when its tree is the swept reference's
-(sim_world/swept_reference.py, on ground truth): every (robot, bin) cost equal to the reference's
-(rel 1e-6) and every next state one of the reference's argmins (swept_mismatches).
+A model that judges its tree itself (the swept one: sim_world/reference/swept.py swept_mismatches) adds
+its judge; the others are judged on result.json against their reference (sim_world/outputs.py verify).
 
 Pure functions over the reports an observer holds: no I/O, no clock.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
-from agent.core.swept.moves import BINS
 from agent.protocol.messages import QUIET_ROUNDS
-from sim_world.swept_reference import SweptReference
 
 __all__ = [
     "QUIET_ROUNDS",
     "Baseline",
-    "Bins",
     "Progress",
     "blockers",
     "converged",
     "quiet",
     "settled",
-    "swept_mismatches",
 ]
-
-COST_REL = 1e-6  # a (robot, bin) cost equals the reference's within this relative tolerance
 
 
 class Progress(Protocol):
@@ -121,40 +113,6 @@ def blockers(
             out.append(f"robot {i}: round {rep.round} < {last} + {rounds}")
         elif rep.sense_version is not None and rep.sense_version != sense_versions.get(i):
             out.append(f"robot {i}: reading version {rep.sense_version}, world {sense_versions.get(i)}")
-    return out
-
-
-class Bins(Protocol):
-    """What the swept judge reads of a robot's report (SweptReport has it)."""
-
-    @property
-    def costs(self) -> Sequence[float | None]: ...  # per own heading bin
-
-    @property
-    def next(self) -> Sequence[tuple[int, int] | None]: ...  # per own bin: (neighbour id, its bin)
-
-
-def swept_mismatches(reports: Mapping[int, Bins], ref: SweptReference) -> list[str]:
-    """Where the swept tree of `reports` differs from the reference's, per (robot, bin), for every
-    robot of the reference (the world's live ones): empty when the swarm planned what ground truth
-    says. A bin's cost must equal the reference's (both None, or within COST_REL) and its next state
-    be one of the reference's optimal ones (any of several equal ones will do)."""
-    out = []
-    for i in sorted(ref.robots):
-        rep = reports.get(i)
-        if rep is None:
-            out.append(f"robot {i}: no report")
-            continue
-        for k in range(BINS):
-            got, want = rep.costs[k], ref.cost.get((i, k))
-            if (got is None) != (want is None) or (
-                got is not None
-                and want is not None
-                and not math.isclose(got, want, rel_tol=COST_REL, abs_tol=1e-9)
-            ):
-                out.append(f"({i}, {k}): cost {got}, reference {want}")
-            elif got is not None and not ref.argmin_ok((i, k), rep.next[k], COST_REL):
-                out.append(f"({i}, {k}): next {rep.next[k]} is not optimal, reference {ref.next[(i, k)]}")
     return out
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from agent.core.classify import classify
 from agent.core.types import SafetyClass
 from sim_world.checks import Pose
-from sim_world.reference import plan
+from sim_world.reference.paper import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 

@@ -15,8 +15,8 @@ from agent.core.types import CostParams
 from sim_world.events import event_from_record
 from sim_world.fields import printable
 from sim_world.plot import draw_network, draw_transport
+from sim_world.reference.truth import Planned, truth_of
 from sim_world.result import ANIMATION_NAME, FAILED, PICTURE_NAME, write_result
-from sim_world.truth import Planned, truth_of
 from sim_world.world import World
 
 

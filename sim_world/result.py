@@ -3,7 +3,7 @@
 Agents report only what they know in their own frames (their cost model's reports); here the
 observer pairs each report with the robot's true pose, so theta_d is turned into the global frame and
 the path drawn. What a model adds (per-bin costs, a path of states, how the object is carried along
-it) is its Truth's (sim_world/truth.py).
+it) is its Truth's (sim_world/reference/truth.py).
 """
 
 from __future__ import annotations
@@ -23,8 +23,8 @@ from agent.core.geometry import mod_pi
 from agent.core.types import SafetyClass
 from agent.protocol.messages import cost_to_map
 from sim_world.graph import dijkstra
+from sim_world.reference.truth import Planned, truth_of
 from sim_world.scenario import Scenario
-from sim_world.truth import Planned, truth_of
 from sim_world.world import World
 
 RESULT_VERSION = 4  # 2: status, reason and totals; 3: carry; 4: a model's states and bins
@@ -89,7 +89,7 @@ def build_result(
     reference: Planned | None = None,
 ) -> dict[str, Any]:
     """The result of a run; status defaults to what `converged` says, reason says why it is not
-    converged (None when it is). The scenario's cost model (its Truth, sim_world/truth.py) reads the
+    converged (None when it is). The scenario's cost model (its Truth, sim_world/reference/truth.py) reads the
     reports (one of another model counts as none), follows the path and carries the object along it
     (with `reference`, the model's reference of this world, if the caller planned it already)."""
     scn: Scenario = world.scenario

@@ -63,7 +63,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: 
     from deploy.hosts.certs import issue_for_inventory
     from deploy.hosts.inventory import load_inventory
     from sim_world.generated_worlds import generated_scenario
-    from sim_world.reference import compare, plan
+    from sim_world.reference.paper import compare, plan
     from sim_world.scenario import parse_scenario
     from sim_world.world import World
 

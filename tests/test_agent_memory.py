@@ -15,7 +15,7 @@ from agent.run.agent import Agent, AgentConfig
 from agent.run.memnet import MemoryBus
 from deploy.launch.asyncmem import run_async_memory
 from sim_world.local_sensors import WorldSensors
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario
 from sim_world.world import World

@@ -11,17 +11,10 @@ import pytest
 from agent.core.geometry import delta
 from agent.core.swept.moves import HEADINGS, Move
 from deploy.launch.memory import run_memory
-from sim_world.carry import (
-    MAX_STEP,
-    MAX_TURN,
-    clearances,
-    footprints,
-    keyframes_to_poses,
-    paper_carry,
-    paper_keyframes,
-    swept_poses,
-)
+from sim_world.carry import MAX_STEP, MAX_TURN, clearances, footprints, keyframes_to_poses
 from sim_world.outputs import finish
+from sim_world.reference.paper import paper_carry, paper_keyframes
+from sim_world.reference.swept import swept_poses
 from sim_world.result import ANIMATION_NAME, clear_outputs, failed_result
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World

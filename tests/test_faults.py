@@ -34,7 +34,7 @@ from sim_world.events import (
     SetLoss,
 )
 from sim_world.generated_worlds import corner_ids, generated_scenario
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 

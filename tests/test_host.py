@@ -19,7 +19,7 @@ from deploy.hosts.certs import issue_for_inventory
 from deploy.hosts.host import HostOptions, plan_slots
 from deploy.hosts.inventory import InventoryError, load_inventory
 from deploy.launch.supervisor import free_port
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

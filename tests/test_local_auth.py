@@ -31,7 +31,7 @@ from deploy.hosts.certs import CertSpec, issue
 from deploy.hosts.security import ca_path, client_tls
 from deploy.launch import credentials
 from deploy.launch.supervisor import free_port
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 

@@ -39,7 +39,7 @@ from test_rogue import costliest_edge_out, rogue_of, strongest_lie
 
 from deploy.hosts.host import HostOptions, plan_slots
 from deploy.launch.rogue import liar_argv
-from sim_world.reference import compare
+from sim_world.reference.paper import compare
 from sim_world.scenario import parse_scenario
 
 N = 32

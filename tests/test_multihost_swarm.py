@@ -31,7 +31,7 @@ from worlds import random_scenario
 from deploy.hosts.certs import CertSpec, issue, issue_for_inventory
 from deploy.hosts.host import HostOptions, plan_slots
 from deploy.hosts.inventory import load_inventory
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 

@@ -32,7 +32,7 @@ from agent.run.packed.paper import PackedAgents
 from agent.signing.batches import BatchReader, BatchSigner
 from agent.signing.envelope import encode_core, make_token
 from agent.signing.material import Roster, SigningKey, write_signing_material
-from sim_world.reference import plan
+from sim_world.reference.paper import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.worlds import random_scenario

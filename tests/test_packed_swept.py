@@ -1,7 +1,7 @@
 """Packed processes in the swept model (agent/run/packed/loop.py PackedSwept): the swept batch on the wire
 (agent/core/paper/batch_wire.py, versions 3 and 4) and its strict decoder, the per-bin report batch
 (agent/protocol/report_batch.py, version 2), and packed processes, mixed with robots alone, planning the swept
-reference's tree (sim_world/swept_reference.py), signed and not, and again after a door closes."""
+reference's tree (sim_world/reference/swept.py), signed and not, and again after a door closes."""
 
 from __future__ import annotations
 
@@ -51,10 +51,9 @@ from agent.run.packed.paper import PackedAgents
 from agent.run.packed.swept import PackedSwept, best_bins
 from agent.signing.batches import BatchSigner
 from agent.signing.envelope import SweptEnvelope
-from sim_world.convergence import swept_mismatches
 from sim_world.generated_worlds import generated_with_path
+from sim_world.reference.swept import SweptReference, plan, swept_mismatches
 from sim_world.scenario import load_scenario
-from sim_world.swept_reference import SweptReference, plan
 from sim_world.world import World
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]

@@ -23,7 +23,7 @@ from agent.run.memnet import MemoryBus
 from agent.run.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
 from deploy.launch.asyncmem import settled
 from deploy.launch.supervisor import free_port
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import parse_scenario
 from sim_world.world import World

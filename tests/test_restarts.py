@@ -30,7 +30,7 @@ from agent.zenoh.hub import Hub
 from agent.zenoh.world_sensors import MAX_AHEAD, WorldServiceSensors
 from deploy.launch.supervisor import free_port
 from sim_world import world_client
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.service import Journal, JournalError
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]

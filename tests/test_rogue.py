@@ -29,7 +29,7 @@ from sim_world.events import (
     event_from_record,
 )
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference import Reference, plan
+from sim_world.reference.paper import Reference, plan
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
 

@@ -123,6 +123,6 @@ def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
     result = json.loads((out / "result.json").read_text())
     healed = World(scn)
     healed.remove_robot(n)
-    from sim_world.reference import compare
+    from sim_world.reference.paper import compare
 
     assert compare(result, reference(healed)) == []

@@ -1,7 +1,7 @@
 """`swarmpath run --transport memory` in the swept model: the runner, its result, its judge, --model.
 
 The swept memory runner (deploy/launch/memory_swept.py) must plan what a plain loop of SweptNodes
-plans, round by round, settle on the swept reference's tree (sim_world/swept_reference.py) for every
+plans, round by round, settle on the swept reference's tree (sim_world/reference/swept.py) for every
 (robot, bin), re-plan after a door, a removal or loss, and leave the paper model's runs as they were.
 """
 
@@ -24,13 +24,18 @@ from deploy.launch import run as run_module
 from deploy.launch.memory import run_memory
 from deploy.launch.memory_swept import SweptMemorySwarm
 from deploy.observe.view import SwarmView
-from sim_world.carry import carry_block, swept_poses, turn
-from sim_world.convergence import swept_mismatches
+from sim_world.carry import carry_block, turn
 from sim_world.events import AddRobots, CloseDoor, RemoveRobots
 from sim_world.generated_worlds import generated_with_path
+from sim_world.reference.swept import (
+    SweptReference,
+    plan,
+    robots_of,
+    swept_mismatches,
+    swept_poses,
+    truth_move,
+)
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
-from sim_world.swept_reference import SweptReference, plan
-from sim_world.swept_truth import robots_of, truth_move
 from sim_world.world import World
 
 DOOR = {"name": "left", "polygon": [[-1.85, 2.45], [-0.8, 2.45], [-0.8, 2.55], [-1.85, 2.55]]}

@@ -435,7 +435,7 @@ def test_the_fig10_environments_take_three_routes_and_the_swept_box_fits_along_i
     from dataclasses import replace
 
     from deploy.experiments.jobs import plan_once
-    from sim_world.carry import swept_reference_carry
+    from sim_world.reference.swept import swept_reference_carry
 
     scn = load_scenario(name)
     assert scn.bounds == (0, 0, 2.6, 2.6) and len(scn.robots) <= 60 and scn.cost.metric is Metric.HOPS

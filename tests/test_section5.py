@@ -18,10 +18,11 @@ import pytest
 
 import sim_world
 from deploy.launch.memory import run_memory
-from sim_world.carry import carry_block, swept_poses, swept_reference_carry
+from sim_world.carry import carry_block
 from sim_world.generated_worlds import generated_with_path
+from sim_world.reference.swept import plan as swept_plan
+from sim_world.reference.swept import swept_poses, swept_reference_carry
 from sim_world.scenario import load_scenario, parse_scenario
-from sim_world.swept_reference import plan as swept_plan
 from sim_world.world import World
 
 LEFT, RIGHT = [2, 3, 4, 5], [6, 7, 8, 9]

@@ -43,7 +43,7 @@ from agent.zenoh.config import make_config
 from deploy.launch.asyncmem import run_async_memory
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario
 from sim_world.world import World

@@ -14,9 +14,9 @@ import pytest
 
 from agent.core.swept.smoothing import smooth
 from deploy.experiments.quality import smoothed_poses, swept_world
-from sim_world.carry import clearances, swept_reference_carry
+from sim_world.carry import clearances
+from sim_world.reference.swept import State, SweptReference, swept_reference_carry
 from sim_world.scenario import load_scenario, parse_scenario, shipped_scenarios
-from sim_world.swept_reference import State, SweptReference
 from sim_world.world import World
 
 

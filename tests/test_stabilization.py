@@ -14,7 +14,7 @@ from agent.core.routes import Feasibility, Rule
 from agent.core.types import StateMessage
 from deploy.launch.memory import MemorySwarm
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World

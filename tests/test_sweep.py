@@ -16,10 +16,10 @@ from agent.core.types import CostParams, SafetyClass
 from deploy.cli import main
 from deploy.experiments.jobs import TransportUnavailable, plan_once
 from deploy.experiments.sweep import ALPHA_COLUMNS, DEGREE_COLUMNS, DEGREE_SUMMARY_COLUMNS
-from sim_world.carry import paper_carry, swept_reference_carry
 from sim_world.continuous import continuous_shortest_path
 from sim_world.random_networks import random_network, range_for_degree
-from sim_world.reference import plan
+from sim_world.reference.paper import paper_carry, plan
+from sim_world.reference.swept import swept_reference_carry
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
@@ -284,7 +284,8 @@ def test_fig8_before_and_after_the_door_closes(tmp_path):
     from shapely.geometry import LineString, Polygon
 
     from deploy.experiments.before_after import draw_before_after, panels
-    from sim_world.carry import clearances, obstacles, swept_reference_carry
+    from sim_world.carry import clearances, obstacles
+    from sim_world.reference.swept import swept_reference_carry
 
     scn = load_scenario("fig8_doors")
     upper = Polygon(next(d.polygon for d in scn.doors if d.name == "upper"))

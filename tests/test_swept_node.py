@@ -1,4 +1,4 @@
-"""SweptNode in lock step against the swept reference (sim_world/swept_reference.py), on generated and
+"""SweptNode in lock step against the swept reference (sim_world/reference/swept.py), on generated and
 shipped worlds, and the feasibility rule after the world changes."""
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
 from agent.protocol.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference import plan as paper_plan
+from sim_world.reference.paper import plan as paper_plan
+from sim_world.reference.swept import SweptReference, plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
-from sim_world.swept_reference import SweptReference, plan
 from sim_world.world import World
 
 

@@ -21,7 +21,7 @@ from agent.core.models import model_names, plan_model
 from deploy.launch.memory import run_memory
 from sim_world.generated_worlds import generated_with_path
 from sim_world.outputs import verify
-from sim_world.reference import plan
+from sim_world.reference.paper import plan
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
 

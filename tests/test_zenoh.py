@@ -29,7 +29,7 @@ from agent.zenoh.config import make_config
 from deploy.launch.layout import Machine, choose_layout, this_machine
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_scenario, generated_with_path
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

@@ -25,10 +25,9 @@ from agent.signing.signers import SweptSigner
 from deploy.launch.asyncmem import run_async_memory
 from deploy.launch.supervisor import LaunchError
 from deploy.launch.swarm import SwarmOptions, run_swarm
-from sim_world.convergence import swept_mismatches
 from sim_world.generated_worlds import generated_with_path
+from sim_world.reference.swept import SweptReference, plan, swept_mismatches
 from sim_world.scenario import load_scenario, parse_scenario
-from sim_world.swept_reference import SweptReference, plan
 from sim_world.world import World
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]

@@ -113,7 +113,7 @@ def _reconverge_one(
     name: str, events: list[dict[str, Any]], rule: Rule, max_rounds: int = 300
 ) -> dict[str, Any]:
     from deploy.launch.memory import MemorySwarm
-    from sim_world.reference import compare, plan
+    from sim_world.reference.paper import compare, plan
     from sim_world.result import build_result
 
     scn = load_scenario(name)

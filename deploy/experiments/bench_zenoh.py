@@ -26,7 +26,7 @@ from agent.protocol.messages import QUIET_ROUNDS
 from deploy.experiments.bench_memory import CLOSE_UPPER, Case, removal_case
 from sim_world.events import event_from_json
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference import compare, plan
+from sim_world.reference.paper import compare, plan
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

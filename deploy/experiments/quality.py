@@ -38,19 +38,13 @@ from shapely.geometry.base import BaseGeometry
 from agent.core.swept.moves import BINS
 from agent.core.swept.smoothing import Smoothed, smooth
 from agent.core.types import ObjectSpec
-from sim_world.carry import (
-    Floats,
-    clearances,
-    keyframes_to_poses,
-    paper_keyframes,
-    swept_poses,
-    swept_reference_carry,
-)
+from sim_world.carry import Floats, clearances, keyframes_to_poses
 from sim_world.continuous import continuous_shortest_path
-from sim_world.reference import plan as paper_plan
+from sim_world.reference.paper import paper_keyframes
+from sim_world.reference.paper import plan as paper_plan
+from sim_world.reference.swept import State, swept_poses, swept_reference_carry
 from sim_world.result import follow_path
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
-from sim_world.swept_reference import State
 from sim_world.world import World
 
 ROTATION_WEIGHT = 0.1  # [m/rad] OMPL's SE(2) metric: distance + this * |rotation|

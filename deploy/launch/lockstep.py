@@ -32,8 +32,8 @@ from agent.protocol.messages import QUIET_ROUNDS
 from agent.run.loss import MessageLoss
 from sim_world.convergence import quiet
 from sim_world.events import Event, SetLoss, snapshot_of
+from sim_world.reference.truth import Planned
 from sim_world.result import build_result
-from sim_world.truth import Planned
 from sim_world.world import World
 
 R = TypeVar("R")  # a report of the runner's cost model

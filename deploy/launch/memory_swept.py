@@ -43,10 +43,8 @@ from deploy.launch.lockstep import (
     same_state,
     state_of,
 )
-from sim_world.convergence import swept_mismatches
 from sim_world.events import Event
-from sim_world.swept_reference import plan
-from sim_world.swept_truth import follow_states, robots_of
+from sim_world.reference.swept import follow_states, plan, robots_of, swept_mismatches
 from sim_world.world import World
 
 

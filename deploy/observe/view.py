@@ -423,14 +423,14 @@ class SwarmView:
 
     def swept_mismatches(self) -> list[str]:
         """Where the swept robots' tree differs from the swept reference of the world as it stands,
-        planned from the scans the robots sensed (sim_world.convergence.swept_mismatches; a robot whose
+        planned from the scans the robots sensed (sim_world/reference/swept.py swept_mismatches; a robot whose
         report is not swept counts as missing)."""
-        from sim_world.swept_reference import plan
+        from sim_world.reference.swept import plan, swept_mismatches
 
         scn = self.scenario
         ref = plan(self.world, scn.obj, scn.cost, scn.goal, sensed=True)  # from what they sensed
         live = set(self.live())
-        return convergence.swept_mismatches(self.swept_reports(live), ref)
+        return swept_mismatches(self.swept_reports(live), ref)
 
     def swept_reports(self, among: set[int]) -> dict[int, SweptReport]:
         """The SweptReports held of the robots `among` (those whose reports are swept)."""

@@ -28,7 +28,7 @@ PAPER_PARTS = Parts(
     lone_signer="agent.signing.signers:LoneSigner",
     packed="agent.run.packed.paper:PackedAgents",
     lockstep="deploy.launch.memory:MemorySwarm",
-    truth="sim_world.paper_truth:PAPER_TRUTH",
+    truth="sim_world.reference.paper:PAPER_TRUTH",
 )
 
 

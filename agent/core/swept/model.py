@@ -29,7 +29,7 @@ class SweptModel:
         lone_signer="agent.signing.signers:SweptSigner",
         packed="agent.run.packed.swept:PackedSwept",
         lockstep="deploy.launch.memory_swept:SweptMemorySwarm",
-        truth="sim_world.swept_truth:SWEPT_TRUTH",
+        truth="sim_world.reference.swept:SWEPT_TRUTH",
     )
 
     def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> SweptNode:

@@ -1,22 +1,36 @@
-"""The centralized oracle: Dijkstra on the ground-truth graph, with the same cost model as the agents.
+"""The Truth of the models over robots (agent/core/paper/model.py EdgeModel): the centralized oracle,
+Dijkstra on the ground-truth graph with the model's own edge cost; the start's path along the robots'
+next hops; the object carried along it by the paper's headings (section 3.3).
 
-It works in global coordinates straight from the world, so it shares with the agents only the
-definitions (classification thresholds and Table 1), not the frame conversions or the distributed
+The oracle works in global coordinates straight from the world, so it shares with the agents only the
+definitions (classification thresholds and the edge cost), not the frame conversions or the distributed
 rounds it is there to check.
+
+Carrying, section 3.3: the object starts at the start robot with its long axis along the bearing to the
+next hop; arriving at an SM robot it has turned to theta_d or theta_d + pi, whichever is nearer;
+arriving at an S robot it keeps its heading. Along each link the heading turns linearly with the
+distance travelled, since the paper says where the object must be aligned but not when it turns.
+Classes and theta_d come from the world's ground truth (the same rule as the robots').
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from agent.core.classify import classify, gamma
+import numpy as np
+
+from agent.core.classify import classify, gamma, theta_d
 from agent.core.geometry import delta, mod_pi
 from agent.core.paper.model import edge_cost_of
 from agent.core.routes import TIE_RELATIVE
-from agent.core.types import CostParams, ObjectSpec, SafetyClass
+from agent.core.types import CostParams, NodeReport, ObjectSpec, SafetyClass
+from sim_world.carry import Floats, carry_block, keyframes_to_poses, turn
 from sim_world.graph import dijkstra
+from sim_world.reference.truth import Planned
+from sim_world.result import follow_path
 from sim_world.world import World
 
 
@@ -128,3 +142,65 @@ def compare(
         elif not ref.argmin_ok(i, r["next_hop"]):
             problems.append(f"robot {i}: next_hop {r['next_hop']} is not an optimal next hop")
     return problems
+
+
+class PaperTruth:
+    def plan(self, world: World, *, sensed: bool = False) -> Reference:
+        scn = world.scenario  # the robots classify from their obstacle distance, which has no noise
+        return plan(world, scn.obj, scn.cost, scn.goal)
+
+    def robot(self, report: object) -> tuple[NodeReport | None, dict[str, Any]]:
+        return (report if isinstance(report, NodeReport) else None), {}
+
+    def path(
+        self, reports: Mapping[int, Any], robots: Sequence[Mapping[str, Any]], start: int, goal: int
+    ) -> tuple[list[int], None]:
+        return follow_path({r["id"]: r["next_hop"] for r in robots}, start, goal), None
+
+    def carry(
+        self, world: World, path: Sequence[int], states: Sequence[Any] | None, reference: Planned | None
+    ) -> dict[str, Any]:
+        return paper_carry(world, path)
+
+    def problems(
+        self, result: Mapping[str, Any], world: World, reference: Planned | None
+    ) -> tuple[list[str], Reference]:
+        ref = reference if isinstance(reference, Reference) else self.plan(world)
+        return compare(dict(result), ref), ref
+
+
+PAPER_TRUTH = PaperTruth()
+
+
+def paper_keyframes(world: World, path: Sequence[int]) -> Floats:
+    """Keyframes of the paper model's motion along `path` (robot ids, start to goal): one per robot."""
+    if not path:
+        return np.empty((0, 3))
+    obj = world.scenario.obj
+    poses = world.poses()
+    xy = np.array([poses[i][:2] for i in path], dtype=float)
+    if len(path) > 1:
+        heading = math.atan2(xy[1, 1] - xy[0, 1], xy[1, 0] - xy[0, 0])
+    else:  # the start is the goal: no next hop to face, only its own class
+        heading = _aligned(world, path[0], obj) or 0.0
+    thetas = [heading]
+    for rid in path[1:]:
+        want = _aligned(world, rid, obj)
+        if want is not None:
+            heading += turn(heading, want)
+        thetas.append(heading)
+    return np.column_stack([xy, thetas])
+
+
+def _aligned(world: World, rid: int, obj: ObjectSpec) -> float | None:
+    """theta_d [rad, global] of an SM robot on ground truth; None where the object need not align."""
+    d_min, (qx, qy) = world.nearest_obstacle(rid)
+    if classify(d_min, obj) is not SafetyClass.SM:
+        return None
+    x, y, _ = world.pose(rid)
+    return theta_d(math.atan2(qy - y, qx - x))
+
+
+def paper_carry(world: World, path: Sequence[int]) -> dict[str, Any]:
+    """The carry block of the paper model's path (robot ids, start to goal; empty: no path)."""
+    return carry_block(keyframes_to_poses(paper_keyframes(world, path)), world.scenario.obj, world)

@@ -3,7 +3,7 @@
 Each event class holds everything about its kind of change: its fields, how they are read and validated
 from a scenario file (the `action` names the class), its JSON form (to_json), the world admin operations
 that make it (ops; apply runs them on a World) and its one-line description. Consumers dispatch on the
-class: the memory runner (deploy/launch/memory.py), the Zenoh firing (deploy/observe/faults.py) and
+class: the memory runner (deploy/launch/memory/paper.py), the Zenoh firing (deploy/observe/faults.py) and
 `swarmpath inject`. Adding a kind of event is one class here, plus its Zenoh firing in faults.py when it
 is not a change of the world.
 

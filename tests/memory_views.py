@@ -15,7 +15,7 @@ import numpy as np
 from agent.core.paper.batch import Messages
 from agent.core.routes import Feasibility
 from agent.core.types import StateMessage
-from deploy.launch.memory import MemorySwarm
+from deploy.launch.memory.paper import MemorySwarm
 
 
 def nodes_of(swarm: MemorySwarm) -> Mapping[int, NodeState]:

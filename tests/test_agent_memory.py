@@ -13,7 +13,7 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, ObjectSpec, SafetyClass, SensorReading, StateMessage
 from agent.run.agent import Agent, AgentConfig
 from agent.run.memnet import MemoryBus
-from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.memory.asyncmem import run_async_memory
 from sim_world.local_sensors import WorldSensors
 from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result

@@ -10,7 +10,7 @@ import pytest
 
 from agent.core.geometry import delta
 from agent.core.swept.moves import HEADINGS, Move
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.carry import MAX_STEP, MAX_TURN, clearances, footprints, keyframes_to_poses
 from sim_world.outputs import finish
 from sim_world.reference.paper import paper_carry, paper_keyframes

@@ -23,8 +23,9 @@ from agent.core.paper.wire import decode, encode
 from agent.core.routes import Feasibility, Rule
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
 from agent.run.loss import MessageLoss
-from deploy.launch import memory
-from deploy.launch.memory import MemorySwarm, Outcome, RoundStats, run_memory
+from deploy.launch.memory import paper as memory
+from deploy.launch.memory.lockstep import Outcome, RoundStats, run_memory
+from deploy.launch.memory.paper import MemorySwarm
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
 from sim_world.result import follow_path
 from sim_world.scenario import Scenario, parse_scenario

@@ -214,7 +214,7 @@ def test_a_failed_result_keeps_every_field_and_sums_up_in_one_line():
     world = World(load_scenario("fig5_simple"))
     result = failed_result(world, "agents-3 exited with status 1 before it was ready", transport="zenoh")
     ok = World(load_scenario("fig5_simple"))
-    from deploy.launch.memory import run_memory
+    from deploy.launch.memory.lockstep import run_memory
 
     converged = run_memory(ok, ok.scenario.mission).result(ok)
     assert set(result) == set(converged)

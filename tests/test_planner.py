@@ -15,7 +15,7 @@ from worlds import random_scenario
 
 from agent.core.geometry import delta
 from agent.core.types import CostParams, Metric
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.reference.paper import compare, plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World

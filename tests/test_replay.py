@@ -21,7 +21,7 @@ from agent.protocol.messages import decode_batch, decode_report, encode_mission,
 from agent.run.agent import Agent
 from agent.run.memnet import MemoryBus
 from agent.run.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log
-from deploy.launch.asyncmem import settled
+from deploy.launch.memory.asyncmem import settled
 from deploy.launch.supervisor import free_port
 from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result

@@ -22,7 +22,7 @@ from agent.protocol.report_batch import (
     decode_report_batch,
     is_report_batch,
 )
-from deploy.launch.memory import MemorySwarm
+from deploy.launch.memory.paper import MemorySwarm
 from deploy.observe.view import PackedReport, SwarmView, watch
 from sim_world.events import CloseDoor, RemoveRobots
 from sim_world.scenario import Scenario, load_scenario

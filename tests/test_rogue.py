@@ -16,7 +16,8 @@ import pytest
 from worlds import random_scenario
 
 from agent.core.routes import Rule
-from deploy.launch.memory import MemorySwarm, run_memory
+from deploy.launch.memory.lockstep import run_memory
+from deploy.launch.memory.paper import MemorySwarm
 from sim_world.events import (
     CloseDoor,
     Event,

@@ -1,6 +1,6 @@
 """`swarmpath run --transport memory` in the swept model: the runner, its result, its judge, --model.
 
-The swept memory runner (deploy/launch/memory_swept.py) must plan what a plain loop of SweptNodes
+The swept memory runner (deploy/launch/memory/swept.py) must plan what a plain loop of SweptNodes
 plans, round by round, settle on the swept reference's tree (sim_world/reference/swept.py) for every
 (robot, bin), re-plan after a door, a removal or loss, and leave the paper model's runs as they were.
 """
@@ -21,8 +21,8 @@ from agent.core.swept.node import SweptReport
 from agent.protocol.messages import Stats, encode_report
 from deploy.cli import build_parser
 from deploy.launch import run as run_module
-from deploy.launch.memory import run_memory
-from deploy.launch.memory_swept import SweptMemorySwarm
+from deploy.launch.memory.lockstep import run_memory
+from deploy.launch.memory.swept import SweptMemorySwarm
 from deploy.observe.view import SwarmView
 from sim_world.carry import carry_block, turn
 from sim_world.events import AddRobots, CloseDoor, RemoveRobots

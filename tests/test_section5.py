@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 import sim_world
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.carry import carry_block
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference.swept import plan as swept_plan

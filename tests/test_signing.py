@@ -40,7 +40,7 @@ from agent.signing.material import Roster, SigningKey, verify, write_signing_mat
 from agent.signing.signers import LoneSigner, Signing
 from agent.signing.verifier import Verifier
 from agent.zenoh.config import make_config
-from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.memory.asyncmem import run_async_memory
 from deploy.launch.supervisor import free_port
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference.paper import compare, plan

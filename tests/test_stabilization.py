@@ -12,7 +12,7 @@ from worlds import random_scenario
 
 from agent.core.routes import Feasibility, Rule
 from agent.core.types import StateMessage
-from deploy.launch.memory import MemorySwarm
+from deploy.launch.memory.paper import MemorySwarm
 from sim_world.events import AddRobots, CloseDoor, Event, OpenDoor, RemoveRobots, SetLoss
 from sim_world.reference.paper import compare, plan
 from sim_world.result import build_result
@@ -146,7 +146,7 @@ def test_corrupted_state_washes_out(seed):
 def test_idle_rounds_up_to_an_events_round_are_counted_not_run_and_match_stepping():
     import time
 
-    from deploy.launch.memory import run_memory
+    from deploy.launch.memory.lockstep import run_memory
 
     scn = load_scenario("fig8_doors")
     stepped, jumped = MemorySwarm(World(scn), scn.mission), MemorySwarm(World(scn), scn.mission)

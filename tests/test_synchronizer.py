@@ -12,7 +12,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import ROUND_BITS
-from deploy.launch.memory import MemorySwarm
+from deploy.launch.memory.paper import MemorySwarm
 from sim_world.scenario import load_scenario
 from sim_world.world import World
 

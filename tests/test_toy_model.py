@@ -18,7 +18,7 @@ import pytest
 import toy_model
 
 from agent.core.models import model_names, plan_model
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.generated_worlds import generated_with_path
 from sim_world.outputs import verify
 from sim_world.reference.paper import plan

@@ -12,7 +12,7 @@ import pytest
 from aiohttp.test_utils import TestClient, TestServer
 
 from agent.protocol.messages import QUIET_ROUNDS, Report, Stats
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from deploy.observe.timeline import TIMELINE_NAME, Timeline, Tracker, read_timeline
 from deploy.observe.view import SwarmView
 from deploy.web.live import LiveSwarm

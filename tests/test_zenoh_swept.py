@@ -22,7 +22,7 @@ from agent.run.liar import Liar
 from agent.run.memnet import MemoryBus
 from agent.signing.material import Roster, SigningKey, write_signing_material
 from agent.signing.signers import SweptSigner
-from deploy.launch.asyncmem import run_async_memory
+from deploy.launch.memory.asyncmem import run_async_memory
 from deploy.launch.supervisor import LaunchError
 from deploy.launch.swarm import SwarmOptions, run_swarm
 from sim_world.generated_worlds import generated_with_path

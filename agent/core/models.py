@@ -39,7 +39,7 @@ class Parts:
 
     lone_signer: str  # agent: the signer of a robot alone in its process (signed mode)
     packed: str  # agent: the packed process's robots (a subclass of agent/run/packed/loop.py _Packed)
-    lockstep: str  # deploy: the in-memory lock-step runner (a deploy/launch/lockstep.py LockStep)
+    lockstep: str  # deploy: the in-memory lock-step runner (a deploy/launch/memory/lockstep.py LockStep)
     truth: str  # sim_world: the reference planner, the judge and the model's part of result.json
 
 

@@ -5,7 +5,7 @@ its own: cost `claim_cost` through its cheapest neighbour (hops and seq of that 
 advertisement, which it carries as its proof), and, in its cycle of rounds, a seq it has no token for
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
 key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
-cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory.py) models the same
+cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory/paper.py) models the same
 cycle (agent/core/paper/adversary.py).
 """
 

@@ -34,7 +34,7 @@ from deploy.experiments.sweep_plot import (
     robot_handles,
     save_with_legend,
 )
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.carry import clearances, footprints, obstacles
 from sim_world.events import DoorEvent
 from sim_world.plot import HIT_COLOUR, OBJECT_COLOUR

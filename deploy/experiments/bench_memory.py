@@ -24,7 +24,7 @@ Case = tuple[str, str, list[dict[str, Any]]]  # label, scenario, events fired to
 
 def one_memory(n: int, model: str = "paper") -> dict[str, Any]:
     """One size in this interpreter, so that the peak memory is its own."""
-    from deploy.launch.memory import run_memory
+    from deploy.launch.memory.lockstep import run_memory
 
     t0 = time.perf_counter()
     data = generated_scenario(n)
@@ -112,7 +112,7 @@ def reconvergence_cases() -> list[Case]:
 def _reconverge_one(
     name: str, events: list[dict[str, Any]], rule: Rule, max_rounds: int = 300
 ) -> dict[str, Any]:
-    from deploy.launch.memory import MemorySwarm
+    from deploy.launch.memory.paper import MemorySwarm
     from sim_world.reference.paper import compare, plan
     from sim_world.result import build_result
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from agent.core.types import SafetyClass
-from deploy.launch.memory import run_memory
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.random_networks import mean_degree, random_network, range_for_degree
 from sim_world.scenario import Scenario
 from sim_world.world import World

@@ -20,7 +20,7 @@ from typing import Any
 
 from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
-from deploy.launch.memory import Outcome, run_memory
+from deploy.launch.memory.lockstep import Outcome, run_memory
 from sim_world.events import event_from_record, has_rogues
 from sim_world.outputs import finish, summary, verify
 from sim_world.result import FAILED, clear_outputs, failed_result, write_result

@@ -1,4 +1,4 @@
-"""The liar's moves (agent/run/liar.py over Zenoh, deploy/launch/memory.py in memory), pure.
+"""The liar's moves (agent/run/liar.py over Zenoh, deploy/launch/memory/paper.py in memory), pure.
 
 What a rogue robot sends in each of its rounds, and why a receiver refuses each move that is not a
 claim, whole (a claim goes through the claim rule of agent/core/paper/evidence.py): a seq > 0 needs the

@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not wit
 PAPER_PARTS = Parts(
     lone_signer="agent.signing.signers:LoneSigner",
     packed="agent.run.packed.paper:PackedAgents",
-    lockstep="deploy.launch.memory:MemorySwarm",
+    lockstep="deploy.launch.memory.paper:MemorySwarm",
     truth="sim_world.reference.paper:PAPER_TRUTH",
 )
 

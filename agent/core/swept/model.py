@@ -28,7 +28,7 @@ class SweptModel:
     parts = Parts(
         lone_signer="agent.signing.signers:SweptSigner",
         packed="agent.run.packed.swept:PackedSwept",
-        lockstep="deploy.launch.memory_swept:SweptMemorySwarm",
+        lockstep="deploy.launch.memory.swept:SweptMemorySwarm",
         truth="sim_world.reference.swept:SWEPT_TRUTH",
     )
 

@@ -1,6 +1,6 @@
 """The asyncio agents of a whole swarm in one event loop over the in-memory bus (tests, profiling).
 
-Unlike deploy/launch/memory.py (lock-step rounds, the reference model), every robot here is the real Agent
+Unlike deploy/launch/memory/paper.py (lock-step rounds, the reference model), every robot here is the real Agent
 with its alpha-synchronizer, exactly as in an agent process, only the transport is in memory.
 """
 

@@ -1,6 +1,6 @@
 """What the two in-memory runners share: lock-step rounds over a batch core, settling, events, the outcome.
 
-A runner (deploy/launch/memory.py MemorySwarm for the paper model, deploy/launch/memory_swept.py
+A runner (deploy/launch/memory/paper.py MemorySwarm for the paper model, deploy/launch/memory/swept.py
 SweptMemorySwarm for the swept one) is a LockStep: it knows its batch core and its bus, that is how to
 follow a change of the world (`_sense`), run one round (`_round`, which also says whether the next
 round would repeat it), start holding per-receiver messages when loss begins (`hold`), and read its
@@ -25,13 +25,13 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 import numpy as np
 
 from agent.core.columns import Bools, Ints
-from agent.core.models import model_of
+from agent.core.models import model_of, model_part, rogue_refusal
 from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
 from agent.protocol.messages import QUIET_ROUNDS
 from agent.run.loss import MessageLoss
 from sim_world.convergence import quiet
-from sim_world.events import Event, SetLoss, snapshot_of
+from sim_world.events import Event, SetLoss, has_rogues, snapshot_of
 from sim_world.reference.truth import Planned
 from sim_world.result import build_result
 from sim_world.world import World
@@ -334,3 +334,24 @@ def outcome(
         events=records,
         refused=refused if refused is not None else Counter(),
     )
+
+
+def run_memory(
+    world: World,
+    mission: Mission,
+    *,
+    events: tuple[Event, ...] = (),
+    rule: Rule = Rule.FEASIBLE,
+    max_rounds: int | None = None,
+    on_round: Callable[[RoundStats], None] | None = None,
+) -> Outcome:
+    """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
+    The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
+    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way."""
+    model = model_of(mission)
+    refusal = rogue_refusal(model) if has_rogues(events) else None
+    if refusal is not None:
+        raise ValueError(refusal)
+    t0 = time.perf_counter()
+    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
+    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))

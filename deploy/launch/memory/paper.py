@@ -23,40 +23,32 @@ claim reaches its receivers with no cost.
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from math import isnan
-from typing import Any
 
 import numpy as np
 
 from agent.core.columns import NONE, Bools, Inbox, Ints
-from agent.core.models import model_of, model_part, rogue_refusal
+from agent.core.models import model_of
 from agent.core.paper.adversary import REFUSED_AS, Move, move
 from agent.core.paper.batch import BatchNodes, Messages, Round
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
 from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.routes import Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
-from deploy.launch.lockstep import (
+from deploy.launch.memory.lockstep import (
     PAIR_SPAN,
     LockStep,
-    Outcome,
     RoundStats,
-    drive,
     lookup,
-    outcome,
     relaid,
     resync,
     same_state,
     state_of,
 )
-from sim_world.events import Event, Rogue, RogueStop, has_rogues
+from sim_world.events import Event, Rogue, RogueStop
 from sim_world.result import follow_path
 from sim_world.world import World
-
-__all__ = ["MemorySwarm", "Outcome", "RoundStats", "run_memory"]
 
 
 def _wire_sizes() -> Ints:
@@ -412,24 +404,3 @@ class MemorySwarm(LockStep[NodeReport]):
             return [], None
         cost = float(out.said.cost[ids.index(scn.start)])
         return path, None if isnan(cost) else cost  # None: the start is the goal, and U
-
-
-def run_memory(
-    world: World,
-    mission: Mission,
-    *,
-    events: tuple[Event, ...] = (),
-    rule: Rule = Rule.FEASIBLE,
-    max_rounds: int | None = None,
-    on_round: Callable[[RoundStats], None] | None = None,
-) -> Outcome:
-    """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
-    The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
-    over robots, deploy/launch/memory_swept.py for the swept one), which judges the outcome its way."""
-    model = model_of(mission)
-    refusal = rogue_refusal(model) if has_rogues(events) else None
-    if refusal is not None:
-        raise ValueError(refusal)
-    t0 = time.perf_counter()
-    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
-    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))

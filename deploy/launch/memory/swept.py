@@ -1,9 +1,9 @@
 """The in-memory runner of the swept model: every robot's swept node in lock-step rounds over a bus.
 
-The paper runner's synchronous model (deploy/launch/memory.py) for the swept planner: all robots of
+The paper runner's synchronous model (deploy/launch/memory/paper.py) for the swept planner: all robots of
 the world step together as one BatchSwept (agent/core/swept/batch.py), which computes what one
 SweptNode per robot would. The rounds, the settling, the events and the outcome are the paper
-runner's (deploy/launch/lockstep.py); the bus here carries swept columns. Each message is counted
+runner's (deploy/launch/memory/lockstep.py); the bus here carries swept columns. Each message is counted
 with its encoded size on the wire (agent/core/swept/wire.py), computed for every round that runs;
 the idle rounds that advance_to counts rather than runs take the size of the round that went idle
 (the wire's round counter can change a message's size by a byte or two every 128 rounds).
@@ -32,7 +32,7 @@ from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRo
 from agent.core.swept.node import SweptReport
 from agent.core.swept.wire import encode
 from agent.core.types import Mission, SensorReading
-from deploy.launch.lockstep import (
+from deploy.launch.memory.lockstep import (
     PAIR_SPAN,
     LockStep,
     Outcome,

@@ -22,9 +22,9 @@ import numpy as np
 import zenoh
 
 from agent.core.batch_frame import BatchError
-from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import decode_batch as decode_state_batch
 from agent.core.paper.batch_wire import encode_batch as encode_state_batch
+from agent.core.paper.columns import Messages
 from agent.core.paper.wire import decode, encode
 from agent.core.types import StateMessage
 from agent.core.wire import WireError, is_state_batch

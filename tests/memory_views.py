@@ -12,7 +12,7 @@ from collections.abc import Iterator, Mapping, MutableMapping
 
 import numpy as np
 
-from agent.core.paper.batch import Messages
+from agent.core.paper.columns import Messages
 from agent.core.routes import Feasibility
 from agent.core.types import StateMessage
 from deploy.launch.memory.paper import MemorySwarm

@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from agent.core.columns import Inbox
-from agent.core.paper.batch import BatchNodes, Messages, Round, inbox_of
+from agent.core.paper.batch import BatchNodes, inbox_of
+from agent.core.paper.columns import Messages, Round
 from agent.core.paper.node import BellmanFordNode
 from agent.core.routes import Feasibility, Rule
 from agent.core.types import (

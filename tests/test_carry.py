@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from agent.core.geometry import delta
-from agent.core.swept.moves import HEADINGS, Move
+from agent.core.swept.moves import Move
+from agent.core.swept.place import HEADINGS
 from deploy.launch.memory.lockstep import run_memory
 from sim_world.carry import MAX_STEP, MAX_TURN, clearances, footprints, keyframes_to_poses
 from sim_world.outputs import finish

@@ -27,27 +27,24 @@ from agent.core.limits import (
     MAX_PATH_COST,
     MAX_ROBOTS,
 )
-from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import decode_batch, encode_batch
+from agent.core.paper.columns import Messages
 from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import decode, encode
 from agent.core.swept import wire as swept_wire
-from agent.core.swept.moves import BINS, wire_scan
 from agent.core.swept.node import SweptMessage, SweptReport
+from agent.core.swept.place import BINS, wire_scan
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
 from agent.core.wire import BATCH_TAG, WireError
 from agent.protocol.messages import (
-    SWEPT_REPORT_VERSION,
     MessageError,
-    Stats,
     decode_mission,
     decode_reading,
-    decode_report,
     encode_mission,
     encode_reading,
-    encode_report,
     pack,
 )
+from agent.protocol.reports import SWEPT_REPORT_VERSION, Stats, decode_report, encode_report
 from sim_world.scenario import load_scenario, shipped_scenarios
 from sim_world.world import World
 

@@ -353,7 +353,7 @@ async def test_a_rogue_event_settles_only_once_the_liar_stands_in_for_its_robot(
     assert await runner.fire_next(hub, Keys("fake"), view, 0.0) == []  # type: ignore[arg-type]
     assert (Keys("fake").control(5), msgpack.packb({"kill": True})) in hub.sent
     from agent.core.types import NodeReport, SafetyClass
-    from agent.protocol.messages import Stats, encode_report
+    from agent.protocol.reports import Stats, encode_report
 
     node = NodeReport(5, 4, SafetyClass.S, 1.0, None, 2.0, 16, 2, (4, 6))
     liar = encode_report(node, changed=4, sense_version=None, stats=Stats(4, *[0] * 11, None, None))

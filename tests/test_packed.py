@@ -19,8 +19,8 @@ import pytest
 from processes import assert_gone, logged_pids
 
 from agent.core.batch_frame import BatchError
-from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import Evidence, decode_batch, encode_batch
+from agent.core.paper.columns import Messages
 from agent.core.paper.wire import encode
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission, SafetyClass, SensorReading, StateMessage

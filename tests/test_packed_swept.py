@@ -26,10 +26,9 @@ from test_zenoh_swept import PATIENT, swept_generated
 from test_zenoh_swept import _bins as result_bins
 
 from agent.core.batch_frame import BatchError
-from agent.core.paper.batch import Messages
 from agent.core.paper.batch_wire import decode_batch, encode_batch
+from agent.core.paper.columns import Messages
 from agent.core.swept import wire as swept_wire
-from agent.core.swept.batch import SweptColumns
 from agent.core.swept.batch_wire import (
     MAX_WIRE_HOPS,
     decode_swept_batch,
@@ -37,14 +36,15 @@ from agent.core.swept.batch_wire import (
     is_swept_batch,
     on_the_wire,
 )
-from agent.core.swept.moves import BINS
+from agent.core.swept.columns import SweptColumns
 from agent.core.swept.node import SweptMessage, SweptReport
+from agent.core.swept.place import BINS
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch
 from agent.protocol.keys import id_spans
-from agent.protocol.messages import Stats
 from agent.protocol.report_batch import Bins, ReportBatcher, decode_report_batch, swept_reports
+from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, UnfitMission
 from agent.run.packed.loop import packed_kind
 from agent.run.packed.paper import PackedAgents

@@ -17,7 +17,8 @@ from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
 from agent.protocol.keys import Keys, batch_range, robot_id
-from agent.protocol.messages import decode_batch, decode_report, encode_mission, encode_reading
+from agent.protocol.messages import decode_batch, encode_mission, encode_reading
+from agent.protocol.reports import decode_report
 from agent.run.agent import Agent
 from agent.run.memnet import MemoryBus
 from agent.run.replay import FORMAT, ReplaySensors, SensorLogError, load_sensor_log

@@ -14,7 +14,7 @@ from test_reports import FakeHub
 
 from agent.core.types import NodeReport, SafetyClass
 from agent.protocol.keys import Keys
-from agent.protocol.messages import MessageError, Stats, encode_report
+from agent.protocol.messages import MessageError
 from agent.protocol.report_batch import (
     CLASS_CODES,
     ReportBatch,
@@ -22,6 +22,7 @@ from agent.protocol.report_batch import (
     decode_report_batch,
     is_report_batch,
 )
+from agent.protocol.reports import Stats, encode_report
 from deploy.launch.memory.paper import MemorySwarm
 from deploy.observe.view import PackedReport, SwarmView, watch
 from sim_world.events import CloseDoor, RemoveRobots

@@ -12,14 +12,8 @@ from hypothesis import strategies as st
 
 from agent.core.types import NodeReport, SafetyClass
 from agent.protocol.keys import Keys
-from agent.protocol.messages import (
-    NODE_PART,
-    REPORT_VERSION,
-    MessageError,
-    Stats,
-    decode_report,
-    encode_report,
-)
+from agent.protocol.messages import MessageError
+from agent.protocol.reports import NODE_PART, REPORT_VERSION, Stats, decode_report, encode_report
 from agent.run.agent import Agent, AgentConfig
 from agent.run.memnet import MemoryBus
 from deploy.observe.view import SwarmView

@@ -18,7 +18,7 @@ from test_section5 import LEFT, RIGHT, fig11a_like
 from test_swept_node import Swarm
 
 from agent.core.swept.node import SweptReport
-from agent.protocol.messages import Stats, encode_report
+from agent.protocol.reports import Stats, encode_report
 from deploy.cli import build_parser
 from deploy.launch import run as run_module
 from deploy.launch.memory.lockstep import run_memory

@@ -24,7 +24,7 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import SafetyClass, StateMessage
 from agent.core.wire import WireError
 from agent.protocol.keys import Keys, robot_id
-from agent.protocol.messages import Report, decode_report
+from agent.protocol.reports import Report, decode_report
 from agent.run.agent import AgentConfig
 from agent.signing.envelope import (
     Envelope,

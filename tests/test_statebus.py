@@ -131,7 +131,8 @@ def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():
 
 
 def test_a_process_reports_its_bad_batches_by_reason_through_one_robot():
-    from agent.protocol.messages import NodeReport, SafetyClass, encode_report
+    from agent.core.types import NodeReport, SafetyClass
+    from agent.protocol.reports import encode_report
     from agent.run.agent import Agent
     from agent.zenoh.transport import ZenohTransport
     from deploy.observe.view import SwarmView
@@ -221,8 +222,8 @@ def _signed_bus(tmp_path):
 def _signed_batch(packed, sign=None, version=2) -> bytes:
     import numpy as np
 
-    from agent.core.paper.batch import Messages
     from agent.core.paper.batch_wire import Evidence, encode_batch
+    from agent.core.paper.columns import Messages
     from agent.core.paper.wire import encode
     from agent.core.types import SafetyClass, StateMessage
     from agent.signing.batches import batch_signer

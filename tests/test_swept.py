@@ -14,23 +14,19 @@ from shapely.geometry import MultiPoint, Point, box
 
 from agent.core.fields import FieldError
 from agent.core.geometry import mod_pi
-from agent.core.swept.moves import (
+from agent.core.swept.moves import Move, Moves, move_costs, move_motion, moves
+from agent.core.swept.place import (
     BINS,
     BLIND,
     HEADINGS,
     SCREW_STEP,
     Box,
-    Move,
-    Moves,
     Place,
     blocked_headings,
     fits,
     heading_bins,
     locate,
-    move_costs,
-    move_motion,
     moved_points,
-    moves,
     place,
     point_blocks,
     rotation,

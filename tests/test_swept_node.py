@@ -11,8 +11,8 @@ from typing import Any
 import pytest
 
 from agent.core.paper.node import BellmanFordNode
-from agent.core.swept.moves import BINS
 from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
+from agent.core.swept.place import BINS
 from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
 from agent.protocol.messages import cost_to_map
 from sim_world.generated_worlds import generated_with_path

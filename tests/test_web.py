@@ -11,7 +11,8 @@ from typing import Any
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
 
-from agent.protocol.messages import QUIET_ROUNDS, Report, Stats
+from agent.protocol.messages import QUIET_ROUNDS
+from agent.protocol.reports import Report, Stats
 from deploy.launch.memory.lockstep import run_memory
 from deploy.observe.timeline import TIMELINE_NAME, Timeline, Tracker, read_timeline
 from deploy.observe.view import SwarmView

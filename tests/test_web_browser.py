@@ -148,7 +148,8 @@ def _big_timeline(folder: Path, n: int) -> int:
     from collections import deque
 
     from agent.core.types import NodeReport, SafetyClass
-    from agent.protocol.messages import QUIET_ROUNDS, Report, Stats
+    from agent.protocol.messages import QUIET_ROUNDS
+    from agent.protocol.reports import Report, Stats
     from deploy.observe.timeline import Timeline
     from deploy.observe.view import SwarmView
     from sim_world.generated_worlds import generated_with_path

@@ -23,7 +23,7 @@ from processes import logged_pids as _logged_pids
 from processes import wait_until
 
 from agent.protocol.keys import Keys, robot_id
-from agent.protocol.messages import Report, decode_report
+from agent.protocol.reports import Report, decode_report
 from agent.run.process import AgentOptions, agent_options, build_parser
 from agent.zenoh.config import make_config
 from deploy.launch.layout import Machine, choose_layout, this_machine

@@ -12,7 +12,8 @@ import numpy as np
 
 from agent.core.columns import U_CODE, Bools, Floats
 from agent.core.models import register
-from agent.core.paper.batch import Frame, Messages
+from agent.core.paper.batch import Frame
+from agent.core.paper.columns import Messages
 from agent.core.paper.model import EdgeModel
 from agent.core.types import CostParams, SafetyClass
 

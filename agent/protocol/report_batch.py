@@ -29,10 +29,11 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.core.columns import same_floats
-from agent.core.swept.moves import BINS
 from agent.core.swept.node import SweptReport
+from agent.core.swept.place import BINS
 from agent.core.types import SafetyClass
-from agent.protocol.messages import QUIET_ROUNDS, MessageError, Stats, decode_stats
+from agent.protocol.messages import QUIET_ROUNDS, MessageError
+from agent.protocol.reports import Stats, decode_stats
 
 REPORT_BATCH_VERSION, SWEPT_REPORT_BATCH_VERSION = 1, 2
 CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value

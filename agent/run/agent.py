@@ -25,7 +25,8 @@ from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
 from agent.interfaces import Sensors, Transport
-from agent.protocol.messages import NODE_PART, QUIET_ROUNDS, ChangeRound, Stats, encode_report
+from agent.protocol.messages import QUIET_ROUNDS
+from agent.protocol.reports import NODE_PART, ChangeRound, Stats, encode_report
 from agent.run.loss import MessageLoss
 
 if TYPE_CHECKING:  # agent.signing.material brings cryptography, which an unsigned robot never loads

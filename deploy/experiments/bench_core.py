@@ -144,7 +144,7 @@ def bench_reports(k: int) -> None:
     """Per-report CPU on both ends: the agent's statistics and encoding, the monitor's decoding
     (SwarmView.on_report's share), full and short form. Each case in turn, many times over, best of
     each: the machine is shared, and interleaving keeps the ratios fair."""
-    from agent.protocol.messages import decode_report, encode_report
+    from agent.protocol.reports import decode_report, encode_report
     from agent.run.agent import Agent
     from agent.run.memnet import MemoryBus
 

@@ -35,7 +35,7 @@ import numpy as np
 import shapely
 from shapely.geometry.base import BaseGeometry
 
-from agent.core.swept.moves import BINS
+from agent.core.swept.place import BINS
 from agent.core.swept.smoothing import Smoothed, smooth
 from agent.core.types import ObjectSpec
 from sim_world.carry import Floats, clearances, keyframes_to_poses

@@ -19,7 +19,7 @@ import numpy as np
 from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport, SafetyClass
 from agent.protocol.keys import Keys, batch_range, robot_id
-from agent.protocol.messages import QUIET_ROUNDS, MessageError, Report, Stats, decode_batch, decode_report
+from agent.protocol.messages import QUIET_ROUNDS, MessageError, decode_batch
 from agent.protocol.report_batch import (
     CLASS_CODES,
     ReportBatch,
@@ -27,6 +27,7 @@ from agent.protocol.report_batch import (
     is_report_batch,
     swept_reports,
 )
+from agent.protocol.reports import Report, Stats, decode_report
 from agent.zenoh.hub import Hub
 from sim_world import convergence
 from sim_world.graph import connected_components

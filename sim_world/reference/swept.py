@@ -26,15 +26,13 @@ import numpy as np
 from agent.core.classify import gamma
 from agent.core.geometry import mod_pi
 from agent.core.routes import TIE_RELATIVE
-from agent.core.swept.moves import (
+from agent.core.swept.moves import Move, Moves, move_motion, moves
+from agent.core.swept.node import SweptReport
+from agent.core.swept.place import (
     BINS,
     Box,
-    Move,
-    Moves,
     Place,
-    move_motion,
     moved_points,
-    moves,
     place,
     scan_margin,
     scan_points,
@@ -42,7 +40,6 @@ from agent.core.swept.moves import (
     swept_theta_d,
     wire_scan,
 )
-from agent.core.swept.node import SweptReport
 from agent.core.types import CostParams, NodeReport, ObjectSpec, SafetyClass
 from sim_world.carry import CUT_STEP, CUT_TURN, Floats, carry_block, turn
 from sim_world.graph import dijkstra

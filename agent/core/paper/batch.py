@@ -19,7 +19,7 @@ given per edge (`Inbox`): the message robot k holds from that neighbour, or none
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,133 +27,28 @@ import numpy as np
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.columns import (
     CLASS_CODE,
-    CODE_CLASS,
     NONE,
     S_CODE,
     SM_CODE,
     U_CODE,
     Bools,
     Codes,
-    Columns,
     Floats,
     Hosted,
     Inbox,
     Ints,
     by_sender,
     edges_from,
-    same_floats,
     segment_min,
     sub_edges,
 )
+from agent.core.paper.columns import Messages, Round
 from agent.core.paper.cost import ANGLE_NOISE
 from agent.core.routes import TIE_RELATIVE, Rule
-from agent.core.types import CostParams, Metric, Mission, NodeReport, SafetyClass, StateMessage
+from agent.core.types import CostParams, Metric, Mission, SafetyClass, StateMessage
 
 _ID_SPAN = np.int64(1) << 32  # (hops, id) as one int64 key: ids are below 2**32
 _HALF_PI = math.pi / 2.0
-
-
-@dataclass
-class Messages(Columns):
-    """StateMessages without their round, as columns: what robots say (a batch's rows) or what a
-    robot holds from each neighbour (an inbox's rows, with `heard`)."""
-
-    columns = ("cls", "cost", "theta", "hops", "seq", "request")
-
-    cls: Codes  # S_CODE / SM_CODE / U_CODE
-    cost: Floats  # NaN: no cost
-    theta: Floats  # [rad] in the sender's frame; NaN unless SM
-    hops: Ints
-    seq: Ints
-    request: Bools
-
-    @classmethod
-    def empty(cls, n: int) -> Messages:
-        return cls(
-            np.full(n, U_CODE, np.int8),
-            np.full(n, np.nan),
-            np.full(n, np.nan),
-            np.zeros(n, np.int64),
-            np.zeros(n, np.int64),
-            np.zeros(n, bool),
-        )
-
-    @classmethod
-    def of(cls, msgs: Sequence[StateMessage | None]) -> tuple[Messages, Bools]:
-        """Columns of these messages (None: a row with nothing heard), and which rows hold one."""
-        out = cls.empty(len(msgs))
-        heard = np.zeros(len(msgs), bool)
-        for k, m in enumerate(msgs):
-            if m is None:
-                continue
-            heard[k] = True
-            out.cls[k] = CLASS_CODE[m.cls]
-            out.cost[k] = np.nan if m.cost is None else m.cost
-            out.theta[k] = np.nan if m.theta_d is None else m.theta_d
-            out.hops[k], out.seq[k], out.request[k] = m.hops, m.seq, m.request
-        return out, heard
-
-    def differs(self, other: Messages) -> Bools:
-        """Per row: is it another message than `other`'s row (NaN, for None, equal to NaN)?"""
-        out: Bools = (
-            (self.cls != other.cls)
-            | ~same_floats(self.cost, other.cost)
-            | ~same_floats(self.theta, other.theta)
-            | (self.hops != other.hops)
-            | (self.seq != other.seq)
-            | (self.request != other.request)
-        )
-        return out
-
-    def message(self, k: int, round_no: int) -> StateMessage:
-        cost, theta = float(self.cost[k]), float(self.theta[k])
-        return StateMessage(
-            round_no,
-            CODE_CLASS[self.cls[k]],
-            None if math.isnan(cost) else cost,
-            None if math.isnan(theta) else theta,
-            int(self.hops[k]),
-            int(self.seq[k]),
-            bool(self.request[k]),
-        )
-
-
-@dataclass
-class Round:
-    """What a round gives for every robot (by position): its reports' fields and its message."""
-
-    said: Messages  # the StateMessage fields after the round (hops 0 without a route)
-    gamma: Floats
-    next_hop: Ints  # NONE: no route (or the goal)
-    hops: Ints  # NONE: no route
-
-    def copy(self) -> Round:
-        return Round(self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
-
-    def merged(self, rows: Ints, sub: Round) -> Round:
-        """This round with the robots at positions `rows` replaced by `sub`'s."""
-        out = self.copy()
-        out.said.put(rows, sub.said)
-        out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
-        return out
-
-    def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:
-        """Robot k's NodeReport, as BellmanFordNode.step would give it."""
-        m = self.said.message(k, round_no)
-        hops, nxt = int(self.hops[k]), int(self.next_hop[k])
-        return NodeReport(
-            int(nodes.ids[k]),
-            round_no,
-            m.cls,
-            float(self.gamma[k]),
-            m.theta_d,
-            m.cost,
-            None if nxt == NONE else nxt,
-            None if hops == NONE else hops,
-            nodes.neighbors_of(k),
-            m.seq,
-            m.request,
-        )
 
 
 class BatchNodes(Hosted):

@@ -48,7 +48,7 @@ from agent.core.batch_frame import (
 )
 from agent.core.columns import SM_CODE, U_CODE, Bools, Ints
 from agent.core.limits import MAX_COST, MAX_ROBOTS
-from agent.core.paper.batch import Messages
+from agent.core.paper.columns import Messages
 from agent.core.wire import BATCH_TAG as TAG
 
 VERSION, SIGNED_VERSION = 1, 2

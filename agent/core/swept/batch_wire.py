@@ -35,8 +35,8 @@ from agent.core.batch_frame import (
 )
 from agent.core.columns import Bools, Floats, Ints
 from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
-from agent.core.swept.batch import SweptColumns
-from agent.core.swept.moves import BINS
+from agent.core.swept.columns import SweptColumns
+from agent.core.swept.place import BINS
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
 

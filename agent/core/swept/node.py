@@ -29,11 +29,11 @@ from typing import NamedTuple
 
 from agent.core.classify import gamma
 from agent.core.routes import TIE_RELATIVE, Feasibility, Route, Rule, best_route
-from agent.core.swept.moves import (
+from agent.core.swept.moves import neighbour_moves
+from agent.core.swept.place import (
     BINS,
     Box,
     Place,
-    neighbour_moves,
     place,
     reading_box,
     scan_points,

@@ -35,14 +35,13 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from agent.core.geometry import mod_pi
-from agent.core.swept.moves import (
+from agent.core.swept.moves import Move, neighbour_moves
+from agent.core.swept.place import (
     Box,
-    Move,
     Place,
     Point,
     blocked_headings,
     moved_points,
-    neighbour_moves,
     neighbour_pose,
     place,
     reading_box,

@@ -28,8 +28,8 @@ import struct
 import msgpack
 
 from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
-from agent.core.swept.moves import BINS
 from agent.core.swept.node import SweptMessage
+from agent.core.swept.place import BINS
 from agent.core.wire import ROUND_BITS, SEQ_BITS, WireError, unwrap
 
 TAG = b"SW"

@@ -1,20 +1,17 @@
 """The robots of one packed agent process, stepped as one batch over Zenoh: the loop every model shares.
 
 A process hosting K robots runs one alpha-synchronizer whose peers are the *sources* of its robots'
-neighbours: other packed processes (each publishes one columnar batch per round on its batch key,
-agent/core/paper/batch_wire.py) and robots alone in their process (state/<id>). Round r+1 starts once every
-source it waits for has sent round r (or was dropped), the same rules as a robot's own synchronizer
-with processes in place of robots (agent/core/synchronizer.py). Every hosted robot then steps on the
+neighbours: other packed processes (one columnar batch per round each, on its batch key) and robots
+alone in their process (state/<id>). Round r+1 starts once every source it waits for has sent round
+r (or was dropped), as a robot's own synchronizer does with robots (agent/core/synchronizer.py). Every hosted robot then steps on the
 messages its own neighbours sent: remote ones from the sources' batches, local ones from this
 process's previous round, in memory. A robot's round still uses only its own reading and its
 neighbours' messages; the process only keeps its robots in step with each other.
 
 What a robot alone in its process does per message, this does per batch: decode (a few numpy views),
-file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch.
-
-Packed is the loop; the mission's cost model gives its adapter (its `packed` part, found by
-`packed_kind`): the batch core, the wire and the reports of the model (agent/run/packed/paper.py,
-agent/run/packed/swept.py). The reports go out as one columnar batch per round (reports.py).
+file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch. The
+mission's cost model gives the adapter (its `packed` part, `packed_kind`: agent/run/packed/paper.py,
+swept.py): the batch core, the wire and the reports of the model.
 """
 
 from __future__ import annotations
@@ -24,97 +21,37 @@ import bisect
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, Generic, NamedTuple, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
 from agent.core.batch_frame import BatchError
 from agent.core.columns import Bools, Ints
 from agent.core.models import model_of, model_part
-from agent.core.paper.batch import BatchNodes, Messages, Round
+from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_wire import StateBatch
-from agent.core.swept.batch import BatchSwept, SweptColumns, SweptRound
+from agent.core.paper.columns import Messages, Round
+from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_wire import SweptBatch
+from agent.core.swept.columns import SweptColumns, SweptRound
 from agent.core.swept.node import SweptReport
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.protocol.keys import id_spans
-from agent.protocol.messages import Stats
+from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss
+from agent.run.packed.held import Held, Sample
 from agent.run.packed.reports import Reporter, ReportRows
 from agent.signing.batches import BatchSigner
-from agent.signing.envelope import Envelope, Token
+from agent.signing.envelope import Token
 
 C = TypeVar("C", Messages, SweptColumns)  # what robots say, as columns (the model's)
 N = TypeVar("N", BatchNodes, BatchSwept)  # the batch core
 R = TypeVar("R", Round, SweptRound)  # what its round gives
 B = TypeVar("B", StateBatch, SweptBatch)  # a decoded batch
-
-
-class Sample(NamedTuple, Generic[C]):
-    """One source's messages of one round: a batch, or a lone robot's message as a batch of one."""
-
-    round: int
-    ids: Ints
-    sent: Bools
-    msgs: C
-    batch: StateBatch | None = None  # signed mode, paper model: the checked batch it came in
-    envelope: Envelope | None = None  # signed mode, paper model: the lone robot's envelope
-
-
-class Held(Generic[C]):
-    """The newest message this process holds from every robot it hears, by robot id (columns), and
-    which robots' rows changed since the last round took them (step_held of the batch core)."""
-
-    def __init__(self, empty: Callable[[int], C]) -> None:
-        self._empty: Callable[[int], C] = empty  # columns of n rows that hold nothing
-        self.heard: Bools = np.zeros(0, bool)
-        self.msgs: C = empty(0)
-        self._changed: list[Ints] = []
-        self.version = 0  # counts the changes of what is held
-
-    def _fit(self, top: int) -> None:
-        n = len(self.heard)
-        if top < n:
-            return
-        size = max(top + 1, 2 * n)
-        grown = self._empty(size)
-        if n:
-            grown.put(slice(0, n), self.msgs)
-        heard = np.zeros(size, bool)
-        heard[:n] = self.heard
-        self.heard, self.msgs = heard, grown
-
-    def put(self, ids: Ints, sent: Bools, msgs: C) -> None:
-        if len(ids) == 0:
-            return
-        self._fit(int(ids[-1]))
-        rows = np.flatnonzero(sent)
-        at = ids[rows]
-        new = msgs.take(rows)
-        moved = ~self.heard[at] | self.msgs.take(at).differs(new)
-        if np.any(moved):
-            self._changed.append(at[moved])
-            self.version += 1
-        self.heard[at] = True
-        self.msgs.put(at, new)
-
-    def clear(self, ids: Ints) -> None:
-        ids = ids[ids < len(self.heard)]
-        self._changed.append(ids[self.heard[ids]])
-        self.version += 1
-        self.heard[ids] = False
-
-    def table(self, top: int) -> tuple[Bools, C, Ints]:
-        """Everything held, by robot id (at least up to `top`): whether heard and what, and the robots
-        whose rows changed since the last call."""
-        self._fit(top)
-        changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
-        self._changed = []
-        return self.heard, self.msgs, changed
 
 
 class Packed(Generic[N, C, R]):
@@ -562,6 +499,4 @@ def packed_kind(mission: Mission) -> type[Packed[Any, Any, Any]]:
 
 # a refused batch's counter, by BatchError's message (any other: "batch")
 _BATCH_REFUSALS = {"signature": "batch_signature", "signer": "batch_signer", "unsigned": "batch_unsigned"}
-
-
 ACCOUNT_WAIT = 10.0  # [s] for the sources of a process's neighbours to announce themselves at start

@@ -10,15 +10,17 @@ import numpy as np
 
 from agent.core.columns import NONE, Bools, Inbox, Ints, same_floats
 from agent.core.models import model_of
-from agent.core.paper.batch import BatchNodes, Messages, Round
+from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Codes, Proofs, check_claims, no_proofs
 from agent.core.paper.batch_wire import Evidence, StateBatch, decode_batch, encode_batch
+from agent.core.paper.columns import Messages, Round
 from agent.core.paper.evidence import Advert, check_claim
 from agent.core.paper.wire import decode, encode
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError
 from agent.interfaces import Run
-from agent.run.packed.loop import Held, Packed, Sample
+from agent.run.packed.held import Held, Sample
+from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
 from agent.signing.envelope import Envelope, Proof, encode_core, encode_envelope
 

@@ -12,8 +12,8 @@ from agent.core.columns import Bools, Floats, Ints
 from agent.core.paper.batch_evidence import Codes
 from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport
-from agent.protocol.messages import ChangeRound, Stats, encode_report
 from agent.protocol.report_batch import Bins, ReportBatcher
+from agent.protocol.reports import ChangeRound, Stats, encode_report
 
 if TYPE_CHECKING:  # the loop makes its reporter
     from agent.run.packed.loop import Packed

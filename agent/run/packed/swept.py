@@ -9,15 +9,17 @@ import numpy as np
 from agent.core.columns import NONE, Bools, Floats, Ints
 from agent.core.models import model_of
 from agent.core.swept import wire as swept_wire
-from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch, on_the_wire
+from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.node import SweptReport
 from agent.core.types import Mission
 from agent.core.wire import WireError
 from agent.interfaces import Run
 from agent.protocol.report_batch import Bins
 from agent.run.agent import UnfitMission
-from agent.run.packed.loop import Held, Packed, Sample
+from agent.run.packed.held import Held, Sample
+from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
 from agent.signing.envelope import encode_core, encode_envelope
 

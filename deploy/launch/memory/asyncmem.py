@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from agent.core.types import Mission, NodeReport
-from agent.protocol.messages import Report, decode_report
+from agent.protocol.reports import Report, decode_report
 from agent.run.agent import Agent, AgentConfig
 from agent.run.memnet import MemoryBus
 from sim_world.convergence import settled

@@ -31,8 +31,9 @@ import numpy as np
 from agent.core.columns import NONE, Bools, Inbox, Ints
 from agent.core.models import model_of
 from agent.core.paper.adversary import REFUSED_AS, Move, move
-from agent.core.paper.batch import BatchNodes, Messages, Round
+from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
+from agent.core.paper.columns import Messages, Round
 from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.routes import Rule
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage

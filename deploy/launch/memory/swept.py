@@ -28,7 +28,8 @@ import numpy as np
 
 from agent.core.columns import Bools, Ints
 from agent.core.routes import Rule
-from agent.core.swept.batch import BatchSwept, SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.batch import BatchSwept
+from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.node import SweptReport
 from agent.core.swept.wire import encode
 from agent.core.types import Mission, SensorReading

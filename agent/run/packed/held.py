@@ -1,0 +1,78 @@
+"""What a packed process holds of the robots it hears: a source's Sample of one round, and the Held
+table of every heard robot's newest message (columns, by robot id) that the batch core steps on."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Generic, NamedTuple, TypeVar
+
+import numpy as np
+
+from agent.core.columns import Bools, Columns, Ints
+from agent.core.paper.batch_wire import StateBatch
+from agent.signing.envelope import Envelope
+
+C = TypeVar("C", bound=Columns)  # what robots say, as columns (the model's)
+
+
+class Sample(NamedTuple, Generic[C]):
+    """One source's messages of one round: a batch, or a lone robot's message as a batch of one."""
+
+    round: int
+    ids: Ints
+    sent: Bools
+    msgs: C
+    batch: StateBatch | None = None  # signed mode, paper model: the checked batch it came in
+    envelope: Envelope | None = None  # signed mode, paper model: the lone robot's envelope
+
+
+class Held(Generic[C]):
+    """The newest message this process holds from every robot it hears, by robot id (columns), and
+    which robots' rows changed since the last round took them (step_held of the batch core)."""
+
+    def __init__(self, empty: Callable[[int], C]) -> None:
+        self._empty: Callable[[int], C] = empty  # columns of n rows that hold nothing
+        self.heard: Bools = np.zeros(0, bool)
+        self.msgs: C = empty(0)
+        self._changed: list[Ints] = []
+        self.version = 0  # counts the changes of what is held
+
+    def _fit(self, top: int) -> None:
+        n = len(self.heard)
+        if top < n:
+            return
+        size = max(top + 1, 2 * n)
+        grown = self._empty(size)
+        if n:
+            grown.put(slice(0, n), self.msgs)
+        heard = np.zeros(size, bool)
+        heard[:n] = self.heard
+        self.heard, self.msgs = heard, grown
+
+    def put(self, ids: Ints, sent: Bools, msgs: C) -> None:
+        if len(ids) == 0:
+            return
+        self._fit(int(ids[-1]))
+        rows = np.flatnonzero(sent)
+        at = ids[rows]
+        new = msgs.take(rows)
+        moved = ~self.heard[at] | self.msgs.take(at).differs(new)
+        if np.any(moved):
+            self._changed.append(at[moved])
+            self.version += 1
+        self.heard[at] = True
+        self.msgs.put(at, new)
+
+    def clear(self, ids: Ints) -> None:
+        ids = ids[ids < len(self.heard)]
+        self._changed.append(ids[self.heard[ids]])
+        self.version += 1
+        self.heard[ids] = False
+
+    def table(self, top: int) -> tuple[Bools, C, Ints]:
+        """Everything held, by robot id (at least up to `top`): whether heard and what, and the robots
+        whose rows changed since the last call."""
+        self._fit(top)
+        changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
+        self._changed = []
+        return self.heard, self.msgs, changed

@@ -291,7 +291,7 @@ def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def _add_inject(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from deploy.launch import credentials
     from deploy.launch.rogue import add_inject_rogue
-    from deploy.observe.faults import add_inject_parser
+    from deploy.observe.inject import add_inject_parser
 
     add_inject_rogue(add_inject_parser(sub))
     credentials.add_run_arg(sub.choices["inject"], credentials.OPERATOR)

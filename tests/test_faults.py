@@ -245,12 +245,12 @@ async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkey
     import argparse
     import io
 
-    from deploy.observe import faults
+    from deploy.observe import inject
 
     async def alive(hub, keys) -> tuple[set[int], set[int]]:
         return {3}, {4}  # a robot alone, a packed one
 
-    monkeypatch.setattr(faults, "alive_ids", alive)
+    monkeypatch.setattr(inject, "alive_ids", alive)
     keys = Keys("fake")
     for ids, world in (
         (None, [(keys.admin("loss"), pack({"v": 1, "probability": 0.2, "seed": 4}))]),
@@ -259,7 +259,7 @@ async def test_inject_loss_goes_to_the_world_first_unless_it_names_robots(monkey
         hub = _FakeHub()
         out = io.StringIO()
         args = argparse.Namespace(what="loss", probability=0.2, seed=4, ids=ids)
-        assert await faults._inject(hub, keys, args, out) == 0  # type: ignore[arg-type]
+        assert await inject._inject(hub, keys, args, out) == 0  # type: ignore[arg-type]
         # the swarm's setting is kept by the world (journaled, in world/truth) before the live agents
         # get it; a monitor hands it to later ones. A setting for some robots is theirs alone.
         controls = [(keys.control(i), msgpack.packb({"loss": 0.2, "seed": 4})) for i in ids or (3, 4)]
@@ -380,7 +380,7 @@ async def test_inject_rogue_refuses_a_robot_that_shares_its_process(tmp_path, mo
 
     from agent.signing.material import write_signing_material
     from deploy.launch import rogue
-    from deploy.observe import faults
+    from deploy.observe import inject
 
     run = tmp_path / "run"
     (run / "creds").mkdir(parents=True)
@@ -391,7 +391,7 @@ async def test_inject_rogue_refuses_a_robot_that_shares_its_process(tmp_path, mo
     async def nobody(hub, keys) -> tuple[set[int], set[int]]:
         return set(), {0, 1, 2}
 
-    monkeypatch.setattr(faults, "alive_ids", nobody)
+    monkeypatch.setattr(inject, "alive_ids", nobody)
 
     def args(rid: int, where=run) -> argparse.Namespace:
         return argparse.Namespace(
@@ -404,9 +404,9 @@ async def test_inject_rogue_refuses_a_robot_that_shares_its_process(tmp_path, mo
         (3, "no live agent"),
         (7, "no credentials"),
     ):
-        with pytest.raises(faults.InjectError, match=why):
+        with pytest.raises(inject.InjectError, match=why):
             await rogue.inject_rogue(_FakeHub(), keys, args(rid), io.StringIO())  # type: ignore[arg-type]
-    with pytest.raises(faults.InjectError, match="needs --run"):
+    with pytest.raises(inject.InjectError, match="needs --run"):
         await rogue.inject_rogue(_FakeHub(), keys, args(3, None), io.StringIO())  # type: ignore[arg-type]
 
 

@@ -24,7 +24,8 @@ from agent.protocol.report_batch import (
 )
 from agent.protocol.reports import Stats, encode_report
 from deploy.launch.memory.paper import MemorySwarm
-from deploy.observe.view import PackedReport, SwarmView, watch
+from deploy.observe.packed_view import PackedReport
+from deploy.observe.view import SwarmView, watch
 from sim_world.events import CloseDoor, RemoveRobots
 from sim_world.scenario import Scenario, load_scenario
 from sim_world.world import World

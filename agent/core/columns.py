@@ -89,10 +89,12 @@ def segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) 
 
 
 class Hosted:
-    """What both batch cores (this one and agent/core/swept/batch.py) do alike: the robots they host,
-    by position k in ascending `ids`, with their readings, and the edges of those readings (CSR: robot
-    k's are off[k]..off[k+1] of owner and nbr). The per-robot state arrays named in `state` keep their
-    rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""
+    """What every batch core (agent/core/paper/batch.py, agent/core/swept/batch.py) does alike: the
+    robots it hosts, by position k in ascending `ids`, with their readings, and the edges of those
+    readings (CSR: robot k's are off[k]..off[k+1] of owner and nbr). The per-robot state arrays named
+    in `state` keep their rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""
+
+    seq: Ints  # every core's state: its robots' route sequence numbers
 
     def __init__(self, ids: Iterable[int], state: tuple[str, ...]) -> None:
         self.ids: Ints = np.array(sorted(set(ids)), np.int64)

@@ -101,7 +101,8 @@ async def inject_rogue(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[s
     """`swarmpath inject --run DIR rogue N C [--for S]` (the module's docstring says what it does)."""
     from agent.lifecycle import stop_event
     from agent.signing.material import Roster
-    from deploy.observe.faults import EXIT_OK, InjectError, alive_ids, fire_event
+    from deploy.observe.faults import fire_event
+    from deploy.observe.inject import EXIT_OK, InjectError, alive_ids
 
     rid = args.id
     if getattr(args, "run", None) is None:
@@ -178,6 +179,6 @@ def add_inject_rogue(what: argparse._SubParsersAction[argparse.ArgumentParser]) 
 
 
 def _inject_rogue_command(args: argparse.Namespace) -> int:
-    from deploy.observe.faults import inject_command
+    from deploy.observe.inject import inject_command
 
     return inject_command(args, inject_rogue)

@@ -27,8 +27,9 @@ from agent.protocol.report_batch import (
     is_report_batch,
     swept_reports,
 )
-from agent.protocol.reports import Report, Stats, decode_report
+from agent.protocol.reports import Report, decode_report
 from agent.zenoh.hub import Hub
+from deploy.observe.packed_view import PackedReport, Source, nullable, stats_once
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
@@ -39,113 +40,13 @@ _CLASS_OF = tuple(SafetyClass(c) for c in CLASS_CODES)
 _new = tuple.__new__  # NamedTuple._make without its Python-level call: one NodeReport per row taken
 
 
-class _Source:
-    """What an observer holds of one packed process's report batches (reports/<lo>-<hi>), as columns
-    indexed by id - lo: the judge reads round, changed and sense_version here through PackedReport."""
-
-    def __init__(self, lo: int, hi: int) -> None:
-        width = hi - lo + 1
-        self.lo = lo
-        self.round: int | None = None  # of the latest batch taken
-        self.stats: Stats | None = None  # the process's totals in it
-        self.rounds = np.zeros(width, dtype=np.int64)
-        self.changed = np.zeros(width, dtype=np.int64)
-        self.sense_version = np.full(width, -1, dtype=np.int64)
-        # A robot whose row this view may have missed (it lost a batch, or joined after the last full
-        # one): its round stays where it was until a row of it comes.
-        self.unresolved = np.zeros(width, dtype=np.bool_)
-        self.nodes: list[NodeReport | None] = [None] * width
-        self.swept: list[SweptReport | None] = [None] * width  # of a swept process's robots
-        self.entries: list[PackedReport | None] = [None] * width
-        # rounds, changed and sense_version as Python lists, made when the judge first reads them after
-        # a batch: it reads every robot's, and a Python list reads faster than numpy elements one by one
-        self.lists: tuple[list[int], list[int], list[int | None]] | None = None
-
-    def read(self) -> tuple[list[int], list[int], list[int | None]]:
-        if self.lists is None:
-            self.lists = (
-                self.rounds.tolist(),
-                self.changed.tolist(),
-                _nullable(self.sense_version, self.sense_version < 0),
-            )
-        return self.lists
-
-
-class PackedReport:
-    """A robot's latest report from its process's report batches: Report's fields, read from the
-    source's columns, so that one batch moves every hosted robot's round with one numpy assignment."""
-
-    __slots__ = ("_at", "_src", "id")
-
-    def __init__(self, src: _Source, rid: int) -> None:
-        self.id = rid
-        self._src = src
-        self._at = rid - src.lo
-
-    @property
-    def round(self) -> int:
-        lists = self._src.lists or self._src.read()
-        return lists[0][self._at]
-
-    @property
-    def changed(self) -> int:
-        lists = self._src.lists or self._src.read()
-        return lists[1][self._at]
-
-    @property
-    def sense_version(self) -> int | None:
-        lists = self._src.lists or self._src.read()
-        return lists[2][self._at]
-
-    @property
-    def stats(self) -> Stats:
-        stats = self._src.stats
-        assert stats is not None  # set with the batch that brought the robot's first row
-        return stats
-
-    @property
-    def node(self) -> NodeReport:
-        node = self._src.nodes[self._at]
-        assert node is not None  # likewise
-        return node
-
-    @property
-    def swept(self) -> SweptReport | None:
-        return self._src.swept[self._at]
-
-    @property
-    def source(self) -> object:
-        """The process it came from: its stats are the process's, to be counted once."""
-        return self._src
-
-
-def _nullable(col: np.ndarray, missing: np.ndarray) -> list[Any]:
-    """col as Python numbers, None where `missing`."""
-    out = col.astype(object)
-    out[missing] = None
-    return list(out.tolist())
-
-
-def _stats_once(reps: list[Report | PackedReport]) -> list[Stats]:
-    """The stats of these reports, a packed process's totals once however many of its robots are here."""
-    seen: set[int] = set()
-    out = []
-    for r in reps:
-        if type(r) is PackedReport:
-            if id(r.source) in seen:
-                continue
-            seen.add(id(r.source))
-        out.append(r.stats)
-    return out
-
-
 class SwarmView:
     """What the observer knows: the world's ground truth, every robot's latest report and liveliness."""
 
     def __init__(self, truth: dict[str, Any], quiet: int = QUIET_ROUNDS) -> None:
         self.quiet = quiet
         self.reports: dict[int, Report | PackedReport] = {}
-        self._sources: dict[tuple[int, int], _Source] = {}
+        self._sources: dict[tuple[int, int], Source] = {}
         self.alive: set[int] = set()
         self._runs: set[tuple[int, int]] = set()  # of packed processes with a batch token
         self.gone: set[int] = set()  # robots their processes declared gone
@@ -156,7 +57,7 @@ class SwarmView:
         self.refused: Counter[str] = Counter()
         self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
         # Robots whose latest report was such a short one: what this view holds of them (if anything)
-        # is older than what they said, until their next full report (packed robots: _Source.unresolved).
+        # is older than what they said, until their next full report (packed robots: Source.unresolved).
         self.unresolved: set[int] = set()
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
@@ -230,7 +131,7 @@ class SwarmView:
         key = (lo, hi)
         src = self._sources.get(key)
         if src is None:
-            src = self._sources[key] = _Source(lo, hi)
+            src = self._sources[key] = Source(lo, hi)
         if src.round is not None and batch.round <= src.round:
             return  # late or repeated
         in_step = src.round is not None and batch.prev == src.round
@@ -253,7 +154,7 @@ class SwarmView:
         if moved:
             self.last_change_at = now
 
-    def _take_rows(self, src: _Source, batch: ReportBatch, take: int) -> bool:
+    def _take_rows(self, src: Source, batch: ReportBatch, take: int) -> bool:
         """Build the NodeReports of the first `take` rows; True if one of them is a robot new here."""
         rnd = batch.round
         off = batch.nbr_offsets[: take + 1].tolist()
@@ -264,10 +165,10 @@ class SwarmView:
             batch.ids[:take].tolist(),
             batch.cls[:take].tolist(),
             batch.gamma[:take].tolist(),
-            _nullable(theta, np.isnan(theta)),
-            _nullable(cost, np.isnan(cost)),
-            _nullable(nh, nh < 0),
-            _nullable(hops, hops < 0),
+            nullable(theta, np.isnan(theta)),
+            nullable(cost, np.isnan(cost)),
+            nullable(nh, nh < 0),
+            nullable(hops, hops < 0),
             off,
             off[1:],
             strict=False,  # off has one more entry than there are rows
@@ -395,13 +296,13 @@ class SwarmView:
             "reachable": sum(1 for r in reps if r.node.cost is not None),
             "path_cost": path_cost,
             "unresolved": len(self._unresolved().intersection(live)),
-            "bad_messages": sum(s.bad for s in _stats_once(reps)) + self.bad_reports,
+            "bad_messages": sum(s.bad for s in stats_once(reps)) + self.bad_reports,
             "refused_reports": dict(self.refused),
         }
 
     def totals(self) -> dict[str, Any]:
         reps = [self.reports[i] for i in self.live() if i in self.reports]
-        st = _stats_once(reps)  # decoding validated them: counts are ints >= 0
+        st = stats_once(reps)  # decoding validated them: counts are ints >= 0
         medians = [s.round_ms for s in st if s.round_ms is not None]
         bad_reasons: Counter[str] = Counter()
         for s in st:

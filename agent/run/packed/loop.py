@@ -21,22 +21,15 @@ import bisect
 import time
 from collections import Counter
 from collections.abc import Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
 from agent.core.batch_frame import BatchError
-from agent.core.columns import Bools, Ints
+from agent.core.columns import Bools, Columns, Hosted, Ints
 from agent.core.models import model_of, model_part
-from agent.core.paper.batch import BatchNodes
-from agent.core.paper.batch_wire import StateBatch
-from agent.core.paper.columns import Messages, Round
-from agent.core.swept.batch import BatchSwept
-from agent.core.swept.batch_wire import SweptBatch
-from agent.core.swept.columns import SweptColumns, SweptRound
-from agent.core.swept.node import SweptReport
 from agent.core.synchronizer import AlphaSynchronizer
-from agent.core.types import Mission, NodeReport
+from agent.core.types import Mission
 from agent.core.wire import is_state_batch
 from agent.interfaces import BatchTransport, BulkSensors, Run
 from agent.protocol.keys import id_spans
@@ -48,10 +41,15 @@ from agent.run.packed.reports import Reporter, ReportRows
 from agent.signing.batches import BatchSigner
 from agent.signing.envelope import Token
 
-C = TypeVar("C", Messages, SweptColumns)  # what robots say, as columns (the model's)
-N = TypeVar("N", BatchNodes, BatchSwept)  # the batch core
-R = TypeVar("R", Round, SweptRound)  # what its round gives
-B = TypeVar("B", StateBatch, SweptBatch)  # a decoded batch
+C = TypeVar("C", bound=Columns)  # what robots say, as columns (the model's)
+N = TypeVar("N", bound=Hosted)  # the batch core
+R = TypeVar("R")  # what its round gives
+B = TypeVar("B", bound="_Decoded")  # a decoded batch
+
+
+class _Decoded(Protocol):  # what _open reads of a decoded batch: the rows its checks refused
+    @property
+    def refused(self) -> int: ...
 
 
 class Packed(Generic[N, C, R]):
@@ -469,7 +467,7 @@ class Packed(Generic[N, C, R]):
     def _report_rows(self, out: R) -> ReportRows:
         raise NotImplementedError
 
-    def _report_of(self, out: R, k: int, rnd: int) -> NodeReport | SweptReport:
+    def _report_of(self, out: R, k: int, rnd: int) -> Any:
         """Robot k's report of the round (a robot alone between gaps reports on its own key)."""
         raise NotImplementedError
 

@@ -13,15 +13,8 @@ from deploy.hosts.inventory.configs import (
     write_config,
     write_configs,
 )
-from deploy.hosts.inventory.schema import (
-    Endpoint,
-    Host,
-    Inventory,
-    InventoryError,
-    Security,
-    load_inventory,
-    parse_inventory,
-)
+from deploy.hosts.inventory.model import Endpoint, Host, Inventory, InventoryError, Security
+from deploy.hosts.inventory.schema import load_inventory, parse_inventory
 from deploy.hosts.inventory.topology import Identity, Process, client_endpoints, identities, router_names
 
 __all__ = [

@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 from deploy.hosts.inventory.configs import write_configs
-from deploy.hosts.inventory.schema import Inventory, InventoryError, load_inventory
+from deploy.hosts.inventory.model import Inventory, InventoryError
+from deploy.hosts.inventory.schema import load_inventory
 from deploy.hosts.inventory.topology import processes
 
 

@@ -16,7 +16,7 @@ from typing import Any
 from agent.protocol.keys import Keys
 from agent.zenoh.config import Tuning, config_dict
 from deploy.hosts import security
-from deploy.hosts.inventory.schema import Inventory, InventoryError
+from deploy.hosts.inventory.model import Inventory, InventoryError
 from deploy.hosts.inventory.topology import (
     Identity,
     Process,

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from deploy.hosts.inventory.schema import Host, Inventory, is_ip
+from deploy.hosts.inventory.model import Host, Inventory, is_ip
 
 
 @dataclass(frozen=True)

@@ -118,3 +118,82 @@ def test_the_runtimes_know_their_network_only_through_an_interface(runtime):
     assert not any(
         _under(i, m) for i in imports(runtime) for m in ("zenoh", "agent.zenoh.hub", "agent.zenoh.statebus")
     )
+
+
+# --- the rooms of the cost models (agent/core/models.py is the seam) ---------------------------------
+
+MODELS = ("paper", "swept")
+
+
+def _own_model(module: str) -> str | None:
+    """The model whose room a module is in: its folder (agent/core/<model>/) or its file in a shared
+    room (agent/run/packed/<model>.py, sim_world/reference/<model>.py, deploy/launch/memory/<model>.py)."""
+    parts = module.split(".")
+    return next((m for m in MODELS if m in parts), None)
+
+
+def _model_users() -> dict[str, set[str]]:
+    out: dict[str, set[str]] = {}
+    for m in MODULES:
+        own = _own_model(m)
+        used = {
+            model for i in imports(m) for model in MODELS if model != own and _under(i, f"agent.core.{model}")
+        }
+        if used:
+            out[m] = used
+    return out
+
+
+# Modules outside the models' rooms that still reach into a model, and why. The list may only shrink:
+# each is a step of the seam still to take (docs/architecture.md, "What is not behind the seam yet").
+STILL_COUPLED = {
+    "agent.run.liar": {"paper"},  # the adversary lies in the paper's messages and claim rule
+    "agent.run.packed.held": {"paper"},  # a sample keeps the paper's checked batch for its claims
+    "agent.run.packed.reports": {"paper", "swept"},  # report batches: version 1 paper, 2 swept
+    "agent.protocol.reports": {"swept"},  # the swept report's wire form (version 3)
+    "agent.protocol.report_batch": {"swept"},  # the swept report batch's bins (version 2)
+    "agent.signing.envelope": {"paper", "swept"},  # the envelope's core names the model's message
+    "agent.signing.verifier": {"paper", "swept"},
+    "agent.signing.signers": {"paper", "swept"},  # LoneSigner (claims), SweptSigner (none)
+    "agent.signing.batches": {"paper", "swept"},
+    "agent.zenoh.statebus": {"paper", "swept"},  # a packed row turned back into a lone message
+    "deploy.observe.view": {"swept"},  # an observer keeps the swept robots' bins
+    "deploy.observe.packed_view": {"swept"},
+    "deploy.experiments.bench_core": {"paper"},  # times the paper's node
+    "deploy.experiments.quality": {"swept"},  # the swept paths against a sampling planner
+}
+
+
+def test_no_module_outside_a_models_room_reaches_into_it_beyond_the_known_few():
+    assert _model_users() == STILL_COUPLED
+
+
+@pytest.mark.parametrize(
+    "generic",
+    [
+        "agent.core.models",
+        "agent.run.agent",
+        "agent.run.process",
+        "agent.run.packed.loop",
+        "deploy.launch.memory.lockstep",
+        "deploy.launch.run",
+        "deploy.launch.swarm",
+        "sim_world.result",
+        "sim_world.outputs",
+        "sim_world.scenario",
+        "sim_world.reference.truth",
+    ],
+)
+def test_the_runtimes_the_runners_and_the_result_find_the_model_by_its_name(generic):
+    """They ask the registry (and the Truth, sim_world/reference/truth.py) and import no model."""
+    assert not any(_under(i, f"agent.core.{m}") or _own_model(i) for i in imports(generic) for m in MODELS)
+
+
+def test_agent_is_a_house_of_rooms():
+    top = sorted(p.stem for p in (ROOT / "agent").glob("*.py") if p.stem != "__init__")
+    assert len(top) <= 6, top
+
+
+def test_no_product_module_is_over_500_lines():
+    long = {m: n for m, p in MODULES.items() if (n := len(p.read_text(encoding="utf-8").splitlines())) > 500}
+    assert long == {}

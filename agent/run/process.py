@@ -304,13 +304,14 @@ class _EachAlone:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
         self.buses = [StateBus(hub, keys, own, signing, mission.goal) for hub, own in zip(hubs, share)]
         self.agents: list[Agent] = []
-        signer_kind = model_part(model_of(mission), lambda p: p.lone_signer)
+        # the model's kind of signer, in signed mode only (agent.signing brings cryptography)
+        kind: Any = None if signing is None else model_part(model_of(mission), lambda p: p.lone_signer)
         for k, rid in enumerate(ids):
             bus = self.buses[k % len(hubs)]
             sensors: Sensors = (
                 ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
             )
-            signer = None if signing is None else signing.lone(rid, mission.goal, signer_kind)
+            signer = None if signing is None else signing.lone(rid, mission.goal, kind)
             transport = ZenohTransport(bus, rid)
             self.agents.append(make_agent(rid, mission, transport, sensors, config, signer=signer))
         if len(self.agents) == 1:

@@ -98,6 +98,11 @@ class PlanModel(Protocol):
         the receiver's."""
         ...
 
+    def decode_batch(self, payload: bytes, lo: int, hi: int) -> Any:
+        """A packed process's batch of robots lo..hi (raises agent/core/batch_frame.py BatchError): its
+        round, ids, sent and refused, and its rows as columns whose message(k, round) is robot k's."""
+        ...
+
     def best(self, report: Any) -> NodeReport:
         """One cost and next hop per robot, for observers that draw one (a report of this model)."""
         ...

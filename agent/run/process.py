@@ -302,7 +302,8 @@ class _EachAlone:
         make_agent: Callable[..., Agent] = Agent,
     ) -> None:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
-        self.buses = [StateBus(hub, keys, own, signing, mission.goal) for hub, own in zip(hubs, share)]
+        model = mission.cost.model
+        self.buses = [StateBus(hub, keys, own, signing, mission.goal, model) for hub, own in zip(hubs, share)]
         self.agents: list[Agent] = []
         # the model's kind of signer, in signed mode only (agent.signing brings cryptography)
         kind: Any = None if signing is None else model_part(model_of(mission), lambda p: p.lone_signer)

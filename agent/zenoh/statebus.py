@@ -8,10 +8,8 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from agent.core.paper.wire import encode
-from agent.core.swept import wire as swept_wire
-from agent.core.swept.node import SweptMessage
-from agent.core.types import StateMessage
+from agent.core.models import plan_model
+from agent.core.types import CostParams
 from agent.core.wire import is_state_batch
 from agent.interfaces import StateHandler
 from agent.protocol.keys import Keys, batch_range, batch_runs, robot_id
@@ -47,10 +45,17 @@ class StateBus:
     """
 
     def __init__(
-        self, hub: Hub, keys: Keys, own: Iterable[int], signing: Signing | None = None, goal: int = 0
+        self,
+        hub: Hub,
+        keys: Keys,
+        own: Iterable[int],
+        signing: Signing | None = None,
+        goal: int = 0,
+        model: str = CostParams.model,
     ) -> None:
         self.hub = hub
         self.keys = keys
+        self._model = plan_model(model)  # the swarm's cost model: how its batches' rows read
         # Signed mode: a packed neighbour's row reaches a robot here as the Envelope it stands for,
         # checked against its batch's evidence (agent/signing/batches.py); unsigned batches are refused.
         self._signing = signing
@@ -342,15 +347,11 @@ class StateBus:
     def _watched_rows(self, payload: bytes, run: tuple[int, int]) -> tuple[list[tuple[int, bytes]], int]:
         """The entries of a packed process's columnar batch (agent/core/paper/batch_wire.py) that robots
         here watch, each as the state message it would have sent alone."""
-        # Imported here: numpy comes with it, which a robot alone in its process needs only once it
-        # hears a packed neighbour.
-        from agent.core.paper.batch_wire import decode_batch as decode_state_batch
-        from agent.core.swept.batch_wire import decode_swept_batch, is_swept_batch
-
-        batch = (decode_swept_batch if is_swept_batch(payload) else decode_state_batch)(payload, *run)
+        model = self._model  # its batch decoder loads numpy, which a robot alone needs only now
+        batch = model.decode_batch(payload, *run)
         handlers, ids = self._handlers, batch.ids.tolist()
         entries = [
-            (rid, _encode(batch.msgs.message(k, batch.round)))
+            (rid, model.encode(batch.msgs.message(k, batch.round)))
             for k, rid in enumerate(ids)
             if rid in handlers and batch.sent[k]
         ]
@@ -365,8 +366,3 @@ class StateBus:
                 pass
         self._tokens.clear()
         self._publishers.clear()
-
-
-def _encode(msg: StateMessage | SweptMessage) -> bytes:
-    """A packed neighbour's row as the message it would have sent alone, in its model's wire."""
-    return swept_wire.encode(msg) if isinstance(msg, SweptMessage) else encode(msg)

@@ -23,6 +23,7 @@ from agent.core.types import CostParams, Mission, NodeReport, StateMessage
 
 if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not with a robot alone
     from agent.core.paper.batch import BatchNodes
+    from agent.core.paper.batch_wire import StateBatch
 
 PAPER_PARTS = Parts(
     lone_signer="agent.signing.signers:LoneSigner",
@@ -60,6 +61,11 @@ class EdgeModel:
 
     def decode(self, payload: bytes, near_round: int, near_seq: int) -> StateMessage:
         return wire.decode(payload, near_round, near_seq)
+
+    def decode_batch(self, payload: bytes, lo: int, hi: int) -> StateBatch:
+        from agent.core.paper.batch_wire import decode_batch
+
+        return decode_batch(payload, lo, hi)
 
     def best(self, report: NodeReport) -> NodeReport:
         return report

@@ -18,6 +18,7 @@ from agent.core.types import Mission, NodeReport
 
 if TYPE_CHECKING:
     from agent.core.swept.batch import BatchSwept
+    from agent.core.swept.batch_wire import SweptBatch
 
 
 class SweptModel:
@@ -45,6 +46,11 @@ class SweptModel:
 
     def decode(self, payload: bytes, near_round: int, near_seq: int) -> SweptMessage:
         return swept_wire.decode(payload, near_round, near_seq)
+
+    def decode_batch(self, payload: bytes, lo: int, hi: int) -> SweptBatch:
+        from agent.core.swept.batch_wire import decode_swept_batch
+
+        return decode_swept_batch(payload, lo, hi)
 
     def best(self, report: SweptReport) -> NodeReport:
         return report.node_report()

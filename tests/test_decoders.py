@@ -373,14 +373,14 @@ def test_a_swept_report_round_trips_with_its_best_bin_as_the_node() -> None:
     payload = encode_report(SWEPT_REPORT, changed=30, sense_version=2, stats=REPORT_STATS)
     assert payload == _swept_report()
     rep = decode_report(payload, 7)
-    assert rep is not None and rep.swept == SWEPT_REPORT
+    assert rep is not None and rep.plan == SWEPT_REPORT
     assert rep.node == SWEPT_REPORT.node_report()
     assert (rep.node.cost, rep.node.next_hop, rep.node.hops) == (2.25, 8, 3)
     short = encode_report(
         SWEPT_REPORT._replace(round=44), changed=30, sense_version=2, stats=REPORT_STATS, base=40
     )
     again = decode_report(short, 7, rep)
-    assert again is not None and again.round == 44 and again.swept == SWEPT_REPORT
+    assert again is not None and again.round == 44 and again.plan == SWEPT_REPORT
 
 
 def test_a_short_report_applies_only_to_a_full_one_of_its_model() -> None:
@@ -390,7 +390,7 @@ def test_a_short_report_applies_only_to_a_full_one_of_its_model() -> None:
     short = encode_report(
         SWEPT_REPORT._replace(round=44), changed=30, sense_version=2, stats=REPORT_STATS, base=40
     )
-    assert paper is not None and paper.swept is None and decode_report(short, 7, paper) is None
+    assert paper is not None and paper.plan is None and decode_report(short, 7, paper) is None
 
 
 @pytest.mark.parametrize(

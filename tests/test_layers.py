@@ -156,8 +156,6 @@ STILL_COUPLED = {
     "agent.signing.verifier": {"paper", "swept"},
     "agent.signing.signers": {"paper", "swept"},  # LoneSigner (claims), SweptSigner (none)
     "agent.signing.batches": {"paper", "swept"},
-    "deploy.observe.view": {"swept"},  # an observer keeps the swept robots' bins
-    "deploy.observe.packed_view": {"swept"},
     "deploy.experiments.bench_core": {"paper"},  # times the paper's node
     "deploy.experiments.quality": {"swept"},  # the swept paths against a sampling planner
 }

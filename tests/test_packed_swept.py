@@ -43,7 +43,7 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch
 from agent.protocol.keys import id_spans
-from agent.protocol.report_batch import Bins, ReportBatcher, decode_report_batch, swept_reports
+from agent.protocol.report_batch import Bins, ReportBatcher, decode_report_batch, own_reports
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, UnfitMission
 from agent.run.packed.loop import packed_kind
@@ -451,7 +451,7 @@ def test_own_robots_hear_each_other_as_the_wire_carries_them() -> None:
 def test_an_observer_reads_a_swept_report_batch_as_the_robots_swept_reports() -> None:
     bins = _bins(4)
     batch = decode_report_batch(_report(ReportBatcher(0, 3), 0, bins) or b"", 0, 3)
-    reports = swept_reports(batch, len(batch.ids))
+    reports = own_reports(batch, len(batch.ids))
     assert [r.id for r in reports] == [0, 1, 2, 3]
     r = reports[1]
     assert r.costs == (None, None, 2.0, *(None,) * (BINS - 3)) and r.next[2] == (7, 3) and r.hops[2] == 2

@@ -236,9 +236,9 @@ def test_the_observers_view_gives_the_memory_runs_result_from_swept_reports():
     for rid, rep in swarm.reports.items():
         view.on_report(rid, encode_report(rep, changed=0, sense_version=None, stats=stats), 0.0)
         view.on_alive(f"swarmpath/alive/{rid}", True)
-    held = view.swept_reports(set(world.robot_ids()))
+    held = view.plan_reports(set(world.robot_ids()))
     assert set(held) == set(world.robot_ids()) and all(isinstance(r, SweptReport) for r in held.values())
-    assert view.swept_mismatches() == []
+    assert swept_mismatches(held, plan(view.world, scn.obj, scn.cost, scn.goal, sensed=True)) == []
     mine = run_memory(World(scn), scn.mission).result(World(scn))
     seen = view.result(converged=True, wall_s=0.0)
     assert seen["states"] == mine["states"] and seen["carry"] == mine["carry"]

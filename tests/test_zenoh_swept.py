@@ -92,12 +92,12 @@ def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path:
     ref = reference(world)
     assert ref.cost and swept_mismatches(swept, ref) == []
     # what an observer decodes is the same tree, and its best bin stands for the robot
-    observed = {i: r.swept for i, r in out.observed.items()}
+    observed = {i: r.plan for i, r in out.observed.items()}
     assert swept_mismatches(observed, ref) == []
     assert all(
-        r.node == r.swept.node_report()._replace(seq=0, request=False)
+        r.node == r.plan.node_report()._replace(seq=0, request=False)
         for r in out.observed.values()
-        if r.swept
+        if r.plan
     )
     assert sum(sum(a.bad.values()) for a in out.agents.values()) == 0
     per_message = sum(a.bytes_received for a in out.agents.values()) / sum(

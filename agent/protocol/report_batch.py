@@ -354,11 +354,13 @@ class ReportBatcher:
         return packed
 
 
-def swept_reports(batch: ReportBatch, take: int) -> list[SweptReport]:
-    """The SweptReports of a swept report batch's first `take` rows (seq and request are not in a
-    report batch: 0 and False, as in the NodeReports an observer builds of its rows)."""
+def own_reports(batch: ReportBatch, take: int) -> list[SweptReport]:
+    """The model's own reports of a batch's first `take` rows where they say more than one cost per
+    robot: a swept report batch's SweptReports (version 2; seq and request are not in a report batch:
+    0 and False, as in the NodeReports an observer builds of its rows); none otherwise."""
     bins = batch.bins
-    assert bins is not None, "a report batch of the swept model (version 2)"
+    if bins is None:
+        return []
     off = batch.nbr_offsets.tolist()
     nbrs = batch.nbr_ids.tolist()
     out = []

@@ -75,7 +75,7 @@ class Report(NamedTuple):
     sense_version: int | None  # version of the reading the round used (None: not from the world service)
     stats: Stats
     node: NodeReport  # node.round is the round of the full report it came in; swept: its best bin
-    swept: SweptReport | None = None  # the swept model's report, per heading bin (None: the paper's)
+    plan: SweptReport | None = None  # the model's own report where it says more than `node` (the swept bins)
 
 
 def settled_state(report: NodeReport | SweptReport) -> tuple[object, ...]:
@@ -151,9 +151,9 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
         base = m[6]
         if type(base) is not int or not 0 <= base <= rnd:
             raise MessageError("report: base is not a round up to this one")
-        if known is None or known.node.round != base or (known.swept is None) != (v == REPORT_VERSION):
+        if known is None or known.node.round != base or (known.plan is None) != (v == REPORT_VERSION):
             return None
-        return _new(Report, (rid, rnd, changed, sv, stats, known.node, known.swept))
+        return _new(Report, (rid, rnd, changed, sv, stats, known.node, known.plan))
     if v == SWEPT_REPORT_VERSION:
         swept = _swept_node(rid, rnd, m)
         return _new(Report, (rid, rnd, changed, sv, stats, swept.node_report(), swept))

@@ -8,7 +8,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport
 from agent.protocol.reports import Report, Stats
 
@@ -29,7 +28,7 @@ class Source:
         # one): its round stays where it was until a row of it comes.
         self.unresolved = np.zeros(width, dtype=np.bool_)
         self.nodes: list[NodeReport | None] = [None] * width
-        self.swept: list[SweptReport | None] = [None] * width  # of a swept process's robots
+        self.plans: list[Any] = [None] * width  # the model's own reports where it has them (own_reports)
         self.entries: list[PackedReport | None] = [None] * width
         # rounds, changed and sense_version as Python lists, made when the judge first reads them after
         # a batch: it reads every robot's, and a Python list reads faster than numpy elements one by one
@@ -84,8 +83,8 @@ class PackedReport:
         return node
 
     @property
-    def swept(self) -> SweptReport | None:
-        return self._src.swept[self._at]
+    def plan(self) -> Any:
+        return self._src.plans[self._at]
 
     @property
     def source(self) -> object:

@@ -3,8 +3,8 @@
 SwarmView is the model the monitor and the observer share; `watch` feeds it from Zenoh. An observer
 is not a robot: it reads world/truth (the scenario and every change applied since) to place the
 robots' own-frame reports in the global frame, and sim_world.convergence judges when they settled.
-In the swept model a robot's Report also holds its SweptReport (per heading bin; `node` is then its
-best bin), from which the result and the swept judge read the (robot, bin) states.
+A robot's Report also holds its model's own report where that says more than `node` (`plan`: the swept
+model's bins, `node` then its best bin), which the result and a model's judge read.
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.swept.node import SweptReport
 from agent.core.types import NodeReport, SafetyClass
 from agent.protocol.keys import Keys, batch_range, robot_id
 from agent.protocol.messages import QUIET_ROUNDS, MessageError, decode_batch
@@ -25,7 +24,7 @@ from agent.protocol.report_batch import (
     ReportBatch,
     decode_report_batch,
     is_report_batch,
-    swept_reports,
+    own_reports,
 )
 from agent.protocol.reports import Report, decode_report
 from agent.zenoh.hub import Hub
@@ -188,9 +187,8 @@ class SwarmView:
                 fresh = True
                 if unresolved:  # a robot that sent its own reports before
                     unresolved.discard(rid)
-        if batch.bins is not None:
-            for r in swept_reports(batch, take):
-                src.swept[r.id - src.lo] = r
+        for r in own_reports(batch, take):
+            src.plans[r.id - src.lo] = r
         return fresh
 
     @property
@@ -323,24 +321,14 @@ class SwarmView:
             "round_ms_median": round(statistics.median(medians), 3) if medians else None,
         }
 
-    def swept_mismatches(self) -> list[str]:
-        """Where the swept robots' tree differs from the swept reference of the world as it stands,
-        planned from the scans the robots sensed (sim_world/reference/swept.py swept_mismatches; a robot whose
-        report is not swept counts as missing)."""
-        from sim_world.reference.swept import plan, swept_mismatches
-
-        scn = self.scenario
-        ref = plan(self.world, scn.obj, scn.cost, scn.goal, sensed=True)  # from what they sensed
-        live = set(self.live())
-        return swept_mismatches(self.swept_reports(live), ref)
-
-    def swept_reports(self, among: set[int]) -> dict[int, SweptReport]:
-        """The SweptReports held of the robots `among` (those whose reports are swept)."""
-        out = {}
+    def plan_reports(self, among: set[int]) -> dict[int, Any]:
+        """The reports of the robots `among` as their model's nodes gave them: the model's own where
+        it says more than one cost per robot (the swept bins), else the node's."""
+        out: dict[int, Any] = {}
         for i in among:
             r = self.reports.get(i)
-            if r is not None and r.swept is not None:
-                out[i] = r.swept
+            if r is not None:
+                out[i] = r.node if r.plan is None else r.plan
         return out
 
     def result(
@@ -350,11 +338,9 @@ class SwarmView:
 
         totals = self.totals()
         ids = set(self.world.robot_ids())
-        nodes: dict[int, NodeReport | SweptReport] = {i: r.node for i, r in self.reports.items() if i in ids}
-        nodes.update(self.swept_reports(ids))
         return build_result(
             self.world,
-            nodes,
+            self.plan_reports(ids),
             converged=converged,
             rounds=self.last_change(),
             messages=totals["messages"],

@@ -11,17 +11,24 @@ agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 from agent.core.types import SensorReading
 
-if TYPE_CHECKING:  # agent.signing.material brings cryptography, which an unsigned robot never loads
-    from agent.signing.envelope import Envelope, SweptEnvelope
 
-# A burst of (sender id, payload). In signed mode a payload from a packed neighbour is the Envelope
-# (SweptEnvelope in the swept model) its row stands for, made and checked by the process's StateBus
-# (agent/zenoh/statebus.py).
-StateHandler = Callable[[Sequence[tuple[int, "bytes | Envelope | SweptEnvelope"]]], None]
+class Checked(Protocol):
+    """In signed mode, a packed neighbour's row as the envelope its robot would have sent alone, made
+    and checked by the process's StateBus (agent/zenoh/statebus.py): its model's envelope
+    (agent/signing/envelope.py Envelope, agent/signing/swept.py SweptEnvelope), whose signer opens it."""
+
+    @property
+    def core(self) -> bytes:
+        """The signed core it stands for."""
+        ...
+
+
+# A burst of (sender id, payload): the bytes a robot sent, or in signed mode a packed neighbour's Checked row.
+StateHandler = Callable[[Sequence[tuple[int, "bytes | Checked"]]], None]
 AliveHandler = Callable[[int, bool], None]  # (robot id, token present)
 ControlHandler = Callable[[bytes], None]
 

@@ -152,10 +152,12 @@ STILL_COUPLED = {
     "agent.run.packed.reports": {"paper", "swept"},  # report batches: version 1 paper, 2 swept
     "agent.protocol.reports": {"swept"},  # the swept report's wire form (version 3)
     "agent.protocol.report_batch": {"swept"},  # the swept report batch's bins (version 2)
-    "agent.signing.envelope": {"paper", "swept"},  # the envelope's core names the model's message
-    "agent.signing.verifier": {"paper", "swept"},
-    "agent.signing.signers": {"paper", "swept"},  # LoneSigner (claims), SweptSigner (none)
-    "agent.signing.batches": {"paper", "swept"},
+    # signed mode is the paper's claim rule (its envelopes carry proofs, its batches evidence); the
+    # swept model's signing is agent/signing/swept.py
+    "agent.signing.envelope": {"paper"},
+    "agent.signing.verifier": {"paper"},
+    "agent.signing.signers": {"paper"},
+    "agent.signing.batches": {"paper"},
     "deploy.experiments.bench_core": {"paper"},  # times the paper's node
     "deploy.experiments.quality": {"swept"},  # the swept paths against a sampling planner
 }

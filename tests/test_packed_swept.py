@@ -50,7 +50,7 @@ from agent.run.packed.loop import packed_kind
 from agent.run.packed.paper import PackedAgents
 from agent.run.packed.swept import PackedSwept, best_bins
 from agent.signing.batches import BatchSigner
-from agent.signing.envelope import SweptEnvelope
+from agent.signing.swept import SweptEnvelope, lone_rows, open_batch
 from sim_world.generated_worlds import generated_with_path
 from sim_world.reference.swept import SweptReference, plan, swept_mismatches
 from sim_world.scenario import load_scenario
@@ -211,20 +211,22 @@ def test_a_signed_swept_batch_is_checked_whole_and_its_rows_need_tokens(tmp_path
     assert token is not None
     payload = encode_swept_batch(7, np.array([10, 11, 12]), np.ones(3, bool), cols, [(3, token.sig)],
                                  goal_side.sign_batch)  # fmt: skip
-    batch, dropped = other.reader.open_swept(payload, (10, 14))
+    batch, dropped = open_batch(other.reader, payload, (10, 14))
     assert batch.sent.all() and not dropped and same(batch.msgs, wired(cols))
     tampered = bytearray(payload)
     tampered[len(payload) // 2] ^= 1
     with pytest.raises(BatchError):
-        other.reader.open_swept(bytes(tampered), (10, 14))
+        open_batch(other.reader, bytes(tampered), (10, 14))
     with pytest.raises(BatchError, match="unsigned"):
-        other.reader.open_swept(encode_swept_batch(7, np.array([10]), np.ones(1, bool), columns(1)), (10, 14))
+        open_batch(
+            other.reader, encode_swept_batch(7, np.array([10]), np.ones(1, bool), columns(1)), (10, 14)
+        )
     # without the goal's token its rows are dropped
     untokened = encode_swept_batch(7, np.array([20, 21, 22]), np.ones(3, bool), cols, [], other.sign_batch)
-    batch, dropped = goal_side.reader.open_swept(untokened, (20, 24))
+    batch, dropped = open_batch(goal_side.reader, untokened, (20, 24))
     assert not batch.sent.any() and dropped == Counter(seq_token=3)
     # a robot alone hears the rows it watches as the envelopes they stand for, vouched by the batch
-    entries, _ = other.reader.lone_rows(payload, (10, 14), {11})
+    entries, _ = lone_rows(other.reader, payload, (10, 14), {11})
     assert [rid for rid, _ in entries] == [11]
     env = entries[0][1]
     assert isinstance(env, SweptEnvelope) and env.vouched and env.msg == wired(cols).message(1, 7)

@@ -21,7 +21,7 @@ from agent.run.agent import Agent, AgentConfig, UnfitMission
 from agent.run.liar import Liar
 from agent.run.memnet import MemoryBus
 from agent.signing.material import Roster, SigningKey, write_signing_material
-from agent.signing.signers import SweptSigner
+from agent.signing.swept import SweptSigner
 from deploy.launch.memory.asyncmem import run_async_memory
 from deploy.launch.supervisor import LaunchError
 from deploy.launch.swarm import SwarmOptions, run_swarm
@@ -95,9 +95,7 @@ def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path:
     observed = {i: r.plan for i, r in out.observed.items()}
     assert swept_mismatches(observed, ref) == []
     assert all(
-        r.node == r.plan.node_report()._replace(seq=0, request=False)
-        for r in out.observed.values()
-        if r.plan
+        r.node == r.plan.node_report()._replace(seq=0, request=False) for r in out.observed.values() if r.plan
     )
     assert sum(sum(a.bad.values()) for a in out.agents.values()) == 0
     per_message = sum(a.bytes_received for a in out.agents.values()) / sum(

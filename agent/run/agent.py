@@ -16,7 +16,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, cast
+from typing import Any, NamedTuple, Protocol, cast
 
 import msgpack
 
@@ -24,17 +24,14 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
-from agent.interfaces import Sensors, Transport
+from agent.interfaces import Checked, Sensors, Transport
 from agent.protocol.messages import QUIET_ROUNDS
 from agent.protocol.reports import NODE_PART, ChangeRound, Stats, encode_report
 from agent.run.loss import MessageLoss
 
-if TYPE_CHECKING:  # agent.signing.material brings cryptography, which an unsigned robot never loads
-    from agent.signing.envelope import Envelope, SweptEnvelope
-
 
 class Signer(Protocol):
-    """A robot's signed mode (agent/signing/material.py; the cost model's `lone_signer` part)."""
+    """A robot's signed mode (agent/signing/; the cost model's `lone_signer` part)."""
 
     counters: Counter[str]  # what it refused, by reason
 
@@ -215,7 +212,7 @@ class Agent:
 
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
-    def _on_states(self, items: Sequence[tuple[int, bytes | Envelope | SweptEnvelope]]) -> None:
+    def _on_states(self, items: Sequence[tuple[int, bytes | Checked]]) -> None:
         sync = self.sync
         seq = self.node.seq
         now = self.clock()

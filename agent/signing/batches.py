@@ -22,13 +22,10 @@ from agent.core.columns import NONE, Bools, Ints
 from agent.core.paper.batch_wire import StateBatch, decode_batch
 from agent.core.paper.evidence import Advert
 from agent.core.paper.wire import encode
-from agent.core.swept import wire as swept_wire
-from agent.core.swept.batch_wire import SweptBatch, decode_swept_batch, is_swept_batch
 from agent.core.wire import WireError
 from agent.signing.envelope import (
     Envelope,
     Proof,
-    SweptEnvelope,
     Token,
     encode_core,
     make_token,
@@ -41,7 +38,7 @@ from agent.signing.verifier import Verifier
 
 BATCH_CONTEXT = b"swarmpath/batch/2/"
 _TOKENS_KEPT = 64  # the newest seqs' tokens a process keeps to attach to its rows
-_NO_SIG = bytes(64)  # of a row the publisher sent no cert for: no receiver takes it as a proof
+NO_SIG = bytes(64)  # of a row the publisher sent no cert for: no receiver takes it as a proof
 
 
 class BatchReader:
@@ -85,20 +82,12 @@ class BatchReader:
         batch = decode_batch(payload, *run)
         if batch.signed is None or batch.evidence is None:
             raise BatchError("unsigned")
-        sent, counts = self._checked(
+        sent, counts = self.checked(
             run, batch.ids, batch.sent, batch.msgs.seq, batch.evidence.tokens, batch.signed
         )
         return batch._replace(sent=sent), counts
 
-    def open_swept(self, payload: bytes, run: tuple[int, int]) -> tuple[SweptBatch, Counter[str]]:
-        """open() for a swept batch (version 4): its signature and tokens as the paper's."""
-        batch = decode_swept_batch(payload, *run)
-        if batch.signed is None or batch.tokens is None:
-            raise BatchError("unsigned")
-        sent, counts = self._checked(run, batch.ids, batch.sent, batch.msgs.seq, batch.tokens, batch.signed)
-        return batch._replace(sent=sent), counts
-
-    def _checked(
+    def checked(
         self,
         run: tuple[int, int],
         ids: Ints,
@@ -157,21 +146,19 @@ class BatchReader:
 
     def lone_rows(
         self, payload: bytes, run: tuple[int, int], watched: Container[int]
-    ) -> tuple[list[tuple[int, Envelope | SweptEnvelope]], Counter[str]]:
+    ) -> tuple[list[tuple[int, Envelope]], Counter[str]]:
         """The rows of a signed batch that robots alone of this process watch, each as the Envelope
         its robot would have sent alone (agent/signing/material.py): its cert as its signed core, its token,
         the proof it carries. A row whose next hop is hosted by its own signer, or by another packed
         one, is vouched for by the batch's signer (checked here: the batch's signature); one through
         a robot alone must carry that robot's core, which the receiving robot checks (check_claim).
-        A swept batch's rows come as SweptEnvelopes, vouched for by the batch's signature (no claim is
-        screened in the swept model). BatchError: refused whole."""
-        if is_swept_batch(payload):
-            return self._lone_swept_rows(payload, run, watched)
+        BatchError: refused whole. (The paper model's batches; agent/signing/swept.py reads the swept
+        model's.)"""
         batch, counts = self.open(payload, run)
         assert batch.evidence is not None
         ev = batch.evidence
         certs = self.certs(batch)
-        entries: list[tuple[int, Envelope | SweptEnvelope]] = []
+        entries: list[tuple[int, Envelope]] = []
         for k, rid in enumerate(batch.ids.tolist()):
             if rid not in watched or not batch.sent[k]:
                 continue
@@ -180,7 +167,7 @@ class BatchReader:
             nh = None if j == NONE else j
             cert = certs.get(rid)
             if cert is None:
-                core, sig, heard = encode_core(rid, encode(msg), nh, ()), _NO_SIG, frozenset[int]()
+                core, sig, heard = encode_core(rid, encode(msg), nh, ()), NO_SIG, frozenset[int]()
             else:
                 core, sig, heard = cert
                 self.verifier.trust(Proof(core, sig))  # under the batch's signature
@@ -190,20 +177,6 @@ class BatchReader:
             token = None if msg.seq <= 0 else Token(msg.seq, self.tokens[msg.seq])
             advert = Advert(rid, msg, nh, heard)
             entries.append((rid, Envelope(advert, core, sig, token, proof, vouched=not needs_proof)))
-        return entries, counts
-
-    def _lone_swept_rows(
-        self, payload: bytes, run: tuple[int, int], watched: Container[int]
-    ) -> tuple[list[tuple[int, Envelope | SweptEnvelope]], Counter[str]]:
-        batch, counts = self.open_swept(payload, run)
-        entries: list[tuple[int, Envelope | SweptEnvelope]] = []
-        for k, rid in enumerate(batch.ids.tolist()):
-            if rid not in watched or not batch.sent[k]:
-                continue
-            msg = batch.msgs.message(k, batch.round)
-            token = None if msg.seq <= 0 else Token(msg.seq, self.tokens[msg.seq])
-            core = encode_core(rid, swept_wire.encode(msg), None, ())
-            entries.append((rid, SweptEnvelope(msg, core, _NO_SIG, token, vouched=True)))
         return entries, counts
 
 

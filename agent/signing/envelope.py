@@ -9,9 +9,8 @@ Formats (docs/protocol.md, "Signed state"):
     envelope  msgpack [b"SS", 1, core, sig, token | nil, proof | nil] on state/<i>, proof = [core_j, sig_j]
               the signed core of the next hop j that i used
 
-In the swept model (SweptSigner) the core's state is the agent/core/swept/wire.py message, its next hop
-nil and the envelope has no proof: the claim rule is not applied to swept claims yet (docs/security.md,
-"Limits"); the token and the signature are as above.
+In the swept model (agent/signing/swept.py) the core's state is its own message, its next hop nil and
+the envelope has no proof; the token and the signature are as above.
 
 Only the goal's signer can issue a sequence number, so nobody else can inflate one; every claim carries
 its next hop's signed word (agent/core/paper/evidence.py says when it backs the claim).
@@ -28,7 +27,6 @@ import msgpack
 from agent.core.limits import MAX_ROBOTS
 from agent.core.paper import wire
 from agent.core.paper.evidence import Advert
-from agent.core.swept.node import SweptMessage
 from agent.core.types import StateMessage
 from agent.core.wire import WireError
 from agent.signing.material import Roster, SigningKey
@@ -81,16 +79,6 @@ class Envelope(NamedTuple):
     sig: bytes
     token: Token | None
     proof: Proof | None
-    vouched: bool = False  # checked by this process's StateBus (a packed neighbour's row)
-
-
-class SweptEnvelope(NamedTuple):
-    """A decoded lone envelope of the swept model. msg carries the token's full seq."""
-
-    msg: SweptMessage
-    core: bytes
-    sig: bytes
-    token: Token | None
     vouched: bool = False  # checked by this process's StateBus (a packed neighbour's row)
 
 

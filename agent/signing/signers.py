@@ -1,13 +1,13 @@
 """The signers of robots that speak alone: a process's Signing (its key, roster and verifiers), and per
 robot a LoneSigner (the paper model: every claim screened with the claim rule, the chosen next hop's
-proof verified) or a SweptSigner (the swept model: envelopes opened and sealed, no claim screened)."""
+proof verified); the swept model's SweptSigner is agent/signing/swept.py's."""
 
 from __future__ import annotations
 
 import os
 from collections import Counter
-from collections.abc import Iterable, Mapping
-from typing import TypeVar
+from collections.abc import Container, Iterable, Mapping
+from typing import TYPE_CHECKING, TypeVar
 
 from cryptography.hazmat.primitives.serialization import (
     Encoding,
@@ -17,14 +17,11 @@ from cryptography.hazmat.primitives.serialization import (
 from agent.core.paper import wire
 from agent.core.paper.evidence import PROOF_WINDOW, Advert, check_claim, refused
 from agent.core.paper.node import BellmanFordNode
-from agent.core.swept import wire as swept_wire
-from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.types import NodeReport, SensorReading, StateMessage
 from agent.core.wire import WireError
 from agent.signing.envelope import (
     Envelope,
     Proof,
-    SweptEnvelope,
     Token,
     encode_core,
     encode_envelope,
@@ -34,7 +31,10 @@ from agent.signing.envelope import (
 from agent.signing.material import Roster, SigningKey
 from agent.signing.verifier import Verifier
 
-S = TypeVar("S", bound="_Speaker")
+if TYPE_CHECKING:  # a batch reader opens its rows for the robots alone here (batches.py imports this)
+    from agent.signing.batches import BatchReader
+
+S = TypeVar("S", bound="Speaker")
 
 
 class Signing:
@@ -97,7 +97,7 @@ class _Held:
         self.proof: Advert | None = None  # env.proof parsed, once screened
 
 
-class _Speaker:
+class Speaker:
     """What every signer of a robot alone holds: its identity, the tokens of the newest seqs it heard
     (to attach to its own messages) and the sorted ids of its reading."""
 
@@ -153,45 +153,7 @@ class _Speaker:
         return signed, token
 
 
-class SweptSigner(_Speaker):
-    """The signed state of one robot of the swept model that speaks alone: every envelope opened
-    (token checked, as in the paper model), its own messages sealed with the token of their seq. No
-    claim is screened: the claim rule is the paper model's (docs/security.md, "Limits")."""
-
-    def open(
-        self, sender: int, payload: bytes | Envelope | SweptEnvelope, near_round: int, near_seq: int
-    ) -> SweptMessage:
-        """The swept message of sender's envelope; raises WireError. A SweptEnvelope object comes from
-        this process's StateBus, which checked it (a packed neighbour's row)."""
-        if isinstance(payload, SweptEnvelope):
-            env = payload
-        elif isinstance(payload, Envelope):
-            raise WireError("types", "a paper model's row in the swept model")
-        else:
-            env = self.verifier.open_swept(payload, sender, near_round, near_seq, self.verify_direct)
-        if env.token is not None:
-            self._learn(env.token)
-        return env.msg
-
-    def seal(self, state: bytes, msg: SweptMessage, heard: frozenset[int]) -> bytes:
-        """This round's envelope: the signed core and the token of msg's seq."""
-        signed, token = self._signed(state, msg.seq, None, heard)
-        return encode_envelope(signed, token, None)
-
-    def step(
-        self,
-        node: SweptNode,
-        rnd: int,
-        reading: SensorReading,
-        inbox: dict[int, SweptMessage],
-        heard: frozenset[int],
-    ) -> tuple[SweptReport, bytes]:
-        """The node's step and its envelope (no claim to check)."""
-        report, msg = node.step(rnd, reading, inbox)
-        return report, self.seal(swept_wire.encode(msg), msg, heard)
-
-
-class LoneSigner(_Speaker):
+class LoneSigner(Speaker):
     """The signed state of one robot that speaks alone (agent/run/agent.py Agent in signed mode).
 
     In: each neighbour's envelope is opened (token checked) and kept by round; at the step every inbox
@@ -202,15 +164,13 @@ class LoneSigner(_Speaker):
 
     # --- in ----------------------------------------------------------------------------------------
 
-    def open(
-        self, sender: int, payload: bytes | Envelope | SweptEnvelope, near_round: int, near_seq: int
-    ) -> StateMessage:
+    def open(self, sender: int, payload: object, near_round: int, near_seq: int) -> StateMessage:
         """The state message of sender's envelope (kept for the step); raises WireError. An Envelope
         object comes from this process's StateBus, which checked it (a packed neighbour's row)."""
         if isinstance(payload, Envelope):
             env = payload
-        elif isinstance(payload, SweptEnvelope):
-            raise WireError("types", "a swept model's row in the paper model")
+        elif not isinstance(payload, bytes):
+            raise WireError("types", "another model's row in the paper model")
         else:
             env = self.verifier.open(payload, sender, near_round, near_seq)
         if env.token is not None:
@@ -319,6 +279,13 @@ class LoneSigner(_Speaker):
         """The checked step and its envelope."""
         report, msg, inbox = self.checked_step(node, rnd, reading, inbox)
         return report, self.seal(wire.encode(msg), msg, report.next_hop, heard, inbox)
+
+    @staticmethod
+    def batch_rows(
+        reader: BatchReader, payload: bytes, run: tuple[int, int], watched: Container[int]
+    ) -> tuple[list[tuple[int, Envelope]], Counter[str]]:
+        """The rows of a signed batch that robots alone here watch, as their Envelopes (lone_rows)."""
+        return reader.lone_rows(payload, run, watched)
 
     # --- out ---------------------------------------------------------------------------------------
 

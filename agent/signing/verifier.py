@@ -6,7 +6,6 @@ from __future__ import annotations
 import msgpack
 
 from agent.core.paper.evidence import PROOF_WINDOW, Advert
-from agent.core.swept import wire as swept_wire
 from agent.core.types import StateMessage
 from agent.core.wire import WireError
 from agent.signing.envelope import (
@@ -17,13 +16,10 @@ from agent.signing.envelope import (
     SIG_BYTES,
     Envelope,
     Proof,
-    SweptEnvelope,
     Token,
     adv_bytes,
-    known_fields,
     pair_of,
     parse_core,
-    remember_core,
     seq_bytes,
 )
 from agent.signing.material import Roster, verify
@@ -122,41 +118,24 @@ class Verifier:
         """Decode robot `sender`'s envelope; raises WireError (reason "seq_token" for a missing or bad
         token) and refuses it whole if malformed, not about sender, or sender has no signer. The
         sender's own signature is checked only with check_sig (the transport vouches for state/<i>)."""
-        core, sig, token, proof = self._fields(payload)
+        core, sig, token, proof = self.fields(payload)
         robot, _, next_hop, heard, msg = parse_core(core, near_round, near_seq)
-        self._check_sender(robot, sender)
-        msg = msg._replace(seq=self._full_seq(msg.seq, token))
-        self._check_sig(core, sig, sender, check_sig)
+        self.check_sender(robot, sender)
+        msg = msg._replace(seq=self.full_seq(msg.seq, token))
+        self.check_sig(core, sig, sender, check_sig)
         return Envelope(Advert(sender, msg, next_hop, heard), core, sig, token, proof)
 
-    def open_swept(
-        self, payload: bytes, sender: int, near_round: int = 0, near_seq: int = 0, check_sig: bool = False
-    ) -> SweptEnvelope:
-        """open() for the swept model: the core's state is a swept message and there is neither a next
-        hop nor a proof (no claim evidence for swept claims yet)."""
-        core, sig, token, proof = self._fields(payload)
-        fields = known_fields(core)
-        robot, state, next_hop, _ = fields
-        if next_hop is not None or proof is not None:
-            raise WireError("shape", "a swept envelope with a next hop or a proof")
-        msg = swept_wire.decode(state, near_round, near_seq)
-        remember_core(core, fields)
-        self._check_sender(robot, sender)
-        msg = msg._replace(seq=self._full_seq(msg.seq, token))
-        self._check_sig(core, sig, sender, check_sig)
-        return SweptEnvelope(msg, core, sig, token)
-
-    def _check_sender(self, robot: int, sender: int) -> None:
+    def check_sender(self, robot: int, sender: int) -> None:
         if robot != sender:
             raise WireError("signer", f"core of robot {robot} on robot {sender}'s key")
         if self.roster.signer_of(sender) is None:
             raise WireError("signer", f"robot {sender} has no signer")
 
-    def _check_sig(self, core: bytes, sig: bytes, sender: int, check_sig: bool) -> None:
+    def check_sig(self, core: bytes, sig: bytes, sender: int, check_sig: bool) -> None:
         if check_sig and not self.core_ok(Proof(core, sig), sender):
             raise WireError("signature", f"robot {sender}")
 
-    def _full_seq(self, seq: int, token: Token | None) -> int:
+    def full_seq(self, seq: int, token: Token | None) -> int:
         """The full seq of a message whose wire seq is `seq`: its token's; 0 without one."""
         wire_seq = seq & 0xFF
         if token is None:
@@ -167,7 +146,7 @@ class Verifier:
             raise WireError("seq_token", f"token of seq {token.seq}")
         return token.seq
 
-    def _fields(self, payload: bytes) -> tuple[bytes, bytes, Token | None, Proof | None]:
+    def fields(self, payload: bytes) -> tuple[bytes, bytes, Token | None, Proof | None]:
         """(core, sig, token, proof) of an envelope; raises WireError."""
         if type(payload) is not bytes:
             raise WireError("types", f"payload {type(payload).__name__}")

@@ -8,20 +8,19 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from agent.core.models import plan_model
+from agent.core.models import model_part, plan_model
 from agent.core.types import CostParams
 from agent.core.wire import is_state_batch
-from agent.interfaces import StateHandler
+from agent.interfaces import Checked, StateHandler
 from agent.protocol.keys import Keys, batch_range, batch_runs, robot_id
 from agent.protocol.messages import MessageError, decode_batch, encode_batch
 from agent.zenoh.hub import Declared, Hub, undeclare
 
 if TYPE_CHECKING:
     from agent.signing.batches import BatchReader
-    from agent.signing.envelope import Envelope, SweptEnvelope
     from agent.signing.signers import Signing
 
-_Entry = tuple[int, "bytes | Envelope | SweptEnvelope"]
+_Entry = tuple[int, "bytes | Checked"]
 
 
 _BATCH_REASONS = frozenset({"unsigned", "signer", "signature"})  # a signed batch refused whole, counted
@@ -336,8 +335,9 @@ class StateBus:
         if not is_state_batch(payload):
             self.refused["batch_unsigned"] += 1
             return
-        try:
-            entries, counts = reader.lone_rows(payload, run, self._handlers)
+        try:  # the rows as the swarm's model signs a robot alone's (its lone signer's batch_rows)
+            rows = model_part(self._model, lambda p: p.lone_signer).batch_rows
+            entries, counts = rows(reader, payload, run, self._handlers)
         except ValueError as exc:  # batch_wire.BatchError
             self.refused[f"batch_{exc}" if str(exc) in _BATCH_REASONS else "batch"] += 1
             return

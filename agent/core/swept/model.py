@@ -27,7 +27,7 @@ class SweptModel:
     needs_scan = True
     claim_rule = False
     parts = Parts(
-        lone_signer="agent.signing.signers:SweptSigner",
+        lone_signer="agent.signing.swept:SweptSigner",
         packed="agent.run.packed.swept:PackedSwept",
         lockstep="deploy.launch.memory.swept:SweptMemorySwarm",
         truth="sim_world.reference.swept:SWEPT_TRUTH",

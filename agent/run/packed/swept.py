@@ -4,6 +4,8 @@ like the paper's, without claim evidence (docs/security.md, limits)."""
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from agent.core.columns import NONE, Bools, Floats, Ints
@@ -22,6 +24,7 @@ from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
 from agent.signing.envelope import encode_core, encode_envelope
+from agent.signing.swept import open_batch, open_envelope
 
 
 class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
@@ -44,7 +47,9 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
 
     def _batch_sample(self, run: Run, payload: bytes) -> Sample[SweptColumns] | None:
         reader = None if self.signer is None else self.signer.reader
-        batch = self._open(payload, run, decode_swept_batch, None if reader is None else reader.open_swept)
+        batch = self._open(
+            payload, run, decode_swept_batch, None if reader is None else partial(open_batch, reader)
+        )
         if batch is None:
             return None
         if self._routed and batch.msgs.beams != self.nodes.beams:
@@ -58,7 +63,7 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
             if self.signer is None:
                 msg = swept_wire.decode(payload, near_round, seq)
             else:
-                env = self.signer.reader.verifier.open_swept(payload, j, near_round, seq)
+                env = open_envelope(self.signer.reader.verifier, payload, j, near_round, seq)
                 msg = env.msg
                 if env.token is not None:
                     self.signer.reader.take_token(env.token)

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import pytest
 from aiohttp.test_utils import TestClient, TestServer
 
@@ -213,3 +214,37 @@ def test_replay_ends_with_what_result_json_says_the_timeline_missed(tmp_path: Pa
     assert client["scene"].status()["path"] == result["path"]
     (folder / "result.json").write_text(json.dumps({**result, "robots": result["robots"][:0]}))
     assert len(Replay(folder).records) == 4  # nothing more to say: no record added
+
+
+async def test_a_page_elsewhere_cannot_borrow_a_browser_that_holds_the_token(tmp_path: Path) -> None:
+    """The attacks of issue 26 on the view, replayed with the token in hand (a browser that has it):
+    a cross-origin text/plain or form POST, a WebSocket from a foreign Origin, a rebound DNS name."""
+    _record(tmp_path)
+    server = ViewServer(Replay(tmp_path))
+    async with TestClient(TestServer(server._runner.app)) as client:
+        token = {"X-Swarmpath-Token": server.token}
+        own = f"http://{client.host}:{client.port}"
+        control = '{"action": "loss", "probability": 0.5}'
+        plain = await client.post(
+            "/api/control", data=control, headers={**token, "Content-Type": "text/plain"}
+        )
+        assert plain.status == 415
+        form = await client.post("/api/control", data={"action": "loss"}, headers=token)
+        assert form.status == 415
+        foreign = {**token, "Origin": "http://evil.example", "Content-Type": "application/json"}
+        assert (await client.post("/api/control", data=control, headers=foreign)).status == 403
+        with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
+            await client.ws_connect(f"/ws?token={server.token}", origin="http://evil.example")
+        assert refused.value.status == 403
+        rebound = await client.get(f"/api/status?token={server.token}", headers={"Host": "evil.example"})
+        assert rebound.status == 403
+        # the page itself, by any of its addresses, still works
+        mine = {**token, "Origin": own, "Content-Type": "application/json"}
+        answered = await client.post("/api/control", data=control, headers=mine)
+        assert answered.status == 400 and "replay" in (await answered.json())["error"]
+        for host in (f"localhost:{client.port}", f"127.0.0.1:{client.port}", f"[::1]:{client.port}"):
+            assert (
+                await client.get(f"/api/status?token={server.token}", headers={"Host": host})
+            ).status == 200
+        async with client.ws_connect(f"/ws?token={server.token}", origin=own) as ws:
+            assert (await ws.receive_json())["type"] == "hello"

@@ -63,6 +63,7 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
                             mobile=False)  # fmt: skip
             await page.call("Page.navigate", url=url)
             await page.wait_for("window.swarmview && window.swarmview.pathDrawn", 120)
+            assert "token" not in await page.eval("location.href")  # read once, then out of the address bar
             # the run ends its events (the door closes and opens again) and writes its result
             async with asyncio.timeout(120):
                 while not (out / "result.json").exists():

@@ -7,7 +7,12 @@ seek) to the feed, and the page's controls (POST /api/control) to the feed's `co
 
 Bound to 127.0.0.1 unless told otherwise. Every request but the two static files carries the token
 printed in the URL (`?token=`, or the header X-Swarmpath-Token): another local user, or a web page
-in the same browser, reaches neither the swarm's controls nor its state without it.
+in the same browser, reaches neither the swarm's controls nor its state without it. And a web page
+cannot borrow a browser that holds the token: every request must name the view by an address it is
+reached at (its Host: an IP literal, localhost or the bound host, so a DNS name rebound to 127.0.0.1
+is refused), a request that says where it comes from (Origin, as browsers do on POSTs and WebSockets)
+must come from the page itself, and a control is application/json, which no cross-origin form or
+plain fetch can send without asking first. The page keeps the token out of its address bar once read.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
+import ipaddress
 import json
 import secrets
 from collections.abc import AsyncIterator
@@ -61,7 +67,7 @@ class ViewServer:
         self.token = secrets.token_urlsafe(16)
         self.clients: dict[web.WebSocketResponse, dict[str, Any]] = {}
         self.sent = 0  # messages pushed, all clients together (statistics())
-        app = web.Application(client_max_size=MAX_CONTROL_BYTES)
+        app = web.Application(client_max_size=MAX_CONTROL_BYTES, middlewares=[self._guard])
         app.add_routes(
             [
                 web.get("/", self._page),
@@ -111,6 +117,33 @@ class ViewServer:
 
     # --- handlers -------------------------------------------------------------------------------------
 
+    @web.middleware
+    async def _guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        """Refuse what another origin, or a rebound DNS name, sends through a browser (the module's
+        docstring)."""
+        if not self._reached_by(request.host):
+            raise web.HTTPForbidden(text=f"the view is not {request.host!r}: use the URL it printed")
+        origin = request.headers.get("Origin")
+        if origin is not None and origin != f"{request.scheme}://{request.host}":
+            raise web.HTTPForbidden(text="a request from another page than the view's")
+        return await handler(request)
+
+    def _reached_by(self, host: str) -> bool:
+        """Is `host` (a Host header) an address of this server: an IP literal, localhost or its own?"""
+        if host.startswith("["):  # [v6 literal]:port
+            name = host[1:].partition("]")[0]
+        elif host.count(":") == 1:  # name:port
+            name = host.partition(":")[0]
+        else:  # a name without a port, or a bare v6 literal
+            name = host
+        if name in ("localhost", self.host):
+            return True
+        try:
+            ipaddress.ip_address(name)
+        except ValueError:
+            return False
+        return True
+
     def _check(self, request: web.Request) -> None:
         given = request.query.get("token") or request.headers.get(TOKEN_HEADER) or ""
         if not hmac.compare_digest(given.encode(), self.token.encode()):
@@ -150,6 +183,8 @@ class ViewServer:
 
     async def _control(self, request: web.Request) -> web.Response:
         self._check(request)
+        if request.content_type != "application/json":
+            raise web.HTTPUnsupportedMediaType(text="a control is a JSON object sent as application/json")
         try:
             cmd = await request.json()
         except ValueError:

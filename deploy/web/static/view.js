@@ -4,7 +4,15 @@
 "use strict";
 
 const params = new URLSearchParams(location.search);
-const token = params.get("token") || "";
+// The token comes once in the URL the view printed; kept for this tab only, and out of the address bar
+// (history, screenshots, a shared link) from then on.
+const token = params.get("token") || sessionStorage.getItem("swarmpath-token") || "";
+if (params.has("token")) {
+  sessionStorage.setItem("swarmpath-token", token);
+  params.delete("token");
+  const rest = params.toString();
+  history.replaceState(null, "", location.pathname + (rest ? `?${rest}` : "") + location.hash);
+}
 const clientName = Math.random().toString(36).slice(2);
 const CLASS_COLOUR = ["#2ca02c", "#9a9a9a", "#ffffff"];
 const $ = (id) => document.getElementById(id);

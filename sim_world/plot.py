@@ -19,6 +19,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image, ImageColor, ImageDraw
 
 from sim_world.carry import clearances, footprints, obstacles
+from sim_world.modes import SHARED_FILE
 from sim_world.result import write_atomically
 from sim_world.scenario import Scenario
 
@@ -116,7 +117,7 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     try:
-        return write_atomically(out, lambda f: fig.savefig(f, format="png", dpi=130))
+        return write_atomically(out, lambda f: fig.savefig(f, format="png", dpi=130), SHARED_FILE)
     finally:
         plt.close(fig)
 
@@ -205,4 +206,5 @@ def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Pat
         lambda f: frames[0].save(
             f, format="GIF", save_all=True, append_images=frames[1:], duration=80, loop=0
         ),
+        SHARED_FILE,
     )

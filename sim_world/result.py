@@ -23,6 +23,7 @@ from agent.core.geometry import mod_pi
 from agent.core.types import SafetyClass
 from agent.protocol.messages import cost_to_map
 from sim_world.graph import dijkstra
+from sim_world.modes import PRIVATE_FILE, SHARED_FILE
 from sim_world.reference.truth import Planned, truth_of
 from sim_world.scenario import Scenario
 from sim_world.world import World
@@ -172,24 +173,16 @@ def failed_result(world: World, reason: str, *, transport: str) -> dict[str, Any
     )
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_FILE_MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp gives 0600)
-
-
-def write_atomically(path: Path, write: Callable[[IO[bytes]], object]) -> Path:
+def write_atomically(path: Path, write: Callable[[IO[bytes]], object], mode: int = PRIVATE_FILE) -> Path:
     """Write `path` by write(f) into a temporary file of a unique name beside it, then rename that over
     `path`: a reader sees the old file or the whole new one, never half of one, and two writers into
     one folder never share a temporary file (the later rename wins). A writer that fails leaves no
-    temporary file; one killed in the middle leaves `.NAME.*.tmp`, which clear_outputs removes."""
+    temporary file; one killed in the middle leaves `.NAME.*.tmp`, which clear_outputs removes. The
+    file gets `mode` whatever the umask (sim_world/modes.py: 0600 unless it is there to be shared)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        os.fchmod(fd, _FILE_MODE)
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as f:
             write(f)
         os.replace(tmp, path)
@@ -201,7 +194,7 @@ def write_atomically(path: Path, write: Callable[[IO[bytes]], object]) -> Path:
 
 def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
     data = json.dumps(result, indent=1).encode()
-    return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data))
+    return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data), SHARED_FILE)
 
 
 def _remove_abandoned(folder: Path, name: str) -> None:

@@ -52,6 +52,7 @@ from agent.protocol.messages import (
 from agent.zenoh.config import config_from_args
 from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
+from sim_world.modes import open_private, private_dir
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 
@@ -103,8 +104,8 @@ class Journal:
                 else:
                     self.records.append(record)
                 good += len(line) + 1
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(path, "ab")  # noqa: SIM115 - open for the service's lifetime, closed by close()
+        private_dir(path.parent)
+        self._file = open_private(path, append=True)  # for the service's lifetime, closed by close()
         self._file.truncate(good)  # a cut-short line would spoil the next one appended after it
         if good == 0:
             self.append({"journal": JOURNAL_VERSION, "scenario": scenario})

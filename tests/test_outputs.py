@@ -6,6 +6,7 @@ import asyncio
 import json
 import os
 import signal
+import stat
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ from deploy.launch.supervisor import ChildFailed, LaunchError
 from deploy.launch.swarm import SwarmRun
 from deploy.observe import monitor
 from sim_world.generated_worlds import generated_with_path
+from sim_world.modes import SHARED_FILE
 from sim_world.outputs import summary
 from sim_world.result import (
     FAILED,
@@ -90,10 +92,8 @@ def test_concurrent_atomic_writes_into_one_folder_never_collide(tmp_path):
 
 
 def test_a_failed_atomic_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
-    path = write_atomically(tmp_path / "network.png", lambda f: f.write(b"old"))
-    plain = tmp_path / "plain"
-    plain.write_bytes(b"")
-    assert path.stat().st_mode == plain.stat().st_mode  # not mkstemp's 0600: like any file written
+    path = write_atomically(tmp_path / "network.png", lambda f: f.write(b"old"), SHARED_FILE)
+    assert stat.S_IMODE(path.stat().st_mode) == SHARED_FILE  # a picture is there to be shared
 
     def fail(f: object) -> None:
         raise OSError("disk full")

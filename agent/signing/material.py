@@ -138,21 +138,25 @@ class Roster:
 def write_signing_material(
     directory: str | os.PathLike[str], signers: list[tuple[str, list[int]]], swarm: str
 ) -> Path:
-    """Fresh keys for every (cn, ids): `<cn>.sign` files (0600) and roster.json; returns the roster's path."""
+    """Fresh keys for every (cn, ids): `<cn>.sign` files (0600) and roster.json (0644: public, and
+    nobody else's to change), whatever the umask; returns the roster's path."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for cn, ids in signers:
         key = SigningKey.generate()
-        path = out / f"{cn}{SIGN_SUFFIX}"
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w", encoding="ascii") as f:
-            f.write(key.seed_hex() + "\n")
-        os.chmod(path, 0o600)  # an existing file keeps its mode through O_CREAT
+        _write(out / f"{cn}{SIGN_SUFFIX}", key.seed_hex() + "\n", 0o600)
         rows.append((cn, key.public, ids))
     roster_path = out / ROSTER_NAME
-    roster_path.write_text(Roster(swarm, rows).to_json() + "\n", encoding="utf-8")
+    _write(roster_path, Roster(swarm, rows).to_json() + "\n", 0o644)
     return roster_path
+
+
+def _write(path: Path, text: str, mode: int) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
+    os.fchmod(fd, mode)  # the umask, or an existing file's mode through O_CREAT, would have its say
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
 
 
 # --- statements --------------------------------------------------------------------------------------

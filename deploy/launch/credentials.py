@@ -37,6 +37,7 @@ import zenoh
 from agent.protocol.keys import DEFAULT_SWARM, Keys
 from agent.zenoh.config import config_dict, make_config
 from deploy.hosts import security
+from sim_world.modes import write_private
 
 OPERATOR = "operator"  # the identity of inject and the view
 ROUTER, WORLD, MONITOR = "router", "world", "monitor"
@@ -132,7 +133,7 @@ def make_credentials(
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    write_private(path, json.dumps(data, indent=1) + "\n")
 
 
 def write_run_file(out_dir: Path, endpoint: str, swarm: str, *, insecure: bool) -> Path:

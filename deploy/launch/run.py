@@ -22,6 +22,7 @@ from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory.lockstep import Outcome, run_memory
 from sim_world.events import event_from_record, has_rogues
+from sim_world.modes import write_private
 from sim_world.outputs import finish, summary, verify
 from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
@@ -59,7 +60,7 @@ def run_command(args: argparse.Namespace) -> int:
         if overridden:
             args.out.mkdir(parents=True, exist_ok=True)
             scenario_arg = args.out / SCENARIO_NAME
-            scenario_arg.write_text(json.dumps(scenario.to_json(), indent=1))
+            write_private(scenario_arg, json.dumps(scenario.to_json(), indent=1))
         return _run_zenoh(args, scenario_arg, scenario, world)
     forget_run(args.out)
     with _failure_written(args.out, world, "memory"):
@@ -229,7 +230,7 @@ def demo_command(args: argparse.Namespace) -> int:
     clear_outputs(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "scenario.json"
-    path.write_text(json.dumps(data, indent=1))
+    write_private(path, json.dumps(data, indent=1))
     scenario = parse_scenario(data)
     demo_args = argparse.Namespace(
         out=args.out,

@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Self
 
+from sim_world.modes import open_private, private_dir, write_private
+
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 FAILURE_GRACE = 1.0  # [s] after a child failed to get ready, for its siblings to show whether they fail too
 
@@ -102,8 +104,8 @@ class Supervisor:
 
     async def __aenter__(self) -> Self:
         if self.log_dir is not None:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            (self.log_dir / "pids").write_text("")
+            private_dir(self.log_dir)
+            write_private(self.log_dir / "pids", "")
         return self
 
     async def __aexit__(self, *exc: object) -> None:
@@ -238,12 +240,11 @@ class Supervisor:
 
 
 def _open_log(path: Path | None) -> BinaryIO:
-    return open(path if path is not None else os.devnull, "wb")
+    return open_private(path) if path is not None else open(os.devnull, "wb")
 
 
 def _append(path: Path, text: str) -> None:
-    with open(path, "a") as f:
-        f.write(text)
+    write_private(path, text, append=True)
 
 
 def _printable(text: str) -> str:

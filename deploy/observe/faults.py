@@ -313,7 +313,8 @@ def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:
     """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
     import json
 
+    from sim_world.modes import private_dir
     from sim_world.result import write_atomically
 
     data = json.dumps(view.result(converged=converged, wall_s=0.0), indent=1).encode()
-    write_atomically(out / "events" / f"{name}.json", lambda f: f.write(data))
+    write_atomically(private_dir(out / "events") / f"{name}.json", lambda f: f.write(data))

@@ -25,6 +25,7 @@ import msgpack
 
 from agent.core.geometry import mod_pi
 from agent.core.types import NodeReport, SafetyClass
+from sim_world.modes import open_private
 
 if TYPE_CHECKING:
     from deploy.observe.view import SwarmView
@@ -106,7 +107,7 @@ class Timeline:
         # A monitor started again in the middle of a run goes on with its recording.
         if not (view.truth["started"] and self.path.exists()):
             out.mkdir(parents=True, exist_ok=True)
-            self._write({"format": FORMAT, "v": VERSION, "truth": view.truth}, mode="wb")
+            self._write({"format": FORMAT, "v": VERSION, "truth": view.truth}, append=False)
 
     def note(self, view: SwarmView, now: float) -> None:
         """A record of what changed, if MIN_INTERVAL passed since the last one, or at once if the world
@@ -130,8 +131,8 @@ class Timeline:
         record["status"] = status
         self._write(record)
 
-    def _write(self, item: dict[str, Any], mode: str = "ab") -> None:
-        with self.path.open(mode) as f:
+    def _write(self, item: dict[str, Any], append: bool = True) -> None:
+        with open_private(self.path, append=append) as f:
             f.write(msgpack.packb(item))
 
 

@@ -12,7 +12,7 @@ children included, inherits): a model from elsewhere then runs in every runtime 
 
 The parts of a model in the layers above agent/core (the signer of a robot alone, the packed process's
 adapter, the in-memory runner, the reference planner) are named by import path ("module:attribute"):
-agent/core imports none of them, and each layer resolves its own part (`part`).
+agent/core imports none of them, and each layer resolves its own part (`model_part`).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ class Parts:
     """A model's parts above agent/core, each as "module:attribute"."""
 
     lone_signer: str  # agent: the signer of a robot alone in its process (signed mode)
-    packed: str  # agent: the packed process's robots (a subclass of agent/run/packed/loop.py _Packed)
+    packed: str  # agent: the packed process's robots (a subclass of agent/run/packed/loop.py Packed)
     lockstep: str  # deploy: the in-memory lock-step runner (a deploy/launch/memory/lockstep.py LockStep)
     truth: str  # sim_world: the reference planner, the judge and the model's part of result.json
 

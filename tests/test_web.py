@@ -233,6 +233,8 @@ async def test_a_page_elsewhere_cannot_borrow_a_browser_that_holds_the_token(tmp
         assert form.status == 415
         foreign = {**token, "Origin": "http://evil.example", "Content-Type": "application/json"}
         assert (await client.post("/api/control", data=control, headers=foreign)).status == 403
+        preflight = {"Origin": "http://evil.example", "Access-Control-Request-Method": "POST"}
+        assert (await client.options("/api/control", headers=preflight)).status in (403, 405)  # not answered
         with pytest.raises(aiohttp.WSServerHandshakeError) as refused:
             await client.ws_connect(f"/ws?token={server.token}", origin="http://evil.example")
         assert refused.value.status == 403

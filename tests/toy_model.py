@@ -8,8 +8,6 @@ SWARMPATH_MODELS=toy_model with this folder on PYTHONPATH (tests/test_toy_model.
 
 from __future__ import annotations
 
-import numpy as np
-
 from agent.core.columns import U_CODE, Bools, Floats
 from agent.core.models import register
 from agent.core.paper.batch import Frame
@@ -36,7 +34,7 @@ def squared(
 def squared_columns(f: Frame, m: Messages, p: CostParams) -> tuple[Floats, Bools]:
     exists: Bools = (f.cls[f.owner] != U_CODE) & (m.cls != U_CODE)
     w: Floats = p.force * f.range * f.range
-    return np.asarray(w, np.float64), exists
+    return w, exists
 
 
 TOY = register(

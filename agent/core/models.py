@@ -107,10 +107,6 @@ class PlanModel(Protocol):
         """One cost and next hop per robot, for observers that draw one (a report of this model)."""
         ...
 
-    def is_report(self, report: object) -> bool:
-        """Is this a report of this model's nodes?"""
-        ...
-
 
 _registry: dict[str, PlanModel] = {}
 _loaded = False

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import zenoh
 
@@ -60,6 +60,7 @@ class StateBus:
         self._signing = signing
         self._goal = goal
         self._reader: BatchReader | None = None
+        self._batch_rows: Any = None  # with the reader: the model's reading of a signed batch's rows
         self._own_runs = batch_runs(own)
         self._run_of = {rid: run for run in self._own_runs for rid in range(run[0], run[1] + 1)}
         # (kind, run) -> this loop pass's payloads by robot; kind "state" or "report"
@@ -332,12 +333,13 @@ class StateBus:
             signing = self._signing
             assert signing is not None
             reader = self._reader = BatchReader(signing.roster, self._goal, signing.verifier(self._goal))
+            # the rows as the swarm's model signs a robot alone's (its lone signer's batch_rows)
+            self._batch_rows = model_part(self._model, lambda p: p.lone_signer).batch_rows
         if not is_state_batch(payload):
             self.refused["batch_unsigned"] += 1
             return
-        try:  # the rows as the swarm's model signs a robot alone's (its lone signer's batch_rows)
-            rows = model_part(self._model, lambda p: p.lone_signer).batch_rows
-            entries, counts = rows(reader, payload, run, self._handlers)
+        try:
+            entries, counts = self._batch_rows(reader, payload, run, self._handlers)
         except ValueError as exc:  # batch_wire.BatchError
             self.refused[f"batch_{exc}" if str(exc) in _BATCH_REASONS else "batch"] += 1
             return

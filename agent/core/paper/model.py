@@ -70,9 +70,6 @@ class EdgeModel:
     def best(self, report: NodeReport) -> NodeReport:
         return report
 
-    def is_report(self, report: object) -> bool:
-        return isinstance(report, NodeReport)
-
 
 PAPER = register(
     EdgeModel(

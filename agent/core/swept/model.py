@@ -55,8 +55,5 @@ class SweptModel:
     def best(self, report: SweptReport) -> NodeReport:
         return report.node_report()
 
-    def is_report(self, report: object) -> bool:
-        return isinstance(report, SweptReport)
-
 
 SWEPT = register(SweptModel())

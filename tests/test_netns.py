@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import netns
 import pytest
@@ -64,7 +65,12 @@ def test_hosts_talk_and_a_cut_link_stops_them():
         lab.link_down(1)
         assert call().startswith("failed")
         lab.link_up(1)
-        assert call() == "hi"
+        # a SYN sent while the bridge port comes back can be lost, and its retry is past the client's
+        # 1 s: the link is back once a call gets through, within a deadline
+        deadline = time.monotonic() + 15.0
+        while (got := call()) != "hi" and time.monotonic() < deadline:
+            pass
+        assert got == "hi"
     assert lab.leftovers() == []
     assert server.poll() is not None  # ended with the lab
     assert _root_network() == before

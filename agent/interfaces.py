@@ -19,7 +19,7 @@ from agent.core.types import SensorReading
 class Checked(Protocol):
     """In signed mode, a packed neighbour's row as the envelope its robot would have sent alone, made
     and checked by the process's StateBus (agent/zenoh/statebus.py): its model's envelope
-    (agent/signing/envelope.py Envelope, agent/signing/swept.py SweptEnvelope), whose signer opens it."""
+    (agent/signing/envelope.py Envelope for the models over robots), whose signer opens it."""
 
     @property
     def core(self) -> bytes:

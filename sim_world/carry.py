@@ -9,8 +9,8 @@ Keyframes are poses with theta kept unwrapped, so that a pair also says which wa
 between two the object moves linearly in x, y and theta together, and a pair with equal x, y is a
 rotation in place (keyframes_to_poses).
 
-Each cost model lays its path out as keyframes or poses its own way (its Truth's carry: the paper's
-headings in sim_world/reference/paper.py, the swept moves in sim_world/reference/swept.py).
+Each cost model lays its path out as keyframes or poses its own way (its Truth's carry, in its module
+of sim_world/reference/: the paper's headings in paper.py).
 """
 
 from __future__ import annotations

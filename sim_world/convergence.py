@@ -7,8 +7,7 @@ settled when every live robot is quiet. Observers add what they cannot take for 
 robot has reported, on its current reading, and rounds are counted per connected group of robots
 (a robot that arrived alone, or a group cut off from the rest, keeps its own round numbers).
 
-A model that judges its tree itself (the swept one: sim_world/reference/swept.py swept_mismatches) adds
-its judge; the others are judged on result.json against their reference (sim_world/outputs.py verify).
+A model that judges its tree itself (its Truth's judge, sim_world/reference/truth.py) adds its judge; the others are judged on result.json against their reference (sim_world/outputs.py verify).
 
 Pure functions over the reports an observer holds: no I/O, no clock.
 """

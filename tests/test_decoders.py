@@ -34,6 +34,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.swept import wire as swept_wire
 from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.swept.place import BINS, wire_scan
+from agent.core.swept.report import SWEPT_REPORTS
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SafetyClass, StateMessage
 from agent.core.wire import BATCH_TAG, WireError
 from agent.protocol.messages import (
@@ -44,7 +45,7 @@ from agent.protocol.messages import (
     encode_reading,
     pack,
 )
-from agent.protocol.reports import SWEPT_REPORT_VERSION, Stats, decode_report, encode_report
+from agent.protocol.reports import Stats, decode_report, encode_report
 from sim_world.scenario import load_scenario, shipped_scenarios
 from sim_world.world import World
 
@@ -364,7 +365,7 @@ SWEPT_REPORT = SweptReport(
 def _swept_report(**node: Any) -> bytes:
     """SWEPT_REPORT's full report with some node fields replaced by raw values."""
     fields = dict(zip(SweptReport._fields, SWEPT_REPORT, strict=True)) | node
-    head = (SWEPT_REPORT_VERSION, 7, 40, 30, 2, REPORT_STATS)
+    head = (SWEPT_REPORTS.version, 7, 40, 30, 2, REPORT_STATS)
     part = [fields[f] for f in ("cls", "gamma", "theta_d", "costs", "next", "hops", "neighbors")]
     return msgpack.packb([*head, *part], use_bin_type=True)
 

@@ -149,9 +149,6 @@ def _model_users() -> dict[str, set[str]]:
 STILL_COUPLED = {
     "agent.run.liar": {"paper"},  # the adversary lies in the paper's messages and claim rule
     "agent.run.packed.held": {"paper"},  # a sample keeps the paper's checked batch for its claims
-    "agent.run.packed.reports": {"paper", "swept"},  # report batches: version 1 paper, 2 swept
-    "agent.protocol.reports": {"swept"},  # the swept report's wire form (version 3)
-    "agent.protocol.report_batch": {"swept"},  # the swept report batch's bins (version 2)
     # signed mode is the paper's claim rule (its envelopes carry proofs, its batches evidence); the
     # swept model's signing is agent/signing/swept.py
     "agent.signing.envelope": {"paper"},
@@ -165,6 +162,25 @@ STILL_COUPLED = {
 
 def test_no_module_outside_a_models_room_reaches_into_it_beyond_the_known_few():
     assert _model_users() == STILL_COUPLED
+
+
+# Product files outside the swept model's rooms that name it (the paper's name is the paper's, cited
+# everywhere): the registry of the shipped models and the experiments that compare the models by name
+NAMING_SWEPT = {
+    "agent/core/models.py",
+    "deploy/experiments/bench.py",
+    "deploy/experiments/before_after.py",
+    "deploy/experiments/quality.py",
+}
+
+
+def test_only_the_registry_and_the_comparisons_name_the_swept_model():
+    naming = {
+        str(path.relative_to(ROOT))
+        for m, path in MODULES.items()
+        if _own_model(m) != "swept" and "swept" in path.read_text(encoding="utf-8").lower()
+    }
+    assert naming == NAMING_SWEPT
 
 
 @pytest.mark.parametrize(

@@ -39,11 +39,12 @@ from agent.core.swept.batch_wire import (
 from agent.core.swept.columns import SweptColumns
 from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.swept.place import BINS
+from agent.core.swept.report import SWEPT_REPORTS, Bins
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
 from agent.core.wire import is_state_batch
 from agent.protocol.keys import id_spans
-from agent.protocol.report_batch import Bins, ReportBatcher, decode_report_batch, own_reports
+from agent.protocol.report_batch import ReportBatcher, decode_report_batch, own_reports
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, UnfitMission
 from agent.run.packed.loop import packed_kind
@@ -262,7 +263,7 @@ def _report(batcher: ReportBatcher, rnd: int, bins: Bins) -> bytes | None:
         rnd, np.arange(n), np.zeros(n, np.int8), np.ones(n), np.full(n, np.nan),
         np.where(routed, bins.cost[rows, best], np.nan), np.where(routed, bins.next_id[rows, best], -1),
         np.where(routed, bins.hops[rows, best], -1), np.zeros(n, np.int64), np.zeros(n, bool),
-        np.arange(n + 1), np.arange(n), np.zeros(n, np.int64), STATS, bins=bins,
+        np.arange(n + 1), np.arange(n), np.zeros(n, np.int64), STATS, plan=bins,
     )  # fmt: skip
 
 
@@ -274,17 +275,18 @@ def _bins(n: int) -> Bins:
 
 
 def test_a_swept_report_batch_carries_every_bin_and_a_bins_change_is_a_row() -> None:
-    batcher = ReportBatcher(0, 3)
+    batcher = ReportBatcher(0, 3, form=SWEPT_REPORTS)
     bins = _bins(4)
     first = decode_report_batch(_report(batcher, 0, bins) or b"", 0, 3)
-    assert first.full and first.bins is not None
-    assert np.array_equal(first.bins.cost, bins.cost, equal_nan=True)
-    assert first.bins.next_bin[0, 2] == 3 and first.cost.tolist() == [1.0, 2.0, 3.0, 4.0]
+    assert first.full and first.plan is not None
+    got = Bins(*first.plan)
+    assert np.array_equal(got.cost, bins.cost, equal_nan=True)
+    assert got.next_bin[0, 2] == 3 and first.cost.tolist() == [1.0, 2.0, 3.0, 4.0]
     assert _report(batcher, 1, bins) is None  # quiet
     bins.next_bin[1, 2] = 4  # another next state of the same cost: a change of the settled state
     later = decode_report_batch(_report(batcher, 2, bins) or b"", 0, 3)
     assert later.n == 1 and later.ids.tolist() == [1] and later.changed.tolist() == [2]
-    assert later.bins is not None and later.bins.next_bin[0, 2] == 4
+    assert later.plan is not None and Bins(*later.plan).next_bin[0, 2] == 4
 
 
 @pytest.mark.parametrize(
@@ -299,7 +301,7 @@ def test_a_swept_report_batch_carries_every_bin_and_a_bins_change_is_a_row() -> 
 def test_a_malformed_swept_report_batch_is_refused(change: dict[str, Any]) -> None:
     from agent.protocol.messages import MessageError
 
-    m = msgpack.unpackb(_report(ReportBatcher(0, 3), 0, _bins(4)) or b"")
+    m = msgpack.unpackb(_report(ReportBatcher(0, 3, form=SWEPT_REPORTS), 0, _bins(4)) or b"")
     m.update(change)
     with pytest.raises(MessageError):
         decode_report_batch(msgpack.packb(m), 0, 3)
@@ -452,7 +454,7 @@ def test_own_robots_hear_each_other_as_the_wire_carries_them() -> None:
 
 def test_an_observer_reads_a_swept_report_batch_as_the_robots_swept_reports() -> None:
     bins = _bins(4)
-    batch = decode_report_batch(_report(ReportBatcher(0, 3), 0, bins) or b"", 0, 3)
+    batch = decode_report_batch(_report(ReportBatcher(0, 3, form=SWEPT_REPORTS), 0, bins) or b"", 0, 3)
     reports = own_reports(batch, len(batch.ids))
     assert [r.id for r in reports] == [0, 1, 2, 3]
     r = reports[1]

@@ -1,7 +1,7 @@
 """What every model's batches share on the wire: the frame of a packed process's round.
 
-A batch is a msgpack array led by the tag b"SB" and its version (agent/core/paper/batch_wire.py,
-agent/core/swept/batch_wire.py). A signed one ends in the process's 64-byte signature over every byte
+A batch is a msgpack array led by the tag b"SB" and its version (each model's batch_wire.py, as
+agent/core/paper/batch_wire.py). A signed one ends in the process's 64-byte signature over every byte
 before it, in its one encoding; its tokens are the goal's signed words for the rows' seqs. Here: the
 frame's parsing, the signature's place, the tokens, and BatchError for what is not a batch at all."""
 

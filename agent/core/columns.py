@@ -1,5 +1,5 @@
-"""Many robots' rounds as numpy columns: what every batch core shares (agent/core/paper/batch.py,
-agent/core/swept/batch.py).
+"""Many robots' rounds as numpy columns: what every batch core shares (each model's batch.py beside its
+node, as agent/core/paper/batch.py).
 
 Layout: robots by position k in `ids` (ascending); the edges of robot k, one per neighbour of its
 reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays (CSR). An inbox is
@@ -29,7 +29,7 @@ NONE = -1  # next_hop / hops of a robot without a route
 
 class Columns:
     """Message columns, one row per robot or per edge: a dataclass of arrays whose fields, in order,
-    are `columns` (Messages here, SweptColumns in the swept batch core). A subclass says when two
+    are `columns` (Messages in the paper's batch core, each model its own). A subclass says when two
     rows are other messages (`differs`)."""
 
     columns: ClassVar[tuple[str, ...]]
@@ -89,7 +89,7 @@ def segment_min(values: Floats | Ints, starts: Ints, empty: Bools, fill: float) 
 
 
 class Hosted:
-    """What every batch core (agent/core/paper/batch.py, agent/core/swept/batch.py) does alike: the
+    """What every batch core (each model's batch.py, as agent/core/paper/batch.py) does alike: the
     robots it hosts, by position k in ascending `ids`, with their readings, and the edges of those
     readings (CSR: robot k's are off[k]..off[k+1] of owner and nbr). The per-robot state arrays named
     in `state` keep their rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""

@@ -18,12 +18,15 @@ agent/core imports none of them, and each layer resolves its own part (`model_pa
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, Self
 
 from agent.core.routes import Rule
-from agent.core.types import Mission, NodeReport, SensorReading
+from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading
+
+if TYPE_CHECKING:  # a robot of a model without report columns loads no numpy
+    import numpy as np
 
 # The shipped models by name, and the module that registers each: the one line a new shipped model adds
 SHIPPED = {"paper": "agent.core.paper.model", "swept": "agent.core.swept.model"}
@@ -51,6 +54,73 @@ class Node(Protocol):
 
     def step(self, round_no: int, reading: SensorReading, inbox: Mapping[int, Any]) -> tuple[Any, Any]:
         """(the robot's report, its message) for round round_no from its reading and inbox."""
+        ...
+
+
+# What a report batch gives of every row beside its model's own columns: id, round, class, gamma,
+# theta_d (None: none) and neighbours
+ReportHead = tuple[int, int, SafetyClass, float, float | None, tuple[int, ...]]
+
+
+class PlanReport(Protocol):
+    """A model's own report, where one cost per robot (a NodeReport) says too little: a NamedTuple of
+    id, round, then its node part (cls, gamma, theta_d, three fields of its own, neighbors), then seq
+    and request, which reports do not carry."""
+
+    @property
+    def id(self) -> int: ...
+
+    @property
+    def round(self) -> int: ...
+
+    @property
+    def neighbors(self) -> tuple[int, ...]: ...
+
+    def _replace(self, *, neighbors: tuple[int, ...]) -> Self: ...
+
+    def node_report(self) -> NodeReport:
+        """Its best as one cost and next hop (what observers that draw one cost per robot read)."""
+        ...
+
+    def settled_state(self) -> tuple[object, ...]:
+        """What must stay unchanged for its `changed` round to stay (NodeReport.settled_state)."""
+        ...
+
+
+class ReportForm(Protocol):
+    """How a model's own reports travel (docs/protocol.md, "Reports"): a robot's report of its own
+    version whose node part (cls .. neighbors) is the model's, and a report batch of its own version
+    with more columns of fixed width a row. A model whose NodeReports say it all has none."""
+
+    @property
+    def report_type(self) -> type: ...
+
+    @property
+    def version(self) -> int:
+        """Of a robot's own report (agent/protocol/reports.py; 2 is the NodeReport's)."""
+        ...
+
+    @property
+    def batch_version(self) -> int:
+        """Of a report batch (agent/protocol/report_batch.py; 1 is the one without more columns)."""
+        ...
+
+    @property
+    def columns(self) -> tuple[tuple[str, str, int], ...]:
+        """Its report batch columns: (payload key, little-endian numpy dtype, entries per row). Each is
+        settled state: a row whose entries change is a change of the robot's route."""
+        ...
+
+    def node_part(self, rid: int, rnd: int, part: tuple[Any, ...]) -> PlanReport:
+        """The report of a full report's node part, validated (raises agent/core/fields.py MessageError)."""
+        ...
+
+    def check_columns(self, cols: Mapping[str, np.ndarray]) -> None:
+        """Raises MessageError unless a decoded batch's columns (each (rows, width)) are valid."""
+        ...
+
+    def reports(self, heads: Sequence[ReportHead], cols: Sequence[np.ndarray]) -> list[Any]:
+        """The reports of a batch's rows: row k's head and its entries of `cols` (in `columns` order)."""
         ...
 
 
@@ -107,8 +177,16 @@ class PlanModel(Protocol):
         """One cost and next hop per robot, for observers that draw one (a report of this model)."""
         ...
 
+    @property
+    def report_form(self) -> ReportForm | None:
+        """How its own reports travel; None: as NodeReports."""
+        ...
+
 
 _registry: dict[str, PlanModel] = {}
+_forms: dict[int, ReportForm] = {}  # by the version of a robot's own report
+_batch_forms: dict[int, ReportForm] = {}  # by the version of a report batch
+_forms_of_type: dict[type, ReportForm] = {}
 _loaded = False
 _plugin_source: Callable[[], Iterable[str]] = tuple  # the modules of models from elsewhere
 
@@ -124,6 +202,14 @@ def register(model: PlanModel) -> PlanModel:
     known = _registry.get(model.name)
     if known is not None and known is not model:
         raise ValueError(f"a cost model named {model.name!r} is registered already")
+    form = model.report_form
+    if form is not None:
+        # versions 1 and 2 of a robot's report and 1 of a batch are the NodeReport's (agent/protocol)
+        for forms, version, own in ((_forms, form.version, (1, 2)), (_batch_forms, form.batch_version, (1,))):
+            if version in own or forms.get(version, form) is not form:
+                raise ValueError(f"{model.name}: report version {version} is taken")
+        _forms[form.version] = _batch_forms[form.batch_version] = form
+        _forms_of_type[form.report_type] = form
     _registry[model.name] = model
     return model
 
@@ -156,6 +242,29 @@ def plan_model(name: str) -> PlanModel:
         known = ", ".join(repr(n) for n in _registry)
         raise UnknownModel(f"unknown cost model {name!r} (known: {known})")
     return model
+
+
+def _form(forms: dict[int, ReportForm], version: int) -> ReportForm | None:
+    form = forms.get(version)
+    if form is None:
+        _load()  # a report of a model this process has not looked up
+        form = forms.get(version)
+    return form
+
+
+def report_form(version: int) -> ReportForm | None:
+    """The form of robots' own reports of this version; None: no model's."""
+    return _form(_forms, version)
+
+
+def batch_form(version: int) -> ReportForm | None:
+    """The form of report batches of this version; None: no model's."""
+    return _form(_batch_forms, version)
+
+
+def form_of(report: object) -> ReportForm | None:
+    """The form of a model's own report; None for a NodeReport (or a type no model reports)."""
+    return _forms_of_type.get(type(report))
 
 
 def model_of(mission: Mission) -> PlanModel:

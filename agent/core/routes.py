@@ -2,8 +2,8 @@
 
 A route is (cost, hops, next hop, seq); best_route picks among candidates by cost (ties within
 TIE_RELATIVE), then fewest hops, then lowest neighbour id. Feasibility is Babel's feasibility distance
-(RFC 8966, 3.5; agent/core/paper/node.py explains the rule). The paper's node and the swept node both
-plan with these."""
+(RFC 8966, 3.5; agent/core/paper/node.py explains the rule). Every shipped model's node plans with
+these."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """What every model's messages share on the wire: WireError, the short counters and how they
 unwrap (serial-number arithmetic, RFC 1982), and the tag that tells a packed process's batch.
 
-A model's message is its own (agent/core/paper/wire.py, agent/core/swept/wire.py); its round and seq
+A model's message is its own (its wire.py, as agent/core/paper/wire.py); its round and seq
 go as ROUND_BITS and SEQ_BITS counters, read back near the receiver's own with unwrap."""
 
 from __future__ import annotations

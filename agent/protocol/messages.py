@@ -10,7 +10,7 @@ never another exception.
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
            short form leaves out a node part that is unchanged since the robot's latest full report;
-           a robot of the swept model reports its SweptReport (costs, next and hops per heading bin)
+           a model whose report says more than that has its own form (agent/core/models.py ReportForm)
 - batch:   the state messages or reports of a packed process's robots lo..hi, as one array
 (the columnar report batch of a packed process that steps its robots as one batch is
 agent/protocol/report_batch.py)

@@ -10,9 +10,10 @@ a batch catches up. The columns travel as raw little-endian arrays: a round in w
 changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
 format; decode_report_batch is its strict decoder.
 
-Robots of the swept model (agent/core/swept/node.py) report per heading bin: version 2 adds each
-row's costs, next states and hops per bin (`Bins`); its `c`, `nh` and `hp` are the best bin's, as
-SweptReport.node_report gives them, so an observer that draws one cost per robot reads either version.
+A model whose report says more than one cost per robot (its `report_form`, agent/core/models.py
+ReportForm) has a version of its own that adds its columns, each of a fixed width a row; its `c`, `nh`
+and `hp` are still the robot's best (its report's node_report), so an observer that draws one cost per
+robot reads any version.
 
 The per-robot reports of agent/protocol/messages.py stay: a robot alone in its process and the scalar runtime
 send them.
@@ -22,20 +23,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import msgpack
 import numpy as np
 import numpy.typing as npt
 
 from agent.core.columns import same_floats
-from agent.core.swept.node import SweptReport
-from agent.core.swept.place import BINS
+from agent.core.models import ReportForm, batch_form
 from agent.core.types import SafetyClass
 from agent.protocol.messages import QUIET_ROUNDS, MessageError
 from agent.protocol.reports import Stats, decode_stats
 
-REPORT_BATCH_VERSION, SWEPT_REPORT_BATCH_VERSION = 1, 2
+REPORT_BATCH_VERSION = 1  # a model's own form has its own (ReportForm.batch_version)
 CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value
 
 I64 = npt.NDArray[np.int64]
@@ -60,41 +60,30 @@ _COLUMNS = (
     ("deg", "<i4"),
 )
 _KEYS = frozenset({"v", "r", "p", "full", "n", "h", "st", "nb"} | {k for k, _ in _COLUMNS})
-# version 2's per-bin columns, BINS entries per row: cost, next robot, next bin, hops
-_BIN_COLUMNS = (("sc", "<f8"), ("sn", "<i4"), ("sk", "<i1"), ("sh", "<i4"))
-_SWEPT_KEYS = _KEYS | {k for k, _ in _BIN_COLUMNS}
+
+Plan = tuple[np.ndarray, ...]  # a model's own columns (ReportForm.columns), each (rows, width)
 
 
-class Bins(NamedTuple):
-    """The swept model's per-bin columns of a report batch, each (rows, BINS)."""
-
-    cost: F64  # NaN: no route at that bin
-    next_id: I64  # the next state's robot, -1: none (no route, or the goal)
-    next_bin: I64  # its bin, -1: none
-    hops: I64  # -1: no route
-
-    def take(self, rows: I64 | slice) -> Bins:
-        return Bins(self.cost[rows], self.next_id[rows], self.next_bin[rows], self.hops[rows])
-
-    def differs(self, other: Bins) -> Bools:
-        """Per row: does any bin's cost, next state or hops differ?"""
-        out: Bools = np.any(
-            ~same_floats(self.cost, other.cost)
-            | (self.next_id != other.next_id)
-            | (self.next_bin != other.next_bin)
-            | (self.hops != other.hops),
-            axis=1,
-        )
-        return out
-
-
-def _copied(bins: Bins) -> Bins:
-    return Bins(
-        np.array(bins.cost, dtype=np.float64).reshape(-1, BINS),
-        np.array(bins.next_id, dtype=np.int64).reshape(-1, BINS),
-        np.array(bins.next_bin, dtype=np.int64).reshape(-1, BINS),
-        np.array(bins.hops, dtype=np.int64).reshape(-1, BINS),
+def _copied(form: ReportForm, plan: Plan) -> Plan:
+    """plan as float64 and int64 copies (the caller may reuse its arrays), each (rows, width)."""
+    if len(plan) != len(form.columns):
+        raise ValueError(f"report batch: {len(plan)} model columns, its form has {len(form.columns)}")
+    return tuple(
+        np.array(col, dtype=np.float64 if np.dtype(dtype).kind == "f" else np.int64).reshape(-1, width)
+        for col, (_, dtype, width) in zip(plan, form.columns, strict=True)
     )
+
+
+def _plan_differs(a: Plan, b: Plan) -> Bools:
+    """Per row: does any entry of any model column differ (NaN equal to NaN)?"""
+    out = np.zeros(len(a[0]) if a else 0, dtype=np.bool_)
+    for x, y in zip(a, b, strict=True):
+        out |= np.any(~same_floats(x, y) if x.dtype.kind == "f" else x != y, axis=1)
+    return out
+
+
+def _take(plan: Plan, rows: I64 | slice) -> Plan:
+    return tuple(col[rows] for col in plan)
 
 
 def is_report_batch(payload: bytes) -> bool:
@@ -126,7 +115,8 @@ class ReportBatch:
     nbr_offsets: I64  # CSR into nbr_ids, length rows + 1
     nbr_ids: I64
     refused: int  # rows for a robot outside lo..hi, dropped
-    bins: Bins | None = None  # version 2 (the swept model): per row and bin
+    form: ReportForm | None = None  # the model's own, whose columns `plan` holds
+    plan: Plan | None = None  # per row, in form.columns' order
 
 
 def _gather(offsets: I64, values: I64, rows: I64) -> tuple[I64, I64]:
@@ -154,7 +144,7 @@ class _Columns:
     changed: I64
     offsets: I64
     nbr_ids: I64
-    bins: Bins | None = None
+    plan: Plan | None = None
 
 
 class ReportBatcher:
@@ -164,7 +154,8 @@ class ReportBatcher:
     A batch is due when a robot's row (node part, changed round or reading version) differs from the
     previous round's, the set of hosted robots changed, `report_every` rounds passed since the last
     batch, a robot reached QUIET_ROUNDS past its change (the round the judge waits for), or a full
-    batch is due (every `full_every` rounds)."""
+    batch is due (every `full_every` rounds). With the model's own report `form`, every call gives
+    its columns too (`plan`)."""
 
     def __init__(
         self,
@@ -175,10 +166,12 @@ class ReportBatcher:
         full_every: int = 8,
         report_gap: float = 0.0,
         full_gap: float = 0.0,
+        form: ReportForm | None = None,
     ) -> None:
         if hi < lo or lo < 0 or hi > _INT32:
             raise ValueError(f"report batch of robots {lo}..{hi}")
         self.lo, self.hi = lo, hi
+        self.form = form
         self.report_every = report_every
         self.full_every = full_every
         # [s] and at least this long apart, on the caller's clock (`now`): a process that runs a
@@ -208,10 +201,13 @@ class ReportBatcher:
         sense_version: np.ndarray,
         stats: Stats,
         now: float = 0.0,
-        bins: Bins | None = None,
+        plan: Plan | None = None,
     ) -> bytes | None:
         """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due;
-        version 2 with the swept model's `bins`."""
+        `plan`: the columns of the batcher's report form (and only with one)."""
+        form = self.form
+        if (form is None) != (plan is None):
+            raise ValueError("report batch: model columns without their form, or a form without them")
         k = len(ids)
         cur = _Columns(
             ids=np.array(ids, dtype=np.int64),
@@ -227,7 +223,7 @@ class ReportBatcher:
             changed=np.empty(k, dtype=np.int64),
             offsets=np.array(nbr_offsets, dtype=np.int64),
             nbr_ids=np.empty(0, dtype=np.int64),
-            bins=None if bins is None else _copied(bins),
+            plan=None if plan is None or form is None else _copied(form, plan),
         )
         # Neighbourhoods change only with readings: most rounds the lists are the previous ones,
         # kept rather than copied and checked again (at 50,000 robots, some 600,000 ids a round).
@@ -238,20 +234,19 @@ class ReportBatcher:
             and np.array_equal(prev.nbr_ids, nbr_ids)
         )
         cur.nbr_ids = prev.nbr_ids if prev is not None and lists_kept else np.array(nbr_ids, dtype=np.int64)
-        b = cur.bins
         columns: tuple[np.ndarray, ...] = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops,
-                                           cur.seq, cur.request, cur.sense_version)  # fmt: skip
-        if b is not None:
-            columns = (*columns, b.cost, b.next_id, b.next_bin, b.hops)
+                                           cur.seq, cur.request, cur.sense_version, *(cur.plan or ()))  # fmt: skip
         if any(len(c) != k for c in columns) or len(cur.offsets) != k + 1:
             raise ValueError("report batch: columns of different lengths")
         if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
         checked = (cur.next_hop, cur.hops, cur.sense_version) if lists_kept else (cur.next_hop, cur.hops,
                    cur.sense_version, cur.nbr_ids)  # fmt: skip
-        if cur.bins is not None:
-            checked = (*checked, cur.bins.next_id, cur.bins.hops)
-        if round_no > _INT32 or any(len(c) and c.max() > _INT32 for c in checked):
+        if (
+            round_no > _INT32
+            or any(len(c) and c.max() > _INT32 for c in checked)
+            or not _fits(form, cur.plan)
+        ):
             raise ValueError("report batch: a round, id, hop count or reading version past int32")
 
         hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
@@ -277,8 +272,8 @@ class ReportBatcher:
             | (cur.seq != prev.seq[at])
             | (cur.request != prev.request[at])
         )
-        if cur.bins is not None:
-            settled_moved |= True if prev.bins is None else prev.bins.take(at).differs(cur.bins)
+        if cur.plan is not None:
+            settled_moved |= True if prev.plan is None else _plan_differs(_take(prev.plan, at), cur.plan)
         cur.changed = np.where(settled_moved, round_no, prev.changed[at])
         differs = (
             settled_moved
@@ -336,7 +331,7 @@ class ReportBatcher:
             np.diff(cur.offsets),
         )
         m: dict[str, Any] = {
-            "v": REPORT_BATCH_VERSION if cur.bins is None else SWEPT_REPORT_BATCH_VERSION,
+            "v": REPORT_BATCH_VERSION if self.form is None else self.form.batch_version,
             "r": round_no,
             "p": self._sent_round,
             "full": full,
@@ -347,36 +342,44 @@ class ReportBatcher:
         }
         for (key, dtype), col in zip(_COLUMNS, values, strict=True):
             m[key] = col[rows].astype(dtype).tobytes()
-        if cur.bins is not None:
-            for (key, dtype), col in zip(_BIN_COLUMNS, cur.bins, strict=True):
+        if self.form is not None and cur.plan is not None:
+            for (key, dtype, _), col in zip(self.form.columns, cur.plan, strict=True):
                 m[key] = col[rows].astype(dtype).tobytes()
         packed: bytes = msgpack.packb(m, use_bin_type=True)
         return packed
 
 
-def own_reports(batch: ReportBatch, take: int) -> list[SweptReport]:
+def own_reports(batch: ReportBatch, take: int) -> list[Any]:
     """The model's own reports of a batch's first `take` rows where they say more than one cost per
-    robot: a swept report batch's SweptReports (version 2; seq and request are not in a report batch:
-    0 and False, as in the NodeReports an observer builds of its rows); none otherwise."""
-    bins = batch.bins
-    if bins is None:
+    robot (its report form's); none otherwise."""
+    form, plan = batch.form, batch.plan
+    if form is None or plan is None:
         return []
     off = batch.nbr_offsets.tolist()
     nbrs = batch.nbr_ids.tolist()
-    out = []
+    heads = []
     for k in range(take):
-        costs = tuple(None if math.isnan(c) else c for c in bins.cost[k].tolist())
-        nxt = tuple(
-            None if i < 0 else (i, b)
-            for i, b in zip(bins.next_id[k].tolist(), bins.next_bin[k].tolist(), strict=True)
-        )
-        hops = tuple(None if c is None else h for c, h in zip(costs, bins.hops[k].tolist(), strict=True))
         theta = float(batch.theta_d[k])
-        cls = SafetyClass(CLASS_CODES[batch.cls[k]])
-        rid, gamma, nb = int(batch.ids[k]), float(batch.gamma[k]), tuple(nbrs[off[k] : off[k + 1]])
-        theta_d = None if math.isnan(theta) else theta
-        out.append(SweptReport(rid, batch.round, cls, gamma, theta_d, costs, nxt, hops, nb))
-    return out
+        heads.append((
+            int(batch.ids[k]), batch.round, SafetyClass(CLASS_CODES[batch.cls[k]]), float(batch.gamma[k]),
+            None if math.isnan(theta) else theta, tuple(nbrs[off[k] : off[k + 1]]),
+        ))  # fmt: skip
+    return form.reports(heads, _take(plan, slice(0, take)))
+
+
+def _fits(form: ReportForm | None, plan: Plan | None) -> bool:
+    """Does every integer model column fit its wire dtype?"""
+    if form is None or plan is None:
+        return True
+    for (_, dtype, _), col in zip(form.columns, plan, strict=True):
+        kind = np.dtype(dtype)
+        if (
+            kind.kind == "i"
+            and col.size
+            and (col.max() > np.iinfo(kind).max or col.min() < np.iinfo(kind).min)
+        ):
+            return False
+    return True
 
 
 def _natural(x: Any) -> bool:
@@ -392,17 +395,21 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         m = msgpack.unpackb(payload, use_list=False, raw=False)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise MessageError(f"report batch: undecodable ({type(exc).__name__})") from None
-    if type(m) is not dict or set(m) not in (_KEYS, _SWEPT_KEYS):
+    if type(m) is not dict:
         raise MessageError("report batch: not a report batch map")
-    v, rnd, prev, full, n = m["v"], m["r"], m["p"], m["full"], m["n"]
-    if type(v) is not int or v != (REPORT_BATCH_VERSION if set(m) == _KEYS else SWEPT_REPORT_BATCH_VERSION):
+    v = m.get("v")
+    form = batch_form(v) if type(v) is int and set(m) != _KEYS else None
+    extra = () if form is None else form.columns
+    if set(m) != _KEYS | {key for key, _, _ in extra}:
+        raise MessageError("report batch: not a report batch map")
+    rnd, prev, full, n = m["r"], m["p"], m["full"], m["n"]
+    if type(v) is not int or form is None and v != REPORT_BATCH_VERSION:
         raise MessageError(f"report batch: unknown version {v!r}")
-    swept = v == SWEPT_REPORT_BATCH_VERSION
     if not (_natural(rnd) and type(prev) is int and -1 <= prev < rnd and _natural(n) and type(full) is bool):
         raise MessageError("report batch: r, p, n or full out of range")
     stats = decode_stats(m["st"])
-    if any(type(m[key]) is not bytes for key in ("h", "nb", *(k for k, _ in _COLUMNS))) or (
-        swept and any(type(m[key]) is not bytes for key, _ in _BIN_COLUMNS)
+    if any(
+        type(m[key]) is not bytes for key in ("h", "nb", *(k for k, _ in _COLUMNS), *(k for k, _, _ in extra))
     ):
         raise MessageError("report batch: a column is not a byte string")
     width = hi - lo + 1
@@ -420,11 +427,12 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         if len(b) != rows * np.dtype(dtype).itemsize:
             raise MessageError(f"report batch: column {key} does not have one entry per row")
         cols[key] = np.frombuffer(b, dtype=dtype)
-    for key, dtype in _BIN_COLUMNS if swept else ():
+    for key, dtype, width in extra:
         b = m[key]
-        if len(b) != rows * BINS * np.dtype(dtype).itemsize:
-            raise MessageError(f"report batch: column {key} does not have {BINS} entries per row")
-        cols[key] = np.frombuffer(b, dtype=dtype).reshape(rows, BINS)
+        if len(b) != rows * width * np.dtype(dtype).itemsize:
+            raise MessageError(f"report batch: column {key} does not have {width} entries per row")
+        wide = np.float64 if np.dtype(dtype).kind == "f" else np.int64
+        cols[key] = np.frombuffer(b, dtype=dtype).reshape(rows, width).astype(wide)
     if len(m["nb"]) % 4:
         raise MessageError("report batch: nb is not an array of ids")
     nb = np.frombuffer(m["nb"], dtype="<i4").astype(np.int64)
@@ -462,18 +470,8 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         raise MessageError("report batch: cost is not a finite number >= 0")
     if np.any(nh < -1) or np.any(hp < -1) or np.any(sv < -1) or np.any((ch < 0) | (ch > rnd)):
         raise MessageError("report batch: next_hop, hops, changed or sv out of range")
-    bins = None
-    if swept:
-        bins = Bins(cols["sc"].astype(np.float64), cols["sn"].astype(np.int64), cols["sk"].astype(np.int64),
-                    cols["sh"].astype(np.int64))  # fmt: skip
-        routed = ~np.isnan(bins.cost)
-        if np.any(np.isinf(bins.cost) | (bins.cost < 0)):
-            raise MessageError("report batch: a bin's cost is not a finite number >= 0")
-        # a routed bin has hops >= 0 and a next state or none (the goal's); an unrouted one has neither
-        nxt_ok = np.where(bins.next_id < 0, (bins.next_id == -1) & (bins.next_bin == -1),
-                          (bins.next_bin >= 0) & (bins.next_bin < BINS))  # fmt: skip
-        if not np.all(nxt_ok & np.where(routed, bins.hops >= 0, (bins.hops == -1) & (bins.next_id == -1))):
-            raise MessageError("report batch: a bin's next state or hops out of range")
+    if form is not None:
+        form.check_columns(cols)
     return ReportBatch(
         round=rnd,
         prev=prev,
@@ -493,5 +491,6 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
         nbr_offsets=offsets,
         nbr_ids=nb,
         refused=refused,
-        bins=bins,
+        form=form,
+        plan=None if form is None else tuple(cols[key] for key, _, _ in extra),
     )

@@ -2,8 +2,9 @@
 short, each a positional msgpack array led by its version (docs/protocol.md, "Reports"); decoders raise
 MessageError for anything that is not a valid report, never another exception.
 
-A robot of the swept model reports its SweptReport (costs, next and hops per heading bin) in version 3;
-the short form leaves out a node part that is unchanged since the robot's latest full report."""
+A model whose report says more than one cost per robot has its own version and node part (its
+`report_form`, agent/core/models.py ReportForm); the short form leaves out a node part that is
+unchanged since the robot's latest full report."""
 
 from __future__ import annotations
 
@@ -13,22 +14,20 @@ from typing import Any, NamedTuple, cast
 import msgpack
 
 from agent.core.fields import MessageError
-from agent.core.limits import MAX_ROBOTS
-from agent.core.swept.node import SweptReport
-from agent.core.swept.place import BINS
+from agent.core.models import PlanReport, form_of, report_form
 from agent.core.types import (
     NodeReport,
     SafetyClass,
 )
 from agent.protocol.messages import packer
 
-REPORT_VERSION = 2  # a report is an array led by its own version: v1 was a string-keyed map
+# a report is an array led by its own version: v1 was a string-keyed map; a model's own report form
+# has its own (agent/core/models.py ReportForm)
+REPORT_VERSION = 2
 
 
-SWEPT_REPORT_VERSION = 3  # v2's array with a SweptReport's node part: per-bin costs, next and hops
-
-
-# NodeReport's (and SweptReport's) cls .. neighbors: what a full report carries besides id and round
+# NodeReport's (and a model's own report's) cls .. neighbors: what a full report carries besides id
+# and round
 NODE_PART = slice(2, 9)
 
 
@@ -74,16 +73,8 @@ class Report(NamedTuple):
     changed: int  # the round in which cost, next hop, seq or request last changed, or it jumped to
     sense_version: int | None  # version of the reading the round used (None: not from the world service)
     stats: Stats
-    node: NodeReport  # node.round is the round of the full report it came in; swept: its best bin
-    plan: SweptReport | None = None  # the model's own report where it says more than `node` (the swept bins)
-
-
-def settled_state(report: NodeReport | SweptReport) -> tuple[object, ...]:
-    """What must stay unchanged for a report's changed round to stay: cost, next hop, seq and request
-    (NodeReport.settled_state), or in the swept model every bin's cost and next state."""
-    if isinstance(report, SweptReport):
-        return (report.costs, report.next, report.seq, report.request)
-    return report.settled_state()
+    node: NodeReport  # node.round is the round of the full report it came in; of `plan`: its best
+    plan: PlanReport | None = None  # the model's own report where it says more than `node`
 
 
 class ChangeRound:
@@ -100,9 +91,9 @@ class ChangeRound:
         self.state: tuple[object, ...] = ()  # the settled state of the latest report
         self._round: int | None = None
 
-    def see(self, report: NodeReport | SweptReport) -> int:
+    def see(self, report: NodeReport | PlanReport) -> int:
         """Take the robot's report of its next round; returns its changed round."""
-        state = settled_state(report)
+        state = report.settled_state()
         if self._round is None or report.round != self._round + 1 or state != self.state:
             self.changed = report.round
         self._round, self.state = report.round, state
@@ -110,7 +101,7 @@ class ChangeRound:
 
 
 def encode_report(
-    report: NodeReport | SweptReport,
+    report: NodeReport | PlanReport,
     *,
     changed: int,
     sense_version: int | None,
@@ -119,9 +110,10 @@ def encode_report(
 ) -> bytes:
     """The full form, or with `base` (the round of this robot's latest full report, whose node part
     this one repeats) the short form without the node part."""
-    v = SWEPT_REPORT_VERSION if type(report) is SweptReport else REPORT_VERSION
+    form = form_of(report)
+    v = REPORT_VERSION if form is None else form.version
     head = (v, report.id, report.round, changed, sense_version, stats)
-    node = cast("tuple[object, ...]", report[NODE_PART])
+    node = cast("tuple[object, ...]", report)[NODE_PART]
     return packer.pack(head + node if base is None else (*head, base))
 
 
@@ -140,7 +132,8 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
     if type(m) is not tuple or len(m) not in (_FULL, _SHORT):
         raise MessageError("report: not a report array")
     v, named, rnd, changed, sv, stats = m[:6]
-    if type(v) is not int or v not in (REPORT_VERSION, SWEPT_REPORT_VERSION):
+    form = None if v == REPORT_VERSION or type(v) is not int else report_form(v)
+    if type(v) is not int or v != REPORT_VERSION and form is None:
         raise MessageError(f"report: unknown version {v!r}")
     if type(named) is not int or named != rid:
         raise MessageError(f"report: id {named!r} on robot {rid}'s key")
@@ -151,12 +144,12 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
         base = m[6]
         if type(base) is not int or not 0 <= base <= rnd:
             raise MessageError("report: base is not a round up to this one")
-        if known is None or known.node.round != base or (known.plan is None) != (v == REPORT_VERSION):
+        if known is None or known.node.round != base or form_of(known.plan) is not form:
             return None
         return _new(Report, (rid, rnd, changed, sv, stats, known.node, known.plan))
-    if v == SWEPT_REPORT_VERSION:
-        swept = _swept_node(rid, rnd, m)
-        return _new(Report, (rid, rnd, changed, sv, stats, swept.node_report(), swept))
+    if form is not None:
+        plan = form.node_part(rid, rnd, m[6:])
+        return _new(Report, (rid, rnd, changed, sv, stats, plan.node_report(), plan))
     return _new(Report, (rid, rnd, changed, sv, stats, _node(rid, rnd, m), None))
 
 
@@ -213,42 +206,4 @@ def _node(rid: int, rnd: int, m: tuple) -> NodeReport:
     # seq and request stay the defaults: a report does not carry them
     return _new(
         NodeReport, (rid, rnd, _CLASSES[cls], float(gamma), theta_d, cost, next_hop, hops, nbrs, 0, False)
-    )
-
-
-def _swept_node(rid: int, rnd: int, m: tuple) -> SweptReport:
-    """The node part of a full swept report m, validated: BINS costs (finite, >= 0, or nil), next
-    hops ([robot, bin] or nil) and hop counts (natural or nil), nil together."""
-    cls, gamma, theta_d, costs, nxt, hops, nbrs = m[6:]
-    if type(cls) is not str or cls not in _CLASSES:
-        raise MessageError(f"report: unknown class {cls!r}")
-    if not (_finite(gamma) and (theta_d is None or _finite(theta_d))):
-        raise MessageError("report: gamma or theta_d is not a finite number")
-    if not (type(costs) is tuple and type(nxt) is tuple and type(hops) is tuple) or not (
-        len(costs) == len(nxt) == len(hops) == BINS
-    ):
-        raise MessageError(f"report: costs, next and hops are not {BINS} bins each")
-    for c, n, h in zip(costs, nxt, hops, strict=True):
-        if c is None:
-            if n is not None or h is not None:
-                raise MessageError("report: next or hops on a bin without a cost")
-            continue
-        if not (_finite(c) and c >= 0 and type(h) is int and h >= 0):
-            raise MessageError("report: a bin's cost or hops is out of range")
-        if n is not None and not (
-            type(n) is tuple and len(n) == 2 and _naturals(n) and n[1] < BINS and n[0] < MAX_ROBOTS
-        ):
-            raise MessageError("report: a bin's next is not [robot, bin]")
-    if type(nbrs) is not tuple or not _naturals(nbrs):
-        raise MessageError("report: nbrs is not an array of robot ids")
-    return SweptReport(
-        rid,
-        rnd,
-        _CLASSES[cls],
-        float(gamma),
-        None if theta_d is None else float(theta_d),
-        tuple(None if c is None else float(c) for c in costs),
-        nxt,
-        hops,
-        nbrs,
     )

@@ -6,7 +6,8 @@ core of every next hop that speaks alone (proofs) and its rows' own signed cores
 that hear them (certs). A receiver checks a batch whole (its signature, that every row is its signer's,
 the tokens: a row whose seq has no valid token is dropped), then the claims of the rows it uses
 (agent/run/packed/loop.py with agent/core/paper/batch_evidence.py; StateBus for robots alone, `BatchReader.lone_rows`).
-A swept batch (version 4) is signed and tokened the same way; it carries no claim evidence.
+A model without a claim rule signs and tokens its batches the same way (its `lone_signer` part's
+module reads them); they carry no claim evidence.
 """
 
 from __future__ import annotations
@@ -152,8 +153,7 @@ class BatchReader:
         the proof it carries. A row whose next hop is hosted by its own signer, or by another packed
         one, is vouched for by the batch's signer (checked here: the batch's signature); one through
         a robot alone must carry that robot's core, which the receiving robot checks (check_claim).
-        BatchError: refused whole. (The paper model's batches; agent/signing/swept.py reads the swept
-        model's.)"""
+        BatchError: refused whole. (The batches of the models over robots.)"""
         batch, counts = self.open(payload, run)
         assert batch.evidence is not None
         ev = batch.evidence

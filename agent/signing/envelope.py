@@ -9,8 +9,8 @@ Formats (docs/protocol.md, "Signed state"):
     envelope  msgpack [b"SS", 1, core, sig, token | nil, proof | nil] on state/<i>, proof = [core_j, sig_j]
               the signed core of the next hop j that i used
 
-In the swept model (agent/signing/swept.py) the core's state is its own message, its next hop nil and
-the envelope has no proof; the token and the signature are as above.
+In a model without a claim rule (its own signer, beside this module) the core's state is its own
+message, its next hop nil and the envelope has no proof; the token and the signature are as above.
 
 Only the goal's signer can issue a sequence number, so nobody else can inflate one; every claim carries
 its next hop's signed word (agent/core/paper/evidence.py says when it backs the claim).

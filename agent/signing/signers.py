@@ -1,6 +1,6 @@
 """The signers of robots that speak alone: a process's Signing (its key, roster and verifiers), and per
 robot a LoneSigner (the paper model: every claim screened with the claim rule, the chosen next hop's
-proof verified); the swept model's SweptSigner is agent/signing/swept.py's."""
+proof verified); a model without a claim rule has its own signer beside this module."""
 
 from __future__ import annotations
 
@@ -73,7 +73,7 @@ class Signing:
 
     def lone(self, rid: int, goal: int, kind: type[S]) -> S:
         """The signer of robot rid alone in its process, of the kind its cost model signs with (the
-        model's `lone_signer` part: LoneSigner, SweptSigner)."""
+        model's `lone_signer` part: LoneSigner for the models over robots)."""
         return kind(rid, self.roster, self.key, goal, verifier=self.verifier(goal))
 
 
@@ -122,8 +122,8 @@ class Speaker:
         self._tokens: dict[int, Token] = {}  # seq -> token, the newest few
         self._heard_of: frozenset[int] | None = None
         self._heard: list[int] = []
-        # neighbour -> round -> its envelope: the paper's claims are checked on them (LoneSigner); the
-        # swept model keeps none
+        # neighbour -> round -> its envelope: the paper's claims are checked on them (LoneSigner); a
+        # signer without a claim rule keeps none
         self._held: dict[int, dict[int, _Held]] = {}
 
     def forget(self, keep: frozenset[int]) -> None:

@@ -59,7 +59,7 @@ async def observe(conf: zenoh.Config, keys: Keys, out: Path, *, alive: int, time
                     nodes = {}
                     for i in live:
                         rep = view.reports[i]
-                        node = rep.plan or rep.node  # the model's own report (a swept robot's bins)
+                        node = rep.plan or rep.node  # the model's own report where it has one
                         nodes[i] = node._replace(neighbors=tuple(j for j in node.neighbors if j in keep))
                     result = build_result(world, nodes, converged=True, rounds=view.last_change(),
                                           messages=0, bytes_sent=0, wall_s=0.0, transport="zenoh",

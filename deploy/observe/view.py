@@ -3,8 +3,8 @@
 SwarmView is the model the monitor and the observer share; `watch` feeds it from Zenoh. An observer
 is not a robot: it reads world/truth (the scenario and every change applied since) to place the
 robots' own-frame reports in the global frame, and sim_world.convergence judges when they settled.
-A robot's Report also holds its model's own report where that says more than `node` (`plan`: the swept
-model's bins, `node` then its best bin), which the result and a model's judge read.
+A robot's Report also holds its model's own report where that says more than `node` (`plan`, with
+`node` its best: the model's report_form), which the result and a model's judge read.
 """
 
 from __future__ import annotations
@@ -323,7 +323,7 @@ class SwarmView:
 
     def plan_reports(self, among: set[int]) -> dict[int, Any]:
         """The reports of the robots `among` as their model's nodes gave them: the model's own where
-        it says more than one cost per robot (the swept bins), else the node's."""
+        it says more than one cost per robot (its report form's), else the node's."""
         out: dict[int, Any] = {}
         for i in among:
             r = self.reports.get(i)

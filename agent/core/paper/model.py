@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from agent.core.models import Parts, plan_model, register
+from agent.core.models import Parts, ReportForm, plan_model, register
 from agent.core.paper import wire
 from agent.core.paper.cost import EdgeCost, edge_cost
 from agent.core.paper.node import BellmanFordNode
@@ -46,6 +46,7 @@ class EdgeModel:
     needs_scan: bool = False
     claim_rule: bool = True
     parts: Parts = field(default=PAPER_PARTS)
+    report_form: ReportForm | None = None  # its NodeReports say it all
 
     def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> BellmanFordNode:
         return BellmanFordNode(rid, mission, rule, self.edge_cost)
@@ -82,7 +83,7 @@ PAPER = register(
 
 
 def edge_cost_of(params: CostParams) -> EdgeCost:
-    """The edge cost of params' model; Table 1's for a model of another kind (the swept one planned
-    over robots, as the comparisons of the two models do)."""
+    """The edge cost of params' model; Table 1's for a model of another kind (planned over robots, as
+    the comparisons of the models do)."""
     model = plan_model(params.model)
     return model.edge_cost if isinstance(model, EdgeModel) else edge_cost

@@ -14,6 +14,7 @@ from agent.core.models import Parts, register
 from agent.core.routes import Rule
 from agent.core.swept import wire as swept_wire
 from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
+from agent.core.swept.report import SWEPT_REPORTS, SweptReports
 from agent.core.types import Mission, NodeReport
 
 if TYPE_CHECKING:
@@ -54,6 +55,10 @@ class SweptModel:
 
     def best(self, report: SweptReport) -> NodeReport:
         return report.node_report()
+
+    @property
+    def report_form(self) -> SweptReports:
+        return SWEPT_REPORTS
 
 
 SWEPT = register(SweptModel())

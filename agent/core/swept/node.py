@@ -91,6 +91,11 @@ class SweptReport(NamedTuple):
             self.request,
         )
 
+    def settled_state(self) -> tuple[object, ...]:
+        """What must stay unchanged for its changed round to stay: every bin's cost and next state,
+        the seq and the request (NodeReport.settled_state, per bin)."""
+        return (self.costs, self.next, self.seq, self.request)
+
 
 class _View(NamedTuple):
     """What a node makes of one sensor reading, kept while the reading stays the same object."""

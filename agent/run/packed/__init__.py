@@ -1,2 +1,2 @@
-"""A packed process: the loop every model shares (loop.py), one adapter per model (paper.py, swept.py)
-and the reports (reports.py)."""
+"""A packed process: the loop every model shares (loop.py), one adapter per model (its `packed` part:
+paper.py for the models over robots) and the reports (reports.py)."""

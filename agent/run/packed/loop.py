@@ -3,16 +3,15 @@
 A process hosting K robots runs one alpha-synchronizer whose peers are the *sources* of its robots'
 neighbours: other packed processes (one columnar batch per round each, on its batch key) and robots
 alone in their process (state/<id>). Round r+1 starts once every source it waits for has sent round
-r (or was dropped), as a robot's own synchronizer does with robots (agent/core/synchronizer.py). Every hosted robot then steps on the
-messages its own neighbours sent: remote ones from the sources' batches, local ones from this
-process's previous round, in memory. A robot's round still uses only its own reading and its
+r (or was dropped), as a robot's own synchronizer does with robots (agent/core/synchronizer.py).
+Every hosted robot then steps on the messages its own neighbours sent: remote ones from the sources'
+batches, local ones from this process's previous round, in memory. A robot's round still uses only its own reading and its
 neighbours' messages; the process only keeps its robots in step with each other.
 
 What a robot alone in its process does per message, this does per batch: decode (a few numpy views),
 file it with the synchronizer, gather the rows onto the robots' edges, step, encode one batch. The
-mission's cost model gives the adapter (its `packed` part, `packed_kind`: agent/run/packed/paper.py,
-swept.py): the batch core, the wire and the reports of the model.
-"""
+mission's cost model gives the adapter (its `packed` part, `packed_kind`; one module a model here): its
+batch core, wire and reports."""
 
 from __future__ import annotations
 
@@ -70,6 +69,7 @@ class Packed(Generic[N, C, R]):
         self.net, self.sensors, self.clock = net, sensors, clock
         self.signer = signer  # signed mode (agent/signing/batches.py): batches signed and checked
         self.config = config = config or AgentConfig()
+        self.model = model_of(mission)
         nodes, held = self._begin(ids, mission)
         self.nodes: N = nodes
         self.sync: AlphaSynchronizer[Sample[C]] = AlphaSynchronizer(config.sync)

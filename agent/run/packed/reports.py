@@ -8,11 +8,10 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from agent.core.columns import Bools, Floats, Ints
-from agent.core.paper.batch_evidence import Codes
-from agent.core.swept.node import SweptReport
+from agent.core.columns import Bools, Codes, Floats, Ints
+from agent.core.models import PlanReport
 from agent.core.types import NodeReport
-from agent.protocol.report_batch import Bins, ReportBatcher
+from agent.protocol.report_batch import Plan, ReportBatcher
 from agent.protocol.reports import ChangeRound, Stats, encode_report
 
 if TYPE_CHECKING:  # the loop makes its reporter
@@ -29,12 +28,12 @@ class ReportRows(NamedTuple):
     cls: Codes
     gamma: Floats
     theta_d: Floats
-    cost: Floats  # swept: the best bin's, as SweptReport.node_report
+    cost: Floats  # of a model with its own report form: the best, as its report's node_report
     next_hop: Ints
     hops: Ints
     seq: Ints
     request: Bools
-    bins: Bins | None  # the swept model's, per bin
+    plan: Plan | None  # the columns of the model's own report form (agent/core/models.py ReportForm)
 
 
 class Reporter:
@@ -46,7 +45,12 @@ class Reporter:
         every, full = agents.config.report_every, agents.config.full_every
         self._batchers = {
             run: ReportBatcher(
-                *run, report_every=every, full_every=full, report_gap=REPORT_GAP, full_gap=FULL_GAP
+                *run,
+                report_every=every,
+                full_every=full,
+                report_gap=REPORT_GAP,
+                full_gap=FULL_GAP,
+                form=agents.model.report_form,
             )
             for run in agents._runs
         }
@@ -63,7 +67,7 @@ class Reporter:
         return self._versions
 
     def report(
-        self, rnd: int, cols: ReportRows, single: Callable[[int], NodeReport | SweptReport], now: float
+        self, rnd: int, cols: ReportRows, single: Callable[[int], NodeReport | PlanReport], now: float
     ) -> None:
         """Round rnd's report batches of `cols`; `single(k)` is robot k's own report (a robot alone)."""
         a = self.agents
@@ -78,7 +82,7 @@ class Reporter:
                 rnd, ids[rows], cols.cls[rows], cols.gamma[rows], cols.theta_d[rows], cols.cost[rows],
                 cols.next_hop[rows], cols.hops[rows], cols.seq[rows], cols.request[rows],
                 off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
-                None if cols.bins is None else cols.bins.take(rows),
+                None if cols.plan is None else tuple(c[rows] for c in cols.plan),
             )  # fmt: skip
             if payload is not None:
                 a.net.publish_report(run, payload)

@@ -15,10 +15,10 @@ from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch, on_the_wire
 from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.node import SweptReport
+from agent.core.swept.report import Bins
 from agent.core.types import Mission
 from agent.core.wire import WireError
 from agent.interfaces import Run
-from agent.protocol.report_batch import Bins
 from agent.run.agent import UnfitMission
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed

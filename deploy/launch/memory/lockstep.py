@@ -1,16 +1,16 @@
-"""What the two in-memory runners share: lock-step rounds over a batch core, settling, events, the outcome.
+"""What the in-memory runners share: lock-step rounds over a batch core, settling, events, the outcome.
 
-A runner (deploy/launch/memory/paper.py MemorySwarm for the paper model, deploy/launch/memory/swept.py
-SweptMemorySwarm for the swept one) is a LockStep: it knows its batch core and its bus, that is how to
+A runner (a model's `lockstep` part, one module a model beside this one: paper.py MemorySwarm for the
+models over robots) is a LockStep: it knows its batch core and its bus, that is how to
 follow a change of the world (`_sense`), run one round (`_round`, which also says whether the next
 round would repeat it), start holding per-receiver messages when loss begins (`hold`), and read its
 reports and path. Written once, here: the round's prelude and the repeat of an idle round, the
 settling loop and the skipping of idle rounds up to an event, the core's membership after a change
 (`resync`), the tables moved onto new rows (`lookup`, `relaid`), the events and the Outcome.
 
-What the two buses do not share: their columns (the paper's Messages carry class and theta_d, the
-swept ones per-bin costs and the beams), the paper bus's memory of every pair ever held under loss,
-and the adversary (rogues and the claim rule), which only the paper model has.
+What the buses do not share: their columns (the paper's Messages carry class and theta_d, another
+model's what its messages carry), the paper bus's memory of every pair ever held under loss, and the
+adversary (rogues and the claim rule), which only a model with a claim rule has.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ class Outcome:
 
 
 class Core(Protocol):
-    """The membership side of a batch core (BatchNodes, BatchSwept)."""
+    """The membership side of a batch core (a model's batch(), as agent/core/paper/batch.py BatchNodes)."""
 
     def add(self, rid: int, reading: SensorReading) -> None: ...
     def remove(self, rid: int) -> None: ...
@@ -116,7 +116,7 @@ def lookup(keys: Ints, wanted: Ints) -> tuple[Ints, Bools]:
 
 
 class Columns(Protocol):
-    """What the buses need of a core's message columns (batch.Messages, batch_swept.SweptColumns)."""
+    """What the buses need of a core's message columns (agent/core/columns.py Columns)."""
 
     def take(self, index: Ints) -> Self: ...
     def put(self, rows: Ints | slice, other: Self) -> None: ...
@@ -346,8 +346,8 @@ def run_memory(
     on_round: Callable[[RoundStats], None] | None = None,
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
-    The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
-    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way."""
+    The mission's cost model gives the runner (its `lockstep` part: paper.py MemorySwarm for the
+    models over robots), which judges the outcome its way."""
     model = model_of(mission)
     refusal = rogue_refusal(model) if has_rogues(events) else None
     if refusal is not None:

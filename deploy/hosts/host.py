@@ -10,8 +10,9 @@ agent process also its signing key and the roster (`swarmpath certs` wrote them 
 certificates: the robots sign what they advertise); it logs to DIR/logs/<name>.log,
 runs in a process group of its own and ends when this process ends (stdin pipe + --stdin-eof-exit).
 
-Supervision: a router, world or agent process that exits is started again (at most RESTARTS times in
-RESTART_WINDOW seconds, then the host gives up and ends everything with status 1). The monitor is an
+Supervision: a router, world or agent process that exits is started again (as often as its
+RestartBudget of deploy/launch/supervisor.py allows, then the host gives up and ends everything with
+status 1). The monitor is an
 observer that exits by itself once it has written DIR/result.json; it is not restarted. SIGTERM or
 SIGINT ends every child (SIGTERM to its group, SIGKILL after a grace period) and exits 0.
 
@@ -26,7 +27,6 @@ import asyncio
 import dataclasses
 import sys
 import time
-from collections import deque
 from collections.abc import Coroutine
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,12 +36,10 @@ from agent.flags import positive_seconds, seconds
 from agent.run.process import AgentOptions, add_round_args
 from agent.signing.material import ROSTER_NAME, SIGN_SUFFIX
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
-from deploy.launch.supervisor import Child, ChildFailed, Supervisor, python_argv
+from deploy.launch.supervisor import Child, ChildFailed, RestartBudget, Supervisor, python_argv
 
 T = TypeVar("T")
 
-RESTARTS = 5  # per child, within RESTART_WINDOW
-RESTART_WINDOW = 60.0  # [s]
 READY_TIMEOUT = {"router": 30.0, "world": 60.0, "agents": 180.0, "monitor": 60.0}  # [s]
 
 
@@ -63,7 +61,7 @@ class _Slot:
     proc: Process
     argv: list[str]
     child: Child | None = None
-    restarts: deque[float] = field(default_factory=deque)
+    budget: RestartBudget = field(default_factory=RestartBudget)
 
 
 def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list[str]:
@@ -197,15 +195,11 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
                 if slot.proc.kind == "monitor":
                     slot.child = None  # an observer that has finished its job
                     continue
-                now = time.monotonic()
-                while slot.restarts and now - slot.restarts[0] > RESTART_WINDOW:
-                    slot.restarts.popleft()
-                if len(slot.restarts) >= RESTARTS:
-                    say(f"giving up: {slot.proc.name} exited {RESTARTS} times in {RESTART_WINDOW:g} s")
+                if not slot.budget.spend(time.monotonic()):
+                    say(f"giving up: {slot.proc.name} exited {slot.budget}")
                     return 1
-                slot.restarts.append(now)
                 say(f"restart {slot.proc.name}")
-                await start(slot, len(slot.restarts))
+                await start(slot, slot.budget.total)
                 owned.start(ready_again(slot))
 
         # SIGTERM or SIGINT, while starting or after: leaving the block ends every child, and exits 0

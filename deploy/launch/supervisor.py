@@ -15,6 +15,7 @@ import os
 import signal
 import socket
 import sys
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +25,8 @@ from sim_world.modes import open_private, private_dir, write_private
 
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 FAILURE_GRACE = 1.0  # [s] after a child failed to get ready, for its siblings to show whether they fail too
+RESTARTS = 5  # a supervised child is started again at most this often within RESTART_WINDOW
+RESTART_WINDOW = 60.0  # [s]
 
 
 class LaunchError(RuntimeError):
@@ -65,6 +68,29 @@ class Child:
             f.seek(max(0, self.log.stat().st_size - 4096))
             lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines() if ln.strip()]
         return _printable(lines[-1])[:300] if lines else ""
+
+
+class RestartBudget:
+    """How often a supervised child may be started again: RESTARTS times within RESTART_WINDOW seconds.
+    A child that keeps exiting is then given up on: what makes it exit will not go away by itself."""
+
+    def __init__(self, restarts: int = RESTARTS, window: float = RESTART_WINDOW) -> None:
+        self.restarts, self.window = restarts, window
+        self.total = 0  # restarts ever spent (a restarted child's log is <name>.<total>)
+        self._at: deque[float] = deque()
+
+    def spend(self, now: float) -> bool:
+        """One restart at time `now` [s, monotonic]; False: the budget is spent."""
+        while self._at and now - self._at[0] > self.window:
+            self._at.popleft()
+        if len(self._at) >= self.restarts:
+            return False
+        self._at.append(now)
+        self.total += 1
+        return True
+
+    def __str__(self) -> str:
+        return f"{self.restarts} times in {self.window:g} s"
 
 
 def free_port() -> int:

@@ -33,6 +33,7 @@ from deploy.launch.supervisor import (
     Child,
     ChildFailed,
     LaunchError,
+    RestartBudget,
     Supervisor,
     ensure_bytecode,
     free_port,
@@ -215,20 +216,26 @@ async def run_swarm(
                     raise
         credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
         note("phase", {"text": "starting the world service"})
-        world = await sup.spawn(
-            "world",
-            python_argv(
-                "deploy.cli",
-                "world",
-                scenario,
-                "--swarm",
-                opts.swarm,
-                "--stdin-eof-exit",
-                *_conn(creds, endpoint, WORLD),
-                "--state",
-                str(state),
-            ),
-        )
+        world_argv = python_argv(
+            "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
+            *_conn(creds, endpoint, WORLD), "--state", str(state),
+        )  # fmt: skip
+        world = await sup.spawn("world", world_argv)
+
+        async def keep_world() -> None:
+            """Start the world service again from its journal whenever it exits: agents and monitor
+            wait for it and go on (as `swarmpath host` does). LaunchError once it keeps exiting."""
+            nonlocal world
+            budget = RestartBudget()
+            while True:
+                status = await world.proc.wait()
+                if not budget.spend(time.monotonic()):
+                    raise ChildFailed(world, f"exited {budget}: the run gives up")
+                text = f"the world service exited with status {status}: started again from its journal"
+                note("phase", {"text": f"{text} (log: {world.log})"})
+                world = await sup.spawn(f"world.{budget.total}", world_argv)
+                sup.watch_ready(world, opts.ready_timeout)
+
         # The agents start at once: their interpreters, imports and sessions come up while the world
         # loads the scenario, and they wait for its liveliness token as long as we wait for them.
         note("phase", {"text": layout.describe(len(robot_ids))})
@@ -239,66 +246,80 @@ async def run_swarm(
             ready[0] = k
             note("agents_ready", {"ready": k, "processes": len(agents)})
 
-        async with _ticking(note, t_launch, ready, len(agents)):
-            await sup.wait_ready(world, opts.ready_timeout)
-            if opts.view:  # a client like the monitor, as the operator; its ready line holds the page's URL
-                conn = _conn(creds, endpoint, credentials.OPERATOR)
-                argv = python_argv("deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn)
-                viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
-                note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
-            monitor = await sup.start(
-                "monitor",
-                python_argv(
-                    "deploy.cli",
-                    "monitor",
-                    "--out",
-                    str(out_dir),
-                    "--swarm",
-                    opts.swarm,
-                    "--progress",
-                    "json",
-                    "--max-wait",
-                    str(opts.max_wait),
-                    "--start-timeout",
-                    str(opts.ready_timeout),
-                    "--stdin-eof-exit",
-                    *(["--events"] if opts.events else []),
-                    *_conn(creds, endpoint, MONITOR),
-                ),
-                timeout=opts.ready_timeout,
-            )
-            await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
-        startup_s = time.perf_counter() - t_launch
-        note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
+        try:
+            # the world's keeper runs from the world's first ready line to the end of the run
+            async with asyncio.TaskGroup() as owned:
+                async with _ticking(note, t_launch, ready, len(agents)):
+                    await sup.wait_ready(world, opts.ready_timeout)
+                    keeper = owned.create_task(keep_world())
+                    if (
+                        opts.view
+                    ):  # a client like the monitor, as the operator; its ready line holds the page's URL
+                        conn = _conn(creds, endpoint, credentials.OPERATOR)
+                        argv = python_argv(
+                            "deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn
+                        )
+                        viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
+                        note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
+                    monitor = await sup.start(
+                        "monitor",
+                        python_argv(
+                            "deploy.cli",
+                            "monitor",
+                            "--out",
+                            str(out_dir),
+                            "--swarm",
+                            opts.swarm,
+                            "--progress",
+                            "json",
+                            "--max-wait",
+                            str(opts.max_wait),
+                            "--start-timeout",
+                            str(opts.ready_timeout),
+                            "--stdin-eof-exit",
+                            *(["--events"] if opts.events else []),
+                            *_conn(creds, endpoint, MONITOR),
+                        ),
+                        timeout=opts.ready_timeout,
+                    )
+                    await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
+                startup_s = time.perf_counter() - t_launch
+                note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
 
-        closing: dict[str, Any] = {}
-        while (line := await monitor.lines.get()) is not None:
-            kind, _, data = line.partition(" ")
-            if await liars.on_line(kind, data):
-                continue
-            if kind == "spawn":  # robots added by an event: their agents join the running swarm
-                due, unplanned = plan.take(json.loads(data)["ids"])
-                if unplanned and creds is None:
-                    due += [(agent_cn(len(agents), g), g) for g in id_groups(unplanned, layout.per_process)]
-                elif unplanned:
-                    text = f"robots {unplanned} were added, but this run has no credentials for them"
-                    note("phase", {"text": text})
-                for cn, g in due:
-                    child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g))
-                    agents.append(child)
-                    sup.watch_ready(child, opts.ready_timeout)
-            if kind in ("converged", "gave_up") and not opts.keep_up:
-                # the monitor has every report it needs: free the CPU
-                await sup.stop(agents + liars.children())
-            if kind == "result":
-                closing = json.loads(data)
-                break
-        status = await monitor.proc.wait()
-        if opts.keep_up:
-            note("phase", {"text": "the swarm stays up for the view: Ctrl-C ends it"})
-            from agent.lifecycle import stop_event
+                closing: dict[str, Any] = {}
+                while (line := await monitor.lines.get()) is not None:
+                    kind, _, data = line.partition(" ")
+                    if await liars.on_line(kind, data):
+                        continue
+                    if kind == "spawn":  # robots added by an event: their agents join the running swarm
+                        due, unplanned = plan.take(json.loads(data)["ids"])
+                        if unplanned and creds is None:
+                            due += [
+                                (agent_cn(len(agents), g), g)
+                                for g in id_groups(unplanned, layout.per_process)
+                            ]
+                        elif unplanned:
+                            text = f"robots {unplanned} were added, but this run has no credentials for them"
+                            note("phase", {"text": text})
+                        for cn, g in due:
+                            child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g))
+                            agents.append(child)
+                            sup.watch_ready(child, opts.ready_timeout)
+                    if kind in ("converged", "gave_up") and not opts.keep_up:
+                        # the monitor has every report it needs: free the CPU
+                        await sup.stop(agents + liars.children())
+                    if kind == "result":
+                        closing = json.loads(data)
+                        break
+                status = await monitor.proc.wait()
+                if opts.keep_up:
+                    note("phase", {"text": "the swarm stays up for the view: Ctrl-C ends it"})
+                    from agent.lifecycle import stop_event
 
-            await stop_event().wait()
+                    await stop_event().wait()
+                keeper.cancel()
+        except* LaunchError as failed:
+            raise failed.exceptions[0] from None
     result_path = out_dir / "result.json"
     result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
     return SwarmRun(result, closing, startup_s, len(agents), status)

@@ -15,6 +15,7 @@ import stat
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -23,9 +24,10 @@ from processes import Procs
 from worlds import random_scenario
 
 from agent.core.paper.wire import encode
-from agent.core.types import SafetyClass, StateMessage
+from agent.core.types import NodeReport, SafetyClass, StateMessage
 from agent.protocol.keys import Keys
 from agent.protocol.messages import READING_VERSION, pack
+from agent.protocol.reports import Stats, encode_report
 from agent.zenoh.config import config_dict
 from deploy.hosts.certs import CertSpec, issue
 from deploy.hosts.security import ca_path, client_tls
@@ -86,7 +88,7 @@ class Run:
         self.creds.write_configs(self.endpoint)
         credentials.write_run_file(root, self.endpoint, SWARM, insecure=False)
 
-    def start(self) -> dict:
+    def start(self, before_monitor: Callable[[], None] = lambda: None) -> dict:
         eof = "--stdin-eof-exit"
         router = [*CLI, "router", "--listen", self.endpoint, "--cfg", str(self.creds.cfg("router")), eof]
         self.procs.start("router", router)
@@ -105,6 +107,7 @@ class Run:
             "--progress",
             "json",
         ]
+        before_monitor()
         mon = self.procs.start("monitor", [*argv, "--max-wait", "60", eof])
         while not (line := mon.stdout.readline().decode()).startswith("result "):
             assert line, (self.root / "monitor.log").read_text()
@@ -282,3 +285,38 @@ def test_swarmpath_run_insecure_warns_and_makes_no_credentials(tmp_path):
     info = json.loads((out / "run.json").read_text())
     assert info["insecure"] is True and info["creds"] is None and info["endpoint"].startswith("tcp/")
     assert not (out / "creds").exists()
+
+
+def _forged_report(rnd: int) -> bytes:
+    """Robot INSIDER's report at round rnd, changed then: cost 0, no neighbours."""
+    node = NodeReport(INSIDER, rnd, SafetyClass.S, 1.0, None, 0.0, None, 0, ())
+    stats = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
+    return encode_report(node, changed=rnd, sense_version=None, stats=stats)
+
+
+def test_an_insiders_forged_reports_are_refused_counted_and_the_result_stays_true(tmp_path):
+    """The attack of issue 26: robot 3's certificate puts reports on report/3 with round = changed =
+    2^62 (malformed: past MAX_ROUND) and with rounds a million ahead (past the round pace,
+    deploy/observe/pace.py), from before the monitor starts until it has its result. The monitor
+    refuses and counts both, converges, and its result's rounds and tree are the honest swarm's."""
+    r = Run(tmp_path)
+    stop, sent = threading.Event(), [0]
+
+    def forge() -> None:
+        with r.session(f"robot-{INSIDER}") as bad:
+            while not stop.wait(0.02):
+                sent[0] += 1
+                bad.put(K.report(INSIDER), _forged_report(2**62 if sent[0] % 2 else 10**6 + sent[0]))
+
+    forger = threading.Thread(target=forge, daemon=True)
+    try:
+        result = r.start(before_monitor=forger.start)
+    finally:
+        stop.set()
+        forger.join(10)
+        r.procs.close()
+    assert sent[0] > 10
+    assert result["converged"] and compare(result, reference()) == []
+    assert result["rounds"] < 1000
+    refused = result["totals"]["refused_reports"]
+    assert refused.get("report", 0) > 0 and refused.get("report_round", 0) > 0, refused

@@ -13,6 +13,9 @@ MAX_ROBOTS = 100_000  # robots in one swarm, and every id ever used: robot ids a
 MAX_DISTANCE = 1e7  # [m] comm_range (so every sensed range), the object's length and width
 MAX_COST_FACTOR = 1e6  # alpha, force, torque
 MAX_BEAMS = 3600  # beams of a range scan: a tenth of a degree apart
+# A round number in a report or report batch (int32, as a batch's columns carry it): 2.1e9 rounds, 25
+# days at a thousand rounds a second; state messages carry rounds as counters that wrap (agent/core/wire.py)
+MAX_ROUND = 2**31 - 1
 
 # The costliest edge the limits allow: S->SM, alpha * F * d + tau * pi/2 (agent/core/paper/cost.py), and a
 # path visits each robot at most once.

@@ -30,6 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from agent.core.columns import same_floats
+from agent.core.limits import MAX_ROUND
 from agent.core.models import ReportForm, batch_form
 from agent.core.types import SafetyClass
 from agent.protocol.messages import QUIET_ROUNDS, MessageError
@@ -46,7 +47,7 @@ Bools = npt.NDArray[np.bool_]
 # The row columns: payload key, wire dtype (little-endian). "deg" is each row's neighbour count, "nb"
 # (not a row column) their ids one row after another. Ids, rounds and hops travel as int32: half the
 # bytes of a full batch, most of which are neighbour ids.
-_INT32 = 2**31 - 1
+_INT32 = MAX_ROUND  # ids, rounds and hops travel as int32
 _COLUMNS = (
     ("id", "<i4"),
     ("cls", "<i1"),
@@ -405,7 +406,10 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
     rnd, prev, full, n = m["r"], m["p"], m["full"], m["n"]
     if type(v) is not int or form is None and v != REPORT_BATCH_VERSION:
         raise MessageError(f"report batch: unknown version {v!r}")
-    if not (_natural(rnd) and type(prev) is int and -1 <= prev < rnd and _natural(n) and type(full) is bool):
+    if not (
+        _natural(rnd) and rnd <= MAX_ROUND and type(prev) is int and -1 <= prev < rnd and _natural(n)
+        and type(full) is bool
+    ):  # fmt: skip
         raise MessageError("report batch: r, p, n or full out of range")
     stats = decode_stats(m["st"])
     if any(

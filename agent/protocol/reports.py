@@ -14,6 +14,7 @@ from typing import Any, NamedTuple, cast
 import msgpack
 
 from agent.core.fields import MessageError
+from agent.core.limits import MAX_ROUND
 from agent.core.models import PlanReport, form_of, report_form
 from agent.core.types import (
     NodeReport,
@@ -139,6 +140,8 @@ def decode_report(payload: bytes, rid: int, known: Report | None = None) -> Repo
         raise MessageError(f"report: id {named!r} on robot {rid}'s key")
     if not (_naturals((rnd, changed)) and (sv is None or type(sv) is int and sv >= 0)):
         raise MessageError("report: round, changed or sv is not a natural number")
+    if rnd > MAX_ROUND or changed > rnd:
+        raise MessageError("report: round past MAX_ROUND, or changed past round")
     stats = decode_stats(stats)
     if len(m) == _SHORT:
         base = m[6]

@@ -136,6 +136,8 @@ async def monitor(
 
                 t_open = loop.time()
                 t0 = loop.time() if view.truth["started"] else None
+                if t0 is None:  # it starts them: every robot's rounds count from 0 now
+                    view.pace.seed(0, t_open)
                 last_emit = 0.0
                 t_phase = 0.0  # when the last event fired: max_wait counts from there
                 while not stop.is_set():

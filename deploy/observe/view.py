@@ -28,6 +28,7 @@ from agent.protocol.report_batch import (
 )
 from agent.protocol.reports import Report, decode_report
 from agent.zenoh.hub import Hub
+from deploy.observe.pace import RoundPace
 from deploy.observe.packed_view import PackedReport, Source, nullable, stats_once
 from sim_world import convergence
 from sim_world.graph import connected_components
@@ -52,8 +53,10 @@ class SwarmView:
         self._run_alive: set[int] | None = None  # their robots but the gone ones, made when asked
         # Refused reports and report batches by reason: "report" (malformed, or naming another robot),
         # "report_key" (a key that names no robot), "batch" (a batch undecodable or on a bad key),
-        # "batch_entry" (an entry for a robot outside its batch's range).
+        # "batch_entry" (an entry for a robot outside its batch's range), "report_round" (a report or
+        # batch whose round runs ahead of its source's pace, deploy/observe/pace.py).
         self.refused: Counter[str] = Counter()
+        self.pace = RoundPace()
         self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
         # Robots whose latest report was such a short one: what this view holds of them (if anything)
         # is older than what they said, until their next full report (packed robots: Source.unresolved).
@@ -102,6 +105,9 @@ class SwarmView:
             self.unresolved_reports += 1
             self.unresolved.add(rid)
             return
+        if not self.pace.admits(rid, rep.round, now):
+            self.refused["report_round"] += 1
+            return
         self.update(rid, rep, now)
 
     def forget(self, rid: int) -> None:
@@ -109,11 +115,13 @@ class SwarmView:
         takes its place (a rogue's liar), whose own reports are the ones to judge it by."""
         self.reports.pop(rid, None)
         self.unresolved.discard(rid)
+        self.pace.forget(rid)
 
     def update(self, rid: int, rep: Report, now: float) -> None:
         """Robot rid's decoded report: taken unless older than the one held."""
         prev = self.reports.get(rid)
         if prev is None or rep.round >= prev.round:
+            self.pace.took(rid, rep.round, now)
             self.unresolved.discard(rid)
             self.reports[rid] = rep
             self.last_report_at = now
@@ -133,6 +141,10 @@ class SwarmView:
             src = self._sources[key] = Source(lo, hi)
         if src.round is not None and batch.round <= src.round:
             return  # late or repeated
+        if not self.pace.admits(key, batch.round, now):
+            self.refused["report_round"] += 1
+            return
+        self.pace.took(key, batch.round, now)
         in_step = src.round is not None and batch.prev == src.round
         catch_up = batch.full and (not in_step or bool(src.unresolved.any()))
         take = len(batch.ids) if catch_up else batch.n

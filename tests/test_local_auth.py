@@ -15,22 +15,24 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 import zenoh
-from processes import Procs
+from processes import Procs, wait_until
 from worlds import random_scenario
 
 from agent.core.paper.wire import encode
 from agent.core.types import NodeReport, SafetyClass, StateMessage
-from agent.protocol.keys import Keys
-from agent.protocol.messages import READING_VERSION, pack
-from agent.protocol.reports import Stats, encode_report
+from agent.protocol.keys import Keys, batch_range, robot_id
+from agent.protocol.messages import READING_VERSION, MessageError, pack
+from agent.protocol.report_batch import decode_report_batch, is_report_batch
+from agent.protocol.reports import Stats, decode_report, encode_report
 from agent.zenoh.config import config_dict
 from deploy.hosts.certs import CertSpec, issue
-from deploy.hosts.security import ca_path, client_tls
+from deploy.hosts.security import KEY_RATE, ca_path, client_tls
 from deploy.launch import credentials
 from deploy.launch.supervisor import free_port
 from sim_world.reference.paper import compare, plan
@@ -320,3 +322,65 @@ def test_an_insiders_forged_reports_are_refused_counted_and_the_result_stays_tru
     assert result["rounds"] < 1000
     refused = result["totals"]["refused_reports"]
     assert refused.get("report", 0) > 0 and refused.get("report_round", 0) > 0, refused
+
+
+class _Rounds:
+    """The highest round the swarm's reports (robots alone and packed batches) have shown, and how many
+    samples of one key came (on Zenoh's threads)."""
+
+    def __init__(self, counted: str) -> None:
+        self.top, self.count, self.counted = 0, 0, counted
+        self._lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        key, payload = str(sample.key_expr), sample.payload.to_bytes()
+        rnd = None
+        try:
+            if key.startswith(K.base + "/reports/"):
+                lo, hi = batch_range(key)
+                rnd = decode_report_batch(payload, lo, hi).round if is_report_batch(payload) else None
+            elif key.startswith(K.base + "/report/"):
+                rep = decode_report(payload, robot_id(key))
+                rnd = None if rep is None else rep.round
+        except (MessageError, ValueError):
+            pass
+        with self._lock:
+            if key == self.counted:
+                self.count += 1
+            if rnd is not None:
+                self.top = max(self.top, rnd)
+
+
+def test_a_flood_of_an_insiders_own_state_is_cut_at_the_router_and_the_rounds_go_on(run):
+    """The attack of issue 26: robot 3's certificate puts its state key as fast as it can (hundreds of
+    thousands a second here). The router lets through at most KEY_RATE of them a second (its
+    `downsampling`), and the swarm's rounds keep going: 100 more rounds within 20 s (without the limit a
+    swarm like this one ran 1-2 rounds a second under the flood; `python -m deploy.experiments.bench
+    flood` measures it)."""
+    with run.session("monitor") as mon, run.session(f"robot-{INSIDER}") as bad:
+        seen = _Rounds(K.state(INSIDER))
+        subs = [mon.declare_subscriber(k, seen) for k in (K.report_all, K.report_batch_all, K.state(INSIDER))]
+        assert wait_until(lambda: seen.top > 0, 20)
+        stop, sent = threading.Event(), [0]
+
+        def flood() -> None:
+            pub = bad.declare_publisher(K.state(INSIDER))
+            payload = _lie(INSIDER)
+            while not stop.is_set():
+                for _ in range(1000):
+                    pub.put(payload)
+                sent[0] += 1000
+
+        flooder = threading.Thread(target=flood, daemon=True)
+        flooder.start()
+        try:
+            assert wait_until(lambda: sent[0] >= 50_000, 20)
+            t0, start, got0 = time.monotonic(), seen.top, seen.count
+            assert wait_until(lambda: seen.top >= start + 100, 20), (seen.top - start, sent[0])
+            elapsed = time.monotonic() - t0
+            assert seen.count - got0 <= KEY_RATE * elapsed * 1.5 + 1000  # the router's cut
+            assert sent[0] > 2 * (KEY_RATE * elapsed)  # it was a flood: most of it went nowhere
+        finally:
+            stop.set()
+            flooder.join(10)
+        del subs

@@ -57,12 +57,14 @@ def config_dict(
     tuning: Tuning = Tuning(),
     tls: Mapping[str, object] | None = None,
     access_control: Mapping[str, object] | None = None,
+    downsampling: Sequence[Mapping[str, object]] | None = None,
 ) -> dict[str, Any]:
     """A Zenoh config as a JSON-able dict (zenoh.Config.from_json5(json.dumps(...)) opens it).
 
     None leaves a setting out (Zenoh's default, or the --cfg file's); an empty list is written.
     persistent_links: a router keeps dialling its `connect` routers forever instead of giving up;
-    tls is the transport/link/tls table, access_control the router's rule table.
+    tls is the transport/link/tls table, access_control the router's rule table, downsampling its
+    rate limits (deploy/hosts/security.py key_rate_limits).
     """
     cfg: dict[str, Any] = {"mode": mode}
     if listen is not None:
@@ -96,6 +98,8 @@ def config_dict(
         _merge(cfg, {"transport": {"link": {"tls": dict(tls)}}})
     if access_control is not None:
         cfg["access_control"] = dict(access_control)
+    if downsampling:
+        cfg["downsampling"] = [dict(d) for d in downsampling]
     return cfg
 
 

@@ -4,6 +4,7 @@
     python -m deploy.bench memory [--sizes 1000,10000] [--model paper|swept]
     python -m deploy.bench core [--neighbors 12]
     python -m deploy.bench quality [--worlds fig5_simple,...] [--seconds 10] [--planner bitstar|rrtstar]
+    python -m deploy.bench flood [--robots 30] [--no-limits] [--window 4]
 
 (`python -m deploy.experiments.bench` is the same program.)
 
@@ -128,7 +129,24 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--worlds", help="comma-separated shipped scenario names (default: every shipped one)")
     q.add_argument("--seconds", type=positive_seconds, default=10.0, help="OMPL's budget per world [s]")
     q.add_argument("--planner", choices=("bitstar", "rrtstar"), default="bitstar", help="OMPL's planner")
+    f = sub.add_parser(
+        "flood",
+        help="honest rounds per second before, while and after one robot's state key is flooded",
+        description="A generated world over Zenoh (robots 0-5 alone, the rest in one packed process): the "
+        "swarm's rounds per second for --window seconds, then while two clients put robot 3's state key as "
+        "fast as they can, then after; one JSON line. The router has the rate limits of every run's router "
+        "unless --no-limits.",
+    )
+    f.add_argument("--robots", type=int, default=30, help="robots in the generated world (default 30)")
+    f.add_argument("--no-limits", action="store_true", help="the router without its rate limits")
+    f.add_argument("--window", type=positive_seconds, default=4.0, help="seconds per measurement [s]")
     args = parser.parse_args(argv)
+    if args.what == "flood":
+        from deploy.experiments.bench_flood import bench_flood
+
+        if args.robots <= 6:
+            parser.error("--robots must be more than 6 (robots 0-5 are the ones alone)")
+        return bench_flood(args.robots, not args.no_limits, args.window)
     if args.what == "quality":
         from deploy.experiments.quality import bench_quality
 

@@ -26,6 +26,14 @@ watching liveliness needs ingress declare_liveliness_subscriber and egress livel
 rule by rule with zenoh 1.10.2: drop one half and the delivery stops.) A session's own puts reach its own
 subscribers without crossing a router, so they are never filtered.
 
+Rate limits (the `downsampling` block of every router, `key_rate_limits`): a router takes at most
+KEY_RATE puts a second of each key an agent process puts (each robot's state and report key, each
+process's batch and report batch key) from one session. A key is put once a round, and rounds take a
+millisecond or more; a robot's key that floods its neighbours (its own valid state, put as fast as a
+stolen key can) is cut to KEY_RATE at the router it sends to, before it costs any other process
+anything (docs/security.md, "Floods"). The limit is per key, not per session: a packed process puts
+many keys a round.
+
 The rules name keys only through agent.protocol.keys.Keys, the runtime's own key builders: ROLE_GRANTS says
 which builder, and for which robot ids, so the ACL cannot drift from the keys the runtime uses.
 """
@@ -218,6 +226,25 @@ def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict[str, An
             }
         )
     return rules
+
+
+KEY_RATE = 10_000.0  # [Hz] puts of one key from one session that a router lets through
+
+
+def key_rate_limits(
+    groups: Iterable[Iterable[int]], keys: Keys, rate: float = KEY_RATE
+) -> list[dict[str, Any]]:
+    """The `downsampling` block of every router of a deployment whose agent processes host `groups`
+    of robot ids: at most `rate` puts a second of each of their keys, per sending session (ingress)."""
+    exprs: set[str] = set()
+    for group in groups:
+        robots = list(group)
+        exprs.update(k for r in robots for k in (keys.state(r), keys.report(r)))
+        exprs.update(
+            k for lo, hi in batch_runs(robots) for k in (keys.batch(lo, hi), keys.report_batch(lo, hi))
+        )
+    rules = [{"key_expr": e, "freq": rate} for e in sorted(exprs)]
+    return [{"id": "key-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}] if rules else []
 
 
 def access_control(subjects: Iterable[Subject], keys: Keys) -> dict[str, Any]:

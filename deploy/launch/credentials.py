@@ -98,9 +98,12 @@ class RunCredentials:
 
     def write_configs(self, endpoint: str) -> None:
         """Every identity's Zenoh config for a router at endpoint (again when the port changes)."""
-        acl = security.access_control(self.identities(), Keys(self.swarm))
+        keys = Keys(self.swarm)
+        acl = security.access_control(self.identities(), keys)
+        limits = security.key_rate_limits((a.robots for a in self.agents), keys)
         tls = security.router_tls(self.dir, ROUTER)
-        _write_json(self.cfg(ROUTER), config_dict("router", listen=[endpoint], tls=tls, access_control=acl))
+        router = config_dict("router", listen=[endpoint], tls=tls, access_control=acl, downsampling=limits)
+        _write_json(self.cfg(ROUTER), router)
         for ident in self.identities():
             tls = security.client_tls(self.dir, ident.cn)
             _write_json(self.cfg(ident.cn), config_dict("client", connect=[endpoint], tls=tls))
@@ -134,6 +137,14 @@ def make_credentials(
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     write_private(path, json.dumps(data, indent=1) + "\n")
+
+
+def write_rate_limits(out_dir: Path, swarm: str, groups: Sequence[Sequence[int]]) -> Path:
+    """out_dir/router-limits.json5: the rate limits of an insecure run's router (a run with credentials
+    has them in its router's config): the `--cfg` it is started with."""
+    path = Path(out_dir) / "router-limits.json5"
+    _write_json(path, {"downsampling": security.key_rate_limits(groups, Keys(swarm))})
+    return path
 
 
 def write_run_file(out_dir: Path, endpoint: str, swarm: str, *, insecure: bool) -> Path:

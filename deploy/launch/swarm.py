@@ -204,6 +204,9 @@ async def run_swarm(
             if creds is not None:
                 creds.write_configs(endpoint)
                 router += creds.client_argv(ROUTER)
+            else:
+                groups = [g for _, g in plan.first + plan.later]
+                router += ["--cfg", str(credentials.write_rate_limits(out_dir, opts.swarm, groups))]
             try:
                 await sup.start(
                     f"router-{attempt}" if attempt else "router",

@@ -53,6 +53,7 @@ def router_config(inv: Inventory, name: str) -> dict[str, Any]:
             inv.security.cert_dir, f"router-{name}", verify_names=inv.security.verify_names
         )
         acl = security.access_control(identities(inv), Keys(inv.swarm))
+    agents = [i.robots for i in identities(inv) if i.role == "agents"]
     return config_dict(
         "router",
         listen=[str(ep) for ep in host.listen],
@@ -62,6 +63,7 @@ def router_config(inv: Inventory, name: str) -> dict[str, Any]:
         tuning=_router_tuning(inv, name),
         tls=tls,
         access_control=acl,
+        downsampling=security.key_rate_limits(agents, Keys(inv.swarm)),
     )
 
 

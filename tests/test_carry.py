@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from agent.core.geometry import delta
 from agent.core.swept.moves import Move
@@ -14,11 +17,13 @@ from agent.core.swept.place import HEADINGS
 from deploy.launch.memory.lockstep import run_memory
 from sim_world.carry import MAX_STEP, MAX_TURN, clearances, footprints, keyframes_to_poses
 from sim_world.outputs import finish
-from sim_world.reference.paper import paper_carry, paper_keyframes
+from sim_world.reference.paper import _aligned, paper_carry, paper_keyframes, plan
 from sim_world.reference.swept import swept_poses
-from sim_world.result import ANIMATION_NAME, clear_outputs, failed_result
-from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.result import ANIMATION_NAME, clear_outputs, failed_result, follow_path
+from sim_world.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 from sim_world.world import World
+
+FIG6 = World(load_scenario("fig6_complex"))
 
 
 def open_world(**cost: object) -> World:
@@ -62,20 +67,88 @@ def test_the_poses_run_from_the_start_robot_to_the_goal_in_small_steps(name):
         assert np.min(np.hypot(poses[:, 0] - robots[rid]["x"], poses[:, 1] - robots[rid]["y"])) < 1e-6
 
 
-def test_the_paper_headings_face_the_next_hop_then_align_at_sm_robots_and_keep_at_s_ones():
-    world = World(load_scenario("fig11b_rotation_collision"))
-    result = run_memory(world, world.scenario.mission).result(world)
-    path, robots = result["path"], {r["id"]: r for r in result["robots"]}
+def _reference_path(world: World) -> list[int]:
+    scn = world.scenario
+    ref = plan(world, scn.obj, scn.cost, scn.goal)
+    return follow_path({i: r.next_hop for i, r in ref.robots.items()}, scn.start, scn.goal)
+
+
+def _at_alpha(name: str, alpha: float) -> World:
+    data = json.loads((SCENARIO_DIR / f"{name}.json").read_text())
+    return World(parse_scenario({**data, "cost": {**data["cost"], "alpha": alpha}}))
+
+
+def _assert_paper_headings(world: World, path: list[int]) -> None:
+    """Section 3.3 as this project reads it: the start faces its next hop, every SM robot holds its
+    theta_d (mod pi), every S robot turns in place onto its next link's heading, and only an SM -> SM
+    link turns while it translates."""
+    obj, keys = world.scenario.obj, paper_keyframes(world, path)
+    xy = np.array([world.pose(i)[:2] for i in path])
+    at = [np.flatnonzero(np.hypot(*(keys[:, :2] - p).T) < 1e-12) for p in xy]
+    assert sum(len(a) for a in at) == len(keys)  # every keyframe sits on a robot of the path
+    sm = [world.nearest_obstacle(i)[0] < obj.max_dim / 2 for i in path]
+    (x0, y0), (x1, y1) = xy[0], xy[1]
+    first = math.atan2(y1 - y0, x1 - x0)
+    assert delta(keys[0, 2], _aligned(world, path[0], obj) if sm[0] else first) < 1e-9
+    if sm[0]:  # of theta_d and theta_d + pi, the one nearer the bearing to the next hop
+        assert abs(keys[0, 2] - first) <= math.pi / 2 + 1e-12
+    for k, rid in enumerate(path):
+        if sm[k]:
+            assert len(at[k]) == 1 and delta(keys[at[k][0], 2], _aligned(world, rid, obj)) < 1e-9
+        elif k + 1 < len(path):
+            (xa, ya), (xb, yb) = xy[k], xy[k + 1]
+            want = _aligned(world, path[k + 1], obj) if sm[k + 1] else math.atan2(yb - ya, xb - xa)
+            assert delta(keys[at[k][-1], 2], want) < 1e-9  # the heading it leaves with
+        if k + 1 < len(path):
+            leave, arrive = keys[at[k][-1], 2], keys[at[k + 1][0], 2]
+            assert abs(arrive - leave) <= (math.pi / 2 + 1e-12 if sm[k] and sm[k + 1] else 0.0)
+
+
+def test_the_paper_headings_face_the_next_hop_hold_theta_d_at_sm_robots_and_turn_at_s_ones():
+    for world in (World(load_scenario("fig11b_rotation_collision")), _at_alpha("fig6_complex", 0.0)):
+        path = _reference_path(world)
+        assert len(path) > 10
+        _assert_paper_headings(world, path)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 25))
+def test_any_walk_turns_only_at_s_robots_or_along_sm_links_and_never_hits_while_turning_in_place(seed, n):
+    world = FIG6
+    obj, geometry = world.scenario.obj, world.obstacle_geometry()
+    adjacency = world.neighbors()
+    ok = [i for i in world.robot_ids() if world.nearest_obstacle(i)[0] >= obj.min_dim / 2]
+    rng = np.random.default_rng(seed)
+    path = [int(rng.choice(ok))]
+    while len(path) < n:
+        nxt = [v for v in adjacency[path[-1]] if v in set(ok) and v not in path]
+        if not nxt:
+            break
+        path.append(int(rng.choice(nxt)))
+    if len(path) < 2:
+        return
+    _assert_paper_headings(world, path)
+    # a turn in place happens at an S robot only, and clears everything by d_min - MaxDim/2
     keys = paper_keyframes(world, path)
-    a, b = robots[path[0]], robots[path[1]]
-    assert delta(keys[0, 2], math.atan2(b["y"] - a["y"], b["x"] - a["x"])) < 1e-9
-    for k, rid in enumerate(path[1:], start=1):
-        r = robots[rid]
-        if r["class"] == "SM":
-            assert delta(keys[k, 2], r["theta_d"]) < 1e-9
-            assert abs(keys[k, 2] - keys[k - 1, 2]) <= math.pi / 2 + 1e-12  # the nearer of the two
-        else:
-            assert keys[k, 2] == keys[k - 1, 2]
+    for a, b in itertools.pairwise(keys):
+        if a[0] == b[0] and a[1] == b[1] and a[2] != b[2]:
+            poses = keyframes_to_poses([a, b])
+            rid = next(i for i in path if world.pose(i)[:2] == (a[0], a[1]))
+            d_min = world.nearest_obstacle(rid)[0]
+            assert d_min >= obj.max_dim / 2
+            assert clearances(poses, obj, geometry, world.bounds).min() >= d_min - obj.max_dim / 2 - 1e-9
+
+
+def test_fig6s_all_s_detour_is_carried_clear_where_the_heading_kept_at_s_robots_hit():
+    world = _at_alpha("fig6_complex", 3.0)
+    path = _reference_path(world)
+    assert all(world.nearest_obstacle(i)[0] >= world.scenario.obj.max_dim / 2 for i in path)
+    assert paper_carry(world, path)["min_clearance"] > 0.15
+    # main's rule (heading kept at S robots, turned linearly along links) dragged it into a wall
+    obj, xy = world.scenario.obj, np.array([world.pose(i)[:2] for i in path])
+    kept = np.full(len(path), math.atan2(*(xy[1] - xy[0])[::-1]))
+    old = keyframes_to_poses(np.column_stack([xy, kept]))
+    assert clearances(old, obj, world.obstacle_geometry(), world.bounds).min() == 0.0
 
 
 def test_keyframes_turn_in_place_the_way_they_say_even_the_long_way():

@@ -7,10 +7,13 @@ definitions (classification thresholds and the edge cost), not the frame convers
 rounds it is there to check.
 
 Carrying, section 3.3: the object starts at the start robot with its long axis along the bearing to the
-next hop; arriving at an SM robot it has turned to theta_d or theta_d + pi, whichever is nearer;
-arriving at an S robot it keeps its heading. Along each link the heading turns linearly with the
-distance travelled, since the paper says where the object must be aligned but not when it turns.
-Classes and theta_d come from the world's ground truth (the same rule as the robots').
+next hop (at an SM start: that robot's theta_d or theta_d + pi, whichever is nearer the bearing); at an
+SM robot it lies at theta_d or theta_d + pi, whichever is nearer its heading; at an S robot, where it
+turns freely, it turns in place onto the heading of its next link (the link's bearing toward an S
+robot, the next robot's theta_d toward an SM one) and translates at it. Only an SM -> SM link, whose
+ends both forbid a free turn, turns along the link, linearly with the distance travelled (the paper
+says where the object must be aligned there, not when it turns). Classes and theta_d come from the
+world's ground truth (the same rule as the robots').
 """
 
 from __future__ import annotations
@@ -173,23 +176,34 @@ PAPER_TRUTH = PaperTruth()
 
 
 def paper_keyframes(world: World, path: Sequence[int]) -> Floats:
-    """Keyframes of the paper model's motion along `path` (robot ids, start to goal): one per robot."""
+    """Keyframes of the paper model's motion along `path` (robot ids, start to goal): one per robot
+    reached, and a turn in place at each S robot whose next link wants another heading."""
     if not path:
         return np.empty((0, 3))
     obj = world.scenario.obj
     poses = world.poses()
     xy = np.array([poses[i][:2] for i in path], dtype=float)
-    if len(path) > 1:
-        heading = math.atan2(xy[1, 1] - xy[0, 1], xy[1, 0] - xy[0, 0])
-    else:  # the start is the goal: no next hop to face, only its own class
-        heading = _aligned(world, path[0], obj) or 0.0
-    thetas = [heading]
-    for rid in path[1:]:
-        want = _aligned(world, rid, obj)
-        if want is not None:
-            heading += turn(heading, want)
-        thetas.append(heading)
-    return np.column_stack([xy, thetas])
+    aligned = [_aligned(world, rid, obj) for rid in path]
+    if len(path) == 1:  # the start is the goal: no next hop to face, only its own class
+        return np.array([[xy[0, 0], xy[0, 1], aligned[0] or 0.0]])
+    bearing = np.arctan2(np.diff(xy[:, 1]), np.diff(xy[:, 0]))
+    heading = float(bearing[0])
+    if aligned[0] is not None:  # the paper picks, of theta_d and theta_d + pi, the one nearer the next hop
+        heading += turn(heading, aligned[0])
+    keys = [(xy[0, 0], xy[0, 1], heading)]
+    for k in range(len(path) - 1):
+        nxt = aligned[k + 1]
+        if aligned[k] is None:
+            # At an S robot the whole rotating footprint fits (d_min >= MaxDim/2), so every turn the
+            # next link needs is made here, in place, where it cannot collide; the link then
+            # translates at one heading: along the link into an S robot, at theta_d into an SM one.
+            heading += turn(heading, float(bearing[k]) if nxt is None else nxt)
+            keys.append((xy[k, 0], xy[k, 1], heading))
+        elif nxt is not None:
+            # SM -> SM: neither end may turn freely and the paper names no place for the turn
+            heading += turn(heading, nxt)
+        keys.append((xy[k + 1, 0], xy[k + 1, 1], heading))
+    return np.array(keys)
 
 
 def _aligned(world: World, rid: int, obj: ObjectSpec) -> float | None:

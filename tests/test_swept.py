@@ -24,6 +24,7 @@ from agent.core.swept.place import (
     Place,
     blocked_headings,
     fits,
+    free_gaps,
     heading_bins,
     locate,
     moved_points,
@@ -327,10 +328,14 @@ def _moves_cell_by_cell(
     params: CostParams,
 ) -> Moves:
     """moves() as its docstring reads, one (h, h') at a time: the translations against every point,
-    the screws against the points within the box's reach of the segment, as moves() gives them."""
+    the turns in place at u and at v against both robots' points, the screws against the points
+    within the box's reach of the segment, as moves() gives them."""
     d = 1.0 if params.metric is Metric.HOPS else math.hypot(dx, dy)
     translation = (1.0 if v.turns_freely else params.alpha) * params.force * d
     pts = [*u.points, *v_points]
+    c, s = math.cos(phi), math.sin(phi)
+    at_v = [*v.points, *((c * (x - dx) + s * (y - dy), -s * (x - dx) + c * (y - dy)) for x, y in u.points)]
+    u_gaps, v_gaps = free_gaps(blocked_headings(pts, box)), free_gaps(blocked_headings(at_v, box))
     reach = math.hypot(box.a, box.b)
     near = [q for q in pts if _segment_gap(q, dx, dy) <= reach]  # what screw_clear's sampling sees
     table = []
@@ -341,11 +346,12 @@ def _moves_cell_by_cell(
             if h in u.fitting and h2 in v.fitting:
                 end = mod_pi(v.headings[h2] + phi)
                 if sweep_clear(pts, box, end, dx, dy):
-                    turn = turn_between(u.gaps, u.bins[h], locate(u.gaps, end))
+                    turn = turn_between(u_gaps, locate(u_gaps, u.headings[h]), locate(u_gaps, end))
                     if turn is not None:
                         best = Move(translation + params.torque * abs(turn), "A", turn, end)
                 if sweep_clear(pts, box, u.headings[h], dx, dy):
-                    turn = turn_between(v.gaps, locate(v.gaps, u.headings[h] - phi), v.bins[h2])
+                    start = locate(v_gaps, u.headings[h] - phi)
+                    turn = turn_between(v_gaps, start, locate(v_gaps, v.headings[h2]))
                     if turn is not None and (best is None or abs(turn) < abs(best.turn)):
                         best = Move(translation + params.torque * abs(turn), "B", turn, u.headings[h])
                 if best is None:

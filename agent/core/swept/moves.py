@@ -12,6 +12,8 @@ The geometry, with the box inflated by the scan's margin m on every side (half e
   |r sin(beta - theta)| <= b; the blocked headings of one point are at most two arcs mod pi, found in
   closed form, and a robot's blocked set is their union;
 - a rotation in place from a to b must sweep an arc free of blocked headings, and costs its length;
+  a move's turn, at u or at v, must miss both robots' points (u's heading blocked by v's points too,
+  and v's by u's), as its translation does;
 - a translation at heading theta from u to v must leave the box swept along the segment (a convex
   hexagon: the Minkowski sum of box and segment) free of u's and v's points;
 - a screw (option C: the box turns while it translates, linearly with the distance) is checked at
@@ -55,9 +57,12 @@ from agent.core.swept.place import (
     Place,
     Point,
     Where,
+    free_gaps,
     locate,
+    merge_arcs,
     moved_points,
     neighbour_pose,
+    point_blocks,
     screw_clear,
     sweeps_clear,
 )
@@ -107,6 +112,10 @@ def _cells(
     near = _near(u.points, v_points, dx, dy, box)
     if near is None:
         return None
+    # A turn in place must miss what either robot saw, as the translation does: at u against v's
+    # points too, at v against u's.
+    u_gaps, u_bins = _turning(u, v_points, box)
+    v_gaps, v_bins = _turning(v, _into(u.points, dx, dy, phi), box)
     # Where each turn starts or ends among the free gaps, and which translations are clear, once per
     # edge: a None rules a whole column (option A, by h') or row (option B, by h) out.
     at_u = [mod_pi(h2 + phi) for h2 in v.headings]  # h' in u's frame
@@ -115,19 +124,19 @@ def _cells(
     )
     ends_at_u: list[Where] = [None] * BINS  # option A: turn at u into h', translate at it
     for h2, ok in zip(v.fitting, clear, strict=False):
-        ends_at_u[h2] = locate(u.gaps, at_u[h2]) if ok else None
+        ends_at_u[h2] = locate(u_gaps, at_u[h2]) if ok else None
     starts_at_v: list[Where] = [None] * BINS  # option B: translate at h, turn at v from it
     for h, ok in zip(u.fitting, clear[len(v.fitting) :], strict=True):
-        starts_at_v[h] = locate(v.gaps, u.headings[h] - phi) if ok else None
+        starts_at_v[h] = locate(v_gaps, u.headings[h] - phi) if ok else None
     # every (h, h') at once: A turns in u's gap from h to h', B in v's from h to h'
-    ug, ut = _located(u.bins)
+    ug, ut = _located(u_bins)
     eg, et = _located(ends_at_u)
     sg, st = _located(starts_at_v)
-    vg, vt = _located(v.bins)
+    vg, vt = _located(v_bins)
     a_ok = (ug[:, None] >= 0) & (ug[:, None] == eg[None, :])
     b_ok = (sg[:, None] >= 0) & (sg[:, None] == vg[None, :])
-    turn_a = _turns(u.gaps, et[None, :] - ut[:, None])
-    turn_b = _turns(v.gaps, vt[None, :] - st[:, None])
+    turn_a = _turns(u_gaps, et[None, :] - ut[:, None])
+    turn_b = _turns(v_gaps, vt[None, :] - st[:, None])
     use_b = b_ok & (~a_ok | (np.abs(turn_b) < np.abs(turn_a)))
     turn = np.where(use_b, turn_b, turn_a)
     cost = translation + params.torque * np.abs(turn)
@@ -227,6 +236,23 @@ def neighbour_move_costs(
     """move_costs() into the neighbour nb of u's reading, whose place v comes from its beams."""
     dx, dy, phi = neighbour_pose(nb)
     return move_costs(u, v, moved_points(v.points, dx, dy, phi), dx, dy, phi, box, params)
+
+
+def _turning(own: Place, others: Sequence[Point], box: Box) -> tuple[Gaps, Sequence[Where]]:
+    """The free gaps of a turn in place at `own` and its bins located among them, once the other
+    robot's points (in own's frame) block headings too; own's own where none of them is in reach."""
+    extra = [arc for x, y in others for arc in point_blocks(x, y, box)]
+    if not extra:
+        return own.gaps, own.bins
+    gaps = free_gaps(merge_arcs([*own.blocked, *extra]))
+    return gaps, [locate(gaps, h) for h in own.headings]
+
+
+def _into(points: Sequence[Point], dx: float, dy: float, phi: float) -> tuple[Point, ...]:
+    """Our points in the frame of a robot at (dx, dy) whose heading is phi relative to ours
+    (moved_points' inverse)."""
+    c, s = math.cos(phi), math.sin(phi)
+    return tuple((c * (x - dx) + s * (y - dy), -s * (x - dx) + c * (y - dy)) for x, y in points)
 
 
 def _located(where: Sequence[Where]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64]]:

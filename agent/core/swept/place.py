@@ -8,7 +8,7 @@ from __future__ import annotations
 import itertools
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,9 +122,13 @@ def point_blocks(x: float, y: float, box: Box) -> list[Interval]:
 
 def blocked_headings(points: Sequence[Point], box: Box) -> tuple[Interval, ...]:
     """The union of every point's blocked headings, as sorted disjoint closed intervals in [0, pi]."""
-    arcs = sorted(arc for x, y in points for arc in point_blocks(x, y, box))
+    return merge_arcs(arc for x, y in points for arc in point_blocks(x, y, box))
+
+
+def merge_arcs(arcs: Iterable[Interval]) -> tuple[Interval, ...]:
+    """The union of closed heading intervals, as sorted disjoint ones."""
     merged: list[Interval] = []
-    for lo, hi in arcs:
+    for lo, hi in sorted(arcs):
         if merged and lo <= merged[-1][1]:
             if hi > merged[-1][1]:
                 merged[-1] = (merged[-1][0], hi)

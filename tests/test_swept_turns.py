@@ -102,9 +102,10 @@ def test_fig9_arenas_tree_turns_nowhere_over_a_point_the_other_robot_saw() -> No
     scan = world.scan
     assert scan is not None
     box = Box.inflated(scn.obj, scan_margin(scan.beams, scan.max_range, scan.noise))
-    # The three tree moves that the rule of one scan per turn let through (each an option A whose
-    # turn at u starts with the box over a point of v's scan, inside the margin) are not taken so.
+    # The three tree moves that the rule of one scan per turn let through: each an option A whose
+    # turn at u starts with the box over a point of v's scan (inside the margin). Now no option moves
+    # between those two states: B's translation and C's screw start from that same pose.
     for a, b in [((25, 2), (37, 0)), ((137, 0), (138, 8)), ((142, 3), (143, 6))]:
-        assert ref.next.get(a) != b or ref.move(a, b) is None or ref.move(a, b).option != "A"
+        assert ref.move(a, b) is None and ref.next.get(a) != b
     assert sum(1 for b in ref.next.values() if b is not None) > 900  # a whole tree to look at
     assert _tree_turn_hits(world, ref, box) == []

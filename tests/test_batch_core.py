@@ -152,6 +152,7 @@ class Pair:
             assert got_report == want_report, f"case {self.case.seed} round {r} robot {i}"
             assert got_msg == want_msg, f"case {self.case.seed} round {r} robot {i}"
             assert node.seq == self.batch.seq[k]
+            assert node.refuted == out.refuted[k], f"case {self.case.seed} round {r} robot {i}"
             sent[i] = want_msg
         return sent
 

@@ -152,7 +152,8 @@ class TestNode:
         own_bearing = 0.0  # wall straight ahead: own theta_d = pi/2
         nb_theta = math.pi / 2 - 0.5  # the same wall direction seen from a frame rotated by +0.5
         inbox = {1: StateMessage(3, SM, 1.0, theta_d=nb_theta)}
-        rep, _ = node.step(4, reading([(1, 0.4, 0.0, 0.5)], d_min=0.3, bearing=own_bearing), inbox)
+        # the neighbour beside us along the wall (ahead, it would be behind the wall: witness.py)
+        rep, _ = node.step(4, reading([(1, 0.4, math.pi / 2, 0.5)], d_min=0.3, bearing=own_bearing), inbox)
         assert rep.cls is SM
         assert rep.cost == pytest.approx(1.0 + 2.0 * 0.4, abs=1e-12)
 

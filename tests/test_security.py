@@ -22,7 +22,17 @@ from deploy.hosts.inventory import (
     parse_inventory,
     router_config,
 )
-from deploy.hosts.security import OWN, ROLE_GRANTS, RUNS, SPANS, VERBS, access_control, client_tls, router_tls
+from deploy.hosts.security import (
+    KEY_RATE,
+    OWN,
+    ROLE_GRANTS,
+    RUNS,
+    SPANS,
+    VERBS,
+    access_control,
+    client_tls,
+    router_tls,
+)
 
 PROBE = str(Path(__file__).with_name("zenoh_probe.py"))
 S = "swarmpath/lab"
@@ -286,6 +296,9 @@ def test_live_acl_through_a_tls_router(loopback):
             mon.put(f"{S}/state/4", b"monitor-forged")
             r3.put(f"{S}/state/3", b"own")
             r4.put(f"{S}/state/4", b"own")
+            # a round apart, as a robot puts its key: the router passes at most KEY_RATE puts a second
+            # of one key from one session (deploy/hosts/security.py key_rate_limits)
+            time.sleep(2 / KEY_RATE)
         r3.put(f"{S}/state/3", b"end")
         r4.put(f"{S}/state/4", b"end")
         world.put(f"{S}/world/mission", b"end")  # the world may put under world/**

@@ -51,6 +51,7 @@ class Node(Protocol):
 
     id: int
     seq: int
+    refuted: int  # the offers of its last step refused because its reading refuted their class
 
     def step(self, round_no: int, reading: SensorReading, inbox: Mapping[int, Any]) -> tuple[Any, Any]:
         """(the robot's report, its message) for round round_no from its reading and inbox."""

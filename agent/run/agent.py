@@ -340,6 +340,8 @@ class Agent:
             self._payload = self.model.encode(msg)
         else:
             report, self._payload = self._signed_step(signer, rnd, reading, inbox, ids)
+        if self.node.refuted:  # offers whose claimed class our own reading refutes (witness.py)
+            self.bad["class_witness"] += self.node.refuted
         if self._delay:
             await asyncio.sleep(self._delay)
             now = self.clock()

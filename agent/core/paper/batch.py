@@ -44,6 +44,7 @@ from agent.core.columns import (
 )
 from agent.core.paper.columns import Messages, Round
 from agent.core.paper.cost import ANGLE_NOISE
+from agent.core.paper.witness import bound
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.types import CostParams, Metric, Mission, SafetyClass, StateMessage
 
@@ -103,6 +104,7 @@ class BatchNodes(Hosted):
         nbr: list[int] = []
         rng: list[float] = []
         rel: list[float] = []
+        bnd: list[float] = []  # per edge: the most the neighbour's d_min can be (witness.py)
         for pos, rid in enumerate(self.ids.tolist()):
             reading = self._readings[rid]
             c = classify(reading.obstacle_range, obj)
@@ -115,6 +117,7 @@ class BatchNodes(Hosted):
                 nbr.append(nb.id)
                 rng.append(nb.range)
                 rel.append(nb.rel_heading)
+                bnd.append(bound(reading, nb))
         self.cls, self.gamma, self.theta = cls, gam, theta
         self.off = np.zeros(k + 1, np.int64)
         np.cumsum(degree, out=self.off[1:])
@@ -122,6 +125,7 @@ class BatchNodes(Hosted):
         self.nbr = np.array(nbr, np.int64)
         self.range = np.array(rng, np.float64)
         self.rel_heading = np.array(rel, np.float64)
+        self.bound = np.array(bnd, np.float64)
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None
@@ -209,11 +213,12 @@ class BatchNodes(Hosted):
         if robots is None:
             edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
             return Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
-                          self.nbr, self.range, self.rel_heading, edges)  # fmt: skip
+                          self.nbr, self.range, self.rel_heading, self.bound, edges)  # fmt: skip
         off, owner, edges = sub_edges(self.off, robots)
         return Frame(
             self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
-            state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges], edges,
+            state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges],
+            self.bound[edges], edges,
         )  # fmt: skip
 
 
@@ -276,6 +281,7 @@ class Frame:
     nbr: Ints
     range: Floats
     rel_heading: Floats
+    bound: Floats  # the most each neighbour's d_min can be (agent/core/paper/witness.py bound)
     edges: Ints  # the positions of these edges among all of BatchNodes' edges
 
     def round(self, inbox: Inbox[Messages], mission: Mission, rule: Rule, edge: EdgeColumns) -> Round:
@@ -288,7 +294,12 @@ class Frame:
         feasible_rule = rule is Rule.FEASIBLE
 
         w, exists = edge(self, m, mission.cost)
-        valid = heard & ~np.isnan(m.cost) & exists  # an offer: w + its cost, hops + 1, via nbr, its seq
+        obj = mission.obj  # a class the owner's reading refutes has no edge (witness.py refutes)
+        refuted = ((m.cls == S_CODE) & (self.bound < obj.max_dim / 2.0)) | (
+            (m.cls == SM_CODE) & (self.bound < obj.min_dim / 2.0)
+        )
+        offered = heard & ~np.isnan(m.cost)
+        valid = offered & exists & ~refuted  # an offer: w + its cost, hops + 1, via nbr, its seq
         offer = w + m.cost
         o_hops = m.hops + 1
         asking = heard & m.request
@@ -333,7 +344,8 @@ class Frame:
         said = Messages(
             u_cls.copy(), cost, self.theta.copy(), np.where(has_route, route_hops, 0), seq.copy(), request
         )
-        return Round(said, self.gamma.copy(), next_hop, hops)
+        witnessed = np.bincount(owner[offered & exists & refuted], minlength=k) * chooses
+        return Round(said, self.gamma.copy(), next_hop, hops, witnessed.astype(np.int64))
 
     def pick(
         self, eligible: Bools, offer: Floats, o_hops: Ints, o_seq: Ints, starts: Ints, empty: Bools

@@ -101,15 +101,19 @@ class Round:
     gamma: Floats
     next_hop: Ints  # NONE: no route (or the goal)
     hops: Ints  # NONE: no route
+    refuted: Ints  # offers refused because the robot's reading refutes their class (witness.py)
 
     def copy(self) -> Round:
-        return Round(self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy())
+        return Round(
+            self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy(), self.refuted.copy()
+        )
 
     def merged(self, rows: Ints, sub: Round) -> Round:
         """This round with the robots at positions `rows` replaced by `sub`'s."""
         out = self.copy()
         out.said.put(rows, sub.said)
         out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
+        out.refuted[rows] = sub.refuted
         return out
 
     def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:

@@ -30,6 +30,7 @@ from typing import NamedTuple
 
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.paper.cost import EdgeCost, edge_cost
+from agent.core.paper.witness import bound, refutes
 from agent.core.routes import TIE_RELATIVE, Feasibility, Route, Rule, pick_route
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 
@@ -50,6 +51,7 @@ class _View(NamedTuple):
     gamma: float
     theta_d: float | None
     ids: tuple[int, ...]
+    bounds: tuple[float, ...]  # per neighbour: the most its d_min can be (agent/core/paper/witness.py)
 
 
 class BellmanFordNode:
@@ -70,11 +72,14 @@ class BellmanFordNode:
         self.fd: Feasibility | None = None  # None until the first route: then anything is feasible
         self._reading: SensorReading | None = None
         self._view: _View | None = None
-        # Edge cost per neighbour of the current reading (by position), as (its cls, its theta_d, w):
-        # sensors hand the same reading round after round, and neighbours rarely change class or theta.
-        self._edges: list[tuple[SafetyClass, float | None, float | None] | None] = []
-        # (inputs, seq and fd after, report and message fields)
-        self._memo: tuple[object, int, Feasibility | None, _Said, _Told] | None = None
+        # Edge cost per neighbour of the current reading (by position), as (its cls, its theta_d, w,
+        # whether our reading refutes its class): sensors hand the same reading round after round, and
+        # neighbours rarely change class or theta.
+        self._edges: list[tuple[SafetyClass, float | None, float | None, bool] | None] = []
+        # The offers of the last step whose claimed class our reading refuted (witness.py): refused
+        self.refuted = 0
+        # (inputs, seq and fd after, report and message fields, refuted)
+        self._memo: tuple[object, int, Feasibility | None, _Said, _Told, int] | None = None
 
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
@@ -86,6 +91,7 @@ class BellmanFordNode:
                 gamma(reading.obstacle_range, obj),
                 theta_d(reading.obstacle_bearing) if cls is _SM else None,
                 tuple(nb.id for nb in reading.neighbors),
+                tuple(bound(reading, nb) for nb in reading.neighbors),
             )
             self._reading = reading
             self._edges = [None] * len(reading.neighbors)
@@ -93,12 +99,16 @@ class BellmanFordNode:
         return view
 
     def _edge(self, view: _View, k: int, cls: SafetyClass, theta: float | None) -> float | None:
-        """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame)."""
+        """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame);
+        None also where our reading refutes its class."""
         assert self._reading is not None, "called after _see()"
         nb = self._reading.neighbors[k]
+        if refutes(cls, view.bounds[k], self.mission.obj):
+            self._edges[k] = (cls, theta, None, True)
+            return None
         nb_theta = None if theta is None else theta + nb.rel_heading  # turned into our frame
         w = self._edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
-        self._edges[k] = (cls, theta, w)
+        self._edges[k] = (cls, theta, w, False)
         return w
 
     def step(
@@ -111,10 +121,11 @@ class BellmanFordNode:
         inputs = ([None if m is None else m[1:] for m in heard], self.seq, self.fd, self.rule)
         memo = self._memo
         if memo is not None and memo[0] == inputs:
-            _, self.seq, self.fd, said, told = memo
+            _, self.seq, self.fd, said, told, self.refuted = memo
         else:
+            self.refuted = 0
             said, told = self._decide(view, heard)
-            self._memo = (inputs, self.seq, self.fd, said, told)
+            self._memo = (inputs, self.seq, self.fd, said, told, self.refuted)
         return NodeReport(self.id, round_no, *said), StateMessage(round_no, *told)
 
     def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[_Said, _Told]:
@@ -164,8 +175,12 @@ class BellmanFordNode:
             known = edges[k]  # inlined lookup of the edge cost: this loop is most of a robot's round
             if known is not None and known[0] is m_cls and known[1] == m_theta:
                 w = known[2]
+                if w is None and known[3]:
+                    self.refuted += 1
             else:
                 w = self._edge(view, k, m_cls, m_theta)
+                if w is None and edges[k][3]:  # type: ignore[index]
+                    self.refuted += 1
             if w is None:
                 continue
             offer = (w + m_cost, m_hops + 1, view.ids[k], m_seq, m_cost, m_hops)

@@ -122,6 +122,7 @@ class SweptNode:
         self.mission = mission
         self.rule = rule
         self.is_goal = node_id == mission.goal
+        self.refuted = 0  # witnessed classes are the paper family's (agent/core/paper/witness.py)
         self.seq = 0
         self.fd: list[Feasibility | None] = [None] * BINS  # per bin; None: anything is feasible
         self._reading: SensorReading | None = None

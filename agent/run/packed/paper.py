@@ -94,6 +94,9 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         return self.nodes.step_held(Inbox(heard, msgs), changed)
 
     def _stepped(self, rnd: int, out: Round) -> None:
+        refuted = int(out.refuted.sum())
+        if refuted:  # offers whose claimed class a receiver's own reading refutes (witness.py)
+            self.bad["class_witness"] += refuted
         if self.signer is None:
             return
         nodes = self.nodes

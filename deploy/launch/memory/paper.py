@@ -225,6 +225,9 @@ class MemorySwarm(LockStep[NodeReport]):
         nodes = self.batch
         state = state_of(nodes)
         out = nodes.step(inbox)
+        refuted = int(out.refuted.sum())
+        if refuted:  # offers whose claimed class a receiver's own reading refutes (witness.py)
+            self.refused["class_witness"] += refuted
         said = _as_received(out.said)
         blocked = self._lie(out, said, inbox) if self._rogues else np.zeros(len(topo.ids), bool)
         if self.checked or self._rogues:

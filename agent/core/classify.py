@@ -1,4 +1,4 @@
-"""Configuration space of one robot's location (paper 3.1, reading notes 1-3)."""
+"""Configuration space of one robot's location (paper 3.1, docs/reading-notes.md notes 1-3)."""
 
 from __future__ import annotations
 

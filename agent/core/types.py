@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 
 class SafetyClass(str, Enum):
-    """Configuration-space class of a robot's location (paper 3.1, reading note 1)."""
+    """Configuration-space class of a robot's location (paper 3.1, docs/reading-notes.md note 1)."""
 
     S = "S"  # the object rotates freely
     SM = "SM"  # the object fits only in limited orientations

@@ -93,6 +93,25 @@ def test_a_killed_robot_is_dead_and_only_changed_rows_are_sent_again(view: Swarm
     assert {r[0] for r in rows} == {i for i, r in tracker.rows.items() if r != before[i]}
 
 
+def test_a_robot_never_heard_is_not_dead_only_not_heard_yet() -> None:
+    """Before the swarm is up nobody is live: the view draws them as not heard yet, not as dead (a
+    replay's first record once showed every robot of fig8_doors dead)."""
+    view = SwarmView(_truth())
+    tracker = Tracker()
+    assert tracker.changes(view) == ([], None)
+    _planned(view)
+    view.alive.discard(5)  # 5 never came up
+    rows, dead = tracker.changes(view)
+    assert rows and dead is None
+    view.alive.discard(7)  # 7 was live: now it is dead
+    assert tracker.changes(view) == ([], frozenset({7}))
+
+
+def test_the_page_says_no_path_once_settled_without_one() -> None:
+    js = (Path(__file__).parents[1] / "deploy" / "web" / "static" / "view.js").read_text()
+    assert 's.settled_all ? "no path" : "none yet"' in js
+
+
 def _record(tmp_path: Path) -> tuple[SwarmView, Path]:
     """A timeline of fig8: planned, the upper door closed and planned again, a robot killed."""
     view = SwarmView(_truth())

@@ -49,13 +49,16 @@ class Tracker:
 
     def __init__(self) -> None:
         self.rows: dict[int, Row] = {}
-        self.dead: frozenset[int] = frozenset()  # robots of the world whose agent is not live
+        # robots of the world whose agent was live and is not now; one never heard is not dead, only
+        # not heard yet (a view drawn before the swarm is up shows nobody as dead)
+        self.dead: frozenset[int] = frozenset()
+        self._heard: set[int] = set()  # robots ever live
         self._nodes: dict[int, NodeReport] = {}  # a packed robot's NodeReport is new only when its row is
         self._headings: tuple[Any, dict[int, float]] = (None, {})
 
     def changes(self, view: SwarmView) -> tuple[list[Row], frozenset[int] | None]:
-        """(the rows that changed, the robots not live now if that set changed, else None). A robot
-        that left the world leaves its row behind: the world says who is there."""
+        """(the rows that changed, the robots live once and not now if that set changed, else None). A
+        robot that left the world leaves its row behind: the world says who is there."""
         version = view.truth.get("version")
         if self._headings[0] != version:
             self._headings = (version, {i: p[2] for i, p in view.world.poses().items()})
@@ -75,7 +78,9 @@ class Tracker:
                 rows[i] = row
                 out.append(row)
         live = set(view.live())
-        dead = frozenset(i for i in headings if i not in live)
+        heard = self._heard
+        heard |= live
+        dead = frozenset(i for i in headings if i in heard and i not in live)
         if dead == self.dead:
             return out, None
         self.dead = dead

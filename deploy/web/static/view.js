@@ -271,7 +271,8 @@ function showStatus() {
   table($("status"), [
     ["round", s.round], ["robots alive", `${s.alive} / ${s.robots}`],
     ["settled", `${s.settled} / ${s.alive}` + (s.settled_all ? " (all)" : "")],
-    ["path", s.path.length ? `${s.path.length} robots` : "none yet"], ["path cost", fmt(s.path_cost)],
+    ["path", s.path.length ? `${s.path.length} robots` : s.settled_all ? "no path" : "none yet"],
+    ["path cost", fmt(s.path_cost)],
     ["psi", fmt(s.psi)], ["gamma (path mean)", fmt(s.path_gamma)],
   ]);
   const ev = $("events");

@@ -125,6 +125,9 @@ class Scenario:
     cost: CostParams
     events: tuple[Event, ...] = ()
     scan: Scan | None = None  # None: the readings carry no scan
+    # a robot senses at most this many neighbours, its nearest (the paper's r-one: 10; reading note 10);
+    # None: every robot in range and line of sight
+    max_neighbours: int | None = None
 
     @property
     def noisy_scan(self) -> bool:
@@ -161,7 +164,13 @@ class Scenario:
             "start": self.start,
             "cost": cost_to_map(self.cost),
             "events": [e.to_json() for e in self.events],
-        } | ({} if self.scan is None else {"sensing": {"scan": self.scan.to_json()}})
+        } | self._sensing_json()
+
+    def _sensing_json(self) -> dict[str, Any]:
+        sensing: dict[str, Any] = {} if self.scan is None else {"scan": self.scan.to_json()}
+        if self.max_neighbours is not None:
+            sensing["max_neighbours"] = self.max_neighbours
+        return {"sensing": sensing} if sensing else {}
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -231,10 +240,19 @@ _SCAN_FIELDS = {"beams", "max_range", "noise", "seed"}
 MAX_SEED = 2**63 - 1  # the noise hashes it as a 64-bit word
 
 
+def _max_neighbours(value: Any, path: str) -> int | None:
+    """`sensing.max_neighbours`: at most this many neighbours per robot (None: no limit)."""
+    object_with(value, path, {"scan", "max_neighbours"}, set())
+    if "max_neighbours" not in value:
+        return None
+    return integer(value["max_neighbours"], f"{path}.max_neighbours", 1, MAX_ROBOTS)
+
+
 def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: CostParams) -> Scan | None:
-    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields.
-    A cost model that plans from the scans (needs_scan) gets the default one where the scenario has none."""
-    object_with(value, path, {"scan"}, set())
+    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields,
+    and "max_neighbours" (`_max_neighbours`). A cost model that plans from the scans (needs_scan) gets the
+    default one where the scenario has none."""
+    object_with(value, path, {"scan", "max_neighbours"}, set())
     if "scan" not in value:
         return default_scan(comm_range, obj) if plan_model(cost.model).needs_scan else None
     where = f"{path}.scan"
@@ -406,6 +424,7 @@ def _parse(data: Any) -> Scenario:
     cost = _cost(data.get("cost", {}), "cost")
     events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots), goal)
     scan = _sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
+    max_neighbours = _max_neighbours(data.get("sensing", {}), "sensing")
     return Scenario(
         name=name,
         bounds=bounds,
@@ -419,6 +438,7 @@ def _parse(data: Any) -> Scenario:
         cost=cost,
         events=events,
         scan=scan,
+        max_neighbours=max_neighbours,
     )
 
 

@@ -338,6 +338,7 @@ class World:
         # both directions of every link, sorted by observer then neighbour
         src = np.concatenate([a, b])
         dst = np.concatenate([b, a])
+        src, dst = self._nearest_few(poses, src, dst)
         order = np.lexsort((dst, src))
         src, dst = src[order], dst[order]
         rng, bearing, rel = _relative(poses[src], poses[dst])
@@ -377,6 +378,23 @@ class World:
             true_scans=true_scans,
         )
 
+    def _nearest_few(self, poses: Floats, src: Ints, dst: Ints) -> tuple[Ints, Ints]:
+        """The links (both directions, src observes dst) kept under max_neighbours: u and v are
+        neighbours when each is among the other's max_neighbours nearest (ties to the lower index, the
+        lower id). Every robot then senses at most that many, and links stay two-way, as the paper's
+        undirected graph has them (reading note 10)."""
+        limit = self.scenario.max_neighbours
+        if limit is None or not len(src):
+            return src, dst
+        dist = np.hypot(poses[dst, 0] - poses[src, 0], poses[dst, 1] - poses[src, 1])
+        order = np.lexsort((dst, dist, src))
+        src, dst = src[order], dst[order]
+        first = np.searchsorted(src, src)  # where each observer's run starts
+        near = np.arange(len(src)) - first < limit
+        span = int(max(src.max(), dst.max())) + 1
+        keep = near & np.isin(dst * span + src, src[near] * span + dst[near])  # and the other way too
+        return src[keep], dst[keep]
+
     def _with_scan(self, reading: SensorReading, scan: tuple[float, ...]) -> SensorReading:
         assert self.scan is not None
         return SensorReading(
@@ -389,7 +407,10 @@ class World:
         )
 
     def _sense_one(self, rid: int) -> SensorReading:
-        """One robot's reading without building the whole snapshot (same arithmetic as _compute_all)."""
+        """One robot's reading without building the whole snapshot (same arithmetic as _compute_all).
+        Under max_neighbours a link depends on the neighbour's nearest too: the snapshot's reading."""
+        if self.scenario.max_neighbours is not None:
+            return self._snap().readings[rid]
         ids, poses = self._arrays()
         k = int(np.searchsorted(ids, rid))
         xy = poses[:, :2]

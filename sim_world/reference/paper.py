@@ -94,11 +94,16 @@ def plan(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Refere
                 w[(u, v)] = c
 
     # Dijkstra from the goal over reversed edges: C(u) = min_v w(u, v) + C(v), with hops as the
-    # tie-break the agents use, so zero-cost edges cannot make the tree loop.
+    # tie-break the agents use, so zero-cost edges cannot make the tree loop. Reversed: from v to the
+    # robots that hear v (a link is one-way where a robot senses only its nearest few).
+    heard_by: dict[int, list[int]] = {i: [] for i in ids}
+    for u in ids:
+        for v in adjacency[u]:
+            heard_by[v].append(u)
     cost: dict[int, float] = {}
     hops: dict[int, int] = {}
     if goal in cls and cls[goal] is not SafetyClass.U:
-        cost, hops = dijkstra(goal, adjacency.__getitem__, lambda v, u: w.get((u, v)))
+        cost, hops = dijkstra(goal, heard_by.__getitem__, lambda v, u: w.get((u, v)))
 
     next_hop: dict[int, int | None] = {}
     for u in ids:

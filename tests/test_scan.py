@@ -241,7 +241,10 @@ def test_the_scan_block_defaults_and_round_trips():
 @pytest.mark.parametrize(
     "sensing, message",
     [
-        ({"scna": {}}, "sensing.scna: unknown field (expected one of: max_neighbours, scan); did you mean 'scan'?"),
+        (
+            {"scna": {}},
+            "sensing.scna: unknown field (expected one of: max_neighbours, scan); did you mean 'scan'?",
+        ),
         ({"scan": {"beam": 3}}, "sensing.scan.beam: unknown field"),
         ({"scan": {"beams": 0}}, "sensing.scan.beams: expected an integer >= 1, got 0"),
         ({"scan": {"beams": MAX_BEAMS + 1}}, f"sensing.scan.beams: expected an integer <= {MAX_BEAMS}"),

@@ -63,7 +63,28 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="zenoh: plain tcp, no certificates, nothing signed: ANY process on this machine can join the "
         "run, forge robots' states and change the world (default: per-run credentials in DIR/creds)",
     )
+    p.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also record the run as an MCAP file of ROS 2 messages (tree, path, footprints, tf, scans, "
+        "per-robot diagnostics; docs/ros2.md) for Foxglove, RViz via `ros2 bag play`, PlotJuggler. "
+        "memory: recorded round by round as it runs; zenoh: written from the run's timeline when it ends. "
+        "Needs the extra `ros`",
+    )
+    _add_round_time(p)
     p.set_defaults(func=_cmd_run)
+
+
+def _add_round_time(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--round-time",
+        type=positive_seconds,
+        default=0.1,
+        metavar="S",
+        help="--mcap: log time of one simulated round (default 0.1 s): round r is logged at start + r*S",
+    )
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -281,6 +302,29 @@ def _cmd_record(args: argparse.Namespace) -> int:
     return record_command(args)
 
 
+def _add_export(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "export",
+        help="write a finished run's folder as an MCAP recording of ROS 2 messages",
+        description="Write DIR (a `swarmpath run --out` folder of a Zenoh run: its timeline.msgpack and "
+        "result.json) as an MCAP file (profile ros2, schemas ros2msg, messages cdr) that Foxglove, "
+        "Lichtblick, PlotJuggler and `ros2 bag play` open: the tree, the path, the object's footprints, "
+        "obstacles and doors, tf, the robots' scans and diagnostics, in the `world` frame (docs/ros2.md). "
+        "A memory run keeps no timeline: record it with `swarmpath run --transport memory --mcap FILE`. "
+        "Needs the extra `ros`.",
+    )
+    p.add_argument("dir", type=Path, metavar="DIR", help="the run's folder (its --out)")
+    p.add_argument("--mcap", type=Path, required=True, metavar="FILE", help="the recording to write")
+    _add_round_time(p)
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from deploy.ros.mcap import export_command
+
+    return export_command(args)
+
+
 def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.experiments.sweep_args)."""
     from deploy.experiments.sweep_args import add_sweep_parser
@@ -324,6 +368,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_certs(sub)
     _add_host(sub)
     _add_record(sub)
+    _add_export(sub)
 
     _add_inject(sub)
     _add_view(sub)

@@ -53,6 +53,15 @@ def run_command(args: argparse.Namespace) -> int:
         refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
             return refusal
+    mcap: Path | None = getattr(args, "mcap", None)
+    if mcap is not None:
+        from deploy.ros.mcap import TargetError, check_target
+
+        try:
+            check_target(mcap)
+        except TargetError as exc:
+            print(f"swarmpath: {exc}", file=sys.stderr)
+            return 2
     clear_outputs(args.out)
     (args.out / SCENARIO_NAME).unlink(missing_ok=True)
     if args.transport == "zenoh":
@@ -61,20 +70,49 @@ def run_command(args: argparse.Namespace) -> int:
             args.out.mkdir(parents=True, exist_ok=True)
             scenario_arg = args.out / SCENARIO_NAME
             write_private(scenario_arg, json.dumps(scenario.to_json(), indent=1))
-        return _run_zenoh(args, scenario_arg, scenario, world)
+        status = _run_zenoh(args, scenario_arg, scenario, world)
+        if mcap is not None and (args.out / "result.json").exists():
+            status = max(status, _export(args.out, mcap, args.round_time))
+        return status
     forget_run(args.out)
+    recorder = None
+    if mcap is not None:
+        from deploy.ros.mcap import LiveRecorder
+
+        recorder = LiveRecorder(mcap, world, args.round_time)
     with _failure_written(args.out, world, "memory"):
-        outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
+        try:
+            outcome = run_memory(
+                world,
+                scenario.mission,
+                events=scenario.events,
+                max_rounds=args.max_rounds,
+                watch=recorder.watch if recorder else None,
+            )
+        except BaseException:
+            if recorder is not None:
+                recorder.recording.abort()
+            raise
+    if recorder is not None:
+        recorder.finish(world, outcome.reports, outcome.rounds)
     result = outcome.result(world)
     if not result["converged"]:
         result["reason"] = _unsettled(outcome, args.max_rounds)
     res_path, png = finish(result, world, args.out)
     print(summary(result))
-    print(f"wrote {res_path} and {png}")
+    print(f"wrote {res_path} and {png}" + (f"; recorded {mcap}" if mcap else ""))
     ok = result["converged"]
     if args.verify:
         ok = verify(result, world, reference=outcome.reference) and ok
     return 0 if ok else 1
+
+
+def _export(out: Path, mcap: Path, round_s: float) -> int:
+    """A Zenoh run's recording, from its folder once it ended: the monitor's timeline is what an
+    observer of that run saw (deploy/ros/frames.py)."""
+    from deploy.ros.mcap import export_command
+
+    return export_command(argparse.Namespace(dir=out, mcap=mcap, round_time=round_s))
 
 
 def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:

@@ -344,14 +344,24 @@ def run_memory(
     rule: Rule = Rule.FEASIBLE,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
+    watch: Callable[[LockStep[Any], RoundStats], None] | None = None,
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
     The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
-    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way."""
+    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way.
+    `watch` sees the swarm after every round stepped (an observer: deploy/ros/mcap.py records it)."""
     model = model_of(mission)
     refusal = rogue_refusal(model) if has_rogues(events) else None
     if refusal is not None:
         raise ValueError(refusal)
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
-    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))
+    each = on_round
+    if watch is not None:
+
+        def each(stats: RoundStats) -> None:
+            if on_round is not None:
+                on_round(stats)
+            watch(swarm, stats)
+
+    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused))

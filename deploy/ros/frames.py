@@ -1,0 +1,251 @@
+"""A run as frames: what the ROS output shows of it at one round, in the world's frame.
+
+A frame holds every robot's true pose and what it reported (class, cost, next hop), the start's path,
+the carried object's poses along it with the ones that collide, the doors, and the scans when the
+world changed. Two sources make them:
+
+- `Framer.frame` from a World and the robots' reports (the memory runner's, round by round: a live
+  recording); the path and the carry are the cost model's Truth's, as result.json's are;
+- `folder_frames` from a finished run's folder: its timeline (deploy/observe/timeline.py, a few
+  records a second) and its result.json as the last frame. The timeline keeps each robot's best next
+  hop only, so between records the path is the chain of next hops and, for a model that plans over
+  more than robots (the swept model's bins), the object's poses are known at the last frame alone.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sim_world.carry import clearances
+from sim_world.reference.truth import truth_of
+from sim_world.world import World
+
+Floats = npt.NDArray[np.float64]
+Bools = npt.NDArray[np.bool_]
+CLASS_NAMES = ("S", "SM", "U")  # the timeline's class codes, in order
+
+
+@dataclass(frozen=True)
+class Robot:
+    id: int
+    x: float
+    y: float
+    heading: float
+    cls: str | None  # "S", "SM", "U"; None: nothing reported yet
+    cost: float | None
+    next_hop: int | None
+    alive: bool = True
+
+
+@dataclass(frozen=True)
+class Frame:
+    round: int
+    robots: tuple[Robot, ...]
+    path: tuple[int, ...]
+    path_cost: float | None
+    poses: Floats  # rows x [m], y [m], theta [rad]: the carried object's poses along the path
+    collides: Bools  # per pose: its footprint touches an obstacle, a closed door or the arena's edge
+    doors: Mapping[str, bool]  # closed?
+    scans: Mapping[int, tuple[float, ...]] | None = field(default=None)  # None: as in the frame before
+
+
+def _no_poses() -> tuple[Floats, Bools]:
+    return np.empty((0, 3)), np.empty(0, dtype=bool)
+
+
+def collisions(world: World, poses: Floats) -> Bools:
+    """Per pose, does the object's footprint touch something (sim_world/carry.py's rule)?"""
+    if len(poses) == 0:
+        return np.empty(0, dtype=bool)
+    clear = clearances(poses, world.scenario.obj, world.obstacle_geometry(), world.bounds)
+    return np.asarray(clear <= 0.0)
+
+
+def follow(next_hops: Mapping[int, int | None], start: int, goal: int) -> tuple[int, ...]:
+    """The chain of next hops from start to goal; () if it breaks or loops."""
+    path, at = [start], start
+    while at != goal:
+        nxt = next_hops.get(at)
+        if nxt is None or nxt in path:
+            return ()
+        path.append(nxt)
+        at = nxt
+    return tuple(path)
+
+
+class Framer:
+    """Frames of one live run: the path's carry is computed again only when the path, its states or
+    the world changed; the scans go into a frame only when the world changed."""
+
+    def __init__(self, world: World) -> None:
+        self.truth = truth_of(world.scenario.cost)
+        self._carry_key: Any = None
+        self._carry: tuple[Floats, Bools] = _no_poses()
+        self._scans_version = -1
+
+    def frame(self, world: World, reports: Mapping[int, Any], round_: int) -> Frame:
+        scn = world.scenario
+        poses = world.poses()
+        robots, rows = [], []
+        for i in world.robot_ids():
+            rep, _own = self.truth.robot(reports.get(i))
+            x, y, heading = poses[i]
+            robots.append(
+                Robot(
+                    i,
+                    x,
+                    y,
+                    heading,
+                    rep.cls.value if rep else None,
+                    rep.cost if rep else None,
+                    rep.next_hop if rep else None,
+                )
+            )
+            rows.append({"id": i, "next_hop": rep.next_hop if rep else None})
+        path: list[int] = []
+        states: Sequence[Any] | None = None
+        if scn.start in poses and scn.goal in poses:
+            here = {i: r for i, r in reports.items() if i in poses}
+            path, states = self.truth.path(here, rows, scn.start, scn.goal)
+        key = (tuple(path), None if states is None else tuple(map(tuple, states)), world.version)
+        if key != self._carry_key:
+            self._carry_key = key
+            block = self.truth.carry(world, path, states, None)
+            carried = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
+            self._carry = carried, collisions(world, carried)
+        scans = None
+        if world.version != self._scans_version:
+            self._scans_version = world.version
+            scans = world.sensed_scans()
+        cost = next((r.cost for r in robots if r.id == scn.start), None) if path else None
+        return Frame(
+            round=max(round_, 0),
+            robots=tuple(robots),
+            path=tuple(path),
+            path_cost=cost,
+            poses=self._carry[0],
+            collides=self._carry[1],
+            doors={d.name: world.door_closed(d.name) for d in scn.doors},
+            scans=scans,
+        )
+
+
+def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
+    """The world as the run began and the frames of a finished run's folder (its timeline.msgpack and
+    result.json); ValueError, with the file and what is wrong, if they are not a run's."""
+    from deploy.observe.timeline import read_timeline
+    from sim_world.events import OpError, apply_op
+    from sim_world.result import RESULT_NAME
+    from sim_world.scenario import ScenarioError
+    from sim_world.service import world_from_truth
+
+    result_path = folder / RESULT_NAME
+    try:
+        result = json.loads(result_path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{result_path}: no result.json (is {folder} a run's --out folder?)") from None
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{result_path}: not readable as JSON: {exc}") from None
+    if not isinstance(result, dict) or not isinstance(result.get("robots"), list):
+        raise ValueError(f"{result_path}: not a swarmpath result (no robots)")  # noqa: TRY004
+    header, records = read_timeline(folder)
+    try:
+        world = world_from_truth(header["truth"])
+        first = world_from_truth(header["truth"])
+    except (KeyError, TypeError, ScenarioError, OpError) as exc:
+        raise ValueError(f"{folder / 'timeline.msgpack'}: its header holds no world: {exc}") from None
+    truth = truth_of(world.scenario.cost)
+    plans_robots = "states" not in result  # a model that plans over robots alone: its carry follows the hops
+    rows: dict[int, list[Any]] = {}
+    dead: set[int] = set()
+    frames: list[Frame] = []
+    scans_version = -1
+    carry_key: Any = None
+    carried = _no_poses()
+    try:
+        for rec in records:
+            for op in rec.get("ops", []):
+                apply_op(world, op)
+            rows.update((r[0], r) for r in rec.get("rows", []))
+            if "dead" in rec:
+                dead = set(rec["dead"])
+            frame = _record_frame(world, rows, dead, int(rec.get("round", -1)))
+            if plans_robots and (frame.path, world.version) != carry_key:
+                carry_key = frame.path, world.version
+                block = truth.carry(world, list(frame.path), None, None)
+                poses = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
+                carried = poses, collisions(world, poses)
+            if not plans_robots:
+                carried = _no_poses()
+            if world.version != scans_version:
+                scans_version = world.version
+                frame = _with(frame, scans=world.sensed_scans())
+            frames.append(_with(frame, poses=carried[0], collides=carried[1]))
+    except (KeyError, TypeError, IndexError, ValueError, OpError) as exc:
+        raise ValueError(f"{folder / 'timeline.msgpack'}: a record that is not a run's: {exc}") from None
+    last = _result_frame(world, result, frames[-1].round if frames else 0)
+    if world.version != scans_version:
+        last = _with(last, scans=world.sensed_scans())
+    if frames and frames[-1].round == last.round:
+        kept = frames.pop().scans
+        if last.scans is None and kept is not None:
+            last = _with(last, scans=kept)
+    frames.append(last)
+    return first, frames
+
+
+def _with(frame: Frame, **changes: Any) -> Frame:
+    from dataclasses import replace
+
+    return replace(frame, **changes)
+
+
+def _record_frame(world: World, rows: Mapping[int, list[Any]], dead: set[int], round_: int) -> Frame:
+    scn = world.scenario
+    robots = []
+    for i, (x, y, heading) in world.poses().items():
+        row = rows.get(i)
+        robots.append(
+            Robot(
+                i,
+                x,
+                y,
+                heading,
+                CLASS_NAMES[row[1]] if row else None,
+                row[2] if row else None,
+                row[3] if row else None,
+                alive=i not in dead,
+            )
+        )
+    hops = {r.id: r.next_hop for r in robots if r.alive}
+    path = follow(hops, scn.start, scn.goal) if scn.start in hops and scn.goal in hops else ()
+    cost = rows[scn.start][2] if path else None
+    poses, collides = _no_poses()
+    doors = {d.name: world.door_closed(d.name) for d in scn.doors}
+    return Frame(max(round_, 0), tuple(robots), path, cost, poses, collides, doors)
+
+
+def _result_frame(world: World, result: Mapping[str, Any], last_round: int) -> Frame:
+    """result.json as a frame: the run's final tree, path and carry, at its last round (or the
+    timeline's, if that came later)."""
+    robots = tuple(
+        Robot(r["id"], r["x"], r["y"], r["heading"], r["class"], r["cost"], r["next_hop"])
+        for r in result["robots"]
+    )
+    poses = np.asarray(result.get("carry", {}).get("poses", []), dtype=float).reshape(-1, 3)
+    return Frame(
+        round=max(int(result.get("rounds", 0)), last_round),
+        robots=robots,
+        path=tuple(result.get("path", [])),
+        path_cost=result.get("path_cost"),
+        poses=poses,
+        collides=collisions(world, poses),
+        doors={d.name: world.door_closed(d.name) for d in world.scenario.doors},
+    )

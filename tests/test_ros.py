@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -300,3 +302,25 @@ def test_bad_targets_are_refused_before_anything_runs(tmp_path, capsys):
     assert "no timeline" in capsys.readouterr().err
     assert not (tmp_path / "x.mcap").exists()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".x.mcap")] == []
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_a_zenoh_run_with_mcap_is_recorded_from_its_timeline(tmp_path):
+    out, mcap = tmp_path / "out", tmp_path / "zenoh.mcap"
+    cmd = [sys.executable, "-m", "deploy.cli", "run", "fig8_doors", "--model", "swept", "--out", str(out)]
+    proc = subprocess.run(
+        [*cmd, "--mcap", str(mcap)], check=False, capture_output=True, text=True, timeout=240
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert f"wrote {mcap}" in proc.stdout
+    result = json.loads((out / "result.json").read_text())
+    frames = by_time(read_mcap_ros2(mcap))
+    assert len(read_rosbags(mcap)) == sum(len(m) for m in frames.values())
+    last = frames[max(frames)]
+    assert summary_of(last[rm.ROBOTS])["path"].split() == [str(i) for i in result["path"]]
+    assert len(last[rm.PATH].poses) == len(result["carry"]["poses"])
+    doors = [_doors(m[rm.FOOTPRINTS].markers)["upper"] for m in frames.values()]
+    assert doors[0] is False and True in doors and doors[-1] is False  # closed, then open again
+    scans = {t for m in frames.values() for t in m if t.endswith("/scan")}
+    assert scans == {f"/robot_{r['id']}/scan" for r in result["robots"]}

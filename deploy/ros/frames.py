@@ -187,18 +187,24 @@ def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
             if world.version != scans_version:
                 scans_version = world.version
                 frame = _with(frame, scans=world.sensed_scans())
-            frames.append(_with(frame, poses=carried[0], collides=carried[1]))
+            _append(frames, _with(frame, poses=carried[0], collides=carried[1]))
     except (KeyError, TypeError, IndexError, ValueError, OpError) as exc:
         raise ValueError(f"{folder / 'timeline.msgpack'}: a record that is not a run's: {exc}") from None
     last = _result_frame(world, result, frames[-1].round if frames else 0)
     if world.version != scans_version:
         last = _with(last, scans=world.sensed_scans())
-    if frames and frames[-1].round == last.round:
-        kept = frames.pop().scans
-        if last.scans is None and kept is not None:
-            last = _with(last, scans=kept)
-    frames.append(last)
+    _append(frames, last)
     return first, frames
+
+
+def _append(frames: list[Frame], frame: Frame) -> None:
+    """One frame per round: a later one of the same round (the records before the start are all at
+    round 0, the result may be of the last record's round) replaces it, keeping the scans it sent."""
+    if frames and frames[-1].round == frame.round:
+        kept = frames.pop().scans
+        if frame.scans is None and kept is not None:
+            frame = _with(frame, scans=kept)
+    frames.append(frame)
 
 
 def _with(frame: Frame, **changes: Any) -> Frame:

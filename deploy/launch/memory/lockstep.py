@@ -357,11 +357,16 @@ def run_memory(
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
     each = on_round
+    watched = [0.0]  # [s] in `watch`: not the planning's, so not in wall_s
     if watch is not None:
 
         def each(stats: RoundStats) -> None:
             if on_round is not None:
                 on_round(stats)
+            t = time.perf_counter()
             watch(swarm, stats)
+            watched[0] += time.perf_counter() - t
 
-    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused))
+    done = outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused)
+    done.wall_s -= watched[0]
+    return swarm.judged(done)

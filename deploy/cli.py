@@ -325,6 +325,28 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return export_command(args)
 
 
+def _add_ros(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from deploy.ros.gateway import add_ros_args
+
+    p = sub.add_parser(
+        "ros",
+        help="play a recording or a run's folder to ROS 2 nodes on rmw_zenoh (a gateway)",
+        description="Put SOURCE's ROS 2 messages (a `--mcap` recording or a run's folder) on Zenoh as "
+        "rmw_zenoh_cpp does: each topic's data key with its type hash, every sample with rmw_zenoh's "
+        "attachment, the node's and the publishers' liveliness tokens, so that `ros2 topic list`, "
+        "`ros2 topic echo` and RViz on rmw_zenoh see a node publishing the run (docs/ros2.md). Connects "
+        "to rmw_zenohd at tcp/127.0.0.1:7447 unless --connect says otherwise. Needs the extra `ros`.",
+    )
+    add_ros_args(p)
+    p.set_defaults(func=_cmd_ros)
+
+
+def _cmd_ros(args: argparse.Namespace) -> int:
+    from deploy.ros.gateway import ros_command
+
+    return ros_command(args)
+
+
 def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """`swarmpath sweep alpha|degree`: the paper's experiments (arguments and logic: deploy.experiments.sweep_args)."""
     from deploy.experiments.sweep_args import add_sweep_parser
@@ -369,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_host(sub)
     _add_record(sub)
     _add_export(sub)
+    _add_ros(sub)
 
     _add_inject(sub)
     _add_view(sub)

@@ -23,6 +23,7 @@ from ruamel.yaml import YAML
 
 from deploy.cli import main as cli_main
 from deploy.ros import messages as rm
+from deploy.ros.gateway import items_of
 from sim_world.carry import clearances
 from sim_world.scenario import load_scenario
 from sim_world.world import World
@@ -284,6 +285,11 @@ def test_export_writes_a_runs_folder(tmp_path, capsys):
     assert summary_of(last[rm.ROBOTS])["path"].split() == [str(i) for i in result["path"]]
     assert len(last[rm.PATH].poses) == len(result["carry"]["poses"])
     assert len(read_rosbags(mcap)) == sum(len(m) for m in frames.values())
+    # `swarmpath ros DIR` plays the same messages, stamped from now
+    topics, items = items_of(out, ROUND_S)
+    played = list(items)
+    assert [(i.topic, i.msgtype) for i in played] == [(t, m.__msgtype__) for t, _lt, m in read_rosbags(mcap)]
+    assert set(topics) == {i.topic for i in played}
 
 
 def test_bad_targets_are_refused_before_anything_runs(tmp_path, capsys):

@@ -7,11 +7,13 @@ from rosbags.typesys import Stores, get_typestore
 
 from deploy.ros import keys
 
-# From rmw_zenoh's design document: the /chatter publisher of std_msgs/msg/String on domain 0
+# rmw_zenoh's example of a data key: /chatter, std_msgs/msg/String, domain 0. rosbags computes the
+# same hash from the definition, independently of rmw_zenoh.
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
 CHATTER_KEY = "0/chatter/std_msgs::msg::dds_::String_/" + STRING_HASH
-# rmw_zenoh_cpp 0.2.13's talker (demo_nodes_cpp, QoS keep last 7) on domain 87: its /chatter
-# publisher's token and the attachment of its third sample
+# Captured from rmw_zenoh_cpp 0.2.13's talker (demo_nodes_cpp, QoS keep last 7) on domain 87, as
+# published with another project's interoperability tests: its /chatter publisher's token and the
+# attachment of its third sample
 TALKER_ZID = "78cf7f7f723020cd89f943acf3eb2710"
 TALKER_TOKEN = f"@ros2_lv/87/{TALKER_ZID}/0/11/MP/%/%/talker/%chatter/std_msgs::msg::dds_::String_/{STRING_HASH}/::,7:,:,:,,"
 TALKER_ATTACHMENT = bytes.fromhex("0300000000000000dca5f02d39ace8181031b1bb10e2fda68e3b7018e216540748")

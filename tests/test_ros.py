@@ -46,6 +46,16 @@ def recorded(request, tmp_path_factory):
     return request.param, result, mcap
 
 
+READERS: dict[str, Any] = {}  # filled below: name -> read function
+
+
+@pytest.fixture(params=["mcap_ros2", "rosbags"])
+def decoded(request, recorded):
+    """(model, result.json, the recording's messages by log time) as one of the two readers decodes them."""
+    model, result, mcap = recorded
+    return model, result, by_time(READERS[request.param](mcap))
+
+
 def read_mcap_ros2(path: Path) -> list[tuple[str, int, Any, bytes]]:
     """(topic, log time, decoded message, CDR bytes) of every message, by mcap-ros2-support."""
     with path.open("rb") as f:
@@ -60,18 +70,21 @@ def read_mcap_ros2(path: Path) -> list[tuple[str, int, Any, bytes]]:
         return [(ch.topic, m.log_time, dec, m.data) for _s, ch, m, dec in reader.iter_decoded_messages()]
 
 
-def read_rosbags(path: Path) -> list[tuple[str, int, Any]]:
-    """(topic, log time, decoded message) of every message, by rosbags' reader and typestore."""
+def read_rosbags(path: Path) -> list[tuple[str, int, Any, bytes]]:
+    """(topic, log time, decoded message, CDR bytes) of every message, by rosbags' reader and typestore."""
     ts = get_typestore(Stores.ROS2_HUMBLE)
     reader = McapReader(path)
     reader.open()
     try:
         return [
-            (c.topic, t, ts.deserialize_cdr(data, c.msgtype))
+            (c.topic, t, ts.deserialize_cdr(data, c.msgtype), bytes(data))
             for c, t, data in reader.messages(reader.connections)
         ]
     finally:
         reader.close()
+
+
+READERS.update(mcap_ros2=read_mcap_ros2, rosbags=read_rosbags)
 
 
 def test_the_rosbag2_metadata_inside_names_each_topics_type_hash(recorded):
@@ -110,8 +123,9 @@ def test_the_recording_is_ros2_cdr_and_both_readers_agree(recorded):
     ours = read_mcap_ros2(mcap)
     theirs = read_rosbags(mcap)
     assert ours and all(raw[:4] == CDR_LE for *_x, raw in ours)
-    assert [(t, lt) for t, lt, _d, _r in ours] == [(t, lt) for t, lt, _d in theirs]
-    for (topic, _t, a, _raw), (_t2, _lt, b) in zip(ours, theirs, strict=True):
+    assert [(t, lt) for t, lt, _d, _r in ours] == [(t, lt) for t, lt, _d, _r in theirs]
+    assert [raw for *_x, raw in ours] == [raw for *_x, raw in theirs]
+    for (topic, _t, a, _raw), (_t2, _lt, b, _raw2) in zip(ours, theirs, strict=True):
         if topic == rm.PATH:
             assert [(p.pose.position.x, p.pose.position.y, yaw(p.pose.orientation)) for p in a.poses] == [
                 (p.pose.position.x, p.pose.position.y, yaw(p.pose.orientation)) for p in b.poses
@@ -121,9 +135,8 @@ def test_the_recording_is_ros2_cdr_and_both_readers_agree(recorded):
     assert {t for t, *_ in ours} >= {rm.TF, rm.TREE, rm.PATH, rm.FOOTPRINTS, rm.ROBOTS}
 
 
-def test_the_last_frame_is_the_result(recorded):
-    _model, result, mcap = recorded
-    frames = by_time(read_mcap_ros2(mcap))
+def test_the_last_frame_is_the_result(decoded):
+    _model, result, frames = decoded
     last = frames[max(frames)]
     assert summary_of(last[rm.ROBOTS])["path"].split() == [str(i) for i in result["path"]]
     poses = [(p.pose.position.x, p.pose.position.y, yaw(p.pose.orientation)) for p in last[rm.PATH].poses]
@@ -159,10 +172,20 @@ def _doors(markers: list[Any]) -> dict[str, bool]:
     return {m.text: m.type == TRIANGLE_LIST for m in markers if m.ns == "doors"}
 
 
-def test_footprint_colours_are_the_collisions_and_doors_change_at_their_round(recorded):
-    model, result, mcap = recorded
+def test_footprint_colours_are_the_collisions_and_doors_change_at_their_round(decoded):
+    model, result, frames = decoded
+    seen_red = check_footprints_and_doors(frames, result, model)
+    if model == "paper":
+        assert seen_red > 0  # the paper's box hits the wall by the lower door while the upper is closed
+    else:
+        assert result["carry"]["collision_free"] and seen_red == 0
+
+
+def check_footprints_and_doors(frames: dict[int, dict[str, Any]], result: dict[str, Any], model: str) -> int:
+    """At every frame: rounds on the log time, each footprint red exactly where the box collides with
+    that frame's doors; the upper door closed from the close event's round to the open's. Returns how
+    many red footprints there were."""
     scenario = load_scenario("fig8_doors").with_model(model)
-    frames = by_time(read_mcap_ros2(mcap))
     t0 = min(frames)
     seen_red = 0
     closed_at: list[tuple[int, bool]] = []
@@ -189,19 +212,14 @@ def test_footprint_colours_are_the_collisions_and_doors_change_at_their_round(re
         seen_red += sum(red)
     fired = [(e["fired_round"], e["action"] == "close_door") for e in result["events"]]
     assert closed_at == [(0, False), *fired]
-    if model == "paper":
-        assert seen_red > 0  # the paper's box hits the wall by the lower door while the upper is closed
-    else:
-        assert result["carry"]["collision_free"] and seen_red == 0
+    return seen_red
 
 
-def test_scans_are_the_worlds(recorded):
-    model, result, mcap = recorded
-    msgs = read_mcap_ros2(mcap)
+def test_scans_are_the_worlds(decoded):
+    model, result, frames = decoded
     scans = {}
-    for topic, _t, dec, _raw in msgs:
-        if topic.endswith("/scan"):
-            scans[topic] = dec
+    for msgs in frames.values():
+        scans.update((topic, dec) for topic, dec in msgs.items() if topic.endswith("/scan"))
     if model == "paper":  # fig8_doors has no scan; the paper model plans without one
         assert scans == {}
         return
@@ -288,7 +306,9 @@ def test_export_writes_a_runs_folder(tmp_path, capsys):
     # `swarmpath ros DIR` plays the same messages, stamped from now
     topics, items = items_of(out, ROUND_S)
     played = list(items)
-    assert [(i.topic, i.msgtype) for i in played] == [(t, m.__msgtype__) for t, _lt, m in read_rosbags(mcap)]
+    assert [(i.topic, i.msgtype) for i in played] == [
+        (t, m.__msgtype__) for t, _lt, m, _r in read_rosbags(mcap)
+    ]
     assert set(topics) == {i.topic for i in played}
 
 
@@ -312,7 +332,7 @@ def test_bad_targets_are_refused_before_anything_runs(tmp_path, capsys):
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_a_zenoh_run_with_mcap_is_recorded_from_its_timeline(tmp_path):
+def test_a_zenoh_run_with_mcap_is_recorded_from_its_folder(tmp_path):
     out, mcap = tmp_path / "out", tmp_path / "zenoh.mcap"
     cmd = [sys.executable, "-m", "deploy.cli", "run", "fig8_doors", "--model", "swept", "--out", str(out)]
     proc = subprocess.run(
@@ -326,7 +346,6 @@ def test_a_zenoh_run_with_mcap_is_recorded_from_its_timeline(tmp_path):
     last = frames[max(frames)]
     assert summary_of(last[rm.ROBOTS])["path"].split() == [str(i) for i in result["path"]]
     assert len(last[rm.PATH].poses) == len(result["carry"]["poses"])
-    doors = [_doors(m[rm.FOOTPRINTS].markers)["upper"] for m in frames.values()]
-    assert doors[0] is False and True in doors and doors[-1] is False  # closed, then open again
+    check_footprints_and_doors(frames, result, "swept")  # the door changes at the events' rounds
     scans = {t for m in frames.values() for t in m if t.endswith("/scan")}
     assert scans == {f"/robot_{r['id']}/scan" for r in result["robots"]}

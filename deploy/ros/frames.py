@@ -138,29 +138,46 @@ class Framer:
 
 
 def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
-    """The world as the run began and the frames of a finished run's folder (its timeline.msgpack and
-    result.json); ValueError, with the file and what is wrong, if they are not a run's."""
+    """The world as the run began and the frames of a finished run's folder; ValueError, with the
+    file and what is wrong, if they are not a run's.
+
+    In round order: the timeline's records (the robots' rows as the monitor took them, at the round
+    it took them); for each scenario event, a frame at its fired_round (the world changed, the tree
+    not yet: the old path's box may now collide) and the monitor's snapshot once the swarm settled
+    again (events/event-N.json, at reconverged_round; events/before.json before the first); last,
+    result.json. The world follows the events at their fired_round; the timeline's own record of a
+    world change is written up to a record's interval later, so it drives the world only in a run
+    without scenario events (changes injected by hand)."""
     from deploy.observe.timeline import read_timeline
-    from sim_world.events import OpError, apply_op
+    from sim_world.events import OpError, apply_op, event_from_record
     from sim_world.result import RESULT_NAME
     from sim_world.scenario import ScenarioError
     from sim_world.service import world_from_truth
 
-    result_path = folder / RESULT_NAME
-    try:
-        result = json.loads(result_path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{result_path}: no result.json (is {folder} a run's --out folder?)") from None
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{result_path}: not readable as JSON: {exc}") from None
+    result = _json(folder / RESULT_NAME, f"is {folder} a run's --out folder?")
     if not isinstance(result, dict) or not isinstance(result.get("robots"), list):
-        raise ValueError(f"{result_path}: not a swarmpath result (no robots)")  # noqa: TRY004
+        raise ValueError(f"{folder / RESULT_NAME}: not a swarmpath result (no robots)")  # noqa: TRY004
     header, records = read_timeline(folder)
     try:
         world = world_from_truth(header["truth"])
         first = world_from_truth(header["truth"])
     except (KeyError, TypeError, ScenarioError, OpError) as exc:
         raise ValueError(f"{folder / 'timeline.msgpack'}: its header holds no world: {exc}") from None
+    events = result.get("events") or []
+    steps: list[tuple[int, int, str, Any]] = [
+        (max(int(r.get("round", -1)), 0), 1, "record", r) for r in records
+    ]
+    for k, ev in enumerate(events):
+        steps.append((int(ev["fired_round"]), 0, "fire", ev))
+        snap = _json(folder / "events" / f"event-{k}.json", None)
+        if snap is not None:
+            steps.append((int(ev["reconverged_round"]), 2, "snapshot", snap))
+    before = _json(folder / "events" / "before.json", None) if events else None
+    if before is not None:
+        steps.append(
+            (min(int(before.get("rounds", 0)), int(events[0]["fired_round"]) - 1), 2, "snapshot", before)
+        )
+    steps.sort(key=lambda s: (s[0], s[1]))  # stable: records keep their order
     truth = truth_of(world.scenario.cost)
     plans_robots = "states" not in result  # a model that plans over robots alone: its carry follows the hops
     rows: dict[int, list[Any]] = {}
@@ -169,32 +186,75 @@ def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
     scans_version = -1
     carry_key: Any = None
     carried = _no_poses()
+    where = folder / "timeline.msgpack"
     try:
-        for rec in records:
-            for op in rec.get("ops", []):
-                apply_op(world, op)
-            rows.update((r[0], r) for r in rec.get("rows", []))
-            if "dead" in rec:
-                dead = set(rec["dead"])
-            frame = _record_frame(world, rows, dead, int(rec.get("round", -1)))
-            if plans_robots and (frame.path, world.version) != carry_key:
-                carry_key = frame.path, world.version
-                block = truth.carry(world, list(frame.path), None, None)
-                poses = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
-                carried = poses, collisions(world, poses)
-            if not plans_robots:
-                carried = _no_poses()
+        for round_, _order, kind, item in steps:
+            if kind == "fire":
+                where = folder / RESULT_NAME
+                event_from_record(item).apply(world)
+                frame = (
+                    _refit(frames[-1], world, round_) if frames else _record_frame(world, {}, set(), round_)
+                )
+            elif kind == "snapshot":
+                frame = _result_frame(world, item, round_)
+            else:
+                where = folder / "timeline.msgpack"
+                for op in [] if events else item.get("ops", []):
+                    apply_op(world, op)
+                rows.update((r[0], r) for r in item.get("rows", []))
+                if "dead" in item:
+                    dead = set(item["dead"])
+                frame = _record_frame(world, rows, dead, round_)
+                if plans_robots and (frame.path, world.version) != carry_key:
+                    carry_key = frame.path, world.version
+                    block = truth.carry(world, list(frame.path), None, None)
+                    poses = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
+                    carried = poses, collisions(world, poses)
+                if plans_robots:
+                    frame = _with(frame, poses=carried[0], collides=carried[1])
+                elif frames and frames[-1].path == frame.path:  # the same robots: the poses planned last
+                    frame = _with(frame, poses=frames[-1].poses, collides=collisions(world, frames[-1].poses))
             if world.version != scans_version:
                 scans_version = world.version
                 frame = _with(frame, scans=world.sensed_scans())
-            _append(frames, _with(frame, poses=carried[0], collides=carried[1]))
+            _append(frames, frame)
     except (KeyError, TypeError, IndexError, ValueError, OpError) as exc:
-        raise ValueError(f"{folder / 'timeline.msgpack'}: a record that is not a run's: {exc}") from None
-    last = _result_frame(world, result, frames[-1].round if frames else 0)
+        raise ValueError(f"{where}: a record that is not a run's: {exc}") from None
+    last = _result_frame(world, result, max([int(result.get("rounds", 0))] + [f.round for f in frames[-1:]]))
     if world.version != scans_version:
         last = _with(last, scans=world.sensed_scans())
     _append(frames, last)
     return first, frames
+
+
+def _json(path: Path, missing: str | None) -> Any:
+    """The JSON in path; None if it is missing and `missing` is None, else ValueError saying `missing`."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        if missing is None:
+            return None
+        raise ValueError(f"{path}: no {path.name} ({missing})") from None
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not readable as JSON: {exc}") from None
+
+
+def _refit(frame: Frame, world: World, round_: int) -> Frame:
+    """The frame before a change of the world, in the world after it: the same tree and path (the
+    robots have not heard yet), the box's poses checked again, robots gone left out, new ones unheard."""
+    poses = world.poses()
+    kept = tuple(r for r in frame.robots if r.id in poses)
+    ids = {r.id for r in kept}
+    new = tuple(Robot(i, *poses[i], None, None, None) for i in poses if i not in ids)
+    doors = {d.name: world.door_closed(d.name) for d in world.scenario.doors}
+    return _with(
+        frame,
+        round=round_,
+        robots=kept + new,
+        collides=collisions(world, frame.poses),
+        doors=doors,
+        scans=None,
+    )
 
 
 def _append(frames: list[Frame], frame: Frame) -> None:
@@ -238,16 +298,16 @@ def _record_frame(world: World, rows: Mapping[int, list[Any]], dead: set[int], r
     return Frame(max(round_, 0), tuple(robots), path, cost, poses, collides, doors)
 
 
-def _result_frame(world: World, result: Mapping[str, Any], last_round: int) -> Frame:
-    """result.json as a frame: the run's final tree, path and carry, at its last round (or the
-    timeline's, if that came later)."""
+def _result_frame(world: World, result: Mapping[str, Any], round_: int) -> Frame:
+    """A result (result.json, or a monitor's snapshot of one) as the frame of round_: its tree, path
+    and carry, the carry checked against the world as it is."""
     robots = tuple(
         Robot(r["id"], r["x"], r["y"], r["heading"], r["class"], r["cost"], r["next_hop"])
         for r in result["robots"]
     )
     poses = np.asarray(result.get("carry", {}).get("poses", []), dtype=float).reshape(-1, 3)
     return Frame(
-        round=max(int(result.get("rounds", 0)), last_round),
+        round=round_,
         robots=robots,
         path=tuple(result.get("path", [])),
         path_cost=result.get("path_cost"),

@@ -312,6 +312,25 @@ def test_export_writes_a_runs_folder(tmp_path, capsys):
     assert set(topics) == {i.topic for i in played}
 
 
+def test_a_recording_in_the_runs_folder_is_that_runs(tmp_path, monkeypatch):
+    """A run clears its folder first: an earlier recording there does not outlive a run that fails,
+    and a failed recording leaves nothing half-written."""
+    import deploy.launch.run as run_module
+
+    def fails(*args, watch, **kwargs):
+        raise RuntimeError("the runner broke")
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "run.mcap").write_bytes(b"an earlier run's")
+    monkeypatch.setattr(run_module, "run_memory", fails)
+    args = ["run", "fig8_doors", "--transport", "memory", "--out", str(out), "--mcap", str(out / "run.mcap")]
+    with pytest.raises(RuntimeError, match="the runner broke"):
+        cli_main(args)
+    assert json.loads((out / "result.json").read_text())["status"] == "failed"
+    assert sorted(p.name for p in out.iterdir()) == ["result.json"]  # no recording, no temporary
+
+
 def test_bad_targets_are_refused_before_anything_runs(tmp_path, capsys):
     out = tmp_path / "out"
     code = cli_main(

@@ -63,6 +63,8 @@ def run_command(args: argparse.Namespace) -> int:
             print(f"swarmpath: {exc}", file=sys.stderr)
             return 2
     clear_outputs(args.out)
+    if mcap is not None and mcap.resolve().is_relative_to(args.out.resolve()):
+        mcap.unlink(missing_ok=True)  # in the run's folder, like the rest of it: only this run's stays
     (args.out / SCENARIO_NAME).unlink(missing_ok=True)
     if args.transport == "zenoh":
         scenario_arg = args.scenario

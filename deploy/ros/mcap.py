@@ -6,7 +6,8 @@ run is logged at start + r * round_s: the simulated rounds mapped to wall time, 
 as the run took in rounds however fast this machine stepped them.
 
 The writer makes a bag folder; the recording is its one .mcap file, renamed onto FILE once complete,
-so a reader never sees half a recording and a failed run leaves an earlier FILE as it was.
+so a reader never sees half a recording and a failed run leaves an earlier FILE as it was (outside
+the run's --out folder, which a run clears first).
 """
 
 from __future__ import annotations

@@ -334,8 +334,9 @@ def _add_ros(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description="Put SOURCE's ROS 2 messages (a `--mcap` recording or a run's folder) on Zenoh as "
         "rmw_zenoh_cpp does: each topic's data key with its type hash, every sample with rmw_zenoh's "
         "attachment, the node's and the publishers' liveliness tokens, so that `ros2 topic list`, "
-        "`ros2 topic echo` and RViz on rmw_zenoh see a node publishing the run (docs/ros2.md). Connects "
-        "to rmw_zenohd at tcp/127.0.0.1:7447 unless --connect says otherwise. Needs the extra `ros`.",
+        "`ros2 topic echo` and RViz on rmw_zenoh see a node publishing the run (docs/ros2.md). With --live "
+        "instead of SOURCE: a running swarm (--run DIR, or --connect/--cfg), as it changes. The ROS side "
+        "is rmw_zenohd at tcp/127.0.0.1:7447 unless --ros-connect says otherwise. Needs the extra `ros`.",
     )
     add_ros_args(p)
     p.set_defaults(func=_cmd_ros)

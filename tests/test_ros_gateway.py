@@ -3,6 +3,11 @@ session on loopback (a router of our own, multicast scouting off) as a ROS 2 nod
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -16,6 +21,7 @@ from agent.zenoh.config import make_config
 from deploy.cli import main as cli_main
 from deploy.launch.supervisor import free_port
 from deploy.ros import keys
+from deploy.ros import messages as rm
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +87,7 @@ def test_a_recording_reaches_a_zenoh_subscriber_as_rmw_zenoh_puts_it(
     ts = get_typestore(Stores.ROS2_HUMBLE)
     listener = Listener(router, domain)
     try:
-        args = ["ros", str(recording), "--connect", router, "--speed", "0", "--wait-subscribers", "20"]
+        args = ["ros", str(recording), "--ros-connect", router, "--speed", "0", "--wait-subscribers", "20"]
         assert cli_main([*args, "--domain", str(domain), "--distro", distro, "--node", "gw"]) == 0
         assert f"put {len(want)} messages" in capsys.readouterr().out
         assert wait_until(lambda: len(listener.samples) >= len(want), 20), (len(listener.samples), len(want))
@@ -127,3 +133,57 @@ def test_a_source_that_is_neither_a_recording_nor_a_run_is_refused(tmp_path, cap
     assert "no result.json" in capsys.readouterr().err
     assert cli_main(["ros", str(tmp_path / "missing.mcap")]) == 2
     assert "missing.mcap" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_live_the_running_swarm_reaches_the_ros_side_with_the_operators_credentials(tmp_path, router, procs):
+    """`swarmpath ros --live --run DIR`: an authenticated run kept up (--view), observed through its
+    router with the operator's credentials, put on another router (the ROS side's)."""
+    out = tmp_path / "run"
+    with open(tmp_path / "run.log", "wb") as log:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "deploy.cli", "run", "fig8_doors", "--out", str(out), "--view"],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    listener = Listener(router, 0)
+    try:
+        assert wait_until(lambda: (out / "result.json").exists() or run.poll() is not None, 180)
+        assert run.poll() is None, (tmp_path / "run.log").read_text()
+        result = json.loads((out / "result.json").read_text())
+        assert result["converged"]
+        procs.start(
+            "ros",
+            [sys.executable, "-m", "deploy.cli", "ros", "--live", "--run", str(out), "--ros-connect", router],
+        )
+        ts = get_typestore(Stores.ROS2_HUMBLE)
+        robots_key = keys.data_key(0, rm.ROBOTS, rm.TYPES[rm.ROBOTS], ts.hash_rihs01(rm.TYPES[rm.ROBOTS]))
+
+        def summary_path() -> list[str] | None:
+            with listener.lock:
+                latest = [p for k, p, _a in listener.samples if k == robots_key][-1:]
+            if not latest:
+                return None
+            diag = ts.deserialize_cdr(latest[0], rm.TYPES[rm.ROBOTS])
+            [summary] = [s for s in diag.status if s.name == rm.SUMMARY]
+            return {kv.key: kv.value for kv in summary.values}["path"].split()
+
+        want = [str(i) for i in result["path"]]
+        assert wait_until(lambda: summary_path() == want, 60), summary_path()
+        with listener.lock:
+            got, tokens = list(listener.samples), set(listener.tokens)
+        assert all(a is not None and len(a) == keys.ATTACHMENT_SIZE for _k, _p, a in got)
+        assert {k.split("/")[1] for k, _p, _a in got} >= {"tf", "swarmpath"}
+        assert any(t.endswith("/NN/%/%/swarmpath") for t in tokens)
+    finally:
+        listener.close()
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGINT)  # as Ctrl-C: the run ends every process it started
+        try:
+            run.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()

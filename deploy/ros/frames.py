@@ -88,9 +88,12 @@ class Framer:
         self.truth = truth_of(world.scenario.cost)
         self._carry_key: Any = None
         self._carry: tuple[Floats, Bools] = _no_poses()
-        self._scans_version = -1
+        self._scans_version: Any = None
 
-    def frame(self, world: World, reports: Mapping[int, Any], round_: int) -> Frame:
+    def frame(
+        self, world: World, reports: Mapping[int, Any], round_: int, live: set[int] | None = None
+    ) -> Frame:
+        """The frame of round_; `live`: the robots whose agents are live (None: all)."""
         scn = world.scenario
         poses = world.poses()
         robots, rows = [], []
@@ -106,6 +109,7 @@ class Framer:
                     rep.cls.value if rep else None,
                     rep.cost if rep else None,
                     rep.next_hop if rep else None,
+                    alive=live is None or i in live,
                 )
             )
             rows.append({"id": i, "next_hop": rep.next_hop if rep else None})
@@ -114,15 +118,16 @@ class Framer:
         if scn.start in poses and scn.goal in poses:
             here = {i: r for i, r in reports.items() if i in poses}
             path, states = self.truth.path(here, rows, scn.start, scn.goal)
-        key = (tuple(path), None if states is None else tuple(map(tuple, states)), world.version)
+        version = (id(world), world.version)  # an observer may be handed a new world
+        key = (tuple(path), None if states is None else tuple(map(tuple, states)), version)
         if key != self._carry_key:
             self._carry_key = key
             block = self.truth.carry(world, path, states, None)
             carried = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
             self._carry = carried, collisions(world, carried)
         scans = None
-        if world.version != self._scans_version:
-            self._scans_version = world.version
+        if version != self._scans_version:
+            self._scans_version = version
             scans = world.sensed_scans()
         cost = next((r.cost for r in robots if r.id == scn.start), None) if path else None
         return Frame(

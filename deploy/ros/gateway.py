@@ -76,32 +76,48 @@ def _folder_items(folder: Path, round_s: float) -> tuple[dict[str, str], Iterato
 
 
 class Gateway:
-    """One node's tokens and publishers on an open Zenoh session; `play` puts the messages."""
+    """One node's liveliness token on an open Zenoh session, and a publisher (its token, its data key,
+    its attachments) per topic, made when first asked for."""
 
-    def __init__(self, session: Any, topics: dict[str, str], *, domain: int, humble: bool, node: str) -> None:
-        import zenoh
+    def __init__(self, session: Any, *, domain: int, humble: bool, node: str) -> None:
         from rosbags.typesys import Stores, get_typestore
 
-        ts = get_typestore(Stores.ROS2_HUMBLE)
+        self.session = session
+        self.domain = domain
+        self.humble = humble
+        self._ts = get_typestore(Stores.ROS2_HUMBLE)
         self.node = keys.Node(domain=domain, zid=str(session.zid()), nid=0, name=node)
         self.matched = threading.Event()
         self._held: list[Any] = [session.liveliness().declare_token(self.node.token())]
         self._pubs: dict[str, tuple[Any, keys.Attachments]] = {}
-        for eid, (topic, msgtype) in enumerate(sorted(topics.items()), start=1):
-            type_hash = keys.NO_TYPE_HASH if humble else ts.hash_rihs01(msgtype)
-            token = self.node.publisher_token(eid, topic, msgtype, type_hash)
-            self._held.append(session.liveliness().declare_token(token))
-            pub = session.declare_publisher(
-                keys.data_key(domain, topic, msgtype, type_hash),
-                congestion_control=zenoh.CongestionControl.BLOCK,  # a recording loses nothing
-                reliability=zenoh.Reliability.RELIABLE,
-            )
-            self._held.append(pub.declare_matching_listener(self._on_matching))
-            self._pubs[topic] = (pub, keys.Attachments(secrets.token_bytes(keys.GID_SIZE)))
+
+    def publisher(self, topic: str, msgtype: str) -> tuple[Any, keys.Attachments]:
+        found = self._pubs.get(topic)
+        if found is not None:
+            return found
+        import zenoh
+
+        type_hash = keys.NO_TYPE_HASH if self.humble else self._ts.hash_rihs01(msgtype)
+        eid = len(self._pubs) + 1  # the node is entity 0
+        self._held.append(
+            self.session.liveliness().declare_token(self.node.publisher_token(eid, topic, msgtype, type_hash))
+        )
+        pub = self.session.declare_publisher(
+            keys.data_key(self.domain, topic, msgtype, type_hash),
+            congestion_control=zenoh.CongestionControl.BLOCK,  # a recording loses nothing
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        self._held.append(pub.declare_matching_listener(self._on_matching))
+        made = self._pubs[topic] = pub, keys.Attachments(secrets.token_bytes(keys.GID_SIZE))
+        return made
 
     def _on_matching(self, status: Any) -> None:
         if status.matching:
             self.matched.set()
+
+    def put(self, topic: str, msgtype: str, cdr: bytes) -> None:
+        pub, attachments = self.publisher(topic, msgtype)
+        pub.put(cdr, attachment=attachments.next(time.time_ns()))
 
     def play(self, items: Iterator[Item], speed: float, stop: threading.Event) -> int:
         """Put every message, at its log time divided by `speed` after the first (0: at once);
@@ -118,32 +134,58 @@ class Gateway:
                     break
             elif stop.is_set():
                 break
-            pub, attachments = self._pubs[item.topic]
-            pub.put(item.cdr, attachment=attachments.next(time.time_ns()))
+            self.put(item.topic, item.msgtype, item.cdr)
             count += 1
         return count
 
 
-def ros_command(args: argparse.Namespace, say: Callable[[str], None] = print) -> int:
-    import zenoh
+def ros_config(args: argparse.Namespace) -> Any:
+    """The Zenoh config of the ROS side: --ros-connect (rmw_zenohd's port by default), --ros-cfg."""
+    from agent.zenoh.config import make_config
 
-    from agent.zenoh.config import config_from_args
+    return make_config("client", connect=args.ros_connect or [DEFAULT_ROUTER], cfg_file=args.ros_cfg)
+
+
+def ros_command(args: argparse.Namespace, say: Callable[[str], None] = print) -> int:
+    if args.live == (args.source is not None):
+        print(
+            "swarmpath ros: give a SOURCE to play, or --live for a running swarm (one of them)",
+            file=sys.stderr,
+        )
+        return 2
+    if not args.live and (args.connect or args.cfg or args.listen or args.cfg_set):
+        print(
+            "swarmpath ros: --connect/--cfg reach a running swarm (--live); the ROS side is --ros-connect",
+            file=sys.stderr,
+        )
+        return 2
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        from deploy.ros.mcap import INSTALL_HINT
+
+        print(f"swarmpath ros: {INSTALL_HINT}", file=sys.stderr)
+        return 2
+    if args.live:
+        from deploy.ros.live import live_command
+
+        return live_command(args, say)
+    return _play_command(args, say)
+
+
+def _play_command(args: argparse.Namespace, say: Callable[[str], None]) -> int:
+    import zenoh
 
     try:
         topics, items = items_of(args.source, args.round_time)
     except (FileNotFoundError, ValueError) as exc:
         print(f"swarmpath ros: {exc}", file=sys.stderr)
         return 2
-    except ImportError:
-        from deploy.ros.mcap import INSTALL_HINT
-
-        print(f"swarmpath ros: {INSTALL_HINT}", file=sys.stderr)
-        return 2
-    if not args.connect:
-        args.connect = [DEFAULT_ROUTER]
     stop = threading.Event()
-    with zenoh.open(config_from_args(args)) as session:
-        gw = Gateway(session, topics, domain=args.domain, humble=args.distro == "humble", node=args.node)
+    with zenoh.open(ros_config(args)) as session:
+        gw = Gateway(session, domain=args.domain, humble=args.distro == "humble", node=args.node)
+        for topic, msgtype in sorted(topics.items()):
+            gw.publisher(topic, msgtype)
         say(f"ros: node {gw.node.name} on domain {args.domain}, {len(topics)} topics")
         if args.wait_subscribers and not gw.matched.wait(args.wait_subscribers):
             print(
@@ -161,9 +203,28 @@ def ros_command(args: argparse.Namespace, say: Callable[[str], None] = print) ->
 
 def add_ros_args(p: argparse.ArgumentParser) -> None:
     from agent.flags import integer, positive_seconds, real, seconds
+    from agent.protocol.keys import add_swarm_arg
     from agent.zenoh.config import add_zenoh_args
+    from deploy.launch import credentials
 
-    p.add_argument("source", type=Path, metavar="SOURCE", help="a recording (.mcap) or a run's --out folder")
+    p.add_argument(
+        "source", type=Path, nargs="?", metavar="SOURCE", help="a recording (.mcap) or a run's --out folder"
+    )
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="instead of a SOURCE: the swarm running behind --run DIR or --connect/--cfg, as it changes",
+    )
+    p.add_argument(
+        "--ros-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help=f"the Zenoh router of the ROS 2 nodes (default {DEFAULT_ROUTER}, rmw_zenohd's)",
+    )
+    p.add_argument(
+        "--ros-cfg", metavar="FILE", default=None, help="a JSON5 Zenoh configuration for the ROS side"
+    )
     p.add_argument(
         "--domain", type=integer(0, 232), default=0, help="the ROS domain id (ROS_DOMAIN_ID), default 0"
     )
@@ -195,4 +256,6 @@ def add_ros_args(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="a run folder: log time of one round (default 0.1 s)",
     )
-    add_zenoh_args(p)
+    add_zenoh_args(p)  # --live: the swarm's connection
+    add_swarm_arg(p)
+    credentials.add_run_arg(p, credentials.OPERATOR)

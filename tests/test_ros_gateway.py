@@ -133,6 +133,12 @@ def test_a_source_that_is_neither_a_recording_nor_a_run_is_refused(tmp_path, cap
     assert "no result.json" in capsys.readouterr().err
     assert cli_main(["ros", str(tmp_path / "missing.mcap")]) == 2
     assert "missing.mcap" in capsys.readouterr().err
+    assert cli_main(["ros"]) == 2
+    assert "a SOURCE to play, or --live" in capsys.readouterr().err
+    assert cli_main(["ros", str(bad), "--live"]) == 2
+    assert "one of them" in capsys.readouterr().err
+    assert cli_main(["ros", str(bad), "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert "the ROS side is --ros-connect" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -79,12 +79,13 @@ class Gateway:
     """One node's liveliness token on an open Zenoh session, and a publisher (its token, its data key,
     its attachments) per topic, made when first asked for."""
 
-    def __init__(self, session: Any, *, domain: int, humble: bool, node: str) -> None:
+    def __init__(self, session: Any, *, domain: int, humble: bool, node: str, block: bool = True) -> None:
         from rosbags.typesys import Stores, get_typestore
 
         self.session = session
         self.domain = domain
         self.humble = humble
+        self.block = block  # a playback loses nothing; a live feed must not stall its observer
         self._ts = get_typestore(Stores.ROS2_HUMBLE)
         self.node = keys.Node(domain=domain, zid=str(session.zid()), nid=0, name=node)
         self.matched = threading.Event()
@@ -104,7 +105,7 @@ class Gateway:
         )
         pub = self.session.declare_publisher(
             keys.data_key(self.domain, topic, msgtype, type_hash),
-            congestion_control=zenoh.CongestionControl.BLOCK,  # a recording loses nothing
+            congestion_control=zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE,
         )
         self._held.append(pub.declare_matching_listener(self._on_matching))

@@ -68,7 +68,7 @@ async def run_live(
 
             watch(hub, keys, view, wake)
             hub.subscribe(keys.events, on_world_change)
-            gw = Gateway(ros, domain=args.domain, humble=args.distro == "humble", node=args.node)
+            gw = Gateway(ros, domain=args.domain, humble=args.distro == "humble", node=args.node, block=False)
             framer, builder = Framer(view.world), Builder(view.scenario)
             say(f"ready ros: node {gw.node.name} on domain {args.domain}, swarm {args.swarm}")
             last, last_at = None, float("-inf")

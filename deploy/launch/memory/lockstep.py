@@ -348,16 +348,17 @@ def run_memory(
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
     The mission's cost model gives the runner (its `lockstep` part: MemorySwarm here for the models
-    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way.
-    `watch` sees the swarm after every round stepped (an observer: deploy/ros/mcap.py records it)."""
+    over robots, deploy/launch/memory/swept.py for the swept one), which judges the outcome its way."""
     model = model_of(mission)
     refusal = rogue_refusal(model) if has_rogues(events) else None
     if refusal is not None:
         raise ValueError(refusal)
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
+    # `watch` sees the swarm after every round stepped: an observer (deploy/ros/mcap.py records it),
+    # whose time is not the planning's, so not in wall_s
     each = on_round
-    watched = [0.0]  # [s] in `watch`: not the planning's, so not in wall_s
+    watched = [0.0]  # [s]
     if watch is not None:
 
         def each(stats: RoundStats) -> None:

@@ -7,9 +7,10 @@ world changed. Two sources make them:
 - `Framer.frame` from a World and the robots' reports (the memory runner's, round by round: a live
   recording); the path and the carry are the cost model's Truth's, as result.json's are;
 - `folder_frames` from a finished run's folder: its timeline (deploy/observe/timeline.py, a few
-  records a second) and its result.json as the last frame. The timeline keeps each robot's best next
-  hop only, so between records the path is the chain of next hops and, for a model that plans over
-  more than robots (the swept model's bins), the object's poses are known at the last frame alone.
+  records a second), the monitor's event snapshots and its result.json. The timeline keeps each
+  robot's best next hop only, so between snapshots the path is the chain of next hops and, for a
+  model whose plan is over more than robots (a result with `states`), the object's poses are those of
+  the snapshots.
 """
 
 from __future__ import annotations

@@ -344,6 +344,7 @@ def run_memory(
     rule: Rule = Rule.FEASIBLE,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
+    watch: Callable[[LockStep[Any], RoundStats], None] | None = None,
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
     The mission's cost model gives the runner (its `lockstep` part: paper.py MemorySwarm for the
@@ -354,4 +355,19 @@ def run_memory(
         raise ValueError(refusal)
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
-    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))
+    # `watch` sees the swarm after every round stepped: an observer (deploy/ros/mcap.py records it),
+    # whose time is not the planning's, so not in wall_s
+    each = on_round
+    watched = [0.0]  # [s]
+    if watch is not None:
+
+        def each(stats: RoundStats) -> None:
+            if on_round is not None:
+                on_round(stats)
+            t = time.perf_counter()
+            watch(swarm, stats)
+            watched[0] += time.perf_counter() - t
+
+    done = outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused)
+    done.wall_s -= watched[0]
+    return swarm.judged(done)

@@ -1,0 +1,195 @@
+"""`swarmpath ros`: a recording played over Zenoh as rmw_zenoh_cpp puts it, heard by a plain Zenoh
+session on loopback (a router of our own, multicast scouting off) as a ROS 2 node on rmw_zenoh would."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+from processes import wait_until
+from rosbags.rosbag2.storage_mcap import McapReader
+from rosbags.typesys import Stores, get_typestore
+
+from agent.zenoh.config import make_config
+from deploy.cli import main as cli_main
+from deploy.launch.supervisor import free_port
+from deploy.ros import keys
+from deploy.ros import messages as rm
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("gw")
+    mcap = tmp / "fig8.mcap"
+    args = ["run", "fig8_doors", "--transport", "memory", "--out", str(tmp / "out"), "--mcap", str(mcap)]
+    assert cli_main(args) == 0
+    return mcap
+
+
+def _recorded(mcap: Path) -> list[tuple[str, str, bytes]]:
+    reader = McapReader(mcap)
+    reader.open()
+    try:
+        return [(c.topic, c.msgtype, bytes(d)) for c, _t, d in reader.messages(reader.connections)]
+    finally:
+        reader.close()
+
+
+class Listener:
+    """A plain Zenoh client that keeps every sample and every liveliness token it hears."""
+
+    def __init__(self, endpoint: str, domain: int) -> None:
+        self.session = zenoh.open(make_config("client", connect=[endpoint]))
+        self.lock = threading.Lock()
+        self.samples: list[tuple[str, bytes, bytes | None]] = []
+        self.tokens: set[str] = set()
+        self._subs = [
+            self.session.declare_subscriber(f"{domain}/**", self._on_sample),
+            self.session.liveliness().declare_subscriber(f"{keys.ADMIN_SPACE}/{domain}/**", self._on_token),
+        ]
+
+    def _on_sample(self, s: zenoh.Sample) -> None:
+        att = s.attachment.to_bytes() if s.attachment is not None else None
+        with self.lock:
+            self.samples.append((str(s.key_expr), s.payload.to_bytes(), att))
+
+    def _on_token(self, s: zenoh.Sample) -> None:
+        if s.kind == zenoh.SampleKind.PUT:
+            with self.lock:
+                self.tokens.add(str(s.key_expr))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config("router", listen=[endpoint])):
+        yield endpoint
+
+
+@pytest.mark.zenoh
+@pytest.mark.parametrize(("distro", "domain"), [("jazzy", 0), ("humble", 17)])
+def test_a_recording_reaches_a_zenoh_subscriber_as_rmw_zenoh_puts_it(
+    recording, router, distro, domain, capsys
+):
+    want = _recorded(recording)
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    listener = Listener(router, domain)
+    try:
+        args = ["ros", str(recording), "--ros-connect", router, "--speed", "0", "--wait-subscribers", "20"]
+        assert cli_main([*args, "--domain", str(domain), "--distro", distro, "--node", "gw"]) == 0
+        assert f"put {len(want)} messages" in capsys.readouterr().out
+        assert wait_until(lambda: len(listener.samples) >= len(want), 20), (len(listener.samples), len(want))
+        with listener.lock:
+            got, tokens = list(listener.samples), set(listener.tokens)
+    finally:
+        listener.close()
+
+    def hash_of(msgtype: str) -> str:
+        return keys.NO_TYPE_HASH if distro == "humble" else ts.hash_rihs01(msgtype)
+
+    assert [(k, p) for k, p, _a in got] == [
+        (keys.data_key(domain, topic, msgtype, hash_of(msgtype)), cdr) for topic, msgtype, cdr in want
+    ]
+    per_key: dict[str, list[tuple[int, bytes]]] = {}
+    for key, _p, att in got:
+        assert att is not None
+        seq, _stamp, gid = keys.parse_attachment(att)
+        per_key.setdefault(key, []).append((seq, gid))
+    gids = set()
+    for key, seen in per_key.items():
+        assert [s for s, _g in seen] == list(range(1, len(seen) + 1)), key  # from 1, one more per put
+        assert len({g for _s, g in seen}) == 1, key  # one publisher, one GID
+        gids.add(seen[0][1])
+    assert len(gids) == len(per_key)
+    # the graph: the node, and a publisher per topic with its type and hash
+    [node] = [t for t in tokens if "/NN/" in t]
+    assert node.startswith(f"@ros2_lv/{domain}/") and node.endswith("/NN/%/%/gw")
+    pubs = {t.split("/MP/%/%/gw/")[1] for t in tokens if "/MP/" in t}
+    topics = {topic: msgtype for topic, msgtype, _c in want}
+    assert pubs == {
+        f"{keys.mangle(topic)}/{keys.dds_type(msgtype)}/{hash_of(msgtype)}/{keys.Qos().text()}"
+        for topic, msgtype in topics.items()
+    }
+
+
+def test_a_source_that_is_neither_a_recording_nor_a_run_is_refused(tmp_path, capsys):
+    bad = tmp_path / "not.mcap"
+    bad.write_bytes(b"hello")
+    assert cli_main(["ros", str(bad)]) == 2
+    assert "not an MCAP recording" in capsys.readouterr().err
+    assert cli_main(["ros", str(tmp_path)]) == 2
+    assert "no result.json" in capsys.readouterr().err
+    assert cli_main(["ros", str(tmp_path / "missing.mcap")]) == 2
+    assert "missing.mcap" in capsys.readouterr().err
+    assert cli_main(["ros"]) == 2
+    assert "a SOURCE to play, or --live" in capsys.readouterr().err
+    assert cli_main(["ros", str(bad), "--live"]) == 2
+    assert "one of them" in capsys.readouterr().err
+    assert cli_main(["ros", str(bad), "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert "the ROS side is --ros-connect" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_live_the_running_swarm_reaches_the_ros_side_with_the_operators_credentials(tmp_path, router, procs):
+    """`swarmpath ros --live --run DIR`: an authenticated run kept up (--view), observed through its
+    router with the operator's credentials, put on another router (the ROS side's)."""
+    out = tmp_path / "run"
+    with open(tmp_path / "run.log", "wb") as log:
+        run = subprocess.Popen(
+            [sys.executable, "-m", "deploy.cli", "run", "fig8_doors", "--out", str(out), "--view"],
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+    listener = Listener(router, 0)
+    try:
+        assert wait_until(lambda: (out / "result.json").exists() or run.poll() is not None, 180)
+        assert run.poll() is None, (tmp_path / "run.log").read_text()
+        result = json.loads((out / "result.json").read_text())
+        assert result["converged"]
+        procs.start(
+            "ros",
+            [sys.executable, "-m", "deploy.cli", "ros", "--live", "--run", str(out), "--ros-connect", router],
+        )
+        ts = get_typestore(Stores.ROS2_HUMBLE)
+        robots_key = keys.data_key(0, rm.ROBOTS, rm.TYPES[rm.ROBOTS], ts.hash_rihs01(rm.TYPES[rm.ROBOTS]))
+
+        def summary_path() -> list[str] | None:
+            with listener.lock:
+                latest = [p for k, p, _a in listener.samples if k == robots_key][-1:]
+            if not latest:
+                return None
+            diag = ts.deserialize_cdr(latest[0], rm.TYPES[rm.ROBOTS])
+            [summary] = [s for s in diag.status if s.name == rm.SUMMARY]
+            return {kv.key: kv.value for kv in summary.values}["path"].split()
+
+        want = [str(i) for i in result["path"]]
+        assert wait_until(lambda: summary_path() == want, 60), summary_path()
+        with listener.lock:
+            got, tokens = list(listener.samples), set(listener.tokens)
+        assert all(a is not None and len(a) == keys.ATTACHMENT_SIZE for _k, _p, a in got)
+        assert {k.split("/")[1] for k, _p, _a in got} >= {"tf", "swarmpath"}
+        assert any(t.endswith("/NN/%/%/swarmpath") for t in tokens)
+    finally:
+        listener.close()
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGINT)  # as Ctrl-C: the run ends every process it started
+        try:
+            run.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()

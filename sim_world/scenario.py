@@ -20,8 +20,8 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
-from agent.core.limits import MAX_BEAMS
 from agent.core.models import plan_model
+from agent.core.routes import Rule
 from agent.core.types import CostParams, Mission, ObjectSpec
 from agent.protocol.messages import (
     COST_FIELDS,
@@ -60,6 +60,7 @@ from sim_world.checks import (
 )
 from sim_world.events import AddRobots, Event, event_from_json
 from sim_world.fields import describe, nesting_depth
+from sim_world.sensing import Scan, default_scan, parse_max_neighbours, parse_planner, parse_sensing
 
 __all__ = [
     "Door", "Scan", "Scenario", "ScenarioError", "default_scan", "load_scenario", "parse_scenario",
@@ -88,30 +89,6 @@ class Door:
 
 
 @dataclass(frozen=True)
-class Scan:
-    """The robots' range scan (`sensing.scan`; sim_world/world.py casts it): `beams` beams evenly
-    spaced over a full turn in each robot's own frame, each reading the first obstacle point within
-    `max_range`, with seeded Gaussian noise on the beams that hit."""
-
-    beams: int
-    max_range: float  # [m] R: a beam that saw nothing reads exactly R
-    noise: float = 0.0  # [m] sigma
-    seed: int = 0  # with the world's epoch and the robot's id, it seeds the noise
-
-    def to_json(self) -> dict[str, Any]:
-        return {"beams": self.beams, "max_range": self.max_range, "noise": self.noise, "seed": self.seed}
-
-
-DEFAULT_BEAMS = 90
-
-
-def default_scan(comm_range: float, obj: ObjectSpec) -> Scan:
-    """The scan a `sensing.scan` block gets for the fields it leaves out: 90 beams that reach every
-    neighbour's far side of the object (R = comm_range + MaxDim/2), no noise."""
-    return Scan(beams=DEFAULT_BEAMS, max_range=comm_range + obj.max_dim / 2)
-
-
-@dataclass(frozen=True)
 class Scenario:
     name: str
     bounds: tuple[float, float, float, float]  # xmin, ymin, xmax, ymax [m]
@@ -128,6 +105,7 @@ class Scenario:
     # a robot senses at most this many neighbours, its nearest (the paper's r-one: 10; reading note 10);
     # None: every robot in range and line of sight
     max_neighbours: int | None = None
+    rule: Rule = Rule.FEASIBLE  # `planner.rule`: the Bellman-Ford rule of every node (reading note 13)
 
     @property
     def noisy_scan(self) -> bool:
@@ -136,8 +114,8 @@ class Scenario:
 
     @property
     def mission(self) -> Mission:
-        """What every robot is told: the object, the cost model and the goal."""
-        return Mission(obj=self.obj, cost=self.cost, goal=self.goal)
+        """What every robot is told: the object, the cost model, the goal and the rule."""
+        return Mission(obj=self.obj, cost=self.cost, goal=self.goal, rule=self.rule)
 
     def with_model(self, model: str) -> Scenario:
         """This scenario planned with another registered cost model (agent/core/models.py); one that
@@ -149,22 +127,26 @@ class Scenario:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON value of this scenario with an explicit robot list; parse_scenario() reads it back equal."""
-        return {
-            "name": self.name,
-            "bounds": list(self.bounds),
-            "obstacles": [[list(p) for p in poly] for poly in self.obstacles],
-            "doors": [
-                {"name": d.name, "polygon": [list(p) for p in d.polygon], "closed": d.closed}
-                for d in self.doors
-            ],
-            "object": object_to_map(self.obj),
-            "comm_range": self.comm_range,
-            "robots": [list(r) for r in self.robots],
-            "goal": self.goal,
-            "start": self.start,
-            "cost": cost_to_map(self.cost),
-            "events": [e.to_json() for e in self.events],
-        } | self._sensing_json()
+        return (
+            {
+                "name": self.name,
+                "bounds": list(self.bounds),
+                "obstacles": [[list(p) for p in poly] for poly in self.obstacles],
+                "doors": [
+                    {"name": d.name, "polygon": [list(p) for p in d.polygon], "closed": d.closed}
+                    for d in self.doors
+                ],
+                "object": object_to_map(self.obj),
+                "comm_range": self.comm_range,
+                "robots": [list(r) for r in self.robots],
+                "goal": self.goal,
+                "start": self.start,
+                "cost": cost_to_map(self.cost),
+                "events": [e.to_json() for e in self.events],
+            }
+            | self._sensing_json()
+            | ({} if self.rule is Rule.FEASIBLE else {"planner": {"rule": self.rule.value}})
+        )
 
     def _sensing_json(self) -> dict[str, Any]:
         sensing: dict[str, Any] = {} if self.scan is None else {"scan": self.scan.to_json()}
@@ -195,7 +177,7 @@ def _polygon(value: Any, path: str) -> Ring:
 
 _TOP_FIELDS = {
     "name", "bounds", "obstacles", "doors", "object", "comm_range", "robots", "goal", "start", "cost", "events",
-    "sensing",
+    "sensing", "planner",
 }  # fmt: skip
 _TOP_REQUIRED = {"name", "bounds", "object", "comm_range", "robots", "goal", "start"}
 
@@ -234,36 +216,6 @@ def _object_spec(value: Any, path: str) -> ObjectSpec:
 def _cost(value: Any, path: str) -> CostParams:
     object_with(value, path, set(COST_FIELDS), set())
     return read_map(cost_from_map, value, path)  # it applies the limits of agent/core/limits.py
-
-
-_SCAN_FIELDS = {"beams", "max_range", "noise", "seed"}
-MAX_SEED = 2**63 - 1  # the noise hashes it as a 64-bit word
-
-
-def _max_neighbours(value: Any, path: str) -> int | None:
-    """`sensing.max_neighbours`: at most this many neighbours per robot (None: no limit)."""
-    object_with(value, path, {"scan", "max_neighbours"}, set())
-    if "max_neighbours" not in value:
-        return None
-    return integer(value["max_neighbours"], f"{path}.max_neighbours", 1, MAX_ROBOTS)
-
-
-def _sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: CostParams) -> Scan | None:
-    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields,
-    and "max_neighbours" (`_max_neighbours`). A cost model that plans from the scans (needs_scan) gets the
-    default one where the scenario has none."""
-    object_with(value, path, {"scan", "max_neighbours"}, set())
-    if "scan" not in value:
-        return default_scan(comm_range, obj) if plan_model(cost.model).needs_scan else None
-    where = f"{path}.scan"
-    scan = object_with(value["scan"], where, _SCAN_FIELDS, set())
-    default = default_scan(comm_range, obj)
-    return Scan(
-        beams=integer(scan.get("beams", default.beams), f"{where}.beams", 1, MAX_BEAMS),
-        max_range=positive(scan.get("max_range", default.max_range), f"{where}.max_range", MAX_DISTANCE),
-        noise=non_negative(scan.get("noise", default.noise), f"{where}.noise", MAX_DISTANCE),
-        seed=natural(scan.get("seed", default.seed), f"{where}.seed", MAX_SEED),
-    )
 
 
 def _robots(value: Any, path: str, bounds: Bounds, blocked_geoms: list[Polygon]) -> tuple[Pose, ...]:
@@ -423,8 +375,9 @@ def _parse(data: Any) -> Scenario:
     start = _robot_id(data["start"], "start", len(robots))
     cost = _cost(data.get("cost", {}), "cost")
     events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots), goal)
-    scan = _sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
-    max_neighbours = _max_neighbours(data.get("sensing", {}), "sensing")
+    scan = parse_sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
+    max_neighbours = parse_max_neighbours(data.get("sensing", {}), "sensing")
+    rule = parse_planner(data.get("planner", {}), "planner")
     return Scenario(
         name=name,
         bounds=bounds,
@@ -439,6 +392,7 @@ def _parse(data: Any) -> Scenario:
         events=events,
         scan=scan,
         max_neighbours=max_neighbours,
+        rule=rule,
     )
 
 

@@ -152,11 +152,11 @@ class PlanModel(Protocol):
     @property
     def parts(self) -> Parts: ...
 
-    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> Node:
-        """The planner of robot rid alone (the specification)."""
+    def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> Node:
+        """The planner of robot rid alone (the specification); `rule` None: the mission's."""
         ...
 
-    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> Any:
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule | None = None) -> Any:
         """The planner of many robots as columns, computing what node() computes for each."""
         ...
 

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
+from agent.core.routes import Rule
+
 
 class SafetyClass(str, Enum):
     """Configuration-space class of a robot's location (paper 3.1, docs/reading-notes.md note 1)."""
@@ -54,11 +56,14 @@ class CostParams:
 
 @dataclass(frozen=True)
 class Mission:
-    """What every robot is told before it starts: the object, the cost model and which robot is the goal."""
+    """What every robot is told before it starts: the object, the cost model, which robot is the goal,
+    and the Bellman-Ford rule its node follows (the feasibility condition, or the paper's plain rule:
+    docs/reading-notes.md, note 13)."""
 
     obj: ObjectSpec
     cost: CostParams
     goal: int
+    rule: Rule = Rule.FEASIBLE
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import agent.plugins  # noqa: F401 - models from outside the package are known b
 from agent.core.fields import FieldError, MessageError, number_field
 from agent.core.limits import MAX_BEAMS, MAX_COST_FACTOR, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.models import UnknownModel, model_names, plan_model
+from agent.core.routes import Rule
 from agent.core.types import (
     CostParams,
     Metric,
@@ -40,6 +41,7 @@ from agent.core.types import (
 )
 
 VERSION = 1
+RULES = frozenset(r.value for r in Rule)  # a mission's "rule"
 QUIET_ROUNDS = 3  # rounds without a change of cost or next hop after which a robot counts as settled
 
 
@@ -284,12 +286,15 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
 
 
 def encode_mission(mission: Mission) -> bytes:
+    # the default rule is left out: a mission of the feasibility rule is the payload it always was
+    rule = {} if mission.rule is Rule.FEASIBLE else {"rule": mission.rule.value}
     return pack(
         {
             "v": VERSION,
             "object": object_to_map(mission.obj),
             "cost": cost_to_map(mission.cost),
             "goal": mission.goal,
+            **rule,
         }
     )
 
@@ -304,7 +309,10 @@ def decode_mission(payload: bytes) -> Mission:
         raise MessageError(f"mission: {exc!r}") from None
     if not 0 <= goal < MAX_ROBOTS:
         raise MessageError(f"goal: not a robot id 0..{MAX_ROBOTS - 1}: {goal}")
-    return Mission(obj=obj, cost=cost, goal=goal)
+    rule = m.get("rule", Rule.FEASIBLE.value)
+    if rule not in RULES:
+        raise MessageError(f"mission: rule is not one of {sorted(RULES)}: {rule!r}")
+    return Mission(obj=obj, cost=cost, goal=goal, rule=Rule(rule))
 
 
 def _section(read: Callable[[Mapping[str, Any]], _T], m: Mapping[str, Any], key: str) -> _T:

@@ -48,14 +48,14 @@ class EdgeModel:
     parts: Parts = field(default=PAPER_PARTS)
     report_form: ReportForm | None = None  # its NodeReports say it all
 
-    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> BellmanFordNode:
-        return BellmanFordNode(rid, mission, rule, self.edge_cost)
+    def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> BellmanFordNode:
+        return BellmanFordNode(rid, mission, rule or mission.rule, self.edge_cost)
 
-    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchNodes:
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule | None = None) -> BatchNodes:
         from agent.core.paper.batch import BatchNodes
 
         module, _, name = self.edge_columns.partition(":")
-        return BatchNodes(ids, mission, rule, getattr(importlib.import_module(module), name))
+        return BatchNodes(ids, mission, rule or mission.rule, getattr(importlib.import_module(module), name))
 
     def encode(self, msg: StateMessage) -> bytes:
         return wire.encode(msg)

@@ -34,13 +34,13 @@ class SweptModel:
         truth="sim_world.reference.swept:SWEPT_TRUTH",
     )
 
-    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> SweptNode:
-        return SweptNode(rid, mission, rule)
+    def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> SweptNode:
+        return SweptNode(rid, mission, rule or mission.rule)
 
-    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> BatchSwept:
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule | None = None) -> BatchSwept:
         from agent.core.swept.batch import BatchSwept
 
-        return BatchSwept(ids, mission, rule)
+        return BatchSwept(ids, mission, rule or mission.rule)
 
     def encode(self, msg: SweptMessage) -> bytes:
         return swept_wire.encode(msg)

@@ -341,7 +341,7 @@ def run_memory(
     mission: Mission,
     *,
     events: tuple[Event, ...] = (),
-    rule: Rule = Rule.FEASIBLE,
+    rule: Rule | None = None,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
     watch: Callable[[LockStep[Any], RoundStats], None] | None = None,
@@ -354,7 +354,9 @@ def run_memory(
     if refusal is not None:
         raise ValueError(refusal)
     t0 = time.perf_counter()
-    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
+    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(
+        world, mission, rule or mission.rule, events=events
+    )
     # `watch` sees the swarm after every round stepped: an observer (deploy/ros/mcap.py records it),
     # whose time is not the planning's, so not in wall_s
     each = on_round

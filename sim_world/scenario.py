@@ -106,6 +106,7 @@ class Scenario:
     # None: every robot in range and line of sight
     max_neighbours: int | None = None
     rule: Rule = Rule.FEASIBLE  # `planner.rule`: the Bellman-Ford rule of every node (reading note 13)
+    next_hop_every: int = 1  # `planner.next_hop_every` [rounds] (reading note 11)
 
     @property
     def noisy_scan(self) -> bool:
@@ -115,7 +116,9 @@ class Scenario:
     @property
     def mission(self) -> Mission:
         """What every robot is told: the object, the cost model, the goal and the rule."""
-        return Mission(obj=self.obj, cost=self.cost, goal=self.goal, rule=self.rule)
+        return Mission(
+            obj=self.obj, cost=self.cost, goal=self.goal, rule=self.rule, next_hop_every=self.next_hop_every
+        )
 
     def with_model(self, model: str) -> Scenario:
         """This scenario planned with another registered cost model (agent/core/models.py); one that
@@ -123,6 +126,10 @@ class Scenario:
         scan = self.scan
         if scan is None and plan_model(model).needs_scan:
             scan = default_scan(self.comm_range, self.obj)
+        if self.next_hop_every > 1 and not plan_model(model).damped_next_hop:
+            raise ScenarioError(
+                "planner.next_hop_every", f"the {model} model takes its best route every round: only 1"
+            )
         return dataclasses.replace(self, cost=dataclasses.replace(self.cost, model=model), scan=scan)
 
     def to_json(self) -> dict[str, Any]:
@@ -145,8 +152,14 @@ class Scenario:
                 "events": [e.to_json() for e in self.events],
             }
             | self._sensing_json()
-            | ({} if self.rule is Rule.FEASIBLE else {"planner": {"rule": self.rule.value}})
+            | self._planner_json()
         )
+
+    def _planner_json(self) -> dict[str, Any]:
+        planner: dict[str, Any] = {} if self.rule is Rule.FEASIBLE else {"rule": self.rule.value}
+        if self.next_hop_every != 1:
+            planner["next_hop_every"] = self.next_hop_every
+        return {"planner": planner} if planner else {}
 
     def _sensing_json(self) -> dict[str, Any]:
         sensing: dict[str, Any] = {} if self.scan is None else {"scan": self.scan.to_json()}
@@ -377,7 +390,7 @@ def _parse(data: Any) -> Scenario:
     events = _events(data.get("events", []), "events", {d.name for d in doors}, bounds, len(robots), goal)
     scan = parse_sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
     max_neighbours = parse_max_neighbours(data.get("sensing", {}), "sensing")
-    rule = parse_planner(data.get("planner", {}), "planner")
+    rule, next_hop_every = parse_planner(data.get("planner", {}), "planner", cost)
     return Scenario(
         name=name,
         bounds=bounds,
@@ -393,6 +406,7 @@ def _parse(data: Any) -> Scenario:
         scan=scan,
         max_neighbours=max_neighbours,
         rule=rule,
+        next_hop_every=next_hop_every,
     )
 
 

@@ -11,6 +11,7 @@ from agent.core.limits import MAX_BEAMS, MAX_DISTANCE, MAX_ROBOTS
 from agent.core.models import plan_model
 from agent.core.routes import Rule
 from agent.core.types import CostParams, ObjectSpec
+from agent.protocol.messages import MAX_NEXT_HOP_EVERY
 from sim_world.checks import ScenarioError, integer, natural, non_negative, object_with, positive
 from sim_world.fields import describe
 
@@ -43,15 +44,21 @@ SCAN_FIELDS = {"beams", "max_range", "noise", "seed"}
 MAX_SEED = 2**63 - 1  # the noise hashes it as a 64-bit word
 
 
-def parse_planner(value: Any, path: str) -> Rule:
-    """The `planner` block: {"rule": "feasible" | "plain"} (default feasible)."""
-    object_with(value, path, {"rule"}, set())
+def parse_planner(value: Any, path: str, cost: CostParams) -> tuple[Rule, int]:
+    """The `planner` block: {"rule": "feasible" | "plain", "next_hop_every": rounds} (defaults
+    feasible, 1); a model whose node takes its best route every round refuses next_hop_every > 1."""
+    object_with(value, path, {"rule", "next_hop_every"}, set())
     rule = value.get("rule", Rule.FEASIBLE.value)
     if rule not in {r.value for r in Rule}:
         raise ScenarioError(
             f"{path}.rule", f"expected one of {sorted(r.value for r in Rule)}, got {describe(rule)}"
         )
-    return Rule(rule)
+    every = integer(value.get("next_hop_every", 1), f"{path}.next_hop_every", 1, MAX_NEXT_HOP_EVERY)
+    if every > 1 and not plan_model(cost.model).damped_next_hop:
+        raise ScenarioError(
+            f"{path}.next_hop_every", f"the {cost.model} model takes its best route every round: only 1"
+        )
+    return Rule(rule), every
 
 
 def parse_max_neighbours(value: Any, path: str) -> int | None:

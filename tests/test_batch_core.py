@@ -86,7 +86,8 @@ class Case:
             torque=rng.choice([0.0, 0.0, 1.0, 0.3]),
             metric=rng.choice([Metric.EUCLIDEAN, Metric.EUCLIDEAN, Metric.HOPS]),
         )
-        self.mission = Mission(OBJ, cost, goal=rng.choice(sorted(self.pos)))
+        every = rng.choice([1, 1, 2, 3])  # next_hop_every: the paper's damped next hop, or none
+        self.mission = Mission(OBJ, cost, goal=rng.choice(sorted(self.pos)), next_hop_every=every)
         self.rule = Rule.PLAIN if rng.random() < 0.15 else Rule.FEASIBLE
         self.loss = rng.choice([0.0, 0.0, 0.1, 0.4])
         self.walls = rng.random() < 0.4
@@ -124,6 +125,12 @@ class Pair:
                     else Feasibility(rng.randint(0, 8), rng.uniform(0, 8), rng.randint(0, 20))
                 )
                 k = self.batch.position(i)
+                if self.case.mission.next_hop_every > 1:  # the next hop kept, and for how long
+                    ids = [nb.id for nb in self.readings[i].neighbors]
+                    node._next = rng.choice([None, *ids])
+                    node._kept = rng.randint(0, self.case.mission.next_hop_every)
+                    self.batch.held[k] = 0 if node._next is None else node._next + 1
+                    self.batch.kept[k] = node._kept
                 self.batch.seq[k] = node.seq
                 self.batch.has_fd[k] = node.fd is not None
                 if node.fd is not None:

@@ -72,3 +72,37 @@ def test_agents_over_zenoh_follow_the_missions_rule(tmp_path: Path) -> None:
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "all 89 robots match" in proc.stdout
+
+
+def _damped(name: str, every: int) -> dict:
+    return load_scenario(name).to_json() | {"planner": {"next_hop_every": every}}
+
+
+def test_next_hop_every_reaches_the_mission_and_a_model_without_it_refuses_it() -> None:
+    damped = parse_scenario(_damped("fig8_doors", 3))
+    assert damped.mission.next_hop_every == 3
+    assert decode_mission(encode_mission(damped.mission)).next_hop_every == 3
+    assert parse_scenario(json.loads(json.dumps(damped.to_json()))).next_hop_every == 3
+    assert "next_hop_every" not in unpack_map(encode_mission(load_scenario("fig8_doors").mission), "mission")
+    for bad in (0, 1001, 2.5, "3"):
+        with pytest.raises(ScenarioError, match="planner.next_hop_every"):
+            parse_scenario(_damped("fig8_doors", bad))  # type: ignore[arg-type]
+    swept = _damped("fig8_doors", 3)
+    swept["cost"] = {**swept["cost"], "model": "swept"}
+    with pytest.raises(ScenarioError, match="takes its best route every round"):
+        parse_scenario(swept)
+    with pytest.raises(ScenarioError, match="takes its best route every round"):
+        damped.with_model("swept")
+
+
+@pytest.mark.parametrize("name", ["fig6_complex", "fig8_doors", "fig9_arena"])
+def test_a_damped_next_hop_still_settles_on_the_reference_tree(name: str) -> None:
+    """It only delays a switch (reading note 11): the settled tree is the undamped one's."""
+    world = World(parse_scenario(_damped(name, 3)))
+    out = run_memory(world, world.scenario.mission)
+    for ev in world.scenario.events if out.events else ():
+        ev.apply(world)
+    result = build_result(world, out.reports, converged=out.converged, rounds=out.rounds, messages=0,
+                          bytes_sent=0, wall_s=0.0, transport="memory")  # fmt: skip
+    report = io.StringIO()
+    assert out.converged and verify(result, world, report), report.getvalue()

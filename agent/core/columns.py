@@ -131,6 +131,11 @@ class Hosted:
         self._readings.pop(rid, None)
         self._remap(self.ids[self.ids != rid])
 
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        """The per-robot state arrays that outlive a round (kept across a change of membership)."""
+        return tuple(self._state_names)
+
     def _remap(self, ids: Ints) -> None:
         keep = np.isin(ids, self.ids)
         old = np.searchsorted(self.ids, ids[keep])

@@ -150,6 +150,12 @@ class PlanModel(Protocol):
         ...
 
     @property
+    def damped_next_hop(self) -> bool:
+        """Does its node keep a next hop for the mission's next_hop_every rounds (reading note 11)? A
+        model that takes its best route every round refuses a mission that asks for more than 1."""
+        ...
+
+    @property
     def parts(self) -> Parts: ...
 
     def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> Node:

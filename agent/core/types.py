@@ -64,6 +64,9 @@ class Mission:
     cost: CostParams
     goal: int
     rule: Rule = Rule.FEASIBLE
+    # a robot keeps its next hop at least this many rounds while it still offers a feasible route (the
+    # paper's "every three rounds": reading note 11); 1: it takes the best every round
+    next_hop_every: int = 1
 
 
 @dataclass(frozen=True)

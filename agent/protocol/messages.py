@@ -42,6 +42,7 @@ from agent.core.types import (
 
 VERSION = 1
 RULES = frozenset(r.value for r in Rule)  # a mission's "rule"
+MAX_NEXT_HOP_EVERY = 1000  # [rounds] a mission's "next_hop_every"
 QUIET_ROUNDS = 3  # rounds without a change of cost or next hop after which a robot counts as settled
 
 
@@ -286,15 +287,20 @@ def cost_from_map(m: Mapping[str, Any]) -> CostParams:
 
 
 def encode_mission(mission: Mission) -> bytes:
-    # the default rule is left out: a mission of the feasibility rule is the payload it always was
-    rule = {} if mission.rule is Rule.FEASIBLE else {"rule": mission.rule.value}
+    # the planner's defaults are left out: a mission of the feasibility rule, taking the best next hop
+    # every round, is the payload it always was
+    planner: dict[str, Any] = {}
+    if mission.rule is not Rule.FEASIBLE:
+        planner["rule"] = mission.rule.value
+    if mission.next_hop_every != 1:
+        planner["next_hop_every"] = mission.next_hop_every
     return pack(
         {
             "v": VERSION,
             "object": object_to_map(mission.obj),
             "cost": cost_to_map(mission.cost),
             "goal": mission.goal,
-            **rule,
+            **planner,
         }
     )
 
@@ -312,7 +318,10 @@ def decode_mission(payload: bytes) -> Mission:
     rule = m.get("rule", Rule.FEASIBLE.value)
     if rule not in RULES:
         raise MessageError(f"mission: rule is not one of {sorted(RULES)}: {rule!r}")
-    return Mission(obj=obj, cost=cost, goal=goal, rule=Rule(rule))
+    every = m.get("next_hop_every", 1)
+    if type(every) is not int or not 1 <= every <= MAX_NEXT_HOP_EVERY:
+        raise MessageError(f"mission: next_hop_every is not an integer 1..{MAX_NEXT_HOP_EVERY}: {every!r}")
+    return Mission(obj=obj, cost=cost, goal=goal, rule=Rule(rule), next_hop_every=every)
 
 
 def _section(read: Callable[[Mapping[str, Any]], _T], m: Mapping[str, Any], key: str) -> _T:

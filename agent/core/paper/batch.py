@@ -66,7 +66,7 @@ class BatchNodes(Hosted):
         rule: Rule = Rule.FEASIBLE,
         edge: EdgeColumns | None = None,
     ) -> None:
-        super().__init__(ids, ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops"))
+        super().__init__(ids, _STATE)
         self.mission = mission
         self.rule = rule
         self.edge: EdgeColumns = edge or table1_columns  # the node's edge cost as columns
@@ -77,6 +77,10 @@ class BatchNodes(Hosted):
         self.fd_seq: Ints = np.zeros(k, np.int64)
         self.fd_cost: Floats = np.zeros(k)
         self.fd_hops: Ints = np.zeros(k, np.int64)
+        # next_hop_every > 1: the next hop kept (its id + 1; 0: none) and for how many rounds (at most
+        # next_hop_every): BellmanFordNode's _next and _kept
+        self.held: Ints = np.zeros(k, np.int64)
+        self.kept: Ints = np.zeros(k, np.int64)
         self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
         self._by_sender: tuple[Ints, Ints] | None = None  # edges ordered by neighbour, and those ids
         self.is_goal: Bools = np.zeros(0, bool)
@@ -186,8 +190,7 @@ class BatchNodes(Hosted):
     ) -> Round:
         """The round for every robot: all computed (moved None), or only the robots whose inbox moved
         or whose state did since the previous round, the others saying what they said then."""
-        before = _State(self.seq.copy(), self.has_fd.copy(), self.fd_seq.copy(), self.fd_cost.copy(),
-                        self.fd_hops.copy())  # fmt: skip
+        before = _State(*(getattr(self, f).copy() for f in _STATE))
         memo = self._memo
         if memo is None or moved is None:
             frame = self._frame(None)
@@ -203,13 +206,13 @@ class BatchNodes(Hosted):
                 after = after.merged(robots, frame.state)
         # Copies: callers may keep or change what they got.
         self._memo = _Memo(keep, before, after, out.copy())
-        self.seq, self.has_fd, self.fd_seq = after.seq.copy(), after.has_fd.copy(), after.fd_seq.copy()
-        self.fd_cost, self.fd_hops = after.fd_cost.copy(), after.fd_hops.copy()
+        for f in _STATE:
+            setattr(self, f, getattr(after, f).copy())
         return out
 
     def _frame(self, robots: Ints | None) -> Frame:
         """The arrays of the robots at positions `robots` (None: all), their edges renumbered."""
-        state = _State(self.seq, self.has_fd, self.fd_seq, self.fd_cost, self.fd_hops)
+        state = _State(*(getattr(self, f) for f in _STATE))
         if robots is None:
             edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
             return Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
@@ -222,39 +225,38 @@ class BatchNodes(Hosted):
         )  # fmt: skip
 
 
+_STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops", "held", "kept")  # _State's fields
+
+
 @dataclass
 class _State:
-    """The node state that outlives a round: seq and the feasibility distance, per robot."""
+    """The node state that outlives a round, per robot: seq, the feasibility distance, and the next
+    hop kept (next_hop_every)."""
 
     seq: Ints
     has_fd: Bools
     fd_seq: Ints
     fd_cost: Floats
     fd_hops: Ints
+    held: Ints
+    kept: Ints
 
     def copy(self) -> _State:
-        return _State(self.seq.copy(), self.has_fd.copy(), self.fd_seq.copy(), self.fd_cost.copy(),
-                      self.fd_hops.copy())  # fmt: skip
+        return _State(*(getattr(self, f).copy() for f in _STATE))
 
     def take(self, rows: Ints) -> _State:
-        return _State(
-            self.seq[rows], self.has_fd[rows], self.fd_seq[rows], self.fd_cost[rows], self.fd_hops[rows]
-        )
+        return _State(*(getattr(self, f)[rows] for f in _STATE))
 
     def differs(self, other: _State) -> Bools:
-        out: Bools = (
-            (self.seq != other.seq)
-            | (self.has_fd != other.has_fd)
-            | (self.fd_seq != other.fd_seq)
-            | (self.fd_cost != other.fd_cost)
-            | (self.fd_hops != other.fd_hops)
-        )
+        out: Bools = np.zeros(len(self.seq), bool)
+        for f in _STATE:
+            out |= getattr(self, f) != getattr(other, f)
         return out
 
     def merged(self, rows: Ints, sub: _State) -> _State:
         out = self.copy()
-        out.seq[rows], out.has_fd[rows], out.fd_seq[rows] = sub.seq, sub.has_fd, sub.fd_seq
-        out.fd_cost[rows], out.fd_hops[rows] = sub.fd_cost, sub.fd_hops
+        for f in _STATE:
+            getattr(out, f)[rows] = getattr(sub, f)
         return out
 
 
@@ -316,6 +318,16 @@ class Frame:
         )
         chooses = (u_cls != U_CODE) & ~self.is_goal
         has_route &= chooses
+        every = mission.next_hop_every
+        if every > 1:  # keep the next hop for `every` rounds while it still offers a feasible route
+            cur = st.held - 1
+            e = np.flatnonzero(feasible & (self.nbr == cur[owner]))
+            via = np.full(k, -1, np.int64)
+            via[owner[e]] = e  # neighbour ids are unique: at most one edge per robot
+            hold = has_route & (cur >= 0) & (route_next != cur) & (st.kept < every) & (via >= 0)
+            at = via[hold]
+            route_cost[hold], route_hops[hold], route_next[hold] = offer[at], o_hops[at], self.nbr[at]
+            route_seq[hold] = m.seq[at]
         seq = st.seq.copy()
         request = np.zeros(k, bool)
 
@@ -341,6 +353,10 @@ class Frame:
         cost = np.where(has_route, route_cost, np.nan)
         hops = np.where(has_route, route_hops, NONE)
         next_hop = np.where(has_route, route_next, NONE)
+        if every > 1:
+            new = next_hop + 1
+            st.kept = np.where(new == st.held, np.minimum(st.kept + 1, every), 1)
+            st.held = new
         said = Messages(
             u_cls.copy(), cost, self.theta.copy(), np.where(has_route, route_hops, 0), seq.copy(), request
         )

@@ -45,6 +45,7 @@ class EdgeModel:
     edge_columns: str
     needs_scan: bool = False
     claim_rule: bool = True
+    damped_next_hop: bool = True
     parts: Parts = field(default=PAPER_PARTS)
     report_form: ReportForm | None = None  # its NodeReports say it all
 

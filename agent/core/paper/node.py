@@ -78,8 +78,13 @@ class BellmanFordNode:
         self._edges: list[tuple[SafetyClass, float | None, float | None, bool] | None] = []
         # The offers of the last step whose claimed class our reading refuted (witness.py): refused
         self.refuted = 0
-        # (inputs, seq and fd after, report and message fields, refuted)
-        self._memo: tuple[object, int, Feasibility | None, _Said, _Told, int] | None = None
+        # next_hop_every > 1: the next hop we keep, and for how many rounds we have (at most
+        # next_hop_every); a better route waits until then, unless the kept one stops offering
+        self._every = mission.next_hop_every
+        self._next: int | None = None
+        self._kept = 0
+        # (inputs, seq and fd after, report and message fields, refuted, next hop kept and rounds)
+        self._memo: tuple[object, int, Feasibility | None, _Said, _Told, int, int | None, int] | None = None
 
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
@@ -118,14 +123,15 @@ class BellmanFordNode:
         heard = [inbox.get(j) for j in view.ids]  # by position in the reading, None: not heard
         # A pure step fed what it was fed last round says what it said then, with the round moved on;
         # once the wave has passed that is most rounds, and comparing is much cheaper than recomputing.
-        inputs = ([None if m is None else m[1:] for m in heard], self.seq, self.fd, self.rule)
+        inputs = ([None if m is None else m[1:] for m in heard], self.seq, self.fd, self.rule, self._next,
+                  self._kept)  # fmt: skip
         memo = self._memo
         if memo is not None and memo[0] == inputs:
-            _, self.seq, self.fd, said, told, self.refuted = memo
+            _, self.seq, self.fd, said, told, self.refuted, self._next, self._kept = memo
         else:
             self.refuted = 0
             said, told = self._decide(view, heard)
-            self._memo = (inputs, self.seq, self.fd, said, told, self.refuted)
+            self._memo = (inputs, self.seq, self.fd, said, told, self.refuted, self._next, self._kept)
         return NodeReport(self.id, round_no, *said), StateMessage(round_no, *told)
 
     def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[_Said, _Told]:
@@ -148,6 +154,9 @@ class BellmanFordNode:
         else:
             cost, hops = route.cost, route.hops
             next_hop = route.next_hop if route.next_hop >= 0 else None
+        if self._every > 1:
+            self._kept = min(self._kept + 1, self._every) if next_hop == self._next else 1
+            self._next = next_hop
         theta, seq = view.theta_d, self.seq
         said = (cls, view.gamma, theta, cost, next_hop, hops, view.ids, seq, request)
         return said, (cls, cost, theta, hops or 0, seq, request)
@@ -199,6 +208,9 @@ class BellmanFordNode:
                 if offer[0] < refused_lowest:  # noqa: PLR1730
                     refused_lowest = offer[0]
         best = pick_route(candidates, lowest)
+        kept = self._next
+        if best is not None and kept is not None and best[2] != kept and self._kept < self._every:
+            best = next((o for o in candidates if o[2] == kept), best)  # its feasible offer, if it has one
         route = None if best is None else Route(best[0], best[1], best[2], best[3])
         if not feasible_only:
             return route, False

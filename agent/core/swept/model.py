@@ -27,6 +27,7 @@ class SweptModel:
     summary = "(robot, object heading) pairs, the carried box's sweep checked against the scans"
     needs_scan = True
     claim_rule = False
+    damped_next_hop = False  # a bin's route is taken every round: next_hop_every stays 1
     parts = Parts(
         lone_signer="agent.signing.swept:SweptSigner",
         packed="agent.run.packed.swept:PackedSwept",

@@ -24,7 +24,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 
 import numpy as np
 
-from agent.core.columns import Bools, Ints
+from agent.core.columns import Bools, Hosted, Ints
 from agent.core.models import model_of, model_part, rogue_refusal
 from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
@@ -38,7 +38,6 @@ from sim_world.world import World
 
 R = TypeVar("R")  # a report of the runner's cost model
 PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
-STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")  # what of a batch core outlives a round
 
 
 @dataclass
@@ -134,14 +133,15 @@ def relaid(cols: C, heard: Bools, at: Ints, found: Bools, blank: C) -> tuple[C, 
     return blank, (found & heard[at]) if len(heard) else found
 
 
-def state_of(core: object) -> list[np.ndarray]:
-    """A copy of the batch core's state that outlives a round (seq and feasibility distances)."""
-    return [getattr(core, name).copy() for name in STATE]
+def state_of(core: Hosted) -> list[np.ndarray]:
+    """A copy of the batch core's state that outlives a round (seq, feasibility distances, the next
+    hop kept: its `state_names`)."""
+    return [getattr(core, name).copy() for name in core.state_names]
 
 
-def same_state(before: list[np.ndarray], core: object) -> bool:
+def same_state(before: list[np.ndarray], core: Hosted) -> bool:
     """Is the core's state still `before` (state_of)?"""
-    return all(np.array_equal(a, getattr(core, name)) for a, name in zip(before, STATE, strict=True))
+    return all(np.array_equal(a, getattr(core, n)) for a, n in zip(before, core.state_names, strict=True))
 
 
 class LockStep(ABC, Generic[R]):

@@ -114,13 +114,7 @@ async def monitor(
                 import sim_world.outputs  # noqa: F401
 
                 refresh = asyncio.Event()
-
-                def on_world_change(_payload: bytes) -> None:
-                    refresh.set()
-                    wake.set()
-
-                watch(hub, keys, view, wake)
-                hub.subscribe(keys.events, on_world_change)
+                watch(hub, keys, view, wake, refresh)
                 # The world's graph now, while the agents start: the judge's first look needs it, and
                 # for thousands of robots it takes seconds that the swarm would spend waiting.
                 view.components()

@@ -365,9 +365,20 @@ class SwarmView:
         )
 
 
-def watch(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> None:
-    """Feed every agent's reports and liveliness into `view`, waking `wake` on each."""
+def watch(
+    hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event, refresh: asyncio.Event | None = None
+) -> None:
+    """Feed every agent's reports and liveliness into `view`, waking `wake` on each; with `refresh`,
+    also set it (and wake) whenever the world announces a change (its truth is to be read again)."""
     loop = asyncio.get_running_loop()
+    if refresh is not None:
+        world_changed = refresh
+
+        def on_world_change(_payload: bytes) -> None:
+            world_changed.set()
+            wake.set()
+
+        hub.subscribe(keys.events, on_world_change)
 
     def on_report(item: tuple[str, bytes]) -> None:
         try:

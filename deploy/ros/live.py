@@ -61,13 +61,7 @@ async def run_live(
             await world_client.wait_world(hub, keys, WORLD_WAIT)
             view = SwarmView(await world_client.truth(hub, keys))
             wake, refresh = asyncio.Event(), asyncio.Event()
-
-            def on_world_change(_payload: bytes) -> None:
-                refresh.set()
-                wake.set()
-
-            watch(hub, keys, view, wake)
-            hub.subscribe(keys.events, on_world_change)
+            watch(hub, keys, view, wake, refresh)
             gw = Gateway(ros, domain=args.domain, humble=args.distro == "humble", node=args.node, block=False)
             framer, builder = Framer(view.world), Builder(view.scenario)
             say(f"ready ros: node {gw.node.name} on domain {args.domain}, swarm {args.swarm}")

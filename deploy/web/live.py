@@ -162,13 +162,7 @@ async def run_live(
                 await world_client.wait_world(hub, keys, world_wait)
                 view = SwarmView(await world_client.truth(hub, keys))
                 wake, refresh = asyncio.Event(), asyncio.Event()
-
-                def on_world_change(_payload: bytes) -> None:
-                    refresh.set()
-                    wake.set()
-
-                watch(hub, keys, view, wake)
-                hub.subscribe(keys.events, on_world_change)
+                watch(hub, keys, view, wake, refresh)
 
                 async def spawn(ids: list[int]) -> str:
                     if agent_argv is None:

@@ -149,8 +149,11 @@ def compare(
 
 class PaperTruth:
     def plan(self, world: World, *, sensed: bool = False) -> Reference:
+        # plan's columns (the same Reference; tests/test_reference_columns.py), which import this module
+        from sim_world.reference.columns.paper import plan_columns
+
         scn = world.scenario  # the robots classify from their obstacle distance, which has no noise
-        return plan(world, scn.obj, scn.cost, scn.goal)
+        return plan_columns(world, scn.obj, scn.cost, scn.goal)
 
     def robot(self, report: object) -> tuple[NodeReport | None, dict[str, Any]]:
         return (report if isinstance(report, NodeReport) else None), {}

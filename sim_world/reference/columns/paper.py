@@ -1,0 +1,148 @@
+"""The paper model's reference planner as columns: sim_world/reference/paper.py `plan` (the
+specification) over numpy arrays and scipy's Dijkstra, for swarms of 100,000 robots.
+
+It returns the same Reference, float for float: the classes, gamma and the edge costs come from the same
+operations on the same floats (math.hypot and math.atan2 per element where numpy's could round the last
+bit differently), the costs from the same sums along the same shortest paths, and the tie-breaks are the
+specification's: hops are the fewest among the exactly shortest paths (a search over the tight edges),
+the next hop the first of the fewest hops, then the lowest id, among the candidates within
+TIE_RELATIVE of the best. tests/test_reference_columns.py drives both on every shipped world.
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import chain
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from agent.core.geometry import mod_pi
+from agent.core.paper.cost import ANGLE_NOISE, EdgeCost, edge_cost
+from agent.core.paper.model import edge_cost_of
+from agent.core.routes import TIE_RELATIVE
+from agent.core.types import CostParams, Metric, ObjectSpec, SafetyClass
+from sim_world.reference.paper import Reference, RobotTruth
+from sim_world.world import World
+
+Floats = npt.NDArray[np.float64]
+Ints = npt.NDArray[np.int64]
+Bools = npt.NDArray[np.bool_]
+
+_U, _SM, _S = 0, 1, 2  # class codes of this module's columns
+_CLASSES = {_U: SafetyClass.U, _SM: SafetyClass.SM, _S: SafetyClass.S}
+
+
+def plan_columns(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Reference:
+    """sim_world/reference/paper.py plan(world, obj, params, goal), computed as columns."""
+    ids = np.array(world.robot_ids(), dtype=np.int64)
+    n = len(ids)
+    poses = world.poses()
+    adjacency = world.neighbors()
+    nearest = world.nearest_obstacle
+    xy = np.array([poses[i][:2] for i in ids.tolist()], dtype=float).reshape(-1, 2)
+    near = [nearest(i) for i in ids.tolist()]
+    d_min = np.array([d for d, _ in near], dtype=float)
+    code = np.where(d_min >= obj.max_dim / 2.0, _S, np.where(d_min >= obj.min_dim / 2.0, _SM, _U))
+    gam = d_min / (obj.min_dim / 2.0)
+    theta = np.full(n, np.nan)
+    for k in np.flatnonzero(code == _SM).tolist():
+        (qx, qy), (x, y) = near[k][1], xy[k].tolist()
+        theta[k] = mod_pi(math.atan2(qy - y, qx - x) + math.pi / 2)
+
+    # every directed link u -> v, by u then v (the adjacency is sorted), as indices into ids
+    counts = np.array([len(adjacency[i]) for i in ids.tolist()], dtype=np.int64)
+    src = np.repeat(np.arange(n, dtype=np.int64), counts)
+    dst_ids = np.fromiter(
+        chain.from_iterable(adjacency[i] for i in ids.tolist()), np.int64, int(counts.sum())
+    )
+    dst = np.searchsorted(ids, dst_ids)
+    w, exists = _edge_costs(src, dst, xy, code, theta, params)
+    src, dst, w = src[exists], dst[exists], w[exists]
+
+    cost = np.full(n, np.inf)
+    hops = np.full(n, -1, dtype=np.int64)
+    g = int(np.searchsorted(ids, goal))
+    if g < n and ids[g] == goal and code[g] != _U:
+        # from the goal over reversed edges: C(u) = min_v w(u, v) + C(v)
+        reverse = csr_matrix((w, (dst, src)), shape=(n, n))
+        cost = np.asarray(dijkstra(reverse, indices=g), dtype=float)
+        tight = np.isfinite(cost[dst]) & (cost[dst] + w == cost[src])
+        on_tight = csr_matrix((np.ones(int(tight.sum())), (dst[tight], src[tight])), shape=(n, n))
+        depth = np.asarray(dijkstra(on_tight, indices=g, unweighted=True), dtype=float)
+        hops = np.where(np.isfinite(depth), depth, -1).astype(np.int64)
+    reached = hops >= 0
+
+    nxt = np.full(n, -1, dtype=np.int64)
+    cand = reached[src] & reached[dst] & (src != g)
+    cu, cv = src[cand], dst[cand]
+    total = cost[cv] + w[cand]
+    best = np.full(n, np.inf)
+    np.minimum.at(best, cu, total)
+    ok = total <= best[cu] + np.abs(best[cu]) * TIE_RELATIVE
+    cu, cv = cu[ok], cv[ok]
+    order = np.lexsort((cv, hops[cv], cu))  # fewest hops, then the lowest id (index order is id order)
+    first = np.unique(cu[order], return_index=True)[1]
+    nxt[cu[order][first]] = cv[order][first]
+
+    id_list, nxt_l = ids.tolist(), nxt.tolist()
+    cost_l, cls_l, gam_l = cost.tolist(), code.tolist(), gam.tolist()
+    theta_l, reached_l = theta.tolist(), reached.tolist()
+    robots = {
+        i: RobotTruth(
+            i,
+            _CLASSES[cls_l[k]],
+            theta_l[k] if cls_l[k] == _SM else None,
+            gam_l[k],
+            cost_l[k] if reached_l[k] else None,
+            id_list[nxt_l[k]] if nxt_l[k] >= 0 else None,
+            tuple(adjacency[i]),
+        )
+        for k, i in enumerate(id_list)
+    }
+    edge_costs = dict(zip(zip(ids[src].tolist(), ids[dst].tolist(), strict=True), w.tolist(), strict=True))
+    return Reference(robots, int(hops.max(initial=0)), edge_costs)
+
+
+def _edge_costs(
+    src: Ints, dst: Ints, xy: Floats, code: Ints, theta: Floats, params: CostParams
+) -> tuple[Floats, Bools]:
+    """w(u, v) along every link and where it exists: Table 1 (agent/core/paper/cost.py edge_cost) as
+    columns, another model's edge cost called per link."""
+    dx, dy = (xy[dst] - xy[src]).T
+    if params.metric is Metric.HOPS:
+        d = np.ones(len(src))
+    else:  # math.hypot, as the specification's: numpy's may differ in the last bit
+        d = np.fromiter(map(math.hypot, dx.tolist(), dy.tolist()), float, len(src))
+    cost_fn = edge_cost_of(params)
+    if cost_fn is not edge_cost:
+        return _called(cost_fn, src, dst, d, code, theta, params)
+    u_cls, v_cls = code[src], code[dst]
+    exists = (u_cls != _U) & (v_cls != _U)
+    force, tau, alpha = params.force, params.torque, params.alpha
+    w = force * d  # into an S robot: free rotation
+    minor = alpha * force * d
+    to_sm = v_cls == _SM
+    w = np.where(to_sm & (u_cls == _S), minor + tau * (math.pi / 2.0), w)  # the worst case, pi/2
+    both = to_sm & (u_cls == _SM)
+    gap = np.abs(theta[src[both]] - theta[dst[both]]) % math.pi
+    gap = np.minimum(gap, math.pi - gap)
+    gap[gap < ANGLE_NOISE] = 0.0
+    w[both] = minor[both] + tau * gap
+    return w, exists
+
+
+def _called(
+    cost_fn: EdgeCost, src: Ints, dst: Ints, d: Floats, code: Ints, theta: Floats, params: CostParams
+) -> tuple[Floats, Bools]:
+    """A model's own edge cost, called on every link as the specification calls it."""
+    cls = [_CLASSES[c] for c in code.tolist()]
+    th = [None if math.isnan(t) else t for t in theta.tolist()]
+    got = [
+        cost_fn(cls[u], th[u], cls[v], th[v], r, params)
+        for u, v, r in zip(src.tolist(), dst.tolist(), d.tolist(), strict=True)
+    ]
+    exists = np.array([c is not None for c in got], dtype=bool)
+    return np.array([0.0 if c is None else c for c in got], dtype=float), exists

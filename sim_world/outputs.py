@@ -8,6 +8,7 @@ while a busy swarm waits for it.
 from __future__ import annotations
 
 import sys
+import time
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -20,12 +21,17 @@ from sim_world.result import ANIMATION_NAME, FAILED, PICTURE_NAME, write_result
 from sim_world.world import World
 
 
-def finish(result: dict[str, Any], world: World, out_dir: Path) -> tuple[Path, Path]:
+def finish(
+    result: dict[str, Any], world: World, out_dir: Path, timings: dict[str, float] | None = None
+) -> tuple[Path, Path]:
     """Write out_dir/result.json, out_dir/network.png and (with a path) out_dir/transport.gif; returns
-    the first two's paths."""
+    the first two's paths. `timings` gets the pictures' wall time [s] under "pictures"."""
     path = write_result(out_dir, result)
+    t0 = time.perf_counter()
     png = draw_network(result, world.scenario, out_dir / PICTURE_NAME)
     draw_transport(result, world.scenario, out_dir / ANIMATION_NAME)
+    if timings is not None:
+        timings["pictures"] = time.perf_counter() - t0
     return path, png
 
 

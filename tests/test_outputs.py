@@ -16,6 +16,7 @@ import pytest
 
 from deploy.cli import build_parser
 from deploy.launch import run as run_module
+from deploy.launch.memory.lockstep import run_memory
 from deploy.launch.supervisor import ChildFailed, LaunchError
 from deploy.launch.swarm import SwarmRun
 from deploy.observe import monitor
@@ -324,3 +325,46 @@ def test_event_snapshots_and_sensor_logs_are_written_atomically_and_observers_cl
     with pytest.raises(RuntimeError):
         asyncio.run(observer.observe(None, Keys("t"), tmp_path, alive=1))  # type: ignore[arg-type]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["logs"]  # the earlier result went first
+
+
+PHASE_KEYS = ["parse", "world_up", "ready", "converged", "verify", "pictures"]
+
+
+def test_a_memory_run_prints_and_keeps_the_time_of_each_phase(tmp_path, capsys):
+    assert (
+        run_module.run_command(_run_args("fig5_simple", tmp_path, "--transport", "memory", "--verify")) == 0
+    )
+    phases = json.loads((tmp_path / "result.json").read_text())["phases"]
+    assert list(phases) == PHASE_KEYS
+    assert all(isinstance(s, float) and s >= 0.0 for s in phases.values())
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("phases: ")]
+    assert len(lines) == 1 and ", world up " in lines[0] and lines[0].endswith(" s")
+
+
+def test_a_run_without_verify_has_no_verify_phase(tmp_path, capsys):
+    assert run_module.run_command(_run_args("fig5_simple", tmp_path, "--transport", "memory")) == 0
+    assert json.loads((tmp_path / "result.json").read_text())["phases"]["verify"] is None
+    assert "verify -, pictures " in capsys.readouterr().out
+
+
+def test_a_zenoh_run_keeps_the_phases_of_the_launcher_and_the_monitor(tmp_path, monkeypatch, capsys):
+    world = World(load_scenario("fig5_simple"))
+    done = run_memory(world, world.scenario.mission)
+    written = {**done.result(world, transport="zenoh"), "totals": {}}
+    seen = {"world up": 1.5, "ready": 2.0, "converged": 3.0}
+
+    async def run_swarm(*args: object, **kwargs: object) -> SwarmRun:
+        return SwarmRun(written, {"pictures_s": 0.25}, 3.5, 1, 0, seen)
+
+    monkeypatch.setattr("deploy.launch.swarm.run_swarm", run_swarm)
+    assert run_module.run_command(_run_args("fig5_simple", tmp_path, "--verify")) == 0
+    phases = json.loads((tmp_path / "result.json").read_text())["phases"]
+    assert list(phases) == PHASE_KEYS
+    assert (phases["world_up"], phases["ready"], phases["converged"], phases["pictures"]) == (
+        1.5,
+        2.0,
+        3.0,
+        0.25,
+    )
+    assert phases["parse"] >= 0.0 and phases["verify"] >= 0.0
+    assert "phases: parse " in capsys.readouterr().out

@@ -252,6 +252,7 @@ def test_the_paper_model_is_as_it_was_with_model_paper_or_without(tmp_path):
     )
     for r in (plain, flagged):
         r.pop("wall_s")
+        r.pop("phases")  # times too
     assert plain == flagged
     assert "states" not in plain and "model" not in plain["cost_params"]
     assert not any({"costs", "next", "hops"} & set(r) for r in plain["robots"])
@@ -284,7 +285,7 @@ def test_a_swept_scenario_with_a_rogue_is_refused_in_one_line(tmp_path, capsys):
 def test_a_zenoh_run_with_model_serves_the_scenario_with_that_model(tmp_path, monkeypatch):
     served: list[str] = []
 
-    def fake_run_zenoh(args: Any, scenario_arg: Any, scenario: Scenario, world: World) -> int:
+    def fake_run_zenoh(args: Any, scenario_arg: Any, scenario: Scenario, world: World, phases: Any) -> int:
         served.append(str(scenario_arg))
         return 0
 

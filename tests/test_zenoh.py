@@ -150,7 +150,10 @@ def test_run_over_zenoh_matches_the_reference_and_leaves_no_process(scenario_fil
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "verify: all 24 robots match" in proc.stdout
-    _check_result(out, scenario_file)
+    phases = _check_result(out, scenario_file)["phases"]  # every phase timed, by the launcher or the monitor
+    assert list(phases) == ["parse", "world_up", "ready", "converged", "verify", "pictures"]
+    assert all(isinstance(s, float) and s >= 0.0 for s in phases.values()), phases
+    assert sum(line.startswith("phases: parse ") for line in proc.stdout.splitlines()) == 1
     pids = _logged_pids(out)
     agents = choose_layout(N_ROBOTS, None, this_machine()).processes  # the default packing
     assert len(pids) == 3 + agents  # router, world, monitor and the agent processes

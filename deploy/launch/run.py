@@ -21,6 +21,7 @@ from typing import Any
 from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory.lockstep import Outcome, run_memory
+from deploy.launch.phases import Phases
 from sim_world.events import event_from_record, has_rogues
 from sim_world.modes import write_private
 from sim_world.outputs import finish, summary, verify
@@ -39,16 +40,18 @@ INSECURE_WARNING = (
 
 
 def run_command(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)
-    model: str | None = getattr(args, "model", None)
-    overridden = model is not None and model != scenario.cost.model
-    if model is not None and overridden:
-        scenario = scenario.with_model(model)
+    phases = Phases()
+    with phases.timed("parse"):
+        scenario = load_scenario(args.scenario)
+        model: str | None = getattr(args, "model", None)
+        overridden = model is not None and model != scenario.cost.model
+        if model is not None and overridden:
+            scenario = scenario.with_model(model)
     rogue = rogue_refusal(plan_model(scenario.cost.model)) if has_rogues(scenario.events) else None
     if rogue is not None:
         print(f"swarmpath: {rogue}", file=sys.stderr)
         return 2
-    world = World(scenario)
+    world = World(scenario)  # a Zenoh run's world is the world service's: this one only judges it
     if args.transport == "zenoh":
         refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
@@ -61,20 +64,34 @@ def run_command(args: argparse.Namespace) -> int:
             args.out.mkdir(parents=True, exist_ok=True)
             scenario_arg = args.out / SCENARIO_NAME
             write_private(scenario_arg, json.dumps(scenario.to_json(), indent=1))
-        return _run_zenoh(args, scenario_arg, scenario, world)
+        return _run_zenoh(args, scenario_arg, scenario, world, phases)
     forget_run(args.out)
     with _failure_written(args.out, world, "memory"):
+        with phases.timed("world up"):
+            world.neighbors()  # the world's sensing, which the runner would compute as it builds
         outcome = run_memory(world, scenario.mission, events=scenario.events, max_rounds=args.max_rounds)
-    result = outcome.result(world)
+    phases.add("ready", outcome.ready_s)
+    with phases.timed("converged"):  # the rounds, and the result assembled from the robots' reports
+        result = outcome.result(world)
+    phases.add("converged", outcome.wall_s - outcome.ready_s)
     if not result["converged"]:
         result["reason"] = _unsettled(outcome, args.max_rounds)
-    res_path, png = finish(result, world, args.out)
+    res_path, png = finish(result, world, args.out, phases.seconds)
     print(summary(result))
     print(f"wrote {res_path} and {png}")
     ok = result["converged"]
     if args.verify:
-        ok = verify(result, world, reference=outcome.reference) and ok
+        with phases.timed("verify"):
+            ok = verify(result, world, reference=outcome.reference) and ok
+    _keep_phases(args.out, result, phases)
     return 0 if ok else 1
+
+
+def _keep_phases(out: Path, result: dict[str, Any], phases: Phases) -> None:
+    """Print the phases' line and write result.json again with them (`phases`): verify and the
+    pictures come after its first writing, which a run that fails in either still leaves."""
+    print(phases.line())
+    write_result(out, {**result, "phases": phases.record()})
 
 
 def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:
@@ -124,7 +141,9 @@ def _leaves(exc: BaseException) -> list[BaseException]:
     return [exc]
 
 
-def _run_zenoh(args: argparse.Namespace, scenario_arg: str | Path, scenario: Scenario, world: World) -> int:
+def _run_zenoh(
+    args: argparse.Namespace, scenario_arg: str | Path, scenario: Scenario, world: World, phases: Phases
+) -> int:
     import asyncio
 
     from deploy.launch.progress import Progress
@@ -188,11 +207,17 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str | Path, scenario: Sce
             + f"settled at round {ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
+    for phase, seconds in run.phases.items():
+        phases.add(phase, seconds)
+    if "pictures_s" in run.monitor:
+        phases.add("pictures", float(run.monitor["pictures_s"]))
     ok = result["converged"]
     if args.verify:
-        for ev in scenario.events if result.get("events") else ():  # the world after the events
-            ev.apply(world)
-        ok = verify(result, world) and ok
+        with phases.timed("verify"):
+            for ev in scenario.events if result.get("events") else ():  # the world after the events
+                ev.apply(world)
+            ok = verify(result, world) and ok
+    _keep_phases(args.out, result, phases)
     return 0 if ok else 1
 
 
@@ -226,12 +251,14 @@ def demo_command(args: argparse.Namespace) -> int:
     from deploy.launch.demo import demo_scenario
     from deploy.launch.layout import READY_TIMEOUT
 
-    data = demo_scenario()
+    phases = Phases()
+    with phases.timed("parse"):
+        data = demo_scenario()
+        scenario = parse_scenario(data)
     clear_outputs(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "scenario.json"
     write_private(path, json.dumps(data, indent=1))
-    scenario = parse_scenario(data)
     demo_args = argparse.Namespace(
         out=args.out,
         transport="zenoh",
@@ -251,7 +278,7 @@ def demo_command(args: argparse.Namespace) -> int:
     import time
 
     t0 = time.perf_counter()
-    status = _run_zenoh(demo_args, str(path), scenario, World(scenario))
+    status = _run_zenoh(demo_args, str(path), scenario, World(scenario), phases)
     result = (
         json.loads((args.out / "result.json").read_text()) if (args.out / "result.json").exists() else None
     )

@@ -70,6 +70,10 @@ class SwarmRun:
     startup_s: float  # [s] from launch until every agent process was ready
     processes: int  # agent processes
     exit_status: int = 0
+    # [s] of the phases it saw (deploy/launch/phases.py): "world up" from launch until the world
+    # service was ready, "ready" then until every agent process was, "converged" then until the monitor
+    # said the swarm settled (or gave up)
+    phases: dict[str, float] = field(default_factory=dict)
 
 
 def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
@@ -254,6 +258,7 @@ async def run_swarm(
             async with asyncio.TaskGroup() as owned:
                 async with _ticking(note, t_launch, ready, len(agents)):
                     await sup.wait_ready(world, opts.ready_timeout)
+                    world_s = time.perf_counter() - t_launch
                     keeper = owned.create_task(keep_world())
                     if (
                         opts.view
@@ -288,6 +293,7 @@ async def run_swarm(
                     await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
                 startup_s = time.perf_counter() - t_launch
                 note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
+                phases = {"world up": world_s, "ready": startup_s - world_s}
 
                 closing: dict[str, Any] = {}
                 while (line := await monitor.lines.get()) is not None:
@@ -308,6 +314,8 @@ async def run_swarm(
                             child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g))
                             agents.append(child)
                             sup.watch_ready(child, opts.ready_timeout)
+                    if kind in ("converged", "gave_up") and "converged" not in phases:
+                        phases["converged"] = time.perf_counter() - t_launch - startup_s
                     if kind in ("converged", "gave_up") and not opts.keep_up:
                         # the monitor has every report it needs: free the CPU
                         await sup.stop(agents + liars.children())
@@ -325,7 +333,7 @@ async def run_swarm(
             raise failed.exceptions[0] from None
     result_path = out_dir / "result.json"
     result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
-    return SwarmRun(result, closing, startup_s, len(agents), status)
+    return SwarmRun(result, closing, startup_s, len(agents), status, phases)
 
 
 def _conn(creds: RunCredentials | None, endpoint: str, cn: str, *, agent: bool = False) -> list[str]:

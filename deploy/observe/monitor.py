@@ -289,10 +289,11 @@ def _finish(
     if t0 is not None:  # the final tree stood from its last change; wall_s adds the quiet rounds
         outcome["final_s"] = round(max(0.0, view.last_change_at - t0), 3)
     emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
-    files = {}
+    files: dict[str, Any] = {}
     if out is not None:
-        res_path, png = finish(result, view.world, out)
-        files = {"result": str(res_path), "png": str(png)}
+        timings: dict[str, float] = {}
+        res_path, png = finish(result, view.world, out, timings)
+        files = {"result": str(res_path), "png": str(png), "pictures_s": round(timings["pictures"], 3)}
     emit("result", {**outcome, **files})
     if progress == "text":
         print(summary(result), flush=True)

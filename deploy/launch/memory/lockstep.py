@@ -56,6 +56,7 @@ class Outcome:
     messages: int  # deliveries: one per neighbour per broadcast
     bytes_sent: int
     wall_s: float
+    ready_s: float = 0.0  # [s] of wall_s: building the swarm before its first round
     trace: list[RoundStats] = field(default_factory=list)
     events: list[dict[str, Any]] = field(
         default_factory=list
@@ -354,4 +355,7 @@ def run_memory(
         raise ValueError(refusal)
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
-    return swarm.judged(outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused))
+    ready_s = time.perf_counter() - t0
+    done = outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused)
+    done.ready_s = ready_s
+    return swarm.judged(done)

@@ -67,6 +67,20 @@ class _Snapshot:
     true_scans: dict[int, tuple[float, ...]]  # noise-free; empty without a scan
 
 
+@dataclass(frozen=True)
+class Links:
+    """The line-of-sight graph and the nearest obstacles of one version of the world, as columns: what
+    the readings are built from, for a reader of ground truth that needs no readings."""
+
+    version: int
+    ids: Ints  # the live robots, sorted
+    poses: Floats  # their rows x, y, heading
+    src: Ints  # every directed link by observer then neighbour, indices into ids
+    dst: Ints
+    d_min: Floats  # per robot
+    p_near: Floats  # per robot: x, y of its nearest point of O or the walls
+
+
 class _Obstacles:
     """O for one door state: its parts in an STRtree (for LOS and nearest-point queries)."""
 
@@ -155,6 +169,7 @@ class World:
         self.version = 0  # bumped on every change; caches compare against it
         self._obstacles: _Obstacles | None = None  # rebuilt lazily after a door change
         self._snapshot: _Snapshot | None = None
+        self._links: Links | None = None
 
     # --- state ------------------------------------------------------------------------------------------
 
@@ -319,7 +334,14 @@ class World:
             self._snapshot = self._compute_all()
         return self._snapshot
 
-    def _compute_all(self) -> _Snapshot:
+    def links(self) -> Links:
+        """The world's links and nearest obstacles as columns (the rules of sense()). Cached until the
+        world changes."""
+        if self._links is None or self._links.version != self.version:
+            self._links = self._compute_links()
+        return self._links
+
+    def _compute_links(self) -> Links:
         ids, poses = self._arrays()
         xy = poses[:, :2]
         r = self.comm_range
@@ -339,9 +361,15 @@ class World:
         src = np.concatenate([a, b])
         dst = np.concatenate([b, a])
         order = np.lexsort((dst, src))
-        src, dst = src[order], dst[order]
-        rng, bearing, rel = _relative(poses[src], poses[dst])
         d_min, p_near = self._nearest(xy)
+        return Links(self.version, ids, poses, src[order], dst[order], d_min, p_near)
+
+    def _compute_all(self) -> _Snapshot:
+        links = self.links()
+        ids, poses, src, dst, d_min, p_near = (
+            links.ids, links.poses, links.src, links.dst, links.d_min, links.p_near
+        )  # fmt: skip
+        rng, bearing, rel = _relative(poses[src], poses[dst])
         ob_bearing = _obstacle_bearing(poses, d_min, p_near)
 
         id_list = ids.tolist()

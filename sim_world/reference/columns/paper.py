@@ -12,7 +12,6 @@ TIE_RELATIVE of the best. tests/test_reference_columns.py drives both on every s
 from __future__ import annotations
 
 import math
-from itertools import chain
 
 import numpy as np
 import numpy.typing as npt
@@ -37,28 +36,19 @@ _CLASSES = {_U: SafetyClass.U, _SM: SafetyClass.SM, _S: SafetyClass.S}
 
 def plan_columns(world: World, obj: ObjectSpec, params: CostParams, goal: int) -> Reference:
     """sim_world/reference/paper.py plan(world, obj, params, goal), computed as columns."""
-    ids = np.array(world.robot_ids(), dtype=np.int64)
+    links = world.links()  # the graph and obstacle distances without the robots' readings
+    ids, src, dst, d_min = links.ids, links.src, links.dst, links.d_min
     n = len(ids)
-    poses = world.poses()
-    adjacency = world.neighbors()
-    nearest = world.nearest_obstacle
-    xy = np.array([poses[i][:2] for i in ids.tolist()], dtype=float).reshape(-1, 2)
-    near = [nearest(i) for i in ids.tolist()]
-    d_min = np.array([d for d, _ in near], dtype=float)
+    xy = links.poses[:, :2]
     code = np.where(d_min >= obj.max_dim / 2.0, _S, np.where(d_min >= obj.min_dim / 2.0, _SM, _U))
     gam = d_min / (obj.min_dim / 2.0)
     theta = np.full(n, np.nan)
-    for k in np.flatnonzero(code == _SM).tolist():
-        (qx, qy), (x, y) = near[k][1], xy[k].tolist()
+    for k in np.flatnonzero(code == _SM).tolist():  # math.atan2, as the specification's
+        (qx, qy), (x, y) = links.p_near[k].tolist(), xy[k].tolist()
         theta[k] = mod_pi(math.atan2(qy - y, qx - x) + math.pi / 2)
-
-    # every directed link u -> v, by u then v (the adjacency is sorted), as indices into ids
-    counts = np.array([len(adjacency[i]) for i in ids.tolist()], dtype=np.int64)
-    src = np.repeat(np.arange(n, dtype=np.int64), counts)
-    dst_ids = np.fromiter(
-        chain.from_iterable(adjacency[i] for i in ids.tolist()), np.int64, int(counts.sum())
-    )
-    dst = np.searchsorted(ids, dst_ids)
+    bounds = np.searchsorted(src, np.arange(n + 1)).tolist()
+    dst_ids = ids[dst].tolist()
+    neighbors = [tuple(dst_ids[bounds[k] : bounds[k + 1]]) for k in range(n)]
     w, exists = _edge_costs(src, dst, xy, code, theta, params)
     src, dst, w = src[exists], dst[exists], w[exists]
 
@@ -98,7 +88,7 @@ def plan_columns(world: World, obj: ObjectSpec, params: CostParams, goal: int) -
             gam_l[k],
             cost_l[k] if reached_l[k] else None,
             id_list[nxt_l[k]] if nxt_l[k] >= 0 else None,
-            tuple(adjacency[i]),
+            neighbors[k],
         )
         for k, i in enumerate(id_list)
     }

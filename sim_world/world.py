@@ -353,15 +353,16 @@ class World:
         a, b = pairs[:, 0], pairs[:, 1]
         swap = a > b  # keep lo -> hi so every segment is built the same way (index order = id order)
         a, b = np.where(swap, b, a), np.where(swap, a, b)
-        keep = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]) <= r
+        length = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1])
+        keep = length <= r
         a, b = a[keep], b[keep]
-        clear = ~self._obs().blocked(xy[a], xy[b])
+        d_min, p_near = self._nearest(xy)
+        clear = clear_segments(self._obs(), xy, a, b, d_min, length[keep])
         a, b = a[clear], b[clear]
         # both directions of every link, sorted by observer then neighbour
         src = np.concatenate([a, b])
         dst = np.concatenate([b, a])
         order = np.lexsort((dst, src))
-        d_min, p_near = self._nearest(xy)
         return Links(self.version, ids, poses, src[order], dst[order], d_min, p_near)
 
     def _compute_all(self) -> _Snapshot:
@@ -443,6 +444,16 @@ class World:
             return reading
         _true, noisy = self._scans(ids[k : k + 1], poses[k : k + 1], d_min)
         return self._with_scan(reading, tuple(noisy[0].tolist()))
+
+
+def clear_segments(obs: _Obstacles, xy: Floats, a: Ints, b: Ints, d_min: Floats, length: Floats) -> Bools:
+    """~obs.blocked(xy[a], xy[b]) (the rule), asking shapely only of the segments it could block: the
+    open discs of radius d_min about the two ends are free of O, and when the radii add up to more
+    than the length (with a margin far above the rounding of d_min) they cover the segment."""
+    out = np.ones(len(a), dtype=bool)
+    doubt = np.flatnonzero(d_min[a] + d_min[b] <= length * (1 + 1e-9) + 1e-9)
+    out[doubt] = ~obs.blocked(xy[a[doubt]], xy[b[doubt]])
+    return out
 
 
 def _relative(obs: Floats, nb: Floats) -> tuple[Floats, Floats, Floats]:

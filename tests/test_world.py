@@ -7,10 +7,13 @@ import math
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
-from sim_world.scenario import parse_scenario
-from sim_world.world import World, wrap_angle
+from sim_world.scenario import load_scenario, parse_scenario, shipped_scenarios
+from sim_world.world import World, clear_segments, wrap_angle
 
 PI = math.pi
 
@@ -345,3 +348,34 @@ def test_thousand_robot_sense_all():
     assert len(readings) == 1000
     degree = np.mean([len(r.neighbors) for r in readings.values()])
     assert 3 < degree < 30
+
+
+def _pairs_in_range(world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    _, poses = world._arrays()
+    xy = poses[:, :2]
+    a, b = np.triu_indices(len(xy), k=1)
+    length = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1])
+    near = length <= world.comm_range
+    return xy, a[near], b[near], length[near]
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_line_of_sight_asks_shapely_only_where_it_could_be_blocked_and_agrees(name):
+    world = World(load_scenario(name))
+    for door in [None, *world.door_names()]:
+        if door is not None:
+            world.set_door(door, not world.door_closed(door))
+        xy, a, b, length = _pairs_in_range(world)
+        d_min, _ = world._nearest(xy)
+        spec = ~world._obs().blocked(xy[a], xy[b])
+        assert np.array_equal(clear_segments(world._obs(), xy, a, b, d_min, length), spec)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(2, 90), door_closed=st.booleans())
+def test_line_of_sight_with_the_discs_is_the_rule_on_random_worlds(seed, n, door_closed):
+    world = World(parse_scenario(random_scenario(seed, n, 1.0, 0.0, "euclidean", door_closed)))
+    xy, a, b, length = _pairs_in_range(world)
+    d_min, _ = world._nearest(xy)
+    spec = ~world._obs().blocked(xy[a], xy[b])
+    assert np.array_equal(clear_segments(world._obs(), xy, a, b, d_min, length), spec)

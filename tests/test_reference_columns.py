@@ -4,6 +4,10 @@ shipped world and on random ones, with ties, zero-cost edges, removed robots and
 
 from __future__ import annotations
 
+import copy
+import math
+import random
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,9 +15,10 @@ from toy_model import NAME as TOY
 from worlds import random_scenario
 
 from agent.core.types import CostParams, Metric
+from deploy.launch.memory.lockstep import run_memory
 from sim_world.generated_worlds import generated_scenario
-from sim_world.reference.columns.paper import plan_columns
-from sim_world.reference.paper import Reference, plan
+from sim_world.reference.columns.paper import compare_columns, plan_columns
+from sim_world.reference.paper import Reference, compare, plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World
 
@@ -93,3 +98,55 @@ def test_random_worlds(
 ) -> None:
     world = World(parse_scenario(random_scenario(seed, n, alpha, torque, metric, door_closed)))
     both(world, goal=goal % n)
+
+
+def _memory_result(world: World) -> dict:
+    return run_memory(world, world.scenario.mission).result(world)
+
+
+def _mutated(result: dict, seed: int) -> dict:
+    """result with a few robots wrong, or nearly wrong, in every field compare checks."""
+    rng = random.Random(seed)
+    out = copy.deepcopy(result)
+    robots = out["robots"]
+    for r in rng.sample(robots, min(len(robots), 12)):
+        field = rng.choice(["class", "theta", "cost", "hop", "neighbors"])
+        if field == "class":
+            r["class"] = rng.choice(["S", "SM", "U"])
+        elif field == "theta":
+            r["theta_d"] = None if r["theta_d"] is None and rng.random() < 0.5 else (
+                (r["theta_d"] or 0.0) + rng.choice([5e-4, 1e-3, 1.9e-3, 2e-3, 2.1e-3, 0.5, math.pi - 1e-3])
+            )  # fmt: skip
+        elif field == "cost":
+            r["cost"] = None if r["cost"] is None or rng.random() < 0.2 else (
+                r["cost"] * (1 + rng.choice([1e-7, 5e-7, 1e-6, 2e-6, 1e-3]))
+            )  # fmt: skip
+        elif field == "hop":
+            r["next_hop"] = rng.choice([None, -3, 10**6, *r["neighbors"]])
+        else:
+            r["neighbors"] = rng.sample(r["neighbors"], len(r["neighbors"]))[: rng.choice([None, -1])]
+    return out
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_the_columns_judge_every_shipped_world_as_compare_does(name: str) -> None:
+    world = World(paper(load_scenario(name)))
+    ref = plan_columns(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+    result = _memory_result(world)
+    assert compare_columns(result, ref) == compare(result, ref) == []
+    for seed in range(25):
+        wrong = _mutated(result, seed)
+        assert compare_columns(wrong, ref) == compare(wrong, ref)
+    fewer = copy.deepcopy(result)
+    fewer["robots"].pop()
+    assert compare_columns(fewer, ref) == compare(fewer, ref) != []
+
+
+def test_edge_costs_as_columns_read_as_the_dict() -> None:
+    world = World(parse_scenario(random_scenario(5, 50, 1.0, 0.5, "euclidean", door_closed=False)))
+    scn = world.scenario
+    spec, fast = plan(world, scn.obj, scn.cost, 0), plan_columns(world, scn.obj, scn.cost, 0)
+    assert dict(fast.edge_costs) == spec.edge_costs and len(fast.edge_costs) == len(spec.edge_costs)
+    u, v = next(iter(spec.edge_costs))
+    assert fast.edge_costs[(u, v)] == spec.edge_costs[(u, v)] and (u, u) not in fast.edge_costs
+    assert fast.edge_costs.get((-1, v)) is None and fast.edge_costs.get((u, 10**9)) is None

@@ -52,7 +52,7 @@ class RobotTruth:
 class Reference:
     robots: dict[int, RobotTruth]
     hop_depth: int  # deepest robot of the reference tree, in hops from the goal
-    edge_costs: dict[tuple[int, int], float]  # w(u, v) for every traversable directed edge
+    edge_costs: Mapping[tuple[int, int], float]  # w(u, v) for every traversable directed edge
 
     def argmin_ok(self, u: int, v: int | None, rel: float = 1e-6) -> bool:
         """True if v is one of u's optimal next hops (any of several equal ones will do)."""
@@ -126,24 +126,31 @@ def compare(
         problems.append(f"robot ids differ: run {sorted(set(got) ^ set(ref.robots))} not in both")
     for i, truth in ref.robots.items():
         r = got.get(i)
-        if r is None:
-            continue
-        if r["class"] != truth.cls.value:
-            problems.append(f"robot {i}: class {r['class']}, reference {truth.cls.value}")
-        if (r["theta_d"] is None) != (truth.theta_d is None) or (
-            truth.theta_d is not None and delta(r["theta_d"], truth.theta_d) > theta_tol
-        ):
-            problems.append(f"robot {i}: theta_d {r['theta_d']}, reference {truth.theta_d}")
-        if tuple(sorted(r["neighbors"])) != truth.neighbors:
-            problems.append(
-                f"robot {i}: neighbors {sorted(r['neighbors'])}, reference {list(truth.neighbors)}"
-            )
-        if (r["cost"] is None) != (truth.cost is None) or (
-            truth.cost is not None and not math.isclose(r["cost"], truth.cost, rel_tol=cost_rel, abs_tol=1e-9)
-        ):
-            problems.append(f"robot {i}: cost {r['cost']}, reference {truth.cost}")
-        elif not ref.argmin_ok(i, r["next_hop"]):
-            problems.append(f"robot {i}: next_hop {r['next_hop']} is not an optimal next hop")
+        if r is not None:
+            problems += robot_problems(r, truth, ref, theta_tol, cost_rel)
+    return problems
+
+
+def robot_problems(
+    r: Mapping[str, Any], truth: RobotTruth, ref: Reference, theta_tol: float, cost_rel: float
+) -> list[str]:
+    """How one robot of result.json differs from the reference (compare's, robot by robot)."""
+    i = truth.id
+    problems: list[str] = []
+    if r["class"] != truth.cls.value:
+        problems.append(f"robot {i}: class {r['class']}, reference {truth.cls.value}")
+    if (r["theta_d"] is None) != (truth.theta_d is None) or (
+        truth.theta_d is not None and delta(r["theta_d"], truth.theta_d) > theta_tol
+    ):
+        problems.append(f"robot {i}: theta_d {r['theta_d']}, reference {truth.theta_d}")
+    if tuple(sorted(r["neighbors"])) != truth.neighbors:
+        problems.append(f"robot {i}: neighbors {sorted(r['neighbors'])}, reference {list(truth.neighbors)}")
+    if (r["cost"] is None) != (truth.cost is None) or (
+        truth.cost is not None and not math.isclose(r["cost"], truth.cost, rel_tol=cost_rel, abs_tol=1e-9)
+    ):
+        problems.append(f"robot {i}: cost {r['cost']}, reference {truth.cost}")
+    elif not ref.argmin_ok(i, r["next_hop"]):
+        problems.append(f"robot {i}: next_hop {r['next_hop']} is not an optimal next hop")
     return problems
 
 
@@ -171,8 +178,10 @@ class PaperTruth:
     def problems(
         self, result: Mapping[str, Any], world: World, reference: Planned | None
     ) -> tuple[list[str], Reference]:
+        from sim_world.reference.columns.paper import compare_columns  # (see plan)
+
         ref = reference if isinstance(reference, Reference) else self.plan(world)
-        return compare(dict(result), ref), ref
+        return compare_columns(dict(result), ref), ref
 
 
 PAPER_TRUTH = PaperTruth()

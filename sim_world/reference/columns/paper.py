@@ -12,6 +12,8 @@ TIE_RELATIVE of the best. tests/test_reference_columns.py drives both on every s
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -23,7 +25,7 @@ from agent.core.paper.cost import ANGLE_NOISE, EdgeCost, edge_cost
 from agent.core.paper.model import edge_cost_of
 from agent.core.routes import TIE_RELATIVE
 from agent.core.types import CostParams, Metric, ObjectSpec, SafetyClass
-from sim_world.reference.paper import Reference, RobotTruth
+from sim_world.reference.paper import Reference, RobotTruth, compare, robot_problems
 from sim_world.world import World
 
 Floats = npt.NDArray[np.float64]
@@ -92,8 +94,90 @@ def plan_columns(world: World, obj: ObjectSpec, params: CostParams, goal: int) -
         )
         for k, i in enumerate(id_list)
     }
-    edge_costs = dict(zip(zip(ids[src].tolist(), ids[dst].tolist(), strict=True), w.tolist(), strict=True))
-    return Reference(robots, int(hops.max(initial=0)), edge_costs)
+    return Reference(robots, int(hops.max(initial=0)), EdgeCosts(ids[src], ids[dst], w))
+
+
+class EdgeCosts(Mapping[tuple[int, int], float]):
+    """Reference.edge_costs as columns (the links by u, then v): a dict of a million (u, v) tuples
+    takes longer to build and to read than the whole plan."""
+
+    def __init__(self, u: Ints, v: Ints, w: Floats) -> None:
+        self.u, self.v, self.w = u, v, w
+        self._stride = int(max(u.max(initial=-1), v.max(initial=-1))) + 1
+        self._keys = u * self._stride + v  # ascending: the links are sorted by u, then v
+
+    def find(self, u: Ints, v: Ints) -> tuple[Floats, Bools]:
+        """w(u[k], v[k]) for every k, and where that link is one (its w is 0.0 where it is not)."""
+        inside = (u >= 0) & (u < self._stride) & (v >= 0) & (v < self._stride)
+        key = np.where(inside, u * self._stride + v, -1)
+        at = np.minimum(np.searchsorted(self._keys, key), max(len(self._keys) - 1, 0))
+        found = inside & (self._keys[at] == key) if len(self._keys) else np.zeros(len(u), dtype=bool)
+        return np.where(found, self.w[at] if len(self._keys) else 0.0, 0.0), found
+
+    def __getitem__(self, link: tuple[int, int]) -> float:
+        w, found = self.find(np.array([link[0]], dtype=np.int64), np.array([link[1]], dtype=np.int64))
+        if not found[0]:
+            raise KeyError(link)
+        return float(w[0])
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        return zip(self.u.tolist(), self.v.tolist(), strict=True)
+
+    def __len__(self) -> int:
+        return len(self.u)
+
+
+def compare_columns(
+    result: dict[str, Any], ref: Reference, *, theta_tol: float = 2e-3, cost_rel: float = 1e-6
+) -> list[str]:
+    """sim_world/reference/paper.py compare(result, ref), the specification, which it asks only of
+    the robots that may differ: columns find the others, each of whose checks passes with half its
+    tolerance to spare (so no float of the columns' arithmetic can hide a problem)."""
+    got = {r["id"]: r for r in result["robots"]}
+    if set(got) != set(ref.robots) or not isinstance(ref.edge_costs, EdgeCosts):
+        return compare(result, ref, theta_tol=theta_tol, cost_rel=cost_rel)
+    ids = list(ref.robots)
+    rows = [got[i] for i in ids]
+    truths = list(ref.robots.values())
+    doubt = np.array(
+        [
+            r["class"] != t.cls.value
+            or (r["theta_d"] is None) != (t.theta_d is None)
+            or (r["cost"] is None) != (t.cost is None)
+            or tuple(r["neighbors"]) != t.neighbors
+            or (t.cost is None and r["next_hop"] is not None)  # argmin_ok takes any hop None
+            for r, t in zip(rows, truths, strict=True)
+        ],
+        dtype=bool,
+    )
+    theta = _column([r["theta_d"] for r in rows]), _column([t.theta_d for t in truths])
+    gap = np.abs(theta[0] - theta[1]) % math.pi
+    doubt |= np.isfinite(gap) & ~(np.minimum(gap, math.pi - gap) <= theta_tol / 2)
+    cost, truth_cost = _column([r["cost"] for r in rows]), _column([t.cost for t in truths])
+    doubt |= np.isfinite(cost) & ~(_close(cost, truth_cost, cost_rel) <= 0.5)
+    # the next hop: one of the reference's optimal ones (Reference.argmin_ok)
+    id_arr = np.array(ids, dtype=np.int64)
+    hop = np.array([-1 if r["next_hop"] is None else r["next_hop"] for r in rows], dtype=np.int64)
+    w, linked = ref.edge_costs.find(id_arr, hop)
+    at = np.minimum(np.searchsorted(id_arr, hop), len(ids) - 1)
+    known = linked & (id_arr[at] == hop)
+    hop_cost = np.where(known, truth_cost[at], np.nan)
+    judged = np.isfinite(truth_cost) & np.array([r["next_hop"] is not None for r in rows], dtype=bool)
+    doubt |= judged & ~(_close(w + hop_cost, truth_cost, 1e-6) <= 0.5)
+    problems: list[str] = []
+    for k in np.flatnonzero(doubt).tolist():
+        problems += robot_problems(rows[k], truths[k], ref, theta_tol, cost_rel)
+    return problems
+
+
+def _column(values: list[float | None]) -> Floats:
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+def _close(a: Floats, b: Floats, rel: float) -> Floats:
+    """|a - b| over math.isclose's bound (rel, abs 1e-9): <= 1 where isclose holds; NaN stays NaN."""
+    with np.errstate(invalid="ignore"):
+        return np.abs(a - b) / np.maximum(rel * np.maximum(np.abs(a), np.abs(b)), 1e-9)
 
 
 def _edge_costs(

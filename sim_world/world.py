@@ -35,6 +35,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import NeighborObs, SensorReading
+from sim_world.links import Links, clear_segments
 from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
@@ -65,20 +66,6 @@ class _Snapshot:
     neighbors: dict[int, tuple[int, ...]]
     nearest: dict[int, tuple[float, tuple[float, float]]]
     true_scans: dict[int, tuple[float, ...]]  # noise-free; empty without a scan
-
-
-@dataclass(frozen=True)
-class Links:
-    """The line-of-sight graph and the nearest obstacles of one version of the world, as columns: what
-    the readings are built from, for a reader of ground truth that needs no readings."""
-
-    version: int
-    ids: Ints  # the live robots, sorted
-    poses: Floats  # their rows x, y, heading
-    src: Ints  # every directed link by observer then neighbour, indices into ids
-    dst: Ints
-    d_min: Floats  # per robot
-    p_near: Floats  # per robot: x, y of its nearest point of O or the walls
 
 
 class _Obstacles:
@@ -357,7 +344,7 @@ class World:
         keep = length <= r
         a, b = a[keep], b[keep]
         d_min, p_near = self._nearest(xy)
-        clear = clear_segments(self._obs(), xy, a, b, d_min, length[keep])
+        clear = clear_segments(self._obs().blocked, xy, a, b, d_min, length[keep])
         a, b = a[clear], b[clear]
         # both directions of every link, sorted by observer then neighbour
         src = np.concatenate([a, b])
@@ -444,16 +431,6 @@ class World:
             return reading
         _true, noisy = self._scans(ids[k : k + 1], poses[k : k + 1], d_min)
         return self._with_scan(reading, tuple(noisy[0].tolist()))
-
-
-def clear_segments(obs: _Obstacles, xy: Floats, a: Ints, b: Ints, d_min: Floats, length: Floats) -> Bools:
-    """~obs.blocked(xy[a], xy[b]) (the rule), asking shapely only of the segments it could block: the
-    open discs of radius d_min about the two ends are free of O, and when the radii add up to more
-    than the length (with a margin far above the rounding of d_min) they cover the segment."""
-    out = np.ones(len(a), dtype=bool)
-    doubt = np.flatnonzero(d_min[a] + d_min[b] <= length * (1 + 1e-9) + 1e-9)
-    out[doubt] = ~obs.blocked(xy[a[doubt]], xy[b[doubt]])
-    return out
 
 
 def _relative(obs: Floats, nb: Floats) -> tuple[Floats, Floats, Floats]:

@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 from worlds import random_scenario
 
 from agent.core.types import NeighborObs, SensorReading
+from sim_world.links import clear_segments
 from sim_world.scenario import load_scenario, parse_scenario, shipped_scenarios
-from sim_world.world import World, clear_segments, wrap_angle
+from sim_world.world import World, wrap_angle
 
 PI = math.pi
 
@@ -368,7 +369,7 @@ def test_line_of_sight_asks_shapely_only_where_it_could_be_blocked_and_agrees(na
         xy, a, b, length = _pairs_in_range(world)
         d_min, _ = world._nearest(xy)
         spec = ~world._obs().blocked(xy[a], xy[b])
-        assert np.array_equal(clear_segments(world._obs(), xy, a, b, d_min, length), spec)
+        assert np.array_equal(clear_segments(world._obs().blocked, xy, a, b, d_min, length), spec)
 
 
 @settings(max_examples=30, deadline=None)
@@ -378,4 +379,4 @@ def test_line_of_sight_with_the_discs_is_the_rule_on_random_worlds(seed, n, door
     xy, a, b, length = _pairs_in_range(world)
     d_min, _ = world._nearest(xy)
     spec = ~world._obs().blocked(xy[a], xy[b])
-    assert np.array_equal(clear_segments(world._obs(), xy, a, b, d_min, length), spec)
+    assert np.array_equal(clear_segments(world._obs().blocked, xy, a, b, d_min, length), spec)

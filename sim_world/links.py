@@ -1,0 +1,41 @@
+"""The world's links as columns (World.links) and the line-of-sight test's fast path: what sim_world/
+world.py builds its readings from, apart, so that a reader of ground truth needs no readings."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+Floats = npt.NDArray[np.float64]
+Ints = npt.NDArray[np.int64]
+Bools = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class Links:
+    """The line-of-sight graph and the nearest obstacles of one version of the world, as columns: what
+    the readings are built from, for a reader of ground truth that needs no readings."""
+
+    version: int
+    ids: Ints  # the live robots, sorted
+    poses: Floats  # their rows x, y, heading
+    src: Ints  # every directed link by observer then neighbour, indices into ids
+    dst: Ints
+    d_min: Floats  # per robot
+    p_near: Floats  # per robot: x, y of its nearest point of O or the walls
+
+
+def clear_segments(
+    blocked: Callable[[Floats, Floats], Bools], xy: Floats, a: Ints, b: Ints, d_min: Floats, length: Floats
+) -> Bools:
+    """~blocked(xy[a], xy[b]) (the rule: whether a segment meets O), asking it only of the segments
+    O could block: the open discs of radius d_min about the two ends are free of O, and when the radii
+    add up to more than the length (with a margin far above the rounding of d_min) they cover the
+    segment."""
+    out = np.ones(len(a), dtype=bool)
+    doubt = np.flatnonzero(d_min[a] + d_min[b] <= length * (1 + 1e-9) + 1e-9)
+    out[doubt] = ~blocked(xy[a[doubt]], xy[b[doubt]])
+    return out

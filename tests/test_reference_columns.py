@@ -92,11 +92,22 @@ def test_a_generated_world_of_2000_robots() -> None:
     metric=st.sampled_from(["euclidean", "hops"]),
     door_closed=st.booleans(),
     goal=st.integers(0, 79),
+    nearest=st.sampled_from([None, 1, 3, 6]),
 )
 def test_random_worlds(
-    seed: int, n: int, alpha: float, torque: float, metric: str, door_closed: bool, goal: int
+    seed: int,
+    n: int,
+    alpha: float,
+    torque: float,
+    metric: str,
+    door_closed: bool,
+    goal: int,
+    nearest: int | None,
 ) -> None:
-    world = World(parse_scenario(random_scenario(seed, n, alpha, torque, metric, door_closed)))
+    data = random_scenario(seed, n, alpha, torque, metric, door_closed)
+    if nearest is not None:  # each robot senses only its nearest few (sensing.max_neighbours)
+        data["sensing"] = {"max_neighbours": nearest}
+    world = World(parse_scenario(data))
     both(world, goal=goal % n)
 
 

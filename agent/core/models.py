@@ -51,6 +51,7 @@ class Node(Protocol):
 
     id: int
     seq: int
+    refuted: int  # the offers of its last step refused because its reading refuted their class
 
     def step(self, round_no: int, reading: SensorReading, inbox: Mapping[int, Any]) -> tuple[Any, Any]:
         """(the robot's report, its message) for round round_no from its reading and inbox."""
@@ -149,13 +150,19 @@ class PlanModel(Protocol):
         ...
 
     @property
-    def parts(self) -> Parts: ...
-
-    def node(self, rid: int, mission: Mission, rule: Rule = Rule.FEASIBLE) -> Node:
-        """The planner of robot rid alone (the specification)."""
+    def damped_next_hop(self) -> bool:
+        """Does its node keep a next hop for the mission's next_hop_every rounds (reading note 11)? A
+        model that takes its best route every round refuses a mission that asks for more than 1."""
         ...
 
-    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule = Rule.FEASIBLE) -> Any:
+    @property
+    def parts(self) -> Parts: ...
+
+    def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> Node:
+        """The planner of robot rid alone (the specification); `rule` None: the mission's."""
+        ...
+
+    def batch(self, ids: Iterable[int], mission: Mission, rule: Rule | None = None) -> Any:
         """The planner of many robots as columns, computing what node() computes for each."""
         ...
 

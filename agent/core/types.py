@@ -11,9 +11,11 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import NamedTuple
 
+from agent.core.routes import Rule
+
 
 class SafetyClass(str, Enum):
-    """Configuration-space class of a robot's location (paper 3.1, reading note 1)."""
+    """Configuration-space class of a robot's location (paper 3.1, docs/reading-notes.md note 1)."""
 
     S = "S"  # the object rotates freely
     SM = "SM"  # the object fits only in limited orientations
@@ -54,11 +56,17 @@ class CostParams:
 
 @dataclass(frozen=True)
 class Mission:
-    """What every robot is told before it starts: the object, the cost model and which robot is the goal."""
+    """What every robot is told before it starts: the object, the cost model, which robot is the goal,
+    and the Bellman-Ford rule its node follows (the feasibility condition, or the paper's plain rule:
+    docs/reading-notes.md, note 13)."""
 
     obj: ObjectSpec
     cost: CostParams
     goal: int
+    rule: Rule = Rule.FEASIBLE
+    # a robot keeps its next hop at least this many rounds while it still offers a feasible route (the
+    # paper's "every three rounds": reading note 11); 1: it takes the best every round
+    next_hop_every: int = 1
 
 
 @dataclass(frozen=True)

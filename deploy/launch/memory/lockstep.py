@@ -24,7 +24,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 
 import numpy as np
 
-from agent.core.columns import Bools, Ints
+from agent.core.columns import Bools, Hosted, Ints
 from agent.core.models import model_of, model_part, rogue_refusal
 from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
@@ -38,7 +38,6 @@ from sim_world.world import World
 
 R = TypeVar("R")  # a report of the runner's cost model
 PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids are below 2**32
-STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")  # what of a batch core outlives a round
 
 
 @dataclass
@@ -135,14 +134,15 @@ def relaid(cols: C, heard: Bools, at: Ints, found: Bools, blank: C) -> tuple[C, 
     return blank, (found & heard[at]) if len(heard) else found
 
 
-def state_of(core: object) -> list[np.ndarray]:
-    """A copy of the batch core's state that outlives a round (seq and feasibility distances)."""
-    return [getattr(core, name).copy() for name in STATE]
+def state_of(core: Hosted) -> list[np.ndarray]:
+    """A copy of the batch core's state that outlives a round (seq, feasibility distances, the next
+    hop kept: its `state_names`)."""
+    return [getattr(core, name).copy() for name in core.state_names]
 
 
-def same_state(before: list[np.ndarray], core: object) -> bool:
+def same_state(before: list[np.ndarray], core: Hosted) -> bool:
     """Is the core's state still `before` (state_of)?"""
-    return all(np.array_equal(a, getattr(core, name)) for a, name in zip(before, STATE, strict=True))
+    return all(np.array_equal(a, getattr(core, n)) for a, n in zip(before, core.state_names, strict=True))
 
 
 class LockStep(ABC, Generic[R]):
@@ -342,9 +342,10 @@ def run_memory(
     mission: Mission,
     *,
     events: tuple[Event, ...] = (),
-    rule: Rule = Rule.FEASIBLE,
+    rule: Rule | None = None,
     max_rounds: int | None = None,
     on_round: Callable[[RoundStats], None] | None = None,
+    watch: Callable[[LockStep[Any], RoundStats], None] | None = None,
 ) -> Outcome:
     """Plan until settled; then fire each event (when settled, or at its "round") and settle again.
     The mission's cost model gives the runner (its `lockstep` part: paper.py MemorySwarm for the
@@ -354,8 +355,24 @@ def run_memory(
     if refusal is not None:
         raise ValueError(refusal)
     t0 = time.perf_counter()
-    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(world, mission, rule, events=events)
+    swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(
+        world, mission, rule or mission.rule, events=events
+    )
     ready_s = time.perf_counter() - t0
-    done = outcome(swarm, t0, drive(swarm, events, max_rounds, on_round), swarm.refused)
+    # `watch` sees the swarm after every round stepped: an observer (deploy/ros/mcap.py records it),
+    # whose time is not the planning's, so not in wall_s
+    each = on_round
+    watched = [0.0]  # [s]
+    if watch is not None:
+
+        def each(stats: RoundStats) -> None:
+            if on_round is not None:
+                on_round(stats)
+            t = time.perf_counter()
+            watch(swarm, stats)
+            watched[0] += time.perf_counter() - t
+
+    done = outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused)
+    done.wall_s -= watched[0]
     done.ready_s = ready_s
     return swarm.judged(done)

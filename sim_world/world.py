@@ -35,6 +35,7 @@ from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import NeighborObs, SensorReading
+from sim_world.links import Links, clear_segments
 from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
@@ -155,6 +156,7 @@ class World:
         self.version = 0  # bumped on every change; caches compare against it
         self._obstacles: _Obstacles | None = None  # rebuilt lazily after a door change
         self._snapshot: _Snapshot | None = None
+        self._links: Links | None = None
 
     # --- state ------------------------------------------------------------------------------------------
 
@@ -319,7 +321,14 @@ class World:
             self._snapshot = self._compute_all()
         return self._snapshot
 
-    def _compute_all(self) -> _Snapshot:
+    def links(self) -> Links:
+        """The world's links and nearest obstacles as columns (the rules of sense()). Cached until the
+        world changes."""
+        if self._links is None or self._links.version != self.version:
+            self._links = self._compute_links()
+        return self._links
+
+    def _compute_links(self) -> Links:
         ids, poses = self._arrays()
         xy = poses[:, :2]
         r = self.comm_range
@@ -331,18 +340,25 @@ class World:
         a, b = pairs[:, 0], pairs[:, 1]
         swap = a > b  # keep lo -> hi so every segment is built the same way (index order = id order)
         a, b = np.where(swap, b, a), np.where(swap, a, b)
-        keep = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1]) <= r
+        length = np.hypot(xy[b, 0] - xy[a, 0], xy[b, 1] - xy[a, 1])
+        keep = length <= r
         a, b = a[keep], b[keep]
-        clear = ~self._obs().blocked(xy[a], xy[b])
+        d_min, p_near = self._nearest(xy)
+        clear = clear_segments(self._obs().blocked, xy, a, b, d_min, length[keep])
         a, b = a[clear], b[clear]
         # both directions of every link, sorted by observer then neighbour
         src = np.concatenate([a, b])
         dst = np.concatenate([b, a])
         src, dst = self._nearest_few(poses, src, dst)
         order = np.lexsort((dst, src))
-        src, dst = src[order], dst[order]
+        return Links(self.version, ids, poses, src[order], dst[order], d_min, p_near)
+
+    def _compute_all(self) -> _Snapshot:
+        links = self.links()
+        ids, poses, src, dst, d_min, p_near = (
+            links.ids, links.poses, links.src, links.dst, links.d_min, links.p_near
+        )  # fmt: skip
         rng, bearing, rel = _relative(poses[src], poses[dst])
-        d_min, p_near = self._nearest(xy)
         ob_bearing = _obstacle_bearing(poses, d_min, p_near)
 
         id_list = ids.tolist()

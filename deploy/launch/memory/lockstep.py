@@ -55,6 +55,7 @@ class Outcome:
     messages: int  # deliveries: one per neighbour per broadcast
     bytes_sent: int
     wall_s: float
+    ready_s: float = 0.0  # [s] of wall_s: building the swarm before its first round
     trace: list[RoundStats] = field(default_factory=list)
     events: list[dict[str, Any]] = field(
         default_factory=list
@@ -357,6 +358,7 @@ def run_memory(
     swarm: LockStep[Any] = model_part(model, lambda p: p.lockstep)(
         world, mission, rule or mission.rule, events=events
     )
+    ready_s = time.perf_counter() - t0
     # `watch` sees the swarm after every round stepped: an observer (deploy/ros/mcap.py records it),
     # whose time is not the planning's, so not in wall_s
     each = on_round
@@ -372,4 +374,5 @@ def run_memory(
 
     done = outcome(swarm, t0, drive(swarm, events, max_rounds, each), swarm.refused)
     done.wall_s -= watched[0]
+    done.ready_s = ready_s
     return swarm.judged(done)

@@ -80,6 +80,14 @@ class Sensors(Protocol):
     def close(self) -> None: ...
 
 
+def sensor_refusals(sensors: object) -> Mapping[str, int]:
+    """What a sensors binding refused of its input, by reason, for the robots' reports (bad_reasons):
+    a binding that reads a source it cannot trust (agent/zenoh/ros_sensors.py: a ROS 2 driver's
+    samples) has a refused() method; the others refuse nothing a robot should count."""
+    refused = getattr(sensors, "refused", None)
+    return refused() if callable(refused) else {}
+
+
 class BulkSensors(Protocol):
     """The readings of all the robots one packed process hosts, from one source (agent/run/packed/loop.py)."""
 

@@ -84,6 +84,7 @@ def test_arrows_point_down(layer, banned):
         "agent.zenoh.transport",
         "agent.zenoh.batches",
         "agent.zenoh.world_sensors",
+        "agent.zenoh.ros_sensors",
         "agent.run.memnet",
     ],
 )
@@ -98,6 +99,7 @@ def test_within_agent_only_the_zenoh_bindings_and_the_process_know_the_hub():
         "agent.zenoh.transport",
         "agent.zenoh.batches",
         "agent.zenoh.world_sensors",
+        "agent.zenoh.ros_sensors",
         "agent.run.process",
     }
 

@@ -17,10 +17,10 @@ from processes import wait_until
 from rosbags.rosbag2.storage_mcap import McapReader
 from rosbags.typesys import Stores, get_typestore
 
+from agent.ros import keys
 from agent.zenoh.config import make_config
 from deploy.cli import main as cli_main
 from deploy.launch.supervisor import free_port
-from deploy.ros import keys
 from deploy.ros import messages as rm
 
 

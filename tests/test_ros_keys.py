@@ -1,11 +1,11 @@
-"""deploy/ros/keys.py against rmw_zenoh's own strings: keys, type hashes, QoS text, tokens, attachments."""
+"""agent/ros/keys.py against rmw_zenoh's own strings: keys, type hashes, QoS text, tokens, attachments."""
 
 from __future__ import annotations
 
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from deploy.ros import keys
+from agent.ros import keys
 
 # rmw_zenoh's example of a data key: /chatter, std_msgs/msg/String, domain 0. rosbags computes the
 # same hash from the definition, independently of rmw_zenoh.

@@ -24,7 +24,7 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
-from agent.interfaces import Checked, Sensors, Transport
+from agent.interfaces import Checked, Sensors, Transport, sensor_refusals
 from agent.protocol.messages import QUIET_ROUNDS
 from agent.protocol.reports import NODE_PART, ChangeRound, Stats, encode_report
 from agent.run.loss import MessageLoss
@@ -421,6 +421,10 @@ class Agent:
         if process_refused:  # this robot reports its process's refusals too
             bad = Counter(bad) if bad is self.bad else bad
             bad.update(process_refused)
+        sensed_refused = sensor_refusals(self.sensors)
+        if sensed_refused:
+            bad = Counter(bad) if bad is self.bad else bad
+            bad.update(sensed_refused)
         durations = self._durations_sorted
         # tuple.__new__: Stats(...) without its Python-level __new__, a large part of this otherwise, and
         # no round() to 3 digits (the monitor rounds the one median it prints); Counter.get() because a

@@ -1,7 +1,7 @@
 """An agent process: one or more robots, one asyncio event loop, one Zenoh session (or one per robot).
 
     python -m agent.run.process --ids 0-49 --connect tcp/127.0.0.1:7447 [--period S] [--timeout S]
-        [--roster FILE --sign-key FILE]
+        [--roster FILE --sign-key FILE] [--sensors ros --ros-connect ENDPOINT --scan TOPIC ...]
 
 (`swarmpath agent --id I` runs this with one id.) The process asks the world service for the mission
 and each robot's first reading, prints one line `ready <n>` on stdout once every robot's neighbours
@@ -39,8 +39,10 @@ from agent.protocol.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.protocol.messages import MessageError, decode_mission, unpack_map
 from agent.run.agent import Agent, AgentConfig, UnfitMission
 from agent.run.replay import ReplaySensors, SensorLog, load_sensor_log
+from agent.signing.args import add_signing_args, signing_from_args
 from agent.zenoh.config import add_zenoh_args, config_from_args
 from agent.zenoh.hub import Hub
+from agent.zenoh.ros_sensors import BulkRosSensors, RosSensors, RosTopics, add_ros_sensor_args, ros_from_args
 from agent.zenoh.statebus import StateBus
 from agent.zenoh.transport import ZenohTransport
 from agent.zenoh.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
@@ -207,28 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_signing_args(p)
     add_zenoh_args(p)
+    add_ros_sensor_args(p)
     return p
-
-
-def add_signing_args(parser: argparse.ArgumentParser) -> None:
-    """Signed mode (docs/security.md, "Signed routing state"): on iff both are given."""
-    parser.add_argument("--roster", metavar="FILE", help="the swarm's public signing roster (roster.json)")
-    parser.add_argument(
-        "--sign-key", metavar="FILE", help="this process's private signing key (<cn>.sign, mode 0600)"
-    )
-
-
-def signing_from_args(args: argparse.Namespace, ids: list[int]) -> Signing | None:
-    """The process's signing material, None for the unsigned wire; ValueError if only half given, or
-    the key does not sign for these robots."""
-    roster, key = getattr(args, "roster", None), getattr(args, "sign_key", None)
-    if roster is None and key is None:
-        return None
-    if roster is None or key is None:
-        raise ValueError("signed mode needs both --roster and --sign-key")
-    from agent.signing.signers import Signing
-
-    return Signing.load(roster, key, ids)
 
 
 async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
@@ -300,6 +282,7 @@ class _EachAlone:
         replay: SensorLog | None,
         signing: Signing | None,
         make_agent: Callable[..., Agent] = Agent,
+        ros: tuple[Hub, RosTopics] | None = None,
     ) -> None:
         share = [ids[k :: len(hubs)] for k in range(len(hubs))]  # the robots of each session
         model = mission.cost.model
@@ -310,7 +293,11 @@ class _EachAlone:
         for k, rid in enumerate(ids):
             bus = self.buses[k % len(hubs)]
             sensors: Sensors = (
-                ReplaySensors(replay, rid) if replay else WorldServiceSensors(bus.hub, keys, rid, **waits)
+                ReplaySensors(replay, rid)
+                if replay
+                else RosSensors(ros[0], ros[1], rid, **waits)
+                if ros
+                else WorldServiceSensors(bus.hub, keys, rid, **waits)
             )
             signer = None if signing is None else signing.lone(rid, mission.goal, kind)
             transport = ZenohTransport(bus, rid)
@@ -358,6 +345,7 @@ class _Packed:
         config: AgentConfig,
         waits: dict[str, float],
         signing: Signing | None,
+        ros: tuple[Hub, RosTopics] | None = None,
     ) -> None:
         # Imported here: numpy comes with it, which a one-robot process (hundreds of them start at once)
         # has no use for.
@@ -367,7 +355,9 @@ class _Packed:
 
         net = ZenohBatchTransport(hub, keys, id_spans(ids))
         signer = None if signing is None else batch_signer(signing, mission.goal)
-        sensors = BulkWorldSensors(hub, keys, ids, **waits)
+        sensors = (
+            BulkRosSensors(ros[0], ros[1], ids, **waits) if ros else BulkWorldSensors(hub, keys, ids, **waits)
+        )
         self.agents = packed_kind(mission)(ids, mission, net, sensors, config, signer=signer)
 
     def start(self) -> None:
@@ -398,6 +388,7 @@ async def run_host(
     ready_timeout: float | None = None,
     signing: Signing | None = None,
     make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/run/liar.py) makes its own
+    ros: tuple[RosTopics, zenoh.Config] | None = None,  # sensing from ROS 2 topics, on their own session
 ) -> int:
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
@@ -407,13 +398,17 @@ async def run_host(
         hubs = [Hub(stack.enter_context(zenoh.open(conf)), loop) for _ in range(n_sessions)]
         for hub in hubs:
             stack.callback(hub.close)
-        # sensing from a recorded log instead of the world (agent/run/replay.py)
+        # sensing from a recorded log instead of the world (agent/run/replay.py), or from ROS 2
         replay = None if sensors_log is None else load_sensor_log(sensors_log)
+        ros_side = None
+        if ros is not None:
+            ros_side = (Hub(stack.enter_context(zenoh.open(ros[1])), loop), ros[0])
+            stack.callback(ros_side[0].close)
         mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
         if len(ids) > 1 and n_sessions == 1 and replay is None:
-            swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits, signing)
+            swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits, signing, ros_side)
         else:
-            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay, signing, make_agent)
+            swarm = _EachAlone(ids, mission, hubs, keys, config, waits, replay, signing, make_agent, ros_side)
         stack.callback(swarm.close)
 
         def on_start(payload: bytes) -> None:
@@ -460,6 +455,7 @@ def run_agents_from_args(
         return 2
     try:
         signing = signing_from_args(args, ids)
+        ros = ros_from_args(args, ids)
     except ValueError as exc:
         print(f"agent: {exc}", file=sys.stderr)
         return 2
@@ -479,6 +475,7 @@ def run_agents_from_args(
                 ready_timeout=getattr(args, "ready_timeout", None),
                 signing=signing,
                 make_agent=make_agent,
+                ros=ros,
             )
         )
     except* (TimeoutError, UnfitMission) as group:

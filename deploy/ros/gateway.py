@@ -3,7 +3,7 @@
 SOURCE is a recording (`run --mcap`, `export`) or a finished run's folder (read as `export` reads it,
 stamped from now). The gateway is one ROS 2 node to the graph (a node token, one publisher token per
 topic: `ros2 node list` and `ros2 topic list` show them) and puts every message's CDR on its topic's
-data key with the 33-byte attachment (deploy/ros/keys.py), paced at the recording's log times
+data key with the 33-byte attachment (agent/ros/keys.py), paced at the recording's log times
 (--speed). So RViz, `ros2 topic echo` or any node on rmw_zenoh_cpp connected to the same Zenoh router
 (rmw_zenohd, tcp/127.0.0.1:7447 by default) sees the run as if a ROS 2 node published it.
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from deploy.ros import keys
+from agent.ros import keys
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's port
 

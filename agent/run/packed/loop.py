@@ -30,7 +30,7 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
 from agent.core.wire import is_state_batch
-from agent.interfaces import BatchTransport, BulkSensors, Run
+from agent.interfaces import BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
@@ -423,11 +423,11 @@ class Packed(Generic[N, C, R]):
 
     def statistics(self) -> Stats:
         s, c = self.sync.counters, self.counters
+        bad = self.bad + Counter(self.net.refused) + Counter(sensor_refusals(self.sensors))
         return Stats(
-            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"],
-            sum(self.bad.values()) + sum(self.net.refused.values()),
+            c["sent"], c["repeats"], c["lost"], c["received"], c["bytes_received"], sum(bad.values()),
             s["duplicate"], s["stale"], s["dropped_timeout"], s["dropped_liveliness"], s["rejoined"],
-            s["jumps"], None, dict(self.bad + Counter(self.net.refused)) or None,
+            s["jumps"], None, dict(bad) or None,
         )  # fmt: skip
 
     def close(self) -> None:

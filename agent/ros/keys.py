@@ -16,7 +16,8 @@ no empty chunk): the root namespace "/" and the empty enclave are both "%", topi
 `<reliability>:<durability>:<history>,<depth>:<deadline s>,<ns>:<lifespan s>,<ns>:<liveliness>,<lease
 s>,<ns>` with reliability 2 for best effort, durability 1 for transient local.
 
-Pure: no Zenoh, no rosbags; tests/test_ros_keys.py holds rmw_zenoh's own strings against it.
+Pure: no Zenoh, no rosbags. It sits in agent/ because the ROS 2 sensors binding (agent/zenoh/ros_sensors.py)
+subscribes by the same contract the gateway (deploy/ros/gateway.py) publishes by; tests/test_ros_keys.py holds rmw_zenoh's own strings against it.
 """
 
 from __future__ import annotations
@@ -86,6 +87,10 @@ class Node:
     def publisher_token(self, eid: int, topic: str, msgtype: str, type_hash: str, qos: Qos = Qos()) -> str:
         """A publisher's liveliness token (MP): `ros2 topic list` and subscribers' matching see it."""
         return f"{self._prefix(eid, 'MP')}/{mangle(topic)}/{dds_type(msgtype)}/{type_hash}/{qos.text()}"
+
+    def subscriber_token(self, eid: int, topic: str, msgtype: str, type_hash: str, qos: Qos = Qos()) -> str:
+        """A subscription's liveliness token (MS): `ros2 topic info` counts it."""
+        return f"{self._prefix(eid, 'MS')}/{mangle(topic)}/{dds_type(msgtype)}/{type_hash}/{qos.text()}"
 
 
 class Attachments:

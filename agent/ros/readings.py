@@ -1,0 +1,145 @@
+"""From a robot's ROS 2 topics to its SensorReading, pure (docs/ros2.md, "A robot's sensors from ROS 2").
+
+    /robot_<id>/scan            sensor_msgs/msg/LaserScan, frame robot_<id>: the obstacle distance
+                                and bearing (its nearest beam) and, a full circle from angle 0, the
+                                range scan
+    /robot_<id>/neighbour_ids   std_msgs/msg/UInt32MultiArray: the neighbours' ids, in the order of
+                                the poses of the next PoseArray
+    /robot_<id>/neighbours      geometry_msgs/msg/PoseArray, frame robot_<id>: one pose a neighbour,
+                                in the robot's own frame (range, bearing; the yaw its relative heading)
+
+A driver publishes the ids before the poses they name; the poses make the reading, with the latest
+ids and scan. Every sample must carry rmw_zenoh's attachment. Whatever is refused is counted by
+reason, never raised: a robot keeps its last good reading.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+from agent.core.types import NeighborObs, SensorReading
+from agent.ros import cdr, keys
+
+FULL_CIRCLE_TOLERANCE = 1e-5  # [rad] B * angle_increment against 2 pi: the beams are float32
+
+# the reasons a sample is refused, as they show in a report's bad_reasons and result.json
+ATTACHMENT = "ros_attachment"  # none, or not rmw_zenoh's 33 bytes
+CDR = "ros_cdr"  # truncated, or not a CDR message of the topic's type
+FRAME = "ros_frame"  # a header frame that is not the robot's
+SCAN_RANGES = "ros_scan_ranges"  # no beams, or a beam NaN, infinite or negative; range_max not > 0
+SCAN_ANGLES = "ros_scan_angles"  # angle_increment 0 or not finite; angle_min not finite
+NEIGHBOURS = "ros_neighbours"  # a pose not finite, at the robot itself, or a zero quaternion
+NEIGHBOUR_IDS = "ros_neighbour_ids"  # no ids yet, not one per pose, repeated, or the robot's own id
+
+
+def _angle(a: float) -> float:
+    """In (-pi, pi], as the world service's bearings are."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+class RobotTopics:
+    """One robot's readings as its topics make them, and what it refused, by reason."""
+
+    def __init__(self, rid: int, frame: str, *, scan_noise: float = 0.0) -> None:
+        self.rid = rid
+        self.frame = frame
+        self.scan_noise = scan_noise  # [m] sigma: a LaserScan does not say it; the robot's driver does
+        self.refused: Counter[str] = Counter()
+        self.reading: SensorReading | None = None
+        self.version = 0  # readings that differed from the one before
+        self._obstacle: tuple[float, float, tuple[float, ...], float] | None = None
+        self._ids: tuple[int, ...] | None = None
+        self._neighbours: tuple[NeighborObs, ...] | None = None
+
+    def scan(self, payload: bytes, attachment: bytes | None) -> bool:
+        """A LaserScan sample; True if the reading changed."""
+        if not self._attached(attachment):
+            return False
+        try:
+            msg = cdr.laser_scan(payload)
+        except cdr.CdrError:
+            self.refused[CDR] += 1
+            return False
+        if msg.frame_id != self.frame:
+            self.refused[FRAME] += 1
+            return False
+        inc, a0, beams = msg.angle_increment, msg.angle_min, msg.ranges
+        if inc == 0.0 or not math.isfinite(inc) or not math.isfinite(a0):
+            self.refused[SCAN_ANGLES] += 1
+            return False
+        if not beams or not all(math.isfinite(b) and b >= 0.0 for b in beams):
+            self.refused[SCAN_RANGES] += 1
+            return False
+        if not (math.isfinite(msg.range_max) and msg.range_max > 0.0):
+            self.refused[SCAN_RANGES] += 1
+            return False
+        d_min = min(beams)
+        k = beams.index(d_min)  # the first nearest beam: a tie goes to the lower index
+        full = a0 == 0.0 and abs(len(beams) * inc - 2.0 * math.pi) <= FULL_CIRCLE_TOLERANCE
+        self._obstacle = (d_min, _angle(a0 + k * inc), beams if full else (), msg.range_max if full else 0.0)
+        return self._make()
+
+    def neighbour_ids(self, payload: bytes, attachment: bytes | None) -> bool:
+        """The ids of the next PoseArray; they change no reading by themselves."""
+        if not self._attached(attachment):
+            return False
+        try:
+            ids = cdr.uint32_array(payload)
+        except cdr.CdrError:
+            self.refused[CDR] += 1
+            return False
+        if len(set(ids)) != len(ids) or self.rid in ids:
+            self.refused[NEIGHBOUR_IDS] += 1
+            return False
+        self._ids = ids
+        return False
+
+    def neighbours(self, payload: bytes, attachment: bytes | None) -> bool:
+        """A PoseArray sample; True if the reading changed."""
+        if not self._attached(attachment):
+            return False
+        try:
+            msg = cdr.pose_array(payload)
+        except cdr.CdrError:
+            self.refused[CDR] += 1
+            return False
+        if msg.frame_id != self.frame:
+            self.refused[FRAME] += 1
+            return False
+        if self._ids is None or len(self._ids) != len(msg.poses):
+            self.refused[NEIGHBOUR_IDS] += 1
+            return False
+        seen = []
+        for nid, (x, y, _z, qx, qy, qz, qw) in zip(self._ids, msg.poses, strict=True):
+            rng = math.hypot(x, y)
+            norm = qx * qx + qy * qy + qz * qz + qw * qw
+            if not (math.isfinite(rng) and rng > 0.0 and math.isfinite(norm) and norm > 0.0):
+                self.refused[NEIGHBOURS] += 1
+                return False
+            # the yaw of a quaternion of any norm (a driver need not normalise it)
+            yaw = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
+            seen.append(NeighborObs(nid, rng, math.atan2(y, x), yaw))
+        self._neighbours = tuple(seen)
+        return self._make()
+
+    def _attached(self, attachment: bytes | None) -> bool:
+        try:
+            keys.parse_attachment(attachment if attachment is not None else b"")
+        except ValueError:
+            self.refused[ATTACHMENT] += 1
+            return False
+        return True
+
+    def _make(self) -> bool:
+        if self._obstacle is None or self._neighbours is None:
+            return False
+        d_min, bearing, beams, reach = self._obstacle
+        reading = SensorReading(
+            self._neighbours, d_min, bearing, beams, reach, self.scan_noise if beams else 0.0
+        )
+        if reading == self.reading:
+            return False  # a driver republishes at its rate: only a change is news
+        self.reading = reading
+        self.version += 1
+        return True

@@ -23,6 +23,7 @@ import shapely
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
+from agent.ros import readings as rd
 from sim_world.world import World
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
@@ -102,6 +103,36 @@ def cast_scans(world: World) -> dict[int, tuple[float, float, np.ndarray]]:
         beams = np.maximum(beams, r.obstacle_range)  # nothing is nearer than the nearest point
         beams[0] = r.obstacle_range
         out[rid] = (r.obstacle_range, a0, beams)
+    return out
+
+
+def bad_samples(att: bytes, frame: str = "robot_5") -> list[tuple[str, str, bytes, bytes | None]]:
+    """(reason, kind, payload, attachment) of every kind of bad input the binding must refuse."""
+    good_scan = cdr(scan(frame, 0.0, [1.0, 2.0]), SCAN)
+    out = [
+        (rd.SCAN_RANGES, "scan", cdr(scan(frame, 0.0, [1.0, math.nan]), SCAN), att),
+        (rd.SCAN_RANGES, "scan", cdr(scan(frame, 0.0, [math.inf, 1.0]), SCAN), att),
+        (rd.SCAN_RANGES, "scan", cdr(scan(frame, 0.0, [-0.5, 1.0]), SCAN), att),
+        (rd.SCAN_RANGES, "scan", cdr(scan(frame, 0.0, [], increment=1.0), SCAN), att),
+        (
+            rd.SCAN_ANGLES,
+            "scan",
+            cdr(scan(frame, 0.0, [1.0, 2.0], increment=0.0), SCAN),
+            att,
+        ),
+        (rd.SCAN_ANGLES, "scan", cdr(scan(frame, math.nan, [1.0, 2.0]), SCAN), att),
+        (rd.FRAME, "scan", cdr(scan("map", 0.0, [1.0, 2.0]), SCAN), att),
+        (rd.FRAME, "neighbours", cdr(poses("robot_6", []), POSES), att),
+        (rd.ATTACHMENT, "scan", good_scan, None),
+        (rd.ATTACHMENT, "scan", good_scan, att[:-1]),
+        (rd.CDR, "scan", b"\x07\x07\x00\x00" + good_scan[4:], att),
+        (rd.CDR, "neighbours", b"", att),
+        (rd.CDR, "neighbour_ids", b"\x00\x01\x00\x00\xff\xff\xff\xff", att),
+        (rd.NEIGHBOUR_IDS, "neighbour_ids", cdr(ids([5]), IDS), att),  # its own id
+        (rd.NEIGHBOUR_IDS, "neighbour_ids", cdr(ids([2, 2]), IDS), att),
+    ]
+    # cut anywhere, a LaserScan is refused (the intensities' count is its last field)
+    out += [(rd.CDR, "scan", good_scan[:n], att) for n in range(len(good_scan))]
     return out
 
 

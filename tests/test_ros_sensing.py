@@ -109,41 +109,11 @@ def test_a_full_circle_from_angle_zero_is_the_range_scan():
     assert not book.neighbours(drv.cdr(drv.poses("robot_1", []), drv.POSES), ATT) and book.version == v  # fmt: skip
 
 
-def _bad_samples(frame: str = "robot_5") -> list[tuple[str, str, bytes, bytes | None]]:
-    """(reason, kind, payload, attachment) of every kind of bad input the binding must refuse."""
-    good_scan = drv.cdr(drv.scan(frame, 0.0, [1.0, 2.0]), drv.SCAN)
-    out = [
-        (readings.SCAN_RANGES, "scan", drv.cdr(drv.scan(frame, 0.0, [1.0, math.nan]), drv.SCAN), ATT),
-        (readings.SCAN_RANGES, "scan", drv.cdr(drv.scan(frame, 0.0, [math.inf, 1.0]), drv.SCAN), ATT),
-        (readings.SCAN_RANGES, "scan", drv.cdr(drv.scan(frame, 0.0, [-0.5, 1.0]), drv.SCAN), ATT),
-        (readings.SCAN_RANGES, "scan", drv.cdr(drv.scan(frame, 0.0, [], increment=1.0), drv.SCAN), ATT),
-        (
-            readings.SCAN_ANGLES,
-            "scan",
-            drv.cdr(drv.scan(frame, 0.0, [1.0, 2.0], increment=0.0), drv.SCAN),
-            ATT,
-        ),
-        (readings.SCAN_ANGLES, "scan", drv.cdr(drv.scan(frame, math.nan, [1.0, 2.0]), drv.SCAN), ATT),
-        (readings.FRAME, "scan", drv.cdr(drv.scan("map", 0.0, [1.0, 2.0]), drv.SCAN), ATT),
-        (readings.FRAME, "neighbours", drv.cdr(drv.poses("robot_6", []), drv.POSES), ATT),
-        (readings.ATTACHMENT, "scan", good_scan, None),
-        (readings.ATTACHMENT, "scan", good_scan, ATT[:-1]),
-        (readings.CDR, "scan", b"\x07\x07\x00\x00" + good_scan[4:], ATT),
-        (readings.CDR, "neighbours", b"", ATT),
-        (readings.CDR, "neighbour_ids", b"\x00\x01\x00\x00\xff\xff\xff\xff", ATT),
-        (readings.NEIGHBOUR_IDS, "neighbour_ids", drv.cdr(drv.ids([5]), drv.IDS), ATT),  # its own id
-        (readings.NEIGHBOUR_IDS, "neighbour_ids", drv.cdr(drv.ids([2, 2]), drv.IDS), ATT),
-    ]
-    # cut anywhere, a LaserScan is refused (the intensities' count is its last field)
-    out += [(readings.CDR, "scan", good_scan[:n], ATT) for n in range(len(good_scan))]
-    return out
-
-
 def test_bad_input_is_refused_and_counted_and_the_last_good_reading_stays():
     world = World(load_scenario("fig8_doors"))
     book, _want = _sensed(world, 5)
     before = book.reading
-    samples = _bad_samples()
+    samples = drv.bad_samples(ATT)
     for reason, kind, payload, att in samples:
         n = book.refused[reason]
         assert getattr(book, kind)(payload, att) is False

@@ -73,6 +73,13 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "memory: recorded round by round as it runs; zenoh: written from the run's timeline when it ends. "
         "Needs the extra `ros`",
     )
+    p.add_argument(
+        "--sensors",
+        choices=["world", "ros"],
+        default="world",
+        help="zenoh: where the agents' readings come from: the world service (default), or ROS 2 topics the "
+        "world service publishes as a simulator would, on a router of its own (docs/ros2.md)",
+    )
     _add_round_time(p)
     p.set_defaults(func=_cmd_run)
 
@@ -158,6 +165,13 @@ def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         metavar="DIR",
         help="keep a journal of every change in DIR and replay it on start: a restart loses nothing",
     )
+    p.add_argument(
+        "--ros-publish",
+        metavar="ENDPOINT",
+        help="also publish each robot's sensing as ROS 2 topics (LaserScan, PoseArray and their ids, as "
+        "rmw_zenoh puts them) on a Zenoh router of its own listening at ENDPOINT, as a simulator would "
+        "(docs/ros2.md)",
+    )
     add_swarm_arg(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
@@ -174,6 +188,7 @@ def _cmd_world(args: argparse.Namespace) -> int:
 def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from agent.run.process import add_agent_args, add_signing_args
     from agent.zenoh.config import add_zenoh_args
+    from agent.zenoh.ros_sensors import add_ros_sensor_args
 
     p = sub.add_parser("agent", help="one robot: an asyncio agent over Zenoh")
     p.add_argument("--id", type=robot_id_arg, required=True, metavar="I", help="robot id")
@@ -184,6 +199,7 @@ def _add_agent(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_signing_args(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
+    add_ros_sensor_args(p)
     p.set_defaults(func=_cmd_agent)
 
 

@@ -49,7 +49,7 @@ from agent.protocol.messages import (
     pack,
     unpack_map,
 )
-from agent.zenoh.config import config_from_args
+from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
@@ -398,6 +398,7 @@ async def serve(
     *,
     stdin_eof_exit: bool = False,
     state: Path | None = None,
+    ros_publish: str | None = None,
 ) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
@@ -415,6 +416,7 @@ async def serve(
             session.put(
                 keys.events, pack({"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}})
             )
+            ros = None if ros_publish is None else _ros_side(ros_publish, service.world)
             replayed = f", {len(journal.records)} changes replayed" if journal is not None else ""
             print(
                 f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots{replayed}",
@@ -422,11 +424,30 @@ async def serve(
             )
             await stop.wait()
             token.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            if ros is not None:
+                ros()
         finally:
             hub.close()
             if journal is not None:
                 journal.close()
     return 0
+
+
+def _ros_side(endpoint: str, world: World) -> Callable[[], None]:
+    """Publish the robots' sensing as ROS 2 topics on a router of its own at `endpoint` (the ROS side's
+    rmw_zenohd, sim_world/ros_topics.py); the function that ends it."""
+    from sim_world.ros_topics import RosTopicsPublisher
+
+    session = zenoh.open(make_config("router", listen=[endpoint]))
+    publisher = RosTopicsPublisher(session)
+    task = asyncio.get_running_loop().create_task(publisher.follow(world))
+
+    def end() -> None:
+        task.cancel()
+        publisher.close()
+        session.close()  # type: ignore[no-untyped-call]
+
+    return end
 
 
 JOURNAL_FILE = "world.journal"
@@ -443,6 +464,7 @@ def run_world(args: argparse.Namespace) -> int:
                 Keys(args.swarm),
                 stdin_eof_exit=args.stdin_eof_exit,
                 state=getattr(args, "state", None),
+                ros_publish=getattr(args, "ros_publish", None),
             )
         )
     except JournalError as exc:

@@ -292,8 +292,26 @@ class World:
         assert self.scan is not None
         spec = self.scan
         angle = poses[:, 2:3] + _TWO_PI * np.arange(spec.beams) / spec.beams  # [rad] global
+        hits = self._cast(poses[:, :2], angle, spec.max_range)
+        true = np.where(d_min[:, None] == 0.0, 0.0, np.minimum(hits, spec.max_range))
+        if spec.noise == 0.0:
+            return true, true
+        g = _gaussian(spec.seed, self.epoch, ids, spec.beams)
+        noisy = np.where(true < spec.max_range, np.clip(true + spec.noise * g, 0.0, spec.max_range), true)
+        return true, noisy
+
+    def cast(self, bearings: Floats) -> Floats:
+        """For every live robot (the rows, ascending ids), the distance [m] along each bearing of its
+        row (own frame [rad]) to the first point of an obstacle, a closed door or a wall: the beams of
+        a scan of any layout (sim_world/ros_topics.py publishes them)."""
+        _ids, poses = self._arrays()
+        xmin, ymin, xmax, ymax = self.bounds
+        return self._cast(poses[:, :2], poses[:, 2:3] + bearings, 2.0 * math.hypot(xmax - xmin, ymax - ymin))
+
+    def _cast(self, xy: Floats, angle: Floats, reach: float) -> Floats:
+        """Distances [m] from each robot's xy along its row of global angles, to O or the walls; the
+        obstacles are tried within `reach` only."""
         cos, sin = np.cos(angle), np.sin(angle)
-        xy = poses[:, :2]
         xmin, ymin, xmax, ymax = self.bounds
         x, y = xy[:, 0:1], xy[:, 1:2]
         with np.errstate(divide="ignore"):  # a ray parallel to a wall never meets it: inf
@@ -301,13 +319,7 @@ class World:
             walls = np.minimum(
                 np.maximum((xmax - x) / cos, (xmin - x) / cos), np.maximum((ymax - y) / sin, (ymin - y) / sin)
             )
-        hits = np.minimum(self._obs().ray_hits(xy, cos, sin, spec.max_range), walls)
-        true = np.where(d_min[:, None] == 0.0, 0.0, np.minimum(hits, spec.max_range))
-        if spec.noise == 0.0:
-            return true, true
-        g = _gaussian(spec.seed, self.epoch, ids, spec.beams)
-        noisy = np.where(true < spec.max_range, np.clip(true + spec.noise * g, 0.0, spec.max_range), true)
-        return true, noisy
+        return np.minimum(self._obs().ray_hits(xy, cos, sin, reach), walls)
 
     def _arrays(self) -> tuple[Ints, Floats]:
         ids = np.array(sorted(self._poses), dtype=np.int64)

@@ -129,3 +129,19 @@ def test_bad_input_is_refused_and_counted_and_the_last_good_reading_stays():
     assert not book.neighbours(drv.cdr(msg, drv.POSES), ATT)
     assert book.refused[readings.NEIGHBOUR_IDS] == 4 and book.refused[readings.NEIGHBOURS] == 1
     assert book.reading is before
+
+
+def test_the_encoder_writes_what_rosbags_writes():
+    """The world service's ROS 2 topics (sim_world/ros_topics.py) are encoded by agent/ros/cdr.py: byte
+    for byte rosbags' CDR."""
+    ranges = [1.0, 2.5, 0.5]
+    got = cdr.encode_laser_scan(7 * 10**9 + 5, "robot_3", 0.25, 0.125, 2.5, ranges)
+    msg = drv.scan("robot_3", 0.25, ranges, increment=0.125, stamp=7 * 10**9 + 5)
+    assert got == drv.cdr(msg, drv.SCAN)
+    nbs = World(load_scenario("fig11a_rotation_penalty")).sense(3).neighbors
+    want = drv.cdr(drv.poses("robot_3", nbs, stamp=12), drv.POSES)
+    rows = [(n.range * math.cos(n.bearing), n.range * math.sin(n.bearing), 0.0, 0.0, 0.0,
+             math.sin(n.rel_heading / 2), math.cos(n.rel_heading / 2)) for n in nbs]  # fmt: skip
+    assert cdr.encode_pose_array(12, "robot_3", rows) == want
+    assert cdr.encode_uint32_array([4, 0, 7]) == drv.cdr(drv.ids([4, 0, 7]), drv.IDS)
+    assert cdr.encode_uint32_array([]) == drv.cdr(drv.ids([]), drv.IDS)

@@ -9,7 +9,9 @@ driver's bad samples as result.json would (totals.bad_reasons), without a crash.
 from __future__ import annotations
 
 import asyncio
+import json
 import math
+import subprocess
 import sys
 import time
 from collections import Counter
@@ -180,3 +182,20 @@ def test_the_agent_names_its_ros_flags_in_help():
     for flag in ("--sensors", "--ros-connect", "--ros-domain", "--scan", "--neighbours", "--neighbour-ids",
                  "--ros-frame", "--scan-noise"):  # fmt: skip
         assert flag in out
+
+
+@pytest.mark.zenoh
+@pytest.mark.slow
+def test_swarmpath_run_with_sensors_ros_equals_the_run_on_the_world_service(tmp_path):
+    """End to end: the world service publishes every robot's sensing as ROS 2 topics, as a simulator
+    would, and every agent reads them; fig8_doors' door closes and opens again during the run."""
+    results = {}
+    for sensors in ("world", "ros"):
+        out = tmp_path / sensors
+        r = subprocess.run([*SWARMPATH, "run", "fig8_doors", "--out", str(out), "--sensors", sensors, "--verify"],
+                           capture_output=True, text=True, timeout=300, check=False)  # fmt: skip
+        assert r.returncode == 0, r.stdout + r.stderr
+        results[sensors] = json.loads((out / "result.json").read_text())
+    assert results["ros"]["converged"] and [e["converged"] for e in results["ros"]["events"]] == [True, True]
+    assert_same_tree(results["ros"], results["world"])
+    assert not [k for k in results["ros"]["totals"]["bad_reasons"] if k.startswith("ros_")]

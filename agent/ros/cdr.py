@@ -11,6 +11,7 @@ the NUL; a sequence is a uint32 count and its elements.
 from __future__ import annotations
 
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 LASER_SCAN = "sensor_msgs/msg/LaserScan"
@@ -127,3 +128,60 @@ def uint32_array(data: bytes) -> tuple[int, ...]:
         r.u32s(2)
     r.u32()  # data_offset
     return r.u32s(r.count())
+
+
+class _Writer:
+    """Little-endian CDR, as rmw_zenoh writes it on every machine this runs on."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+
+    def put(self, fmt: str, size: int, *values: float) -> None:
+        self.buf += bytes(-len(self.buf) % size)
+        self.buf += struct.pack(f"<{len(values)}{fmt}", *values)
+
+    def string(self, text: str) -> None:
+        raw = text.encode("utf-8") + b"\0"
+        self.put("I", 4, len(raw))
+        self.buf += raw
+
+    def header(self, stamp_ns: int, frame: str) -> None:
+        self.put("i", 4, stamp_ns // 1_000_000_000)
+        self.put("I", 4, stamp_ns % 1_000_000_000)
+        self.string(frame)
+
+    def payload(self) -> bytes:
+        return b"\x00\x01\x00\x00" + bytes(self.buf)
+
+
+def encode_laser_scan(
+    stamp_ns: int, frame: str, angle_min: float, increment: float, range_max: float, ranges: Sequence[float]
+) -> bytes:
+    """A LaserScan of these beams from angle_min, range_min 0, no intensities."""
+    w = _Writer()
+    w.header(stamp_ns, frame)
+    angle_max = angle_min + increment * (len(ranges) - 1)
+    w.put("f", 4, angle_min, angle_max, increment, 0.0, 0.0, 0.0, range_max)
+    w.put("I", 4, len(ranges))
+    w.put("f", 4, *ranges)
+    w.put("I", 4, 0)
+    return w.payload()
+
+
+def encode_pose_array(stamp_ns: int, frame: str, poses: Sequence[tuple[float, ...]]) -> bytes:
+    """Each pose x, y, z, qx, qy, qz, qw."""
+    w = _Writer()
+    w.header(stamp_ns, frame)
+    w.put("I", 4, len(poses))
+    for pose in poses:
+        w.put("d", 8, *pose)
+    return w.payload()
+
+
+def encode_uint32_array(values: Sequence[int]) -> bytes:
+    """A UInt32MultiArray of these values, its layout empty (one dimension, implied)."""
+    w = _Writer()
+    w.put("I", 4, 0, 0)  # no dimensions, data_offset 0
+    w.put("I", 4, len(values))
+    w.put("I", 4, *values)
+    return w.payload()

@@ -109,7 +109,10 @@ def ros_from_args(args: argparse.Namespace, ids: list[int]) -> tuple[RosTopics, 
     topics = RosTopics(args.scan, args.neighbours, args.neighbour_ids, args.ros_frame, args.ros_domain,
                        args.scan_noise)  # fmt: skip
     topics.check(ids)
-    return topics, make_config("client", connect=args.ros_connect or ["tcp/127.0.0.1:7447"])
+    # A peer that keeps trying the router, as rmw_zenoh's sessions are: an agent may start before
+    # the ROS side's router (swarmpath run starts the world, which is that router, beside the agents)
+    endpoints = args.ros_connect or ["tcp/127.0.0.1:7447"]
+    return topics, make_config("peer", connect=endpoints, cfg_set=["connect/exit_on_failure:false"])
 
 
 class _RosSensing:

@@ -49,6 +49,12 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"swarmpath: {rogue}", file=sys.stderr)
         return 2
     world = World(scenario)
+    if getattr(args, "sensors", "world") == "ros" and args.transport != "zenoh":
+        print(
+            "swarmpath: --sensors ros needs the zenoh transport: the agents read ROS 2 topics",
+            file=sys.stderr,
+        )
+        return 2
     if args.transport == "zenoh":
         refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
@@ -185,6 +191,7 @@ def _run_zenoh(args: argparse.Namespace, scenario_arg: str | Path, scenario: Sce
         view=getattr(args, "view", False),
         keep_up=getattr(args, "view", False),
         insecure=args.insecure,
+        sensors=getattr(args, "sensors", "world"),
         **({} if args.nice is None else {"nice": args.nice}),
     )
     if opts.insecure:

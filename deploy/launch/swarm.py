@@ -61,6 +61,9 @@ class SwarmOptions(AgentOptions):
     nice: int = field(default=5, kw_only=True)
     # Plain tcp, no certificates, nothing signed: any process on this machine may join the run.
     insecure: bool = field(default=False, kw_only=True)
+    # "ros": the world service publishes each robot's sensing as ROS 2 topics on a router of its own and
+    # the agents read them there (docs/ros2.md, "A robot's sensors from ROS 2")
+    sensors: str = field(default="world", kw_only=True)
 
 
 @dataclass
@@ -186,8 +189,16 @@ async def run_swarm(
         note("phase", {"text": "making the run's credentials"})
         creds = credentials.make_credentials(out_dir, opts.swarm, plan.first + plan.later)
 
+    ros_side: list[str] = []  # the world's flags and the agents' when their sensing is on ROS 2 topics
+    ros_agents: list[str] = []
+    if opts.sensors == "ros":
+        ros_endpoint = f"tcp/{credentials.HOST}:{free_port()}"
+        ros_side = ["--ros-publish", ros_endpoint]
+        noise = scn.scan.noise if scn.scan is not None else 0.0
+        ros_agents = ["--sensors", "ros", "--ros-connect", ros_endpoint, "--scan-noise", repr(noise)]
+
     def agents_argv(cn: str, ids: list[int]) -> list[str]:
-        conn = _conn(creds, endpoint, cn, agent=True)
+        conn = [*_conn(creds, endpoint, cn, agent=True), *ros_agents]
         return agent_process_argv(opts, ids, layout.per_process, conn, opts.ready_timeout)
 
     def on_line(child: Child, line: str) -> None:
@@ -221,7 +232,7 @@ async def run_swarm(
         note("phase", {"text": "starting the world service"})
         world_argv = python_argv(
             "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
-            *_conn(creds, endpoint, WORLD), "--state", str(state),
+            *_conn(creds, endpoint, WORLD), "--state", str(state), *ros_side,
         )  # fmt: skip
         world = await sup.spawn("world", world_argv)
 

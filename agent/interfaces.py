@@ -5,7 +5,7 @@
 - Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
 
 Implementations: agent/zenoh/transport.py and agent/run/memnet.py (Transport); agent/zenoh/world_sensors.py,
-agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
+agent/zenoh/ros_sensors.py, agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
 """
 
 from __future__ import annotations

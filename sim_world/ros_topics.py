@@ -2,8 +2,12 @@
 `swarmpath run --sensors ros` gives it): each robot's sensing as the topics a ROS 2 driver publishes
 (agent/ros/readings.py reads them; docs/ros2.md, "A robot's sensors from ROS 2"), on a Zenoh router of
 its own at ENDPOINT as rmw_zenoh puts them: data key, attachment, node and publisher tokens
-(agent/ros/keys.py). It publishes whenever the world changed and every REPUBLISH_S seconds the same
-again, as a driver publishes at its rate, so an agent that subscribes late gets its sensing.
+(agent/ros/keys.py). It publishes on every change of the world, before the service answers or
+pushes anything of it, and every REPUBLISH_S seconds the same again, as a driver publishes at its
+rate, so an agent that subscribes late gets its sensing. Its clock is the world's versions: robot i's
+messages are stamped (sec, 0) with the version at which i's sensing last changed, as the world
+service's own readings are numbered, so the monitor tells the robots that have taken a change from
+those that have not (agent/ros/readings.py takes the stamp as the reading's version).
 
 The scan: without a scan in the scenario, BEAMS beams of which the first points at the world's nearest
 obstacle point and reads its distance (the world's exact d_min and bearing, up to float32), the others
@@ -17,7 +21,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import time
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -28,7 +32,6 @@ from sim_world.world import World
 
 BEAMS = 90  # a scan's beams when the scenario has none: one every 4 degrees
 REPUBLISH_S = 1.0  # [s]
-LOOK_S = 0.05  # [s] how often the world is looked at for a change
 
 
 class RosTopicsPublisher:
@@ -58,8 +61,9 @@ class RosTopicsPublisher:
         declared, attachments = pub
         declared.put(payload, attachment=attachments.next(stamp_ns))
 
-    def publish(self, world: World) -> None:
-        stamp = time.time_ns()
+    def publish(self, world: World, versions: Mapping[int, int]) -> None:
+        """Every robot's sensing, robot i's stamped with versions[i] (the world service's
+        sense_version)."""
         readings = world.sense_all()
         ids = world.robot_ids()
         spec = world.scan
@@ -69,6 +73,7 @@ class RosTopicsPublisher:
             beams = world.cast(bearings) if ids else np.zeros((0, BEAMS))
         for k, rid in enumerate(ids):
             r = readings[rid]
+            stamp = versions.get(rid, world.version) * 1_000_000_000
             frame = f"robot_{rid}"
             if spec is None:
                 a0 = float(bearings[k, 0])
@@ -92,16 +97,11 @@ class RosTopicsPublisher:
                 f"/robot_{rid}/neighbours", cdr.POSE_ARRAY, cdr.encode_pose_array(stamp, frame, poses), stamp
             )
 
-    async def follow(self, world: World) -> None:
-        """Publish the world now, on every change, and every REPUBLISH_S seconds; until cancelled."""
-        loop = asyncio.get_running_loop()
-        seen, last = None, 0.0
+    async def repeat(self, world: World, versions: Mapping[int, int]) -> None:
+        """The same again every REPUBLISH_S seconds; until cancelled."""
         while True:
-            now = loop.time()
-            if world.version != seen or now - last >= REPUBLISH_S:
-                seen, last = world.version, now
-                self.publish(world)
-            await asyncio.sleep(LOOK_S)
+            await asyncio.sleep(REPUBLISH_S)
+            self.publish(world, versions)
 
     def close(self) -> None:
         for declared, _att in self._pubs.values():

@@ -150,6 +150,8 @@ class WorldService:
         # one push. A restarted service learns them again from the queries its agents make then.
         self._spans: set[tuple[int, int]] = set()
         self._mission = encode_mission(scenario.mission)
+        # called after each change's readings are made, before any is pushed (sim_world/ros_topics.py)
+        self.on_change: list[Callable[[], None]] = []
         self._refresh(push=False)
         for record in journal.records if journal is not None else ():
             self._replay(record)
@@ -231,6 +233,8 @@ class WorldService:
         if joined_or_left:
             self._ids = sorted(self._payloads)
         if push:
+            for hook in self.on_change:
+                hook()
             for rid, payload in changed.items():
                 self.hub.session.put(self.keys.sense(rid), payload)
             self._push_spans(changed)
@@ -416,7 +420,7 @@ async def serve(
             session.put(
                 keys.events, pack({"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}})
             )
-            ros = None if ros_publish is None else _ros_side(ros_publish, service.world)
+            ros = None if ros_publish is None else _ros_side(ros_publish, service)
             replayed = f", {len(journal.records)} changes replayed" if journal is not None else ""
             print(
                 f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots{replayed}",
@@ -433,16 +437,24 @@ async def serve(
     return 0
 
 
-def _ros_side(endpoint: str, world: World) -> Callable[[], None]:
+def _ros_side(endpoint: str, service: WorldService) -> Callable[[], None]:
     """Publish the robots' sensing as ROS 2 topics on a router of its own at `endpoint` (the ROS side's
-    rmw_zenohd, sim_world/ros_topics.py); the function that ends it."""
+    rmw_zenohd, sim_world/ros_topics.py): now, on every change, and again at its rate; the function
+    that ends it."""
     from sim_world.ros_topics import RosTopicsPublisher
 
     session = zenoh.open(make_config("router", listen=[endpoint]))
     publisher = RosTopicsPublisher(session)
-    task = asyncio.get_running_loop().create_task(publisher.follow(world))
+
+    def publish() -> None:
+        publisher.publish(service.world, service.sense_version)
+
+    publish()
+    service.on_change.append(publish)
+    task = asyncio.get_running_loop().create_task(publisher.repeat(service.world, service.sense_version))
 
     def end() -> None:
+        service.on_change.remove(publish)
         task.cancel()
         publisher.close()
         session.close()  # type: ignore[no-untyped-call]

@@ -104,9 +104,16 @@ def test_a_full_circle_from_angle_zero_is_the_range_scan():
         and book.reading.scan == ()
         and book.reading.obstacle_bearing == float(np.float32(0.1))
     )
+    # the reading's version is the older stamp of its scan and its poses, in seconds
+    assert book.version == 0
+    assert book.scan(drv.cdr(drv.scan("robot_1", 0.0, beams, stamp=7 * 10**9), drv.SCAN), ATT)
+    assert book.version == 0 and book.reading.scan == tuple(beams)
+    assert book.neighbours(drv.cdr(drv.poses("robot_1", [], stamp=7 * 10**9 + 3), drv.POSES), ATT)
+    assert book.version == 7
     # a driver republishing the same sensing is no news
     v = book.version
-    assert not book.neighbours(drv.cdr(drv.poses("robot_1", []), drv.POSES), ATT) and book.version == v  # fmt: skip
+    again = drv.cdr(drv.poses("robot_1", [], stamp=7 * 10**9), drv.POSES)
+    assert not book.neighbours(again, ATT) and book.version == v  # fmt: skip
 
 
 def test_bad_input_is_refused_and_counted_and_the_last_good_reading_stays():

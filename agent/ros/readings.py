@@ -10,7 +10,10 @@
 
 A driver publishes the ids before the poses they name; the poses make the reading, with the latest
 ids and scan. Every sample must carry rmw_zenoh's attachment. Whatever is refused is counted by
-reason, never raised: a robot keeps its last good reading.
+reason, never raised: a robot keeps its last good reading. The reading's version is the older of its
+scan's and its poses' header stamps, in whole seconds: the driver's clock, which the world service's
+ROS 2 side (sim_world/ros_topics.py) runs on the world's versions so that an observer can tell a
+robot that has taken a change from one that has not yet.
 """
 
 from __future__ import annotations
@@ -47,10 +50,11 @@ class RobotTopics:
         self.scan_noise = scan_noise  # [m] sigma: a LaserScan does not say it; the robot's driver does
         self.refused: Counter[str] = Counter()
         self.reading: SensorReading | None = None
-        self.version = 0  # readings that differed from the one before
+        self.version = 0  # [s] the reading's stamp: the older of its scan's and its poses'
         self._obstacle: tuple[float, float, tuple[float, ...], float] | None = None
         self._ids: tuple[int, ...] | None = None
         self._neighbours: tuple[NeighborObs, ...] | None = None
+        self._stamps = [0, 0]  # [ns] the scan's and the poses' header stamps
 
     def scan(self, payload: bytes, attachment: bytes | None) -> bool:
         """A LaserScan sample; True if the reading changed."""
@@ -74,6 +78,7 @@ class RobotTopics:
         if not (math.isfinite(msg.range_max) and msg.range_max > 0.0):
             self.refused[SCAN_RANGES] += 1
             return False
+        self._stamps[0] = msg.stamp_ns
         d_min = min(beams)
         k = beams.index(d_min)  # the first nearest beam: a tie goes to the lower index
         full = a0 == 0.0 and abs(len(beams) * inc - 2.0 * math.pi) <= FULL_CIRCLE_TOLERANCE
@@ -121,6 +126,7 @@ class RobotTopics:
             yaw = math.atan2(2.0 * (qw * qz + qx * qy), qw * qw + qx * qx - qy * qy - qz * qz)
             seen.append(NeighborObs(nid, rng, math.atan2(y, x), yaw))
         self._neighbours = tuple(seen)
+        self._stamps[1] = msg.stamp_ns
         return self._make()
 
     def _attached(self, attachment: bytes | None) -> bool:
@@ -132,14 +138,17 @@ class RobotTopics:
         return True
 
     def _make(self) -> bool:
+        """True if the reading or its version changed."""
         if self._obstacle is None or self._neighbours is None:
             return False
+        version = min(self._stamps) // 1_000_000_000
         d_min, bearing, beams, reach = self._obstacle
         reading = SensorReading(
             self._neighbours, d_min, bearing, beams, reach, self.scan_noise if beams else 0.0
         )
-        if reading == self.reading:
+        if reading == self.reading and version == self.version:
             return False  # a driver republishes at its rate: only a change is news
-        self.reading = reading
-        self.version += 1
+        if reading != self.reading:
+            self.reading = reading
+        self.version = version
         return True

@@ -189,9 +189,7 @@ class RosSensors(_RosSensing):
         super().__init__(hub, topics, (rid,), timeout)
         self.rid = rid
         self.book = self.books[rid]
-        # A driver's messages name no world version: a report that names none is judged by its
-        # rounds alone (sim_world/convergence.py), as the world's own readings could not be.
-        self.version: int | None = None
+        self.version: int | None = None  # the reading's stamp [s] (agent/ros/readings.py)
         self._on_change: Callable[[], None] | None = None
 
     def bind(self, on_change: Callable[[], None]) -> None:
@@ -199,6 +197,7 @@ class RosSensors(_RosSensing):
 
     def _changed(self, rid: int) -> None:
         first = not self._known.is_set()
+        self.version = self.book.version
         super()._changed(rid)
         if not first and self._on_change is not None:
             self._on_change()
@@ -216,8 +215,8 @@ class BulkRosSensors(_RosSensing):
 
     @property
     def versions(self) -> Mapping[int, int]:
-        """None: a driver's messages name no world version (RosSensors.version)."""
-        return {}
+        """Per robot, its reading's stamp [s] (agent/ros/readings.py)."""
+        return {rid: b.version for rid, b in self.books.items() if b.reading is not None}
 
     def bind(self, on_change: Callable[[set[int]], None]) -> None:
         self._on_change = on_change

@@ -124,6 +124,7 @@ class _RosSensing:
         self.books = {rid: RobotTopics(rid, topics.frame.format(id=rid), scan_noise=topics.scan_noise)
                       for rid in ids}  # fmt: skip
         self._known = asyncio.Event()
+        self._unknown = set(self.books)  # robots without a first reading yet
         self._declared: list[Any] = []
         node = keys.Node(topics.domain, str(hub.session.zid()), next(_ENTITY_IDS), "swarmpath_sensing")
         live = hub.session.liveliness()
@@ -154,8 +155,10 @@ class _RosSensing:
         return zenoh.handlers.Callback(on_sample, indirect=False)
 
     def _changed(self, rid: int) -> None:
-        if all(b.reading is not None for b in self.books.values()):
-            self._known.set()
+        if self._unknown:
+            self._unknown.discard(rid)
+            if not self._unknown:
+                self._known.set()
 
     def refused(self) -> Mapping[str, int]:
         out: Counter[str] = Counter()
@@ -167,9 +170,9 @@ class _RosSensing:
         with contextlib.suppress(TimeoutError):
             async with asyncio.timeout(self.timeout):
                 await self._known.wait()
-        missing = [rid for rid, b in self.books.items() if b.reading is None]
-        if missing:
-            raise TimeoutError(f"no reading of robots {missing[:10]} from their ROS 2 topics")
+        if self._unknown:
+            missing = sorted(self._unknown)[:10]
+            raise TimeoutError(f"no reading of robots {missing} from their ROS 2 topics")
 
     def close(self) -> None:
         for d in reversed(self._declared):
@@ -212,20 +215,21 @@ class BulkRosSensors(_RosSensing):
     def __init__(self, hub: Hub, topics: RosTopics, ids: Iterable[int], *, timeout: float = 120.0) -> None:
         super().__init__(hub, topics, ids, timeout)
         self._on_change: Callable[[set[int]], None] | None = None
-
-    @property
-    def versions(self) -> Mapping[int, int]:
-        """Per robot, its reading's stamp [s] (agent/ros/readings.py)."""
-        return {rid: b.version for rid, b in self.books.items() if b.reading is not None}
+        # kept as they change: the packed loop reads them on every wake-up with a change
+        self._readings: dict[int, SensorReading | None] = {}
+        self._versions: dict[int, int] = {}
+        self.versions: Mapping[int, int] = self._versions  # per robot, its reading's stamp [s]
 
     def bind(self, on_change: Callable[[set[int]], None]) -> None:
         self._on_change = on_change
 
     def _changed(self, rid: int) -> None:
         ready = self._known.is_set()
+        book = self.books[rid]
+        self._readings[rid], self._versions[rid] = book.reading, book.version
         super()._changed(rid)
         if ready and self._on_change is not None:
             self._on_change({rid})
 
     def readings(self) -> Mapping[int, SensorReading | None]:
-        return {rid: b.reading for rid, b in self.books.items() if b.reading is not None}
+        return self._readings

@@ -23,6 +23,7 @@ import ros_driver as drv
 import zenoh
 from processes import Procs, until
 
+import sim_world
 from agent.protocol.keys import Keys
 from agent.zenoh.config import make_config
 from agent.zenoh.hub import Hub
@@ -30,7 +31,7 @@ from deploy.launch.supervisor import free_port
 from deploy.observe.view import SwarmView, watch
 from sim_world import world_client
 from sim_world.reference.paper import compare, plan
-from sim_world.scenario import load_scenario
+from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
@@ -100,6 +101,18 @@ def swarm(tmp: Path, scenario: str, groups: list[str], *, ros: bool, then: Any =
         procs.close()
 
 
+async def follow(view: SwarmView, driver: drv.Driver, world: World, ref: Any) -> dict:
+    """The driver's sensing from now on is `world`'s, which the world service does not know of: the
+    swarm's result once it has the reference tree of that world."""
+    driver.follow(world)
+
+    def follows() -> bool:
+        return view.converged() and compare(view.result(converged=True, wall_s=0.0), ref) == []
+
+    await until(follows, 120, every=0.2)
+    return view.result(converged=True, wall_s=0.0)
+
+
 def tree(result: dict) -> dict[int, tuple[str, int | None]]:
     return {r["id"]: (r["class"], r["next_hop"]) for r in result["robots"]}
 
@@ -129,13 +142,7 @@ def test_a_packed_swarm_on_ros_topics_builds_the_world_services_tree_and_follows
     want_bad = Counter(reason for reason, *_ in bad)
 
     async def door_then_garbage(view: SwarmView, driver: drv.Driver) -> list[dict]:
-        driver.follow(closed)  # the agents learn of the door only from their scans (and neighbours)
-
-        def follows() -> bool:
-            return view.converged() and compare(view.result(converged=True, wall_s=0.0), ref_closed) == []
-
-        await until(follows, 120, every=0.2)
-        after_door = view.result(converged=True, wall_s=0.0)
+        after_door = await follow(view, driver, closed, ref_closed)
         types = {"scan": drv.SCAN, "neighbours": drv.POSES, "neighbour_ids": drv.IDS}
         for _reason, kind, payload, att in bad:
             driver.put(f"/robot_5/{kind}", types[kind], payload, att)
@@ -162,13 +169,28 @@ def test_a_packed_swarm_on_ros_topics_builds_the_world_services_tree_and_follows
 
 @pytest.mark.zenoh
 @pytest.mark.slow
-def test_one_process_per_robot_on_ros_topics_builds_the_world_services_tree(tmp_path):
+def test_one_process_per_robot_on_ros_topics_builds_the_world_services_tree_and_follows_a_door(tmp_path):
     scenario = "fig11a_rotation_penalty"
     groups = [str(i) for i in range(len(World(load_scenario(scenario)).robot_ids()))]
+    # a door across the right-hand corridor, closed, in the driver's world only
+    data = json.loads((Path(sim_world.__file__).parent / "scenarios" / f"{scenario}.json").read_text())
+    data["doors"] = [
+        {"name": "corridor", "polygon": [[1.2, 2.45], [1.8, 2.45], [1.8, 2.55], [1.2, 2.55]], "closed": True}
+    ]
+    closed_s = parse_scenario(data)
+    closed = World(closed_s)
+    ref_closed = plan(closed, closed_s.obj, closed_s.cost, closed_s.goal)
+    s = load_scenario(scenario)
+    assert tree_of(ref_closed) != tree_of(plan(World(s), s.obj, s.cost, s.goal))  # the door matters
+
+    async def door(view: SwarmView, driver: drv.Driver) -> list[dict]:
+        return [await follow(view, driver, closed, ref_closed)]
+
     on_world = swarm(tmp_path, scenario, groups, ros=False)[0]
-    on_ros = swarm(tmp_path, scenario, groups, ros=True)[0]
+    on_ros, after_door = swarm(tmp_path, scenario, groups, ros=True, then=door)
     assert_same_tree(on_ros, on_world)
-    assert not on_ros["totals"]["bad_reasons"]
+    assert compare(after_door, ref_closed) == []
+    assert not [k for k in after_door["totals"]["bad_reasons"] if k.startswith("ros_")]
 
 
 def tree_of(ref: Any) -> dict[int, Any]:

@@ -152,3 +152,14 @@ def test_the_encoder_writes_what_rosbags_writes():
     assert cdr.encode_pose_array(12, "robot_3", rows) == want
     assert cdr.encode_uint32_array([4, 0, 7]) == drv.cdr(drv.ids([4, 0, 7]), drv.IDS)
     assert cdr.encode_uint32_array([]) == drv.cdr(drv.ids([]), drv.IDS)
+
+
+def test_topic_names_are_checked_before_anything_starts():
+    from agent.zenoh.ros_sensors import RosTopics
+
+    RosTopics().check([1, 2, 3])
+    RosTopics(scan="/scan").check([7])  # a robot alone may have the driver's plain names
+    for bad, why in ((RosTopics(scan="/scan"), "same for several"), (RosTopics(scan="scan{id}"), "absolute"),
+                     (RosTopics(neighbours="/r{rid}/n"), "only {id}")):  # fmt: skip
+        with pytest.raises(ValueError, match=why):
+            bad.check([1, 2])

@@ -5,7 +5,7 @@
 - Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
 
 Implementations: agent/zenoh/transport.py and agent/run/memnet.py (Transport); agent/zenoh/world_sensors.py,
-agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
+agent/zenoh/ros_sensors.py, agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
 """
 
 from __future__ import annotations
@@ -78,6 +78,14 @@ class Sensors(Protocol):
         """Call on_change (on the loop thread) whenever a newer reading is available."""
 
     def close(self) -> None: ...
+
+
+def sensor_refusals(sensors: object) -> Mapping[str, int]:
+    """What a sensors binding refused of its input, by reason, for the robots' reports (bad_reasons):
+    a binding that reads a source it cannot trust (agent/zenoh/ros_sensors.py: a ROS 2 driver's
+    samples) has a refused() method; the others refuse nothing a robot should count."""
+    refused = getattr(sensors, "refused", None)
+    return refused() if callable(refused) else {}
 
 
 class BulkSensors(Protocol):

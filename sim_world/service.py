@@ -49,7 +49,7 @@ from agent.protocol.messages import (
     pack,
     unpack_map,
 )
-from agent.zenoh.config import config_from_args
+from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
@@ -150,6 +150,8 @@ class WorldService:
         # one push. A restarted service learns them again from the queries its agents make then.
         self._spans: set[tuple[int, int]] = set()
         self._mission = encode_mission(scenario.mission)
+        # called after each change's readings are made, before any is pushed (sim_world/ros_topics.py)
+        self.on_change: list[Callable[[], None]] = []
         self._refresh(push=False)
         for record in journal.records if journal is not None else ():
             self._replay(record)
@@ -231,6 +233,8 @@ class WorldService:
         if joined_or_left:
             self._ids = sorted(self._payloads)
         if push:
+            for hook in self.on_change:
+                hook()
             for rid, payload in changed.items():
                 self.hub.session.put(self.keys.sense(rid), payload)
             self._push_spans(changed)
@@ -398,6 +402,7 @@ async def serve(
     *,
     stdin_eof_exit: bool = False,
     state: Path | None = None,
+    ros_publish: str | None = None,
 ) -> int:
     loop = asyncio.get_running_loop()
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)
@@ -415,6 +420,7 @@ async def serve(
             session.put(
                 keys.events, pack({"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}})
             )
+            ros = None if ros_publish is None else _ros_side(ros_publish, service)
             replayed = f", {len(journal.records)} changes replayed" if journal is not None else ""
             print(
                 f"ready world {scenario.name!r}: {len(service.world.robot_ids())} robots{replayed}",
@@ -422,11 +428,38 @@ async def serve(
             )
             await stop.wait()
             token.undeclare()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
+            if ros is not None:
+                ros()
         finally:
             hub.close()
             if journal is not None:
                 journal.close()
     return 0
+
+
+def _ros_side(endpoint: str, service: WorldService) -> Callable[[], None]:
+    """Publish the robots' sensing as ROS 2 topics on a router of its own at `endpoint` (the ROS side's
+    rmw_zenohd, sim_world/ros_topics.py): now, on every change, and again at its rate; the function
+    that ends it."""
+    from sim_world.ros_topics import RosTopicsPublisher
+
+    session = zenoh.open(make_config("router", listen=[endpoint]))
+    publisher = RosTopicsPublisher(session)
+
+    def publish() -> None:
+        publisher.publish(service.world, service.sense_version)
+
+    publish()
+    service.on_change.append(publish)
+    task = asyncio.get_running_loop().create_task(publisher.repeat(service.world, service.sense_version))
+
+    def end() -> None:
+        service.on_change.remove(publish)
+        task.cancel()
+        publisher.close()
+        session.close()  # type: ignore[no-untyped-call]
+
+    return end
 
 
 JOURNAL_FILE = "world.journal"
@@ -443,6 +476,7 @@ def run_world(args: argparse.Namespace) -> int:
                 Keys(args.swarm),
                 stdin_eof_exit=args.stdin_eof_exit,
                 state=getattr(args, "state", None),
+                ros_publish=getattr(args, "ros_publish", None),
             )
         )
     except JournalError as exc:

@@ -303,9 +303,8 @@ class World:
         return true, noisy
 
     def cast(self, bearings: Floats) -> Floats:
-        """For every live robot (the rows, ascending ids), the distance [m] along each bearing of its
-        row (own frame [rad]) to the first point of an obstacle, a closed door or a wall: the beams of
-        a scan of any layout (sim_world/ros_topics.py publishes them)."""
+        """Per live robot (rows, ascending ids), the distance [m] along each bearing of its row (own frame
+        [rad]) to the first obstacle, closed door or wall point: beams of any layout (ros_topics.py)."""
         _ids, poses = self._arrays()
         xmin, ymin, xmax, ymax = self.bounds
         return self._cast(poses[:, :2], poses[:, 2:3] + bearings, 2.0 * math.hypot(xmax - xmin, ymax - ymin))

@@ -10,15 +10,15 @@ from deploy.launch import credentials
 K = Keys("rl")
 
 
-def test_every_key_an_agent_process_puts_has_its_own_limit_and_nothing_else_has_one() -> None:
+def test_every_key_an_agent_process_speaks_on_has_its_own_limit_and_nothing_else_has_one() -> None:
     [block] = key_rate_limits([[0], [1, 2, 3], [5, 7]], K)
     assert block["flows"] == ["ingress"] and block["messages"] == ["put"]
     limited = {r["key_expr"] for r in block["rules"]}
-    robots = (0, 1, 2, 3, 5, 7)
-    assert limited == {K.state(i) for i in robots} | {K.report(i) for i in robots} | {
+    alone = (0, 5, 7)  # 0 in its process, 5 and 7 between gaps: their own keys; 1-3 speak as a batch
+    assert limited == {K.state(i) for i in alone} | {K.report(i) for i in alone} | {
         K.batch(1, 3),
         K.report_batch(1, 3),
-    }  # 5 and 7 are alone between gaps: their own state keys, no batch
+    }
     assert {r["freq"] for r in block["rules"]} == {KEY_RATE}
     assert key_rate_limits([], K) == []
 

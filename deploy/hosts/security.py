@@ -235,14 +235,18 @@ def key_rate_limits(
     groups: Iterable[Iterable[int]], keys: Keys, rate: float = KEY_RATE
 ) -> list[dict[str, Any]]:
     """The `downsampling` block of every router of a deployment whose agent processes host `groups`
-    of robot ids: at most `rate` puts a second of each of their keys, per sending session (ingress)."""
+    of robot ids: at most `rate` puts a second of each key they speak on, per sending session
+    (ingress). That is a robot alone's (in its process, or between the gaps of its process's ids)
+    state and report keys, and a batch's batch and report batch keys. A packed robot's own keys get no
+    rule: its process speaks for it on the batch keys, and every rule costs the router on every
+    message it routes (20,000 rules slowed a 10,000-robot swarm's convergence by half)."""
     exprs: set[str] = set()
     for group in groups:
-        robots = list(group)
-        exprs.update(k for r in robots for k in (keys.state(r), keys.report(r)))
-        exprs.update(
-            k for lo, hi in batch_runs(robots) for k in (keys.batch(lo, hi), keys.report_batch(lo, hi))
-        )
+        for lo, hi in id_spans(group):
+            if lo == hi:
+                exprs.update((keys.state(lo), keys.report(lo)))
+            else:
+                exprs.update((keys.batch(lo, hi), keys.report_batch(lo, hi)))
     rules = [{"key_expr": e, "freq": rate} for e in sorted(exprs)]
     return [{"id": "key-rate", "flows": ["ingress"], "messages": ["put"], "rules": rules}] if rules else []
 

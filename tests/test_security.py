@@ -297,8 +297,9 @@ def test_live_acl_through_a_tls_router(loopback):
             r3.put(f"{S}/state/3", b"own")
             r4.put(f"{S}/state/4", b"own")
             # a round apart, as a robot puts its key: the router passes at most KEY_RATE puts a second
-            # of one key from one session (deploy/hosts/security.py key_rate_limits)
-            time.sleep(2 / KEY_RATE)
+            # of one key from one session (deploy/hosts/security.py key_rate_limits), timed as they
+            # reach it, and a session's transport sends puts queued together in one frame
+            time.sleep(100 / KEY_RATE)
         r3.put(f"{S}/state/3", b"end")
         r4.put(f"{S}/state/4", b"end")
         world.put(f"{S}/world/mission", b"end")  # the world may put under world/**

@@ -20,9 +20,13 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
+from typing import TypeVar
 
 from agent.core.types import NeighborObs, SensorReading
 from agent.ros import cdr, keys
+
+T = TypeVar("T")
 
 FULL_CIRCLE_TOLERANCE = 1e-5  # [rad] B * angle_increment against 2 pi: the beams are float32
 
@@ -58,15 +62,8 @@ class RobotTopics:
 
     def scan(self, payload: bytes, attachment: bytes | None) -> bool:
         """A LaserScan sample; True if the reading changed."""
-        if not self._attached(attachment):
-            return False
-        try:
-            msg = cdr.laser_scan(payload)
-        except cdr.CdrError:
-            self.refused[CDR] += 1
-            return False
-        if msg.frame_id != self.frame:
-            self.refused[FRAME] += 1
+        msg = self._decoded(cdr.laser_scan, payload, attachment)
+        if msg is None or not self._in_frame(msg.frame_id):
             return False
         inc, a0, beams = msg.angle_increment, msg.angle_min, msg.ranges
         if inc == 0.0 or not math.isfinite(inc) or not math.isfinite(a0):
@@ -87,12 +84,8 @@ class RobotTopics:
 
     def neighbour_ids(self, payload: bytes, attachment: bytes | None) -> bool:
         """The ids of the next PoseArray; they change no reading by themselves."""
-        if not self._attached(attachment):
-            return False
-        try:
-            ids = cdr.uint32_array(payload)
-        except cdr.CdrError:
-            self.refused[CDR] += 1
+        ids = self._decoded(cdr.uint32_array, payload, attachment)
+        if ids is None:
             return False
         if len(set(ids)) != len(ids) or self.rid in ids:
             self.refused[NEIGHBOUR_IDS] += 1
@@ -102,15 +95,8 @@ class RobotTopics:
 
     def neighbours(self, payload: bytes, attachment: bytes | None) -> bool:
         """A PoseArray sample; True if the reading changed."""
-        if not self._attached(attachment):
-            return False
-        try:
-            msg = cdr.pose_array(payload)
-        except cdr.CdrError:
-            self.refused[CDR] += 1
-            return False
-        if msg.frame_id != self.frame:
-            self.refused[FRAME] += 1
+        msg = self._decoded(cdr.pose_array, payload, attachment)
+        if msg is None or not self._in_frame(msg.frame_id):
             return False
         if self._ids is None or len(self._ids) != len(msg.poses):
             self.refused[NEIGHBOUR_IDS] += 1
@@ -128,6 +114,23 @@ class RobotTopics:
         self._neighbours = tuple(seen)
         self._stamps[1] = msg.stamp_ns
         return self._make()
+
+    def _decoded(self, decode: Callable[[bytes], T], payload: bytes, attachment: bytes | None) -> T | None:
+        """The sample's message; None if its attachment or its CDR is refused (and counted)."""
+        if not self._attached(attachment):
+            return None
+        try:
+            return decode(payload)
+        except cdr.CdrError:
+            self.refused[CDR] += 1
+            return None
+
+    def _in_frame(self, frame_id: str) -> bool:
+        """Is the message in this robot's own frame? (Counted if not.)"""
+        if frame_id != self.frame:
+            self.refused[FRAME] += 1
+            return False
+        return True
 
     def _attached(self, attachment: bytes | None) -> bool:
         try:

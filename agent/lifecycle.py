@@ -53,3 +53,19 @@ def stop_event(*, stdin_eof_exit: bool = False) -> asyncio.Event:
 
         loop.add_reader(0, on_stdin)
     return stop
+
+
+async def unless_stopped(work: Coroutine[Any, Any, T], stop: asyncio.Event) -> T | None:
+    """work's result, or None if `stop` is set first; work is then cancelled and awaited. A process
+    still waiting for a world that went away with its launcher ends with it, not at the wait's
+    timeout."""
+    task = asyncio.ensure_future(work)
+    stopper = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait((task, stopper), return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in (task, stopper):
+            if not t.done():
+                t.cancel()
+        await asyncio.gather(task, stopper, return_exceptions=True)
+    return None if task.cancelled() else task.result()

@@ -34,7 +34,7 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.interfaces import Sensors
-from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event
+from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event, unless_stopped
 from agent.protocol.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.protocol.messages import MessageError, decode_mission, unpack_map
 from agent.run.agent import Agent, AgentConfig, UnfitMission
@@ -404,7 +404,11 @@ async def run_host(
         if ros is not None:
             ros_side = (Hub(stack.enter_context(zenoh.open(ros[1])), loop), ros[0])
             stack.callback(ros_side[0].close)
-        mission = replay.mission if replay else await fetch_mission(hubs[0], keys, **waits)
+        mission = (
+            replay.mission if replay else await unless_stopped(fetch_mission(hubs[0], keys, **waits), stop)
+        )
+        if mission is None:
+            return 0
         if len(ids) > 1 and n_sessions == 1 and replay is None:
             swarm: _Robots = _Packed(ids, mission, hubs[0], keys, config, waits, signing, ros_side)
         else:

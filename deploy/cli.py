@@ -80,6 +80,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="zenoh: where the agents' readings come from: the world service (default), or ROS 2 topics the "
         "world service publishes as a simulator would, on a router of its own (docs/ros2.md)",
     )
+    _add_allow_unresolvable(p)
     _add_round_time(p)
     p.set_defaults(func=_cmd_run)
 
@@ -172,11 +173,22 @@ def _add_world(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "rmw_zenoh puts them) on a Zenoh router of its own listening at ENDPOINT, as a simulator would "
         "(docs/ros2.md)",
     )
+    _add_allow_unresolvable(p)
     add_swarm_arg(p)
     add_stdin_eof_exit_arg(p)
     add_zenoh_args(p)
     credentials.add_run_arg(p, credentials.WORLD)
     p.set_defaults(func=_cmd_world)
+
+
+def _add_allow_unresolvable(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--allow-unresolvable",
+        action="store_true",
+        help="serve or plan on a world whose obstacles the robots' range scans cannot resolve for a model that "
+        "plans from them (a tip sharper or a wall thinner than the beams see; sim_world/resolution.py), "
+        "with a one-line warning instead of refusing it: its plans may then touch what the beams missed",
+    )
 
 
 def _cmd_world(args: argparse.Namespace) -> int:

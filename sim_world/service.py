@@ -53,6 +53,7 @@ from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
+from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 
@@ -467,6 +468,8 @@ JOURNAL_FILE = "world.journal"
 
 def run_world(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)  # ScenarioError -> message, exit 2 (deploy.cli)
+    if refused(World(scenario), getattr(args, "allow_unresolvable", False), "world"):
+        return 2
     mode = "router" if args.listen and not args.connect else "client"  # listening alone: be the router
     try:
         return asyncio.run(

@@ -17,9 +17,9 @@ The rules, which an independent implementation must reproduce:
   if there is none within R, and 0 for a robot inside or on O. The walls count here, as for d_min.
   Noise is added to the beams whose true value is below R (a beam that saw nothing reads exactly R):
   sigma * g with g a standard Gaussian drawn by Box-Muller from two counter-hashed uniforms,
-  seeded by (seed, the world's epoch, robot id, beam) (`_gaussian`), the sum clipped to [0, R]. So a
-  robot's noise stays the same while its surroundings do, and a new epoch (a restarted world
-  service) draws it anew.
+  seeded by (seed, the world's epoch, robot id, beam) (`_gaussian`), g truncated to SCAN_NOISE_SIGMAS,
+  the sum clipped to [0, R]. So a robot's noise stays the same while its surroundings do, and a new
+  epoch (a restarted world service) draws it anew.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
-from agent.core.types import NeighborObs, SensorReading
+from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, SensorReading
 from sim_world.links import Links, clear_segments
 from sim_world.scenario import Scenario
 
@@ -298,7 +298,7 @@ class World:
         true = np.where(d_min[:, None] == 0.0, 0.0, np.minimum(hits, spec.max_range))
         if spec.noise == 0.0:
             return true, true
-        g = _gaussian(spec.seed, self.epoch, ids, spec.beams)
+        g = np.clip(_gaussian(spec.seed, self.epoch, ids, spec.beams), -SCAN_NOISE_SIGMAS, SCAN_NOISE_SIGMAS)
         noisy = np.where(true < spec.max_range, np.clip(true + spec.noise * g, 0.0, spec.max_range), true)
         return true, noisy
 

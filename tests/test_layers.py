@@ -173,6 +173,7 @@ NAMING_SWEPT = {
     "deploy/experiments/bench.py",
     "deploy/experiments/before_after.py",
     "deploy/experiments/quality.py",
+    "deploy/experiments/resolution.py",
 }
 
 

@@ -143,7 +143,8 @@ def test_sweep_test_matches_the_convex_hull_of_the_two_boxes() -> None:
 
 
 def test_scan_points_and_margin() -> None:
-    assert scan_margin(4, 2.0, 0.01) == pytest.approx(2.0 * math.sin(math.pi / 4) + 0.03)
+    obj = ObjectSpec(0.6, 0.8)  # MaxDim 1.0
+    assert scan_margin(4, 2.0, 0.01, obj) == pytest.approx(2.5 * math.sin(math.pi / 4) + 0.03)
     assert scan_points((), 2.0) == BLIND and swept_class(place(BLIND, BOX)) is SafetyClass.U
     pts = scan_points((1.0, 2.0, 0.5, 2.0), 2.0)  # beams at 0 and pi hit; the others saw nothing
     assert [c for p in pts for c in p] == pytest.approx([1.0, 0.0, -0.5, 0.0])

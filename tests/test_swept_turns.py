@@ -101,11 +101,19 @@ def test_fig9_arenas_tree_turns_nowhere_over_a_point_the_other_robot_saw() -> No
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     scan = world.scan
     assert scan is not None
-    box = Box.inflated(scn.obj, scan_margin(scan.beams, scan.max_range, scan.noise))
+    box = Box.inflated(scn.obj, scan_margin(scan.beams, scan.max_range, scan.noise, scn.obj))
     # The three tree moves that the rule of one scan per turn let through: each an option A whose
-    # turn at u starts with the box over a point of v's scan (inside the margin). Now no option moves
-    # between those two states: B's translation and C's screw start from that same pose.
+    # turn at u started with the box over a point of v's scan (inside the margin). Whatever moves
+    # between those states now turns over no point of either scan.
+    poses = world.poses()
     for a, b in [((25, 2), (37, 0)), ((137, 0), (138, 8)), ((142, 3), (143, 6))]:
-        assert ref.move(a, b) is None and ref.next.get(a) != b
-    assert sum(1 for b in ref.next.values() if b is not None) > 900  # a whole tree to look at
+        m = ref.move(a, b)
+        if m is not None:
+            (xu, yu, tu), (xv, yv, tv) = poses[a[0]], poses[b[0]]
+            c, s = math.cos(tu), math.sin(tu)
+            pose = (c * (xv - xu) + s * (yv - yu), -s * (xv - xu) + c * (yv - yu), tv - tu)
+            u_place, v_place = ref.robots[a[0]].place, ref.robots[b[0]].place
+            both = [*u_place.points, *moved_points(v_place.points, *pose)]
+            assert _turn_hits(both, box, m, u_place.headings[a[1]], pose) is None, (a, b, m)
+    assert sum(1 for b in ref.next.values() if b is not None) > 800  # a whole tree to look at
     assert _tree_turn_hits(world, ref, box) == []

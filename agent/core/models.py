@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, Self
 
 from agent.core.routes import Rule
-from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading
+from agent.core.types import Mission, NodeReport, ObjectSpec, SafetyClass, SensorReading
 
 if TYPE_CHECKING:  # a robot of a model without report columns loads no numpy
     import numpy as np
@@ -141,6 +141,12 @@ class PlanModel(Protocol):
     @property
     def needs_scan(self) -> bool:
         """Does it plan from a range scan? (A scenario without one then gets the default scan.)"""
+        ...
+
+    def scan_resolution(self, beams: int, max_range: float, obj: ObjectSpec) -> float | None:
+        """[m] how close its plans let the object come to what the scan's beams missed, for a scan of
+        `beams` beams over max_range: the resolution its margin assumes, which the world checks its
+        obstacles against (sim_world/resolution.py). None: its plans do not rest on the scan's points."""
         ...
 
     @property

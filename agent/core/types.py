@@ -79,6 +79,11 @@ class NeighborObs:
     rel_heading: float  # [rad] neighbour's heading minus the observer's heading
 
 
+# A beam's noise is Gaussian truncated at this many sigma: a plan's margin for noise (a bounded sensor
+# error, as a real scanner's datasheet gives one) is then a bound, not a likelihood.
+SCAN_NOISE_SIGMAS = 3.0
+
+
 @dataclass(frozen=True)
 class SensorReading:
     """One round's sensing, entirely in the robot's own frame."""
@@ -90,7 +95,7 @@ class SensorReading:
     # distance [m] to the first obstacle point on it, or scan_range where it saw nothing within that.
     scan: tuple[float, ...] = ()
     scan_range: float = 0.0  # [m] R, the scan's maximum range (0.0 without a scan)
-    scan_noise: float = 0.0  # [m] sigma of the Gaussian noise on the beams that hit
+    scan_noise: float = 0.0  # [m] sigma of the Gaussian noise on the beams that hit (SCAN_NOISE_SIGMAS)
 
 
 class StateMessage(NamedTuple):

@@ -22,6 +22,7 @@ from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory.lockstep import Outcome, run_memory
 from deploy.launch.phases import Phases
+from sim_world import resolution
 from sim_world.events import event_from_record, has_rogues
 from sim_world.modes import write_private
 from sim_world.outputs import finish, summary, verify
@@ -52,6 +53,8 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"swarmpath: {rogue}", file=sys.stderr)
         return 2
     world = World(scenario)  # a Zenoh run's world is the world service's: this one only judges it
+    if resolution.refused(world, getattr(args, "allow_unresolvable", False), "swarmpath"):
+        return 2
     if getattr(args, "sensors", "world") == "ros" and args.transport != "zenoh":
         print(
             "swarmpath: --sensors ros needs the zenoh transport: the agents read ROS 2 topics",

@@ -237,6 +237,7 @@ async def run_swarm(
         world_argv = python_argv(
             "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
             *_conn(creds, endpoint, WORLD), "--state", str(state), *ros_side,
+            "--allow-unresolvable",  # the launcher judged the world already (deploy/launch/run.py)
         )  # fmt: skip
         world = await sup.spawn("world", world_argv)
 

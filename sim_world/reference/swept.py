@@ -41,7 +41,7 @@ from agent.core.swept.place import (
     wire_scan,
 )
 from agent.core.types import CostParams, NodeReport, ObjectSpec, SafetyClass
-from sim_world.carry import CUT_STEP, CUT_TURN, Floats, carry_block, turn
+from sim_world.carry import CUT_STEP, CUT_TURN, Floats, carry_block, clearances, turn
 from sim_world.graph import dijkstra
 from sim_world.reference.truth import Planned
 from sim_world.world import World
@@ -114,7 +114,7 @@ def plan(
     scan = world.scan
     if scan is None:
         raise ValueError("the swept model plans from range scans: the world has none")
-    box = Box.inflated(obj, scan_margin(scan.beams, scan.max_range, scan.noise))
+    box = Box.inflated(obj, scan_margin(scan.beams, scan.max_range, scan.noise, obj))
     ids = world.robot_ids()
     poses = world.poses()
     adjacency = world.neighbors()
@@ -367,3 +367,36 @@ def swept_reference_carry(world: World) -> tuple[SweptReference, list[State], di
     ref = plan(world, scn.obj, scn.cost, scn.goal)
     path = ref.path(scn.start) if scn.start in ref.robots else []
     return ref, path, carry_block(swept_poses(world, path, ref.move, ref.heading), scn.obj, world)
+
+
+@dataclass(frozen=True)
+class TreeCarry:
+    """Every move of a tree carried on ground truth (carry_tree)."""
+
+    moves: int  # tree moves carried
+    colliding: list[tuple[State, State, float]]  # (from, to, its least clearance [m])
+
+
+def carry_tree(world: World, ref: SweptReference | None = None) -> TreeCarry:
+    """Every move of the tree the robots plan from what they sensed (noise included; or `ref`), laid out
+    as poses (swept_poses, sampled as the carry check samples a path) and checked against the true
+    obstacles, doors and the arena's edge: the judge of the claim that no admitted move touches what the
+    scans resolve (sim_world/resolution.py)."""
+    scn = world.scenario
+    if ref is None:
+        ref = plan(world, scn.obj, scn.cost, scn.goal, sensed=True)
+    obstacle = world.obstacle_geometry()
+    colliding = []
+    count = 0
+    for a, b in sorted(ref.next.items()):
+        if b is None:
+            continue
+        count += 1
+        clear = float(
+            clearances(
+                swept_poses(world, [a, b], ref.move, ref.heading), scn.obj, obstacle, world.bounds
+            ).min()
+        )
+        if clear <= 0.0:
+            colliding.append((a, b, clear))
+    return TreeCarry(count, colliding)

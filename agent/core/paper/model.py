@@ -19,7 +19,7 @@ from agent.core.paper import wire
 from agent.core.paper.cost import EdgeCost, edge_cost
 from agent.core.paper.node import BellmanFordNode
 from agent.core.routes import Rule
-from agent.core.types import CostParams, Mission, NodeReport, StateMessage
+from agent.core.types import CostParams, Mission, NodeReport, ObjectSpec, StateMessage
 
 if TYPE_CHECKING:  # numpy and the batch core load with the first batch, not with a robot alone
     from agent.core.paper.batch import BatchNodes
@@ -71,6 +71,9 @@ class EdgeModel:
 
     def best(self, report: NodeReport) -> NodeReport:
         return report
+
+    def scan_resolution(self, beams: int, max_range: float, obj: ObjectSpec) -> float | None:
+        return None  # its classes rest on the exact obstacle distance, not on the scan
 
 
 PAPER = register(

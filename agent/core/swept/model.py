@@ -14,8 +14,9 @@ from agent.core.models import Parts, register
 from agent.core.routes import Rule
 from agent.core.swept import wire as swept_wire
 from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
+from agent.core.swept.place import scan_resolution
 from agent.core.swept.report import SWEPT_REPORTS, SweptReports
-from agent.core.types import Mission, NodeReport
+from agent.core.types import Mission, NodeReport, ObjectSpec
 
 if TYPE_CHECKING:
     from agent.core.swept.batch import BatchSwept
@@ -56,6 +57,9 @@ class SweptModel:
 
     def best(self, report: SweptReport) -> NodeReport:
         return report.node_report()
+
+    def scan_resolution(self, beams: int, max_range: float, obj: ObjectSpec) -> float:
+        return scan_resolution(beams, max_range, obj)
 
     @property
     def report_form(self) -> SweptReports:

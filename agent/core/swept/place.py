@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 from agent.core.classify import theta_d as paper_theta_d
 from agent.core.geometry import delta, mod_pi
-from agent.core.types import NeighborObs, ObjectSpec, SafetyClass, SensorReading
+from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SafetyClass, SensorReading
 
 BINS = 12  # H: heading bins over [0, pi)
 
@@ -39,15 +39,27 @@ Interval = tuple[float, float]  # [rad] a closed arc of headings lo <= hi within
 BLIND: tuple[Point, ...] = ((0.0, 0.0),)
 
 
-def scan_margin(beams: int, max_range: float, noise: float) -> float:
-    """[m] how far the box is inflated on every side: a wall between two adjacent beams can come no
-    closer unseen than the chord they leave open, and noise shortens a beam by up to 3 sigma."""
-    return (max_range * math.sin(math.pi / beams) if beams else 0.0) + 3.0 * noise
+def scan_resolution(beams: int, max_range: float, obj: ObjectSpec) -> float:
+    """[m] r: the scan's resolution, how close the box may come unseen to what the beams missed.
+
+    A point of a move lies within RHO = comm_range / 2 + MaxDim / 2 of a robot that sees it
+    (sim_world/resolution.py), and a convex corner of 90 degrees or more that pokes in between two
+    beams there, or a wall they graze, can meet the box no closer than the gap the beams leave at that
+    range, 2 RHO sin(pi / B). With the default range R = comm_range + MaxDim / 2, 2 RHO is
+    R + MaxDim / 2. The world refuses a scenario whose obstacles a robot's scan does not resolve to
+    this (a sharper tip, a thinner wall seen end-on): the module above checks it on ground truth."""
+    return (max_range + obj.max_dim / 2.0) * math.sin(math.pi / beams) if beams else 0.0
+
+
+def scan_margin(beams: int, max_range: float, noise: float, obj: ObjectSpec) -> float:
+    """[m] how far the box is inflated on every side: the scan's resolution, and 3 sigma, where the
+    world truncates a beam's noise."""
+    return scan_resolution(beams, max_range, obj) + SCAN_NOISE_SIGMAS * noise
 
 
 def reading_box(reading: SensorReading, obj: ObjectSpec) -> Box:
     """The object inflated by the margin of this reading's scan: the box a robot plans with."""
-    return Box.inflated(obj, scan_margin(len(reading.scan), reading.scan_range, reading.scan_noise))
+    return Box.inflated(obj, scan_margin(len(reading.scan), reading.scan_range, reading.scan_noise, obj))
 
 
 def neighbour_pose(nb: NeighborObs) -> tuple[float, float, float]:

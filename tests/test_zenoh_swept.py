@@ -180,7 +180,7 @@ def _bins(result: dict[str, Any]) -> dict[int, _Bins]:
 def test_a_swept_swarm_one_process_per_robot_plans_the_swept_reference(
     world: str, insecure: bool, tmp_path: Path
 ) -> None:
-    data = door_world() if world == "door" else swept_generated(20, 1)
+    data = door_world() if world == "door" else swept_generated(20, 3)
     path = tmp_path / "swept.json"
     path.write_text(json.dumps(data))
     out = tmp_path / "run"

@@ -25,18 +25,17 @@ bin spacing holds none of them: then the nearest blocked bin is moved to the gap
 (heading_bins). In a corridor that leaves the box a few degrees of play, or a door it just fits
 through, the robot holds a heading at all only so.
 
-Why an admitted plan does not touch what the robots cannot see. A real obstacle within range meets
-the beams' rays; if a wall's part between two adjacent beams pokes in closer than both hits, it is
-within the chord the two beams leave open at its range, at most R sin(pi/B) for range R, and noise
-shortens a beam by more than 3 sigma rarely: every test runs against the box inflated by that margin
-(scan_margin) on every side. Each test of a state or a move is exact for the inflated box (the blocked
-arcs in closed form, the translation's hexagon by its slab test) or errs toward refusing (the
-screw's samples), so an admitted pose is clear of every seen point by the margin, and of the unseen
-wall between them. Choosing which headings a robot holds (heading_bins) changes nothing of this: a
-moved bin is tested like any other. What it does assume: walls, not posts thinner than the gap
-between two beams, and that what the box sweeps along a move lies within range of u's or v's scan
-(the default R = comm_range + MaxDim/2 gives that for any two neighbours). The target of the issue, every planned path collision-free on ground truth, is checked on every shipped
-world and on generated ones (tests/test_section5.py).
+Why an admitted plan does not touch what the robots cannot see. Every test runs against the box
+inflated by the scan's margin (scan_margin: its resolution r, and the 3 sigma at which the world
+truncates a beam's noise) on every side. Each test of a state or a move is exact for the inflated box
+(the blocked arcs in closed form, the translation's hexagon by its slab test) or errs toward refusing
+(the screw's samples), so an admitted pose is clear of every sensed point by the margin. That keeps it
+off the walls between the points where the scans resolve them to r: the world checks it on ground
+truth before a run and refuses a world where they do not (sim_world/resolution.py, whose docstring has
+the argument). Choosing which headings a robot holds (heading_bins) changes nothing of this: a moved
+bin is tested like any other. The target of the issue, every planned path collision-free on ground
+truth, is checked on every shipped world and on generated ones (tests/test_section5.py), and every
+tree move of random sharp worlds (tests/test_resolution.py).
 docs/scenario-format.md ("The swept model") states the rules for users.
 """
 

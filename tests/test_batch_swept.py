@@ -198,7 +198,7 @@ class Pair:
         for nb in like.neighbors:
             if nb.id in self.readings and rng.random() < 0.7:
                 theirs = self.readings[nb.id]
-                seen = replace(nb, id=i, bearing=nb.bearing + math.pi, rel_heading=-nb.rel_heading)
+                seen = nb._replace(id=i, bearing=nb.bearing + math.pi, rel_heading=-nb.rel_heading)
                 self._set(nb.id, replace(theirs, neighbors=(*theirs.neighbors, seen)))
 
 

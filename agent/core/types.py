@@ -69,9 +69,10 @@ class Mission:
     next_hop_every: int = 1
 
 
-@dataclass(frozen=True)
-class NeighborObs:
-    """One line-of-sight neighbour as the robot's sensors see it."""
+class NeighborObs(NamedTuple):
+    """One line-of-sight neighbour as the robot's sensors see it. A NamedTuple rather than a frozen
+    dataclass: the world builds one per link for every robot's reading (millions at 100,000 robots), and
+    a tuple builds several times faster."""
 
     id: int
     range: float  # [m]

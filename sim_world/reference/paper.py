@@ -188,6 +188,11 @@ class PaperTruth:
         ref = reference if isinstance(reference, Reference) else self.plan(world)
         return compare_columns(dict(result), ref), ref
 
+    def guide(self, world: World, reports: Mapping[int, Any]) -> Any:
+        from sim_world.transport.paper import PaperGuide  # (it imports the stepper, which needs carry)
+
+        return PaperGuide(world, reports)
+
 
 PAPER_TRUTH = PaperTruth()
 

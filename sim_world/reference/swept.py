@@ -334,6 +334,11 @@ class SweptTruth:
         }
         return swept_mismatches(bins, ref), ref
 
+    def guide(self, world: World, reports: Mapping[int, Any]) -> Any:
+        from sim_world.transport.swept import SweptGuide  # (see PaperTruth.guide)
+
+        return SweptGuide(world, reports)
+
 
 SWEPT_TRUTH = SweptTruth()
 

@@ -64,6 +64,10 @@ class Truth(Protocol):
         reference it was judged against."""
         ...
 
+    def guide(self, world: World, reports: Mapping[int, Any]) -> Any:
+        """The carried object's guide over the robots' reports (sim_world/transport/guidance.py Guide)."""
+        ...
+
 
 def truth_of(cost: CostParams) -> Truth:
     """The Truth of the cost model that `cost` names."""

@@ -1,0 +1,112 @@
+"""The swept model's guide: what the robot at the object's place tells it, as the next leg in the
+world's frame (sim_world/transport/guidance.py says what a guide is).
+
+The object is in one of the robot's heading bins (the one its heading lies on); the robot's report
+gives that bin's next state (neighbour, bin), and the move between the two states goes as the model
+admits it (option, signed turn), worked out from the two robots' scans as the robots sensed them with
+the agents' own functions (agent/core/swept/moves.py), as result.json's carry does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from agent.core.swept.moves import Move, moves
+from agent.core.swept.node import SweptReport
+from agent.core.swept.place import BINS, Box, Place, moved_points, place, scan_margin, scan_points, wire_scan
+from sim_world.carry import turn
+from sim_world.transport.motion import Leg, Pose
+from sim_world.transport.stepper import Halt, no_route
+from sim_world.world import World
+
+BIN_MATCH = 1e-6  # [rad] the object's heading lies on a bin when this near its heading
+
+
+class SweptGuide:
+    """Legs from the swept model's reports (SweptReport: per own heading bin, the next state)."""
+
+    def __init__(self, world: World, reports: Mapping[int, Any]) -> None:
+        scan = world.scan
+        if scan is None:
+            raise ValueError("the swept model plans from range scans: the world has none")
+        self.world = world
+        self.reports = reports
+        self.goal = world.scenario.goal
+        self.box = Box.inflated(world.scenario.obj, scan_margin(scan.beams, scan.max_range, scan.noise))
+        self._version = -1
+        self._points: dict[int, Any] = {}
+        self._places: dict[int, Place] = {}
+
+    def _fresh(self) -> None:
+        if self._version != self.world.version:
+            scan = self.world.scan
+            assert scan is not None
+            # the beams as the robots sensed and sent them: the bins are those of the robots' places
+            scans = self.world.sensed_scans()
+            self._points = {i: scan_points(wire_scan(b), scan.max_range) for i, b in scans.items()}
+            self._places = {}
+            self._version = self.world.version
+
+    def place(self, rid: int) -> Place:
+        self._fresh()
+        if rid not in self._places:
+            self._places[rid] = place(self._points[rid], self.box)
+        return self._places[rid]
+
+    def heading(self, rid: int, k: int) -> float:
+        """[rad, global] bin k of robot rid."""
+        return self.place(rid).headings[k] + self.world.pose(rid)[2]
+
+    def move(self, u: int, h: int, v: int, h2: int) -> Move | None:
+        xu, yu, th = self.world.pose(u)
+        xv, yv, tv = self.world.pose(v)
+        c, s = math.cos(th), math.sin(th)
+        dx, dy = c * (xv - xu) + s * (yv - yu), -s * (xv - xu) + c * (yv - yu)  # v in u's frame
+        self._fresh()
+        pv = self.place(v)
+        table = moves(
+            self.place(u),
+            pv,
+            moved_points(self._points[v], dx, dy, tv - th),
+            dx,
+            dy,
+            tv - th,
+            self.box,
+            self.world.scenario.cost,
+        )
+        return table[h][h2]
+
+    def bin_of(self, rid: int, heading: float) -> int | None:
+        """The bin of rid's place that the heading lies on, if any."""
+        for k in range(BINS):
+            if abs(turn(heading, self.heading(rid, k))) <= BIN_MATCH:
+                return k
+        return None
+
+    def start_heading(self, rid: int) -> float | None:
+        rep = self.reports.get(rid)
+        if not isinstance(rep, SweptReport):
+            return None
+        routed = [(c, rep.hops[k] or 0, k) for k, c in enumerate(rep.costs) if c is not None]
+        return self.heading(rid, min(routed)[2]) if routed else None
+
+    def __call__(self, rid: int, pose: Pose) -> Leg | Halt:
+        rep = self.reports.get(rid)
+        if not isinstance(rep, SweptReport):
+            return no_route(rid)
+        k = self.bin_of(rid, pose[2])
+        if k is None or rep.costs[k] is None:
+            at = f"{math.degrees(pose[2]) % 180:.1f} deg"
+            return Halt(f"robot {rid} has no route to the goal at the object's heading ({at})")
+        if rid == self.goal:
+            return Halt(f"at the goal, robot {rid}", arrived=True)
+        nxt = rep.next[k]
+        if nxt is None:
+            return no_route(rid)
+        m = self.move(rid, k, nxt[0], nxt[1])
+        if m is None:
+            return Halt(f"robot {rid}'s next state {nxt} is no admissible move on what the robots sensed")
+        xn, yn, _ = self.world.pose(nxt[0])
+        return Leg(pose, nxt[0], xn, yn, m.turn, m.option)

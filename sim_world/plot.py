@@ -38,6 +38,7 @@ READABLE_PX = 12.0  # an object shorter than this [px] at the world's scale gets
 ZOOM_LENGTHS = 8  # the zoomed view's side, in object lengths
 ZOOM_SIZE = 0.42  # and its size, a fraction of the world's view
 FRAMES = 60  # at most this many frames in transport.gif
+EXECUTED_COLOUR = "#2ca02c"  # the object's centre as it was carried
 _STILL_COLOURS = 61  # palette entries for the still scene; three more for the object
 
 
@@ -57,6 +58,9 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=1.0, ec="#d62728", zorder=8))
         zoom.set_title("zoomed (red frame)", fontsize=8)
     scene.draw(ax, scenario, result, None)
+    executed = _executed(result)
+    if len(executed):
+        ax.plot(executed[:, 0], executed[:, 1], color=EXECUTED_COLOUR, lw=1.5, ls="--", zorder=9)
     params = result.get("cost_params", {})
     carry = result.get("carry") or {}
     ax.set_title(
@@ -76,7 +80,11 @@ def draw_network(result: dict[str, Any], scenario: Scenario, out: Path, title: s
         Line2D([], [], marker="o", ls="", mfc="#1f5fd6", mec="black", ms=9, label="goal"),
         Line2D([], [], color="#1f5fd6", lw=2.5, label="planned path"),
         Line2D([], [], marker="s", ls="", mfc="none", mec=OBJECT_COLOUR, label="object (red: collides)"),
-    ]
+    ] + (
+        [Line2D([], [], color=EXECUTED_COLOUR, lw=1.5, ls="--", label="carried (executed)")]
+        if len(executed)
+        else []
+    )
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     fig.tight_layout()
     try:
@@ -293,10 +301,20 @@ def _frame(ax: Axes, scenario: Scenario) -> None:
     ax.set_ylabel("y [m]")
 
 
+def _executed(result: dict[str, Any]) -> np.ndarray:
+    """The poses (rows x, y, theta) the object took round by round where the run carried it
+    (result.json's `carried`), else none."""
+    rows = (result.get("carried") or {}).get("poses") or []
+    return np.asarray(rows, dtype=float).reshape(-1, 4)[:, 1:]
+
+
 def _carried(result: dict[str, Any], scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
-    """The result's object poses (rows x, y, theta) and which of them collide, checked again against
-    the scenario's obstacles with the doors as the result has them."""
-    poses = np.asarray((result.get("carry") or {}).get("poses") or [], dtype=float).reshape(-1, 3)
+    """The object's poses (rows x, y, theta): those it took where the run carried it, else the carry
+    block's along the path; and which of them collide, checked again against the scenario's obstacles
+    with the doors as the result has them."""
+    poses = _executed(result)
+    if not len(poses):
+        poses = np.asarray((result.get("carry") or {}).get("poses") or [], dtype=float).reshape(-1, 3)
     geometry = obstacles(scenario, result.get("doors", {}))
     return poses, clearances(poses, scenario.obj, geometry, scenario.bounds) <= 0.0
 
@@ -328,9 +346,8 @@ def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Pat
             [r["x"] for r in robots.values()], [r["y"] for r in robots.values()], ".", color="#bbbbbb", ms=2
         )
         ax.plot([r["x"] for r in path], [r["y"] for r in path], color="#1f5fd6", lw=1.5)
-        ax.set_title(
-            f"{result['scenario']}: the object along the path{_model_note(result, ', model ')}", fontsize=9
-        )
+        what = "carried (executed)" if len(_executed(result)) else "along the path"
+        ax.set_title(f"{result['scenario']}: the object {what}{_model_note(result, ', model ')}", fontsize=9)
         _frame(ax, scenario)
         canvas = fig.canvas
         assert isinstance(canvas, FigureCanvasAgg)  # matplotlib.use("Agg") above

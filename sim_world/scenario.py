@@ -61,6 +61,7 @@ from sim_world.checks import (
 from sim_world.events import AddRobots, Event, event_from_json
 from sim_world.fields import describe, nesting_depth
 from sim_world.sensing import Scan, default_scan, parse_max_neighbours, parse_planner, parse_sensing
+from sim_world.transport.spec import TransportSpec, parse_transport
 
 __all__ = [
     "Door", "Scan", "Scenario", "ScenarioError", "default_scan", "load_scenario", "parse_scenario",
@@ -107,6 +108,7 @@ class Scenario:
     max_neighbours: int | None = None
     rule: Rule = Rule.FEASIBLE  # `planner.rule`: the Bellman-Ford rule of every node (reading note 13)
     next_hop_every: int = 1  # `planner.next_hop_every` [rounds] (reading note 11)
+    transport: TransportSpec | None = None  # the object carried along the tree (sim_world/transport/)
 
     @property
     def noisy_scan(self) -> bool:
@@ -153,6 +155,7 @@ class Scenario:
             }
             | self._sensing_json()
             | self._planner_json()
+            | ({} if self.transport is None else {"transport": self.transport.to_json()})
         )
 
     def _planner_json(self) -> dict[str, Any]:
@@ -190,7 +193,7 @@ def _polygon(value: Any, path: str) -> Ring:
 
 _TOP_FIELDS = {
     "name", "bounds", "obstacles", "doors", "object", "comm_range", "robots", "goal", "start", "cost", "events",
-    "sensing", "planner",
+    "sensing", "planner", "transport",
 }  # fmt: skip
 _TOP_REQUIRED = {"name", "bounds", "object", "comm_range", "robots", "goal", "start"}
 
@@ -391,6 +394,9 @@ def _parse(data: Any) -> Scenario:
     scan = parse_sensing(data.get("sensing", {}), "sensing", comm_range, obj, cost)
     max_neighbours = parse_max_neighbours(data.get("sensing", {}), "sensing")
     rule, next_hop_every = parse_planner(data.get("planner", {}), "planner", cost)
+    transport = (
+        None if "transport" not in data else parse_transport(data["transport"], "transport", bounds, obj)
+    )
     return Scenario(
         name=name,
         bounds=bounds,
@@ -407,6 +413,7 @@ def _parse(data: Any) -> Scenario:
         max_neighbours=max_neighbours,
         rule=rule,
         next_hop_every=next_hop_every,
+        transport=transport,
     )
 
 

@@ -257,6 +257,13 @@ CLI_CASES = [
     (_with(events__2__ids=[10**12]), "events[2].ids[0]: expected a robot id < 100000"),
     (_with(name=_nested(100)), "expected lists and objects nested at most 16 deep"),
     (_with(doors=[{"name": "a\x1b[2J", "polygon": DOOR}] * 2), "duplicate door name 'a\\x1b[2J'"),
+    (_with(transport={"speed": 0}), "transport.speed: expected a positive number, got 0"),
+    (_with(transport={"speed": 1e9}), "transport.speed: expected at most 1.41421 m per round"),
+    (_with(transport={"speed": 0.1, "start_round": -3}), "transport.start_round: expected an integer >= 0"),
+    (
+        _with(transport={"speed": 0.1}, object={"length": 20, "width": 11}),
+        "transport: the object (20 x 11 m) does not fit in the 10 x 10 m arena",
+    ),
 ]
 
 

@@ -58,6 +58,14 @@ def run_command(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    carry = getattr(args, "carry", False)
+    if carry:
+        from deploy.launch.carry import refusal as carry_refusal
+
+        refused = carry_refusal(args, scenario)
+        if refused is not None:
+            print(f"swarmpath: {refused}", file=sys.stderr)
+            return 2
     if args.transport == "zenoh":
         refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
@@ -86,6 +94,12 @@ def run_command(args: argparse.Namespace) -> int:
             status = max(status, _export(args.out, mcap, args.round_time))
         return status
     forget_run(args.out)
+    if carry:
+        from deploy.launch.carry import run_carry
+
+        with _failure_written(args.out, world, "memory"):
+            status = run_carry(args, scenario, world, phases)
+        return status
     recorder = None
     if mcap is not None:
         from deploy.ros.mcap import LiveRecorder

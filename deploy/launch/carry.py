@@ -1,0 +1,73 @@
+"""`swarmpath run --carry`: plan, then carry the object along the tree and write result.json's `carried`
+block beside the rest (deploy/launch/memory/carry.py runs it; docs/transport.md).
+
+Only in memory so far: the world service would have to step the object once per round, and rounds are
+the agents', not the world's (docs/transport.md says how it would go over Zenoh).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from deploy.launch.memory.carry import carry_memory
+from deploy.launch.phases import Phases
+from sim_world.checks import ScenarioError
+from sim_world.outputs import finish, summary, verify
+from sim_world.scenario import Scenario
+from sim_world.transport.spec import DEFAULT_SPEED_OF_RANGE, TransportSpec, check_fits, max_speed
+from sim_world.world import World
+
+
+def refusal(args: argparse.Namespace, scenario: Scenario) -> str | None:
+    """Why this `run --carry` cannot go ahead (one line), or None."""
+    if args.transport != "memory":
+        return "--carry runs in memory so far: add --transport memory"
+    if getattr(args, "mcap", None) is not None:
+        return "--carry records no --mcap yet: leave one of them out"
+    try:
+        check_fits(scenario.obj, scenario.bounds, "object")
+    except ScenarioError as exc:
+        return str(exc)
+    return None
+
+
+def spec_of(scenario: Scenario) -> TransportSpec:
+    """The scenario's transport block, or a tenth of the communication range per round."""
+    if scenario.transport is not None:
+        return scenario.transport
+    return TransportSpec(min(DEFAULT_SPEED_OF_RANGE * scenario.comm_range, max_speed(scenario.bounds)))
+
+
+def carried_line(block: dict[str, Any]) -> str:
+    """The transport's one line of the run's output."""
+    if block["status"] == "arrived":
+        ratio = block["ratio"]
+        return (
+            f"carried: arrived at round {block['arrival_round']} after {block['travelled']:.3f} m"
+            + (f" ({ratio:.3f} x the planned {block['planned_length']:.3f} m)" if ratio is not None else "")
+            + f", min clearance {block['min_clearance']:.4f} m"
+        )
+    return f"carried: STOPPED: {block['reason']}"
+
+
+def run_carry(args: argparse.Namespace, scenario: Scenario, world: World, phases: Phases) -> int:
+    """Plan and carry in memory; 0 if the object arrived (and --verify agrees), else 1."""
+    outcome, carrying = carry_memory(
+        world, scenario.mission, spec_of(scenario), events=scenario.events, max_rounds=args.max_rounds
+    )
+    phases.add("ready", outcome.ready_s)
+    phases.add("converged", outcome.wall_s - outcome.ready_s)
+    result = outcome.result(world)
+    result["carried"] = carrying.block()
+    if not result["converged"]:
+        result["reason"] = "the swarm had not settled when the run ended"
+    res_path, png = finish(result, world, args.out, phases.seconds)
+    print(summary(result))
+    print(carried_line(result["carried"]))
+    print(f"wrote {res_path} and {png}")
+    ok = result["converged"] and result["carried"]["status"] == "arrived"
+    if args.verify:
+        with phases.timed("verify"):
+            ok = verify(result, world, reference=outcome.reference) and ok
+    return 0 if ok else 1

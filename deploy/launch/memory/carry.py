@@ -1,0 +1,125 @@
+"""`swarmpath run --carry --transport memory`: plan in lock-step rounds, then carry the object along the
+tree round by round while the swarm keeps planning (sim_world/transport/carried.py Carrying holds the
+object beside the World).
+
+The object sets off at the transport's start_round, or once the swarm has settled. Each round the
+events due fire (an event with a round at that round, one without once the swarm has settled after the
+one before), every robot steps, and the object moves. The swarm counts as settled QUIET_ROUNDS rounds
+after its last change; a guide's silence or a blocked way becomes a stop only then. The run ends once
+the object has arrived or stopped and every event has fired and settled, or at max_rounds.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from agent.core.models import model_of, model_part
+from agent.core.types import Mission
+from agent.protocol.messages import QUIET_ROUNDS
+from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats
+from sim_world.convergence import quiet
+from sim_world.events import Event, snapshot_of
+from sim_world.reference.truth import truth_of
+from sim_world.transport.carried import Carrying, LiveReports
+from sim_world.transport.spec import TransportSpec
+from sim_world.world import World
+
+
+def planned_poses(swarm: LockStep[Any]) -> np.ndarray | None:
+    """The carry's poses along the start's path on the swarm's tree now (None: no path)."""
+    world = swarm.world
+    scn = world.scenario
+    truth = truth_of(scn.cost)
+    reports = swarm.reports
+    robots = []
+    for i in world.robot_ids():
+        rep, _ = truth.robot(reports.get(i))
+        robots.append({"id": i, "next_hop": None if rep is None else rep.next_hop})
+    path, states = truth.path(reports, robots, scn.start, scn.goal)
+    if not path:
+        return None
+    return np.asarray(truth.carry(world, path, states, None)["poses"], dtype=float)
+
+
+def carry_memory(
+    world: World,
+    mission: Mission,
+    spec: TransportSpec,
+    *,
+    events: tuple[Event, ...] = (),
+    max_rounds: int | None = None,
+) -> tuple[Outcome, Carrying]:
+    """The planning's Outcome and the transport (Carrying) of one in-memory run."""
+    t0 = time.perf_counter()
+    swarm: LockStep[Any] = model_part(model_of(mission), lambda p: p.lockstep)(
+        world, mission, mission.rule, events=events
+    )
+    ready_s = time.perf_counter() - t0
+    carrying = Carrying(world, LiveReports(lambda: swarm.reports), spec)
+    limit = max_rounds if max_rounds is not None else 4 * len(world.robot_ids()) + 20 + 100_000
+    trace: list[RoundStats] = []
+    records: list[dict[str, Any]] = []
+    pending = list(events)
+    fired: tuple[Event, int] | None = None  # the last event fired, while the swarm has not settled on it
+    last_change = -1
+    converged = False
+    while swarm.round < limit:
+        nxt = swarm.round + 1
+        settled_now = swarm.round >= 0 and quiet(swarm.round, last_change, QUIET_ROUNDS)
+        if fired is not None and settled_now:
+            records.append(_record(swarm, *fired, last_change))
+            fired = None
+        if pending and fired is None:
+            due = pending[0].round
+            if (due is not None and nxt >= due) or (due is None and settled_now and carrying.done):
+                event = pending.pop(0)
+                swarm.fire(event)
+                fired = (event, nxt)
+                settled_now = False
+        stats = swarm.step()
+        trace.append(stats)
+        if stats.changed:
+            last_change = stats.round
+        settled_now = quiet(stats.round, last_change, QUIET_ROUNDS) and fired is None
+        converged = quiet(stats.round, last_change, QUIET_ROUNDS)
+        if carrying.state is None:
+            begin = spec.start_round
+            if (begin is not None and stats.round >= begin) or (begin is None and settled_now):
+                carrying.begin(stats.round, planned_poses(swarm))
+        elif not carrying.done:
+            carrying.step(stats.round, settled=settled_now)
+        if carrying.done and not pending and fired is None and converged:
+            break
+    if fired is not None:
+        records.append(_record(swarm, *fired, last_change))
+    outcome = Outcome(
+        reports=dict(swarm.reports),
+        converged=converged,
+        rounds=max(last_change, 0),
+        messages=swarm.messages,
+        bytes_sent=swarm.bytes_sent,
+        wall_s=time.perf_counter() - t0,
+        ready_s=ready_s,
+        trace=trace,
+        events=records,
+        refused=swarm.refused,
+    )
+    return swarm.judged(outcome), carrying
+
+
+def _record(swarm: LockStep[Any], event: Event, fired: int, last_change: int) -> dict[str, Any]:
+    path, cost = swarm.path_now()
+    best = model_of(swarm.mission).best
+    routes = {rid: best(r) for rid, r in swarm.reports.items()}
+    return event.record(
+        fired_round=fired,
+        gone_round=fired if event.ends_agents() else None,
+        reconverged_round=max(last_change, fired),
+        converged=quiet(swarm.round, last_change, QUIET_ROUNDS),
+        path=path,
+        path_cost=cost,
+        snapshot=snapshot_of({rid: (r.cost, r.next_hop) for rid, r in routes.items()}),
+    )

@@ -1,0 +1,150 @@
+"""The object as a thing of the world while a transport runs: its pose, round by round, owned by the
+world's side (the in-memory runner, deploy/launch/memory/carry.py, holds one beside its World), its
+changes kept as records the way the world's journal keeps doors, and result.json's `carried` block.
+
+The world turns the robots' reports into legs (guidance.py) and checks each round's motion on its
+ground truth (stepper.py); the robots keep planning as they do, knowing nothing of global coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+import numpy as np
+
+from sim_world.carry import _DIGITS, Floats, footprints
+from sim_world.transport.guidance import Guide, guide_of
+from sim_world.transport.spec import TransportSpec
+from sim_world.transport.stepper import Carried, Ground, Status, ground_of, path_length, step
+from sim_world.world import World
+
+
+class LiveReports(Mapping[int, Any]):
+    """The robots' latest reports, read through `source` each time (a runner's reports change every
+    round; the guide keeps this one view of them)."""
+
+    def __init__(self, source: Any) -> None:
+        self._source = source
+
+    def _now(self) -> Mapping[int, Any]:
+        reports: Mapping[int, Any] = self._source()
+        return reports
+
+    def __getitem__(self, rid: int) -> Any:
+        return self._now()[rid]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._now())
+
+    def __len__(self) -> int:
+        return len(self._now())
+
+
+class Carrying:
+    """One transport of the world's object, from the scenario's start robot to its goal."""
+
+    def __init__(self, world: World, reports: Mapping[int, Any], spec: TransportSpec) -> None:
+        self.world = world
+        self.spec = spec
+        self.guide: Guide = guide_of(world, reports)
+        self.state: Carried | None = None
+        self.start_round: int | None = None
+        self.arrival_round: int | None = None
+        self.planned_length: float | None = None  # [m] the carry's path when the object set off
+        self.poses: list[tuple[int, float, float, float]] = []  # (round, x, y, theta) after each round
+        self.records: list[dict[str, Any]] = []  # the object's changes, as journal records
+        self.robots_under = 0  # (round, robot) pairs with the robot's place inside the footprint
+        self._ground: Ground | None = None
+        self._ground_version = -1
+        self._last_status: Status | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.state is not None and self.state.status in (Status.ARRIVED, Status.STOPPED)
+
+    def ground(self) -> Ground:
+        if self._ground is None or self._ground_version != self.world.version:
+            w = self.world
+            self._ground = ground_of(w.scenario.obj, w.obstacle_geometry(), w.bounds, w.poses())
+            self._ground_version = w.version
+        return self._ground
+
+    def begin(self, round_no: int, planned_poses: Floats | None) -> None:
+        """The object set down at the start robot's place, facing as its report says."""
+        start = self.world.scenario.start
+        self.start_round = round_no
+        self.planned_length = None if planned_poses is None else path_length(planned_poses)
+        heading = self.guide.start_heading(start)
+        x, y, _ = self.world.pose(start)
+        if heading is None:
+            self.state = Carried(
+                (x, y, 0.0), status=Status.STOPPED, reason=f"the start, robot {start}, has no route"
+            )
+        else:
+            self.state = Carried((x, y, heading))
+        self._log(round_no)
+
+    def step(self, round_no: int, *, settled: bool) -> Carried:
+        assert self.state is not None, "begin() first"
+        ground = self.ground()
+        self.state, taken = step(self.state, self.guide, ground, self.spec.speed, settled=settled)
+        if self.state.status is Status.ARRIVED and self.arrival_round is None:
+            self.arrival_round = round_no
+        self.robots_under += _under(taken, ground)
+        self._log(round_no)
+        return self.state
+
+    def _log(self, round_no: int) -> None:
+        s = self.state
+        assert s is not None
+        x, y, theta = s.pose
+        self.poses.append((round_no, x, y, theta))
+        if s.status is not self._last_status or (s.status is Status.WAITING and s.reason != self._reason()):
+            self.records.append(
+                {"op": "object", "round": round_no, "pose": [x, y, theta], "status": s.status.value}
+                | ({"reason": s.reason} if s.reason else {})
+            )
+            self._last_status = s.status
+
+    def _reason(self) -> str:
+        return str(self.records[-1].get("reason", "")) if self.records else ""
+
+    def block(self) -> dict[str, Any]:
+        """result.json's `carried` (docs/result-format.md)."""
+        s = self.state
+        if s is None:
+            return {"status": "not started", "reason": "the transport never began"}
+        shown = [[r, round(x, _DIGITS), round(y, _DIGITS), round(t, _DIGITS)] for r, x, y, t in self.poses]
+        status = s.status.value if s.status in (Status.ARRIVED, Status.STOPPED) else "stopped"
+        reason = (
+            s.reason if s.status is not Status.WAITING else f"still waiting when the run ended: {s.reason}"
+        )
+        return {
+            "status": status,
+            "reason": None if status == "arrived" else reason,
+            "speed": self.spec.speed,
+            "start_round": self.start_round,
+            "arrival_round": self.arrival_round,
+            "travelled": s.travelled,
+            "planned_length": self.planned_length,
+            "ratio": None if not self.planned_length else s.travelled / self.planned_length,
+            "min_clearance": None if math.isinf(s.min_clearance) else s.min_clearance,
+            "robots_under": self.robots_under,
+            "poses": shown,
+            "changes": self.records,
+        }
+
+
+def _under(taken: Floats, ground: Ground) -> int:
+    """Robots whose place lies strictly inside the object's footprint at the round's last pose."""
+    if len(taken) == 0 or len(ground.ids) == 0:
+        return 0
+    corners = footprints(taken[-1:], ground.obj)[0]
+    centre = corners.mean(axis=0)
+    c, s = math.cos(taken[-1, 2]), math.sin(taken[-1, 2])
+    d = ground.xy - centre
+    along, across = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    inside = (np.abs(along) < ground.obj.length / 2) & (np.abs(across) < ground.obj.width / 2)
+    return int(inside.sum())

@@ -1,0 +1,107 @@
+"""The object carried in a run (deploy/launch/memory/carry.py, `swarmpath run --carry`): it sets off
+once the tree settles, follows it as it re-forms after a door closes, stops with the reason when no
+route is left, and result.json and the pictures show what it did."""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from typing import Any
+
+import numpy as np
+import pytest
+
+from deploy.cli import main as cli_main
+from deploy.launch.carry import spec_of
+from deploy.launch.memory.carry import carry_memory
+from sim_world.scenario import load_scenario, parse_scenario
+from sim_world.transport.carried import Carrying
+from sim_world.world import World
+from tests.test_transport import touches
+
+UPPER_CLOSES = [{"action": "close_door", "door": "upper", "round": 25}]
+BOTH_CLOSE = [*UPPER_CLOSES, {"action": "close_door", "door": "lower", "round": 26}]
+
+
+@cache
+def fig8(model: str, events: str) -> tuple[World, Carrying, list[dict[str, Any]]]:
+    """fig8_doors carried at 0.02 m per round with these events (JSON), in memory."""
+    doc = load_scenario("fig8_doors").with_model(model).to_json()
+    doc["events"] = json.loads(events)
+    doc["transport"] = {"speed": 0.02}
+    scn = parse_scenario(doc)
+    world = World(scn)
+    outcome, carrying = carry_memory(world, scn.mission, spec_of(scn), events=scn.events)
+    return world, carrying, outcome.events
+
+
+def executed(carrying: Carrying) -> np.ndarray:
+    return np.array([p[1:] for p in carrying.poses], dtype=float)
+
+
+def test_with_the_door_ahead_closing_the_object_takes_the_other_door_and_arrives() -> None:
+    world, carrying, events = fig8("swept", json.dumps(UPPER_CLOSES))
+    block = carrying.block()
+    assert block["status"] == "arrived", block["reason"]
+    assert block["start_round"] < 25 < block["arrival_round"]
+    # it went through the lower door (y < 0.55 at the wall), and never touched anything: the poses are
+    # checked against the world as it ends, with the upper door closed
+    poses = executed(carrying)
+    at_wall = poses[np.abs(poses[:, 0] - 1.625) < 0.05]
+    assert len(at_wall) and np.all(at_wall[:, 1] < 0.55)
+    assert not touches(poses, world.scenario.obj, world)
+    assert block["min_clearance"] > 0.0
+    # it waited where it was while the tree re-formed, then moved on
+    assert [c["status"] for c in block["changes"]] == ["moving", "waiting", "moving", "arrived"]
+    assert events[0]["path"] and events[0]["fired_round"] == 25
+
+
+def test_with_both_doors_closed_it_stops_and_says_why() -> None:
+    _, carrying, events = fig8("swept", json.dumps(BOTH_CLOSE))
+    block = carrying.block()
+    assert block["status"] == "stopped"
+    assert "has no route to the goal" in block["reason"]
+    assert block["arrival_round"] is None
+    assert events[-1]["path"] == []
+
+
+def test_the_paper_models_box_stops_where_the_lower_door_is_too_tight() -> None:
+    _, carrying, _ = fig8("paper", json.dumps(UPPER_CLOSES))
+    block = carrying.block()
+    assert block["status"] == "stopped"
+    assert "would touch an obstacle" in block["reason"]
+    assert block["min_clearance"] > 0.0
+
+
+def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> None:
+    doc = load_scenario("fig8_doors").to_json() | {"events": [], "transport": {"speed": 0.05}}
+    path = tmp_path / "fig8.json"
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "out"
+    code = cli_main(["run", str(path), "--out", str(out), "--transport", "memory", "--carry", "--verify"])
+    printed = capsys.readouterr().out
+    assert code == 0, printed
+    assert "carried: arrived at round" in printed
+    result = json.loads((out / "result.json").read_text())
+    carried = result["carried"]
+    assert carried["status"] == "arrived" and carried["reason"] is None
+    assert carried["ratio"] == pytest.approx(1.0, abs=1e-6)
+    assert (
+        carried["poses"][0][0] == carried["start_round"]
+        and carried["poses"][-1][0] == carried["arrival_round"]
+    )
+    assert (out / "network.png").stat().st_size > 0 and (out / "transport.gif").stat().st_size > 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected"),
+    [
+        (["--transport", "zenoh"], "swarmpath: --carry runs in memory so far: add --transport memory\n"),
+        (["--transport", "memory", "--mcap", "x.mcap"], "swarmpath: --carry records no --mcap yet"),
+    ],
+)
+def test_run_carry_refuses_what_it_cannot_do_in_one_line(argv, expected, tmp_path, capsys) -> None:
+    code = cli_main(["run", "fig8_doors", "--out", str(tmp_path / "out"), "--carry", *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith(expected) and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()

@@ -54,6 +54,7 @@ from agent.zenoh.hub import Hub
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
+from sim_world.transport.record import object_record
 from sim_world.world import World
 
 __all__ = ["Journal", "JournalError", "WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
@@ -142,6 +143,7 @@ class WorldService:
         # and how many changes the world had then. A monitor that starts again resumes the event list
         # after them, and finishes the last one's changes (deploy/observe/faults.py EventRunner).
         self.fired: list[dict[str, int]] = []
+        self.object: dict[str, Any] | None = None  # the carried object's latest pose and state, if any
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
@@ -166,6 +168,8 @@ class WorldService:
             self.loss = {k: v for k, v in record.items() if k != "op"}
         elif op == "fired":
             self.fired.append({"round": record["round"], "ops": record["ops"]})
+        elif op == "object":
+            self.object = record
         else:
             try:
                 apply_op(self.world, record)
@@ -209,6 +213,7 @@ class WorldService:
             "epoch": self.epoch,
             "loss": self.loss,
             "fired": [dict(f) for f in self.fired],
+            "object": self.object,
         }
 
     def _start_payload(self) -> bytes:
@@ -340,8 +345,15 @@ class WorldService:
                 self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "fired"}})
             )
             return {}
+        if op == "object":  # set by whoever carries it (docs/transport.md); not an event observers re-read
+            try:
+                self.object = object_record(args)
+            except ValueError as exc:
+                raise AdminError(str(exc)) from None
+            self._journal(self.object)
+            return {}
         if op not in OPS:
-            raise AdminError(f"unknown admin operation {op!r} (start, loss, fired, {', '.join(OPS)})")
+            raise AdminError(f"unknown admin operation {op!r} (start, loss, fired, object, {', '.join(OPS)})")
         record = op_record(op, args)
         answer = apply_op(self.world, record)
         if op == "add":

@@ -73,6 +73,46 @@ def test_the_paper_models_box_stops_where_the_lower_door_is_too_tight() -> None:
     assert block["min_clearance"] > 0.0
 
 
+def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
+    from agent.protocol.keys import Keys
+    from sim_world.service import AdminError, Journal, WorldService
+
+    class Puts:
+        session = None
+
+        def put(self, key: str, payload: bytes) -> None:
+            pass
+
+    hub = Puts()
+    hub.session = hub  # type: ignore[assignment]
+    scn = load_scenario("fig8_doors")
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    svc = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    assert svc.truth()["object"] is None
+    svc.admin("object", {"round": 12, "pose": [0.26, 1.14, 1.38], "status": "moving"})
+    svc.admin("object", {"round": 40, "pose": [0.5, 1.2, 1.5], "status": "waiting", "reason": "no route"})
+    for bad in (
+        {"round": -1, "pose": [0, 0, 0], "status": "moving"},
+        {"round": 1, "pose": [0, 0], "status": "moving"},
+        {"round": 1, "pose": [0, 0, float("nan")], "status": "moving"},
+        {"round": 1, "pose": [0, 0, 0], "status": "flying"},
+        {"round": 1, "pose": [0, 0, 0], "status": "moving", "reason": 3},
+    ):
+        with pytest.raises(AdminError, match="^object: field"):
+            svc.admin("object", bad)
+    journal.close()
+    journal = Journal(tmp_path / "world.journal", scn.name)
+    again = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    journal.close()
+    assert again.truth()["object"] == {
+        "op": "object",
+        "round": 40,
+        "pose": [0.5, 1.2, 1.5],
+        "status": "waiting",
+        "reason": "no route",
+    }
+
+
 def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> None:
     doc = load_scenario("fig8_doors").to_json() | {"events": [], "transport": {"speed": 0.05}}
     path = tmp_path / "fig8.json"
@@ -93,15 +133,34 @@ def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> No
     assert (out / "network.png").stat().st_size > 0 and (out / "transport.gif").stat().st_size > 0
 
 
-@pytest.mark.parametrize(
-    ("argv", "expected"),
-    [
-        (["--transport", "zenoh"], "swarmpath: --carry runs in memory so far: add --transport memory\n"),
-        (["--transport", "memory", "--mcap", "x.mcap"], "swarmpath: --carry records no --mcap yet"),
-    ],
-)
-def test_run_carry_refuses_what_it_cannot_do_in_one_line(argv, expected, tmp_path, capsys) -> None:
-    code = cli_main(["run", "fig8_doors", "--out", str(tmp_path / "out"), "--carry", *argv])
+@pytest.mark.parametrize("transport", ["memory", "zenoh"])
+def test_run_carry_refuses_what_it_cannot_do_in_one_line(transport, tmp_path, capsys) -> None:
+    argv = ["run", "fig8_doors", "--out", str(tmp_path / "out"), "--carry", "--mcap", "x.mcap"]
+    code = cli_main([*argv, "--transport", transport])
     err = capsys.readouterr().err
-    assert code == 2 and err.startswith(expected) and err.count("\n") == 1
+    assert code == 2 and err == "swarmpath: --carry records no --mcap yet: leave one of them out\n"
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.zenoh
+def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp_path) -> None:
+    """fig11a with the swept model, one process per robot: the object arrives along the swarm's tree
+    as it did in memory, and the world service's journal holds its poses."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    argv = ["run", "fig11a_rotation_penalty", "--model", "swept", "--carry", "--out", str(out)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "deploy.cli", *argv, "--swarm", "carry-z", "--timeout", "30"],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "carried: arrived at round" in proc.stdout
+    carried = json.loads((out / "result.json").read_text())["carried"]
+    assert carried["status"] == "arrived"
+    assert carried["ratio"] == pytest.approx(1.0, abs=1e-6) and carried["min_clearance"] > 0.09
+    journal = [json.loads(line) for line in (out / "state" / "world.journal").read_text().splitlines()]
+    told = [r for r in journal if r.get("op") == "object"]
+    assert told[0]["status"] == "moving" and told[-1]["status"] == "arrived"
+    assert told[-1]["pose"][:2] == pytest.approx(carried["poses"][-1][1:3])

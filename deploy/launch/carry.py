@@ -1,8 +1,7 @@
 """`swarmpath run --carry`: plan, then carry the object along the tree and write result.json's `carried`
 block beside the rest (deploy/launch/memory/carry.py runs it; docs/transport.md).
 
-Only in memory so far: the world service would have to step the object once per round, and rounds are
-the agents', not the world's (docs/transport.md says how it would go over Zenoh).
+Over Zenoh the monitor carries it (deploy/observe/carrier.py) and the launcher prints its line.
 """
 
 from __future__ import annotations
@@ -15,14 +14,12 @@ from deploy.launch.phases import Phases
 from sim_world.checks import ScenarioError
 from sim_world.outputs import finish, summary, verify
 from sim_world.scenario import Scenario
-from sim_world.transport.spec import DEFAULT_SPEED_OF_RANGE, TransportSpec, check_fits, max_speed
+from sim_world.transport.spec import check_fits, spec_of
 from sim_world.world import World
 
 
 def refusal(args: argparse.Namespace, scenario: Scenario) -> str | None:
     """Why this `run --carry` cannot go ahead (one line), or None."""
-    if args.transport != "memory":
-        return "--carry runs in memory so far: add --transport memory"
     if getattr(args, "mcap", None) is not None:
         return "--carry records no --mcap yet: leave one of them out"
     try:
@@ -30,13 +27,6 @@ def refusal(args: argparse.Namespace, scenario: Scenario) -> str | None:
     except ScenarioError as exc:
         return str(exc)
     return None
-
-
-def spec_of(scenario: Scenario) -> TransportSpec:
-    """The scenario's transport block, or a tenth of the communication range per round."""
-    if scenario.transport is not None:
-        return scenario.transport
-    return TransportSpec(min(DEFAULT_SPEED_OF_RANGE * scenario.comm_range, max_speed(scenario.bounds)))
 
 
 def carried_line(block: dict[str, Any]) -> str:

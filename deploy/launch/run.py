@@ -225,6 +225,7 @@ def _run_zenoh(
         keep_up=getattr(args, "view", False),
         insecure=args.insecure,
         sensors=getattr(args, "sensors", "world"),
+        carry=getattr(args, "carry", False),
         **({} if args.nice is None else {"nice": args.nice}),
     )
     if opts.insecure:
@@ -267,12 +268,16 @@ def _run_zenoh(
             + (f"the agents it ends gone by round {ev['gone_round']}, " if "gone_round" in ev else "")
             + f"settled at round {ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
+    if "carried" in result:
+        from deploy.launch.carry import carried_line
+
+        print(carried_line(result["carried"]))
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     for phase, seconds in run.phases.items():
         phases.add(phase, seconds)
     if "pictures_s" in run.monitor:
         phases.add("pictures", float(run.monitor["pictures_s"]))
-    ok = result["converged"]
+    ok = result["converged"] and result.get("carried", {"status": "arrived"})["status"] == "arrived"
     if args.verify:
         with phases.timed("verify"):
             for ev in scenario.events if result.get("events") else ():  # the world after the events

@@ -64,6 +64,7 @@ class SwarmOptions(AgentOptions):
     # "ros": the world service publishes each robot's sensing as ROS 2 topics on a router of its own and
     # the agents read them there (docs/ros2.md, "A robot's sensors from ROS 2")
     sensors: str = field(default="world", kw_only=True)
+    carry: bool = field(default=False, kw_only=True)  # the monitor carries the object (docs/transport.md)
 
 
 @dataclass
@@ -297,6 +298,7 @@ async def run_swarm(
                             str(opts.ready_timeout),
                             "--stdin-eof-exit",
                             *(["--events"] if opts.events else []),
+                            *(["--carry"] if opts.carry else []),
                             *_conn(creds, endpoint, MONITOR),
                         ),
                         timeout=opts.ready_timeout,

@@ -46,6 +46,7 @@ from sim_world.events import Rogue, RogueStop
 ROGUE_LINES = (Rogue.action, RogueStop.action)  # lines for the launcher (deploy/launch/rogue.py)
 
 if TYPE_CHECKING:  # the view loads the world model: every swarmpath command builds this parser
+    from deploy.observe.carrier import Carrier
     from deploy.observe.view import SwarmView
 
 
@@ -77,6 +78,7 @@ async def monitor(
     stdin_eof_exit: bool = False,
     world_wait: float = 30.0,
     run_events: bool = False,
+    carry: bool = False,
 ) -> int:
     from deploy.observe.view import SwarmView, watch
     from sim_world.result import FAILED, clear_outputs, write_result
@@ -121,6 +123,7 @@ async def monitor(
                 from deploy.observe.timeline import Timeline  # what `swarmpath view --replay` plays
 
                 timeline = Timeline(out, view, loop.time()) if out is not None else None
+                carrier = _carrier(view) if carry else None
                 print("ready monitor", flush=True)
                 # Started again in the middle of an event: its changes the world saw come back on
                 # world/events like any; robots it adds now need agents, as after fire_next.
@@ -149,6 +152,12 @@ async def monitor(
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
                     runner.resend_loss(hub, keys, view)
                     runner.follow(view)
+                    if carrier is not None and t0 is not None and not carrier.done:
+                        from deploy.observe.carrier import tell_world
+
+                        told = carrier.tick(view.converged(runner.floor) and runner.current is None)
+                        if told is not None:
+                            await tell_world(hub, keys, told)
                     if timeline is not None:
                         timeline.note(view, now)
                     if now - last_emit > 0.25:
@@ -158,9 +167,18 @@ async def monitor(
                         if runner.current is not None:
                             runner.close_current(view, True, out)
                             emit("event", runner.records[-1])
-                        if runner.done:
+                        if runner.done and (carrier is None or carrier.done):
+                            carried = None if carrier is None else carrier.carrying.block()
                             return _finish(
-                                view, out, True, loop.time() - t0, emit, progress, runner.records, t0
+                                view,
+                                out,
+                                True,
+                                loop.time() - t0,
+                                emit,
+                                progress,
+                                runner.records,
+                                t0,
+                                carried=carried,
                             )
                         if runner.due(view):
                             added = await runner.fire_next(hub, keys, view, now, out)
@@ -179,8 +197,18 @@ async def monitor(
                     if t0 is not None and now - max(t0, t_phase) > max_wait:
                         reason = _give_up(view, runner.floor, max_wait, after_event=t_phase > t0)
                         runner.close_current(view, False, out)
+                        carried = None if carrier is None else carrier.carrying.block()
                         return _finish(
-                            view, out, False, now - t0, emit, progress, runner.records, t0, reason=reason
+                            view,
+                            out,
+                            False,
+                            now - t0,
+                            emit,
+                            progress,
+                            runner.records,
+                            t0,
+                            reason=reason,
+                            carried=carried,
                         )
                     # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
                     # of the time on it: for thousands of robots one look at every report takes
@@ -196,6 +224,13 @@ async def monitor(
                 return 1
         finally:
             hub.close()
+
+
+def _carrier(view: SwarmView) -> Carrier:
+    from deploy.observe.carrier import Carrier
+    from sim_world.transport.spec import spec_of
+
+    return Carrier(view, spec_of(view.scenario))
 
 
 def _logging_into(logs: Path) -> bool:
@@ -259,11 +294,14 @@ def _finish(
     t0: float | None = None,
     *,
     reason: str | None = None,
+    carried: dict[str, Any] | None = None,
 ) -> int:
     from sim_world.outputs import finish, summary
     from sim_world.result import NOT_CONVERGED
 
     result = view.result(converged=converged, wall_s=wall_s, reason=reason)
+    if carried is not None:
+        result["carried"] = carried
     if events:
         result["events"] = events
         unsettled = [e for e in events if not e["converged"]]
@@ -322,6 +360,12 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fire the scenario's events in order, each once the swarm settled after the previous one",
     )
+    parser.add_argument(
+        "--carry",
+        action="store_true",
+        help="once the swarm settles, carry the object along the tree (docs/transport.md) and tell the "
+        "world each pose; result.json gets its `carried` block",
+    )
     add_stdin_eof_exit_arg(parser)
     add_zenoh_args(parser)
 
@@ -339,6 +383,7 @@ def run_monitor(args: argparse.Namespace) -> int:
                 progress=args.progress,
                 stdin_eof_exit=args.stdin_eof_exit,
                 run_events=args.events,
+                carry=args.carry,
             )
         )
     except KeyboardInterrupt:

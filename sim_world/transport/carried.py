@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from sim_world.carry import _DIGITS, Floats, footprints
+from sim_world.reference.truth import truth_of
 from sim_world.transport.guidance import Guide, guide_of
 from sim_world.transport.spec import TransportSpec
 from sim_world.transport.stepper import Carried, Ground, Status, ground_of, path_length, step
@@ -40,6 +41,20 @@ class LiveReports(Mapping[int, Any]):
 
     def __len__(self) -> int:
         return len(self._now())
+
+
+def planned_poses(world: World, reports: Mapping[int, Any]) -> Floats | None:
+    """The carry's poses along the start's path on the robots' tree now (None: no path)."""
+    scn = world.scenario
+    truth = truth_of(scn.cost)
+    robots = []
+    for i in world.robot_ids():
+        rep, _ = truth.robot(reports.get(i))
+        robots.append({"id": i, "next_hop": None if rep is None else rep.next_hop})
+    path, states = truth.path(reports, robots, scn.start, scn.goal)
+    if not path:
+        return None
+    return np.asarray(truth.carry(world, path, states, None)["poses"], dtype=float)
 
 
 class Carrying:

@@ -59,3 +59,11 @@ def parse_transport(value: Any, path: str, bounds: Bounds, obj: ObjectSpec) -> T
     start_round = None if start is None else integer(start, f"{path}.start_round", 0, MAX_ROUND)
     check_fits(obj, bounds, path)
     return TransportSpec(speed, start_round)
+
+
+def spec_of(scenario: Any) -> TransportSpec:
+    """The scenario's (sim_world/scenario.py Scenario) transport block, or a tenth of the communication
+    range per round."""
+    if isinstance(scenario.transport, TransportSpec):
+        return scenario.transport
+    return TransportSpec(min(DEFAULT_SPEED_OF_RANGE * scenario.comm_range, max_speed(scenario.bounds)))

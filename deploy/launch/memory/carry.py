@@ -14,34 +14,15 @@ from __future__ import annotations
 import time
 from typing import Any
 
-import numpy as np
-
 from agent.core.models import model_of, model_part
 from agent.core.types import Mission
 from agent.protocol.messages import QUIET_ROUNDS
 from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats
 from sim_world.convergence import quiet
 from sim_world.events import Event, snapshot_of
-from sim_world.reference.truth import truth_of
-from sim_world.transport.carried import Carrying, LiveReports
+from sim_world.transport.carried import Carrying, LiveReports, planned_poses
 from sim_world.transport.spec import TransportSpec
 from sim_world.world import World
-
-
-def planned_poses(swarm: LockStep[Any]) -> np.ndarray | None:
-    """The carry's poses along the start's path on the swarm's tree now (None: no path)."""
-    world = swarm.world
-    scn = world.scenario
-    truth = truth_of(scn.cost)
-    reports = swarm.reports
-    robots = []
-    for i in world.robot_ids():
-        rep, _ = truth.robot(reports.get(i))
-        robots.append({"id": i, "next_hop": None if rep is None else rep.next_hop})
-    path, states = truth.path(reports, robots, scn.start, scn.goal)
-    if not path:
-        return None
-    return np.asarray(truth.carry(world, path, states, None)["poses"], dtype=float)
 
 
 def carry_memory(
@@ -88,7 +69,7 @@ def carry_memory(
         if carrying.state is None:
             begin = spec.start_round
             if (begin is not None and stats.round >= begin) or (begin is None and settled_now):
-                carrying.begin(stats.round, planned_poses(swarm))
+                carrying.begin(stats.round, planned_poses(world, swarm.reports))
         elif not carrying.done:
             carrying.step(stats.round, settled=settled_now)
         if carrying.done and not pending and fired is None and converged:

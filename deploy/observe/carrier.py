@@ -1,0 +1,90 @@
+"""The object carried in a Zenoh run (`swarmpath run --carry`, the monitor's --carry): the monitor,
+which already reads every robot's report, knows the swarm's rounds and judges when it has settled,
+steps the object (sim_world/transport/carried.py Carrying, on the monitor's copy of the world's ground
+truth) once per round of the swarm, and tells the world service each new pose and state
+(world/admin/object), which owns it from then on: it keeps and journals it and gives it in world/truth.
+
+The swarm's round is its slowest live robot's (the round every robot has reached); the object takes
+every round the swarm ran since its last step, one at a time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping
+from typing import Any
+
+from agent.protocol.keys import Keys
+from agent.zenoh.hub import Hub
+from deploy.observe.view import SwarmView
+from sim_world import world_client
+from sim_world.transport.carried import Carrying, planned_poses
+from sim_world.transport.spec import TransportSpec
+
+MAX_ROUNDS_A_TICK = 200  # rounds taken in one look at most: a monitor long away catches up over a few
+
+
+class ViewReports(Mapping[int, Any]):
+    """The view's latest report of each robot, as its model's node gave it (SwarmView.plan_reports,
+    robot by robot: a guide asks about a few robots a round, not the whole swarm)."""
+
+    def __init__(self, view: SwarmView) -> None:
+        self.view = view
+
+    def __getitem__(self, rid: int) -> Any:
+        r = self.view.reports[rid]
+        return r.node if r.plan is None else r.plan
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(list(self.view.reports))
+
+    def __len__(self) -> int:
+        return len(self.view.reports)
+
+
+class Carrier:
+    def __init__(self, view: SwarmView, spec: TransportSpec) -> None:
+        self.view = view
+        self.spec = spec
+        self.carrying = Carrying(view.world, ViewReports(view), spec)
+        self._round = -1  # the last round the object took
+
+    @property
+    def done(self) -> bool:
+        return self.carrying.done
+
+    def swarm_round(self) -> int:
+        view = self.view
+        rounds = [view.reports[i].round for i in view.live() if i in view.reports]
+        return min(rounds, default=-1)
+
+    def tick(self, settled: bool) -> dict[str, Any] | None:
+        """Step the object through the rounds the swarm ran since the last tick; the record to tell the
+        world (None: nothing moved)."""
+        now = self.swarm_round()
+        c = self.carrying
+        if c.state is None:
+            begin = self.spec.start_round
+            if (begin is not None and now >= begin) or (begin is None and settled):
+                c.begin(now, planned_poses(self.view.world, ViewReports(self.view)))
+                self._round = now
+                return self.record()
+            return None
+        if c.done or now <= self._round:
+            return None
+        for r in range(self._round + 1, min(now, self._round + MAX_ROUNDS_A_TICK) + 1):
+            c.step(r, settled=settled)
+            self._round = r
+            if c.done:
+                break
+        return self.record()
+
+    def record(self) -> dict[str, Any]:
+        s = self.carrying.state
+        assert s is not None
+        x, y, theta = s.pose
+        out = {"round": self._round, "pose": [x, y, theta], "status": s.status.value}
+        return out | ({"reason": s.reason} if s.reason else {})
+
+
+async def tell_world(hub: Hub, keys: Keys, record: dict[str, Any]) -> None:
+    await world_client.admin(hub, keys, "object", record)

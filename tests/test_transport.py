@@ -242,3 +242,23 @@ def test_footprints_of_the_independent_check_agree_with_the_carry_module() -> No
     pts = inside_points(pose, BOX, n=2)
     corners = footprints(pose, BOX)[0]
     assert sorted(map(tuple, np.round(pts, 9))) == sorted(map(tuple, np.round(corners, 9)))
+
+
+def test_a_door_closing_onto_the_object_stops_it_where_it_stands() -> None:
+    """fig8's upper door closes while the box stands in the doorway: no motion is clear, and the reason
+    says the object itself touches."""
+    world, reports, _ = settled("fig8_doors", "paper")
+    scn = world.scenario
+    guide = guide_of(world, reports)
+    x, y, _ = world.pose(scn.start)
+    s = Carried((x, y, guide.start_heading(scn.start) or 0.0))
+    while s.pose[0] < 1.6 and s.status is Status.MOVING:  # into the upper doorway
+        ground = ground_of(scn.obj, world.obstacle_geometry(), world.bounds, world.poses())
+        s, _ = step(s, guide, ground, 0.02, settled=False)
+    assert s.status is Status.MOVING
+    world.set_door("upper", True)
+    ground = ground_of(scn.obj, world.obstacle_geometry(), world.bounds, world.poses())
+    s, taken = step(s, guide, ground, 0.02, settled=True)
+    assert s.status is Status.STOPPED and len(taken) == 1
+    assert s.reason.startswith("the object touches an obstacle where it stands, at (1.6")
+    world.set_door("upper", False)  # the cached world is shared with the other tests

@@ -133,9 +133,10 @@ class Carrying:
             return {"status": "not started", "reason": "the transport never began"}
         shown = [[r, round(x, _DIGITS), round(y, _DIGITS), round(t, _DIGITS)] for r, x, y, t in self.poses]
         status = s.status.value if s.status in (Status.ARRIVED, Status.STOPPED) else "stopped"
-        reason = (
-            s.reason if s.status is not Status.WAITING else f"still waiting when the run ended: {s.reason}"
-        )
+        reason = {
+            Status.WAITING: f"still waiting when the run ended: {s.reason}",
+            Status.MOVING: f"still on its way when the run ended, after round {self.poses[-1][0]}",
+        }.get(s.status, s.reason)
         return {
             "status": status,
             "reason": None if status == "arrived" else reason,

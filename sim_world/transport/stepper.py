@@ -148,10 +148,13 @@ def step(
         clear = clearances(poses, obj, ground.obstacle, ground.bounds)
         if len(clear) and float(clear.min()) <= 0.0:
             hit = poses[int(np.argmax(clear <= 0.0))]
-            why = (
-                f"the move from robot {_frm(leg, ground)} to robot {leg.to} would touch an obstacle at "
-                f"({hit[0]:.3f}, {hit[1]:.3f}, {math.degrees(hit[2]) % 180:.1f} deg)"
-            )
+            at = f"({hit[0]:.3f}, {hit[1]:.3f}, {math.degrees(hit[2]) % 180:.1f} deg)"
+            if clear[0] <= 0.0:  # the world changed around it (a door closed onto it)
+                why = f"the object touches an obstacle where it stands, at {at}"
+            elif s.back:
+                why = f"the way back to robot {leg.to} would touch an obstacle at {at}"
+            else:
+                why = f"the move from robot {_frm(leg, ground)} to robot {leg.to} would touch an obstacle at {at}"
             s = replace(s, status=Status.STOPPED if settled else Status.WAITING, reason=why)
             break
         taken.append(poses[1:])

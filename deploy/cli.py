@@ -51,9 +51,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--carry",
         action="store_true",
-        help="memory: once the tree settles (or at the scenario's transport.start_round), carry the object "
-        "along it at transport.speed m per round (default a tenth of comm_range) and write result.json's "
-        "`carried` block; exit 1 if it does not arrive (docs/transport.md)",
+        help="once the tree settles (or at the scenario's transport.start_round), carry the object along it "
+        "at transport.speed m per round (default a tenth of comm_range; over Zenoh the monitor carries it) "
+        "and write result.json's `carried` block; exit 1 if it does not arrive (docs/transport.md)",
     )
     add_layout_args(p, ready_timeout=READY_TIMEOUT)
     p.add_argument(

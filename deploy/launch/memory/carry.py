@@ -4,7 +4,8 @@ object beside the World).
 
 The object sets off at the transport's start_round, or once the swarm has settled. Each round the
 events due fire (an event with a round at that round, one without once the swarm has settled after the
-one before), every robot steps, and the object moves. The swarm counts as settled QUIET_ROUNDS rounds
+one before, as without a transport; an object that sets off once settled does so first, as over
+Zenoh), every robot steps, and the object moves. The swarm counts as settled QUIET_ROUNDS rounds
 after its last change; a guide's silence or a blocked way becomes a stop only then. The run ends once
 the object has arrived or stopped and every event has fired and settled, or at max_rounds.
 """
@@ -55,7 +56,9 @@ def carry_memory(
             fired = None
         if pending and fired is None:
             due = pending[0].round
-            if (due is not None and nxt >= due) or (due is None and settled_now and carrying.done):
+            if (due is not None and nxt >= due) or (
+                due is None and settled_now and (carrying.state is not None or spec.start_round is not None)
+            ):
                 event = pending.pop(0)
                 swarm.fire(event)
                 fired = (event, nxt)

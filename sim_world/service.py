@@ -345,11 +345,8 @@ class WorldService:
                 self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "fired"}})
             )
             return {}
-        if op == "object":  # set by whoever carries it (docs/transport.md); not an event observers re-read
-            try:
-                self.object = object_record(args)
-            except ValueError as exc:
-                raise AdminError(str(exc)) from None
+        if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, no event
+            self.object = object_record(args)
             self._journal(self.object)
             return {}
         if op not in OPS:

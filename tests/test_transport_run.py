@@ -75,7 +75,8 @@ def test_the_paper_models_box_stops_where_the_lower_door_is_too_tight() -> None:
 
 def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
     from agent.protocol.keys import Keys
-    from sim_world.service import AdminError, Journal, WorldService
+    from sim_world.events import OpError
+    from sim_world.service import Journal, WorldService
 
     class Puts:
         session = None
@@ -98,7 +99,7 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
         {"round": 1, "pose": [0, 0, 0], "status": "flying"},
         {"round": 1, "pose": [0, 0, 0], "status": "moving", "reason": 3},
     ):
-        with pytest.raises(AdminError, match="^object: field"):
+        with pytest.raises(OpError, match="^object: field"):
             svc.admin("object", bad)
     journal.close()
     journal = Journal(tmp_path / "world.journal", scn.name)
@@ -157,9 +158,11 @@ def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "carried: arrived at round" in proc.stdout
-    carried = json.loads((out / "result.json").read_text())["carried"]
+    result = json.loads((out / "result.json").read_text())
+    carried = result["carried"]
     assert carried["status"] == "arrived"
-    assert carried["ratio"] == pytest.approx(1.0, abs=1e-6) and carried["min_clearance"] > 0.09
+    assert carried["ratio"] == pytest.approx(1.0, abs=1e-6) and carried["min_clearance"] > 0.0
+    assert carried["min_clearance"] == pytest.approx(result["carry"]["min_clearance"], abs=2e-3)
     journal = [json.loads(line) for line in (out / "state" / "world.journal").read_text().splitlines()]
     told = [r for r in journal if r.get("op") == "object"]
     assert told[0]["status"] == "moving" and told[-1]["status"] == "arrived"

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from sim_world.events import OpError
 from sim_world.transport.stepper import Status
 
 STATUSES = tuple(s.value for s in Status)
@@ -13,20 +14,20 @@ MAX_REASON = 500  # [characters]
 
 
 def object_record(args: dict[str, Any]) -> dict[str, Any]:
-    """The admin arguments as the record kept; ValueError (one line) for anything malformed."""
+    """The admin arguments as the record kept; OpError (one line) for anything malformed."""
     rnd, pose, status = args.get("round"), args.get("pose"), args.get("status")
     if isinstance(rnd, bool) or not isinstance(rnd, int) or rnd < 0:
-        raise ValueError(f"object: field 'round' must be an integer >= 0, got {rnd!r}")
+        raise OpError(f"object: field 'round' must be an integer >= 0, got {rnd!r}")
     if (
         not isinstance(pose, list)
         or len(pose) != 3
         or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose)
     ):
-        raise ValueError(f"object: field 'pose' must be 3 finite numbers [x, y, theta], got {pose!r}")
+        raise OpError(f"object: field 'pose' must be 3 finite numbers [x, y, theta], got {pose!r}")
     if status not in STATUSES:
-        raise ValueError(f"object: field 'status' must be one of {', '.join(STATUSES)}, got {status!r}")
+        raise OpError(f"object: field 'status' must be one of {', '.join(STATUSES)}, got {status!r}")
     reason = args.get("reason")
     if reason is not None and (not isinstance(reason, str) or len(reason) > MAX_REASON):
-        raise ValueError(f"object: field 'reason' must be a string of at most {MAX_REASON} characters")
+        raise OpError(f"object: field 'reason' must be a string of at most {MAX_REASON} characters")
     out = {"op": "object", "round": rnd, "pose": [float(v) for v in pose], "status": status}
     return out | ({"reason": reason} if reason else {})

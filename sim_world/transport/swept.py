@@ -15,7 +15,7 @@ from typing import Any
 
 from agent.core.swept.moves import Move, moves
 from agent.core.swept.node import SweptReport
-from agent.core.swept.place import BINS, Box, Place, moved_points, place, scan_margin, scan_points, wire_scan
+from agent.core.swept.place import BINS, Place, moved_points, place, reading_box, scan_points, wire_scan
 from sim_world.carry import turn
 from sim_world.transport.motion import Leg, Pose
 from sim_world.transport.stepper import Halt, no_route
@@ -34,7 +34,8 @@ class SweptGuide:
         self.world = world
         self.reports = reports
         self.goal = world.scenario.goal
-        self.box = Box.inflated(world.scenario.obj, scan_margin(scan.beams, scan.max_range, scan.noise))
+        # the box the robots plan with (every robot's scan has the scenario's beams, range and noise)
+        self.box = reading_box(world.sense(world.robot_ids()[0]), world.scenario.obj)
         self._version = -1
         self._points: dict[int, Any] = {}
         self._places: dict[int, Place] = {}

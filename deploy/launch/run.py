@@ -61,6 +61,14 @@ def run_command(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    carry = getattr(args, "carry", False)
+    if carry:
+        from deploy.launch.carry import refusal as carry_refusal
+
+        refused = carry_refusal(args, scenario)
+        if refused is not None:
+            print(f"swarmpath: {refused}", file=sys.stderr)
+            return 2
     if args.transport == "zenoh":
         refusal = _layout_refusal(args, scenario)
         if refusal is not None:  # refused at once: nothing started, the folder as it was
@@ -89,6 +97,12 @@ def run_command(args: argparse.Namespace) -> int:
             status = max(status, _export(args.out, mcap, args.round_time))
         return status
     forget_run(args.out)
+    if carry:
+        from deploy.launch.carry import run_carry
+
+        with _failure_written(args.out, world, "memory"):
+            status = run_carry(args, scenario, world, phases)
+        return status
     recorder = None
     if mcap is not None:
         from deploy.ros.mcap import LiveRecorder
@@ -214,6 +228,7 @@ def _run_zenoh(
         keep_up=getattr(args, "view", False),
         insecure=args.insecure,
         sensors=getattr(args, "sensors", "world"),
+        carry=getattr(args, "carry", False),
         **({} if args.nice is None else {"nice": args.nice}),
     )
     if opts.insecure:
@@ -256,12 +271,16 @@ def _run_zenoh(
             + (f"the agents it ends gone by round {ev['gone_round']}, " if "gone_round" in ev else "")
             + f"settled at round {ev['reconverged_round']}, path cost {ev['path_cost']}"
         )
+    if "carried" in result:
+        from deploy.launch.carry import carried_line
+
+        print(carried_line(result["carried"]))
     print(f"wrote {args.out / 'result.json'} and {args.out / 'network.png'}")
     for phase, seconds in run.phases.items():
         phases.add(phase, seconds)
     if "pictures_s" in run.monitor:
         phases.add("pictures", float(run.monitor["pictures_s"]))
-    ok = result["converged"]
+    ok = result["converged"] and result.get("carried", {"status": "arrived"})["status"] == "arrived"
     if args.verify:
         with phases.timed("verify"):
             for ev in scenario.events if result.get("events") else ():  # the world after the events

@@ -289,16 +289,19 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path):
+@pytest.mark.parametrize("per_process", ["auto", "1"], ids=["packed", "forked"])
+def test_children_end_when_their_launcher_is_killed(scenario_file, tmp_path, per_process):
     out = tmp_path / "orphans"
     launcher = subprocess.Popen(
-        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--swarm", "t5"],
+        [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--swarm", "t5"]
+        + ["--agents-per-process", per_process],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
     try:
-        _wait_started(launcher, out, 3)
+        # one robot a process: the fork server and every robot's process forked from it
+        _wait_started(launcher, out, 3 if per_process == "auto" else 3 + N_ROBOTS)
     finally:
         launcher.kill()  # SIGKILL: no chance to clean up; the children see their stdin close
         launcher.wait()

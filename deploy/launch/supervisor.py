@@ -19,9 +19,12 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Self
+from typing import TYPE_CHECKING, BinaryIO, Self
 
 from sim_world.modes import open_private, private_dir, write_private
+
+if TYPE_CHECKING:
+    from deploy.launch.forks import ForkedProcess, ForkServer
 
 TERM_GRACE = 5.0  # [s] between SIGTERM and SIGKILL
 FAILURE_GRACE = 1.0  # [s] after a child failed to get ready, for its siblings to show whether they fail too
@@ -51,7 +54,7 @@ class ChildFailed(LaunchError):
 @dataclass
 class Child:
     name: str
-    proc: asyncio.subprocess.Process
+    proc: asyncio.subprocess.Process | ForkedProcess  # started by exec, or by a fork server
     log: Path | None
     lines: asyncio.Queue[str | None] = field(default_factory=asyncio.Queue)  # stdout after ready; None: EOF
     ready_line: str = ""
@@ -127,6 +130,7 @@ class Supervisor:
         self.children: list[Child] = []
         self.on_line = on_line
         self._tasks: list[asyncio.Task[None]] = []  # stdout readers and ready waits: ended on the way out
+        self.fork_servers: list[ForkServer] = []  # closed once every child has ended
 
     async def __aenter__(self) -> Self:
         if self.log_dir is not None:
@@ -137,18 +141,34 @@ class Supervisor:
     async def __aexit__(self, *exc: object) -> None:
         await asyncio.shield(self.stop_all())
 
-    async def spawn(self, name: str, argv: Sequence[str], *, env: dict[str, str] | None = None) -> Child:
-        """Start a child without waiting for it to be ready."""
+    async def spawn(
+        self,
+        name: str,
+        argv: Sequence[str],
+        *,
+        env: dict[str, str] | None = None,
+        via: ForkServer | None = None,
+        pass_fds: Sequence[int] = (),
+    ) -> Child:
+        """Start a child without waiting for it to be ready: exec argv, or, `via` a fork server
+        (deploy/launch/forks.py), fork it from there if the server runs argv (env: the server's)."""
+        from deploy.launch.forks import forkable
+
         log = self.log_dir / f"{name}.log" if self.log_dir is not None else None
         with _open_log(log) as err:
-            proc = await asyncio.create_subprocess_exec(
-                *argv,
-                stdin=asyncio.subprocess.PIPE,
-                stdout=asyncio.subprocess.PIPE,
-                stderr=err,
-                start_new_session=True,
-                env={**os.environ, **(env or {})},
-            )
+            proc: asyncio.subprocess.Process | ForkedProcess
+            if via is not None and env is None and forkable(argv):
+                proc = await via.fork(argv, err)
+            else:
+                proc = await asyncio.create_subprocess_exec(
+                    *argv,
+                    stdin=asyncio.subprocess.PIPE,
+                    stdout=asyncio.subprocess.PIPE,
+                    stderr=err,
+                    start_new_session=True,
+                    env={**os.environ, **(env or {})},
+                    pass_fds=pass_fds,
+                )
         child = Child(name, proc, log)
         self.children.append(child)
         if self.log_dir is not None:  # what was started, for whoever must check that it ended
@@ -239,6 +259,8 @@ class Supervisor:
     async def stop_all(self, grace: float = TERM_GRACE) -> None:
         """SIGTERM every child's process group, SIGKILL what is left after `grace` seconds, reap all."""
         await self.stop(self.children, grace)
+        for server in self.fork_servers:
+            server.close()
         while self._tasks:  # a ready wait that ends now starts a reader: end that one too
             tasks, self._tasks = self._tasks, []
             for t in tasks:

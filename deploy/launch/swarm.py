@@ -27,6 +27,7 @@ from agent.core.models import plan_model, rogue_refusal
 from agent.run.process import AgentOptions, agent_options
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
+from deploy.launch.forks import ForkServer, available
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
 from deploy.launch.rogue import UNSIGNED, Rogues, apart, rogue_ids
 from deploy.launch.supervisor import (
@@ -64,6 +65,10 @@ class SwarmOptions(AgentOptions):
     # "ros": the world service publishes each robot's sensing as ROS 2 topics on a router of its own and
     # the agents read them there (docs/ros2.md, "A robot's sensors from ROS 2")
     sensors: str = field(default="world", kw_only=True)
+    # One-robot agent processes forked from one that imported the agent code once
+    # (agent/run/forkserver.py), not a fresh interpreter each: their start-up was most of a 300-robot
+    # run's. Linux only; elsewhere, and with False, every process is exec'd.
+    fork_server: bool = field(default=True, kw_only=True)
 
 
 @dataclass
@@ -213,6 +218,9 @@ async def run_swarm(
 
     async with Supervisor(out_dir / "logs", on_line=on_line) as sup:
         liars = Rogues(sup, agents_argv, opts.ready_timeout)
+        forks = None  # its imports run while the router starts
+        if opts.fork_server and layout.per_process == 1 and available():
+            forks = await ForkServer.spawn(sup, "forks")
         for attempt in range(RouterPortAttempts):
             endpoint = f"{'tcp' if creds is None else 'tls'}/{credentials.HOST}:{free_port()}"
             router = ["--listen", endpoint, "--stdin-eof-exit"]
@@ -257,7 +265,12 @@ async def run_swarm(
         # The agents start at once: their interpreters, imports and sessions come up while the world
         # loads the scenario, and they wait for its liveliness token as long as we wait for them.
         note("phase", {"text": layout.describe(len(robot_ids))})
-        agents = [await sup.spawn(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
+        if forks is not None:
+            await sup.wait_ready(forks.child, opts.ready_timeout)
+        agents = [
+            await sup.spawn(f"agents-{k}", agents_argv(cn, g), via=forks)
+            for k, (cn, g) in enumerate(plan.first)
+        ]
         ready = [0]
 
         def on_ready(k: int) -> None:
@@ -322,7 +335,7 @@ async def run_swarm(
                             text = f"robots {unplanned} were added, but this run has no credentials for them"
                             note("phase", {"text": text})
                         for cn, g in due:
-                            child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g))
+                            child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g), via=forks)
                             agents.append(child)
                             sup.watch_ready(child, opts.ready_timeout)
                     if kind in ("converged", "gave_up") and "converged" not in phases:

@@ -110,8 +110,12 @@ SHORT_AGENT_WAIT = (  # 2 s for the agents alone: router, world and monitor keep
             "exited with status 2 before it was ready: ",
         ),
         (f"s.agent_process_argv = lambda *a: {HANG}; {SHORT_AGENT_WAIT}", "not ready after 2 s"),
+        (  # one robot a process: forked from the fork server, whose children fail the same way
+            "s.agent_process_argv = lambda *a: [*real(*a), '--no-such-flag']; FORKED = True",
+            "exited with status 2 before it was ready: ",
+        ),
     ],
-    ids=["exits", "hangs"],
+    ids=["exits", "hangs", "forked-exits"],
 )
 def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_process(
     scenario_file, tmp_path, inject, why
@@ -121,8 +125,20 @@ def test_a_run_whose_agents_cannot_start_fails_in_a_few_lines_and_leaves_no_proc
         f"import sys; import deploy.launch.swarm as s; real = s.agent_process_argv; {inject}; "
         "from deploy.cli import main; sys.exit(main(sys.argv[1:]))"
     )
+    per_process = ["--agents-per-process", "1"] if "FORKED" in inject else []
     proc = subprocess.run(
-        [sys.executable, "-c", inject, "run", str(scenario_file), "--out", str(out), "--swarm", "t7"],
+        [
+            sys.executable,
+            "-c",
+            inject,
+            "run",
+            str(scenario_file),
+            "--out",
+            str(out),
+            "--swarm",
+            "t7",
+            *per_process,
+        ],
         check=False,
         capture_output=True,
         text=True,

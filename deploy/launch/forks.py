@@ -27,6 +27,10 @@ if TYPE_CHECKING:
     from deploy.launch.supervisor import Child, Supervisor
 
 AGENT_MODULE = "agent.run.process"  # what the server runs; any other argv is exec'd as before
+# Requests on their way at once: one at a time, each waiting for its reply, 300 forks took seconds (the
+# newborn children took the CPU from the server between two); the bound keeps the descriptors in
+# flight (three a request) well below the limits
+IN_FLIGHT = 16
 REPLY = 65536  # [B] at most one control message
 
 
@@ -107,7 +111,7 @@ class ForkServer:
         self.child = child
         self.procs: dict[int, ForkedProcess] = {}
         self._replies: deque[asyncio.Future[str]] = deque()
-        self._lock = asyncio.Lock()
+        self._slots = asyncio.Semaphore(IN_FLIGHT)
         self._loop = asyncio.get_running_loop()
         self._closed = False
         self._loop.add_reader(sock.fileno(), self._on_message)
@@ -141,15 +145,16 @@ class ForkServer:
         in_r, in_w = os.pipe()
         out_r, out_w = os.pipe()
         try:
-            async with self._lock:  # one request at a time: replies come in order
+            async with self._slots:
                 if self._closed:
                     raise RuntimeError(f"the fork server exited (log: {self.child.log})")
                 reply: asyncio.Future[str] = self._loop.create_future()
-                self._replies.append(reply)
                 request = json.dumps({"args": list(argv[3:])}).encode()
+                # sent and queued with no await between: the replies come in the requests' order
                 socket.send_fds(self.sock, [request], [in_r, out_w, stderr.fileno()])
+                self._replies.append(reply)
                 answer = await reply
-        except BaseException:
+        except BaseException:  # a child forked for a request given up on sees its stdin's end
             for fd in (in_w, out_r):
                 os.close(fd)
             raise
@@ -186,7 +191,9 @@ class ForkServer:
             if proc is not None:
                 proc.exited(int(status))
         elif self._replies:
-            self._replies.popleft().set_result(line)
+            reply = self._replies.popleft()
+            if not reply.done():  # not given up on
+                reply.set_result(line)
 
     def _gone(self) -> None:
         """The server closed its end (it exited): no more replies; its children die with it."""
@@ -195,7 +202,9 @@ class ForkServer:
         self._closed = True
         self._loop.remove_reader(self.sock.fileno())
         while self._replies:
-            self._replies.popleft().set_result("error the fork server exited")
+            reply = self._replies.popleft()
+            if not reply.done():
+                reply.set_result("error the fork server exited")
         for proc in self.procs.values():
             proc.orphaned(self._loop)
         self.procs.clear()

@@ -244,7 +244,10 @@ def _run_zenoh(
     print(summary(result))
     print(
         f"zenoh: {run.processes} agent processes ready {run.startup_s:.1f} s after launch; "
-        f"{'converged' if result['converged'] else 'ended'} {result['wall_s']:.2f} s after the start; "
+        f"{'converged' if result['converged'] else 'ended'} {result['wall_s']:.2f} s after the start"
+        # the last change of the tree: the monitor's quiet rounds after it are in the converged time
+        + (f" (final tree at {run.monitor['final_s']:.2f} s)" if "final_s" in run.monitor else "")
+        + "; "
         + _refusals(result["totals"])
     )
     for ev in result.get("events", []):

@@ -267,10 +267,17 @@ async def run_swarm(
         note("phase", {"text": layout.describe(len(robot_ids))})
         if forks is not None:
             await sup.wait_ready(forks.child, opts.ready_timeout)
-        agents = [
-            await sup.spawn(f"agents-{k}", agents_argv(cn, g), via=forks)
-            for k, (cn, g) in enumerate(plan.first)
-        ]
+        if forks is None:
+            agents = [
+                await sup.spawn(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)
+            ]
+        else:  # the fork server takes several requests at once (deploy/launch/forks.py IN_FLIGHT)
+            async with asyncio.TaskGroup() as forking:
+                spawns = [
+                    forking.create_task(sup.spawn(f"agents-{k}", agents_argv(cn, g), via=forks))
+                    for k, (cn, g) in enumerate(plan.first)
+                ]
+            agents = [t.result() for t in spawns]
         ready = [0]
 
         def on_ready(k: int) -> None:

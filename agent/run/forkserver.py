@@ -89,11 +89,13 @@ def run_child(args: list[str], fds: list[int], parent: int, inherited: list[int]
     """In the forked child: become a process of its own, then run the agent process. Never returns."""
     code = 1
     try:
-        os.setsid()
-        die_with_parent(parent)
+        # The server's handlers off first: until setsid, no signal can be sent to this process's own
+        # group, and a signal to the server's handler here would wake the server as if it were its own
         signal.set_wakeup_fd(-1)
         for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, signal.SIG_DFL)
+        os.setsid()
+        die_with_parent(parent)
         for k, fd in enumerate(fds):
             os.dup2(fd, k)
         for fd in {*fds, *inherited} - {0, 1, 2}:

@@ -7,13 +7,12 @@ child's stdin and stdout pipes and opens its log, hands them to the server with 
 its pid back, so that readiness, logs, the pids file, SIGTERM/SIGKILL of its process group and the
 ready and exit waits are those of a process it started itself. Only the exit status comes from the
 server (its parent, which reaps it); if the server dies first, its children die with it
-(PR_SET_PDEATHSIG), and a pidfd says when each is gone.
+(PR_SET_PDEATHSIG), and a pidfd then says when each is gone.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import os
 import signal
@@ -65,9 +64,6 @@ class ForkedProcess:
         self.stdout = stdout
         self.returncode: int | None = None
         self._done = asyncio.Event()
-        self._pidfd: int | None = None
-        with contextlib.suppress(ProcessLookupError):  # already reaped: its exit line is on the way
-            self._pidfd = os.pidfd_open(pid)
 
     async def wait(self) -> int:
         await self._done.wait()
@@ -77,30 +73,26 @@ class ForkedProcess:
     def exited(self, status: int) -> None:
         if self.returncode is None:
             self.returncode = status
-            self._close_pidfd()
             self._done.set()
 
     def orphaned(self, loop: asyncio.AbstractEventLoop) -> None:
-        """The server is gone without saying how this child ended: it dies of PDEATHSIG; once its
-        pidfd says it is gone, it counts as killed."""
+        """The server is gone without saying how this child ended: it dies of PDEATHSIG; once a pidfd
+        says it is gone (or it is gone already), it counts as killed. (Opened only now: a pidfd a child
+        from the start would be 300 more descriptors for a run that hardly ever needs them.)"""
         if self.returncode is not None:
             return
-        if self._pidfd is None:
+        try:
+            fd = os.pidfd_open(self.pid)
+        except ProcessLookupError:
             self.exited(-signal.SIGKILL)
             return
-        fd = self._pidfd
 
         def gone() -> None:
             loop.remove_reader(fd)
+            os.close(fd)
             self.exited(-signal.SIGKILL)
 
         loop.add_reader(fd, gone)
-
-    def _close_pidfd(self) -> None:
-        if self._pidfd is not None:
-            fd, self._pidfd = self._pidfd, None
-            with contextlib.suppress(OSError):
-                os.close(fd)
 
 
 class ForkServer:

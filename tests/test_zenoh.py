@@ -331,7 +331,8 @@ def test_world_serves_a_plain_zenoh_client(tmp_path, procs):
     keys = Keys("t6")
     with zenoh.open(make_config("client", connect=[ep])) as s:
         reading = msgpack.unpackb(next(iter(s.get(keys.sense(3), timeout=5))).ok.payload.to_bytes())
-        assert reading["v"] == 2 and all(len(n) == 4 for n in reading["nb"])
+        # fig11a gives its robots a range scan: the reading with one (docs/protocol.md)
+        assert reading["v"] == 3 and all(len(n) == 4 for n in reading["nb"]) and "sc" in reading
         every = list(s.get(keys.sense_all, timeout=5))
         assert len(every) == 10
         bad_door = msgpack.packb({"v": 1, "name": "nope", "closed": True})

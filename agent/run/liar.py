@@ -6,7 +6,7 @@ advertisement, which it carries as its proof), and, in its cycle of rounds, a se
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
 key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
 cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory/paper.py) models the same
-cycle (agent/core/paper/adversary.py).
+cycle (agent/core/adversary.py).
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from collections import deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING
 
+from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.models import model_of, rogue_refusal
-from agent.core.paper.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.types import Mission, NodeReport, SensorReading, StateMessage

@@ -15,15 +15,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from agent.core.adversary import PROOF_WINDOW
 from agent.core.paper.wire import MAX_HOPS
 from agent.core.types import StateMessage
 
-# How many rounds a proof may be apart from its claim. A robot's next hop is at most a round apart from
-# it under the alpha-synchronizer, and a proof is the next hop's advertisement the robot stepped on; the
-# slack covers a next hop heard late, a robot that jumped forward, and a next hop that ran ahead (the
-# synchronizer then hands over its oldest later message). Only the lower bound is about replays: a
-# proof from ahead of its claim is as fresh as any.
-PROOF_WINDOW = 8
+__all__ = ["PROOF_WINDOW", "Advert", "check_claim", "refused"]  # PROOF_WINDOW: its users import it here
 
 
 class Advert(NamedTuple):

@@ -28,9 +28,9 @@ from math import isnan
 
 import numpy as np
 
+from agent.core.adversary import REFUSED_AS, Move, move
 from agent.core.columns import NONE, Bools, Inbox, Ints
 from agent.core.models import model_of
-from agent.core.paper.adversary import REFUSED_AS, Move, move
 from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
 from agent.core.paper.columns import Messages, Round

@@ -16,8 +16,15 @@ no longer senses.
 
 A swept run is judged twice: it settles by the quiet rule (sim_world/convergence.py) and then must
 plan what the robots sensed, every (robot, bin) as the swept reference planned from the same scans
-(swept_mismatches, in `judged`); without scan noise that is ground truth. The swept model has no
-claim rule: run_memory refuses a scenario with rogue events (docs/security.md).
+(swept_mismatches, in `judged`); without scan noise that is ground truth.
+
+The adversary is the paper runner's (deploy/launch/memory/paper.py), per heading bin: a rogue's row
+says what agent/run/liar.py says in the swept model (its claim at every bin, through the neighbour's
+bin that the claim rule lets it name most cheaply, or its seq tries and replays, refused whole), and
+in a scenario with rogue events every receiver applies the swept claim rule to every (robot, bin)
+claim (agent/core/swept/batch_evidence.py), the proof being what the sender held from the next robot
+each bin names, and the distance the one that robot senses to the sender. A refused bin reaches its
+receivers without a route, counted by reason per bin and delivery (`refused`).
 """
 
 from __future__ import annotations
@@ -26,11 +33,15 @@ from math import isnan
 
 import numpy as np
 
-from agent.core.columns import Bools, Ints
+from agent.core.adversary import REFUSED_AS, Move, move
+from agent.core.columns import NONE, Bools, Ints
 from agent.core.routes import Rule
 from agent.core.swept.batch import BatchSwept
+from agent.core.swept.batch_evidence import REASONS, BinClaims, BinProofs, check_bin_claims, least_edges
 from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.evidence import MAX_HOPS
 from agent.core.swept.node import SweptReport
+from agent.core.swept.place import BINS
 from agent.core.swept.wire import encode
 from agent.core.types import Mission, SensorReading
 from deploy.launch.memory.lockstep import (
@@ -44,7 +55,7 @@ from deploy.launch.memory.lockstep import (
     same_state,
     state_of,
 )
-from sim_world.events import Event
+from sim_world.events import Event, Rogue, RogueStop
 from sim_world.reference.swept import follow_states, plan, robots_of, swept_mismatches
 from sim_world.world import World
 
@@ -59,9 +70,14 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         rule: Rule = Rule.FEASIBLE,
         seed: int = 0,
         *,
+        checked: bool = False,
         events: tuple[Event, ...] = (),
     ) -> None:
         super().__init__(world, mission, rule, seed)
+        # every receiver applies the claim rule to every claim; always to a rogue's, so to all where
+        # the events bring one
+        self.checked = checked or any(isinstance(e, Rogue) for e in events)
+        self._rogues: dict[int, tuple[float, int]] = {}  # id -> (its claimed cost, the round it turned)
         self.batch = BatchSwept((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
         self._ids: Ints = np.zeros(0, np.int64)  # robots by position, as the batch has them now
@@ -69,6 +85,8 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         self._sender: Ints = np.zeros(0, np.int64)  # per edge: the sender's position
         self._keys: Ints = np.zeros(0, np.int64)  # per edge: (receiver id, sender id)
         self._degree: Ints = np.zeros(0, np.int64)  # per robot: its deliveries per broadcast
+        self._range = np.zeros(0)  # per edge: the receiver's range to the sender [m], as float32 carries it
+        self._order: Ints = np.zeros(0, np.int64)  # the edges by key
         self._said = SweptColumns.empty(0)  # per robot (by position): its latest message
         self._has_said: Bools = np.zeros(0, bool)
         self._held: SweptInbox | None = None  # per edge, once loss began
@@ -133,6 +151,10 @@ class SweptMemorySwarm(LockStep[SweptReport]):
             msgs, heard = self._relaid(self._held.msgs, self._held.heard, at, found)
             self._held = SweptInbox(heard, msgs)
         self._ids, self._owner, self._keys = ids, owner, keys
+        self._order = np.argsort(keys, kind="stable")
+        self._range = np.array(
+            [nb.range for rid in ids.tolist() for nb in readings[rid].neighbors], np.float32
+        ).astype(np.float64)
         self._sender = np.searchsorted(ids, nbr)
         self._degree = np.bincount(owner, minlength=len(ids))
         self._sensed_version = self.world.version
@@ -149,33 +171,142 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         state = state_of(nodes)
         out = nodes.step(inbox)
         said = out.said
+        blocked = np.zeros(len(self._ids), bool)
+        if self.checked or self._rogues:
+            said = out.said.copy()  # what receivers take; the reports say what was claimed
+            if self._rogues:
+                blocked = self._lie(out, said, inbox)
+            self._check_claims(out, said, inbox, blocked)
         changed = self._count_changed(out)
         self._fixed = (
-            not lossy
+            not self._rogues  # a liar's cycle goes on, even when what its receivers hold does not
+            and not lossy
             and bool(np.all(self._has_said))
             and len(said.seq) == len(self._said.seq)
             and not np.any(said.differs(self._said))
             and same_state(state, nodes)
         )
         self._last, self._last_ids = out, self._ids
-        self._said, self._has_said = said, np.ones(len(self._ids), bool)
+        has_said = np.ones(len(self._ids), bool)
+        has_said[blocked] = self._has_said[blocked]
+        self._said, self._has_said = said, has_said
         sizes = np.array([len(encode(said.message(k, self.round))) for k in range(len(self._ids))], np.int64)
         self._bytes_per_round = int(sizes @ self._degree)
         self.messages += len(self._owner)
         self.bytes_sent += self._bytes_per_round
         if lossy:
             assert self._held is not None
-            self._deliver(self._held, said)
+            self._deliver(self._held, said, blocked)
         self._reachable = int(np.count_nonzero(out.routed()))
         return RoundStats(self.round, changed, self._reachable)
 
-    def _deliver(self, held: SweptInbox, said: SweptColumns) -> None:
-        """Each delivery of this round's messages lost on its own; a lost one leaves the older message."""
+    def _deliver(self, held: SweptInbox, said: SweptColumns, refused: Bools) -> None:
+        """Each delivery of this round's messages lost on its own; a lost one leaves the older message,
+        as does every delivery of a message refused whole (`refused`, by sender position)."""
         draw = self._loss.lost
         lost = np.fromiter((draw() for _ in range(len(self._owner))), bool, len(self._owner))
+        lost |= refused[self._sender]
         arrived = np.flatnonzero(~lost)
         held.msgs.put(arrived, said.take(self._sender[arrived]))
         held.heard[arrived] = True
+
+    # --- the adversary --------------------------------------------------------------------------------
+
+    def _edge_of(self, receiver: Ints, sender: Ints) -> tuple[Ints, Bools]:
+        """The edges on which robots `receiver` (ids) read robots `sender` (ids), and which exist."""
+        at, found = lookup(self._keys[self._order], receiver * PAIR_SPAN + sender)
+        return (self._order[at] if len(self._order) else at), found
+
+    def _lie(self, out: SweptRound, said: SweptColumns, inbox: SweptInbox) -> Bools:
+        """Each rogue's row becomes what its liar says this round (agent/run/liar.py's cycle): its claim
+        at every bin, in `out` and in `said`, each bin through the neighbour's bin the claim rule lets it
+        name most cheaply (that bin's cost plus the least edge to it); a move the wire refuses whole
+        leaves what its receivers held (returned: per position, refused whole), and in `out` the
+        rogue's row of the round before."""
+        blocked = np.zeros(len(self._ids), bool)
+        off = self.batch.off
+        for rid, (claim, since) in self._rogues.items():
+            k = int(np.searchsorted(self._ids, rid))
+            if k == len(self._ids) or self._ids[k] != rid:
+                continue
+            what = move(self.round - since)
+            if what is not Move.CLAIM:
+                blocked[k] = True
+                self.refused[REFUSED_AS[what]] += int(self._degree[k])
+                continue
+            lo, hi = int(off[k]), int(off[k + 1])
+            costs = inbox.msgs.costs[lo:hi]
+            priced = np.where(inbox.heard[lo:hi, None], costs, np.nan)
+            said.request[k] = out.said.request[k] = False
+            said.costs[k] = out.said.costs[k] = claim
+            if np.all(np.isnan(priced)):  # nobody to name: the claim rule refuses it
+                out.next_id[k], out.next_bin[k] = NONE, NONE
+                said.hops[k] = out.said.hops[k] = 0
+                continue
+            floor = priced + least_edges(self.mission.cost, self._range[lo:hi])[:, None]
+            e, h2 = np.unravel_index(int(np.nanargmin(floor)), floor.shape)  # cheapest, lowest id and bin
+            e_all = lo + int(e)
+            hops = min(int(inbox.msgs.hops[e_all, h2]) + 1, MAX_HOPS)
+            out.next_id[k], out.next_bin[k] = self.batch.nbr[e_all], h2
+            said.hops[k] = out.said.hops[k] = hops
+            said.seq[k] = out.said.seq[k] = inbox.msgs.seq[e_all]
+        rows = np.flatnonzero(blocked)
+        if len(rows):
+            said.put(rows, self._said.take(rows))
+            if self._last is not None:
+                at, found = lookup(self._last_ids, self._ids[rows])
+                rows, at = rows[found], at[found]
+                out.said.put(rows, self._last.said.take(at))
+                out.next_id[rows], out.next_bin[rows] = self._last.next_id[at], self._last.next_bin[at]
+        return blocked
+
+    def _check_claims(self, out: SweptRound, said: SweptColumns, inbox: SweptInbox, blocked: Bools) -> None:
+        """The swept claim rule at every receiver (check_bin_claims) for this round's claims (all
+        robots' when `checked`, else the rogues'), not those refused whole: each bin's proof is what
+        the sender held from the robot it names, of the round before, and the distance that robot's
+        reading gives to the sender, if it senses it. A refused bin reaches its receivers with no cost
+        and hops 0; the sender's report still says what it claimed."""
+        ids = self._ids
+        rogue = np.isin(ids, list(self._rogues))
+        rows = np.flatnonzero((rogue | self.checked) & ~blocked & ~np.all(np.isnan(said.costs), axis=1))
+        n = len(rows)
+        next_id, next_bin = out.next_id[rows], out.next_bin[rows]
+        sender = np.repeat(ids[rows], BINS).reshape(n, BINS)
+        e, has = self._edge_of(sender, next_id)
+        back, hears = self._edge_of(next_id, sender)
+        has &= next_id != NONE
+        msgs = inbox.msgs
+        b = np.clip(next_bin, 0, BINS - 1)
+        now = np.full(n, self.round, np.int64)
+        claims = BinClaims(
+            ids[rows], now, said.costs[rows], said.hops[rows], said.seq[rows], next_id, next_bin
+        )
+        proofs = BinProofs(
+            has & inbox.heard[e], np.where(has, self.batch.nbr[e], NONE), np.broadcast_to(now[:, None] - 1, b.shape),
+            np.where(has, msgs.costs[e, b], np.nan), msgs.hops[e, b], msgs.seq[e],
+            np.where(has & hears, self._range[back], np.nan),
+        )  # fmt: skip
+        codes = check_bin_claims(
+            claims, proofs, self.mission.goal, self.mission.cost, self.rule is Rule.FEASIBLE
+        )
+        bad = codes != 0
+        for code, k in zip(codes[bad].tolist(), np.nonzero(bad)[0].tolist(), strict=True):
+            reason = REASONS[code]
+            assert reason is not None
+            self.refused[reason] += int(self._degree[rows[k]])
+        refused_rows, refused_bins = rows[np.nonzero(bad)[0]], np.nonzero(bad)[1]
+        said.costs[refused_rows, refused_bins], said.hops[refused_rows, refused_bins] = np.nan, 0
+
+    def fire(self, event: Event) -> None:
+        if isinstance(event, Rogue):  # a robot not in the world cannot turn: nothing happens
+            if event.id in self._readings:
+                self._rogues[event.id] = (event.claim_cost, self.round + 1)
+                self._fixed = False
+        elif isinstance(event, RogueStop):
+            self._rogues.pop(event.id, None)
+            event.apply(self.world)
+        else:
+            super().fire(event)
 
     def _count_changed(self, out: SweptRound) -> int:
         """Robots whose settled state (costs, next states, seq, request) differs from last round's; a

@@ -1,20 +1,28 @@
-"""The liar's moves (agent/run/liar.py over Zenoh, deploy/launch/memory/paper.py in memory), pure.
+"""The liar's moves (agent/run/liar.py over Zenoh, deploy/launch/memory/ in memory, one runner per
+model) and how old a claim's proof may be, pure and the same in every cost model.
 
 What a rogue robot sends in each of its rounds, and why a receiver refuses each move that is not a
-claim, whole (a claim goes through the claim rule of agent/core/paper/evidence.py): a seq > 0 needs the
-goal's token, a round older than held is stale for the synchronizer, and a core of robot j is refused
-on robot N's key.
+claim, whole (a claim goes through its model's claim rule, agent/core/paper/evidence.py and its like
+in each model's room): a seq > 0 needs the goal's token, a round older than held is stale for
+the synchronizer, and a core of robot j is refused on robot N's key.
 """
 
 from __future__ import annotations
 
 from enum import Enum
 
+# How many rounds a proof may be apart from its claim. A robot's next hop is at most a round apart from
+# it under the alpha-synchronizer, and a proof is the next hop's advertisement the robot stepped on; the
+# slack covers a next hop heard late, a robot that jumped forward, and a next hop that ran ahead (the
+# synchronizer then hands over its oldest later message). Only the lower bound is about replays: a
+# proof from ahead of its claim is as fresh as any.
+PROOF_WINDOW = 8
+
 
 class Move(str, Enum):
     """What the liar sends in one round."""
 
-    CLAIM = "claim"  # cost C through its cheapest neighbour, that neighbour's advertisement as proof
+    CLAIM = "claim"  # cost C through its cheapest neighbour (per heading bin where a model has them), its advert as proof
     SEQ = "seq"  # the claim with seq + SEQ_JUMP and no token
     SEQ_SIGNED = "seq_signed"  # the same with a token signed by its own key
     REPLAY = "replay"  # its own envelope of some rounds ago

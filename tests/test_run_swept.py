@@ -269,17 +269,17 @@ def test_the_swept_model_of_a_paper_scenario_finds_no_path_where_the_box_cannot_
     assert result["carry"] == {"poses": [], "collision_free": True, "min_clearance": None}
 
 
-def test_a_swept_scenario_with_a_rogue_is_refused_in_one_line(tmp_path, capsys):
+def test_a_swept_scenario_with_a_rogue_runs_and_its_lie_is_refused_and_counted(tmp_path):
     scenario = tmp_path / "rogue.json"
-    data = two_routes().to_json() | {"events": [{"action": "rogue", "id": 3, "claim_cost": 0.5}]}
+    events = [{"action": "rogue", "id": 3, "claim_cost": 0.0, "round": 30}, {"action": "rogue_stop", "id": 3}]
+    data = two_routes().to_json() | {"events": events}
     scenario.write_text(json.dumps(data))
-    args = build_parser().parse_args(
-        ["run", str(scenario), "--out", str(tmp_path / "out"), "--transport", "memory"]
-    )
-    assert run_module.run_command(args) == 2
-    err = capsys.readouterr().err
-    assert len(err.splitlines()) == 1 and "rogue" in err
-    assert not (tmp_path / "out").exists()
+    status, result = run_cli(tmp_path, str(scenario), "--transport", "memory")
+    assert status == 0
+    reasons = result["totals"]["bad_reasons"]
+    assert reasons.get("below_proof", 0) + reasons.get("below_edge", 0) > 0 and reasons["seq_token"] > 0
+    assert [e["action"] for e in result["events"]] == ["rogue", "rogue_stop"]
+    assert result["converged"]  # on the reference of the world without robot 3
 
 
 def test_a_zenoh_run_with_model_serves_the_scenario_with_that_model(tmp_path, monkeypatch):

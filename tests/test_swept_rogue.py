@@ -14,9 +14,12 @@ import heapq
 import math
 from collections import Counter
 
+import numpy as np
 import pytest
 
-from agent.core.swept.evidence import least_edge
+from agent.core.adversary import REFUSED_AS, Move, move
+from agent.core.swept.evidence import MAX_HOPS, SweptAdvert, check_bins, least_edge, screened
+from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.swept.place import BINS
 from deploy.launch.memory.swept import SweptMemorySwarm
 from sim_world.events import Rogue, RogueStop
@@ -158,3 +161,109 @@ def test_a_swept_rogue_is_held_to_the_bound_round_by_round_and_the_tree_heals(se
             break
     else:
         pytest.fail(f"the tree without robot {n} is not the reference after {bound} rounds")
+
+
+class SpecSwept:
+    """The specification of the swept runner's adversary: one SweptNode per robot in lock step, each
+    sender's claims screened with check_bins (the scalar rule) on the proofs it held, the rogue's row
+    said as agent/run/liar.py says it, written out plainly."""
+
+    def __init__(self, world: World, rogue: tuple[int, float] | None = None) -> None:
+        scn = world.scenario
+        self.mission = scn.mission
+        self.readings = world.sense_all()
+        self.nodes = {i: SweptNode(i, scn.mission, scn.mission.rule) for i in self.readings}
+        self.held: dict[int, dict[int, SweptMessage]] = {i: {} for i in self.readings}
+        self.reports: dict[int, SweptReport] = {}
+        self.refused: Counter[str] = Counter()
+        self.rogue = rogue
+        self.since = 0
+        self.round = -1
+
+    def turn(self, rid: int, claim: float) -> None:
+        self.rogue, self.since = (rid, claim), self.round + 1
+
+    def _range(self, of: int, to: int) -> float | None:
+        for nb in self.readings[of].neighbors:
+            if nb.id == to:
+                return float(np.float32(nb.range))
+        return None
+
+    def _lie(
+        self, rid: int, claim: float, report: SweptReport, honest: SweptMessage
+    ) -> tuple[SweptReport, SweptMessage]:
+        held, best = self.held[rid], None
+        for nb in self.readings[rid].neighbors:
+            m = held.get(nb.id)
+            for h2, c in enumerate(() if m is None else m.costs):
+                if c is not None:
+                    key = c + least_edge(self.mission.cost, float(np.float32(nb.range)))
+                    if best is None or key < best[0]:
+                        best = (key, nb.id, h2)
+        if best is None:
+            msg = honest._replace(costs=(claim,) * BINS, hops=(0,) * BINS, request=False)
+            return report._replace(costs=msg.costs, next=(None,) * BINS, hops=msg.hops, request=False), msg
+        _, j, h2 = best
+        m = held[j]
+        hops = (min(m.hops[h2] + 1, MAX_HOPS),) * BINS
+        msg = honest._replace(costs=(claim,) * BINS, hops=hops, seq=m.seq, request=False)
+        said = report._replace(costs=msg.costs, next=((j, h2),) * BINS, hops=hops, seq=m.seq, request=False)
+        return said, msg
+
+    def step(self) -> None:
+        self.round += 1
+        said: dict[int, tuple[SweptReport, SweptMessage]] = {}
+        for i, node in self.nodes.items():
+            said[i] = node.step(self.round, self.readings[i], self.held[i])
+        blocked: set[int] = set()
+        if self.rogue is not None:
+            rid, claim = self.rogue
+            what = move(self.round - self.since)
+            if what is Move.CLAIM:
+                report, msg = said[rid]
+                said[rid] = self._lie(rid, claim, report, msg)
+            else:
+                blocked.add(rid)
+                self.refused[REFUSED_AS[what]] += len(self.readings[rid].neighbors)
+                said[rid] = (self.reports[rid]._replace(round=self.round), said[rid][1])
+        sent: dict[int, SweptMessage] = {}
+        for i, (report, msg) in said.items():
+            if i in blocked:
+                continue
+            proofs = {}
+            for nxt in report.next:
+                if nxt is not None and nxt[0] in self.held[i]:
+                    j = nxt[0]
+                    heard = {i: d} if (d := self._range(j, i)) is not None else {}
+                    proofs[j] = SweptAdvert(j, self.held[i][j]._replace(round=self.round - 1), (), heard)
+            claim = SweptAdvert(i, msg._replace(round=self.round), report.next, {})
+            verdicts = check_bins(claim, proofs, self.mission.goal, self.mission.cost)
+            for v in verdicts:
+                if v is not None:
+                    self.refused[v] += len(self.readings[i].neighbors)
+            sent[i] = screened(msg, verdicts)
+        self.reports = {i: r for i, (r, _) in said.items()}
+        for i, msg in sent.items():
+            for nb in self.readings[i].neighbors:
+                self.held[nb.id][i] = msg
+
+
+@pytest.mark.parametrize("seed", [4, 5])
+def test_the_runners_adversary_is_the_scalar_nodes_with_the_scalar_rule(seed: int) -> None:
+    scn = parse_scenario(generated_with_path(40, seed=seed) | {"cost": SWEPT})
+    world = World(scn)
+    fast, spec = SweptMemorySwarm(world, scn.mission, checked=True), SpecSwept(world)
+    ref = reference(world)
+    n = rogue_of(ref, scn)
+    for r in range(60):
+        if r == 20:
+            claim = 0.0 if seed % 2 else floor_of(world, ref, n)
+            fast.fire(Rogue(n, claim))
+            spec.turn(n, claim)
+        fast.step()
+        spec.step()
+        assert fast.reports == spec.reports, r
+        assert fast.refused == spec.refused, r
+    assert spec.refused["seq_token"] > 0
+    if seed % 2:
+        assert spec.refused["below_proof"] + spec.refused["below_edge"] > 0

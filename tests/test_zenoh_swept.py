@@ -6,27 +6,25 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import pytest
 from processes import assert_gone, logged_pids
 
-from agent.core.models import plan_model, rogue_refusal
 from agent.core.swept.node import SweptReport
 from agent.core.types import CostParams, Mission, ObjectSpec, SensorReading
 from agent.run.agent import Agent, AgentConfig, UnfitMission
-from agent.run.liar import Liar
 from agent.run.memnet import MemoryBus
 from agent.signing.material import Roster, SigningKey, write_signing_material
 from agent.signing.swept import SweptSigner
 from deploy.launch.memory.asyncmem import run_async_memory
-from deploy.launch.supervisor import LaunchError
-from deploy.launch.swarm import SwarmOptions, run_swarm
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference.swept import SweptReference, plan, swept_mismatches
+from sim_world.reference.swept import SweptReference, follow_states, plan, swept_mismatches
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
@@ -98,10 +96,12 @@ def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path:
         r.node == r.plan.node_report()._replace(seq=0, request=False) for r in out.observed.values() if r.plan
     )
     assert sum(sum(a.bad.values()) for a in out.agents.values()) == 0
+    assert not any(a.signer.counters for a in out.agents.values() if a.signer is not None)  # none refused
     per_message = sum(a.bytes_received for a in out.agents.values()) / sum(
         a.received for a in out.agents.values()
     )
-    assert 478 < per_message < (650 if signed else 488)  # 90 beams: 484 bytes bare
+    # 90 beams: 484 bytes bare; signed, the core with its next states and ranges and the proofs
+    assert 478 < per_message < (1000 if signed else 488)
 
 
 # --- refused in one line -----------------------------------------------------------------------------
@@ -133,24 +133,31 @@ def test_a_swept_robot_without_a_scan_stops_at_start_saying_why() -> None:
         asyncio.run(agent.run())
 
 
-def test_the_liar_refuses_a_swept_mission(tmp_path: Path) -> None:
+def test_the_signed_swept_liar_in_memory_is_refused_and_held_to_the_bound(tmp_path: Path) -> None:
+    """The issue's attack on the real agents' signed wire: robot N's key claims cost 0 in every bin,
+    its cycle of seq tries and replays with it; every honest receiver refuses and counts it, no honest
+    state goes below the bound, and the start's route reaches the goal."""
+    from test_swept_rogue import floor_of, into_rogue, rogue_of
+
     world = World(parse_scenario(swept_generated(24, 4)))
-    signer = signers_of(world, tmp_path)[3]
-    with pytest.raises(UnfitMission, match="refused in the swept model"):
-        Liar(3, world.scenario.mission, MemoryBus().transport(3), _NoScan(SensorReading((), 1.0, 0.0)),
-             AgentConfig(), signer=signer, claim_cost=0.0)  # fmt: skip
-
-
-def test_a_swept_scenario_with_a_rogue_event_is_refused_at_launch(tmp_path: Path) -> None:
-    data = swept_generated(24, 4) | {"events": [{"action": "rogue", "id": 3, "claim_cost": 0.0, "round": 5}]}
-    path = tmp_path / "rogue.json"
-    path.write_text(json.dumps(data))
-    with pytest.raises(LaunchError) as info:
-        asyncio.run(
-            run_swarm(str(path), list(range(24)), tmp_path / "out", SwarmOptions(agents_per_process=1))
-        )
-    assert str(info.value) == rogue_refusal(plan_model("swept"))
-    assert not (tmp_path / "out" / "logs").exists()  # refused before anything started
+    scn, ref = world.scenario, reference(world)
+    n = rogue_of(ref, scn)
+    floor, dist = floor_of(world, ref, n), into_rogue(ref, n)
+    signers = signers_of(world, tmp_path)
+    out = asyncio.run(run_async_memory(world, scn.mission, max_wait=8, signers=signers, liars={n: 0.0}))
+    bad: Counter[str] = Counter()
+    for i, a in out.agents.items():
+        if i != n:
+            bad.update(a.bad)
+            bad.update(a.signer.counters if a.signer is not None else {})
+    assert bad["below_proof"] + bad["below_edge"] > 0 and bad["seq_token"] > 0 and bad["signer"] > 0
+    reports = {i: a.plan_report for i, a in out.agents.items() if a.plan_report is not None}
+    for i, r in reports.items():
+        for h, c in enumerate(r.costs if i != n else ()):
+            bound = min(ref.cost.get((i, h), math.inf), dist.get((i, h), math.inf) + floor)
+            assert c is None or c >= bound - 1e-6 * max(1.0, bound), (i, h, c, bound)
+    states = follow_states(reports, scn.start, scn.goal)
+    assert states and states[-1][0] == scn.goal
 
 
 # --- over Zenoh: one process per robot ---------------------------------------------------------------

@@ -165,6 +165,10 @@ class Hosted:
             self._build()
         return self.owner, self.nbr
 
+    def reading_of(self, k: int) -> SensorReading:
+        """The reading of the robot at position k."""
+        return self._readings[int(self.ids[k])]
+
     def neighbors_of(self, k: int) -> tuple[int, ...]:
         if not self._built:
             self._build()

@@ -5,8 +5,9 @@ its own: cost `claim_cost` through its cheapest neighbour (hops and seq of that 
 advertisement, which it carries as its proof), and, in its cycle of rounds, a seq it has no token for
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
 key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
-cost; the wire refuses the rest whole. The in-memory runner (deploy/launch/memory/paper.py) models the same
-cycle (agent/core/adversary.py).
+cost; the wire refuses the rest whole. The in-memory runners (deploy/launch/memory/) model the same
+cycle (agent/core/adversary.py). A model with its own signer lies through that signer's `lying()` (per
+heading bin where a model has them: agent/signing/liars/).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.models import model_of, rogue_refusal
@@ -32,8 +33,6 @@ from agent.signing.signers import LoneSigner
 
 if TYPE_CHECKING:
     import zenoh
-
-# The claim rule that bounds a liar is the paper model's (docs/security.md, "Limits")
 
 
 class LiarSigner(LoneSigner):
@@ -123,9 +122,11 @@ class Liar(Agent):
         refusal = rogue_refusal(model_of(mission))
         if refusal is not None:
             raise UnfitMission(refusal)
-        if signer is None or not isinstance(signer, LoneSigner):
+        if signer is None:
             raise ValueError("the liar lies in signed mode: it needs its robot's --roster and --sign-key")
-        self.liar = LiarSigner(signer)
+        # a model with its own signer lies through it (its `lying` signer), the paper's models here
+        lying = getattr(signer, "lying", None)
+        self.liar: Any = lying() if lying is not None else LiarSigner(signer)  # type: ignore[arg-type]
         super().__init__(rid, mission, transport, sensors, config, clock, signer=self.liar)
         self.claim_cost = claim_cost
         self.rounds_lied = 0
@@ -138,11 +139,16 @@ class Liar(Agent):
         inbox: dict[int, StateMessage],
         heard: frozenset[int],
     ) -> tuple[NodeReport, bytes]:
+        what = move(self.rounds_lied)
+        self.rounds_lied += 1
+        lie_step = getattr(self.liar, "lie_step", None)
+        if lie_step is not None:  # a model's own liar says its whole round
+            out: tuple[NodeReport, bytes] = lie_step(self.node, rnd, reading, inbox, self.claim_cost, what)
+            return out
         node = self.node
         assert isinstance(node, BellmanFordNode), "the liar lies in models of robots and Table 1's kind"
         report, msg, inbox = self.liar.checked_step(node, rnd, reading, inbox)
-        self.liar.move = move(self.rounds_lied)
-        self.rounds_lied += 1
+        self.liar.move = what
         best = self.liar.cheapest(inbox)
         if best is None:  # nobody to name: the claim rule refuses it, it claims all the same
             nxt, hops, seq = None, 0, msg.seq

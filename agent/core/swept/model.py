@@ -1,8 +1,8 @@
 """The swept transport model: the tree over (robot, object heading), moves checked against the scans.
 
 Its node is SweptNode (agent/core/swept/node.py, the specification), its batch node BatchSwept, its
-message the per-bin SweptMessage (agent/core/swept/wire.py). It needs a range scan, and it has no
-claim rule: swept claims carry no evidence yet, so signed mode refuses the adversary (docs/security.md).
+message the per-bin SweptMessage (agent/core/swept/wire.py). It needs a range scan, and signed mode
+checks its claims per heading bin (agent/core/swept/evidence.py; docs/security.md, "Swept claims").
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ class SweptModel:
     name = "swept"
     summary = "(robot, object heading) pairs, the carried box's sweep checked against the scans"
     needs_scan = True
-    claim_rule = False
+    claim_rule = True
     damped_next_hop = False  # a bin's route is taken every round: next_hop_every stays 1
     parts = Parts(
         lone_signer="agent.signing.swept:SweptSigner",

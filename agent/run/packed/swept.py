@@ -1,6 +1,7 @@
 """The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
 bin, the beams in every row (batches of versions 3 and 4). Signed swept batches are signed and tokened
-like the paper's, without claim evidence (docs/security.md, limits)."""
+like the paper's, and are their signer's word; the envelope of a robot that speaks alone on its own key
+has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,13 @@ import numpy as np
 
 from agent.core.columns import NONE, Bools, Floats, Ints
 from agent.core.models import model_of
+from agent.core.routes import Rule
 from agent.core.swept import wire as swept_wire
 from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch, on_the_wire
 from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
-from agent.core.swept.node import SweptReport
+from agent.core.swept.evidence import screened
+from agent.core.swept.node import SweptMessage, SweptReport
 from agent.core.swept.report import Bins
 from agent.core.types import Mission
 from agent.core.wire import WireError
@@ -23,8 +26,14 @@ from agent.run.agent import UnfitMission
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
-from agent.signing.envelope import encode_core, encode_envelope
-from agent.signing.swept import open_batch, open_envelope
+from agent.signing.swept import (
+    SweptEnvelope,
+    encode_swept_core,
+    encode_swept_envelope,
+    open_batch,
+    open_envelope,
+    verdicts_of,
+)
 
 
 class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
@@ -63,15 +72,34 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
             if self.signer is None:
                 msg = swept_wire.decode(payload, near_round, seq)
             else:
-                env = open_envelope(self.signer.reader.verifier, payload, j, near_round, seq)
+                reader = self.signer.reader
+                env = open_envelope(reader.verifier, payload, j, near_round, seq)
                 msg = env.msg
                 if env.token is not None:
-                    self.signer.reader.take_token(env.token)
+                    reader.take_token(env.token)
+                if reader.is_alone(j):
+                    msg = self._screened(j, env)
         except WireError as exc:
             self.bad[exc.reason] += 1
             return None
         msgs, sent = SweptColumns.of([msg])
         return Sample(msg.round, np.array([j], np.int64), sent, msgs)
+
+    def _screened(self, j: int, env: SweptEnvelope) -> SweptMessage:
+        """A lone robot's message with the bins the claim rule refuses (by value, or for a proof that does
+        not verify) without a route, counted by reason."""
+        assert self.signer is not None
+        reader, mission = self.signer.reader, self.nodes.mission
+        verdicts, proofs = verdicts_of(env, j, reader.goal, mission.cost, self.nodes.rule is Rule.FEASIBLE)
+        if j != reader.goal:
+            bad = {k for k, (a, p) in proofs.items() if not reader.verifier.core_ok(p, a.sender)}
+            if bad:
+                verdicts = tuple(
+                    "proof_signature" if v is None and n is not None and n[0] in bad else v
+                    for v, n in zip(verdicts, env.nexts, strict=True)
+                )
+        self.bad.update(v for v in verdicts if v is not None)
+        return screened(env.msg, verdicts)
 
     def _checked_inbox(self, inbox: dict[int, Sample[SweptColumns]]) -> dict[int, Sample[SweptColumns]]:
         # a sample taken before the readings (beams unknown then) of another scanner is not held
@@ -100,8 +128,9 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         if signer is None:
             return state
         token = signer.token(msg.seq) if msg.seq > 0 else None
-        core = encode_core(int(self.nodes.ids[k]), state, None, self.nodes.neighbors_of(k))
-        return encode_envelope(signer.sign_core(core), token, None)
+        nexts = out.report(self.nodes, k, rnd).next
+        core = encode_swept_core(int(self.nodes.ids[k]), state, nexts, self.nodes.reading_of(k).neighbors)
+        return encode_swept_envelope(signer.sign_core(core), token, ())
 
     def _report_rows(self, out: SweptRound) -> ReportRows:
         said = out.said

@@ -1,16 +1,18 @@
 """The asyncio agents of a whole swarm in one event loop over the in-memory bus (tests, profiling).
 
 Unlike deploy/launch/memory/paper.py (lock-step rounds, the reference model), every robot here is the real Agent
-with its alpha-synchronizer, exactly as in an agent process, only the transport is in memory.
+with its alpha-synchronizer, exactly as in an agent process, only the transport is in memory. `liars`
+puts the adversary's agent (agent/run/liar.py) in the place of some robots from the start.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 from agent.core.types import Mission, NodeReport
 from agent.protocol.reports import Report, decode_report
@@ -19,9 +21,6 @@ from agent.run.memnet import MemoryBus
 from sim_world.convergence import settled
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
-
-if TYPE_CHECKING:
-    from agent.signing.signers import LoneSigner
 
 
 @dataclass
@@ -43,13 +42,19 @@ async def run_async_memory(
     bus: MemoryBus | None = None,
     max_wait: float = 60.0,
     stop_when_settled: bool = True,
-    signers: Mapping[int, LoneSigner] | None = None,
+    signers: Mapping[int, Any] | None = None,
+    liars: Mapping[int, float] | None = None,
 ) -> AsyncOutcome:
+    """The swarm until it settles (or max_wait [s]); `liars`: robot id -> the cost its liar claims
+    (signed mode only)."""
+    from agent.run.liar import Liar
+
     bus = bus or MemoryBus()
     ids = world.robot_ids()
     config = config or AgentConfig()
+    liars = liars or {}
     agents = {
-        i: Agent(
+        i: (functools.partial(Liar, claim_cost=liars[i]) if i in liars else Agent)(
             i,
             mission,
             bus.transport(i),

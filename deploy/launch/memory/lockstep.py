@@ -78,6 +78,10 @@ class Outcome:
             wall_s=self.wall_s,
             transport=transport,
             reference=self.reference,
+            # what the receivers refused where claims are checked (a scenario with rogues)
+            totals={"bad": sum(self.refused.values()), "bad_reasons": dict(self.refused)}
+            if self.refused
+            else None,
         )
         if self.events:
             result["events"] = self.events

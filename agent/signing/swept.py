@@ -221,7 +221,7 @@ def verdicts_of(
 
 
 def open_batch(reader: BatchReader, payload: bytes, run: tuple[int, int]) -> tuple[SweptBatch, Counter[str]]:
-    """BatchReader.open for a swept batch (version 4): its signature and tokens as the paper's."""
+    """BatchReader.open for a swept batch (version 5): its signature and tokens as the paper's."""
     batch = decode_swept_batch(payload, *run)
     if batch.signed is None or batch.tokens is None:
         raise BatchError("unsigned")
@@ -233,16 +233,29 @@ def lone_rows(
     reader: BatchReader, payload: bytes, run: tuple[int, int], watched: Container[int]
 ) -> tuple[list[tuple[int, SweptEnvelope]], Counter[str]]:
     """The rows of a signed swept batch that robots alone watch, each as a SweptEnvelope vouched for by
-    the batch's signature (a packed process's rows are its signer's word). BatchError: refused whole."""
+    the batch's signature (a packed process's rows are its signer's word), with its cert as its signed
+    core where the batch carries one (what a robot alone relays as the proof of its claims through
+    it). BatchError: refused whole."""
     batch, counts = open_batch(reader, payload, run)
+    certs: dict[int, Proof] = {}
+    for core, sig in batch.certs or ():
+        try:
+            robot = parse_swept_core(core)[0]
+        except WireError:
+            continue
+        certs[robot] = Proof(core, sig)
     entries: list[tuple[int, SweptEnvelope]] = []
     for k, rid in enumerate(batch.ids.tolist()):
         if rid not in watched or not batch.sent[k]:
             continue
         msg = batch.msgs.message(k, batch.round)
         token = None if msg.seq <= 0 else Token(msg.seq, reader.tokens[msg.seq])
-        core = encode_swept_core(rid, swept_wire.encode(msg), (None,) * BINS, ())
-        entries.append((rid, SweptEnvelope(msg, core, NO_SIG, token, vouched=True)))
+        cert = certs.get(rid)
+        if cert is None:
+            cert = Proof(encode_swept_core(rid, swept_wire.encode(msg), (None,) * BINS, ()), NO_SIG)
+        else:
+            reader.verifier.trust(cert)  # under the batch's signature
+        entries.append((rid, SweptEnvelope(msg, cert.core, cert.sig, token, vouched=True)))
     return entries, counts
 
 

@@ -2,17 +2,20 @@
 every model's batches share (agent/core/batch_frame.py).
 
 The swept model says more per robot than the paper's (agent/core/paper/batch_wire.py): a cost and a hop
-count per heading bin and the sender's beams. Its batches are versions 3 (unsigned) and 4 (signed):
+count per heading bin and the sender's beams. Its batches are versions 3 (unsigned) and 5 (signed; 4
+was signed without certs):
     [b"SB", 3, round, beams, ids, sent, costs, hops, seq, request, scan]
-    [b"SB", 4, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, sig]
+    [b"SB", 5, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
     beams    the scan's beams per row (every robot the same, agent/core/swept/moves.py wire_scan), 0..MAX_BEAMS
     ids, sent, seq, request as in the paper's batches (version 1)
     costs    float64 (rows x BINS), NaN where the bin has no route; hops uint16 (rows x BINS), 0 there
              (saturating at 65535: hops order offers and requests, no path is that long)
     scan     float32 (rows x beams), each beam a finite range >= 0 (a beam of the receiver's scan_range
              or more saw nothing)
-    tokens   [[seq, sig], ...] as in the paper's signed batches (version 2); no next hops, proofs or certs: the claim rule is not
-             applied to swept claims (docs/security.md, limits)
+    tokens   [[seq, sig], ...] as in the paper's signed batches (version 2)
+    certs    [[core, sig], ...]: the signed swept cores (agent/signing/swept.py) of the rows that robots
+             alone hear, which those robots relay as the proofs of their claims; the rows themselves
+             are their signer's word (docs/security.md, "Swept claims")
 A row whose costs, hops or scan break these bounds is refused and counted, as in the paper's.
 """
 
@@ -40,7 +43,7 @@ from agent.core.swept.place import BINS
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
 
-SWEPT_VERSION, SIGNED_SWEPT_VERSION = 3, 4
+SWEPT_VERSION, SIGNED_SWEPT_VERSION = 3, 5
 MAX_WIRE_HOPS = 2**16 - 1  # a swept batch's hops saturate here (uint16)
 _NAN64 = np.uint64(0x7FF8000000000000)  # the one NaN a swept batch's costs carry (the quiet one)
 _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
@@ -54,7 +57,7 @@ _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
 
 
 _SWEPT_FIELDS = 4 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, beams, the columns, the scan
-_SIGNED_SWEPT_FIELDS = _SWEPT_FIELDS + 2  # the tokens, the signature
+_SIGNED_SWEPT_FIELDS = _SWEPT_FIELDS + 3  # the tokens, the certs, the signature
 
 
 class SweptBatch(NamedTuple):
@@ -65,6 +68,7 @@ class SweptBatch(NamedTuple):
     refused: int  # rows refused by the checks (left out)
     tokens: list[tuple[int, bytes]] | None = None  # of a signed batch: (seq, goal's signature)
     signed: tuple[bytes, bytes] | None = None  # of a signed batch: (signed bytes, signature)
+    certs: list[tuple[bytes, bytes]] | None = None  # of a signed batch: (core, signature)
 
 
 def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
@@ -93,8 +97,10 @@ def encode_swept_batch(
     rows: SweptColumns,
     tokens: list[tuple[int, bytes]] | None = None,
     sign: Sign | None = None,
+    certs: list[tuple[bytes, bytes]] | None = None,
 ) -> bytes:
-    """Version 3 without a signer; version 4, with the goal's `tokens` of the rows' seqs, signed by `sign`."""
+    """Version 3 without a signer; version 5, with the goal's `tokens` of the rows' seqs and the `certs`,
+    signed by `sign`."""
     head = [TAG, SWEPT_VERSION if sign is None else SIGNED_SWEPT_VERSION, int(round_no), rows.beams]
     cols = _swept_columns(ids, sent, rows)
     if sign is None:
@@ -106,6 +112,7 @@ def encode_swept_batch(
             *(pack(x) for x in head),
             *(pack(c) for c in cols),
             pack([[s, sig] for s, sig in tokens or ()]),
+            pack([[core, sig] for core, sig in certs or ()]),
         ]
     )
     sig = sign(body)
@@ -114,7 +121,7 @@ def encode_swept_batch(
 
 
 def is_swept_batch(payload: bytes) -> bool:
-    """Is this a swept batch (version 3 or 4)? Told from the header, before decoding."""
+    """Is this a swept batch (version 3 or 5)? Told from the header, before decoding."""
     return (
         is_state_batch(payload) and len(payload) > 5 and payload[5] in (SWEPT_VERSION, SIGNED_SWEPT_VERSION)
     )
@@ -155,6 +162,17 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
         if type(items) is not list or len(items) > n:
             raise BatchError("evidence lists")
         tokens = read_tokens(items)
+        certs = fields[_SWEPT_FIELDS + 1]
+        if type(certs) is not list or len(certs) > n:
+            raise BatchError("evidence lists")
+        for c in certs:
+            if type(c) is not list or len(c) != 2 or type(c[0]) is not bytes or type(c[1]) is not bytes:
+                raise BatchError("evidence lists")
+            if len(c[1]) != SIG_BYTES:
+                raise BatchError("evidence lists")
+        cert_pairs: list[tuple[bytes, bytes]] | None = [(c[0], c[1]) for c in certs]
+    else:
+        cert_pairs = None
     ids = ids32.astype(np.int64)
     costs = costs.astype(np.float64)  # a writable copy, as every other column
     hops = hops16.astype(np.int64)
@@ -172,5 +190,5 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
     msgs = SweptColumns(costs, hops, seq.astype(np.int64), request.astype(bool), scan)
     if refused:  # a refused row is left out: its robot is taken as silent, as if not hosted
         keep = np.flatnonzero(ok)
-        return SweptBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, tokens, signed)
-    return SweptBatch(rnd, ids, taken, msgs, 0, tokens, signed)
+        return SweptBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, tokens, signed, cert_pairs)
+    return SweptBatch(rnd, ids, taken, msgs, 0, tokens, signed, cert_pairs)

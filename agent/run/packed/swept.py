@@ -1,10 +1,11 @@
 """The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
-bin, the beams in every row (batches of versions 3 and 4). Signed swept batches are signed and tokened
+bin, the beams in every row (batches of versions 3 and 5). Signed swept batches are signed and tokened
 like the paper's, and are their signer's word; the envelope of a robot that speaks alone on its own key
 has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
 
 from __future__ import annotations
 
+import contextlib
 from functools import partial
 
 import numpy as np
@@ -26,12 +27,14 @@ from agent.run.agent import UnfitMission
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
+from agent.signing.envelope import Proof
 from agent.signing.swept import (
     SweptEnvelope,
     encode_swept_core,
     encode_swept_envelope,
     open_batch,
     open_envelope,
+    parse_swept_core,
     verdicts_of,
 )
 
@@ -41,6 +44,8 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
     Signed mode signs and tokens the batches and envelopes as the paper's; no claim is screened."""
 
     def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, Held[SweptColumns]]:
+        self._cert_rows: Ints = np.zeros(0, np.int64)  # signed: positions of hosted robots a lone one hears
+        self._relay: dict[int, Proof] = {}  # signed: remote robot -> its latest signed core (envelope, cert)
         nodes = model_of(mission).batch(ids, mission)
         # every robot scans with the same beams: nodes.beams is known once the readings are
         return nodes, Held(lambda n: SweptColumns.empty(n, nodes.beams))
@@ -64,6 +69,9 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         if self._routed and batch.msgs.beams != self.nodes.beams:
             self.bad["batch_beams"] += 1  # another scanner: its beams are not points here
             return None
+        for core, sig in batch.certs or ():  # what a robot here that speaks alone relays as proofs
+            with contextlib.suppress(WireError):
+                self._relay[parse_swept_core(core)[0]] = Proof(core, sig)
         return Sample(batch.round, batch.ids, batch.sent, batch.msgs)
 
     def _state_sample(self, j: int, payload: bytes) -> Sample[SweptColumns] | None:
@@ -79,6 +87,7 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
                     reader.take_token(env.token)
                 if reader.is_alone(j):
                     msg = self._screened(j, env)
+                self._relay[j] = Proof(env.core, env.sig)
         except WireError as exc:
             self.bad[exc.reason] += 1
             return None
@@ -101,6 +110,22 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         self.bad.update(v for v in verdicts if v is not None)
         return screened(env.msg, verdicts)
 
+    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+        owner, nbr = self.nodes.edges()
+        lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
+        self._cert_rows = np.unique(owner[np.isin(nbr, lone)])
+
+    def _signed_core(self, k: int, rnd: int, out: SweptRound) -> tuple[bytes, bytes]:
+        """Robot k's round signed on its own: a cert, or the core of its envelope when it speaks alone."""
+        assert self.signer is not None
+        msg = out.said.message(k, rnd)
+        nexts = out.report(self.nodes, k, rnd).next
+        core = encode_swept_core(
+            int(self.nodes.ids[k]), swept_wire.encode(msg), nexts, self.nodes.reading_of(k).neighbors
+        )
+        signed = self.signer.sign_core(core)
+        return signed.core, signed.sig
+
     def _checked_inbox(self, inbox: dict[int, Sample[SweptColumns]]) -> dict[int, Sample[SweptColumns]]:
         # a sample taken before the readings (beams unknown then) of another scanner is not held
         beams = self.nodes.beams
@@ -119,7 +144,10 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         if self.signer is None:
             return encode_swept_batch(rnd, ids, sent[rows], said)
         tokens = [(t.seq, t.sig) for t in self._tokens(said.seq)]
-        return encode_swept_batch(rnd, ids, sent[rows], said, tokens, self.signer.sign_batch)
+        lo, hi = int(rows[0]), int(rows[-1])
+        cert_rows = self._cert_rows[(self._cert_rows >= lo) & (self._cert_rows <= hi)].tolist()
+        certs = [self._signed_core(int(k), rnd, out) for k in cert_rows if sent[k]]
+        return encode_swept_batch(rnd, ids, sent[rows], said, tokens, self.signer.sign_batch, certs)
 
     def _lone_payload(self, k: int, rnd: int, out: SweptRound) -> bytes:
         msg = out.said.message(k, rnd)
@@ -128,9 +156,10 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         if signer is None:
             return state
         token = signer.token(msg.seq) if msg.seq > 0 else None
-        nexts = out.report(self.nodes, k, rnd).next
-        core = encode_swept_core(int(self.nodes.ids[k]), state, nexts, self.nodes.reading_of(k).neighbors)
-        return encode_swept_envelope(signer.sign_core(core), token, ())
+        # a robot whose signer hosts it alone is screened: its proofs, the latest held of its next robots
+        named = sorted({int(j) for j in out.next_id[k].tolist() if j != NONE})
+        proofs = [p for j in named if (p := self._relay.get(j)) is not None]
+        return encode_swept_envelope(Proof(*self._signed_core(k, rnd, out)), token, proofs)
 
     def _report_rows(self, out: SweptRound) -> ReportRows:
         said = out.said

@@ -17,6 +17,7 @@ import pytest
 from processes import assert_gone, logged_pids
 
 from agent.core.swept.node import SweptReport
+from agent.core.swept.place import BINS
 from agent.core.types import CostParams, Mission, ObjectSpec, SensorReading
 from agent.run.agent import Agent, AgentConfig, UnfitMission
 from agent.run.memnet import MemoryBus
@@ -244,4 +245,41 @@ def test_with_scan_noise_a_zenoh_run_is_verified_on_the_scans_its_world_service_
     scn = world.scenario
     world.set_epoch(result["noise_epoch"])
     assert swept_mismatches(_bins(result), plan(world, scn.obj, scn.cost, scn.goal, sensed=True)) == []
+    assert_gone(logged_pids(out))
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_over_authenticated_zenoh_a_swept_rogue_is_refused_counted_and_bounded(tmp_path: Path) -> None:
+    """The issue's swept attack on a default run (the rogue alone in its process with N's certificate
+    and key, the others packed): cost 0 in every bin is refused and counted in result.json's totals,
+    the settled tree keeps every honest robot at or above the bound, and after rogue_stop the tree is
+    the reference of the world without N."""
+    from test_swept_rogue import floor_of, into_rogue, rogue_of
+
+    data = swept_generated(24, 4)
+    world = World(parse_scenario(data))
+    scn, ref = world.scenario, reference(world)
+    n = rogue_of(ref, scn)
+    floor, dist = floor_of(world, ref, n), into_rogue(ref, n)
+    events = [{"action": "rogue", "id": n, "claim_cost": 0.0}, {"action": "rogue_stop", "id": n}]
+    path = tmp_path / "rogue.json"
+    path.write_text(json.dumps(data | {"events": events}))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "sw-rogue", "--verify", *PATIENT],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    reasons = result["totals"]["bad_reasons"]
+    assert reasons.get("below_proof", 0) + reasons.get("below_edge", 0) > 0, reasons
+    lied = result["events"][0]
+    assert lied["converged"] and lied["path"] and lied["path"][-1] == scn.goal
+    for i, cost, _ in lied["snapshot"]:
+        if i != n and cost is not None:
+            bound = min(
+                min(ref.cost.get((i, h), math.inf), dist.get((i, h), math.inf) + floor) for h in range(BINS)
+            )
+            assert cost >= bound - 1e-6 * max(1.0, bound), (i, cost, bound)
     assert_gone(logged_pids(out))

@@ -10,6 +10,7 @@ import math
 import subprocess
 import sys
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -250,9 +251,13 @@ def test_with_scan_noise_a_zenoh_run_is_verified_on_the_scans_its_world_service_
 
 @pytest.mark.slow
 @pytest.mark.zenoh
-def test_over_authenticated_zenoh_a_swept_rogue_is_refused_counted_and_bounded(tmp_path: Path) -> None:
-    """The issue's swept attack on a default run (the rogue alone in its process with N's certificate
-    and key, the others packed): cost 0 in every bin is refused and counted in result.json's totals,
+@pytest.mark.parametrize("layout", ["auto", "1"], ids=["packed", "alone"])
+def test_over_authenticated_zenoh_a_swept_rogue_is_refused_counted_and_bounded(
+    layout: str, tmp_path: Path
+) -> None:
+    """The issue's swept attack on an authenticated run (the rogue alone in its process with N's
+    certificate and key, the others packed, or every robot alone and screening it with its
+    SweptSigner): cost 0 in every bin is refused and counted in result.json's totals,
     the settled tree keeps every honest robot at or above the bound, and after rogue_stop the tree is
     the reference of the world without N."""
     from test_swept_rogue import floor_of, into_rogue, rogue_of
@@ -267,7 +272,8 @@ def test_over_authenticated_zenoh_a_swept_rogue_is_refused_counted_and_bounded(t
     path.write_text(json.dumps(data | {"events": events}))
     out = tmp_path / "run"
     proc = subprocess.run(
-        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "sw-rogue", "--verify", *PATIENT],
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", f"sw-rogue-{layout}", "--verify",
+         "--agents-per-process", layout, *PATIENT],
         check=False, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -283,3 +289,55 @@ def test_over_authenticated_zenoh_a_swept_rogue_is_refused_counted_and_bounded(t
             )
             assert cost >= bound - 1e-6 * max(1.0, bound), (i, cost, bound)
     assert_gone(logged_pids(out))
+
+
+def test_a_relayed_proof_that_does_not_verify_is_refused_and_the_step_redone(tmp_path: Path) -> None:
+    """Robot N claims through j on a copy of j's core whose cost it lowered, j's signature kept: the
+    claim passes by value, the receiver's step chooses it, the proof's signature fails, and the step
+    is redone without N (counted `proof_signature`); with j's genuine core the same claim is taken."""
+    from agent.core.swept import wire as swept_wire
+    from agent.core.swept.evidence import least_edge
+    from agent.core.swept.node import SweptMessage, SweptNode
+    from agent.core.swept.place import wire_scan
+    from agent.signing.envelope import Proof, sign_core
+    from agent.signing.swept import encode_swept_core, encode_swept_envelope
+
+    world = World(parse_scenario(swept_generated(24, 4)))
+    readings, scn = world.sense_all(), world.scenario
+    signers = signers_of(world, tmp_path)
+
+    def triples() -> Iterator[tuple[int, int, Any]]:
+        for k in sorted(readings):
+            for nb in readings[k].neighbors:
+                for j in readings[nb.id].neighbors:
+                    if scn.goal not in (k, nb.id, j.id) and j.id != k:
+                        yield k, nb.id, j
+
+    def core_of(rid: int, cost: float) -> bytes:
+        msg = SweptMessage(5, (cost,) * BINS, (3,) * BINS, 0, False, wire_scan(readings[rid].scan))
+        return encode_swept_core(
+            rid, swept_wire.encode(msg), ((scn.goal, 0),) * BINS, readings[rid].neighbors
+        )
+
+    def chosen(k: int, n: int, j: Any, proof: Proof, cost: float) -> tuple[bool, Counter[str]]:
+        r_jn = next(nb.range for nb in readings[j.id].neighbors if nb.id == n)
+        claim = cost + least_edge(scn.cost, r_jn) + 0.01
+        msg = SweptMessage(6, (claim,) * BINS, (4,) * BINS, 0, False, wire_scan(readings[n].scan))
+        core = encode_swept_core(n, swept_wire.encode(msg), ((j.id, 0),) * BINS, readings[n].neighbors)
+        payload = encode_swept_envelope(sign_core(signers[n].key, signers[n].roster, core), None, [proof])
+        mine = signers[k]
+        receiver = SweptSigner(k, mine.roster, mine.key, scn.goal)  # caches of its own
+        got = receiver.open(n, payload, 6, 0)
+        report, _, _ = receiver.checked_step(SweptNode(k, scn.mission), 7, readings[k], {n: got})
+        return any(nxt is not None and nxt[0] == n for nxt in report.next), receiver.counters
+
+    for k, n, j in triples():
+        genuine = sign_core(signers[j.id].key, signers[j.id].roster, core_of(j.id, 5.0))
+        took, counters = chosen(k, n, j, genuine, 5.0)
+        if took:
+            assert not counters
+            forged = Proof(core_of(j.id, 1.0), genuine.sig)
+            took, counters = chosen(k, n, j, forged, 1.0)
+            assert not took and counters["proof_signature"] == 1, counters
+            return
+    pytest.fail("no robot took a claim through a neighbour")

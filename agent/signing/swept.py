@@ -319,9 +319,12 @@ class SweptSigner(Speaker):
         return env.msg
 
     def _entry(self, j: int, msg: SweptMessage) -> _Held | None:
+        """The held envelope msg came in (msg itself, or as screened: some bins without a route)."""
         rounds = self._envs.get(j)
         h = None if rounds is None else rounds.get(msg.round)
-        return h if h is not None and h.env.msg == msg else None
+        if h is None or (h.env.msg != msg and h.env.msg._replace(costs=msg.costs, hops=msg.hops) != msg):
+            return None
+        return h
 
     def screen(self, node: SweptNode, inbox: dict[int, SweptMessage]) -> dict[int, SweptMessage]:
         """The inbox with every bin the claim rule refuses turned into no route (counted by reason)."""
@@ -354,7 +357,8 @@ class SweptSigner(Speaker):
             if h is None or h.env.vouched or j == self.goal:
                 continue
             assert h.verdicts is not None, "screened before the step"
-            used = {n[0] for n, v in zip(h.env.nexts, h.verdicts, strict=True) if n is not None and v is None}
+            claimed = zip(h.env.nexts, h.verdicts, h.env.msg.costs, strict=True)
+            used = {n[0] for n, v, c in claimed if n is not None and v is None and c is not None}
             for k in sorted(used):
                 advert, proof = h.proofs[k]
                 if not (self._held_directly(k, proof.core) or self.verifier.core_ok(proof, advert.sender)):

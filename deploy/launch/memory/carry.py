@@ -18,7 +18,7 @@ from typing import Any
 from agent.core.models import model_of, model_part
 from agent.core.types import Mission
 from agent.protocol.messages import QUIET_ROUNDS
-from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats
+from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats, outcome
 from sim_world.convergence import quiet
 from sim_world.events import Event, snapshot_of
 from sim_world.transport.carried import Carrying, LiveReports, planned_poses
@@ -79,19 +79,9 @@ def carry_memory(
             break
     if fired is not None:
         records.append(_record(swarm, *fired, last_change))
-    outcome = Outcome(
-        reports=dict(swarm.reports),
-        converged=converged,
-        rounds=max(last_change, 0),
-        messages=swarm.messages,
-        bytes_sent=swarm.bytes_sent,
-        wall_s=time.perf_counter() - t0,
-        ready_s=ready_s,
-        trace=trace,
-        events=records,
-        refused=swarm.refused,
-    )
-    return swarm.judged(outcome), carrying
+    done = outcome(swarm, t0, (converged, last_change, trace, records), swarm.refused)
+    done.ready_s = ready_s
+    return swarm.judged(done), carrying
 
 
 def _record(swarm: LockStep[Any], event: Event, fired: int, last_change: int) -> dict[str, Any]:

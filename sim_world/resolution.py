@@ -110,15 +110,20 @@ def _cone_distances(p: Floats, y: Floats, b: float) -> Floats:
     return np.asarray(np.where(inside, 0.0, np.where(big > b, np.minimum(disk, side), disk)))
 
 
-def unresolved(world: World) -> list[Unresolved]:
-    """The robots whose scans do not resolve the world around them (empty: every one does), for the
-    world's present obstacles and door states."""
+def _resolution(world: World) -> float | None:
+    """[m] the resolution the world's cost model plans its scans with; None: it plans from none."""
     scan, scn = world.scan, world.scenario
-    r = (
+    return (
         None
         if scan is None
         else plan_model(scn.cost.model).scan_resolution(scan.beams, scan.max_range, scn.obj)
     )
+
+
+def unresolved(world: World) -> list[Unresolved]:
+    """The robots whose scans do not resolve the world around them (empty: every one does), for the
+    world's present obstacles and door states."""
+    scan, r = world.scan, _resolution(world)
     if scan is None or r is None:
         return []
     step = SPACING * r if r > 0.0 else 1e-3  # a model that trusts its scan fully is refused near any wall
@@ -159,7 +164,7 @@ def scenario_unresolved(world: World) -> list[Unresolved]:
     """unresolved() for the world as it starts and after each of its scenario's events in turn (doors,
     robots added and removed), on a copy: the world given is left as it is."""
     scn = world.scenario
-    if scn.scan is None or plan_model(scn.cost.model).scan_resolution(1, 1.0, scn.obj) is None:
+    if _resolution(world) is None:
         return []
     copy = World(scn)
     found = {u.robot: u for u in unresolved(copy)}

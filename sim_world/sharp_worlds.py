@@ -50,7 +50,7 @@ def sharp_world(seed: int, model: str, robots: int = 40) -> dict[str, Any]:
         c, s = math.cos(th), math.sin(th)
         pts = [(cx + c * x - s * y, cy + s * x + c * y) for x, y in _shape(rng, kind)]
         poly = Polygon(pts)
-        if poly.is_valid and all(-0.0 < x < SIDE and 0.0 < y < SIDE for x, y in pts):
+        if poly.is_valid and all(0.0 < x < SIDE and 0.0 < y < SIDE for x, y in pts):
             obstacles.append(poly)
     obj = {"length": rng.uniform(0.25, 0.6), "width": rng.uniform(0.08, 0.2)}
     keep = math.hypot(obj["length"], obj["width"]) / 4

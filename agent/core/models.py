@@ -277,7 +277,11 @@ def batch_form(version: int) -> ReportForm | None:
 
 def form_of(report: object) -> ReportForm | None:
     """The form of a model's own report; None for a NodeReport (or a type no model reports)."""
-    return _forms_of_type.get(type(report))
+    form = _forms_of_type.get(type(report))
+    if form is None and not _loaded and type(report) is not NodeReport:
+        _load()  # a report made before its model was looked up: its form comes with its model's module
+        form = _forms_of_type.get(type(report))
+    return form
 
 
 def model_of(mission: Mission) -> PlanModel:

@@ -43,6 +43,19 @@ def forkable(argv: Sequence[str]) -> bool:
     return len(argv) >= 3 and argv[0] == sys.executable and list(argv[1:3]) == ["-m", AGENT_MODULE]
 
 
+async def start_agents(
+    sup: Supervisor, argvs: Sequence[tuple[str, list[str]]], forks: ForkServer | None, timeout: float
+) -> list[Child]:
+    """Agent processes (name, argv) as children of sup: forked by `forks` once it is ready, several
+    requests on their way at once (IN_FLIGHT), or each its own interpreter when there is no server."""
+    if forks is None:
+        return [await sup.spawn(name, argv) for name, argv in argvs]
+    await sup.wait_ready(forks.child, timeout)
+    async with asyncio.TaskGroup() as forking:
+        spawns = [forking.create_task(sup.spawn(name, argv, via=forks)) for name, argv in argvs]
+    return [t.result() for t in spawns]
+
+
 class _PipeEnd:
     """The write end of a child's stdin: close() is all a launcher does with it (its end: EOF)."""
 

@@ -27,7 +27,7 @@ from agent.core.models import plan_model, rogue_refusal
 from agent.run.process import AgentOptions, agent_options
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
-from deploy.launch.forks import ForkServer, available
+from deploy.launch.forks import ForkServer, available, start_agents
 from deploy.launch.layout import READY_TIMEOUT, choose_layout, this_machine
 from deploy.launch.rogue import UNSIGNED, Rogues, apart, rogue_ids
 from deploy.launch.supervisor import (
@@ -267,19 +267,8 @@ async def run_swarm(
         # The agents start at once: their interpreters, imports and sessions come up while the world
         # loads the scenario, and they wait for its liveliness token as long as we wait for them.
         note("phase", {"text": layout.describe(len(robot_ids))})
-        if forks is not None:
-            await sup.wait_ready(forks.child, opts.ready_timeout)
-        if forks is None:
-            agents = [
-                await sup.spawn(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)
-            ]
-        else:  # the fork server takes several requests at once (deploy/launch/forks.py IN_FLIGHT)
-            async with asyncio.TaskGroup() as forking:
-                spawns = [
-                    forking.create_task(sup.spawn(f"agents-{k}", agents_argv(cn, g), via=forks))
-                    for k, (cn, g) in enumerate(plan.first)
-                ]
-            agents = [t.result() for t in spawns]
+        argvs = [(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
+        agents = await start_agents(sup, argvs, forks, opts.ready_timeout)
         ready = [0]
 
         def on_ready(k: int) -> None:
@@ -398,12 +387,12 @@ def agents_command(args: argparse.Namespace) -> int:
         stop = stop_event(stdin_eof_exit=args.stdin_eof_exit)
         ensure_bytecode()
         async with Supervisor(None) as sup:
-            children = [
-                await sup.spawn(
-                    f"agents-{k}", agent_process_argv(opts, g, per_process, conn, args.ready_timeout)
-                )
+            forks = await ForkServer.spawn(sup, "forks") if per_process == 1 and available() else None
+            argvs = [
+                (f"agents-{k}", agent_process_argv(opts, g, per_process, conn, args.ready_timeout))
                 for k, (g, conn) in enumerate(procs)
             ]
+            children = await start_agents(sup, argvs, forks, args.ready_timeout)
             await sup.wait_all_ready(children, args.ready_timeout)
             print(f"ready {len(args.ids)} agents in {len(children)} processes", flush=True)
             async with asyncio.TaskGroup() as tg:  # until a stop, or the first child's exit

@@ -3,6 +3,7 @@
 - Transport: publish this robot's state and report; watch exactly the given neighbours' states and
   liveliness; deliver incoming payloads by calling the handlers given to bind().
 - Sensors: the robot's latest SensorReading (own frame); call the bound handler when it changes.
+- Actuator: take the robot to a goal pose of its own frame (making way for the carried object).
 
 Implementations: agent/zenoh/transport.py and agent/run/memnet.py (Transport); agent/zenoh/world_sensors.py,
 agent/zenoh/ros_sensors.py, agent/run/replay.py and sim_world/local_sensors.py (Sensors). Every handler runs on the event-loop thread.
@@ -78,6 +79,16 @@ class Sensors(Protocol):
         """Call on_change (on the loop thread) whenever a newer reading is available."""
 
     def close(self) -> None: ...
+
+
+class Actuator(Protocol):
+    """Where a robot's own motion goes: it asks to be taken to a goal pose in its own frame (where it
+    stands now, x ahead), and later readings show where it got to. In simulation the world moves it
+    (sim_world/local_actuator.py: journaled like any change of the world); a real robot hands the goal
+    to its navigation stack (docs/transport.md, "Making way": a ROS 2 NavigateToPose goal in base_link)."""
+
+    def move_to(self, x: float, y: float, heading: float) -> None:
+        """Ask to be taken to (x [m], y [m], heading [rad]) of the robot's own frame now; returns at once."""
 
 
 def sensor_refusals(sensors: object) -> Mapping[str, int]:

@@ -18,6 +18,7 @@ observers that replay its records and for the in-memory runners.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
@@ -55,6 +56,8 @@ class WorldOps(Protocol):
 
     def set_door(self, name: str, closed: bool) -> None: ...
 
+    def move_robot(self, rid: int, x: float, y: float, heading: float) -> None: ...
+
 
 class OpError(ValueError):
     """An op record that is malformed, or that the world refuses (an unknown door or robot, a bad pose)."""
@@ -64,6 +67,8 @@ _OP_FIELDS: dict[str, dict[str, type]] = {
     "door": {"name": str, "closed": bool},
     "add": {"x": float, "y": float, "heading": float},
     "remove": {"id": int},
+    # a robot taken to a goal pose of its own frame (an Actuator's request: x ahead, heading turned)
+    "move": {"id": int, "x": float, "y": float, "heading": float},
 }
 OPS = tuple(_OP_FIELDS)
 
@@ -78,7 +83,7 @@ def apply_op(world: WorldOps, op: Mapping[str, Any]) -> dict[str, Any]:
     kind = op.get("op")
     fields = _OP_FIELDS.get(kind) if isinstance(kind, str) else None
     if fields is None:
-        raise OpError(f"unknown operation {kind!r} (door, add, remove)")
+        raise OpError(f"unknown operation {kind!r} (door, add, remove, move)")
     for name, typ in fields.items():
         value = op.get(name)
         ok = isinstance(value, (int, float)) if typ is float else isinstance(value, typ)
@@ -90,10 +95,22 @@ def apply_op(world: WorldOps, op: Mapping[str, Any]) -> dict[str, Any]:
             return {}
         if kind == "add":
             return {"id": world.add_robot(op["x"], op["y"], op["heading"])}
+        if kind == "move":
+            pose = world.poses().get(op["id"])
+            if pose is None:
+                raise KeyError(f"no live robot with id {op['id']!r}")
+            world.move_robot(op["id"], *moved(pose, op["x"], op["y"], op["heading"]))
+            return {}
         world.remove_robot(op["id"])
         return {}
     except (KeyError, ValueError) as exc:
         raise OpError(str(exc.args[0]) if exc.args else repr(exc)) from None
+
+
+def moved(pose: Pose, x: float, y: float, heading: float) -> Pose:
+    """The global pose a robot at `pose` reaches at (x, y, heading) of its own frame."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return (pose[0] + c * x - s * y, pose[1] + s * x + c * y, pose[2] + heading)
 
 
 # --- events -----------------------------------------------------------------------------------------------

@@ -68,8 +68,10 @@ def verify(
     agrees."""
     out = out or sys.stdout
     problems, ref = truth_of(world.scenario.cost).problems(result, world, reference)
-    # Without events the tree is built from nothing, one hop per round; events are timed per event.
-    depth_ok = bool(result.get("events")) or result["rounds"] <= ref.hop_depth + 2
+    # Without events the tree is built from nothing, one hop per round; events are timed per event,
+    # and robots making way for a carried object change the world as events do.
+    moved = bool((result.get("carried") or {}).get("moves"))
+    depth_ok = bool(result.get("events")) or moved or result["rounds"] <= ref.hop_depth + 2
     if problems:
         print(f"verify: {len(problems)} mismatches with the reference planner:", file=out)
         for p in problems[:20]:

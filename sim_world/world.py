@@ -25,24 +25,21 @@ The rules, which an independent implementation must reproduce:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
-import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, SensorReading
+from sim_world.carried_view import CarriedObject, near, notice
 from sim_world.links import Links, clear_segments
+from sim_world.obstacles import Obstacles
 from sim_world.scenario import Scenario
 
 _TWO_PI = 2.0 * math.pi
-_RAY_CELLS = 1 << 18  # (robot, edge, beam) triples per block of the ray cast: a few MB of temporaries
-# A ray that meets an edge's line this little past one of its ends (a fraction of the edge) hits the
-# edge: no ray slips through the vertex two edges share between their two rounded solutions.
-_ON_EDGE = 1e-9
 
 Floats = npt.NDArray[np.float64]  # coordinates [m], angles [rad], distances [m]
 Ints = npt.NDArray[np.int64]  # robot ids or indices
@@ -68,75 +65,6 @@ class _Snapshot:
     true_scans: dict[int, tuple[float, ...]]  # noise-free; empty without a scan
 
 
-class _Obstacles:
-    """O for one door state: its parts in an STRtree (for LOS and nearest-point queries)."""
-
-    def __init__(self, parts: list[Polygon]) -> None:
-        self.parts = np.array(parts, dtype=object)
-        self.tree = shapely.STRtree(self.parts) if parts else None
-        self.union = shapely.union_all(self.parts) if parts else shapely.GeometryCollection()
-        rings = [np.asarray(p.exterior.coords, dtype=float) for p in parts]
-        # every boundary edge of every part, as x0, y0, x1, y1 [m]
-        self.edges = (
-            np.concatenate([np.hstack([r[:-1], r[1:]]) for r in rings]) if rings else np.empty((0, 4))
-        )
-        self.edge_tree = shapely.STRtree(shapely.linestrings(self.edges.reshape(-1, 2, 2))) if rings else None
-
-    def blocked(self, a: Floats, b: Floats) -> Bools:
-        """For segments a[k]-b[k] (arrays (m, 2) [m]), whether each intersects O."""
-        out = np.zeros(len(a), dtype=bool)
-        if self.tree is None or len(a) == 0:
-            return out
-        lines = shapely.linestrings(np.stack([a, b], axis=1))
-        hit, _ = self.tree.query(lines, predicate="intersects")
-        out[hit] = True
-        return out
-
-    def nearest(self, xy: Floats) -> tuple[Floats, Floats]:
-        """Distance [m] from each point to O and the nearest point of O; inf where O is empty."""
-        n = len(xy)
-        dist = np.full(n, np.inf)
-        pts = np.array(xy, dtype=float)
-        if self.tree is None or n == 0:
-            return dist, pts
-        points = shapely.points(xy)
-        (src, part), d = self.tree.query_nearest(points, return_distance=True, all_matches=False)
-        dist[src] = d
-        lines = shapely.shortest_line(points[src], self.parts[part])
-        # each line runs from the query point to the nearest point of the part
-        pts[src] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1, :]
-        return dist, pts
-
-    def ray_hits(self, xy: Floats, cos: Floats, sin: Floats, reach: float) -> Floats:
-        """Distance [m] along each ray (row i: from xy[i] along the unit vectors (cos[i], sin[i])) to
-        the first point of O's boundary, inf where it meets none; exact for every hit within `reach`
-        (edges farther than that from a robot are not tried). Robot by robot, edge by edge, beam by
-        beam, in blocks: the same floats whichever robots are asked together."""
-        out = np.full(cos.shape, np.inf)
-        if self.edge_tree is None or len(xy) == 0:
-            return out
-        rob, edge = self.edge_tree.query(shapely.points(xy), predicate="dwithin", distance=reach)
-        order = np.argsort(rob, kind="stable")
-        rob, edge = rob[order], edge[order]
-        step = max(1, _RAY_CELLS // cos.shape[1])
-        for lo in range(0, len(rob), step):
-            r, e = rob[lo : lo + step], self.edges[edge[lo : lo + step]]
-            c, s = cos[r], sin[r]
-            ex, ey = (e[:, 2] - e[:, 0])[:, None], (e[:, 3] - e[:, 1])[:, None]
-            wx, wy = (e[:, 0] - xy[r, 0])[:, None], (e[:, 1] - xy[r, 1])[:, None]
-            # p + t*d = a + u*(b - a), solved by Cramer's rule: t along the ray, u along the edge
-            with np.errstate(divide="ignore", invalid="ignore"):
-                denom = c * ey - s * ex
-                t = (wx * ey - wy * ex) / denom
-                u = (wx * s - wy * c) / denom
-            # a ray along its edge (denom 0) meets it first at an end, which the next edge holds
-            hit = (denom != 0.0) & (t >= 0.0) & (u >= -_ON_EDGE) & (u <= 1.0 + _ON_EDGE)
-            t = np.where(hit, t, np.inf)
-            who, first = np.unique(r, return_index=True)
-            out[who] = np.minimum(out[who], np.minimum.reduceat(t, first, axis=0))
-        return out
-
-
 class World:
     """Poses, obstacles and doors; answers what each robot's sensors read, in its own frame."""
 
@@ -154,7 +82,9 @@ class World:
         }
         self._next_id = len(scenario.robots)
         self.version = 0  # bumped on every change; caches compare against it
-        self._obstacles: _Obstacles | None = None  # rebuilt lazily after a door change
+        self._obstacles: Obstacles | None = None  # rebuilt lazily after a door change
+        self._carried: CarriedObject | None = None  # the object while a transport runs (carried_view.py)
+        self._seen_obstacles: Obstacles | None = None  # O and the carried object: what robots sense
         self._snapshot: _Snapshot | None = None
         self._links: Links | None = None
 
@@ -189,6 +119,27 @@ class World:
         self._changed()
         return rid
 
+    def move_robot(self, rid: int, x: float, y: float, heading: float) -> None:
+        """Put robot rid at a new pose (an actuator's goal reached: sim_world/local_actuator.py)."""
+        self.pose(rid)
+        xmin, ymin, xmax, ymax = self.bounds
+        if not all(math.isfinite(v) for v in (x, y, heading)) or not (xmin < x < xmax and ymin < y < ymax):
+            raise ValueError(f"robot {rid} cannot move to ({x:g}, {y:g}): not strictly inside the bounds")
+        self._poses[rid] = (float(x), float(y), float(heading))
+        self._changed()
+
+    @property
+    def carried(self) -> CarriedObject | None:
+        return self._carried
+
+    def set_carried(self, carried: CarriedObject | None) -> None:
+        """The carried object's pose and coming sweep, or None once no transport runs: the robots'
+        readings see it (carried_view.py); ground truth (obstacle_geometry) does not."""
+        if carried != self._carried:
+            self._carried = carried
+            self._seen_obstacles = None
+            self._changed()
+
     def remove_robot(self, rid: int) -> None:
         if rid not in self._poses:
             raise KeyError(f"no live robot with id {rid!r}")
@@ -206,7 +157,7 @@ class World:
         self._door(name)
         if self._door_closed[name] != bool(closed):
             self._door_closed[name] = bool(closed)
-            self._obstacles = None
+            self._obstacles = self._seen_obstacles = None
             self._changed()
 
     def _door(self, name: str) -> str:
@@ -221,18 +172,27 @@ class World:
 
     # --- geometry ---------------------------------------------------------------------------------------
 
-    def _obs(self) -> _Obstacles:
+    def _obs(self) -> Obstacles:
         if self._obstacles is None:
             closed = [self._door_poly[n] for n, c in self._door_closed.items() if c]
-            self._obstacles = _Obstacles(self._static + closed)
+            self._obstacles = Obstacles(self._static + closed)
         return self._obstacles
+
+    def _seen(self) -> Obstacles:
+        if self._carried is None:
+            return self._obs()
+        if self._seen_obstacles is None:
+            closed = [self._door_poly[n] for n, c in self._door_closed.items() if c]
+            self._seen_obstacles = Obstacles([*self._static, *closed, self._carried.footprint()])
+        return self._seen_obstacles
 
     def obstacle_geometry(self) -> BaseGeometry:
         """Shapely geometry of O: obstacles plus closed doors (the outer walls are not included)."""
         return self._obs().union
 
-    def _nearest(self, xy: Floats) -> tuple[Floats, Floats]:
-        """d_min [m] and the nearest point of O or the walls, for points strictly inside the bounds."""
+    def _nearest(self, xy: Floats, obs: Obstacles | None = None) -> tuple[Floats, Floats]:
+        """d_min [m] and the nearest point of O (as the robots sense it, unless `obs`) or the walls, for
+        points strictly inside the bounds."""
         xmin, ymin, xmax, ymax = self.bounds
         x, y = xy[:, 0], xy[:, 1]
         # distance to each wall, in the tie-break order left, right, bottom, top
@@ -244,7 +204,7 @@ class World:
              np.choose(k, [y, y, np.full_like(y, ymin), np.full_like(y, ymax)])],
             axis=1,
         )  # fmt: skip
-        d_obs, p_obs = self._obs().nearest(xy)
+        d_obs, p_obs = (obs or self._seen()).nearest(xy)
         use_obs = d_obs <= d_wall
         d = np.where(use_obs, d_obs, d_wall)
         p = np.where(use_obs[:, None], p_obs, p_wall)
@@ -288,13 +248,15 @@ class World:
             self.epoch = epoch
             self._snapshot = None
 
-    def _scans(self, ids: Ints, poses: Floats, d_min: Floats) -> tuple[Floats, Floats]:
+    def _scans(
+        self, ids: Ints, poses: Floats, d_min: Floats, obs: Obstacles | None = None
+    ) -> tuple[Floats, Floats]:
         """The true and the noisy scans (rows of B beams [m]) of robots `ids` at `poses`, whose d_min
         is given; the rules are the module's."""
         assert self.scan is not None
         spec = self.scan
         angle = poses[:, 2:3] + _TWO_PI * np.arange(spec.beams) / spec.beams  # [rad] global
-        hits = self._cast(poses[:, :2], angle, spec.max_range)
+        hits = self._cast(poses[:, :2], angle, spec.max_range, obs)
         true = np.where(d_min[:, None] == 0.0, 0.0, np.minimum(hits, spec.max_range))
         if spec.noise == 0.0:
             return true, true
@@ -309,7 +271,7 @@ class World:
         xmin, ymin, xmax, ymax = self.bounds
         return self._cast(poses[:, :2], poses[:, 2:3] + bearings, 2.0 * math.hypot(xmax - xmin, ymax - ymin))
 
-    def _cast(self, xy: Floats, angle: Floats, reach: float) -> Floats:
+    def _cast(self, xy: Floats, angle: Floats, reach: float, obs: Obstacles | None = None) -> Floats:
         """Distances [m] from each robot's xy along its row of global angles, to O or the walls; the
         obstacles are tried within `reach` only."""
         cos, sin = np.cos(angle), np.sin(angle)
@@ -320,7 +282,7 @@ class World:
             walls = np.minimum(
                 np.maximum((xmax - x) / cos, (xmin - x) / cos), np.maximum((ymax - y) / sin, (ymin - y) / sin)
             )
-        return np.minimum(self._obs().ray_hits(xy, cos, sin, reach), walls)
+        return np.minimum((obs or self._seen()).ray_hits(xy, cos, sin, reach), walls)
 
     def _arrays(self) -> tuple[Ints, Floats]:
         ids = np.array(sorted(self._poses), dtype=np.int64)
@@ -355,7 +317,7 @@ class World:
         keep = length <= r
         a, b = a[keep], b[keep]
         d_min, p_near = self._nearest(xy)
-        clear = clear_segments(self._obs().blocked, xy, a, b, d_min, length[keep])
+        clear = clear_segments(self._seen().blocked, xy, a, b, d_min, length[keep])
         a, b = a[clear], b[clear]
         # both directions of every link, sorted by observer then neighbour
         src = np.concatenate([a, b])
@@ -397,6 +359,8 @@ class World:
             )
             for rid in id_list:
                 readings[rid] = self._with_scan(readings[rid], scans[rid])
+        if self._carried is not None:
+            self._tell_carried(ids, poses, readings)
         return _Snapshot(
             version=self.version,
             readings=readings,
@@ -404,6 +368,25 @@ class World:
             nearest=nearest,
             true_scans=true_scans,
         )
+
+    def _tell_carried(self, ids: Ints, poses: Floats, readings: dict[int, SensorReading]) -> None:
+        """Give the robots near the carried object its notice (carried_view.py), in their frames."""
+        carried = self._carried
+        assert carried is not None
+        k = np.flatnonzero(near(carried, poses[:, :2], self.comm_range))
+        if not len(k):
+            return
+        d, p = self._nearest(poses[k, :2], self._obs())
+        bearing = _obstacle_bearing(poses[k], d, p)
+        clear_scans: list[tuple[float, ...]] = [()] * len(k)
+        if self.scan is not None:
+            _true, noisy = self._scans(ids[k], poses[k], d, self._obs())
+            clear_scans = list(map(tuple, noisy.tolist()))
+        for j, i in enumerate(k.tolist()):
+            rid = int(ids[i])
+            r = readings[rid]
+            told = notice(carried, self._poses[rid], (float(d[j]), float(bearing[j])), r.scan, clear_scans[j])
+            readings[rid] = replace(r, carried=told)
 
     def _nearest_few(self, poses: Floats, src: Ints, dst: Ints) -> tuple[Ints, Ints]:
         """The links (both directions, src observes dst) kept under max_neighbours: u and v are
@@ -436,7 +419,7 @@ class World:
     def _sense_one(self, rid: int) -> SensorReading:
         """One robot's reading without building the whole snapshot (same arithmetic as _compute_all).
         Under max_neighbours a link depends on the neighbour's nearest too: the snapshot's reading."""
-        if self.scenario.max_neighbours is not None:
+        if self.scenario.max_neighbours is not None or self._carried is not None:
             return self._snap().readings[rid]
         ids, poses = self._arrays()
         k = int(np.searchsorted(ids, rid))
@@ -446,7 +429,7 @@ class World:
         hi = np.maximum(others, k)
         near = np.hypot(xy[hi, 0] - xy[lo, 0], xy[hi, 1] - xy[lo, 1]) <= self.comm_range
         lo, hi, others = lo[near], hi[near], others[near]
-        clear = ~self._obs().blocked(xy[lo], xy[hi])
+        clear = ~self._seen().blocked(xy[lo], xy[hi])
         dst = others[clear]
         src = np.full(len(dst), k)
         rng, bearing, rel = _relative(poses[src], poses[dst])

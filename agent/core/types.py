@@ -97,6 +97,25 @@ class SensorReading:
     scan: tuple[float, ...] = ()
     scan_range: float = 0.0  # [m] R, the scan's maximum range (0.0 without a scan)
     scan_noise: float = 0.0  # [m] sigma of the Gaussian noise on the beams that hit (SCAN_NOISE_SIGMAS)
+    # The carried object, when one is near (agent/core/makeway.py reads it); None otherwise.
+    carried: ObjectNotice | None = None
+
+
+class ObjectNotice(NamedTuple):
+    """The carried object as the world (or the carrier) tells a robot near it, in the robot's own frame:
+    where it is, the poses it will take within the next `rounds` rounds, and the robot's own sensing with
+    the object's returns told apart (a robot that knows the object's footprint in its frame separates
+    them: the nearest obstacle point that is not the object, and for the beams the object hides, the
+    range behind it). Poses are x [m], y [m], heading [rad] of the object's centre."""
+
+    length: float  # [m]
+    width: float  # [m]
+    pose: tuple[float, float, float]
+    sweep: tuple[tuple[float, float, float], ...]  # in order, the first the pose after this round
+    rounds: int
+    clear_range: float  # [m] d_min without the object
+    clear_bearing: float  # [rad]
+    hidden: tuple[tuple[int, float], ...] = ()  # (beam, its range [m] without the object)
 
 
 class StateMessage(NamedTuple):

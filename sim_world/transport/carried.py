@@ -13,13 +13,19 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
+import shapely
 
-from sim_world.carry import _DIGITS, Floats, footprints
+from sim_world.carried_view import CarriedObject
+from sim_world.carry import _DIGITS, CUT_TURN, Floats
 from sim_world.reference.truth import truth_of
-from sim_world.transport.guidance import Guide, guide_of
+from sim_world.transport.guidance import guide_of
+from sim_world.transport.handed import HandedGuide
 from sim_world.transport.spec import TransportSpec
 from sim_world.transport.stepper import Carried, Ground, Status, ground_of, path_length, step
 from sim_world.world import World
+
+AHEAD_ROUNDS = 8  # k: the robots hear of the object's sweep this many rounds ahead, and make way
+SWEEP_STEP = 0.25  # of the object's width: the poses of a notice's sweep at most this far apart
 
 
 class LiveReports(Mapping[int, Any]):
@@ -63,14 +69,17 @@ class Carrying:
     def __init__(self, world: World, reports: Mapping[int, Any], spec: TransportSpec) -> None:
         self.world = world
         self.spec = spec
-        self.guide: Guide = guide_of(world, reports)
+        self.guide = HandedGuide(guide_of(world, reports), world)
         self.state: Carried | None = None
         self.start_round: int | None = None
         self.arrival_round: int | None = None
         self.planned_length: float | None = None  # [m] the carry's path when the object set off
         self.poses: list[tuple[int, float, float, float]] = []  # (round, x, y, theta) after each round
         self.records: list[dict[str, Any]] = []  # the object's changes, as journal records
-        self.robots_under = 0  # (round, robot) pairs with the robot's place inside the footprint
+        self.overlaps = 0  # (round, robot) pairs with a robot's place inside the footprint or O
+        self.moved: dict[int, float] = {}  # robot -> how far [m] it moved to make way, in all
+        self.moves = 0
+        self.longest_move = 0.0  # [m]
         self._ground: Ground | None = None
         self._ground_version = -1
         self._last_status: Status | None = None
@@ -98,8 +107,9 @@ class Carrying:
                 (x, y, 0.0), status=Status.STOPPED, reason=f"the start, robot {start}, has no route"
             )
         else:
-            self.state = Carried((x, y, heading))
+            self.state = Carried((x, y, heading), at=start)
         self._log(round_no)
+        self.look_ahead()
 
     def step(self, round_no: int, *, settled: bool) -> Carried:
         assert self.state is not None, "begin() first"
@@ -107,9 +117,58 @@ class Carrying:
         self.state, taken = step(self.state, self.guide, ground, self.spec.speed, settled=settled)
         if self.state.status is Status.ARRIVED and self.arrival_round is None:
             self.arrival_round = round_no
-        self.robots_under += _under(taken, ground)
+        self.overlaps += _under(taken, ground)
         self._log(round_no)
+        if self.done:  # set down: the transport is over, and with it the object's part in the readings
+            self.world.set_carried(None)
+        else:
+            self.look_ahead()
         return self.state
+
+    def look_ahead(self) -> None:
+        """Tell the world where the object is and the poses it will take within AHEAD_ROUNDS rounds, as
+        far as the robots' answers now say (asking the robots it will reach, before they make way)."""
+        s = self.state
+        assert s is not None
+        if not self.spec.make_way:  # the object is then no obstacle in the readings either
+            return
+        ground = self.ground()
+        poses: list[Floats] = []
+        asked: set[int] = set()
+        for k in range(AHEAD_ROUNDS + 1):
+            if s.status in (Status.ARRIVED, Status.STOPPED):
+                break
+            if s.leg is not None and s.leg.to not in asked:
+                # the robot a leg ends at answers before the sweep reaches it and it makes way
+                asked.add(s.leg.to)
+                self.guide(s.leg.to, s.leg.end())
+            if k == AHEAD_ROUNDS:
+                break
+            s, taken = step(s, self.guide, ground, self.spec.speed, settled=False)
+            poses.append(taken[1:])
+        sweep = _thinned(
+            np.concatenate(poses) if poses else np.empty((0, 3)), SWEEP_STEP * self.world.scenario.obj.width
+        )
+        assert self.state is not None
+        self.world.set_carried(CarriedObject(self.world.scenario.obj, self.state.pose, sweep, AHEAD_ROUNDS))
+
+    def made_way(self, rid: int, distance: float, op: dict[str, Any]) -> None:
+        """Robot rid moved `distance` [m] out of the object's way (op: the world's move record)."""
+        self.moved[rid] = self.moved.get(rid, 0.0) + distance
+        self.moves += 1
+        self.longest_move = max(self.longest_move, distance)
+
+    def check_places(self) -> int:
+        """Robots now inside the object's footprint or an obstacle on ground truth (counted as overlaps)."""
+        s = self.state
+        if s is None:
+            return 0
+        ground = self.ground()
+        inside = _under(np.array([s.pose], dtype=float), ground)
+        if len(ground.ids) and not ground.obstacle.is_empty:
+            inside += int(shapely.intersects(ground.obstacle, shapely.points(ground.xy)).sum())
+        self.overlaps += inside
+        return inside
 
     def _log(self, round_no: int) -> None:
         s = self.state
@@ -147,20 +206,41 @@ class Carrying:
             "planned_length": self.planned_length,
             "ratio": None if not self.planned_length else s.travelled / self.planned_length,
             "min_clearance": None if math.isinf(s.min_clearance) else s.min_clearance,
-            "robots_under": self.robots_under,
+            "overlaps": self.overlaps,
+            "robots_moved": len(self.moved),
+            "moves": self.moves,
+            "moved_distance": sum(self.moved.values()),
+            "longest_move": self.longest_move,
             "poses": shown,
             "changes": self.records,
         }
 
 
 def _under(taken: Floats, ground: Ground) -> int:
-    """Robots whose place lies strictly inside the object's footprint at the round's last pose."""
+    """Robots whose place lies strictly inside the object's footprint at any pose of `taken` (the
+    poses of the round, sampled as the check samples them)."""
     if len(taken) == 0 or len(ground.ids) == 0:
         return 0
-    corners = footprints(taken[-1:], ground.obj)[0]
-    centre = corners.mean(axis=0)
-    c, s = math.cos(taken[-1, 2]), math.sin(taken[-1, 2])
-    d = ground.xy - centre
-    along, across = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    d = ground.xy[:, None, :] - taken[None, :, :2]
+    c, s = np.cos(taken[:, 2])[None, :], np.sin(taken[:, 2])[None, :]
+    along, across = d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c
     inside = (np.abs(along) < ground.obj.length / 2) & (np.abs(across) < ground.obj.width / 2)
-    return int(inside.sum())
+    return int(inside.any(axis=1).sum())
+
+
+def _thinned(poses: Floats, spacing: float) -> tuple[tuple[float, float, float], ...]:
+    """The poses kept at least `spacing` [m] apart (or turned CUT_TURN), the last one always."""
+    kept: list[tuple[float, float, float]] = []
+    for x, y, t in poses.tolist():
+        if (
+            kept
+            and math.hypot(x - kept[-1][0], y - kept[-1][1]) < spacing
+            and abs(t - kept[-1][2]) < CUT_TURN
+        ):
+            continue
+        kept.append((x, y, t))
+    if len(poses):
+        x, y, t = (float(v) for v in poses[-1])
+        if kept[-1] != (x, y, t):
+            kept.append((x, y, t))
+    return tuple(kept)

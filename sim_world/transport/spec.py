@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agent.core.types import ObjectSpec
-from sim_world.checks import MAX_ROUND, Bounds, ScenarioError, integer, object_with, positive
+from sim_world.checks import MAX_ROUND, Bounds, ScenarioError, boolean, integer, object_with, positive
 
 MIN_ROUNDS_ACROSS = 10  # a faster object is no transport of a heavy box the sensing could follow
 DEFAULT_SPEED_OF_RANGE = 0.1  # `run --carry` without a transport block: speed = this * comm_range
@@ -23,9 +23,14 @@ DEFAULT_SPEED_OF_RANGE = 0.1  # `run --carry` without a transport block: speed =
 class TransportSpec:
     speed: float  # [m per round]
     start_round: int | None = None  # None: once the swarm has settled
+    make_way: bool = True  # robots the object's coming sweep covers move out of its way (makeway.py)
 
     def to_json(self) -> dict[str, Any]:
-        return {"speed": self.speed} | ({} if self.start_round is None else {"start_round": self.start_round})
+        return (
+            {"speed": self.speed}
+            | ({} if self.start_round is None else {"start_round": self.start_round})
+            | ({} if self.make_way else {"make_way": False})
+        )
 
 
 def max_speed(bounds: Bounds) -> float:
@@ -46,7 +51,7 @@ def check_fits(obj: ObjectSpec, bounds: Bounds, path: str) -> None:
 
 
 def parse_transport(value: Any, path: str, bounds: Bounds, obj: ObjectSpec) -> TransportSpec:
-    object_with(value, path, {"speed", "start_round"}, {"speed"})
+    object_with(value, path, {"speed", "start_round", "make_way"}, {"speed"})
     top = max_speed(bounds)
     speed = positive(value["speed"], f"{path}.speed")
     if speed > top:
@@ -58,7 +63,8 @@ def parse_transport(value: Any, path: str, bounds: Bounds, obj: ObjectSpec) -> T
     start = value.get("start_round")
     start_round = None if start is None else integer(start, f"{path}.start_round", 0, MAX_ROUND)
     check_fits(obj, bounds, path)
-    return TransportSpec(speed, start_round)
+    make_way = boolean(value.get("make_way", True), f"{path}.make_way")
+    return TransportSpec(speed, start_round, make_way)
 
 
 def spec_of(scenario: Any) -> TransportSpec:

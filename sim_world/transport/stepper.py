@@ -103,6 +103,7 @@ class Carried:
     travelled: float = 0.0  # [m] the centre's path so far
     min_clearance: float = math.inf  # [m] over every pose sampled and taken, on ground truth
     back: bool = False  # the leg goes back to the robot it began at (the tree changed its mind)
+    at: int | None = None  # the robot whose place the leg began at (it may have made way since)
 
 
 def reverse(leg: Leg, pose: Pose, frm: int) -> Leg:
@@ -154,7 +155,9 @@ def step(
             elif s.back:
                 why = f"the way back to robot {leg.to} would touch an obstacle at {at}"
             else:
-                why = f"the move from robot {_frm(leg, ground)} to robot {leg.to} would touch an obstacle at {at}"
+                why = (
+                    f"the move from robot {_frm(s, ground)} to robot {leg.to} would touch an obstacle at {at}"
+                )
             s = replace(s, status=Status.STOPPED if settled else Status.WAITING, reason=why)
             break
         taken.append(poses[1:])
@@ -169,21 +172,27 @@ def step(
     return s, np.concatenate(taken)
 
 
-def _frm(leg: Leg, ground: Ground) -> int:
-    return ground.nearest(leg.start[0], leg.start[1])
+def _frm(s: Carried, ground: Ground) -> int:
+    """The robot the current leg began at (the one it asked), else the one nearest the leg's start."""
+    if s.at is not None and ground.place(s.at) is not None:
+        return s.at
+    assert s.leg is not None
+    return ground.nearest(s.leg.start[0], s.leg.start[1])
 
 
 def _next_leg(s: Carried, guide: Guide, ground: Ground, settled: bool) -> Carried:
     """At a leg's end (or the start): the leg the robot at the object's place gives, or why none."""
     if s.leg is not None and ground.place(s.leg.to) is not None:
         at = s.leg.to
+    elif s.leg is None and s.at is not None and ground.place(s.at) is not None:
+        at = s.at  # set down at a robot's place (Carrying.begin)
     else:
         at = ground.nearest(s.pose[0], s.pose[1])
     answer = guide(at, s.pose)
     if isinstance(answer, Halt):
         status = Status.ARRIVED if answer.arrived else Status.STOPPED if settled else Status.WAITING
-        return replace(s, leg=None, done=0.0, status=status, reason=answer.reason, back=False)
-    return replace(s, leg=answer, done=0.0, back=False)
+        return replace(s, leg=None, done=0.0, status=status, reason=answer.reason, back=False, at=at)
+    return replace(s, leg=answer, done=0.0, back=False, at=at)
 
 
 def _rethought(s: Carried, guide: Guide, ground: Ground) -> Carried | None:
@@ -191,7 +200,7 @@ def _rethought(s: Carried, guide: Guide, ground: Ground) -> Carried | None:
     leg = s.leg
     if leg is None or s.done <= EPS:
         return None
-    frm = _frm(leg, ground)
+    frm = _frm(s, ground)
     answer = guide(frm, leg.start)
     if isinstance(answer, Leg) and (answer.to, answer.option, answer.turn) == (leg.to, leg.option, leg.turn):
         return None

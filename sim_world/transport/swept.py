@@ -13,6 +13,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from agent.core.makeway import plan_reading
 from agent.core.swept.moves import Move, moves
 from agent.core.swept.node import SweptReport
 from agent.core.swept.place import BINS, Place, moved_points, place, reading_box, scan_points, wire_scan
@@ -45,7 +46,8 @@ class SweptGuide:
             scan = self.world.scan
             assert scan is not None
             # the beams as the robots sensed and sent them: the bins are those of the robots' places
-            scans = self.world.sensed_scans()
+            # as the robots plan on them: the carried object's returns told apart (makeway.py)
+            scans = {i: plan_reading(r).scan for i, r in self.world.sense_all().items() if r.scan}
             self._points = {i: scan_points(wire_scan(b), scan.max_range) for i, b in scans.items()}
             self._places = {}
             self._version = self.world.version

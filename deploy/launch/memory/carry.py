@@ -12,15 +12,18 @@ the object has arrived or stopped and every event has fired and settled, or at m
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
+from agent.core.makeway import where_to
 from agent.core.models import model_of, model_part
 from agent.core.types import Mission
 from agent.protocol.messages import QUIET_ROUNDS
 from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats, outcome
 from sim_world.convergence import quiet
 from sim_world.events import Event, snapshot_of
+from sim_world.local_actuator import WorldActuator
 from sim_world.transport.carried import Carrying, LiveReports, planned_poses
 from sim_world.transport.spec import TransportSpec
 from sim_world.world import World
@@ -73,8 +76,10 @@ def carry_memory(
             begin = spec.start_round
             if (begin is not None and stats.round >= begin) or (begin is None and settled_now):
                 carrying.begin(stats.round, planned_poses(world, swarm.reports))
+                make_way(world, carrying, stats.round)
         elif not carrying.done:
             carrying.step(stats.round, settled=settled_now)
+            make_way(world, carrying, stats.round)
         if carrying.done and not pending and fired is None and converged:
             break
     if fired is not None:
@@ -97,3 +102,21 @@ def _record(swarm: LockStep[Any], event: Event, fired: int, last_change: int) ->
         path_cost=cost,
         snapshot=snapshot_of({rid: (r.cost, r.next_hop) for rid, r in routes.items()}),
     )
+
+
+def make_way(world: World, carrying: Carrying, round_no: int) -> None:
+    """The robots' part of a round while the object moves: each robot that the object's coming sweep
+    covers chooses, from its own reading, where to go (agent/core/makeway.py) and asks its actuator
+    (sim_world/local_actuator.py: the world moves it); all decide on the same round's readings."""
+    if not carrying.spec.make_way:
+        carrying.check_places()
+        return
+    readings = world.sense_all()
+    for rid, reading in readings.items():
+        goal = where_to(reading)
+        if goal is None:
+            continue
+        ops: list[dict[str, Any]] = []
+        WorldActuator(world, rid, ops.append).move_to(goal[0], goal[1], 0.0)
+        carrying.made_way(rid, math.hypot(*goal), ops[0] | {"round": round_no})
+    carrying.check_places()

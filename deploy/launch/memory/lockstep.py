@@ -25,6 +25,7 @@ from typing import Any, Generic, Protocol, Self, TypeVar
 import numpy as np
 
 from agent.core.columns import Bools, Hosted, Ints
+from agent.core.makeway import plan_reading
 from agent.core.models import model_of, model_part, rogue_refusal
 from agent.core.routes import Rule
 from agent.core.types import Mission, SensorReading
@@ -94,6 +95,12 @@ class Core(Protocol):
     def add(self, rid: int, reading: SensorReading) -> None: ...
     def remove(self, rid: int) -> None: ...
     def set_reading(self, rid: int, reading: SensorReading) -> None: ...
+
+
+def planning_readings(world: World) -> dict[int, SensorReading]:
+    """Every robot's reading as its planner takes it: the carried object's returns told apart
+    (agent/core/makeway.py plan_reading), as each robot does for itself."""
+    return {rid: plan_reading(r) for rid, r in world.sense_all().items()}
 
 
 def resync(

@@ -42,6 +42,7 @@ from deploy.launch.memory.lockstep import (
     LockStep,
     RoundStats,
     lookup,
+    planning_readings,
     relaid,
     resync,
     same_state,
@@ -192,7 +193,7 @@ class MemorySwarm(LockStep[NodeReport]):
     # --- the world --------------------------------------------------------------------------------------
 
     def _sense(self) -> None:
-        readings = self.world.sense_all()
+        readings = planning_readings(self.world)
         old_ids = self.batch.ids
         if not len(old_ids):
             self.batch = model_of(self.mission).batch(readings, self.mission, self.rule)

@@ -50,6 +50,7 @@ from deploy.launch.memory.lockstep import (
     Outcome,
     RoundStats,
     lookup,
+    planning_readings,
     relaid,
     resync,
     same_state,
@@ -131,7 +132,7 @@ class SweptMemorySwarm(LockStep[SweptReport]):
     # --- the world --------------------------------------------------------------------------------------
 
     def _sense(self) -> None:
-        readings = self.world.sense_all()
+        readings = planning_readings(self.world)
         if not len(self.batch.ids):
             self.batch = BatchSwept(readings, self.mission, self.rule)
             for rid, reading in readings.items():

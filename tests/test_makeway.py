@@ -169,3 +169,21 @@ def test_the_robots_on_its_way_make_way_and_the_object_arrives_as_planned() -> N
     # robots moved, and none stands in an obstacle
     obstacle = world.obstacle_geometry()
     assert not any(obstacle.contains(Point(x, y)) for x, y, _ in world.poses().values())
+
+
+@pytest.mark.slow  # about 30 s: the swept swarm re-senses every round the object moves
+def test_with_the_door_ahead_closing_while_robots_make_way_it_takes_the_other_door_and_arrives() -> None:
+    doc = load_scenario("fig8_doors").with_model("swept").to_json()
+    doc["events"] = [{"action": "close_door", "door": "upper", "round": 25}]
+    doc["transport"] = {"speed": 0.02}
+    scn = parse_scenario(doc)
+    world = World(scn)
+    _, carrying = carry_memory(world, scn.mission, spec_of(scn), events=scn.events)
+    block = carrying.block()
+    assert block["status"] == "arrived", block["reason"]
+    assert block["start_round"] < 25 < block["arrival_round"]
+    assert block["overlaps"] == 0 and block["robots_moved"] > 0
+    poses = np.array([p[1:] for p in carrying.poses], dtype=float)
+    at_wall = poses[np.abs(poses[:, 0] - 1.625) < 0.05]
+    assert len(at_wall) and np.all(at_wall[:, 1] < 0.55)  # through the lower door
+    assert not touches(poses, world.scenario.obj, world)

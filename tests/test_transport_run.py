@@ -28,8 +28,8 @@ def fig8(model: str, events: str) -> tuple[World, Carrying, list[dict[str, Any]]
     """fig8_doors carried at 0.02 m per round with these events (JSON), in memory."""
     doc = load_scenario("fig8_doors").with_model(model).to_json()
     doc["events"] = json.loads(events)
-    # the robots stay where they are: with make_way the object re-routes but does not yet arrive
-    # (docs/transport.md, "Robots make way")
+    # the robots stay where they are (tests/test_makeway.py has the door closing while they make way:
+    # they keep the swarm from settling, so an event that waits for it fires late)
     doc["transport"] = {"speed": 0.02, "make_way": False}
     scn = parse_scenario(doc)
     world = World(scn)

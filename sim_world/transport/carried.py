@@ -20,11 +20,13 @@ from sim_world.carry import _DIGITS, CUT_TURN, Floats
 from sim_world.reference.truth import truth_of
 from sim_world.transport.guidance import guide_of
 from sim_world.transport.handed import HandedGuide
+from sim_world.transport.motion import Leg
 from sim_world.transport.spec import TransportSpec
-from sim_world.transport.stepper import Carried, Ground, Status, ground_of, path_length, step
+from sim_world.transport.stepper import Carried, Ground, Halt, Status, ground_of, path_length, step
 from sim_world.world import World
 
 AHEAD_ROUNDS = 8  # k: the robots hear of the object's sweep this many rounds ahead, and make way
+LEGS_AHEAD = 3  # the robots this many legs ahead answer each round while they are still at their places
 SWEEP_STEP = 0.25  # of the object's width: the poses of a notice's sweep at most this far apart
 
 
@@ -138,10 +140,7 @@ class Carrying:
         for k in range(AHEAD_ROUNDS + 1):
             if s.status in (Status.ARRIVED, Status.STOPPED):
                 break
-            if s.leg is not None and s.leg.to not in asked:
-                # the robot a leg ends at answers before the sweep reaches it and it makes way
-                asked.add(s.leg.to)
-                self.guide(s.leg.to, s.leg.end())
+            self._ask_ahead(s.leg, asked)
             if k == AHEAD_ROUNDS:
                 break
             s, taken = step(s, self.guide, ground, self.spec.speed, settled=False)
@@ -151,6 +150,15 @@ class Carrying:
         )
         assert self.state is not None
         self.world.set_carried(CarriedObject(self.world.scenario.obj, self.state.pose, sweep, AHEAD_ROUNDS))
+
+    def _ask_ahead(self, leg: Leg | Halt | None, asked: set[int]) -> None:
+        """The robots the next LEGS_AHEAD legs end at answer now, before the sweep reaches them and
+        they make way (a turn at a robot's place sweeps the robots about it before the leg to them)."""
+        for _ in range(LEGS_AHEAD):
+            if not isinstance(leg, Leg) or leg.to in asked:
+                return
+            asked.add(leg.to)
+            leg = self.guide(leg.to, leg.end())
 
     def made_way(self, rid: int, distance: float, op: dict[str, Any]) -> None:
         """Robot rid moved `distance` [m] out of the object's way (op: the world's move record)."""

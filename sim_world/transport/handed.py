@@ -24,7 +24,8 @@ class HandedGuide:
     def __init__(self, guide: Guide, world: World) -> None:
         self.guide = guide
         self.world = world
-        self._answers: dict[int, tuple[Pose, Leg]] = {}  # rid -> (its pose when it answered, its leg)
+        # rid -> (its pose when it answered, its leg or, at the goal, its arrival)
+        self._answers: dict[int, tuple[Pose, Leg | Halt]] = {}
 
     def start_heading(self, rid: int) -> float | None:
         return self.guide.start_heading(rid)
@@ -37,9 +38,9 @@ class HandedGuide:
         kept = self._answers.get(rid)
         if kept is not None and kept[0] != now:
             leg = kept[1]
-            return Leg(pose, leg.to, leg.x, leg.y, leg.turn, leg.option)
+            return leg if isinstance(leg, Halt) else Leg(pose, leg.to, leg.x, leg.y, leg.turn, leg.option)
         answer = self.guide(rid, pose)
-        if isinstance(answer, Leg):
+        if isinstance(answer, Leg) or answer.arrived:
             self._answers[rid] = (now, answer)
         else:
             self._answers.pop(rid, None)

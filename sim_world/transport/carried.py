@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from agent.core.makeway import MARGIN
 from sim_world.carried_view import CarriedObject
 from sim_world.carry import _DIGITS, CUT_TURN, Floats
 from sim_world.reference.truth import truth_of
@@ -27,7 +28,9 @@ from sim_world.world import World
 
 AHEAD_ROUNDS = 8  # k: the robots hear of the object's sweep this many rounds ahead, and make way
 LEGS_AHEAD = 3  # the robots this many legs ahead answer each round while they are still at their places
-SWEEP_STEP = 0.25  # of the object's width: the poses of a notice's sweep at most this far apart
+# [m] the poses of a notice's sweep at most this far apart: a robot keeps MARGIN from each pose's
+# rectangle, and the notches between two rectangles this far apart are shallower than that
+SWEEP_STEP = MARGIN
 
 
 class LiveReports(Mapping[int, Any]):
@@ -79,6 +82,7 @@ class Carrying:
         self.poses: list[tuple[int, float, float, float]] = []  # (round, x, y, theta) after each round
         self.records: list[dict[str, Any]] = []  # the object's changes, as journal records
         self.overlaps = 0  # (round, robot) pairs with a robot's place inside the footprint or O
+        self._hit: set[int] = set()  # the robots the object went over in its last round
         self.moved: dict[int, float] = {}  # robot -> how far [m] it moved to make way, in all
         self.moves = 0
         self.longest_move = 0.0  # [m]
@@ -119,7 +123,8 @@ class Carrying:
         self.state, taken = step(self.state, self.guide, ground, self.spec.speed, settled=settled)
         if self.state.status is Status.ARRIVED and self.arrival_round is None:
             self.arrival_round = round_no
-        self.overlaps += _under(taken, ground)
+        self._hit = _under(taken, ground)
+        self.overlaps += len(self._hit)
         self._log(round_no)
         if self.done:  # set down: the transport is over, and with it the object's part in the readings
             self.world.set_carried(None)
@@ -145,9 +150,7 @@ class Carrying:
                 break
             s, taken = step(s, self.guide, ground, self.spec.speed, settled=False)
             poses.append(taken[1:])
-        sweep = _thinned(
-            np.concatenate(poses) if poses else np.empty((0, 3)), SWEEP_STEP * self.world.scenario.obj.width
-        )
+        sweep = _thinned(np.concatenate(poses) if poses else np.empty((0, 3)), SWEEP_STEP)
         assert self.state is not None
         self.world.set_carried(CarriedObject(self.world.scenario.obj, self.state.pose, sweep, AHEAD_ROUNDS))
 
@@ -167,16 +170,20 @@ class Carrying:
         self.longest_move = max(self.longest_move, distance)
 
     def check_places(self) -> int:
-        """Robots now inside the object's footprint or an obstacle on ground truth (counted as overlaps)."""
+        """After the robots' moves of a round: the robots inside the object's footprint or an obstacle
+        on ground truth that its motion of the round did not count already (added to the overlaps)."""
         s = self.state
         if s is None:
             return 0
         ground = self.ground()
         inside = _under(np.array([s.pose], dtype=float), ground)
         if len(ground.ids) and not ground.obstacle.is_empty:
-            inside += int(shapely.intersects(ground.obstacle, shapely.points(ground.xy)).sum())
-        self.overlaps += inside
-        return inside
+            walled = shapely.intersects(ground.obstacle, shapely.points(ground.xy))
+            inside |= {ground.ids[k] for k in np.flatnonzero(walled).tolist()}
+        new = len(inside - self._hit)
+        self._hit = set()
+        self.overlaps += new
+        return new
 
     def _log(self, round_no: int) -> None:
         s = self.state
@@ -224,16 +231,16 @@ class Carrying:
         }
 
 
-def _under(taken: Floats, ground: Ground) -> int:
+def _under(taken: Floats, ground: Ground) -> set[int]:
     """Robots whose place lies strictly inside the object's footprint at any pose of `taken` (the
     poses of the round, sampled as the check samples them)."""
     if len(taken) == 0 or len(ground.ids) == 0:
-        return 0
+        return set()
     d = ground.xy[:, None, :] - taken[None, :, :2]
     c, s = np.cos(taken[:, 2])[None, :], np.sin(taken[:, 2])[None, :]
     along, across = d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c
     inside = (np.abs(along) < ground.obj.length / 2) & (np.abs(across) < ground.obj.width / 2)
-    return int(inside.any(axis=1).sum())
+    return {ground.ids[k] for k in np.flatnonzero(inside.any(axis=1)).tolist()}
 
 
 def _thinned(poses: Floats, spacing: float) -> tuple[tuple[float, float, float], ...]:

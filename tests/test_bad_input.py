@@ -260,6 +260,7 @@ CLI_CASES = [
     (_with(transport={"speed": 0}), "transport.speed: expected a positive number, got 0"),
     (_with(transport={"speed": 1e9}), "transport.speed: expected at most 1.41421 m per round"),
     (_with(transport={"speed": 0.1, "start_round": -3}), "transport.start_round: expected an integer >= 0"),
+    (_with(transport={"speed": 0.1, "make_way": 3}), "transport.make_way: expected true or false, got 3"),
     (
         _with(transport={"speed": 0.1}, object={"length": 20, "width": 11}),
         "transport: the object (20 x 11 m) does not fit in the 10 x 10 m arena",

@@ -11,6 +11,7 @@ every round the swarm ran since its last step, one at a time.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from dataclasses import replace
 from typing import Any
 
 from agent.protocol.keys import Keys
@@ -45,7 +46,9 @@ class Carrier:
     def __init__(self, view: SwarmView, spec: TransportSpec) -> None:
         self.view = view
         self.spec = spec
-        self.carrying = Carrying(view.world, ViewReports(view), spec)
+        # robots make way in memory only yet (docs/transport.md "Not yet"): the object stays out of
+        # the monitor's copy of the readings, as it is out of the agents'
+        self.carrying = Carrying(view.world, ViewReports(view), replace(spec, make_way=False))
         self._round = -1  # the last round the object took
 
     @property

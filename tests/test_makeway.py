@@ -187,3 +187,41 @@ def test_with_the_door_ahead_closing_while_robots_make_way_it_takes_the_other_do
     at_wall = poses[np.abs(poses[:, 0] - 1.625) < 0.05]
     assert len(at_wall) and np.all(at_wall[:, 1] < 0.55)  # through the lower door
     assert not touches(poses, world.scenario.obj, world)
+
+
+def test_a_robot_that_made_way_gives_the_answer_it_gave_from_its_old_place() -> None:
+    from sim_world.transport.handed import HandedGuide
+    from sim_world.transport.motion import Leg
+    from sim_world.transport.stepper import Halt
+
+    class Poses:
+        def __init__(self) -> None:
+            self.at = {1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0)}
+
+        def pose(self, rid: int) -> tuple[float, float, float]:
+            return self.at[rid]
+
+    world = Poses()
+    asked: list[int] = []
+
+    def guide(rid: int, pose: tuple[float, float, float]) -> Leg | Halt:
+        asked.append(rid)
+        if rid == 2:
+            return Halt("at the goal, robot 2", arrived=True)
+        x, y, _ = world.pose(2)
+        return Leg(pose, 2, x, y, 0.0, "A")
+
+    handed = HandedGuide(guide, world)  # type: ignore[arg-type]
+    first = handed(1, (0.0, 0.0, 0.0))
+    assert isinstance(first, Leg) and (first.x, first.y) == (1.0, 0.0)
+    assert handed(2, (1.0, 0.0, 0.0)) == Halt("at the goal, robot 2", arrived=True)
+    world.at[1] = (0.0, 0.3, 0.0)  # robot 1 made way
+    world.at[2] = (1.0, 0.3, 0.0)  # and so did the goal, after answering
+    assert handed(2, (1.0, 0.0, 0.0)) == Halt("at the goal, robot 2", arrived=True)
+    assert asked.count(2) == 1
+    again = handed(1, (0.0, 0.0, 0.5))
+    assert isinstance(again, Leg) and (again.to, again.x, again.y) == (2, 1.0, 0.0)  # its old next place
+    assert again.start == (0.0, 0.0, 0.5) and asked.count(1) == 1
+    world.at[1] = (0.0, 0.0, 0.0)  # a robot at the place it answered from answers afresh
+    handed(1, (0.0, 0.0, 0.0))
+    assert asked.count(1) == 2

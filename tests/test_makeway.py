@@ -10,7 +10,7 @@ from functools import cache
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Point
 
@@ -45,6 +45,8 @@ poses = st.tuples(
     beams=st.lists(st.floats(0.05, 2.0), min_size=BEAMS, max_size=BEAMS),
     others=st.lists(st.tuples(st.floats(0.01, 1.5), st.floats(-math.pi, math.pi)), max_size=8),
 )
+# found once: a subnormal heading makes a slab's direction tiny, and its crossing at +-inf
+@example(pose=(0.0, 0.5, 2.2250738585e-313), sweep=[(0.0, 0.0, 0.0)], beams=[1.0] * BEAMS, others=[])
 def test_a_robot_goes_only_where_it_senses_room_away_from_the_sweep(pose, sweep, beams, others) -> None:
     notice = _notice(pose, tuple(sweep))
     reading = SensorReading(

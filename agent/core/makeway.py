@@ -87,7 +87,7 @@ def _crosses_box(p: Floats, pose: tuple[float, float, float], hl: float, hw: flo
     db = -p[:, 0] * s + p[:, 1] * c
     lo, hi = np.zeros(len(p)), np.ones(len(p))
     for o, d, h in ((a0, da, hl), (b0, db, hw)):
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a tiny d: t is ±inf, as meant
             t1, t2 = (-h - o) / d, (h - o) / d
         flat = d == 0.0
         t_lo = np.where(flat, np.where(abs(o) <= h, -np.inf, np.inf), np.minimum(t1, t2))

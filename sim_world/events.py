@@ -18,11 +18,13 @@ observers that replay its records and for the in-memory runners.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from agent.core.limits import MAX_COST
+from agent.core.types import SafetyClass
 from sim_world.checks import (
     MAX_ROBOTS,
     MAX_ROUND,
@@ -115,6 +117,7 @@ SCENARIO_EVENTS: dict[str, type[Event]] = {}  # action -> class, for the events 
 class Event:
     action: ClassVar[str]
     json_fields: ClassVar[frozenset[str]] = frozenset()  # besides action and round, in a scenario file
+    optional_fields: ClassVar[frozenset[str]] = frozenset()  # those of json_fields a file may leave out
     round: int | None = field(default=None, kw_only=True)  # fire at this round (None: once settled)
 
     def __init_subclass__(cls, *, action: str | None = None, scenario: bool = True, **kw: Any) -> None:
@@ -348,17 +351,30 @@ class SetLoss(Event, action="set_loss"):
 class Rogue(Event, action="rogue"):
     """Robot N's agent is replaced by a liar holding N's credentials: it advertises cost C through its
     cheapest neighbour, tries to advance the sequence number and replays old messages (the adversary
-    of docs/security.md). The world keeps the robot: it still senses and is sensed."""
+    of docs/security.md). It may also lie about its class (`claim_class` S or SM) and, claiming SM,
+    its theta_d (`claim_theta` [rad] in its own frame, in [0, pi)); without them it says its own. The
+    world keeps the robot: it still senses and is sensed."""
 
     id: int
     claim_cost: float
-    json_fields = frozenset({"id", "claim_cost"})
+    claim_class: SafetyClass | None = None
+    claim_theta: float | None = None
+    json_fields = frozenset({"id", "claim_cost", "claim_class", "claim_theta"})
+    optional_fields = frozenset({"claim_class", "claim_theta"})
 
     def describe(self) -> str:
-        return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}"
+        lie = "" if self.claim_class is None else f", class {self.claim_class.value}"
+        if self.claim_theta is not None:
+            lie += f", theta_d {self.claim_theta:g} rad"
+        return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}{lie}"
 
     def _fields_json(self) -> dict[str, Any]:
-        return {"id": self.id, "claim_cost": self.claim_cost}
+        out: dict[str, Any] = {"id": self.id, "claim_cost": self.claim_cost}
+        if self.claim_class is not None:
+            out["claim_class"] = self.claim_class.value
+        if self.claim_theta is not None:
+            out["claim_theta"] = self.claim_theta
+        return out
 
     @classmethod
     def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
@@ -367,7 +383,22 @@ class Rogue(Event, action="rogue"):
             # The goal's signer issues the sequence numbers: a compromised goal is beyond what the
             # signed state can bound (docs/security.md).
             raise ScenarioError(f"{where}.id", f"the goal ({rid}) cannot be made a rogue")
-        return {"id": rid, "claim_cost": non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST)}
+        out: dict[str, Any] = {
+            "id": rid,
+            "claim_cost": non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST),
+        }
+        cls_name = item.get("claim_class")
+        if cls_name is not None:
+            if cls_name not in ("S", "SM"):
+                raise ScenarioError(f"{where}.claim_class", f'expected "S" or "SM", got {describe(cls_name)}')
+            out["claim_class"] = SafetyClass(cls_name)
+        if ("claim_theta" in item) != (cls_name == "SM"):
+            raise ScenarioError(f"{where}.claim_theta", 'given with claim_class "SM" and only then')
+        if cls_name == "SM":
+            theta = out["claim_theta"] = non_negative(item["claim_theta"], f"{where}.claim_theta", math.pi)
+            if theta >= math.pi:
+                raise ScenarioError(f"{where}.claim_theta", f"expected 0 <= claim_theta < pi, got {theta:g}")
+        return out
 
 
 @dataclass(frozen=True)
@@ -452,7 +483,7 @@ def event_from_json(
             f"{where}.action", f"expected one of {sorted(SCENARIO_EVENTS)}, got {describe(action)}"
         )
     allowed = {"action", "round", *cls.json_fields}
-    object_with(value, where, allowed, allowed - {"round"})
+    object_with(value, where, allowed, allowed - {"round"} - cls.optional_fields)
     kwargs = cls._fields_from_json(value, where, _Context(doors, bounds, goal))
     rnd = natural(value["round"], f"{where}.round", MAX_ROUND) if "round" in value else None
     return cls(**kwargs, round=rnd)

@@ -41,7 +41,9 @@ def _readings(
     """Own-frame readings of robots at (x, y, heading): line of sight is everyone within comm, and
     the nearest obstacle is random, so every class occurs (U below 0.15 m, S from 0.427 m). With
     `walls` the obstacles' directions come from a few global ones, so neighbours' theta_d agree up
-    to the float noise of turning between frames (Table 1's rotation term must see no rotation)."""
+    to the float noise of turning between frames (Table 1's rotation term must see no rotation). Some
+    carry a random scan. One world's readings disagree here, so the witness refutes many claims
+    (agent/core/paper/witness.py): the batch core must refute the same ones."""
     out = {}
     for i, (x, y, h) in pos.items():
         nbs = []
@@ -52,7 +54,12 @@ def _readings(
         rng.shuffle(nbs)
         d_min = rng.choice([rng.uniform(0.05, 0.15), rng.uniform(0.15, 0.43), rng.uniform(0.43, 2.0)])
         bearing = rng.choice([0.0, math.pi / 2, 0.3]) - h if walls else rng.uniform(-math.pi, math.pi)
-        out[i] = SensorReading(tuple(nbs), d_min, bearing)
+        if rng.random() < 0.3:  # a range scan: its hits are obstacle points the witness uses too
+            reach, noise = rng.uniform(0.3, 1.5), rng.choice([0.0, 0.01])
+            scan = tuple(rng.choice([reach, rng.uniform(d_min, reach)]) for _ in range(rng.choice([4, 16])))
+            out[i] = SensorReading(tuple(nbs), d_min, bearing, scan, reach, noise)
+        else:
+            out[i] = SensorReading(tuple(nbs), d_min, bearing)
     return out
 
 
@@ -160,6 +167,7 @@ class Pair:
             assert got_msg == want_msg, f"case {self.case.seed} round {r} robot {i}"
             assert node.seq == self.batch.seq[k]
             assert node.refuted == out.refuted[k], f"case {self.case.seed} round {r} robot {i}"
+            assert node.theta_refuted == out.theta_refuted[k], f"case {self.case.seed} round {r} robot {i}"
             sent[i] = want_msg
         return sent
 

@@ -158,6 +158,7 @@ STILL_COUPLED = {
     "agent.signing.signers": {"paper"},
     "agent.signing.batches": {"paper"},
     "deploy.experiments.bench_core": {"paper"},  # times the paper's node
+    "deploy.experiments.insider": {"paper"},  # replays lies about the paper's class and theta_d
     "deploy.experiments.quality": {"swept"},  # the swept paths against a sampling planner
 }
 

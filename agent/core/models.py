@@ -51,7 +51,8 @@ class Node(Protocol):
 
     id: int
     seq: int
-    refuted: int  # the offers of its last step refused because its reading refuted their class
+    refuted: int  # the offers of its last step refused because its readings refuted their class
+    theta_refuted: int  # ... or their theta_d (agent/core/paper/witness.py)
 
     def step(self, round_no: int, reading: SensorReading, inbox: Mapping[int, Any]) -> tuple[Any, Any]:
         """(the robot's report, its message) for round round_no from its reading and inbox."""

@@ -340,8 +340,10 @@ class Agent:
             self._payload = self.model.encode(msg)
         else:
             report, self._payload = self._signed_step(signer, rnd, reading, inbox, ids)
-        if self.node.refuted:  # offers whose claimed class our own reading refutes (witness.py)
+        if self.node.refuted:  # offers whose claimed class our own readings refute (witness.py)
             self.bad["class_witness"] += self.node.refuted
+        if self.node.theta_refuted:  # ... or whose theta_d
+            self.bad["theta_witness"] += self.node.theta_refuted
         if self._delay:
             await asyncio.sleep(self._delay)
             now = self.clock()

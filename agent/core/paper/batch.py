@@ -42,9 +42,10 @@ from agent.core.columns import (
     segment_min,
     sub_edges,
 )
+from agent.core.paper.batch_witness import EdgeWitness
 from agent.core.paper.columns import Messages, Round
 from agent.core.paper.cost import ANGLE_NOISE
-from agent.core.paper.witness import bound
+from agent.core.paper.witness import Seen, hits, seen
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.types import CostParams, Metric, Mission, SafetyClass, StateMessage
 
@@ -108,7 +109,7 @@ class BatchNodes(Hosted):
         nbr: list[int] = []
         rng: list[float] = []
         rel: list[float] = []
-        bnd: list[float] = []  # per edge: the most the neighbour's d_min can be (witness.py)
+        witnessed: list[Seen] = []  # per edge: what the owner's readings bound of the neighbour (witness.py)
         for pos, rid in enumerate(self.ids.tolist()):
             reading = self._readings[rid]
             c = classify(reading.obstacle_range, obj)
@@ -117,11 +118,12 @@ class BatchNodes(Hosted):
             if c is SafetyClass.SM:
                 theta[pos] = theta_d(reading.obstacle_bearing)
             degree[pos] = len(reading.neighbors)
+            points = hits(reading)
             for nb in reading.neighbors:
                 nbr.append(nb.id)
                 rng.append(nb.range)
                 rel.append(nb.rel_heading)
-                bnd.append(bound(reading, nb))
+                witnessed.append(seen(reading, nb, points))
         self.cls, self.gamma, self.theta = cls, gam, theta
         self.off = np.zeros(k + 1, np.int64)
         np.cumsum(degree, out=self.off[1:])
@@ -129,7 +131,7 @@ class BatchNodes(Hosted):
         self.nbr = np.array(nbr, np.int64)
         self.range = np.array(rng, np.float64)
         self.rel_heading = np.array(rel, np.float64)
-        self.bound = np.array(bnd, np.float64)
+        self.witness = EdgeWitness(witnessed)
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None
@@ -216,12 +218,12 @@ class BatchNodes(Hosted):
         if robots is None:
             edges: Ints = np.arange(len(self.nbr), dtype=np.int64)
             return Frame(self.cls, self.theta, self.gamma, self.is_goal, state.copy(), self.off, self.owner,
-                          self.nbr, self.range, self.rel_heading, self.bound, edges)  # fmt: skip
+                          self.nbr, self.range, self.rel_heading, edges, self.witness)  # fmt: skip
         off, owner, edges = sub_edges(self.off, robots)
         return Frame(
             self.cls[robots], self.theta[robots], self.gamma[robots], self.is_goal[robots],
             state.take(robots), off, owner, self.nbr[edges], self.range[edges], self.rel_heading[edges],
-            self.bound[edges], edges,
+            edges, self.witness,
         )  # fmt: skip
 
 
@@ -283,8 +285,8 @@ class Frame:
     nbr: Ints
     range: Floats
     rel_heading: Floats
-    bound: Floats  # the most each neighbour's d_min can be (agent/core/paper/witness.py bound)
     edges: Ints  # the positions of these edges among all of BatchNodes' edges
+    witness: EdgeWitness  # what the owners' readings bound of the neighbours, along all edges
 
     def round(self, inbox: Inbox[Messages], mission: Mission, rule: Rule, edge: EdgeColumns) -> Round:
         k = len(self.cls)
@@ -296,12 +298,12 @@ class Frame:
         feasible_rule = rule is Rule.FEASIBLE
 
         w, exists = edge(self, m, mission.cost)
-        obj = mission.obj  # a class the owner's reading refutes has no edge (witness.py refutes)
-        refuted = ((m.cls == S_CODE) & (self.bound < obj.max_dim / 2.0)) | (
-            (m.cls == SM_CODE) & (self.bound < obj.min_dim / 2.0)
-        )
+        # a class or theta_d the owner's readings refute has no edge (witness.py refutes, refutes_theta)
         offered = heard & ~np.isnan(m.cost)
-        valid = offered & exists & ~refuted  # an offer: w + its cost, hops + 1, via nbr, its seq
+        refuted, theta_refuted = self.witness.refuted(self.edges, m, offered, self.rel_heading, mission.obj)
+        valid = (
+            offered & exists & ~refuted & ~theta_refuted
+        )  # an offer: w + its cost, hops + 1, via nbr, its seq
         offer = w + m.cost
         o_hops = m.hops + 1
         asking = heard & m.request
@@ -361,7 +363,9 @@ class Frame:
             u_cls.copy(), cost, self.theta.copy(), np.where(has_route, route_hops, 0), seq.copy(), request
         )
         witnessed = np.bincount(owner[offered & exists & refuted], minlength=k) * chooses
-        return Round(said, self.gamma.copy(), next_hop, hops, witnessed.astype(np.int64))
+        theta_witnessed = np.bincount(owner[offered & exists & theta_refuted], minlength=k) * chooses
+        return Round(said, self.gamma.copy(), next_hop, hops, witnessed.astype(np.int64),
+                     theta_witnessed.astype(np.int64))  # fmt: skip
 
     def pick(
         self, eligible: Bools, offer: Floats, o_hops: Ints, o_seq: Ints, starts: Ints, empty: Bools

@@ -101,19 +101,21 @@ class Round:
     gamma: Floats
     next_hop: Ints  # NONE: no route (or the goal)
     hops: Ints  # NONE: no route
-    refuted: Ints  # offers refused because the robot's reading refutes their class (witness.py)
+    refuted: Ints  # offers refused because the robot's readings refute their class (witness.py)
+    theta_refuted: Ints  # offers refused because they refute their theta_d
 
     def copy(self) -> Round:
         return Round(
-            self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy(), self.refuted.copy()
-        )
+            self.said.copy(), self.gamma.copy(), self.next_hop.copy(), self.hops.copy(), self.refuted.copy(),
+            self.theta_refuted.copy(),
+        )  # fmt: skip
 
     def merged(self, rows: Ints, sub: Round) -> Round:
         """This round with the robots at positions `rows` replaced by `sub`'s."""
         out = self.copy()
         out.said.put(rows, sub.said)
         out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
-        out.refuted[rows] = sub.refuted
+        out.refuted[rows], out.theta_refuted[rows] = sub.refuted, sub.theta_refuted
         return out
 
     def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:

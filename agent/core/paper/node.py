@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 from agent.core.classify import classify, gamma, theta_d
 from agent.core.paper.cost import EdgeCost, edge_cost
-from agent.core.paper.witness import bound, refutes
+from agent.core.paper.witness import Seen, hits, refutes, refutes_theta, seen
 from agent.core.routes import TIE_RELATIVE, Feasibility, Route, Rule, pick_route
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 
@@ -42,6 +42,7 @@ _Told = tuple[SafetyClass, float | None, float | None, int, int, bool]
 
 
 _U, _SM, _FEASIBLE = SafetyClass.U, SafetyClass.SM, Rule.FEASIBLE  # enum lookups are slow attribute lookups
+_CLASS, _THETA = 1, 2  # what our readings refute of a neighbour's claim (witness.py)
 
 
 class _View(NamedTuple):
@@ -51,7 +52,7 @@ class _View(NamedTuple):
     gamma: float
     theta_d: float | None
     ids: tuple[int, ...]
-    bounds: tuple[float, ...]  # per neighbour: the most its d_min can be (agent/core/paper/witness.py)
+    seen: tuple[Seen, ...]  # per neighbour: what our readings bound of it (agent/core/paper/witness.py)
 
 
 class BellmanFordNode:
@@ -73,30 +74,35 @@ class BellmanFordNode:
         self._reading: SensorReading | None = None
         self._view: _View | None = None
         # Edge cost per neighbour of the current reading (by position), as (its cls, its theta_d, w,
-        # whether our reading refutes its class): sensors hand the same reading round after round, and
-        # neighbours rarely change class or theta.
-        self._edges: list[tuple[SafetyClass, float | None, float | None, bool] | None] = []
-        # The offers of the last step whose claimed class our reading refuted (witness.py): refused
+        # what our readings refute of its claim: _CLASS, _THETA or 0): sensors hand the same reading
+        # round after round, and neighbours rarely change class or theta.
+        self._edges: list[tuple[SafetyClass, float | None, float | None, int] | None] = []
+        # The offers of the last step whose claimed class, or theta_d, our readings refuted (witness.py)
         self.refuted = 0
+        self.theta_refuted = 0
         # next_hop_every > 1: the next hop we keep, and for how many rounds we have (at most
         # next_hop_every); a better route waits until then, unless the kept one stops offering
         self._every = mission.next_hop_every
         self._next: int | None = None
         self._kept = 0
-        # (inputs, seq and fd after, report and message fields, refuted, next hop kept and rounds)
-        self._memo: tuple[object, int, Feasibility | None, _Said, _Told, int, int | None, int] | None = None
+        # (inputs, seq and fd after, report and message fields, refuted (class, theta), next hop kept
+        # and rounds)
+        self._memo: tuple[object, int, Feasibility | None, _Said, _Told, int, int, int | None, int] | None = (
+            None
+        )
 
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
         if reading is not self._reading or view is None:
             obj = self.mission.obj
             cls = classify(reading.obstacle_range, obj)
+            points = hits(reading)
             view = self._view = _View(
                 cls,
                 gamma(reading.obstacle_range, obj),
                 theta_d(reading.obstacle_bearing) if cls is _SM else None,
                 tuple(nb.id for nb in reading.neighbors),
-                tuple(bound(reading, nb) for nb in reading.neighbors),
+                tuple(seen(reading, nb, points) for nb in reading.neighbors),
             )
             self._reading = reading
             self._edges = [None] * len(reading.neighbors)
@@ -105,15 +111,19 @@ class BellmanFordNode:
 
     def _edge(self, view: _View, k: int, cls: SafetyClass, theta: float | None) -> float | None:
         """w(self, j) to the k-th neighbour j of class cls and orientation theta (in j's own frame);
-        None also where our reading refutes its class."""
+        None also where our readings refute its class or its theta_d."""
         assert self._reading is not None, "called after _see()"
         nb = self._reading.neighbors[k]
-        if refutes(cls, view.bounds[k], self.mission.obj):
-            self._edges[k] = (cls, theta, None, True)
+        obj = self.mission.obj
+        if refutes(cls, view.seen[k], obj):
+            self._edges[k] = (cls, theta, None, _CLASS)
             return None
         nb_theta = None if theta is None else theta + nb.rel_heading  # turned into our frame
+        if cls is _SM and nb_theta is not None and refutes_theta(nb_theta, view.seen[k], obj):
+            self._edges[k] = (cls, theta, None, _THETA)
+            return None
         w = self._edge_cost(view.cls, view.theta_d, cls, nb_theta, nb.range, self.mission.cost)
-        self._edges[k] = (cls, theta, w, False)
+        self._edges[k] = (cls, theta, w, 0)
         return w
 
     def step(
@@ -127,11 +137,12 @@ class BellmanFordNode:
                   self._kept)  # fmt: skip
         memo = self._memo
         if memo is not None and memo[0] == inputs:
-            _, self.seq, self.fd, said, told, self.refuted, self._next, self._kept = memo
+            _, self.seq, self.fd, said, told, self.refuted, self.theta_refuted, self._next, self._kept = memo
         else:
-            self.refuted = 0
+            self.refuted = self.theta_refuted = 0
             said, told = self._decide(view, heard)
-            self._memo = (inputs, self.seq, self.fd, said, told, self.refuted, self._next, self._kept)
+            self._memo = (inputs, self.seq, self.fd, said, told, self.refuted, self.theta_refuted, self._next,
+                          self._kept)  # fmt: skip
         return NodeReport(self.id, round_no, *said), StateMessage(round_no, *told)
 
     def _decide(self, view: _View, heard: list[StateMessage | None]) -> tuple[_Said, _Told]:
@@ -182,15 +193,18 @@ class BellmanFordNode:
             if m_cost is None:
                 continue
             known = edges[k]  # inlined lookup of the edge cost: this loop is most of a robot's round
-            if known is not None and known[0] is m_cls and known[1] == m_theta:
-                w = known[2]
-                if w is None and known[3]:
-                    self.refuted += 1
-            else:
-                w = self._edge(view, k, m_cls, m_theta)
-                if w is None and edges[k][3]:  # type: ignore[index]
-                    self.refuted += 1
+            if known is None or known[0] is not m_cls or known[1] != m_theta:
+                self._edge(view, k, m_cls, m_theta)
+                known = edges[k]
+                assert known is not None
+            w = known[2]
             if w is None:
+                why = known[3]
+                if why:
+                    if why == _CLASS:
+                        self.refuted += 1
+                    else:
+                        self.theta_refuted += 1
                 continue
             offer = (w + m_cost, m_hops + 1, view.ids[k], m_seq, m_cost, m_hops)
             offers.append(offer)

@@ -122,7 +122,8 @@ class SweptNode:
         self.mission = mission
         self.rule = rule
         self.is_goal = node_id == mission.goal
-        self.refuted = 0  # witnessed classes are the paper family's (agent/core/paper/witness.py)
+        # witnessed classes and theta_d are the paper family's (agent/core/paper/witness.py)
+        self.refuted = self.theta_refuted = 0
         self.seq = 0
         self.fd: list[Feasibility | None] = [None] * BINS  # per bin; None: anything is feasible
         self._reading: SensorReading | None = None

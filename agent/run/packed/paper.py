@@ -94,9 +94,11 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         return self.nodes.step_held(Inbox(heard, msgs), changed)
 
     def _stepped(self, rnd: int, out: Round) -> None:
-        refuted = int(out.refuted.sum())
-        if refuted:  # offers whose claimed class a receiver's own reading refutes (witness.py)
+        refuted, theta_refuted = int(out.refuted.sum()), int(out.theta_refuted.sum())
+        if refuted:  # offers whose claimed class a receiver's own readings refute (witness.py)
             self.bad["class_witness"] += refuted
+        if theta_refuted:  # ... or whose theta_d
+            self.bad["theta_witness"] += theta_refuted
         if self.signer is None:
             return
         nodes = self.nodes

@@ -13,10 +13,11 @@ sender, the last message that reached it (each delivery lost on its own, one dra
 order of senders by id and of each sender's neighbours as it senses them).
 
 The adversary (sim_world/events.py Rogue, docs/security.md) is modelled as the signed wire would meet
-it: a rogue robot's row says what agent/run/liar.py says (its claim, its seq tries, its replays), and in a
-scenario with rogue events every receiver applies agent/core/paper/evidence.py's claim rule to every
-message (as columns: agent/core/paper/batch_evidence.py), the proof being what the sender held from the
-next hop it names. A message the wire would refuse whole (a seq without the goal's token, a replay
+it: a rogue robot's row says what agent/run/liar.py says (its claim, with the class and theta_d the
+event gives it, its seq tries, its replays), and in a scenario with rogue events every receiver
+applies agent/core/paper/evidence.py's claim rule to every message (as columns:
+agent/core/paper/batch_evidence.py), the proof being what the sender held from the next hop it names;
+its readings witness the class and theta_d (agent/core/paper/witness.py). A message the wire would refuse whole (a seq without the goal's token, a replay
 of an older round, a neighbour's core on the liar's key) is as if lost on every delivery; a refused
 claim reaches its receivers with no cost.
 """
@@ -29,7 +30,7 @@ from math import isnan
 import numpy as np
 
 from agent.core.adversary import REFUSED_AS, Move, move
-from agent.core.columns import NONE, Bools, Inbox, Ints
+from agent.core.columns import CLASS_CODE, NONE, Bools, Inbox, Ints
 from agent.core.models import model_of
 from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
@@ -179,7 +180,7 @@ class MemorySwarm(LockStep[NodeReport]):
         # Every receiver applies the claim rule to every message (as the signed wire does); always to
         # a rogue's messages, so to all where the events bring one.
         self.checked = checked or any(isinstance(e, Rogue) for e in events)
-        self._rogues: dict[int, tuple[float, int]] = {}  # id -> (its claimed cost, the round it turned)
+        self._rogues: dict[int, tuple[Rogue, int]] = {}  # id -> (its event, the round it turned)
         self.batch = model_of(mission).batch((), mission, rule)
         self._readings: dict[int, SensorReading] = {}
         self._topo = _Topology.of(self.batch)
@@ -225,9 +226,11 @@ class MemorySwarm(LockStep[NodeReport]):
         nodes = self.batch
         state = state_of(nodes)
         out = nodes.step(inbox)
-        refuted = int(out.refuted.sum())
-        if refuted:  # offers whose claimed class a receiver's own reading refutes (witness.py)
+        refuted, theta_refuted = int(out.refuted.sum()), int(out.theta_refuted.sum())
+        if refuted:  # offers whose claimed class a receiver's own readings refute (witness.py)
             self.refused["class_witness"] += refuted
+        if theta_refuted:  # ... or whose theta_d
+            self.refused["theta_witness"] += theta_refuted
         said = _as_received(out.said)
         blocked = self._lie(out, said, inbox) if self._rogues else np.zeros(len(topo.ids), bool)
         if self.checked or self._rogues:
@@ -279,7 +282,8 @@ class MemorySwarm(LockStep[NodeReport]):
         per position, refused whole), and in `out` the rogue's claim of the round before."""
         topo, nodes = self._topo, self.batch
         blocked = np.zeros(len(topo.ids), bool)
-        for rid, (claim, since) in self._rogues.items():
+        for rid, (event, since) in self._rogues.items():
+            claim = event.claim_cost
             k = int(np.searchsorted(topo.ids, rid))
             if k == len(topo.ids) or topo.ids[k] != rid:
                 continue
@@ -290,6 +294,10 @@ class MemorySwarm(LockStep[NodeReport]):
                 continue
             said.cost[k] = out.said.cost[k] = claim
             said.request[k] = out.said.request[k] = False
+            if event.claim_class is not None:  # a class (and theta_d) of its choosing
+                said.cls[k] = out.said.cls[k] = CLASS_CODE[event.claim_class]
+                theta = np.nan if event.claim_theta is None else event.claim_theta
+                said.theta[k] = out.said.theta[k] = theta
             lo, hi = int(nodes.off[k]), int(nodes.off[k + 1])
             offers = lo + np.flatnonzero(inbox.heard[lo:hi] & ~np.isnan(inbox.msgs.cost[lo:hi]))
             if not len(offers):  # nobody to name as next hop: the claim rule refuses it
@@ -387,7 +395,7 @@ class MemorySwarm(LockStep[NodeReport]):
     def fire(self, event: Event) -> None:
         if isinstance(event, Rogue):  # a robot not in the world cannot turn: nothing happens
             if event.id in self._readings:
-                self._rogues[event.id] = (event.claim_cost, self.round + 1)
+                self._rogues[event.id] = (event, self.round + 1)
                 self._fixed = False
         elif isinstance(event, RogueStop):
             self._rogues.pop(event.id, None)

@@ -420,3 +420,5 @@ def test_rogues_get_a_process_of_their_own():
     assert plan.later == [("robot-6", [6]), ("robot-7", [7])]
     argv = liar_argv(["py", "-m", "agent.run.process", "--ids", "4"], 0.5)
     assert argv == ["py", "-m", "agent.run.liar", "--ids", "4", "--claim-cost", "0.5"]
+    lie = liar_argv(["py", "-m", "agent.run.process", "--ids", "4"], 0.5, "SM", 0.25)
+    assert lie[-4:] == ["--claim-class", "SM", "--claim-theta", "0.25"]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import math
 import sys
 import time
 from collections import deque
@@ -24,7 +25,7 @@ from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.models import model_of, rogue_refusal
 from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import MAX_HOPS, encode
-from agent.core.types import Mission, NodeReport, SensorReading, StateMessage
+from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
 from agent.interfaces import Sensors, Transport
 from agent.protocol.keys import Keys
 from agent.run.agent import Agent, AgentConfig, Signer, UnfitMission
@@ -118,6 +119,8 @@ class Liar(Agent):
         signer: Signer | None = None,
         *,
         claim_cost: float,
+        claim_class: SafetyClass | None = None,
+        claim_theta: float | None = None,
     ) -> None:
         refusal = rogue_refusal(model_of(mission))
         if refusal is not None:
@@ -128,7 +131,10 @@ class Liar(Agent):
         lying = getattr(signer, "lying", None)
         self.liar: Any = lying() if lying is not None else LiarSigner(signer)  # type: ignore[arg-type]
         super().__init__(rid, mission, transport, sensors, config, clock, signer=self.liar)
+        if claim_class is not None and getattr(self.liar, "lie_step", None) is not None:
+            raise UnfitMission("this model's liar lies about its costs only, not its class")
         self.claim_cost = claim_cost
+        self.claim_class, self.claim_theta = claim_class, claim_theta  # None: its own
         self.rounds_lied = 0
 
     def _signed_step(
@@ -157,6 +163,11 @@ class Liar(Agent):
             hops, seq = min(m.hops + 1, MAX_HOPS), m.seq
         msg = msg._replace(cost=self.claim_cost, hops=hops, seq=seq, request=False)
         report = report._replace(cost=self.claim_cost, next_hop=nxt, hops=hops, seq=seq, request=False)
+        if (
+            self.claim_class is not None
+        ):  # its neighbours' readings witness these (agent/core/paper/witness.py)
+            msg = msg._replace(cls=self.claim_class, theta_d=self.claim_theta)
+            report = report._replace(cls=self.claim_class, theta_d=self.claim_theta)
         return report, self.liar.seal(encode(msg), msg, report.next_hop, heard, inbox)
 
 
@@ -188,7 +199,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--claim-cost", type=real(0.0, MAX_COST), required=True, metavar="C", help="the cost it advertises"
     )
+    parser.add_argument(
+        "--claim-class", choices=("S", "SM"), help="the class it advertises (default: its own)"
+    )
+    parser.add_argument(
+        "--claim-theta", type=real(0.0, math.pi), metavar="RAD",
+        help="with --claim-class SM: the theta_d it advertises [rad, own frame, 0 <= RAD < pi]",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    if (args.claim_theta is not None) != (args.claim_class == "SM"):
+        parser.error("--claim-theta goes with --claim-class SM, and only with it")
+    if args.claim_theta is not None and args.claim_theta >= math.pi:
+        parser.error("--claim-theta must be below pi")
     if len(args.ids) != 1:
         parser.error("a liar is one robot: --ids N")
     if args.roster is None or args.sign_key is None:
@@ -200,7 +222,9 @@ def main(argv: list[str] | None = None) -> int:
     except TimeoutError:
         print(f"liar: robot {rid}'s agent is still alive after {wait:g} s", file=sys.stderr)
         return 1
-    return run_agents_from_args(args, args.ids, functools.partial(Liar, claim_cost=args.claim_cost))
+    lie = None if args.claim_class is None else SafetyClass(args.claim_class)
+    liar = functools.partial(Liar, claim_cost=args.claim_cost, claim_class=lie, claim_theta=args.claim_theta)
+    return run_agents_from_args(args, args.ids, liar)
 
 
 if __name__ == "__main__":

@@ -106,8 +106,13 @@ def _gains(world: World, ref: Reference, attack: Attack) -> tuple[float, float, 
         if w_lie is not None:
             admitted += 1
             lie = max(lie, true_w - w_lie)
+        # S, and SM at every theta of a grid, the lie's and the one u's own theta_d makes free (delta 0)
+        own = world.sense(u)
+        rel = next(x.rel_heading for x in own.neighbors if x.id == n)
+        aligned = [mod_pi(theta_d(own.obstacle_bearing) - rel)] if truth.cls is SafetyClass.SM else []
+        lies = [] if attack.claim_theta is None else [attack.claim_theta]
         claims = [_w_claim(world, u, n, SafetyClass.S, None)]
-        claims += [_w_claim(world, u, n, SafetyClass.SM, t) for t in grid]
+        claims += [_w_claim(world, u, n, SafetyClass.SM, t) for t in [*grid, *aligned, *lies]]
         best = min((w for w in claims if w is not None), default=None)
         if best is not None:
             any_claim = max(any_claim, true_w - best)
@@ -202,6 +207,58 @@ def old_witness() -> Iterator[None]:
             setattr(m, name, f)
 
 
+SHIPPED = ("fig5_simple", "fig6_complex", "fig8_doors", "fig9_arena", "fig9b_wall_openings",
+           "fig9c_slotted_block", "fig11a_rotation_penalty", "fig11b_rotation_collision")  # fmt: skip
+
+
+def coverage(scn: Scenario) -> tuple[int, ...]:
+    """How far the witness reaches in one world, per false claim a robot could make: (robots not S,
+    those whose claim of S a neighbour refutes, ... every neighbour refutes; U robots, those whose SM
+    a neighbour refutes; SM robots, those whose theta_d a quarter turn off a neighbour refutes, ...
+    every neighbour refutes; S robots whose claim of SM a neighbour refutes)."""
+    world = World(scn)
+    readings, obj = world.sense_all(), scn.obj
+    heard: dict[int, list[tuple[witness.Seen, float]]] = {i: [] for i in readings}  # (what u sees, rel)
+    for r in readings.values():
+        points = witness.hits(r)
+        for nb in r.neighbors:
+            heard[nb.id].append((witness.seen(r, nb, points), nb.rel_heading))
+    counts = [0] * 9
+    for v, r in readings.items():
+        cls, seen_by = classify(r.obstacle_range, obj), heard[v]
+        s_refuted = [witness.refutes(SafetyClass.S, w, obj) for w, _ in seen_by]
+        if cls is not SafetyClass.S:
+            counts[0] += 1
+            counts[1] += any(s_refuted)
+            counts[2] += bool(seen_by) and all(s_refuted)
+        if cls is SafetyClass.U:
+            counts[3] += 1
+            counts[4] += any(witness.refutes(SafetyClass.SM, w, obj) for w, _ in seen_by)
+        if cls is SafetyClass.SM:
+            counts[5] += 1
+            off = mod_pi(theta_d(r.obstacle_bearing) + math.pi / 2)
+            theta_refuted = [witness.refutes_theta(off + rel, w, obj) for w, rel in seen_by]
+            counts[6] += any(theta_refuted)
+            counts[7] += bool(seen_by) and all(theta_refuted)
+        if cls is SafetyClass.S:
+            counts[8] += any(witness.refutes(SafetyClass.SM, w, obj) for w, _ in seen_by)
+    return tuple(counts)
+
+
+def print_coverage() -> None:
+    print(
+        "world | not S | their S refuted by one | by all | U | their SM refuted | SM | theta_d off by pi/2 refuted"
+        " by one | by all | S whose SM is refuted"
+    )
+    for name in SHIPPED:
+        scn = load_scenario(name)
+        for label, s in (
+            (name, scn),
+            (f"{name} +scan", dataclasses.replace(scn, scan=default_scan(scn.comm_range, scn.obj))),
+        ):
+            print(label, "|", " | ".join(str(c) for c in coverage(s)))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m deploy.experiments.insider", description=__doc__.split("\n\n")[0]
@@ -209,7 +266,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--old-witness", action="store_true", help="the witness of before: nearest point only"
     )
+    parser.add_argument(
+        "--coverage", action="store_true", help="per shipped world, how many false claims a neighbour refutes"
+    )
     args = parser.parse_args(argv)
+    if args.coverage:
+        if args.old_witness:
+            with old_witness():
+                print_coverage()
+        else:
+            print_coverage()
+        return 0
     rows = []
     if args.old_witness:
         with old_witness():

@@ -55,11 +55,15 @@ def apart(groups: list[list[int]], alone: Collection[int]) -> list[list[int]]:
     return out
 
 
-def liar_argv(agent_argv: list[str], claim_cost: float) -> list[str]:
+def liar_argv(
+    agent_argv: list[str], claim_cost: float, claim_class: str | None = None, claim_theta: float | None = None
+) -> list[str]:
     """The liar's command line from the one of the robot's agent process: the same flags and
-    credentials, the liar's module, and what it claims."""
+    credentials, the liar's module, and what it claims (a class and theta_d too, where given)."""
     at = agent_argv.index(_AGENT_MODULE)
-    return [*agent_argv[:at], LIAR_MODULE, *agent_argv[at + 1 :], "--claim-cost", repr(claim_cost)]
+    lie = [] if claim_class is None else ["--claim-class", claim_class]
+    lie += [] if claim_theta is None else ["--claim-theta", repr(claim_theta)]
+    return [*agent_argv[:at], LIAR_MODULE, *agent_argv[at + 1 :], "--claim-cost", repr(claim_cost), *lie]
 
 
 class Rogues:
@@ -84,7 +88,11 @@ class Rogues:
         fields = json.loads(data)
         rid = int(fields["id"])
         if kind == Rogue.action:
-            argv = liar_argv(self.agent_argv(agent_cn(0, [rid]), [rid]), float(fields["claim_cost"]))
+            theta = fields.get("claim_theta")
+            argv = liar_argv(
+                self.agent_argv(agent_cn(0, [rid]), [rid]), float(fields["claim_cost"]), fields.get("claim_class"),
+                None if theta is None else float(theta),
+            )  # fmt: skip
             child = await self.sup.spawn(f"liar-{rid}", argv)
             self.sup.watch_ready(child, self.ready_timeout)
             self.liars[rid] = child

@@ -19,6 +19,7 @@ from agent.protocol.reports import Report, decode_report
 from agent.run.agent import Agent, AgentConfig
 from agent.run.memnet import MemoryBus
 from sim_world.convergence import settled
+from sim_world.events import Rogue
 from sim_world.local_sensors import WorldSensors
 from sim_world.world import World
 
@@ -43,18 +44,24 @@ async def run_async_memory(
     max_wait: float = 60.0,
     stop_when_settled: bool = True,
     signers: Mapping[int, Any] | None = None,
-    liars: Mapping[int, float] | None = None,
+    liars: Mapping[int, float | Rogue] | None = None,
 ) -> AsyncOutcome:
-    """The swarm until it settles (or max_wait [s]); `liars`: robot id -> the cost its liar claims
-    (signed mode only)."""
+    """The swarm until it settles (or max_wait [s]); `liars`: robot id -> the cost its liar claims, or
+    the rogue event that says its lie (signed mode only)."""
     from agent.run.liar import Liar
 
     bus = bus or MemoryBus()
     ids = world.robot_ids()
     config = config or AgentConfig()
-    liars = liars or {}
+    lies = {i: e if isinstance(e, Rogue) else Rogue(i, e) for i, e in (liars or {}).items()}
+
+    def liar(e: Rogue) -> Any:
+        return functools.partial(
+            Liar, claim_cost=e.claim_cost, claim_class=e.claim_class, claim_theta=e.claim_theta
+        )
+
     agents = {
-        i: (functools.partial(Liar, claim_cost=liars[i]) if i in liars else Agent)(
+        i: (liar(lies[i]) if i in lies else Agent)(
             i,
             mission,
             bus.transport(i),

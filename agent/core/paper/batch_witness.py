@@ -1,6 +1,7 @@
 """agent/core/paper/witness.py along a batch core's edges, as columns: what each robot's readings bound
 of each neighbour, and which offers they refute. The same floats from the same functions as the scalar
-node (the class compared in columns, theta_d by `refutes_theta` itself, once per edge and theta), held
+node (the class compared in columns, theta_d by `refutes_theta` itself, again only where an edge's theta_d
+changed), held
 to it by tests/test_batch_core.py."""
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import numpy as np
 
 from agent.core.columns import S_CODE, SM_CODE, Bools, Floats, Ints
 from agent.core.paper.columns import Messages
-from agent.core.paper.witness import Seen, could_refute_theta, refutes_theta
+from agent.core.paper.witness import Seen, refutes_theta
 from agent.core.types import ObjectSpec
 
 
@@ -20,10 +21,14 @@ class EdgeWitness:
 
     def __init__(self, witnessed: Sequence[Seen]) -> None:
         self.seen = witnessed
-        self.upper: Floats = np.array([w.upper for w in witnessed], np.float64)  # [m] d_min at most
-        self.lower: Floats = np.array([w.lower for w in witnessed], np.float64)  # [m] and at least
-        self.theta_edges: Bools = np.array([could_refute_theta(w) for w in witnessed], bool)
-        self._theta: dict[tuple[int, float], bool] = {}  # (edge, theta) -> what refutes_theta said
+        cols = np.array(witnessed, np.float64).reshape(-1, len(Seen._fields))
+        x, y, self.upper, self.lower, free = cols.T  # upper, lower: [m] d_min at most, at least
+        # could_refute_theta, the same float operations in columns
+        self.theta_edges: Bools = (free > 0.0) & (x * x + y * y < free * free)
+        # per edge, the last theta asked (NaN: none yet) and what refutes_theta said of it: a neighbour's
+        # theta_d stays the same round after round
+        self._asked: Floats = np.full(len(witnessed), np.nan)
+        self._said: Bools = np.zeros(len(witnessed), bool)
 
     def refuted(
         self, edges: Ints, m: Messages, offered: Bools, rel_heading: Floats, obj: ObjectSpec
@@ -41,10 +46,10 @@ class EdgeWitness:
         )
         if len(ask):
             turned = m.theta[ask] + rel_heading[ask]  # into the owner's frame, as the node turns it
-            memo, witnessed = self._theta, self.seen
-            for i, e, t in zip(ask.tolist(), edges[ask].tolist(), turned.tolist(), strict=True):
-                said = memo.get((e, t))
-                if said is None:
-                    said = memo[(e, t)] = refutes_theta(t, witnessed[e], obj)
-                theta[i] = said
+            at = edges[ask]
+            new = np.flatnonzero(self._asked[at] != turned)
+            for e, t in zip(at[new].tolist(), turned[new].tolist(), strict=True):
+                self._said[e] = refutes_theta(t, self.seen[e], obj)
+            self._asked[at[new]] = turned[new]
+            theta[ask] = self._said[at]
         return cls, theta

@@ -43,6 +43,7 @@ from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SafetyC
 SLACK_RELATIVE, SLACK_ABSOLUTE = 1e-9, 1e-6
 
 _S, _SM = SafetyClass.S, SafetyClass.SM
+_cos, _sin, _hypot, _INF = math.cos, math.sin, math.hypot, math.inf
 
 
 class Seen(NamedTuple):
@@ -55,6 +56,7 @@ class Seen(NamedTuple):
     free: float  # [m] radius of this robot's own obstacle-free disk less the slack (-inf: unknown)
 
 
+_new = tuple.__new__  # a NamedTuple built without its keyword-handling __new__ (several times faster)
 Point = tuple[float, float, float]  # (x, y, how far [m] the true obstacle point may be from it)
 
 
@@ -77,19 +79,26 @@ def hits(reading: SensorReading) -> tuple[Point, ...]:
 
 def seen(reading: SensorReading, nb: NeighborObs, points: tuple[Point, ...]) -> Seen:
     """Neighbour nb as `reading` (whose `hits` are `points`) bounds it."""
-    x, y = nb.range * math.cos(nb.bearing), nb.range * math.sin(nb.bearing)
-    upper = math.inf
-    for px, py, margin in points:
-        u = math.hypot(px - x, py - y) + margin
-        if u < upper:  # noqa: PLR1730 - cheaper than min() in this loop
-            upper = u
+    # once per link and reading, for every robot of a batch (tens of thousands): local names, and the
+    # common reading without a scan (one point) without the loop
+    rng, bearing, hypot = nb.range, nb.bearing, _hypot
+    x, y = rng * _cos(bearing), rng * _sin(bearing)
+    if len(points) == 1:
+        px, py, margin = points[0]
+        upper = hypot(px - x, py - y) + margin
+    else:
+        upper = _INF
+        for px, py, margin in points:
+            u = hypot(px - x, py - y) + margin
+            if u < upper:  # noqa: PLR1730 - cheaper than min() in this loop
+                upper = u
+    if upper < _INF:
+        upper += SLACK_RELATIVE * (upper + rng) + SLACK_ABSOLUTE
     d = reading.obstacle_range
-    if math.isfinite(upper):
-        upper += SLACK_RELATIVE * (upper + nb.range) + SLACK_ABSOLUTE
-    if not math.isfinite(d):
-        return Seen(x, y, upper, -math.inf, -math.inf)
-    slack = SLACK_RELATIVE * (d + nb.range) + SLACK_ABSOLUTE
-    return Seen(x, y, upper, d - nb.range - slack, d - slack)
+    if not d < _INF:  # inf or NaN: nothing known of our free space
+        return _new(Seen, (x, y, upper, -_INF, -_INF))
+    slack = SLACK_RELATIVE * (d + rng) + SLACK_ABSOLUTE
+    return _new(Seen, (x, y, upper, d - rng - slack, d - slack))
 
 
 def refutes(claimed: SafetyClass, w: Seen, obj: ObjectSpec) -> bool:

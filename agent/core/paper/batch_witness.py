@@ -35,15 +35,16 @@ class EdgeWitness:
     ) -> tuple[Bools, Bools]:
         """Along `edges` (positions among all), holding `m` (with `offered`, a cost) and turned by
         `rel_heading`: (the class is refuted, the class passes but its theta_d is refuted)."""
-        upper, lower = self.upper[edges], self.lower[edges]
+        if len(edges) == len(self.upper):  # all of them, in order: no copies
+            upper, lower, could = self.upper, self.lower, self.theta_edges
+        else:
+            upper, lower, could = self.upper[edges], self.lower[edges], self.theta_edges[edges]
         half_max, half_min = obj.max_dim / 2.0, obj.min_dim / 2.0
         cls = (m.cls == S_CODE) & (upper < half_max) | (m.cls == SM_CODE) & (
             (upper < half_min) | (lower >= half_max)
         )
         theta: Bools = np.zeros(len(edges), bool)
-        ask = np.flatnonzero(
-            offered & (m.cls == SM_CODE) & ~np.isnan(m.theta) & ~cls & self.theta_edges[edges]
-        )
+        ask = np.flatnonzero(offered & (m.cls == SM_CODE) & ~np.isnan(m.theta) & ~cls & could)
         if len(ask):
             turned = m.theta[ask] + rel_heading[ask]  # into the owner's frame, as the node turns it
             at = edges[ask]

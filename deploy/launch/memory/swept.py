@@ -299,6 +299,8 @@ class SweptMemorySwarm(LockStep[SweptReport]):
 
     def fire(self, event: Event) -> None:
         if isinstance(event, Rogue):  # a robot not in the world cannot turn: nothing happens
+            if event.claim_class is not None:
+                raise ValueError("the swept model's liar lies about its costs only, not a class")
             if event.id in self._readings:
                 self._rogues[event.id] = (event.claim_cost, self.round + 1)
                 self._fixed = False

@@ -45,7 +45,7 @@ from agent.core.columns import (
 from agent.core.paper.batch_witness import EdgeWitness
 from agent.core.paper.columns import Messages, Round
 from agent.core.paper.cost import ANGLE_NOISE
-from agent.core.paper.witness import Seen, hits, seen
+from agent.core.paper.witness import hits, seen
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.types import CostParams, Metric, Mission, SafetyClass, StateMessage
 
@@ -109,7 +109,13 @@ class BatchNodes(Hosted):
         nbr: list[int] = []
         rng: list[float] = []
         rel: list[float] = []
-        witnessed: list[Seen] = []  # per edge: what the owner's readings bound of the neighbour (witness.py)
+        # per edge, witness.Seen's fields: what the owner's readings bound of the neighbour (plain floats:
+        # tens of thousands of tuples kept alive would make the garbage collector walk them)
+        w_x: list[float] = []
+        w_y: list[float] = []
+        w_upper: list[float] = []
+        w_lower: list[float] = []
+        w_free: list[float] = []
         for pos, rid in enumerate(self.ids.tolist()):
             reading = self._readings[rid]
             c = classify(reading.obstacle_range, obj)
@@ -123,7 +129,12 @@ class BatchNodes(Hosted):
                 nbr.append(nb.id)
                 rng.append(nb.range)
                 rel.append(nb.rel_heading)
-                witnessed.append(seen(reading, nb, points))
+                x, y, upper, lower, free = seen(reading, nb, points)
+                w_x.append(x)
+                w_y.append(y)
+                w_upper.append(upper)
+                w_lower.append(lower)
+                w_free.append(free)
         self.cls, self.gamma, self.theta = cls, gam, theta
         self.off = np.zeros(k + 1, np.int64)
         np.cumsum(degree, out=self.off[1:])
@@ -131,7 +142,7 @@ class BatchNodes(Hosted):
         self.nbr = np.array(nbr, np.int64)
         self.range = np.array(rng, np.float64)
         self.rel_heading = np.array(rel, np.float64)
-        self.witness = EdgeWitness(witnessed)
+        self.witness = EdgeWitness((w_x, w_y, w_upper, w_lower, w_free))
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None

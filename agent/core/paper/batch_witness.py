@@ -19,16 +19,16 @@ from agent.core.types import ObjectSpec
 class EdgeWitness:
     """Per edge of a batch core (in its order): witness.Seen of the owner's readings of the neighbour."""
 
-    def __init__(self, witnessed: Sequence[Seen]) -> None:
-        self.seen = witnessed
-        cols = np.array(witnessed, np.float64).reshape(-1, len(Seen._fields))
-        x, y, self.upper, self.lower, free = cols.T  # upper, lower: [m] d_min at most, at least
+    def __init__(self, witnessed: Sequence[Sequence[float]]) -> None:
+        """`witnessed`: Seen's fields, each a column over the edges."""
+        self.cols = [np.array(col, np.float64) for col in witnessed]
+        x, y, self.upper, self.lower, free = self.cols  # upper, lower: [m] d_min at most, at least
         # could_refute_theta, the same float operations in columns
         self.theta_edges: Bools = (free > 0.0) & (x * x + y * y < free * free)
         # per edge, the last theta asked (NaN: none yet) and what refutes_theta said of it: a neighbour's
         # theta_d stays the same round after round
-        self._asked: Floats = np.full(len(witnessed), np.nan)
-        self._said: Bools = np.zeros(len(witnessed), bool)
+        self._asked: Floats = np.full(len(x), np.nan)
+        self._said: Bools = np.zeros(len(x), bool)
 
     def refuted(
         self, edges: Ints, m: Messages, offered: Bools, rel_heading: Floats, obj: ObjectSpec
@@ -50,7 +50,8 @@ class EdgeWitness:
             at = edges[ask]
             new = np.flatnonzero(self._asked[at] != turned)
             for e, t in zip(at[new].tolist(), turned[new].tolist(), strict=True):
-                self._said[e] = refutes_theta(t, self.seen[e], obj)
+                seen = Seen(*(float(col[e]) for col in self.cols))  # the same floats as witness.seen gave
+                self._said[e] = refutes_theta(t, seen, obj)
             self._asked[at[new]] = turned[new]
             theta[ask] = self._said[at]
         return cls, theta

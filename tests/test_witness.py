@@ -160,3 +160,20 @@ def test_a_u_robots_claim_of_s_is_refuted_by_the_neighbours_that_see_its_wall_an
         assert all(reports[u].next_hop != 31 for u in witnesses)
         _, honest_nodes = _lockstep(world, liar=None)
         assert not any(n.refuted or n.theta_refuted for n in honest_nodes.values())
+
+
+def test_points_beyond_reach_change_no_decision() -> None:
+    """The node skips scan hits more than MaxDim/2 farther than the neighbour: every class and theta_d
+    it refutes is what the full bound refutes (here each true class, and theta_d a quarter turn off)."""
+    for name in ("fig6_complex", "fig11b_rotation_collision"):
+        world = World(with_scan(load_scenario(name)))
+        readings, obj = world.sense_all(), world.scenario.obj
+        for r in readings.values():
+            points = hits(r)
+            for nb in r.neighbors:
+                full, cut = seen(r, nb, points), seen(r, nb, points, obj.max_dim / 2.0)
+                for cls in SafetyClass:
+                    assert refutes(cls, full, obj) == refutes(cls, cut, obj)
+                theirs = readings[nb.id]
+                off = theta_d(theirs.obstacle_bearing) + math.pi / 2 + nb.rel_heading
+                assert refutes_theta(off, full, obj) == refutes_theta(off, cut, obj)

@@ -101,6 +101,7 @@ class BatchNodes(Hosted):
         """Per-robot and per-edge arrays from the readings (whenever one changed)."""
         self._check_readings()
         obj = self.mission.obj
+        reach = obj.max_dim / 2.0
         k = len(self.ids)
         cls = np.zeros(k, np.int8)
         gam = np.zeros(k)
@@ -124,12 +125,12 @@ class BatchNodes(Hosted):
             if c is SafetyClass.SM:
                 theta[pos] = theta_d(reading.obstacle_bearing)
             degree[pos] = len(reading.neighbors)
-            points = hits(reading)
+            points = hits(reading)  # bounds above MaxDim/2 (reach) refute nothing: farther points are skipped
             for nb in reading.neighbors:
                 nbr.append(nb.id)
                 rng.append(nb.range)
                 rel.append(nb.rel_heading)
-                x, y, upper, lower, free = seen(reading, nb, points)
+                x, y, upper, lower, free = seen(reading, nb, points, reach)
                 w_x.append(x)
                 w_y.append(y)
                 w_upper.append(upper)

@@ -96,13 +96,13 @@ class BellmanFordNode:
         if reading is not self._reading or view is None:
             obj = self.mission.obj
             cls = classify(reading.obstacle_range, obj)
-            points = hits(reading)
+            points, reach = hits(reading), obj.max_dim / 2.0  # no bound above MaxDim/2 refutes anything
             view = self._view = _View(
                 cls,
                 gamma(reading.obstacle_range, obj),
                 theta_d(reading.obstacle_bearing) if cls is _SM else None,
                 tuple(nb.id for nb in reading.neighbors),
-                tuple(seen(reading, nb, points) for nb in reading.neighbors),
+                tuple(seen(reading, nb, points, reach) for nb in reading.neighbors),
             )
             self._reading = reading
             self._edges = [None] * len(reading.neighbors)

@@ -57,7 +57,8 @@ class Seen(NamedTuple):
 
 
 _new = tuple.__new__  # a NamedTuple built without its keyword-handling __new__ (several times faster)
-Point = tuple[float, float, float]  # (x, y, how far [m] the true obstacle point may be from it)
+# (x, y, how far [m] the true obstacle point may be from it, its distance [m] from this robot)
+Point = tuple[float, float, float, float]
 
 
 def hits(reading: SensorReading) -> tuple[Point, ...]:
@@ -65,7 +66,7 @@ def hits(reading: SensorReading) -> tuple[Point, ...]:
     out: list[Point] = []
     d = reading.obstacle_range
     if math.isfinite(d):
-        out.append((d * math.cos(reading.obstacle_bearing), d * math.sin(reading.obstacle_bearing), 0.0))
+        out.append((d * math.cos(reading.obstacle_bearing), d * math.sin(reading.obstacle_bearing), 0.0, d))
     scan, reach = reading.scan, reading.scan_range
     if scan:
         margin = SCAN_NOISE_SIGMAS * reading.scan_noise
@@ -73,22 +74,26 @@ def hits(reading: SensorReading) -> tuple[Point, ...]:
         for k, r in enumerate(scan):
             if r < reach:  # a beam that read its maximum range saw nothing (or its noise reached it)
                 a = step * k
-                out.append((r * math.cos(a), r * math.sin(a), margin))
+                out.append((r * math.cos(a), r * math.sin(a), margin, r))
     return tuple(out)
 
 
-def seen(reading: SensorReading, nb: NeighborObs, points: tuple[Point, ...]) -> Seen:
-    """Neighbour nb as `reading` (whose `hits` are `points`) bounds it."""
+def seen(reading: SensorReading, nb: NeighborObs, points: tuple[Point, ...], reach: float = math.inf) -> Seen:
+    """Neighbour nb as `reading` (whose `hits` are `points`) bounds it. A point more than `reach` [m]
+    farther from us than nb is skipped: it bounds nb's d_min only above reach (the node passes
+    MaxDim/2, above which no bound refutes anything)."""
     # once per link and reading, for every robot of a batch (tens of thousands): local names, and the
     # common reading without a scan (one point) without the loop
     rng, bearing, hypot = nb.range, nb.bearing, _hypot
     x, y = rng * _cos(bearing), rng * _sin(bearing)
     if len(points) == 1:
-        px, py, margin = points[0]
+        px, py, margin, _ = points[0]
         upper = hypot(px - x, py - y) + margin
     else:
         upper = _INF
-        for px, py, margin in points:
+        for px, py, margin, r in points:
+            if r - rng > reach:  # |p - nb| >= |p| - |nb| > reach
+                continue
             u = hypot(px - x, py - y) + margin
             if u < upper:  # noqa: PLR1730 - cheaper than min() in this loop
                 upper = u

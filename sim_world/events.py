@@ -18,13 +18,13 @@ observers that replay its records and for the in-memory runners.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from agent.core.limits import MAX_COST
 from agent.core.types import SafetyClass
+from sim_world import rogue_claims
 from sim_world.checks import (
     MAX_ROBOTS,
     MAX_ROUND,
@@ -359,22 +359,16 @@ class Rogue(Event, action="rogue"):
     claim_cost: float
     claim_class: SafetyClass | None = None
     claim_theta: float | None = None
-    json_fields = frozenset({"id", "claim_cost", "claim_class", "claim_theta"})
-    optional_fields = frozenset({"claim_class", "claim_theta"})
+    json_fields = frozenset({"id", "claim_cost", *rogue_claims.FIELDS})
+    optional_fields = rogue_claims.FIELDS
 
     def describe(self) -> str:
-        lie = "" if self.claim_class is None else f", class {self.claim_class.value}"
-        if self.claim_theta is not None:
-            lie += f", theta_d {self.claim_theta:g} rad"
+        lie = rogue_claims.describe_claims(self.claim_class, self.claim_theta)
         return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}{lie}"
 
     def _fields_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"id": self.id, "claim_cost": self.claim_cost}
-        if self.claim_class is not None:
-            out["claim_class"] = self.claim_class.value
-        if self.claim_theta is not None:
-            out["claim_theta"] = self.claim_theta
-        return out
+        lie = rogue_claims.claims_json(self.claim_class, self.claim_theta)
+        return {"id": self.id, "claim_cost": self.claim_cost, **lie}
 
     @classmethod
     def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
@@ -383,22 +377,8 @@ class Rogue(Event, action="rogue"):
             # The goal's signer issues the sequence numbers: a compromised goal is beyond what the
             # signed state can bound (docs/security.md).
             raise ScenarioError(f"{where}.id", f"the goal ({rid}) cannot be made a rogue")
-        out: dict[str, Any] = {
-            "id": rid,
-            "claim_cost": non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST),
-        }
-        cls_name = item.get("claim_class")
-        if cls_name is not None:
-            if cls_name not in ("S", "SM"):
-                raise ScenarioError(f"{where}.claim_class", f'expected "S" or "SM", got {describe(cls_name)}')
-            out["claim_class"] = SafetyClass(cls_name)
-        if ("claim_theta" in item) != (cls_name == "SM"):
-            raise ScenarioError(f"{where}.claim_theta", 'given with claim_class "SM" and only then')
-        if cls_name == "SM":
-            theta = out["claim_theta"] = non_negative(item["claim_theta"], f"{where}.claim_theta", math.pi)
-            if theta >= math.pi:
-                raise ScenarioError(f"{where}.claim_theta", f"expected 0 <= claim_theta < pi, got {theta:g}")
-        return out
+        cost = non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST)
+        return {"id": rid, "claim_cost": cost, **rogue_claims.parse_claims(item, where)}
 
 
 @dataclass(frozen=True)

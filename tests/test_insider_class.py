@@ -117,3 +117,23 @@ def test_the_real_liar_claiming_s_for_a_u_robot_is_refused_by_its_neighbours_rea
     assert all(out.agents[u].bad["class_witness"] > 0 for u in neighbours)
     assert all(r.next_hop != 31 for i, r in out.reports.items() if i != 31)
     assert out.reports[31].cls is SafetyClass.S  # it did say so
+
+
+def test_a_rogue_events_class_and_theta_d_in_a_scenario_file() -> None:
+    from sim_world.events import event_from_json
+
+    lie = {"action": "rogue", "id": 4, "claim_cost": 1.0, "claim_class": "SM", "claim_theta": 0.5}
+    event = event_from_json(lie)
+    assert event == Rogue(4, 1.0, SafetyClass.SM, 0.5) and event.to_json() == lie
+    assert "class SM, theta_d 0.5 rad" in event.describe()
+    s_lie = event_from_json({"action": "rogue", "id": 4, "claim_cost": 1.0, "claim_class": "S"})
+    assert s_lie == Rogue(4, 1.0, SafetyClass.S) and s_lie.claim_theta is None
+    for bad, why in [
+        ({"claim_class": "U", "claim_theta": 0.5}, "claim_class"),
+        ({"claim_theta": 0.5, "claim_class": "S"}, "only then"),
+        ({"claim_theta": math.pi}, "claim_theta"),
+    ]:
+        with pytest.raises(ValueError, match=why):
+            event_from_json({**lie, **bad})
+    with pytest.raises(ValueError, match="only then"):
+        event_from_json({k: v for k, v in lie.items() if k != "claim_theta"})

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
 
 from agent.core.limits import MAX_COST
+from agent.core.types import SafetyClass
+from sim_world import rogue_claims
 from sim_world.checks import (
     MAX_ROBOTS,
     MAX_ROUND,
@@ -132,6 +134,7 @@ SCENARIO_EVENTS: dict[str, type[Event]] = {}  # action -> class, for the events 
 class Event:
     action: ClassVar[str]
     json_fields: ClassVar[frozenset[str]] = frozenset()  # besides action and round, in a scenario file
+    optional_fields: ClassVar[frozenset[str]] = frozenset()  # those of json_fields a file may leave out
     round: int | None = field(default=None, kw_only=True)  # fire at this round (None: once settled)
 
     def __init_subclass__(cls, *, action: str | None = None, scenario: bool = True, **kw: Any) -> None:
@@ -365,17 +368,24 @@ class SetLoss(Event, action="set_loss"):
 class Rogue(Event, action="rogue"):
     """Robot N's agent is replaced by a liar holding N's credentials: it advertises cost C through its
     cheapest neighbour, tries to advance the sequence number and replays old messages (the adversary
-    of docs/security.md). The world keeps the robot: it still senses and is sensed."""
+    of docs/security.md). It may also lie about its class (`claim_class` S or SM) and, claiming SM,
+    its theta_d (`claim_theta` [rad] in its own frame, in [0, pi)); without them it says its own. The
+    world keeps the robot: it still senses and is sensed."""
 
     id: int
     claim_cost: float
-    json_fields = frozenset({"id", "claim_cost"})
+    claim_class: SafetyClass | None = None
+    claim_theta: float | None = None
+    json_fields = frozenset({"id", "claim_cost", *rogue_claims.FIELDS})
+    optional_fields = rogue_claims.FIELDS
 
     def describe(self) -> str:
-        return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}"
+        lie = rogue_claims.describe_claims(self.claim_class, self.claim_theta)
+        return f"robot {self.id} turns rogue, claiming cost {self.claim_cost:g}{lie}"
 
     def _fields_json(self) -> dict[str, Any]:
-        return {"id": self.id, "claim_cost": self.claim_cost}
+        lie = rogue_claims.claims_json(self.claim_class, self.claim_theta)
+        return {"id": self.id, "claim_cost": self.claim_cost, **lie}
 
     @classmethod
     def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
@@ -384,7 +394,8 @@ class Rogue(Event, action="rogue"):
             # The goal's signer issues the sequence numbers: a compromised goal is beyond what the
             # signed state can bound (docs/security.md).
             raise ScenarioError(f"{where}.id", f"the goal ({rid}) cannot be made a rogue")
-        return {"id": rid, "claim_cost": non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST)}
+        cost = non_negative(item["claim_cost"], f"{where}.claim_cost", MAX_COST)
+        return {"id": rid, "claim_cost": cost, **rogue_claims.parse_claims(item, where)}
 
 
 @dataclass(frozen=True)
@@ -469,7 +480,7 @@ def event_from_json(
             f"{where}.action", f"expected one of {sorted(SCENARIO_EVENTS)}, got {describe(action)}"
         )
     allowed = {"action", "round", *cls.json_fields}
-    object_with(value, where, allowed, allowed - {"round"})
+    object_with(value, where, allowed, allowed - {"round"} - cls.optional_fields)
     kwargs = cls._fields_from_json(value, where, _Context(doors, bounds, goal))
     rnd = natural(value["round"], f"{where}.round", MAX_ROUND) if "round" in value else None
     return cls(**kwargs, round=rnd)

@@ -411,3 +411,32 @@ def test_a_bad_flag_is_a_usage_error(argv, flag, capsys):
     assert info.value.code == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert f"argument {flag}" in last and "expected" in last or "bad id range" in last, last
+
+
+@pytest.mark.parametrize(
+    "claims, says",
+    [
+        (
+            {"claim_class": None, "claim_theta": 0.3},
+            "--claim-theta: given with --claim-class SM and only then",
+        ),
+        (
+            {"claim_class": "S", "claim_theta": 0.3},
+            "--claim-theta: given with --claim-class SM and only then",
+        ),
+        (
+            {"claim_class": "SM", "claim_theta": None},
+            "--claim-theta: given with --claim-class SM and only then",
+        ),
+        ({"claim_class": "SM", "claim_theta": 4.0}, "--claim-theta: expected a number at most"),
+    ],
+)
+def test_inject_rogues_lie_about_class_and_theta_is_checked_before_anything_starts(claims, says, capsys):
+    """`inject rogue N C --claim-class/--claim-theta`: the scenario file's rules, one line, exit 2."""
+    import argparse
+
+    from deploy.launch.rogue import _inject_rogue_command
+
+    assert _inject_rogue_command(argparse.Namespace(**claims)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"inject: {says}") and "\n" not in err, err

@@ -19,11 +19,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import sys
 from collections.abc import Callable, Collection, Iterable
 from typing import IO, TYPE_CHECKING
 
 from deploy.launch.credentials import ROSTER_FILE, RunCredentials, agent_cn, read_run
 from deploy.launch.supervisor import LaunchError, Supervisor, python_argv
+from sim_world import rogue_claims
+from sim_world.checks import ScenarioError
 from sim_world.events import Event, Rogue, RogueStop
 
 if TYPE_CHECKING:
@@ -142,16 +145,19 @@ async def inject_rogue(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[s
     )  # fmt: skip
     stop = stop_event()
     async with Supervisor(None) as sup:
-        await fire_event(hub, keys, Rogue(rid, args.claim_cost), {rid})
+        event = Rogue(rid, args.claim_cost, **getattr(args, "claims", {}))
+        lie_class = None if event.claim_class is None else event.claim_class.value
+        await fire_event(hub, keys, event, {rid})
         try:
-            liar = await sup.start(
-                f"liar-{rid}", liar_argv(agent, args.claim_cost), timeout=args.ready_timeout
-            )
+            argv = liar_argv(agent, args.claim_cost, lie_class, event.claim_theta)
+            liar = await sup.start(f"liar-{rid}", argv, timeout=args.ready_timeout)
         except LaunchError as exc:
             raise InjectError(str(exc)) from None
         how_long = "" if args.lie_for is None else f" for {args.lie_for:g} s"
+        lie = rogue_claims.describe_claims(event.claim_class, event.claim_theta)
         print(
-            f"robot {rid} is a rogue{how_long}, claiming cost {args.claim_cost:g} (pid {liar.pid})", file=out
+            f"robot {rid} is a rogue{how_long}, claiming cost {args.claim_cost:g}{lie} (pid {liar.pid})",
+            file=out,
         )
         waits = [asyncio.ensure_future(stop.wait()), asyncio.ensure_future(liar.proc.wait())]
         try:
@@ -181,6 +187,15 @@ def add_inject_rogue(what: argparse._SubParsersAction[argparse.ArgumentParser]) 
         help="then the liar leaves and the world removes the robot (default: when stopped)",
     )  # fmt: skip
     ro.add_argument(
+        "--claim-class", choices=("S", "SM"), default=None,
+        help="it also lies about its class (default: it says its own; docs/security.md \"Class and theta_d "
+        "witnessed\")",
+    )  # fmt: skip
+    ro.add_argument(
+        "--claim-theta", type=float, default=None, metavar="RAD",
+        help="with --claim-class SM, and only then: the theta_d it claims [rad, its own frame, 0 <= RAD < pi]",
+    )  # fmt: skip
+    ro.add_argument(
         "--ready-timeout", type=positive_seconds, default=60.0, metavar="S", help="for the liar to start [s]"
     )
     ro.set_defaults(func=_inject_rogue_command)
@@ -189,4 +204,11 @@ def add_inject_rogue(what: argparse._SubParsersAction[argparse.ArgumentParser]) 
 def _inject_rogue_command(args: argparse.Namespace) -> int:
     from deploy.observe.inject import inject_command
 
+    given = {k: v for k in rogue_claims.FIELDS if (v := getattr(args, k)) is not None}
+    try:  # the scenario file's rules for a rogue's lie, checked before anything is started
+        args.claims = rogue_claims.parse_claims(given, "rogue")
+    except ScenarioError as exc:
+        text = str(exc).replace("rogue.claim_", "--claim-").replace('claim_class "SM"', "--claim-class SM")
+        print(f"inject: {text}", file=sys.stderr)
+        return 2
     return inject_command(args, inject_rogue)

@@ -24,6 +24,7 @@ from sim_world.transport.carried import Carrying
 from sim_world.transport.spec import spec_of
 from sim_world.world import World
 from tests.test_transport import touches
+from tests.test_transport_run import offline_world
 
 BOX = ObjectSpec(length=0.4, width=0.2)
 BEAMS = 36
@@ -127,25 +128,12 @@ def test_the_world_moves_a_robot_to_a_goal_of_its_own_frame_and_refuses_a_bad_on
 
 
 def test_the_world_service_journals_a_move_and_a_restarted_world_has_it(tmp_path) -> None:
-    from agent.protocol.keys import Keys
-    from sim_world.service import Journal, WorldService
-
-    class Puts:
-        session = None
-
-        def put(self, key: str, payload: bytes) -> None:
-            pass
-
-    hub = Puts()
-    hub.session = hub  # type: ignore[assignment]
     scn = load_scenario("fig11a_rotation_penalty")
-    journal = Journal(tmp_path / "world.journal", scn.name)
-    svc = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    svc, journal = offline_world(scn, tmp_path / "world.journal")
     svc.admin("move", {"id": 3, "x": 0.1, "y": 0.05, "heading": 0.2})
     moved = svc.world.pose(3)
     journal.close()
-    journal = Journal(tmp_path / "world.journal", scn.name)
-    again = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    again, journal = offline_world(scn, tmp_path / "world.journal")
     journal.close()
     assert again.world.pose(3) == moved
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -75,9 +76,10 @@ def test_the_paper_models_box_stops_where_the_lower_door_is_too_tight() -> None:
     assert block["min_clearance"] > 0.0
 
 
-def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
+def offline_world(scn: Any, journal_path: Path) -> tuple[Any, Any]:
+    """A world service on a journal, whose pushes go nowhere (no Zenoh): (service, its journal), for
+    what its admin operations keep and what a service started again from the journal has."""
     from agent.protocol.keys import Keys
-    from sim_world.events import OpError
     from sim_world.service import Journal, WorldService
 
     class Puts:
@@ -88,9 +90,15 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
 
     hub = Puts()
     hub.session = hub  # type: ignore[assignment]
+    journal = Journal(journal_path, scn.name)
+    return WorldService(scn, hub, Keys("t"), journal), journal  # type: ignore[arg-type]
+
+
+def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
+    from sim_world.events import OpError
+
     scn = load_scenario("fig8_doors")
-    journal = Journal(tmp_path / "world.journal", scn.name)
-    svc = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    svc, journal = offline_world(scn, tmp_path / "world.journal")
     assert svc.truth()["object"] is None
     svc.admin("object", {"round": 12, "pose": [0.26, 1.14, 1.38], "status": "moving"})
     svc.admin("object", {"round": 40, "pose": [0.5, 1.2, 1.5], "status": "waiting", "reason": "no route"})
@@ -104,8 +112,7 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
         with pytest.raises(OpError, match="^object: field"):
             svc.admin("object", bad)
     journal.close()
-    journal = Journal(tmp_path / "world.journal", scn.name)
-    again = WorldService(scn, hub, Keys("t"), journal)  # type: ignore[arg-type]
+    again, journal = offline_world(scn, tmp_path / "world.journal")
     journal.close()
     assert again.truth()["object"] == {
         "op": "object",

@@ -87,7 +87,7 @@ def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
     ref = reference(World(scn))
     n = rogue_of(ref, scn)
     # an event far ahead keeps the run going while the rogue is injected by hand
-    data["events"] = [{"action": "set_loss", "probability": 0.0, "round": 600}]
+    data["events"] = [{"action": "set_loss", "probability": 0.0, "round": 400}]
     path = tmp_path / "live.json"
     path.write_text(json.dumps(data))
     out = tmp_path / "run"
@@ -103,11 +103,12 @@ def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
                 break
         inject = [*SWARMPATH, "inject", "--run", str(out)]
         lie = subprocess.run(
-            [*inject, "rogue", str(n), str(strongest_lie(ref, n)), "--for", "3"],
+            [*inject, "rogue", str(n), str(strongest_lie(ref, n)), "--claim-class", "SM", "--claim-theta", "0",
+             "--for", "3"],
             capture_output=True, text=True, timeout=120, check=False,
         )  # fmt: skip
         assert lie.returncode == 0, lie.stdout + lie.stderr
-        assert f"robot {n} is a rogue for 3 s" in lie.stdout
+        assert f"robot {n} is a rogue for 3 s" in lie.stdout and ", class SM, theta_d 0 rad" in lie.stdout
         assert f"robot {n}'s liar stopped, and the world removed the robot" in lie.stdout
         again = subprocess.run(
             [*inject, "rogue_stop", str(n)], capture_output=True, text=True, timeout=60, check=False

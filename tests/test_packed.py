@@ -147,7 +147,8 @@ class WorldSensors:
         everyone = self.world.sense_all()
         return {rid: everyone.get(rid) for rid in self.ids}
 
-    def bind(self, on_change: Callable[[set[int]], None]) -> None: ...
+    def bind(self, on_change: Callable[[set[int]], None]) -> None:
+        self.on_change = on_change  # a test that changes the world tells the process
 
     def close(self) -> None: ...
 
@@ -159,10 +160,11 @@ async def _plan_packed(
     vanish: int | None = None,
     signers: list[BatchSigner] | None = None,
     nets: list[MemoryBatchNet] | None = None,
+    events: Callable[[list[PackedAgents], int], None] | None = None,
 ) -> dict[int, float | None]:
     """Each part a packed process (signed by `signers`, if given); run `rounds` rounds (and, with
     `vanish`, cut that process off then and run `rounds` more); the costs of the processes still
-    running."""
+    running. `events(swarm, r)` is called once the slowest process has reached round r, for each r."""
     scn = world.scenario
     mission = Mission(scn.obj, scn.cost, scn.goal)
     config = AgentConfig(sync=SyncConfig(timeout=30.0))
@@ -184,7 +186,11 @@ async def _plan_packed(
             await a.ready.wait()
         for a in swarm:
             a.start()
-        while min(a.sync.round for a in swarm) < rounds:
+        seen = 0
+        while (now := min(a.sync.round for a in swarm)) < rounds:
+            for r in range(seen + 1, now + 1) if events is not None else ():
+                events(swarm, r)
+            seen = max(seen, now)
             await asyncio.sleep(0.01)
         if vanish is not None:
             bus.vanish(nets[vanish])

@@ -201,6 +201,10 @@ class BatchSigner:
         self.reader.verifier.trust(signed)  # it may come back as a robot alone's proof
         return signed
 
+    def tokens(self, seq: Ints) -> list[Token]:
+        """The goal's tokens of these seqs (those this process holds or issues)."""
+        return [t for s in np.unique(seq[seq > 0]).tolist() if (t := self.token(s)) is not None]
+
     def token(self, seq: int) -> Token | None:
         """The token of seq (one held, or a new one if this process signs for the goal)."""
         sig = self.reader.tokens.get(seq)

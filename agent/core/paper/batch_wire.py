@@ -10,6 +10,9 @@ Layout, unsigned (version 1): a msgpack array
     cls      uint8 class codes (0 S, 1 SM, 2 U)
     cost     float64, NaN for no cost;  theta_d float64 in the sender's frame, NaN unless SM
     hops     uint32;  seq int64;  request uint8 0/1
+Delta (versions 6 and 7: versions 1 and 2 with one more field, `base`, after `round`): the rows of
+the robots whose message differs from the one their publisher last sent in round `base` or before
+(docs/protocol.md "Delta batches"); every robot not listed said what it said in `base`'s batch.
 Signed (version 2, docs/protocol.md "Signed batches"): the same columns, then
     next_hop int32, -1 for none (the goal, or no route)
     [tokens, proofs, certs]
@@ -52,6 +55,9 @@ from agent.core.paper.columns import Messages
 from agent.core.wire import BATCH_TAG as TAG
 
 VERSION, SIGNED_VERSION = 1, 2
+# Versions 3 and 5 are taken by another model's batches.
+DELTA_VERSION, SIGNED_DELTA_VERSION = 6, 7
+_FULL_OF = {DELTA_VERSION: VERSION, SIGNED_DELTA_VERSION: SIGNED_VERSION}
 _COLUMNS: tuple[tuple[str, str], ...] = (
     ("ids", "<u4"), ("sent", "u1"), ("cls", "u1"), ("cost", "<f8"), ("theta", "<f8"),
     ("hops", "<u4"), ("seq", "<i8"), ("request", "u1"),
@@ -77,6 +83,7 @@ class StateBatch(NamedTuple):
     refused: int  # rows refused by the checks (taken as not sent)
     evidence: Evidence | None = None  # of a signed batch
     signed: tuple[bytes, bytes] | None = None  # (signed bytes, signature) of a signed batch
+    base: int | None = None  # of a delta batch: the round its rows are relative to (None: full)
 
 
 def _columns(ids: Ints, sent: Bools, msgs: Messages) -> list[bytes]:
@@ -100,10 +107,15 @@ def encode_batch(
     msgs: Messages,
     evidence: Evidence | None = None,
     sign: Sign | None = None,
+    base: int | None = None,
 ) -> bytes:
-    """Version 1 without evidence; version 2, signed by `sign`, with it."""
+    """Version 1 without evidence; version 2, signed by `sign`, with it; with a `base` round, their
+    delta forms (6 and 7): only these rows changed since the publisher's batch of that round."""
+    head = [int(round_no)] if base is None else [int(round_no), int(base)]
     if evidence is None:
-        out: bytes = pack([TAG, VERSION, int(round_no), *_columns(ids, sent, msgs)])
+        out: bytes = pack(
+            [TAG, VERSION if base is None else DELTA_VERSION, *head, *_columns(ids, sent, msgs)]
+        )
         return out
     assert sign is not None, "a signed batch needs its signer"
     lists = [
@@ -113,10 +125,10 @@ def encode_batch(
     ]
     body = b"".join(
         [
-            packer.pack_array_header(_SIGNED_FIELDS),
+            packer.pack_array_header(_SIGNED_FIELDS + len(head) - 1),
             pack(TAG),
-            pack(SIGNED_VERSION),
-            pack(int(round_no)),
+            pack(SIGNED_VERSION if base is None else SIGNED_DELTA_VERSION),
+            *(pack(h) for h in head),
             *(pack(c) for c in _columns(ids, sent, msgs)),
             pack(evidence.next_hop.astype(_NEXT_HOP).tobytes()),
             pack(lists),
@@ -159,8 +171,13 @@ def decode_batch(payload: bytes, lo: int, hi: int) -> StateBatch:
     with its evidence and the (bytes, signature) pair to verify: nothing here trusts it."""
     fields = fields_of(payload)
     version = fields[1]
-    if type(version) is not int or version not in (VERSION, SIGNED_VERSION):  # type(): True == 1
+    if type(version) is not int or version not in (VERSION, SIGNED_VERSION, *_FULL_OF):  # type(): True == 1
         raise BatchError(f"version {version!r}")
+    base = None
+    if version in _FULL_OF:  # a delta: its base out of the way, the fields are its full form's
+        base, version = fields.pop(3), _FULL_OF[version]
+        if type(base) is not int or base < 0 or type(fields[2]) is not int or base >= fields[2]:
+            raise BatchError("base")
     if len(fields) != (3 + len(_COLUMNS) if version == VERSION else _SIGNED_FIELDS):
         raise BatchError("not a state batch")
     signed = signature_of(fields, payload) if version == SIGNED_VERSION else None
@@ -202,5 +219,5 @@ def decode_batch(payload: bytes, lo: int, hi: int) -> StateBatch:
         keep = np.flatnonzero(ok)
         if evidence is not None:
             evidence = evidence._replace(next_hop=evidence.next_hop[keep])
-        return StateBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, evidence, signed)
-    return StateBatch(rnd, ids, taken, msgs, 0, evidence, signed)
+        return StateBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, evidence, signed, base)
+    return StateBatch(rnd, ids, taken, msgs, 0, evidence, signed, base)

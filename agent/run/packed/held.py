@@ -9,7 +9,7 @@ from typing import Generic, NamedTuple, TypeVar
 import numpy as np
 
 from agent.core.columns import Bools, Columns, Ints
-from agent.core.paper.batch_wire import StateBatch
+from agent.core.paper.batch_wire import Evidence, StateBatch
 from agent.signing.envelope import Envelope
 
 C = TypeVar("C", bound=Columns)  # what robots say, as columns (the model's)
@@ -24,6 +24,7 @@ class Sample(NamedTuple, Generic[C]):
     msgs: C
     batch: StateBatch | None = None  # signed mode, paper model: the checked batch it came in
     envelope: Envelope | None = None  # signed mode, paper model: the lone robot's envelope
+    base: int | None = None  # a delta (agent/run/packed/delta.py): the round its rows follow
 
 
 class Held(Generic[C]):
@@ -76,3 +77,23 @@ class Held(Generic[C]):
         changed = np.concatenate(self._changed) if self._changed else np.zeros(0, np.int64)
         self._changed = []
         return self.heard, self.msgs, changed
+
+
+def merged_batch(
+    a: StateBatch, b: StateBatch, ids: Ints, keep: Ints, ia: Ints, ib: Ints, b_sent: Bools
+) -> StateBatch:
+    """The evidence of two signed batches as one over `ids`: a's rows `keep` (at ia), b's wherever
+    b sent the row (agent/run/packed/delta.py merged)."""
+    ea, eb = a.evidence, b.evidence
+    assert ea is not None and eb is not None
+    nxt = np.full(len(ids), -1, np.int64)
+    nxt[ia] = ea.next_hop[keep]
+    nxt[ib[b_sent]] = eb.next_hop[b_sent]
+    fresh = set(b.ids[b_sent].tolist())
+    kept = set(a.ids[keep].tolist()) - fresh
+    proofs = {rid: p for rid, p in ea.proofs.items() if rid in kept} | {
+        rid: p for rid, p in eb.proofs.items() if rid in fresh
+    }
+    certs = [*ea.certs, *eb.certs]  # a robot's last cert wins (BatchReader.certs)
+    evidence = Evidence(nxt, [*ea.tokens, *eb.tokens], proofs, certs)
+    return b._replace(ids=ids, evidence=evidence, base=None if b.base is None else a.base)

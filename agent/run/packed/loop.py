@@ -35,10 +35,10 @@ from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss
+from agent.run.packed.delta import Chain, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.reports import Reporter, ReportRows
 from agent.signing.batches import BatchSigner
-from agent.signing.envelope import Token
 
 C = TypeVar("C", bound=Columns)  # what robots say, as columns (the model's)
 N = TypeVar("N", bound=Hosted)  # the batch core
@@ -81,6 +81,7 @@ class Packed(Generic[N, C, R]):
         self._runs = [(lo, hi) for lo, hi in self._spans if hi > lo]
         self._singles = [lo for lo, hi in self._spans if hi == lo]  # between gaps: their own state key
         self._held: Held[C] = held
+        self._chain: Chain[C] = Chain()  # the sources' delta batches made relative to what is held
         self._last: R | None = None  # the previous round's outcome, by position in nodes.ids
         self._last_sent: Bools = np.zeros(0, bool)
         self._wake = Wake()
@@ -231,7 +232,7 @@ class Packed(Generic[N, C, R]):
         now = self.clock()
         self.counters["received"] += int(np.count_nonzero(sample.sent))
         self.counters["bytes_received"] += size
-        self.sync.on_message(src, sample, now)
+        self.sync.on_message(src, self._chain.take(src, sample), now)
         if not self.sync.started and self.config.start_on_message:
             self.sync.start(now)
             self._wake.set()
@@ -380,7 +381,7 @@ class Packed(Generic[N, C, R]):
         """Every source's rows of the round into what is held. A source no longer watched (its process
         vanished: its robots now count as robots alone, silent) or dropped is heard no more, so what it
         said goes too."""
-        held = self._held
+        held, chain = self._held, self._chain
         for src in self._sources | self._source_ids.keys():
             sample = inbox.get(src) if src in self._sources else None
             before = self._source_ids.get(src)
@@ -388,11 +389,13 @@ class Packed(Generic[N, C, R]):
                 if before is not None:
                     held.clear(before)
                     del self._source_ids[src]
+                    chain.forget(src)
                 continue
-            if before is not None and not np.array_equal(before, sample.ids):
-                held.clear(np.setdiff1d(before, sample.ids))
-            self._source_ids[src] = sample.ids
+            self._source_ids[src], gone = members(before, sample)
+            if len(gone):
+                held.clear(gone)
             held.put(sample.ids, sample.sent, sample.msgs)
+            chain.held(src, sample.round)
             self._relay_from(sample)
 
     def _encode(self, rnd: int, out: R, sent: Bools) -> None:
@@ -409,12 +412,6 @@ class Packed(Generic[N, C, R]):
                 continue
             self._payloads.append((run, self._run_payload(rnd, np.arange(a, b), sent, out)))
         self.counters["sent"] += int(np.count_nonzero(sent))
-
-    def _tokens(self, seq: Ints) -> list[Token]:
-        """Signed mode: the goal's tokens of these seqs (those this process holds or issues)."""
-        signer = self.signer
-        assert signer is not None
-        return [t for s in np.unique(seq[seq > 0]).tolist() if (t := signer.token(s)) is not None]
 
     def _publish(self, now: float, *, repeat: bool = False) -> None:
         self.sync.sent(now, repeat=repeat)

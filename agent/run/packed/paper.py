@@ -19,6 +19,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError
 from agent.interfaces import Run
+from agent.run.packed.delta import Outbox
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -43,6 +44,8 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
+        self._outboxes: dict[int, Outbox[Messages]] = {}  # by a run's first id: what it last sent
+        self._lone_heard: Bools = np.zeros(len(ids), bool)  # by position: hears a robot alone elsewhere
         return model_of(mission).batch(ids, mission), Held(Messages.empty)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
@@ -63,7 +66,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         if batch is None:
             return None
         signed = None if self.signer is None else batch
-        return Sample(batch.round, batch.ids, batch.sent, batch.msgs, signed)
+        return Sample(batch.round, batch.ids, batch.sent, batch.msgs, signed, None, batch.base)
 
     def _state_sample(self, j: int, payload: bytes) -> Sample[Messages] | None:
         seq = self._near_seq()
@@ -106,12 +109,24 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
         self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
 
+    def _route(self) -> None:
+        super()._route()
+        owner, nbr = self.nodes.edges()  # the robots alone hear rows one by one: every batch has theirs
+        self._lone_heard = np.zeros(len(self.nodes.ids), bool)
+        alone = _mask(j for j in self._heard()[1] if self._source_of(j) == j)
+        self._lone_heard[owner[_lookup(alone, nbr)]] = True
+
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: Round) -> bytes:
         ids, said = self.nodes.ids[rows], out.said.take(rows)
+        outbox = self._outboxes.setdefault(int(ids[0]), Outbox())
+        pick, base = outbox.rows(rnd, ids, sent[rows], said, out.next_hop[rows], self._lone_heard[rows])
+        shown = sent[rows]
+        if pick is not None:  # a delta batch: the rows that changed since they were last sent
+            rows, ids, said, shown = rows[pick], ids[pick], said.take(pick), np.ones(len(pick), bool)
         if self.signer is None:
-            return encode_batch(rnd, ids, sent[rows], said)
+            return encode_batch(rnd, ids, shown, said, base=base)
         evidence = self._evidence(rnd, rows, out)
-        return encode_batch(rnd, ids, sent[rows], said, evidence, self.signer.sign_batch)
+        return encode_batch(rnd, ids, shown, said, evidence, self.signer.sign_batch, base)
 
     def _report_rows(self, out: Round) -> ReportRows:
         said = out.said
@@ -263,16 +278,15 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         signer = self.signer
         assert signer is not None
         nxt, seq, ids = out.next_hop[rows], out.said.seq[rows], self.nodes.ids[rows]
-        tokens = self._tokens(seq)
+        tokens = signer.tokens(seq)
         proofs: dict[int, tuple[bytes, bytes]] = {}
         for k in np.flatnonzero(np.isin(nxt, self._lone) if len(self._lone) else []).tolist():
             relay = self._relay.get(int(nxt[k]))
             if relay is not None:
                 proofs[int(ids[k])] = (relay.core, relay.sig)
-        lo, hi = int(rows[0]), int(rows[-1])
         certs: list[tuple[bytes, bytes]] = [
             self._signed_core(int(k), rnd, out)
-            for k in self._cert_rows[(self._cert_rows >= lo) & (self._cert_rows <= hi)].tolist()
+            for k in self._cert_rows[np.isin(self._cert_rows, rows)].tolist()
         ]
         return Evidence(nxt, [(t.seq, t.sig) for t in tokens], proofs, certs)
 

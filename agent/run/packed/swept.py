@@ -143,7 +143,7 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         ids, said = self.nodes.ids[rows], out.said.take(rows)
         if self.signer is None:
             return encode_swept_batch(rnd, ids, sent[rows], said)
-        tokens = [(t.seq, t.sig) for t in self._tokens(said.seq)]
+        tokens = [(t.seq, t.sig) for t in self.signer.tokens(said.seq)]
         lo, hi = int(rows[0]), int(rows[-1])
         cert_rows = self._cert_rows[(self._cert_rows >= lo) & (self._cert_rows <= hi)].tolist()
         certs = [self._signed_core(int(k), rnd, out) for k in cert_rows if sent[k]]

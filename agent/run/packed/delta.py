@@ -1,0 +1,149 @@
+"""Delta batches (docs/protocol.md "Delta batches"): a packed process sends, most rounds, only the rows
+of the robots whose message changed since it last sent them, so that a round's cost follows the wave
+instead of the swarm's size; every FULL_EVERY rounds (and whenever its robots change) a full batch,
+so that a receiver that lost a delta holds the right rows again within that many rounds.
+
+A receiver that holds every batch of a publisher holds exactly what full batches would have given it:
+a robot not listed said what it had said before (a lost message of its own, `sent` 0, is left out, so
+the receiver keeps the one before, as with a full batch). `Outbox` is the publisher's side, `Chain`
+the receiver's: it turns a delta whose base the receiver has not held yet (its process ran ahead)
+into one relative to what is held, so that whichever round's batch the synchronizer hands on, it
+names every row that changed since. tests/test_delta_batches.py holds both to full batches."""
+
+from __future__ import annotations
+
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from agent.core.columns import Bools, Columns, Ints
+from agent.run.packed.held import Sample, merged_batch
+
+C = TypeVar("C", bound=Columns)
+
+FULL_EVERY = 16  # [rounds] between a publisher's full batches
+SPAN = 3  # a changed row is carried in this many batches in a row: fewer lost in a row do no harm
+
+
+class Outbox(Generic[C]):
+    """What one run of a process last sent, per robot: the rows the next batch must carry. A row is
+    carried until it has been sent unchanged in SPAN batches in a row, so that a receiver that lost
+    fewer than SPAN batches in a row (since the last full one it got) holds, from every robot, the
+    message of the newest batch it got that sent one: what full batches, or a robot alone's
+    synchronizer, would have left it."""
+
+    def __init__(self, full_every: int | None = None) -> None:
+        self.full_every = FULL_EVERY if full_every is None else full_every  # 1: full batches only
+        self._ids: Ints | None = None
+        self._said: C | None = None
+        self._next_hop: Ints = np.zeros(0, np.int64)
+        self._ever: Bools = np.zeros(0, bool)  # robots sent at least once since the last full batch
+        self._stable: Ints = np.zeros(
+            0, np.int64
+        )  # per robot, the last batches in a row that sent it unchanged
+        self._rounds: list[int] = []  # of the batches since the last full one (that one first)
+
+    def rows(
+        self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints, always: Bools
+    ) -> tuple[Ints | None, int | None]:
+        """(the positions of the rows round rnd's batch carries, its base round: a receiver that holds
+        a batch of that round or later needs no other); (None, None) for a full batch. `always`: rows
+        carried even when settled (robots alone hear them row by row)."""
+        rounds = self._rounds
+        if (
+            self._ids is None
+            or self._said is None
+            or rnd - rounds[0] >= self.full_every
+            or rnd <= rounds[-1]
+            or not np.array_equal(ids, self._ids)
+        ):
+            self._ids, self._said, self._next_hop = ids.copy(), said.copy(), next_hop.copy()
+            self._ever, self._rounds = sent.copy(), [rnd]
+            self._stable = np.where(sent, SPAN, 0)  # a full batch's rows are not carried on
+            return None, None
+        moved = sent & (~self._ever | self._said.differs(said) | (next_hop != self._next_hop))
+        at = np.flatnonzero(moved)
+        self._said.put(at, said.take(at))
+        self._next_hop[at] = next_hop[at]
+        self._ever[at] = True
+        carried = np.flatnonzero(sent & (moved | (self._stable < SPAN) | always))
+        self._stable = np.where(sent, np.where(moved, 1, self._stable + 1), 0)
+        base = rounds[max(0, len(rounds) - SPAN)]
+        rounds.append(rnd)
+        return carried, base
+
+
+class Chain(Generic[C]):
+    """A receiving process's view of each source's batches: the round of the last one held, and the
+    last one received, so that a delta is made relative to what is held (`take`)."""
+
+    def __init__(self) -> None:
+        self._last: dict[int, Sample[C]] = {}
+        self._held: dict[int, int] = {}
+        self.gaps = 0  # deltas whose base was never received (batches lost): healed by the next full
+        self.merges = 0  # deltas merged onto the samples received since the last one held
+
+    def take(self, src: int, sample: Sample[C]) -> Sample[C]:
+        """The sample to file for this source's batch: a delta over a base not yet held merged onto the
+        samples received since (a full one among them makes it full)."""
+        last = self._last.get(src)
+        if last is not None and sample.round <= last.round:
+            return sample  # a repeat, or older: the synchronizer sets it aside
+        if sample.base is not None and (last is None or last.round < sample.base):
+            self.gaps += 1
+        if last is not None and self._held.get(src) != last.round:
+            sample = merged(last, sample)  # (a full one too: a row it does not send is a's)
+            self.merges += 1
+        self._last[src] = sample
+        return sample
+
+    def held(self, src: int, rnd: int) -> None:
+        self._held[src] = rnd
+
+    def forget(self, src: int) -> None:
+        """The source is heard no more (what was held from it is cleared): its next delta is a gap."""
+        self._last.pop(src, None)
+        self._held.pop(src, None)
+
+
+def members(before: Ints | None, sample: Sample[Any]) -> tuple[Ints, Ints]:
+    """(the source's robots once `sample` is held, those of `before` that left): a full batch names
+    them all, a delta only adds the robots it names that were not known (after a gap)."""
+    if sample.base is None:
+        if before is None or np.array_equal(before, sample.ids):
+            return sample.ids, _NONE
+        return sample.ids, np.setdiff1d(before, sample.ids)
+    if before is None:
+        return sample.ids, _NONE
+    at = np.clip(np.searchsorted(before, sample.ids), 0, max(len(before) - 1, 0))
+    if len(before) and np.array_equal(before[at], sample.ids):
+        return before, _NONE
+    return np.union1d(before, sample.ids), _NONE
+
+
+def merged(a: Sample[C], b: Sample[C]) -> Sample[C]:
+    """Sample b (a batch after a's) on top of a: b's rows where b sent one, a's elsewhere. b full: its
+    robots only, full; b a delta: a's robots and b's, a's base (None if a is full). Signed: the
+    batches' evidence merged the same way."""
+    if b.base is None:
+        ids = b.ids
+        at = np.clip(np.searchsorted(ids, a.ids), 0, max(len(ids) - 1, 0))
+        keep = np.flatnonzero(ids[at] == a.ids) if len(ids) else _NONE  # a's robots still b's
+    else:
+        ids, keep = np.union1d(a.ids, b.ids), np.arange(len(a.ids))
+    a = a._replace(ids=a.ids[keep], sent=a.sent[keep], msgs=a.msgs.take(keep))
+    ia, ib = np.searchsorted(ids, a.ids), np.searchsorted(ids, b.ids)
+    ib_sent = ib[b.sent]
+    msgs = b.msgs.take(np.zeros(len(ids), np.int64)) if len(b.ids) else a.msgs.copy()  # to be overwritten
+    msgs.put(ia, a.msgs)
+    msgs.put(ib_sent, b.msgs.take(np.flatnonzero(b.sent)))
+    sent = np.zeros(len(ids), bool)
+    sent[ia] = a.sent
+    sent[ib_sent] = True
+    batch = None
+    if a.batch is not None and b.batch is not None:
+        batch = merged_batch(a.batch, b.batch, ids, keep, ia, ib, b.sent)
+    return Sample(b.round, ids, sent, msgs, batch, None, None if b.base is None else a.base)
+
+
+_NONE = np.zeros(0, np.int64)

@@ -1,0 +1,206 @@
+"""Delta batches (agent/run/packed/delta.py) against full batches, the simple path: what a receiver holds
+from a publisher must be what full batches give it, under loss, whole batches lost, receivers that
+lag, robots leaving, a door closing mid-run and signed mode."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from agent.core.columns import SM_CODE, U_CODE
+from agent.core.paper.batch_wire import decode_batch, encode_batch
+from agent.core.paper.columns import Messages
+from agent.run.packed import delta
+from agent.run.packed.delta import Chain, Outbox, members
+from agent.run.packed.held import Held, Sample
+from sim_world.reference.paper import plan
+from sim_world.scenario import parse_scenario
+from sim_world.world import World
+from tests.test_packed import _SWARMS, _plan_packed, _signers
+from tests.worlds import random_scenario
+
+
+def _said(rng: np.random.Generator, n: int, before: Messages | None) -> Messages:
+    """Messages of n robots, about a fifth of them changed from `before`."""
+    cls = rng.choice([0, SM_CODE, U_CODE], n).astype(np.int8)
+    fresh = Messages(
+        cls,
+        np.where((rng.random(n) < 0.2) | (cls == U_CODE), np.nan, rng.integers(0, 4, n) * 0.5),
+        np.where(cls == SM_CODE, rng.integers(0, 3, n) * 0.5, np.nan),
+        rng.integers(0, 3, n).astype(np.int64),
+        rng.integers(0, 2, n).astype(np.int64),
+        rng.random(n) < 0.1,
+    )
+    if before is None:
+        return fresh
+    keep = rng.random(n) < 0.8
+    out = fresh.copy()
+    out.put(np.flatnonzero(keep), before.take(np.flatnonzero(keep)))
+    return out
+
+
+def _holder() -> tuple[Held[Messages], dict[int, np.ndarray]]:
+    return Held(Messages.empty), {}
+
+
+def _hold(held: Held[Messages], ids_of: dict[int, np.ndarray], sample: Sample[Messages]) -> None:
+    """Packed._hold for one source (0)."""
+    ids_of[0], gone = members(ids_of.get(0), sample)
+    if len(gone):
+        held.clear(gone)
+    held.put(sample.ids, sample.sent, sample.msgs)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_a_receiver_of_delta_batches_holds_what_full_batches_give(seed: int) -> None:
+    """A publisher's rounds with changing rows, losses of single messages, a robot leaving; a receiver
+    that gets every batch (a few deltas lost whole, fewer in a row than the span) and holds at its own pace
+    the newest one it has (or the oldest), as the synchronizer hands it on: after each hold it holds,
+    from every robot, its newest message of the full batches received up to that one. That is what a
+    robot alone holds from its neighbours (its synchronizer keeps each one's newest message), and
+    what a receiver of full batches holds when it skips none."""
+    rng = np.random.default_rng(seed)
+    ids = np.arange(100, 140, dtype=np.int64)
+    outbox: Outbox[Messages] = Outbox()
+    chain: Chain[Messages] = Chain()
+    full, full_ids = _holder()
+    part, part_ids = _holder()
+    said: Messages | None = None
+    pending: list[tuple[Sample[Messages], Sample[Messages]]] = []  # (full, as delivered) not yet held
+    lost_in_row = 0
+    for rnd in range(1, 120):
+        if rnd in (40, 77):  # a robot killed: it leaves the publisher's batches
+            keep = np.flatnonzero(ids != ids[rng.integers(len(ids))])
+            ids, said = ids[keep], None if said is None else said.take(keep)
+        said = _said(rng, len(ids), said)
+        sent = rng.random(len(ids)) > 0.1
+        nxt = rng.integers(-1, 3, len(ids)).astype(np.int64)
+        always = np.zeros(len(ids), bool)
+        pick, base = outbox.rows(rnd, ids, sent, said, nxt, always)
+        whole = Sample(rnd, ids, sent, said.copy())
+        if pick is None:
+            payload = encode_batch(rnd, ids, sent, said)
+        else:
+            payload = encode_batch(rnd, ids[pick], np.ones(len(pick), bool), said.take(pick), base=base)
+        b = decode_batch(payload, 100, 139)
+        assert not b.refused
+        lost = pick is not None and lost_in_row < delta.SPAN - 1 and rng.random() < 0.15  # (a full: below)
+        lost_in_row = lost_in_row + 1 if lost else 0
+        if not lost:
+            got = chain.take(0, Sample(b.round, b.ids, b.sent, b.msgs, None, None, b.base))
+            pending.append((whole, got))
+        if pending and rng.random() < 0.6:  # the receiver's round: the newest batch it has
+            k = len(pending) - 1 if rng.random() < 0.7 else 0
+            for whole, _ in pending[: k + 1]:  # every batch received up to the one held
+                _hold(full, full_ids, whole)
+            got = pending[k][1]
+            del pending[: k + 1]
+            _hold(part, part_ids, got)
+            chain.held(0, got.round)
+            top = int(max(ids.max(), 139))
+            f_heard, f_msgs, _ = full.table(top)
+            p_heard, p_msgs, _ = part.table(top)
+            assert np.array_equal(f_heard, p_heard), rnd
+            assert not np.any(f_msgs.differs(p_msgs)[f_heard]), rnd
+    assert chain.gaps == 0
+
+
+def test_a_delta_over_more_lost_batches_than_its_span_heals_at_the_next_full_one() -> None:
+    rng = np.random.default_rng(5)
+    ids = np.arange(10, dtype=np.int64)
+    outbox: Outbox[Messages] = Outbox()
+    chain: Chain[Messages] = Chain()
+    part, part_ids = _holder()
+    said = None
+    for rnd in range(1, 3 * delta.FULL_EVERY):
+        said = _said(rng, len(ids), said)
+        sent = np.ones(len(ids), bool)
+        pick, base = outbox.rows(rnd, ids, sent, said, np.zeros(len(ids), np.int64), np.zeros(len(ids), bool))
+        if 3 <= rnd < 3 + delta.SPAN + 1:
+            continue  # lost
+        sample = Sample(rnd, ids, sent, said.copy())
+        if pick is not None:
+            sample = Sample(rnd, ids[pick], sent[pick], said.take(pick), None, None, base)
+        _hold(part, part_ids, chain.take(0, sample))
+        chain.held(0, rnd)
+        heard, msgs, _ = part.table(9)
+        if pick is None and rnd > 3:
+            assert heard.all() and not msgs.take(ids).differs(said).any()
+    assert chain.gaps == 1
+
+
+def test_a_delta_batch_round_trips_and_its_base_is_checked() -> None:
+    msgs = Messages.empty(2)
+    payload = encode_batch(9, np.array([3, 5]), np.ones(2, bool), msgs, base=7)
+    b = decode_batch(payload, 0, 10)
+    assert (b.round, b.base, b.ids.tolist()) == (9, 7, [3, 5])
+    assert (
+        decode_batch(encode_batch(9, np.array([3]), np.ones(1, bool), Messages.empty(1)), 0, 10).base is None
+    )
+    fields = msgpack.unpackb(payload, raw=True)
+    for bad in (9, 10, -1, "x"):
+        forged = msgpack.packb([*fields[:3], bad, *fields[4:]])
+        with pytest.raises(ValueError, match="base"):
+            decode_batch(forged, 0, 10)
+
+
+def _run(world: World, parts: list[list[int]], rounds: int, tmp_path: Path | None, events) -> dict:  # type: ignore[no-untyped-def]
+    signers = None if tmp_path is None else _signers(tmp_path, parts, world.scenario.goal)
+    return asyncio.run(_plan_packed(world, parts, rounds, signers=signers, events=events))
+
+
+@pytest.mark.parametrize(("seed", "signed"), [(0, False), (1, True), (2, False), (3, True)])
+def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
+    seed: int, signed: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Three packed processes (one with a gap: a robot alone between its ids), message loss on a few
+    robots, one robot killed and the door closing mid-run: the same costs with delta batches as with
+    full batches only, both the reference's for the world as it ends; and nothing refused but
+    what the door's closing makes stale for a moment."""
+    scn = random_scenario(seed, 60, [0.0, 1.0, 0.5, 2.0][seed], seed % 2, "euclidean", False)
+
+    def once(full_every: int, where: Path | None) -> dict[int, float | None]:
+        monkeypatch.setattr(delta, "FULL_EVERY", full_every)
+        world = World(parse_scenario(scn))
+        ids = world.robot_ids()
+        parts = [ids[:20], [*ids[20:40], ids[42]], [*ids[40:42], *ids[43:]]]
+        victim = ids[25]
+
+        def events(swarm, at: int) -> None:  # type: ignore[no-untyped-def]
+            if at == 3:
+                for a in swarm:
+                    for rid in a.nodes.ids.tolist()[::7]:
+                        a._on_control(rid, msgpack.packb({"loss": 0.3, "seed": seed}))
+            if at in (12, 20):  # a robot killed (it leaves the world), the door closing
+                if at == 12:
+                    world.remove_robot(victim)
+                else:
+                    world.set_door("d", True)
+                for a in swarm:
+                    a._on_control(victim, msgpack.packb({"kill": True}))
+                    a.sensors.on_change(set(a.nodes.ids.tolist()) | {victim})
+            if at == 30:
+                for a in swarm:
+                    for rid in a.nodes.ids.tolist():
+                        a._on_control(rid, msgpack.packb({"loss": 0.0}))
+
+        costs = _run(world, parts, 4 * len(ids), where, events)
+        for a in _SWARMS[-1]:  # (offers of a class the door's closing refutes, for a round or two)
+            assert set(a.bad) <= {"class_witness"}, a.bad
+        ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+        assert victim not in costs
+        for rid, truth in ref.robots.items():
+            assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
+        return costs
+
+    every = delta.FULL_EVERY
+    full = once(1, tmp_path / "full" if signed else None)
+    part = once(every, tmp_path / "delta" if signed else None)
+    assert full.keys() == part.keys()
+    for rid, cost in full.items():
+        assert (cost is None) == (part[rid] is None) and (cost is None or math.isclose(cost, part[rid])), rid

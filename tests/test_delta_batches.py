@@ -59,7 +59,7 @@ def _hold(held: Held[Messages], ids_of: dict[int, np.ndarray], sample: Sample[Me
 @pytest.mark.parametrize("seed", range(12))
 def test_a_receiver_of_delta_batches_holds_what_full_batches_give(seed: int) -> None:
     """A publisher's rounds with changing rows, losses of single messages, a robot leaving; a receiver
-    that gets every batch (a few deltas lost whole, fewer in a row than the span) and holds at its own pace
+    that gets every batch (a few lost whole, full ones too, fewer in a row than the span) and holds at its own pace
     the newest one it has (or the oldest), as the synchronizer hands it on: after each hold it holds,
     from every robot, its newest message of the full batches received up to that one. That is what a
     robot alone holds from its neighbours (its synchronizer keeps each one's newest message), and
@@ -73,8 +73,8 @@ def test_a_receiver_of_delta_batches_holds_what_full_batches_give(seed: int) -> 
     said: Messages | None = None
     pending: list[tuple[Sample[Messages], Sample[Messages]]] = []  # (full, as delivered) not yet held
     lost_in_row = 0
-    for rnd in range(1, 120):
-        if rnd in (40, 77):  # a robot killed: it leaves the publisher's batches
+    for rnd in range(1, 4 * delta.FULL_EVERY):
+        if rnd in (40, 77, 101):  # a robot killed: it leaves the publisher's batches
             keep = np.flatnonzero(ids != ids[rng.integers(len(ids))])
             ids, said = ids[keep], None if said is None else said.take(keep)
         said = _said(rng, len(ids), said)
@@ -89,7 +89,7 @@ def test_a_receiver_of_delta_batches_holds_what_full_batches_give(seed: int) -> 
             payload = encode_batch(rnd, ids[pick], np.ones(len(pick), bool), said.take(pick), base=base)
         b = decode_batch(payload, 100, 139)
         assert not b.refused
-        lost = pick is not None and lost_in_row < delta.SPAN - 1 and rng.random() < 0.15  # (a full: below)
+        lost = lost_in_row < delta.SPAN - 1 and rng.random() < 0.15
         lost_in_row = lost_in_row + 1 if lost else 0
         if not lost:
             got = chain.take(0, Sample(b.round, b.ids, b.sent, b.msgs, None, None, b.base))

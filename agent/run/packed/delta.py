@@ -21,14 +21,14 @@ from agent.run.packed.held import Sample, merged_batch
 
 C = TypeVar("C", bound=Columns)
 
-FULL_EVERY = 16  # [rounds] between a publisher's full batches
+FULL_EVERY = 32  # [rounds] between a publisher's full batches
 SPAN = 3  # a changed row is carried in this many batches in a row: fewer lost in a row do no harm
 
 
 class Outbox(Generic[C]):
     """What one run of a process last sent, per robot: the rows the next batch must carry. A row is
     carried until it has been sent unchanged in SPAN batches in a row, so that a receiver that lost
-    fewer than SPAN batches in a row (since the last full one it got) holds, from every robot, the
+    fewer than SPAN batches in a row (full ones too) holds, from every robot, the
     message of the newest batch it got that sent one: what full batches, or a robot alone's
     synchronizer, would have left it."""
 
@@ -41,7 +41,9 @@ class Outbox(Generic[C]):
         self._stable: Ints = np.zeros(
             0, np.int64
         )  # per robot, the last batches in a row that sent it unchanged
-        self._rounds: list[int] = []  # of the batches since the last full one (that one first)
+        self._rounds: list[int] = []  # of the last SPAN batches, newest last
+        self._full_at = 0  # the round of the last full batch
+        self._fulls_due = 0  # full batches to send before the next delta
 
     def rows(
         self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints, always: Bools
@@ -50,16 +52,19 @@ class Outbox(Generic[C]):
         a batch of that round or later needs no other); (None, None) for a full batch. `always`: rows
         carried even when settled (robots alone hear them row by row)."""
         rounds = self._rounds
+        moved_ids = self._ids is None or not np.array_equal(ids, self._ids)
+        if moved_ids:  # who left is said by full batches only: SPAN of them, so that one lost does no harm
+            self._fulls_due = SPAN
         if (
-            self._ids is None
+            self._fulls_due
             or self._said is None
-            or rnd - rounds[0] >= self.full_every
+            or rnd - self._full_at >= self.full_every
             or rnd <= rounds[-1]
-            or not np.array_equal(ids, self._ids)
         ):
+            self._fulls_due = max(0, self._fulls_due - 1)
             self._ids, self._said, self._next_hop = ids.copy(), said.copy(), next_hop.copy()
-            self._ever, self._rounds = sent.copy(), [rnd]
-            self._stable = np.where(sent, SPAN, 0)  # a full batch's rows are not carried on
+            self._ever, self._full_at, self._rounds = sent.copy(), rnd, [*rounds[1 - SPAN :], rnd]
+            self._stable = sent.astype(np.int64)  # carried on like changed rows: a lost full one heals too
             return None, None
         moved = sent & (~self._ever | self._said.differs(said) | (next_hop != self._next_hop))
         at = np.flatnonzero(moved)
@@ -68,8 +73,8 @@ class Outbox(Generic[C]):
         self._ever[at] = True
         carried = np.flatnonzero(sent & (moved | (self._stable < SPAN) | always))
         self._stable = np.where(sent, np.where(moved, 1, self._stable + 1), 0)
-        base = rounds[max(0, len(rounds) - SPAN)]
-        rounds.append(rnd)
+        base = rounds[0]  # a receiver that got it or a later one got the rows not carried here
+        self._rounds = [*rounds[1 - SPAN :], rnd]
         return carried, base
 
 

@@ -19,7 +19,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError
 from agent.interfaces import Run
-from agent.run.packed.delta import Outbox
+from agent.run.packed.delta import Outbox, merged
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -40,7 +40,8 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._said_version = 0  # counts the rounds whose rows differ from the round before's
         self._route_version = 0  # counts the changes of the readings' edges
         self._relay: dict[int, Proof] = {}  # remote robot -> the signed core of what is held from it
-        self._checked: dict[int, Sample] = {}  # source -> its sample whose claims were checked last
+        self._checked: dict[int, tuple[Sample, Sample]] = {}  # source -> its sample checked last, as held
+        self._refused: dict[int, Sample] = {}  # source -> its rows refused last, as they came
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
@@ -141,22 +142,34 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
     def _check_inbox(self, inbox: dict[int, Sample]) -> None:
         """Check the claims of every new sample of the round's inbox before any is held: a claim
         through a robot of a third process is checked against what was held from it until now."""
-        for src, sample in inbox.items():
-            if self._checked.get(src) is sample:
+        for src, sample in list(inbox.items()):
+            seen = self._checked.get(src)
+            if seen is not None and seen[0] is sample:
+                inbox[src] = seen[1]
                 continue
-            self._checked[src] = sample
+            came = sample
             if sample.batch is not None:
+                again = self._refused.pop(src, None)
+                if again is not None and sample.base is not None:
+                    # rows refused before and not carried again: checked again, as a full batch has them
+                    sample = merged(again._replace(base=sample.base), sample)
+                assert sample.batch is not None
                 self._check_batch(src, sample, sample.batch)
             elif sample.envelope is not None:
                 self._check_lone(sample, sample.envelope)
+            self._checked[src] = (came, sample)
+            inbox[src] = sample
         if self._held_before_version != self._held.version:
             self._held_before, self._held_before_version = self._held.msgs.copy(), self._held.version
 
-    def _refuse(self, sample: Sample, rows: Ints, codes: Codes) -> None:
-        """Rows refused (a verdict other than admitted) offer no route; counted by reason."""
+    def _refuse(self, sample: Sample, rows: Ints, codes: Codes, src: int | None = None) -> None:
+        """Rows refused (a verdict other than admitted) offer no route; counted by reason. Those of a
+        source's batch are kept as they came, to be checked again with its next delta."""
         bad = codes != ADMITTED
         if not np.any(bad):
             return
+        if src is not None and sample.batch is not None and sample.batch.evidence is not None:
+            self._refused[src] = _rows_of(sample, rows[bad])
         for code, n in enumerate(np.bincount(codes[bad], minlength=len(VERDICTS)).tolist()):
             if n:
                 self.bad[str(VERDICTS[code])] += n
@@ -201,11 +214,11 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
                  held.version, self._held_before_version, self._route_version)  # fmt: skip
         last = self._verdicts.get(src)
         if last is not None and last.holds(basis, rows, claims, ev):
-            self._refuse(sample, rows, last.codes)
+            self._refuse(sample, rows, last.codes, src)
             return
         codes = self._verdicts_of(sample, rows, claims, ev)
         self._verdicts[src] = _Verdicts(basis, rows, claims, ev.proofs, codes)
-        self._refuse(sample, rows, codes)
+        self._refuse(sample, rows, codes, src)
 
     def _verdicts_of(self, sample: Sample, rows: Ints, claims: Claims, ev: Evidence) -> Codes:
         signer = self.signer
@@ -379,6 +392,18 @@ class _Verdicts(NamedTuple):
             and np.array_equal(a.next_hop, b.next_hop)
             and ev.proofs == self.proofs
         )
+
+
+def _rows_of(sample: Sample, at: Ints) -> Sample:
+    """Rows `at` of a signed batch's sample, as a sample of their own (copies: the rows are refused next)."""
+    batch = sample.batch
+    assert batch is not None and batch.evidence is not None
+    ids, ev = sample.ids[at], batch.evidence
+    proofs = {rid: ev.proofs[rid] for rid in ids.tolist() if rid in ev.proofs}
+    evidence = Evidence(ev.next_hop[at], [], proofs, [])
+    return Sample(
+        sample.round, ids, sample.sent[at], sample.msgs.take(at), batch._replace(ids=ids, evidence=evidence)
+    )
 
 
 def _mask(ids: Iterable[int]) -> Bools:

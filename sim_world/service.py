@@ -277,6 +277,10 @@ class WorldService:
 
     def _changed(self, op: dict[str, Any]) -> None:
         self._refresh(push=True)
+        self._announce(op)
+
+    def _announce(self, op: dict[str, Any]) -> None:
+        """Tell observers on world/events (agents do not listen there)."""
         self.hub.session.put(self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": op}))
 
     # --- queries -------------------------------------------------------------------------------------
@@ -326,29 +330,23 @@ class WorldService:
                 self._journal({"op": "start"})
                 self.started = True
                 self.hub.session.put(self.keys.start, self._start_payload())
-                self.hub.session.put(
-                    self.keys.events,
-                    pack({"v": VERSION, "version": self.world.version, "op": {"op": "start"}}),
-                )
+                self._announce({"op": "start"})
             return {}
         if op == "loss":
             self.loss = _loss_setting(args)
             self._journal({"op": "loss", **self.loss})
-            self.hub.session.put(
-                self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "loss"}})
-            )
+            self._announce({"op": "loss"})
             return {}
         if op == "fired":
             index, rnd = _fired(args, len(self.fired))
             self._journal({"op": "fired", "index": index, "round": rnd, "ops": len(self.ops)})
             self.fired.append({"round": rnd, "ops": len(self.ops)})
-            self.hub.session.put(
-                self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": {"op": "fired"}})
-            )
+            self._announce({"op": "fired"})
             return {}
-        if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, no event
-            self.object = object_record(args)
+        if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, and the
+            self.object = object_record(args)  # whole record announced, so that a view needs no truth
             self._journal(self.object)
+            self._announce(self.object)
             return {}
         if op not in OPS:
             raise AdminError(f"unknown admin operation {op!r} (start, loss, fired, object, {', '.join(OPS)})")

@@ -9,6 +9,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -85,8 +86,11 @@ def offline_world(scn: Any, journal_path: Path) -> tuple[Any, Any]:
     class Puts:
         session = None
 
+        def __init__(self) -> None:
+            self.puts: list[tuple[str, bytes]] = []  # what the service put, for the test to read
+
         def put(self, key: str, payload: bytes) -> None:
-            pass
+            self.puts.append((key, payload))
 
     hub = Puts()
     hub.session = hub  # type: ignore[assignment]
@@ -95,6 +99,7 @@ def offline_world(scn: Any, journal_path: Path) -> tuple[Any, Any]:
 
 
 def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
+    from agent.protocol.keys import Keys
     from sim_world.events import OpError
 
     scn = load_scenario("fig8_doors")
@@ -102,6 +107,11 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
     assert svc.truth()["object"] is None
     svc.admin("object", {"round": 12, "pose": [0.26, 1.14, 1.38], "status": "moving"})
     svc.admin("object", {"round": 40, "pose": [0.5, 1.2, 1.5], "status": "waiting", "reason": "no route"})
+    announced = [msgpack.unpackb(p)["op"] for k, p in svc.hub.puts if k == Keys("t").events]
+    assert announced[-2:] == [  # whole, for the views (tests/test_web.py): they read no truth for it
+        {"op": "object", "round": 12, "pose": [0.26, 1.14, 1.38], "status": "moving"},
+        {"op": "object", "round": 40, "pose": [0.5, 1.2, 1.5], "status": "waiting", "reason": "no route"},
+    ]
     for bad in (
         {"round": -1, "pose": [0, 0, 0], "status": "moving"},
         {"round": 1, "pose": [0, 0], "status": "moving"},

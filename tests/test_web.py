@@ -269,3 +269,53 @@ async def test_a_page_elsewhere_cannot_borrow_a_browser_that_holds_the_token(tmp
             ).status == 200
         async with client.ws_connect(f"/ws?token={server.token}", origin=own) as ws:
             assert (await ws.receive_json())["type"] == "hello"
+
+
+class _Subscriptions:
+    """A hub that keeps what watch() subscribes, for the test to call (no Zenoh)."""
+
+    def __init__(self) -> None:
+        self.handlers: dict[str, Any] = {}
+
+    def subscribe(self, key: str, handler: Any, **_kw: Any) -> None:
+        self.handlers[key] = handler
+
+    subscribe_samples = subscribe_alive = subscribe
+
+
+async def test_the_live_page_draws_the_carried_object_from_the_worlds_announcements() -> None:
+    """The world announces the object's record on world/events each time it moves: the view takes it
+    without reading the truth again (a door still has it read again), the page gets it with the size."""
+    import asyncio
+
+    import msgpack
+
+    from agent.protocol.keys import Keys
+    from deploy.observe.view import watch
+
+    keys = Keys("objview")
+    view = SwarmView(_truth())
+    _planned(view)
+    hub, wake, refresh = _Subscriptions(), asyncio.Event(), asyncio.Event()
+    watch(hub, keys, view, wake, refresh)  # type: ignore[arg-type]
+    feed = LiveSwarm(hub, keys, view, lambda ids: None)  # type: ignore[arg-type]
+    feed.tick()
+    announce = hub.handlers[keys.events]
+    moving = {"op": "object", "round": 30, "pose": [0.3, 1.1, 1.4], "status": "moving"}
+    announce(msgpack.packb({"v": 1, "version": 0, "op": moving}))
+    assert view.object == moving and wake.is_set() and not refresh.is_set()
+    announce(msgpack.packb({"v": 1, "version": 0, "op": moving | {"round": 29, "pose": [0.0, 0.0, 0.0]}}))
+    assert view.object == moving  # an older record does not win
+    (update,) = feed.tick()
+    obj = view.scenario.obj
+    shown = update["status"]["object"]
+    assert shown == {"round": 30, "pose": [0.3, 1.1, 1.4], "status": "moving"} | {
+        "length": obj.length,
+        "width": obj.width,
+    }
+    assert feed.tick() == []  # nothing new
+    announce(msgpack.packb({"v": 1, "version": 1, "op": {"op": "door"}}))
+    assert refresh.is_set()  # a change of the world: its truth is read again
+    announce(b"\xc1")  # undecodable: read the truth again rather than miss a change
+    js = (Path(__file__).parents[1] / "deploy" / "web" / "static" / "view.js").read_text()
+    assert "state.status && state.status.object" in js

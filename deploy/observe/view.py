@@ -14,6 +14,7 @@ import statistics
 from collections import Counter
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from agent.core.types import NodeReport, SafetyClass
@@ -69,6 +70,7 @@ class SwarmView:
         self.scenario: Scenario
         self.world: World
         self.truth: dict[str, Any]
+        self.object: dict[str, Any] | None = None  # the carried object's latest record (world/events)
         self.set_truth(truth)
 
     def set_truth(self, truth: dict[str, Any]) -> None:
@@ -82,6 +84,14 @@ class SwarmView:
                 apply_op(self.world, op)
         self._applied = len(truth["ops"])
         self.truth = truth
+        self.on_object(truth.get("object"))
+
+    def on_object(self, record: dict[str, Any] | None) -> None:
+        """The carried object's record, from a truth or an announcement: the latest round's is kept."""
+        if not isinstance(record, dict) or not isinstance(record.get("round"), int):
+            return
+        if self.object is None or record["round"] >= self.object["round"]:
+            self.object = record
 
     def world_now(self) -> World:
         """A world of its own in the state of the latest truth, for a caller that changes it."""
@@ -365,6 +375,15 @@ class SwarmView:
         )
 
 
+def unpack_op(payload: bytes) -> dict[str, Any] | None:
+    """The op of a world/events announcement; None for one that does not decode as one."""
+    try:
+        op = msgpack.unpackb(payload, raw=False).get("op")
+    except (ValueError, TypeError, AttributeError, msgpack.UnpackException):
+        return None
+    return op if isinstance(op, dict) else None
+
+
 def watch(
     hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event, refresh: asyncio.Event | None = None
 ) -> None:
@@ -374,8 +393,14 @@ def watch(
     if refresh is not None:
         world_changed = refresh
 
-        def on_world_change(_payload: bytes) -> None:
-            world_changed.set()
+        def on_world_change(payload: bytes) -> None:
+            # the object's pose is announced whole each round it moves: taken as it is, the truth not
+            # read again for it (at 100,000 robots a truth is megabytes)
+            op = unpack_op(payload)
+            if op is not None and op.get("op") == "object":
+                view.on_object(op)
+            else:
+                world_changed.set()
             wake.set()
 
         hub.subscribe(keys.events, on_world_change)

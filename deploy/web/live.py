@@ -82,7 +82,9 @@ class LiveSwarm:
             out.append(self.scene.world_message())
         rows, dead = self.tracker.changes(self.view)
         figures = status_of(self.view)
-        if rows or dead is not None or ops or figures != self.scene.figures:
+        moved = self.view.object is not self.scene.object
+        self.scene.object = self.view.object
+        if rows or dead is not None or ops or moved or figures != self.scene.figures:
             taken = self.scene.take(rows, dead, figures)
             out.append(self.scene.update_message(taken, dead))
         return out

@@ -47,6 +47,7 @@ class Scene:
         self.events: deque[dict[str, Any]] = deque(maxlen=MAX_EVENTS)
         self.history: dict[int, deque[tuple[int, Row]]] = {}  # (round, row), for the detail panel
         self._shortest: tuple[int, float | None] = (-1, None)  # (world version, length) [m]
+        self.object: dict[str, Any] | None = None  # the carried object's latest record (world/events)
         self._settled = False
 
     def take(self, rows: Iterable[Row], dead: frozenset[int] | None, figures: dict[str, Any]) -> list[Row]:
@@ -143,7 +144,16 @@ class Scene:
             "settled_all": self._settled,
             "doors": {d.name: self.world.door_closed(d.name) for d in scn.doors},
             "events": list(self.events),
+            "object": self._object(),
         }
+
+    def _object(self) -> dict[str, Any] | None:
+        """The carried object as the page draws it: pose [x, y, theta], status (and reason), size [m]."""
+        if self.object is None:
+            return None
+        obj = self.world.scenario.obj
+        keep = {k: self.object[k] for k in ("round", "pose", "status", "reason") if k in self.object}
+        return keep | {"length": obj.length, "width": obj.width}
 
     def robot(self, rid: int) -> dict[str, Any] | None:
         """The detail panel of one robot: what its latest row says, and its last rows."""

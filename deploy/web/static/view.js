@@ -188,6 +188,15 @@ function draw() {
     }
     ctx.strokeStyle = "#d22"; ctx.lineWidth = 1; ctx.stroke();
   }
+  // the carried object (swarmpath run --carry): its rectangle at its latest pose, a tick at its front
+  const obj = state.status && state.status.object;
+  if (obj) {
+    const [x, y, th] = obj.pose, c = Math.cos(th), s = Math.sin(th), a = obj.length / 2, b = obj.width / 2;
+    poly([[-a, -b], [a, -b], [a, b], [-a, b]].map(([u, v]) => [x + u * c - v * s, y + u * s + v * c]));
+    ctx.fillStyle = obj.status === "stopped" ? "rgba(200,40,40,0.45)" : "rgba(40,150,60,0.45)"; ctx.fill();
+    ctx.strokeStyle = "#145a28"; ctx.lineWidth = 2; ctx.stroke();
+    ctx.beginPath(); ctx.moveTo(px(x), py(y)); ctx.lineTo(px(x + a * c), py(y + a * s)); ctx.stroke();
+  }
   // start, goal, hover and selection rings
   const ring = (id, colour, k) => {
     const p = state.pos.get(id); if (!p) return;
@@ -274,6 +283,7 @@ function showStatus() {
     ["path", s.path.length ? `${s.path.length} robots` : s.settled_all ? "no path" : "none yet"],
     ["path cost", fmt(s.path_cost)],
     ["psi", fmt(s.psi)], ["gamma (path mean)", fmt(s.path_gamma)],
+    ...(s.object ? [["object", `${s.object.status}${s.object.reason ? ": " + s.object.reason : ""} (round ${s.object.round})`]] : []),
   ]);
   const ev = $("events");
   ev.innerHTML = "";

@@ -319,3 +319,23 @@ async def test_the_live_page_draws_the_carried_object_from_the_worlds_announceme
     announce(b"\xc1")  # undecodable: read the truth again rather than miss a change
     js = (Path(__file__).parents[1] / "deploy" / "web" / "static" / "view.js").read_text()
     assert "state.status && state.status.object" in js
+
+
+def test_a_replay_draws_the_carried_object_where_result_json_has_it_at_each_round(tmp_path: Path) -> None:
+    _, folder = _record(tmp_path)
+    poses = [[8, 0.0, 0.0, 0.1], [9, 0.1, 0.0, 0.2], [12, 0.4, 0.1, 0.3]]
+    changes = [
+        {"op": "object", "round": 8, "pose": [0.0, 0.0, 0.1], "status": "moving"},
+        {"op": "object", "round": 12, "pose": [0.4, 0.1, 0.3], "status": "stopped", "reason": "no route"},
+    ]
+    result = {"status": "converged", "robots": [], "carried": {"poses": poses, "changes": changes}}
+    (folder / "result.json").write_text(json.dumps(result))
+    replay = Replay(folder)
+    assert replay._object_at(7) is None  # before it set off
+    assert replay._object_at(10) == {"op": "object", "round": 9, "pose": [0.1, 0.0, 0.2], "status": "moving"}
+    assert replay._object_at(99) == changes[1]
+    replay.records[-1]["round"] = 10  # the scene at the last record: the object as it was then
+    shown = replay.scene_for({}).status()["object"]
+    assert shown is not None and shown["pose"] == [0.1, 0.0, 0.2] and shown["status"] == "moving"
+    (folder / "result.json").write_text(json.dumps({"status": "converged", "robots": []}))
+    assert Replay(folder)._object_at(99) is None  # a run that carried nothing

@@ -7,6 +7,7 @@ record alone, any other jump with the whole scene at record k, rebuilt from the 
 
 from __future__ import annotations
 
+import bisect
 import json
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ class Replay:
     def __init__(self, folder: Path) -> None:
         header, self.records = read_timeline(folder)
         self.truth = header["truth"]
+        self._carried: dict[str, Any] = {}  # result.json's `carried` block, if the run carried the object
         self._add_result(folder / RESULT_NAME)
         self.folder = folder
         self._last: Scene | None = None  # the scene a page last moved: what /api/status shows
@@ -37,6 +39,9 @@ class Replay:
             robots = result["robots"]
         except (OSError, ValueError, KeyError, TypeError):
             return
+        carried = result.get("carried") if isinstance(result, dict) else None
+        if isinstance(carried, dict) and isinstance(carried.get("poses"), list):
+            self._carried = carried
         if result.get("status") == FAILED or not self.records:
             return
         rows: dict[int, list[Any]] = {}
@@ -124,7 +129,21 @@ class Replay:
             rows = scene.take((tuple(r[:6]) + (tuple(r[6]),) for r in rec.get("rows", [])), dead,
                               rec.get("status", {}))  # fmt: skip
             scene.ops_done(ops)
+            scene.object = self._object_at(rec.get("round", -1))
         return rows, dead
+
+    def _object_at(self, rnd: int) -> dict[str, Any] | None:
+        """The carried object as the live view had it at round rnd (its record's form), from result.json's
+        poses and status changes; None before it set off or in a run that carried nothing."""
+        poses, changes = self._carried.get("poses", []), self._carried.get("changes", [])
+        k = bisect.bisect_right(poses, rnd, key=lambda p: p[0])
+        if not k:
+            return None
+        r, x, y, theta = poses[k - 1]
+        j = bisect.bisect_right(changes, rnd, key=lambda c: c["round"])
+        said = changes[j - 1] if j else {"status": "moving"}
+        out = {"op": "object", "round": r, "pose": [x, y, theta], "status": said["status"]}
+        return out | ({"reason": said["reason"]} if said.get("reason") else {})
 
     async def control(self, cmd: dict[str, Any]) -> str:
         raise ControlError("a replay has no swarm to change")

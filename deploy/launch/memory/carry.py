@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 from agent.core.makeway import where_to
@@ -36,8 +37,10 @@ def carry_memory(
     *,
     events: tuple[Event, ...] = (),
     max_rounds: int | None = None,
+    watch: Callable[[LockStep[Any], Carrying], None] | None = None,
 ) -> tuple[Outcome, Carrying]:
-    """The planning's Outcome and the transport (Carrying) of one in-memory run."""
+    """The planning's Outcome and the transport (Carrying) of one in-memory run; `watch` sees the swarm
+    and the transport after every round (an observer: deploy/experiments/flaps.py counts next hops)."""
     t0 = time.perf_counter()
     swarm: LockStep[Any] = model_part(model_of(mission), lambda p: p.lockstep)(
         world, mission, mission.rule, events=events
@@ -80,6 +83,8 @@ def carry_memory(
         elif not carrying.done:
             carrying.step(stats.round, settled=settled_now)
             make_way(world, carrying, stats.round)
+        if watch is not None:
+            watch(swarm, carrying)
         if carrying.done and not pending and fired is None and converged:
             break
     if fired is not None:

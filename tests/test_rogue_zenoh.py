@@ -127,3 +127,38 @@ def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
     from sim_world.reference.paper import compare
 
     assert compare(result, reference(healed)) == []
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_neighbours_scan(tmp_path):
+    """fig8_doors with the default scan: robot 31 (a U robot 0.064 m from a wall) turns rogue with its
+    own credentials and claims S at its cheapest neighbour's cost (docs/security.md "Class and theta_d
+    witnessed"). Its neighbours' scans refute the claim: nobody routes through it while it lies, the
+    refusals are counted in result.json's totals, and the run ends with the honest tree of the world
+    without it."""
+    from sim_world.scenario import load_scenario
+
+    data = load_scenario("fig8_doors").to_json()
+    data["sensing"] = {**data.get("sensing", {}), "scan": {}}
+    ref = reference(World(parse_scenario(json.loads(json.dumps(data)))))
+    assert ref.robots[31].cls.value == "U"
+    claim = strongest_lie(ref, 31)
+    data["events"] = [
+        {"action": "rogue", "id": 31, "claim_cost": claim, "claim_class": "S"},
+        {"action": "rogue_stop", "id": 31},
+    ]
+    path = tmp_path / "u-claims-s.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "uclaims", "--verify", "--timeout", "30"],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert result["totals"]["bad_reasons"].get("class_witness", 0) > 0, result["totals"]
+    lied = result["events"][0]
+    assert lied["converged"] and lied["path"] and 31 not in lied["path"], lied["path"]
+    assert all(hop != 31 for i, _, hop in lied["snapshot"] if i != 31)
+    assert_gone(logged_pids(out))

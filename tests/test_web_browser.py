@@ -98,7 +98,7 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
                 i for (i, a), (_, b) in zip(sorted(json.loads(hops)), sorted(json.loads(after))) if a != b
             }
             assert moved, "no robot changed its next hop after the door closed"
-            assert await page.eval("document.querySelector('#msg').textContent") == "door upper closed"
+            await page.wait_for("document.querySelector('#msg').textContent === 'door upper closed'", 30)
 
             # hover and click a robot: its details
             async def click_robot(rid: int) -> None:
@@ -117,7 +117,8 @@ async def test_page_on_a_running_swarm(tmp_path: Path) -> None:
             await click_robot(victim)
             await page.click_element("#kill")
             await page.wait_for(f"window.swarmview.dead.has({victim})", 30)
-            assert await page.eval("document.querySelector('#msg').textContent") == f"robot {victim} killed"
+            # the page hears the robot gone (its liveliness) and the control's answer on two paths: either first
+            await page.wait_for(f"document.querySelector('#msg').textContent === 'robot {victim} killed'", 30)
             await click_robot(result["start"])
             panel = "document.querySelector('#robot td:nth-child(2)')"
             await page.wait_for(f"{panel} && {panel}.textContent === '{result['start']}'", 10)

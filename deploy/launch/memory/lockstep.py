@@ -136,6 +136,26 @@ class Columns(Protocol):
 C = TypeVar("C", bound=Columns)
 
 
+def said_again(
+    blocked: Bools, said: C, held: C, ids: Ints, out_said: C, last: tuple[Ints, C] | None
+) -> tuple[Ints, Ints]:
+    """The robots whose round was refused whole (a rogue the model cannot voice) say what they said
+    before: `said` takes their rows of `held` (what the bus holds of them), and the round's own
+    columns `out_said` their rows of the last round (`last`: its ids and said columns). Returns the
+    rows found in the last round and their positions there, for the model's next-hop columns."""
+    rows = np.flatnonzero(blocked)
+    none = np.zeros(0, np.int64)
+    if not len(rows):
+        return none, none
+    said.put(rows, held.take(rows))
+    if last is None:
+        return none, none
+    at, found = lookup(last[0], ids[rows])
+    rows, at = rows[found], at[found]
+    out_said.put(rows, last[1].take(at))
+    return rows, at
+
+
 def relaid(cols: C, heard: Bools, at: Ints, found: Bools, blank: C) -> tuple[C, Bools]:
     """Rows at[k] of (cols, heard) where found[k], nothing heard elsewhere: a table moved to new rows
     (`blank`, as many rows as `at` with nothing in them, is filled and returned)."""

@@ -46,6 +46,7 @@ from deploy.launch.memory.lockstep import (
     planning_readings,
     relaid,
     resync,
+    said_again,
     same_state,
     state_of,
 )
@@ -310,14 +311,10 @@ class MemorySwarm(LockStep[NodeReport]):
             out.next_hop[k], out.hops[k] = topo.nbr[e], hops
             said.hops[k] = out.said.hops[k] = hops
             said.seq[k] = out.said.seq[k] = inbox.msgs.seq[e]
-        rows = np.flatnonzero(blocked)
-        if len(rows):
-            said.put(rows, self._said.take(rows))
-            if self._last is not None:
-                at, found = lookup(self._last_ids, topo.ids[rows])
-                rows, at = rows[found], at[found]
-                out.said.put(rows, self._last.said.take(at))
-                out.next_hop[rows], out.hops[rows] = self._last.next_hop[at], self._last.hops[at]
+        last = None if self._last is None else (self._last_ids, self._last.said)
+        rows, at = said_again(blocked, said, self._said, topo.ids, out.said, last)
+        if self._last is not None:
+            out.next_hop[rows], out.hops[rows] = self._last.next_hop[at], self._last.hops[at]
         return blocked
 
     def _check_claims(self, out: Round, said: Messages, inbox: Inbox, blocked: Bools) -> None:

@@ -53,6 +53,7 @@ from deploy.launch.memory.lockstep import (
     planning_readings,
     relaid,
     resync,
+    said_again,
     same_state,
     state_of,
 )
@@ -251,14 +252,10 @@ class SweptMemorySwarm(LockStep[SweptReport]):
             out.next_id[k], out.next_bin[k] = self.batch.nbr[e_all], h2
             said.hops[k] = out.said.hops[k] = hops
             said.seq[k] = out.said.seq[k] = inbox.msgs.seq[e_all]
-        rows = np.flatnonzero(blocked)
-        if len(rows):
-            said.put(rows, self._said.take(rows))
-            if self._last is not None:
-                at, found = lookup(self._last_ids, self._ids[rows])
-                rows, at = rows[found], at[found]
-                out.said.put(rows, self._last.said.take(at))
-                out.next_id[rows], out.next_bin[rows] = self._last.next_id[at], self._last.next_bin[at]
+        last = None if self._last is None else (self._last_ids, self._last.said)
+        rows, at = said_again(blocked, said, self._said, self._ids, out.said, last)
+        if self._last is not None:
+            out.next_id[rows], out.next_bin[rows] = self._last.next_id[at], self._last.next_bin[at]
         return blocked
 
     def _check_claims(self, out: SweptRound, said: SweptColumns, inbox: SweptInbox, blocked: Bools) -> None:

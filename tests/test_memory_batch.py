@@ -85,6 +85,20 @@ class SpecSwarm:
                 for nb in readings[i].neighbors:
                     if not self.loss.lost():
                         self.inbox_of.setdefault(nb.id, {})[i] = msg
+        if self.loss:  # a robot that a receiver it delivers to holds another message of is not settled
+            senses = {r: {nb.id for nb in readings[r].neighbors} for r in self.nodes}
+
+            def held_by(r: int, i: int) -> tuple[object, ...] | None:
+                m = self.inbox_of.get(r, {}).get(i)
+                return None if m is None else m[1:]  # what it says, whatever its round
+
+            changed += sum(
+                any(
+                    i in senses.get(nb.id, ()) and held_by(nb.id, i) != msg[1:]
+                    for nb in readings[i].neighbors
+                )
+                for i, msg in sent.items()
+            )
         return RoundStats(self.round, changed, sum(r.cost is not None for r in self.reports.values()))
 
     def fire(self, event: Event) -> None:

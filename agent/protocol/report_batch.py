@@ -203,9 +203,11 @@ class ReportBatcher:
         stats: Stats,
         now: float = 0.0,
         plan: Plan | None = None,
+        late: np.ndarray | None = None,
     ) -> bytes | None:
         """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due;
-        `plan`: the columns of the batcher's report form (and only with one)."""
+        `plan`: the columns of the batcher's report form (and only with one); `late`: rows that count
+        as changed this round whatever they say (agent/run/packed/late.py)."""
         form = self.form
         if (form is None) != (plan is None):
             raise ValueError("report batch: model columns without their form, or a form without them")
@@ -275,6 +277,7 @@ class ReportBatcher:
         )
         if cur.plan is not None:
             settled_moved |= True if prev.plan is None else _plan_differs(_take(prev.plan, at), cur.plan)
+        settled_moved |= False if late is None else np.asarray(late, dtype=np.bool_)
         cur.changed = np.where(settled_moved, round_no, prev.changed[at])
         differs = (
             settled_moved
@@ -319,18 +322,8 @@ class ReportBatcher:
         bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
         bits[cur.ids - self.lo] = True
         nb, _ = _gather(cur.offsets, cur.nbr_ids, rows)
-        values: tuple[np.ndarray, ...] = (
-            cur.ids,
-            cur.cls,
-            cur.gamma,
-            cur.theta_d,
-            cur.cost,
-            cur.next_hop,
-            cur.hops,
-            cur.changed,
-            cur.sense_version,
-            np.diff(cur.offsets),
-        )
+        values: tuple[np.ndarray, ...] = (cur.ids, cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop,
+                                          cur.hops, cur.changed, cur.sense_version, np.diff(cur.offsets))  # fmt: skip
         m: dict[str, Any] = {
             "v": REPORT_BATCH_VERSION if self.form is None else self.form.batch_version,
             "r": round_no,

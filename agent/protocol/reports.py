@@ -92,10 +92,11 @@ class ChangeRound:
         self.state: tuple[object, ...] = ()  # the settled state of the latest report
         self._round: int | None = None
 
-    def see(self, report: NodeReport | PlanReport) -> int:
-        """Take the robot's report of its next round; returns its changed round."""
+    def see(self, report: NodeReport | PlanReport, *, late: bool = False) -> int:
+        """Take the robot's report of its next round; returns its changed round. `late`: it counts as
+        changed whatever it says (a change of its that its neighbours hear only now)."""
         state = report.settled_state()
-        if self._round is None or report.round != self._round + 1 or state != self.state:
+        if late or self._round is None or report.round != self._round + 1 or state != self.state:
             self.changed = report.round
         self._round, self.state = report.round, state
         return self.changed

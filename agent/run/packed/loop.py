@@ -34,9 +34,10 @@ from agent.interfaces import BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
-from agent.run.loss import MessageLoss
+from agent.run.loss import MessageLoss, drawn_sends
 from agent.run.packed.delta import Chain, members
 from agent.run.packed.held import Held, Sample
+from agent.run.packed.late import LateChanges
 from agent.run.packed.reports import Reporter, ReportRows
 from agent.signing.batches import BatchSigner
 
@@ -84,6 +85,7 @@ class Packed(Generic[N, C, R]):
         self._chain: Chain[C] = Chain()  # the sources' delta batches made relative to what is held
         self._last: R | None = None  # the previous round's outcome, by position in nodes.ids
         self._last_sent: Bools = np.zeros(0, bool)
+        self._late: LateChanges[C] = LateChanges()  # robots whose change reaches neighbours late
         self._wake = Wake()
         self._stop: str | None = None
         self._loss: dict[int, MessageLoss] = {}  # fault injection per robot
@@ -352,20 +354,15 @@ class Packed(Generic[N, C, R]):
         nodes, held = self.nodes, self._held
         rnd, inbox = self.sync.advance(now, self._sources)
         self._hold(self._checked_inbox(inbox))
+        before = None
         if self._last is not None and len(self._last_sent) == len(nodes.ids):
-            held.put(nodes.ids, self._last_sent, self._heard_own(self._last))
+            before = self._heard_own(self._last)
+            held.put(nodes.ids, self._last_sent, before)
         heard, msgs, changed = held.table(self._top)
         out = self._core_step(heard, msgs, changed)
-        sent = np.ones(len(nodes.ids), bool)
-        for rid, loss in self._loss.items():
-            if loss and rid in self._own:
-                try:
-                    k = nodes.position(rid)
-                except KeyError:
-                    continue
-                if loss.lost():
-                    sent[k] = False
+        sent = drawn_sends(len(nodes.ids), nodes.position, self._loss, self._own)
         self.counters["lost"] += int(np.count_nonzero(~sent))
+        late = self._late.late(nodes.ids, sent, lambda: self._heard_own(out), lambda: before)
         self._last, self._last_sent = out, sent
         self._stepped(rnd, out)
         self._encode(rnd, out, sent)
@@ -375,7 +372,7 @@ class Packed(Generic[N, C, R]):
             now = self.clock()
         self._publish(now)
         self.counters["rounds"] += 1
-        self._reports.report(rnd, self._report_rows(out), lambda k: self._report_of(out, k, rnd), now)
+        self._reports.report(rnd, self._report_rows(out), lambda k: self._report_of(out, k, rnd), now, late)
 
     def _hold(self, inbox: dict[int, Sample[C]]) -> None:
         """Every source's rows of the round into what is held. A source no longer watched (its process

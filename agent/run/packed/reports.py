@@ -67,9 +67,15 @@ class Reporter:
         return self._versions
 
     def report(
-        self, rnd: int, cols: ReportRows, single: Callable[[int], NodeReport | PlanReport], now: float
+        self,
+        rnd: int,
+        cols: ReportRows,
+        single: Callable[[int], NodeReport | PlanReport],
+        now: float,
+        late: Bools | None = None,
     ) -> None:
-        """Round rnd's report batches of `cols`; `single(k)` is robot k's own report (a robot alone)."""
+        """Round rnd's report batches of `cols`; `single(k)` is robot k's own report (a robot alone);
+        `late`: rows that count as changed this round whatever they say (agent/run/packed/late.py)."""
         a = self.agents
         nodes = a.nodes
         ids, off = nodes.ids, nodes.off
@@ -83,6 +89,7 @@ class Reporter:
                 cols.next_hop[rows], cols.hops[rows], cols.seq[rows], cols.request[rows],
                 off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
                 None if cols.plan is None else tuple(c[rows] for c in cols.plan),
+                None if late is None else late[rows],
             )  # fmt: skip
             if payload is not None:
                 a.net.publish_report(run, payload)
@@ -98,7 +105,7 @@ class Reporter:
             version = int(versions[k])
             payload = encode_report(
                 report,
-                changed=change.see(report),
+                changed=change.see(report, late=late is not None and bool(late[k])),
                 sense_version=None if version < 0 else version,
                 stats=stats if not self._batchers and rid == a._singles[0] else _NO_STATS,
             )

@@ -44,7 +44,9 @@ PAIR_SPAN = np.int64(1) << 32  # (receiver, sender) ids as one int64 key: ids ar
 @dataclass
 class RoundStats:
     round: int
-    changed: int  # robots whose cost, next hop, seq or request changed this round
+    # robots whose cost, next hop, seq or request changed this round, plus (with loss) those that a
+    # receiver holds another message of (`owing`)
+    changed: int
     reachable: int  # robots with a cost
 
 
@@ -154,6 +156,26 @@ def said_again(
     rows, at = rows[found], at[found]
     out_said.put(rows, last[1].take(at))
     return rows, at
+
+
+def owing(
+    sender: Ints, ids: Ints, heard: Bools, msgs: Any, said: Any, refused: Bools, rogues: Mapping[int, object]
+) -> int:
+    """With loss, after a round's deliveries: the robots that some receiver they deliver to still holds
+    another message of than their own (or none of), a delivery lost. They count as changed, so that
+    the quiet rounds the judge waits for start only once every neighbour steps on their latest
+    message (else a change lost QUIET_ROUNDS times in a row passes unseen). Per edge a sender
+    delivers on: its position `sender`, and what the receiver holds (`heard`, `msgs`); a message
+    refused whole, and a rogue's, owe nothing: their receivers keep the older one on purpose."""
+    stale = ~heard | msgs.differs(said.take(sender))
+    owes = np.zeros(len(ids), bool)
+    owes[sender[stale]] = True
+    owes &= ~refused
+    for rid in rogues:
+        k = int(np.searchsorted(ids, rid))
+        if k < len(ids) and ids[k] == rid:
+            owes[k] = False
+    return int(np.count_nonzero(owes))
 
 
 def relaid(cols: C, heard: Bools, at: Ints, found: Bools, blank: C) -> tuple[C, Bools]:

@@ -43,6 +43,7 @@ from deploy.launch.memory.lockstep import (
     LockStep,
     RoundStats,
     lookup,
+    owing,
     planning_readings,
     relaid,
     resync,
@@ -257,6 +258,10 @@ class MemorySwarm(LockStep[NodeReport]):
         if lossy:
             assert self._held is not None
             self._deliver(self._held, said, blocked)
+            edges = self._held.edges
+            on = topo.reverse[topo.reverse >= 0]  # a receiver holds only what its sender delivers to it
+            changed += owing(topo.sender[on], topo.ids, edges.heard[on], edges.msgs.take(on), said, blocked,
+                             self._rogues)  # fmt: skip
         self._reachable = int(np.count_nonzero(~np.isnan(said.cost)))
         return RoundStats(self.round, changed, self._reachable)
 

@@ -50,6 +50,7 @@ from deploy.launch.memory.lockstep import (
     Outcome,
     RoundStats,
     lookup,
+    owing,
     planning_readings,
     relaid,
     resync,
@@ -199,6 +200,8 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         if lossy:
             assert self._held is not None
             self._deliver(self._held, said, blocked)
+            held = self._held
+            changed += owing(self._sender, self._ids, held.heard, held.msgs, said, blocked, self._rogues)
         self._reachable = int(np.count_nonzero(out.routed()))
         return RoundStats(self.round, changed, self._reachable)
 

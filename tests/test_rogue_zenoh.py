@@ -162,3 +162,47 @@ def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_nei
     assert lied["converged"] and lied["path"] and 31 not in lied["path"], lied["path"]
     assert all(hop != 31 for i, _, hop in lied["snapshot"] if i != 31)
     assert_gone(logged_pids(out))
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_over_authenticated_zenoh_a_theta_d_lie_gains_at_most_one_edge_and_the_rotation_it_hides(tmp_path):
+    """fig11b: SM robot 21 turns rogue with its own credentials and claims its cheapest neighbour's
+    cost with a theta_d a quarter turn from its true one (issue 26's lie: a drop of 1.696 where the
+    costliest edge out of it is 1.280). docs/security.md "Class and theta_d witnessed": no honest
+    robot settles below its reference by more than the costliest edge out of the liar plus tau pi/2
+    (the most a theta_d lie lowers an edge into it), and the receivers whose free disk holds the
+    lie refuse it, counted in result.json's totals."""
+    from deploy.experiments.insider import perpendicular_theta
+    from sim_world.scenario import load_scenario
+
+    scn = load_scenario("fig11b_rotation_collision")
+    ref = reference(World(scn))
+    n = 21
+    assert ref.robots[n].cls.value == "SM"
+    data = scn.to_json()
+    data["events"] = [
+        {"action": "rogue", "id": n, "claim_cost": strongest_lie(ref, n), "claim_class": "SM",
+         "claim_theta": perpendicular_theta(scn, n)},
+        {"action": "rogue_stop", "id": n},
+    ]  # fmt: skip
+    path = tmp_path / "theta-lie.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "thetalie", "--verify", "--timeout", "30"],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "result.json").read_text())
+    assert result["totals"]["bad_reasons"].get("theta_witness", 0) > 0, result["totals"]
+    lied = result["events"][0]
+    assert lied["converged"], lied
+    bound = costliest_edge_out(ref, n) + scn.cost.torque * math.pi / 2
+    drops = [
+        ref.robots[i].cost - cost
+        for i, cost, _ in lied["snapshot"]
+        if i != n and cost is not None and ref.robots[i].cost is not None
+    ]
+    assert drops and max(drops) <= bound + 1e-9, (max(drops), bound)
+    assert_gone(logged_pids(out))

@@ -8,9 +8,6 @@ so a seeded run loses the same messages every time.
 from __future__ import annotations
 
 import random
-from collections.abc import Callable, Collection, Mapping
-
-import numpy as np
 
 
 class MessageLoss:
@@ -34,20 +31,3 @@ class MessageLoss:
 
     def reseed(self, seed: int) -> None:
         self._rng = random.Random(seed)
-
-
-def drawn_sends(
-    n: int, position: Callable[[int], int], losses: Mapping[int, MessageLoss], hosted: Collection[int]
-) -> np.ndarray:
-    """Per robot of a packed process, by position (n of them): is its message of this round sent? One
-    draw for each hosted robot with a loss model; `position` raises KeyError for a robot not stepped."""
-    sent = np.ones(n, bool)
-    for rid, loss in losses.items():
-        if loss and rid in hosted:
-            try:
-                k = position(rid)
-            except KeyError:
-                continue
-            if loss.lost():
-                sent[k] = False
-    return sent

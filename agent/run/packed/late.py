@@ -1,5 +1,6 @@
-"""Changes that reach the neighbours late: a robot whose own message was lost counts as changed in
-every round until it is delivered, and in that round.
+"""A packed process's own losses: which of its robots' messages a round sends (`drawn_sends`), and the
+changes that reach the neighbours late: a robot whose own message was lost counts as changed in every
+round until it is delivered, and in that round.
 
 A packed process's lost message (fault injection, `sent` 0) leaves its receivers holding the one
 before, and they step on it. The judge (sim_world/convergence.py) waits QUIET_ROUNDS rounds past a
@@ -13,12 +14,13 @@ rounds count from there, when its neighbours step on it, as without loss.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Mapping
 from typing import Generic, TypeVar
 
 import numpy as np
 
 from agent.core.columns import Bools, Columns, Ints
+from agent.run.loss import MessageLoss
 
 C = TypeVar("C", bound=Columns)
 
@@ -75,3 +77,20 @@ class LateChanges(Generic[C]):
         owed = np.zeros(len(ids), bool)
         owed[keep] = self._owed[at[keep]]
         self._ids, self._delivered, self._owed = ids.copy(), delivered, owed
+
+
+def drawn_sends(
+    n: int, position: Callable[[int], int], losses: Mapping[int, MessageLoss], hosted: Collection[int]
+) -> Bools:
+    """Per robot of a packed process, by position (n of them): is its message of this round sent? One
+    draw for each hosted robot with a loss model; `position` raises KeyError for a robot not stepped."""
+    sent = np.ones(n, bool)
+    for rid, loss in losses.items():
+        if loss and rid in hosted:
+            try:
+                k = position(rid)
+            except KeyError:
+                continue
+            if loss.lost():
+                sent[k] = False
+    return sent

@@ -34,10 +34,10 @@ from agent.interfaces import BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
-from agent.run.loss import MessageLoss, drawn_sends
+from agent.run.loss import MessageLoss
 from agent.run.packed.delta import Chain, members
 from agent.run.packed.held import Held, Sample
-from agent.run.packed.late import LateChanges
+from agent.run.packed.late import LateChanges, drawn_sends
 from agent.run.packed.reports import Reporter, ReportRows
 from agent.signing.batches import BatchSigner
 

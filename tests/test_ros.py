@@ -96,7 +96,7 @@ def test_the_rosbag2_metadata_inside_names_each_topics_type_hash(recorded):
     info = YAML(typ="safe").load(meta.metadata["serialized_metadata"])
     topics = [t["topic_metadata"] for t in info["topics_with_message_count"]]
     assert info["relative_file_paths"] == [mcap.name]
-    assert {t["name"] for t in topics} >= set(rm.TYPES)
+    assert {t["name"] for t in topics} >= set(rm.TYPES) - {rm.OBJECT}  # the object: a carried run's
     for t in topics:
         assert t["serialization_format"] == "cdr"
         assert t["type_description_hash"] == ts.hash_rihs01(t["type"])
@@ -368,3 +368,69 @@ def test_a_zenoh_run_with_mcap_is_recorded_from_its_folder(tmp_path):
     check_footprints_and_doors(frames, result, "swept")  # the door changes at the events' rounds
     scans = {t for m in frames.values() for t in m if t.endswith("/scan")}
     assert scans == {f"/robot_{r['id']}/scan" for r in result["robots"]}
+
+
+def _object_markers(frames: dict[int, dict[str, Any]], start_ns: int) -> list[tuple[int, Any]]:
+    """(round, the carried object's CUBE) of every frame that has one."""
+    out = []
+    for t, msgs in frames.items():
+        if rm.OBJECT in msgs:
+            [cube] = msgs[rm.OBJECT].markers
+            out.append((round((t - start_ns) / (ROUND_S * 1e9)), cube))
+    return out
+
+
+@pytest.fixture(scope="module")
+def carried_run(tmp_path_factory):
+    """fig8_doors without its events, carried in memory at 0.05 m a round, recorded with --mcap."""
+    tmp = tmp_path_factory.mktemp("carried")
+    doc = load_scenario("fig8_doors").to_json() | {"events": [], "transport": {"speed": 0.05}}
+    path = tmp / "fig8.json"
+    path.write_text(json.dumps(doc))
+    out, mcap = tmp / "out", tmp / "carried.mcap"
+    argv = ["run", str(path), "--transport", "memory", "--carry", "--out", str(out)]
+    assert cli_main([*argv, "--mcap", str(mcap), "--round-time", str(ROUND_S)]) == 0
+    return json.loads((out / "result.json").read_text()), mcap, out, doc
+
+
+def test_a_carried_run_records_the_object_where_the_result_has_it_every_round(carried_run):
+    result, mcap, _out, _doc = carried_run
+    frames = by_time(read_rosbags(mcap))
+    start_ns = min(frames) - int(summary_of(frames[min(frames)][rm.ROBOTS])["round"]) * int(ROUND_S * 1e9)
+    cubes = _object_markers(frames, start_ns)
+    carried = result["carried"]
+    poses = {p[0]: p[1:] for p in carried["poses"]}
+    assert [r for r, _ in cubes][: len(poses)] == sorted(poses)  # one frame a round from the start
+    obj = load_scenario("fig8_doors").obj
+    for r, cube in cubes:
+        x, y, theta = poses[min(r, max(poses))]
+        assert (cube.pose.position.x, cube.pose.position.y) == pytest.approx((x, y), abs=1e-3)
+        assert yaw(cube.pose.orientation) == pytest.approx(theta, abs=1e-3)
+        assert (cube.scale.x, cube.scale.y) == pytest.approx((obj.length, obj.width))
+    assert cubes[-1][1].text.startswith("arrived") and cubes[0][1].text == "moving"
+    last = frames[max(frames)]
+    [object_tf] = [tf for tf in last[rm.TF].transforms if tf.child_frame_id == rm.OBJECT_FRAME]
+    assert object_tf.transform.translation.x == pytest.approx(carried["poses"][-1][1], abs=1e-3)
+
+
+def test_export_of_a_carried_runs_folder_moves_the_object_every_round(carried_run, tmp_path):
+    """A Zenoh run's recording comes from its folder (deploy/ros/frames.py folder_frames): the
+    timeline's few records a second, and a frame more for every round the object moved."""
+    result, _mcap, out, doc = carried_run
+    truth = {"v": 1, "scenario": doc, "ops": [], "epoch": 0, "started": False}
+    items = [
+        {"format": "swarmpath-timeline", "v": 1, "truth": truth},
+        {"t": 0.0, "round": 3, "rows": [], "status": {}},
+    ]
+    (out / "timeline.msgpack").write_bytes(b"".join(msgpack.packb(i) for i in items))
+    mcap = tmp_path / "export.mcap"
+    assert cli_main(["export", str(out), "--mcap", str(mcap)]) == 0
+    frames = by_time(read_mcap_ros2(mcap))
+    rounds = [int(summary_of(m[rm.ROBOTS])["round"]) for m in frames.values()]
+    carried = result["carried"]
+    assert set(rounds) >= {p[0] for p in carried["poses"]} and rounds == sorted(rounds)
+    start_ns = min(frames) - rounds[0] * int(ROUND_S * 1e9)
+    cubes = dict(_object_markers(frames, start_ns))
+    assert min(cubes) == carried["start_round"]
+    for r, x, y, _theta in carried["poses"]:
+        assert (cubes[r].pose.position.x, cubes[r].pose.position.y) == pytest.approx((x, y), abs=1e-3)

@@ -155,10 +155,13 @@ def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> No
 
 @pytest.mark.parametrize("transport", ["memory", "zenoh"])
 def test_run_carry_refuses_what_it_cannot_do_in_one_line(transport, tmp_path, capsys) -> None:
-    argv = ["run", "fig8_doors", "--out", str(tmp_path / "out"), "--carry", "--mcap", "x.mcap"]
-    code = cli_main([*argv, "--transport", transport])
+    doc = load_scenario("fig8_doors").to_json() | {"object": {"length": 9.0, "width": 0.2}}
+    path = tmp_path / "huge.json"
+    path.write_text(json.dumps(doc))
+    argv = ["run", str(path), "--out", str(tmp_path / "out"), "--carry", "--transport", transport]
+    code = cli_main(argv)
     err = capsys.readouterr().err
-    assert code == 2 and err == "swarmpath: --carry records no --mcap yet: leave one of them out\n"
+    assert code == 2 and err.startswith("swarmpath: ") and err.count("\n") == 1, err
     assert not (tmp_path / "out").exists()
 
 

@@ -20,8 +20,6 @@ from sim_world.world import World
 
 def refusal(args: argparse.Namespace, scenario: Scenario) -> str | None:
     """Why this `run --carry` cannot go ahead (one line), or None."""
-    if getattr(args, "mcap", None) is not None:
-        return "--carry records no --mcap yet: leave one of them out"
     try:
         check_fits(scenario.obj, scenario.bounds, "object")
     except ScenarioError as exc:
@@ -42,10 +40,28 @@ def carried_line(block: dict[str, Any]) -> str:
 
 
 def run_carry(args: argparse.Namespace, scenario: Scenario, world: World, phases: Phases) -> int:
-    """Plan and carry in memory; 0 if the object arrived (and --verify agrees), else 1."""
-    outcome, carrying = carry_memory(
-        world, scenario.mission, spec_of(scenario), events=scenario.events, max_rounds=args.max_rounds
-    )
+    """Plan and carry in memory; 0 if the object arrived (and --verify agrees), else 1. With --mcap, a
+    recording of every round (deploy/ros/mcap.py)."""
+    recorder = None
+    if getattr(args, "mcap", None) is not None:
+        from deploy.ros.mcap import LiveRecorder
+
+        recorder = LiveRecorder(args.mcap, world, args.round_time)
+    try:
+        outcome, carrying = carry_memory(
+            world,
+            scenario.mission,
+            spec_of(scenario),
+            events=scenario.events,
+            max_rounds=args.max_rounds,
+            watch=None if recorder is None else recorder.watch_carried,
+        )
+    except BaseException:
+        if recorder is not None:
+            recorder.recording.abort()
+        raise
+    if recorder is not None:
+        recorder.finish(world, outcome.reports, outcome.rounds, carrying)
     phases.add("ready", outcome.ready_s)
     phases.add("converged", outcome.wall_s - outcome.ready_s)
     result = outcome.result(world)

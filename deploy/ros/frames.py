@@ -55,6 +55,9 @@ class Frame:
     collides: Bools  # per pose: its footprint touches an obstacle, a closed door or the arena's edge
     doors: Mapping[str, bool]  # closed?
     scans: Mapping[int, tuple[float, ...]] | None = field(default=None)  # None: as in the frame before
+    # the carried object where it is now, as the world service keeps it (sim_world/transport/record.py:
+    # "pose" [x, y, theta], "status", "reason"?); None: nothing carried
+    carried: Mapping[str, Any] | None = None
 
 
 def _no_poses() -> tuple[Floats, Bools]:
@@ -92,9 +95,15 @@ class Framer:
         self._scans_version: Any = None
 
     def frame(
-        self, world: World, reports: Mapping[int, Any], round_: int, live: set[int] | None = None
+        self,
+        world: World,
+        reports: Mapping[int, Any],
+        round_: int,
+        live: set[int] | None = None,
+        carried: Mapping[str, Any] | None = None,
     ) -> Frame:
-        """The frame of round_; `live`: the robots whose agents are live (None: all)."""
+        """The frame of round_; `live`: the robots whose agents are live (None: all); `carried`: the
+        object's record now, if one is carried."""
         scn = world.scenario
         poses = world.poses()
         robots, rows = [], []
@@ -124,8 +133,8 @@ class Framer:
         if key != self._carry_key:
             self._carry_key = key
             block = self.truth.carry(world, path, states, None)
-            carried = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
-            self._carry = carried, collisions(world, carried)
+            planned = np.asarray(block["poses"], dtype=float).reshape(-1, 3)
+            self._carry = planned, collisions(world, planned)
         scans = None
         if version != self._scans_version:
             self._scans_version = version
@@ -140,6 +149,7 @@ class Framer:
             collides=self._carry[1],
             doors={d.name: world.door_closed(d.name) for d in scn.doors},
             scans=scans,
+            carried=carried,
         )
 
 
@@ -230,7 +240,26 @@ def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
     if world.version != scans_version:
         last = _with(last, scans=world.sensed_scans())
     _append(frames, last)
-    return first, frames
+    carried_block = result.get("carried")
+    return first, (with_object(frames, carried_block) if isinstance(carried_block, dict) else frames)
+
+
+def with_object(frames: list[Frame], carried: Mapping[str, Any]) -> list[Frame]:
+    """The frames with the carried object where result.json's `carried` block has it at each one's
+    round, and a frame more (the one before, the object moved on) for every round the object moved
+    in between: it moves every round, the timeline's records come a few a second."""
+    from sim_world.transport.record import record_at
+
+    rounds = sorted({int(p[0]) for p in carried.get("poses", [])} | {f.round for f in frames})
+    out: list[Frame] = []
+    k = 0
+    for r in rounds:
+        while k < len(frames) and frames[k].round <= r:
+            out.append(_with(frames[k], carried=record_at(carried, frames[k].round)))
+            k += 1
+        if out and out[-1].round < r:
+            out.append(_with(out[-1], round=r, scans=None, carried=record_at(carried, r)))
+    return out
 
 
 def _json(path: Path, missing: str | None) -> Any:

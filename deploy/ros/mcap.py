@@ -114,13 +114,33 @@ class LiveRecorder:
             self._version = world.version
             self.recording.add(self.framer.frame(world, swarm.reports, stats.round))
 
-    def finish(self, world: World, reports: Any, round_: int) -> None:
+    def watch_carried(self, swarm: Any, carrying: Any) -> None:
+        """carry_memory's `watch`: a frame every round (the object moves every round, and robots make
+        way), with the object where the transport (sim_world/transport/carried.py Carrying) has it."""
+        self.recording.add(
+            self.framer.frame(swarm.world, swarm.reports, swarm.round, carried=carried_now(carrying))
+        )
+
+    def finish(self, world: World, reports: Any, round_: int, carrying: Any = None) -> None:
         """The run's last frame (the reports result.json is written from) and the file."""
-        self.recording.add(self.framer.frame(world, reports, max(round_, self._last_round())))
+        last = max(round_, self._last_round())
+        carried = None if carrying is None else carried_now(carrying)
+        self.recording.add(self.framer.frame(world, reports, last, carried=carried))
         self.recording.close()
 
     def _last_round(self) -> int:
         return (self.recording.last_ns - self.recording.start_ns) // self.recording.round_ns
+
+
+def carried_now(carrying: Any) -> dict[str, Any] | None:
+    """A transport's object as the world service's record has it (sim_world/transport/record.py), after
+    its last round; None before it set off."""
+    state = carrying.state
+    if state is None or not carrying.poses:
+        return None
+    r, x, y, theta = carrying.poses[-1]
+    out = {"op": "object", "round": r, "pose": [x, y, theta], "status": state.status.value}
+    return out | ({"reason": state.reason} if state.reason else {})
 
 
 def export(folder: Path, path: Path, round_s: float = ROUND_S) -> Recording:

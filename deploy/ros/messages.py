@@ -15,6 +15,9 @@ newest distribution (tests/test_ros.py checks it), so one recording plays on all
                                                              and "swarmpath": the path and its cost
     /robot_<id>/scan      sensor_msgs/msg/LaserScan          the scan as the robot sensed it (only a
                                                              scenario with scans; when the world changed)
+    /swarmpath/object     visualization_msgs/msg/MarkerArray the carried object (`run --carry`): a CUBE
+                                                             of its size where it is, coloured by its
+                                                             status; and world -> object on /tf
 """
 
 from __future__ import annotations
@@ -43,7 +46,10 @@ TF, TREE, PATH, FOOTPRINTS, ROBOTS = (
     "/swarmpath/footprints",
     "/swarmpath/robots",
 )
+OBJECT = "/swarmpath/object"
+OBJECT_FRAME = "object"
 TYPES = {
+    OBJECT: "visualization_msgs/msg/MarkerArray",
     TF: "tf2_msgs/msg/TFMessage",
     TREE: "visualization_msgs/msg/MarkerArray",
     PATH: "nav_msgs/msg/Path",
@@ -62,6 +68,14 @@ FREE_RGBA = (1.0, 0.6, 0.0, 0.8)
 HIT_RGBA = (0.9, 0.0, 0.0, 1.0)
 WALL_RGBA = (0.3, 0.3, 0.3, 1.0)
 DOOR_RGBA = (0.55, 0.35, 0.15, 1.0)
+# the carried object by its status (sim_world/transport/stepper.py Status)
+OBJECT_RGBA = {
+    "moving": (0.12, 0.47, 0.71, 0.8),
+    "waiting": (1.0, 0.6, 0.0, 0.8),
+    "arrived": (0.17, 0.63, 0.17, 0.8),
+    "stopped": (0.84, 0.15, 0.16, 0.8),
+}
+OBJECT_H = 0.02  # [m] the cube's height: a box seen from above
 LINE_W = 0.004  # [m] line width
 ROBOT_D = 0.025  # [m] a robot's sphere
 
@@ -113,6 +127,8 @@ class Builder:
             Message(FOOTPRINTS, TYPES[FOOTPRINTS], self._footprints(frame, h)),
             Message(ROBOTS, TYPES[ROBOTS], self._diagnostics(frame, h)),
         ]
+        if frame.carried is not None:
+            out.append(Message(OBJECT, TYPES[OBJECT], self._object(frame.carried, h)))
         if frame.scans and self.scenario.scan is not None:
             out += [
                 Message(scan_topic(i), SCAN_TYPE, self._scan(i, s, stamp_ns)) for i, s in frame.scans.items()
@@ -145,7 +161,7 @@ class Builder:
             type=kind,
             action=kw.pop("action", 0),
             pose=kw.pop("pose", self._pose(position=self._p(0, 0), orientation=self._quat(0.0))),
-            scale=t["geometry_msgs/msg/Vector3"](x=width, y=width, z=width),
+            scale=kw.pop("scale", t["geometry_msgs/msg/Vector3"](x=width, y=width, z=width)),
             color=self._c(rgba),
             lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
             frame_locked=False,
@@ -173,7 +189,29 @@ class Builder:
             )
             for r in frame.robots
         ]
+        if frame.carried is not None:
+            x, y, theta = frame.carried["pose"]
+            transforms.append(
+                t["geometry_msgs/msg/TransformStamped"](
+                    header=h,
+                    child_frame_id=OBJECT_FRAME,
+                    transform=t["geometry_msgs/msg/Transform"](
+                        translation=t["geometry_msgs/msg/Vector3"](x=float(x), y=float(y), z=0.0),
+                        rotation=self._quat(float(theta)),
+                    ),
+                )
+            )
         return t["tf2_msgs/msg/TFMessage"](transforms=transforms)
+
+    def _object(self, carried: Any, h: Any) -> Any:
+        t, obj = self.t, self.scenario.obj
+        x, y, theta = carried["pose"]
+        pose = self._pose(position=self._p(x, y, OBJECT_H / 2), orientation=self._quat(float(theta)))
+        size = t["geometry_msgs/msg/Vector3"](x=obj.length, y=obj.width, z=OBJECT_H)
+        rgba = OBJECT_RGBA.get(carried["status"], UNKNOWN_RGBA)
+        text = carried["status"] + (f": {carried['reason']}" if carried.get("reason") else "")
+        cube = self._m(h, "object", 0, self._marker.CUBE, [], rgba, 1.0, pose=pose, scale=size, text=text)
+        return t["visualization_msgs/msg/MarkerArray"](markers=[cube])
 
     def _tree(self, frame: Frame, h: Any) -> Any:
         M = self._marker

@@ -7,7 +7,6 @@ record alone, any other jump with the whole scene at record k, rebuilt from the 
 
 from __future__ import annotations
 
-import bisect
 import json
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ from deploy.web.server import ControlError
 from sim_world.events import apply_op
 from sim_world.result import FAILED, RESULT_NAME
 from sim_world.service import world_from_truth
+from sim_world.transport.record import record_at
 
 
 class Replay:
@@ -133,17 +133,8 @@ class Replay:
         return rows, dead
 
     def _object_at(self, rnd: int) -> dict[str, Any] | None:
-        """The carried object as the live view had it at round rnd (its record's form), from result.json's
-        poses and status changes; None before it set off or in a run that carried nothing."""
-        poses, changes = self._carried.get("poses", []), self._carried.get("changes", [])
-        k = bisect.bisect_right(poses, rnd, key=lambda p: p[0])
-        if not k:
-            return None
-        r, x, y, theta = poses[k - 1]
-        j = bisect.bisect_right(changes, rnd, key=lambda c: c["round"])
-        said = changes[j - 1] if j else {"status": "moving"}
-        out = {"op": "object", "round": r, "pose": [x, y, theta], "status": said["status"]}
-        return out | ({"reason": said["reason"]} if said.get("reason") else {})
+        """The carried object as the live view had it at round rnd (its record's form)."""
+        return record_at(self._carried, rnd)
 
     async def control(self, cmd: dict[str, Any]) -> str:
         raise ControlError("a replay has no swarm to change")

@@ -3,7 +3,9 @@ docs/protocol.md): {"op": "object", "round", "pose": [x, y, theta], "status", "r
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from sim_world.events import OpError
@@ -31,3 +33,17 @@ def object_record(args: dict[str, Any]) -> dict[str, Any]:
         raise OpError(f"object: field 'reason' must be a string of at most {MAX_REASON} characters")
     out = {"op": "object", "round": rnd, "pose": [float(v) for v in pose], "status": status}
     return out | ({"reason": reason} if reason else {})
+
+
+def record_at(carried: Mapping[str, Any], rnd: int) -> dict[str, Any] | None:
+    """The object's record at round rnd, from result.json's `carried` block (its poses after each round
+    and its changes of status); None before it set off, or where nothing was carried."""
+    poses, changes = carried.get("poses", []), carried.get("changes", [])
+    k = bisect.bisect_right(poses, rnd, key=lambda p: p[0])
+    if not k:
+        return None
+    r, x, y, theta = poses[k - 1]
+    j = bisect.bisect_right(changes, rnd, key=lambda c: c["round"])
+    said = changes[j - 1] if j else {"status": "moving"}
+    out = {"op": "object", "round": r, "pose": [x, y, theta], "status": said["status"]}
+    return out | ({"reason": said["reason"]} if said.get("reason") else {})

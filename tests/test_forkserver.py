@@ -24,6 +24,21 @@ def agent_argv(*args: str) -> list[str]:
     return python_argv("agent.run.process", *args)
 
 
+def test_what_the_server_imports_starts_no_thread():
+    """numpy, scipy or shapely imported by anything an agent process imports starts thread pools, and
+    the server then refuses every fork (once, a numpy import in agent/run/loss.py failed 15 tests)."""
+    import subprocess
+
+    probe = (
+        "import sys, agent.run.forkserver as f; f.preload(); "
+        "print(sorted(m for m in ('numpy', 'scipy', 'shapely') if m in sys.modules), f.threads())"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert out.stdout.split() == ["[]", "1"], out.stdout + out.stderr
+
+
 def test_only_the_agent_process_is_forked():
     assert forkable(agent_argv("--ids", "1"))
     assert not forkable(python_argv("deploy.cli", "world", "x"))

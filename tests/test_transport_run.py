@@ -26,13 +26,12 @@ BOTH_CLOSE = [*UPPER_CLOSES, {"action": "close_door", "door": "lower", "round": 
 
 
 @cache
-def fig8(model: str, events: str) -> tuple[World, Carrying, list[dict[str, Any]]]:
-    """fig8_doors carried at 0.02 m per round with these events (JSON), in memory."""
+def fig8(model: str, events: str, make_way: bool = False) -> tuple[World, Carrying, list[dict[str, Any]]]:
+    """fig8_doors carried at 0.02 m per round with these events (JSON), in memory; the robots stay
+    where they are unless `make_way` (tests/test_makeway.py has the door closing while they make way)."""
     doc = load_scenario("fig8_doors").with_model(model).to_json()
     doc["events"] = json.loads(events)
-    # the robots stay where they are (tests/test_makeway.py has the door closing while they make way:
-    # they keep the swarm from settling, so an event that waits for it fires late)
-    doc["transport"] = {"speed": 0.02, "make_way": False}
+    doc["transport"] = {"speed": 0.02, "make_way": make_way}
     scn = parse_scenario(doc)
     world = World(scn)
     outcome, carrying = carry_memory(world, scn.mission, spec_of(scn), events=scn.events)
@@ -67,6 +66,18 @@ def test_with_both_doors_closed_it_stops_and_says_why() -> None:
     assert "has no route to the goal" in block["reason"]
     assert block["arrival_round"] is None
     assert events[-1]["path"] == []
+
+
+def test_while_robots_make_way_an_event_given_a_round_fires_at_it_and_both_doors_stop_it() -> None:
+    """Robots making way keep the swarm from settling while the object moves: the lower door, given
+    round 26, closes then (it once waited for the swarm to settle after the upper one, and fired after
+    the object had arrived), the upper one's record says it had not settled, and the object stops."""
+    _, carrying, events = fig8("swept", json.dumps(BOTH_CLOSE), make_way=True)
+    block = carrying.block()
+    assert [e["fired_round"] for e in events] == [25, 26]
+    assert not events[0]["converged"] and events[1]["converged"]
+    assert block["status"] == "stopped" and "has no route to the goal" in block["reason"]
+    assert block["robots_moved"] > 0 and block["overlaps"] == 0
 
 
 def test_the_paper_models_box_stops_where_the_lower_door_is_too_tight() -> None:

@@ -163,7 +163,22 @@ async def monitor(
                     if now - last_emit > 0.25:
                         last_emit = now
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
-                    if t0 is not None and view.converged(runner.floor) and runner.settled_ok(view, now):
+                    if (
+                        t0 is not None
+                        and runner.current is not None
+                        and _carrying(carrier)
+                        and runner.pending
+                        and runner.pending[0].round is not None
+                        and runner.due(view)
+                    ):  # robots making way may keep the swarm from settling till the object arrives:
+                        # an event given a round fires at it, the one before recorded as it stands
+                        runner.close_current(view, view.converged(runner.floor), out)
+                        emit("event", runner.records[-1])
+                    if t0 is not None and (
+                        (view.converged(runner.floor) and runner.settled_ok(view, now))
+                        or (runner.current is None and runner.due(view) and _carrying(carrier)
+                            and runner.pending[0].round is not None)
+                    ):  # fmt: skip
                         if runner.current is not None:
                             runner.close_current(view, True, out)
                             emit("event", runner.records[-1])
@@ -224,6 +239,11 @@ async def monitor(
                 return 1
         finally:
             hub.close()
+
+
+def _carrying(carrier: Carrier | None) -> bool:
+    """Is the object on its way (set off, not yet arrived or stopped)?"""
+    return carrier is not None and carrier.carrying.state is not None and not carrier.done
 
 
 def _carrier(view: SwarmView) -> Carrier:

@@ -5,7 +5,9 @@ object beside the World).
 The object sets off at the transport's start_round, or once the swarm has settled. Each round the
 events due fire (an event with a round at that round, one without once the swarm has settled after the
 one before, as without a transport; an object that sets off once settled does so first, as over
-Zenoh), every robot steps, and the object moves. The swarm counts as settled QUIET_ROUNDS rounds
+Zenoh; while the object is carried, an event with a round fires at it even if the one before has not
+settled, since robots making way may keep the swarm from settling until the object arrives), every
+robot steps, and the object moves. The swarm counts as settled QUIET_ROUNDS rounds
 after its last change; a guide's silence or a blocked way becomes a stop only then. The run ends once
 the object has arrived or stopped and every event has fired and settled, or at max_rounds.
 """
@@ -60,15 +62,24 @@ def carry_memory(
         if fired is not None and settled_now:
             records.append(_record(swarm, *fired, last_change))
             fired = None
-        if pending and fired is None:
-            due = pending[0].round
-            if (due is not None and nxt >= due) or (
-                due is None and settled_now and (carrying.state is not None or spec.start_round is not None)
-            ):
-                event = pending.pop(0)
-                swarm.fire(event)
-                fired = (event, nxt)
-                settled_now = False
+        due = pending[0].round if pending else None
+        if (
+            fired is not None
+            and due is not None
+            and nxt >= due
+            and carrying.state is not None
+            and not carrying.done
+        ):
+            # While robots make way the swarm may not settle before the object arrives: an event given
+            # a round fires at it, the one before recorded as it stands (not settled)
+            records.append(_record(swarm, *fired, last_change))
+            fired = None
+        starts = due is None and settled_now and (carrying.state is not None or spec.start_round is not None)
+        if pending and fired is None and ((due is not None and nxt >= due) or starts):
+            event = pending.pop(0)
+            swarm.fire(event)
+            fired = (event, nxt)
+            settled_now = False
         stats = swarm.step()
         trace.append(stats)
         if stats.changed:

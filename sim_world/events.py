@@ -11,20 +11,19 @@ Kill and SetDelay are `swarmpath inject`'s alone: a scenario file cannot name th
 are the adversary of docs/security.md: robot N's agent replaced by a liar holding N's credentials, and
 the liar gone with N out of the world.
 
-The world service changes its world only through op records ({"op": "door" | "add" | "remove", ...},
-docs/protocol.md): apply_op is the one place a World is changed by an event, for the service, for the
-observers that replay its records and for the in-memory runners.
+The world service changes its world only through op records (sim_world/world_ops.py apply_op, the one
+place a World is changed by an event).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar
 
 from agent.core.limits import MAX_COST
-from agent.core.types import SafetyClass
+from agent.core.types import ObjectSpec, SafetyClass
+from agent.protocol.messages import object_from_map
 from sim_world import rogue_claims
 from sim_world.checks import (
     MAX_ROBOTS,
@@ -39,81 +38,12 @@ from sim_world.checks import (
     number,
     object_with,
     poses_inside,
+    read_map,
     string,
 )
 from sim_world.fields import describe, printable
-
-# --- the world's operations -------------------------------------------------------------------------------
-
-
-class WorldOps(Protocol):
-    """What apply_op and the events' apply use of a world: sim_world/world.py's World has it (events do
-    not import World, as the world's scenario imports the events)."""
-
-    def poses(self) -> Mapping[int, Pose]: ...
-
-    def add_robot(self, x: float, y: float, heading: float) -> int: ...
-
-    def remove_robot(self, rid: int) -> None: ...
-
-    def set_door(self, name: str, closed: bool) -> None: ...
-
-    def move_robot(self, rid: int, x: float, y: float, heading: float) -> None: ...
-
-
-class OpError(ValueError):
-    """An op record that is malformed, or that the world refuses (an unknown door or robot, a bad pose)."""
-
-
-_OP_FIELDS: dict[str, dict[str, type]] = {
-    "door": {"name": str, "closed": bool},
-    "add": {"x": float, "y": float, "heading": float},
-    "remove": {"id": int},
-    # a robot taken to a goal pose of its own frame (an Actuator's request: x ahead, heading turned)
-    "move": {"id": int, "x": float, "y": float, "heading": float},
-}
-OPS = tuple(_OP_FIELDS)
-
-
-def op_record(kind: str, args: Mapping[str, Any]) -> dict[str, Any]:
-    """The record of world operation `kind` (one of OPS) from a request's arguments; others are dropped."""
-    return {"op": kind, **{k: args[k] for k in _OP_FIELDS[kind] if k in args}}
-
-
-def apply_op(world: WorldOps, op: Mapping[str, Any]) -> dict[str, Any]:
-    """Apply one op record to a world; the answer is {"id": new id} for "add", else empty."""
-    kind = op.get("op")
-    fields = _OP_FIELDS.get(kind) if isinstance(kind, str) else None
-    if fields is None:
-        raise OpError(f"unknown operation {kind!r} (door, add, remove, move)")
-    for name, typ in fields.items():
-        value = op.get(name)
-        ok = isinstance(value, (int, float)) if typ is float else isinstance(value, typ)
-        if not ok or (typ is not bool and isinstance(value, bool)):
-            raise OpError(f"{kind}: field {name!r} must be a {typ.__name__}, got {value!r}")
-    try:
-        if kind == "door":
-            world.set_door(op["name"], op["closed"])
-            return {}
-        if kind == "add":
-            return {"id": world.add_robot(op["x"], op["y"], op["heading"])}
-        if kind == "move":
-            pose = world.poses().get(op["id"])
-            if pose is None:
-                raise KeyError(f"no live robot with id {op['id']!r}")
-            world.move_robot(op["id"], *moved(pose, op["x"], op["y"], op["heading"]))
-            return {}
-        world.remove_robot(op["id"])
-        return {}
-    except (KeyError, ValueError) as exc:
-        raise OpError(str(exc.args[0]) if exc.args else repr(exc)) from None
-
-
-def moved(pose: Pose, x: float, y: float, heading: float) -> Pose:
-    """The global pose a robot at `pose` reaches at (x, y, heading) of its own frame."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return (pose[0] + c * x - s * y, pose[1] + s * x + c * y, pose[2] + heading)
-
+from sim_world.transport.spec import check_fits
+from sim_world.world_ops import WorldOps, apply_op
 
 # --- events -----------------------------------------------------------------------------------------------
 
@@ -423,6 +353,37 @@ class RogueStop(Event, action="rogue_stop"):
     @classmethod
     def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
         return {"id": _robot(item["id"], f"{where}.id")}
+
+
+@dataclass(frozen=True)
+class ObjectChange(Event, action="object"):
+    """The manipulator robots measured the object anew: from then on the mission's object is this size,
+    every robot reclassifies from its own readings with it and the tree re-forms (docs/transport.md,
+    "The object changes"). A scenario names it only with a transport (sim_world/scenario.py)."""
+
+    length: float  # [m]
+    width: float  # [m]
+    json_fields = frozenset({"length", "width"})
+
+    @property
+    def obj(self) -> ObjectSpec:
+        return ObjectSpec(self.length, self.width)
+
+    def ops(self) -> tuple[dict[str, Any], ...]:
+        return ({"op": "object_size", "length": self.length, "width": self.width},)
+
+    def describe(self) -> str:
+        return f"the object measured anew: {self.length:g} x {self.width:g} m"
+
+    def _fields_json(self) -> dict[str, Any]:
+        return {"length": self.length, "width": self.width}
+
+    @classmethod
+    def _fields_from_json(cls, item: dict[str, Any], where: str, ctx: _Context) -> dict[str, Any]:
+        obj = read_map(object_from_map, {"length": item["length"], "width": item["width"]}, where)
+        if ctx.bounds is not None:
+            check_fits(obj, ctx.bounds, where)
+        return {"length": obj.length, "width": obj.width}
 
 
 @dataclass(frozen=True)

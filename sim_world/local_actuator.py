@@ -7,8 +7,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from sim_world.events import apply_op, op_record
 from sim_world.world import World
+from sim_world.world_ops import apply_op, op_record
 
 
 class WorldActuator:

@@ -58,7 +58,7 @@ from sim_world.checks import (
     read_map,
     string,
 )
-from sim_world.events import AddRobots, Event, event_from_json
+from sim_world.events import AddRobots, Event, ObjectChange, event_from_json
 from sim_world.fields import describe, nesting_depth
 from sim_world.sensing import Scan, default_scan, parse_max_neighbours, parse_planner, parse_sensing
 from sim_world.transport.spec import TransportSpec, parse_transport
@@ -397,6 +397,9 @@ def _parse(data: Any) -> Scenario:
     transport = (
         None if "transport" not in data else parse_transport(data["transport"], "transport", bounds, obj)
     )
+    for k, event in enumerate(events):
+        if isinstance(event, ObjectChange) and transport is None:  # the object is measured as it is carried
+            raise ScenarioError(f"events[{k}]", 'an object event needs a transport (add a "transport" block)')
     return Scenario(
         name=name,
         bounds=bounds,

@@ -7,19 +7,19 @@ Queryables (docs/protocol.md has every payload):
                        one); also pushed there whenever it changes
     world/sense_bulk/<lo>-<hi>  the readings of robots lo..hi in one payload (or a few); once asked,
                        the changed readings of lo..hi are pushed there too, one sample per change
-    world/mission      object, cost parameters, goal id
+    world/mission      object, cost parameters, goal id; pushed there when the object is measured anew
     world/start        whether the swarm was started; pushed there when it starts
     world/truth        the scenario and every change applied since: for observers, never for agents
-    world/admin/<op>   start, door, add, remove, loss, fired (msgpack arguments, msgpack answer or an
-                       error reply)
+    world/admin/<op>   start, door, add, remove, move, object_size, loss, fired, object (msgpack arguments,
+                       msgpack answer or an error reply)
 After every change it publishes on world/events.
 
 With --state DIR the service keeps a journal of every change it accepted (DIR/world.journal: doors,
-removals, additions, the start, the link-loss setting, the scenario events a monitor fired), one JSON
-line each, written and fsync'd
-before the change is answered or pushed; a service started on the same DIR replays it and carries on
-from the same world and the same versions. Every start of the service has a new epoch, which every
-reading carries, so agents tell a restarted world from a stale or forged push (agent/zenoh/world_sensors.py).
+removals, additions, object sizes, the start, the link-loss setting, the scenario events a monitor
+fired), one JSON line each, written and fsync'd before the change is answered or pushed; a service
+started on the same DIR replays it and carries on from the same world and the same versions. Every start
+of the service has a new epoch, which every reading carries, so agents tell a restarted world from a
+stale or forged push (agent/zenoh/world_sensors.py).
 """
 
 from __future__ import annotations
@@ -51,12 +51,12 @@ from agent.protocol.messages import (
 )
 from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
-from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
 from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.transport.record import object_record
 from sim_world.world import World
+from sim_world.world_ops import OPS, OpError, apply_op, op_record
 
 __all__ = ["Journal", "JournalError", "WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
 
@@ -152,7 +152,6 @@ class WorldService:
         # The runs lo..hi a bulk query asked about: after a change, each gets its changed readings in
         # one push. A restarted service learns them again from the queries its agents make then.
         self._spans: set[tuple[int, int]] = set()
-        self._mission = encode_mission(scenario.mission)
         # called after each change's readings are made, before any is pushed (sim_world/ros_topics.py)
         self.on_change: list[Callable[[], None]] = []
         self._refresh(push=False)
@@ -188,6 +187,7 @@ class WorldService:
             self.hub.session.put(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
         if self.started:
             self.hub.session.put(self.keys.start, self._start_payload())
+        self.hub.session.put(self.keys.mission, self._mission)  # an object measured anew, to all
 
     def _removed_ids(self) -> list[int]:
         return sorted({op["id"] for op in self.ops if op["op"] == "remove"})
@@ -221,6 +221,7 @@ class WorldService:
         return pack({"v": VERSION, "started": self.started})
 
     def _refresh(self, push: bool) -> None:
+        self._mission = encode_mission(self.world.scenario.mission)  # its object follows object_size
         readings = self.world.sense_all()
         version = self.world.version
         changed: dict[int, bytes] = {}  # what robots hear: their new reading, or that they left
@@ -357,6 +358,8 @@ class WorldService:
         self._journal(record)
         self.ops.append(record)
         self._changed(record)
+        if op == "object_size":  # the agents follow the mission (agent/zenoh/mission.py)
+            self.hub.session.put(self.keys.mission, self._mission)
         return answer
 
     def _journal(self, record: dict[str, Any]) -> None:

@@ -33,7 +33,7 @@ from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 from shapely.geometry.base import BaseGeometry
 
-from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, SensorReading
+from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SensorReading
 from sim_world.carried_view import CarriedObject, near, notice
 from sim_world.links import Links, clear_segments
 from sim_world.obstacles import Obstacles
@@ -138,6 +138,15 @@ class World:
         if carried != self._carried:
             self._carried = carried
             self._seen_obstacles = None
+            self._changed()
+
+    def set_object(self, obj: ObjectSpec) -> None:
+        """The object measured anew: the mission's size from now on (sim_world/events.py ObjectChange).
+        No reading changes with it; the version moves so that planners and the carry follow."""
+        if obj != self.scenario.obj:
+            self.scenario = replace(self.scenario, obj=obj)
+            if self._carried is not None:
+                self.set_carried(replace(self._carried, obj=obj))
             self._changed()
 
     def remove_robot(self, rid: int) -> None:

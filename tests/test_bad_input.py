@@ -402,6 +402,8 @@ RUN = ["run", "fig5_simple", "--out", "o"]
         (["inject", "kill", "-1"], "ID"),
         (["inject", "kill", "1", "--wait", "inf"], "--wait"),
         (["inject", "delay", "inf"], "MS"),
+        (["inject", "object", "0", "0.1"], "LENGTH"),
+        (["inject", "object", "0.3", "nan"], "WIDTH"),
         (["sweep", "alpha", "fig5_simple", "--out", "o", "--jobs", "0"], "--jobs"),
     ],
 )

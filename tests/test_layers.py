@@ -100,6 +100,7 @@ def test_within_agent_only_the_zenoh_bindings_and_the_process_know_the_hub():
         "agent.zenoh.batches",
         "agent.zenoh.world_sensors",
         "agent.zenoh.ros_sensors",
+        "agent.zenoh.mission",
         "agent.run.process",
     }
 

@@ -18,11 +18,11 @@ from agent.core.makeway import MARGIN, in_sweep, must_move, plan_reading, where_
 from agent.core.types import NeighborObs, ObjectNotice, ObjectSpec, SensorReading
 from deploy.launch.memory.carry import carry_memory
 from sim_world.carried_view import CarriedObject
-from sim_world.events import OpError, apply_op
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.transport.carried import Carrying
 from sim_world.transport.spec import spec_of
 from sim_world.world import World
+from sim_world.world_ops import OpError, apply_op
 from tests.test_transport import touches
 from tests.test_transport_run import offline_world
 

@@ -25,13 +25,11 @@ from sim_world.events import (
     CloseDoor,
     Kill,
     OpenDoor,
-    OpError,
     RemoveRobots,
     Rogue,
     RogueStop,
     SetDelay,
     SetLoss,
-    apply_op,
     event_from_json,
     event_from_record,
 )
@@ -44,6 +42,7 @@ from sim_world.scenario import (
     shipped_scenarios,
 )
 from sim_world.world import World
+from sim_world.world_ops import OpError, apply_op
 
 SQUARE = [[4.0, 4.0], [6.0, 4.0], [6.0, 6.0], [4.0, 6.0]]
 DOOR = [[4.0, 7.0], [6.0, 7.0], [6.0, 7.5], [4.0, 7.5]]
@@ -503,7 +502,7 @@ def test_event_json_round_trips_and_records_read_back():
 
 def test_scenario_files_name_only_the_scenario_events():
     assert sorted(SCENARIO_EVENTS) == [
-        "add_robots", "close_door", "open_door", "remove_robots", "rogue", "rogue_stop", "set_loss",
+        "add_robots", "close_door", "object", "open_door", "remove_robots", "rogue", "rogue_stop", "set_loss",
     ]  # fmt: skip
     for inject_only in ({"action": "kill", "ids": [1]}, {"action": "set_delay", "ms": 20}):
         assert "events[1].action: expected one of" in error_of(with_("events.1", inject_only))

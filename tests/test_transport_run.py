@@ -100,7 +100,7 @@ def offline_world(scn: Any, journal_path: Path) -> tuple[Any, Any]:
 
 def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None:
     from agent.protocol.keys import Keys
-    from sim_world.events import OpError
+    from sim_world.world_ops import OpError
 
     scn = load_scenario("fig8_doors")
     svc, journal = offline_world(scn, tmp_path / "world.journal")

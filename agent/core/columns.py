@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.types import SafetyClass, SensorReading
+from agent.core.types import Mission, SafetyClass, SensorReading
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
@@ -95,6 +95,7 @@ class Hosted:
     in `state` keep their rows through `add` and `remove`; a joiner's rows are zeros (no route, seq 0)."""
 
     seq: Ints  # every core's state: its robots' route sequence numbers
+    mission: Mission
 
     def __init__(self, ids: Iterable[int], state: tuple[str, ...]) -> None:
         self.ids: Ints = np.array(sorted(set(ids)), np.int64)
@@ -130,6 +131,13 @@ class Hosted:
         self.position(rid)
         self._readings.pop(rid, None)
         self._remap(self.ids[self.ids != rid])
+
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission (the object measured anew): every robot works out its class, place and edges
+        from its reading again with it; the route state (`state`: seq, feasibility distances) stays,
+        as after new readings, so that no robot's sequence numbers go back."""
+        self.mission = mission
+        self._forget()
 
     @property
     def state_names(self) -> tuple[str, ...]:

@@ -58,6 +58,11 @@ class Node(Protocol):
         """(the robot's report, its message) for round round_no from its reading and inbox."""
         ...
 
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission (the object measured anew): the next step works out its view with it; the
+        route state (seq, feasibility distances) stays."""
+        ...
+
 
 # What a report batch gives of every row beside its model's own columns: id, round, class, gamma,
 # theta_d (None: none) and neighbours

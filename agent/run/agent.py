@@ -210,6 +210,11 @@ class Agent:
         self._stop = why
         self._wake.set()
 
+    def set_mission(self, mission: Mission) -> None:
+        """The object measured anew (agent/zenoh/mission.py): the node reclassifies with it from the next round."""
+        self.node.set_mission(mission)
+        self._wake.set()
+
     # --- handlers (loop thread) -------------------------------------------------------------------------
 
     def _on_states(self, items: Sequence[tuple[int, bytes | Checked]]) -> None:

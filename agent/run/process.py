@@ -36,16 +36,17 @@ from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.interfaces import Sensors
 from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event, unless_stopped
 from agent.protocol.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
-from agent.protocol.messages import MessageError, decode_mission, unpack_map
+from agent.protocol.messages import MessageError, unpack_map
 from agent.run.agent import Agent, AgentConfig, UnfitMission
 from agent.run.replay import ReplaySensors, SensorLog, load_sensor_log
 from agent.signing.args import add_signing_args, signing_from_args
 from agent.zenoh.config import add_zenoh_args, config_from_args
 from agent.zenoh.hub import Hub
+from agent.zenoh.mission import fetch_mission, follow_mission
 from agent.zenoh.ros_sensors import BulkRosSensors, RosSensors, RosTopics, add_ros_sensor_args, ros_from_args
 from agent.zenoh.statebus import StateBus
 from agent.zenoh.transport import ZenohTransport
-from agent.zenoh.world_sensors import BulkWorldSensors, WorldServiceSensors, ask_world
+from agent.zenoh.world_sensors import BulkWorldSensors, WorldServiceSensors
 
 if TYPE_CHECKING:  # agent.signing.material brings cryptography: loaded only in signed mode
     from agent.signing.signers import Signing
@@ -213,25 +214,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-async def fetch_mission(hub: Hub, keys: Keys, timeout: float = 30.0) -> Mission:
-    """The mission, asked of the world service (waiting for it to come up, for `timeout` seconds;
-    a world too busy to answer one query in time is asked again, not given up on)."""
-    try:
-        async with asyncio.timeout(timeout):
-            while True:
-                for payload in await ask_world(hub, keys, keys.mission, 5.0):
-                    try:
-                        return decode_mission(payload)
-                    except MessageError as exc:
-                        print(f"agent: ignoring a bad mission: {exc}", file=sys.stderr)
-                # No answer at once although the world's token is up (its queryables' routes are not
-                # yet), or a bad mission: pause, or this loop would spin until the deadline.
-                await asyncio.sleep(0.2)
-    except TimeoutError:
-        pass
-    raise TimeoutError(f"no world service answered on {keys.mission}")
-
-
 def _started(payload: bytes) -> bool:
     try:
         return bool(unpack_map(payload, "start").get("started"))
@@ -263,6 +245,8 @@ class _Robots(Protocol):
     async def wait_ready(self) -> None: ...
 
     def runs(self) -> list[Coroutine[Any, Any, str]]: ...
+
+    def set_mission(self, mission: Mission) -> None: ...
 
     def close(self) -> None: ...
 
@@ -320,6 +304,10 @@ class _EachAlone:
     def runs(self) -> list[Coroutine[Any, Any, str]]:
         return [self._run_one(a) for a in self.agents]
 
+    def set_mission(self, mission: Mission) -> None:
+        for a in self.agents:
+            a.set_mission(mission)
+
     @staticmethod
     async def _run_one(a: Agent) -> str:
         try:
@@ -372,6 +360,9 @@ class _Packed:
     def runs(self) -> list[Coroutine[Any, Any, str]]:
         return [self.agents.run()]
 
+    def set_mission(self, mission: Mission) -> None:
+        self.agents.set_mission(mission)
+
     def close(self) -> None:
         self.agents.close()
 
@@ -420,6 +411,8 @@ async def run_host(
                 swarm.start()
 
         hubs[0].subscribe(keys.start, on_start)
+        if replay is None:  # the object measured anew: every robot plans with the new size
+            follow_mission(hubs[0], keys, mission, swarm.set_mission)
 
         async def announce() -> None:
             await swarm.wait_ready()

@@ -8,6 +8,7 @@ sim_world/events.py's events, fired by fire_event (deploy/observe/faults.py) lik
     swarmpath inject --connect ... delay 50 [--ids ...]
     swarmpath inject --run DIR rogue 17 0.5 [--for 30]   # a liar for robot 17 (deploy/launch/rogue.py)
     swarmpath inject --run DIR rogue_stop 17             # the liar leaves, the world removes robot 17
+    swarmpath inject --run DIR object 0.4 0.25           # the carried object measured anew [m]
 """
 
 from __future__ import annotations
@@ -21,28 +22,58 @@ from typing import IO
 
 import zenoh
 
+from agent.core.limits import MAX_DISTANCE
 from agent.flags import MAX_SECONDS, finite, non_negative_int, real, robot_id_arg, seconds
 from agent.protocol.keys import Keys, add_swarm_arg, batch_range, robot_id
 from agent.zenoh.hub import Hub
 from deploy.observe.faults import fire_event, keep_loss
+from sim_world.checks import ScenarioError
 from sim_world.events import (
     AddRobots,
     CloseDoor,
     Event,
     Kill,
+    ObjectChange,
     OpenDoor,
     RogueStop,
     SetDelay,
     SetLoss,
+    event_from_json,
 )
 from sim_world.fields import printable
-from sim_world.world_client import WorldRefused
+from sim_world.world_client import WorldRefused, truth
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 class InjectError(RuntimeError):
     pass
+
+
+class InjectRefused(InjectError):
+    """A request the running swarm cannot take as given (exit status 2, as for bad arguments)."""
+
+
+CARRYING = ("moving", "waiting")  # the object's states (world/truth "object") while a transport runs
+
+
+async def object_event(hub: Hub, keys: Keys, length: float, width: float) -> ObjectChange:
+    """The object event for a running transport, checked as a scenario's own (a size that fits the
+    arena, length >= width); InjectRefused when no transport runs."""
+    world = await truth(hub, keys)
+    carried = world.get("object") or {}
+    if carried.get("status") not in CARRYING:
+        state = f"the object has {carried['status']}" if carried else "no object has set off"
+        raise InjectRefused(f"object: no transport is running ({state}; one runs with run --carry)")
+    bounds = tuple(world["scenario"]["bounds"])
+    try:
+        event = event_from_json(
+            {"action": "object", "length": length, "width": width}, "object", bounds=bounds
+        )
+    except ScenarioError as exc:
+        raise InjectRefused(str(exc)) from None
+    assert isinstance(event, ObjectChange)
+    return event
 
 
 async def alive_ids(hub: Hub, keys: Keys, timeout: float = 3.0) -> tuple[set[int], set[int]]:
@@ -131,6 +162,11 @@ async def _inject(hub: Hub, keys: Keys, args: argparse.Namespace, out: IO[str]) 
         (rid,) = await fire_event(hub, keys, AddRobots(((args.x, args.y, args.heading),)), ())
         print(f"added robot {rid} (start an agent for it: swarmpath agent --id {rid})", file=out)
         return EXIT_OK
+    if what == "object":
+        measured = await object_event(hub, keys, args.length, args.width)
+        await fire_event(hub, keys, measured, ())
+        print(measured.describe(), file=out)
+        return EXIT_OK
     if what == "kill":
         await _kill(hub, keys, args.ids, args.wait)
         print(f"killed {len(args.ids)} robot(s): {' '.join(map(str, args.ids))}", file=out)
@@ -177,11 +213,12 @@ def add_inject_parser(
 
     p = sub.add_parser(
         "inject",
-        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay, rogues",
+        help="fault injection into a running swarm: doors, kills, new robots, message loss and delay, rogues, "
+        "the object measured anew",
         description="Change a running swarm: close or open a door, kill robots (SIGKILL of the robot's "
         "process; the agent task alone when several robots share a process), add a robot to the "
-        "world, set per-agent message loss and extra delay, or replace a robot's agent by a liar "
-        "(docs/security.md). Exit status 0 on success, 1 when the swarm refused or did not answer, 2 on "
+        "world, set per-agent message loss and extra delay, replace a robot's agent by a liar "
+        "(docs/security.md), or give the carried object a new size. Exit status 0 on success, 1 when the swarm refused or did not answer, 2 on "
         "bad arguments.",
     )
     add_swarm_arg(p)
@@ -209,6 +246,13 @@ def add_inject_parser(
     lo.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
     rs = what.add_parser("rogue_stop", help="robot N's liar leaves, and the world removes N: rogue_stop N")
     rs.add_argument("id", type=robot_id_arg, metavar="N")
+    ob = what.add_parser(
+        "object",
+        help="the carried object measured anew, while a transport runs: object LENGTH WIDTH ([m]); the "
+        "robots reclassify with it and the object goes on along the new tree (docs/transport.md)",
+    )
+    ob.add_argument("length", type=real(0.0, MAX_DISTANCE, above=True), metavar="LENGTH")
+    ob.add_argument("width", type=real(0.0, MAX_DISTANCE, above=True), metavar="WIDTH")
     de = what.add_parser("delay", help="extra delay before each round's message: delay MS")
     de.add_argument("ms", type=real(0.0, 1000 * MAX_SECONDS), metavar="MS")
     de.add_argument("--ids", type=parse_ids, default=None, metavar="LIST", help="only these robots")
@@ -229,6 +273,9 @@ def inject_command(args: argparse.Namespace, how: Injector = _inject) -> int:
         return EXIT_USAGE
     try:
         return asyncio.run(inject(config_from_args(args, "client"), keys, args, how=how))
+    except InjectRefused as exc:
+        print(f"inject: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     except (InjectError, WorldRefused, TimeoutError, zenoh.ZError) as exc:
         print(f"inject: {exc}", file=sys.stderr)
         return EXIT_FAILED

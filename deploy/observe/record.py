@@ -32,8 +32,8 @@ async def record(
     """Write the sensor log; returns how many readings it holds."""
     from agent.lifecycle import stop_event
     from agent.protocol.messages import encode_mission
-    from agent.run.process import fetch_mission
     from agent.zenoh.hub import Hub
+    from agent.zenoh.mission import fetch_mission
     from sim_world.world_client import wait_world
 
     loop = asyncio.get_running_loop()

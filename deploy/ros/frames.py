@@ -155,10 +155,11 @@ def folder_frames(folder: Path) -> tuple[World, list[Frame]]:
     world change is written up to a record's interval later, so it drives the world only in a run
     without scenario events (changes injected by hand)."""
     from deploy.observe.timeline import read_timeline
-    from sim_world.events import OpError, apply_op, event_from_record
+    from sim_world.events import event_from_record
     from sim_world.result import RESULT_NAME
     from sim_world.scenario import ScenarioError
     from sim_world.service import world_from_truth
+    from sim_world.world_ops import OpError, apply_op
 
     result = _json(folder / RESULT_NAME, f"is {folder} a run's --out folder?")
     if not isinstance(result, dict) or not isinstance(result.get("robots"), list):

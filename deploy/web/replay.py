@@ -15,9 +15,9 @@ from typing import Any
 from deploy.observe.timeline import read_timeline
 from deploy.web.scene import CLASS_NAMES, Scene
 from deploy.web.server import ControlError
-from sim_world.events import apply_op
 from sim_world.result import FAILED, RESULT_NAME
 from sim_world.service import world_from_truth
+from sim_world.world_ops import apply_op
 
 
 class Replay:

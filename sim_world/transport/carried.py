@@ -97,6 +97,8 @@ class Carrying:
     def ground(self) -> Ground:
         if self._ground is None or self._ground_version != self.world.version:
             w = self.world
+            if self._ground is not None and self._ground.obj != w.scenario.obj:
+                self.guide.forget()
             self._ground = ground_of(w.scenario.obj, w.obstacle_geometry(), w.bounds, w.poses())
             self._ground_version = w.version
         return self._ground

@@ -30,6 +30,10 @@ class HandedGuide:
     def start_heading(self, rid: int) -> float | None:
         return self.guide.start_heading(rid)
 
+    def forget(self) -> None:
+        """The object was measured anew: what the robots said was for another box."""
+        self._answers.clear()
+
     def __call__(self, rid: int, pose: Pose) -> Leg | Halt:
         try:
             now = self.world.pose(rid)

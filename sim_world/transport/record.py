@@ -6,8 +6,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sim_world.events import OpError
 from sim_world.transport.stepper import Status
+from sim_world.world_ops import OpError
 
 STATUSES = tuple(s.value for s in Status)
 MAX_REASON = 500  # [characters]

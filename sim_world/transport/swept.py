@@ -16,7 +16,7 @@ from typing import Any
 from agent.core.makeway import plan_reading
 from agent.core.swept.moves import Move, moves
 from agent.core.swept.node import SweptReport
-from agent.core.swept.place import BINS, Place, moved_points, place, reading_box, scan_points, wire_scan
+from agent.core.swept.place import BINS, Box, Place, moved_points, place, reading_box, scan_points, wire_scan
 from sim_world.carry import turn
 from sim_world.transport.motion import Leg, Pose
 from sim_world.transport.stepper import Halt, no_route
@@ -35,14 +35,18 @@ class SweptGuide:
         self.world = world
         self.reports = reports
         self.goal = world.scenario.goal
-        # the box the robots plan with (every robot's scan has the scenario's beams, range and noise)
-        self.box = reading_box(world.sense(world.robot_ids()[0]), world.scenario.obj)
+        self.box = self._box()
         self._version = -1
         self._points: dict[int, Any] = {}
         self._places: dict[int, Place] = {}
 
+    def _box(self) -> Box:
+        """The box the robots plan with (every robot's scan has the scenario's beams, range and noise)."""
+        return reading_box(self.world.sense(self.world.robot_ids()[0]), self.world.scenario.obj)
+
     def _fresh(self) -> None:
         if self._version != self.world.version:
+            self.box = self._box()  # the object may have been measured anew
             scan = self.world.scan
             assert scan is not None
             # the beams as the robots sensed and sent them: the bins are those of the robots' places

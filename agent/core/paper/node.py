@@ -91,6 +91,13 @@ class BellmanFordNode:
             None
         )
 
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission (the object measured anew): the robot reclassifies from its readings with it;
+        its route state (seq, feasibility distance, next hop kept) stays, as after a new reading."""
+        self.mission = mission
+        self._every = mission.next_hop_every
+        self._view = None
+
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
         if reading is not self._reading or view is None:

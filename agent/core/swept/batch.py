@@ -68,7 +68,7 @@ from agent.core.swept.place import (
     swept_theta_d,
     wire_scan,
 )
-from agent.core.types import Mission, SensorReading
+from agent.core.types import Mission, ObjectSpec, SensorReading
 
 _KEY_SPAN = np.int64(1) << 40  # (hops, id * BINS + bin) as one int64 key: ids are below 2**32
 _NO_KEY = np.iinfo(np.int64).max
@@ -86,6 +86,7 @@ class _View(NamedTuple):
     cls: int  # S_CODE / SM_CODE / U_CODE
     gamma: float
     theta_d: float  # [rad] NaN unless SM
+    obj: ObjectSpec  # the mission's, as the view was worked out
 
 
 def _view(reading: SensorReading, mission: Mission) -> _View:
@@ -101,6 +102,7 @@ def _view(reading: SensorReading, mission: Mission) -> _View:
         CLASS_CODE[swept_class(p)],
         gamma(reading.obstacle_range, mission.obj),
         math.nan if theta is None else theta,
+        mission.obj,
     )
 
 
@@ -206,7 +208,7 @@ class BatchSwept(Hosted):
         for rid in ids:
             reading = self._readings[rid]
             view = self._views.get(rid)
-            if view is None or view.reading is not reading:
+            if view is None or view.reading is not reading or view.obj != self.mission.obj:
                 view = self._views[rid] = _view(reading, self.mission)
             views.append(view)
         self._beams = beams = _width(len(v.scan) for v in views)
@@ -227,12 +229,8 @@ class BatchSwept(Hosted):
                 table_scan[lo:hi] = self._table_scan[was_lo:was_hi]
                 has_table[lo:hi] = self._has_table[was_lo:was_hi]
             built[rid] = (view, lo, hi)
-        self._table, self._table_scan, self._has_table, self._built_views = (
-            table,
-            table_scan,
-            has_table,
-            built,
-        )
+        self._table, self._table_scan = table, table_scan
+        self._has_table, self._built_views = has_table, built
         self.off = off
         self.owner = np.repeat(np.arange(n, dtype=np.int64), degree)
         self.nbr = np.array([nb.id for v in views for nb in v.reading.neighbors], np.int64)

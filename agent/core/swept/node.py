@@ -132,6 +132,12 @@ class SweptNode:
         self._moves: list[tuple[tuple[float, ...], Offers] | None] = []
         self._memo: tuple[object, int, list[Feasibility | None], SweptReport, SweptMessage] | None = None
 
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission (the object measured anew): the robot's place is worked out again with it;
+        its route state (seq, feasibility distances) stays, as after a new reading."""
+        self.mission = mission
+        self._view = None
+
     def _see(self, reading: SensorReading) -> _View:
         view = self._view
         if reading is not self._reading or view is None:

@@ -114,6 +114,11 @@ class Packed(Generic[N, C, R]):
         self._stop = why
         self._wake.set()
 
+    def set_mission(self, mission: Mission) -> None:
+        """The object measured anew (agent/zenoh/mission.py): every robot reclassifies from the next round."""
+        self.nodes.set_mission(mission)
+        self._wake.set()
+
     # --- sources --------------------------------------------------------------------------------------------
 
     def _source_of(self, j: int) -> int:

@@ -19,7 +19,7 @@ import time
 from abc import ABC, abstractmethod
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Generic, Protocol, Self, TypeVar
 
 import numpy as np
@@ -243,6 +243,19 @@ class LockStep(ABC, Generic[R]):
         return done
 
     @abstractmethod
+    def core(self) -> Hosted:
+        """The runner's batch core (every robot's node, as columns)."""
+
+    def _follow_object(self) -> None:
+        """The object measured anew (the world's object_size op, an ObjectChange event): every robot's
+        node takes the mission with the new size and plans on from its state (docs/transport.md)."""
+        obj = self.world.scenario.obj
+        if obj != self.mission.obj:
+            self.mission = replace(self.mission, obj=obj)
+            self.core().set_mission(self.mission)
+            self._fixed = False
+
+    @abstractmethod
     def _sense(self) -> None:
         """Membership and readings after a change of the world; the others keep their state."""
 
@@ -256,6 +269,7 @@ class LockStep(ABC, Generic[R]):
         self.round += 1
         self._reports = None
         if self.world.version != self._sensed_version:
+            self._follow_object()
             self._sense()
         if self._fixed and not self.loss:  # the same inputs as last round: the same round again
             self.messages += self.deliveries()

@@ -30,7 +30,7 @@ from math import isnan
 import numpy as np
 
 from agent.core.adversary import REFUSED_AS, Move, move
-from agent.core.columns import CLASS_CODE, NONE, Bools, Inbox, Ints
+from agent.core.columns import CLASS_CODE, NONE, Bools, Hosted, Inbox, Ints
 from agent.core.models import model_of
 from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_evidence import ADMITTED, REASONS, Claims, Proofs, check_claims
@@ -383,6 +383,9 @@ class MemorySwarm(LockStep[NodeReport]):
         return {rid: out.report(nodes, k, self.round) for k, rid in enumerate(nodes.ids.tolist())}
 
     # --- runs -------------------------------------------------------------------------------------------
+
+    def core(self) -> Hosted:
+        return self.batch
 
     def deliveries(self) -> int:
         return len(self._topo.owner)

@@ -34,7 +34,7 @@ from math import isnan
 import numpy as np
 
 from agent.core.adversary import REFUSED_AS, Move, move
-from agent.core.columns import NONE, Bools, Ints
+from agent.core.columns import NONE, Bools, Hosted, Ints
 from agent.core.routes import Rule
 from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_evidence import REASONS, BinClaims, BinProofs, check_bin_claims, least_edges
@@ -120,6 +120,9 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         done.mismatches = swept_mismatches(self.reports, judge)
         done.converged = done.converged and not done.mismatches
         return done
+
+    def core(self) -> Hosted:
+        return self.batch
 
     def deliveries(self) -> int:
         return len(self._owner)

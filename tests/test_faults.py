@@ -173,6 +173,9 @@ def test_inject_kill_door_loss_delay_add_and_errors(tmp_path, procs):
     added = _inject(ep, sw, "add", "0.5", "0.5", "0.0")
     assert added.returncode == 0 and "added robot 10" in added.stdout, added.stderr
     assert _inject(ep, sw, "add", "-5", "0.5", "0.0").returncode == 1  # outside the bounds
+    no_transport = _inject(ep, sw, "object", "0.3", "0.2")  # nothing is carried: refused, one line
+    assert no_transport.returncode == 2 and no_transport.stderr.startswith("inject: object: no transport")
+    assert no_transport.stderr.count("\n") == 1, no_transport.stderr
     help_ = _inject(ep, sw, "--help")
     assert help_.returncode == 0 and "kill" in help_.stdout
 

@@ -343,25 +343,48 @@ def test_a_robot_alone_takes_the_new_mission_and_its_swarm_settles_on_the_refere
 
 
 @pytest.mark.zenoh
-def test_over_zenoh_the_packed_agents_take_the_new_size_mid_transport(tmp_path) -> None:
-    """fig9b over Zenoh (the default layout: packed processes), carried, the box measured anew at round
-    25: the world service journals it and puts the new mission, the agents take it, and every robot's
-    route is the reference's for the new size."""
+def test_over_zenoh_a_packed_process_and_a_robot_alone_take_the_new_size_mid_transport(
+    tmp_path, procs
+) -> None:
+    """fig9b over Zenoh, by hand: robots 0-50 in one packed process, robot 51 alone in its own, the
+    monitor firing the scenario's events and carrying; the box measured anew at round 25. The world
+    journals the change, every robot (the one alone too) plans with the new size: each route, class and
+    gamma is the reference's for 0.3 x 0.25 m, not for the 0.3 x 0.15 m it started with."""
     import subprocess
     import sys
 
-    scenario = fig9b_with({"action": "object", "length": 0.3, "width": 0.25, "round": GROWS})
+    from deploy.launch.supervisor import free_port
+
     path = tmp_path / "grows.json"
-    path.write_text(json.dumps(scenario))
-    out = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, "-m", "deploy.cli", "run", str(path), "--carry", "--verify", "--out", str(out),
-         "--swarm", "object-z", "--timeout", "60"],
-        check=False, capture_output=True, text=True, timeout=300,
+    path.write_text(
+        json.dumps(fig9b_with({"action": "object", "length": 0.3, "width": 0.25, "round": GROWS}))
+    )
+    swarmpath = [sys.executable, "-m", "deploy.cli"]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    conn = ["--connect", ep, "--swarm", "object-z"]
+    procs.start("router", [*swarmpath, "router", "--listen", ep])
+    procs.start("world", [*swarmpath, "world", str(path), *conn, "--state", str(tmp_path / "state")])
+    procs.start("packed", [*swarmpath, "agents", "--ids", "0-50", "--agents-per-process", "51", *conn])
+    procs.start("alone", [*swarmpath, "agent", "--id", "51", *conn])
+    out = tmp_path / "out"
+    monitor = subprocess.run(
+        [*swarmpath, "monitor", *conn, "--out", str(out), "--events", "--carry", "--max-wait", "120"],
+        check=False, capture_output=True, text=True, timeout=200,
     )  # fmt: skip
-    assert "verify: all 52 robots match the reference planner" in proc.stdout, proc.stdout + proc.stderr
+    assert monitor.returncode == 0, monitor.stdout + monitor.stderr
     result = json.loads((out / "result.json").read_text())
     assert [e["action"] for e in result["events"]] == ["object"] and result["events"][0]["converged"]
-    journal = [json.loads(line) for line in (out / "state" / "world.journal").read_text().splitlines()]
+    journal = [json.loads(line) for line in (tmp_path / "state" / "world.journal").read_text().splitlines()]
     assert {"op": "object_size", "length": 0.3, "width": 0.25} in journal
-    assert result["carried"]["status"] in ("arrived", "stopped")
+    world = World(load_scenario(path))
+    first = world.scenario.obj
+    for record in journal:
+        if record.get("op") == "object_size":
+            apply_op(world, record)
+    now = world.scenario
+    assert compare(result, plan(world, now.obj, now.cost, now.goal)) == []
+    assert compare(result, plan(world, first, now.cost, now.goal)) != []  # the old size's tree is another
+    alone = next(r for r in result["robots"] if r["id"] == 51)
+    assert alone["gamma"] == pytest.approx(
+        plan(world, now.obj, now.cost, now.goal).robots[51].gamma, abs=1e-3
+    )

@@ -10,6 +10,8 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from test_reports import FakeHub
 
 from agent.core.types import NodeReport, SafetyClass
@@ -17,6 +19,7 @@ from agent.protocol.keys import Keys
 from agent.protocol.messages import MessageError
 from agent.protocol.report_batch import (
     CLASS_CODES,
+    SPAN,
     ReportBatch,
     ReportBatcher,
     decode_report_batch,
@@ -116,7 +119,8 @@ def test_nothing_is_due_in_a_quiet_round_and_a_change_is_one_row():
     assert quiet is not None and len(quiet) < 200  # the header: the round and 100 bits of hosted ids
     nodes[42] = nodes[42]._replace(cost=1.0)
     d = decode_report_batch(b.encode(10, **columns(nodes)) or b"", 0, 99)
-    assert (d.ids.tolist(), d.changed.tolist(), d.prev, d.full) == ([42], [10], 9, False)
+    # its base: the batch SPAN back (6, 8, 9 were the last three), whose view holds every other row
+    assert (d.ids.tolist(), d.changed.tolist(), d.prev, d.full) == ([42], [10], 6, False)
 
 
 def test_changed_is_the_round_of_the_last_change_of_the_settled_state():
@@ -327,26 +331,30 @@ def test_the_view_takes_a_batch_as_if_it_got_each_robots_own_report():
             assert verdicts[r][1] or verdicts[r + 1][1], f"round {r}"
 
 
-def test_a_lost_batch_leaves_the_robots_unresolved_until_the_next_full_one():
+def test_a_lost_batch_is_made_up_by_the_next_and_span_lost_wait_for_a_full_one():
     v = small_view()
     lo, hi = 0, len(v.world.robot_ids()) - 1
-    b = ReportBatcher(lo, hi, report_every=1, full_every=4)
+    b = ReportBatcher(lo, hi, report_every=1, full_every=8)
     nodes = [node(i) for i in range(lo, hi + 1)]
     feed(v, lo, hi, b.encode(0, **columns(nodes)))
     assert v.reports[3].round == 0 and v.unresolved_live() == []
     nodes[3] = nodes[3]._replace(cost=0.5)
     b.encode(1, **columns(nodes))  # lost
     nodes[4] = nodes[4]._replace(cost=0.5)
-    feed(v, lo, hi, b.encode(2, **columns(nodes)))  # robot 4's row; robot 3's change is not in it
-    assert v.reports[4].round == 2 and v.reports[4].node.cost == 0.5
-    assert v.reports[3].round == 0 and v.reports[3].node.cost == 5.0  # not moved on stale state
-    assert 3 in v.unresolved_live() and 4 not in v.unresolved_live() and v.unresolved_reports == hi
+    feed(v, lo, hi, b.encode(2, **columns(nodes)))  # robot 3's row is carried again, beside robot 4's
+    assert v.reports[3].node.cost == 0.5 and v.reports[3].changed == 1 and v.reports[4].node.cost == 0.5
+    assert v.unresolved_live() == [] and v.unresolved_reports == 0
+    nodes[5] = nodes[5]._replace(cost=0.5)
+    for r in (3, 4, 5):  # SPAN lost in a row: robot 5's change at 3 is no longer carried at 6
+        b.encode(r, **columns(nodes))
+    feed(v, lo, hi, b.encode(6, **columns(nodes)))
+    assert v.reports[5].node.cost == 7.0 and 5 in v.unresolved_live()  # not moved on stale state
     assert not v.converged()
-    feed(v, lo, hi, b.encode(3, **columns(nodes)))  # in step again, but robot 3 is still unknown
-    assert v.reports[3].round == 0 and v.status()["unresolved"] == hi
-    feed(v, lo, hi, b.encode(4, **columns(nodes)))  # full
-    assert v.unresolved_live() == [] and v.reports[3].round == 4 and v.reports[3].node.cost == 0.5
-    assert v.reports[3].changed == 1
+    feed(v, lo, hi, b.encode(7, **columns(nodes)))  # in step again, but robot 5 is still unknown
+    assert 5 in v.unresolved_live()
+    feed(v, lo, hi, b.encode(8, **columns(nodes)))  # full
+    assert v.unresolved_live() == [] and v.reports[5].round == 8 and v.reports[5].node.cost == 0.5
+    assert v.reports[5].changed == 3
 
 
 def test_a_late_or_repeated_batch_is_ignored():
@@ -424,3 +432,37 @@ def test_whatever_changes_the_view_holds_every_robot_as_it_is_now(seed):
         for n in hosted:
             got = v.reports[n.id]
             assert got.round == sent and got.node == n._replace(round=got.node.round, seq=0, request=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.lists(st.sampled_from([1.0, 2.0, 3.0]), min_size=5, max_size=5), st.booleans()),
+        min_size=2,
+        max_size=30,
+    )
+)
+def test_a_view_that_lost_fewer_than_span_batches_in_a_row_holds_every_row_again(rounds) -> None:
+    """Rounds of (each robot's cost, is this round's batch lost). A batch carries every row that
+    changed in its last SPAN batches and names the oldest as its base (`p`): a view holding a batch of
+    that round or later is in step, and then holds every robot's row as the batcher has it. (A
+    router's rate limit once dropped a report batch now and then, and the monitor waited up to a
+    second for the next full batch.)"""
+    b = ReportBatcher(0, 9, report_every=1, full_every=1000)
+    held: dict[int, float] = {}
+    held_round: int | None = None
+    lost_in_a_row = 0
+    for r, (costs, lost) in enumerate(rounds):
+        nodes = [node(i, r, cost=c) for i, c in enumerate(costs)]
+        payload = b.encode(r, **columns(nodes))
+        if payload is None:
+            continue
+        if lost and r > 0 and lost_in_a_row < SPAN - 1:  # the first one is full: keep it
+            lost_in_a_row += 1
+            continue
+        lost_in_a_row = 0
+        d = decode_report_batch(payload, 0, 9)
+        assert d.full or (held_round is not None and d.prev <= held_round), (r, d.prev, held_round)
+        held.update(zip(d.ids.tolist(), d.cost.tolist(), strict=True))
+        held_round = d.round
+        assert held == dict(enumerate(costs)), r

@@ -4,9 +4,10 @@ A process that steps its K robots as one numpy batch (agent/run/packed/loop.py) 
 columns each round; the batcher works out each robot's `changed` round by the rules of a robot's own
 reports (agent/run/agent.py `Agent._report`) and returns one payload for `reports/<lo>-<hi>`, or None
 when nothing is due. The payload names the round once for every hosted robot (a bitmap of the ids
-hosted over lo..hi) and carries rows only for the robots whose report changed since the process's
-previous batch, and for all of them every `full_every` rounds, so an observer that joined late or lost
-a batch catches up. The columns travel as raw little-endian arrays: a round in which few robots
+hosted over lo..hi) and carries rows only for the robots whose report changed in its last SPAN
+batches (so an observer that lost fewer than SPAN in a row holds every row again: `p`, the base, is
+the round of the batch SPAN back), and for all of them every `full_every` rounds, so an observer that
+joined late catches up. The columns travel as raw little-endian arrays: a round in which few robots
 changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
 format; decode_report_batch is its strict decoder.
 
@@ -34,9 +35,11 @@ from agent.core.limits import MAX_ROUND
 from agent.core.models import ReportForm, batch_form
 from agent.core.types import SafetyClass
 from agent.protocol.messages import QUIET_ROUNDS, MessageError
+from agent.protocol.report_plan import Plan, copied, fits, plan_differs, take_rows
 from agent.protocol.reports import Stats, decode_stats
 
 REPORT_BATCH_VERSION = 1  # a model's own form has its own (ReportForm.batch_version)
+SPAN = 3  # a row that differed is carried in this many batches in a row (the router may drop one)
 CLASS_CODES = ("S", "SM", "U")  # cls column: the index of the SafetyClass value
 
 I64 = npt.NDArray[np.int64]
@@ -61,30 +64,6 @@ _COLUMNS = (
     ("deg", "<i4"),
 )
 _KEYS = frozenset({"v", "r", "p", "full", "n", "h", "st", "nb"} | {k for k, _ in _COLUMNS})
-
-Plan = tuple[np.ndarray, ...]  # a model's own columns (ReportForm.columns), each (rows, width)
-
-
-def _copied(form: ReportForm, plan: Plan) -> Plan:
-    """plan as float64 and int64 copies (the caller may reuse its arrays), each (rows, width)."""
-    if len(plan) != len(form.columns):
-        raise ValueError(f"report batch: {len(plan)} model columns, its form has {len(form.columns)}")
-    return tuple(
-        np.array(col, dtype=np.float64 if np.dtype(dtype).kind == "f" else np.int64).reshape(-1, width)
-        for col, (_, dtype, width) in zip(plan, form.columns, strict=True)
-    )
-
-
-def _plan_differs(a: Plan, b: Plan) -> Bools:
-    """Per row: does any entry of any model column differ (NaN equal to NaN)?"""
-    out = np.zeros(len(a[0]) if a else 0, dtype=np.bool_)
-    for x, y in zip(a, b, strict=True):
-        out |= np.any(~same_floats(x, y) if x.dtype.kind == "f" else x != y, axis=1)
-    return out
-
-
-def _take(plan: Plan, rows: I64 | slice) -> Plan:
-    return tuple(col[rows] for col in plan)
 
 
 def is_report_batch(payload: bytes) -> bool:
@@ -184,6 +163,7 @@ class ReportBatcher:
         self._round = -1  # the round of the last call
         self._sent_round = -1
         self._full_round: int | None = None
+        self._sent: list[tuple[int, I64]] = []  # (round, ids whose row differed) of the last SPAN sent
 
     def encode(
         self,
@@ -226,7 +206,7 @@ class ReportBatcher:
             changed=np.empty(k, dtype=np.int64),
             offsets=np.array(nbr_offsets, dtype=np.int64),
             nbr_ids=np.empty(0, dtype=np.int64),
-            plan=None if plan is None or form is None else _copied(form, plan),
+            plan=None if plan is None or form is None else copied(form, plan),
         )
         # Neighbourhoods change only with readings: most rounds the lists are the previous ones,
         # kept rather than copied and checked again (at 50,000 robots, some 600,000 ids a round).
@@ -245,11 +225,7 @@ class ReportBatcher:
             raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
         checked = (cur.next_hop, cur.hops, cur.sense_version) if lists_kept else (cur.next_hop, cur.hops,
                    cur.sense_version, cur.nbr_ids)  # fmt: skip
-        if (
-            round_no > _INT32
-            or any(len(c) and c.max() > _INT32 for c in checked)
-            or not _fits(form, cur.plan)
-        ):
+        if round_no > _INT32 or any(len(c) and c.max() > _INT32 for c in checked) or not fits(form, cur.plan):
             raise ValueError("report batch: a round, id, hop count or reading version past int32")
 
         hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
@@ -276,7 +252,7 @@ class ReportBatcher:
             | (cur.request != prev.request[at])
         )
         if cur.plan is not None:
-            settled_moved |= True if prev.plan is None else _plan_differs(_take(prev.plan, at), cur.plan)
+            settled_moved |= True if prev.plan is None else plan_differs(take_rows(prev.plan, at), cur.plan)
         settled_moved |= False if late is None else np.asarray(late, dtype=np.bool_)
         cur.changed = np.where(settled_moved, round_no, prev.changed[at])
         differs = (
@@ -309,16 +285,22 @@ class ReportBatcher:
         )
         if not due:
             return None
-        rows = np.flatnonzero(differs)
+        sent = self._sent  # rows that differed in the batches after the oldest kept are carried again
+        carried = differs | np.isin(cur.ids, np.concatenate([e for _, e in sent[1:]] or [cur.ids[:0]]))
+        rows = np.flatnonzero(carried)
         n = len(rows)
         if full:
-            rows = np.concatenate((rows, np.flatnonzero(~differs)))
+            rows = np.concatenate((rows, np.flatnonzero(~carried)))
             self._full_round, self._full_at = round_no, now
-        payload = self._pack(round_no, cur, rows, n, full, stats)
+        base = sent[0][0] if sent else -1  # a view that took this round's batch or a later one has the rest
+        payload = self._pack(round_no, cur, rows, n, full, stats, base)
+        self._sent = [*sent[1 - SPAN :], (round_no, cur.ids[differs])]
         self._sent_round, self._sent_at = round_no, now
         return payload
 
-    def _pack(self, round_no: int, cur: _Columns, rows: I64, n: int, full: bool, stats: Stats) -> bytes:
+    def _pack(
+        self, round_no: int, cur: _Columns, rows: I64, n: int, full: bool, stats: Stats, base: int
+    ) -> bytes:
         bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
         bits[cur.ids - self.lo] = True
         nb, _ = _gather(cur.offsets, cur.nbr_ids, rows)
@@ -327,7 +309,7 @@ class ReportBatcher:
         m: dict[str, Any] = {
             "v": REPORT_BATCH_VERSION if self.form is None else self.form.batch_version,
             "r": round_no,
-            "p": self._sent_round,
+            "p": base,
             "full": full,
             "n": n,
             "h": np.packbits(bits, bitorder="little").tobytes(),
@@ -358,22 +340,7 @@ def own_reports(batch: ReportBatch, take: int) -> list[Any]:
             int(batch.ids[k]), batch.round, SafetyClass(CLASS_CODES[batch.cls[k]]), float(batch.gamma[k]),
             None if math.isnan(theta) else theta, tuple(nbrs[off[k] : off[k + 1]]),
         ))  # fmt: skip
-    return form.reports(heads, _take(plan, slice(0, take)))
-
-
-def _fits(form: ReportForm | None, plan: Plan | None) -> bool:
-    """Does every integer model column fit its wire dtype?"""
-    if form is None or plan is None:
-        return True
-    for (_, dtype, _), col in zip(form.columns, plan, strict=True):
-        kind = np.dtype(dtype)
-        if (
-            kind.kind == "i"
-            and col.size
-            and (col.max() > np.iinfo(kind).max or col.min() < np.iinfo(kind).min)
-        ):
-            return False
-    return True
+    return form.reports(heads, take_rows(plan, slice(0, take)))
 
 
 def _natural(x: Any) -> bool:

@@ -155,7 +155,8 @@ class SwarmView:
             self.refused["report_round"] += 1
             return
         self.pace.took(key, batch.round, now)
-        in_step = src.round is not None and batch.prev == src.round
+        # `prev` is the batch's base: every row that changed since that round is in it
+        in_step = src.round is not None and batch.prev <= src.round
         catch_up = batch.full and (not in_step or bool(src.unresolved.any()))
         take = len(batch.ids) if catch_up else batch.n
         at = batch.ids[:take] - lo

@@ -12,6 +12,7 @@ Queryables (docs/protocol.md has every payload):
     world/truth        the scenario and every change applied since: for observers, never for agents
     world/admin/<op>   start, door, add, remove, loss, fired (msgpack arguments, msgpack answer or an
                        error reply)
+    actuator/<id>      (subscribed) robot id's move request: its `move`, journaled (docs/transport.md)
 After every change it publishes on world/events.
 
 With --state DIR the service keeps a journal of every change it accepted (DIR/world.journal: doors,
@@ -51,21 +52,19 @@ from agent.protocol.messages import (
 )
 from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
+from sim_world.admin_args import AdminError, fired_args, loss_setting
 from sim_world.events import OPS, OpError, apply_op, op_record
 from sim_world.modes import open_private, private_dir
 from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.transport.record import object_record
+from sim_world.transport.served import Moves, carried_of
 from sim_world.world import World
 
 __all__ = ["Journal", "JournalError", "WorldService", "apply_op", "run_world", "serve", "world_from_truth"]
 
 JOURNAL_VERSION = 1
 BULK_CHUNK = 2048  # readings per reply to a bulk query: a 10,000-robot process gets a few replies
-
-
-class AdminError(ValueError):
-    """A world/admin request the service refuses (its message goes back in the error reply)."""
 
 
 class JournalError(ValueError):
@@ -145,6 +144,7 @@ class WorldService:
         # after them, and finishes the last one's changes (deploy/observe/faults.py EventRunner).
         self.fired: list[dict[str, int]] = []
         self.object: dict[str, Any] | None = None  # the carried object's latest pose and state, if any
+        self.moves = Moves()  # the robots' actuator requests (sim_world/transport/served.py)
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
         self._readings: dict[int, SensorReading] = {}
         self._payloads: dict[int, bytes] = {}
@@ -171,6 +171,8 @@ class WorldService:
             self.fired.append({"round": record["round"], "ops": record["ops"]})
         elif op == "object":
             self.object = record
+            self.world.set_carried(carried_of(self.world, record))
+            self._refresh(push=False)
         else:
             try:
                 apply_op(self.world, record)
@@ -200,6 +202,7 @@ class WorldService:
         h.declare_queryable(k.start, _finishing(lambda q: q.reply(k.start, self._start_payload())))
         h.declare_queryable(k.truth, _finishing(lambda q: q.reply(k.truth, pack(self.truth()))))
         h.declare_queryable(k.admin_all, _finishing(self._on_admin))
+        h.subscribe_samples(k.actuator_all, self._on_actuator)
 
     # --- state ---------------------------------------------------------------------------------------
 
@@ -220,7 +223,8 @@ class WorldService:
     def _start_payload(self) -> bytes:
         return pack({"v": VERSION, "started": self.started})
 
-    def _refresh(self, push: bool) -> None:
+    def _refresh(self, push: bool) -> dict[int, bytes]:
+        """The readings after a change; those that changed (pushed, with push), by robot."""
         readings = self.world.sense_all()
         version = self.world.version
         changed: dict[int, bytes] = {}  # what robots hear: their new reading, or that they left
@@ -244,6 +248,7 @@ class WorldService:
             for rid, payload in changed.items():
                 self.hub.session.put(self.keys.sense(rid), payload)
             self._push_spans(changed)
+        return changed
 
     def _push_spans(self, changed: dict[int, bytes]) -> None:
         """One sample per asked run lo..hi with changes: its robots' changed readings."""
@@ -279,9 +284,11 @@ class WorldService:
         self._refresh(push=True)
         self._announce(op)
 
-    def _announce(self, op: dict[str, Any]) -> None:
-        """Tell observers on world/events (agents do not listen there)."""
-        self.hub.session.put(self.keys.events, pack({"v": VERSION, "version": self.world.version, "op": op}))
+    def _announce(self, op: dict[str, Any], sv: list[int] | None = None) -> None:
+        """Tell observers on world/events (agents do not listen there); sv: [id, version, ...] of the
+        robots whose readings changed without an op of the world's (the carried object's)."""
+        news = {"v": VERSION, "version": self.world.version, "op": op}
+        self.hub.session.put(self.keys.events, pack(news | ({"sv": sv} if sv else {})))
 
     # --- queries -------------------------------------------------------------------------------------
 
@@ -333,20 +340,24 @@ class WorldService:
                 self._announce({"op": "start"})
             return {}
         if op == "loss":
-            self.loss = _loss_setting(args)
+            self.loss = loss_setting(args)
             self._journal({"op": "loss", **self.loss})
             self._announce({"op": "loss"})
             return {}
         if op == "fired":
-            index, rnd = _fired(args, len(self.fired))
+            index, rnd = fired_args(args, len(self.fired))
             self._journal({"op": "fired", "index": index, "round": rnd, "ops": len(self.ops)})
             self.fired.append({"round": rnd, "ops": len(self.ops)})
             self._announce({"op": "fired"})
             return {}
-        if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, and the
-            self.object = object_record(args)  # whole record announced, so that a view needs no truth
-            self._journal(self.object)
-            self._announce(self.object)
+        if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, in the
+            self.object = object_record(args)  # readings near it, and the whole record announced, so
+            self._journal(self.object)  # that a view needs no truth
+            self.world.set_carried(carried_of(self.world, self.object))
+            changed = self._refresh(push=True)
+            self._announce(
+                self.object, [v for r in sorted(changed) for v in (r, self.sense_version.get(r, -1))]
+            )
             return {}
         if op not in OPS:
             raise AdminError(f"unknown admin operation {op!r} (start, loss, fired, object, {', '.join(OPS)})")
@@ -358,6 +369,16 @@ class WorldService:
         self.ops.append(record)
         self._changed(record)
         return answer
+
+    def _on_actuator(self, item: tuple[str, bytes]) -> None:
+        """A robot's actuator request (sim_world/transport/served.py): its `move`, or counted refused."""
+        args = self.moves.request(*item, self.world.version)
+        try:
+            if args is not None:
+                self.admin("move", args)
+                self.moves.made(args["id"], self.world.version)
+        except OpError:  # gone, or the goal outside the arena
+            self.moves.refused["world"] += 1
 
     def _journal(self, record: dict[str, Any]) -> None:
         if self.journal is not None:
@@ -375,32 +396,6 @@ def _finishing(handler: Callable[[zenoh.Query], object]) -> Callable[[zenoh.Quer
             query.drop()  # type: ignore[no-untyped-call]  # zenoh's stubs leave it untyped
 
     return answer
-
-
-def _loss_setting(args: dict[str, Any]) -> dict[str, Any]:
-    """The world/admin/loss arguments as the setting the service keeps: {"probability", "seed"?}."""
-    p, seed = args.get("probability"), args.get("seed")
-    if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
-        raise AdminError(f"loss: field 'probability' must be a number in [0, 1], got {p!r}")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-        raise AdminError(f"loss: field 'seed' must be an integer, got {seed!r}")
-    return {"probability": float(p), **({} if seed is None else {"seed": seed})}
-
-
-def _fired(args: dict[str, Any], expected: int) -> tuple[int, int]:
-    """The world/admin/fired arguments: (index, round). The index must be the next event's, so an
-    event is recorded at most once however many monitors try."""
-    index, rnd = _natural(args, "index"), _natural(args, "round")
-    if index != expected:
-        raise AdminError(f"fired: event {index} is not the next one (event {expected} is)")
-    return index, rnd
-
-
-def _natural(args: dict[str, Any], name: str) -> int:
-    value = args.get(name)
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise AdminError(f"fired: field {name!r} must be an integer >= 0, got {value!r}")
-    return value
 
 
 async def serve(

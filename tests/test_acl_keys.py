@@ -28,12 +28,14 @@ USES = {
         ("learn", "report_all"),  # the monitor's subscription, forwarded to the robot's publisher
         ("subscribe", "batch", 10, 19), ("watch", "batch_all"), ("subscribe", "state_all"),
         ("query", "sense_bulk", ME, ME), ("subscribe", "sense_bulk", ME, ME), ("token", "gone", ME),
+        ("publish", "actuator", ME),
     ],
     "world": [
         ("serve", "sense_all"), ("serve", "mission"), ("serve", "start"), ("serve", "truth"),
         ("serve", "admin_all"), ("serve", "admin", "door"), ("publish", "sense", OTHER), ("publish", "start"),
         ("publish", "events"), ("token", "world_alive"), ("learn", "sense", OTHER), ("serve", "world_all"),
-        ("serve", "sense_bulk_all"), ("publish", "sense_bulk", 10, 19),
+        ("serve", "sense_bulk_all"), ("publish", "sense_bulk", 10, 19), ("subscribe", "actuator_all"),
+        ("subscribe", "actuator", OTHER),
     ],
     "monitor": [
         ("subscribe", "report_all"), ("subscribe", "report_batch_all"), ("subscribe", "events"),
@@ -44,7 +46,8 @@ USES = {
 }  # fmt: skip
 # Keys of a packed process, checked with its own identity below.
 PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12),
-               ("query", "sense_bulk", 10, 12), ("subscribe", "sense_bulk", 10, 12), ("query", "sense_bulk", 20, 20)]  # fmt: skip
+               ("query", "sense_bulk", 10, 12), ("subscribe", "sense_bulk", 10, 12), ("query", "sense_bulk", 20, 20),
+               ("publish", "actuator", 11)]  # fmt: skip
 
 
 def key_of(builder: str, *args: object) -> str:
@@ -105,7 +108,7 @@ def test_every_key_builder_is_checked_against_the_rules():
 def test_a_robot_may_not_write_another_robots_keys():
     acl = access_control(SUBJECTS, K)
     cn = CN["agents"]
-    for key in (K.state(OTHER), K.report(OTHER)):
+    for key in (K.state(OTHER), K.report(OTHER), K.actuator(OTHER)):
         assert not allowed(acl, cn, "ingress", "put", key)
     assert not allowed(acl, cn, "ingress", "liveliness_token", K.alive(OTHER))
     assert not allowed(acl, cn, "ingress", "put", K.start)  # only the world says the swarm runs
@@ -119,6 +122,7 @@ def test_a_packed_process_may_batch_only_its_own_runs():
         for flow, messages in VERBS[verb]:
             assert all(allowed(acl, packed.cn, flow, m, key_of(builder, *args)) for m in messages)
     assert not allowed(acl, packed.cn, "ingress", "put", K.report_batch(10, 13))
+    assert not allowed(acl, packed.cn, "ingress", "put", K.actuator(13))  # another process's robot
     for key in (K.sense_bulk(10, 13), K.sense_bulk(11, 12), K.sense_bulk(10, 20), K.sense_bulk_all):
         assert not allowed(acl, packed.cn, "ingress", "query", key)  # nor another robot's readings
     for message in ("put", "declare_queryable"):  # nor push or answer as the world would

@@ -85,6 +85,7 @@ def test_arrows_point_down(layer, banned):
         "agent.zenoh.batches",
         "agent.zenoh.world_sensors",
         "agent.zenoh.ros_sensors",
+        "agent.zenoh.actuator",
         "agent.run.memnet",
     ],
 )
@@ -95,6 +96,7 @@ def test_bindings_do_not_import_the_agent_runtime(binding):
 def test_within_agent_only_the_zenoh_bindings_and_the_process_know_the_hub():
     users = {m for m in MODULES if _under(m, "agent") and "agent.zenoh.hub" in imports(m)}
     assert users <= {
+        "agent.zenoh.actuator",
         "agent.zenoh.statebus",
         "agent.zenoh.transport",
         "agent.zenoh.batches",

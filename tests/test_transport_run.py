@@ -164,8 +164,9 @@ def test_run_carry_refuses_what_it_cannot_do_in_one_line(transport, tmp_path, ca
 
 @pytest.mark.zenoh
 def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp_path) -> None:
-    """fig11a with the swept model, one process per robot: the object arrives along the swarm's tree
-    as it did in memory, and the world service's journal holds its poses."""
+    """fig11a with the swept model, packed processes: the object arrives along the swarm's tree as it
+    did in memory, the robots on its way make way (their requests the world's journaled moves) and
+    none is ever under it, and the world service's journal holds its poses."""
     import subprocess
     import sys
 
@@ -181,8 +182,14 @@ def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp
     carried = result["carried"]
     assert carried["status"] == "arrived"
     assert carried["ratio"] == pytest.approx(1.0, abs=1e-6) and carried["min_clearance"] > 0.0
-    assert carried["min_clearance"] == pytest.approx(result["carry"]["min_clearance"], abs=2e-3)
+    # the final tree's `carry` has no path (its start robot made way): the memory run is the yardstick
+    from tests.test_makeway import carried as in_memory
+
+    memory = in_memory("fig11a_rotation_penalty", "swept")[1].block()
+    assert carried["min_clearance"] == pytest.approx(memory["min_clearance"], abs=2e-3)
+    assert carried["overlaps"] == 0 and carried["robots_moved"] > 0
     journal = [json.loads(line) for line in (out / "state" / "world.journal").read_text().splitlines()]
+    assert sum(r.get("op") == "move" for r in journal) == carried["moves"]
     told = [r for r in journal if r.get("op") == "object"]
     assert told[0]["status"] == "moving" and told[-1]["status"] == "arrived"
     assert told[-1]["pose"][:2] == pytest.approx(carried["poses"][-1][1:3])

@@ -154,6 +154,15 @@ class Keys:
     def admin_all(self) -> str:
         return f"{self.base}/world/admin/*"
 
+    # --- a robot's motion: its actuator's requests, which the world alone serves (docs/transport.md) ---
+    def actuator(self, rid: int) -> str:
+        """Robot rid's goal pose in its own frame (agent/zenoh/actuator.py); the world service moves it."""
+        return f"{self.base}/actuator/{rid}"
+
+    @property
+    def actuator_all(self) -> str:
+        return f"{self.base}/actuator/*"
+
     # --- fault-injection hook ------------------------------------------------------------------------
     def control(self, rid: int) -> str:
         """Per-agent control: message loss, extra delay, stop (docs/protocol.md)."""

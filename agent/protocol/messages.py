@@ -5,7 +5,8 @@ Each is a map with a version field "v", but for the report, a positional array l
 every field. Decoders raise MessageError (a ValueError) for anything that is not a valid payload,
 never another exception.
 
-- reading: a robot's sensing in its own frame, as the world service serves it (version 3 with a range scan)
+- reading: a robot's sensing in its own frame, as the world service serves it (version 3 with a range scan;
+  the carried object's notice, when one is near, in agent/protocol/notice.py's form)
 - readings: the readings of robots lo..hi in one payload, for a process that hosts many robots
 - mission: the object, the cost model and the goal robot
 - report:  what an agent tells observers (its NodeReport, its last change and its statistics); the
@@ -21,7 +22,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
 import msgpack
@@ -39,6 +40,7 @@ from agent.core.types import (
     ObjectSpec,
     SensorReading,
 )
+from agent.protocol.notice import decode_notice, encode_notice
 
 VERSION = 1
 RULES = frozenset(r.value for r in Rule)  # a mission's "rule"
@@ -110,6 +112,8 @@ def encode_reading(reading: SensorReading | None, version: int, epoch: int = 0) 
         "nb": [[n.id, n.range, n.bearing, n.rel_heading] for n in reading.neighbors],
         "ob": [reading.obstacle_range, reading.obstacle_bearing],
     }
+    if reading.carried is not None:  # optional: a reading without the object is what it was
+        body["ca"] = encode_notice(reading.carried)
     if not reading.scan:
         return pack({**head, **body})
     # the beams as float64 bytes: the agents plan on the very floats the world computed
@@ -147,6 +151,9 @@ def decode_reading(payload: bytes) -> ReadingUpdate:
         reading = SensorReading(tuple(obs), _distance(ob_range, "ob"), _num(ob_bearing, "ob"))
         if "sc" in m:
             reading = _with_scan(reading, m["sc"])
+        if "ca" in m:
+            ca = decode_notice(m["ca"], len(reading.scan), reading.scan_range)
+            reading = replace(reading, carried=ca)
         return ReadingUpdate(reading, version, epoch)
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, MessageError):

@@ -24,10 +24,11 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer, SyncConfig
 from agent.core.types import Mission, NodeReport, SensorReading
 from agent.core.wire import WireError
-from agent.interfaces import Checked, Sensors, Transport, sensor_refusals
+from agent.interfaces import Actuator, Checked, Sensors, Transport, sensor_refusals
 from agent.protocol.messages import QUIET_ROUNDS
 from agent.protocol.reports import NODE_PART, ChangeRound, Stats, encode_report
 from agent.run.loss import MessageLoss
+from agent.run.makeway import MakingWay
 
 
 class Signer(Protocol):
@@ -160,6 +161,7 @@ class Agent:
         config: AgentConfig = AgentConfig(),
         clock: Callable[[], float] = time.monotonic,
         signer: Signer | None = None,
+        actuator: Actuator | None = None,
     ) -> None:
         self.id = rid
         self.model = model = model_of(mission)
@@ -197,6 +199,8 @@ class Agent:
         self._durations_sorted: list[float] = []  # the same, sorted: every report quotes the median
         self._reading: SensorReading | None = None  # the reading of the last round, and its ids:
         self._reading_ids: frozenset[int] = frozenset()  # one set while the reading stays the same
+        self._planned: SensorReading | None = None  # ... and what it plans on (agent/run/makeway.py)
+        self._way = MakingWay(None if actuator is None else lambda _rid: actuator)
         self.on_kill: Callable[[], None] | None = None  # set by a host that can SIGKILL itself
 
     # --- control from outside --------------------------------------------------------------------------
@@ -327,6 +331,8 @@ class Agent:
         if reading is not self._reading:
             self._reading = reading
             self._reading_ids = frozenset(nb.id for nb in reading.neighbors)
+            self._planned = self._way.planned(self.id, reading)
+        reading = self._planned or reading
         ids = self._reading_ids
         self._round_nbrs = ids
         self._watch(ids)

@@ -26,7 +26,7 @@ from agent.core.models import model_of, rogue_refusal
 from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import MAX_HOPS, encode
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading, StateMessage
-from agent.interfaces import Sensors, Transport
+from agent.interfaces import Actuator, Sensors, Transport
 from agent.protocol.keys import Keys
 from agent.run.agent import Agent, AgentConfig, Signer, UnfitMission
 from agent.signing.envelope import Proof, encode_core, encode_envelope, make_token, sign_core
@@ -117,6 +117,7 @@ class Liar(Agent):
         config: AgentConfig,
         clock: Callable[[], float] = time.monotonic,
         signer: Signer | None = None,
+        actuator: Actuator | None = None,
         *,
         claim_cost: float,
         claim_class: SafetyClass | None = None,
@@ -130,7 +131,7 @@ class Liar(Agent):
         # a model with its own signer lies through it (its `lying` signer), the paper's models here
         lying = getattr(signer, "lying", None)
         self.liar: Any = lying() if lying is not None else LiarSigner(signer)  # type: ignore[arg-type]
-        super().__init__(rid, mission, transport, sensors, config, clock, signer=self.liar)
+        super().__init__(rid, mission, transport, sensors, config, clock, self.liar, actuator)
         if claim_class is not None and getattr(self.liar, "lie_step", None) is not None:
             raise UnfitMission("this model's liar lies about its costs only, not its class")
         self.claim_cost = claim_cost

@@ -40,6 +40,7 @@ from agent.protocol.messages import MessageError, decode_mission, unpack_map
 from agent.run.agent import Agent, AgentConfig, UnfitMission
 from agent.run.replay import ReplaySensors, SensorLog, load_sensor_log
 from agent.signing.args import add_signing_args, signing_from_args
+from agent.zenoh.actuator import actuator_of, actuators_of
 from agent.zenoh.config import add_zenoh_args, config_from_args
 from agent.zenoh.hub import Hub
 from agent.zenoh.ros_sensors import BulkRosSensors, RosSensors, RosTopics, add_ros_sensor_args, ros_from_args
@@ -142,9 +143,7 @@ def add_agent_args(parser: argparse.ArgumentParser) -> None:
         "a host shared with the router and the observer, hundreds of agents must not starve them)",
     )
     parser.add_argument(
-        "--session-per-agent",
-        action="store_true",
-        help="open one Zenoh session per robot instead of one per process",
+        "--session-per-agent", action="store_true", help="one session per robot, not per process"
     )
 
 
@@ -196,9 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ids", type=parse_ids, required=True, metavar="LIST", help="robot ids, e.g. 0-49,60")
     add_agent_args(p)
     add_stdin_eof_exit_arg(p)
-    p.add_argument(
-        "--sensors-log", metavar="FILE", help="replay this sensor log instead of the world service"
-    )
+    p.add_argument("--sensors-log", metavar="FILE", help="replay this sensor log, not the world service")
     p.add_argument(
         "--ready-timeout",
         type=positive_seconds,
@@ -268,8 +265,7 @@ class _Robots(Protocol):
 
 
 class _EachAlone:
-    """One Agent (scalar node, own synchronizer) per robot: a robot alone in its process, a session
-    per robot, or a sensor-log replay."""
+    """One Agent (scalar node, own synchronizer) per robot: alone, a session each, or a sensor-log replay."""
 
     def __init__(
         self,
@@ -301,7 +297,10 @@ class _EachAlone:
             )
             signer = None if signing is None else signing.lone(rid, mission.goal, kind)
             transport = ZenohTransport(bus, rid)
-            self.agents.append(make_agent(rid, mission, transport, sensors, config, signer=signer))
+            a = actuator_of(bus.hub, keys, sensors, rid)  # None: a replay's or ROS topics' robot
+            self.agents.append(
+                make_agent(rid, mission, transport, sensors, config, signer=signer, actuator=a)
+            )
         if len(self.agents) == 1:
             self.agents[0].on_kill = kill_self
 
@@ -358,7 +357,8 @@ class _Packed:
         sensors = (
             BulkRosSensors(ros[0], ros[1], ids, **waits) if ros else BulkWorldSensors(hub, keys, ids, **waits)
         )
-        self.agents = packed_kind(mission)(ids, mission, net, sensors, config, signer=signer)
+        act = actuators_of(hub, keys, sensors)
+        self.agents = packed_kind(mission)(ids, mission, net, sensors, config, signer=signer, actuator=act)
 
     def start(self) -> None:
         self.agents.start()

@@ -10,9 +10,9 @@ Transport (every link is `tls/...`, both ends show a certificate of the deployme
 Access control (the same `access_control` block on every router, default deny): each certificate's
 common name is a subject, and a subject may do only what its role grants (ROLE_GRANTS, a table):
 
-- a robot's agent process may put its own state and report keys, declare its own liveliness token,
-  ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every robot
-  needs (all states, the mission, ...);
+- a robot's agent process may put its own state, report and actuator keys, declare its own liveliness
+  token, ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every
+  robot needs (all states, the mission, ...);
 - the world serves and publishes under world/**; the monitor reads everything, asks the world anything
   (its admin operations, ground truth) and writes control/**; so does a local run's operator (inject,
   the view); nobody else may do any of these;
@@ -129,6 +129,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("publish", "report", OWN),
         ("publish", "batch", RUNS),
         ("publish", "report_batch", RUNS),
+        ("publish", "actuator", OWN),  # its own robots' motion only (docs/transport.md)
         ("token", "alive", OWN),
         ("token", "gone", OWN),
         ("token", "batch", RUNS),
@@ -153,6 +154,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("publish", "world_all", None),
         ("token", "world_alive", None),
         ("subscribe", "control_all", None),
+        ("subscribe", "actuator_all", None),  # the robots' move requests, each on its own key
         ("watch", "alive_all", None),
         ("learn", "all", None),
     ),

@@ -6,22 +6,29 @@ truth) once per round of the swarm, and tells the world service each new pose an
 
 The swarm's round is its slowest live robot's (the round every robot has reached); the object takes
 every round the swarm ran since its last step, one at a time.
+
+Robots make way (the transport's make_way, docs/transport.md): the carrier runs the look-ahead on its
+copy of the world and sends the sweep with each pose; the world puts the object into the readings of
+the robots near it, and they ask it to move them (actuator/<id>). The object then takes at most
+MAKE_WAY_ROUNDS_A_TICK rounds a look, so that every robot it reaches heard of it some looks before;
+the robots' moves come back as the world's `move` ops, counted in the result.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Mapping
-from dataclasses import replace
 from typing import Any
 
 from agent.protocol.keys import Keys
 from agent.zenoh.hub import Hub
 from deploy.observe.view import SwarmView
 from sim_world import world_client
-from sim_world.transport.carried import Carrying, planned_poses
+from sim_world.transport.carried import AHEAD_ROUNDS, Carrying, planned_poses
 from sim_world.transport.spec import TransportSpec
 
 MAX_ROUNDS_A_TICK = 200  # rounds taken in one look at most: a monitor long away catches up over a few
+MAKE_WAY_ROUNDS_A_TICK = 2  # ... while robots make way: well within the look-ahead's AHEAD_ROUNDS
 
 
 class ViewReports(Mapping[int, Any]):
@@ -46,10 +53,9 @@ class Carrier:
     def __init__(self, view: SwarmView, spec: TransportSpec) -> None:
         self.view = view
         self.spec = spec
-        # robots make way in memory only yet (docs/transport.md "Not yet"): the object stays out of
-        # the monitor's copy of the readings, as it is out of the agents'
-        self.carrying = Carrying(view.world, ViewReports(view), replace(spec, make_way=False))
+        self.carrying = Carrying(view.world, ViewReports(view), spec)
         self._round = -1  # the last round the object took
+        self._ops_seen = len(view.truth["ops"])  # the world's ops before the transport: no one made way
 
     @property
     def done(self) -> bool:
@@ -74,18 +80,33 @@ class Carrier:
             return None
         if c.done or now <= self._round:
             return None
-        for r in range(self._round + 1, min(now, self._round + MAX_ROUNDS_A_TICK) + 1):
+        self._count_moves()
+        most = MAKE_WAY_ROUNDS_A_TICK if self.spec.make_way else MAX_ROUNDS_A_TICK
+        for r in range(self._round + 1, min(now, self._round + most) + 1):
             c.step(r, settled=settled)
             self._round = r
             if c.done:
                 break
+        c.check_places()
         return self.record()
+
+    def _count_moves(self) -> None:
+        """The robots' moves the world made since the last look (its `move` ops), for the result."""
+        ops = self.view.truth["ops"]
+        for op in ops[self._ops_seen :]:
+            if op.get("op") == "move":
+                self.carrying.made_way(op["id"], math.hypot(op["x"], op["y"]), op)
+        self._ops_seen = len(ops)
 
     def record(self) -> dict[str, Any]:
         s = self.carrying.state
         assert s is not None
         x, y, theta = s.pose
         out = {"round": self._round, "pose": [x, y, theta], "status": s.status.value}
+        carried = self.carrying.world.carried
+        if self.spec.make_way:  # the coming sweep, for the readings (none: the object set down)
+            sweep = [] if carried is None else [list(p) for p in carried.sweep]
+            out |= {"sweep": sweep, "rounds": AHEAD_ROUNDS}
         return out | ({"reason": s.reason} if s.reason else {})
 
 

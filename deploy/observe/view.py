@@ -93,6 +93,14 @@ class SwarmView:
         if self.object is None or record["round"] >= self.object["round"]:
             self.object = record
 
+    def on_sense_versions(self, flat: list[Any]) -> None:
+        """Readings changed without a change of the world's ops ([id, version, ...]: the carried
+        object's), so that the judge knows which reading each robot's report must name."""
+        sv = self.truth["sv"]
+        for rid, version in zip(flat[::2], flat[1::2], strict=False):
+            if type(rid) is int and type(version) is int and version > sv.get(rid, -1):
+                sv[rid] = version
+
     def world_now(self) -> World:
         """A world of its own in the state of the latest truth, for a caller that changes it."""
         world = World(self.scenario)
@@ -377,11 +385,18 @@ class SwarmView:
 
 def unpack_op(payload: bytes) -> dict[str, Any] | None:
     """The op of a world/events announcement; None for one that does not decode as one."""
+    return unpack_news(payload)[0]
+
+
+def unpack_news(payload: bytes) -> tuple[dict[str, Any] | None, list[Any]]:
+    """The op of a world/events announcement and its "sv" ([id, version, ...]: readings the carried
+    object changed; empty without); (None, []) for one that does not decode as one."""
     try:
-        op = msgpack.unpackb(payload, raw=False).get("op")
+        news = msgpack.unpackb(payload, raw=False)
+        op, sv = news.get("op"), news.get("sv", [])
     except (ValueError, TypeError, AttributeError, msgpack.UnpackException):
-        return None
-    return op if isinstance(op, dict) else None
+        return None, []
+    return (op, sv if isinstance(sv, list) else []) if isinstance(op, dict) else (None, [])
 
 
 def watch(
@@ -396,9 +411,10 @@ def watch(
         def on_world_change(payload: bytes) -> None:
             # the object's pose is announced whole each round it moves: taken as it is, the truth not
             # read again for it (at 100,000 robots a truth is megabytes)
-            op = unpack_op(payload)
+            op, sv = unpack_news(payload)
             if op is not None and op.get("op") == "object":
                 view.on_object(op)
+                view.on_sense_versions(sv)
             else:
                 world_changed.set()
             wake.set()

@@ -30,11 +30,12 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
 from agent.core.wire import is_state_batch
-from agent.interfaces import BatchTransport, BulkSensors, Run, sensor_refusals
+from agent.interfaces import Actuator, BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss, drawn_sends
+from agent.run.makeway import MakingWay
 from agent.run.packed.delta import Chain, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.late import LateChanges
@@ -66,8 +67,10 @@ class Packed(Generic[N, C, R]):
         config: AgentConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         signer: BatchSigner | None = None,
+        actuator: Callable[[int], Actuator] | None = None,
     ) -> None:
         self.net, self.sensors, self.clock = net, sensors, clock
+        self._way = MakingWay(actuator)  # the robots' part while the carried object comes
         self.signer = signer  # signed mode (agent/signing/batches.py): batches signed and checked
         self.config = config = config or AgentConfig()
         self.model = model_of(mission)
@@ -309,7 +312,7 @@ class Packed(Generic[N, C, R]):
                     self._leave(rid)
                     ids.discard(rid)
             elif rid in ids:
-                self.nodes.set_reading(rid, reading)
+                self.nodes.set_reading(rid, self._way.planned(rid, reading))
         return bool(len(self.nodes.ids))
 
     def _hosted(self) -> set[int]:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from agent.core.makeway import plan_reading, where_to
 from agent.core.types import SensorReading
 from agent.interfaces import Actuator
 
@@ -26,6 +25,10 @@ class MakingWay:
         per new reading)."""
         if reading.carried is None:
             return reading
+        # here, not at the top: numpy comes with it, and the fork server of one-robot processes must
+        # not start the threads its import starts (agent/run/forkserver.py)
+        from agent.core.makeway import plan_reading, where_to
+
         if self._actuator is not None:
             goal = where_to(reading)
             if goal is not None:

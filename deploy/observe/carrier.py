@@ -28,7 +28,9 @@ from sim_world.transport.carried import AHEAD_ROUNDS, Carrying, planned_poses
 from sim_world.transport.spec import TransportSpec
 
 MAX_ROUNDS_A_TICK = 200  # rounds taken in one look at most: a monitor long away catches up over a few
-MAKE_WAY_ROUNDS_A_TICK = 2  # ... while robots make way: well within the look-ahead's AHEAD_ROUNDS
+# ... while robots make way: half the look-ahead, so that a robot the object reaches in a look was told
+# of it at the look before, and had the time between the two to move
+MAKE_WAY_ROUNDS_A_TICK = AHEAD_ROUNDS // 2
 
 
 class ViewReports(Mapping[int, Any]):

@@ -6,7 +6,7 @@ world puts into the readings of the robots near it (docs/transport.md, "Robots m
 from __future__ import annotations
 
 import math
-from typing import Any, TypeGuard
+from typing import Any
 
 from sim_world.events import OpError
 from sim_world.transport.stepper import Status
@@ -17,26 +17,6 @@ MAX_SWEEP = 4096  # poses of a sweep
 MAX_ROUNDS = 1000  # rounds a sweep looks ahead
 
 
-def object_record(args: dict[str, Any]) -> dict[str, Any]:
-    """The admin arguments as the record kept; OpError (one line) for anything malformed."""
-    rnd, pose, status = args.get("round"), args.get("pose"), args.get("status")
-    if isinstance(rnd, bool) or not isinstance(rnd, int) or rnd < 0:
-        raise OpError(f"object: field 'round' must be an integer >= 0, got {rnd!r}")
-    if not _is_pose(pose):
-        raise OpError(f"object: field 'pose' must be 3 finite numbers [x, y, theta], got {pose!r}")
-    if status not in STATUSES:
-        raise OpError(f"object: field 'status' must be one of {', '.join(STATUSES)}, got {status!r}")
-    reason = args.get("reason")
-    if reason is not None and (not isinstance(reason, str) or len(reason) > MAX_REASON):
-        raise OpError(f"object: field 'reason' must be a string of at most {MAX_REASON} characters")
-    out = {"op": "object", "round": rnd, "pose": [float(v) for v in pose], "status": status}
-    if reason:
-        out["reason"] = reason
-    if "sweep" in args or "rounds" in args:
-        out |= _sweep(args.get("sweep"), args.get("rounds"))
-    return out
-
-
 def _sweep(sweep: Any, rounds: Any) -> dict[str, Any]:
     if isinstance(rounds, bool) or not isinstance(rounds, int) or not 0 <= rounds <= MAX_ROUNDS:
         raise OpError(f"object: field 'rounds' must be an integer in 0..{MAX_ROUNDS}, got {rounds!r}")
@@ -45,9 +25,31 @@ def _sweep(sweep: Any, rounds: Any) -> dict[str, Any]:
     return {"sweep": [[float(v) for v in p] for p in sweep], "rounds": rounds}
 
 
-def _is_pose(p: Any) -> TypeGuard[list[Any]]:
+def _is_pose(p: Any) -> bool:
     return (
         isinstance(p, list)
         and len(p) == 3
         and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p)
     )
+
+
+def object_record(args: dict[str, Any]) -> dict[str, Any]:
+    """The admin arguments as the record kept; OpError (one line) for anything malformed."""
+    rnd, pose, status = args.get("round"), args.get("pose"), args.get("status")
+    if isinstance(rnd, bool) or not isinstance(rnd, int) or rnd < 0:
+        raise OpError(f"object: field 'round' must be an integer >= 0, got {rnd!r}")
+    if (
+        not isinstance(pose, list)
+        or len(pose) != 3
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in pose)
+    ):
+        raise OpError(f"object: field 'pose' must be 3 finite numbers [x, y, theta], got {pose!r}")
+    if status not in STATUSES:
+        raise OpError(f"object: field 'status' must be one of {', '.join(STATUSES)}, got {status!r}")
+    reason = args.get("reason")
+    if reason is not None and (not isinstance(reason, str) or len(reason) > MAX_REASON):
+        raise OpError(f"object: field 'reason' must be a string of at most {MAX_REASON} characters")
+    out = {"op": "object", "round": rnd, "pose": [float(v) for v in pose], "status": status}
+    if "sweep" in args or "rounds" in args:
+        out |= _sweep(args.get("sweep"), args.get("rounds"))
+    return out | ({"reason": reason} if reason else {})

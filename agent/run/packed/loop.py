@@ -33,9 +33,9 @@ from agent.core.wire import is_state_batch
 from agent.interfaces import Actuator, BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
+from agent.run import makeway
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss, drawn_sends
-from agent.run.makeway import MakingWay
 from agent.run.packed.delta import Chain, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.late import LateChanges
@@ -70,7 +70,7 @@ class Packed(Generic[N, C, R]):
         actuator: Callable[[int], Actuator] | None = None,
     ) -> None:
         self.net, self.sensors, self.clock = net, sensors, clock
-        self._way = MakingWay(actuator)  # the robots' part while the carried object comes
+        self._way = makeway.MakingWay(actuator)  # the robots' part while the carried object comes
         self.signer = signer  # signed mode (agent/signing/batches.py): batches signed and checked
         self.config = config = config or AgentConfig()
         self.model = model_of(mission)

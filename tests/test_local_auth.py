@@ -28,6 +28,7 @@ from agent.core.paper.wire import encode
 from agent.core.types import NodeReport, SafetyClass, StateMessage
 from agent.protocol.keys import Keys, batch_range, robot_id
 from agent.protocol.messages import READING_VERSION, MessageError, pack
+from agent.protocol.notice import move_request
 from agent.protocol.report_batch import decode_report_batch, is_report_batch
 from agent.protocol.reports import Stats, decode_report, encode_report
 from agent.zenoh.config import config_dict
@@ -189,7 +190,7 @@ def test_a_robots_certificate_cannot_act_for_the_world_the_monitor_or_another_ro
             assert not [r for r in replies if r.ok], op
         assert not [r for r in bad.get(K.truth, timeout=2) if r.ok]
 
-        # another robot's control, state, batch, liveliness and sensing
+        # another robot's control, state, batch, liveliness, sensing and motion
         stop = pack({"stop": True})
         forged = [
             (K.control(VICTIM), stop),
@@ -199,6 +200,8 @@ def test_a_robots_certificate_cannot_act_for_the_world_the_monitor_or_another_ro
             (K.state(PACKED_VICTIM), _lie(PACKED_VICTIM)),
             (K.batch(PACKED[0], PACKED[-1]), _lie(PACKED_VICTIM)),
             (K.sense(VICTIM), pack({"v": READING_VERSION, "ep": 0, "sv": 10**6, "nb": [], "ob": [9.0, 0.0]})),
+            (K.actuator(VICTIM), pack(move_request(0.05, 0.0, 0.0, 0))),  # move another robot
+            (K.actuator(PACKED_VICTIM), pack(move_request(0.05, 0.0, 0.0, 0))),
         ]
         for key, payload in forged:
             bad.put(key, payload)

@@ -12,8 +12,8 @@ Queryables (docs/protocol.md has every payload):
     world/truth        the scenario and every change applied since: for observers, never for agents
     world/admin/<op>   start, door, add, remove, loss, fired (msgpack arguments, msgpack answer or an
                        error reply)
-    actuator/<id>      (subscribed) robot id's move request: its `move`, journaled (docs/transport.md)
 After every change it publishes on world/events.
+It takes robot id's move requests on actuator/<id> as its `move` op, journaled (docs/transport.md).
 
 With --state DIR the service keeps a journal of every change it accepted (DIR/world.journal: doors,
 removals, additions, the start, the link-loss setting, the scenario events a monitor fired), one JSON
@@ -223,8 +223,7 @@ class WorldService:
     def _start_payload(self) -> bytes:
         return pack({"v": VERSION, "started": self.started})
 
-    def _refresh(self, push: bool) -> dict[int, bytes]:
-        """The readings after a change; those that changed (pushed, with push), by robot."""
+    def _refresh(self, push: bool) -> None:
         readings = self.world.sense_all()
         version = self.world.version
         changed: dict[int, bytes] = {}  # what robots hear: their new reading, or that they left
@@ -248,7 +247,7 @@ class WorldService:
             for rid, payload in changed.items():
                 self.hub.session.put(self.keys.sense(rid), payload)
             self._push_spans(changed)
-        return changed
+        self.changed_now = changed  # the readings this refresh changed (pushed, with push), by robot
 
     def _push_spans(self, changed: dict[int, bytes]) -> None:
         """One sample per asked run lo..hi with changes: its robots' changed readings."""
@@ -354,7 +353,8 @@ class WorldService:
             self.object = object_record(args)  # readings near it, and the whole record announced, so
             self._journal(self.object)  # that a view needs no truth
             self.world.set_carried(carried_of(self.world, self.object))
-            changed = self._refresh(push=True)
+            self._refresh(push=True)
+            changed = self.changed_now
             self._announce(
                 self.object, [v for r in sorted(changed) for v in (r, self.sense_version.get(r, -1))]
             )

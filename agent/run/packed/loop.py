@@ -30,9 +30,10 @@ from agent.core.models import model_of, model_part
 from agent.core.synchronizer import AlphaSynchronizer
 from agent.core.types import Mission
 from agent.core.wire import is_state_batch
-from agent.interfaces import BatchTransport, BulkSensors, Run, sensor_refusals
+from agent.interfaces import Actuator, BatchTransport, BulkSensors, Run, sensor_refusals
 from agent.protocol.keys import id_spans
 from agent.protocol.reports import Stats
+from agent.run import makeway
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss
 from agent.run.packed.delta import Chain, members
@@ -66,8 +67,10 @@ class Packed(Generic[N, C, R]):
         config: AgentConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         signer: BatchSigner | None = None,
+        actuator: Callable[[int], Actuator] | None = None,
     ) -> None:
         self.net, self.sensors, self.clock = net, sensors, clock
+        self._way = makeway.MakingWay(actuator)  # the robots' part while the carried object comes
         self.signer = signer  # signed mode (agent/signing/batches.py): batches signed and checked
         self.config = config = config or AgentConfig()
         self.model = model_of(mission)
@@ -306,7 +309,7 @@ class Packed(Generic[N, C, R]):
         """Take the changed readings (a robot with none has left the world); False once none is left."""
         readings = self.sensors.readings()
         self._reports.stale = True
-        ids = self._hosted()
+        ids = set(self.nodes.ids.tolist())
         for rid in sorted(changed & (ids | self._own)):
             reading = readings.get(rid)
             if reading is None or rid in self._killed:
@@ -314,11 +317,8 @@ class Packed(Generic[N, C, R]):
                     self._leave(rid)
                     ids.discard(rid)
             elif rid in ids:
-                self.nodes.set_reading(rid, reading)
+                self.nodes.set_reading(rid, self._way.planned(rid, reading))
         return bool(len(self.nodes.ids))
-
-    def _hosted(self) -> set[int]:
-        return set(self.nodes.ids.tolist())
 
     def _leave(self, rid: int) -> None:
         """Robot rid is no longer hosted (removed from the world, or killed): its state goes with it,

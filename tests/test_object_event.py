@@ -378,8 +378,8 @@ def test_over_zenoh_a_packed_process_and_a_robot_alone_take_the_new_size_mid_tra
     assert {"op": "object_size", "length": 0.3, "width": 0.25} in journal
     world = World(load_scenario(path))
     first = world.scenario.obj
-    for record in journal:
-        if record.get("op") == "object_size":
+    for record in journal:  # the new size, and where the robots made way to
+        if record.get("op") in ("object_size", "move"):
             apply_op(world, record)
     now = world.scenario
     assert compare(result, plan(world, now.obj, now.cost, now.goal)) == []

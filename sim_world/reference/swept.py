@@ -68,7 +68,7 @@ class SweptReference:
     cost: dict[State, float]  # every (robot, bin) with a route, the goal's fitting bins at 0
     next: dict[State, State | None]  # None at the goal's bins
     hops: dict[State, int]
-    moves: dict[tuple[int, int], Moves]  # robot u, robot v: the moves from u's bins to v's
+    moves: Mapping[tuple[int, int], Moves]  # robot u, robot v: the moves from u's bins to v's
     hop_depth: int
 
     def heading(self, state: State) -> float:
@@ -104,25 +104,21 @@ class SweptReference:
         return out
 
 
-def plan(
-    world: World, obj: ObjectSpec, params: CostParams, goal: int, *, sensed: bool = False
-) -> SweptReference:
-    """The swept tree on ground truth: the world's noise-free scans, inflated by the margin its scan's
-    noise asks for (the agents', so both build the same graph where the noise happens to be small).
-    With `sensed`, from the scans as the robots' readings carry them, noise included: the tree the
-    swarm must build from what it sensed (the judge's); without noise the two are the same."""
+def robot_truths(
+    world: World, obj: ObjectSpec, *, sensed: bool = False
+) -> tuple[Box, dict[int, SweptRobotTruth], dict[int, tuple[tuple[float, float], ...]]]:
+    """plan's box, every robot's truth and its scan's points (in its own frame), from the beams as the
+    robots send them (wire_scan), so that both plan from the same numbers."""
     scan = world.scan
     if scan is None:
         raise ValueError("the swept model plans from range scans: the world has none")
     box = Box.inflated(obj, scan_margin(scan.beams, scan.max_range, scan.noise, obj))
-    ids = world.robot_ids()
     poses = world.poses()
     adjacency = world.neighbors()
-    robots: dict[int, SweptRobotTruth] = {}
     scans = world.sensed_scans() if sensed else world.true_scans()
-    # the beams as the robots send them (wire_scan), so that both plan from the same numbers
-    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in ids}
-    for i in ids:
+    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in world.robot_ids()}
+    robots: dict[int, SweptRobotTruth] = {}
+    for i in world.robot_ids():
         d_min, (qx, qy) = world.nearest_obstacle(i)
         x, y, th = poses[i]
         p = place(points[i], box)
@@ -136,7 +132,21 @@ def plan(
             p,
             tuple(adjacency[i]),
         )
+    return box, robots, points
 
+
+def plan(
+    world: World, obj: ObjectSpec, params: CostParams, goal: int, *, sensed: bool = False
+) -> SweptReference:
+    """The swept tree on ground truth: the world's noise-free scans, inflated by the margin its scan's
+    noise asks for (the agents', so both build the same graph where the noise happens to be small).
+    With `sensed`, from the scans as the robots' readings carry them, noise included: the tree the
+    swarm must build from what it sensed (the judge's); without noise the two are the same. The
+    specification of sim_world/reference/columns/swept.py plan_columns, which the runs use."""
+    box, robots, points = robot_truths(world, obj, sensed=sensed)
+    ids = world.robot_ids()
+    poses = world.poses()
+    adjacency = world.neighbors()
     table: dict[tuple[int, int], Moves] = {}
     # States are numbered id * BINS + bin, so that the search's tie-break on the lower node is the
     # agents' tie-break on the lower (id, bin). Reversed edges: who moves into a state, at what cost.
@@ -287,8 +297,11 @@ class _Bins(NamedTuple):
 
 class SweptTruth:
     def plan(self, world: World, *, sensed: bool = False) -> SweptReference:
+        # plan's columns (the same SweptReference; tests/test_swept_reference_columns.py)
+        from sim_world.reference.columns.swept import plan_columns
+
         scn = world.scenario
-        return plan(world, scn.obj, scn.cost, scn.goal, sensed=sensed)
+        return plan_columns(world, scn.obj, scn.cost, scn.goal, sensed=sensed)
 
     def robot(self, report: object) -> tuple[NodeReport | None, dict[str, Any]]:
         bins = report if isinstance(report, SweptReport) else None

@@ -21,12 +21,11 @@ neighbour of its reading in the reading's order, are positions off[k]..off[k+1] 
 The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
 seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
 
-A round: each edge's move costs [h][h'] (swept.move_costs) is kept until the edge's robot gets a
-new reading or the neighbour's beams change, which in a steady swarm is never; the offers (edge, h,
-h') are that table plus the neighbour's costs, and the per-bin feasibility filter, the relative tie
-bound, fewest hops and lowest (id, bin), the one seq per robot and the requests are array operations
-over them. As in BatchNodes, a robot whose inbox and state are those of the round before says what it
-said then without being computed again.
+A round: each edge's move costs [h][h'] (move_costs, computed for all new edges at once by
+agent/core/swept/move_columns.py) are kept until the edge's robot gets a new reading or the
+neighbour's beams change; the offers (edge, h, h') are that table plus the neighbour's costs, and the
+per-bin feasibility filter, tie bound, fewest hops and lowest (id, bin), the seq and the requests are
+array operations over them. A robot whose inbox and state are the round before's says what it said.
 """
 
 from __future__ import annotations
@@ -55,12 +54,13 @@ from agent.core.columns import (
 )
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
-from agent.core.swept.moves import neighbour_move_costs
+from agent.core.swept.move_columns import edge_move_costs
 from agent.core.swept.node import SweptMessage
 from agent.core.swept.place import (
     BINS,
     Box,
     Place,
+    neighbour_pose,
     place,
     reading_box,
     scan_points,
@@ -227,12 +227,8 @@ class BatchSwept(Hosted):
                 table_scan[lo:hi] = self._table_scan[was_lo:was_hi]
                 has_table[lo:hi] = self._has_table[was_lo:was_hi]
             built[rid] = (view, lo, hi)
-        self._table, self._table_scan, self._has_table, self._built_views = (
-            table,
-            table_scan,
-            has_table,
-            built,
-        )
+        self._table, self._table_scan, self._has_table = table, table_scan, has_table
+        self._built_views = built
         self.off = off
         self.owner = np.repeat(np.arange(n, dtype=np.int64), degree)
         self.nbr = np.array([nb.id for v in views for nb in v.reading.neighbors], np.int64)
@@ -253,30 +249,34 @@ class BatchSwept(Hosted):
 
     def _tables(self, edges: Ints, scans: Scans) -> Floats:
         """The move costs [e][h][h'] (NaN: no move) of these edges for their senders' beams: what
-        SweptNode's offers hold, worked out again only where an edge's beams changed."""
+        SweptNode's offers hold, worked out again (all at once) only where an edge's beams changed."""
         stale = ~self._has_table[edges]
         if self.beams:
             stale |= np.any(self._table_scan[edges] != scans, axis=1)
-        for i in np.flatnonzero(stale).tolist():
-            e = int(edges[i])
-            self._table[e] = self._moves(e, tuple(scans[i].tolist()))
-            self._table_scan[e] = scans[i]
-            self._has_table[e] = True
+        at = np.flatnonzero(stale)
+        if len(at):
+            redo = edges[at]
+            self._table[redo], self._table_scan[redo] = self._moves(redo.tolist(), scans[at]), scans[at]
+            self._has_table[redo] = True
         out: Floats = self._table[edges]
         return out
 
-    def _moves(self, e: int, scan: tuple[float, ...]) -> Floats:
-        """swept.move_costs along edge e for the sender's beams `scan` (NaN: no move)."""
-        k = int(self.owner[e])
-        u = self._views[int(self.ids[k])]
-        nb = u.reading.neighbors[e - int(self.off[k])]
-        key = (np.array(scan, np.float32).tobytes(), u.reading.scan_range, u.box)
-        known = self._places.get(key)
-        if known is None:
-            if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
-                self._places.clear()
-            known = self._places[key] = place(scan_points(scan, u.reading.scan_range), u.box)
-        return neighbour_move_costs(u.place, known, nb, u.box, self.mission.cost)
+    def _moves(self, edges: list[int], scans: Scans) -> Floats:
+        """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
+        rows = []
+        for e, scan in zip(edges, scans.tolist(), strict=True):
+            k = int(self.owner[e])
+            u, at = self._views[int(self.ids[k])], e - int(self.off[k])
+            key = (np.array(scan, np.float32).tobytes(), u.reading.scan_range, u.box)
+            known = self._places.get(key)
+            if known is None:
+                if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
+                    self._places.clear()
+                known = self._places[key] = place(scan_points(tuple(scan), u.reading.scan_range), u.box)
+            rows.append((u.place, known, u.box, neighbour_pose(u.reading.neighbors[at])))
+        dx, dy, phi = np.array([r[3] for r in rows], float).reshape(-1, 3).T
+        us, vs, boxes = [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+        return edge_move_costs(us, vs, dx, dy, phi, boxes, self.mission.cost)
 
     # --- one round --------------------------------------------------------------------------------------
 

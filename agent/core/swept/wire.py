@@ -26,6 +26,8 @@ import math
 import struct
 
 import msgpack
+import numpy as np
+import numpy.typing as npt
 
 from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
 from agent.core.swept.node import SweptMessage
@@ -58,6 +60,30 @@ def encode(msg: SweptMessage) -> bytes:
     packed_hops = (_HOPS8 if max(hops) <= MAX_HOPS8 else _HOPS16).pack(*hops)
     scan = struct.pack(f"<{len(msg.scan)}f", *msg.scan)
     out: bytes = _pack([TAG, VERSION, control, costs, packed_hops, scan])
+    return out
+
+
+def encoded_sizes(
+    hops: npt.NDArray[np.int64],
+    seq: npt.NDArray[np.int64],
+    request: npt.NDArray[np.bool_],
+    beams: int,
+    round_no: int,
+) -> npt.NDArray[np.int64]:
+    """len(encode(m)) [bytes] of each row's message of one round (rows of hops (n, BINS), seq and
+    request (n,); beams per scan), without encoding it: msgpack's array header, tag, version, the
+    control's int, then each bin's header (2 bytes up to 255 bytes long, 3 up to 65535) and bytes."""
+    control = (
+        np.where(request, 1 << _REQUEST_SHIFT, 0)
+        | (round_no & _ROUND_MASK) << _ROUND_SHIFT
+        | (seq & _SEQ_MASK)
+    )
+    int_size = np.where(control < 128, 1, np.where(control < 256, 2, 3))
+    wide = np.clip(hops, 0, MAX_HOPS).max(axis=1, initial=0) > MAX_HOPS8
+    scan = 4 * beams
+    scan_size = scan + (2 if scan < 256 else 3 if scan < 65536 else 5)
+    fixed = 1 + (2 + len(TAG)) + 1 + (2 + _COSTS.size) + 2 + scan_size
+    out: npt.NDArray[np.int64] = fixed + int_size + np.where(wide, _HOPS16.size, _HOPS8.size)
     return out
 
 

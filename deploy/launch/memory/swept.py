@@ -42,7 +42,7 @@ from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.evidence import MAX_HOPS
 from agent.core.swept.node import SweptReport
 from agent.core.swept.place import BINS
-from agent.core.swept.wire import encode
+from agent.core.swept.wire import encoded_sizes
 from agent.core.types import Mission, SensorReading
 from deploy.launch.memory.lockstep import (
     PAIR_SPAN,
@@ -59,7 +59,8 @@ from deploy.launch.memory.lockstep import (
     state_of,
 )
 from sim_world.events import Event, Rogue, RogueStop
-from sim_world.reference.swept import follow_states, plan, robots_of, swept_mismatches
+from sim_world.reference.columns.swept import plan_columns
+from sim_world.reference.swept import follow_states, robots_of, swept_mismatches
 from sim_world.world import World
 
 
@@ -113,9 +114,11 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         """The tree against the swept reference of the world as it ended: planned from the scans the
         robots sensed (the judge), and on ground truth (the carry's moves)."""
         scn = self.world.scenario
-        done.reference = plan(self.world, scn.obj, scn.cost, scn.goal)
+        done.reference = plan_columns(self.world, scn.obj, scn.cost, scn.goal)
         judge = (
-            plan(self.world, scn.obj, scn.cost, scn.goal, sensed=True) if scn.noisy_scan else done.reference
+            plan_columns(self.world, scn.obj, scn.cost, scn.goal, sensed=True)
+            if scn.noisy_scan
+            else done.reference
         )
         done.mismatches = swept_mismatches(self.reports, judge)
         done.converged = done.converged and not done.mismatches
@@ -193,7 +196,7 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         has_said = np.ones(len(self._ids), bool)
         has_said[blocked] = self._has_said[blocked]
         self._said, self._has_said = said, has_said
-        sizes = np.array([len(encode(said.message(k, self.round))) for k in range(len(self._ids))], np.int64)
+        sizes = encoded_sizes(said.hops, said.seq, said.request, said.beams, self.round)
         self._bytes_per_round = int(sizes @ self._degree)
         self.messages += len(self._owner)
         self.bytes_sent += self._bytes_per_round

@@ -53,7 +53,9 @@ def _edge(draw: st.DrawFn, box: Box) -> Edge:
         return u, v, 0.0, 0.0, draw(st.floats(-7.0, 7.0)), box
     r = draw(st.floats(0.05, 1.5))
     bearing = draw(st.floats(-math.pi, math.pi))
-    return u, v, r * math.cos(bearing), r * math.sin(bearing), draw(st.floats(-7.0, 7.0)), box
+    # to the nanometre: an offset of 1e-311 m overflows the specification's sweep test (a warning)
+    dx, dy = round(r * math.cos(bearing), 9), round(r * math.sin(bearing), 9)
+    return u, v, dx, dy, draw(st.floats(-7.0, 7.0)), box
 
 
 @st.composite

@@ -68,7 +68,8 @@ class SweptReference:
     cost: dict[State, float]  # every (robot, bin) with a route, the goal's fitting bins at 0
     next: dict[State, State | None]  # None at the goal's bins
     hops: dict[State, int]
-    moves: Mapping[tuple[int, int], Moves]  # robot u, robot v: the moves from u's bins to v's
+    # robot u, robot v: the moves [h][h'] from u's bins to v's (plan: Moves; plan_columns: rows on demand)
+    moves: Mapping[tuple[int, int], Sequence[Sequence[Move | None]]]
     hop_depth: int
 
     def heading(self, state: State) -> float:

@@ -248,8 +248,7 @@ class BatchSwept(Hosted):
     # --- the moves --------------------------------------------------------------------------------------
 
     def _tables(self, edges: Ints, scans: Scans) -> Floats:
-        """The move costs [e][h][h'] (NaN: no move) of these edges for their senders' beams: what
-        SweptNode's offers hold, worked out again (all at once) only where an edge's beams changed."""
+        """SweptNode's move costs [e][h][h'] (NaN: no move) of these edges, redone where beams changed."""
         stale = ~self._has_table[edges]
         if self.beams:
             stale |= np.any(self._table_scan[edges] != scans, axis=1)
@@ -263,17 +262,18 @@ class BatchSwept(Hosted):
 
     def _moves(self, edges: list[int], scans: Scans) -> Floats:
         """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
-        rows = []
-        for e, scan in zip(edges, scans.tolist(), strict=True):
-            k = int(self.owner[e])
-            u, at = self._views[int(self.ids[k])], e - int(self.off[k])
-            key = (np.array(scan, np.float32).tobytes(), u.reading.scan_range, u.box)
+        rows, at = [], np.asarray(edges, np.int64)
+        k = self.owner[at]
+        for i, (rid, j) in enumerate(zip(self.ids[k].tolist(), (at - self.off[k]).tolist(), strict=True)):
+            u = self._views[rid]
+            key = (scans[i].tobytes(), u.reading.scan_range, u.box)
             known = self._places.get(key)
             if known is None:
                 if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
                     self._places.clear()
-                known = self._places[key] = place(scan_points(tuple(scan), u.reading.scan_range), u.box)
-            rows.append((u.place, known, u.box, neighbour_pose(u.reading.neighbors[at])))
+                pts = scan_points(tuple(scans[i].tolist()), u.reading.scan_range)
+                known = self._places[key] = place(pts, u.box)
+            rows.append((u.place, known, u.box, neighbour_pose(u.reading.neighbors[j])))
         dx, dy, phi = np.array([r[3] for r in rows], float).reshape(-1, 3).T
         us, vs, boxes = [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
         return edge_move_costs(us, vs, dx, dy, phi, boxes, self.mission.cost)

@@ -45,15 +45,20 @@ class MoveColumns(NamedTuple):
 
     def table(self, e: int) -> Moves:
         """Edge e's table as moves() gives it."""
-        cost, option = self.cost[e].tolist(), self.option[e].tolist()
-        turn, heading = self.turn[e].tolist(), self.heading[e].tolist()
+        return tuple(self.row(e, h) for h in range(BINS))
+
+    def row(self, e: int, h: int) -> tuple[Move | None, ...]:
+        """Edge e's moves from u's bin h, as moves() gives them."""
         new = tuple.__new__
         return tuple(
-            tuple(
-                None if o == 0 else new(Move, (c, OPTIONS[o], t, hd))
-                for c, o, t, hd in zip(cost[h], option[h], turn[h], heading[h], strict=True)
+            None if o == 0 else new(Move, (c, OPTIONS[o], t, hd))
+            for c, o, t, hd in zip(
+                self.cost[e, h].tolist(),
+                self.option[e, h].tolist(),
+                self.turn[e, h].tolist(),
+                self.heading[e, h].tolist(),
+                strict=True,
             )
-            for h in range(BINS)
         )
 
 

@@ -13,12 +13,14 @@ tests/test_swept_reference_columns.py drives both on every shipped world.
 Independent of the swarm all the same: the tables come from ground-truth poses and the world's
 scans, not from any robot's reading or message, and the search is global, not rounds of messages;
 what it shares with the robots is the model, as plan does (moves() is the specification of both).
+Its `moves` are read row by row (MoveTables), not made as one dict of tuples.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
+from typing import overload
 
 import numpy as np
 from scipy.sparse import csr_matrix
@@ -26,35 +28,52 @@ from scipy.sparse.csgraph import dijkstra
 
 from agent.core.routes import TIE_RELATIVE
 from agent.core.swept.move_columns import MoveColumns, edge_moves
-from agent.core.swept.moves import Moves
+from agent.core.swept.moves import Move
 from agent.core.swept.place import BINS
 from agent.core.types import CostParams, ObjectSpec
 from sim_world.reference.swept import State, SweptReference, robot_truths
 from sim_world.world import World
 
 
-class MoveTables(Mapping[tuple[int, int], Moves]):
-    """SweptReference.moves as columns: (u, v) -> u's moves into v, each table made when asked for
-    (the judge and the carry ask for a few; a dict of every table takes longer than the plan)."""
+class MoveTables(Mapping[tuple[int, int], Sequence[tuple[Move | None, ...]]]):
+    """SweptReference.moves as columns: (u, v) -> u's moves into v, by u's bin h then v's bin h', each
+    row made when it is read (the judge and the carry read a few; a dict of every table would take
+    longer to make than the plan)."""
 
     def __init__(self, links: list[tuple[int, int]], cols: MoveColumns) -> None:
         self.cols = cols
         self._links = links
         self._at = {link: e for e, link in enumerate(links)}
-        self._made: dict[int, Moves] = {}
 
-    def __getitem__(self, link: tuple[int, int]) -> Moves:
-        e = self._at[link]
-        table = self._made.get(e)
-        if table is None:
-            table = self._made[e] = self.cols.table(e)
-        return table
+    def __getitem__(self, link: tuple[int, int]) -> _Table:
+        return _Table(self.cols, self._at[link])
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         return iter(self._links)
 
     def __len__(self) -> int:
         return len(self._links)
+
+
+class _Table(Sequence[tuple[Move | None, ...]]):
+    """One link's moves, row by row (MoveColumns.row), as moves() gives them."""
+
+    def __init__(self, cols: MoveColumns, e: int) -> None:
+        self._cols, self._e = cols, e
+
+    @overload
+    def __getitem__(self, h: int) -> tuple[Move | None, ...]: ...
+    @overload
+    def __getitem__(self, h: slice) -> Sequence[tuple[Move | None, ...]]: ...
+    def __getitem__(self, h: int | slice) -> tuple[Move | None, ...] | Sequence[tuple[Move | None, ...]]:
+        if isinstance(h, slice):
+            return [self[k] for k in range(BINS)[h]]
+        if not -BINS <= h < BINS:
+            raise IndexError(h)
+        return self._cols.row(self._e, h % BINS)
+
+    def __len__(self) -> int:
+        return BINS
 
 
 def plan_columns(

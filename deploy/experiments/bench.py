@@ -61,7 +61,10 @@ def _runs(text: str, *, per_robot: bool = False) -> list[tuple[int, int | None]]
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m deploy.bench", description=__doc__)
     sub = parser.add_subparsers(dest="what", required=True)
-    p = sub.add_parser("memory", help="in-memory planner: wall time and peak memory per swarm size")
+    p = sub.add_parser(
+        "memory",
+        help="in-memory planner: wall time of the rounds (plan) and of the judge, CPU, peak memory per size",
+    )
     p.add_argument("--sizes", default="1000,10000", help="comma-separated robot counts")
     add_model_arg(p, "the cost model (default: paper)", "paper")
     p = sub.add_parser("reconverge", help="rounds to reconverge after doors close, robots die or arrive")

@@ -35,12 +35,18 @@ def one_memory(n: int, model: str = "paper") -> dict[str, Any]:
     world = World(scn)
     world.sense_all()
     setup = time.perf_counter() - t0
+    cpu0 = time.process_time()
+    t1 = time.perf_counter()
     out = run_memory(world, scn.mission)
+    judge = time.perf_counter() - t1 - out.wall_s  # run_memory judges the tree after the rounds
+    cpu = time.process_time() - cpu0
     reachable = sum(1 for r in out.reports.values() if model_of(scn.mission).best(r).cost is not None)
     return {
         "robots": n,
         "setup_s": round(setup, 3),
         "plan_s": round(out.wall_s, 3),
+        "judge_s": round(judge, 3),
+        "cpu_s": round(cpu, 3),
         "rounds": out.rounds,
         "converged": out.converged,
         "reachable": reachable,
@@ -53,6 +59,7 @@ def bench_memory(sizes: list[int], model: str = "paper") -> None:
     print(f"cost model: {model}")
     print(
         f"{'robots':>7} {'setup [s]':>10} {'plan [s]':>9} {'total [s]':>10} {'rounds':>7} {'reachable':>10} {'peak RSS [MB]':>14}"
+        f" {'judge [s]':>10} {'CPU [s]':>8}"
     )
     for n in sizes:
         proc = subprocess.run(
@@ -67,7 +74,7 @@ def bench_memory(sizes: list[int], model: str = "paper") -> None:
         r = json.loads(proc.stdout)
         print(
             f"{r['robots']:>7} {r['setup_s']:>10.2f} {r['plan_s']:>9.2f} {r['setup_s'] + r['plan_s']:>10.2f} "
-            f"{r['rounds']:>7} {r['reachable']:>10} {r['peak_rss_mb']:>14.1f}"
+            f"{r['rounds']:>7} {r['reachable']:>10} {r['peak_rss_mb']:>14.1f} {r['judge_s']:>10.2f} {r['cpu_s']:>8.2f}"
             + ("" if r["converged"] else "  NOT converged")
         )
 

@@ -44,9 +44,16 @@ class MoveTables(Mapping[tuple[int, int], Sequence[tuple[Move | None, ...]]]):
         self.cols = cols
         self._links = links
         self._at = {link: e for e, link in enumerate(links)}
+        self._rows: dict[tuple[int, int], tuple[Move | None, ...]] = {}  # (link, h): made once
 
     def __getitem__(self, link: tuple[int, int]) -> _Table:
-        return _Table(self.cols, self._at[link])
+        return _Table(self, self._at[link])
+
+    def row(self, e: int, h: int) -> tuple[Move | None, ...]:
+        made = self._rows.get((e, h))
+        if made is None:
+            made = self._rows[(e, h)] = self.cols.row(e, h)
+        return made
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         return iter(self._links)
@@ -56,10 +63,10 @@ class MoveTables(Mapping[tuple[int, int], Sequence[tuple[Move | None, ...]]]):
 
 
 class _Table(Sequence[tuple[Move | None, ...]]):
-    """One link's moves, row by row (MoveColumns.row), as moves() gives them."""
+    """One link's moves, row by row (MoveColumns.row, each made once), as moves() gives them."""
 
-    def __init__(self, cols: MoveColumns, e: int) -> None:
-        self._cols, self._e = cols, e
+    def __init__(self, tables: MoveTables, e: int) -> None:
+        self._tables, self._e = tables, e
 
     @overload
     def __getitem__(self, h: int) -> tuple[Move | None, ...]: ...
@@ -70,7 +77,7 @@ class _Table(Sequence[tuple[Move | None, ...]]):
             return [self[k] for k in range(BINS)[h]]
         if not -BINS <= h < BINS:
             raise IndexError(h)
-        return self._cols.row(self._e, h % BINS)
+        return self._tables.row(self._e, h % BINS)
 
     def __len__(self) -> int:
         return BINS

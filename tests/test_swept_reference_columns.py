@@ -28,7 +28,7 @@ def _same(a: SweptReference, b: SweptReference) -> None:
     assert a.hop_depth == b.hop_depth
     assert list(a.moves) == list(b.moves)
     for link in a.moves:
-        assert repr(tuple(a.moves[link])) == repr(tuple(b.moves[link])), link
+        assert repr([list(r) for r in a.moves[link]]) == repr([list(r) for r in b.moves[link]]), link
 
 
 def _check(scn: Scenario, *, sensed: bool = False) -> None:

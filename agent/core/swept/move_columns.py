@@ -27,7 +27,7 @@ from agent.core.swept.moves import Move, Moves, _into, _segment_distance, _turni
 from agent.core.swept.place import BINS, SCREW_STEP, Box, Gaps, Place, Where
 from agent.core.types import CostParams, Metric
 
-OPTIONS = (None, "A", "B", "C")  # a MoveColumns.option code -> Move.option (0: no move)
+OPTIONS = ("", "A", "B", "C")  # a MoveColumns.option code -> Move.option (0: no move at all)
 _A, _B, _C = 1, 2, 3
 _PI = math.pi
 
@@ -46,6 +46,15 @@ class MoveColumns(NamedTuple):
     def table(self, e: int) -> Moves:
         """Edge e's table as moves() gives it."""
         return tuple(self.row(e, h) for h in range(BINS))
+
+    def cell(self, e: int, h: int, h2: int) -> Move | None:
+        """Edge e's move from u's bin h to v's bin h2, as moves() gives it."""
+        o = int(self.option[e, h, h2])
+        if o == 0:
+            return None
+        return Move(
+            float(self.cost[e, h, h2]), OPTIONS[o], float(self.turn[e, h, h2]), float(self.heading[e, h, h2])
+        )
 
     def row(self, e: int, h: int) -> tuple[Move | None, ...]:
         """Edge e's moves from u's bin h, as moves() gives them."""

@@ -35,25 +35,18 @@ from sim_world.reference.swept import State, SweptReference, robot_truths
 from sim_world.world import World
 
 
-class MoveTables(Mapping[tuple[int, int], Sequence[tuple[Move | None, ...]]]):
-    """SweptReference.moves as columns: (u, v) -> u's moves into v, by u's bin h then v's bin h', each
-    row made when it is read (the judge and the carry read a few; a dict of every table would take
-    longer to make than the plan)."""
+class MoveTables(Mapping[tuple[int, int], Sequence[Sequence[Move | None]]]):
+    """SweptReference.moves as columns: (u, v) -> u's moves into v, [h][h'], each Move made when it is
+    read (the judge and the carry read one per bin; a dict of every table would take longer to make
+    than the plan)."""
 
     def __init__(self, links: list[tuple[int, int]], cols: MoveColumns) -> None:
         self.cols = cols
         self._links = links
         self._at = {link: e for e, link in enumerate(links)}
-        self._rows: dict[tuple[int, int], tuple[Move | None, ...]] = {}  # (link, h): made once
 
     def __getitem__(self, link: tuple[int, int]) -> _Table:
-        return _Table(self, self._at[link])
-
-    def row(self, e: int, h: int) -> tuple[Move | None, ...]:
-        made = self._rows.get((e, h))
-        if made is None:
-            made = self._rows[(e, h)] = self.cols.row(e, h)
-        return made
+        return _Table(self.cols, self._at[link])
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
         return iter(self._links)
@@ -62,25 +55,48 @@ class MoveTables(Mapping[tuple[int, int], Sequence[tuple[Move | None, ...]]]):
         return len(self._links)
 
 
-class _Table(Sequence[tuple[Move | None, ...]]):
-    """One link's moves, row by row (MoveColumns.row, each made once), as moves() gives them."""
+class _Table(Sequence["_Row"]):
+    """One link's moves by u's bin h (rows of MoveColumns.cell), as moves() gives them."""
 
-    def __init__(self, tables: MoveTables, e: int) -> None:
-        self._tables, self._e = tables, e
+    def __init__(self, cols: MoveColumns, e: int) -> None:
+        self._cols, self._e = cols, e
 
     @overload
-    def __getitem__(self, h: int) -> tuple[Move | None, ...]: ...
+    def __getitem__(self, h: int) -> _Row: ...
     @overload
-    def __getitem__(self, h: slice) -> Sequence[tuple[Move | None, ...]]: ...
-    def __getitem__(self, h: int | slice) -> tuple[Move | None, ...] | Sequence[tuple[Move | None, ...]]:
+    def __getitem__(self, h: slice) -> Sequence[_Row]: ...
+    def __getitem__(self, h: int | slice) -> _Row | Sequence[_Row]:
         if isinstance(h, slice):
             return [self[k] for k in range(BINS)[h]]
-        if not -BINS <= h < BINS:
-            raise IndexError(h)
-        return self._tables.row(self._e, h % BINS)
+        return _Row(self._cols, self._e, _bin(h))
 
     def __len__(self) -> int:
         return BINS
+
+
+class _Row(Sequence[Move | None]):
+    """One link's moves from u's bin h, by v's bin h'."""
+
+    def __init__(self, cols: MoveColumns, e: int, h: int) -> None:
+        self._cols, self._e, self._h = cols, e, h
+
+    @overload
+    def __getitem__(self, h2: int) -> Move | None: ...
+    @overload
+    def __getitem__(self, h2: slice) -> Sequence[Move | None]: ...
+    def __getitem__(self, h2: int | slice) -> Move | None | Sequence[Move | None]:
+        if isinstance(h2, slice):
+            return [self[k] for k in range(BINS)[h2]]
+        return self._cols.cell(self._e, self._h, _bin(h2))
+
+    def __len__(self) -> int:
+        return BINS
+
+
+def _bin(h: int) -> int:
+    if not -BINS <= h < BINS:
+        raise IndexError(h)
+    return h % BINS
 
 
 def plan_columns(

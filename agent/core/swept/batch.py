@@ -247,8 +247,8 @@ class BatchSwept(Hosted):
 
     # --- the moves --------------------------------------------------------------------------------------
 
-    def _tables(self, edges: Ints, scans: Scans) -> Floats:
-        """SweptNode's move costs [e][h][h'] (NaN: no move) of these edges, redone where beams changed."""
+    def _tables(self, edges: Ints, scans: Scans) -> None:
+        """SweptNode's move costs [e][h][h'] (NaN: no move) of these edges into _table, where stale."""
         stale = ~self._has_table[edges]
         if self.beams:
             stale |= np.any(self._table_scan[edges] != scans, axis=1)
@@ -257,8 +257,6 @@ class BatchSwept(Hosted):
             redo = edges[at]
             self._table[redo], self._table_scan[redo] = self._moves(redo.tolist(), scans[at]), scans[at]
             self._has_table[redo] = True
-        out: Floats = self._table[edges]
-        return out
 
     def _moves(self, edges: list[int], scans: Scans) -> Floats:
         """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
@@ -363,9 +361,11 @@ class BatchSwept(Hosted):
         seq = st.seq.copy()
 
         # offers: an edge with some cost, heard by a robot that chooses; (edge, h, h') its move + cost
+        warm = np.flatnonzero(heard & chooses[owner])  # priced or not yet: one pass, not one a round
+        self._tables(edges[warm], m.scan[warm])
         priced = np.flatnonzero(heard & ~np.all(np.isnan(m.costs), axis=1) & chooses[owner])
         c = m.costs[priced][:, None, :]
-        offer = self._tables(edges[priced], m.scan[priced]) + c
+        offer = self._table[edges[priced]] + c
         valid = ~np.isnan(offer)
         at = owner[priced]  # the robot of each priced edge, ascending
         o_seq = m.seq[priced][:, None, None]

@@ -1,9 +1,9 @@
 """The swept node of agent/core/swept/node.py for many robots at once, as numpy columns.
 
 BatchSwept is to SweptNode what BatchNodes (agent/core/paper/batch.py) is to BellmanFordNode: a process
-that hosts many robots steps them together, and gets for every robot exactly what its SweptNode
-would give from the same reading and the same inbox (the same floats; tests/test_batch_swept.py
-drives both round by round). SweptNode stays the specification.
+that hosts many robots steps them together, and gets for every robot exactly what its SweptNode would
+give from the same reading and inbox (the same floats; tests/test_batch_swept.py drives both round by
+round). SweptNode stays the specification.
 
 Layout, as in batch.py: robots by position k in `ids` (ascending); the edges of robot k, one per
 neighbour of its reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays
@@ -21,11 +21,10 @@ neighbour of its reading in the reading's order, are positions off[k]..off[k+1] 
 The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
 seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
 
-A round: each edge's move costs [h][h'] (move_costs, computed for all new edges at once by
-agent/core/swept/move_columns.py) are kept until the edge's robot gets a new reading or the
-neighbour's beams change; the offers (edge, h, h') are that table plus the neighbour's costs, and the
-per-bin feasibility filter, tie bound, fewest hops and lowest (id, bin), the seq and the requests are
-array operations over them. A robot whose inbox and state are the round before's says what it said.
+A round: each edge's move costs [h][h'] (move_costs, all new edges' at once: move_columns.py) are kept
+until the robot's reading or the neighbour's beams change; the offers (edge, h, h') are that table plus
+the neighbour's costs; feasibility, tie bound, fewest hops, lowest (id, bin), seq and requests are array
+operations over them. A robot whose inbox and state are the round before's says what it said.
 """
 
 from __future__ import annotations
@@ -180,7 +179,7 @@ class BatchSwept(Hosted):
         self._table_scan: Scans = np.zeros((0, 0), np.float32)
         self._has_table: Bools = np.zeros(0, bool)
         self._built_views: dict[int, tuple[_View, int, int]] = {}  # per robot: its view and edges then
-        self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams
+        self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams; hosted senders' own first
 
     def remove(self, rid: int) -> None:
         super().remove(rid)
@@ -237,10 +236,11 @@ class BatchSwept(Hosted):
         self.gamma = np.array([v.gamma for v in views], np.float64)
         self.theta_d = np.array([v.theta_d for v in views], np.float64)
         self.fitting = np.zeros((n, BINS), bool)
-        for k, v in enumerate(views):
-            self.fitting[k, list(v.place.fitting)] = True
         self.scan = np.array([v.scan for v in views], np.float32).reshape(n, beams)
         self._places = {}
+        for k, v in enumerate(views):
+            self.fitting[k, list(v.place.fitting)] = True
+            self._places[(self.scan[k].tobytes(), v.reading.scan_range, v.box)] = v.place
         self._built = True
         self._memo = None
         self._by_sender = None

@@ -21,10 +21,9 @@ neighbour of its reading in the reading's order, are positions off[k]..off[k+1] 
 The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
 seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
 
-A round: each edge's move costs [h][h'] (move_costs, all new edges' at once: move_columns.py) are kept
-until the robot's reading or the neighbour's beams change; the offers (edge, h, h') are that table plus
-the neighbour's costs; feasibility, tie bound, fewest hops, lowest (id, bin), seq and requests are array
-operations over them. A robot whose inbox and state are the round before's says what it said.
+A round: each edge's move costs [h][h'] (move_columns.py, all new edges at once) are kept until the
+reading or the neighbour's beams change; the offers (edge, h, h') are table plus the neighbour's costs,
+and the rule, ties, the seq and requests array operations. An unchanged robot says what it said.
 """
 
 from __future__ import annotations
@@ -226,8 +225,8 @@ class BatchSwept(Hosted):
                 table_scan[lo:hi] = self._table_scan[was_lo:was_hi]
                 has_table[lo:hi] = self._has_table[was_lo:was_hi]
             built[rid] = (view, lo, hi)
-        self._table, self._table_scan, self._has_table = table, table_scan, has_table
-        self._built_views = built
+        self._table, self._table_scan = table, table_scan
+        self._has_table, self._built_views = has_table, built
         self.off = off
         self.owner = np.repeat(np.arange(n, dtype=np.int64), degree)
         self.nbr = np.array([nb.id for v in views for nb in v.reading.neighbors], np.int64)
@@ -255,13 +254,12 @@ class BatchSwept(Hosted):
         at = np.flatnonzero(stale)
         if len(at):
             redo = edges[at]
-            self._table[redo], self._table_scan[redo] = self._moves(redo.tolist(), scans[at]), scans[at]
+            self._table[redo], self._table_scan[redo] = self._moves(redo, scans[at]), scans[at]
             self._has_table[redo] = True
 
-    def _moves(self, edges: list[int], scans: Scans) -> Floats:
+    def _moves(self, at: Ints, scans: Scans) -> Floats:
         """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
-        rows, at = [], np.asarray(edges, np.int64)
-        k = self.owner[at]
+        rows, k = [], self.owner[at]
         for i, (rid, j) in enumerate(zip(self.ids[k].tolist(), (at - self.off[k]).tolist(), strict=True)):
             u = self._views[rid]
             key = (scans[i].tobytes(), u.reading.scan_range, u.box)

@@ -1,9 +1,9 @@
 """The swept node of agent/core/swept/node.py for many robots at once, as numpy columns.
 
 BatchSwept is to SweptNode what BatchNodes (agent/core/paper/batch.py) is to BellmanFordNode: a process
-that hosts many robots steps them together, and gets for every robot exactly what its SweptNode
-would give from the same reading and the same inbox (the same floats; tests/test_batch_swept.py
-drives both round by round). SweptNode stays the specification.
+that hosts many robots steps them together, and gets for every robot exactly what its SweptNode would
+give from the same reading and inbox (the same floats; tests/test_batch_swept.py drives both round by
+round). SweptNode stays the specification.
 
 Layout, as in batch.py: robots by position k in `ids` (ascending); the edges of robot k, one per
 neighbour of its reading in the reading's order, are positions off[k]..off[k+1] of the edge arrays
@@ -21,12 +21,9 @@ neighbour of its reading in the reading's order, are positions off[k]..off[k+1] 
 The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
 seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
 
-A round: each edge's move costs [h][h'] (swept.move_costs) is kept until the edge's robot gets a
-new reading or the neighbour's beams change, which in a steady swarm is never; the offers (edge, h,
-h') are that table plus the neighbour's costs, and the per-bin feasibility filter, the relative tie
-bound, fewest hops and lowest (id, bin), the one seq per robot and the requests are array operations
-over them. As in BatchNodes, a robot whose inbox and state are those of the round before says what it
-said then without being computed again.
+A round: each edge's move costs [h][h'] (move_columns.py, all new edges at once) are kept until the
+reading or the neighbour's beams change; the offers (edge, h, h') are table plus the neighbour's costs,
+and the rule, ties, the seq and requests array operations. An unchanged robot says what it said.
 """
 
 from __future__ import annotations
@@ -55,12 +52,13 @@ from agent.core.columns import (
 )
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
-from agent.core.swept.moves import neighbour_move_costs
+from agent.core.swept.move_columns import edge_move_costs
 from agent.core.swept.node import SweptMessage
 from agent.core.swept.place import (
     BINS,
     Box,
     Place,
+    neighbour_pose,
     place,
     reading_box,
     scan_points,
@@ -182,7 +180,7 @@ class BatchSwept(Hosted):
         self._table_scan: Scans = np.zeros((0, 0), np.float32)
         self._has_table: Bools = np.zeros(0, bool)
         self._built_views: dict[int, tuple[_View, int, int]] = {}  # per robot: its view and edges then
-        self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams
+        self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams; hosted senders' own first
 
     def remove(self, rid: int) -> None:
         super().remove(rid)
@@ -239,42 +237,44 @@ class BatchSwept(Hosted):
         self.gamma = np.array([v.gamma for v in views], np.float64)
         self.theta_d = np.array([v.theta_d for v in views], np.float64)
         self.fitting = np.zeros((n, BINS), bool)
-        for k, v in enumerate(views):
-            self.fitting[k, list(v.place.fitting)] = True
         self.scan = np.array([v.scan for v in views], np.float32).reshape(n, beams)
         self._places = {}
+        for k, v in enumerate(views):
+            self.fitting[k, list(v.place.fitting)] = True
+            self._places[(self.scan[k].tobytes(), v.reading.scan_range, v.box)] = v.place
         self._built = True
         self._memo = None
         self._by_sender = None
 
     # --- the moves --------------------------------------------------------------------------------------
 
-    def _tables(self, edges: Ints, scans: Scans) -> Floats:
-        """The move costs [e][h][h'] (NaN: no move) of these edges for their senders' beams: what
-        SweptNode's offers hold, worked out again only where an edge's beams changed."""
+    def _tables(self, edges: Ints, scans: Scans) -> None:
+        """SweptNode's move costs [e][h][h'] (NaN: no move) of these edges into _table, where stale."""
         stale = ~self._has_table[edges]
         if self.beams:
             stale |= np.any(self._table_scan[edges] != scans, axis=1)
-        for i in np.flatnonzero(stale).tolist():
-            e = int(edges[i])
-            self._table[e] = self._moves(e, tuple(scans[i].tolist()))
-            self._table_scan[e] = scans[i]
-            self._has_table[e] = True
-        out: Floats = self._table[edges]
-        return out
+        at = np.flatnonzero(stale)
+        if len(at):
+            redo = edges[at]
+            self._table[redo], self._table_scan[redo] = self._moves(redo, scans[at]), scans[at]
+            self._has_table[redo] = True
 
-    def _moves(self, e: int, scan: tuple[float, ...]) -> Floats:
-        """swept.move_costs along edge e for the sender's beams `scan` (NaN: no move)."""
-        k = int(self.owner[e])
-        u = self._views[int(self.ids[k])]
-        nb = u.reading.neighbors[e - int(self.off[k])]
-        key = (np.array(scan, np.float32).tobytes(), u.reading.scan_range, u.box)
-        known = self._places.get(key)
-        if known is None:
-            if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
-                self._places.clear()
-            known = self._places[key] = place(scan_points(scan, u.reading.scan_range), u.box)
-        return neighbour_move_costs(u.place, known, nb, u.box, self.mission.cost)
+    def _moves(self, at: Ints, scans: Scans) -> Floats:
+        """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
+        rows, k = [], self.owner[at]
+        for i, (rid, j) in enumerate(zip(self.ids[k].tolist(), (at - self.off[k]).tolist(), strict=True)):
+            u = self._views[rid]
+            key = (scans[i].tobytes(), u.reading.scan_range, u.box)
+            known = self._places.get(key)
+            if known is None:
+                if len(self._places) > 4 * len(self.ids):  # beams nobody reads any more
+                    self._places.clear()
+                pts = scan_points(tuple(scans[i].tolist()), u.reading.scan_range)
+                known = self._places[key] = place(pts, u.box)
+            rows.append((u.place, known, u.box, neighbour_pose(u.reading.neighbors[j])))
+        dx, dy, phi = np.array([r[3] for r in rows], float).reshape(-1, 3).T
+        us, vs, boxes = [r[0] for r in rows], [r[1] for r in rows], [r[2] for r in rows]
+        return edge_move_costs(us, vs, dx, dy, phi, boxes, self.mission.cost)
 
     # --- one round --------------------------------------------------------------------------------------
 
@@ -361,9 +361,11 @@ class BatchSwept(Hosted):
         seq = st.seq.copy()
 
         # offers: an edge with some cost, heard by a robot that chooses; (edge, h, h') its move + cost
+        warm = np.flatnonzero(heard & chooses[owner])  # priced or not yet: one pass, not one a round
+        self._tables(edges[warm], m.scan[warm])
         priced = np.flatnonzero(heard & ~np.all(np.isnan(m.costs), axis=1) & chooses[owner])
         c = m.costs[priced][:, None, :]
-        offer = self._tables(edges[priced], m.scan[priced]) + c
+        offer = self._table[edges[priced]] + c
         valid = ~np.isnan(offer)
         at = owner[priced]  # the robot of each priced edge, ascending
         o_seq = m.seq[priced][:, None, None]

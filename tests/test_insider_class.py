@@ -8,7 +8,9 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -24,6 +26,7 @@ from sim_world.sensing import default_scan
 from sim_world.world import World
 
 ATTACKS = {(a.name, a.world, a.scan): a for a in attacks()}
+LIE_ROUNDS = 40  # rounds of the lie: over four times fig8_doors' hop depth (9)
 SLACK = 1e-9
 
 
@@ -112,8 +115,16 @@ def test_the_real_liar_claiming_s_for_a_u_robot_is_refused_by_its_neighbours_rea
     roster = Roster.load(write_signing_material(tmp_path, [(f"robot-{i}", [i]) for i in ids], "mem"))
     signers = {i: LoneSigner(i, roster, SigningKey.load(tmp_path / f"robot-{i}.sign"), scn.goal) for i in ids}
     lie = Rogue(31, cheapest_neighbour_cost(ref, 31), SafetyClass.S)
-    out = asyncio.run(run_async_memory(world, scn.mission, max_wait=3, signers=signers, liars={31: lie}))
     neighbours = ref.robots[31].neighbors
+
+    def lied_long(agents: Mapping[int, Any]) -> bool:
+        """Every neighbour has refused the lie, and every robot has run LIE_ROUNDS rounds with it."""
+        rounds = [a.report.round if a.report is not None else -1 for a in agents.values()]
+        return min(rounds) >= LIE_ROUNDS and all(agents[u].bad["class_witness"] > 0 for u in neighbours)
+
+    out = asyncio.run(
+        run_async_memory(world, scn.mission, max_wait=60, signers=signers, liars={31: lie}, until=lied_long)
+    )
     assert all(out.agents[u].bad["class_witness"] > 0 for u in neighbours)
     assert all(r.next_hop != 31 for i, r in out.reports.items() if i != 31)
     assert out.reports[31].cls is SafetyClass.S  # it did say so

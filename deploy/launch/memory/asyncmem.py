@@ -10,7 +10,7 @@ from __future__ import annotations
 import asyncio
 import functools
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,9 +45,11 @@ async def run_async_memory(
     stop_when_settled: bool = True,
     signers: Mapping[int, Any] | None = None,
     liars: Mapping[int, float | Rogue] | None = None,
+    until: Callable[[Mapping[int, Any]], bool] | None = None,
 ) -> AsyncOutcome:
     """The swarm until it settles (or max_wait [s]); `liars`: robot id -> the cost its liar claims, or
-    the rogue event that says its lie (signed mode only)."""
+    the rogue event that says its lie (signed mode only); `until(agents)`: what ends the run instead
+    of settling (a swarm with a liar in it need not settle), looked at as reports come."""
     from agent.run.liar import Liar
 
     bus = bus or MemoryBus()
@@ -83,7 +85,7 @@ async def run_async_memory(
         now = time.perf_counter()
         if now - check[0] > 0.01 or len(reps) >= len(ids) - 1:  # an O(N) check, at most every 10 ms
             check[0] = now
-            if settled(reps, bus.alive())[0]:
+            if until(agents) if until is not None else settled(reps, bus.alive())[0]:
                 settle.set()
 
     bus.on_report = on_report
@@ -104,7 +106,8 @@ async def run_async_memory(
                 a.stop()
         del tasks
     wall = time.perf_counter() - t0
-    _, last = settled(reps, bus.alive())
+    done, last = settled(reps, bus.alive())
+    converged = converged if until is None else done
     for a in agents.values():
         a.transport.close()
     reports = {i: a.report for i, a in agents.items() if a.report is not None}

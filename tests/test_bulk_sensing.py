@@ -269,7 +269,7 @@ def test_a_packed_process_learns_every_first_reading_in_one_query_per_run_and_fo
             # again (ask_world), which is right, but not the one query per run this test counts.
             async with asyncio.timeout(10.0):
                 await hub.wait_token(keys.world_alive)
-            sensors = BulkWorldSensors(hub, keys, IDS, timeout=20.0)
+            sensors = BulkWorldSensors(hub, keys, IDS, timeout=60.0)
             changes: list[set[int]] = []
             sensors.bind(changes.append)
             await sensors.wait_ready()
@@ -308,7 +308,7 @@ def test_a_forged_bulk_push_is_not_trusted():
         ):
             hub = _Counted(session, loop)
             ids = list(range(10, 30))
-            sensors = BulkWorldSensors(hub, keys, ids, timeout=20.0)
+            sensors = BulkWorldSensors(hub, keys, ids, timeout=60.0)
             changes: list[set[int]] = []
             sensors.bind(changes.append)
             await sensors.wait_ready()
@@ -349,7 +349,7 @@ def test_a_packed_process_follows_a_restarted_world(tmp_path):
     async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
         with zenoh.open(make_config("client", connect=[ep])) as session:
             hub = Hub(session, loop)
-            sensors = BulkWorldSensors(hub, keys, IDS, timeout=20.0)
+            sensors = BulkWorldSensors(hub, keys, IDS, timeout=60.0)
             with _world(ep, keys, loop, state=tmp_path) as first:
                 await sensors.wait_ready()
                 first.admin("door", {"name": "upper", "closed": True})

@@ -45,6 +45,10 @@ class Outbox(Generic[C]):
         self._full_at = 0  # the round of the last full batch
         self._fulls_due = 0  # full batches to send before the next delta
 
+    def full_soon(self) -> None:
+        """The next SPAN batches full: a receiver that joined holds none of the rows a delta leaves out."""
+        self._fulls_due = SPAN
+
     def rows(
         self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints, always: Bools
     ) -> tuple[Ints | None, int | None]:

@@ -113,7 +113,11 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
 
     def _route(self) -> None:
+        before = self._sources
         super()._route()
+        if self._sources - before:  # a new source (robots that arrived) may hear ours: it holds no row
+            for outbox in self._outboxes.values():
+                outbox.full_soon()
         owner, nbr = self.nodes.edges()  # the robots alone hear rows one by one: every batch has theirs
         self._lone_heard = np.zeros(len(self.nodes.ids), bool)
         alone = _mask(j for j in self._heard()[1] if self._source_of(j) == j)

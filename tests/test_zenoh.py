@@ -286,7 +286,9 @@ def test_ctrl_c_ends_every_process_of_a_run(scenario_file, tmp_path):
     out = tmp_path / "intr"
     with open(tmp_path / "launcher.log", "wb") as log:
         launcher = subprocess.Popen(
-            [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--period", "0.2", "--swarm", "t4"]
+            # rounds of at least 1 s: the swarm must still be running when Ctrl-C comes (with 0.2 s
+            # it once settled, 1.4 s after the start, before the signal reached it)
+            [*SWARMPATH, "run", str(scenario_file), "--out", str(out), "--period", "1.0", "--swarm", "t4"]
             + ["--agents-per-process", "1"],
             stdout=log,
             stderr=subprocess.STDOUT,

@@ -13,6 +13,7 @@ import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from processes import assert_gone, logged_pids
@@ -129,6 +130,20 @@ def test_inject_rogue_against_a_running_swarm_then_it_heals(tmp_path):
     assert compare(result, reference(healed)) == []
 
 
+def _run_lie(tmp_path, data: dict, swarm: str) -> tuple[dict, Path]:
+    """`swarmpath run --verify` of the scenario `data` (its events a rogue's lie and its end), authenticated:
+    its result.json and its out folder."""
+    path = tmp_path / f"{swarm}.json"
+    path.write_text(json.dumps(data))
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", swarm, "--verify", "--timeout", "30"],
+        check=False, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return json.loads((out / "result.json").read_text()), out
+
+
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_neighbours_scan(tmp_path):
@@ -148,15 +163,7 @@ def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_nei
         {"action": "rogue", "id": 31, "claim_cost": claim, "claim_class": "S"},
         {"action": "rogue_stop", "id": 31},
     ]
-    path = tmp_path / "u-claims-s.json"
-    path.write_text(json.dumps(data))
-    out = tmp_path / "run"
-    proc = subprocess.run(
-        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "uclaims", "--verify", "--timeout", "30"],
-        check=False, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    result = json.loads((out / "result.json").read_text())
+    result, out = _run_lie(tmp_path, data, "uclaims")
     assert result["totals"]["bad_reasons"].get("class_witness", 0) > 0, result["totals"]
     lied = result["events"][0]
     assert lied["converged"] and lied["path"] and 31 not in lied["path"], lied["path"]
@@ -186,15 +193,7 @@ def test_over_authenticated_zenoh_a_theta_d_lie_gains_at_most_one_edge_and_the_r
          "claim_theta": perpendicular_theta(scn, n)},
         {"action": "rogue_stop", "id": n},
     ]  # fmt: skip
-    path = tmp_path / "theta-lie.json"
-    path.write_text(json.dumps(data))
-    out = tmp_path / "run"
-    proc = subprocess.run(
-        [*SWARMPATH, "run", str(path), "--out", str(out), "--swarm", "thetalie", "--verify", "--timeout", "30"],
-        check=False, capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stdout + proc.stderr
-    result = json.loads((out / "result.json").read_text())
+    result, out = _run_lie(tmp_path, data, "thetalie")
     assert result["totals"]["bad_reasons"].get("theta_witness", 0) > 0, result["totals"]
     lied = result["events"][0]
     assert lied["converged"], lied

@@ -163,3 +163,31 @@ def test_topic_names_are_checked_before_anything_starts():
                      (RosTopics(neighbours="/r{rid}/n"), "only {id}")):  # fmt: skip
         with pytest.raises(ValueError, match=why):
             bad.check([1, 2])
+
+
+def test_poses_that_come_before_their_ids_wait_for_them_and_only_newer_poses_refuse_them():
+    """Nothing orders two topics on the way: a subscription that starts between a driver's ids and its
+    poses hears the poses first, and a door that changes the neighbours can be heard in either order."""
+    world = World(load_scenario("fig8_doors"))
+    frame, nbs = "robot_5", world.sense(5).neighbors
+    _d, a0, beams = drv.cast_scans(world)[5]
+    ids_now = drv.cdr(drv.ids([n.id for n in nbs]), drv.IDS)
+    book = RobotTopics(5, frame)
+    book.scan(drv.cdr(drv.scan(frame, a0, beams), drv.SCAN), ATT)
+    # no ids yet: the poses wait, and their ids make the reading
+    assert not book.neighbours(drv.cdr(drv.poses(frame, nbs), drv.POSES), ATT)
+    assert book.reading is None and not book.refused
+    assert book.neighbour_ids(ids_now, ATT)
+    assert_same_reading(book.reading, world.sense(5))
+    # the neighbours change: poses of one fewer come before the ids that name them
+    assert not book.neighbours(drv.cdr(drv.poses(frame, nbs[:-1]), drv.POSES), ATT)
+    assert [n.id for n in book.reading.neighbors] == [n.id for n in nbs] and not book.refused
+    assert not book.neighbour_ids(drv.cdr(drv.ids([2, 2]), drv.IDS), ATT)  # bad ids leave them waiting
+    assert book.neighbour_ids(drv.cdr(drv.ids([n.id for n in nbs[:-1]]), drv.IDS), ATT)
+    assert [n.id for n in book.reading.neighbors] == [n.id for n in nbs[:-1]]
+    assert book.refused == {readings.NEIGHBOUR_IDS: 1}  # the repeated ids, not the poses
+    # poses no ids matched are refused when newer poses come first, once
+    assert not book.neighbours(drv.cdr(drv.poses(frame, nbs), drv.POSES), ATT)
+    assert not book.neighbours(drv.cdr(drv.poses(frame, ()), drv.POSES), ATT)
+    assert book.refused[readings.NEIGHBOUR_IDS] == 2
+    assert [n.id for n in book.reading.neighbors] == [n.id for n in nbs[:-1]]

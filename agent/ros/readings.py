@@ -9,7 +9,9 @@
                                 in the robot's own frame (range, bearing; the yaw its relative heading)
 
 A driver publishes the ids before the poses they name; the poses make the reading, with the latest
-ids and scan. Every sample must carry rmw_zenoh's attachment. Whatever is refused is counted by
+ids and scan. Nothing orders two topics on the way (a subscription that starts between a driver's ids
+and its poses, or a route that changes, delivers the poses first), so poses that do not match the
+latest ids wait for the next ids; they are refused only when newer poses come first. Every sample must carry rmw_zenoh's attachment. Whatever is refused is counted by
 reason, never raised: a robot keeps its last good reading. The reading's version is the older of its
 scan's and its poses' header stamps, in whole seconds: the driver's clock, which the world service's
 ROS 2 side (sim_world/ros_topics.py) runs on the world's versions so that an observer can tell a
@@ -37,7 +39,7 @@ FRAME = "ros_frame"  # a header frame that is not the robot's
 SCAN_RANGES = "ros_scan_ranges"  # no beams, or a beam NaN, infinite or negative; range_max not > 0
 SCAN_ANGLES = "ros_scan_angles"  # angle_increment 0 or not finite; angle_min not finite
 NEIGHBOURS = "ros_neighbours"  # a pose not finite, at the robot itself, or a zero quaternion
-NEIGHBOUR_IDS = "ros_neighbour_ids"  # no ids yet, not one per pose, repeated, or the robot's own id
+NEIGHBOUR_IDS = "ros_neighbour_ids"  # an id repeated or our own; poses unmatched when newer came
 
 
 def _angle(a: float) -> float:
@@ -58,6 +60,7 @@ class RobotTopics:
         self._obstacle: tuple[float, float, tuple[float, ...], float] | None = None
         self._ids: tuple[int, ...] | None = None
         self._neighbours: tuple[NeighborObs, ...] | None = None
+        self._waiting: cdr.PoseArray | None = None  # poses not one per the latest ids: theirs may come next
         self._stamps = [0, 0]  # [ns] the scan's and the poses' header stamps
 
     def scan(self, payload: bytes, attachment: bytes | None) -> bool:
@@ -91,6 +94,10 @@ class RobotTopics:
             self.refused[NEIGHBOUR_IDS] += 1
             return False
         self._ids = ids
+        waiting, self._waiting = self._waiting, None
+        if waiting is not None and len(waiting.poses) == len(ids):
+            return self._posed(waiting)
+        self._waiting = waiting
         return False
 
     def neighbours(self, payload: bytes, attachment: bytes | None) -> bool:
@@ -98,9 +105,17 @@ class RobotTopics:
         msg = self._decoded(cdr.pose_array, payload, attachment)
         if msg is None or not self._in_frame(msg.frame_id):
             return False
+        if self._waiting is not None:
+            self.refused[NEIGHBOUR_IDS] += 1  # newer poses came before any ids matched these
+            self._waiting = None
         if self._ids is None or len(self._ids) != len(msg.poses):
-            self.refused[NEIGHBOUR_IDS] += 1
+            self._waiting = msg
             return False
+        return self._posed(msg)
+
+    def _posed(self, msg: cdr.PoseArray) -> bool:
+        """Poses one per the latest ids; True if the reading changed."""
+        assert self._ids is not None
         seen = []
         for nid, (x, y, _z, qx, qy, qz, qw) in zip(self._ids, msg.poses, strict=True):
             rng = math.hypot(x, y)

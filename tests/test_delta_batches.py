@@ -204,3 +204,41 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
     assert full.keys() == part.keys()
     for rid, cost in full.items():
         assert (cost is None) == (part[rid] is None) and (cost is None or math.isclose(cost, part[rid])), rid
+
+
+def test_a_source_is_partial_from_a_gap_to_its_next_full_batch_and_its_hearers_are_not_settled() -> None:
+    """A newcomer's first batches of a source are deltas over rounds it never heard: until a full one
+    comes, some of the rows it holds may be missing, so the robots that hear that source count as
+    changed (agent/run/packed/loop.py), however many of the source's full batches were lost."""
+    ids = np.arange(10, dtype=np.int64)
+    chain: Chain[Messages] = Chain()
+    said = _said(np.random.default_rng(1), len(ids), None)
+    rows = np.arange(3, dtype=np.int64)
+
+    def delta_of(rnd: int) -> Sample[Messages]:
+        return Sample(rnd, ids[rows], np.ones(3, bool), said.take(rows), None, None, rnd - delta.SPAN)
+
+    for rnd in (7, 8, 9):  # the newcomer's first batches: deltas; the full ones between were lost
+        chain.take(~0, delta_of(rnd))
+        chain.held(~0, rnd)
+        assert chain.partial == {~0}
+    chain.take(~0, Sample(10, ids, np.ones(len(ids), bool), said))
+    assert chain.partial == set()
+    chain.take(~0, delta_of(30))  # lost more than the span in a row: partial again, until forgotten
+    assert chain.partial == {~0}
+    chain.forget(~0)
+    assert chain.partial == set()
+
+
+def test_hearing_names_the_robots_with_a_neighbour_of_a_partial_source() -> None:
+    nbr = np.array(
+        [3, 12, 5, 40, 41], np.int64
+    )  # robot 0 hears 3, 12; robot 1 none; robot 2 5; robot 3 40, 41
+    off = np.array([0, 2, 2, 3, 5], np.int64)
+    announced = {10: 19, 40: 49}
+    assert delta.hearing({~10}, announced, nbr, off).tolist() == [True, False, False, False]
+    assert delta.hearing({5}, announced, nbr, off).tolist() == [False, False, True, False]
+    assert delta.hearing({~40, 3}, announced, nbr, off).tolist() == [True, False, False, True]
+    assert delta.hearing({~60}, announced, nbr, off).tolist() == [False] * 4  # a run no longer announced
+    also = np.array([False, True, False, False])
+    assert delta.hearing({5}, announced, nbr, off, also).tolist() == [False, True, True, False]

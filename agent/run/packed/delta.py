@@ -12,6 +12,7 @@ names every row that changed since. tests/test_delta_batches.py holds both to fu
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -91,6 +92,10 @@ class Chain(Generic[C]):
         self._held: dict[int, int] = {}
         self.gaps = 0  # deltas whose base was never received (batches lost): healed by the next full
         self.merges = 0  # deltas merged onto the samples received since the last one held
+        # Sources since a gap and before their next full batch: some of their rows may be missing or old
+        # (a newcomer's first batches are deltas over rounds it never heard). Robots that hear them
+        # are not settled (the loop counts them as changed): their inputs are not yet the sources' own.
+        self.partial: set[int] = set()
 
     def take(self, src: int, sample: Sample[C]) -> Sample[C]:
         """The sample to file for this source's batch: a delta over a base not yet held merged onto the
@@ -98,8 +103,11 @@ class Chain(Generic[C]):
         last = self._last.get(src)
         if last is not None and sample.round <= last.round:
             return sample  # a repeat, or older: the synchronizer sets it aside
-        if sample.base is not None and (last is None or last.round < sample.base):
+        if sample.base is None:
+            self.partial.discard(src)
+        elif last is None or last.round < sample.base:
             self.gaps += 1
+            self.partial.add(src)
         if last is not None and self._held.get(src) != last.round:
             sample = merged(last, sample)  # (a full one too: a row it does not send is a's)
             self.merges += 1
@@ -113,6 +121,22 @@ class Chain(Generic[C]):
         """The source is heard no more (what was held from it is cleared): its next delta is a gap."""
         self._last.pop(src, None)
         self._held.pop(src, None)
+        self.partial.discard(src)
+
+
+def hearing(
+    sources: set[int], announced: Mapping[int, int], nbr: Ints, off: Ints, also: Bools | None = None
+) -> Bools:
+    """Per robot (neighbour lists nbr[off[k]:off[k + 1]]): does it hear a robot of one of `sources`
+    (or is it `also`)? A source is ~lo for the run lo..announced[lo], j for robot j alone
+    (Packed._source_of)."""
+    hit = np.zeros(len(nbr), bool)
+    for src in sources:
+        lo, hi = (~src, announced.get(~src, ~src - 1)) if src < 0 else (src, src)
+        hit |= (nbr >= lo) & (nbr <= hi)
+    counts = np.concatenate(([0], np.cumsum(hit)))
+    heard = counts[off[1:]] > counts[off[:-1]]
+    return heard if also is None else heard | also
 
 
 def members(before: Ints | None, sample: Sample[Any]) -> tuple[Ints, Ints]:

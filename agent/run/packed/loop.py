@@ -36,7 +36,7 @@ from agent.protocol.reports import Stats
 from agent.run import makeway
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss
-from agent.run.packed.delta import Chain, members
+from agent.run.packed.delta import Chain, hearing, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.late import LateChanges, drawn_sends
 from agent.run.packed.reports import Reporter, ReportRows
@@ -219,8 +219,7 @@ class Packed(Generic[N, C, R]):
         decode: Callable[[bytes, int, int], B],
         open_signed: Callable[[bytes, Run], tuple[B, Counter[str]]] | None,
     ) -> B | None:
-        """A batch decoded (signed mode: opened, its rows without a token dropped); None if refused
-        whole. Refusals are counted."""
+        """A batch decoded (signed: opened, rows without a token dropped); None if refused whole (counted)."""
         try:
             if open_signed is None:
                 batch = decode(payload, *run)
@@ -368,6 +367,8 @@ class Packed(Generic[N, C, R]):
         sent = drawn_sends(len(nodes.ids), nodes.position, self._loss, self._own)
         self.counters["lost"] += int(np.count_nonzero(~sent))
         late = self._late.late(nodes.ids, sent, lambda: self._heard_own(out), lambda: before)
+        if self._chain.partial:  # robots that hear rows not all held yet (delta.py Chain) are not settled
+            late = hearing(self._chain.partial, self._announced, nodes.nbr, nodes.off, late)
         self._last, self._last_sent = out, sent
         self._stepped(rnd, out)
         self._encode(rnd, out, sent)

@@ -143,3 +143,49 @@ def test_sigterm_while_starting_ends_what_was_started_and_exits_0(tmp_path):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def _children(pid: int) -> list[int]:
+    found = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True, check=False)
+    return [int(x) for x in found.stdout.split()]
+
+
+def _agents(pids: list[int]) -> list[int]:
+    return [c for c in pids if "agent.run.process" in Path(f"/proc/{c}/cmdline").read_text()]
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_one_robot_agents_are_forked_and_outlive_their_fork_server_in_interpreters_of_their_own(tmp_path):
+    inv = write_inventory(tmp_path)
+    inv.write_text(inv.read_text().replace("agents_per_process = 5", "agents_per_process = 1"))
+    argv = ["host", "--inventory", str(inv), "--name", "a", "--out", str(tmp_path / "a")]
+    p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    try:
+        out_a = ChildOutput(p, "host a", str)
+        out_a.wait_for(starts("ready host a"), 60)
+        out_a.wait_for(starts("result "), 60)
+        s = load_scenario(SCENARIO)
+        result = json.loads((tmp_path / "a" / "result.json").read_text())
+        assert compare(result, plan(World(s), s.obj, s.cost, s.goal)) == []
+        servers = [
+            c for c in _children(p.pid) if "agent.run.forkserver" in Path(f"/proc/{c}/cmdline").read_text()
+        ]
+        assert len(servers) == 1 and not _agents(_children(p.pid))  # every agent is the server's child
+        assert len(_children(servers[0])) == 10  # forked: each has the server's command line
+        os.kill(servers[0], signal.SIGKILL)  # its children die with it, and are started again
+        assert out_a.wait_for(starts("exit forks"), 10) == f"exit forks {-signal.SIGKILL}"
+        deadline = time.monotonic() + 30
+        while len(_agents(_children(p.pid))) < 10:  # each in an interpreter of its own, the host's child
+            assert time.monotonic() < deadline and p.poll() is None, _children(p.pid)
+            time.sleep(0.1)  # processes have no event to wait on
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=20) == 0
+        assert_gone(logged_pids(tmp_path / "a"))
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        p.stdout.close()
+        p.stderr.close()

@@ -10,9 +10,13 @@ agent process also its signing key and the roster (`swarmpath certs` wrote them 
 certificates: the robots sign what they advertise); it logs to DIR/logs/<name>.log,
 runs in a process group of its own and ends when this process ends (stdin pipe + --stdin-eof-exit).
 
+One-robot agent processes (`agents_per_process = 1`) are forked from a fork server
+(deploy/launch/forks.py), as `swarmpath run` forks them: one interpreter imports the agent code once.
+
 Supervision: a router, world or agent process that exits is started again (as often as its
 RestartBudget of deploy/launch/supervisor.py allows, then the host gives up and ends everything with
-status 1). The monitor is an
+status 1). The fork server is not restarted: if it exits (`exit forks <status>`), its children die
+with it and are started again each in its own interpreter, as they would be without it. The monitor is an
 observer that exits by itself once it has written DIR/result.json; it is not restarted. SIGTERM or
 SIGINT ends every child (SIGTERM to its group, SIGKILL after a grace period) and exits 0.
 
@@ -36,6 +40,7 @@ from agent.flags import positive_seconds, seconds
 from agent.run.process import AgentOptions, add_round_args
 from agent.signing.material import ROSTER_NAME, SIGN_SUFFIX
 from deploy.hosts.inventory import Inventory, InventoryError, Process, load_inventory, plan_host, write_config
+from deploy.launch.forks import ForkServer, available, forkable
 from deploy.launch.supervisor import Child, ChildFailed, RestartBudget, Supervisor, python_argv
 
 T = TypeVar("T")
@@ -154,10 +159,28 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
 
     async with Supervisor(opts.out / "logs", on_line=on_line) as sup, _Owned() as owned:
         exits: asyncio.Queue[_Slot] = asyncio.Queue()  # slots whose child has exited, in order
+        forked = {
+            id(s) for s in slots if s.proc.kind == "agents" and len(s.proc.robots) == 1 and forkable(s.argv)
+        }
+        forks = None  # its imports run while the router starts
+        if len(forked) > 1 and available():
+            forks = await ForkServer.spawn(sup, "forks")
+
+            async def server_exited(server: ForkServer) -> None:
+                nonlocal forks
+                status = await server.child.proc.wait()
+                forks = None
+                say(f"exit forks {status}")
+
+            owned.start(server_exited(forks))
 
         async def start(slot: _Slot, attempt: int = 0) -> None:
             log_name = slot.proc.name if not attempt else f"{slot.proc.name}.{attempt}"
-            slot.child = child = await sup.spawn(log_name, slot.argv)
+            via = forks if id(slot) in forked else None
+            try:
+                slot.child = child = await sup.spawn(log_name, slot.argv, via=via)
+            except RuntimeError:  # the server exited meanwhile: an interpreter of its own
+                slot.child = child = await sup.spawn(log_name, slot.argv)
 
             async def exited() -> None:
                 await child.proc.wait()
@@ -179,8 +202,11 @@ async def run_host(inv: Inventory, name: str, opts: HostOptions) -> int:
         async def start_all() -> None:
             for kind in ("router", "world", "agents", "monitor"):
                 batch = [s for s in slots if s.proc.kind == kind]
-                for s in batch:
-                    await start(s)
+                if kind == "agents" and forks is not None:  # it forks nothing before it is ready
+                    await sup.wait_ready(forks.child, opts.ready_timeout or READY_TIMEOUT["agents"])
+                async with asyncio.TaskGroup() as starting:  # fork requests on their way at once
+                    for s in batch:
+                        starting.create_task(start(s))
                 children = [s.child for s in batch if s.child is not None]
                 await sup.wait_all_ready(children, opts.ready_timeout or READY_TIMEOUT[kind])  # one message
 

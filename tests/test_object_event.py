@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from worlds import random_scenario
 
@@ -19,7 +19,7 @@ from agent.core.types import ObjectSpec
 from deploy.launch.memory.carry import carry_memory
 from deploy.launch.memory.paper import MemorySwarm
 from deploy.launch.memory.swept import SweptMemorySwarm
-from sim_world.events import ObjectChange, event_from_json
+from sim_world.events import CloseDoor, ObjectChange, event_from_json
 from sim_world.reference.paper import compare, plan
 from sim_world.reference.swept import plan as swept_plan
 from sim_world.reference.swept import swept_mismatches
@@ -81,33 +81,58 @@ def test_after_the_event_the_paper_swarm_settles_on_the_reference_tree_for_the_n
     assert all(r.seq >= seq_before[rid] for rid, r in swarm.reports.items())
 
 
-@pytest.mark.parametrize(
-    "seed, size",
-    [
-        (1, (0.5, 0.3)),
-        (2, (0.3, 0.1)),
-        pytest.param(
-            8087,
-            (0.5, 0.3),
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="a request cycle of period 4 (robot 43 asks the goal for a new seq, which floods and "
-                "leaves it infeasible again), where a fresh start with the new size settles in 6 rounds: "
-                "docs/transport.md, The object changes",
-            ),
-        ),
-    ],
-)
-def test_after_the_event_the_swept_swarm_settles_on_the_reference_tree_for_the_new_size(seed, size) -> None:
-    scn = parse_scenario(random_scenario(seed, 60, 1.0, 0.3, "euclidean", False)).with_model("swept")
+def swept_settles_after(scn, event, *, routed: bool = False) -> list[str]:
+    """The swept swarm settled, then `event` fired: where its tree, once settled again, differs from the
+    reference of the world as it is now. With `routed`, a world whose reference then routes no robot
+    but the goal is no example (hypothesis assumes one that does)."""
     world = World(scn)
     swarm = SweptMemorySwarm(world, scn.mission)
     assert swarm.run_until_settled(max_rounds=400)[0]
-    swarm.fire(ObjectChange(*size))
-    assert swarm.run_until_settled(max_rounds=400)[0]
+    seq_before = {rid: r.seq for rid, r in swarm.reports.items()}
+    swarm.fire(event)
     now = world.scenario
-    assert swarm.mission.obj == ObjectSpec(*size) == now.obj
-    assert swept_mismatches(swarm.reports, swept_plan(world, now.obj, now.cost, now.goal)) == []
+    ref = swept_plan(world, now.obj, now.cost, now.goal)
+    if routed:
+        assume(any(rid != now.goal for rid, _ in ref.cost))
+    assert swarm.run_until_settled(max_rounds=400)[0]
+    assert swarm.mission.obj == now.obj
+    # the seqs go on from where they were: none goes back, so none is refused
+    assert all(r.seq >= seq_before.get(rid, 0) for rid, r in swarm.reports.items())
+    return swept_mismatches(swarm.reports, ref)
+
+
+# 8087: once the goal answered a request, a request cycle of period 4 (robot 29, next to the goal,
+# withdrew for a round the bins it routed through robots still on the older seq; robot 43, behind them,
+# held the newer seq from 29's other bins and asked again for the bins left with refused offers);
+# docs/transport.md, "The object changes"
+@pytest.mark.parametrize("seed, size", [(1, (0.5, 0.3)), (2, (0.3, 0.1)), (8087, (0.5, 0.3))])
+def test_after_the_event_the_swept_swarm_settles_on_the_reference_tree_for_the_new_size(seed, size) -> None:
+    scn = parse_scenario(random_scenario(seed, 60, 1.0, 0.3, "euclidean", False)).with_model("swept")
+    assert swept_settles_after(scn, ObjectChange(*size)) == []
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 10_000),
+    robots=st.integers(30, 60),
+    length=st.floats(0.2, 0.7),
+    ratio=st.floats(0.15, 1.0),
+)
+def test_after_any_event_that_still_fits_the_swept_swarm_settles_on_the_reference_tree(
+    seed, robots, length, ratio
+) -> None:
+    length = round(length, 2)
+    width = round(max(0.05, min(0.45, length * ratio)), 2)
+    scn = parse_scenario(random_scenario(seed, robots, 1.0, 0.3, "euclidean", False)).with_model("swept")
+    assert swept_settles_after(scn, ObjectChange(length, width), routed=True) == []
+
+
+def test_a_door_closing_does_not_start_a_request_cycle_in_the_swept_model() -> None:
+    """The same cycle without an object event: on this world, after the door closes, a request went to
+    the goal and back every 19 rounds for good (robot 51 withdrew the bins it routed through robot 23,
+    still on the older seq, and robot 9 behind it asked again)."""
+    scn = parse_scenario(random_scenario(7, 60, 1.0, 0.3, "euclidean", False)).with_model("swept")
+    assert swept_settles_after(scn, CloseDoor("d")) == []
 
 
 GROWS = 25  # the round the box is measured anew: on its way, before it reaches the channel

@@ -434,7 +434,7 @@ class BatchSwept(Hosted):
             threshold = (r_cost * (1 - TIE_RELATIVE))[at][:, :, None]
             beats = refused & (offer < threshold) & (o_seq == fs) & ~below
             asks = route & _per_bin(beats, at, n)
-            asks |= ~chosen & old_has_fd & _per_bin(refused, at, n)
+            asks |= ~chosen & old_has_fd & (st.fd_seq >= seq[:, None]) & _per_bin(refused, at, n)
             request = np.any(asks, axis=1)
             # requests from farther out pass on toward the goal
             fewest = np.where(route, r_hops, _NO_KEY).min(axis=1)

@@ -9,9 +9,14 @@ one goal-issued seq per robot:
 - A bin whose best route carries an older seq than the robot's newest is not advertised this round: the
   message has one seq, and a stale route sent under a newer seq could lead back through its own past.
   The seq flood reaches such bins a round or two later.
-- A bin left without a feasible route asks for a newer seq only when something was refused: with no
-  admissible offer at all (a heading no move reaches) a new seq cannot help, and asking would make the
-  goal count its seq up for ever.
+- A bin left without a feasible route asks for a newer seq only when something was refused under the
+  robot's newest seq: with no admissible offer at all (a heading no move reaches) a new seq cannot
+  help, and asking would make the goal count its seq up for ever. A bin whose FD is older than the seq
+  the robot holds waits for that seq's flood, which is on its way: its refused offers come from
+  neighbours it has not reached yet. Asking then was a request cycle that never settled (the goal's
+  answer floods, a robot withdraws for a round the bins whose routes still carry the older seq, the
+  bins behind them are left with refused offers and ask again: docs/transport.md, "The object
+  changes").
 - Requests pass on toward the goal from farther out only, measured by the robot's fewest hops over its
   bins (that falls strictly along the best bin's next hops), so they run downhill as in node.py.
 
@@ -285,7 +290,10 @@ class SweptNode:
                 )
             else:
                 routes.append(None)
-                request = request or (r is None and fd is not None and bool(refused[h]))
+                # an FD older than our seq: its refusals are of that older seq, which ours floods past
+                request = request or (
+                    r is None and fd is not None and fd.seq >= self.seq and bool(refused[h])
+                )
         fewest = min((r.hops for r in routes if r is not None), default=None)
         if fewest is not None and not request:
             request = any(

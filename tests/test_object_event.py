@@ -8,6 +8,7 @@ import asyncio
 import copy
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -415,3 +416,29 @@ def test_over_zenoh_a_packed_process_and_a_robot_alone_take_the_new_size_mid_tra
     assert alone["gamma"] == pytest.approx(
         plan(world, now.obj, now.cost, now.goal).robots[51].gamma, abs=1e-3
     )
+
+
+def test_run_verifies_on_the_world_its_journal_left_after_an_inject_and_robots_making_way(tmp_path) -> None:
+    """`run --verify` over Zenoh judges the tree on the world as the world service ended it: a size
+    given by hand (`inject object`) and the robots' moves are in its journal, not in the scenario."""
+    from deploy.launch.run import world_as_left
+    from sim_world.service import JOURNAL_FILE, Journal
+
+    scn = load_scenario("fig9b_wall_openings")
+    journal = Journal(tmp_path / "state" / JOURNAL_FILE, scn.name)
+    for record in (
+        {"op": "start"},
+        {**MOVING, "round": 17},
+        {"op": "move", "id": 0, "x": 0.05, "y": 0.0, "heading": 0.0},
+        {"op": "object_size", "length": 0.3, "width": 0.25},
+    ):
+        journal.append(record)
+    journal.close()
+    with (tmp_path / "state" / JOURNAL_FILE).open("a") as f:
+        f.write('{"op": "move", "id": 0, "x"')  # a crash while writing
+    before = World(scn).poses()[0]
+    world = world_as_left(World(scn), scn, {}, tmp_path)
+    assert world.scenario.obj == ObjectSpec(0.3, 0.25)
+    assert math.dist(world.poses()[0][:2], before[:2]) == pytest.approx(0.05)
+    no_journal = world_as_left(World(scn), scn, {}, tmp_path / "elsewhere")
+    assert no_journal.scenario.obj == scn.obj and no_journal.poses()[0] == before

@@ -29,6 +29,7 @@ from sim_world.outputs import finish, summary, verify
 from sim_world.result import FAILED, clear_outputs, failed_result, write_result
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
+from sim_world.world_ops import OPS, apply_op
 
 # A Zenoh run's scenario under --model, in the run's folder: every run removes an earlier run's.
 SCENARIO_NAME = "model-scenario.json"
@@ -140,6 +141,27 @@ def run_command(args: argparse.Namespace) -> int:
             ok = verify(result, world, reference=outcome.reference) and ok
     _keep_phases(args.out, result, phases)
     return 0 if ok else 1
+
+
+def world_as_left(world: World, scenario: Scenario, result: dict[str, Any], out: Path) -> World:
+    """The world the run's world service ended with, for --verify: its journal's op records applied
+    (the events, what `inject` changed by hand, the robots' moves making way: none of them is in the
+    scenario file); without a journal, the world after the scenario's events."""
+    from sim_world.service import JOURNAL_FILE  # the service's module imports zenoh
+
+    journal = out / "state" / JOURNAL_FILE  # deploy/launch/swarm.py gives the world OUT/state
+    if not journal.exists():
+        for ev in scenario.events if result.get("events") else ():
+            ev.apply(world)
+        return world
+    for line in journal.read_text().splitlines()[1:]:  # after its header
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue  # a last line cut short by a crash: the service's replay ignores it too
+        if isinstance(record, dict) and record.get("op") in OPS:
+            apply_op(world, record)
+    return world
 
 
 def _keep_phases(out: Path, result: dict[str, Any], phases: Phases) -> None:
@@ -286,9 +308,7 @@ def _run_zenoh(
     ok = result["converged"] and result.get("carried", {"status": "arrived"})["status"] == "arrived"
     if args.verify:
         with phases.timed("verify"):
-            for ev in scenario.events if result.get("events") else ():  # the world after the events
-                ev.apply(world)
-            ok = verify(result, world) and ok
+            ok = verify(result, world_as_left(world, scenario, result, args.out)) and ok
     _keep_phases(args.out, result, phases)
     return 0 if ok else 1
 

@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 from agent.core.paper.node import BellmanFordNode
+from agent.core.routes import Feasibility
 from agent.core.swept.node import SweptMessage, SweptNode, SweptReport
 from agent.core.swept.place import BINS
 from agent.core.types import CostParams, Metric, Mission, SensorReading, StateMessage
@@ -193,3 +194,20 @@ def test_the_paper_model_is_unchanged() -> None:
         want = ref.robots[i].cost
         assert (rep.cost is None) == (want is None)
         assert rep.cost is None or want is None or math.isclose(rep.cost, want, rel_tol=1e-9)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="a bin whose FD carries a seq the goal never issued waits for ever: nothing it hears is of "
+    "that seq, so nothing is refused, and such a bin does not ask (docs/self-stabilization.md)",
+)
+def test_an_fd_from_a_seq_the_goal_never_issued_washes_out() -> None:
+    """The paper model's node asks with its FD's seq when it has no route, and the goal jumps past it
+    (tests/test_stabilization.py); the swept node asks only for refused offers, which need that seq."""
+    scn, world = swept_world(generated_with_path(24, 4), SWEPT)
+    swarm, ref = check_equal(world, scn.mission)
+    (robot, _), *_ = ref.path(scn.start)
+    node = swarm.nodes[robot]
+    node.fd = [Feasibility(swarm.nodes[scn.goal].seq + 5, 0.0, 0)] * BINS
+    swarm.run(6 * (ref.hop_depth + 2))
+    assert differences(swarm, ref) == []

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from agent.core.routes import Feasibility, Rule
-from agent.core.swept.batch import BatchSwept, swept_inbox_of
-from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.batch import BatchSwept
+from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound, swept_inbox_of
 from agent.core.swept.node import SweptMessage, SweptNode
 from agent.core.swept.place import BINS, wire_scan
 from agent.core.types import CostParams, Metric, Mission, ObjectSpec, SensorReading

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import random
 from collections.abc import Mapping
 from typing import Any
 
@@ -21,6 +22,7 @@ from sim_world.reference.paper import plan as paper_plan
 from sim_world.reference.swept import SweptReference, plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
+from tests.worlds import random_scenario
 
 
 def swept_world(data: dict[str, Any], cost: CostParams) -> tuple[Scenario, World]:
@@ -196,18 +198,38 @@ def test_the_paper_model_is_unchanged() -> None:
         assert rep.cost is None or want is None or math.isclose(rep.cost, want, rel_tol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a bin whose FD carries a seq the goal never issued waits for ever: nothing it hears is of "
-    "that seq, so nothing is refused, and such a bin does not ask (docs/self-stabilization.md)",
-)
 def test_an_fd_from_a_seq_the_goal_never_issued_washes_out() -> None:
-    """The paper model's node asks with its FD's seq when it has no route, and the goal jumps past it
-    (tests/test_stabilization.py); the swept node asks only for refused offers, which need that seq."""
+    """As in the paper model (tests/test_stabilization.py): a robot's FDs all of a seq the goal never
+    issued block nothing for good. Nothing it hears is of that seq, so nothing is refused; it asks
+    because no neighbour says a route under a seq that new, and the goal jumps past it."""
     scn, world = swept_world(generated_with_path(24, 4), SWEPT)
     swarm, ref = check_equal(world, scn.mission)
     (robot, _), *_ = ref.path(scn.start)
     node = swarm.nodes[robot]
     node.fd = [Feasibility(swarm.nodes[scn.goal].seq + 5, 0.0, 0)] * BINS
     swarm.run(6 * (ref.hop_depth + 2))
+    assert differences(swarm, ref) == []
+
+
+@pytest.mark.parametrize("seed", [0, 4])
+def test_scrambled_seqs_and_fds_wash_out(seed: int) -> None:
+    """A third of the robots with arbitrary seqs and per-bin FDs (of seqs up to 8, the goal's at 0):
+    the swarm ends on the reference tree (neither world did while only refused offers asked)."""
+    rng = random.Random(seed)
+    scn = parse_scenario(random_scenario(seed, 40, 1.0, 0.3, "euclidean", False)).with_model("swept")
+    world = World(scn)
+    swarm = Swarm(world, scn.mission)
+    ref = reference_of(world, scn.mission)
+    swarm.run(ref.hop_depth + 3)
+    assert differences(swarm, ref) == []
+    for node in swarm.nodes.values():
+        if rng.random() < 0.3:
+            node.seq = rng.randint(0, 8)
+            node.fd = [
+                None
+                if rng.random() < 0.4
+                else Feasibility(rng.randint(0, 8), rng.uniform(0, 8), rng.randint(0, 20))
+                for _ in range(BINS)
+            ]
+    swarm.run(200)
     assert differences(swarm, ref) == []

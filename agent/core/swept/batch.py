@@ -29,7 +29,7 @@ and the rule, ties, the seq and requests array operations. An unchanged robot sa
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -53,7 +53,6 @@ from agent.core.columns import (
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.move_columns import edge_move_costs
-from agent.core.swept.node import SweptMessage
 from agent.core.swept.place import (
     BINS,
     Box,
@@ -434,7 +433,10 @@ class BatchSwept(Hosted):
             threshold = (r_cost * (1 - TIE_RELATIVE))[at][:, :, None]
             beats = refused & (offer < threshold) & (o_seq == fs) & ~below
             asks = route & _per_bin(beats, at, n)
-            asks |= ~chosen & old_has_fd & (st.fd_seq >= seq[:, None]) & _per_bin(refused, at, n)
+            ahead = np.full(n, -1, np.int64)  # per robot: the newest seq a neighbour says a route under
+            np.maximum.at(ahead, at, m.seq[priced])
+            stuck = _per_bin(refused, at, n) | (_per_bin(valid, at, n) & (st.fd_seq > ahead[:, None]))
+            asks |= ~chosen & old_has_fd & (st.fd_seq >= seq[:, None]) & stuck
             request = np.any(asks, axis=1)
             # requests from farther out pass on toward the goal
             fewest = np.where(route, r_hops, _NO_KEY).min(axis=1)
@@ -487,14 +489,3 @@ def _per_bin(offers: Bools, at: Ints, n: int) -> Bools:
     e_i, h_i = np.nonzero(offers.any(axis=2))
     out[at[e_i], h_i] = True
     return out
-
-
-def swept_inbox_of(nodes: BatchSwept, held: Mapping[int, Mapping[int, SweptMessage]]) -> SweptInbox:
-    """The SweptInbox of `held` (robot id -> {neighbour id -> message}), for tests and small callers."""
-    owner, nbr = nodes.edges()
-    ids = nodes.ids
-    msgs, heard = SweptColumns.of(
-        [held.get(int(ids[o]), {}).get(int(j)) for o, j in zip(owner.tolist(), nbr.tolist(), strict=True)],
-        nodes.beams,
-    )
-    return SweptInbox(heard, msgs)

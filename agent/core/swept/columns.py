@@ -4,7 +4,7 @@ per heading bin: costs, hops, the seq, the request, the beams), SweptInbox, and 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -158,3 +158,14 @@ class SweptRound:
             m.seq,
             m.request,
         )
+
+
+def swept_inbox_of(nodes: BatchSwept, held: Mapping[int, Mapping[int, SweptMessage]]) -> SweptInbox:
+    """The SweptInbox of `held` (robot id -> {neighbour id -> message}), for tests and small callers."""
+    owner, nbr = nodes.edges()
+    ids = nodes.ids
+    msgs, heard = SweptColumns.of(
+        [held.get(int(ids[o]), {}).get(int(j)) for o, j in zip(owner.tolist(), nbr.tolist(), strict=True)],
+        nodes.beams,
+    )
+    return SweptInbox(heard, msgs)

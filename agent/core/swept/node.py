@@ -9,14 +9,15 @@ one goal-issued seq per robot:
 - A bin whose best route carries an older seq than the robot's newest is not advertised this round: the
   message has one seq, and a stale route sent under a newer seq could lead back through its own past.
   The seq flood reaches such bins a round or two later.
-- A bin left without a feasible route asks for a newer seq only when something was refused under the
-  robot's newest seq: with no admissible offer at all (a heading no move reaches) a new seq cannot
-  help, and asking would make the goal count its seq up for ever. A bin whose FD is older than the seq
-  the robot holds waits for that seq's flood, which is on its way: its refused offers come from
-  neighbours it has not reached yet. Asking then was a request cycle that never settled (the goal's
-  answer floods, a robot withdraws for a round the bins whose routes still carry the older seq, the
-  bins behind them are left with refused offers and ask again: docs/transport.md, "The object
-  changes").
+- A bin left without a feasible route asks for a newer seq only when one would admit an offer it has:
+  one refused under its FD's seq, or any, when no neighbour says a route under a seq as new as its FD's
+  (an FD of a seq the goal never issued, from corrupted state, would block it for good otherwise).
+  With no admissible offer at all (a heading no move reaches) a new seq cannot help, and asking would
+  make the goal count its seq up for ever. And it asks only when its FD is of the robot's newest seq:
+  an older FD waits for the flood of the seq the robot holds, which reaches its neighbours a round
+  later. Asking then was a request cycle that never settled (the goal's answer floods, a robot
+  withdraws for a round the bins whose routes still carry the older seq, the bins behind them are
+  left with refused offers and ask again: docs/transport.md, "The object changes").
 - Requests pass on toward the goal from farther out only, measured by the robot's fewest hops over its
   bins (that falls strictly along the best bin's next hops), so they run downhill as in node.py.
 
@@ -231,6 +232,7 @@ class SweptNode:
         # (cost, hops, next (id * BINS + bin), seq, its cost, its hops) per own bin
         offers: list[list[tuple[float, int, int, int, float, int]]] = [[] for _ in range(BINS)]
         asking = []
+        ahead = -1  # the newest seq a neighbour says a route under
         for k, msg in enumerate(heard):
             if msg is None:
                 continue
@@ -238,6 +240,7 @@ class SweptNode:
                 asking.append(msg)
             if all(c is None for c in msg.costs):
                 continue
+            ahead = max(ahead, msg.seq)
             base = view.ids[k] * BINS
             for h, row in enumerate(self._offers_of(view, k, msg.scan)):
                 for h2, w in row:
@@ -247,6 +250,7 @@ class SweptNode:
 
         chosen: list[Route | None] = []
         refused: list[list[tuple[float, int, int, int, float, int]]] = []
+        stuck: list[bool] = []  # per bin: offers a newer seq would admit (refused, or all older than FD)
         for h in range(BINS):
             fd = self.fd[h] if feasible_only else None
             mine, no = [], []
@@ -258,15 +262,17 @@ class SweptNode:
             best = best_route(mine)
             chosen.append(None if best is None else Route(best[0], best[1], best[2], best[3]))
             refused.append(no)
+            stuck.append(bool(no) or (bool(offers[h]) and fd is not None and fd.seq > ahead))
         if not feasible_only:
             self.seq = max((r.seq for r in chosen if r is not None), default=self.seq)
             return chosen, False
-        return self._feasible(chosen, refused, asking)
+        return self._feasible(chosen, refused, stuck, asking)
 
     def _feasible(
         self,
         chosen: list[Route | None],
         refused: list[list[tuple[float, int, int, int, float, int]]],
+        stuck: list[bool],
         asking: list[SweptMessage],
     ) -> tuple[list[Route | None], bool]:
         """The routes to advertise under one seq, FD advanced past them, and whether to ask for a newer seq."""
@@ -291,9 +297,7 @@ class SweptNode:
             else:
                 routes.append(None)
                 # an FD older than our seq: its refusals are of that older seq, which ours floods past
-                request = request or (
-                    r is None and fd is not None and fd.seq >= self.seq and bool(refused[h])
-                )
+                request = request or (r is None and fd is not None and fd.seq >= self.seq and stuck[h])
         fewest = min((r.hops for r in routes if r is not None), default=None)
         if fewest is not None and not request:
             request = any(

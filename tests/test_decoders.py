@@ -228,10 +228,10 @@ SWEPT = SweptMessage(9, (None, 0.0) + (2.5,) * (BINS - 2), (0, 0) + (3,) * (BINS
 
 
 def _swept_fields(**changes: Any) -> list[Any]:
-    """The six fields of SWEPT's payload, some replaced (by name) with raw values."""
+    """The five fields of SWEPT's payload, some replaced (by name) with raw values."""
     fields = dict(
         zip(
-            ("tag", "version", "control", "costs", "hops", "scan"),
+            ("tag", "version", "control", "routes", "scan"),
             msgpack.unpackb(swept_wire.encode(SWEPT), raw=True),
             strict=True,
         )
@@ -240,8 +240,18 @@ def _swept_fields(**changes: Any) -> list[Any]:
     return list(fields.values())
 
 
-def _costs(*values: float) -> bytes:
-    return struct.pack(f"<{BINS}d", *values, *(2.5,) * (BINS - len(values)))
+def _routes(index: list[int], *entries: tuple[float, int]) -> bytes:
+    """A routes field: the bins' 4-bit indices (the rest 0), then the table's (cost, hops)."""
+    index = index + [0] * (BINS - len(index))
+    halves = bytes(lo | hi << 4 for lo, hi in zip(index[0::2], index[1::2], strict=True))
+    return halves + b"".join(struct.pack("<dH", c, h) for c, h in entries)
+
+
+def _bad_cost(bits: int) -> bytes:
+    return _routes([0] * BINS) + struct.pack("<QH", bits, 1)
+
+
+F = swept_wire.NO_ROUTE
 
 
 @pytest.mark.parametrize(
@@ -253,41 +263,45 @@ def _costs(*values: float) -> bytes:
         (swept_wire.encode(SWEPT)[:-1], "undecodable"),  # truncated
         (swept_wire.encode(SWEPT)[:40], "undecodable"),
         (msgpack.packb([HEAD, 1.0, None]), "shape"),  # the paper model's message
-        (msgpack.packb(_swept_fields()[:5]), "shape"),
+        (msgpack.packb(_swept_fields()[:4]), "shape"),
         (msgpack.packb([*_swept_fields(), b""]), "shape"),
         (msgpack.packb(_swept_fields(tag=b"SB")), "shape"),
-        (msgpack.packb(_swept_fields(version=2)), "version"),
+        (msgpack.packb(_swept_fields(version=1)), "version"),  # every bin's float64 cost, float32 beams
+        (msgpack.packb(_swept_fields(version=3)), "version"),
         (msgpack.packb(_swept_fields(version=0)), "version"),
         (msgpack.packb(_swept_fields(version=True)), "version"),
         (msgpack.packb(_swept_fields(control=-1)), "types"),
         (msgpack.packb(_swept_fields(control=1 << 16)), "types"),
         (msgpack.packb(_swept_fields(control=1.0)), "types"),
-        (msgpack.packb(_swept_fields(costs=_costs(1.0)[:-8])), "shape"),
-        (msgpack.packb(_swept_fields(costs=_costs(1.0) + b"\0" * 8)), "shape"),
-        (msgpack.packb(_swept_fields(costs=[1.0] * 2)), "shape"),
-        (msgpack.packb(_swept_fields(costs=[1.0] * BINS)), "undecodable"),  # no long arrays at all
-        (msgpack.packb(_swept_fields(costs=_costs(-0.0))), "negative_cost"),
-        (msgpack.packb(_swept_fields(costs=_costs(-1.0))), "negative_cost"),
-        (msgpack.packb(_swept_fields(costs=_costs(math.inf))), "nan"),
-        (msgpack.packb(_swept_fields(costs=_costs(-math.inf))), "nan"),
-        (msgpack.packb(_swept_fields(costs=_costs(3e38))), "range"),
-        (msgpack.packb(_swept_fields(costs=struct.pack("<Q", 0x7FF8000000000001) + _costs(1.0)[8:])), "nan"),
-        (msgpack.packb(_swept_fields(costs=struct.pack("<Q", 0xFFF8000000000000) + _costs(1.0)[8:])), "nan"),
-        (msgpack.packb(_swept_fields(hops=b"\x01" * (BINS - 1))), "shape"),
-        (msgpack.packb(_swept_fields(hops=b"\x01" * (BINS + 1))), "shape"),
-        (msgpack.packb(_swept_fields(hops=b"\x01" * (3 * BINS))), "shape"),
-        (msgpack.packb(_swept_fields(hops=b"\x01\x00" * BINS)), "types"),  # uint16 that fit uint8
-        (msgpack.packb(_swept_fields(hops=b"\x01" * BINS)), "types"),  # hops on a bin without a route
-        (msgpack.packb(_swept_fields(hops=[1] * 2)), "types"),
-        (msgpack.packb(_swept_fields(scan=b"")), "shape"),
-        (msgpack.packb(_swept_fields(scan=b"\0\0\0")), "shape"),
-        (msgpack.packb(_swept_fields(scan=b"\0" * (4 * MAX_BEAMS + 4))), "shape"),
-        (msgpack.packb(_swept_fields(scan=b"\0" * (4 * MAX_BEAMS + 128))), "oversize"),
-        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, -0.0))), "range"),
-        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, -1.0))), "range"),
-        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, 1e8))), "range"),
-        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", 1.0, math.nan))), "nan"),
-        (msgpack.packb(_swept_fields(scan=struct.pack("<2f", math.inf, 1.0))), "nan"),
+        (msgpack.packb(_swept_fields(routes=b"\xff" * 5)), "shape"),  # not every bin's index
+        (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, (1.0, 1))[:-1])), "shape"),
+        (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, *((k, 1) for k in range(13))))), "shape"),
+        (msgpack.packb(_swept_fields(routes=[1.0] * 2)), "types"),
+        (msgpack.packb(_swept_fields(routes=[1.0] * BINS)), "undecodable"),  # no long arrays at all
+        (msgpack.packb(_swept_fields(routes=_routes([F] * BINS, (1.0, 1)))), "types"),  # nobody's entry
+        (msgpack.packb(_swept_fields(routes=_routes([0, 2, 1], (1.0, 1), (2.0, 1), (3.0, 1)))), "types"),
+        (msgpack.packb(_swept_fields(routes=_routes([1, 0], (1.0, 1), (2.0, 1)))), "types"),  # out of order
+        (msgpack.packb(_swept_fields(routes=_routes([0, 1], (1.0, 1)))), "types"),  # past the table
+        (msgpack.packb(_swept_fields(routes=_routes([0, 12], (1.0, 1)))), "types"),
+        (msgpack.packb(_swept_fields(routes=_routes([0, 1], (1.0, 1), (1.0, 1)))), "types"),  # one twice
+        (msgpack.packb(_swept_fields(routes=_routes([0], (-0.0, 1)))), "negative_cost"),
+        (msgpack.packb(_swept_fields(routes=_routes([0], (-1.0, 1)))), "negative_cost"),
+        (msgpack.packb(_swept_fields(routes=_routes([0], (math.inf, 1)))), "nan"),
+        (msgpack.packb(_swept_fields(routes=_routes([0], (-math.inf, 1)))), "nan"),
+        (msgpack.packb(_swept_fields(routes=_routes([0], (3e38, 1)))), "range"),
+        (msgpack.packb(_swept_fields(routes=_bad_cost(0x7FF8000000000000))), "nan"),  # NaN: no route is F
+        (msgpack.packb(_swept_fields(routes=_bad_cost(0xFFF8000000000000))), "nan"),
+        (msgpack.packb(_swept_fields(scan=b"")), "shape"),  # a swept robot always has a scan
+        (msgpack.packb(_swept_fields(scan=b"\x80")), "shape"),  # cut short
+        (msgpack.packb(_swept_fields(scan=b"\x02\x81")), "shape"),
+        (msgpack.packb(_swept_fields(scan=b"\x80\x00")), "types"),  # overlong: 0 in two bytes
+        (msgpack.packb(_swept_fields(scan=b"\x02\xff\x00")), "types"),
+        (msgpack.packb(_swept_fields(scan=b"\x80\x80\x80\x01")), "range"),  # longer than a beam's
+        (msgpack.packb(_swept_fields(scan=b"\x01")), "range"),  # -1 mm
+        (msgpack.packb(_swept_fields(scan=b"\x04\x05")), "range"),  # 2 mm, then 3 mm less
+        (msgpack.packb(_swept_fields(scan=b"\x80\x80\x08")), "range"),  # 65536 mm
+        (msgpack.packb(_swept_fields(scan=b"\x00" * (MAX_BEAMS + 1))), "shape"),
+        (msgpack.packb(_swept_fields(scan=b"\x00" * (3 * MAX_BEAMS + 128))), "oversize"),
         (msgpack.packb(_swept_fields(scan=[1.0])), "types"),
     ],
 )
@@ -301,28 +315,44 @@ def test_the_swept_bounds_themselves_decode() -> None:
     msg = SWEPT._replace(
         costs=(0.0, MAX_COST, 5e-324) + (None,) * (BINS - 3),
         hops=(0, swept_wire.MAX_HOPS, 1) + (0,) * (BINS - 3),
-        scan=(0.0, MAX_DISTANCE, 1.0),
+        scan=wire_scan((0.0, 65.535, 1.0, 0.0) * (MAX_BEAMS // 4)),  # each difference the largest
         request=True,
     )
-    got = swept_wire.decode(swept_wire.encode(msg), msg.round, msg.seq)
-    assert got == msg
+    payload = swept_wire.encode(msg)
+    assert swept_wire.decode(payload, msg.round, msg.seq) == msg
+    every_cost = SWEPT._replace(costs=tuple(1.0 + k for k in range(BINS)), hops=(7,) * BINS)
+    assert swept_wire.decode(swept_wire.encode(every_cost), 9, 4) == every_cost
+    assert len(payload) <= swept_wire.MAX_PAYLOAD
 
 
-def test_hops_go_as_uint8_until_one_passes_255_and_saturate() -> None:
-    small = swept_wire.encode(SWEPT._replace(hops=(0, 0) + (255,) * (BINS - 2)))
-    large = swept_wire.encode(SWEPT._replace(hops=(0, 0) + (256,) * (BINS - 2)))
-    assert len(large) == len(small) + BINS
+def test_a_route_is_sent_once_for_the_bins_that_share_it_and_hops_saturate() -> None:
+    one = swept_wire.encode(SWEPT._replace(costs=(2.5,) * BINS, hops=(3,) * BINS))
+    two = swept_wire.encode(SWEPT._replace(costs=(2.5,) * BINS, hops=(3,) * (BINS - 1) + (4,)))
+    assert len(two) == len(one) + 10  # one more (cost, hops) entry: float64, uint16
     huge = SWEPT._replace(hops=(0, 0) + (10**6,) * (BINS - 2))
     assert swept_wire.decode(swept_wire.encode(huge), 9, 4).hops[2:] == (swept_wire.MAX_HOPS,) * (BINS - 2)
 
 
-def test_a_swept_message_of_90_beams_is_484_bytes() -> None:
-    assert len(swept_wire.encode(SWEPT)) == 484
+def test_a_swept_message_of_90_beams_along_a_wall_is_130_bytes() -> None:
+    # header 9; routes 2 + 6 + 2 entries of 10; the beams 2 of header, the first (500 mm) 2, the
+    # other 89 each 10 mm on from the one before, a byte each
+    assert len(swept_wire.encode(SWEPT)) == 130
+
+
+def test_a_swept_message_refuses_beams_that_are_not_the_wires() -> None:
+    with pytest.raises(ValueError, match="wire_scan"):
+        swept_wire.encode(SWEPT._replace(scan=(0.5004,)))
+
+
+# the edges of a beam: 0, the scan's range (of the shipped scenarios too), past what 16 bits carry, inf
+_EDGE_BEAMS = (0.0, 0.0004, 0.0005, 1.3022050238058398, 2.347213595499958, 65.535, 65.5355, 100.0, math.inf)
 
 
 def _swept_messages() -> st.SearchStrategy[SweptMessage]:
-    """Every swept message a robot may send: costs a node computes, hops, wire_scan beams."""
-    cost = st.one_of(st.none(), st.floats(0.0, MAX_COST))
+    """Every swept message a robot may send: costs a node computes (bins sharing one or not), hops,
+    wire_scan beams, the edge ones among them."""
+    cost = st.one_of(st.none(), st.sampled_from([0.0, 2.5, MAX_COST]), st.floats(0.0, MAX_COST))
+    beam = st.one_of(st.sampled_from(_EDGE_BEAMS), st.floats(0.0, 1e3))
     return st.builds(
         lambda rnd, costs, hops, seq, request, scan: SweptMessage(
             rnd,
@@ -334,16 +364,23 @@ def _swept_messages() -> st.SearchStrategy[SweptMessage]:
         ),
         st.integers(0, 10**6),
         st.lists(cost, min_size=BINS, max_size=BINS),
-        st.lists(st.integers(0, swept_wire.MAX_HOPS), min_size=BINS, max_size=BINS),
+        st.lists(st.sampled_from([0, 1, 2, swept_wire.MAX_HOPS]), min_size=BINS, max_size=BINS),
         st.integers(0, 10**6),
         st.booleans(),
-        st.lists(st.floats(0.0, 1e3), min_size=1, max_size=MAX_BEAMS),
+        st.lists(beam, min_size=1, max_size=MAX_BEAMS),
     )
 
 
 @given(_swept_messages())
 def test_every_swept_message_a_robot_sends_decodes_to_itself(msg: SweptMessage) -> None:
     assert swept_wire.decode(swept_wire.encode(msg), msg.round, msg.seq) == msg
+
+
+def test_a_beam_at_the_edges_goes_as_the_wire_rounds_it() -> None:
+    got = swept_wire.decode(swept_wire.encode(SWEPT._replace(scan=wire_scan(_EDGE_BEAMS))), 9, 4).scan
+    mm = (0, 0, 0, 1302, 2347, 65535, 65535, 65535, 65535)  # 0.5 mm rounds to even
+    assert got == tuple(float(np.float32(k / 1000)) for k in mm)
+    assert wire_scan(()) == () and swept_wire.encode(SWEPT._replace(scan=())) != b""
 
 
 # --- the swept model's report ------------------------------------------------------------------------------

@@ -194,7 +194,7 @@ def test_scenario_events_with_loss_settle_and_are_recorded_like_the_paper_runner
     assert [e["action"] for e in out.events] == ["set_loss", "close_door", "open_door"]
     assert out.events[1]["fired_round"] == 30 and out.events[1]["path"] == [0, *RIGHT, 1]
     assert out.events[2]["path"] == [0, *LEFT, 1]
-    assert out.messages > 0 and out.bytes_sent > 300 * out.messages  # the beams go in every message
+    assert out.messages > 0 and out.bytes_sent > 90 * out.messages  # the 90 beams go in every message
     result = out.result(world)
     assert result["states"] == [[rid, s[1]] for rid, s in zip(result["path"], result["states"], strict=True)]
 

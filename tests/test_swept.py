@@ -144,7 +144,8 @@ def test_sweep_test_matches_the_convex_hull_of_the_two_boxes() -> None:
 
 def test_scan_points_and_margin() -> None:
     obj = ObjectSpec(0.6, 0.8)  # MaxDim 1.0
-    assert scan_margin(4, 2.0, 0.01, obj) == pytest.approx(2.5 * math.sin(math.pi / 4) + 0.03)
+    # the resolution, 3 sigma, and the half millimetre of the wire's rounding
+    assert scan_margin(4, 2.0, 0.01, obj) == pytest.approx(2.5 * math.sin(math.pi / 4) + 0.03 + 0.0005)
     assert scan_points((), 2.0) == BLIND and swept_class(place(BLIND, BOX)) is SafetyClass.U
     pts = scan_points((1.0, 2.0, 0.5, 2.0), 2.0)  # beams at 0 and pi hit; the others saw nothing
     assert [c for p in pts for c in p] == pytest.approx([1.0, 0.0, -0.5, 0.0])
@@ -233,18 +234,21 @@ def test_the_cost_map_carries_the_model_only_when_it_is_not_paper() -> None:
     assert decode_mission(encode_mission(Mission(obj, swept, 3))).cost.model == "swept"
 
 
-def test_the_wire_scan_is_float32_and_a_rounded_max_range_beam_saw_nothing() -> None:
-    scan = (0.1, 1.9, 0.7, 1.9)
+def test_the_wire_scan_is_whole_millimetres_as_float32_and_a_rounded_max_range_beam_saw_nothing() -> None:
+    scan = (0.1, 1.9004, 0.7, 1.9, 0.00049, 0.0, -1.0, math.nan, 70.0, math.inf)
     wired = wire_scan(scan)
-    assert wired == tuple(float(np.float32(r)) for r in scan) and wired != scan
-    assert wire_scan(wired) == wired
-    pts = scan_points(wired, 1.9)  # 1.9 rounds down in float32, yet it is the range: no hit
+    mm = (100, 1900, 700, 1900, 0, 0, 0, 0, 65535, 65535)  # NaN: nothing known, so the robot itself
+    assert wired == tuple(float(np.float32(k / 1000)) for k in mm)
+    assert wire_scan(wired) == wired and wire_scan(()) == ()
+    pts = scan_points(wired[:4], 1.9004)  # 1.9004 rounds down to 1.9, yet it is the range: no hit
     assert (
         len(pts) == 2
         and pts[0] == pytest.approx((0.1, 0.0))
         and pts[1] == pytest.approx((-0.7, 0.0), abs=1e-7)
     )
-    assert len(scan_points(scan, 1.9)) == 2
+    assert len(scan_points(wire_scan((1.899, 1.8996)), 1.9004)) == 1  # a millimetre short is a hit
+    far = scan_points(wire_scan((70.0, 30.0)), 100.0)  # a beam past 65.535 m is one that saw nothing
+    assert len(far) == 1 and far[0] == pytest.approx((-30.0, 0.0), abs=1e-5)
 
 
 def test_a_gap_narrower_than_the_bins_gets_a_heading_at_its_middle() -> None:

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import itertools
 import math
-import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -19,6 +18,12 @@ from agent.core.geometry import delta, mod_pi
 from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SafetyClass, SensorReading
 
 BINS = 12  # H: heading bins over [0, pi)
+
+
+# The swept message's beams are uint16 counts of BEAM_STEP: a millimetre, up to 65.535 m.
+BEAM_STEP = 1e-3  # [m]
+MAX_BEAM_STEPS = (1 << 16) - 1
+_STEP_METRES = (np.arange(MAX_BEAM_STEPS + 1, dtype=np.float64) * BEAM_STEP).astype(np.float32)
 
 
 BIN_WIDTH = math.pi / BINS  # [rad]
@@ -52,9 +57,9 @@ def scan_resolution(beams: int, max_range: float, obj: ObjectSpec) -> float:
 
 
 def scan_margin(beams: int, max_range: float, noise: float, obj: ObjectSpec) -> float:
-    """[m] how far the box is inflated on every side: the scan's resolution, and 3 sigma, where the
-    world truncates a beam's noise."""
-    return scan_resolution(beams, max_range, obj) + SCAN_NOISE_SIGMAS * noise
+    """[m] how far the box is inflated on every side: the scan's resolution, 3 sigma, where the
+    world truncates a beam's noise, and the half millimetre by which wire_scan may move a point."""
+    return scan_resolution(beams, max_range, obj) + SCAN_NOISE_SIGMAS * noise + BEAM_STEP / 2.0
 
 
 def reading_box(reading: SensorReading, obj: ObjectSpec) -> Box:
@@ -79,11 +84,26 @@ class Box:
         return cls(obj.length / 2.0 + margin, obj.width / 2.0 + margin)
 
 
+def scan_steps(scan: Sequence[float] | npt.NDArray[np.float32]) -> npt.NDArray[np.uint16]:
+    """The beams in whole BEAM_STEPs, as the swept message carries them: each rounded to the nearest
+    millimetre, a negative one (or NaN: nothing known, so blocked) to 0, one past MAX_BEAM_STEPS
+    (inf too) to it, which is then a beam that saw nothing (scan_points)."""
+    mm = np.rint(np.asarray(scan, np.float64) / BEAM_STEP)
+    out: npt.NDArray[np.uint16] = np.clip(np.nan_to_num(mm, nan=0.0), 0, MAX_BEAM_STEPS).astype(np.uint16)
+    return out
+
+
+def step_beams(steps: npt.NDArray[np.uint16]) -> tuple[float, ...]:
+    """[m] the beams of scan_steps: each a float32, the width of the batch core's scan columns."""
+    out: list[float] = _STEP_METRES[steps].tolist()
+    return tuple(out)
+
+
 def wire_scan(scan: Sequence[float]) -> tuple[float, ...]:
-    """The beams [m] as the swept message carries them: each rounded to the nearest float32. A robot
-    plans its own place from these too, and so does the reference, so that a sender, its receivers and
-    the reference all see the very same numbers."""
-    return tuple(struct.unpack(f"<{len(scan)}f", struct.pack(f"<{len(scan)}f", *scan)))
+    """The beams [m] as the swept message carries them (scan_steps, step_beams). A robot plans its own
+    place from these too, and so does the reference, so that a sender, its receivers and the reference
+    all see the very same numbers; wire_scan(wire_scan(s)) == wire_scan(s)."""
+    return step_beams(scan_steps(scan))
 
 
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:

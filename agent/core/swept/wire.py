@@ -1,23 +1,28 @@
 """The swept model's per-round state message on the wire (agent/core/swept/node.py SweptMessage).
 
-Layout: a 6-element msgpack array  [b"SW", version, control, costs, hops, scan]
+Layout: a 5-element msgpack array  [b"SW", version, control, routes, scan]
     control  uint16: request (1) | round mod 2**7 | seq mod 2**8, the counters of agent/core/paper/wire.py
-    costs    bin: BINS float64 little-endian, one per heading bin of the sender; NaN: no route there
-    hops     bin: BINS uint8, or BINS uint16 little-endian when a count passes 255 (they saturate at
-             65535; they only break cost ties); 0 for a bin without a route
-    scan     bin: the sender's beams as float32 little-endian (agent/core/swept/moves.py wire_scan), which a
+    routes   bin: BINS 4-bit indices (bin 2i in the low half of byte i, bin 2i+1 in the high), each the
+             bin's entry in the table that follows or 15 for a bin without a route; then the table,
+             per entry a cost float64 and a hop count uint16 (saturating at 65535: they only break
+             cost ties), little-endian. The entries are the distinct (cost, hops) of the routed bins,
+             in the order of the first bin that has each
+    scan     bin: the sender's beams in millimetres (agent/core/swept/place.py scan_steps), each the
+             zigzag LEB128 varint of its difference from the beam before (the first from 0), which a
              receiver turns into obstacle points with its own reading's scan range
 
-Costs go as full float64, like agent/core/paper/wire.py's: a cost is summed along the path, and a rounded one
-would drift from the reference's sum by a rounding per hop, and from what the in-memory runner plans.
-The 48 bytes that float32 would save are a tenth of a message whose beams take 360. The beams are
-rounded to float32 at the source (wire_scan), so sender, receiver and reference plan on the same numbers.
+Costs go as full float64, like agent/core/paper/wire.py's: a cost is summed along the path, and a
+rounded one would drift from the reference's sum by a rounding per hop. They take little room all
+the same: a robot's bins mostly share one route (a turn in place costs nothing more in Table 1's
+terms unless it is needed), so the table is an entry or two. The beams are rounded to millimetres
+at the source (wire_scan), so that sender, receiver and reference plan on the same numbers; a wall
+seen by neighbouring beams, or beams that all saw nothing, differ by a few millimetres, one byte.
 
 The decoder is strict like agent/core/paper/wire.py's, and raises its WireError: besides the shape and the
-types it refuses a cost that is not in [0, MAX_COST] (inf, negative, -0.0, a NaN other than the one the
-encoder writes), a hop count on a bin without a route, hops as uint16 when every count fits uint8, and
-a beam that is not a distance in [0, MAX_DISTANCE] (-0.0, NaN, inf): no two payloads stand for one
-message.
+types it refuses an index past the table, a table entry no bin names or that repeats another or is
+not named in order, a cost that is not in [0, MAX_COST] (NaN, inf, negative, -0.0), and a varint
+that is cut short, overlong (a last byte 0 after the first) or longer than a beam needs, or a beam
+outside 0..65535 millimetres: no two payloads stand for one message.
 """
 
 from __future__ import annotations
@@ -29,111 +34,149 @@ import msgpack
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
+from agent.core.limits import MAX_BEAMS, MAX_COST
 from agent.core.swept.node import SweptMessage
-from agent.core.swept.place import BINS
+from agent.core.swept.place import BINS, MAX_BEAM_STEPS, scan_steps, step_beams
 from agent.core.wire import ROUND_BITS, SEQ_BITS, WireError, unwrap
 
 TAG = b"SW"
-VERSION = 1
-MAX_HOPS8, MAX_HOPS = (1 << 8) - 1, (1 << 16) - 1
+VERSION = 2  # 1 carried every bin's cost and hops and float32 beams
+MAX_HOPS = (1 << 16) - 1
+NO_ROUTE = 0xF  # a bin's index without a route
 _SEQ_MASK, _ROUND_MASK = (1 << SEQ_BITS) - 1, (1 << ROUND_BITS) - 1
 _ROUND_SHIFT = SEQ_BITS
 _REQUEST_SHIFT = SEQ_BITS + ROUND_BITS
-_NAN_BITS = 0x7FF8000000000000
-_NAN = struct.unpack("<d", _NAN_BITS.to_bytes(8, "little"))[0]  # the one NaN the encoder writes
-_COSTS = struct.Struct(f"<{BINS}d")
-_COST_BITS = struct.Struct(f"<{BINS}Q")
-_HOPS8, _HOPS16 = struct.Struct(f"<{BINS}B"), struct.Struct(f"<{BINS}H")
-MAX_PAYLOAD = 16 + 2 * 3 + _COSTS.size + _HOPS16.size + 4 * MAX_BEAMS  # [bytes]
+_INDEX_BYTES = BINS // 2
+_ENTRY = struct.Struct("<dH")
+_VARINT_BYTES = 3  # a zigzag difference of two beams is below 2**17 < 2**21
+MAX_ROUTES = _INDEX_BYTES + BINS * _ENTRY.size  # [bytes]
+MAX_PAYLOAD = 16 + (3 + MAX_ROUTES) + (5 + _VARINT_BYTES * MAX_BEAMS)  # [bytes]
 _pack = msgpack.Packer().pack
 
 
-def encode(msg: SweptMessage) -> bytes:
-    control = (
-        (1 << _REQUEST_SHIFT if msg.request else 0)
-        | (msg.round & _ROUND_MASK) << _ROUND_SHIFT
-        | msg.seq & _SEQ_MASK
+def _control(round_no: int, seq: int, request: bool) -> int:
+    return (
+        (1 << _REQUEST_SHIFT if request else 0) | (round_no & _ROUND_MASK) << _ROUND_SHIFT | seq & _SEQ_MASK
     )
-    costs = _COSTS.pack(*(_NAN if c is None else c for c in msg.costs))
-    hops = [min(max(h, 0), MAX_HOPS) for h in msg.hops]
-    packed_hops = (_HOPS8 if max(hops) <= MAX_HOPS8 else _HOPS16).pack(*hops)
-    scan = struct.pack(f"<{len(msg.scan)}f", *msg.scan)
-    out: bytes = _pack([TAG, VERSION, control, costs, packed_hops, scan])
+
+
+def _routes(costs: tuple[float | None, ...], hops: tuple[int, ...]) -> bytes:
+    table: dict[tuple[float, int], int] = {}
+    index = [
+        NO_ROUTE if c is None else table.setdefault((c, min(max(h, 0), MAX_HOPS)), len(table))
+        for c, h in zip(costs, hops, strict=True)
+    ]
+    halves = bytes(lo | hi << 4 for lo, hi in zip(index[0::2], index[1::2], strict=True))
+    return halves + b"".join(_ENTRY.pack(c, h) for c, h in table)
+
+
+def _zigzag(scans: npt.NDArray[np.uint16]) -> npt.NDArray[np.int64]:
+    """Per beam (rows of scans): its difference from the beam before, zigzagged (0, -1, 1, ... ->
+    0, 1, 2, ...)."""
+    wide = scans.astype(np.int64)
+    d = wide - np.concatenate([np.zeros_like(wide[..., :1]), wide[..., :-1]], axis=-1)
+    out: npt.NDArray[np.int64] = (d << 1) ^ (d >> 63)
+    return out
+
+
+def _varint_sizes(z: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    out: npt.NDArray[np.int64] = 1 + (z >= 1 << 7).astype(np.int64) + (z >= 1 << 14)
+    return out
+
+
+def _beams(scan: tuple[float, ...]) -> bytes:
+    steps = scan_steps(scan)
+    if step_beams(steps) != scan:
+        raise ValueError("a swept message's beams are wire_scan's (agent/core/swept/place.py)")
+    z = _zigzag(steps)
+    groups = np.stack([z & 0x7F | (z >= 1 << 7) << 7, z >> 7 & 0x7F | (z >= 1 << 14) << 7, z >> 14], axis=1)
+    used = np.arange(_VARINT_BYTES) < _varint_sizes(z)[:, None]
+    return groups[used].astype(np.uint8).tobytes()
+
+
+def encode(msg: SweptMessage) -> bytes:
+    """The message's payload; ValueError if its beams are not as wire_scan rounds them."""
+    routes = _routes(msg.costs, msg.hops)
+    out: bytes = _pack([TAG, VERSION, _control(msg.round, msg.seq, msg.request), routes, _beams(msg.scan)])
     return out
 
 
 def encoded_sizes(
+    costs: npt.NDArray[np.float64],
     hops: npt.NDArray[np.int64],
     seq: npt.NDArray[np.int64],
     request: npt.NDArray[np.bool_],
-    beams: int,
+    scan: npt.NDArray[np.float32],
     round_no: int,
 ) -> npt.NDArray[np.int64]:
-    """len(encode(m)) [bytes] of each row's message of one round (rows of hops (n, BINS), seq and
-    request (n,); beams per scan), without encoding it: msgpack's array header, tag, version, the
-    control's int, then each bin's header (2 bytes up to 255 bytes long, 3 up to 65535) and bytes."""
+    """len(encode(m)) [bytes] of each row's message of one round (rows of costs and hops (n, BINS),
+    NaN for no route; seq and request (n,); scan (n, beams) as wire_scan gives them), without
+    encoding it: msgpack's array header, tag, version, the control's int, then each bin's header (2
+    bytes up to 255 bytes long, 3 up to 65535, 5 beyond) and bytes."""
     control = (
         np.where(request, 1 << _REQUEST_SHIFT, 0)
         | (round_no & _ROUND_MASK) << _ROUND_SHIFT
         | (seq & _SEQ_MASK)
     )
     int_size = np.where(control < 128, 1, np.where(control < 256, 2, 3))
-    wide = np.clip(hops, 0, MAX_HOPS).max(axis=1, initial=0) > MAX_HOPS8
-    scan = 4 * beams
-    scan_size = scan + (2 if scan < 256 else 3 if scan < 65536 else 5)
-    fixed = 1 + (2 + len(TAG)) + 1 + (2 + _COSTS.size) + 2 + scan_size
-    out: npt.NDArray[np.int64] = fixed + int_size + np.where(wide, _HOPS16.size, _HOPS8.size)
+    routed = ~np.isnan(costs)
+    wired = np.clip(hops, 0, MAX_HOPS)
+    same = (costs[:, :, None] == costs[:, None, :]) & (wired[:, :, None] == wired[:, None, :])
+    repeats = np.any(same & np.tri(BINS, k=-1, dtype=bool).T, axis=1)  # [r, k]: an earlier bin has it
+    entries = np.count_nonzero(routed & ~repeats, axis=1)
+    beams = _varint_sizes(_zigzag(scan_steps(scan))).sum(axis=1)
+    beams_head = np.where(beams < 256, 2, np.where(beams < 65536, 3, 5))
+    fixed = 1 + (2 + len(TAG)) + 1 + 2 + _INDEX_BYTES
+    out: npt.NDArray[np.int64] = fixed + int_size + _ENTRY.size * entries + beams_head + beams
     return out
 
 
-def _costs(raw: bytes) -> tuple[float | None, ...]:
-    values = _COSTS.unpack(raw)
-    if all(0.0 < c <= MAX_COST for c in values):  # the usual case: every bin routed, none the goal's
-        return values
-    out: list[float | None] = []
-    for c, bits in zip(values, _COST_BITS.unpack(raw), strict=True):
-        if math.isnan(c):  # no route
-            if bits != _NAN_BITS:
-                raise WireError("nan", "cost: a NaN other than the quiet one")
-            out.append(None)
-        elif not math.isfinite(c):
+def _costs_hops(raw: bytes) -> tuple[tuple[float | None, ...], tuple[int, ...]]:
+    if not _INDEX_BYTES <= len(raw) <= MAX_ROUTES or (len(raw) - _INDEX_BYTES) % _ENTRY.size:
+        raise WireError("shape", f"routes of {len(raw)} bytes")
+    table = list(_ENTRY.iter_unpack(raw[_INDEX_BYTES:]))
+    index = [half for b in raw[:_INDEX_BYTES] for half in (b & 0xF, b >> 4)]
+    named = 0
+    for i in index:
+        if i == named:
+            named += 1
+        elif i > named and i != NO_ROUTE:
+            raise WireError("types", f"route index {i} past the table or out of order")
+    if named != len(table):
+        raise WireError("types", "a route entry no bin names")
+    for c, _ in table:
+        if not math.isfinite(c):
             raise WireError("nan", "cost")
-        elif c < 0.0 or bits == 1 << 63:
+        if c < 0.0 or math.copysign(1.0, c) < 0.0:
             raise WireError("negative_cost", "cost")
-        elif c > MAX_COST:
+        if c > MAX_COST:
             raise WireError("range", f"cost {c!r}")
-        else:
-            out.append(c)
-    return tuple(out)
-
-
-def _hops(raw: bytes, costs: tuple[float | None, ...]) -> tuple[int, ...]:
-    if len(raw) == _HOPS8.size:
-        hops: tuple[int, ...] = _HOPS8.unpack(raw)
-    elif len(raw) == _HOPS16.size:
-        hops = _HOPS16.unpack(raw)
-        if max(hops) <= MAX_HOPS8:
-            raise WireError("types", "hops as uint16 that fit uint8")
-    else:
-        raise WireError("shape", f"hops of {len(raw)} bytes")
-    for h, c in zip(hops, costs, strict=True):
-        if h and c is None:
-            raise WireError("types", "hops on a bin without a route")
-    return hops
+    if len(set(table)) != len(table):
+        raise WireError("types", "a route entry twice")
+    costs = tuple(None if i == NO_ROUTE else table[i][0] for i in index)
+    hops = tuple(0 if i == NO_ROUTE else table[i][1] for i in index)
+    return costs, hops
 
 
 def _scan(raw: bytes) -> tuple[float, ...]:
-    if not 0 < len(raw) <= 4 * MAX_BEAMS or len(raw) % 4:
-        raise WireError("shape", f"scan of {len(raw)} bytes, not 1..{MAX_BEAMS} float32 beams")
-    beams: tuple[float, ...] = struct.unpack(f"<{len(raw) // 4}f", raw)
-    if not all(0.0 < d <= MAX_DISTANCE for d in beams):  # NaN fails too; a 0.0 is looked at below
-        for d in beams:
-            if not math.isfinite(d):
-                raise WireError("nan", "scan beam")
-            if not 0.0 <= d <= MAX_DISTANCE or math.copysign(1.0, d) < 0.0:
-                raise WireError("range", f"scan beam {d!r}")
-    return beams
+    b = np.frombuffer(raw, np.uint8)
+    if not len(b) or b[-1] >= 0x80:
+        raise WireError("shape", "scan: no beams, or a varint cut short")
+    ends = np.flatnonzero(b < 0x80)
+    if len(ends) > MAX_BEAMS:
+        raise WireError("shape", f"scan of {len(ends)} beams, not 1..{MAX_BEAMS}")
+    starts = np.concatenate(([0], ends[:-1] + 1))
+    sizes = ends - starts + 1
+    if sizes.max() > _VARINT_BYTES:
+        raise WireError("range", "scan: a varint longer than a beam's")
+    if np.any((sizes > 1) & (b[ends] == 0)):
+        raise WireError("types", "scan: an overlong varint")
+    place = np.arange(len(b)) - np.repeat(starts, sizes)
+    z = np.add.reduceat((b & 0x7F).astype(np.int64) << (7 * place), starts)
+    steps = np.cumsum((z >> 1) ^ -(z & 1))
+    if steps.min() < 0 or steps.max() > MAX_BEAM_STEPS:
+        raise WireError("range", "scan beam past 0..65535 mm")
+    return step_beams(steps.astype(np.uint16))
 
 
 def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> SweptMessage:
@@ -147,22 +190,20 @@ def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> SweptMessa
         fields = msgpack.unpackb(payload, raw=True, strict_map_key=True, max_array_len=8)
     except Exception as exc:  # noqa: BLE001 - msgpack raises several unrelated types for garbage
         raise WireError("undecodable", type(exc).__name__) from None
-    if type(fields) is not list or len(fields) != 6 or fields[0] != TAG:
+    if type(fields) is not list or len(fields) != 5 or fields[0] != TAG:
         raise WireError("shape")
-    _, version, control, costs_raw, hops_raw, scan_raw = fields
+    _, version, control, routes_raw, scan_raw = fields
     if type(version) is not int or version != VERSION:
         raise WireError("version", repr(version))
     if type(control) is not int or not 0 <= control < 1 << (_REQUEST_SHIFT + 1):
         raise WireError("types", "control word")
-    if type(costs_raw) is not bytes or len(costs_raw) != _COSTS.size:
-        raise WireError("shape", f"costs are not {BINS} float64")
-    if type(hops_raw) is not bytes or type(scan_raw) is not bytes:
-        raise WireError("types", "hops or scan")
-    costs = _costs(costs_raw)
+    if type(routes_raw) is not bytes or type(scan_raw) is not bytes:
+        raise WireError("types", "routes or scan")
+    costs, hops = _costs_hops(routes_raw)
     return SweptMessage(
         round=unwrap(control >> _ROUND_SHIFT & _ROUND_MASK, near_round, ROUND_BITS),
         costs=costs,
-        hops=_hops(hops_raw, costs),
+        hops=hops,
         seq=unwrap(control & _SEQ_MASK, near_seq, SEQ_BITS),
         request=bool(control >> _REQUEST_SHIFT),
         scan=_scan(scan_raw),

@@ -199,7 +199,7 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         has_said = np.ones(len(self._ids), bool)
         has_said[blocked] = self._has_said[blocked]
         self._said, self._has_said = said, has_said
-        sizes = encoded_sizes(said.hops, said.seq, said.request, said.beams, self.round)
+        sizes = encoded_sizes(said.costs, said.hops, said.seq, said.request, said.scan, self.round)
         self._bytes_per_round = int(sizes @ self._degree)
         self.messages += len(self._owner)
         self.bytes_sent += self._bytes_per_round

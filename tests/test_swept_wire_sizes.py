@@ -1,4 +1,4 @@
-"""encoded_sizes (agent/core/swept/wire.py), the memory runner's byte count of a round's messages,
+"""encoded_sizes and scan_sizes (agent/core/swept/wire.py), the memory runner's byte count of a round's messages,
 against its specification len(encode(message)), row by row: costs shared by bins or not, bins without
 a route, hop counts past a byte and saturating, seqs and rounds past their counters' bits, requests,
 beams whose differences take one, two or three bytes."""
@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from agent.core.swept.node import SweptMessage
 from agent.core.swept.place import BINS, MAX_BEAM_STEPS, step_beams
-from agent.core.swept.wire import encode, encoded_sizes
+from agent.core.swept.wire import encode, encoded_sizes, scan_sizes
 
 _cost = st.one_of(st.none(), st.sampled_from([0.0, 1.5, 2.25]), st.floats(0.0, 1e6))
 _row = st.tuples(
@@ -37,7 +37,7 @@ def test_sizes_are_those_of_the_encoded_messages(rows: list, scans: list, round_
     request = np.array([r for _, _, r in rows], bool)
     steps = np.array(scans[: len(rows)], np.uint16)
     scan = np.array([step_beams(s) for s in steps], np.float32)
-    got = encoded_sizes(costs, hops, seq, request, scan, round_no)
+    got = encoded_sizes(costs, hops, seq, request, scan_sizes(scan), round_no)
     for k, (b, s, r) in enumerate(rows):
         msg = SweptMessage(
             round_no, tuple(c for c, _ in b), tuple(hops[k].tolist()), s, r, step_beams(steps[k])

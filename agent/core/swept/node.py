@@ -16,7 +16,7 @@ one goal-issued seq per robot:
   bins (that falls strictly along the best bin's next hops), so they run downhill as in node.py.
 
 Neighbours need each other's obstacle points for the move test, so the message carries the sender's
-beams (wire_scan: rounded to float32), from which a receiver gets the points with its own reading's
+beams (wire_scan: rounded to millimetres), from which a receiver gets the points with its own reading's
 scan range (every robot has the same scanner); a robot plans its own place from the same rounded beams,
 so that its neighbours and the reference see what it sees. Moves to a neighbour are worked out once per
 reading and per beams.

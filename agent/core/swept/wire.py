@@ -13,10 +13,10 @@ Layout: a 5-element msgpack array  [b"SW", version, control, routes, scan]
 
 Costs go as full float64, like agent/core/paper/wire.py's: a cost is summed along the path, and a
 rounded one would drift from the reference's sum by a rounding per hop. They take little room all
-the same: a robot's bins mostly share one route (a turn in place costs nothing more in Table 1's
-terms unless it is needed), so the table is an entry or two. The beams are rounded to millimetres
-at the source (wire_scan), so that sender, receiver and reference plan on the same numbers; a wall
-seen by neighbouring beams, or beams that all saw nothing, differ by a few millimetres, one byte.
+the same where a robot's bins share their cost and hops, as most robots' do (docs/performance.md,
+"The swept state message"). The beams are rounded to millimetres at the source (wire_scan), so that
+sender, receiver and reference plan on the same numbers; neighbouring beams on one wall, or beams
+that both saw nothing, differ by less than 64 mm, one byte.
 
 The decoder is strict like agent/core/paper/wire.py's, and raises its WireError: besides the shape and the
 types it refuses an index past the table, a table entry no bin names or that repeats another or is
@@ -101,18 +101,27 @@ def encode(msg: SweptMessage) -> bytes:
     return out
 
 
+def scan_sizes(scan: npt.NDArray[np.float32]) -> npt.NDArray[np.int64]:
+    """[bytes] each row's scan field in encode (rows of scan (n, beams) as wire_scan gives them): its
+    bin header (2 bytes up to 255 bytes long, 3 up to 65535, 5 beyond) and its varints. A row's
+    beams change with its reading only, so a caller may keep these across rounds."""
+    beams = _varint_sizes(_zigzag(scan_steps(scan))).sum(axis=1)
+    out: npt.NDArray[np.int64] = beams + np.where(beams < 256, 2, np.where(beams < 65536, 3, 5))
+    return out
+
+
 def encoded_sizes(
     costs: npt.NDArray[np.float64],
     hops: npt.NDArray[np.int64],
     seq: npt.NDArray[np.int64],
     request: npt.NDArray[np.bool_],
-    scan: npt.NDArray[np.float32],
+    scan_bytes: npt.NDArray[np.int64],
     round_no: int,
 ) -> npt.NDArray[np.int64]:
     """len(encode(m)) [bytes] of each row's message of one round (rows of costs and hops (n, BINS),
-    NaN for no route; seq and request (n,); scan (n, beams) as wire_scan gives them), without
-    encoding it: msgpack's array header, tag, version, the control's int, then each bin's header (2
-    bytes up to 255 bytes long, 3 up to 65535, 5 beyond) and bytes."""
+    NaN for no route; seq and request (n,); scan_bytes (n,) its beams' scan_sizes), without encoding
+    it: msgpack's array header, tag, version, the control's int, the routes' header (2 bytes) and
+    bytes, and the scan's."""
     control = (
         np.where(request, 1 << _REQUEST_SHIFT, 0)
         | (round_no & _ROUND_MASK) << _ROUND_SHIFT
@@ -124,10 +133,8 @@ def encoded_sizes(
     same = (costs[:, :, None] == costs[:, None, :]) & (wired[:, :, None] == wired[:, None, :])
     repeats = np.any(same & np.tri(BINS, k=-1, dtype=bool).T, axis=1)  # [r, k]: an earlier bin has it
     entries = np.count_nonzero(routed & ~repeats, axis=1)
-    beams = _varint_sizes(_zigzag(scan_steps(scan))).sum(axis=1)
-    beams_head = np.where(beams < 256, 2, np.where(beams < 65536, 3, 5))
     fixed = 1 + (2 + len(TAG)) + 1 + 2 + _INDEX_BYTES
-    out: npt.NDArray[np.int64] = fixed + int_size + _ENTRY.size * entries + beams_head + beams
+    out: npt.NDArray[np.int64] = fixed + int_size + _ENTRY.size * entries + scan_bytes
     return out
 
 

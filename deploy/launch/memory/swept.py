@@ -38,11 +38,11 @@ from agent.core.columns import NONE, Bools, Hosted, Ints
 from agent.core.routes import Rule
 from agent.core.swept.batch import BatchSwept
 from agent.core.swept.batch_evidence import REASONS, BinClaims, BinProofs, check_bin_claims, least_edges
-from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound
+from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.evidence import MAX_HOPS
 from agent.core.swept.node import SweptReport
 from agent.core.swept.place import BINS
-from agent.core.swept.wire import encoded_sizes
+from agent.core.swept.wire import encoded_sizes, scan_sizes
 from agent.core.types import Mission, SensorReading
 from deploy.launch.memory.lockstep import (
     PAIR_SPAN,
@@ -93,6 +93,7 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         self._order: Ints = np.zeros(0, np.int64)  # the edges by key
         self._said = SweptColumns.empty(0)  # per robot (by position): its latest message
         self._has_said: Bools = np.zeros(0, bool)
+        self._scan_bytes: tuple[Scans, Ints] | None = None  # the beams last sized, and their scan_sizes
         self._held: SweptInbox | None = None  # per edge, once loss began
         self._last: SweptRound | None = None  # the last round's outcome, by position in _last_ids
         self._last_ids: Ints = np.zeros(0, np.int64)
@@ -199,7 +200,10 @@ class SweptMemorySwarm(LockStep[SweptReport]):
         has_said = np.ones(len(self._ids), bool)
         has_said[blocked] = self._has_said[blocked]
         self._said, self._has_said = said, has_said
-        sizes = encoded_sizes(said.costs, said.hops, said.seq, said.request, said.scan, self.round)
+        sized = self._scan_bytes
+        if sized is None or sized[0].shape != said.scan.shape or not np.array_equal(sized[0], said.scan):
+            sized = self._scan_bytes = (said.scan.copy(), scan_sizes(said.scan))
+        sizes = encoded_sizes(said.costs, said.hops, said.seq, said.request, sized[1], self.round)
         self._bytes_per_round = int(sizes @ self._degree)
         self.messages += len(self._owner)
         self.bytes_sent += self._bytes_per_round

@@ -38,7 +38,7 @@ from agent.core.swept.batch_wire import (
 )
 from agent.core.swept.columns import SweptColumns
 from agent.core.swept.node import SweptMessage, SweptReport
-from agent.core.swept.place import BINS
+from agent.core.swept.place import BINS, wire_scan
 from agent.core.swept.report import SWEPT_REPORTS, Bins
 from agent.core.synchronizer import SyncConfig
 from agent.core.types import CostParams, Mission, SafetyClass, SensorReading
@@ -116,10 +116,10 @@ def test_the_paper_batch_and_the_swept_batch_are_told_apart() -> None:
 
 
 def test_bytes_per_row() -> None:
-    """What one robot costs a swept batch: 12 float64 costs, 12 uint16 hops, the beams as float32."""
-    one = len(encode_swept_batch(0, np.array([0]), np.ones(1, bool), columns(1, 90)))
-    two = len(encode_swept_batch(0, np.arange(2), np.ones(2, bool), columns(2, 90)))
-    assert two - one == 4 + 1 + 8 * BINS + 2 * BINS + 8 + 1 + 4 * 90
+    """What one robot costs a swept batch: 12 float64 costs, 12 uint16 hops, the beams as uint16 mm."""
+    three = len(encode_swept_batch(0, np.arange(3), np.ones(3, bool), columns(3, 90)))
+    four = len(encode_swept_batch(0, np.arange(4), np.ones(4, bool), columns(4, 90)))
+    assert four - three == 4 + 1 + 8 * BINS + 2 * BINS + 8 + 1 + 2 * 90  # (no column's header grows)
 
 
 def _broken(what: str) -> tuple[SweptColumns, np.ndarray]:
@@ -133,10 +133,6 @@ def _broken(what: str) -> tuple[SweptColumns, np.ndarray]:
         cols.costs[1, 1] = math.inf
     elif what == "hops without a route":
         cols.hops[1, 0] = 3
-    elif what == "negative beam":
-        cols.scan[1, 2] = -0.5
-    elif what == "NaN beam":
-        cols.scan[1, 2] = np.nan
     elif what == "seq below 0":
         cols.seq[1] = -1
     elif what == "id outside the range":
@@ -146,8 +142,8 @@ def _broken(what: str) -> tuple[SweptColumns, np.ndarray]:
 
 @pytest.mark.parametrize(
     "what",
-    ["negative cost", "minus zero", "infinite cost", "hops without a route", "negative beam", "NaN beam",
-     "seq below 0", "id outside the range"],
+    ["negative cost", "minus zero", "infinite cost", "hops without a route", "seq below 0",
+     "id outside the range"],
 )  # fmt: skip
 def test_a_row_out_of_bounds_is_refused_the_others_taken(what: str) -> None:
     cols, ids = _broken(what)
@@ -156,6 +152,17 @@ def test_a_row_out_of_bounds_is_refused_the_others_taken(what: str) -> None:
     bad = 2 if what == "id outside the range" else 1
     assert batch.ids.tolist() == [i for k, i in enumerate(ids.tolist()) if k != bad]
     assert same(batch.msgs, wired(cols).take(np.array([k for k in range(3) if k != bad])))
+
+
+def test_a_swept_batch_takes_only_the_beams_the_wire_rounds_and_every_uint16_is_one() -> None:
+    cols = columns(2)
+    cols.scan[1, 2] = 0.5004
+    with pytest.raises(ValueError, match="wire_scan"):
+        encode_swept_batch(2, np.array([10, 11]), np.ones(2, bool), cols)
+    steps = np.array([0, 1, 1302, 65535] + [7] * (2 * BEAMS - 4), "<u2")
+    batch = decode_swept_batch(_fields(scan=steps.tobytes()), 0, 1)
+    assert batch.refused == 0 and batch.msgs.scan.dtype == np.float32
+    assert batch.msgs.scan.reshape(-1).tolist() == list(wire_scan([k / 1000 for k in steps.tolist()]))
 
 
 def test_a_nan_other_than_the_quiet_one_is_refused() -> None:
@@ -169,9 +176,9 @@ def test_a_nan_other_than_the_quiet_one_is_refused() -> None:
 def _fields(**change: Any) -> bytes:
     n = 2
     fields: dict[str, Any] = {
-        "tag": b"SB", "version": 3, "round": 0, "beams": BEAMS, "ids": np.arange(n).astype("<u4").tobytes(),
+        "tag": b"SB", "version": 8, "round": 0, "beams": BEAMS, "ids": np.arange(n).astype("<u4").tobytes(),
         "sent": b"\1" * n, "costs": np.full(n * BINS, np.nan, "<f8").tobytes(), "hops": bytes(2 * n * BINS),
-        "seq": bytes(8 * n), "request": bytes(n), "scan": np.ones(n * BEAMS, "<f4").tobytes(),
+        "seq": bytes(8 * n), "request": bytes(n), "scan": np.ones(n * BEAMS, "<u2").tobytes(),
     }  # fmt: skip
     fields.update(change)
     return msgpack.packb(list(fields.values()))
@@ -186,6 +193,9 @@ def test_the_form_above_is_a_batch() -> None:
     [
         b"",
         b"\xc1",
+        _fields(version=9),
+        _fields(version=3),  # float32 beams
+        _fields(version=3, scan=np.ones(2 * BEAMS, "<f4").tobytes()),
         _fields(version=5),
         _fields(round=-1),
         _fields(beams=-1),
@@ -194,7 +204,7 @@ def test_the_form_above_is_a_batch() -> None:
         _fields(costs=b"\0" * 7),
         _fields(hops=b""),
         _fields(scan="text"),
-        msgpack.packb([b"SB", 3, 0, 0]),
+        msgpack.packb([b"SB", 8, 0, 0]),
         msgpack.packb([b"SB", 4, 0, 0, b"", b"", b"", b"", b"", b"", b"", [], b"\0" * 63]),  # the sig
         msgpack.packb({"a": 1}),
     ],

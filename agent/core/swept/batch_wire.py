@@ -2,21 +2,23 @@
 every model's batches share (agent/core/batch_frame.py).
 
 The swept model says more per robot than the paper's (agent/core/paper/batch_wire.py): a cost and a hop
-count per heading bin and the sender's beams. Its batches are versions 3 (unsigned) and 5 (signed; 4
-was signed without certs):
-    [b"SB", 3, round, beams, ids, sent, costs, hops, seq, request, scan]
-    [b"SB", 5, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
-    beams    the scan's beams per row (every robot the same, agent/core/swept/moves.py wire_scan), 0..MAX_BEAMS
+count per heading bin and the sender's beams. Its batches are versions 8 (unsigned) and 9 (signed; 3
+and 5 carried the beams as float32, 4 was signed without certs):
+    [b"SB", 8, round, beams, ids, sent, costs, hops, seq, request, scan]
+    [b"SB", 9, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
+    beams    the scan's beams per row (every robot the same, agent/core/swept/place.py wire_scan), 0..MAX_BEAMS
     ids, sent, seq, request as in the paper's batches (version 1)
     costs    float64 (rows x BINS), NaN where the bin has no route; hops uint16 (rows x BINS), 0 there
              (saturating at 65535: hops order offers and requests, no path is that long)
-    scan     float32 (rows x beams), each beam a finite range >= 0 (a beam of the receiver's scan_range
-             or more saw nothing)
+    scan     uint16 (rows x beams), each beam in whole millimetres as the lone message carries it
+             (agent/core/swept/place.py scan_steps; a beam of the receiver's scan_range or more saw
+             nothing), which the receiver holds as wire_scan's float32
     tokens   [[seq, sig], ...] as in the paper's signed batches (version 2)
     certs    [[core, sig], ...]: the signed swept cores (agent/signing/swept.py) of the rows that robots
              alone hear, which those robots relay as the proofs of their claims; the rows themselves
              are their signer's word (docs/security.md, "Swept claims")
-A row whose costs, hops or scan break these bounds is refused and counted, as in the paper's.
+A row whose costs or hops break these bounds is refused and counted, as in the paper's (every uint16
+is a beam).
 """
 
 from __future__ import annotations
@@ -37,13 +39,13 @@ from agent.core.batch_frame import (
     signature_of,
 )
 from agent.core.columns import Bools, Floats, Ints
-from agent.core.limits import MAX_BEAMS, MAX_COST, MAX_DISTANCE
+from agent.core.limits import MAX_BEAMS, MAX_COST
 from agent.core.swept.columns import SweptColumns
-from agent.core.swept.place import BINS
+from agent.core.swept.place import BINS, scan_steps, step_scans
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
 
-SWEPT_VERSION, SIGNED_SWEPT_VERSION = 3, 5
+SWEPT_VERSION, SIGNED_SWEPT_VERSION = 8, 9
 MAX_WIRE_HOPS = 2**16 - 1  # a swept batch's hops saturate here (uint16)
 _NAN64 = np.uint64(0x7FF8000000000000)  # the one NaN a swept batch's costs carry (the quiet one)
 _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
@@ -53,7 +55,7 @@ _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
     ("hops", "<u2", BINS),
     ("seq", "<i8", 1),
     ("request", "u1", 1),
-)  # fmt: skip  (name, dtype, entries per row); then the scan, `beams` float32 per row
+)  # fmt: skip  (name, dtype, entries per row); then the scan, `beams` uint16 millimetres per row
 
 
 _SWEPT_FIELDS = 4 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, beams, the columns, the scan
@@ -78,6 +80,9 @@ def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
 
 
 def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
+    steps = scan_steps(rows.scan)
+    if not np.array_equal(step_scans(steps), rows.scan):
+        raise ValueError("a swept batch's beams are wire_scan's (agent/core/swept/place.py)")
     cols = (
         ids.astype("<u4"),
         sent.astype("u1"),
@@ -85,7 +90,7 @@ def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
         np.clip(rows.hops, 0, MAX_WIRE_HOPS).astype("<u2"),
         rows.seq.astype("<i8"),
         rows.request.astype("u1"),
-        rows.scan.astype("<f4"),
+        steps.astype("<u2"),
     )
     return [np.ascontiguousarray(c).tobytes() for c in cols]
 
@@ -99,7 +104,7 @@ def encode_swept_batch(
     sign: Sign | None = None,
     certs: list[tuple[bytes, bytes]] | None = None,
 ) -> bytes:
-    """Version 3 without a signer; version 5, with the goal's `tokens` of the rows' seqs and the `certs`,
+    """Version 8 without a signer; version 9, with the goal's `tokens` of the rows' seqs and the `certs`,
     signed by `sign`."""
     head = [TAG, SWEPT_VERSION if sign is None else SIGNED_SWEPT_VERSION, int(round_no), rows.beams]
     cols = _swept_columns(ids, sent, rows)
@@ -121,7 +126,7 @@ def encode_swept_batch(
 
 
 def is_swept_batch(payload: bytes) -> bool:
-    """Is this a swept batch (version 3 or 5)? Told from the header, before decoding."""
+    """Is this a swept batch (version 8 or 9)? Told from the header, before decoding."""
     return (
         is_state_batch(payload) and len(payload) > 5 and payload[5] in (SWEPT_VERSION, SIGNED_SWEPT_VERSION)
     )
@@ -148,14 +153,14 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
         raise BatchError("column types")
     n = len(raw[0]) // 4
     cols = []
-    for b, (_name, dtype, per_row) in zip(raw, (*_SWEPT_COLUMNS, ("scan", "<f4", beams)), strict=True):
+    for b, (_name, dtype, per_row) in zip(raw, (*_SWEPT_COLUMNS, ("scan", "<u2", beams)), strict=True):
         if len(b) != n * per_row * np.dtype(dtype).itemsize:
             raise BatchError("column lengths")
         cols.append(
             np.frombuffer(b, dtype).reshape((n, per_row)) if per_row != 1 else np.frombuffer(b, dtype)
         )
-    ids32, sent, costs, hops16, seq, request, scan = cols
-    scan = scan.reshape((n, beams))
+    ids32, sent, costs, hops16, seq, request, steps = cols
+    scan = step_scans(steps.reshape((n, beams)))
     tokens = None
     if signed is not None:
         items = fields[_SWEPT_FIELDS]
@@ -184,7 +189,6 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
     ok &= np.all(no_cost | (~np.signbit(costs) & (costs <= MAX_COST)), axis=1)
     ok &= np.all(~no_cost | (costs.view("<u8") == _NAN64), axis=1)  # one NaN: one encoding
     ok &= np.all(~no_cost | (hops == 0), axis=1)  # one encoding per message: no hops without a route
-    ok &= np.all(~np.signbit(scan) & (scan <= MAX_DISTANCE), axis=1)  # NaN fails the comparison
     refused = int(np.count_nonzero(~ok))
     taken = ok & (sent == 1)
     msgs = SweptColumns(costs, hops, seq.astype(np.int64), request.astype(bool), scan)

@@ -93,9 +93,15 @@ def scan_steps(scan: Sequence[float] | npt.NDArray[np.float32]) -> npt.NDArray[n
     return out
 
 
+def step_scans(steps: npt.NDArray[np.uint16]) -> npt.NDArray[np.float32]:
+    """[m] the beams of scan_steps, as the batch core's scan columns hold them: each a float32."""
+    out: npt.NDArray[np.float32] = _STEP_METRES[steps]
+    return out
+
+
 def step_beams(steps: npt.NDArray[np.uint16]) -> tuple[float, ...]:
-    """[m] the beams of scan_steps: each a float32, the width of the batch core's scan columns."""
-    out: list[float] = _STEP_METRES[steps].tolist()
+    """[m] the beams of scan_steps, as a message holds them (step_scans' float32, as floats)."""
+    out: list[float] = step_scans(steps).tolist()
     return tuple(out)
 
 

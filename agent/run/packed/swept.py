@@ -1,5 +1,5 @@
 """The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
-bin, the beams in every row (batches of versions 3 and 5). Signed swept batches are signed and tokened
+bin, the beams in every row (batches of versions 8 and 9). Signed swept batches are signed and tokened
 like the paper's, and are their signer's word; the envelope of a robot that speaks alone on its own key
 has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import TypeVar
 
 import msgpack
 import numpy as np
@@ -36,7 +37,7 @@ import numpy.typing as npt
 
 from agent.core.limits import MAX_BEAMS, MAX_COST
 from agent.core.swept.node import SweptMessage
-from agent.core.swept.place import BINS, MAX_BEAM_STEPS, scan_steps, step_beams
+from agent.core.swept.place import BEAM_STEP, BINS, MAX_BEAM_STEPS, scan_steps, step_beams
 from agent.core.wire import ROUND_BITS, SEQ_BITS, WireError, unwrap
 
 TAG = b"SW"
@@ -52,6 +53,22 @@ _VARINT_BYTES = 3  # a zigzag difference of two beams is below 2**17 < 2**21
 MAX_ROUTES = _INDEX_BYTES + BINS * _ENTRY.size  # [bytes]
 MAX_PAYLOAD = 16 + (3 + MAX_ROUTES) + (5 + _VARINT_BYTES * MAX_BEAMS)  # [bytes]
 _pack = msgpack.Packer().pack
+_METRES = step_beams(np.arange(MAX_BEAM_STEPS + 1, dtype=np.uint16))  # [m] a beam of k mm, as wire_scan's
+# A robot's beams change with its reading only, its neighbours' too: their varints are kept, both ways.
+_CACHE_MAX = 256  # a robot alone hears a dozen neighbours; bounded, for a robot process's memory
+_encoded: dict[tuple[float, ...], bytes] = {}
+_decoded: dict[bytes, tuple[float, ...]] = {}
+
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+def _kept(cache: dict[K, V], key: K, value: V) -> V:
+    if len(cache) >= _CACHE_MAX:
+        cache.clear()
+    cache[key] = value
+    return value
 
 
 def _control(round_no: int, seq: int, request: bool) -> int:
@@ -85,13 +102,22 @@ def _varint_sizes(z: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
 
 
 def _beams(scan: tuple[float, ...]) -> bytes:
-    steps = scan_steps(scan)
-    if step_beams(steps) != scan:
-        raise ValueError("a swept message's beams are wire_scan's (agent/core/swept/place.py)")
-    z = _zigzag(steps)
-    groups = np.stack([z & 0x7F | (z >= 1 << 7) << 7, z >> 7 & 0x7F | (z >= 1 << 14) << 7, z >> 14], axis=1)
-    used = np.arange(_VARINT_BYTES) < _varint_sizes(z)[:, None]
-    return groups[used].astype(np.uint8).tobytes()
+    known = _encoded.get(scan)
+    if known is not None:
+        return known
+    out = bytearray()
+    prev = 0
+    for b in scan:
+        k = round(b / BEAM_STEP) if math.isfinite(b) else -1
+        if not 0 <= k <= MAX_BEAM_STEPS or _METRES[k] != b:
+            raise ValueError("a swept message's beams are wire_scan's (agent/core/swept/place.py)")
+        d, prev = k - prev, k
+        z = d << 1 if d >= 0 else ~d << 1 | 1  # zigzag
+        while z >= 0x80:
+            out.append(z & 0x7F | 0x80)
+            z >>= 7
+        out.append(z)
+    return _kept(_encoded, scan, bytes(out))
 
 
 def encode(msg: SweptMessage) -> bytes:
@@ -166,24 +192,30 @@ def _costs_hops(raw: bytes) -> tuple[tuple[float | None, ...], tuple[int, ...]]:
 
 
 def _scan(raw: bytes) -> tuple[float, ...]:
-    b = np.frombuffer(raw, np.uint8)
-    if not len(b) or b[-1] >= 0x80:
+    known = _decoded.get(raw)
+    if known is not None:
+        return known
+    out: list[float] = []
+    prev = z = shift = 0
+    for byte in raw:
+        z |= (byte & 0x7F) << shift
+        if byte & 0x80:
+            shift += 7
+            if shift >= 7 * _VARINT_BYTES:
+                raise WireError("range", "scan: a varint longer than a beam's")
+            continue
+        if shift and not byte:
+            raise WireError("types", "scan: an overlong varint")
+        prev += (z >> 1) ^ -(z & 1)
+        if not 0 <= prev <= MAX_BEAM_STEPS:
+            raise WireError("range", "scan beam past 0..65535 mm")
+        out.append(_METRES[prev])
+        z = shift = 0
+    if shift or not out:
         raise WireError("shape", "scan: no beams, or a varint cut short")
-    ends = np.flatnonzero(b < 0x80)
-    if len(ends) > MAX_BEAMS:
-        raise WireError("shape", f"scan of {len(ends)} beams, not 1..{MAX_BEAMS}")
-    starts = np.concatenate(([0], ends[:-1] + 1))
-    sizes = ends - starts + 1
-    if sizes.max() > _VARINT_BYTES:
-        raise WireError("range", "scan: a varint longer than a beam's")
-    if np.any((sizes > 1) & (b[ends] == 0)):
-        raise WireError("types", "scan: an overlong varint")
-    place = np.arange(len(b)) - np.repeat(starts, sizes)
-    z = np.add.reduceat((b & 0x7F).astype(np.int64) << (7 * place), starts)
-    steps = np.cumsum((z >> 1) ^ -(z & 1))
-    if steps.min() < 0 or steps.max() > MAX_BEAM_STEPS:
-        raise WireError("range", "scan beam past 0..65535 mm")
-    return step_beams(steps.astype(np.uint16))
+    if len(out) > MAX_BEAMS:
+        raise WireError("shape", f"scan of {len(out)} beams, not 1..{MAX_BEAMS}")
+    return _kept(_decoded, raw, tuple(out))
 
 
 def decode(payload: bytes, near_round: int = 0, near_seq: int = 0) -> SweptMessage:

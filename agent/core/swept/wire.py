@@ -15,8 +15,8 @@ Costs go as full float64, like agent/core/paper/wire.py's: a cost is summed alon
 rounded one would drift from the reference's sum by a rounding per hop. They take little room all
 the same where a robot's bins share their cost and hops, as most robots' do (docs/performance.md,
 "The swept state message"). The beams are rounded to millimetres at the source (wire_scan), so that
-sender, receiver and reference plan on the same numbers; neighbouring beams on one wall, or beams
-that both saw nothing, differ by less than 64 mm, one byte.
+sender, receiver and reference plan on the same numbers; a difference below 64 mm takes one byte:
+two beams that both saw nothing, and most neighbouring beams on one wall.
 
 The decoder is strict like agent/core/paper/wire.py's, and raises its WireError: besides the shape and the
 types it refuses an index past the table, a table entry no bin names or that repeats another or is

@@ -155,10 +155,11 @@ def test_a_row_out_of_bounds_is_refused_the_others_taken(what: str) -> None:
 
 
 def test_a_swept_batch_takes_only_the_beams_the_wire_rounds_and_every_uint16_is_one() -> None:
-    cols = columns(2)
-    cols.scan[1, 2] = 0.5004
-    with pytest.raises(ValueError, match="wire_scan"):
-        encode_swept_batch(2, np.array([10, 11]), np.ones(2, bool), cols)
+    for beam in (0.5004, -0.5, math.nan, math.inf, 70.0):
+        cols = columns(2)
+        cols.scan[1, 2] = beam
+        with pytest.raises(ValueError, match="wire_scan"):
+            encode_swept_batch(2, np.array([10, 11]), np.ones(2, bool), cols)
     steps = np.array([0, 1, 1302, 65535] + [7] * (2 * BEAMS - 4), "<u2")
     batch = decode_swept_batch(_fields(scan=steps.tobytes()), 0, 1)
     assert batch.refused == 0 and batch.msgs.scan.dtype == np.float32

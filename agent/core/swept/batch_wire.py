@@ -41,7 +41,7 @@ from agent.core.batch_frame import (
 from agent.core.columns import Bools, Floats, Ints
 from agent.core.limits import MAX_BEAMS, MAX_COST
 from agent.core.swept.columns import SweptColumns
-from agent.core.swept.place import BINS, scan_steps, step_scans
+from agent.core.swept.place import BEAM_STEP, BINS, step_scans
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
 
@@ -80,7 +80,8 @@ def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
 
 
 def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
-    steps = scan_steps(rows.scan)
+    with np.errstate(invalid="ignore", over="ignore"):  # a beam off the grid is refused just below
+        steps = np.rint(rows.scan * np.float32(1.0 / BEAM_STEP)).astype(np.uint16)
     if not np.array_equal(step_scans(steps), rows.scan):
         raise ValueError("a swept batch's beams are wire_scan's (agent/core/swept/place.py)")
     cols = (

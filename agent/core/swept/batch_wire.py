@@ -40,7 +40,7 @@ from agent.core.batch_frame import (
 )
 from agent.core.columns import Bools, Floats, Ints
 from agent.core.limits import MAX_BEAMS, MAX_COST
-from agent.core.swept.columns import SweptColumns
+from agent.core.swept.columns import Scans, SweptColumns
 from agent.core.swept.place import BEAM_STEP, BINS, step_scans
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
@@ -58,6 +58,7 @@ _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
 )  # fmt: skip  (name, dtype, entries per row); then the scan, `beams` uint16 millimetres per row
 
 
+_last_scan: tuple[Scans, bytes] | None = None  # the beams last encoded, and their column
 _SWEPT_FIELDS = 4 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, beams, the columns, the scan
 _SIGNED_SWEPT_FIELDS = _SWEPT_FIELDS + 3  # the tokens, the certs, the signature
 
@@ -79,11 +80,23 @@ def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
     return costs, np.clip(hops, 0, MAX_WIRE_HOPS)
 
 
-def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
+def _scan_column(scan: Scans) -> bytes:
+    """The scan column of these beams (rows x beams, as wire_scan gives them); ValueError if they are
+    not. A process's beams change with its robots' readings only, so the last column is kept."""
+    global _last_scan
+    last = _last_scan
+    if last is not None and last[0].shape == scan.shape and np.array_equal(last[0], scan):
+        return last[1]
     with np.errstate(invalid="ignore", over="ignore"):  # a beam off the grid is refused just below
-        steps = np.rint(rows.scan * np.float32(1.0 / BEAM_STEP)).astype(np.uint16)
-    if not np.array_equal(step_scans(steps), rows.scan):
+        steps = np.rint(scan * np.float32(1.0 / BEAM_STEP)).astype(np.uint16)
+    if not np.array_equal(step_scans(steps), scan):
         raise ValueError("a swept batch's beams are wire_scan's (agent/core/swept/place.py)")
+    out = np.ascontiguousarray(steps.astype("<u2")).tobytes()
+    _last_scan = (scan.copy(), out)
+    return out
+
+
+def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
     cols = (
         ids.astype("<u4"),
         sent.astype("u1"),
@@ -91,9 +104,8 @@ def _swept_columns(ids: Ints, sent: Bools, rows: SweptColumns) -> list[bytes]:
         np.clip(rows.hops, 0, MAX_WIRE_HOPS).astype("<u2"),
         rows.seq.astype("<i8"),
         rows.request.astype("u1"),
-        steps.astype("<u2"),
     )
-    return [np.ascontiguousarray(c).tobytes() for c in cols]
+    return [np.ascontiguousarray(c).tobytes() for c in cols] + [_scan_column(rows.scan)]
 
 
 def encode_swept_batch(

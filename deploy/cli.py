@@ -18,6 +18,7 @@ EXIT_USAGE = 2  # bad input from the user: a message, no traceback
 
 
 def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    from agent.core.models import CARRY_MODEL
     from agent.run.process import add_agent_args
     from deploy.launch.layout import READY_TIMEOUT, add_layout_args
 
@@ -38,7 +39,11 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--transport", choices=["zenoh", "memory"], default="zenoh", help="how robots talk (default: zenoh)"
     )
     p.add_argument("--verify", action="store_true", help="compare every robot with the reference planner")
-    add_model_arg(p, "the cost model to plan with, overriding the scenario's cost.model (either transport)")
+    add_model_arg(
+        p,
+        "the cost model to plan with, overriding the scenario's cost.model (either transport); with --carry "
+        f"and neither naming one, {CARRY_MODEL}",
+    )
     p.add_argument(
         "--view",
         action="store_true",
@@ -53,7 +58,10 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         action="store_true",
         help="once the tree settles (or at the scenario's transport.start_round), carry the object along it "
         "at transport.speed m per round (default a tenth of comm_range; over Zenoh the monitor carries it) "
-        "and write result.json's `carried` block; exit 1 if it does not arrive (docs/transport.md)",
+        "and write result.json's `carried` block; exit 1 if it does not arrive (docs/transport.md). Where "
+        f"neither --model nor the scenario names a cost model it plans with the {CARRY_MODEL} model (a line "
+        "says so): the paper model's plan does not check the rectangle the box covers between two robots, "
+        "and its object stops where that would touch; --model paper keeps the paper model",
     )
     add_layout_args(p, ready_timeout=READY_TIMEOUT)
     p.add_argument(
@@ -61,7 +69,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=positive_seconds,
         default=120.0,
         metavar="S",
-        help="zenoh: give up this long after the start",
+        help="zenoh: give up this long [s] after the start, the last event fired, or (--carry) the carried "
+        "object's last progress (it moved, or the tree changed while it was on its way): a transport that "
+        "keeps going is not cut off (default 120)",
     )
     add_agent_args(p)
     p.add_argument(

@@ -109,6 +109,9 @@ class Scenario:
     rule: Rule = Rule.FEASIBLE  # `planner.rule`: the Bellman-Ford rule of every node (reading note 13)
     next_hop_every: int = 1  # `planner.next_hop_every` [rounds] (reading note 11)
     transport: TransportSpec | None = None  # the object carried along the tree (sim_world/transport/)
+    # did the file name its cost.model (or a flag choose one)? `run --carry` plans with the registry's
+    # CARRY_MODEL where nobody did (deploy/launch/model_choice.py); not part of what the scenario is
+    model_named: bool = dataclasses.field(default=False, compare=False)
 
     @property
     def noisy_scan(self) -> bool:
@@ -132,7 +135,9 @@ class Scenario:
             raise ScenarioError(
                 "planner.next_hop_every", f"the {model} model takes its best route every round: only 1"
             )
-        return dataclasses.replace(self, cost=dataclasses.replace(self.cost, model=model), scan=scan)
+        return dataclasses.replace(
+            self, cost=dataclasses.replace(self.cost, model=model), scan=scan, model_named=True
+        )
 
     def to_json(self) -> dict[str, Any]:
         """The JSON value of this scenario with an explicit robot list; parse_scenario() reads it back equal."""
@@ -417,6 +422,7 @@ def _parse(data: Any) -> Scenario:
         rule=rule,
         next_hop_every=next_hop_every,
         transport=transport,
+        model_named=isinstance(data.get("cost"), dict) and "model" in data["cost"],
     )
 
 

@@ -426,9 +426,10 @@ class World:
         )
 
     def _sense_one(self, rid: int) -> SensorReading:
-        """One robot's reading without building the whole snapshot (same arithmetic as _compute_all).
-        Under max_neighbours a link depends on the neighbour's nearest too: the snapshot's reading."""
-        if self.scenario.max_neighbours is not None or self._carried is not None:
+        """One robot's reading without building the whole snapshot (same arithmetic as _compute_all,
+        the carried object's notice included: a carrier asks a few robots a round). Under
+        max_neighbours a link depends on the neighbour's nearest too: the snapshot's reading."""
+        if self.scenario.max_neighbours is not None:
             return self._snap().readings[rid]
         ids, poses = self._arrays()
         k = int(np.searchsorted(ids, rid))
@@ -451,10 +452,14 @@ class World:
         reading = SensorReading(
             neighbors=obs, obstacle_range=float(d_min[0]), obstacle_bearing=float(ob_bearing[0])
         )
-        if self.scan is None:
+        if self.scan is not None:
+            _true, noisy = self._scans(ids[k : k + 1], poses[k : k + 1], d_min)
+            reading = self._with_scan(reading, tuple(noisy[0].tolist()))
+        if self._carried is None:
             return reading
-        _true, noisy = self._scans(ids[k : k + 1], poses[k : k + 1], d_min)
-        return self._with_scan(reading, tuple(noisy[0].tolist()))
+        readings = {rid: reading}
+        self._tell_carried(ids[k : k + 1], poses[k : k + 1], readings)
+        return readings[rid]
 
 
 def _relative(obs: Floats, nb: Floats) -> tuple[Floats, Floats, Floats]:

@@ -388,7 +388,7 @@ def carried_run(tmp_path_factory):
     path = tmp / "fig8.json"
     path.write_text(json.dumps(doc))
     out, mcap = tmp / "out", tmp / "carried.mcap"
-    argv = ["run", str(path), "--transport", "memory", "--carry", "--out", str(out)]
+    argv = ["run", str(path), "--transport", "memory", "--carry", "--model", "paper", "--out", str(out)]
     assert cli_main([*argv, "--mcap", str(mcap), "--round-time", str(ROUND_S)]) == 0
     return json.loads((out / "result.json").read_text()), mcap, out, doc
 

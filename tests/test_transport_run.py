@@ -149,7 +149,8 @@ def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> No
     path = tmp_path / "fig8.json"
     path.write_text(json.dumps(doc))
     out = tmp_path / "out"
-    code = cli_main(["run", str(path), "--out", str(out), "--transport", "memory", "--carry", "--verify"])
+    argv = ["run", str(path), "--out", str(out), "--transport", "memory", "--carry", "--verify"]
+    code = cli_main([*argv, "--model", "paper"])  # the carry's own run; the default model: test_model_choice
     printed = capsys.readouterr().out
     assert code == 0, printed
     assert "carried: arrived at round" in printed

@@ -204,6 +204,29 @@ def test_sense_single_matches_batched():
     assert w.sense_all() == singles
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_sense_single_matches_batched_with_the_carried_object(seed):
+    """The one-robot path gives the object's notice and its returns as the snapshot does (a carrier
+    asks a few robots a round: sim_world/transport/swept.py): scans with noise, a robot under the box."""
+    from sim_world.carried_view import CarriedObject
+
+    base = random_world(n=150, seed=seed, doors_closed=True)
+    data = base.scenario.to_json() | {"sensing": {"scan": {"beams": 36, "max_range": 1.7, "noise": 0.01}}}
+    rng = np.random.default_rng(seed)
+    for k in range(3):
+        w = World(parse_scenario(data))
+        x, y, _h = w.pose(int(rng.integers(len(w.robot_ids()))))  # on a robot: it is under the box
+        t = float(rng.uniform(-PI, PI))
+        sweep = tuple(
+            (x + 0.05 * j * math.cos(t), y + 0.05 * j * math.sin(t), t + 0.1 * j) for j in range(1, 6)
+        )
+        w.set_carried(CarriedObject(w.scenario.obj, (x, y, t), sweep, 8 + k))
+        singles = {rid: w.sense(rid) for rid in w.robot_ids()}
+        every = w.sense_all()
+        assert sum(r.carried is not None for r in every.values()) > 0
+        assert every == singles
+
+
 def test_obstacle_geometry_includes_closed_doors_only():
     w = random_world(doors_closed=False)
     open_area = w.obstacle_geometry().area

@@ -30,6 +30,9 @@ if TYPE_CHECKING:  # a robot of a model without report columns loads no numpy
 
 # The shipped models by name, and the module that registers each: the one line a new shipped model adds
 SHIPPED = {"paper": "agent.core.paper.model", "swept": "agent.core.swept.model"}
+# What a run that carries the object plans with where neither the flag nor the scenario names a model:
+# the one whose plan checks the rectangle the box covers between two robots (docs/transport.md)
+CARRY_MODEL = "swept"
 
 
 class UnknownModel(ValueError):

@@ -4,8 +4,10 @@ A run first clears what an earlier run left in its folder (sim_world.result.clea
 whatever it leaves there is its own; a run that fails writes a result.json that says so.
 
 The scenario's `cost.model` chooses the planner; `--model NAME` overrides it for either
-transport (a Zenoh run then serves DIR/scenario.json, the scenario with that model, so that the world
-service, the agents and the monitor all plan the same one).
+transport, and `--carry` plans with the registry's CARRY_MODEL where neither names one
+(deploy/launch/model_choice.py). A Zenoh run of another model than the file's serves
+DIR/model-scenario.json, the scenario with that model, so that the world service, the agents and the
+monitor all plan the same one.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
 from deploy.launch.memory.lockstep import Outcome, run_memory
+from deploy.launch.model_choice import planned
 from deploy.launch.phases import Phases
 from sim_world import resolution
 from sim_world.events import event_from_record, has_rogues
@@ -43,11 +46,11 @@ INSECURE_WARNING = (
 def run_command(args: argparse.Namespace) -> int:
     phases = Phases()
     with phases.timed("parse"):
-        scenario = load_scenario(args.scenario)
-        model: str | None = getattr(args, "model", None)
-        overridden = model is not None and model != scenario.cost.model
-        if model is not None and overridden:
-            scenario = scenario.with_model(model)
+        given = load_scenario(args.scenario)
+        scenario, choice = planned(given, getattr(args, "model", None), getattr(args, "carry", False))
+        overridden = scenario.cost.model != given.cost.model
+    if choice.note is not None:
+        print(f"swarmpath: {choice.note}", flush=True)
     rogue = rogue_refusal(plan_model(scenario.cost.model)) if has_rogues(scenario.events) else None
     if rogue is not None:
         print(f"swarmpath: {rogue}", file=sys.stderr)

@@ -58,6 +58,7 @@ class Carrier:
         self.carrying = Carrying(view.world, ViewReports(view), spec)
         self._round = -1  # the last round the object took
         self._ops_seen = len(view.truth["ops"])  # the world's ops before the transport: no one made way
+        self.moved = False  # did the object move (or change its state) in the last tick?
 
     @property
     def done(self) -> bool:
@@ -73,11 +74,14 @@ class Carrier:
         world (None: nothing moved)."""
         now = self.swarm_round()
         c = self.carrying
+        before = None if c.state is None else (c.state.pose, c.state.status)
+        self.moved = False
         if c.state is None:
             begin = self.spec.start_round
             if (begin is not None and now >= begin) or (begin is None and settled):
                 c.begin(now, planned_poses(self.view.world, ViewReports(self.view)))
                 self._round = now
+                self.moved = True
                 return self.record()
             return None
         if c.done or now <= self._round:
@@ -90,6 +94,8 @@ class Carrier:
             if c.done:
                 break
         c.check_places()
+        assert c.state is not None
+        self.moved = (c.state.pose, c.state.status) != before
         return self.record()
 
     def _count_moves(self) -> None:

@@ -136,7 +136,9 @@ async def monitor(
                 if t0 is None:  # it starts them: every robot's rounds count from 0 now
                     view.pace.seed(0, t_open)
                 last_emit = 0.0
-                t_phase = 0.0  # when the last event fired: max_wait counts from there
+                from deploy.observe.patience import Patience
+
+                patience = Patience(max_wait)  # from the start, the last event, the object's progress
                 while not stop.is_set():
                     now = loop.time()
                     if refresh.is_set():
@@ -150,6 +152,8 @@ async def monitor(
                             await world_client.ask(hub, keys.admin("start"), "start")
                             t0 = loop.time()
                             emit("started", {"alive": len(view.live()), "waited_s": round(t0 - t_open, 3)})
+                    if t0 is not None and patience.since is None:
+                        patience.start(t0)
                     runner.resend_loss(hub, keys, view)
                     runner.follow(view)
                     if carrier is not None and t0 is not None and not carrier.done:
@@ -158,6 +162,10 @@ async def monitor(
                         told = carrier.tick(view.converged(runner.floor) and runner.current is None)
                         if told is not None:
                             await tell_world(hub, keys, told)
+                        if carrier.moved:
+                            patience.progress(now)
+                        if _carrying(carrier):  # the object waits while the tree re-forms under it
+                            patience.progress(view.last_change_at)
                     if timeline is not None:
                         timeline.note(view, now)
                     if now - last_emit > 0.25:
@@ -207,10 +215,10 @@ async def monitor(
                                 if progress == "text":
                                     print(f"monitor: {fired.describe()}", file=sys.stderr)
                             view.set_truth(await _truth(hub, keys, world_wait))
-                            t_phase = loop.time()
+                            patience.event(loop.time())
                             continue
-                    if t0 is not None and now - max(t0, t_phase) > max_wait:
-                        reason = _give_up(view, runner.floor, max_wait, after_event=t_phase > t0)
+                    if t0 is not None and patience.expired(now):
+                        reason = _give_up(view, runner.floor, patience.reason())
                         runner.close_current(view, False, out)
                         carried = None if carrier is None else carrier.carrying.block()
                         return _finish(
@@ -269,7 +277,7 @@ def _logging_into(logs: Path) -> bool:
     return False
 
 
-def _give_up(view: SwarmView, floor: int, max_wait: float, *, after_event: bool) -> str:
+def _give_up(view: SwarmView, floor: int, waited: str) -> str:
     """Print why the swarm has not settled, robot by robot; return the reason in one line."""
     blockers = view.blockers(floor)
     unresolved = view.unresolved_live()
@@ -282,8 +290,7 @@ def _give_up(view: SwarmView, floor: int, max_wait: float, *, after_event: bool)
             file=sys.stderr,
             flush=True,
         )
-    since = "the last event" if after_event else "the start"
-    return f"the monitor gave up {max_wait:g} s after {since}: {len(blockers)} robots not settled" + (
+    return f"the monitor gave up {waited}: {len(blockers)} robots not settled" + (
         f", {len(unresolved)} unresolved" if unresolved else ""
     )
 
@@ -372,7 +379,8 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         type=positive_seconds,
         default=300.0,
         metavar="S",
-        help="give up this long after the start [s]",
+        help="give up this long [s] after the start, the last event fired, or (--carry) the carried "
+        "object's last progress (it moved, or the tree changed while it was on its way)",
     )
     parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
     parser.add_argument(

@@ -42,24 +42,35 @@ class SweptGuide:
 
     def _box(self) -> Box:
         """The box the robots plan with (every robot's scan has the scenario's beams, range and noise)."""
-        return reading_box(self.world.sense(self.world.robot_ids()[0]), self.world.scenario.obj)
+        self._box_of = self.world.scenario.obj
+        return reading_box(self.world.sense(self.world.robot_ids()[0]), self._box_of)
 
     def _fresh(self) -> None:
         if self._version != self.world.version:
-            self.box = self._box()  # the object may have been measured anew
-            scan = self.world.scan
-            assert scan is not None
-            # the beams as the robots sensed and sent them: the bins are those of the robots' places
-            # as the robots plan on them: the carried object's returns told apart (makeway.py)
-            scans = {i: plan_reading(r).scan for i, r in self.world.sense_all().items() if r.scan}
-            self._points = {i: scan_points(wire_scan(b), scan.max_range) for i, b in scans.items()}
+            if self._box_of != self.world.scenario.obj:  # the object measured anew
+                self.box = self._box()
+            self._points = {}
             self._places = {}
             self._version = self.world.version
+
+    def points(self, rid: int) -> Any:
+        """Robot rid's beams as it sensed and sent them, as points in its frame: the bins are those of
+        its place as it plans on it, the carried object's returns told apart (makeway.py). Worked out
+        for the robots asked only (a few a round; the world senses one robot alone)."""
+        self._fresh()
+        if rid not in self._points:
+            scan = self.world.scan
+            assert scan is not None
+            beams = plan_reading(self.world.sense(rid)).scan
+            if not beams:
+                raise KeyError(rid)
+            self._points[rid] = scan_points(wire_scan(beams), scan.max_range)
+        return self._points[rid]
 
     def place(self, rid: int) -> Place:
         self._fresh()
         if rid not in self._places:
-            self._places[rid] = place(self._points[rid], self.box)
+            self._places[rid] = place(self.points(rid), self.box)
         return self._places[rid]
 
     def heading(self, rid: int, k: int) -> float:
@@ -76,7 +87,7 @@ class SweptGuide:
         table = moves(
             self.place(u),
             pv,
-            moved_points(self._points[v], dx, dy, tv - th),
+            moved_points(self.points(v), dx, dy, tv - th),
             dx,
             dy,
             tv - th,

@@ -1,0 +1,52 @@
+"""Which cost model a `swarmpath run` plans with: decided here, once, from the flags and the scenario.
+
+`--model NAME` wins; else the scenario's `cost.model`. A run that carries the object (`--carry`) where
+neither names a model plans with the registry's CARRY_MODEL: the paper model's plan does not check the
+rectangle the box covers on its way between two robots, so the object it guides stops where that move
+would touch (docs/transport.md, "Measured"). Without `--carry` nothing changes: the paper model stays
+the default, its reproduction as it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from agent.core.models import CARRY_MODEL
+from sim_world.scenario import Scenario
+
+__all__ = ["CARRY_MODEL", "ModelChoice", "choose_model", "planned"]
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    model: str  # the registered cost model the run plans with (agent/core/models.py)
+    note: str | None = None  # one line for the user where the run chose it for them
+
+
+def choose_model(scenario: Scenario, flag: str | None, carry: bool) -> ModelChoice:
+    """The model of a run of `scenario` with `--model flag` (None: not given) and `--carry` or not."""
+    if flag is not None:
+        return ModelChoice(flag)
+    if not carry or scenario.model_named:
+        return ModelChoice(scenario.cost.model)
+    if scenario.next_hop_every > 1:  # a damping only the paper model has: the file asks for that model
+        return ModelChoice(
+            scenario.cost.model,
+            f"--carry: planning with the {scenario.cost.model} model, whose planner.next_hop_every "
+            f"({scenario.next_hop_every}) the scenario sets; its plan does not check the rectangle the box "
+            f"covers between two robots, so the object may stop where such a move would touch",
+        )
+    return ModelChoice(
+        CARRY_MODEL,
+        f"--carry: planning with the {CARRY_MODEL} model (the scenario names no cost.model): the paper "
+        f"model's plan does not check the rectangle the box covers between two robots, and its object stops "
+        f"where such a move would touch; --model paper carries it along the paper model's tree",
+    )
+
+
+def planned(scenario: Scenario, flag: str | None, carry: bool) -> tuple[Scenario, ModelChoice]:
+    """The scenario as the run plans it (with the chosen model) and the choice."""
+    choice = choose_model(scenario, flag, carry)
+    if choice.model == scenario.cost.model:
+        return scenario, choice
+    return scenario.with_model(choice.model), choice

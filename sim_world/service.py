@@ -57,7 +57,7 @@ from sim_world.modes import open_private, private_dir
 from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.transport.record import object_record
-from sim_world.transport.served import Moves, carried_of
+from sim_world.transport.served import SET_DOWN, Moves, carried_of
 from sim_world.world import World
 from sim_world.world_ops import OPS, OpError, apply_op, op_record
 
@@ -245,13 +245,13 @@ class WorldService:
         if push:
             for hook in self.on_change:
                 hook()
-            for rid, payload in changed.items():
-                self.hub.session.put(self.keys.sense(rid), payload)
-            self._push_spans(changed)
+            self._push(changed)
         self.changed_now = changed  # the readings this refresh changed (pushed, with push), by robot
 
-    def _push_spans(self, changed: dict[int, bytes]) -> None:
-        """One sample per asked run lo..hi with changes: its robots' changed readings."""
+    def _push(self, changed: dict[int, bytes]) -> None:
+        """Each robot's changed reading on its key, and one sample per asked run lo..hi with changes."""
+        for rid, payload in changed.items():
+            self.hub.session.put(self.keys.sense(rid), payload)
         ids = sorted(changed)
         for lo, hi in self._spans:
             flat: list[int | bytes] = []
@@ -351,11 +351,15 @@ class WorldService:
             self._announce({"op": "fired"})
             return {}
         if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, in the
-            self.object = object_record(args)  # readings near it, and the whole record announced, so
-            self._journal(self.object)  # that a view needs no truth
+            before, self.object = self.object, object_record(args)  # readings near it, and the whole
+            self._journal(self.object)  # record announced, so that a view needs no truth
             self.world.set_carried(carried_of(self.world, self.object))
             self._refresh(push=True)
             changed = self.changed_now
+            if self.object["status"] in SET_DOWN and (before or {}).get("status") not in SET_DOWN:
+                # every reading once more: a robot that missed a push while the object passed (seen
+                # over Zenoh, docs/transport.md "Not yet") would hold a stale one for good
+                self._push(dict(self._payloads))
             self._announce(
                 self.object, [v for r in sorted(changed) for v in (r, self.sense_version.get(r, -1))]
             )

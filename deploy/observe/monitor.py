@@ -141,9 +141,11 @@ async def monitor(
                 patience = Patience(max_wait)  # from the start, the last event, the object's progress
                 while not stop.is_set():
                     now = loop.time()
+                    asked = 0.0  # [s] of this look spent waiting on the world's answers
                     if refresh.is_set():
                         refresh.clear()
                         view.set_truth(await _truth(hub, keys, world_wait))
+                        asked = loop.time() - now
                         if t0 is None and view.truth["started"]:
                             t0 = now
                     if t0 is None and start:
@@ -161,7 +163,9 @@ async def monitor(
 
                         told = carrier.tick(view.converged(runner.floor) and runner.current is None)
                         if told is not None:
+                            t_ask = loop.time()
                             await tell_world(hub, keys, told)
+                            asked += loop.time() - t_ask
                         if carrier.moved:
                             patience.progress(now)
                         if _carrying(carrier):  # the object waits while the tree re-forms under it
@@ -235,8 +239,10 @@ async def monitor(
                         )
                     # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
                     # of the time on it: for thousands of robots one look at every report takes
-                    # milliseconds, and the monitor shares the CPU with the swarm it watches.
-                    await asyncio.sleep(max(0.01, 4.0 * (loop.time() - now)))
+                    # milliseconds, and the monitor shares the CPU with the swarm it watches. The time it
+                    # waited on the world (the object's pose told, its truth read) is not its own work:
+                    # counted, a world that takes long to push the readings slowed every look fivefold.
+                    await asyncio.sleep(max(0.01, 4.0 * (loop.time() - now - asked)))
                     wake.clear()
                     timer = loop.call_later(0.25, wake.set)
                     await wake.wait()

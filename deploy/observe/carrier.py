@@ -11,7 +11,8 @@ Robots make way (the transport's make_way, docs/transport.md): the carrier runs 
 copy of the world and sends the sweep with each pose; the world puts the object into the readings of
 the robots near it, and they ask it to move them (actuator/<id>). The object then takes at most
 MAKE_WAY_ROUNDS_A_TICK rounds a look, so that every robot it reaches heard of it some looks before;
-the robots' moves come back as the world's `move` ops, counted in the result.
+the robots' moves come back as the world's `move` ops, counted in the result. The object goes over
+a robot's place only once the robot had time to hear and leave (deploy/observe/heeding.py).
 """
 
 from __future__ import annotations
@@ -20,8 +21,12 @@ import math
 from collections.abc import Iterator, Mapping
 from typing import Any
 
+import numpy as np
+
+from agent.core.makeway import MARGIN
 from agent.protocol.keys import Keys
 from agent.zenoh.hub import Hub
+from deploy.observe.heeding import Heeding, covered
 from deploy.observe.view import SwarmView
 from sim_world import world_client
 from sim_world.transport.carried import AHEAD_ROUNDS, Carrying, planned_poses
@@ -59,6 +64,7 @@ class Carrier:
         self._round = -1  # the last round the object took
         self._ops_seen = len(view.truth["ops"])  # the world's ops before the transport: no one made way
         self.moved = False  # did the object move (or change its state) in the last tick?
+        self.heeding = Heeding()  # the robots told of the coming sweep, and when
 
     @property
     def done(self) -> bool:
@@ -69,9 +75,9 @@ class Carrier:
         rounds = [view.reports[i].round for i in view.live() if i in view.reports]
         return min(rounds, default=-1)
 
-    def tick(self, settled: bool) -> dict[str, Any] | None:
+    def tick(self, settled: bool, clock: float) -> dict[str, Any] | None:
         """Step the object through the rounds the swarm ran since the last tick; the record to tell the
-        world (None: nothing moved)."""
+        world (None: nothing moved). clock [s]: the monitor's, for the robots' time to make way."""
         now = self.swarm_round()
         c = self.carrying
         before = None if c.state is None else (c.state.pose, c.state.status)
@@ -82,12 +88,20 @@ class Carrier:
                 c.begin(now, planned_poses(self.view.world, ViewReports(self.view)))
                 self._round = now
                 self.moved = True
+                self._told(clock)
                 return self.record()
             return None
         if c.done or now <= self._round:
             return None
         self._count_moves()
         most = MAKE_WAY_ROUNDS_A_TICK if self.spec.make_way else MAX_ROUNDS_A_TICK
+        if self.spec.make_way:
+            places = self.view.world.poses()
+            obj = self.view.world.scenario.obj
+            ahead = covered(c.coming(min(most, now - self._round)), places, obj, 0.0)
+            if self.heeding.holds(ahead, places, clock):  # robots on their way out, or not told yet
+                self._told(clock)  # those that moved are told again where they are now
+                return None
         for r in range(self._round + 1, min(now, self._round + most) + 1):
             c.step(r, settled=settled)
             self._round = r
@@ -96,7 +110,16 @@ class Carrier:
         c.check_places()
         assert c.state is not None
         self.moved = (c.state.pose, c.state.status) != before
+        self._told(clock)
         return self.record()
+
+    def _told(self, clock: float) -> None:
+        """The robots the coming sweep (told with this record) covers, as they decide to move."""
+        carried = self.carrying.world.carried
+        if self.spec.make_way and carried is not None:
+            poses = np.array([carried.pose, *carried.sweep], dtype=float)
+            places = self.view.world.poses()
+            self.heeding.tell(covered(poses, places, carried.obj, MARGIN), places, clock)
 
     def _count_moves(self) -> None:
         """The robots' moves the world made since the last look (its `move` ops), for the result."""

@@ -161,7 +161,7 @@ async def monitor(
                     if carrier is not None and t0 is not None and not carrier.done:
                         from deploy.observe.carrier import tell_world
 
-                        told = carrier.tick(view.converged(runner.floor) and runner.current is None)
+                        told = carrier.tick(view.converged(runner.floor) and runner.current is None, now)
                         if told is not None:
                             t_ask = loop.time()
                             await tell_world(hub, keys, told)

@@ -156,6 +156,20 @@ class Carrying:
         assert self.state is not None
         self.world.set_carried(CarriedObject(self.world.scenario.obj, self.state.pose, sweep, AHEAD_ROUNDS))
 
+    def coming(self, rounds: int) -> Floats:
+        """The poses (sampled as the check samples them) the object will take within `rounds` rounds,
+        on the robots' answers now: the stepper on a copy of its state, as look_ahead runs it."""
+        s = self.state
+        assert s is not None
+        ground = self.ground()
+        poses: list[Floats] = [np.array([s.pose], dtype=float)]
+        for _ in range(rounds):
+            if s.status in (Status.ARRIVED, Status.STOPPED):
+                break
+            s, taken = step(s, self.guide, ground, self.spec.speed, settled=False)
+            poses.append(taken[1:])
+        return np.concatenate(poses)
+
     def _ask_ahead(self, leg: Leg | Halt | None, asked: set[int]) -> None:
         """The robots the next LEGS_AHEAD legs end at answer now, before the sweep reaches them and
         they make way (a turn at a robot's place sweeps the robots about it before the leg to them)."""

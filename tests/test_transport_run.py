@@ -216,19 +216,20 @@ def test_run_carry_refuses_what_it_cannot_do_in_one_line(transport, tmp_path, ca
 
 @pytest.mark.zenoh
 def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp_path) -> None:
-    """fig11a with the swept model, packed processes: the object arrives along the swarm's tree as it
-    did in memory, the robots on its way make way (their requests the world's journaled moves) and
-    none is ever under it, and the world service's journal holds its poses."""
+    """fig11a with the swept model (--carry's default), packed processes: the object arrives along the
+    swarm's tree as it did in memory, the robots on its way make way (their requests the world's
+    journaled moves) and none is ever under it, and the world service's journal holds its poses."""
     import subprocess
     import sys
 
     out = tmp_path / "run"
-    argv = ["run", "fig11a_rotation_penalty", "--model", "swept", "--carry", "--out", str(out)]
+    argv = ["run", "fig11a_rotation_penalty", "--carry", "--out", str(out)]  # the swept model: the default
     proc = subprocess.run(
         [sys.executable, "-m", "deploy.cli", *argv, "--swarm", "carry-z", "--timeout", "30"],
         check=False, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "--carry: planning with the swept model" in proc.stdout
     assert "carried: arrived at round" in proc.stdout
     result = json.loads((out / "result.json").read_text())
     carried = result["carried"]

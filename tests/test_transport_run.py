@@ -144,12 +144,50 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
     }
 
 
+def test_the_world_sends_every_reading_again_once_the_object_is_set_down(tmp_path) -> None:
+    """A robot that missed a push while the object passed would hold a stale reading for good (seen over
+    Zenoh): the set-down (arrived or stopped) sends every robot's reading once more, on its key and in
+    each asked run's sample, as it holds it (a robot that has it takes it as a repeat)."""
+    from agent.protocol.keys import Keys
+    from agent.protocol.messages import decode_readings
+
+    scn = load_scenario("fig8_doors")
+    svc, journal = offline_world(scn, tmp_path / "world.journal")
+    svc._spans.add((0, len(scn.robots) - 1))  # a packed process asked for all of them
+    x, y, _ = scn.robots[scn.start]
+    moving = {
+        "round": 12,
+        "pose": [x, y, 0.0],
+        "status": "moving",
+        "sweep": [[x + 0.05, y, 0.0]],
+        "rounds": 8,
+    }
+    svc.admin("object", moving)
+    bulk = Keys("t").sense_bulk(0, len(scn.robots) - 1)
+    sent = [p for k, p in svc.hub.puts if k == bulk]
+    assert 0 < len(decode_readings(sent[-1]).entries) < len(scn.robots)  # the changed ones only
+    svc.hub.puts.clear()
+    svc.admin("object", moving | {"round": 90, "status": "arrived", "sweep": []})
+    sent = [p for k, p in svc.hub.puts if k == bulk]
+    assert len(sent) == 2  # the changed readings, then all of them
+    again = dict(decode_readings(sent[-1]).entries)
+    assert sorted(again) == list(range(len(scn.robots)))
+    assert all(again[r].version == svc.sense_version[r] for r in again)
+    own = {k for k, _p in svc.hub.puts if k.startswith(Keys("t").sense(0).rsplit("/", 1)[0] + "/")}
+    assert len(own) == len(scn.robots)
+    svc.hub.puts.clear()
+    svc.admin("object", moving | {"round": 91, "status": "arrived", "sweep": []})  # set down already
+    assert not [p for k, p in svc.hub.puts if k == bulk]
+    journal.close()
+
+
 def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> None:
     doc = load_scenario("fig8_doors").to_json() | {"events": [], "transport": {"speed": 0.05}}
     path = tmp_path / "fig8.json"
     path.write_text(json.dumps(doc))
     out = tmp_path / "out"
-    code = cli_main(["run", str(path), "--out", str(out), "--transport", "memory", "--carry", "--verify"])
+    argv = ["run", str(path), "--out", str(out), "--transport", "memory", "--carry", "--verify"]
+    code = cli_main([*argv, "--model", "paper"])  # the carry's own run; the default model: test_model_choice
     printed = capsys.readouterr().out
     assert code == 0, printed
     assert "carried: arrived at round" in printed
@@ -178,19 +216,20 @@ def test_run_carry_refuses_what_it_cannot_do_in_one_line(transport, tmp_path, ca
 
 @pytest.mark.zenoh
 def test_over_zenoh_the_monitor_carries_the_object_and_the_world_journals_it(tmp_path) -> None:
-    """fig11a with the swept model, packed processes: the object arrives along the swarm's tree as it
-    did in memory, the robots on its way make way (their requests the world's journaled moves) and
-    none is ever under it, and the world service's journal holds its poses."""
+    """fig11a with the swept model (--carry's default), packed processes: the object arrives along the
+    swarm's tree as it did in memory, the robots on its way make way (their requests the world's
+    journaled moves) and none is ever under it, and the world service's journal holds its poses."""
     import subprocess
     import sys
 
     out = tmp_path / "run"
-    argv = ["run", "fig11a_rotation_penalty", "--model", "swept", "--carry", "--out", str(out)]
+    argv = ["run", "fig11a_rotation_penalty", "--carry", "--out", str(out)]  # the swept model: the default
     proc = subprocess.run(
         [sys.executable, "-m", "deploy.cli", *argv, "--swarm", "carry-z", "--timeout", "30"],
         check=False, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "--carry: planning with the swept model" in proc.stdout
     assert "carried: arrived at round" in proc.stdout
     result = json.loads((out / "result.json").read_text())
     carried = result["carried"]

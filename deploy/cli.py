@@ -70,7 +70,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default=120.0,
         metavar="S",
         help="zenoh: give up this long [s] after the start, the last event fired, or (--carry) the carried "
-        "object's last progress (it moved, or the tree changed while it was on its way): a transport that "
+        "object's last progress (it moved, or the tree changed within S of its last move): a transport that "
         "keeps going is not cut off (default 120)",
     )
     add_agent_args(p)

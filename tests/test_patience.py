@@ -40,3 +40,24 @@ def test_the_latest_counts_and_nothing_goes_back() -> None:
     p.progress(58.0)
     assert (p.since, p.after) == (58.0, "the object's last progress")
     assert p.expired(68.5)
+
+
+def test_a_tree_that_never_settles_while_the_object_stands_buys_at_most_max_wait() -> None:
+    p = Patience(10.0)
+    p.start(0.0)
+    p.progress(20.0)  # the object's last move
+    for t in range(21, 200):  # then the tree changes every second, forever
+        p.tree_changed(float(t))
+    assert p.since == 30.0 and p.expired(40.5)  # max_wait of re-forming, then max_wait to give up
+    p.progress(45.0)  # it moves again: the clock counts from there
+    p.tree_changed(50.0)
+    assert p.since == 50.0 and not p.expired(59.0)
+
+
+def test_before_the_object_sets_off_tree_changes_count_from_the_start() -> None:
+    p = Patience(10.0)
+    p.start(0.0)
+    p.tree_changed(8.0)
+    assert p.since == 8.0
+    p.tree_changed(11.0)  # more than max_wait after the start, the object not moved: no progress
+    assert p.since == 8.0 and p.expired(18.5)

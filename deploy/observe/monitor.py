@@ -169,7 +169,7 @@ async def monitor(
                         if carrier.moved:
                             patience.progress(now)
                         if _carrying(carrier):  # the object waits while the tree re-forms under it
-                            patience.progress(view.last_change_at)
+                            patience.tree_changed(view.last_change_at)
                     if timeline is not None:
                         timeline.note(view, now)
                     if now - last_emit > 0.25:

@@ -5,7 +5,8 @@ Readings come from small generated worlds with scans (so places of every class, 
 under random Table 1 constants (alpha 0 makes zero-cost moves, tau > 0 the rotation term), both rules
 and metrics. Cases add lost deliveries, doors (some robots' beams in a sector shortened, neighbours
 lost), robots that leave and late joiners, and corrupted state (arbitrary seqs, per-bin feasibility
-distances and held messages, beams included) that must wash out the same way.
+distances and held messages, beams included) that must wash out the same way. Each case runs without
+damping and with next_hop_every 3 (each bin keeping its next hop: the kept hops are corrupted too).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ def _world(rng: random.Random, n: int, cost: CostParams) -> tuple[dict[int, Sens
 @dataclass
 class Case:
     seed: int
+    every: int = 1  # next_hop_every
     rng: random.Random = field(init=False)
     mission: Mission = field(init=False)
     rule: Rule = field(init=False)
@@ -68,6 +70,7 @@ class Case:
         self.readings, self.mission = _world(rng, rng.randint(4, 36), cost)
         self.rule = Rule.PLAIN if rng.random() < 0.15 else Rule.FEASIBLE
         self.loss = rng.choice([0.0, 0.0, 0.1, 0.4])
+        self.mission = replace(self.mission, next_hop_every=self.every)
 
 
 def _random_scan(rng: random.Random, like: SensorReading) -> tuple[float, ...]:
@@ -127,6 +130,17 @@ class Pair:
                             fd.cost,
                             fd.hops,
                         )
+                if self.case.every > 1:  # the next hop each bin keeps, and for how long
+                    ids = [nb.id for nb in self.readings[i].neighbors]
+                    for h in range(BINS):
+                        nxt = (
+                            rng.choice(ids) * BINS + rng.randrange(BINS)
+                            if ids and rng.random() < 0.7
+                            else None
+                        )
+                        node._next[h], node._kept[h] = nxt, rng.randint(0, self.case.every)
+                        self.batch.held[k, h] = 0 if nxt is None else nxt + 1
+                        self.batch.kept[k, h] = node._kept[h]
         self._corrupt_held()
 
     def _scan_for(self, sender: int) -> tuple[float, ...]:
@@ -157,6 +171,8 @@ class Pair:
                 if fd is not None:
                     got = (self.batch.fd_seq[k, h], self.batch.fd_cost[k, h], self.batch.fd_hops[k, h])
                     assert got == (fd.seq, fd.cost, fd.hops)
+            held = [0 if h is None else h + 1 for h in node._next]
+            assert self.batch.held[k].tolist() == held and self.batch.kept[k].tolist() == node._kept
             sent[i] = want_msg
         return sent
 
@@ -245,8 +261,8 @@ class SharedPair(Pair):
             self.changed.add(i)
 
 
-def _drive(seed: int, shared: bool) -> None:
-    case = Case(seed)
+def _drive(seed: int, shared: bool, every: int) -> None:
+    case = Case(seed, every)
     pair = SharedPair(case) if shared else Pair(case)
     rng = case.rng
     if rng.random() < 0.3:
@@ -267,17 +283,19 @@ def _drive(seed: int, shared: bool) -> None:
             pair.step()
 
 
+@pytest.mark.parametrize("every", [1, 3], ids=["undamped", "every-3"])
 @pytest.mark.parametrize("shared", [False, True], ids=["per-receiver", "shared"])
 @pytest.mark.parametrize("seed", range(2))
-def test_batch_swept_says_what_the_swept_nodes_say(seed: int, shared: bool) -> None:
-    _drive(seed, shared)
+def test_batch_swept_says_what_the_swept_nodes_say(seed: int, shared: bool, every: int) -> None:
+    _drive(seed, shared, every)
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("every", [1, 3], ids=["undamped", "every-3"])
 @pytest.mark.parametrize("shared", [False, True], ids=["per-receiver", "shared"])
 @pytest.mark.parametrize("seed", range(2, 20))
-def test_batch_swept_says_what_the_swept_nodes_say_many(seed: int, shared: bool) -> None:
-    _drive(seed, shared)
+def test_batch_swept_says_what_the_swept_nodes_say_many(seed: int, shared: bool, every: int) -> None:
+    _drive(seed, shared, every)
 
 
 def test_columns_round_trip_messages() -> None:

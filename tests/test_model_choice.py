@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.core.models import plan_model
 from deploy.cli import build_parser
 from deploy.cli import main as cli_main
 from deploy.launch.model_choice import CARRY_MODEL, planned
@@ -66,8 +67,13 @@ def test_a_scenario_that_names_its_model_keeps_it_under_carry(tmp_path: Path, na
     assert _choice([path, "--carry", "--model", "paper"])[0] == "paper"
 
 
-def test_the_paper_models_damping_in_the_scenario_keeps_the_paper_model(tmp_path: Path) -> None:
+def test_damping_in_the_scenario_goes_to_the_carry_model_where_it_has_damping(
+    tmp_path: Path, monkeypatch
+) -> None:
     path = _written(tmp_path, planner={"next_hop_every": 3})
+    model, note, changed = _choice([path, "--carry"])
+    assert (model, changed) == (CARRY_MODEL, True)  # its bins keep their next hops too
+    monkeypatch.setattr(plan_model(CARRY_MODEL), "damped_next_hop", False)  # a carry model without it
     model, note, changed = _choice([path, "--carry"])
     assert (model, changed) == ("paper", False)
     assert note is not None and "next_hop_every" in note and "\n" not in note

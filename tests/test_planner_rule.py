@@ -78,7 +78,7 @@ def _damped(name: str, every: int) -> dict:
     return load_scenario(name).to_json() | {"planner": {"next_hop_every": every}}
 
 
-def test_next_hop_every_reaches_the_mission_and_a_model_without_it_refuses_it() -> None:
+def test_next_hop_every_reaches_the_mission_and_a_model_without_it_refuses_it(monkeypatch) -> None:
     damped = parse_scenario(_damped("fig8_doors", 3))
     assert damped.mission.next_hop_every == 3
     assert decode_mission(encode_mission(damped.mission)).next_hop_every == 3
@@ -89,6 +89,9 @@ def test_next_hop_every_reaches_the_mission_and_a_model_without_it_refuses_it() 
             parse_scenario(_damped("fig8_doors", bad))  # type: ignore[arg-type]
     swept = _damped("fig8_doors", 3)
     swept["cost"] = {**swept["cost"], "model": "swept"}
+    assert parse_scenario(swept).mission.next_hop_every == 3  # its bins keep their next hops too
+    assert damped.with_model("swept").mission.next_hop_every == 3
+    monkeypatch.setattr(plan_model("swept"), "damped_next_hop", False)  # a model without damping
     with pytest.raises(ScenarioError, match="takes its best route every round"):
         parse_scenario(swept)
     with pytest.raises(ScenarioError, match="takes its best route every round"):

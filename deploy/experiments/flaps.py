@@ -1,9 +1,9 @@
 """How often next hops flap while the object is carried and robots make way, with and without damping.
 
-    python -m deploy.experiments.flaps [--worlds fig5_simple fig6_complex] [--noise 0.01]
+    python -m deploy.experiments.flaps [--worlds fig5_simple fig6_complex] [--models NAME ...] [--noise 0.01]
 
 Each world is carried in memory (`swarmpath run W --transport memory --carry`, robots making way) with
-every cost model, under the scans' noise (sigma `--noise` [m]); a model whose node can keep a next hop
+every cost model (or those of `--models`), under the scans' noise (sigma `--noise` [m]); a model whose node can keep a next hop
 for several rounds (the paper's damping, `planner.next_hop_every`, reading note 11) runs once per
 `--every`. A flap is a robot's next hop changing from one round to the next while the object moves
 (its best route's next hop, for a model that plans several); the table gives flaps per robot per 100
@@ -77,7 +77,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--worlds", nargs="+", default=["fig5_simple", "fig6_complex"], help="shipped scenarios")
     p.add_argument("--noise", type=float, default=0.01, help="the scans' noise, sigma [m] (default 0.01)")
     p.add_argument("--every", type=int, nargs="+", default=[1, 3], help="next_hop_every values (default 1 3)")
+    p.add_argument("--models", nargs="+", help="registered cost models (default: every one)")
     args = p.parse_args(argv)
+    unknown = sorted(set(args.models or ()) - set(model_names()))
+    if unknown:
+        p.error(f"unknown cost model {unknown[0]!r} (known: {', '.join(model_names())})")
     if not 0.0 <= args.noise <= 0.1 or any(not 1 <= e <= 1000 for e in args.every):
         p.error("--noise must be within [0, 0.1] m and each --every within 1..1000")
     print(
@@ -85,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name in args.worlds:
-        for model in model_names():
+        for model in args.models or model_names():
             for every in args.every if plan_model(model).damped_next_hop else [1]:
                 r = run(name, model, every, args.noise)
                 f = "-" if r["flaps"] is None else f"{r['flaps']:.2f}"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from agent.core.models import CARRY_MODEL
+from agent.core.models import CARRY_MODEL, plan_model
 from sim_world.scenario import Scenario
 
 __all__ = ["CARRY_MODEL", "ModelChoice", "choose_model", "planned"]
@@ -29,7 +29,8 @@ def choose_model(scenario: Scenario, flag: str | None, carry: bool) -> ModelChoi
         return ModelChoice(flag)
     if not carry or scenario.model_named:
         return ModelChoice(scenario.cost.model)
-    if scenario.next_hop_every > 1:  # a damping only the paper model has: the file asks for that model
+    if scenario.next_hop_every > 1 and not plan_model(CARRY_MODEL).damped_next_hop:
+        # a damping the carry model lacks: the file asks for its own model
         return ModelChoice(
             scenario.cost.model,
             f"--carry: planning with the {scenario.cost.model} model, whose planner.next_hop_every "

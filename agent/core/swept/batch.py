@@ -19,7 +19,8 @@ neighbour of its reading in the reading's order, are positions off[k]..off[k+1] 
   `report(nodes, k, round)` is robot k's SweptReport, `said.message(k, round)` its SweptMessage.
 
 The robots' state that outlives a round is public, for tests and runners that corrupt or inspect it:
-seq (n,) and the feasibility distance per bin: has_fd, fd_seq, fd_cost, fd_hops (n, BINS).
+seq (n,) and per bin the feasibility distance, has_fd, fd_seq, fd_cost, fd_hops (n, BINS), and the
+next hop kept, held and kept (n, BINS; agent/core/swept/batch_damping.py).
 
 A round: each edge's move costs [h][h'] (move_columns.py, all new edges at once) are kept until the
 reading or the neighbour's beams change; the offers (edge, h, h') are table plus the neighbour's costs,
@@ -28,16 +29,12 @@ and the rule, ties, the seq and requests array operations. An unchanged robot sa
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 
-from agent.core.classify import gamma
 from agent.core.columns import (
-    CLASS_CODE,
     NONE,
     U_CODE,
     Bools,
@@ -51,6 +48,8 @@ from agent.core.columns import (
     sub_edges,
 )
 from agent.core.routes import TIE_RELATIVE, Rule
+from agent.core.swept.batch_damping import hold_kept, kept_after
+from agent.core.swept.batch_view import View, view_of
 from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.move_columns import edge_move_costs
 from agent.core.swept.place import (
@@ -59,13 +58,9 @@ from agent.core.swept.place import (
     Place,
     neighbour_pose,
     place,
-    reading_box,
     scan_points,
-    swept_class,
-    swept_theta_d,
-    wire_scan,
 )
-from agent.core.types import Mission, ObjectSpec, SensorReading
+from agent.core.types import Mission
 
 _KEY_SPAN = np.int64(1) << 40  # (hops, id * BINS + bin) as one int64 key: ids are below 2**32
 _NO_KEY = np.iinfo(np.int64).max
@@ -73,45 +68,18 @@ _NO_SEQ = np.iinfo(np.int64).min
 _HEADS = np.arange(BINS, dtype=np.int64)
 
 
-class _View(NamedTuple):
-    """What a robot makes of one reading, as SweptNode's view; kept while the reading is the same object."""
-
-    reading: SensorReading
-    box: Box  # the object inflated by this reading's scan margin
-    scan: tuple[float, ...]  # wire_scan of the reading's beams
-    place: Place
-    cls: int  # S_CODE / SM_CODE / U_CODE
-    gamma: float
-    theta_d: float  # [rad] NaN unless SM
-    obj: ObjectSpec  # the mission's, as the view was worked out
-
-
-def _view(reading: SensorReading, mission: Mission) -> _View:
-    scan = wire_scan(reading.scan)
-    box = reading_box(reading, mission.obj)
-    p = place(scan_points(scan, reading.scan_range), box)
-    theta = swept_theta_d(p, reading.obstacle_bearing)
-    return _View(
-        reading,
-        box,
-        scan,
-        p,
-        CLASS_CODE[swept_class(p)],
-        gamma(reading.obstacle_range, mission.obj),
-        math.nan if theta is None else theta,
-        mission.obj,
-    )
-
-
 @dataclass
 class _State:
-    """The node state that outlives a round: seq per robot and the feasibility distance per bin."""
+    """The node state that outlives a round: seq per robot, and per bin the feasibility distance and
+    the next hop kept (next_hop_every: batch_damping.py)."""
 
     seq: Ints  # (n,)
     has_fd: Bools  # (n, BINS)
     fd_seq: Ints
     fd_cost: Floats
     fd_hops: Ints
+    held: Ints
+    kept: Ints
 
     def copy(self) -> _State:
         return _State(*(getattr(self, f).copy() for f in _STATE))
@@ -132,7 +100,7 @@ class _State:
         return out
 
 
-_STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops")
+_STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops", "held", "kept")
 
 
 @dataclass
@@ -163,7 +131,11 @@ class BatchSwept(Hosted):
         self.fd_seq: Ints = np.zeros((n, BINS), np.int64)
         self.fd_cost: Floats = np.zeros((n, BINS))
         self.fd_hops: Ints = np.zeros((n, BINS), np.int64)
-        self._views: dict[int, _View] = {}
+        # next_hop_every > 1, per bin: the next hop kept (id * BINS + bin + 1; 0: none) and for how many
+        # rounds: SweptNode's _next and _kept
+        self.held: Ints = np.zeros((n, BINS), np.int64)
+        self.kept: Ints = np.zeros((n, BINS), np.int64)
+        self._views: dict[int, View] = {}
         self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
         self._by_sender: tuple[Ints, Ints] | None = None
         self._beams = 0  # of every reading's scan, as of the last build
@@ -178,7 +150,7 @@ class BatchSwept(Hosted):
         self._table: Floats = np.zeros((0, BINS, BINS))
         self._table_scan: Scans = np.zeros((0, 0), np.float32)
         self._has_table: Bools = np.zeros(0, bool)
-        self._built_views: dict[int, tuple[_View, int, int]] = {}  # per robot: its view and edges then
+        self._built_views: dict[int, tuple[View, int, int]] = {}  # per robot: its view and edges then
         self._places: dict[tuple[bytes, float, Box], Place] = {}  # by beams; hosted senders' own first
 
     def remove(self, rid: int) -> None:
@@ -206,7 +178,7 @@ class BatchSwept(Hosted):
             reading = self._readings[rid]
             view = self._views.get(rid)
             if view is None or view.reading is not reading or view.obj != self.mission.obj:
-                view = self._views[rid] = _view(reading, self.mission)
+                view = self._views[rid] = view_of(reading, self.mission)
             views.append(view)
         self._beams = beams = _width(len(v.scan) for v in views)
         n = len(views)
@@ -216,7 +188,7 @@ class BatchSwept(Hosted):
         e = int(off[-1])
         table, table_scan = np.full((e, BINS, BINS), np.nan), np.zeros((e, beams), np.float32)
         has_table = np.zeros(e, bool)
-        built: dict[int, tuple[_View, int, int]] = {}
+        built: dict[int, tuple[View, int, int]] = {}
         for k, (rid, view) in enumerate(zip(ids, views, strict=True)):
             lo, hi = int(off[k]), int(off[k + 1])
             before = self._built_views.get(rid)
@@ -405,6 +377,11 @@ class BatchSwept(Hosted):
         r_seq[r_at, h_i] = o_seq[e_i, 0, 0]
         r_id[r_at, h_i] = self.nbr[edges[priced[e_i]]]
         r_bin[r_at, h_i] = h2_i
+        every = self.mission.next_hop_every
+        if every > 1:
+            via_id = self.nbr[edges[priced]]
+            hold_kept(st.held, st.kept, every, route, (r_cost, r_hops, r_seq, r_id, r_bin), mine, offer,
+                      o_hops, o_seq, at, via_id)  # fmt: skip
         routed = route.any(axis=1)
         request: Bools = np.zeros(n, bool)
 
@@ -463,6 +440,8 @@ class BatchSwept(Hosted):
             self.scan[rows],
         )
         nexts = route & ~fits
+        if every > 1:
+            st.held, st.kept = kept_after(st.held, st.kept, every, nexts, r_id, r_bin)
         return (
             SweptRound(
                 said,

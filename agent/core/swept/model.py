@@ -28,7 +28,7 @@ class SweptModel:
     summary = "(robot, object heading) pairs, the carried box's sweep checked against the scans"
     needs_scan = True
     claim_rule = True
-    damped_next_hop = False  # a bin's route is taken every round: next_hop_every stays 1
+    damped_next_hop = True  # each bin keeps its next hop for next_hop_every rounds (node.py)
     parts = Parts(
         lone_signer="agent.signing.swept:SweptSigner",
         packed="agent.run.packed.swept:PackedSwept",

@@ -20,6 +20,9 @@ one goal-issued seq per robot:
   left with refused offers and ask again: docs/transport.md, "The object changes").
 - Requests pass on toward the goal from farther out only, measured by the robot's fewest hops over its
   bins (that falls strictly along the best bin's next hops), so they run downhill as in node.py.
+- With the mission's next_hop_every > 1 each bin keeps its next hop (robot, bin) as node.py keeps its
+  one (reading note 11): a better route waits until the kept one has been kept that many rounds,
+  unless the kept one stops offering a feasible route.
 
 Neighbours need each other's obstacle points for the move test, so the message carries the sender's
 beams (wire_scan: rounded to millimetres), from which a receiver gets the points with its own reading's
@@ -50,6 +53,7 @@ from agent.core.swept.place import (
 from agent.core.types import Mission, NodeReport, SafetyClass, SensorReading
 
 Offers = tuple[tuple[tuple[int, float], ...], ...]  # per own bin h: (neighbour's bin h', move cost)
+_Held = tuple[tuple[int | None, ...], tuple[int, ...]]  # per bin: the next hop kept, and for how many rounds
 
 
 class SweptMessage(NamedTuple):
@@ -136,12 +140,21 @@ class SweptNode:
         self._view: _View | None = None
         # Per neighbour of the current reading (by position): its beams and the offers they allow.
         self._moves: list[tuple[tuple[float, ...], Offers] | None] = []
-        self._memo: tuple[object, int, list[Feasibility | None], SweptReport, SweptMessage] | None = None
+        # next_hop_every > 1, per bin: the next hop kept (id * BINS + its bin) and for how many rounds
+        # (at most next_hop_every); a better route waits until then, unless the kept one stops offering
+        self._every = mission.next_hop_every
+        self._next: list[int | None] = [None] * BINS
+        self._kept = [0] * BINS
+        # (inputs, seq, FDs, next hops kept and rounds after, report, message)
+        self._memo: tuple[object, int, list[Feasibility | None], _Held, SweptReport, SweptMessage] | None = (
+            None
+        )
 
     def set_mission(self, mission: Mission) -> None:
         """A new mission (the object measured anew): the robot's place is worked out again with it;
-        its route state (seq, feasibility distances) stays, as after a new reading."""
+        its route state (seq, feasibility distances, next hops kept) stays, as after a new reading."""
         self.mission = mission
+        self._every = mission.next_hop_every
         self._view = None
 
     def _see(self, reading: SensorReading) -> _View:
@@ -181,16 +194,26 @@ class SweptNode:
     ) -> tuple[SweptReport, SweptMessage]:
         view = self._see(reading)
         heard = [inbox.get(j) for j in view.ids]
-        inputs = ([None if m is None else m[1:] for m in heard], self.seq, tuple(self.fd), self.rule)
+        inputs = ([None if m is None else m[1:] for m in heard], self.seq, tuple(self.fd), self.rule,
+                  tuple(self._next), tuple(self._kept))  # fmt: skip
         memo = self._memo
         if memo is not None and memo[0] == inputs:
-            _, self.seq, fd, said, told = memo
-            self.fd = list(fd)
+            _, self.seq, fd, (nxt, kept), said, told = memo
+            self.fd, self._next, self._kept = list(fd), list(nxt), list(kept)
             return said._replace(round=round_no), told._replace(round=round_no)
         routes, request = self._decide(view, heard)
+        if self._every > 1:
+            self._keep(routes)
         said, told = self._say(round_no, view, routes, request)
-        self._memo = (inputs, self.seq, list(self.fd), said, told)
+        self._memo = (inputs, self.seq, list(self.fd), (tuple(self._next), tuple(self._kept)), said, told)
         return said, told
+
+    def _keep(self, routes: Sequence[Route | None]) -> None:
+        """Count the rounds each bin has kept its next hop (node.py's, per bin)."""
+        for h, r in enumerate(routes):
+            nxt = None if r is None or r.next_hop < 0 else r.next_hop
+            self._kept[h] = min(self._kept[h] + 1, self._every) if nxt == self._next[h] else 1
+            self._next[h] = nxt
 
     def _say(
         self, round_no: int, view: _View, routes: Sequence[Route | None], request: bool
@@ -260,6 +283,9 @@ class SweptNode:
                 elif o[3] == fd.seq:
                     no.append(o)
             best = best_route(mine)
+            kept = self._next[h]
+            if best is not None and kept is not None and best[2] != kept and self._kept[h] < self._every:
+                best = next((o for o in mine if o[2] == kept), best)  # its feasible offer, if it has one
             chosen.append(None if best is None else Route(best[0], best[1], best[2], best[3]))
             refused.append(no)
             stuck.append(bool(no) or (bool(offers[h]) and fd is not None and fd.seq > ahead))

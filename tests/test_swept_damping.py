@@ -11,11 +11,15 @@ from dataclasses import replace
 from functools import cache
 
 import pytest
+from test_swept_node import SWEPT, Swarm
 
 from agent.core.swept.node import SweptMessage, SweptNode
 from agent.core.swept.place import BINS, wire_scan
 from agent.core.types import Mission, SensorReading
+from agent.protocol.messages import cost_to_map
 from deploy.launch.memory.lockstep import run_memory
+from deploy.launch.memory.swept import SweptMemorySwarm
+from sim_world.generated_worlds import generated_with_path
 from sim_world.scenario import load_scenario, parse_scenario
 from sim_world.world import World
 
@@ -92,3 +96,23 @@ def test_a_damped_swept_swarm_still_settles_on_the_reference_tree(name: str) -> 
     out = run_memory(world, scn.mission, events=scn.events)
     assert out.converged and out.reference is not None and out.mismatches == []
     assert all(e.get("fired_round") is not None for e in out.events)
+
+
+def test_the_memory_runner_damps_as_a_loop_of_swept_nodes_round_by_round() -> None:
+    """The runner's batch core (as tests/test_run_swept.py checks undamped), on a world where the
+    damping holds routes back for a few rounds of the first wave."""
+    scn = parse_scenario(generated_with_path(60, 3) | {"cost": cost_to_map(SWEPT)})
+    mission = replace(scn.mission, next_hop_every=3)
+    swarm, loop, undamped = (
+        SweptMemorySwarm(World(scn), mission),
+        Swarm(World(scn), mission),
+        Swarm(World(scn), scn.mission),
+    )
+    held_back = 0
+    for r in range(20):
+        swarm.step()
+        loop.run(1)
+        undamped.run(1)
+        assert swarm.reports == loop.reports, f"round {r}"
+        held_back += loop.reports != undamped.reports
+    assert held_back and loop.reports == undamped.reports  # it held some back, and settled alike

@@ -17,9 +17,19 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.core.swept.move_columns import edge_move_costs, edge_moves
+from agent.core.swept.move_columns import _sweep_hits, edge_move_costs, edge_moves
 from agent.core.swept.moves import move_costs, moves
-from agent.core.swept.place import BLIND, Box, Place, moved_points, place, scan_margin, scan_points, wire_scan
+from agent.core.swept.place import (
+    BLIND,
+    Box,
+    Place,
+    moved_points,
+    place,
+    scan_margin,
+    scan_points,
+    sweeps_clear,
+    wire_scan,
+)
 from agent.core.types import CostParams, Metric
 from sim_world.scenario import load_scenario, shipped_scenarios
 from sim_world.world import World
@@ -75,6 +85,20 @@ def _edges(draw: st.DrawFn) -> tuple[list[Edge], CostParams]:
 @given(_edges())
 def test_random_edges_give_the_scalar_tables(case: tuple[list[Edge], CostParams]) -> None:
     _agree(*case)
+
+
+def test_a_subnormal_heading_sweeps_as_heading_zero_in_both() -> None:
+    """Hypothesis found a heading of 2.2e-311 rad: the box's frame moved by a subnormal amount across
+    an axis, and the crossing's t overflowed (a warning, which the suite takes for an error). t at
+    +-inf is what is meant: the scalar test and the columns give heading 0's answer, with no warning."""
+    box, pts = Box(0.25, 0.125), [(1.0, 0.25), (0.5, 0.1), (2.0, -0.2)]
+    tiny = 2.2250738585e-311
+    assert sweeps_clear(pts, box, [tiny, -tiny], 1.0, 0.0) == sweeps_clear(pts, box, [0.0, 0.0], 1.0, 0.0)
+    x, y = (np.array([p[i] for p in pts], float) for i in (0, 1))
+    c, s = np.full((len(pts), 2), math.cos(tiny)), np.array([[tiny, -tiny]] * len(pts))
+    n = len(pts)
+    hits = _sweep_hits(x, y, c, s, np.ones(n), np.zeros(n), np.full(n, 0.25), np.full(n, 0.125))
+    assert (~hits.any(axis=0)).tolist() == sweeps_clear(pts, box, [tiny, -tiny], 1.0, 0.0)
 
 
 def test_no_edges_no_tables() -> None:

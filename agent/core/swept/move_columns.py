@@ -350,7 +350,7 @@ def _sweep_hits(
     for qq, e, half in ((c * x + s * y, c * dx + s * dy, a), (-s * x + c * y, -s * dx + c * dy, b)):
         half = half[:, None]
         moving = e != 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a subnormal e: t at +-inf
             t1, t2 = (qq - half) / e, (qq + half) / e
         lo = np.where(moving, np.maximum(lo, np.minimum(t1, t2)), lo)
         hi = np.where(moving, np.minimum(hi, np.maximum(t1, t2)), hi)

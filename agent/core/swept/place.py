@@ -247,7 +247,7 @@ def sweeps_clear(
     # the points and the segment in each box's frame, axis by axis
     for qq, e, half in ((c * x + s * y, c * dx + s * dy, box.a), (-s * x + c * y, -s * dx + c * dy, box.b)):
         moving = e != 0.0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # a subnormal e: t at +-inf
             t1, t2 = (qq - half) / e, (qq + half) / e
         lo = np.where(moving, np.maximum(lo, np.minimum(t1, t2)), lo)
         hi = np.where(moving, np.minimum(hi, np.maximum(t1, t2)), hi)

@@ -7,6 +7,7 @@ Queryables (docs/protocol.md has every payload):
                        one); also pushed there whenever it changes
     world/sense_bulk/<lo>-<hi>  the readings of robots lo..hi in one payload (or a few); once asked,
                        the changed readings of lo..hi are pushed there too, one sample per change
+    world/sense_versions/<lo>-<hi>  the version of each reading of lo..hi (agents check against it)
     world/mission      object, cost parameters, goal id; pushed there when the object is measured anew
     world/start        whether the swarm was started; pushed there when it starts
     world/truth        the scenario and every change applied since: for observers, never for agents
@@ -54,10 +55,11 @@ from agent.zenoh.config import config_from_args, make_config
 from agent.zenoh.hub import Hub
 from sim_world.admin_args import AdminError, fired_args, loss_setting
 from sim_world.modes import open_private, private_dir
+from sim_world.pushes import push_changed, put, versions_of
 from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.transport.record import object_record
-from sim_world.transport.served import SET_DOWN, Moves, carried_of
+from sim_world.transport.served import Moves, carried_of
 from sim_world.world import World
 from sim_world.world_ops import OPS, OpError, apply_op, op_record
 
@@ -184,12 +186,12 @@ class WorldService:
         """Every robot's reading, and the start, once: agents of a previous start of the service
         follow this one (its epoch is new) without waiting for a change."""
         for rid, payload in self._payloads.items():
-            self.hub.session.put(self.keys.sense(rid), payload)
+            put(self.hub, self.keys.sense(rid), payload)
         for rid in self._removed_ids():
-            self.hub.session.put(self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
+            put(self.hub, self.keys.sense(rid), encode_reading(None, self.world.version, self.epoch))
         if self.started:
-            self.hub.session.put(self.keys.start, self._start_payload())
-        self.hub.session.put(self.keys.mission, self._mission)  # an object measured anew, to all
+            put(self.hub, self.keys.start, self._start_payload())
+        put(self.hub, self.keys.mission, self._mission)  # an object measured anew, to all
 
     def _removed_ids(self) -> list[int]:
         return sorted({op["id"] for op in self.ops if op["op"] == "remove"})
@@ -198,6 +200,7 @@ class WorldService:
         h, k = self.hub, self.keys
         h.declare_queryable(k.sense_all, _finishing(self._on_sense))
         h.declare_queryable(k.sense_bulk_all, _finishing(self._on_sense_bulk))
+        h.declare_queryable(k.sense_versions_all, _finishing(self._on_sense_versions))
         h.declare_queryable(k.mission, _finishing(lambda q: q.reply(k.mission, self._mission)))
         h.declare_queryable(k.start, _finishing(lambda q: q.reply(k.start, self._start_payload())))
         h.declare_queryable(k.truth, _finishing(lambda q: q.reply(k.truth, pack(self.truth()))))
@@ -249,19 +252,7 @@ class WorldService:
         self.changed_now = changed  # the readings this refresh changed (pushed, with push), by robot
 
     def _push(self, changed: dict[int, bytes]) -> None:
-        """Each robot's changed reading on its key, and one sample per asked run lo..hi with changes."""
-        for rid, payload in changed.items():
-            self.hub.session.put(self.keys.sense(rid), payload)
-        ids = sorted(changed)
-        for lo, hi in self._spans:
-            flat: list[int | bytes] = []
-            for rid in ids[bisect.bisect_left(ids, lo) : bisect.bisect_right(ids, hi)]:
-                flat += (rid, changed[rid])
-            if flat:
-                self.hub.session.put(
-                    self.keys.sense_bulk(lo, hi),
-                    encode_readings(self.epoch, self.world.version, lo, hi, flat),
-                )
+        push_changed(self.hub, self.keys, self._spans, self.epoch, self.world.version, changed)
 
     def _bulk_answer(self, lo: int, hi: int) -> list[bytes]:
         """The readings of lo..hi, BULK_CHUNK a payload; together they cover lo..hi, and a robot of it
@@ -288,7 +279,7 @@ class WorldService:
         """Tell observers on world/events (agents do not listen there); sv: [id, version, ...] of the
         robots whose readings changed without an op of the world's (the carried object's)."""
         news = {"v": VERSION, "version": self.world.version, "op": op}
-        self.hub.session.put(self.keys.events, pack(news | ({"sv": sv} if sv else {})))
+        put(self.hub, self.keys.events, pack(news | ({"sv": sv} if sv else {})))
 
     # --- queries -------------------------------------------------------------------------------------
 
@@ -320,6 +311,15 @@ class WorldService:
         for payload in self._bulk_answer(lo, hi):
             query.reply(key, payload)
 
+    def _on_sense_versions(self, query: zenoh.Query) -> None:
+        key = str(query.key_expr)
+        try:
+            lo, hi = id_span(key)
+        except ValueError as exc:
+            query.reply_err(pack({"v": VERSION, "error": str(exc)}))
+            return
+        query.reply(key, versions_of(self.epoch, self._ids, self.sense_version, lo, hi))
+
     def _on_admin(self, query: zenoh.Query) -> None:
         key = str(query.key_expr)
         op = key.rsplit("/", 1)[-1]
@@ -336,7 +336,7 @@ class WorldService:
             if not self.started:
                 self._journal({"op": "start"})
                 self.started = True
-                self.hub.session.put(self.keys.start, self._start_payload())
+                put(self.hub, self.keys.start, self._start_payload())
                 self._announce({"op": "start"})
             return {}
         if op == "loss":
@@ -351,15 +351,11 @@ class WorldService:
             self._announce({"op": "fired"})
             return {}
         if op == "object":  # the carried object's pose (docs/transport.md): kept, journaled, in the
-            before, self.object = self.object, object_record(args)  # readings near it, and the whole
-            self._journal(self.object)  # record announced, so that a view needs no truth
+            self.object = object_record(args)  # readings near it, and the whole record announced,
+            self._journal(self.object)  # so that a view needs no truth
             self.world.set_carried(carried_of(self.world, self.object))
             self._refresh(push=True)
             changed = self.changed_now
-            if self.object["status"] in SET_DOWN and (before or {}).get("status") not in SET_DOWN:
-                # every reading once more: a robot that missed a push while the object passed (seen
-                # over Zenoh, docs/transport.md "Not yet") would hold a stale one for good
-                self._push(dict(self._payloads))
             self._announce(
                 self.object, [v for r in sorted(changed) for v in (r, self.sense_version.get(r, -1))]
             )
@@ -374,7 +370,7 @@ class WorldService:
         self.ops.append(record)
         self._changed(record)
         if op == "object_size":  # the agents follow the mission (agent/zenoh/mission.py)
-            self.hub.session.put(self.keys.mission, self._mission)
+            put(self.hub, self.keys.mission, self._mission)
         return answer
 
     def _on_actuator(self, item: tuple[str, bytes]) -> None:
@@ -427,9 +423,8 @@ async def serve(
             token = session.liveliness().declare_token(keys.world_alive)  # every queryable is up
             if service.ops or service.started:  # agents of the previous start may be waiting
                 service.push_all()
-            session.put(
-                keys.events, pack({"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}})
-            )
+            epoch = {"v": VERSION, "version": service.world.version, "op": {"op": "epoch"}}
+            put(hub, keys.events, pack(epoch))
             ros = None if ros_publish is None else _ros_side(ros_publish, service)
             replayed = f", {len(journal.records)} changes replayed" if journal is not None else ""
             print(

@@ -28,14 +28,14 @@ USES = {
         ("learn", "report_all"),  # the monitor's subscription, forwarded to the robot's publisher
         ("subscribe", "batch", 10, 19), ("watch", "batch_all"), ("subscribe", "state_all"),
         ("query", "sense_bulk", ME, ME), ("subscribe", "sense_bulk", ME, ME), ("token", "gone", ME),
-        ("publish", "actuator", ME),
+        ("publish", "actuator", ME), ("query", "sense_versions", ME, ME),
     ],
     "world": [
         ("serve", "sense_all"), ("serve", "mission"), ("serve", "start"), ("serve", "truth"),
         ("serve", "admin_all"), ("serve", "admin", "door"), ("publish", "sense", OTHER), ("publish", "start"),
         ("publish", "events"), ("token", "world_alive"), ("learn", "sense", OTHER), ("serve", "world_all"),
         ("serve", "sense_bulk_all"), ("publish", "sense_bulk", 10, 19), ("subscribe", "actuator_all"),
-        ("subscribe", "actuator", OTHER),
+        ("subscribe", "actuator", OTHER), ("serve", "sense_versions_all"),
     ],
     "monitor": [
         ("subscribe", "report_all"), ("subscribe", "report_batch_all"), ("subscribe", "events"),
@@ -47,7 +47,7 @@ USES = {
 # Keys of a packed process, checked with its own identity below.
 PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12),
                ("query", "sense_bulk", 10, 12), ("subscribe", "sense_bulk", 10, 12), ("query", "sense_bulk", 20, 20),
-               ("publish", "actuator", 11)]  # fmt: skip
+               ("publish", "actuator", 11), ("query", "sense_versions", 10, 12)]  # fmt: skip
 
 
 def key_of(builder: str, *args: object) -> str:

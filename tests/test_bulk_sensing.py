@@ -20,10 +20,18 @@ import zenoh
 
 from agent.core.types import NeighborObs, SensorReading
 from agent.protocol.keys import Keys, batch_range, id_span, id_spans
-from agent.protocol.messages import MessageError, decode_readings, encode_reading, encode_readings
+from agent.protocol.messages import (
+    MessageError,
+    ReadingUpdate,
+    decode_readings,
+    decode_sense_versions,
+    encode_reading,
+    encode_readings,
+    encode_sense_versions,
+)
 from agent.zenoh.config import make_config
 from agent.zenoh.hub import Hub
-from agent.zenoh.world_sensors import MAX_AHEAD, BulkWorldSensors
+from agent.zenoh.world_sensors import MAX_AHEAD, BulkWorldSensors, ReadingBook, WorldServiceSensors
 from deploy.launch.supervisor import free_port
 from sim_world.scenario import load_scenario
 from sim_world.service import Journal, WorldService
@@ -84,6 +92,104 @@ def _packed(**fields: Any) -> bytes:
 def test_a_malformed_bulk_payload_is_refused_as_a_whole(payload):
     with pytest.raises(MessageError):
         decode_readings(payload)
+
+
+def test_the_versions_of_a_run_decode_and_a_malformed_answer_is_refused():
+    sv = decode_sense_versions(encode_sense_versions(9, 2, 6, [3, 4, 5, 0]))
+    assert (sv.epoch, sv.lo, sv.hi, sv.versions) == (9, 2, 6, {3: 4, 5: 0})
+    for bad in ([1, 4], [7, 4], [3, -1], [3, 1.0], [3], [True, 1]):
+        with pytest.raises(MessageError):
+            decode_sense_versions(encode_sense_versions(9, 2, 6, bad))  # type: ignore[arg-type]
+    with pytest.raises(MessageError):
+        decode_sense_versions(encode_sense_versions(9, 6, 2, []))
+
+
+def _upd(version: int, epoch: int = 7, reading: SensorReading | None = None) -> ReadingUpdate:
+    return ReadingUpdate(_reading(version) if reading is None else reading, version, epoch)
+
+
+def test_a_check_of_versions_finds_the_robots_whose_last_push_was_lost_whatever_the_order():
+    """ReadingBook.behind: the world's versions of a run against what each robot holds, with the
+    answer and the pushes racing each other (docs/transport.md, "A robot that missed a push")."""
+    book = ReadingBook()
+    for rid in range(5):  # robot 5's first reading is not known yet
+        book.answer(rid, _upd(5))
+    book.answer(4, ReadingUpdate(None, 5, 7))  # removed
+    assert book.behind(7, {r: 5 for r in range(4)}, range(6)) == set()  # all as the world has them
+    # robot 0's push of version 6 was lost, and it was its last change: only a check finds it
+    assert book.behind(7, {0: 6, 1: 5, 2: 5, 3: 5}, range(6)) == {0}
+    # the answer was made before a push that came first: the robot is ahead of it, not behind
+    assert book.push(1, _upd(8)).name == "CHANGED"
+    assert book.behind(7, {0: 6, 1: 7, 2: 5, 3: 5}, range(6)) == {0}
+    # another epoch (the world restarted, its versions begin again lower), or removed by the world
+    assert book.behind(8, {0: 1, 1: 1, 2: 1, 3: 1}, [1, 2]) == {1, 2}
+    assert book.behind(7, {0: 5, 1: 8, 3: 5}, range(6)) == {2}  # 4 is removed already; 5 not held yet
+    book.answer(5, _upd(5))
+    assert book.behind(7, {0: 5, 1: 8, 2: 5, 3: 5}, range(6)) == {5}
+    # a robot being asked about already is settled by that question: a check does not ask again
+    book.asking.add(0)
+    assert book.behind(7, {0: 9, 1: 8, 2: 5, 3: 5, 5: 5}, range(6)) == set()
+    # what the question brings: the world's answer, and a push held while asking only if newer
+    assert book.push(0, _upd(9)).name == "NOTHING"
+    assert book.answer(0, _upd(9), checking=True).name == "CHANGED"
+    assert book.settle(0).name == "NOTHING" and book.version[0] == 9
+    assert book.behind(7, {0: 9, 1: 8, 2: 5, 3: 5, 5: 5}, range(6)) == set()
+
+
+def test_a_lost_last_push_is_asked_for_at_the_next_check_of_versions():
+    async def main() -> None:
+        hub = _FakeHub()
+        keys = Keys("t")
+        sensors = BulkWorldSensors(hub, keys, [0, 1, 2], timeout=5.0)  # type: ignore[arg-type]
+        sensors.check_every = 0.01
+        changes: list[set[int]] = []
+        sensors.bind(changes.append)
+        first = {0: _reading(1), 1: _reading(0, 2), 2: _reading(1)}
+        hub.answers = [[_answer(7, 5, 0, 2, first)]]
+        await sensors.wait_ready()
+        # the world changed robot 1 at version 6 and its push never came; the check says so
+        hub.answers = [[encode_sense_versions(7, 0, 2, [0, 5, 1, 6, 2, 5])]]
+        hub.answers.append([_answer(7, 6, 0, 2, {**first, 1: _reading(0)})])
+        await _until(lambda: changes == [{1}])
+        assert hub.queries[1:3] == [keys.sense_versions(0, 2), keys.sense_bulk(0, 2)]
+        assert sensors.readings()[1] == _reading(0) and sensors.versions[1] == 6
+        assert sensors.found_behind == 1
+        sensors.close()
+
+        one = WorldServiceSensors(hub, keys, 4, timeout=5.0)  # type: ignore[arg-type]
+        one.check_every = 0.01
+        hub.queries.clear()
+        hub.answers = [[encode_reading(_reading(3), 5, 7)], [encode_sense_versions(7, 4, 4, [4, 8])]]
+        hub.answers.append([encode_reading(_reading(3, 5), 8, 7)])
+        await one.wait_ready()
+        await _until(lambda: one.version == 8)
+        assert hub.queries == [keys.sense(4), keys.sense_versions(4, 4), keys.sense(4)]
+        assert one.reading(0) == _reading(3, 5)
+        one.close()
+
+    asyncio.run(main())
+
+
+def test_the_world_puts_what_it_pushes_with_blocking_congestion_control():
+    """Zenoh's default, DROP, lost the same pushes to every process under load (docs/transport.md)."""
+
+    class Puts:
+        def __init__(self) -> None:
+            self.session = self
+            self.puts: list[tuple[str, object]] = []
+
+        def put(self, key: str, payload: bytes, **kw: object) -> None:
+            self.puts.append((key, kw.get("congestion_control")))
+
+    hub = Puts()
+    service = WorldService(load_scenario(SCENARIO), hub, Keys("t"))  # type: ignore[arg-type]
+    service._spans.add((0, 88))
+    service.admin("door", {"name": "upper", "closed": True})
+    service.push_all()
+    keys = Keys("t")
+    put = {k for k, _cc in hub.puts}
+    assert {keys.sense(0), keys.sense_bulk(0, 88), keys.events, keys.mission} <= put
+    assert all(cc == zenoh.CongestionControl.BLOCK for _k, cc in hub.puts)
 
 
 def test_runs_of_ids_and_their_keys():
@@ -270,6 +376,7 @@ def test_a_packed_process_learns_every_first_reading_in_one_query_per_run_and_fo
             async with asyncio.timeout(10.0):
                 await hub.wait_token(keys.world_alive)
             sensors = BulkWorldSensors(hub, keys, IDS, timeout=60.0)
+            sensors.check_every = None  # this test counts the queries of pushes alone
             changes: list[set[int]] = []
             sensors.bind(changes.append)
             await sensors.wait_ready()
@@ -309,6 +416,7 @@ def test_a_forged_bulk_push_is_not_trusted():
             hub = _Counted(session, loop)
             ids = list(range(10, 30))
             sensors = BulkWorldSensors(hub, keys, ids, timeout=60.0)
+            sensors.check_every = None  # this test counts the questions that forged pushes make
             changes: list[set[int]] = []
             sensors.bind(changes.append)
             await sensors.wait_ready()
@@ -336,6 +444,28 @@ def test_a_forged_bulk_push_is_not_trusted():
             )  # not the key's run
             await _until(lambda: sensors.bad == 2)
             assert dict(sensors.readings()) == truth and hub.queries == asked
+            sensors.close()
+            hub.close()
+
+    _run(main)
+
+
+@pytest.mark.zenoh
+def test_a_push_that_never_reaches_a_packed_process_is_repaired_by_the_check_of_versions():
+    keys = Keys("bulk4")
+
+    async def main(ep: str, loop: asyncio.AbstractEventLoop) -> None:
+        with _world(ep, keys, loop) as service, zenoh.open(make_config("client", connect=[ep])) as session:
+            hub = Hub(session, loop)
+            sensors = BulkWorldSensors(hub, keys, IDS, timeout=60.0)
+            sensors.check_every = 0.1
+            await sensors.wait_ready()
+            spans = set(service._spans)
+            service._spans.clear()  # its pushes go nowhere now, as a lost one did
+            service.admin("door", {"name": "upper", "closed": True})
+            await _until(lambda: dict(sensors.readings()) == _expected(service, IDS))
+            assert sensors.found_behind > 0
+            assert service._spans and service._spans <= spans  # the runs behind were asked about again
             sensors.close()
             hub.close()
 

@@ -318,7 +318,7 @@ def test_the_world_records_each_fired_event_once_and_keeps_it_across_a_restart(t
         def __init__(self) -> None:
             self.session = self
 
-        def put(self, key: str, payload: bytes) -> None:
+        def put(self, key: str, payload: bytes, **kw: object) -> None:
             pass
 
     scn = load_scenario("fig8_doors")

@@ -100,7 +100,7 @@ def offline_world(scn: Any, journal_path: Path) -> tuple[Any, Any]:
         def __init__(self) -> None:
             self.puts: list[tuple[str, bytes]] = []  # what the service put, for the test to read
 
-        def put(self, key: str, payload: bytes) -> None:
+        def put(self, key: str, payload: bytes, **kw: object) -> None:
             self.puts.append((key, payload))
 
     hub = Puts()
@@ -142,43 +142,6 @@ def test_the_world_service_keeps_and_journals_the_objects_pose(tmp_path) -> None
         "status": "waiting",
         "reason": "no route",
     }
-
-
-def test_the_world_sends_every_reading_again_once_the_object_is_set_down(tmp_path) -> None:
-    """A robot that missed a push while the object passed would hold a stale reading for good (seen over
-    Zenoh): the set-down (arrived or stopped) sends every robot's reading once more, on its key and in
-    each asked run's sample, as it holds it (a robot that has it takes it as a repeat)."""
-    from agent.protocol.keys import Keys
-    from agent.protocol.messages import decode_readings
-
-    scn = load_scenario("fig8_doors")
-    svc, journal = offline_world(scn, tmp_path / "world.journal")
-    svc._spans.add((0, len(scn.robots) - 1))  # a packed process asked for all of them
-    x, y, _ = scn.robots[scn.start]
-    moving = {
-        "round": 12,
-        "pose": [x, y, 0.0],
-        "status": "moving",
-        "sweep": [[x + 0.05, y, 0.0]],
-        "rounds": 8,
-    }
-    svc.admin("object", moving)
-    bulk = Keys("t").sense_bulk(0, len(scn.robots) - 1)
-    sent = [p for k, p in svc.hub.puts if k == bulk]
-    assert 0 < len(decode_readings(sent[-1]).entries) < len(scn.robots)  # the changed ones only
-    svc.hub.puts.clear()
-    svc.admin("object", moving | {"round": 90, "status": "arrived", "sweep": []})
-    sent = [p for k, p in svc.hub.puts if k == bulk]
-    assert len(sent) == 2  # the changed readings, then all of them
-    again = dict(decode_readings(sent[-1]).entries)
-    assert sorted(again) == list(range(len(scn.robots)))
-    assert all(again[r].version == svc.sense_version[r] for r in again)
-    own = {k for k, _p in svc.hub.puts if k.startswith(Keys("t").sense(0).rsplit("/", 1)[0] + "/")}
-    assert len(own) == len(scn.robots)
-    svc.hub.puts.clear()
-    svc.admin("object", moving | {"round": 91, "status": "arrived", "sweep": []})  # set down already
-    assert not [p for k, p in svc.hub.puts if k == bulk]
-    journal.close()
 
 
 def test_run_carry_writes_the_carried_block_and_draws_it(tmp_path, capsys) -> None:

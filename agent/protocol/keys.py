@@ -121,6 +121,15 @@ class Keys:
     def sense_bulk_all(self) -> str:
         return f"{self.base}/world/sense_bulk/*"
 
+    def sense_versions(self, lo: int, hi: int) -> str:
+        """Queryable: the world version of each reading of robots lo..hi (lo <= hi), what an agent
+        checks its readings against now and then (a push the network lost is asked for then)."""
+        return f"{self.base}/world/sense_versions/{lo}-{hi}"
+
+    @property
+    def sense_versions_all(self) -> str:
+        return f"{self.base}/world/sense_versions/*"
+
     @property
     def world_alive(self) -> str:
         """Liveliness token of the world service, declared once every queryable is: what agents,

@@ -370,3 +370,36 @@ def decode_batch(payload: bytes, lo: int, hi: int) -> tuple[list[tuple[int, byte
         if type(rid) is int and lo <= rid <= hi and type(p) is bytes:
             entries.append((rid, p))
     return entries, len(flat) // 2 - len(entries)
+
+
+@dataclass(frozen=True)
+class SenseVersions:
+    """The world version of each reading of robots lo..hi (docs/protocol.md, "Readings in bulk")."""
+
+    epoch: int  # the world service's start that answered
+    lo: int
+    hi: int
+    versions: dict[int, int]  # robot -> the version of its reading; a robot of lo..hi not in it has none
+
+
+def encode_sense_versions(epoch: int, lo: int, hi: int, flat: list[int]) -> bytes:
+    """`flat` is [id, version, id, version, ...], ids ascending in lo..hi."""
+    return pack({"v": VERSION, "ep": epoch, "lo": lo, "hi": hi, "sv": flat})
+
+
+def decode_sense_versions(payload: bytes) -> SenseVersions:
+    m = unpack_map(payload, "sense versions")
+    try:
+        epoch, lo, hi, flat = _int(m["ep"], "ep"), _int(m["lo"], "lo"), _int(m["hi"], "hi"), m["sv"]
+    except KeyError as exc:
+        raise MessageError(f"sense versions: {exc!r}") from None
+    if min(epoch, lo) < 0 or hi < lo or not isinstance(flat, list) or len(flat) % 2:
+        raise MessageError("sense versions: ep and lo natural numbers, lo <= hi, sv an id/version array")
+    versions: dict[int, int] = {}
+    for rid, version in zip(flat[::2], flat[1::2], strict=True):
+        if type(rid) is not int or not lo <= rid <= hi or type(version) is not int or version < 0:
+            raise MessageError(
+                f"sense versions: {rid!r}, {version!r} is not an id of {lo}..{hi} and a version"
+            )
+        versions[rid] = version
+    return SenseVersions(epoch, lo, hi, versions)

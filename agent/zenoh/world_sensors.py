@@ -12,6 +12,12 @@ stale or forged one; a version that went back, or one further ahead than a world
 readings) is not trusted, and the robot asks the world instead and takes its answer, whatever its
 epoch and version. So a restarted world is followed at once, and a forged push holds a robot only
 until the world's next push to it (docs/protocol.md, "Readings and restarts").
+
+A push can also be lost on the way (the world puts them with CongestionControl.BLOCK, but a link closed
+and opened again loses what was in flight), and a lost push is not followed by another if it was the
+robot's last change. So every CHECK_EVERY seconds the agent asks world/sense_versions/<lo>-<hi> the
+version of each of its robots' readings, a few bytes a robot, and asks the world for those it holds
+older than that (ReadingBook.behind).
 """
 
 from __future__ import annotations
@@ -19,18 +25,28 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import random
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from enum import Enum
 
+import zenoh
+
 from agent.core.types import SensorReading
 from agent.protocol.keys import Keys, id_spans
-from agent.protocol.messages import MessageError, ReadingUpdate, decode_reading, decode_readings
+from agent.protocol.messages import (
+    MessageError,
+    ReadingUpdate,
+    decode_reading,
+    decode_readings,
+    decode_sense_versions,
+)
 from agent.zenoh.hub import Hub
 
 MAX_AHEAD = 1 << 16  # versions a push may be ahead of the held one and still be taken without asking
 ASK_TIMEOUT = 5.0  # [s] one question about a push that was not trusted
 FIRST_TIMEOUT = 15.0  # [s] at most, one query for the first readings
 RETRY_PAUSE = 0.2  # [s] before asking again for first readings the world has not given yet
+CHECK_EVERY = 3.0  # [s] between two checks of the held readings' versions against the world's
 
 
 class Verdict(Enum):
@@ -81,6 +97,26 @@ class ReadingBook:
             return self._take(rid, held)
         return Verdict.NOTHING
 
+    def behind(self, epoch: int, versions: Mapping[int, int], ids: Iterable[int]) -> set[int]:
+        """The robots of `ids` (all of a run the world told the versions of) whose held reading is
+        older than the world's: of another epoch, of a lower version, or held while the world has
+        none (it removed the robot). A robot held newer than the world said is not: the answer was
+        made before a push that came first. Robots being asked about, or without a first reading, are
+        not either: their question settles them."""
+        out = set()
+        for rid in ids:
+            held = self.version.get(rid)
+            if held is None or rid in self.asking:
+                continue
+            world = versions.get(rid)
+            if world is None:
+                stale = self.reading[rid] is not None
+            else:
+                stale = epoch != self.epoch[rid] or world > held
+            if stale:
+                out.add(rid)
+        return out
+
     def _expected(self, rid: int, upd: ReadingUpdate) -> bool:
         """A push of the held epoch, ahead of the held version by at most MAX_AHEAD."""
         version = self.version[rid]
@@ -107,6 +143,9 @@ class _WorldSensing:
         self._doubt: set[int] = set()  # robots to ask the world about, at the next question
         self._asking: asyncio.Task[None] | None = None  # the questions about pushes not trusted
         self._world_gone = False  # its token vanished: pushes may have been lost until it is back
+        self._checking: asyncio.Task[None] | None = None  # the checks of versions, once ready
+        self.check_every: float | None = CHECK_EVERY  # [s]; None: no checks (a test counting queries)
+        self.found_behind = 0  # robots a check found holding a reading older than the world's
         hub.subscribe_alive(keys.world_alive, self._on_world_token)
 
     async def _query(
@@ -117,6 +156,40 @@ class _WorldSensing:
 
     def _taken(self, changed: set[int]) -> None:
         """Readings were taken; `changed` are those of robots whose first reading was known before."""
+
+    def _runs(self) -> list[tuple[int, int]]:
+        """The runs lo..hi of ids whose versions a check asks for, each all of this sensing's."""
+        raise NotImplementedError
+
+    async def _check_versions(self, every: float) -> None:
+        """Every `every` seconds (the first after a random part more, so that processes started
+        together ask apart): the versions of every run, and a question about the robots behind."""
+        await asyncio.sleep(every * random.uniform(1.0, 2.0))
+        while True:
+            runs = self._runs()
+            try:
+                answers = await asyncio.gather(
+                    *(
+                        ask_world(self.hub, self.keys, self.keys.sense_versions(lo, hi), ASK_TIMEOUT, 1)
+                        for lo, hi in runs
+                    )
+                )
+            except zenoh.ZError:  # the session is closing: the task is cancelled next
+                answers = [[] for _run in runs]
+            for (lo, hi), payloads in zip(runs, answers, strict=True):
+                for payload in payloads:
+                    try:
+                        sv = decode_sense_versions(payload)
+                    except MessageError:
+                        self.bad += 1
+                        continue
+                    if (sv.lo, sv.hi) != (lo, hi):
+                        self.bad += 1
+                        continue
+                    behind = self.book.behind(sv.epoch, sv.versions, range(lo, hi + 1))
+                    self.found_behind += len(behind)
+                    self._ask(behind)
+            await asyncio.sleep(every)
 
     def _apply(self, verdicts: Iterable[tuple[int, Verdict]]) -> None:
         changed: set[int] = set()
@@ -209,11 +282,14 @@ class _WorldSensing:
             pass
         if self._unknown:
             raise TimeoutError(f"no reading of {len(self._unknown)} robots from the world service")
+        if self._checking is None and self.check_every is not None:
+            self._checking = asyncio.get_running_loop().create_task(self._check_versions(self.check_every))
 
     def close(self) -> None:
         self.hub.unsubscribe_alive(self.keys.world_alive, self._on_world_token)
-        if self._asking is not None:
-            self._asking.cancel()
+        for task in (self._asking, self._checking):
+            if task is not None:
+                task.cancel()
 
 
 class WorldServiceSensors(_WorldSensing):
@@ -248,6 +324,9 @@ class WorldServiceSensors(_WorldSensing):
         self, ids: Collection[int], query_timeout: float, attempts: int
     ) -> list[tuple[int, ReadingUpdate]]:
         return self._decode(await ask_world(self.hub, self.keys, self.key, query_timeout, attempts))
+
+    def _runs(self) -> list[tuple[int, int]]:
+        return [(self.rid, self.rid)]
 
     def _taken(self, changed: set[int]) -> None:
         self.epoch, self.version = self.book.epoch[self.rid], self.book.version[self.rid]
@@ -333,6 +412,9 @@ class BulkWorldSensors(_WorldSensing):
                 gone = ReadingUpdate(None, r.version, r.epoch)
                 out += [(rid, gone) for rid in range(r.lo, r.hi + 1) if rid not in present]
         return out
+
+    def _runs(self) -> list[tuple[int, int]]:
+        return list(self.spans)
 
     def _taken(self, changed: set[int]) -> None:
         if changed and self._on_change is not None:

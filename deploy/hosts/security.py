@@ -137,6 +137,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("subscribe", "sense", OWN),
         ("query", "sense_bulk", SPANS),
         ("subscribe", "sense_bulk", SPANS),
+        ("query", "sense_versions", SPANS),  # the check of its readings (agent/zenoh/world_sensors.py)
         ("subscribe", "state_all", None),
         ("subscribe", "batch_all", None),
         ("query", "mission", None),

@@ -1,11 +1,10 @@
 """What the world service puts, and the versions agents check their readings against.
 
 Every put of the world is made with CongestionControl.BLOCK. Zenoh's default, DROP, drops a put
-silently when the session's queue toward the router stays full for a moment: over Zenoh with the
-carried object moving (2 cores, the agent processes busy), both packed processes missed the same one
-or two of about 90 pushes in 3 of 7 fig6 runs, and a robot whose last change was among them kept a
-stale reading for good (docs/transport.md, "A robot that missed a push"). A push is made once, on
-change, so nothing else would repair it; the state messages agents put every round stay DROP.
+silently when the session's queue toward the router stays full for a moment, and under load it lost
+pushes to every process at once: a robot whose last change was among them kept a stale reading for
+good (measured in docs/transport.md, "A robot that missed a push"). A push is made once, on change,
+so nothing else would repair it; the state messages agents put every round stay DROP.
 
 Besides, an agent asks world/sense_versions/<lo>-<hi> now and then (agent/zenoh/world_sensors.py)
 and asks for the readings it holds older than the world's: a push lost any other way (a link closed

@@ -61,7 +61,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "and write result.json's `carried` block; exit 1 if it does not arrive (docs/transport.md). Where "
         f"neither --model nor the scenario names a cost model it plans with the {CARRY_MODEL} model (a line "
         "says so): the paper model's plan does not check the rectangle the box covers between two robots, "
-        "and its object stops where that would touch; --model paper keeps the paper model",
+        "and its object stops where that would touch; --model paper keeps the paper model. Robots keep "
+        "each next hop 3 rounds while carrying (the paper's damping) unless the scenario's "
+        "planner.next_hop_every says otherwise (1: none)",
     )
     add_layout_args(p, ready_timeout=READY_TIMEOUT)
     p.add_argument(

@@ -112,6 +112,7 @@ class Scenario:
     # did the file name its cost.model (or a flag choose one)? `run --carry` plans with the registry's
     # CARRY_MODEL where nobody did (deploy/launch/model_choice.py); not part of what the scenario is
     model_named: bool = dataclasses.field(default=False, compare=False)
+    damping_named: bool = dataclasses.field(default=False, compare=False)  # the file set next_hop_every
 
     @property
     def noisy_scan(self) -> bool:
@@ -423,6 +424,7 @@ def _parse(data: Any) -> Scenario:
         next_hop_every=next_hop_every,
         transport=transport,
         model_named=isinstance(data.get("cost"), dict) and "model" in data["cost"],
+        damping_named=isinstance(data.get("planner"), dict) and "next_hop_every" in data["planner"],
     )
 
 

@@ -1,6 +1,7 @@
 """Which cost model `swarmpath run` plans with (deploy/launch/model_choice.py), from the parsed options:
 --model wins, then the scenario's cost.model; --carry where neither names one plans with the swept
-model and says so in one line; without --carry the paper model stays the default."""
+model and says so in one line; --carry damps next hops (3 rounds) where the file does not set it, and
+says so in one line; without --carry the paper model stays the default, undamped."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from agent.core.models import plan_model
 from deploy.cli import build_parser
 from deploy.cli import main as cli_main
-from deploy.launch.model_choice import CARRY_MODEL, planned
+from deploy.launch.model_choice import CARRY_MODEL, CARRY_NEXT_HOP_EVERY, planned
 from sim_world.scenario import load_scenario
 
 
@@ -31,18 +32,29 @@ def _shipped(name: str) -> str:
 
 
 def _choice(argv: list[str]) -> tuple[str, str | None, bool]:
-    """The model, the note and whether the scenario changed, for `swarmpath run ARGV --out x`."""
+    """The model, the note and whether the model changed, for `swarmpath run ARGV --out x`."""
+    model, note, changed, _every = _planned(argv)
+    return model, note, changed
+
+
+def _planned(argv: list[str]) -> tuple[str, str | None, bool, int]:
+    """... and the planner's next_hop_every."""
     args = build_parser().parse_args(["run", *argv, "--out", "x"])
     given = load_scenario(args.scenario)
     scenario, choice = planned(given, args.model, args.carry)
     assert scenario.cost.model == choice.model
-    return choice.model, choice.note, scenario.cost.model != given.cost.model
+    return choice.model, choice.note, scenario.cost.model != given.cost.model, scenario.next_hop_every
+
+
+DAMPED = f"each robot keeps its next hop {CARRY_NEXT_HOP_EVERY} rounds"
 
 
 def test_carry_plans_with_the_swept_model_where_nothing_names_one() -> None:
-    model, note, changed = _choice(["fig8_doors", "--carry"])
-    assert model == CARRY_MODEL == "swept" and changed
-    assert note is not None and "\n" not in note and "swept" in note and "--model paper" in note
+    model, note, changed, every = _planned(["fig8_doors", "--carry"])
+    assert model == CARRY_MODEL == "swept" and changed and every == CARRY_NEXT_HOP_EVERY == 3
+    assert note is not None and note.count("\n") == 1 and "--model paper" in note
+    choice, damped = note.split("\n")
+    assert "swept" in choice and DAMPED in damped
 
 
 @pytest.mark.parametrize(
@@ -55,15 +67,27 @@ def test_carry_plans_with_the_swept_model_where_nothing_names_one() -> None:
     ],
 )
 def test_the_flag_or_no_carry_keeps_the_model_and_says_nothing(argv: list[str], model: str) -> None:
-    got, note, _changed = _choice(argv)
-    assert (got, note) == (model, None)
+    got, note, _changed, every = _planned(argv)
+    assert got == model
+    if "--carry" in argv:  # the flag's model, damped, in one line
+        assert every == CARRY_NEXT_HOP_EVERY and note is not None and "\n" not in note and DAMPED in note
+    else:
+        assert (every, note) == (1, None)
+
+
+def test_the_scenarios_own_damping_wins_under_carry_none_included(tmp_path: Path) -> None:
+    for every in (1, 2):
+        path = _written(tmp_path, planner={"next_hop_every": every})
+        model, note, _changed, got = _planned([path, "--carry"])
+        assert (model, got) == (CARRY_MODEL, every) and note is not None and DAMPED not in note
 
 
 @pytest.mark.parametrize("named", ["paper", "swept"])
 def test_a_scenario_that_names_its_model_keeps_it_under_carry(tmp_path: Path, named: str) -> None:
     cost = {"alpha": 1.0, "force": 1.0, "torque": 0.0, "metric": "euclidean", "model": named}
     path = _written(tmp_path, cost=cost)
-    assert _choice([path, "--carry"]) == (named, None, False)
+    model, note, changed = _choice([path, "--carry"])
+    assert (model, changed) == (named, False) and note is not None and "\n" not in note and DAMPED in note
     assert _choice([path, "--carry", "--model", "paper"])[0] == "paper"
 
 
@@ -86,10 +110,10 @@ def test_run_prints_the_choice_in_one_line_before_it_refuses(tmp_path: Path, cap
     out = tmp_path / "out"
     assert cli_main(["run", path, "--carry", "--transport", "memory", "--out", str(out)]) == 2
     printed = capsys.readouterr()
-    assert printed.out.count("\n") == 1 and "planning with the swept model" in printed.out
+    assert printed.out.count("\n") == 2 and "planning with the swept model" in printed.out
+    assert DAMPED in printed.out.splitlines()[1]
     assert printed.err.count("\n") == 1 and not out.exists()
-    assert (
-        cli_main(["run", path, "--carry", "--model", "paper", "--transport", "memory", "--out", str(out)])
-        == 2
-    )
-    assert capsys.readouterr().out == ""
+    argv = ["run", path, "--carry", "--model", "paper", "--transport", "memory", "--out", str(out)]
+    assert cli_main(argv) == 2
+    printed = capsys.readouterr().out
+    assert printed.count("\n") == 1 and DAMPED in printed  # the model is the flag's: only the damping

@@ -3,18 +3,23 @@
 `--model NAME` wins; else the scenario's `cost.model`. A run that carries the object (`--carry`) where
 neither names a model plans with the registry's CARRY_MODEL: the paper model's plan does not check the
 rectangle the box covers on its way between two robots, so the object it guides stops where that move
-would touch (docs/transport.md, "Measured"). Without `--carry` nothing changes: the paper model stays
-the default, its reproduction as it was.
+would touch (docs/transport.md, "Measured"). A carrying run also keeps each next hop CARRY_NEXT_HOP_EVERY
+rounds (the paper's damping, `planner.next_hop_every`; docs/self-stabilization.md) where the file does not
+set it and the model damps: moving robots make next hops flap, and the object follows them. Without
+`--carry` nothing changes: the paper model stays the default, its reproduction as it was.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from agent.core.models import CARRY_MODEL, plan_model
 from sim_world.scenario import Scenario
 
-__all__ = ["CARRY_MODEL", "ModelChoice", "choose_model", "planned"]
+__all__ = ["CARRY_MODEL", "CARRY_NEXT_HOP_EVERY", "ModelChoice", "choose_model", "planned"]
+
+CARRY_NEXT_HOP_EVERY = 3  # [rounds] the paper switched next hops every three rounds (reading note 11)
 
 
 @dataclass(frozen=True)
@@ -48,6 +53,15 @@ def choose_model(scenario: Scenario, flag: str | None, carry: bool) -> ModelChoi
 def planned(scenario: Scenario, flag: str | None, carry: bool) -> tuple[Scenario, ModelChoice]:
     """The scenario as the run plans it (with the chosen model) and the choice."""
     choice = choose_model(scenario, flag, carry)
-    if choice.model == scenario.cost.model:
-        return scenario, choice
-    return scenario.with_model(choice.model), choice
+    if choice.model != scenario.cost.model:
+        scenario = scenario.with_model(choice.model)
+    if carry and not scenario.damping_named and plan_model(choice.model).damped_next_hop:
+        scenario = dataclasses.replace(scenario, next_hop_every=CARRY_NEXT_HOP_EVERY)
+        damped = (
+            f"--carry: each robot keeps its next hop {CARRY_NEXT_HOP_EVERY} rounds (the paper's damping; the "
+            f"scenario's planner.next_hop_every sets it, 1 for none)"
+        )
+        choice = dataclasses.replace(
+            choice, note=damped if choice.note is None else f"{choice.note}\n{damped}"
+        )
+    return scenario, choice

@@ -49,7 +49,7 @@ def run_command(args: argparse.Namespace) -> int:
     with phases.timed("parse"):
         given = load_scenario(args.scenario)
         scenario, choice = planned(given, getattr(args, "model", None), getattr(args, "carry", False))
-        overridden = scenario.cost.model != given.cost.model
+        overridden = scenario != given  # another model, or the carry's damping: the world serves this one
     if choice.note is not None:
         print(f"swarmpath: {choice.note}", flush=True)
     rogue = rogue_refusal(plan_model(scenario.cost.model)) if has_rogues(scenario.events) else None

@@ -141,8 +141,18 @@ _RECORD_FIELDS = frozenset(
         "path",
         "path_cost",
         "snapshot",
+        "cut_short",
     }
 )
+
+
+def cut_short(record: dict[str, Any]) -> dict[str, Any]:
+    """An event's record made when the next event fired at its round before this one settled (while
+    the object is carried, robots making way may keep the swarm from settling): marked `cut_short`
+    if not converged, so that the run is judged by the events after it, not taken as not settled."""
+    if not record["converged"]:
+        record["cut_short"] = True
+    return record
 
 
 def snapshot_of(routes: Mapping[int, tuple[float | None, int | None]]) -> list[list[Any]]:

@@ -76,6 +76,7 @@ def test_while_robots_make_way_an_event_given_a_round_fires_at_it_and_both_doors
     block = carrying.block()
     assert [e["fired_round"] for e in events] == [25, 26]
     assert not events[0]["converged"] and events[1]["converged"]
+    assert events[0]["cut_short"] and "cut_short" not in events[1]  # the run is judged by the last
     assert block["status"] == "stopped" and "has no route to the goal" in block["reason"]
     assert block["robots_moved"] > 0 and block["overlaps"] == 0
 

@@ -203,7 +203,7 @@ def _unsettled(outcome: Outcome, max_rounds: int | None) -> str:
             f"states differ, first {outcome.mismatches[0]}"
         )
     limit = f"--max-rounds {max_rounds}" if max_rounds is not None else "the round limit"
-    late = [e for e in outcome.events if not e["converged"]]
+    late = [e for e in outcome.events if not e["converged"] and not e.get("cut_short")]
     if late:
         return f"{len(late)} of {len(outcome.events)} events did not settle within {limit}"
     return f"the swarm did not settle within {limit}"
@@ -297,7 +297,12 @@ def _run_zenoh(
         print(
             f"event {event_from_record(ev).describe()}: fired at round {ev['fired_round']}, "
             + (f"the agents it ends gone by round {ev['gone_round']}, " if "gone_round" in ev else "")
-            + f"settled at round {ev['reconverged_round']}, path cost {ev['path_cost']}"
+            + (
+                f"not settled when the next fired at its round (last change {ev['reconverged_round']}), "
+                if ev.get("cut_short")
+                else f"settled at round {ev['reconverged_round']}, "
+            )
+            + f"path cost {ev['path_cost']}"
         )
     if "carried" in result:
         from deploy.launch.carry import carried_line

@@ -41,7 +41,7 @@ from agent.protocol.messages import MessageError
 from agent.zenoh.config import add_zenoh_args, config_from_args
 from agent.zenoh.hub import Hub
 from sim_world import world_client
-from sim_world.events import Rogue, RogueStop
+from sim_world.events import Rogue, RogueStop, cut_short
 
 ROGUE_LINES = (Rogue.action, RogueStop.action)  # lines for the launcher (deploy/launch/rogue.py)
 
@@ -185,6 +185,7 @@ async def monitor(
                     ):  # robots making way may keep the swarm from settling till the object arrives:
                         # an event given a round fires at it, the one before recorded as it stands
                         runner.close_current(view, view.converged(runner.floor), out)
+                        cut_short(runner.records[-1])
                         emit("event", runner.records[-1])
                     if t0 is not None and (
                         (view.converged(runner.floor) and runner.settled_ok(view, now))
@@ -337,7 +338,7 @@ def _finish(
         result["carried"] = carried
     if events:
         result["events"] = events
-        unsettled = [e for e in events if not e["converged"]]
+        unsettled = [e for e in events if not e["converged"] and not e.get("cut_short")]
         if converged and unsettled:
             result["converged"] = False
             result["status"] = NOT_CONVERGED

@@ -25,7 +25,7 @@ from agent.core.types import Mission
 from agent.protocol.messages import QUIET_ROUNDS
 from deploy.launch.memory.lockstep import LockStep, Outcome, RoundStats, outcome
 from sim_world.convergence import quiet
-from sim_world.events import Event, snapshot_of
+from sim_world.events import Event, cut_short, snapshot_of
 from sim_world.local_actuator import WorldActuator
 from sim_world.transport.carried import Carrying, LiveReports, planned_poses
 from sim_world.transport.spec import TransportSpec
@@ -72,7 +72,7 @@ def carry_memory(
         ):
             # While robots make way the swarm may not settle before the object arrives: an event given
             # a round fires at it, the one before recorded as it stands (not settled)
-            records.append(_record(swarm, *fired, last_change))
+            records.append(cut_short(_record(swarm, *fired, last_change)))
             fired = None
         starts = due is None and settled_now and (carrying.state is not None or spec.start_round is not None)
         if pending and fired is None and ((due is not None and nxt >= due) or starts):

@@ -9,6 +9,8 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -43,9 +45,10 @@ agents_per_process = 5
 """
 
 
-def write_inventory(tmp: Path) -> Path:
+def write_inventory(tmp: Path, per_process: int = 5) -> Path:
     path = tmp / "inventory.toml"
-    path.write_text(INVENTORY.format(scenario=SCENARIO, port=free_port()))
+    text = INVENTORY.format(scenario=SCENARIO, port=free_port())
+    path.write_text(text.replace("agents_per_process = 5", f"agents_per_process = {per_process}"))
     return path
 
 
@@ -80,9 +83,9 @@ def test_a_tls_hosts_agents_sign_with_their_own_key(tmp_path):
     assert agents[agents.index("--sign-key") + 1] == str(tmp_path / "certs" / "agents-a-1.sign")
 
 
-def start_host(tmp: Path) -> subprocess.Popen:
+def start_host(tmp: Path, per_process: int = 5) -> subprocess.Popen:
     """`swarmpath host --name a` of the loopback inventory, its output under tmp/a."""
-    inv = write_inventory(tmp)
+    inv = write_inventory(tmp, per_process)
     argv = ["host", "--inventory", str(inv), "--name", "a", "--out", str(tmp / "a")]
     return subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", *argv],
@@ -90,13 +93,25 @@ def start_host(tmp: Path) -> subprocess.Popen:
     )  # fmt: skip
 
 
+@contextmanager
+def running_host(tmp: Path, per_process: int = 5) -> Iterator[tuple[subprocess.Popen, ChildOutput[str]]]:
+    """start_host's process and its output, killed (its whole group) if a test leaves it running."""
+    p = start_host(tmp, per_process)
+    try:
+        yield p, ChildOutput(p, "host a", str)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+        p.stdout.close()
+        p.stderr.close()
+
+
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_path):
     out = tmp_path / "a"
-    p = start_host(tmp_path)
-    try:
-        out_a = ChildOutput(p, "host a", str)
+    with running_host(tmp_path) as (p, out_a):
         out_a.wait_for(starts("ready host a"), 60)
         out_a.wait_for(starts("result "), 60)
         assert (
@@ -107,22 +122,14 @@ def test_host_runs_the_swarm_restarts_a_dead_child_and_ends_all_on_sigterm(tmp_p
         assert (
             compare(json.loads((out / "result.json").read_text()), plan(world, s.obj, s.cost, s.goal)) == []
         )
-        children = [int(x) for x in subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True,
-                                                   text=True, check=False).stdout.split()]  # fmt: skip
+        children = _children(p.pid)
         assert len(children) == 4  # router, world, two agent processes (the monitor has finished)
-        agents = [c for c in children if "agent.run.process" in Path(f"/proc/{c}/cmdline").read_text()]
-        os.kill(agents[0], signal.SIGKILL)
+        os.kill(_agents(children)[0], signal.SIGKILL)
         out_a.wait_for(starts("restart agents-"), 10)
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=20) == 0
         for c in children:
             assert not Path(f"/proc/{c}").exists() or "zombie" in Path(f"/proc/{c}/status").read_text()
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        p.stdout.close()
-        p.stderr.close()
 
 
 @pytest.mark.zenoh
@@ -157,13 +164,7 @@ def _agents(pids: list[int]) -> list[int]:
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_one_robot_agents_are_forked_and_outlive_their_fork_server_in_interpreters_of_their_own(tmp_path):
-    inv = write_inventory(tmp_path)
-    inv.write_text(inv.read_text().replace("agents_per_process = 5", "agents_per_process = 1"))
-    argv = ["host", "--inventory", str(inv), "--name", "a", "--out", str(tmp_path / "a")]
-    p = subprocess.Popen([sys.executable, "-m", "deploy.cli", *argv], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
-    try:
-        out_a = ChildOutput(p, "host a", str)
+    with running_host(tmp_path, per_process=1) as (p, out_a):
         out_a.wait_for(starts("ready host a"), 60)
         out_a.wait_for(starts("result "), 60)
         s = load_scenario(SCENARIO)
@@ -183,9 +184,3 @@ def test_one_robot_agents_are_forked_and_outlive_their_fork_server_in_interprete
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=20) == 0
         assert_gone(logged_pids(tmp_path / "a"))
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-        p.stdout.close()
-        p.stderr.close()

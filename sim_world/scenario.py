@@ -113,6 +113,7 @@ class Scenario:
     # CARRY_MODEL where nobody did (deploy/launch/model_choice.py); not part of what the scenario is
     model_named: bool = dataclasses.field(default=False, compare=False)
     damping_named: bool = dataclasses.field(default=False, compare=False)  # the file set next_hop_every
+    scan_named: bool = dataclasses.field(default=False, compare=False)  # the file's sensing.scan (or false)
 
     @property
     def noisy_scan(self) -> bool:
@@ -171,7 +172,11 @@ class Scenario:
         return {"planner": planner} if planner else {}
 
     def _sensing_json(self) -> dict[str, Any]:
-        sensing: dict[str, Any] = {} if self.scan is None else {"scan": self.scan.to_json()}
+        sensing: dict[str, Any] = {}
+        if self.scan is not None:
+            sensing["scan"] = self.scan.to_json()
+        elif self.scan_named:  # "scan": false, as the file said
+            sensing["scan"] = False
         if self.max_neighbours is not None:
             sensing["max_neighbours"] = self.max_neighbours
         return {"sensing": sensing} if sensing else {}
@@ -425,6 +430,7 @@ def _parse(data: Any) -> Scenario:
         transport=transport,
         model_named=isinstance(data.get("cost"), dict) and "model" in data["cost"],
         damping_named=isinstance(data.get("planner"), dict) and "next_hop_every" in data["planner"],
+        scan_named=isinstance(data.get("sensing"), dict) and "scan" in data["sensing"],
     )
 
 

@@ -70,13 +70,17 @@ def parse_max_neighbours(value: Any, path: str) -> int | None:
 
 
 def parse_sensing(value: Any, path: str, comm_range: float, obj: ObjectSpec, cost: CostParams) -> Scan | None:
-    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields,
-    and "max_neighbours" (`_max_neighbours`). A cost model that plans from the scans (needs_scan) gets the
+    """The `sensing` block: {"scan": {beams, max_range, noise, seed}}, any subset of the scan's fields
+    (or false: none), and "max_neighbours" (`_max_neighbours`). A cost model that plans from the scans (needs_scan) gets the
     default one where the scenario has none."""
     object_with(value, path, {"scan", "max_neighbours"}, set())
     if "scan" not in value:
         return default_scan(comm_range, obj) if plan_model(cost.model).needs_scan else None
     where = f"{path}.scan"
+    if value["scan"] is False:  # no scan, and none by default either (deploy/launch/witness_scan.py)
+        if plan_model(cost.model).needs_scan:
+            raise ScenarioError(where, f"the {cost.model} model plans from a range scan: it cannot be false")
+        return None
     scan = object_with(value["scan"], where, SCAN_FIELDS, set())
     default = default_scan(comm_range, obj)
     return Scan(

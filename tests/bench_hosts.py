@@ -1,13 +1,17 @@
 """Benchmark (not a test): a swarm on three network-namespace hosts versus the same swarm on one host.
 
     sudo .venv/bin/python tests/bench_hosts.py [--robots 1000] [--per-process 500,250] [--repeat 1]
+        [--with-path]
 
 Both layouts run `swarmpath host` from an inventory over mTLS with the routers' access control, in
 namespaces of their own (tests/netns.py: created here, always deleted): "three" is host a (router,
 world, monitor) + hosts b and c (a router and half the robots each); "one" is a single host running
-router, world, monitor and every robot. The world is sim_world.generated_worlds.generated_scenario(N). Printed, one
-JSON line per run: convergence time after the start as the monitor measures it (wall_s), the time from
-launch to result, rounds, messages, and whether result.json equals the reference planner's tree; then
+router, world, monitor and every robot. The world is sim_world.generated_worlds.generated_scenario(N),
+or with --with-path generated_with_path(N) (issue 27's worlds: start and goal in opposite corners).
+Printed, one JSON line per run: convergence time after the start as the monitor measures it (wall_s),
+the time from launch to result, rounds, the reference tree's hop depth, messages, and whether
+result.json equals the reference planner's tree (`sim_world.outputs.verify`, as `swarmpath run
+--verify` judges it); then
 one table, a row per layout (agent processes x robots) with the one-host and three-host times and their
 ratio. Exit status 1 if a run did not converge or does not match the reference.
 All namespace hosts share this machine's cores: the comparison is the cost of the routers and links
@@ -59,15 +63,15 @@ def inventory(layout: str, lab: NetnsLab, n: int, per: int) -> str:
     return text
 
 
-def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: int) -> dict:
+def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: int, with_path: bool) -> dict:
     from deploy.hosts.certs import issue_for_inventory
     from deploy.hosts.inventory import load_inventory
-    from sim_world.generated_worlds import generated_scenario
-    from sim_world.reference.paper import compare, plan
+    from sim_world.generated_worlds import generated_scenario, generated_with_path
+    from sim_world.reference.truth import truth_of
     from sim_world.scenario import parse_scenario
     from sim_world.world import World
 
-    scenario = generated_scenario(n, seed)
+    scenario = (generated_with_path if with_path else generated_scenario)(n, seed)
     hosts = ["a"] if layout == "one" else ["a", "b", "c"]
     with NetnsLab(len(hosts)) as lab:
         (root / "world.json").write_text(json.dumps(scenario))
@@ -111,7 +115,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: 
     result = json.loads((root / "a" / "result.json").read_text())
     s = parse_scenario(scenario)
     world = World(s)
-    problems = compare(result, plan(world, s.obj, s.cost, s.goal))
+    problems, ref = truth_of(s.cost).problems(result, world, None)
     return {
         "layout": layout,
         "robots": n,
@@ -122,6 +126,7 @@ def run(layout: str, n: int, per: int, root: Path, timeout: float | None, seed: 
         "wall_s": round(summary["wall_s"], 3),
         "launch_to_result_s": round(total, 1),
         "rounds": summary["rounds"],
+        "hop_depth": ref.hop_depth,
         "messages": summary["messages"],
         "matches_reference": problems == [],
         "mismatches": len(problems),
@@ -175,6 +180,11 @@ def main() -> int:
     )
     ap.add_argument("--layouts", default="three,one")
     ap.add_argument(
+        "--with-path",
+        action="store_true",
+        help="generated_with_path(N) (issue 27's worlds) instead of generated_scenario(N)",
+    )
+    ap.add_argument(
         "--seed",
         type=int,
         default=2,
@@ -192,7 +202,9 @@ def main() -> int:
         for per in (int(p) for p in args.per_process.split(",")):
             for layout in args.layouts.split(","):
                 with tempfile.TemporaryDirectory(prefix=f"bench-{layout}-") as d:
-                    rows.append(run(layout, args.robots, per, Path(d), args.timeout, args.seed))
+                    rows.append(
+                        run(layout, args.robots, per, Path(d), args.timeout, args.seed, args.with_path)
+                    )
                 print(json.dumps(rows[-1]), flush=True)
     print(table(rows), flush=True)
     return 0 if all(ok(r) for r in rows) else 1

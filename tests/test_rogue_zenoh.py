@@ -147,16 +147,16 @@ def _run_lie(tmp_path, data: dict, swarm: str) -> tuple[dict, Path]:
 @pytest.mark.slow
 @pytest.mark.zenoh
 def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_neighbours_scan(tmp_path):
-    """fig8_doors with the default scan: robot 31 (a U robot 0.064 m from a wall) turns rogue with its
-    own credentials and claims S at its cheapest neighbour's cost (docs/security.md "Class and theta_d
-    witnessed"). Its neighbours' scans refute the claim: nobody routes through it while it lies, the
-    refusals are counted in result.json's totals, and the run ends with the honest tree of the world
-    without it."""
+    """fig8_doors as shipped (no scan in its file): robot 31 (a U robot 0.064 m from a wall) turns rogue
+    with its own credentials and claims S at its cheapest neighbour's cost (docs/security.md "Class and
+    theta_d witnessed"). A robot speaks alone, so the run senses the default scan (one line says so);
+    the neighbours' scans refute the claim: nobody routes through it while it lies, the refusals are
+    counted in result.json's totals, and the run ends with the honest tree of the world without it."""
     from sim_world.scenario import load_scenario
 
     data = load_scenario("fig8_doors").to_json()
-    data["sensing"] = {**data.get("sensing", {}), "scan": {}}
-    ref = reference(World(parse_scenario(json.loads(json.dumps(data)))))
+    data.pop("sensing", None)
+    ref = reference(World(parse_scenario(data)))
     assert ref.robots[31].cls.value == "U"
     claim = strongest_lie(ref, 31)
     data["events"] = [
@@ -164,6 +164,7 @@ def test_over_authenticated_zenoh_a_u_robots_claim_of_s_is_refused_where_its_nei
         {"action": "rogue_stop", "id": 31},
     ]
     result, out = _run_lie(tmp_path, data, "uclaims")
+    assert json.loads((out / "model-scenario.json").read_text())["sensing"]["scan"]["beams"] == 90
     assert result["totals"]["bad_reasons"].get("class_witness", 0) > 0, result["totals"]
     lied = result["events"][0]
     assert lied["converged"] and lied["path"] and 31 not in lied["path"], lied["path"]

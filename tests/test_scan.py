@@ -235,7 +235,20 @@ def test_the_scan_block_defaults_and_round_trips():
         "scan": {"beams": 12, "max_range": scn.scan.max_range, "noise": 0.01, "seed": 0}
     }
     for plain in (parse_scenario(_with({})), load_scenario("fig8_doors")):
-        assert plain.scan is None and "sensing" not in plain.to_json()
+        assert plain.scan is None and not plain.scan_named and "sensing" not in plain.to_json()
+    off = parse_scenario(_with({"scan": False}))  # none, and none by default (deploy/launch/witness_scan.py)
+    assert off.scan is None and off.scan_named and off.to_json()["sensing"] == {"scan": False}
+    assert parse_scenario(off.to_json()).scan_named
+
+
+def test_the_swept_model_refuses_a_scan_of_false():
+    data = _with({"scan": False})
+    data["cost"] = {"model": "swept"}
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(data, where="s.json")
+    assert (
+        str(err.value) == "s.json: sensing.scan: the swept model plans from a range scan: it cannot be false"
+    )
 
 
 @pytest.mark.parametrize(
@@ -257,6 +270,7 @@ def test_the_scan_block_defaults_and_round_trips():
         ({"scan": {"seed": -1}}, "sensing.scan.seed: expected an integer >= 0, got -1"),
         ({"scan": {"seed": 2**64}}, "sensing.scan.seed: expected an integer <= 9223372036854775807"),
         ({"scan": []}, "sensing.scan: expected an object, got []"),
+        ({"scan": True}, "sensing.scan: expected an object, got true"),
         ([], "sensing: expected an object, got []"),
     ],
 )

@@ -25,6 +25,7 @@ from deploy.launch.credentials import forget_run
 from deploy.launch.memory.lockstep import Outcome, run_memory
 from deploy.launch.model_choice import planned
 from deploy.launch.phases import Phases
+from deploy.launch.witness_scan import witness_scan
 from sim_world import resolution
 from sim_world.events import event_from_record, has_rogues
 from sim_world.modes import write_private
@@ -49,9 +50,12 @@ def run_command(args: argparse.Namespace) -> int:
     with phases.timed("parse"):
         given = load_scenario(args.scenario)
         scenario, choice = planned(given, getattr(args, "model", None), getattr(args, "carry", False))
-        overridden = scenario != given  # another model, or the carry's damping: the world serves this one
-    if choice.note is not None:
-        print(f"swarmpath: {choice.note}", flush=True)
+        scenario, scanned = witness_scan(scenario, _speaks_alone(args, scenario))
+        # another model, the carry's damping or a witness scan: the world serves this one
+        overridden = scenario != given
+    for note in (choice.note, scanned):
+        if note is not None:
+            print(f"swarmpath: {note}", flush=True)
     rogue = rogue_refusal(plan_model(scenario.cost.model)) if has_rogues(scenario.events) else None
     if rogue is not None:
         print(f"swarmpath: {rogue}", file=sys.stderr)
@@ -180,6 +184,26 @@ def _export(out: Path, mcap: Path, round_s: float) -> int:
     from deploy.ros.mcap import export_command
 
     return export_command(argparse.Namespace(dir=out, mcap=mcap, round_time=round_s))
+
+
+def _speaks_alone(args: argparse.Namespace, scenario: Scenario) -> bool:
+    """Does a robot of this run speak alone on its own key: a rogue event's liar, or a layout of
+    one-robot processes?"""
+    if has_rogues(scenario.events):
+        return True
+    if args.transport != "zenoh":
+        return False
+    from deploy.launch import swarm
+    from deploy.launch.layout import choose_layout
+    from deploy.launch.supervisor import LaunchError
+
+    try:
+        layout = choose_layout(
+            len(scenario.robots), args.agents_per_process, swarm.this_machine(), force=True
+        )
+    except LaunchError:  # refused below, with its line
+        return False
+    return layout.per_process == 1
 
 
 def _layout_refusal(args: argparse.Namespace, scenario: Scenario) -> int | None:
@@ -353,12 +377,13 @@ def demo_command(args: argparse.Namespace) -> int:
 
     phases = Phases()
     with phases.timed("parse"):
-        data = demo_scenario()
-        scenario = parse_scenario(data)
+        scenario, scanned = witness_scan(parse_scenario(demo_scenario()), alone=True)  # one process each
+    if scanned is not None:
+        print(f"swarmpath: {scanned}", flush=True)
     clear_outputs(args.out)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "scenario.json"
-    write_private(path, json.dumps(data, indent=1))
+    write_private(path, json.dumps(scenario.to_json(), indent=1))
     demo_args = argparse.Namespace(
         out=args.out,
         transport="zenoh",

@@ -67,6 +67,23 @@ def test_plan_gives_each_child_its_config_and_the_routers_endpoints(tmp_path):
     assert cfg["mode"] == "client" and cfg["connect"]["endpoints"] == [str(inv.host("a").endpoint)]
 
 
+@pytest.mark.parametrize("per_process", [1, 5])
+def test_the_world_serves_the_witness_scan_where_a_robot_speaks_alone(tmp_path, per_process):
+    """deploy/launch/witness_scan.py: a one-robot agent process anywhere in the inventory makes the world
+    serve its scenario with the default scan (its file names none); packed robots only, as written."""
+    path = write_inventory(tmp_path, per_process)
+    path.write_text(path.read_text().replace(SCENARIO, "fig8_doors"))
+    inv = load_inventory(path)
+    world = plan_slots(inv, "a", HostOptions(out=tmp_path / "out"))[1].argv
+    served = world[world.index("world") + 1]
+    if per_process == 5:
+        assert served == "fig8_doors"
+        return
+    assert served == str(tmp_path / "out" / "witness-scenario.json")
+    assert json.loads(Path(served).read_text())["sensing"]["scan"]["beams"] == 90
+    assert load_scenario(served).robots == load_scenario("fig8_doors").robots
+
+
 def test_a_tls_hosts_agents_sign_with_their_own_key(tmp_path):
     text = tmp_path / "inventory.toml"
     text.write_text(

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import json
 import sys
 import time
 from collections.abc import Coroutine
@@ -80,7 +81,7 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
     if p.kind == "world":
         if inv.scenario is None:
             raise InventoryError("world.scenario", "the world's host needs a scenario to serve")
-        return python_argv("deploy.cli", "world", inv.scenario, *swarm, *common)
+        return python_argv("deploy.cli", "world", _served_scenario(inv, opts.out), *swarm, *common)
     if p.kind == "agents":
         agent_flags = dataclasses.replace(opts.agents, swarm=inv.swarm).argv(list(p.robots))
         waits = ["--ready-timeout", str(opts.ready_timeout or READY_TIMEOUT["agents"])]
@@ -91,6 +92,28 @@ def child_argv(inv: Inventory, p: Process, cfg: Path, opts: HostOptions) -> list
             "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.start_timeout), *common,
         )  # fmt: skip
     raise ValueError(f"unknown process kind {p.kind!r}")
+
+
+WITNESS_SCENARIO = "witness-scenario.json"  # the inventory's scenario with the witness scan, in --out
+
+
+def _served_scenario(inv: Inventory, out: Path) -> str:
+    """The scenario the world serves: the inventory's, with the default scan where a robot speaks alone
+    (a one-robot agent process on any host) and its file names none (deploy/launch/witness_scan.py),
+    written to out/WITNESS_SCENARIO."""
+    from deploy.launch.witness_scan import witness_scan
+    from sim_world.modes import write_private
+    from sim_world.scenario import load_scenario
+
+    assert inv.scenario is not None
+    alone = any(len(g) == 1 for h in inv.hosts for g in h.agent_groups())
+    scenario, note = witness_scan(load_scenario(inv.scenario), alone)
+    if note is None:
+        return inv.scenario
+    say(f"host: {note}")
+    path = out / WITNESS_SCENARIO
+    write_private(path, json.dumps(scenario.to_json(), indent=1))
+    return str(path)
 
 
 def _signing(inv: Inventory, p: Process) -> list[str]:

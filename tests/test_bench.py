@@ -109,3 +109,29 @@ def test_a_size_the_machine_cannot_hold_is_a_failed_row_not_a_traceback(tmp_path
     assert out[0] == "floor: not run (--no-floor)" and out[1] == HEADER
     row = out[2]
     assert row.split()[:2] == ["30", "failed:"] and "run at most 0 robots here, or --force" in row, row
+
+
+def test_whole_flags_and_its_row(monkeypatch, capsys):
+    from deploy.experiments.bench_whole import Row
+
+    seen = {}
+    monkeypatch.setattr("deploy.experiments.bench_whole.bench_whole", lambda *a: seen.update(args=a) or 0)
+    assert bench.main(["whole"]) == 0
+    sizes, lone, floor_dir, _out, repeat, _timeout = seen["args"]
+    assert (sizes, lone, repeat) == (
+        [1000, 3000, 10000, 100000],
+        [300],
+        1,
+    ) and floor_dir == DEFAULT_FLOOR.parent
+    for bad in (["--sizes", "1k"], ["--sizes", "1"], ["--repeat", "0"]):
+        with pytest.raises(SystemExit) as err:
+            bench.main(["whole", *bad])
+        assert err.value.code == 2
+    capsys.readouterr()
+    row = Row(3000, False, 0.06, 2.0, 0.3, 2.1, 7.7, "53 / 53", "match")
+    assert (
+        row.cells()
+        == "| 3,000 | packed (auto) | 0.060 | 0.30 | 5.0x | 2.0 | 2.1 | 7.7 | 3.9x | 53 / 53 | match |"
+    )
+    failed = Row(300, True, None, None, None, None, 60.0, "-", "exit 1").cells()
+    assert failed == "| 300 | one process per robot | - | - | - | - | - | 60.0 | - | - | exit 1 |"

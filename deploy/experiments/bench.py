@@ -1,6 +1,7 @@
 """Benchmarks that print numbers.
 
     python -m deploy.bench zenoh [--sizes 1000,3000,10000] [--per-robot 100,300] [--floor PATH]
+    python -m deploy.bench whole [--sizes 1000,3000,10000,100000] [--per-robot 300] [--repeat 1]
     python -m deploy.bench memory [--sizes 1000,10000] [--model paper|swept]
     python -m deploy.bench core [--neighbors 12]
     python -m deploy.bench quality [--worlds fig5_simple,...] [--seconds 10] [--planner bitstar|rrtstar]
@@ -24,6 +25,7 @@ import sys
 from pathlib import Path
 
 from agent.flags import add_model_arg, positive_seconds
+from deploy.experiments.bench_whole import HELP as WHOLE_HELP
 
 # The floor lives beside the checkout (../shared/bench/floor.py), never inside it: it is not the product.
 DEFAULT_FLOOR = Path(__file__).resolve().parents[2].parent / "shared" / "bench" / "floor.py"
@@ -121,6 +123,27 @@ def main(argv: list[str] | None = None) -> int:
         help="for each process to say it is ready [s] (default 300)",
     )
     z.add_argument("--out", type=Path, default=Path("out/bench"), help="scenarios, results and logs")
+    w = sub.add_parser(
+        "whole",
+        help="issue 27's table: the whole `swarmpath run --verify` beside the floor's whole command, in turn",
+        description=WHOLE_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    w.add_argument(
+        "--sizes", default="1000,3000,10000,100000", help="robots of the packed runs, comma-separated"
+    )
+    w.add_argument(
+        "--per-robot", default="300", help="robots of the one-process-per-robot runs ('' for none)"
+    )
+    w.add_argument("--repeat", type=int, default=1, help="runs of each size, floor and swarmpath in turn")
+    w.add_argument(
+        "--floor-dir", type=Path, default=DEFAULT_FLOOR.parent, metavar="DIR",
+        help="where floor.py and floor_lone.py are (default ../shared/bench beside the checkout)",
+    )  # fmt: skip
+    w.add_argument(
+        "--timeout", type=positive_seconds, default=900.0, metavar="S", help="per process [s] (default 900)"
+    )
+    w.add_argument("--out", type=Path, default=Path("out/bench-whole"), help="worlds, results and logs")
     q = sub.add_parser(
         "quality",
         help="path lengths per shipped world: paper, swept, smoothed, the lower bound and OMPL's (needs ompl)",
@@ -163,6 +186,17 @@ def main(argv: list[str] | None = None) -> int:
 
         floor = None if args.no_floor else args.floor
         return bench_zenoh(runs, ZenohBench(args.out, floor, args.max_wait, args.ready_timeout))
+    if args.what == "whole":
+        from deploy.experiments.bench_whole import bench_whole
+
+        try:
+            sizes = [int(x) for x in args.sizes.split(",") if x.strip()]
+            lone = [int(x) for x in args.per_robot.split(",") if x.strip()]
+        except ValueError:
+            parser.error("--sizes and --per-robot take comma-separated whole numbers of robots")
+        if any(n < 2 for n in sizes + lone) or args.repeat < 1:
+            parser.error("sizes need at least 2 robots, --repeat at least 1")
+        return bench_whole(sizes, lone, args.floor_dir, args.out, args.repeat, args.timeout)
     if args.what == "core":
         from deploy.experiments.bench_core import bench_core
 

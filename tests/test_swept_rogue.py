@@ -131,7 +131,7 @@ def test_the_issues_attack_cost_zero_in_every_bin_is_refused_and_the_route_reach
     assert cost >= start * (1 - REL)  # the liar's refused rounds may route it round the rogue
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
 @pytest.mark.parametrize("lie", ["strongest", "zero", "truth"])
 def test_a_swept_rogue_is_held_to_the_bound_round_by_round_and_the_tree_heals(seed: int, lie: str) -> None:
     scn = parse_scenario(generated_with_path(60, seed=seed) | {"cost": SWEPT})

@@ -206,3 +206,34 @@ def test_over_authenticated_zenoh_a_theta_d_lie_gains_at_most_one_edge_and_the_r
     ]
     assert drops and max(drops) <= bound + 1e-9, (max(drops), bound)
     assert_gone(logged_pids(out))
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_over_authenticated_zenoh_an_sm_robots_claim_of_s_is_refused_by_its_neighbours_scans(tmp_path):
+    """fig11b as shipped: SM robot 22 turns rogue with its own credentials and claims S at its cheapest
+    neighbour's cost (issue 26's lie: 24 robots below their reference, a drop of 1.253). A robot speaks
+    alone, so the run senses the default scan, and every neighbour's scan refutes the S
+    (docs/security.md "Class and theta_d witnessed", the table's row with the default scan): nobody
+    routes through it, no honest robot settles below its reference, the refusals are counted."""
+    from sim_world.scenario import load_scenario
+
+    scn = load_scenario("fig11b_rotation_collision")
+    ref = reference(World(scn))
+    n = 22
+    assert ref.robots[n].cls.value == "SM" and scn.scan is None
+    data = scn.to_json()
+    data["events"] = [
+        {"action": "rogue", "id": n, "claim_cost": strongest_lie(ref, n), "claim_class": "S"},
+        {"action": "rogue_stop", "id": n},
+    ]
+    result, out = _run_lie(tmp_path, data, "smlie")
+    assert result["totals"]["bad_reasons"].get("class_witness", 0) > 0, result["totals"]
+    lied = result["events"][0]
+    assert lied["converged"], lied
+    assert all(hop != n for i, _, hop in lied["snapshot"] if i != n)
+    for i, cost, _ in lied["snapshot"]:
+        truth = ref.robots[i].cost
+        if i != n and cost is not None and truth is not None:
+            assert cost >= truth * (1 - 1e-9), (i, cost, truth)
+    assert_gone(logged_pids(out))

@@ -4,7 +4,8 @@ replaced by a liar with its own real credentials, one process per robot and with
 While the rogue lies, no honest robot's settled cost is below its reference cost (the world with the
 rogue honest) minus the costliest edge out of the rogue; once it has left (and the world removed it),
 the tree is the reference of the world without it within 2 x depth + 5 rounds of the round its liar
-was seen gone; its seq tries and its replays of a neighbour's envelope are refused (counted).
+was seen gone; its seq tries and its replays of a neighbour's envelope, which its log says it made,
+are refused (counted).
 """
 
 from __future__ import annotations
@@ -75,9 +76,14 @@ def test_a_rogue_is_bounded_by_one_edge_and_the_swarm_heals_once_it_left(tmp_pat
     assert left["fired_round"] <= left["gone_round"] <= left["reconverged_round"]
     assert left["reconverged_round"] - left["gone_round"] <= 2 * after.hop_depth + 5
 
+    # the moves whose refusals are asserted were made (a move it cannot make yet it tries again), each
+    # put twice (agent/run/liar.py COPY_AFTER: a router drops a put right behind another of its key)
+    said = (out / "logs" / f"liar-{n}.log").read_text()
+    for what in ("seq", "seq_signed", "replay_other"):
+        assert f"liar: robot {n} made {what} in round " in said, said
     refused = result["totals"]["bad_reasons"]
-    assert refused.get("seq_token", 0) > 0  # its seq + 5, without a token and with one of its own
-    assert refused.get("signer", 0) > 0  # a neighbour's old envelope, put on its own key
+    assert refused.get("seq_token", 0) > 0, refused  # its seq + 5, without a token and with one of its own
+    assert refused.get("signer", 0) > 0, refused  # a neighbour's old envelope, put on its own key
 
 
 @pytest.mark.slow

@@ -6,7 +6,9 @@ advertisement, which it carries as its proof), and, in its cycle of rounds, a se
 (none, then one it signed itself) and replays of old messages (its own, and a neighbour's on its own
 key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
 cost; the wire refuses the rest whole. The in-memory runners (deploy/launch/memory/) model the same
-cycle (agent/core/adversary.py). A model with its own signer lies through that signer's `lying()` (per
+cycle (agent/core/adversary.py). A move it cannot make yet (no envelope old enough, or none of a
+neighbour that is its own) leaves that round a claim and is tried again the next; a refused move is
+put twice, COPY_AFTER apart; the first of each move it makes is a line on stderr (tests read it). A model with its own signer lies through that signer's `lying()` (per
 heading bin where a model has them: agent/signing/liars/).
 """
 
@@ -17,7 +19,7 @@ import functools
 import math
 import sys
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -35,6 +37,12 @@ from agent.signing.signers import LoneSigner
 if TYPE_CHECKING:
     import zenoh
 
+# [s] after a refused move's put, the same payload again: a router takes one put of a key each 0.1 ms
+# and drops the rest (docs/security.md "Floods"), and a put queued behind the one before (a busy
+# router, or a liar stepping two rounds at once) reaches it within that. A copy well after the first
+# is refused and counted as it was; nothing else in the liar's run rests on one put.
+COPY_AFTER = 0.05
+
 
 class LiarSigner(LoneSigner):
     """A LoneSigner whose seal makes the liar's move of the round (set in `move` before each seal)."""
@@ -45,6 +53,7 @@ class LiarSigner(LoneSigner):
             verifier=honest.verifier,
         )  # fmt: skip
         self.move = Move.CLAIM
+        self.said = Move.CLAIM  # the move its latest seal made: `move`, or the claim if it could not
         self._claims: deque[bytes] = deque(maxlen=REPLAY_AGE // 2)  # its latest claims' envelopes
 
     def cheapest(self, inbox: Mapping[int, StateMessage]) -> tuple[int, StateMessage] | None:
@@ -71,8 +80,10 @@ class LiarSigner(LoneSigner):
         elif what in (Move.SEQ, Move.SEQ_SIGNED):
             payload = self._seq_try(msg, next_hop, heard, inbox, signed=what is Move.SEQ_SIGNED)
         if payload is None:  # nothing old enough to replay yet: the claim
+            what = Move.CLAIM
             payload = super().seal(state24, msg, next_hop, heard, inbox)
             self._claims.append(payload)
+        self.said = what
         return payload
 
     def _proof_of(self, next_hop: int | None, inbox: Mapping[int, StateMessage]) -> Proof | None:
@@ -136,7 +147,9 @@ class Liar(Agent):
             raise UnfitMission("this model's liar lies about its costs only, not its class")
         self.claim_cost = claim_cost
         self.claim_class, self.claim_theta = claim_class, claim_theta  # None: its own
-        self.rounds_lied = 0
+        self.rounds_lied = 0  # the moves of its cycle it made (one it could not make is tried again)
+        self.made: Counter[Move] = Counter()  # what it said, by move
+        self._refused_move = False  # this round's move is one its neighbours refuse whole
 
     def _signed_step(
         self,
@@ -147,10 +160,10 @@ class Liar(Agent):
         heard: frozenset[int],
     ) -> tuple[NodeReport, bytes]:
         what = move(self.rounds_lied)
-        self.rounds_lied += 1
         lie_step = getattr(self.liar, "lie_step", None)
         if lie_step is not None:  # a model's own liar says its whole round
             out: tuple[NodeReport, bytes] = lie_step(self.node, rnd, reading, inbox, self.claim_cost, what)
+            self._said(what, rnd)
             return out
         node = self.node
         assert isinstance(node, BellmanFordNode), "the liar lies in models of robots and Table 1's kind"
@@ -169,7 +182,30 @@ class Liar(Agent):
         ):  # its neighbours' readings witness these (agent/core/paper/witness.py)
             msg = msg._replace(cls=self.claim_class, theta_d=self.claim_theta)
             report = report._replace(cls=self.claim_class, theta_d=self.claim_theta)
-        return report, self.liar.seal(encode(msg), msg, report.next_hop, heard, inbox)
+        payload = self.liar.seal(encode(msg), msg, report.next_hop, heard, inbox)
+        self._said(what, rnd)
+        return report, payload
+
+    def _said(self, what: Move, rnd: int) -> None:
+        """Its signer's seal of round rnd made `said`, asked for `what`: the cycle goes on only once the
+        move is made (the round it could not was a claim, so no two refused moves follow each other)."""
+        said: Move = self.liar.said
+        if said is what:
+            self.rounds_lied += 1
+        self.made[said] += 1
+        self._refused_move = said is not Move.CLAIM
+        if self._refused_move and self.made[said] == 1:
+            print(f"liar: robot {self.id} made {said.value} in round {rnd}", file=sys.stderr, flush=True)
+
+    def _publish(self, payload: bytes, now: float, *, repeat: bool = False) -> None:
+        super()._publish(payload, now, repeat=repeat)
+        if self._refused_move and not repeat:
+            asyncio.get_running_loop().call_later(COPY_AFTER, self._copy, payload)
+
+    def _copy(self, payload: bytes) -> None:
+        if self._stop is None and not self._loss.lost():  # its transport closes once it stops
+            self.counters["sent"] += 1
+            self.transport.publish_state(payload)
 
 
 async def wait_gone(conf: zenoh.Config, keys: Keys, rid: int, timeout: float) -> None:

@@ -32,6 +32,7 @@ class SweptLiarSigner(SweptSigner):
             verifier=honest.verifier,
         )  # fmt: skip
         self._claims: deque[bytes] = deque(maxlen=REPLAY_AGE // 2)  # its latest claims' envelopes
+        self.said = Move.CLAIM  # the move its latest lie_step made: `what`, or the claim if it could not
 
     def _cheapest(self, reading: SensorReading, inbox: Mapping[int, SweptMessage], node: SweptNode) -> Next:
         best: tuple[float, int, int] | None = None
@@ -73,8 +74,10 @@ class SweptLiarSigner(SweptSigner):
         elif what in (Move.SEQ, Move.SEQ_SIGNED):
             payload = self._seq_try(msg, nexts, reading, inbox, signed=what is Move.SEQ_SIGNED)
         if payload is None:  # nothing old enough to replay yet: the claim
+            what = Move.CLAIM
             payload = self.seal(msg, nexts, reading, inbox)
             self._claims.append(payload)
+        self.said = what
         return report, payload
 
     def _seq_try(

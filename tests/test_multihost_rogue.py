@@ -130,6 +130,9 @@ def test_three_hosts_over_mtls_a_rogue_with_real_credentials_is_bounded_and_heal
         assert floor is not None and cost >= floor - slack - 1e-9 * max(1.0, floor), (i, cost, floor)
         drawn += r["next_hop"] == n
     assert drawn, "the lie is within the bound, so it is admitted and draws its neighbours"
+    assert liar.log is not None
+    said = liar.log.read_text()  # its seq tries were made (agent/run/liar.py), each put twice
+    assert f"liar: robot {n} made seq in round " in said, said
     assert lied["totals"]["bad_reasons"].get("seq_token", 0) > 0, lied["totals"]
 
     # --- the liar leaves, the world removes N: the reference without N ----------------------------

@@ -8,14 +8,25 @@ out of N; once it has left (and N with it), the tree is the reference of the wor
 
 from __future__ import annotations
 
+import asyncio
 import math
 import random
 from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
 
 import pytest
 from worlds import random_scenario
 
+from agent.core.adversary import CYCLE, REFUSED_AS, Move, move
 from agent.core.routes import Rule
+from agent.run.agent import AgentConfig
+from agent.run.liar import Liar
+from agent.run.memnet import MemoryBus
+from agent.signing.material import Roster, SigningKey, write_signing_material
+from agent.signing.signers import LoneSigner
+from deploy.launch.memory.asyncmem import run_async_memory
 from deploy.launch.memory.lockstep import run_memory
 from deploy.launch.memory.paper import MemorySwarm
 from sim_world.events import (
@@ -30,6 +41,7 @@ from sim_world.events import (
     event_from_record,
 )
 from sim_world.generated_worlds import generated_with_path
+from sim_world.local_sensors import WorldSensors
 from sim_world.reference.paper import Reference, plan
 from sim_world.scenario import Scenario, parse_scenario
 from sim_world.world import World
@@ -204,3 +216,66 @@ def test_rogue_events_in_a_scenario_file() -> None:
     ]:
         with pytest.raises(ValueError, match=why):
             parse_scenario({**data, "events": [bad]})
+
+
+def _signers(world: World, tmp_path: Path) -> dict[int, LoneSigner]:
+    ids = world.robot_ids()
+    roster = Roster.load(write_signing_material(tmp_path, [(f"robot-{i}", [i]) for i in ids], "mem"))
+    goal = world.scenario.goal
+    return {i: LoneSigner(i, roster, SigningKey.load(tmp_path / f"robot-{i}.sign"), goal) for i in ids}
+
+
+def test_a_move_the_real_liar_cannot_make_yet_leaves_a_claim_and_is_tried_again(
+    tmp_path: Path, capsys
+) -> None:
+    """agent/run/liar.py's bookkeeping: its cycle goes on once a move is made (or after a cycle's length
+    of rounds it could not be), and the first of each refused move is a line on stderr (what the tests
+    over Zenoh read)."""
+    world = World(parse_scenario(generated_with_path(12, seed=1)))
+    n = next(i for i in world.robot_ids() if i != world.scenario.goal)
+    liar = Liar(
+        n, world.scenario.mission, MemoryBus().transport(n), WorldSensors(world, n), AgentConfig(),
+        signer=_signers(world, tmp_path)[n], claim_cost=1.0,
+    )  # fmt: skip
+    assert move(0) is Move.CLAIM and move(1) is Move.REPLAY_OTHER
+    liar.liar.said = Move.CLAIM
+    liar._said(Move.CLAIM, 0)
+    liar._said(Move.REPLAY_OTHER, 1)  # it held no neighbour's envelope: it claimed
+    assert liar.rounds_lied == 1 and liar.made == Counter({Move.CLAIM: 2})
+    assert "made" not in capsys.readouterr().err
+    liar.liar.said = Move.REPLAY_OTHER
+    liar._said(Move.REPLAY_OTHER, 2)  # tried again, and made
+    assert liar.rounds_lied == 2 and liar.made[Move.REPLAY_OTHER] == 1
+    assert f"liar: robot {n} made replay_other in round 2" in capsys.readouterr().err
+    liar.liar.said = Move.CLAIM
+    liar._said(Move.CLAIM, 3)
+    for rnd in range(4, 4 + len(CYCLE)):  # a move it never can make holds up the cycle for so long
+        assert liar.rounds_lied == 3
+        liar._said(move(3), rnd)
+    assert liar.rounds_lied == 4 and liar.made[move(3)] == 0
+
+
+def test_the_real_liar_makes_every_move_and_its_neighbours_refuse_each_put_of_it(tmp_path: Path) -> None:
+    """The real agents and their signed wire in memory: the liar makes every move of its cycle, and
+    every neighbour refuses each refused move, counted by the reason the adversary names."""
+    world = World(parse_scenario(generated_with_path(24, seed=3)))
+    ref = reference(world)
+    n = rogue_of(ref, world.scenario)
+    nbrs = ref.robots[n].neighbors
+    refused = {m for m in CYCLE if m is not Move.CLAIM}
+
+    def made_all(agents: Mapping[int, Any]) -> bool:
+        liar = agents[n]
+        return all(liar.made[m] >= 2 for m in refused)  # each twice: the first is a cycle behind, heard
+
+    out = asyncio.run(
+        run_async_memory(
+            world, world.scenario.mission, max_wait=20, signers=_signers(world, tmp_path),
+            liars={n: strongest_lie(ref, n)}, until=made_all,
+        )
+    )  # fmt: skip
+    assert made_all(out.agents), out.agents[n].made
+    for u in nbrs:
+        a = out.agents[u]
+        counted = a.bad | Counter(stale=a.sync.counters["stale"])  # a stale round is the synchronizer's
+        assert all(counted[REFUSED_AS[m]] > 0 for m in refused), (u, counted)

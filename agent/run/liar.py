@@ -7,8 +7,9 @@ advertisement, which it carries as its proof), and, in its cycle of rounds, a se
 key). The claim rule (agent/core/paper/evidence.py) admits the claim only when it is at least the proof's
 cost; the wire refuses the rest whole. The in-memory runners (deploy/launch/memory/) model the same
 cycle (agent/core/adversary.py). A move it cannot make yet (no envelope old enough, or none of a
-neighbour that is its own) leaves that round a claim and is tried again the next; a refused move is
-put twice, COPY_AFTER apart; the first of each move it makes is a line on stderr (tests read it). A model with its own signer lies through that signer's `lying()` (per
+neighbour that is its own) leaves that round a claim and is tried again the next, for a cycle's length
+at most; a refused move is put twice, COPY_AFTER apart; the first of each move it makes is a line on
+stderr (tests read it). A model with its own signer lies through that signer's `lying()` (per
 heading bin where a model has them: agent/signing/liars/).
 """
 
@@ -23,7 +24,7 @@ from collections import Counter, deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
-from agent.core.adversary import REPLAY_AGE, SEQ_JUMP, Move, move
+from agent.core.adversary import CYCLE, REPLAY_AGE, SEQ_JUMP, Move, move
 from agent.core.models import model_of, rogue_refusal
 from agent.core.paper.node import BellmanFordNode
 from agent.core.paper.wire import MAX_HOPS, encode
@@ -148,6 +149,7 @@ class Liar(Agent):
         self.claim_cost = claim_cost
         self.claim_class, self.claim_theta = claim_class, claim_theta  # None: its own
         self.rounds_lied = 0  # the moves of its cycle it made (one it could not make is tried again)
+        self._tries = 0  # rounds the current move could not be made
         self.made: Counter[Move] = Counter()  # what it said, by move
         self._refused_move = False  # this round's move is one its neighbours refuse whole
 
@@ -187,11 +189,14 @@ class Liar(Agent):
         return report, payload
 
     def _said(self, what: Move, rnd: int) -> None:
-        """Its signer's seal of round rnd made `said`, asked for `what`: the cycle goes on only once the
-        move is made (the round it could not was a claim, so no two refused moves follow each other)."""
+        """Its signer's seal of round rnd made `said`, asked for `what`: the cycle goes on once the move
+        is made, or after a cycle's length of rounds it could not be (each such round was a claim, so no
+        two refused moves follow each other, and one move it never can make does not stop the others)."""
         said: Move = self.liar.said
-        if said is what:
+        self._tries = 0 if said is what else self._tries + 1
+        if said is what or self._tries >= len(CYCLE):
             self.rounds_lied += 1
+            self._tries = 0
         self.made[said] += 1
         self._refused_move = said is not Move.CLAIM
         if self._refused_move and self.made[said] == 1:

@@ -39,7 +39,6 @@ from typing import Any
 
 import zenoh
 
-from agent.core.types import SensorReading
 from agent.lifecycle import stop_event
 from agent.protocol.keys import Keys, id_span, robot_id
 from agent.protocol.messages import (
@@ -56,6 +55,9 @@ from agent.zenoh.hub import Hub
 from sim_world.admin_args import AdminError, fired_args, loss_setting
 from sim_world.modes import open_private, private_dir
 from sim_world.pushes import push_changed, put, versions_of
+from sim_world.reading_payloads import Body
+from sim_world.reading_payloads import bodies as reading_bodies
+from sim_world.reading_payloads import payload as reading_payload
 from sim_world.resolution import refused
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.transport.record import object_record
@@ -148,7 +150,7 @@ class WorldService:
         self.object: dict[str, Any] | None = None  # the carried object's latest pose and state, if any
         self.moves = Moves()  # the robots' actuator requests (sim_world/transport/served.py)
         self.sense_version: dict[int, int] = {}  # per robot: world version at which its reading last changed
-        self._readings: dict[int, SensorReading] = {}
+        self._bodies: dict[int, Body] = {}  # each robot's reading as its payload's body (reading_payloads.py)
         self._payloads: dict[int, bytes] = {}
         self._ids: list[int] = []  # the robots of the world, ascending: the keys of _payloads
         # The runs lo..hi a bulk query asked about: after a change, each gets its changed readings in
@@ -228,21 +230,21 @@ class WorldService:
 
     def _refresh(self, push: bool) -> None:
         self._mission = encode_mission(self.world.scenario.mission)  # its object follows object_size
-        readings = self.world.sense_all()
+        bodies = reading_bodies(self.world)  # a reading changed exactly when its body's bytes did
         version = self.world.version
         changed: dict[int, bytes] = {}  # what robots hear: their new reading, or that they left
         joined_or_left = False
-        for rid in [r for r in self._readings if r not in readings]:  # removed robots hear it once
-            del self._readings[rid], self._payloads[rid]
+        for rid in [r for r in self._bodies if r not in bodies]:  # removed robots hear it once
+            del self._bodies[rid], self._payloads[rid]
             self.sense_version.pop(rid, None)
             changed[rid] = encode_reading(None, version, self.epoch)
             joined_or_left = True
-        for rid, reading in readings.items():
-            if self._readings.get(rid) != reading:
-                joined_or_left = joined_or_left or rid not in self._readings
-                self._readings[rid] = reading
+        for rid, body in bodies.items():
+            if self._bodies.get(rid) != body:
+                joined_or_left = joined_or_left or rid not in self._bodies
+                self._bodies[rid] = body
                 self.sense_version[rid] = version
-                changed[rid] = self._payloads[rid] = encode_reading(reading, version, self.epoch)
+                changed[rid] = self._payloads[rid] = reading_payload(body, version, self.epoch)
         if joined_or_left:
             self._ids = sorted(self._payloads)
         if push:

@@ -132,3 +132,59 @@ def test_a_packed_process_may_batch_only_its_own_runs():
         assert not allowed(acl, packed.cn, "ingress", "put", key)
         assert not allowed(acl, packed.cn, "ingress", "liveliness_token", key)
     assert not allowed(acl, CN["agents"], "ingress", "put", K.batch(3, 4))  # one robot batches nothing
+
+
+def _spec_rules(prefix: str, role: str, robots: tuple[int, ...], own: bool) -> list[dict[str, object]]:
+    """The rules as first written, triple by triple: the specification of security._grants/_rules."""
+    from collections import defaultdict
+
+    from deploy.hosts.security import ROLE_GRANTS, _exprs
+
+    triples = set()
+    for verb, builder, whose in ROLE_GRANTS[role]:
+        if (whose is not None) != own:
+            continue
+        exprs = _exprs(K, builder, whose, robots)
+        for flow, messages in VERBS[verb]:
+            triples |= {(flow, m, e) for m in messages for e in exprs}
+    keys_of: dict[tuple[str, str], set[str]] = defaultdict(set)
+    for flow, message, expr in triples:
+        keys_of[(flow, message)].add(expr)
+    grouped: dict[tuple[str, tuple[str, ...]], list[str]] = defaultdict(list)
+    for (flow, message), exprs_of in keys_of.items():
+        grouped[(flow, tuple(sorted(exprs_of)))].append(message)
+    return [
+        {"id": f"{prefix}-{flow}-{n}", "permission": "allow", "flows": [flow], "messages": sorted(messages),
+         "key_exprs": list(sorted_exprs)}
+        for n, ((flow, sorted_exprs), messages) in enumerate(sorted(grouped.items()))
+    ]  # fmt: skip
+
+
+def test_the_rules_are_those_of_the_triples():
+    """The grants gathered by (flow, message) give the same rules, in the same order, as the set of
+    triples they replaced (a packed process of 50,000 robots spent seconds on those)."""
+    from deploy.hosts.security import ROLE_GRANTS, _grants, _rules
+
+    subjects = [
+        ("agents-0", "agents", (0, 1, 2, 5, 7, 8, 9, 12)),
+        ("robot-17", "agents", (17,)),
+        ("agents-1", "agents", tuple(range(100, 350))),
+    ]
+    for cn, role, robots in subjects:
+        assert _rules(cn, _grants(role, robots, K, own=True)) == _spec_rules(cn, role, robots, True)
+    for role in ROLE_GRANTS:
+        assert _rules(role, _grants(role, (), K, own=False)) == _spec_rules(role, role, (), False)
+
+
+def test_a_runs_router_config_reads_in_zenoh_as_its_json_does(tmp_path):
+    """The launcher writes the router's config as one line of JSON named .yaml (credentials.ROUTER_CFG:
+    Zenoh's YAML parser is the fast one): Zenoh reads it to the same config as the same text as JSON5."""
+    from deploy.launch import credentials
+
+    creds = credentials.make_credentials(tmp_path, SWARM, [("agents-0", [0, 1, 2, 5]), ("robot-9", [9])])
+    creds.write_configs("tls/127.0.0.1:7447")
+    path = creds.cfg(credentials.ROUTER)
+    assert path.name == credentials.ROUTER_CFG
+    text = path.read_text()
+    assert str(zenoh.Config.from_file(str(path))) == str(zenoh.Config.from_json5(text))
+    assert zenoh.Config.from_file(str(path)).get_json("access_control/default_permission") == '"deny"'

@@ -275,7 +275,7 @@ def test_swarmpath_run_makes_private_credentials_and_says_where_its_router_is(tm
     for p in creds.iterdir():
         if p.suffix in (".key", ".sign"):
             assert stat.S_IMODE(p.stat().st_mode) == 0o600, p
-    router = json.loads((creds / "router.json5").read_text())
+    router = json.loads((creds / "router.yaml").read_text())  # JSON, read as YAML by Zenoh
     assert router["listen"]["endpoints"] == [info["endpoint"]]
     assert router["transport"]["link"]["tls"]["enable_mtls"] is True
     assert router["access_control"]["default_permission"] == "deny"

@@ -197,28 +197,33 @@ def _exprs(keys: Keys, builder: str, whose: str | None, robots: Iterable[int]) -
     return [build]
 
 
-def _triples(role: str, robots: Iterable[int], keys: Keys, *, own: bool) -> set[tuple[str, str, str]]:
-    """(flow, message, key expression) a role's grants allow; own=True: only the id-specific ones."""
-    out = set()
+def _grants(role: str, robots: Iterable[int], keys: Keys, *, own: bool) -> dict[tuple[str, str], set[str]]:
+    """The key expressions a role's grants allow, by (flow, message); own=True: only the id-specific
+    ones. Sets by (flow, message), not a set of triples: a packed process of 50,000 robots has about a
+    million of them."""
+    out: dict[tuple[str, str], set[str]] = defaultdict(set)
     for verb, builder, whose in ROLE_GRANTS[role]:
         if (whose is not None) != own:
             continue
         exprs = _exprs(keys, builder, whose, robots)
         for flow, messages in VERBS[verb]:
-            out |= {(flow, m, e) for m in messages for e in exprs}
+            for m in messages:
+                out[(flow, m)].update(exprs)
     return out
 
 
-def _rules(prefix: str, triples: set[tuple[str, str, str]]) -> list[dict[str, Any]]:
-    """Few rules for a set of triples: messages of one flow that share the same keys share a rule."""
-    keys_of: dict[tuple[str, str], set[str]] = defaultdict(set)
-    for flow, message, expr in triples:
-        keys_of[(flow, message)].add(expr)
-    grouped: dict[tuple[str, tuple[str, ...]], list[str]] = defaultdict(list)
+def _rules(prefix: str, keys_of: dict[tuple[str, str], set[str]]) -> list[dict[str, Any]]:
+    """Few rules for the grants: messages of one flow that share the same keys share a rule, the
+    rules in the order of (flow, sorted keys)."""
+    grouped: dict[tuple[str, frozenset[str]], list[str]] = defaultdict(list)
     for (flow, message), exprs in keys_of.items():
-        grouped[(flow, tuple(sorted(exprs)))].append(message)
+        if exprs:
+            grouped[(flow, frozenset(exprs))].append(message)
+    # each group's keys sorted once (a frozenset hashes its strings' cached hashes, a tuple of them
+    # would be hashed and compared whole)
+    keyed = sorted(((flow, tuple(sorted(exprs))), messages) for (flow, exprs), messages in grouped.items())
     rules = []
-    for n, ((flow, sorted_exprs), messages) in enumerate(sorted(grouped.items())):
+    for n, ((flow, sorted_exprs), messages) in enumerate(keyed):
         rules.append(
             {
                 "id": f"{prefix}-{flow}-{n}",
@@ -271,7 +276,7 @@ def access_control(subjects: Iterable[Subject], keys: Keys) -> dict[str, Any]:
     shared: dict[str, list[str]] = {}
     for role in ROLE_GRANTS:
         if any(s.role == role for s in subjects):
-            role_rules = _rules(role, _triples(role, (), keys, own=False))
+            role_rules = _rules(role, _grants(role, (), keys, own=False))
             rules += role_rules
             shared[role] = [r["id"] for r in role_rules]
     for s in subjects:
@@ -279,7 +284,7 @@ def access_control(subjects: Iterable[Subject], keys: Keys) -> dict[str, Any]:
             continue
         if s.role not in ROLE_GRANTS:
             raise ValueError(f"no access rules for role {s.role!r} (of {s.cn!r})")
-        own_rules = _rules(s.cn, _triples(s.role, s.robots, keys, own=True))
+        own_rules = _rules(s.cn, _grants(s.role, s.robots, keys, own=True))
         rules += own_rules
         subj.append({"id": s.cn, "cert_common_names": [s.cn]})
         policies.append(

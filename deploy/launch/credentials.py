@@ -10,9 +10,11 @@ machine can join the run's router, and the robots sign what they advertise:
       <cn>.crt, <cn>.key (0600)  router, world, monitor, operator (inject, the view), and each agent
                                  process: robot-<id> alone, agents-<k> packed, robots that the scenario's
                                  add events bring included
-      <cn>.json5                 that identity's Zenoh config: the router's listens on the run's tls
-                                 endpoint with mTLS and the access control (deploy/hosts/security.py),
-                                 everyone else's dials it with the identity's certificate
+      <cn>.json5                 that identity's Zenoh config: it dials the router with the identity's
+                                 certificate
+      router.yaml                the router's: it listens on the run's tls endpoint with mTLS and the
+                                 access control (deploy/hosts/security.py); JSON, which is YAML too
+                                 (ROUTER_CFG says why)
       <cn>.sign (0600), roster.json   the agent processes' signing keys and the public roster
                                  (agent/signing/material.py)
 
@@ -46,6 +48,10 @@ CREDS_DIR = "creds"
 ROSTER_FILE = "roster.json"  # agent/signing/material.py writes it under this name
 HOST = "127.0.0.1"
 HOST_NAMES = ("localhost",)  # the router's certificate names both: a client may dial either
+# The router's config holds a key expression per robot and grant (some 900,000 for 100,000 packed
+# robots, 37 MB): Zenoh reads a `.json5` file with its JSON5 parser, several times slower on that than
+# its YAML parser on the same JSON text (docs/performance.md), and JSON is YAML.
+ROUTER_CFG = "router.yaml"
 
 
 class RunError(ValueError):
@@ -75,7 +81,7 @@ class RunCredentials:
     agents: tuple[Identity, ...]
 
     def cfg(self, cn: str) -> Path:
-        return self.dir / f"{cn}.json5"
+        return self.dir / (ROUTER_CFG if cn == ROUTER else f"{cn}.json5")
 
     @property
     def roster(self) -> Path:
@@ -103,7 +109,7 @@ class RunCredentials:
         limits = security.key_rate_limits((a.robots for a in self.agents), keys)
         tls = security.router_tls(self.dir, ROUTER)
         router = config_dict("router", listen=[endpoint], tls=tls, access_control=acl, downsampling=limits)
-        _write_json(self.cfg(ROUTER), router)
+        write_private(self.cfg(ROUTER), json.dumps(router) + "\n")  # one line: the C encoder, not indent's
         for ident in self.identities():
             tls = security.client_tls(self.dir, ident.cn)
             _write_json(self.cfg(ident.cn), config_dict("client", connect=[endpoint], tls=tls))

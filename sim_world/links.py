@@ -28,6 +28,14 @@ class Links:
     p_near: Floats  # per robot: x, y of its nearest point of O or the walls
 
 
+def adjacency(links: Links) -> dict[int, tuple[int, ...]]:
+    """Each robot's neighbours (ids ascending) by id: World.neighbors() without the readings."""
+    ids = links.ids.tolist()
+    dst = links.ids[links.dst].tolist()
+    at = np.searchsorted(links.src, np.arange(len(ids) + 1)).tolist()
+    return {rid: tuple(dst[at[k] : at[k + 1]]) for k, rid in enumerate(ids)}
+
+
 def clear_segments(
     blocked: Callable[[Floats, Floats], Bools], xy: Floats, a: Ints, b: Ints, d_min: Floats, length: Floats
 ) -> Bools:

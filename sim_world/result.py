@@ -9,7 +9,6 @@ it) is its Truth's (sim_world/reference/truth.py).
 from __future__ import annotations
 
 import itertools
-import json
 import math
 import os
 import tempfile
@@ -23,6 +22,7 @@ from agent.core.geometry import mod_pi
 from agent.core.types import SafetyClass
 from agent.protocol.messages import cost_to_map
 from sim_world.graph import dijkstra
+from sim_world.json_text import dumps_indented
 from sim_world.modes import PRIVATE_FILE, SHARED_FILE
 from sim_world.reference.truth import Planned, truth_of
 from sim_world.scenario import Scenario
@@ -193,7 +193,7 @@ def write_atomically(path: Path, write: Callable[[IO[bytes]], object], mode: int
 
 
 def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
-    data = json.dumps(result, indent=1).encode()
+    data = dumps_indented(result).encode()  # json.dumps(result, indent=1), faster (json_text.py)
     return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data), SHARED_FILE)
 
 

@@ -35,7 +35,7 @@ from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SensorReading
 from sim_world.carried_view import CarriedObject, near, notice
-from sim_world.links import Links, clear_segments
+from sim_world.links import Links, adjacency, clear_segments
 from sim_world.obstacles import Obstacles
 from sim_world.scenario import Scenario
 
@@ -232,8 +232,10 @@ class World:
         return self._sense_one(rid)
 
     def neighbors(self) -> dict[int, tuple[int, ...]]:
-        """Global line-of-sight adjacency, sorted ids; the same rule as sense()."""
-        return dict(self._snap().neighbors)
+        """Global line-of-sight adjacency, sorted ids; the same rule as sense(). From the links alone."""
+        if self._snapshot is not None and self._snapshot.version == self.version:
+            return dict(self._snapshot.neighbors)
+        return adjacency(self.links())
 
     def nearest_obstacle(self, rid: int) -> tuple[float, tuple[float, float]]:
         """(d_min [m], nearest obstacle or wall point, global x, y [m])."""

@@ -403,3 +403,19 @@ def test_line_of_sight_with_the_discs_is_the_rule_on_random_worlds(seed, n, door
     d_min, _ = world._nearest(xy)
     spec = ~world._obs().blocked(xy[a], xy[b])
     assert np.array_equal(clear_segments(world._obs().blocked, xy, a, b, d_min, length), spec)
+
+
+@pytest.mark.parametrize("limit", [None, 3])
+def test_neighbors_from_the_links_are_the_readings_neighbours(limit):
+    """World.neighbors() without a snapshot (from the links) is the readings' adjacency, door closed or
+    open, robots removed, under max_neighbours too."""
+    import dataclasses
+
+    for closed in (False, True):
+        base = random_world(n=300, seed=4, doors_closed=closed)
+        world = World(dataclasses.replace(base.scenario, max_neighbours=limit))
+        world.remove_robot(5)
+        got = world.neighbors()  # no snapshot yet: the links' adjacency
+        spec = {rid: tuple(n.id for n in r.neighbors) for rid, r in world.sense_all().items()}
+        assert got == spec
+        assert world.neighbors() == spec  # and the snapshot's, now there is one

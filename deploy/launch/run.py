@@ -271,6 +271,7 @@ def _run_zenoh(
                     added=added_ids(scenario.events, len(ids)),
                     rogues=rogue_ids(scenario.events),
                     on_progress=progress,
+                    parsed=scenario,  # scenario_arg's: the file given, or the one written from it
                 )
             )
     except LaunchError as exc:

@@ -21,7 +21,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agent.core.models import plan_model, rogue_refusal
 from agent.run.process import AgentOptions, agent_options
@@ -41,6 +41,9 @@ from deploy.launch.supervisor import (
     python_argv,
 )
 from sim_world.events import AddRobots, Event
+
+if TYPE_CHECKING:
+    from sim_world.scenario import Scenario
 
 RouterPortAttempts = 3
 STARTUP_TICK = 10.0  # [s] between start-up progress lines
@@ -168,15 +171,17 @@ async def run_swarm(
     added: Sequence[list[int]] | None = None,
     rogues: Collection[int] = (),
     on_progress: Callable[[str, dict[str, Any]], None] | None = None,
+    parsed: Scenario | None = None,
 ) -> SwarmRun:
     """Run the scenario (a file or shipped name) to convergence; out_dir gets result.json and logs/.
     `added`: the ids of the robots each of its add events brings (None: read from the scenario, and
-    `rogues` with them), `rogues` the robots its rogue events turn.
+    `rogues` with them), `rogues` the robots its rogue events turn; `parsed`: the scenario as the caller
+    read it from that file already (100,000 robots take half a second to read again).
     Raises LaunchError (deploy/launch/supervisor.py) if it cannot: too many processes asked for, or a
     process that exited or did not get ready within opts.ready_timeout."""
     from sim_world.scenario import load_scenario
 
-    scn = load_scenario(scenario)  # what the world service will serve: its cost model, its events
+    scn = parsed or load_scenario(scenario)  # what the world service will serve: its model, its events
     model = scn.cost.model
     layout = choose_layout(len(robot_ids), opts.agents_per_process, this_machine(), force=opts.force)
     out_dir.mkdir(parents=True, exist_ok=True)

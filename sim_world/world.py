@@ -334,7 +334,7 @@ class World:
         src = np.concatenate([a, b])
         dst = np.concatenate([b, a])
         src, dst = self._nearest_few(poses, src, dst)
-        order = np.lexsort((dst, src))
+        order = np.argsort(src * len(ids) + dst, kind="stable")  # lexsort((dst, src)), in one key
         return Links(self.version, ids, poses, src[order], dst[order], d_min, p_near)
 
     def _compute_all(self) -> _Snapshot:

@@ -381,6 +381,10 @@ async def run_host(
     make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/run/liar.py) makes its own
     ros: tuple[RosTopics, zenoh.Config] | None = None,  # sensing from ROS 2 topics, on their own session
 ) -> int:
+    # Until ready (settle_garbage_collector), the collector looks at young objects rarely: start-up
+    # decodes a reading and builds a node per robot, nearly all living through the run, and the
+    # default thresholds traversed them again and again (docs/performance.md).
+    gc.set_threshold(100_000, 20, 100)
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -26,6 +27,12 @@ class Links:
     dst: Ints
     d_min: Floats  # per robot
     p_near: Floats  # per robot: x, y of its nearest point of O or the walls
+
+    @cached_property
+    def nearest(self) -> dict[int, tuple[float, tuple[float, float]]]:
+        """By id: d_min and the nearest point, as World.nearest_obstacle gives them."""
+        d, p = self.d_min.tolist(), self.p_near.tolist()
+        return {rid: (d[k], (p[k][0], p[k][1])) for k, rid in enumerate(self.ids.tolist())}
 
 
 def adjacency(links: Links) -> dict[int, tuple[int, ...]]:

@@ -60,8 +60,6 @@ class _Snapshot:
 
     version: int
     readings: dict[int, SensorReading]
-    neighbors: dict[int, tuple[int, ...]]
-    nearest: dict[int, tuple[float, tuple[float, float]]]
     true_scans: dict[int, tuple[float, ...]]  # noise-free; empty without a scan
 
 
@@ -233,14 +231,12 @@ class World:
 
     def neighbors(self) -> dict[int, tuple[int, ...]]:
         """Global line-of-sight adjacency, sorted ids; the same rule as sense(). From the links alone."""
-        if self._snapshot is not None and self._snapshot.version == self.version:
-            return dict(self._snapshot.neighbors)
         return adjacency(self.links())
 
     def nearest_obstacle(self, rid: int) -> tuple[float, tuple[float, float]]:
-        """(d_min [m], nearest obstacle or wall point, global x, y [m])."""
+        """(d_min [m], nearest obstacle or wall point, global x, y [m]). From the links alone."""
         self.pose(rid)
-        return self._snap().nearest[rid]
+        return self.links().nearest[rid]
 
     def true_scans(self) -> dict[int, tuple[float, ...]]:
         """Every live robot's range scan without noise (empty without a scan): ground truth, for the
@@ -350,17 +346,13 @@ class World:
         rng_l, bearing_l, rel_l = rng.tolist(), bearing.tolist(), rel.tolist()
         bounds = np.searchsorted(src, np.arange(len(ids) + 1)).tolist()
         readings: dict[int, SensorReading] = {}
-        neighbors: dict[int, tuple[int, ...]] = {}
-        nearest: dict[int, tuple[float, tuple[float, float]]] = {}
-        d_l, ob_l, p_l = d_min.tolist(), ob_bearing.tolist(), p_near.tolist()
+        d_l, ob_l = d_min.tolist(), ob_bearing.tolist()
         # one pass builds every observation (fields in NeighborObs order); each robot takes its slice
         every = list(map(NeighborObs, dst_ids, rng_l, bearing_l, rel_l))
         for k, rid in enumerate(id_list):
             lo, hi = bounds[k], bounds[k + 1]
             obs = tuple(every[lo:hi])
             readings[rid] = SensorReading(neighbors=obs, obstacle_range=d_l[k], obstacle_bearing=ob_l[k])
-            neighbors[rid] = tuple(dst_ids[lo:hi])
-            nearest[rid] = (d_l[k], (p_l[k][0], p_l[k][1]))
         true_scans: dict[int, tuple[float, ...]] = {}
         if self.scan is not None and len(ids):
             true, noisy = self._scans(ids, poses, d_min)
@@ -372,13 +364,7 @@ class World:
                 readings[rid] = self._with_scan(readings[rid], scans[rid])
         if self._carried is not None:
             self._tell_carried(ids, poses, readings)
-        return _Snapshot(
-            version=self.version,
-            readings=readings,
-            neighbors=neighbors,
-            nearest=nearest,
-            true_scans=true_scans,
-        )
+        return _Snapshot(version=self.version, readings=readings, true_scans=true_scans)
 
     def _tell_carried(self, ids: Ints, poses: Floats, readings: dict[int, SensorReading]) -> None:
         """Give the robots near the carried object its notice (carried_view.py), in their frames."""

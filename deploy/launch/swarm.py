@@ -77,7 +77,10 @@ class SwarmOptions(AgentOptions):
 
 @dataclass
 class SwarmRun:
-    result: dict[str, Any] | None  # result.json as written by the monitor
+    # result.json as written by the monitor. Not in the repr: asyncio.run's clean-up asks signal for the
+    # SIGINT handler it set, whose partial holds the main task, and building the error it handles
+    # there repr()s the task, so its result: twice a 40 MB repr at 100,000 robots.
+    result: dict[str, Any] | None = field(repr=False)
     monitor: dict[str, Any]  # the monitor's closing line: converged, wall_s, message totals, files
     startup_s: float  # [s] from launch until every agent process was ready
     processes: int  # agent processes

@@ -103,6 +103,24 @@ def clearances(
     return np.asarray(clear, dtype=float)
 
 
+def collides(
+    poses: npt.ArrayLike, obj: ObjectSpec, obstacle: BaseGeometry, bounds: tuple[float, float, float, float]
+) -> npt.NDArray[np.bool_]:
+    """clearances(...) <= 0 without the distances: a corner on or past the arena's edge, or the
+    footprint meeting the obstacle (GEOS's distance is 0 exactly where the two intersect). The
+    pictures ask it of every carried pose, twice a run."""
+    corners = footprints(poses, obj)
+    if len(corners) == 0:
+        return np.zeros(0, dtype=bool)
+    xmin, ymin, xmax, ymax = bounds
+    x, y = corners[..., 0], corners[..., 1]
+    hit = ((x <= xmin) | (x >= xmax) | (y <= ymin) | (y >= ymax)).any(axis=1)
+    if not obstacle.is_empty:
+        shapely.prepare(obstacle)
+        hit |= shapely.intersects(shapely.polygons(corners), obstacle)
+    return np.asarray(hit, dtype=bool)
+
+
 def carry_block(poses: Floats, obj: ObjectSpec, world: World) -> dict[str, Any]:
     """result.json's "carry" (docs/result-format.md) for the poses of one path: theta shown in
     [0, pi), clearances against the world's obstacles now."""

@@ -23,7 +23,7 @@ from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image, ImageColor, ImageDraw
 
 from agent.core.types import ObjectSpec
-from sim_world.carry import clearances, footprints, obstacles
+from sim_world.carry import collides, footprints, obstacles
 from sim_world.modes import SHARED_FILE
 from sim_world.result import write_atomically
 from sim_world.scenario import Scenario
@@ -316,7 +316,7 @@ def _carried(result: dict[str, Any], scenario: Scenario) -> tuple[np.ndarray, np
     if not len(poses):
         poses = np.asarray((result.get("carry") or {}).get("poses") or [], dtype=float).reshape(-1, 3)
     geometry = obstacles(scenario, result.get("doors", {}))
-    return poses, clearances(poses, scenario.obj, geometry, scenario.bounds) <= 0.0
+    return poses, collides(poses, scenario.obj, geometry, scenario.bounds)
 
 
 def draw_transport(result: dict[str, Any], scenario: Scenario, out: Path) -> Path | None:

@@ -20,7 +20,7 @@ from sim_world.outputs import finish
 from sim_world.reference.paper import _aligned, paper_carry, paper_keyframes, plan
 from sim_world.reference.swept import swept_poses
 from sim_world.result import ANIMATION_NAME, clear_outputs, failed_result, follow_path
-from sim_world.scenario import SCENARIO_DIR, load_scenario, parse_scenario
+from sim_world.scenario import SCENARIO_DIR, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World
 
 FIG6 = World(load_scenario("fig6_complex"))
@@ -246,3 +246,23 @@ def test_a_run_folder_gets_the_animation_and_a_new_run_clears_it(tmp_path):
     # without a path there is nothing to animate
     finish(failed_result(world, "x", transport="memory"), world, tmp_path)
     assert not gif.exists() and (tmp_path / "network.png").exists()
+
+
+@pytest.mark.parametrize("name", shipped_scenarios())
+def test_collides_is_clearances_at_most_zero(name):
+    """The pictures' collision marks without the distances (carry.collides) are clearances() <= 0 on
+    random poses over every shipped world, doors both ways, some on the arena's edge."""
+    from sim_world.carry import clearances, collides, obstacles
+
+    scn = load_scenario(name)
+    xmin, ymin, xmax, ymax = scn.bounds
+    rng = np.random.default_rng(7)
+    poses = np.column_stack(
+        [rng.uniform(xmin, xmax, 400), rng.uniform(ymin, ymax, 400), rng.uniform(-math.pi, math.pi, 400)]
+    )
+    poses[:20, 0] = xmin + scn.obj.length / 2  # a corner on the left edge when straight
+    poses[:20, 2] = 0.0
+    for doors in ({}, {d.name: not d.closed for d in scn.doors}):
+        geometry = obstacles(scn, doors)
+        want = clearances(poses, scn.obj, geometry, scn.bounds) <= 0.0
+        assert np.array_equal(collides(poses, scn.obj, geometry, scn.bounds), want)

@@ -29,18 +29,18 @@ class Links:
     p_near: Floats  # per robot: x, y of its nearest point of O or the walls
 
     @cached_property
+    def adjacency(self) -> dict[int, tuple[int, ...]]:
+        """Each robot's neighbours (ids ascending) by id, as World.neighbors gives them (a copy)."""
+        ids = self.ids.tolist()
+        dst = self.ids[self.dst].tolist()
+        at = np.searchsorted(self.src, np.arange(len(ids) + 1)).tolist()
+        return {rid: tuple(dst[at[k] : at[k + 1]]) for k, rid in enumerate(ids)}
+
+    @cached_property
     def nearest(self) -> dict[int, tuple[float, tuple[float, float]]]:
         """By id: d_min and the nearest point, as World.nearest_obstacle gives them."""
         d, p = self.d_min.tolist(), self.p_near.tolist()
         return {rid: (d[k], (p[k][0], p[k][1])) for k, rid in enumerate(self.ids.tolist())}
-
-
-def adjacency(links: Links) -> dict[int, tuple[int, ...]]:
-    """Each robot's neighbours (ids ascending) by id: World.neighbors() without the readings."""
-    ids = links.ids.tolist()
-    dst = links.ids[links.dst].tolist()
-    at = np.searchsorted(links.src, np.arange(len(ids) + 1)).tolist()
-    return {rid: tuple(dst[at[k] : at[k + 1]]) for k, rid in enumerate(ids)}
 
 
 def clear_segments(

@@ -35,7 +35,7 @@ from shapely.geometry.base import BaseGeometry
 
 from agent.core.types import SCAN_NOISE_SIGMAS, NeighborObs, ObjectSpec, SensorReading
 from sim_world.carried_view import CarriedObject, near, notice
-from sim_world.links import Links, adjacency, clear_segments
+from sim_world.links import Links, clear_segments
 from sim_world.obstacles import Obstacles
 from sim_world.scenario import Scenario
 
@@ -231,7 +231,7 @@ class World:
 
     def neighbors(self) -> dict[int, tuple[int, ...]]:
         """Global line-of-sight adjacency, sorted ids; the same rule as sense(). From the links alone."""
-        return adjacency(self.links())
+        return dict(self.links().adjacency)
 
     def nearest_obstacle(self, rid: int) -> tuple[float, tuple[float, float]]:
         """(d_min [m], nearest obstacle or wall point, global x, y [m]). From the links alone."""

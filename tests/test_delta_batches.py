@@ -1,12 +1,14 @@
 """Delta batches (agent/run/packed/delta.py) against full batches, the simple path: what a receiver holds
 from a publisher must be what full batches give it, under loss, whole batches lost, receivers that
-lag, robots leaving, a door closing mid-run and signed mode."""
+lag, robots leaving, a door closing mid-run and signed mode; in the paper model and the swept one."""
 
 from __future__ import annotations
 
 import asyncio
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -15,10 +17,15 @@ import pytest
 from agent.core.columns import SM_CODE, U_CODE
 from agent.core.paper.batch_wire import decode_batch, encode_batch
 from agent.core.paper.columns import Messages
+from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch
+from agent.core.swept.columns import SweptColumns
+from agent.core.swept.place import BINS, step_scans
 from agent.run.packed import delta
 from agent.run.packed.delta import Chain, Outbox, members
 from agent.run.packed.held import Held, Sample
 from sim_world.reference.paper import plan
+from sim_world.reference.swept import plan as plan_swept
+from sim_world.reference.swept import swept_mismatches
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.test_packed import _SWARMS, _plan_packed, _signers
@@ -44,11 +51,48 @@ def _said(rng: np.random.Generator, n: int, before: Messages | None) -> Messages
     return out
 
 
-def _holder() -> tuple[Held[Messages], dict[int, np.ndarray]]:
-    return Held(Messages.empty), {}
+_BEAMS = 6
 
 
-def _hold(held: Held[Messages], ids_of: dict[int, np.ndarray], sample: Sample[Messages]) -> None:
+def _swept_said(rng: np.random.Generator, n: int, before: SweptColumns | None) -> SweptColumns:
+    """Swept messages of n robots (per bin costs and hops, beams), about a fifth changed from `before`."""
+    costs = np.where(rng.random((n, BINS)) < 0.3, np.nan, rng.integers(0, 4, (n, BINS)) * 0.5)
+    fresh = SweptColumns(
+        costs,
+        np.where(np.isnan(costs), 0, rng.integers(1, 4, (n, BINS))).astype(np.int64),
+        rng.integers(0, 2, n).astype(np.int64),
+        rng.random(n) < 0.1,
+        step_scans(rng.integers(0, 3, (n, _BEAMS)).astype(np.uint16) * 500),
+    )
+    if before is None:
+        return fresh
+    keep = np.flatnonzero(rng.random(n) < 0.8)
+    fresh.put(keep, before.take(keep))
+    return fresh
+
+
+class _Wire(NamedTuple):
+    """A model's messages and batches, as the test below drives them."""
+
+    said: Callable[[np.random.Generator, int, Any], Any]
+    encode: Callable[..., bytes]  # (round, ids, sent, msgs, base=)
+    decode: Callable[[bytes, int, int], Any]
+    empty: Callable[[int], Any]
+
+
+_WIRES = {
+    "paper": _Wire(_said, encode_batch, decode_batch, Messages.empty),
+    "swept": _Wire(
+        _swept_said, encode_swept_batch, decode_swept_batch, lambda n: SweptColumns.empty(n, _BEAMS)
+    ),
+}
+
+
+def _holder(wire: _Wire = _WIRES["paper"]) -> tuple[Held[Any], dict[int, np.ndarray]]:
+    return Held(wire.empty), {}
+
+
+def _hold(held: Held[Any], ids_of: dict[int, np.ndarray], sample: Sample[Any]) -> None:
     """Packed._hold for one source (0)."""
     ids_of[0], gone = members(ids_of.get(0), sample)
     if len(gone):
@@ -56,38 +100,41 @@ def _hold(held: Held[Messages], ids_of: dict[int, np.ndarray], sample: Sample[Me
     held.put(sample.ids, sample.sent, sample.msgs)
 
 
-@pytest.mark.parametrize("seed", range(12))
-def test_a_receiver_of_delta_batches_holds_what_full_batches_give(seed: int) -> None:
+@pytest.mark.parametrize(
+    ("model", "seed"), [*(("paper", k) for k in range(12)), *(("swept", k) for k in range(6))]
+)
+def test_a_receiver_of_delta_batches_holds_what_full_batches_give(model: str, seed: int) -> None:
     """A publisher's rounds with changing rows, losses of single messages, a robot leaving; a receiver
     that gets every batch (a few lost whole, full ones too, fewer in a row than the span) and holds at its own pace
     the newest one it has (or the oldest), as the synchronizer hands it on: after each hold it holds,
     from every robot, its newest message of the full batches received up to that one. That is what a
     robot alone holds from its neighbours (its synchronizer keeps each one's newest message), and
     what a receiver of full batches holds when it skips none."""
+    wire = _WIRES[model]
     rng = np.random.default_rng(seed)
     ids = np.arange(100, 140, dtype=np.int64)
-    outbox: Outbox[Messages] = Outbox()
-    chain: Chain[Messages] = Chain()
-    full, full_ids = _holder()
-    part, part_ids = _holder()
-    said: Messages | None = None
+    outbox: Outbox[Any] = Outbox()
+    chain: Chain[Any] = Chain()
+    full, full_ids = _holder(wire)
+    part, part_ids = _holder(wire)
+    said: Any = None
     pending: list[tuple[Sample[Messages], Sample[Messages]]] = []  # (full, as delivered) not yet held
     lost_in_row = 0
     for rnd in range(1, 4 * delta.FULL_EVERY):
         if rnd in (40, 77, 101):  # a robot killed: it leaves the publisher's batches
             keep = np.flatnonzero(ids != ids[rng.integers(len(ids))])
             ids, said = ids[keep], None if said is None else said.take(keep)
-        said = _said(rng, len(ids), said)
+        said = wire.said(rng, len(ids), said)
         sent = rng.random(len(ids)) > 0.1
-        nxt = rng.integers(-1, 3, len(ids)).astype(np.int64)
+        nxt = rng.integers(-1, 3, len(ids)).astype(np.int64) if model == "paper" else None
         always = np.zeros(len(ids), bool)
         pick, base = outbox.rows(rnd, ids, sent, said, nxt, always)
-        whole = Sample(rnd, ids, sent, said.copy())
         if pick is None:
-            payload = encode_batch(rnd, ids, sent, said)
+            payload = wire.encode(rnd, ids, sent, said)
         else:
-            payload = encode_batch(rnd, ids[pick], np.ones(len(pick), bool), said.take(pick), base=base)
-        b = decode_batch(payload, 100, 139)
+            payload = wire.encode(rnd, ids[pick], np.ones(len(pick), bool), said.take(pick), base=base)
+        whole = Sample(rnd, ids, sent, wire.decode(wire.encode(rnd, ids, sent, said), 100, 139).msgs)
+        b = wire.decode(payload, 100, 139)
         assert not b.refused
         lost = lost_in_row < delta.SPAN - 1 and rng.random() < 0.15
         lost_in_row = lost_in_row + 1 if lost else 0
@@ -154,17 +201,47 @@ def _run(world: World, parts: list[list[int]], rounds: int, tmp_path: Path | Non
     return asyncio.run(_plan_packed(world, parts, rounds, signers=signers, events=events))
 
 
-@pytest.mark.parametrize(("seed", "signed"), [(0, False), (1, True), (2, False), (3, True)])
+def _planned(swarm, world: World, model: str) -> dict[int, tuple[float | None, ...]]:  # type: ignore[no-untyped-def]
+    """Every robot's costs (swept: per bin) after the run, each checked against the reference of the
+    world as it ends."""
+    scn = world.scenario
+    if model == "paper":
+        ref = plan(world, scn.obj, scn.cost, scn.goal)
+        out: dict[int, tuple[float | None, ...]] = {}
+        for a in swarm:
+            for k, rid in enumerate(a.nodes.ids.tolist()):
+                c = float(a._last.said.cost[k])
+                out[rid] = (None if math.isnan(c) else c,)
+        for rid, truth in ref.robots.items():
+            want = None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)
+            assert out[rid] == (want,), rid
+        return out
+    reports = {
+        rid: a._last.report(a.nodes, k, a.sync.round)
+        for a in swarm
+        for k, rid in enumerate(a.nodes.ids.tolist())
+    }
+    ref_swept = plan_swept(world, scn.obj, scn.cost, scn.goal)
+    assert ref_swept.cost is not None and swept_mismatches(reports, ref_swept) == []
+    return {rid: r.costs for rid, r in reports.items()}
+
+
+@pytest.mark.parametrize(
+    ("model", "seed", "signed"),
+    [("paper", 0, False), ("paper", 1, True), ("paper", 2, False), ("paper", 3, True),
+     ("swept", 0, False), ("swept", 1, True)],
+)  # fmt: skip
 def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
-    seed: int, signed: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    model: str, seed: int, signed: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Three packed processes (one with a gap: a robot alone between its ids), message loss on a few
-    robots, one robot killed and the door closing mid-run: the same costs with delta batches as with
-    full batches only, both the reference's for the world as it ends; and nothing refused but
-    what the door's closing makes stale for a moment."""
+    robots, one robot killed and the door closing mid-run, in either model: the same costs (swept:
+    every bin's) with delta batches as with full batches only, both the reference's for the world as
+    it ends; and nothing refused but what the door's closing makes stale for a moment."""
     scn = random_scenario(seed, 60, [0.0, 1.0, 0.5, 2.0][seed], seed % 2, "euclidean", False)
+    scn["cost"]["model"] = model
 
-    def once(full_every: int, where: Path | None) -> dict[int, float | None]:
+    def once(full_every: int, where: Path | None) -> dict[int, tuple[float | None, ...]]:
         monkeypatch.setattr(delta, "FULL_EVERY", full_every)
         world = World(parse_scenario(scn))
         ids = world.robot_ids()
@@ -189,21 +266,22 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
                     for rid in a.nodes.ids.tolist():
                         a._on_control(rid, msgpack.packb({"loss": 0.0}))
 
-        costs = _run(world, parts, 4 * len(ids), where, events)
+        _run(world, parts, 4 * len(ids), where, events)
         for a in _SWARMS[-1]:  # (offers of a class the door's closing refutes, for a round or two)
             assert set(a.bad) <= {"class_witness"}, a.bad
-        ref = plan(world, world.scenario.obj, world.scenario.cost, world.scenario.goal)
+        costs = _planned(_SWARMS[-1], world, model)
         assert victim not in costs
-        for rid, truth in ref.robots.items():
-            assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
         return costs
 
-    every = delta.FULL_EVERY
     full = once(1, tmp_path / "full" if signed else None)
-    part = once(every, tmp_path / "delta" if signed else None)
-    assert full.keys() == part.keys()
-    for rid, cost in full.items():
-        assert (cost is None) == (part[rid] is None) and (cost is None or math.isclose(cost, part[rid])), rid
+    # 10**6: after the first rounds, deltas only, so that no full batch heals what a wrong delta did
+    for every in (delta.FULL_EVERY, 10**6):
+        part = once(every, tmp_path / f"delta-{every}" if signed else None)
+        assert full.keys() == part.keys()
+        for rid, costs in full.items():
+            assert len(costs) == len(part[rid]), rid
+            for a, b in zip(costs, part[rid], strict=True):
+                assert (a is None) == (b is None) and (a is None or math.isclose(a, b)), rid
 
 
 def test_a_source_is_partial_from_a_gap_to_its_next_full_batch_and_its_hearers_are_not_settled() -> None:

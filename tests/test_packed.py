@@ -28,6 +28,7 @@ from agent.core.wire import is_state_batch
 from agent.interfaces import Run
 from agent.protocol.keys import id_spans
 from agent.run.agent import AgentConfig
+from agent.run.packed.loop import packed_kind
 from agent.run.packed.paper import PackedAgents
 from agent.signing.batches import BatchReader, BatchSigner
 from agent.signing.envelope import encode_core, make_token
@@ -173,7 +174,7 @@ async def _plan_packed(
         nets = [MemoryBatchNet(bus, id_spans(ids)) for ids in parts]
     bus = nets[0].bus
     swarm = [
-        PackedAgents(
+        packed_kind(mission)(  # the mission's model's (tests/test_delta_batches.py runs both)
             ids, mission, net, WorldSensors(world, ids), config, signer=None if signers is None else s
         )
         for ids, net, s in zip(parts, nets, signers or [None] * len(parts))
@@ -203,8 +204,9 @@ async def _plan_packed(
     costs: dict[int, float | None] = {}
     for a in swarm:
         assert a._last is not None
+        best = a._report_rows(a._last).cost  # (swept: the best bin's)
         for k, rid in enumerate(a.nodes.ids.tolist()):
-            cost = float(a._last.said.cost[k])
+            cost = float(best[k])
             costs[rid] = None if math.isnan(cost) else cost
     return costs
 

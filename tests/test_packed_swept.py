@@ -1,5 +1,5 @@
 """Packed processes in the swept model (agent/run/packed/loop.py PackedSwept): the swept batch on the wire
-(agent/core/paper/batch_wire.py, versions 3 and 4) and its strict decoder, the per-bin report batch
+(agent/core/swept/batch_wire.py, versions 10 and 11) and its strict decoder, the per-bin report batch
 (agent/protocol/report_batch.py, version 2), and packed processes, mixed with robots alone, planning the swept
 reference's tree (sim_world/reference/swept.py), signed and not, and again after a door closes."""
 
@@ -104,6 +104,18 @@ def test_a_swept_batch_round_trips_as_the_wire_rounds_it() -> None:
     assert swept_wire.decode(swept_wire.encode(msg), 9, 2) == msg
 
 
+def test_a_swept_delta_batch_round_trips_with_its_base() -> None:
+    cols = columns(2)
+    payload = encode_swept_batch(9, np.array([3, 5]), np.ones(2, bool), cols, base=7)
+    assert is_swept_batch(payload)
+    batch = decode_swept_batch(payload, 0, 10)
+    assert (batch.round, batch.base, batch.ids.tolist()) == (9, 7, [3, 5]) and same(batch.msgs, wired(cols))
+    assert (
+        decode_swept_batch(encode_swept_batch(9, np.array([3]), np.ones(1, bool), columns(1)), 0, 10).base
+        is None
+    )
+
+
 def test_the_paper_batch_and_the_swept_batch_are_told_apart() -> None:
     msgs = Messages.empty(2)
     paper = encode_batch(1, np.array([0, 1]), np.ones(2, bool), msgs)
@@ -177,7 +189,7 @@ def test_a_nan_other_than_the_quiet_one_is_refused() -> None:
 def _fields(**change: Any) -> bytes:
     n = 2
     fields: dict[str, Any] = {
-        "tag": b"SB", "version": 8, "round": 0, "beams": BEAMS, "ids": np.arange(n).astype("<u4").tobytes(),
+        "tag": b"SB", "version": 10, "round": 0, "base": None, "beams": BEAMS, "ids": np.arange(n).astype("<u4").tobytes(),
         "sent": b"\1" * n, "costs": np.full(n * BINS, np.nan, "<f8").tobytes(), "hops": bytes(2 * n * BINS),
         "seq": bytes(8 * n), "request": bytes(n), "scan": np.ones(n * BEAMS, "<u2").tobytes(),
     }  # fmt: skip
@@ -194,7 +206,12 @@ def test_the_form_above_is_a_batch() -> None:
     [
         b"",
         b"\xc1",
+        _fields(version=11),
+        _fields(version=8),  # full batches without a base
         _fields(version=9),
+        _fields(round=3, base=3),  # a delta's base is an earlier round
+        _fields(round=3, base=-1),
+        _fields(base="x"),
         _fields(version=3),  # float32 beams
         _fields(version=3, scan=np.ones(2 * BEAMS, "<f4").tobytes()),
         _fields(version=5),
@@ -205,7 +222,7 @@ def test_the_form_above_is_a_batch() -> None:
         _fields(costs=b"\0" * 7),
         _fields(hops=b""),
         _fields(scan="text"),
-        msgpack.packb([b"SB", 8, 0, 0]),
+        msgpack.packb([b"SB", 10, 0, None, 0]),
         msgpack.packb([b"SB", 4, 0, 0, b"", b"", b"", b"", b"", b"", b"", [], b"\0" * 63]),  # the sig
         msgpack.packb({"a": 1}),
     ],

@@ -7,7 +7,7 @@ and 5 carried the beams as float32, 4 was signed without certs):
     [b"SB", 8, round, beams, ids, sent, costs, hops, seq, request, scan]
     [b"SB", 9, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
     beams    the scan's beams per row (every robot the same, agent/core/swept/place.py wire_scan), 0..MAX_BEAMS
-    ids, sent, seq, request as in the paper's batches (version 1)
+    ids, sent, seq, request as in the paper's batches (version 1; a delta lists only its rows)
     costs    float64 (rows x BINS), NaN where the bin has no route; hops uint16 (rows x BINS), 0 there
              (saturating at 65535: hops order offers and requests, no path is that long)
     scan     uint16 (rows x beams), each beam in whole millimetres as the lone message carries it
@@ -45,7 +45,7 @@ from agent.core.swept.place import BEAM_STEP, BINS, step_scans
 from agent.core.wire import BATCH_TAG as TAG
 from agent.core.wire import is_state_batch
 
-SWEPT_VERSION, SIGNED_SWEPT_VERSION = 8, 9
+SWEPT_VERSION, SIGNED_SWEPT_VERSION = 10, 11
 MAX_WIRE_HOPS = 2**16 - 1  # a swept batch's hops saturate here (uint16)
 _NAN64 = np.uint64(0x7FF8000000000000)  # the one NaN a swept batch's costs carry (the quiet one)
 _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
@@ -59,7 +59,8 @@ _SWEPT_COLUMNS: tuple[tuple[str, str, int], ...] = (
 
 
 _last_scan: tuple[Scans, bytes] | None = None  # the beams last encoded, and their column
-_SWEPT_FIELDS = 4 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, beams, the columns, the scan
+_SWEPT_FIELDS = 5 + len(_SWEPT_COLUMNS) + 1  # tag, version, round, base, beams, the columns, the scan
+_BEAMS_AT = 4
 _SIGNED_SWEPT_FIELDS = _SWEPT_FIELDS + 3  # the tokens, the certs, the signature
 
 
@@ -72,6 +73,7 @@ class SweptBatch(NamedTuple):
     tokens: list[tuple[int, bytes]] | None = None  # of a signed batch: (seq, goal's signature)
     signed: tuple[bytes, bytes] | None = None  # of a signed batch: (signed bytes, signature)
     certs: list[tuple[bytes, bytes]] | None = None  # of a signed batch: (core, signature)
+    base: int | None = None  # of a delta: the round its rows are relative to (None: full)
 
 
 def on_the_wire(costs: Floats, hops: Ints) -> tuple[Floats, Ints]:
@@ -116,10 +118,12 @@ def encode_swept_batch(
     tokens: list[tuple[int, bytes]] | None = None,
     sign: Sign | None = None,
     certs: list[tuple[bytes, bytes]] | None = None,
+    base: int | None = None,
 ) -> bytes:
-    """Version 8 without a signer; version 9, with the goal's `tokens` of the rows' seqs and the `certs`,
-    signed by `sign`."""
-    head = [TAG, SWEPT_VERSION if sign is None else SIGNED_SWEPT_VERSION, int(round_no), rows.beams]
+    """Version 10 without a signer; version 11, with the goal's `tokens` of the rows' seqs and the `certs`,
+    signed by `sign`. With a `base` round, a delta: only these rows changed since the batch of that round."""
+    version = SWEPT_VERSION if sign is None else SIGNED_SWEPT_VERSION
+    head = [TAG, version, int(round_no), None if base is None else int(base), rows.beams]
     cols = _swept_columns(ids, sent, rows)
     if sign is None:
         out: bytes = pack([*head, *cols])
@@ -139,7 +143,7 @@ def encode_swept_batch(
 
 
 def is_swept_batch(payload: bytes) -> bool:
-    """Is this a swept batch (version 8 or 9)? Told from the header, before decoding."""
+    """Is this a swept batch (version 10 or 11)? Told from the header, before decoding."""
     return (
         is_state_batch(payload) and len(payload) > 5 and payload[5] in (SWEPT_VERSION, SIGNED_SWEPT_VERSION)
     )
@@ -156,12 +160,14 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
     if len(fields) != (_SWEPT_FIELDS if version == SWEPT_VERSION else _SIGNED_SWEPT_FIELDS):
         raise BatchError("not a state batch")
     signed = signature_of(fields, payload) if version == SIGNED_SWEPT_VERSION else None
-    rnd, beams = fields[2], fields[3]
+    rnd, base, beams = fields[2], fields[3], fields[_BEAMS_AT]
     if type(rnd) is not int or rnd < 0:
         raise BatchError("round")
+    if base is not None and (type(base) is not int or not 0 <= base < rnd):
+        raise BatchError("base")
     if type(beams) is not int or not 0 <= beams <= MAX_BEAMS:
         raise BatchError("beams")
-    raw = fields[4:_SWEPT_FIELDS]
+    raw = fields[_BEAMS_AT + 1 : _SWEPT_FIELDS]
     if any(type(b) is not bytes for b in raw):
         raise BatchError("column types")
     n = len(raw[0]) // 4
@@ -207,5 +213,6 @@ def decode_swept_batch(payload: bytes, lo: int, hi: int) -> SweptBatch:
     msgs = SweptColumns(costs, hops, seq.astype(np.int64), request.astype(bool), scan)
     if refused:  # a refused row is left out: its robot is taken as silent, as if not hosted
         keep = np.flatnonzero(ok)
-        return SweptBatch(rnd, ids[keep], taken[keep], msgs.take(keep), refused, tokens, signed, cert_pairs)
-    return SweptBatch(rnd, ids, taken, msgs, 0, tokens, signed, cert_pairs)
+        kept = msgs.take(keep)
+        return SweptBatch(rnd, ids[keep], taken[keep], kept, refused, tokens, signed, cert_pairs, base)
+    return SweptBatch(rnd, ids, taken, msgs, 0, tokens, signed, cert_pairs, base)

@@ -51,12 +51,15 @@ class Outbox(Generic[C]):
         self._fulls_due = SPAN
 
     def rows(
-        self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints, always: Bools
+        self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints | None, always: Bools
     ) -> tuple[Ints | None, int | None]:
         """(the positions of the rows round rnd's batch carries, its base round: a receiver that holds
-        a batch of that round or later needs no other); (None, None) for a full batch. `always`: rows
+        a batch of that round or later needs no other); (None, None) for a full batch. `next_hop`: what
+        a row carries beside the message (signed paper batches), None if nothing; `always`: rows
         carried even when settled (robots alone hear them row by row)."""
         rounds = self._rounds
+        if next_hop is None:
+            next_hop = np.zeros(len(ids), np.int64)
         moved_ids = self._ids is None or not np.array_equal(ids, self._ids)
         if moved_ids:  # who left is said by full batches only: SPAN of them, so that one lost does no harm
             self._fulls_due = SPAN
@@ -81,6 +84,31 @@ class Outbox(Generic[C]):
         base = rounds[0]  # a receiver that got it or a later one got the rows not carried here
         self._rounds = [*rounds[1 - SPAN :], rnd]
         return carried, base
+
+
+class Outboxes(Generic[C]):
+    """A process's Outbox per run of its ids (by the run's first id), and the rows every batch carries:
+    those of the hosted robots that hear a robot alone elsewhere, which hears rows one by one."""
+
+    def __init__(self) -> None:
+        self._of: dict[int, Outbox[C]] = {}
+        self.always: Bools = np.zeros(0, bool)  # by position in the batch core's ids
+
+    def routed(self, joined: bool, owner: Ints, nbr: Ints, n: int, alone: Ints) -> None:
+        """The sources worked out anew (`joined`: one is new, and holds none of the rows a delta leaves
+        out); robot owner[e] hears nbr[e] of n hosted; `alone`, the remote robots that speak alone."""
+        if joined:
+            for outbox in self._of.values():
+                outbox.full_soon()
+        self.always = np.zeros(n, bool)
+        self.always[owner[np.isin(nbr, alone)]] = True
+
+    def rows(
+        self, rnd: int, rows: Ints, ids: Ints, sent: Bools, said: C, next_hop: Ints | None = None
+    ) -> tuple[Ints | None, int | None]:
+        """Outbox.rows for the run of positions `rows` (ids, sent, said and next_hop: its rows')."""
+        outbox = self._of.setdefault(int(ids[0]), Outbox())
+        return outbox.rows(rnd, ids, sent, said, next_hop, self.always[rows])
 
 
 class Chain(Generic[C]):

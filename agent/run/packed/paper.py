@@ -19,7 +19,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError
 from agent.interfaces import Run
-from agent.run.packed.delta import Outbox, merged
+from agent.run.packed.delta import Outboxes, merged
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -45,8 +45,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
-        self._outboxes: dict[int, Outbox[Messages]] = {}  # by a run's first id: what it last sent
-        self._lone_heard: Bools = np.zeros(len(ids), bool)  # by position: hears a robot alone elsewhere
+        self._outboxes: Outboxes[Messages] = Outboxes()  # what each run last sent
         return model_of(mission).batch(ids, mission), Held(Messages.empty)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
@@ -115,18 +114,13 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
     def _route(self) -> None:
         before = self._sources
         super()._route()
-        if self._sources - before:  # a new source (robots that arrived) may hear ours: it holds no row
-            for outbox in self._outboxes.values():
-                outbox.full_soon()
-        owner, nbr = self.nodes.edges()  # the robots alone hear rows one by one: every batch has theirs
-        self._lone_heard = np.zeros(len(self.nodes.ids), bool)
-        alone = _mask(j for j in self._heard()[1] if self._source_of(j) == j)
-        self._lone_heard[owner[_lookup(alone, nbr)]] = True
+        owner, nbr = self.nodes.edges()
+        alone = np.array([j for j in self._heard()[1] if self._source_of(j) == j], np.int64)
+        self._outboxes.routed(bool(self._sources - before), owner, nbr, len(self.nodes.ids), alone)
 
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: Round) -> bytes:
         ids, said = self.nodes.ids[rows], out.said.take(rows)
-        outbox = self._outboxes.setdefault(int(ids[0]), Outbox())
-        pick, base = outbox.rows(rnd, ids, sent[rows], said, out.next_hop[rows], self._lone_heard[rows])
+        pick, base = self._outboxes.rows(rnd, rows, ids, sent[rows], said, out.next_hop[rows])
         shown = sent[rows]
         if pick is not None:  # a delta batch: the rows that changed since they were last sent
             rows, ids, said, shown = rows[pick], ids[pick], said.take(pick), np.ones(len(pick), bool)

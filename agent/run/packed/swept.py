@@ -1,7 +1,7 @@
 """The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
-bin, the beams in every row (batches of versions 8 and 9). Signed swept batches are signed and tokened
-like the paper's, and are their signer's word; the envelope of a robot that speaks alone on its own key
-has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
+bin, the beams in every row (batches of versions 10 and 11, delta batches as the paper's:
+agent/run/packed/delta.py). Signed swept batches are signed and tokened like the paper's, and are their
+signer's word; the envelope of a robot that speaks alone on its own key has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
 
 from __future__ import annotations
 
@@ -24,6 +24,7 @@ from agent.core.types import Mission
 from agent.core.wire import WireError
 from agent.interfaces import Run
 from agent.run.agent import UnfitMission
+from agent.run.packed.delta import Outboxes
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -46,6 +47,7 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
     def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, Held[SweptColumns]]:
         self._cert_rows: Ints = np.zeros(0, np.int64)  # signed: positions of hosted robots a lone one hears
         self._relay: dict[int, Proof] = {}  # signed: remote robot -> its latest signed core (envelope, cert)
+        self._outboxes: Outboxes[SweptColumns] = Outboxes()  # what each run last sent
         nodes = model_of(mission).batch(ids, mission)
         # every robot scans with the same beams: nodes.beams is known once the readings are
         return nodes, Held(lambda n: SweptColumns.empty(n, nodes.beams))
@@ -72,7 +74,7 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         for core, sig in batch.certs or ():  # what a robot here that speaks alone relays as proofs
             with contextlib.suppress(WireError):
                 self._relay[parse_swept_core(core)[0]] = Proof(core, sig)
-        return Sample(batch.round, batch.ids, batch.sent, batch.msgs)
+        return Sample(batch.round, batch.ids, batch.sent, batch.msgs, None, None, batch.base)
 
     def _state_sample(self, j: int, payload: bytes) -> Sample[SweptColumns] | None:
         near_round, seq = self.sync.near_round, self._near_seq()
@@ -110,6 +112,13 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         self.bad.update(v for v in verdicts if v is not None)
         return screened(env.msg, verdicts)
 
+    def _route(self) -> None:
+        before = self._sources
+        super()._route()
+        owner, nbr = self.nodes.edges()
+        alone = np.array([j for j in self._heard()[1] if self._source_of(j) == j], np.int64)
+        self._outboxes.routed(bool(self._sources - before), owner, nbr, len(self.nodes.ids), alone)
+
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
         owner, nbr = self.nodes.edges()
         lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
@@ -140,14 +149,17 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         return self.nodes.step_held(SweptInbox(heard, msgs), changed)
 
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: SweptRound) -> bytes:
-        ids, said = self.nodes.ids[rows], out.said.take(rows)
+        ids, said, shown = self.nodes.ids[rows], out.said.take(rows), sent[rows]
+        pick, base = self._outboxes.rows(rnd, rows, ids, shown, said)  # (the rows carry no next states)
+        if pick is not None:  # a delta batch: the rows that changed since they were last sent
+            rows, ids, said, shown = rows[pick], ids[pick], said.take(pick), np.ones(len(pick), bool)
         if self.signer is None:
-            return encode_swept_batch(rnd, ids, sent[rows], said)
+            return encode_swept_batch(rnd, ids, shown, said, base=base)
         tokens = [(t.seq, t.sig) for t in self.signer.tokens(said.seq)]
-        lo, hi = int(rows[0]), int(rows[-1])
-        cert_rows = self._cert_rows[(self._cert_rows >= lo) & (self._cert_rows <= hi)].tolist()
+        # the certs of the rows sent (those robots alone hear are in every batch: Outboxes.always)
+        cert_rows = self._cert_rows[np.isin(self._cert_rows, rows)].tolist()
         certs = [self._signed_core(int(k), rnd, out) for k in cert_rows if sent[k]]
-        return encode_swept_batch(rnd, ids, sent[rows], said, tokens, self.signer.sign_batch, certs)
+        return encode_swept_batch(rnd, ids, shown, said, tokens, self.signer.sign_batch, certs, base)
 
     def _lone_payload(self, k: int, rnd: int, out: SweptRound) -> bytes:
         msg = out.said.message(k, rnd)

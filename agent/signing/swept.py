@@ -221,7 +221,7 @@ def verdicts_of(
 
 
 def open_batch(reader: BatchReader, payload: bytes, run: tuple[int, int]) -> tuple[SweptBatch, Counter[str]]:
-    """BatchReader.open for a swept batch (version 9): its signature and tokens as the paper's."""
+    """BatchReader.open for a swept batch (version 11, full or delta): its signature and tokens as the paper's."""
     batch = decode_swept_batch(payload, *run)
     if batch.signed is None or batch.tokens is None:
         raise BatchError("unsigned")

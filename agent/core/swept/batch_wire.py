@@ -2,10 +2,12 @@
 every model's batches share (agent/core/batch_frame.py).
 
 The swept model says more per robot than the paper's (agent/core/paper/batch_wire.py): a cost and a hop
-count per heading bin and the sender's beams. Its batches are versions 8 (unsigned) and 9 (signed; 3
-and 5 carried the beams as float32, 4 was signed without certs):
-    [b"SB", 8, round, beams, ids, sent, costs, hops, seq, request, scan]
-    [b"SB", 9, round, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
+count per heading bin and the sender's beams. Its batches are versions 10 (unsigned) and 11 (signed; 3
+and 5 carried the beams as float32, 4 was signed without certs, 8 and 9 had no base: all were full):
+    [b"SB", 10, round, base, beams, ids, sent, costs, hops, seq, request, scan]
+    [b"SB", 11, round, base, beams, ids, sent, costs, hops, seq, request, scan, tokens, certs, sig]
+    base     nil for a full batch (every robot the publisher hosts); of a delta, the round (< round)
+             since whose batch only the rows listed changed (docs/protocol.md "Delta batches")
     beams    the scan's beams per row (every robot the same, agent/core/swept/place.py wire_scan), 0..MAX_BEAMS
     ids, sent, seq, request as in the paper's batches (version 1; a delta lists only its rows)
     costs    float64 (rows x BINS), NaN where the bin has no route; hops uint16 (rows x BINS), 0 there

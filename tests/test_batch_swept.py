@@ -249,6 +249,8 @@ class SharedPair(Pair):
         hint = self.changed | ({rng.randrange(self.SIZE)} if rng.random() < 0.3 else set())
         changed = None if rng.random() < 0.1 else np.array(sorted(hint), np.int64)
         self.changed = set()
+        if self.round % 5 == 1:  # the move tables between its robots priced ahead (a packed process's start)
+            self.batch.warm_local()
         sent = self._compare(self.batch.step_held(SweptInbox(heard, msgs), changed), views)
         for i, msg in sent.items():
             if not (self.case.loss and rng.random() < self.case.loss) and self.table.get(i) != msg:

@@ -230,6 +230,19 @@ class BatchSwept(Hosted):
             self._table[redo], self._table_scan[redo] = self._moves(redo, scans[at]), scans[at]
             self._has_table[redo] = True
 
+    def warm_local(self) -> None:
+        """The move tables of the edges between hosted robots that a round would price, from the
+        readings alone: a hosted sender's message carries its own scan (self.scan), so these are the
+        tables its first message would have _tables compute (a packed process, before it is ready)."""
+        if not self._built:
+            self._build()
+        if not len(self.nbr):
+            return
+        pos = np.clip(np.searchsorted(self.ids, self.nbr), 0, len(self.ids) - 1)
+        chooses = (self.cls != U_CODE) & ~self.is_goal
+        edges = np.flatnonzero((self.ids[pos] == self.nbr) & chooses[self.owner])
+        self._tables(edges, self.scan[pos[edges]])
+
     def _moves(self, at: Ints, scans: Scans) -> Floats:
         """move_costs along these edges for the senders' beams (rows), as columns (NaN: no move)."""
         rows, k = [], self.owner[at]

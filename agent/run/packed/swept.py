@@ -60,6 +60,9 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
                 f"robots {ids[0]}..{ids[-1]}: the mission plans with the swept model, which needs a range "
                 "scan, and these robots' readings have none (docs/scenario-format.md, the scenario's scan)"
             )
+        # The moves between robots of this process follow from their readings: priced before the
+        # process is ready, not in its first rounds, where every other process would wait for them.
+        self.nodes.warm_local()
 
     def _batch_sample(self, run: Run, payload: bytes) -> Sample[SweptColumns] | None:
         reader = None if self.signer is None else self.signer.reader

@@ -1,7 +1,8 @@
 """The swept model's robots of one packed process (agent/run/packed/loop.py): BatchSwept, per heading
 bin, the beams in every row (batches of versions 10 and 11, delta batches as the paper's:
 agent/run/packed/delta.py). Signed swept batches are signed and tokened like the paper's, and are their
-signer's word; the envelope of a robot that speaks alone on its own key has each claimed bin screened with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
+signer's word; the envelope of a robot that speaks alone on its own key has each claimed bin screened
+with the swept claim rule (agent/signing/swept.py, docs/security.md)."""
 
 from __future__ import annotations
 

@@ -47,6 +47,9 @@ class Parts:
     packed: str  # agent: the packed process's robots (a subclass of agent/run/packed/loop.py Packed)
     lockstep: str  # deploy: the in-memory lock-step runner (a deploy/launch/memory/lockstep.py LockStep)
     truth: str  # sim_world: the reference planner, the judge and the model's part of result.json
+    # deploy: what an observer reads of the robots' signed state, to hold their reports against it
+    # (deploy/observe/signed/); "": it reads none, and takes reports as they come
+    signed_state: str = ""
 
 
 class Node(Protocol):

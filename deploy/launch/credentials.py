@@ -231,6 +231,8 @@ def apply_run(args: argparse.Namespace) -> None:
     args.connect = [run.endpoint]
     if run.creds is not None:
         args.cfg = str(run.cfg(args.run_as))
+        if getattr(args, "roster", False) is None:  # a command that reads the roster (the monitor)
+            args.roster = run.creds / ROSTER_FILE
 
 
 def run_of(args: argparse.Namespace) -> RunInfo:

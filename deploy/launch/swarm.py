@@ -310,6 +310,7 @@ async def run_swarm(
                             *(["--events"] if opts.events else []),
                             *(["--carry"] if opts.carry else []),
                             *_conn(creds, endpoint, MONITOR),
+                            *([] if creds is None else ["--roster", str(creds.roster)]),
                         ),
                         timeout=opts.ready_timeout,
                     )

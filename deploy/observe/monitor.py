@@ -79,6 +79,7 @@ async def monitor(
     world_wait: float = 30.0,
     run_events: bool = False,
     carry: bool = False,
+    roster: Path | None = None,
 ) -> int:
     from deploy.observe.view import SwarmView, watch
     from sim_world.result import FAILED, clear_outputs, write_result
@@ -117,6 +118,8 @@ async def monitor(
 
                 refresh = asyncio.Event()
                 watch(hub, keys, view, wake, refresh)
+                if roster is not None:  # reports held against the robots' signed state
+                    _check_state(hub, keys, view, wake, roster)
                 # The world's graph now, while the agents start: the judge's first look needs it, and
                 # for thousands of robots it takes seconds that the swarm would spend waiting.
                 view.components()
@@ -254,6 +257,17 @@ async def monitor(
                 return 1
         finally:
             hub.close()
+
+
+def _check_state(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event, roster: Path) -> None:
+    from deploy.observe.signed.state import state_check, watch_state
+
+    try:
+        view.check = state_check(view, roster)
+    except (OSError, ValueError) as exc:
+        raise RuntimeError(f"--roster {roster}: cannot read the roster ({exc})") from None
+    if view.check is not None:
+        watch_state(hub, keys, view, wake)
 
 
 def _carrying(carrier: Carrier | None) -> bool:
@@ -401,6 +415,14 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         help="once the swarm settles, carry the object along the tree (docs/transport.md) and tell the "
         "world each pose; result.json gets its `carried` block",
     )
+    parser.add_argument(
+        "--roster",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the run's signing roster (creds/roster.json; --run gives its own): hold every report "
+        "against the robot's signed state and refuse those it contradicts (docs/security.md)",
+    )
     add_stdin_eof_exit_arg(parser)
     add_zenoh_args(parser)
 
@@ -419,6 +441,7 @@ def run_monitor(args: argparse.Namespace) -> int:
                 stdin_eof_exit=args.stdin_eof_exit,
                 run_events=args.events,
                 carry=args.carry,
+                roster=args.roster,
             )
         )
     except KeyboardInterrupt:

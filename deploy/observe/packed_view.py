@@ -86,6 +86,10 @@ class PackedReport:
     def plan(self) -> Any:
         return self._src.plans[self._at]
 
+    def unresolve(self) -> None:
+        """What the view holds of this robot is not to be judged by until its next row."""
+        self._src.unresolved[self._at] = True
+
     @property
     def source(self) -> object:
         """The process it came from: its stats are the process's, to be counted once."""

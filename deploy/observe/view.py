@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import statistics
 from collections import Counter
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
@@ -37,6 +37,9 @@ from sim_world.scenario import Scenario
 from sim_world.service import apply_op, world_from_truth
 from sim_world.world import World
 
+if TYPE_CHECKING:
+    from deploy.observe.signed.state import StateCheck
+
 _CLASS_OF = tuple(SafetyClass(c) for c in CLASS_CODES)
 _new = tuple.__new__  # NamedTuple._make without its Python-level call: one NodeReport per row taken
 
@@ -55,9 +58,11 @@ class SwarmView:
         # Refused reports and report batches by reason: "report" (malformed, or naming another robot),
         # "report_key" (a key that names no robot), "batch" (a batch undecodable or on a bad key),
         # "batch_entry" (an entry for a robot outside its batch's range), "report_round" (a report or
-        # batch whose round runs ahead of its source's pace, deploy/observe/pace.py).
+        # batch whose round runs ahead of its source's pace, deploy/observe/pace.py), "signed_state" (a
+        # report the robot's signed state contradicts, deploy/observe/signed/state.py).
         self.refused: Counter[str] = Counter()
         self.pace = RoundPace()
+        self.check: StateCheck | None = None  # given a roster: reports held against the signed state
         self.unresolved_reports = 0  # short reports of a robot whose full report this view has not got
         # Robots whose latest report was such a short one: what this view holds of them (if anything)
         # is older than what they said, until their next full report (packed robots: Source.unresolved).
@@ -126,6 +131,9 @@ class SwarmView:
         if not self.pace.admits(rid, rep.round, now):
             self.refused["report_round"] += 1
             return
+        if self.check is not None and self.check.contradicts(rid, rep):
+            self.refused["signed_state"] += 1
+            return
         self.update(rid, rep, now)
 
     def forget(self, rid: int) -> None:
@@ -134,6 +142,18 @@ class SwarmView:
         self.reports.pop(rid, None)
         self.unresolved.discard(rid)
         self.pace.forget(rid)
+        if self.check is not None:
+            self.check.forget(rid)
+
+    def drop(self, ids: list[int]) -> bool:
+        """Drop (and count) these robots' reports, which their signed state contradicts: a packed one
+        is unresolved until its process's next full report batch. True if one was held."""
+        reps = [r for r in map(self.reports.pop, ids, [None] * len(ids)) if r is not None]
+        for rep in reps:
+            self.refused["signed_state"] += 1
+            if type(rep) is PackedReport:
+                rep.unresolve()
+        return bool(reps)
 
     def update(self, rid: int, rep: Report, now: float) -> None:
         """Robot rid's decoded report: taken unless older than the one held."""
@@ -142,6 +162,8 @@ class SwarmView:
             self.pace.took(rid, rep.round, now)
             self.unresolved.discard(rid)
             self.reports[rid] = rep
+            if self.check is not None:
+                self.check.took(rid, rep)
             self.last_report_at = now
             if prev is None or rep.changed != prev.changed:
                 self.last_change_at = now  # the tree as it stands was complete from here on
@@ -178,6 +200,8 @@ class SwarmView:
         hosted = batch.hosted - lo
         src.rounds[hosted[~src.unresolved[hosted]]] = batch.round
         moved |= self._take_rows(src, batch, take)
+        if self.check is not None:
+            self.drop(self.check.on_report_batch(batch, take, hosted[~src.unresolved[hosted]] + lo))
         if not in_step:
             self.unresolved_reports += int(src.unresolved[hosted].sum())
         self.last_report_at = now
@@ -382,11 +406,6 @@ class SwarmView:
             reason=reason,
             totals=totals,
         )
-
-
-def unpack_op(payload: bytes) -> dict[str, Any] | None:
-    """The op of a world/events announcement; None for one that does not decode as one."""
-    return unpack_news(payload)[0]
 
 
 def unpack_news(payload: bytes) -> tuple[dict[str, Any] | None, list[Any]]:

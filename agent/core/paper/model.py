@@ -30,6 +30,7 @@ PAPER_PARTS = Parts(
     packed="agent.run.packed.paper:PackedAgents",
     lockstep="deploy.launch.memory.paper:MemorySwarm",
     truth="sim_world.reference.paper:PAPER_TRUTH",
+    signed_state="deploy.observe.signed.paper:PAPER_STATE",
 )
 
 

@@ -34,6 +34,7 @@ class SweptModel:
         packed="agent.run.packed.swept:PackedSwept",
         lockstep="deploy.launch.memory.swept:SweptMemorySwarm",
         truth="sim_world.reference.swept:SWEPT_TRUTH",
+        signed_state="deploy.observe.signed.swept:SWEPT_STATE",
     )
 
     def node(self, rid: int, mission: Mission, rule: Rule | None = None) -> SweptNode:

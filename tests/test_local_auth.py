@@ -10,6 +10,7 @@ writes (creds 0700, keys 0600, run.json, tls endpoint) and for --insecure's warn
 
 from __future__ import annotations
 
+import contextlib
 import json
 import stat
 import subprocess
@@ -19,6 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import msgpack
 import pytest
 import zenoh
 from processes import Procs, wait_until
@@ -292,26 +294,54 @@ def test_swarmpath_run_insecure_warns_and_makes_no_credentials(tmp_path):
     assert not (out / "creds").exists()
 
 
-def _forged_report(rnd: int) -> bytes:
-    """Robot INSIDER's report at round rnd, changed then: cost 0, no neighbours."""
+def _forged_report(rnd: int, changed: int | None = None) -> bytes:
+    """Robot INSIDER's report at round rnd, changed then (or at `changed`): cost 0, no neighbours."""
     node = NodeReport(INSIDER, rnd, SafetyClass.S, 1.0, None, 0.0, None, 0, ())
     stats = Stats(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, None, None)
-    return encode_report(node, changed=rnd, sense_version=None, stats=stats)
+    return encode_report(node, changed=rnd if changed is None else changed, sense_version=None, stats=stats)
+
+
+class _OwnRound:
+    """The round of robot INSIDER's own signed state messages, as its certificate hears them (its round
+    travels modulo 128: read near the one before). Zenoh's thread only notes it."""
+
+    def __init__(self) -> None:
+        self.round = 0
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        from agent.signing.envelope import parse_core
+
+        with contextlib.suppress(Exception):  # not an envelope: nothing to note
+            core = msgpack.unpackb(sample.payload.to_bytes())[2]
+            self.round = parse_core(core, self.round)[4].round
 
 
 def test_an_insiders_forged_reports_are_refused_counted_and_the_result_stays_true(tmp_path):
-    """The attack of issue 26: robot 3's certificate puts reports on report/3 with round = changed =
-    2^62 (malformed: past MAX_ROUND) and with rounds a million ahead (past the round pace,
-    deploy/observe/pace.py), from before the monitor starts until it has its result. The monitor
-    refuses and counts both, converges, and its result's rounds and tree are the honest swarm's."""
+    """The attacks of issue 26: robot 3's certificate puts reports on report/3 with round = changed =
+    2^62 (malformed: past MAX_ROUND), with rounds a million ahead (past the round pace,
+    deploy/observe/pace.py), and 5 rounds past the round of robot 3's own signed state messages, which it
+    hears, saying cost 0 since 3 rounds before them (what those messages contradict; without the check
+    the result showed it), from before the monitor
+    starts until it has its result. The monitor refuses and counts all three, converges, and its
+    result's rounds and tree, robot 3's cost among them, are the honest swarm's."""
     r = Run(tmp_path)
     stop, sent = threading.Event(), [0]
+    own = _OwnRound()
 
     def forge() -> None:
         with r.session(f"robot-{INSIDER}") as bad:
+            sub = bad.declare_subscriber(K.state(INSIDER), own)
             while not stop.wait(0.02):
                 sent[0] += 1
-                bad.put(K.report(INSIDER), _forged_report(2**62 if sent[0] % 2 else 10**6 + sent[0]))
+                kind = sent[0] % 3
+                rnd = own.round
+                payload = (
+                    _forged_report(2**62 if kind == 0 else 10**6 + sent[0], None)
+                    if kind < 2
+                    else _forged_report(rnd + 5, max(0, rnd - 3))  # ahead: the honest ones look older
+                )
+                bad.put(K.report(INSIDER), payload)
+            sub.undeclare()
 
     forger = threading.Thread(target=forge, daemon=True)
     try:
@@ -325,6 +355,8 @@ def test_an_insiders_forged_reports_are_refused_counted_and_the_result_stays_tru
     assert result["rounds"] < 1000
     refused = result["totals"]["refused_reports"]
     assert refused.get("report", 0) > 0 and refused.get("report_round", 0) > 0, refused
+    assert refused.get("signed_state", 0) > 0 and own.round > 0, refused
+    assert "state_signature" not in refused, refused
 
 
 class _Rounds:

@@ -16,7 +16,7 @@ held report speaks for more rounds than its own, and is compared with a state of
 A report that a held state of one of those rounds contradicts is refused (`refused_reports.
 signed_state`); a held report that a state arriving later contradicts is dropped and counted the
 same, and the robot goes unreported until its next report. What is held: a robot alone's last RING
-states of those opened (every EVERY-th, or every one while its report is ahead of them); a packed robot's latest row and the rounds it has said it in: every round of consecutive
+states; a packed robot's latest row and the rounds it has said it in: every round of consecutive
 batches that carried it the same, and every delta batch that leaves it out (it said the same again:
 docs/protocol.md, "Delta batches"), unless its process's batches came with a gap since the last full
 one or message loss was ever set for it (a lost message is not carried either). Taken as the robot's signed word: a packed process's batch opened as its receivers open it
@@ -56,10 +56,6 @@ if TYPE_CHECKING:
 UNKNOWN = -2  # a next state a state message does not name (the batch row of a model that names none)
 NEAR = 16  # [rounds] a robot alone's state is taken only this close to its latest report's round
 RING = 16  # a robot alone's latest states held: a report a few rounds behind its states is still held to them
-# A robot alone's states are opened one in EVERY while its report is not ahead of them (each costs
-# about as much as a report; every one while a report is ahead): a report that the judge can call
-# settled speaks for QUIET_ROUNDS + 1 rounds at least, and so for one state opened.
-EVERY = 3
 
 
 class Said(NamedTuple):
@@ -159,10 +155,9 @@ def contradicted(s_lo: Ints, s_hi: Ints, s: Said, r_round: Ints, r_node: Ints, r
 class _Alone:
     """A robot alone: its last states ([round, row, signed core, signature known good]), its report."""
 
-    __slots__ = ("report", "ring", "seen", "track")
+    __slots__ = ("report", "ring", "track")
 
     def __init__(self) -> None:
-        self.seen = 0  # its states heard
         self.ring: deque[list[Any]] = deque(maxlen=RING)
         self.report: tuple[int, int, int, Row] | None = None  # round, node part's round, changed, row
         self.track: int | None = None  # the round of its latest state, read state by state
@@ -225,9 +220,6 @@ class StateCheck:
         if a is None or a.report is None:
             return []  # its round could not be read: nothing to hold it against yet
         rep = a.report
-        a.seen += 1
-        if a.seen % EVERY and a.ring and rep[0] <= a.ring[-1][0]:
-            return []  # its report is behind the states held: every EVERY-th state does
         try:
             rnd, said_row, core = self.reader.lone(self.verifier, payload, rid, rep[0])
         except ValueError:

@@ -21,7 +21,13 @@ log = logging.getLogger(__name__)
 
 _PUT = zenoh.SampleKind.PUT
 
-Declared = zenoh.Subscriber[None] | zenoh.Queryable[None] | zenoh.LivelinessToken | zenoh.Publisher
+Declared = (
+    zenoh.Subscriber[None]
+    | zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]]
+    | zenoh.Queryable[None]
+    | zenoh.LivelinessToken
+    | zenoh.Publisher
+)
 
 
 def undeclare(entity: Declared) -> None:
@@ -129,6 +135,14 @@ class Hub:
         fan = self._subs.get(key)
         if fan is not None:
             fan.urgent = max(0, fan.urgent + delta)
+
+    def subscribe_ring(self, key: str, capacity: int) -> Any:
+        """A subscriber whose samples Zenoh keeps in a ring of `capacity` (the oldest dropped when it is
+        full) for the loop to drain with try_recv(): no Python runs on Zenoh's thread per sample, for
+        many samples a second that an observer may miss some of (ZENOH_NOTES: RingChannel)."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._declared.append(sub)
+        return sub
 
     def subscribe_samples(self, key: str, handler: Callable[[tuple[str, bytes]], None]) -> None:
         """Like subscribe, for key expressions: the handler gets (key, payload)."""

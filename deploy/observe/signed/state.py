@@ -56,6 +56,7 @@ if TYPE_CHECKING:
 UNKNOWN = -2  # a next state a state message does not name (the batch row of a model that names none)
 NEAR = 16  # [rounds] a robot alone's state is taken only this close to its latest report's round
 RING = 16  # a robot alone's latest states held: a report a few rounds behind its states is still held to them
+STATE_RING, DRAIN = 8192, 0.01  # [samples], [s]: the robots alone's states waiting for the monitor's loop
 
 
 class Said(NamedTuple):
@@ -426,13 +427,31 @@ def watch_state(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> N
     check = view.check
     assert check is not None
 
-    def on_state(item: tuple[str, bytes]) -> None:
+    # Robots alone put a state a round each: taken from a ring the loop drains every DRAIN seconds,
+    # so that no Python runs per sample on Zenoh's thread, whose GIL the monitor's loop would wait
+    # for (a state dropped when the ring is full is one fewer held)
+    states = hub.subscribe_ring(keys.state_all, STATE_RING)
+    loop = asyncio.get_running_loop()
+
+    def drain() -> None:
+        dropped = False
         try:
-            rid = robot_id(item[0])
-        except ValueError:
+            for _ in range(STATE_RING):
+                sample = states.try_recv()
+                if sample is None:
+                    break
+                try:
+                    rid = robot_id(str(sample.key_expr))
+                except ValueError:
+                    continue
+                dropped |= view.drop(check.on_state(rid, sample.payload.to_bytes()))
+        except Exception:  # noqa: BLE001 - the session is closing: its subscriber is gone
             return
-        if view.drop(check.on_state(rid, item[1])):
+        if dropped:
             wake.set()
+        loop.call_later(DRAIN, drain)
+
+    loop.call_soon(drain)
 
     def on_batch(item: tuple[str, bytes]) -> None:
         try:
@@ -442,6 +461,5 @@ def watch_state(hub: Hub, keys: Keys, view: SwarmView, wake: asyncio.Event) -> N
         if view.drop(check.on_batch(lo, hi, item[1])):
             wake.set()
 
-    hub.subscribe_samples(keys.state_all, on_state)
     hub.subscribe_samples(keys.batch_all, on_batch)
     hub.subscribe_samples(keys.control_all, lambda item: check.on_control(*item))

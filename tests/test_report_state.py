@@ -333,7 +333,7 @@ def test_honest_packed_processes_without_loss_are_never_refused_and_held_to_ever
     check = view.check
     assert check is not None
     ids = world.robot_ids()
-    assert check.confirmed[ids].all() and (check.s_hi[ids] > check.s_exact[ids]).mean() > 0.5
+    assert check.confirmed[ids].all() and check.inferred > 10 * len(ids)
 
 
 # --- the attacks ---------------------------------------------------------------------------------------

@@ -185,6 +185,7 @@ class StateCheck:
         self.width, self.cap = reader.width, reader.cap
         self.refused: Counter[str] = Counter()  # states dropped: "state_signature"
         self.compared = 0  # comparisons made (a robot's report with one state)
+        self.inferred = 0  # packed rows whose rounds a delta that left them out moved on
         self.lossy_all = False  # message loss was set for every robot: no delta tells of a row it leaves out
         self._alone: dict[int, _Alone] = {}
         self._sources: dict[int, _Source] = {}
@@ -311,6 +312,7 @@ class StateCheck:
             # reach back to its base: what it said at the base it said every round since
             same = same[(self.s_hi[same] >= b.base) & ~self.lossy[same]]
             self.s_hi[same] = m
+            self.inferred += len(same)
             x = np.concatenate([x, same[~self.confirmed[same]]])
         return self._settle(x)
 

@@ -118,7 +118,7 @@ bad_values = st.one_of(
     st.integers(min_value=MAX_ROBOTS + 1),
     st.integers(max_value=-(10**6)),
     st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from([1e308, -1e308, 1e300, 1e18, 1e9, float("nan"), float("inf"), 2.5]),
+    st.sampled_from([1e308, -1e308, 1e300, 1e18, 1e9, float("nan"), float("inf"), 2.5, 10**400, -(10**400)]),
     st.text(max_size=12),
     st.sampled_from(["x\x1b[31m", "a\nb", "\x00", "close_door", "0-999999999", " "]),
     st.builds(_nested, st.integers(MAX_NESTING + 1, 300)),  # deeper: test_json_nested_100000_deep
@@ -442,3 +442,14 @@ def test_inject_rogues_lie_about_class_and_theta_is_checked_before_anything_star
     assert _inject_rogue_command(argparse.Namespace(**claims)) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"inject: {says}") and "\n" not in err, err
+
+
+@pytest.mark.parametrize("path", [("comm_range",), ("robots", 0, 0), ("object", "length")])
+def test_an_integer_past_floats_range_is_one_line_not_an_overflow(path):
+    """JSON's integers have no bound: 10**400 has no float, and used to raise OverflowError."""
+    for huge in (10**400, -(10**400)):
+        doc = _set(copy.deepcopy(scenario()), path, huge)
+        with pytest.raises(ScenarioError) as err:
+            parse_scenario(doc)
+        _refused_cleanly(err.value)
+        assert "expected a finite number" in str(err.value)

@@ -8,6 +8,7 @@ of every payload decoder, is here because FieldError is one.
 from __future__ import annotations
 
 import math
+import sys
 from typing import Any, Literal
 
 
@@ -38,6 +39,9 @@ def number_field(
     raises FieldError."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise FieldError(field, "a number", value)
+    if isinstance(value, int) and not -sys.float_info.max <= value <= sys.float_info.max:
+        # JSON's integers have no bound: one past float's range has no finite float (nor a short repr)
+        raise FieldError(field, "a finite number", value, got=f"an integer of {value.bit_length()} bits")
     if not math.isfinite(value):
         raise FieldError(field, "a finite number", value)
     if sign == "positive" and value <= 0:

@@ -12,7 +12,7 @@ names every row that changed since. tests/test_delta_batches.py holds both to fu
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -94,14 +94,14 @@ class Outboxes(Generic[C]):
         self._of: dict[int, Outbox[C]] = {}
         self.always: Bools = np.zeros(0, bool)  # by position in the batch core's ids
 
-    def routed(self, joined: bool, owner: Ints, nbr: Ints, n: int, alone: Ints) -> None:
+    def routed(self, joined: bool, owner: Ints, nbr: Ints, n: int, alone: Sequence[int]) -> None:
         """The sources worked out anew (`joined`: one is new, and holds none of the rows a delta leaves
         out); robot owner[e] hears nbr[e] of n hosted; `alone`, the remote robots that speak alone."""
         if joined:
             for outbox in self._of.values():
                 outbox.full_soon()
         self.always = np.zeros(n, bool)
-        self.always[owner[np.isin(nbr, alone)]] = True
+        self.always[owner[np.isin(nbr, np.asarray(alone, np.int64))]] = True
 
     def rows(
         self, rnd: int, rows: Ints, ids: Ints, sent: Bools, said: C, next_hop: Ints | None = None

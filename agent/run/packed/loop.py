@@ -36,7 +36,7 @@ from agent.protocol.reports import Stats
 from agent.run import makeway
 from agent.run.agent import AgentConfig, Wake, decode_control
 from agent.run.loss import MessageLoss
-from agent.run.packed.delta import Chain, hearing, members
+from agent.run.packed.delta import Chain, Outboxes, hearing, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.late import LateChanges, drawn_sends
 from agent.run.packed.reports import Reporter, ReportRows
@@ -86,6 +86,7 @@ class Packed(Generic[N, C, R]):
         self._singles = [lo for lo, hi in self._spans if hi == lo]  # between gaps: their own state key
         self._held: Held[C] = held
         self._chain: Chain[C] = Chain()  # the sources' delta batches made relative to what is held
+        self._outboxes: Outboxes[C] = Outboxes()  # what each run of ours last sent (delta batches)
         self._last: R | None = None  # the previous round's outcome, by position in nodes.ids
         self._last_sent: Bools = np.zeros(0, bool)
         self._late: LateChanges[C] = LateChanges()  # robots whose change reaches neighbours late
@@ -132,10 +133,6 @@ class Packed(Generic[N, C, R]):
             return ~self._los[k]
         return j
 
-    def _feed_of(self, src: int) -> Run:
-        """What the transport watches for a source: the run's batch, or (j, j) robot j's state."""
-        return (~src, self._announced[~src]) if src < 0 else (src, src)
-
     def _heard(self) -> tuple[set[int], set[int]]:
         """(every robot the hosted robots hear, those of them hosted elsewhere)."""
         _, nbr = self.nodes.edges()
@@ -152,7 +149,8 @@ class Packed(Generic[N, C, R]):
         # for sources not yet heard (or never to be: robots alone that are silent) idles like a robot.
         self.sync.busy_alone = bool(heard) and not remote
         sources = frozenset(self._source_of(j) for j in remote)
-        want = {src: self._feed_of(src) for src in sources}
+        # what the transport watches for a source: the run's batch, or (j, j) robot j's state
+        want = {src: (~src, self._announced[~src]) if src < 0 else (src, src) for src in sources}
         for src in [src for src, feed in self._watched.items() if want.get(src) != feed]:
             feed = self._watched.pop(src)
             if src < 0:
@@ -166,6 +164,8 @@ class Packed(Generic[N, C, R]):
             else:
                 self.net.watch_robot(src)
         self._routed = True
+        lone = [j for j in remote if self._source_of(j) == j]  # they hear rows one by one: all batches
+        self._outboxes.routed(bool(sources - self._sources), *self.nodes.edges(), len(self.nodes.ids), lone)
         if sources != self._sources:
             now = self.clock()
             for src in sources - self._sources:  # a lone robot's token may be known already

@@ -19,7 +19,7 @@ from agent.core.paper.wire import decode, encode
 from agent.core.types import Mission, NodeReport
 from agent.core.wire import WireError
 from agent.interfaces import Run
-from agent.run.packed.delta import Outboxes, merged
+from agent.run.packed.delta import merged
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -45,7 +45,6 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
-        self._outboxes: Outboxes[Messages] = Outboxes()  # what each run last sent
         return model_of(mission).batch(ids, mission), Held(Messages.empty)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
@@ -110,13 +109,6 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
             self._said_version += 1
         self._said = {r: v for r, v in self._said.items() if r > rnd - _OWN_ROUNDS}
         self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
-
-    def _route(self) -> None:
-        before = self._sources
-        super()._route()
-        owner, nbr = self.nodes.edges()
-        alone = np.array([j for j in self._heard()[1] if self._source_of(j) == j], np.int64)
-        self._outboxes.routed(bool(self._sources - before), owner, nbr, len(self.nodes.ids), alone)
 
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: Round) -> bytes:
         ids, said = self.nodes.ids[rows], out.said.take(rows)

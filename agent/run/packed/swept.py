@@ -25,7 +25,6 @@ from agent.core.types import Mission
 from agent.core.wire import WireError
 from agent.interfaces import Run
 from agent.run.agent import UnfitMission
-from agent.run.packed.delta import Outboxes
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.loop import Packed
 from agent.run.packed.reports import ReportRows
@@ -48,7 +47,6 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
     def _begin(self, ids: list[int], mission: Mission) -> tuple[BatchSwept, Held[SweptColumns]]:
         self._cert_rows: Ints = np.zeros(0, np.int64)  # signed: positions of hosted robots a lone one hears
         self._relay: dict[int, Proof] = {}  # signed: remote robot -> its latest signed core (envelope, cert)
-        self._outboxes: Outboxes[SweptColumns] = Outboxes()  # what each run last sent
         nodes = model_of(mission).batch(ids, mission)
         # every robot scans with the same beams: nodes.beams is known once the readings are
         return nodes, Held(lambda n: SweptColumns.empty(n, nodes.beams))
@@ -115,13 +113,6 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
                 )
         self.bad.update(v for v in verdicts if v is not None)
         return screened(env.msg, verdicts)
-
-    def _route(self) -> None:
-        before = self._sources
-        super()._route()
-        owner, nbr = self.nodes.edges()
-        alone = np.array([j for j in self._heard()[1] if self._source_of(j) == j], np.int64)
-        self._outboxes.routed(bool(self._sources - before), owner, nbr, len(self.nodes.ids), alone)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
         owner, nbr = self.nodes.edges()

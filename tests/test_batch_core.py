@@ -316,3 +316,20 @@ def test_a_robot_needs_a_reading_and_ids_are_unique() -> None:
         nodes.add(1, SensorReading((), 1.0, 0.0))
     with pytest.raises(KeyError):
         nodes.set_reading(5, SensorReading((), 1.0, 0.0))
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_heard_by_names_the_robots_that_hear_a_sender(seed: int) -> None:
+    """heard_by (step_held's lookup of who hears a changed row) against its definition, with senders
+    nobody hears, repeated ones and ids past every neighbour's."""
+    from agent.core.columns import heard_by, hearers
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(0, 30))
+    degree = rng.integers(0, 6, k)
+    owner = np.repeat(np.arange(k, dtype=np.int64), degree)
+    nbr = rng.integers(0, 40, len(owner)).astype(np.int64)
+    senders = rng.integers(-2, 45, int(rng.integers(0, 20))).astype(np.int64)
+    got = np.zeros(k, bool)
+    got[heard_by(hearers(owner, nbr), senders)] = True
+    assert got.tolist() == [any(int(j) in senders.tolist() for j in nbr[owner == i]) for i in range(k)]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar, Generic, Self, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, NamedTuple, Self, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -183,21 +183,31 @@ class Hosted:
         return tuple(self.nbr[self.off[k] : self.off[k + 1]].tolist())
 
 
-def by_sender(nbr: Ints) -> tuple[Ints, Ints]:
-    """The edges ordered by neighbour id, and those ids: what edges_from looks senders up in."""
+class Hearers(NamedTuple):
+    """Who hears whom: the robots (by position) that hear sender senders[j] are at[start[j]:start[j + 1]]."""
+
+    senders: Ints  # every neighbour id of the edges, ascending, once
+    start: Ints
+    at: Ints
+
+
+def hearers(owner: Ints, nbr: Ints) -> Hearers:
+    """The Hearers of edges (owner[e] hears nbr[e])."""
     order = np.argsort(nbr, kind="stable")
-    return order, nbr[order]
+    senders, first = np.unique(nbr[order], return_index=True)
+    start = np.append(first, len(nbr)).astype(np.int64)
+    return Hearers(senders.astype(np.int64), start, owner[order])
 
 
-def edges_from(ordered_by_sender: tuple[Ints, Ints], senders: Ints) -> Ints:
-    """The edges (by_sender of their neighbour ids) whose neighbour is one of `senders`."""
-    order, ordered = ordered_by_sender
-    senders = np.unique(senders)
-    lo = np.searchsorted(ordered, senders, side="left")
-    hi = np.searchsorted(ordered, senders, side="right")
-    counts = hi - lo
-    starts = np.repeat(lo - np.cumsum(counts) + counts, counts)
-    picked: Ints = order[starts + np.arange(int(counts.sum()), dtype=np.int64)]
+def heard_by(h: Hearers, senders: Ints) -> Ints:
+    """The positions of the robots that hear one of `senders` (a robot once per sender it hears)."""
+    if not len(h.senders):
+        return h.at
+    pos = np.minimum(np.searchsorted(h.senders, senders), len(h.senders) - 1)
+    pos = pos[h.senders[pos] == senders]
+    lo = h.start[pos]
+    counts = h.start[pos + 1] - lo
+    picked: Ints = h.at[np.repeat(lo - np.cumsum(counts) + counts, counts) + np.arange(int(counts.sum()))]
     return picked
 
 

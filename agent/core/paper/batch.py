@@ -34,11 +34,12 @@ from agent.core.columns import (
     Bools,
     Codes,
     Floats,
+    Hearers,
     Hosted,
     Inbox,
     Ints,
-    by_sender,
-    edges_from,
+    heard_by,
+    hearers,
     segment_min,
     sub_edges,
 )
@@ -83,7 +84,7 @@ class BatchNodes(Hosted):
         self.held: Ints = np.zeros(k, np.int64)
         self.kept: Ints = np.zeros(k, np.int64)
         self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
-        self._by_sender: tuple[Ints, Ints] | None = None  # edges ordered by neighbour, and those ids
+        self._hearers: Hearers | None = None  # who hears each sender (step_held)
         self.is_goal: Bools = np.zeros(0, bool)
         # per robot, from its reading
         self.cls: Codes = np.zeros(0, np.int8)
@@ -147,7 +148,7 @@ class BatchNodes(Hosted):
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None
-        self._by_sender = None
+        self._hearers = None
 
     # --- one round --------------------------------------------------------------------------------------
 
@@ -182,7 +183,7 @@ class BatchNodes(Hosted):
         moved = None
         if memo is not None and memo.inbox is None and changed is not None:
             moved = np.zeros(len(self.ids), bool)
-            moved[self.owner[self._edges_from(changed)]] = True
+            moved[self._heard_by(changed)] = True
 
         def gather(edges: Ints | None) -> Inbox[Messages]:
             nbr = self.nbr if edges is None else self.nbr[edges]
@@ -190,11 +191,11 @@ class BatchNodes(Hosted):
 
         return self._round(moved, gather, None)
 
-    def _edges_from(self, senders: Ints) -> Ints:
-        """The edges whose neighbour is one of `senders`."""
-        if self._by_sender is None:
-            self._by_sender = by_sender(self.nbr)
-        return edges_from(self._by_sender, senders)
+    def _heard_by(self, senders: Ints) -> Ints:
+        """The positions of the robots that hear one of `senders`."""
+        if self._hearers is None:
+            self._hearers = hearers(self.owner, self.nbr)
+        return heard_by(self._hearers, senders)
 
     def _round(
         self,

@@ -40,10 +40,11 @@ from agent.core.columns import (
     Bools,
     Codes,
     Floats,
+    Hearers,
     Hosted,
     Ints,
-    by_sender,
-    edges_from,
+    heard_by,
+    hearers,
     segment_min,
     sub_edges,
 )
@@ -137,7 +138,7 @@ class BatchSwept(Hosted):
         self.kept: Ints = np.zeros((n, BINS), np.int64)
         self._views: dict[int, View] = {}
         self._memo: _Memo | None = None  # the previous round's inputs and outcome (step)
-        self._by_sender: tuple[Ints, Ints] | None = None
+        self._hearers: Hearers | None = None  # who hears each sender (step_held)
         self._beams = 0  # of every reading's scan, as of the last build
         # per robot, from its reading
         self.is_goal: Bools = np.zeros(0, bool)
@@ -215,7 +216,7 @@ class BatchSwept(Hosted):
             self._places[(self.scan[k].tobytes(), v.reading.scan_range, v.box)] = v.place
         self._built = True
         self._memo = None
-        self._by_sender = None
+        self._hearers = None
 
     # --- the moves --------------------------------------------------------------------------------------
 
@@ -290,10 +291,10 @@ class BatchSwept(Hosted):
         memo = self._memo
         moved = None
         if memo is not None and memo.inbox is None and changed is not None:
-            if self._by_sender is None:
-                self._by_sender = by_sender(self.nbr)
+            if self._hearers is None:
+                self._hearers = hearers(self.owner, self.nbr)
             moved = np.zeros(len(self.ids), bool)
-            moved[self.owner[edges_from(self._by_sender, changed)]] = True
+            moved[heard_by(self._hearers, changed)] = True
 
         def gather(edges: Ints | None) -> SweptInbox:
             nbr = self.nbr if edges is None else self.nbr[edges]

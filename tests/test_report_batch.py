@@ -447,14 +447,18 @@ def test_a_view_that_lost_fewer_than_span_batches_in_a_row_holds_every_row_again
     changed in its last SPAN batches and names the oldest as its base (`p`): a view holding a batch of
     that round or later is in step, and then holds every robot's row as the batcher has it. (A
     router's rate limit once dropped a report batch now and then, and the monitor waited up to a
-    second for the next full batch.)"""
-    b = ReportBatcher(0, 9, report_every=1, full_every=1000)
+    second for the next full batch.) Also with batches of changes waiting 10 ms, rounds 4 ms apart."""
+    for gap, step in ((0.0, 0.0), (0.01, 0.004)):
+        _lose_batches(rounds, ReportBatcher(0, 9, report_every=1, full_every=1000, change_gap=gap), step)
+
+
+def _lose_batches(rounds: list[tuple[list[float], bool]], b: ReportBatcher, step: float) -> None:
     held: dict[int, float] = {}
     held_round: int | None = None
     lost_in_a_row = 0
     for r, (costs, lost) in enumerate(rounds):
         nodes = [node(i, r, cost=c) for i, c in enumerate(costs)]
-        payload = b.encode(r, **columns(nodes))
+        payload = b.encode(r, **columns(nodes), now=1.0 + r * step)
         if payload is None:
             continue
         if lost and r > 0 and lost_in_a_row < SPAN - 1:  # the first one is full: keep it
@@ -466,3 +470,49 @@ def test_a_view_that_lost_fewer_than_span_batches_in_a_row_holds_every_row_again
         held.update(zip(d.ids.tolist(), d.cost.tolist(), strict=True))
         held_round = d.round
         assert held == dict(enumerate(costs)), r
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_batch_that_waited_carries_every_row_that_changed_meanwhile(seed):
+    """With change_gap, a batch due for changes waits until the gap has passed (the clock advances by
+    random steps): after each batch sent, the view holds every hosted robot as it is now, whatever
+    changed in the rounds that sent none (rows, neighbour lists, robots joining and leaving)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = 0, 39
+    v = small_view()
+    b = ReportBatcher(lo, hi, report_every=2, full_every=int(rng.integers(4, 30)), change_gap=0.01)
+    nodes = {i: node(i) for i in range(lo, hi + 1) if rng.random() < 0.7}
+    now, waited = 1.0, 0
+    for rnd in range(60):
+        now += float(rng.choice([0.001, 0.003, 0.02]))
+        for i in list(nodes):
+            if rng.random() < 0.15:
+                n = nodes[i]
+                nodes[i] = n._replace(
+                    cost=None if rng.random() < 0.2 else float(rng.integers(0, 4)),
+                    theta_d=None if rng.random() < 0.5 else 0.5,
+                    neighbors=tuple(sorted(rng.choice(60, int(rng.integers(0, 4)), replace=False).tolist())),
+                )
+        if rng.random() < 0.05:
+            nodes.pop(int(rng.choice(list(nodes))), None)
+        if rng.random() < 0.05:
+            nodes.setdefault(int(rng.integers(lo, hi + 1)), node(0))
+        hosted = [nodes[i]._replace(id=i) for i in sorted(nodes)]
+        if feed(v, lo, hi, b.encode(rnd, **columns(hosted), now=now)) is None:
+            waited += 1
+            continue
+        for n in hosted:
+            got = v.reports[n.id]
+            assert got.round == rnd and got.node == n._replace(round=got.node.round, seq=0, request=False)
+    assert waited  # the gap held some batches back
+
+
+def test_a_batch_of_changes_waits_for_the_gap_and_a_full_one_does_not():
+    b = ReportBatcher(0, 9, report_every=1, full_every=3, change_gap=0.01)
+    nodes = [node(i, cost=1.0) for i in range(3)]
+    assert b.encode(0, **columns(nodes), now=1.0) is not None  # the first: full
+    changed = [nodes[0]._replace(cost=2.0), *nodes[1:]]
+    assert b.encode(1, **columns(changed), now=1.001) is None  # a change, 1 ms after the last batch
+    assert b.encode(2, **columns(changed), now=1.002) is None
+    batch = decode_report_batch(b.encode(3, **columns(changed), now=1.003) or b"", 0, 9)  # full: due
+    assert batch.full and batch.n == 1 and batch.ids[0] == 0 and batch.cost[0] == 2.0

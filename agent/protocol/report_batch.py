@@ -134,8 +134,11 @@ class ReportBatcher:
     A batch is due when a robot's row (node part, changed round or reading version) differs from the
     previous round's, the set of hosted robots changed, `report_every` rounds passed since the last
     batch, a robot reached QUIET_ROUNDS past its change (the round the judge waits for), or a full
-    batch is due (every `full_every` rounds). With the model's own report `form`, every call gives
-    its columns too (`plan`)."""
+    batch is due (every `full_every` rounds). A batch due only for changes or rounds waits until
+    `change_gap` seconds passed since the last one (full ones and a change of the hosted robots do
+    not wait): it then carries every row that differed in the rounds it waited, so a view that takes
+    it holds what it would have held from a batch every round. With the model's own report `form`,
+    every call gives its columns too (`plan`)."""
 
     def __init__(
         self,
@@ -146,6 +149,7 @@ class ReportBatcher:
         full_every: int = 8,
         report_gap: float = 0.0,
         full_gap: float = 0.0,
+        change_gap: float = 0.0,
         form: ReportForm | None = None,
     ) -> None:
         if hi < lo or lo < 0 or hi > _INT32:
@@ -157,7 +161,8 @@ class ReportBatcher:
         # [s] and at least this long apart, on the caller's clock (`now`): a process that runs a
         # hundred rounds a second must not send its observers a hundred unchanged batches, and a
         # full one every eighth
-        self.report_gap, self.full_gap = report_gap, full_gap
+        self.report_gap, self.full_gap, self.change_gap = report_gap, full_gap, change_gap
+        self._owed: I64 | None = None  # ids of rows that differed in rounds whose due batch waited
         self._sent_at = self._full_at = 0.0
         self._prev: _Columns | None = None
         self._round = -1  # the round of the last call
@@ -279,12 +284,19 @@ class ReportBatcher:
         due = (
             full
             or hosted_changed
+            or self._owed is not None
             or bool(differs.any())
             or (round_no - self._sent_round >= self.report_every and now - self._sent_at >= self.report_gap)
             or bool(np.any(cur.changed + QUIET_ROUNDS == round_no))
         )
         if not due:
             return None
+        owed = cur.ids[:0] if self._owed is None else self._owed
+        if not (full or hosted_changed) and now - self._sent_at < self.change_gap:
+            self._owed = np.union1d(owed, cur.ids[differs])
+            return None
+        self._owed = None
+        differs |= np.isin(cur.ids, owed)  # owed rows of robots that left are in no batch: they left
         sent = self._sent  # rows that differed in the batches after the oldest kept are carried again
         carried = differs | np.isin(cur.ids, np.concatenate([e for _, e in sent[1:]] or [cur.ids[:0]]))
         rows = np.flatnonzero(carried)

@@ -516,3 +516,26 @@ def test_a_batch_of_changes_waits_for_the_gap_and_a_full_one_does_not():
     assert b.encode(2, **columns(changed), now=1.002) is None
     batch = decode_report_batch(b.encode(3, **columns(changed), now=1.003) or b"", 0, 9)  # full: due
     assert batch.full and batch.n == 1 and batch.ids[0] == 0 and batch.cost[0] == 2.0
+
+
+@pytest.mark.parametrize("pending", [1, 3, 64])
+def test_rows_read_late_are_the_newest_of_each_robot(pending, monkeypatch):
+    """The view builds a packed robot's NodeReport only when it is read (deploy/observe/packed_view.py
+    Source.take): read after many batches, each robot's is its newest row, whether the batches waited
+    (the source keeps at most `pending` of them before reading their rows) or not."""
+    from deploy.observe import packed_view
+
+    monkeypatch.setattr(packed_view, "PENDING", pending)
+    rng = np.random.default_rng(pending)
+    v = small_view()
+    b = ReportBatcher(0, 39, report_every=1, full_every=5)
+    nodes = {i: node(i) for i in range(40)}
+    for rnd in range(30):
+        for i in rng.choice(40, 6, replace=False).tolist():
+            nodes[i] = nodes[i]._replace(
+                cost=float(rng.integers(0, 9)), neighbors=(int(rng.integers(40, 60)),)
+            )
+        feed(v, 0, 39, b.encode(rnd, **columns([nodes[i] for i in range(40)])))
+        if rnd % 7 == 6:
+            for i, n in nodes.items():
+                assert v.reports[i].node == n._replace(round=v.reports[i].node.round, seq=0, request=False)

@@ -8,8 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from agent.core.types import NodeReport
+from agent.core.types import NodeReport, SafetyClass
+from agent.protocol.report_batch import CLASS_CODES, ReportBatch
 from agent.protocol.reports import Report, Stats
+
+_CLASS_OF = tuple(SafetyClass(c) for c in CLASS_CODES)
+_new = tuple.__new__  # NamedTuple._make without its Python-level call
+# Report batches whose rows are read only when asked for, at most this many per source (and rows twice
+# the source's width): then every row still to be read is read at once, and the batches go.
+PENDING = 64
 
 
 class Source:
@@ -27,12 +34,50 @@ class Source:
         # A robot whose row this view may have missed (it lost a batch, or joined after the last full
         # one): its round stays where it was until a row of it comes.
         self.unresolved = np.zeros(width, dtype=np.bool_)
-        self.nodes: list[NodeReport | None] = [None] * width
+        self.nodes: list[NodeReport | None] = [None] * width  # as read from its newest row so far
+        # A robot's newest row, if not read yet: in batch _pending[where] at position row_in. The rows
+        # of a wave change round after round and are read a few times a second (the view's timeline,
+        # the pictures, the result): one NodeReport built per row taken cost a monitor more CPU than
+        # its swarm's rounds.
+        self._pending: list[ReportBatch] = []
+        self._pending_rows = 0
+        self._where = np.full(width, -1, dtype=np.int64)
+        self._row_in = np.zeros(width, dtype=np.int64)
         self.plans: list[Any] = [None] * width  # the model's own reports where it has them (own_reports)
         self.entries: list[PackedReport | None] = [None] * width
         # rounds, changed and sense_version as Python lists, made when the judge first reads them after
         # a batch: it reads every robot's, and a Python list reads faster than numpy elements one by one
         self.lists: tuple[list[int], list[int], list[int | None]] | None = None
+
+    def take(self, batch: ReportBatch, take: int) -> None:
+        """The batch's first `take` rows are the newest of their robots (read when asked for)."""
+        if len(self._pending) >= PENDING or self._pending_rows + take > 2 * len(self._where):
+            self._read_all()
+        self._pending_rows += take
+        at = batch.ids[:take] - self.lo
+        self._where[at] = len(self._pending)
+        self._row_in[at] = np.arange(take, dtype=np.int64)
+        self._pending.append(batch)
+
+    def node(self, i: int) -> NodeReport | None:
+        """The NodeReport of the robot at id - lo = i from its newest row (None if it has none). Its
+        readers read many robots at a time: every row not read yet is read with it."""
+        if self._where[i] >= 0:
+            self._read_all()
+        return self.nodes[i]
+
+    def _read_all(self) -> None:
+        at = np.flatnonzero(self._where >= 0)
+        by_batch = np.argsort(self._where[at], kind="stable")
+        at = at[by_batch]
+        cut = np.flatnonzero(np.diff(self._where[at])) + 1
+        nodes = self.nodes
+        for part in np.split(at, cut) if len(at) else []:
+            batch = self._pending[int(self._where[part[0]])]
+            for i, node in zip(part.tolist(), _nodes_of(batch, self._row_in[part]), strict=True):
+                nodes[i] = node
+        self._where[:] = -1
+        self._pending, self._pending_rows = [], 0
 
     def read(self) -> tuple[list[int], list[int], list[int | None]]:
         if self.lists is None:
@@ -78,7 +123,7 @@ class PackedReport:
 
     @property
     def node(self) -> NodeReport:
-        node = self._src.nodes[self._at]
+        node = self._src.node(self._at)
         assert node is not None  # likewise
         return node
 
@@ -94,6 +139,33 @@ class PackedReport:
     def source(self) -> object:
         """The process it came from: its stats are the process's, to be counted once."""
         return self._src
+
+
+def _nodes_of(batch: ReportBatch, at: np.ndarray) -> list[NodeReport]:
+    """The NodeReports of a batch's rows at positions `at`."""
+    off, ids = batch.nbr_offsets, batch.nbr_ids
+    a, b = off[at], off[at + 1]
+    if 4 * len(at) >= len(batch.ids):
+        nbrs = ids.tolist()
+        lists = [tuple(nbrs[i:j]) for i, j in zip(a.tolist(), b.tolist(), strict=True)]
+    else:  # a few rows of a big batch
+        lists = [tuple(ids[i:j].tolist()) for i, j in zip(a.tolist(), b.tolist(), strict=True)]
+    hops, nh, theta, cost = batch.hops[at], batch.next_hop[at], batch.theta_d[at], batch.cost[at]
+    rnd = batch.round
+    return [
+        _new(NodeReport, (rid, rnd, _CLASS_OF[cls], gamma, theta_d, c, n, hp, nb, 0, False))
+        for rid, cls, gamma, theta_d, c, n, hp, nb in zip(
+            batch.ids[at].tolist(),
+            batch.cls[at].tolist(),
+            batch.gamma[at].tolist(),
+            nullable(theta, np.isnan(theta)),
+            nullable(cost, np.isnan(cost)),
+            nullable(nh, nh < 0),
+            nullable(hops, hops < 0),
+            lists,
+            strict=True,
+        )
+    ]
 
 
 def nullable(col: np.ndarray, missing: np.ndarray) -> list[Any]:

@@ -17,11 +17,9 @@ from typing import TYPE_CHECKING, Any
 import msgpack
 import numpy as np
 
-from agent.core.types import NodeReport, SafetyClass
 from agent.protocol.keys import Keys, batch_range, robot_id
 from agent.protocol.messages import QUIET_ROUNDS, MessageError, decode_batch
 from agent.protocol.report_batch import (
-    CLASS_CODES,
     ReportBatch,
     decode_report_batch,
     is_report_batch,
@@ -30,7 +28,7 @@ from agent.protocol.report_batch import (
 from agent.protocol.reports import Report, decode_report
 from agent.zenoh.hub import Hub
 from deploy.observe.pace import RoundPace
-from deploy.observe.packed_view import PackedReport, Source, nullable, stats_once
+from deploy.observe.packed_view import PackedReport, Source, stats_once
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
@@ -39,9 +37,6 @@ from sim_world.world import World
 
 if TYPE_CHECKING:
     from deploy.observe.signed.state import StateCheck
-
-_CLASS_OF = tuple(SafetyClass(c) for c in CLASS_CODES)
-_new = tuple.__new__  # NamedTuple._make without its Python-level call: one NodeReport per row taken
 
 
 class SwarmView:
@@ -209,39 +204,24 @@ class SwarmView:
             self.last_change_at = now
 
     def _take_rows(self, src: Source, batch: ReportBatch, take: int) -> bool:
-        """Build the NodeReports of the first `take` rows; True if one of them is a robot new here."""
-        rnd = batch.round
-        off = batch.nbr_offsets[: take + 1].tolist()
-        nbrs = batch.nbr_ids[: off[-1]].tolist()
-        hops, nh = batch.hops[:take], batch.next_hop[:take]
-        theta, cost = batch.theta_d[:take], batch.cost[:take]
-        rows = zip(
-            batch.ids[:take].tolist(),
-            batch.cls[:take].tolist(),
-            batch.gamma[:take].tolist(),
-            nullable(theta, np.isnan(theta)),
-            nullable(cost, np.isnan(cost)),
-            nullable(nh, nh < 0),
-            nullable(hops, hops < 0),
-            off,
-            off[1:],
-            strict=False,  # off has one more entry than there are rows
-        )
+        """Take the first `take` rows (their NodeReports built when read); True if one of them is a
+        robot new here."""
+        src.take(batch, take)
         fresh = False
-        reports, unresolved = self.reports, self.unresolved
-        for rid, cls, gamma, theta_d, c, nh, hp, a, b in rows:
-            i = rid - src.lo
-            src.nodes[i] = _new(
-                NodeReport, (rid, rnd, _CLASS_OF[cls], gamma, theta_d, c, nh, hp, tuple(nbrs[a:b]), 0, False)
-            )
-            entry = src.entries[i]
+        reports, unresolved, entries, lo = self.reports, self.unresolved, src.entries, src.lo
+        ids = batch.ids[:take].tolist()
+        for rid in [
+            i
+            for i, rep in zip(ids, map(reports.get, ids), strict=True)
+            if rep is None or rep is not entries[i - lo]
+        ]:
+            entry = entries[rid - lo]
             if entry is None:
-                entry = src.entries[i] = PackedReport(src, rid)
-            if reports.get(rid) is not entry:
-                reports[rid] = entry
-                fresh = True
-                if unresolved:  # a robot that sent its own reports before
-                    unresolved.discard(rid)
+                entry = entries[rid - lo] = PackedReport(src, rid)
+            reports[rid] = entry
+            fresh = True
+            if unresolved:  # a robot that sent its own reports before
+                unresolved.discard(rid)
         for r in own_reports(batch, take):
             src.plans[r.id - src.lo] = r
         return fresh

@@ -45,6 +45,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._verdicts: dict[int, _Verdicts] = {}  # source -> its last batch's verdicts, and on what
         self._held_before = Messages.empty(0)  # the held rows before the previous step's
         self._held_before_version = -1
+        self._kinds_of: tuple[tuple[int, int], Kinds] = ((-1, -1), np.zeros(0, np.int8))  # _kinds
         return model_of(mission).batch(ids, mission), Held(Messages.empty)
 
     def _route_signed(self, heard: set[int], remote: set[int]) -> None:
@@ -219,10 +220,10 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         carried = np.zeros(n, bool)
         if ev.proofs:
             carried = np.isin(claims.sender, np.fromiter(ev.proofs, np.int64, len(ev.proofs)))
-        own = ~carried & _lookup(self._hosts, nxt)
-        same = ~carried & ~own & (reader.signer_of(nxt) == reader.signer_of(claims.sender[:1]))
-        alone = ~carried & ~own & ~same & _lookup(reader.alone, nxt)
-        third = ~carried & ~own & ~same & ~alone & _lookup(held.heard, nxt)
+        kinds = self._kinds(int(reader.signer_of(claims.sender[:1])[0]))
+        kind = kinds[np.where((nxt >= 0) & (nxt < len(kinds) - 1), nxt, len(kinds) - 1)]
+        own, alone = ~carried & (kind == _OWN), ~carried & (kind == _ALONE)
+        third = ~carried & (kind == _OTHER) & _lookup(held.heard, nxt)
         proofs = no_proofs(n)
         self._own_proofs(proofs, claims, own, rnd - 1)
         _held_proofs(proofs, claims, third, held.msgs)
@@ -239,6 +240,22 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
             claim = Advert(i, sample.msgs.message(int(rows[e]), rnd), int(nxt[e]), frozenset())
             codes[e] = VERDICTS.index(self._carried(claim, Proof(*ev.proofs[i])))
         return codes
+
+    def _kinds(self, source: int) -> Kinds:
+        """By robot id, where a claim routed through it finds its proof, for the claims of signer
+        `source`'s batches: hosted here (_OWN) before the source's own signer (_SAME) before a robot
+        alone (_ALONE); _OTHER for the rest, and in the last entry for an id past the others or none.
+        Worked out once per route and source, not per batch."""
+        key = (self._route_version, source)
+        if self._kinds_of[0] != key:
+            assert self.signer is not None
+            reader = self.signer.reader
+            out: Kinds = np.full(max(len(reader.signer_ix), len(self._hosts)) + 1, _OTHER, np.int8)
+            out[: len(reader.alone)][reader.alone] = _ALONE
+            out[: len(reader.signer_ix)][reader.signer_ix == source] = _SAME
+            out[: len(self._hosts)][self._hosts] = _OWN
+            self._kinds_of = (key, out)
+        return self._kinds_of[1]
 
     def _own_proofs(self, proofs: Proofs, claims: Claims, mask: Bools, rnd: int) -> None:
         """This process's own rows of round rnd as the proofs of the claims `mask` routed through them."""
@@ -289,10 +306,12 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
             relay = self._relay.get(int(nxt[k]))
             if relay is not None:
                 proofs[int(ids[k])] = (relay.core, relay.sig)
-        certs: list[tuple[bytes, bytes]] = [
-            self._signed_core(int(k), rnd, out)
-            for k in self._cert_rows[np.isin(self._cert_rows, rows)].tolist()
-        ]
+        cert_rows = self._cert_rows  # none where no robot alone hears this process's robots
+        certs: list[tuple[bytes, bytes]] = (
+            [self._signed_core(int(k), rnd, out) for k in cert_rows[np.isin(cert_rows, rows)].tolist()]
+            if len(cert_rows)
+            else []
+        )
         return Evidence(nxt, [(t.seq, t.sig) for t in tokens], proofs, certs)
 
     def _signed_core(self, k: int, rnd: int, out: Round) -> Proof:
@@ -343,6 +362,8 @@ _OWN_ROUNDS = 3  # rounds of this process's own rows kept: a neighbour's claim u
 
 
 _NO_PROOF = REASONS.index("no_proof")
+_OTHER, _OWN, _SAME, _ALONE = 0, 1, 2, 3  # PackedAgents._kinds
+Kinds = np.ndarray  # int8 by robot id
 
 
 VERDICTS = (

@@ -250,7 +250,11 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         if self._kinds_of[0] != key:
             assert self.signer is not None
             reader = self.signer.reader
-            out: Kinds = np.full(max(len(reader.signer_ix), len(self._hosts)) + 1, _OTHER, np.int8)
+            # an id the roster does not know has signer -1: the source's own if its signer is unknown
+            out: Kinds = np.full(
+                max(len(reader.signer_ix), len(self._hosts)) + 1, _SAME if source < 0 else _OTHER, np.int8
+            )
+            out[: len(reader.signer_ix)] = _OTHER
             out[: len(reader.alone)][reader.alone] = _ALONE
             out[: len(reader.signer_ix)][reader.signer_ix == source] = _SAME
             out[: len(self._hosts)][self._hosts] = _OWN

@@ -7,13 +7,15 @@ with robots removed, and with a goal where the object fits nowhere."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import pytest
 
+from agent.core.swept.place import BINS
 from agent.core.types import CostParams, Metric
 from sim_world.generated_worlds import generated_with_path
-from sim_world.reference.columns.swept import plan_columns
-from sim_world.reference.swept import SweptReference, plan
+from sim_world.reference.columns.swept import path_moves, plan_columns
+from sim_world.reference.swept import SweptReference, SweptTruth, plan
 from sim_world.scenario import Scenario, load_scenario, parse_scenario, shipped_scenarios
 from sim_world.world import World
 
@@ -77,3 +79,25 @@ def test_robots_removed_and_a_goal_that_fits_nowhere() -> None:
     blocked = next(i for i, r in ref.robots.items() if not r.place.fitting and i in world.robot_ids())
     for goal in (scn.goal, blocked):
         _same(plan_columns(world, scn.obj, scn.cost, goal), plan(world, scn.obj, scn.cost, goal))
+
+
+@pytest.mark.parametrize(
+    "name", ["fig11a_rotation_penalty", "fig8_doors", "fig9_arena", "fig9c_slotted_block"]
+)
+def test_a_paths_moves_alone_are_the_references(name: str) -> None:
+    """The carry check's moves without a reference (path_moves: the path's robots and links alone) are
+    the whole reference's, along its own path and along one through links the world has not."""
+    scn = load_scenario(name).with_model("swept")
+    world = World(scn)
+    ref = plan_columns(world, scn.obj, scn.cost, scn.goal)
+    path = ref.path(scn.start)
+    assert len(path) > 2
+    # a bin turned at one robot, then jumps between robots that may not be neighbours
+    odd = [*path[:2], (path[1][0], (path[1][1] + 1) % BINS), (path[-1][0], 0), path[0]]
+    for states in (path, odd):
+        got = path_moves(world, scn.obj, scn.cost, states)
+        for a, b in itertools.pairwise(states):
+            assert repr(got.move(a, b)) == repr(ref.move(a, b)), (a, b)
+            assert repr(got.heading(a)) == repr(ref.heading(a))
+        truth = SweptTruth()
+        assert repr(truth.carry(world, [], states, None)) == repr(truth.carry(world, [], states, ref))

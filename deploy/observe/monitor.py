@@ -345,30 +345,32 @@ def _finish(
     carried: dict[str, Any] | None = None,
 ) -> int:
     from sim_world.outputs import finish, summary
-    from sim_world.result import NOT_CONVERGED
+    from sim_world.result import CONVERGED, NOT_CONVERGED
 
-    result = view.result(converged=converged, wall_s=wall_s, reason=reason)
-    if carried is not None:
-        result["carried"] = carried
-    if events:
-        result["events"] = events
-        unsettled = [e for e in events if not e["converged"] and not e.get("cut_short")]
-        if converged and unsettled:
-            result["converged"] = False
-            result["status"] = NOT_CONVERGED
-            result["reason"] = f"{len(unsettled)} of {len(events)} events did not settle"
-    totals = result["totals"]
+    kind, status = "converged" if converged else "gave_up", None
+    unsettled = [e for e in events or () if not e["converged"] and not e.get("cut_short")]
+    if converged and unsettled:
+        converged, status = False, NOT_CONVERGED
+        reason = f"{len(unsettled)} of {len(events or ())} events did not settle"
+    totals = view.totals()
     outcome = {
-        "converged": result["converged"],
-        "status": result["status"],
-        "reason": result["reason"],
+        "converged": converged,
+        "status": status or (CONVERGED if converged else NOT_CONVERGED),
+        "reason": reason,
         "wall_s": wall_s,
-        "rounds": result["rounds"],
+        "rounds": view.last_change(),
         **totals,
     }
     if t0 is not None:  # the final tree stood from its last change; wall_s adds the quiet rounds
         outcome["final_s"] = round(max(0.0, view.last_change_at - t0), 3)
-    emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
+    # Said before the result is built (its path, its carry check): the launcher may end the agents
+    # already, and the time the result takes is not the swarm's.
+    emit(kind, outcome)
+    result = view.result(converged=converged, wall_s=wall_s, status=status, reason=reason)
+    if carried is not None:
+        result["carried"] = carried
+    if events:
+        result["events"] = events
     files: dict[str, Any] = {}
     if out is not None:
         timings: dict[str, float] = {}

@@ -62,15 +62,13 @@ class SweptRobotTruth:
     neighbors: tuple[int, ...]
 
 
-@dataclass(frozen=True)
-class SweptReference:
-    robots: dict[int, SweptRobotTruth]
-    cost: dict[State, float]  # every (robot, bin) with a route, the goal's fitting bins at 0
-    next: dict[State, State | None]  # None at the goal's bins
-    hops: dict[State, int]
+class Moving:
+    """The moves and headings of states on ground truth, from the robots' truths and their links' move
+    tables (a SweptReference's, or a path's alone: columns/swept.py path_moves)."""
+
+    robots: Mapping[int, SweptRobotTruth]
     # robot u, robot v: the moves [h][h'] from u's bins to v's (plan: Moves; plan_columns: rows on demand)
     moves: Mapping[tuple[int, int], Sequence[Sequence[Move | None]]]
-    hop_depth: int
 
     def heading(self, state: State) -> float:
         """The global heading [rad] of a (robot, bin) state."""
@@ -80,6 +78,16 @@ class SweptReference:
     def move(self, a: State, b: State) -> Move | None:
         table = self.moves.get((a[0], b[0]))
         return None if table is None else table[a[1]][b[1]]
+
+
+@dataclass(frozen=True)
+class SweptReference(Moving):
+    robots: dict[int, SweptRobotTruth]
+    cost: dict[State, float]  # every (robot, bin) with a route, the goal's fitting bins at 0
+    next: dict[State, State | None]  # None at the goal's bins
+    hops: dict[State, int]
+    moves: Mapping[tuple[int, int], Sequence[Sequence[Move | None]]]
+    hop_depth: int
 
     def argmin_ok(self, a: State, b: State | None, rel: float = 1e-6) -> bool:
         """True if b is one of a's optimal next states (any of several equal ones will do)."""
@@ -106,10 +114,10 @@ class SweptReference:
 
 
 def robot_truths(
-    world: World, obj: ObjectSpec, *, sensed: bool = False
+    world: World, obj: ObjectSpec, *, sensed: bool = False, ids: Sequence[int] | None = None
 ) -> tuple[Box, dict[int, SweptRobotTruth], dict[int, tuple[tuple[float, float], ...]]]:
-    """plan's box, every robot's truth and its scan's points (in its own frame), from the beams as the
-    robots send them (wire_scan), so that both plan from the same numbers."""
+    """plan's box, every robot's truth (or those of `ids` alone) and its scan's points (in its own
+    frame), from the beams as the robots send them (wire_scan), so that both plan from the same numbers."""
     scan = world.scan
     if scan is None:
         raise ValueError("the swept model plans from range scans: the world has none")
@@ -117,9 +125,10 @@ def robot_truths(
     poses = world.poses()
     adjacency = world.neighbors()
     scans = world.sensed_scans() if sensed else world.true_scans()
-    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in world.robot_ids()}
+    chosen = world.robot_ids() if ids is None else ids
+    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in chosen}
     robots: dict[int, SweptRobotTruth] = {}
-    for i in world.robot_ids():
+    for i in chosen:
         d_min, (qx, qy) = world.nearest_obstacle(i)
         x, y, th = poses[i]
         p = place(points[i], box)
@@ -274,7 +283,7 @@ def robots_of(states: list[State]) -> list[int]:
     return [rid for rid, _ in itertools.groupby(s[0] for s in states)]
 
 
-def truth_move(ref: SweptReference) -> Callable[[State, State], Move]:
+def truth_move(ref: Moving) -> Callable[[State, State], Move]:
     """The move between two states as ground truth has it (the reference's); a move ground truth does
     not admit is carried straight (turning the shorter way while it translates) so that its collision
     shows in the carry block instead of vanishing from the path."""
@@ -324,9 +333,18 @@ class SweptTruth:
     def carry(
         self, world: World, path: Sequence[int], states: Sequence[Any] | None, reference: Planned | None
     ) -> dict[str, Any]:
+        # the path's own links' moves alone where no reference was planned: the same moves (edge_moves
+        # is the same per edge whatever else it is given), without planning every robot's
+        from sim_world.reference.columns.swept import path_moves
+
         carried = np.empty((0, 3))
         if states:
-            ref = reference if isinstance(reference, SweptReference) else self.plan(world)
+            scn = world.scenario
+            ref = (
+                reference
+                if isinstance(reference, SweptReference)
+                else path_moves(world, scn.obj, scn.cost, states)
+            )
             carried = swept_poses(world, states, truth_move(ref), ref.heading)
         return carry_block(carried, world.scenario.obj, world)
 

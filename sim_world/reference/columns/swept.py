@@ -18,8 +18,10 @@ Its `moves` are read row by row (MoveTables), not made as one dict of tuples.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from typing import overload
 
 import numpy as np
@@ -29,9 +31,9 @@ from scipy.sparse.csgraph import dijkstra
 from agent.core.routes import TIE_RELATIVE
 from agent.core.swept.move_columns import MoveColumns, edge_moves
 from agent.core.swept.moves import Move
-from agent.core.swept.place import BINS
+from agent.core.swept.place import BINS, Box
 from agent.core.types import CostParams, ObjectSpec
-from sim_world.reference.swept import State, SweptReference, robot_truths
+from sim_world.reference.swept import Moving, State, SweptReference, SweptRobotTruth, robot_truths
 from sim_world.world import World
 
 
@@ -99,6 +101,46 @@ def _bin(h: int) -> int:
     return h % BINS
 
 
+def _link_moves(
+    world: World,
+    box: Box,
+    robots: Mapping[int, SweptRobotTruth],
+    links: list[tuple[int, int]],
+    params: CostParams,
+) -> MoveColumns:
+    """The move tables of these links (u, v), each in u's frame as plan has it."""
+    poses = world.poses()
+    frames, us, vs = [], [], []
+    for u, v in links:
+        xu, yu, th = poses[u]
+        c, s = math.cos(th), math.sin(th)
+        xv, yv, tv = poses[v]
+        frames.append((c * (xv - xu) + s * (yv - yu), -s * (xv - xu) + c * (yv - yu), tv - th))
+        us.append(robots[u].place)
+        vs.append(robots[v].place)
+    dx, dy, phi = np.array(frames, float).reshape(-1, 3).T
+    return edge_moves(us, vs, dx, dy, phi, [box] * len(us), params)
+
+
+@dataclass(frozen=True)
+class PathMoves(Moving):
+    """The moves along a path of states and their headings, as the path's robots' reference has them."""
+
+    robots: dict[int, SweptRobotTruth]
+    moves: MoveTables
+
+
+def path_moves(world: World, obj: ObjectSpec, params: CostParams, states: Sequence[State]) -> PathMoves:
+    """plan_columns(world, obj, params, goal)'s move and heading of the states along `states`, from
+    the truths of its robots and the move tables of its links alone (a link the world has not: no
+    move, as in the reference)."""
+    ids = sorted({rid for rid, _ in states})
+    box, robots, _ = robot_truths(world, obj, ids=ids)
+    adjacency = world.neighbors()
+    links = sorted({(a[0], b[0]) for a, b in itertools.pairwise(states) if b[0] in adjacency[a[0]]})
+    return PathMoves(robots, MoveTables(links, _link_moves(world, box, robots, links, params)))
+
+
 def plan_columns(
     world: World, obj: ObjectSpec, params: CostParams, goal: int, *, sensed: bool = False
 ) -> SweptReference:
@@ -106,19 +148,9 @@ def plan_columns(
     box, robots, _ = robot_truths(world, obj, sensed=sensed)
     ids = world.robot_ids()
     pos = {i: k for k, i in enumerate(ids)}
-    poses, adjacency = world.poses(), world.neighbors()
-    links, frames, us, vs = [], [], [], []
-    for u in ids:  # each link in u's frame, as plan has it
-        xu, yu, th = poses[u]
-        c, s = math.cos(th), math.sin(th)
-        for v in adjacency[u]:
-            xv, yv, tv = poses[v]
-            links.append((u, v))
-            frames.append((c * (xv - xu) + s * (yv - yu), -s * (xv - xu) + c * (yv - yu), tv - th))
-            us.append(robots[u].place)
-            vs.append(robots[v].place)
-    dx, dy, phi = np.array(frames, float).reshape(-1, 3).T
-    cols = edge_moves(us, vs, dx, dy, phi, [box] * len(us), params)
+    adjacency = world.neighbors()
+    links = [(u, v) for u in ids for v in adjacency[u]]
+    cols = _link_moves(world, box, robots, links, params)
 
     # states by position: k * BINS + bin, in the order of (id, bin)
     n = len(ids) * BINS

@@ -241,14 +241,35 @@ def _swept_fields(**changes: Any) -> list[Any]:
 
 
 def _routes(index: list[int], *entries: tuple[float, int]) -> bytes:
-    """A routes field: the bins' 4-bit indices (the rest 0), then the table's (cost, hops)."""
+    """A routes field: the bins' 4-bit indices (the rest 0), then the table's (cost, hops) (hops
+    below 128: one byte)."""
     index = index + [0] * (BINS - len(index))
     halves = bytes(lo | hi << 4 for lo, hi in zip(index[0::2], index[1::2], strict=True))
-    return halves + b"".join(struct.pack("<dH", c, h) for c, h in entries)
+    return halves + b"".join(struct.pack("<dB", c, h) for c, h in entries)
 
 
 def _bad_cost(bits: int) -> bytes:
-    return _routes([0] * BINS) + struct.pack("<QH", bits, 1)
+    return _routes([0] * BINS) + struct.pack("<QB", bits, 1)
+
+
+def _hops(raw: bytes) -> bytes:
+    """Routes of one entry (cost 1.0) whose hop count is these bytes."""
+    return _routes([0] * BINS) + struct.pack("<d", 1.0) + raw
+
+
+def _scan(*halves: int) -> bytes:
+    """A scan field of these 4-bit halves (the low half of a byte first; an odd count padded)."""
+    h = [*halves, *([0xF] if len(halves) % 2 else [])]
+    return bytes(lo | hi << 4 for lo, hi in zip(h[0::2], h[1::2], strict=True))
+
+
+def _varint3(z: int) -> list[int]:
+    """z as the scan's varint of 3-bit halves."""
+    out = []
+    while z >= 8:
+        out.append(z & 7 | 8)
+        z >>= 3
+    return [*out, z]
 
 
 F = swept_wire.NO_ROUTE
@@ -267,7 +288,8 @@ F = swept_wire.NO_ROUTE
         (msgpack.packb([*_swept_fields(), b""]), "shape"),
         (msgpack.packb(_swept_fields(tag=b"SB")), "shape"),
         (msgpack.packb(_swept_fields(version=1)), "version"),  # every bin's float64 cost, float32 beams
-        (msgpack.packb(_swept_fields(version=3)), "version"),
+        (msgpack.packb(_swept_fields(version=2)), "version"),  # uint16 hops, a varint a beam
+        (msgpack.packb(_swept_fields(version=4)), "version"),
         (msgpack.packb(_swept_fields(version=0)), "version"),
         (msgpack.packb(_swept_fields(version=True)), "version"),
         (msgpack.packb(_swept_fields(control=-1)), "types"),
@@ -275,7 +297,13 @@ F = swept_wire.NO_ROUTE
         (msgpack.packb(_swept_fields(control=1.0)), "types"),
         (msgpack.packb(_swept_fields(routes=b"\xff" * 5)), "shape"),  # not every bin's index
         (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, (1.0, 1))[:-1])), "shape"),
-        (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, *((k, 1) for k in range(13))))), "shape"),
+        (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, *((k, 1) for k in range(13))))), "types"),
+        (msgpack.packb(_swept_fields(routes=_routes([0] * BINS, *((k, 1) for k in range(16))))), "shape"),
+        (msgpack.packb(_swept_fields(routes=_hops(b"\x81"))), "shape"),  # a hop count cut short
+        (msgpack.packb(_swept_fields(routes=_hops(b"\x81\x00"))), "types"),  # overlong
+        (msgpack.packb(_swept_fields(routes=_hops(b"\x80\x80\x04"))), "range"),  # 65536
+        (msgpack.packb(_swept_fields(routes=_hops(b"\x80\x80\x80\x01"))), "range"),
+        (msgpack.packb(_swept_fields(routes=_hops(b"\x01\x01"))), "shape"),  # an entry cut short
         (msgpack.packb(_swept_fields(routes=[1.0] * 2)), "types"),
         (msgpack.packb(_swept_fields(routes=[1.0] * BINS)), "undecodable"),  # no long arrays at all
         (msgpack.packb(_swept_fields(routes=_routes([F] * BINS, (1.0, 1)))), "types"),  # nobody's entry
@@ -292,15 +320,20 @@ F = swept_wire.NO_ROUTE
         (msgpack.packb(_swept_fields(routes=_bad_cost(0x7FF8000000000000))), "nan"),  # NaN: no route is F
         (msgpack.packb(_swept_fields(routes=_bad_cost(0xFFF8000000000000))), "nan"),
         (msgpack.packb(_swept_fields(scan=b"")), "shape"),  # a swept robot always has a scan
-        (msgpack.packb(_swept_fields(scan=b"\x80")), "shape"),  # cut short
-        (msgpack.packb(_swept_fields(scan=b"\x02\x81")), "shape"),
-        (msgpack.packb(_swept_fields(scan=b"\x80\x00")), "types"),  # overlong: 0 in two bytes
-        (msgpack.packb(_swept_fields(scan=b"\x02\xff\x00")), "types"),
-        (msgpack.packb(_swept_fields(scan=b"\x80\x80\x80\x01")), "range"),  # longer than a beam's
-        (msgpack.packb(_swept_fields(scan=b"\x01")), "range"),  # -1 mm
-        (msgpack.packb(_swept_fields(scan=b"\x04\x05")), "range"),  # 2 mm, then 3 mm less
-        (msgpack.packb(_swept_fields(scan=b"\x80\x80\x08")), "range"),  # 65536 mm
-        (msgpack.packb(_swept_fields(scan=b"\x00" * (MAX_BEAMS + 1))), "shape"),
+        (msgpack.packb(_swept_fields(scan=_scan(0xF, 8))), "shape"),  # cut short
+        (msgpack.packb(_swept_fields(scan=_scan(2, 8))), "shape"),
+        (msgpack.packb(_swept_fields(scan=_scan(0xF))), "shape"),  # nothing but the padding
+        (msgpack.packb(_swept_fields(scan=b"\xff")), "shape"),  # a padding byte
+        (msgpack.packb(_swept_fields(scan=_scan(0))), "shape"),  # a run without its length
+        (msgpack.packb(_swept_fields(scan=_scan(8, 0))), "types"),  # overlong: 0 in two halves
+        (msgpack.packb(_swept_fields(scan=_scan(2, 8, 0))), "types"),
+        (msgpack.packb(_swept_fields(scan=_scan(2, 0, 1, 0, 1))), "types"),  # a run after a run
+        (msgpack.packb(_swept_fields(scan=_scan(*[8] * 6, 1))), "range"),  # longer than a beam's
+        (msgpack.packb(_swept_fields(scan=_scan(1))), "range"),  # -1 mm
+        (msgpack.packb(_swept_fields(scan=_scan(4, 5))), "range"),  # 2 mm, then 3 mm less
+        (msgpack.packb(_swept_fields(scan=_scan(*_varint3(2 * 65536)))), "range"),  # 65536 mm
+        (msgpack.packb(_swept_fields(scan=_scan(0, *_varint3(MAX_BEAMS)))), "shape"),  # a run too long
+        (msgpack.packb(_swept_fields(scan=_scan(0, *_varint3(MAX_BEAMS - 2), 2, 1))), "shape"),
         (msgpack.packb(_swept_fields(scan=b"\x00" * (3 * MAX_BEAMS + 128))), "oversize"),
         (msgpack.packb(_swept_fields(scan=[1.0])), "types"),
     ],
@@ -328,15 +361,15 @@ def test_the_swept_bounds_themselves_decode() -> None:
 def test_a_route_is_sent_once_for_the_bins_that_share_it_and_hops_saturate() -> None:
     one = swept_wire.encode(SWEPT._replace(costs=(2.5,) * BINS, hops=(3,) * BINS))
     two = swept_wire.encode(SWEPT._replace(costs=(2.5,) * BINS, hops=(3,) * (BINS - 1) + (4,)))
-    assert len(two) == len(one) + 10  # one more (cost, hops) entry: float64, uint16
+    assert len(two) == len(one) + 9  # one more (cost, hops) entry: float64, a byte
     huge = SWEPT._replace(hops=(0, 0) + (10**6,) * (BINS - 2))
     assert swept_wire.decode(swept_wire.encode(huge), 9, 4).hops[2:] == (swept_wire.MAX_HOPS,) * (BINS - 2)
 
 
-def test_a_swept_message_of_90_beams_along_a_wall_is_130_bytes() -> None:
-    # header 9; routes 2 + 6 + 2 entries of 10; the beams 2 of header, the first (500 mm) 2, the
-    # other 89 each 10 mm on from the one before, a byte each
-    assert len(swept_wire.encode(SWEPT)) == 130
+def test_a_swept_message_of_90_beams_along_a_wall_is_38_bytes() -> None:
+    # header 9; routes 2 + 6 + 2 entries of 9; the beams 2 of header, the first (500 mm: 4 halves),
+    # the second (10 mm on: 2), the other 88 as predicted (their run: 1 and 3 halves), 5 bytes
+    assert len(swept_wire.encode(SWEPT)) == 9 + 26 + 2 + 5
 
 
 def test_a_swept_message_refuses_beams_that_are_not_the_wires() -> None:
@@ -367,7 +400,16 @@ def _swept_messages() -> st.SearchStrategy[SweptMessage]:
         st.lists(st.sampled_from([0, 1, 2, swept_wire.MAX_HOPS]), min_size=BINS, max_size=BINS),
         st.integers(0, 10**6),
         st.booleans(),
-        st.lists(beam, min_size=1, max_size=MAX_BEAMS),
+        st.one_of(st.lists(beam, min_size=1, max_size=MAX_BEAMS), _walls()),
+    )
+
+
+def _walls() -> st.SearchStrategy[list[float]]:
+    """Beams [m] as walls give them: ramps of a few millimetres a beam, runs, jumps (the scan's
+    predictions and runs of zeros)."""
+    piece = st.tuples(st.integers(0, 65_535), st.integers(-400, 400), st.integers(1, 200))
+    return st.lists(piece, min_size=1, max_size=12).map(
+        lambda ps: [min(max(v + d * k, 0), 65_535) / 1000.0 for v, d, n in ps for k in range(n)][:MAX_BEAMS]
     )
 
 

@@ -36,13 +36,13 @@ def _world(name: str) -> Scenario:
     return parse_scenario(generated_with_path(300, 2))
 
 
-# fig11a's 180 beams along its corridors' walls take about 200 bytes; its robots nearest the goal
-# have a route per bin, each a different cost (10 bytes each), hence its largest
-@pytest.mark.parametrize(("name", "largest"), [("fig11a", 360), ("generated", 260)])
-def test_a_typical_robots_swept_message_is_at_most_260_bytes(name: str, largest: int) -> None:
+# fig11a's 180 beams along its corridors' walls take 100-130 bytes; its robots nearest the goal
+# have a route per bin, each a different cost (9 bytes each), hence its largest
+@pytest.mark.parametrize(("name", "median"), [("fig11a", 160), ("generated", 60)])
+def test_every_robots_swept_message_is_at_most_260_bytes(name: str, median: int) -> None:
     sizes, planned = settled_sizes(_world(name))
     assert planned
-    assert statistics.median(sizes) <= 260 and max(sizes) <= largest
+    assert statistics.median(sizes) <= median and max(sizes) <= 260
 
 
 @pytest.mark.parametrize("name", ["fig11a", "noisy"])

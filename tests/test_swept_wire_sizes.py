@@ -1,7 +1,7 @@
 """encoded_sizes and scan_sizes (agent/core/swept/wire.py), the memory runner's byte count of a round's messages,
 against its specification len(encode(message)), row by row: costs shared by bins or not, bins without
 a route, hop counts past a byte and saturating, seqs and rounds past their counters' bits, requests,
-beams whose differences take one, two or three bytes."""
+beams of any value and beams as walls give them (runs, ramps, jumps)."""
 
 from __future__ import annotations
 
@@ -22,11 +22,31 @@ _row = st.tuples(
 _beam = st.one_of(st.sampled_from([0, 1, 63, 64, 8191, 8192, MAX_BEAM_STEPS]), st.integers(0, MAX_BEAM_STEPS))
 
 
+def _walls(n: int) -> st.SearchStrategy[list[int]]:
+    """n beams as walls give them: runs of one value, ramps (a difference the prediction carries on),
+    small wobbles and jumps."""
+    step = st.one_of(st.just(0), st.integers(-3, 3), st.integers(-300, 300), st.integers(-70_000, 70_000))
+    return st.tuples(st.integers(0, MAX_BEAM_STEPS), st.lists(step, min_size=n, max_size=n)).map(
+        lambda a: _ramped(*a)
+    )
+
+
+def _ramped(first: int, steps: list[int]) -> list[int]:
+    out, slope, v = [], 0, first
+    for s in steps[1:] + [0]:
+        out.append(v)
+        slope = slope if s == 0 else s
+        v = min(max(v + slope, 0), MAX_BEAM_STEPS)
+    return out[: len(steps)]
+
+
 @settings(max_examples=80, deadline=None)
 @given(
     st.lists(_row, min_size=1, max_size=6),
     st.integers(1, 360).flatmap(
-        lambda n: st.lists(st.lists(_beam, min_size=n, max_size=n), min_size=6, max_size=6)
+        lambda n: st.lists(
+            st.one_of(st.lists(_beam, min_size=n, max_size=n), _walls(n)), min_size=6, max_size=6
+        )
     ),
     st.integers(0, 1 << 12),
 )

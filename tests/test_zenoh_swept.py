@@ -102,9 +102,9 @@ def test_swept_agents_in_memory_plan_the_swept_reference(signed: bool, tmp_path:
     per_message = sum(a.bytes_received for a in out.agents.values()) / sum(
         a.received for a in out.agents.values()
     )
-    # 90 beams: at least a byte each, and the message at most 260 bytes bare; signed, the core with
-    # its next states and ranges and the proofs besides
-    assert (300 if signed else 100) < per_message < (1000 if signed else 260)
+    # 90 beams: half a byte or more each where they saw something, the message at most 260 bytes
+    # bare; signed, the core with its next states and ranges and the proofs besides
+    assert (150 if signed else 20) < per_message < (1000 if signed else 260), per_message
 
 
 # --- refused in one line -----------------------------------------------------------------------------

@@ -21,6 +21,7 @@ import pytest
 
 from agent.core.routes import Feasibility, Rule
 from agent.core.swept.batch import BatchSwept
+from agent.core.swept.batch_view import view_of, views_of
 from agent.core.swept.columns import SweptColumns, SweptInbox, SweptRound, swept_inbox_of
 from agent.core.swept.node import SweptMessage, SweptNode
 from agent.core.swept.place import BINS, wire_scan
@@ -349,3 +350,20 @@ def test_a_robot_needs_a_reading_and_ids_are_unique() -> None:
     nodes.set_reading(2, SensorReading((), 1.0, 0.0, (1.0,) * 4, 2.0))
     with pytest.raises(ValueError, match="different lengths"):
         nodes.edges()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_views_made_together_are_each_readings_own(seed: int) -> None:
+    """views_of rounds every reading's beams as one array: the views are view_of's, field for field
+    (beams of NaN, inf, negative and past 65.535 m among them; readings of another width apart)."""
+    rng = random.Random(seed)
+    readings, mission = _world(rng, 30, CostParams(model="swept"))
+    odd = [math.nan, math.inf, -1.0, 70.0]
+    some = [
+        r
+        if k % 3
+        else replace(r, scan=tuple(odd[k % 4] if j == k % len(r.scan) else b for j, b in enumerate(r.scan)))
+        for k, r in enumerate(readings.values())
+    ]
+    for group in (some, [*some[:3], replace(some[3], scan=some[3].scan[:10])], []):
+        assert [repr(v) for v in views_of(group, mission)] == [repr(view_of(r, mission)) for r in group]

@@ -49,7 +49,7 @@ from agent.core.columns import (
 )
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.swept.batch_damping import hold_kept, kept_after
-from agent.core.swept.batch_view import View, view_of
+from agent.core.swept.batch_view import View, views_of
 from agent.core.swept.columns import Scans, SweptColumns, SweptInbox, SweptRound
 from agent.core.swept.move_columns import edge_move_costs
 from agent.core.swept.place import (
@@ -173,13 +173,14 @@ class BatchSwept(Hosted):
         robots whose reading is the same object stay."""
         self._check_readings()
         ids = self.ids.tolist()
-        views = []
+        stale = []
         for rid in ids:
-            reading = self._readings[rid]
             view = self._views.get(rid)
-            if view is None or view.reading is not reading or view.obj != self.mission.obj:
-                view = self._views[rid] = view_of(reading, self.mission)
-            views.append(view)
+            if view is None or view.reading is not self._readings[rid] or view.obj != self.mission.obj:
+                stale.append(rid)
+        for rid, view in zip(stale, views_of([self._readings[i] for i in stale], self.mission), strict=True):
+            self._views[rid] = view
+        views = [self._views[rid] for rid in ids]
         self._beams = beams = _width(len(v.scan) for v in views)
         n = len(views)
         degree = np.array([len(v.reading.neighbors) for v in views], np.int64)

@@ -7,7 +7,10 @@ object, and builds its columns from them.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
+
+import numpy as np
 
 from agent.core.classify import gamma
 from agent.core.columns import CLASS_CODE
@@ -17,6 +20,8 @@ from agent.core.swept.place import (
     place,
     reading_box,
     scan_points,
+    scan_steps,
+    step_scans,
     swept_class,
     swept_theta_d,
     wire_scan,
@@ -37,8 +42,9 @@ class View(NamedTuple):
     obj: ObjectSpec  # the mission's, as the view was worked out
 
 
-def view_of(reading: SensorReading, mission: Mission) -> View:
-    scan = wire_scan(reading.scan)
+def view_of(reading: SensorReading, mission: Mission, scan: tuple[float, ...] | None = None) -> View:
+    """The view of a reading (`scan`: its wire_scan, where the caller rounded it already)."""
+    scan = wire_scan(reading.scan) if scan is None else scan
     box = reading_box(reading, mission.obj)
     p = place(scan_points(scan, reading.scan_range), box)
     theta = swept_theta_d(p, reading.obstacle_bearing)
@@ -52,3 +58,12 @@ def view_of(reading: SensorReading, mission: Mission) -> View:
         math.nan if theta is None else theta,
         mission.obj,
     )
+
+
+def views_of(readings: Sequence[SensorReading], mission: Mission) -> list[View]:
+    """view_of of each reading, their beams rounded as one array (wire_scan is elementwise) where
+    they have as many."""
+    if len({len(r.scan) for r in readings}) != 1:
+        return [view_of(r, mission) for r in readings]
+    rows = step_scans(scan_steps(np.array([r.scan for r in readings], np.float64))).tolist()
+    return [view_of(r, mission, tuple(row)) for r, row in zip(readings, rows, strict=True)]

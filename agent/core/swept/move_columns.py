@@ -175,12 +175,15 @@ def edge_moves(
     phi: Floats,
     boxes: Sequence[Box],
     params: CostParams,
+    *,
+    costs_only: bool = False,
 ) -> MoveColumns:
     """moves(us[e], vs[e], moved_points(vs[e].points, dx[e], dy[e], phi[e]), dx[e], dy[e], phi[e],
-    boxes[e], params) for every edge e, as columns."""
+    boxes[e], params) for every edge e, as columns; with costs_only, the costs alone (the other
+    fields empty: a batch core prices moves, it never carries them)."""
     n = len(us)
+    empty = np.zeros((0, BINS, BINS))
     if n == 0:
-        empty = np.zeros((0, BINS, BINS))
         return MoveColumns(empty, np.zeros((0, BINS, BINS), np.int8), empty, empty)
     up, vp = _Places(us), _Places(vs)
     iu, iv = up.index, vp.index
@@ -282,9 +285,11 @@ def edge_moves(
     live = up.fitting[iu][:, :, None] & vp.fitting[iv][:, None, :] & ~dead[:, None, None]
     taken = live & (a_ok | b_ok)
     cost = np.where(taken, ab_cost, np.nan)
-    turn = np.where(taken, ab_turn, 0.0)
-    option = np.where(taken, np.where(use_b, _B, _A), 0).astype(np.int8)
-    heading = np.where(taken, np.where(use_b, u_head[:, :, None], at_u[:, None, :]), 0.0)
+    option, turn, heading = empty.astype(np.int8), empty, empty
+    if not costs_only:
+        turn = np.where(taken, ab_turn, 0.0)
+        option = np.where(taken, np.where(use_b, _B, _A), 0).astype(np.int8)
+        heading = np.where(taken, np.where(use_b, u_head[:, :, None], at_u[:, None, :]), 0.0)
 
     # option C where neither is admitted: the shorter screw if it is clear, else the longer
     se, sh, sh2 = np.nonzero(live & ~(a_ok | b_ok))
@@ -297,9 +302,10 @@ def edge_moves(
         hit = todo[ok]
         e_, h_, h2_ = se[hit], sh[hit], sh2[hit]
         cost[e_, h_, h2_] = translation[e_] + params.torque * np.abs(screw[hit])
-        option[e_, h_, h2_] = _C
-        turn[e_, h_, h2_] = screw[hit]
-        heading[e_, h_, h2_] = start[hit]
+        if not costs_only:
+            option[e_, h_, h2_] = _C
+            turn[e_, h_, h2_] = screw[hit]
+            heading[e_, h_, h2_] = start[hit]
         done[hit] = True
     return MoveColumns(cost, option, turn, heading)
 
@@ -486,4 +492,4 @@ def edge_move_costs(
     params: CostParams,
 ) -> Floats:
     """move_costs() of every edge: edge_moves' costs [e][h][h'], NaN for no move."""
-    return edge_moves(us, vs, dx, dy, phi, boxes, params).cost
+    return edge_moves(us, vs, dx, dy, phi, boxes, params, costs_only=True).cost

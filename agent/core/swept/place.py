@@ -5,6 +5,7 @@ robot's BINS headings, its class and theta_d."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Iterable, Sequence
@@ -89,7 +90,8 @@ def scan_steps(scan: Sequence[float] | npt.NDArray[np.float32]) -> npt.NDArray[n
     millimetre, a negative one (or NaN: nothing known, so blocked) to 0, one past MAX_BEAM_STEPS
     (inf too) to it, which is then a beam that saw nothing (scan_points)."""
     mm = np.rint(np.asarray(scan, np.float64) / BEAM_STEP)
-    out: npt.NDArray[np.uint16] = np.clip(np.nan_to_num(mm, nan=0.0), 0, MAX_BEAM_STEPS).astype(np.uint16)
+    mm[np.isnan(mm)] = 0.0  # (and the clip takes inf and -inf to the ends)
+    out: npt.NDArray[np.uint16] = np.clip(mm, 0, MAX_BEAM_STEPS).astype(np.uint16)
     return out
 
 
@@ -118,10 +120,21 @@ def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
     wire_scan); BLIND without a scan."""
     if not scan:
         return BLIND
-    n = len(scan)
+    limit = _nothing_from(max_range)
+    return tuple((r * c, r * s) for r, (c, s) in zip(scan, _beam_axes(len(scan)), strict=True) if r < limit)
+
+
+@functools.lru_cache(maxsize=16)
+def _beam_axes(n: int) -> tuple[tuple[float, float], ...]:
+    """(cos, sin) of each of n beams' directions: every robot of a swarm scans alike."""
     step = 2.0 * math.pi / n
-    limit = min(max_range, wire_scan((max_range,))[0])
-    return tuple((r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < limit)
+    return tuple((math.cos(k * step), math.sin(k * step)) for k in range(n))
+
+
+@functools.lru_cache(maxsize=16)
+def _nothing_from(max_range: float) -> float:
+    """[m] the beams this long or longer saw nothing: the scan's range, also once wire_scan rounds it."""
+    return min(max_range, wire_scan((max_range,))[0])
 
 
 def moved_points(points: Sequence[Point], dx: float, dy: float, phi: float) -> tuple[Point, ...]:

@@ -38,7 +38,7 @@ from agent.core.swept.place import (
     scan_points,
     swept_class,
     swept_theta_d,
-    wire_scan,
+    wire_scans,
 )
 from agent.core.types import CostParams, NodeReport, ObjectSpec, SafetyClass
 from sim_world.carry import CUT_STEP, CUT_TURN, Floats, carry_block, clearances, turn
@@ -126,7 +126,8 @@ def robot_truths(
     adjacency = world.neighbors()
     scans = world.sensed_scans() if sensed else world.true_scans()
     chosen = world.robot_ids() if ids is None else ids
-    points = {i: scan_points(wire_scan(scans[i]), scan.max_range) for i in chosen}
+    wired = wire_scans([scans[i] for i in chosen])
+    points = {i: scan_points(w, scan.max_range) for i, w in zip(chosen, wired, strict=True)}
     robots: dict[int, SweptRobotTruth] = {}
     for i in chosen:
         d_min, (qx, qy) = world.nearest_obstacle(i)

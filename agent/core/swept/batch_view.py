@@ -10,8 +10,6 @@ import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
-import numpy as np
-
 from agent.core.classify import gamma
 from agent.core.columns import CLASS_CODE
 from agent.core.swept.place import (
@@ -20,11 +18,10 @@ from agent.core.swept.place import (
     place,
     reading_box,
     scan_points,
-    scan_steps,
-    step_scans,
     swept_class,
     swept_theta_d,
     wire_scan,
+    wire_scans,
 )
 from agent.core.types import Mission, ObjectSpec, SensorReading
 
@@ -61,9 +58,6 @@ def view_of(reading: SensorReading, mission: Mission, scan: tuple[float, ...] | 
 
 
 def views_of(readings: Sequence[SensorReading], mission: Mission) -> list[View]:
-    """view_of of each reading, their beams rounded as one array (wire_scan is elementwise) where
-    they have as many."""
-    if len({len(r.scan) for r in readings}) != 1:
-        return [view_of(r, mission) for r in readings]
-    rows = step_scans(scan_steps(np.array([r.scan for r in readings], np.float64))).tolist()
-    return [view_of(r, mission, tuple(row)) for r, row in zip(readings, rows, strict=True)]
+    """view_of of each reading, their beams rounded together (wire_scans)."""
+    scans = wire_scans([r.scan for r in readings])
+    return [view_of(r, mission, scan) for r, scan in zip(readings, scans, strict=True)]

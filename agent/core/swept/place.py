@@ -114,6 +114,14 @@ def wire_scan(scan: Sequence[float]) -> tuple[float, ...]:
     return step_beams(scan_steps(scan))
 
 
+def wire_scans(scans: Sequence[Sequence[float]]) -> list[tuple[float, ...]]:
+    """wire_scan of each scan, as one array where they have as many beams (it is elementwise)."""
+    if len({len(s) for s in scans}) != 1:
+        return [wire_scan(s) for s in scans]
+    rows: list[list[float]] = step_scans(scan_steps(np.array(scans, np.float64))).tolist()
+    return [tuple(row) for row in rows]
+
+
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
     """The obstacle points of one scan in the scanning robot's frame: every beam that hit something
     (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing, also once rounded by

@@ -7,6 +7,7 @@ object, and builds its columns from them.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 from agent.core.classify import gamma
@@ -20,6 +21,7 @@ from agent.core.swept.place import (
     swept_class,
     swept_theta_d,
     wire_scan,
+    wire_scans,
 )
 from agent.core.types import Mission, ObjectSpec, SensorReading
 
@@ -37,8 +39,9 @@ class View(NamedTuple):
     obj: ObjectSpec  # the mission's, as the view was worked out
 
 
-def view_of(reading: SensorReading, mission: Mission) -> View:
-    scan = wire_scan(reading.scan)
+def view_of(reading: SensorReading, mission: Mission, scan: tuple[float, ...] | None = None) -> View:
+    """The view of a reading (`scan`: its wire_scan, where the caller rounded it already)."""
+    scan = wire_scan(reading.scan) if scan is None else scan
     box = reading_box(reading, mission.obj)
     p = place(scan_points(scan, reading.scan_range), box)
     theta = swept_theta_d(p, reading.obstacle_bearing)
@@ -52,3 +55,9 @@ def view_of(reading: SensorReading, mission: Mission) -> View:
         math.nan if theta is None else theta,
         mission.obj,
     )
+
+
+def views_of(readings: Sequence[SensorReading], mission: Mission) -> list[View]:
+    """view_of of each reading, their beams rounded together (wire_scans)."""
+    scans = wire_scans([r.scan for r in readings])
+    return [view_of(r, mission, scan) for r, scan in zip(readings, scans, strict=True)]

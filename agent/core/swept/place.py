@@ -5,6 +5,7 @@ robot's BINS headings, its class and theta_d."""
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from collections.abc import Iterable, Sequence
@@ -89,7 +90,8 @@ def scan_steps(scan: Sequence[float] | npt.NDArray[np.float32]) -> npt.NDArray[n
     millimetre, a negative one (or NaN: nothing known, so blocked) to 0, one past MAX_BEAM_STEPS
     (inf too) to it, which is then a beam that saw nothing (scan_points)."""
     mm = np.rint(np.asarray(scan, np.float64) / BEAM_STEP)
-    out: npt.NDArray[np.uint16] = np.clip(np.nan_to_num(mm, nan=0.0), 0, MAX_BEAM_STEPS).astype(np.uint16)
+    mm[np.isnan(mm)] = 0.0  # (and the clip takes inf and -inf to the ends)
+    out: npt.NDArray[np.uint16] = np.clip(mm, 0, MAX_BEAM_STEPS).astype(np.uint16)
     return out
 
 
@@ -112,16 +114,35 @@ def wire_scan(scan: Sequence[float]) -> tuple[float, ...]:
     return step_beams(scan_steps(scan))
 
 
+def wire_scans(scans: Sequence[Sequence[float]]) -> list[tuple[float, ...]]:
+    """wire_scan of each scan, as one array where they have as many beams (it is elementwise)."""
+    if len({len(s) for s in scans}) != 1:
+        return [wire_scan(s) for s in scans]
+    rows: list[list[float]] = step_scans(scan_steps(np.array(scans, np.float64))).tolist()
+    return [tuple(row) for row in rows]
+
+
 def scan_points(scan: Sequence[float], max_range: float) -> tuple[Point, ...]:
     """The obstacle points of one scan in the scanning robot's frame: every beam that hit something
     (beam k looks along 2*pi*k/len(scan), a beam of max_range saw nothing, also once rounded by
     wire_scan); BLIND without a scan."""
     if not scan:
         return BLIND
-    n = len(scan)
+    limit = _nothing_from(max_range)
+    return tuple((r * c, r * s) for r, (c, s) in zip(scan, _beam_axes(len(scan)), strict=True) if r < limit)
+
+
+@functools.lru_cache(maxsize=16)
+def _beam_axes(n: int) -> tuple[tuple[float, float], ...]:
+    """(cos, sin) of each of n beams' directions: every robot of a swarm scans alike."""
     step = 2.0 * math.pi / n
-    limit = min(max_range, wire_scan((max_range,))[0])
-    return tuple((r * math.cos(k * step), r * math.sin(k * step)) for k, r in enumerate(scan) if r < limit)
+    return tuple((math.cos(k * step), math.sin(k * step)) for k in range(n))
+
+
+@functools.lru_cache(maxsize=16)
+def _nothing_from(max_range: float) -> float:
+    """[m] the beams this long or longer saw nothing: the scan's range, also once wire_scan rounds it."""
+    return min(max_range, wire_scan((max_range,))[0])
 
 
 def moved_points(points: Sequence[Point], dx: float, dy: float, phi: float) -> tuple[Point, ...]:

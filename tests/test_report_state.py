@@ -173,7 +173,8 @@ def _packed_tape(
     mission = Mission(scn.obj, scn.cost, scn.goal)
     signers = _signers(tmp, parts, scn.goal)
     bus, tape = Bus(), []
-    config = AgentConfig(sync=SyncConfig(timeout=1.0))  # the killed robot is dropped by its neighbours then
+    # the killed robot is dropped by its neighbours then; a report batch every round, however fast
+    config = AgentConfig(sync=SyncConfig(timeout=1.0), change_gap=0.0)
     swarm = [packed_kind(mission)(ids, mission, TapeNet(bus, id_spans(ids), tape), WorldSensors(world, ids),
                                   config, signer=s) for ids, s in zip(parts, signers, strict=True)]  # fmt: skip
 

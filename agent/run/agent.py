@@ -138,6 +138,8 @@ class AgentConfig:
     full_every: int = 8  # [rounds] an unchanged node is still reported in full this often: between
     # full reports the short form leaves it out, and an observer that joined late or lost a full
     # report learns the node at the next one
+    change_gap: float = 0.01  # [s] a packed process's report batch of changes waits this long after the
+    # one before (agent/run/packed/reports.py): a monitor that looks at most every 10 ms needs no more
     start_on_message: bool = True  # a neighbour's state message means the swarm runs: join it
 
 

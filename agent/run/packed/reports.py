@@ -20,11 +20,6 @@ if TYPE_CHECKING:  # the loop makes its reporter
 # [s] An unchanged packed process reports at most this often, and in full at most this often: its
 # rounds can be milliseconds, and its observers need the rounds only to see it stay quiet.
 REPORT_GAP, FULL_GAP = 0.05, 1.0
-# [s] A batch of changes waits at least this long after the one before: while the wave passes every
-# round changes rows, and a fast swarm's batch each round (rounds of a few milliseconds) kept the
-# router and the monitor, which looks at most every 10 ms, busy on the cores the rounds need. The
-# batch after the wait carries every row that changed meanwhile.
-CHANGE_GAP = 0.01
 
 
 class ReportRows(NamedTuple):
@@ -48,6 +43,10 @@ class Reporter:
     def __init__(self, agents: Packed[Any, Any, Any]) -> None:
         self.agents = agents
         every, full = agents.config.report_every, agents.config.full_every
+        # A batch of changes waits config.change_gap after the one before: while the wave passes every
+        # round changes rows, and a fast swarm's batch each round (rounds of a few milliseconds) kept
+        # the router and the monitor busy on the cores the rounds need. The batch after the wait
+        # carries every row that changed meanwhile.
         self._batchers = {
             run: ReportBatcher(
                 *run,
@@ -55,7 +54,7 @@ class Reporter:
                 full_every=full,
                 report_gap=REPORT_GAP,
                 full_gap=FULL_GAP,
-                change_gap=CHANGE_GAP,
+                change_gap=agents.config.change_gap,
                 form=agents.model.report_form,
             )
             for run in agents._runs

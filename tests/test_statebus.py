@@ -27,8 +27,10 @@ class FakeSession:
     def __init__(self) -> None:
         self.puts: list[tuple[str, bytes]] = []
         self.tokens: list[str] = []
+        self.publishers: list[str] = []
 
     def declare_publisher(self, key: str, **_kw) -> FakeDeclared:
+        self.publishers.append(key)
         return FakeDeclared(self.puts, key)
 
     def liveliness(self) -> FakeSession:
@@ -113,6 +115,22 @@ def test_a_neighbour_is_heard_on_its_own_key_until_its_batch_is_announced():
     assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
     bus.unwatch(5, got.append)
     assert not hub.subs
+
+
+def test_a_robot_alone_has_its_publishers_before_its_first_round():
+    """Declared at attach, not at the first put: on a busy host the first puts of a publisher declared
+    just before them were lost for seconds, and the robot's neighbours dropped it in round 0."""
+    hub = FakeHub()
+    bus = StateBus(hub, K, [100])
+    bus.attach(100)
+    assert sorted(hub.session.publishers) == sorted([K.state(100), K.report(100)])
+    bus.publish(100, b"s")
+    bus.publish_report(100, b"r")
+    assert hub.session.puts == [(K.state(100), b"s"), (K.report(100), b"r")]
+    assert len(hub.session.publishers) == 2  # the same publishers, not new ones
+    packed = StateBus(FakeHub(), K, range(10, 20))
+    packed.attach(10)  # a packed process's robots speak in their batch: no publisher of their own
+    assert K.state(10) not in packed.hub.session.publishers
 
 
 def test_a_batch_speaks_only_for_its_own_range_and_garbage_is_counted():

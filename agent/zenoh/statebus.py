@@ -98,9 +98,15 @@ class StateBus:
     # --- this bus's robots ---------------------------------------------------------------------------
 
     def attach(self, rid: int) -> None:
-        """Robot rid's transport is open on this bus."""
+        """Robot rid's transport is open on this bus. A robot alone gets its publishers now, long before
+        its first round: on a busy host the first puts of a publisher declared just before them went
+        nowhere for about two seconds (docs/performance.md), and every neighbour dropped the robot by
+        the silence timeout in round 0."""
         self._robots.add(rid)
         self._carrier = min(self._robots)
+        if rid not in self._run_of:
+            self._publisher(("state", rid), self.keys.state(rid))
+            self._publisher(("report", rid), self.keys.report(rid))
 
     def detach(self, rid: int) -> None:
         self._robots.discard(rid)

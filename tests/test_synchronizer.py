@@ -178,6 +178,39 @@ def test_repeat_interval_stays_under_an_eighth_of_the_timeout():
     assert s.repeat_interval == pytest.approx(2.0 / 8.0)  # not the configured 0.5 s
 
 
+def test_a_round_slowed_by_one_loss_does_not_stretch_repeats():
+    s = started([1], repeat=0.5, timeout=2.0)
+    s.advance(0.0, [1])
+    s.sent(0.0)
+    s.sent(0.25, repeat=True)  # our message was lost: the repeat brought the neighbour's
+    s.on_message(1, msg(0), 0.3)
+    s.advance(0.3, [1])
+    assert s.repeat_interval == pytest.approx(2.0 / 8.0)  # as if no round had been measured
+
+
+def test_a_round_that_needed_repeat_after_repeat_stretches_them_up_to_three_intervals():
+    """On an overloaded host every round outlasted several repeats: counting none of them kept the
+    interval at its shortest, and repeats then made up most of what the swarm sent."""
+    s = started([1], repeat=0.5, timeout=2.0)
+    s.advance(0.0, [1])
+    s.sent(0.0)
+    for t in (0.25, 0.5, 0.75, 1.0):
+        s.sent(t, repeat=True)
+    s.on_message(1, msg(0), 3.0)
+    s.advance(3.0, [1])  # a 3 s round, counted as the configured 0.5 s
+    assert s.timeout == pytest.approx(24 * 0.5)
+    assert s.repeat_interval == pytest.approx(3 * 0.5)
+    s.sent(3.0)
+    s.sent(4.5, repeat=True)
+    s.on_message(1, msg(1), 4.6)
+    s.advance(4.6, [1])  # one repeat: not counted, the stretch stays
+    assert s.repeat_interval == pytest.approx(1.5)
+    s.sent(4.6)
+    s.on_message(1, msg(2), 4.65)
+    s.advance(4.65, [1])  # a clean round measures the pace again
+    assert s.repeat_interval == pytest.approx(2.0 / 8.0)
+
+
 def test_unblocked_once_every_awaited_message_is_in():
     s = started([1, 2])
     s.advance(0.0, [1, 2])

@@ -21,7 +21,8 @@ Rules, in the order they apply:
 - A round lasts at least `period` seconds, and at least `repeat` seconds when there is nobody to wait
   for (an isolated robot idles instead of spinning). While waiting, the current message is re-published
   every `repeat` seconds (or three round durations, if rounds are slower, but at most an eighth of the
-  timeout), so that one lost message cannot deadlock two neighbours.
+  timeout), so that one lost message cannot deadlock two neighbours. A round that needed one repeat
+  is not measured (a loss slowed it); one that needed several counts, up to `repeat` seconds.
 - Rounds travel as ROUND_BITS bits (agent/core/paper/wire.py); `near_round` is what the wire decoder needs
   to unwrap them. A robot that has heard nobody yet reads every round as ahead of its own (but for a
   few just behind), so a late joiner always moves forward.
@@ -98,9 +99,9 @@ class AlphaSynchronizer(Generic[M]):
         self._silent_from: float | None = None
         self._multi: set[int] = set()  # peers holding messages of later rounds (p.ahead)
         self._round_start = 0.0
-        self._last_round = 0.0  # [s] duration of the last round that needed no repeat
+        self._last_round = 0.0  # [s] duration of the last round that needed no repeat (or several: advance)
         self._set_intervals()
-        self._repeated = False  # this round's message had to be re-published
+        self._repeated = 0  # how often this round's message had to be re-published
         self._last_sent: float | None = None
         self._jump_to = -1
         self._heard_any = False
@@ -208,7 +209,7 @@ class AlphaSynchronizer(Generic[M]):
         """The current message was published (repeat: re-published) at `now`."""
         self._last_sent = now
         if repeat:
-            self._repeated = True
+            self._repeated += 1
 
     # --- decisions -----------------------------------------------------------------------------------
 
@@ -345,10 +346,20 @@ class AlphaSynchronizer(Generic[M]):
                 self._peer(j, now).since = now
             self._nbrs = ids
         self._sensed = None
-        if self.round >= 0 and not self._repeated:  # a round slowed by losses must not stretch repeats
-            self._last_round = now - self._round_start
-            self._set_intervals()
-        self._repeated = False
+        if self.round >= 0:
+            took = now - self._round_start
+            if not self._repeated:
+                self._last_round = took
+                self._set_intervals()
+            elif self._repeated > 1:
+                # A round slowed by one loss must not stretch repeats. But a round that needed repeat
+                # after repeat was slower than the interval, and one loss accounts for one repeat: on
+                # an overloaded host every round did so, was never measured, and repeats made up nine
+                # sends in ten, which kept it overloaded (docs/performance.md). Count it, up to the
+                # configured interval: repeats then come at most three configured intervals apart.
+                self._last_round = max(self._last_round, min(took, self.config.repeat))
+                self._set_intervals()
+        self._repeated = 0
         self.round = new
         self._round_start = now
         # One pass for the inbox and the new wait set (_member() written out: the sensing is now ids).

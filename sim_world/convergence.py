@@ -17,6 +17,9 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Protocol
 
+import numpy as np
+import numpy.typing as npt
+
 from agent.protocol.messages import QUIET_ROUNDS
 
 __all__ = [
@@ -25,6 +28,7 @@ __all__ = [
     "Progress",
     "blockers",
     "converged",
+    "converged_columns",
     "quiet",
     "settled",
 ]
@@ -90,6 +94,31 @@ def converged(
             if rep.sense_version is not None and rep.sense_version != sense_versions.get(i):
                 return False
     return True
+
+
+def converged_columns(
+    present: npt.NDArray[np.bool_],
+    rounds_: npt.NDArray[np.int64],
+    changed: npt.NDArray[np.int64],
+    sense_version: npt.NDArray[np.int64],
+    expected: npt.NDArray[np.int64],
+    sizes: Sequence[int],
+    *,
+    since: int = 0,
+    rounds: int = QUIET_ROUNDS,
+) -> bool:
+    """converged() over columns: the robots of the groups one group after another (`sizes[k]` robots
+    in group k), whether each has a report, its report's round, changed and sense_version (-1 for
+    None; the others are naturals), and the world's version of its reading (-2 where it has none)."""
+    if not len(sizes) or not present.all():
+        return False
+    starts = np.concatenate(([0], np.cumsum(sizes)[:-1])).astype(np.int64)
+    last = np.maximum.reduceat(changed, starts)
+    top = np.maximum.reduceat(rounds_, starts)
+    last = np.where(top >= since, np.maximum(last, since), last)
+    if not (rounds_ >= np.repeat(last, sizes) + rounds).all():
+        return False
+    return bool(((sense_version < 0) | (sense_version == expected)).all())
 
 
 def blockers(

@@ -17,6 +17,10 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra as csgraph_dijkstra
+
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
 from agent.core.types import SafetyClass
@@ -61,7 +65,34 @@ def path_length(path: list[int], poses: Mapping[int, tuple[float, float, float]]
 
 
 def shortest_length(world: World, start: int, goal: int) -> float | None:
-    """P_shortest (reading note 7): the shortest Euclidean path over the traversable robots' graph."""
+    """P_shortest (reading note 7): the shortest Euclidean path over the traversable robots' graph.
+    shortest_length_spec as columns (the world's links, scipy's Dijkstra): the same lengths from the same
+    math.hypot, the same sums along the same shortest path, so the same float."""
+    links = world.links()
+    ids, obj = links.ids, world.scenario.obj
+    at = np.searchsorted(ids, [start, goal])
+    if not all(k < len(ids) and ids[k] == rid for k, rid in zip(at.tolist(), (start, goal), strict=True)):
+        return None
+    d_min = links.d_min
+    ok = (d_min >= obj.max_dim / 2.0) | (d_min >= obj.min_dim / 2.0)  # classify's S or SM, not U
+    s, g = at.tolist()
+    if not (ok[s] and ok[g]):
+        return None
+    if s == g:
+        return 0.0
+    take = ok[links.dst]
+    src, dst = links.src[take], links.dst[take]
+    xy = links.poses[:, :2]
+    dx, dy = (xy[dst] - xy[src]).T.tolist() if len(src) else ([], [])
+    w = np.fromiter(map(math.hypot, dx, dy), np.float64, len(src))
+    graph = csr_matrix((w, (src, dst)), shape=(len(ids), len(ids)))
+    length = float(csgraph_dijkstra(graph, indices=s)[g])
+    return length if math.isfinite(length) else None
+
+
+def shortest_length_spec(world: World, start: int, goal: int) -> float | None:
+    """P_shortest (reading note 7): the shortest Euclidean path over the traversable robots' graph (the
+    specification of shortest_length)."""
     obj = world.scenario.obj
     ok = {i for i in world.robot_ids() if classify(world.nearest_obstacle(i)[0], obj) is not SafetyClass.U}
     if start not in ok or goal not in ok:

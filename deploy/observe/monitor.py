@@ -344,31 +344,35 @@ def _finish(
     reason: str | None = None,
     carried: dict[str, Any] | None = None,
 ) -> int:
-    from sim_world.outputs import finish, summary
-    from sim_world.result import NOT_CONVERGED
+    from sim_world.result import CONVERGED, NOT_CONVERGED
 
-    result = view.result(converged=converged, wall_s=wall_s, reason=reason)
-    if carried is not None:
-        result["carried"] = carried
-    if events:
-        result["events"] = events
+    totals = view.totals()
+    settled = converged  # the swarm's; the result's is not where an event did not settle
+    if events and converged:
         unsettled = [e for e in events if not e["converged"] and not e.get("cut_short")]
-        if converged and unsettled:
-            result["converged"] = False
-            result["status"] = NOT_CONVERGED
-            result["reason"] = f"{len(unsettled)} of {len(events)} events did not settle"
-    totals = result["totals"]
+        if unsettled:
+            settled, reason = False, f"{len(unsettled)} of {len(events)} events did not settle"
     outcome = {
-        "converged": result["converged"],
-        "status": result["status"],
-        "reason": result["reason"],
+        "converged": settled,
+        "status": CONVERGED if settled else NOT_CONVERGED,
+        "reason": reason,
         "wall_s": wall_s,
-        "rounds": result["rounds"],
+        "rounds": view.last_change(),
         **totals,
     }
     if t0 is not None:  # the final tree stood from its last change; wall_s adds the quiet rounds
         outcome["final_s"] = round(max(0.0, view.last_change_at - t0), 3)
-    emit("converged" if converged else "gave_up", outcome)  # a launcher may end the agents already
+    # Said before the result is built (the robots' rows in global coordinates, the path, its carry):
+    # a launcher ends the agents at this line, and at 100,000 robots they would spend the seconds
+    # that takes running rounds nobody needs, on the cores the result is built on.
+    emit("converged" if converged else "gave_up", outcome)
+    from sim_world.outputs import finish, summary
+
+    result = view.result(converged=settled, wall_s=wall_s, reason=reason, totals=totals)
+    if carried is not None:
+        result["carried"] = carried
+    if events:
+        result["events"] = events
     files: dict[str, Any] = {}
     if out is not None:
         timings: dict[str, float] = {}

@@ -24,6 +24,7 @@ class Source:
         self.rounds = np.zeros(width, dtype=np.int64)
         self.changed = np.zeros(width, dtype=np.int64)
         self.sense_version = np.full(width, -1, dtype=np.int64)
+        self.reachable = np.zeros(width, dtype=np.bool_)  # its node has a cost
         # A robot whose row this view may have missed (it lost a batch, or joined after the last full
         # one): its round stays where it was until a row of it comes.
         self.unresolved = np.zeros(width, dtype=np.bool_)

@@ -10,7 +10,6 @@ A robot's Report also holds its model's own report where that says more than `no
 from __future__ import annotations
 
 import asyncio
-import statistics
 from collections import Counter
 from typing import TYPE_CHECKING, Any
 
@@ -29,8 +28,9 @@ from agent.protocol.report_batch import (
 )
 from agent.protocol.reports import Report, decode_report
 from agent.zenoh.hub import Hub
+from deploy.observe.held import expected_versions, held, totals_of
 from deploy.observe.pace import RoundPace
-from deploy.observe.packed_view import PackedReport, Source, nullable, stats_once
+from deploy.observe.packed_view import PackedReport, Source, nullable
 from sim_world import convergence
 from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
@@ -70,6 +70,7 @@ class SwarmView:
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
         self._components: tuple[Any, list[list[int]]] = (None, [])
+        self._grouped: tuple[list[int], list[int]] = ([], [])  # the groups' ids one after another, sizes
         self._scenario_json: Any = None  # the scenario as the truth gives it, to tell a new world
         self._applied = 0  # how many of the truth's changes self.world has
         self.scenario: Scenario
@@ -195,6 +196,7 @@ class SwarmView:
         src.unresolved[at] = False
         moved = bool(np.any(src.changed[at] != batch.changed[:take]))
         src.changed[at] = batch.changed[:take]
+        src.reachable[at] = ~np.isnan(batch.cost[:take])
         src.sense_version[at] = batch.sense_version[:take]
         src.round, src.stats, src.lists = batch.round, batch.stats, None
         hosted = batch.hosted - lo
@@ -315,14 +317,21 @@ class SwarmView:
         live = self.live()
         key = (self.truth.get("version"), tuple(live))
         if self._components[0] != key:
-            self._components = (key, connected_components(live, self.world.neighbors()))
+            groups = connected_components(live, self.world.neighbors())
+            self._components = (key, groups)
+            self._grouped = ([i for g in groups for i in g], [len(g) for g in groups])
         return self._components[1]
 
     def converged(self, since: int = 0) -> bool:
-        """Settled (sim_world.convergence.converged); `since` is a round before which nothing counts
-        (an event), applied to each group of robots whose rounds have reached it."""
-        return convergence.converged(
-            self.reports, self.components(), self.truth["sv"], since=since, rounds=self.quiet
+        """Settled (sim_world.convergence.converged, over columns: converged_columns); `since` is a
+        round before which nothing counts (an event), applied to each group of robots whose rounds
+        have reached it."""
+        self.components()
+        ids, sizes = self._grouped
+        h = held(self.reports, self._sources.values(), ids)
+        expected = expected_versions(self.truth["sv"], ids)
+        return convergence.converged_columns(
+            h.present, h.round, h.changed, h.sense_version, expected, sizes, since=since, rounds=self.quiet
         )
 
     def blockers(self, since: int = 0) -> list[str]:
@@ -333,48 +342,28 @@ class SwarmView:
 
     def status(self) -> dict[str, Any]:
         live = self.live()
-        reps = [self.reports[i] for i in live if i in self.reports]
-        last = self.last_change()
+        h = held(self.reports, self._sources.values(), live)  # the live robots' reports, as columns
+        rounds, changed = h.round[h.present], h.changed[h.present]
         start = self.scenario.start
         path_cost = self.reports[start].node.cost if start in self.reports else None
-        rounds = [r.round for r in reps]
         return {
             "robots": len(self.world.robot_ids()),
             "alive": len(live),
-            "reported": len(reps),
-            "round": max(rounds, default=-1),
-            "min_round": min(rounds, default=-1),
-            "last_change": last,
-            "settled": sum(1 for r in reps if convergence.quiet(r.round, r.changed, self.quiet)),
-            "reachable": sum(1 for r in reps if r.node.cost is not None),
+            "reported": int(h.present.sum()),
+            "round": int(rounds.max()) if len(rounds) else -1,
+            "min_round": int(rounds.min()) if len(rounds) else -1,
+            "last_change": int(changed.max(initial=0)),  # last_change()
+            "settled": int((rounds >= changed + self.quiet).sum()),  # convergence.quiet, each its own
+            "reachable": int(h.reachable[h.present].sum()),
             "path_cost": path_cost,
             "unresolved": len(self._unresolved().intersection(live)),
-            "bad_messages": sum(s.bad for s in stats_once(reps)) + self.bad_reports,
+            "bad_messages": sum(s.bad for s in h.stats) + self.bad_reports,
             "refused_reports": dict(self.refused),
         }
 
     def totals(self) -> dict[str, Any]:
-        reps = [self.reports[i] for i in self.live() if i in self.reports]
-        st = stats_once(reps)  # decoding validated them: counts are ints >= 0
-        medians = [s.round_ms for s in st if s.round_ms is not None]
-        bad_reasons: Counter[str] = Counter()
-        for s in st:
-            if s.bad_reasons:
-                bad_reasons.update(s.bad_reasons)
-        return {
-            "messages": sum(s.received for s in st),
-            "bytes": sum(s.bytes_received for s in st),
-            "sent": sum(s.sent for s in st),
-            "bad": sum(s.bad for s in st),
-            "bad_reasons": dict(sorted(bad_reasons.items())),  # the agents' rejected payloads
-            "refused_reports": dict(sorted(self.refused.items())),  # what this view refused
-            "unresolved": len(self.unresolved_live()),
-            "dropped_timeout": sum(s.dropped_timeout for s in st),
-            "dropped_liveliness": sum(s.dropped_liveliness for s in st),
-            "jumps": sum(s.jumps for s in st),
-            "repeats": sum(s.repeats for s in st),
-            "round_ms_median": round(statistics.median(medians), 3) if medians else None,
-        }
+        h = held(self.reports, self._sources.values(), self.live())
+        return totals_of(h.stats, self.refused, len(self.unresolved_live()))
 
     def plan_reports(self, among: set[int]) -> dict[int, Any]:
         """The reports of the robots `among` as their model's nodes gave them: the model's own where
@@ -387,11 +376,18 @@ class SwarmView:
         return out
 
     def result(
-        self, *, converged: bool, wall_s: float, status: str | None = None, reason: str | None = None
+        self,
+        *,
+        converged: bool,
+        wall_s: float,
+        status: str | None = None,
+        reason: str | None = None,
+        totals: dict[str, Any] | None = None,
     ) -> dict[str, Any]:
+        """result.json of what this view holds; `totals` if the caller took them already."""
         from sim_world.result import build_result
 
-        totals = self.totals()
+        totals = self.totals() if totals is None else totals
         ids = set(self.world.robot_ids())
         return build_result(
             self.world,

@@ -288,7 +288,9 @@ class StateCheck:
             src.hosted[:] = False
             src.hosted[b.hosted - lo] = True
             src.partial = False
-            self._lossy(np.setdiff1d(b.hosted, b.ids))  # a message lost: loss is set for it
+            unsent = src.hosted.copy()  # a message lost: loss is set for it (a mask, not a sort of 50,000)
+            unsent[b.ids - lo] = False
+            self._lossy(np.flatnonzero(unsent) + lo)
         elif src.round < b.base:
             src.partial = True  # the rows changed in the batches missed may not be carried here
         src.hosted[b.ids - lo] = True

@@ -72,3 +72,14 @@ def _text(o: Any, nl: str) -> str:
     scalar = _SCALARS.get(type(o))
     text: str = scalar(o) if scalar is not None else _container(o, nl)
     return text
+
+
+def with_last_key(text: str, key: str, value: Any) -> str:
+    """dumps_indented({**d, key: value}) from text = dumps_indented(d), d a dict without `key` (not
+    empty): the text spliced, not d encoded again (the launcher adds the phases to a 36 MB result)."""
+    if not (text.startswith("{") and text.endswith("\n}")):
+        raise ValueError("not the text of a dict that has items")
+    try:
+        return text[:-2] + ",\n " + _string(key) + ": " + _text(value, "\n ") + "\n}"
+    except (_Unusual, RecursionError):
+        raise ValueError(f"{key}: a value json.dumps encodes in its own way") from None

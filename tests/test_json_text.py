@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_world.json_text import dumps_indented
+from sim_world.json_text import dumps_indented, with_last_key
 
 scalars = st.one_of(
     st.none(),
@@ -61,3 +61,12 @@ def test_a_result_of_a_shipped_world_is_written_as_json_dumps_writes_it():
     outcome = run_memory(world, world.scenario.mission)
     result = outcome.result(world)
     assert dumps_indented(result) == json.dumps(result, indent=1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.dictionaries(st.text(max_size=4), values, min_size=1), values)
+def test_a_key_spliced_on_is_the_text_of_the_dict_with_it(d, value):
+    d.pop("phases", None)
+    if not d:
+        d = {"a": 1}
+    assert with_last_key(dumps_indented(d), "phases", value) == json.dumps({**d, "phases": value}, indent=1)

@@ -16,6 +16,7 @@ import argparse
 import contextlib
 import json
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -28,9 +29,10 @@ from deploy.launch.phases import Phases
 from deploy.launch.witness_scan import witness_scan
 from sim_world import resolution
 from sim_world.events import event_from_record, has_rogues
-from sim_world.modes import write_private
+from sim_world.json_text import with_last_key
+from sim_world.modes import SHARED_FILE, write_private
 from sim_world.outputs import finish, summary, verify
-from sim_world.result import FAILED, clear_outputs, failed_result, write_result
+from sim_world.result import FAILED, RESULT_NAME, clear_outputs, failed_result, write_atomically, write_result
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 from sim_world.world_ops import OPS, apply_op
@@ -171,10 +173,16 @@ def world_as_left(world: World, scenario: Scenario, result: dict[str, Any], out:
     return world
 
 
-def _keep_phases(out: Path, result: dict[str, Any], phases: Phases) -> None:
+def _keep_phases(out: Path, result: dict[str, Any], phases: Phases, text: str | None = None) -> None:
     """Print the phases' line and write result.json again with them (`phases`): verify and the
-    pictures come after its first writing, which a run that fails in either still leaves."""
+    pictures come after its first writing, which a run that fails in either still leaves. `text`:
+    result.json's text as read (`result` parsed from it), to which they are spliced on."""
     print(phases.line())
+    if text is not None and "phases" not in result:
+        with contextlib.suppress(ValueError):  # else written whole, below
+            data = with_last_key(text, "phases", phases.record()).encode()
+            write_atomically(out / RESULT_NAME, lambda f: f.write(data), SHARED_FILE)
+            return
     write_result(out, {**result, "phases": phases.record()})
 
 
@@ -284,6 +292,13 @@ def _run_zenoh(
         print(INSECURE_WARNING, file=sys.stderr, flush=True)
     ids = list(range(len(scenario.robots)))
     progress = Progress(len(scenario.robots))
+    early = EarlyReference(scenario if args.verify and not scenario.events else None)
+
+    def on_progress(kind: str, data: dict[str, Any]) -> None:
+        if kind == "converged":
+            early.start()
+        progress(kind, data)
+
     try:
         with _failure_written(args.out, world, "zenoh"):  # what the monitor, if it ran, could not say
             run = asyncio.run(
@@ -294,7 +309,7 @@ def _run_zenoh(
                     opts,
                     added=added_ids(scenario.events, len(ids)),
                     rogues=rogue_ids(scenario.events),
-                    on_progress=progress,
+                    on_progress=on_progress,
                     parsed=scenario,  # scenario_arg's: the file given, or the one written from it
                 )
             )
@@ -341,9 +356,43 @@ def _run_zenoh(
     ok = result["converged"] and result.get("carried", {"status": "arrived"})["status"] == "arrived"
     if args.verify:
         with phases.timed("verify"):
-            ok = verify(result, world_as_left(world, scenario, result, args.out)) and ok
-    _keep_phases(args.out, result, phases)
+            before = world.version
+            left = world_as_left(world, scenario, result, args.out)
+            ok = verify(result, left, reference=early.take() if left.version == before else None) and ok
+    _keep_phases(args.out, result, phases, run.result_text)
     return 0 if ok else 1
+
+
+class EarlyReference:
+    """--verify's reference planned on the world of the scenario (None: none) in a thread from the
+    monitor's "converged" on: the agents end then, and while the monitor builds the result and draws
+    it on one core, the plan takes the other (seconds at 100,000 robots). take() is the plan, or None
+    if it was never started or failed (then verify plans it)."""
+
+    def __init__(self, scenario: Scenario | None) -> None:
+        self._scenario = scenario
+        self._thread: threading.Thread | None = None
+        self._planned: Any = None
+
+    def start(self) -> None:
+        if self._scenario is None or self._thread is not None:
+            return
+        scenario = self._scenario
+
+        def plan() -> None:
+            from sim_world.reference.truth import truth_of
+
+            with contextlib.suppress(Exception):  # verify plans it again, and says what is wrong
+                self._planned = truth_of(scenario.cost).plan(World(scenario))
+
+        self._thread = threading.Thread(target=plan, name="reference", daemon=True)
+        self._thread.start()
+
+    def take(self) -> Any:
+        if self._thread is None:
+            return None
+        self._thread.join()
+        return self._planned
 
 
 def _refusals(totals: dict[str, Any]) -> str:

@@ -89,6 +89,7 @@ class SwarmRun:
     # service was ready, "ready" then until every agent process was, "converged" then until the monitor
     # said the swarm settled (or gave up)
     phases: dict[str, float] = field(default_factory=dict)
+    result_text: str | None = field(default=None, repr=False)  # result.json's text, `result` parsed
 
 
 def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
@@ -364,8 +365,9 @@ async def run_swarm(
         except* LaunchError as failed:
             raise failed.exceptions[0] from None
     result_path = out_dir / "result.json"
-    result = json.loads(result_path.read_text()) if closing and result_path.exists() else None
-    return SwarmRun(result, closing, startup_s, len(agents), status, phases)
+    written = result_path.read_text() if closing and result_path.exists() else None
+    result = None if written is None else json.loads(written)
+    return SwarmRun(result, closing, startup_s, len(agents), status, phases, written)
 
 
 def _conn(creds: RunCredentials | None, endpoint: str, cn: str, *, agent: bool = False) -> list[str]:

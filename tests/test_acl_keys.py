@@ -134,7 +134,37 @@ def test_a_packed_process_may_batch_only_its_own_runs():
     assert not allowed(acl, CN["agents"], "ingress", "put", K.batch(3, 4))  # one robot batches nothing
 
 
-def _spec_rules(prefix: str, role: str, robots: tuple[int, ...], own: bool) -> list[dict[str, object]]:
+def test_a_packed_process_has_its_robots_own_keys_only_where_they_speak_alone():
+    """A process stepping its robots as a batch (a run's packed identity) speaks for them on its batch
+    keys: its robots' own state, report, alive and sense keys are granted only for a robot between the
+    gaps of its ids; actuator and gone stay every robot's. The same robots run one by one (a process
+    with a session per robot, an inventory's identity) keep every robot's own keys."""
+    from deploy.launch.credentials import Identity as RunIdentity
+
+    ids = (10, 11, 12, 20)  # a run 10-12 and a robot alone
+    batched, each = RunIdentity("agents-0", "agents", ids, True), RunIdentity("agents-1", "agents", ids)
+    for ident in (batched, each):
+        acl = access_control([*SUBJECTS, ident], K)
+        for verb, builder, *args in PACKED_USES:
+            for flow, messages in VERBS[verb]:
+                assert all(allowed(acl, ident.cn, flow, m, key_of(builder, *args)) for m in messages)
+        for rid in (10, 11, 20):
+            assert allowed(acl, ident.cn, "ingress", "put", K.actuator(rid))
+            assert allowed(acl, ident.cn, "ingress", "liveliness_token", K.gone(rid))
+        for rid, mine in ((11, ident is each), (20, True), (13, False)):
+            assert allowed(acl, ident.cn, "ingress", "put", K.state(rid)) is mine
+            assert allowed(acl, ident.cn, "ingress", "put", K.report(rid)) is mine
+            assert allowed(acl, ident.cn, "ingress", "liveliness_token", K.alive(rid)) is mine
+            assert allowed(acl, ident.cn, "ingress", "query", K.sense(rid)) is mine
+            assert allowed(acl, ident.cn, "egress", "put", K.sense(rid)) is mine
+    big = RunIdentity("agents-2", "agents", tuple(range(50_000)), True)
+    own = [r for r in access_control([big], K)["rules"] if r["id"].startswith("agents-2-")]
+    assert sum(len(r["key_exprs"]) for r in own) < 2 * 50_000 + 20  # actuator and gone per robot
+
+
+def _spec_rules(
+    prefix: str, role: str, robots: tuple[int, ...], own: bool, batched: bool = False
+) -> list[dict[str, object]]:
     """The rules as first written, triple by triple: the specification of security._grants/_rules."""
     from collections import defaultdict
 
@@ -144,7 +174,7 @@ def _spec_rules(prefix: str, role: str, robots: tuple[int, ...], own: bool) -> l
     for verb, builder, whose in ROLE_GRANTS[role]:
         if (whose is not None) != own:
             continue
-        exprs = _exprs(K, builder, whose, robots)
+        exprs = _exprs(K, builder, whose, robots, batched=batched)
         for flow, messages in VERBS[verb]:
             triples |= {(flow, m, e) for m in messages for e in exprs}
     keys_of: dict[tuple[str, str], set[str]] = defaultdict(set)
@@ -171,7 +201,9 @@ def test_the_rules_are_those_of_the_triples():
         ("agents-1", "agents", tuple(range(100, 350))),
     ]
     for cn, role, robots in subjects:
-        assert _rules(cn, _grants(role, robots, K, own=True)) == _spec_rules(cn, role, robots, True)
+        for batched in (False, True):
+            got = _rules(cn, _grants(role, robots, K, own=True, batched=batched))
+            assert got == _spec_rules(cn, role, robots, True, batched)
     for role in ROLE_GRANTS:
         assert _rules(role, _grants(role, (), K, own=False)) == _spec_rules(role, role, (), False)
 

@@ -327,7 +327,9 @@ def test_module_cli_check_and_configs(tmp_path):
     out = tmp_path / "cfg"
     w = run("configs", str(EXAMPLE), "--name", "b", "--out", str(out))
     assert w.returncode == 0, w.stderr
-    assert sorted(p.name for p in out.iterdir()) == ["agents-0.json5", "agents-1.json5", "router.json5"]
+    assert sorted(p.name for p in out.iterdir()) == ["agents-0.json5", "agents-1.json5", "router.yaml"]
+    router = out / "router.yaml"  # one line of JSON, which Zenoh reads as YAML, to what the JSON5 gives
+    assert str(zenoh.Config.from_file(str(router))) == str(zenoh.Config.from_json5(router.read_text()))
     bad = run("configs", str(EXAMPLE), "--name", "zz", "--out", str(out))
     assert bad.returncode == 2 and "no host named 'zz'" in bad.stderr and "Traceback" not in bad.stderr
 

@@ -88,7 +88,7 @@ class Run:
         self.procs = Procs(root)
         (root / "world.json").write_text(json.dumps(scenario_dict()))
         groups = [(f"robot-{i}", [i]) for i in LONE] + [(f"agents-{len(LONE)}", PACKED)]
-        self.creds = credentials.make_credentials(root, SWARM, groups)
+        self.creds = credentials.make_credentials(root, SWARM, groups, batched=True)  # as `run` does
         self.endpoint = f"tls/127.0.0.1:{free_port()}"
         self.creds.write_configs(self.endpoint)
         credentials.write_run_file(root, self.endpoint, SWARM, insecure=False)

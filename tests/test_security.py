@@ -23,6 +23,7 @@ from deploy.hosts.inventory import (
     router_config,
 )
 from deploy.hosts.security import (
+    ALONE,
     KEY_RATE,
     OWN,
     ROLE_GRANTS,
@@ -158,7 +159,7 @@ def test_the_rules_take_every_key_from_the_runtimes_keys():
     for role, grants in ROLE_GRANTS.items():
         for verb, builder, whose in grants:
             member = getattr(Keys, builder)
-            assert verb in VERBS and whose in (OWN, RUNS, SPANS, None), (role, verb, builder)
+            assert verb in VERBS and whose in (OWN, ALONE, RUNS, SPANS, None), (role, verb, builder)
             assert isinstance(member, property) == (whose is None), (role, builder)  # ids only for a method
 
 

@@ -5,7 +5,7 @@
 In plan order (deploy.hosts.inventory.plan_host), each kind only once the one before said `ready`: the
 host's router (listening on its inventory endpoints, linked to the routers of its `connect` hosts), the
 world service, the agent processes (all at once), the monitor. Every child gets the Zenoh config the
-inventory gives it (DIR/cfg/<name>.json5: mTLS identity, endpoints, lease), and in a tls deployment an
+inventory gives it (DIR/cfg/<name>.json5, a router's DIR/cfg/<name>.yaml: mTLS identity, endpoints, lease), and in a tls deployment an
 agent process also its signing key and the roster (`swarmpath certs` wrote them beside the
 certificates: the robots sign what they advertise); it logs to DIR/logs/<name>.log,
 runs in a process group of its own and ends when this process ends (stdin pipe + --stdin-eof-exit).

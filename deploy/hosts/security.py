@@ -119,22 +119,27 @@ ALL_MESSAGES = (
 )  # fmt: skip
 
 OWN = "own"  # the grant names Keys.<builder>(id) for each of the subject's own robot ids
+# ... for each own robot that speaks alone: all of them, but in a packed process (a subject whose
+# `packed` is true: one session stepping its robots as a batch, agent/run/packed/) only the robots between
+# the gaps of its ids; the others speak on its batch keys, and granting each its own keys was most
+# of a packed process's rules (some 900,000 key expressions, 37 MB, at 100,000 robots in two)
+ALONE = "alone"
 RUNS = "runs"  # ... Keys.<builder>(lo, hi) for each run of consecutive own ids (agent/protocol/keys.py batch_runs)
 SPANS = "spans"  # ... as RUNS, a robot between gaps a run of its own (agent/protocol/keys.py id_spans)
 
 # role -> (verb, Keys builder, whose ids); None: the builder is a property, one key (expression).
 ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
     "agents": (
-        ("publish", "state", OWN),
-        ("publish", "report", OWN),
+        ("publish", "state", ALONE),
+        ("publish", "report", ALONE),
         ("publish", "batch", RUNS),
         ("publish", "report_batch", RUNS),
         ("publish", "actuator", OWN),  # its own robots' motion only (docs/transport.md)
-        ("token", "alive", OWN),
+        ("token", "alive", ALONE),
         ("token", "gone", OWN),
         ("token", "batch", RUNS),
-        ("query", "sense", OWN),
-        ("subscribe", "sense", OWN),
+        ("query", "sense", ALONE),
+        ("subscribe", "sense", ALONE),
         ("query", "sense_bulk", SPANS),
         ("subscribe", "sense_bulk", SPANS),
         ("query", "sense_versions", SPANS),  # the check of its readings (agent/zenoh/world_sensors.py)
@@ -186,9 +191,18 @@ class Subject(Protocol):
     def robots(self) -> tuple[int, ...]: ...
 
 
-def _exprs(keys: Keys, builder: str, whose: str | None, robots: Iterable[int]) -> list[str]:
+def packed(subject: Subject) -> bool:
+    """Does the subject step its robots as one batch (ALONE)? An identity that does not say does not."""
+    return bool(getattr(subject, "packed", False))
+
+
+def _exprs(
+    keys: Keys, builder: str, whose: str | None, robots: Iterable[int], *, batched: bool = False
+) -> list[str]:
     build = getattr(keys, builder)
-    if whose == OWN:
+    if whose == ALONE and batched:
+        return [build(lo) for lo, hi in id_spans(robots) if lo == hi]
+    if whose in (OWN, ALONE):
         return [build(r) for r in robots]
     if whose == RUNS:
         return [build(lo, hi) for lo, hi in batch_runs(robots)]
@@ -197,15 +211,18 @@ def _exprs(keys: Keys, builder: str, whose: str | None, robots: Iterable[int]) -
     return [build]
 
 
-def _grants(role: str, robots: Iterable[int], keys: Keys, *, own: bool) -> dict[tuple[str, str], set[str]]:
+def _grants(
+    role: str, robots: Iterable[int], keys: Keys, *, own: bool, batched: bool = False
+) -> dict[tuple[str, str], set[str]]:
     """The key expressions a role's grants allow, by (flow, message); own=True: only the id-specific
-    ones. Sets by (flow, message), not a set of triples: a packed process of 50,000 robots has about a
-    million of them."""
+    ones (`batched`: of a packed process, ALONE). Sets by (flow, message), not a set of triples: a
+    packed process of 50,000 robots had about a million of them."""
     out: dict[tuple[str, str], set[str]] = defaultdict(set)
+    robots = list(robots)
     for verb, builder, whose in ROLE_GRANTS[role]:
         if (whose is not None) != own:
             continue
-        exprs = _exprs(keys, builder, whose, robots)
+        exprs = _exprs(keys, builder, whose, robots, batched=batched)
         for flow, messages in VERBS[verb]:
             for m in messages:
                 out[(flow, m)].update(exprs)
@@ -284,7 +301,7 @@ def access_control(subjects: Iterable[Subject], keys: Keys) -> dict[str, Any]:
             continue
         if s.role not in ROLE_GRANTS:
             raise ValueError(f"no access rules for role {s.role!r} (of {s.cn!r})")
-        own_rules = _rules(s.cn, _grants(s.role, s.robots, keys, own=True))
+        own_rules = _rules(s.cn, _grants(s.role, s.robots, keys, own=True, batched=packed(s)))
         rules += own_rules
         subj.append({"id": s.cn, "cert_common_names": [s.cn]})
         policies.append(

@@ -48,9 +48,9 @@ CREDS_DIR = "creds"
 ROSTER_FILE = "roster.json"  # agent/signing/material.py writes it under this name
 HOST = "127.0.0.1"
 HOST_NAMES = ("localhost",)  # the router's certificate names both: a client may dial either
-# The router's config holds a key expression per robot and grant (some 900,000 for 100,000 packed
-# robots, 37 MB): Zenoh reads a `.json5` file with its JSON5 parser, several times slower on that than
-# its YAML parser on the same JSON text (docs/performance.md), and JSON is YAML.
+# The router's config holds key expressions per robot (a packed robot's actuator and gone keys, megabytes
+# at 100,000 robots): Zenoh reads a `.json5` file with its JSON5 parser, several times slower on that
+# than its YAML parser on the same JSON text (docs/performance.md), and JSON is YAML.
 ROUTER_CFG = "router.yaml"
 
 
@@ -70,6 +70,9 @@ class Identity:
     cn: str
     role: str  # a role of security.ROLE_GRANTS
     robots: tuple[int, ...] = ()
+    packed: bool = (
+        False  # its robots stepped as one batch: their own keys only between its gaps (security.ALONE)
+    )
 
 
 @dataclass(frozen=True)
@@ -123,16 +126,21 @@ def forget_run(out_dir: Path) -> None:
 
 
 def make_credentials(
-    out_dir: Path, swarm: str, agents: Sequence[tuple[str, Sequence[int]]]
+    out_dir: Path, swarm: str, agents: Sequence[tuple[str, Sequence[int]]], *, batched: bool = False
 ) -> RunCredentials:
-    """A fresh out_dir/creds for a run of swarm whose agent processes are agents [(cn, ids), ...]."""
+    """A fresh out_dir/creds for a run of swarm whose agent processes are agents [(cn, ids), ...];
+    `batched`: a process of several robots steps them as one batch (not --session-per-agent)."""
     from agent.signing.material import write_signing_material
     from deploy.hosts.certs import CertSpec, issue
 
     forget_run(out_dir)
     creds = Path(out_dir) / CREDS_DIR
     creds.mkdir(mode=0o700, parents=True)
-    run = RunCredentials(creds, swarm, tuple(Identity(cn, "agents", tuple(ids)) for cn, ids in agents))
+    run = RunCredentials(
+        creds,
+        swarm,
+        tuple(Identity(cn, "agents", tuple(ids), batched and len(ids) > 1) for cn, ids in agents),
+    )
     names = CertSpec(ROUTER, server=True, dns_names=HOST_NAMES, ip_addresses=(HOST,))
     clients = [CertSpec(i.cn, dns_names=HOST_NAMES, ip_addresses=(HOST,)) for i in run.identities()]
     issue([names, *clients], creds, ca_cn=f"swarmpath run CA ({swarm})")

@@ -206,7 +206,8 @@ async def run_swarm(
     creds: RunCredentials | None = None
     if not opts.insecure:
         note("phase", {"text": "making the run's credentials"})
-        creds = credentials.make_credentials(out_dir, opts.swarm, plan.first + plan.later)
+        batched = not opts.session_per_agent  # agent/run/process.py: then a process's robots are a batch
+        creds = credentials.make_credentials(out_dir, opts.swarm, plan.first + plan.later, batched=batched)
 
     ros_side: list[str] = []  # the world's flags and the agents' when their sensing is on ROS 2 topics
     ros_agents: list[str] = []

@@ -51,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("check", help="validate FILE and print what each host runs")
     c.add_argument("file", type=Path)
-    w = sub.add_parser("configs", help="write DIR/<process>.json5 for every process of host NAME")
+    w = sub.add_parser(
+        "configs",
+        help="write DIR/<process>.json5 (a router's DIR/<name>.yaml) for every process of host NAME",
+    )
     w.add_argument("file", type=Path)
     w.add_argument("--name", required=True, help="host name in the inventory")
     w.add_argument("--out", type=Path, required=True, metavar="DIR")

@@ -91,7 +91,14 @@ def plan_host(inv: Inventory, name: str) -> list[Process]:
 
 
 def write_config(p: Process, out_dir: Path) -> Path:
-    """Write out_dir/<process name>.json5, the process's Zenoh config (JSON is JSON5)."""
+    """Write out_dir/<process name>.json5, the process's Zenoh config (JSON is JSON5); a router's is
+    out_dir/<name>.yaml, one line of JSON (JSON is YAML too): its access control names every robot's
+    keys, and Zenoh reads a .json5 file with its JSON5 parser, several times slower on that than its
+    YAML parser on the same text (deploy/launch/credentials.py ROUTER_CFG, docs/performance.md)."""
+    if p.kind == "router":
+        path = Path(out_dir) / f"{p.name}.yaml"
+        path.write_text(json.dumps(p.config) + "\n", encoding="utf-8")
+        return path
     path = Path(out_dir) / f"{p.name}.json5"
     path.write_text(json.dumps(p.config, indent=2) + "\n", encoding="utf-8")
     return path

@@ -15,7 +15,6 @@ from typing import Any, TextIO
 from agent.core.types import CostParams
 from sim_world.events import event_from_record
 from sim_world.fields import printable
-from sim_world.plot import draw_network, draw_transport
 from sim_world.reference.truth import Planned, truth_of
 from sim_world.result import ANIMATION_NAME, FAILED, PICTURE_NAME, write_result
 from sim_world.world import World
@@ -26,6 +25,8 @@ def finish(
 ) -> tuple[Path, Path]:
     """Write out_dir/result.json, out_dir/network.png and (with a path) out_dir/transport.gif; returns
     the first two's paths. `timings` gets the pictures' wall time [s] under "pictures"."""
+    from sim_world.plot import draw_network, draw_transport  # matplotlib: only where pictures are drawn
+
     path = write_result(out_dir, result)
     t0 = time.perf_counter()
     png = draw_network(result, world.scenario, out_dir / PICTURE_NAME)

@@ -18,8 +18,6 @@ from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra as csgraph_dijkstra
 
 from agent.core.classify import classify
 from agent.core.geometry import mod_pi
@@ -80,6 +78,9 @@ def shortest_length(world: World, start: int, goal: int) -> float | None:
         return None
     if s == g:
         return 0.0
+    from scipy.sparse import csr_matrix  # not at import: a launcher that never builds a result skips it
+    from scipy.sparse.csgraph import dijkstra as csgraph_dijkstra
+
     take = ok[links.dst]
     src, dst = links.src[take], links.dst[take]
     xy = links.poses[:, :2]

@@ -278,7 +278,7 @@ def test_a_memory_run_that_breaks_leaves_a_failed_result_naming_the_error(tmp_pa
     def broken(*args: object, **kwargs: object) -> None:
         raise OverflowError("math range error")
 
-    monkeypatch.setattr(run_module, "run_memory", broken)
+    monkeypatch.setattr("deploy.launch.memory.lockstep.run_memory", broken)  # imported when run
     _stale_run(tmp_path)
     with pytest.raises(OverflowError):
         run_module.run_command(_run_args("fig5_simple", tmp_path, "--transport", "memory"))

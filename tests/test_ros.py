@@ -315,7 +315,7 @@ def test_export_writes_a_runs_folder(tmp_path, capsys):
 def test_a_recording_in_the_runs_folder_is_that_runs(tmp_path, monkeypatch):
     """A run clears its folder first: an earlier recording there does not outlive a run that fails,
     and a failed recording leaves nothing half-written."""
-    import deploy.launch.run as run_module
+    import deploy.launch.memory.lockstep as run_module  # launch/run.py imports run_memory when it runs
 
     def fails(*args, watch, **kwargs):
         raise RuntimeError("the runner broke")

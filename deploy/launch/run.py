@@ -19,11 +19,10 @@ import sys
 import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agent.core.models import plan_model, rogue_refusal
 from deploy.launch.credentials import forget_run
-from deploy.launch.memory.lockstep import Outcome, run_memory
 from deploy.launch.model_choice import planned
 from deploy.launch.phases import Phases
 from deploy.launch.witness_scan import witness_scan
@@ -36,6 +35,9 @@ from sim_world.result import FAILED, RESULT_NAME, clear_outputs, failed_result, 
 from sim_world.scenario import Scenario, load_scenario, parse_scenario
 from sim_world.world import World
 from sim_world.world_ops import OPS, apply_op
+
+if TYPE_CHECKING:
+    from deploy.launch.memory.lockstep import Outcome
 
 # A Zenoh run's scenario under --model, in the run's folder: every run removes an earlier run's.
 SCENARIO_NAME = "model-scenario.json"
@@ -118,6 +120,8 @@ def run_command(args: argparse.Namespace) -> int:
         from deploy.ros.mcap import LiveRecorder
 
         recorder = LiveRecorder(mcap, world, args.round_time)
+    from deploy.launch.memory.lockstep import run_memory  # the memory transport's runner only
+
     with _failure_written(args.out, world, "memory"):
         with phases.timed("world up"):
             world.neighbors()  # the world's sensing, which the runner would compute as it builds

@@ -38,8 +38,8 @@ class Source:
         self.nodes: list[NodeReport | None] = [None] * width  # as read from its newest row so far
         # A robot's newest row, if not read yet: in batch _pending[where] at position row_in. The rows
         # of a wave change round after round and are read a few times a second (the view's timeline,
-        # the pictures, the result): one NodeReport built per row taken cost a monitor more CPU than
-        # its swarm's rounds.
+        # the pictures, the result): one NodeReport built per row taken cost a monitor about as much
+        # CPU as a packed process's own rounds.
         self._pending: list[ReportBatch] = []
         self._pending_rows = 0
         self._where = np.full(width, -1, dtype=np.int64)

@@ -172,6 +172,15 @@ def make_config(
     for key, value in (ROUTER_DEFAULTS if mode == "router" else CLIENT_DEFAULTS).items():
         if conf.get_json(key) == pristine.get_json(key):
             conf.insert_json5(key, json.dumps(value))
+    # A router's open sleeps scouting/delay (500 ms) for its links to other routers to come up; one that
+    # dials none, with multicast scouting off, has nothing to wait for (and a launch waits for its ready).
+    dials = json.loads(conf.get_json("connect/endpoints"))
+    if (
+        mode == "router"
+        and not dials
+        and conf.get_json("scouting/delay") == pristine.get_json("scouting/delay")
+    ):
+        conf.insert_json5("scouting/delay", "0")
     for item in cfg_set:
         key, sep, value = item.partition(":")
         if not sep:

@@ -279,6 +279,16 @@ async def run_swarm(
         note("phase", {"text": layout.describe(len(robot_ids))})
         argvs = [(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
         agents = await start_agents(sup, argvs, forks, opts.ready_timeout)
+        monitor_argv = python_argv(
+            "deploy.cli", "monitor", "--out", str(out_dir), "--swarm", opts.swarm, "--progress", "json",
+            "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.ready_timeout),
+            "--world-wait", str(opts.ready_timeout), "--stdin-eof-exit",
+            *(["--events"] if opts.events else []), *(["--carry"] if opts.carry else []),
+            *_conn(creds, endpoint, MONITOR), *([] if creds is None else ["--roster", str(creds.roster)]),
+        )  # fmt: skip
+        # The monitor too: it imports while the world loads and asks it for the truth once it is up. A
+        # live view is up before it, so that it sees the swarm start.
+        monitor = None if opts.view else await sup.spawn("monitor", monitor_argv)
         ready = [0]
 
         def on_ready(k: int) -> None:
@@ -301,29 +311,9 @@ async def run_swarm(
                         )
                         viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
                         note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
-                    monitor = await sup.start(
-                        "monitor",
-                        python_argv(
-                            "deploy.cli",
-                            "monitor",
-                            "--out",
-                            str(out_dir),
-                            "--swarm",
-                            opts.swarm,
-                            "--progress",
-                            "json",
-                            "--max-wait",
-                            str(opts.max_wait),
-                            "--start-timeout",
-                            str(opts.ready_timeout),
-                            "--stdin-eof-exit",
-                            *(["--events"] if opts.events else []),
-                            *(["--carry"] if opts.carry else []),
-                            *_conn(creds, endpoint, MONITOR),
-                            *([] if creds is None else ["--roster", str(creds.roster)]),
-                        ),
-                        timeout=opts.ready_timeout,
-                    )
+                        monitor = await sup.spawn("monitor", monitor_argv)
+                    assert monitor is not None
+                    await sup.wait_ready(monitor, opts.ready_timeout)
                     await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
                 startup_s = time.perf_counter() - t_launch
                 note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})

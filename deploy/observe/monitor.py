@@ -100,22 +100,24 @@ async def monitor(
                 flush=True,
             )
 
+    # Imported before the world is asked: a launcher starts the monitor beside the world service, and
+    # these imports (the plotting library among them, not while a busy swarm waits for the result) run
+    # while the world loads its scenario.
+    import sim_world.plot  # noqa: F401
+    from deploy.observe.faults import EventRunner
+    from deploy.observe.timeline import Timeline  # what `swarmpath view --replay` plays
+
     wake = asyncio.Event()
     with zenoh.open(conf) as session:
         hub = Hub(session, loop)
         try:
             async with _waking_on(stop, wake):
                 view = SwarmView(await _truth(hub, keys, world_wait))
-                from deploy.observe.faults import EventRunner
-
                 # A monitor started again resumes the events where the world says they stand.
                 events = list(view.world.scenario.events) if run_events else []
                 runner = EventRunner(events, fired=view.truth.get("fired", []))
                 if out is not None and runner.next_index == 0:  # else they are this run's, from before
                     clear_outputs(out, logs=False)
-                # The plotting library now, not while a busy swarm waits for the result.
-                import sim_world.outputs  # noqa: F401
-
                 refresh = asyncio.Event()
                 watch(hub, keys, view, wake, refresh)
                 if roster is not None:  # reports held against the robots' signed state
@@ -123,8 +125,6 @@ async def monitor(
                 # The world's graph now, while the agents start: the judge's first look needs it, and
                 # for thousands of robots it takes seconds that the swarm would spend waiting.
                 view.components()
-                from deploy.observe.timeline import Timeline  # what `swarmpath view --replay` plays
-
                 timeline = Timeline(out, view, loop.time()) if out is not None else None
                 carrier = _carrier(view) if carry else None
                 print("ready monitor", flush=True)
@@ -407,6 +407,14 @@ def add_monitor_args(parser: argparse.ArgumentParser) -> None:
         help="give up this long [s] after the start, the last event fired, or (--carry) the carried "
         "object's last progress (it moved, or the tree changed while it was on its way)",
     )
+    parser.add_argument(
+        "--world-wait",
+        type=positive_seconds,
+        default=30.0,
+        metavar="S",
+        help="wait this long [s] for the world service (not up yet, or restarting) before giving up "
+        "(default 30)",
+    )
     parser.add_argument("--progress", choices=["text", "json"], default="text", help="progress output")
     parser.add_argument(
         "--events",
@@ -443,6 +451,7 @@ def run_monitor(args: argparse.Namespace) -> int:
                 max_wait=args.max_wait,
                 progress=args.progress,
                 stdin_eof_exit=args.stdin_eof_exit,
+                world_wait=args.world_wait,
                 run_events=args.events,
                 carry=args.carry,
                 roster=args.roster,

@@ -225,7 +225,7 @@ def write_atomically(path: Path, write: Callable[[IO[bytes]], object], mode: int
 
 
 def write_result(out_dir: Path, result: dict[str, Any]) -> Path:
-    data = dumps_indented(result).encode()  # json.dumps(result, indent=1), faster (json_text.py)
+    data = dumps_indented(result)
     return write_atomically(out_dir / RESULT_NAME, lambda f: f.write(data), SHARED_FILE)
 
 

@@ -177,14 +177,14 @@ def world_as_left(world: World, scenario: Scenario, result: dict[str, Any], out:
     return world
 
 
-def _keep_phases(out: Path, result: dict[str, Any], phases: Phases, text: str | None = None) -> None:
+def _keep_phases(out: Path, result: dict[str, Any], phases: Phases, text: bytes | None = None) -> None:
     """Print the phases' line and write result.json again with them (`phases`): verify and the
     pictures come after its first writing, which a run that fails in either still leaves. `text`:
     result.json's text as read (`result` parsed from it), to which they are spliced on."""
     print(phases.line())
     if text is not None and "phases" not in result:
         with contextlib.suppress(ValueError):  # else written whole, below
-            data = with_last_key(text, "phases", phases.record()).encode()
+            data = with_last_key(text, "phases", phases.record())
             write_atomically(out / RESULT_NAME, lambda f: f.write(data), SHARED_FILE)
             return
     write_result(out, {**result, "phases": phases.record()})

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import orjson
+
 from agent.core.models import plan_model, rogue_refusal
 from agent.run.process import AgentOptions, agent_options
 from deploy.launch import credentials
@@ -89,7 +91,7 @@ class SwarmRun:
     # service was ready, "ready" then until every agent process was, "converged" then until the monitor
     # said the swarm settled (or gave up)
     phases: dict[str, float] = field(default_factory=dict)
-    result_text: str | None = field(default=None, repr=False)  # result.json's text, `result` parsed
+    result_text: bytes | None = field(default=None, repr=False)  # result.json's text, `result` parsed
 
 
 def id_groups(ids: list[int], per_process: int) -> list[list[int]]:
@@ -356,8 +358,8 @@ async def run_swarm(
         except* LaunchError as failed:
             raise failed.exceptions[0] from None
     result_path = out_dir / "result.json"
-    written = result_path.read_text() if closing and result_path.exists() else None
-    result = None if written is None else json.loads(written)
+    written = result_path.read_bytes() if closing and result_path.exists() else None
+    result = None if written is None else orjson.loads(written)
     return SwarmRun(result, closing, startup_s, len(agents), status, phases, written)
 
 

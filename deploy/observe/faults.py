@@ -311,10 +311,9 @@ class EventRunner:
 
 def snapshot(view: SwarmView, out: Path, name: str, converged: bool) -> None:
     """OUT/events/NAME.json: the whole result at this moment (before the first event, after each)."""
-    import json
-
+    from sim_world.json_text import dumps_indented
     from sim_world.modes import private_dir
     from sim_world.result import write_atomically
 
-    data = json.dumps(view.result(converged=converged, wall_s=0.0), indent=1).encode()
+    data = dumps_indented(view.result(converged=converged, wall_s=0.0))
     write_atomically(private_dir(out / "events") / f"{name}.json", lambda f: f.write(data))

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import atexit
+import contextlib
 import os
 import signal
+import sys
 from collections.abc import Coroutine
-from typing import Any, TypeVar
+from typing import Any, NoReturn, TypeVar
 
 T = TypeVar("T")
 
@@ -20,6 +23,19 @@ def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     except ImportError:
         return asyncio.run(main)
     return uvloop.run(main)
+
+
+def exit_now(status: int) -> NoReturn:
+    """End a service's process with `status` once its main has returned: the atexit handlers run and
+    the standard streams are flushed, but the interpreter does not free the run's objects one by one
+    (most of a second for the monitor or the world of 100,000 robots, on the launcher's way to its
+    result; the system takes the memory back at once). For `python -m` entry points only: a caller
+    in the same process (a test) calls main() and goes on."""
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):  # a closed or broken pipe: nothing left to say there
+            stream.flush()
+    os._exit(status)
 
 
 def add_stdin_eof_exit_arg(parser: argparse.ArgumentParser) -> None:

@@ -7,8 +7,11 @@ from them. The limits of the format are here too, in one place.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping
 from typing import Any, Literal, TypeVar
+
+import numpy as np
 
 from agent import flags
 from agent.core import limits
@@ -119,8 +122,37 @@ def strictly_inside(p: Pose | Point, bounds: Bounds) -> bool:
 
 def poses_inside(value: list[Any], path: str, bounds: Bounds | None) -> tuple[Pose, ...]:
     """[x, y, heading] poses, each strictly inside `bounds` (None: not checked)."""
+    rows = list_of(value, path, "[x, y, heading]", MAX_ROBOTS)
+    plain = plain_poses(rows, bounds)
+    return plain if plain is not None else poses_one_by_one(rows, path, bounds)
+
+
+def plain_poses(rows: list[Any], bounds: Bounds | None) -> tuple[Pose, ...] | None:
+    """poses_one_by_one's poses, all at once, where every row is a list of three ints or floats that it
+    accepts; None where any row is not (then it says which and why). 100,000 robots are read in a
+    fraction of the time, in the launcher and again in the world service."""
+    if not all(type(r) is list and len(r) == 3 for r in rows):
+        return None
+    if not set(map(type, itertools.chain.from_iterable(rows))) <= {int, float}:  # a bool is neither
+        return None
+    try:
+        xyh = np.array(rows, dtype=np.float64).reshape(-1, 3)
+    except OverflowError:  # an integer past float's range
+        return None
+    if not (np.isfinite(xyh).all() and (np.abs(xyh) <= MAX_COORDINATE).all()):
+        return None
+    if bounds is not None:
+        xmin, ymin, xmax, ymax = bounds
+        x, y = xyh[:, 0], xyh[:, 1]
+        if not ((xmin < x) & (x < xmax) & (ymin < y) & (y < ymax)).all():
+            return None
+    return tuple((x, y, h) for x, y, h in xyh.tolist())
+
+
+def poses_one_by_one(rows: list[Any], path: str, bounds: Bounds | None) -> tuple[Pose, ...]:
+    """Each row checked as a pose strictly inside `bounds`: the first the format refuses is named."""
     poses = []
-    for k, item in enumerate(list_of(value, path, "[x, y, heading]", MAX_ROBOTS)):
+    for k, item in enumerate(rows):
         p = pose(item, f"{path}[{k}]")
         if bounds is not None and not strictly_inside(p, bounds):
             raise ScenarioError(

@@ -8,6 +8,7 @@ for a mapping ("an object" in JSON, "a table" in TOML).
 from __future__ import annotations
 
 import difflib
+import itertools
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -48,21 +49,25 @@ def join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
 
 
+_SCALARS = frozenset({int, float, str, bool, type(None)})  # a JSON document's, never a container
+
+
 def nesting_depth(value: Any, limit: int) -> int:
     """How deep lists and mappings nest in `value` (a scalar is 0, [] is 1), counted without recursion
-    and only up to limit + 1: a hostile document cannot exhaust the stack or be walked at length."""
-    deepest = 0
-    stack: list[tuple[Any, int]] = [(value, 0)]
-    while stack:
-        item, depth = stack.pop()
-        if isinstance(item, (list, Mapping)):
-            depth += 1
-            deepest = max(deepest, depth)
-            if depth > limit:
-                return depth
-            children = item.values() if isinstance(item, Mapping) else item
-            stack.extend((child, depth) for child in children if isinstance(child, (list, Mapping)))
-    return deepest
+    and only up to limit + 1: a hostile document cannot exhaust the stack or be walked at length.
+    Level by level: each level's containers in one pass (100,000 robots' poses are one level)."""
+    depth = 0
+    level: list[Any] = [value]
+    while True:
+        containers = [x for x in level if type(x) not in _SCALARS and isinstance(x, (list, Mapping))]
+        if not containers:
+            return depth
+        depth += 1
+        if depth > limit:
+            return depth
+        level = list(
+            itertools.chain.from_iterable(c.values() if isinstance(c, Mapping) else c for c in containers)
+        )
 
 
 def check_keys(

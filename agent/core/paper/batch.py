@@ -43,10 +43,9 @@ from agent.core.columns import (
     segment_min,
     sub_edges,
 )
-from agent.core.paper.batch_witness import EdgeWitness
+from agent.core.paper.batch_witness import EdgeWitness, witnessed
 from agent.core.paper.columns import Messages, Round
 from agent.core.paper.cost import ANGLE_NOISE
-from agent.core.paper.witness import hits, seen
 from agent.core.routes import TIE_RELATIVE, Rule
 from agent.core.types import CostParams, Metric, Mission, SafetyClass, StateMessage
 
@@ -102,49 +101,26 @@ class BatchNodes(Hosted):
         """Per-robot and per-edge arrays from the readings (whenever one changed)."""
         self._check_readings()
         obj = self.mission.obj
-        reach = obj.max_dim / 2.0
-        k = len(self.ids)
-        cls = np.zeros(k, np.int8)
-        gam = np.zeros(k)
-        theta = np.full(k, np.nan)
-        degree = np.zeros(k, np.int64)
-        nbr: list[int] = []
-        rng: list[float] = []
-        rel: list[float] = []
-        # per edge, witness.Seen's fields: what the owner's readings bound of the neighbour (plain floats:
-        # tens of thousands of tuples kept alive would make the garbage collector walk them)
-        w_x: list[float] = []
-        w_y: list[float] = []
-        w_upper: list[float] = []
-        w_lower: list[float] = []
-        w_free: list[float] = []
-        for pos, rid in enumerate(self.ids.tolist()):
-            reading = self._readings[rid]
-            c = classify(reading.obstacle_range, obj)
-            cls[pos] = CLASS_CODE[c]
-            gam[pos] = gamma(reading.obstacle_range, obj)
-            if c is SafetyClass.SM:
-                theta[pos] = theta_d(reading.obstacle_bearing)
-            degree[pos] = len(reading.neighbors)
-            points = hits(reading)  # bounds above MaxDim/2 (reach) refute nothing: farther points are skipped
-            for nb in reading.neighbors:
-                nbr.append(nb.id)
-                rng.append(nb.range)
-                rel.append(nb.rel_heading)
-                x, y, upper, lower, free = seen(reading, nb, points, reach)
-                w_x.append(x)
-                w_y.append(y)
-                w_upper.append(upper)
-                w_lower.append(lower)
-                w_free.append(free)
-        self.cls, self.gamma, self.theta = cls, gam, theta
-        self.off = np.zeros(k + 1, np.int64)
+        readings = [self._readings[rid] for rid in self.ids.tolist()]
+        classes = [classify(r.obstacle_range, obj) for r in readings]
+        self.cls = np.array([CLASS_CODE[c] for c in classes], np.int8)
+        self.gamma = np.array([gamma(r.obstacle_range, obj) for r in readings], np.float64)
+        self.theta = np.array(
+            [
+                theta_d(r.obstacle_bearing) if c is SafetyClass.SM else math.nan
+                for r, c in zip(readings, classes)
+            ],
+            np.float64,
+        )
+        degree = np.array([len(r.neighbors) for r in readings], np.int64)
+        self.off = np.zeros(len(readings) + 1, np.int64)
         np.cumsum(degree, out=self.off[1:])
-        self.owner = np.repeat(np.arange(k, dtype=np.int64), degree)
-        self.nbr = np.array(nbr, np.int64)
-        self.range = np.array(rng, np.float64)
-        self.rel_heading = np.array(rel, np.float64)
-        self.witness = EdgeWitness((w_x, w_y, w_upper, w_lower, w_free))
+        self.owner = np.repeat(np.arange(len(readings), dtype=np.int64), degree)
+        self.nbr = np.array([nb.id for r in readings for nb in r.neighbors], np.int64)
+        self.range = np.array([nb.range for r in readings for nb in r.neighbors], np.float64)
+        self.rel_heading = np.array([nb.rel_heading for r in readings for nb in r.neighbors], np.float64)
+        # bounds above MaxDim/2 refute nothing: points farther than that are skipped
+        self.witness = EdgeWitness(witnessed(readings, obj.max_dim / 2.0))
         self.is_goal = self.ids == self.mission.goal
         self._built = True
         self._memo = None

@@ -6,22 +6,23 @@ to it by tests/test_batch_core.py."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
 from agent.core.columns import S_CODE, SM_CODE, Bools, Floats, Ints
 from agent.core.paper.columns import Messages
-from agent.core.paper.witness import Seen, refutes_theta
-from agent.core.types import ObjectSpec
+from agent.core.paper.witness import SLACK_ABSOLUTE, SLACK_RELATIVE, Seen, hits, refutes_theta, seen
+from agent.core.types import ObjectSpec, SensorReading
 
 
 class EdgeWitness:
     """Per edge of a batch core (in its order): witness.Seen of the owner's readings of the neighbour."""
 
-    def __init__(self, witnessed: Sequence[Sequence[float]]) -> None:
-        """`witnessed`: Seen's fields, each a column over the edges."""
-        self.cols = [np.array(col, np.float64) for col in witnessed]
+    def __init__(self, witnessed: Sequence[Floats]) -> None:
+        """`witnessed`: Seen's fields, each a column over the edges (witnessed() below)."""
+        self.cols = list(witnessed)
         x, y, self.upper, self.lower, free = self.cols  # upper, lower: [m] d_min at most, at least
         # could_refute_theta, the same float operations in columns
         self.theta_edges: Bools = (free > 0.0) & (x * x + y * y < free * free)
@@ -55,3 +56,41 @@ class EdgeWitness:
             self._asked[at[new]] = turned[new]
             theta[ask] = self._said[at]
         return cls, theta
+
+
+def witnessed(readings: Sequence[SensorReading], reach: float) -> list[Floats]:
+    """Seen's five columns over the edges of `readings` (each reading's neighbours in order), as
+    witness.seen works each out with `reach`: for a reading of at most one obstacle point (no scan: its
+    nearest one) the same float operations in columns, its cosines, sines and hypotenuses from the math
+    module as seen takes them; seen itself, edge by edge, for a reading with a scan's points. Start-up
+    of a packed process: tens of thousands of robots, a dozen neighbours each."""
+    nbs = [nb for r in readings for nb in r.neighbors]
+    points = [hits(r) for r in readings]
+    degree = np.array([len(r.neighbors) for r in readings], np.int64)
+    owner = np.repeat(np.arange(len(readings)), degree)
+    rng = np.array([nb.range for nb in nbs], np.float64)
+    bearing = [nb.bearing for nb in nbs]
+    x = rng * np.array(list(map(math.cos, bearing)), np.float64)
+    y = rng * np.array(list(map(math.sin, bearing)), np.float64)
+    one = np.array([len(p) == 1 for p in points], bool)[owner]
+    nearest = np.array([p[0][:3] if len(p) == 1 else (0.0, 0.0, 0.0) for p in points], np.float64).reshape(
+        -1, 3
+    )
+    px, py, margin = (nearest[owner, c] for c in range(3))
+    dist = np.array(list(map(math.hypot, (px - x).tolist(), (py - y).tolist())), np.float64)
+    upper = np.where(one, dist + margin, math.inf)  # no point: nothing known
+    d = np.array([r.obstacle_range for r in readings], np.float64)[owner]
+    with np.errstate(invalid="ignore"):  # the branches np.where does not take: inf - inf
+        upper = np.where(upper < math.inf, upper + (SLACK_RELATIVE * (upper + rng) + SLACK_ABSOLUTE), upper)
+        known = d < math.inf  # inf or NaN: nothing known of the owner's free space
+        slack = SLACK_RELATIVE * (d + rng) + SLACK_ABSOLUTE
+        lower = np.where(known, d - rng - slack, -math.inf)
+        free = np.where(known, d - slack, -math.inf)
+    cols = [x, y, upper, lower, free]
+    start = np.concatenate([[0], np.cumsum(degree)]).tolist()
+    for k, p in enumerate(points):
+        if len(p) > 1:  # a scan's points, with the reach that skips the far ones
+            for e, nb in enumerate(readings[k].neighbors, start[k]):
+                for col, value in zip(cols, seen(readings[k], nb, p, reach), strict=True):
+                    col[e] = value
+    return cols

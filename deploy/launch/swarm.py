@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import shutil
@@ -229,138 +230,157 @@ async def run_swarm(
             if kind in ("progress", "started", "result", "converged", "gave_up"):
                 note(kind, json.loads(data))
 
-    async with Supervisor(out_dir / "logs", on_line=on_line) as sup:
-        liars = Rogues(sup, agents_argv, opts.ready_timeout)
-        forks = None  # its imports run while the router starts
-        if opts.fork_server and layout.per_process == 1 and available():
-            forks = await ForkServer.spawn(sup, "forks")
-        for attempt in range(RouterPortAttempts):
-            endpoint = f"{'tcp' if creds is None else 'tls'}/{credentials.HOST}:{free_port()}"
-            router = ["--listen", endpoint, "--stdin-eof-exit"]
-            if creds is not None:
-                creds.write_configs(endpoint)
-                router += creds.client_argv(ROUTER)
-            else:
-                groups = [g for _, g in plan.first + plan.later]
-                router += ["--cfg", str(credentials.write_rate_limits(out_dir, opts.swarm, groups))]
+    # result.json is read in a thread from the monitor's "result" line on (it wrote the file before the
+    # line), while the monitor, the world service and the router end: 40 MB at 100,000 robots
+    reader = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="result")
+    reading: concurrent.futures.Future[tuple[bytes, Any] | None] | None = None
+    with reader:
+        async with Supervisor(out_dir / "logs", on_line=on_line) as sup:
+            liars = Rogues(sup, agents_argv, opts.ready_timeout)
+            forks = None  # its imports run while the router starts
+            if opts.fork_server and layout.per_process == 1 and available():
+                forks = await ForkServer.spawn(sup, "forks")
+            for attempt in range(RouterPortAttempts):
+                endpoint = f"{'tcp' if creds is None else 'tls'}/{credentials.HOST}:{free_port()}"
+                router = ["--listen", endpoint, "--stdin-eof-exit"]
+                if creds is not None:
+                    creds.write_configs(endpoint)
+                    router += creds.client_argv(ROUTER)
+                else:
+                    groups = [g for _, g in plan.first + plan.later]
+                    router += ["--cfg", str(credentials.write_rate_limits(out_dir, opts.swarm, groups))]
+                try:
+                    await sup.start(
+                        f"router-{attempt}" if attempt else "router",
+                        python_argv("deploy.cli", "router", *router),
+                        timeout=opts.ready_timeout,
+                    )
+                    break
+                except ChildFailed:  # the port was taken in between: try another one
+                    if attempt == RouterPortAttempts - 1:
+                        raise
+            credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
+            note("phase", {"text": "starting the world service"})
+            world_argv = python_argv(
+                "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
+                *_conn(creds, endpoint, WORLD), "--state", str(state), *ros_side,
+                "--allow-unresolvable",  # the launcher judged the world already (deploy/launch/run.py)
+            )  # fmt: skip
+            world = await sup.spawn("world", world_argv)
+
+            async def keep_world() -> None:
+                """Start the world service again from its journal whenever it exits: agents and monitor
+                wait for it and go on (as `swarmpath host` does). LaunchError once it keeps exiting."""
+                nonlocal world
+                budget = RestartBudget()
+                while True:
+                    status = await world.proc.wait()
+                    if not budget.spend(time.monotonic()):
+                        raise ChildFailed(world, f"exited {budget}: the run gives up")
+                    text = f"the world service exited with status {status}: started again from its journal"
+                    note("phase", {"text": f"{text} (log: {world.log})"})
+                    world = await sup.spawn(f"world.{budget.total}", world_argv)
+                    sup.watch_ready(world, opts.ready_timeout)
+
+            # The agents start at once: their interpreters, imports and sessions come up while the world
+            # loads the scenario, and they wait for its liveliness token as long as we wait for them.
+            note("phase", {"text": layout.describe(len(robot_ids))})
+            argvs = [(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
+            agents = await start_agents(sup, argvs, forks, opts.ready_timeout)
+            monitor_argv = python_argv(
+                "deploy.cli", "monitor", "--out", str(out_dir), "--swarm", opts.swarm, "--progress", "json",
+                "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.ready_timeout),
+                "--world-wait", str(opts.ready_timeout), "--stdin-eof-exit",
+                *(["--events"] if opts.events else []), *(["--carry"] if opts.carry else []),
+                *_conn(creds, endpoint, MONITOR), *([] if creds is None else ["--roster", str(creds.roster)]),
+            )  # fmt: skip
+            # The monitor too: it imports while the world loads and asks it for the truth once it is up. A
+            # live view is up before it, so that it sees the swarm start.
+            monitor = None if opts.view else await sup.spawn("monitor", monitor_argv)
+            ready = [0]
+
+            def on_ready(k: int) -> None:
+                ready[0] = k
+                note("agents_ready", {"ready": k, "processes": len(agents)})
+
             try:
-                await sup.start(
-                    f"router-{attempt}" if attempt else "router",
-                    python_argv("deploy.cli", "router", *router),
-                    timeout=opts.ready_timeout,
-                )
-                break
-            except ChildFailed:  # the port was taken in between: try another one
-                if attempt == RouterPortAttempts - 1:
-                    raise
-        credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
-        note("phase", {"text": "starting the world service"})
-        world_argv = python_argv(
-            "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
-            *_conn(creds, endpoint, WORLD), "--state", str(state), *ros_side,
-            "--allow-unresolvable",  # the launcher judged the world already (deploy/launch/run.py)
-        )  # fmt: skip
-        world = await sup.spawn("world", world_argv)
+                # the world's keeper runs from the world's first ready line to the end of the run
+                async with asyncio.TaskGroup() as owned:
+                    async with _ticking(note, t_launch, ready, len(agents)):
+                        await sup.wait_ready(world, opts.ready_timeout)
+                        world_s = time.perf_counter() - t_launch
+                        keeper = owned.create_task(keep_world())
+                        if (
+                            opts.view
+                        ):  # a client like the monitor, as the operator; its ready line holds the page's URL
+                            conn = _conn(creds, endpoint, credentials.OPERATOR)
+                            argv = python_argv(
+                                "deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn
+                            )
+                            viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
+                            note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
+                            monitor = await sup.spawn("monitor", monitor_argv)
+                        assert monitor is not None
+                        await sup.wait_ready(monitor, opts.ready_timeout)
+                        await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
+                    startup_s = time.perf_counter() - t_launch
+                    note(
+                        "phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"}
+                    )
+                    phases = {"world up": world_s, "ready": startup_s - world_s}
 
-        async def keep_world() -> None:
-            """Start the world service again from its journal whenever it exits: agents and monitor
-            wait for it and go on (as `swarmpath host` does). LaunchError once it keeps exiting."""
-            nonlocal world
-            budget = RestartBudget()
-            while True:
-                status = await world.proc.wait()
-                if not budget.spend(time.monotonic()):
-                    raise ChildFailed(world, f"exited {budget}: the run gives up")
-                text = f"the world service exited with status {status}: started again from its journal"
-                note("phase", {"text": f"{text} (log: {world.log})"})
-                world = await sup.spawn(f"world.{budget.total}", world_argv)
-                sup.watch_ready(world, opts.ready_timeout)
+                    closing: dict[str, Any] = {}
+                    while (line := await monitor.lines.get()) is not None:
+                        kind, _, data = line.partition(" ")
+                        if await liars.on_line(kind, data):
+                            continue
+                        if kind == "spawn":  # robots added by an event: their agents join the running swarm
+                            due, unplanned = plan.take(json.loads(data)["ids"])
+                            if unplanned and creds is None:
+                                due += [
+                                    (agent_cn(len(agents), g), g)
+                                    for g in id_groups(unplanned, layout.per_process)
+                                ]
+                            elif unplanned:
+                                text = (
+                                    f"robots {unplanned} were added, but this run has no credentials for them"
+                                )
+                                note("phase", {"text": text})
+                            for cn, g in due:
+                                child = await sup.spawn(
+                                    f"agents-{len(agents)}", agents_argv(cn, g), via=forks
+                                )
+                                agents.append(child)
+                                sup.watch_ready(child, opts.ready_timeout)
+                        if kind in ("converged", "gave_up") and "converged" not in phases:
+                            phases["converged"] = time.perf_counter() - t_launch - startup_s
+                        if kind in ("converged", "gave_up") and not opts.keep_up:
+                            # the monitor has every report it needs: free the CPU
+                            await sup.stop(agents + liars.children())
+                        if kind == "result":
+                            closing = json.loads(data)
+                            reading = reader.submit(_read_result, out_dir / "result.json")
+                            break
+                    status = await monitor.proc.wait()
+                    if opts.keep_up:
+                        note("phase", {"text": "the swarm stays up for the view: Ctrl-C ends it"})
+                        from agent.lifecycle import stop_event
 
-        # The agents start at once: their interpreters, imports and sessions come up while the world
-        # loads the scenario, and they wait for its liveliness token as long as we wait for them.
-        note("phase", {"text": layout.describe(len(robot_ids))})
-        argvs = [(f"agents-{k}", agents_argv(cn, g)) for k, (cn, g) in enumerate(plan.first)]
-        agents = await start_agents(sup, argvs, forks, opts.ready_timeout)
-        monitor_argv = python_argv(
-            "deploy.cli", "monitor", "--out", str(out_dir), "--swarm", opts.swarm, "--progress", "json",
-            "--max-wait", str(opts.max_wait), "--start-timeout", str(opts.ready_timeout),
-            "--world-wait", str(opts.ready_timeout), "--stdin-eof-exit",
-            *(["--events"] if opts.events else []), *(["--carry"] if opts.carry else []),
-            *_conn(creds, endpoint, MONITOR), *([] if creds is None else ["--roster", str(creds.roster)]),
-        )  # fmt: skip
-        # The monitor too: it imports while the world loads and asks it for the truth once it is up. A
-        # live view is up before it, so that it sees the swarm start.
-        monitor = None if opts.view else await sup.spawn("monitor", monitor_argv)
-        ready = [0]
-
-        def on_ready(k: int) -> None:
-            ready[0] = k
-            note("agents_ready", {"ready": k, "processes": len(agents)})
-
-        try:
-            # the world's keeper runs from the world's first ready line to the end of the run
-            async with asyncio.TaskGroup() as owned:
-                async with _ticking(note, t_launch, ready, len(agents)):
-                    await sup.wait_ready(world, opts.ready_timeout)
-                    world_s = time.perf_counter() - t_launch
-                    keeper = owned.create_task(keep_world())
-                    if (
-                        opts.view
-                    ):  # a client like the monitor, as the operator; its ready line holds the page's URL
-                        conn = _conn(creds, endpoint, credentials.OPERATOR)
-                        argv = python_argv(
-                            "deploy.cli", "view", "--swarm", opts.swarm, "--stdin-eof-exit", *conn
-                        )
-                        viewer = await sup.start("view", argv, timeout=opts.ready_timeout)
-                        note("phase", {"text": f"live view: {viewer.ready_line.split()[2]}"})
-                        monitor = await sup.spawn("monitor", monitor_argv)
-                    assert monitor is not None
-                    await sup.wait_ready(monitor, opts.ready_timeout)
-                    await sup.wait_all_ready(agents, opts.ready_timeout, on_ready)
-                startup_s = time.perf_counter() - t_launch
-                note("phase", {"text": f"all {len(agents)} agent processes ready after {startup_s:.1f} s"})
-                phases = {"world up": world_s, "ready": startup_s - world_s}
-
-                closing: dict[str, Any] = {}
-                while (line := await monitor.lines.get()) is not None:
-                    kind, _, data = line.partition(" ")
-                    if await liars.on_line(kind, data):
-                        continue
-                    if kind == "spawn":  # robots added by an event: their agents join the running swarm
-                        due, unplanned = plan.take(json.loads(data)["ids"])
-                        if unplanned and creds is None:
-                            due += [
-                                (agent_cn(len(agents), g), g)
-                                for g in id_groups(unplanned, layout.per_process)
-                            ]
-                        elif unplanned:
-                            text = f"robots {unplanned} were added, but this run has no credentials for them"
-                            note("phase", {"text": text})
-                        for cn, g in due:
-                            child = await sup.spawn(f"agents-{len(agents)}", agents_argv(cn, g), via=forks)
-                            agents.append(child)
-                            sup.watch_ready(child, opts.ready_timeout)
-                    if kind in ("converged", "gave_up") and "converged" not in phases:
-                        phases["converged"] = time.perf_counter() - t_launch - startup_s
-                    if kind in ("converged", "gave_up") and not opts.keep_up:
-                        # the monitor has every report it needs: free the CPU
-                        await sup.stop(agents + liars.children())
-                    if kind == "result":
-                        closing = json.loads(data)
-                        break
-                status = await monitor.proc.wait()
-                if opts.keep_up:
-                    note("phase", {"text": "the swarm stays up for the view: Ctrl-C ends it"})
-                    from agent.lifecycle import stop_event
-
-                    await stop_event().wait()
-                keeper.cancel()
-        except* LaunchError as failed:
-            raise failed.exceptions[0] from None
-    result_path = out_dir / "result.json"
-    written = result_path.read_bytes() if closing and result_path.exists() else None
-    result = None if written is None else orjson.loads(written)
+                        await stop_event().wait()
+                    keeper.cancel()
+            except* LaunchError as failed:
+                raise failed.exceptions[0] from None
+    written, result = (reading.result() if reading is not None else None) or (None, None)
     return SwarmRun(result, closing, startup_s, len(agents), status, phases, written)
+
+
+def _read_result(path: Path) -> tuple[bytes, Any] | None:
+    """result.json's text and its value; None where there is none."""
+    try:
+        text = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    return text, orjson.loads(text)
 
 
 def _conn(creds: RunCredentials | None, endpoint: str, cn: str, *, agent: bool = False) -> list[str]:

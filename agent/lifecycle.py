@@ -6,6 +6,7 @@ import argparse
 import asyncio
 import atexit
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -23,6 +24,23 @@ def run_event_loop(main: Coroutine[Any, Any, T]) -> T:
     except ImportError:
         return asyncio.run(main)
     return uvloop.run(main)
+
+
+def starting_garbage_collector() -> None:
+    """Until the service is ready (settle_garbage_collector), the collector looks at young objects
+    rarely: start-up builds what lives through the run (an agent's reading and node per robot, the
+    monitor's world and view), and the default thresholds traversed it again and again
+    (docs/performance.md)."""
+    gc.set_threshold(100_000, 20, 100)
+
+
+def settle_garbage_collector() -> None:
+    """Start-up built nearly every object that lives through the run. Once running, a service makes
+    little cyclic garbage (an agent a few hundred objects a run), yet the collector kept traversing
+    young messages and, now and then, everything: freeze what exists and look at young objects rarely."""
+    gc.collect()
+    gc.freeze()
+    gc.set_threshold(20_000, 10, 10)
 
 
 def exit_now(status: int) -> NoReturn:

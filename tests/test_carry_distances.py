@@ -10,9 +10,15 @@ from hypothesis import strategies as st
 
 from sim_world.carry import distances
 
-coordinate = st.floats(-20.0, 20.0, allow_nan=False)
+# millimetres, as a scenario gives them: no subnormal offsets that GEOS itself warns about
+coordinate = st.floats(-20.0, 20.0, allow_nan=False).map(lambda v: round(v, 3))
 triangle = st.lists(st.tuples(coordinate, coordinate), min_size=3, max_size=3)
-box = st.tuples(coordinate, coordinate, st.floats(0.1, 6.0), st.floats(0.1, 6.0))
+box = st.tuples(
+    coordinate,
+    coordinate,
+    st.floats(0.1, 6.0).map(lambda v: round(v, 3)),
+    st.floats(0.1, 6.0).map(lambda v: round(v, 3)),
+)
 
 
 def _box(x: float, y: float, w: float, h: float) -> shapely.Polygon:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import gc
 import os
 import signal
 import sys
@@ -34,7 +33,14 @@ from agent.core.synchronizer import SyncConfig
 from agent.core.types import Mission
 from agent.flags import MAX_ROBOTS, positive_seconds, seconds
 from agent.interfaces import Sensors
-from agent.lifecycle import add_stdin_eof_exit_arg, run_event_loop, stop_event, unless_stopped
+from agent.lifecycle import (
+    add_stdin_eof_exit_arg,
+    run_event_loop,
+    settle_garbage_collector,
+    starting_garbage_collector,
+    stop_event,
+    unless_stopped,
+)
 from agent.protocol.keys import DEFAULT_SWARM, Keys, add_swarm_arg, id_spans
 from agent.protocol.messages import MessageError, unpack_map
 from agent.run.agent import Agent, AgentConfig, UnfitMission
@@ -218,15 +224,6 @@ def _started(payload: bytes) -> bool:
         return False
 
 
-def settle_garbage_collector() -> None:
-    """Start-up built nearly every object that lives through the run. Once running, an agent makes
-    hardly any cyclic garbage (a few hundred objects a run), yet the collector kept traversing young
-    messages and, now and then, everything: freeze what exists and look at young objects rarely."""
-    gc.collect()
-    gc.freeze()
-    gc.set_threshold(20_000, 10, 10)
-
-
 def kill_self() -> None:
     """inject kill: a robot alone in its process dies like a crash."""
     os.kill(os.getpid(), signal.SIGKILL)
@@ -381,10 +378,7 @@ async def run_host(
     make_agent: Callable[..., Agent] = Agent,  # a robot alone: the liar (agent/run/liar.py) makes its own
     ros: tuple[RosTopics, zenoh.Config] | None = None,  # sensing from ROS 2 topics, on their own session
 ) -> int:
-    # Until ready (settle_garbage_collector), the collector looks at young objects rarely: start-up
-    # decodes a reading and builds a node per robot, nearly all living through the run, and the
-    # default thresholds traversed them again and again (docs/performance.md).
-    gc.set_threshold(100_000, 20, 100)
+    starting_garbage_collector()  # until ready: start-up builds a node per robot
     loop = asyncio.get_running_loop()
     waits = {} if ready_timeout is None else {"timeout": ready_timeout}  # else each wait's own default
     stop = stop_event(stdin_eof_exit=stdin_eof_exit)

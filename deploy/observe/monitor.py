@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import gc
 import json
 import os
 import stat
@@ -35,7 +36,12 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from agent.flags import positive_seconds, seconds
-from agent.lifecycle import add_stdin_eof_exit_arg, stop_event
+from agent.lifecycle import (
+    add_stdin_eof_exit_arg,
+    settle_garbage_collector,
+    starting_garbage_collector,
+    stop_event,
+)
 from agent.protocol.keys import Keys, add_swarm_arg
 from agent.protocol.messages import MessageError
 from agent.zenoh.config import add_zenoh_args, config_from_args
@@ -105,6 +111,8 @@ async def monitor(
     # while the world loads its scenario.
     import sim_world.plot  # noqa: F401
     from deploy.observe.faults import EventRunner
+
+    starting_garbage_collector()  # the world, its graph and the view: nearly all live through the run
     from deploy.observe.timeline import Timeline  # what `swarmpath view --replay` plays
 
     wake = asyncio.Event()
@@ -127,6 +135,7 @@ async def monitor(
                 view.components()
                 timeline = Timeline(out, view, loop.time()) if out is not None else None
                 carrier = _carrier(view) if carry else None
+                settle_garbage_collector()
                 print("ready monitor", flush=True)
                 # Started again in the middle of an event: its changes the world saw come back on
                 # world/events like any; robots it adds now need agents, as after fire_next.
@@ -368,6 +377,9 @@ def _finish(
     emit("converged" if converged else "gave_up", outcome)
     from sim_world.outputs import finish, summary
 
+    # The robots' reports live to the end: frozen, the result's hundred thousand rows are not traced
+    # through them each time the collector looks (half the time of building the rows).
+    gc.freeze()
     result = view.result(converged=settled, wall_s=wall_s, reason=reason, totals=totals)
     if carried is not None:
         result["carried"] = carried

@@ -51,7 +51,7 @@ from agent.protocol.messages import (
     unpack_map,
 )
 from agent.zenoh.config import config_from_args, make_config
-from agent.zenoh.hub import Hub
+from agent.zenoh.hub import Hub, open_unless_stopped
 from sim_world.admin_args import AdminError, fired_args, loss_setting
 from sim_world.modes import open_private, private_dir
 from sim_world.pushes import push_changed, put, versions_of
@@ -417,7 +417,12 @@ async def serve(
     journal = Journal(state / JOURNAL_FILE, scenario.name) if state is not None else None
     if journal is not None and journal.warning:
         print(f"world: {journal.warning}", file=sys.stderr, flush=True)
-    with zenoh.open(conf) as session:
+    opened = await open_unless_stopped(conf, stop)  # a launcher starts it beside its router
+    if opened is None:
+        if journal is not None:
+            journal.close()
+        return 0
+    with opened as session:
         hub = Hub(session, loop)
         try:
             service = WorldService(scenario, hub, keys, journal)

@@ -107,3 +107,36 @@ def _running(out: Path) -> list[int]:
             continue
         alive.append(pid)
     return alive
+
+
+@pytest.mark.zenoh
+def test_a_router_port_taken_meanwhile_starts_router_and_world_again_on_another(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The world service starts beside the router, before it listens: when the router cannot listen
+    (its port taken between its choice and its start), both go and come back on another port."""
+    import socket
+
+    from deploy.launch import supervisor
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    ports = iter([taken.getsockname()[1]])
+    monkeypatch.setattr("deploy.launch.swarm.free_port", lambda: next(ports, None) or supervisor.free_port())
+    out = tmp_path / "out"
+    scn = load_scenario("fig11a_rotation_penalty")
+    try:
+        run = asyncio.run(
+            run_swarm(
+                "fig11a_rotation_penalty", list(range(len(scn.robots))), out, SwarmOptions(insecure=True)
+            )
+        )
+    finally:
+        taken.close()
+    names = [line.split()[0] for line in (out / "logs" / "pids").read_text().splitlines()]
+    assert names[:4] == ["router", "world", "router-1", "world-1"]
+    assert run.result is not None and run.result["converged"]
+    report = io.StringIO()
+    assert verify(run.result, World(scn), report), report.getvalue()
+    assert _running(out) == []

@@ -34,6 +34,10 @@ ROUTER_DEFAULTS: Mapping[str, object] = {
 CLIENT_DEFAULTS: Mapping[str, object] = {
     "transport/unicast/open_timeout": 60_000,
 }
+# A launcher's world service starts beside its router, before it listens: its open dials the router this
+# long [ms], a try every few tens of milliseconds, instead of failing at once (a client's default).
+DIAL_TIMEOUT_MS = 60_000
+DIAL_RETRY: Mapping[str, int] = {"period_init_ms": 20, "period_max_ms": 100, "period_increase_factor": 2}
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,11 @@ def config_dict(
     if downsampling:
         cfg["downsampling"] = [dict(d) for d in downsampling]
     return cfg
+
+
+def dialling_flags() -> list[str]:
+    """--cfg-set KEY:VALUE items for a client whose open waits for its router to listen."""
+    return [f"connect/timeout_ms:{DIAL_TIMEOUT_MS}", f"connect/retry:{json.dumps(dict(DIAL_RETRY))}"]
 
 
 def _merge(into: dict[str, Any], extra: Mapping[str, Any]) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,6 +29,49 @@ Declared = (
     | zenoh.LivelinessToken
     | zenoh.Publisher
 )
+
+
+async def open_unless_stopped(conf: zenoh.Config, stop: asyncio.Event) -> zenoh.Session | None:
+    """zenoh.open(conf), or None if `stop` is set first. The open runs on a thread of its own: a
+    session that dials a router not listening yet (agent/zenoh/config.py dialling_flags) blocks in it,
+    and a service must still hear its stop meanwhile (its launcher gone, the router with it). A session
+    opened after the stop is closed at once; the thread is a daemon, which a process ending does not
+    wait for."""
+    loop = asyncio.get_running_loop()
+    opened: asyncio.Future[Any] = loop.create_future()
+
+    def settle(session: zenoh.Session | None, error: Exception | None) -> None:
+        if opened.cancelled():  # the stop came first
+            if session is not None:
+                session.close()
+        elif error is not None:
+            opened.set_exception(error)
+        else:
+            opened.set_result(session)
+
+    def open_it() -> None:
+        session, error = None, None
+        try:
+            session = zenoh.open(conf)
+        except Exception as exc:  # noqa: BLE001 - handed to the waiting loop as it is
+            error = exc
+        try:
+            loop.call_soon_threadsafe(settle, session, error)
+        except RuntimeError:  # the loop has ended: nobody takes it
+            if session is not None:
+                session.close()
+
+    threading.Thread(target=open_it, name="zenoh-open", daemon=True).start()
+    stopping: asyncio.Future[Any] = asyncio.ensure_future(stop.wait())
+    try:
+        await asyncio.wait([opened, stopping], return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        stopping.cancel()
+    if opened.done():
+        session: zenoh.Session = opened.result()
+        return session
+    opened.cancel()
+    return None
 
 
 def undeclare(entity: Declared) -> None:

@@ -28,6 +28,7 @@ import orjson
 
 from agent.core.models import plan_model, rogue_refusal
 from agent.run.process import AgentOptions, agent_options
+from agent.zenoh.config import dialling_flags
 from deploy.launch import credentials
 from deploy.launch.credentials import MONITOR, ROUTER, WORLD, RunCredentials, agent_cn
 from deploy.launch.forks import ForkServer, available, start_agents
@@ -249,24 +250,28 @@ async def run_swarm(
                 else:
                     groups = [g for _, g in plan.first + plan.later]
                     router += ["--cfg", str(credentials.write_rate_limits(out_dir, opts.swarm, groups))]
+                router_child = await sup.spawn(
+                    f"router-{attempt}" if attempt else "router", python_argv("deploy.cli", "router", *router)
+                )
+                # The world service beside it: its imports and its world's readings (seconds at 100,000
+                # robots) while the router starts; its session dials the router until it listens.
+                note("phase", {"text": "starting the world service"})
+                world_argv = python_argv(
+                    "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
+                    *_conn(creds, endpoint, WORLD), *(f"--cfg-set={kv}" for kv in dialling_flags()),
+                    "--state", str(state), *ros_side,
+                    "--allow-unresolvable",  # the launcher judged the world already (deploy/launch/run.py)
+                )  # fmt: skip
+                world = await sup.spawn(f"world-{attempt}" if attempt else "world", world_argv)
                 try:
-                    await sup.start(
-                        f"router-{attempt}" if attempt else "router",
-                        python_argv("deploy.cli", "router", *router),
-                        timeout=opts.ready_timeout,
-                    )
+                    await sup.wait_ready(router_child, opts.ready_timeout)
                     break
-                except ChildFailed:  # the port was taken in between: try another one
+                except ChildFailed:  # the port was taken in between: try another one, a new world with it
+                    await sup.stop([world])
+                    shutil.rmtree(state, ignore_errors=True)
                     if attempt == RouterPortAttempts - 1:
                         raise
             credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
-            note("phase", {"text": "starting the world service"})
-            world_argv = python_argv(
-                "deploy.cli", "world", scenario, "--swarm", opts.swarm, "--stdin-eof-exit",
-                *_conn(creds, endpoint, WORLD), "--state", str(state), *ros_side,
-                "--allow-unresolvable",  # the launcher judged the world already (deploy/launch/run.py)
-            )  # fmt: skip
-            world = await sup.spawn("world", world_argv)
 
             async def keep_world() -> None:
                 """Start the world service again from its journal whenever it exits: agents and monitor

@@ -31,6 +31,7 @@ from agent.core.types import (
     SensorReading,
     StateMessage,
 )
+from tests.touched import TouchedCheck
 
 OBJ = ObjectSpec(length=0.8, width=0.3)
 
@@ -119,6 +120,7 @@ class Pair:
             self.batch.set_reading(i, r)
         self.held: dict[int, dict[int, StateMessage]] = {i: {} for i in case.pos}
         self.round = -1
+        self.touched = TouchedCheck()  # the rows it names hold every change
 
     def corrupt(self) -> None:
         """The same arbitrary state in both: seqs, feasibility distances, held messages."""
@@ -157,6 +159,7 @@ class Pair:
 
     def _compare(self, out: Round, views: dict[int, dict[int, StateMessage]]) -> dict[int, StateMessage]:
         """Step the scalar nodes on `views` and require what the batch said in `out`; their messages."""
+        self.touched.see(self.batch, out)
         r = self.round
         sent = {}
         for i, node in self.scalar.items():

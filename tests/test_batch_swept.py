@@ -31,6 +31,7 @@ from sim_world.checks import ScenarioError
 from sim_world.generated_worlds import generated_scenario
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
+from tests.touched import TouchedCheck
 
 
 def _world(rng: random.Random, n: int, cost: CostParams) -> tuple[dict[int, SensorReading], Mission]:
@@ -108,6 +109,7 @@ class Pair:
             self.batch.set_reading(i, r)
         self.held: dict[int, dict[int, SweptMessage]] = {i: {} for i in self.readings}
         self.round = -1
+        self.touched = TouchedCheck()  # the rows it names hold every change
 
     def corrupt(self) -> None:
         """The same arbitrary state in both: seqs, per-bin feasibility distances, held messages."""
@@ -157,6 +159,7 @@ class Pair:
 
     def _compare(self, out: SweptRound, views: dict[int, dict[int, SweptMessage]]) -> dict[int, SweptMessage]:
         """Step the scalar nodes on `views` and require what the batch said in `out`; their messages."""
+        self.touched.see(self.batch, out)
         r = self.round
         sent = {}
         for i, node in self.scalar.items():

@@ -41,8 +41,8 @@ class Columns:
     def copy(self) -> Self:
         return type(self)(*(getattr(self, c).copy() for c in self.columns))
 
-    def take(self, index: Ints) -> Self:
-        """The rows at `index` (gathering a table of senders onto edges)."""
+    def take(self, index: Ints | slice) -> Self:
+        """The rows at `index` (gathering a table of senders onto edges; a slice: views)."""
         return type(self)(*(getattr(self, c)[index] for c in self.columns))
 
     def put(self, rows: Ints | slice, other: Self) -> None:
@@ -106,6 +106,10 @@ class Hosted:
         self.off: Ints = np.zeros(1, np.int64)
         self.owner: Ints = np.zeros(0, np.int64)  # position of the robot an edge belongs to
         self.nbr: Ints = np.zeros(0, np.int64)  # the neighbour's id
+        # After a step: the positions of the robots whose row of its outcome may differ from the step
+        # before's (those computed anew; the others said what they said then), ascending; None: any.
+        # The callers' per-round passes (reports, batches, the held table) follow these rows.
+        self.touched: Ints | None = None
 
     # --- membership and readings ----------------------------------------------------------------------
 
@@ -153,6 +157,7 @@ class Hosted:
             new[keep] = was[old]
             setattr(self, name, new)
         self.ids = ids
+        self.touched = None  # positions moved
         self._forget()
 
     def _forget(self) -> None:
@@ -225,3 +230,18 @@ def same_floats(a: Floats, b: Floats) -> Bools:
     """a == b elementwise, NaN (None) equal to NaN."""
     out: Bools = (a == b) | (np.isnan(a) & np.isnan(b))
     return out
+
+
+def union_rows(n: int, *parts: Ints) -> Ints:
+    """The positions (of n) in any of `parts`, ascending, once: by sorting when they are few, by a
+    mask of n when they are many (a sort of most of n costs more than a pass over n)."""
+    total = sum(len(p) for p in parts)
+    if 8 * total < n:
+        out: Ints = np.unique(
+            np.concatenate([np.asarray(p, np.int64) for p in parts] or [np.zeros(0, np.int64)])
+        )
+        return out
+    mask = np.zeros(n, bool)
+    for p in parts:
+        mask[p] = True
+    return np.flatnonzero(mask)

@@ -205,22 +205,27 @@ class BatchNodes(Hosted):
     ) -> Round:
         """The round for every robot: all computed (moved None), or only the robots whose inbox moved
         or whose state did since the previous round, the others saying what they said then."""
-        before = _State(*(getattr(self, f).copy() for f in _STATE))
+        # The state arrays themselves, not copies: they are replaced by fresh ones below and written by
+        # nobody after that (a round's frame computes on copies), so the memo may keep them as they are.
+        before = _State(*(getattr(self, f) for f in _STATE))
         memo = self._memo
         if memo is None or moved is None:
             frame = self._frame(None)
             out = frame.round(gather(None), self.mission, self.rule, self.edge)
-            after = frame.state
+            after, kept = frame.state, out.copy()
+            self.touched = None
         else:
             robots = np.flatnonzero(moved | before.differs(memo.before))
-            out, after = memo.out, memo.after
+            kept, after = memo.out, memo.after  # the memo's own copies, brought up to this round in place
             if len(robots):
                 frame = self._frame(robots)
                 sub = frame.round(gather(frame.edges), self.mission, self.rule, self.edge)
-                out = out.merged(robots, sub)
-                after = after.merged(robots, frame.state)
+                kept.put(robots, sub)
+                after.put(robots, frame.state)
+            out = kept.copy()
+            self.touched = robots
         # Copies: callers may keep or change what they got.
-        self._memo = _Memo(keep, before, after, out.copy())
+        self._memo = _Memo(keep, before, after, kept)
         for f in _STATE:
             setattr(self, f, getattr(after, f).copy())
         return out
@@ -268,11 +273,10 @@ class _State:
             out |= getattr(self, f) != getattr(other, f)
         return out
 
-    def merged(self, rows: Ints, sub: _State) -> _State:
-        out = self.copy()
+    def put(self, rows: Ints, sub: _State) -> None:
+        """Rows `rows` become `sub`'s, in order."""
         for f in _STATE:
-            getattr(out, f)[rows] = getattr(sub, f)
-        return out
+            getattr(self, f)[rows] = getattr(sub, f)
 
 
 @dataclass

@@ -110,13 +110,11 @@ class Round:
             self.theta_refuted.copy(),
         )  # fmt: skip
 
-    def merged(self, rows: Ints, sub: Round) -> Round:
-        """This round with the robots at positions `rows` replaced by `sub`'s."""
-        out = self.copy()
-        out.said.put(rows, sub.said)
-        out.gamma[rows], out.next_hop[rows], out.hops[rows] = sub.gamma, sub.next_hop, sub.hops
-        out.refuted[rows], out.theta_refuted[rows] = sub.refuted, sub.theta_refuted
-        return out
+    def put(self, rows: Ints, sub: Round) -> None:
+        """The robots at positions `rows` become `sub`'s, in order."""
+        self.said.put(rows, sub.said)
+        self.gamma[rows], self.next_hop[rows], self.hops[rows] = sub.gamma, sub.next_hop, sub.hops
+        self.refuted[rows], self.theta_refuted[rows] = sub.refuted, sub.theta_refuted
 
     def report(self, nodes: BatchNodes, k: int, round_no: int) -> NodeReport:
         """Robot k's NodeReport, as BellmanFordNode.step would give it."""

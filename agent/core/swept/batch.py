@@ -319,8 +319,10 @@ class BatchSwept(Hosted):
             out, after = self._compute(
                 np.arange(n, dtype=np.int64), self.off, self.owner, edges, gather(None)
             )
+            self.touched = None
         else:
             robots = np.flatnonzero(moved | before.differs(memo.before))
+            self.touched = robots
             out, after = memo.out, memo.after
             if len(robots):
                 off, owner, edges = sub_edges(self.off, robots)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from agent.core.columns import SM_CODE, U_CODE
+from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_wire import decode_batch, encode_batch
 from agent.core.paper.columns import Messages
 from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch
@@ -29,6 +30,7 @@ from sim_world.reference.swept import swept_mismatches
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.test_packed import _SWARMS, _plan_packed, _signers
+from tests.twins import hinted
 from tests.worlds import random_scenario
 
 
@@ -274,6 +276,9 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
         return costs
 
     full = once(1, tmp_path / "full" if signed else None)
+    # The runs below also hold every per-round pass that follows the batch core's touched rows to the
+    # same pass over every row, and the core to its rows (tests/twins.py).
+    checked = hinted(monkeypatch)
     # 10**6: after the first rounds, deltas only, so that no full batch heals what a wrong delta did
     for every in (delta.FULL_EVERY, 10**6):
         part = once(every, tmp_path / f"delta-{every}" if signed else None)
@@ -282,6 +287,37 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
             assert len(costs) == len(part[rid]), rid
             for a, b in zip(costs, part[rid], strict=True):
                 assert (a is None) == (b is None) and (a is None or math.isclose(a, b)), rid
+    assert min(checked.values()) > 20 and len(checked) == 4, checked  # every pass had rows to follow
+
+
+@pytest.mark.parametrize("left_out", ["core", "held"])
+def test_a_changed_row_left_out_of_the_touched_rows_fails_the_checks(
+    left_out: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The checks of the run above (tests/twins.py) catch a wrong hint: the batch core's touched rows,
+    or the rows the held table compares, less one."""
+    if left_out == "core":
+        step = BatchNodes._round
+
+        def short_round(self: BatchNodes, *args: Any) -> Any:
+            out = step(self, *args)
+            if self.touched is not None and len(self.touched) > 1:
+                self.touched = self.touched[1:]
+            return out
+
+        monkeypatch.setattr(BatchNodes, "_round", short_round)
+    else:
+        put = Held.put
+
+        def short_put(self: Held[Any], ids: Any, sent: Any, msgs: Any, maybe: Any = None) -> None:
+            put(self, ids, sent, msgs, None if maybe is None or len(maybe) < 2 else maybe[1:])
+
+        monkeypatch.setattr(Held, "put", short_put)
+    with pytest.raises(ExceptionGroup) as caught:
+        test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
+            "paper", 0, False, tmp_path, monkeypatch
+        )
+    assert caught.group_contains(AssertionError)
 
 
 def test_a_source_is_partial_from_a_gap_to_its_next_full_batch_and_its_hearers_are_not_settled() -> None:

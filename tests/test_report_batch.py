@@ -539,3 +539,70 @@ def test_rows_read_late_are_the_newest_of_each_robot(pending, monkeypatch):
         if rnd % 7 == 6:
             for i, n in nodes.items():
                 assert v.reports[i].node == n._replace(round=v.reports[i].node.round, seq=0, request=False)
+
+
+def _rows_of(rng: np.random.Generator, k: int) -> dict[str, np.ndarray]:
+    """Random report columns of k robots (values from few, so that rows repeat and tie)."""
+    cls = rng.integers(0, 3, k).astype(np.int8)
+    return {
+        "cls": cls,
+        "gamma": rng.integers(0, 3, k) * 0.25,
+        "theta_d": np.where(cls == 1, rng.integers(0, 3, k) * 0.5, np.nan),
+        "cost": np.where(rng.random(k) < 0.2, np.nan, rng.integers(0, 4, k) * 0.5),
+        "next_hop": rng.integers(-1, 3, k).astype(np.int64),
+        "hops": rng.integers(-1, 3, k).astype(np.int64),
+        "seq": rng.integers(0, 2, k).astype(np.int64),
+        "request": rng.random(k) < 0.1,
+    }
+
+
+def _told_and_plain(seed: int) -> int:
+    """ReportBatcher.encode's `touched` (the batch core's rows, agent/core/columns.py Hosted) against
+    the same batcher comparing every row, on random rounds: the same payload every round, through rows
+    that change in any column, late rows, jumps, waits for the gap, full batches, and rounds that name
+    no rows (new reading versions). Returns the rounds in which a third batcher, told the rows less a
+    row that changed, sent another payload."""
+    rng = np.random.default_rng(seed)
+    lo, hi = 0, 59
+    every, gap = int(rng.integers(2, 12)), float(rng.choice([0.0, 0.01]))
+    told, plain, wrong = (
+        ReportBatcher(lo, hi, report_every=2, full_every=every, change_gap=gap) for _ in range(3)
+    )
+    ids = np.sort(rng.choice(hi + 1, int(rng.integers(1, 40)), replace=False)).astype(np.int64)
+    k = len(ids)
+    cols = _rows_of(rng, k)
+    deg = rng.integers(0, 4, k)
+    lists = {"nbr_offsets": np.concatenate(([0], np.cumsum(deg))).astype(np.int64),
+             "nbr_ids": rng.integers(0, 80, int(deg.sum())).astype(np.int64),
+             "sense_version": np.zeros(k, np.int64)}  # fmt: skip
+    rnd, now, differed = 0, 1.0, 0
+    for step in range(80):
+        rnd += 1 if rng.random() < 0.95 else 2
+        now += float(rng.choice([0.001, 0.004, 0.02]))
+        fresh = _rows_of(rng, k)
+        moved = np.flatnonzero(rng.random(k) < float(rng.choice([0.0, 0.05, 0.3])))
+        for name, col in cols.items():
+            pick = moved[rng.random(len(moved)) < 0.5]
+            col[pick] = fresh[name][pick]
+        touched: np.ndarray | None = np.union1d(moved, rng.choice(k, 2)) if step else None
+        if rng.random() < 0.05:  # new readings: versions changed, no rows named
+            lists["sense_version"] = lists["sense_version"] + (rng.random(k) < 0.3)
+            touched = None
+        late = rng.random(k) < 0.05 if rng.random() < 0.2 else None
+        args = {**cols, **lists, "stats": STATS, "now": now, "late": late}
+        want = plain.encode(
+            rnd, ids, **{n: c.copy() if isinstance(c, np.ndarray) else c for n, c in args.items()}
+        )
+        assert told.encode(rnd, ids, **args, touched=touched) == want, step
+        short = None if touched is None else np.setdiff1d(touched, moved[:1])  # a changed row left out
+        differed += wrong.encode(rnd, ids, **args, touched=short) != want
+    return differed
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_a_batcher_told_the_touched_rows_sends_what_one_comparing_every_row_sends(seed):
+    _told_and_plain(seed)
+
+
+def test_a_changed_row_left_out_of_the_touched_rows_shows_in_the_payloads():
+    assert sum(_told_and_plain(seed) > 0 for seed in range(10)) >= 5

@@ -233,14 +233,8 @@ def same_floats(a: Floats, b: Floats) -> Bools:
 
 
 def union_rows(n: int, *parts: Ints) -> Ints:
-    """The positions (of n) in any of `parts`, ascending, once: by sorting when they are few, by a
-    mask of n when they are many (a sort of most of n costs more than a pass over n)."""
-    total = sum(len(p) for p in parts)
-    if 8 * total < n:
-        out: Ints = np.unique(
-            np.concatenate([np.asarray(p, np.int64) for p in parts] or [np.zeros(0, np.int64)])
-        )
-        return out
+    """The positions (of n) in any of `parts`, ascending, once. A mask of n: cheaper here than sorting
+    even a few hundred positions."""
     mask = np.zeros(n, bool)
     for p in parts:
         mask[p] = True

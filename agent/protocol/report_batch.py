@@ -30,12 +30,13 @@ import msgpack
 import numpy as np
 import numpy.typing as npt
 
-from agent.core.columns import same_floats
+from agent.core.columns import union_rows
 from agent.core.limits import MAX_ROUND
 from agent.core.models import ReportForm, batch_form
 from agent.core.types import SafetyClass
 from agent.protocol.messages import QUIET_ROUNDS, MessageError
-from agent.protocol.report_plan import Plan, copied, fits, plan_differs, take_rows
+from agent.protocol.report_plan import Plan, take_rows
+from agent.protocol.report_rows import Given, ReportColumns, every_row, gather, touched_rows
 from agent.protocol.reports import Stats, decode_stats
 
 REPORT_BATCH_VERSION = 1  # a model's own form has its own (ReportForm.batch_version)
@@ -99,34 +100,6 @@ class ReportBatch:
     plan: Plan | None = None  # per row, in form.columns' order
 
 
-def _gather(offsets: I64, values: I64, rows: I64) -> tuple[I64, I64]:
-    """(the CSR segments of `rows` one after another, each element's index into `rows`)."""
-    lens = offsets[rows + 1] - offsets[rows]
-    owner = np.repeat(np.arange(len(rows), dtype=np.int64), lens)
-    within = np.arange(len(owner), dtype=np.int64) - np.repeat(np.cumsum(lens) - lens, lens)
-    return values[offsets[rows][owner] + within], owner
-
-
-@dataclass
-class _Columns:
-    """One round's columns as the batcher last saw them (copies: the caller may reuse its arrays)."""
-
-    ids: I64
-    cls: I8
-    gamma: F64
-    theta_d: F64
-    cost: F64
-    next_hop: I64
-    hops: I64
-    seq: I64
-    request: Bools
-    sense_version: I64
-    changed: I64
-    offsets: I64
-    nbr_ids: I64
-    plan: Plan | None = None
-
-
 class ReportBatcher:
     """The report batches of the packed process of robots lo..hi. Call encode once every round, with
     the columns of every robot the process hosts now.
@@ -164,7 +137,8 @@ class ReportBatcher:
         self.report_gap, self.full_gap, self.change_gap = report_gap, full_gap, change_gap
         self._owed: I64 | None = None  # ids of rows that differed in rounds whose due batch waited
         self._sent_at = self._full_at = 0.0
-        self._prev: _Columns | None = None
+        self._prev: ReportColumns | None = None
+        self._hosted: tuple[I64 | None, bytes] = (None, b"")  # ids and their bitmap, as last packed
         self._round = -1  # the round of the last call
         self._sent_round = -1
         self._full_round: int | None = None
@@ -189,93 +163,27 @@ class ReportBatcher:
         now: float = 0.0,
         plan: Plan | None = None,
         late: np.ndarray | None = None,
+        touched: np.ndarray | None = None,
     ) -> bytes | None:
         """The payload for keys.report_batch(lo, hi) of round `round_no`, or None if none is due;
         `plan`: the columns of the batcher's report form (and only with one); `late`: rows that count
-        as changed this round whatever they say (agent/run/packed/late.py)."""
+        as changed this round whatever they say (agent/run/packed/late.py); `touched`: the positions
+        of the only rows whose columns may differ from the last call's, the robots, their neighbour
+        lists and their readings' versions being the last call's (the batch core's touched rows,
+        agent/core/columns.py Hosted); None: any."""
         form = self.form
         if (form is None) != (plan is None):
             raise ValueError("report batch: model columns without their form, or a form without them")
-        k = len(ids)
-        cur = _Columns(
-            ids=np.array(ids, dtype=np.int64),
-            cls=np.array(cls, dtype=np.int8),
-            gamma=np.array(gamma, dtype=np.float64),
-            theta_d=np.array(theta_d, dtype=np.float64),
-            cost=np.array(cost, dtype=np.float64),
-            next_hop=np.array(next_hop, dtype=np.int64),
-            hops=np.array(hops, dtype=np.int64),
-            seq=np.array(seq, dtype=np.int64),
-            request=np.array(request, dtype=np.bool_),
-            sense_version=np.array(sense_version, dtype=np.int64),
-            changed=np.empty(k, dtype=np.int64),
-            offsets=np.array(nbr_offsets, dtype=np.int64),
-            nbr_ids=np.empty(0, dtype=np.int64),
-            plan=None if plan is None or form is None else copied(form, plan),
-        )
-        # Neighbourhoods change only with readings: most rounds the lists are the previous ones,
-        # kept rather than copied and checked again (at 50,000 robots, some 600,000 ids a round).
+        given = Given(ids, cls, gamma, theta_d, cost, next_hop, hops, seq, request, nbr_offsets, nbr_ids,
+                      sense_version, plan, late)  # fmt: skip
         prev = self._prev
-        lists_kept = (
-            prev is not None
-            and np.array_equal(prev.offsets, cur.offsets)
-            and np.array_equal(prev.nbr_ids, nbr_ids)
-        )
-        cur.nbr_ids = prev.nbr_ids if prev is not None and lists_kept else np.array(nbr_ids, dtype=np.int64)
-        columns: tuple[np.ndarray, ...] = (cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop, cur.hops,
-                                           cur.seq, cur.request, cur.sense_version, *(cur.plan or ()))  # fmt: skip
-        if any(len(c) != k for c in columns) or len(cur.offsets) != k + 1:
-            raise ValueError("report batch: columns of different lengths")
-        if k and (cur.ids[0] < self.lo or cur.ids[-1] > self.hi or np.any(np.diff(cur.ids) <= 0)):
-            raise ValueError(f"report batch: ids not ascending within {self.lo}..{self.hi}")
-        checked = (cur.next_hop, cur.hops, cur.sense_version) if lists_kept else (cur.next_hop, cur.hops,
-                   cur.sense_version, cur.nbr_ids)  # fmt: skip
-        if round_no > _INT32 or any(len(c) and c.max() > _INT32 for c in checked) or not fits(form, cur.plan):
-            raise ValueError("report batch: a round, id, hop count or reading version past int32")
-
-        hosted_changed = prev is None or not np.array_equal(prev.ids, cur.ids)
-        if prev is None or len(prev.ids) == 0:
-            new, at = np.ones(k, dtype=np.bool_), np.zeros(k, dtype=np.int64)
-            prev = cur  # compared only where `new` is False: nowhere
-        elif not hosted_changed:
-            new, at = np.zeros(k, dtype=np.bool_), np.arange(k, dtype=np.int64)
-        else:
-            at = np.minimum(np.searchsorted(prev.ids, cur.ids), len(prev.ids) - 1)
-            new = prev.ids[at] != cur.ids
-
-        # A robot's change is a change of its settled state from its previous round, or a jump
-        # (agent.protocol.messages.ChangeRound, the rule for one robot): a process that skipped rounds did
-        # not run them, so every row changes in the round it jumped to.
         jumped = self._round >= 0 and round_no != self._round + 1
+        if touched is None or prev is None or not len(prev.ids) or jumped:
+            cur, differs, hosted_changed = every_row(self.lo, self.hi, form, prev, round_no, jumped, given)
+        else:
+            cur, hosted_changed = prev, False
+            differs = touched_rows(form, prev, round_no, np.asarray(touched, np.int64), given)
         self._round = round_no
-        settled_moved = (
-            new
-            | jumped
-            | ~same_floats(cur.cost, prev.cost[at])
-            | (cur.next_hop != prev.next_hop[at])
-            | (cur.seq != prev.seq[at])
-            | (cur.request != prev.request[at])
-        )
-        if cur.plan is not None:
-            settled_moved |= True if prev.plan is None else plan_differs(take_rows(prev.plan, at), cur.plan)
-        settled_moved |= False if late is None else np.asarray(late, dtype=np.bool_)
-        cur.changed = np.where(settled_moved, round_no, prev.changed[at])
-        differs = (
-            settled_moved
-            | (cur.cls != prev.cls[at])
-            | ~same_floats(cur.gamma, prev.gamma[at])
-            | ~same_floats(cur.theta_d, prev.theta_d[at])
-            | (cur.hops != prev.hops[at])
-            | (cur.sense_version != prev.sense_version[at])
-        )
-        deg = np.diff(cur.offsets)
-        differs |= deg != np.diff(prev.offsets)[at]
-        same_deg = np.flatnonzero(~differs)  # and not new: a new robot's row differs
-        same_lists = not hosted_changed and lists_kept
-        if len(same_deg) and not same_lists:
-            mine, owner = _gather(cur.offsets, cur.nbr_ids, same_deg)
-            theirs, _ = _gather(prev.offsets, prev.nbr_ids, at[same_deg])
-            differs[same_deg[np.bincount(owner[mine != theirs], minlength=len(same_deg)) > 0]] = True
         self._prev = cur
 
         full = self._full_round is None or (
@@ -285,7 +193,7 @@ class ReportBatcher:
             full
             or hosted_changed
             or self._owed is not None
-            or bool(differs.any())
+            or bool(len(differs))
             or (round_no - self._sent_round >= self.report_every and now - self._sent_at >= self.report_gap)
             or bool(np.any(cur.changed + QUIET_ROUNDS == round_no))
         )
@@ -296,12 +204,15 @@ class ReportBatcher:
             self._owed = np.union1d(owed, cur.ids[differs])
             return None
         self._owed = None
-        differs |= np.isin(cur.ids, owed)  # owed rows of robots that left are in no batch: they left
+        k = len(cur.ids)
+        # (owed rows of robots that left are in no batch: they left)
+        differs = union_rows(k, differs, _positions(cur.ids, owed))
         sent = self._sent  # rows that differed in the batches after the oldest kept are carried again
-        carried = differs | np.isin(cur.ids, np.concatenate([e for _, e in sent[1:]] or [cur.ids[:0]]))
-        rows = np.flatnonzero(carried)
+        rows = union_rows(k, differs, *(_positions(cur.ids, e) for _, e in sent[1:]))
         n = len(rows)
         if full:
+            carried = np.zeros(k, dtype=np.bool_)
+            carried[rows] = True
             rows = np.concatenate((rows, np.flatnonzero(~carried)))
             self._full_round, self._full_at = round_no, now
         base = sent[0][0] if sent else -1  # a view that took this round's batch or a later one has the rest
@@ -311,30 +222,41 @@ class ReportBatcher:
         return payload
 
     def _pack(
-        self, round_no: int, cur: _Columns, rows: I64, n: int, full: bool, stats: Stats, base: int
+        self, round_no: int, cur: ReportColumns, rows: I64, n: int, full: bool, stats: Stats, base: int
     ) -> bytes:
-        bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
-        bits[cur.ids - self.lo] = True
-        nb, _ = _gather(cur.offsets, cur.nbr_ids, rows)
-        values: tuple[np.ndarray, ...] = (cur.ids, cur.cls, cur.gamma, cur.theta_d, cur.cost, cur.next_hop,
-                                          cur.hops, cur.changed, cur.sense_version, np.diff(cur.offsets))  # fmt: skip
+        if self._hosted[0] is not cur.ids:  # (the same robots' ids stay the same array)
+            bits = np.zeros(self.hi - self.lo + 1, dtype=np.bool_)
+            bits[cur.ids - self.lo] = True
+            self._hosted = (cur.ids, np.packbits(bits, bitorder="little").tobytes())
+        nb, _ = gather(cur.offsets, cur.nbr_ids, rows)
+        deg = cur.offsets[rows + 1] - cur.offsets[rows]
+        values: tuple[np.ndarray, ...] = (cur.ids[rows], cur.cls[rows], cur.gamma[rows], cur.theta_d[rows],
+                                          cur.cost[rows], cur.next_hop[rows], cur.hops[rows], cur.changed[rows],
+                                          cur.sense_version[rows], deg)  # fmt: skip
         m: dict[str, Any] = {
             "v": REPORT_BATCH_VERSION if self.form is None else self.form.batch_version,
             "r": round_no,
             "p": base,
             "full": full,
             "n": n,
-            "h": np.packbits(bits, bitorder="little").tobytes(),
+            "h": self._hosted[1],
             "st": tuple(stats),
             "nb": nb.astype("<i4").tobytes(),
         }
         for (key, dtype), col in zip(_COLUMNS, values, strict=True):
-            m[key] = col[rows].astype(dtype).tobytes()
+            m[key] = col.astype(dtype).tobytes()
         if self.form is not None and cur.plan is not None:
             for (key, dtype, _), col in zip(self.form.columns, cur.plan, strict=True):
                 m[key] = col[rows].astype(dtype).tobytes()
         packed: bytes = msgpack.packb(m, use_bin_type=True)
         return packed
+
+
+def _positions(ids: I64, of: I64) -> I64:
+    """The positions in `ids` (ascending) of the ids `of` among them."""
+    at = np.minimum(np.searchsorted(ids, of), max(len(ids) - 1, 0))
+    found: I64 = at[ids[at] == of] if len(ids) else ids[:0]
+    return found
 
 
 def own_reports(batch: ReportBatch, take: int) -> list[Any]:
@@ -426,7 +348,7 @@ def decode_report_batch(payload: bytes, lo: int, hi: int) -> ReportBatch:
     refused = rows - int(keep.sum())
     if refused:
         kept = np.flatnonzero(keep)
-        nb, _ = _gather(offsets, nb, kept)
+        nb, _ = gather(offsets, nb, kept)
         offsets = np.zeros(len(kept) + 1, dtype=np.int64)
         np.cumsum(deg[kept], out=offsets[1:])
         n = int(keep[:n].sum())

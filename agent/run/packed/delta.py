@@ -17,7 +17,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-from agent.core.columns import Bools, Columns, Ints
+from agent.core.columns import Bools, Columns, Ints, union_rows
 from agent.run.packed.held import Sample, merged_batch
 
 C = TypeVar("C", bound=Columns)
@@ -43,6 +43,8 @@ class Outbox(Generic[C]):
             0, np.int64
         )  # per robot, the last batches in a row that sent it unchanged
         self._rounds: list[int] = []  # of the last SPAN batches, newest last
+        self._unsettled: Ints = np.zeros(0, np.int64)  # the rows whose _stable is below SPAN, ascending
+        self._sent: Bools = np.zeros(0, bool)  # the last call's
         self._full_at = 0  # the round of the last full batch
         self._fulls_due = 0  # full batches to send before the next delta
 
@@ -51,12 +53,20 @@ class Outbox(Generic[C]):
         self._fulls_due = SPAN
 
     def rows(
-        self, rnd: int, ids: Ints, sent: Bools, said: C, next_hop: Ints | None, always: Bools
+        self,
+        rnd: int,
+        ids: Ints,
+        sent: Bools,
+        said: C,
+        next_hop: Ints | None,
+        always: Bools,
+        touched: Ints | None = None,
     ) -> tuple[Ints | None, int | None]:
         """(the positions of the rows round rnd's batch carries, its base round: a receiver that holds
         a batch of that round or later needs no other); (None, None) for a full batch. `next_hop`: what
         a row carries beside the message (signed paper batches), None if nothing; `always`: rows
-        carried even when settled (robots alone hear them row by row)."""
+        carried even when settled (robots alone hear them row by row); `touched`: the only rows whose
+        said or next_hop may differ from the last call's (None: any)."""
         rounds = self._rounds
         if next_hop is None:
             next_hop = np.zeros(len(ids), np.int64)
@@ -73,14 +83,26 @@ class Outbox(Generic[C]):
             self._ids, self._said, self._next_hop = ids.copy(), said.copy(), next_hop.copy()
             self._ever, self._full_at, self._rounds = sent.copy(), rnd, [*rounds[1 - SPAN :], rnd]
             self._stable = sent.astype(np.int64)  # carried on like changed rows: a lost full one heals too
+            self._unsettled = np.arange(len(ids))
+            self._sent = sent.copy()
             return None, None
-        moved = sent & (~self._ever | self._said.differs(said) | (next_hop != self._next_hop))
-        at = np.flatnonzero(moved)
+        n = len(ids)
+        # A row sent last time with what it says now is sent unchanged; the others may have moved.
+        maybe = np.arange(n) if touched is None else union_rows(n, touched, np.flatnonzero(~self._sent))
+        fresh = ~self._ever[maybe] | self._said.take(maybe).differs(said.take(maybe))
+        at = maybe[sent[maybe] & (fresh | (next_hop[maybe] != self._next_hop[maybe]))]
         self._said.put(at, said.take(at))
         self._next_hop[at] = next_hop[at]
         self._ever[at] = True
-        carried = np.flatnonzero(sent & (moved | (self._stable < SPAN) | always))
-        self._stable = np.where(sent, np.where(moved, 1, self._stable + 1), 0)
+        # carried: moved, not yet sent unchanged SPAN times in a row (_unsettled), or always
+        unsettled, unsent = self._unsettled, np.flatnonzero(~sent)
+        carried = union_rows(n, at, unsettled, np.flatnonzero(always))
+        carried = carried[sent[carried]]
+        # _stable counts up to SPAN only: a row past it is settled until it moves or is lost
+        self._stable[unsettled] += 1
+        self._stable[at], self._stable[unsent] = 1, 0
+        self._unsettled = union_rows(n, unsettled[self._stable[unsettled] < SPAN], at, unsent)
+        self._sent = sent.copy()
         base = rounds[0]  # a receiver that got it or a later one got the rows not carried here
         self._rounds = [*rounds[1 - SPAN :], rnd]
         return carried, base
@@ -104,11 +126,23 @@ class Outboxes(Generic[C]):
         self.always[owner[np.isin(nbr, np.asarray(alone, np.int64))]] = True
 
     def rows(
-        self, rnd: int, rows: Ints, ids: Ints, sent: Bools, said: C, next_hop: Ints | None = None
+        self,
+        rnd: int,
+        rows: Ints,
+        ids: Ints,
+        sent: Bools,
+        said: C,
+        next_hop: Ints | None = None,
+        touched: Ints | None = None,
     ) -> tuple[Ints | None, int | None]:
-        """Outbox.rows for the run of positions `rows` (ids, sent, said and next_hop: its rows')."""
+        """Outbox.rows for the run of positions `rows` (ids, sent, said and next_hop: its rows', each
+        run called every round); `touched`: the batch core's (agent/core/columns.py Hosted), of
+        every position."""
         outbox = self._of.setdefault(int(ids[0]), Outbox())
-        return outbox.rows(rnd, ids, sent, said, next_hop, self.always[rows])
+        if touched is not None and len(rows):  # a run's positions are consecutive
+            a, b = np.searchsorted(touched, (rows[0], rows[-1] + 1))
+            touched = touched[a:b] - rows[0]
+        return outbox.rows(rnd, ids, sent, said, next_hop, self.always[rows], touched=touched)
 
 
 class Chain(Generic[C]):

@@ -8,7 +8,7 @@ from typing import Generic, NamedTuple, TypeVar
 
 import numpy as np
 
-from agent.core.columns import Bools, Columns, Ints
+from agent.core.columns import Bools, Columns, Ints, union_rows
 from agent.core.paper.batch_wire import Evidence, StateBatch
 from agent.signing.envelope import Envelope
 
@@ -37,6 +37,7 @@ class Held(Generic[C]):
         self.msgs: C = empty(0)
         self._changed: list[Ints] = []
         self.version = 0  # counts the changes of what is held
+        self._own: tuple[Ints, Bools] | None = None  # (ids, sent) of the last put_own
 
     def _fit(self, top: int) -> None:
         n = len(self.heard)
@@ -50,11 +51,13 @@ class Held(Generic[C]):
         heard[:n] = self.heard
         self.heard, self.msgs = heard, grown
 
-    def put(self, ids: Ints, sent: Bools, msgs: C) -> None:
+    def put(self, ids: Ints, sent: Bools, msgs: C, maybe: Ints | None = None) -> None:
+        """The rows `sent` of robots `ids` (ascending) are held; `maybe`: the positions of the only
+        rows that may differ from what is held for them (None: any), the caller knowing the others are."""
         if len(ids) == 0:
             return
         self._fit(int(ids[-1]))
-        rows = np.flatnonzero(sent)
+        rows = np.flatnonzero(sent) if maybe is None else maybe[sent[maybe]]
         at = ids[rows]
         new = msgs.take(rows)
         moved = ~self.heard[at] | self.msgs.take(at).differs(new)
@@ -64,7 +67,19 @@ class Held(Generic[C]):
         self.heard[at] = True
         self.msgs.put(at, new)
 
+    def put_own(self, ids: Ints, sent: Bools, msgs: C, touched: Ints | None) -> None:
+        """The process's own rows of the round before (`put`), every round; `touched`: the rows that
+        may differ from those of the last put_own (the batch core's, agent/core/columns.py Hosted; None:
+        any). Only those, and those not sent then (what is held of them may be older), are compared."""
+        own = self._own
+        maybe = None
+        if touched is not None and own is not None and np.array_equal(own[0], ids):
+            maybe = touched if own[1].all() else union_rows(len(ids), touched, np.flatnonzero(~own[1]))
+        self.put(ids, sent, msgs, maybe)
+        self._own = (ids, sent)
+
     def clear(self, ids: Ints) -> None:
+        self._own = None  # (own rows are cleared only with the robot: the hint then starts again)
         ids = ids[ids < len(self.heard)]
         self._changed.append(ids[self.heard[ids]])
         self.version += 1

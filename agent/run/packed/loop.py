@@ -361,7 +361,7 @@ class Packed(Generic[N, C, R]):
         before = None
         if self._last is not None and len(self._last_sent) == len(nodes.ids):
             before = self._heard_own(self._last)
-            held.put(nodes.ids, self._last_sent, before)
+            held.put_own(nodes.ids, self._last_sent, before, touched=nodes.touched)  # (_last's step's)
         heard, msgs, changed = held.table(self._top)
         out = self._core_step(heard, msgs, changed)
         sent = drawn_sends(len(nodes.ids), nodes.position, self._loss, self._own)

@@ -112,8 +112,9 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._said[rnd] = _Said(nodes.ids, out.said, out.next_hop, self._said_version)
 
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: Round) -> bytes:
-        ids, said = self.nodes.ids[rows], out.said.take(rows)
-        pick, base = self._outboxes.rows(rnd, rows, ids, sent[rows], said, out.next_hop[rows])
+        run = slice(int(rows[0]), int(rows[-1]) + 1)  # (consecutive positions: views, not copies)
+        ids, said, nxt = self.nodes.ids[run], out.said.take(run), out.next_hop[run]
+        pick, base = self._outboxes.rows(rnd, rows, ids, sent[run], said, nxt, self.nodes.touched)
         shown = sent[rows]
         if pick is not None:  # a delta batch: the rows that changed since they were last sent
             rows, ids, said, shown = rows[pick], ids[pick], said.take(pick), np.ones(len(pick), bool)

@@ -11,6 +11,7 @@ import numpy as np
 from agent.core.columns import Bools, Codes, Floats, Ints
 from agent.core.models import PlanReport
 from agent.core.types import NodeReport
+from agent.interfaces import Run
 from agent.protocol.report_batch import Plan, ReportBatcher
 from agent.protocol.reports import ChangeRound, Stats, encode_report
 
@@ -63,6 +64,10 @@ class Reporter:
         self._versions: Ints = np.zeros(0, np.int64)
         self._versions_of: Ints | None = None  # the ids _versions is for
         self.stale = True  # readings changed: versions to be looked up again
+        self._seen: tuple[Ints, Ints, Ints, Ints] | None = (
+            None  # ids, offsets, lists, versions of the last round
+        )
+        self._lists: dict[Run, tuple[Ints, Ints]] = {}  # a run's offsets and lists, while _seen's hold
 
     def _sense_versions(self, ids: Ints) -> Ints:
         if self.stale or self._versions_of is None or not np.array_equal(self._versions_of, ids):
@@ -86,15 +91,30 @@ class Reporter:
         ids, off = nodes.ids, nodes.off
         versions = self._sense_versions(ids)
         stats = a.statistics()
+        # The batch core's touched rows (agent/core/columns.py Hosted) are all that may differ from the
+        # last round's, for the batchers, while the robots, their lists and versions are those of then
+        # (the same arrays: the core and _sense_versions make new ones when they change).
+        seen = (ids, off, nodes.nbr, versions)
+        same = self._seen is not None and all(x is y for x, y in zip(seen, self._seen, strict=True))
+        touched, self._seen = nodes.touched if same else None, seen
+        if not same:
+            self._lists = {}
         for run, batcher in self._batchers.items():
             lo, hi = int(np.searchsorted(ids, run[0])), int(np.searchsorted(ids, run[1], side="right"))
             rows = slice(lo, hi)
+            lists = self._lists.get(run)
+            if lists is None:
+                lists = self._lists[run] = (off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]])
+            mine = None
+            if touched is not None:
+                a0, b0 = np.searchsorted(touched, (lo, hi))
+                mine = touched[a0:b0] - lo
             payload = batcher.encode(
                 rnd, ids[rows], cols.cls[rows], cols.gamma[rows], cols.theta_d[rows], cols.cost[rows],
                 cols.next_hop[rows], cols.hops[rows], cols.seq[rows], cols.request[rows],
-                off[lo : hi + 1] - off[lo], nodes.nbr[off[lo] : off[hi]], versions[rows], stats, now,
+                *lists, versions[rows], stats, now,
                 None if cols.plan is None else tuple(c[rows] for c in cols.plan),
-                None if late is None else late[rows],
+                late=None if late is None else late[rows], touched=mine,
             )  # fmt: skip
             if payload is not None:
                 a.net.publish_report(run, payload)

@@ -144,8 +144,10 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         return self.nodes.step_held(SweptInbox(heard, msgs), changed)
 
     def _run_payload(self, rnd: int, rows: Ints, sent: Bools, out: SweptRound) -> bytes:
-        ids, said, shown = self.nodes.ids[rows], out.said.take(rows), sent[rows]
-        pick, base = self._outboxes.rows(rnd, rows, ids, shown, said)  # (the rows carry no next states)
+        run = slice(int(rows[0]), int(rows[-1]) + 1)  # (consecutive positions: views, not copies)
+        ids, said, shown = self.nodes.ids[run], out.said.take(run), sent[run]
+        # (the rows carry no next states)
+        pick, base = self._outboxes.rows(rnd, rows, ids, shown, said, None, self.nodes.touched)
         if pick is not None:  # a delta batch: the rows that changed since they were last sent
             rows, ids, said, shown = rows[pick], ids[pick], said.take(pick), np.ones(len(pick), bool)
         if self.signer is None:

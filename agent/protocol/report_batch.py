@@ -142,7 +142,8 @@ class ReportBatcher:
         self._round = -1  # the round of the last call
         self._sent_round = -1
         self._full_round: int | None = None
-        self._sent: list[tuple[int, I64]] = []  # (round, ids whose row differed) of the last SPAN sent
+        # (round, ids whose row differed, their positions in `hosted`, hosted) of the last SPAN sent
+        self._sent: list[tuple[int, I64, I64, I64]] = []
 
     def encode(
         self,
@@ -208,7 +209,9 @@ class ReportBatcher:
         # (owed rows of robots that left are in no batch: they left)
         differs = union_rows(k, differs, _positions(cur.ids, owed))
         sent = self._sent  # rows that differed in the batches after the oldest kept are carried again
-        rows = union_rows(k, differs, *(_positions(cur.ids, e) for _, e in sent[1:]))
+        rows = union_rows(
+            k, differs, *(at if of is cur.ids else _positions(cur.ids, e) for _, e, at, of in sent[1:])
+        )
         n = len(rows)
         if full:
             carried = np.zeros(k, dtype=np.bool_)
@@ -217,7 +220,7 @@ class ReportBatcher:
             self._full_round, self._full_at = round_no, now
         base = sent[0][0] if sent else -1  # a view that took this round's batch or a later one has the rest
         payload = self._pack(round_no, cur, rows, n, full, stats, base)
-        self._sent = [*sent[1 - SPAN :], (round_no, cur.ids[differs])]
+        self._sent = [*sent[1 - SPAN :], (round_no, cur.ids[differs], differs, cur.ids)]
         self._sent_round, self._sent_at = round_no, now
         return payload
 

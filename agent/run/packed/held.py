@@ -73,7 +73,7 @@ class Held(Generic[C]):
         any). Only those, and those not sent then (what is held of them may be older), are compared."""
         own = self._own
         maybe = None
-        if touched is not None and own is not None and np.array_equal(own[0], ids):
+        if touched is not None and own is not None and own[0] is ids:  # (the same robots: the same array)
             maybe = touched if own[1].all() else union_rows(len(ids), touched, np.flatnonzero(~own[1]))
         self.put(ids, sent, msgs, maybe)
         self._own = (ids, sent)

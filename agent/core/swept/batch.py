@@ -94,11 +94,10 @@ class _State:
             out |= np.any(getattr(self, f) != getattr(other, f), axis=1)
         return out
 
-    def merged(self, rows: Ints, sub: _State) -> _State:
-        out = self.copy()
+    def put(self, rows: Ints, sub: _State) -> None:
+        """Rows `rows` become `sub`'s, in order."""
         for f in _STATE:
-            getattr(out, f)[rows] = getattr(sub, f)
-        return out
+            getattr(self, f)[rows] = getattr(sub, f)
 
 
 _STATE = ("seq", "has_fd", "fd_seq", "fd_cost", "fd_hops", "held", "kept")
@@ -311,7 +310,9 @@ class BatchSwept(Hosted):
     ) -> SweptRound:
         """The round for every robot: all computed (moved None), or only the robots whose inbox moved
         or whose state did since the previous round, the others saying what they said then."""
-        before = self._state().copy()
+        # The state arrays themselves, not copies: they are replaced by fresh ones below and written by
+        # nobody after that (_compute takes copies of its rows), so the memo may keep them as they are.
+        before = self._state()
         memo = self._memo
         if memo is None or moved is None:
             n = len(self.ids)
@@ -319,17 +320,20 @@ class BatchSwept(Hosted):
             out, after = self._compute(
                 np.arange(n, dtype=np.int64), self.off, self.owner, edges, gather(None)
             )
+            kept = out.copy()
             self.touched = None
         else:
             robots = np.flatnonzero(moved | before.differs(memo.before))
             self.touched = robots
-            out, after = memo.out, memo.after
+            kept, after = memo.out, memo.after  # the memo's own copies, brought up to this round in place
             if len(robots):
                 off, owner, edges = sub_edges(self.off, robots)
                 sub, state = self._compute(robots, off, owner, edges, gather(edges))
-                out, after = out.merged(robots, sub), after.merged(robots, state)
+                kept.put(robots, sub)
+                after.put(robots, state)
+            out = kept.copy()
         # Copies: callers may keep or change what they got.
-        self._memo = _Memo(keep, before, after, out.copy())
+        self._memo = _Memo(keep, before, after, kept)
         for f in _STATE:
             setattr(self, f, getattr(after, f).copy())
         return out

@@ -124,13 +124,11 @@ class SweptRound:
             self.next_bin.copy(),
         )
 
-    def merged(self, rows: Ints, sub: SweptRound) -> SweptRound:
-        """This round with the robots at positions `rows` replaced by `sub`'s."""
-        out = self.copy()
-        out.said.put(rows, sub.said)
-        out.cls[rows], out.gamma[rows], out.theta_d[rows] = sub.cls, sub.gamma, sub.theta_d
-        out.next_id[rows], out.next_bin[rows] = sub.next_id, sub.next_bin
-        return out
+    def put(self, rows: Ints, sub: SweptRound) -> None:
+        """The robots at positions `rows` become `sub`'s, in order."""
+        self.said.put(rows, sub.said)
+        self.cls[rows], self.gamma[rows], self.theta_d[rows] = sub.cls, sub.gamma, sub.theta_d
+        self.next_id[rows], self.next_bin[rows] = sub.next_id, sub.next_bin
 
     def routed(self) -> Bools:
         """Per robot: does any of its bins have a cost?"""

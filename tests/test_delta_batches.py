@@ -159,6 +159,43 @@ def test_a_receiver_of_delta_batches_holds_what_full_batches_give(model: str, se
     assert chain.gaps == 0
 
 
+@pytest.mark.parametrize("seed", range(10))
+def test_own_rows_held_with_the_touched_rows_are_those_held_comparing_every_row(seed: int) -> None:
+    """Held.put_own, told the rows that may have changed since its last call (the batch core's), holds
+    what Held.put holds comparing every row, and names the same changed rows, through lost messages
+    (a row not sent is compared again the round after), other sources' rows, clears and a robot
+    leaving (new ids: no rows named). Every changed row left out of the hint shows."""
+    rng = np.random.default_rng(seed)
+    ids = np.arange(100, 140, dtype=np.int64)
+    told, plain, wrong = (Held(Messages.empty) for _ in range(3))
+    said = _said(rng, len(ids), None)
+    differed = 0
+    for rnd in range(60):
+        if rnd == 30:  # a robot leaves: its rows go, the others' positions move
+            keep = np.flatnonzero(ids != 117)
+            ids, said = ids[keep], said.take(keep)
+            for h in (told, plain, wrong):
+                h.clear(np.array([117], np.int64))
+        new = _said(rng, len(ids), said)
+        moved = np.flatnonzero(new.differs(said))
+        touched = None if rnd in (0, 30) or rng.random() < 0.1 else np.union1d(moved, rng.choice(len(ids), 2))
+        sent = rng.random(len(ids)) > 0.15
+        told.put_own(ids, sent, new, touched=touched)
+        plain.put(ids, sent, new)
+        short = None if touched is None else np.setdiff1d(touched, moved[:1])
+        wrong.put_own(ids, sent, new, touched=short)
+        if rng.random() < 0.3:  # another source's rows
+            other, theirs = np.arange(200, 210, dtype=np.int64), _said(rng, 10, None)
+            for h in (told, plain, wrong):
+                h.put(other, np.ones(10, bool), theirs)
+        said = new
+        t, p, w = told.table(220), plain.table(220), wrong.table(220)
+        assert np.array_equal(t[0], p[0]) and not np.any(t[1].differs(p[1])), rnd
+        assert np.array_equal(np.sort(t[2]), np.sort(p[2])), rnd
+        differed += bool(np.any(w[1].differs(p[1])) or not np.array_equal(np.sort(w[2]), np.sort(p[2])))
+    assert differed
+
+
 def test_a_delta_over_more_lost_batches_than_its_span_heals_at_the_next_full_one() -> None:
     rng = np.random.default_rng(5)
     ids = np.arange(10, dtype=np.int64)

@@ -36,6 +36,7 @@ from agent.signing.material import Roster, SigningKey, write_signing_material
 from sim_world.reference.paper import plan
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
+from tests.twins import hinted
 from tests.worlds import random_scenario
 
 SWARMPATH = [sys.executable, "-m", "deploy.cli"]
@@ -229,9 +230,13 @@ def test_packed_processes_plan_the_reference_tree(seed: int) -> None:
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_when_a_process_is_cut_off_the_others_forget_what_its_robots_said(seed: int) -> None:
+def test_when_a_process_is_cut_off_the_others_forget_what_its_robots_said(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Its batch token goes and its batches stop (a partition): the other processes must plan the
-    tree of the world without its robots, not keep routing through their last messages."""
+    tree of the world without its robots, not keep routing through their last messages. (The passes
+    that follow the batch core's touched rows are held to those over every row: tests/twins.py.)"""
+    checked = hinted(monkeypatch)
     world = World(parse_scenario(random_scenario(seed, 60, 1.0, 0.0, "euclidean", False)))
     ids = world.robot_ids()
     parts = [ids[:20], ids[20:40], ids[40:]]
@@ -243,6 +248,7 @@ def test_when_a_process_is_cut_off_the_others_forget_what_its_robots_said(seed: 
     costs = asyncio.run(_plan_packed(world, parts, 2 * len(ids) + 10, vanish=cut))
     for rid, truth in ref.robots.items():
         assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
+    assert len(checked) == 4 and min(checked.values()) > 20, checked
 
 
 def _batch(n: int = 5) -> bytes:

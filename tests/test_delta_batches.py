@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from agent.core.columns import SM_CODE, U_CODE
+from agent.core.paper.batch import BatchNodes
 from agent.core.paper.batch_wire import decode_batch, encode_batch
 from agent.core.paper.columns import Messages
 from agent.core.swept.batch_wire import decode_swept_batch, encode_swept_batch
@@ -29,6 +30,7 @@ from sim_world.reference.swept import swept_mismatches
 from sim_world.scenario import parse_scenario
 from sim_world.world import World
 from tests.test_packed import _SWARMS, _plan_packed, _signers
+from tests.twins import hinted
 from tests.worlds import random_scenario
 
 
@@ -157,6 +159,43 @@ def test_a_receiver_of_delta_batches_holds_what_full_batches_give(model: str, se
     assert chain.gaps == 0
 
 
+@pytest.mark.parametrize("seed", range(10))
+def test_own_rows_held_with_the_touched_rows_are_those_held_comparing_every_row(seed: int) -> None:
+    """Held.put_own, told the rows that may have changed since its last call (the batch core's), holds
+    what Held.put holds comparing every row, and names the same changed rows, through lost messages
+    (a row not sent is compared again the round after), other sources' rows, clears and a robot
+    leaving (new ids: no rows named). Every changed row left out of the hint shows."""
+    rng = np.random.default_rng(seed)
+    ids = np.arange(100, 140, dtype=np.int64)
+    told, plain, wrong = (Held(Messages.empty) for _ in range(3))
+    said = _said(rng, len(ids), None)
+    differed = 0
+    for rnd in range(60):
+        if rnd == 30:  # a robot leaves: its rows go, the others' positions move
+            keep = np.flatnonzero(ids != 117)
+            ids, said = ids[keep], said.take(keep)
+            for h in (told, plain, wrong):
+                h.clear(np.array([117], np.int64))
+        new = _said(rng, len(ids), said)
+        moved = np.flatnonzero(new.differs(said))
+        touched = None if rnd in (0, 30) or rng.random() < 0.1 else np.union1d(moved, rng.choice(len(ids), 2))
+        sent = rng.random(len(ids)) > 0.15
+        told.put_own(ids, sent, new, touched=touched)
+        plain.put(ids, sent, new)
+        short = None if touched is None else np.setdiff1d(touched, moved[:1])
+        wrong.put_own(ids, sent, new, touched=short)
+        if rng.random() < 0.3:  # another source's rows
+            other, theirs = np.arange(200, 210, dtype=np.int64), _said(rng, 10, None)
+            for h in (told, plain, wrong):
+                h.put(other, np.ones(10, bool), theirs)
+        said = new
+        t, p, w = told.table(220), plain.table(220), wrong.table(220)
+        assert np.array_equal(t[0], p[0]) and not np.any(t[1].differs(p[1])), rnd
+        assert np.array_equal(np.sort(t[2]), np.sort(p[2])), rnd
+        differed += bool(np.any(w[1].differs(p[1])) or not np.array_equal(np.sort(w[2]), np.sort(p[2])))
+    assert differed
+
+
 def test_a_delta_over_more_lost_batches_than_its_span_heals_at_the_next_full_one() -> None:
     rng = np.random.default_rng(5)
     ids = np.arange(10, dtype=np.int64)
@@ -274,6 +313,9 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
         return costs
 
     full = once(1, tmp_path / "full" if signed else None)
+    # The runs below also hold every per-round pass that follows the batch core's touched rows to the
+    # same pass over every row, and the core to its rows (tests/twins.py).
+    checked = hinted(monkeypatch)
     # 10**6: after the first rounds, deltas only, so that no full batch heals what a wrong delta did
     for every in (delta.FULL_EVERY, 10**6):
         part = once(every, tmp_path / f"delta-{every}" if signed else None)
@@ -282,6 +324,37 @@ def test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
             assert len(costs) == len(part[rid]), rid
             for a, b in zip(costs, part[rid], strict=True):
                 assert (a is None) == (b is None) and (a is None or math.isclose(a, b)), rid
+    assert min(checked.values()) > 20 and len(checked) == 4, checked  # every pass had rows to follow
+
+
+@pytest.mark.parametrize("left_out", ["core", "held"])
+def test_a_changed_row_left_out_of_the_touched_rows_fails_the_checks(
+    left_out: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The checks of the run above (tests/twins.py) catch a wrong hint: the batch core's touched rows,
+    or the rows the held table compares, less one."""
+    if left_out == "core":
+        step = BatchNodes._round
+
+        def short_round(self: BatchNodes, *args: Any) -> Any:
+            out = step(self, *args)
+            if self.touched is not None and len(self.touched) > 1:
+                self.touched = self.touched[1:]
+            return out
+
+        monkeypatch.setattr(BatchNodes, "_round", short_round)
+    else:
+        put = Held.put
+
+        def short_put(self: Held[Any], ids: Any, sent: Any, msgs: Any, maybe: Any = None) -> None:
+            put(self, ids, sent, msgs, None if maybe is None or len(maybe) < 2 else maybe[1:])
+
+        monkeypatch.setattr(Held, "put", short_put)
+    with pytest.raises(ExceptionGroup) as caught:
+        test_packed_processes_on_delta_batches_plan_what_full_batches_plan(
+            "paper", 0, False, tmp_path, monkeypatch
+        )
+    assert caught.group_contains(AssertionError)
 
 
 def test_a_source_is_partial_from_a_gap_to_its_next_full_batch_and_its_hearers_are_not_settled() -> None:

@@ -272,8 +272,10 @@ def _obstacles(ax: Axes, scenario: Scenario, result: dict[str, Any]) -> None:
     """The arena's walls, the obstacles and the doors (hatched where closed, named)."""
     xmin, ymin, xmax, ymax = scenario.bounds
     ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, lw=3, ec="black"))
-    for poly in scenario.obstacles:
-        ax.add_patch(Polygon(poly, closed=True, fc="black", ec="black"))
+    # one collection: a large world has hundreds of obstacles, and a patch each costs its bounds' update
+    ax.add_collection(
+        PolyCollection(list(scenario.obstacles), closed=True, facecolors="black", edgecolors="black")
+    )
     closed = result.get("doors", {})
     for door in scenario.doors:
         if closed.get(door.name, door.closed):

@@ -64,6 +64,11 @@ def preload() -> None:
     for name in PRELOAD:
         with contextlib.suppress(ImportError):
             __import__(name)
+    # What a child's first steps import on their way, once here: argparse's help formatter (shutil) as
+    # the agent's parser is built, and the like; a child paid for them itself (4-8 ms of CPU each).
+    import agent.run.process
+
+    agent.run.process.build_parser().parse_args(["--ids", "0"])
 
 
 def threads() -> int:

@@ -58,8 +58,8 @@ def test_the_picture_has_as_many_artists_for_3000_robots_as_for_300(tmp_path, mo
     small, big = (_drawn(r, w, tmp_path / f"{k}.png", monkeypatch) for k, (r, w) in enumerate(worlds))
     count = [len(f.axes[0].get_children()) - len(f.axes[0].patches) for f in (small, big)]
     assert count[0] == count[1]
-    for fig, (_, world) in zip((small, big), worlds, strict=True):  # the arena, obstacles, start, goal
-        assert len(fig.axes[0].patches) == 1 + len(world.scenario.obstacles) + 2
+    for fig in (small, big):  # the arena, start, goal; the obstacles, however many, are one collection
+        assert len(fig.axes[0].patches) == 1 + 2
     assert len(small.axes) == len(big.axes) == 1  # both show the object at scale
 
 

@@ -15,11 +15,12 @@ import os
 import signal
 import socket
 import sys
+import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, BinaryIO, Self
+from typing import TYPE_CHECKING, Any, BinaryIO, Self
 
 from sim_world.modes import open_private, private_dir, write_private
 
@@ -129,7 +130,7 @@ class Supervisor:
         self.log_dir = log_dir
         self.children: list[Child] = []
         self.on_line = on_line
-        self._tasks: list[asyncio.Task[None]] = []  # stdout readers and ready waits: ended on the way out
+        self._tasks: list[asyncio.Task[Any]] = []  # stdout readers and ready waits: ended on the way out
         self.fork_servers: list[ForkServer] = []  # closed once every child has ended
 
     async def __aenter__(self) -> Self:
@@ -232,6 +233,18 @@ class Supervisor:
             n = len(failed) - 1
             more = f"{n} other {'process' if n == 1 else 'processes'} failed too" if n else ""
             raise ChildFailed(first.child, first.why, more) from None
+
+    def ready_soon(self, child: Child, timeout: float) -> asyncio.Task[float]:
+        """wait_ready as a task the supervisor owns (ended on the way out), its result the time
+        (perf_counter) the ready line was read: read as it comes while the caller goes on."""
+
+        async def ready_at() -> float:
+            await self.wait_ready(child, timeout)
+            return time.perf_counter()
+
+        task = asyncio.create_task(ready_at())
+        self._tasks.append(task)
+        return task
 
     def watch_ready(self, child: Child, timeout: float) -> None:
         """wait_ready without waiting for it: the supervisor owns the wait and ends it on the way out. A

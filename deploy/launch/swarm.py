@@ -272,6 +272,8 @@ async def run_swarm(
                     if attempt == RouterPortAttempts - 1:
                         raise
             credentials.write_run_file(out_dir, endpoint, opts.swarm, insecure=creds is None)
+            # its ready line read as it comes: forking hundreds of one-robot agents takes seconds
+            world_up = sup.ready_soon(world, opts.ready_timeout)
 
             async def keep_world() -> None:
                 """Start the world service again from its journal whenever it exits: agents and monitor
@@ -312,8 +314,7 @@ async def run_swarm(
                 # the world's keeper runs from the world's first ready line to the end of the run
                 async with asyncio.TaskGroup() as owned:
                     async with _ticking(note, t_launch, ready, len(agents)):
-                        await sup.wait_ready(world, opts.ready_timeout)
-                        world_s = time.perf_counter() - t_launch
+                        world_s = await world_up - t_launch
                         keeper = owned.create_task(keep_world())
                         if (
                             opts.view

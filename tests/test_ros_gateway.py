@@ -22,6 +22,7 @@ from agent.zenoh.config import make_config
 from deploy.cli import main as cli_main
 from deploy.launch.supervisor import free_port
 from deploy.ros import messages as rm
+from deploy.ros.gateway import Gateway, items_of
 
 
 @pytest.fixture(scope="module")
@@ -122,6 +123,52 @@ def test_a_recording_reaches_a_zenoh_subscriber_as_rmw_zenoh_puts_it(
         f"{keys.mangle(topic)}/{keys.dds_type(msgtype)}/{hash_of(msgtype)}/{keys.Qos().text()}"
         for topic, msgtype in topics.items()
     }
+
+
+@pytest.mark.zenoh
+def test_a_playback_ends_only_once_its_router_has_taken_every_message(recording, procs):
+    """A stalled router (SIGSTOP) takes nothing: a playback that closed its session then lost the
+    messages still queued (CI saw 16 of 205 arrive). It waits for the router's receipt instead."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = procs.start("router", [sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint])
+    listener = Listener(endpoint, 0)
+    want = _recorded(recording)
+    topics, items = items_of(recording, 0.1)
+    done = threading.Event()
+    outcome: list[object] = []
+    stopped = False
+    try:
+        with zenoh.open(make_config("client", connect=[endpoint])) as session:
+            gw = Gateway(session, domain=0, humble=False, node="gw")
+            for topic, msgtype in sorted(topics.items()):
+                gw.publisher(topic, msgtype)
+            assert gw.matched.wait(20)
+            os.kill(router.pid, signal.SIGSTOP)
+            stopped = True
+
+            def play() -> None:
+                try:
+                    outcome.append(gw.play(items, 0, threading.Event()))
+                    outcome.append(gw.delivered(60, threading.Event()))
+                except Exception as exc:  # noqa: BLE001 -- the assertion below shows it
+                    outcome.append(exc)
+                finally:
+                    done.set()
+
+            player = threading.Thread(target=play)
+            player.start()
+            assert not done.wait(4), outcome  # no receipt while the router takes nothing
+            os.kill(router.pid, signal.SIGCONT)
+            stopped = False
+            player.join(60)
+        assert outcome == [len(want), True]
+        assert wait_until(lambda: len(listener.samples) >= len(want), 20), (len(listener.samples), len(want))
+        with listener.lock:
+            assert [p for _k, p, _a in listener.samples] == [cdr for _t, _m, cdr in want]
+    finally:
+        if stopped:
+            os.kill(router.pid, signal.SIGCONT)
+        listener.close()
 
 
 def test_a_source_that_is_neither_a_recording_nor_a_run_is_refused(tmp_path, capsys):

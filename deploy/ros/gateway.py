@@ -26,6 +26,9 @@ from typing import Any
 from agent.ros import keys
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's port
+DELIVERY_WAIT = (
+    60.0  # seconds for the router to take a playback's last puts (a slow subscriber holds it back)
+)
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,7 @@ class Gateway:
             keys.data_key(self.domain, topic, msgtype, type_hash),
             congestion_control=zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE,
+            priority=zenoh.Priority.DATA,
         )
         self._held.append(pub.declare_matching_listener(self._on_matching))
         made = self._pubs[topic] = pub, keys.Attachments(secrets.token_bytes(keys.GID_SIZE))
@@ -115,6 +119,28 @@ class Gateway:
     def _on_matching(self, status: Any) -> None:
         if status.matching:
             self.matched.set()
+
+    def delivered(self, timeout: float, stop: threading.Event) -> bool:
+        """Whether the router has taken every message put so far, within `timeout` seconds. A session
+        closed while its puts still queue loses them (../shared/ZENOH_NOTES.md). A query on the puts'
+        priority lane leaves behind them, and the router answers it only after routing all of them, so
+        its answer is the receipt: the key's verbatim chunk `@swarmpath` is one that no wildcard
+        queryable matches, so the router answers it alone, at once."""
+        import zenoh
+
+        done = threading.Event()
+        self.session.get(
+            f"@swarmpath/delivered/{self.session.zid()}",
+            zenoh.handlers.Callback(lambda _reply: None, done.set),
+            timeout=timeout + 1.0,  # the deadline is ours: an answer after it is no receipt
+            priority=zenoh.Priority.DATA,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+        deadline = time.monotonic() + timeout
+        while not done.wait(min(0.2, max(deadline - time.monotonic(), 0.0))):  # Ctrl-C between waits
+            if stop.is_set() or time.monotonic() >= deadline:
+                return False
+        return True
 
     def put(self, topic: str, msgtype: str, cdr: bytes) -> None:
         pub, attachments = self.publisher(topic, msgtype)
@@ -195,9 +221,17 @@ def _play_command(args: argparse.Namespace, say: Callable[[str], None]) -> int:
             )
         try:
             count = gw.play(items, args.speed, stop)
+            delivered = gw.delivered(DELIVERY_WAIT, stop)
         except KeyboardInterrupt:
             stop.set()
             raise
+    if not delivered:
+        print(
+            f"swarmpath ros: put {count} messages, but the router did not take them all within "
+            f"{DELIVERY_WAIT:g} s: the last ones may be lost",
+            file=sys.stderr,
+        )
+        return 1
     say(f"ros: put {count} messages")
     return 0
 

@@ -171,6 +171,24 @@ def test_a_playback_ends_only_once_its_router_has_taken_every_message(recording,
         listener.close()
 
 
+@pytest.mark.zenoh
+def test_a_playback_whose_router_is_gone_has_no_receipt(recording, procs):
+    """Puts into a session that lost its router went nowhere: the query that would be their receipt
+    finds no route and ends at once, which must not read as delivered."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = procs.start("router", [sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint])
+    _topics, items = items_of(recording, 0.1)
+    with zenoh.open(make_config("client", connect=[endpoint])) as session:
+        gw = Gateway(session, domain=0, humble=False, node="gw")
+        assert wait_until(lambda: bool(session.info.routers_zid()), 20)
+        assert gw.delivered(20, threading.Event())  # a live router answers
+        os.kill(router.pid, signal.SIGKILL)
+        router.wait(20)
+        assert wait_until(lambda: not session.info.routers_zid(), 20)
+        gw.play(items, 0, threading.Event())
+        assert not gw.delivered(20, threading.Event())
+
+
 def test_a_source_that_is_neither_a_recording_nor_a_run_is_refused(tmp_path, capsys):
     bad = tmp_path / "not.mcap"
     bad.write_bytes(b"hello")

@@ -125,9 +125,12 @@ class Gateway:
         closed while its puts still queue loses them (../shared/ZENOH_NOTES.md). A query on the puts'
         priority lane leaves behind them, and the router answers it only after routing all of them, so
         its answer is the receipt: the key's verbatim chunk `@swarmpath` is one that no wildcard
-        queryable matches, so the router answers it alone, at once."""
+        queryable matches, so the router answers it alone, at once. A session without a router finishes
+        the query itself, with no route: no receipt either."""
         import zenoh
 
+        if not self.session.info.routers_zid():
+            return False
         done = threading.Event()
         self.session.get(
             f"@swarmpath/delivered/{self.session.zid()}",
@@ -140,7 +143,7 @@ class Gateway:
         while not done.wait(min(0.2, max(deadline - time.monotonic(), 0.0))):  # Ctrl-C between waits
             if stop.is_set() or time.monotonic() >= deadline:
                 return False
-        return True
+        return bool(self.session.info.routers_zid())
 
     def put(self, topic: str, msgtype: str, cdr: bytes) -> None:
         pub, attachments = self.publisher(topic, msgtype)
@@ -227,8 +230,8 @@ def _play_command(args: argparse.Namespace, say: Callable[[str], None]) -> int:
             raise
     if not delivered:
         print(
-            f"swarmpath ros: put {count} messages, but the router did not take them all within "
-            f"{DELIVERY_WAIT:g} s: the last ones may be lost",
+            f"swarmpath ros: put {count} messages, but no router confirmed taking them all (within "
+            f"{DELIVERY_WAIT:g} s, or the router was gone): the last ones may be lost",
             file=sys.stderr,
         )
         return 1

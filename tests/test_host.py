@@ -174,8 +174,17 @@ def _children(pid: int) -> list[int]:
     return [int(x) for x in found.stdout.split()]
 
 
+def _cmdline(pid: int) -> str:
+    """A process's command line; empty once it is gone (a child listed a moment ago may have ended:
+    the monitor, once it has written the result)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_text()
+    except (FileNotFoundError, ProcessLookupError):
+        return ""
+
+
 def _agents(pids: list[int]) -> list[int]:
-    return [c for c in pids if "agent.run.process" in Path(f"/proc/{c}/cmdline").read_text()]
+    return [c for c in pids if "agent.run.process" in _cmdline(c)]
 
 
 @pytest.mark.slow
@@ -187,9 +196,7 @@ def test_one_robot_agents_are_forked_and_outlive_their_fork_server_in_interprete
         s = load_scenario(SCENARIO)
         result = json.loads((tmp_path / "a" / "result.json").read_text())
         assert compare(result, plan(World(s), s.obj, s.cost, s.goal)) == []
-        servers = [
-            c for c in _children(p.pid) if "agent.run.forkserver" in Path(f"/proc/{c}/cmdline").read_text()
-        ]
+        servers = [c for c in _children(p.pid) if "agent.run.forkserver" in _cmdline(c)]
         assert len(servers) == 1 and not _agents(_children(p.pid))  # every agent is the server's child
         assert len(_children(servers[0])) == 10  # forked: each has the server's command line
         os.kill(servers[0], signal.SIGKILL)  # its children die with it, and are started again

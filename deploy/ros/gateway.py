@@ -26,9 +26,8 @@ from typing import Any
 from agent.ros import keys
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"  # rmw_zenohd's port
-DELIVERY_WAIT = (
-    60.0  # seconds for the router to take a playback's last puts (a slow subscriber holds it back)
-)
+# [s] for the router to take a playback's last puts: a slow subscriber holds it back (BLOCK)
+DELIVERY_WAIT = 60.0
 
 
 @dataclass(frozen=True)

@@ -132,6 +132,8 @@ def test_a_playback_ends_only_once_its_router_has_taken_every_message(recording,
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = procs.start("router", [sys.executable, "-m", "deploy.cli", "router", "--listen", endpoint])
     listener = Listener(endpoint, 0)
+    asked: list[str] = []  # a wildcard queryable elsewhere must not be what answers the receipt
+    anything = listener.session.declare_queryable("**", lambda q: asked.append(str(q.key_expr)))
     want = _recorded(recording)
     topics, items = items_of(recording, 0.1)
     done = threading.Event()
@@ -162,12 +164,14 @@ def test_a_playback_ends_only_once_its_router_has_taken_every_message(recording,
             stopped = False
             player.join(60)
         assert outcome == [len(want), True]
+        assert asked == []
         assert wait_until(lambda: len(listener.samples) >= len(want), 20), (len(listener.samples), len(want))
         with listener.lock:
             assert [p for _k, p, _a in listener.samples] == [cdr for _t, _m, cdr in want]
     finally:
         if stopped:
             os.kill(router.pid, signal.SIGCONT)
+        anything.undeclare()
         listener.close()
 
 

@@ -110,7 +110,7 @@ def test_a_batch_round_trips_and_the_first_is_full():
 
 def test_nothing_is_due_in_a_quiet_round_and_a_change_is_one_row():
     nodes = [node(i) for i in range(100)]
-    b = ReportBatcher(0, 99, report_every=2, full_every=8)
+    b = ReportBatcher(0, 99, report_every=2, full_every=8, first_fulls=1)
     sent = {r: b.encode(r, **columns([n._replace(round=r) for n in nodes])) for r in range(1, 10)}
     # full at 1 (the first), QUIET_ROUNDS past the change at 1 (4), every 2 rounds since the last, full at 9
     assert [r for r, p in sent.items() if p is not None] == [1, 3, 4, 6, 8, 9]
@@ -142,7 +142,7 @@ def test_changed_is_the_round_of_the_last_change_of_the_settled_state():
 def test_rounds_skipped_by_a_jump_are_not_quiet_rounds():
     # A process that started alone at round 0 and jumped to its neighbours' round 90 has run one round
     # on its state from before: its rows change there, so the judge waits QUIET_ROUNDS past it.
-    b = ReportBatcher(0, 9, report_every=100, full_every=100)
+    b = ReportBatcher(0, 9, report_every=100, full_every=100, first_fulls=1)
     alone = [node(i, cost=None) for i in range(3)]
     b.encode(0, **columns(alone))
     d = decode_report_batch(b.encode(90, **columns(alone)) or b"", 0, 9)
@@ -151,7 +151,7 @@ def test_rounds_skipped_by_a_jump_are_not_quiet_rounds():
 
 
 def test_a_neighbour_list_of_the_same_length_that_changed_is_a_row():
-    b = ReportBatcher(0, 9, report_every=100, full_every=100)
+    b = ReportBatcher(0, 9, report_every=100, full_every=100, first_fulls=1)
     nodes = [node(i) for i in range(5)]
     b.encode(0, **columns(nodes))
     nodes[3] = nodes[3]._replace(neighbors=(4, 9))
@@ -160,7 +160,7 @@ def test_a_neighbour_list_of_the_same_length_that_changed_is_a_row():
 
 
 def test_robots_joining_and_leaving_the_process_change_the_hosted_ids():
-    b = ReportBatcher(0, 19, report_every=100, full_every=100)
+    b = ReportBatcher(0, 19, report_every=100, full_every=100, first_fulls=1)
     b.encode(0, **columns([node(i) for i in range(5)]))
     d = decode_report_batch(b.encode(1, **columns([node(i) for i in (0, 1, 3, 4, 7)])) or b"", 0, 19)
     assert d.hosted.tolist() == [0, 1, 3, 4, 7] and d.ids.tolist() == [7] and d.changed.tolist() == [1]
@@ -169,7 +169,7 @@ def test_robots_joining_and_leaving_the_process_change_the_hosted_ids():
 def test_a_round_with_few_changes_costs_bytes_per_change():
     k = 5000
     nodes = [node(i) for i in range(k)]
-    b = ReportBatcher(0, k - 1)
+    b = ReportBatcher(0, k - 1, first_fulls=1)
     full = b.encode(0, **columns(nodes)) or b""
     nodes = [n._replace(cost=n.cost + 1.0) if n.id % 20 == 0 else n for n in nodes]
     part = b.encode(1, **columns(nodes)) or b""
@@ -334,7 +334,7 @@ def test_the_view_takes_a_batch_as_if_it_got_each_robots_own_report():
 def test_a_lost_batch_is_made_up_by_the_next_and_span_lost_wait_for_a_full_one():
     v = small_view()
     lo, hi = 0, len(v.world.robot_ids()) - 1
-    b = ReportBatcher(lo, hi, report_every=1, full_every=8)
+    b = ReportBatcher(lo, hi, report_every=1, full_every=8, first_fulls=1)
     nodes = [node(i) for i in range(lo, hi + 1)]
     feed(v, lo, hi, b.encode(0, **columns(nodes)))
     assert v.reports[3].round == 0 and v.unresolved_live() == []
@@ -355,6 +355,24 @@ def test_a_lost_batch_is_made_up_by_the_next_and_span_lost_wait_for_a_full_one()
     feed(v, lo, hi, b.encode(8, **columns(nodes)))  # full
     assert v.unresolved_live() == [] and v.reports[5].round == 8 and v.reports[5].node.cost == 0.5
     assert v.reports[5].changed == 3
+
+
+def test_a_view_that_lost_a_process_s_first_batches_holds_every_robot_at_the_next():
+    """The first SPAN batches are full: a monitor that lost the first SPAN - 1 of a process (a loaded
+    start) resolves its robots at the next, not a full_gap later."""
+    v = small_view()
+    lo, hi = 0, len(v.world.robot_ids()) - 1
+    b = ReportBatcher(lo, hi, report_every=1, full_every=1000, full_gap=1.0)
+    nodes = [node(i) for i in range(lo, hi + 1)]
+    for r in range(SPAN - 1):  # lost
+        nodes[r] = nodes[r]._replace(cost=0.5)
+        b.encode(r, **columns(nodes), now=r * 0.01)
+    feed(v, lo, hi, b.encode(SPAN - 1, **columns(nodes), now=0.03))
+    assert v.unresolved_live() == [] and v.unresolved_reports == 0
+    assert [v.reports[i].node.cost for i in range(SPAN - 1)] == [0.5] * (SPAN - 1)
+    nodes[5] = nodes[5]._replace(cost=0.25)
+    later = decode_report_batch(b.encode(SPAN, **columns(nodes), now=0.04) or b"", lo, hi)
+    assert not later.full  # and then deltas
 
 
 def test_a_late_or_repeated_batch_is_ignored():
@@ -461,7 +479,7 @@ def _lose_batches(rounds: list[tuple[list[float], bool]], b: ReportBatcher, step
         payload = b.encode(r, **columns(nodes), now=1.0 + r * step)
         if payload is None:
             continue
-        if lost and r > 0 and lost_in_a_row < SPAN - 1:  # the first one is full: keep it
+        if lost and lost_in_a_row < SPAN - 1:  # (the first SPAN are full)
             lost_in_a_row += 1
             continue
         lost_in_a_row = 0
@@ -508,7 +526,7 @@ def test_a_batch_that_waited_carries_every_row_that_changed_meanwhile(seed):
 
 
 def test_a_batch_of_changes_waits_for_the_gap_and_a_full_one_does_not():
-    b = ReportBatcher(0, 9, report_every=1, full_every=3, change_gap=0.01)
+    b = ReportBatcher(0, 9, report_every=1, full_every=3, change_gap=0.01, first_fulls=1)
     nodes = [node(i, cost=1.0) for i in range(3)]
     assert b.encode(0, **columns(nodes), now=1.0) is not None  # the first: full
     changed = [nodes[0]._replace(cost=2.0), *nodes[1:]]

@@ -134,7 +134,7 @@ def _batch(batcher: ReportBatcher, rnd: int, cost: np.ndarray) -> bytes | None:
 
 
 def test_a_models_own_columns_travel_in_its_report_batch_and_a_change_of_them_is_a_row() -> None:
-    batcher = ReportBatcher(0, 2, form=PAIRS)
+    batcher = ReportBatcher(0, 2, form=PAIRS, first_fulls=1)
     cost = np.array([[1.0, np.nan], [2.0, 3.0], [np.nan, 4.0]])
     first = decode_report_batch(_batch(batcher, 0, cost) or b"", 0, 2)
     assert first.form is PAIRS and first.plan is not None

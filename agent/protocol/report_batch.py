@@ -6,10 +6,11 @@ reports (agent/run/agent.py `Agent._report`) and returns one payload for `report
 when nothing is due. The payload names the round once for every hosted robot (a bitmap of the ids
 hosted over lo..hi) and carries rows only for the robots whose report changed in its last SPAN
 batches (so an observer that lost fewer than SPAN in a row holds every row again: `p`, the base, is
-the round of the batch SPAN back), and for all of them every `full_every` rounds, so an observer that
-joined late catches up. The columns travel as raw little-endian arrays: a round in which few robots
-changed costs O(changed) bytes and CPU at both ends. docs/protocol.md, "Report batches", has the
-format; decode_report_batch is its strict decoder.
+the round of the batch SPAN back), and for all of them in the first SPAN batches and every
+`full_every` rounds, so an observer that lost the first or joined late catches up. The columns
+travel as raw little-endian arrays: a round in which few robots changed costs O(changed) bytes and
+CPU at both ends. docs/protocol.md, "Report batches", has the format; decode_report_batch is its
+strict decoder.
 
 A model whose report says more than one cost per robot (its `report_form`, agent/core/models.py
 ReportForm) has a version of its own that adds its columns, each of a fixed width a row; its `c`, `nh`
@@ -110,8 +111,8 @@ class ReportBatcher:
     batch is due (every `full_every` rounds). A batch due only for changes or rounds waits until
     `change_gap` seconds passed since the last one (full ones and a change of the hosted robots do
     not wait): it then carries every row that differed in the rounds it waited, so a view that takes
-    it holds what it would have held from a batch every round. With the model's own report `form`,
-    every call gives its columns too (`plan`)."""
+    it holds what it would have held from a batch every round. The first `first_fulls` batches are
+    full. With the model's own report `form`, every call gives its columns too (`plan`)."""
 
     def __init__(
         self,
@@ -124,6 +125,7 @@ class ReportBatcher:
         full_gap: float = 0.0,
         change_gap: float = 0.0,
         form: ReportForm | None = None,
+        first_fulls: int = SPAN,
     ) -> None:
         if hi < lo or lo < 0 or hi > _INT32:
             raise ValueError(f"report batch of robots {lo}..{hi}")
@@ -142,6 +144,12 @@ class ReportBatcher:
         self._round = -1  # the round of the last call
         self._sent_round = -1
         self._full_round: int | None = None
+        # An observer holds no row before it takes a full batch, and no delta makes up for a lost
+        # first one: the first `first_fulls` batches are full, so that losing fewer in a row costs
+        # nothing (a monitor that lost a process's first batch held its robots unresolved for full_gap)
+        if first_fulls < 1:
+            raise ValueError("report batch: the first batch is full")
+        self._fulls_due = first_fulls
         # (round, ids whose row differed, their positions in `hosted`, hosted) of the last SPAN sent
         self._sent: list[tuple[int, I64, I64, I64]] = []
 
@@ -187,8 +195,10 @@ class ReportBatcher:
         self._round = round_no
         self._prev = cur
 
-        full = self._full_round is None or (
-            round_no - self._full_round >= self.full_every and now - self._full_at >= self.full_gap
+        full = self._fulls_due > 0 or (
+            self._full_round is not None
+            and round_no - self._full_round >= self.full_every
+            and now - self._full_at >= self.full_gap
         )
         due = (
             full
@@ -218,6 +228,7 @@ class ReportBatcher:
             carried[rows] = True
             rows = np.concatenate((rows, np.flatnonzero(~carried)))
             self._full_round, self._full_at = round_no, now
+            self._fulls_due = max(self._fulls_due - 1, 0)
         base = sent[0][0] if sent else -1  # a view that took this round's batch or a later one has the rest
         payload = self._pack(round_no, cur, rows, n, full, stats, base)
         self._sent = [*sent[1 - SPAN :], (round_no, cur.ids[differs], differs, cur.ids)]

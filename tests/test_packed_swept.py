@@ -303,7 +303,7 @@ def _bins(n: int) -> Bins:
 
 
 def test_a_swept_report_batch_carries_every_bin_and_a_bins_change_is_a_row() -> None:
-    batcher = ReportBatcher(0, 3, form=SWEPT_REPORTS)
+    batcher = ReportBatcher(0, 3, form=SWEPT_REPORTS, first_fulls=1)
     bins = _bins(4)
     first = decode_report_batch(_report(batcher, 0, bins) or b"", 0, 3)
     assert first.full and first.plan is not None

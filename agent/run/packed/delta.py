@@ -191,7 +191,7 @@ def hearing(
 ) -> Bools:
     """Per robot (neighbour lists nbr[off[k]:off[k + 1]]): does it hear a robot of one of `sources`
     (or is it `also`)? A source is ~lo for the run lo..announced[lo], j for robot j alone
-    (Packed._source_of)."""
+    (agent/run/packed/runs.py)."""
     hit = np.zeros(len(nbr), bool)
     for src in sources:
         lo, hi = (~src, announced.get(~src, ~src - 1)) if src < 0 else (src, src)

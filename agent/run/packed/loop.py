@@ -16,7 +16,6 @@ batch core, wire and reports."""
 from __future__ import annotations
 
 import asyncio
-import bisect
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from agent.run.packed.delta import Chain, Outboxes, hearing, members
 from agent.run.packed.held import Held, Sample
 from agent.run.packed.late import LateChanges, drawn_sends
 from agent.run.packed.reports import Reporter, ReportRows
+from agent.run.packed.runs import RemoteRuns
 from agent.signing.batches import BatchSigner
 
 C = TypeVar("C", bound=Columns)  # what robots say, as columns (the model's)
@@ -96,9 +96,7 @@ class Packed(Generic[N, C, R]):
         self._delay: dict[int, float] = {}
         self._killed: set[int] = set()
         self._payloads: list[tuple[Run, bytes]] = []  # this round's, for repeats
-        # sources (_source_of): a remote batch run lo..hi as ~lo, a lone remote robot by its id
-        self._announced: dict[int, int] = {}  # lo -> hi of remote runs with a batch token
-        self._los: list[int] = []  # sorted keys of _announced
+        self._announced = RemoteRuns()  # the source each remote robot speaks through
         self._sources: frozenset[int] = frozenset()
         self._source_ids: dict[int, Ints] = {}  # a source's robots in its latest sample
         self._watched: dict[int, Run] = {}  # source -> what the transport watches for it
@@ -125,14 +123,6 @@ class Packed(Generic[N, C, R]):
 
     # --- sources --------------------------------------------------------------------------------------------
 
-    def _source_of(self, j: int) -> int:
-        """The source robot j speaks through: ~lo (a negative id) for the remote run lo..hi that holds
-        it, j itself for a robot alone (run and robot ids never collide in the synchronizer)."""
-        k = bisect.bisect_right(self._los, j) - 1
-        if k >= 0 and j <= self._announced[self._los[k]]:
-            return ~self._los[k]
-        return j
-
     def _heard(self) -> tuple[set[int], set[int]]:
         """(every robot the hosted robots hear, those of them hosted elsewhere)."""
         _, nbr = self.nodes.edges()
@@ -143,14 +133,16 @@ class Packed(Generic[N, C, R]):
         """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
         heard, remote = self._heard()
         self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
+        remote_ids = np.array(sorted(remote), np.int64)
+        lone = self._announced.alone(remote_ids)  # they hear rows one by one: all batches
         if self.signer is not None:
-            self._route_signed(heard, remote)
+            self._route_signed(heard, lone)
         # Rounds back to back only for a process whose robots hear nobody outside it: one that waits
         # for sources not yet heard (or never to be: robots alone that are silent) idles like a robot.
         self.sync.busy_alone = bool(heard) and not remote
-        sources = frozenset(self._source_of(j) for j in remote)
+        sources = frozenset(self._announced.sources(remote_ids).tolist())
         # what the transport watches for a source: the run's batch, or (j, j) robot j's state
-        want = {src: (~src, self._announced[~src]) if src < 0 else (src, src) for src in sources}
+        want = {src: (~src, self._announced.his[~src]) if src < 0 else (src, src) for src in sources}
         for src in [src for src, feed in self._watched.items() if want.get(src) != feed]:
             feed = self._watched.pop(src)
             if src < 0:
@@ -164,8 +156,9 @@ class Packed(Generic[N, C, R]):
             else:
                 self.net.watch_robot(src)
         self._routed = True
-        lone = [j for j in remote if self._source_of(j) == j]  # they hear rows one by one: all batches
-        self._outboxes.routed(bool(sources - self._sources), *self.nodes.edges(), len(self.nodes.ids), lone)
+        self._outboxes.routed(
+            bool(sources - self._sources), *self.nodes.edges(), len(self.nodes.ids), lone.tolist()
+        )
         if sources != self._sources:
             now = self.clock()
             for src in sources - self._sources:  # a lone robot's token may be known already
@@ -178,11 +171,7 @@ class Packed(Generic[N, C, R]):
         lo, hi = run
         if any(lo <= r <= hi for r in self._own):
             return  # our own (or a forged one over our robots: ours speak for themselves)
-        if present:
-            self._announced[lo] = hi
-        else:
-            self._announced.pop(lo, None)
-        self._los = sorted(self._announced)
+        self._announced.told(lo, hi, present)
         if self._routed:
             self._route()
         self.sync.on_liveliness(~lo, present, self.clock())
@@ -291,10 +280,11 @@ class Packed(Generic[N, C, R]):
         own token is seen), at most `wait` seconds: a neighbour of unknown source is watched on its
         own key, a subscription per robot, and processes starting side by side announce themselves
         within moments of each other."""
-        _, remote = self._heard()
+        _, heard = self._heard()
+        remote = np.array(sorted(heard), np.int64)
         try:
             async with asyncio.timeout(wait):
-                while any(self._source_of(j) == j and j not in self._alive for j in remote):
+                while any(j not in self._alive for j in self._announced.alone(remote).tolist()):
                     self._wake.clear()
                     await self._wake.wait()
         except TimeoutError:
@@ -368,7 +358,7 @@ class Packed(Generic[N, C, R]):
         self.counters["lost"] += int(np.count_nonzero(~sent))
         late = self._late.late(nodes.ids, sent, lambda: self._heard_own(out), lambda: before)
         if self._chain.partial:  # robots that hear rows not all held yet (delta.py Chain) are not settled
-            late = hearing(self._chain.partial, self._announced, nodes.nbr, nodes.off, late)
+            late = hearing(self._chain.partial, self._announced.his, nodes.nbr, nodes.off, late)
         self._last, self._last_sent = out, sent
         self._stepped(rnd, out)
         self._encode(rnd, out, sent)
@@ -482,8 +472,9 @@ class Packed(Generic[N, C, R]):
     def _check_fit(self) -> None:
         """Raise UnfitMission if the robots' first readings cannot plan the mission."""
 
-    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
-        """What signed mode works out from the edges, once they change (the paper's claim checks)."""
+    def _route_signed(self, heard: set[int], lone: Ints) -> None:
+        """What signed mode works out from the edges, once they change (the paper's claim checks);
+        `lone`: the remote robots heard that speak alone, ascending."""
 
     def _relay_from(self, sample: Sample[C]) -> None:
         """Signed mode: keep what a sample vouches for, once it is held (the paper's proofs)."""

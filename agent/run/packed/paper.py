@@ -48,12 +48,12 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         self._kinds_of: tuple[tuple[int, int], Kinds] = ((-1, -1), np.zeros(0, np.int8))  # _kinds
         return model_of(mission).batch(ids, mission), Held(Messages.empty)
 
-    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+    def _route_signed(self, heard: set[int], lone: Ints) -> None:
         owner, nbr = self.nodes.edges()
         self._hears = _mask(heard)
         self._hosts = _mask(self.nodes.ids.tolist())
         self._edge_keys = np.sort(self.nodes.ids[owner] * _SPAN + nbr)
-        self._lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
+        self._lone = lone
         self._cert_rows = np.unique(owner[np.isin(nbr, self._lone)])
         self._route_version += 1
 

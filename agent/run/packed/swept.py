@@ -114,9 +114,8 @@ class PackedSwept(Packed[BatchSwept, SweptColumns, SweptRound]):
         self.bad.update(v for v in verdicts if v is not None)
         return screened(env.msg, verdicts)
 
-    def _route_signed(self, heard: set[int], remote: set[int]) -> None:
+    def _route_signed(self, heard: set[int], lone: Ints) -> None:
         owner, nbr = self.nodes.edges()
-        lone = np.array(sorted(j for j in remote if self._source_of(j) == j), np.int64)
         self._cert_rows = np.unique(owner[np.isin(nbr, lone)])
 
     def _signed_core(self, k: int, rnd: int, out: SweptRound) -> tuple[bytes, bytes]:

@@ -102,8 +102,11 @@ def test_a_tls_hosts_agents_sign_with_their_own_key(tmp_path):
 
 def start_host(tmp: Path, per_process: int = 5) -> subprocess.Popen:
     """`swarmpath host --name a` of the loopback inventory, its output under tmp/a."""
-    inv = write_inventory(tmp, per_process)
-    argv = ["host", "--inventory", str(inv), "--name", "a", "--out", str(tmp / "a")]
+    return _host(write_inventory(tmp, per_process), "a", tmp / "a")
+
+
+def _host(inv: Path, name: str, out: Path) -> subprocess.Popen:
+    argv = ["host", "--inventory", str(inv), "--name", name, "--out", str(out)]
     return subprocess.Popen(
         [sys.executable, "-m", "deploy.cli", *argv],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -208,3 +211,60 @@ def test_one_robot_agents_are_forked_and_outlive_their_fork_server_in_interprete
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=20) == 0
         assert_gone(logged_pids(tmp_path / "a"))
+
+
+GAPS = """
+swarm = "gaps"
+robot_count = 10
+[security]
+mode = "tcp"
+[world]
+host = "a"
+scenario = "{scenario}"
+[monitor]
+host = "a"
+[[hosts]]
+name = "a"
+address = "127.0.0.1"
+listen = ["tcp/127.0.0.1:{port_a}"]
+robots = ["0-2", "4", "6-9"]
+agents_per_process = 8
+[[hosts]]
+name = "b"
+address = "127.0.0.1"
+listen = ["tcp/127.0.0.1:{port_b}"]
+connect = ["a"]
+robots = ["3", "5"]
+agents_per_process = 2
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.zenoh
+def test_robots_between_the_gaps_of_a_packed_process_come_up_and_the_swarm_plans(tmp_path):
+    """Host a's process hosts 0-2, 4 and 6-9, host b's 3 and 5: robots 3, 4 and 5 speak alone from
+    packed processes. They were never seen alive (no token of their own), and the swarm never
+    started; now the monitor starts it at once and its tree is the reference's."""
+    inv = tmp_path / "inventory.toml"
+    inv.write_text(GAPS.format(scenario=SCENARIO, port_a=free_port(), port_b=free_port()))
+    hosts = {name: _host(inv, name, tmp_path / name) for name in ("a", "b")}
+    try:
+        out_a = ChildOutput(hosts["a"], "host a", str)
+        started = out_a.wait_for(starts("started "), 60)
+        assert json.loads(started.split(" ", 1)[1])["alive"] == 10
+        out_a.wait_for(starts("result "), 30)
+        s = load_scenario(SCENARIO)
+        result = json.loads((tmp_path / "a" / "result.json").read_text())
+        assert compare(result, plan(World(s), s.obj, s.cost, s.goal)) == []
+    finally:
+        for p in hosts.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in hosts.values():
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+            p.stdout.close()
+            p.stderr.close()

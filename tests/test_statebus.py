@@ -1,4 +1,5 @@
-"""StateBus: which keys a process listens to, and what a batch may carry (no Zenoh session needed)."""
+"""StateBus and the packed process's ZenohBatchTransport: which keys a process listens to and declares,
+and what a batch may carry (no Zenoh session needed)."""
 
 from __future__ import annotations
 
@@ -20,13 +21,14 @@ class FakeDeclared:
         self.log.append((self.key, payload))
 
     def undeclare(self) -> None:
-        pass
+        self.log.append((self.key, None))  # (None: withdrawn)
 
 
 class FakeSession:
     def __init__(self) -> None:
         self.puts: list[tuple[str, bytes]] = []
         self.tokens: list[str] = []
+        self.withdrawn: list[tuple[str, None]] = []
         self.publishers: list[str] = []
 
     def declare_publisher(self, key: str, **_kw) -> FakeDeclared:
@@ -38,7 +40,7 @@ class FakeSession:
 
     def declare_token(self, key: str) -> FakeDeclared:
         self.tokens.append(key)
-        return FakeDeclared([], key)
+        return FakeDeclared(self.withdrawn, key)
 
 
 class FakeLoop:
@@ -115,6 +117,24 @@ def test_a_neighbour_is_heard_on_its_own_key_until_its_batch_is_announced():
     assert K.state(5) in hub.subs and K.batch(0, 7) not in hub.subs
     bus.unwatch(5, got.append)
     assert not hub.subs
+
+
+def test_a_packed_process_announces_its_runs_and_a_robot_between_gaps_by_its_own_token():
+    """A robot between the gaps of a packed process's ids speaks on its own key, alone: it has an alive
+    token as a robot alone in its process has (the access control grants it). Without one the
+    monitor never counted it alive, and a swarm with such a robot never started; killed, the token
+    goes and a gone token says so."""
+    from agent.protocol.keys import id_spans
+    from agent.zenoh.batches import ZenohBatchTransport
+
+    hub = FakeHub()
+    net = ZenohBatchTransport(hub, K, id_spans([0, 1, 2, 4, 6, 7]))  # type: ignore[arg-type]
+    net.announce()
+    assert hub.session.tokens == [K.batch(0, 2), K.alive(4), K.batch(6, 7)]
+    net.gone(4)
+    assert hub.session.withdrawn == [(K.alive(4), None)] and hub.session.tokens[-1] == K.gone(4)
+    net.close()  # every token goes, each once
+    assert sorted(k for k, _ in hub.session.withdrawn) == sorted(hub.session.tokens)
 
 
 def test_a_robot_alone_has_its_publishers_before_its_first_round():

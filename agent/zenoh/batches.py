@@ -29,6 +29,7 @@ class ZenohBatchTransport:
         s = hub.session
         self._publishers: dict[Run, tuple[zenoh.Publisher, zenoh.Publisher]] = {}
         self._declared: list[Declared] = []
+        self._alone: dict[int, Declared] = {}  # the tokens of the robots between gaps: alive/<id>
         for run in runs:
             lo, hi = run
             # this process's own robots hear each other in memory, never through Zenoh
@@ -123,11 +124,20 @@ class ZenohBatchTransport:
         self._publishers[run][1].put(payload)
 
     def announce(self) -> None:
+        """A run's batch token, and a robot between gaps its own alive token, as a robot alone in its
+        process declares (the access control grants a packed process that much): without it, the
+        monitor and the neighbours never saw such a robot come up, and the swarm did not start."""
+        live = self.hub.session.liveliness()
         for lo, hi in self._publishers:
             if hi > lo:
-                self._declared.append(self.hub.session.liveliness().declare_token(self.keys.batch(lo, hi)))
+                self._declared.append(live.declare_token(self.keys.batch(lo, hi)))
+            else:
+                self._alone[lo] = live.declare_token(self.keys.alive(lo))
 
     def gone(self, rid: int) -> None:
+        token = self._alone.pop(rid, None)
+        if token is not None:  # killed: it is not there any more, as a robot alone's session ends
+            _withdraw(token)
         self._declared.append(self.hub.session.liveliness().declare_token(self.keys.gone(rid)))
 
     def poll(self) -> bool:
@@ -141,6 +151,7 @@ class ZenohBatchTransport:
         for key, h in self._bound:
             self.hub.unsubscribe_alive(key, h)
         self._bound = []
-        for d in self._declared:
+        for d in [*self._declared, *self._alone.values()]:
             _withdraw(d)
         self._declared.clear()
+        self._alone.clear()

@@ -251,6 +251,30 @@ def test_when_a_process_is_cut_off_the_others_forget_what_its_robots_said(
     assert len(checked) == 4 and min(checked.values()) > 20, checked
 
 
+def test_a_process_cut_off_leaves_its_robots_absent_until_one_speaks_alone() -> None:
+    """Its robots are nobody's: the others neither wait for them, nor subscribe to each (tens of
+    thousands at 100,000 robots, seconds of a process's CPU), nor send them rows; one whose own token
+    comes is a robot alone from the next pass on."""
+    world = World(parse_scenario(random_scenario(1, 60, 1.0, 0.0, "euclidean", False)))
+    ids = world.robot_ids()
+    parts = [ids[:20], ids[20:40], ids[40:]]
+    bus = Bus()
+    nets = [MemoryBatchNet(bus, id_spans(p)) for p in parts]
+    asyncio.run(_plan_packed(world, parts, 2 * len(ids) + 10, vanish=1, nets=nets))
+    survivors = dict(zip((0, 2), _SWARMS[-1], strict=True))
+    heard = {k: set(a._heard()[1]) & set(parts[1]) for k, a in survivors.items()}
+    assert any(heard.values())  # the cut-off process's robots were neighbours of the others'
+    for k, a in survivors.items():
+        assert not heard[k] & a._sources and not any((j, j) in nets[k].watched for j in parts[1])
+        assert (parts[1][0], parts[1][-1]) not in nets[k].watched
+    k = next(k for k in survivors if heard[k])
+    j = min(heard[k])
+    survivors[k]._on_alive(j, True)  # it comes back on its own
+    assert survivors[k]._reroute
+    survivors[k]._route()  # (the loop's next pass)
+    assert j in survivors[k]._sources and (j, j) in nets[k].watched
+
+
 def _batch(n: int = 5) -> bytes:
     msgs = Messages.empty(n)
     msgs.cls[:] = 0

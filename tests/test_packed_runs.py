@@ -33,3 +33,17 @@ def test_a_robot_speaks_through_the_run_that_holds_it_and_alone_once_it_went() -
     assert runs.sources(ids).tolist() == [5, ~10, ~10, 20, ~30]
     runs.told(10, 19, False)
     assert runs.alone(ids).tolist() == [5, 10, 19, 20]
+
+
+def test_the_robots_of_a_run_that_went_are_absent_until_a_token_covers_them() -> None:
+    runs = RemoteRuns()
+    ids = np.array([3, 10, 15, 19, 25], np.int64)
+    runs.told(20, 29, False)  # a run never seen: nothing went
+    assert not runs.absent(ids, set()).any()
+    runs.told(10, 19, True)
+    runs.told(10, 19, False)
+    assert runs.absent(ids, set()).tolist() == [False, True, True, True, False]
+    assert runs.absent(ids, {15}).tolist() == [False, True, False, True, False]  # 15 speaks alone now
+    assert runs.was_gone(15) and not runs.was_gone(25)
+    runs.told(15, 19, True)  # its robots 15-19 came back in a run
+    assert runs.absent(ids, set()).tolist() == [False, True, False, False, False]

@@ -116,7 +116,7 @@ class Outboxes(Generic[C]):
         self._of: dict[int, Outbox[C]] = {}
         self.always: Bools = np.zeros(0, bool)  # by position in the batch core's ids
 
-    def routed(self, joined: bool, owner: Ints, nbr: Ints, n: int, alone: Sequence[int]) -> None:
+    def routed(self, joined: bool, owner: Ints, nbr: Ints, n: int, alone: Sequence[int] | Ints) -> None:
         """The sources worked out anew (`joined`: one is new, and holds none of the rows a delta leaves
         out); robot owner[e] hears nbr[e] of n hosted; `alone`, the remote robots that speak alone."""
         if joined:

@@ -104,6 +104,7 @@ class Packed(Generic[N, C, R]):
         self._reports: Reporter = Reporter(self)
         self._pending: set[int] = set()  # robots whose reading changed since the last round
         self._routed = False  # readings known: neighbours (and so sources) can be worked out
+        self._reroute = False  # a robot of a run that went came or went on its own: route again
         self._top = 0
 
     # --- control from outside ----------------------------------------------------------------------------
@@ -131,9 +132,14 @@ class Packed(Generic[N, C, R]):
 
     def _route(self) -> None:
         """Watch exactly the sources of the hosted robots' neighbours; tell the synchronizer."""
+        self._reroute = False
         heard, remote = self._heard()
         self._top = max(heard, default=0)  # the largest id a robot hears: the held table reaches it
         remote_ids = np.array(sorted(remote), np.int64)
+        absent = self._announced.absent(remote_ids, self._alive)  # nobody speaks for them
+        if absent.any():
+            remote_ids = remote_ids[~absent]
+            remote = set(remote_ids.tolist())
         lone = self._announced.alone(remote_ids)  # they hear rows one by one: all batches
         if self.signer is not None:
             self._route_signed(heard, lone)
@@ -156,9 +162,7 @@ class Packed(Generic[N, C, R]):
             else:
                 self.net.watch_robot(src)
         self._routed = True
-        self._outboxes.routed(
-            bool(sources - self._sources), *self.nodes.edges(), len(self.nodes.ids), lone.tolist()
-        )
+        self._outboxes.routed(bool(sources - self._sources), *self.nodes.edges(), len(self.nodes.ids), lone)
         if sources != self._sources:
             now = self.clock()
             for src in sources - self._sources:  # a lone robot's token may be known already
@@ -182,6 +186,8 @@ class Packed(Generic[N, C, R]):
             self._alive.add(j)
         else:
             self._alive.discard(j)
+        # absent, or no longer: routed anew (once, however many such tokens come at a time)
+        self._reroute |= self._routed and self._announced.was_gone(j)
         if j in self._sources:
             self.sync.on_liveliness(j, present, self.clock())
         self._wake.set()
@@ -329,6 +335,8 @@ class Packed(Generic[N, C, R]):
                 if not self._apply_readings(pending | self._killed):
                     self._stop = "killed" if self._killed else "removed"
                     break
+                self._route()
+            elif self._reroute:
                 self._route()
             if sync.ready(now):
                 await self._step(now)

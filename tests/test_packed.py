@@ -266,6 +266,7 @@ def test_a_process_cut_off_leaves_its_robots_absent_until_one_speaks_alone() -> 
     assert any(heard.values())  # the cut-off process's robots were neighbours of the others'
     for k, a in survivors.items():
         assert not heard[k] & a._sources and not any((j, j) in nets[k].watched for j in parts[1])
+        assert not a._outboxes.always.any()  # no robot sends its rows every batch for them
         assert (parts[1][0], parts[1][-1]) not in nets[k].watched
     k = next(k for k in survivors if heard[k])
     j = min(heard[k])

@@ -196,6 +196,19 @@ def test_own_rows_held_with_the_touched_rows_are_those_held_comparing_every_row(
     assert differed
 
 
+def test_a_robot_alone_heard_twice_before_a_round_is_taken_as_it_came() -> None:
+    """Its message of round 1 arrives before the round that would hold its round 0: the one filed is
+    the message as received, envelope and all, so that signed mode checks its claim (a merge that
+    dropped the envelope held the claim unchecked, and refused an honest proof as one of round 0)."""
+    rng = np.random.default_rng(3)
+    chain: Chain[Messages] = Chain()
+    envelopes = [object(), object()]  # stand-ins: what matters is which one is filed
+    samples = [Sample(r, np.array([7]), np.ones(1, bool), _said(rng, 1, None), None, e)  # type: ignore[arg-type]
+               for r, e in enumerate(envelopes)]  # fmt: skip
+    assert chain.take(7, samples[0]) is samples[0]
+    assert chain.take(7, samples[1]) is samples[1]
+
+
 def test_a_delta_over_more_lost_batches_than_its_span_heals_at_the_next_full_one() -> None:
     rng = np.random.default_rng(5)
     ids = np.arange(10, dtype=np.int64)

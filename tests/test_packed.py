@@ -371,6 +371,41 @@ def test_signed_packed_processes_plan_the_reference_tree(seed: int, tmp_path: Pa
         assert not a.bad, a.bad
 
 
+class FirstBatchLost(MemoryBatchNet):
+    """A process whose first batch goes astray: the others' synchronizers take its round 1 for round 0."""
+
+    def __init__(self, bus: Bus, runs: list[Run]) -> None:
+        super().__init__(bus, runs)
+        self.lost: list[int] = []
+
+    def publish_state(self, run: Run, payload: bytes) -> None:
+        if run[1] > run[0] and not self.lost:
+            self.lost.append(decode_batch(payload, *run).round)
+            return
+        super().publish_state(run, payload)
+
+
+def test_claims_resting_on_a_process_that_ran_ahead_are_admitted(tmp_path: Path) -> None:
+    """The goal's process loses its round-0 batch, so the other process steps its round 1 on the
+    goal's process's round 1 (the synchronizer's oldest later message): those claims name proofs of
+    the round they were made in, as honest as any, and nothing is refused."""
+    world = World(parse_scenario(random_scenario(1, 60, 0.0, 0.0, "euclidean", False)))
+    goal = world.scenario.goal
+    ref = plan(world, world.scenario.obj, world.scenario.cost, goal)
+    ids = world.robot_ids()
+    near = [i for i in ids if i == goal or ref.robots[i].next_hop == goal]
+    parts = [near, [i for i in ids if i not in near]]  # the goal and the robots that hear it
+    signers = _signers(tmp_path, parts, goal)
+    bus = Bus()
+    nets = [FirstBatchLost(bus, id_spans(parts[0])), MemoryBatchNet(bus, id_spans(parts[1]))]
+    costs = asyncio.run(_plan_packed(world, parts, 2 * ref.hop_depth + 10, signers=signers, nets=nets))
+    assert nets[0].lost == [0]
+    for rid, truth in ref.robots.items():
+        assert costs[rid] == (None if truth.cost is None else pytest.approx(truth.cost, rel=1e-9)), rid
+    for a in _SWARMS[-1]:
+        assert not a.bad, a.bad
+
+
 class LyingNet(MemoryBatchNet):
     """A packed process that signs, with its real key, rows claiming half the cost they computed."""
 

@@ -220,6 +220,8 @@ def merged(a: Sample[C], b: Sample[C]) -> Sample[C]:
     """Sample b (a batch after a's) on top of a: b's rows where b sent one, a's elsewhere. b full: its
     robots only, full; b a delta: a's robots and b's, a's base (None if a is full). Signed: the
     batches' evidence merged the same way."""
+    if b.base is None and bool(np.all(b.sent)):
+        return b  # nothing of a's stays; a lone robot's message keeps its envelope, to be checked
     if b.base is None:
         ids = b.ids
         at = np.clip(np.searchsorted(ids, a.ids), 0, max(len(ids) - 1, 0))

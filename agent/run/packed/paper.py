@@ -189,7 +189,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
     def _check_batch(self, src: int, sample: Sample, batch: StateBatch) -> None:
         """The claims of the rows this process's robots hear (agent/core/paper/batch_evidence.py), each by
         where its next hop is: a robot alone (the proof the row carries), here (this process's own
-        rows of the round before the batch's, or the one before), the row's own signer (vouched), a
+        rows of the round before the batch's, the one before, or its own), the row's own signer (vouched), a
         third process whose rows are held (those, as held over the last two rounds); else the
         sender's signed word."""
         assert batch.evidence is not None
@@ -204,7 +204,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
         )
         # The same claims against the same proofs as the source's last batch (a quiet swarm): the same
         # verdicts, without working them out again.
-        basis = (*(self._said[r].version if r in self._said else -1 for r in (rnd - 1, rnd - 2)),
+        basis = (*(self._said[r].version if r in self._said else -1 for r in (rnd - 1, rnd - 2, rnd)),
                  held.version, self._held_before_version, self._route_version)  # fmt: skip
         last = self._verdicts.get(src)
         if last is not None and last.holds(basis, rows, claims, ev):
@@ -235,6 +235,11 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
             proofs = no_proofs(n)
             self._own_proofs(proofs, claims, own & retry, rnd - 2)
             _held_proofs(proofs, claims, third & retry, self._held_before)
+            codes[retry & (check_claims(claims, proofs, reader.goal) == ADMITTED)] = ADMITTED
+        retry = own & (codes != ADMITTED)
+        if np.any(retry):  # ... or this process's row of the claim's own round: it ran ahead (a lost
+            proofs = no_proofs(n)  # batch), and the source's synchronizer took its oldest later one
+            self._own_proofs(proofs, claims, retry, rnd)
             codes[retry & (check_claims(claims, proofs, reader.goal) == ADMITTED)] = ADMITTED
         for e in np.flatnonzero(carried).tolist():
             i = int(claims.sender[e])
@@ -363,7 +368,7 @@ class PackedAgents(Packed[BatchNodes, Messages, Round]):
 _SPAN = np.int64(1) << 32  # (robot id, neighbour id) as one int64 key: ids are below 2**32
 
 
-_OWN_ROUNDS = 3  # rounds of this process's own rows kept: a neighbour's claim used one of the last two
+_OWN_ROUNDS = 3  # rounds of this process's own rows kept: a neighbour's claim of round r used r-1, r-2 or r
 
 
 _NO_PROOF = REASONS.index("no_proof")

@@ -47,7 +47,7 @@ USES = {
 # Keys of a packed process, checked with its own identity below.
 PACKED_USES = [("publish", "batch", 10, 12), ("token", "batch", 10, 12), ("publish", "report_batch", 10, 12),
                ("query", "sense_bulk", 10, 12), ("subscribe", "sense_bulk", 10, 12), ("query", "sense_bulk", 20, 20),
-               ("publish", "actuator", 11), ("query", "sense_versions", 10, 12)]  # fmt: skip
+               ("publish", "actuator", 11), ("query", "sense_versions", 10, 12), ("publish", "warm", 10, 12)]  # fmt: skip
 
 
 def key_of(builder: str, *args: object) -> str:

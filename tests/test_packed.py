@@ -98,6 +98,8 @@ class MemoryBatchNet:
                 if net._handlers:
                     net._handlers[3](lo, True)
 
+    def warm(self) -> None: ...
+
     def told_run(self, run: Run, present: bool) -> None:
         if self._handlers:
             self._handlers[2](run, present)

@@ -86,6 +86,12 @@ class Keys:
         """One packed agent process's reports of robots lo..hi in one sample."""
         return f"{self.base}/reports/{lo}-{hi}"
 
+    def warm(self, lo: int, hi: int) -> str:
+        """Where a packed process puts a few large payloads before it is ready, which nobody hears:
+        a Zenoh session's first large puts through a router stall (docs/protocol.md, "Warming the
+        link"), and without them its first two rounds did."""
+        return f"{self.base}/warm/{lo}-{hi}"
+
     @property
     def report_batch_all(self) -> str:
         return f"{self.base}/reports/*"

@@ -12,6 +12,8 @@ from agent.interfaces import Run
 from agent.protocol.keys import Keys, batch_range, robot_id
 from agent.zenoh.hub import Declared, Hub, undeclare
 
+WARM_PUTS, WARM_BYTES = 3, 256 * 1024  # ZenohBatchTransport.warm: two puts warmed the link in the probe
+
 
 def _withdraw(d: Declared) -> None:
     try:
@@ -133,6 +135,21 @@ class ZenohBatchTransport:
                 self._declared.append(live.declare_token(self.keys.batch(lo, hi)))
             else:
                 self._alone[lo] = live.declare_token(self.keys.alive(lo))
+
+    def warm(self) -> None:
+        """WARM_PUTS puts of WARM_BYTES, at each priority the process puts its batches and reports at,
+        on its warm key: a session's first large puts through a router stall, up to 17 ms blocked
+        and then 9 ms of CPU in put (a probe of two sessions and a router; zenoh 1.10.2, plain TCP too;
+        zenoh issue 2044 reports the same of a publisher's first put), and a fresh process's round-0
+        and round-1 batches were those puts. Put here, before the process is ready, nobody waits on
+        them; nobody subscribes to the key, so the router drops them."""
+        runs = [run for run in self._publishers if run[1] > run[0]]
+        if not runs:  # robots alone put a few hundred bytes a round: nothing to warm
+            return
+        key, payload = self.keys.warm(*runs[0]), bytes(WARM_BYTES)
+        for priority in (zenoh.Priority.DEFAULT, zenoh.Priority.DATA_LOW):
+            for _ in range(WARM_PUTS):
+                self.hub.session.put(key, payload, priority=priority)
 
     def gone(self, rid: int) -> None:
         token = self._alone.pop(rid, None)

@@ -10,7 +10,8 @@ Transport (every link is `tls/...`, both ends show a certificate of the deployme
 Access control (the same `access_control` block on every router, default deny): each certificate's
 common name is a subject, and a subject may do only what its role grants (ROLE_GRANTS, a table):
 
-- a robot's agent process may put its own state, report and actuator keys, declare its own liveliness
+- a robot's agent process may put its own state, report and actuator keys (a packed process its batch,
+  report batch and warm keys), declare its own liveliness
   token, ask the world for its own sensing (one robot's, or its robots' in bulk), and read what every
   robot needs (all states, the mission, ...);
 - the world serves and publishes under world/**; the monitor reads everything, asks the world anything
@@ -134,6 +135,7 @@ ROLE_GRANTS: dict[str, tuple[tuple[str, str, str | None], ...]] = {
         ("publish", "report", ALONE),
         ("publish", "batch", RUNS),
         ("publish", "report_batch", RUNS),
+        ("publish", "warm", RUNS),  # nobody subscribes: its puts stop at the router
         ("publish", "actuator", OWN),  # its own robots' motion only (docs/transport.md)
         ("token", "alive", ALONE),
         ("token", "gone", OWN),

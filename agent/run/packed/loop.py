@@ -272,6 +272,7 @@ class Packed(Generic[N, C, R]):
             return "removed"
         self._check_fit()
         self.net.announce()  # first: the processes starting beside this one wait for it too
+        self.net.warm()
         await self._accounted(ACCOUNT_WAIT)
         self._route()
         self.ready.set()

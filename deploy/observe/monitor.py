@@ -29,6 +29,7 @@ import json
 import os
 import stat
 import sys
+import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -152,12 +153,13 @@ async def monitor(
 
                 patience = Patience(max_wait)  # from the start, the last event, the object's progress
                 while not stop.is_set():
-                    now = loop.time()
-                    asked = 0.0  # [s] of this look spent waiting on the world's answers
+                    wake.clear()  # what comes in from here on is news for the next look
+                    now, cpu0 = loop.time(), time.thread_time()
+                    asked = 0.0  # [s] of this thread's CPU while the look waited on the world (others' work)
                     if refresh.is_set():
                         refresh.clear()
                         view.set_truth(await _truth(hub, keys, world_wait))
-                        asked = loop.time() - now
+                        asked = time.thread_time() - cpu0
                         if t0 is None and view.truth["started"]:
                             t0 = now
                     if t0 is None and start:
@@ -175,9 +177,9 @@ async def monitor(
 
                         told = carrier.tick(view.converged(runner.floor) and runner.current is None, now)
                         if told is not None:
-                            t_ask = loop.time()
+                            c_ask = time.thread_time()
                             await tell_world(hub, keys, told)
-                            asked += loop.time() - t_ask
+                            asked += time.thread_time() - c_ask
                         if carrier.moved:
                             patience.progress(now)
                         if _carrying(carrier):  # the object waits while the tree re-forms under it
@@ -251,15 +253,17 @@ async def monitor(
                             carried=carried,
                         )
                     # Evaluate at most every 10 ms, however many reports arrive, and spend at most a fifth
-                    # of the time on it: for thousands of robots one look at every report takes
-                    # milliseconds, and the monitor shares the CPU with the swarm it watches. The time it
-                    # waited on the world (the object's pose told, its truth read) is not its own work:
-                    # counted, a world that takes long to push the readings slowed every look fivefold.
-                    await asyncio.sleep(max(0.01, 4.0 * (loop.time() - now - asked)))
-                    wake.clear()
-                    timer = loop.call_later(0.25, wake.set)
-                    await wake.wait()
-                    timer.cancel()
+                    # of the CPU on it: for thousands of robots one look at every report takes
+                    # milliseconds, and the monitor shares the cores with the swarm it watches. Its own
+                    # CPU, not the wall clock: on cores the swarm keeps busy a look of 5 ms took 38, and
+                    # the pause after it 170 ms, past the swarm's convergence. What ran while it waited
+                    # on the world (the object's pose told, its truth read) is not the look's either.
+                    # News that came during the look or the pause is looked at next, at once.
+                    await asyncio.sleep(max(0.01, 4.0 * (time.thread_time() - cpu0 - asked)))
+                    if not wake.is_set():
+                        timer = loop.call_later(0.25, wake.set)
+                        await wake.wait()
+                        timer.cancel()
                 if out is not None:  # whoever stopped us may write a better reason over it
                     stopped = "the monitor was stopped before the swarm converged"
                     write_result(out, view.result(converged=False, wall_s=0.0, status=FAILED, reason=stopped))

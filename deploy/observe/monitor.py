@@ -51,6 +51,10 @@ from sim_world import world_client
 from sim_world.events import Rogue, RogueStop, cut_short
 
 ROGUE_LINES = (Rogue.action, RogueStop.action)  # lines for the launcher (deploy/launch/rogue.py)
+PROGRESS_GAP = 0.25  # [s] between two progress events, at the least
+# Work beside the judge's look (a progress event; a timeline record, deploy/observe/timeline.py) waits
+# this many times its own CPU before it is done again: at most a ninth of the monitor's CPU each.
+SIDE_SHARE = 8.0
 
 if TYPE_CHECKING:  # the view loads the world model: every swarmpath command builds this parser
     from deploy.observe.carrier import Carrier
@@ -148,7 +152,7 @@ async def monitor(
                 t0 = loop.time() if view.truth["started"] else None
                 if t0 is None:  # it starts them: every robot's rounds count from 0 now
                     view.pace.seed(0, t_open)
-                last_emit = 0.0
+                last_emit, emit_gap = 0.0, PROGRESS_GAP
                 from deploy.observe.patience import Patience
 
                 patience = Patience(max_wait)  # from the start, the last event, the object's progress
@@ -156,6 +160,7 @@ async def monitor(
                     wake.clear()  # what comes in from here on is news for the next look
                     now, cpu0 = loop.time(), time.thread_time()
                     asked = 0.0  # [s] of this thread's CPU while the look waited on the world (others' work)
+                    aside = 0.0  # [s] of its CPU on work that paces itself (the progress event, the timeline)
                     if refresh.is_set():
                         refresh.clear()
                         view.set_truth(await _truth(hub, keys, world_wait))
@@ -185,10 +190,15 @@ async def monitor(
                         if _carrying(carrier):  # the object waits while the tree re-forms under it
                             patience.tree_changed(view.last_change_at)
                     if timeline is not None:
+                        c_side = time.thread_time()
                         timeline.note(view, now)
-                    if now - last_emit > 0.25:
-                        last_emit = now
+                        aside += time.thread_time() - c_side
+                    if now - last_emit > emit_gap:
+                        last_emit, c_side = now, time.thread_time()
                         emit("progress", {"t": round(now - (t0 or now), 3), **view.status()})
+                        took = time.thread_time() - c_side
+                        aside += took
+                        emit_gap = max(PROGRESS_GAP, SIDE_SHARE * took)
                     if (
                         t0 is not None
                         and runner.current is not None
@@ -257,9 +267,11 @@ async def monitor(
                     # milliseconds, and the monitor shares the cores with the swarm it watches. Its own
                     # CPU, not the wall clock: on cores the swarm keeps busy a look of 5 ms took 38, and
                     # the pause after it 170 ms, past the swarm's convergence. What ran while it waited
-                    # on the world (the object's pose told, its truth read) is not the look's either.
+                    # on the world (the object's pose told, its truth read) is not the look's either, nor
+                    # the work that paces itself: a timeline record of 10,000 robots costs about 30 ms,
+                    # and counted here it held back the judge's next look by four times that.
                     # News that came during the look or the pause is looked at next, at once.
-                    await asyncio.sleep(max(0.01, 4.0 * (time.thread_time() - cpu0 - asked)))
+                    await asyncio.sleep(max(0.01, 4.0 * (time.thread_time() - cpu0 - asked - aside)))
                     if not wake.is_set():
                         timer = loop.call_later(0.25, wake.set)
                         await wake.wait()

@@ -17,6 +17,7 @@ record but the one being written.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,7 +36,10 @@ TIMELINE_NAME = "timeline.msgpack"
 CLASS_CODE = {SafetyClass.S: 0, SafetyClass.SM: 1, SafetyClass.U: 2}
 Row = tuple[int, int, float | None, int | None, float | None, float, tuple[int, ...]]
 STATUS_FIELDS = ("robots", "alive", "reported", "round", "settled", "reachable", "path_cost")
-MIN_INTERVAL = 0.25  # [s] between two records: the monitor's progress pace; its status() costs ms
+MIN_INTERVAL = 0.25  # [s] between two records, at the least: the monitor's progress pace
+# A record waits this many times the last one's CPU (every robot's row compared: tens of milliseconds
+# for 10,000 robots, a large part of a second for 100,000): recording takes at most a ninth of it.
+RECORD_SHARE = 8.0
 
 
 def row_of(node: NodeReport, heading: float) -> Row:
@@ -100,13 +104,15 @@ def all_settled(status: dict[str, Any]) -> bool:
 
 class Timeline:
     """DIR/timeline.msgpack for one run: `note` from the observer's loop, as often as it likes; it
-    records at most every MIN_INTERVAL seconds, and only when something changed."""
+    records at most every MIN_INTERVAL seconds (longer when a record costs much), and only when
+    something changed."""
 
     def __init__(self, out: Path, view: SwarmView, now: float) -> None:
         self.path = out / TIMELINE_NAME
         self.tracker = Tracker()
         self._t0 = now
         self._last = float("-inf")
+        self._gap = MIN_INTERVAL
         self._ops = len(view.truth["ops"])
         self._status: dict[str, Any] = {}
         # A monitor started again in the middle of a run goes on with its recording.
@@ -115,16 +121,17 @@ class Timeline:
             self._write({"format": FORMAT, "v": VERSION, "truth": view.truth}, append=False)
 
     def note(self, view: SwarmView, now: float) -> None:
-        """A record of what changed, if MIN_INTERVAL passed since the last one, or at once if the world
-        changed. What changed after the last record of a run that ended is in its result.json, which
-        a replay takes as its last record."""
+        """A record of what changed, if MIN_INTERVAL (or RECORD_SHARE times the last record's CPU)
+        passed since the last one, or at once if the world changed. What changed after the last record
+        of a run that ended is in its result.json, which a replay takes as its last record."""
         ops = view.truth["ops"][self._ops :]
-        if now - self._last < MIN_INTERVAL and not ops:
+        if now - self._last < self._gap and not ops:
             return
-        self._last = now
+        self._last, cpu = now, time.thread_time()
         rows, dead = self.tracker.changes(view)
         self._ops = len(view.truth["ops"])
         status = status_of(view)
+        self._gap = max(MIN_INTERVAL, RECORD_SHARE * (time.thread_time() - cpu))
         if not rows and dead is None and not ops and status == self._status:
             return
         self._status = status

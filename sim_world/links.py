@@ -9,6 +9,8 @@ from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 Floats = npt.NDArray[np.float64]
 Ints = npt.NDArray[np.int64]
@@ -35,6 +37,25 @@ class Links:
         dst = self.ids[self.dst].tolist()
         at = np.searchsorted(self.src, np.arange(len(ids) + 1)).tolist()
         return {rid: tuple(dst[at[k] : at[k + 1]]) for k, rid in enumerate(ids)}
+
+    def groups(self, live: Ints) -> tuple[Ints, Ints]:
+        """The connected groups of the robots `live` (sorted ids) in the graph restricted to them: their
+        ids group after group, and each group's size. A live id the links do not hold is a group of its
+        own. The same groups as sim_world/graph.py connected_components over `adjacency`, its
+        specification (tests/test_convergence.py), in another order: by the smallest id in each, and
+        ids ascending within it. Links run both ways (World._nearest_few keeps them so), so the graph
+        is undirected."""
+        n = len(live)
+        if not n:
+            return live, np.zeros(0, np.int64)
+        pos = np.clip(np.searchsorted(live, self.ids), 0, n - 1)
+        inside = live[pos] == self.ids
+        both = inside[self.src] & inside[self.dst]
+        u, v = pos[self.src[both]], pos[self.dst[both]]
+        graph = csr_matrix((np.ones(len(u), np.int8), (u, v)), shape=(n, n))
+        _, labels = connected_components(graph, directed=False)  # labels in order of first member
+        order = np.argsort(labels, kind="stable")
+        return live[order], np.bincount(labels).astype(np.int64)
 
     @cached_property
     def nearest(self) -> dict[int, tuple[float, tuple[float, float]]]:

@@ -1,12 +1,19 @@
-"""The convergence judge (sim_world/convergence.py) on synthetic reports, and the one Dijkstra
-(sim_world/graph.py): pure functions, no world, no bus."""
+"""The convergence judge (sim_world/convergence.py) on synthetic reports, the one Dijkstra
+(sim_world/graph.py), and the judge's groups of robots (sim_world/links.py) against the graph's."""
 
 from __future__ import annotations
 
+import itertools
 from typing import NamedTuple
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from sim_world.convergence import QUIET_ROUNDS, Baseline, blockers, converged, quiet, settled
 from sim_world.graph import connected_components, dijkstra
+from sim_world.scenario import parse_scenario
+from sim_world.world import World
 
 
 class Rep(NamedTuple):
@@ -139,3 +146,28 @@ def test_connected_components_of_the_live_robots_only():
     nbrs = {1: (2,), 2: (1, 3), 3: (2, 4), 4: (3,), 5: ()}
     assert connected_components([1, 2, 4, 5], nbrs) == [[1, 2], [4], [5]]  # 3 is not live
     assert connected_components([], nbrs) == []
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(0, 40),
+    r=st.floats(0.5, 4.0),
+    seed=st.integers(0, 2**31),
+    gone=st.lists(st.integers(0, 45), max_size=10),
+)
+def test_the_links_groups_are_connected_components_of_the_live_robots(n, r, seed, gone):
+    """Links.groups (the judge's, over columns) against connected_components, its specification: the
+    same groups on random worlds, robots not live (or not in the world) left out or alone."""
+    rng = np.random.default_rng(seed)
+    robots = [[float(x), float(y), 0.0] for x, y in rng.uniform(0.5, 9.5, (n, 2))]
+    world = World(parse_scenario({
+        "name": "groups", "bounds": [0, 0, 10, 10], "comm_range": r, "goal": 0, "start": 0,
+        "object": {"length": 0.2, "width": 0.1}, "obstacles": [[[4, 4], [6, 4], [6, 6], [4, 6]]],
+        "robots": robots or [[1.0, 1.0, 0.0]],
+    }))  # fmt: skip
+    live = sorted(set(world.robot_ids()) - set(gone) | {i for i in gone if i >= n + 1})
+    ids, sizes = world.links().groups(np.array(live, np.int64))
+    starts = np.concatenate([[0], np.cumsum(sizes)]).tolist()
+    fast = {frozenset(ids[a:b].tolist()) for a, b in itertools.pairwise(starts)}
+    spec = {frozenset(g) for g in connected_components(live, world.neighbors())}
+    assert fast == spec and sum(sizes) == len(live)

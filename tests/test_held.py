@@ -6,6 +6,7 @@ forgotten, reading versions behind the world's, and robots of a process that spe
 
 from __future__ import annotations
 
+import itertools
 import statistics
 from collections import Counter
 from typing import Any
@@ -71,8 +72,10 @@ def totals_spec(v: SwarmView) -> dict[str, Any]:
 
 
 def same_looks(v: SwarmView, rnd: int) -> None:
+    ids, sizes = v.components()
+    groups = [ids[a:b] for a, b in itertools.pairwise([0, *itertools.accumulate(sizes)])]
     for since in (0, rnd - 4, rnd, rnd + 1):
-        spec = convergence.converged(v.reports, v.components(), v.truth["sv"], since=since, rounds=v.quiet)
+        spec = convergence.converged(v.reports, groups, v.truth["sv"], since=since, rounds=v.quiet)
         assert v.converged(since) == spec, (rnd, since)
     assert v.status() == status_spec(v), rnd
     assert v.totals() == totals_spec(v), rnd

@@ -135,8 +135,8 @@ async def monitor(
                 watch(hub, keys, view, wake, refresh)
                 if roster is not None:  # reports held against the robots' signed state
                     _check_state(hub, keys, view, wake, roster)
-                # The world's graph now, while the agents start: the judge's first look needs it, and
-                # for thousands of robots it takes seconds that the swarm would spend waiting.
+                # The world's links now, while the agents start: the judge's first look needs them, and
+                # for thousands of robots they take seconds that the swarm would spend waiting.
                 view.components()
                 timeline = Timeline(out, view, loop.time()) if out is not None else None
                 carrier = _carrier(view) if carry else None

@@ -30,7 +30,6 @@ from deploy.observe.held import expected_versions, held, totals_of
 from deploy.observe.pace import RoundPace
 from deploy.observe.packed_view import PackedReport, Source
 from sim_world import convergence
-from sim_world.graph import connected_components
 from sim_world.scenario import Scenario
 from sim_world.service import apply_op, world_from_truth
 from sim_world.world import World
@@ -64,8 +63,8 @@ class SwarmView:
         self.unresolved: set[int] = set()
         self.last_report_at = 0.0
         self.last_change_at = 0.0  # [s, loop time] when a report last brought a change
-        self._components: tuple[Any, list[list[int]]] = (None, [])
-        self._grouped: tuple[list[int], list[int]] = ([], [])  # the groups' ids one after another, sizes
+        # the live robots' connected groups: their ids group after group, each group's size
+        self._components: tuple[Any, tuple[list[int], list[int]]] = (None, ([], []))
         self._scenario_json: Any = None  # the scenario as the truth gives it, to tell a new world
         self._applied = 0  # how many of the truth's changes self.world has
         self.scenario: Scenario
@@ -292,22 +291,21 @@ class SwarmView:
         live = self.live()
         return max((self.reports[i].changed for i in live if i in self.reports), default=0)
 
-    def components(self) -> list[list[int]]:
-        """Connected groups of live robots, in the world's current neighbour graph."""
+    def components(self) -> tuple[list[int], list[int]]:
+        """Connected groups of live robots in the world's current neighbour graph: their ids group
+        after group, and each group's size (sim_world/links.py Links.groups)."""
         live = self.live()
         key = (self.truth.get("version"), tuple(live))
         if self._components[0] != key:
-            groups = connected_components(live, self.world.neighbors())
-            self._components = (key, groups)
-            self._grouped = ([i for g in groups for i in g], [len(g) for g in groups])
+            ids, sizes = self.world.links().groups(np.array(live, np.int64))
+            self._components = (key, (ids.tolist(), sizes.tolist()))
         return self._components[1]
 
     def converged(self, since: int = 0) -> bool:
         """Settled (sim_world.convergence.converged, over columns: converged_columns); `since` is a
         round before which nothing counts (an event), applied to each group of robots whose rounds
         have reached it."""
-        self.components()
-        ids, sizes = self._grouped
+        ids, sizes = self.components()
         h = held(self.reports, self._sources.values(), ids)
         expected = expected_versions(self.truth["sv"], ids)
         return convergence.converged_columns(

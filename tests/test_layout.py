@@ -91,3 +91,23 @@ def test_a_long_start_up_says_how_far_it_is_every_few_seconds(monkeypatch):
     count = len(notes)
     asyncio.run(asyncio.sleep(0.05))
     assert len(notes) == count  # the ticker ended with the start-up
+
+
+def test_a_ctrl_c_as_the_start_up_ends_still_ends_the_run():
+    """A cancellation (Ctrl-C: asyncio.run cancels the main task) that comes while the ticker is
+    being ended stays the launcher's: it once was taken for the ticker's own and swallowed, and a
+    run interrupted just as its agents were ready went on to the end (exit 0, not 130)."""
+    import asyncio
+    import time
+
+    from deploy.launch import swarm
+
+    async def start_up() -> str:
+        launcher = asyncio.current_task()
+        assert launcher is not None
+        async with swarm._ticking(lambda kind, data: None, time.perf_counter(), [0], 1):
+            asyncio.get_running_loop().call_soon(launcher.cancel)  # lands while the ticker ends
+        return "went on"
+
+    with pytest.raises(asyncio.CancelledError):
+        asyncio.run(start_up())

@@ -166,8 +166,9 @@ async def _ticking(
         yield
     finally:
         ticker.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
-            await ticker
+        # waited for, not awaited: a CancelledError out of `await ticker`, suppressed, could be this
+        # task's own (Ctrl-C just then), and the launcher went on with the run
+        await asyncio.wait([ticker])
 
 
 async def run_swarm(

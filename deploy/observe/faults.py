@@ -244,7 +244,10 @@ class EventRunner:
                 fired_round=fired,
                 gone_round=self._gone_round,
                 added_ids=self.current.added_ids,
-                reconverged_round=max(view.last_change(), fired),
+                # the round the judge counted its quiet rounds from: after the last change, and after
+                # the agents it ended were seen gone (a look can see them gone a round or two after
+                # their neighbours did, and after the last change their leaving brought)
+                reconverged_round=max(view.last_change(), fired, self.floor),
                 converged=converged,
                 path=path,
                 path_cost=cost,

@@ -157,8 +157,8 @@ class BatchTransport(Protocol):
         """Declare the batch tokens of the process's runs: its robots are ready and alive."""
 
     def warm(self) -> None:
-        """Before the first round: whatever makes the transport's first batches as quick as the next
-        ones (over Zenoh, a few large puts nobody hears; in memory, nothing)."""
+        """Long before the first round: whatever makes the transport's first batches as quick as the
+        next ones (over Zenoh, a few large puts nobody hears; in memory, nothing)."""
 
     def gone(self, rid: int) -> None:
         """Robot rid of the process no longer runs (killed), though its run's token stays."""

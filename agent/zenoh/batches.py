@@ -141,8 +141,9 @@ class ZenohBatchTransport:
         on its warm key: a session's first large puts through a router stall, up to 17 ms blocked
         and then 9 ms of CPU in put (a probe of two sessions and a router; zenoh 1.10.2, plain TCP too;
         zenoh issue 2044 reports the same of a publisher's first put), and a fresh process's round-0
-        and round-1 batches were those puts. Put here, before the process is ready, nobody waits on
-        them; nobody subscribes to the key, so the router drops them."""
+        and round-1 batches were those puts. Put before the process asks for its readings, long before
+        its first round: put just before it, the queue they filled still held them when the first batch
+        came. Nobody subscribes to the key, so the router drops them."""
         runs = [run for run in self._publishers if run[1] > run[0]]
         if not runs:  # robots alone put a few hundred bytes a round: nothing to warm
             return

@@ -267,12 +267,12 @@ class Packed(Generic[N, C, R]):
     async def run(self) -> str:
         self.net.bind(self._on_batch, self._on_state, self._on_run, self._on_alive, self._on_control)
         self.sensors.bind(self._on_sensed)
+        self.net.warm()  # long before the first round: the link has sent them on by then
         await self.sensors.wait_ready()
         if not self._apply_readings(set(self._own)):
             return "removed"
         self._check_fit()
         self.net.announce()  # first: the processes starting beside this one wait for it too
-        self.net.warm()
         await self._accounted(ACCOUNT_WAIT)
         self._route()
         self.ready.set()

@@ -85,8 +85,10 @@ def test_one_packed_row_end_to_end(tmp_path, capsys):
     rounds, depth, final, conv, floor_s, ratio = cols[2:8]
     assert 0 <= float(final) <= float(conv)
     # rounds is the last round anything changed, counted from round 0: rounds a process idled alone
-    # before the other one was up count too, so only the lower bound is a property of the run
-    assert 0 < int(depth) <= int(rounds)
+    # before the other one was up count too, so only the lower bound is a property of the run. And a
+    # process may step on the other's batch of the same round (it ran a round ahead: the synchronizer
+    # hands on the oldest later one), so the last change may come a round before the hop depth
+    assert 0 < int(depth) <= int(rounds) + 1
     assert floor_s == "0.250" and float(ratio) == pytest.approx(float(conv) / 0.25, abs=0.1)
     startup, cpu, peak = (float(c) for c in cols[8:11])
     agents_pss, all_pss = (float(c) for c in cols[11].split("/"))

@@ -87,9 +87,9 @@ class Keys:
         return f"{self.base}/reports/{lo}-{hi}"
 
     def warm(self, lo: int, hi: int) -> str:
-        """Where a packed process puts a few large payloads before it is ready, which nobody hears:
-        a Zenoh session's first large puts through a router stall (docs/protocol.md, "Warming the
-        link"), and without them its first two rounds did."""
+        """Where a packed process puts a few large payloads before it asks for its readings, which
+        nobody hears: a Zenoh session's first large puts through a router stall (docs/protocol.md,
+        "Warming the link"), and without them its first two rounds did."""
         return f"{self.base}/warm/{lo}-{hi}"
 
     @property
